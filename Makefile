@@ -1,0 +1,45 @@
+# cd_control: `make demo` and `make test` set everything up on a fresh machine, then run.
+PYTHON ?= python3.11
+VENV := .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.requirements-installed
+INSTALL := install/cd_control
+# Loopback-only DDS, a domain of this run's own, ROS logs inside build/.
+export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
+ROS_DOMAIN_ID ?= $(shell echo $$(( $$$$ % 100 + 1 )))
+export ROS_DOMAIN_ID := $(ROS_DOMAIN_ID)
+export ROS_LOG_DIR := $(CURDIR)/build/ros_log
+export RMW_IMPLEMENTATION := rmw_fastrtps_cpp
+export OPENBLAS_NUM_THREADS ?= 1
+export PATH := $(CURDIR)/$(INSTALL)/lib/cd_control:$(CURDIR)/$(VENV)/bin:$(PATH)
+export PYTHONPATH := $(CURDIR)/$(INSTALL)/lib/python3.11/site-packages:$(PYTHONPATH)
+
+.PHONY: setup build demo test bench lint clean
+
+setup: $(STAMP)
+
+$(STAMP): requirements.txt
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -r requirements.txt
+	touch $(STAMP)
+
+# colcon builds the ament_python package as ROS users do; scripts land in lib/cd_control.
+build: setup
+	$(VENV)/bin/colcon --log-base build/colcon_log build --paths . \
+	  --build-base build --install-base install --event-handlers console_cohesion- summary-
+
+demo: build
+	demo --open-loop --minutes 10
+
+test: build
+	$(PY) -m pytest -q -p no:cacheprovider test
+
+bench: build
+	$(PY) bench/run_all.py
+
+lint: setup
+	$(PY) -m pytest -q -p no:cacheprovider test/test_lint.py
+
+clean:
+	rm -rf build install log

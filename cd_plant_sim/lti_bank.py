@@ -1,0 +1,148 @@
+"""
+A bank of independent discrete-time SISO state-space systems, stepped together.
+
+Used wherever one scalar transfer function acts on many channels: the plant's p(s) on every
+actuator, the uncertainty weights of the perturbed plants, and the controller's one SISO
+controller per singular mode (seed eq. 14, 25). One step costs O(c q^2) for c channels of order
+q: vectorized over channels, no Python loop per channel.
+"""
+
+from typing import Optional, Sequence, Tuple
+
+import numpy as np
+from scipy import signal
+
+__all__ = ['SisoBank', 'discretize_siso']
+
+
+def discretize_siso(num: Sequence[float], den: Sequence[float], sample_time_s: float,
+                    method: str = 'zoh') -> Tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """
+    Discretize a proper continuous SISO transfer function num(s)/den(s).
+
+    Parameters
+    ----------
+    num, den : sequence of float
+        Polynomial coefficients in s (s in rad/s), highest power first.
+    sample_time_s : float
+        Sample time T in seconds.
+    method : str
+        A :func:`scipy.signal.cont2discrete` method: ``zoh`` (exact for piecewise-constant
+        inputs), ``bilinear`` (Tustin), ...
+
+    Returns
+    -------
+    A, B, C : numpy.ndarray
+        Shapes (q, q), (q,), (q,) of the discrete realization.
+    D : float
+        Feedthrough.
+
+    """
+    a, b, c, d = signal.tf2ss(num, den)
+    q = a.shape[0]
+    if q == 0:
+        return np.zeros((0, 0)), np.zeros(0), np.zeros(0), float(np.asarray(d).ravel()[0])
+    ad, bd, cd, dd, _ = signal.cont2discrete((a, b, c, d), sample_time_s, method=method)
+    return ad, bd.ravel(), cd.ravel(), float(dd.ravel()[0])
+
+
+class SisoBank:
+    """
+    c independent discrete SISO systems of a common order q.
+
+    x[k+1] = A x[k] + B u[k],  y[k] = C x[k] + D u[k], channel by channel.
+
+    Parameters
+    ----------
+    a, b, c, d : array_like
+        Shapes (c, q, q), (c, q), (c, q), (c,). A channel of lower order is padded with
+        zero states.
+    sample_time_s : float
+        Sample time in seconds (kept for checks; the arithmetic does not use it).
+
+    """
+
+    def __init__(self, a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray,
+                 sample_time_s: float) -> None:
+        self.a = np.array(a, dtype=float)
+        self.b = np.array(b, dtype=float)
+        self.c = np.array(c, dtype=float)
+        self.d = np.array(d, dtype=float)
+        channels = self.d.shape[0] if self.d.ndim == 1 else -1
+        order = self.b.shape[1] if self.b.ndim == 2 else -1
+        expected = {'a': (channels, order, order), 'b': (channels, order),
+                    'c': (channels, order), 'd': (channels,)}
+        for name, shape in expected.items():
+            if getattr(self, name).shape != shape or channels < 0:
+                raise ValueError(f'SisoBank {name} has shape {getattr(self, name).shape}, '
+                                 f'expected {shape} for {channels} channels of order {order}')
+        self.sample_time_s = float(sample_time_s)
+        self.state = np.zeros((channels, order))
+
+    @classmethod
+    def replicate(cls, num: Sequence[float], den: Sequence[float], channels: int,
+                  sample_time_s: float, method: str = 'zoh') -> 'SisoBank':
+        """Return a bank of ``channels`` copies of the discretized num(s)/den(s)."""
+        ad, bd, cd, dd = discretize_siso(num, den, sample_time_s, method)
+        q = ad.shape[0]
+        return cls(np.broadcast_to(ad, (channels, q, q)), np.broadcast_to(bd, (channels, q)),
+                   np.broadcast_to(cd, (channels, q)), np.full(channels, dd), sample_time_s)
+
+    @property
+    def channels(self) -> int:
+        """Return the number of channels c."""
+        return self.d.shape[0]
+
+    @property
+    def order(self) -> int:
+        """Return the common state order q."""
+        return self.b.shape[1]
+
+    def reset(self, state: Optional[np.ndarray] = None) -> None:
+        """Set the state to zero, or to ``state`` of shape (c, q)."""
+        self.state = np.zeros_like(self.state) if state is None else np.array(state, float)
+
+    def output(self, u: np.ndarray) -> np.ndarray:
+        """Return y[k] = C x[k] + D u[k] without advancing the state."""
+        return np.einsum('cq,cq->c', self.c, self.state) + self.d * u
+
+    def advance(self, u: np.ndarray) -> None:
+        """Advance x[k+1] = A x[k] + B u[k] with the input u[k] actually applied."""
+        self.state = np.einsum('cij,cj->ci', self.a, self.state) + self.b * u[:, None]
+
+    def step(self, u: np.ndarray) -> np.ndarray:
+        """Return y[k] and advance the state with u[k], shape (c,) each."""
+        u = np.asarray(u, dtype=float)
+        y = self.output(u)
+        self.advance(u)
+        return y
+
+    def dc_gain(self) -> np.ndarray:
+        """Return each channel's steady-state gain C (I - A)^-1 B + D (inf at a pole z=1)."""
+        eye = np.eye(self.order)
+        gains = np.empty(self.channels)
+        for i in range(self.channels):
+            try:
+                gains[i] = self.c[i] @ np.linalg.solve(eye - self.a[i], self.b[i]) + self.d[i]
+            except np.linalg.LinAlgError:
+                gains[i] = np.inf
+        return gains
+
+    def to_rows(self) -> np.ndarray:
+        """Return one row per channel: A (row-major), B, C, D; shape (c, q^2 + 2q + 1)."""
+        c, q = self.channels, self.order
+        return np.hstack([self.a.reshape(c, q * q), self.b, self.c, self.d[:, None]])
+
+    @classmethod
+    def from_rows(cls, rows: np.ndarray, sample_time_s: float) -> 'SisoBank':
+        """Inverse of :meth:`to_rows`; the order follows from the row length."""
+        rows = np.asarray(rows, dtype=float)
+        if rows.ndim != 2:
+            raise ValueError(f'SisoBank rows must be 2-D, got shape {rows.shape}')
+        width = rows.shape[1]
+        q = int(round(np.sqrt(width) - 1))  # q^2 + 2q + 1 = (q + 1)^2
+        if (q + 1) ** 2 != width:
+            raise ValueError(f'a row of {width} coefficients is not (q + 1)^2 for any order q')
+        c = rows.shape[0]
+        return cls(rows[:, :q * q].reshape(c, q, q), rows[:, q * q:q * q + q],
+                   rows[:, q * q + q:q * q + 2 * q], rows[:, -1], sample_time_s)

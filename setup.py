@@ -1,0 +1,36 @@
+"""Build script of the cd_control ament_python package."""
+
+from glob import glob
+
+from setuptools import find_packages, setup
+
+PACKAGE_NAME = 'cd_control'
+
+# Executables are added here only once they really work (see README, 'Executables').
+CONSOLE_SCRIPTS = [
+    'plant_sim = cd_plant_sim.node:main',
+    'demo = cd_control.demo:main',
+]
+
+setup(
+    name=PACKAGE_NAME,
+    version='0.1.0',
+    packages=find_packages(include=['cd_plant_sim', 'cd_plant_sim.*',
+                                    'cd_design', 'cd_design.*',
+                                    'cd_control', 'cd_control.*']),
+    data_files=[
+        ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE_NAME]),
+        ('share/' + PACKAGE_NAME, ['package.xml']),
+        ('share/' + PACKAGE_NAME + '/config', glob('config/*.yaml')),
+        ('share/' + PACKAGE_NAME + '/config/models', glob('config/models/*.yaml')),
+        ('share/' + PACKAGE_NAME + '/config/scenarios', glob('config/scenarios/*.yaml')),
+    ],
+    install_requires=['setuptools'],
+    zip_safe=True,
+    maintainer='cd_control maintainers',
+    maintainer_email='maintainers@cd-control.invalid',
+    description='Robust cross-directional control of sheet and film processes on ROS 2.',
+    license='Apache-2.0',
+    tests_require=['pytest'],
+    entry_points={'console_scripts': CONSOLE_SCRIPTS},
+)

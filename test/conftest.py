@@ -1,0 +1,17 @@
+"""
+Test-wide environment: DDS on loopback, a private ROS domain, logs inside the build folder.
+
+Set before anything imports rclpy, so every node and child process of the suite inherits it.
+"""
+
+import os
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+# Each run its own domain (1..100) unless the caller chose one (the Makefile does).
+os.environ.setdefault('ROS_DOMAIN_ID', str(1 + os.getpid() % 100))
+os.environ.setdefault('ROS_LOG_DIR', str(ROOT / 'build' / 'ros_log'))
+os.environ.setdefault('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')
+os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')
