@@ -1,0 +1,256 @@
+"""
+The SVD controller core: u = V diag(k_i(z)) U^T e with limits and no windup (seed eq. 14).
+
+One sample costs two matrix-vector products with U and V (m r + 2 n r), the per-mode SISO
+update (vectorized over modes) and the actuator limits; nothing is decomposed per sample.
+
+Each mode i is a discrete SISO controller (A_i, B_i, C_i, D_i) acting on the mode error
+e_i = (U^T (target - y))_i, plus an offset b_i:
+
+    v_i[k] = b_i + C_i x_i[k] + D_i e_i[k],      u[k] = u_perp + V v[k].
+
+The offsets make every switch bumpless: at start-up, when a mode is switched on (epsilon
+lowered), when a mode's controller changes (lambda retuned) or when the actuators are found
+somewhere else than commanded, the state is reset and b_i chosen so that v_i equals the
+realized mode position at that instant. Uncontrolled modes hold their realized position.
+
+Anti-windup (section 4.4) is the conditioning technique of Hanus in SVD coordinates: after the
+limits, the realized modes v_r = V^T (u_real - u_perp) are fed back as the error that would have
+produced them, e_r = e + (v_r - v) / D_i, so the state only integrates what the actuators did.
+For a mode with D_i = 0 the state is instead corrected to reproduce v_r before it advances.
+"""
+
+from dataclasses import dataclass
+from typing import Optional
+
+from cd_plant_sim.limits import ActuatorLimits
+from cd_plant_sim.lti_bank import SisoBank
+import numpy as np
+
+__all__ = ['ControlStep', 'SvdController']
+
+_TINY_FEEDTHROUGH = 1e-12
+
+
+@dataclass(frozen=True)
+class ControlStep:
+    """
+    The outcome of one controller sample.
+
+    Attributes
+    ----------
+    setpoints : numpy.ndarray
+        Actuator setpoints (n,), finite and inside the limits.
+    saturated : numpy.ndarray
+        Mask of actuators held by a limit (n,).
+    held : bool
+        True when the controller held the actuators instead of acting (see ``reason``).
+    reason : str
+        Why it held ('' when it acted).
+    missing_lanes : int
+        Lanes of the profile that were NaN or Inf, treated as missing.
+
+    """
+
+    setpoints: np.ndarray
+    saturated: np.ndarray
+    held: bool
+    reason: str
+    missing_lanes: int
+
+
+class SvdController:
+    """
+    SVD controller with per-mode SISO controllers, bumpless switching and anti-windup.
+
+    Parameters
+    ----------
+    u_matrix : numpy.ndarray
+        U (m x r), orthonormal columns: the output directions.
+    v_matrix : numpy.ndarray
+        V (n x r), orthonormal columns: the actuator directions.
+    modes : SisoBank
+        r discrete SISO controllers, one per mode, at the controller's sample time.
+    controlled : numpy.ndarray
+        Boolean mask (r,): modes with sigma_i > epsilon.
+    limits : ActuatorLimits
+        Range, move and bending limits enforced on every setpoint.
+    anti_windup : bool
+        Feed the realized moves back into the mode states (switch off only to compare).
+    max_missing_fraction : float
+        Largest fraction of missing (NaN/Inf) lanes the controller acts on; above it, it holds.
+
+    """
+
+    def __init__(self, u_matrix: np.ndarray, v_matrix: np.ndarray, modes: SisoBank,
+                 controlled: np.ndarray, limits: ActuatorLimits = ActuatorLimits(),
+                 anti_windup: bool = True, max_missing_fraction: float = 0.25) -> None:
+        self.u_matrix = np.asarray(u_matrix, dtype=float)
+        self.v_matrix = np.asarray(v_matrix, dtype=float)
+        m, r = self.u_matrix.shape
+        n = self.v_matrix.shape[0]
+        if self.v_matrix.shape != (n, r):
+            raise ValueError(f'U is {self.u_matrix.shape} and V is {self.v_matrix.shape}: '
+                             'they need the same number of columns r')
+        limits.validate()
+        self.limits = limits
+        self.anti_windup = anti_windup
+        self.max_missing_fraction = float(max_missing_fraction)
+        self.target = np.zeros(m)
+        self._modes = self._check_modes(modes, controlled)
+        self._controlled = np.asarray(controlled, dtype=bool).copy()
+        self._offset = np.zeros(r)
+        self._anchor_pending = np.zeros(r, dtype=bool)
+        self._u_perp = np.zeros(n)
+        self._setpoints: Optional[np.ndarray] = None
+
+    @property
+    def n_lanes(self) -> int:
+        """Return the number of sensor lanes m."""
+        return self.u_matrix.shape[0]
+
+    @property
+    def n_actuators(self) -> int:
+        """Return the number of actuators n."""
+        return self.v_matrix.shape[0]
+
+    @property
+    def controlled(self) -> np.ndarray:
+        """Return a copy of the controlled-mode mask (r,)."""
+        return self._controlled.copy()
+
+    @property
+    def started(self) -> bool:
+        """Return whether :meth:`start` has anchored the controller on actuator positions."""
+        return self._setpoints is not None
+
+    @property
+    def setpoints(self) -> Optional[np.ndarray]:
+        """Return the last setpoints, shape (n,), or None before start."""
+        return None if self._setpoints is None else self._setpoints.copy()
+
+    def _check_modes(self, modes: SisoBank, controlled: np.ndarray) -> SisoBank:
+        r = self.u_matrix.shape[1]
+        if modes.channels != r or np.asarray(controlled).shape != (r,):
+            raise ValueError(f'{modes.channels} mode controllers and a mask of shape '
+                             f'{np.asarray(controlled).shape} for {r} modes')
+        for name in ('a', 'b', 'c', 'd'):
+            if not np.all(np.isfinite(getattr(modes, name))):
+                raise ValueError(f'mode controllers have non-finite {name.upper()}')
+        return modes
+
+    def _mode_positions(self, actuators: np.ndarray) -> np.ndarray:
+        return self.v_matrix.T @ (actuators - self._u_perp)
+
+    def start(self, actuator_positions: np.ndarray) -> None:
+        """
+        Anchor on the actuators' real positions: the next setpoints continue from there.
+
+        Called at start-up (bumpless start) and whenever the actuators are found somewhere
+        else than commanded (a plant reset, a restart of this node).
+        """
+        positions = np.asarray(actuator_positions, dtype=float)
+        if positions.shape != (self.n_actuators,) or not np.all(np.isfinite(positions)):
+            raise ValueError(f'actuator positions must be {self.n_actuators} finite values')
+        positions = self.limits.clip_range(positions)
+        self._u_perp = positions - self.v_matrix @ (self.v_matrix.T @ positions)
+        self._modes.reset()
+        self._offset = self._mode_positions(positions)
+        self._anchor_pending = np.ones_like(self._controlled)
+        self._setpoints = positions
+
+    def set_modes(self, modes: SisoBank, controlled: np.ndarray) -> None:
+        """
+        Replace the mode controllers and the controlled mask, bumplessly.
+
+        Modes whose controller changed, or that were switched on, restart from a zero state
+        anchored at their realized position; modes switched off drop their state and hold.
+        """
+        modes = self._check_modes(modes, controlled)
+        controlled = np.asarray(controlled, dtype=bool).copy()
+        if self._modes.order != modes.order:
+            changed = np.ones_like(controlled)
+        else:
+            changed = np.any(modes.to_rows() != self._modes.to_rows(), axis=1)
+        restart = controlled & (changed | ~self._controlled)
+        if modes.order != self._modes.order:
+            old_state = np.zeros((modes.channels, modes.order))
+        else:
+            old_state = self._modes.state
+        modes.reset(np.where(restart[:, None] | ~controlled[:, None], 0.0, old_state))
+        self._modes, self._controlled = modes, controlled
+        if self._setpoints is not None:
+            realized = self._mode_positions(self._setpoints)
+            self._offset = np.where(controlled & ~restart, self._offset, realized)
+            self._anchor_pending = self._anchor_pending | restart
+
+    def set_target(self, target: np.ndarray) -> None:
+        """Set the target profile (m,), finite; the default is flat (zero deviation)."""
+        target = np.asarray(target, dtype=float)
+        if target.shape != (self.n_lanes,) or not np.all(np.isfinite(target)):
+            raise ValueError(f'target must be {self.n_lanes} finite values')
+        self.target = target
+
+    def hold(self, reason: str, missing: int = 0) -> ControlStep:
+        """Return the last setpoints unchanged, states frozen."""
+        setpoints = self._setpoints if self._setpoints is not None else np.zeros(
+            self.n_actuators)
+        return ControlStep(setpoints.copy(), np.zeros(self.n_actuators, bool), True, reason,
+                           missing)
+
+    def update(self, profile: np.ndarray) -> ControlStep:
+        """
+        Run one sample on a measured profile and return the actuator setpoints.
+
+        Parameters
+        ----------
+        profile : numpy.ndarray
+            The measured profile (m,); NaN or Inf lanes are missing (zero error).
+
+        Returns
+        -------
+        ControlStep
+            Setpoints inside the limits; a hold when not started or too many lanes missing.
+
+        """
+        profile = np.asarray(profile, dtype=float)
+        if self._setpoints is None:
+            return self.hold('not started: no actuator positions yet')
+        if profile.shape != (self.n_lanes,):
+            return self.hold(f'profile has {profile.size} values, expected {self.n_lanes}')
+        missing = ~np.isfinite(profile)
+        n_missing = int(np.count_nonzero(missing))
+        if n_missing > self.max_missing_fraction * self.n_lanes:
+            return self.hold(f'{n_missing} of {self.n_lanes} lanes missing', n_missing)
+        error_lanes = np.where(missing, 0.0, self.target - profile)
+        error = self.u_matrix.T @ error_lanes
+        modes, on = self._modes, self._controlled
+        # Anchor modes that (re)started now, so their output equals their realized position.
+        pending = self._anchor_pending & on
+        if np.any(pending):
+            self._offset[pending] -= modes.output(error)[pending]
+        self._anchor_pending = np.zeros_like(on)
+        realized_before = self._mode_positions(self._setpoints)
+        command = np.where(on, self._offset + modes.output(error), realized_before)
+        report = self.limits.report(self._u_perp + self.v_matrix @ command, self._setpoints)
+        realized = self._mode_positions(report.realized)
+        self._advance(error, command, realized)
+        self._setpoints = report.realized
+        return ControlStep(report.realized.copy(), report.saturated, False, '', n_missing)
+
+    def _advance(self, error: np.ndarray, command: np.ndarray, realized: np.ndarray) -> None:
+        modes, on = self._modes, self._controlled
+        if not self.anti_windup:
+            modes.advance(np.where(on, error, 0.0))
+            return
+        excess = np.where(on, realized - command, 0.0)
+        d = modes.d
+        has_d = np.abs(d) > _TINY_FEEDTHROUGH
+        conditioned = error + np.where(has_d, excess / np.where(has_d, d, 1.0), 0.0)
+        if not np.all(has_d) and modes.order > 0:
+            # D = 0: shift the state along C^T so that its output reproduces the realized move.
+            c = modes.c
+            norm2 = np.einsum('cq,cq->c', c, c)
+            scale = np.where(~has_d & (norm2 > 0), excess / np.where(norm2 > 0, norm2, 1.0), 0.0)
+            modes.state = modes.state + scale[:, None] * c
+        modes.advance(np.where(on, conditioned, 0.0))

@@ -1,0 +1,398 @@
+"""
+The ``plant_sim`` node: the paper-machine simulator on ROS 2 topics.
+
+A thin wrapper around :class:`cd_plant_sim.simulator.PlantSimulator`; all the arithmetic is in
+the simulator core. Topics (relative names, so ``__ns:=/pm1`` separates machines):
+
+- publishes ``profile`` (m values, dim label ``sensor``), ``actuator_positions`` (n values,
+  ``actuator``: what the actuators did after the limits), ``disturbance`` (m values, the true
+  output disturbance) and ``~/status`` (std_msgs/String, JSON: step, time_s, mode,
+  waiting, rejected_setpoints, last_rejection, held_steps), all reliable, keep last 10;
+- subscribes ``actuator_setpoints`` (n values);
+- serves ``~/reset`` (std_srvs/Trigger): back to k = 0 with the same configuration.
+
+Modes. ``lockstep``: the run starts when ``profile`` has a subscriber; the plant publishes
+profile k, applies the first valid setpoints that arrive after it, advances and publishes
+k + 1 at once. After ``lockstep_timeout`` wall seconds without valid setpoints it holds the
+actuators and advances (0 waits forever). ``realtime``: a timer every sample_time /
+time_scale wall seconds applies the latest valid setpoints (held if none came yet).
+
+Setpoints of the wrong length or holding NaN/Inf are refused with a throttled warning and
+counted (:attr:`PlantSimNode.rejected_setpoints`, and ``rejected_setpoints`` in the status);
+the actuators hold and the node keeps running.
+
+Parameters: ``sample_time``, ``model`` are read-only. ``mode``, ``time_scale`` and
+``lockstep_timeout`` change the timing live. A change of any simulation parameter
+(disturbance*, noise_std, seed, uncertainty, actuator_*) is checked by building the new
+simulator, then swaps it in one step: the run restarts at k = 0 with the new configuration,
+as after ``~/reset`` (setting a value it already has changes nothing).
+"""
+
+import argparse
+import json
+import math
+import sys
+from typing import Any, Dict, FrozenSet, List, Optional
+
+from cd_plant_sim import codec
+from cd_plant_sim.limits import ActuatorLimits
+from cd_plant_sim.model import CdModel, load_model, ModelError
+from cd_plant_sim.ros_params import (declare_specs, describe_specs, ParameterSpecError,
+                                     ParamSpec, register_callbacks, RejectionCounter)
+from cd_plant_sim.simulator import (DISTURBANCES, PlantSimulator, SimulatorConfig,
+                                    SimulatorError, UNCERTAINTIES)
+import numpy as np
+import rclpy
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
+from rclpy.utilities import remove_ros_args
+from std_msgs.msg import Float64MultiArray, String
+from std_srvs.srv import Trigger
+
+__all__ = ['MODES', 'PARAMETERS', 'PlantSimNode', 'main', 'simulator_config']
+
+NODE_NAME = 'plant_sim'
+MODES = ('lockstep', 'realtime')
+#: Data topics: reliable, keep last 10 (interfaces.md).
+DATA_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+#: Wall period (s) of the check for a first ``profile`` subscriber in lockstep mode.
+START_POLL_S = 0.05
+#: Parameters that only change the timing, applied without rebuilding the simulator.
+TIMING = frozenset({'mode', 'time_scale', 'lockstep_timeout'})
+
+PARAMETERS = (
+    ParamSpec('sample_time', 20.0, 'Sample time T; the dead time must be a whole number of '
+              'samples', 's', minimum=0.0, exclusive_minimum=True, read_only=True),
+    ParamSpec('model', 'paper_machine', 'Model YAML path, or the name of a shipped model',
+              read_only=True),
+    ParamSpec('mode', 'lockstep', 'lockstep waits for each setpoint; realtime runs on a timer',
+              choices=MODES),
+    ParamSpec('time_scale', 1.0, 'Simulated seconds per wall second (realtime mode)', 's/s',
+              minimum=0.0, exclusive_minimum=True),
+    ParamSpec('lockstep_timeout', 5.0, 'Wall time to wait for setpoints before holding the '
+              'actuators and advancing (0 = wait forever)', 's', minimum=0.0),
+    ParamSpec('disturbance', 'streak', 'Output disturbance', choices=DISTURBANCES),
+    ParamSpec('disturbance_amplitude', 1.0, 'Disturbance amplitude', 'output units'),
+    ParamSpec('disturbance_width_lanes', 7.5, 'Streak standard deviation; random_walk '
+              'spatial smoothing', 'lanes', minimum=0.0, exclusive_minimum=True),
+    ParamSpec('disturbance_centre_lane', -1, 'Streak centre lane, 0-based (-1 = middle)',
+              'lane', minimum=-1),
+    ParamSpec('disturbance_file', '', 'm-lane profile (.npy, .yaml, .csv, text) of '
+              'step_profile'),
+    ParamSpec('disturbance_wavelength_lanes', 50.0, 'Sinusoid wavelength across the sheet',
+              'lanes', minimum=0.0, exclusive_minimum=True),
+    ParamSpec('disturbance_period_s', 0.0, 'Sinusoid period in time (0 = constant)', 's',
+              minimum=0.0),
+    ParamSpec('disturbance_step_std', 0.01, 'Random-walk increment per sample',
+              'output units', minimum=0.0),
+    ParamSpec('noise_std', 0.0, 'Measurement noise standard deviation per lane',
+              'output units', minimum=0.0),
+    ParamSpec('seed', 0, 'Seed of every random draw (noise, random walk, perturbations)',
+              minimum=0, maximum=2 ** 32 - 1),
+    ParamSpec('uncertainty', 'none', 'Plant perturbation against the nominal model',
+              choices=UNCERTAINTIES),
+    ParamSpec('actuator_min', -math.inf, 'Lowest actuator position (-inf = none)',
+              'actuator units', allow_infinite=True),
+    ParamSpec('actuator_max', math.inf, 'Highest actuator position (inf = none)',
+              'actuator units', allow_infinite=True),
+    ParamSpec('actuator_max_move', math.inf, 'Largest move of an actuator per sample '
+              '(inf = none)', 'actuator units', minimum=0.0, exclusive_minimum=True,
+              allow_infinite=True),
+    ParamSpec('actuator_max_bending', math.inf, 'Largest |second difference| of the actuator '
+              'profile (inf = none)', 'actuator units', minimum=0.0, exclusive_minimum=True,
+              allow_infinite=True),
+)
+
+
+def simulator_config(values: Dict[str, Any]) -> SimulatorConfig:
+    """Return the SimulatorConfig that a set of plant_sim parameter values describes."""
+    centre = values['disturbance_centre_lane']
+    return SimulatorConfig(
+        sample_time_s=values['sample_time'], disturbance=values['disturbance'],
+        disturbance_params={'amplitude': values['disturbance_amplitude'],
+                            'width_lanes': values['disturbance_width_lanes'],
+                            'centre_lane': float(centre),
+                            'file': values['disturbance_file'],
+                            'wavelength_lanes': values['disturbance_wavelength_lanes'],
+                            'period_s': values['disturbance_period_s'],
+                            'step_std': values['disturbance_step_std']},
+        noise_std=values['noise_std'], seed=values['seed'], uncertainty=values['uncertainty'],
+        limits=ActuatorLimits(minimum=values['actuator_min'], maximum=values['actuator_max'],
+                              max_move=values['actuator_max_move'],
+                              max_bending=values['actuator_max_bending']))
+
+
+def build_simulator(model: CdModel, values: Dict[str, Any]) -> PlantSimulator:
+    """
+    Return a simulator for a model and parameter values.
+
+    Raises
+    ------
+    SimulatorError
+        When the values do not make a runnable simulation (the message says why).
+
+    """
+    if values['disturbance_centre_lane'] >= model.n_lanes:
+        raise SimulatorError(f"disturbance_centre_lane {values['disturbance_centre_lane']} is "
+                             f'beyond the {model.n_lanes} lanes of {model.name}')
+    return PlantSimulator(model, simulator_config(values))
+
+
+class PlantSimNode(Node):
+    """
+    The paper-machine simulator node (name ``plant_sim``).
+
+    Parameters
+    ----------
+    **kwargs
+        Passed to :class:`rclpy.node.Node` (``context``, ``namespace``,
+        ``parameter_overrides``, ...).
+
+    Raises
+    ------
+    ParameterSpecError, ModelError, SimulatorError
+        When the parameters, the model or their combination cannot run.
+
+    """
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(NODE_NAME, **kwargs)
+        values = declare_specs(self, PARAMETERS)
+        self.model = load_model(values['model'])
+        self.sim = build_simulator(self.model, values)
+        self._values = values
+        self._pending: Optional[PlantSimulator] = None
+        self._rejections = RejectionCounter(self.get_logger(), 'actuator_setpoints')
+        self._latest: Optional[np.ndarray] = None
+        self.waiting = False
+        self.held_steps = 0
+        self._tick_timer = self._timeout_timer = self._start_timer = None
+        self._pub_profile = self.create_publisher(Float64MultiArray, 'profile', DATA_QOS)
+        self._pub_positions = self.create_publisher(Float64MultiArray, 'actuator_positions',
+                                                    DATA_QOS)
+        self._pub_disturbance = self.create_publisher(Float64MultiArray, 'disturbance',
+                                                      DATA_QOS)
+        self._pub_status = self.create_publisher(String, '~/status', DATA_QOS)
+        self.create_subscription(Float64MultiArray, 'actuator_setpoints', self._on_setpoints,
+                                 DATA_QOS)
+        self.create_service(Trigger, '~/reset', self._on_reset)
+        register_callbacks(self, PARAMETERS, self._apply, self._check)
+        self._start(publish=True)
+        self.get_logger().info(
+            f'model {self.model.name} ({self.model.n_lanes} lanes, {self.model.n_actuators} '
+            f"actuators), T = {values['sample_time']:g} s, mode {values['mode']}, "
+            f"disturbance {values['disturbance']}, uncertainty {values['uncertainty']}")
+
+    @property
+    def rejected_setpoints(self) -> int:
+        """Return how many setpoint messages were refused so far."""
+        return self._rejections.count
+
+    # -- parameters -------------------------------------------------------------------------
+
+    def _check(self, values: Dict[str, Any]) -> Optional[str]:
+        """Return why a merged set of values cannot run, building the simulator to find out."""
+        self._pending = None
+        if simulator_config(values) == self.sim.config:
+            return None
+        try:
+            self._pending = build_simulator(self.model, values)
+        except SimulatorError as err:
+            return str(err)
+        return None
+
+    def _apply(self, values: Dict[str, Any], changed: FrozenSet[str]) -> None:
+        """Apply accepted values in one step: swap the simulator, or retime."""
+        old_mode, self._values = self._values['mode'], values
+        pending, self._pending = self._pending, None
+        if changed - TIMING and simulator_config(values) != self.sim.config:
+            try:
+                if pending is None or pending.config != simulator_config(values):
+                    pending = build_simulator(self.model, values)
+            except SimulatorError as err:  # checked in _check: only if the files changed since
+                self.get_logger().error(f'kept the old simulator: {err}')
+                return
+            self.sim = pending
+            self._latest = None
+            self.get_logger().info(f"restarted at k = 0 after {', '.join(sorted(changed))} "
+                                   'changed')
+            self._start(publish=True)
+        elif values['mode'] != old_mode:
+            # Into lockstep: publish the current profile and wait for its answer.
+            self._start(publish=values['mode'] == 'lockstep')
+        elif values['mode'] == 'realtime' and 'time_scale' in changed:
+            self._start(publish=False)
+        elif values['mode'] == 'lockstep' and 'lockstep_timeout' in changed:
+            self._make_timeout_timer()
+
+    # -- timing -----------------------------------------------------------------------------
+
+    def _destroy_timers(self) -> None:
+        for timer in (self._tick_timer, self._timeout_timer, self._start_timer):
+            if timer is not None:
+                self.destroy_timer(timer)
+        self._tick_timer = self._timeout_timer = self._start_timer = None
+
+    def _make_timeout_timer(self) -> None:
+        """(Re)create the lockstep timeout timer; it runs only while waiting."""
+        if self._timeout_timer is not None:
+            self.destroy_timer(self._timeout_timer)
+            self._timeout_timer = None
+        if self._values['lockstep_timeout'] > 0:
+            self._timeout_timer = self.create_timer(self._values['lockstep_timeout'],
+                                                    self._on_timeout, autostart=self.waiting)
+
+    def _start(self, publish: bool) -> None:
+        """Create the timers of the current mode; publish the current profile if asked."""
+        self._destroy_timers()
+        self.waiting = False
+        if self._values['mode'] == 'realtime':
+            period = self._values['sample_time'] / self._values['time_scale']
+            self._tick_timer = self.create_timer(period, self._on_tick)
+            if publish:
+                self._publish()
+            return
+        self._make_timeout_timer()
+        if publish:
+            self._start_timer = self.create_timer(START_POLL_S, self._on_start_poll)
+
+    def _on_start_poll(self) -> None:
+        """Publish the first lockstep profile once ``profile`` has a subscriber."""
+        if self._pub_profile.get_subscription_count() > 0:
+            self.destroy_timer(self._start_timer)
+            self._start_timer = None
+            self._publish()
+
+    def _on_tick(self) -> None:
+        """Advance one sample in realtime mode with the latest valid setpoints."""
+        self._advance(self._latest)
+
+    def _on_timeout(self) -> None:
+        """Hold the actuators and advance when lockstep setpoints did not come in time."""
+        if self.waiting:
+            self.held_steps += 1
+            self.get_logger().warning(
+                f"no valid actuator_setpoints within {self._values['lockstep_timeout']:g} s at "
+                f'step {self.sim.step_index}: holding the actuators', throttle_duration_sec=10.0)
+            self._advance(None)
+
+    # -- data -------------------------------------------------------------------------------
+
+    def _on_setpoints(self, msg: Float64MultiArray) -> None:
+        """Take a setpoint message: refuse and count a bad one, else use it."""
+        try:
+            setpoints = codec.finite_or_raise(
+                codec.from_msg(msg, self.model.n_actuators, what='actuator_setpoints'),
+                what='actuator_setpoints')
+        except codec.CodecError as err:
+            self._rejections.reject(str(err))
+            return
+        self._latest = setpoints
+        if self._values['mode'] == 'lockstep' and self.waiting:
+            self._advance(setpoints)
+
+    def _advance(self, setpoints: Optional[np.ndarray]) -> None:
+        """Step the simulator (holding the actuators if no setpoints) and publish."""
+        if setpoints is None:
+            self.sim.hold()
+        else:
+            self.sim.step(setpoints)
+        self._publish()
+
+    def _publish(self) -> None:
+        """Publish the current profile, positions, disturbance and status."""
+        self._pub_profile.publish(codec.to_msg(self.sim.profile(), ('sensor',)))
+        self._pub_positions.publish(codec.to_msg(self.sim.actuator_positions, ('actuator',)))
+        self._pub_disturbance.publish(codec.to_msg(self.sim.disturbance_profile, ('sensor',)))
+        if self._values['mode'] == 'lockstep':
+            self.waiting = True
+            if self._timeout_timer is not None:
+                self._timeout_timer.reset()  # the countdown of this step starts now
+        self._pub_status.publish(String(data=json.dumps(self.status())))
+
+    def status(self) -> Dict[str, Any]:
+        """Return the status that ``~/status`` publishes."""
+        return {'step': self.sim.step_index, 'time_s': self.sim.time_s,
+                'mode': self._values['mode'], 'waiting': self.waiting,
+                'rejected_setpoints': self.rejected_setpoints,
+                'last_rejection': self._rejections.last_reason, 'held_steps': self.held_steps,
+                'model': self.model.name, 'n_lanes': self.model.n_lanes,
+                'n_actuators': self.model.n_actuators}
+
+    def _on_reset(self, request: Trigger.Request, response: Trigger.Response
+                  ) -> Trigger.Response:
+        """Serve ``~/reset``: back to k = 0 with the same configuration."""
+        self.sim.reset()
+        self._latest = None
+        self._start(publish=True)
+        response.success = True
+        response.message = f'plant_sim reset to k = 0 (model {self.model.name})'
+        return response
+
+
+def _parser() -> argparse.ArgumentParser:
+    return argparse.ArgumentParser(
+        prog=NODE_NAME, formatter_class=argparse.RawDescriptionHelpFormatter,
+        description='The cd_control paper-machine simulator node (plant_sim).',
+        epilog='usage with ROS arguments:\n  plant_sim --ros-args --params-file '
+               'config/paper_machine.yaml -p mode:=realtime -r __ns:=/pm1\n\n'
+               'parameters:\n' + describe_specs(PARAMETERS))
+
+
+def main(args: Optional[List[str]] = None) -> int:
+    """
+    Run the plant_sim node until SIGINT or SIGTERM.
+
+    Parameters
+    ----------
+    args : list of str, optional
+        Command line (program name first); ``sys.argv`` by default.
+
+    Returns
+    -------
+    int
+        0 after a clean shutdown, 2 for bad arguments, parameters or model.
+
+    """
+    argv = list(sys.argv if args is None else args)
+    try:
+        own_args = remove_ros_args(argv)[1:]
+    except Exception as err:  # noqa: B902 - rcl reports bad --ros-args as RCLError types
+        print(f'{NODE_NAME}: bad ROS arguments: {err}'.replace('\n', ' '), file=sys.stderr)
+        return 2
+    _parser().parse_args(own_args)  # --help exits 0 here, before rclpy starts
+    try:
+        # ALL: rclpy's handlers turn SIGINT and SIGTERM into a context shutdown, which ends
+        # spin() with ExternalShutdownException, so both signals give the clean exit below.
+        rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.ALL)
+    except Exception as err:  # noqa: B902 - as above
+        print(f'{NODE_NAME}: bad ROS arguments: {err}'.replace('\n', ' '), file=sys.stderr)
+        return 2
+    node = None
+    code = 0
+    try:
+        executor = SingleThreadedExecutor()
+        node = PlantSimNode()
+        executor.add_node(node)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except (ParameterSpecError, ModelError, SimulatorError) as err:
+        print(f'{NODE_NAME}: {err}'.replace('\n', ' '), file=sys.stderr)
+        code = 2
+    except Exception:  # noqa: B902 - see below
+        if rclpy.ok():
+            raise
+        # A signal shut the context down while the node was starting (rcl then refuses to
+        # create entities): that is a requested shutdown, not a failure.
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+if __name__ == '__main__':
+    sys.exit(main())

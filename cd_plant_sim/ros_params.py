@@ -1,0 +1,342 @@
+"""
+Parameter and input-rejection glue shared by the package's nodes.
+
+A node lists its parameters once as :class:`ParamSpec` values. From that list this module
+declares them with full descriptors (description with units, inclusive ranges, read-only),
+checks the values given at start-up, and registers the two run-time stages of rclpy:
+
+1. an on-set callback that starts from success, looks only at the node's own names (others,
+   such as ``use_sim_time``, pass untouched), checks type, range, finiteness and each spec's
+   validator, then an optional whole-state check, and returns every reason at once;
+2. a post-set callback that hands all accepted values to the node in one call, so the node
+   rebuilds whatever depends on them in one step.
+
+:class:`RejectionCounter` counts rejected inputs and warns at most once per interval. Nothing
+here is specific to one node.
+"""
+
+from dataclasses import dataclass
+import math
+import time
+from typing import Any, Callable, Dict, FrozenSet, Iterable, List, Optional, Sequence
+
+from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
+                                SetParametersResult)
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+
+__all__ = ['ParamSpec', 'ParameterSpecError', 'RejectionCounter', 'check_value',
+           'declare_specs', 'describe_specs', 'get_values', 'make_descriptor',
+           'make_on_set_callback', 'register_callbacks']
+
+#: A per-parameter validator: return None when the value is fine, else the reason.
+Validator = Callable[[Any], Optional[str]]
+#: A whole-state check: gets every own value (current merged with the new ones).
+StateCheck = Callable[[Dict[str, Any]], Optional[str]]
+
+_TYPES = {bool: Parameter.Type.BOOL, int: Parameter.Type.INTEGER,
+          float: Parameter.Type.DOUBLE, str: Parameter.Type.STRING}
+_TYPE_NAMES = {Parameter.Type.BOOL: 'bool', Parameter.Type.INTEGER: 'integer',
+               Parameter.Type.DOUBLE: 'double', Parameter.Type.STRING: 'string'}
+
+
+class ParameterSpecError(ValueError):
+    """Parameter values (from a params file or the command line) that a node cannot use."""
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """
+    One parameter of a node: name, default, documentation and constraints.
+
+    Attributes
+    ----------
+    name : str
+        Parameter name.
+    default : bool, int, float or str
+        Default value; its Python type is the parameter's type.
+    description : str
+        What it means, for ``ros2 param describe``.
+    units : str
+        Units (SI, REP 103), appended to the description as ``[units]``.
+    minimum, maximum : float or int, optional
+        Inclusive range for numbers (a FloatingPointRange or IntegerRange, step 0).
+    exclusive_minimum : bool
+        Refuse a value equal to ``minimum`` (the descriptor range stays inclusive).
+    allow_infinite : bool
+        Accept +/-Inf for a double (e.g. 'no limit'); NaN is always refused.
+    choices : sequence of str
+        Accepted values of a string parameter.
+    read_only : bool
+        Settable only at start-up (params file, ``-p``).
+    validator : callable, optional
+        Extra check ``validator(value) -> reason or None``.
+
+    """
+
+    name: str
+    default: Any
+    description: str
+    units: str = ''
+    minimum: Optional[float] = None
+    maximum: Optional[float] = None
+    exclusive_minimum: bool = False
+    allow_infinite: bool = False
+    choices: Sequence[str] = ()
+    read_only: bool = False
+    validator: Optional[Validator] = None
+
+    @property
+    def type_(self) -> Parameter.Type:
+        """Return the rclpy parameter type, from the default's Python type."""
+        return _TYPES[type(self.default)]
+
+    def constraints(self) -> str:
+        """Return the constraints in words, for the descriptor."""
+        words = []
+        if self.choices:
+            words.append('one of: ' + ', '.join(self.choices))
+        if self.minimum is not None:
+            words.append(('> ' if self.exclusive_minimum else '>= ') + str(self.minimum))
+        if self.maximum is not None:
+            words.append('<= ' + str(self.maximum))
+        if self.type_ == Parameter.Type.DOUBLE:
+            words.append('NaN refused' if self.allow_infinite else 'finite')
+        if self.read_only:
+            words.append('read-only')
+        return '; '.join(words)
+
+
+def make_descriptor(spec: ParamSpec) -> ParameterDescriptor:
+    """Return the ParameterDescriptor of a spec (units in the description, inclusive range)."""
+    description = f'{spec.description} [{spec.units}]' if spec.units else spec.description
+    descriptor = ParameterDescriptor(name=spec.name, type=spec.type_.value,
+                                     description=description,
+                                     additional_constraints=spec.constraints(),
+                                     read_only=spec.read_only)
+    if spec.type_ == Parameter.Type.DOUBLE and (spec.minimum is not None
+                                                or spec.maximum is not None):
+        low = -math.inf if spec.minimum is None else float(spec.minimum)
+        high = math.inf if spec.maximum is None else float(spec.maximum)
+        descriptor.floating_point_range = [FloatingPointRange(from_value=low, to_value=high,
+                                                              step=0.0)]
+    elif spec.type_ == Parameter.Type.INTEGER and (spec.minimum is not None
+                                                   or spec.maximum is not None):
+        low = -2 ** 63 if spec.minimum is None else int(spec.minimum)
+        high = 2 ** 63 - 1 if spec.maximum is None else int(spec.maximum)
+        descriptor.integer_range = [IntegerRange(from_value=low, to_value=high, step=0)]
+    return descriptor
+
+
+def _type_of(value: Any) -> Optional[Parameter.Type]:
+    return _TYPES.get(type(value))
+
+
+def check_value(spec: ParamSpec, value: Any) -> Optional[str]:
+    """
+    Return why a value is not acceptable for a spec, or None when it is.
+
+    Checks, in order: type, finiteness (doubles), range, choices, the spec's validator.
+    """
+    got = _type_of(value)
+    if got != spec.type_:
+        got_name = _TYPE_NAMES.get(got, type(value).__name__)
+        return f'{spec.name} must be a {_TYPE_NAMES[spec.type_]}, got {got_name} {value!r}'
+    if spec.type_ == Parameter.Type.DOUBLE:
+        if math.isnan(value) or (math.isinf(value) and not spec.allow_infinite):
+            return f"{spec.name} must be {'a number' if spec.allow_infinite else 'finite'}, " \
+                   f'got {value}'
+    if spec.type_ in (Parameter.Type.DOUBLE, Parameter.Type.INTEGER):
+        if spec.minimum is not None and (value < spec.minimum or (
+                spec.exclusive_minimum and value == spec.minimum)):
+            relation = '>' if spec.exclusive_minimum else '>='
+            return f'{spec.name} must be {relation} {spec.minimum}, got {value}'
+        if spec.maximum is not None and value > spec.maximum:
+            return f'{spec.name} must be <= {spec.maximum}, got {value}'
+    if spec.choices and value not in spec.choices:
+        return f"{spec.name} must be one of {', '.join(spec.choices)}, got {value!r}"
+    if spec.validator is not None:
+        return spec.validator(value)
+    return None
+
+
+def get_values(node: Node, specs: Iterable[ParamSpec]) -> Dict[str, Any]:
+    """Return the current values of the specs' parameters on a node, by name."""
+    return {s.name: node.get_parameter(s.name).value for s in specs}
+
+
+def declare_specs(node: Node, specs: Sequence[ParamSpec]) -> Dict[str, Any]:
+    """
+    Declare every spec on a node and check the values it starts with.
+
+    Parameters
+    ----------
+    node : rclpy.node.Node
+        The node; overrides from ``--params-file`` and ``-p`` apply as usual.
+    specs : sequence of ParamSpec
+        The node's parameters.
+
+    Returns
+    -------
+    dict
+        The values, by name.
+
+    Raises
+    ------
+    ParameterSpecError
+        When a value breaks its spec (every problem in one line), including the type and
+        range errors rclpy raises while declaring.
+
+    """
+    try:
+        node.declare_parameters('', [(s.name, s.default, make_descriptor(s)) for s in specs])
+    except Exception as err:  # noqa: B902 - rclpy raises several unrelated types here
+        raise ParameterSpecError(str(err).replace('\n', ' ')) from err
+    values = get_values(node, specs)
+    reasons = [r for r in (check_value(s, values[s.name]) for s in specs) if r]
+    if reasons:
+        raise ParameterSpecError('; '.join(reasons))
+    return values
+
+
+def make_on_set_callback(specs: Sequence[ParamSpec], current: Callable[[], Dict[str, Any]],
+                         check_state: Optional[StateCheck] = None
+                         ) -> Callable[[List[Parameter]], SetParametersResult]:
+    """
+    Return an on-set-parameters callback that validates the specs' parameters.
+
+    Parameters
+    ----------
+    specs : sequence of ParamSpec
+        The node's own parameters; any other name passes unchecked.
+    current : callable
+        Returns the current values of the specs, by name.
+    check_state : callable, optional
+        Called with the current values merged with the new ones when every new value passed
+        its own checks; returns a reason to refuse the set, or None.
+
+    Returns
+    -------
+    callable
+        ``callback(parameters) -> SetParametersResult``, successful unless a reason was found;
+        ``reason`` joins every reason with '; '.
+
+    """
+    by_name = {s.name: s for s in specs}
+
+    def on_set(parameters: List[Parameter]) -> SetParametersResult:
+        result = SetParametersResult(successful=True)
+        own = [p for p in parameters if p.name in by_name]
+        reasons = [r for r in (check_value(by_name[p.name], p.value) for p in own) if r]
+        if own and not reasons and check_state is not None:
+            merged = dict(current())
+            merged.update({p.name: p.value for p in own})
+            reason = check_state(merged)
+            if reason:
+                reasons.append(reason)
+        if reasons:
+            result.successful = False
+            result.reason = '; '.join(reasons)
+        return result
+
+    return on_set
+
+
+def register_callbacks(node: Node, specs: Sequence[ParamSpec],
+                       apply: Callable[[Dict[str, Any], FrozenSet[str]], None],
+                       check_state: Optional[StateCheck] = None) -> None:
+    """
+    Register the on-set check and the post-set apply step of a node's parameters.
+
+    Parameters
+    ----------
+    node : rclpy.node.Node
+        Node whose parameters were declared with :func:`declare_specs`.
+    specs : sequence of ParamSpec
+        The node's parameters.
+    apply : callable
+        ``apply(values, changed)`` runs once per accepted set that touched an own parameter,
+        with every own value and the names that changed.
+    check_state : callable, optional
+        Whole-state check, see :func:`make_on_set_callback`.
+
+    """
+    names = frozenset(s.name for s in specs)
+    node.add_on_set_parameters_callback(
+        make_on_set_callback(specs, lambda: get_values(node, specs), check_state))
+
+    def post_set(parameters: List[Parameter]) -> None:
+        changed = frozenset(p.name for p in parameters) & names
+        if changed:
+            apply(get_values(node, specs), changed)
+
+    node.add_post_set_parameters_callback(post_set)
+
+
+class RejectionCounter:
+    """
+    Count rejected inputs and warn about them, at most once per interval.
+
+    Parameters
+    ----------
+    logger : rclpy logger
+        Where warnings go (``node.get_logger()``).
+    what : str
+        Name of the input, used in the warning.
+    interval_s : float
+        Least wall time between two warnings (steady clock); 0 warns every time.
+    clock : callable
+        Monotonic time source in seconds (for tests).
+
+    """
+
+    def __init__(self, logger: Any, what: str = 'input', interval_s: float = 5.0,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        self._logger = logger
+        self._what = what
+        self._interval_s = interval_s
+        self._clock = clock
+        self._last_warned: Optional[float] = None
+        self._count = 0
+        self.last_reason = ''
+
+    @property
+    def count(self) -> int:
+        """Return how many inputs were rejected so far."""
+        return self._count
+
+    def reject(self, reason: str) -> bool:
+        """
+        Count one rejected input and warn unless a warning went out within the interval.
+
+        Returns
+        -------
+        bool
+            True when a warning was logged.
+
+        """
+        self._count += 1
+        self.last_reason = reason
+        now = self._clock()
+        if self._last_warned is not None and now - self._last_warned < self._interval_s:
+            return False
+        self._last_warned = now
+        self._logger.warning(f'rejected {self._what}: {reason} '
+                             f'({self._count} rejected so far)')
+        return True
+
+    def reset(self) -> None:
+        """Set the count back to zero."""
+        self._count = 0
+        self._last_warned = None
+        self.last_reason = ''
+
+
+def describe_specs(specs: Iterable[ParamSpec]) -> str:
+    """Return a plain-text table of the specs (name, type, default, units, constraints)."""
+    lines = []
+    for s in specs:
+        units = f' [{s.units}]' if s.units else ''
+        lines.append(f'  {s.name} ({_TYPE_NAMES[s.type_]}, default {s.default!r}){units}: '
+                     f'{s.description}' + (f' ({s.constraints()})' if s.constraints() else ''))
+    return '\n'.join(lines)
