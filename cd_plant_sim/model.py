@@ -239,7 +239,10 @@ def model_from_dict(cfg: Mapping[str, Any]) -> CdModel:
 
 def model_search_dirs() -> list:
     """Return the folders searched for a model given by name, in order."""
-    dirs = [Path(__file__).resolve().parent.parent / 'config' / 'models']
+    here = Path(__file__).resolve()
+    dirs = [here.parent.parent / 'config' / 'models']  # a source checkout
+    if len(here.parents) > 4:  # <prefix>/lib/python3.X/site-packages/cd_plant_sim/model.py
+        dirs.append(here.parents[4] / 'share' / 'cd_control' / 'config' / 'models')
     try:
         from ament_index_python.packages import get_package_share_directory
         dirs.append(Path(get_package_share_directory('cd_control')) / 'config' / 'models')
