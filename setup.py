@@ -10,6 +10,8 @@ PACKAGE_NAME = 'cd_control'
 CONSOLE_SCRIPTS = [
     'plant_sim = cd_plant_sim.node:main',
     'demo = cd_control.demo:main',
+    'record = cd_control.record_node:main',
+    'analyze = cd_control.analyze:main',
 ]
 
 setup(
