@@ -60,7 +60,7 @@ def per_minute(sigmas):
 
 
 def test_streak_removed_to_best_achievable(paper):
-    """With epsilon = 0.12 and the mu-optimal lambda, 2-sigma at 60 min within 5 % of best, near monotone."""
+    """Epsilon 0.12, mu-optimal lambda: 2-sigma at 60 min within 5 % of best, near monotone."""
     model, svd = paper
     sim = PlantSimulator(model, SimulatorConfig(sample_time_s=T_S))
     sigmas, _ = run(sim, make_controller(model, svd), 181)
@@ -109,7 +109,7 @@ def test_every_mode_is_stable(paper, form):
 
 
 def test_all_modes_epsilon_zero_is_stable(paper):
-    """With epsilon = 0 all 130 modes are controlled; the loop stays bounded and reaches its best."""
+    """Epsilon 0 controls all 130 modes; the loop stays bounded and reaches its best."""
     model, svd = paper
     sim = PlantSimulator(model, SimulatorConfig(sample_time_s=T_S))
     sigmas, setpoints = run(sim, make_controller(model, svd, epsilon=0.0), 271)
