@@ -9,6 +9,8 @@ PACKAGE_NAME = 'cd_control'
 # Executables are added here only once they really work (see README, 'Executables').
 CONSOLE_SCRIPTS = [
     'plant_sim = cd_plant_sim.node:main',
+    'design = cd_design.node:main',
+    'svd_controller = cd_control.controller_node:main',
     'demo = cd_control.demo:main',
     'record = cd_control.record_node:main',
     'analyze = cd_control.analyze:main',

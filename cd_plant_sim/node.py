@@ -37,17 +37,14 @@ from typing import Any, Dict, FrozenSet, List, Optional
 from cd_plant_sim import codec
 from cd_plant_sim.limits import ActuatorLimits
 from cd_plant_sim.model import CdModel, load_model, ModelError
+from cd_plant_sim.ros_main import run_node
 from cd_plant_sim.ros_params import (declare_specs, describe_specs, ParameterSpecError,
                                      ParamSpec, register_callbacks, RejectionCounter)
 from cd_plant_sim.simulator import (DISTURBANCES, PlantSimulator, SimulatorConfig,
                                     SimulatorError, UNCERTAINTIES)
 import numpy as np
-import rclpy
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
-from rclpy.signals import SignalHandlerOptions
-from rclpy.utilities import remove_ros_args
 from std_msgs.msg import Float64MultiArray, String
 from std_srvs.srv import Trigger
 
@@ -345,53 +342,14 @@ def main(args: Optional[List[str]] = None) -> int:
     """
     Run the plant_sim node until SIGINT or SIGTERM.
 
-    Parameters
-    ----------
-    args : list of str, optional
-        Command line (program name first); ``sys.argv`` by default.
-
     Returns
     -------
     int
         0 after a clean shutdown, 2 for bad arguments, parameters or model.
 
     """
-    argv = list(sys.argv if args is None else args)
-    try:
-        own_args = remove_ros_args(argv)[1:]
-    except Exception as err:  # noqa: B902 - rcl reports bad --ros-args as RCLError types
-        print(f'{NODE_NAME}: bad ROS arguments: {err}'.replace('\n', ' '), file=sys.stderr)
-        return 2
-    _parser().parse_args(own_args)  # --help exits 0 here, before rclpy starts
-    try:
-        # ALL: rclpy's handlers turn SIGINT and SIGTERM into a context shutdown, which ends
-        # spin() with ExternalShutdownException, so both signals give the clean exit below.
-        rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.ALL)
-    except Exception as err:  # noqa: B902 - as above
-        print(f'{NODE_NAME}: bad ROS arguments: {err}'.replace('\n', ' '), file=sys.stderr)
-        return 2
-    node = None
-    code = 0
-    try:
-        executor = SingleThreadedExecutor()
-        node = PlantSimNode()
-        executor.add_node(node)
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except (ParameterSpecError, ModelError, SimulatorError) as err:
-        print(f'{NODE_NAME}: {err}'.replace('\n', ' '), file=sys.stderr)
-        code = 2
-    except Exception:  # noqa: B902 - see below
-        if rclpy.ok():
-            raise
-        # A signal shut the context down while the node was starting (rcl then refuses to
-        # create entities): that is a requested shutdown, not a failure.
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return code
+    return run_node(NODE_NAME, _parser(), lambda options: PlantSimNode(),
+                    (ParameterSpecError, ModelError, SimulatorError), args)
 
 
 if __name__ == '__main__':

@@ -69,6 +69,9 @@ class ParamSpec:
         Accepted values of a string parameter.
     read_only : bool
         Settable only at start-up (params file, ``-p``).
+    dynamic : bool
+        Accept any type (descriptor ``dynamic_typing``); the validator then checks the value,
+        e.g. a parameter that is either the string ``auto`` or a number.
     validator : callable, optional
         Extra check ``validator(value) -> reason or None``.
 
@@ -84,6 +87,7 @@ class ParamSpec:
     allow_infinite: bool = False
     choices: Sequence[str] = ()
     read_only: bool = False
+    dynamic: bool = False
     validator: Optional[Validator] = None
 
     @property
@@ -113,7 +117,8 @@ def make_descriptor(spec: ParamSpec) -> ParameterDescriptor:
     descriptor = ParameterDescriptor(name=spec.name, type=spec.type_.value,
                                      description=description,
                                      additional_constraints=spec.constraints(),
-                                     read_only=spec.read_only)
+                                     read_only=spec.read_only,
+                                     dynamic_typing=spec.dynamic)
     if spec.type_ == Parameter.Type.DOUBLE and (spec.minimum is not None
                                                 or spec.maximum is not None):
         low = -math.inf if spec.minimum is None else float(spec.minimum)
@@ -139,6 +144,10 @@ def check_value(spec: ParamSpec, value: Any) -> Optional[str]:
     Checks, in order: type, finiteness (doubles), range, choices, the spec's validator.
     """
     got = _type_of(value)
+    if spec.dynamic:
+        if got is None:
+            return f'{spec.name} must be a bool, integer, double or string, got {value!r}'
+        return spec.validator(value) if spec.validator is not None else None
     if got != spec.type_:
         got_name = _TYPE_NAMES.get(got, type(value).__name__)
         return f'{spec.name} must be a {_TYPE_NAMES[spec.type_]}, got {got_name} {value!r}'

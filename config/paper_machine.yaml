@@ -34,3 +34,39 @@
     actuator_max: .inf
     actuator_max_move: .inf       # per sample, > 0
     actuator_max_bending: .inf    # |u[j-1] - 2 u[j] + u[j+1]|, > 0
+
+/**/cd_design:
+  ros__parameters:
+    # --- fixed at start-up (read-only) ---
+    model: paper_machine          # the same model as plant_sim's (the controller checks)
+    sample_time: 20.0             # s, the controller's sample time
+    n_frequencies: 400            # log grid 1e-4..1e2 rad/min for mu
+
+    # --- the design (a change recomputes and republishes) ---
+    method: imc_pi                # imc_pi (eq. 31) | imc_pid (eq. 29-30)
+    lambda: auto                  # auto = mu-optimal (8.26 min in the paper), or seconds
+    epsilon: 0.12                 # modes with sigma <= epsilon are left uncontrolled
+    tau_p: 300.0                  # s, desired closed-loop time constant in w_P (5 min)
+    w_io_gain: 0.1                # w_I = w_O steady-state gain: 10 % model error, eq. (46)
+    w_io_high_gain: 1.0           # w_I = w_O at high frequency: 100 %
+    w_io_time_constant_s: 60.0    # s (1 min)
+    w_p_gain: 0.5                 # b of w_P, eq. (5): disturbance amplification below 2
+    w_p_steady_state_error: 0.004 # 1 / w_P(0)
+
+/**/svd_controller:
+  ros__parameters:
+    model: paper_machine          # designs for another model are refused
+    sample_time: 20.0             # s (read-only), must equal the design's
+    use_design_tuning: true       # take lambda, epsilon and the form from each design
+    lambda: 495.6                 # s (live); refused if its robust-stability mu >= 1
+    epsilon: 0.12                 # live
+    controller_form: pi           # pi | pid (live)
+    actuator_min: -.inf           # mils; the plant enforces its own limits as well
+    actuator_max: .inf
+    max_move: .inf                # per sample
+    max_bending: .inf             # |u[j-1] - 2 u[j] + u[j+1]|
+    enabled: true                 # false holds the actuators
+    design_file: ''               # design.npz (or its folder); '' = latched design topics
+    allow_nonrobust: false
+    stale_timeout: 60.0           # wall s without a profile before holding
+    max_missing_fraction: 0.25    # hold when more lanes than this are NaN

@@ -1,0 +1,111 @@
+"""
+Benchmark of the SVD/IMC robust design (run as ``python bench/bench_design.py``).
+
+Times the whole IMC-PI design (economy SVD, epsilon mask, mu-optimal lambda search, mu and
+robust-stability curves, discrete mode bank, hash) of the 650 x 130 paper machine and of a
+10,000-lane x 1,000-actuator machine, against a baseline measured in the same process: one plain
+``numpy.linalg.svd(P, full_matrices=False)`` of the same matrix. Reports medians, the ratio to
+the baseline, and peak memory (tracemalloc peak of one separate run, and the process's maximum
+resident set size). Set OPENBLAS_NUM_THREADS=1 in the environment for single-thread figures
+(the shared anchors in docs/measured_anchors.md are single-threaded).
+"""
+
+import argparse
+import os
+from pathlib import Path
+import platform
+import resource
+import statistics
+import sys
+import time
+import tracemalloc
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _import_project():
+    """Import the project from the source tree (the script is run without installing)."""
+    if str(ROOT) not in sys.path:
+        sys.path.insert(0, str(ROOT))
+    import numpy
+    from cd_design.design import compute_design
+    from cd_design.tuning import mu_optimal_lambda
+    from cd_design.weights import Weights
+    from cd_plant_sim.model import load_model, model_from_dict
+    return numpy, compute_design, mu_optimal_lambda, Weights, load_model, model_from_dict
+
+
+def _median_time(func, repeats: int) -> float:
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        func()
+        times.append(time.perf_counter() - start)
+    return statistics.median(times)
+
+
+def _peak_mb(func) -> float:
+    tracemalloc.start()
+    try:
+        func()
+        return tracemalloc.get_traced_memory()[1] / 1e6
+    finally:
+        tracemalloc.stop()
+
+
+def _wide_machine(model_from_dict):
+    """Return the 10,000-lane, 1,000-actuator machine: paper response, 10 lanes per actuator."""
+    return model_from_dict({
+        'name': 'wide_10000x1000', 'n_lanes': 10000, 'n_actuators': 1000,
+        'actuator_centres': {'rule': 'uniform', 'spacing_lanes': 10.0,
+                             'first_centre_lane': 4.5},
+        'response': {'shape': 'vanantwerp2001'},
+        'gain_profile': {'shape': 'uniform', 'value': 1.0},
+        'dynamics': {'theta_s': 120.0, 'tau_s': 31.98},
+    })
+
+
+def main(argv=None) -> int:
+    """Run the benchmark and print a markdown table; return the exit code."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[1])
+    parser.add_argument('--repeats', type=int, default=5, help='runs per paper-machine figure')
+    parser.add_argument('--big-repeats', type=int, default=3, help='runs per 10k x 1k figure')
+    parser.add_argument('--skip-big', action='store_true', help='only the paper machine')
+    args = parser.parse_args(argv)
+    numpy, compute_design, mu_optimal_lambda, weights_cls, load_model, model_from_dict = (
+        _import_project())
+    params = {'method': 'imc_pi', 'lambda': 'auto', 'epsilon': 0.12, 'sample_time': 20.0}
+    rows = []
+    cases = [('paper machine 650 x 130', load_model('paper_machine'), args.repeats)]
+    if not args.skip_big:
+        cases.append(('10,000 x 1,000', _wide_machine(model_from_dict), args.big_repeats))
+    for label, model, repeats in cases:
+        p_cd = numpy.array(model.interaction_matrix())
+        model.fingerprint()  # build and cache P_CD outside the timings
+        baseline = _median_time(lambda: numpy.linalg.svd(p_cd, full_matrices=False), repeats)
+        design_time = _median_time(lambda: compute_design(model, params), repeats)
+        search_time = _median_time(
+            lambda: mu_optimal_lambda(model.theta_s, model.tau_s, weights_cls(), 'pi'), repeats)
+        peak = _peak_mb(lambda: compute_design(model, params))
+        design = compute_design(model, params)
+        rows.append((label, 'numpy economy SVD (baseline)', baseline, 1.0, float('nan'), ''))
+        rows.append((label, 'mu-optimal lambda search (400 freq.)', search_time,
+                     search_time / baseline, float('nan'), ''))
+        rows.append((label, 'whole IMC-PI design', design_time, design_time / baseline, peak,
+                     f'lambda {design.lambda_s / 60:.3f} min, mu {design.mu_peak:.4f}, '
+                     f'{design.n_controlled} modes'))
+    print(f'Python {platform.python_version()}, numpy {numpy.__version__}, '
+          f'OPENBLAS_NUM_THREADS={os.environ.get("OPENBLAS_NUM_THREADS", "unset")}, '
+          f'{os.cpu_count()} CPUs; medians; peak = tracemalloc peak of one design run\n')
+    print('| machine | stage | median (s) | ratio to SVD | peak (MB) | result |')
+    print('| --- | --- | --- | --- | --- | --- |')
+    for label, stage, seconds, ratio, peak, note in rows:
+        peak_text = '' if peak != peak else f'{peak:.0f}'
+        print(f'| {label} | {stage} | {seconds:.4f} | {ratio:.2f} | {peak_text} | {note} |')
+    rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    print(f'\nprocess max RSS: {rss_mb:.0f} MB')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,377 @@
+"""
+The ``svd_controller`` node: the SVD controller of seed eq. (14) on ROS 2 topics.
+
+A thin wrapper around :class:`cd_control.controller.SvdController`. Topics (relative names):
+
+- subscribes ``profile`` (m values; NaN/Inf lanes are missing), ``actuator_positions``
+  (n values, what the actuators really did), and the latched design topics ``design/U``,
+  ``design/V``, ``design/sigma``, ``design/modes``, ``design/summary`` (reliable,
+  transient-local, keep last 1) unless ``design_file`` names a design file;
+- publishes ``actuator_setpoints`` (n values, ``actuator``), ``controller/status``
+  (std_msgs/String JSON, once a sample and when stale) and ``profile_2sigma``
+  (std_msgs/Float64).
+
+The controller starts bumplessly from the first ``actuator_positions`` and re-anchors on them
+whenever they match none of its recent setpoints (a plant reset, tighter plant limits, a restart
+of this node), so it never winds up against the real actuators. Parameters ``lambda``,
+``epsilon``, ``controller_form``, the limits and ``enabled`` retune it live through the
+standard parameter services; a lambda whose robust-stability mu (seed eq. 35, for the design's
+weights) is not below 1 is refused with that mu unless ``allow_nonrobust`` is true.
+"""
+
+import argparse
+from collections import deque
+import json
+import math
+import time
+from typing import Any, Dict, FrozenSet, Optional
+
+from cd_control.controller import SvdController
+from cd_control.design_input import ControllerDesign, DesignRejected, parse_summary
+from cd_design.design import robust_stability_mu_peak
+from cd_design.design_files import DesignFileError, load_design
+from cd_design.weights import Weights
+from cd_plant_sim import codec
+from cd_plant_sim.limits import ActuatorLimits
+from cd_plant_sim.metrics import two_sigma
+from cd_plant_sim.model import load_model, ModelError
+from cd_plant_sim.ros_main import run_node
+from cd_plant_sim.ros_params import (declare_specs, describe_specs, get_values,
+                                     ParameterSpecError, ParamSpec, register_callbacks,
+                                     RejectionCounter)
+import numpy as np
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from std_msgs.msg import Float64, Float64MultiArray, String
+
+__all__ = ['PARAMETERS', 'SvdControllerNode', 'main']
+
+NODE_NAME = 'svd_controller'
+DATA_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+#: Latched design topics: a controller started after the design still gets it.
+LATCHED_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+DESIGN_TOPICS = ('U', 'V', 'sigma', 'modes')
+#: Recent setpoints that reported actuator positions may still answer (topics interleave).
+SETPOINT_HISTORY = 4
+#: Positions within this of a recent setpoint (relative to the profile's size) match it.
+MATCH_TOLERANCE = 1e-9
+
+PARAMETERS = (
+    ParamSpec('model', 'paper_machine', 'Model YAML path or shipped model name; designs for '
+              'another model are refused', read_only=True),
+    ParamSpec('sample_time', 20.0, 'Controller sample time T', 's', minimum=0.0,
+              exclusive_minimum=True, read_only=True),
+    ParamSpec('lambda', 495.6, 'IMC closed-loop time constant of every controlled mode '
+              '(eq. 29-31); the paper mu-optimal value is 495.6 s', 's', minimum=0.0,
+              maximum=1e7, exclusive_minimum=True),
+    ParamSpec('epsilon', 0.12, 'Modes with singular value <= epsilon are left uncontrolled',
+              'units of P_CD', minimum=0.0, maximum=1e6),
+    ParamSpec('controller_form', 'pi', 'IMC-PI (eq. 31) or IMC-PID (eq. 29-30)',
+              choices=('pi', 'pid')),
+    ParamSpec('use_design_tuning', True, 'Take lambda, epsilon and the form from each new '
+              'design (parameters still retune it afterwards)'),
+    ParamSpec('actuator_min', -math.inf, 'Lowest actuator setpoint', 'actuator units',
+              allow_infinite=True),
+    ParamSpec('actuator_max', math.inf, 'Highest actuator setpoint', 'actuator units',
+              allow_infinite=True),
+    ParamSpec('max_move', math.inf, 'Largest setpoint change per sample', 'actuator units',
+              minimum=0.0, exclusive_minimum=True, allow_infinite=True),
+    ParamSpec('max_bending', math.inf, 'Largest |u[j-1] - 2 u[j] + u[j+1]|',
+              'actuator units', minimum=0.0, exclusive_minimum=True, allow_infinite=True),
+    ParamSpec('enabled', True, 'False holds the actuators where they are'),
+    ParamSpec('design_file', '', 'design.npz or its folder; empty = the latched design topics'),
+    ParamSpec('allow_nonrobust', False, 'Accept a lambda whose robust-stability mu is >= 1'),
+    ParamSpec('stale_timeout', 60.0, 'Wall time without a profile before holding', 's',
+              minimum=0.0, exclusive_minimum=True),
+    ParamSpec('max_missing_fraction', 0.25, 'Largest fraction of NaN lanes acted on',
+              minimum=0.0, maximum=1.0),
+)
+TUNING = frozenset({'lambda', 'epsilon', 'controller_form'})
+LIMITS = frozenset({'actuator_min', 'actuator_max', 'max_move', 'max_bending'})
+
+
+def limits_of(values: Dict[str, Any]) -> ActuatorLimits:
+    """Return the actuator limits of a parameter set."""
+    return ActuatorLimits(minimum=values['actuator_min'], maximum=values['actuator_max'],
+                          max_move=values['max_move'], max_bending=values['max_bending'])
+
+
+class SvdControllerNode(Node):
+    """The SVD controller node (name ``svd_controller``); ``**kwargs`` go to Node."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(NODE_NAME, **kwargs)
+        self._values = declare_specs(self, PARAMETERS)
+        self.model = load_model(self._values['model'])
+        self.design: Optional[ControllerDesign] = None
+        self.controller: Optional[SvdController] = None
+        self._received: Dict[str, Any] = {}
+        self._positions: Optional[np.ndarray] = None
+        self._recent = deque(maxlen=SETPOINT_HISTORY)
+        self._pending_profile: Optional[np.ndarray] = None
+        self._last_profile_time = time.monotonic()
+        self.state = 'no design yet'
+        self.re_anchored = 0
+        self.last_step = None
+        self._profiles = RejectionCounter(self.get_logger(), 'profile')
+        self._designs = RejectionCounter(self.get_logger(), 'design')
+        self._pub_setpoints = self.create_publisher(Float64MultiArray, 'actuator_setpoints',
+                                                    DATA_QOS)
+        self._pub_status = self.create_publisher(String, 'controller/status', DATA_QOS)
+        self._pub_2sigma = self.create_publisher(Float64, 'profile_2sigma', DATA_QOS)
+        self.create_subscription(Float64MultiArray, 'profile', self._on_profile, DATA_QOS)
+        self.create_subscription(Float64MultiArray, 'actuator_positions', self._on_positions,
+                                 DATA_QOS)
+        for name in DESIGN_TOPICS:
+            self.create_subscription(Float64MultiArray, f'design/{name}',
+                                     lambda msg, key=name: self._on_design_part(key, msg),
+                                     LATCHED_QOS)
+        self.create_subscription(String, 'design/summary',
+                                 lambda msg: self._on_design_part('summary', msg), LATCHED_QOS)
+        register_callbacks(self, PARAMETERS, self._apply, self._check)
+        if self._values['design_file']:
+            self._take_design(self._load_file(self._values['design_file']))
+        self.create_timer(min(1.0, self._values['stale_timeout'] / 2), self._on_watchdog)
+
+    # -- parameters -------------------------------------------------------------------------
+
+    @property
+    def weights(self) -> Weights:
+        """Return the weights of the design; the paper's when there is no design yet."""
+        if self.design is not None and isinstance(self.design.summary.get('weights'), dict):
+            return Weights.from_dict(self.design.summary['weights'])
+        return Weights()
+
+    def rs_mu(self, lambda_s: float, form: str) -> float:
+        """Return the robust-stability mu peak (eq. 35) of the IMC loop at lambda."""
+        return robust_stability_mu_peak(lambda_s, self.model.theta_s, self.model.tau_s,
+                                        self.weights, form)
+
+    def _check(self, values: Dict[str, Any]) -> Optional[str]:
+        """Return why a merged parameter set cannot run, or None."""
+        try:
+            limits_of(values).validate()
+        except ValueError as err:
+            return str(err)
+        mu = self.rs_mu(values['lambda'], values['controller_form'])
+        if mu >= 1.0 and not values['allow_nonrobust']:
+            return (f"lambda {values['lambda']:g} s is not robustly stable: robust-stability "
+                    f'mu = {mu:.3f} >= 1 (eq. 35); set allow_nonrobust to force it')
+        if values['design_file'] != self._values['design_file'] and values['design_file']:
+            try:
+                self._load_file(values['design_file'])
+            except (DesignFileError, DesignRejected) as err:
+                return str(err)
+        if self.design is not None:
+            try:
+                self.design.mode_bank(values['lambda'], values['epsilon'],
+                                      values['controller_form'], self.model,
+                                      values['sample_time'])
+            except (DesignRejected, ValueError) as err:
+                return str(err)
+        return None
+
+    def _apply(self, values: Dict[str, Any], changed: FrozenSet[str]) -> None:
+        """Apply an accepted parameter set in one step."""
+        old, self._values = self._values, values
+        if 'design_file' in changed and values['design_file']:
+            self._take_design(self._load_file(values['design_file']))
+            return
+        if self.controller is None:
+            return
+        if changed & LIMITS:
+            self.controller.limits = limits_of(values)
+        if changed & TUNING:
+            self.controller.set_modes(self._bank(), self.design.controlled(values['epsilon']))
+        if 'enabled' in changed and values['enabled'] and not old['enabled']:
+            self._anchor(self._positions)
+        self.controller.max_missing_fraction = values['max_missing_fraction']
+
+    def _bank(self):
+        v = self._values
+        return self.design.mode_bank(v['lambda'], v['epsilon'], v['controller_form'],
+                                     self.model, v['sample_time'])
+
+    # -- design -----------------------------------------------------------------------------
+
+    def _load_file(self, path: str) -> ControllerDesign:
+        try:
+            return self._validated(ControllerDesign.from_design(load_design(path), self.model))
+        except DesignFileError as err:
+            raise DesignRejected(f'design_file {path}: {err}') from err
+
+    def _validated(self, design: ControllerDesign) -> ControllerDesign:
+        if not design.sample_time_matches(self._values['sample_time']):
+            raise DesignRejected(f"design sample time {design.summary.get('sample_time_s')} s "
+                                 f"differs from the controller's {self._values['sample_time']} s")
+        return design
+
+    def _on_design_part(self, key: str, msg: Any) -> None:
+        """Keep one design topic; take the design once all parts agree."""
+        if self._values['design_file']:
+            return
+        try:
+            if key == 'summary':
+                self._received[key] = parse_summary(msg.data)
+            else:
+                self._received[key] = codec.from_msg(msg, what=f'design/{key}')
+        except (DesignRejected, codec.CodecError) as err:
+            self._designs.reject(str(err))
+            return
+        parts = self._received
+        if not all(k in parts for k in ('U', 'V', 'sigma', 'summary')):
+            return
+        summary = parts['summary']
+        u, v, sigma = parts['U'], parts['V'], parts['sigma'].ravel()
+        if (u.ndim != 2 or v.ndim != 2 or u.shape[1] != sigma.size
+                or summary.get('n_modes', sigma.size) != sigma.size):
+            return  # parts of two designs in flight: wait for the rest
+        if self.design is not None and summary.get('design_hash') == self.design.design_hash:
+            return
+        try:
+            self._take_design(self._validated(ControllerDesign.from_arrays(
+                u, v, sigma, parts.get('modes'), summary, self.model)))
+        except DesignRejected as err:
+            self._designs.reject(str(err))
+
+    def _take_design(self, design: ControllerDesign) -> None:
+        """Switch to a validated design, bumplessly, adopting its tuning if asked."""
+        previous = self.controller.setpoints if self.controller is not None else None
+        self.design = design
+        summary = design.summary
+        if self._values['use_design_tuning'] and 'lambda_s' in summary:
+            updates = [Parameter('lambda', value=float(summary['lambda_s'])),
+                       Parameter('epsilon', value=float(summary.get('epsilon', 0.12)))]
+            if summary.get('form') in ('pi', 'pid'):
+                updates.append(Parameter('controller_form', value=summary['form']))
+            self.controller = None  # the post-set step must not retune the old design
+            for result in self.set_parameters(updates):
+                if not result.successful:
+                    self.get_logger().warning(f'kept own tuning: {result.reason}')
+            self._values = get_values(self, PARAMETERS)
+        self.controller = SvdController(design.u, design.v, self._bank(),
+                                        design.controlled(self._values['epsilon']),
+                                        limits_of(self._values),
+                                        max_missing_fraction=self._values['max_missing_fraction'])
+        self.state = 'design received'
+        n_on = int(np.count_nonzero(self.controller.controlled))
+        self.get_logger().info(f'design {design.design_hash[:12]} ({design.method}, '
+                               f'{n_on} modes)')
+        self._anchor(previous if previous is not None else self._positions)
+        self._try_control()
+
+    # -- data -------------------------------------------------------------------------------
+
+    def _anchor(self, positions: Optional[np.ndarray]) -> None:
+        if self.controller is not None and positions is not None:
+            self.controller.start(positions)
+            self._recent.clear()
+            self._recent.append(self.controller.setpoints)
+
+    def _on_positions(self, msg: Float64MultiArray) -> None:
+        try:
+            positions = codec.finite_or_raise(codec.from_msg(
+                msg, self.model.n_actuators, what='actuator_positions'), 'actuator_positions')
+        except codec.CodecError as err:
+            self._profiles.reject(str(err))
+            return
+        self._positions = positions
+        if self.controller is not None and not self.controller.started:
+            self._anchor(positions)
+        self._try_control()
+
+    def _on_profile(self, msg: Float64MultiArray) -> None:
+        try:
+            profile = codec.from_msg(msg, self.model.n_lanes, what='profile')
+        except codec.CodecError as err:
+            self._profiles.reject(str(err))
+            self._publish_status()
+            return
+        self._last_profile_time = time.monotonic()
+        self._pub_2sigma.publish(Float64(data=two_sigma(profile[np.isfinite(profile)])))
+        self._pending_profile = profile
+        self._try_control()
+
+    def _try_control(self) -> None:
+        """Answer the latest unanswered profile once a design and the positions are there."""
+        if self._pending_profile is None:
+            return
+        if self.controller is None:
+            self.state = 'no design yet'
+        elif self._positions is None:
+            self.state = 'waiting for actuator_positions'  # a bumpless start needs them
+        else:
+            profile, self._pending_profile = self._pending_profile, None
+            self._control(profile)
+            return
+        self._publish_status()
+
+    def _explained(self, positions: np.ndarray) -> bool:
+        scale = MATCH_TOLERANCE * (1.0 + float(np.max(np.abs(positions))))
+        return any(np.max(np.abs(positions - s)) <= scale for s in self._recent)
+
+    def _control(self, profile: np.ndarray) -> None:
+        controller = self.controller
+        if self._positions is not None and not self._explained(self._positions):
+            self.re_anchored += 1
+            self._anchor(self._positions)
+        if not self._values['enabled']:
+            self.state = 'disabled: holding the actuators'
+            step = controller.hold(self.state)
+        else:
+            step = controller.update(profile)
+            self.state = f'holding: {step.reason}' if step.held else 'running'
+        self.last_step = step
+        self._recent.append(step.setpoints)
+        self._pub_setpoints.publish(codec.to_msg(step.setpoints, ('actuator',)))
+        self._publish_status(profile)
+
+    def _on_watchdog(self) -> None:
+        """Hold and say so when no profile came within stale_timeout."""
+        age = time.monotonic() - self._last_profile_time
+        if age > self._values['stale_timeout']:
+            self.state = f'stale: no profile for {age:.0f} s, holding'
+            if self.controller is not None and self.controller.started:
+                self._pub_setpoints.publish(codec.to_msg(self.controller.setpoints,
+                                                         ('actuator',)))
+            self._publish_status()
+
+    def status(self, profile: Optional[np.ndarray] = None) -> Dict[str, Any]:
+        """Return the status that ``controller/status`` publishes."""
+        v = self._values
+        controlled = self.controller.controlled if self.controller is not None else None
+        step = self.last_step
+        return {
+            'state': self.state,
+            'profile_2sigma': None if profile is None else two_sigma(
+                profile[np.isfinite(profile)]),
+            'modes_controlled': None if controlled is None else int(controlled.sum()),
+            'lambda_s': v['lambda'], 'epsilon': v['epsilon'], 'form': v['controller_form'],
+            'mu_rs': self.rs_mu(v['lambda'], v['controller_form']),
+            'enabled': v['enabled'],
+            'saturated': 0 if step is None else int(np.count_nonzero(step.saturated)),
+            'missing_lanes': 0 if step is None else step.missing_lanes,
+            'rejected_profiles': self._profiles.count, 'rejected_designs': self._designs.count,
+            'last_rejection': self._profiles.last_reason or self._designs.last_reason,
+            're_anchored': self.re_anchored,
+            'design_hash': None if self.design is None else self.design.design_hash,
+        }
+
+    def _publish_status(self, profile: Optional[np.ndarray] = None) -> None:
+        self._pub_status.publish(String(data=json.dumps(self.status(profile))))
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog=NODE_NAME, formatter_class=argparse.RawDescriptionHelpFormatter,
+        description='The SVD controller node. Parameters (--ros-args -p name:=value or '
+                    '--params-file):\n' + describe_specs(PARAMETERS))
+    return parser
+
+
+def main(args=None) -> int:
+    """Run the svd_controller node until SIGINT or SIGTERM; 2 for bad parameters or files."""
+    return run_node(NODE_NAME, _parser(), lambda options: SvdControllerNode(),
+                    (ParameterSpecError, ModelError, DesignRejected), args)

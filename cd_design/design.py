@@ -1,0 +1,300 @@
+"""
+The whole SVD/IMC robust design of a CD process, seed sections 3-5 (eq. 14, 29-31, 45-50).
+
+``compute_design(model, params)`` runs: the economy SVD of P_CD (eq. 2), the epsilon mask of the
+controllable modes (section 3.3), lambda (mu-optimal or given, section 4), the discrete mode
+controllers at the sample time (eq. 29-31, :mod:`cd_design.siso`), and the mu curves of the one
+SISO problem that, by Corollary 8, stands for every controlled mode. Nothing here imports rclpy.
+
+Design parameters (``params`` mapping; seconds everywhere, the names of the ``design`` node):
+
+================  ==========  ===========================================================
+key               default     meaning
+================  ==========  ===========================================================
+``method``        ``imc_pi``  ``imc_pi`` (eq. 31) or ``imc_pid`` (eq. 29-30)
+``lambda``        ``auto``    ``auto`` (mu-optimal) or the IMC time constant in s (> 0)
+``epsilon``       0.12        modes with sigma_i <= epsilon are not controlled (units of P_CD)
+``tau_p``         300.0       tau_p of w_P in s, eq. (48) (same as ``weights.tau_p_s``)
+``weights``       paper       flat weight parameters, see :mod:`cd_design.weights`
+``sample_time``   20.0        controller sample time T in s
+``n_frequencies`` 400         points of the log frequency grid 1e-4..1e2 rad/min
+================  ==========  ===========================================================
+
+``model`` and ``use_sim_time`` are accepted and ignored (the model is the first argument).
+"""
+
+from dataclasses import dataclass, field
+import hashlib
+import json
+from typing import Any, Dict, Mapping
+
+import numpy as np
+
+from cd_design.mu import default_frequency_grid, robust_stability_mu
+from cd_design.siso import IMC_FORMS, imc_mode_bank, imc_parameters
+from cd_design.svd import plant_svd
+from cd_design.tuning import fastest_robust_lambda, imc_closed_loop, imc_mu_curve
+from cd_design.tuning import mu_optimal_lambda, nominal_lambda_limit, robust_stability_peak
+from cd_design.weights import Weights
+from cd_plant_sim.lti_bank import SisoBank
+
+__all__ = ['DESIGN_METHODS', 'Design', 'compute_design', 'design_hash', 'parse_design_params',
+           'robust_stability_mu_peak']
+
+#: Methods this module computes; the other names of the interface come later.
+DESIGN_METHODS = ('imc_pi', 'imc_pid')
+_LATER_METHODS = ('dk_full_order', 'full_block')
+_DEFAULTS = {'method': 'imc_pi', 'lambda': 'auto', 'epsilon': 0.12, 'tau_p': None,
+             'weights': None, 'sample_time': 20.0, 'n_frequencies': 400}
+_IGNORED = ('model', 'use_sim_time')
+
+
+@dataclass(frozen=True, eq=False)
+class Design:
+    """
+    A complete SVD controller design K = V Sigma_K U^T (eq. 14) with its robustness figures.
+
+    Attributes
+    ----------
+    method : str
+        ``imc_pi`` or ``imc_pid``.
+    u, v : numpy.ndarray
+        The static decouplers U (m x r) and V (n x r).
+    sigma : numpy.ndarray
+        Singular values of P_CD, shape (r,).
+    controlled : numpy.ndarray
+        Boolean mask sigma > epsilon, shape (r,).
+    modes : SisoBank
+        The r discrete mode controllers; input U^T (y_target - y), output the mode move
+        (see :mod:`cd_design.siso`); zero rows for uncontrolled modes.
+    lambda_s, epsilon, sample_time_s : float
+        IMC time constant (s), the controllability threshold, the sample time (s).
+    weights : Weights
+        w_I, w_O, w_P (tau_p is ``weights.tau_p_s``).
+    omega_rad_s, mu, mu_rs : numpy.ndarray
+        Frequency grid (rad/s) and the robust-performance and robust-stability mu over it.
+    d_scales : numpy.ndarray
+        The optimal D-scales of the robust-performance mu, shape (N, 3).
+    mu_peak, mu_peak_omega_rad_s, mu_rs_peak : float
+        Peaks over the grid (and where the robust-performance peak is).
+    lambda_rs_limit_s : float
+        The fastest robustly stable lambda (s) of eq. (35) for this form and these weights.
+    theta_s, tau_s : float
+        The model's dead time and time constant (s).
+    model_name, model_fingerprint : str
+        The model's name and :meth:`CdModel.fingerprint`.
+    design_hash : str
+        SHA-256 over everything above that defines the controller (see :func:`design_hash`).
+
+    """
+
+    method: str
+    u: np.ndarray
+    v: np.ndarray
+    sigma: np.ndarray
+    controlled: np.ndarray
+    modes: SisoBank
+    lambda_s: float
+    epsilon: float
+    sample_time_s: float
+    weights: Weights
+    omega_rad_s: np.ndarray
+    mu: np.ndarray
+    mu_rs: np.ndarray
+    d_scales: np.ndarray
+    mu_peak: float
+    mu_peak_omega_rad_s: float
+    mu_rs_peak: float
+    lambda_rs_limit_s: float
+    theta_s: float
+    tau_s: float
+    model_name: str
+    model_fingerprint: str
+    design_hash: str = field(default='')
+
+    @property
+    def form(self) -> str:
+        """Return the controller form, ``pi`` or ``pid``."""
+        return self.method.split('_', 1)[1]
+
+    @property
+    def tau_p_s(self) -> float:
+        """Return tau_p of the performance weight, seconds."""
+        return self.weights.tau_p_s
+
+    @property
+    def n_controlled(self) -> int:
+        """Return the number of controlled modes."""
+        return int(np.count_nonzero(self.controlled))
+
+    def new_mode_bank(self) -> SisoBank:
+        """Return an independent copy of the mode controllers with zero state."""
+        return SisoBank.from_rows(self.modes.to_rows(), self.sample_time_s)
+
+    def summary(self) -> Dict[str, Any]:
+        """Return the JSON-serializable summary (``design/summary`` and design.yaml)."""
+        sig = self.sigma[self.controlled]
+        return {
+            'method': self.method, 'form': self.form,
+            'lambda_s': float(self.lambda_s), 'lambda_min': float(self.lambda_s) / 60.0,
+            'epsilon': float(self.epsilon), 'sample_time_s': float(self.sample_time_s),
+            'n_controlled': self.n_controlled, 'n_modes': int(self.sigma.size),
+            'n_lanes': int(self.u.shape[0]), 'n_actuators': int(self.v.shape[0]),
+            'mu_peak': float(self.mu_peak),
+            'mu_peak_omega_rad_s': float(self.mu_peak_omega_rad_s),
+            'mu_rs_peak': float(self.mu_rs_peak),
+            'lambda_rs_limit_s': float(self.lambda_rs_limit_s),
+            'sigma_max': float(self.sigma[0]) if self.sigma.size else 0.0,
+            'sigma_min_controlled': float(sig.min()) if sig.size else 0.0,
+            'theta_s': float(self.theta_s), 'tau_s': float(self.tau_s),
+            'tau_p_s': float(self.tau_p_s), 'weights': self.weights.to_dict(),
+            'model_name': self.model_name, 'model_fingerprint': self.model_fingerprint,
+            'design_hash': self.design_hash,
+        }
+
+
+def design_hash(design: Design) -> str:
+    """Return the SHA-256 hex digest of the controller-defining content of ``design``."""
+    digest = hashlib.sha256(b'cd_design/1')
+    scalars = {'method': design.method, 'lambda_s': float(design.lambda_s).hex(),
+               'epsilon': float(design.epsilon).hex(),
+               'sample_time_s': float(design.sample_time_s).hex(),
+               'weights': {k: float(v).hex() for k, v in design.weights.to_dict().items()},
+               'model_fingerprint': design.model_fingerprint}
+    digest.update(json.dumps(scalars, sort_keys=True).encode())
+    for array in (design.u, design.v, design.sigma, design.controlled.astype(np.uint8),
+                  design.modes.to_rows()):
+        digest.update(str(array.shape).encode())
+        digest.update(np.ascontiguousarray(array).tobytes())
+    return digest.hexdigest()
+
+
+def parse_design_params(params: Mapping[str, Any]) -> Dict[str, Any]:
+    """
+    Return the checked design parameters with defaults filled in (see the module docstring).
+
+    Raises
+    ------
+    ValueError
+        Naming the offending key: unknown keys, a method not (yet) available, a lambda that is
+        neither ``auto`` nor a positive number, a negative epsilon, a non-positive sample time.
+
+    """
+    params = dict(params or {})
+    unknown = sorted(set(params) - set(_DEFAULTS) - set(_IGNORED))
+    if unknown:
+        raise ValueError(f'unknown design parameter(s) {unknown}; known: {sorted(_DEFAULTS)}')
+    out = {k: params.get(k, v) for k, v in _DEFAULTS.items()}
+    method = str(out['method'])
+    if method in _LATER_METHODS:
+        raise ValueError(f"design method '{method}' is not implemented yet; "
+                         f'use one of {DESIGN_METHODS}')
+    if method not in DESIGN_METHODS:
+        raise ValueError(f"design method '{method}' is unknown; use one of {DESIGN_METHODS}")
+    lam = out['lambda']
+    if isinstance(lam, str) and lam.strip().lower() == 'auto':
+        lam = 'auto'
+    else:
+        try:
+            lam = float(lam)
+        except (TypeError, ValueError) as err:
+            raise ValueError(f"lambda must be 'auto' or seconds > 0, got {lam!r}") from err
+        if not (np.isfinite(lam) and lam > 0):
+            raise ValueError(f"lambda must be 'auto' or seconds > 0, got {lam!r}")
+    for key, low_ok in (('epsilon', True), ('sample_time', False)):
+        try:
+            value = float(out[key])
+        except (TypeError, ValueError) as err:
+            raise ValueError(f'{key} must be a number, got {out[key]!r}') from err
+        if not np.isfinite(value) or value < 0 or (value == 0 and not low_ok):
+            raise ValueError(f'{key} must be finite and {">=" if low_ok else ">"} 0, '
+                             f'got {value}')
+        out[key] = value
+    weight_params = dict(out['weights'] or {})
+    if out['tau_p'] is not None:
+        tau_p = float(out['tau_p'])
+        given = weight_params.get('tau_p_s', weight_params.get('tau_p'))
+        if given is not None and float(given) != tau_p:
+            raise ValueError(f'tau_p {tau_p} s disagrees with weights tau_p {given} s')
+        weight_params.pop('tau_p', None)
+        weight_params['tau_p_s'] = tau_p
+    n_freq = int(out['n_frequencies'])
+    if n_freq < 50:
+        raise ValueError(f'n_frequencies must be >= 50, got {n_freq}')
+    return {'method': method, 'form': method.split('_', 1)[1], 'lambda': lam,
+            'epsilon': out['epsilon'], 'sample_time_s': out['sample_time'],
+            'weights': Weights.from_dict(weight_params), 'n_frequencies': n_freq}
+
+
+def compute_design(model: Any, params: Mapping[str, Any] = None) -> Design:
+    """
+    Return the SVD/IMC robust design of ``model`` (a :class:`cd_plant_sim.model.CdModel`).
+
+    Parameters
+    ----------
+    model : CdModel
+        Provides ``interaction_matrix()``, ``theta_s``, ``tau_s``, ``name``, ``fingerprint()``.
+    params : mapping, optional
+        Design parameters (module docstring); defaults give the paper's section 5.3 design.
+
+    Raises
+    ------
+    ValueError
+        On bad parameters, a lambda at or below the nominal stability limit, or an epsilon
+        that leaves no controlled mode.
+
+    """
+    cfg = parse_design_params(params or {})
+    form, weights = cfg['form'], cfg['weights']
+    theta, tau = float(model.theta_s), float(model.tau_s)
+    svd = plant_svd(model.interaction_matrix())
+    controlled = svd.controlled(cfg['epsilon'])
+    if not np.any(controlled):
+        raise ValueError(f"epsilon {cfg['epsilon']} leaves no controlled mode "
+                         f'(largest singular value {svd.sigma[0]:.4g})')
+    omega = default_frequency_grid(cfg['n_frequencies'])
+    if cfg['lambda'] == 'auto':
+        search = mu_optimal_lambda(theta, tau, weights, form, omega)
+        lambda_s, curve = search.lambda_s, search.curve
+    else:
+        lambda_s = cfg['lambda']
+        limit = nominal_lambda_limit(theta, tau, form)
+        if lambda_s <= limit:
+            raise ValueError(f'lambda {lambda_s} s is at or below the nominal stability limit '
+                             f'{limit:.6g} s of the IMC-{form.upper()} loop')
+        curve = imc_mu_curve(lambda_s, theta, tau, weights, form, omega)
+    mu_rs = robust_stability_mu(imc_closed_loop(lambda_s, theta, tau, weights, form, omega))
+    params_imc = imc_parameters(form, lambda_s, theta, tau)
+    bank = imc_mode_bank(params_imc, svd.sigma, controlled, cfg['sample_time_s'])
+    frozen = [np.array(a) for a in (curve.mu, mu_rs, curve.d_scales, omega)]
+    controlled = controlled.copy()
+    for array in frozen + [controlled]:
+        array.setflags(write=False)
+    design = Design(method=cfg['method'], u=svd.u, v=svd.v, sigma=svd.sigma,
+                    controlled=controlled, modes=bank, lambda_s=float(lambda_s),
+                    epsilon=cfg['epsilon'], sample_time_s=cfg['sample_time_s'],
+                    weights=weights, omega_rad_s=frozen[3], mu=frozen[0], mu_rs=frozen[1],
+                    d_scales=frozen[2], mu_peak=float(curve.peak),
+                    mu_peak_omega_rad_s=float(curve.peak_omega_rad_s),
+                    mu_rs_peak=float(np.max(mu_rs)),
+                    lambda_rs_limit_s=fastest_robust_lambda(theta, tau, weights, form, omega),
+                    theta_s=theta, tau_s=tau, model_name=str(model.name),
+                    model_fingerprint=model.fingerprint())
+    object.__setattr__(design, 'design_hash', design_hash(design))
+    return design
+
+
+def robust_stability_mu_peak(lambda_s: float, theta: float, tau: float,
+                             weights: Weights = None, form: str = 'pi') -> float:
+    """
+    Return the robust-stability mu peak (eq. 35) of the IMC loop at ``lambda_s`` seconds.
+
+    For the controller node's live lambda check: reject a lambda whose peak is >= 1. Closed
+    form on the default 400-point grid, well under 50 ms (about 0.2 ms). ``form`` is ``pi`` or
+    ``pid`` (``imc_pi``/``imc_pid`` accepted); theta and tau in seconds. Returns inf for a
+    nominally unstable lambda.
+    """
+    form = form[4:] if form.startswith('imc_') else form
+    if form not in IMC_FORMS:
+        raise ValueError(f"controller form '{form}' is unknown (use one of {IMC_FORMS})")
+    return robust_stability_peak(lambda_s, theta, tau, weights or Weights(), form)

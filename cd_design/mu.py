@@ -1,0 +1,479 @@
+"""
+The per-mode closed loop M_i(j omega) and its structured singular value, seed eq. (10), (45)-(50).
+
+For one singular mode i (plant sigma_i p(s), controller k_i(s), L = sigma_i p k_i, S = 1/(1 + L),
+T = L S) the closed loop seen by diag(delta_I, delta_O, delta_P) is (``paper_machine_model.md``;
+the seed's eq. 50 is unreadable)::
+
+    M_i = [[ -w_I T,          -w_I k_i S,   w_I k_i S ],
+           [  w_O sigma_i p S, -w_O T,       w_O T     ],
+           [  w_P sigma_i p S,  w_P S,      -w_P S     ]]
+
+Three complex scalar blocks: mu equals its D-scaled upper bound (eq. 10; 2S + F <= 3), so
+``mu_upper_bound`` *is* mu. It minimizes sigma_max(D M D^-1) over D = diag(d1, d2, 1), d > 0,
+for every frequency at once. With A = D M D^-1 the eigenvalues of A^H A are the roots of
+lambda^3 - c1 lambda^2 + c2 lambda - c3, where c1 = ||A||_F^2 and c2 (the sum of the squared
+2 x 2 minors of A) are sums of exponentials of x = log d and c3 = |det M|^2 does not depend on D.
+So the largest root lambda_max = sigma_max^2 (convex in x), its gradient and its Hessian are
+explicit, and a vectorized damped Newton iteration (started from the Frobenius-optimal,
+Osborne-like scaling, or from a warm start) converges in a few steps at a few microseconds per
+frequency. Frequencies where the top two singular values meet at the optimum (a non-smooth point;
+non-generic for complex M) are finished by a nested golden-section search. The robust-stability
+mu of the top-left 2 x 2 block has the closed form
+mu^2 = (F + sqrt(F^2 - 4 |det|^2)) / 2, F = |m11|^2 + |m22|^2 + 2 |m12 m21|.
+
+The lower bound max over unit-modulus diagonal Q of rho(Q M) (eq. 10) is a check: it starts from
+the phase alignment of the optimal singular vectors (exact at a smooth optimum) and a phase grid,
+then refines by a pattern search.
+"""
+
+from dataclasses import dataclass
+from typing import Optional
+
+import numpy as np
+
+from cd_design.weights import Weights
+
+__all__ = ['MuCurve', 'MuUpperBound', 'closed_loop_from_responses', 'default_frequency_grid',
+           'mode_closed_loop', 'mu_curve', 'mu_lower_bound', 'mu_upper_bound',
+           'robust_stability_mu', 'rs_mu_curve']
+
+_X_MAX = 23.0  # bound on |log d|: d in [1e-10, 1e10]
+_E3 = np.eye(3)
+_PAIRS = ((0, 1), (0, 2), (1, 2))
+_ENTRY_EXP = np.array([_E3[r] - _E3[c] for r in range(3) for c in range(3)])[:, :2]
+_MINOR_EXP = np.array([_E3[r1] + _E3[r2] - _E3[c1] - _E3[c2]
+                       for r1, r2 in _PAIRS for c1, c2 in _PAIRS])[:, :2]
+_GOLD = (np.sqrt(5.0) - 1.0) / 2.0
+
+
+def default_frequency_grid(n_points: int = 400, low_rad_per_min: float = 1e-4,
+                           high_rad_per_min: float = 1e2) -> np.ndarray:
+    """Return ``n_points`` log-spaced frequencies in rad/s covering the given rad/min range."""
+    if n_points < 2 or not 0 < low_rad_per_min < high_rad_per_min:
+        raise ValueError('need n_points >= 2 and 0 < low_rad_per_min < high_rad_per_min')
+    return np.logspace(np.log10(low_rad_per_min), np.log10(high_rad_per_min), n_points) / 60.0
+
+
+def closed_loop_from_responses(p: np.ndarray, k: np.ndarray, sigma: np.ndarray,
+                               w_i: np.ndarray, w_o: np.ndarray, w_p: np.ndarray) -> np.ndarray:
+    """
+    Return M_i of the module docstring from frequency responses, shape (..., 3, 3).
+
+    Parameters
+    ----------
+    p, k : array_like
+        p(j omega) (unit-gain dynamics, eq. 28) and the SISO controller k_i(j omega).
+    sigma : array_like
+        The mode's singular value sigma_i (broadcast against the responses).
+    w_i, w_o, w_p : array_like
+        The weights at the same frequencies, eq. (46)-(47).
+
+    """
+    p, k, sigma, w_i, w_o, w_p = np.broadcast_arrays(*(np.asarray(a, dtype=complex)
+                                                       for a in (p, k, sigma, w_i, w_o, w_p)))
+    gp = sigma * p
+    sens = 1.0 / (1.0 + gp * k)
+    comp = gp * k * sens
+    m = np.empty(p.shape + (3, 3), dtype=complex)
+    m[..., 0, 0] = -w_i * comp
+    m[..., 0, 1] = -w_i * k * sens
+    m[..., 0, 2] = w_i * k * sens
+    m[..., 1, 0] = w_o * gp * sens
+    m[..., 1, 1] = -w_o * comp
+    m[..., 1, 2] = w_o * comp
+    m[..., 2, 0] = w_p * gp * sens
+    m[..., 2, 1] = w_p * sens
+    m[..., 2, 2] = -w_p * sens
+    return m
+
+
+def mode_closed_loop(omega_rad_s: np.ndarray, controller_response: np.ndarray, sigma: float,
+                     theta_s: float, tau_s: float, weights: Weights) -> np.ndarray:
+    """
+    Return M_i(j omega) for any SISO controller given by its frequency response.
+
+    Parameters
+    ----------
+    omega_rad_s : array_like
+        Frequencies in rad/s, shape (N,).
+    controller_response : array_like
+        k_i(j omega), shape (N,) (PI, PID or any other controller).
+    sigma : float
+        The mode's singular value.
+    theta_s, tau_s : float
+        Dead time and time constant of p(s) = exp(-theta s)/(tau s + 1), eq. (28), seconds.
+    weights : Weights
+        w_I, w_O, w_P of eq. (46)-(48).
+
+    Returns
+    -------
+    numpy.ndarray
+        Shape (N, 3, 3).
+
+    """
+    s = 1j * np.asarray(omega_rad_s, dtype=float)
+    p = np.exp(-theta_s * s) / (tau_s * s + 1.0)
+    return closed_loop_from_responses(p, controller_response, sigma, *weights.evaluate(s))
+
+
+@dataclass(frozen=True, eq=False)
+class MuUpperBound:
+    """
+    The D-scaled upper bound of eq. (10) at each of N matrices.
+
+    Attributes
+    ----------
+    mu : numpy.ndarray
+        sigma_max(D M D^-1) at the optimal D, shape (N,); equal to mu for <= 3 scalar blocks.
+    d_scales : numpy.ndarray
+        The optimal D = diag(d_1, ..., d_b) with d_b = 1, shape (N, b).
+    refined : numpy.ndarray
+        Where the Newton iteration was finished by the golden-section search, shape (N,).
+
+    """
+
+    mu: np.ndarray
+    d_scales: np.ndarray
+    refined: np.ndarray
+
+
+def _char_coefficients(x: np.ndarray, a1: np.ndarray, a2: np.ndarray, derivatives: bool):
+    z1 = a1 * np.exp(2.0 * x @ _ENTRY_EXP.T)
+    z2 = a2 * np.exp(2.0 * x @ _MINOR_EXP.T)
+    c1, c2 = z1.sum(axis=1), z2.sum(axis=1)
+    if not derivatives:
+        return c1, c2
+    g1, g2 = 2.0 * z1 @ _ENTRY_EXP, 2.0 * z2 @ _MINOR_EXP
+    h1 = 4.0 * np.einsum('nt,ti,tj->nij', z1, _ENTRY_EXP, _ENTRY_EXP)
+    h2 = 4.0 * np.einsum('nt,ti,tj->nij', z2, _MINOR_EXP, _MINOR_EXP)
+    return c1, c2, g1, g2, h1, h2
+
+
+def _largest_root(c1: np.ndarray, c2: np.ndarray, c3: np.ndarray) -> np.ndarray:
+    """Return the largest root of lambda^3 - c1 lambda^2 + c2 lambda - c3 (all roots real)."""
+    q = np.maximum((c1 * c1 - 3.0 * c2) / 9.0, 0.0)
+    r = (-2.0 * c1 ** 3 + 9.0 * c1 * c2 - 27.0 * c3) / 54.0
+    sq = np.sqrt(q)
+    denom = sq ** 3
+    ratio = np.divide(r, denom, out=np.zeros_like(r), where=denom > 0)
+    lam = c1 / 3.0 - 2.0 * sq * np.cos((np.arccos(np.clip(ratio, -1.0, 1.0)) + 2 * np.pi) / 3)
+    for _ in range(2):  # polish on the cubic where the root is simple
+        slope = (3.0 * lam - 2.0 * c1) * lam + c2
+        step = np.divide(((lam - c1) * lam + c2) * lam - c3, slope, out=np.zeros_like(lam),
+                         where=slope > 1e-8 * lam * lam)
+        lam = np.where(np.abs(step) < 1e-3 * lam, lam - step, lam)
+    return lam
+
+
+def _lambda_max(x, a1, a2, c3):
+    c1, c2 = _char_coefficients(x, a1, a2, derivatives=False)
+    return _largest_root(c1, c2, c3)
+
+
+def _newton_direction(grad: np.ndarray, hess: np.ndarray) -> np.ndarray:
+    """Return -H^-1 g for stacked 2 x 2 Hessians, shifted to be positive definite."""
+    a, b, d = hess[:, 0, 0], 0.5 * (hess[:, 0, 1] + hess[:, 1, 0]), hess[:, 1, 1]
+    mid, rad = 0.5 * (a + d), np.sqrt((0.5 * (a - d)) ** 2 + b * b)
+    low, scale = mid - rad, np.maximum(np.abs(mid) + rad, 1e-300)
+    shift = np.where(low < 1e-10 * scale, 1e-10 * scale - low, 0.0)
+    a, d = a + shift, d + shift
+    det = a * d - b * b
+    step = -np.stack([d * grad[:, 0] - b * grad[:, 1], a * grad[:, 1] - b * grad[:, 0]], axis=1)
+    step /= det[:, None]
+    big = np.abs(step).max(axis=1, keepdims=True)
+    return step * np.minimum(1.0, 4.0 / np.maximum(big, 1e-300))
+
+
+def _objective(x, a1, a2, c3, frobenius: bool):
+    """Return c1 or lambda_max with gradient and Hessian in x (implicit root derivatives)."""
+    c1, c2, g1, g2, h1, h2 = _char_coefficients(x, a1, a2, derivatives=True)
+    if frobenius:
+        return c1, g1, h1
+    f = _largest_root(c1, c2, c3)
+    # P(l) = l^3 - c1 l^2 + c2 l - c3 = 0: dl/dc1 = l^2 / P', dl/dc2 = -l / P', and the
+    # second derivatives from differentiating P'(l) dl/dc_a + dP/dc_a = 0 once more.
+    pl = np.maximum((3.0 * f - 2.0 * c1) * f + c2, 1e-300)
+    l1, l2, pll = f * f / pl, -f / pl, 6.0 * f - 2.0 * c1
+    l11 = -(pll * l1 * l1 - 4.0 * f * l1) / pl
+    l22 = -(pll * l2 * l2 + 2.0 * l2) / pl
+    l12 = -(pll * l1 * l2 + l1 - 2.0 * f * l2) / pl
+    grad = l1[:, None] * g1 + l2[:, None] * g2
+    g11, g22 = np.einsum('ni,nj->nij', g1, g1), np.einsum('ni,nj->nij', g2, g2)
+    g12 = np.einsum('ni,nj->nij', g1, g2)
+    hess = (l1[:, None, None] * h1 + l2[:, None, None] * h2 + l11[:, None, None] * g11
+            + l12[:, None, None] * (g12 + g12.transpose(0, 2, 1)) + l22[:, None, None] * g22)
+    return f, grad, hess
+
+
+def _newton(x, a1, a2, c3, frobenius: bool, max_iter: int):
+    """Damped Newton on c1 (frobenius) or on lambda_max; return x and a convergence mask."""
+    done = np.zeros(x.shape[0], dtype=bool)
+    for _ in range(max_iter):
+        with np.errstate(over='ignore', invalid='ignore', divide='ignore'):
+            f, grad, hess = _objective(x, a1, a2, c3, frobenius)
+            step = _newton_direction(grad, hess)
+            slope = np.einsum('ni,ni->n', grad, step)
+        bad = ~np.all(np.isfinite(step), axis=1) | ~np.isfinite(slope)
+        step[bad], slope[bad] = 0.0, 0.0
+        # Newton decrement -g.step ~ 2 (f - f*): below 1e-12 f the bound is exact to ~1e-12.
+        done |= bad | (-slope <= 1e-12 * f) | (np.abs(step).max(axis=1) < 1e-12)
+        active = np.flatnonzero(~done)
+        if active.size == 0:
+            break
+        t = np.ones(active.size)
+        for _ in range(40):
+            trial = np.clip(x[active] + t[:, None] * step[active], -_X_MAX, _X_MAX)
+            if frobenius:
+                value = _char_coefficients(trial, a1[active], a2[active], False)[0]
+            else:
+                value = _lambda_max(trial, a1[active], a2[active], c3[active])
+            ok = value <= f[active] + 1e-4 * t * slope[active] + 1e-15 * f[active]
+            x[active[ok]] = trial[ok]
+            active, t = active[~ok], t[~ok] * 0.5
+            if active.size == 0:
+                break
+        done[active] = True  # no decrease along a descent direction: at round-off level
+    return x, done
+
+
+def _sigma_max(m: np.ndarray, x: np.ndarray) -> np.ndarray:
+    d = np.exp(np.concatenate([x, np.zeros(x.shape[:-1] + (1,))], axis=-1))
+    return np.linalg.svd(m * d[..., :, None] / d[..., None, :], compute_uv=False)[..., 0]
+
+
+def _golden(func, lo: np.ndarray, hi: np.ndarray, iterations: int) -> np.ndarray:
+    """Vectorized golden-section minimizer of convex scalar functions on [lo, hi]."""
+    a, b = lo.copy(), hi.copy()
+    c, d = b - _GOLD * (b - a), a + _GOLD * (b - a)
+    fc, fd = func(c), func(d)
+    for _ in range(iterations):
+        left = fc < fd
+        b = np.where(left, d, b)
+        a = np.where(left, a, c)
+        new = np.where(left, b - _GOLD * (b - a), a + _GOLD * (b - a))
+        fnew = func(new)
+        c, d, fc, fd = (np.where(left, new, d), np.where(left, c, new),
+                        np.where(left, fnew, fd), np.where(left, fc, fnew))
+    return 0.5 * (a + b)
+
+
+def _refine_nonsmooth(a1, a2, c3, x: np.ndarray, half_width: float = 3.0) -> np.ndarray:
+    """Minimize lambda_max (convex in x) by nested golden sections in a box around x."""
+    def inner(x0: np.ndarray, rows: np.ndarray) -> np.ndarray:
+        def f(x1: np.ndarray) -> np.ndarray:
+            return _lambda_max(np.stack([x0, x1], axis=1), a1[rows], a2[rows], c3[rows])
+        return _golden(f, x[rows, 1] - half_width, x[rows, 1] + half_width, 40)
+
+    n = x.shape[0]
+
+    def outer(x0: np.ndarray) -> np.ndarray:
+        rows = np.arange(n)
+        return _lambda_max(np.stack([x0, inner(x0, rows)], axis=1), a1, a2, c3)
+
+    x0 = _golden(outer, x[:, 0] - half_width, x[:, 0] + half_width, 40)
+    return np.clip(np.stack([x0, inner(x0, np.arange(n))], axis=1), -_X_MAX, _X_MAX)
+
+
+def _upper_bound_3x3(m: np.ndarray, log_d0: Optional[np.ndarray]):
+    n = m.shape[0]
+    a1 = np.abs(m.reshape(n, 9)) ** 2
+    minors = [m[:, r1, c1] * m[:, r2, c2] - m[:, r1, c2] * m[:, r2, c1]
+              for r1, r2 in _PAIRS for c1, c2 in _PAIRS]
+    a2 = np.abs(np.stack(minors, axis=1)) ** 2
+    c3 = np.abs(np.linalg.det(m)) ** 2
+    if log_d0 is None:
+        x, _ = _newton(np.zeros((n, 2)), a1, a2, c3, frobenius=True, max_iter=30)
+    else:
+        x = np.clip(np.array(log_d0, dtype=float).reshape(n, 2), -_X_MAX, _X_MAX)
+    x, done = _newton(x, a1, a2, c3, frobenius=False, max_iter=60)
+    c1, c2 = _char_coefficients(x, a1, a2, derivatives=False)
+    lam = _largest_root(c1, c2, c3)
+    # (lambda_1 - lambda_2)(lambda_1 - lambda_3) / lambda_1^2: near 0 the top two singular
+    # values meet and lambda_max may be non-smooth at the optimum (only for special M).
+    gap = ((3.0 * lam - 2.0 * c1) * lam + c2) / np.maximum(lam * lam, 1e-300)
+    refined = (~done | (gap < 1e-6)) & (lam > 0)
+    if np.any(refined):
+        idx = np.flatnonzero(refined)
+        better = _refine_nonsmooth(a1[idx], a2[idx], c3[idx], x[idx])
+        keep = _sigma_max(m[idx], better) < _sigma_max(m[idx], x[idx])
+        x[idx[keep]] = better[keep]
+    return x, refined
+
+
+def mu_upper_bound(m: np.ndarray, log_d0: Optional[np.ndarray] = None) -> MuUpperBound:
+    """
+    Return min over D of sigma_max(D M D^-1) for 1, 2 or 3 complex scalar blocks, eq. (10).
+
+    Parameters
+    ----------
+    m : array_like
+        Matrices of shape (..., b, b), b in {1, 2, 3}, one complex scalar block per row.
+    log_d0 : array_like, optional
+        Warm start log(d_1..d_{b-1}), shape (..., b - 1) (e.g. from the neighbouring lambda).
+
+    Returns
+    -------
+    MuUpperBound
+        mu (...,), d_scales (..., b), refined (...,). For b <= 3 the bound equals mu.
+
+    """
+    m = np.asarray(m, dtype=complex)
+    if m.ndim < 2 or m.shape[-1] != m.shape[-2] or m.shape[-1] not in (1, 2, 3):
+        raise ValueError(f'mu_upper_bound needs (..., b, b) matrices with b <= 3, got {m.shape}')
+    lead, b = m.shape[:-2], m.shape[-1]
+    flat = m.reshape((-1, b, b))
+    if b == 1:
+        mu, x, refined = np.abs(flat[:, 0, 0]), np.zeros((flat.shape[0], 0)), None
+    elif b == 2:
+        mu, x = _mu_2x2(flat)
+        refined = None
+    else:
+        scale = np.abs(flat).max(axis=(1, 2))
+        safe = np.where(scale > 0, scale, 1.0)
+        warm = None if log_d0 is None else np.asarray(log_d0).reshape(-1, 2)
+        x, refined = _upper_bound_3x3(flat / safe[:, None, None], warm)
+        mu = _sigma_max(flat, x)
+    if refined is None:
+        refined = np.zeros(flat.shape[0], dtype=bool)
+    d = np.exp(np.concatenate([x, np.zeros((flat.shape[0], 1))], axis=1))
+    return MuUpperBound(mu=mu.reshape(lead), d_scales=d.reshape(lead + (b,)),
+                        refined=refined.reshape(lead))
+
+
+def _mu_2x2(m: np.ndarray):
+    """Closed-form mu (and log d_1) of 2 x 2 matrices with two complex scalar blocks."""
+    a11, a12, a21, a22 = (np.abs(m[:, i, j]) for i, j in ((0, 0), (0, 1), (1, 0), (1, 1)))
+    frob = a11 ** 2 + a22 ** 2 + 2.0 * a12 * a21
+    det2 = np.abs(m[:, 0, 0] * m[:, 1, 1] - m[:, 0, 1] * m[:, 1, 0]) ** 2
+    mu = np.sqrt(0.5 * (frob + np.sqrt(np.maximum(frob * frob - 4.0 * det2, 0.0))))
+    with np.errstate(divide='ignore'):
+        x = 0.5 * (np.log(a21) - np.log(a12))
+    x = np.clip(np.nan_to_num(x, nan=0.0, posinf=_X_MAX, neginf=-_X_MAX), -_X_MAX, _X_MAX)
+    return mu, x[:, None]
+
+
+def robust_stability_mu(m: np.ndarray) -> np.ndarray:
+    """Return mu of the top-left 2 x 2 block (delta_I, delta_O: robust stability), closed form."""
+    m = np.asarray(m, dtype=complex)
+    block = m[..., :2, :2]
+    return _mu_2x2(block.reshape((-1, 2, 2)))[0].reshape(block.shape[:-2])
+
+
+def mu_lower_bound(m: np.ndarray, d_scales: Optional[np.ndarray] = None, grid: int = 8,
+                   n_starts: int = 3, min_step: float = 1e-7) -> np.ndarray:
+    """
+    Return a lower bound max over unit-modulus diagonal Q of rho(Q M), eq. (10).
+
+    Parameters
+    ----------
+    m : array_like
+        Shape (N, b, b), b in {2, 3}.
+    d_scales : array_like, optional
+        Optimal D-scales (N, b) of the upper bound: their singular vectors give the phase
+        alignment Q = diag(v_j / u_j), which attains mu at a smooth optimum.
+    grid : int
+        Phases per block of the starting grid.
+    n_starts : int
+        Pattern searches per matrix, from the best grid points (and the alignment).
+    min_step : float
+        A pattern search stops when its phase step (rad) falls below this.
+
+    Returns
+    -------
+    numpy.ndarray
+        The bound, shape (N,); it is attained by some Q, so it never exceeds mu.
+
+    """
+    m = np.asarray(m, dtype=complex)
+    n, b = m.shape[0], m.shape[-1]
+
+    def rho(phases: np.ndarray, src: np.ndarray) -> np.ndarray:
+        q = np.exp(1j * np.concatenate([phases, np.zeros(phases.shape[:-1] + (1,))], axis=-1))
+        return np.abs(np.linalg.eigvals(q[..., :, None] * m[src])).max(axis=-1)
+
+    rows = np.arange(n)
+    phase, best, src = np.zeros((0, b - 1)), np.zeros(0), np.zeros(0, dtype=int)
+    if d_scales is not None:
+        d = np.asarray(d_scales, dtype=float)
+        u, sv, vh = np.linalg.svd(d[:, :, None] * m / d[:, None, :])
+        phases = np.angle(np.conj(vh[:, 0, :])) - np.angle(u[:, :, 0])  # Q = diag(v_j / u_j)
+        phase = phases[:, :-1] - phases[:, -1:]
+        best = rho(phase, rows)
+        src = rows
+        # Where rho(Q M) already meets sigma_max(D M D^-1) the two bounds certify mu: done.
+        rows = rows[best < (1.0 - 1e-12) * sv[:, 0]]
+    axes = np.meshgrid(*([np.linspace(0, 2 * np.pi, grid, endpoint=False)] * (b - 1)),
+                       indexing='ij')
+    starts = np.broadcast_to(np.stack([a.ravel() for a in axes], axis=1),
+                             (rows.size, grid ** (b - 1), b - 1))
+    values = rho(starts, rows[:, None])
+    order = np.argsort(-values, axis=1)[:, :n_starts]
+    local = np.arange(rows.size)[:, None]
+    phase = np.concatenate([phase, starts[local, order].reshape(-1, b - 1)])
+    best = np.concatenate([best, values[local, order].ravel()])
+    src = np.concatenate([src, np.repeat(rows, order.shape[1])])
+    searched = np.ones(src.size, dtype=bool)
+    if d_scales is not None:
+        searched[:n] = np.isin(np.arange(n), rows)
+    step = np.full(src.size, np.pi / grid)
+    moves = np.array([v for v in np.ndindex(*([3] * (b - 1))) if any(c != 1 for c in v)]) - 1.0
+    active = searched
+    while np.any(active):
+        idx = np.flatnonzero(active)
+        improved = np.zeros(idx.size, dtype=bool)
+        for move in moves:  # axis and diagonal moves: ridges of rho need not follow the axes
+            trial = phase[idx] + step[idx, None] * move[None, :]
+            value = rho(trial, src[idx])
+            up = value > best[idx] * (1.0 + 1e-14)  # ignore round-off gains
+            phase[idx[up]], best[idx[up]] = trial[up], value[up]
+            improved |= up
+        step[idx[~improved]] *= 0.5
+        active[idx] = step[idx] >= min_step
+    out = np.zeros(n)
+    np.maximum.at(out, src, best)
+    return out
+
+
+@dataclass(frozen=True, eq=False)
+class MuCurve:
+    """
+    mu over a frequency grid and its peak.
+
+    Attributes
+    ----------
+    omega_rad_s : numpy.ndarray
+        Frequencies, rad/s, shape (N,).
+    mu : numpy.ndarray
+        mu(j omega), shape (N,).
+    d_scales : numpy.ndarray
+        Optimal D-scales, shape (N, b), last column 1.
+    peak : float
+        max over the grid of mu.
+    peak_omega_rad_s : float
+        Where the peak is.
+
+    """
+
+    omega_rad_s: np.ndarray
+    mu: np.ndarray
+    d_scales: np.ndarray
+    peak: float
+    peak_omega_rad_s: float
+
+
+def mu_curve(omega_rad_s: np.ndarray, m: np.ndarray,
+             log_d0: Optional[np.ndarray] = None) -> MuCurve:
+    """Return the robust-performance mu curve of M (N, 3, 3) over ``omega_rad_s``."""
+    bound = mu_upper_bound(m, log_d0)
+    i = int(np.argmax(bound.mu))
+    return MuCurve(np.asarray(omega_rad_s, float), bound.mu, bound.d_scales,
+                   float(bound.mu[i]), float(omega_rad_s[i]))
+
+
+def rs_mu_curve(omega_rad_s: np.ndarray, m: np.ndarray) -> MuCurve:
+    """Return the robust-stability mu curve (top-left 2 x 2 block) of M over ``omega_rad_s``."""
+    bound = mu_upper_bound(np.asarray(m)[..., :2, :2])
+    i = int(np.argmax(bound.mu))
+    return MuCurve(np.asarray(omega_rad_s, float), bound.mu, bound.d_scales,
+                   float(bound.mu[i]), float(omega_rad_s[i]))

@@ -1,0 +1,257 @@
+"""
+The ``design`` executable: node ``cd_design``, and ``design --offline PARAMS.yaml --out DIR``.
+
+The node computes the robust SVD design (:func:`cd_design.design.compute_design`) from its
+parameters on start and publishes it on latched topics (reliable, transient-local, keep last 1,
+so a controller started later still gets it): ``design/U`` (m x r), ``design/V`` (n x r),
+``design/sigma`` (r), ``design/modes`` (r x (q+1)^2: each mode's discrete controller, see
+:meth:`SisoBank.to_rows`), ``design/summary`` (std_msgs/String JSON, with the mu curve).
+``~/redesign`` (std_srvs/Trigger) recomputes and republishes; a change of ``method``,
+``lambda``, ``epsilon``, ``tau_p`` or a weight is validated by computing the new design, which is
+then published in one step (a refused set changes nothing).
+
+Offline: ``design --offline config/paper_machine.yaml --out DIR [-p name:=value ...]`` reads the
+``cd_design`` section of a ROS params file, applies the overrides, and writes ``design.npz`` and
+``design.yaml`` without starting ROS.
+"""
+
+import argparse
+import json
+from pathlib import Path
+import sys
+from typing import Any, Dict, FrozenSet, List, Optional
+
+from cd_design.design import compute_design, Design, DESIGN_METHODS
+from cd_design.design_files import save_design
+from cd_plant_sim import codec
+from cd_plant_sim.model import CdModel, load_model, ModelError
+from cd_plant_sim.ros_main import run_node, split_ros_args
+from cd_plant_sim.ros_params import (check_value, declare_specs, describe_specs,
+                                     ParameterSpecError, ParamSpec, register_callbacks)
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from std_msgs.msg import Float64MultiArray, String
+from std_srvs.srv import Trigger
+import yaml
+
+__all__ = ['PARAMETERS', 'DesignNode', 'design_params', 'main', 'offline']
+
+NODE_NAME = 'cd_design'
+#: Latched: late subscribers (a restarted controller) get the last design (interfaces.md).
+LATCHED_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+ALL_METHODS = DESIGN_METHODS + ('dk_full_order', 'full_block')
+
+
+def _lambda_ok(value: Any) -> Optional[str]:
+    if isinstance(value, str) and value.strip().lower() == 'auto':
+        return None
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return f"lambda must be 'auto' or a number of seconds > 0, got {value!r}"
+    if not (value == value and 0 < value < float('inf')):
+        return f"lambda must be 'auto' or a finite number of seconds > 0, got {value}"
+    return None
+
+
+PARAMETERS = (
+    ParamSpec('model', 'paper_machine', 'Model YAML path or shipped model name',
+              read_only=True),
+    ParamSpec('sample_time', 20.0, 'Controller sample time T', 's', minimum=0.0,
+              exclusive_minimum=True, read_only=True),
+    ParamSpec('n_frequencies', 400, 'Points of the log frequency grid 1e-4..1e2 rad/min',
+              minimum=50, maximum=100000, read_only=True),
+    ParamSpec('method', 'imc_pi', 'Design method', choices=ALL_METHODS),
+    ParamSpec('lambda', 'auto', "IMC time constant: 'auto' (mu-optimal) or seconds > 0", 's',
+              dynamic=True, validator=_lambda_ok),
+    ParamSpec('epsilon', 0.12, 'Modes with singular value <= epsilon are not controlled',
+              'units of P_CD', minimum=0.0, maximum=1e6),
+    ParamSpec('tau_p', 300.0, 'Desired closed-loop time constant of w_P, eq. (48)', 's',
+              minimum=0.0, exclusive_minimum=True, maximum=1e7),
+    ParamSpec('w_io_gain', 0.1, 'Steady-state gain of w_I and w_O, eq. (46)',
+              'relative error', minimum=0.0, exclusive_minimum=True, maximum=10.0),
+    ParamSpec('w_io_high_gain', 1.0, 'High-frequency gain of w_I and w_O', 'relative error',
+              minimum=0.0, exclusive_minimum=True, maximum=100.0),
+    ParamSpec('w_io_time_constant_s', 60.0, 'Denominator time constant of w_I and w_O', 's',
+              minimum=0.0, exclusive_minimum=True, maximum=1e7),
+    ParamSpec('w_p_gain', 0.5, 'High-frequency gain b of w_P, eq. (5)', '', minimum=0.0,
+              exclusive_minimum=True, maximum=100.0),
+    ParamSpec('w_p_steady_state_error', 0.004, 'Allowed steady-state error 1 / w_P(0)', '',
+              minimum=0.0, exclusive_minimum=True, maximum=1.0),
+)
+#: The parameters that shape the design (a change of one redesigns).
+DESIGN_KEYS = frozenset(s.name for s in PARAMETERS) - {'model'}
+WEIGHT_KEYS = ('w_io_gain', 'w_io_high_gain', 'w_io_time_constant_s', 'w_p_gain',
+               'w_p_steady_state_error')
+
+
+def design_params(values: Dict[str, Any]) -> Dict[str, Any]:
+    """Return the :func:`compute_design` parameters of a set of node parameter values."""
+    lam = values['lambda']
+    return {'method': values['method'],
+            'lambda': 'auto' if isinstance(lam, str) and lam.strip().lower() == 'auto'
+            else float(lam),
+            'epsilon': float(values['epsilon']), 'tau_p': float(values['tau_p']),
+            'sample_time': float(values['sample_time']),
+            'n_frequencies': int(values['n_frequencies']),
+            'weights': {k: float(values[k]) for k in WEIGHT_KEYS}}
+
+
+def summary_message(design: Design) -> String:
+    """Return design/summary: the summary JSON with the mu curves (the paper's Fig. 5)."""
+    summary = design.summary()
+    summary['mu_curve'] = {'omega_rad_s': design.omega_rad_s.tolist(),
+                           'mu': design.mu.tolist(), 'mu_rs': design.mu_rs.tolist()}
+    summary['sigma'] = design.sigma.tolist()
+    return String(data=json.dumps(summary))
+
+
+class DesignNode(Node):
+    """The design node (name ``cd_design``); ``**kwargs`` go to Node."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(NODE_NAME, **kwargs)
+        self._values = declare_specs(self, PARAMETERS)
+        self.model: CdModel = load_model(self._values['model'])
+        self.design = compute_design(self.model, design_params(self._values))
+        self._pending: Optional[Design] = None
+        self.published = 0
+        self._pubs = {name: self.create_publisher(Float64MultiArray, f'design/{name}',
+                                                  LATCHED_QOS)
+                      for name in ('U', 'V', 'sigma', 'modes')}
+        self._pub_summary = self.create_publisher(String, 'design/summary', LATCHED_QOS)
+        self.create_service(Trigger, '~/redesign', self._on_redesign)
+        register_callbacks(self, PARAMETERS, self._apply, self._check)
+        self.publish()
+
+    def _check(self, values: Dict[str, Any]) -> Optional[str]:
+        """Compute the design a parameter set asks for; return why it fails, or None."""
+        self._pending = None
+        try:
+            self._pending = compute_design(self.model, design_params(values))
+        except ValueError as err:
+            return str(err)
+        return None
+
+    def _apply(self, values: Dict[str, Any], changed: FrozenSet[str]) -> None:
+        self._values = values
+        if changed & DESIGN_KEYS and self._pending is not None:
+            self.design, self._pending = self._pending, None
+            self.publish()
+
+    def publish(self) -> None:
+        """Publish the current design on the latched topics."""
+        design = self.design
+        self._pubs['U'].publish(codec.to_msg(design.u))
+        self._pubs['V'].publish(codec.to_msg(design.v))
+        self._pubs['sigma'].publish(codec.to_msg(design.sigma, ('mode',)))
+        self._pubs['modes'].publish(codec.to_msg(design.modes.to_rows(),
+                                                 ('mode', 'coefficient')))
+        self._pub_summary.publish(summary_message(design))
+        self.published += 1
+        self.get_logger().info(
+            f'published design {design.design_hash[:12]}: {design.method}, lambda '
+            f'{design.lambda_s:.1f} s, epsilon {design.epsilon:g}, {design.n_controlled} modes, '
+            f'mu {design.mu_peak:.3f}')
+
+    def _on_redesign(self, request: Trigger.Request, response: Trigger.Response
+                     ) -> Trigger.Response:
+        try:
+            self.design = compute_design(self.model, design_params(self._values))
+        except ValueError as err:
+            response.success, response.message = False, str(err)
+            return response
+        self.publish()
+        response.success = True
+        response.message = (f'design {self.design.design_hash[:12]} published, mu '
+                            f'{self.design.mu_peak:.4f}')
+        return response
+
+
+def _parse_override(text: str) -> tuple:
+    name, sep, value = text.partition(':=')
+    if not sep or not name:
+        raise ValueError(f"override '{text}' is not name:=value")
+    return name, yaml.safe_load(value)
+
+
+def read_params_file(path: str) -> Dict[str, Any]:
+    """Return the ``cd_design`` section of a ROS params file (any ``*/cd_design`` key)."""
+    try:
+        content = yaml.safe_load(Path(path).read_text()) or {}
+    except (OSError, yaml.YAMLError) as err:
+        raise ValueError(f'cannot read params file {path}: {err}') from err
+    if not isinstance(content, dict):
+        raise ValueError(f'params file {path} does not hold a mapping')
+    for key, section in content.items():
+        if str(key).split('/')[-1] == NODE_NAME and isinstance(section, dict):
+            return dict(section.get('ros__parameters', {}) or {})
+    return {}
+
+
+def offline(params_file: Optional[str], out_dir: str, overrides: List[str]) -> Design:
+    """
+    Compute the design of a params file (plus overrides) and write design.npz/design.yaml.
+
+    Raises
+    ------
+    ValueError, ModelError
+        On a bad file, override, parameter or model (one-line reasons).
+
+    """
+    values = {s.name: s.default for s in PARAMETERS}
+    if params_file:
+        given = read_params_file(params_file)
+        unknown = sorted(set(given) - set(values) - {'use_sim_time'})
+        if unknown:
+            raise ValueError(f'unknown cd_design parameter(s) {unknown} in {params_file}')
+        values.update({k: v for k, v in given.items() if k in values})
+    for text in overrides:
+        name, value = _parse_override(text)
+        if name not in values:
+            raise ValueError(f'unknown cd_design parameter {name!r}')
+        values[name] = value
+    for spec in PARAMETERS:
+        value = values[spec.name]
+        if isinstance(spec.default, float) and type(value) is int:
+            values[spec.name] = float(value)  # offline, YAML's 300 means 300.0
+    reasons = [r for r in (check_value(s, values[s.name]) for s in PARAMETERS) if r]
+    if reasons:
+        raise ValueError('; '.join(reasons))
+    design = compute_design(load_model(values['model']), design_params(values))
+    save_design(design, out_dir)
+    return design
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog='design', formatter_class=argparse.RawDescriptionHelpFormatter,
+        description='The robust SVD design node (cd_design), or --offline to write the design '
+                    'files. Parameters:\n' + describe_specs(PARAMETERS))
+    parser.add_argument('--offline', metavar='PARAMS.yaml', nargs='?', const='',
+                        help='compute without ROS from a params file (its cd_design section)')
+    parser.add_argument('--out', metavar='DIR', help='folder for design.npz and design.yaml')
+    parser.add_argument('-p', '--param', action='append', default=[], metavar='NAME:=VALUE',
+                        help='override a parameter (offline)')
+    return parser
+
+
+def main(args: Optional[List[str]] = None) -> int:
+    """Run the design node, or the offline design with --offline; 2 on bad input."""
+    argv, own = split_ros_args('design', args)
+    options = _parser().parse_args(own)
+    if options.offline is None:
+        return run_node('design', _parser(), lambda opts: DesignNode(),
+                        (ParameterSpecError, ModelError, ValueError), argv)
+    if not options.out:
+        print('design: --offline needs --out DIR', file=sys.stderr)
+        return 2
+    try:
+        design = offline(options.offline or None, options.out, options.param)
+    except (ValueError, ModelError, OSError) as err:
+        print(f'design: {err}'.replace('\n', ' '), file=sys.stderr)
+        return 2
+    print(f'{design.method}: lambda {design.lambda_s:.1f} s ({design.lambda_s / 60:.2f} min), '
+          f'epsilon {design.epsilon:g}, {design.n_controlled} of {design.sigma.size} modes, '
+          f'mu {design.mu_peak:.4f}, robust-stability mu {design.mu_rs_peak:.4f}; '
+          f'wrote {Path(options.out) / "design.npz"} and design.yaml')
+    return 0

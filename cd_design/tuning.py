@@ -1,0 +1,218 @@
+"""
+Choice of the IMC tuning parameter lambda, seed section 4.1-4.3 (eq. 29-31, 35, 36-37).
+
+Corollary 8: with the SVD controller (14) and multiplicative input/output uncertainty the
+multivariable mu is the largest per-mode mu, and for the IMC controllers of a FOPDT p(s) the
+loop L_i = sigma_i p k_i of every controlled mode is the same function of lambda and theta
+(exp(-theta s)/(lambda s) for PI), whatever sigma_i. M_i depends on sigma_i only through
+D_sigma M_1 D_sigma^-1 with D_sigma = diag(1/sigma_i, 1, 1), a D-scaling that mu ignores; so one
+SISO problem (sigma = 1) serves all modes, and one lambda.
+
+Two choices of lambda are offered:
+
+- :func:`mu_optimal_lambda`: minimize over lambda the peak over frequency of the
+  robust-performance mu (section 5.3: lambda = 8.26 min, mu = 1.028 for the paper machine);
+  a coarse log grid, then a bounded Brent search on log lambda around the best grid point, each
+  mu curve warm-started from the D-scales of the nearest lambda already evaluated.
+- :func:`fastest_robust_lambda`: the smallest lambda whose robust-stability mu peak (top-left
+  2 x 2 block of M) is below one, eq. (35): a grid scan upwards, then Brent's root finder.
+
+Both search only nominally stable lambdas (lambda above :func:`nominal_lambda_limit`): mu is a
+robustness test only for a nominally stable loop. Times in seconds, frequencies in rad/s.
+"""
+
+from dataclasses import dataclass
+from typing import Dict, Optional, Tuple
+
+import numpy as np
+from scipy.optimize import brentq, minimize_scalar
+
+from cd_design.mu import default_frequency_grid, mode_closed_loop, mu_curve, MuCurve
+from cd_design.mu import robust_stability_mu
+from cd_design.siso import controller_response, imc_parameters, loop_response
+from cd_design.weights import Weights
+
+__all__ = ['LambdaSearch', 'fastest_robust_lambda', 'imc_closed_loop', 'imc_mu_curve',
+           'mu_optimal_lambda', 'nominal_lambda_limit', 'robust_stability_peak']
+
+
+def imc_closed_loop(lambda_s: float, theta_s: float, tau_s: float, weights: Weights,
+                    form: str = 'pi', omega_rad_s: Optional[np.ndarray] = None,
+                    sigma: float = 1.0) -> np.ndarray:
+    """Return M_i(j omega) (N, 3, 3) of the IMC controller of mode sigma_i (default grid)."""
+    omega = default_frequency_grid() if omega_rad_s is None else np.asarray(omega_rad_s, float)
+    params = imc_parameters(form, lambda_s, theta_s, tau_s)
+    k = controller_response(params, omega, sigma)
+    return mode_closed_loop(omega, k, sigma, theta_s, tau_s, weights)
+
+
+def _phase_margin(form: str, lambda_s: float, theta_s: float, tau_s: float) -> float:
+    """Return the phase margin (rad) of the IMC loop L at its single gain crossover."""
+    params = imc_parameters(form, lambda_s, theta_s, tau_s)
+
+    def log_gain(log_w: float) -> float:
+        return float(np.log(np.abs(loop_response(params, np.array([np.exp(log_w)]))[0])))
+
+    lo, hi = np.log(1e-6 / lambda_s), np.log(1e6 / lambda_s)
+    w_c = np.exp(brentq(log_gain, lo, hi, xtol=1e-12))
+    return float(np.angle(loop_response(params, np.array([w_c]))[0] * np.exp(1j * theta_s * w_c))
+                 - theta_s * w_c + np.pi)
+
+
+def nominal_lambda_limit(theta_s: float, tau_s: float, form: str = 'pi') -> float:
+    """
+    Return the lambda (s) below which the nominal IMC loop is unstable.
+
+    PI: L = exp(-theta s)/(lambda s) has phase margin pi/2 - theta/lambda, so lambda > 2 theta/pi.
+    PID: the root of the phase margin in lambda (gain and phase of L both fall with frequency, so
+    a positive phase margin at the single gain crossover is nominal stability).
+    """
+    imc_parameters(form, 1.0, theta_s, tau_s)  # validates form, theta and tau
+    if theta_s == 0.0:
+        return 0.0
+    if form == 'pi':
+        return 2.0 * theta_s / np.pi
+    lo, hi = 1e-4 * theta_s, 1e2 * theta_s
+    if _phase_margin(form, lo, theta_s, tau_s) > 0:
+        return 0.0  # e.g. the IMC-PID of eq. (29): |L| tends to 1/2 < 1 above 1/theta
+    return float(brentq(lambda lam: _phase_margin(form, lam, theta_s, tau_s), lo, hi,
+                        xtol=1e-10 * theta_s))
+
+
+def imc_mu_curve(lambda_s: float, theta_s: float, tau_s: float, weights: Weights,
+                 form: str = 'pi', omega_rad_s: Optional[np.ndarray] = None,
+                 log_d0: Optional[np.ndarray] = None) -> MuCurve:
+    """Return the robust-performance mu curve of the IMC design at ``lambda_s``."""
+    omega = default_frequency_grid() if omega_rad_s is None else np.asarray(omega_rad_s, float)
+    m = imc_closed_loop(lambda_s, theta_s, tau_s, weights, form, omega)
+    return mu_curve(omega, m, log_d0)
+
+
+def robust_stability_peak(lambda_s: float, theta_s: float, tau_s: float, weights: Weights,
+                          form: str = 'pi', omega_rad_s: Optional[np.ndarray] = None) -> float:
+    """
+    Return the peak over frequency of the robust-stability mu at ``lambda_s`` (eq. 35).
+
+    Returns inf when the nominal loop is unstable (lambda at or below the nominal limit), since
+    no uncertainty is then tolerated. Closed form per frequency: well under a millisecond.
+    """
+    if not (np.isfinite(lambda_s) and lambda_s > 0):
+        return float('inf')
+    if lambda_s <= nominal_lambda_limit(theta_s, tau_s, form):
+        return float('inf')
+    m = imc_closed_loop(lambda_s, theta_s, tau_s, weights, form, omega_rad_s)
+    return float(np.max(robust_stability_mu(m)))
+
+
+def _search_range(theta_s: float, tau_s: float, form: str) -> Tuple[float, float]:
+    low = nominal_lambda_limit(theta_s, tau_s, form)
+    floor = 1e-3 * (theta_s + tau_s)
+    return max(low * (1.0 + 1e-3), floor), 100.0 * (theta_s + tau_s)
+
+
+@dataclass(frozen=True, eq=False)
+class LambdaSearch:
+    """
+    The result of a lambda search.
+
+    Attributes
+    ----------
+    lambda_s : float
+        The chosen lambda, seconds.
+    mu_peak : float
+        Peak over frequency of the robust-performance mu at ``lambda_s``.
+    curve : MuCurve
+        The robust-performance mu curve at ``lambda_s``.
+    n_evaluations : int
+        Mu curves computed.
+    bounds_s : tuple of float
+        The lambda interval searched, seconds.
+    at_bound : bool
+        True when the optimum lies on the edge of the searched interval.
+
+    """
+
+    lambda_s: float
+    mu_peak: float
+    curve: MuCurve
+    n_evaluations: int
+    bounds_s: Tuple[float, float]
+    at_bound: bool
+
+
+def mu_optimal_lambda(theta_s: float, tau_s: float, weights: Weights, form: str = 'pi',
+                      omega_rad_s: Optional[np.ndarray] = None, n_coarse: int = 16,
+                      xtol: float = 1e-5) -> LambdaSearch:
+    """
+    Return the lambda minimizing the peak robust-performance mu (section 4.2, 5.3).
+
+    Parameters
+    ----------
+    theta_s, tau_s : float
+        Dead time and time constant of p(s), seconds.
+    weights : Weights
+        The weights of eq. (46)-(48).
+    form : str
+        ``pi`` or ``pid``.
+    omega_rad_s : array_like, optional
+        Frequency grid (rad/s); default :func:`default_frequency_grid` (400 points).
+    n_coarse : int
+        Points of the coarse log-lambda grid.
+    xtol : float
+        Tolerance of the Brent search in log(lambda) (relative tolerance in lambda).
+
+    """
+    omega = default_frequency_grid() if omega_rad_s is None else np.asarray(omega_rad_s, float)
+    low, high = _search_range(theta_s, tau_s, form)
+    cache: Dict[float, MuCurve] = {}
+
+    def peak(log_lam: float) -> float:
+        if log_lam not in cache:
+            warm = None
+            if cache:
+                nearest = min(cache, key=lambda k: abs(k - log_lam))
+                warm = np.log(cache[nearest].d_scales[:, :2])
+            cache[log_lam] = imc_mu_curve(float(np.exp(log_lam)), theta_s, tau_s, weights,
+                                          form, omega, warm)
+        return cache[log_lam].peak
+
+    grid = np.linspace(np.log(low), np.log(high), n_coarse)
+    values = np.array([peak(g) for g in grid])
+    i = int(np.argmin(values))
+    lo, hi = grid[max(i - 1, 0)], grid[min(i + 1, n_coarse - 1)]
+    minimize_scalar(peak, bounds=(lo, hi), method='bounded', options={'xatol': xtol})
+    best = min(cache, key=lambda k: cache[k].peak)
+    at_bound = bool(np.isclose(best, grid[0], atol=2 * xtol)
+                    or np.isclose(best, grid[-1], atol=2 * xtol))
+    curve = cache[best]
+    return LambdaSearch(lambda_s=float(np.exp(best)), mu_peak=curve.peak, curve=curve,
+                        n_evaluations=len(cache), bounds_s=(low, high), at_bound=at_bound)
+
+
+def fastest_robust_lambda(theta_s: float, tau_s: float, weights: Weights, form: str = 'pi',
+                          omega_rad_s: Optional[np.ndarray] = None, n_coarse: int = 32,
+                          rtol: float = 1e-9) -> float:
+    """
+    Return the smallest lambda (s) whose robust-stability mu peak is 1, eq. (35).
+
+    Above it (up to the next grid point at least) the peak is below 1. Raises ValueError when
+    no lambda in the search range is robustly stable.
+    """
+    omega = default_frequency_grid() if omega_rad_s is None else np.asarray(omega_rad_s, float)
+    low, high = _search_range(theta_s, tau_s, form)
+
+    def excess(log_lam: float) -> float:
+        m = imc_closed_loop(float(np.exp(log_lam)), theta_s, tau_s, weights, form, omega)
+        return float(np.max(robust_stability_mu(m))) - 1.0
+
+    grid = np.linspace(np.log(low), np.log(high), n_coarse)
+    values = np.array([excess(g) for g in grid])
+    below = np.flatnonzero(values < 0)
+    if below.size == 0:
+        raise ValueError('no lambda in the searched range is robustly stable: reduce the '
+                         'uncertainty weights')
+    j = int(below[0])
+    if j == 0:
+        return float(np.exp(grid[0]))
+    root = brentq(excess, grid[j - 1], grid[j], xtol=rtol)
+    return float(np.exp(root))

@@ -1,0 +1,92 @@
+"""
+The ``main()`` of every node executable of the package, in the ros2/demos style.
+
+``--help`` answers before rclpy starts; SIGINT and SIGTERM shut the context down (rclpy's
+handlers), which ends the spin with a clean exit 0; a bad argument, parameter or file gives a
+one-line reason on stderr and exit 2.
+"""
+
+import argparse
+import sys
+from typing import Callable, List, Optional, Sequence, Tuple, Type
+
+import rclpy
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
+from rclpy.utilities import remove_ros_args
+
+__all__ = ['run_node', 'split_ros_args']
+
+
+def split_ros_args(name: str, args: Optional[Sequence[str]]) -> Tuple[List[str], List[str]]:
+    """
+    Return (the full argv, the program's own arguments after removing ``--ros-args``).
+
+    Raises
+    ------
+    SystemExit
+        With code 2 and a one-line reason when the ROS arguments cannot be parsed.
+
+    """
+    argv = list(sys.argv if args is None else args)
+    try:
+        return argv, remove_ros_args(argv)[1:]
+    except Exception as err:  # noqa: B902 - rcl reports bad --ros-args as RCLError types
+        print(f'{name}: bad ROS arguments: {err}'.replace('\n', ' '), file=sys.stderr)
+        raise SystemExit(2) from err
+
+
+def run_node(name: str, parser: argparse.ArgumentParser,
+             make_node: Callable[[argparse.Namespace], Node],
+             errors: Tuple[Type[BaseException], ...],
+             args: Optional[Sequence[str]] = None) -> int:
+    """
+    Parse arguments, start rclpy, spin one node until shutdown, and return the exit code.
+
+    Parameters
+    ----------
+    name : str
+        Program name for messages.
+    parser : argparse.ArgumentParser
+        The program's own options (``--help`` exits 0 here, before rclpy starts).
+    make_node : callable
+        Builds the node from the parsed options.
+    errors : tuple of exception types
+        Errors of bad parameters or files: printed on one line, exit 2.
+    args : sequence of str, optional
+        Command line with the program name first; ``sys.argv`` by default.
+
+    """
+    try:
+        argv, own = split_ros_args(name, args)
+    except SystemExit as stop:
+        return int(stop.code)
+    options = parser.parse_args(own)
+    try:
+        rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.ALL)
+    except Exception as err:  # noqa: B902 - as above
+        print(f'{name}: bad ROS arguments: {err}'.replace('\n', ' '), file=sys.stderr)
+        return 2
+    node = None
+    code = 0
+    try:
+        executor = SingleThreadedExecutor()
+        node = make_node(options)
+        executor.add_node(node)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except errors as err:
+        print(f'{name}: {err}'.replace('\n', ' '), file=sys.stderr)
+        code = 2
+    except Exception:  # noqa: B902 - see below
+        if rclpy.ok():
+            raise
+        # A signal shut the context down while the node was starting (rcl then refuses to
+        # create entities): a requested shutdown, not a failure.
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code

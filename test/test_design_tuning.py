@@ -1,0 +1,190 @@
+"""Tests of the IMC controllers, their discretization and the choice of lambda (seed 4.1-5.3)."""
+
+import time
+
+import numpy as np
+import pytest
+from scipy import signal
+
+from cd_design.design import compute_design, robust_stability_mu_peak
+from cd_design.mu import default_frequency_grid, mu_upper_bound
+from cd_design.siso import controller_response, discretize_imc, imc_mode_bank, imc_parameters
+from cd_design.siso import loop_response
+from cd_design.tuning import fastest_robust_lambda, imc_closed_loop, mu_optimal_lambda
+from cd_design.tuning import nominal_lambda_limit, robust_stability_peak
+from cd_design.weights import Weights
+from cd_plant_sim.model import load_model
+
+THETA, TAU = 120.0, 31.98  # seed eq. (40) in seconds
+T_SAMPLE = 20.0
+
+
+def test_paper_mu_optimal_lambda():
+    """Check section 5.3: IMC-PI mu-optimal lambda = 8.26 min, mu = 1.028, in well under 1 s."""
+    start = time.perf_counter()
+    result = mu_optimal_lambda(THETA, TAU, Weights(), 'pi')
+    elapsed = time.perf_counter() - start
+    # Reference: seed section 5.3 (lambda = 8.26 min, mu = 1.028); the model note computes
+    # mu = 1.027 at 8.26 min with the exact delay.
+    assert result.lambda_s / 60 == pytest.approx(8.26, abs=0.05)
+    assert result.mu_peak == pytest.approx(1.028, abs=0.005)
+    assert not result.at_bound
+    assert elapsed < 1.0
+
+
+def test_paper_weights_in_seconds():
+    """Check eq. (46)-(47) converted to seconds: w(s_sec) equals the minute form at s_min/60."""
+    w = Weights()
+    s_min = 1j * np.logspace(-4, 2, 7)  # rad/min
+    paper_io = 0.1 * (10 * s_min + 1) / (s_min + 1)
+    paper_p = 0.5 * (5 * s_min + 1) / (5 * s_min + 0.002)
+    wi, wo, wp = w.evaluate(s_min / 60.0)
+    np.testing.assert_allclose(wi, paper_io, rtol=1e-14)
+    np.testing.assert_allclose(wo, paper_io, rtol=1e-14)
+    np.testing.assert_allclose(wp, paper_p, rtol=1e-14)
+    assert Weights.from_dict(w.to_dict()) == w
+    with pytest.raises(ValueError, match='unknown weight'):
+        Weights.from_dict({'w_io_gian': 0.2})
+
+
+def test_corollary8_mode_independence():
+    """Check M_i(sigma) = D M_1 D^-1: same mu for sigma = 1 and 0.2, d_1 scaled by sigma."""
+    omega = default_frequency_grid()
+    w = Weights()
+    one = mu_upper_bound(imc_closed_loop(495.6, THETA, TAU, w, 'pi', omega, sigma=1.0))
+    low = mu_upper_bound(imc_closed_loop(495.6, THETA, TAU, w, 'pi', omega, sigma=0.2))
+    np.testing.assert_allclose(low.mu, one.mu, rtol=1e-9)
+    np.testing.assert_allclose(low.d_scales[:, 0], 0.2 * one.d_scales[:, 0], rtol=1e-5)
+    # The loop gain of every controlled mode is exp(-theta s)/(lambda s) for IMC-PI.
+    params = imc_parameters('pi', 495.6, THETA, TAU)
+    s = 1j * omega
+    np.testing.assert_allclose(loop_response(params, omega), np.exp(-THETA * s) / (495.6 * s),
+                               rtol=1e-12)
+
+
+@pytest.mark.parametrize('form', ['pi', 'pid'])
+def test_fastest_robustly_stable_lambda(form):
+    """Check eq. (35): RS mu peak is 1 at the fastest lambda and below 1 just above it."""
+    w = Weights()
+    lam = fastest_robust_lambda(THETA, TAU, w, form)
+    assert robust_stability_peak(lam, THETA, TAU, w, form) == pytest.approx(1.0, abs=1e-3)
+    assert robust_stability_peak(lam * 1.002, THETA, TAU, w, form) < 1.0
+    assert robust_stability_peak(lam * 0.998, THETA, TAU, w, form) > 1.0
+    assert lam > nominal_lambda_limit(THETA, TAU, form)
+
+
+def test_nominal_stability_limit_pi():
+    """Check the IMC-PI loop exp(-theta s)/(lambda s) is stable iff lambda > 2 theta / pi."""
+    assert nominal_lambda_limit(THETA, TAU, 'pi') == pytest.approx(2 * THETA / np.pi)
+    assert robust_stability_mu_peak(0.99 * 2 * THETA / np.pi, THETA, TAU, Weights()) == np.inf
+
+
+def test_robust_stability_check_is_fast():
+    """Check the controller node's live check takes < 50 ms (it is closed form)."""
+    w = Weights()
+    start = time.perf_counter()
+    for _ in range(10):
+        value = robust_stability_mu_peak(495.6, THETA, TAU, w, 'pi')
+    assert (time.perf_counter() - start) / 10 < 0.05
+    assert 0 < value < 1
+
+
+def test_imc_parameters_eq29_30():
+    """Check the PID tuning of eq. (29)-(30) and the PI gain of eq. (31)."""
+    lam = 400.0
+    pid = imc_parameters('pid', lam, THETA, TAU)
+    assert pid.gain == pytest.approx((2 * TAU + THETA) / (2 * (lam + THETA)))
+    assert pid.tau_i_s == pytest.approx(TAU + THETA / 2)
+    assert pid.tau_d_s == pytest.approx(TAU * THETA / (2 * TAU + THETA))
+    assert pid.tau_f_s == pytest.approx(lam * THETA / (2 * (lam + THETA)))
+    pi = imc_parameters('pi', lam, THETA, TAU)
+    k = controller_response(pi, np.array([1e-3]), np.array([0.5, 0.1]), epsilon=0.12)
+    np.testing.assert_allclose(k[0, 0], TAU / (lam * 0.5) * (1 + 1 / (TAU * 1e-3j)))
+    assert k[1, 0] == 0  # sigma <= epsilon: uncontrolled
+
+
+def _discrete_response(a, b, c, d, omega):
+    z = np.exp(1j * omega * T_SAMPLE)
+    return np.array([c @ np.linalg.solve(zk * np.eye(a.shape[0]) - a, b) + d for zk in z])
+
+
+@pytest.mark.parametrize('form', ['pi', 'pid'])
+def test_discretization_low_frequency_and_dc(form):
+    """Check the discrete controller matches k(j omega) at low frequency and has infinite DC."""
+    params = imc_parameters(form, 495.6, THETA, TAU)
+    a, b, c, d = discretize_imc(params, T_SAMPLE)
+    omega = np.array([1e-6, 1e-5, 1e-4])
+    rel = np.abs(_discrete_response(a, b, c, d, omega) / controller_response(params, omega) - 1)
+    # The step-invariant integrator T/(z - 1) is 1/(j omega) times (1 - j omega T/2 + ...):
+    # the relative error is omega T / 2 (half a sample of hold), vanishing at low frequency.
+    np.testing.assert_allclose(rel, omega * T_SAMPLE / 2, rtol=0.01)
+    bank = imc_mode_bank(params, np.array([2.0, 0.5, 0.05]), np.array([True, True, False]),
+                         T_SAMPLE)
+    dc = bank.dc_gain()
+    assert np.isinf(dc[0]) and np.isinf(dc[1]) and dc[2] == 0.0
+    assert a[0, 0] == 1.0  # the integrator is an exact sum
+
+
+@pytest.mark.parametrize('form', ['pi', 'pid'])
+def test_discrete_step_response_is_step_invariant(form):
+    """Check the bank's unit-step response at t = kT equals the continuous one (ZOH-exact)."""
+    params = imc_parameters(form, 495.6, THETA, TAU)
+    sigma = np.array([2.0])
+    bank = imc_mode_bank(params, sigma, np.array([True]), T_SAMPLE)
+    steps = 40
+    discrete = np.array([bank.step(np.ones(1))[0] for _ in range(steps)])
+    # Reference: scipy's continuous step response of k(s)/sigma (matrix exponential).
+    s_num = np.polymul([params.tau_i_s * params.tau_d_s, params.tau_i_s, 1.0],
+                       [params.gain / sigma[0]])
+    s_den = np.polymul([params.tau_i_s, 0.0], [params.tau_f_s, 1.0])
+    s_den = np.trim_zeros(s_den, 'f')
+    s_num = np.trim_zeros(s_num, 'f')
+    times = T_SAMPLE * np.arange(steps)
+    _, continuous = signal.step(signal.lti(s_num, s_den), T=times)
+    if form == 'pi':
+        np.testing.assert_allclose(continuous, params.gain / 2 * (1 + times / TAU), rtol=1e-9)
+    np.testing.assert_allclose(discrete, continuous, rtol=1e-9, atol=1e-12)
+
+
+def test_bank_rows_zero_for_uncontrolled():
+    """Check uncontrolled modes have all-zero rows and gains scale as 1/sigma (eq. 37)."""
+    params = imc_parameters('pid', 400.0, THETA, TAU)
+    sigma = np.array([3.0, 1.5, 0.1])
+    bank = imc_mode_bank(params, sigma, sigma > 0.12, T_SAMPLE)
+    rows = bank.to_rows()
+    assert rows.shape == (3, 9) and np.all(rows[2] == 0)
+    np.testing.assert_allclose(bank.d[0] * 3.0, bank.d[1] * 1.5)
+    np.testing.assert_allclose(bank.c[0] * 3.0, bank.c[1] * 1.5)
+
+
+def test_compute_design_paper_machine():
+    """Check the paper design end to end: 118 modes, lambda 8.26 min, mu 1.027, < 1 s."""
+    model = load_model('paper_machine')
+    model.interaction_matrix()
+    start = time.perf_counter()
+    design = compute_design(model, {'method': 'imc_pi', 'lambda': 'auto', 'epsilon': 0.12})
+    elapsed = time.perf_counter() - start
+    assert design.n_controlled == 118
+    assert design.lambda_s / 60 == pytest.approx(8.26, abs=0.05)
+    assert design.mu_peak == pytest.approx(1.028, abs=0.005)
+    assert design.mu_rs_peak < 1
+    assert design.modes.channels == 130 and design.modes.order == 1
+    assert design.u.shape == (650, 130) and design.v.shape == (130, 130)
+    assert elapsed < 1.0
+
+
+def test_compute_design_rejects_bad_params():
+    """Check clear errors: later methods, unknown methods and keys, unstable lambda."""
+    model = load_model('paper_machine')
+    with pytest.raises(ValueError, match='not implemented yet'):
+        compute_design(model, {'method': 'dk_full_order'})
+    with pytest.raises(ValueError, match='unknown'):
+        compute_design(model, {'method': 'lqr'})
+    with pytest.raises(ValueError, match='unknown design parameter'):
+        compute_design(model, {'lamda': 300})
+    with pytest.raises(ValueError, match='nominal stability'):
+        compute_design(model, {'lambda': 60.0})
+    with pytest.raises(ValueError, match='no controlled mode'):
+        compute_design(model, {'lambda': 300.0, 'epsilon': 10.0})
+    with pytest.raises(ValueError, match='disagrees'):
+        compute_design(model, {'tau_p': 300.0, 'weights': {'tau_p_s': 480.0}})
