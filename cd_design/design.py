@@ -28,8 +28,6 @@ import hashlib
 import json
 from typing import Any, Dict, Mapping
 
-import numpy as np
-
 from cd_design.mu import default_frequency_grid, robust_stability_mu
 from cd_design.siso import IMC_FORMS, imc_mode_bank, imc_parameters
 from cd_design.svd import plant_svd
@@ -37,6 +35,7 @@ from cd_design.tuning import fastest_robust_lambda, imc_closed_loop, imc_mu_curv
 from cd_design.tuning import mu_optimal_lambda, nominal_lambda_limit, robust_stability_peak
 from cd_design.weights import Weights
 from cd_plant_sim.lti_bank import SisoBank
+import numpy as np
 
 __all__ = ['DESIGN_METHODS', 'Design', 'compute_design', 'design_hash', 'parse_design_params',
            'robust_stability_mu_peak']
@@ -132,7 +131,7 @@ class Design:
         return SisoBank.from_rows(self.modes.to_rows(), self.sample_time_s)
 
     def summary(self) -> Dict[str, Any]:
-        """Return the JSON-serializable summary (``design/summary`` and design.yaml)."""
+        """Return the JSON-serializable summary, as published on design/summary."""
         sig = self.sigma[self.controlled]
         return {
             'method': self.method, 'form': self.form,

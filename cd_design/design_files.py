@@ -30,12 +30,11 @@ import tempfile
 from typing import Any, Dict, Tuple, Union
 import zipfile
 
-import numpy as np
-import yaml
-
 from cd_design.design import Design, design_hash
 from cd_design.weights import Weights
 from cd_plant_sim.lti_bank import SisoBank
+import numpy as np
+import yaml
 
 __all__ = ['DESIGN_FORMAT_VERSION', 'DesignFileError', 'PACKAGE_VERSION', 'load_design',
            'save_design']

@@ -30,9 +30,8 @@ then refines by a pattern search.
 from dataclasses import dataclass
 from typing import Optional
 
-import numpy as np
-
 from cd_design.weights import Weights
+import numpy as np
 
 __all__ = ['MuCurve', 'MuUpperBound', 'closed_loop_from_responses', 'default_frequency_grid',
            'mode_closed_loop', 'mu_curve', 'mu_lower_bound', 'mu_upper_bound',
@@ -209,31 +208,36 @@ def _objective(x, a1, a2, c3, frobenius: bool):
 def _newton(x, a1, a2, c3, frobenius: bool, max_iter: int):
     """Damped Newton on c1 (frobenius) or on lambda_max; return x and a convergence mask."""
     done = np.zeros(x.shape[0], dtype=bool)
+    active = np.arange(x.shape[0])
     for _ in range(max_iter):
+        if active.size == 0:
+            break
         with np.errstate(over='ignore', invalid='ignore', divide='ignore'):
-            f, grad, hess = _objective(x, a1, a2, c3, frobenius)
+            f, grad, hess = _objective(x[active], a1[active], a2[active], c3[active],
+                                       frobenius)
             step = _newton_direction(grad, hess)
             slope = np.einsum('ni,ni->n', grad, step)
         bad = ~np.all(np.isfinite(step), axis=1) | ~np.isfinite(slope)
-        step[bad], slope[bad] = 0.0, 0.0
         # Newton decrement -g.step ~ 2 (f - f*): below 1e-12 f the bound is exact to ~1e-12.
-        done |= bad | (-slope <= 1e-12 * f) | (np.abs(step).max(axis=1) < 1e-12)
-        active = np.flatnonzero(~done)
-        if active.size == 0:
-            break
-        t = np.ones(active.size)
+        converged = bad | (-slope <= 1e-12 * f) | (np.abs(step).max(axis=1) < 1e-12)
+        done[active[converged]] = True
+        keep = ~converged
+        active, f, step, slope = active[keep], f[keep], step[keep], slope[keep]
+        pending, t = np.arange(active.size), np.ones(active.size)
         for _ in range(40):
-            trial = np.clip(x[active] + t[:, None] * step[active], -_X_MAX, _X_MAX)
+            rows = active[pending]
+            trial = np.clip(x[rows] + t[:, None] * step[pending], -_X_MAX, _X_MAX)
             if frobenius:
-                value = _char_coefficients(trial, a1[active], a2[active], False)[0]
+                value = _char_coefficients(trial, a1[rows], a2[rows], False)[0]
             else:
-                value = _lambda_max(trial, a1[active], a2[active], c3[active])
-            ok = value <= f[active] + 1e-4 * t * slope[active] + 1e-15 * f[active]
-            x[active[ok]] = trial[ok]
-            active, t = active[~ok], t[~ok] * 0.5
-            if active.size == 0:
+                value = _lambda_max(trial, a1[rows], a2[rows], c3[rows])
+            ok = value <= f[pending] + 1e-4 * t * slope[pending] + 1e-15 * f[pending]
+            x[rows[ok]] = trial[ok]
+            pending, t = pending[~ok], t[~ok] * 0.5
+            if pending.size == 0:
                 break
-        done[active] = True  # no decrease along a descent direction: at round-off level
+        done[active[pending]] = True  # no decrease along a descent direction: round-off level
+        active = np.setdiff1d(active, active[pending], assume_unique=True)
     return x, done
 
 

@@ -34,9 +34,8 @@ has ample margin for at T = 20 s against theta = 120 s.
 from dataclasses import dataclass
 from typing import Tuple
 
-import numpy as np
-
 from cd_plant_sim.lti_bank import SisoBank
+import numpy as np
 
 __all__ = ['IMC_FORMS', 'ImcParameters', 'controller_response', 'discretize_imc',
            'imc_mode_bank', 'imc_parameters', 'loop_response']
@@ -197,7 +196,7 @@ def imc_mode_bank(params: ImcParameters, sigma: np.ndarray, controlled: np.ndarr
     if np.any(sigma[controlled] <= 0):
         raise ValueError('a controlled mode needs sigma > 0')
     a, b, c, d = discretize_imc(params, sample_time_s)
-    r, q = sigma.size, a.shape[0]
+    r = sigma.size
     inverse = np.divide(1.0, sigma, out=np.zeros(r), where=controlled)
     on = controlled.astype(float)
     return SisoBank(on[:, None, None] * a[None], on[:, None] * b[None],

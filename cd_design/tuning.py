@@ -24,13 +24,12 @@ robustness test only for a nominally stable loop. Times in seconds, frequencies 
 from dataclasses import dataclass
 from typing import Dict, Optional, Tuple
 
-import numpy as np
-from scipy.optimize import brentq, minimize_scalar
-
 from cd_design.mu import default_frequency_grid, mode_closed_loop, mu_curve, MuCurve
 from cd_design.mu import robust_stability_mu
 from cd_design.siso import controller_response, imc_parameters, loop_response
 from cd_design.weights import Weights
+import numpy as np
+from scipy.optimize import brentq, minimize_scalar
 
 __all__ = ['LambdaSearch', 'fastest_robust_lambda', 'imc_closed_loop', 'imc_mu_curve',
            'mu_optimal_lambda', 'nominal_lambda_limit', 'robust_stability_peak']

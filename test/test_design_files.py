@@ -2,14 +2,13 @@
 
 import json
 
-import numpy as np
-import pytest
-import yaml
-
 from cd_design.design import compute_design
 from cd_design.design_files import DESIGN_FORMAT_VERSION, DesignFileError, load_design
 from cd_design.design_files import save_design
 from cd_plant_sim.model import load_model
+import numpy as np
+import pytest
+import yaml
 
 _ARRAYS = ('u', 'v', 'sigma', 'controlled', 'omega_rad_s', 'mu', 'mu_rs', 'd_scales')
 

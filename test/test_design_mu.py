@@ -2,14 +2,13 @@
 
 import time
 
-import numpy as np
-import pytest
-from scipy.optimize import minimize
-
 from cd_design.mu import closed_loop_from_responses, default_frequency_grid, mode_closed_loop
 from cd_design.mu import mu_curve, mu_lower_bound, mu_upper_bound, robust_stability_mu
 from cd_design.siso import controller_response, imc_parameters
 from cd_design.weights import Weights
+import numpy as np
+import pytest
+from scipy.optimize import minimize
 
 THETA, TAU = 120.0, 31.98  # seed eq. (40): 2 min and 0.533 min in seconds
 LAMBDA_PAPER = 8.26 * 60.0  # seed section 5.3

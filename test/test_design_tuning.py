@@ -2,10 +2,6 @@
 
 import time
 
-import numpy as np
-import pytest
-from scipy import signal
-
 from cd_design.design import compute_design, robust_stability_mu_peak
 from cd_design.mu import default_frequency_grid, mu_upper_bound
 from cd_design.siso import controller_response, discretize_imc, imc_mode_bank, imc_parameters
@@ -14,6 +10,9 @@ from cd_design.tuning import fastest_robust_lambda, imc_closed_loop, mu_optimal_
 from cd_design.tuning import nominal_lambda_limit, robust_stability_peak
 from cd_design.weights import Weights
 from cd_plant_sim.model import load_model
+import numpy as np
+import pytest
+from scipy import signal
 
 THETA, TAU = 120.0, 31.98  # seed eq. (40) in seconds
 T_SAMPLE = 20.0

@@ -1,0 +1,87 @@
+"""The design node in process (issue 3): latched topics, parameter checks, ~/redesign."""
+
+from cd_design.node import DesignNode, LATCHED_QOS, offline
+from cd_design.design_files import load_design
+from cd_plant_sim import codec
+import numpy as np
+import pytest
+from rclpy.parameter import Parameter
+from rclpy.parameter_client import AsyncParameterClient
+from std_msgs.msg import Float64MultiArray, String
+from std_srvs.srv import Trigger
+
+from ros_harness import json_of, RosHarness  # noqa: I100 - the test folder's own helper
+
+pytestmark = pytest.mark.ros
+
+
+@pytest.fixture
+def world():
+    """Yield a harness with a running design node."""
+    harness = RosHarness()
+    harness.design = harness.add(DesignNode(context=harness.context))
+    yield harness
+    harness.close()
+
+
+def test_latched_topics_reach_a_late_subscriber(world):
+    """A subscriber created after publication still gets U, V, sigma, modes and the summary."""
+    assert world.design.published == 1
+    parts = {name: world.collect(Float64MultiArray, f'design/{name}', LATCHED_QOS)
+             for name in ('U', 'V', 'sigma', 'modes')}
+    summaries = world.collect(String, 'design/summary', LATCHED_QOS)
+    world.spin_until(lambda: summaries and all(parts.values()))
+    u = codec.from_msg(parts['U'][0], expected_shape=(650, 130))
+    v = codec.from_msg(parts['V'][0], expected_shape=(130, 130))
+    sigma = codec.from_msg(parts['sigma'][0], expected_shape=130)
+    np.testing.assert_allclose((u * sigma) @ v.T, world.design.model.interaction_matrix(),
+                               atol=1e-10)
+    summary = json_of(summaries[0])
+    # seed section 5.3: lambda = 8.26 min, mu = 1.028
+    assert summary['lambda_s'] == pytest.approx(8.26 * 60, abs=0.05 * 60)
+    assert summary['mu_peak'] == pytest.approx(1.028, abs=0.005)
+    assert summary['n_controlled'] == int(np.sum(sigma > 0.12))
+    assert len(summary['mu_curve']['mu']) == 400
+
+
+@pytest.mark.parametrize('name,value', [('epsilon', -1.0), ('lambda', 0.0),
+                                        ('lambda', float('nan')), ('method', 'foo'),
+                                        ('lambda', 'fast'), ('tau_p', -300.0)])
+def test_bad_parameters_are_refused(world, name, value):
+    """Epsilon -1, lambda 0 / NaN / 'fast', method 'foo' are refused and change nothing."""
+    old_hash = world.design.design.design_hash
+    client = AsyncParameterClient(world.probe, 'cd_design')
+    assert client.wait_for_services(timeout_sec=10.0)
+    result = world.spin_for(client.set_parameters([Parameter(name, value=value)]))
+    outcome = result.results[0]
+    assert not outcome.successful and outcome.reason
+    assert world.design.design.design_hash == old_hash
+    assert world.design.published == 1
+
+
+def test_changed_lambda_republishes_and_redesign_service(world):
+    """A good lambda recomputes and republishes; ~/redesign republishes the same design."""
+    summaries = world.collect(String, 'design/summary', LATCHED_QOS)
+    world.spin_until(lambda: len(summaries) >= 1)
+    client = AsyncParameterClient(world.probe, 'cd_design')
+    assert client.wait_for_services(timeout_sec=10.0)
+    result = world.spin_for(client.set_parameters([Parameter('lambda', value=600.0)]))
+    assert result.results[0].successful, result.results[0].reason
+    world.spin_until(lambda: len(summaries) >= 2)
+    assert json_of(summaries[-1])['lambda_s'] == 600.0
+    service = world.probe.create_client(Trigger, 'cd_design/redesign')
+    assert service.wait_for_service(timeout_sec=10.0)
+    response = world.spin_for(service.call_async(Trigger.Request()))
+    assert response.success, response.message
+    world.spin_until(lambda: len(summaries) >= 3)
+    assert json_of(summaries[-1])['design_hash'] == json_of(summaries[-2])['design_hash']
+
+
+def test_offline_design_files(tmp_path):
+    """design --offline writes files that load back with the paper's lambda and mu."""
+    design = offline(None, str(tmp_path), ['epsilon:=0.2', 'tau_p:=480'])
+    loaded = load_design(tmp_path)
+    assert loaded.design_hash == design.design_hash
+    assert loaded.epsilon == 0.2 and loaded.weights.tau_p_s == 480.0
+    with pytest.raises(ValueError, match='unknown cd_design parameter'):
+        offline(None, str(tmp_path), ['lambada:=3'])
