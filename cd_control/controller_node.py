@@ -23,6 +23,7 @@ import argparse
 from collections import deque
 import json
 import math
+import sys
 import time
 from typing import Any, Dict, FrozenSet, Optional
 
@@ -106,8 +107,11 @@ class SvdControllerNode(Node):
         self._values = declare_specs(self, PARAMETERS)
         self.model = load_model(self._values['model'])
         self.design: Optional[ControllerDesign] = None
+        self.weights = self._weights_of(None)
         self.controller: Optional[SvdController] = None
         self._received: Dict[str, Any] = {}
+        self._rs_cache: tuple = (None, math.nan)
+        self._last_2sigma = math.nan
         self._positions: Optional[np.ndarray] = None
         self._recent = deque(maxlen=SETPOINT_HISTORY)
         self._pending_profile: Optional[np.ndarray] = None
@@ -137,17 +141,21 @@ class SvdControllerNode(Node):
 
     # -- parameters -------------------------------------------------------------------------
 
-    @property
-    def weights(self) -> Weights:
-        """Return the weights of the design; the paper's when there is no design yet."""
-        if self.design is not None and isinstance(self.design.summary.get('weights'), dict):
-            return Weights.from_dict(self.design.summary['weights'])
+    @staticmethod
+    def _weights_of(design: Optional[ControllerDesign]) -> Weights:
+        """Return the weights of a design; the paper's when there is no design (yet)."""
+        if design is not None and isinstance(design.summary.get('weights'), dict):
+            return Weights.from_dict(design.summary['weights'])
         return Weights()
 
     def rs_mu(self, lambda_s: float, form: str) -> float:
         """Return the robust-stability mu peak (eq. 35) of the IMC loop at lambda."""
-        return robust_stability_mu_peak(lambda_s, self.model.theta_s, self.model.tau_s,
-                                        self.weights, form)
+        weights = self.weights
+        key = (lambda_s, form, id(weights))
+        if self._rs_cache[0] != key:
+            self._rs_cache = (key, robust_stability_mu_peak(
+                lambda_s, self.model.theta_s, self.model.tau_s, weights, form))
+        return self._rs_cache[1]
 
     def _check(self, values: Dict[str, Any]) -> Optional[str]:
         """Return why a merged parameter set cannot run, or None."""
@@ -239,6 +247,7 @@ class SvdControllerNode(Node):
     def _take_design(self, design: ControllerDesign) -> None:
         """Switch to a validated design, bumplessly, adopting its tuning if asked."""
         previous = self.controller.setpoints if self.controller is not None else None
+        self.weights = self._weights_of(design)
         self.design = design
         summary = design.summary
         if self._values['use_design_tuning'] and 'lambda_s' in summary:
@@ -290,9 +299,10 @@ class SvdControllerNode(Node):
             self._publish_status()
             return
         self._last_profile_time = time.monotonic()
-        self._pub_2sigma.publish(Float64(data=two_sigma(profile[np.isfinite(profile)])))
+        self._last_2sigma = two_sigma(profile)
         self._pending_profile = profile
-        self._try_control()
+        self._try_control()  # setpoints first: the status can wait a few microseconds
+        self._pub_2sigma.publish(Float64(data=self._last_2sigma))
 
     def _try_control(self) -> None:
         """Answer the latest unanswered profile once a design and the positions are there."""
@@ -326,7 +336,7 @@ class SvdControllerNode(Node):
         self.last_step = step
         self._recent.append(step.setpoints)
         self._pub_setpoints.publish(codec.to_msg(step.setpoints, ('actuator',)))
-        self._publish_status(profile)
+        self._publish_status()
 
     def _on_watchdog(self) -> None:
         """Hold and say so when no profile came within stale_timeout."""
@@ -338,15 +348,14 @@ class SvdControllerNode(Node):
                                                          ('actuator',)))
             self._publish_status()
 
-    def status(self, profile: Optional[np.ndarray] = None) -> Dict[str, Any]:
+    def status(self) -> Dict[str, Any]:
         """Return the status that ``controller/status`` publishes."""
         v = self._values
         controlled = self.controller.controlled if self.controller is not None else None
         step = self.last_step
         return {
             'state': self.state,
-            'profile_2sigma': None if profile is None else two_sigma(
-                profile[np.isfinite(profile)]),
+            'profile_2sigma': None if math.isnan(self._last_2sigma) else self._last_2sigma,
             'modes_controlled': None if controlled is None else int(controlled.sum()),
             'lambda_s': v['lambda'], 'epsilon': v['epsilon'], 'form': v['controller_form'],
             'mu_rs': self.rs_mu(v['lambda'], v['controller_form']),
@@ -359,8 +368,8 @@ class SvdControllerNode(Node):
             'design_hash': None if self.design is None else self.design.design_hash,
         }
 
-    def _publish_status(self, profile: Optional[np.ndarray] = None) -> None:
-        self._pub_status.publish(String(data=json.dumps(self.status(profile))))
+    def _publish_status(self) -> None:
+        self._pub_status.publish(String(data=json.dumps(self.status())))
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -375,3 +384,7 @@ def main(args=None) -> int:
     """Run the svd_controller node until SIGINT or SIGTERM; 2 for bad parameters or files."""
     return run_node(NODE_NAME, _parser(), lambda options: SvdControllerNode(),
                     (ParameterSpecError, ModelError, DesignRejected), args)
+
+
+if __name__ == '__main__':
+    sys.exit(main())

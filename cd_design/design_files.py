@@ -196,6 +196,8 @@ def load_design(path: Union[str, Path]) -> Design:
     if meta['method'] not in ('imc_pi', 'imc_pid'):
         raise DesignFileError(f"{npz_path}: method '{meta['method']}' is unknown")
     _check_arrays(arrays, npz_path, meta['method'])
+    for key in _ARRAYS:
+        arrays[key].setflags(write=False)  # a design is a value, as when computed
     try:
         weights = Weights.from_dict(meta['weights'])
         modes = SisoBank.from_rows(arrays['mode_rows'], float(meta['sample_time_s']))

@@ -73,43 +73,20 @@ def closed_loop_from_responses(p: np.ndarray, k: np.ndarray, sigma: np.ndarray,
                                                        for a in (p, k, sigma, w_i, w_o, w_p)))
     gp = sigma * p
     sens = 1.0 / (1.0 + gp * k)
-    comp = gp * k * sens
-    m = np.empty(p.shape + (3, 3), dtype=complex)
-    m[..., 0, 0] = -w_i * comp
-    m[..., 0, 1] = -w_i * k * sens
-    m[..., 0, 2] = w_i * k * sens
-    m[..., 1, 0] = w_o * gp * sens
-    m[..., 1, 1] = -w_o * comp
-    m[..., 1, 2] = w_o * comp
-    m[..., 2, 0] = w_p * gp * sens
-    m[..., 2, 1] = w_p * sens
-    m[..., 2, 2] = -w_p * sens
-    return m
+    comp, ks, gs = gp * k * sens, k * sens, gp * sens
+    rows = ((-w_i * comp, -w_i * ks, w_i * ks), (w_o * gs, -w_o * comp, w_o * comp),
+            (w_p * gs, w_p * sens, -w_p * sens))
+    return np.stack([np.stack(row, axis=-1) for row in rows], axis=-2)
 
 
 def mode_closed_loop(omega_rad_s: np.ndarray, controller_response: np.ndarray, sigma: float,
                      theta_s: float, tau_s: float, weights: Weights) -> np.ndarray:
     """
-    Return M_i(j omega) for any SISO controller given by its frequency response.
+    Return M_i(j omega), shape (N, 3, 3), for any SISO controller k_i(j omega) of shape (N,).
 
-    Parameters
-    ----------
-    omega_rad_s : array_like
-        Frequencies in rad/s, shape (N,).
-    controller_response : array_like
-        k_i(j omega), shape (N,) (PI, PID or any other controller).
-    sigma : float
-        The mode's singular value.
-    theta_s, tau_s : float
-        Dead time and time constant of p(s) = exp(-theta s)/(tau s + 1), eq. (28), seconds.
-    weights : Weights
-        w_I, w_O, w_P of eq. (46)-(48).
-
-    Returns
-    -------
-    numpy.ndarray
-        Shape (N, 3, 3).
-
+    PI, PID or any other controller (e.g. a state-space H-infinity one) given by its frequency
+    response at ``omega_rad_s`` (rad/s); p(s) = exp(-theta s)/(tau s + 1) of eq. (28) with
+    theta, tau in seconds; ``weights`` of eq. (46)-(48).
     """
     s = 1j * np.asarray(omega_rad_s, dtype=float)
     p = np.exp(-theta_s * s) / (tau_s * s + 1.0)

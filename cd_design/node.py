@@ -255,3 +255,7 @@ def main(args: Optional[List[str]] = None) -> int:
           f'mu {design.mu_peak:.4f}, robust-stability mu {design.mu_rs_peak:.4f}; '
           f'wrote {Path(options.out) / "design.npz"} and design.yaml')
     return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

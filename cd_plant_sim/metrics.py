@@ -11,9 +11,10 @@ __all__ = ['best_achievable', 'two_sigma']
 
 
 def two_sigma(profile: np.ndarray) -> float:
-    """Return 2 std(profile) across lanes (population std, about the mean), NaN lanes ignored."""
+    """Return 2 std(profile) across lanes (about the mean), NaN and Inf lanes ignored."""
     values = np.asarray(profile, dtype=float)
-    return float(2.0 * np.nanstd(values))
+    finite = np.isfinite(values)
+    return float(2.0 * np.std(values if finite.all() else values[finite]))
 
 
 def best_achievable(disturbance: np.ndarray, controlled_u: np.ndarray) -> np.ndarray:

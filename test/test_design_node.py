@@ -1,7 +1,7 @@
 """The design node in process (issue 3): latched topics, parameter checks, ~/redesign."""
 
-from cd_design.node import DesignNode, LATCHED_QOS, offline
 from cd_design.design_files import load_design
+from cd_design.node import DesignNode, LATCHED_QOS, offline
 from cd_plant_sim import codec
 import numpy as np
 import pytest
@@ -78,7 +78,7 @@ def test_changed_lambda_republishes_and_redesign_service(world):
 
 
 def test_offline_design_files(tmp_path):
-    """design --offline writes files that load back with the paper's lambda and mu."""
+    """Offline design (design --offline) writes files that load back with the paper's lambda and mu."""
     design = offline(None, str(tmp_path), ['epsilon:=0.2', 'tau_p:=480'])
     loaded = load_design(tmp_path)
     assert loaded.design_hash == design.design_hash
