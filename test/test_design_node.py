@@ -78,7 +78,7 @@ def test_changed_lambda_republishes_and_redesign_service(world):
 
 
 def test_offline_design_files(tmp_path):
-    """Offline design (design --offline) writes files that load back with the paper's lambda and mu."""
+    """Offline design writes files that load back with the parameters it was given."""
     design = offline(None, str(tmp_path), ['epsilon:=0.2', 'tau_p:=480'])
     loaded = load_design(tmp_path)
     assert loaded.design_hash == design.design_hash
