@@ -1,6 +1,5 @@
 """Tests of the per-mode closed loop M_i and its mu bounds (seed eq. 10, 27, 45-50, 53-54)."""
 
-import time
 
 from cd_design.mu import closed_loop_from_responses, default_frequency_grid, mode_closed_loop
 from cd_design.mu import mu_curve, mu_lower_bound, mu_upper_bound, robust_stability_mu
@@ -111,19 +110,6 @@ def test_paper_peak_value():
     curve = mu_curve(omega, m)
     assert curve.peak == pytest.approx(1.0272, abs=5e-4)
     assert curve.d_scales.shape == (omega.size, 3) and np.all(curve.d_scales[:, 2] == 1)
-
-
-def test_mu_curve_speed():
-    """Check one cold 400-point mu curve takes well under 0.1 s (typically 10 ms)."""
-    omega, m = _imc_m('pi')
-    best = min(_timed(lambda: mu_curve(omega, m)) for _ in range(3))
-    assert best < 0.1
-
-
-def _timed(func):
-    start = time.perf_counter()
-    func()
-    return time.perf_counter() - start
 
 
 def _mimo_closed_loop(p, k_modes, svd_u, svd_v, sigma, wi, wo, wp, project=False):

@@ -1,9 +1,7 @@
 """Tests of the IMC controllers, their discretization and the choice of lambda (seed 4.1-5.3)."""
 
-import time
-
 from cd_design.design import compute_design, robust_stability_mu_peak
-from cd_design.mu import default_frequency_grid, mu_upper_bound
+from cd_design.mu import default_frequency_grid, mu_upper_bound, robust_stability_mu
 from cd_design.siso import controller_response, discretize_imc, imc_mode_bank, imc_parameters
 from cd_design.siso import loop_response
 from cd_design.tuning import fastest_robust_lambda, imc_closed_loop, mu_optimal_lambda
@@ -19,16 +17,13 @@ T_SAMPLE = 20.0
 
 
 def test_paper_mu_optimal_lambda():
-    """Check section 5.3: IMC-PI mu-optimal lambda = 8.26 min, mu = 1.028, in well under 1 s."""
-    start = time.perf_counter()
+    """Check section 5.3: IMC-PI mu-optimal lambda = 8.26 min, mu = 1.028 (timing: bench)."""
     result = mu_optimal_lambda(THETA, TAU, Weights(), 'pi')
-    elapsed = time.perf_counter() - start
     # Reference: seed section 5.3 (lambda = 8.26 min, mu = 1.028); the model note computes
     # mu = 1.027 at 8.26 min with the exact delay.
     assert result.lambda_s / 60 == pytest.approx(8.26, abs=0.05)
     assert result.mu_peak == pytest.approx(1.028, abs=0.005)
     assert not result.at_bound
-    assert elapsed < 1.0
 
 
 def test_paper_weights_in_seconds():
@@ -78,13 +73,13 @@ def test_nominal_stability_limit_pi():
     assert robust_stability_mu_peak(0.99 * 2 * THETA / np.pi, THETA, TAU, Weights()) == np.inf
 
 
-def test_robust_stability_check_is_fast():
-    """Check the controller node's live check takes < 50 ms (it is closed form)."""
+def test_robust_stability_check_matches_the_curve():
+    """Check the controller node's live check equals the peak of the full RS mu curve."""
     w = Weights()
-    start = time.perf_counter()
-    for _ in range(10):
-        value = robust_stability_mu_peak(495.6, THETA, TAU, w, 'pi')
-    assert (time.perf_counter() - start) / 10 < 0.05
+    value = robust_stability_mu_peak(495.6, THETA, TAU, w, 'pi')
+    curve = robust_stability_mu(imc_closed_loop(495.6, THETA, TAU, w, 'pi',
+                                                default_frequency_grid()))
+    assert value == pytest.approx(float(np.max(curve)), rel=1e-12)
     assert 0 < value < 1
 
 
@@ -157,19 +152,15 @@ def test_bank_rows_zero_for_uncontrolled():
 
 
 def test_compute_design_paper_machine():
-    """Check the paper design end to end: 118 modes, lambda 8.26 min, mu 1.027, < 1 s."""
+    """Check the paper design end to end: 118 modes, lambda 8.26 min, mu 1.027."""
     model = load_model('paper_machine')
-    model.interaction_matrix()
-    start = time.perf_counter()
     design = compute_design(model, {'method': 'imc_pi', 'lambda': 'auto', 'epsilon': 0.12})
-    elapsed = time.perf_counter() - start
     assert design.n_controlled == 118
     assert design.lambda_s / 60 == pytest.approx(8.26, abs=0.05)
     assert design.mu_peak == pytest.approx(1.028, abs=0.005)
     assert design.mu_rs_peak < 1
     assert design.modes.channels == 130 and design.modes.order == 1
     assert design.u.shape == (650, 130) and design.v.shape == (130, 130)
-    assert elapsed < 1.0
 
 
 def test_compute_design_rejects_bad_params():
