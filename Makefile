@@ -30,7 +30,7 @@ build: setup
 	  --build-base build --install-base install --event-handlers console_cohesion- summary-
 
 demo: build
-	demo --open-loop --minutes 10
+	demo
 
 test: build
 	$(PY) -m pytest -q -p no:cacheprovider test

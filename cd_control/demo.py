@@ -1,19 +1,173 @@
 """
-The ``demo`` executable: run a scenario of the paper machine and report the profile's 2-sigma.
+The ``demo`` executable: a scenario closed loop, recorded, analyzed, summarized.
 
-Until the closed-loop scenarios land, ``demo --open-loop`` runs the paper machine open loop with
-the streak disturbance of Fig. 6 and prints 2-sigma once a simulated minute.
+``demo [--scenario NAME] [--minutes M] [--out DIR] [--processes]`` runs a scenario of
+:mod:`cd_control.scenarios` (default ``fig8_epsilon``; ``--list`` lists them) with the nodes of
+``bringup`` (in this process by default; ``--processes``: one child process each) and plant_sim
+in lockstep, so the loop runs as fast as the machine allows (:mod:`cd_control.demo_loop`). It
+shows a progress bar in simulated minutes on stderr (redrawn in place on a terminal, five lines
+otherwise), records the topics of ``bringup --record`` into ``DIR/bag`` (MCAP, in simulated
+time), writes the report of ``analyze`` (``metrics.json`` plus PNG plots) into ``DIR/report``
+and prints a summary. DIR defaults to ``out/demo/<scenario>`` under the current folder; its
+``bag`` and ``report`` folders are replaced.
+
+``demo --open-loop --minutes M`` keeps the former open-loop run (no ROS, no recording).
 """
 
 import argparse
+import json
+import math
+from pathlib import Path
+import shutil
 import sys
-from typing import List, Optional
+import threading
+import time
+from typing import Any, Dict, List, Optional, Sequence, TextIO
 
+from cd_control.analysis import analyze, BagError
+from cd_control.bringup import split_argv, StopSignals
+from cd_control.demo_loop import DemoError, record_loop
+from cd_control.plots import write_plots
+from cd_control.recorder import RecorderError
+from cd_control.scenarios import list_scenarios, load_scenario, Scenario, ScenarioError
 from cd_plant_sim.metrics import two_sigma
 from cd_plant_sim.model import load_model, ModelError
 from cd_plant_sim.simulator import PlantSimulator, SimulatorConfig, SimulatorError
 
-__all__ = ['main', 'run_open_loop']
+__all__ = ['DEFAULT_SCENARIO', 'main', 'run_demo', 'run_open_loop', 'summary_lines']
+
+DEFAULT_SCENARIO = 'fig8_epsilon'
+
+
+def _json_safe(value: Any) -> Any:
+    """Replace NaN and Inf (not JSON) by None, recursively."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_safe(v) for v in value]
+    return value
+
+
+def _fresh(path: Path) -> Path:
+    """Remove a previous run's folder (the demo's own bag or report) and return the path."""
+    if path.is_dir():
+        shutil.rmtree(path)
+    elif path.exists():
+        raise DemoError(f'{path} exists and is not a folder')
+    return path
+
+
+def run_demo(scenario: Scenario, out_dir: Path, minutes: Optional[float] = None,
+             processes: bool = False, plots: bool = True, stream: TextIO = sys.stderr,
+             stop: Optional[threading.Event] = None, storage: str = 'mcap',
+             ros_args: Sequence[str] = ()) -> Dict[str, Any]:
+    """
+    Run a scenario closed loop, record it into out_dir/bag and report into out_dir/report.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        What to run.
+    out_dir : pathlib.Path
+        Output folder; its ``bag`` and ``report`` folders are replaced.
+    minutes : float, optional
+        Simulated minutes; the scenario's by default.
+    processes : bool
+        One child process per node instead of this process.
+    plots : bool
+        Draw the PNG plots (metrics.json is always written).
+    stream : file
+        Where the progress bar goes.
+    stop : threading.Event, optional
+        Set it to interrupt the run (the bag is closed; no report).
+    storage : str
+        Bag storage, ``mcap`` or ``sqlite3``.
+    ros_args : sequence of str
+        Extra ROS arguments for every node.
+
+    Returns
+    -------
+    dict
+        ``metrics`` (as written to metrics.json, None when interrupted), ``design`` (the design
+        summary), ``bag``, ``report``, ``plots`` (paths), ``timing``.
+
+    Raises
+    ------
+    DemoError
+        When a node cannot start or dies, the loop stalls, or the bag cannot be analyzed.
+
+    """
+    minutes = scenario.minutes if minutes is None else minutes
+    if not 0 < minutes < math.inf:
+        raise DemoError(f'minutes must be positive, got {minutes}')
+    out_dir = Path(out_dir)
+    bag, report = _fresh(out_dir / 'bag'), _fresh(out_dir / 'report')
+    stop = stop or threading.Event()
+    started = time.monotonic()
+    try:
+        timing = record_loop(scenario, bag, minutes, processes, stream, stop, storage,
+                             ros_args)
+    except RecorderError as err:
+        raise DemoError(str(err)) from err
+    result: Dict[str, Any] = {'bag': bag, 'report': report, 'plots': [], 'timing': timing,
+                              'metrics': None, 'design': {}}
+    if timing['interrupted']:
+        return result
+    try:
+        analysis = analyze(bag)
+    except BagError as err:
+        raise DemoError(str(err)) from err
+    metrics = analysis.metrics
+    result['design'] = design = {k: v for k, v in analysis.data.design.summary.items()
+                                 if k not in ('mu_curve', 'sigma')}
+    metrics['scenario'] = {'name': scenario.name, 'description': scenario.description,
+                           'minutes': minutes, 'parameters': scenario.parameters,
+                           'actions': timing['actions'], 'processes': processes}
+    metrics['design'] = design
+    metrics['units'] = {'profile': 'lbs', 'actuator': 'mils', 'time': 's'}
+    report.mkdir(parents=True)
+    if plots:
+        result['plots'] = write_plots(analysis, report)
+    timing['total_wall_s'] = time.monotonic() - started
+    metrics['timing'] = {k: v for k, v in timing.items() if k != 'actions'}
+    (report / 'metrics.json').write_text(json.dumps(_json_safe(metrics), indent=2) + '\n',
+                                         encoding='utf8')
+    result['metrics'] = metrics
+    return result
+
+
+def summary_lines(scenario: Scenario, result: Dict[str, Any]) -> List[str]:
+    """Return the printed summary of a finished demo."""
+    m, d, t = result['metrics'], result['design'], result['timing']
+    minutes = t['steps'] * t['sample_time_s'] / 60.0
+    best = m['best_achievable_2sigma']
+    ratio = '' if not best else f", {100.0 * m['final_2sigma'] / best:.1f} % of best"
+    settle = m['settling_time_s']
+    lines = [f'demo {scenario.name}: {scenario.description}',
+             f"  {minutes:g} simulated min ({t['samples']} samples) closed loop in "
+             f"{t['loop_wall_s']:.2f} s wall; {t['total_wall_s']:.1f} s with design, "
+             'recording and report',
+             f"  profile 2-sigma: open loop {m['open_loop_2sigma']:.4g} lbs -> final "
+             f"{m['final_2sigma']:.4g} lbs (best achievable "
+             f"{'n/a' if best is None else format(best, '.4g')} lbs{ratio})",
+             '  settling time (within 5 % of final): '
+             + ('n/a' if settle is None else f'{settle / 60.0:.1f} min')]
+    if d:
+        lines.append(f"  design: {d.get('method')}, lambda {d.get('lambda_s', 0):.1f} s "
+                     f"({d.get('lambda_min', 0):.2f} min), epsilon {d.get('epsilon')}, "
+                     f"{d.get('n_controlled')} of {d.get('n_modes')} modes, mu "
+                     f"{d.get('mu_peak', float('nan')):.3f} (robust stability "
+                     f"{d.get('mu_rs_peak', float('nan')):.3f})")
+    for action in t['actions']:
+        state = 'done' if action['successful'] else f"refused: {action['reason']}"
+        lines.append(f"  at {action['sent_at_s'] / 60.0:.1f} min: {action['node']} "
+                     f"{', '.join(f'{k} = {v}' for k, v in action['set'].items())} ({state})")
+    plots = f", {len(result['plots'])} plots" if result['plots'] else ''
+    lines += [f"  bag: {result['bag']}",
+              f"  report: {result['report']} (metrics.json{plots})"]
+    return lines
 
 
 def run_open_loop(minutes: float, model_name: str = 'paper_machine',
@@ -35,27 +189,91 @@ def run_open_loop(minutes: float, model_name: str = 'paper_machine',
     return history
 
 
-def main(argv: Optional[List[str]] = None) -> int:
-    """Parse the command line, run the demo and print the result."""
-    parser = argparse.ArgumentParser(prog='demo', description=__doc__.strip().splitlines()[0])
-    parser.add_argument('--open-loop', action='store_true', required=True,
-                        help='run without a controller (the only mode so far)')
-    parser.add_argument('--minutes', type=float, default=10.0, help='simulated minutes')
-    parser.add_argument('--model', default='paper_machine', help='model name or YAML path')
-    args = parser.parse_args(argv)
-    if not args.minutes > 0:
-        parser.error('--minutes must be positive')
+def _open_loop(args: argparse.Namespace) -> int:
     try:
-        history = run_open_loop(args.minutes, args.model)
+        history = run_open_loop(args.minutes or 10.0, args.model)
     except (ModelError, SimulatorError) as err:
         print(f'demo: {err}', file=sys.stderr)
         return 2
-    print(f'Paper machine, open loop, streak disturbance, {args.minutes:g} simulated minutes')
-    print(' t [min]   2-sigma [lbs]')
+    print(f'Paper machine, open loop, streak disturbance, {args.minutes or 10.0:g} simulated '
+          'minutes\n t [min]   2-sigma [lbs]')
     for t_min, sigma2 in history:
         if abs(t_min - round(t_min)) < 1e-9:
             print(f'{t_min:8.1f}   {sigma2:.4f}')
     print(f'open-loop profile 2-sigma: {history[-1][1]:.4f} lbs')
+    return 0
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog='demo', description='Run a scenario closed loop, record it, analyze it.',
+        epilog='scenarios: config/scenarios/*.yaml (see --list)')
+    parser.add_argument('--scenario', default=DEFAULT_SCENARIO,
+                        help=f'scenario name or YAML path (default {DEFAULT_SCENARIO})')
+    parser.add_argument('--minutes', type=float, help='simulated minutes (default: the '
+                        "scenario's)")
+    parser.add_argument('--out', type=Path, metavar='DIR',
+                        help='output folder (default out/demo/<scenario>)')
+    parser.add_argument('--processes', action='store_true', help='one process per node')
+    parser.add_argument('--storage', choices=('mcap', 'sqlite3'), default='mcap',
+                        help='bag storage (default mcap)')
+    parser.add_argument('--no-plots', action='store_true', help='metrics.json only')
+    parser.add_argument('--list', action='store_true', help='list the scenarios and exit')
+    parser.add_argument('--open-loop', action='store_true',
+                        help='the former open-loop run without ROS (no recording)')
+    parser.add_argument('--model', default='paper_machine', help='model of --open-loop')
+    return parser
+
+
+def main(argv: Optional[List[str]] = None) -> int:
+    """
+    Run the demo and print its summary.
+
+    Returns
+    -------
+    int
+        0 when done (or interrupted by SIGINT/SIGTERM), 1 when the run failed, 2 for bad
+        arguments or scenario files.
+
+    """
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = _parser()
+    try:
+        own, ros_args = split_argv(argv)
+    except ValueError as err:
+        print(f'demo: {err}', file=sys.stderr)
+        return 2
+    try:
+        args = parser.parse_args(own)
+    except SystemExit as exit_:
+        return int(exit_.code or 0)
+    if args.minutes is not None and not 0 < args.minutes < math.inf:
+        print(f'demo: --minutes must be positive, got {args.minutes}', file=sys.stderr)
+        return 2
+    if args.open_loop:
+        return _open_loop(args)
+    if args.list:
+        for name in list_scenarios():
+            print(f'{name:20s} {load_scenario(name).description}')
+        return 0
+    try:
+        scenario = load_scenario(args.scenario)
+    except ScenarioError as err:
+        print(f'demo: {err}', file=sys.stderr)
+        return 2
+    out = args.out or Path('out') / 'demo' / scenario.name
+    with StopSignals() as signals:
+        try:
+            result = run_demo(scenario, out, args.minutes, args.processes, not args.no_plots,
+                              sys.stderr, signals.event, args.storage, ros_args)
+        except DemoError as err:
+            print(f'demo: {err}'.replace('\n', ' '), file=sys.stderr)
+            return 1
+    if result['metrics'] is None:
+        print(f"demo: interrupted after {result['timing']['samples']} samples; the bag is "
+              f"{result['bag']} (no report)", file=sys.stderr)
+        return 0
+    print('\n'.join(summary_lines(scenario, result)))
     return 0
 
 

@@ -1,0 +1,18 @@
+# Retuning on line: the design starts sluggish (lambda = 25 min), then after 15 simulated minutes
+# the controller's lambda is set to the mu-optimal 495.6 s through its parameter service, as
+# `ros2 param set /svd_controller lambda 495.6` would; the change is in /parameter_events, in the
+# bag and in metrics.json's parameter_changes.
+description: lambda 1500 s, retuned to 495.6 s at 15 min through the parameter service
+minutes: 60.0
+parameters:
+  cd_design:
+    lambda: 1500.0
+    epsilon: 0.12
+  plant_sim:
+    disturbance: streak
+    uncertainty: none
+actions:
+  - at_min: 15.0
+    node: svd_controller
+    set:
+      lambda: 495.6
