@@ -10,29 +10,24 @@ accepted and ignored. SIGINT and SIGTERM stop it with status 0 (the report may b
 """
 
 import argparse
-import json
 import math
 from pathlib import Path
 import signal
 import sys
 import threading
-from typing import Any, List, NoReturn, Optional
+from typing import Any, List, Optional
 
 from cd_control.analysis import analyze, BagError
+from cd_control.cli import OneLineParser, write_json
 from cd_control.plots import write_plots
 from rclpy.utilities import remove_ros_args
 
 __all__ = ['main']
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> NoReturn:
-        self.exit(2, f'{self.prog}: error: {message}\n')
-
-
 def _parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog='analyze', description='Write metrics.json and PNG plots of a '
-                     'recorded CD control run.')
+    parser = OneLineParser(prog='analyze', description='Write metrics.json and PNG plots of '
+                           'a recorded CD control run.')
     parser.add_argument('bag', type=Path, help='bag folder (or .mcap/.db3 file)')
     parser.add_argument('--out', type=Path, required=True, metavar='DIR',
                         help='report folder (created if needed)')
@@ -48,17 +43,6 @@ def _parser() -> argparse.ArgumentParser:
 
 def _raise_interrupt(signum: int, frame: Any) -> None:
     raise KeyboardInterrupt
-
-
-def _json_safe(value: Any) -> Any:
-    """Replace NaN and Inf (not JSON) by None, recursively."""
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if isinstance(value, dict):
-        return {k: _json_safe(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_json_safe(v) for v in value]
-    return value
 
 
 def main(argv: Optional[List[str]] = None) -> int:
@@ -96,8 +80,7 @@ def main(argv: Optional[List[str]] = None) -> int:
         args.out.mkdir(parents=True, exist_ok=True)
         result.metrics['units'] = {'profile': args.profile_units,
                                    'actuator': args.actuator_units, 'time': 's'}
-        (args.out / 'metrics.json').write_text(
-            json.dumps(_json_safe(result.metrics), indent=2) + '\n', encoding='utf8')
+        write_json(args.out / 'metrics.json', result.metrics)
         plots = write_plots(result, args.out, args.profile_units, args.actuator_units)
     except BagError as err:
         print(f'analyze: {err}', file=sys.stderr)

@@ -31,8 +31,9 @@ import signal
 import sys
 import threading
 import time
-from typing import Any, Dict, List, NoReturn, Optional, Sequence, Tuple
+from typing import Any, Dict, List, Optional, Sequence, Tuple
 
+from cd_control.cli import OneLineParser
 from cd_control.controller_node import SvdControllerNode
 from cd_control.record_node import RecorderNode
 from cd_control.recorder import BagRecorder, RecorderConfig, RecorderError, STORAGES
@@ -318,15 +319,10 @@ def run_processes(plan: Plan, steps: Optional[int] = None, duration: Optional[fl
     return 1 if unclean else 0
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> NoReturn:
-        self.exit(2, f'{self.prog}: error: {message}\n')
-
-
 def _parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog='bringup', description='Start cd_design, plant_sim and svd_controller '
-                     '(and the recorder) from one params file. Arguments after --ros-args go '
-                     'to every node.')
+    parser = OneLineParser(prog='bringup', description='Start cd_design, plant_sim and '
+                           'svd_controller (and the recorder) from one params file. Arguments '
+                           'after --ros-args go to every node.')
     parser.add_argument('--params-file', type=Path, metavar='FILE',
                         help='ROS params file (default: config/paper_machine.yaml)')
     parser.add_argument('--namespace', default='', metavar='NS',

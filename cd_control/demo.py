@@ -15,7 +15,6 @@ and prints a summary. DIR defaults to ``out/demo/<scenario>`` under the current 
 """
 
 import argparse
-import json
 import math
 from pathlib import Path
 import shutil
@@ -26,6 +25,7 @@ from typing import Any, Dict, List, Optional, Sequence, TextIO
 
 from cd_control.analysis import analyze, BagError
 from cd_control.bringup import split_argv, StopSignals
+from cd_control.cli import write_json
 from cd_control.demo_loop import DemoError, record_loop
 from cd_control.plots import write_plots
 from cd_control.recorder import RecorderError
@@ -37,17 +37,6 @@ from cd_plant_sim.simulator import PlantSimulator, SimulatorConfig, SimulatorErr
 __all__ = ['DEFAULT_SCENARIO', 'main', 'run_demo', 'run_open_loop', 'summary_lines']
 
 DEFAULT_SCENARIO = 'fig8_epsilon'
-
-
-def _json_safe(value: Any) -> Any:
-    """Replace NaN and Inf (not JSON) by None, recursively."""
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if isinstance(value, dict):
-        return {k: _json_safe(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_json_safe(v) for v in value]
-    return value
 
 
 def _fresh(path: Path) -> Path:
@@ -132,8 +121,7 @@ def run_demo(scenario: Scenario, out_dir: Path, minutes: Optional[float] = None,
         result['plots'] = write_plots(analysis, report)
     timing['total_wall_s'] = time.monotonic() - started
     metrics['timing'] = {k: v for k, v in timing.items() if k != 'actions'}
-    (report / 'metrics.json').write_text(json.dumps(_json_safe(metrics), indent=2) + '\n',
-                                         encoding='utf8')
+    write_json(report / 'metrics.json', metrics)
     result['metrics'] = metrics
     return result
 

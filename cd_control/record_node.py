@@ -26,9 +26,10 @@ import importlib
 import json
 from pathlib import Path
 import sys
-from typing import Any, Callable, Dict, List, NoReturn, Optional, Sequence
+from typing import Any, Callable, Dict, List, Optional, Sequence
 
 from cd_control.bag_reindex import reindex
+from cd_control.cli import OneLineParser
 from cd_control.recorder import BagRecorder, RecorderConfig, RecorderError, STORAGES
 import rclpy
 from rclpy.exceptions import InvalidTopicNameException
@@ -173,14 +174,9 @@ class RecorderNode(Node):
         self._status_pub.publish(String(data=json.dumps(self.status())))
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> NoReturn:
-        self.exit(2, f'{self.prog}: error: {message}\n')
-
-
 def _parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog='record', description='Record topics into a rosbag2 bag (node '
-                     "'recorder'). ROS arguments follow --ros-args.")
+    parser = OneLineParser(prog='record', description='Record topics into a rosbag2 bag '
+                           "(node 'recorder'). ROS arguments follow --ros-args.")
     parser.add_argument('topics', nargs='*', help='topics to record')
     parser.add_argument('-a', '--all', action='store_true', help='record every topic seen')
     parser.add_argument('-o', '--output', type=Path, help='bag folder to create '
