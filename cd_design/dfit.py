@@ -17,20 +17,25 @@ is odd). Every Hurwitz polynomial of degree n is such a product with w > 0 and z
 quadratic is Hurwitz iff its coefficients are positive), so optimizing over log k, log w and
 log zeta searches *all* stable minimum-phase biproper fits of order n and nothing else; no
 spectral factorization or root reflection is needed afterwards. The residual is
-sqrt(weight) (log|d(j omega)| - log d_target), solved by ``scipy.optimize.least_squares``
-(trust-region reflective) from several deterministic starts (corner frequencies spread over the
-grid, where the log slope of the data changes most); each order from 0 to the requested maximum is
-fitted and the lowest order within 1 % of the best cost is kept.
+sqrt(weight) (log|d(j omega)| - log d_target), with an analytic Jacobian, solved by
+``scipy.optimize.least_squares`` (trust-region reflective, corners within three decades of the
+grid) from several starts: corner frequencies where the data's log slope bends most (a rising
+slope marks a zero, a falling one a pole), with every assignment of the odd root and real or
+resonant pairs; the best fit of order n - 1 plus a pole-zero pair at its largest error; the
+SB10YD fit below; and a few seeded random starts. The problem is not convex: this is a careful
+local search, not a global guarantee. Orders 0..max are fitted and the lowest within 1 % of the
+best cost is kept.
 
 Why not a linear (Levy / Sanathanan-Koerner) fit of |d|^2 followed by spectral factorization: the
 D-scales here span 1e-4..1e2 rad/min (six decades of frequency, up to twelve in |d|^2 as a
 polynomial in omega^2), where a monomial basis is numerically hopeless, and the linear fit neither
 minimizes the log error nor guarantees |d|^2 >= 0 on the axis. Why not SLICOT's SB10YD (wrapped by
-slycot as ``sb10yd``, the routine behind the old mu-toolbox ``fitsys``): it fits *complex* data,
-so a minimum-phase phase must first be synthesized from the magnitude (Bode's gain-phase
-integral over a finite grid, with end effects), and it fits real and imaginary parts rather than
-the log magnitude; the function :func:`fit_with_sb10yd` here does exactly that, for comparison
-(``test/test_design_dk.py`` compares the two on a D-scale of the paper problem).
+slycot as ``sb10yd``, the routine behind the old mu-toolbox ``fitsys``, the one maintained
+library routine for this): it fits *complex* data, so a minimum-phase phase must first be
+synthesized from the magnitude (Bode's gain-phase integral on a finite grid, with end effects),
+and it fits real and imaginary parts, not the log magnitude. :func:`fit_with_sb10yd` does that,
+for comparison: on the paper problem's D-scales its RMS log errors are 0.16 and 0.09 against
+0.08 and 0.006 here, and it does not recover an exact 3rd-order d(s) (RMS 0.25; here 1e-15).
 """
 
 from dataclasses import dataclass
@@ -41,8 +46,8 @@ from scipy.optimize import least_squares
 
 __all__ = ['DFit', 'fit_d_scale', 'fit_with_sb10yd', 'minimum_phase_phase']
 
-#: Bound on log(w / w_ref) and |log zeta| of the parameters (keeps the search finite).
-_LOG_BOUND = 12.0
+#: Corner frequencies may lie this far (natural log: three decades) outside the fitted grid.
+_CORNER_MARGIN = np.log(1000.0)
 
 
 @dataclass(frozen=True, eq=False)
@@ -74,12 +79,12 @@ class DFit:
 
     @property
     def zeros(self) -> np.ndarray:
-        """Return the zeros (rad/s), all with negative real part."""
+        """Return the zeros of d(s) in rad/s, all with negative real part."""
         return np.roots(self.num) if self.order else np.zeros(0, complex)
 
     @property
     def poles(self) -> np.ndarray:
-        """Return the poles (rad/s), all with negative real part."""
+        """Return the poles of d(s) in rad/s, all with negative real part."""
         return np.roots(self.den) if self.order else np.zeros(0, complex)
 
     def __call__(self, s: np.ndarray) -> np.ndarray:
@@ -116,28 +121,40 @@ def _sections(order: int) -> Tuple[int, int]:
     return order // 2, order % 2
 
 
-def _log_poly_mag(x: np.ndarray, params: np.ndarray, order: int) -> np.ndarray:
-    """Return log|prod q(s / w)| at s = j x (x normalized frequency) for one polynomial."""
+def _log_poly_mag(x: np.ndarray, params: np.ndarray, order: int
+                  ) -> Tuple[np.ndarray, np.ndarray]:
+    """Return log|prod q(j x / w)| of one polynomial and its derivatives in the parameters."""
     n_quad, n_lin = _sections(order)
     out = np.zeros_like(x)
+    jac = np.zeros((x.size, order))
     for j in range(n_quad):
         w, zeta = np.exp(params[2 * j]), np.exp(params[2 * j + 1])
-        r = x / w
-        out += 0.5 * np.log((1.0 - r * r) ** 2 + (2.0 * zeta * r) ** 2)
+        r2 = (x / w) ** 2
+        g = (1.0 - r2) ** 2 + 4.0 * zeta * zeta * r2
+        out += 0.5 * np.log(g)
+        jac[:, 2 * j] = (2.0 * r2 * (1.0 - r2) - 4.0 * zeta * zeta * r2) / g  # d / d log w
+        jac[:, 2 * j + 1] = 4.0 * zeta * zeta * r2 / g                         # d / d log zeta
     if n_lin:
-        r = x / np.exp(params[2 * n_quad])
-        out += 0.5 * np.log1p(r * r)
-    return out
+        r2 = (x / np.exp(params[2 * n_quad])) ** 2
+        out += 0.5 * np.log1p(r2)
+        jac[:, 2 * n_quad] = -r2 / (1.0 + r2)
+    return out, jac
 
 
 def _unpack(theta: np.ndarray, order: int) -> Tuple[float, np.ndarray, np.ndarray]:
-    n_par = order + 0  # each polynomial: 2 per quadratic + 1 per linear = order parameters
-    return theta[0], theta[1:1 + n_par], theta[1 + n_par:1 + 2 * n_par]
+    """Split theta into log k, numerator and denominator parameters (``order`` each)."""
+    return theta[0], theta[1:1 + order], theta[1 + order:1 + 2 * order]
 
 
-def _model(theta: np.ndarray, x: np.ndarray, order: int) -> np.ndarray:
+def _model(theta: np.ndarray, x: np.ndarray, order: int, jacobian: bool = False):
+    """Return log|d(j x)| (and its Jacobian in theta when ``jacobian``)."""
     log_k, zpar, ppar = _unpack(theta, order)
-    return log_k + _log_poly_mag(x, zpar, order) - _log_poly_mag(x, ppar, order)
+    zval, zjac = _log_poly_mag(x, zpar, order)
+    pval, pjac = _log_poly_mag(x, ppar, order)
+    value = log_k + zval - pval
+    if not jacobian:
+        return value
+    return value, np.hstack([np.ones((x.size, 1)), zjac, -pjac])
 
 
 def _poly(params: np.ndarray, order: int, w_ref: float) -> np.ndarray:
@@ -152,57 +169,130 @@ def _poly(params: np.ndarray, order: int, w_ref: float) -> np.ndarray:
     return out
 
 
+def _section_options(corners: Sequence[float], order: int) -> list:
+    """Return parameter options of one polynomial whose roots sit at the given log corners."""
+    corners = sorted(corners)
+    n_quad, n_lin = _sections(order)
+    options = []
+    for lin in (range(len(corners)) if n_lin else [None]):
+        rest = [c for i, c in enumerate(corners) if i != lin]
+        for resonant in (False, True):
+            out = []
+            for j in range(n_quad):
+                a, b = rest[2 * j], rest[2 * j + 1]
+                zeta = 0.5 if resonant else np.cosh(0.5 * (b - a))  # (e^a + e^b) / 2 e^(a+b)/2
+                out += [0.5 * (a + b), np.log(zeta)]
+            if n_lin:
+                out += [corners[lin]]
+            options.append(out)
+            if not n_quad:
+                break
+    return options
+
+
 def _starts(logx: np.ndarray, target: np.ndarray, weight: np.ndarray, order: int,
             n_random: int) -> list:
-    """Return deterministic starting points: corners where the data's slope changes most."""
+    """Return starting points: corners where the data's slope changes most, every pairing."""
     log_k0 = float(np.sum(weight * target) / np.sum(weight))
-    n_quad, n_lin = _sections(order)
     slope = np.gradient(target, logx)
-    curvature = np.abs(np.gradient(slope, logx))
-    ranked = logx[np.argsort(-curvature)]
+    bend = np.gradient(slope, logx)
     corners = []
-    for value in ranked:  # the strongest bends, at least half a decade apart
+    for value in logx[np.argsort(-np.abs(bend))]:  # the strongest bends, 0.5 decade apart
         if all(abs(value - c) > 1.15 for c in corners):
             corners.append(float(value))
         if len(corners) >= 2 * order:
             break
     while len(corners) < 2 * order:
-        corners.append(float(np.interp(len(corners) / max(2 * order - 1, 1),
-                                       [0, 1], [logx[0], logx[-1]])))
-    starts = []
-
-    def build(zc: Sequence[float], pc: Sequence[float]) -> np.ndarray:
-        def pars(cs: Sequence[float]) -> list:
-            out = []
-            for j in range(n_quad):
-                out += [cs[j], np.log(0.7)]
-            if n_lin:
-                out += [cs[n_quad]]
-            return out
-        return np.array([log_k0] + pars(zc) + pars(pc), dtype=float)
-
-    k = n_quad + n_lin
-    # Assign each corner to the numerator if the slope rises there, else to the denominator.
-    rising = [c for c in corners if np.interp(c, logx, np.gradient(slope, logx)) > 0]
+        corners.append(float(logx[0] + (logx[-1] - logx[0]) * len(corners) / (2 * order)))
+    # A zero raises the slope at its corner, a pole lowers it.
+    rising = [c for c in corners if np.interp(c, logx, bend) > 0]
     falling = [c for c in corners if c not in rising]
-    pool_z = (rising + falling + corners)[:k]
-    pool_p = (falling + rising + corners)[:k]
-    starts.append(build(sorted(pool_z), sorted(pool_p)))
-    starts.append(build(sorted(corners[:k]), sorted(corners[k:2 * k])))
-    starts.append(build(sorted(corners[k:2 * k]), sorted(corners[:k])))
+    zc, pc = (rising + falling)[:order], (falling + rising)[:order]
+    if len(rising) > order:
+        zc, pc = rising[:order], rising[order:] + falling
+    z_opts, p_opts = _section_options(zc, order), _section_options(pc, order)
+    starts = [np.array([log_k0] + zo + po) for zo in z_opts for po in p_opts[:2]]
+    starts += [np.array([log_k0] + zo + po) for zo in z_opts[:2] for po in p_opts[2:]]
+    for zs, ps in ((corners[:order], corners[order:]), (corners[order:], corners[:order])):
+        starts.append(np.array([log_k0] + _section_options(zs, order)[0]
+                               + _section_options(ps, order)[0]))
+
     rng = np.random.default_rng(12345)
-    for _ in range(n_random):
-        zc = np.sort(rng.uniform(logx[0], logx[-1], k))
-        pc = np.sort(rng.uniform(logx[0], logx[-1], k))
-        start = build(zc, pc)
-        start[0] = log_k0 + rng.normal(0.0, 0.5)
+    zeta_slots = np.array(([False, True] * (order // 2) + [False] * (order % 2)) * 2)
+    for _ in range(n_random):  # random corners in the band, random damping 0.2..1.5
+        start = np.concatenate([[log_k0 + rng.normal(0.0, 0.5)],
+                                rng.uniform(logx[0], logx[-1], 2 * order)])
+        start[1:][zeta_slots] = np.log(rng.uniform(0.2, 1.5, np.count_nonzero(zeta_slots)))
         starts.append(start)
     return starts
 
 
+def _root_params(roots: np.ndarray, order: int) -> list:
+    """Return the section parameters (log w, log zeta / log w) of n LHP roots (normalized s)."""
+    roots = np.asarray(roots, complex)
+    roots = np.where(roots.real < 0, roots, -np.conj(roots))  # reflect: same |.| on the axis
+    cplx = sorted([r for r in roots if r.imag > 1e-12 * abs(r)], key=abs)
+    real = sorted([r.real for r in roots if abs(r.imag) <= 1e-12 * abs(r)], key=abs)
+    pairs = [(r, np.conj(r)) for r in cplx]
+    while len(real) >= 2 and len(pairs) < order // 2:
+        pairs.append((real.pop(0), real.pop(0)))
+    out = []
+    for r1, r2 in pairs:
+        w = np.sqrt(abs(r1 * r2))
+        out += [np.log(w), np.log(max(-float(np.real(r1 + r2)) / (2.0 * w), 1e-6))]
+    if order % 2:
+        out += [np.log(max(-real[0], 1e-12))]
+    return out
+
+
+def _sb10yd_start(logx: np.ndarray, target: np.ndarray, order: int) -> Optional[np.ndarray]:
+    """Return a start from SLICOT SB10YD on min-phase complex data (None if it fails)."""
+    try:
+        fit = fit_with_sb10yd(np.exp(logx), np.exp(target), order)
+    except Exception:  # noqa: B902 - any SLICOT failure just drops this start
+        return None
+    if fit.order != order:
+        return None
+    zeros, poles = np.roots(fit.num), np.roots(fit.den)
+    theta = [np.log(abs(fit.num[-1] / fit.den[-1]))]
+    theta += _root_params(zeros, order) + _root_params(poles, order)
+    return np.array(theta) if len(theta) == 1 + 2 * order else None
+
+
+def _extend(theta: np.ndarray, order: int, z_new: float, p_new: float,
+            resonant: bool) -> np.ndarray:
+    """Return the order + 1 parameters of theta (order ``order``) with one more zero and pole."""
+    log_k, zpar, ppar = _unpack(theta, order)
+
+    def grow(par: np.ndarray, new: float) -> list:
+        par = list(par)
+        if order % 2 == 0:  # only quadratics so far: append a first-order section
+            return par + [new]
+        old = par.pop()  # merge the first-order section and the new root into a quadratic
+        zeta = 0.5 if resonant else np.cosh(0.5 * (new - old))
+        return par + [0.5 * (old + new), np.log(zeta)]
+
+    return np.array([log_k] + grow(zpar, z_new) + grow(ppar, p_new))
+
+
+def _greedy_starts(logx: np.ndarray, target: np.ndarray, weight: np.ndarray,
+                   previous: np.ndarray, order: int) -> list:
+    """Return starts of order + 1: the previous fit plus a pole-zero pair at its worst error."""
+    err = target - _model(previous, np.exp(logx), order)
+    u0 = logx[int(np.argmax(weight * np.abs(err)))]
+    up = err[int(np.argmax(weight * np.abs(err)))] > 0
+    starts = []
+    for delta in (0.3, 1.0, 2.3):
+        z, p = (u0 - delta, u0 + delta) if up else (u0 + delta, u0 - delta)
+        for resonant in ((False, True) if order % 2 else (False,)):
+            starts.append(_extend(previous, order, z, p, resonant))
+            starts.append(_extend(previous, order, p, z, resonant))
+    return starts
+
+
 def _fit_order(logx: np.ndarray, target: np.ndarray, weight: np.ndarray, order: int,
-               n_random: int):
-    """Return (theta, cost) of the best log-magnitude fit of one order."""
+               n_random: int, previous: Optional[np.ndarray] = None):
+    """Return (theta, cost) of the best log-magnitude fit of one order (``previous``: n - 1)."""
     sw = np.sqrt(weight)
     x = np.exp(logx)
     if order == 0:
@@ -212,22 +302,32 @@ def _fit_order(logx: np.ndarray, target: np.ndarray, weight: np.ndarray, order: 
     def residual(theta: np.ndarray) -> np.ndarray:
         return sw * (_model(theta, x, order) - target)
 
-    n_par = 1 + 2 * order
-    lower = np.full(n_par, -_LOG_BOUND)
-    upper = np.full(n_par, _LOG_BOUND)
+    def jacobian(theta: np.ndarray) -> np.ndarray:
+        return sw[:, None] * _model(theta, x, order, jacobian=True)[1]
+
+    # Corner frequencies within three decades of the grid, log zeta in [-6, 8] (zeta to 3000:
+    # a quadratic with two far-apart real roots).
+    n_quad, n_lin = _sections(order)
+    is_zeta = np.array([False] + ([False, True] * n_quad + [False] * n_lin) * 2)
+    lower = np.where(is_zeta, -6.0, logx[0] - _CORNER_MARGIN)
+    upper = np.where(is_zeta, 8.0, logx[-1] + _CORNER_MARGIN)
     lower[0], upper[0] = -np.inf, np.inf
     best = None
-    for start in _starts(logx, target, weight, order, n_random):
+    starts = _starts(logx, target, weight, order, n_random)
+    if previous is not None:
+        starts += _greedy_starts(logx, target, weight, previous, order - 1)
+    extra = _sb10yd_start(logx, target, order)
+    for start in starts + ([] if extra is None else [extra]):
         start = np.clip(start, lower + 1e-9, upper - 1e-9)
-        sol = least_squares(residual, start, bounds=(lower, upper), method='trf',
-                            x_scale=1.0, xtol=1e-10, ftol=1e-12, gtol=1e-12, max_nfev=400)
+        sol = least_squares(residual, start, jac=jacobian, bounds=(lower, upper),
+                            method='trf', xtol=1e-8, ftol=1e-10, gtol=1e-10, max_nfev=100)
         if best is None or sol.cost < best.cost:
             best = sol
     return best.x, float(best.cost)
 
 
 def fit_d_scale(omega_rad_s: np.ndarray, magnitude: np.ndarray, max_order: int = 3,
-                weight: Optional[np.ndarray] = None, n_random: int = 4,
+                weight: Optional[np.ndarray] = None, n_random: int = 6,
                 order_tolerance: float = 0.01) -> DFit:
     """
     Fit |d(j omega)| to D-scale magnitudes with a stable minimum-phase d(s) of order <= max_order.
@@ -270,7 +370,9 @@ def fit_d_scale(omega_rad_s: np.ndarray, magnitude: np.ndarray, max_order: int =
     w_ref = float(np.exp(np.mean(np.log(omega))))
     logx = np.log(omega / w_ref)
     target = np.log(mag)
-    fits = [_fit_order(logx, target, wt, n, n_random) for n in range(int(max_order) + 1)]
+    fits = [_fit_order(logx, target, wt, 0, n_random)]
+    for n in range(1, int(max_order) + 1):  # each order also starts from the one below
+        fits.append(_fit_order(logx, target, wt, n, n_random, fits[-1][0]))
     best_cost = min(cost for _, cost in fits)
     order = next(n for n, (_, cost) in enumerate(fits)
                  if cost <= best_cost * (1.0 + order_tolerance) + 1e-300)

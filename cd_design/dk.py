@@ -1,0 +1,414 @@
+"""
+Full-order robust mode controller by DK-iteration on one SISO problem, seed section 5.2.
+
+``method: dk_full_order``. With repeated-scalar input and output uncertainty the conditions of
+Theorem 5 hold, so the whole 650 x 130 design reduces to ONE SISO mu-synthesis, eq. (49), for the
+mode sigma = 1; every other mode gets k_i(s) = k_1(s) sigma_1 / sigma_i, eq. (25) (with sigma_1
+= 1: k_i = k / sigma_i). Why: M_i (``cd_design.mu``) depends on sigma_i and k_i only through the
+loop L = sigma_i p k_i, except for the factors sigma_i in column 1 and 1/sigma_i in row 1, which
+are the D-scaling diag(1/sigma_i, 1, 1) M diag(sigma_i, 1, 1), invisible to mu (proof of
+Theorem 5, eq. 106-113). ``test/test_design_dk.py`` checks it numerically.
+
+The generalized plant (49), inputs [w_I, w_O, w_P, u], outputs [z_I, z_O, z_P, y]::
+
+    G = [[ 0,       0,    0,    -w_I      ],
+         [ w_O P,   0,    0,    -w_O P    ],      (eq. 45 row 2 corrected, model note)
+         [ w_P P,   w_P, -w_P,  -w_P P    ],
+         [ P,       1,   -1,    -P        ]]
+
+with P = sigma p(s) and the delay of p(s) = exp(-theta s)/(tau s + 1) a Pade approximant
+(``control.pade(theta, 3)``): ``cd_design.mimo_reference.generalized_plant`` with P_CD = [[1]],
+7 states. F_l(G, K) (u = K y; K acts on target - measured, the package's sign) is exactly M_i of
+``cd_design.mu`` (checked to 1e-8 in the tests).
+
+K-step: ``mimo_reference.hinf_synthesis`` (sb10ad bisection from the bracket
+1.05 ||D F_l(G, K_prev) D^-1||_inf, then the controller at 1.001 gamma_opt) on the D-scaled plant
+diag(d1, d2, 1, 1) G diag(1/d1, 1/d2, 1, 1); step 0 has D = I and the IMC-PI at
+lambda = 2 theta + tau as its bracket. D-step: the optimal D-scales at every frequency
+(``mu_upper_bound``), fitted by ``cd_design.dfit`` (order <= 3, stable, minimum phase), weighted
+by (mu/peak)^4 + 1e-3 so the fit is tight where mu is near its peak. Stop when the peak mu falls
+by less than 1e-3 (relative) or after 10 K-steps; the best step is kept.
+
+mu is reported three ways: with the design model (the Pade; what the seed's mu-toolbox
+computed), with the exact delay, and for the discrete controller in the loop with the exact
+sampled plant (the delay then exactly theta/T samples; weights at j omega, omega below the
+Nyquist frequency). The H-inf controller flattens mu up to the highest frequencies, where a
+3rd-order Pade's phase is wrong (error > 60 deg above ~3 rad/min, which weights of 1 at high
+frequency do not cover), so the exact-delay and the sampled mu are higher than the design mu
+(about 1.46 and 1.33 against 0.94 for the paper's problem).
+``design_model='sampled'`` removes that gap: the same DK-iteration on the w-plane image of the
+exact sampled plant (``mimo_reference.plant_dynamics``), the controller mapped back by Tustin
+(exact: the inverse of the w-plane map), is a discrete-time mu-synthesis with the exact delay
+(mu about 0.965 for the sampled loop at T = 20 s). This is the design to run on the machine.
+
+Discretization of the ``pade`` controller: ``zoh`` by default. The H-inf controller can have fast
+poles (up to ~1e6 rad/s at the optimum, a few rad/s at 1.001 gamma_opt, against pi/T = 0.16
+rad/s): ZOH maps them to z = exp(-T |p|) ~ 0, harmless, where Tustin puts them next to z = -1
+(lightly damped alternation) and pre-warping only fixes one frequency. On the paper's problem the
+sampled-loop mu was 1.33 (ZOH) against 2.84 (Tustin pre-warped at crossover); both are above 1
+because of the Pade, not of the discretization, hence ``sampled``. Times in seconds, s in rad/s.
+"""
+
+from dataclasses import dataclass, field
+import time
+from typing import Dict, List, Optional, Tuple
+
+from cd_design.dfit import DFit, fit_d_scale
+from cd_design.mimo_reference import closed_loop_stable, discrete_fopdt, generalized_plant
+from cd_design.mimo_reference import hinf_norm, hinf_synthesis, lft_response, scaled_plant
+from cd_design.mimo_reference import ss_response
+from cd_design.mu import closed_loop_from_responses, default_frequency_grid, mu_upper_bound
+from cd_design.weights import Weights
+from cd_plant_sim.lti_bank import SisoBank
+import control as ct
+import numpy as np
+from scipy import signal
+
+__all__ = ['DESIGN_MODELS', 'DkResult', 'design_grid', 'discrete_mode_loop', 'discrete_mu',
+           'discretize_controller', 'dk_full_order', 'dk_mode_bank', 'reduce_controller',
+           'siso_generalized_plant']
+
+Abcd = Tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+
+#: ``pade``: the seed's continuous model; ``sampled``: the exact sampled plant (w-plane).
+DESIGN_MODELS = ('pade', 'sampled')
+
+
+def siso_generalized_plant(theta_s: float, tau_s: float, weights: Weights, sigma: float = 1.0,
+                           pade_order: int = 3,
+                           sample_time_s: Optional[float] = None) -> ct.StateSpace:
+    """Return the generalized plant (49) of one mode, inputs [w_I, w_O, w_P, u], 7 states."""
+    return generalized_plant([[sigma]], theta_s, tau_s, weights, pade_order, sample_time_s)
+
+
+def design_grid(omega_rad_s: np.ndarray, design_model: str,
+                sample_time_s: float) -> Tuple[np.ndarray, np.ndarray]:
+    """
+    Return (omega, s) of the design model's mu curve: s = j omega, or j nu for ``sampled``.
+
+    ``sampled`` keeps omega below 0.999 of the Nyquist frequency and maps it to the w-plane
+    frequency nu = (2/T) tan(omega T / 2).
+    """
+    omega = np.asarray(omega_rad_s, dtype=float)
+    if design_model == 'pade':
+        return omega, 1j * omega
+    if design_model != 'sampled':
+        raise ValueError(f"design_model '{design_model}' is unknown (use {DESIGN_MODELS})")
+    omega = omega[omega <= 0.999 * np.pi / sample_time_s]
+    return omega, 2j / sample_time_s * np.tan(omega * sample_time_s / 2.0)
+
+
+def reduce_controller(k: Abcd, order: int) -> Abcd:
+    """Return the balanced truncation of K to ``order`` states (slycot ab09ad / ab09md)."""
+    sys = ct.balred(ct.ss(*k), int(order), method='truncate')
+    return tuple(np.array(x, dtype=float) for x in (sys.A, sys.B, sys.C, sys.D))
+
+
+def discretize_controller(k: Abcd, sample_time_s: float, method: str = 'zoh',
+                          prewarp_rad_s: Optional[float] = None) -> Abcd:
+    """Return the discrete (A, B, C, D) of K: ``zoh`` (step invariant) or ``tustin``."""
+    if method == 'zoh':
+        ad, bd, cd, dd, _ = signal.cont2discrete(k, sample_time_s, method='zoh')
+    elif method == 'tustin':
+        sys = ct.c2d(ct.ss(*k), sample_time_s, method='tustin', prewarp_frequency=prewarp_rad_s)
+        ad, bd, cd, dd = sys.A, sys.B, sys.C, sys.D
+    else:
+        raise ValueError(f"discretization '{method}' is unknown (use zoh or tustin)")
+    return tuple(np.array(x, dtype=float) for x in (ad, bd, cd, dd))
+
+
+def discrete_mode_loop(kd: Abcd, sigma: float, theta_s: float, tau_s: float,
+                       sample_time_s: float) -> np.ndarray:
+    """
+    Return the closed-loop poles (z) of one mode: discrete K with the exact sampled plant.
+
+    The plant is the step-invariant model of sigma exp(-theta s)/(tau s + 1)
+    (``mimo_reference.discrete_fopdt``; for theta = 6 T: y[k+1] = a y[k] + sigma (1 - a) u[k-6],
+    a = exp(-T/tau)). The mode controller acts on e = -y (target 0): u = K e.
+    """
+    ap, bp, cp, _ = discrete_fopdt(theta_s, tau_s, sample_time_s, sigma)
+    ak, bk, ck, dk = (np.atleast_2d(x) for x in kd)
+    if not ak.size:
+        return np.linalg.eigvals(ap - bp @ dk @ cp)
+    top = np.hstack([ap - bp @ dk @ cp, bp @ ck])
+    return np.linalg.eigvals(np.vstack([top, np.hstack([-bk @ cp, ak])]))
+
+
+def discrete_mu(kd: Abcd, theta_s: float, tau_s: float, weights: Weights, sample_time_s: float,
+                omega_rad_s: np.ndarray, sigma: float = 1.0) -> Tuple[np.ndarray, np.ndarray]:
+    """
+    Return (omega, mu) of the sampled loop below the Nyquist frequency (exact delay).
+
+    M_i of ``cd_design.mu`` from p_d(e^{j omega T}) (exact ZOH plant), k_d(e^{j omega T}) / sigma
+    and the weights at j omega (an approximate sampled-data test: no intersample behaviour).
+    """
+    omega = np.asarray(omega_rad_s, float)
+    omega = omega[omega < np.pi / sample_time_s]
+    z = np.exp(1j * omega * sample_time_s)
+    pd = ss_response(*discrete_fopdt(theta_s, tau_s, sample_time_s), z)[:, 0, 0]
+    kz = ss_response(*kd, z)[:, 0, 0] / sigma
+    m = closed_loop_from_responses(pd, kz, sigma, *weights.evaluate(1j * omega))
+    return omega, mu_upper_bound(m).mu
+
+
+@dataclass(frozen=True, eq=False)
+class DkResult:
+    """
+    The DK-iteration design of section 5.2 for sigma = 1 (mode i uses k / sigma_i, eq. 25).
+
+    Attributes
+    ----------
+    controller : tuple of numpy.ndarray
+        (A, B, C, D) of k(s), s in rad/s (the w-plane controller for ``sampled``), input
+        target - measured, positive gain.
+    discrete : tuple of numpy.ndarray
+        Discrete (A, B, C, D) at ``sample_time_s`` by ``discretization``.
+    mu_per_step, gamma_per_step : numpy.ndarray
+        Peak design-model mu and gamma of each K-step; step 0 has D = I.
+    omega_rad_s, mu : numpy.ndarray
+        The final design-model mu curve (for ``sampled``: omega below Nyquist).
+    mu_exact : numpy.ndarray
+        mu with the exact delay exp(-theta s) and the continuous k (``pade`` only, else NaN).
+    peak_mu, peak_mu_exact, peak_mu_discrete : float
+        Peaks: design model; exact delay; discrete controller with the exact sampled plant.
+    order, reduced_order : int
+        States of k and of its balanced truncation ``reduced`` (discretized: ``reduced_discrete``).
+    reduced_peak_mu, reduced_peak_mu_exact, reduced_peak_mu_discrete : float
+        The same three peaks for the reduced controller.
+    d_fits : list of tuple
+        (d1, d2) DFit of each D-step.
+    timings : dict
+        Seconds: ``k_steps`` and ``d_steps`` (lists), ``reduction``, ``total``.
+
+    """
+
+    controller: Abcd
+    discrete: Abcd
+    sample_time_s: float
+    discretization: str
+    design_model: str
+    mu_per_step: np.ndarray
+    gamma_per_step: np.ndarray
+    omega_rad_s: np.ndarray
+    mu: np.ndarray
+    mu_exact: np.ndarray
+    peak_mu: float
+    peak_mu_exact: float
+    peak_mu_discrete: float
+    order: int
+    reduced: Abcd
+    reduced_discrete: Abcd
+    reduced_order: int
+    reduced_peak_mu: float
+    reduced_peak_mu_exact: float
+    reduced_peak_mu_discrete: float
+    theta_s: float
+    tau_s: float
+    pade_order: int
+    prewarp_rad_s: Optional[float] = None
+    d_fits: List[Tuple[DFit, DFit]] = field(default_factory=list)
+    timings: Dict[str, object] = field(default_factory=dict)
+    weights: Optional[Weights] = None
+
+    def closed_loop(self, reduced: bool = False) -> np.ndarray:
+        """Return M(j omega) (N, 3, 3) of the design model on ``omega_rad_s`` (for mu_rs, D)."""
+        g = siso_generalized_plant(self.theta_s, self.tau_s, self.weights, 1.0, self.pade_order,
+                                   self.sample_time_s if self.design_model == 'sampled' else None)
+        s = design_grid(self.omega_rad_s, self.design_model, self.sample_time_s)[1]
+        return lft_response(g, self.reduced if reduced else self.controller, s)
+
+
+class _Evaluator:
+    """mu curves of a controller on the design model, with the exact delay, and discretized."""
+
+    def __init__(self, g, theta_s, tau_s, weights, omega, design_model, period):
+        self.g, self.theta, self.tau, self.weights = g, theta_s, tau_s, weights
+        self.full_omega, self.model, self.period = omega, design_model, period
+        self.omega, self.s = design_grid(omega, design_model, period)
+
+    def design(self, k: Abcd):
+        """Return the MuUpperBound of F_l(G, K) on the design grid."""
+        return mu_upper_bound(lft_response(self.g, k, self.s))
+
+    def exact(self, k: Abcd) -> np.ndarray:
+        """Return mu with the exact delay (continuous designs only)."""
+        if self.model != 'pade':
+            return np.full(self.omega.shape, np.nan)
+        s = self.s
+        p = np.exp(-self.theta * s) / (self.tau * s + 1.0)
+        m = closed_loop_from_responses(p, ss_response(*k, s)[:, 0, 0], 1.0,
+                                       *self.weights.evaluate(s))
+        return mu_upper_bound(m).mu
+
+    def discrete(self, kd: Abcd) -> float:
+        """Return the peak mu of the sampled loop."""
+        return float(np.max(discrete_mu(kd, self.theta, self.tau, self.weights, self.period,
+                                        self.full_omega)[1]))
+
+
+def dk_full_order(theta_s: float, tau_s: float, weights: Weights, sample_time_s: float = 20.0,
+                  d_order: int = 3, max_steps: int = 10, rel_tol: float = 1e-3,
+                  omega_rad_s: Optional[np.ndarray] = None, pade_order: int = 3,
+                  design_model: str = 'pade', suboptimality: float = 0.001,
+                  reduced_order: Optional[int] = None, reduction_tolerance: float = 0.01,
+                  discretization: str = 'zoh') -> DkResult:
+    """
+    Run the DK-iteration of section 5.2 on the SISO problem (49) with sigma = 1.
+
+    Parameters
+    ----------
+    theta_s, tau_s : float
+        Dead time and time constant of p(s), eq. (28), seconds.
+    weights : Weights
+        w_I, w_O, w_P of eq. (46)-(48).
+    sample_time_s : float
+        Controller sample time T, seconds.
+    d_order : int
+        Largest order of the fitted D-scales d1(s), d2(s) (the seed: 3).
+    max_steps, rel_tol : int, float
+        At most ``max_steps`` K-steps, the first with D = I; stop when the peak mu falls by less
+        than ``rel_tol`` (relative) from one step to the next.
+    omega_rad_s : array_like, optional
+        Grid of the D-steps and mu curves; default 400 points, 1e-4..1e2 rad/min (``sampled``:
+        1e-4 rad/min to 0.999 of the Nyquist frequency).
+    pade_order : int
+        Order of the delay's Pade approximant (``pade`` model).
+    design_model : str
+        ``pade`` (the seed) or ``sampled`` (exact sampled plant at T, Tustin controller).
+    suboptimality : float
+        Each K-step's controller is built at (1 + suboptimality) gamma_opt.
+    reduced_order : int, optional
+        Order of the balanced truncation; default the smallest whose design peak mu is within
+        ``reduction_tolerance`` of the full order's, with a stable loop.
+    reduction_tolerance : float
+        Relative mu loss allowed by the automatic choice of ``reduced_order``.
+    discretization : str
+        ``pade`` model only: ``zoh`` (default) or ``tustin`` (pre-warped at the gain crossover).
+
+    """
+    t_start = time.perf_counter()
+    sampled = design_model == 'sampled'
+    if omega_rad_s is not None:
+        omega = np.asarray(omega_rad_s, float)
+    elif sampled:  # 400 points from 1e-4 rad/min to just below the Nyquist frequency
+        omega = np.logspace(np.log10(1e-4 / 60.0), np.log10(0.999 * np.pi / sample_time_s), 400)
+    else:
+        omega = default_frequency_grid()
+    g = siso_generalized_plant(theta_s, tau_s, weights, 1.0, pade_order,
+                               sample_time_s if sampled else None)
+    ev = _Evaluator(g, theta_s, tau_s, weights, omega, design_model, sample_time_s)
+    # Step 0 (D = I): any stabilizing controller bounds gamma; the IMC-PI at lambda = 2 theta is.
+    lam = 2.0 * theta_s + tau_s
+    bound = hinf_norm(g, (np.zeros((1, 1)), np.ones((1, 1)), np.array([[1.0 / lam]]),
+                          np.array([[tau_s / lam]])))
+    fits: List[Tuple[DFit, DFit]] = []
+    k_times: List[float] = []
+    d_times: List[float] = []
+    steps: List[tuple] = []
+    d1 = d2 = None
+    for step in range(max(int(max_steps), 1)):
+        gs = scaled_plant(g, d1, d2)
+        if steps:
+            bound = hinf_norm(gs, steps[-1][2])
+        syn = hinf_synthesis(gs, 1.05 * bound if np.isfinite(bound) else 10.0,
+                             suboptimality=suboptimality)
+        k_times.append(syn.seconds)
+        t0 = time.perf_counter()
+        ub = ev.design(syn.controller)
+        steps.append((float(ub.mu.max()), syn.gamma, syn.controller, ub.mu))
+        converged = len(steps) > 1 and steps[-2][0] - steps[-1][0] < rel_tol * steps[-2][0]
+        if converged or step == max_steps - 1:
+            d_times.append(time.perf_counter() - t0)
+            break
+        weight = (ub.mu / ub.mu.max()) ** 4 + 1e-3
+        # Fitted at |s|: omega, or the w-plane frequency nu for the sampled model.
+        d1 = fit_d_scale(np.abs(ev.s), ub.d_scales[:, 0], d_order, weight)
+        d2 = fit_d_scale(np.abs(ev.s), ub.d_scales[:, 1], d_order, weight)
+        fits.append((d1, d2))
+        d_times.append(time.perf_counter() - t0)
+    best = int(np.argmin([st[0] for st in steps]))
+    k, mu = steps[best][2], steps[best][3]
+    t0 = time.perf_counter()
+    red, red_mu = _choose_reduction(k, g, ev, reduced_order, reduction_tolerance, mu.max())
+    t_red = time.perf_counter() - t0
+    method = 'tustin' if sampled else discretization
+    prewarp = _crossover(k, tau_s, omega) if (method == 'tustin' and not sampled) else None
+    kd = discretize_controller(k, sample_time_s, method, prewarp)
+    red_d = discretize_controller(red, sample_time_s, method, prewarp)
+    mu_exact, red_exact = ev.exact(k), ev.exact(red)
+    return DkResult(
+        controller=k, discrete=kd, sample_time_s=float(sample_time_s), discretization=method,
+        design_model=design_model, mu_per_step=np.array([st[0] for st in steps]),
+        gamma_per_step=np.array([st[1] for st in steps]), omega_rad_s=ev.omega, mu=mu,
+        mu_exact=mu_exact, peak_mu=float(mu.max()), peak_mu_exact=float(np.max(mu_exact)),
+        peak_mu_discrete=ev.discrete(kd), order=int(k[0].shape[0]), reduced=red,
+        reduced_discrete=red_d, reduced_order=int(red[0].shape[0]), reduced_peak_mu=red_mu,
+        reduced_peak_mu_exact=float(np.max(red_exact)),
+        reduced_peak_mu_discrete=ev.discrete(red_d), theta_s=float(theta_s),
+        tau_s=float(tau_s), pade_order=int(pade_order), prewarp_rad_s=prewarp, d_fits=fits,
+        weights=weights,
+        timings={'k_steps': k_times, 'd_steps': d_times, 'reduction': t_red,
+                 'total': time.perf_counter() - t_start})
+
+
+def _choose_reduction(k: Abcd, g: ct.StateSpace, ev: _Evaluator, order: Optional[int],
+                      tolerance: float, full_peak: float) -> Tuple[Abcd, float]:
+    """Return (reduced K, its design peak mu): the smallest order within the tolerance."""
+    n = k[0].shape[0]
+    for q in ([int(order)] if order is not None else range(1, n)):
+        red = reduce_controller(k, q)
+        if not closed_loop_stable(g, red):
+            continue
+        peak = float(ev.design(red).mu.max())
+        if order is not None or peak <= full_peak * (1.0 + tolerance):
+            return red, peak
+    return k, float(full_peak)
+
+
+def _crossover(k: Abcd, tau_s: float, omega: np.ndarray) -> float:
+    """Return the first frequency (rad/s) where |L| = |p k| falls below 1."""
+    s = 1j * omega
+    loop = np.abs(ss_response(*k, s)[:, 0, 0] / (tau_s * s + 1.0))
+    below = np.flatnonzero(loop < 1.0)
+    return float(omega[below[0]]) if below.size else float(omega[-1])
+
+
+def dk_mode_bank(result: DkResult, sigma: np.ndarray, controlled: np.ndarray,
+                 sample_time_s: Optional[float] = None, reduced: bool = False) -> SisoBank:
+    """
+    Return every mode's discrete controller, k_i = k / sigma_i by eq. (25), as a SisoBank.
+
+    Parameters
+    ----------
+    result : DkResult
+        The sigma = 1 design.
+    sigma : array_like
+        Singular values, shape (r,).
+    controlled : array_like
+        Boolean mask (r,); uncontrolled modes get all-zero rows (output 0).
+    sample_time_s : float, optional
+        T in seconds; default the result's. Another T re-discretizes the continuous ``pade``
+        controller (a ``sampled`` design is valid only at its own T).
+    reduced : bool
+        Use the balanced truncation instead of the full-order controller.
+
+    """
+    sigma = np.asarray(sigma, dtype=float)
+    controlled = np.asarray(controlled, dtype=bool)
+    if sigma.shape != controlled.shape or sigma.ndim != 1:
+        raise ValueError(f'sigma {sigma.shape} and controlled {controlled.shape} must be (r,)')
+    if np.any(sigma[controlled] <= 0):
+        raise ValueError('a controlled mode needs sigma > 0')
+    period = result.sample_time_s if sample_time_s is None else float(sample_time_s)
+    kd = result.reduced_discrete if reduced else result.discrete
+    if period != result.sample_time_s:
+        if result.design_model == 'sampled':
+            raise ValueError(f'a sampled design is for T = {result.sample_time_s} s only')
+        kd = discretize_controller(result.reduced if reduced else result.controller, period,
+                                   result.discretization, result.prewarp_rad_s)
+    a, b, c, d = kd
+    r = sigma.size
+    inverse = np.divide(1.0, sigma, out=np.zeros(r), where=controlled)
+    on = controlled.astype(float)
+    return SisoBank(on[:, None, None] * a[None], on[:, None] * b[:, 0][None],
+                    inverse[:, None] * c[0][None], inverse * float(d[0, 0]), period)

@@ -1,0 +1,348 @@
+"""
+The generalized plant (45) of a CD process and the standard full-MIMO H-inf design it allows.
+
+Seed eq. (45) (row 2 corrected: ``paper_machine_model.md``) for y = p(s) P_CD u, P_CD m x n,
+inputs [w_I (n), w_O (m), w_P (m), u (n)], outputs [z_I (n), z_O (m), z_P (m), y (m)]::
+
+    G = [[ 0,      0,    0,    -W_I    ],
+         [ W_O P,  0,    0,    -W_O P  ],
+         [ W_P P,  W_P, -W_P,  -W_P P  ],
+         [ P,      I,   -I,    -P      ]],   P = p(s) P_CD, W_x = w_x(s) I.
+
+Realized with (q + 3) states per channel, q the order of the rational p(s): p acts on each of the
+n plant inputs v = w_I - u (q n states), yp = P_CD p(s) v, y = yp + w_O - w_P, z_I = -W_I u
+(n states), z_O = W_O yp and z_P = W_P y (m states each). For the square n x n plants of the
+benchmark with a 3rd-order Pade: 7n states, 4n inputs and outputs (``measured_anchors.md``). The
+SISO problem (49) of one mode is the case P_CD = [[sigma]] (substitution 13), which
+``cd_design.dk`` uses, so there is one realization of (45)/(49) in the package.
+
+The delay of p(s) = exp(-theta s)/(tau s + 1) is either
+
+- a Pade approximant (``control.pade(theta, order)``), the seed's design model, or
+- ``sample_time_s=T``: the exact step-invariant (ZOH) sampled plant, delay theta/T samples (a
+  fractional remainder handled by the modified z-transform), mapped to the continuous w-plane by
+  the inverse Tustin transform z = (1 + s T/2)/(1 - s T/2). A continuous H-inf design on that
+  rational model, mapped back by Tustin (no pre-warping), is a discrete-time design with the exact
+  delay; the weights keep their continuous form at the warped frequency nu = (2/T) tan(omega T/2).
+
+:func:`mimo_hinf` is the standard approach the seed could only estimate (section 5.1.1): one
+``control.hinfsyn`` on G for the whole plant. :func:`hinf_synthesis` is the K-step of the SISO
+designs (``cd_design.dk``, ``cd_design.full_block``): slycot's sb10ad (Glover-Doyle), not
+``control.hinfsyn``, because hinfsyn starts the gamma bisection at 1e100 (170-240 Riccati solves,
+``measured_anchors.md``) when a DK-iteration knows an achievable gamma within a few percent (the
+previous controller is admissible for the newly scaled plant: its H-inf norm is a bracket), and
+returns the controller at the end of the bisection, next to the singular optimum, with a pole
+near -1e6 rad/s that Tustin maps next to z = -1. Here: bisection (``job=1``) from the bracket,
+then the controller at (1 + suboptimality) gamma_opt (``job=4``, default 0.1 %). Times in
+seconds, s in rad/s.
+"""
+
+from dataclasses import dataclass
+import time
+from typing import Optional, Tuple
+
+from cd_design.dfit import DFit
+from cd_design.mu import closed_loop_from_responses, mu_upper_bound
+from cd_design.weights import Weights
+import control as ct
+import numpy as np
+
+__all__ = ['HinfResult', 'closed_loop_stable', 'discrete_fopdt', 'generalized_plant',
+           'hinf_norm', 'hinf_synthesis', 'lft_response', 'mimo_hinf', 'mode_mu',
+           'plant_dynamics', 'scaled_plant', 'ss_response', 'tustin_to_continuous']
+
+Abcd = Tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+
+
+def ss_response(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray,
+                s: np.ndarray) -> np.ndarray:
+    """Return C (sI - A)^-1 B + D at complex s (or z), shape (N, outputs, inputs)."""
+    s = np.asarray(s, dtype=complex).ravel()
+    a, b, c, d = (np.atleast_2d(np.asarray(x, dtype=float)) for x in (a, b, c, d))
+    n = a.shape[0] if a.size else 0
+    if n == 0:
+        return np.broadcast_to(d.astype(complex), (s.size,) + d.shape).copy()
+    rhs = np.broadcast_to(b.astype(complex), (s.size,) + b.shape)
+    x = np.linalg.solve(s[:, None, None] * np.eye(n) - a, rhs)
+    return c @ x + d
+
+
+def lft_response(g: ct.StateSpace, k: Abcd, s: np.ndarray) -> np.ndarray:
+    """
+    Return F_l(G, K)(s) = G11 + G12 K (I - G22 K)^-1 G21, shape (N, nz, nw).
+
+    The control inputs and measurements are the last ``K`` outputs/inputs of G (u = K y).
+    """
+    gs = ss_response(g.A, g.B, g.C, g.D, s)
+    ks = ss_response(*k, s)
+    ncon, nmeas = ks.shape[1], ks.shape[2]
+    g11, g12 = gs[:, :-nmeas, :-ncon], gs[:, :-nmeas, -ncon:]
+    g21, g22 = gs[:, -nmeas:, :-ncon], gs[:, -nmeas:, -ncon:]
+    inner = np.linalg.solve(np.eye(ncon) - ks @ g22, ks)
+    return g11 + g12 @ inner @ g21
+
+
+def discrete_fopdt(theta_s: float, tau_s: float, sample_time_s: float,
+                   gain: float = 1.0) -> Abcd:
+    """
+    Return the exact ZOH model of gain exp(-theta s)/(tau s + 1) at T = ``sample_time_s``.
+
+    theta = d T + f, 0 <= f < T: y[k+1] = a y[k] + gain (b0 u[k-d] + b1 u[k-d-1]) with
+    a = exp(-T/tau), b0 = 1 - exp(-(T - f)/tau), b1 = exp(-(T - f)/tau) - a. States: y, then
+    u[k-1] .. u[k-d-1] (d + 2 states; for theta = 6 T: y[k+1] = a y[k] + (1 - a) u[k-6]).
+    """
+    period = float(sample_time_s)
+    whole = int(np.floor(theta_s / period + 1e-9))
+    frac = max(theta_s - whole * period, 0.0)
+    pole = np.exp(-period / tau_s)
+    b0 = gain * (1.0 - np.exp(-(period - frac) / tau_s))
+    b1 = gain * (np.exp(-(period - frac) / tau_s) - pole)
+    n = whole + 2
+    a = np.zeros((n, n))
+    b = np.zeros((n, 1))
+    a[0, 0] = pole
+    for j in range(1, n - 1):
+        a[j + 1, j] = 1.0
+    if whole == 0:
+        b[0, 0], a[0, 1] = b0, b1
+        b[1, 0] = 1.0
+    else:
+        b[1, 0] = 1.0
+        a[0, whole], a[0, whole + 1] = b0, b1
+    c = np.zeros((1, n))
+    c[0, 0] = 1.0
+    return a, b, c, np.zeros((1, 1))
+
+
+def tustin_to_continuous(abcd: Abcd, sample_time_s: float) -> Abcd:
+    """
+    Return the w-plane (A, B, C, D) of a discrete system under z = (1 + s T/2)/(1 - s T/2).
+
+    With alpha = 2/T and F = (I + A)^-1: A_w = alpha F (A - I), B_w = sqrt(2 alpha) F B,
+    C_w = sqrt(2 alpha) C F, D_w = D - C F B. Needs no pole at z = -1. The inverse map is
+    ``control.c2d(sys, T, 'tustin')``.
+    """
+    a, b, c, d = (np.atleast_2d(np.asarray(x, dtype=float)) for x in abcd)
+    alpha = 2.0 / float(sample_time_s)
+    f = np.linalg.inv(np.eye(a.shape[0]) + a)
+    root = np.sqrt(2.0 * alpha)
+    return alpha * f @ (a - np.eye(a.shape[0])), root * f @ b, root * c @ f, d - c @ f @ b
+
+
+def plant_dynamics(theta_s: float, tau_s: float, pade_order: int = 3,
+                   sample_time_s: Optional[float] = None) -> ct.StateSpace:
+    """
+    Return the rational unit-gain p(s) of the design model (see the module docstring).
+
+    ``sample_time_s=None``: pade(theta, pade_order) / (tau s + 1) (pade_order + 1 states).
+    Otherwise the w-plane image of the exact sampled plant (theta/T + 2 states).
+    """
+    if sample_time_s is not None:
+        return ct.ss(*tustin_to_continuous(discrete_fopdt(theta_s, tau_s, sample_time_s),
+                                           sample_time_s))
+    lag = ct.ss(ct.tf([1.0], [float(tau_s), 1.0]))
+    if theta_s == 0 or pade_order == 0:
+        return lag
+    num, den = ct.pade(float(theta_s), int(pade_order))
+    return ct.series(ct.ss(ct.tf(num, den)), lag)
+
+
+def _weight_abcd(weight, channels: int) -> Abcd:
+    """Return w(s) I_channels as (A, B, C, D) from a first-order ``LeadLagWeight``."""
+    (n1, n0), (d1, d0) = weight.num_den()
+    eye = np.eye(channels)
+    pole, hf = -d0 / d1, n1 / d1
+    # w = hf + (n0 - hf d0) / (d1 s + d0) = hf + r / (s - pole) with r = (n0 - hf d0) / d1
+    return pole * eye, eye, ((n0 - hf * d0) / d1) * eye, hf * eye
+
+
+def generalized_plant(p_cd: np.ndarray, theta_s: float, tau_s: float, weights: Weights,
+                      pade_order: int = 3,
+                      sample_time_s: Optional[float] = None) -> ct.StateSpace:
+    """
+    Return the generalized plant (45) of y = p(s) P_CD u as a state-space system.
+
+    Parameters
+    ----------
+    p_cd : array_like
+        The m x n interaction matrix (a 1 x 1 [[sigma]] gives the SISO problem 49).
+    theta_s, tau_s : float
+        Dead time and time constant of p(s), eq. (28), seconds.
+    weights : Weights
+        w_I, w_O, w_P of eq. (46)-(48).
+    pade_order : int
+        Order of the delay's Pade approximant (ignored when ``sample_time_s`` is given).
+    sample_time_s : float, optional
+        Use the w-plane image of the exact sampled plant instead (discrete-time design).
+
+    Returns
+    -------
+    control.StateSpace
+        (q + 3) n + ... states: q n for p(s), n for W_I, m each for W_O and W_P;
+        inputs [w_I, w_O, w_P, u] (n + 2m + n), outputs [z_I, z_O, z_P, y] (n + 3m).
+
+    """
+    p_cd = np.atleast_2d(np.asarray(p_cd, dtype=float))
+    m, n = p_cd.shape
+    dyn = plant_dynamics(theta_s, tau_s, pade_order, sample_time_s)
+    ap, bp, cp, dp = (np.asarray(x, float) for x in (dyn.A, dyn.B, dyn.C, dyn.D))
+    eye_n, eye_m = np.eye(n), np.eye(m)
+    # p(s) on each of the n plant inputs v = w_I - u; yp = P_CD (C x + D v).
+    a1, b1 = np.kron(eye_n, ap), np.kron(eye_n, bp)
+    c1, d1 = p_cd @ np.kron(eye_n, cp), p_cd * float(dp[0, 0])
+    nw = n + 2 * m + n
+    sel_wi = np.zeros((n, nw))
+    sel_wi[:, :n] = eye_n
+    sel_u = np.zeros((n, nw))
+    sel_u[:, n + 2 * m:] = eye_n
+    meas = np.zeros((m, nw))
+    meas[:, n:n + m], meas[:, n + m:n + 2 * m] = eye_m, -eye_m
+    v_in = sel_wi - sel_u
+    yp_c, yp_d = c1, d1 @ v_in
+    y_c, y_d = yp_c, yp_d + meas
+    wi, wo, wp = (_weight_abcd(w, k) for w, k in ((weights.w_i, n), (weights.w_o, m),
+                                                  (weights.w_p, m)))
+    # Weight states driven by -u, yp and y respectively.
+    blocks = [(wi, np.zeros((n, a1.shape[0])), -sel_u), (wo, yp_c, yp_d), (wp, y_c, y_d)]
+    nx = a1.shape[0] + n + 2 * m
+    a = np.zeros((nx, nx))
+    b = np.zeros((nx, nw))
+    c = np.zeros((n + 3 * m, nx))
+    d = np.zeros((n + 3 * m, nw))
+    q = a1.shape[0]
+    a[:q, :q], b[:q] = a1, b1 @ v_in
+    row, col = 0, q
+    for (wa, wb, wc, wd), in_c, in_d in blocks:
+        k = wa.shape[0]
+        a[col:col + k, col:col + k] = wa
+        a[col:col + k, :q] = wb @ in_c
+        b[col:col + k] = wb @ in_d
+        c[row:row + k, col:col + k] = wc
+        c[row:row + k, :q] = wd @ in_c
+        d[row:row + k] = wd @ in_d
+        row, col = row + k, col + k
+    c[row:, :q], d[row:] = y_c, y_d
+    return ct.ss(a, b, c, d)
+
+
+def mimo_hinf(p_cd: np.ndarray, theta_s: float, tau_s: float, weights: Weights,
+              pade_order: int = 3) -> Tuple[ct.StateSpace, float, float]:
+    """
+    Return (K, gamma, seconds) of one ``control.hinfsyn`` on the full plant (45).
+
+    The standard approach of section 5.1.1 (D = I: an H-inf design, the first K-step of a
+    full-MIMO DK-iteration), with python-control's own gamma search, as measured in
+    ``measured_anchors.md``.
+    """
+    p_cd = np.atleast_2d(np.asarray(p_cd, dtype=float))
+    g = generalized_plant(p_cd, theta_s, tau_s, weights, pade_order)
+    start = time.perf_counter()
+    k, _, gamma, _ = ct.hinfsyn(g, p_cd.shape[0], p_cd.shape[1])
+    return k, float(gamma), time.perf_counter() - start
+
+
+def mode_mu(k: ct.StateSpace, u: np.ndarray, sigma: np.ndarray, v: np.ndarray, theta_s: float,
+            tau_s: float, weights: Weights, omega_rad_s: np.ndarray,
+            pade_order: int = 3) -> Tuple[np.ndarray, float]:
+    """
+    Return (per-mode peak mu, off-diagonal ratio) of a MIMO controller K in the SVD basis.
+
+    K~(j omega) = V^T K(j omega) U; if K~ is diagonal (the ratio max |off-diagonal| / max |K~|
+    says how nearly), K = V diag(k_i) U^T and the repeated-scalar mu of the multivariable loop
+    is the largest per-mode mu of M_i with k_i = K~_ii (Corollary 8), here with the Pade plant.
+    """
+    s = 1j * np.asarray(omega_rad_s, dtype=float)
+    kt = np.einsum('ji,wjk,kl->wil', v, ss_response(k.A, k.B, k.C, k.D, s), u)
+    diag = np.einsum('wii->wi', kt)
+    off = float(np.abs(kt - diag[:, :, None] * np.eye(kt.shape[1])).max() / np.abs(kt).max())
+    dyn = plant_dynamics(theta_s, tau_s, pade_order)
+    p = ss_response(dyn.A, dyn.B, dyn.C, dyn.D, s)[:, 0, 0]
+    w = weights.evaluate(s)
+    peaks = np.array([mu_upper_bound(closed_loop_from_responses(p, diag[:, i], sig, *w)).mu.max()
+                      for i, sig in enumerate(sigma)])
+    return peaks, off
+
+
+def _fit_ss(fit: Optional[DFit], inverse: bool) -> ct.StateSpace:
+    """Return d(s) or 1/d(s) as a state-space system (1 for ``None``)."""
+    if fit is None:
+        return ct.ss([], [], [], [[1.0]])
+    return ct.ss(*fit.state_space(inverse))
+
+
+def scaled_plant(g: ct.StateSpace, d1: Optional[DFit], d2: Optional[DFit]) -> ct.StateSpace:
+    """Return diag(d1, d2, 1, 1) G diag(1/d1, 1/d2, 1, 1) of a SISO plant (49); None: d = 1."""
+    one = ct.ss([], [], [], [[1.0]])
+    left = ct.append(_fit_ss(d1, False), _fit_ss(d2, False), one, one)
+    right = ct.append(_fit_ss(d1, True), _fit_ss(d2, True), one, one)
+    return ct.series(right, g, left)
+
+
+@dataclass(frozen=True, eq=False)
+class HinfResult:
+    """A K-step: the controller (A, B, C, D), gamma_opt, the gamma it was built for, seconds."""
+
+    controller: Abcd
+    gamma_opt: float
+    gamma: float
+    seconds: float
+
+
+def hinf_synthesis(g: ct.StateSpace, gamma_upper: float, gtol: float = 1e-4,
+                   suboptimality: float = 0.001, ncon: int = 1, nmeas: int = 1) -> HinfResult:
+    """
+    Return an H-inf controller of G by slycot's sb10ad from a known gamma bracket.
+
+    Parameters
+    ----------
+    g : control.StateSpace
+        Generalized plant; the last ``ncon`` inputs are u, the last ``nmeas`` outputs y.
+    gamma_upper : float
+        An achievable gamma to start the bisection from (doubled until admissible).
+    gtol : float
+        Bisection tolerance on gamma.
+    suboptimality : float
+        The controller is built at (1 + suboptimality) gamma_opt (0: at the bisection's end);
+        if sb10ad fails there, at 10 and 100 times that margin, else at the bisection's end.
+    ncon, nmeas : int
+        Numbers of control inputs and measurements.
+
+    """
+    from slycot import sb10ad
+    from slycot.exceptions import SlycotArithmeticError
+
+    start = time.perf_counter()
+    a, b, c, d = (np.asarray(x, float) for x in (g.A, g.B, g.C, g.D))
+    dims = (a.shape[0], b.shape[1], c.shape[0], int(ncon), int(nmeas))
+    gamma = float(gamma_upper)
+    for _ in range(30):
+        try:
+            out = sb10ad(*dims, gamma, a, b, c, d, job=1, gtol=gtol)
+            break
+        except SlycotArithmeticError:
+            gamma *= 2.0
+    else:
+        raise RuntimeError(f'sb10ad found no admissible controller up to gamma = {gamma:g}')
+    gamma_opt = target = float(out[0])
+    margin = float(suboptimality)
+    while 0 < margin < 0.5:  # sb10ad may fail near the optimum: back off, else keep job=1's
+        try:
+            out = sb10ad(*dims, gamma_opt * (1.0 + margin), a, b, c, d, job=4)
+            target = gamma_opt * (1.0 + margin)
+            break
+        except SlycotArithmeticError:
+            margin *= 10.0
+    k = tuple(np.array(x, dtype=float) for x in out[1:5])
+    return HinfResult(k, gamma_opt, target, time.perf_counter() - start)
+
+
+def closed_loop_stable(g: ct.StateSpace, k: Abcd) -> bool:
+    """Return whether F_l(G, K) (u = K y) has all its poles in the open left half plane."""
+    return bool(np.all(np.linalg.eigvals(g.lft(ct.ss(*k)).A).real < 0))
+
+
+def hinf_norm(g: ct.StateSpace, k: Abcd) -> float:
+    """Return ||F_l(G, K)||_inf (slycot ab13dd via ``control.norm``), inf if unstable."""
+    if not closed_loop_stable(g, k):
+        return np.inf
+    return float(ct.norm(g.lft(ct.ss(*k)), p='inf', tol=1e-6, print_warning=False))
