@@ -11,10 +11,15 @@ Design parameters (``params`` mapping; seconds everywhere, the names of the ``de
 ================  ==========  ===========================================================
 key               default     meaning
 ================  ==========  ===========================================================
-``method``        ``imc_pi``  ``imc_pi`` (eq. 31) or ``imc_pid`` (eq. 29-30)
-``lambda``        ``auto``    ``auto`` (mu-optimal) or the IMC time constant in s (> 0)
+``method``        ``imc_pi``  ``imc_pi`` (eq. 31), ``imc_pid`` (eq. 29-30), ``dk_full_order``
+                              (section 5.2) or ``full_block`` (section 5.4, :mod:`.methods`)
+``lambda``        ``auto``    ``auto`` (mu-optimal) or the IMC time constant in s (> 0);
+                              IMC methods only (ignored by the others)
 ``epsilon``       0.12        modes with sigma_i <= epsilon are not controlled (units of P_CD)
-``tau_p``         300.0       tau_p of w_P in s, eq. (48) (same as ``weights.tau_p_s``)
+``tau_p``         None        tau_p of w_P in s, eq. (48) (same as ``weights.tau_p_s``); None:
+                              the weights' (300 s), 480 s for ``full_block`` (section 5.4)
+``dk_design_model`` pade      ``dk_full_order``: ``pade`` (the seed's model) or ``sampled``
+``dk_reduced``    False       ``dk_full_order``: run the balanced truncation
 ``weights``       paper       flat weight parameters, see :mod:`cd_design.weights`
 ``sample_time``   20.0        controller sample time T in s
 ``n_frequencies`` 400         points of the log frequency grid 1e-4..1e2 rad/min
@@ -26,8 +31,12 @@ key               default     meaning
 from dataclasses import dataclass, field
 import hashlib
 import json
+import math
 from typing import Any, Dict, Mapping
 
+from cd_design.dk import DESIGN_MODELS
+from cd_design.methods import DEFAULT_TAU_P_S, dk_method, FULL_ORDER_METHODS
+from cd_design.methods import full_block_method
 from cd_design.mu import default_frequency_grid, robust_stability_mu
 from cd_design.siso import IMC_FORMS, imc_mode_bank, imc_parameters
 from cd_design.svd import plant_svd
@@ -40,11 +49,14 @@ import numpy as np
 __all__ = ['DESIGN_METHODS', 'Design', 'compute_design', 'design_hash', 'parse_design_params',
            'robust_stability_mu_peak']
 
-#: Methods this module computes; the other names of the interface come later.
-DESIGN_METHODS = ('imc_pi', 'imc_pid')
-_LATER_METHODS = ('dk_full_order', 'full_block')
+#: The IMC methods (one lambda for all modes) and every method this module computes.
+IMC_DESIGN_METHODS = ('imc_pi', 'imc_pid')
+DESIGN_METHODS = IMC_DESIGN_METHODS + FULL_ORDER_METHODS
 _DEFAULTS = {'method': 'imc_pi', 'lambda': 'auto', 'epsilon': 0.12, 'tau_p': None,
-             'weights': None, 'sample_time': 20.0, 'n_frequencies': 400}
+             'weights': None, 'sample_time': 20.0, 'n_frequencies': 400,
+             'dk_design_model': 'pade', 'dk_reduced': False}
+#: 1-D extras up to this size also go into the summary's ``details`` as lists.
+_SUMMARY_LIST_SIZE = 32
 _IGNORED = ('model', 'use_sim_time')
 
 
@@ -56,7 +68,7 @@ class Design:
     Attributes
     ----------
     method : str
-        ``imc_pi`` or ``imc_pid``.
+        One of :data:`DESIGN_METHODS`.
     u, v : numpy.ndarray
         The static decouplers U (m x r) and V (n x r).
     sigma : numpy.ndarray
@@ -67,7 +79,8 @@ class Design:
         The r discrete mode controllers; input U^T (y_target - y), output the mode move
         (see :mod:`cd_design.siso`); zero rows for uncontrolled modes.
     lambda_s, epsilon, sample_time_s : float
-        IMC time constant (s), the controllability threshold, the sample time (s).
+        IMC time constant (s; NaN for the full-order methods), the controllability threshold,
+        the sample time (s).
     weights : Weights
         w_I, w_O, w_P (tau_p is ``weights.tau_p_s``).
     omega_rad_s, mu, mu_rs : numpy.ndarray
@@ -77,13 +90,20 @@ class Design:
     mu_peak, mu_peak_omega_rad_s, mu_rs_peak : float
         Peaks over the grid (and where the robust-performance peak is).
     lambda_rs_limit_s : float
-        The fastest robustly stable lambda (s) of eq. (35) for this form and these weights.
+        The fastest robustly stable lambda (s) of eq. (35) for this form and these weights
+        (NaN for the full-order methods).
     theta_s, tau_s : float
         The model's dead time and time constant (s).
     model_name, model_fingerprint : str
         The model's name and :meth:`CdModel.fingerprint`.
     design_hash : str
         SHA-256 over everything above that defines the controller (see :func:`design_hash`).
+    extras : dict of str to numpy.ndarray
+        Method-specific float arrays (``dk_full_order``: ``mu_per_step``, ``gamma_per_step``;
+        ``full_block``: ``lambda_per_mode_s``, ``mode_peaks``, ``sweep_*``), see
+        :mod:`cd_design.methods`; empty for the IMC methods.
+    info : dict of str to scalar
+        Method-specific JSON scalars (order, d1, d2, design_model, ...); empty for IMC.
 
     """
 
@@ -110,11 +130,13 @@ class Design:
     model_name: str
     model_fingerprint: str
     design_hash: str = field(default='')
+    extras: Dict[str, np.ndarray] = field(default_factory=dict)
+    info: Dict[str, Any] = field(default_factory=dict)
 
     @property
     def form(self) -> str:
-        """Return the controller form, ``pi`` or ``pid``."""
-        return self.method.split('_', 1)[1]
+        """Return the IMC controller form, ``pi`` or ``pid`` ('' for the other methods)."""
+        return self.method.split('_', 1)[1] if self.method in IMC_DESIGN_METHODS else ''
 
     @property
     def tau_p_s(self) -> float:
@@ -133,16 +155,16 @@ class Design:
     def summary(self) -> Dict[str, Any]:
         """Return the JSON-serializable summary, as published on design/summary."""
         sig = self.sigma[self.controlled]
-        return {
+        out = {
             'method': self.method, 'form': self.form,
-            'lambda_s': float(self.lambda_s), 'lambda_min': float(self.lambda_s) / 60.0,
+            'lambda_s': _finite(self.lambda_s), 'lambda_min': _finite(self.lambda_s / 60.0),
             'epsilon': float(self.epsilon), 'sample_time_s': float(self.sample_time_s),
             'n_controlled': self.n_controlled, 'n_modes': int(self.sigma.size),
             'n_lanes': int(self.u.shape[0]), 'n_actuators': int(self.v.shape[0]),
             'mu_peak': float(self.mu_peak),
             'mu_peak_omega_rad_s': float(self.mu_peak_omega_rad_s),
             'mu_rs_peak': float(self.mu_rs_peak),
-            'lambda_rs_limit_s': float(self.lambda_rs_limit_s),
+            'lambda_rs_limit_s': _finite(self.lambda_rs_limit_s),
             'sigma_max': float(self.sigma[0]) if self.sigma.size else 0.0,
             'sigma_min_controlled': float(sig.min()) if sig.size else 0.0,
             'theta_s': float(self.theta_s), 'tau_s': float(self.tau_s),
@@ -150,6 +172,23 @@ class Design:
             'model_name': self.model_name, 'model_fingerprint': self.model_fingerprint,
             'design_hash': self.design_hash,
         }
+        if self.method not in IMC_DESIGN_METHODS:
+            # No single lambda: leave the keys out (a consumer keeps its own lambda).
+            for key in ('lambda_s', 'lambda_min'):
+                out.pop(key)
+            out['lambda_note'] = f'the lambda parameter is not used by {self.method}'
+            details = dict(self.info)
+            details.update({key: [float(x) for x in value] for key, value in
+                            sorted(self.extras.items())
+                            if value.ndim == 1 and value.size <= _SUMMARY_LIST_SIZE})
+            out['details'] = details
+        return out
+
+
+def _finite(value: float) -> Any:
+    """Return ``value`` as a float, or None for NaN/inf (strict JSON)."""
+    value = float(value)
+    return value if math.isfinite(value) else None
 
 
 def design_hash(design: Design) -> str:
@@ -161,8 +200,14 @@ def design_hash(design: Design) -> str:
                'weights': {k: float(v).hex() for k, v in design.weights.to_dict().items()},
                'model_fingerprint': design.model_fingerprint}
     digest.update(json.dumps(scalars, sort_keys=True).encode())
-    for array in (design.u, design.v, design.sigma, design.controlled.astype(np.uint8),
-                  design.modes.to_rows()):
+    arrays = [design.u, design.v, design.sigma, design.controlled.astype(np.uint8),
+              design.modes.to_rows()]
+    if design.info or design.extras:  # IMC designs keep their version-1 hash
+        digest.update(json.dumps(design.info, sort_keys=True).encode())
+        for key in sorted(design.extras):
+            digest.update(key.encode())
+            arrays.append(np.asarray(design.extras[key], dtype=float))
+    for array in arrays:
         digest.update(str(array.shape).encode())
         digest.update(np.ascontiguousarray(array).tobytes())
     return digest.hexdigest()
@@ -185,9 +230,6 @@ def parse_design_params(params: Mapping[str, Any]) -> Dict[str, Any]:
         raise ValueError(f'unknown design parameter(s) {unknown}; known: {sorted(_DEFAULTS)}')
     out = {k: params.get(k, v) for k, v in _DEFAULTS.items()}
     method = str(out['method'])
-    if method in _LATER_METHODS:
-        raise ValueError(f"design method '{method}' is not implemented yet; "
-                         f'use one of {DESIGN_METHODS}')
     if method not in DESIGN_METHODS:
         raise ValueError(f"design method '{method}' is unknown; use one of {DESIGN_METHODS}")
     lam = out['lambda']
@@ -210,6 +252,9 @@ def parse_design_params(params: Mapping[str, Any]) -> Dict[str, Any]:
                              f'got {value}')
         out[key] = value
     weight_params = dict(out['weights'] or {})
+    if out['tau_p'] is None and 'tau_p_s' not in weight_params and 'tau_p' not in weight_params \
+            and method in DEFAULT_TAU_P_S:
+        out['tau_p'] = DEFAULT_TAU_P_S[method]
     if out['tau_p'] is not None:
         tau_p = float(out['tau_p'])
         given = weight_params.get('tau_p_s', weight_params.get('tau_p'))
@@ -220,14 +265,21 @@ def parse_design_params(params: Mapping[str, Any]) -> Dict[str, Any]:
     n_freq = int(out['n_frequencies'])
     if n_freq < 50:
         raise ValueError(f'n_frequencies must be >= 50, got {n_freq}')
+    if out['dk_design_model'] not in DESIGN_MODELS:
+        raise ValueError(f'dk_design_model must be one of {DESIGN_MODELS}, '
+                         f"got {out['dk_design_model']!r}")
+    if not isinstance(out['dk_reduced'], (bool, np.bool_)):
+        raise ValueError(f"dk_reduced must be true or false, got {out['dk_reduced']!r}")
     return {'method': method, 'form': method.split('_', 1)[1], 'lambda': lam,
             'epsilon': out['epsilon'], 'sample_time_s': out['sample_time'],
-            'weights': Weights.from_dict(weight_params), 'n_frequencies': n_freq}
+            'weights': Weights.from_dict(weight_params), 'n_frequencies': n_freq,
+            'dk_design_model': str(out['dk_design_model']),
+            'dk_reduced': bool(out['dk_reduced'])}
 
 
 def compute_design(model: Any, params: Mapping[str, Any] = None) -> Design:
     """
-    Return the SVD/IMC robust design of ``model`` (a :class:`cd_plant_sim.model.CdModel`).
+    Return the robust SVD design of ``model`` (a :class:`cd_plant_sim.model.CdModel`).
 
     Parameters
     ----------
@@ -247,10 +299,19 @@ def compute_design(model: Any, params: Mapping[str, Any] = None) -> Design:
     form, weights = cfg['form'], cfg['weights']
     theta, tau = float(model.theta_s), float(model.tau_s)
     svd = plant_svd(model.interaction_matrix())
-    controlled = svd.controlled(cfg['epsilon'])
+    controlled = svd.controlled(cfg['epsilon']).copy()
     if not np.any(controlled):
         raise ValueError(f"epsilon {cfg['epsilon']} leaves no controlled mode "
                          f'(largest singular value {svd.sigma[0]:.4g})')
+    if cfg['method'] in FULL_ORDER_METHODS:
+        method = dk_method if cfg['method'] == 'dk_full_order' else full_block_method
+        fields = method(cfg, theta, tau, svd.sigma, controlled)
+        return _finish(Design(method=cfg['method'], u=svd.u, v=svd.v, sigma=svd.sigma,
+                              controlled=controlled, epsilon=cfg['epsilon'],
+                              sample_time_s=cfg['sample_time_s'], weights=weights,
+                              mu_rs_peak=float(np.max(fields['mu_rs'])), theta_s=theta,
+                              tau_s=tau, model_name=str(model.name),
+                              model_fingerprint=model.fingerprint(), **fields))
     omega = default_frequency_grid(cfg['n_frequencies'])
     if cfg['lambda'] == 'auto':
         search = mu_optimal_lambda(theta, tau, weights, form, omega)
@@ -279,6 +340,12 @@ def compute_design(model: Any, params: Mapping[str, Any] = None) -> Design:
                     lambda_rs_limit_s=fastest_robust_lambda(theta, tau, weights, form, omega),
                     theta_s=theta, tau_s=tau, model_name=str(model.name),
                     model_fingerprint=model.fingerprint())
+    return _finish(design)
+
+
+def _finish(design: Design) -> Design:
+    """Freeze the mask and set the hash of a new design."""
+    design.controlled.setflags(write=False)
     object.__setattr__(design, 'design_hash', design_hash(design))
     return design
 

@@ -14,7 +14,12 @@ key                shape            content
 ``omega_rad_s``    (N,)             frequency grid, rad/s
 ``mu``, ``mu_rs``  (N,)             robust-performance and robust-stability mu
 ``d_scales``       (N, 3)           optimal D-scales of the robust-performance mu
+``extra_<name>``   any              the full-order methods' ``Design.extras`` (optional)
 =================  ===============  ===================================================
+
+``meta_json`` also holds ``info`` (``Design.info``, absent or empty for IMC designs); a
+``lambda_s`` or ``lambda_rs_limit_s`` without a value (the full-order methods) is ``null``.
+Version-1 files of the IMC methods are unchanged (same arrays, same hash).
 
 :func:`load_design` checks presence, shapes, finiteness, the format version and the design hash,
 and raises :class:`DesignFileError` naming what is wrong.
@@ -30,7 +35,7 @@ import tempfile
 from typing import Any, Dict, Tuple, Union
 import zipfile
 
-from cd_design.design import Design, design_hash
+from cd_design.design import Design, design_hash, DESIGN_METHODS
 from cd_design.weights import Weights
 from cd_plant_sim.lti_bank import SisoBank
 import numpy as np
@@ -46,6 +51,7 @@ PACKAGE_VERSION = '0.1.0'
 NPZ_NAME, YAML_NAME = 'design.npz', 'design.yaml'
 _ARRAYS = ('u', 'v', 'sigma', 'controlled', 'mode_rows', 'omega_rad_s', 'mu', 'mu_rs',
            'd_scales')
+_EXTRA = 'extra_'
 _META = ('method', 'lambda_s', 'epsilon', 'sample_time_s', 'theta_s', 'tau_s', 'weights',
          'mu_peak', 'mu_peak_omega_rad_s', 'mu_rs_peak', 'lambda_rs_limit_s', 'model_name',
          'model_fingerprint', 'design_hash')
@@ -91,13 +97,17 @@ def save_design(design: Design, out_dir: Union[str, Path]) -> Tuple[Path, Path]:
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     summary = design.summary()
-    meta = {key: summary[key] for key in _META}
+    meta = {key: summary.get(key) for key in _META}
+    if design.info:
+        meta['info'] = design.info
+    extras = {_EXTRA + key: np.asarray(value, dtype=float)
+              for key, value in design.extras.items()}
     buffer = io.BytesIO()
     np.savez(buffer, format_version=np.array(DESIGN_FORMAT_VERSION),
-             meta_json=np.array(json.dumps(meta, sort_keys=True)),
+             meta_json=np.array(json.dumps(meta, sort_keys=True, allow_nan=False)),
              u=design.u, v=design.v, sigma=design.sigma, controlled=design.controlled,
              mode_rows=design.modes.to_rows(), omega_rad_s=design.omega_rad_s, mu=design.mu,
-             mu_rs=design.mu_rs, d_scales=design.d_scales)
+             mu_rs=design.mu_rs, d_scales=design.d_scales, **extras)
     npz_path, yaml_path = out / NPZ_NAME, out / YAML_NAME
     _atomic_write(npz_path, buffer.getvalue())
     doc = {'format_version': DESIGN_FORMAT_VERSION, 'package': 'cd_control',
@@ -134,7 +144,7 @@ def _read_npz(npz_path: Path) -> Dict[str, np.ndarray]:
 
 
 def _check_arrays(arrays: Dict[str, np.ndarray], name: Path, method: str) -> None:
-    for key in _ARRAYS:
+    for key in _ARRAYS + tuple(k for k in arrays if k.startswith(_EXTRA)):
         if key == 'controlled':
             if arrays[key].dtype != np.bool_:
                 raise DesignFileError(f'{name}: controlled must be boolean, '
@@ -149,7 +159,8 @@ def _check_arrays(arrays: Dict[str, np.ndarray], name: Path, method: str) -> Non
     if u.ndim != 2 or v.ndim != 2:
         raise DesignFileError(f'{name}: u and v must be 2-D, got shapes {u.shape}, {v.shape}')
     m, n, r = u.shape[0], v.shape[0], min(u.shape[0], v.shape[0])
-    q = 1 if method == 'imc_pi' else 2
+    width = arrays['mode_rows'].shape[-1] if arrays['mode_rows'].ndim == 2 else 0
+    q = {'imc_pi': 1, 'imc_pid': 2}.get(method, int(round(np.sqrt(width))) - 1)
     n_freq = arrays['omega_rad_s'].shape[0] if arrays['omega_rad_s'].ndim == 1 else -1
     expected = {'u': (m, r), 'v': (n, r), 'sigma': (r,), 'controlled': (r,),
                 'mode_rows': (r, (q + 1) ** 2), 'omega_rad_s': (n_freq,), 'mu': (n_freq,),
@@ -193,11 +204,15 @@ def load_design(path: Union[str, Path]) -> Design:
     missing = sorted(set(_META) - set(meta))
     if missing:
         raise DesignFileError(f'{npz_path}: meta_json lacks {", ".join(missing)}')
-    if meta['method'] not in ('imc_pi', 'imc_pid'):
+    if meta['method'] not in DESIGN_METHODS:
         raise DesignFileError(f"{npz_path}: method '{meta['method']}' is unknown")
+    if not isinstance(meta.get('info', {}), dict):
+        raise DesignFileError(f'{npz_path}: meta_json info is not an object')
     _check_arrays(arrays, npz_path, meta['method'])
-    for key in _ARRAYS:
+    for key in arrays:
         arrays[key].setflags(write=False)  # a design is a value, as when computed
+    extras = {key[len(_EXTRA):]: value for key, value in arrays.items()
+              if key.startswith(_EXTRA)}
     try:
         weights = Weights.from_dict(meta['weights'])
         modes = SisoBank.from_rows(arrays['mode_rows'], float(meta['sample_time_s']))
@@ -205,22 +220,28 @@ def load_design(path: Union[str, Path]) -> Design:
         raise DesignFileError(f'{npz_path}: bad weights or mode controllers: {err}') from err
     design = Design(method=meta['method'], u=arrays['u'], v=arrays['v'],
                     sigma=arrays['sigma'], controlled=arrays['controlled'], modes=modes,
-                    lambda_s=float(meta['lambda_s']), epsilon=float(meta['epsilon']),
+                    lambda_s=_number(meta['lambda_s']), epsilon=float(meta['epsilon']),
                     sample_time_s=float(meta['sample_time_s']), weights=weights,
                     omega_rad_s=arrays['omega_rad_s'], mu=arrays['mu'], mu_rs=arrays['mu_rs'],
                     d_scales=arrays['d_scales'], mu_peak=float(meta['mu_peak']),
                     mu_peak_omega_rad_s=float(meta['mu_peak_omega_rad_s']),
                     mu_rs_peak=float(meta['mu_rs_peak']),
-                    lambda_rs_limit_s=float(meta['lambda_rs_limit_s']),
+                    lambda_rs_limit_s=_number(meta['lambda_rs_limit_s']),
                     theta_s=float(meta['theta_s']), tau_s=float(meta['tau_s']),
                     model_name=str(meta['model_name']),
                     model_fingerprint=str(meta['model_fingerprint']),
-                    design_hash=str(meta['design_hash']))
+                    design_hash=str(meta['design_hash']), extras=extras,
+                    info=dict(meta.get('info', {})))
     if design_hash(design) != design.design_hash:
         raise DesignFileError(f'{npz_path}: content does not match its design_hash '
                               '(edited or corrupted)')
     _check_yaml(npz_path.with_name(YAML_NAME), design.design_hash)
     return design
+
+
+def _number(value: Any) -> float:
+    """Return a meta number as a float, NaN for null (no single lambda)."""
+    return float('nan') if value is None else float(value)
 
 
 def _check_yaml(yaml_path: Path, expected_hash: str) -> None:

@@ -12,7 +12,12 @@ then published in one step (a refused set changes nothing).
 
 Offline: ``design --offline config/paper_machine.yaml --out DIR [-p name:=value ...]`` reads the
 ``cd_design`` section of a ROS params file, applies the overrides, and writes ``design.npz`` and
-``design.yaml`` without starting ROS.
+``design.yaml`` without starting ROS; for ``full_block`` also ``mu_against_epsilon.png``.
+
+``lambda`` is used by the IMC methods only; ``dk_full_order`` and ``full_block`` ignore it (the
+summary says so in ``lambda_note``). ``tau_p`` 0 means the method's default: 300 s, 480 s for
+``full_block`` (seed section 5.4). ``dk_full_order`` takes a few seconds, ``full_block`` about
+ten; a parameter set that asks for one blocks the node for that long.
 """
 
 import argparse
@@ -23,6 +28,9 @@ from typing import Any, Dict, FrozenSet, List, Optional
 
 from cd_design.design import compute_design, Design, DESIGN_METHODS
 from cd_design.design_files import save_design
+from cd_design.dk import DESIGN_MODELS
+from cd_design.full_block import plot_mu_against_epsilon
+from cd_design.methods import epsilon_sweep_of
 from cd_plant_sim import codec
 from cd_plant_sim.model import CdModel, load_model, ModelError
 from cd_plant_sim.ros_main import run_node, split_ros_args
@@ -40,7 +48,9 @@ NODE_NAME = 'cd_design'
 #: Latched: late subscribers (a restarted controller) get the last design (interfaces.md).
 LATCHED_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
-ALL_METHODS = DESIGN_METHODS + ('dk_full_order', 'full_block')
+ALL_METHODS = DESIGN_METHODS
+#: Written beside the design files by ``design --offline`` for a full_block design.
+SWEEP_PNG = 'mu_against_epsilon.png'
 
 
 def _lambda_ok(value: Any) -> Optional[str]:
@@ -65,8 +75,12 @@ PARAMETERS = (
               dynamic=True, validator=_lambda_ok),
     ParamSpec('epsilon', 0.12, 'Modes with singular value <= epsilon are not controlled',
               'units of P_CD', minimum=0.0, maximum=1e6),
-    ParamSpec('tau_p', 300.0, 'Desired closed-loop time constant of w_P, eq. (48)', 's',
-              minimum=0.0, exclusive_minimum=True, maximum=1e7),
+    ParamSpec('tau_p', 0.0, 'Desired closed-loop time constant of w_P, eq. (48); 0 = the '
+              "method's default (300 s; 480 s for full_block)", 's', minimum=0.0,
+              maximum=1e7),
+    ParamSpec('dk_design_model', 'pade', "dk_full_order: design on the seed's 3rd-order Pade "
+              '(settles on every test plant) or on the exact sampled plant', choices=DESIGN_MODELS),
+    ParamSpec('dk_reduced', False, 'dk_full_order: run the balanced-truncation controller'),
     ParamSpec('w_io_gain', 0.1, 'Steady-state gain of w_I and w_O, eq. (46)',
               'relative error', minimum=0.0, exclusive_minimum=True, maximum=10.0),
     ParamSpec('w_io_high_gain', 1.0, 'High-frequency gain of w_I and w_O', 'relative error',
@@ -90,7 +104,10 @@ def design_params(values: Dict[str, Any]) -> Dict[str, Any]:
     return {'method': values['method'],
             'lambda': 'auto' if isinstance(lam, str) and lam.strip().lower() == 'auto'
             else float(lam),
-            'epsilon': float(values['epsilon']), 'tau_p': float(values['tau_p']),
+            'epsilon': float(values['epsilon']),
+            'tau_p': float(values['tau_p']) if float(values['tau_p']) > 0 else None,
+            'dk_design_model': str(values['dk_design_model']),
+            'dk_reduced': bool(values['dk_reduced']),
             'sample_time': float(values['sample_time']),
             'n_frequencies': int(values['n_frequencies']),
             'weights': {k: float(values[k]) for k in WEIGHT_KEYS}}
@@ -149,8 +166,8 @@ class DesignNode(Node):
         self._pub_summary.publish(summary_message(design))
         self.published += 1
         self.get_logger().info(
-            f'published design {design.design_hash[:12]}: {design.method}, lambda '
-            f'{design.lambda_s:.1f} s, epsilon {design.epsilon:g}, {design.n_controlled} modes, '
+            f'published design {design.design_hash[:12]}: {design.method}, '
+            f'{_lambda_text(design)}, epsilon {design.epsilon:g}, {design.n_controlled} modes, '
             f'mu {design.mu_peak:.3f}')
 
     def _on_redesign(self, request: Trigger.Request, response: Trigger.Response
@@ -219,7 +236,21 @@ def offline(params_file: Optional[str], out_dir: str, overrides: List[str]) -> D
         raise ValueError('; '.join(reasons))
     design = compute_design(load_model(values['model']), design_params(values))
     save_design(design, out_dir)
+    if design.method == 'full_block':
+        plot_mu_against_epsilon(epsilon_sweep_of(design), Path(out_dir) / SWEEP_PNG)
     return design
+
+
+def _lambda_text(design: Design) -> str:
+    """Return 'lambda 495.6 s (8.26 min)', or the method's own figures without a lambda."""
+    if design.lambda_s == design.lambda_s:  # not NaN
+        return f'lambda {design.lambda_s:.1f} s ({design.lambda_s / 60:.2f} min)'
+    info = design.info
+    if design.method == 'dk_full_order':
+        return (f"order {info['bank_order']} ({info['design_model']}), mu per step "
+                + ' '.join(f'{x:.4f}' for x in design.extras['mu_per_step']))
+    return (f"d1 {info['d1']:.4g}, d2 {info['d2']:.4g}, lambda per mode "
+            f"{info['lambda_min_s']:.0f}..{info['lambda_max_s']:.0f} s")
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -237,7 +268,11 @@ def _parser() -> argparse.ArgumentParser:
 
 def main(args: Optional[List[str]] = None) -> int:
     """Run the design node, or the offline design with --offline; 2 on bad input."""
-    argv, own = split_ros_args('design', args)
+    argv = list(sys.argv if args is None else args)
+    if '--offline' in argv and '--ros-args' not in argv:
+        own = argv[1:]  # rcl would take each -p name:=value for a (deprecated) remap rule
+    else:
+        argv, own = split_ros_args('design', args)
     options = _parser().parse_args(own)
     if options.offline is None:
         return run_node('design', _parser(), lambda opts: DesignNode(),
@@ -250,7 +285,7 @@ def main(args: Optional[List[str]] = None) -> int:
     except (ValueError, ModelError, OSError) as err:
         print(f'design: {err}'.replace('\n', ' '), file=sys.stderr)
         return 2
-    print(f'{design.method}: lambda {design.lambda_s:.1f} s ({design.lambda_s / 60:.2f} min), '
+    print(f'{design.method}: {_lambda_text(design)}, '
           f'epsilon {design.epsilon:g}, {design.n_controlled} of {design.sigma.size} modes, '
           f'mu {design.mu_peak:.4f}, robust-stability mu {design.mu_rs_peak:.4f}; '
           f'wrote {Path(options.out) / "design.npz"} and design.yaml')

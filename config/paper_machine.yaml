@@ -43,10 +43,12 @@
     n_frequencies: 400            # log grid 1e-4..1e2 rad/min for mu
 
     # --- the design (a change recomputes and republishes) ---
-    method: imc_pi                # imc_pi (eq. 31) | imc_pid (eq. 29-30)
+    method: imc_pi                # imc_pi (eq. 31) | imc_pid (eq. 29-30) | dk_full_order | full_block
     lambda: auto                  # auto = mu-optimal (8.26 min in the paper), or seconds
     epsilon: 0.12                 # modes with sigma <= epsilon are left uncontrolled
-    tau_p: 300.0                  # s, desired closed-loop time constant in w_P (5 min)
+    tau_p: 0.0                    # s, tau_p of w_P; 0 = method default: 300 (5 min), full_block 480
+    dk_design_model: pade         # dk_full_order: pade (the seed) | sampled (exact sampled loop)
+    dk_reduced: false             # dk_full_order: run the balanced-truncation controller
     w_io_gain: 0.1                # w_I = w_O steady-state gain: 10 % model error, eq. (46)
     w_io_high_gain: 1.0           # w_I = w_O at high frequency: 100 %
     w_io_time_constant_s: 60.0    # s (1 min)

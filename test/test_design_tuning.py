@@ -164,10 +164,10 @@ def test_compute_design_paper_machine():
 
 
 def test_compute_design_rejects_bad_params():
-    """Check clear errors: later methods, unknown methods and keys, unstable lambda."""
+    """Check clear errors: bad DK model, unknown methods and keys, unstable lambda."""
     model = load_model('paper_machine')
-    with pytest.raises(ValueError, match='not implemented yet'):
-        compute_design(model, {'method': 'dk_full_order'})
+    with pytest.raises(ValueError, match='dk_design_model'):
+        compute_design(model, {'method': 'dk_full_order', 'dk_design_model': 'euler'})
     with pytest.raises(ValueError, match='unknown'):
         compute_design(model, {'method': 'lqr'})
     with pytest.raises(ValueError, match='unknown design parameter'):
