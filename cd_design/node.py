@@ -79,7 +79,8 @@ PARAMETERS = (
               "method's default (300 s; 480 s for full_block)", 's', minimum=0.0,
               maximum=1e7),
     ParamSpec('dk_design_model', 'pade', "dk_full_order: design on the seed's 3rd-order Pade "
-              '(settles on every test plant) or on the exact sampled plant', choices=DESIGN_MODELS),
+              '(settles on every test plant) or on the exact sampled plant',
+              choices=DESIGN_MODELS),
     ParamSpec('dk_reduced', False, 'dk_full_order: run the balanced-truncation controller'),
     ParamSpec('w_io_gain', 0.1, 'Steady-state gain of w_I and w_O, eq. (46)',
               'relative error', minimum=0.0, exclusive_minimum=True, maximum=10.0),
