@@ -23,7 +23,7 @@ For a mode with D_i = 0 the state is instead corrected to reproduce v_r before i
 from dataclasses import dataclass
 from typing import Optional
 
-from cd_plant_sim.limits import ActuatorLimits
+from cd_plant_sim.limits import ActuatorLimits, LimitReport
 from cd_plant_sim.lti_bank import SisoBank
 import numpy as np
 
@@ -210,7 +210,8 @@ class SvdController:
         Returns
         -------
         ControlStep
-            Setpoints inside the limits; a hold when not started or too many lanes missing.
+            Setpoints inside the limits, always finite; a hold when not started, when too
+            many lanes are missing, or when absurd values would overflow the update.
 
         """
         profile = np.asarray(profile, dtype=float)
@@ -222,7 +223,19 @@ class SvdController:
         n_missing = int(np.count_nonzero(missing))
         if n_missing > self.max_missing_fraction * self.n_lanes:
             return self.hold(f'{n_missing} of {self.n_lanes} lanes missing', n_missing)
-        error_lanes = np.where(missing, 0.0, self.target - profile)
+        # Absurd but finite lanes (1e300) can overflow the products: then hold, state unchanged.
+        saved = (self._offset.copy(), self._anchor_pending.copy(), self._modes.state.copy())
+        with np.errstate(over='ignore', invalid='ignore'):
+            report = self._act(np.where(missing, 0.0, self.target - profile))
+        if not (np.all(np.isfinite(report.realized)) and np.all(np.isfinite(self._offset))
+                and np.all(np.isfinite(self._modes.state))):
+            self._offset, self._anchor_pending, self._modes.state = saved
+            return self.hold('profile values so large that the update overflows', n_missing)
+        self._setpoints = report.realized
+        return ControlStep(report.realized.copy(), report.saturated, False, '', n_missing)
+
+    def _act(self, error_lanes: np.ndarray) -> LimitReport:
+        """Run the mode controllers on a lane error and advance them; return the limited move."""
         error = self.u_matrix.T @ error_lanes
         modes, on = self._modes, self._controlled
         # Anchor modes that (re)started now, so their output equals their realized position.
@@ -233,10 +246,8 @@ class SvdController:
         realized_before = self._mode_positions(self._setpoints)
         command = np.where(on, self._offset + modes.output(error), realized_before)
         report = self.limits.report(self._u_perp + self.v_matrix @ command, self._setpoints)
-        realized = self._mode_positions(report.realized)
-        self._advance(error, command, realized)
-        self._setpoints = report.realized
-        return ControlStep(report.realized.copy(), report.saturated, False, '', n_missing)
+        self._advance(error, command, self._mode_positions(report.realized))
+        return report
 
     def _advance(self, error: np.ndarray, command: np.ndarray, realized: np.ndarray) -> None:
         modes, on = self._modes, self._controlled

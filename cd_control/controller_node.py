@@ -28,7 +28,8 @@ import time
 from typing import Any, Dict, FrozenSet, Optional
 
 from cd_control.controller import SvdController
-from cd_control.design_input import ControllerDesign, DesignRejected, parse_summary
+from cd_control.design_input import (check_summary, ControllerDesign, DesignRejected,
+                                     parse_summary)
 from cd_design.design import robust_stability_mu_peak
 from cd_design.design_files import DesignFileError, load_design
 from cd_design.weights import Weights
@@ -59,6 +60,13 @@ SETPOINT_HISTORY = 4
 #: Positions within this of a recent setpoint (relative to the profile's size) match it.
 MATCH_TOLERANCE = 1e-9
 
+
+def _not_infinite(value: float, refused: float, name: str) -> Optional[str]:
+    """Return why a limit at the wrong infinity (a minimum of +inf) is refused, or None."""
+    return f'{name} must not be {refused}: no actuator can sit there' if value == refused \
+        else None
+
+
 PARAMETERS = (
     ParamSpec('model', 'paper_machine', 'Model YAML path or shipped model name; designs for '
               'another model are refused', read_only=True),
@@ -73,10 +81,12 @@ PARAMETERS = (
               choices=('pi', 'pid')),
     ParamSpec('use_design_tuning', True, 'Take lambda, epsilon and the form from each new '
               'design (parameters still retune it afterwards)'),
-    ParamSpec('actuator_min', -math.inf, 'Lowest actuator setpoint', 'actuator units',
-              allow_infinite=True),
-    ParamSpec('actuator_max', math.inf, 'Highest actuator setpoint', 'actuator units',
-              allow_infinite=True),
+    ParamSpec('actuator_min', -math.inf, 'Lowest actuator setpoint (-inf = none)',
+              'actuator units', minimum=-math.inf, maximum=math.inf, allow_infinite=True,
+              validator=lambda value: _not_infinite(value, math.inf, 'actuator_min')),
+    ParamSpec('actuator_max', math.inf, 'Highest actuator setpoint (inf = none)',
+              'actuator units', minimum=-math.inf, maximum=math.inf, allow_infinite=True,
+              validator=lambda value: _not_infinite(value, -math.inf, 'actuator_max')),
     ParamSpec('max_move', math.inf, 'Largest setpoint change per sample', 'actuator units',
               minimum=0.0, exclusive_minimum=True, allow_infinite=True),
     ParamSpec('max_bending', math.inf, 'Largest |u[j-1] - 2 u[j] + u[j+1]|',
@@ -115,6 +125,7 @@ class SvdControllerNode(Node):
         self._positions: Optional[np.ndarray] = None
         self._recent = deque(maxlen=SETPOINT_HISTORY)
         self._pending_profile: Optional[np.ndarray] = None
+        self._fresh_positions = False  # positions came after the last answer
         self._last_profile_time = time.monotonic()
         self.state = 'no design yet'
         self.re_anchored = 0
@@ -164,7 +175,7 @@ class SvdControllerNode(Node):
         except ValueError as err:
             return str(err)
         mu = self.rs_mu(values['lambda'], values['controller_form'])
-        if mu >= 1.0 and not values['allow_nonrobust']:
+        if not mu < 1.0 and not values['allow_nonrobust']:  # NaN (absurd weights) is not < 1
             return (f"lambda {values['lambda']:g} s is not robustly stable: robust-stability "
                     f'mu = {mu:.3f} >= 1 (eq. 35); set allow_nonrobust to force it')
         if values['design_file'] != self._values['design_file'] and values['design_file']:
@@ -185,7 +196,10 @@ class SvdControllerNode(Node):
         """Apply an accepted parameter set in one step."""
         old, self._values = self._values, values
         if 'design_file' in changed and values['design_file']:
-            self._take_design(self._load_file(values['design_file']))
+            try:
+                self._take_design(self._load_file(values['design_file']))
+            except DesignRejected as err:  # checked in _check: only if the file changed since
+                self._designs.reject(str(err))
             return
         if self.controller is None:
             return
@@ -207,8 +221,13 @@ class SvdControllerNode(Node):
     def _load_file(self, path: str) -> ControllerDesign:
         try:
             return self._validated(ControllerDesign.from_design(load_design(path), self.model))
+        except DesignRejected:
+            raise
         except DesignFileError as err:
             raise DesignRejected(f'design_file {path}: {err}') from err
+        except Exception as err:  # noqa: B902 - a corrupt file must not escape as a crash
+            reason = str(err).replace('\n', ' ') or type(err).__name__
+            raise DesignRejected(f'design_file {path} is unreadable: {reason}') from err
 
     def _validated(self, design: ControllerDesign) -> ControllerDesign:
         if not design.sample_time_matches(self._values['sample_time']):
@@ -222,12 +241,14 @@ class SvdControllerNode(Node):
             return
         try:
             if key == 'summary':
-                self._received[key] = parse_summary(msg.data)
+                part = parse_summary(msg.data)
+                check_summary(part)
             else:
-                self._received[key] = codec.from_msg(msg, what=f'design/{key}')
+                part = self._design_array(key, msg)
         except (DesignRejected, codec.CodecError) as err:
             self._designs.reject(str(err))
             return
+        self._received[key] = part
         parts = self._received
         if not all(k in parts for k in ('U', 'V', 'sigma', 'summary')):
             return
@@ -244,32 +265,64 @@ class SvdControllerNode(Node):
         except DesignRejected as err:
             self._designs.reject(str(err))
 
+    def _design_array(self, key: str, msg: Float64MultiArray) -> np.ndarray:
+        """Decode one design matrix; refuse one that fits no design of this model."""
+        if key == 'sigma':
+            return codec.from_msg(msg, what='design/sigma')
+        rows = {'U': self.model.n_lanes, 'V': self.model.n_actuators}.get(key)  # modes: any
+        return codec.from_msg(msg, (rows, None), what=f'design/{key}')
+
     def _take_design(self, design: ControllerDesign) -> None:
-        """Switch to a validated design, bumplessly, adopting its tuning if asked."""
+        """
+        Switch to a validated design, bumplessly, adopting its tuning if asked.
+
+        Raises
+        ------
+        DesignRejected
+            When no mode controllers can be built for it; the previous design, controller
+            and tuning then stay as they were.
+
+        """
+        old = (self.design, self.weights, self.controller,
+               {k: self._values[k] for k in sorted(TUNING)})
         previous = self.controller.setpoints if self.controller is not None else None
         self.weights = self._weights_of(design)
         self.design = design
         summary = design.summary
-        if self._values['use_design_tuning'] and 'lambda_s' in summary:
-            updates = [Parameter('lambda', value=float(summary['lambda_s'])),
-                       Parameter('epsilon', value=float(summary.get('epsilon', 0.12)))]
-            if summary.get('form') in ('pi', 'pid'):
-                updates.append(Parameter('controller_form', value=summary['form']))
-            self.controller = None  # the post-set step must not retune the old design
-            for result in self.set_parameters(updates):
-                if not result.successful:
-                    self.get_logger().warning(f'kept own tuning: {result.reason}')
-            self._values = get_values(self, PARAMETERS)
-        self.controller = SvdController(design.u, design.v, self._bank(),
-                                        design.controlled(self._values['epsilon']),
-                                        limits_of(self._values),
-                                        max_missing_fraction=self._values['max_missing_fraction'])
+        try:
+            if self._values['use_design_tuning'] and summary.get('lambda_s') is not None:
+                updates = [Parameter('lambda', value=float(summary['lambda_s'])),
+                           Parameter('epsilon', value=float(summary.get('epsilon', 0.12)))]
+                if summary.get('form') in ('pi', 'pid'):
+                    updates.append(Parameter('controller_form', value=summary['form']))
+                self.controller = None  # the post-set step must not retune the old design
+                for result in self.set_parameters(updates):
+                    if not result.successful:
+                        self.get_logger().warning(f'kept own tuning: {result.reason}')
+                self._values = get_values(self, PARAMETERS)
+            controller = SvdController(
+                design.u, design.v, self._bank(), design.controlled(self._values['epsilon']),
+                limits_of(self._values), max_missing_fraction=self._values['max_missing_fraction'])
+        except (DesignRejected, ValueError) as err:
+            self._restore(*old)
+            raise DesignRejected(f'design {design.design_hash[:12]} cannot run: {err}') from err
+        self.controller = controller
         self.state = 'design received'
         n_on = int(np.count_nonzero(self.controller.controlled))
         self.get_logger().info(f'design {design.design_hash[:12]} ({design.method}, '
                                f'{n_on} modes)')
         self._anchor(previous if previous is not None else self._positions)
         self._try_control()
+
+    def _restore(self, design: Optional[ControllerDesign], weights: Weights,
+                 controller: Optional[SvdController], tuning: Dict[str, Any]) -> None:
+        """Go back to a previous design, its controller and its tuning."""
+        self.design, self.weights, self.controller = design, weights, None
+        changed = [Parameter(k, value=v) for k, v in tuning.items() if self._values[k] != v]
+        if changed:
+            self.set_parameters(changed)
+        self._values = get_values(self, PARAMETERS)
+        self.controller = controller
 
     # -- data -------------------------------------------------------------------------------
 
@@ -287,6 +340,7 @@ class SvdControllerNode(Node):
             self._profiles.reject(str(err))
             return
         self._positions = positions
+        self._fresh_positions = True
         if self.controller is not None and not self.controller.started:
             self._anchor(positions)
         self._try_control()
@@ -300,22 +354,33 @@ class SvdControllerNode(Node):
             return
         self._last_profile_time = time.monotonic()
         self._last_2sigma = two_sigma(profile)
+        overdue = self._pending_profile is not None  # its positions never came: go on
         self._pending_profile = profile
-        self._try_control()  # setpoints first: the status can wait a few microseconds
+        self._try_control(overdue)  # setpoints first: the status can wait a few microseconds
         self._pub_2sigma.publish(Float64(data=self._last_2sigma))
 
-    def _try_control(self) -> None:
-        """Answer the latest unanswered profile once a design and the positions are there."""
+    def _try_control(self, overdue: bool = False) -> None:
+        """
+        Answer the latest unanswered profile once a design and the positions are there.
+
+        The plant publishes a sample's positions right after its profile, so a profile waits
+        for the next positions: judged against the previous ones, a move the plant's own
+        limits cut would be found one sample late and undone by the re-anchoring. A profile
+        still waiting when the next one arrives (``overdue``: positions lost) is not held up.
+        """
         if self._pending_profile is None:
             return
         if self.controller is None:
             self.state = 'no design yet'
         elif self._positions is None:
             self.state = 'waiting for actuator_positions'  # a bumpless start needs them
-        else:
+        elif self._fresh_positions or overdue:
             profile, self._pending_profile = self._pending_profile, None
+            self._fresh_positions = False
             self._control(profile)
             return
+        else:
+            return  # this sample's positions are on their way
         self._publish_status()
 
     def _explained(self, positions: np.ndarray) -> bool:

@@ -15,15 +15,19 @@ from typing import Any, Dict, Mapping, Optional
 
 from cd_design.design import Design
 from cd_design.siso import IMC_FORMS, imc_mode_bank, imc_parameters
+from cd_design.weights import Weights
 from cd_plant_sim.lti_bank import SisoBank
 from cd_plant_sim.model import CdModel
 import numpy as np
 
-__all__ = ['ControllerDesign', 'DesignRejected', 'IMC_METHODS', 'parse_summary']
+__all__ = ['ControllerDesign', 'DesignRejected', 'IMC_METHODS', 'check_summary',
+           'parse_summary']
 
 #: Design methods whose mode controllers the controller rebuilds itself for a live lambda.
 IMC_METHODS = ('imc_pi', 'imc_pid')
 _ORTHO_TOL = 1e-6
+#: Summary fields that must be finite numbers when present.
+_SUMMARY_NUMBERS = ('lambda_s', 'epsilon', 'sample_time_s')
 
 
 class DesignRejected(ValueError):
@@ -39,6 +43,37 @@ def parse_summary(text: str) -> Dict[str, Any]:
     if not isinstance(summary, dict):
         raise DesignRejected('design/summary is not a JSON object')
     return summary
+
+
+def check_summary(summary: Mapping[str, Any]) -> None:
+    """
+    Check the summary fields the controller uses; raise DesignRejected naming a bad one.
+
+    Absent fields (and a null ``lambda_s``) are fine: the controller keeps its own values.
+    Present ones must have the types the design node writes: finite numbers, an integer mode
+    count, string names and weights that make the uncertainty and performance weights.
+    """
+    for key in _SUMMARY_NUMBERS:
+        value = summary.get(key)
+        if value is None and key == 'lambda_s':
+            continue  # the full-order methods have no single lambda
+        if key in summary and (isinstance(value, bool) or not isinstance(value, (int, float))
+                               or not math.isfinite(value)):
+            raise DesignRejected(f'design/summary {key} must be a finite number, got {value!r}')
+    n_modes = summary.get('n_modes')
+    if 'n_modes' in summary and (isinstance(n_modes, bool) or not isinstance(n_modes, int)):
+        raise DesignRejected(f'design/summary n_modes must be an integer, got {n_modes!r}')
+    for key in ('method', 'form', 'design_hash', 'model_fingerprint'):
+        if key in summary and not isinstance(summary[key], str):
+            raise DesignRejected(f'design/summary {key} must be a string, got {summary[key]!r}')
+    if 'weights' in summary:
+        if not isinstance(summary['weights'], dict):
+            raise DesignRejected('design/summary weights must be an object, got '
+                                 f"{summary['weights']!r}")
+        try:
+            Weights.from_dict(summary['weights'])
+        except (TypeError, ValueError) as err:
+            raise DesignRejected(f'design/summary weights: {err}') from err
 
 
 @dataclass(frozen=True)
@@ -92,7 +127,8 @@ class ControllerDesign:
         ------
         DesignRejected
             Naming the first problem: a shape, a non-finite value, columns that are not
-            orthonormal, or a design made for another model.
+            orthonormal, a design made for another model, mode controllers that do not make
+            a bank, or a summary field of the wrong type (:func:`check_summary`).
 
         """
         m, n = model.n_lanes, model.n_actuators
@@ -127,6 +163,12 @@ class ControllerDesign:
         method = summary.get('method')
         if method not in IMC_METHODS and modes is None:
             raise DesignRejected(f"design method '{method}' needs design/modes")
+        if method not in IMC_METHODS:
+            try:
+                SisoBank.from_rows(modes, 1.0)
+            except ValueError as err:
+                raise DesignRejected(f'design/modes: {err}') from err
+        check_summary(summary)
         return cls(u=u, v=v, sigma=sigma, modes=modes, summary=dict(summary))
 
     def controlled(self, epsilon: float) -> np.ndarray:

@@ -58,6 +58,24 @@ DATA_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 START_POLL_S = 0.05
 #: Parameters that only change the timing, applied without rebuilding the simulator.
 TIMING = frozenset({'mode', 'time_scale', 'lockstep_timeout'})
+#: Longest timer period (s) that a ROS timer holds (int64 nanoseconds, with a margin).
+MAX_TIMER_S = 1e9
+
+
+def _not_infinite(value: float, refused: float, name: str) -> Optional[str]:
+    """Return why a limit at the wrong infinity (a minimum of +inf) is refused, or None."""
+    return f'{name} must not be {refused}: no actuator can sit there' if value == refused \
+        else None
+
+
+def timing_problem(values: Dict[str, Any]) -> Optional[str]:
+    """Return why the timer periods of a set of values cannot be made, or None."""
+    period = values['sample_time'] / values['time_scale']
+    if not period <= MAX_TIMER_S:
+        return (f"time_scale {values['time_scale']:g} makes a realtime period of {period:g} s, "
+                f'beyond the {MAX_TIMER_S:g} s a ROS timer holds')
+    return None
+
 
 PARAMETERS = (
     ParamSpec('sample_time', 20.0, 'Sample time T; the dead time must be a whole number of '
@@ -69,9 +87,11 @@ PARAMETERS = (
     ParamSpec('time_scale', 1.0, 'Simulated seconds per wall second (realtime mode)', 's/s',
               minimum=0.0, exclusive_minimum=True),
     ParamSpec('lockstep_timeout', 5.0, 'Wall time to wait for setpoints before holding the '
-              'actuators and advancing (0 = wait forever)', 's', minimum=0.0),
+              'actuators and advancing (0 = wait forever)', 's', minimum=0.0,
+              maximum=MAX_TIMER_S),
     ParamSpec('disturbance', 'streak', 'Output disturbance', choices=DISTURBANCES),
-    ParamSpec('disturbance_amplitude', 1.0, 'Disturbance amplitude', 'output units'),
+    ParamSpec('disturbance_amplitude', 1.0, 'Disturbance amplitude', 'output units',
+              minimum=-1e6, maximum=1e6),
     ParamSpec('disturbance_width_lanes', 7.5, 'Streak standard deviation; random_walk '
               'spatial smoothing', 'lanes', minimum=0.0, exclusive_minimum=True),
     ParamSpec('disturbance_centre_lane', -1, 'Streak centre lane, 0-based (-1 = middle)',
@@ -91,9 +111,11 @@ PARAMETERS = (
     ParamSpec('uncertainty', 'none', 'Plant perturbation against the nominal model',
               choices=UNCERTAINTIES),
     ParamSpec('actuator_min', -math.inf, 'Lowest actuator position (-inf = none)',
-              'actuator units', allow_infinite=True),
+              'actuator units', minimum=-math.inf, maximum=math.inf, allow_infinite=True,
+              validator=lambda value: _not_infinite(value, math.inf, 'actuator_min')),
     ParamSpec('actuator_max', math.inf, 'Highest actuator position (inf = none)',
-              'actuator units', allow_infinite=True),
+              'actuator units', minimum=-math.inf, maximum=math.inf, allow_infinite=True,
+              validator=lambda value: _not_infinite(value, -math.inf, 'actuator_max')),
     ParamSpec('actuator_max_move', math.inf, 'Largest move of an actuator per sample '
               '(inf = none)', 'actuator units', minimum=0.0, exclusive_minimum=True,
               allow_infinite=True),
@@ -157,6 +179,8 @@ class PlantSimNode(Node):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, **kwargs)
         values = declare_specs(self, PARAMETERS)
+        if timing_problem(values):
+            raise ParameterSpecError(timing_problem(values))
         self.model = load_model(values['model'])
         self.sim = build_simulator(self.model, values)
         self._values = values
@@ -192,6 +216,8 @@ class PlantSimNode(Node):
     def _check(self, values: Dict[str, Any]) -> Optional[str]:
         """Return why a merged set of values cannot run, building the simulator to find out."""
         self._pending = None
+        if timing_problem(values):
+            return timing_problem(values)
         if simulator_config(values) == self.sim.config:
             return None
         try:
