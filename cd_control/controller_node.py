@@ -29,7 +29,7 @@ from typing import Any, Dict, FrozenSet, Optional
 
 from cd_control.controller import SvdController
 from cd_control.design_input import (check_summary, ControllerDesign, DesignRejected,
-                                     parse_summary)
+                                     IMC_METHODS, parse_summary)
 from cd_design.design import robust_stability_mu_peak
 from cd_design.design_files import DesignFileError, load_design
 from cd_design.weights import Weights
@@ -168,13 +168,35 @@ class SvdControllerNode(Node):
                 lambda_s, self.model.theta_s, self.model.tau_s, weights, form))
         return self._rs_cache[1]
 
+    def _adopt_tuning(self, summary: Dict[str, Any]) -> None:
+        """Set epsilon (and, for IMC designs, lambda and the form) to the design's values."""
+        wanted = {'epsilon': summary.get('epsilon')}
+        if summary.get('lambda_s') is not None:  # IMC designs; full-order ones have no lambda
+            wanted['lambda'] = summary['lambda_s']
+            wanted['controller_form'] = summary.get('form')
+        current = get_values(self, PARAMETERS)
+        updates = [Parameter(name, value=float(v) if name != 'controller_form' else v)
+                   for name, v in wanted.items()
+                   if v is not None and (name != 'controller_form' or v in ('pi', 'pid'))
+                   and v != current[name]]  # unchanged values make no parameter event
+        self.controller = None  # the post-set step must not retune the old design
+        for result in self.set_parameters(updates):
+            if not result.successful:
+                self.get_logger().warning(f'kept own tuning: {result.reason}')
+        self._values = get_values(self, PARAMETERS)
+
+    def _imc_running(self) -> bool:
+        """Return whether lambda means anything: no design yet, or an IMC design."""
+        return self.design is None or self.design.method in IMC_METHODS
+
     def _check(self, values: Dict[str, Any]) -> Optional[str]:
         """Return why a merged parameter set cannot run, or None."""
         try:
             limits_of(values).validate()
         except ValueError as err:
             return str(err)
-        mu = self.rs_mu(values['lambda'], values['controller_form'])
+        mu = self.rs_mu(values['lambda'], values['controller_form']) if self._imc_running() \
+            else 0.0
         if not mu < 1.0 and not values['allow_nonrobust']:  # NaN (absurd weights) is not < 1
             return (f"lambda {values['lambda']:g} s is not robustly stable: robust-stability "
                     f'mu = {mu:.3f} >= 1 (eq. 35); set allow_nonrobust to force it')
@@ -290,16 +312,8 @@ class SvdControllerNode(Node):
         self.design = design
         summary = design.summary
         try:
-            if self._values['use_design_tuning'] and summary.get('lambda_s') is not None:
-                updates = [Parameter('lambda', value=float(summary['lambda_s'])),
-                           Parameter('epsilon', value=float(summary.get('epsilon', 0.12)))]
-                if summary.get('form') in ('pi', 'pid'):
-                    updates.append(Parameter('controller_form', value=summary['form']))
-                self.controller = None  # the post-set step must not retune the old design
-                for result in self.set_parameters(updates):
-                    if not result.successful:
-                        self.get_logger().warning(f'kept own tuning: {result.reason}')
-                self._values = get_values(self, PARAMETERS)
+            if self._values['use_design_tuning']:
+                self._adopt_tuning(summary)
             controller = SvdController(
                 design.u, design.v, self._bank(), design.controlled(self._values['epsilon']),
                 limits_of(self._values), max_missing_fraction=self._values['max_missing_fraction'])
@@ -423,7 +437,8 @@ class SvdControllerNode(Node):
             'profile_2sigma': None if math.isnan(self._last_2sigma) else self._last_2sigma,
             'modes_controlled': None if controlled is None else int(controlled.sum()),
             'lambda_s': v['lambda'], 'epsilon': v['epsilon'], 'form': v['controller_form'],
-            'mu_rs': self.rs_mu(v['lambda'], v['controller_form']),
+            'mu_rs': self.rs_mu(v['lambda'], v['controller_form']) if self._imc_running()
+            else self.design.summary.get('mu_rs_peak'),
             'enabled': v['enabled'],
             'saturated': 0 if step is None else int(np.count_nonzero(step.saturated)),
             'missing_lanes': 0 if step is None else step.missing_lanes,
