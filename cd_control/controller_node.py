@@ -38,9 +38,9 @@ from cd_plant_sim.limits import ActuatorLimits
 from cd_plant_sim.metrics import two_sigma
 from cd_plant_sim.model import load_model, ModelError
 from cd_plant_sim.ros_main import run_node
-from cd_plant_sim.ros_params import (declare_specs, describe_specs, get_values,
-                                     ParameterSpecError, ParamSpec, register_callbacks,
-                                     RejectionCounter)
+from cd_plant_sim.ros_params import (actuator_limit_specs, declare_specs, describe_specs,
+                                     get_values, ParameterSpecError, ParamSpec,
+                                     register_callbacks, RejectionCounter)
 import numpy as np
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -61,12 +61,6 @@ SETPOINT_HISTORY = 4
 MATCH_TOLERANCE = 1e-9
 
 
-def _not_infinite(value: float, refused: float, name: str) -> Optional[str]:
-    """Return why a limit at the wrong infinity (a minimum of +inf) is refused, or None."""
-    return f'{name} must not be {refused}: no actuator can sit there' if value == refused \
-        else None
-
-
 PARAMETERS = (
     ParamSpec('model', 'paper_machine', 'Model YAML path or shipped model name; designs for '
               'another model are refused', read_only=True),
@@ -81,16 +75,6 @@ PARAMETERS = (
               choices=('pi', 'pid')),
     ParamSpec('use_design_tuning', True, 'Take lambda, epsilon and the form from each new '
               'design (parameters still retune it afterwards)'),
-    ParamSpec('actuator_min', -math.inf, 'Lowest actuator setpoint (-inf = none)',
-              'actuator units', minimum=-math.inf, maximum=math.inf, allow_infinite=True,
-              validator=lambda value: _not_infinite(value, math.inf, 'actuator_min')),
-    ParamSpec('actuator_max', math.inf, 'Highest actuator setpoint (inf = none)',
-              'actuator units', minimum=-math.inf, maximum=math.inf, allow_infinite=True,
-              validator=lambda value: _not_infinite(value, -math.inf, 'actuator_max')),
-    ParamSpec('max_move', math.inf, 'Largest setpoint change per sample', 'actuator units',
-              minimum=0.0, exclusive_minimum=True, allow_infinite=True),
-    ParamSpec('max_bending', math.inf, 'Largest |u[j-1] - 2 u[j] + u[j+1]|',
-              'actuator units', minimum=0.0, exclusive_minimum=True, allow_infinite=True),
     ParamSpec('enabled', True, 'False holds the actuators where they are'),
     ParamSpec('design_file', '', 'design.npz or its folder; empty = the latched design topics'),
     ParamSpec('allow_nonrobust', False, 'Accept a lambda whose robust-stability mu is >= 1'),
@@ -98,7 +82,9 @@ PARAMETERS = (
               minimum=0.0, exclusive_minimum=True),
     ParamSpec('max_missing_fraction', 0.25, 'Largest fraction of NaN lanes acted on',
               minimum=0.0, maximum=1.0),
-)
+) + actuator_limit_specs(('actuator_min', 'actuator_max', 'max_move', 'max_bending'),
+                         'actuator setpoint')
+
 TUNING = frozenset({'lambda', 'epsilon', 'controller_form'})
 LIMITS = frozenset({'actuator_min', 'actuator_max', 'max_move', 'max_bending'})
 

@@ -58,6 +58,7 @@ from cd_design.mimo_reference import closed_loop_stable, discrete_fopdt, general
 from cd_design.mimo_reference import hinf_norm, hinf_synthesis, lft_response, scaled_plant
 from cd_design.mimo_reference import ss_response
 from cd_design.mu import closed_loop_from_responses, default_frequency_grid, mu_upper_bound
+from cd_design.siso import scaled_mode_bank
 from cd_design.weights import Weights
 from cd_plant_sim.lti_bank import SisoBank
 import control as ct
@@ -393,12 +394,6 @@ def dk_mode_bank(result: DkResult, sigma: np.ndarray, controlled: np.ndarray,
         Use the balanced truncation instead of the full-order controller.
 
     """
-    sigma = np.asarray(sigma, dtype=float)
-    controlled = np.asarray(controlled, dtype=bool)
-    if sigma.shape != controlled.shape or sigma.ndim != 1:
-        raise ValueError(f'sigma {sigma.shape} and controlled {controlled.shape} must be (r,)')
-    if np.any(sigma[controlled] <= 0):
-        raise ValueError('a controlled mode needs sigma > 0')
     period = result.sample_time_s if sample_time_s is None else float(sample_time_s)
     kd = result.reduced_discrete if reduced else result.discrete
     if period != result.sample_time_s:
@@ -407,8 +402,4 @@ def dk_mode_bank(result: DkResult, sigma: np.ndarray, controlled: np.ndarray,
         kd = discretize_controller(result.reduced if reduced else result.controller, period,
                                    result.discretization, result.prewarp_rad_s)
     a, b, c, d = kd
-    r = sigma.size
-    inverse = np.divide(1.0, sigma, out=np.zeros(r), where=controlled)
-    on = controlled.astype(float)
-    return SisoBank(on[:, None, None] * a[None], on[:, None] * b[:, 0][None],
-                    inverse[:, None] * c[0][None], inverse * float(d[0, 0]), period)
+    return scaled_mode_bank(a, b[:, 0], c[0], float(d[0, 0]), sigma, controlled, period)

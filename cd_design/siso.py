@@ -38,7 +38,7 @@ from cd_plant_sim.lti_bank import SisoBank
 import numpy as np
 
 __all__ = ['IMC_FORMS', 'ImcParameters', 'controller_response', 'discretize_imc',
-           'imc_mode_bank', 'imc_parameters', 'loop_response']
+           'imc_mode_bank', 'imc_parameters', 'loop_response', 'scaled_mode_bank']
 
 #: The low-order controller forms of section 4.1.
 IMC_FORMS = ('pi', 'pid')
@@ -189,15 +189,31 @@ def imc_mode_bank(params: ImcParameters, sigma: np.ndarray, controlled: np.ndarr
         T in seconds.
 
     """
+    a, b, c, d = discretize_imc(params, sample_time_s)
+    return scaled_mode_bank(a, b, c, d, sigma, controlled, sample_time_s)
+
+
+def scaled_mode_bank(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: float,
+                     sigma: np.ndarray, controlled: np.ndarray, sample_time_s: float) -> SisoBank:
+    """
+    Return the bank k_i = k / sigma_i (eq. 25) of one sigma = 1 discrete controller (A, B, C, D).
+
+    B and C are vectors of the controller's order q; uncontrolled modes get all-zero rows.
+
+    Raises
+    ------
+    ValueError
+        When sigma and the mask differ in shape, or a controlled mode has sigma <= 0.
+
+    """
     sigma = np.asarray(sigma, dtype=float)
     controlled = np.asarray(controlled, dtype=bool)
     if sigma.shape != controlled.shape or sigma.ndim != 1:
         raise ValueError(f'sigma {sigma.shape} and controlled {controlled.shape} must be (r,)')
     if np.any(sigma[controlled] <= 0):
         raise ValueError('a controlled mode needs sigma > 0')
-    a, b, c, d = discretize_imc(params, sample_time_s)
-    r = sigma.size
-    inverse = np.divide(1.0, sigma, out=np.zeros(r), where=controlled)
+    a, b, c = (np.asarray(x, dtype=float) for x in (a, b, c))
+    inverse = np.divide(1.0, sigma, out=np.zeros(sigma.size), where=controlled)
     on = controlled.astype(float)
-    return SisoBank(on[:, None, None] * a[None], on[:, None] * b[None],
-                    inverse[:, None] * c[None], inverse * d, sample_time_s)
+    return SisoBank(on[:, None, None] * a[None], on[:, None] * b.ravel()[None],
+                    inverse[:, None] * c.ravel()[None], inverse * float(d), sample_time_s)

@@ -30,7 +30,6 @@ as after ``~/reset`` (setting a value it already has changes nothing).
 
 import argparse
 import json
-import math
 import sys
 from typing import Any, Dict, FrozenSet, List, Optional
 
@@ -38,8 +37,9 @@ from cd_plant_sim import codec
 from cd_plant_sim.limits import ActuatorLimits
 from cd_plant_sim.model import CdModel, load_model, ModelError
 from cd_plant_sim.ros_main import run_node
-from cd_plant_sim.ros_params import (declare_specs, describe_specs, ParameterSpecError,
-                                     ParamSpec, register_callbacks, RejectionCounter)
+from cd_plant_sim.ros_params import (actuator_limit_specs, declare_specs, describe_specs,
+                                     ParameterSpecError, ParamSpec, register_callbacks,
+                                     RejectionCounter)
 from cd_plant_sim.simulator import (DISTURBANCES, PlantSimulator, SimulatorConfig,
                                     SimulatorError, UNCERTAINTIES)
 import numpy as np
@@ -60,12 +60,6 @@ START_POLL_S = 0.05
 TIMING = frozenset({'mode', 'time_scale', 'lockstep_timeout'})
 #: Longest timer period (s) that a ROS timer holds (int64 nanoseconds, with a margin).
 MAX_TIMER_S = 1e9
-
-
-def _not_infinite(value: float, refused: float, name: str) -> Optional[str]:
-    """Return why a limit at the wrong infinity (a minimum of +inf) is refused, or None."""
-    return f'{name} must not be {refused}: no actuator can sit there' if value == refused \
-        else None
 
 
 def timing_problem(values: Dict[str, Any]) -> Optional[str]:
@@ -110,19 +104,8 @@ PARAMETERS = (
               minimum=0, maximum=2 ** 32 - 1),
     ParamSpec('uncertainty', 'none', 'Plant perturbation against the nominal model',
               choices=UNCERTAINTIES),
-    ParamSpec('actuator_min', -math.inf, 'Lowest actuator position (-inf = none)',
-              'actuator units', minimum=-math.inf, maximum=math.inf, allow_infinite=True,
-              validator=lambda value: _not_infinite(value, math.inf, 'actuator_min')),
-    ParamSpec('actuator_max', math.inf, 'Highest actuator position (inf = none)',
-              'actuator units', minimum=-math.inf, maximum=math.inf, allow_infinite=True,
-              validator=lambda value: _not_infinite(value, -math.inf, 'actuator_max')),
-    ParamSpec('actuator_max_move', math.inf, 'Largest move of an actuator per sample '
-              '(inf = none)', 'actuator units', minimum=0.0, exclusive_minimum=True,
-              allow_infinite=True),
-    ParamSpec('actuator_max_bending', math.inf, 'Largest |second difference| of the actuator '
-              'profile (inf = none)', 'actuator units', minimum=0.0, exclusive_minimum=True,
-              allow_infinite=True),
-)
+) + actuator_limit_specs(('actuator_min', 'actuator_max', 'actuator_max_move',
+                         'actuator_max_bending'), 'actuator position')
 
 
 def simulator_config(values: Dict[str, Any]) -> SimulatorConfig:

@@ -25,7 +25,8 @@ from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescr
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-__all__ = ['ParamSpec', 'ParameterSpecError', 'RejectionCounter', 'check_value',
+__all__ = ['ParamSpec', 'ParameterSpecError', 'RejectionCounter', 'actuator_limit_specs',
+           'check_value',
            'declare_specs', 'describe_specs', 'get_values', 'make_descriptor',
            'make_on_set_callback', 'register_callbacks']
 
@@ -349,3 +350,37 @@ def describe_specs(specs: Iterable[ParamSpec]) -> str:
         lines.append(f'  {s.name} ({_TYPE_NAMES[s.type_]}, default {s.default!r}){units}: '
                      f'{s.description}' + (f' ({s.constraints()})' if s.constraints() else ''))
     return '\n'.join(lines)
+
+
+def _not_infinite(value: float, refused: float, name: str) -> Optional[str]:
+    """Return why a limit at the wrong infinity (a minimum of +inf) is refused, or None."""
+    return f'{name} must not be {refused}: no actuator can sit there' if value == refused \
+        else None
+
+
+def actuator_limit_specs(names: Sequence[str], subject: str) -> tuple:
+    """
+    Return the ParamSpecs of the actuator limits (range, move, bending) under given names.
+
+    Parameters
+    ----------
+    names : sequence of str
+        The names of the minimum, maximum, move and bending limits, in that order.
+    subject : str
+        What is limited, for the descriptions (``actuator position``, ``actuator setpoint``).
+
+    """
+    low, high, move, bend = names
+    return (
+        ParamSpec(low, -math.inf, f'Lowest {subject} (-inf = none)', 'actuator units',
+                  minimum=-math.inf, maximum=math.inf, allow_infinite=True,
+                  validator=lambda value: _not_infinite(value, math.inf, low)),
+        ParamSpec(high, math.inf, f'Highest {subject} (inf = none)', 'actuator units',
+                  minimum=-math.inf, maximum=math.inf, allow_infinite=True,
+                  validator=lambda value: _not_infinite(value, -math.inf, high)),
+        ParamSpec(move, math.inf, f'Largest change of an {subject} per sample (inf = none)',
+                  'actuator units', minimum=0.0, exclusive_minimum=True, allow_infinite=True),
+        ParamSpec(bend, math.inf, 'Largest |u[j-1] - 2 u[j] + u[j+1]| across the machine '
+                  '(inf = none)', 'actuator units', minimum=0.0, exclusive_minimum=True,
+                  allow_infinite=True),
+    )
