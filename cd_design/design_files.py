@@ -188,6 +188,17 @@ def load_design(path: Union[str, Path]) -> Design:
         (or its design.yaml).
 
     """
+    try:
+        return _load_design(path)
+    except DesignFileError:
+        raise
+    except (AttributeError, EOFError, KeyError, NotImplementedError, OSError, TypeError,
+            ValueError, zipfile.BadZipFile) as err:  # any other damage, said as such
+        raise DesignFileError(f'{path}: not a readable design file '
+                              f'({type(err).__name__}: {err})') from err
+
+
+def _load_design(path: Union[str, Path]) -> Design:
     npz_path = _resolve(Path(path))
     arrays = _read_npz(npz_path)
     try:

@@ -530,9 +530,6 @@ def test_design_files_for_design_file(controller, design_file, tmp_path):
     record('design files (design_file)', outcomes, 150)
 
 
-@pytest.mark.xfail(strict=True, reason='cd_design/design_files.load_design lets TypeError, '
-                   'ValueError and NotImplementedError escape on some corrupt files '
-                   '(docs/reliability.md); remove this mark once it raises DesignFileError')
 @pytest.mark.parametrize('case', ['meta_json list', 'meta_json number', 'lambda_s text',
                                   'zip version'])
 def test_load_design_raises_only_design_file_error(design_file, tmp_path, case):
@@ -540,7 +537,9 @@ def test_load_design_raises_only_design_file_error(design_file, tmp_path, case):
     good_npz, good_yaml = design_file
     if case == 'zip version':
         data = bytearray(good_npz)
-        data[4] = 164  # 'version needed to extract' of the first member: 16.4
+        # 'version needed to extract' of the first member in the central directory: 16.4
+        # (zipfile checks that one, not the local header's).
+        data[data.index(b'PK\x01\x02') + 6] = 164
         path = tmp_path / 'design.npz'
         path.write_bytes(bytes(data))
     else:
