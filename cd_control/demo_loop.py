@@ -268,9 +268,7 @@ def record_loop(scenario: Scenario, bag: Path, minutes: float, processes: bool,
             executor.add_node(plant)
             nodes['plant_sim'] = plant
         elif not stop.is_set():
-            # Wait for every answer (the stall check above guards a dead node): a child that
-            # is slow to take its design must not make the plant hold a sample on a timeout.
-            director.set_parameters('plant_sim', {'mode': 'lockstep', 'lockstep_timeout': 0.0})
+            director.set_parameters('plant_sim', {'mode': 'lockstep'})
         last, last_change = -1, time.monotonic()
         while recorder.sample < steps and not stop.is_set():
             _spin_until(executor, lambda: recorder.sample != last, STALL_S,

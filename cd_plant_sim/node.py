@@ -31,6 +31,7 @@ as after ``~/reset`` (setting a value it already has changes nothing).
 import argparse
 import json
 import sys
+import time
 from typing import Any, Dict, FrozenSet, List, Optional
 
 from cd_plant_sim import codec
@@ -56,6 +57,8 @@ MODES = ('lockstep', 'realtime')
 DATA_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 #: Wall period (s) of the check for a first ``profile`` subscriber in lockstep mode.
 START_POLL_S = 0.05
+#: Wall period (s) of re-sending actuator_positions while a lockstep answer is overdue.
+RESEND_POSITIONS_S = 0.5
 #: Parameters that only change the timing, applied without rebuilding the simulator.
 TIMING = frozenset({'mode', 'time_scale', 'lockstep_timeout'})
 #: Longest timer period (s) that a ROS timer holds (int64 nanoseconds, with a margin).
@@ -170,9 +173,10 @@ class PlantSimNode(Node):
         self._pending: Optional[PlantSimulator] = None
         self._rejections = RejectionCounter(self.get_logger(), 'actuator_setpoints')
         self._latest: Optional[np.ndarray] = None
+        self._published_at = time.monotonic()
         self.waiting = False
         self.held_steps = 0
-        self._tick_timer = self._timeout_timer = self._start_timer = None
+        self._tick_timer = self._timeout_timer = self._start_timer = self._resend_timer = None
         self._pub_profile = self.create_publisher(Float64MultiArray, 'profile', DATA_QOS)
         self._pub_positions = self.create_publisher(Float64MultiArray, 'actuator_positions',
                                                     DATA_QOS)
@@ -236,10 +240,11 @@ class PlantSimNode(Node):
     # -- timing -----------------------------------------------------------------------------
 
     def _destroy_timers(self) -> None:
-        for timer in (self._tick_timer, self._timeout_timer, self._start_timer):
+        for timer in (self._tick_timer, self._timeout_timer, self._start_timer,
+                      self._resend_timer):
             if timer is not None:
                 self.destroy_timer(timer)
-        self._tick_timer = self._timeout_timer = self._start_timer = None
+        self._tick_timer = self._timeout_timer = self._start_timer = self._resend_timer = None
 
     def _make_timeout_timer(self) -> None:
         """(Re)create the lockstep timeout timer; it runs only while waiting."""
@@ -261,8 +266,22 @@ class PlantSimNode(Node):
                 self._publish()
             return
         self._make_timeout_timer()
+        self._resend_timer = self.create_timer(RESEND_POSITIONS_S, self._on_resend)
         if publish:
             self._start_timer = self.create_timer(START_POLL_S, self._on_start_poll)
+
+    def _on_resend(self) -> None:
+        """
+        Send the positions again while a lockstep answer is overdue.
+
+        A subscriber matched just after a sample went out (DDS discovery is not
+        instantaneous) would otherwise wait for them until the lockstep timeout. Positions are
+        a state, so a repeat is harmless; a profile is never repeated (a controller that
+        answered both copies would fall a sample behind).
+        """
+        if self.waiting and time.monotonic() - self._published_at >= RESEND_POSITIONS_S:
+            self._pub_positions.publish(codec.to_msg(self.sim.actuator_positions,
+                                                     ('actuator',)))
 
     def _on_start_poll(self) -> None:
         """Publish the first lockstep profile once ``profile`` has a subscriber."""
@@ -312,6 +331,7 @@ class PlantSimNode(Node):
         self._pub_profile.publish(codec.to_msg(self.sim.profile(), ('sensor',)))
         self._pub_positions.publish(codec.to_msg(self.sim.actuator_positions, ('actuator',)))
         self._pub_disturbance.publish(codec.to_msg(self.sim.disturbance_profile, ('sensor',)))
+        self._published_at = time.monotonic()
         if self._values['mode'] == 'lockstep':
             self.waiting = True
             if self._timeout_timer is not None:

@@ -236,14 +236,24 @@ def test_retune_shows_the_lambda_change(paper, tmp_path) -> None:
 
 
 def test_demo_with_child_processes_matches_one_process(tmp_path) -> None:
-    """``--processes`` runs the same loop: the same profiles, to rounding."""
+    """
+    Check ``--processes`` runs the same loop: the same profiles, to rounding.
+
+    A child that subscribes a moment after the plant's first lockstep profile went out (DDS
+    discovery is not instantaneous) misses it; the plant then holds for one lockstep timeout
+    and the whole run starts that many samples later. So the series must agree exactly after a
+    start delay of at most two samples.
+    """
     scenario = load_scenario('fig8_epsilon')
     results = [demo.run_demo(scenario, tmp_path / str(p), 6.0, processes=p, plots=False,
                              stream=io.StringIO(), ros_args=['--log-level', 'warn'])
                for p in (False, True)]
-    series = [np.array(r['metrics']['two_sigma_over_time']) for r in results]
-    assert series[0].shape == series[1].shape == (19, 2)
-    np.testing.assert_allclose(series[1], series[0], rtol=1e-9, atol=1e-12)
+    one, children = (np.array(r['metrics']['two_sigma_over_time'])[:, 1] for r in results)
+    assert one.shape == children.shape == (19,)
+    delays = [d for d in range(3)
+              if np.allclose(children[d:], one[:one.size - d], rtol=1e-9, atol=1e-12)
+              and np.all(children[:d] == one[0])]
+    assert delays, f'--processes ran another loop: {children} against {one}'
 
 
 def test_demo_help_and_bad_arguments(capsys) -> None:
