@@ -26,6 +26,7 @@ from cd_design.svd import plant_svd
 from cd_plant_sim.metrics import best_achievable, two_sigma
 from cd_plant_sim.model import load_model
 from cd_plant_sim.simulator import PlantSimulator, SimulatorConfig
+from mcap.reader import make_reader
 import numpy as np
 import pytest
 from rclpy.serialization import serialize_message
@@ -171,6 +172,16 @@ def test_demo_short_run_writes_a_bag_and_a_report(tmp_path: Path, capsys) -> Non
     pngs = sorted(p.name for p in (tmp_path / 'report').glob('*.png'))
     assert pngs == ['actuators.png', 'mu.png', 'profile_map.png', 'profiles.png',
                     'singular_values.png', 'two_sigma.png']
+    # An independent reader (the mcap package, not rosbags) sees the same run: ROS 2 schemas,
+    # CDR messages, 31 profiles at the same stamps.
+    mcap_file = next((tmp_path / 'bag').glob('*.mcap'))
+    with open(mcap_file, 'rb') as stream:
+        reader = make_reader(stream)
+        summary = reader.get_summary()
+        stamps = [m.log_time for _, c, m in reader.iter_messages(topics=['/profile'])]
+    assert {s.encoding for s in summary.schemas.values()} == {'ros2msg'}
+    assert {c.message_encoding for c in summary.channels.values()} == {'cdr'}
+    assert stamps == profiles
 
 
 def _run(name: str, tmp_path: Path) -> dict:
