@@ -72,7 +72,15 @@ def run_node(name: str, parser: argparse.ArgumentParser,
     code = 0
     try:
         executor = SingleThreadedExecutor()
-        node = make_node(options)
+        try:
+            node = make_node(options)
+        except (KeyboardInterrupt, ExternalShutdownException, *errors):
+            raise
+        except Exception as err:  # noqa: B902 - rcl's own refusals (e.g. DDS security)
+            if not rclpy.ok():
+                raise
+            print(f'{name}: cannot start: {err}'.replace('\n', ' '), file=sys.stderr)
+            return 1
         executor.add_node(node)
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):

@@ -208,3 +208,6 @@ def test_security_requested_on_this_build_refuses_to_start(tmp_path):
     # If this fails because the node started, the build gained DDS security: replace this
     # test by one that an unauthorized publisher cannot publish actuator_setpoints.
     assert "doesn't have the security libraries" in done.stderr, done.stderr[-2000:]
+    last = done.stderr.strip().splitlines()[-1]
+    assert 'Traceback' not in done.stderr and last.startswith('svd_controller: cannot start'), \
+        done.stderr[-2000:]
