@@ -31,12 +31,10 @@ from typing import Any, Callable, Dict, List, Optional, Sequence
 from cd_control.bag_reindex import reindex
 from cd_control.cli import OneLineParser
 from cd_control.recorder import BagRecorder, RecorderConfig, RecorderError, STORAGES
-import rclpy
+from cd_plant_sim.ros_main import spin_node
 from rclpy.exceptions import InvalidTopicNameException
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.signals import SignalHandlerOptions
 from rclpy.utilities import remove_ros_args
 from rclpy.validate_topic_name import validate_topic_name
 from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness, QosReliability,
@@ -259,31 +257,11 @@ def main(argv: Optional[List[str]] = None) -> int:
         print(f'record: {err}', file=sys.stderr)
         return 1 if args.reindex is not None else 2
     try:
-        # ALL: SIGINT and SIGTERM shut the context down, which ends spin() with
-        # ExternalShutdownException; the bag is closed below either way.
-        rclpy.init(args=full, signal_handler_options=SignalHandlerOptions.ALL)
-    except Exception as err:  # noqa: B902 - as above
-        _close(recorder)
-        print(f'record: bad ROS arguments: {err}'.replace('\n', ' '), file=sys.stderr)
-        return 2
-    node = None
-    try:
-        node = RecorderNode(recorder, None if args.all else args.topics)
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except Exception:  # noqa: B902 - see below
-        if rclpy.ok():
-            raise
-        # A signal shut the context down while the node was starting: a requested shutdown.
+        code = spin_node('record', full, lambda: RecorderNode(
+            recorder, None if args.all else args.topics))
     finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-        code = _close(recorder)
-    return code
+        closed = _close(recorder)  # the bag is closed whatever ended the spin
+    return code or closed
 
 
 if __name__ == '__main__':

@@ -16,7 +16,7 @@ from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 from rclpy.utilities import remove_ros_args
 
-__all__ = ['run_node', 'split_ros_args']
+__all__ = ['run_node', 'spin_node', 'split_ros_args']
 
 
 def split_ros_args(name: str, args: Optional[Sequence[str]]) -> Tuple[List[str], List[str]]:
@@ -63,6 +63,21 @@ def run_node(name: str, parser: argparse.ArgumentParser,
     except SystemExit as stop:
         return int(stop.code)
     options = parser.parse_args(own)
+    return spin_node(name, argv, lambda: make_node(options), errors)
+
+
+def spin_node(name: str, argv: Sequence[str], make_node: Callable[[], Node],
+              errors: Tuple[Type[BaseException], ...] = ()) -> int:
+    """
+    Start rclpy with ``argv``, spin the node ``make_node()`` builds until shutdown, and clean up.
+
+    Returns
+    -------
+    int
+        0 after a clean shutdown (SIGINT, SIGTERM), 1 when rcl refuses to create the node,
+        2 for bad ROS arguments or one of ``errors``.
+
+    """
     try:
         rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.ALL)
     except Exception as err:  # noqa: B902 - as above
@@ -73,7 +88,7 @@ def run_node(name: str, parser: argparse.ArgumentParser,
     try:
         executor = SingleThreadedExecutor()
         try:
-            node = make_node(options)
+            node = make_node()
         except (KeyboardInterrupt, ExternalShutdownException, *errors):
             raise
         except Exception as err:  # noqa: B902 - rcl's own refusals (e.g. DDS security)
