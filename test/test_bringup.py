@@ -84,7 +84,21 @@ class StepProbe:
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self.step, self._want = -1, None
+        self.written, self._want_written = 0, None
         self.node.create_subscription(String, 'plant_sim/status', self._on_status, 10)
+        self.node.create_subscription(String, 'recorder/status', self._on_recorder, 10)
+
+    def _on_recorder(self, msg: String) -> None:
+        self.written = json.loads(msg.data)['written']
+        if self._want_written is not None and self.written > 0 \
+                and not self._want_written.done():
+            self._want_written.set_result(self.written)
+
+    def wait_for_recording(self, timeout_s: float = TIMEOUT_S) -> bool:
+        """Spin until the recorder reports written messages; return whether it did in time."""
+        self._want_written = Future(executor=self.executor)
+        self.executor.spin_until_future_complete(self._want_written, timeout_sec=timeout_s)
+        return self._want_written.done()
 
     def _on_status(self, msg: String) -> None:
         self.step = json.loads(msg.data)['step']
@@ -262,6 +276,9 @@ def test_signal_stops_cleanly_and_leaves_no_child(tmp_path: Path, processes: boo
             assert 'plant_sim' in names and 'controller' in names and 'design' in names
         else:
             assert children == {}
+        if '--record' in args:
+            # The recorder finds the topics by a graph scan once a second: wait until it wrote.
+            assert probe.wait_for_recording(), f'nothing recorded: {log.read_text()}'
         proc.send_signal(signum)
         code = finish(proc)
     finally:
