@@ -20,7 +20,7 @@ CONSOLE_SCRIPTS = [
 setup(
     name=PACKAGE_NAME,
     version='0.1.0',
-    packages=find_packages(include=['cd_plant_sim', 'cd_plant_sim.*',
+    packages=find_packages(include=['cd_core', 'cd_core.*', 'cd_plant_sim', 'cd_plant_sim.*',
                                     'cd_design', 'cd_design.*',
                                     'cd_control', 'cd_control.*']),
     data_files=[

@@ -30,8 +30,8 @@ def _import_project():
     import numpy
     from cd_design.design import compute_design
     from cd_design.tuning import mu_optimal_lambda
-    from cd_design.weights import Weights
-    from cd_plant_sim.model import load_model, model_from_dict
+    from cd_core.weights import Weights
+    from cd_core.model import load_model, model_from_dict
     return numpy, compute_design, mu_optimal_lambda, Weights, load_model, model_from_dict
 
 

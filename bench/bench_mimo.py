@@ -35,12 +35,12 @@ ROOT = Path(__file__).resolve().parent.parent
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
+from cd_core.model import load_model, model_from_dict  # noqa: E402
+from cd_core.weights import Weights  # noqa: E402
 from cd_design.dk import dk_full_order, dk_mode_bank, siso_generalized_plant  # noqa: E402
 from cd_design.mimo_reference import mimo_hinf, mode_mu  # noqa: E402
 from cd_design.mu import default_frequency_grid  # noqa: E402
 from cd_design.svd import plant_svd  # noqa: E402
-from cd_design.weights import Weights  # noqa: E402
-from cd_plant_sim.model import load_model, model_from_dict  # noqa: E402
 import control as ct  # noqa: E402
 import numpy as np  # noqa: E402
 

@@ -11,7 +11,7 @@ since the bag's first message.
 
 Definitions (the keys of :func:`compute_metrics`'s dict, written as ``metrics.json``):
 
-- ``open_loop_2sigma``, ``final_2sigma``: 2-sigma (:func:`cd_plant_sim.metrics.two_sigma`) of
+- ``open_loop_2sigma``, ``final_2sigma``: 2-sigma (:func:`cd_core.metrics.two_sigma`) of
   the first and the last profile; ``two_sigma_over_time``: ``[t_s, 2-sigma]`` per profile.
 - ``settling_time_s``: from the first profile to the first sample after which 2-sigma stays
   within ``SETTLING_BAND`` (5 %) of the final 2-sigma.
@@ -34,8 +34,8 @@ import json
 from pathlib import Path
 from typing import Any, Dict, List, Optional, Sequence, Tuple
 
-from cd_plant_sim.codec import from_msg
-from cd_plant_sim.metrics import best_achievable, two_sigma
+from cd_core.codec import from_msg
+from cd_core.metrics import best_achievable, two_sigma
 import numpy as np
 from rosbags.highlevel import AnyReader
 

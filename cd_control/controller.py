@@ -23,8 +23,8 @@ For a mode with D_i = 0 the state is instead corrected to reproduce v_r before i
 from dataclasses import dataclass
 from typing import Optional
 
-from cd_plant_sim.limits import ActuatorLimits, LimitReport
-from cd_plant_sim.lti_bank import SisoBank
+from cd_core.limits import ActuatorLimits, LimitReport
+from cd_core.lti_bank import SisoBank
 import numpy as np
 
 __all__ = ['ControlStep', 'SvdController']

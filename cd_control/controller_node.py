@@ -28,19 +28,19 @@ import time
 from typing import Any, Dict, FrozenSet, Optional
 
 from cd_control.controller import SvdController
-from cd_control.design_input import (check_summary, ControllerDesign, DesignRejected,
-                                     IMC_METHODS, parse_summary)
+from cd_control.design_input import (check_summary, ControllerDesign, DesignRejected, IMC_METHODS,
+                                     parse_summary)
+from cd_core import codec
+from cd_core.limits import ActuatorLimits
+from cd_core.metrics import two_sigma
+from cd_core.model import load_model, ModelError
+from cd_core.ros_main import run_node
+from cd_core.ros_params import (actuator_limit_specs, declare_specs, describe_specs, get_values,
+                                ParameterSpecError, ParamSpec, register_callbacks,
+                                RejectionCounter)
+from cd_core.weights import Weights
 from cd_design.design import robust_stability_mu_peak
 from cd_design.design_files import DesignFileError, load_design
-from cd_design.weights import Weights
-from cd_plant_sim import codec
-from cd_plant_sim.limits import ActuatorLimits
-from cd_plant_sim.metrics import two_sigma
-from cd_plant_sim.model import load_model, ModelError
-from cd_plant_sim.ros_main import run_node
-from cd_plant_sim.ros_params import (actuator_limit_specs, declare_specs, describe_specs,
-                                     get_values, ParameterSpecError, ParamSpec,
-                                     register_callbacks, RejectionCounter)
 import numpy as np
 from rclpy.node import Node
 from rclpy.parameter import Parameter

@@ -30,8 +30,8 @@ from cd_control.demo_loop import DemoError, record_loop
 from cd_control.plots import write_plots
 from cd_control.recorder import RecorderError
 from cd_control.scenarios import list_scenarios, load_scenario, Scenario, ScenarioError
-from cd_plant_sim.metrics import two_sigma
-from cd_plant_sim.model import load_model, ModelError
+from cd_core.metrics import two_sigma
+from cd_core.model import load_model, ModelError
 from cd_plant_sim.simulator import PlantSimulator, SimulatorConfig, SimulatorError
 
 __all__ = ['DEFAULT_SCENARIO', 'main', 'run_demo', 'run_open_loop', 'summary_lines']

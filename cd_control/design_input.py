@@ -13,11 +13,11 @@ import json
 import math
 from typing import Any, Dict, Mapping, Optional
 
+from cd_core.lti_bank import SisoBank
+from cd_core.model import CdModel
+from cd_core.weights import Weights
 from cd_design.design import Design
 from cd_design.siso import IMC_FORMS, imc_mode_bank, imc_parameters
-from cd_design.weights import Weights
-from cd_plant_sim.lti_bank import SisoBank
-from cd_plant_sim.model import CdModel
 import numpy as np
 
 __all__ = ['ControllerDesign', 'DesignRejected', 'IMC_METHODS', 'check_summary',

@@ -31,7 +31,7 @@ from typing import Any, Callable, Dict, List, Optional, Sequence
 from cd_control.bag_reindex import reindex
 from cd_control.cli import OneLineParser
 from cd_control.recorder import BagRecorder, RecorderConfig, RecorderError, STORAGES
-from cd_plant_sim.ros_main import spin_node
+from cd_core.ros_main import spin_node
 from rclpy.exceptions import InvalidTopicNameException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy

@@ -20,7 +20,7 @@ key               default     meaning
                               the weights' (300 s), 480 s for ``full_block`` (section 5.4)
 ``dk_design_model`` pade      ``dk_full_order``: ``pade`` (the seed's model) or ``sampled``
 ``dk_reduced``    False       ``dk_full_order``: run the balanced truncation
-``weights``       paper       flat weight parameters, see :mod:`cd_design.weights`
+``weights``       paper       flat weight parameters, see :mod:`cd_core.weights`
 ``sample_time``   20.0        controller sample time T in s
 ``n_frequencies`` 400         points of the log frequency grid 1e-4..1e2 rad/min
 ================  ==========  ===========================================================
@@ -34,23 +34,21 @@ import json
 import math
 from typing import Any, Dict, Mapping
 
-from cd_design.dk import DESIGN_MODELS
-from cd_design.methods import DEFAULT_TAU_P_S, dk_method, FULL_ORDER_METHODS
-from cd_design.methods import full_block_method
+from cd_core.lti_bank import SisoBank
+from cd_core.weights import Weights
+from cd_design.method_names import DEFAULT_TAU_P_S, DESIGN_MODELS, FULL_ORDER_METHODS
+from cd_design.method_names import IMC_DESIGN_METHODS
 from cd_design.mu import default_frequency_grid, robust_stability_mu
 from cd_design.siso import IMC_FORMS, imc_mode_bank, imc_parameters
 from cd_design.svd import plant_svd
 from cd_design.tuning import fastest_robust_lambda, imc_closed_loop, imc_mu_curve
 from cd_design.tuning import mu_optimal_lambda, nominal_lambda_limit, robust_stability_peak
-from cd_design.weights import Weights
-from cd_plant_sim.lti_bank import SisoBank
 import numpy as np
 
 __all__ = ['DESIGN_METHODS', 'Design', 'compute_design', 'design_hash', 'parse_design_params',
            'robust_stability_mu_peak']
 
-#: The IMC methods (one lambda for all modes) and every method this module computes.
-IMC_DESIGN_METHODS = ('imc_pi', 'imc_pid')
+#: Every method this module computes.
 DESIGN_METHODS = IMC_DESIGN_METHODS + FULL_ORDER_METHODS
 _DEFAULTS = {'method': 'imc_pi', 'lambda': 'auto', 'epsilon': 0.12, 'tau_p': None,
              'weights': None, 'sample_time': 20.0, 'n_frequencies': 400,
@@ -279,7 +277,7 @@ def parse_design_params(params: Mapping[str, Any]) -> Dict[str, Any]:
 
 def compute_design(model: Any, params: Mapping[str, Any] = None) -> Design:
     """
-    Return the robust SVD design of ``model`` (a :class:`cd_plant_sim.model.CdModel`).
+    Return the robust SVD design of ``model`` (a :class:`cd_core.model.CdModel`).
 
     Parameters
     ----------
@@ -304,6 +302,8 @@ def compute_design(model: Any, params: Mapping[str, Any] = None) -> Design:
         raise ValueError(f"epsilon {cfg['epsilon']} leaves no controlled mode "
                          f'(largest singular value {svd.sigma[0]:.4g})')
     if cfg['method'] in FULL_ORDER_METHODS:
+        # Loaded on use: they pull in python-control and slycot, which a controller never needs.
+        from cd_design.methods import dk_method, full_block_method
         method = dk_method if cfg['method'] == 'dk_full_order' else full_block_method
         fields = method(cfg, theta, tau, svd.sigma, controlled)
         return _finish(Design(method=cfg['method'], u=svd.u, v=svd.v, sigma=svd.sigma,

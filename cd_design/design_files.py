@@ -35,9 +35,9 @@ import tempfile
 from typing import Any, Dict, Tuple, Union
 import zipfile
 
+from cd_core.lti_bank import SisoBank
+from cd_core.weights import Weights
 from cd_design.design import Design, design_hash, DESIGN_METHODS
-from cd_design.weights import Weights
-from cd_plant_sim.lti_bank import SisoBank
 import numpy as np
 import yaml
 

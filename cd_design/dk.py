@@ -53,14 +53,15 @@ from dataclasses import dataclass, field
 import time
 from typing import Dict, List, Optional, Tuple
 
+from cd_core.lti_bank import SisoBank
+from cd_core.weights import Weights
 from cd_design.dfit import DFit, fit_d_scale
+from cd_design.method_names import DESIGN_MODELS
 from cd_design.mimo_reference import closed_loop_stable, discrete_fopdt, generalized_plant
 from cd_design.mimo_reference import hinf_norm, hinf_synthesis, lft_response, scaled_plant
 from cd_design.mimo_reference import ss_response
 from cd_design.mu import closed_loop_from_responses, default_frequency_grid, mu_upper_bound
 from cd_design.siso import scaled_mode_bank
-from cd_design.weights import Weights
-from cd_plant_sim.lti_bank import SisoBank
 import control as ct
 import numpy as np
 from scipy import signal
@@ -72,7 +73,6 @@ __all__ = ['DESIGN_MODELS', 'DkResult', 'design_grid', 'discrete_mode_loop', 'di
 Abcd = Tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
 
 #: ``pade``: the seed's continuous model; ``sampled``: the exact sampled plant (w-plane).
-DESIGN_MODELS = ('pade', 'sampled')
 
 
 def siso_generalized_plant(theta_s: float, tau_s: float, weights: Weights, sigma: float = 1.0,

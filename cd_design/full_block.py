@@ -50,13 +50,13 @@ from pathlib import Path
 import time
 from typing import Optional, Tuple, Union
 
+from cd_core.lti_bank import SisoBank
+from cd_core.weights import Weights
 from cd_design.dfit import DFit
 from cd_design.dk import siso_generalized_plant
 from cd_design.mimo_reference import hinf_synthesis, plant_dynamics, scaled_plant, ss_response
 from cd_design.mu import closed_loop_from_responses, default_frequency_grid
 from cd_design.siso import controller_response, discretize_imc, imc_parameters
-from cd_design.weights import Weights
-from cd_plant_sim.lti_bank import SisoBank
 import numpy as np
 from scipy import signal
 from scipy.interpolate import RegularGridInterpolator

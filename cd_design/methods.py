@@ -16,6 +16,7 @@ from typing import Any, Dict
 from cd_design.dk import dk_full_order, dk_mode_bank
 from cd_design.full_block import EpsilonSweep, full_block_design, full_block_mode_bank
 from cd_design.full_block import mu_against_epsilon
+from cd_design.method_names import DEFAULT_TAU_P_S, FULL_ORDER_METHODS  # noqa: F401
 from cd_design.mu import closed_loop_from_responses, default_frequency_grid, mu_upper_bound
 from cd_design.mu import robust_stability_mu
 from cd_design.siso import controller_response, imc_parameters
@@ -24,9 +25,6 @@ import numpy as np
 __all__ = ['FULL_ORDER_METHODS', 'dk_frequency_grid', 'dk_method', 'epsilon_sweep_of',
            'full_block_method']
 
-FULL_ORDER_METHODS = ('dk_full_order', 'full_block')
-#: tau_p of w_P when the user gives none: section 5.4 uses 8 min for full-block uncertainty.
-DEFAULT_TAU_P_S = {'full_block': 480.0}
 _SWEEP = ('epsilon', 'n_controlled', 'mu', 'd1', 'd2')
 
 

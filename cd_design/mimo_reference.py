@@ -41,9 +41,9 @@ from dataclasses import dataclass
 import time
 from typing import Optional, Tuple
 
+from cd_core.weights import Weights
 from cd_design.dfit import DFit
 from cd_design.mu import closed_loop_from_responses, mu_upper_bound
-from cd_design.weights import Weights
 import control as ct
 import numpy as np
 

@@ -30,7 +30,7 @@ then refines by a pattern search.
 from dataclasses import dataclass
 from typing import Optional
 
-from cd_design.weights import Weights
+from cd_core.weights import Weights
 import numpy as np
 
 __all__ = ['MuCurve', 'MuUpperBound', 'closed_loop_from_responses', 'default_frequency_grid',

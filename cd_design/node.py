@@ -26,16 +26,16 @@ from pathlib import Path
 import sys
 from typing import Any, Dict, FrozenSet, List, Optional
 
+from cd_core import codec
+from cd_core.model import CdModel, load_model, ModelError
+from cd_core.ros_main import run_node, split_ros_args
+from cd_core.ros_params import (check_value, declare_specs, describe_specs, ParameterSpecError,
+                                ParamSpec, register_callbacks)
 from cd_design.design import compute_design, Design, DESIGN_METHODS
 from cd_design.design_files import save_design
-from cd_design.dk import DESIGN_MODELS
 from cd_design.full_block import plot_mu_against_epsilon
+from cd_design.method_names import DESIGN_MODELS
 from cd_design.methods import epsilon_sweep_of
-from cd_plant_sim import codec
-from cd_plant_sim.model import CdModel, load_model, ModelError
-from cd_plant_sim.ros_main import run_node, split_ros_args
-from cd_plant_sim.ros_params import (check_value, declare_specs, describe_specs,
-                                     ParameterSpecError, ParamSpec, register_callbacks)
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64MultiArray, String

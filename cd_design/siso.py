@@ -34,7 +34,7 @@ has ample margin for at T = 20 s against theta = 120 s.
 from dataclasses import dataclass
 from typing import Tuple
 
-from cd_plant_sim.lti_bank import SisoBank
+from cd_core.lti_bank import SisoBank
 import numpy as np
 
 __all__ = ['IMC_FORMS', 'ImcParameters', 'controller_response', 'discretize_imc',

@@ -24,10 +24,10 @@ robustness test only for a nominally stable loop. Times in seconds, frequencies 
 from dataclasses import dataclass
 from typing import Dict, Optional, Tuple
 
+from cd_core.weights import Weights
 from cd_design.mu import default_frequency_grid, mode_closed_loop, mu_curve, MuCurve
 from cd_design.mu import robust_stability_mu
 from cd_design.siso import controller_response, imc_parameters, loop_response
-from cd_design.weights import Weights
 import numpy as np
 from scipy.optimize import brentq, minimize_scalar
 

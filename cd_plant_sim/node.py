@@ -34,15 +34,15 @@ import sys
 import time
 from typing import Any, Dict, FrozenSet, List, Optional
 
-from cd_plant_sim import codec
-from cd_plant_sim.limits import ActuatorLimits
-from cd_plant_sim.model import CdModel, load_model, ModelError
-from cd_plant_sim.ros_main import run_node
-from cd_plant_sim.ros_params import (actuator_limit_specs, declare_specs, describe_specs,
-                                     ParameterSpecError, ParamSpec, register_callbacks,
-                                     RejectionCounter)
-from cd_plant_sim.simulator import (DISTURBANCES, PlantSimulator, SimulatorConfig,
-                                    SimulatorError, UNCERTAINTIES)
+from cd_core import codec
+from cd_core.limits import ActuatorLimits
+from cd_core.model import CdModel, load_model, ModelError
+from cd_core.ros_main import run_node
+from cd_core.ros_params import (actuator_limit_specs, declare_specs, describe_specs,
+                                ParameterSpecError, ParamSpec, register_callbacks,
+                                RejectionCounter)
+from cd_plant_sim.simulator import (DISTURBANCES, PlantSimulator, SimulatorConfig, SimulatorError,
+                                    UNCERTAINTIES)
 import numpy as np
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy

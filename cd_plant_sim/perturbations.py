@@ -18,7 +18,7 @@ signal, good far below the Nyquist frequency (tested).
 from dataclasses import dataclass
 from typing import Optional, Tuple
 
-from cd_plant_sim.lti_bank import SisoBank
+from cd_core.lti_bank import SisoBank
 import numpy as np
 
 __all__ = ['PAPER_PERTURBATION_DELAY_S', 'Perturbation', 'PerturbationWeight', 'UNCERTAINTIES',

@@ -18,9 +18,9 @@ from dataclasses import dataclass, field
 import math
 from typing import Any, Dict
 
+from cd_core.limits import ActuatorLimits
+from cd_core.model import CdModel
 from cd_plant_sim.disturbances import DISTURBANCES, make_disturbance
-from cd_plant_sim.limits import ActuatorLimits
-from cd_plant_sim.model import CdModel
 from cd_plant_sim.perturbations import make_perturbation, UNCERTAINTIES
 import numpy as np
 

@@ -8,11 +8,11 @@ the least-squares residual over the true plant's controlled input directions.
 """
 
 from cd_control.controller import SvdController
+from cd_core.limits import ActuatorLimits, bending
+from cd_core.metrics import best_achievable, two_sigma
+from cd_core.model import load_model
 from cd_design.siso import imc_mode_bank, imc_parameters
 from cd_design.svd import plant_svd
-from cd_plant_sim.limits import ActuatorLimits, bending
-from cd_plant_sim.metrics import best_achievable, two_sigma
-from cd_plant_sim.model import load_model
 from cd_plant_sim.simulator import PlantSimulator, SimulatorConfig
 import numpy as np
 import pytest

@@ -22,9 +22,9 @@ from cd_control.demo_loop import Progress, SimTimeRecorder
 from cd_control.recorder import RecorderConfig
 from cd_control.scenarios import (list_scenarios, load_scenario, parse_scenario, ros_value,
                                   ScenarioError)
+from cd_core.metrics import best_achievable, two_sigma
+from cd_core.model import load_model
 from cd_design.svd import plant_svd
-from cd_plant_sim.metrics import best_achievable, two_sigma
-from cd_plant_sim.model import load_model
 from cd_plant_sim.simulator import PlantSimulator, SimulatorConfig
 from mcap.reader import make_reader
 import numpy as np

@@ -10,13 +10,13 @@ mode the same mu. The mu of the full-order design is computed with the design mo
 except for the ``sampled`` design, whose loop uses the exact sampled plant.
 """
 
+from cd_core.weights import Weights
 from cd_design.dfit import fit_d_scale, fit_with_sb10yd
 from cd_design.dk import discrete_mode_loop, discrete_mu, dk_full_order, dk_mode_bank
 from cd_design.dk import siso_generalized_plant
 from cd_design.mimo_reference import lft_response, plant_dynamics, ss_response
 from cd_design.mu import closed_loop_from_responses, mode_closed_loop, mu_upper_bound
 from cd_design.siso import controller_response, imc_parameters
-from cd_design.weights import Weights
 import numpy as np
 import pytest
 

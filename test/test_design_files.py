@@ -2,10 +2,10 @@
 
 import json
 
+from cd_core.model import load_model
 from cd_design.design import compute_design
 from cd_design.design_files import DESIGN_FORMAT_VERSION, DesignFileError, load_design
 from cd_design.design_files import save_design
-from cd_plant_sim.model import load_model
 import numpy as np
 import pytest
 import yaml

@@ -16,6 +16,8 @@ Speed: the scale table here is coarser than the default (4 points per decade in 
 the optimum by about 0.1 % (mu 2.069 here, 2.066 with the default table and 400 frequencies).
 """
 
+from cd_core.model import load_model, model_from_dict
+from cd_core.weights import Weights
 from cd_design.dk import discrete_mode_loop, siso_generalized_plant
 from cd_design.full_block import _invariants, _scaled_sigma_max, full_block_design
 from cd_design.full_block import full_block_mode_bank
@@ -24,8 +26,6 @@ from cd_design.mimo_reference import generalized_plant, lft_response, mimo_hinf
 from cd_design.mu import default_frequency_grid, mode_closed_loop
 from cd_design.siso import controller_response, imc_parameters
 from cd_design.svd import plant_svd
-from cd_design.weights import Weights
-from cd_plant_sim.model import load_model, model_from_dict
 import control as ct
 import numpy as np
 import pytest

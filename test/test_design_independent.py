@@ -6,8 +6,8 @@ mu at each frequency by Nelder-Mead over log D-scales (scipy), and the mu-optima
 bounded scalar search: slow and plain, so it checks the fast vectorized design.
 """
 
+from cd_core.model import load_model
 from cd_design.design import compute_design
-from cd_plant_sim.model import load_model
 import numpy as np
 import pytest
 from scipy.optimize import minimize, minimize_scalar

@@ -7,6 +7,8 @@ independent evaluations (Theorem 5, eq. 25; the shared-scale mu of Corollary 5, 
 """
 
 from cd_control.controller import SvdController
+from cd_core.metrics import best_achievable, two_sigma
+from cd_core.model import load_model
 from cd_design.design import compute_design, parse_design_params
 from cd_design.design_files import load_design, save_design
 from cd_design.dk import dk_full_order
@@ -14,8 +16,6 @@ from cd_design.methods import dk_frequency_grid
 from cd_design.mimo_reference import discrete_fopdt, ss_response
 from cd_design.mu import closed_loop_from_responses, mu_upper_bound
 from cd_design.siso import controller_response, imc_parameters
-from cd_plant_sim.metrics import best_achievable, two_sigma
-from cd_plant_sim.model import load_model
 from cd_plant_sim.simulator import PlantSimulator, SimulatorConfig
 import numpy as np
 import pytest

@@ -1,10 +1,10 @@
 """Tests of the per-mode closed loop M_i and its mu bounds (seed eq. 10, 27, 45-50, 53-54)."""
 
 
+from cd_core.weights import Weights
 from cd_design.mu import closed_loop_from_responses, default_frequency_grid, mode_closed_loop
 from cd_design.mu import mu_curve, mu_lower_bound, mu_upper_bound, robust_stability_mu
 from cd_design.siso import controller_response, imc_parameters
-from cd_design.weights import Weights
 import numpy as np
 import pytest
 from scipy.optimize import minimize

@@ -1,8 +1,8 @@
 """The design node in process (issue 3): latched topics, parameter checks, ~/redesign."""
 
+from cd_core import codec
 from cd_design.design_files import load_design
 from cd_design.node import DesignNode, LATCHED_QOS, offline
-from cd_plant_sim import codec
 import numpy as np
 import pytest
 from rclpy.parameter import Parameter

@@ -1,7 +1,7 @@
 """Tests of the economy SVD of P_CD and its epsilon mask (seed eq. 2, section 3.3 and 5.2)."""
 
+from cd_core.model import load_model
 from cd_design.svd import plant_svd
-from cd_plant_sim.model import load_model
 import numpy as np
 import pytest
 

@@ -1,13 +1,13 @@
 """Tests of the IMC controllers, their discretization and the choice of lambda (seed 4.1-5.3)."""
 
+from cd_core.model import load_model
+from cd_core.weights import Weights
 from cd_design.design import compute_design, robust_stability_mu_peak
 from cd_design.mu import default_frequency_grid, mu_upper_bound, robust_stability_mu
 from cd_design.siso import controller_response, discretize_imc, imc_mode_bank, imc_parameters
 from cd_design.siso import loop_response
 from cd_design.tuning import fastest_robust_lambda, imc_closed_loop, mu_optimal_lambda
 from cd_design.tuning import nominal_lambda_limit, robust_stability_peak
-from cd_design.weights import Weights
-from cd_plant_sim.model import load_model
 import numpy as np
 import pytest
 from scipy import signal

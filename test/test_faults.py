@@ -23,9 +23,9 @@ import sys
 import time
 
 from cd_control.controller_node import SvdControllerNode
+from cd_core import codec
+from cd_core.metrics import two_sigma
 from cd_design.node import DesignNode
-from cd_plant_sim import codec
-from cd_plant_sim.metrics import two_sigma
 from cd_plant_sim.node import DATA_QOS, PlantSimNode
 import numpy as np
 import pytest

@@ -27,15 +27,15 @@ from cd_control.controller_node import LATCHED_QOS
 from cd_control.controller_node import PARAMETERS as CONTROLLER_PARAMETERS
 from cd_control.controller_node import SvdControllerNode
 from cd_control.design_input import ControllerDesign
+from cd_core import codec
+from cd_core.model import load_model
+from cd_core.ros_params import get_values
 from cd_design.design import compute_design
 from cd_design.design_files import DesignFileError, load_design, save_design
 from cd_design.node import design_params, DesignNode, summary_message
 from cd_design.node import PARAMETERS as DESIGN_PARAMETERS
-from cd_plant_sim import codec
-from cd_plant_sim.model import load_model
 from cd_plant_sim.node import DATA_QOS, PlantSimNode, simulator_config
 from cd_plant_sim.node import PARAMETERS as PLANT_PARAMETERS
-from cd_plant_sim.ros_params import get_values
 from cd_plant_sim.simulator import PlantSimulator, SimulatorConfig
 from hypothesis import given, HealthCheck, settings, strategies as st
 from hypothesis.extra.numpy import arrays

@@ -11,7 +11,7 @@ from pathlib import Path
 import signal
 import subprocess
 
-from cd_plant_sim import codec
+from cd_core import codec
 import numpy as np
 import pytest
 import rclpy

@@ -5,8 +5,8 @@ plant_sim runs in lockstep, so the run advances exactly as fast as the controlle
 """
 
 from cd_control.controller_node import LATCHED_QOS, SvdControllerNode
+from cd_core import codec
 from cd_design.node import DesignNode
-from cd_plant_sim import codec
 from cd_plant_sim.node import DATA_QOS, PlantSimNode
 import numpy as np
 import pytest

@@ -1,6 +1,6 @@
 """The paper-machine model against eq. (41)-(44) and the model note."""
 
-from cd_plant_sim.model import load_model, model_from_dict, ModelError, paper_response
+from cd_core.model import load_model, model_from_dict, ModelError, paper_response
 import numpy as np
 import pytest
 

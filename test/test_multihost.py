@@ -34,8 +34,8 @@ SETPOINT_BYTES = 130 * 8
 #: Host B's probe: 2-sigma of the profiles arriving from host A, and the controller's status.
 PROBE = r"""
 import json, sys, time
-from cd_plant_sim import codec
-from cd_plant_sim.metrics import two_sigma
+from cd_core import codec
+from cd_core.metrics import two_sigma
 import rclpy
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy

@@ -18,9 +18,9 @@ import sys
 import time
 from typing import Callable, List
 
-from cd_plant_sim import codec
+from cd_core import codec
+from cd_core.ros_params import make_on_set_callback, ParamSpec, RejectionCounter
 from cd_plant_sim.node import DATA_QOS, PlantSimNode
-from cd_plant_sim.ros_params import make_on_set_callback, ParamSpec, RejectionCounter
 import numpy as np
 import pytest
 import rclpy

@@ -22,7 +22,7 @@ from cd_control.analysis import analyze, BagError, read_bag
 from cd_control.bag_reindex import reindex, repair_mcap
 from cd_control.record_node import RecorderNode
 from cd_control.recorder import BagRecorder, RecorderConfig
-from cd_plant_sim.codec import from_msg, to_msg
+from cd_core.codec import from_msg, to_msg
 import numpy as np
 import pytest
 import rclpy

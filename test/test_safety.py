@@ -14,10 +14,10 @@ import sys
 
 from cd_control.controller_node import PARAMETERS as CONTROLLER_PARAMETERS
 from cd_control.controller_node import SvdControllerNode
+from cd_core import codec
+from cd_core.metrics import two_sigma
 from cd_design.node import DesignNode
 from cd_design.node import PARAMETERS as DESIGN_PARAMETERS
-from cd_plant_sim import codec
-from cd_plant_sim.metrics import two_sigma
 from cd_plant_sim.node import DATA_QOS, PlantSimNode
 from cd_plant_sim.node import PARAMETERS as PLANT_PARAMETERS
 import numpy as np

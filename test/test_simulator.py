@@ -1,7 +1,7 @@
 """The sampled plant against the analytic FOPDT response, limits, disturbances, perturbations."""
 
-from cd_plant_sim.limits import ActuatorLimits, bending
-from cd_plant_sim.model import load_model
+from cd_core.limits import ActuatorLimits, bending
+from cd_core.model import load_model
 from cd_plant_sim.perturbations import (frequency_response, make_perturbation, pade3,
                                         PerturbationWeight)
 from cd_plant_sim.simulator import dead_time_samples, PlantSimulator, SimulatorConfig

@@ -241,7 +241,7 @@ def model_search_dirs() -> list:
     """Return the folders searched for a model given by name, in order."""
     here = Path(__file__).resolve()
     dirs = [here.parent.parent / 'config' / 'models']  # a source checkout
-    if len(here.parents) > 4:  # <prefix>/lib/python3.X/site-packages/cd_plant_sim/model.py
+    if len(here.parents) > 4:  # <prefix>/lib/python3.X/site-packages/cd_core/model.py
         dirs.append(here.parents[4] / 'share' / 'cd_control' / 'config' / 'models')
     try:
         from ament_index_python.packages import get_package_share_directory

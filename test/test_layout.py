@@ -1,0 +1,78 @@
+"""
+The package layout (issue 10): cd_core <- cd_plant_sim and cd_core <- cd_design <- cd_control.
+
+A mill runs the design and the controller without the simulator, so nothing a deployment runs may
+import ``cd_plant_sim``; only the launchers that start the simulator may. Checked twice: on the
+source (every ``import`` statement) and by importing each deployment module in a fresh interpreter
+and listing what it loaded.
+"""
+
+import ast
+from pathlib import Path
+import subprocess
+import sys
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+#: Modules allowed to import the simulator: they start it.
+STARTS_SIMULATOR = {'cd_control/bringup.py', 'cd_control/demo.py', 'cd_control/demo_loop.py'}
+#: Which top-level packages each package may import from this project.
+ALLOWED = {'cd_core': {'cd_core'},
+           'cd_plant_sim': {'cd_core', 'cd_plant_sim'},
+           'cd_design': {'cd_core', 'cd_design'},
+           'cd_control': {'cd_core', 'cd_design', 'cd_control'}}
+#: What running one deployment module must never load (module prefixes).
+DEPLOYMENT_MODULES = ['cd_control.controller_node', 'cd_design.node', 'cd_control.record_node',
+                      'cd_control.analyze']
+HEAVY_FOR_CONTROLLER = {'cd_plant_sim', 'control', 'matplotlib', 'slycot'}
+
+
+def project_imports(path: Path) -> set:
+    """Return the project packages (cd_*) that the module at ``path`` imports."""
+    found = set()
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.Import):
+            names = [alias.name for alias in node.names]
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            names = [node.module]
+        else:
+            continue
+        found.update(name.split('.')[0] for name in names if name.startswith('cd_'))
+    return found
+
+
+def test_imports_run_one_way():
+    """Every module of every package imports only the packages below it."""
+    wrong = []
+    for package, allowed in ALLOWED.items():
+        for path in sorted((ROOT / package).glob('*.py')):
+            relative = path.relative_to(ROOT).as_posix()
+            extra = project_imports(path) - allowed
+            if relative in STARTS_SIMULATOR:
+                extra -= {'cd_plant_sim'}
+            if extra:
+                wrong.append(f'{relative} imports {sorted(extra)}')
+    assert wrong == []
+
+
+def loaded_modules(module: str) -> list:
+    """Import ``module`` in a fresh interpreter; return every module name it loaded."""
+    code = f'import sys, {module}; print("\\n".join(sorted(sys.modules)))'
+    out = subprocess.run([sys.executable, '-c', code], check=True, capture_output=True,
+                         text=True, cwd=ROOT, timeout=120)
+    return out.stdout.split()
+
+
+@pytest.mark.parametrize('module', DEPLOYMENT_MODULES)
+def test_deployment_modules_load_no_simulator(module):
+    """The design node, the controller node, record and analyze load no cd_plant_sim module."""
+    assert [m for m in loaded_modules(module) if m.split('.')[0] == 'cd_plant_sim'] == []
+
+
+def test_controller_node_is_light():
+    """The controller node loads neither python-control, slycot, matplotlib nor the DK code."""
+    loaded = loaded_modules('cd_control.controller_node')
+    heavy = [m for m in loaded
+             if m.split('.')[0] in HEAVY_FOR_CONTROLLER or m.startswith('cd_design.dk')]
+    assert heavy == []
