@@ -1,0 +1,124 @@
+"""
+The CD-MPC core (issue 13, item 5) against independent computations.
+
+Reference values: the QP's unconstrained minimizer against a least-squares solve of the cost
+built here by simulating the sampled FOPDT model forward for each actuator; the nominal
+closed loop's steady state against the least-squares residual of the disturbance over all
+actuators (np.linalg.lstsq); three independent QP solvers against each other.
+"""
+
+from cd_control.mpc import CdMpc, MpcConfig
+from cd_core.limits import ActuatorLimits, bending
+from cd_core.metrics import two_sigma
+from cd_core.model import load_model
+from cd_plant_sim.simulator import dead_time_samples, PlantSimulator, SimulatorConfig
+import numpy as np
+import pytest
+
+T_S = 20.0
+TIGHT = ActuatorLimits(minimum=-0.3, maximum=0.3, max_move=0.05, max_bending=0.02,
+                       max_bend1=0.06)
+
+
+@pytest.fixture(scope='module')
+def paper():
+    """Return the paper machine, its gain matrix and dead time in samples."""
+    model = load_model('paper_machine')
+    return model, model.interaction_matrix(), dead_time_samples(model.theta_s, T_S)
+
+
+def simulate_prediction(model, gain, delay, state, line, u, horizon):
+    """Return the stacked predictions y[k+D+1 .. k+D+Hp] (without d) for u held, by stepping."""
+    pole = np.exp(-T_S / model.tau_s)
+    inputs, x, out = list(line) + [u] * horizon, state.copy(), []
+    for j in range(delay + horizon):
+        x = pole * x + (1 - pole) * inputs[j]
+        if j >= delay:
+            out.append(gain @ x)
+    return np.concatenate(out)
+
+
+def test_unconstrained_step_is_the_least_squares_minimizer(paper):
+    """One MPC step without limits equals the minimizer of the cost built by simulation."""
+    model, gain, delay = paper
+    rng = np.random.default_rng(3)
+    config = MpcConfig(move_weight=0.02, picketing_weight=0.5)
+    mpc = CdMpc(gain, model.tau_s, T_S, delay, ActuatorLimits(), config)
+    previous = 0.05 * rng.normal(size=130)
+    mpc.start(previous)
+    profile = gain @ previous + 0.1 * rng.normal(size=650)
+    u = mpc.update(profile).setpoints
+    # Reference: predictions are affine in u; columns by simulating unit inputs.
+    line = [previous] * delay
+    base = simulate_prediction(model, gain, delay, previous, line, np.zeros(130), 8)
+    columns = np.stack([simulate_prediction(model, gain, delay, previous, line, e, 8) - base
+                        for e in np.eye(130)], axis=1)
+    disturbance = np.tile(profile - gain @ previous, 8)
+    d2 = np.eye(130)[:-2] - 2 * np.eye(130)[1:-1] + np.eye(130)[2:]
+    lhs = np.vstack([columns, np.sqrt(0.02) * np.eye(130), np.sqrt(0.5) * d2])
+    rhs = np.concatenate([-(base + disturbance), np.sqrt(0.02) * previous, np.zeros(128)])
+    reference = np.linalg.lstsq(lhs, rhs, rcond=None)[0]
+    np.testing.assert_allclose(u, reference, rtol=0, atol=1e-7 * np.max(np.abs(reference)))
+
+
+def run_loop(model, mpc, limits, steps, **sim_kwargs):
+    """Run MPC and the simulator; return 2-sigma per sample and the realized positions."""
+    sim = PlantSimulator(model, SimulatorConfig(sample_time_s=T_S, limits=limits, **sim_kwargs))
+    mpc.start(sim.actuator_positions)
+    sigmas, positions = [], []
+    for _ in range(steps):
+        sigmas.append(two_sigma(sim.profile()))
+        step = mpc.update(sim.profile(), sim.actuator_positions)
+        assert not step.held, step.reason
+        assert np.all(np.isfinite(step.setpoints))
+        positions.append(sim.step(step.setpoints))
+    return np.array(sigmas), np.array(positions), sim
+
+
+def test_nominal_loop_reaches_the_least_squares_residual(paper):
+    """Without limits the loop settles at the LS residual of the streak over all actuators."""
+    model, gain, delay = paper
+    mpc = CdMpc(gain, model.tau_s, T_S, delay, ActuatorLimits(), MpcConfig())
+    sigmas, _, sim = run_loop(model, mpc, ActuatorLimits(), 120)
+    disturbance = sim.disturbance_profile
+    residual = disturbance - gain @ np.linalg.lstsq(gain, disturbance, rcond=None)[0]
+    assert sigmas[-1] == pytest.approx(two_sigma(residual), rel=1e-3)
+    assert sigmas[-1] < 0.1 * sigmas[0]
+
+
+def test_solvers_agree_and_limits_hold_under_tight_constraints(paper):
+    """daqp, OSQP and ProxQP give the same loop; no setpoint leaves the constraint set."""
+    model, gain, delay = paper
+    results = {}
+    for solver in ('daqp', 'osqp', 'proxsuite'):
+        mpc = CdMpc(gain, model.tau_s, T_S, delay, TIGHT, MpcConfig(solver=solver))
+        results[solver] = run_loop(model, mpc, TIGHT, 30)
+    for sigmas, positions, _ in results.values():
+        np.testing.assert_allclose(sigmas, results['daqp'][0], rtol=1e-4)
+        tol = 3e-9
+        assert np.all(np.abs(positions) <= 0.3 + tol)
+        assert np.all(np.abs(np.diff(positions, axis=0)) <= 0.05 + tol)
+        assert np.all(np.abs(np.diff(positions, axis=1)) <= 0.06 + tol)
+        assert all(np.all(np.abs(bending(p)) <= 0.02 + tol) for p in positions)
+    # The constraints bind: the tight loop ends well above the unconstrained LS residual.
+    assert np.any(np.abs(results['daqp'][1][-1]) >= 0.3 - 1e-9)
+
+
+def test_held_zones_stay_put(paper):
+    """Zones in ``held`` keep their positions while the rest move."""
+    model, gain, delay = paper
+    mpc = CdMpc(gain, model.tau_s, T_S, delay, TIGHT, MpcConfig())
+    mpc.held[[12, 57]] = True
+    _, positions, _ = run_loop(model, mpc, TIGHT, 15)
+    np.testing.assert_array_equal(positions[:, [12, 57]], 0.0)
+    assert np.max(np.abs(positions[-1])) > 0.01
+
+
+@pytest.mark.parametrize('bad, reason', [
+    ({'control_horizon': 2}, 'only 1'), ({'horizon': 0}, 'horizon'),
+    ({'move_weight': -1.0}, 'weight'), ({'solver': 'cplex'}, 'unknown QP solver')])
+def test_bad_tuning_is_refused(paper, bad, reason):
+    """A tuning the MPC cannot run raises ValueError with the reason."""
+    model, gain, delay = paper
+    with pytest.raises(ValueError, match=reason):
+        CdMpc(gain, model.tau_s, T_S, delay, TIGHT, MpcConfig(**bad))
