@@ -103,6 +103,8 @@ class SvdController:
         self._anchor_pending = np.zeros(r, dtype=bool)
         self._u_perp = np.zeros(n)
         self._setpoints: Optional[np.ndarray] = None
+        #: Zones off control: their setpoints stay where they are (see set_decoupling).
+        self.held = np.zeros(n, dtype=bool)
 
     @property
     def n_lanes(self) -> int:
@@ -184,6 +186,36 @@ class SvdController:
             self._offset = np.where(controlled & ~restart, self._offset, realized)
             self._anchor_pending = self._anchor_pending | restart
 
+    def set_decoupling(self, u_matrix: np.ndarray, v_matrix: np.ndarray, modes: SisoBank,
+                       controlled: np.ndarray, held: np.ndarray) -> None:
+        """
+        Switch to new decouplers (zones taken off or back on control), bumplessly.
+
+        ``held`` marks the zones off control (their rows of V are zero); every mode restarts
+        anchored at the current setpoints, so the first setpoints after the switch equal
+        the last ones before it.
+        """
+        u_matrix, v_matrix = np.asarray(u_matrix, float), np.asarray(v_matrix, float)
+        held = np.asarray(held, dtype=bool)
+        if (u_matrix.shape[0] != self.n_lanes or v_matrix.shape[0] != self.n_actuators
+                or u_matrix.shape[1] != v_matrix.shape[1] or held.shape != (self.n_actuators,)):
+            raise ValueError(f'U {u_matrix.shape}, V {v_matrix.shape} and held {held.shape} do '
+                             f'not fit {self.n_lanes} lanes and {self.n_actuators} actuators')
+        old = (self.u_matrix, self.v_matrix)
+        self.u_matrix, self.v_matrix = u_matrix, v_matrix
+        try:
+            self._modes = self._check_modes(modes, controlled)
+        except ValueError:
+            self.u_matrix, self.v_matrix = old
+            raise
+        self._controlled = np.asarray(controlled, dtype=bool).copy()
+        self.held = held.copy()
+        if self._setpoints is not None:
+            self.start(self._setpoints)
+        else:
+            self._offset = np.zeros(u_matrix.shape[1])
+            self._anchor_pending = np.zeros(u_matrix.shape[1], dtype=bool)
+
     def set_target(self, target: np.ndarray) -> None:
         """Set the target profile (m,), finite; the default is flat (zero deviation)."""
         target = np.asarray(target, dtype=float)
@@ -245,7 +277,8 @@ class SvdController:
         self._anchor_pending = np.zeros_like(on)
         realized_before = self._mode_positions(self._setpoints)
         command = np.where(on, self._offset + modes.output(error), realized_before)
-        report = self.limits.report(self._u_perp + self.v_matrix @ command, self._setpoints)
+        report = self.limits.report(self._u_perp + self.v_matrix @ command, self._setpoints,
+                                    self.held if self.held.any() else None)
         self._advance(error, command, self._mode_positions(report.realized))
         return report
 

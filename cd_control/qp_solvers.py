@@ -48,7 +48,12 @@ class _Daqp:
 
 
 class _Osqp:
-    """Operator splitting (sparse ADMM); factorization once, warm-started every sample."""
+    """
+    Operator splitting (sparse ADMM); factorization once, warm-started every sample.
+
+    ADMM at 1e-8 ran into its iteration limit on the paper machine: it stops at 1e-6 and
+    polishes (an active-set solve on the detected constraints).
+    """
 
     def __init__(self, hessian: np.ndarray, rows: sparse.csr_matrix, tolerance: float) -> None:
         import osqp
@@ -58,7 +63,8 @@ class _Osqp:
         self._solver = osqp.OSQP()
         self._solver.setup(P=sparse.triu(sparse.csc_matrix(hessian)).tocsc(), q=np.zeros(n),
                            A=a, l=np.full(a.shape[0], -np.inf), u=np.full(a.shape[0], np.inf),
-                           eps_abs=tolerance, eps_rel=tolerance, polishing=True, verbose=False,
+                           eps_abs=max(tolerance, 1e-6), eps_rel=max(tolerance, 1e-6),
+                           polishing=True, verbose=False,
                            max_iter=20000)
 
     def solve(self, f: np.ndarray, lb: np.ndarray, ub: np.ndarray, bl: np.ndarray,

@@ -16,12 +16,15 @@ first-difference slabs into two groups of disjoint pairs, so the stencils of a g
 overlap; the average slab, a shift of every zone), followed by an exact safety step that moves
 from u_prev towards the Dykstra point only as far as every constraint allows. Each iteration is
 O(n), so 1,000 actuators cost a few tens of microseconds per iteration; the result is always
-feasible when u_prev is. An optional picketing penalty (``picketing_weight`` rho) first
-replaces the request r by the minimizer of ||x - r||^2 + rho ||D2 x||^2, one banded solve.
+feasible when u_prev is (otherwise no bend limit gets worse than u_prev had it). Dykstra aims
+a relative ``margin`` (1e-5) inside the bend and average limits, so that its last iterate is
+feasible: an infeasible one would make the safety step stop the whole profile. An optional
+picketing penalty (``picketing_weight`` rho) first replaces the request r by the minimizer of
+||x - r||^2 + rho ||D2 x||^2, one banded solve.
 Used by both the plant (what the actuators can really do) and the controllers.
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 import math
 from typing import Optional
 
@@ -95,6 +98,9 @@ class ActuatorLimits:
     average_min: float = -math.inf
     average_max: float = math.inf
     picketing_weight: float = 0.0
+    #: Dykstra aims at bend and average limits this much (relative) inside the real ones, so
+    #: that its last iterate is feasible and the safety step is rarely needed.
+    margin: float = 1e-5
 
     def validate(self) -> None:
         """Raise ValueError, saying why, unless the limits describe a non-empty set."""
@@ -178,7 +184,9 @@ class ActuatorLimits:
 
     @staticmethod
     def _largest_step(value: np.ndarray, rate: np.ndarray, limit: float) -> float:
-        # Largest t >= 0 with |value + t rate| <= limit for every entry.
+        # Largest t >= 0 with |value + t rate| <= limit for every entry; an entry already
+        # beyond the limit (a previous profile a fault left infeasible) may not get worse.
+        limit = np.maximum(limit, np.abs(value))
         with np.errstate(divide='ignore', invalid='ignore'):
             up = np.where(rate > 0, (limit - value) / rate, np.inf)
             down = np.where(rate < 0, (-limit - value) / rate, np.inf)
@@ -283,14 +291,27 @@ class ActuatorLimits:
                            at_bending=at_bending, at_average=at_average)
 
     def _projections(self, lower: np.ndarray, upper: np.ndarray) -> list:
+        inner = self._shrunk()
         projections = [lambda v: np.clip(v, lower, upper)]
         if math.isfinite(self.max_bending):
-            projections += [lambda v, s=s: self._project_bending_group(v, s) for s in (1, 2, 3)]
+            projections += [lambda v, s=s: inner._project_bending_group(v, s) for s in (1, 2, 3)]
         if math.isfinite(self.max_bend1):
-            projections += [lambda v, s=s: self._project_bend1_group(v, s) for s in (0, 1)]
+            projections += [lambda v, s=s: inner._project_bend1_group(v, s) for s in (0, 1)]
         if self._has_average:
-            projections.append(self._project_average)
+            projections.append(inner._project_average)
         return projections
+
+    def _shrunk(self) -> 'ActuatorLimits':
+        # The bend limits and the average band, each a relative margin inside.
+        keep = 1.0 - self.margin
+        centre = 0.5 * (self.average_min + self.average_max)
+        half = 0.5 * (self.average_max - self.average_min)
+        if math.isfinite(centre) and math.isfinite(half):
+            average = (centre - keep * half, centre + keep * half)
+        else:
+            average = (self.average_min, self.average_max)
+        return replace(self, max_bending=keep * self.max_bending, max_bend1=keep * self.max_bend1,
+                       average_min=average[0], average_max=average[1])
 
     def _dykstra(self, requested: np.ndarray, lower: np.ndarray,
                  upper: np.ndarray) -> np.ndarray:

@@ -16,7 +16,7 @@ a message naming the nearest sample times that would work. Nothing here imports 
 from collections import deque
 from dataclasses import dataclass, field
 import math
-from typing import Any, Dict
+from typing import Any, Dict, Tuple
 
 from cd_core.limits import ActuatorLimits
 from cd_core.model import CdModel
@@ -74,6 +74,9 @@ class SimulatorConfig:
         One of :data:`UNCERTAINTIES`.
     limits : ActuatorLimits
         What the actuators can physically do.
+    stuck_zones, dead_zones : tuple of int
+        Zones (0-based) that from sample ``faults_from_step`` on stay where they are (stuck)
+        or fall back to 0, clipped to the range (dead), whatever their setpoints.
 
     """
 
@@ -84,6 +87,9 @@ class SimulatorConfig:
     seed: int = 0
     uncertainty: str = 'none'
     limits: ActuatorLimits = field(default_factory=ActuatorLimits)
+    stuck_zones: Tuple[int, ...] = ()
+    dead_zones: Tuple[int, ...] = ()
+    faults_from_step: int = 0
 
 
 class PlantSimulator:
@@ -114,6 +120,10 @@ class PlantSimulator:
             config.limits.validate()
         except ValueError as err:
             raise SimulatorError(str(err)) from err
+        zones = list(config.stuck_zones) + list(config.dead_zones)
+        if any(not 0 <= int(z) < model.n_actuators for z in zones):
+            raise SimulatorError(f'stuck/dead zones {zones} must lie in 0 .. '
+                                 f'{model.n_actuators - 1}')
         self._pole = math.exp(-config.sample_time_s / model.tau_s)
         self._matrix = model.interaction_matrix()
         self.reset()
@@ -189,7 +199,7 @@ class PlantSimulator:
                              f'({self.model.n_actuators},)')
         if not np.all(np.isfinite(setpoints)):
             raise ValueError('setpoints contain NaN or Inf')
-        realized = self.config.limits.apply(setpoints, self.actuator_positions)
+        realized = self._faulted(self.config.limits.apply(setpoints, self.actuator_positions))
         self.actuator_positions = realized
         plant_input = self._perturbation.apply_input(realized)
         self._delay_line.append(plant_input)
@@ -199,6 +209,15 @@ class PlantSimulator:
         self.step_index += 1
         self._measure()
         return realized.copy()
+
+    def _faulted(self, realized: np.ndarray) -> np.ndarray:
+        cfg = self.config
+        if self.step_index < cfg.faults_from_step:
+            return realized
+        stuck, dead = list(cfg.stuck_zones), list(cfg.dead_zones)
+        realized[stuck] = self.actuator_positions[stuck]
+        realized[dead] = cfg.limits.clip_range(np.zeros(len(dead)))
+        return realized
 
     def hold(self) -> np.ndarray:
         """Advance one sample with the actuators where they are."""

@@ -54,9 +54,9 @@ def feasible_previous(rng, n, limits):
 
 @pytest.mark.parametrize('seed', range(5))
 def test_dykstra_converges_to_the_exact_projection(seed):
-    """With enough iterations the result is the exact projection (daqp) to 1e-6."""
+    """With enough iterations (and no inner margin) Dykstra gives the exact projection."""
     rng = np.random.default_rng(seed)
-    limits = ActuatorLimits(**TIGHT, iterations=20000, tolerance=1e-13)
+    limits = ActuatorLimits(**TIGHT, iterations=20000, tolerance=1e-13, margin=0.0)
     previous = feasible_previous(rng, 40, limits)
     request = previous + rng.normal(0.0, 0.2, 40)
     x = limits.apply(request, previous)
