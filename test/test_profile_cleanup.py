@@ -29,8 +29,8 @@ def test_spikes_removed_and_nothing_else_touched():
 
 
 def test_missing_lanes_filled_on_a_line_exactly_or_masked():
-    """NaN lanes of a line are filled with the line (fill) or stay NaN (mask)."""
     """Missing lanes of a line are filled with the line (fill) or stay NaN (mask)."""
+    y = line()
     y[[5, 6, 40]] = np.nan
     filled = ProfileCleanup(spike_window=0).apply(y)
     np.testing.assert_allclose(filled.profile, line(), atol=1e-15)
