@@ -30,13 +30,14 @@ from typing import Any, Dict, FrozenSet, Optional
 from cd_control.controller import SvdController
 from cd_control.design_input import (check_summary, ControllerDesign, DesignRejected, IMC_METHODS,
                                      parse_summary)
+from cd_control.off_control import off_mask, reduced_design, StuckZoneDetector
 from cd_core import codec
 from cd_core.limits import ActuatorLimits
 from cd_core.metrics import two_sigma
 from cd_core.model import load_model, ModelError
 from cd_core.ros_main import run_node
 from cd_core.ros_params import (actuator_limit_specs, declare_specs, describe_specs, get_values,
-                                ParameterSpecError, ParamSpec, register_callbacks,
+                                integer_list, ParameterSpecError, ParamSpec, register_callbacks,
                                 RejectionCounter)
 from cd_core.weights import Weights
 from cd_design.design import robust_stability_mu_peak
@@ -82,6 +83,15 @@ PARAMETERS = (
               minimum=0.0, exclusive_minimum=True),
     ParamSpec('max_missing_fraction', 0.25, 'Largest fraction of NaN lanes acted on',
               minimum=0.0, maximum=1.0),
+    ParamSpec('actuators_off_control', [], 'Zones (0-based) off control: they hold and the '
+              'decoupling is redesigned without them (IMC designs)', dynamic=True,
+              validator=lambda value: integer_list(value, 'actuators_off_control')),
+    ParamSpec('auto_off_control', False, 'Take zones whose positions do not follow their '
+              'setpoints off control (they are reported in the status either way)'),
+    ParamSpec('stuck_tolerance', 1e-3, 'Largest |position - setpoint| of a working zone',
+              'actuator units', minimum=0.0, exclusive_minimum=True),
+    ParamSpec('stuck_samples', 3, 'Consecutive samples off its setpoint before a zone is '
+              'reported stuck', minimum=1, maximum=10000),
 ) + actuator_limit_specs(('actuator_min', 'actuator_max', 'max_move', 'max_bending'),
                          'actuator setpoint')
 
@@ -103,6 +113,10 @@ class SvdControllerNode(Node):
         self._values = declare_specs(self, PARAMETERS)
         self.model = load_model(self._values['model'])
         self.design: Optional[ControllerDesign] = None
+        self.running_design: Optional[ControllerDesign] = None  # without the off zones
+        self.detector = StuckZoneDetector(self.model.n_actuators,
+                                          self._values['stuck_tolerance'],
+                                          self._values['stuck_samples'])
         self.weights = self._weights_of(None)
         self.controller: Optional[SvdController] = None
         self._received: Dict[str, Any] = {}
@@ -193,12 +207,25 @@ class SvdControllerNode(Node):
                 return str(err)
         if self.design is not None:
             try:
-                self.design.mode_bank(values['lambda'], values['epsilon'],
-                                      values['controller_form'], self.model,
-                                      values['sample_time'])
+                design = self._reduced(self.design, values['actuators_off_control'])
+                design.mode_bank(values['lambda'], values['epsilon'], values['controller_form'],
+                                 self.model, values['sample_time'])
             except (DesignRejected, ValueError) as err:
                 return str(err)
+        else:
+            try:
+                off_mask(values['actuators_off_control'], self.model.n_actuators)
+            except ValueError as err:
+                return f'actuators_off_control: {err}'
         return None
+
+    def _reduced(self, design: ControllerDesign, zones) -> ControllerDesign:
+        """Return the design without the zones off control (ValueError, DesignRejected)."""
+        try:
+            off = off_mask(zones, self.model.n_actuators)
+        except ValueError as err:
+            raise ValueError(f'actuators_off_control: {err}') from err
+        return reduced_design(design, off)
 
     def _apply(self, values: Dict[str, Any], changed: FrozenSet[str]) -> None:
         """Apply an accepted parameter set in one step."""
@@ -213,16 +240,34 @@ class SvdControllerNode(Node):
             return
         if changed & LIMITS:
             self.controller.limits = limits_of(values)
-        if changed & TUNING:
-            self.controller.set_modes(self._bank(), self.design.controlled(values['epsilon']))
+        if {'stuck_tolerance', 'stuck_samples'} & changed:
+            self.detector = StuckZoneDetector(self.model.n_actuators, values['stuck_tolerance'],
+                                              values['stuck_samples'])
+        if 'actuators_off_control' in changed:
+            self._switch_off_control(values['actuators_off_control'])
+        elif changed & TUNING:
+            self.controller.set_modes(self._bank(),
+                                      self.running_design.controlled(values['epsilon']))
         if 'enabled' in changed and values['enabled'] and not old['enabled']:
             self._anchor(self._positions)
         self.controller.max_missing_fraction = values['max_missing_fraction']
 
     def _bank(self):
         v = self._values
-        return self.design.mode_bank(v['lambda'], v['epsilon'], v['controller_form'],
-                                     self.model, v['sample_time'])
+        return self.running_design.mode_bank(v['lambda'], v['epsilon'], v['controller_form'],
+                                             self.model, v['sample_time'])
+
+    def _switch_off_control(self, zones) -> None:
+        """Redesign without the off zones and switch bumplessly (checked in _check)."""
+        self.running_design = self._reduced(self.design, zones)
+        held = off_mask(zones, self.model.n_actuators)
+        self.controller.set_decoupling(self.running_design.u, self.running_design.v,
+                                       self._bank(),
+                                       self.running_design.controlled(self._values['epsilon']),
+                                       held)
+        self.detector.clear(np.flatnonzero(held))
+        self.get_logger().info(f'zones off control: {list(np.flatnonzero(held))}; '
+                               f'{int(np.count_nonzero(self.controller.controlled))} modes')
 
     # -- design -----------------------------------------------------------------------------
 
@@ -294,17 +339,22 @@ class SvdControllerNode(Node):
         old = (self.design, self.weights, self.controller,
                {k: self._values[k] for k in sorted(TUNING)})
         previous = self.controller.setpoints if self.controller is not None else None
+        old_running = self.running_design
         self.weights = self._weights_of(design)
         self.design = design
         summary = design.summary
         try:
             if self._values['use_design_tuning']:
                 self._adopt_tuning(summary)
+            zones = self._values['actuators_off_control']
+            running = self.running_design = self._reduced(design, zones)
             controller = SvdController(
-                design.u, design.v, self._bank(), design.controlled(self._values['epsilon']),
+                running.u, running.v, self._bank(), running.controlled(self._values['epsilon']),
                 limits_of(self._values), max_missing_fraction=self._values['max_missing_fraction'])
+            controller.held = off_mask(zones, self.model.n_actuators)
         except (DesignRejected, ValueError) as err:
             self._restore(*old)
+            self.running_design = old_running
             raise DesignRejected(f'design {design.design_hash[:12]} cannot run: {err}') from err
         self.controller = controller
         self.state = 'design received'
@@ -387,7 +437,22 @@ class SvdControllerNode(Node):
         scale = MATCH_TOLERANCE * (1.0 + float(np.max(np.abs(positions))))
         return any(np.max(np.abs(positions - s)) <= scale for s in self._recent)
 
+    def _watch_zones(self) -> None:
+        """Compare the last setpoints with the positions; take stuck zones off if asked."""
+        if self._positions is None or not self._recent:
+            return
+        flagged = self.detector.update(self._recent[-1], self._positions)
+        off = {int(z) for z in self._values['actuators_off_control']}
+        new = sorted({int(z) for z in np.flatnonzero(flagged)} - off)
+        if new and self._values['auto_off_control']:
+            result = self.set_parameters([Parameter('actuators_off_control',
+                                                    value=sorted(off | set(new)))])[0]
+            if not result.successful:
+                self._designs.reject(f'could not take zones {new} off control: '
+                                     f'{result.reason}')
+
     def _control(self, profile: np.ndarray) -> None:
+        self._watch_zones()
         controller = self.controller
         if self._positions is not None and not self._explained(self._positions):
             self.re_anchored += 1
@@ -431,6 +496,8 @@ class SvdControllerNode(Node):
             'rejected_profiles': self._profiles.count, 'rejected_designs': self._designs.count,
             'last_rejection': self._profiles.last_reason or self._designs.last_reason,
             're_anchored': self.re_anchored,
+            'off_control': [int(z) for z in v['actuators_off_control']],
+            'stuck_zones': [int(z) for z in np.flatnonzero(self.detector.flagged)],
             'design_hash': None if self.design is None else self.design.design_hash,
         }
 

@@ -107,12 +107,11 @@ def constraint_rows(n: int, limits: ActuatorLimits) -> tuple:
     return sparse.vstack(blocks).tocsr(), np.concatenate(lower), np.concatenate(upper)
 
 
-def _second_difference_gram(n: int) -> np.ndarray:
+def _second_difference(n: int) -> sparse.csr_matrix:
     if n < 3:
-        return np.zeros((n, n))
-    d2 = sparse.diags([np.ones(n - 2), -2 * np.ones(n - 2), np.ones(n - 2)], [0, 1, 2],
-                      (n - 2, n))
-    return (d2.T @ d2).toarray()
+        return sparse.csr_matrix((0, n))
+    ones = np.ones(n - 2)
+    return sparse.diags([ones, -2 * ones, ones], [0, 1, 2], (n - 2, n)).tocsr()
 
 
 class CdMpc:
@@ -147,11 +146,12 @@ class CdMpc:
         self.delay = int(delay_samples)
         self.pole = math.exp(-sample_time_s / tau_s)
         self.coeffs = 1.0 - self.pole ** np.arange(1, config.horizon + 1)
-        gram = self.gain.T @ self.gain
-        self._gram = gram.toarray() if sparse.issparse(gram) else np.asarray(gram)
+        gram = self.gain.T @ self.gain  # sparse for a sparse G: banded for a CD array
+        self._gram = gram.tocsr() if sparse.issparse(gram) else np.asarray(gram)
         q, r, p = config.output_weight, config.move_weight, config.picketing_weight
-        hessian = 2.0 * (q * float(np.sum(self.coeffs ** 2)) * self._gram + r * np.eye(n)
-                         + p * _second_difference_gram(n))
+        d2 = _second_difference(n)
+        hessian = 2.0 * (q * float(np.sum(self.coeffs ** 2)) * sparse.csr_matrix(self._gram)
+                         + r * sparse.identity(n) + p * (d2.T @ d2))
         self._rows, self._row_lower, self._row_upper = constraint_rows(n, limits)
         self._solver = make_qp_solver(config.solver, hessian, self._rows, config.tolerance)
         self._gt_target = np.zeros(n)

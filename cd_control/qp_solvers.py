@@ -21,6 +21,10 @@ class QpError(RuntimeError):
     """A QP the back-end did not solve, with its status."""
 
 
+def _dense(matrix) -> np.ndarray:
+    return matrix.toarray() if sparse.issparse(matrix) else np.asarray(matrix)
+
+
 def _finite(bound: np.ndarray) -> np.ndarray:
     return np.clip(bound, -_BIG, _BIG)
 
@@ -31,7 +35,7 @@ class _Daqp:
     def __init__(self, hessian: np.ndarray, rows: sparse.csr_matrix, tolerance: float) -> None:
         import daqp
         self._daqp = daqp
-        self._h = np.ascontiguousarray(hessian, dtype=float)
+        self._h = np.ascontiguousarray(_dense(hessian), dtype=float)
         self._a = np.ascontiguousarray(rows.toarray(), dtype=float)
         self._tol = tolerance
 
@@ -90,7 +94,7 @@ class _ProxQp:
         self._qp = proxqp.dense.QP(n, 0, n_in, True)
         self._qp.settings.eps_abs = tolerance
         self._qp.settings.initial_guess = proxqp.InitialGuess.EQUALITY_CONSTRAINED_INITIAL_GUESS
-        self._h = np.asarray(hessian, dtype=float)
+        self._h = np.asarray(_dense(hessian), dtype=float)
         self._a = np.asarray(rows.toarray(), dtype=float)
         self._ready = False
         self._solved = proxqp.QPSolverOutput.PROXQP_SOLVED

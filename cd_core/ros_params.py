@@ -15,6 +15,7 @@ checks the values given at start-up, and registers the two run-time stages of rc
 here is specific to one node.
 """
 
+import array
 from dataclasses import dataclass
 import math
 import time
@@ -26,7 +27,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 __all__ = ['ParamSpec', 'ParameterSpecError', 'RejectionCounter', 'actuator_limit_specs',
-           'check_value',
+           'check_value', 'integer_list',
            'declare_specs', 'describe_specs', 'get_values', 'make_descriptor',
            'make_on_set_callback', 'register_callbacks']
 
@@ -38,7 +39,8 @@ StateCheck = Callable[[Dict[str, Any]], Optional[str]]
 _TYPES = {bool: Parameter.Type.BOOL, int: Parameter.Type.INTEGER,
           float: Parameter.Type.DOUBLE, str: Parameter.Type.STRING}
 _TYPE_NAMES = {Parameter.Type.BOOL: 'bool', Parameter.Type.INTEGER: 'integer',
-               Parameter.Type.DOUBLE: 'double', Parameter.Type.STRING: 'string'}
+               Parameter.Type.DOUBLE: 'double', Parameter.Type.STRING: 'string',
+               Parameter.Type.NOT_SET: 'list'}
 
 
 class ParameterSpecError(ValueError):
@@ -93,8 +95,8 @@ class ParamSpec:
 
     @property
     def type_(self) -> Parameter.Type:
-        """Return the rclpy parameter type, from the default's Python type."""
-        return _TYPES[type(self.default)]
+        """Return the rclpy parameter type, from the default's Python type (lists: dynamic)."""
+        return _TYPES.get(type(self.default), Parameter.Type.NOT_SET)
 
     def constraints(self) -> str:
         """Return the constraints in words, for the descriptor."""
@@ -146,7 +148,7 @@ def check_value(spec: ParamSpec, value: Any) -> Optional[str]:
     """
     got = _type_of(value)
     if spec.dynamic:
-        if got is None:
+        if got is None and not isinstance(value, (list, tuple, array.array)):
             return f'{spec.name} must be a bool, integer, double or string, got {value!r}'
         return spec.validator(value) if spec.validator is not None else None
     if got != spec.type_:
@@ -350,6 +352,14 @@ def describe_specs(specs: Iterable[ParamSpec]) -> str:
         lines.append(f'  {s.name} ({_TYPE_NAMES[s.type_]}, default {s.default!r}){units}: '
                      f'{s.description}' + (f' ({s.constraints()})' if s.constraints() else ''))
     return '\n'.join(lines)
+
+
+def integer_list(value: Any, name: str) -> Optional[str]:
+    """Return why a value is not a list of integers (an empty list is one), or None."""
+    if isinstance(value, (list, tuple, array.array)) and all(
+            isinstance(v, int) and not isinstance(v, bool) for v in value):
+        return None
+    return f'{name} must be a list of integers, got {value!r}'
 
 
 def _not_infinite(value: float, refused: float, name: str) -> Optional[str]:

@@ -1,0 +1,155 @@
+"""
+Benchmark: the SVD controller against the CD-MPC, side by side in one run (issue 13, item 5).
+
+Run as ``python bench/bench_mpc.py [--quick]`` (``make bench``).
+
+1. Closed loop on the 650 x 130 paper machine (streak disturbance, 60 simulated minutes)
+   under tight range and bending limits, the plant enforcing the same limits: the 2-sigma
+   reached (mean of the last 10 minutes), the unconstrained best (least-squares residual over
+   the controlled modes), the constraint activity (actuators at a range or bending limit,
+   mean over the run and at the end) and the compute per sample (median), for the SVD
+   controller (IMC-PI, mu-optimal lambda, epsilon 0.12, Dykstra limits) and the MPC (Hp = 8
+   after the dead time, Hu = 1, each QP solver).
+2. Compute per sample at 10,000 x 1,000 (the SVD controller over 100 samples, the MPC over a
+   few: 5), as the ratio MPC / SVD, both measured here.
+"""
+
+import argparse
+from pathlib import Path
+import statistics
+import sys
+import time
+
+ROOT = Path(__file__).resolve().parent.parent
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / 'bench'))
+
+from bench_controller import BIG_MODEL  # noqa: E402
+from cd_control.controller import SvdController  # noqa: E402
+from cd_control.mpc import CdMpc, MpcConfig  # noqa: E402
+from cd_core.limits import ActuatorLimits, bending  # noqa: E402
+from cd_core.metrics import two_sigma  # noqa: E402
+from cd_core.model import load_model, model_from_dict  # noqa: E402
+from cd_design.design import compute_design  # noqa: E402
+from cd_plant_sim.simulator import dead_time_samples, PlantSimulator, SimulatorConfig  # noqa
+import numpy as np  # noqa: E402
+from scipy import sparse  # noqa: E402
+
+T_S = 20.0
+TIGHT = ActuatorLimits(minimum=-0.5, maximum=0.5, max_move=0.05, max_bending=0.1)
+
+
+def activity(positions: np.ndarray, limits: ActuatorLimits) -> float:
+    """Return the fraction of actuators at a range limit or touching a bending limit."""
+    tol = 1e-6
+    at_range = np.abs(positions) >= limits.maximum - tol
+    curve = np.abs(bending(positions)) >= limits.max_bending - tol
+    at_bend = np.zeros(positions.size, dtype=bool)
+    at_bend[1:-1] = curve
+    return float(np.mean(at_range | at_bend))
+
+
+def svd_controller(model, limits):
+    """Return an SVD controller at the mu-optimal IMC-PI lambda and its step function."""
+    design = compute_design(model, {'lambda': 495.6})
+    controller = SvdController(design.u, design.v, design.new_mode_bank(), design.controlled,
+                               limits)
+    return controller, lambda profile, positions: controller.update(profile).setpoints
+
+
+def mpc_controller(model, limits, solver, gain=None):
+    """Return a CD-MPC and its step function."""
+    gain = model.interaction_matrix() if gain is None else gain
+    mpc = CdMpc(gain, model.tau_s, T_S, dead_time_samples(model.theta_s, T_S), limits,
+                MpcConfig(solver=solver))
+    return mpc, lambda profile, positions: mpc.update(profile, positions).setpoints
+
+
+def closed_loop(model, limits, make, steps):
+    """Run one controller against the simulator; return the figures of part 1."""
+    sim = PlantSimulator(model, SimulatorConfig(sample_time_s=T_S, limits=limits))
+    controller, step = make()
+    controller.start(sim.actuator_positions)
+    sigmas, active, times = [], [], []
+    for _ in range(steps):
+        profile = sim.profile()
+        sigmas.append(two_sigma(profile))
+        start = time.perf_counter()
+        setpoints = step(profile, sim.actuator_positions)
+        times.append(time.perf_counter() - start)
+        assert np.all(np.isfinite(setpoints))
+        active.append(activity(sim.step(setpoints), limits))
+    return {'two_sigma': float(np.mean(sigmas[-30:])), 'active_mean': float(np.mean(active)),
+            'active_end': active[-1], 'ms': statistics.median(times) * 1e3}
+
+
+def best_unconstrained(model):
+    """Return the 2-sigma left by the controlled modes (epsilon 0.12) on the streak."""
+    sim = PlantSimulator(model, SimulatorConfig(sample_time_s=T_S))
+    design = compute_design(model, {'lambda': 495.6})
+    u_c = design.u[:, design.controlled]
+    d = sim.disturbance_profile
+    return two_sigma(d - u_c @ (u_c.T @ d))
+
+
+def big_compute(samples_svd: int, samples_mpc: int) -> dict:
+    """Time one sample of each controller at 10,000 x 1,000 (ms, medians)."""
+    model = model_from_dict(BIG_MODEL)
+    limits = ActuatorLimits(minimum=-10.0, maximum=10.0, max_move=0.5, max_bending=0.2)
+    rng = np.random.default_rng(0)
+    profiles = 0.01 * rng.standard_normal((8, model.n_lanes))
+    controller, svd_step = svd_controller(model, limits)
+    controller.start(np.zeros(model.n_actuators))
+    gain = sparse.csr_matrix(model.interaction_matrix())
+    out = {}
+    for name, (obj, step), samples in (
+            ('svd', (controller, svd_step), samples_svd),
+            ('mpc_osqp', mpc_controller(model, limits, 'osqp', gain), samples_mpc),
+            ('mpc_daqp', mpc_controller(model, limits, 'daqp', gain), samples_mpc)):
+        if name != 'svd':
+            obj.start(np.zeros(model.n_actuators))
+        times, positions = [], np.zeros(model.n_actuators)
+        for k in range(samples):
+            start = time.perf_counter()
+            positions = step(profiles[k % 8], positions)
+            times.append(time.perf_counter() - start)
+        out[name] = statistics.median(times) * 1e3
+    return out
+
+
+def main(argv=None) -> int:
+    """Run both parts and print markdown tables."""
+    parser = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
+    parser.add_argument('--quick', action='store_true', help='30 min, paper size only')
+    args = parser.parse_args(argv)
+    paper = load_model('paper_machine')
+    steps = 90 if args.quick else 180
+    print(f'### Closed loop, 650 x 130, streak, {steps * T_S / 60:.0f} min, limits: range '
+          f'+-{TIGHT.maximum}, move {TIGHT.max_move}, bending {TIGHT.max_bending}\n')
+    print(f'unconstrained best (controlled modes): {best_unconstrained(paper):.4f}\n')
+    print('| controller | 2-sigma reached | actuators at a limit, mean / end | ms per sample |')
+    print('| --- | --- | --- | --- |')
+    rows = {'svd': lambda: svd_controller(paper, TIGHT)}
+    for solver in ('daqp', 'osqp', 'proxsuite'):
+        rows[f'mpc {solver}'] = lambda s=solver: mpc_controller(paper, TIGHT, s)
+    results = {}
+    for name, make in rows.items():
+        results[name] = row = closed_loop(paper, TIGHT, make, steps)
+        print(f"| {name} | {row['two_sigma']:.4f} | {row['active_mean']:.2f} / "
+              f"{row['active_end']:.2f} | {row['ms']:.2f} |", flush=True)
+    svd, mpc = results['svd'], results['mpc daqp']
+    print(f"\nSVD 2-sigma / MPC (daqp) 2-sigma: {svd['two_sigma'] / mpc['two_sigma']:.3f} "
+          f"(goal <= 1.10); MPC / SVD compute: {mpc['ms'] / svd['ms']:.1f} (goal >= 100)")
+    if not args.quick:
+        big = big_compute(100, 5)
+        print('\n### Compute per sample, 10,000 x 1,000 (ms, median)\n')
+        print('| SVD controller | MPC osqp | MPC daqp | MPC osqp / SVD | MPC daqp / SVD |')
+        print('| --- | --- | --- | --- | --- |')
+        print(f"| {big['svd']:.2f} | {big['mpc_osqp']:.1f} | {big['mpc_daqp']:.1f} | "
+              f"{big['mpc_osqp'] / big['svd']:.0f} | {big['mpc_daqp'] / big['svd']:.0f} |")
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
