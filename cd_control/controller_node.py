@@ -261,6 +261,10 @@ class SvdControllerNode(Node):
         """Redesign without the off zones and switch bumplessly (checked in _check)."""
         self.running_design = self._reduced(self.design, zones)
         held = off_mask(zones, self.model.n_actuators)
+        if self._positions is not None and self.controller.started:
+            # An off zone holds where it really is, not where it was told to go.
+            self.controller.start(np.where(held, self._positions, self.controller.setpoints))
+            self._recent.append(self.controller.setpoints)
         self.controller.set_decoupling(self.running_design.u, self.running_design.v,
                                        self._bank(),
                                        self.running_design.controlled(self._values['epsilon']),
@@ -451,10 +455,24 @@ class SvdControllerNode(Node):
                 self._designs.reject(f'could not take zones {new} off control: '
                                      f'{result.reason}')
 
+    def _zone_fault(self, positions: np.ndarray) -> bool:
+        """
+        Return whether only a few zones (<= 10 %) are off the last setpoints.
+
+        That is a zone fault (stuck, dead), left to the detector: re-anchoring on it every
+        sample would restart every mode each sample and stop the whole loop.
+        """
+        if not self._recent:
+            return False
+        scale = MATCH_TOLERANCE * (1.0 + float(np.max(np.abs(positions))))
+        off = int(np.count_nonzero(np.abs(positions - self._recent[-1]) > scale))
+        return 0 < off <= max(1, positions.size // 10)
+
     def _control(self, profile: np.ndarray) -> None:
         self._watch_zones()
         controller = self.controller
-        if self._positions is not None and not self._explained(self._positions):
+        if self._positions is not None and not self._explained(self._positions) \
+                and not self._zone_fault(self._positions):
             self.re_anchored += 1
             self._anchor(self._positions)
         if not self._values['enabled']:

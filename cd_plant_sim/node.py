@@ -9,6 +9,8 @@ the simulator core. Topics (relative names, so ``__ns:=/pm1`` separates machines
   output disturbance) and ``~/status`` (std_msgs/String, JSON: step, time_s, mode,
   waiting, rejected_setpoints, last_rejection, held_steps), all reliable, keep last 10;
 - subscribes ``actuator_setpoints`` (n values);
+- publishes ``scanner/raw`` with ``measurement: scanner`` (3 x m: the values, lanes and times
+  of the scan in the order measured; ``profile`` is then the MD/CD separation's estimate);
 - serves ``~/reset`` (std_srvs/Trigger): back to k = 0 with the same configuration.
 
 Modes. ``lockstep``: the run starts when ``profile`` has a subscriber; the plant publishes
@@ -39,10 +41,11 @@ from cd_core.limits import ActuatorLimits
 from cd_core.model import CdModel, load_model, ModelError
 from cd_core.ros_main import run_node
 from cd_core.ros_params import (actuator_limit_specs, declare_specs, describe_specs,
-                                ParameterSpecError, ParamSpec, register_callbacks,
+                                integer_list, ParameterSpecError, ParamSpec, register_callbacks,
                                 RejectionCounter)
-from cd_plant_sim.simulator import (DISTURBANCES, PlantSimulator, SimulatorConfig, SimulatorError,
-                                    UNCERTAINTIES)
+from cd_plant_sim.scanner import ScannerConfig
+from cd_plant_sim.simulator import (DISTURBANCES, ESTIMATORS, MEASUREMENTS, PlantSimulator,
+                                    SimulatorConfig, SimulatorError, UNCERTAINTIES)
 import numpy as np
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -107,6 +110,29 @@ PARAMETERS = (
               minimum=0, maximum=2 ** 32 - 1),
     ParamSpec('uncertainty', 'none', 'Plant perturbation against the nominal model',
               choices=UNCERTAINTIES),
+    ParamSpec('measurement', 'full_profile', 'full_profile: every lane every sample; scanner: '
+              'one zigzag scan per sample with MD variation, profile = MD/CD estimate',
+              choices=MEASUREMENTS),
+    ParamSpec('scan_time', 20.0, 'Time of one traverse (equal to sample_time: one scan per '
+              'sample)', 's', minimum=0.0, exclusive_minimum=True),
+    ParamSpec('md_drift_std', 0.05, 'Standard deviation of the slow MD drift', 'output units',
+              minimum=0.0),
+    ParamSpec('md_drift_time_constant', 120.0, 'Time constant of the MD drift (two lags)', 's',
+              minimum=0.0, exclusive_minimum=True),
+    ParamSpec('md_white_std', 0.01, 'Standard deviation of the white MD variation per point',
+              'output units', minimum=0.0),
+    ParamSpec('md_cd_estimator', 'exponential', 'MD/CD separation: exponential filter or '
+              'zigzag least squares', choices=ESTIMATORS),
+    ParamSpec('md_cd_alpha', 0.5, 'Weight of the newest scan in the filter', minimum=0.0,
+              maximum=1.0, exclusive_minimum=True),
+    ParamSpec('md_cd_window', 4, 'Scans in the zigzag least-squares fit', minimum=2,
+              maximum=100),
+    ParamSpec('stuck_zones', [], 'Zones (0-based) that stick from faults_from_step on',
+              dynamic=True, validator=lambda value: integer_list(value, 'stuck_zones')),
+    ParamSpec('dead_zones', [], 'Zones (0-based) that go dead (to 0) from faults_from_step on',
+              dynamic=True, validator=lambda value: integer_list(value, 'dead_zones')),
+    ParamSpec('faults_from_step', 0, 'Sample from which the stuck and dead zones fail',
+              minimum=0),
 ) + actuator_limit_specs(('actuator_min', 'actuator_max', 'actuator_max_move',
                          'actuator_max_bending'), 'actuator position')
 
@@ -126,7 +152,16 @@ def simulator_config(values: Dict[str, Any]) -> SimulatorConfig:
         noise_std=values['noise_std'], seed=values['seed'], uncertainty=values['uncertainty'],
         limits=ActuatorLimits(minimum=values['actuator_min'], maximum=values['actuator_max'],
                               max_move=values['actuator_max_move'],
-                              max_bending=values['actuator_max_bending']))
+                              max_bending=values['actuator_max_bending']),
+        stuck_zones=tuple(int(z) for z in values['stuck_zones']),
+        dead_zones=tuple(int(z) for z in values['dead_zones']),
+        faults_from_step=values['faults_from_step'], measurement=values['measurement'],
+        scanner=ScannerConfig(scan_time_s=values['scan_time'],
+                              md_drift_std=values['md_drift_std'],
+                              md_drift_time_constant_s=values['md_drift_time_constant'],
+                              md_white_std=values['md_white_std']),
+        estimator=values['md_cd_estimator'], estimator_alpha=values['md_cd_alpha'],
+        estimator_window=values['md_cd_window'])
 
 
 def build_simulator(model: CdModel, values: Dict[str, Any]) -> PlantSimulator:
@@ -183,6 +218,7 @@ class PlantSimNode(Node):
         self._pub_disturbance = self.create_publisher(Float64MultiArray, 'disturbance',
                                                       DATA_QOS)
         self._pub_status = self.create_publisher(String, '~/status', DATA_QOS)
+        self._pub_scan = self.create_publisher(Float64MultiArray, 'scanner/raw', DATA_QOS)
         self.create_subscription(Float64MultiArray, 'actuator_setpoints', self._on_setpoints,
                                  DATA_QOS)
         self.create_service(Trigger, '~/reset', self._on_reset)
@@ -331,6 +367,11 @@ class PlantSimNode(Node):
         self._pub_profile.publish(codec.to_msg(self.sim.profile(), ('sensor',)))
         self._pub_positions.publish(codec.to_msg(self.sim.actuator_positions, ('actuator',)))
         self._pub_disturbance.publish(codec.to_msg(self.sim.disturbance_profile, ('sensor',)))
+        scan = self.sim.last_scan
+        if scan is not None:  # rows: values, lanes (0-based), times (s), in the order measured
+            self._pub_scan.publish(codec.to_msg(np.stack(
+                [scan['values'], scan['lanes'].astype(float), scan['times_s']]),
+                ('field', 'point')))
         self._published_at = time.monotonic()
         if self._values['mode'] == 'lockstep':
             self.waiting = True

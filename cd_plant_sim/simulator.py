@@ -19,13 +19,18 @@ import math
 from typing import Any, Dict, Tuple
 
 from cd_core.limits import ActuatorLimits
+from cd_core.mdcd import ExponentialFilter, ZigzagLeastSquares
 from cd_core.model import CdModel
 from cd_plant_sim.disturbances import DISTURBANCES, make_disturbance
 from cd_plant_sim.perturbations import make_perturbation, UNCERTAINTIES
+from cd_plant_sim.scanner import ScannerConfig, ScanningGauge
 import numpy as np
 
-__all__ = ['DISTURBANCES', 'PlantSimulator', 'SimulatorConfig', 'SimulatorError',
-           'UNCERTAINTIES', 'dead_time_samples']
+__all__ = ['DISTURBANCES', 'ESTIMATORS', 'MEASUREMENTS', 'PlantSimulator', 'SimulatorConfig',
+           'SimulatorError', 'UNCERTAINTIES', 'dead_time_samples']
+
+MEASUREMENTS = ('full_profile', 'scanner')
+ESTIMATORS = ('exponential', 'zigzag')
 
 
 class SimulatorError(ValueError):
@@ -77,6 +82,11 @@ class SimulatorConfig:
     stuck_zones, dead_zones : tuple of int
         Zones (0-based) that from sample ``faults_from_step`` on stay where they are (stuck)
         or fall back to 0, clipped to the range (dead), whatever their setpoints.
+    measurement : str
+        'full_profile' (every lane every sample) or 'scanner' (one zigzag scan per sample,
+        with MD variation, see ``scanner``; the profile is then the MD/CD separation's
+        estimate: ``estimator`` 'exponential' or 'zigzag', weight ``estimator_alpha``,
+        ``estimator_window`` scans for the zigzag fit).
 
     """
 
@@ -90,6 +100,11 @@ class SimulatorConfig:
     stuck_zones: Tuple[int, ...] = ()
     dead_zones: Tuple[int, ...] = ()
     faults_from_step: int = 0
+    measurement: str = 'full_profile'
+    scanner: ScannerConfig = field(default_factory=ScannerConfig)
+    estimator: str = 'exponential'
+    estimator_alpha: float = 0.5
+    estimator_window: int = 4
 
 
 class PlantSimulator:
@@ -124,14 +139,36 @@ class PlantSimulator:
         if any(not 0 <= int(z) < model.n_actuators for z in zones):
             raise SimulatorError(f'stuck/dead zones {zones} must lie in 0 .. '
                                  f'{model.n_actuators - 1}')
+        self._check_measurement(config)
         self._pole = math.exp(-config.sample_time_s / model.tau_s)
         self._matrix = model.interaction_matrix()
         self.reset()
+
+    @staticmethod
+    def _check_measurement(config: SimulatorConfig) -> None:
+        if config.measurement not in MEASUREMENTS or config.estimator not in ESTIMATORS:
+            raise SimulatorError(f'measurement must be one of {MEASUREMENTS} and estimator one '
+                                 f'of {ESTIMATORS}')
+        if config.measurement == 'scanner' and not math.isclose(
+                config.scanner.scan_time_s, config.sample_time_s, rel_tol=1e-9):
+            raise SimulatorError(f'scan time {config.scanner.scan_time_s:g} s must equal the '
+                                 f'sample time {config.sample_time_s:g} s (one scan per sample)')
+        try:
+            config.scanner.validate()
+            ExponentialFilter(1, config.estimator_alpha)
+            ZigzagLeastSquares(1, config.estimator_window)
+        except ValueError as err:
+            raise SimulatorError(str(err)) from err
 
     def reset(self) -> None:
         """Return to k = 0: actuators at 0 (inside the range), all states zero, same seed."""
         cfg, model = self.config, self.model
         seeds = np.random.SeedSequence(cfg.seed).spawn(3)
+        self.gauge = ScanningGauge(model.n_lanes, cfg.scanner, cfg.seed)
+        self.estimator = (ZigzagLeastSquares(model.n_lanes, cfg.estimator_window,
+                                             cfg.estimator_alpha) if cfg.estimator == 'zigzag'
+                          else ExponentialFilter(model.n_lanes, cfg.estimator_alpha))
+        self.last_scan = None
         self._noise_rng = np.random.default_rng(seeds[0])
         try:
             self._disturbance = make_disturbance(cfg.disturbance, cfg.disturbance_params,
@@ -172,6 +209,11 @@ class PlantSimulator:
         noise = (self.config.noise_std * self._noise_rng.standard_normal(self.model.n_lanes)
                  if self.config.noise_std > 0 else 0.0)
         self._measured = self.true_profile + noise
+        if self.config.measurement == 'scanner':
+            self.last_scan = self.gauge.scan(self._measured, self.time_s)
+            scan = self.last_scan
+            self._measured = self.estimator.update(scan['values'], scan['lanes'],
+                                                   scan['times_s'])
 
     def step(self, setpoints: np.ndarray) -> np.ndarray:
         """

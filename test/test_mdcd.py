@@ -7,9 +7,15 @@ of the simulation for the error figures, and the stated statistics of the MD var
 """
 
 from cd_core.mdcd import ExponentialFilter, ZigzagLeastSquares
+from cd_core.metrics import two_sigma
+from cd_core.model import load_model
+from cd_design.svd import plant_svd
 from cd_plant_sim.scanner import ScannerConfig, ScanningGauge
+from cd_plant_sim.simulator import PlantSimulator, SimulatorConfig
 import numpy as np
 import pytest
+
+from test_controller import make_controller  # noqa: I100 - the test folder's own helper
 
 M = 650
 
@@ -88,3 +94,27 @@ def test_bad_scans_are_refused(lanes, reason):
     with pytest.raises(ValueError, match=reason):
         estimator.update(np.zeros(lanes.size), lanes, np.zeros(lanes.size))
     assert estimator.estimate is None
+
+
+def closed_loop_two_sigma(**config):
+    """Return the true profile's 2-sigma over the last 20 min of 80 min of SVD control."""
+    model = load_model('paper_machine')
+    sim = PlantSimulator(model, SimulatorConfig(sample_time_s=20.0, **config))
+    controller = make_controller(model, plant_svd(model.interaction_matrix()))
+    controller.start(sim.actuator_positions)
+    sigmas = []
+    for _ in range(240):
+        step = controller.update(sim.profile())
+        assert np.all(np.isfinite(step.setpoints)) and not step.held
+        sim.step(step.setpoints)
+        sigmas.append(two_sigma(sim.true_profile))
+    return float(np.mean(sigmas[-60:]))
+
+
+def test_price_of_the_scanner_in_closed_loop():
+    """The loop on the scanner's estimate reaches the full-profile 2-sigma within 5 %."""
+    full = closed_loop_two_sigma()
+    assert full == pytest.approx(0.01045, rel=1e-3)  # best achievable, test_controller
+    for estimator in ('exponential', 'zigzag'):
+        scanned = closed_loop_two_sigma(measurement='scanner', estimator=estimator)
+        assert scanned <= 1.05 * full

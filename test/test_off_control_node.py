@@ -84,3 +84,50 @@ def test_bad_zone_lists_are_refused_with_the_reason(loop, bad, reason):
     result = set_param(loop, 'actuators_off_control', bad)
     assert not result.successful and reason in result.reason
     assert list(loop.controller.get_parameter('actuators_off_control').value) == []
+
+
+def make_loop(controller_params, plant_params):
+    """Return a harness with design, svd_controller and plant_sim with the given overrides."""
+    world = RosHarness()
+    world.design = world.add(DesignNode(context=world.context))
+    world.controller = world.add(SvdControllerNode(context=world.context, parameter_overrides=[
+        Parameter(k, value=v) for k, v in controller_params.items()]))
+    world.plant = world.add(PlantSimNode(context=world.context, parameter_overrides=[
+        Parameter(k, value=v) for k, v in plant_params.items()]))
+    world.status = world.collect(String, 'controller/status', DATA_QOS)
+    world.setpoints = world.collect(Float64MultiArray, 'actuator_setpoints', DATA_QOS)
+    return world
+
+
+def test_zone_sticking_mid_run_is_found_and_taken_off():
+    """Zone 60 sticks at sample 10: reported, taken off (auto_off_control), no jump, no NaN."""
+    world = make_loop({'max_move': MAX_MOVE, 'auto_off_control': True, 'stuck_tolerance': 1e-4},
+                      {'stuck_zones': [60], 'faults_from_step': 10})
+    try:
+        world.spin_until(lambda: world.plant.sim.step_index >= 90)
+        status = json_of(world.status[-1])
+        assert status['off_control'] == [60] and status['state'] == 'running'
+        u = np.array([codec.from_msg(m, expected_shape=130) for m in world.setpoints])
+        assert np.all(np.isfinite(u))
+        assert np.max(np.abs(np.diff(u, axis=0))) <= MAX_MOVE + 1e-12
+        stuck_at = world.plant.sim.actuator_positions[60]
+        np.testing.assert_array_equal(u[-20:, 60], stuck_at)  # it holds where it stuck
+        assert status['profile_2sigma'] < 0.03
+    finally:
+        world.close()
+
+
+def test_scanner_measurement_publishes_raw_scans_and_the_estimate():
+    """measurement: scanner: scanner/raw is 3 x 650 zigzag; the loop runs on the estimate."""
+    world = make_loop({'max_move': MAX_MOVE}, {'measurement': 'scanner'})
+    try:
+        raw = world.collect(Float64MultiArray, 'scanner/raw', DATA_QOS)
+        world.spin_until(lambda: world.plant.sim.step_index >= 60 and len(raw) >= 2)
+        scans = [codec.from_msg(m, expected_shape=(3, 650)) for m in raw[-2:]]
+        lanes = [s[1] for s in scans]
+        assert {tuple(lanes[0][:2]), tuple(lanes[1][:2])} == {(0.0, 1.0), (649.0, 648.0)}
+        status = json_of(world.status[-1])
+        assert status['state'] == 'running'
+        assert status['profile_2sigma'] < 0.05  # from 0.28 open loop
+    finally:
+        world.close()
