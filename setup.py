@@ -11,6 +11,7 @@ CONSOLE_SCRIPTS = [
     'plant_sim = cd_plant_sim.node:main',
     'design = cd_design.node:main',
     'svd_controller = cd_control.controller_node:main',
+    'mpc_controller = cd_control.mpc_node:main',
     'bringup = cd_control.bringup:main',
     'demo = cd_control.demo:main',
     'record = cd_control.record_node:main',

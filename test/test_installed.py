@@ -43,7 +43,8 @@ def installed_env() -> dict:
     return env
 
 
-@pytest.mark.parametrize('name', ['plant_sim', 'design', 'svd_controller', 'bringup', 'demo',
+@pytest.mark.parametrize('name', ['plant_sim', 'design', 'svd_controller', 'mpc_controller',
+                                  'bringup', 'demo',
                                   'record', 'analyze'])
 def test_installed_executable_answers_help(name):
     """Each declared executable is in lib/cd_control and answers --help with exit 0."""

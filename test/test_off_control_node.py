@@ -56,7 +56,7 @@ def test_zones_off_control_mid_run_switch_without_a_jump(loop):
     u = np.array([codec.from_msg(m, expected_shape=130) for m in loop.setpoints])
     assert np.all(np.isfinite(u))
     assert np.max(np.abs(np.diff(u, axis=0))) <= MAX_MOVE + 1e-12
-    held = u[switch + 1:, [12, 57]]
+    held = u[switch + 2:, [12, 57]]  # messages in flight: from two samples after the set
     np.testing.assert_array_equal(held, np.broadcast_to(held[0], held.shape))
     assert np.max(np.abs(u[-1] - u[switch])) > 0.01  # the others kept moving
     status = json_of(loop.status[-1])
