@@ -172,7 +172,7 @@ class MpcControllerNode(Node):
         gain = (design.u * design.sigma) @ design.v.T
         delay = self.model.theta_s / v['sample_time']
         if abs(delay - round(delay)) > 1e-9 * max(1.0, delay):
-            raise DesignRejected(f"dead time {self.model.theta_s:g} s is not a whole number of "
+            raise DesignRejected(f'dead time {self.model.theta_s:g} s is not a whole number of '
                                  f"samples of {v['sample_time']:g} s")
         config = MpcConfig(horizon=v['horizon'], output_weight=v['output_weight'],
                            move_weight=v['move_weight'], picketing_weight=v['picketing_weight'],
