@@ -92,17 +92,30 @@ PARAMETERS = (
               'actuator units', minimum=0.0, exclusive_minimum=True),
     ParamSpec('stuck_samples', 3, 'Consecutive samples off its setpoint before a zone is '
               'reported stuck', minimum=1, maximum=10000),
+    ParamSpec('max_bend1', math.inf, 'Largest |u[j+1] - u[j]| (first-order bend limit; inf = '
+              'none)', 'actuator units', minimum=0.0, exclusive_minimum=True,
+              allow_infinite=True),
+    ParamSpec('average_min', -math.inf, 'Lowest mean setpoint (-inf = none)', 'actuator units',
+              allow_infinite=True),
+    ParamSpec('average_max', math.inf, 'Highest mean setpoint (inf = none)', 'actuator units',
+              allow_infinite=True),
+    ParamSpec('picketing_weight', 0.0, 'Picketing penalty rho ||D2 u||^2 on each request '
+              '(0 = none)', minimum=0.0, maximum=1e6),
 ) + actuator_limit_specs(('actuator_min', 'actuator_max', 'max_move', 'max_bending'),
                          'actuator setpoint')
 
 TUNING = frozenset({'lambda', 'epsilon', 'controller_form'})
-LIMITS = frozenset({'actuator_min', 'actuator_max', 'max_move', 'max_bending'})
+LIMITS = frozenset({'actuator_min', 'actuator_max', 'max_move', 'max_bending', 'max_bend1',
+                    'average_min', 'average_max', 'picketing_weight'})
 
 
 def limits_of(values: Dict[str, Any]) -> ActuatorLimits:
     """Return the actuator limits of a parameter set."""
     return ActuatorLimits(minimum=values['actuator_min'], maximum=values['actuator_max'],
-                          max_move=values['max_move'], max_bending=values['max_bending'])
+                          max_move=values['max_move'], max_bending=values['max_bending'],
+                          max_bend1=values['max_bend1'], average_min=values['average_min'],
+                          average_max=values['average_max'],
+                          picketing_weight=values['picketing_weight'])
 
 
 class SvdControllerNode(Node):

@@ -137,6 +137,9 @@ def ros_value(value: Any) -> str:
         return repr(value)
     if isinstance(value, int):
         return str(value)
+    if isinstance(value, list) and all(isinstance(v, int) and not isinstance(v, bool)
+                                       for v in value):
+        return '[' + ', '.join(str(v) for v in value) + ']'  # an integer array (zone lists)
     if isinstance(value, str):
         # Quoted when YAML would read it as something else than this string.
         return value if yaml.safe_load(value) == value and value.strip() == value \
@@ -150,9 +153,13 @@ def _check_parameters(where: str, params: Any) -> Dict[str, Any]:
     for key, value in params.items():
         if not isinstance(key, str) or not key:
             raise ScenarioError(f'{where}: parameter name {key!r} is not a string')
-        if isinstance(value, (list, dict)) or value is None:
-            raise ScenarioError(f'{where}: {key} must be a bool, number or string')
-        ros_value(value)
+        if isinstance(value, dict) or value is None:
+            raise ScenarioError(f'{where}: {key} must be a bool, number, string or list of '
+                                'integers')
+        try:
+            ros_value(value)
+        except ScenarioError as err:
+            raise ScenarioError(f'{where}: {key}: {err}') from err
     return dict(params)
 
 

@@ -1,0 +1,94 @@
+"""
+The demo scenarios of issue 13 from the demo executable's entry point, read back from the bag.
+
+Each run must give finite setpoints, inside the limits it was given, without a jump beyond the
+move limit (at a switch included). References: the limits as configured; the best achievable
+2-sigma of fig8_epsilon (0.01045 lbs, README, test_controller); for the off-control runs, the
+least-squares residual over the singular directions of P_CD without the off columns above
+epsilon (np.linalg.svd here).
+"""
+
+import io
+import json
+from pathlib import Path
+
+from cd_control import demo
+from cd_control.analysis import read_bag
+from cd_control.scenarios import list_scenarios, load_scenario
+from cd_core.limits import bending
+from cd_core.metrics import two_sigma
+from cd_core.model import load_model
+from cd_plant_sim.simulator import PlantSimulator, SimulatorConfig
+import numpy as np
+import pytest
+
+pytestmark = pytest.mark.ros
+NEW = ('scanner_md', 'zone_sticks', 'zone_off_control', 'tight_constraints')
+
+
+def run(name: str, tmp_path: Path):
+    """Run a scenario in-process; return its metrics and setpoints (samples x n)."""
+    demo.run_demo(load_scenario(name), tmp_path / name, plots=False, stream=io.StringIO(),
+                  ros_args=['--log-level', 'warn'])
+    metrics = json.loads((tmp_path / name / 'report' / 'metrics.json').read_text())
+    setpoints = np.asarray(read_bag(tmp_path / name / 'bag').values('actuator_setpoints'))
+    assert setpoints.shape[1] == 130 and np.all(np.isfinite(setpoints))
+    return metrics, setpoints
+
+
+def best_without(zones):
+    """Return the 2-sigma the controlled directions of P_CD[:, on] leave of the streak."""
+    gain = load_model('paper_machine').interaction_matrix()
+    on = np.ones(130, dtype=bool)
+    on[list(zones)] = False
+    u, s, _ = np.linalg.svd(gain[:, on], full_matrices=False)
+    u_c = u[:, s > 0.12]
+    d = PlantSimulator(load_model('paper_machine'), SimulatorConfig()).disturbance_profile
+    return two_sigma(d - u_c @ (u_c.T @ d)), gain
+
+
+def test_new_scenarios_are_listed():
+    """The four scenarios of issue 13 are among those that ``demo --list`` shows."""
+    assert set(NEW) <= set(list_scenarios())
+
+
+def test_scanner_scenario_price(tmp_path):
+    """On the scanner estimate the loop ends within 5 % of the full-profile best (0.01045)."""
+    metrics, u = run('scanner_md', tmp_path)
+    # The recorded profile is the estimate (MD residue in it); judge the true profile at
+    # steady state, P_CD u + d, over the setpoints of the last 10 minutes.
+    _, gain = best_without([])
+    d = PlantSimulator(load_model('paper_machine'), SimulatorConfig()).disturbance_profile
+    true = np.mean([two_sigma(gain @ x + d) for x in u[-30:]])
+    assert true <= 1.05 * 0.01045
+    assert metrics['final_2sigma'] < 0.1 * 0.2801
+
+
+def test_zone_sticks_scenario(tmp_path):
+    """Zone 60 is taken off control; no jump beyond 0.05; it holds after being taken off."""
+    metrics, u = run('zone_sticks', tmp_path)
+    assert np.max(np.abs(np.diff(u, axis=0))) <= 0.05 + 1e-12
+    assert np.ptp(u[-60:, 60]) == 0.0
+    best, _ = best_without([60])
+    assert metrics['final_2sigma'] <= 1.05 * best
+
+
+def test_zone_off_control_scenario(tmp_path):
+    """[12, 57] off at 15 min through the parameter service: held, bumpless, near best."""
+    metrics, u = run('zone_off_control', tmp_path)
+    (action,) = metrics['scenario']['actions']
+    assert action['successful'] and action['set'] == {'actuators_off_control': [12, 57]}
+    assert np.max(np.abs(np.diff(u, axis=0))) <= 0.05 + 1e-12
+    assert np.ptp(u[-120:, [12, 57]], axis=0).max() == 0.0
+    best, _ = best_without([12, 57])
+    assert metrics['final_2sigma'] <= 1.05 * best
+
+
+def test_tight_constraints_scenario(tmp_path):
+    """Every setpoint inside range 0.5, move 0.05 and bending 0.1 (to the 1e-9 tolerance)."""
+    metrics, u = run('tight_constraints', tmp_path)
+    tol = 1e-9 * (1 + 0.5)
+    assert np.max(np.abs(u)) <= 0.5 + tol
+    assert np.max(np.abs(np.diff(u, axis=0))) <= 0.05 + tol
+    assert max(np.max(np.abs(bending(x))) for x in u) <= 0.1 + tol
+    assert metrics['final_2sigma'] < 0.2801  # it does something, limited (bench_mpc: 0.12)
