@@ -10,7 +10,8 @@ Run as ``python bench/bench_mpc.py [--quick]`` (``make bench``).
    mean over the run and at the end) and the compute per sample (median), for the SVD
    controller (IMC-PI, mu-optimal lambda, epsilon 0.12, Dykstra limits) and the MPC (Hp = 8
    after the dead time, Hu = 1, each QP solver).
-2. Compute per sample at 10,000 x 1,000 (the SVD controller over 100 samples, the MPC over a
+2. Compute per sample at 10,000 x 1,000 under the same tight limits on random 0.3-lbs
+   profiles (many constraints active; the SVD controller over 100 samples, the MPC over a
    few: 5), as the ratio MPC / SVD, both measured here.
 """
 
@@ -96,9 +97,9 @@ def best_unconstrained(model):
 def big_compute(samples_svd: int, samples_mpc: int) -> dict:
     """Time one sample of each controller at 10,000 x 1,000 (ms, medians)."""
     model = model_from_dict(BIG_MODEL)
-    limits = ActuatorLimits(minimum=-10.0, maximum=10.0, max_move=0.5, max_bending=0.2)
+    limits = TIGHT  # with 0.3-lbs profiles many constraints are active, as in part 1
     rng = np.random.default_rng(0)
-    profiles = 0.01 * rng.standard_normal((8, model.n_lanes))
+    profiles = 0.3 * rng.standard_normal((8, model.n_lanes))
     controller, svd_step = svd_controller(model, limits)
     controller.start(np.zeros(model.n_actuators))
     gain = sparse.csr_matrix(model.interaction_matrix())
@@ -122,7 +123,11 @@ def main(argv=None) -> int:
     """Run both parts and print markdown tables."""
     parser = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
     parser.add_argument('--quick', action='store_true', help='30 min, paper size only')
+    parser.add_argument('--big-only', action='store_true', help='only part 2')
     args = parser.parse_args(argv)
+    if args.big_only:
+        print_big()
+        return 0
     paper = load_model('paper_machine')
     steps = 90 if args.quick else 180
     print(f'### Closed loop, 650 x 130, streak, {steps * T_S / 60:.0f} min, limits: range '
@@ -142,13 +147,18 @@ def main(argv=None) -> int:
     print(f"\nSVD 2-sigma / MPC (daqp) 2-sigma: {svd['two_sigma'] / mpc['two_sigma']:.3f} "
           f"(goal <= 1.10); MPC / SVD compute: {mpc['ms'] / svd['ms']:.1f} (goal >= 100)")
     if not args.quick:
-        big = big_compute(100, 5)
-        print('\n### Compute per sample, 10,000 x 1,000 (ms, median)\n')
-        print('| SVD controller | MPC osqp | MPC daqp | MPC osqp / SVD | MPC daqp / SVD |')
-        print('| --- | --- | --- | --- | --- |')
-        print(f"| {big['svd']:.2f} | {big['mpc_osqp']:.1f} | {big['mpc_daqp']:.1f} | "
-              f"{big['mpc_osqp'] / big['svd']:.0f} | {big['mpc_daqp'] / big['svd']:.0f} |")
+        print_big()
     return 0
+
+
+def print_big() -> None:
+    """Run part 2 and print its table."""
+    big = big_compute(100, 5)
+    print('\n### Compute per sample, 10,000 x 1,000 (ms, median)\n')
+    print('| SVD controller | MPC osqp | MPC daqp | MPC osqp / SVD | MPC daqp / SVD |')
+    print('| --- | --- | --- | --- | --- |')
+    print(f"| {big['svd']:.2f} | {big['mpc_osqp']:.1f} | {big['mpc_daqp']:.1f} | "
+          f"{big['mpc_osqp'] / big['svd']:.2f} | {big['mpc_daqp'] / big['svd']:.2f} |")
 
 
 if __name__ == '__main__':

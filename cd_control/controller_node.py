@@ -35,6 +35,7 @@ from cd_core import codec
 from cd_core.limits import ActuatorLimits
 from cd_core.metrics import two_sigma
 from cd_core.model import load_model, ModelError
+from cd_core.profile_cleanup import EDGE_PADDINGS, ProfileCleanup
 from cd_core.ros_main import run_node
 from cd_core.ros_params import (actuator_limit_specs, declare_specs, describe_specs, get_values,
                                 integer_list, ParameterSpecError, ParamSpec, register_callbacks,
@@ -99,6 +100,18 @@ PARAMETERS = (
               allow_infinite=True),
     ParamSpec('average_max', math.inf, 'Highest mean setpoint (inf = none)', 'actuator units',
               allow_infinite=True),
+    ParamSpec('cleanup_trim', 0, 'Lanes off the sheet at each edge, trimmed before control',
+              'lanes', minimum=0),
+    ParamSpec('cleanup_spike_window', 0, 'Running-median width for spike removal (odd; 0 = '
+              'off)', 'lanes', minimum=0, maximum=1001),
+    ParamSpec('cleanup_spike_threshold', 5.0, 'Robust noise deviations that make a spike',
+              minimum=0.0, exclusive_minimum=True),
+    ParamSpec('cleanup_missing', 'mask', 'Missing lanes: mask (zero error) or fill (linear '
+              'interpolation)', choices=('mask', 'fill')),
+    ParamSpec('cleanup_edge_padding', 'none', 'Trimmed edge lanes: none (zero error), average, '
+              'linear or reflection padding', choices=EDGE_PADDINGS),
+    ParamSpec('cleanup_edge_window', 10, 'Lanes next to an edge used by average and linear '
+              'padding', 'lanes', minimum=2),
     ParamSpec('picketing_weight', 0.0, 'Picketing penalty rho ||D2 u||^2 on each request '
               '(0 = none)', minimum=0.0, maximum=1e6),
 ) + actuator_limit_specs(('actuator_min', 'actuator_max', 'max_move', 'max_bending'),
@@ -107,6 +120,16 @@ PARAMETERS = (
 TUNING = frozenset({'lambda', 'epsilon', 'controller_form'})
 LIMITS = frozenset({'actuator_min', 'actuator_max', 'max_move', 'max_bending', 'max_bend1',
                     'average_min', 'average_max', 'picketing_weight'})
+
+
+def cleanup_of(values: Dict[str, Any]) -> ProfileCleanup:
+    """Return the profile clean-up of a parameter set."""
+    return ProfileCleanup(trim=values['cleanup_trim'],
+                          spike_window=values['cleanup_spike_window'],
+                          spike_threshold=values['cleanup_spike_threshold'],
+                          missing=values['cleanup_missing'],
+                          edge_padding=values['cleanup_edge_padding'],
+                          edge_window=values['cleanup_edge_window'])
 
 
 def limits_of(values: Dict[str, Any]) -> ActuatorLimits:
@@ -125,6 +148,10 @@ class SvdControllerNode(Node):
         super().__init__(NODE_NAME, **kwargs)
         self._values = declare_specs(self, PARAMETERS)
         self.model = load_model(self._values['model'])
+        try:
+            cleanup_of(self._values).validate(self.model.n_lanes)
+        except ValueError as err:
+            raise ParameterSpecError(str(err)) from err
         self.design: Optional[ControllerDesign] = None
         self.running_design: Optional[ControllerDesign] = None  # without the off zones
         self.detector = StuckZoneDetector(self.model.n_actuators,
@@ -206,6 +233,7 @@ class SvdControllerNode(Node):
         """Return why a merged parameter set cannot run, or None."""
         try:
             limits_of(values).validate()
+            cleanup_of(values).validate(self.model.n_lanes)
         except ValueError as err:
             return str(err)
         mu = self.rs_mu(values['lambda'], values['controller_form']) if self._imc_running() \
@@ -421,6 +449,13 @@ class SvdControllerNode(Node):
             return
         self._last_profile_time = time.monotonic()
         self._last_2sigma = two_sigma(profile)
+        cleanup = cleanup_of(self._values)
+        if cleanup != ProfileCleanup(missing='mask', spike_window=0):
+            try:
+                profile = cleanup.apply(profile).profile
+            except ValueError as err:  # nothing valid on the sheet: the controller holds
+                self._profiles.reject(f'profile clean-up: {err}')
+                profile = np.full(profile.size, np.nan)
         overdue = self._pending_profile is not None  # its positions never came: go on
         self._pending_profile = profile
         self._try_control(overdue)  # setpoints first: the status can wait a few microseconds

@@ -131,3 +131,18 @@ def test_scanner_measurement_publishes_raw_scans_and_the_estimate():
         assert status['profile_2sigma'] < 0.05  # from 0.28 open loop
     finally:
         world.close()
+
+
+def test_profile_cleanup_before_the_controller(loop):
+    """Edge trim with reflection padding and spike removal run live; bad settings refused."""
+    loop.spin_until(lambda: loop.plant.sim.step_index >= 3)
+    refused = set_param(loop, 'cleanup_trim', 400)
+    assert not refused.successful and 'too few' in refused.reason
+    for name, value in (('cleanup_trim', 3), ('cleanup_edge_padding', 'reflection'),
+                        ('cleanup_spike_window', 7), ('cleanup_missing', 'fill')):
+        assert set_param(loop, name, value).successful
+    loop.spin_until(lambda: loop.plant.sim.step_index >= 150)
+    status = json_of(loop.status[-1])
+    assert status['state'] == 'running' and status['rejected_profiles'] == 0
+    # The streak is in the middle: trimming 3 edge lanes costs little (best 0.01045).
+    assert status['profile_2sigma'] < 0.012
