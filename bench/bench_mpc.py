@@ -10,6 +10,7 @@ Run as ``python bench/bench_mpc.py [--quick]`` (``make bench``).
    mean over the run and at the end) and the compute per sample (median), for the SVD
    controller (IMC-PI, mu-optimal lambda, epsilon 0.12, Dykstra limits) and the MPC (Hp = 8
    after the dead time, Hu = 1, each QP solver).
+   Then the off-control redesign (the SVD without two columns) against a full SVD.
 2. Compute per sample at 10,000 x 1,000 under the same tight limits on random 0.3-lbs
    profiles (many constraints active; the SVD controller over 100 samples, the MPC over a
    few: 5), as the ratio MPC / SVD, both measured here.
@@ -29,6 +30,7 @@ sys.path.insert(0, str(ROOT / 'bench'))
 from bench_controller import BIG_MODEL  # noqa: E402
 from cd_control.controller import SvdController  # noqa: E402
 from cd_control.mpc import CdMpc, MpcConfig  # noqa: E402
+from cd_control.off_control import off_mask, reduced_svd  # noqa: E402
 from cd_core.limits import ActuatorLimits, bending  # noqa: E402
 from cd_core.metrics import two_sigma  # noqa: E402
 from cd_core.model import load_model, model_from_dict  # noqa: E402
@@ -146,9 +148,32 @@ def main(argv=None) -> int:
     svd, mpc = results['svd'], results['mpc daqp']
     print(f"\nSVD 2-sigma / MPC (daqp) 2-sigma: {svd['two_sigma'] / mpc['two_sigma']:.3f} "
           f"(goal <= 1.10); MPC / SVD compute: {mpc['ms'] / svd['ms']:.1f} (goal >= 100)")
+    timing = redesign_timing()
+    print(f"\nOff-control redesign (zones 12, 57 off, 650 x 130): {timing['reduced_ms']:.2f} ms; "
+          f"economy SVD of P_CD[:, on] {timing['full_ms']:.2f} ms (ratio "
+          f"{timing['reduced_ms'] / timing['full_ms']:.2f}; goal < 10 ms)")
     if not args.quick:
         print_big()
     return 0
+
+
+def redesign_timing(repeats: int = 30) -> dict:
+    """Time the off-control redesign (two zones off) against a full SVD of P_CD (ms)."""
+    paper = load_model('paper_machine')
+    gain = paper.interaction_matrix()
+    design = compute_design(paper, {'lambda': 495.6})
+    off = off_mask([12, 57], 130)
+
+    def median(func):
+        times = []
+        for _ in range(repeats):
+            start = time.perf_counter()
+            func()
+            times.append(time.perf_counter() - start)
+        return statistics.median(times) * 1e3
+    reduced = median(lambda: reduced_svd(design.u, design.sigma, design.v, off))
+    full = median(lambda: np.linalg.svd(gain[:, ~off], full_matrices=False))
+    return {'reduced_ms': reduced, 'full_ms': full}
 
 
 def print_big() -> None:
