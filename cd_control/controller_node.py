@@ -97,9 +97,9 @@ PARAMETERS = (
               'none)', 'actuator units', minimum=0.0, exclusive_minimum=True,
               allow_infinite=True),
     ParamSpec('average_min', -math.inf, 'Lowest mean setpoint (-inf = none)', 'actuator units',
-              allow_infinite=True),
+              minimum=-math.inf, maximum=math.inf, allow_infinite=True),
     ParamSpec('average_max', math.inf, 'Highest mean setpoint (inf = none)', 'actuator units',
-              allow_infinite=True),
+              minimum=-math.inf, maximum=math.inf, allow_infinite=True),
     ParamSpec('cleanup_trim', 0, 'Lanes off the sheet at each edge, trimmed before control',
               'lanes', minimum=0),
     ParamSpec('cleanup_spike_window', 0, 'Running-median width for spike removal (odd; 0 = '
@@ -154,6 +154,7 @@ class SvdControllerNode(Node):
             raise ParameterSpecError(str(err)) from err
         self.design: Optional[ControllerDesign] = None
         self.running_design: Optional[ControllerDesign] = None  # without the off zones
+        self._watched: Optional[np.ndarray] = None  # positions the detector saw last
         self.detector = StuckZoneDetector(self.model.n_actuators,
                                           self._values['stuck_tolerance'],
                                           self._values['stuck_samples'])
@@ -493,7 +494,8 @@ class SvdControllerNode(Node):
         """Compare the last setpoints with the positions; take stuck zones off if asked."""
         if self._positions is None or not self._recent:
             return
-        flagged = self.detector.update(self._recent[-1], self._positions)
+        previous, self._watched = self._watched, self._positions
+        flagged = self.detector.update(self._recent[-1], self._positions, previous)
         off = {int(z) for z in self._values['actuators_off_control']}
         new = sorted({int(z) for z in np.flatnonzero(flagged)} - off)
         if new and self._values['auto_off_control']:
@@ -503,24 +505,10 @@ class SvdControllerNode(Node):
                 self._designs.reject(f'could not take zones {new} off control: '
                                      f'{result.reason}')
 
-    def _zone_fault(self, positions: np.ndarray) -> bool:
-        """
-        Return whether only a few zones (<= 10 %) are off the last setpoints.
-
-        That is a zone fault (stuck, dead), left to the detector: re-anchoring on it every
-        sample would restart every mode each sample and stop the whole loop.
-        """
-        if not self._recent:
-            return False
-        scale = MATCH_TOLERANCE * (1.0 + float(np.max(np.abs(positions))))
-        off = int(np.count_nonzero(np.abs(positions - self._recent[-1]) > scale))
-        return 0 < off <= max(1, positions.size // 10)
-
     def _control(self, profile: np.ndarray) -> None:
         self._watch_zones()
         controller = self.controller
-        if self._positions is not None and not self._explained(self._positions) \
-                and not self._zone_fault(self._positions):
+        if self._positions is not None and not self._explained(self._positions):
             self.re_anchored += 1
             self._anchor(self._positions)
         if not self._values['enabled']:

@@ -66,9 +66,9 @@ PARAMETERS = (
     ParamSpec('max_bend1', INF, 'Largest |u[j+1] - u[j]| (inf = none)', 'actuator units',
               minimum=0.0, exclusive_minimum=True, allow_infinite=True, read_only=True),
     ParamSpec('average_min', -INF, 'Lowest mean setpoint (-inf = none)', 'actuator units',
-              allow_infinite=True, read_only=True),
+              minimum=-INF, maximum=INF, allow_infinite=True, read_only=True),
     ParamSpec('average_max', INF, 'Highest mean setpoint (inf = none)', 'actuator units',
-              allow_infinite=True, read_only=True),
+              minimum=-INF, maximum=INF, allow_infinite=True, read_only=True),
 ) + tuple(ParamSpec(**{**s.__dict__, 'read_only': True}) for s in actuator_limit_specs(
     ('actuator_min', 'actuator_max', 'max_move', 'max_bending'), 'actuator setpoint'))
 

@@ -17,7 +17,7 @@ new singular values. Nothing here imports rclpy.
 """
 
 from dataclasses import replace
-from typing import Sequence, Tuple
+from typing import Optional, Sequence, Tuple
 
 from cd_control.design_input import ControllerDesign, DesignRejected, IMC_METHODS
 import numpy as np
@@ -105,10 +105,14 @@ class StuckZoneDetector:
     """
     Flag zones whose positions do not follow their setpoints.
 
-    A zone is flagged after ``samples`` consecutive samples in which its reported position
-    differs from the setpoint sent for it by more than ``tolerance`` while the other zones
-    follow theirs (so a plant that holds every actuator, e.g. one not yet stepping, flags
-    nothing). A flagged zone stays flagged until :meth:`clear`.
+    A zone is flagged after ``samples`` samples in which its reported position differs from
+    the setpoint sent for it by more than ``tolerance`` while most zones follow theirs (so a
+    plant that holds every actuator, e.g. one not yet stepping, flags nothing). A sample in
+    which the zone was asked to move and did resets its count; a sample in which it was not
+    asked to move (setpoint within ``tolerance`` of the previous position, e.g. right after
+    the controller re-anchored on the positions) leaves the count as it is. A zone at a limit
+    of the plant that the controller does not know is flagged too: it does not follow either.
+    A flagged zone stays flagged until :meth:`clear`.
 
     Parameters
     ----------
@@ -128,12 +132,21 @@ class StuckZoneDetector:
         self._count = np.zeros(n_actuators, dtype=int)
         self.flagged = np.zeros(n_actuators, dtype=bool)
 
-    def update(self, setpoints: np.ndarray, positions: np.ndarray) -> np.ndarray:
-        """Compare one sample's setpoints with the positions they produced; return the flags."""
-        miss = np.abs(np.asarray(positions) - np.asarray(setpoints)) > self.tolerance
+    def update(self, setpoints: np.ndarray, positions: np.ndarray,
+               previous: Optional[np.ndarray] = None) -> np.ndarray:
+        """
+        Compare one sample's setpoints with the positions they produced; return the flags.
+
+        ``previous`` are the positions before those setpoints (None: every zone counts as
+        asked to move).
+        """
+        setpoints, positions = np.asarray(setpoints), np.asarray(positions)
+        miss = np.abs(positions - setpoints) > self.tolerance
         if np.count_nonzero(miss) > miss.size // 2:
             return self.flagged.copy()  # most zones off their setpoints: not a zone fault
-        self._count = np.where(miss, self._count + 1, 0)
+        asked = (np.ones(miss.size, dtype=bool) if previous is None
+                 else np.abs(setpoints - np.asarray(previous)) > self.tolerance)
+        self._count = np.where(miss, self._count + 1, np.where(asked, 0, self._count))
         self.flagged |= self._count >= self.samples
         return self.flagged.copy()
 

@@ -110,3 +110,18 @@ def test_stuck_zone_is_found_taken_off_and_the_rest_controlled(paper):
     residual = sim.disturbance_profile + gain[:, 60] * sim.actuator_positions[60]
     best = two_sigma(residual - u_c @ (u_c.T @ residual))
     assert two_sigma(sim.true_profile) == pytest.approx(best, rel=1e-3)
+
+
+def test_detector_keeps_the_count_over_samples_without_a_move():
+    """Samples in which a zone was not asked to move neither count nor reset (re-anchoring)."""
+    detector = StuckZoneDetector(10, tolerance=1e-3, samples=3)
+    previous = np.zeros(10)
+    asked = np.full(10, 0.01)
+    stuck = asked.copy()
+    stuck[4] = 0.0
+    for _ in range(2):
+        assert not detector.update(asked, stuck, previous).any()  # asked, did not follow
+        held = stuck.copy()
+        assert not detector.update(held, held, held).any()  # re-anchored: nothing asked
+    flags = detector.update(asked, stuck, previous)
+    np.testing.assert_array_equal(np.flatnonzero(flags), [4])
