@@ -160,6 +160,8 @@ class CdMpc:
         self._setpoints: Optional[np.ndarray] = None
         self.held = np.zeros(n, dtype=bool)
         self._exact = replace(limits, picketing_weight=0.0)
+        self.max_missing_fraction = 0.25
+        self._last_profile: Optional[np.ndarray] = None
 
     @property
     def n_actuators(self) -> int:
@@ -209,7 +211,8 @@ class CdMpc:
         Parameters
         ----------
         profile : numpy.ndarray
-            Measured profile (m,), finite.
+            Measured profile (m,); NaN or Inf lanes are missing: they keep their last value
+            (no news from them). More than ``max_missing_fraction`` missing: hold.
         realized : numpy.ndarray, optional
             Where the actuators went for the last setpoints (default: the setpoints).
 
@@ -217,8 +220,18 @@ class CdMpc:
         if self._setpoints is None:
             return MpcStep(np.zeros(self.n_actuators), 0, True, 'not started')
         profile = np.asarray(profile, dtype=float)
-        if profile.shape != (self.gain.shape[0],) or not np.all(np.isfinite(profile)):
-            return MpcStep(self._setpoints.copy(), 0, True, 'profile wrong length or not finite')
+        m = self.gain.shape[0]
+        if profile.shape != (m,):
+            return MpcStep(self._setpoints.copy(), 0, True,
+                           f'profile has {profile.size} values, expected {m}')
+        missing = ~np.isfinite(profile)
+        if np.count_nonzero(missing) > self.max_missing_fraction * m:
+            return MpcStep(self._setpoints.copy(), 0, True,
+                           f'{int(np.count_nonzero(missing))} of {m} lanes missing')
+        if np.any(missing):
+            last = self._last_profile if self._last_profile is not None else np.zeros(m)
+            profile = np.where(missing, last, profile)
+        self._last_profile = profile
         previous = self._setpoints if realized is None else np.asarray(realized, dtype=float)
         if not self._advanced:
             self._advance_model(previous)

@@ -207,8 +207,7 @@ class MpcControllerNode(Node):
 
     def _on_profile(self, msg: Float64MultiArray) -> None:
         try:
-            profile = codec.finite_or_raise(codec.from_msg(msg, self.model.n_lanes,
-                                                           what='profile'), 'profile')
+            profile = codec.from_msg(msg, self.model.n_lanes, what='profile')  # NaN: missing
         except codec.CodecError as err:
             self._rejections.reject(str(err))
             self._publish_status()

@@ -122,3 +122,24 @@ def test_bad_tuning_is_refused(paper, bad, reason):
     model, gain, delay = paper
     with pytest.raises(ValueError, match=reason):
         CdMpc(gain, model.tau_s, T_S, delay, TIGHT, MpcConfig(**bad))
+
+
+def test_missing_lanes_keep_their_last_value_and_too_many_hold(paper):
+    """Missing lanes give the step of their last values; more than 25 % missing holds."""
+    model, gain, delay = paper
+    rng = np.random.default_rng(4)
+    first, second = 0.1 * rng.normal(size=650), 0.1 * rng.normal(size=650)
+    holed = second.copy()
+    holed[100:140] = np.nan
+    filled = np.where(np.isnan(holed), first, second)
+    steps = []
+    for profile in (holed, filled):
+        mpc = CdMpc(gain, model.tau_s, T_S, delay, TIGHT, MpcConfig())
+        mpc.start(np.zeros(130))
+        mpc.update(first)
+        steps.append(mpc.update(profile).setpoints)
+    np.testing.assert_array_equal(steps[0], steps[1])
+    too_many = np.where(np.arange(650) < 200, np.nan, second)
+    step = mpc.update(too_many)
+    assert step.held and 'missing' in step.reason
+    np.testing.assert_array_equal(step.setpoints, steps[1])

@@ -60,3 +60,29 @@ def test_mpc_node_closes_the_loop_inside_every_limit():
         assert mpc.mpc is not None
     finally:
         world.close()
+
+
+def test_mpc_node_counts_garbage_and_runs_on():
+    """Wrong-length profiles and NaN positions are counted; the loop runs on, never NaN."""
+    world = RosHarness()
+    try:
+        world.add(DesignNode(context=world.context))
+        world.add(MpcControllerNode(context=world.context))
+        plant = world.add(PlantSimNode(context=world.context))
+        status = world.collect(String, 'controller/status', DATA_QOS)
+        setpoints = world.collect(Float64MultiArray, 'actuator_setpoints', DATA_QOS)
+        world.spin_until(lambda: plant.sim.step_index >= 5)
+        profile = world.probe.create_publisher(Float64MultiArray, 'profile', DATA_QOS)
+        positions = world.probe.create_publisher(Float64MultiArray, 'actuator_positions',
+                                                 DATA_QOS)
+        profile.publish(codec.to_msg(np.zeros(649)))
+        positions.publish(codec.to_msg(np.full(130, np.nan)))
+        world.spin_until(lambda: status and json_of(status[-1])['rejected_inputs'] >= 2)
+        world.spin_until(lambda: plant.sim.step_index >= 40)
+        u = np.array([codec.from_msg(m, expected_shape=130) for m in setpoints])
+        assert np.all(np.isfinite(u))
+        last = json_of(status[-1])
+        assert last['state'] == 'running' and last['rejected_inputs'] == 2
+        assert plant.rejected_setpoints == 0
+    finally:
+        world.close()
