@@ -34,6 +34,9 @@
     actuator_max: .inf
     actuator_max_move: .inf       # per sample, > 0
     actuator_max_bending: .inf    # |u[j-1] - 2 u[j] + u[j+1]|, > 0
+    measurement: full_profile     # full_profile | scanner (zigzag scan + MD/CD estimate)
+    md_cd_estimator: exponential  # exponential | zigzag (scanner only)
+    # stuck_zones: [60]           # zones that stick from faults_from_step on (simulation)
 
 /**/cd_design:
   ros__parameters:
@@ -72,3 +75,8 @@
     allow_nonrobust: false
     stale_timeout: 60.0           # wall s without a profile before holding
     max_missing_fraction: 0.25    # hold when more lanes than this are NaN
+    # actuators_off_control: [12, 57]  # zones held, decoupling redesigned without them (live)
+    auto_off_control: false       # take zones that do not follow their setpoints off control
+    max_bend1: .inf               # |u[j+1] - u[j]|
+    cleanup_trim: 0               # lanes off the sheet at each edge
+    cleanup_edge_padding: none    # none | average | linear | reflection
