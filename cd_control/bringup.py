@@ -35,6 +35,7 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 from cd_control.cli import OneLineParser
 from cd_control.controller_node import SvdControllerNode
+from cd_control.mpc_node import MpcControllerNode
 from cd_control.record_node import RecorderNode
 from cd_control.recorder import BagRecorder, RecorderConfig, RecorderError, STORAGES
 from cd_control.scenarios import find_config, ScenarioError
@@ -59,6 +60,7 @@ __all__ = ['Child', 'NODE_PROGRAMS', 'NODES', 'Plan', 'RECORDED_TOPICS', 'Record
 NODE_PROGRAMS = {'cd_design': ('design', 'cd_design.node'),
                  'plant_sim': ('plant_sim', 'cd_plant_sim.node'),
                  'svd_controller': ('svd_controller', 'cd_control.controller_node'),
+                 'mpc_controller': ('mpc_controller', 'cd_control.mpc_node'),
                  'recorder': ('record', 'cd_control.record_node')}
 NODES = ('cd_design', 'plant_sim', 'svd_controller')
 #: What ``--record`` records (relative names resolve in the namespace).
@@ -140,7 +142,7 @@ def build_nodes(context: Context, plan: Plan, names: Sequence[str] = NODES,
 
     """
     kinds = {'cd_design': DesignNode, 'plant_sim': PlantSimNode,
-             'svd_controller': SvdControllerNode}
+             'svd_controller': SvdControllerNode, 'mpc_controller': MpcControllerNode}
     nodes: Dict[str, Node] = {}
     for name in names:
         try:

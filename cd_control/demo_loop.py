@@ -142,7 +142,8 @@ class Director(Node):
         self.two_sigma: Optional[float] = None
         self.pending = list(scenario.actions)
         self.sent: List[Dict[str, Any]] = []
-        self.param_clients = {name: AsyncParameterClient(self, name) for name in NODES}
+        self.param_clients = {name: AsyncParameterClient(self, name)
+                              for name in (*NODES, 'mpc_controller')}
         self.create_subscription(Float64, 'profile_2sigma', self._on_two_sigma, 10)
 
     def _on_two_sigma(self, msg: Float64) -> None:
@@ -219,7 +220,9 @@ def record_loop(scenario: Scenario, bag: Path, minutes: float, processes: bool,
     sample_time = _sample_time(params_file, scenario)
     steps = max(1, int(round(minutes * 60.0 / sample_time)))
     plan = Plan(params_file, mode='lockstep', ros_args=list(ros_args),
-                node_params={n: scenario.node_args(n) for n in NODES})
+                node_params={n: scenario.node_args(n) for n in (*NODES, 'mpc_controller')})
+    controller = scenario.controller
+    names = tuple(n if n != 'svd_controller' else controller for n in NODES)
     context = Context()
     rclpy.init(args=['demo', '--ros-args', *plan.ros_args], context=context,
                signal_handler_options=SignalHandlerOptions.NO)
@@ -242,9 +245,9 @@ def record_loop(scenario: Scenario, bag: Path, minutes: float, processes: bool,
             children = start_children(plan, ['plant_sim'], 'demo')
             _spin_until(executor, lambda: director.count_publishers('plant_sim/status') > 0,
                         READY_TIMEOUT_S, 'plant_sim did not come up', children, stop)
-            children += start_children(plan, ['cd_design', 'svd_controller'], 'demo')
+            children += start_children(plan, ['cd_design', controller], 'demo')
         else:
-            nodes.update(build_nodes(context, plan, NODES))
+            nodes.update(build_nodes(context, plan, names))
             plant = nodes.pop('plant_sim')
         nodes['recorder'] = build_nodes(context, plan, ['recorder'], recorder)['recorder']
         for name, node in nodes.items():
@@ -256,7 +259,9 @@ def record_loop(scenario: Scenario, bag: Path, minutes: float, processes: bool,
             if not wanted <= set(nodes['recorder'].recorded_topics):
                 return False
             if plant is not None:
-                return nodes['svd_controller'].design is not None
+                if controller == 'mpc_controller':
+                    return nodes[controller].mpc is not None
+                return nodes[controller].design is not None
             return (all(director.count_subscribers(t) >= 2 for t in
                         ('profile', 'actuator_positions', 'actuator_setpoints'))
                     and director.param_clients['plant_sim'].services_are_ready())

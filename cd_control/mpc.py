@@ -73,12 +73,17 @@ class MpcConfig:
 
 @dataclass(frozen=True)
 class MpcStep:
-    """One MPC sample: setpoints (n,), the QP iterations, and a hold reason ('' = acted)."""
+    """
+    One MPC sample: setpoints (n,), QP iterations, hold reason ('' = acted), saturation.
+
+    ``saturated`` counts the zones at a range or move bound (held zones excluded).
+    """
 
     setpoints: np.ndarray
     iterations: int
     held: bool
     reason: str
+    saturated: int = 0
 
 
 def constraint_rows(n: int, limits: ActuatorLimits) -> tuple:
@@ -249,4 +254,8 @@ class CdMpc:
             self._setpoints = previous.copy()
             return MpcStep(previous.copy(), 0, True, str(err))
         self._setpoints = self._exact.apply(u, previous, self.held)
-        return MpcStep(self._setpoints.copy(), iterations, False, '')
+        tol = 1e-9 * (1.0 + np.abs(self._setpoints))
+        at_bound = (np.abs(self._setpoints - lower) <= tol) | (np.abs(self._setpoints - upper)
+                                                               <= tol)
+        saturated = int(np.count_nonzero(at_bound & ~self.held))
+        return MpcStep(self._setpoints.copy(), iterations, False, '', saturated)

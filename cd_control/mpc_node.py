@@ -101,6 +101,7 @@ class MpcControllerNode(Node):
         self._pending: Optional[np.ndarray] = None
         self._last_2sigma = math.nan
         self.last_iterations = 0
+        self.last_saturated = 0
         self._rejections = RejectionCounter(self.get_logger(), 'input')
         self._pub_setpoints = self.create_publisher(Float64MultiArray, 'actuator_setpoints',
                                                     DATA_QOS)
@@ -228,7 +229,7 @@ class MpcControllerNode(Node):
             setpoints = self.mpc.setpoints
         else:
             step = self.mpc.update(profile, self._positions)
-            self.last_iterations = step.iterations
+            self.last_iterations, self.last_saturated = step.iterations, step.saturated
             self.state = f'holding: {step.reason}' if step.held else 'running'
             setpoints = step.setpoints
         self._pub_setpoints.publish(codec.to_msg(setpoints, ('actuator',)))
@@ -239,6 +240,7 @@ class MpcControllerNode(Node):
         return {'state': self.state, 'controller': 'mpc',
                 'profile_2sigma': None if math.isnan(self._last_2sigma) else self._last_2sigma,
                 'qp_solver': self._values['qp_solver'], 'qp_iterations': self.last_iterations,
+                'saturated': self.last_saturated,
                 'horizon': self._values['horizon'], 'enabled': self._values['enabled'],
                 'off_control': [int(z) for z in self._values['actuators_off_control']],
                 'rejected_inputs': self._rejections.count,

@@ -14,9 +14,10 @@ scenarios``), named after the file::
         node: svd_controller
         set: {lambda: 495.6}      # through the node's parameter service
 
-Nodes are ``plant_sim``, ``cd_design`` and ``svd_controller``. Values keep their YAML types:
-write doubles with a decimal point (``600.0``), as in a ROS params file, since a ROS double
-parameter refuses an integer.
+Nodes are ``plant_sim``, ``cd_design``, ``svd_controller`` and ``mpc_controller``; the key
+``controller: mpc_controller`` runs the CD-MPC in place of the SVD controller. Values keep
+their YAML types: write doubles with a decimal point (``600.0``), as in a ROS params file,
+since a ROS double parameter refuses an integer; zone lists are lists of integers.
 """
 
 from dataclasses import dataclass, field
@@ -26,12 +27,14 @@ from typing import Any, Dict, List, Mapping, Optional, Tuple, Union
 
 import yaml
 
-__all__ = ['Action', 'NODES', 'Scenario', 'ScenarioError', 'config_dirs', 'find_config',
-           'list_scenarios', 'load_scenario', 'parse_scenario', 'ros_value', 'scenario_dirs']
+__all__ = ['Action', 'CONTROLLERS', 'NODES', 'Scenario', 'ScenarioError', 'config_dirs',
+           'find_config', 'list_scenarios', 'load_scenario', 'parse_scenario', 'ros_value', 'scenario_dirs']
 
 #: The nodes a scenario may configure, by node name.
-NODES = ('plant_sim', 'cd_design', 'svd_controller')
-_KEYS = {'description', 'minutes', 'parameters', 'actions'}
+NODES = ('plant_sim', 'cd_design', 'svd_controller', 'mpc_controller')
+#: The controllers a scenario may run (``controller:``; svd_controller by default).
+CONTROLLERS = ('svd_controller', 'mpc_controller')
+_KEYS = {'description', 'minutes', 'parameters', 'actions', 'controller'}
 _ACTION_KEYS = {'at_min', 'node', 'set'}
 
 
@@ -67,6 +70,8 @@ class Scenario:
         Timed parameter changes, in order of time.
     path : pathlib.Path, optional
         Where it was read from.
+    controller : str
+        The controller node the demo runs: ``svd_controller`` or ``mpc_controller``.
 
     """
 
@@ -76,6 +81,7 @@ class Scenario:
     parameters: Dict[str, Dict[str, Any]] = field(default_factory=dict)
     actions: Tuple[Action, ...] = ()
     path: Optional[Path] = None
+    controller: str = 'svd_controller'
 
     def node_args(self, node: str) -> List[str]:
         """Return the ``-p name:=value`` arguments of one node's start-up parameters."""
@@ -207,8 +213,12 @@ def parse_scenario(content: Any, name: str, path: Optional[Path] = None) -> Scen
         if not params:
             raise ScenarioError(f'{at}: sets nothing')
         actions.append(Action(float(at_min) * 60.0, _node(at, item['node']), params))
+    controller = content.get('controller', 'svd_controller')
+    if controller not in CONTROLLERS:
+        raise ScenarioError(f"{where}: controller must be one of {', '.join(CONTROLLERS)}, got "
+                            f'{controller!r}')
     return Scenario(name, str(content.get('description', '')).strip(), float(minutes),
-                    parameters, tuple(sorted(actions, key=lambda a: a.at_s)), path)
+                    parameters, tuple(sorted(actions, key=lambda a: a.at_s)), path, controller)
 
 
 def load_scenario(name_or_path: Union[str, Path]) -> Scenario:

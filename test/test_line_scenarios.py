@@ -23,7 +23,8 @@ import numpy as np
 import pytest
 
 pytestmark = pytest.mark.ros
-NEW = ('scanner_md', 'zone_sticks', 'zone_off_control', 'tight_constraints')
+NEW = ('scanner_md', 'zone_sticks', 'zone_off_control', 'tight_constraints',
+       'tight_constraints_mpc')
 
 
 def run(name: str, tmp_path: Path):
@@ -48,7 +49,7 @@ def best_without(zones):
 
 
 def test_new_scenarios_are_listed():
-    """The four scenarios of issue 13 are among those that ``demo --list`` shows."""
+    """The five scenarios of issue 13 are among those that ``demo --list`` shows."""
     assert set(NEW) <= set(list_scenarios())
 
 
@@ -84,11 +85,16 @@ def test_zone_off_control_scenario(tmp_path):
     assert metrics['final_2sigma'] <= 1.05 * best
 
 
-def test_tight_constraints_scenario(tmp_path):
-    """Every setpoint inside range 0.5, move 0.05 and bending 0.1 (to the 1e-9 tolerance)."""
-    metrics, u = run('tight_constraints', tmp_path)
-    tol = 1e-9 * (1 + 0.5)
-    assert np.max(np.abs(u)) <= 0.5 + tol
-    assert np.max(np.abs(np.diff(u, axis=0))) <= 0.05 + tol
-    assert max(np.max(np.abs(bending(x))) for x in u) <= 0.1 + tol
-    assert metrics['final_2sigma'] < 0.2801  # it does something, limited (bench_mpc: 0.12)
+def test_tight_constraints_svd_against_mpc(tmp_path):
+    """Both inside range 0.5, move 0.05, bending 0.1; the MPC ends lower (bench_mpc: 0.106)."""
+    finals = {}
+    for name in ('tight_constraints', 'tight_constraints_mpc'):
+        metrics, u = run(name, tmp_path)
+        tol = 1e-9 * (1 + 0.5)
+        assert np.max(np.abs(u)) <= 0.5 + tol
+        assert np.max(np.abs(np.diff(u, axis=0))) <= 0.05 + tol
+        assert max(np.max(np.abs(bending(x))) for x in u) <= 0.1 + tol
+        finals[name] = metrics['final_2sigma']
+    # bench_mpc.py, same limits: SVD 0.1207, MPC 0.1057 (mean of the last 10 minutes).
+    assert finals['tight_constraints'] == pytest.approx(0.1207, rel=0.05)
+    assert finals['tight_constraints_mpc'] == pytest.approx(0.1057, rel=0.05)
