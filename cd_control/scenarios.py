@@ -28,7 +28,8 @@ from typing import Any, Dict, List, Mapping, Optional, Tuple, Union
 import yaml
 
 __all__ = ['Action', 'CONTROLLERS', 'NODES', 'Scenario', 'ScenarioError', 'config_dirs',
-           'find_config', 'list_scenarios', 'load_scenario', 'parse_scenario', 'ros_value', 'scenario_dirs']
+           'find_config', 'list_scenarios', 'load_scenario', 'parse_scenario', 'ros_value',
+           'scenario_dirs']
 
 #: The nodes a scenario may configure, by node name.
 NODES = ('plant_sim', 'cd_design', 'svd_controller', 'mpc_controller')
