@@ -1,0 +1,283 @@
+"""
+The loop that runs: per-mode analysis of the sampled SVD loop (issue 11).
+
+The node runs each mode controller as a discrete system k(z) at the sample time T, the actuators
+hold each setpoint for one sample (zero-order hold) and the profile is sampled. So the loop whose
+stability and robustness matter is the discrete one::
+
+    L(z) = k(z) P(z),  P(z) = z^-N ZOH{1 / (tau s + 1)},  N = theta / T (a whole number)
+
+(sigma_i cancels against k_i = k / sigma_i, eq. 25, as in Corollary 8). Nominal stability is read
+from the eigenvalues of the closed-loop state matrix (plant lag, N delay states, controller states).
+
+How the continuous uncertainty weights enter. The true plant of one mode is
+(1 + w_O Delta_O) p (1 + w_I Delta_I) acting on the held actuator signal, sampled at the scanner.
+For any constant complex Delta_I, Delta_O the sampled plant is exactly::
+
+    ZOH{(1 + w_O D_O) p (1 + w_I D_I)} = ZOH{p} + D_I ZOH{w_I p} + D_O ZOH{w_O p}
+                                         + D_O D_I ZOH{w_O w_I p},
+
+since the zero-order-hold equivalent is linear and a constant factor passes through it. That is
+an LFT in diag(D_I, D_O) with the weighted plants discretized in one piece (inputs of Delta_I:
+the held setpoint u; of Delta_O: the sampled weighted output), so the mu test of each frequency
+is exact for every Delta that is constant over the band where p's aliases matter; p is a low-pass
+lag, so the aliases at omega + k 2 pi / T are weak below Nyquist and frequency-dependent Delta of
+H-infinity norm <= 1 are covered to that accuracy (the time-domain falsification tests check it).
+The continuous-time shortcut of putting w(j omega) beside a held-and-sampled P(z) is not exact:
+it ignores that the weight acts before the sampler. Performance is a specification on the sampled
+error sequence, so w_P(j omega) weights the sampled sensitivity at the same omega.
+
+With z_I = u, z_O the sampled w_O-weighted output and z_P = w_P (y - r) the closed loop seen by
+diag(Delta_I, Delta_O, Delta_P) is, with S = 1 / (1 + P k) and Q_x = z^-N ZOH{w_x p}::
+
+    M = [[ -k S Q_I,               -k S,       k S    ],
+         [ Q_IO - Q_O k S Q_I,     -Q_O k S,   Q_O k S],
+         [ w_P S Q_I,               w_P S,    -w_P S  ]]
+
+which for T -> 0 is diag(1/w_I, 1, 1) M_cont diag(w_I, 1, 1): the same mu as the paper's M_i.
+Frequencies run up to the Nyquist frequency pi / T. Times in seconds, frequencies in rad/s.
+"""
+
+from dataclasses import dataclass
+from functools import lru_cache
+from typing import Optional, Sequence, Tuple
+
+from cd_core.weights import Weights
+import numpy as np
+from scipy.linalg import expm
+
+__all__ = ['DiscreteSiso', 'SampledPlant', 'closed_loop_poles', 'sampled_closed_loop',
+           'sampled_frequency_grid', 'spectral_radius', 'zoh']
+
+#: Largest N = theta / T handled (a state per sample of dead time).
+MAX_DELAY_SAMPLES = 10_000
+
+
+@dataclass(frozen=True)
+class DiscreteSiso:
+    """
+    A discrete SISO state-space system x[k+1] = A x[k] + B u[k], y[k] = C x[k] + D u[k].
+
+    Attributes
+    ----------
+    a : numpy.ndarray
+        (n, n) state matrix.
+    b, c : numpy.ndarray
+        (n,) input and output vectors.
+    d : float
+        Feedthrough.
+    sample_time_s : float
+        T in seconds: a discrete system always carries its sample time.
+
+    """
+
+    a: np.ndarray
+    b: np.ndarray
+    c: np.ndarray
+    d: float
+    sample_time_s: float
+
+    def __post_init__(self) -> None:
+        """Check shapes and the sample time."""
+        n = self.a.shape[0]
+        if self.a.shape != (n, n) or self.b.shape != (n,) or self.c.shape != (n,):
+            raise ValueError(f'inconsistent state-space shapes {self.a.shape}, {self.b.shape}, '
+                             f'{self.c.shape}')
+        if not (np.isfinite(self.sample_time_s) and self.sample_time_s > 0):
+            raise ValueError(f'a discrete system needs a sample time > 0 s, '
+                             f'got {self.sample_time_s}')
+
+    @classmethod
+    def from_abcd(cls, a: np.ndarray, b: np.ndarray, c: np.ndarray, d: float,
+                  sample_time_s: float) -> 'DiscreteSiso':
+        """Build from array-likes (B and C are flattened to vectors)."""
+        a = np.atleast_2d(np.asarray(a, dtype=float))
+        return cls(a, np.asarray(b, dtype=float).ravel(), np.asarray(c, dtype=float).ravel(),
+                   float(d), float(sample_time_s))
+
+    @property
+    def order(self) -> int:
+        """Return the number of states."""
+        return int(self.a.shape[0])
+
+    def response(self, omega_rad_s: np.ndarray) -> np.ndarray:
+        """Return the frequency response at z = exp(j omega T), vectorized over omega."""
+        z = np.exp(1j * np.asarray(omega_rad_s, dtype=float) * self.sample_time_s)
+        n = self.order
+        if n == 0:
+            return np.full(z.shape, self.d, dtype=complex)
+        pencil = z[..., None, None] * np.eye(n) - self.a
+        x = np.linalg.solve(pencil, np.broadcast_to(self.b, z.shape + (n,))[..., None])
+        return np.einsum('i,...i->...', self.c, x[..., 0]) + self.d
+
+
+def zoh(num: Sequence[float], den: Sequence[float], sample_time_s: float) -> DiscreteSiso:
+    """
+    Return the zero-order-hold (step-invariant) equivalent of num(s)/den(s), s in rad/s.
+
+    Exact: the matrix exponential of [[A, B], [0, 0]] T of a controllable canonical realization.
+    A proper (not strictly proper) num/den keeps its feedthrough.
+    """
+    num = np.trim_zeros(np.atleast_1d(np.asarray(num, dtype=float)), 'f')
+    den = np.trim_zeros(np.atleast_1d(np.asarray(den, dtype=float)), 'f')
+    if den.size == 0 or num.size > den.size:
+        raise ValueError('zoh needs a proper transfer function (deg num <= deg den)')
+    num, den = num / den[0], den / den[0]
+    n = den.size - 1
+    num = np.concatenate([np.zeros(n + 1 - num.size), num])
+    d = float(num[0])
+    if n == 0:
+        return DiscreteSiso(np.zeros((0, 0)), np.zeros(0), np.zeros(0), d, sample_time_s)
+    a = np.zeros((n, n))
+    a[0, :] = -den[1:]
+    a[1:, :-1] = np.eye(n - 1)
+    b = np.zeros(n)
+    b[0] = 1.0
+    c = num[1:] - d * den[1:]
+    block = np.zeros((n + 1, n + 1))
+    block[:n, :n], block[:n, n] = a, b
+    phi = expm(block * float(sample_time_s))
+    return DiscreteSiso(phi[:n, :n], phi[:n, n].copy(), c, d, float(sample_time_s))
+
+
+def _polymul(*factors: Tuple[Sequence[float], Sequence[float]]) -> Tuple[np.ndarray, np.ndarray]:
+    num, den = np.array([1.0]), np.array([1.0])
+    for f_num, f_den in factors:
+        num, den = np.polymul(num, f_num), np.polymul(den, f_den)
+    return num, den
+
+
+@dataclass(frozen=True)
+class SampledPlant:
+    """
+    One mode's plant as the sampled loop sees it: z^-N ZOH{exp(-theta s) / (tau s + 1)}.
+
+    Attributes
+    ----------
+    theta_s, tau_s : float
+        Dead time and time constant of p(s), eq. (28), seconds.
+    sample_time_s : float
+        T in seconds; theta must be a whole number of samples (as the simulator requires).
+
+    """
+
+    theta_s: float
+    tau_s: float
+    sample_time_s: float
+
+    def __post_init__(self) -> None:
+        """Refuse a dead time that is not a whole number of samples."""
+        samples = self.theta_s / self.sample_time_s
+        if not (np.isfinite(samples) and samples >= 0 and self.tau_s > 0):
+            raise ValueError(f'need theta >= 0, tau > 0 and T > 0 seconds, got {self.theta_s}, '
+                             f'{self.tau_s}, {self.sample_time_s}')
+        if abs(samples - round(samples)) > 1e-9 * max(1.0, samples) or samples > MAX_DELAY_SAMPLES:
+            raise ValueError(f'dead time {self.theta_s} s is not a whole number of samples of '
+                             f'{self.sample_time_s} s (at most {MAX_DELAY_SAMPLES})')
+
+    @property
+    def delay_samples(self) -> int:
+        """Return N = theta / T."""
+        return int(round(self.theta_s / self.sample_time_s))
+
+    @property
+    def lag(self) -> Tuple[np.ndarray, np.ndarray]:
+        """Return (num, den) of 1 / (tau s + 1)."""
+        return np.array([1.0]), np.array([self.tau_s, 1.0])
+
+    def discrete_lag(self) -> DiscreteSiso:
+        """Return ZOH{1 / (tau s + 1)} (without the delay)."""
+        return zoh(*self.lag, self.sample_time_s)
+
+    def weighted_responses(self, weights: Weights, omega_rad_s: np.ndarray
+                           ) -> Tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Return P, Q_I, Q_O, Q_IO of the module docstring at z = exp(j omega T)."""
+        omega = np.asarray(omega_rad_s, dtype=float)
+        delay = np.exp(-1j * omega * self.sample_time_s * self.delay_samples)
+        p, q_i, q_o, q_io = (delay * piece.response(omega)
+                             for piece in _weighted_pieces(self, weights))
+        return p, q_i, q_o, q_io
+
+
+@lru_cache(maxsize=64)
+def _weighted_pieces(plant: SampledPlant, weights: Weights) -> Tuple[DiscreteSiso, ...]:
+    """Return ZOH{p}, ZOH{w_I p}, ZOH{w_O p}, ZOH{w_O w_I p} (cached: searches reuse them)."""
+    w_i, w_o = weights.w_i.num_den(), weights.w_o.num_den()
+    pieces = (_polymul(plant.lag), _polymul(w_i, plant.lag), _polymul(w_o, plant.lag),
+              _polymul(w_o, w_i, plant.lag))
+    return tuple(zoh(num, den, plant.sample_time_s) for num, den in pieces)
+
+
+def sampled_closed_loop(plant: SampledPlant, controller: DiscreteSiso, weights: Weights,
+                        omega_rad_s: np.ndarray) -> np.ndarray:
+    """
+    Return the sampled loop's M(e^{j omega T}) of the module docstring, shape (N, 3, 3).
+
+    ``controller`` is the sigma = 1 mode controller k(z) as the node runs it.
+    """
+    if abs(controller.sample_time_s - plant.sample_time_s) > 1e-9 * plant.sample_time_s:
+        raise ValueError(f'controller sampled at {controller.sample_time_s} s, plant at '
+                         f'{plant.sample_time_s} s')
+    omega = np.asarray(omega_rad_s, dtype=float)
+    p, q_i, q_o, q_io = plant.weighted_responses(weights, omega)
+    k = controller.response(omega)
+    w_p = weights.w_p(1j * omega)
+    sens = 1.0 / (1.0 + p * k)
+    ks = k * sens
+    rows = ((-ks * q_i, -ks, ks), (q_io - q_o * ks * q_i, -q_o * ks, q_o * ks),
+            (w_p * sens * q_i, w_p * sens, -w_p * sens))
+    return np.stack([np.stack(row, axis=-1) for row in rows], axis=-2)
+
+
+def closed_loop_poles(plant: SampledPlant, controller: DiscreteSiso) -> np.ndarray:
+    """
+    Return the eigenvalues of the sampled closed loop (lag, N delay states, controller states).
+
+    The loop is u = k (r - y), y[k] = C_p x_p[k], x_p driven by u delayed N samples.
+    """
+    lag = plant.discrete_lag()
+    n_delay, q = plant.delay_samples, controller.order
+    n = lag.order + n_delay + q
+    a = np.zeros((n, n))
+    a[:lag.order, :lag.order] = lag.a
+    # The delay line: the lag is driven by the oldest delayed input (or by u itself if N = 0).
+    d0 = lag.order
+    k0 = d0 + n_delay
+    # u = C_k x_k - D_k y,  y = C_p x_p  (error = -y for the homogeneous loop)
+    u_row = np.zeros(n)
+    u_row[k0:] = controller.c
+    u_row[:lag.order] -= controller.d * lag.c
+    if n_delay == 0:
+        a[:lag.order, :] += np.outer(lag.b, u_row)
+    else:
+        a[:lag.order, d0 + n_delay - 1] += lag.b
+        a[d0, :] = u_row
+        a[d0 + 1:k0, d0:k0 - 1] = np.eye(n_delay - 1)
+    a[k0:, k0:] = controller.a
+    a[k0:, :lag.order] -= np.outer(controller.b, lag.c)
+    return np.linalg.eigvals(a)
+
+
+def spectral_radius(plant: SampledPlant, controller: DiscreteSiso) -> float:
+    """Return max |pole| of the sampled closed loop: < 1 is nominal stability."""
+    return float(np.max(np.abs(closed_loop_poles(plant, controller))))
+
+
+def sampled_frequency_grid(theta_s: float, tau_s: float, sample_time_s: float,
+                           n_points: int = 400, decades_below: float = 3.0,
+                           nyquist_fraction: float = 0.9999,
+                           low_rad_s: Optional[float] = None) -> np.ndarray:
+    """
+    Return a log grid (rad/s) that follows the plant: from well below 1 / (theta + tau) to Nyquist.
+
+    The low end is ``decades_below`` decades under 1 / (theta + tau + T) (the slowest dynamics of
+    the loop, so the integral action's range is covered), the high end ``nyquist_fraction`` of
+    pi / T (the sampled loop has nothing above).
+    """
+    nyquist = np.pi / float(sample_time_s)
+    low = (1.0 / (theta_s + tau_s + sample_time_s) * 10.0 ** (-decades_below)
+           if low_rad_s is None else float(low_rad_s))
+    high = nyquist_fraction * nyquist
+    if n_points < 2 or not 0 < low < high:
+        raise ValueError(f'bad grid: n_points {n_points}, {low} .. {high} rad/s')
+    return np.logspace(np.log10(low), np.log10(high), int(n_points))

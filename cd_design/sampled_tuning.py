@@ -1,0 +1,281 @@
+"""
+Robustness and tuning of the sampled loop (issue 11): the loop the node runs, analysed as such.
+
+:mod:`cd_design.sampled` gives the sampled plant, the exact closed-loop poles and M(e^{j omega T});
+here are the checks built on them:
+
+- :func:`analyse_sampled_loop`: nominal stability (spectral radius of the closed loop), the
+  robust-performance and robust-stability mu peaks up to Nyquist, each peak refined between its
+  grid neighbours by a bounded Brent search on log omega, and a flag when a peak lies at an end
+  of the grid (the grid then does not cover the worst frequency).
+- :func:`sampled_nominal_lambda_limit`: the smallest IMC lambda whose sampled loop is stable
+  (86.3 s for the paper machine at T = 20 s, against 2 theta / pi = 76.4 s for the continuous
+  loop).
+- :func:`sampled_mu_optimal_lambda` and :func:`sampled_fastest_robust_lambda`: the section 4.2
+  choices of lambda, made on the sampled loop.
+
+Times in seconds, frequencies in rad/s.
+"""
+
+from dataclasses import dataclass
+from typing import Callable, Dict, Optional, Tuple
+
+from cd_core.weights import Weights
+from cd_design.mu import mu_upper_bound, robust_stability_mu
+from cd_design.sampled import (DiscreteSiso, sampled_closed_loop, sampled_frequency_grid,
+                               SampledPlant, spectral_radius)
+from cd_design.siso import discretize_imc, imc_parameters
+import numpy as np
+from scipy.optimize import brentq, minimize_scalar
+
+__all__ = ['Peak', 'SampledAnalysis', 'analyse_sampled_loop', 'imc_discrete_controller',
+           'sampled_fastest_robust_lambda', 'sampled_mu_optimal_lambda',
+           'robust_stability_peak', 'sampled_nominal_lambda_limit', 'sampled_rs_peak']
+
+
+@dataclass(frozen=True)
+class Peak:
+    """
+    The peak over frequency of a mu curve.
+
+    Attributes
+    ----------
+    value : float
+        The refined peak (at least the grid maximum).
+    omega_rad_s : float
+        Where it is.
+    at_grid_end : bool
+        True when the grid maximum is the first or last grid point.
+
+    """
+
+    value: float
+    omega_rad_s: float
+    at_grid_end: bool
+
+
+@dataclass(frozen=True, eq=False)
+class SampledAnalysis:
+    """
+    Nominal stability and mu of one sampled mode loop.
+
+    Attributes
+    ----------
+    spectral_radius : float
+        max |pole| of the closed loop; below 1 is nominal stability.
+    omega_rad_s : numpy.ndarray
+        The frequency grid, rad/s, up to Nyquist.
+    mu, mu_rs : numpy.ndarray
+        Robust-performance and robust-stability mu on the grid.
+    d_scales : numpy.ndarray
+        Optimal D-scales of the robust-performance mu, shape (N, 3).
+    rp, rs : Peak
+        The refined peaks (infinite when the loop is nominally unstable: mu is then no test).
+
+    """
+
+    spectral_radius: float
+    omega_rad_s: np.ndarray
+    mu: np.ndarray
+    mu_rs: np.ndarray
+    d_scales: np.ndarray
+    rp: Peak
+    rs: Peak
+
+    @property
+    def nominally_stable(self) -> bool:
+        """Return True when every closed-loop pole is inside the unit circle."""
+        return self.spectral_radius < 1.0
+
+
+def imc_discrete_controller(form: str, lambda_s: float, theta_s: float, tau_s: float,
+                            sample_time_s: float) -> DiscreteSiso:
+    """Return the sigma = 1 IMC controller exactly as the node runs it (step-invariant)."""
+    params = imc_parameters(form, lambda_s, theta_s, tau_s)
+    return DiscreteSiso.from_abcd(*discretize_imc(params, sample_time_s), sample_time_s)
+
+
+def _refined_peak(values: np.ndarray, omega: np.ndarray,
+                  at_omega: Callable[[float], float]) -> Peak:
+    """Refine the grid maximum of ``values`` by a bounded Brent search on log omega."""
+    i = int(np.argmax(values))
+    at_end = i in (0, omega.size - 1)
+    lo, hi = np.log(omega[max(i - 1, 0)]), np.log(omega[min(i + 1, omega.size - 1)])
+    best_value, best_omega = float(values[i]), float(omega[i])
+    if hi > lo:
+        found = minimize_scalar(lambda x: -at_omega(float(np.exp(x))), bounds=(lo, hi),
+                                method='bounded', options={'xatol': 1e-6})
+        if -found.fun > best_value:
+            best_value, best_omega = float(-found.fun), float(np.exp(found.x))
+    return Peak(best_value, best_omega, bool(at_end))
+
+
+def analyse_sampled_loop(plant: SampledPlant, controller: DiscreteSiso, weights: Weights,
+                         omega_rad_s: Optional[np.ndarray] = None) -> SampledAnalysis:
+    """
+    Return nominal stability and the mu peaks of the sampled loop of ``controller``.
+
+    Parameters
+    ----------
+    plant : SampledPlant
+        theta, tau and T of the mode dynamics.
+    controller : DiscreteSiso
+        The sigma = 1 mode controller k(z) as the node runs it (any order).
+    weights : Weights
+        w_I, w_O, w_P of eq. (46)-(48).
+    omega_rad_s : array_like, optional
+        Grid up to Nyquist; default :func:`cd_design.sampled.sampled_frequency_grid`.
+
+    """
+    omega = (sampled_frequency_grid(plant.theta_s, plant.tau_s, plant.sample_time_s)
+             if omega_rad_s is None else np.asarray(omega_rad_s, dtype=float))
+    radius = spectral_radius(plant, controller)
+    m = sampled_closed_loop(plant, controller, weights, omega)
+    bound = mu_upper_bound(m)
+    mu_rs = robust_stability_mu(m)
+    if radius >= 1.0:
+        inf = Peak(float('inf'), float('nan'), False)
+        return SampledAnalysis(radius, omega, bound.mu, mu_rs, bound.d_scales, inf, inf)
+
+    def rp_at(w: float) -> float:
+        return float(mu_upper_bound(sampled_closed_loop(plant, controller, weights,
+                                                        np.array([w]))).mu[0])
+
+    return SampledAnalysis(radius, omega, bound.mu, mu_rs, bound.d_scales,
+                           _refined_peak(bound.mu, omega, rp_at),
+                           robust_stability_peak(plant, controller, weights, omega))
+
+
+def sampled_rs_peak(lambda_s: float, theta_s: float, tau_s: float, sample_time_s: float,
+                    weights: Weights, form: str = 'pi',
+                    omega_rad_s: Optional[np.ndarray] = None) -> float:
+    """Return the sampled robust-stability mu peak at ``lambda_s`` (inf if nominally unstable)."""
+    if not (np.isfinite(lambda_s) and lambda_s > 0):
+        return float('inf')
+    plant = SampledPlant(theta_s, tau_s, sample_time_s)
+    controller = imc_discrete_controller(form, lambda_s, theta_s, tau_s, sample_time_s)
+    return robust_stability_peak(plant, controller, weights, omega_rad_s).value
+
+
+def robust_stability_peak(plant: SampledPlant, controller: DiscreteSiso, weights: Weights,
+                          omega_rad_s: Optional[np.ndarray] = None) -> Peak:
+    """Return the refined robust-stability mu peak alone (infinite if nominally unstable)."""
+    omega = (sampled_frequency_grid(plant.theta_s, plant.tau_s, plant.sample_time_s)
+             if omega_rad_s is None else np.asarray(omega_rad_s, dtype=float))
+    if spectral_radius(plant, controller) >= 1.0:
+        return Peak(float('inf'), float('nan'), False)
+
+    def rs_at(w: np.ndarray) -> np.ndarray:
+        return robust_stability_mu(sampled_closed_loop(plant, controller, weights, w))
+
+    return _refined_peak(rs_at(omega), omega, lambda w: float(rs_at(np.array([w]))[0]))
+
+
+def _radius(lambda_s: float, plant: SampledPlant, form: str) -> float:
+    controller = imc_discrete_controller(form, lambda_s, plant.theta_s, plant.tau_s,
+                                         plant.sample_time_s)
+    return spectral_radius(plant, controller)
+
+
+def sampled_nominal_lambda_limit(theta_s: float, tau_s: float, sample_time_s: float,
+                                 form: str = 'pi', n_coarse: int = 48) -> float:
+    """
+    Return the smallest lambda (s) above which the sampled IMC loop is nominally stable.
+
+    A log grid from 1e-3 (theta + tau + T) to 100 (theta + tau + T) finds the first stable
+    lambda whose next grid point is stable too, then Brent's method finds spectral radius = 1.
+    Raises ValueError when no lambda of the range is stable. Returns the grid's low end when
+    even that is stable (a loop with no dead time and a short sample time).
+    """
+    plant = SampledPlant(theta_s, tau_s, sample_time_s)
+    scale = theta_s + tau_s + sample_time_s
+    grid = np.linspace(np.log(1e-3 * scale), np.log(1e2 * scale), n_coarse)
+    excess = np.array([_radius(float(np.exp(g)), plant, form) - 1.0 for g in grid])
+    stable = excess < 0
+    if not np.any(stable):
+        raise ValueError('no lambda in the searched range gives a stable sampled loop')
+    j = int(np.flatnonzero(stable)[0])
+    if not np.all(stable[j:]):
+        raise ValueError('the sampled loop is stable only in bands of lambda: no single limit')
+    if j == 0:
+        return float(np.exp(grid[0]))
+    root = brentq(lambda g: _radius(float(np.exp(g)), plant, form) - 1.0, grid[j - 1], grid[j],
+                  xtol=1e-12)
+    return float(np.exp(root))
+
+
+@dataclass(frozen=True)
+class SampledLambda:
+    """
+    A lambda chosen on the sampled loop.
+
+    Attributes
+    ----------
+    lambda_s : float
+        The lambda, seconds.
+    analysis : SampledAnalysis
+        The sampled loop at that lambda.
+    at_bound : bool
+        True when the optimum lies at an end of the searched interval.
+
+    """
+
+    lambda_s: float
+    analysis: SampledAnalysis
+    at_bound: bool
+
+
+def _lambda_range(theta_s: float, tau_s: float, sample_time_s: float,
+                  form: str) -> Tuple[float, float]:
+    low = sampled_nominal_lambda_limit(theta_s, tau_s, sample_time_s, form)
+    return low * (1.0 + 1e-3), 100.0 * (theta_s + tau_s + sample_time_s)
+
+
+def sampled_mu_optimal_lambda(theta_s: float, tau_s: float, sample_time_s: float,
+                              weights: Weights, form: str = 'pi',
+                              omega_rad_s: Optional[np.ndarray] = None, n_coarse: int = 16,
+                              xtol: float = 1e-5) -> SampledLambda:
+    """Return the lambda minimizing the sampled loop's refined robust-performance mu peak."""
+    plant = SampledPlant(theta_s, tau_s, sample_time_s)
+    low, high = _lambda_range(theta_s, tau_s, sample_time_s, form)
+    cache: Dict[float, SampledAnalysis] = {}
+
+    def peak(log_lam: float) -> float:
+        if log_lam not in cache:
+            controller = imc_discrete_controller(form, float(np.exp(log_lam)), theta_s, tau_s,
+                                                 sample_time_s)
+            cache[log_lam] = analyse_sampled_loop(plant, controller, weights, omega_rad_s)
+        return cache[log_lam].rp.value
+
+    grid = np.linspace(np.log(low), np.log(high), n_coarse)
+    values = np.array([peak(g) for g in grid])
+    i = int(np.argmin(values))
+    lo, hi = grid[max(i - 1, 0)], grid[min(i + 1, n_coarse - 1)]
+    minimize_scalar(peak, bounds=(lo, hi), method='bounded', options={'xatol': xtol})
+    best = min(cache, key=lambda k: cache[k].rp.value)
+    at_bound = bool(np.isclose(best, grid[0], atol=2 * xtol)
+                    or np.isclose(best, grid[-1], atol=2 * xtol))
+    return SampledLambda(float(np.exp(best)), cache[best], at_bound)
+
+
+def sampled_fastest_robust_lambda(theta_s: float, tau_s: float, sample_time_s: float,
+                                  weights: Weights, form: str = 'pi',
+                                  omega_rad_s: Optional[np.ndarray] = None,
+                                  n_coarse: int = 32) -> float:
+    """Return the smallest lambda (s) whose sampled robust-stability mu peak is 1 (eq. 35)."""
+    low, high = _lambda_range(theta_s, tau_s, sample_time_s, form)
+
+    def excess(log_lam: float) -> float:
+        return sampled_rs_peak(float(np.exp(log_lam)), theta_s, tau_s, sample_time_s, weights,
+                               form, omega_rad_s) - 1.0
+
+    grid = np.linspace(np.log(low), np.log(high), n_coarse)
+    values = np.array([excess(g) for g in grid])
+    below = np.flatnonzero(values < 0)
+    if below.size == 0:
+        raise ValueError('no lambda in the searched range is robustly stable on the sampled '
+                         'loop: reduce the uncertainty weights or the sample time')
+    j = int(below[0])
+    if j == 0:
+        return float(np.exp(grid[0]))
+    return float(np.exp(brentq(excess, grid[j - 1], grid[j], xtol=1e-10)))
