@@ -7,8 +7,9 @@ stability and robustness matter is the discrete one::
 
     L(z) = k(z) P(z),  P(z) = z^-N ZOH{1 / (tau s + 1)},  N = theta / T (a whole number)
 
-(sigma_i cancels against k_i = k / sigma_i, eq. 25, as in Corollary 8). Nominal stability is read
-from the eigenvalues of the closed-loop state matrix (plant lag, N delay states, controller states).
+(sigma_i cancels against k_i = k / sigma_i, eq. 25, as in Corollary 8). Nominal stability is
+read from the eigenvalues of the closed-loop state matrix (plant lag, N delay states, controller
+states).
 
 How the continuous uncertainty weights enter. The true plant of one mode is
 (1 + w_O Delta_O) p (1 + w_I Delta_I) acting on the held actuator signal, sampled at the scanner.

@@ -16,16 +16,17 @@ a message naming the nearest sample times that would work. Nothing here imports 
 from collections import deque
 from dataclasses import dataclass, field
 import math
-from typing import Any, Dict
+from typing import Any, Dict, Optional, Tuple
 
 from cd_core.limits import ActuatorLimits
 from cd_core.model import CdModel
 from cd_plant_sim.disturbances import DISTURBANCES, make_disturbance
-from cd_plant_sim.perturbations import make_perturbation, UNCERTAINTIES
+from cd_plant_sim.exact_plant import make_plant_dynamics, SIMULATOR_UNCERTAINTIES
+from cd_plant_sim.perturbations import UNCERTAINTIES
 import numpy as np
 
-__all__ = ['DISTURBANCES', 'PlantSimulator', 'SimulatorConfig', 'SimulatorError',
-           'UNCERTAINTIES', 'dead_time_samples']
+__all__ = ['DISTURBANCES', 'PlantSimulator', 'SIMULATOR_UNCERTAINTIES', 'SimulatorConfig',
+           'SimulatorError', 'UNCERTAINTIES', 'dead_time_samples']
 
 
 class SimulatorError(ValueError):
@@ -71,7 +72,9 @@ class SimulatorConfig:
     seed : int
         Seed of every random draw (noise, random walk, random perturbation matrices).
     uncertainty : str
-        One of :data:`UNCERTAINTIES`.
+        One of :data:`SIMULATOR_UNCERTAINTIES` (the node offers :data:`UNCERTAINTIES`);
+        ``uncertainty_params`` holds Delta_I and Delta_O of ``scalar_dynamic``, see
+        :func:`cd_plant_sim.exact_plant.make_plant_dynamics`.
     limits : ActuatorLimits
         What the actuators can physically do.
 
@@ -83,6 +86,7 @@ class SimulatorConfig:
     noise_std: float = 0.0
     seed: int = 0
     uncertainty: str = 'none'
+    uncertainty_params: Dict[str, Any] = field(default_factory=dict)
     limits: ActuatorLimits = field(default_factory=ActuatorLimits)
 
 
@@ -114,7 +118,6 @@ class PlantSimulator:
             config.limits.validate()
         except ValueError as err:
             raise SimulatorError(str(err)) from err
-        self._pole = math.exp(-config.sample_time_s / model.tau_s)
         self._matrix = model.interaction_matrix()
         self.reset()
 
@@ -127,17 +130,21 @@ class PlantSimulator:
             self._disturbance = make_disturbance(cfg.disturbance, cfg.disturbance_params,
                                                  model.n_lanes, cfg.sample_time_s,
                                                  np.random.default_rng(seeds[1]))
-            self._perturbation = make_perturbation(cfg.uncertainty, model.n_actuators,
-                                                   model.n_lanes, cfg.sample_time_s,
-                                                   np.random.default_rng(seeds[2]))
+            self._dynamics = make_plant_dynamics(cfg.uncertainty, cfg.uncertainty_params,
+                                                 self._matrix, model.tau_s, cfg.sample_time_s,
+                                                 np.random.default_rng(seeds[2]))
         except ValueError as err:
             raise SimulatorError(str(err)) from err
         self.step_index = 0
         self.actuator_positions = cfg.limits.clip_range(np.zeros(model.n_actuators))
-        self._filter_state = np.zeros(model.n_actuators)
         self._delay_line = deque([np.zeros(model.n_actuators)] * self.delay_samples)
-        self._output = self._perturbation.apply_output(self._matrix @ self._filter_state)
+        self._output = self._dynamics.output()
         self._measure()
+
+    @property
+    def perturbation_matrices(self) -> Optional[Tuple[np.ndarray, np.ndarray]]:
+        """Return (Delta_I, Delta_O) of ``full_block_random``, else None."""
+        return self._dynamics.deltas
 
     @property
     def time_s(self) -> float:
@@ -191,11 +198,9 @@ class PlantSimulator:
             raise ValueError('setpoints contain NaN or Inf')
         realized = self.config.limits.apply(setpoints, self.actuator_positions)
         self.actuator_positions = realized
-        plant_input = self._perturbation.apply_input(realized)
-        self._delay_line.append(plant_input)
-        delayed = self._delay_line.popleft()
-        self._filter_state = self._pole * self._filter_state + (1.0 - self._pole) * delayed
-        self._output = self._perturbation.apply_output(self._matrix @ self._filter_state)
+        self._delay_line.append(realized)
+        self._dynamics.advance(self._delay_line.popleft())
+        self._output = self._dynamics.output()
         self.step_index += 1
         self._measure()
         return realized.copy()

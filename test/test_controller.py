@@ -127,9 +127,9 @@ def test_perturbed_plants_robust(paper, uncertainty):
     on = svd.controlled(EPSILON)
     d = sim.disturbance_profile
     if uncertainty == 'full_block_random':
-        pert = sim._perturbation
-        true_gain = ((np.eye(650) + 0.1 * pert.output_matrix) @ model.interaction_matrix()
-                     @ (np.eye(130) + 0.1 * pert.input_matrix))  # w_I(0) = w_O(0) = 0.1
+        delta_i, delta_o = sim.perturbation_matrices
+        true_gain = ((np.eye(650) + 0.1 * delta_o) @ model.interaction_matrix()
+                     @ (np.eye(130) + 0.1 * delta_i))  # w_I(0) = w_O(0) = 0.1
         directions = true_gain @ svd.v[:, on]
         coef = np.linalg.lstsq(directions, -d, rcond=None)[0]
         best = two_sigma(d + directions @ coef)

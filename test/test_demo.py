@@ -221,9 +221,9 @@ def test_full_block_scenario_within_25_percent_of_the_true_plants_best(paper, tm
     metrics = _run('fig11_full_block', tmp_path)
     sim = PlantSimulator(model, SimulatorConfig(sample_time_s=T_S,
                                                 uncertainty='full_block_random', seed=0))
-    pert, d = sim._perturbation, sim.disturbance_profile
-    true_gain = ((np.eye(650) + 0.1 * pert.output_matrix) @ model.interaction_matrix()
-                 @ (np.eye(130) + 0.1 * pert.input_matrix))  # w_I(0) = w_O(0) = 0.1
+    (delta_i, delta_o), d = sim.perturbation_matrices, sim.disturbance_profile
+    true_gain = ((np.eye(650) + 0.1 * delta_o) @ model.interaction_matrix()
+                 @ (np.eye(130) + 0.1 * delta_i))  # w_I(0) = w_O(0) = 0.1
     directions = true_gain @ svd.v[:, svd.controlled(0.12)]
     coef = np.linalg.lstsq(directions, -d, rcond=None)[0]
     true_best = two_sigma(d + directions @ coef)

@@ -10,7 +10,7 @@ from cd_control.controller import SvdController
 from cd_core.metrics import two_sigma
 from cd_core.model import load_model
 from cd_core.weights import Weights
-from cd_design.sampled import DiscreteSiso, SampledPlant, closed_loop_poles, zoh
+from cd_design.sampled import closed_loop_poles, DiscreteSiso, SampledPlant, zoh
 from cd_design.sampled_tuning import (analyse_sampled_loop, imc_discrete_controller,
                                       sampled_fastest_robust_lambda, sampled_nominal_lambda_limit,
                                       sampled_rs_peak)
@@ -45,7 +45,7 @@ def test_discrete_system_refuses_no_sample_time():
 
 
 def test_dead_time_must_be_whole_samples():
-    """theta = 120 s is 6 samples of 20 s; 7 s is not a whole number of samples."""
+    """The dead time 120 s is 6 samples of 20 s; 7 s is not a whole number of samples."""
     assert SampledPlant(THETA_S, TAU_S, T_S).delay_samples == 6
     with pytest.raises(ValueError, match='whole number'):
         SampledPlant(THETA_S, TAU_S, 7.0)

@@ -2,12 +2,12 @@
 
 from cd_core.limits import ActuatorLimits, bending
 from cd_core.model import load_model
-from cd_plant_sim.perturbations import (frequency_response, make_perturbation, pade3,
-                                        PerturbationWeight)
+from cd_plant_sim.perturbations import pade3, PerturbationWeight
 from cd_plant_sim.simulator import dead_time_samples, PlantSimulator, SimulatorConfig
 from cd_plant_sim.simulator import SimulatorError
 import numpy as np
 import pytest
+from scipy import signal
 
 
 @pytest.fixture(scope='module')
@@ -110,28 +110,110 @@ def test_other_disturbances(paper, tmp_path):
                                                                               'short.npy')}))
 
 
+def whole_zoh_step(num, den, sample_time_s, delay_samples, steps):
+    """Return the step response of z^-N ZOH{num/den} at k = 0..steps (scipy, independent)."""
+    n_d, d_d, _ = signal.cont2discrete((num, den), sample_time_s, method='zoh')
+    _, (y,) = signal.dstep((np.ravel(n_d), np.ravel(d_d), sample_time_s), n=steps + 1)
+    return np.concatenate([np.zeros(delay_samples), y.ravel()])[:steps + 1]
+
+
+def io_factor(sign):
+    """Return (num, den) of 1 + w(s) sign Pade3(s) (w of eq. 46, 2 min Pade)."""
+    w_num, w_den = PerturbationWeight().num_den()
+    p_num, p_den = pade3(120.0)
+    den = np.polymul(w_den, p_den)
+    return np.polyadd(den, sign * np.polymul(w_num, p_num)), den
+
+
+def simulated_step(sim, actuator, steps):
+    """Return the profile after a unit step of one actuator, k = 0..steps, shape (steps+1, m)."""
+    u = np.zeros(sim.model.n_actuators)
+    u[actuator] = 1.0
+    out = [sim.profile()]
+    for _ in range(steps):
+        sim.step(u)
+        out.append(sim.profile())
+    return np.array(out)
+
+
 @pytest.mark.parametrize('name,sign', [('pade_delay', 1.0), ('neg_pade_delay', -1.0)])
-def test_pade_perturbation_frequency_response(name, sign):
-    """The discrete input multiplier equals 1 + w_I(jw) Delta(jw) well below Nyquist."""
-    pert = make_perturbation(name, 3, 4, 2.0, np.random.default_rng(0))
-    omega = np.array([1e-4, 1e-3, 5e-3])  # rad/s; Nyquist is pi / 2 rad/s
-    s = 1j * omega
-    num, den = pade3(120.0)
-    expected = PerturbationWeight()(s) * sign * np.polyval(num, s) / np.polyval(den, s)
-    # A zero-order-hold equivalent delays the strictly proper part by about half a sample:
-    # H(e^{jwT}) ~ D + (G(jw) - D) exp(-j w T / 2), D = G(inf) = sign w_I(inf) (-1) = -sign.
-    feedthrough = -sign
-    np.testing.assert_allclose(frequency_response(pert.input_bank, omega),
-                               feedthrough + (expected - feedthrough) * np.exp(-s * 1.0),
-                               rtol=2e-3)
-    np.testing.assert_allclose(np.abs(np.polyval(num, s) / np.polyval(den, s)), 1.0,
-                               rtol=1e-12)
+def test_scalar_perturbation_is_the_zoh_of_the_whole_product(paper, name, sign):
+    """
+    Step response = P_CD column x the ZOH of (1 + w Delta)^2 p as one piece (issue 11, item 4).
+
+    The independent reference multiplies the polynomials and discretizes with scipy's
+    cont2discrete; 1e-9 relative to the response peak.
+    """
+    sim = PlantSimulator(paper, SimulatorConfig(disturbance='none', uncertainty=name))
+    f_num, f_den = io_factor(sign)
+    num = np.polymul(f_num, f_num)
+    den = np.polymul(np.polymul(f_den, f_den), [paper.tau_s, 1.0])
+    shape = whole_zoh_step(num, den, 20.0, 6, 60)
+    column = paper.interaction_matrix()[:, 60]
+    expected = shape[:, None] * column[None, :]
+    got = simulated_step(sim, 60, 60)
+    np.testing.assert_allclose(got, expected, rtol=0, atol=1e-9 * np.abs(expected).max())
 
 
-def test_full_block_perturbation_has_unit_norm():
+def test_pade_perturbation_gain_at_one_rad_per_min(paper):
+    """
+    The perturbed plant's sampled gain at 1 rad/min follows the continuous (1 + w Pade)^2 p.
+
+    Below Nyquist (9.4 rad/min) the ZOH of the whole product is close to the continuous
+    frequency response times the hold's half-sample lag; the old chained filters were not.
+    """
+    sim = PlantSimulator(paper, SimulatorConfig(disturbance='none', uncertainty='pade_delay'))
+    (term,) = sim._dynamics.terms
+    omega = np.array([1.0 / 60.0])
+    z = np.exp(1j * omega * 20.0)
+    bank = term.bank
+    a, b, c = bank.a[0], bank.b[0], bank.c[0]
+    discrete = c @ np.linalg.solve(z[0] * np.eye(bank.order) - a, b)
+    f_num, f_den = io_factor(1.0)
+    s = 1j * omega[0]
+    continuous = (np.polyval(f_num, s) / np.polyval(f_den, s)) ** 2 / (paper.tau_s * s + 1.0)
+    hold = np.exp(-s * 10.0) * np.sinc(omega[0] * 10.0 / np.pi)
+    assert abs(discrete) == pytest.approx(abs(continuous * hold), rel=0.03)
+
+
+def test_scalar_dynamic_perturbation_checks_its_input(paper):
+    """A custom Delta must be a stable proper rational function; the message says so."""
+    for bad in ({'input': {'num': [1.0, 0.0, 0.0], 'den': [1.0, 1.0]}},
+                {'input': {'num': [1.0], 'den': [1.0, -1.0]}},
+                {'output': {'num': 'x'}}):
+        with pytest.raises(SimulatorError, match='scalar_dynamic'):
+            PlantSimulator(paper, SimulatorConfig(uncertainty='scalar_dynamic',
+                                                  uncertainty_params=bad))
+
+
+def test_full_block_plant_is_the_zoh_of_each_product(paper):
+    """
+    (I + w D_O) P p (I + w D_I): every term discretized whole (scipy reference), 1e-9.
+
+    y = P f0 + (D_O P + P D_I) f1 + D_O P D_I f2 with f0 = ZOH{p}, f1 = ZOH{w p}, f2 = ZOH{w^2 p}.
+    """
+    sim = PlantSimulator(paper, SimulatorConfig(disturbance='none',
+                                                uncertainty='full_block_random', seed=3))
+    delta_i, delta_o = sim.perturbation_matrices
+    w_num, w_den = PerturbationWeight().num_den()
+    lag = ([1.0], [paper.tau_s, 1.0])
+    f0 = whole_zoh_step(*lag, 20.0, 6, 40)
+    f1 = whole_zoh_step(w_num, np.polymul(w_den, lag[1]), 20.0, 6, 40)
+    f2 = whole_zoh_step(np.polymul(w_num, w_num), np.polymul(np.polymul(w_den, w_den), lag[1]),
+                        20.0, 6, 40)
+    p = paper.interaction_matrix()
+    e = np.zeros(130)
+    e[70] = 1.0
+    expected = (np.outer(f0, p @ e) + np.outer(f1, delta_o @ p @ e + p @ delta_i @ e)
+                + np.outer(f2, delta_o @ p @ delta_i @ e))
+    got = simulated_step(sim, 70, 40)
+    np.testing.assert_allclose(got, expected, rtol=0, atol=1e-9 * np.abs(expected).max())
+
+
+def test_full_block_perturbation_has_unit_norm(paper):
     """Delta_I and Delta_O of full_block_random have spectral norm 1 (Fig. 11)."""
-    pert = make_perturbation('full_block_random', 13, 40, 20.0, np.random.default_rng(1))
-    assert np.linalg.norm(pert.input_matrix, 2) == pytest.approx(1.0, rel=1e-12)
-    assert np.linalg.norm(pert.output_matrix, 2) == pytest.approx(1.0, rel=1e-12)
-    np.testing.assert_allclose(frequency_response(pert.output_bank, np.array([1e-6])),
-                               0.1, rtol=1e-3)  # w_O(0) = 0.1, eq. (47)
+    sim = PlantSimulator(paper, SimulatorConfig(uncertainty='full_block_random', seed=1))
+    delta_i, delta_o = sim.perturbation_matrices
+    assert delta_i.shape == (130, 130) and delta_o.shape == (650, 650)
+    assert np.linalg.norm(delta_i, 2) == pytest.approx(1.0, rel=1e-12)
+    assert np.linalg.norm(delta_o, 2) == pytest.approx(1.0, rel=1e-12)
