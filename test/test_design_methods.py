@@ -143,24 +143,22 @@ def test_full_block_design_files_round_trip(full_block, tmp_path):
     assert loaded.summary()['details']['d1'] == full_block.info['d1']
 
 
-#: The sampled-model DK controller does not settle on the Pade-delay plant: a sustained
-#: oscillation between 1.0 and 1.67 times the best achievable 2-sigma, still 1.0..1.64 after
-#: 10 h (found while wiring the method in; not yet explained). The seed's Pade design settles.
-SAMPLED_OSCILLATES = pytest.mark.xfail(strict=True, reason='dk sampled design oscillates on '
-                                       'the pade_delay plant (see SAMPLED_OSCILLATES)')
-
-
-@pytest.mark.parametrize('design_model', [pytest.param('sampled', marks=SAMPLED_OSCILLATES),
-                                          'pade'])
+@pytest.mark.parametrize('design_model', ['sampled', 'pade'])
 def test_dk_closed_loop_on_the_pade_delay_plant(model, dk, design_model):
-    """DK controller, Pade-delay plant: stable, the streak removed to the best achievable."""
+    """
+    DK controller, Pade-delay plant: stable, the streak removed to the best achievable in 2 h.
+
+    The sampled-model design used to oscillate on the simulator's plant: the perturbation
+    filters were discretized apart from the plant, which made its loop marginal. On the plant
+    discretized in one piece (issue 11, item 4) it settles, more slowly than the Pade design.
+    """
     if design_model != dk.info['design_model']:
         dk = compute_design(model, {'method': 'dk_full_order', 'dk_design_model': design_model})
     sim = PlantSimulator(model, SimulatorConfig(sample_time_s=T_S, uncertainty='pade_delay'))
     controller = SvdController(dk.u, dk.v, dk.new_mode_bank(), dk.controlled)
     controller.start(sim.actuator_positions)
     sigmas, setpoints = [], []
-    for _ in range(181):  # 60 min
+    for _ in range(361):  # 2 h
         profile = sim.profile()
         sigmas.append(two_sigma(profile))
         step = controller.update(profile)
@@ -169,7 +167,7 @@ def test_dk_closed_loop_on_the_pade_delay_plant(model, dk, design_model):
         sim.step(step.setpoints)
     sigmas, setpoints = np.array(sigmas), np.array(setpoints)
     best = two_sigma(best_achievable(sim.disturbance_profile, dk.u[:, dk.controlled]))
-    assert sigmas[-1] <= 1.25 * best
+    assert sigmas[-1] <= 1.01 * best
     last = sigmas[-30:]  # the last 10 minutes barely move
     assert np.ptp(last) <= 0.01 * sigmas[0]
     moves = np.abs(np.diff(setpoints[-30:], axis=0)).max()
