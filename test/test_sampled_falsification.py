@@ -110,7 +110,7 @@ def test_worst_case_perturbation_destabilizes_lambda_218(paper):
 
 
 def test_random_admissible_perturbations_leave_lambda_600_stable(paper):
-    """At lambda = 600 s (sampled RS mu 0.35): 50 random all-pass Delta of norm <= 1, all stable."""
+    """At lambda = 600 s (sampled RS mu 0.35): 50 random all-pass Delta, norm <= 1, all stable."""
     model, _, plant = paper
     controller = imc_discrete_controller('pi', 600.0, model.theta_s, model.tau_s, T_S)
     assert robust_stability_peak(plant, controller, Weights()).value < 1.0
