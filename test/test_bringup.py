@@ -27,6 +27,7 @@ from rclpy.node import Node
 from rclpy.task import Future
 from rosbags.highlevel import AnyReader
 from std_msgs.msg import String
+from reference_values import streak_open_loop_two_sigma  # noqa: I100 - test folder helper
 
 pytestmark = pytest.mark.ros
 ROOT = Path(__file__).resolve().parent.parent
@@ -237,7 +238,7 @@ def test_two_namespaces_side_by_side_do_not_hear_each_other() -> None:
     try:
         executor.spin_until_future_complete(both, timeout_sec=TIMEOUT_S)
         assert both.done(), f'both loops did not run 10 steps: {steps}'
-        assert first['/pmA'] == pytest.approx(0.2801, abs=1e-4)
+        assert first['/pmA'] == pytest.approx(streak_open_loop_two_sigma(), rel=1e-9)
         assert first['/pmB'] == pytest.approx(2 * first['/pmA'], rel=1e-9)
         topics = dict(probe.get_topic_names_and_types())
         assert '/profile' not in topics and '/actuator_setpoints' not in topics

@@ -16,6 +16,7 @@ from cd_design.svd import plant_svd
 from cd_plant_sim.simulator import PlantSimulator, SimulatorConfig
 import numpy as np
 import pytest
+from reference_values import streak_open_loop_two_sigma  # noqa: I100 - test folder helper
 
 T_S = 20.0
 #: The mu-optimal IMC-PI lambda of seed section 5.3 (8.26 min); test_design_tuning checks it.
@@ -60,13 +61,13 @@ def per_minute(sigmas):
 
 
 def test_streak_removed_to_best_achievable(paper):
-    """Epsilon 0.12, mu-optimal lambda: 2-sigma at 60 min within 5 % of best, near monotone."""
+    """Epsilon 0.12, mu-optimal lambda: 2-sigma at 60 min within 1 % of best, near monotone."""
     model, svd = paper
     sim = PlantSimulator(model, SimulatorConfig(sample_time_s=T_S))
     sigmas, _ = run(sim, make_controller(model, svd), 181)
     best = two_sigma(best_achievable(sim.disturbance_profile, svd.u[:, svd.controlled(EPSILON)]))
-    assert sigmas[0] == pytest.approx(0.2801, abs=1e-4)  # open loop, as `demo --open-loop`
-    assert sigmas[180] <= 1.05 * best
+    assert sigmas[0] == pytest.approx(streak_open_loop_two_sigma(), rel=1e-9)  # open loop
+    assert sigmas[180] <= 1.01 * best
     assert best < 0.1 * sigmas[0]
     minutes = per_minute(sigmas)
     # Near monotone: no minute is worse than the best so far by more than 2 % of the open loop.
@@ -114,13 +115,13 @@ def test_all_modes_epsilon_zero_is_stable(paper):
     sim = PlantSimulator(model, SimulatorConfig(sample_time_s=T_S))
     sigmas, setpoints = run(sim, make_controller(model, svd, epsilon=0.0), 271)
     best = two_sigma(best_achievable(sim.disturbance_profile, svd.u[:, svd.controlled(0.0)]))
-    assert sigmas[-1] <= 1.05 * best
+    assert sigmas[-1] <= 1.01 * best
     assert np.max(np.abs(setpoints[-30:] - setpoints[-1])) < 1e-3 * np.max(np.abs(setpoints))
 
 
 @pytest.mark.parametrize('uncertainty', ['pade_delay', 'neg_pade_delay', 'full_block_random'])
 def test_perturbed_plants_robust(paper, uncertainty):
-    """With each perturbation of Figs. 9-11: stable and within 25 % of best after 90 min."""
+    """With each perturbation of Figs. 9-11: stable and within 1 % of best after 90 min."""
     model, svd = paper
     sim = PlantSimulator(model, SimulatorConfig(sample_time_s=T_S, uncertainty=uncertainty))
     sigmas, setpoints = run(sim, make_controller(model, svd), 271)
@@ -135,7 +136,7 @@ def test_perturbed_plants_robust(paper, uncertainty):
         best = two_sigma(d + directions @ coef)
     else:
         best = two_sigma(best_achievable(d, svd.u[:, on]))
-    assert sigmas[-1] <= 1.25 * best
+    assert sigmas[-1] <= 1.01 * best
     # Stable: the last 10 minutes barely move.
     assert np.ptp(sigmas[-30:]) < 0.05 * best
 

@@ -44,7 +44,7 @@ def test_node_runs_a_dk_design_file_and_adopts_its_epsilon(dk_file):
         design = controller.design
         best = two_sigma(best_achievable(plant.sim.disturbance_profile,
                                          design.u[:, design.sigma > 0.2]))
-        assert last['profile_2sigma'] <= 1.05 * best  # 60 simulated min, nominal plant
+        assert last['profile_2sigma'] <= 1.01 * best  # 60 simulated min, nominal plant
         u = np.array([codec.from_msg(m, expected_shape=130) for m in setpoints])
         assert np.all(np.isfinite(u))
         # lambda is meaningless for a DK design: a lambda the IMC check would refuse passes.

@@ -32,6 +32,7 @@ import pytest
 from rclpy.serialization import serialize_message
 from rosbags.highlevel import AnyReader
 from std_msgs.msg import String
+from reference_values import streak_open_loop_two_sigma  # noqa: I100 - test folder helper
 
 ROOT = Path(__file__).resolve().parent.parent
 SHIPPED = ['fig10_neg_pade', 'fig11_full_block', 'fig7_all_modes', 'fig8_epsilon', 'fig9_pade',
@@ -153,7 +154,7 @@ def test_demo_short_run_writes_a_bag_and_a_report(tmp_path: Path, capsys) -> Non
     assert demo.main(['--minutes', '10', '--out', str(tmp_path), '--ros-args',
                       '--log-level', 'warn']) == 0
     out, err = capsys.readouterr()
-    assert 'profile 2-sigma: open loop 0.2801 lbs' in out
+    assert f'profile 2-sigma: open loop {streak_open_loop_two_sigma():.4f} lbs' in out
     assert f"report: {tmp_path / 'report'}" in out
     progress = [line for line in err.splitlines() if '/10 min' in line]
     assert 2 <= len(progress) <= 6 and progress[-1].startswith('[####################] 10/10')
@@ -199,24 +200,25 @@ def _last_minutes(metrics: dict, minutes: float) -> np.ndarray:
 
 
 @pytest.mark.parametrize('name, epsilon, bound, minutes', [
-    ('fig8_epsilon', 0.12, 1.05, 60.0), ('fig7_all_modes', 0.0, 1.05, 90.0),
-    ('fig9_pade', 0.12, 1.25, 90.0), ('fig10_neg_pade', 0.12, 1.25, 90.0)])
+    ('fig8_epsilon', 0.12, 1.01, 60.0), ('fig7_all_modes', 0.0, 1.01, 90.0),
+    ('fig9_pade', 0.12, 1.01, 90.0), ('fig10_neg_pade', 0.12, 1.01, 90.0)])
 def test_scenarios_meet_the_closed_loop_bounds(paper, tmp_path, name, epsilon, bound,
                                                minutes) -> None:
-    """Final 2-sigma within the issue's bound of the best achievable, and settled."""
+    """Final 2-sigma within 1 % of the best achievable, and settled."""
     model, svd = paper
     metrics = _run(name, tmp_path)
     assert metrics['duration_s'] == pytest.approx(minutes * 60.0)
     d = PlantSimulator(model, SimulatorConfig(sample_time_s=T_S)).disturbance_profile
     best = two_sigma(best_achievable(d, svd.u[:, svd.controlled(epsilon)]))
     assert metrics['best_achievable_2sigma'] == pytest.approx(best, rel=1e-9)
-    assert metrics['open_loop_2sigma'] == pytest.approx(0.2801, abs=1e-4)
+    open_loop = streak_open_loop_two_sigma()
+    assert metrics['open_loop_2sigma'] == pytest.approx(open_loop, rel=1e-9)
     assert metrics['final_2sigma'] <= bound * best
     assert np.ptp(_last_minutes(metrics, 10.0)) < 0.05 * best  # stable: barely moves
 
 
 def test_full_block_scenario_within_25_percent_of_the_true_plants_best(paper, tmp_path):
-    """Fig. 11: within 25 % of the least-squares best over the true plant's directions."""
+    """Fig. 11: within 1 % of the least-squares best over the true plant's directions."""
     model, svd = paper
     metrics = _run('fig11_full_block', tmp_path)
     sim = PlantSimulator(model, SimulatorConfig(sample_time_s=T_S,
@@ -227,7 +229,7 @@ def test_full_block_scenario_within_25_percent_of_the_true_plants_best(paper, tm
     directions = true_gain @ svd.v[:, svd.controlled(0.12)]
     coef = np.linalg.lstsq(directions, -d, rcond=None)[0]
     true_best = two_sigma(d + directions @ coef)
-    assert metrics['final_2sigma'] <= 1.25 * true_best
+    assert metrics['final_2sigma'] <= 1.01 * true_best
     assert np.ptp(_last_minutes(metrics, 10.0)) < 0.05 * true_best
 
 
@@ -282,7 +284,8 @@ def test_demo_help_and_bad_arguments(capsys) -> None:
 def test_open_loop_option_still_works(capsys) -> None:
     """``demo --open-loop --minutes 10`` prints the open-loop 2-sigma as before."""
     assert demo.main(['--open-loop', '--minutes', '10']) == 0
-    assert 'open-loop profile 2-sigma: 0.2801 lbs' in capsys.readouterr().out
+    expected = f'open-loop profile 2-sigma: {streak_open_loop_two_sigma():.4f} lbs'
+    assert expected in capsys.readouterr().out
 
 
 def test_demo_exits_0_on_sigint_with_the_bag_closed(tmp_path: Path) -> None:
