@@ -10,10 +10,12 @@ from cd_control.controller import SvdController
 from cd_core.metrics import two_sigma
 from cd_core.model import load_model
 from cd_core.weights import Weights
-from cd_design.sampled import closed_loop_poles, DiscreteSiso, SampledPlant, zoh
+from cd_design.mu import mu_upper_bound
+from cd_design.sampled import (closed_loop_poles, DiscreteSiso, sampled_closed_loop,
+                               SampledPlant, zoh)
 from cd_design.sampled_tuning import (analyse_sampled_loop, imc_discrete_controller,
-                                      sampled_fastest_robust_lambda, sampled_nominal_lambda_limit,
-                                      sampled_rs_peak)
+                                      sampled_fastest_robust_lambda, sampled_mu_optimal_lambda,
+                                      sampled_nominal_lambda_limit, sampled_rs_peak)
 from cd_design.siso import imc_mode_bank, imc_parameters
 from cd_design.svd import plant_svd
 from cd_design.tuning import imc_mu_curve, nominal_lambda_limit, robust_stability_peak
@@ -95,9 +97,7 @@ def test_paper_machine_sampled_robustness():
     assert robust_stability_peak(218.5, THETA_S, TAU_S, WEIGHTS) < 1.0
     assert sampled_rs_peak(218.5, THETA_S, TAU_S, T_S, WEIGHTS) > 1.0
     assert sampled_rs_peak(600.0, THETA_S, TAU_S, T_S, WEIGHTS) < 1.0
-    fastest = sampled_fastest_robust_lambda(THETA_S, TAU_S, T_S, WEIGHTS)
-    assert 218.5 < fastest < 600.0
-    assert sampled_rs_peak(fastest, THETA_S, TAU_S, T_S, WEIGHTS) == pytest.approx(1.0, abs=1e-6)
+    assert 218.5 < sampled_fastest_robust_lambda(THETA_S, TAU_S, T_S, WEIGHTS) < 600.0
 
 
 @pytest.fixture(scope='module')
@@ -139,3 +139,26 @@ def test_nominal_limit_falsified_in_the_time_domain(paper):
     at_80 = streak_two_sigma(paper, 80.0, steps)
     assert below[-1] > 10 * below[0] and at_80[-1] > 10 * at_80[0]
     assert above[-1] < 0.2 * above[0]
+
+
+@pytest.mark.parametrize('theta_s, tau_s, sample_time_s, tau_p_s', [
+    (1.0, 0.5, 0.5, 2.5),              # a fast coating line: theta 1 s, T 0.5 s
+    (7200.0, 1800.0, 600.0, 18000.0)])  # a slow process: theta 2 h
+def test_grid_follows_the_plant(theta_s, tau_s, sample_time_s, tau_p_s):
+    """
+    The grid scales with theta, tau and pi / T: the refined peak is interior and is the true one.
+
+    Reference: the same M on a dense 20,000-point grid over the same band (the refined peak may
+    only exceed it, by the resolution of that grid).
+    """
+    weights = Weights(tau_p_s=tau_p_s)
+    choice = sampled_mu_optimal_lambda(theta_s, tau_s, sample_time_s, weights)
+    assert not choice.at_bound and not choice.analysis.rp.at_grid_end
+    omega = choice.analysis.omega_rad_s
+    assert omega[-1] == pytest.approx(0.9999 * np.pi / sample_time_s, rel=1e-12)
+    plant = SampledPlant(theta_s, tau_s, sample_time_s)
+    ctrl = imc_discrete_controller('pi', choice.lambda_s, theta_s, tau_s, sample_time_s)
+    dense = np.logspace(np.log10(omega[0]), np.log10(omega[-1]), 20000)
+    dense_peak = mu_upper_bound(sampled_closed_loop(plant, ctrl, weights, dense)).mu.max()
+    assert dense_peak <= choice.analysis.rp.value * (1 + 1e-7)
+    assert choice.analysis.rp.value == pytest.approx(dense_peak, rel=1e-5)

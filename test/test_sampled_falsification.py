@@ -14,7 +14,8 @@ from cd_core.metrics import two_sigma
 from cd_core.model import load_model
 from cd_core.weights import Weights
 from cd_design.sampled import sampled_closed_loop, SampledPlant
-from cd_design.sampled_tuning import imc_discrete_controller, robust_stability_peak
+from cd_design.sampled_tuning import (imc_discrete_controller, robust_stability_peak,
+                                      sampled_fastest_robust_lambda)
 from cd_design.siso import imc_mode_bank, imc_parameters
 from cd_design.svd import plant_svd
 from cd_design.tuning import robust_stability_peak as continuous_rs_peak
@@ -127,3 +128,14 @@ def test_random_admissible_perturbations_leave_lambda_600_stable(paper):
                                               'output': random_all_pass()}, 721)
         assert sigmas[-1] < 0.1 * sigmas[0]
         assert sigmas[-180:].max() <= 1.001 * sigmas[-360:-180].max()  # the last hour settles
+
+
+def test_fastest_robust_lambda_is_where_the_determinant_meets_norm_one(paper):
+    """At the sampled fastest robust lambda the smallest destabilizing Delta has norm 1."""
+    model, _, plant = paper
+    weights = Weights()
+    fastest = sampled_fastest_robust_lambda(model.theta_s, model.tau_s, T_S, weights)
+    controller = imc_discrete_controller('pi', fastest, model.theta_s, model.tau_s, T_S)
+    omega = robust_stability_peak(plant, controller, weights).omega_rad_s
+    m = sampled_closed_loop(plant, controller, weights, np.array([omega]))[0]
+    assert smallest_destabilizing(m[:2, :2])[0] == pytest.approx(1.0, rel=1e-6)
