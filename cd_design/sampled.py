@@ -188,7 +188,7 @@ class SampledPlant:
 
     def discrete_lag(self) -> DiscreteSiso:
         """Return ZOH{1 / (tau s + 1)} (without the delay)."""
-        return zoh(*self.lag, self.sample_time_s)
+        return _weighted_pieces(self, None)[0]
 
     def weighted_responses(self, weights: Weights, omega_rad_s: np.ndarray
                            ) -> Tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -201,8 +201,11 @@ class SampledPlant:
 
 
 @lru_cache(maxsize=64)
-def _weighted_pieces(plant: SampledPlant, weights: Weights) -> Tuple[DiscreteSiso, ...]:
+def _weighted_pieces(plant: SampledPlant,
+                     weights: Optional[Weights]) -> Tuple[DiscreteSiso, ...]:
     """Return ZOH{p}, ZOH{w_I p}, ZOH{w_O p}, ZOH{w_O w_I p} (cached: searches reuse them)."""
+    if weights is None:
+        return (zoh(*plant.lag, plant.sample_time_s),)
     w_i, w_o = weights.w_i.num_den(), weights.w_o.num_den()
     pieces = (_polymul(plant.lag), _polymul(w_i, plant.lag), _polymul(w_o, plant.lag),
               _polymul(w_o, w_i, plant.lag))

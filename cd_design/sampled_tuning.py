@@ -104,14 +104,15 @@ def _refined_peak(values: np.ndarray, omega: np.ndarray,
     best_value, best_omega = float(values[i]), float(omega[i])
     if hi > lo:
         found = minimize_scalar(lambda x: -at_omega(float(np.exp(x))), bounds=(lo, hi),
-                                method='bounded', options={'xatol': 1e-6})
+                                method='bounded', options={'xatol': 1e-5})
         if -found.fun > best_value:
             best_value, best_omega = float(-found.fun), float(np.exp(found.x))
     return Peak(best_value, best_omega, bool(at_end))
 
 
 def analyse_sampled_loop(plant: SampledPlant, controller: DiscreteSiso, weights: Weights,
-                         omega_rad_s: Optional[np.ndarray] = None) -> SampledAnalysis:
+                         omega_rad_s: Optional[np.ndarray] = None,
+                         refine: bool = True) -> SampledAnalysis:
     """
     Return nominal stability and the mu peaks of the sampled loop of ``controller``.
 
@@ -125,6 +126,8 @@ def analyse_sampled_loop(plant: SampledPlant, controller: DiscreteSiso, weights:
         w_I, w_O, w_P of eq. (46)-(48).
     omega_rad_s : array_like, optional
         Grid up to Nyquist; default :func:`cd_design.sampled.sampled_frequency_grid`.
+    refine : bool
+        Refine both peaks between their grid neighbours (False: the grid maxima, for searches).
 
     """
     omega = (sampled_frequency_grid(plant.theta_s, plant.tau_s, plant.sample_time_s)
@@ -141,6 +144,12 @@ def analyse_sampled_loop(plant: SampledPlant, controller: DiscreteSiso, weights:
         return float(mu_upper_bound(sampled_closed_loop(plant, controller, weights,
                                                         np.array([w]))).mu[0])
 
+    if not refine:
+        i, j = int(np.argmax(bound.mu)), int(np.argmax(mu_rs))
+        ends = (0, omega.size - 1)
+        return SampledAnalysis(radius, omega, bound.mu, mu_rs, bound.d_scales,
+                               Peak(float(bound.mu[i]), float(omega[i]), i in ends),
+                               Peak(float(mu_rs[j]), float(omega[j]), j in ends))
     return SampledAnalysis(radius, omega, bound.mu, mu_rs, bound.d_scales,
                            _refined_peak(bound.mu, omega, rp_at),
                            robust_stability_peak(plant, controller, weights, omega))
@@ -235,7 +244,12 @@ def sampled_mu_optimal_lambda(theta_s: float, tau_s: float, sample_time_s: float
                               weights: Weights, form: str = 'pi',
                               omega_rad_s: Optional[np.ndarray] = None, n_coarse: int = 16,
                               xtol: float = 1e-5) -> SampledLambda:
-    """Return the lambda minimizing the sampled loop's refined robust-performance mu peak."""
+    """
+    Return the lambda minimizing the sampled loop's robust-performance mu peak.
+
+    The search minimizes the grid maximum (smooth enough for Brent on a 400-point grid); the
+    analysis returned at the chosen lambda has both peaks refined.
+    """
     plant = SampledPlant(theta_s, tau_s, sample_time_s)
     low, high = _lambda_range(theta_s, tau_s, sample_time_s, form)
     cache: Dict[float, SampledAnalysis] = {}
@@ -244,7 +258,8 @@ def sampled_mu_optimal_lambda(theta_s: float, tau_s: float, sample_time_s: float
         if log_lam not in cache:
             controller = imc_discrete_controller(form, float(np.exp(log_lam)), theta_s, tau_s,
                                                  sample_time_s)
-            cache[log_lam] = analyse_sampled_loop(plant, controller, weights, omega_rad_s)
+            cache[log_lam] = analyse_sampled_loop(plant, controller, weights, omega_rad_s,
+                                                  refine=False)
         return cache[log_lam].rp.value
 
     grid = np.linspace(np.log(low), np.log(high), n_coarse)
@@ -255,7 +270,10 @@ def sampled_mu_optimal_lambda(theta_s: float, tau_s: float, sample_time_s: float
     best = min(cache, key=lambda k: cache[k].rp.value)
     at_bound = bool(np.isclose(best, grid[0], atol=2 * xtol)
                     or np.isclose(best, grid[-1], atol=2 * xtol))
-    return SampledLambda(float(np.exp(best)), cache[best], at_bound)
+    lambda_s = float(np.exp(best))
+    controller = imc_discrete_controller(form, lambda_s, theta_s, tau_s, sample_time_s)
+    return SampledLambda(lambda_s, analyse_sampled_loop(plant, controller, weights, omega_rad_s),
+                         at_bound)
 
 
 def sampled_fastest_robust_lambda(theta_s: float, tau_s: float, sample_time_s: float,
