@@ -142,6 +142,13 @@ class PlantDynamics:
                               delta_output @ matrix @ delta_input)],
                    deltas=(delta_input, delta_output))
 
+    def steady_state_gain(self) -> np.ndarray:
+        """Return the plant's steady-state gain (m x n): sum_j L_j f_j(1) (no dead time)."""
+        gain = np.zeros_like(self.terms[0].matrix)
+        for term in self.terms:
+            gain += term.bank.dc_gain()[0] * term.matrix
+        return gain
+
     def output(self) -> np.ndarray:
         """Return y[k] from the current states (no feedthrough)."""
         zero = np.zeros(self.terms[0].bank.channels)

@@ -153,6 +153,9 @@ def test_scalar_perturbation_is_the_zoh_of_the_whole_product(paper, name, sign):
     expected = shape[:, None] * column[None, :]
     got = simulated_step(sim, 60, 60)
     np.testing.assert_allclose(got, expected, rtol=0, atol=1e-9 * np.abs(expected).max())
+    # Delta(0) = +-1 (a Pade delay): the steady-state gain is (1 +- w(0))^2 P = (1 +- 0.1)^2 P.
+    np.testing.assert_allclose(sim.true_gain(), (1 + 0.1 * sign) ** 2 * paper.interaction_matrix(),
+                               rtol=1e-9, atol=1e-12)
 
 
 def test_pade_perturbation_gain_at_one_rad_per_min(paper):
@@ -215,5 +218,8 @@ def test_full_block_perturbation_has_unit_norm(paper):
     sim = PlantSimulator(paper, SimulatorConfig(uncertainty='full_block_random', seed=1))
     delta_i, delta_o = sim.perturbation_matrices
     assert delta_i.shape == (130, 130) and delta_o.shape == (650, 650)
+    true_gain = ((np.eye(650) + 0.1 * delta_o) @ paper.interaction_matrix()
+                 @ (np.eye(130) + 0.1 * delta_i))  # w(0) = 0.1, eq. (46)
+    np.testing.assert_allclose(sim.true_gain(), true_gain, rtol=1e-9, atol=1e-12)
     assert np.linalg.norm(delta_i, 2) == pytest.approx(1.0, rel=1e-12)
     assert np.linalg.norm(delta_o, 2) == pytest.approx(1.0, rel=1e-12)
