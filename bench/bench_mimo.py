@@ -17,7 +17,7 @@ gains, delay as a 3rd-order Pade) it times:
 and then the decoupled mu-synthesis for the 650 x 130 paper machine and a 10,000 x 1,000 machine.
 Compared where both finish: gamma (the H-inf norm both minimize, D = I) and the repeated-scalar
 robust-performance mu (Pade plant) of each controller; the MIMO controller's mu is evaluated mode
-by mode after checking that V^T K U is diagonal (``mimo_reference.mode_mu``). Peak memory is the
+by mode after checking that V^T K U is diagonal (``mimo_benchmark.mode_mu``). Peak memory is the
 tracemalloc peak of one run (numpy and slycot work arrays are allocated through numpy), times
 from a separate untraced run except for the MIMO synthesis. Growth
 exponents: log-log least squares of time and peak memory against n.
@@ -38,7 +38,7 @@ if str(ROOT) not in sys.path:
 from cd_core.model import load_model, model_from_dict  # noqa: E402
 from cd_core.weights import Weights  # noqa: E402
 from cd_design.dk import dk_full_order, dk_mode_bank, siso_generalized_plant  # noqa: E402
-from cd_design.mimo_reference import mimo_hinf, mode_mu  # noqa: E402
+from cd_design.mimo_benchmark import mimo_hinf, mode_mu  # noqa: E402
 from cd_design.mu import default_frequency_grid  # noqa: E402
 from cd_design.svd import plant_svd  # noqa: E402
 import control as ct  # noqa: E402

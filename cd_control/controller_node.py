@@ -67,8 +67,10 @@ PARAMETERS = (
     ParamSpec('sample_time', 20.0, 'Controller sample time T', 's', minimum=0.0,
               exclusive_minimum=True, read_only=True),
     ParamSpec('lambda', 495.6, 'IMC closed-loop time constant of every controlled mode '
-              '(eq. 29-31); the paper mu-optimal value is 495.6 s', 's', minimum=0.0,
-              maximum=1e7, exclusive_minimum=True),
+              "(eq. 29-31); default the seed's 8.26 min (section 5.3); the mu-optimal value "
+              "for the model and weights is the design's lambda_s (design/summary), which "
+              'use_design_tuning takes', 's', minimum=0.0, maximum=1e7,
+              exclusive_minimum=True),
     ParamSpec('epsilon', 0.12, 'Modes with singular value <= epsilon are left uncontrolled',
               'units of P_CD', minimum=0.0, maximum=1e6),
     ParamSpec('controller_form', 'pi', 'IMC-PI (eq. 31) or IMC-PID (eq. 29-30)',

@@ -114,7 +114,7 @@ class ControllerDesign:
     def from_design(cls, design: Design, model: CdModel) -> 'ControllerDesign':
         """Return the validated controller view of a computed or loaded :class:`Design`."""
         return cls.from_arrays(design.u, design.v, design.sigma, design.modes.to_rows(),
-                               design.summary(), model)
+                               design.summary().to_dict(), model)
 
     @classmethod
     def from_arrays(cls, u: np.ndarray, v: np.ndarray, sigma: np.ndarray,

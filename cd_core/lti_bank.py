@@ -9,6 +9,7 @@ q: vectorized over channels, no Python loop per channel.
 
 from typing import Optional, Sequence, Tuple
 
+from cd_core.lti import Lti
 import numpy as np
 from scipy import signal
 
@@ -58,7 +59,8 @@ class SisoBank:
         Shapes (c, q, q), (c, q), (c, q), (c,). A channel of lower order is padded with
         zero states.
     sample_time_s : float
-        Sample time in seconds (kept for checks; the arithmetic does not use it).
+        Sample time in seconds, > 0: the bank is discrete (the arithmetic does not use it;
+        :meth:`frequency_response` and :meth:`system` do).
 
     """
 
@@ -77,6 +79,9 @@ class SisoBank:
                 raise ValueError(f'SisoBank {name} has shape {getattr(self, name).shape}, '
                                  f'expected {shape} for {channels} channels of order {order}')
         self.sample_time_s = float(sample_time_s)
+        if not (np.isfinite(self.sample_time_s) and self.sample_time_s > 0):
+            raise ValueError(f'a SisoBank is discrete: sample_time_s must be > 0 s, got '
+                             f'{sample_time_s!r}')
         self.state = np.zeros((channels, order))
 
     @classmethod
@@ -116,6 +121,16 @@ class SisoBank:
         y = self.output(u)
         self.advance(u)
         return y
+
+    def system(self, channel: int = 0) -> Lti:
+        """Return one channel as a discrete :class:`Lti` (dt = the bank's sample time)."""
+        return Lti(self.a[channel], self.b[channel], self.c[channel], self.d[channel],
+                   dt=self.sample_time_s)
+
+    def frequency_response(self, omega_rad_s: np.ndarray, channel: int = 0) -> np.ndarray:
+        """Return one channel's response at z = e^{j omega T}, shape omega.shape (complex)."""
+        omega = np.asarray(omega_rad_s, dtype=float)
+        return self.system(channel).response(omega)[:, 0, 0].reshape(omega.shape)
 
     def dc_gain(self) -> np.ndarray:
         """Return each channel's steady-state gain C (I - A)^-1 B + D (inf at a pole z=1)."""

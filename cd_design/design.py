@@ -6,56 +6,112 @@ controllable modes (section 3.3), lambda (mu-optimal or given, section 4), the d
 controllers at the sample time (eq. 29-31, :mod:`cd_design.siso`), and the mu curves of the one
 SISO problem that, by Corollary 8, stands for every controlled mode. Nothing here imports rclpy.
 
-Design parameters (``params`` mapping; seconds everywhere, the names of the ``design`` node):
-
-================  ==========  ===========================================================
-key               default     meaning
-================  ==========  ===========================================================
-``method``        ``imc_pi``  ``imc_pi`` (eq. 31), ``imc_pid`` (eq. 29-30), ``dk_full_order``
-                              (section 5.2) or ``full_block`` (section 5.4, :mod:`.methods`)
-``lambda``        ``auto``    ``auto`` (mu-optimal) or the IMC time constant in s (> 0);
-                              IMC methods only (ignored by the others)
-``epsilon``       0.12        modes with sigma_i <= epsilon are not controlled (units of P_CD)
-``tau_p``         None        tau_p of w_P in s, eq. (48) (same as ``weights.tau_p_s``); None:
-                              the weights' (300 s), 480 s for ``full_block`` (section 5.4)
-``dk_design_model`` pade      ``dk_full_order``: ``pade`` (the seed's model) or ``sampled``
-``dk_reduced``    False       ``dk_full_order``: run the balanced truncation
-``weights``       paper       flat weight parameters, see :mod:`cd_core.weights`
-``sample_time``   20.0        controller sample time T in s
-``n_frequencies`` 400         points of the log frequency grid 1e-4..1e2 rad/min
-================  ==========  ===========================================================
-
-``model`` and ``use_sim_time`` are accepted and ignored (the model is the first argument).
+The design parameters (names, types, defaults, ranges and units, the names of the ``design``
+node) are the table :data:`cd_design.params.DESIGN_PARAMETERS`, checked by
+:func:`cd_design.params.parse_design_params`; a ``weights`` mapping of
+:meth:`cd_core.weights.Weights.from_dict` keys is accepted too. The method-dependent fields of a
+design are a :class:`MethodFields`: :func:`imc_method` here, the full-order methods in
+:mod:`cd_design.methods`.
 """
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 import hashlib
 import json
 import math
-from typing import Any, Dict, Mapping
+from typing import Any, Dict, List, Mapping, Optional, Union
 
 from cd_core.lti_bank import SisoBank
 from cd_core.weights import Weights
-from cd_design.method_names import DEFAULT_TAU_P_S, DESIGN_MODELS, FULL_ORDER_METHODS
-from cd_design.method_names import IMC_DESIGN_METHODS
+from cd_design.method_names import DESIGN_METHODS, FULL_ORDER_METHODS, IMC_DESIGN_METHODS
 from cd_design.mu import default_frequency_grid, robust_stability_mu
+from cd_design.params import DesignConfig, parse_design_params
 from cd_design.siso import IMC_FORMS, imc_mode_bank, imc_parameters
 from cd_design.svd import plant_svd
 from cd_design.tuning import fastest_robust_lambda, imc_closed_loop, imc_mu_curve
 from cd_design.tuning import mu_optimal_lambda, nominal_lambda_limit, robust_stability_peak
 import numpy as np
 
-__all__ = ['DESIGN_METHODS', 'Design', 'compute_design', 'design_hash', 'parse_design_params',
-           'robust_stability_mu_peak']
+__all__ = ['DESIGN_METHODS', 'Design', 'DesignSummary', 'MethodFields', 'compute_design',
+           'design_hash', 'parse_design_params', 'robust_stability_mu_peak']
 
-#: Every method this module computes.
-DESIGN_METHODS = IMC_DESIGN_METHODS + FULL_ORDER_METHODS
-_DEFAULTS = {'method': 'imc_pi', 'lambda': 'auto', 'epsilon': 0.12, 'tau_p': None,
-             'weights': None, 'sample_time': 20.0, 'n_frequencies': 400,
-             'dk_design_model': 'pade', 'dk_reduced': False}
 #: 1-D extras up to this size also go into the summary's ``details`` as lists.
 _SUMMARY_LIST_SIZE = 32
-_IGNORED = ('model', 'use_sim_time')
+#: A JSON scalar of ``Design.info``.
+InfoValue = Union[str, int, float, bool]
+
+
+@dataclass(frozen=True, eq=False)
+class MethodFields:
+    """
+    The fields of a :class:`Design` that depend on the method (IMC, DK, full block).
+
+    Attributes are those of :class:`Design` with the same names; every array is read-only.
+    """
+
+    modes: SisoBank
+    lambda_s: float
+    lambda_rs_limit_s: float
+    omega_rad_s: np.ndarray
+    mu: np.ndarray
+    mu_rs: np.ndarray
+    d_scales: np.ndarray
+    mu_peak: float
+    mu_peak_omega_rad_s: float
+    extras: Dict[str, np.ndarray] = field(default_factory=dict)
+    info: Dict[str, InfoValue] = field(default_factory=dict)
+
+    def as_kwargs(self) -> Dict[str, Any]:
+        """Return the fields by name (shallow: the arrays are shared, not copied)."""
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+
+@dataclass(frozen=True)
+class DesignSummary:
+    """
+    The summary of a design, as published on design/summary and written to design.yaml.
+
+    Times in seconds (``lambda_min`` in minutes). ``lambda_s``, ``lambda_min`` and
+    ``lambda_rs_limit_s`` are None without a value (NaN); the full-order methods have no single
+    lambda, so :meth:`to_dict` leaves the lambda keys out and adds ``lambda_note`` and
+    ``details`` (their ``info`` and short 1-D ``extras``).
+    """
+
+    method: str
+    form: str
+    lambda_s: Optional[float]
+    lambda_min: Optional[float]
+    epsilon: float
+    sample_time_s: float
+    n_controlled: int
+    n_modes: int
+    n_lanes: int
+    n_actuators: int
+    mu_peak: float
+    mu_peak_omega_rad_s: float
+    mu_rs_peak: float
+    lambda_rs_limit_s: Optional[float]
+    sigma_max: float
+    sigma_min_controlled: float
+    theta_s: float
+    tau_s: float
+    tau_p_s: float
+    weights: Dict[str, float]
+    model_name: str
+    model_fingerprint: str
+    design_hash: str
+    details: Optional[Dict[str, Union[InfoValue, List[float]]]] = None
+
+    def to_dict(self) -> Dict[str, Any]:
+        """Return the JSON-serializable mapping (strict JSON: no NaN)."""
+        out = {f.name: getattr(self, f.name) for f in fields(self) if f.name != 'details'}
+        out['weights'] = dict(self.weights)
+        if self.method not in IMC_DESIGN_METHODS:
+            # No single lambda: leave the keys out (a consumer keeps its own lambda).
+            for key in ('lambda_s', 'lambda_min'):
+                out.pop(key)
+            out['lambda_note'] = f'the lambda parameter is not used by {self.method}'
+            out['details'] = dict(self.details or {})
+        return out
 
 
 @dataclass(frozen=True, eq=False)
@@ -129,7 +185,7 @@ class Design:
     model_fingerprint: str
     design_hash: str = field(default='')
     extras: Dict[str, np.ndarray] = field(default_factory=dict)
-    info: Dict[str, Any] = field(default_factory=dict)
+    info: Dict[str, InfoValue] = field(default_factory=dict)
 
     @property
     def form(self) -> str:
@@ -150,40 +206,32 @@ class Design:
         """Return an independent copy of the mode controllers with zero state."""
         return SisoBank.from_rows(self.modes.to_rows(), self.sample_time_s)
 
-    def summary(self) -> Dict[str, Any]:
-        """Return the JSON-serializable summary, as published on design/summary."""
+    def summary(self) -> DesignSummary:
+        """Return the design's summary: design/summary and design.yaml hold its ``to_dict``."""
         sig = self.sigma[self.controlled]
-        out = {
-            'method': self.method, 'form': self.form,
-            'lambda_s': _finite(self.lambda_s), 'lambda_min': _finite(self.lambda_s / 60.0),
-            'epsilon': float(self.epsilon), 'sample_time_s': float(self.sample_time_s),
-            'n_controlled': self.n_controlled, 'n_modes': int(self.sigma.size),
-            'n_lanes': int(self.u.shape[0]), 'n_actuators': int(self.v.shape[0]),
-            'mu_peak': float(self.mu_peak),
-            'mu_peak_omega_rad_s': float(self.mu_peak_omega_rad_s),
-            'mu_rs_peak': float(self.mu_rs_peak),
-            'lambda_rs_limit_s': _finite(self.lambda_rs_limit_s),
-            'sigma_max': float(self.sigma[0]) if self.sigma.size else 0.0,
-            'sigma_min_controlled': float(sig.min()) if sig.size else 0.0,
-            'theta_s': float(self.theta_s), 'tau_s': float(self.tau_s),
-            'tau_p_s': float(self.tau_p_s), 'weights': self.weights.to_dict(),
-            'model_name': self.model_name, 'model_fingerprint': self.model_fingerprint,
-            'design_hash': self.design_hash,
-        }
+        details: Optional[Dict[str, Union[InfoValue, List[float]]]] = None
         if self.method not in IMC_DESIGN_METHODS:
-            # No single lambda: leave the keys out (a consumer keeps its own lambda).
-            for key in ('lambda_s', 'lambda_min'):
-                out.pop(key)
-            out['lambda_note'] = f'the lambda parameter is not used by {self.method}'
             details = dict(self.info)
             details.update({key: [float(x) for x in value] for key, value in
                             sorted(self.extras.items())
                             if value.ndim == 1 and value.size <= _SUMMARY_LIST_SIZE})
-            out['details'] = details
-        return out
+        return DesignSummary(
+            method=self.method, form=self.form, lambda_s=_finite(self.lambda_s),
+            lambda_min=_finite(self.lambda_s / 60.0), epsilon=float(self.epsilon),
+            sample_time_s=float(self.sample_time_s), n_controlled=self.n_controlled,
+            n_modes=int(self.sigma.size), n_lanes=int(self.u.shape[0]),
+            n_actuators=int(self.v.shape[0]), mu_peak=float(self.mu_peak),
+            mu_peak_omega_rad_s=float(self.mu_peak_omega_rad_s),
+            mu_rs_peak=float(self.mu_rs_peak), lambda_rs_limit_s=_finite(self.lambda_rs_limit_s),
+            sigma_max=float(self.sigma[0]) if self.sigma.size else 0.0,
+            sigma_min_controlled=float(sig.min()) if sig.size else 0.0,
+            theta_s=float(self.theta_s), tau_s=float(self.tau_s), tau_p_s=float(self.tau_p_s),
+            weights=self.weights.to_dict(), model_name=self.model_name,
+            model_fingerprint=self.model_fingerprint, design_hash=self.design_hash,
+            details=details)
 
 
-def _finite(value: float) -> Any:
+def _finite(value: float) -> Optional[float]:
     """Return ``value`` as a float, or None for NaN/inf (strict JSON)."""
     value = float(value)
     return value if math.isfinite(value) else None
@@ -211,71 +259,50 @@ def design_hash(design: Design) -> str:
     return digest.hexdigest()
 
 
-def parse_design_params(params: Mapping[str, Any]) -> Dict[str, Any]:
+def _frozen(*arrays: np.ndarray) -> List[np.ndarray]:
+    """Return read-only copies of ``arrays``."""
+    out = [np.array(a) for a in arrays]
+    for array in out:
+        array.setflags(write=False)
+    return out
+
+
+def imc_method(cfg: DesignConfig, theta: float, tau: float, sigma: np.ndarray,
+               controlled: np.ndarray) -> MethodFields:
     """
-    Return the checked design parameters with defaults filled in (see the module docstring).
+    Return the method-dependent fields of the IMC-PI/PID design (section 5.3, eq. 29-31).
 
     Raises
     ------
     ValueError
-        Naming the offending key: unknown keys, a method not (yet) available, a lambda that is
-        neither ``auto`` nor a positive number, a negative epsilon, a non-positive sample time.
+        For a given lambda at or below the nominal stability limit.
 
     """
-    params = dict(params or {})
-    unknown = sorted(set(params) - set(_DEFAULTS) - set(_IGNORED))
-    if unknown:
-        raise ValueError(f'unknown design parameter(s) {unknown}; known: {sorted(_DEFAULTS)}')
-    out = {k: params.get(k, v) for k, v in _DEFAULTS.items()}
-    method = str(out['method'])
-    if method not in DESIGN_METHODS:
-        raise ValueError(f"design method '{method}' is unknown; use one of {DESIGN_METHODS}")
-    lam = out['lambda']
-    if isinstance(lam, str) and lam.strip().lower() == 'auto':
-        lam = 'auto'
+    form, weights = cfg.form, cfg.weights
+    omega = default_frequency_grid(cfg.n_frequencies)
+    if cfg.lambda_s is None:
+        search = mu_optimal_lambda(theta, tau, weights, form, omega)
+        lambda_s, curve = search.lambda_s, search.curve
     else:
-        try:
-            lam = float(lam)
-        except (TypeError, ValueError) as err:
-            raise ValueError(f"lambda must be 'auto' or seconds > 0, got {lam!r}") from err
-        if not (np.isfinite(lam) and lam > 0):
-            raise ValueError(f"lambda must be 'auto' or seconds > 0, got {lam!r}")
-    for key, low_ok in (('epsilon', True), ('sample_time', False)):
-        try:
-            value = float(out[key])
-        except (TypeError, ValueError) as err:
-            raise ValueError(f'{key} must be a number, got {out[key]!r}') from err
-        if not np.isfinite(value) or value < 0 or (value == 0 and not low_ok):
-            raise ValueError(f'{key} must be finite and {">=" if low_ok else ">"} 0, '
-                             f'got {value}')
-        out[key] = value
-    weight_params = dict(out['weights'] or {})
-    if out['tau_p'] is None and 'tau_p_s' not in weight_params and 'tau_p' not in weight_params \
-            and method in DEFAULT_TAU_P_S:
-        out['tau_p'] = DEFAULT_TAU_P_S[method]
-    if out['tau_p'] is not None:
-        tau_p = float(out['tau_p'])
-        given = weight_params.get('tau_p_s', weight_params.get('tau_p'))
-        if given is not None and float(given) != tau_p:
-            raise ValueError(f'tau_p {tau_p} s disagrees with weights tau_p {given} s')
-        weight_params.pop('tau_p', None)
-        weight_params['tau_p_s'] = tau_p
-    n_freq = int(out['n_frequencies'])
-    if n_freq < 50:
-        raise ValueError(f'n_frequencies must be >= 50, got {n_freq}')
-    if out['dk_design_model'] not in DESIGN_MODELS:
-        raise ValueError(f'dk_design_model must be one of {DESIGN_MODELS}, '
-                         f"got {out['dk_design_model']!r}")
-    if not isinstance(out['dk_reduced'], (bool, np.bool_)):
-        raise ValueError(f"dk_reduced must be true or false, got {out['dk_reduced']!r}")
-    return {'method': method, 'form': method.split('_', 1)[1], 'lambda': lam,
-            'epsilon': out['epsilon'], 'sample_time_s': out['sample_time'],
-            'weights': Weights.from_dict(weight_params), 'n_frequencies': n_freq,
-            'dk_design_model': str(out['dk_design_model']),
-            'dk_reduced': bool(out['dk_reduced'])}
+        lambda_s = cfg.lambda_s
+        limit = nominal_lambda_limit(theta, tau, form)
+        if lambda_s <= limit:
+            raise ValueError(f'lambda {lambda_s} s is at or below the nominal stability limit '
+                             f'{limit:.6g} s of the IMC-{form.upper()} loop')
+        curve = imc_mu_curve(lambda_s, theta, tau, weights, form, omega)
+    mu_rs = robust_stability_mu(imc_closed_loop(lambda_s, theta, tau, weights, form, omega))
+    bank = imc_mode_bank(imc_parameters(form, lambda_s, theta, tau), sigma, controlled,
+                         cfg.sample_time_s)
+    mu, mu_rs, d_scales, omega = _frozen(curve.mu, mu_rs, curve.d_scales, omega)
+    return MethodFields(modes=bank, lambda_s=float(lambda_s),
+                        lambda_rs_limit_s=fastest_robust_lambda(theta, tau, weights, form,
+                                                                omega),
+                        omega_rad_s=omega, mu=mu, mu_rs=mu_rs, d_scales=d_scales,
+                        mu_peak=float(curve.peak),
+                        mu_peak_omega_rad_s=float(curve.peak_omega_rad_s))
 
 
-def compute_design(model: Any, params: Mapping[str, Any] = None) -> Design:
+def compute_design(model: Any, params: Optional[Mapping[str, Any]] = None) -> Design:
     """
     Return the robust SVD design of ``model`` (a :class:`cd_core.model.CdModel`).
 
@@ -294,53 +321,24 @@ def compute_design(model: Any, params: Mapping[str, Any] = None) -> Design:
 
     """
     cfg = parse_design_params(params or {})
-    form, weights = cfg['form'], cfg['weights']
     theta, tau = float(model.theta_s), float(model.tau_s)
     svd = plant_svd(model.interaction_matrix())
-    controlled = svd.controlled(cfg['epsilon']).copy()
+    controlled = svd.controlled(cfg.epsilon).copy()
     if not np.any(controlled):
-        raise ValueError(f"epsilon {cfg['epsilon']} leaves no controlled mode "
+        raise ValueError(f'epsilon {cfg.epsilon} leaves no controlled mode '
                          f'(largest singular value {svd.sigma[0]:.4g})')
-    if cfg['method'] in FULL_ORDER_METHODS:
+    method = imc_method
+    if cfg.method in FULL_ORDER_METHODS:
         # Loaded on use: they pull in python-control and slycot, which a controller never needs.
         from cd_design.methods import dk_method, full_block_method
-        method = dk_method if cfg['method'] == 'dk_full_order' else full_block_method
-        fields = method(cfg, theta, tau, svd.sigma, controlled)
-        return _finish(Design(method=cfg['method'], u=svd.u, v=svd.v, sigma=svd.sigma,
-                              controlled=controlled, epsilon=cfg['epsilon'],
-                              sample_time_s=cfg['sample_time_s'], weights=weights,
-                              mu_rs_peak=float(np.max(fields['mu_rs'])), theta_s=theta,
-                              tau_s=tau, model_name=str(model.name),
-                              model_fingerprint=model.fingerprint(), **fields))
-    omega = default_frequency_grid(cfg['n_frequencies'])
-    if cfg['lambda'] == 'auto':
-        search = mu_optimal_lambda(theta, tau, weights, form, omega)
-        lambda_s, curve = search.lambda_s, search.curve
-    else:
-        lambda_s = cfg['lambda']
-        limit = nominal_lambda_limit(theta, tau, form)
-        if lambda_s <= limit:
-            raise ValueError(f'lambda {lambda_s} s is at or below the nominal stability limit '
-                             f'{limit:.6g} s of the IMC-{form.upper()} loop')
-        curve = imc_mu_curve(lambda_s, theta, tau, weights, form, omega)
-    mu_rs = robust_stability_mu(imc_closed_loop(lambda_s, theta, tau, weights, form, omega))
-    params_imc = imc_parameters(form, lambda_s, theta, tau)
-    bank = imc_mode_bank(params_imc, svd.sigma, controlled, cfg['sample_time_s'])
-    frozen = [np.array(a) for a in (curve.mu, mu_rs, curve.d_scales, omega)]
-    controlled = controlled.copy()
-    for array in frozen + [controlled]:
-        array.setflags(write=False)
-    design = Design(method=cfg['method'], u=svd.u, v=svd.v, sigma=svd.sigma,
-                    controlled=controlled, modes=bank, lambda_s=float(lambda_s),
-                    epsilon=cfg['epsilon'], sample_time_s=cfg['sample_time_s'],
-                    weights=weights, omega_rad_s=frozen[3], mu=frozen[0], mu_rs=frozen[1],
-                    d_scales=frozen[2], mu_peak=float(curve.peak),
-                    mu_peak_omega_rad_s=float(curve.peak_omega_rad_s),
-                    mu_rs_peak=float(np.max(mu_rs)),
-                    lambda_rs_limit_s=fastest_robust_lambda(theta, tau, weights, form, omega),
-                    theta_s=theta, tau_s=tau, model_name=str(model.name),
-                    model_fingerprint=model.fingerprint())
-    return _finish(design)
+        method = dk_method if cfg.method == 'dk_full_order' else full_block_method
+    result = method(cfg, theta, tau, svd.sigma, controlled)
+    return _finish(Design(method=cfg.method, u=svd.u, v=svd.v, sigma=svd.sigma,
+                          controlled=controlled, epsilon=cfg.epsilon,
+                          sample_time_s=cfg.sample_time_s, weights=cfg.weights,
+                          mu_rs_peak=float(np.max(result.mu_rs)), theta_s=theta, tau_s=tau,
+                          model_name=str(model.name), model_fingerprint=model.fingerprint(),
+                          **result.as_kwargs()))
 
 
 def _finish(design: Design) -> Design:
@@ -351,7 +349,7 @@ def _finish(design: Design) -> Design:
 
 
 def robust_stability_mu_peak(lambda_s: float, theta: float, tau: float,
-                             weights: Weights = None, form: str = 'pi') -> float:
+                             weights: Optional[Weights] = None, form: str = 'pi') -> float:
     """
     Return the robust-stability mu peak (eq. 35) of the IMC loop at ``lambda_s`` seconds.
 

@@ -96,7 +96,7 @@ def save_design(design: Design, out_dir: Union[str, Path]) -> Tuple[Path, Path]:
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    summary = design.summary()
+    summary = design.summary().to_dict()
     meta = {key: summary.get(key) for key in _META}
     if design.info:
         meta['info'] = design.info

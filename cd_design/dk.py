@@ -51,35 +51,26 @@ because of the Pade, not of the discretization, hence ``sampled``. Times in seco
 
 from dataclasses import dataclass, field
 import time
-from typing import Dict, List, Optional, Tuple
+from typing import Dict, List, NamedTuple, Optional, Tuple, Union
 
+from cd_core.lti import Lti, ss_response
 from cd_core.lti_bank import SisoBank
 from cd_core.weights import Weights
 from cd_design.dfit import DFit, fit_d_scale
+from cd_design.generalized_plant import discrete_fopdt, lft_response, scaled_plant
+from cd_design.generalized_plant import siso_generalized_plant
+from cd_design.hinf import hinf_synthesis
 from cd_design.method_names import DESIGN_MODELS
-from cd_design.mimo_reference import closed_loop_stable, discrete_fopdt, generalized_plant
-from cd_design.mimo_reference import hinf_norm, hinf_synthesis, lft_response, scaled_plant
-from cd_design.mimo_reference import ss_response
-from cd_design.mu import closed_loop_from_responses, default_frequency_grid, mu_upper_bound
+from cd_design.mu import closed_loop_from_responses, default_frequency_grid, fopdt_response
+from cd_design.mu import mu_upper_bound, MuUpperBound
+from cd_design.norms import closed_loop_stable, hinf_norm
 from cd_design.siso import scaled_mode_bank
 import control as ct
 import numpy as np
 from scipy import signal
 
 __all__ = ['DESIGN_MODELS', 'DkResult', 'design_grid', 'discrete_mode_loop', 'discrete_mu',
-           'discretize_controller', 'dk_full_order', 'dk_mode_bank', 'reduce_controller',
-           'siso_generalized_plant']
-
-Abcd = Tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
-
-#: ``pade``: the seed's continuous model; ``sampled``: the exact sampled plant (w-plane).
-
-
-def siso_generalized_plant(theta_s: float, tau_s: float, weights: Weights, sigma: float = 1.0,
-                           pade_order: int = 3,
-                           sample_time_s: Optional[float] = None) -> ct.StateSpace:
-    """Return the generalized plant (49) of one mode, inputs [w_I, w_O, w_P, u], 7 states."""
-    return generalized_plant([[sigma]], theta_s, tau_s, weights, pade_order, sample_time_s)
+           'discretize_controller', 'dk_full_order', 'dk_mode_bank', 'reduce_controller']
 
 
 def design_grid(omega_rad_s: np.ndarray, design_model: str,
@@ -99,55 +90,59 @@ def design_grid(omega_rad_s: np.ndarray, design_model: str,
     return omega, 2j / sample_time_s * np.tan(omega * sample_time_s / 2.0)
 
 
-def reduce_controller(k: Abcd, order: int) -> Abcd:
-    """Return the balanced truncation of K to ``order`` states (slycot ab09ad / ab09md)."""
-    sys = ct.balred(ct.ss(*k), int(order), method='truncate')
-    return tuple(np.array(x, dtype=float) for x in (sys.A, sys.B, sys.C, sys.D))
+def reduce_controller(k: Lti, order: int) -> Lti:
+    """Return the balanced truncation of a continuous K to ``order`` states (slycot ab09ad)."""
+    sys = ct.balred(ct.ss(*k.require_continuous('a controller to reduce')), int(order),
+                    method='truncate')
+    return Lti(sys.A, sys.B, sys.C, sys.D)
 
 
-def discretize_controller(k: Abcd, sample_time_s: float, method: str = 'zoh',
-                          prewarp_rad_s: Optional[float] = None) -> Abcd:
-    """Return the discrete (A, B, C, D) of K: ``zoh`` (step invariant) or ``tustin``."""
+def discretize_controller(k: Lti, sample_time_s: float, method: str = 'zoh',
+                          prewarp_rad_s: Optional[float] = None) -> Lti:
+    """Return the discrete K (dt = T) of a continuous K: ``zoh`` (step invariant) or ``tustin``."""
+    k.require_continuous('a controller to discretize')
     if method == 'zoh':
-        ad, bd, cd, dd, _ = signal.cont2discrete(k, sample_time_s, method='zoh')
+        ad, bd, cd, dd, _ = signal.cont2discrete(tuple(k), sample_time_s, method='zoh')
     elif method == 'tustin':
         sys = ct.c2d(ct.ss(*k), sample_time_s, method='tustin', prewarp_frequency=prewarp_rad_s)
         ad, bd, cd, dd = sys.A, sys.B, sys.C, sys.D
     else:
         raise ValueError(f"discretization '{method}' is unknown (use zoh or tustin)")
-    return tuple(np.array(x, dtype=float) for x in (ad, bd, cd, dd))
+    return Lti(ad, bd, cd, dd, dt=float(sample_time_s))
 
 
-def discrete_mode_loop(kd: Abcd, sigma: float, theta_s: float, tau_s: float,
+def discrete_mode_loop(kd: Lti, sigma: float, theta_s: float, tau_s: float,
                        sample_time_s: float) -> np.ndarray:
     """
     Return the closed-loop poles (z) of one mode: discrete K with the exact sampled plant.
 
     The plant is the step-invariant model of sigma exp(-theta s)/(tau s + 1)
     (``mimo_reference.discrete_fopdt``; for theta = 6 T: y[k+1] = a y[k] + sigma (1 - a) u[k-6],
-    a = exp(-T/tau)). The mode controller acts on e = -y (target 0): u = K e.
+    a = exp(-T/tau)). The mode controller acts on e = -y (target 0): u = K e; it must be a
+    discrete :class:`Lti` at ``sample_time_s`` (a continuous one is refused).
     """
     ap, bp, cp, _ = discrete_fopdt(theta_s, tau_s, sample_time_s, sigma)
-    ak, bk, ck, dk = (np.atleast_2d(x) for x in kd)
+    ak, bk, ck, dk = kd.require_discrete(sample_time_s, 'the mode controller')
     if not ak.size:
         return np.linalg.eigvals(ap - bp @ dk @ cp)
     top = np.hstack([ap - bp @ dk @ cp, bp @ ck])
     return np.linalg.eigvals(np.vstack([top, np.hstack([-bk @ cp, ak])]))
 
 
-def discrete_mu(kd: Abcd, theta_s: float, tau_s: float, weights: Weights, sample_time_s: float,
+def discrete_mu(kd: Lti, theta_s: float, tau_s: float, weights: Weights, sample_time_s: float,
                 omega_rad_s: np.ndarray, sigma: float = 1.0) -> Tuple[np.ndarray, np.ndarray]:
     """
     Return (omega, mu) of the sampled loop below the Nyquist frequency (exact delay).
 
     M_i of ``cd_design.mu`` from p_d(e^{j omega T}) (exact ZOH plant), k_d(e^{j omega T}) / sigma
     and the weights at j omega (an approximate sampled-data test: no intersample behaviour).
+    ``kd`` must be a discrete :class:`Lti` at ``sample_time_s``.
     """
+    kd.require_discrete(sample_time_s, 'the controller of the sampled loop')
     omega = np.asarray(omega_rad_s, float)
     omega = omega[omega < np.pi / sample_time_s]
-    z = np.exp(1j * omega * sample_time_s)
-    pd = ss_response(*discrete_fopdt(theta_s, tau_s, sample_time_s), z)[:, 0, 0]
-    kz = ss_response(*kd, z)[:, 0, 0] / sigma
+    pd = discrete_fopdt(theta_s, tau_s, sample_time_s).response(omega)[:, 0, 0]
+    kz = kd.response(omega)[:, 0, 0] / sigma
     m = closed_loop_from_responses(pd, kz, sigma, *weights.evaluate(1j * omega))
     return omega, mu_upper_bound(m).mu
 
@@ -159,11 +154,11 @@ class DkResult:
 
     Attributes
     ----------
-    controller : tuple of numpy.ndarray
-        (A, B, C, D) of k(s), s in rad/s (the w-plane controller for ``sampled``), input
+    controller : Lti
+        Continuous k(s), s in rad/s (the w-plane controller for ``sampled``), input
         target - measured, positive gain.
-    discrete : tuple of numpy.ndarray
-        Discrete (A, B, C, D) at ``sample_time_s`` by ``discretization``.
+    discrete : Lti
+        Discrete k (dt = ``sample_time_s``) by ``discretization``.
     mu_per_step, gamma_per_step : numpy.ndarray
         Peak design-model mu and gamma of each K-step; step 0 has D = I.
     omega_rad_s, mu : numpy.ndarray
@@ -183,8 +178,8 @@ class DkResult:
 
     """
 
-    controller: Abcd
-    discrete: Abcd
+    controller: Lti
+    discrete: Lti
     sample_time_s: float
     discretization: str
     design_model: str
@@ -197,8 +192,8 @@ class DkResult:
     peak_mu_exact: float
     peak_mu_discrete: float
     order: int
-    reduced: Abcd
-    reduced_discrete: Abcd
+    reduced: Lti
+    reduced_discrete: Lti
     reduced_order: int
     reduced_peak_mu: float
     reduced_peak_mu_exact: float
@@ -208,7 +203,7 @@ class DkResult:
     pade_order: int
     prewarp_rad_s: Optional[float] = None
     d_fits: List[Tuple[DFit, DFit]] = field(default_factory=list)
-    timings: Dict[str, object] = field(default_factory=dict)
+    timings: Dict[str, Union[float, List[float]]] = field(default_factory=dict)
     weights: Optional[Weights] = None
 
     def closed_loop(self, reduced: bool = False) -> np.ndarray:
@@ -222,29 +217,81 @@ class DkResult:
 class _Evaluator:
     """mu curves of a controller on the design model, with the exact delay, and discretized."""
 
-    def __init__(self, g, theta_s, tau_s, weights, omega, design_model, period):
+    def __init__(self, g: ct.StateSpace, theta_s: float, tau_s: float, weights: Weights,
+                 omega: np.ndarray, design_model: str, period: float) -> None:
         self.g, self.theta, self.tau, self.weights = g, theta_s, tau_s, weights
         self.full_omega, self.model, self.period = omega, design_model, period
         self.omega, self.s = design_grid(omega, design_model, period)
 
-    def design(self, k: Abcd):
+    def design(self, k: Lti) -> MuUpperBound:
         """Return the MuUpperBound of F_l(G, K) on the design grid."""
         return mu_upper_bound(lft_response(self.g, k, self.s))
 
-    def exact(self, k: Abcd) -> np.ndarray:
+    def exact(self, k: Lti) -> np.ndarray:
         """Return mu with the exact delay (continuous designs only)."""
         if self.model != 'pade':
             return np.full(self.omega.shape, np.nan)
-        s = self.s
-        p = np.exp(-self.theta * s) / (self.tau * s + 1.0)
-        m = closed_loop_from_responses(p, ss_response(*k, s)[:, 0, 0], 1.0,
-                                       *self.weights.evaluate(s))
+        p = fopdt_response(self.theta, self.tau, self.s)
+        m = closed_loop_from_responses(p, ss_response(*k, self.s)[:, 0, 0], 1.0,
+                                       *self.weights.evaluate(self.s))
         return mu_upper_bound(m).mu
 
-    def discrete(self, kd: Abcd) -> float:
+    def discrete(self, kd: Lti) -> float:
         """Return the peak mu of the sampled loop."""
         return float(np.max(discrete_mu(kd, self.theta, self.tau, self.weights, self.period,
                                         self.full_omega)[1]))
+
+
+class _Step(NamedTuple):
+    """One K-step of the DK-iteration: its peak mu, gamma, controller and mu curve."""
+
+    peak: float
+    gamma: float
+    controller: Lti
+    mu: np.ndarray
+
+
+class _Iteration(NamedTuple):
+    """The K-steps, D-fits and timings of one DK-iteration."""
+
+    steps: List[_Step]
+    fits: List[Tuple[DFit, DFit]]
+    k_times: List[float]
+    d_times: List[float]
+
+
+def _iterate(g: ct.StateSpace, ev: _Evaluator, theta_s: float, tau_s: float, d_order: int,
+             max_steps: int, rel_tol: float, suboptimality: float) -> _Iteration:
+    """Run the K- and D-steps until mu stalls or ``max_steps`` K-steps (module docstring)."""
+    # Step 0 (D = I): any stabilizing controller bounds gamma; the IMC-PI at lambda = 2 theta is.
+    lam = 2.0 * theta_s + tau_s
+    bound = hinf_norm(g, Lti(np.zeros((1, 1)), np.ones((1, 1)), np.array([[1.0 / lam]]),
+                             np.array([[tau_s / lam]])))
+    run = _Iteration([], [], [], [])
+    d1: Optional[DFit] = None
+    d2: Optional[DFit] = None
+    for step in range(max(int(max_steps), 1)):
+        gs = scaled_plant(g, d1, d2)
+        if run.steps:
+            bound = hinf_norm(gs, run.steps[-1].controller)
+        syn = hinf_synthesis(gs, 1.05 * bound if np.isfinite(bound) else 10.0,
+                             suboptimality=suboptimality)
+        run.k_times.append(syn.seconds)
+        t0 = time.perf_counter()
+        ub = ev.design(syn.controller)
+        run.steps.append(_Step(float(ub.mu.max()), syn.gamma, syn.controller, ub.mu))
+        steps = run.steps
+        converged = len(steps) > 1 and steps[-2].peak - steps[-1].peak < rel_tol * steps[-2].peak
+        if converged or step == max_steps - 1:
+            run.d_times.append(time.perf_counter() - t0)
+            break
+        weight = (ub.mu / ub.mu.max()) ** 4 + 1e-3
+        # Fitted at |s|: omega, or the w-plane frequency nu for the sampled model.
+        d1 = fit_d_scale(np.abs(ev.s), ub.d_scales[:, 0], d_order, weight)
+        d2 = fit_d_scale(np.abs(ev.s), ub.d_scales[:, 1], d_order, weight)
+        run.fits.append((d1, d2))
+        run.d_times.append(time.perf_counter() - t0)
+    return run
 
 
 def dk_full_order(theta_s: float, tau_s: float, weights: Weights, sample_time_s: float = 20.0,
@@ -298,37 +345,9 @@ def dk_full_order(theta_s: float, tau_s: float, weights: Weights, sample_time_s:
     g = siso_generalized_plant(theta_s, tau_s, weights, 1.0, pade_order,
                                sample_time_s if sampled else None)
     ev = _Evaluator(g, theta_s, tau_s, weights, omega, design_model, sample_time_s)
-    # Step 0 (D = I): any stabilizing controller bounds gamma; the IMC-PI at lambda = 2 theta is.
-    lam = 2.0 * theta_s + tau_s
-    bound = hinf_norm(g, (np.zeros((1, 1)), np.ones((1, 1)), np.array([[1.0 / lam]]),
-                          np.array([[tau_s / lam]])))
-    fits: List[Tuple[DFit, DFit]] = []
-    k_times: List[float] = []
-    d_times: List[float] = []
-    steps: List[tuple] = []
-    d1 = d2 = None
-    for step in range(max(int(max_steps), 1)):
-        gs = scaled_plant(g, d1, d2)
-        if steps:
-            bound = hinf_norm(gs, steps[-1][2])
-        syn = hinf_synthesis(gs, 1.05 * bound if np.isfinite(bound) else 10.0,
-                             suboptimality=suboptimality)
-        k_times.append(syn.seconds)
-        t0 = time.perf_counter()
-        ub = ev.design(syn.controller)
-        steps.append((float(ub.mu.max()), syn.gamma, syn.controller, ub.mu))
-        converged = len(steps) > 1 and steps[-2][0] - steps[-1][0] < rel_tol * steps[-2][0]
-        if converged or step == max_steps - 1:
-            d_times.append(time.perf_counter() - t0)
-            break
-        weight = (ub.mu / ub.mu.max()) ** 4 + 1e-3
-        # Fitted at |s|: omega, or the w-plane frequency nu for the sampled model.
-        d1 = fit_d_scale(np.abs(ev.s), ub.d_scales[:, 0], d_order, weight)
-        d2 = fit_d_scale(np.abs(ev.s), ub.d_scales[:, 1], d_order, weight)
-        fits.append((d1, d2))
-        d_times.append(time.perf_counter() - t0)
-    best = int(np.argmin([st[0] for st in steps]))
-    k, mu = steps[best][2], steps[best][3]
+    run = _iterate(g, ev, theta_s, tau_s, d_order, max_steps, rel_tol, suboptimality)
+    best = min(run.steps, key=lambda st: st.peak)
+    k, mu = best.controller, best.mu
     t0 = time.perf_counter()
     red, red_mu = _choose_reduction(k, g, ev, reduced_order, reduction_tolerance, mu.max())
     t_red = time.perf_counter() - t0
@@ -339,23 +358,23 @@ def dk_full_order(theta_s: float, tau_s: float, weights: Weights, sample_time_s:
     mu_exact, red_exact = ev.exact(k), ev.exact(red)
     return DkResult(
         controller=k, discrete=kd, sample_time_s=float(sample_time_s), discretization=method,
-        design_model=design_model, mu_per_step=np.array([st[0] for st in steps]),
-        gamma_per_step=np.array([st[1] for st in steps]), omega_rad_s=ev.omega, mu=mu,
+        design_model=design_model, mu_per_step=np.array([st.peak for st in run.steps]),
+        gamma_per_step=np.array([st.gamma for st in run.steps]), omega_rad_s=ev.omega, mu=mu,
         mu_exact=mu_exact, peak_mu=float(mu.max()), peak_mu_exact=float(np.max(mu_exact)),
-        peak_mu_discrete=ev.discrete(kd), order=int(k[0].shape[0]), reduced=red,
-        reduced_discrete=red_d, reduced_order=int(red[0].shape[0]), reduced_peak_mu=red_mu,
+        peak_mu_discrete=ev.discrete(kd), order=k.order, reduced=red,
+        reduced_discrete=red_d, reduced_order=red.order, reduced_peak_mu=red_mu,
         reduced_peak_mu_exact=float(np.max(red_exact)),
         reduced_peak_mu_discrete=ev.discrete(red_d), theta_s=float(theta_s),
-        tau_s=float(tau_s), pade_order=int(pade_order), prewarp_rad_s=prewarp, d_fits=fits,
+        tau_s=float(tau_s), pade_order=int(pade_order), prewarp_rad_s=prewarp, d_fits=run.fits,
         weights=weights,
-        timings={'k_steps': k_times, 'd_steps': d_times, 'reduction': t_red,
+        timings={'k_steps': run.k_times, 'd_steps': run.d_times, 'reduction': t_red,
                  'total': time.perf_counter() - t_start})
 
 
-def _choose_reduction(k: Abcd, g: ct.StateSpace, ev: _Evaluator, order: Optional[int],
-                      tolerance: float, full_peak: float) -> Tuple[Abcd, float]:
+def _choose_reduction(k: Lti, g: ct.StateSpace, ev: _Evaluator, order: Optional[int],
+                      tolerance: float, full_peak: float) -> Tuple[Lti, float]:
     """Return (reduced K, its design peak mu): the smallest order within the tolerance."""
-    n = k[0].shape[0]
+    n = k.order
     for q in ([int(order)] if order is not None else range(1, n)):
         red = reduce_controller(k, q)
         if not closed_loop_stable(g, red):
@@ -366,7 +385,7 @@ def _choose_reduction(k: Abcd, g: ct.StateSpace, ev: _Evaluator, order: Optional
     return k, float(full_peak)
 
 
-def _crossover(k: Abcd, tau_s: float, omega: np.ndarray) -> float:
+def _crossover(k: Lti, tau_s: float, omega: np.ndarray) -> float:
     """Return the first frequency (rad/s) where |L| = |p k| falls below 1."""
     s = 1j * omega
     loop = np.abs(ss_response(*k, s)[:, 0, 0] / (tau_s * s + 1.0))
@@ -401,5 +420,5 @@ def dk_mode_bank(result: DkResult, sigma: np.ndarray, controlled: np.ndarray,
             raise ValueError(f'a sampled design is for T = {result.sample_time_s} s only')
         kd = discretize_controller(result.reduced if reduced else result.controller, period,
                                    result.discretization, result.prewarp_rad_s)
-    a, b, c, d = kd
+    a, b, c, d = kd.require_discrete(period, 'the DK mode controller')
     return scaled_mode_bank(a, b[:, 0], c[0], float(d[0, 0]), sigma, controlled, period)

@@ -46,59 +46,29 @@ scales (``FullBlockResult.mode_peaks``).
 
 from dataclasses import dataclass, field
 from functools import cached_property
-from pathlib import Path
 import time
-from typing import Optional, Tuple, Union
+from typing import Any, List, Optional, Tuple, Union
 
+from cd_core.lti import Lti, ss_response
 from cd_core.lti_bank import SisoBank
 from cd_core.weights import Weights
 from cd_design.dfit import DFit
-from cd_design.dk import siso_generalized_plant
-from cd_design.mimo_reference import hinf_synthesis, plant_dynamics, scaled_plant, ss_response
-from cd_design.mu import closed_loop_from_responses, default_frequency_grid
+from cd_design.dk import discretize_controller
+from cd_design.generalized_plant import plant_dynamics, scaled_plant, siso_generalized_plant
+from cd_design.hinf import hinf_synthesis
+from cd_design.mu import closed_loop_from_responses, default_frequency_grid, fopdt_response
+from cd_design.sigma3 import invariants, scaled_sigma_max
 from cd_design.siso import controller_response, discretize_imc, imc_parameters
 import numpy as np
-from scipy import signal
 from scipy.interpolate import RegularGridInterpolator
 from scipy.optimize import minimize, minimize_scalar
 
 __all__ = ['CONTROLLERS', 'EpsilonSweep', 'FullBlockResult', 'ScaleTable', 'full_block_design',
-           'full_block_mode_bank', 'mu_against_epsilon', 'plot_mu_against_epsilon', 'scale_table',
+           'full_block_mode_bank', 'mu_against_epsilon', 'scale_table',
            'shared_scale_peaks']
 
 CONTROLLERS = ('imc_pi', 'hinf')
-_E3 = np.eye(3)
-_PAIRS = ((0, 1), (0, 2), (1, 2))
-_ENTRY = np.array([_E3[j] - _E3[k] for j in range(3) for k in range(3)])[:, :2]
-_MINOR = np.array([_E3[r1] + _E3[r2] - _E3[c1] - _E3[c2] for r1, r2 in _PAIRS
-                   for c1, c2 in _PAIRS])[:, :2]
 _GOLD = (np.sqrt(5.0) - 1.0) / 2.0
-
-
-def _invariants(m: np.ndarray) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Return |m_jk|^2 (..., 9), squared 2 x 2 minors (..., 9) and |det m|^2 (...)."""
-    a1 = np.abs(m.reshape(m.shape[:-2] + (9,))) ** 2
-    minors = [m[..., r1, c1] * m[..., r2, c2] - m[..., r1, c2] * m[..., r2, c1]
-              for r1, r2 in _PAIRS for c1, c2 in _PAIRS]
-    return a1, np.abs(np.stack(minors, axis=-1)) ** 2, np.abs(np.linalg.det(m)) ** 2
-
-
-def _scaled_sigma_max(a1, a2, c3, x: np.ndarray) -> np.ndarray:
-    """
-    Return sigma_max(D M D^-1), D = diag(exp(x0), exp(x1), 1), from the invariants.
-
-    The eigenvalues of A^H A (A = D M D^-1) are the roots of l^3 - c1 l^2 + c2 l - c3 with
-    c1 = sum |a_jk|^2, c2 = sum of squared 2 x 2 minors, c3 = |det M|^2; the largest by the
-    trigonometric formula. ``x`` broadcasts against the invariants' leading shape, last axis 2.
-    """
-    c1 = np.sum(a1 * np.exp(2.0 * x @ _ENTRY.T), axis=-1)
-    c2 = np.sum(a2 * np.exp(2.0 * x @ _MINOR.T), axis=-1)
-    q = np.maximum((c1 * c1 - 3.0 * c2) / 9.0, 0.0)
-    r = (2.0 * c1 ** 3 - 9.0 * c1 * c2 + 27.0 * c3) / 54.0
-    sq = np.sqrt(q)
-    ratio = np.divide(r, sq ** 3, out=np.ones_like(r), where=sq > 0)
-    lam = c1 / 3.0 + 2.0 * sq * np.cos(np.arccos(np.clip(ratio, -1.0, 1.0)) / 3.0)
-    return np.sqrt(np.maximum(lam, 0.0))
 
 
 @dataclass(frozen=True, eq=False)
@@ -153,18 +123,11 @@ def _imc_peaks(log_lam: np.ndarray, x: np.ndarray, theta: float, tau: float, wei
                omega: np.ndarray) -> np.ndarray:
     """Return sup_omega sigma_max of the scaled IMC-PI M_1 for paired (lambda_j, x_j)."""
     s = 1j * omega
-    p = np.exp(-theta * s) / (tau * s + 1.0)
-    w_i, w_o, w_p = weights.evaluate(s)
     lam = np.exp(log_lam)[:, None]
     k = tau / lam * (1.0 + 1.0 / (tau * s[None, :]))  # eq. (31), sigma = 1
-    loop = p * k
-    sens = 1.0 / (1.0 + loop)
-    comp = loop * sens
-    m = np.stack([-w_i * comp, -w_i * k * sens, w_i * k * sens,
-                  w_o * p * sens, -w_o * comp, w_o * comp,
-                  w_p * p * sens, w_p * sens, -w_p * sens], axis=-1)
-    a1, a2, c3 = _invariants(m.reshape(m.shape[:-1] + (3, 3)))
-    return _scaled_sigma_max(a1, a2, c3, x[:, None, :]).max(axis=1)
+    m = closed_loop_from_responses(fopdt_response(theta, tau, s), k, 1.0, *weights.evaluate(s))
+    a1, a2, c3 = invariants(m)
+    return scaled_sigma_max(a1, a2, c3, x[:, None, :]).max(axis=1)
 
 
 def _imc_table(log_e, log_d2, theta, tau, weights, omega, chunk: int = 256):
@@ -194,7 +157,7 @@ def _imc_table(log_e, log_d2, theta, tau, weights, omega, chunk: int = 256):
             np.exp(np.where(fc < fd, c, d)).reshape(shape))
 
 
-def _hinf_peak(e: float, d2: float, g, upper: float) -> Tuple[float, tuple]:
+def _hinf_peak(e: float, d2: float, g: Any, upper: float) -> Tuple[float, Lti]:
     """Return (gamma, controller) of the sigma = 1 problem with constant scales (e, d2)."""
     def const(v: float) -> DFit:
         return DFit(np.array([v]), np.array([1.0]), 0.0, 0.0)
@@ -283,8 +246,9 @@ class FullBlockResult:
     omega_rad_s, mu_curve : numpy.ndarray
         The grid and max over controlled modes of sigma_max(D M_i D^-1) at each frequency (the
         curve behind ``mu``, without the constant uncontrolled term).
-    controllers : list
-        (A, B, C, D) per controlled mode for sigma_i (``hinf``; empty for ``imc_pi``).
+    controllers : list of Lti
+        The continuous controller of each controlled mode for sigma_i (``hinf``; empty for
+        ``imc_pi``).
     table : ScaleTable
     seconds : float
 
@@ -304,7 +268,7 @@ class FullBlockResult:
     mu_exact: float
     omega_rad_s: np.ndarray
     mu_curve: np.ndarray
-    controllers: list = field(default_factory=list)
+    controllers: List[Lti] = field(default_factory=list)
 
 
 def shared_scale_peaks(d1: float, d2: float, sigma: np.ndarray, responses: np.ndarray,
@@ -323,7 +287,7 @@ def shared_scale_peaks(d1: float, d2: float, sigma: np.ndarray, responses: np.nd
     worst = np.zeros(len(omega_rad_s))
     s = 1j * np.asarray(omega_rad_s, float)
     if pade_order is None:
-        p = np.exp(-theta_s * s) / (tau_s * s + 1.0)
+        p = fopdt_response(theta_s, tau_s, s)
     else:
         dyn = plant_dynamics(theta_s, tau_s, pade_order)
         p = ss_response(dyn.A, dyn.B, dyn.C, dyn.D, s)[:, 0, 0]
@@ -387,7 +351,7 @@ def full_block_design(sigma: np.ndarray, epsilon: float, theta_s: float, tau_s: 
         for i, sig in enumerate(sig_c):
             peak0 = float(table(np.log(d1 / sig), np.log(d2)))
             _, (a, b, c, d) = _hinf_peak(d1 / sig, d2, g, 1.2 * peak0)
-            controllers.append((a, b, c / sig, d / sig))
+            controllers.append(Lti(a, b, c / sig, d / sig))
             responses[i] = ss_response(a, b, c / sig, d / sig, 1j * omega)[:, 0, 0]
     exact, worst = shared_scale_peaks(d1, d2, sig_c, responses, theta_s, tau_s, weights, omega,
                                       curve=True)
@@ -419,7 +383,7 @@ def full_block_mode_bank(result: FullBlockResult, sample_time_s: float) -> SisoB
     else:
         parts = []
         for k in result.controllers:
-            a, b, c, d, _ = signal.cont2discrete(k, sample_time_s, method='zoh')
+            a, b, c, d = discretize_controller(k, sample_time_s, 'zoh')
             parts.append((a, b[:, 0], c[0], float(d[0, 0])))
     q = parts[0][0].shape[0]
     r = result.sigma.size
@@ -500,32 +464,3 @@ def mu_against_epsilon(sigma: np.ndarray, theta_s: float, tau_s: float, weights:
             best[k], arg[k, 0] = sol.fun, sol.x
     return EpsilonSweep(np.append(sig[1:], 0.0), np.arange(1, n + 1), best, np.exp(arg[:, 0]),
                         np.exp(arg[:, 1]), sig, table.controller, include_uncontrolled)
-
-
-def plot_mu_against_epsilon(sweep: EpsilonSweep, path: Union[str, Path],
-                            title: Optional[str] = None) -> Path:
-    """Write a PNG of mu and n_controlled against epsilon (matplotlib Agg, no pyplot)."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=(7.0, 4.5), dpi=120)
-    FigureCanvasAgg(fig)
-    ax = fig.add_subplot(1, 1, 1)
-    keep = sweep.epsilon > 0
-    ax.semilogx(sweep.epsilon[keep], sweep.mu[keep], 'o-', ms=2.5, color='C0',
-                label='best shared-scale mu')
-    ax.axhline(1.0, color='grey', lw=0.8, ls='--')
-    ax.set_xlabel('epsilon: singular value threshold (units of P_CD)')
-    ax.set_ylabel('peak mu, full-block uncertainty (-)')
-    ax.grid(True, which='both', lw=0.3)
-    twin = ax.twinx()
-    twin.semilogx(sweep.epsilon[keep], sweep.n_controlled[keep], color='C1', lw=1.0,
-                  label='controlled modes')
-    twin.set_ylabel('number of controlled modes (-)')
-    ax.set_title(title or f'full-block mu against epsilon ({sweep.controller})')
-    lines = ax.get_lines()[:1] + twin.get_lines()
-    ax.legend(lines, [line.get_label() for line in lines], loc='upper left', fontsize=8)
-    fig.tight_layout()
-    path = Path(path)
-    fig.savefig(str(path), format='png')
-    return path

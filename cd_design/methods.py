@@ -5,20 +5,24 @@ The full-order design methods of :func:`cd_design.design.compute_design`, seed s
 k_i = k / sigma_i (Theorem 5, eq. 25). ``full_block`` (:mod:`cd_design.full_block`): shared
 constant scales (d1, d2) and an IMC-PI lambda per mode, plus the mu-against-epsilon sweep.
 
-Each function returns the keyword arguments of :class:`cd_design.design.Design` that depend on
-the method: the mode bank, the mu curves and D-scales, ``lambda_s`` and ``lambda_rs_limit_s``
-(NaN: neither method has a single IMC lambda; full_block's per-mode lambdas are in ``extras``
-and their median in ``info``), ``extras`` (arrays) and ``info`` (JSON scalars).
+Each function returns the :class:`cd_design.design.MethodFields` of its method: the mode bank,
+the mu curves and D-scales, ``lambda_s`` and ``lambda_rs_limit_s`` (NaN: neither method has a
+single IMC lambda; full_block's per-mode lambdas are in ``extras`` and their median in
+``info``), ``extras`` (arrays) and ``info`` (JSON scalars).
 """
 
 from typing import Any, Dict
 
+from cd_core.weights import Weights
+from cd_design.design import Design, InfoValue, MethodFields
 from cd_design.dk import dk_full_order, dk_mode_bank
 from cd_design.full_block import EpsilonSweep, full_block_design, full_block_mode_bank
+from cd_design.full_block import FullBlockResult
 from cd_design.full_block import mu_against_epsilon
-from cd_design.method_names import DEFAULT_TAU_P_S, FULL_ORDER_METHODS  # noqa: F401
-from cd_design.mu import closed_loop_from_responses, default_frequency_grid, mu_upper_bound
-from cd_design.mu import robust_stability_mu
+from cd_design.method_names import FULL_ORDER_METHODS
+from cd_design.mu import closed_loop_from_responses, default_frequency_grid, fopdt_response
+from cd_design.mu import mu_upper_bound, robust_stability_mu
+from cd_design.params import DesignConfig
 from cd_design.siso import controller_response, imc_parameters
 import numpy as np
 
@@ -46,13 +50,13 @@ def _frozen(array: Any) -> np.ndarray:
     return out
 
 
-def dk_method(cfg: Dict[str, Any], theta: float, tau: float, sigma: np.ndarray,
-              controlled: np.ndarray) -> Dict[str, Any]:
+def dk_method(cfg: DesignConfig, theta: float, tau: float, sigma: np.ndarray,
+              controlled: np.ndarray) -> MethodFields:
     """Return the method-dependent Design fields of the DK-iteration design (section 5.2)."""
-    period, model = cfg['sample_time_s'], cfg['dk_design_model']
-    reduced = bool(cfg['dk_reduced'])
-    omega = dk_frequency_grid(model, cfg['n_frequencies'], period)
-    res = dk_full_order(theta, tau, cfg['weights'], period, omega_rad_s=omega,
+    period, model = cfg.sample_time_s, cfg.dk_design_model
+    reduced = cfg.dk_reduced
+    omega = dk_frequency_grid(model, cfg.n_frequencies, period)
+    res = dk_full_order(theta, tau, cfg.weights, period, omega_rad_s=omega,
                         design_model=model)
     bank = dk_mode_bank(res, sigma, controlled, period, reduced=reduced)
     m = res.closed_loop(reduced=reduced)
@@ -60,31 +64,33 @@ def dk_method(cfg: Dict[str, Any], theta: float, tau: float, sigma: np.ndarray,
     mu = res.mu if not reduced else bound.mu
     peak = int(np.argmax(mu))
     kept = int(np.argmin(res.mu_per_step))
-    info = {'design_model': model, 'discretization': res.discretization, 'order': res.order,
-            'reduced_order': res.reduced_order, 'reduced': reduced,
-            'bank_order': res.reduced_order if reduced else res.order, 'kept_step': kept,
-            'n_steps': int(res.mu_per_step.size),
-            'peak_mu_full_order': float(res.peak_mu),
-            'peak_mu_discrete': float(res.reduced_peak_mu_discrete if reduced
-                                      else res.peak_mu_discrete),
-            'reduced_peak_mu': float(res.reduced_peak_mu)}
+    info: Dict[str, InfoValue] = {
+        'design_model': model, 'discretization': res.discretization, 'order': res.order,
+        'reduced_order': res.reduced_order, 'reduced': reduced,
+        'bank_order': res.reduced_order if reduced else res.order, 'kept_step': kept,
+        'n_steps': int(res.mu_per_step.size), 'peak_mu_full_order': float(res.peak_mu),
+        'peak_mu_discrete': float(res.reduced_peak_mu_discrete if reduced
+                                  else res.peak_mu_discrete),
+        'reduced_peak_mu': float(res.reduced_peak_mu)}
     exact = res.reduced_peak_mu_exact if reduced else res.peak_mu_exact
     if np.isfinite(exact):  # pade only
         info['peak_mu_exact_delay'] = float(exact)
     extras = {'mu_per_step': _frozen(res.mu_per_step),
               'gamma_per_step': _frozen(res.gamma_per_step)}
-    return {'modes': bank, 'lambda_s': float('nan'), 'lambda_rs_limit_s': float('nan'),
-            'omega_rad_s': _frozen(res.omega_rad_s), 'mu': _frozen(mu),
-            'mu_rs': _frozen(robust_stability_mu(m)), 'd_scales': _frozen(bound.d_scales),
-            'mu_peak': float(mu[peak]), 'mu_peak_omega_rad_s': float(res.omega_rad_s[peak]),
-            'extras': extras, 'info': info}
+    return MethodFields(modes=bank, lambda_s=float('nan'), lambda_rs_limit_s=float('nan'),
+                        omega_rad_s=_frozen(res.omega_rad_s), mu=_frozen(mu),
+                        mu_rs=_frozen(robust_stability_mu(m)),
+                        d_scales=_frozen(bound.d_scales), mu_peak=float(mu[peak]),
+                        mu_peak_omega_rad_s=float(res.omega_rad_s[peak]), extras=extras,
+                        info=info)
 
 
-def _shared_scale_rs(res: Any, theta: float, tau: float, weights: Any) -> np.ndarray:
+def _shared_scale_rs(res: FullBlockResult, theta: float, tau: float,
+                     weights: Weights) -> np.ndarray:
     """Return the robust-stability curve at the design's shared scales (an upper bound)."""
     omega = res.omega_rad_s
     s = 1j * omega
-    p = np.exp(-theta * s) / (tau * s + 1.0)
+    p = fopdt_response(theta, tau, s)
     w_i, w_o, w_p = weights.evaluate(s)
     sig = res.sigma[res.controlled]
     k = np.stack([controller_response(imc_parameters('pi', lam, theta, tau), omega, sg)
@@ -99,37 +105,37 @@ def _shared_scale_rs(res: Any, theta: float, tau: float, weights: Any) -> np.nda
     return curve
 
 
-def full_block_method(cfg: Dict[str, Any], theta: float, tau: float, sigma: np.ndarray,
-                      controlled: np.ndarray) -> Dict[str, Any]:
+def full_block_method(cfg: DesignConfig, theta: float, tau: float, sigma: np.ndarray,
+                      controlled: np.ndarray) -> MethodFields:
     """Return the method-dependent Design fields of the full-block design (section 5.4)."""
-    weights, omega = cfg['weights'], default_frequency_grid(cfg['n_frequencies'])
-    res = full_block_design(sigma, cfg['epsilon'], theta, tau, weights, controller='imc_pi',
+    weights, omega = cfg.weights, default_frequency_grid(cfg.n_frequencies)
+    res = full_block_design(sigma, cfg.epsilon, theta, tau, weights, controller='imc_pi',
                             omega_rad_s=omega)
     if not np.array_equal(res.controlled, controlled):
         raise ValueError('full_block: the controlled modes differ from the SVD mask '
-                         f"(epsilon {cfg['epsilon']} at the numerical rank tolerance)")
+                         f'(epsilon {cfg.epsilon} at the numerical rank tolerance)')
     sweep = mu_against_epsilon(sigma, theta, tau, weights, table=res.table)
-    bank = full_block_mode_bank(res, cfg['sample_time_s'])
+    bank = full_block_mode_bank(res, cfg.sample_time_s)
     peak = int(np.argmax(res.mu_curve))
     n = res.omega_rad_s.size
     d_scales = np.tile([res.d1, res.d2, 1.0], (n, 1))
-    info = {'controller': res.controller, 'd1': float(res.d1), 'd2': float(res.d2),
-            'mu_exact': float(res.mu_exact), 'uncontrolled_peak': float(res.uncontrolled_peak),
-            'lambda_median_s': float(np.median(res.lambda_s)),
-            'lambda_min_s': float(np.min(res.lambda_s)),
-            'lambda_max_s': float(np.max(res.lambda_s))}
+    info: Dict[str, InfoValue] = {
+        'controller': res.controller, 'd1': float(res.d1), 'd2': float(res.d2),
+        'mu_exact': float(res.mu_exact), 'uncontrolled_peak': float(res.uncontrolled_peak),
+        'lambda_median_s': float(np.median(res.lambda_s)),
+        'lambda_min_s': float(np.min(res.lambda_s)), 'lambda_max_s': float(np.max(res.lambda_s))}
     extras = {'lambda_per_mode_s': _frozen(res.lambda_s),
               'mode_peaks': _frozen(res.mode_peaks)}
     extras.update({f'sweep_{key}': _frozen(getattr(sweep, key)) for key in _SWEEP})
-    return {'modes': bank, 'lambda_s': float('nan'), 'lambda_rs_limit_s': float('nan'),
-            'omega_rad_s': _frozen(res.omega_rad_s), 'mu': _frozen(res.mu_curve),
-            'mu_rs': _frozen(_shared_scale_rs(res, theta, tau, weights)),
-            'd_scales': _frozen(d_scales), 'mu_peak': float(res.mu),
-            'mu_peak_omega_rad_s': float(res.omega_rad_s[peak]), 'extras': extras,
-            'info': info}
+    return MethodFields(modes=bank, lambda_s=float('nan'), lambda_rs_limit_s=float('nan'),
+                        omega_rad_s=_frozen(res.omega_rad_s), mu=_frozen(res.mu_curve),
+                        mu_rs=_frozen(_shared_scale_rs(res, theta, tau, weights)),
+                        d_scales=_frozen(d_scales), mu_peak=float(res.mu),
+                        mu_peak_omega_rad_s=float(res.omega_rad_s[peak]), extras=extras,
+                        info=info)
 
 
-def epsilon_sweep_of(design: Any) -> EpsilonSweep:
+def epsilon_sweep_of(design: Design) -> EpsilonSweep:
     """Return the mu-against-epsilon sweep stored in a full_block design's extras."""
     extras = design.extras
     return EpsilonSweep(*(np.asarray(extras[f'sweep_{key}']) for key in _SWEEP),

@@ -31,18 +31,14 @@ from dataclasses import dataclass
 from typing import Optional
 
 from cd_core.weights import Weights
+from cd_design.sigma3 import char_coefficients, invariants, largest_root
 import numpy as np
 
 __all__ = ['MuCurve', 'MuUpperBound', 'closed_loop_from_responses', 'default_frequency_grid',
-           'mode_closed_loop', 'mu_curve', 'mu_lower_bound', 'mu_upper_bound',
+           'fopdt_response', 'mode_closed_loop', 'mu_curve', 'mu_lower_bound', 'mu_upper_bound',
            'robust_stability_mu', 'rs_mu_curve']
 
 _X_MAX = 23.0  # bound on |log d|: d in [1e-10, 1e10]
-_E3 = np.eye(3)
-_PAIRS = ((0, 1), (0, 2), (1, 2))
-_ENTRY_EXP = np.array([_E3[r] - _E3[c] for r in range(3) for c in range(3)])[:, :2]
-_MINOR_EXP = np.array([_E3[r1] + _E3[r2] - _E3[c1] - _E3[c2]
-                       for r1, r2 in _PAIRS for c1, c2 in _PAIRS])[:, :2]
 _GOLD = (np.sqrt(5.0) - 1.0) / 2.0
 
 
@@ -79,6 +75,12 @@ def closed_loop_from_responses(p: np.ndarray, k: np.ndarray, sigma: np.ndarray,
     return np.stack([np.stack(row, axis=-1) for row in rows], axis=-2)
 
 
+def fopdt_response(theta_s: float, tau_s: float, s: np.ndarray) -> np.ndarray:
+    """Return p(s) = exp(-theta s)/(tau s + 1) of eq. (28) at complex s (rad/s); theta, tau: s."""
+    s = np.asarray(s, dtype=complex)
+    return np.exp(-theta_s * s) / (tau_s * s + 1.0)
+
+
 def mode_closed_loop(omega_rad_s: np.ndarray, controller_response: np.ndarray, sigma: float,
                      theta_s: float, tau_s: float, weights: Weights) -> np.ndarray:
     """
@@ -89,8 +91,8 @@ def mode_closed_loop(omega_rad_s: np.ndarray, controller_response: np.ndarray, s
     theta, tau in seconds; ``weights`` of eq. (46)-(48).
     """
     s = 1j * np.asarray(omega_rad_s, dtype=float)
-    p = np.exp(-theta_s * s) / (tau_s * s + 1.0)
-    return closed_loop_from_responses(p, controller_response, sigma, *weights.evaluate(s))
+    return closed_loop_from_responses(fopdt_response(theta_s, tau_s, s), controller_response,
+                                      sigma, *weights.evaluate(s))
 
 
 @dataclass(frozen=True, eq=False)
@@ -114,37 +116,9 @@ class MuUpperBound:
     refined: np.ndarray
 
 
-def _char_coefficients(x: np.ndarray, a1: np.ndarray, a2: np.ndarray, derivatives: bool):
-    z1 = a1 * np.exp(2.0 * x @ _ENTRY_EXP.T)
-    z2 = a2 * np.exp(2.0 * x @ _MINOR_EXP.T)
-    c1, c2 = z1.sum(axis=1), z2.sum(axis=1)
-    if not derivatives:
-        return c1, c2
-    g1, g2 = 2.0 * z1 @ _ENTRY_EXP, 2.0 * z2 @ _MINOR_EXP
-    h1 = 4.0 * np.einsum('nt,ti,tj->nij', z1, _ENTRY_EXP, _ENTRY_EXP)
-    h2 = 4.0 * np.einsum('nt,ti,tj->nij', z2, _MINOR_EXP, _MINOR_EXP)
-    return c1, c2, g1, g2, h1, h2
-
-
-def _largest_root(c1: np.ndarray, c2: np.ndarray, c3: np.ndarray) -> np.ndarray:
-    """Return the largest root of lambda^3 - c1 lambda^2 + c2 lambda - c3 (all roots real)."""
-    q = np.maximum((c1 * c1 - 3.0 * c2) / 9.0, 0.0)
-    r = (-2.0 * c1 ** 3 + 9.0 * c1 * c2 - 27.0 * c3) / 54.0
-    sq = np.sqrt(q)
-    denom = sq ** 3
-    ratio = np.divide(r, denom, out=np.zeros_like(r), where=denom > 0)
-    lam = c1 / 3.0 - 2.0 * sq * np.cos((np.arccos(np.clip(ratio, -1.0, 1.0)) + 2 * np.pi) / 3)
-    for _ in range(2):  # polish on the cubic where the root is simple
-        slope = (3.0 * lam - 2.0 * c1) * lam + c2
-        step = np.divide(((lam - c1) * lam + c2) * lam - c3, slope, out=np.zeros_like(lam),
-                         where=slope > 1e-8 * lam * lam)
-        lam = np.where(np.abs(step) < 1e-3 * lam, lam - step, lam)
-    return lam
-
-
 def _lambda_max(x, a1, a2, c3):
-    c1, c2 = _char_coefficients(x, a1, a2, derivatives=False)
-    return _largest_root(c1, c2, c3)
+    c1, c2 = char_coefficients(x, a1, a2, derivatives=False)
+    return largest_root(c1, c2, c3)
 
 
 def _newton_direction(grad: np.ndarray, hess: np.ndarray) -> np.ndarray:
@@ -163,10 +137,10 @@ def _newton_direction(grad: np.ndarray, hess: np.ndarray) -> np.ndarray:
 
 def _objective(x, a1, a2, c3, frobenius: bool):
     """Return c1 or lambda_max with gradient and Hessian in x (implicit root derivatives)."""
-    c1, c2, g1, g2, h1, h2 = _char_coefficients(x, a1, a2, derivatives=True)
+    c1, c2, g1, g2, h1, h2 = char_coefficients(x, a1, a2, derivatives=True)
     if frobenius:
         return c1, g1, h1
-    f = _largest_root(c1, c2, c3)
+    f = largest_root(c1, c2, c3)
     # P(l) = l^3 - c1 l^2 + c2 l - c3 = 0: dl/dc1 = l^2 / P', dl/dc2 = -l / P', and the
     # second derivatives from differentiating P'(l) dl/dc_a + dP/dc_a = 0 once more.
     pl = np.maximum((3.0 * f - 2.0 * c1) * f + c2, 1e-300)
@@ -205,7 +179,7 @@ def _newton(x, a1, a2, c3, frobenius: bool, max_iter: int):
             rows = active[pending]
             trial = np.clip(x[rows] + t[:, None] * step[pending], -_X_MAX, _X_MAX)
             if frobenius:
-                value = _char_coefficients(trial, a1[rows], a2[rows], False)[0]
+                value = char_coefficients(trial, a1[rows], a2[rows], False)[0]
             else:
                 value = _lambda_max(trial, a1[rows], a2[rows], c3[rows])
             ok = value <= f[pending] + 1e-4 * t * slope[pending] + 1e-15 * f[pending]
@@ -258,18 +232,14 @@ def _refine_nonsmooth(a1, a2, c3, x: np.ndarray, half_width: float = 3.0) -> np.
 
 def _upper_bound_3x3(m: np.ndarray, log_d0: Optional[np.ndarray]):
     n = m.shape[0]
-    a1 = np.abs(m.reshape(n, 9)) ** 2
-    minors = [m[:, r1, c1] * m[:, r2, c2] - m[:, r1, c2] * m[:, r2, c1]
-              for r1, r2 in _PAIRS for c1, c2 in _PAIRS]
-    a2 = np.abs(np.stack(minors, axis=1)) ** 2
-    c3 = np.abs(np.linalg.det(m)) ** 2
+    a1, a2, c3 = invariants(m)
     if log_d0 is None:
         x, _ = _newton(np.zeros((n, 2)), a1, a2, c3, frobenius=True, max_iter=30)
     else:
         x = np.clip(np.array(log_d0, dtype=float).reshape(n, 2), -_X_MAX, _X_MAX)
     x, done = _newton(x, a1, a2, c3, frobenius=False, max_iter=60)
-    c1, c2 = _char_coefficients(x, a1, a2, derivatives=False)
-    lam = _largest_root(c1, c2, c3)
+    c1, c2 = char_coefficients(x, a1, a2, derivatives=False)
+    lam = largest_root(c1, c2, c3)
     # (lambda_1 - lambda_2)(lambda_1 - lambda_3) / lambda_1^2: near 0 the top two singular
     # values meet and lambda_max may be non-smooth at the optimum (only for special M).
     gap = ((3.0 * lam - 2.0 * c1) * lam + c2) / np.maximum(lam * lam, 1e-300)

@@ -31,11 +31,9 @@ from cd_core.model import CdModel, load_model, ModelError
 from cd_core.ros_main import run_node, split_ros_args
 from cd_core.ros_params import (check_value, declare_specs, describe_specs, ParameterSpecError,
                                 ParamSpec, register_callbacks)
-from cd_design.design import compute_design, Design, DESIGN_METHODS
+from cd_design.design import compute_design, Design
 from cd_design.design_files import save_design
-from cd_design.full_block import plot_mu_against_epsilon
-from cd_design.method_names import DESIGN_MODELS
-from cd_design.methods import epsilon_sweep_of
+from cd_design.params import DESIGN_PARAMETERS, DesignParameter, lambda_reason
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64MultiArray, String
@@ -48,75 +46,33 @@ NODE_NAME = 'cd_design'
 #: Latched: late subscribers (a restarted controller) get the last design (interfaces.md).
 LATCHED_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
-ALL_METHODS = DESIGN_METHODS
 #: Written beside the design files by ``design --offline`` for a full_block design.
 SWEEP_PNG = 'mu_against_epsilon.png'
 
 
-def _lambda_ok(value: Any) -> Optional[str]:
-    if isinstance(value, str) and value.strip().lower() == 'auto':
-        return None
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        return f"lambda must be 'auto' or a number of seconds > 0, got {value!r}"
-    if not (value == value and 0 < value < float('inf')):
-        return f"lambda must be 'auto' or a finite number of seconds > 0, got {value}"
-    return None
+def _spec(parameter: DesignParameter) -> ParamSpec:
+    """Return the ROS parameter spec of a row of the design's parameter table."""
+    return ParamSpec(parameter.name, parameter.default, parameter.description, parameter.units,
+                     minimum=parameter.minimum, maximum=parameter.maximum,
+                     exclusive_minimum=parameter.exclusive_minimum, choices=parameter.choices,
+                     read_only=parameter.read_only, dynamic=parameter.dynamic,
+                     validator=lambda_reason if parameter.dynamic else None)
 
 
-PARAMETERS = (
-    ParamSpec('model', 'paper_machine', 'Model YAML path or shipped model name',
-              read_only=True),
-    ParamSpec('sample_time', 20.0, 'Controller sample time T', 's', minimum=0.0,
-              exclusive_minimum=True, read_only=True),
-    ParamSpec('n_frequencies', 400, 'Points of the log frequency grid 1e-4..1e2 rad/min',
-              minimum=50, maximum=100000, read_only=True),
-    ParamSpec('method', 'imc_pi', 'Design method', choices=ALL_METHODS),
-    ParamSpec('lambda', 'auto', "IMC time constant: 'auto' (mu-optimal) or seconds > 0", 's',
-              dynamic=True, validator=_lambda_ok),
-    ParamSpec('epsilon', 0.12, 'Modes with singular value <= epsilon are not controlled',
-              'units of P_CD', minimum=0.0, maximum=1e6),
-    ParamSpec('tau_p', 0.0, 'Desired closed-loop time constant of w_P, eq. (48); 0 = the '
-              "method's default (300 s; 480 s for full_block)", 's', minimum=0.0,
-              maximum=1e7),
-    ParamSpec('dk_design_model', 'pade', "dk_full_order: design on the seed's 3rd-order Pade "
-              '(settles on every test plant) or on the exact sampled plant',
-              choices=DESIGN_MODELS),
-    ParamSpec('dk_reduced', False, 'dk_full_order: run the balanced-truncation controller'),
-    ParamSpec('w_io_gain', 0.1, 'Steady-state gain of w_I and w_O, eq. (46)',
-              'relative error', minimum=0.0, exclusive_minimum=True, maximum=10.0),
-    ParamSpec('w_io_high_gain', 1.0, 'High-frequency gain of w_I and w_O', 'relative error',
-              minimum=0.0, exclusive_minimum=True, maximum=100.0),
-    ParamSpec('w_io_time_constant_s', 60.0, 'Denominator time constant of w_I and w_O', 's',
-              minimum=0.0, exclusive_minimum=True, maximum=1e7),
-    ParamSpec('w_p_gain', 0.5, 'High-frequency gain b of w_P, eq. (5)', '', minimum=0.0,
-              exclusive_minimum=True, maximum=100.0),
-    ParamSpec('w_p_steady_state_error', 0.004, 'Allowed steady-state error 1 / w_P(0)', '',
-              minimum=0.0, exclusive_minimum=True, maximum=1.0),
-)
+#: The node's parameters: the rows of :data:`cd_design.params.DESIGN_PARAMETERS`.
+PARAMETERS = tuple(_spec(p) for p in DESIGN_PARAMETERS)
 #: The parameters that shape the design (a change of one redesigns).
 DESIGN_KEYS = frozenset(s.name for s in PARAMETERS) - {'model'}
-WEIGHT_KEYS = ('w_io_gain', 'w_io_high_gain', 'w_io_time_constant_s', 'w_p_gain',
-               'w_p_steady_state_error')
 
 
 def design_params(values: Dict[str, Any]) -> Dict[str, Any]:
     """Return the :func:`compute_design` parameters of a set of node parameter values."""
-    lam = values['lambda']
-    return {'method': values['method'],
-            'lambda': 'auto' if isinstance(lam, str) and lam.strip().lower() == 'auto'
-            else float(lam),
-            'epsilon': float(values['epsilon']),
-            'tau_p': float(values['tau_p']) if float(values['tau_p']) > 0 else None,
-            'dk_design_model': str(values['dk_design_model']),
-            'dk_reduced': bool(values['dk_reduced']),
-            'sample_time': float(values['sample_time']),
-            'n_frequencies': int(values['n_frequencies']),
-            'weights': {k: float(values[k]) for k in WEIGHT_KEYS}}
+    return {k: v for k, v in values.items() if k != 'model'}
 
 
 def summary_message(design: Design) -> String:
     """Return design/summary: the summary JSON with the mu curves (the paper's Fig. 5)."""
-    summary = design.summary()
+    summary = design.summary().to_dict()
     summary['mu_curve'] = {'omega_rad_s': design.omega_rad_s.tolist(),
                            'mu': design.mu.tolist(), 'mu_rs': design.mu_rs.tolist()}
     summary['sigma'] = design.sigma.tolist()
@@ -238,6 +194,9 @@ def offline(params_file: Optional[str], out_dir: str, overrides: List[str]) -> D
     design = compute_design(load_model(values['model']), design_params(values))
     save_design(design, out_dir)
     if design.method == 'full_block':
+        # Loaded only here: the plot needs matplotlib, the sweep python-control.
+        from cd_design.methods import epsilon_sweep_of
+        from cd_design.plots import plot_mu_against_epsilon
         plot_mu_against_epsilon(epsilon_sweep_of(design), Path(out_dir) / SWEEP_PNG)
     return design
 

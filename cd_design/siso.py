@@ -35,6 +35,7 @@ from dataclasses import dataclass
 from typing import Tuple
 
 from cd_core.lti_bank import SisoBank
+from cd_design.mu import fopdt_response
 import numpy as np
 
 __all__ = ['IMC_FORMS', 'ImcParameters', 'controller_response', 'discretize_imc',
@@ -140,8 +141,7 @@ def loop_response(params: ImcParameters, omega_rad_s: np.ndarray) -> np.ndarray:
     For the FOPDT p(s) of eq. (28) this is exp(-theta s)/(lambda s) for PI and
     exp(-theta s)(theta s/2 + 1)/((lambda + theta) s (tau_F s + 1)) for PID (Corollary 8).
     """
-    s = 1j * np.asarray(omega_rad_s, dtype=float)
-    p = np.exp(-params.theta_s * s) / (params.tau_s * s + 1.0)
+    p = fopdt_response(params.theta_s, params.tau_s, 1j * np.asarray(omega_rad_s, dtype=float))
     return p * controller_response(params, omega_rad_s)
 
 

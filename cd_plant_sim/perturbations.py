@@ -2,7 +2,10 @@
 Model perturbations of the paper's robustness tests (seed section 5.2, 5.4; Figs. 9-11).
 
 The true plant is (I + w_O Delta_O) P (I + w_I Delta_I) with the uncertainty weights of
-eq. (46)-(47), w_I(s) = w_O(s) = 0.1 (600 s + 1) / (60 s + 1) (s in rad/s):
+eq. (46)-(47), w_I(s) = w_O(s) = 0.1 (600 s + 1) / (60 s + 1) (s in rad/s) by default: the
+design's own :class:`cd_core.weights.Weights` (one weight class for simulator and design), so a
+plant perturbed for a design with other weights follows them (w_I at the input, w_O at the
+output):
 
 - ``pade_delay``: Delta_I = Delta_O = the 3rd-order Pade approximation of a 2 min delay, times I
   (Fig. 9);
@@ -19,10 +22,11 @@ from dataclasses import dataclass
 from typing import Optional, Tuple
 
 from cd_core.lti_bank import SisoBank
+from cd_core.weights import LeadLagWeight, Weights
 import numpy as np
 
-__all__ = ['PAPER_PERTURBATION_DELAY_S', 'Perturbation', 'PerturbationWeight', 'UNCERTAINTIES',
-           'frequency_response', 'make_perturbation', 'pade3', 'random_unit_norm_matrix']
+__all__ = ['PAPER_PERTURBATION_DELAY_S', 'Perturbation', 'UNCERTAINTIES', 'make_perturbation',
+           'pade3', 'random_unit_norm_matrix']
 
 UNCERTAINTIES = ('none', 'pade_delay', 'neg_pade_delay', 'full_block_random')
 #: The delay whose Pade approximation perturbs the plant in Figs. 9 and 10: 2 min.
@@ -39,35 +43,6 @@ def pade3(delay_s: float) -> Tuple[np.ndarray, np.ndarray]:
     num = np.array([-t ** 3 / 120.0, t ** 2 / 10.0, -t / 2.0, 1.0])
     den = np.array([t ** 3 / 120.0, t ** 2 / 10.0, t / 2.0, 1.0])
     return num, den
-
-
-@dataclass(frozen=True)
-class PerturbationWeight:
-    """
-    The multiplicative uncertainty weight w(s) = k0 (T1 s + 1) / (T2 s + 1), eq. (46)-(47).
-
-    Attributes
-    ----------
-    low_frequency_gain : float
-        k0 = w(0): 0.1 (10 % uncertainty at steady state) in the paper.
-    zero_time_constant_s, pole_time_constant_s : float
-        T1 = 600 s (10 min) and T2 = 60 s (1 min): w reaches 1 at high frequency.
-
-    """
-
-    low_frequency_gain: float = 0.1
-    zero_time_constant_s: float = 600.0
-    pole_time_constant_s: float = 60.0
-
-    def num_den(self) -> Tuple[np.ndarray, np.ndarray]:
-        """Return (num, den) of w(s), s in rad/s."""
-        return (self.low_frequency_gain * np.array([self.zero_time_constant_s, 1.0]),
-                np.array([self.pole_time_constant_s, 1.0]))
-
-    def __call__(self, s: np.ndarray) -> np.ndarray:
-        """Return w(s) at complex s (rad/s)."""
-        num, den = self.num_den()
-        return np.polyval(num, s) / np.polyval(den, s)
 
 
 @dataclass
@@ -115,8 +90,7 @@ def random_unit_norm_matrix(size: int, rng: np.random.Generator) -> np.ndarray:
 
 
 def make_perturbation(name: str, n_actuators: int, n_lanes: int, sample_time_s: float,
-                      rng: np.random.Generator,
-                      weight: PerturbationWeight = PerturbationWeight(),
+                      rng: np.random.Generator, weights: Optional[Weights] = None,
                       delay_s: float = PAPER_PERTURBATION_DELAY_S) -> Perturbation:
     """
     Build one of :data:`UNCERTAINTIES` for a plant of n actuators and m lanes.
@@ -131,8 +105,8 @@ def make_perturbation(name: str, n_actuators: int, n_lanes: int, sample_time_s: 
         Plant sample time T in seconds.
     rng : numpy.random.Generator
         Source of the random matrices of ``full_block_random`` (deterministic per seed).
-    weight : PerturbationWeight
-        w_I = w_O; the paper's by default.
+    weights : Weights, optional
+        w_I (input) and w_O (output) of the design; the paper's eq. (46) by default.
     delay_s : float
         Delay of the Pade perturbations, 120 s in the paper.
 
@@ -146,24 +120,26 @@ def make_perturbation(name: str, n_actuators: int, n_lanes: int, sample_time_s: 
         raise ValueError(f"uncertainty '{name}' is unknown; use one of {', '.join(UNCERTAINTIES)}")
     if name == 'none':
         return Perturbation(name)
-    w_num, w_den = weight.num_den()
+    weights = Weights() if weights is None else weights
     if name in ('pade_delay', 'neg_pade_delay'):
-        p_num, p_den = pade3(delay_s)
         sign = -1.0 if name == 'neg_pade_delay' else 1.0
-        num, den = sign * np.polymul(w_num, p_num), np.polymul(w_den, p_den)
         return Perturbation(name,
-                            input_bank=SisoBank.replicate(num, den, n_actuators, sample_time_s),
-                            output_bank=SisoBank.replicate(num, den, n_lanes, sample_time_s))
+                            input_bank=_bank(weights.w_i, n_actuators, sample_time_s, sign,
+                                             delay_s),
+                            output_bank=_bank(weights.w_o, n_lanes, sample_time_s, sign,
+                                              delay_s))
     return Perturbation(name,
-                        input_bank=SisoBank.replicate(w_num, w_den, n_actuators, sample_time_s),
-                        output_bank=SisoBank.replicate(w_num, w_den, n_lanes, sample_time_s),
+                        input_bank=_bank(weights.w_i, n_actuators, sample_time_s),
+                        output_bank=_bank(weights.w_o, n_lanes, sample_time_s),
                         input_matrix=random_unit_norm_matrix(n_actuators, rng),
                         output_matrix=random_unit_norm_matrix(n_lanes, rng))
 
 
-def frequency_response(bank: SisoBank, omega_rad_s: np.ndarray, channel: int = 0) -> np.ndarray:
-    """Return one channel's discrete frequency response at e^{j omega T}."""
-    z = np.exp(1j * np.asarray(omega_rad_s) * bank.sample_time_s)
-    a, b, c, d = bank.a[channel], bank.b[channel], bank.c[channel], bank.d[channel]
-    eye = np.eye(bank.order)
-    return np.array([c @ np.linalg.solve(zi * eye - a, b) + d for zi in z])
+def _bank(weight: LeadLagWeight, channels: int, sample_time_s: float, sign: float = 1.0,
+          delay_s: Optional[float] = None) -> SisoBank:
+    """Return the ZOH bank of sign w(s) (times the Pade of ``delay_s`` when given)."""
+    num, den = (np.asarray(p, dtype=float) for p in weight.num_den())
+    if delay_s is not None:
+        p_num, p_den = pade3(delay_s)
+        num, den = np.polymul(num, p_num), np.polymul(den, p_den)
+    return SisoBank.replicate(sign * num, den, channels, sample_time_s)

@@ -20,6 +20,7 @@ from typing import Any, Dict
 
 from cd_core.limits import ActuatorLimits
 from cd_core.model import CdModel
+from cd_core.weights import Weights
 from cd_plant_sim.disturbances import DISTURBANCES, make_disturbance
 from cd_plant_sim.perturbations import make_perturbation, UNCERTAINTIES
 import numpy as np
@@ -74,6 +75,8 @@ class SimulatorConfig:
         One of :data:`UNCERTAINTIES`.
     limits : ActuatorLimits
         What the actuators can physically do.
+    weights : Weights
+        w_I and w_O of the perturbations: the design's (the paper's eq. 46 by default).
 
     """
 
@@ -84,6 +87,7 @@ class SimulatorConfig:
     seed: int = 0
     uncertainty: str = 'none'
     limits: ActuatorLimits = field(default_factory=ActuatorLimits)
+    weights: Weights = field(default_factory=Weights)
 
 
 class PlantSimulator:
@@ -129,7 +133,8 @@ class PlantSimulator:
                                                  np.random.default_rng(seeds[1]))
             self._perturbation = make_perturbation(cfg.uncertainty, model.n_actuators,
                                                    model.n_lanes, cfg.sample_time_s,
-                                                   np.random.default_rng(seeds[2]))
+                                                   np.random.default_rng(seeds[2]),
+                                                   cfg.weights)
         except ValueError as err:
             raise SimulatorError(str(err)) from err
         self.step_index = 0

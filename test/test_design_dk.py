@@ -10,11 +10,11 @@ mode the same mu. The mu of the full-order design is computed with the design mo
 except for the ``sampled`` design, whose loop uses the exact sampled plant.
 """
 
+from cd_core.lti import Lti, ss_response
 from cd_core.weights import Weights
 from cd_design.dfit import fit_d_scale, fit_with_sb10yd
 from cd_design.dk import discrete_mode_loop, discrete_mu, dk_full_order, dk_mode_bank
-from cd_design.dk import siso_generalized_plant
-from cd_design.mimo_reference import lft_response, plant_dynamics, ss_response
+from cd_design.generalized_plant import lft_response, plant_dynamics, siso_generalized_plant
 from cd_design.mu import closed_loop_from_responses, mode_closed_loop, mu_upper_bound
 from cd_design.siso import controller_response, imc_parameters
 import numpy as np
@@ -132,7 +132,8 @@ def test_mode_bank_follows_eq25(design):
 def test_discrete_mode_loop_is_stable(design, sigma):
     """Check one mode's loop: discrete k/sigma with the exact sampled plant, all |z| < 1."""
     for ad, bd, cd, dd in (design.discrete, design.reduced_discrete):
-        poles = discrete_mode_loop((ad, bd, cd / sigma, dd / sigma), sigma, THETA_S, TAU_S, T_S)
+        mode = Lti(ad, bd, cd / sigma, dd / sigma, dt=T_S)
+        poles = discrete_mode_loop(mode, sigma, THETA_S, TAU_S, T_S)
         assert poles.size == ad.shape[0] + 8  # plant: y and u[k-1] .. u[k-7] (theta = 6 T)
         assert np.abs(poles).max() < 1.0
 

@@ -46,7 +46,7 @@ def test_round_trip(design, saved):
         assert np.array_equal(getattr(loaded, key), getattr(design, key)), key
     assert np.array_equal(loaded.modes.to_rows(), design.modes.to_rows())
     assert loaded.summary() == design.summary()
-    assert json.loads(json.dumps(loaded.summary())) == design.summary()
+    assert json.loads(json.dumps(loaded.summary().to_dict())) == design.summary().to_dict()
     assert loaded.weights == design.weights
     for name in ('design.npz', 'design.yaml'):  # each path form loads the same design
         assert load_design(saved / name).design_hash == design.design_hash

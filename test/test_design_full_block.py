@@ -2,7 +2,7 @@
 Full-block uncertainty (section 5.4) and the full-MIMO reference plant (45).
 
 Modules: cd_design.full_block (Theorem 1, Corollary 5: scales shared by all modes) and
-cd_design.mimo_reference.
+cd_design.mimo_benchmark.
 
 Reference values: the seed reports d1 = 0.15, d2 = 1, mu = 0.99 for tau_p = 8 min (section 5.4);
 an independent check by the project lead's colleague, with the reconstructed gain profile and the
@@ -18,12 +18,15 @@ the optimum by about 0.1 % (mu 2.069 here, 2.066 with the default table and 400 
 
 from cd_core.model import load_model, model_from_dict
 from cd_core.weights import Weights
-from cd_design.dk import discrete_mode_loop, siso_generalized_plant
-from cd_design.full_block import _invariants, _scaled_sigma_max, full_block_design
-from cd_design.full_block import full_block_mode_bank
-from cd_design.full_block import mu_against_epsilon, plot_mu_against_epsilon, scale_table
-from cd_design.mimo_reference import generalized_plant, lft_response, mimo_hinf
+from cd_design.dk import discrete_mode_loop
+from cd_design.full_block import full_block_design, full_block_mode_bank
+from cd_design.full_block import mu_against_epsilon, scale_table
+from cd_design.generalized_plant import generalized_plant, lft_response
+from cd_design.generalized_plant import siso_generalized_plant
+from cd_design.mimo_benchmark import mimo_hinf
 from cd_design.mu import default_frequency_grid, mode_closed_loop
+from cd_design.plots import plot_mu_against_epsilon
+from cd_design.sigma3 import invariants, scaled_sigma_max
 from cd_design.siso import controller_response, imc_parameters
 from cd_design.svd import plant_svd
 import control as ct
@@ -73,7 +76,7 @@ def test_scaled_sigma_max_matches_svd():
     x = rng.normal(scale=2.0, size=(50, 2))
     d = np.exp(np.concatenate([x, np.zeros((50, 1))], axis=1))
     expected = np.linalg.svd(m * d[:, :, None] / d[:, None, :], compute_uv=False)[:, 0]
-    np.testing.assert_allclose(_scaled_sigma_max(*_invariants(m), x), expected, rtol=1e-10)
+    np.testing.assert_allclose(scaled_sigma_max(*invariants(m), x), expected, rtol=1e-10)
 
 
 def test_effective_scale_of_a_mode(weights8, omega):
@@ -141,8 +144,7 @@ def test_full_block_mode_bank(design, paper_sigma):
         sigma = paper_sigma[row]
         assert bank.d[row] == pytest.approx(TAU_S / (lam * sigma), rel=1e-12)   # eq. (31)
         assert bank.c[row, 0] == pytest.approx(1.0 / (lam * sigma), rel=1e-12)
-        kd = (bank.a[row], bank.b[row][:, None], bank.c[row][None, :],
-              np.array([[bank.d[row]]]))
+        kd = bank.system(row)
         assert np.abs(discrete_mode_loop(kd, sigma, THETA_S, TAU_S, 20.0)).max() < 1.0
     assert np.all(bank.d[~design.controlled] == 0) and np.all(bank.a[~design.controlled] == 0)
 

@@ -7,13 +7,14 @@ independent evaluations (Theorem 5, eq. 25; the shared-scale mu of Corollary 5, 
 """
 
 from cd_control.controller import SvdController
+from cd_core.lti import ss_response
 from cd_core.metrics import best_achievable, two_sigma
 from cd_core.model import load_model
 from cd_design.design import compute_design, parse_design_params
 from cd_design.design_files import load_design, save_design
 from cd_design.dk import dk_full_order
+from cd_design.generalized_plant import discrete_fopdt
 from cd_design.methods import dk_frequency_grid
-from cd_design.mimo_reference import discrete_fopdt, ss_response
 from cd_design.mu import closed_loop_from_responses, mu_upper_bound
 from cd_design.siso import controller_response, imc_parameters
 from cd_plant_sim.simulator import PlantSimulator, SimulatorConfig
@@ -45,7 +46,7 @@ def test_dk_design_agrees_with_the_module(model, dk):
     """The summary's mu and the per-step history are those of dk_full_order itself."""
     res = dk_full_order(model.theta_s, model.tau_s, dk.weights, T_S, design_model='pade',
                         omega_rad_s=dk_frequency_grid('pade', 400, T_S))
-    summary = dk.summary()
+    summary = dk.summary().to_dict()
     assert summary['mu_peak'] == pytest.approx(res.peak_mu, rel=1e-9)
     assert summary['details']['mu_per_step'] == pytest.approx(list(res.mu_per_step), rel=1e-9)
     assert summary['details']['order'] == res.order
@@ -101,10 +102,10 @@ def test_dk_design_files_round_trip(dk, tmp_path):
 
 def test_full_block_tau_p_default():
     """tau_p defaults to 480 s for full_block only, and a given tau_p wins."""
-    assert parse_design_params({'method': 'full_block'})['weights'].tau_p_s == 480.0
-    assert parse_design_params({'method': 'dk_full_order'})['weights'].tau_p_s == 300.0
+    assert parse_design_params({'method': 'full_block'}).weights.tau_p_s == 480.0
+    assert parse_design_params({'method': 'dk_full_order'}).weights.tau_p_s == 300.0
     given = parse_design_params({'method': 'full_block', 'tau_p': 300.0})
-    assert given['weights'].tau_p_s == 300.0
+    assert given.weights.tau_p_s == 300.0
 
 
 def test_full_block_mu_is_the_shared_scale_peak(model, full_block):
@@ -140,7 +141,7 @@ def test_full_block_design_files_round_trip(full_block, tmp_path):
     assert loaded.design_hash == full_block.design_hash
     for key, value in full_block.extras.items():
         np.testing.assert_array_equal(loaded.extras[key], value)
-    assert loaded.summary()['details']['d1'] == full_block.info['d1']
+    assert loaded.summary().to_dict()['details']['d1'] == full_block.info['d1']
 
 
 #: The sampled-model DK controller does not settle on the Pade-delay plant: a sustained

@@ -85,3 +85,32 @@ def test_offline_design_files(tmp_path):
     assert loaded.epsilon == 0.2 and loaded.weights.tau_p_s == 480.0
     with pytest.raises(ValueError, match='unknown cd_design parameter'):
         offline(None, str(tmp_path), ['lambada:=3'])
+
+
+@pytest.mark.parametrize('text', ['600', '600.0', ' 6e2 '])
+def test_lambda_accepts_a_numeric_string(world, text):
+    """Issue 14: lambda is dynamically typed, so a scenario's '600.0' is 600 s, not refused."""
+    summaries = world.collect(String, 'design/summary', LATCHED_QOS)
+    world.spin_until(lambda: len(summaries) >= 1)
+    client = AsyncParameterClient(world.probe, 'cd_design')
+    assert client.wait_for_services(timeout_sec=10.0)
+    result = world.spin_for(client.set_parameters([Parameter('lambda', value=text)]))
+    assert result.results[0].successful, result.results[0].reason
+    world.spin_until(lambda: len(summaries) >= 2)
+    assert json_of(summaries[-1])['lambda_s'] == 600.0
+
+
+def test_offline_lambda_string(tmp_path):
+    """Offline, ``-p lambda:='80.0'`` (a YAML string) is lambda = 80 s like ``lambda:=80``."""
+    as_text = offline(None, str(tmp_path / 'text'), ["lambda:='80.0'", 'method:=imc_pid'])
+    as_number = offline(None, str(tmp_path / 'number'), ['lambda:=80', 'method:=imc_pid'])
+    assert as_text.lambda_s == 80.0 and as_text.design_hash == as_number.design_hash
+
+
+def test_no_computed_number_in_the_lambda_descriptions():
+    """Issue 14: the mu-optimal lambda is computed (495.9 s), so no description states one."""
+    from cd_control.controller_node import PARAMETERS as CONTROLLER
+    from cd_design.node import PARAMETERS as DESIGN
+    texts = [s.description for s in CONTROLLER + DESIGN if s.name == 'lambda']
+    assert len(texts) == 2
+    assert not any('495' in text for text in texts)

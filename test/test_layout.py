@@ -76,3 +76,10 @@ def test_controller_node_is_light():
     heavy = [m for m in loaded
              if m.split('.')[0] in HEAVY_FOR_CONTROLLER or m.startswith('cd_design.dk')]
     assert heavy == []
+
+
+@pytest.mark.parametrize('module', ['cd_design.node', 'cd_design.design'])
+def test_design_node_is_light(module):
+    """The design node (and the IMC design) load python-control, slycot, matplotlib on use only."""
+    loaded = loaded_modules(module)
+    assert [m for m in loaded if m.split('.')[0] in {'control', 'matplotlib', 'slycot'}] == []

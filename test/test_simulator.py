@@ -2,8 +2,8 @@
 
 from cd_core.limits import ActuatorLimits, bending
 from cd_core.model import load_model
-from cd_plant_sim.perturbations import (frequency_response, make_perturbation, pade3,
-                                        PerturbationWeight)
+from cd_core.weights import LeadLagWeight, Weights
+from cd_plant_sim.perturbations import make_perturbation, pade3
 from cd_plant_sim.simulator import dead_time_samples, PlantSimulator, SimulatorConfig
 from cd_plant_sim.simulator import SimulatorError
 import numpy as np
@@ -117,11 +117,12 @@ def test_pade_perturbation_frequency_response(name, sign):
     omega = np.array([1e-4, 1e-3, 5e-3])  # rad/s; Nyquist is pi / 2 rad/s
     s = 1j * omega
     num, den = pade3(120.0)
-    expected = PerturbationWeight()(s) * sign * np.polyval(num, s) / np.polyval(den, s)
+    w_i = 0.1 * (600.0 * s + 1.0) / (60.0 * s + 1.0)  # eq. (46) in seconds
+    expected = w_i * sign * np.polyval(num, s) / np.polyval(den, s)
     # A zero-order-hold equivalent delays the strictly proper part by about half a sample:
     # H(e^{jwT}) ~ D + (G(jw) - D) exp(-j w T / 2), D = G(inf) = sign w_I(inf) (-1) = -sign.
     feedthrough = -sign
-    np.testing.assert_allclose(frequency_response(pert.input_bank, omega),
+    np.testing.assert_allclose(pert.input_bank.frequency_response(omega),
                                feedthrough + (expected - feedthrough) * np.exp(-s * 1.0),
                                rtol=2e-3)
     np.testing.assert_allclose(np.abs(np.polyval(num, s) / np.polyval(den, s)), 1.0,
@@ -133,5 +134,20 @@ def test_full_block_perturbation_has_unit_norm():
     pert = make_perturbation('full_block_random', 13, 40, 20.0, np.random.default_rng(1))
     assert np.linalg.norm(pert.input_matrix, 2) == pytest.approx(1.0, rel=1e-12)
     assert np.linalg.norm(pert.output_matrix, 2) == pytest.approx(1.0, rel=1e-12)
-    np.testing.assert_allclose(frequency_response(pert.output_bank, np.array([1e-6])),
+    np.testing.assert_allclose(pert.output_bank.frequency_response(np.array([1e-6])),
                                0.1, rtol=1e-3)  # w_O(0) = 0.1, eq. (47)
+
+
+def test_perturbation_weights_follow_the_design_weights():
+    """w_I and w_O of the perturbed plant are the design's Weights (one weight class)."""
+    weights = Weights(w_i=LeadLagWeight(0.2, 1.0, 60.0), w_o=LeadLagWeight(0.05, 0.5, 30.0))
+    pert = make_perturbation('full_block_random', 3, 4, 20.0, np.random.default_rng(1), weights)
+    low = np.array([1e-9])  # rad/s: the DC gains w(0)
+    np.testing.assert_allclose(pert.input_bank.frequency_response(low), 0.2, rtol=1e-5)
+    np.testing.assert_allclose(pert.output_bank.frequency_response(low), 0.05, rtol=1e-5)
+    # w = hf + (dc - hf)/(T s + 1); the ZOH equivalent of the lag at h = 20 s is the textbook
+    # (1 - a)/(z - a), a = exp(-h/T): exact at every frequency.
+    omega = np.array([1e-4, 1e-3, 0.1])
+    z, a = np.exp(1j * omega * 20.0), np.exp(-20.0 / 30.0)
+    np.testing.assert_allclose(pert.output_bank.frequency_response(omega),
+                               0.5 + (0.05 - 0.5) * (1.0 - a) / (z - a), rtol=1e-12)

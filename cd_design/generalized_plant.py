@@ -25,56 +25,32 @@ The delay of p(s) = exp(-theta s)/(tau s + 1) is either
   rational model, mapped back by Tustin (no pre-warping), is a discrete-time design with the exact
   delay; the weights keep their continuous form at the warped frequency nu = (2/T) tan(omega T/2).
 
-:func:`mimo_hinf` is the standard approach the seed could only estimate (section 5.1.1): one
-``control.hinfsyn`` on G for the whole plant. :func:`hinf_synthesis` is the K-step of the SISO
-designs (``cd_design.dk``, ``cd_design.full_block``): slycot's sb10ad (Glover-Doyle), not
-``control.hinfsyn``, because hinfsyn starts the gamma bisection at 1e100 (170-240 Riccati solves,
-``measured_anchors.md``) when a DK-iteration knows an achievable gamma within a few percent (the
-previous controller is admissible for the newly scaled plant: its H-inf norm is a bracket), and
-returns the controller at the end of the bisection, next to the singular optimum, with a pole
-near -1e6 rad/s that Tustin maps next to z = -1. Here: bisection (``job=1``) from the bracket,
-then the controller at (1 + suboptimality) gamma_opt (``job=4``, default 0.1 %). Times in
-seconds, s in rad/s.
+:func:`scaled_plant` wraps fitted D-scales around the SISO plant (the DK-iteration's K-step
+plant); :func:`lft_response` is F_l(G, K) on a frequency grid. Times in seconds, s in rad/s.
 """
 
-from dataclasses import dataclass
-import time
-from typing import Optional, Tuple
+from typing import Optional, Union
 
-from cd_core.weights import Weights
+from cd_core.lti import Abcd, Lti, ss_response
+from cd_core.weights import LeadLagWeight, Weights
 from cd_design.dfit import DFit
-from cd_design.mu import closed_loop_from_responses, mu_upper_bound
 import control as ct
 import numpy as np
 
-__all__ = ['HinfResult', 'closed_loop_stable', 'discrete_fopdt', 'generalized_plant',
-           'hinf_norm', 'hinf_synthesis', 'lft_response', 'mimo_hinf', 'mode_mu',
-           'plant_dynamics', 'scaled_plant', 'ss_response', 'tustin_to_continuous']
-
-Abcd = Tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+__all__ = ['discrete_fopdt', 'generalized_plant', 'lft_response', 'plant_dynamics',
+           'scaled_plant', 'siso_generalized_plant', 'tustin_to_continuous']
 
 
-def ss_response(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray,
-                s: np.ndarray) -> np.ndarray:
-    """Return C (sI - A)^-1 B + D at complex s (or z), shape (N, outputs, inputs)."""
-    s = np.asarray(s, dtype=complex).ravel()
-    a, b, c, d = (np.atleast_2d(np.asarray(x, dtype=float)) for x in (a, b, c, d))
-    n = a.shape[0] if a.size else 0
-    if n == 0:
-        return np.broadcast_to(d.astype(complex), (s.size,) + d.shape).copy()
-    rhs = np.broadcast_to(b.astype(complex), (s.size,) + b.shape)
-    x = np.linalg.solve(s[:, None, None] * np.eye(n) - a, rhs)
-    return c @ x + d
-
-
-def lft_response(g: ct.StateSpace, k: Abcd, s: np.ndarray) -> np.ndarray:
+def lft_response(g: ct.StateSpace, k: Union[Lti, Abcd], s: np.ndarray) -> np.ndarray:
     """
     Return F_l(G, K)(s) = G11 + G12 K (I - G22 K)^-1 G21, shape (N, nz, nw).
 
-    The control inputs and measurements are the last ``K`` outputs/inputs of G (u = K y).
+    The control inputs and measurements are the last ``K`` outputs/inputs of G (u = K y). G is
+    continuous (or the w-plane image of a sampled plant), so a discrete K is refused.
     """
+    system = (k if isinstance(k, Lti) else Lti(*k)).require_continuous('K of F_l(G, K)')
     gs = ss_response(g.A, g.B, g.C, g.D, s)
-    ks = ss_response(*k, s)
+    ks = ss_response(*system, s)
     ncon, nmeas = ks.shape[1], ks.shape[2]
     g11, g12 = gs[:, :-nmeas, :-ncon], gs[:, :-nmeas, -ncon:]
     g21, g22 = gs[:, -nmeas:, :-ncon], gs[:, -nmeas:, -ncon:]
@@ -83,9 +59,11 @@ def lft_response(g: ct.StateSpace, k: Abcd, s: np.ndarray) -> np.ndarray:
 
 
 def discrete_fopdt(theta_s: float, tau_s: float, sample_time_s: float,
-                   gain: float = 1.0) -> Abcd:
+                   gain: float = 1.0) -> Lti:
     """
     Return the exact ZOH model of gain exp(-theta s)/(tau s + 1) at T = ``sample_time_s``.
+
+    A discrete :class:`Lti` (dt = T).
 
     theta = d T + f, 0 <= f < T: y[k+1] = a y[k] + gain (b0 u[k-d] + b1 u[k-d-1]) with
     a = exp(-T/tau), b0 = 1 - exp(-(T - f)/tau), b1 = exp(-(T - f)/tau) - a. States: y, then
@@ -111,22 +89,23 @@ def discrete_fopdt(theta_s: float, tau_s: float, sample_time_s: float,
         a[0, whole], a[0, whole + 1] = b0, b1
     c = np.zeros((1, n))
     c[0, 0] = 1.0
-    return a, b, c, np.zeros((1, 1))
+    return Lti(a, b, c, np.zeros((1, 1)), dt=period)
 
 
-def tustin_to_continuous(abcd: Abcd, sample_time_s: float) -> Abcd:
+def tustin_to_continuous(system: Lti) -> Lti:
     """
-    Return the w-plane (A, B, C, D) of a discrete system under z = (1 + s T/2)/(1 - s T/2).
+    Return the w-plane system of a discrete one under z = (1 + s T/2)/(1 - s T/2), T = dt.
 
     With alpha = 2/T and F = (I + A)^-1: A_w = alpha F (A - I), B_w = sqrt(2 alpha) F B,
     C_w = sqrt(2 alpha) C F, D_w = D - C F B. Needs no pole at z = -1. The inverse map is
-    ``control.c2d(sys, T, 'tustin')``.
+    ``control.c2d(sys, T, 'tustin')``. A continuous system is refused.
     """
-    a, b, c, d = (np.atleast_2d(np.asarray(x, dtype=float)) for x in abcd)
-    alpha = 2.0 / float(sample_time_s)
+    a, b, c, d = system.require_discrete(what='the Tustin pre-image')
+    alpha = 2.0 / system.dt
     f = np.linalg.inv(np.eye(a.shape[0]) + a)
     root = np.sqrt(2.0 * alpha)
-    return alpha * f @ (a - np.eye(a.shape[0])), root * f @ b, root * c @ f, d - c @ f @ b
+    return Lti(alpha * f @ (a - np.eye(a.shape[0])), root * f @ b, root * c @ f,
+               d - c @ f @ b)
 
 
 def plant_dynamics(theta_s: float, tau_s: float, pade_order: int = 3,
@@ -138,8 +117,7 @@ def plant_dynamics(theta_s: float, tau_s: float, pade_order: int = 3,
     Otherwise the w-plane image of the exact sampled plant (theta/T + 2 states).
     """
     if sample_time_s is not None:
-        return ct.ss(*tustin_to_continuous(discrete_fopdt(theta_s, tau_s, sample_time_s),
-                                           sample_time_s))
+        return ct.ss(*tustin_to_continuous(discrete_fopdt(theta_s, tau_s, sample_time_s)))
     lag = ct.ss(ct.tf([1.0], [float(tau_s), 1.0]))
     if theta_s == 0 or pade_order == 0:
         return lag
@@ -147,7 +125,7 @@ def plant_dynamics(theta_s: float, tau_s: float, pade_order: int = 3,
     return ct.series(ct.ss(ct.tf(num, den)), lag)
 
 
-def _weight_abcd(weight, channels: int) -> Abcd:
+def _weight_abcd(weight: LeadLagWeight, channels: int) -> Abcd:
     """Return w(s) I_channels as (A, B, C, D) from a first-order ``LeadLagWeight``."""
     (n1, n0), (d1, d0) = weight.num_den()
     eye = np.eye(channels)
@@ -225,42 +203,11 @@ def generalized_plant(p_cd: np.ndarray, theta_s: float, tau_s: float, weights: W
     return ct.ss(a, b, c, d)
 
 
-def mimo_hinf(p_cd: np.ndarray, theta_s: float, tau_s: float, weights: Weights,
-              pade_order: int = 3) -> Tuple[ct.StateSpace, float, float]:
-    """
-    Return (K, gamma, seconds) of one ``control.hinfsyn`` on the full plant (45).
-
-    The standard approach of section 5.1.1 (D = I: an H-inf design, the first K-step of a
-    full-MIMO DK-iteration), with python-control's own gamma search, as measured in
-    ``measured_anchors.md``.
-    """
-    p_cd = np.atleast_2d(np.asarray(p_cd, dtype=float))
-    g = generalized_plant(p_cd, theta_s, tau_s, weights, pade_order)
-    start = time.perf_counter()
-    k, _, gamma, _ = ct.hinfsyn(g, p_cd.shape[0], p_cd.shape[1])
-    return k, float(gamma), time.perf_counter() - start
-
-
-def mode_mu(k: ct.StateSpace, u: np.ndarray, sigma: np.ndarray, v: np.ndarray, theta_s: float,
-            tau_s: float, weights: Weights, omega_rad_s: np.ndarray,
-            pade_order: int = 3) -> Tuple[np.ndarray, float]:
-    """
-    Return (per-mode peak mu, off-diagonal ratio) of a MIMO controller K in the SVD basis.
-
-    K~(j omega) = V^T K(j omega) U; if K~ is diagonal (the ratio max |off-diagonal| / max |K~|
-    says how nearly), K = V diag(k_i) U^T and the repeated-scalar mu of the multivariable loop
-    is the largest per-mode mu of M_i with k_i = K~_ii (Corollary 8), here with the Pade plant.
-    """
-    s = 1j * np.asarray(omega_rad_s, dtype=float)
-    kt = np.einsum('ji,wjk,kl->wil', v, ss_response(k.A, k.B, k.C, k.D, s), u)
-    diag = np.einsum('wii->wi', kt)
-    off = float(np.abs(kt - diag[:, :, None] * np.eye(kt.shape[1])).max() / np.abs(kt).max())
-    dyn = plant_dynamics(theta_s, tau_s, pade_order)
-    p = ss_response(dyn.A, dyn.B, dyn.C, dyn.D, s)[:, 0, 0]
-    w = weights.evaluate(s)
-    peaks = np.array([mu_upper_bound(closed_loop_from_responses(p, diag[:, i], sig, *w)).mu.max()
-                      for i, sig in enumerate(sigma)])
-    return peaks, off
+def siso_generalized_plant(theta_s: float, tau_s: float, weights: Weights, sigma: float = 1.0,
+                           pade_order: int = 3,
+                           sample_time_s: Optional[float] = None) -> ct.StateSpace:
+    """Return the generalized plant (49) of one mode, inputs [w_I, w_O, w_P, u], 7 states."""
+    return generalized_plant([[sigma]], theta_s, tau_s, weights, pade_order, sample_time_s)
 
 
 def _fit_ss(fit: Optional[DFit], inverse: bool) -> ct.StateSpace:
@@ -276,73 +223,3 @@ def scaled_plant(g: ct.StateSpace, d1: Optional[DFit], d2: Optional[DFit]) -> ct
     left = ct.append(_fit_ss(d1, False), _fit_ss(d2, False), one, one)
     right = ct.append(_fit_ss(d1, True), _fit_ss(d2, True), one, one)
     return ct.series(right, g, left)
-
-
-@dataclass(frozen=True, eq=False)
-class HinfResult:
-    """A K-step: the controller (A, B, C, D), gamma_opt, the gamma it was built for, seconds."""
-
-    controller: Abcd
-    gamma_opt: float
-    gamma: float
-    seconds: float
-
-
-def hinf_synthesis(g: ct.StateSpace, gamma_upper: float, gtol: float = 1e-4,
-                   suboptimality: float = 0.001, ncon: int = 1, nmeas: int = 1) -> HinfResult:
-    """
-    Return an H-inf controller of G by slycot's sb10ad from a known gamma bracket.
-
-    Parameters
-    ----------
-    g : control.StateSpace
-        Generalized plant; the last ``ncon`` inputs are u, the last ``nmeas`` outputs y.
-    gamma_upper : float
-        An achievable gamma to start the bisection from (doubled until admissible).
-    gtol : float
-        Bisection tolerance on gamma.
-    suboptimality : float
-        The controller is built at (1 + suboptimality) gamma_opt (0: at the bisection's end);
-        if sb10ad fails there, at 10 and 100 times that margin, else at the bisection's end.
-    ncon, nmeas : int
-        Numbers of control inputs and measurements.
-
-    """
-    from slycot import sb10ad
-    from slycot.exceptions import SlycotArithmeticError
-
-    start = time.perf_counter()
-    a, b, c, d = (np.asarray(x, float) for x in (g.A, g.B, g.C, g.D))
-    dims = (a.shape[0], b.shape[1], c.shape[0], int(ncon), int(nmeas))
-    gamma = float(gamma_upper)
-    for _ in range(30):
-        try:
-            out = sb10ad(*dims, gamma, a, b, c, d, job=1, gtol=gtol)
-            break
-        except SlycotArithmeticError:
-            gamma *= 2.0
-    else:
-        raise RuntimeError(f'sb10ad found no admissible controller up to gamma = {gamma:g}')
-    gamma_opt = target = float(out[0])
-    margin = float(suboptimality)
-    while 0 < margin < 0.5:  # sb10ad may fail near the optimum: back off, else keep job=1's
-        try:
-            out = sb10ad(*dims, gamma_opt * (1.0 + margin), a, b, c, d, job=4)
-            target = gamma_opt * (1.0 + margin)
-            break
-        except SlycotArithmeticError:
-            margin *= 10.0
-    k = tuple(np.array(x, dtype=float) for x in out[1:5])
-    return HinfResult(k, gamma_opt, target, time.perf_counter() - start)
-
-
-def closed_loop_stable(g: ct.StateSpace, k: Abcd) -> bool:
-    """Return whether F_l(G, K) (u = K y) has all its poles in the open left half plane."""
-    return bool(np.all(np.linalg.eigvals(g.lft(ct.ss(*k)).A).real < 0))
-
-
-def hinf_norm(g: ct.StateSpace, k: Abcd) -> float:
-    """Return ||F_l(G, K)||_inf (slycot ab13dd via ``control.norm``), inf if unstable."""
-    if not closed_loop_stable(g, k):
-        return np.inf
-    return float(ct.norm(g.lft(ct.ss(*k)), p='inf', tol=1e-6, print_warning=False))

@@ -1,0 +1,80 @@
+"""
+The H-infinity K-step of the SISO designs: slycot's sb10ad from a known gamma bracket.
+
+:func:`hinf_synthesis` is the K-step of the SISO designs (``cd_design.dk``,
+``cd_design.full_block``): slycot's sb10ad (Glover-Doyle), not
+``control.hinfsyn``, because hinfsyn starts the gamma bisection at 1e100 (170-240 Riccati solves,
+``measured_anchors.md``) when a DK-iteration knows an achievable gamma within a few percent (the
+previous controller is admissible for the newly scaled plant: its H-inf norm is a bracket), and
+returns the controller at the end of the bisection, next to the singular optimum, with a pole
+near -1e6 rad/s that Tustin maps next to z = -1. Here: bisection (``job=1``) from the bracket,
+then the controller at (1 + suboptimality) gamma_opt (``job=4``, default 0.1 %), returned as a
+continuous :class:`cd_core.lti.Lti` (dt = 0). Times in seconds, s in rad/s.
+"""
+
+from dataclasses import dataclass
+import time
+
+from cd_core.lti import Lti
+import control as ct
+import numpy as np
+
+__all__ = ['HinfResult', 'hinf_synthesis']
+
+
+@dataclass(frozen=True, eq=False)
+class HinfResult:
+    """A K-step: the continuous controller, gamma_opt, the gamma it was built for, seconds."""
+
+    controller: Lti
+    gamma_opt: float
+    gamma: float
+    seconds: float
+
+
+def hinf_synthesis(g: ct.StateSpace, gamma_upper: float, gtol: float = 1e-4,
+                   suboptimality: float = 0.001, ncon: int = 1, nmeas: int = 1) -> HinfResult:
+    """
+    Return an H-inf controller of G by slycot's sb10ad from a known gamma bracket.
+
+    Parameters
+    ----------
+    g : control.StateSpace
+        Generalized plant; the last ``ncon`` inputs are u, the last ``nmeas`` outputs y.
+    gamma_upper : float
+        An achievable gamma to start the bisection from (doubled until admissible).
+    gtol : float
+        Bisection tolerance on gamma.
+    suboptimality : float
+        The controller is built at (1 + suboptimality) gamma_opt (0: at the bisection's end);
+        if sb10ad fails there, at 10 and 100 times that margin, else at the bisection's end.
+    ncon, nmeas : int
+        Numbers of control inputs and measurements.
+
+    """
+    from slycot import sb10ad
+    from slycot.exceptions import SlycotArithmeticError
+
+    start = time.perf_counter()
+    a, b, c, d = (np.asarray(x, float) for x in (g.A, g.B, g.C, g.D))
+    dims = (a.shape[0], b.shape[1], c.shape[0], int(ncon), int(nmeas))
+    gamma = float(gamma_upper)
+    for _ in range(30):
+        try:
+            out = sb10ad(*dims, gamma, a, b, c, d, job=1, gtol=gtol)
+            break
+        except SlycotArithmeticError:
+            gamma *= 2.0
+    else:
+        raise RuntimeError(f'sb10ad found no admissible controller up to gamma = {gamma:g}')
+    gamma_opt = target = float(out[0])
+    margin = float(suboptimality)
+    while 0 < margin < 0.5:  # sb10ad may fail near the optimum: back off, else keep job=1's
+        try:
+            out = sb10ad(*dims, gamma_opt * (1.0 + margin), a, b, c, d, job=4)
+            target = gamma_opt * (1.0 + margin)
+            break
+        except SlycotArithmeticError:
+            margin *= 10.0
+    k = Lti(*(np.array(x, dtype=float) for x in out[1:5]))
+    return HinfResult(k, gamma_opt, target, time.perf_counter() - start)
