@@ -17,6 +17,7 @@ Used by both the plant (what the actuators can really do) and the controller.
 
 from dataclasses import dataclass
 import math
+from typing import Callable, List, Tuple
 
 import numpy as np
 
@@ -28,7 +29,7 @@ _STENCIL_NORM2 = 6.0  # ||(1, -2, 1)||^2
 def bending(u: np.ndarray) -> np.ndarray:
     """Return the second difference u_{j-1} - 2 u_j + u_{j+1} (interior j), shape (n-2,)."""
     u = np.asarray(u, dtype=float)
-    return u[:-2] - 2.0 * u[1:-1] + u[2:]
+    return np.asarray(u[:-2] - 2.0 * u[1:-1] + u[2:])
 
 
 @dataclass(frozen=True)
@@ -43,7 +44,7 @@ class LimitReport:
     @property
     def saturated(self) -> np.ndarray:
         """Return a mask of the actuators held by any limit."""
-        return self.at_range | self.at_move | self.at_bending
+        return np.asarray(self.at_range | self.at_move | self.at_bending)
 
 
 @dataclass(frozen=True)
@@ -83,9 +84,9 @@ class ActuatorLimits:
 
     def clip_range(self, u: np.ndarray) -> np.ndarray:
         """Return u clipped to [minimum, maximum]."""
-        return np.clip(u, self.minimum, self.maximum)
+        return np.asarray(np.clip(u, self.minimum, self.maximum))
 
-    def _box(self, previous: np.ndarray) -> tuple:
+    def _box(self, previous: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
         lower = np.maximum(self.minimum, previous - self.max_move)
         upper = np.minimum(self.maximum, previous + self.max_move)
         # A previous profile outside the range: move towards the range as fast as allowed.
@@ -124,7 +125,7 @@ class ActuatorLimits:
                 down = np.where(db < 0, (-self.max_bending - b0) / db, np.inf)
             t = min(t, float(np.min(np.minimum(up, down), initial=np.inf)))
         t = max(t, 0.0)
-        return np.clip(previous + t * delta, lower, upper)
+        return np.asarray(np.clip(previous + t * delta, lower, upper))
 
     def apply(self, requested: np.ndarray, previous: np.ndarray) -> np.ndarray:
         """
@@ -170,10 +171,11 @@ class ActuatorLimits:
 
     def _dykstra(self, requested: np.ndarray, lower: np.ndarray,
                  upper: np.ndarray) -> np.ndarray:
-        projections = [lambda v: np.clip(v, lower, upper),
-                       lambda v: self._project_bending_group(v, 1),
-                       lambda v: self._project_bending_group(v, 2),
-                       lambda v: self._project_bending_group(v, 3)]
+        projections: List[Callable[[np.ndarray], np.ndarray]] = [
+            lambda v: np.clip(v, lower, upper),
+            lambda v: self._project_bending_group(v, 1),
+            lambda v: self._project_bending_group(v, 2),
+            lambda v: self._project_bending_group(v, 3)]
         x = requested.copy()
         increments = [np.zeros_like(x) for _ in projections]
         for _ in range(self.iterations):
@@ -183,4 +185,4 @@ class ActuatorLimits:
                 x = y
             if self._feasible(x, lower, upper):
                 break
-        return np.clip(x, lower, upper)
+        return np.asarray(np.clip(x, lower, upper))

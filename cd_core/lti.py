@@ -132,6 +132,10 @@ class Lti:
                              f'(dt = {self.dt} s)')
         return self
 
+    def at(self, points: ArrayLike) -> NDArray[np.complex128]:
+        """Return C (x I - A)^-1 B + D at complex points x (s or z, as the system's dt says)."""
+        return ss_response(self.a, self.b, self.c, self.d, points)
+
     def response(self, omega_rad_s: ArrayLike) -> NDArray[np.complex128]:
         """Return the frequency response at omega (rad/s): s = j omega or z = e^{j omega dt}."""
         omega = np.asarray(omega_rad_s, dtype=float)

@@ -7,16 +7,17 @@ controller per singular mode (seed eq. 14, 25). One step costs O(c q^2) for c ch
 q: vectorized over channels, no Python loop per channel.
 """
 
-from typing import Optional, Sequence, Tuple
+from typing import Optional, Tuple
 
 from cd_core.lti import Lti
 import numpy as np
+from numpy.typing import ArrayLike
 from scipy import signal
 
 __all__ = ['SisoBank', 'discretize_siso']
 
 
-def discretize_siso(num: Sequence[float], den: Sequence[float], sample_time_s: float,
+def discretize_siso(num: ArrayLike, den: ArrayLike, sample_time_s: float,
                     method: str = 'zoh') -> Tuple[np.ndarray, np.ndarray, np.ndarray, float]:
     """
     Discretize a proper continuous SISO transfer function num(s)/den(s).
@@ -85,7 +86,7 @@ class SisoBank:
         self.state = np.zeros((channels, order))
 
     @classmethod
-    def replicate(cls, num: Sequence[float], den: Sequence[float], channels: int,
+    def replicate(cls, num: ArrayLike, den: ArrayLike, channels: int,
                   sample_time_s: float, method: str = 'zoh') -> 'SisoBank':
         """Return a bank of ``channels`` copies of the discretized num(s)/den(s)."""
         ad, bd, cd, dd = discretize_siso(num, den, sample_time_s, method)
@@ -96,12 +97,12 @@ class SisoBank:
     @property
     def channels(self) -> int:
         """Return the number of channels c."""
-        return self.d.shape[0]
+        return int(self.d.shape[0])
 
     @property
     def order(self) -> int:
         """Return the common state order q."""
-        return self.b.shape[1]
+        return int(self.b.shape[1])
 
     def reset(self, state: Optional[np.ndarray] = None) -> None:
         """Set the state to zero, or to ``state`` of shape (c, q)."""
@@ -109,7 +110,7 @@ class SisoBank:
 
     def output(self, u: np.ndarray) -> np.ndarray:
         """Return y[k] = C x[k] + D u[k] without advancing the state."""
-        return np.einsum('cq,cq->c', self.c, self.state) + self.d * u
+        return np.asarray(np.einsum('cq,cq->c', self.c, self.state) + self.d * u)
 
     def advance(self, u: np.ndarray) -> None:
         """Advance x[k+1] = A x[k] + B u[k] with the input u[k] actually applied."""

@@ -35,4 +35,4 @@ def best_achievable(disturbance: np.ndarray, controlled_u: np.ndarray) -> np.nda
 
     """
     d = np.asarray(disturbance, dtype=float)
-    return d - controlled_u @ (controlled_u.T @ d)
+    return np.asarray(d - controlled_u @ (controlled_u.T @ d))

@@ -12,7 +12,7 @@ or the name of a shipped model. Nothing here imports rclpy.
 from dataclasses import dataclass, field
 import hashlib
 from pathlib import Path
-from typing import Any, Mapping, Union
+from typing import Any, Dict, List, Mapping, Union
 
 import numpy as np
 import yaml
@@ -119,7 +119,7 @@ class CdModel:
     gains: np.ndarray
     theta_s: float
     tau_s: float
-    _cache: dict = field(default_factory=dict, repr=False, compare=False)
+    _cache: Dict[str, np.ndarray] = field(default_factory=dict, repr=False, compare=False)
 
     def response(self, distance_lanes: np.ndarray) -> np.ndarray:
         """Return the spatial response c(k) at distances k (lanes) from a centre."""
@@ -127,7 +127,7 @@ class CdModel:
         if self.response_coefficients is None:
             return paper_response(k)
         table = self.response_coefficients
-        return np.interp(k, np.arange(table.size, dtype=float), table, right=0.0)
+        return np.asarray(np.interp(k, np.arange(table.size, dtype=float), table, right=0.0))
 
     def response_matrix(self) -> np.ndarray:
         """Return C of eq. (41)-(42), shape (m, n)."""
@@ -144,7 +144,7 @@ class CdModel:
             matrix = self.response_matrix() * self.gains[None, :]
             matrix.setflags(write=False)
             self._cache['P'] = matrix
-        return self._cache['P']
+        return np.asarray(self._cache['P'])
 
     def dynamics(self, s: np.ndarray) -> np.ndarray:
         """Return p(s) = exp(-theta s) / (tau s + 1) of eq. (28), s in rad/s."""
@@ -237,7 +237,7 @@ def model_from_dict(cfg: Mapping[str, Any]) -> CdModel:
                    theta_s=theta, tau_s=tau)
 
 
-def model_search_dirs() -> list:
+def model_search_dirs() -> List[Path]:
     """Return the folders searched for a model given by name, in order."""
     here = Path(__file__).resolve()
     dirs = [here.parent.parent / 'config' / 'models']  # a source checkout

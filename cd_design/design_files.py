@@ -100,14 +100,15 @@ def save_design(design: Design, out_dir: Union[str, Path]) -> Tuple[Path, Path]:
     meta = {key: summary.get(key) for key in _META}
     if design.info:
         meta['info'] = design.info
-    extras = {_EXTRA + key: np.asarray(value, dtype=float)
-              for key, value in design.extras.items()}
+    arrays: Dict[str, Any] = {_EXTRA + key: np.asarray(value, dtype=float)
+                              for key, value in design.extras.items()}
+    arrays.update(format_version=np.array(DESIGN_FORMAT_VERSION),
+                  meta_json=np.array(json.dumps(meta, sort_keys=True, allow_nan=False)),
+                  u=design.u, v=design.v, sigma=design.sigma, controlled=design.controlled,
+                  mode_rows=design.modes.to_rows(), omega_rad_s=design.omega_rad_s,
+                  mu=design.mu, mu_rs=design.mu_rs, d_scales=design.d_scales)
     buffer = io.BytesIO()
-    np.savez(buffer, format_version=np.array(DESIGN_FORMAT_VERSION),
-             meta_json=np.array(json.dumps(meta, sort_keys=True, allow_nan=False)),
-             u=design.u, v=design.v, sigma=design.sigma, controlled=design.controlled,
-             mode_rows=design.modes.to_rows(), omega_rad_s=design.omega_rad_s, mu=design.mu,
-             mu_rs=design.mu_rs, d_scales=design.d_scales, **extras)
+    np.savez(buffer, **arrays)
     npz_path, yaml_path = out / NPZ_NAME, out / YAML_NAME
     _atomic_write(npz_path, buffer.getvalue())
     doc = {'format_version': DESIGN_FORMAT_VERSION, 'package': 'cd_control',

@@ -39,7 +39,7 @@ for comparison: on the paper problem's D-scales its RMS log errors are 0.16 and 
 """
 
 from dataclasses import dataclass
-from typing import Optional, Sequence, Tuple
+from typing import List, Optional, Sequence, Tuple
 
 import numpy as np
 from scipy.optimize import least_squares
@@ -146,15 +146,18 @@ def _unpack(theta: np.ndarray, order: int) -> Tuple[float, np.ndarray, np.ndarra
     return theta[0], theta[1:1 + order], theta[1 + order:1 + 2 * order]
 
 
-def _model(theta: np.ndarray, x: np.ndarray, order: int, jacobian: bool = False):
-    """Return log|d(j x)| (and its Jacobian in theta when ``jacobian``)."""
+def _model_and_jacobian(theta: np.ndarray, x: np.ndarray,
+                        order: int) -> Tuple[np.ndarray, np.ndarray]:
+    """Return log|d(j x)| and its Jacobian in theta."""
     log_k, zpar, ppar = _unpack(theta, order)
     zval, zjac = _log_poly_mag(x, zpar, order)
     pval, pjac = _log_poly_mag(x, ppar, order)
-    value = log_k + zval - pval
-    if not jacobian:
-        return value
-    return value, np.hstack([np.ones((x.size, 1)), zjac, -pjac])
+    return log_k + zval - pval, np.hstack([np.ones((x.size, 1)), zjac, -pjac])
+
+
+def _model(theta: np.ndarray, x: np.ndarray, order: int) -> np.ndarray:
+    """Return log|d(j x)|."""
+    return _model_and_jacobian(theta, x, order)[0]
 
 
 def _poly(params: np.ndarray, order: int, w_ref: float) -> np.ndarray:
@@ -169,12 +172,12 @@ def _poly(params: np.ndarray, order: int, w_ref: float) -> np.ndarray:
     return out
 
 
-def _section_options(corners: Sequence[float], order: int) -> list:
+def _section_options(corners: Sequence[float], order: int) -> List[List[float]]:
     """Return parameter options of one polynomial whose roots sit at the given log corners."""
     corners = sorted(corners)
     n_quad, n_lin = _sections(order)
     options = []
-    for lin in (range(len(corners)) if n_lin else [None]):
+    for lin in (range(len(corners)) if n_lin else [-1]):
         rest = [c for i, c in enumerate(corners) if i != lin]
         for resonant in (False, True):
             out = []
@@ -191,12 +194,12 @@ def _section_options(corners: Sequence[float], order: int) -> list:
 
 
 def _starts(logx: np.ndarray, target: np.ndarray, weight: np.ndarray, order: int,
-            n_random: int) -> list:
+            n_random: int) -> List[np.ndarray]:
     """Return starting points: corners where the data's slope changes most, every pairing."""
     log_k0 = float(np.sum(weight * target) / np.sum(weight))
     slope = np.gradient(target, logx)
     bend = np.gradient(slope, logx)
-    corners = []
+    corners: List[float] = []
     for value in logx[np.argsort(-np.abs(bend))]:  # the strongest bends, 0.5 decade apart
         if all(abs(value - c) > 1.15 for c in corners):
             corners.append(float(value))
@@ -227,7 +230,7 @@ def _starts(logx: np.ndarray, target: np.ndarray, weight: np.ndarray, order: int
     return starts
 
 
-def _root_params(roots: np.ndarray, order: int) -> list:
+def _root_params(roots: np.ndarray, order: int) -> List[float]:
     """Return the section parameters (log w, log zeta / log w) of n LHP roots (normalized s)."""
     roots = np.asarray(roots, complex)
     roots = np.where(roots.real < 0, roots, -np.conj(roots))  # reflect: same |.| on the axis
@@ -264,19 +267,19 @@ def _extend(theta: np.ndarray, order: int, z_new: float, p_new: float,
     """Return the order + 1 parameters of theta (order ``order``) with one more zero and pole."""
     log_k, zpar, ppar = _unpack(theta, order)
 
-    def grow(par: np.ndarray, new: float) -> list:
-        par = list(par)
+    def grow(par: np.ndarray, new: float) -> List[float]:
+        values = [float(p) for p in par]
         if order % 2 == 0:  # only quadratics so far: append a first-order section
-            return par + [new]
-        old = par.pop()  # merge the first-order section and the new root into a quadratic
-        zeta = 0.5 if resonant else np.cosh(0.5 * (new - old))
-        return par + [0.5 * (old + new), np.log(zeta)]
+            return values + [new]
+        old = values.pop()  # merge the first-order section and the new root into a quadratic
+        zeta = 0.5 if resonant else float(np.cosh(0.5 * (new - old)))
+        return values + [0.5 * (old + new), float(np.log(zeta))]
 
     return np.array([log_k] + grow(zpar, z_new) + grow(ppar, p_new))
 
 
 def _greedy_starts(logx: np.ndarray, target: np.ndarray, weight: np.ndarray,
-                   previous: np.ndarray, order: int) -> list:
+                   previous: np.ndarray, order: int) -> List[np.ndarray]:
     """Return starts of order + 1: the previous fit plus a pole-zero pair at its worst error."""
     err = target - _model(previous, np.exp(logx), order)
     u0 = logx[int(np.argmax(weight * np.abs(err)))]
@@ -291,7 +294,8 @@ def _greedy_starts(logx: np.ndarray, target: np.ndarray, weight: np.ndarray,
 
 
 def _fit_order(logx: np.ndarray, target: np.ndarray, weight: np.ndarray, order: int,
-               n_random: int, previous: Optional[np.ndarray] = None):
+               n_random: int,
+               previous: Optional[np.ndarray] = None) -> Tuple[np.ndarray, float]:
     """Return (theta, cost) of the best log-magnitude fit of one order (``previous``: n - 1)."""
     sw = np.sqrt(weight)
     x = np.exp(logx)
@@ -300,10 +304,10 @@ def _fit_order(logx: np.ndarray, target: np.ndarray, weight: np.ndarray, order: 
         return np.array([log_k]), 0.5 * float(np.sum(weight * (target - log_k) ** 2))
 
     def residual(theta: np.ndarray) -> np.ndarray:
-        return sw * (_model(theta, x, order) - target)
+        return np.asarray(sw * (_model(theta, x, order) - target))
 
     def jacobian(theta: np.ndarray) -> np.ndarray:
-        return sw[:, None] * _model(theta, x, order, jacobian=True)[1]
+        return np.asarray(sw[:, None] * _model_and_jacobian(theta, x, order)[1])
 
     # Corner frequencies within three decades of the grid, log zeta in [-6, 8] (zeta to 3000:
     # a quadratic with two far-apart real roots).
@@ -323,7 +327,9 @@ def _fit_order(logx: np.ndarray, target: np.ndarray, weight: np.ndarray, order: 
                             method='trf', xtol=1e-8, ftol=1e-10, gtol=1e-10, max_nfev=100)
         if best is None or sol.cost < best.cost:
             best = sol
-    return best.x, float(best.cost)
+    if best is None:
+        raise ValueError(f'no start to fit a D-scale of order {order}')
+    return np.asarray(best.x), float(best.cost)
 
 
 def fit_d_scale(omega_rad_s: np.ndarray, magnitude: np.ndarray, max_order: int = 3,

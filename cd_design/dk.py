@@ -53,7 +53,7 @@ from dataclasses import dataclass, field
 import time
 from typing import Dict, List, NamedTuple, Optional, Tuple, Union
 
-from cd_core.lti import Lti, ss_response
+from cd_core.lti import Lti
 from cd_core.lti_bank import SisoBank
 from cd_core.weights import Weights
 from cd_design.dfit import DFit, fit_d_scale
@@ -208,6 +208,8 @@ class DkResult:
 
     def closed_loop(self, reduced: bool = False) -> np.ndarray:
         """Return M(j omega) (N, 3, 3) of the design model on ``omega_rad_s`` (for mu_rs, D)."""
+        if self.weights is None:
+            raise ValueError('this DkResult carries no weights: its closed loop is unknown')
         g = siso_generalized_plant(self.theta_s, self.tau_s, self.weights, 1.0, self.pade_order,
                                    self.sample_time_s if self.design_model == 'sampled' else None)
         s = design_grid(self.omega_rad_s, self.design_model, self.sample_time_s)[1]
@@ -232,7 +234,7 @@ class _Evaluator:
         if self.model != 'pade':
             return np.full(self.omega.shape, np.nan)
         p = fopdt_response(self.theta, self.tau, self.s)
-        m = closed_loop_from_responses(p, ss_response(*k, self.s)[:, 0, 0], 1.0,
+        m = closed_loop_from_responses(p, k.at(self.s)[:, 0, 0], 1.0,
                                        *self.weights.evaluate(self.s))
         return mu_upper_bound(m).mu
 
@@ -388,7 +390,7 @@ def _choose_reduction(k: Lti, g: ct.StateSpace, ev: _Evaluator, order: Optional[
 def _crossover(k: Lti, tau_s: float, omega: np.ndarray) -> float:
     """Return the first frequency (rad/s) where |L| = |p k| falls below 1."""
     s = 1j * omega
-    loop = np.abs(ss_response(*k, s)[:, 0, 0] / (tau_s * s + 1.0))
+    loop = np.abs(k.at(s)[:, 0, 0] / (tau_s * s + 1.0))
     below = np.flatnonzero(loop < 1.0)
     return float(omega[below[0]]) if below.size else float(omega[-1])
 

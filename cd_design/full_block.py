@@ -116,7 +116,7 @@ class ScaleTable:
         le = np.clip(np.asarray(log_e, float), self.log_e[0], self.log_e[-1])
         ld = np.clip(float(log_d2), self.log_d2[0], self.log_d2[-1])
         pts = np.stack([np.full(le.size, ld), le.ravel()], axis=1)
-        return np.exp(interp(pts)).reshape(le.shape)
+        return np.asarray(np.exp(interp(pts)).reshape(le.shape))
 
 
 def _imc_peaks(log_lam: np.ndarray, x: np.ndarray, theta: float, tau: float, weights: Weights,
@@ -127,10 +127,12 @@ def _imc_peaks(log_lam: np.ndarray, x: np.ndarray, theta: float, tau: float, wei
     k = tau / lam * (1.0 + 1.0 / (tau * s[None, :]))  # eq. (31), sigma = 1
     m = closed_loop_from_responses(fopdt_response(theta, tau, s), k, 1.0, *weights.evaluate(s))
     a1, a2, c3 = invariants(m)
-    return scaled_sigma_max(a1, a2, c3, x[:, None, :]).max(axis=1)
+    return np.asarray(scaled_sigma_max(a1, a2, c3, x[:, None, :]).max(axis=1))
 
 
-def _imc_table(log_e, log_d2, theta, tau, weights, omega, chunk: int = 256):
+def _imc_table(log_e: np.ndarray, log_d2: np.ndarray, theta: float, tau: float,
+               weights: Weights, omega: np.ndarray,
+               chunk: int = 256) -> Tuple[np.ndarray, np.ndarray]:
     """Return (peak, lambda) over the (log_d2, log_e) grid, minimized over lambda."""
     x = np.stack(np.meshgrid(log_e, log_d2), axis=-1).reshape(-1, 2)
 
@@ -340,7 +342,7 @@ def full_block_design(sigma: np.ndarray, epsilon: float, theta_s: float, tau_s: 
     x = _best_scales(table, sig_c, sig_u)
     d1, d2 = float(np.exp(x[0])), float(np.exp(x[1]))
     lambdas = np.full(sig_c.size, np.nan)
-    controllers = []
+    controllers: List[Lti] = []
     responses = np.empty((sig_c.size, omega.size), dtype=complex)
     if controller == 'imc_pi':
         for i, sig in enumerate(sig_c):
@@ -375,16 +377,15 @@ def full_block_mode_bank(result: FullBlockResult, sample_time_s: float) -> SisoB
     """
     rows = np.flatnonzero(result.controlled)
     if result.controller == 'imc_pi':
-        parts = []
+        parts: List[Tuple[np.ndarray, np.ndarray, np.ndarray, float]] = []
         for lam, sig in zip(result.lambda_s, result.sigma[rows]):
             a, b, c, d = discretize_imc(imc_parameters('pi', lam, result.table.theta_s,
                                                        result.table.tau_s), sample_time_s)
             parts.append((a, b, c / sig, d / sig))
     else:
-        parts = []
         for k in result.controllers:
-            a, b, c, d = discretize_controller(k, sample_time_s, 'zoh')
-            parts.append((a, b[:, 0], c[0], float(d[0, 0])))
+            ad, bd, cd, dd = discretize_controller(k, sample_time_s, 'zoh')
+            parts.append((ad, bd[:, 0], cd[0], float(dd[0, 0])))
     q = parts[0][0].shape[0]
     r = result.sigma.size
     a_all, b_all = np.zeros((r, q, q)), np.zeros((r, q))
@@ -455,9 +456,9 @@ def mu_against_epsilon(sigma: np.ndarray, theta_s: float, tau_s: float, weights:
         arg[better] = np.stack([log_d1[j], np.full(n, ld)], axis=1)[better]
     step = log_d1[1] - log_d1[0]
     for k in range(n):  # refine d1 between the neighbouring grid points (d2 kept)
-        nxt = sig[k + 1] if (include_uncontrolled and k + 1 < n) else 0.0
+        sig_next = float(sig[k + 1]) if (include_uncontrolled and k + 1 < n) else 0.0
         sol = minimize_scalar(
-            lambda l1: _objective(table, np.array([l1, arg[k, 1]]), sig[:k + 1], nxt),
+            lambda l1: _objective(table, np.array([l1, arg[k, 1]]), sig[:k + 1], sig_next),
             bounds=(arg[k, 0] - step, arg[k, 0] + step), method='bounded',
             options={'xatol': 1e-5})
         if sol.fun < best[k]:

@@ -36,6 +36,7 @@ from cd_core.weights import LeadLagWeight, Weights
 from cd_design.dfit import DFit
 import control as ct
 import numpy as np
+from numpy.typing import ArrayLike
 
 __all__ = ['discrete_fopdt', 'generalized_plant', 'lft_response', 'plant_dynamics',
            'scaled_plant', 'siso_generalized_plant', 'tustin_to_continuous']
@@ -50,7 +51,7 @@ def lft_response(g: ct.StateSpace, k: Union[Lti, Abcd], s: np.ndarray) -> np.nda
     """
     system = (k if isinstance(k, Lti) else Lti(*k)).require_continuous('K of F_l(G, K)')
     gs = ss_response(g.A, g.B, g.C, g.D, s)
-    ks = ss_response(*system, s)
+    ks = system.at(s)
     ncon, nmeas = ks.shape[1], ks.shape[2]
     g11, g12 = gs[:, :-nmeas, :-ncon], gs[:, :-nmeas, -ncon:]
     g21, g22 = gs[:, -nmeas:, :-ncon], gs[:, -nmeas:, -ncon:]
@@ -134,7 +135,7 @@ def _weight_abcd(weight: LeadLagWeight, channels: int) -> Abcd:
     return pole * eye, eye, ((n0 - hf * d0) / d1) * eye, hf * eye
 
 
-def generalized_plant(p_cd: np.ndarray, theta_s: float, tau_s: float, weights: Weights,
+def generalized_plant(p_cd: ArrayLike, theta_s: float, tau_s: float, weights: Weights,
                       pade_order: int = 3,
                       sample_time_s: Optional[float] = None) -> ct.StateSpace:
     """

@@ -76,5 +76,6 @@ def hinf_synthesis(g: ct.StateSpace, gamma_upper: float, gtol: float = 1e-4,
             break
         except SlycotArithmeticError:
             margin *= 10.0
-    k = Lti(*(np.array(x, dtype=float) for x in out[1:5]))
+    k = Lti(np.array(out[1], dtype=float), np.array(out[2], dtype=float),
+            np.array(out[3], dtype=float), np.array(out[4], dtype=float))
     return HinfResult(k, gamma_opt, target, time.perf_counter() - start)

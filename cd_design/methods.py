@@ -102,7 +102,7 @@ def _shared_scale_rs(res: FullBlockResult, theta: float, tau: float,
     if np.any(~res.controlled):
         sig_u = float(res.sigma[~res.controlled].max())
         curve = np.maximum(curve, sig_u * res.d2 / res.d1 * np.abs(w_o * p))
-    return curve
+    return np.asarray(curve)
 
 
 def full_block_method(cfg: DesignConfig, theta: float, tau: float, sigma: np.ndarray,
@@ -138,6 +138,6 @@ def full_block_method(cfg: DesignConfig, theta: float, tau: float, sigma: np.nda
 def epsilon_sweep_of(design: Design) -> EpsilonSweep:
     """Return the mu-against-epsilon sweep stored in a full_block design's extras."""
     extras = design.extras
-    return EpsilonSweep(*(np.asarray(extras[f'sweep_{key}']) for key in _SWEEP),
-                        sigma=np.asarray(design.sigma), controller='imc_pi',
+    arrays = {key: np.asarray(extras[f'sweep_{key}']) for key in _SWEEP}
+    return EpsilonSweep(**arrays, sigma=np.asarray(design.sigma), controller='imc_pi',
                         include_uncontrolled=True)

@@ -28,11 +28,12 @@ then refines by a pattern search.
 """
 
 from dataclasses import dataclass
-from typing import Optional
+from typing import Callable, Optional, Tuple
 
 from cd_core.weights import Weights
 from cd_design.sigma3 import char_coefficients, invariants, largest_root
 import numpy as np
+from numpy.typing import ArrayLike
 
 __all__ = ['MuCurve', 'MuUpperBound', 'closed_loop_from_responses', 'default_frequency_grid',
            'fopdt_response', 'mode_closed_loop', 'mu_curve', 'mu_lower_bound', 'mu_upper_bound',
@@ -50,8 +51,8 @@ def default_frequency_grid(n_points: int = 400, low_rad_per_min: float = 1e-4,
     return np.logspace(np.log10(low_rad_per_min), np.log10(high_rad_per_min), n_points) / 60.0
 
 
-def closed_loop_from_responses(p: np.ndarray, k: np.ndarray, sigma: np.ndarray,
-                               w_i: np.ndarray, w_o: np.ndarray, w_p: np.ndarray) -> np.ndarray:
+def closed_loop_from_responses(p: ArrayLike, k: ArrayLike, sigma: ArrayLike, w_i: ArrayLike,
+                               w_o: ArrayLike, w_p: ArrayLike) -> np.ndarray:
     """
     Return M_i of the module docstring from frequency responses, shape (..., 3, 3).
 
@@ -81,7 +82,7 @@ def fopdt_response(theta_s: float, tau_s: float, s: np.ndarray) -> np.ndarray:
     return np.exp(-theta_s * s) / (tau_s * s + 1.0)
 
 
-def mode_closed_loop(omega_rad_s: np.ndarray, controller_response: np.ndarray, sigma: float,
+def mode_closed_loop(omega_rad_s: np.ndarray, controller_response: np.ndarray, sigma: ArrayLike,
                      theta_s: float, tau_s: float, weights: Weights) -> np.ndarray:
     """
     Return M_i(j omega), shape (N, 3, 3), for any SISO controller k_i(j omega) of shape (N,).
@@ -116,7 +117,7 @@ class MuUpperBound:
     refined: np.ndarray
 
 
-def _lambda_max(x, a1, a2, c3):
+def _lambda_max(x: np.ndarray, a1: np.ndarray, a2: np.ndarray, c3: np.ndarray) -> np.ndarray:
     c1, c2 = char_coefficients(x, a1, a2, derivatives=False)
     return largest_root(c1, c2, c3)
 
@@ -132,10 +133,11 @@ def _newton_direction(grad: np.ndarray, hess: np.ndarray) -> np.ndarray:
     step = -np.stack([d * grad[:, 0] - b * grad[:, 1], a * grad[:, 1] - b * grad[:, 0]], axis=1)
     step /= det[:, None]
     big = np.abs(step).max(axis=1, keepdims=True)
-    return step * np.minimum(1.0, 4.0 / np.maximum(big, 1e-300))
+    return np.asarray(step * np.minimum(1.0, 4.0 / np.maximum(big, 1e-300)))
 
 
-def _objective(x, a1, a2, c3, frobenius: bool):
+def _objective(x: np.ndarray, a1: np.ndarray, a2: np.ndarray, c3: np.ndarray,
+               frobenius: bool) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Return c1 or lambda_max with gradient and Hessian in x (implicit root derivatives)."""
     c1, c2, g1, g2, h1, h2 = char_coefficients(x, a1, a2, derivatives=True)
     if frobenius:
@@ -156,7 +158,8 @@ def _objective(x, a1, a2, c3, frobenius: bool):
     return f, grad, hess
 
 
-def _newton(x, a1, a2, c3, frobenius: bool, max_iter: int):
+def _newton(x: np.ndarray, a1: np.ndarray, a2: np.ndarray, c3: np.ndarray, frobenius: bool,
+            max_iter: int) -> Tuple[np.ndarray, np.ndarray]:
     """Damped Newton on c1 (frobenius) or on lambda_max; return x and a convergence mask."""
     done = np.zeros(x.shape[0], dtype=bool)
     active = np.arange(x.shape[0])
@@ -197,7 +200,8 @@ def _sigma_max(m: np.ndarray, x: np.ndarray) -> np.ndarray:
     return np.linalg.svd(m * d[..., :, None] / d[..., None, :], compute_uv=False)[..., 0]
 
 
-def _golden(func, lo: np.ndarray, hi: np.ndarray, iterations: int) -> np.ndarray:
+def _golden(func: Callable[[np.ndarray], np.ndarray], lo: np.ndarray, hi: np.ndarray,
+            iterations: int) -> np.ndarray:
     """Vectorized golden-section minimizer of convex scalar functions on [lo, hi]."""
     a, b = lo.copy(), hi.copy()
     c, d = b - _GOLD * (b - a), a + _GOLD * (b - a)
@@ -210,10 +214,11 @@ def _golden(func, lo: np.ndarray, hi: np.ndarray, iterations: int) -> np.ndarray
         fnew = func(new)
         c, d, fc, fd = (np.where(left, new, d), np.where(left, c, new),
                         np.where(left, fnew, fd), np.where(left, fc, fnew))
-    return 0.5 * (a + b)
+    return np.asarray(0.5 * (a + b))
 
 
-def _refine_nonsmooth(a1, a2, c3, x: np.ndarray, half_width: float = 3.0) -> np.ndarray:
+def _refine_nonsmooth(a1: np.ndarray, a2: np.ndarray, c3: np.ndarray, x: np.ndarray,
+                      half_width: float = 3.0) -> np.ndarray:
     """Minimize lambda_max (convex in x) by nested golden sections in a box around x."""
     def inner(x0: np.ndarray, rows: np.ndarray) -> np.ndarray:
         def f(x1: np.ndarray) -> np.ndarray:
@@ -227,10 +232,11 @@ def _refine_nonsmooth(a1, a2, c3, x: np.ndarray, half_width: float = 3.0) -> np.
         return _lambda_max(np.stack([x0, inner(x0, rows)], axis=1), a1, a2, c3)
 
     x0 = _golden(outer, x[:, 0] - half_width, x[:, 0] + half_width, 40)
-    return np.clip(np.stack([x0, inner(x0, np.arange(n))], axis=1), -_X_MAX, _X_MAX)
+    return np.asarray(np.clip(np.stack([x0, inner(x0, np.arange(n))], axis=1), -_X_MAX, _X_MAX))
 
 
-def _upper_bound_3x3(m: np.ndarray, log_d0: Optional[np.ndarray]):
+def _upper_bound_3x3(m: np.ndarray,
+                     log_d0: Optional[np.ndarray]) -> Tuple[np.ndarray, np.ndarray]:
     n = m.shape[0]
     a1, a2, c3 = invariants(m)
     if log_d0 is None:
@@ -292,7 +298,7 @@ def mu_upper_bound(m: np.ndarray, log_d0: Optional[np.ndarray] = None) -> MuUppe
                         refined=refined.reshape(lead))
 
 
-def _mu_2x2(m: np.ndarray):
+def _mu_2x2(m: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
     """Closed-form mu (and log d_1) of 2 x 2 matrices with two complex scalar blocks."""
     a11, a12, a21, a22 = (np.abs(m[:, i, j]) for i, j in ((0, 0), (0, 1), (1, 0), (1, 1)))
     frob = a11 ** 2 + a22 ** 2 + 2.0 * a12 * a21
@@ -308,7 +314,7 @@ def robust_stability_mu(m: np.ndarray) -> np.ndarray:
     """Return mu of the top-left 2 x 2 block (delta_I, delta_O: robust stability), closed form."""
     m = np.asarray(m, dtype=complex)
     block = m[..., :2, :2]
-    return _mu_2x2(block.reshape((-1, 2, 2)))[0].reshape(block.shape[:-2])
+    return np.asarray(_mu_2x2(block.reshape((-1, 2, 2)))[0].reshape(block.shape[:-2]))
 
 
 def mu_lower_bound(m: np.ndarray, d_scales: Optional[np.ndarray] = None, grid: int = 8,
@@ -341,7 +347,7 @@ def mu_lower_bound(m: np.ndarray, d_scales: Optional[np.ndarray] = None, grid: i
 
     def rho(phases: np.ndarray, src: np.ndarray) -> np.ndarray:
         q = np.exp(1j * np.concatenate([phases, np.zeros(phases.shape[:-1] + (1,))], axis=-1))
-        return np.abs(np.linalg.eigvals(q[..., :, None] * m[src])).max(axis=-1)
+        return np.asarray(np.abs(np.linalg.eigvals(q[..., :, None] * m[src])).max(axis=-1))
 
     rows = np.arange(n)
     phase, best, src = np.zeros((0, b - 1)), np.zeros(0), np.zeros(0, dtype=int)

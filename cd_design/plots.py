@@ -36,7 +36,7 @@ def plot_mu_against_epsilon(sweep: 'EpsilonSweep', path: Union[str, Path],
     twin.set_ylabel('number of controlled modes (-)')
     ax.set_title(title or f'full-block mu against epsilon ({sweep.controller})')
     lines = ax.get_lines()[:1] + twin.get_lines()
-    ax.legend(lines, [line.get_label() for line in lines], loc='upper left', fontsize=8)
+    ax.legend(lines, [str(line.get_label()) for line in lines], loc='upper left', fontsize=8)
     fig.tight_layout()
     path = Path(path)
     fig.savefig(str(path), format='png')

@@ -64,7 +64,7 @@ def largest_root(c1: np.ndarray, c2: np.ndarray, c3: np.ndarray) -> np.ndarray:
         step = np.divide(((lam - c1) * lam + c2) * lam - c3, slope, out=np.zeros_like(lam),
                          where=slope > 1e-8 * lam * lam)
         lam = np.where(np.abs(step) < 1e-3 * lam, lam - step, lam)
-    return lam
+    return np.asarray(lam)
 
 
 def scaled_sigma_max(a1: np.ndarray, a2: np.ndarray, c3: np.ndarray,
@@ -75,4 +75,4 @@ def scaled_sigma_max(a1: np.ndarray, a2: np.ndarray, c3: np.ndarray,
     ``x`` (..., 2) broadcasts against the invariants' leading shape.
     """
     c1, c2 = char_coefficients(x, a1, a2)
-    return np.sqrt(np.maximum(largest_root(c1, c2, c3), 0.0))
+    return np.asarray(np.sqrt(np.maximum(largest_root(c1, c2, c3), 0.0)))

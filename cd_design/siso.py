@@ -37,6 +37,7 @@ from typing import Tuple
 from cd_core.lti_bank import SisoBank
 from cd_design.mu import fopdt_response
 import numpy as np
+from numpy.typing import ArrayLike
 
 __all__ = ['IMC_FORMS', 'ImcParameters', 'controller_response', 'discretize_imc',
            'imc_mode_bank', 'imc_parameters', 'loop_response', 'scaled_mode_bank']
@@ -104,7 +105,7 @@ def imc_parameters(form: str, lambda_s: float, theta_s: float, tau_s: float) -> 
 
 
 def controller_response(params: ImcParameters, omega_rad_s: np.ndarray,
-                        sigma: np.ndarray = 1.0, epsilon: float = 0.0) -> np.ndarray:
+                        sigma: ArrayLike = 1.0, epsilon: float = 0.0) -> np.ndarray:
     """
     Return k_i(j omega) of eq. (29)/(31), vectorized over modes and frequencies.
 
@@ -131,7 +132,7 @@ def controller_response(params: ImcParameters, omega_rad_s: np.ndarray,
     base = base / (params.tau_f_s * s + 1.0)
     active = sigma > epsilon
     inverse = np.divide(1.0, sigma, out=np.zeros_like(sigma), where=active)
-    return np.multiply.outer(inverse, base)
+    return np.asarray(np.multiply.outer(inverse, base))
 
 
 def loop_response(params: ImcParameters, omega_rad_s: np.ndarray) -> np.ndarray:
@@ -142,7 +143,7 @@ def loop_response(params: ImcParameters, omega_rad_s: np.ndarray) -> np.ndarray:
     exp(-theta s)(theta s/2 + 1)/((lambda + theta) s (tau_F s + 1)) for PID (Corollary 8).
     """
     p = fopdt_response(params.theta_s, params.tau_s, 1j * np.asarray(omega_rad_s, dtype=float))
-    return p * controller_response(params, omega_rad_s)
+    return np.asarray(p * controller_response(params, omega_rad_s))
 
 
 def discretize_imc(params: ImcParameters, sample_time_s: float

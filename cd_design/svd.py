@@ -17,6 +17,7 @@ entries that rounding would otherwise order at random.
 """
 
 from dataclasses import dataclass
+from typing import Tuple
 
 import numpy as np
 
@@ -47,7 +48,7 @@ class PlantSvd:
     v: np.ndarray
 
     @property
-    def shape(self) -> tuple:
+    def shape(self) -> Tuple[int, int]:
         """Return (m, n), the shape of P_CD."""
         return self.u.shape[0], self.v.shape[0]
 
@@ -55,7 +56,7 @@ class PlantSvd:
     def rank_tolerance(self) -> float:
         """Return max(m, n) * eps * sigma_max: singular values at or below it are zero."""
         top = float(self.sigma[0]) if self.sigma.size else 0.0
-        return max(self.shape) * np.finfo(float).eps * top
+        return float(max(self.shape) * np.finfo(float).eps * top)
 
     def controlled(self, epsilon: float) -> np.ndarray:
         """
@@ -85,7 +86,7 @@ class PlantSvd:
 
     def reconstruct(self) -> np.ndarray:
         """Return U diag(sigma) V^T, shape (m, n)."""
-        return (self.u * self.sigma) @ self.v.T
+        return np.asarray((self.u * self.sigma) @ self.v.T)
 
 
 def _fix_signs(u: np.ndarray, v: np.ndarray) -> None:
