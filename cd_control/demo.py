@@ -102,28 +102,33 @@ def run_demo(scenario: Scenario, out_dir: Path, minutes: Optional[float] = None,
         raise DemoError(str(err)) from err
     result: Dict[str, Any] = {'bag': bag, 'report': report, 'plots': [], 'timing': timing,
                               'metrics': None, 'design': {}}
-    if timing['interrupted']:
-        return result
+    if not timing['interrupted']:
+        result.update(_write_report(scenario, bag, report, timing, processes, plots,
+                                    {'minutes': minutes, 'started': started}))
+    return result
+
+
+def _write_report(scenario: Scenario, bag: Path, report: Path, timing: Dict[str, Any],
+                  processes: bool, plots: bool, run: Dict[str, float]) -> Dict[str, Any]:
+    """Analyze the bag into report/metrics.json (and the plots); return the result's entries."""
     try:
         analysis = analyze(bag)
     except BagError as err:
         raise DemoError(str(err)) from err
     metrics = analysis.metrics
-    result['design'] = design = {k: v for k, v in analysis.data.design.summary.items()
-                                 if k not in ('mu_curve', 'sigma')}
+    design = {k: v for k, v in analysis.data.design.summary.items()
+              if k not in ('mu_curve', 'sigma')}
     metrics['scenario'] = {'name': scenario.name, 'description': scenario.description,
-                           'minutes': minutes, 'parameters': scenario.parameters,
+                           'minutes': run['minutes'], 'parameters': scenario.parameters,
                            'actions': timing['actions'], 'processes': processes}
     metrics['design'] = design
     metrics['units'] = {'profile': 'lbs', 'actuator': 'mils', 'time': 's'}
     report.mkdir(parents=True)
-    if plots:
-        result['plots'] = write_plots(analysis, report)
-    timing['total_wall_s'] = time.monotonic() - started
+    written = write_plots(analysis, report) if plots else []
+    timing['total_wall_s'] = time.monotonic() - run['started']
     metrics['timing'] = {k: v for k, v in timing.items() if k != 'actions'}
     write_json(report / 'metrics.json', metrics)
-    result['metrics'] = metrics
-    return result
+    return {'metrics': metrics, 'design': design, 'plots': written}
 
 
 def summary_lines(scenario: Scenario, result: Dict[str, Any]) -> List[str]:

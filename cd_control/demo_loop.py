@@ -15,11 +15,12 @@ child processes it starts in realtime mode with a negligible time scale and is s
 lockstep through its parameter service.
 """
 
+from dataclasses import dataclass, field
 from pathlib import Path
 import sys
 import threading
 import time
-from typing import Any, Dict, List, Optional, Sequence, TextIO
+from typing import Any, Callable, Dict, List, Optional, Sequence, TextIO
 
 from cd_control.bringup import (build_nodes, NODES, Plan, RECORDED_TOPICS, start_children,
                                 stop_children)
@@ -211,6 +212,95 @@ def _spin_until(executor: SingleThreadedExecutor, condition: Any, timeout_s: flo
             each()
 
 
+@dataclass
+class _Loop:
+    """The nodes, recorder and executor of one recorded demo run (:func:`record_loop`)."""
+
+    director: Director
+    recorder: SimTimeRecorder
+    executor: SingleThreadedExecutor
+    nodes: Dict[str, Node]
+    stop: threading.Event
+    children: List[Any] = field(default_factory=list)
+    plant: Optional[Node] = None
+
+    def spin_until(self, condition: Callable[[], bool], timeout_s: float, what: str,
+                   each: Optional[Callable[[], None]] = None) -> None:
+        """Spin until ``condition()`` (see :func:`_spin_until`)."""
+        _spin_until(self.executor, condition, timeout_s, what, self.children, self.stop, each)
+
+
+def _start_nodes(loop: _Loop, plan: Plan, context: Context, processes: bool) -> None:
+    """Start plant, design and controller (in process or as children) and the recorder."""
+    director, nodes = loop.director, loop.nodes
+    loop.recorder.start()
+    loop.executor.add_node(director)
+    if processes:
+        # plant_sim first: its one realtime profile at start must go out before anyone
+        # listens, else the controller answers it and runs a sample ahead.
+        plan.mode, plan.time_scale = 'realtime', PAUSED_TIME_SCALE
+        loop.children = start_children(plan, ['plant_sim'], 'demo')
+        loop.spin_until(lambda: director.count_publishers('plant_sim/status') > 0,
+                        READY_TIMEOUT_S, 'plant_sim did not come up')
+        loop.children += start_children(plan, ['cd_design', 'svd_controller'], 'demo')
+    else:
+        nodes.update(build_nodes(context, plan, NODES))
+        loop.plant = nodes.pop('plant_sim')
+    nodes['recorder'] = build_nodes(context, plan, ['recorder'], loop.recorder)['recorder']
+    for name, node in nodes.items():
+        if name != 'demo':
+            loop.executor.add_node(node)
+
+
+def _wait_ready(loop: _Loop) -> None:
+    """Spin until the recorder hears every topic and the controller (or plant) is ready."""
+    director, nodes = loop.director, loop.nodes
+    wanted = {director.resolve_topic_name(t) for t in RECORDED_TOPICS}
+
+    def ready() -> bool:
+        if not wanted <= set(nodes['recorder'].recorded_topics):
+            return False
+        if loop.plant is not None:
+            return nodes['svd_controller'].design is not None
+        return (all(director.count_subscribers(t) >= 2 for t in
+                    ('profile', 'actuator_positions', 'actuator_setpoints'))
+                and director.param_clients['plant_sim'].services_are_ready())
+
+    loop.spin_until(ready, READY_TIMEOUT_S, 'the nodes did not come up', nodes['recorder'].scan)
+
+
+def _run_samples(loop: _Loop, steps: int, sample_time: float, progress: Progress) -> float:
+    """Let the plant go, follow the loop sample by sample; return its wall time (s)."""
+    director, recorder = loop.director, loop.recorder
+    started = time.monotonic()
+    if loop.plant is not None:
+        loop.executor.add_node(loop.plant)
+        loop.nodes['plant_sim'] = loop.plant
+    elif not loop.stop.is_set():
+        director.set_parameters('plant_sim', {'mode': 'lockstep'})
+    last, last_change = -1, time.monotonic()
+    while recorder.sample < steps and not loop.stop.is_set():
+        loop.spin_until(lambda: recorder.sample != last, STALL_S,
+                        f'the loop stalled at sample {last}')
+        last = recorder.sample
+        director.update(last * sample_time)
+        progress.update(last * sample_time / 60.0, director.two_sigma)
+        last_change = time.monotonic()
+    return last_change - started
+
+
+def _close(loop: _Loop, context: Context) -> None:
+    """Stop the children, destroy every node (started or not), close the bag, shut down."""
+    stop_children(loop.children)
+    loop.executor.shutdown()
+    if loop.plant is not None and 'plant_sim' not in loop.nodes:
+        loop.nodes['plant_sim'] = loop.plant  # built, but the run ended before it started
+    for node in loop.nodes.values():
+        node.destroy_node()
+    loop.recorder.close()
+    rclpy.try_shutdown(context=context)
+
+
 def record_loop(scenario: Scenario, bag: Path, minutes: float, processes: bool,
                 stream: TextIO, stop: threading.Event, storage: str,
                 ros_args: Sequence[str]) -> Dict[str, Any]:
@@ -226,61 +316,16 @@ def record_loop(scenario: Scenario, bag: Path, minutes: float, processes: bool,
     director = Director(scenario, context=context, cli_args=plan.node_args('demo'))
     recorder = SimTimeRecorder(RecorderConfig(bag, storage), sample_time, steps + 1,
                                [director.resolve_topic_name(t) for t in SAMPLE_TOPICS])
-    executor = SingleThreadedExecutor(context=context)
-    nodes: Dict[str, Node] = {'demo': director}
-    children: List[Any] = []
+    loop = _Loop(director, recorder, SingleThreadedExecutor(context=context),
+                 {'demo': director}, stop)
     progress = Progress(stream, minutes)
     timing: Dict[str, Any] = {'steps': steps, 'sample_time_s': sample_time}
-    plant: Optional[Node] = None
     try:
-        recorder.start()
-        executor.add_node(director)
-        if processes:
-            # plant_sim first: its one realtime profile at start must go out before anyone
-            # listens, else the controller answers it and runs a sample ahead.
-            plan.mode, plan.time_scale = 'realtime', PAUSED_TIME_SCALE
-            children = start_children(plan, ['plant_sim'], 'demo')
-            _spin_until(executor, lambda: director.count_publishers('plant_sim/status') > 0,
-                        READY_TIMEOUT_S, 'plant_sim did not come up', children, stop)
-            children += start_children(plan, ['cd_design', 'svd_controller'], 'demo')
-        else:
-            nodes.update(build_nodes(context, plan, NODES))
-            plant = nodes.pop('plant_sim')
-        nodes['recorder'] = build_nodes(context, plan, ['recorder'], recorder)['recorder']
-        for name, node in nodes.items():
-            if name != 'demo':
-                executor.add_node(node)
-        wanted = {director.resolve_topic_name(t) for t in RECORDED_TOPICS}
-
-        def ready() -> bool:
-            if not wanted <= set(nodes['recorder'].recorded_topics):
-                return False
-            if plant is not None:
-                return nodes['svd_controller'].design is not None
-            return (all(director.count_subscribers(t) >= 2 for t in
-                        ('profile', 'actuator_positions', 'actuator_setpoints'))
-                    and director.param_clients['plant_sim'].services_are_ready())
-
-        _spin_until(executor, ready, READY_TIMEOUT_S, 'the nodes did not come up', children,
-                    stop, nodes['recorder'].scan)
-        started = time.monotonic()
-        if plant is not None:
-            executor.add_node(plant)
-            nodes['plant_sim'] = plant
-        elif not stop.is_set():
-            director.set_parameters('plant_sim', {'mode': 'lockstep'})
-        last, last_change = -1, time.monotonic()
-        while recorder.sample < steps and not stop.is_set():
-            _spin_until(executor, lambda: recorder.sample != last, STALL_S,
-                        f'the loop stalled at sample {last}', children, stop)
-            last = recorder.sample
-            director.update(last * sample_time)
-            progress.update(last * sample_time / 60.0, director.two_sigma)
-            last_change = time.monotonic()
-        timing['loop_wall_s'] = last_change - started
+        _start_nodes(loop, plan, context, processes)
+        _wait_ready(loop)
+        timing['loop_wall_s'] = _run_samples(loop, steps, sample_time, progress)
         for item in director.sent:
-            _spin_until(executor, item['future'].done, 10.0, 'no parameter service answer',
-                        children, stop)
+            loop.spin_until(item['future'].done, 10.0, 'no parameter service answer')
         timing['actions'] = director.outcomes()
         timing['interrupted'] = stop.is_set()
         timing['samples'] = recorder.sample + 1
@@ -288,12 +333,5 @@ def record_loop(scenario: Scenario, bag: Path, minutes: float, processes: bool,
         raise DemoError(str(err)) from err
     finally:
         progress.close()
-        stop_children(children)
-        executor.shutdown()
-        if plant is not None and 'plant_sim' not in nodes:
-            nodes['plant_sim'] = plant  # built, but the run ended before it started
-        for node in nodes.values():
-            node.destroy_node()
-        recorder.close()
-        rclpy.try_shutdown(context=context)
+        _close(loop, context)
     return timing
