@@ -21,9 +21,9 @@ sqrt(weight) (log|d(j omega)| - log d_target), with an analytic Jacobian, solved
 ``scipy.optimize.least_squares`` (trust-region reflective, corners within three decades of the
 grid) from several starts: corner frequencies where the data's log slope bends most (a rising
 slope marks a zero, a falling one a pole), with every assignment of the odd root and real or
-resonant pairs; the best fit of order n - 1 plus a pole-zero pair at its largest error; the
-SB10YD fit below; and a few seeded random starts. The problem is not convex: this is a careful
-local search, not a global guarantee. Orders 0..max are fitted and the lowest within 1 % of the
+resonant pairs; the best fit of order n - 1 plus a pole-zero pair at its largest error; and a
+few seeded random starts. The problem is not convex: this is a careful local search, not a
+global guarantee. Orders 0..max are fitted and the lowest within 1 % of the
 best cost is kept.
 
 Why not a linear (Levy / Sanathanan-Koerner) fit of |d|^2 followed by spectral factorization: the
@@ -33,9 +33,10 @@ minimizes the log error nor guarantees |d|^2 >= 0 on the axis. Why not SLICOT's 
 slycot as ``sb10yd``, the routine behind the old mu-toolbox ``fitsys``, the one maintained
 library routine for this): it fits *complex* data, so a minimum-phase phase must first be
 synthesized from the magnitude (Bode's gain-phase integral on a finite grid, with end effects),
-and it fits real and imaginary parts, not the log magnitude. :func:`fit_with_sb10yd` does that,
-for comparison: on the paper problem's D-scales its RMS log errors are 0.16 and 0.09 against
-0.08 and 0.006 here, and it does not recover an exact 3rd-order d(s) (RMS 0.25; here 1e-15).
+and it fits real and imaginary parts, not the log magnitude. ``test/test_design_dk.py`` runs that
+comparison (``fit_with_sb10yd``, outside the production path): on the paper problem's D-scales
+its RMS log errors are 0.16 and 0.09 against 0.08 and 0.006 here, and it does not recover an
+exact 3rd-order d(s) (RMS 0.25; here 1e-15).
 """
 
 from dataclasses import dataclass
@@ -44,7 +45,7 @@ from typing import List, Optional, Sequence, Tuple
 import numpy as np
 from scipy.optimize import least_squares
 
-__all__ = ['DFit', 'fit_d_scale', 'fit_with_sb10yd', 'minimum_phase_phase']
+__all__ = ['DFit', 'fit_d_scale']
 
 #: Corner frequencies may lie this far (natural log: three decades) outside the fitted grid.
 _CORNER_MARGIN = np.log(1000.0)
@@ -230,38 +231,6 @@ def _starts(logx: np.ndarray, target: np.ndarray, weight: np.ndarray, order: int
     return starts
 
 
-def _root_params(roots: np.ndarray, order: int) -> List[float]:
-    """Return the section parameters (log w, log zeta / log w) of n LHP roots (normalized s)."""
-    roots = np.asarray(roots, complex)
-    roots = np.where(roots.real < 0, roots, -np.conj(roots))  # reflect: same |.| on the axis
-    cplx = sorted([r for r in roots if r.imag > 1e-12 * abs(r)], key=abs)
-    real = sorted([r.real for r in roots if abs(r.imag) <= 1e-12 * abs(r)], key=abs)
-    pairs = [(r, np.conj(r)) for r in cplx]
-    while len(real) >= 2 and len(pairs) < order // 2:
-        pairs.append((real.pop(0), real.pop(0)))
-    out = []
-    for r1, r2 in pairs:
-        w = np.sqrt(abs(r1 * r2))
-        out += [np.log(w), np.log(max(-float(np.real(r1 + r2)) / (2.0 * w), 1e-6))]
-    if order % 2:
-        out += [np.log(max(-real[0], 1e-12))]
-    return out
-
-
-def _sb10yd_start(logx: np.ndarray, target: np.ndarray, order: int) -> Optional[np.ndarray]:
-    """Return a start from SLICOT SB10YD on min-phase complex data (None if it fails)."""
-    try:
-        fit = fit_with_sb10yd(np.exp(logx), np.exp(target), order)
-    except Exception:  # noqa: B902 - any SLICOT failure just drops this start
-        return None
-    if fit.order != order:
-        return None
-    zeros, poles = np.roots(fit.num), np.roots(fit.den)
-    theta = [np.log(abs(fit.num[-1] / fit.den[-1]))]
-    theta += _root_params(zeros, order) + _root_params(poles, order)
-    return np.array(theta) if len(theta) == 1 + 2 * order else None
-
-
 def _extend(theta: np.ndarray, order: int, z_new: float, p_new: float,
             resonant: bool) -> np.ndarray:
     """Return the order + 1 parameters of theta (order ``order``) with one more zero and pole."""
@@ -320,8 +289,7 @@ def _fit_order(logx: np.ndarray, target: np.ndarray, weight: np.ndarray, order: 
     starts = _starts(logx, target, weight, order, n_random)
     if previous is not None:
         starts += _greedy_starts(logx, target, weight, previous, order - 1)
-    extra = _sb10yd_start(logx, target, order)
-    for start in starts + ([] if extra is None else [extra]):
+    for start in starts:
         start = np.clip(start, lower + 1e-9, upper - 1e-9)
         sol = least_squares(residual, start, jac=jacobian, bounds=(lower, upper),
                             method='trf', xtol=1e-8, ftol=1e-10, gtol=1e-10, max_nfev=100)
@@ -391,49 +359,3 @@ def fit_d_scale(omega_rad_s: np.ndarray, magnitude: np.ndarray, max_order: int =
     significant = wt >= 0.1 * wt.max()
     return DFit(num=num, den=den, rms_log_error=rms,
                 max_log_error=float(np.max(np.abs(err[significant]))))
-
-
-def minimum_phase_phase(omega_rad_s: np.ndarray, magnitude: np.ndarray) -> np.ndarray:
-    """
-    Return the minimum-phase phase (rad) of a magnitude by Bode's gain-phase integral.
-
-    phi(w0) = -(1/pi) int d ln|d| / du  ln coth(|u| / 2) du, u = ln(w / w0), evaluated by the
-    trapezoid rule on the (log-spaced) grid; the magnitude is taken flat beyond the grid ends.
-    Used only to feed :func:`fit_with_sb10yd`, which needs complex data.
-    """
-    omega = np.asarray(omega_rad_s, dtype=float)
-    logm = np.log(np.asarray(magnitude, dtype=float))
-    u_all = np.log(omega)
-    slope = np.gradient(logm, u_all)
-    phase = np.empty_like(omega)
-    for i, w0 in enumerate(omega):
-        u = u_all - np.log(w0)
-        with np.errstate(divide='ignore'):
-            kernel = np.log(1.0 / np.tanh(np.abs(u) / 2.0))
-        finite = np.isfinite(kernel)
-        kernel[~finite] = 0.0  # the integrable log singularity at u = 0: dropped
-        phase[i] = np.trapezoid(slope * kernel, u) / np.pi
-    return phase
-
-
-def fit_with_sb10yd(omega_rad_s: np.ndarray, magnitude: np.ndarray, order: int = 3) -> DFit:
-    """
-    Fit with SLICOT SB10YD (slycot ``sb10yd``, stable minimum-phase) on min-phase complex data.
-
-    The comparison method of the module docstring; the error fields are unweighted.
-    """
-    from slycot import sb10yd
-
-    omega = np.asarray(omega_rad_s, dtype=float)
-    mag = np.asarray(magnitude, dtype=float)
-    data = mag * np.exp(1j * minimum_phase_phase(omega, mag))
-    n_fit, a, b, c, d = sb10yd(0, 1, omega.size, data.real.copy(), data.imag.copy(),
-                               omega.copy(), int(order), 0.0)
-    a, b, c, d = a[:n_fit, :n_fit], b[:n_fit], c[:, :n_fit], d
-    den = np.poly(a) if n_fit else np.array([1.0])
-    num = (np.poly(a - b @ c / d[0, 0]) * d[0, 0]) if n_fit else d[0].copy()
-    fitted = np.abs(np.polyval(num, 1j * omega) / np.polyval(den, 1j * omega))
-    err = np.log(fitted) - np.log(mag)
-    return DFit(num=np.real(num), den=np.real(den),
-                rms_log_error=float(np.sqrt(np.mean(err ** 2))),
-                max_log_error=float(np.max(np.abs(err))))

@@ -12,7 +12,7 @@ except for the ``sampled`` design, whose loop uses the exact sampled plant.
 
 from cd_core.lti import Lti, ss_response
 from cd_core.weights import Weights
-from cd_design.dfit import fit_d_scale, fit_with_sb10yd
+from cd_design.dfit import DFit, fit_d_scale
 from cd_design.dk import discrete_mode_loop, discrete_mu, dk_full_order, dk_mode_bank
 from cd_design.generalized_plant import lft_response, plant_dynamics, siso_generalized_plant
 from cd_design.mu import closed_loop_from_responses, mode_closed_loop, mu_upper_bound
@@ -24,6 +24,54 @@ THETA_S, TAU_S, T_S = 120.0, 31.98, 20.0
 #: IMC-PI lambda of seed section 5.3 (8.26 min).
 LAMBDA_S = 495.6
 OMEGA_CHECK = np.array([1e-5, 3e-4, 2e-3, 1e-2, 5e-2, 0.3, 2.0])  # rad/s
+
+
+# -- SLICOT SB10YD, the fit the package does not use (the comparison of cd_design.dfit) -----
+
+def minimum_phase_phase(omega_rad_s: np.ndarray, magnitude: np.ndarray) -> np.ndarray:
+    """
+    Return the minimum-phase phase (rad) of a magnitude by Bode's gain-phase integral.
+
+    phi(w0) = -(1/pi) int d ln|d| / du  ln coth(|u| / 2) du, u = ln(w / w0), evaluated by the
+    trapezoid rule on the (log-spaced) grid; the magnitude is taken flat beyond the grid ends.
+    Used only to feed :func:`fit_with_sb10yd`, which needs complex data.
+    """
+    omega = np.asarray(omega_rad_s, dtype=float)
+    logm = np.log(np.asarray(magnitude, dtype=float))
+    u_all = np.log(omega)
+    slope = np.gradient(logm, u_all)
+    phase = np.empty_like(omega)
+    for i, w0 in enumerate(omega):
+        u = u_all - np.log(w0)
+        with np.errstate(divide='ignore'):
+            kernel = np.log(1.0 / np.tanh(np.abs(u) / 2.0))
+        finite = np.isfinite(kernel)
+        kernel[~finite] = 0.0  # the integrable log singularity at u = 0: dropped
+        phase[i] = np.trapezoid(slope * kernel, u) / np.pi
+    return phase
+
+
+def fit_with_sb10yd(omega_rad_s: np.ndarray, magnitude: np.ndarray, order: int = 3) -> DFit:
+    """
+    Fit with SLICOT SB10YD (slycot ``sb10yd``, stable minimum-phase) on min-phase complex data.
+
+    The comparison method of ``cd_design.dfit``'s docstring; the error fields are unweighted.
+    """
+    from slycot import sb10yd
+
+    omega = np.asarray(omega_rad_s, dtype=float)
+    mag = np.asarray(magnitude, dtype=float)
+    data = mag * np.exp(1j * minimum_phase_phase(omega, mag))
+    n_fit, a, b, c, d = sb10yd(0, 1, omega.size, data.real.copy(), data.imag.copy(),
+                               omega.copy(), int(order), 0.0)
+    a, b, c, d = a[:n_fit, :n_fit], b[:n_fit], c[:, :n_fit], d
+    den = np.poly(a) if n_fit else np.array([1.0])
+    num = (np.poly(a - b @ c / d[0, 0]) * d[0, 0]) if n_fit else d[0].copy()
+    fitted = np.abs(np.polyval(num, 1j * omega) / np.polyval(den, 1j * omega))
+    err = np.log(fitted) - np.log(mag)
+    return DFit(num=np.real(num), den=np.real(den),
+                rms_log_error=float(np.sqrt(np.mean(err ** 2))),
+                max_log_error=float(np.max(np.abs(err))))
 
 
 @pytest.fixture(scope='module')
