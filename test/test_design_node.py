@@ -114,3 +114,25 @@ def test_no_computed_number_in_the_lambda_descriptions():
     texts = [s.description for s in CONTROLLER + DESIGN if s.name == 'lambda']
     assert len(texts) == 2
     assert not any('495' in text for text in texts)
+
+
+def test_node_parameters_are_the_design_table():
+    """One table (cd_design.params): the node's specs and compute_design refuse the same values."""
+    from cd_core.ros_params import check_value
+    from cd_design.node import PARAMETERS
+    from cd_design.params import DESIGN_PARAMETERS, parse_design_params
+    fields = ('name', 'default', 'description', 'units', 'minimum', 'maximum',
+              'exclusive_minimum', 'choices', 'read_only', 'dynamic')
+    assert [tuple(getattr(s, f) for f in fields) for s in PARAMETERS] == \
+        [tuple(getattr(p, f) for f in fields) for p in DESIGN_PARAMETERS]
+    specs = {s.name: s for s in PARAMETERS}
+    for name, bad in (('epsilon', -1.0), ('n_frequencies', 10), ('w_p_gain', 0.0),
+                      ('method', 'lqr'), ('lambda', 'fast'), ('lambda', float('nan')),
+                      ('tau_p', -300.0), ('dk_reduced', 'yes'), ('sample_time', 0.0)):
+        assert check_value(specs[name], bad), (name, bad)
+        with pytest.raises(ValueError, match=name.split('_')[0]):
+            parse_design_params({name: bad})
+    for good in ('80', ' 8e1 ', 80, 80.0, 'AUTO'):
+        assert check_value(specs['lambda'], good) is None
+        assert parse_design_params({'lambda': good}).lambda_s in (80.0, None)
+    assert parse_design_params({'tau_p': 480}).weights.tau_p_s == 480.0  # YAML's int seconds
