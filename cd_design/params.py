@@ -204,11 +204,12 @@ def _checked(params: Mapping[str, Any]) -> Dict[str, Any]:
     if values['method'] not in DESIGN_METHODS:
         raise ValueError(f"design method {values['method']!r} is unknown; use one of "
                          f'{DESIGN_METHODS}')
-    reasons = [r for r in (p.reason(values[p.name]) for p in DESIGN_PARAMETERS) if r]
+    reasons = [r for r in (p.reason(values[p.name]) for p in DESIGN_PARAMETERS
+                           if p.name not in _IGNORED) if r]
     if reasons:
         raise ValueError('; '.join(reasons))
     for name, p in _BY_NAME.items():
-        if not p.dynamic:
+        if not p.dynamic and name not in _IGNORED:
             values[name] = _as_type(values[name], type(p.default))
     return values
 
