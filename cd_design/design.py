@@ -30,9 +30,10 @@ from cd_design.svd import plant_svd
 from cd_design.tuning import fastest_robust_lambda, imc_closed_loop, imc_mu_curve
 from cd_design.tuning import mu_optimal_lambda, nominal_lambda_limit, robust_stability_peak
 import numpy as np
+from numpy.typing import ArrayLike
 
 __all__ = ['DESIGN_METHODS', 'Design', 'DesignSummary', 'MethodFields', 'compute_design',
-           'design_hash', 'parse_design_params', 'robust_stability_mu_peak']
+           'design_hash', 'parse_design_params', 'read_only', 'robust_stability_mu_peak']
 
 #: 1-D extras up to this size also go into the summary's ``details`` as lists.
 _SUMMARY_LIST_SIZE = 32
@@ -259,11 +260,10 @@ def design_hash(design: Design) -> str:
     return digest.hexdigest()
 
 
-def _frozen(*arrays: np.ndarray) -> List[np.ndarray]:
-    """Return read-only copies of ``arrays``."""
-    out = [np.array(a) for a in arrays]
-    for array in out:
-        array.setflags(write=False)
+def read_only(array: ArrayLike) -> np.ndarray:
+    """Return a read-only copy of ``array`` (a design is a value)."""
+    out = np.array(array)
+    out.setflags(write=False)
     return out
 
 
@@ -293,7 +293,7 @@ def imc_method(cfg: DesignConfig, theta: float, tau: float, sigma: np.ndarray,
     mu_rs = robust_stability_mu(imc_closed_loop(lambda_s, theta, tau, weights, form, omega))
     bank = imc_mode_bank(imc_parameters(form, lambda_s, theta, tau), sigma, controlled,
                          cfg.sample_time_s)
-    mu, mu_rs, d_scales, omega = _frozen(curve.mu, mu_rs, curve.d_scales, omega)
+    mu, mu_rs, d_scales, omega = (read_only(a) for a in (curve.mu, mu_rs, curve.d_scales, omega))
     return MethodFields(modes=bank, lambda_s=float(lambda_s),
                         lambda_rs_limit_s=fastest_robust_lambda(theta, tau, weights, form,
                                                                 omega),

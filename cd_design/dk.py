@@ -70,7 +70,21 @@ import numpy as np
 from scipy import signal
 
 __all__ = ['DESIGN_MODELS', 'DkResult', 'design_grid', 'discrete_mode_loop', 'discrete_mu',
-           'discretize_controller', 'dk_full_order', 'dk_mode_bank', 'reduce_controller']
+           'discretize_controller', 'dk_frequency_grid', 'dk_full_order', 'dk_mode_bank',
+           'reduce_controller']
+
+
+def dk_frequency_grid(design_model: str, n_frequencies: int = 400,
+                      sample_time_s: float = 20.0) -> np.ndarray:
+    """
+    Return the DK grid (rad/s): 1e-4..1e2 rad/min, or 1e-4 rad/min..0.999 Nyquist (``sampled``).
+
+    With 400 points these are the defaults of :func:`dk_full_order`.
+    """
+    if design_model == 'pade':
+        return default_frequency_grid(n_frequencies)
+    return np.logspace(np.log10(1e-4 / 60.0), np.log10(0.999 * np.pi / sample_time_s),
+                       n_frequencies)
 
 
 def design_grid(omega_rad_s: np.ndarray, design_model: str,
@@ -338,12 +352,8 @@ def dk_full_order(theta_s: float, tau_s: float, weights: Weights, sample_time_s:
     """
     t_start = time.perf_counter()
     sampled = design_model == 'sampled'
-    if omega_rad_s is not None:
-        omega = np.asarray(omega_rad_s, float)
-    elif sampled:  # 400 points from 1e-4 rad/min to just below the Nyquist frequency
-        omega = np.logspace(np.log10(1e-4 / 60.0), np.log10(0.999 * np.pi / sample_time_s), 400)
-    else:
-        omega = default_frequency_grid()
+    omega = (dk_frequency_grid(design_model, 400, sample_time_s) if omega_rad_s is None
+             else np.asarray(omega_rad_s, float))
     g = siso_generalized_plant(theta_s, tau_s, weights, 1.0, pade_order,
                                sample_time_s if sampled else None)
     ev = _Evaluator(g, theta_s, tau_s, weights, omega, design_model, sample_time_s)

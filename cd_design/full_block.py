@@ -55,6 +55,7 @@ from cd_core.weights import Weights
 from cd_design.dfit import DFit
 from cd_design.dk import discretize_controller
 from cd_design.generalized_plant import plant_dynamics, scaled_plant, siso_generalized_plant
+from cd_design.golden import golden_section
 from cd_design.hinf import hinf_synthesis
 from cd_design.mu import closed_loop_from_responses, default_frequency_grid, fopdt_response
 from cd_design.sigma3 import invariants, scaled_sigma_max
@@ -68,7 +69,6 @@ __all__ = ['CONTROLLERS', 'EpsilonSweep', 'FullBlockResult', 'ScaleTable', 'full
            'shared_scale_peaks']
 
 CONTROLLERS = ('imc_pi', 'hinf')
-_GOLD = (np.sqrt(5.0) - 1.0) / 2.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -140,23 +140,21 @@ def _imc_table(log_e: np.ndarray, log_d2: np.ndarray, theta: float, tau: float,
         return np.concatenate([_imc_peaks(ll[j:j + chunk], x[j:j + chunk], theta, tau, weights,
                                           omega) for j in range(0, ll.size, chunk)])
 
-    lo, hi = np.log(2.0 * theta / np.pi * 1.001), np.log(100.0 * (theta + tau))
+    lo, hi = _log_lambda_range(theta, tau)
     coarse = np.linspace(lo, hi, 17)
     best = np.stack([f(np.full(len(x), ll)) for ll in coarse], axis=1)
     idx, step = np.argmin(best, axis=1), coarse[1] - coarse[0]
-    a, b = np.maximum(coarse[idx] - step, lo), np.minimum(coarse[idx] + step, hi)
-    c, d = b - _GOLD * (b - a), a + _GOLD * (b - a)
-    fc, fd = f(c), f(d)
-    for _ in range(24):  # golden section: the bracket shrinks to 0.618^24 ~ 1e-5 of 2 steps
-        left = fc < fd
-        b, a = np.where(left, d, b), np.where(left, a, c)
-        new = np.where(left, b - _GOLD * (b - a), a + _GOLD * (b - a))
-        fnew = f(new)
-        c, d, fc, fd = (np.where(left, new, d), np.where(left, c, new),
-                        np.where(left, fnew, fd), np.where(left, fc, fnew))
+    # The bracket of two coarse steps shrinks to 0.618^24 ~ 1e-5 of its width.
+    found = golden_section(f, np.maximum(coarse[idx] - step, lo),
+                           np.minimum(coarse[idx] + step, hi), 24)
     shape = (log_d2.size, log_e.size)
-    return (np.minimum(np.minimum(fc, fd), best.min(axis=1)).reshape(shape),
-            np.exp(np.where(fc < fd, c, d)).reshape(shape))
+    return (np.minimum(found.best_f, best.min(axis=1)).reshape(shape),
+            np.exp(found.best_x).reshape(shape))
+
+
+def _log_lambda_range(theta: float, tau: float) -> Tuple[float, float]:
+    """Return the log lambda range: 1.001 x the PI limit 2 theta/pi to 100 (theta + tau)."""
+    return float(np.log(2.0 * theta / np.pi * 1.001)), float(np.log(100.0 * (theta + tau)))
 
 
 def _hinf_peak(e: float, d2: float, g: Any, upper: float) -> Tuple[float, Lti]:
@@ -399,7 +397,7 @@ def _best_lambda(e: float, d2: float, sig: float, theta: float, tau: float, weig
                  omega: np.ndarray) -> Tuple[float, np.ndarray]:
     """Return (lambda_s, k_i(j omega)) minimizing one mode's scaled peak (bounded Brent)."""
     x = np.array([[np.log(e), np.log(d2)]])
-    lo, hi = np.log(2.0 * theta / np.pi * 1.001), np.log(100.0 * (theta + tau))
+    lo, hi = _log_lambda_range(theta, tau)
     grid = np.linspace(lo, hi, 33)
     vals = _imc_peaks(grid, np.repeat(x, grid.size, axis=0), theta, tau, weights, omega)
     j = int(np.argmin(vals))

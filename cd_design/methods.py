@@ -11,11 +11,11 @@ single IMC lambda; full_block's per-mode lambdas are in ``extras`` and their med
 ``info``), ``extras`` (arrays) and ``info`` (JSON scalars).
 """
 
-from typing import Any, Dict
+from typing import Dict
 
 from cd_core.weights import Weights
-from cd_design.design import Design, InfoValue, MethodFields
-from cd_design.dk import dk_full_order, dk_mode_bank
+from cd_design.design import Design, InfoValue, MethodFields, read_only
+from cd_design.dk import dk_frequency_grid, dk_full_order, dk_mode_bank
 from cd_design.full_block import EpsilonSweep, full_block_design, full_block_mode_bank
 from cd_design.full_block import FullBlockResult
 from cd_design.full_block import mu_against_epsilon
@@ -30,24 +30,6 @@ __all__ = ['FULL_ORDER_METHODS', 'dk_frequency_grid', 'dk_method', 'epsilon_swee
            'full_block_method']
 
 _SWEEP = ('epsilon', 'n_controlled', 'mu', 'd1', 'd2')
-
-
-def dk_frequency_grid(design_model: str, n_frequencies: int, sample_time_s: float) -> np.ndarray:
-    """
-    Return the DK grid: 1e-4..1e2 rad/min (``pade``) or 1e-4 rad/min..0.999 Nyquist (``sampled``).
-
-    With 400 points these are the defaults of :func:`cd_design.dk.dk_full_order`.
-    """
-    if design_model == 'pade':
-        return default_frequency_grid(n_frequencies)
-    return np.logspace(np.log10(1e-4 / 60.0), np.log10(0.999 * np.pi / sample_time_s),
-                       n_frequencies)
-
-
-def _frozen(array: Any) -> np.ndarray:
-    out = np.array(array, dtype=float)
-    out.setflags(write=False)
-    return out
 
 
 def dk_method(cfg: DesignConfig, theta: float, tau: float, sigma: np.ndarray,
@@ -75,12 +57,12 @@ def dk_method(cfg: DesignConfig, theta: float, tau: float, sigma: np.ndarray,
     exact = res.reduced_peak_mu_exact if reduced else res.peak_mu_exact
     if np.isfinite(exact):  # pade only
         info['peak_mu_exact_delay'] = float(exact)
-    extras = {'mu_per_step': _frozen(res.mu_per_step),
-              'gamma_per_step': _frozen(res.gamma_per_step)}
+    extras = {'mu_per_step': read_only(res.mu_per_step),
+              'gamma_per_step': read_only(res.gamma_per_step)}
     return MethodFields(modes=bank, lambda_s=float('nan'), lambda_rs_limit_s=float('nan'),
-                        omega_rad_s=_frozen(res.omega_rad_s), mu=_frozen(mu),
-                        mu_rs=_frozen(robust_stability_mu(m)),
-                        d_scales=_frozen(bound.d_scales), mu_peak=float(mu[peak]),
+                        omega_rad_s=read_only(res.omega_rad_s), mu=read_only(mu),
+                        mu_rs=read_only(robust_stability_mu(m)),
+                        d_scales=read_only(bound.d_scales), mu_peak=float(mu[peak]),
                         mu_peak_omega_rad_s=float(res.omega_rad_s[peak]), extras=extras,
                         info=info)
 
@@ -124,13 +106,13 @@ def full_block_method(cfg: DesignConfig, theta: float, tau: float, sigma: np.nda
         'mu_exact': float(res.mu_exact), 'uncontrolled_peak': float(res.uncontrolled_peak),
         'lambda_median_s': float(np.median(res.lambda_s)),
         'lambda_min_s': float(np.min(res.lambda_s)), 'lambda_max_s': float(np.max(res.lambda_s))}
-    extras = {'lambda_per_mode_s': _frozen(res.lambda_s),
-              'mode_peaks': _frozen(res.mode_peaks)}
-    extras.update({f'sweep_{key}': _frozen(getattr(sweep, key)) for key in _SWEEP})
+    extras = {'lambda_per_mode_s': read_only(res.lambda_s),
+              'mode_peaks': read_only(res.mode_peaks)}
+    extras.update({f'sweep_{key}': read_only(getattr(sweep, key)) for key in _SWEEP})
     return MethodFields(modes=bank, lambda_s=float('nan'), lambda_rs_limit_s=float('nan'),
-                        omega_rad_s=_frozen(res.omega_rad_s), mu=_frozen(res.mu_curve),
-                        mu_rs=_frozen(_shared_scale_rs(res, theta, tau, weights)),
-                        d_scales=_frozen(d_scales), mu_peak=float(res.mu),
+                        omega_rad_s=read_only(res.omega_rad_s), mu=read_only(res.mu_curve),
+                        mu_rs=read_only(_shared_scale_rs(res, theta, tau, weights)),
+                        d_scales=read_only(d_scales), mu_peak=float(res.mu),
                         mu_peak_omega_rad_s=float(res.omega_rad_s[peak]), extras=extras,
                         info=info)
 

@@ -28,9 +28,10 @@ then refines by a pattern search.
 """
 
 from dataclasses import dataclass
-from typing import Callable, Optional, Tuple
+from typing import Optional, Tuple
 
 from cd_core.weights import Weights
+from cd_design.golden import golden_section
 from cd_design.sigma3 import char_coefficients, invariants, largest_root
 import numpy as np
 from numpy.typing import ArrayLike
@@ -40,7 +41,6 @@ __all__ = ['MuCurve', 'MuUpperBound', 'closed_loop_from_responses', 'default_fre
            'robust_stability_mu', 'rs_mu_curve']
 
 _X_MAX = 23.0  # bound on |log d|: d in [1e-10, 1e10]
-_GOLD = (np.sqrt(5.0) - 1.0) / 2.0
 
 
 def default_frequency_grid(n_points: int = 400, low_rad_per_min: float = 1e-4,
@@ -200,30 +200,13 @@ def _sigma_max(m: np.ndarray, x: np.ndarray) -> np.ndarray:
     return np.linalg.svd(m * d[..., :, None] / d[..., None, :], compute_uv=False)[..., 0]
 
 
-def _golden(func: Callable[[np.ndarray], np.ndarray], lo: np.ndarray, hi: np.ndarray,
-            iterations: int) -> np.ndarray:
-    """Vectorized golden-section minimizer of convex scalar functions on [lo, hi]."""
-    a, b = lo.copy(), hi.copy()
-    c, d = b - _GOLD * (b - a), a + _GOLD * (b - a)
-    fc, fd = func(c), func(d)
-    for _ in range(iterations):
-        left = fc < fd
-        b = np.where(left, d, b)
-        a = np.where(left, a, c)
-        new = np.where(left, b - _GOLD * (b - a), a + _GOLD * (b - a))
-        fnew = func(new)
-        c, d, fc, fd = (np.where(left, new, d), np.where(left, c, new),
-                        np.where(left, fnew, fd), np.where(left, fc, fnew))
-    return np.asarray(0.5 * (a + b))
-
-
 def _refine_nonsmooth(a1: np.ndarray, a2: np.ndarray, c3: np.ndarray, x: np.ndarray,
                       half_width: float = 3.0) -> np.ndarray:
     """Minimize lambda_max (convex in x) by nested golden sections in a box around x."""
     def inner(x0: np.ndarray, rows: np.ndarray) -> np.ndarray:
         def f(x1: np.ndarray) -> np.ndarray:
             return _lambda_max(np.stack([x0, x1], axis=1), a1[rows], a2[rows], c3[rows])
-        return _golden(f, x[rows, 1] - half_width, x[rows, 1] + half_width, 40)
+        return golden_section(f, x[rows, 1] - half_width, x[rows, 1] + half_width, 40).mid
 
     n = x.shape[0]
 
@@ -231,7 +214,7 @@ def _refine_nonsmooth(a1: np.ndarray, a2: np.ndarray, c3: np.ndarray, x: np.ndar
         rows = np.arange(n)
         return _lambda_max(np.stack([x0, inner(x0, rows)], axis=1), a1, a2, c3)
 
-    x0 = _golden(outer, x[:, 0] - half_width, x[:, 0] + half_width, 40)
+    x0 = golden_section(outer, x[:, 0] - half_width, x[:, 0] + half_width, 40).mid
     return np.asarray(np.clip(np.stack([x0, inner(x0, np.arange(n))], axis=1), -_X_MAX, _X_MAX))
 
 

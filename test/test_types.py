@@ -20,7 +20,8 @@ STRICT = ['cd_core/codec.py', 'cd_core/limits.py', 'cd_core/lti.py', 'cd_core/lt
           'cd_core/metrics.py', 'cd_core/model.py', 'cd_core/weights.py',
           'cd_design/design.py', 'cd_design/design_files.py', 'cd_design/dfit.py',
           'cd_design/dk.py', 'cd_design/full_block.py', 'cd_design/generalized_plant.py',
-          'cd_design/hinf.py', 'cd_design/method_names.py', 'cd_design/methods.py',
+          'cd_design/golden.py', 'cd_design/hinf.py', 'cd_design/method_names.py',
+          'cd_design/methods.py',
           'cd_design/mimo_benchmark.py', 'cd_design/mu.py', 'cd_design/norms.py',
           'cd_design/params.py', 'cd_design/plots.py', 'cd_design/sigma3.py',
           'cd_design/siso.py', 'cd_design/svd.py', 'cd_design/tuning.py']
