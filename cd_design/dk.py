@@ -17,11 +17,11 @@ The generalized plant (49), inputs [w_I, w_O, w_P, u], outputs [z_I, z_O, z_P, y
          [ P,       1,   -1,    -P        ]]
 
 with P = sigma p(s) and the delay of p(s) = exp(-theta s)/(tau s + 1) a Pade approximant
-(``control.pade(theta, 3)``): ``cd_design.mimo_reference.generalized_plant`` with P_CD = [[1]],
+(``control.pade(theta, 3)``): ``cd_design.generalized_plant.generalized_plant`` with P_CD = [[1]],
 7 states. F_l(G, K) (u = K y; K acts on target - measured, the package's sign) is exactly M_i of
 ``cd_design.mu`` (checked to 1e-8 in the tests).
 
-K-step: ``mimo_reference.hinf_synthesis`` (sb10ad bisection from the bracket
+K-step: ``cd_design.hinf.hinf_synthesis`` (sb10ad bisection from the bracket
 1.05 ||D F_l(G, K_prev) D^-1||_inf, then the controller at 1.001 gamma_opt) on the D-scaled plant
 diag(d1, d2, 1, 1) G diag(1/d1, 1/d2, 1, 1); step 0 has D = I and the IMC-PI at
 lambda = 2 theta + tau as its bracket. D-step: the optimal D-scales at every frequency
@@ -37,7 +37,7 @@ Nyquist frequency). The H-inf controller flattens mu up to the highest frequenci
 frequency do not cover), so the exact-delay and the sampled mu are higher than the design mu
 (about 1.46 and 1.33 against 0.94 for the paper's problem).
 ``design_model='sampled'`` removes that gap: the same DK-iteration on the w-plane image of the
-exact sampled plant (``mimo_reference.plant_dynamics``), the controller mapped back by Tustin
+exact sampled plant (``generalized_plant.plant_dynamics``), the controller mapped back by Tustin
 (exact: the inverse of the w-plane map), is a discrete-time mu-synthesis with the exact delay
 (mu about 0.965 for the sampled loop at T = 20 s). This is the design to run on the machine.
 
@@ -131,7 +131,7 @@ def discrete_mode_loop(kd: Lti, sigma: float, theta_s: float, tau_s: float,
     Return the closed-loop poles (z) of one mode: discrete K with the exact sampled plant.
 
     The plant is the step-invariant model of sigma exp(-theta s)/(tau s + 1)
-    (``mimo_reference.discrete_fopdt``; for theta = 6 T: y[k+1] = a y[k] + sigma (1 - a) u[k-6],
+    (``generalized_plant.discrete_fopdt``; for theta = 6 T: y[k+1] = a y[k] + sigma (1 - a) u[k-6],
     a = exp(-T/tau)). The mode controller acts on e = -y (target 0): u = K e; it must be a
     discrete :class:`Lti` at ``sample_time_s`` (a continuous one is refused).
     """

@@ -21,14 +21,15 @@ STRICT = ['cd_core/codec.py', 'cd_core/limits.py', 'cd_core/lti.py', 'cd_core/lt
           'cd_design/design.py', 'cd_design/design_files.py', 'cd_design/dfit.py',
           'cd_design/dk.py', 'cd_design/full_block.py', 'cd_design/generalized_plant.py',
           'cd_design/golden.py', 'cd_design/hinf.py', 'cd_design/method_names.py',
-          'cd_design/methods.py',
-          'cd_design/mimo_benchmark.py', 'cd_design/mu.py', 'cd_design/norms.py',
-          'cd_design/params.py', 'cd_design/plots.py', 'cd_design/sigma3.py',
-          'cd_design/siso.py', 'cd_design/svd.py', 'cd_design/tuning.py']
+          'cd_design/methods.py', 'cd_design/mimo_benchmark.py', 'cd_design/mu.py',
+          'cd_design/norms.py', 'cd_design/params.py', 'cd_design/plots.py',
+          'cd_design/sigma3.py', 'cd_design/siso.py', 'cd_design/svd.py', 'cd_design/tuning.py']
 #: Modules that import rclpy or the simulator, checked without --strict.
-PLAIN = ['cd_design/node.py', 'cd_plant_sim/perturbations.py', 'cd_plant_sim/simulator.py']
+PLAIN = ['cd_control/demo.py', 'cd_design/node.py', 'cd_plant_sim/perturbations.py',
+         'cd_plant_sim/simulator.py']
+#: The running interpreter's Python version (3.11 here, 3.12 on a stock Jazzy machine).
 COMMON = ['--ignore-missing-imports', '--follow-imports=silent', '--no-incremental',
-          '--python-version', '3.11', '--cache-dir', '/dev/null']
+          '--cache-dir', '/dev/null']
 
 
 def imports_rclpy(path: Path) -> bool:
