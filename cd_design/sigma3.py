@@ -22,6 +22,9 @@ _PAIRS = ((0, 1), (0, 2), (1, 2))
 ENTRY_EXP = np.array([_E3[r] - _E3[c] for r in range(3) for c in range(3)])[:, :2]
 MINOR_EXP = np.array([_E3[r1] + _E3[r2] - _E3[c1] - _E3[c2]
                       for r1, r2 in _PAIRS for c1, c2 in _PAIRS])[:, :2]
+#: Their outer products e e^T, flattened (9, 4): the Hessians are then one matrix product.
+_ENTRY_OUTER = np.einsum('ti,tj->tij', ENTRY_EXP, ENTRY_EXP).reshape(9, 4)
+_MINOR_OUTER = np.einsum('ti,tj->tij', MINOR_EXP, MINOR_EXP).reshape(9, 4)
 
 
 def invariants(m: np.ndarray) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -46,8 +49,8 @@ def char_coefficients(x: np.ndarray, a1: np.ndarray, a2: np.ndarray,
     if not derivatives:
         return c1, c2
     g1, g2 = 2.0 * z1 @ ENTRY_EXP, 2.0 * z2 @ MINOR_EXP
-    h1 = 4.0 * np.einsum('...t,ti,tj->...ij', z1, ENTRY_EXP, ENTRY_EXP)
-    h2 = 4.0 * np.einsum('...t,ti,tj->...ij', z2, MINOR_EXP, MINOR_EXP)
+    h1 = 4.0 * (z1 @ _ENTRY_OUTER).reshape(z1.shape[:-1] + (2, 2))
+    h2 = 4.0 * (z2 @ _MINOR_OUTER).reshape(z2.shape[:-1] + (2, 2))
     return c1, c2, g1, g2, h1, h2
 
 
