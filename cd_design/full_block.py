@@ -60,6 +60,7 @@ from cd_design.hinf import hinf_synthesis
 from cd_design.mu import closed_loop_from_responses, default_frequency_grid, fopdt_response
 from cd_design.sigma3 import invariants, scaled_sigma_max
 from cd_design.siso import controller_response, discretize_imc, imc_parameters
+from cd_design.tuning import lambda_search_range
 import numpy as np
 from scipy.interpolate import RegularGridInterpolator
 from scipy.optimize import minimize, minimize_scalar
@@ -140,7 +141,7 @@ def _imc_table(log_e: np.ndarray, log_d2: np.ndarray, theta: float, tau: float,
         return np.concatenate([_imc_peaks(ll[j:j + chunk], x[j:j + chunk], theta, tau, weights,
                                           omega) for j in range(0, ll.size, chunk)])
 
-    lo, hi = _log_lambda_range(theta, tau)
+    lo, hi = np.log(lambda_search_range(theta, tau, 'pi'))
     coarse = np.linspace(lo, hi, 17)
     best = np.stack([f(np.full(len(x), ll)) for ll in coarse], axis=1)
     idx, step = np.argmin(best, axis=1), coarse[1] - coarse[0]
@@ -150,11 +151,6 @@ def _imc_table(log_e: np.ndarray, log_d2: np.ndarray, theta: float, tau: float,
     shape = (log_d2.size, log_e.size)
     return (np.minimum(found.best_f, best.min(axis=1)).reshape(shape),
             np.exp(found.best_x).reshape(shape))
-
-
-def _log_lambda_range(theta: float, tau: float) -> Tuple[float, float]:
-    """Return the log lambda range: 1.001 x the PI limit 2 theta/pi to 100 (theta + tau)."""
-    return float(np.log(2.0 * theta / np.pi * 1.001)), float(np.log(100.0 * (theta + tau)))
 
 
 def _hinf_peak(e: float, d2: float, g: Any, upper: float) -> Tuple[float, Lti]:
@@ -397,7 +393,7 @@ def _best_lambda(e: float, d2: float, sig: float, theta: float, tau: float, weig
                  omega: np.ndarray) -> Tuple[float, np.ndarray]:
     """Return (lambda_s, k_i(j omega)) minimizing one mode's scaled peak (bounded Brent)."""
     x = np.array([[np.log(e), np.log(d2)]])
-    lo, hi = _log_lambda_range(theta, tau)
+    lo, hi = np.log(lambda_search_range(theta, tau, 'pi'))
     grid = np.linspace(lo, hi, 33)
     vals = _imc_peaks(grid, np.repeat(x, grid.size, axis=0), theta, tau, weights, omega)
     j = int(np.argmin(vals))

@@ -32,7 +32,8 @@ import numpy as np
 from scipy.optimize import brentq, minimize_scalar
 
 __all__ = ['LambdaSearch', 'fastest_robust_lambda', 'imc_closed_loop', 'imc_mu_curve',
-           'mu_optimal_lambda', 'nominal_lambda_limit', 'robust_stability_peak']
+           'lambda_search_range', 'mu_optimal_lambda', 'nominal_lambda_limit',
+           'robust_stability_peak']
 
 
 def imc_closed_loop(lambda_s: float, theta_s: float, tau_s: float, weights: Weights,
@@ -103,7 +104,12 @@ def robust_stability_peak(lambda_s: float, theta_s: float, tau_s: float, weights
     return float(np.max(robust_stability_mu(m)))
 
 
-def _search_range(theta_s: float, tau_s: float, form: str) -> Tuple[float, float]:
+def lambda_search_range(theta_s: float, tau_s: float, form: str = 'pi') -> Tuple[float, float]:
+    """
+    Return the lambda range searched (s): 1.001 x the nominal limit to 100 (theta + tau).
+
+    The low end is at least 1e-3 (theta + tau) (a dead time of 0 has no limit).
+    """
     low = nominal_lambda_limit(theta_s, tau_s, form)
     floor = 1e-3 * (theta_s + tau_s)
     return max(low * (1.0 + 1e-3), floor), 100.0 * (theta_s + tau_s)
@@ -162,7 +168,7 @@ def mu_optimal_lambda(theta_s: float, tau_s: float, weights: Weights, form: str 
 
     """
     omega = default_frequency_grid() if omega_rad_s is None else np.asarray(omega_rad_s, float)
-    low, high = _search_range(theta_s, tau_s, form)
+    low, high = lambda_search_range(theta_s, tau_s, form)
     cache: Dict[float, MuCurve] = {}
 
     def peak(log_lam: float) -> float:
@@ -198,7 +204,7 @@ def fastest_robust_lambda(theta_s: float, tau_s: float, weights: Weights, form: 
     no lambda in the search range is robustly stable.
     """
     omega = default_frequency_grid() if omega_rad_s is None else np.asarray(omega_rad_s, float)
-    low, high = _search_range(theta_s, tau_s, form)
+    low, high = lambda_search_range(theta_s, tau_s, form)
 
     def excess(log_lam: float) -> float:
         m = imc_closed_loop(float(np.exp(log_lam)), theta_s, tau_s, weights, form, omega)
