@@ -7,15 +7,17 @@ controller per singular mode (seed eq. 14, 25). One step costs O(c q^2) for c ch
 q: vectorized over channels, no Python loop per channel.
 """
 
-from typing import Optional, Sequence, Tuple
+from typing import Optional, Tuple
 
+from cd_core.lti import Lti
 import numpy as np
+from numpy.typing import ArrayLike
 from scipy import signal
 
 __all__ = ['SisoBank', 'discretize_siso']
 
 
-def discretize_siso(num: Sequence[float], den: Sequence[float], sample_time_s: float,
+def discretize_siso(num: ArrayLike, den: ArrayLike, sample_time_s: float,
                     method: str = 'zoh') -> Tuple[np.ndarray, np.ndarray, np.ndarray, float]:
     """
     Discretize a proper continuous SISO transfer function num(s)/den(s).
@@ -58,7 +60,8 @@ class SisoBank:
         Shapes (c, q, q), (c, q), (c, q), (c,). A channel of lower order is padded with
         zero states.
     sample_time_s : float
-        Sample time in seconds (kept for checks; the arithmetic does not use it).
+        Sample time in seconds, > 0: the bank is discrete (the arithmetic does not use it;
+        :meth:`frequency_response` and :meth:`system` do).
 
     """
 
@@ -77,10 +80,13 @@ class SisoBank:
                 raise ValueError(f'SisoBank {name} has shape {getattr(self, name).shape}, '
                                  f'expected {shape} for {channels} channels of order {order}')
         self.sample_time_s = float(sample_time_s)
+        if not (np.isfinite(self.sample_time_s) and self.sample_time_s > 0):
+            raise ValueError(f'a SisoBank is discrete: sample_time_s must be > 0 s, got '
+                             f'{sample_time_s!r}')
         self.state = np.zeros((channels, order))
 
     @classmethod
-    def replicate(cls, num: Sequence[float], den: Sequence[float], channels: int,
+    def replicate(cls, num: ArrayLike, den: ArrayLike, channels: int,
                   sample_time_s: float, method: str = 'zoh') -> 'SisoBank':
         """Return a bank of ``channels`` copies of the discretized num(s)/den(s)."""
         ad, bd, cd, dd = discretize_siso(num, den, sample_time_s, method)
@@ -91,12 +97,12 @@ class SisoBank:
     @property
     def channels(self) -> int:
         """Return the number of channels c."""
-        return self.d.shape[0]
+        return int(self.d.shape[0])
 
     @property
     def order(self) -> int:
         """Return the common state order q."""
-        return self.b.shape[1]
+        return int(self.b.shape[1])
 
     def reset(self, state: Optional[np.ndarray] = None) -> None:
         """Set the state to zero, or to ``state`` of shape (c, q)."""
@@ -104,7 +110,7 @@ class SisoBank:
 
     def output(self, u: np.ndarray) -> np.ndarray:
         """Return y[k] = C x[k] + D u[k] without advancing the state."""
-        return np.einsum('cq,cq->c', self.c, self.state) + self.d * u
+        return np.asarray(np.einsum('cq,cq->c', self.c, self.state) + self.d * u)
 
     def advance(self, u: np.ndarray) -> None:
         """Advance x[k+1] = A x[k] + B u[k] with the input u[k] actually applied."""
@@ -116,6 +122,16 @@ class SisoBank:
         y = self.output(u)
         self.advance(u)
         return y
+
+    def system(self, channel: int = 0) -> Lti:
+        """Return one channel as a discrete :class:`Lti` (dt = the bank's sample time)."""
+        return Lti(self.a[channel], self.b[channel], self.c[channel], self.d[channel],
+                   dt=self.sample_time_s)
+
+    def frequency_response(self, omega_rad_s: np.ndarray, channel: int = 0) -> np.ndarray:
+        """Return one channel's response at z = e^{j omega T}, shape omega.shape (complex)."""
+        omega = np.asarray(omega_rad_s, dtype=float)
+        return self.system(channel).response(omega)[:, 0, 0].reshape(omega.shape)
 
     def dc_gain(self) -> np.ndarray:
         """Return each channel's steady-state gain C (I - A)^-1 B + D (inf at a pole z=1)."""

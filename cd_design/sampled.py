@@ -41,110 +41,63 @@ Frequencies run up to the Nyquist frequency pi / T. Times in seconds, frequencie
 
 from dataclasses import dataclass
 from functools import lru_cache
-from typing import Optional, Sequence, Tuple
+from typing import Optional, Tuple
 
+from cd_core.lti import Lti
 from cd_core.weights import Weights
 import numpy as np
+from numpy.typing import ArrayLike
 from scipy.linalg import expm
 
-__all__ = ['DiscreteSiso', 'SampledPlant', 'closed_loop_poles', 'sampled_closed_loop',
-           'sampled_frequency_grid', 'spectral_radius', 'zoh']
+__all__ = ['SampledPlant', 'closed_loop_poles', 'sampled_closed_loop', 'sampled_frequency_grid',
+           'siso_response', 'spectral_radius', 'zoh']
 
 #: Largest N = theta / T handled (a state per sample of dead time).
 MAX_DELAY_SAMPLES = 10_000
 
 
-@dataclass(frozen=True)
-class DiscreteSiso:
-    """
-    A discrete SISO state-space system x[k+1] = A x[k] + B u[k], y[k] = C x[k] + D u[k].
-
-    Attributes
-    ----------
-    a : numpy.ndarray
-        (n, n) state matrix.
-    b, c : numpy.ndarray
-        (n,) input and output vectors.
-    d : float
-        Feedthrough.
-    sample_time_s : float
-        T in seconds: a discrete system always carries its sample time.
-
-    """
-
-    a: np.ndarray
-    b: np.ndarray
-    c: np.ndarray
-    d: float
-    sample_time_s: float
-
-    def __post_init__(self) -> None:
-        """Check shapes and the sample time."""
-        n = self.a.shape[0]
-        if self.a.shape != (n, n) or self.b.shape != (n,) or self.c.shape != (n,):
-            raise ValueError(f'inconsistent state-space shapes {self.a.shape}, {self.b.shape}, '
-                             f'{self.c.shape}')
-        if not (np.isfinite(self.sample_time_s) and self.sample_time_s > 0):
-            raise ValueError(f'a discrete system needs a sample time > 0 s, '
-                             f'got {self.sample_time_s}')
-
-    @classmethod
-    def from_abcd(cls, a: np.ndarray, b: np.ndarray, c: np.ndarray, d: float,
-                  sample_time_s: float) -> 'DiscreteSiso':
-        """Build from array-likes (B and C are flattened to vectors)."""
-        a = np.atleast_2d(np.asarray(a, dtype=float))
-        return cls(a, np.asarray(b, dtype=float).ravel(), np.asarray(c, dtype=float).ravel(),
-                   float(d), float(sample_time_s))
-
-    @property
-    def order(self) -> int:
-        """Return the number of states."""
-        return int(self.a.shape[0])
-
-    def response(self, omega_rad_s: np.ndarray) -> np.ndarray:
-        """Return the frequency response at z = exp(j omega T), vectorized over omega."""
-        z = np.exp(1j * np.asarray(omega_rad_s, dtype=float) * self.sample_time_s)
-        n = self.order
-        if n == 0:
-            return np.full(z.shape, self.d, dtype=complex)
-        pencil = z[..., None, None] * np.eye(n) - self.a
-        x = np.linalg.solve(pencil, np.broadcast_to(self.b, z.shape + (n,))[..., None])
-        return np.einsum('i,...i->...', self.c, x[..., 0]) + self.d
-
-
-def zoh(num: Sequence[float], den: Sequence[float], sample_time_s: float) -> DiscreteSiso:
+def zoh(num: ArrayLike, den: ArrayLike, sample_time_s: float) -> Lti:
     """
     Return the zero-order-hold (step-invariant) equivalent of num(s)/den(s), s in rad/s.
 
     Exact: the matrix exponential of [[A, B], [0, 0]] T of a controllable canonical realization.
     A proper (not strictly proper) num/den keeps its feedthrough.
     """
-    num = np.trim_zeros(np.atleast_1d(np.asarray(num, dtype=float)), 'f')
-    den = np.trim_zeros(np.atleast_1d(np.asarray(den, dtype=float)), 'f')
-    if den.size == 0 or num.size > den.size:
+    numerator = np.trim_zeros(np.atleast_1d(np.asarray(num, dtype=float)), 'f')
+    denominator = np.trim_zeros(np.atleast_1d(np.asarray(den, dtype=float)), 'f')
+    if denominator.size == 0 or numerator.size > denominator.size:
         raise ValueError('zoh needs a proper transfer function (deg num <= deg den)')
-    num, den = num / den[0], den / den[0]
-    n = den.size - 1
-    num = np.concatenate([np.zeros(n + 1 - num.size), num])
-    d = float(num[0])
+    numerator, denominator = numerator / denominator[0], denominator / denominator[0]
+    n = denominator.size - 1
+    numerator = np.concatenate([np.zeros(n + 1 - numerator.size), numerator])
+    d = float(numerator[0])
     if n == 0:
-        return DiscreteSiso(np.zeros((0, 0)), np.zeros(0), np.zeros(0), d, sample_time_s)
+        return Lti(np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)), np.array([[d]]),
+                   float(sample_time_s))
     a = np.zeros((n, n))
-    a[0, :] = -den[1:]
+    a[0, :] = -denominator[1:]
     a[1:, :-1] = np.eye(n - 1)
     b = np.zeros(n)
     b[0] = 1.0
-    c = num[1:] - d * den[1:]
+    c = numerator[1:] - d * denominator[1:]
     block = np.zeros((n + 1, n + 1))
     block[:n, :n], block[:n, n] = a, b
     phi = expm(block * float(sample_time_s))
-    return DiscreteSiso(phi[:n, :n], phi[:n, n].copy(), c, d, float(sample_time_s))
+    return Lti(phi[:n, :n], phi[:n, n:].copy(), c[None, :], np.array([[d]]),
+               float(sample_time_s))
 
 
-def _polymul(*factors: Tuple[Sequence[float], Sequence[float]]) -> Tuple[np.ndarray, np.ndarray]:
+def siso_response(system: Lti, omega_rad_s: np.ndarray) -> np.ndarray:
+    """Return a SISO system's frequency response at omega (rad/s), shape of omega."""
+    omega = np.asarray(omega_rad_s, dtype=float)
+    return system.response(omega.ravel())[:, 0, 0].reshape(omega.shape)
+
+
+def _polymul(*factors: Tuple[ArrayLike, ArrayLike]) -> Tuple[np.ndarray, np.ndarray]:
     num, den = np.array([1.0]), np.array([1.0])
     for f_num, f_den in factors:
-        num, den = np.polymul(num, f_num), np.polymul(den, f_den)
+        num = np.polymul(num, np.asarray(f_num, dtype=float))
+        den = np.polymul(den, np.asarray(f_den, dtype=float))
     return num, den
 
 
@@ -186,7 +139,7 @@ class SampledPlant:
         """Return (num, den) of 1 / (tau s + 1)."""
         return np.array([1.0]), np.array([self.tau_s, 1.0])
 
-    def discrete_lag(self) -> DiscreteSiso:
+    def discrete_lag(self) -> Lti:
         """Return ZOH{1 / (tau s + 1)} (without the delay)."""
         return _weighted_pieces(self, None)[0]
 
@@ -195,14 +148,14 @@ class SampledPlant:
         """Return P, Q_I, Q_O, Q_IO of the module docstring at z = exp(j omega T)."""
         omega = np.asarray(omega_rad_s, dtype=float)
         delay = np.exp(-1j * omega * self.sample_time_s * self.delay_samples)
-        p, q_i, q_o, q_io = (delay * piece.response(omega)
+        p, q_i, q_o, q_io = (delay * siso_response(piece, omega)
                              for piece in _weighted_pieces(self, weights))
         return p, q_i, q_o, q_io
 
 
 @lru_cache(maxsize=64)
 def _weighted_pieces(plant: SampledPlant,
-                     weights: Optional[Weights]) -> Tuple[DiscreteSiso, ...]:
+                     weights: Optional[Weights]) -> Tuple[Lti, ...]:
     """Return ZOH{p}, ZOH{w_I p}, ZOH{w_O p}, ZOH{w_O w_I p} (cached: searches reuse them)."""
     if weights is None:
         return (zoh(*plant.lag, plant.sample_time_s),)
@@ -212,19 +165,18 @@ def _weighted_pieces(plant: SampledPlant,
     return tuple(zoh(num, den, plant.sample_time_s) for num, den in pieces)
 
 
-def sampled_closed_loop(plant: SampledPlant, controller: DiscreteSiso, weights: Weights,
+def sampled_closed_loop(plant: SampledPlant, controller: Lti, weights: Weights,
                         omega_rad_s: np.ndarray) -> np.ndarray:
     """
     Return the sampled loop's M(e^{j omega T}) of the module docstring, shape (N, 3, 3).
 
-    ``controller`` is the sigma = 1 mode controller k(z) as the node runs it.
+    ``controller`` is the sigma = 1 mode controller k(z) as the node runs it: a discrete
+    :class:`cd_core.lti.Lti` at the plant's sample time (a continuous one is refused).
     """
-    if abs(controller.sample_time_s - plant.sample_time_s) > 1e-9 * plant.sample_time_s:
-        raise ValueError(f'controller sampled at {controller.sample_time_s} s, plant at '
-                         f'{plant.sample_time_s} s')
+    controller.require_discrete(plant.sample_time_s, 'the mode controller')
     omega = np.asarray(omega_rad_s, dtype=float)
     p, q_i, q_o, q_io = plant.weighted_responses(weights, omega)
-    k = controller.response(omega)
+    k = siso_response(controller, omega)
     w_p = weights.w_p(1j * omega)
     sens = 1.0 / (1.0 + p * k)
     ks = k * sens
@@ -233,13 +185,16 @@ def sampled_closed_loop(plant: SampledPlant, controller: DiscreteSiso, weights: 
     return np.stack([np.stack(row, axis=-1) for row in rows], axis=-2)
 
 
-def closed_loop_poles(plant: SampledPlant, controller: DiscreteSiso) -> np.ndarray:
+def closed_loop_poles(plant: SampledPlant, controller: Lti) -> np.ndarray:
     """
     Return the eigenvalues of the sampled closed loop (lag, N delay states, controller states).
 
     The loop is u = k (r - y), y[k] = C_p x_p[k], x_p driven by u delayed N samples.
     """
+    controller.require_discrete(plant.sample_time_s, 'the mode controller')
     lag = plant.discrete_lag()
+    lag_b, lag_c = lag.b[:, 0], lag.c[0]
+    k_b, k_c, k_d = controller.b[:, 0], controller.c[0], float(controller.d[0, 0])
     n_delay, q = plant.delay_samples, controller.order
     n = lag.order + n_delay + q
     a = np.zeros((n, n))
@@ -249,20 +204,20 @@ def closed_loop_poles(plant: SampledPlant, controller: DiscreteSiso) -> np.ndarr
     k0 = d0 + n_delay
     # u = C_k x_k - D_k y,  y = C_p x_p  (error = -y for the homogeneous loop)
     u_row = np.zeros(n)
-    u_row[k0:] = controller.c
-    u_row[:lag.order] -= controller.d * lag.c
+    u_row[k0:] = k_c
+    u_row[:lag.order] -= k_d * lag_c
     if n_delay == 0:
-        a[:lag.order, :] += np.outer(lag.b, u_row)
+        a[:lag.order, :] += np.outer(lag_b, u_row)
     else:
-        a[:lag.order, d0 + n_delay - 1] += lag.b
+        a[:lag.order, d0 + n_delay - 1] += lag_b
         a[d0, :] = u_row
         a[d0 + 1:k0, d0:k0 - 1] = np.eye(n_delay - 1)
     a[k0:, k0:] = controller.a
-    a[k0:, :lag.order] -= np.outer(controller.b, lag.c)
+    a[k0:, :lag.order] -= np.outer(k_b, lag_c)
     return np.linalg.eigvals(a)
 
 
-def spectral_radius(plant: SampledPlant, controller: DiscreteSiso) -> float:
+def spectral_radius(plant: SampledPlant, controller: Lti) -> float:
     """Return max |pole| of the sampled closed loop: < 1 is nominal stability."""
     return float(np.max(np.abs(closed_loop_poles(plant, controller))))
 

@@ -20,10 +20,11 @@ Times in seconds, frequencies in rad/s.
 from dataclasses import dataclass
 from typing import Callable, Dict, Optional, Tuple
 
+from cd_core.lti import Lti
 from cd_core.weights import Weights
 from cd_design.mu import mu_upper_bound, robust_stability_mu
-from cd_design.sampled import (DiscreteSiso, sampled_closed_loop, sampled_frequency_grid,
-                               SampledPlant, spectral_radius)
+from cd_design.sampled import (sampled_closed_loop, sampled_frequency_grid, SampledPlant,
+                               spectral_radius)
 from cd_design.siso import discretize_imc, imc_parameters
 import numpy as np
 from scipy.optimize import brentq, minimize_scalar
@@ -89,10 +90,10 @@ class SampledAnalysis:
 
 
 def imc_discrete_controller(form: str, lambda_s: float, theta_s: float, tau_s: float,
-                            sample_time_s: float) -> DiscreteSiso:
+                            sample_time_s: float) -> Lti:
     """Return the sigma = 1 IMC controller exactly as the node runs it (step-invariant)."""
-    params = imc_parameters(form, lambda_s, theta_s, tau_s)
-    return DiscreteSiso.from_abcd(*discretize_imc(params, sample_time_s), sample_time_s)
+    a, b, c, d = discretize_imc(imc_parameters(form, lambda_s, theta_s, tau_s), sample_time_s)
+    return Lti(a, b[:, None], c[None, :], np.array([[d]]), sample_time_s)
 
 
 def _refined_peak(values: np.ndarray, omega: np.ndarray,
@@ -110,7 +111,7 @@ def _refined_peak(values: np.ndarray, omega: np.ndarray,
     return Peak(best_value, best_omega, bool(at_end))
 
 
-def analyse_sampled_loop(plant: SampledPlant, controller: DiscreteSiso, weights: Weights,
+def analyse_sampled_loop(plant: SampledPlant, controller: Lti, weights: Weights,
                          omega_rad_s: Optional[np.ndarray] = None,
                          refine: bool = True) -> SampledAnalysis:
     """
@@ -120,7 +121,7 @@ def analyse_sampled_loop(plant: SampledPlant, controller: DiscreteSiso, weights:
     ----------
     plant : SampledPlant
         theta, tau and T of the mode dynamics.
-    controller : DiscreteSiso
+    controller : Lti
         The sigma = 1 mode controller k(z) as the node runs it (any order).
     weights : Weights
         w_I, w_O, w_P of eq. (46)-(48).
@@ -166,7 +167,7 @@ def sampled_rs_peak(lambda_s: float, theta_s: float, tau_s: float, sample_time_s
     return robust_stability_peak(plant, controller, weights, omega_rad_s).value
 
 
-def robust_stability_peak(plant: SampledPlant, controller: DiscreteSiso, weights: Weights,
+def robust_stability_peak(plant: SampledPlant, controller: Lti, weights: Weights,
                           omega_rad_s: Optional[np.ndarray] = None) -> Peak:
     """Return the refined robust-stability mu peak alone (infinite if nominally unstable)."""
     omega = (sampled_frequency_grid(plant.theta_s, plant.tau_s, plant.sample_time_s)

@@ -13,22 +13,24 @@ product is discretized whole, exactly for the held actuator signal:
   actuator and one m x n product per sample, as for the nominal plant;
 - constant matrices Delta_I, Delta_O (``full_block_random``)::
 
-      y = P_CD f0(u) + (Delta_O P_CD + P_CD Delta_I) f1(u) + Delta_O P_CD Delta_I f2(u),
-      f0 = ZOH{p}, f1 = ZOH{w p}, f2 = ZOH{w_O w_I p}
+      y = P_CD f0(u) + Delta_O P_CD f_O(u) + P_CD Delta_I f_I(u) + Delta_O P_CD Delta_I f_IO(u),
+      f0 = ZOH{p}, f_I = ZOH{w_I p}, f_O = ZOH{w_O p}, f_IO = ZOH{w_O w_I p}
 
-  (w_I = w_O = w): three m x n products per sample.
+  four m x n products per sample (three when w_I = w_O, as in the paper).
 
 The dead time, a whole number of samples, is the delay line in front (z^-N ZOH{F} = ZOH{e^-Ns F}).
 The filters run in actuator coordinates (n channels), so the cost stays that of the products.
 """
 
 from dataclasses import dataclass
-from typing import Any, List, Mapping, Optional, Sequence, Tuple
+from typing import Any, List, Mapping, Optional, Tuple
 
 from cd_core.lti_bank import SisoBank
-from cd_plant_sim.perturbations import (pade3, PAPER_PERTURBATION_DELAY_S, PerturbationWeight,
+from cd_core.weights import Weights
+from cd_plant_sim.perturbations import (pade3, PAPER_PERTURBATION_DELAY_S,
                                         random_unit_norm_matrix, UNCERTAINTIES)
 import numpy as np
+from numpy.typing import ArrayLike
 from scipy import signal
 
 __all__ = ['PlantDynamics', 'PlantTerm', 'SIMULATOR_UNCERTAINTIES', 'StateSpace',
@@ -36,9 +38,16 @@ __all__ = ['PlantDynamics', 'PlantTerm', 'SIMULATOR_UNCERTAINTIES', 'StateSpace'
 
 #: A continuous SISO state-space system (A, B, C, D), s in rad/s.
 StateSpace = Tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+#: A rational function (num, den) in s, rad/s, highest power first.
+Rational = Tuple[ArrayLike, ArrayLike]
 
 
-def rational_ss(num: Sequence[float], den: Sequence[float]) -> StateSpace:
+def _same(first: Rational, second: Rational) -> bool:
+    return all(np.array_equal(np.asarray(a, float), np.asarray(b, float))
+               for a, b in zip(first, second))
+
+
+def rational_ss(num: ArrayLike, den: ArrayLike) -> StateSpace:
     """Return a continuous realization of num(s)/den(s) (proper)."""
     a, b, c, d = signal.tf2ss(num, den)
     return (np.atleast_2d(a), np.atleast_2d(b).reshape(-1, 1), np.atleast_2d(c).reshape(1, -1),
@@ -62,8 +71,7 @@ def _one_plus(system: StateSpace) -> StateSpace:
     return a, b, c, d + 1.0
 
 
-def scalar_factor_ss(weight: Tuple[Sequence[float], Sequence[float]],
-                     delta: Tuple[Sequence[float], Sequence[float]]) -> StateSpace:
+def scalar_factor_ss(weight: Rational, delta: Rational) -> StateSpace:
     """Return 1 + w(s) Delta(s) for (num, den) pairs of w and Delta."""
     return _one_plus(_series(rational_ss(*delta), rational_ss(*weight)))
 
@@ -127,20 +135,22 @@ class PlantDynamics:
 
     @classmethod
     def full_block(cls, matrix: np.ndarray, tau_s: float, sample_time_s: float,
-                   weight: Tuple[Sequence[float], Sequence[float]], delta_input: np.ndarray,
+                   weight_input: Rational, weight_output: Rational, delta_input: np.ndarray,
                    delta_output: np.ndarray) -> 'PlantDynamics':
-        """Return the three-term plant of constant full-block Delta_I (n x n), Delta_O (m x m)."""
+        """Return the plant of constant full-block Delta_I (n x n), Delta_O (m x m)."""
         n = matrix.shape[1]
         lag = rational_ss([1.0], [tau_s, 1.0])
-        w = rational_ss(*weight)
-        weighted = _series(lag, w)
-        twice = _series(weighted, w)
-        return cls([PlantTerm(_bank(lag, n, sample_time_s), matrix),
-                    PlantTerm(_bank(weighted, n, sample_time_s),
-                              delta_output @ matrix + matrix @ delta_input),
-                    PlantTerm(_bank(twice, n, sample_time_s),
-                              delta_output @ matrix @ delta_input)],
-                   deltas=(delta_input, delta_output))
+        w_i, w_o = rational_ss(*weight_input), rational_ss(*weight_output)
+        both = _bank(_series(_series(lag, w_i), w_o), n, sample_time_s)
+        terms = [PlantTerm(_bank(lag, n, sample_time_s), matrix)]
+        if _same(weight_input, weight_output):
+            terms.append(PlantTerm(_bank(_series(lag, w_i), n, sample_time_s),
+                                   delta_output @ matrix + matrix @ delta_input))
+        else:
+            terms += [PlantTerm(_bank(_series(lag, w_i), n, sample_time_s), matrix @ delta_input),
+                      PlantTerm(_bank(_series(lag, w_o), n, sample_time_s), delta_output @ matrix)]
+        terms.append(PlantTerm(both, delta_output @ matrix @ delta_input))
+        return cls(terms, deltas=(delta_input, delta_output))
 
     def steady_state_gain(self) -> np.ndarray:
         """Return the plant's steady-state gain (m x n): sum_j L_j f_j(1) (no dead time)."""
@@ -190,25 +200,26 @@ def _rational(params: Mapping[str, Any], key: str) -> Tuple[np.ndarray, np.ndarr
 
 def make_plant_dynamics(name: str, params: Mapping[str, Any], matrix: np.ndarray, tau_s: float,
                         sample_time_s: float, rng: np.random.Generator,
-                        weight: Any = None,
+                        weights: Optional[Weights] = None,
                         delay_s: float = PAPER_PERTURBATION_DELAY_S) -> PlantDynamics:
     """
     Return the plant dynamics of one of :data:`SIMULATOR_UNCERTAINTIES`, discretized exactly.
 
-    ``weight`` (w_I = w_O, anything with ``num_den()``) defaults to the paper's eq. (46). The
+    ``weights`` (w_I at the input, w_O at the output) default to the paper's eq. (46). The
     random matrices of ``full_block_random`` are drawn from ``rng``, Delta_I (n x n) first.
     """
     if name not in SIMULATOR_UNCERTAINTIES:
         raise ValueError(f"uncertainty '{name}' is unknown; use one of "
                          f"{', '.join(SIMULATOR_UNCERTAINTIES)}")
-    w = (PerturbationWeight() if weight is None else weight).num_den()
+    weights = Weights() if weights is None else weights
+    w_i, w_o = weights.w_i.num_den(), weights.w_o.num_den()
     if name == 'none':
         return PlantDynamics.nominal(matrix, tau_s, sample_time_s)
     if name == 'full_block_random':
         n, m = matrix.shape[1], matrix.shape[0]
         delta_input = random_unit_norm_matrix(n, rng)
         delta_output = random_unit_norm_matrix(m, rng)
-        return PlantDynamics.full_block(matrix, tau_s, sample_time_s, w, delta_input,
+        return PlantDynamics.full_block(matrix, tau_s, sample_time_s, w_i, w_o, delta_input,
                                         delta_output)
     if name == 'scalar_dynamic':
         d_in, d_out = _rational(params, 'input'), _rational(params, 'output')
@@ -216,5 +227,5 @@ def make_plant_dynamics(name: str, params: Mapping[str, Any], matrix: np.ndarray
         sign = -1.0 if name == 'neg_pade_delay' else 1.0
         p_num, p_den = pade3(delay_s)
         d_in = d_out = (sign * p_num, p_den)
-    return PlantDynamics.scalar(matrix, tau_s, sample_time_s, scalar_factor_ss(w, d_in),
-                                scalar_factor_ss(w, d_out))
+    return PlantDynamics.scalar(matrix, tau_s, sample_time_s, scalar_factor_ss(w_i, d_in),
+                                scalar_factor_ss(w_o, d_out))

@@ -20,6 +20,7 @@ from typing import Any, Dict, Optional, Tuple
 
 from cd_core.limits import ActuatorLimits
 from cd_core.model import CdModel
+from cd_core.weights import Weights
 from cd_plant_sim.disturbances import DISTURBANCES, make_disturbance
 from cd_plant_sim.exact_plant import make_plant_dynamics, SIMULATOR_UNCERTAINTIES
 from cd_plant_sim.perturbations import UNCERTAINTIES
@@ -77,6 +78,8 @@ class SimulatorConfig:
         :func:`cd_plant_sim.exact_plant.make_plant_dynamics`.
     limits : ActuatorLimits
         What the actuators can physically do.
+    weights : Weights
+        w_I and w_O of the perturbations: the design's (the paper's eq. 46 by default).
 
     """
 
@@ -88,6 +91,7 @@ class SimulatorConfig:
     uncertainty: str = 'none'
     uncertainty_params: Dict[str, Any] = field(default_factory=dict)
     limits: ActuatorLimits = field(default_factory=ActuatorLimits)
+    weights: Weights = field(default_factory=Weights)
 
 
 class PlantSimulator:
@@ -132,7 +136,7 @@ class PlantSimulator:
                                                  np.random.default_rng(seeds[1]))
             self._dynamics = make_plant_dynamics(cfg.uncertainty, cfg.uncertainty_params,
                                                  self._matrix, model.tau_s, cfg.sample_time_s,
-                                                 np.random.default_rng(seeds[2]))
+                                                 np.random.default_rng(seeds[2]), cfg.weights)
         except ValueError as err:
             raise SimulatorError(str(err)) from err
         self.step_index = 0

@@ -7,12 +7,13 @@ or from the issue's own figures where cited.
 """
 
 from cd_control.controller import SvdController
+from cd_core.lti import Lti
 from cd_core.metrics import two_sigma
 from cd_core.model import load_model
 from cd_core.weights import Weights
 from cd_design.mu import mu_upper_bound
-from cd_design.sampled import (closed_loop_poles, DiscreteSiso, sampled_closed_loop,
-                               SampledPlant, zoh)
+from cd_design.sampled import (closed_loop_poles, sampled_closed_loop, SampledPlant, siso_response,
+                               zoh)
 from cd_design.sampled_tuning import (analyse_sampled_loop, imc_discrete_controller,
                                       sampled_fastest_robust_lambda, sampled_mu_optimal_lambda,
                                       sampled_nominal_lambda_limit, sampled_rs_peak)
@@ -37,13 +38,18 @@ def test_zoh_matches_scipy(num, den):
     z = np.exp(1j * omega * T_S)
     n_d, d_d, _ = signal.cont2discrete((num, den), T_S, method='zoh')
     expected = np.polyval(np.ravel(n_d), z) / np.polyval(np.ravel(d_d), z)
-    assert zoh(num, den, T_S).response(omega) == pytest.approx(expected, rel=1e-9, abs=1e-12)
+    assert siso_response(zoh(num, den, T_S), omega) == pytest.approx(expected, rel=1e-9,
+                                                                     abs=1e-12)
 
 
-def test_discrete_system_refuses_no_sample_time():
-    """A discrete system always carries a sample time > 0; a continuous one cannot pass."""
-    with pytest.raises(ValueError, match='sample time'):
-        DiscreteSiso.from_abcd([[1.0]], [1.0], [1.0], 0.0, 0.0)
+def test_continuous_controller_is_refused():
+    """The sampled loop takes the discrete controller the node runs, never a continuous one."""
+    continuous = Lti([[0.0]], [[1.0]], [[0.002]], [[0.06]])  # an IMC-PI k(s), dt = 0
+    plant = SampledPlant(THETA_S, TAU_S, T_S)
+    with pytest.raises(ValueError, match='continuous'):
+        closed_loop_poles(plant, continuous)
+    with pytest.raises(ValueError, match='continuous'):
+        sampled_closed_loop(plant, continuous, WEIGHTS, np.array([1e-3]))
 
 
 def test_dead_time_must_be_whole_samples():
@@ -58,7 +64,7 @@ def test_poles_equal_the_characteristic_polynomial(form, lambda_s):
     """State-space poles = roots of den_k den_p z^N + num_k num_p (independent assembly)."""
     plant = SampledPlant(THETA_S, TAU_S, T_S)
     ctrl = imc_discrete_controller(form, lambda_s, THETA_S, TAU_S, T_S)
-    n_k, d_k = signal.ss2tf(ctrl.a, ctrl.b[:, None], ctrl.c[None, :], [[ctrl.d]])
+    n_k, d_k = signal.ss2tf(ctrl.a, ctrl.b, ctrl.c, ctrl.d)
     n_p, d_p, _ = signal.cont2discrete(([1.0], [TAU_S, 1.0]), T_S, method='zoh')
     shift = np.zeros(plant.delay_samples + 1)
     shift[0] = 1.0

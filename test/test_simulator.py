@@ -2,7 +2,8 @@
 
 from cd_core.limits import ActuatorLimits, bending
 from cd_core.model import load_model
-from cd_plant_sim.perturbations import pade3, PerturbationWeight
+from cd_core.weights import LeadLagWeight, Weights
+from cd_plant_sim.perturbations import pade3
 from cd_plant_sim.simulator import dead_time_samples, PlantSimulator, SimulatorConfig
 from cd_plant_sim.simulator import SimulatorError
 import numpy as np
@@ -119,7 +120,7 @@ def whole_zoh_step(num, den, sample_time_s, delay_samples, steps):
 
 def io_factor(sign):
     """Return (num, den) of 1 + w(s) sign Pade3(s) (w of eq. 46, 2 min Pade)."""
-    w_num, w_den = PerturbationWeight().num_den()
+    w_num, w_den = Weights().w_i.num_den()
     p_num, p_den = pade3(120.0)
     den = np.polymul(w_den, p_den)
     return np.polyadd(den, sign * np.polymul(w_num, p_num)), den
@@ -198,7 +199,7 @@ def test_full_block_plant_is_the_zoh_of_each_product(paper):
     sim = PlantSimulator(paper, SimulatorConfig(disturbance='none',
                                                 uncertainty='full_block_random', seed=3))
     delta_i, delta_o = sim.perturbation_matrices
-    w_num, w_den = PerturbationWeight().num_den()
+    w_num, w_den = Weights().w_i.num_den()
     lag = ([1.0], [paper.tau_s, 1.0])
     f0 = whole_zoh_step(*lag, 20.0, 6, 40)
     f1 = whole_zoh_step(w_num, np.polymul(w_den, lag[1]), 20.0, 6, 40)
@@ -223,3 +224,14 @@ def test_full_block_perturbation_has_unit_norm(paper):
     np.testing.assert_allclose(sim.true_gain(), true_gain, rtol=1e-9, atol=1e-12)
     assert np.linalg.norm(delta_i, 2) == pytest.approx(1.0, rel=1e-12)
     assert np.linalg.norm(delta_o, 2) == pytest.approx(1.0, rel=1e-12)
+
+
+def test_perturbation_weights_follow_the_design_weights(paper):
+    """w_I and w_O of the perturbed plant are the design's Weights: (I + w_O(0) D_O) P (...)."""
+    weights = Weights(w_i=LeadLagWeight(0.2, 1.0, 60.0), w_o=LeadLagWeight(0.05, 0.5, 30.0))
+    sim = PlantSimulator(paper, SimulatorConfig(uncertainty='full_block_random', seed=1,
+                                                weights=weights))
+    delta_i, delta_o = sim.perturbation_matrices
+    expected = ((np.eye(650) + 0.05 * delta_o) @ paper.interaction_matrix()
+                @ (np.eye(130) + 0.2 * delta_i))
+    np.testing.assert_allclose(sim.true_gain(), expected, rtol=1e-9, atol=1e-12)
