@@ -7,7 +7,7 @@ independent evaluations (Theorem 5, eq. 25; the shared-scale mu of Corollary 5, 
 """
 
 from cd_control.controller import SvdController
-from cd_core.lti import ss_response
+from cd_core.lti import Lti, ss_response
 from cd_core.metrics import best_achievable, two_sigma
 from cd_core.model import load_model
 from cd_design.design import compute_design, parse_design_params
@@ -16,6 +16,7 @@ from cd_design.dk import dk_full_order
 from cd_design.generalized_plant import discrete_fopdt
 from cd_design.methods import dk_frequency_grid
 from cd_design.mu import closed_loop_from_responses, mu_upper_bound
+from cd_design.sampled import sampled_closed_loop, SampledPlant
 from cd_design.siso import controller_response, imc_parameters
 from cd_plant_sim.simulator import PlantSimulator, SimulatorConfig
 import numpy as np
@@ -82,8 +83,14 @@ def test_dk_every_mode_has_the_same_mu(model, dk):
         curves.append(unit)
     np.testing.assert_allclose(curves[1], curves[0], rtol=1e-6)
     np.testing.assert_allclose(curves[2], curves[0], rtol=1e-6)
-    # dk.py evaluates the discrete loop on its own grid: the peaks agree to the grid's spacing.
-    assert np.max(curves[0]) == pytest.approx(dk.info['peak_mu_discrete'], rel=2e-3)
+    # The reported sampled-loop mu (cd_design.sampled: weighted plants discretized whole) of a
+    # bank row scaled back to sigma = 1: the bank realizes eq. (25) and the report is its mu.
+    row, bank = rows[0], dk.modes
+    unit = Lti(bank.a[row], bank.b[row][:, None], dk.sigma[row] * bank.c[row][None, :],
+               np.array([[dk.sigma[row] * bank.d[row]]]), T_S)
+    sampled = mu_upper_bound(sampled_closed_loop(SampledPlant(model.theta_s, model.tau_s, T_S),
+                                                 unit, dk.weights, omega)).mu
+    assert np.max(sampled) == pytest.approx(dk.info['peak_mu_discrete'], rel=2e-3)
     assert not np.any(dk.modes.to_rows()[~dk.controlled])
 
 
