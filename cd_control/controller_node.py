@@ -15,8 +15,9 @@ The controller starts bumplessly from the first ``actuator_positions`` and re-an
 whenever they match none of its recent setpoints (a plant reset, tighter plant limits, a restart
 of this node), so it never winds up against the real actuators. Parameters ``lambda``,
 ``epsilon``, ``controller_form``, the limits and ``enabled`` retune it live through the
-standard parameter services; a lambda whose robust-stability mu (seed eq. 35, for the design's
-weights) is not below 1 is refused with that mu unless ``allow_nonrobust`` is true.
+standard parameter services; a lambda whose sampled-loop robust-stability mu (seed eq. 35, for the
+design's weights, up to Nyquist) is not below 1 is refused with that mu unless ``allow_nonrobust``
+is true.
 """
 
 import argparse
@@ -148,12 +149,13 @@ class SvdControllerNode(Node):
         return Weights()
 
     def rs_mu(self, lambda_s: float, form: str) -> float:
-        """Return the robust-stability mu peak (eq. 35) of the IMC loop at lambda."""
+        """Return the sampled loop's robust-stability mu peak (eq. 35) of the IMC loop."""
         weights = self.weights
         key = (lambda_s, form, id(weights))
         if self._rs_cache[0] != key:
             self._rs_cache = (key, robust_stability_mu_peak(
-                lambda_s, self.model.theta_s, self.model.tau_s, weights, form))
+                lambda_s, self.model.theta_s, self.model.tau_s, weights, form,
+                sample_time_s=self._values['sample_time']))
         return self._rs_cache[1]
 
     def _adopt_tuning(self, summary: Dict[str, Any]) -> None:
@@ -186,8 +188,11 @@ class SvdControllerNode(Node):
         mu = self.rs_mu(values['lambda'], values['controller_form']) if self._imc_running() \
             else 0.0
         if not mu < 1.0 and not values['allow_nonrobust']:  # NaN (absurd weights) is not < 1
-            return (f"lambda {values['lambda']:g} s is not robustly stable: robust-stability "
-                    f'mu = {mu:.3f} >= 1 (eq. 35); set allow_nonrobust to force it')
+            what = ('its sampled loop is nominally unstable' if mu == math.inf else
+                    f'sampled robust-stability mu = {mu:.3f} >= 1 (eq. 35)')
+            return (f"lambda {values['lambda']:g} s is not robustly stable on the sampled loop "
+                    f"(T = {values['sample_time']:g} s): {what}; set allow_nonrobust to "
+                    'force it')
         if values['design_file'] != self._values['design_file'] and values['design_file']:
             try:
                 self._load_file(values['design_file'])
@@ -426,7 +431,9 @@ class SvdControllerNode(Node):
             'modes_controlled': None if controlled is None else int(controlled.sum()),
             'lambda_s': v['lambda'], 'epsilon': v['epsilon'], 'form': v['controller_form'],
             'mu_rs': self.rs_mu(v['lambda'], v['controller_form']) if self._imc_running()
-            else self.design.summary.get('mu_rs_peak'),
+            else (self.design.summary.get('sampled') or {}).get(
+                'mu_rs_peak', self.design.summary.get('mu_rs_peak')),
+            'mu_rs_analysis': 'sampled',
             'enabled': v['enabled'],
             'saturated': 0 if step is None else int(np.count_nonzero(step.saturated)),
             'missing_lanes': 0 if step is None else step.missing_lanes,

@@ -18,13 +18,19 @@ from dataclasses import dataclass, field, fields
 import hashlib
 import json
 import math
-from typing import Any, Dict, List, Mapping, Optional, Union
+from typing import Any, Dict, List, Mapping, Optional, Tuple, Union
+import warnings
 
 from cd_core.lti_bank import SisoBank
 from cd_core.weights import Weights
 from cd_design.method_names import DESIGN_METHODS, FULL_ORDER_METHODS, IMC_DESIGN_METHODS
-from cd_design.mu import default_frequency_grid, robust_stability_mu
+from cd_design.mu import default_frequency_grid, MuCurve, robust_stability_mu
 from cd_design.params import DesignConfig, parse_design_params
+from cd_design.sampled import SampledPlant, spectral_radius
+from cd_design.sampled_report import mode_loop_report, SampledReport
+from cd_design.sampled_tuning import (imc_discrete_controller, sampled_fastest_robust_lambda,
+                                      sampled_mu_optimal_lambda, sampled_nominal_lambda_limit,
+                                      sampled_rs_peak)
 from cd_design.siso import IMC_FORMS, imc_mode_bank, imc_parameters
 from cd_design.svd import plant_svd
 from cd_design.tuning import fastest_robust_lambda, imc_closed_loop, imc_mu_curve
@@ -37,6 +43,11 @@ __all__ = ['DESIGN_METHODS', 'Design', 'DesignSummary', 'MethodFields', 'compute
 
 #: 1-D extras up to this size also go into the summary's ``details`` as lists.
 _SUMMARY_LIST_SIZE = 32
+#: How the summary's figures are labelled: which analysis guards the loop that runs.
+ANALYSIS_NOTE = ('sampled: the loop as it runs (discrete controller, ZOH plant with its '
+                 'whole-sample dead time, mu up to Nyquist), which every check uses; mu_peak, '
+                 'mu_rs_peak and lambda_rs_limit_s at the top level: the paper\'s continuous '
+                 'analysis of the same lambda')
 #: A JSON scalar of ``Design.info``.
 InfoValue = Union[str, int, float, bool]
 
@@ -60,6 +71,7 @@ class MethodFields:
     mu_peak_omega_rad_s: float
     extras: Dict[str, np.ndarray] = field(default_factory=dict)
     info: Dict[str, InfoValue] = field(default_factory=dict)
+    sampled: Optional[SampledReport] = None
 
     def as_kwargs(self) -> Dict[str, Any]:
         """Return the fields by name (shallow: the arrays are shared, not copied)."""
@@ -101,11 +113,13 @@ class DesignSummary:
     model_fingerprint: str
     design_hash: str
     details: Optional[Dict[str, Union[InfoValue, List[float]]]] = None
+    sampled: Optional[Dict[str, Any]] = None
 
     def to_dict(self) -> Dict[str, Any]:
         """Return the JSON-serializable mapping (strict JSON: no NaN)."""
         out = {f.name: getattr(self, f.name) for f in fields(self) if f.name != 'details'}
         out['weights'] = dict(self.weights)
+        out['analysis'] = ANALYSIS_NOTE
         if self.method not in IMC_DESIGN_METHODS:
             # No single lambda: leave the keys out (a consumer keeps its own lambda).
             for key in ('lambda_s', 'lambda_min'):
@@ -159,6 +173,8 @@ class Design:
         :mod:`cd_design.methods`; empty for the IMC methods.
     info : dict of str to scalar
         Method-specific JSON scalars (order, d1, d2, design_model, ...); empty for IMC.
+    sampled : SampledReport
+        The sampled loop's figures (:mod:`cd_design.sampled_report`): what guards the loop.
 
     """
 
@@ -187,6 +203,7 @@ class Design:
     design_hash: str = field(default='')
     extras: Dict[str, np.ndarray] = field(default_factory=dict)
     info: Dict[str, InfoValue] = field(default_factory=dict)
+    sampled: Optional[SampledReport] = None
 
     @property
     def form(self) -> str:
@@ -229,7 +246,7 @@ class Design:
             theta_s=float(self.theta_s), tau_s=float(self.tau_s), tau_p_s=float(self.tau_p_s),
             weights=self.weights.to_dict(), model_name=self.model_name,
             model_fingerprint=self.model_fingerprint, design_hash=self.design_hash,
-            details=details)
+            details=details, sampled=None if self.sampled is None else self.sampled.to_dict())
 
 
 def _finite(value: float) -> Optional[float]:
@@ -267,29 +284,57 @@ def read_only(array: ArrayLike) -> np.ndarray:
     return out
 
 
+def _imc_lambda(cfg: DesignConfig, theta: float, tau: float,
+                omega: np.ndarray) -> Tuple[float, MuCurve, SampledReport]:
+    """
+    Return lambda, its continuous mu curve and the sampled lambda figures (issue 11).
+
+    ``auto``: both mu-optimal lambdas are computed; ``lambda_choice`` picks one (the sampled
+    loop's by default). A given lambda whose sampled loop is nominally unstable is refused.
+    """
+    form, weights, period = cfg.form, cfg.weights, cfg.sample_time_s
+    sampled_limit = sampled_nominal_lambda_limit(theta, tau, period, form)
+    continuous = mu_optimal_lambda(theta, tau, weights, form, omega)
+    sampled = sampled_mu_optimal_lambda(theta, tau, period, weights, form)
+    figures = SampledReport(spectral_radius=math.nan, nominal_lambda_limit_s=sampled_limit,
+                            lambda_rs_limit_s=sampled_fastest_robust_lambda(
+                                theta, tau, period, weights, form),
+                            lambda_star_s=sampled.lambda_s,
+                            continuous_lambda_star_s=continuous.lambda_s)
+    if cfg.lambda_s is None:
+        if cfg.lambda_choice == 'continuous':
+            return continuous.lambda_s, continuous.curve, figures
+        lambda_s = sampled.lambda_s
+    else:
+        lambda_s = cfg.lambda_s
+        radius = spectral_radius(SampledPlant(theta, tau, period), imc_discrete_controller(
+            form, lambda_s, theta, tau, period))
+        if radius >= 1.0:
+            raise ValueError(
+                f'lambda {lambda_s:g} s: the sampled IMC-{form.upper()} loop (T = {period:g} s) '
+                f'is nominally unstable (closed-loop pole magnitude {radius:.4f} >= 1); it '
+                f'needs lambda > {sampled_limit:.4g} s (the continuous limit '
+                f'{nominal_lambda_limit(theta, tau, form):.4g} s is not the sampled one)')
+    return lambda_s, imc_mu_curve(lambda_s, theta, tau, weights, form, omega), figures
+
+
 def imc_method(cfg: DesignConfig, theta: float, tau: float, sigma: np.ndarray,
                controlled: np.ndarray) -> MethodFields:
     """
     Return the method-dependent fields of the IMC-PI/PID design (section 5.3, eq. 29-31).
 
+    The top-level mu curves are the paper's continuous analysis at the chosen lambda; the
+    ``sampled`` report holds the sampled loop's (filled in by :func:`compute_design`).
+
     Raises
     ------
     ValueError
-        For a given lambda at or below the nominal stability limit.
+        For a given lambda whose sampled loop is nominally unstable.
 
     """
     form, weights = cfg.form, cfg.weights
     omega = default_frequency_grid(cfg.n_frequencies)
-    if cfg.lambda_s is None:
-        search = mu_optimal_lambda(theta, tau, weights, form, omega)
-        lambda_s, curve = search.lambda_s, search.curve
-    else:
-        lambda_s = cfg.lambda_s
-        limit = nominal_lambda_limit(theta, tau, form)
-        if lambda_s <= limit:
-            raise ValueError(f'lambda {lambda_s} s is at or below the nominal stability limit '
-                             f'{limit:.6g} s of the IMC-{form.upper()} loop')
-        curve = imc_mu_curve(lambda_s, theta, tau, weights, form, omega)
+    lambda_s, curve, figures = _imc_lambda(cfg, theta, tau, omega)
     mu_rs = robust_stability_mu(imc_closed_loop(lambda_s, theta, tau, weights, form, omega))
     bank = imc_mode_bank(imc_parameters(form, lambda_s, theta, tau), sigma, controlled,
                          cfg.sample_time_s)
@@ -299,7 +344,29 @@ def imc_method(cfg: DesignConfig, theta: float, tau: float, sigma: np.ndarray,
                                                                 omega),
                         omega_rad_s=omega, mu=mu, mu_rs=mu_rs, d_scales=d_scales,
                         mu_peak=float(curve.peak),
-                        mu_peak_omega_rad_s=float(curve.peak_omega_rad_s))
+                        mu_peak_omega_rad_s=float(curve.peak_omega_rad_s), sampled=figures)
+
+
+def _sampled_figures(cfg: DesignConfig, result: MethodFields, theta: float, tau: float,
+                     sigma: np.ndarray, controlled: np.ndarray) -> SampledReport:
+    """Return the sampled report of a method's result; refuse a nominally unstable loop."""
+    full_block = cfg.method == 'full_block'
+    note = ('full_block: full-block uncertainty; its sampled mu is not computed (the '
+            'continuous analysis only), nominal stability is' if full_block else '')
+    report = mode_loop_report(result.modes, sigma, controlled, theta, tau, cfg.weights,
+                              with_mu=not full_block, note=note)
+    if result.sampled is not None:  # the IMC lambda figures
+        lambdas = {k: v for k, v in result.sampled.to_dict().items()
+                   if k.startswith(('nominal_lambda', 'lambda_', 'continuous_lambda'))}
+        report = report.with_lambdas(**lambdas)
+    if not report.spectral_radius < 1.0:
+        raise ValueError(f'the {cfg.method} design\'s sampled loop (T = {cfg.sample_time_s:g} '
+                         f's) is nominally unstable: closed-loop pole magnitude '
+                         f'{report.spectral_radius:.4f} >= 1')
+    if report.peak_at_grid_end:
+        warnings.warn(f'{cfg.method}: a sampled mu peak lies at an end of the frequency grid',
+                      RuntimeWarning)
+    return report
 
 
 def compute_design(model: Any, params: Optional[Mapping[str, Any]] = None) -> Design:
@@ -333,12 +400,14 @@ def compute_design(model: Any, params: Optional[Mapping[str, Any]] = None) -> De
         from cd_design.methods import dk_method, full_block_method
         method = dk_method if cfg.method == 'dk_full_order' else full_block_method
     result = method(cfg, theta, tau, svd.sigma, controlled)
+    fields_ = result.as_kwargs()
+    fields_['sampled'] = _sampled_figures(cfg, result, theta, tau, svd.sigma, controlled)
     return _finish(Design(method=cfg.method, u=svd.u, v=svd.v, sigma=svd.sigma,
                           controlled=controlled, epsilon=cfg.epsilon,
                           sample_time_s=cfg.sample_time_s, weights=cfg.weights,
                           mu_rs_peak=float(np.max(result.mu_rs)), theta_s=theta, tau_s=tau,
                           model_name=str(model.name), model_fingerprint=model.fingerprint(),
-                          **result.as_kwargs()))
+                          **fields_))
 
 
 def _finish(design: Design) -> Design:
@@ -349,16 +418,20 @@ def _finish(design: Design) -> Design:
 
 
 def robust_stability_mu_peak(lambda_s: float, theta: float, tau: float,
-                             weights: Optional[Weights] = None, form: str = 'pi') -> float:
+                             weights: Optional[Weights] = None, form: str = 'pi',
+                             sample_time_s: Optional[float] = None) -> float:
     """
     Return the robust-stability mu peak (eq. 35) of the IMC loop at ``lambda_s`` seconds.
 
-    For the controller node's live lambda check: reject a lambda whose peak is >= 1. Closed
-    form on the default 400-point grid, well under 50 ms (about 0.2 ms). ``form`` is ``pi`` or
-    ``pid`` (``imc_pi``/``imc_pid`` accepted); theta and tau in seconds. Returns inf for a
-    nominally unstable lambda.
+    For the controller node's live lambda check: reject a lambda whose peak is >= 1. With
+    ``sample_time_s`` (what the node passes) it is the sampled loop's, refined up to Nyquist
+    (:func:`cd_design.sampled_tuning.sampled_rs_peak`, about 10 ms); without, the paper's
+    continuous analysis (closed form, 0.2 ms). ``form`` is ``pi`` or ``pid`` (``imc_pi``/
+    ``imc_pid`` accepted); theta and tau in seconds. Returns inf for a nominally unstable lambda.
     """
     form = form[4:] if form.startswith('imc_') else form
     if form not in IMC_FORMS:
         raise ValueError(f"controller form '{form}' is unknown (use one of {IMC_FORMS})")
+    if sample_time_s is not None:
+        return sampled_rs_peak(lambda_s, theta, tau, sample_time_s, weights or Weights(), form)
     return robust_stability_peak(lambda_s, theta, tau, weights or Weights(), form)

@@ -21,10 +21,12 @@ from cd_core.weights import Weights
 from cd_design.method_names import DEFAULT_TAU_P_S, DESIGN_METHODS, DESIGN_MODELS
 import numpy as np
 
-__all__ = ['DESIGN_PARAMETERS', 'DesignConfig', 'DesignParameter', 'WEIGHT_KEYS',
-           'lambda_reason', 'parse_design_params', 'parse_lambda']
+__all__ = ['DESIGN_PARAMETERS', 'DesignConfig', 'DesignParameter', 'LAMBDA_CHOICES',
+           'WEIGHT_KEYS', 'lambda_reason', 'parse_design_params', 'parse_lambda']
 
 Scalar = Union[bool, int, float, str]
+#: Which analysis chooses the mu-optimal lambda: the sampled loop (default) or the paper's.
+LAMBDA_CHOICES = ('sampled', 'continuous')
 
 
 @dataclass(frozen=True)
@@ -92,6 +94,9 @@ DESIGN_PARAMETERS: Tuple[DesignParameter, ...] = (
     DesignParameter('method', 'imc_pi', 'Design method', choices=DESIGN_METHODS),
     DesignParameter('lambda', 'auto', "IMC time constant: 'auto' (mu-optimal) or seconds > 0 "
                     '(a number or a numeric string)', 's', dynamic=True),
+    DesignParameter('lambda_choice', 'sampled', "Which mu-optimal lambda 'auto' takes: the "
+                    "sampled loop's (the loop that runs) or the paper's continuous analysis",
+                    choices=LAMBDA_CHOICES),
     DesignParameter('epsilon', 0.12, 'Modes with singular value <= epsilon are not controlled',
                     'units of P_CD', minimum=0.0, maximum=1e6),
     DesignParameter('tau_p', 0.0, 'Desired closed-loop time constant of w_P, eq. (48); 0 = '
@@ -167,6 +172,8 @@ class DesignConfig:
         One of :data:`DESIGN_METHODS`; ``pi``/``pid`` for the IMC methods (else the suffix).
     lambda_s : float or None
         The IMC lambda in seconds; None: mu-optimal (``auto``).
+    lambda_choice : str
+        ``sampled`` (mu-optimal for the sampled loop) or ``continuous`` (the paper's choice).
     epsilon, sample_time_s : float
         Controllability threshold (units of P_CD) and sample time T (s).
     weights : Weights
@@ -189,6 +196,7 @@ class DesignConfig:
     n_frequencies: int
     dk_design_model: str
     dk_reduced: bool
+    lambda_choice: str = 'sampled'
 
 
 def _checked(params: Mapping[str, Any]) -> Dict[str, Any]:
@@ -251,4 +259,5 @@ def parse_design_params(params: Optional[Mapping[str, Any]] = None) -> DesignCon
                         weights=_weights(values, params.get('weights') or {}),
                         n_frequencies=int(values['n_frequencies']),
                         dk_design_model=str(values['dk_design_model']),
-                        dk_reduced=bool(values['dk_reduced']))
+                        dk_reduced=bool(values['dk_reduced']),
+                        lambda_choice=str(values['lambda_choice']))

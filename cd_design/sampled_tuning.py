@@ -113,7 +113,8 @@ def _refined_peak(values: np.ndarray, omega: np.ndarray,
 
 def analyse_sampled_loop(plant: SampledPlant, controller: Lti, weights: Weights,
                          omega_rad_s: Optional[np.ndarray] = None,
-                         refine: bool = True) -> SampledAnalysis:
+                         refine: bool = True,
+                         log_d0: Optional[np.ndarray] = None) -> SampledAnalysis:
     """
     Return nominal stability and the mu peaks of the sampled loop of ``controller``.
 
@@ -129,13 +130,15 @@ def analyse_sampled_loop(plant: SampledPlant, controller: Lti, weights: Weights,
         Grid up to Nyquist; default :func:`cd_design.sampled.sampled_frequency_grid`.
     refine : bool
         Refine both peaks between their grid neighbours (False: the grid maxima, for searches).
+    log_d0 : array_like, optional
+        Warm start of the D-scales, log(d1, d2) per frequency (from a neighbouring lambda).
 
     """
     omega = (sampled_frequency_grid(plant.theta_s, plant.tau_s, plant.sample_time_s)
              if omega_rad_s is None else np.asarray(omega_rad_s, dtype=float))
     radius = spectral_radius(plant, controller)
     m = sampled_closed_loop(plant, controller, weights, omega)
-    bound = mu_upper_bound(m)
+    bound = mu_upper_bound(m, log_d0)
     mu_rs = robust_stability_mu(m)
     if radius >= 1.0:
         inf = Peak(float('inf'), float('nan'), False)
@@ -259,8 +262,13 @@ def sampled_mu_optimal_lambda(theta_s: float, tau_s: float, sample_time_s: float
         if log_lam not in cache:
             controller = imc_discrete_controller(form, float(np.exp(log_lam)), theta_s, tau_s,
                                                  sample_time_s)
+            warm = None
+            if cache:
+                nearest = cache[min(cache, key=lambda k: abs(k - log_lam))]
+                if np.all(np.isfinite(nearest.d_scales)):
+                    warm = np.log(nearest.d_scales[:, :2])
             cache[log_lam] = analyse_sampled_loop(plant, controller, weights, omega_rad_s,
-                                                  refine=False)
+                                                  refine=False, log_d0=warm)
         return cache[log_lam].rp.value
 
     grid = np.linspace(np.log(low), np.log(high), n_coarse)
