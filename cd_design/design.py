@@ -46,8 +46,8 @@ _SUMMARY_LIST_SIZE = 32
 #: How the summary's figures are labelled: which analysis guards the loop that runs.
 ANALYSIS_NOTE = ('sampled: the loop as it runs (discrete controller, ZOH plant with its '
                  'whole-sample dead time, mu up to Nyquist), which every check uses; mu_peak, '
-                 'mu_rs_peak and lambda_rs_limit_s at the top level: the paper\'s continuous '
-                 'analysis of the same lambda')
+                 'mu_rs_peak and lambda_rs_limit_s at the top level: the continuous analysis '
+                 'of the paper (seed section 4) at the same lambda')
 #: A JSON scalar of ``Design.info``.
 InfoValue = Union[str, int, float, bool]
 
@@ -360,8 +360,9 @@ def _sampled_figures(cfg: DesignConfig, result: MethodFields, theta: float, tau:
                    if k.startswith(('nominal_lambda', 'lambda_', 'continuous_lambda'))}
         report = report.with_lambdas(**lambdas)
     if not report.spectral_radius < 1.0:
-        raise ValueError(f'the {cfg.method} design\'s sampled loop (T = {cfg.sample_time_s:g} '
-                         f's) is nominally unstable: closed-loop pole magnitude '
+        raise ValueError(f'the sampled loop of the {cfg.method} design (T = '
+                         f'{cfg.sample_time_s:g} s) is nominally unstable: closed-loop pole '
+                         f'magnitude '
                          f'{report.spectral_radius:.4f} >= 1')
     if report.peak_at_grid_end:
         warnings.warn(f'{cfg.method}: a sampled mu peak lies at an end of the frequency grid',

@@ -32,12 +32,13 @@ import os
 from pathlib import Path
 import platform
 import tempfile
-from typing import Any, Dict, Tuple, Union
+from typing import Any, Dict, Optional, Tuple, Union
 import zipfile
 
 from cd_core.lti_bank import SisoBank
 from cd_core.weights import Weights
 from cd_design.design import Design, design_hash, DESIGN_METHODS
+from cd_design.sampled_report import SampledReport
 import numpy as np
 import yaml
 
@@ -100,6 +101,8 @@ def save_design(design: Design, out_dir: Union[str, Path]) -> Tuple[Path, Path]:
     meta = {key: summary.get(key) for key in _META}
     if design.info:
         meta['info'] = design.info
+    if design.sampled is not None:
+        meta['sampled'] = design.sampled.to_dict()
     arrays: Dict[str, Any] = {_EXTRA + key: np.asarray(value, dtype=float)
                               for key, value in design.extras.items()}
     arrays.update(format_version=np.array(DESIGN_FORMAT_VERSION),
@@ -243,12 +246,23 @@ def _load_design(path: Union[str, Path]) -> Design:
                     model_name=str(meta['model_name']),
                     model_fingerprint=str(meta['model_fingerprint']),
                     design_hash=str(meta['design_hash']), extras=extras,
-                    info=dict(meta.get('info', {})))
+                    info=dict(meta.get('info', {})), sampled=_sampled(meta, npz_path))
     if design_hash(design) != design.design_hash:
         raise DesignFileError(f'{npz_path}: content does not match its design_hash '
                               '(edited or corrupted)')
     _check_yaml(npz_path.with_name(YAML_NAME), design.design_hash)
     return design
+
+
+def _sampled(meta: Dict[str, Any], npz_path: Path) -> Optional[SampledReport]:
+    """Return the sampled report of meta_json (None in files written before it existed)."""
+    if 'sampled' not in meta:
+        return None
+    try:
+        return SampledReport.from_dict(meta['sampled'])
+    except TypeError as err:
+        raise DesignFileError(f'{npz_path}: meta_json sampled is not a sampled report: '
+                              f'{err}') from err
 
 
 def _number(value: Any) -> float:

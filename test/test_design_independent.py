@@ -45,8 +45,8 @@ def reference_peak_mu(lambda_s, w_io_gain, tau_p_s):
 @pytest.mark.parametrize('w_io_gain,tau_p_s', [(0.1, 480.0), (0.2, 300.0)])
 def test_lambda_and_mu_match_a_brute_force_reference(w_io_gain, tau_p_s):
     """Other weights and tau_p: the design's lambda within 2 % and mu within 0.5 %."""
-    design = compute_design(load_model('paper_machine'), {
-        'tau_p': tau_p_s, 'weights': {'w_io_gain': w_io_gain}})
+    design = compute_design(load_model('paper_machine'), {  # the paper's continuous choice
+        'tau_p': tau_p_s, 'weights': {'w_io_gain': w_io_gain}, 'lambda_choice': 'continuous'})
     search = minimize_scalar(lambda x: reference_peak_mu(np.exp(x), w_io_gain, tau_p_s),
                              bounds=(np.log(150.0), np.log(3000.0)), method='bounded',
                              options={'xatol': 2e-3})

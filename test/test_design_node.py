@@ -37,9 +37,11 @@ def test_latched_topics_reach_a_late_subscriber(world):
     np.testing.assert_allclose((u * sigma) @ v.T, world.design.model.interaction_matrix(),
                                atol=1e-10)
     summary = json_of(summaries[0])
-    # seed section 5.3: lambda = 8.26 min, mu = 1.028
-    assert summary['lambda_s'] == pytest.approx(8.26 * 60, abs=0.05 * 60)
-    assert summary['mu_peak'] == pytest.approx(1.028, abs=0.005)
+    # seed section 5.3: the continuous lambda* = 8.26 min; the default is the sampled loop's.
+    paper_lambda = summary['sampled']['continuous_lambda_star_s']
+    assert paper_lambda == pytest.approx(8.26 * 60, abs=0.05 * 60)
+    assert summary['lambda_s'] == summary['sampled']['lambda_star_s']
+    assert summary['sampled']['spectral_radius'] < 1.0
     assert summary['n_controlled'] == int(np.sum(sigma > 0.12))
     assert len(summary['mu_curve']['mu']) == 400
 

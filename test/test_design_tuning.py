@@ -152,9 +152,10 @@ def test_bank_rows_zero_for_uncontrolled():
 
 
 def test_compute_design_paper_machine():
-    """Check the paper design end to end: 118 modes, lambda 8.26 min, mu 1.027."""
+    """Check the paper's choice end to end: 118 modes, lambda 8.26 min, mu 1.027 (continuous)."""
     model = load_model('paper_machine')
-    design = compute_design(model, {'method': 'imc_pi', 'lambda': 'auto', 'epsilon': 0.12})
+    design = compute_design(model, {'method': 'imc_pi', 'lambda': 'auto', 'epsilon': 0.12,
+                                    'lambda_choice': 'continuous'})
     assert design.n_controlled == 118
     assert design.lambda_s / 60 == pytest.approx(8.26, abs=0.05)
     assert design.mu_peak == pytest.approx(1.028, abs=0.005)
@@ -172,9 +173,41 @@ def test_compute_design_rejects_bad_params():
         compute_design(model, {'method': 'lqr'})
     with pytest.raises(ValueError, match='unknown design parameter'):
         compute_design(model, {'lamda': 300})
-    with pytest.raises(ValueError, match='nominal stability'):
+    with pytest.raises(ValueError, match='nominally unstable'):
         compute_design(model, {'lambda': 60.0})
     with pytest.raises(ValueError, match='no controlled mode'):
         compute_design(model, {'lambda': 300.0, 'epsilon': 10.0})
     with pytest.raises(ValueError, match='disagrees'):
         compute_design(model, {'tau_p': 300.0, 'weights': {'tau_p_s': 480.0}})
+
+
+def test_default_design_chooses_lambda_on_the_sampled_loop():
+    """
+    The default 'auto' lambda minimizes the sampled loop's mu; both lambda* are reported.
+
+    The paper's continuous lambda* (8.26 min, seed section 5.3) is in the report; the sampled
+    choice has the lower sampled mu, and the sampled mu at the paper's lambda* is about 1.08
+    (issue 11), above the continuous 1.027.
+    """
+    model = load_model('paper_machine')
+    design = compute_design(model)
+    paper = compute_design(model, {'lambda_choice': 'continuous'})
+    sampled, at_paper = design.sampled, paper.sampled
+    assert design.lambda_s == sampled.lambda_star_s
+    assert sampled.continuous_lambda_star_s / 60 == pytest.approx(8.26, abs=0.05)
+    assert paper.lambda_s == pytest.approx(sampled.continuous_lambda_star_s, rel=1e-12)
+    assert at_paper.mu_peak == pytest.approx(1.08, rel=0.01)
+    assert sampled.mu_peak < at_paper.mu_peak
+    assert sampled.spectral_radius < 1.0 and sampled.mu_rs_peak < 1.0
+    assert sampled.nominal_lambda_limit_s > nominal_lambda_limit(THETA, TAU, 'pi')
+    summary = design.summary().to_dict()
+    assert summary['sampled']['lambda_star_s'] == design.lambda_s
+    assert 'sampled' in summary['analysis'] and 'continuous' in summary['analysis']
+
+
+def test_lambda_whose_sampled_loop_is_unstable_is_refused():
+    """Issue 11: lambda = 80 s is above the continuous limit (76.4 s) but not the sampled one."""
+    model = load_model('paper_machine')
+    assert nominal_lambda_limit(THETA, TAU, 'pi') < 80.0
+    with pytest.raises(ValueError, match='sampled IMC-PI loop .* nominally unstable'):
+        compute_design(model, {'lambda': 80.0})

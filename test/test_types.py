@@ -23,7 +23,8 @@ STRICT = ['cd_core/codec.py', 'cd_core/limits.py', 'cd_core/lti.py', 'cd_core/lt
           'cd_design/golden.py', 'cd_design/hinf.py', 'cd_design/method_names.py',
           'cd_design/methods.py', 'cd_design/mimo_benchmark.py', 'cd_design/mu.py',
           'cd_design/norms.py', 'cd_design/params.py', 'cd_design/plots.py',
-          'cd_design/sampled.py', 'cd_design/sampled_tuning.py', 'cd_design/sigma3.py',
+          'cd_design/sampled.py', 'cd_design/sampled_report.py', 'cd_design/sampled_tuning.py',
+          'cd_design/sigma3.py',
           'cd_design/siso.py', 'cd_design/svd.py', 'cd_design/tuning.py']
 #: Modules that import rclpy or the simulator, checked without --strict.
 PLAIN = ['cd_control/demo.py', 'cd_design/node.py', 'cd_plant_sim/exact_plant.py',
