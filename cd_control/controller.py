@@ -21,9 +21,10 @@ For a mode with D_i = 0 the state is instead corrected to reproduce v_r before i
 """
 
 from dataclasses import dataclass
+import math
 from typing import Optional
 
-from cd_core.limits import ActuatorLimits, LimitReport
+from cd_core.limits import ActuatorLimits
 from cd_core.lti_bank import SisoBank
 import numpy as np
 
@@ -101,8 +102,12 @@ class SvdController:
         self._controlled = np.asarray(controlled, dtype=bool).copy()
         self._offset = np.zeros(r)
         self._anchor_pending = np.zeros(r, dtype=bool)
+        self._any_pending = False
         self._u_perp = np.zeros(n)
         self._setpoints: Optional[np.ndarray] = None
+        # V^T (setpoints - u_perp), kept from the last sample instead of recomputed.
+        self._realized_modes = np.zeros(r)
+        self._lane_error = np.zeros(m)  # preallocated: one sample's target - profile
 
     @property
     def n_lanes(self) -> int:
@@ -156,7 +161,9 @@ class SvdController:
         self._u_perp = positions - self.v_matrix @ (self.v_matrix.T @ positions)
         self._modes.reset()
         self._offset = self._mode_positions(positions)
+        self._realized_modes = self._offset.copy()
         self._anchor_pending = np.ones_like(self._controlled)
+        self._any_pending = True
         self._setpoints = positions
 
     def set_modes(self, modes: SisoBank, controlled: np.ndarray) -> None:
@@ -180,9 +187,9 @@ class SvdController:
         modes.reset(np.where(restart[:, None] | ~controlled[:, None], 0.0, old_state))
         self._modes, self._controlled = modes, controlled
         if self._setpoints is not None:
-            realized = self._mode_positions(self._setpoints)
-            self._offset = np.where(controlled & ~restart, self._offset, realized)
+            self._offset = np.where(controlled & ~restart, self._offset, self._realized_modes)
             self._anchor_pending = self._anchor_pending | restart
+            self._any_pending = bool(np.any(self._anchor_pending))
 
     def set_target(self, target: np.ndarray) -> None:
         """Set the target profile (m,), finite; the default is flat (zero deviation)."""
@@ -219,35 +226,47 @@ class SvdController:
             return self.hold('not started: no actuator positions yet')
         if profile.shape != (self.n_lanes,):
             return self.hold(f'profile has {profile.size} values, expected {self.n_lanes}')
-        missing = ~np.isfinite(profile)
-        n_missing = int(np.count_nonzero(missing))
-        if n_missing > self.max_missing_fraction * self.n_lanes:
-            return self.hold(f'{n_missing} of {self.n_lanes} lanes missing', n_missing)
-        # Absurd but finite lanes (1e300) can overflow the products: then hold, state unchanged.
-        saved = (self._offset.copy(), self._anchor_pending.copy(), self._modes.state.copy())
         with np.errstate(over='ignore', invalid='ignore'):
-            report = self._act(np.where(missing, 0.0, self.target - profile))
-        if not (np.all(np.isfinite(report.realized)) and np.all(np.isfinite(self._offset))
-                and np.all(np.isfinite(self._modes.state))):
-            self._offset, self._anchor_pending, self._modes.state = saved
-            return self.hold('profile values so large that the update overflows', n_missing)
-        self._setpoints = report.realized
-        return ControlStep(report.realized.copy(), report.saturated, False, '', n_missing)
+            lane_error = np.subtract(self.target, profile, out=self._lane_error)
+            n_missing = 0
+            if not math.isfinite(np.add.reduce(lane_error)):  # one sum finds any NaN/Inf lane
+                missing = ~np.isfinite(profile)
+                n_missing = int(np.count_nonzero(missing))
+                if n_missing > self.max_missing_fraction * self.n_lanes:
+                    return self.hold(f'{n_missing} of {self.n_lanes} lanes missing', n_missing)
+                lane_error[missing] = 0.0
+            return self._act(self.u_matrix.T @ lane_error, n_missing)
 
-    def _act(self, error_lanes: np.ndarray) -> LimitReport:
-        """Run the mode controllers on a lane error and advance them; return the limited move."""
-        error = self.u_matrix.T @ error_lanes
+    def _act(self, error: np.ndarray, n_missing: int) -> ControlStep:
+        """Run the mode controllers on a mode error, apply the limits, advance the modes."""
+        # Every update below makes new arrays, so these references undo an overflowed sample.
+        saved = (self._offset, self._anchor_pending, self._any_pending, self._modes.state)
         modes, on = self._modes, self._controlled
-        # Anchor modes that (re)started now, so their output equals their realized position.
-        pending = self._anchor_pending & on
-        if np.any(pending):
-            self._offset[pending] -= modes.output(error)[pending]
-        self._anchor_pending = np.zeros_like(on)
-        realized_before = self._mode_positions(self._setpoints)
-        command = np.where(on, self._offset + modes.output(error), realized_before)
-        report = self.limits.report(self._u_perp + self.v_matrix @ command, self._setpoints)
-        self._advance(error, command, self._mode_positions(report.realized))
-        return report
+        output = modes.output(error)
+        if self._any_pending:  # anchor modes that (re)started, so they start where they are
+            self._offset = self._offset - np.where(self._anchor_pending & on, output, 0.0)
+            self._anchor_pending = np.zeros_like(on)
+            self._any_pending = False
+        command = np.where(on, self._offset + output, self._realized_modes)
+        requested = self.v_matrix @ command
+        requested += self._u_perp
+        if self.limits.admits(requested, self._setpoints):
+            realized, realized_modes = requested, command
+            saturated = np.zeros(requested.size, bool)
+            modes.advance(np.where(on, error, 0.0))  # nothing cut: no anti-windup correction
+        else:
+            report = self.limits.report(requested, self._setpoints)
+            realized, saturated = report.realized, report.saturated
+            realized_modes = self._mode_positions(realized)
+            self._advance(error, command, realized_modes)
+        new_arrays = (realized, modes.state, self._offset)
+        # One sum per array is finite unless some entry is not (or huge ones overflow the sum).
+        if not math.isfinite(sum(np.add.reduce(x, axis=None) for x in new_arrays)) and not all(
+                np.all(np.isfinite(x)) for x in new_arrays):
+            self._offset, self._anchor_pending, self._any_pending, modes.state = saved
+            return self.hold('profile values so large that the update overflows', n_missing)
+        self._setpoints, self._realized_modes = realized, realized_modes
+        return ControlStep(realized.copy(), saturated, False, '', n_missing)
 
     def _advance(self, error: np.ndarray, command: np.ndarray, realized: np.ndarray) -> None:
         modes, on = self._modes, self._controlled

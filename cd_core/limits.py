@@ -22,6 +22,7 @@ import numpy as np
 
 __all__ = ['ActuatorLimits', 'bending', 'LimitReport']
 
+_STENCIL = np.array([1.0, -2.0, 1.0])  # the second difference
 _STENCIL_NORM2 = 6.0  # ||(1, -2, 1)||^2
 
 
@@ -92,25 +93,14 @@ class ActuatorLimits:
         upper = np.maximum(upper, lower)
         return lower, upper
 
-    def _project_bending_group(self, x: np.ndarray, start: int) -> np.ndarray:
-        # Stencils centred on start, start+3, ... touch disjoint triplets: exact projection.
-        centres = np.arange(start, x.size - 1, 3)
-        centres = centres[centres >= 1]
-        if centres.size == 0:
-            return x
-        curve = x[centres - 1] - 2.0 * x[centres] + x[centres + 1]
-        excess = (curve - np.clip(curve, -self.max_bending, self.max_bending)) / _STENCIL_NORM2
-        y = x.copy()
-        y[centres - 1] -= excess
-        y[centres] += 2.0 * excess
-        y[centres + 1] -= excess
-        return y
-
     def _feasible(self, x: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> bool:
-        tol = self.tolerance * (1.0 + np.max(np.abs(x), initial=0.0))
-        if np.any(x < lower - tol) or np.any(x > upper + tol):
+        # Reductions rather than masks: this runs once per Dykstra iteration.
+        tol = self.tolerance * (1.0 + np.maximum.reduce(np.abs(x), initial=0.0))
+        if np.maximum.reduce(lower - x, initial=-math.inf) > tol or np.maximum.reduce(
+                x - upper, initial=-math.inf) > tol:
             return False
-        return x.size < 3 or bool(np.all(np.abs(bending(x)) <= self.max_bending + tol))
+        return x.size < 3 or bool(np.maximum.reduce(np.abs(np.correlate(
+            x, _STENCIL, 'valid'))) <= self.max_bending + tol)
 
     def _safety_step(self, target: np.ndarray, previous: np.ndarray, lower: np.ndarray,
                      upper: np.ndarray) -> np.ndarray:
@@ -125,6 +115,28 @@ class ActuatorLimits:
             t = min(t, float(np.min(np.minimum(up, down), initial=np.inf)))
         t = max(t, 0.0)
         return np.clip(previous + t * delta, lower, upper)
+
+    def admits(self, requested: np.ndarray, previous: np.ndarray) -> bool:
+        """
+        Return True when ``requested`` already meets every limit, so it is realized unchanged.
+
+        A quick test for the common sample where no limit binds (a few O(n) reductions, no
+        projection); False sends the request to :meth:`report`. It is strict (no tolerance,
+        a move within 1e-12 of ``max_move`` counts as binding, NaN is never admitted), so it
+        admits only requests that :meth:`report` would also return as they are.
+        """
+        if requested.size == 0:
+            return True
+        if (self.minimum > -math.inf or self.maximum < math.inf) and not (
+                requested.min() >= self.minimum and requested.max() <= self.maximum):
+            return False
+        if self.max_move < math.inf and not (np.maximum.reduce(np.abs(
+                requested - previous)) <= self.max_move * (1.0 - 1e-12)):
+            return False
+        if requested.size >= 3 and self.max_bending < math.inf:
+            return bool(np.maximum.reduce(np.abs(np.correlate(requested, _STENCIL, 'valid')))
+                        <= self.max_bending)
+        return bool(np.all(np.isfinite(requested)))
 
     def apply(self, requested: np.ndarray, previous: np.ndarray) -> np.ndarray:
         """
@@ -170,17 +182,31 @@ class ActuatorLimits:
 
     def _dykstra(self, requested: np.ndarray, lower: np.ndarray,
                  upper: np.ndarray) -> np.ndarray:
-        projections = [lambda v: np.clip(v, lower, upper),
-                       lambda v: self._project_bending_group(v, 1),
-                       lambda v: self._project_bending_group(v, 2),
-                       lambda v: self._project_bending_group(v, 3)]
         x = requested.copy()
-        increments = [np.zeros_like(x) for _ in projections]
+        box_increment = np.zeros_like(x)
+        shifted = np.empty_like(x)
+        # Bending group g (g = 1, 2, 3) holds the stencils centred on g, g + 3, ...: disjoint
+        # triplets, a contiguous (k, 3) view of x from g - 1. Its Dykstra increment lives on
+        # those triplets only, so it is kept as a (k, 3) array.
+        groups = []
+        for start in (1, 2, 3):
+            count = len(range(start, x.size - 1, 3))
+            groups.append((slice(start - 1, start - 1 + 3 * count), count,
+                           np.zeros((count, 3))))
+        scaled_stencil = _STENCIL / _STENCIL_NORM2
+        limit = self.max_bending
+        # maximum/minimum rather than np.clip: the same result at a third of the call overhead.
         for _ in range(self.iterations):
-            for i, project in enumerate(projections):
-                y = project(x + increments[i])
-                increments[i] = x + increments[i] - y
-                x = y
+            np.add(x, box_increment, out=shifted)
+            np.minimum(np.maximum(shifted, lower, out=x), upper, out=x)
+            np.subtract(shifted, x, out=box_increment)
+            for span, count, increment in groups:
+                triplets = x[span].reshape(count, 3)  # a view: updated in place
+                triplets += increment
+                curve = triplets @ _STENCIL
+                excess = curve - np.minimum(np.maximum(curve, -limit), limit)
+                np.multiply.outer(excess, scaled_stencil, out=increment)
+                triplets -= increment
             if self._feasible(x, lower, upper):
                 break
         return np.clip(x, lower, upper)

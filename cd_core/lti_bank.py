@@ -10,9 +10,14 @@ q: vectorized over channels, no Python loop per channel.
 from typing import Optional, Sequence, Tuple
 
 import numpy as np
-from scipy import signal
 
 __all__ = ['SisoBank', 'discretize_siso']
+
+if hasattr(np, 'vecdot'):  # numpy >= 2.0: one ufunc call for a batch of dot products
+    _rowdot = np.vecdot
+else:  # numpy 1.x, e.g. Ubuntu 24.04's python3-numpy under a ROS install
+    def _rowdot(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        return np.einsum('...i,...i->...', x, y)
 
 
 def discretize_siso(num: Sequence[float], den: Sequence[float], sample_time_s: float,
@@ -38,6 +43,7 @@ def discretize_siso(num: Sequence[float], den: Sequence[float], sample_time_s: f
         Feedthrough.
 
     """
+    from scipy import signal  # lazily: 0.7 s of imports that only discretization needs
     a, b, c, d = signal.tf2ss(num, den)
     q = a.shape[0]
     if q == 0:
@@ -104,11 +110,19 @@ class SisoBank:
 
     def output(self, u: np.ndarray) -> np.ndarray:
         """Return y[k] = C x[k] + D u[k] without advancing the state."""
-        return np.einsum('cq,cq->c', self.c, self.state) + self.d * u
+        y = _rowdot(self.c, self.state)  # half the call overhead of einsum, per sample
+        y += self.d * u
+        return y
 
     def advance(self, u: np.ndarray) -> None:
-        """Advance x[k+1] = A x[k] + B u[k] with the input u[k] actually applied."""
-        self.state = np.einsum('cij,cj->ci', self.a, self.state) + self.b * u[:, None]
+        """
+        Advance x[k+1] = A x[k] + B u[k] with the input u[k] actually applied.
+
+        The new state is a new array: a caller holding the old one can restore it.
+        """
+        state = _rowdot(self.a, self.state[:, None, :])
+        state += self.b * u[:, None]
+        self.state = state
 
     def step(self, u: np.ndarray) -> np.ndarray:
         """Return y[k] and advance the state with u[k], shape (c,) each."""
