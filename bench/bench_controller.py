@@ -15,6 +15,7 @@ Run as ``python bench/bench_controller.py [--quick]`` (``make bench``).
 """
 
 import argparse
+import dataclasses
 import os
 from pathlib import Path
 import signal
@@ -44,34 +45,88 @@ BIG_MODEL = {'name': 'big_10000x1000', 'n_actuators': 1000, 'n_lanes': 10000,
              'dynamics': {'theta_s': 120.0, 'tau_s': 31.98}}
 
 
+#: Limits of the compute runs (mils). Settled on the streak, the unconstrained loop needs a
+#: bending of 0.27: 0.2 binds there at every sample, 0.5 never does.
+LIMITS = ActuatorLimits(minimum=-10.0, maximum=10.0, max_move=0.5, max_bending=0.2)
+LOOSE_BENDING = 0.5
+#: Measurement noise of the closed-loop scenario (lbs per lane; the settled 2-sigma is 0.0105).
+NOISE_STD = 0.005
+
+
 def percentile(values, q):
     """Return the q-th percentile of a list of numbers, q in 0..100."""
     return float(np.percentile(np.asarray(values), q))
 
 
-def compute_per_sample(model, repeats: int) -> dict:
-    """Time SvdController.update against U^T e + V v on the same sizes (microseconds)."""
-    design = compute_design(model, {'lambda': 495.6})
-    limits = ActuatorLimits(minimum=-10.0, maximum=10.0, max_move=0.5, max_bending=0.2)
-    controller = SvdController(design.u, design.v, design.new_mode_bank(), design.controlled,
-                               limits)
-    controller.start(np.zeros(model.n_actuators))
-    rng = np.random.default_rng(0)
-    profiles = 0.01 * rng.standard_normal((16, model.n_lanes))
+def _controller(design, limits=LIMITS, product_dtype='float64'):
+    return SvdController(design.u, design.v, design.new_mode_bank(), design.controlled, limits,
+                         product_dtype=product_dtype)
 
-    def timed(func):
-        times = []
-        for k in range(repeats):
-            start = time.perf_counter()
-            func(profiles[k % 16])
-            times.append(time.perf_counter() - start)
-        return statistics.median(times) * 1e6
 
+def _timed(func, *args):
+    start = time.perf_counter()
+    result = func(*args)
+    return time.perf_counter() - start, result
+
+
+def closed_loop_compute(model, design, limits, settle: int, samples: int) -> dict:
+    """
+    Time update on the paper machine's closed loop (streak, noise), interleaved with products.
+
+    The simulator closes the loop (untimed); after ``settle`` samples each sample times
+    U^T e + V v, the float64 update, the float32 products and the float32-product update on
+    the same profile. The float32 controller sees the same profiles (it does not drive the
+    plant), so its setpoints compare with the float64 ones sample by sample.
+    """
+    from cd_plant_sim.simulator import PlantSimulator, SimulatorConfig  # the bench's plant
+
+    sim = PlantSimulator(model, SimulatorConfig(noise_std=NOISE_STD, seed=1))
+    c64, c32 = _controller(design, limits), _controller(design, limits, 'float32')
+    for controller in (c64, c32):
+        controller.start(sim.actuator_positions)
     u, v = design.u, design.v
-    bare = timed(lambda e: v @ (u.T @ e))
-    full = timed(controller.update)
-    return {'size': f'{model.n_lanes} x {model.n_actuators}', 'update_us': full,
-            'matvec_us': bare, 'ratio': full / bare}
+    u32, v32 = u.astype(np.float32), v.astype(np.float32)
+    times = {key: [] for key in ('bare', 'update', 'bare32', 'update32')}
+    bound, errors = 0, []
+    for k in range(settle + samples):
+        profile = sim.profile()
+        e32 = profile.astype(np.float32)
+        t_bare, _ = _timed(lambda e: v @ (u.T @ e), profile)
+        t_update, step = _timed(c64.update, profile)
+        t_bare32, _ = _timed(lambda e: v32 @ (u32.T @ e), e32)
+        t_update32, step32 = _timed(c32.update, profile)
+        sim.step(step.setpoints)
+        if k < settle:
+            continue
+        for key, value in zip(times, (t_bare, t_update, t_bare32, t_update32)):
+            times[key].append(value)
+        bound += bool(np.any(step.saturated))
+        errors.append(np.linalg.norm(step32.setpoints - step.setpoints)
+                      / max(np.linalg.norm(step.setpoints), 1e-300))
+    row = {key: statistics.median(value) * 1e6 for key, value in times.items()}
+    row.update(size=f'{model.n_lanes} x {model.n_actuators}', bound=bound / samples,
+               max_bending=limits.max_bending,
+               ratio=row['update'] / row['bare'], ratio32=row['update32'] / row['bare'],
+               max_rel_error32=float(np.max(errors)))
+    return row
+
+
+def random_profile_compute(model, design, samples: int) -> dict:
+    """Time update on independent random profiles (0.01 std), where the bending limit binds."""
+    controller = _controller(design)
+    controller.start(np.zeros(model.n_actuators))
+    profiles = 0.01 * np.random.default_rng(0).standard_normal((16, model.n_lanes))
+    u, v = design.u, design.v
+    bare, full, bound = [], [], 0
+    for k in range(samples):
+        t_bare, _ = _timed(lambda e: v @ (u.T @ e), profiles[k % 16])
+        t_update, step = _timed(controller.update, profiles[k % 16])
+        bare.append(t_bare)
+        full.append(t_update)
+        bound += bool(np.any(step.saturated))
+    bare_us, full_us = statistics.median(bare) * 1e6, statistics.median(full) * 1e6
+    return {'size': f'{model.n_lanes} x {model.n_actuators}', 'update': full_us,
+            'bare': bare_us, 'ratio': full_us / bare_us, 'bound': bound / samples}
 
 
 def _env(domain: int) -> dict:
@@ -160,13 +215,30 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     paper = load_model('paper_machine')
     big = model_from_dict(BIG_MODEL)
-    print('### Compute per sample (median, microseconds)\n')
-    print('| size | update | U^T e + V v | ratio |')
-    print('| --- | --- | --- | --- |')
+    designs = {}
+    print('### Compute per sample, closed loop on the simulator after settling (median, us)\n')
+    print('| size | max_bending | update | U^T e + V v | ratio | samples a limit bound | '
+          'float32 products | update with float32 products | '
+          'max rel. error of float32 setpoints |')
+    print('| --- | --- | --- | --- | --- | --- | --- | --- | --- |')
+    runs = [(model, bending) for model in ([paper] if args.quick else [paper, big])
+            for bending in (LOOSE_BENDING, LIMITS.max_bending)]
+    for model, bending in runs:
+        if model.name not in designs:
+            designs[model.name] = compute_design(model, {'lambda': 495.6})
+        limits = dataclasses.replace(LIMITS, max_bending=bending)
+        row = closed_loop_compute(model, designs[model.name], limits, 200,
+                                  100 if args.quick else 300)
+        print(f"| {row['size']} | {bending:g} | {row['update']:.0f} | {row['bare']:.0f} | "
+              f"{row['ratio']:.2f} | {100 * row['bound']:.0f} % | {row['bare32']:.0f} | "
+              f"{row['update32']:.0f} | {row['max_rel_error32']:.1e} |", flush=True)
+    print('\n### Compute per sample, independent random profiles: bending binds (median, us)\n')
+    print('| size | update | U^T e + V v | ratio | samples a limit bound |')
+    print('| --- | --- | --- | --- | --- |')
     for model in ([paper] if args.quick else [paper, big]):
-        row = compute_per_sample(model, 50 if args.quick else 300)
-        print(f"| {row['size']} | {row['update_us']:.0f} | {row['matvec_us']:.0f} | "
-              f"{row['ratio']:.2f} |", flush=True)
+        row = random_profile_compute(model, designs[model.name], 100 if args.quick else 300)
+        print(f"| {row['size']} | {row['update']:.0f} | {row['bare']:.0f} | "
+              f"{row['ratio']:.2f} | {100 * row['bound']:.0f} % |", flush=True)
     print('\n### Latency profile -> actuator_setpoints through DDS, two processes (ms)\n')
     print('| size | relay median / p99 | controller median / p99 | ratio of medians |')
     print('| --- | --- | --- | --- |')
@@ -178,7 +250,7 @@ def main(argv=None) -> int:
                 model_path = str(Path(tmp) / 'big.yaml')
                 Path(model_path).write_text(yaml.safe_dump(cfg))
             design_dir = str(Path(tmp) / model.name)
-            save_design(compute_design(model, {'lambda': 495.6}), design_dir)
+            save_design(designs[model.name], design_dir)
             samples = 60 if args.quick else 300
             relay = latency('relay', model_path, design_dir, model.n_lanes, model.n_actuators,
                             samples, domain)

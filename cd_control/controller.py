@@ -80,14 +80,24 @@ class SvdController:
         Feed the realized moves back into the mode states (switch off only to compare).
     max_missing_fraction : float
         Largest fraction of missing (NaN/Inf) lanes the controller acts on; above it, it holds.
+    product_dtype : str
+        ``float64`` (default) or ``float32``: the precision of the two per-sample products
+        U^T e and V v (mode states, limits and setpoints stay float64). float32 halves the
+        memory traffic of the products; ``bench/bench_controller.py`` measures what it costs
+        in accuracy.
 
     """
 
     def __init__(self, u_matrix: np.ndarray, v_matrix: np.ndarray, modes: SisoBank,
                  controlled: np.ndarray, limits: ActuatorLimits = ActuatorLimits(),
-                 anti_windup: bool = True, max_missing_fraction: float = 0.25) -> None:
+                 anti_windup: bool = True, max_missing_fraction: float = 0.25,
+                 product_dtype: str = 'float64') -> None:
         self.u_matrix = np.asarray(u_matrix, dtype=float)
         self.v_matrix = np.asarray(v_matrix, dtype=float)
+        if product_dtype not in ('float64', 'float32'):
+            raise ValueError(f"product_dtype must be 'float64' or 'float32', not {product_dtype!r}")
+        self._u_product = self.u_matrix.astype(product_dtype, copy=False)
+        self._v_product = self.v_matrix.astype(product_dtype, copy=False)
         m, r = self.u_matrix.shape
         n = self.v_matrix.shape[0]
         if self.v_matrix.shape != (n, r):
@@ -107,7 +117,7 @@ class SvdController:
         self._setpoints: Optional[np.ndarray] = None
         # V^T (setpoints - u_perp), kept from the last sample instead of recomputed.
         self._realized_modes = np.zeros(r)
-        self._lane_error = np.zeros(m)  # preallocated: one sample's target - profile
+        self._lane_error = np.zeros(m, product_dtype)  # preallocated: target - profile
 
     @property
     def n_lanes(self) -> int:
@@ -235,7 +245,8 @@ class SvdController:
                 if n_missing > self.max_missing_fraction * self.n_lanes:
                     return self.hold(f'{n_missing} of {self.n_lanes} lanes missing', n_missing)
                 lane_error[missing] = 0.0
-            return self._act(self.u_matrix.T @ lane_error, n_missing)
+            return self._act((self._u_product.T @ lane_error).astype(float, copy=False),
+                             n_missing)
 
     def _act(self, error: np.ndarray, n_missing: int) -> ControlStep:
         """Run the mode controllers on a mode error, apply the limits, advance the modes."""
@@ -248,7 +259,10 @@ class SvdController:
             self._anchor_pending = np.zeros_like(on)
             self._any_pending = False
         command = np.where(on, self._offset + output, self._realized_modes)
-        requested = self.v_matrix @ command
+        if self._v_product.dtype == command.dtype:
+            requested = self._v_product @ command
+        else:
+            requested = (self._v_product @ command.astype(self._v_product.dtype)).astype(float)
         requested += self._u_perp
         if self.limits.admits(requested, self._setpoints):
             realized, realized_modes = requested, command

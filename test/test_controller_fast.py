@@ -1,0 +1,142 @@
+"""
+The controller's quick sample (issue 10, item 5): the same numbers as the general path.
+
+A sample where no limit binds skips the limits projection and the product V^T u_realized
+(it equals the command, V having orthonormal columns). These tests compare that path with an
+independent computation of the PI update, with the general path forced on, and check that the
+float32 products, the overflow hold and the quick limits test keep their promises.
+"""
+
+from dataclasses import dataclass
+
+from cd_control.controller import SvdController
+from cd_core.limits import ActuatorLimits
+from cd_core.model import load_model
+from cd_design.siso import imc_mode_bank, imc_parameters
+from cd_design.svd import plant_svd
+import numpy as np
+import pytest
+
+T_S = 20.0
+LAMBDA_S = 495.6
+#: Loose limits: range, move and bending all finite, none reached by 0.01-lbs profiles.
+LOOSE = ActuatorLimits(minimum=-10.0, maximum=10.0, max_move=0.5, max_bending=0.5)
+
+
+@dataclass(frozen=True)
+class NeverAdmits(ActuatorLimits):
+    """The same limits, with the quick test switched off: every sample takes the projection."""
+
+    def admits(self, requested: np.ndarray, previous: np.ndarray) -> bool:
+        """Return False: send every request through :meth:`report`."""
+        return False
+
+
+@pytest.fixture(scope='module')
+def paper():
+    """Return the paper machine, its SVD and the mode bank factory (epsilon 0.12)."""
+    model = load_model('paper_machine')
+    svd = plant_svd(model.interaction_matrix())
+    controlled = svd.controlled(0.12)
+
+    def bank():
+        params = imc_parameters('pi', LAMBDA_S, model.theta_s, model.tau_s)
+        return imc_mode_bank(params, svd.sigma, controlled, T_S)
+    return model, svd, controlled, bank
+
+
+def profiles(model, count, scale=0.01, seed=3):
+    """Return ``count`` random profiles (lbs), 0.01 standard deviation by default."""
+    return scale * np.random.default_rng(seed).standard_normal((count, model.n_lanes))
+
+
+def test_second_sample_is_the_pi_update(paper):
+    """u_2 = u_0 + V diag(C B e_1 - D e_1 + D e_2) U^T, written out from eq. (14) and (31)."""
+    model, svd, controlled, bank = paper
+    controller = SvdController(svd.u, svd.v, bank(), controlled, LOOSE)
+    start = 0.05 * np.sin(np.linspace(0.0, 3.0, model.n_actuators))
+    controller.start(start)
+    y1, y2 = profiles(model, 2)
+    first = controller.update(y1)
+    second = controller.update(y2)
+    # Bumpless: anchored on the start (u_perp + V V^T u_0, so to rounding).
+    np.testing.assert_allclose(first.setpoints, start, rtol=0, atol=1e-15)
+    modes = bank()
+    e1, e2 = svd.u.T @ -y1, svd.u.T @ -y2
+    step = modes.c[:, 0] * modes.b[:, 0] * e1 - modes.d * e1 + modes.d * e2
+    expected = start + svd.v @ np.where(controlled, step, 0.0)
+    np.testing.assert_allclose(second.setpoints, expected, rtol=0, atol=1e-13)
+    assert not second.held and not np.any(second.saturated)
+
+
+@pytest.mark.parametrize('limits', [LOOSE, ActuatorLimits(), ActuatorLimits(
+    minimum=-0.3, maximum=0.3, max_move=0.01, max_bending=0.02)], ids=['loose', 'none', 'tight'])
+def test_quick_path_equals_the_general_path(paper, limits):
+    """Setpoints and saturation masks agree with a controller that always projects."""
+    model, svd, controlled, bank = paper
+    quick = SvdController(svd.u, svd.v, bank(), controlled, limits)
+    general = SvdController(svd.u, svd.v, bank(), controlled, NeverAdmits(**{
+        name: getattr(limits, name) for name in ('minimum', 'maximum', 'max_move',
+                                                 'max_bending')}))
+    for controller in (quick, general):
+        controller.start(np.zeros(model.n_actuators))
+    # A streak-like bias makes the integrators walk, so the tight limits bind for a while.
+    bias = -0.2 * np.exp(-0.5 * ((np.arange(model.n_lanes) - 325) / 20.0) ** 2)
+    for y in profiles(model, 60) + bias:
+        a, b = quick.update(y), general.update(y)
+        # Rounding only: V^T (u_perp + V v - u_perp) is v to a few ulps.
+        np.testing.assert_allclose(a.setpoints, b.setpoints, rtol=0, atol=1e-12)
+        np.testing.assert_array_equal(a.saturated, b.saturated)
+
+
+def test_float32_products_stay_close(paper):
+    """float32 U^T e and V v: setpoints within 1e-5 relative of float64 over 100 samples."""
+    model, svd, controlled, bank = paper
+    c64 = SvdController(svd.u, svd.v, bank(), controlled, LOOSE)
+    c32 = SvdController(svd.u, svd.v, bank(), controlled, LOOSE, product_dtype='float32')
+    for controller in (c64, c32):
+        controller.start(np.full(model.n_actuators, 0.05))
+    worst = 0.0
+    for y in profiles(model, 100) - 0.05:
+        a, b = c64.update(y), c32.update(y)
+        assert b.setpoints.dtype == np.float64
+        worst = max(worst, np.linalg.norm(b.setpoints - a.setpoints)
+                    / np.linalg.norm(a.setpoints))
+    # float32 rounds to 6e-8 relative; sums over 650 lanes and the integrators grow that.
+    assert 0.0 < worst < 1e-5
+    with pytest.raises(ValueError, match='product_dtype'):
+        SvdController(svd.u, svd.v, bank(), controlled, product_dtype='float16')
+
+
+def test_overflowing_profile_holds_and_changes_nothing(paper):
+    """A profile of 1e308s holds; the next samples equal those of a controller never sent it."""
+    model, svd, controlled, bank = paper
+    hit = SvdController(svd.u, svd.v, bank(), controlled, LOOSE)
+    clean = SvdController(svd.u, svd.v, bank(), controlled, LOOSE)
+    ys = profiles(model, 6)
+    for controller in (hit, clean):
+        controller.start(np.zeros(model.n_actuators))
+        controller.update(ys[0])
+    held = hit.update(np.full(model.n_lanes, 1e308))  # U^T e overflows to inf
+    assert held.held and 'overflows' in held.reason
+    for y in ys[1:]:
+        np.testing.assert_array_equal(hit.update(y).setpoints, clean.update(y).setpoints)
+
+
+def test_admits_is_strict():
+    """A request inside every limit is admitted and realized unchanged; a hair outside is not."""
+    limits = ActuatorLimits(minimum=-1.0, maximum=1.0, max_move=0.1, max_bending=0.05)
+    previous = np.zeros(9)
+    inside = np.array([0.0, 0.01, 0.03, 0.06, 0.09, 0.09, 0.08, 0.05, 0.02])
+    assert limits.admits(inside, previous)
+    report = limits.report(inside, previous)
+    np.testing.assert_array_equal(report.realized, inside)
+    assert not np.any(report.saturated)
+    bent = inside.copy()
+    bent[4] += 0.06  # second difference at 4: -0.06 - 0.06 - ... beyond 0.05
+    moved = inside.copy()
+    moved[2] = 0.1  # exactly max_move: counted as binding
+    ranged = np.full(9, 0.05)
+    for bad in (bent, moved, np.where(np.arange(9) == 3, np.nan, inside)):
+        assert not limits.admits(bad, previous)
+    assert not ActuatorLimits(maximum=0.01).admits(ranged, previous)
