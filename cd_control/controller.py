@@ -95,7 +95,8 @@ class SvdController:
         self.u_matrix = np.asarray(u_matrix, dtype=float)
         self.v_matrix = np.asarray(v_matrix, dtype=float)
         if product_dtype not in ('float64', 'float32'):
-            raise ValueError(f"product_dtype must be 'float64' or 'float32', not {product_dtype!r}")
+            raise ValueError("product_dtype must be 'float64' or 'float32', not "
+                             f'{product_dtype!r}')
         self._u_product = self.u_matrix.astype(product_dtype, copy=False)
         self._v_product = self.v_matrix.astype(product_dtype, copy=False)
         m, r = self.u_matrix.shape
