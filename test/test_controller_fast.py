@@ -46,7 +46,7 @@ def paper():
 
 
 def profiles(model, count, scale=0.01, seed=3):
-    """Return a number of random profiles (lbs), 0.01 standard deviation by default."""
+    """Return random lane profiles in lbs, of standard deviation 0.01 by default."""
     return scale * np.random.default_rng(seed).standard_normal((count, model.n_lanes))
 
 
