@@ -7,11 +7,17 @@ Run as ``python bench/bench_controller.py [--quick]`` (``make bench``).
    realized-mode feedback) for the 650 x 130 paper machine and a 10,000 x 1,000 machine, as a
    ratio against the two bare matrix-vector products U^T e and V v of the same sizes, measured
    in the same process.
+   Three loads: the closed loop on the simulator after settling with a bending limit that
+   binds nowhere (0.5) and with one that binds at every sample (0.2: the Dykstra projection
+   runs), and independent random profiles. The same closed loop also times float32 products
+   and the setpoints' relative error against float64.
 2. End-to-end latency profile -> actuator_setpoints through DDS between two processes: this
    process publishes a profile and times the answer; the other runs either the svd_controller
    node (with an offline design file) or a bare relay node that answers each profile with an
    n-value message (bench/relay_node.py). Same message sizes, same QoS, same run: the ratio of
-   the medians is the controller's cost over the transport (target <= 1.3 for 650 x 130).
+   the medians is the controller's cost over the transport (target <= 1.3 for 650 x 130; at
+   10,000 x 1,000 at most the relay plus 1.2 x the products' time). The positions go out
+   when the answer arrives, a sample before the next profile, as a plant sends them.
 """
 
 import argparse
@@ -168,9 +174,11 @@ def latency(kind: str, model_path: str, design_dir: str, n_lanes: int, n_actuato
                                                                'actuator')}
 
     def on_answer(msg):
-        state['last'] = msg  # an ideal plant: the actuators go where they are told
         if state['future'] is not None and not state['future'].done():
             state['future'].set_result(time.perf_counter() - state['sent'])
+        # An ideal plant: the actuators go where they are told and report it at once, long
+        # before the next profile (a scan later), as plant_sim sends positions first.
+        positions.publish(msg)
     node.create_subscription(Float64MultiArray, 'actuator_setpoints', on_answer, qos)
     rng = np.random.default_rng(1)
     times = []
@@ -180,8 +188,9 @@ def latency(kind: str, model_path: str, design_dir: str, n_lanes: int, n_actuato
                and kind != 'relay' or node.count_publishers('actuator_setpoints') == 0) \
                 and time.monotonic() < deadline:
             executor.spin_once(timeout_sec=0.05)
+        positions.publish(state['last'])
+        executor.spin_once(timeout_sec=0.05)
         for k in range(samples + 10):
-            positions.publish(state['last'])
             msg = codec.to_msg(0.01 * rng.standard_normal(n_lanes), 'sensor')
             state['future'] = Future()
             state['sent'] = time.perf_counter()
@@ -204,8 +213,17 @@ def latency(kind: str, model_path: str, design_dir: str, n_lanes: int, n_actuato
         rclpy.try_shutdown(context=context)
     if not times:
         raise RuntimeError(f'{kind} never answered: {child.stderr.read().decode()[-500:]}')
-    return {'median_ms': statistics.median(times), 'p99_ms': percentile(times, 99),
-            'answered': len(times), 'sent': samples}
+    return times
+
+
+def latency_rounds(rounds: int, *args) -> dict:
+    """Alternate relay and controller runs, so that a change of machine load hits both."""
+    pooled = {'relay': [], 'controller': []}
+    for _ in range(rounds):
+        for kind, times in pooled.items():
+            times.extend(latency(kind, *args))
+    return {kind: {'median_ms': statistics.median(times), 'p99_ms': percentile(times, 99)}
+            for kind, times in pooled.items()}
 
 
 def main(argv=None) -> int:
@@ -215,7 +233,7 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     paper = load_model('paper_machine')
     big = model_from_dict(BIG_MODEL)
-    designs = {}
+    designs, products_us = {}, {}
     print('### Compute per sample, closed loop on the simulator after settling (median, us)\n')
     print('| size | max_bending | update | U^T e + V v | ratio | samples a limit bound | '
           'float32 products | update with float32 products | '
@@ -229,6 +247,7 @@ def main(argv=None) -> int:
         limits = dataclasses.replace(LIMITS, max_bending=bending)
         row = closed_loop_compute(model, designs[model.name], limits, 200,
                                   100 if args.quick else 300)
+        products_us.setdefault(model.name, row['bare'])
         print(f"| {row['size']} | {bending:g} | {row['update']:.0f} | {row['bare']:.0f} | "
               f"{row['ratio']:.2f} | {100 * row['bound']:.0f} % | {row['bare32']:.0f} | "
               f"{row['update32']:.0f} | {row['max_rel_error32']:.1e} |", flush=True)
@@ -240,8 +259,9 @@ def main(argv=None) -> int:
         print(f"| {row['size']} | {row['update']:.0f} | {row['bare']:.0f} | "
               f"{row['ratio']:.2f} | {100 * row['bound']:.0f} % |", flush=True)
     print('\n### Latency profile -> actuator_setpoints through DDS, two processes (ms)\n')
-    print('| size | relay median / p99 | controller median / p99 | ratio of medians |')
-    print('| --- | --- | --- | --- |')
+    print('| size | relay median / p99 | controller median / p99 | ratio of medians | '
+          'controller - relay | 1.2 x U^T e + V v |')
+    print('| --- | --- | --- | --- | --- | --- |')
     domain = 150 + os.getpid() % 50
     with tempfile.TemporaryDirectory() as tmp:
         for model, cfg in ([(paper, None)] if args.quick else [(paper, None), (big, BIG_MODEL)]):
@@ -251,14 +271,15 @@ def main(argv=None) -> int:
                 Path(model_path).write_text(yaml.safe_dump(cfg))
             design_dir = str(Path(tmp) / model.name)
             save_design(designs[model.name], design_dir)
-            samples = 60 if args.quick else 300
-            relay = latency('relay', model_path, design_dir, model.n_lanes, model.n_actuators,
-                            samples, domain)
-            ctrl = latency('controller', model_path, design_dir, model.n_lanes,
-                           model.n_actuators, samples, domain)
+            found = latency_rounds(2 if args.quick else 3, model_path, design_dir,
+                                   model.n_lanes, model.n_actuators, 30 if args.quick else 100,
+                                   domain)
+            relay, ctrl = found['relay'], found['controller']
             print(f'| {model.n_lanes} x {model.n_actuators} | {relay["median_ms"]:.2f} / '
                   f'{relay["p99_ms"]:.2f} | {ctrl["median_ms"]:.2f} / {ctrl["p99_ms"]:.2f} | '
-                  f'{ctrl["median_ms"] / relay["median_ms"]:.2f} |', flush=True)
+                  f'{ctrl["median_ms"] / relay["median_ms"]:.2f} | '
+                  f'{ctrl["median_ms"] - relay["median_ms"]:.2f} | '
+                  f'{1.2e-3 * products_us[model.name]:.2f} |', flush=True)
     return 0
 
 

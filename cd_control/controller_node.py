@@ -108,6 +108,7 @@ class SvdControllerNode(Node):
         self._received: Dict[str, Any] = {}
         self._rs_cache: tuple = (None, math.nan)
         self._last_2sigma = math.nan
+        self._unmeasured: Optional[np.ndarray] = None  # latest profile, 2-sigma not yet taken
         self._positions: Optional[np.ndarray] = None
         self._recent = deque(maxlen=SETPOINT_HISTORY)
         self._pending_profile: Optional[np.ndarray] = None
@@ -347,26 +348,35 @@ class SvdControllerNode(Node):
 
     def _on_profile(self, msg: Float64MultiArray) -> None:
         try:
-            profile = codec.from_msg(msg, self.model.n_lanes, what='profile')
+            # A read-only view, no copy: the controller never writes into a profile.
+            profile = codec.from_msg(msg, self.model.n_lanes, what='profile', copy=False)
         except codec.CodecError as err:
             self._profiles.reject(str(err))
             self._publish_status()
             return
         self._last_profile_time = time.monotonic()
-        self._last_2sigma = two_sigma(profile)
+        self._unmeasured = profile  # its 2-sigma is taken after the setpoints went out
         overdue = self._pending_profile is not None  # its positions never came: go on
         self._pending_profile = profile
-        self._try_control(overdue)  # setpoints first: the status can wait a few microseconds
-        self._pub_2sigma.publish(Float64(data=self._last_2sigma))
+        self._try_control(overdue)  # setpoints first, then status and 2-sigma
+        self._pub_2sigma.publish(Float64(data=self._profile_2sigma()))
+
+    def _profile_2sigma(self) -> float:
+        """Return the 2-sigma of the latest valid profile (NaN before the first)."""
+        if self._unmeasured is not None:
+            self._last_2sigma, self._unmeasured = two_sigma(self._unmeasured), None
+        return self._last_2sigma
 
     def _try_control(self, overdue: bool = False) -> None:
         """
         Answer the latest unanswered profile once a design and the positions are there.
 
-        The plant publishes a sample's positions right after its profile, so a profile waits
-        for the next positions: judged against the previous ones, a move the plant's own
-        limits cut would be found one sample late and undone by the re-anchoring. A profile
-        still waiting when the next one arrives (``overdue``: positions lost) is not held up.
+        plant_sim publishes a sample's positions just before its profile, so the profile is
+        answered the moment it arrives. A plant that sends them the other way round makes
+        the profile wait for its positions: judged against the previous ones, a move the
+        plant's own limits cut would be found one sample late and undone by the
+        re-anchoring. A profile still waiting when the next one arrives (``overdue``:
+        positions lost) is not held up.
         """
         if self._pending_profile is None:
             return
@@ -385,7 +395,8 @@ class SvdControllerNode(Node):
 
     def _explained(self, positions: np.ndarray) -> bool:
         scale = MATCH_TOLERANCE * (1.0 + float(np.max(np.abs(positions))))
-        return any(np.max(np.abs(positions - s)) <= scale for s in self._recent)
+        # Newest first: in a running loop the positions are the last setpoints.
+        return any(np.max(np.abs(positions - s)) <= scale for s in reversed(self._recent))
 
     def _control(self, profile: np.ndarray) -> None:
         controller = self.controller
@@ -420,7 +431,8 @@ class SvdControllerNode(Node):
         step = self.last_step
         return {
             'state': self.state,
-            'profile_2sigma': None if math.isnan(self._last_2sigma) else self._last_2sigma,
+            'profile_2sigma': None if math.isnan(self._profile_2sigma())
+            else self._last_2sigma,
             'modes_controlled': None if controlled is None else int(controlled.sum()),
             'lambda_s': v['lambda'], 'epsilon': v['epsilon'], 'form': v['controller_form'],
             'mu_rs': self.rs_mu(v['lambda'], v['controller_form']) if self._imc_running()

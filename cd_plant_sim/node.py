@@ -327,9 +327,10 @@ class PlantSimNode(Node):
         self._publish()
 
     def _publish(self) -> None:
-        """Publish the current profile, positions, disturbance and status."""
-        self._pub_profile.publish(codec.to_msg(self.sim.profile(), ('sensor',)))
+        """Publish the current positions, profile, disturbance and status, in that order."""
+        # Positions first: a controller that has them answers the profile when it arrives.
         self._pub_positions.publish(codec.to_msg(self.sim.actuator_positions, ('actuator',)))
+        self._pub_profile.publish(codec.to_msg(self.sim.profile(), ('sensor',)))
         self._pub_disturbance.publish(codec.to_msg(self.sim.disturbance_profile, ('sensor',)))
         self._published_at = time.monotonic()
         if self._values['mode'] == 'lockstep':
