@@ -29,7 +29,6 @@ from cd_design.mu import default_frequency_grid, mode_closed_loop, mu_curve, MuC
 from cd_design.mu import robust_stability_mu
 from cd_design.siso import controller_response, imc_parameters, loop_response
 import numpy as np
-from scipy.optimize import brentq, minimize_scalar
 
 __all__ = ['LambdaSearch', 'fastest_robust_lambda', 'imc_closed_loop', 'imc_mu_curve',
            'mu_optimal_lambda', 'nominal_lambda_limit', 'robust_stability_peak']
@@ -47,6 +46,8 @@ def imc_closed_loop(lambda_s: float, theta_s: float, tau_s: float, weights: Weig
 
 def _phase_margin(form: str, lambda_s: float, theta_s: float, tau_s: float) -> float:
     """Return the phase margin (rad) of the IMC loop L at its single gain crossover."""
+    # Imported here, not above: the controller node loads this module but needs no optimizer.
+    from scipy.optimize import brentq
     params = imc_parameters(form, lambda_s, theta_s, tau_s)
 
     def log_gain(log_w: float) -> float:
@@ -74,6 +75,7 @@ def nominal_lambda_limit(theta_s: float, tau_s: float, form: str = 'pi') -> floa
     lo, hi = 1e-4 * theta_s, 1e2 * theta_s
     if _phase_margin(form, lo, theta_s, tau_s) > 0:
         return 0.0  # e.g. the IMC-PID of eq. (29): |L| tends to 1/2 < 1 above 1/theta
+    from scipy.optimize import brentq
     return float(brentq(lambda lam: _phase_margin(form, lam, theta_s, tau_s), lo, hi,
                         xtol=1e-10 * theta_s))
 
@@ -161,6 +163,7 @@ def mu_optimal_lambda(theta_s: float, tau_s: float, weights: Weights, form: str 
         Tolerance of the Brent search in log(lambda) (relative tolerance in lambda).
 
     """
+    from scipy.optimize import minimize_scalar
     omega = default_frequency_grid() if omega_rad_s is None else np.asarray(omega_rad_s, float)
     low, high = _search_range(theta_s, tau_s, form)
     cache: Dict[float, MuCurve] = {}
@@ -197,6 +200,7 @@ def fastest_robust_lambda(theta_s: float, tau_s: float, weights: Weights, form: 
     Above it (up to the next grid point at least) the peak is below 1. Raises ValueError when
     no lambda in the search range is robustly stable.
     """
+    from scipy.optimize import brentq
     omega = default_frequency_grid() if omega_rad_s is None else np.asarray(omega_rad_s, float)
     low, high = _search_range(theta_s, tau_s, form)
 

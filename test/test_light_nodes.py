@@ -1,0 +1,62 @@
+"""
+Light nodes (issue 10, item 2): a node loads only what it runs.
+
+scipy.signal (0.7 s of imports) is for discretizing transfer functions and scipy.optimize
+(0.5 s) for the design searches; the controller node running an IMC-PI design file needs
+neither, and the plant simulator without perturbations needs no scipy at all. Checked in a
+fresh interpreter that builds the node and runs a sample, so a lazy import that the first
+sample would trigger is caught too. bench/bench_startup.py measures the start-up time.
+"""
+
+import subprocess
+import sys
+
+from conftest import ROOT
+
+HEAVY = ('scipy.signal', 'scipy.optimize', 'control', 'slycot', 'matplotlib')
+
+CONTROLLER_SAMPLE = """
+import sys
+import numpy as np
+import rclpy
+from rclpy.parameter import Parameter
+from cd_control.controller_node import SvdControllerNode
+from cd_core import codec
+design_dir = sys.argv[1]
+rclpy.init()
+node = SvdControllerNode(parameter_overrides=[Parameter('design_file', value=design_dir)])
+node._on_positions(codec.to_msg(np.zeros(130), 'actuator'))
+node._on_profile(codec.to_msg(0.01 * np.ones(650), 'sensor'))
+assert node.last_step is not None and not node.last_step.held, node.state
+print('\\n'.join(sorted(sys.modules)))
+node.destroy_node()
+rclpy.shutdown()
+"""
+
+
+def loaded_after(code: str, *args: str) -> list:
+    """Run ``code`` in a fresh interpreter; return the modules it lists on stdout."""
+    out = subprocess.run([sys.executable, '-c', code, *args], check=True, capture_output=True,
+                         text=True, cwd=ROOT, timeout=120)
+    return out.stdout.split()
+
+
+def heavy_in(modules: list) -> list:
+    """Return the modules of HEAVY packages or subpackages in a list of module names."""
+    return [m for m in modules if any(m == h or m.startswith(h + '.') for h in HEAVY)]
+
+
+def test_controller_node_runs_a_sample_without_heavy_modules(tmp_path):
+    """Build svd_controller on an IMC-PI design file and answer a profile: no heavy module."""
+    from cd_core.model import load_model
+    from cd_design.design import compute_design
+    from cd_design.design_files import save_design
+
+    save_design(compute_design(load_model('paper_machine'), {'lambda': 495.6}), tmp_path)
+    assert heavy_in(loaded_after(CONTROLLER_SAMPLE, str(tmp_path))) == []
+
+
+def test_plant_sim_node_imports_no_scipy():
+    """Importing the plant_sim node loads no scipy module (perturbations load it on demand)."""
+    modules = loaded_after('import sys, cd_plant_sim.node; print("\\n".join(sys.modules))')
+    assert [m for m in modules if m.split('.')[0] == 'scipy'] == []
