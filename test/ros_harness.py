@@ -6,10 +6,10 @@ Tests wait on futures completed by callbacks or by a polling timer, through
 """
 
 import json
-from typing import Any, Callable, List
+from typing import Any, Callable, List, Type
 
 import rclpy
-from rclpy.executors import SingleThreadedExecutor
+from rclpy.executors import Executor, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.task import Future
 from std_msgs.msg import String
@@ -18,12 +18,17 @@ TIMEOUT_S = 20.0
 
 
 class RosHarness:
-    """The context, executor and nodes of one test; ``close()`` shuts all of it down."""
+    """
+    The context, executor and nodes of one test; ``close()`` shuts all of it down.
 
-    def __init__(self) -> None:
+    ``executor_class``: SingleThreadedExecutor (default) or MultiThreadedExecutor (what
+    bringup runs the nodes in; each node's callbacks stay mutually exclusive).
+    """
+
+    def __init__(self, executor_class: Type[Executor] = SingleThreadedExecutor) -> None:
         self.context = rclpy.Context()
         rclpy.init(context=self.context)
-        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor = executor_class(context=self.context)
         self.nodes: List[Node] = []
         self.probe = self.add(Node('test_probe', context=self.context))
 

@@ -2,6 +2,8 @@
 The three nodes in one executor (issue 4, item 6): the loop closes, retuning, bad input.
 
 plant_sim runs in lockstep, so the run advances exactly as fast as the controller answers.
+Every test runs under both rclpy executors (issue 10, item 6): the single-threaded one, and the
+multi-threaded one that bringup uses, where the three nodes' callbacks run in parallel.
 """
 
 from cd_control.controller_node import LATCHED_QOS, SvdControllerNode
@@ -10,6 +12,7 @@ from cd_design.node import DesignNode
 from cd_plant_sim.node import DATA_QOS, PlantSimNode
 import numpy as np
 import pytest
+from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
 from std_msgs.msg import Float64MultiArray, String
@@ -20,10 +23,11 @@ pytestmark = pytest.mark.ros
 MAX_MOVE = 0.05  # mils per sample
 
 
-@pytest.fixture
-def loop():
+@pytest.fixture(params=[SingleThreadedExecutor, MultiThreadedExecutor],
+                ids=['single_threaded', 'multi_threaded'])
+def loop(request):
     """Yield a harness running design, svd_controller (with a move limit) and plant_sim."""
-    world = RosHarness()
+    world = RosHarness(request.param)
     world.design = world.add(DesignNode(context=world.context))
     world.controller = world.add(SvdControllerNode(
         context=world.context, parameter_overrides=[Parameter('max_move', value=MAX_MOVE)]))
