@@ -8,7 +8,7 @@ Run as ``python bench/bench_controller.py [--quick]`` (``make bench``).
    ratio against the two bare matrix-vector products U^T e and V v of the same sizes, measured
    in the same process.
    Three loads: the closed loop on the simulator after settling with a bending limit that
-   binds nowhere (0.5) and with one that binds at every sample (0.2: the Dykstra projection
+   binds nowhere (5) and with one that binds at every sample (0.2: the Dykstra projection
    runs), and independent random profiles. The same closed loop also times float32 products
    and the setpoints' relative error against float64.
 2. End-to-end latency profile -> actuator_setpoints through DDS between two processes: this
@@ -51,10 +51,11 @@ BIG_MODEL = {'name': 'big_10000x1000', 'n_actuators': 1000, 'n_lanes': 10000,
              'dynamics': {'theta_s': 120.0, 'tau_s': 31.98}}
 
 
-#: Limits of the compute runs (mils). Settled on the streak, the unconstrained loop needs a
-#: bending of 0.27: 0.2 binds there at every sample, 0.5 never does.
+#: Limits of the compute runs (mils). Settled on the streak, the unconstrained paper machine
+#: needs a bending of 0.27 (the 10,000 x 1,000 machine, whose streak is narrower than an
+#: actuator spacing, more than 0.5): 0.2 binds at every sample, 5 nowhere.
 LIMITS = ActuatorLimits(minimum=-10.0, maximum=10.0, max_move=0.5, max_bending=0.2)
-LOOSE_BENDING = 0.5
+LOOSE_BENDING = 5.0
 #: Measurement noise of the closed-loop scenario (lbs per lane; the settled 2-sigma is 0.0105).
 NOISE_STD = 0.005
 
