@@ -111,6 +111,9 @@ class SvdControllerNode(Node):
         self._unmeasured: Optional[np.ndarray] = None  # latest profile, 2-sigma not yet taken
         self._positions: Optional[np.ndarray] = None
         self._recent = deque(maxlen=SETPOINT_HISTORY)
+        # Whether the current positions match a recent setpoint: judged when they arrive,
+        # before the profile, and judged again if the recent setpoints changed since.
+        self._positions_explained: Optional[bool] = None
         self._pending_profile: Optional[np.ndarray] = None
         self._fresh_positions = False  # positions came after the last answer
         self._last_profile_time = time.monotonic()
@@ -332,6 +335,7 @@ class SvdControllerNode(Node):
             self.controller.start(positions)
             self._recent.clear()
             self._recent.append(self.controller.setpoints)
+            self._positions_explained = None
 
     def _on_positions(self, msg: Float64MultiArray) -> None:
         try:
@@ -344,6 +348,7 @@ class SvdControllerNode(Node):
         self._fresh_positions = True
         if self.controller is not None and not self.controller.started:
             self._anchor(positions)
+        self._positions_explained = self._explained(positions)  # off the profile's path
         self._try_control()
 
     def _on_profile(self, msg: Float64MultiArray) -> None:
@@ -400,7 +405,10 @@ class SvdControllerNode(Node):
 
     def _control(self, profile: np.ndarray) -> None:
         controller = self.controller
-        if self._positions is not None and not self._explained(self._positions):
+        explained = self._positions_explained
+        if explained is None and self._positions is not None:
+            explained = self._explained(self._positions)
+        if self._positions is not None and not explained:
             self.re_anchored += 1
             self._anchor(self._positions)
         if not self._values['enabled']:
@@ -411,6 +419,7 @@ class SvdControllerNode(Node):
             self.state = f'holding: {step.reason}' if step.held else 'running'
         self.last_step = step
         self._recent.append(step.setpoints)
+        self._positions_explained = None
         self._pub_setpoints.publish(codec.to_msg(step.setpoints, ('actuator',)))
         self._publish_status()
 
