@@ -18,6 +18,11 @@ Anti-windup (section 4.4) is the conditioning technique of Hanus in SVD coordina
 limits, the realized modes v_r = V^T (u_real - u_perp) are fed back as the error that would have
 produced them, e_r = e + (v_r - v) / D_i, so the state only integrates what the actuators did.
 For a mode with D_i = 0 the state is instead corrected to reproduce v_r before it advances.
+
+A sample where no limit binds (:meth:`ActuatorLimits.admits`, a few O(n) reductions) skips the
+projection and the product V^T u_real: then v_r is the command itself and nothing is conditioned,
+so such a sample costs the two products plus O(n + m) (issue 10: at most 3 x the products at
+650 x 130, 1.3 x at 10,000 x 1,000; ``bench/bench_controller.py``).
 """
 
 from dataclasses import dataclass

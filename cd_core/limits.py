@@ -12,6 +12,7 @@ and move, and the bending slabs split into three groups j = 1, 2, 0 mod 3 whose 
 not overlap), followed by an exact safety step that moves from u_prev towards the Dykstra
 point only as far as every constraint allows. Each iteration is O(n), so 1,000 actuators cost
 a few tens of microseconds per iteration; the result is always feasible when u_prev is.
+:meth:`ActuatorLimits.admits` is the quick test for the common case that no limit binds.
 Used by both the plant (what the actuators can really do) and the controller.
 """
 
