@@ -140,3 +140,82 @@ def test_admits_is_strict():
     for bad in (bent, moved, np.where(np.arange(9) == 3, np.nan, inside)):
         assert not limits.admits(bad, previous)
     assert not ActuatorLimits(maximum=0.01).admits(ranged, previous)
+
+
+def _slsqp_projection(requested, lower, upper, bending_limit):
+    """Return the nearest point to ``requested`` within the box and bending slabs (SLSQP)."""
+    from scipy.optimize import minimize
+
+    d2 = np.diff(np.eye(requested.size), 2, axis=0)
+    found = minimize(
+        lambda z: 0.5 * np.sum((z - requested) ** 2), np.clip(requested, lower, upper),
+        jac=lambda z: z - requested, method='SLSQP', bounds=list(zip(lower, upper)),
+        constraints=[{'type': 'ineq', 'fun': lambda z: bending_limit - d2 @ z,
+                      'jac': lambda z: -d2},
+                     {'type': 'ineq', 'fun': lambda z: bending_limit + d2 @ z,
+                      'jac': lambda z: d2}],
+        options={'ftol': 1e-15, 'maxiter': 1000})
+    assert found.success, found.message
+    return found.x
+
+
+def test_limits_projection_is_exact_or_as_before():
+    """
+    report() is the nearest feasible profile when the active set settles, else as before.
+
+    The reference is scipy's SLSQP on the same QP. Where the active set does not settle,
+    Dykstra and the safety step (the earlier method) answer: never farther from the request
+    than they were. Random requests that break every limit at once.
+    """
+    rng = np.random.default_rng(5)
+    limits = ActuatorLimits(minimum=-1.0, maximum=1.0, max_move=0.3, max_bending=0.1)
+    n, exact = 16, 0
+    for _ in range(30):
+        previous = np.clip(np.cumsum(0.03 * rng.standard_normal(n)), -0.9, 0.9)
+        if not np.all(np.abs(np.correlate(previous, [1.0, -2.0, 1.0], 'valid')) <= 0.1):
+            continue
+        requested = previous + 0.4 * rng.standard_normal(n)
+        lower, upper = limits._box(previous)
+        x = limits.report(requested, previous).realized
+        assert limits._feasible(x, lower, upper)
+        before = limits._dykstra(requested, lower, upper)  # what report() returned before
+        if not limits._feasible(before, lower, upper):
+            before = limits._safety_step(before, previous, lower, upper)
+        reference = _slsqp_projection(requested, lower, upper, 0.1)
+        distance = np.linalg.norm(x - requested)
+        assert distance <= np.linalg.norm(before - requested) + 1e-12
+        assert distance >= np.linalg.norm(reference - requested) - 1e-9  # nothing is nearer
+        if limits._active_set(requested, lower, upper) is not None:
+            np.testing.assert_allclose(x, reference, rtol=0, atol=1e-9)
+            exact += 1
+    assert exact >= 10
+
+
+def test_settled_bending_limit_is_projected_exactly(paper):
+    """The paper machine settled on a streak, bending limit 0.2: the exact projection."""
+    from cd_plant_sim.simulator import PlantSimulator, SimulatorConfig
+
+    model, svd, controlled, bank = paper
+    limits = ActuatorLimits(minimum=-10.0, maximum=10.0, max_move=0.5, max_bending=0.2)
+    controller = SvdController(svd.u, svd.v, bank(), controlled, limits)
+    sim = PlantSimulator(model, SimulatorConfig())
+    controller.start(sim.actuator_positions)
+    for _ in range(100):
+        sim.step(controller.update(sim.profile()).setpoints)
+    requests = []
+    report = limits.report
+
+    def recording(requested, previous):
+        requests.append((requested, previous))
+        return report(requested, previous)
+    object.__setattr__(limits, 'report', recording)  # frozen dataclass: patch the instance
+    for _ in range(20):
+        sim.step(controller.update(sim.profile()).setpoints)
+    object.__delattr__(limits, 'report')
+    assert len(requests) == 20  # the bending limit binds at every settled sample
+    for requested, previous in requests[::5]:
+        lower, upper = limits._box(previous)
+        assert limits._active_set(requested, lower, upper) is not None
+        reference = _slsqp_projection(requested, lower, upper, 0.2)
+        np.testing.assert_allclose(report(requested, previous).realized, reference, rtol=0,
+                                   atol=1e-9)
