@@ -208,12 +208,12 @@ class ActuatorLimits:
         bend[curve < -self.max_bending] = -1
         for _ in range(steps):
             rows, h = self._active_rows(box, bend, lower, upper)
-            # Least squares: dependent active constraints (a triplet held by its bounds and
-            # its bending) still give the one x; their multipliers are the minimum-norm ones.
+            # Least squares, not solve: dependent active constraints (a triplet held by its
+            # bounds and its bending) still give the one x, with minimum-norm multipliers.
             lam = np.linalg.lstsq(rows @ rows.T, rows @ requested - h, rcond=None)[0]
             x = requested - rows.T @ lam
             curve = np.correlate(x, _STENCIL, 'valid')
-            at_box, at_bend = np.flatnonzero(box), np.flatnonzero(bend)
+            at_box, at_bend = np.nonzero(box)[0], np.nonzero(bend)[0]
             keep = lam > -tol
             new_box = np.zeros_like(box)
             new_box[at_box[keep[:at_box.size]]] = box[at_box[keep[:at_box.size]]]
@@ -232,7 +232,7 @@ class ActuatorLimits:
     def _active_rows(self, box: np.ndarray, bend: np.ndarray, lower: np.ndarray,
                      upper: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
         """Return G and h of the active constraints g . x = h, signed so that lambda >= 0."""
-        at_box, at_bend = np.flatnonzero(box), np.flatnonzero(bend)
+        at_box, at_bend = np.nonzero(box)[0], np.nonzero(bend)[0]
         rows = np.zeros((at_box.size + at_bend.size, box.size))
         rows[np.arange(at_box.size), at_box] = -box[at_box]
         for offset in range(3):
