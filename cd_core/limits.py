@@ -18,7 +18,6 @@ Used by both the plant (what the actuators can really do) and the controller.
 
 from dataclasses import dataclass
 import math
-from typing import Optional, Tuple
 
 import numpy as np
 
@@ -171,9 +170,7 @@ class ActuatorLimits:
         x = np.clip(requested, lower, upper)
         if x.size >= 3 and math.isfinite(self.max_bending) and not self._feasible(
                 x, lower, upper):
-            x = self._active_set(requested, lower, upper)
-            if x is None:  # the active set did not settle: the alternating projections
-                x = self._dykstra(requested, lower, upper)
+            x = self._dykstra(requested, lower, upper)
             if not self._feasible(x, lower, upper):
                 x = self._safety_step(x, previous, lower, upper)
         tol = 1e-12 * (1.0 + np.abs(requested))
@@ -183,64 +180,6 @@ class ActuatorLimits:
         at_bending = moved & ~at_range & ~at_move
         return LimitReport(realized=x, at_range=at_range, at_move=at_move,
                            at_bending=at_bending)
-
-    def _active_set(self, requested: np.ndarray, lower: np.ndarray,
-                    upper: np.ndarray, steps: int = 30) -> Optional[np.ndarray]:
-        """
-        Return the exact projection of ``requested`` onto the limits, or None.
-
-        A primal-dual active-set method: the constraints held with equality (box bounds,
-        bending slabs at +-max_bending) give x = r - G^T lambda with (G G^T) lambda =
-        G r - h; a constraint leaves the set when its multiplier is negative and joins when
-        it is violated. When a few actuators bind, as in a settled loop, it ends in two or
-        three steps of O(n k) for k active constraints, where Dykstra needs tens of
-        iterations. The answer is returned only when it meets every limit, its active
-        constraints and nonnegative multipliers (the optimality conditions, so it is the
-        projection); else None (it did not settle within ``steps``) and Dykstra runs.
-        """
-        n = requested.size
-        tol = self.tolerance * (1.0 + np.maximum.reduce(np.abs(requested)))
-        x = np.minimum(np.maximum(requested, lower), upper)
-        box = np.sign(x - requested).astype(int)  # -1 at the upper bound, +1 at the lower
-        bend = np.zeros(n - 2, int)  # +1: curve held at +max_bending, -1 at -max_bending
-        curve = np.correlate(x, _STENCIL, 'valid')
-        bend[curve > self.max_bending] = 1
-        bend[curve < -self.max_bending] = -1
-        for _ in range(steps):
-            rows, h = self._active_rows(box, bend, lower, upper)
-            # Least squares, not solve: dependent active constraints (a triplet held by its
-            # bounds and its bending) still give the one x, with minimum-norm multipliers.
-            lam = np.linalg.lstsq(rows @ rows.T, rows @ requested - h, rcond=None)[0]
-            x = requested - rows.T @ lam
-            curve = np.correlate(x, _STENCIL, 'valid')
-            at_box, at_bend = np.nonzero(box)[0], np.nonzero(bend)[0]
-            keep = lam > -tol
-            new_box = np.zeros_like(box)
-            new_box[at_box[keep[:at_box.size]]] = box[at_box[keep[:at_box.size]]]
-            new_box[x > upper + tol] = -1
-            new_box[x < lower - tol] = 1
-            new_bend = np.zeros_like(bend)
-            new_bend[at_bend[keep[at_box.size:]]] = bend[at_bend[keep[at_box.size:]]]
-            new_bend[curve > self.max_bending + tol] = 1
-            new_bend[curve < -self.max_bending - tol] = -1
-            if np.array_equal(new_box, box) and np.array_equal(new_bend, bend):
-                holds = np.all(np.abs(rows @ x - h) <= tol) and np.all(lam > -tol)
-                return np.minimum(np.maximum(x, lower), upper) if holds else None
-            box, bend = new_box, new_bend
-        return None
-
-    def _active_rows(self, box: np.ndarray, bend: np.ndarray, lower: np.ndarray,
-                     upper: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
-        """Return G and h of the active constraints g . x = h, signed so that lambda >= 0."""
-        at_box, at_bend = np.nonzero(box)[0], np.nonzero(bend)[0]
-        rows = np.zeros((at_box.size + at_bend.size, box.size))
-        rows[np.arange(at_box.size), at_box] = -box[at_box]
-        for offset in range(3):
-            rows[at_box.size + np.arange(at_bend.size), at_bend + offset] = \
-                bend[at_bend] * _STENCIL[offset]
-        bound = np.where(box[at_box] > 0, lower[at_box], upper[at_box])
-        h = np.concatenate([-box[at_box] * bound, np.full(at_bend.size, self.max_bending)])
-        return rows, h
 
     def _dykstra(self, requested: np.ndarray, lower: np.ndarray,
                  upper: np.ndarray) -> np.ndarray:
