@@ -1,0 +1,92 @@
+"""
+The controller node's profile path (issue 10, item 5): answer at once, setpoints first.
+
+plant_sim publishes a sample's positions before its profile, so svd_controller answers the
+profile inside its callback; the setpoints go out before the status and the 2-sigma. A plant
+that sends the profile first is still answered, when its positions arrive. In process, calling
+the node's callbacks directly (no DDS timing in the way).
+"""
+
+from cd_control.controller_node import SvdControllerNode
+from cd_core import codec
+from cd_core.model import load_model
+from cd_design.design import compute_design
+from cd_design.design_files import save_design
+import numpy as np
+import pytest
+import rclpy
+from rclpy.parameter import Parameter
+
+pytestmark = pytest.mark.ros
+
+
+@pytest.fixture(scope='module')
+def design_dir(tmp_path_factory):
+    """Return a folder holding the paper machine's IMC-PI design files."""
+    folder = tmp_path_factory.mktemp('design')
+    save_design(compute_design(load_model('paper_machine'), {'lambda': 495.6}), folder)
+    return str(folder)
+
+
+@pytest.fixture
+def node(design_dir):
+    """Yield an svd_controller on the design file whose publishers log what they send."""
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    controller = SvdControllerNode(context=context, parameter_overrides=[
+        Parameter('design_file', value=design_dir)])
+    controller.sent = []
+    for name in ('_pub_setpoints', '_pub_status', '_pub_2sigma'):
+        publisher = getattr(controller, name)
+        publisher.publish = (lambda msg, key=name, send=publisher.publish:
+                             (controller.sent.append(key), send(msg)))
+    yield controller
+    controller.destroy_node()
+    rclpy.try_shutdown(context=context)
+
+
+def positions(values):
+    """Return an actuator_positions message."""
+    return codec.to_msg(np.asarray(values, dtype=float), 'actuator')
+
+
+def profile(k):
+    """Return test profile number k, in lbs."""
+    return codec.to_msg(0.01 * np.sin(np.arange(650) / 40.0 + k), 'sensor')
+
+
+def test_positions_first_profile_answered_at_once_setpoints_first(node):
+    """Positions then profile: the profile's callback publishes setpoints, then the rest."""
+    node._on_positions(positions(np.zeros(130)))
+    assert node.sent == []  # nothing to answer yet
+    for k in range(3):
+        node._on_profile(profile(k))
+        assert node.sent == ['_pub_setpoints', '_pub_status', '_pub_2sigma'], k
+        node.sent.clear()
+        node._on_positions(positions(node.last_step.setpoints))  # the plant followed
+        assert node.sent == []
+    assert node.re_anchored == 0 and node.state == 'running'
+
+
+def test_profile_first_waits_for_its_positions(node):
+    """Profile then positions: answered when the positions arrive, setpoints first."""
+    node._on_positions(positions(np.zeros(130)))
+    node._on_profile(profile(0))
+    node.sent.clear()
+    node._on_profile(profile(1))  # its positions have not come: wait for them
+    assert node.sent == ['_pub_2sigma']
+    node.sent.clear()
+    node._on_positions(positions(node.last_step.setpoints))
+    assert node.sent == ['_pub_setpoints', '_pub_status']
+    assert node.re_anchored == 0
+
+
+def test_positions_elsewhere_still_re_anchor(node):
+    """Positions that match no recent setpoint (a plant reset) still re-anchor the controller."""
+    node._on_positions(positions(np.zeros(130)))
+    node._on_profile(profile(0))
+    moved = np.full(130, 0.3)
+    node._on_positions(positions(moved))  # judged on arrival, before the profile
+    node._on_profile(profile(1))
+    assert node.re_anchored == 1
+    np.testing.assert_allclose(node.last_step.setpoints, moved, rtol=0, atol=1e-12)
