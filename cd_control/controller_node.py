@@ -111,8 +111,12 @@ class SvdControllerNode(Node):
         self._received: Dict[str, Any] = {}
         self._rs_cache: tuple = (None, math.nan)
         self._last_2sigma = math.nan
+        self._unmeasured: Optional[np.ndarray] = None  # latest profile, 2-sigma not yet taken
         self._positions: Optional[np.ndarray] = None
         self._recent = deque(maxlen=SETPOINT_HISTORY)
+        # Whether the current positions match a recent setpoint: judged when they arrive,
+        # before the profile, and judged again if the recent setpoints changed since.
+        self._positions_explained: Optional[bool] = None
         self._pending_profile: Optional[np.ndarray] = None
         self._fresh_positions = False  # positions came after the last answer
         self._last_profile_time = time.monotonic()
@@ -338,6 +342,7 @@ class SvdControllerNode(Node):
             self.controller.start(positions)
             self._recent.clear()
             self._recent.append(self.controller.setpoints)
+            self._positions_explained = None
 
     def _on_positions(self, msg: Float64MultiArray) -> None:
         try:
@@ -350,30 +355,40 @@ class SvdControllerNode(Node):
         self._fresh_positions = True
         if self.controller is not None and not self.controller.started:
             self._anchor(positions)
+        self._positions_explained = self._explained(positions)  # off the profile's path
         self._try_control()
 
     def _on_profile(self, msg: Float64MultiArray) -> None:
         try:
-            profile = codec.from_msg(msg, self.model.n_lanes, what='profile')
+            # A read-only view, no copy: the controller never writes into a profile.
+            profile = codec.from_msg(msg, self.model.n_lanes, what='profile', copy=False)
         except codec.CodecError as err:
             self._profiles.reject(str(err))
             self._publish_status()
             return
         self._last_profile_time = time.monotonic()
-        self._last_2sigma = two_sigma(profile)
+        self._unmeasured = profile  # its 2-sigma is taken after the setpoints went out
         overdue = self._pending_profile is not None  # its positions never came: go on
         self._pending_profile = profile
-        self._try_control(overdue)  # setpoints first: the status can wait a few microseconds
-        self._pub_2sigma.publish(Float64(data=self._last_2sigma))
+        self._try_control(overdue)  # setpoints first, then status and 2-sigma
+        self._pub_2sigma.publish(Float64(data=self._profile_2sigma()))
+
+    def _profile_2sigma(self) -> float:
+        """Return the 2-sigma of the latest valid profile (NaN before the first)."""
+        if self._unmeasured is not None:
+            self._last_2sigma, self._unmeasured = two_sigma(self._unmeasured), None
+        return self._last_2sigma
 
     def _try_control(self, overdue: bool = False) -> None:
         """
         Answer the latest unanswered profile once a design and the positions are there.
 
-        The plant publishes a sample's positions right after its profile, so a profile waits
-        for the next positions: judged against the previous ones, a move the plant's own
-        limits cut would be found one sample late and undone by the re-anchoring. A profile
-        still waiting when the next one arrives (``overdue``: positions lost) is not held up.
+        plant_sim publishes a sample's positions just before its profile, so the profile is
+        answered the moment it arrives. A plant that sends them the other way round makes
+        the profile wait for its positions: judged against the previous ones, a move the
+        plant's own limits cut would be found one sample late and undone by the
+        re-anchoring. A profile still waiting when the next one arrives (``overdue``:
+        positions lost) is not held up.
         """
         if self._pending_profile is None:
             return
@@ -392,11 +407,15 @@ class SvdControllerNode(Node):
 
     def _explained(self, positions: np.ndarray) -> bool:
         scale = MATCH_TOLERANCE * (1.0 + float(np.max(np.abs(positions))))
-        return any(np.max(np.abs(positions - s)) <= scale for s in self._recent)
+        # Newest first: in a running loop the positions are the last setpoints.
+        return any(np.max(np.abs(positions - s)) <= scale for s in reversed(self._recent))
 
     def _control(self, profile: np.ndarray) -> None:
         controller = self.controller
-        if self._positions is not None and not self._explained(self._positions):
+        explained = self._positions_explained
+        if explained is None and self._positions is not None:
+            explained = self._explained(self._positions)
+        if self._positions is not None and not explained:
             self.re_anchored += 1
             self._anchor(self._positions)
         if not self._values['enabled']:
@@ -407,6 +426,7 @@ class SvdControllerNode(Node):
             self.state = f'holding: {step.reason}' if step.held else 'running'
         self.last_step = step
         self._recent.append(step.setpoints)
+        self._positions_explained = None
         self._pub_setpoints.publish(codec.to_msg(step.setpoints, ('actuator',)))
         self._publish_status()
 
@@ -427,7 +447,8 @@ class SvdControllerNode(Node):
         step = self.last_step
         return {
             'state': self.state,
-            'profile_2sigma': None if math.isnan(self._last_2sigma) else self._last_2sigma,
+            'profile_2sigma': None if math.isnan(self._profile_2sigma())
+            else self._last_2sigma,
             'modes_controlled': None if controlled is None else int(controlled.sum()),
             'lambda_s': v['lambda'], 'epsilon': v['epsilon'], 'form': v['controller_form'],
             'mu_rs': self.rs_mu(v['lambda'], v['controller_form']) if self._imc_running()

@@ -7,14 +7,23 @@ controller per singular mode (seed eq. 14, 25). One step costs O(c q^2) for c ch
 q: vectorized over channels, no Python loop per channel.
 """
 
-from typing import Optional, Tuple
+from typing import Callable, Optional, Tuple
 
 from cd_core.lti import Lti
 import numpy as np
 from numpy.typing import ArrayLike
-from scipy import signal
 
 __all__ = ['SisoBank', 'discretize_siso']
+
+
+def _einsum_rowdot(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Return the row-wise dot products of x and y (numpy 1.x has no vecdot)."""
+    return np.asarray(np.einsum('...i,...i->...', x, y))
+
+
+#: numpy >= 2.0: one ufunc call for a batch of dot products (half einsum's call overhead);
+#: numpy 1.x (e.g. Ubuntu 24.04's python3-numpy under a ROS install): einsum.
+_rowdot: Callable[[np.ndarray, np.ndarray], np.ndarray] = getattr(np, 'vecdot', _einsum_rowdot)
 
 
 def discretize_siso(num: ArrayLike, den: ArrayLike, sample_time_s: float,
@@ -40,6 +49,7 @@ def discretize_siso(num: ArrayLike, den: ArrayLike, sample_time_s: float,
         Feedthrough.
 
     """
+    from scipy import signal  # lazily: 0.7 s of imports that only discretization needs
     a, b, c, d = signal.tf2ss(num, den)
     q = a.shape[0]
     if q == 0:
@@ -110,11 +120,19 @@ class SisoBank:
 
     def output(self, u: np.ndarray) -> np.ndarray:
         """Return y[k] = C x[k] + D u[k] without advancing the state."""
-        return np.asarray(np.einsum('cq,cq->c', self.c, self.state) + self.d * u)
+        y = _rowdot(self.c, self.state)  # half the call overhead of einsum, per sample
+        y += self.d * u
+        return y
 
     def advance(self, u: np.ndarray) -> None:
-        """Advance x[k+1] = A x[k] + B u[k] with the input u[k] actually applied."""
-        self.state = np.einsum('cij,cj->ci', self.a, self.state) + self.b * u[:, None]
+        """
+        Advance x[k+1] = A x[k] + B u[k] with the input u[k] actually applied.
+
+        The new state is a new array: a caller holding the old one can restore it.
+        """
+        state = _rowdot(self.a, self.state[:, None, :])
+        state += self.b * u[:, None]
+        self.state = state
 
     def step(self, u: np.ndarray) -> np.ndarray:
         """Return y[k] and advance the state with u[k], shape (c,) each."""

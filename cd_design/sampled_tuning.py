@@ -22,12 +22,12 @@ from typing import Callable, Dict, Optional, Tuple
 
 from cd_core.lti import Lti
 from cd_core.weights import Weights
+from cd_design.golden import golden_section
 from cd_design.mu import mu_upper_bound, robust_stability_mu
 from cd_design.sampled import (sampled_closed_loop, sampled_frequency_grid, SampledPlant,
                                spectral_radius)
 from cd_design.siso import discretize_imc, imc_parameters
 import numpy as np
-from scipy.optimize import brentq, minimize_scalar
 
 __all__ = ['Peak', 'SampledAnalysis', 'analyse_sampled_loop', 'imc_discrete_controller',
            'sampled_fastest_robust_lambda', 'sampled_mu_optimal_lambda',
@@ -103,11 +103,11 @@ def _refined_peak(values: np.ndarray, omega: np.ndarray,
     at_end = i in (0, omega.size - 1)
     lo, hi = np.log(omega[max(i - 1, 0)]), np.log(omega[min(i + 1, omega.size - 1)])
     best_value, best_omega = float(values[i]), float(omega[i])
-    if hi > lo:
-        found = minimize_scalar(lambda x: -at_omega(float(np.exp(x))), bounds=(lo, hi),
-                                method='bounded', options={'xatol': 1e-5})
-        if -found.fun > best_value:
-            best_value, best_omega = float(-found.fun), float(np.exp(found.x))
+    if hi > lo:  # golden sections on log omega: the bracket shrinks to 1e-7 of its width
+        found = golden_section(lambda x: np.array([-at_omega(float(np.exp(x[0])))]),
+                               np.array([lo]), np.array([hi]), 34)
+        if -float(found.best_f[0]) > best_value:
+            best_value, best_omega = -float(found.best_f[0]), float(np.exp(found.best_x[0]))
     return Peak(best_value, best_omega, bool(at_end))
 
 
@@ -200,6 +200,7 @@ def sampled_nominal_lambda_limit(theta_s: float, tau_s: float, sample_time_s: fl
     Raises ValueError when no lambda of the range is stable. Returns the grid's low end when
     even that is stable (a loop with no dead time and a short sample time).
     """
+    from scipy.optimize import brentq  # design-time only: the node never searches
     plant = SampledPlant(theta_s, tau_s, sample_time_s)
     scale = theta_s + tau_s + sample_time_s
     grid = np.linspace(np.log(1e-3 * scale), np.log(1e2 * scale), n_coarse)
@@ -254,6 +255,7 @@ def sampled_mu_optimal_lambda(theta_s: float, tau_s: float, sample_time_s: float
     The search minimizes the grid maximum (smooth enough for Brent on a 400-point grid); the
     analysis returned at the chosen lambda has both peaks refined.
     """
+    from scipy.optimize import minimize_scalar  # design-time only
     plant = SampledPlant(theta_s, tau_s, sample_time_s)
     low, high = _lambda_range(theta_s, tau_s, sample_time_s, form)
     cache: Dict[float, SampledAnalysis] = {}
@@ -290,6 +292,7 @@ def sampled_fastest_robust_lambda(theta_s: float, tau_s: float, sample_time_s: f
                                   omega_rad_s: Optional[np.ndarray] = None,
                                   n_coarse: int = 32) -> float:
     """Return the smallest lambda (s) whose sampled robust-stability mu peak is 1 (eq. 35)."""
+    from scipy.optimize import brentq  # design-time only
     low, high = _lambda_range(theta_s, tau_s, sample_time_s, form)
 
     def excess(log_lam: float) -> float:

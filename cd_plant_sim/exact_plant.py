@@ -23,6 +23,7 @@ The filters run in actuator coordinates (n channels), so the cost stays that of 
 """
 
 from dataclasses import dataclass
+import math
 from typing import Any, List, Mapping, Optional, Tuple
 
 from cd_core.lti_bank import SisoBank
@@ -31,7 +32,6 @@ from cd_plant_sim.perturbations import (pade3, PAPER_PERTURBATION_DELAY_S,
                                         random_unit_norm_matrix, UNCERTAINTIES)
 import numpy as np
 from numpy.typing import ArrayLike
-from scipy import signal
 
 __all__ = ['PlantDynamics', 'PlantTerm', 'SIMULATOR_UNCERTAINTIES', 'StateSpace',
            'make_plant_dynamics', 'rational_ss', 'scalar_factor_ss']
@@ -49,6 +49,7 @@ def _same(first: Rational, second: Rational) -> bool:
 
 def rational_ss(num: ArrayLike, den: ArrayLike) -> StateSpace:
     """Return a continuous realization of num(s)/den(s) (proper)."""
+    from scipy import signal  # loaded by perturbed plants only (a nominal one needs no scipy)
     a, b, c, d = signal.tf2ss(num, den)
     return (np.atleast_2d(a), np.atleast_2d(b).reshape(-1, 1), np.atleast_2d(c).reshape(1, -1),
             np.atleast_2d(d))
@@ -78,6 +79,7 @@ def scalar_factor_ss(weight: Rational, delta: Rational) -> StateSpace:
 
 def _bank(system: StateSpace, channels: int, sample_time_s: float) -> SisoBank:
     """Return ``channels`` copies of the exact ZOH equivalent of a continuous system."""
+    from scipy import signal
     a, b, c, d = system
     if a.shape[0] == 0:
         raise ValueError('the plant filter needs at least one state')
@@ -121,9 +123,11 @@ class PlantDynamics:
 
     @classmethod
     def nominal(cls, matrix: np.ndarray, tau_s: float, sample_time_s: float) -> 'PlantDynamics':
-        """Return P_CD ZOH{1 / (tau s + 1)}."""
-        lag = rational_ss([1.0], [tau_s, 1.0])
-        return cls([PlantTerm(_bank(lag, matrix.shape[1], sample_time_s), matrix)])
+        """Return P_CD ZOH{1 / (tau s + 1)}: x+ = a x + (1 - a) u, a = exp(-T / tau)."""
+        n, pole = matrix.shape[1], math.exp(-sample_time_s / tau_s)
+        bank = SisoBank(np.full((n, 1, 1), pole), np.full((n, 1), 1.0 - pole), np.ones((n, 1)),
+                        np.zeros(n), sample_time_s)
+        return cls([PlantTerm(bank, matrix)])
 
     @classmethod
     def scalar(cls, matrix: np.ndarray, tau_s: float, sample_time_s: float,
