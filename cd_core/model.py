@@ -14,6 +14,7 @@ import hashlib
 from pathlib import Path
 from typing import Any, Mapping, Union
 
+from cd_core.model_forms import DampedCosine, ModelUnits, shrinkage_centres
 import numpy as np
 import yaml
 
@@ -103,11 +104,16 @@ class CdModel:
     actuator_centres : numpy.ndarray
         Centre lane of each actuator's response (0-based lanes), shape (n,).
     response_coefficients : numpy.ndarray or None
-        Table c_0, c_1, ... (linear interpolation between lanes), or None for eq. (43).
+        Table c_0, c_1, ... (linear interpolation between lanes), or None for eq. (43) or the
+        damped cosine.
     gains : numpy.ndarray
         Actuator gains, the diagonal of Lambda_G, shape (n,).
     theta_s, tau_s : float
         Dead time and time constant of p(s), in seconds.
+    damped_cosine : DampedCosine or None
+        The parametric response (``response: {shape: damped_cosine}``), else None.
+    units : ModelUnits
+        Units of actuators and measurements, lane width and actuator spacing (optional).
 
     """
 
@@ -119,10 +125,14 @@ class CdModel:
     gains: np.ndarray
     theta_s: float
     tau_s: float
+    damped_cosine: Union[DampedCosine, None] = None
+    units: ModelUnits = ModelUnits()
     _cache: dict = field(default_factory=dict, repr=False, compare=False)
 
     def response(self, distance_lanes: np.ndarray) -> np.ndarray:
         """Return the spatial response c(k) at distances k (lanes) from a centre."""
+        if self.damped_cosine is not None:
+            return self.damped_cosine(distance_lanes)
         k = np.abs(np.asarray(distance_lanes, dtype=float))
         if self.response_coefficients is None:
             return paper_response(k)
@@ -167,8 +177,14 @@ def _centres(cfg: Mapping[str, Any], n_actuators: int, n_lanes: int) -> np.ndarr
         centres = first + spacing * np.arange(n_actuators)
     elif rule == 'list':
         centres = np.asarray(cfg.get('centres', []), dtype=float)
+    elif rule == 'shrinkage':
+        try:
+            centres = shrinkage_centres(cfg, n_actuators, n_lanes)
+        except (TypeError, ValueError) as err:
+            raise ModelError(f'actuator_centres shrinkage: {err}') from err
     else:
-        raise ModelError(f"actuator_centres rule '{rule}' is unknown (use uniform or list)")
+        raise ModelError(f"actuator_centres rule '{rule}' is unknown "
+                         '(use uniform, list or shrinkage)')
     if centres.shape != (n_actuators,):
         raise ModelError(f'actuator_centres gives {centres.size} centres for '
                          f'{n_actuators} actuators')
@@ -220,21 +236,31 @@ def model_from_dict(cfg: Mapping[str, Any]) -> CdModel:
     if not (np.isfinite(theta) and theta >= 0 and np.isfinite(tau) and tau > 0):
         raise ModelError('dynamics need theta_s >= 0 and tau_s > 0 (seconds)')
     response = cfg.get('response', {}) or {}
+    table, parametric = None, None
     if response.get('shape', 'vanantwerp2001') == 'vanantwerp2001':
-        table = None
+        pass
+    elif response.get('shape') == 'damped_cosine':
+        try:
+            parametric = DampedCosine.from_dict(response)
+        except ValueError as err:
+            raise ModelError(str(err)) from err
     elif response.get('shape') == 'table':
         table = np.asarray(response.get('coefficients', []), dtype=float)
         if table.ndim != 1 or table.size < 1 or not np.all(np.isfinite(table)):
             raise ModelError('response table needs a list of finite coefficients c_0, c_1, ...')
     else:
         raise ModelError(f"response shape '{response.get('shape')}' is unknown "
-                         '(use vanantwerp2001 or table)')
+                         '(use vanantwerp2001, damped_cosine or table)')
+    try:
+        units = ModelUnits.from_dict(cfg.get('units', {}) or {}, cfg.get('geometry', {}) or {})
+    except (AttributeError, TypeError, ValueError) as err:
+        raise ModelError(f'units/geometry: {err}') from err
     return CdModel(name=str(cfg.get('name', 'unnamed')), n_lanes=n_lanes, n_actuators=n_act,
                    actuator_centres=_centres(cfg.get('actuator_centres', {}) or {}, n_act,
                                              n_lanes),
                    response_coefficients=table,
                    gains=_gains(cfg.get('gain_profile', {}) or {}, n_act),
-                   theta_s=theta, tau_s=tau)
+                   theta_s=theta, tau_s=tau, damped_cosine=parametric, units=units)
 
 
 def model_search_dirs() -> list:
