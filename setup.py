@@ -15,6 +15,8 @@ CONSOLE_SCRIPTS = [
     'demo = cd_control.demo:main',
     'record = cd_control.record_node:main',
     'analyze = cd_control.analyze:main',
+    'bump_test = cd_control.bump_test_node:main',
+    'identify = cd_control.identify_cli:main',
 ]
 
 setup(
@@ -22,6 +24,7 @@ setup(
     version='0.1.0',
     packages=find_packages(include=['cd_core', 'cd_core.*', 'cd_plant_sim', 'cd_plant_sim.*',
                                     'cd_design', 'cd_design.*',
+                                    'cd_identify', 'cd_identify.*',
                                     'cd_control', 'cd_control.*']),
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE_NAME]),

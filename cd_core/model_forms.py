@@ -10,7 +10,8 @@ and divergence b,
 
 x the distance (lanes) from the actuator's centre. The mapping puts actuator j (0-based) at lane
 
-    c(s) = c_first + (c_last - c_first) s + bow 4 s (1 - s) + shrinkage 6 sqrt(3) s (1 - s) (1 - 2 s)
+    c(s) = c_first + (c_last - c_first) s + bow 4 s (1 - s)
+           + shrinkage 6 sqrt(3) s (1 - s) (1 - 2 s)
 
 with s = j / (n - 1): edge offsets (the first and last centres) plus a cubic across the sheet.
 ``bow`` is the displacement (lanes) at the middle; ``shrinkage`` the largest displacement of the

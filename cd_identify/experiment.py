@@ -61,7 +61,7 @@ class BumpPlan:
         return self.signals.shape[0]
 
     def offsets(self, k: int) -> np.ndarray:
-        """Return the actuator offsets (n,) of sample k (zero after the plan)."""
+        """Return the actuator offsets of sample k, shape (n,); zero after the plan."""
         out = np.zeros(self.n_actuators)
         if 0 <= k < self.n_samples:
             for g, group in enumerate(self.groups):

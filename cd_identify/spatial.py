@@ -247,8 +247,9 @@ def _table(win: Windows, gains: np.ndarray, shifts: np.ndarray) -> np.ndarray:
             v = win.values[row, keep] / gains[row]
             order = np.argsort(d)
             d, v = d[order], v[order]
-            inside = (grid >= d[0]) & (grid <= d[-1]) if d.size > 1 else np.zeros(grid.size,
-                                                                                   bool)
+            if d.size < 2:
+                continue
+            inside = (grid >= d[0]) & (grid <= d[-1])
             total[inside] += np.interp(grid[inside], d, v)
             count[inside] += 1
     return np.where(count > 0, total / np.maximum(count, 1), 0.0)

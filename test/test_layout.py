@@ -21,10 +21,12 @@ STARTS_SIMULATOR = {'cd_control/bringup.py', 'cd_control/demo.py', 'cd_control/d
 ALLOWED = {'cd_core': {'cd_core'},
            'cd_plant_sim': {'cd_core', 'cd_plant_sim'},
            'cd_design': {'cd_core', 'cd_design'},
-           'cd_control': {'cd_core', 'cd_design', 'cd_control'}}
+           'cd_identify': {'cd_core', 'cd_identify'},
+           'cd_control': {'cd_core', 'cd_design', 'cd_identify', 'cd_control'}}
 #: What running one deployment module must never load (module prefixes).
 DEPLOYMENT_MODULES = ['cd_control.controller_node', 'cd_design.node', 'cd_control.record_node',
-                      'cd_control.analyze']
+                      'cd_control.analyze', 'cd_control.bump_test_node',
+                      'cd_control.identify_cli']
 HEAVY_FOR_CONTROLLER = {'cd_plant_sim', 'control', 'matplotlib', 'slycot'}
 
 
@@ -66,7 +68,7 @@ def loaded_modules(module: str) -> list:
 
 @pytest.mark.parametrize('module', DEPLOYMENT_MODULES)
 def test_deployment_modules_load_no_simulator(module):
-    """The design node, the controller node, record and analyze load no cd_plant_sim module."""
+    """No deployment module (design, controller, record, analyze, bump_test, identify) loads it."""
     assert [m for m in loaded_modules(module) if m.split('.')[0] == 'cd_plant_sim'] == []
 
 

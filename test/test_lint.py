@@ -7,7 +7,8 @@ from ament_pep257.main import main as pep257_main
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
-LINTED = ('cd_core', 'cd_plant_sim', 'cd_design', 'cd_control', 'test', 'bench', 'setup.py')
+LINTED = ('cd_core', 'cd_plant_sim', 'cd_design', 'cd_identify', 'cd_control', 'test', 'bench',
+          'setup.py')
 SOURCES = [str(ROOT / p) for p in LINTED if (ROOT / p).exists()]
 
 

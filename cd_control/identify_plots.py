@@ -1,0 +1,135 @@
+"""
+The plots of an identification report, for people (matplotlib's object API on the Agg canvas).
+
+``responses.png``: measured against fitted response at bumped actuators; ``mapping.png``:
+centre lane against actuator index, with the uniform prior; ``step_response.png``: the
+identified step response in time, with the measured response of the strongest bump;
+``residuals.png``: the residual profiles (time x lane) and their 2-sigma over time.
+"""
+
+from pathlib import Path
+from typing import Dict, List
+
+from cd_identify.dynamics import fopdt_filter
+from cd_identify.identify import Identification, uniform_centres
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+import numpy as np
+
+__all__ = ['write_identification_plots']
+
+#: Most bumped actuators drawn in responses.png.
+MAX_PANELS = 12
+
+
+def _responses(ident: Identification, units: Dict[str, str], path: Path) -> None:
+    sp, win = ident.spatial, ident.spatial.windows
+    rows = np.unique(np.linspace(0, win.actuators.size - 1,
+                                 min(MAX_PANELS, win.actuators.size)).astype(int))
+    cols = 4 if rows.size > 4 else rows.size
+    n_rows = -(-rows.size // cols)
+    fig = Figure(figsize=(3.2 * cols, 2.4 * n_rows))
+    axes = fig.subplots(n_rows, cols, squeeze=False, sharey=True)
+    for ax, row in zip(axes.ravel(), rows):
+        keep = win.mask[row]
+        lanes = win.anchor[row] + win.offsets[keep]
+        ax.plot(lanes, win.values[row, keep], '.', ms=3, label='measured')
+        fine = np.linspace(lanes.min(), lanes.max(), 200)
+        ax.plot(fine, sp.gains[row] * sp.shape(fine - sp.centres[row]), '-', label='fitted')
+        ax.set_title(f'actuator {win.actuators[row]}', fontsize=9)
+        ax.set_xlabel('lane')
+    for ax in axes.ravel()[rows.size:]:
+        ax.axis('off')
+    for ax in axes[:, 0]:
+        ax.set_ylabel(f"response [{units['measurement']}/{units['actuator']}]")
+    axes.ravel()[0].legend(fontsize=8)
+    fig.tight_layout()
+    FigureCanvasAgg(fig)
+    fig.savefig(path, dpi=90)
+
+
+def _mapping(ident: Identification, path: Path) -> None:
+    sp, n = ident.spatial, ident.data.n_actuators
+    fig = Figure(figsize=(7, 6))
+    top, bottom = fig.subplots(2, 1, sharex=True)
+    prior = uniform_centres(n, ident.data.n_lanes)
+    index = np.arange(n)
+    top.plot(index, prior, '--', color='grey', label='uniform prior')
+    top.plot(index, ident.mapping.centres, '-', label=f'fitted ({ident.mapping.kind})')
+    top.errorbar(sp.actuators, sp.centres, yerr=2 * np.nan_to_num(sp.centres_se), fmt='.',
+                 ms=4, label='measured (2 se)')
+    top.set_ylabel('centre lane')
+    top.legend(fontsize=8)
+    bottom.axhline(0.0, color='grey', lw=0.8)
+    bottom.plot(index, ident.mapping.centres - prior, '-', label='fitted - prior')
+    bottom.plot(sp.actuators, sp.centres - prior[sp.actuators], '.', ms=4,
+                label='measured - prior')
+    bottom.set_xlabel('actuator index')
+    bottom.set_ylabel('offset from prior [lanes]')
+    bottom.legend(fontsize=8)
+    fig.tight_layout()
+    FigureCanvasAgg(fig)
+    fig.savefig(path, dpi=90)
+
+
+def _step(ident: Identification, units: Dict[str, str], path: Path) -> None:
+    data, dyn = ident.data, ident.dynamics
+    t_s = data.sample_time_s
+    k = np.arange(60)
+    step = fopdt_filter(np.ones((k.size, 1)), dyn.delay_samples * t_s, dyn.tau_s, t_s)[:, 0]
+    g = int(np.argmax(np.max(np.abs(ident.responses), axis=0)))
+    lane = int(np.argmax(np.abs(ident.responses[:, g])))
+    drive = fopdt_filter(ident.excitation.signals[:, [g]], dyn.theta_s, dyn.tau_s, t_s)[:, 0]
+    y = data.profiles[:, lane]
+    fig = Figure(figsize=(10, 3.6))
+    left, right = fig.subplots(1, 2)
+    left.step(k * t_s / 60.0, step, where='post')
+    left.set_xlabel('time after a unit step [min]')
+    left.set_ylabel('p(t) step response [-]')
+    left.set_title(f'theta = {dyn.delay_samples * t_s:g} s, tau = {dyn.tau_s:.1f} s',
+                   fontsize=9)
+    t_min = np.arange(data.n_samples) * t_s / 60.0
+    right.plot(t_min, y - y[0], '.', ms=3, label=f'measured, lane {lane}')
+    right.plot(t_min, ident.responses[lane, g] * drive, '-', label='model, this signal only')
+    right.set_xlabel('time [min]')
+    right.set_ylabel(f"profile change [{units['measurement']}]")
+    right.legend(fontsize=8)
+    fig.tight_layout()
+    FigureCanvasAgg(fig)
+    fig.savefig(path, dpi=90)
+
+
+def _residuals(ident: Identification, units: Dict[str, str], path: Path) -> None:
+    data, dyn = ident.data, ident.dynamics
+    z = fopdt_filter(ident.excitation.signals, dyn.theta_s, dyn.tau_s, data.sample_time_s)
+    fitted = z @ ident.responses.T
+    residual = data.profiles - fitted
+    residual = residual - residual.mean(axis=0)
+    t_min = np.arange(data.n_samples) * data.sample_time_s / 60.0
+    fig = Figure(figsize=(8, 6))
+    top, bottom = fig.subplots(2, 1, sharex=True)
+    limit = float(np.percentile(np.abs(residual), 99)) or 1.0
+    image = top.imshow(residual.T, aspect='auto', origin='lower', cmap='RdBu_r',
+                       vmin=-limit, vmax=limit, extent=(t_min[0], t_min[-1], 0, data.n_lanes))
+    fig.colorbar(image, ax=top, label=f"residual [{units['measurement']}]")
+    top.set_ylabel('lane')
+    bottom.plot(t_min, 2.0 * residual.std(axis=1))
+    bottom.set_xlabel('time [min]')
+    bottom.set_ylabel(f"residual 2-sigma [{units['measurement']}]")
+    fig.tight_layout()
+    FigureCanvasAgg(fig)
+    fig.savefig(path, dpi=90)
+
+
+def write_identification_plots(ident: Identification, out_dir: Path,
+                               units: Dict[str, str]) -> List[str]:
+    """Draw the four plots into ``out_dir``; return their file names."""
+    out_dir = Path(out_dir)
+    names = []
+    for name, draw in (('responses.png', lambda p: _responses(ident, units, p)),
+                       ('mapping.png', lambda p: _mapping(ident, p)),
+                       ('step_response.png', lambda p: _step(ident, units, p)),
+                       ('residuals.png', lambda p: _residuals(ident, units, p))):
+        draw(out_dir / name)
+        names.append(name)
+    return names
