@@ -129,6 +129,7 @@ class BumpTestNode(Node):
         self.start_positions: Optional[np.ndarray] = None
         self._positions: Optional[np.ndarray] = None
         self._relayed: Optional[np.ndarray] = None
+        self._pending: Optional[Float64MultiArray] = None
         self._k = 0
         self._took_over = False
         self._recorder: Optional[BagRecorder] = None
@@ -160,6 +161,8 @@ class BumpTestNode(Node):
             self.get_logger().warning(str(err), throttle_duration_sec=5.0)
             return
         self._record('actuator_positions', msg)
+        if self.state == 'waiting':
+            self._advance()  # a profile may be waiting for the first positions
 
     def _on_relayed(self, msg: Float64MultiArray) -> None:
         try:
@@ -171,11 +174,21 @@ class BumpTestNode(Node):
             self._pub.publish(msg)  # outside the experiment: the controller drives
 
     def _on_profile(self, msg: Float64MultiArray) -> None:
-        if self.state == 'waiting' and self._positions is not None:
+        self._pending = msg
+        self._advance()
+
+    def _advance(self) -> None:
+        """Answer the pending profile: start the test once positions are known, then step."""
+        if self._pending is None:
+            return
+        if self.state == 'waiting':
+            if self._positions is None:
+                return  # the start positions come with the profile; the answer waits for them
             self._begin()
         if self.state == 'running':
-            self._record('profile', msg)
+            self._record('profile', self._pending)
             self._step()
+        self._pending = None
 
     # -- the experiment ---------------------------------------------------------------------
 

@@ -11,7 +11,11 @@ Inputs are put on the profiles' sampling (see :mod:`cd_identify.data`): the inpu
 [t_k, t_{k+1}) is, from ``actuator_positions``, the message nearest to t_{k+1} (the plant sends
 the positions it held with the next profile); from ``actuator_setpoints``, the last one
 received in [t_k, t_{k+1}) (else the one before). The last profile has no complete interval and
-is dropped. Nothing here imports rclpy.
+is dropped. ``auto`` takes the setpoints when recorded: their timing is unambiguous (they
+answer a profile), while positions arrive beside the next profile and, when a fast lockstep
+loop runs in one process, can be received after it. Take ``positions`` when the plant's limits
+may have changed the setpoints (bump_test checks its plan against the limits, so its setpoints
+are what the actuators did). Nothing here imports rclpy.
 """
 
 from dataclasses import dataclass, field
@@ -152,7 +156,7 @@ def read_experiment(path: Path, namespace: Optional[str] = None, source: str = '
         reason = str(err).replace('\n', ' ') or type(err).__name__
         raise IdentifyError(f'{path}: cannot read the bag: {reason}') from err
     if source == 'auto':
-        source = 'positions' if series.get('actuator_positions') else 'setpoints'
+        source = 'setpoints' if series.get('actuator_setpoints') else 'positions'
     role = f'actuator_{source}'
     if not series.get(role):
         raise IdentifyError(f'{path}: no {role} messages')

@@ -41,7 +41,7 @@ def _parser() -> argparse.ArgumentParser:
                         help='report folder (default: MODEL_report beside the model)')
     parser.add_argument('--namespace', metavar='NS', help='machine namespace, e.g. /pm1')
     parser.add_argument('--input', choices=INPUT_SOURCES, default='auto',
-                        help='actuator topic to use (default: positions when recorded)')
+                        help='actuator topic to use (default: setpoints when recorded)')
     parser.add_argument('--sample-time', type=float, metavar='S',
                         help='sample time in s (default: from plant_sim/status or the plan)')
     parser.add_argument('--response', choices=RESPONSE_FORMS, default='damped_cosine',

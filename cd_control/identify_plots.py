@@ -41,7 +41,7 @@ def _responses(ident: Identification, units: Dict[str, str], path: Path) -> None
     for ax in axes.ravel()[rows.size:]:
         ax.axis('off')
     for ax in axes[:, 0]:
-        ax.set_ylabel(f"response [{units['measurement']}/{units['actuator']}]")
+        ax.set_ylabel(f"response [{units['measurement']} per {units['actuator']}]", fontsize=7)
     axes.ravel()[0].legend(fontsize=8)
     fig.tight_layout()
     FigureCanvasAgg(fig)

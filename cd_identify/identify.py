@@ -126,11 +126,24 @@ class Identification:
                              'noise_std': self.noise_std, 'peak_response_per_gain': peak,
                              'r_squared': self.quality['r_squared'],
                              'notes': list(self.notes)}
-        return out
+        return _plain(out)
 
     def model(self) -> CdModel:
         """Return the identified model as :func:`cd_core.model.load_model` would."""
         return model_from_dict(self.model_dict())
+
+
+def _plain(value: Any) -> Any:
+    """Return ``value`` with numpy scalars as Python numbers (for YAML), recursively."""
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    if isinstance(value, np.integer):
+        return int(value)
+    if isinstance(value, np.floating):
+        return float(value)
+    return value
 
 
 def _defaults(data: ExperimentData, options: IdentifyOptions) -> tuple:

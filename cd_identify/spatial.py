@@ -27,6 +27,8 @@ from scipy import stats
 
 __all__ = ['SIGNIFICANCE', 'SpatialFit', 'fit_spatial', 'windows']
 
+#: Divergences b the spatial fit starts from (the best fit is kept).
+DIVERGENCE_STARTS = (0.05, 0.25, 0.5)
 #: False-alarm probability of the test 'this window holds a response, not only noise'.
 SIGNIFICANCE = 1e-6
 
@@ -289,9 +291,15 @@ def fit_spatial(responses: np.ndarray, response_se: np.ndarray, groups: Sequence
     low = np.array([0.5, 0.0, 0.0])
     high = np.array([4.0 * reach, 50.0, 2.0, reach / 2.0])
     weight = win.mask / win.scale[:, None]
-    shape, gains, shifts, residual, blocks = _solve(
-        np.array([xi0, 0.5, 0.05]), peaks.copy(), np.zeros(peaks.size), win, weight, low,
-        high)
+    # b = 0 is a saddle (d b(x)/d b = 0 there), where a descent can stall: start from
+    # several divergences, each with the width its first zero crossing implies.
+    best = None
+    for b0 in DIVERGENCE_STARTS:
+        start = np.array([max(xi0 * 0.5 / (0.5 + b0), low[0]), 0.5, b0])
+        fit = _solve(start, peaks.copy(), np.zeros(peaks.size), win, weight, low, high)
+        if best is None or np.sum(fit[3] ** 2) < np.sum(best[3] ** 2):
+            best = fit
+    shape, gains, shifts, residual, blocks = best
     shape_se, local_se = _standard_errors(blocks, residual, 3 + 2 * peaks.size)
     fitted = _model(shape, gains, shifts, win)
     data = win.values[win.mask]
