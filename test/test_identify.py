@@ -124,7 +124,7 @@ def test_new_forms_load_in_simulator_design_and_controller(tmp_path):
 
 
 def test_paper_machine_identified_within_tolerances(paper):
-    """theta exact, tau 5 %, zero crossing 5 %, centres 0.5 lane RMS, gains 5 %."""
+    """Dead time exact, tau 5 %, zero crossing 5 %, centres 0.5 lane RMS, gains 5 %."""
     model, ident = paper
     result = compare_with(ident, model)
     assert ident.dynamics.delay_samples == 6
@@ -207,7 +207,7 @@ def test_one_bump_keeps_the_prior_mapping_and_says_so():
 
 
 def test_bad_data_is_refused():
-    """NaN profiles and mismatched sizes are refused with the reason."""
+    """Profiles with NaN and mismatched sizes are refused with the reason."""
     profiles = np.zeros((20, 10))
     profiles[3, 2] = np.nan
     with pytest.raises(IdentifyError, match='NaN'):
