@@ -19,12 +19,13 @@ import sys
 from typing import Dict, List, Optional
 
 from cd_control.cli import OneLineParser, write_json
-from cd_control.identify_bag import INPUT_SOURCES, read_experiment
+from cd_control.identify_bag import BagExperiment, INPUT_SOURCES, read_experiment
 from cd_core.model import load_model, ModelError
 from cd_core.model_forms import ModelUnits
-from cd_identify.data import IdentifyError
+from cd_identify.data import Excitation, IdentifyError
 from cd_identify.identify import DRIFT_MODELS, identify, IdentifyOptions, RESPONSE_FORMS
 from cd_identify.report import report_dict
+import numpy as np
 from rclpy.utilities import remove_ros_args
 import yaml
 
@@ -71,6 +72,25 @@ def _units(args: argparse.Namespace, prior_units: ModelUnits, experiment: Dict) 
                       prior_units.lane_width_mm, prior_units.actuator_spacing_mm)
 
 
+def _dither(experiment: BagExperiment) -> Optional[Excitation]:
+    """Return the recorded dither of a closed-loop test (None for open-loop bump tests)."""
+    plan = experiment.experiment.get('plan', {})
+    if experiment.experiment.get('mode') != 'dither' or 'signals' not in plan:
+        return None
+    try:
+        signals = np.asarray(plan['signals'], dtype=float)
+        groups = [np.asarray(g, dtype=int) for g in plan['groups']]
+    except (TypeError, ValueError) as err:
+        raise IdentifyError(f'bump_test/experiment holds an unreadable dither: {err}') from err
+    n = experiment.data.n_samples
+    if signals.ndim != 2 or signals.shape[1] != len(groups):
+        raise IdentifyError('bump_test/experiment dither signals do not match its groups')
+    # Sample 0 of the plan answered the first recorded profile; past its end the dither is 0.
+    fitted = np.zeros((n, signals.shape[1]))
+    fitted[:min(n, signals.shape[0])] = signals[:n]
+    return Excitation(fitted, groups)
+
+
 def _write_atomically(path: Path, text: str) -> None:
     tmp = path.with_name(path.name + '.tmp')
     tmp.write_text(text, encoding='utf8')
@@ -100,7 +120,8 @@ def run_identify(args: argparse.Namespace) -> Dict:
     options = IdentifyOptions(max_delay_samples=args.max_delay_samples,
                               reach_lanes=args.reach_lanes, drift=args.drift,
                               response=args.response, units=units, name=args.name,
-                              prior_centres=None if prior is None else prior.actuator_centres)
+                              prior_centres=None if prior is None else prior.actuator_centres,
+                              known_excitation=_dither(experiment))
     ident = identify(experiment.data, options)
     model_text = yaml.safe_dump(ident.model_dict(), sort_keys=False)
     ident.model()  # the file must load: raises ModelError before anything is written

@@ -23,7 +23,7 @@ import math
 from typing import Tuple
 
 import numpy as np
-from scipy import optimize, signal
+from scipy import linalg, optimize, signal
 
 __all__ = ['DynamicsFit', 'fit_dynamics', 'fopdt_filter', 'profiled_sse']
 
@@ -97,8 +97,14 @@ def profiled_sse(projected: np.ndarray, total: float, signals: np.ndarray, theta
     their squared norm.
     """
     z = _centre(fopdt_filter(signals, theta_s, tau_s, sample_time_s), difference)
-    q, _ = np.linalg.qr(z)
-    return total - float(np.sum((q.T @ projected) ** 2))
+    gram, cross = z.T @ z, z.T @ projected
+    # ||P_Z Y||^2 = tr(Y^T Z (Z^T Z)^-1 Z^T Y): matrix products instead of a QR per trial.
+    try:
+        factor = linalg.cho_factor(gram)
+        explained = float(np.sum(cross * linalg.cho_solve(factor, cross)))
+    except linalg.LinAlgError:
+        explained = float(np.sum(cross * (np.linalg.pinv(gram) @ cross)))
+    return total - explained
 
 
 def _best_tau(objective, tau_bounds: Tuple[float, float]) -> Tuple[float, float]:

@@ -70,9 +70,12 @@ class BumpPlan:
 
     def describe(self) -> dict:
         """Return the plan as JSON-ready data (recorded beside the experiment)."""
-        return {'mode': self.mode, 'n_samples': self.n_samples,
-                'groups': [g.tolist() for g in self.groups],
-                'amplitude': float(np.max(np.abs(self.signals))) if self.signals.size else 0.0}
+        out = {'mode': self.mode, 'n_samples': self.n_samples,
+               'groups': [g.tolist() for g in self.groups],
+               'amplitude': float(np.max(np.abs(self.signals))) if self.signals.size else 0.0}
+        if self.mode == 'dither':  # identify separates the dither from the controller's moves
+            out['signals'] = self.signals.tolist()
+        return out
 
 
 def _comb(n: int, first: int, spacing: int) -> np.ndarray:

@@ -67,6 +67,11 @@ class IdentifyOptions:
         Units and geometry copied into the model file.
     name : str
         Model name.
+    known_excitation : Excitation or None
+        Closed loop: the dither (groups and signals) that was added to the controller's
+        setpoints. The rest of the input deviation (the controller's moves) enters the fit as
+        its ``nuisance_components`` leading principal components, each with a free response,
+        so the dither responses are estimated with the controller's effect regressed out.
 
     """
 
@@ -78,6 +83,8 @@ class IdentifyOptions:
     prior_centres: Optional[np.ndarray] = None
     units: ModelUnits = field(default_factory=ModelUnits)
     name: str = 'identified'
+    known_excitation: Optional[Excitation] = None
+    nuisance_components: int = 12
 
 
 @dataclass
@@ -168,9 +175,31 @@ def _centred(values: np.ndarray, difference: bool) -> np.ndarray:
     return values - values.mean(axis=0)
 
 
-def _responses(data: ExperimentData, exc: Excitation, dyn: DynamicsFit, difference: bool):
+def _regressors(data: ExperimentData, options: IdentifyOptions, notes: List[str]) -> tuple:
+    """Return the excitation and every input signal (the excitation's first, then nuisance)."""
+    if options.known_excitation is None:
+        exc = find_excitation(data)
+        return exc, exc.signals
+    exc = options.known_excitation
+    if exc.signals.shape[0] != data.n_samples:
+        raise IdentifyError(f'the dither has {exc.signals.shape[0]} samples, the data '
+                            f'{data.n_samples}')
+    offsets = np.zeros_like(data.inputs)
+    for g, group in enumerate(exc.groups):
+        offsets[:, group] += exc.signals[:, [g]]
+    rest = data.inputs - data.inputs[0] - offsets
+    left, values, _ = np.linalg.svd(rest, full_matrices=False)
+    r = min(options.nuisance_components, int(np.sum(values > 1e-9 * max(values[0], 1e-300))))
+    captured = float(np.sum(values[:r] ** 2) / max(np.sum(values ** 2), 1e-300))
+    notes.append(f'closed loop: the controller moves enter as {r} principal components '
+                 f'({captured:.1%} of their energy); the dither responses are fitted')
+    return exc, np.column_stack([exc.signals, left[:, :r] * values[:r]])
+
+
+def _responses(data: ExperimentData, signals: np.ndarray, dyn: DynamicsFit,
+               difference: bool):
     """Return H (m x q), its standard error per column, the residual and the regressors."""
-    z = _centred(fopdt_filter(exc.signals, dyn.theta_s, dyn.tau_s, data.sample_time_s),
+    z = _centred(fopdt_filter(signals, dyn.theta_s, dyn.tau_s, data.sample_time_s),
                  difference)
     y = _centred(data.profiles, difference)
     coef, *_ = np.linalg.lstsq(z, y, rcond=None)
@@ -201,15 +230,17 @@ def _all_gains(n: int, actuators: np.ndarray, gains: np.ndarray, notes: List[str
     return full, identified
 
 
-def _quality(data, exc, dyn, sp, gains, mapping, difference) -> Dict[str, float]:
-    """R^2 and residual 2-sigma of the whole parametric model (whole-sample dead time)."""
+def _quality(data, exc, signals, responses, dyn, sp, gains, mapping, difference
+             ) -> Dict[str, float]:
+    """R^2 and residual 2-sigma of the parametric model (whole-sample dead time)."""
     lanes = np.arange(data.n_lanes, dtype=float)
     cols = []
     for group in exc.groups:
         c = mapping.centres[group]
         cols.append(sp.shape(lanes[:, None] - c[None, :]) @ gains[group])
-    h = np.column_stack(cols)
-    z = _centred(fopdt_filter(exc.signals, dyn.delay_samples * data.sample_time_s, dyn.tau_s,
+    # Nuisance (closed-loop controller) components keep their nonparametric responses.
+    h = np.column_stack(cols + [responses[:, len(exc.groups):]])
+    z = _centred(fopdt_filter(signals, dyn.delay_samples * data.sample_time_s, dyn.tau_s,
                               data.sample_time_s), difference)
     y = _centred(data.profiles, difference)
     residual = y - z @ h.T
@@ -238,31 +269,33 @@ def identify(data: ExperimentData, options: Optional[IdentifyOptions] = None) ->
     if options.drift not in DRIFT_MODELS:
         raise IdentifyError(f'drift model {options.drift!r} is not one of {DRIFT_MODELS}')
     max_delay, bounds, reach, prior = _defaults(data, options)
-    exc = find_excitation(data)
     notes: List[str] = []
+    exc, signals = _regressors(data, options, notes)
     difference = options.drift == 'difference'
-    dyn = fit_dynamics(data.profiles, exc.signals, data.sample_time_s, max_delay, bounds,
+    dyn = fit_dynamics(data.profiles, signals, data.sample_time_s, max_delay, bounds,
                        difference)
-    responses, se, residual, noise = _responses(data, exc, dyn, difference)
+    responses, se, residual, noise = _responses(data, signals, dyn, difference)
     if options.drift == 'auto' and _lag1(residual) > DRIFT_AUTOCORRELATION:
         notes.append(f'residual lag-1 autocorrelation {_lag1(residual):.2f} > '
                      f'{DRIFT_AUTOCORRELATION}: a drifting disturbance; fitted on first '
                      'differences')
         difference = True
-        dyn = fit_dynamics(data.profiles, exc.signals, data.sample_time_s, max_delay, bounds,
+        dyn = fit_dynamics(data.profiles, signals, data.sample_time_s, max_delay, bounds,
                            True)
-        responses, se, residual, noise = _responses(data, exc, dyn, True)
+        responses, se, residual, noise = _responses(data, signals, dyn, True)
     if abs(dyn.theta_s / data.sample_time_s - dyn.delay_samples) > 0.25:
         notes.append(f'dead time {dyn.theta_s:.1f} s is {dyn.theta_s / data.sample_time_s:.2f} '
                      f'samples; the model file rounds it to {dyn.delay_samples} (the simulator '
                      'and the design need whole samples)')
-    sp = fit_spatial(responses, se, exc.groups, prior, reach)
+    q = len(exc.groups)
+    sp = fit_spatial(responses[:, :q], se[:q], exc.groups, prior, reach)
     if sp.weak:
         notes.append(f'no response above the noise at bumped actuators {sp.weak[:20]}: not '
                      'fitted')
     mapping = fit_mapping(sp.actuators, sp.centres, sp.centres_se, prior)
     notes.extend(mapping.notes)
     gains, identified = _all_gains(data.n_actuators, sp.actuators, sp.gains, notes)
-    quality = _quality(data, exc, dyn, sp, gains, mapping, difference)
+    quality = _quality(data, exc, signals, responses, dyn, sp, gains, mapping, difference)
     return Identification(data, options, exc, dyn, 'difference' if difference else 'constant',
-                          responses, se, sp, mapping, gains, identified, noise, quality, notes)
+                          responses[:, :q], se[:q], sp, mapping, gains, identified, noise,
+                          quality, notes)

@@ -17,7 +17,7 @@ from cd_core.metrics import two_sigma
 from cd_core.model import load_model, model_from_dict
 from cd_core.model_forms import damped_cosine, mapping_basis, shrinkage_centres
 from cd_design.design import compute_design
-from cd_identify.data import ExperimentData, IdentifyError
+from cd_identify.data import Excitation, ExperimentData, IdentifyError
 from cd_identify.experiment import check_limits, ExperimentError, make_plan
 from cd_identify.identify import identify, IdentifyOptions
 from cd_identify.report import compare_with
@@ -226,3 +226,42 @@ def test_plan_returns_and_respects_limits():
         check_limits(plan, np.full(130, 4.0), ActuatorLimits(-5.0, 5.0))
     with pytest.raises(ExperimentError, match='bending'):
         check_limits(plan, np.zeros(130), ActuatorLimits(max_bending=1.0))
+
+
+def test_closed_loop_dither_recovers_the_model():
+    """
+    Closed loop: a dither on the running controller's setpoints identifies the model.
+
+    A PRBS of 0.2 (a fifth of the open-loop bump) rides on the setpoints; identification
+    regresses the controller's moves out.
+
+    What it recovers (measured): dead time exact, tau within 5 %, centres within 0.5 lane RMS,
+    gains within 10 % (not the open-loop 5 %: the dither is five times smaller), and a design
+    within 5 % of the true design's 2-sigma.
+    """
+    model = load_model('paper_machine')
+    design = compute_design(model, {'sample_time': T_S})
+    plan = make_plan('dither', 130, 0.2, 360, spacing=16, bit_samples=3, seed=7)
+    peak = 0.2 * float(np.max(np.abs(model.interaction_matrix())))
+    sim = PlantSimulator(model, SimulatorConfig(sample_time_s=T_S, noise_std=0.05 * peak,
+                                                seed=3))
+    controller = SvdController(design.u, design.v, design.modes, design.controlled)
+    controller.start(sim.actuator_positions)
+    profiles, inputs = [], []
+    for k in range(plan.n_samples):
+        profiles.append(sim.profile())
+        inputs.append(controller.update(profiles[-1]).setpoints + plan.offsets(k))
+        sim.step(inputs[-1])
+    data = ExperimentData(np.array(profiles), np.array(inputs), T_S)
+    with pytest.raises(IdentifyError, match='no response above the noise'):
+        identify(data)  # without the dither known, 130 collinear controller moves
+    ident = identify(data, IdentifyOptions(response='table',
+                                           known_excitation=Excitation(plan.signals,
+                                                                       plan.groups)))
+    result = compare_with(ident, model)
+    assert ident.dynamics.delay_samples == 6
+    assert abs(result['tau_relative_error']) < 0.05
+    assert result['centres_rms_lanes'] < 0.5
+    assert result['gain_max_relative_error'] < 0.10
+    assert closed_loop_2sigma(ident.model(), model) == pytest.approx(
+        closed_loop_2sigma(model, model), rel=0.05)
