@@ -1,0 +1,139 @@
+"""
+The ``bump_test`` node and the ``identify`` command on bags (issue 12, items 2, 3 and 6).
+
+plant_sim runs a model file written here (not shipped) in lockstep with noise; bump_test
+excites it and records the bag; ``identify`` fits it. Reference values are the true model's
+(test_identify.SHRUNK). Errors: another writer on actuator_setpoints, a plan beyond the limits,
+bags without inputs, with NaN, with profiles of different sizes: a clear message, no file.
+"""
+
+import json
+
+from cd_control.bump_test_node import BumpTestNode
+from cd_control.identify_bag import read_experiment
+from cd_control.identify_cli import main as identify_main
+from cd_control.recorder import BagRecorder, RecorderConfig
+from cd_core.codec import to_msg
+from cd_core.model import load_model
+from cd_plant_sim.node import DATA_QOS, PlantSimNode
+import numpy as np
+import pytest
+from rclpy.parameter import Parameter
+from rclpy.serialization import serialize_message
+from ros_harness import RosHarness
+from std_msgs.msg import Float64MultiArray
+from test_identify import SHRUNK
+import yaml
+
+ARRAY = 'std_msgs/msg/Float64MultiArray'
+
+
+@pytest.fixture
+def model_file(tmp_path):
+    """Write the unshipped shrinkage plant to a model file."""
+    path = tmp_path / 'shrunk.yaml'
+    path.write_text(yaml.safe_dump(SHRUNK))
+    return path
+
+
+def run_bump_test(model_file, bag, extra=(), probe_writer=False):
+    """Run plant_sim (lockstep, noise 0.05) and bump_test; return the outcome and positions."""
+    harness = RosHarness()
+    try:
+        harness.add(PlantSimNode(context=harness.context, parameter_overrides=[
+            Parameter('model', value=str(model_file)), Parameter('noise_std', value=0.05),
+            Parameter('disturbance', value='none'), Parameter('lockstep_timeout', value=0.0)]))
+        if probe_writer:
+            harness.probe.create_publisher(Float64MultiArray, 'actuator_setpoints', DATA_QOS)
+            harness.spin_until(lambda: harness.probe.count_subscribers('actuator_setpoints'))
+        node = harness.add(BumpTestNode(context=harness.context, parameter_overrides=[
+            Parameter('bag', value=str(bag)), Parameter('mode', value='prbs'),
+            Parameter('duration', value=4800.0), Parameter('bit_period', value=60.0),
+            Parameter('spacing', value=10), Parameter('pre', value=60.0),
+            Parameter('settle', value=400.0), Parameter('actuator_units', value='percent'),
+            Parameter('profile_units', value='g/m2'), *extra]))
+        return harness.spin_for(node.done, 60.0), node
+    finally:
+        harness.close()
+
+
+@pytest.mark.parametrize('storage', ['mcap', 'sqlite3'])
+def test_bump_test_then_identify(model_file, tmp_path, storage, capsys):
+    """The chain of executables identifies the unshipped plant within the issue's tolerances."""
+    bag = tmp_path / 'bump'
+    outcome, node = run_bump_test(model_file, bag, [Parameter('storage', value=storage)])
+    assert outcome == 'done'
+    experiment = read_experiment(bag)
+    inputs = experiment.data.inputs
+    np.testing.assert_array_equal(inputs[-1], node.start_positions)  # back where they were
+    assert np.max(np.abs(inputs - node.start_positions)) == pytest.approx(1.0, abs=1e-12)
+    out = tmp_path / 'model.yaml'
+    assert identify_main([str(bag), '--out', str(out)]) == 0
+    true, identified = load_model(model_file), load_model(out)
+    assert identified.theta_s == true.theta_s  # 4 samples of 20 s, exactly
+    assert identified.tau_s == pytest.approx(true.tau_s, rel=0.05)
+    assert identified.damped_cosine.width_lanes == pytest.approx(13.0, rel=0.05)
+    rms = np.sqrt(np.mean((identified.actuator_centres - true.actuator_centres) ** 2))
+    assert rms < 0.5
+    peak_true = np.max(true.interaction_matrix(), axis=0)
+    peak_ident = np.max(identified.interaction_matrix(), axis=0)
+    np.testing.assert_allclose(peak_ident, peak_true, rtol=0.05)
+    assert identified.units.measurement == 'g/m2'
+    report = json.loads((tmp_path / 'model_report' / 'identification.json').read_text())
+    assert report['units'] == {'actuator': 'percent', 'measurement': 'g/m2'}
+    assert sorted(report['plots']) == ['mapping.png', 'residuals.png', 'responses.png',
+                                       'step_response.png']
+    assert 'g/m2' in capsys.readouterr().out
+
+
+def test_bump_test_refuses_a_second_writer(model_file, tmp_path):
+    """Another publisher of actuator_setpoints: bump_test refuses and records nothing."""
+    outcome, _ = run_bump_test(model_file, tmp_path / 'bag', probe_writer=True)
+    assert outcome.startswith('refused') and 'test_probe' in outcome
+    assert not (tmp_path / 'bag').exists()
+
+
+def test_bump_test_refuses_a_plan_beyond_the_limits(model_file, tmp_path):
+    """A bump that would leave the actuator range is refused before anything moves."""
+    outcome, _ = run_bump_test(model_file, tmp_path / 'bag',
+                               [Parameter('actuator_max', value=0.5)])
+    assert outcome.startswith('refused') and 'outside' in outcome
+
+
+def write_bag(path, profiles, setpoints=None):
+    """Write a bag of profile (and setpoint) messages, one per 20 s."""
+    recorder = BagRecorder(RecorderConfig(path))
+    recorder.start()
+    recorder.add_topic('/profile', ARRAY)
+    if setpoints is not None:
+        recorder.add_topic('/actuator_setpoints', ARRAY)
+    for k, profile in enumerate(profiles):
+        recorder.write('/profile', k * 20 * 10 ** 9, serialize_message(to_msg(profile)))
+        if setpoints is not None:
+            recorder.write('/actuator_setpoints', k * 20 * 10 ** 9 + 1,
+                           serialize_message(to_msg(setpoints[k], 'actuator')))
+    recorder.close()
+
+
+@pytest.mark.parametrize('case, reason', [
+    ('no_inputs', 'neither actuator_positions nor actuator_setpoints'),
+    ('nan', 'NaN'),
+    ('sizes', 'different sizes'),
+    ('missing', 'no such bag'),
+    ('still', 'no excitation')])
+def test_identify_refuses_bad_bags(tmp_path, capsys, case, reason):
+    """A bag identify cannot use: exit 1, the reason on one line, no model file."""
+    bag = tmp_path / 'bag'
+    profiles = [np.zeros(40) for _ in range(30)]
+    setpoints = [np.zeros(8) for _ in range(30)]
+    if case == 'nan':
+        profiles[5][3] = np.nan
+    if case == 'sizes':
+        profiles[7] = np.zeros(41)
+    if case != 'missing':
+        write_bag(bag, profiles, None if case == 'no_inputs' else setpoints)
+    out = tmp_path / 'model.yaml'
+    assert identify_main([str(bag), '--out', str(out)]) == 1
+    err = capsys.readouterr().err
+    assert reason in err and err.count('\n') == 1
+    assert not out.exists() and not (tmp_path / 'model_report').exists()
