@@ -23,6 +23,7 @@ import threading
 import time
 from typing import Any, Dict, List, Optional, Sequence, TextIO
 
+from cd_control import demo_identify
 from cd_control.analysis import analyze, BagError
 from cd_control.bringup import split_argv, StopSignals
 from cd_control.cli import write_json
@@ -243,7 +244,10 @@ def main(argv: Optional[List[str]] = None) -> int:
     if args.list:
         for name in list_scenarios():
             print(f'{name:20s} {load_scenario(name).description}')
+        print(f'{demo_identify.NAME:20s} {demo_identify.DESCRIPTION}')
         return 0
+    if args.scenario == demo_identify.NAME:
+        return demo_identify.main_from_args(args, sys.stderr)
     try:
         scenario = load_scenario(args.scenario)
     except ScenarioError as err:

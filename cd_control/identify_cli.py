@@ -16,23 +16,25 @@ import math
 import os
 from pathlib import Path
 import sys
-from typing import Dict, List, Optional
+from typing import Dict, List, Optional, Tuple
 
 from cd_control.cli import OneLineParser, write_json
 from cd_control.identify_bag import BagExperiment, INPUT_SOURCES, read_experiment
 from cd_core.model import load_model, ModelError
 from cd_core.model_forms import ModelUnits
 from cd_identify.data import Excitation, IdentifyError
-from cd_identify.identify import DRIFT_MODELS, identify, IdentifyOptions, RESPONSE_FORMS
+from cd_identify.identify import (DRIFT_MODELS, Identification, identify, IdentifyOptions,
+                                  RESPONSE_FORMS)
 from cd_identify.report import report_dict
 import numpy as np
 from rclpy.utilities import remove_ros_args
 import yaml
 
-__all__ = ['main', 'run_identify']
+__all__ = ['build_parser', 'main', 'run_identify']
 
 
-def _parser() -> argparse.ArgumentParser:
+def build_parser() -> argparse.ArgumentParser:
+    """Return the parser of ``identify``'s arguments."""
     parser = OneLineParser(prog='identify', description='Identify a CD process model '
                            '(dynamics, spatial response, mapping, gains) from a bump-test bag.')
     parser.add_argument('bag', type=Path, help='bag folder (or .mcap/.db3 file)')
@@ -97,9 +99,9 @@ def _write_atomically(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
-def run_identify(args: argparse.Namespace) -> Dict:
+def run_identify(args: argparse.Namespace) -> Tuple[Dict, Identification]:
     """
-    Identify from ``args.bag`` and write the model and the report; return the report dict.
+    Identify from ``args.bag``, write the model and the report; return the report and the fit.
 
     Raises
     ------
@@ -143,7 +145,7 @@ def run_identify(args: argparse.Namespace) -> Dict:
     _write_atomically(args.out, '# Identified by cd_control identify from ' + str(args.bag) +
                       '\n' + model_text)
     report['report_dir'] = str(report_dir)
-    return report
+    return report, ident
 
 
 def summary_lines(report: Dict) -> List[str]:
@@ -170,7 +172,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     """Run ``identify``; 0 when the model is written, 1 when it cannot be, 2 for bad args."""
     full = ['identify', *(sys.argv[1:] if argv is None else argv)]
     try:
-        args = _parser().parse_args(remove_ros_args(full)[1:])
+        args = build_parser().parse_args(remove_ros_args(full)[1:])
     except SystemExit as exit_:
         return int(exit_.code or 0)
     except Exception as err:  # noqa: B902 - rcl reports bad --ros-args as RCLError types
@@ -181,7 +183,7 @@ def main(argv: Optional[List[str]] = None) -> int:
         print('identify: error: --sample-time must be positive', file=sys.stderr)
         return 2
     try:
-        report = run_identify(args)
+        report, _ = run_identify(args)
     except (IdentifyError, ModelError) as err:
         print(f'identify: {err}'.replace('\n', ' '), file=sys.stderr)
         return 1

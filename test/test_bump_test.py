@@ -137,3 +137,19 @@ def test_identify_refuses_bad_bags(tmp_path, capsys, case, reason):
     err = capsys.readouterr().err
     assert reason in err and err.count('\n') == 1
     assert not out.exists() and not (tmp_path / 'model_report').exists()
+
+
+def test_demo_identify_chain(tmp_path, capsys):
+    """The demo scenario: identified against true within tolerances, loop within 5 %."""
+    from cd_control.demo_identify import run_identify_chain, TRUE_MODEL
+    import sys
+    result = run_identify_chain(tmp_path, 20.0, sys.stderr)
+    compare = result['compare']
+    assert compare['delay_samples'] == compare['true_delay_samples'] == 5
+    assert abs(compare['tau_relative_error']) < 0.05
+    assert compare['centres_rms_lanes'] < 0.5
+    assert compare['gain_max_relative_error'] < 0.05
+    width = result['report']['response']['damped_cosine']['width_lanes']
+    assert width == pytest.approx(TRUE_MODEL['response']['width_lanes'], rel=0.05)
+    assert result['two_sigma_identified'] == pytest.approx(result['two_sigma_true'], rel=0.05)
+    assert 'identified' in capsys.readouterr().out
