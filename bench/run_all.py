@@ -10,7 +10,7 @@ import runpy
 import sys
 
 HERE = Path(__file__).resolve().parent
-BENCHMARKS = ['bench_design', 'bench_controller', 'bench_mimo']
+BENCHMARKS = ['bench_design', 'bench_controller', 'bench_mimo', 'bench_identify']
 
 
 def main(argv: list) -> int:

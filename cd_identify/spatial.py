@@ -165,10 +165,11 @@ def _jacobians(shape, gains, shifts, win, weight):
 
 def _normal_blocks(j_shape, j_gain, j_shift):
     """Return the arrowhead blocks of J^T J: A (3 x 3), B (K x 3 x 2), D (K x 2 x 2)."""
-    a = np.einsum('kwi,kwj->ij', j_shape, j_shape)
     local = np.stack([j_gain, j_shift], axis=-1)
-    b = np.einsum('kwi,kwj->kij', j_shape, local)
-    d = np.einsum('kwi,kwj->kij', local, local)
+    shape_t = j_shape.transpose(0, 2, 1)
+    b = shape_t @ local  # batched matrix products: much faster than einsum here
+    d = local.transpose(0, 2, 1) @ local
+    a = (shape_t @ j_shape).sum(axis=0)
     return a, b, d, local
 
 
@@ -195,8 +196,8 @@ def _solve(start_shape, gains, shifts, win, weight, low, high, iterations=60):
     damping = 1e-3
     for _ in range(iterations):
         a, b, d, local = _normal_blocks(js, jg, jd)
-        g_shape = np.einsum('kwi,kw->i', js, residual)
-        g_local = np.einsum('kwi,kw->ki', local, residual)
+        g_shape = (js.transpose(0, 2, 1) @ residual[:, :, None]).sum(axis=0)[:, 0]
+        g_local = (local.transpose(0, 2, 1) @ residual[:, :, None])[:, :, 0]
         d_shape, d_local = _lm_step(a, b, d, g_shape, g_local, damping)
         new_shape = np.clip(shape + d_shape, low, high[:3])
         new_gains = gains + d_local[:, 0]
@@ -294,12 +295,14 @@ def fit_spatial(responses: np.ndarray, response_se: np.ndarray, groups: Sequence
     # b = 0 is a saddle (d b(x)/d b = 0 there), where a descent can stall: start from
     # several divergences, each with the width its first zero crossing implies.
     best = None
-    for b0 in DIVERGENCE_STARTS:
+    for b0 in DIVERGENCE_STARTS:  # a few steps from each start, then the best one on
         start = np.array([max(xi0 * 0.5 / (0.5 + b0), low[0]), 0.5, b0])
-        fit = _solve(start, peaks.copy(), np.zeros(peaks.size), win, weight, low, high)
+        fit = _solve(start, peaks.copy(), np.zeros(peaks.size), win, weight, low, high,
+                     iterations=8)
         if best is None or np.sum(fit[3] ** 2) < np.sum(best[3] ** 2):
             best = fit
-    shape, gains, shifts, residual, blocks = best
+    shape, gains, shifts, residual, blocks = _solve(best[0], best[1], best[2], win, weight,
+                                                    low, high)
     shape_se, local_se = _standard_errors(blocks, residual, 3 + 2 * peaks.size)
     fitted = _model(shape, gains, shifts, win)
     data = win.values[win.mask]
