@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 from rclpy.parameter import Parameter
 from rclpy.serialization import serialize_message
-from ros_harness import RosHarness
+from ros_harness import json_of, RosHarness
 from std_msgs.msg import Float64MultiArray
 from test_identify import SHRUNK
 import yaml
@@ -153,3 +153,40 @@ def test_demo_identify_chain(tmp_path, capsys):
     assert width == pytest.approx(TRUE_MODEL['response']['width_lanes'], rel=0.05)
     assert result['two_sigma_identified'] == pytest.approx(result['two_sigma_true'], rel=0.05)
     assert 'identified' in capsys.readouterr().out
+
+
+def test_takeover_disables_the_controller_and_hands_back(tmp_path):
+    """A relayed controller is disabled during the bumps and enabled again afterwards."""
+    from cd_control.controller_node import SvdControllerNode
+    from cd_design.node import DesignNode
+    from rclpy.parameter_client import AsyncParameterClient
+    from std_msgs.msg import String
+    world = RosHarness()
+    try:
+        world.add(DesignNode(context=world.context))
+        controller = world.add(SvdControllerNode(context=world.context, cli_args=[
+            '--ros-args', '-r', 'actuator_setpoints:=controller/actuator_setpoints']))
+        status = world.collect(String, 'controller/status', DATA_QOS)
+        client = AsyncParameterClient(world.probe, 'svd_controller')
+        assert client.wait_for_services(timeout_sec=10.0)
+        bump = world.add(BumpTestNode(context=world.context, parameter_overrides=[
+            Parameter('bag', value=str(tmp_path / 'bag')), Parameter('mode', value='spaced'),
+            Parameter('amplitude', value=0.5), Parameter('duration', value=200.0),
+            Parameter('settle', value=200.0), Parameter('pre', value=40.0),
+            Parameter('takeover', value=True)]))
+        # plant_sim last: in lockstep its first profile must find bump_test listening.
+        plant = world.add(PlantSimNode(context=world.context, parameter_overrides=[
+            Parameter('lockstep_timeout', value=0.0)]))
+        assert world.spin_for(bump.done, 60.0) == 'done'
+        end = plant.sim.step_index
+        world.spin_until(lambda: plant.sim.step_index >= end + 10)
+        states = [json_of(s)['state'] for s in status]
+        assert any(s.startswith('disabled') for s in states)
+        assert states[-1] == 'running' and controller.get_parameter('enabled').value
+        assert bump.state == 'relaying'
+    finally:
+        world.close()
+    experiment = read_experiment(tmp_path / 'bag')
+    deviation = experiment.data.inputs - bump.start_positions
+    np.testing.assert_allclose(np.abs(deviation).max(), 0.5, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(experiment.data.inputs[-1], bump.start_positions)
