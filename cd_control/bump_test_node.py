@@ -14,9 +14,11 @@ every setpoint also passes :meth:`cd_core.limits.ActuatorLimits.apply`.
 
 A controller. bump_test refuses to start while another node publishes ``actuator_setpoints``
 (it names it): two writers on one actuator array is never safe. To test under a running
-controller, remap the controller's output into bump_test
-(``svd_controller --ros-args -r actuator_setpoints:=controller/actuator_setpoints``): bump_test
-then relays those setpoints to the plant. In the bump modes it takes over only with
+controller, remap the controller's output and its positions input into bump_test
+(``svd_controller --ros-args -r actuator_setpoints:=controller/actuator_setpoints -r
+actuator_positions:=controller/actuator_positions``): bump_test then relays the setpoints to the
+plant and the positions to the controller (in dither mode without the dither, so that the
+controller does not re-anchor on, and integrate, each dither step). In the bump modes it takes over only with
 ``takeover:=true``: it sets the controller's ``enabled:=false`` (the controller holds), runs the
 bumps, returns the actuators to where they were, and sets ``enabled:=true``; the controller
 re-anchors on the actuator positions when enabled, so the hand-back is bumpless. In ``dither``
@@ -90,6 +92,8 @@ PARAMETERS = (
               read_only=True),
     ParamSpec('input_topic', 'controller/actuator_setpoints', 'Relayed controller setpoints',
               read_only=True),
+    ParamSpec('positions_topic', 'controller/actuator_positions', 'Positions relayed to the '
+              'controller (in dither mode without the dither)', read_only=True),
     ParamSpec('actuator_units', '', 'Actuator units, recorded with the plan', read_only=True),
     ParamSpec('profile_units', '', 'Profile units, recorded with the plan', read_only=True),
 ) + actuator_limit_specs(('actuator_min', 'actuator_max', 'max_move', 'max_bending'),
@@ -145,6 +149,9 @@ class BumpTestNode(Node):
         self.create_subscription(Float64MultiArray, v['input_topic'], self._on_relayed,
                                  DATA_QOS)
         self._params = AsyncParameterClient(self, v['controller'])
+        self._pub_positions = self.create_publisher(Float64MultiArray, v['positions_topic'],
+                                                    DATA_QOS)
+        self._sent: List[tuple] = []  # (setpoints, dither offsets) of the last few samples
 
     # -- inputs -----------------------------------------------------------------------------
 
@@ -161,8 +168,23 @@ class BumpTestNode(Node):
             self.get_logger().warning(str(err), throttle_duration_sec=5.0)
             return
         self._record('actuator_positions', msg)
+        self._relay_positions(self._positions)
         if self.state == 'waiting':
             self._advance()  # a profile may be waiting for the first positions
+
+    def _relay_positions(self, positions: np.ndarray) -> None:
+        """
+        Send the controller the positions, in dither mode without the dither.
+
+        A controller that sees its actuators somewhere it did not put them re-anchors there,
+        which would add each dither step into its own setpoints; without the dither it sees
+        the positions it commanded, and the dither's effect on the profile as a disturbance.
+        """
+        offset = 0.0
+        if self._sent:
+            gaps = [np.max(np.abs(positions - sent)) for sent, _ in self._sent]
+            offset = self._sent[int(np.argmin(gaps))][1]
+        self._pub_positions.publish(codec.to_msg(positions - offset, ('actuator',)))
 
     def _on_relayed(self, msg: Float64MultiArray) -> None:
         try:
@@ -248,9 +270,11 @@ class BumpTestNode(Node):
         return self.start_positions if self.values['mode'] != 'dither' or self._relayed is None \
             else self._relayed
 
-    def _publish(self, target: np.ndarray) -> None:
+    def _publish(self, target: np.ndarray, offsets: float = 0.0) -> None:
         previous = self._positions if self._positions is not None else target
         setpoints = self.limits.apply(target, previous)
+        if self.values['mode'] == 'dither':
+            self._sent = (self._sent + [(setpoints, offsets)])[-4:]
         msg = codec.to_msg(setpoints, ('actuator',))
         self._pub.publish(msg)
         self._record('actuator_setpoints', msg)
@@ -261,7 +285,8 @@ class BumpTestNode(Node):
             return self._finish()
         base = self.start_positions if self.values['mode'] != 'dither' or \
             self._relayed is None else self._relayed
-        self._publish(base + self.plan.offsets(self._k))
+        offsets = self.plan.offsets(self._k)
+        self._publish(base + offsets, offsets if self.values['mode'] == 'dither' else 0.0)
         self._k += 1
 
     def _finish(self) -> None:

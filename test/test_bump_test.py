@@ -155,8 +155,8 @@ def test_demo_identify_chain(tmp_path, capsys):
     assert 'identified' in capsys.readouterr().out
 
 
-def test_takeover_disables_the_controller_and_hands_back(tmp_path):
-    """A relayed controller is disabled during the bumps and enabled again afterwards."""
+def relayed_loop(bump_parameters, seconds_after=200.0):
+    """Run design, svd_controller (relayed), bump_test and plant_sim; return what happened."""
     from cd_control.controller_node import SvdControllerNode
     from cd_design.node import DesignNode
     from rclpy.parameter_client import AsyncParameterClient
@@ -165,28 +165,54 @@ def test_takeover_disables_the_controller_and_hands_back(tmp_path):
     try:
         world.add(DesignNode(context=world.context))
         controller = world.add(SvdControllerNode(context=world.context, cli_args=[
-            '--ros-args', '-r', 'actuator_setpoints:=controller/actuator_setpoints']))
+            '--ros-args', '-r', 'actuator_setpoints:=controller/actuator_setpoints',
+            '-r', 'actuator_positions:=controller/actuator_positions']))
         status = world.collect(String, 'controller/status', DATA_QOS)
         client = AsyncParameterClient(world.probe, 'svd_controller')
         assert client.wait_for_services(timeout_sec=10.0)
-        bump = world.add(BumpTestNode(context=world.context, parameter_overrides=[
-            Parameter('bag', value=str(tmp_path / 'bag')), Parameter('mode', value='spaced'),
-            Parameter('amplitude', value=0.5), Parameter('duration', value=200.0),
-            Parameter('settle', value=200.0), Parameter('pre', value=40.0),
-            Parameter('takeover', value=True)]))
+        bump = world.add(BumpTestNode(context=world.context,
+                                      parameter_overrides=bump_parameters))
         # plant_sim last: in lockstep its first profile must find bump_test listening.
         plant = world.add(PlantSimNode(context=world.context, parameter_overrides=[
-            Parameter('lockstep_timeout', value=0.0)]))
-        assert world.spin_for(bump.done, 60.0) == 'done'
+            Parameter('lockstep_timeout', value=0.0), Parameter('noise_std', value=0.01)]))
+        outcome = world.spin_for(bump.done, 120.0)
         end = plant.sim.step_index
-        world.spin_until(lambda: plant.sim.step_index >= end + 10)
+        world.spin_until(lambda: plant.sim.step_index >= end + seconds_after / 20.0)
         states = [json_of(s)['state'] for s in status]
-        assert any(s.startswith('disabled') for s in states)
-        assert states[-1] == 'running' and controller.get_parameter('enabled').value
-        assert bump.state == 'relaying'
+        return outcome, bump, states, controller.get_parameter('enabled').value
     finally:
         world.close()
+
+
+def test_takeover_disables_the_controller_and_hands_back(tmp_path):
+    """A relayed controller is disabled during the bumps and enabled again afterwards."""
+    outcome, bump, states, enabled = relayed_loop([
+        Parameter('bag', value=str(tmp_path / 'bag')), Parameter('mode', value='spaced'),
+        Parameter('amplitude', value=0.5), Parameter('duration', value=200.0),
+        Parameter('settle', value=200.0), Parameter('pre', value=40.0),
+        Parameter('takeover', value=True)])
+    assert outcome == 'done' and bump.state == 'relaying'
+    assert any(s.startswith('disabled') for s in states)
+    assert states[-1] == 'running' and enabled
     experiment = read_experiment(tmp_path / 'bag')
     deviation = experiment.data.inputs - bump.start_positions
     np.testing.assert_allclose(np.abs(deviation).max(), 0.5, rtol=0, atol=1e-12)
     np.testing.assert_array_equal(experiment.data.inputs[-1], bump.start_positions)
+
+
+def test_dither_under_the_running_controller_then_identify(tmp_path):
+    """Closed loop through the nodes: dither on the relayed controller, then identify."""
+    bag, out = tmp_path / 'bag', tmp_path / 'model.yaml'
+    outcome, bump, states, enabled = relayed_loop([
+        Parameter('bag', value=str(bag)), Parameter('mode', value='dither'),
+        Parameter('amplitude', value=0.2), Parameter('duration', value=7200.0),
+        Parameter('bit_period', value=60.0), Parameter('settle', value=0.0),
+        Parameter('pre', value=0.0)], seconds_after=0.0)
+    assert outcome == 'done' and enabled
+    assert 'disabled: holding the actuators' not in states  # the controller kept running
+    assert identify_main([str(bag), '--out', str(out), '--response', 'table']) == 0
+    identified, true = load_model(out), load_model('paper_machine')
+    assert identified.theta_s == true.theta_s
+    assert identified.tau_s == pytest.approx(true.tau_s, rel=0.05)
+    rms = np.sqrt(np.mean((identified.actuator_centres - true.actuator_centres) ** 2))
+    assert rms < 0.5
