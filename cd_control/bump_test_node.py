@@ -18,8 +18,8 @@ controller, remap the controller's output and its positions input into bump_test
 (``svd_controller --ros-args -r actuator_setpoints:=controller/actuator_setpoints -r
 actuator_positions:=controller/actuator_positions``): bump_test then relays the setpoints to the
 plant and the positions to the controller (in dither mode without the dither, so that the
-controller does not re-anchor on, and integrate, each dither step). In the bump modes it takes over only with
-``takeover:=true``: it sets the controller's ``enabled:=false`` (the controller holds), runs the
+controller does not re-anchor on, and integrate, each dither step). In the bump modes it takes
+over only with ``takeover:=true``: it sets the controller's ``enabled:=false`` (the controller holds), runs the
 bumps, returns the actuators to where they were, and sets ``enabled:=true``; the controller
 re-anchors on the actuator positions when enabled, so the hand-back is bumpless. In ``dither``
 mode the controller keeps running and the PRBS is added on top of its setpoints (closed-loop
