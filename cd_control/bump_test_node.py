@@ -19,12 +19,13 @@ controller, remap the controller's output and its positions input into bump_test
 actuator_positions:=controller/actuator_positions``): bump_test then relays the setpoints to the
 plant and the positions to the controller (in dither mode without the dither, so that the
 controller does not re-anchor on, and integrate, each dither step). In the bump modes it takes
-over only with ``takeover:=true``: it sets the controller's ``enabled:=false`` (the controller holds), runs the
-bumps, returns the actuators to where they were, and sets ``enabled:=true``; the controller
-re-anchors on the actuator positions when enabled, so the hand-back is bumpless. In ``dither``
-mode the controller keeps running and the PRBS is added on top of its setpoints (closed-loop
-identification). After the experiment it keeps relaying while the controller publishes, and
-exits 0 once nothing is left to relay (or on SIGINT/SIGTERM); a refusal exits 1 with one line.
+over only with ``takeover:=true``: it sets the controller's ``enabled:=false`` (the controller
+holds), runs the bumps, returns the actuators to where they were, and sets ``enabled:=true``;
+the controller re-anchors on the actuator positions when enabled, so the hand-back is
+bumpless. In ``dither`` mode the controller keeps running and the PRBS is added on top of its
+setpoints (closed-loop identification). After the experiment it keeps relaying while the
+controller publishes, and exits 0 once nothing is left to relay (or on SIGINT/SIGTERM); a
+refusal exits 1 with one line.
 """
 
 import argparse
