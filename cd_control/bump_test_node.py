@@ -122,7 +122,7 @@ class BumpTestNode(Node):
         super().__init__(NODE_NAME, **kwargs)
         self.values = v = declare_specs(self, PARAMETERS)
         if not v['bag']:
-            raise ParameterSpecError('bump_test needs bag:=DIR, the folder to record into')
+            raise ParameterSpecError('needs bag:=DIR, the folder to record the experiment into')
         self.limits = ActuatorLimits(v['actuator_min'], v['actuator_max'], v['max_move'],
                                      v['max_bending'])
         try:
