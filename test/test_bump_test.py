@@ -216,3 +216,36 @@ def test_dither_under_the_running_controller_then_identify(tmp_path):
     assert identified.tau_s == pytest.approx(true.tau_s, rel=0.05)
     rms = np.sqrt(np.mean((identified.actuator_centres - true.actuator_centres) ** 2))
     assert rms < 0.5
+
+
+def test_executables_chain_on_an_unshipped_model(model_file, tmp_path):
+    """plant_sim and bump_test as processes, then identify: the issue's 'checked by' run."""
+    import subprocess
+    from test_installed import installed, installed_env
+    env = installed_env()
+    plant = subprocess.Popen([installed('plant_sim'), '--ros-args', '-p',
+                              f'model:={model_file}', '-p', 'noise_std:=0.05', '-p',
+                              'disturbance:=none', '-p', 'lockstep_timeout:=0.0'],
+                             env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        bump = subprocess.run([installed('bump_test'), '--ros-args', '-p',
+                               f'bag:={tmp_path / "bag"}', '-p', 'mode:=prbs', '-p',
+                               'duration:=4800.0', '-p', 'bit_period:=60.0', '-p',
+                               'spacing:=10', '-p', 'settle:=400.0'],
+                              env=env, capture_output=True, text=True, timeout=120)
+    finally:
+        plant.terminate()
+        plant.wait(timeout=30)
+    assert bump.returncode == 0, bump.stderr
+    out = tmp_path / 'model.yaml'
+    done = subprocess.run([installed('identify'), str(tmp_path / 'bag'), '--out', str(out)],
+                          env=env, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    true, identified = load_model(model_file), load_model(out)
+    assert identified.theta_s == true.theta_s
+    assert identified.tau_s == pytest.approx(true.tau_s, rel=0.05)
+    assert identified.damped_cosine.width_lanes == pytest.approx(13.0, rel=0.05)
+    rms = np.sqrt(np.mean((identified.actuator_centres - true.actuator_centres) ** 2))
+    assert rms < 0.5
+    np.testing.assert_allclose(np.max(identified.interaction_matrix(), axis=0),
+                               np.max(true.interaction_matrix(), axis=0), rtol=0.05)
