@@ -138,13 +138,14 @@ def run_identify_chain(out_dir: Path, minutes: Optional[float], stream: TextIO) 
     samples = int(round((minutes or 60.0) * 60.0 / T_S))
     with_fit = _closed_loop(ident, true, samples)
     with_truth = _closed_loop(true, true, samples)
+    unit = true.units.measurement
     lines = [f"  bump test: {report['data']['n_samples']} samples of {T_S:g} s recorded in "
-             f"{out_dir / 'bump_bag'}; noise std {noise:.4f} lbs (identified "
+             f"{out_dir / 'bump_bag'}; noise std {noise:.4f} {unit} (identified "
              f"{report['noise_std']:.4f})"]
     lines += _table(true, ident, report, result)
     lines += [f'  closed loop on the true plant, streak, {samples} samples: 2-sigma '
-              f'{with_fit[0]:.4f} -> {with_fit[-1]:.5f} lbs with the identified design, '
-              f'{with_truth[-1]:.5f} lbs with the true one '
+              f'{with_fit[0]:.4f} -> {with_fit[-1]:.5f} {unit} with the identified design, '
+              f'{with_truth[-1]:.5f} {unit} with the true one '
               f'({with_fit[-1] / with_truth[-1] - 1.0:+.1%})',
               f"  model: {out_dir / 'identified.yaml'}, report: {report['report_dir']}"]
     print('\n'.join(lines))

@@ -265,3 +265,23 @@ def test_closed_loop_dither_recovers_the_model():
     assert result['gain_max_relative_error'] < 0.10
     assert closed_loop_2sigma(ident.model(), model) == pytest.approx(
         closed_loop_2sigma(model, model), rel=0.05)
+
+
+def test_standard_errors_match_the_scatter_over_seeds():
+    """
+    Reported standard errors against the spread of 12 noise realisations.
+
+    With 12 runs the sample standard deviation is itself uncertain by about 20 %, so the
+    reported se must lie within a factor of 1.6 of it (theta, tau, xi, one actuator's centre).
+    Gains' se are conditional on the shared shape and not held to this (measured 0.6 times).
+    """
+    model = model_from_dict(SHRUNK)
+    plan = make_plan('prbs', 60, 1.0, 240, spacing=10, bit_samples=3, seed=5)
+    values, errors = [], []
+    for seed in range(12):
+        ident = identify(simulate(model, plan, 1.0, seed=seed + 10))
+        dyn, sp = ident.dynamics, ident.spatial
+        values.append([dyn.theta_s, dyn.tau_s, sp.width_lanes, sp.centres[20]])
+        errors.append([dyn.theta_se_s, dyn.tau_se_s, sp.shape_se[0], sp.centres_se[20]])
+    ratio = np.mean(errors, axis=0) / np.std(values, axis=0, ddof=1)
+    assert np.all((ratio > 1 / 1.6) & (ratio < 1.6)), ratio
