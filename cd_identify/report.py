@@ -25,6 +25,18 @@ def _list(values: np.ndarray) -> list:
     return [_num(v) for v in np.asarray(values, dtype=float).ravel()]
 
 
+def _geometry(ident: Identification) -> Dict[str, Any]:
+    """Return width and centres in mm when the lane width is known (else only the input)."""
+    units = ident.options.units
+    out: Dict[str, Any] = {'lane_width_mm': units.lane_width_mm,
+                           'actuator_spacing_mm': units.actuator_spacing_mm}
+    if units.lane_width_mm:
+        out['width_mm'] = _num(ident.spatial.width_lanes * units.lane_width_mm)
+        spacing = np.diff(ident.mapping.centres) * units.lane_width_mm
+        out['centre_spacing_mm'] = {'min': _num(spacing.min()), 'max': _num(spacing.max())}
+    return out
+
+
 def report_dict(ident: Identification, units: Dict[str, str]) -> Dict[str, Any]:
     """Return the report of an identification (see the module docstring)."""
     data, dyn, sp, mp = ident.data, ident.dynamics, ident.spatial, ident.mapping
@@ -59,6 +71,7 @@ def report_dict(ident: Identification, units: Dict[str, str]) -> Dict[str, Any]:
                   'peak_response_per_gain': _num(sp.shape(np.zeros(1))[0]),
                   'all': _list(ident.gains),
                   'identified': ident.gains_identified.tolist()},
+        'geometry': _geometry(ident),
         'noise_std': _num(ident.noise_std),
         'quality': {k: _num(v) for k, v in ident.quality.items()},
         'not_identified': sp.weak,

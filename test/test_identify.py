@@ -285,3 +285,20 @@ def test_standard_errors_match_the_scatter_over_seeds():
         errors.append([dyn.theta_se_s, dyn.tau_se_s, sp.shape_se[0], sp.centres_se[20]])
     ratio = np.mean(errors, axis=0) / np.std(values, axis=0, ddof=1)
     assert np.all((ratio > 1 / 1.6) & (ratio < 1.6)), ratio
+
+
+def test_units_and_geometry_reach_the_model_file_and_report():
+    """Units and lane width go into the model file; the report gives the width in mm."""
+    from cd_core.model_forms import ModelUnits
+    from cd_identify.report import report_dict
+    model = model_from_dict(SHRUNK)
+    plan = make_plan('prbs', 60, 1.0, 120, spacing=10, bit_samples=3, seed=5)
+    units = ModelUnits('percent', 'g/m2', lane_width_mm=10.0, actuator_spacing_mm=65.0)
+    ident = identify(simulate(model, plan, 1.0), IdentifyOptions(units=units))
+    content = ident.model_dict()
+    assert content['units'] == {'actuator': 'percent', 'measurement': 'g/m2'}
+    assert content['geometry'] == {'lane_width_mm': 10.0, 'actuator_spacing_mm': 65.0}
+    assert ident.model().units == units
+    report = report_dict(ident, {'actuator': 'percent', 'measurement': 'g/m2'})
+    assert report['geometry']['width_mm'] == pytest.approx(10.0 * ident.spatial.width_lanes,
+                                                           rel=1e-12)
