@@ -158,8 +158,9 @@ def read_experiment(path: Path, namespace: Optional[str] = None, source: str = '
     if source == 'auto':
         source = 'setpoints' if series.get('actuator_setpoints') else 'positions'
     role = f'actuator_{source}'
-    if len(series.get(role, [])) < 2:
-        raise IdentifyError(f"{path}: {len(series.get(role, []))} {role} message(s), too few")
+    count = len(series.get(role, []))
+    if count < 2:
+        raise IdentifyError(f'{path}: {count} {role} message(s), too few')
     if len(series['profile']) < 2:
         raise IdentifyError(f"{path}: {len(series['profile'])} profile message(s)")
     t_profile, profiles = _stack(series['profile'], topics['profile'], path)
