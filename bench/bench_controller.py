@@ -7,14 +7,21 @@ Run as ``python bench/bench_controller.py [--quick]`` (``make bench``).
    realized-mode feedback) for the 650 x 130 paper machine and a 10,000 x 1,000 machine, as a
    ratio against the two bare matrix-vector products U^T e and V v of the same sizes, measured
    in the same process.
+   Three loads: the closed loop on the simulator after settling with a bending limit that
+   binds nowhere (5) and with one that binds at every sample (0.2: the Dykstra projection
+   runs), and independent random profiles. The same closed loop also times float32 products
+   and the setpoints' relative error against float64.
 2. End-to-end latency profile -> actuator_setpoints through DDS between two processes: this
    process publishes a profile and times the answer; the other runs either the svd_controller
    node (with an offline design file) or a bare relay node that answers each profile with an
    n-value message (bench/relay_node.py). Same message sizes, same QoS, same run: the ratio of
-   the medians is the controller's cost over the transport (target <= 1.3 for 650 x 130).
+   the medians is the controller's cost over the transport (target <= 1.3 for 650 x 130; at
+   10,000 x 1,000 at most the relay plus 1.2 x the products' time). The positions go out
+   when the answer arrives, a sample before the next profile, as a plant sends them.
 """
 
 import argparse
+import dataclasses
 import os
 from pathlib import Path
 import signal
@@ -44,34 +51,89 @@ BIG_MODEL = {'name': 'big_10000x1000', 'n_actuators': 1000, 'n_lanes': 10000,
              'dynamics': {'theta_s': 120.0, 'tau_s': 31.98}}
 
 
+#: Limits of the compute runs (mils). Settled on the streak, the unconstrained paper machine
+#: needs a bending of 0.27 (the 10,000 x 1,000 machine, whose streak is narrower than an
+#: actuator spacing, more than 0.5): 0.2 binds at every sample, 5 nowhere.
+LIMITS = ActuatorLimits(minimum=-10.0, maximum=10.0, max_move=0.5, max_bending=0.2)
+LOOSE_BENDING = 5.0
+#: Measurement noise of the closed-loop scenario (lbs per lane; the settled 2-sigma is 0.0105).
+NOISE_STD = 0.005
+
+
 def percentile(values, q):
     """Return the q-th percentile of a list of numbers, q in 0..100."""
     return float(np.percentile(np.asarray(values), q))
 
 
-def compute_per_sample(model, repeats: int) -> dict:
-    """Time SvdController.update against U^T e + V v on the same sizes (microseconds)."""
-    design = compute_design(model, {'lambda': 495.6})
-    limits = ActuatorLimits(minimum=-10.0, maximum=10.0, max_move=0.5, max_bending=0.2)
-    controller = SvdController(design.u, design.v, design.new_mode_bank(), design.controlled,
-                               limits)
-    controller.start(np.zeros(model.n_actuators))
-    rng = np.random.default_rng(0)
-    profiles = 0.01 * rng.standard_normal((16, model.n_lanes))
+def _controller(design, limits=LIMITS, product_dtype='float64'):
+    return SvdController(design.u, design.v, design.new_mode_bank(), design.controlled, limits,
+                         product_dtype=product_dtype)
 
-    def timed(func):
-        times = []
-        for k in range(repeats):
-            start = time.perf_counter()
-            func(profiles[k % 16])
-            times.append(time.perf_counter() - start)
-        return statistics.median(times) * 1e6
 
+def _timed(func, *args):
+    start = time.perf_counter()
+    result = func(*args)
+    return time.perf_counter() - start, result
+
+
+def closed_loop_compute(model, design, limits, settle: int, samples: int) -> dict:
+    """
+    Time update on the paper machine's closed loop (streak, noise), interleaved with products.
+
+    The simulator closes the loop (untimed); after ``settle`` samples each sample times
+    U^T e + V v, the float64 update, the float32 products and the float32-product update on
+    the same profile. The float32 controller sees the same profiles (it does not drive the
+    plant), so its setpoints compare with the float64 ones sample by sample.
+    """
+    from cd_plant_sim.simulator import PlantSimulator, SimulatorConfig  # the bench's plant
+
+    sim = PlantSimulator(model, SimulatorConfig(noise_std=NOISE_STD, seed=1))
+    c64, c32 = _controller(design, limits), _controller(design, limits, 'float32')
+    for controller in (c64, c32):
+        controller.start(sim.actuator_positions)
     u, v = design.u, design.v
-    bare = timed(lambda e: v @ (u.T @ e))
-    full = timed(controller.update)
-    return {'size': f'{model.n_lanes} x {model.n_actuators}', 'update_us': full,
-            'matvec_us': bare, 'ratio': full / bare}
+    u32, v32 = u.astype(np.float32), v.astype(np.float32)
+    times = {key: [] for key in ('bare', 'update', 'bare32', 'update32')}
+    bound, errors = 0, []
+    for k in range(settle + samples):
+        profile = sim.profile()
+        e32 = profile.astype(np.float32)
+        t_bare, _ = _timed(lambda e: v @ (u.T @ e), profile)
+        t_update, step = _timed(c64.update, profile)
+        t_bare32, _ = _timed(lambda e: v32 @ (u32.T @ e), e32)
+        t_update32, step32 = _timed(c32.update, profile)
+        sim.step(step.setpoints)
+        if k < settle:
+            continue
+        for key, value in zip(times, (t_bare, t_update, t_bare32, t_update32)):
+            times[key].append(value)
+        bound += bool(np.any(step.saturated))
+        errors.append(np.linalg.norm(step32.setpoints - step.setpoints)
+                      / max(np.linalg.norm(step.setpoints), 1e-300))
+    row = {key: statistics.median(value) * 1e6 for key, value in times.items()}
+    row.update(size=f'{model.n_lanes} x {model.n_actuators}', bound=bound / samples,
+               max_bending=limits.max_bending,
+               ratio=row['update'] / row['bare'], ratio32=row['update32'] / row['bare'],
+               max_rel_error32=float(np.max(errors)))
+    return row
+
+
+def random_profile_compute(model, design, samples: int) -> dict:
+    """Time update on independent random profiles (0.01 std), where the bending limit binds."""
+    controller = _controller(design)
+    controller.start(np.zeros(model.n_actuators))
+    profiles = 0.01 * np.random.default_rng(0).standard_normal((16, model.n_lanes))
+    u, v = design.u, design.v
+    bare, full, bound = [], [], 0
+    for k in range(samples):
+        t_bare, _ = _timed(lambda e: v @ (u.T @ e), profiles[k % 16])
+        t_update, step = _timed(controller.update, profiles[k % 16])
+        bare.append(t_bare)
+        full.append(t_update)
+        bound += bool(np.any(step.saturated))
+    bare_us, full_us = statistics.median(bare) * 1e6, statistics.median(full) * 1e6
+    return {'size': f'{model.n_lanes} x {model.n_actuators}', 'update': full_us,
+            'bare': bare_us, 'ratio': full_us / bare_us, 'bound': bound / samples}
 
 
 def _env(domain: int) -> dict:
@@ -113,9 +175,11 @@ def latency(kind: str, model_path: str, design_dir: str, n_lanes: int, n_actuato
                                                                'actuator')}
 
     def on_answer(msg):
-        state['last'] = msg  # an ideal plant: the actuators go where they are told
         if state['future'] is not None and not state['future'].done():
             state['future'].set_result(time.perf_counter() - state['sent'])
+        # An ideal plant: the actuators go where they are told and report it at once, long
+        # before the next profile (a scan later), as plant_sim sends positions first.
+        positions.publish(msg)
     node.create_subscription(Float64MultiArray, 'actuator_setpoints', on_answer, qos)
     rng = np.random.default_rng(1)
     times = []
@@ -125,8 +189,9 @@ def latency(kind: str, model_path: str, design_dir: str, n_lanes: int, n_actuato
                and kind != 'relay' or node.count_publishers('actuator_setpoints') == 0) \
                 and time.monotonic() < deadline:
             executor.spin_once(timeout_sec=0.05)
+        positions.publish(state['last'])
+        executor.spin_once(timeout_sec=0.05)
         for k in range(samples + 10):
-            positions.publish(state['last'])
             msg = codec.to_msg(0.01 * rng.standard_normal(n_lanes), 'sensor')
             state['future'] = Future()
             state['sent'] = time.perf_counter()
@@ -149,8 +214,17 @@ def latency(kind: str, model_path: str, design_dir: str, n_lanes: int, n_actuato
         rclpy.try_shutdown(context=context)
     if not times:
         raise RuntimeError(f'{kind} never answered: {child.stderr.read().decode()[-500:]}')
-    return {'median_ms': statistics.median(times), 'p99_ms': percentile(times, 99),
-            'answered': len(times), 'sent': samples}
+    return times
+
+
+def latency_rounds(rounds: int, *args) -> dict:
+    """Alternate relay and controller runs, so that a change of machine load hits both."""
+    pooled = {'relay': [], 'controller': []}
+    for _ in range(rounds):
+        for kind, times in pooled.items():
+            times.extend(latency(kind, *args))
+    return {kind: {'median_ms': statistics.median(times), 'p99_ms': percentile(times, 99)}
+            for kind, times in pooled.items()}
 
 
 def main(argv=None) -> int:
@@ -160,16 +234,35 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     paper = load_model('paper_machine')
     big = model_from_dict(BIG_MODEL)
-    print('### Compute per sample (median, microseconds)\n')
-    print('| size | update | U^T e + V v | ratio |')
-    print('| --- | --- | --- | --- |')
+    designs, products_us = {}, {}
+    print('### Compute per sample, closed loop on the simulator after settling (median, us)\n')
+    print('| size | max_bending | update | U^T e + V v | ratio | samples a limit bound | '
+          'float32 products | update with float32 products | '
+          'max rel. error of float32 setpoints |')
+    print('| --- | --- | --- | --- | --- | --- | --- | --- | --- |')
+    runs = [(model, bending) for model in ([paper] if args.quick else [paper, big])
+            for bending in (LOOSE_BENDING, LIMITS.max_bending)]
+    for model, bending in runs:
+        if model.name not in designs:
+            designs[model.name] = compute_design(model, {'lambda': 495.6})
+        limits = dataclasses.replace(LIMITS, max_bending=bending)
+        row = closed_loop_compute(model, designs[model.name], limits, 200,
+                                  100 if args.quick else 300)
+        products_us.setdefault(model.name, row['bare'])
+        print(f"| {row['size']} | {bending:g} | {row['update']:.0f} | {row['bare']:.0f} | "
+              f"{row['ratio']:.2f} | {100 * row['bound']:.0f} % | {row['bare32']:.0f} | "
+              f"{row['update32']:.0f} | {row['max_rel_error32']:.1e} |", flush=True)
+    print('\n### Compute per sample, independent random profiles: bending binds (median, us)\n')
+    print('| size | update | U^T e + V v | ratio | samples a limit bound |')
+    print('| --- | --- | --- | --- | --- |')
     for model in ([paper] if args.quick else [paper, big]):
-        row = compute_per_sample(model, 50 if args.quick else 300)
-        print(f"| {row['size']} | {row['update_us']:.0f} | {row['matvec_us']:.0f} | "
-              f"{row['ratio']:.2f} |", flush=True)
+        row = random_profile_compute(model, designs[model.name], 100 if args.quick else 300)
+        print(f"| {row['size']} | {row['update']:.0f} | {row['bare']:.0f} | "
+              f"{row['ratio']:.2f} | {100 * row['bound']:.0f} % |", flush=True)
     print('\n### Latency profile -> actuator_setpoints through DDS, two processes (ms)\n')
-    print('| size | relay median / p99 | controller median / p99 | ratio of medians |')
-    print('| --- | --- | --- | --- |')
+    print('| size | relay median / p99 | controller median / p99 | ratio of medians | '
+          'controller - relay | 1.2 x U^T e + V v |')
+    print('| --- | --- | --- | --- | --- | --- |')
     domain = 150 + os.getpid() % 50
     with tempfile.TemporaryDirectory() as tmp:
         for model, cfg in ([(paper, None)] if args.quick else [(paper, None), (big, BIG_MODEL)]):
@@ -178,15 +271,16 @@ def main(argv=None) -> int:
                 model_path = str(Path(tmp) / 'big.yaml')
                 Path(model_path).write_text(yaml.safe_dump(cfg))
             design_dir = str(Path(tmp) / model.name)
-            save_design(compute_design(model, {'lambda': 495.6}), design_dir)
-            samples = 60 if args.quick else 300
-            relay = latency('relay', model_path, design_dir, model.n_lanes, model.n_actuators,
-                            samples, domain)
-            ctrl = latency('controller', model_path, design_dir, model.n_lanes,
-                           model.n_actuators, samples, domain)
+            save_design(designs[model.name], design_dir)
+            found = latency_rounds(2 if args.quick else 3, model_path, design_dir,
+                                   model.n_lanes, model.n_actuators, 30 if args.quick else 100,
+                                   domain)
+            relay, ctrl = found['relay'], found['controller']
             print(f'| {model.n_lanes} x {model.n_actuators} | {relay["median_ms"]:.2f} / '
                   f'{relay["p99_ms"]:.2f} | {ctrl["median_ms"]:.2f} / {ctrl["p99_ms"]:.2f} | '
-                  f'{ctrl["median_ms"] / relay["median_ms"]:.2f} |', flush=True)
+                  f'{ctrl["median_ms"] / relay["median_ms"]:.2f} | '
+                  f'{ctrl["median_ms"] - relay["median_ms"]:.2f} | '
+                  f'{1.2e-3 * products_us[model.name]:.2f} |', flush=True)
     return 0
 
 

@@ -10,7 +10,8 @@ import runpy
 import sys
 
 HERE = Path(__file__).resolve().parent
-BENCHMARKS = ['bench_design', 'bench_controller', 'bench_mimo', 'bench_mpc']
+BENCHMARKS = ['bench_design', 'bench_controller', 'bench_startup', 'bench_mimo', 'bench_identify',
+              'bench_mpc']
 
 
 def main(argv: list) -> int:

@@ -20,27 +20,29 @@ feasible when u_prev is (otherwise no bend limit gets worse than u_prev had it).
 a relative ``margin`` (1e-5) inside the bend and average limits, so that its last iterate is
 feasible: an infeasible one would make the safety step stop the whole profile. An optional
 picketing penalty (``picketing_weight`` rho) first replaces the request r by the minimizer of
-||x - r||^2 + rho ||D2 x||^2, one banded solve.
-Used by both the plant (what the actuators can really do) and the controllers.
+||x - r||^2 + rho ||D2 x||^2, one banded solve. :meth:`ActuatorLimits.admits` is the quick
+test for the common case that no limit binds. Used by both the plant (what the actuators can
+really do) and the controllers.
 """
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 import math
-from typing import Optional
+from typing import List, Optional, Tuple
 
 import numpy as np
-from scipy.linalg import solveh_banded
 
 __all__ = ['ActuatorLimits', 'bending', 'first_difference', 'LimitReport']
 
+_STENCIL = np.array([1.0, -2.0, 1.0])  # the second difference
 _STENCIL_NORM2 = 6.0  # ||(1, -2, 1)||^2
+_PAIR = np.array([-1.0, 1.0])  # the first difference
 _PAIR_NORM2 = 2.0  # ||(-1, 1)||^2
 
 
 def bending(u: np.ndarray) -> np.ndarray:
     """Return the second difference u_{j-1} - 2 u_j + u_{j+1} (interior j), shape (n-2,)."""
     u = np.asarray(u, dtype=float)
-    return u[:-2] - 2.0 * u[1:-1] + u[2:]
+    return np.asarray(u[:-2] - 2.0 * u[1:-1] + u[2:])
 
 
 def first_difference(u: np.ndarray) -> np.ndarray:
@@ -61,7 +63,7 @@ class LimitReport:
     @property
     def saturated(self) -> np.ndarray:
         """Return a mask of the actuators held by any limit."""
-        return self.at_range | self.at_move | self.at_bending
+        return np.asarray(self.at_range | self.at_move | self.at_bending)
 
 
 @dataclass(frozen=True)
@@ -85,6 +87,8 @@ class ActuatorLimits:
         Band for the mean of the profile (equal values hold the mean at that value).
     picketing_weight : float
         rho >= 0 of the optional picketing penalty rho ||D2 u||^2 (0: none).
+    margin : float
+        Dykstra aims this much (relative) inside the bend and average limits.
 
     """
 
@@ -98,8 +102,6 @@ class ActuatorLimits:
     average_min: float = -math.inf
     average_max: float = math.inf
     picketing_weight: float = 0.0
-    #: Dykstra aims at bend and average limits this much (relative) inside the real ones, so
-    #: that its last iterate is feasible and the safety step is rarely needed.
     margin: float = 1e-5
 
     def validate(self) -> None:
@@ -127,13 +129,15 @@ class ActuatorLimits:
 
     def clip_range(self, u: np.ndarray) -> np.ndarray:
         """Return u clipped to [minimum, maximum]."""
-        return np.clip(u, self.minimum, self.maximum)
+        return np.asarray(np.clip(u, self.minimum, self.maximum))
 
-    def box(self, previous: np.ndarray, held: Optional[np.ndarray] = None) -> tuple:
+    def box(self, previous: np.ndarray,
+            held: Optional[np.ndarray] = None) -> Tuple[np.ndarray, np.ndarray]:
         """Return (lower, upper) per zone of range, move and held zones given ``previous``."""
         return self._box(np.asarray(previous, dtype=float), held)
 
-    def _box(self, previous: np.ndarray, held: Optional[np.ndarray] = None) -> tuple:
+    def _box(self, previous: np.ndarray,
+             held: Optional[np.ndarray] = None) -> Tuple[np.ndarray, np.ndarray]:
         lower = np.maximum(self.minimum, previous - self.max_move)
         upper = np.minimum(self.maximum, previous + self.max_move)
         # A previous profile outside the range: move towards the range as fast as allowed.
@@ -143,44 +147,20 @@ class ActuatorLimits:
             upper = np.where(held, previous, upper)
         return lower, upper
 
-    def _project_bending_group(self, x: np.ndarray, start: int) -> np.ndarray:
-        # Stencils centred on start, start+3, ... touch disjoint triplets: exact projection.
-        centres = np.arange(start, x.size - 1, 3)
-        centres = centres[centres >= 1]
-        if centres.size == 0:
-            return x
-        curve = x[centres - 1] - 2.0 * x[centres] + x[centres + 1]
-        excess = (curve - np.clip(curve, -self.max_bending, self.max_bending)) / _STENCIL_NORM2
-        y = x.copy()
-        y[centres - 1] -= excess
-        y[centres] += 2.0 * excess
-        y[centres + 1] -= excess
-        return y
-
-    def _project_bend1_group(self, x: np.ndarray, start: int) -> np.ndarray:
-        # Pairs (start, start+1), (start+2, start+3), ... are disjoint: exact projection.
-        left = np.arange(start, x.size - 1, 2)
-        diff = x[left + 1] - x[left]
-        excess = (diff - np.clip(diff, -self.max_bend1, self.max_bend1)) / _PAIR_NORM2
-        y = x.copy()
-        y[left] += excess
-        y[left + 1] -= excess
-        return y
-
-    def _project_average(self, x: np.ndarray) -> np.ndarray:
-        mean = float(np.mean(x))
-        return x + (min(max(mean, self.average_min), self.average_max) - mean)
-
     def _feasible(self, x: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> bool:
-        tol = self.tolerance * (1.0 + np.max(np.abs(x), initial=0.0))
-        if np.any(x < lower - tol) or np.any(x > upper + tol):
+        # Reductions rather than masks: this runs once per Dykstra iteration.
+        tol = self.tolerance * (1.0 + np.maximum.reduce(np.abs(x), initial=0.0))
+        if np.maximum.reduce(lower - x, initial=-math.inf) > tol or np.maximum.reduce(
+                x - upper, initial=-math.inf) > tol:
             return False
         if self._has_average and not (self.average_min - tol <= np.mean(x)
                                       <= self.average_max + tol):
             return False
-        if x.size >= 2 and not np.all(np.abs(first_difference(x)) <= self.max_bend1 + tol):
+        if x.size >= 2 and self.max_bend1 < math.inf and np.maximum.reduce(
+                np.abs(np.diff(x))) > self.max_bend1 + tol:
             return False
-        return x.size < 3 or bool(np.all(np.abs(bending(x)) <= self.max_bending + tol))
+        return x.size < 3 or bool(np.maximum.reduce(np.abs(np.correlate(
+            x, _STENCIL, 'valid'))) <= self.max_bending + tol)
 
     @staticmethod
     def _largest_step(value: np.ndarray, rate: np.ndarray, limit: float) -> float:
@@ -209,7 +189,42 @@ class ActuatorLimits:
             elif mean_delta < 0 and math.isfinite(self.average_min):
                 t = min(t, (self.average_min - mean_prev) / mean_delta)
         t = max(t, 0.0)
-        return np.clip(previous + t * delta, lower, upper)
+        return np.asarray(np.clip(previous + t * delta, lower, upper))
+
+    def admits(self, requested: np.ndarray, previous: np.ndarray,
+               held: Optional[np.ndarray] = None) -> bool:
+        """
+        Return True when ``requested`` already meets every limit, so it is realized unchanged.
+
+        A quick test for the common sample where no limit binds (a few O(n) reductions, no
+        projection); False sends the request to :meth:`report`. It is strict (no tolerance,
+        a move within 1e-12 of ``max_move`` counts as binding, NaN is never admitted), so it
+        admits only requests that :meth:`report` would also return as they are. With a
+        picketing penalty nothing is admitted (the request is always smoothed).
+        """
+        if requested.size == 0:
+            return True
+        if self.picketing_weight > 0:
+            return False
+        if held is not None and np.any(held) and not np.array_equal(
+                requested[held], previous[held]):
+            return False
+        if (self.minimum > -math.inf or self.maximum < math.inf) and not (
+                requested.min() >= self.minimum and requested.max() <= self.maximum):
+            return False
+        if self.max_move < math.inf and not (np.maximum.reduce(np.abs(
+                requested - previous)) <= self.max_move * (1.0 - 1e-12)):
+            return False
+        if self._has_average and not (self.average_min <= np.mean(requested)
+                                      <= self.average_max):
+            return False
+        if requested.size >= 2 and self.max_bend1 < math.inf and not (np.maximum.reduce(
+                np.abs(np.diff(requested))) <= self.max_bend1):
+            return False
+        if requested.size >= 3 and self.max_bending < math.inf:
+            return bool(np.maximum.reduce(np.abs(np.correlate(requested, _STENCIL, 'valid')))
+                        <= self.max_bending)
+        return bool(np.all(np.isfinite(requested)))
 
     def smooth(self, requested: np.ndarray) -> np.ndarray:
         """
@@ -220,6 +235,7 @@ class ActuatorLimits:
         n, rho = requested.size, self.picketing_weight
         if rho == 0.0 or n < 3:
             return requested
+        from scipy.linalg import solveh_banded  # only with picketing: the plant needs no scipy
         # Upper banded form of D2^T D2 (rows (1, -2, 1) of D2 summed where they overlap).
         bands = np.zeros((3, n))
         bands[2, :-2] += 1.0
@@ -230,7 +246,7 @@ class ActuatorLimits:
         bands[0, 2:] = 1.0
         bands *= rho
         bands[2] += 1.0
-        return solveh_banded(bands, requested)
+        return np.asarray(solveh_banded(bands, requested))
 
     def apply(self, requested: np.ndarray, previous: np.ndarray,
               held: Optional[np.ndarray] = None) -> np.ndarray:
@@ -290,39 +306,64 @@ class ActuatorLimits:
         return LimitReport(realized=x, at_range=at_range, at_move=at_move,
                            at_bending=at_bending, at_average=at_average)
 
-    def _projections(self, lower: np.ndarray, upper: np.ndarray) -> list:
-        inner = self._shrunk()
-        projections = [lambda v: np.clip(v, lower, upper)]
-        if math.isfinite(self.max_bending):
-            projections += [lambda v, s=s: inner._project_bending_group(v, s) for s in (1, 2, 3)]
-        if math.isfinite(self.max_bend1):
-            projections += [lambda v, s=s: inner._project_bend1_group(v, s) for s in (0, 1)]
-        if self._has_average:
-            projections.append(inner._project_average)
-        return projections
-
-    def _shrunk(self) -> 'ActuatorLimits':
-        # The bend limits and the average band, each a relative margin inside.
-        keep = 1.0 - self.margin
+    def _inner_average(self) -> Tuple[float, float]:
+        # The average band a relative margin inside (as it is when one side is infinite).
         centre = 0.5 * (self.average_min + self.average_max)
         half = 0.5 * (self.average_max - self.average_min)
         if math.isfinite(centre) and math.isfinite(half):
-            average = (centre - keep * half, centre + keep * half)
-        else:
-            average = (self.average_min, self.average_max)
-        return replace(self, max_bending=keep * self.max_bending, max_bend1=keep * self.max_bend1,
-                       average_min=average[0], average_max=average[1])
+            keep = 1.0 - self.margin
+            return centre - keep * half, centre + keep * half
+        return self.average_min, self.average_max
+
+    @staticmethod
+    def _groups(n: int, starts: Tuple[int, ...], width: int,
+                step: int) -> List[Tuple[slice, int, np.ndarray]]:
+        # Disjoint stencils of ``width`` zones: a contiguous (count, width) view of x each.
+        groups = []
+        for start in starts:
+            count = len(range(start, n - width + 1, step))
+            if count:
+                groups.append((slice(start, start + width * count), count,
+                               np.zeros((count, width))))
+        return groups
 
     def _dykstra(self, requested: np.ndarray, lower: np.ndarray,
                  upper: np.ndarray) -> np.ndarray:
-        projections = self._projections(lower, upper)
         x = requested.copy()
-        increments = [np.zeros_like(x) for _ in projections]
+        box_increment = np.zeros_like(x)
+        shifted = np.empty_like(x)
+        keep = 1.0 - self.margin
+        # Slab families: (groups of disjoint stencils, the stencil / its norm^2, the limit).
+        # Bending group g (g = 1, 2, 3) holds the stencils centred on g, g + 3, ...; the
+        # first-difference groups the pairs from 0 and from 1. Each group's Dykstra increment
+        # lives on its stencils only, kept as a (count, width) array.
+        families = []
+        if math.isfinite(self.max_bending):
+            families.append((self._groups(x.size, (0, 1, 2), 3, 3), _STENCIL / _STENCIL_NORM2,
+                             _STENCIL, keep * self.max_bending))
+        if math.isfinite(self.max_bend1):
+            families.append((self._groups(x.size, (0, 1), 2, 2), _PAIR / _PAIR_NORM2, _PAIR,
+                             keep * self.max_bend1))
+        average_low, average_high = self._inner_average()
+        average_increment = 0.0
+        # maximum/minimum rather than np.clip: the same result at a third of the call overhead.
         for _ in range(self.iterations):
-            for i, project in enumerate(projections):
-                y = project(x + increments[i])
-                increments[i] = x + increments[i] - y
-                x = y
+            np.add(x, box_increment, out=shifted)
+            np.minimum(np.maximum(shifted, lower, out=x), upper, out=x)
+            np.subtract(shifted, x, out=box_increment)
+            for groups, scaled, stencil, limit in families:
+                for span, count, increment in groups:
+                    cells = x[span].reshape(count, stencil.size)  # a view: updated in place
+                    cells += increment
+                    curve = cells @ stencil
+                    excess = curve - np.minimum(np.maximum(curve, -limit), limit)
+                    np.multiply.outer(excess, scaled, out=increment)
+                    cells -= increment
+            if self._has_average:
+                x += average_increment
+                mean = float(np.mean(x))
+                average_increment = mean - min(max(mean, average_low), average_high)
+                x -= average_increment
             if self._feasible(x, lower, upper):
                 break
-        return np.clip(x, lower, upper)
+        return np.asarray(np.clip(x, lower, upper))

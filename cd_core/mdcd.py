@@ -27,7 +27,7 @@ Nothing here imports rclpy.
 """
 
 from collections import deque
-from typing import Optional
+from typing import Deque, Optional, Tuple
 
 import numpy as np
 
@@ -104,7 +104,7 @@ class ZigzagLeastSquares:
         if window < 2:
             raise ValueError(f'window must be >= 2 scans, got {window}')
         self.n_lanes, self.window = int(n_lanes), int(window)
-        self._scans: deque = deque(maxlen=self.window)
+        self._scans: Deque[Tuple[np.ndarray, np.ndarray]] = deque(maxlen=self.window)
         self._filter = ExponentialFilter(n_lanes, alpha)
         self.md_knots: Optional[np.ndarray] = None
 
@@ -145,4 +145,4 @@ class ZigzagLeastSquares:
         rhs = np.concatenate([z_c.ravel(), np.zeros(k - 2)])
         b = np.linalg.lstsq(lhs, rhs, rcond=None)[0]
         self.md_knots = b
-        return z[-1] - basis[-1] @ b
+        return np.asarray(z[-1] - basis[-1] @ b)

@@ -23,7 +23,6 @@ Everything is vectorized (one running median, one interpolation). Nothing here i
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.ndimage import median_filter
 
 __all__ = ['CleanedProfile', 'EDGE_PADDINGS', 'ProfileCleanup']
 
@@ -114,6 +113,7 @@ class ProfileCleanup:
         filled_inner = np.interp(lanes, lanes[valid], inner[valid])
         spikes = np.zeros(m, dtype=bool)
         if self.spike_window:
+            from scipy.ndimage import median_filter  # only with spike removal on
             median = median_filter(filled_inner, size=self.spike_window, mode='nearest')
             deviation = filled_inner - median
             # Noise level from neighbour differences (a running median's residual is 0 on

@@ -32,12 +32,13 @@ import os
 from pathlib import Path
 import platform
 import tempfile
-from typing import Any, Dict, Tuple, Union
+from typing import Any, Dict, Optional, Tuple, Union
 import zipfile
 
 from cd_core.lti_bank import SisoBank
 from cd_core.weights import Weights
 from cd_design.design import Design, design_hash, DESIGN_METHODS
+from cd_design.sampled_report import SampledReport
 import numpy as np
 import yaml
 
@@ -96,18 +97,21 @@ def save_design(design: Design, out_dir: Union[str, Path]) -> Tuple[Path, Path]:
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    summary = design.summary()
+    summary = design.summary().to_dict()
     meta = {key: summary.get(key) for key in _META}
     if design.info:
         meta['info'] = design.info
-    extras = {_EXTRA + key: np.asarray(value, dtype=float)
-              for key, value in design.extras.items()}
+    if design.sampled is not None:
+        meta['sampled'] = design.sampled.to_dict()
+    arrays: Dict[str, Any] = {_EXTRA + key: np.asarray(value, dtype=float)
+                              for key, value in design.extras.items()}
+    arrays.update(format_version=np.array(DESIGN_FORMAT_VERSION),
+                  meta_json=np.array(json.dumps(meta, sort_keys=True, allow_nan=False)),
+                  u=design.u, v=design.v, sigma=design.sigma, controlled=design.controlled,
+                  mode_rows=design.modes.to_rows(), omega_rad_s=design.omega_rad_s,
+                  mu=design.mu, mu_rs=design.mu_rs, d_scales=design.d_scales)
     buffer = io.BytesIO()
-    np.savez(buffer, format_version=np.array(DESIGN_FORMAT_VERSION),
-             meta_json=np.array(json.dumps(meta, sort_keys=True, allow_nan=False)),
-             u=design.u, v=design.v, sigma=design.sigma, controlled=design.controlled,
-             mode_rows=design.modes.to_rows(), omega_rad_s=design.omega_rad_s, mu=design.mu,
-             mu_rs=design.mu_rs, d_scales=design.d_scales, **extras)
+    np.savez(buffer, **arrays)
     npz_path, yaml_path = out / NPZ_NAME, out / YAML_NAME
     _atomic_write(npz_path, buffer.getvalue())
     doc = {'format_version': DESIGN_FORMAT_VERSION, 'package': 'cd_control',
@@ -242,12 +246,23 @@ def _load_design(path: Union[str, Path]) -> Design:
                     model_name=str(meta['model_name']),
                     model_fingerprint=str(meta['model_fingerprint']),
                     design_hash=str(meta['design_hash']), extras=extras,
-                    info=dict(meta.get('info', {})))
+                    info=dict(meta.get('info', {})), sampled=_sampled(meta, npz_path))
     if design_hash(design) != design.design_hash:
         raise DesignFileError(f'{npz_path}: content does not match its design_hash '
                               '(edited or corrupted)')
     _check_yaml(npz_path.with_name(YAML_NAME), design.design_hash)
     return design
+
+
+def _sampled(meta: Dict[str, Any], npz_path: Path) -> Optional[SampledReport]:
+    """Return the sampled report of meta_json (None in files written before it existed)."""
+    if 'sampled' not in meta:
+        return None
+    try:
+        return SampledReport.from_dict(meta['sampled'])
+    except TypeError as err:
+        raise DesignFileError(f'{npz_path}: meta_json sampled is not a sampled report: '
+                              f'{err}') from err
 
 
 def _number(value: Any) -> float:

@@ -28,22 +28,19 @@ then refines by a pattern search.
 """
 
 from dataclasses import dataclass
-from typing import Optional
+from typing import Optional, Tuple
 
 from cd_core.weights import Weights
+from cd_design.golden import golden_section
+from cd_design.sigma3 import char_coefficients, invariants, largest_root
 import numpy as np
+from numpy.typing import ArrayLike
 
 __all__ = ['MuCurve', 'MuUpperBound', 'closed_loop_from_responses', 'default_frequency_grid',
-           'mode_closed_loop', 'mu_curve', 'mu_lower_bound', 'mu_upper_bound',
+           'fopdt_response', 'mode_closed_loop', 'mu_curve', 'mu_lower_bound', 'mu_upper_bound',
            'robust_stability_mu', 'rs_mu_curve']
 
 _X_MAX = 23.0  # bound on |log d|: d in [1e-10, 1e10]
-_E3 = np.eye(3)
-_PAIRS = ((0, 1), (0, 2), (1, 2))
-_ENTRY_EXP = np.array([_E3[r] - _E3[c] for r in range(3) for c in range(3)])[:, :2]
-_MINOR_EXP = np.array([_E3[r1] + _E3[r2] - _E3[c1] - _E3[c2]
-                       for r1, r2 in _PAIRS for c1, c2 in _PAIRS])[:, :2]
-_GOLD = (np.sqrt(5.0) - 1.0) / 2.0
 
 
 def default_frequency_grid(n_points: int = 400, low_rad_per_min: float = 1e-4,
@@ -54,8 +51,8 @@ def default_frequency_grid(n_points: int = 400, low_rad_per_min: float = 1e-4,
     return np.logspace(np.log10(low_rad_per_min), np.log10(high_rad_per_min), n_points) / 60.0
 
 
-def closed_loop_from_responses(p: np.ndarray, k: np.ndarray, sigma: np.ndarray,
-                               w_i: np.ndarray, w_o: np.ndarray, w_p: np.ndarray) -> np.ndarray:
+def closed_loop_from_responses(p: ArrayLike, k: ArrayLike, sigma: ArrayLike, w_i: ArrayLike,
+                               w_o: ArrayLike, w_p: ArrayLike) -> np.ndarray:
     """
     Return M_i of the module docstring from frequency responses, shape (..., 3, 3).
 
@@ -79,7 +76,13 @@ def closed_loop_from_responses(p: np.ndarray, k: np.ndarray, sigma: np.ndarray,
     return np.stack([np.stack(row, axis=-1) for row in rows], axis=-2)
 
 
-def mode_closed_loop(omega_rad_s: np.ndarray, controller_response: np.ndarray, sigma: float,
+def fopdt_response(theta_s: float, tau_s: float, s: np.ndarray) -> np.ndarray:
+    """Return p(s) = exp(-theta s)/(tau s + 1) of eq. (28) at complex s (rad/s); theta, tau: s."""
+    s = np.asarray(s, dtype=complex)
+    return np.exp(-theta_s * s) / (tau_s * s + 1.0)
+
+
+def mode_closed_loop(omega_rad_s: np.ndarray, controller_response: np.ndarray, sigma: ArrayLike,
                      theta_s: float, tau_s: float, weights: Weights) -> np.ndarray:
     """
     Return M_i(j omega), shape (N, 3, 3), for any SISO controller k_i(j omega) of shape (N,).
@@ -89,8 +92,8 @@ def mode_closed_loop(omega_rad_s: np.ndarray, controller_response: np.ndarray, s
     theta, tau in seconds; ``weights`` of eq. (46)-(48).
     """
     s = 1j * np.asarray(omega_rad_s, dtype=float)
-    p = np.exp(-theta_s * s) / (tau_s * s + 1.0)
-    return closed_loop_from_responses(p, controller_response, sigma, *weights.evaluate(s))
+    return closed_loop_from_responses(fopdt_response(theta_s, tau_s, s), controller_response,
+                                      sigma, *weights.evaluate(s))
 
 
 @dataclass(frozen=True, eq=False)
@@ -114,37 +117,9 @@ class MuUpperBound:
     refined: np.ndarray
 
 
-def _char_coefficients(x: np.ndarray, a1: np.ndarray, a2: np.ndarray, derivatives: bool):
-    z1 = a1 * np.exp(2.0 * x @ _ENTRY_EXP.T)
-    z2 = a2 * np.exp(2.0 * x @ _MINOR_EXP.T)
-    c1, c2 = z1.sum(axis=1), z2.sum(axis=1)
-    if not derivatives:
-        return c1, c2
-    g1, g2 = 2.0 * z1 @ _ENTRY_EXP, 2.0 * z2 @ _MINOR_EXP
-    h1 = 4.0 * np.einsum('nt,ti,tj->nij', z1, _ENTRY_EXP, _ENTRY_EXP)
-    h2 = 4.0 * np.einsum('nt,ti,tj->nij', z2, _MINOR_EXP, _MINOR_EXP)
-    return c1, c2, g1, g2, h1, h2
-
-
-def _largest_root(c1: np.ndarray, c2: np.ndarray, c3: np.ndarray) -> np.ndarray:
-    """Return the largest root of lambda^3 - c1 lambda^2 + c2 lambda - c3 (all roots real)."""
-    q = np.maximum((c1 * c1 - 3.0 * c2) / 9.0, 0.0)
-    r = (-2.0 * c1 ** 3 + 9.0 * c1 * c2 - 27.0 * c3) / 54.0
-    sq = np.sqrt(q)
-    denom = sq ** 3
-    ratio = np.divide(r, denom, out=np.zeros_like(r), where=denom > 0)
-    lam = c1 / 3.0 - 2.0 * sq * np.cos((np.arccos(np.clip(ratio, -1.0, 1.0)) + 2 * np.pi) / 3)
-    for _ in range(2):  # polish on the cubic where the root is simple
-        slope = (3.0 * lam - 2.0 * c1) * lam + c2
-        step = np.divide(((lam - c1) * lam + c2) * lam - c3, slope, out=np.zeros_like(lam),
-                         where=slope > 1e-8 * lam * lam)
-        lam = np.where(np.abs(step) < 1e-3 * lam, lam - step, lam)
-    return lam
-
-
-def _lambda_max(x, a1, a2, c3):
-    c1, c2 = _char_coefficients(x, a1, a2, derivatives=False)
-    return _largest_root(c1, c2, c3)
+def _lambda_max(x: np.ndarray, a1: np.ndarray, a2: np.ndarray, c3: np.ndarray) -> np.ndarray:
+    c1, c2 = char_coefficients(x, a1, a2, derivatives=False)
+    return largest_root(c1, c2, c3)
 
 
 def _newton_direction(grad: np.ndarray, hess: np.ndarray) -> np.ndarray:
@@ -158,15 +133,16 @@ def _newton_direction(grad: np.ndarray, hess: np.ndarray) -> np.ndarray:
     step = -np.stack([d * grad[:, 0] - b * grad[:, 1], a * grad[:, 1] - b * grad[:, 0]], axis=1)
     step /= det[:, None]
     big = np.abs(step).max(axis=1, keepdims=True)
-    return step * np.minimum(1.0, 4.0 / np.maximum(big, 1e-300))
+    return np.asarray(step * np.minimum(1.0, 4.0 / np.maximum(big, 1e-300)))
 
 
-def _objective(x, a1, a2, c3, frobenius: bool):
+def _objective(x: np.ndarray, a1: np.ndarray, a2: np.ndarray, c3: np.ndarray,
+               frobenius: bool) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Return c1 or lambda_max with gradient and Hessian in x (implicit root derivatives)."""
-    c1, c2, g1, g2, h1, h2 = _char_coefficients(x, a1, a2, derivatives=True)
+    c1, c2, g1, g2, h1, h2 = char_coefficients(x, a1, a2, derivatives=True)
     if frobenius:
         return c1, g1, h1
-    f = _largest_root(c1, c2, c3)
+    f = largest_root(c1, c2, c3)
     # P(l) = l^3 - c1 l^2 + c2 l - c3 = 0: dl/dc1 = l^2 / P', dl/dc2 = -l / P', and the
     # second derivatives from differentiating P'(l) dl/dc_a + dP/dc_a = 0 once more.
     pl = np.maximum((3.0 * f - 2.0 * c1) * f + c2, 1e-300)
@@ -182,7 +158,8 @@ def _objective(x, a1, a2, c3, frobenius: bool):
     return f, grad, hess
 
 
-def _newton(x, a1, a2, c3, frobenius: bool, max_iter: int):
+def _newton(x: np.ndarray, a1: np.ndarray, a2: np.ndarray, c3: np.ndarray, frobenius: bool,
+            max_iter: int) -> Tuple[np.ndarray, np.ndarray]:
     """Damped Newton on c1 (frobenius) or on lambda_max; return x and a convergence mask."""
     done = np.zeros(x.shape[0], dtype=bool)
     active = np.arange(x.shape[0])
@@ -205,7 +182,7 @@ def _newton(x, a1, a2, c3, frobenius: bool, max_iter: int):
             rows = active[pending]
             trial = np.clip(x[rows] + t[:, None] * step[pending], -_X_MAX, _X_MAX)
             if frobenius:
-                value = _char_coefficients(trial, a1[rows], a2[rows], False)[0]
+                value = char_coefficients(trial, a1[rows], a2[rows], False)[0]
             else:
                 value = _lambda_max(trial, a1[rows], a2[rows], c3[rows])
             ok = value <= f[pending] + 1e-4 * t * slope[pending] + 1e-15 * f[pending]
@@ -223,28 +200,13 @@ def _sigma_max(m: np.ndarray, x: np.ndarray) -> np.ndarray:
     return np.linalg.svd(m * d[..., :, None] / d[..., None, :], compute_uv=False)[..., 0]
 
 
-def _golden(func, lo: np.ndarray, hi: np.ndarray, iterations: int) -> np.ndarray:
-    """Vectorized golden-section minimizer of convex scalar functions on [lo, hi]."""
-    a, b = lo.copy(), hi.copy()
-    c, d = b - _GOLD * (b - a), a + _GOLD * (b - a)
-    fc, fd = func(c), func(d)
-    for _ in range(iterations):
-        left = fc < fd
-        b = np.where(left, d, b)
-        a = np.where(left, a, c)
-        new = np.where(left, b - _GOLD * (b - a), a + _GOLD * (b - a))
-        fnew = func(new)
-        c, d, fc, fd = (np.where(left, new, d), np.where(left, c, new),
-                        np.where(left, fnew, fd), np.where(left, fc, fnew))
-    return 0.5 * (a + b)
-
-
-def _refine_nonsmooth(a1, a2, c3, x: np.ndarray, half_width: float = 3.0) -> np.ndarray:
+def _refine_nonsmooth(a1: np.ndarray, a2: np.ndarray, c3: np.ndarray, x: np.ndarray,
+                      half_width: float = 3.0) -> np.ndarray:
     """Minimize lambda_max (convex in x) by nested golden sections in a box around x."""
     def inner(x0: np.ndarray, rows: np.ndarray) -> np.ndarray:
         def f(x1: np.ndarray) -> np.ndarray:
             return _lambda_max(np.stack([x0, x1], axis=1), a1[rows], a2[rows], c3[rows])
-        return _golden(f, x[rows, 1] - half_width, x[rows, 1] + half_width, 40)
+        return golden_section(f, x[rows, 1] - half_width, x[rows, 1] + half_width, 40).mid
 
     n = x.shape[0]
 
@@ -252,24 +214,21 @@ def _refine_nonsmooth(a1, a2, c3, x: np.ndarray, half_width: float = 3.0) -> np.
         rows = np.arange(n)
         return _lambda_max(np.stack([x0, inner(x0, rows)], axis=1), a1, a2, c3)
 
-    x0 = _golden(outer, x[:, 0] - half_width, x[:, 0] + half_width, 40)
-    return np.clip(np.stack([x0, inner(x0, np.arange(n))], axis=1), -_X_MAX, _X_MAX)
+    x0 = golden_section(outer, x[:, 0] - half_width, x[:, 0] + half_width, 40).mid
+    return np.asarray(np.clip(np.stack([x0, inner(x0, np.arange(n))], axis=1), -_X_MAX, _X_MAX))
 
 
-def _upper_bound_3x3(m: np.ndarray, log_d0: Optional[np.ndarray]):
+def _upper_bound_3x3(m: np.ndarray,
+                     log_d0: Optional[np.ndarray]) -> Tuple[np.ndarray, np.ndarray]:
     n = m.shape[0]
-    a1 = np.abs(m.reshape(n, 9)) ** 2
-    minors = [m[:, r1, c1] * m[:, r2, c2] - m[:, r1, c2] * m[:, r2, c1]
-              for r1, r2 in _PAIRS for c1, c2 in _PAIRS]
-    a2 = np.abs(np.stack(minors, axis=1)) ** 2
-    c3 = np.abs(np.linalg.det(m)) ** 2
+    a1, a2, c3 = invariants(m)
     if log_d0 is None:
         x, _ = _newton(np.zeros((n, 2)), a1, a2, c3, frobenius=True, max_iter=30)
     else:
         x = np.clip(np.array(log_d0, dtype=float).reshape(n, 2), -_X_MAX, _X_MAX)
     x, done = _newton(x, a1, a2, c3, frobenius=False, max_iter=60)
-    c1, c2 = _char_coefficients(x, a1, a2, derivatives=False)
-    lam = _largest_root(c1, c2, c3)
+    c1, c2 = char_coefficients(x, a1, a2, derivatives=False)
+    lam = largest_root(c1, c2, c3)
     # (lambda_1 - lambda_2)(lambda_1 - lambda_3) / lambda_1^2: near 0 the top two singular
     # values meet and lambda_max may be non-smooth at the optimum (only for special M).
     gap = ((3.0 * lam - 2.0 * c1) * lam + c2) / np.maximum(lam * lam, 1e-300)
@@ -322,7 +281,7 @@ def mu_upper_bound(m: np.ndarray, log_d0: Optional[np.ndarray] = None) -> MuUppe
                         refined=refined.reshape(lead))
 
 
-def _mu_2x2(m: np.ndarray):
+def _mu_2x2(m: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
     """Closed-form mu (and log d_1) of 2 x 2 matrices with two complex scalar blocks."""
     a11, a12, a21, a22 = (np.abs(m[:, i, j]) for i, j in ((0, 0), (0, 1), (1, 0), (1, 1)))
     frob = a11 ** 2 + a22 ** 2 + 2.0 * a12 * a21
@@ -338,7 +297,7 @@ def robust_stability_mu(m: np.ndarray) -> np.ndarray:
     """Return mu of the top-left 2 x 2 block (delta_I, delta_O: robust stability), closed form."""
     m = np.asarray(m, dtype=complex)
     block = m[..., :2, :2]
-    return _mu_2x2(block.reshape((-1, 2, 2)))[0].reshape(block.shape[:-2])
+    return np.asarray(_mu_2x2(block.reshape((-1, 2, 2)))[0].reshape(block.shape[:-2]))
 
 
 def mu_lower_bound(m: np.ndarray, d_scales: Optional[np.ndarray] = None, grid: int = 8,
@@ -371,7 +330,7 @@ def mu_lower_bound(m: np.ndarray, d_scales: Optional[np.ndarray] = None, grid: i
 
     def rho(phases: np.ndarray, src: np.ndarray) -> np.ndarray:
         q = np.exp(1j * np.concatenate([phases, np.zeros(phases.shape[:-1] + (1,))], axis=-1))
-        return np.abs(np.linalg.eigvals(q[..., :, None] * m[src])).max(axis=-1)
+        return np.asarray(np.abs(np.linalg.eigvals(q[..., :, None] * m[src])).max(axis=-1))
 
     rows = np.arange(n)
     phase, best, src = np.zeros((0, b - 1)), np.zeros(0), np.zeros(0, dtype=int)

@@ -21,7 +21,6 @@ import math
 from typing import Tuple
 
 import numpy as np
-from scipy.signal import lfilter
 
 __all__ = ['ScannerConfig', 'ScanningGauge']
 
@@ -99,6 +98,7 @@ class ScanningGauge:
 
     def md_variation(self) -> np.ndarray:
         """Advance the MD variation over one scan; return it at the m measurement instants."""
+        from scipy.signal import lfilter  # 0.7 s of imports: only when a scanner runs
         cfg, rng = self.config, self._rng
         phi = self._phi
         shocks = math.sqrt(2.0) * cfg.md_drift_std * math.sqrt(1.0 - phi ** 2) * \

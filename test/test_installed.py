@@ -44,8 +44,8 @@ def installed_env() -> dict:
 
 
 @pytest.mark.parametrize('name', ['plant_sim', 'design', 'svd_controller', 'mpc_controller',
-                                  'bringup', 'demo',
-                                  'record', 'analyze'])
+                                  'bringup', 'demo', 'record', 'analyze', 'bump_test',
+                                  'identify'])
 def test_installed_executable_answers_help(name):
     """Each declared executable is in lib/cd_control and answers --help with exit 0."""
     done = subprocess.run([installed(name), '--help'], capture_output=True, text=True,
