@@ -123,9 +123,10 @@ def _write_report(scenario: Scenario, bag: Path, report: Path, timing: Dict[str,
                            'minutes': run['minutes'], 'parameters': scenario.parameters,
                            'actions': timing['actions'], 'processes': processes}
     metrics['design'] = design
-    metrics['units'] = {'profile': 'lbs', 'actuator': 'mils', 'time': 's'}
+    profile_units, actuator_units = scenario.units()
+    metrics['units'] = {'profile': profile_units, 'actuator': actuator_units, 'time': 's'}
     report.mkdir(parents=True)
-    written = write_plots(analysis, report) if plots else []
+    written = write_plots(analysis, report, profile_units, actuator_units) if plots else []
     timing['total_wall_s'] = time.monotonic() - run['started']
     metrics['timing'] = {k: v for k, v in timing.items() if k != 'actions'}
     write_json(report / 'metrics.json', metrics)
@@ -135,6 +136,7 @@ def _write_report(scenario: Scenario, bag: Path, report: Path, timing: Dict[str,
 def summary_lines(scenario: Scenario, result: Dict[str, Any]) -> List[str]:
     """Return the printed summary of a finished demo."""
     m, d, t = result['metrics'], result['design'], result['timing']
+    unit = m.get('units', {}).get('profile', 'profile units')
     minutes = t['steps'] * t['sample_time_s'] / 60.0
     best = m['best_achievable_2sigma']
     ratio = '' if not best else f", {100.0 * m['final_2sigma'] / best:.1f} % of best"
@@ -143,9 +145,9 @@ def summary_lines(scenario: Scenario, result: Dict[str, Any]) -> List[str]:
              f"  {minutes:g} simulated min ({t['samples']} samples) closed loop in "
              f"{t['loop_wall_s']:.2f} s wall; {t['total_wall_s']:.1f} s with design, "
              'recording and report',
-             f"  profile 2-sigma: open loop {m['open_loop_2sigma']:.4g} lbs -> final "
-             f"{m['final_2sigma']:.4g} lbs (best achievable "
-             f"{'n/a' if best is None else format(best, '.4g')} lbs{ratio})",
+             f"  profile 2-sigma: open loop {m['open_loop_2sigma']:.4g} {unit} -> final "
+             f"{m['final_2sigma']:.4g} {unit} (best achievable "
+             f"{'n/a' if best is None else format(best, '.4g')} {unit}{ratio})",
              '  settling time (within 5 % of final): '
              + ('n/a' if settle is None else f'{settle / 60.0:.1f} min')]
     if d:
@@ -172,7 +174,7 @@ def run_open_loop(minutes: float, model_name: str = 'paper_machine',
     Returns
     -------
     list of (float, float)
-        (simulated time in minutes, profile 2-sigma in lbs), one pair per sample.
+        (simulated time in minutes, profile 2-sigma in the model's units), one pair per sample.
 
     """
     sim = PlantSimulator(load_model(model_name), SimulatorConfig(sample_time_s=sample_time_s))
@@ -186,15 +188,16 @@ def run_open_loop(minutes: float, model_name: str = 'paper_machine',
 def _open_loop(args: argparse.Namespace) -> int:
     try:
         history = run_open_loop(args.minutes or 10.0, args.model)
+        unit = load_model(args.model).units.measurement or 'profile units'
     except (ModelError, SimulatorError) as err:
         print(f'demo: {err}', file=sys.stderr)
         return 2
-    print(f'Paper machine, open loop, streak disturbance, {args.minutes or 10.0:g} simulated '
-          'minutes\n t [min]   2-sigma [lbs]')
+    print(f'{args.model}, open loop, streak disturbance, {args.minutes or 10.0:g} simulated '
+          f'minutes\n t [min]   2-sigma [{unit}]')
     for t_min, sigma2 in history:
         if abs(t_min - round(t_min)) < 1e-9:
             print(f'{t_min:8.1f}   {sigma2:.4f}')
-    print(f'open-loop profile 2-sigma: {history[-1][1]:.4f} lbs')
+    print(f'open-loop profile 2-sigma: {history[-1][1]:.4f} {unit}')
     return 0
 
 

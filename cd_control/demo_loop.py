@@ -98,7 +98,7 @@ class Progress:
 
     WIDTH = 20
 
-    def __init__(self, stream: TextIO, total_min: float, units: str = 'lbs') -> None:
+    def __init__(self, stream: TextIO, total_min: float, units: str) -> None:
         self.stream = stream
         self.total_min = total_min
         self.units = units
@@ -318,7 +318,7 @@ def record_loop(scenario: Scenario, bag: Path, minutes: float, processes: bool,
                                [director.resolve_topic_name(t) for t in SAMPLE_TOPICS])
     loop = _Loop(director, recorder, SingleThreadedExecutor(context=context),
                  {'demo': director}, stop)
-    progress = Progress(stream, minutes)
+    progress = Progress(stream, minutes, scenario.units()[0])
     timing: Dict[str, Any] = {'steps': steps, 'sample_time_s': sample_time}
     try:
         _start_nodes(loop, plan, context, processes)

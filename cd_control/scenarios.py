@@ -24,6 +24,7 @@ import math
 from pathlib import Path
 from typing import Any, Dict, List, Mapping, Optional, Tuple, Union
 
+from cd_core.model import load_model, ModelError
 import yaml
 
 __all__ = ['Action', 'NODES', 'Scenario', 'ScenarioError', 'config_dirs', 'find_config',
@@ -76,6 +77,15 @@ class Scenario:
     parameters: Dict[str, Dict[str, Any]] = field(default_factory=dict)
     actions: Tuple[Action, ...] = ()
     path: Optional[Path] = None
+
+    def units(self) -> Tuple[str, str]:
+        """Return (profile, actuator) units of the scenario's plant model (its model file's)."""
+        name = self.parameters.get('plant_sim', {}).get('model', 'paper_machine')
+        try:
+            units = load_model(str(name)).units
+        except ModelError:
+            return 'profile units', 'actuator units'
+        return units.measurement or 'profile units', units.actuator or 'actuator units'
 
     def node_args(self, node: str) -> List[str]:
         """Return the ``-p name:=value`` arguments of one node's start-up parameters."""

@@ -40,7 +40,7 @@ def test_node_runs_a_dk_design_file_and_adopts_its_epsilon(dk_file):
         assert controller.get_parameter('epsilon').value == 0.2
         assert last['state'] == 'running' and last['modes_controlled'] == int(
             np.sum(controller.design.sigma > 0.2))
-        assert last['mu_rs'] == pytest.approx(controller.design.summary['mu_rs_peak'])
+        assert last['mu_rs'] == pytest.approx(controller.design.summary['sampled']['mu_rs_peak'])
         design = controller.design
         best = two_sigma(best_achievable(plant.sim.disturbance_profile,
                                          design.u[:, design.sigma > 0.2]))

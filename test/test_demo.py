@@ -21,7 +21,7 @@ from cd_control import demo
 from cd_control.demo_loop import Progress, SimTimeRecorder
 from cd_control.recorder import RecorderConfig
 from cd_control.scenarios import (list_scenarios, load_scenario, parse_scenario, ros_value,
-                                  ScenarioError)
+                                  Scenario, ScenarioError)
 from cd_core.metrics import best_achievable, two_sigma
 from cd_core.model import load_model
 from cd_design.svd import plant_svd
@@ -137,7 +137,7 @@ def test_progress_bar_in_place_on_a_tty_and_few_lines_otherwise() -> None:
     """On a pipe five lines for a whole run; on a terminal one line redrawn with CR."""
     pipe, tty = io.StringIO(), _Terminal()
     for stream in (pipe, tty):
-        bar = Progress(stream, 60.0)
+        bar = Progress(stream, 60.0, 'lbs')
         for k in range(181):
             bar.update(k / 3.0, 0.28 * 0.98 ** k)
         bar.close()
@@ -314,3 +314,11 @@ def test_demo_exits_0_on_sigint_with_the_bag_closed(tmp_path: Path) -> None:
     assert out == ''
     with AnyReader([tmp_path / 'run' / 'bag']) as reader:
         assert reader.message_count > 0
+
+
+def test_report_units_come_from_the_model_file() -> None:
+    """Issue 12: no 'lbs' hard-coded: the paper machine's file says lbs and mils, others not."""
+    assert Scenario('a', 'b', 1.0, {'plant_sim': {'model': 'paper_machine'}}).units() == (
+        'lbs', 'mils')
+    assert Scenario('a', 'b', 1.0, {'plant_sim': {'model': 'film_extruder_50'}}).units() == (
+        'profile units', 'actuator units')

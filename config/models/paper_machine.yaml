@@ -15,6 +15,9 @@ response:
   shape: vanantwerp2001
 gain_profile:
   shape: paper_reconstruction
+units:
+  actuator: mils   # slice-lip opening
+  measurement: lbs # basis weight
 dynamics:
   theta_s: 120.0   # dead time, 2 min
   tau_s: 31.98     # time constant, 0.533 min
