@@ -1,9 +1,11 @@
 # cd_control: `make demo` and `make test` set everything up on a fresh machine, then run.
-PYTHON ?= python3.11
+# Any Python 3 with the ROS 2 Jazzy wheels (3.11 here; a stock Jazzy machine has 3.12).
+PYTHON ?= python3
 VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.requirements-installed
 INSTALL := install/cd_control
+PYTHONPATH_OUTER := $(PYTHONPATH)
 # Loopback-only DDS, a domain of this run's own, ROS logs inside build/.
 export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
 ROS_DOMAIN_ID ?= $(shell echo $$(( $$$$ % 100 + 1 )))
@@ -12,7 +14,11 @@ export ROS_LOG_DIR := $(CURDIR)/build/ros_log
 export RMW_IMPLEMENTATION := rmw_fastrtps_cpp
 export OPENBLAS_NUM_THREADS ?= 1
 export PATH := $(CURDIR)/$(INSTALL)/lib/cd_control:$(CURDIR)/$(VENV)/bin:$(PATH)
-export PYTHONPATH := $(CURDIR)/$(INSTALL)/lib/python3.11/site-packages:$(PYTHONPATH)
+# colcon installs into lib/pythonX.Y of the interpreter it runs under: ask that interpreter.
+PYV = $(shell $(if $(wildcard $(PY)),$(PY),$(PYTHON)) -c \
+  'import sys; print("python%d.%d" % sys.version_info[:2])')
+export PYTHONPATH = $(CURDIR)/$(INSTALL)/lib/$(PYV)/site-packages:$(PYTHONPATH_OUTER)
+
 
 .PHONY: setup build demo test bench lint clean
 
