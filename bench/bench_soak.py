@@ -3,10 +3,10 @@ Soak benchmark: 10,000 lanes x 1,000 actuators at 10 Hz through the three execut
 
 Run as ``python bench/bench_soak.py [--minutes M | --quick] [--keep DIR]`` (not part of the test
 suite; ``make bench`` runs its one-minute ``--quick`` form). A 10000 x 1000 model YAML (uniform
-centres 10 lanes apart, the paper's response ``vanantwerp2001``, uniform gains, theta 120 s, tau 31.98 s)
-and its offline design (``design --offline``) are written to a temporary folder; then three
-child processes run: plant_sim (realtime, sample_time 20 s, time_scale 200: 10 samples a wall
-second), svd_controller (``design_file``) and the recorder (``python -m
+centres 10 lanes apart, the paper's response ``vanantwerp2001``, uniform gains, theta 120 s,
+tau 31.98 s) and its offline design (``design --offline``) are written to a temporary folder;
+then three child processes run: plant_sim (realtime, sample_time 20 s, time_scale 200: 10
+samples a wall second), svd_controller (``design_file``) and the recorder (``python -m
 cd_control.record_node``), each ``python -m ...`` with loopback DDS and a private domain.
 
 Reported, as a markdown table:

@@ -31,6 +31,8 @@ from cd_control.controller import SvdController
 from cd_control.design_input import (check_summary, ControllerDesign, DesignRejected, IMC_METHODS,
                                      parse_summary)
 from cd_core import codec
+from cd_core.diagnostics import NodeDiagnostics
+from cd_core.health import controller_health
 from cd_core.limits import ActuatorLimits
 from cd_core.metrics import two_sigma
 from cd_core.model import load_model, ModelError
@@ -116,6 +118,7 @@ class SvdControllerNode(Node):
         self.state = 'no design yet'
         self.re_anchored = 0
         self.last_step = None
+        self.samples = 0  # profiles answered, for the rate in /diagnostics
         self._profiles = RejectionCounter(self.get_logger(), 'profile')
         self._designs = RejectionCounter(self.get_logger(), 'design')
         self._pub_setpoints = self.create_publisher(Float64MultiArray, 'actuator_setpoints',
@@ -135,6 +138,8 @@ class SvdControllerNode(Node):
         if self._values['design_file']:
             self._take_design(self._load_file(self._values['design_file']))
         self.create_timer(min(1.0, self._values['stale_timeout'] / 2), self._on_watchdog)
+        self.diagnostics = NodeDiagnostics(self, 'control loop', self.status, controller_health,
+                                           hardware_id=self.model.name)
 
     # -- parameters -------------------------------------------------------------------------
 
@@ -399,6 +404,7 @@ class SvdControllerNode(Node):
             step = controller.update(profile)
             self.state = f'holding: {step.reason}' if step.held else 'running'
         self.last_step = step
+        self.samples += 1
         self._recent.append(step.setpoints)
         self._pub_setpoints.publish(codec.to_msg(step.setpoints, ('actuator',)))
         self._publish_status()
@@ -432,6 +438,7 @@ class SvdControllerNode(Node):
             'last_rejection': self._profiles.last_reason or self._designs.last_reason,
             're_anchored': self.re_anchored,
             'design_hash': None if self.design is None else self.design.design_hash,
+            'samples': self.samples,
         }
 
     def _publish_status(self) -> None:

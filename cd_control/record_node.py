@@ -31,6 +31,8 @@ from typing import Any, Callable, Dict, List, Optional, Sequence
 from cd_control.bag_reindex import reindex
 from cd_control.cli import OneLineParser
 from cd_control.recorder import BagRecorder, RecorderConfig, RecorderError, STORAGES
+from cd_core.diagnostics import NodeDiagnostics
+from cd_core.health import recorder_health
 from cd_core.ros_main import spin_node
 from rclpy.exceptions import InvalidTopicNameException
 from rclpy.node import Node
@@ -113,6 +115,8 @@ class RecorderNode(Node):
         self.create_timer(min(TICK_S, flush_s / 2.0) if flush_s else TICK_S, recorder.tick)
         self.create_timer(1.0, self.publish_status)
         self.create_timer(scan_period_s, self.scan)
+        self.diagnostics = NodeDiagnostics(self, 'recorder', self.status, recorder_health,
+                                           hardware_id=str(recorder.config.path))
         self.scan()
 
     @property

@@ -27,6 +27,8 @@ import sys
 from typing import Any, Dict, FrozenSet, List, Optional
 
 from cd_core import codec
+from cd_core.diagnostics import NodeDiagnostics
+from cd_core.health import design_health
 from cd_core.model import CdModel, load_model, ModelError
 from cd_core.ros_main import run_node, split_ros_args
 from cd_core.ros_params import (check_value, declare_specs, describe_specs, ParameterSpecError,
@@ -139,6 +141,9 @@ class DesignNode(Node):
         self._pub_summary = self.create_publisher(String, 'design/summary', LATCHED_QOS)
         self.create_service(Trigger, '~/redesign', self._on_redesign)
         register_callbacks(self, PARAMETERS, self._apply, self._check)
+        self.diagnostics = NodeDiagnostics(
+            self, 'design', lambda: {**self.design.summary(), 'published': self.published},
+            design_health, hardware_id=self.model.name)
         self.publish()
 
     def _check(self, values: Dict[str, Any]) -> Optional[str]:

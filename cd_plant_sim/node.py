@@ -35,6 +35,8 @@ import time
 from typing import Any, Dict, FrozenSet, List, Optional
 
 from cd_core import codec
+from cd_core.diagnostics import NodeDiagnostics
+from cd_core.health import plant_health
 from cd_core.limits import ActuatorLimits
 from cd_core.model import CdModel, load_model, ModelError
 from cd_core.ros_main import run_node
@@ -187,6 +189,8 @@ class PlantSimNode(Node):
                                  DATA_QOS)
         self.create_service(Trigger, '~/reset', self._on_reset)
         register_callbacks(self, PARAMETERS, self._apply, self._check)
+        self.diagnostics = NodeDiagnostics(self, 'simulation', self.status, plant_health,
+                                           hardware_id=self.model.name)
         self._start(publish=True)
         self.get_logger().info(
             f'model {self.model.name} ({self.model.n_lanes} lanes, {self.model.n_actuators} '
