@@ -31,7 +31,8 @@ from std_msgs.msg import String
 pytestmark = pytest.mark.ros
 ROOT = Path(__file__).resolve().parent.parent
 INSTALLED = ROOT / 'install' / 'cd_control' / 'lib' / 'cd_control' / 'bringup'
-SITE = ROOT / 'install' / 'cd_control' / 'lib' / 'python3.11' / 'site-packages'
+SITE = (ROOT / 'install' / 'cd_control' / 'lib'
+        / f'python{sys.version_info.major}.{sys.version_info.minor}' / 'site-packages')
 TIMEOUT_S = 60.0
 QUIET = ['--ros-args', '--log-level', 'warn']
 

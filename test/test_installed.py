@@ -10,6 +10,7 @@ import os
 from pathlib import Path
 import signal
 import subprocess
+import sys
 
 from cd_core import codec
 import numpy as np
@@ -24,7 +25,9 @@ from std_msgs.msg import Float64MultiArray, String
 pytestmark = pytest.mark.ros
 ROOT = Path(__file__).resolve().parent.parent
 LIB = ROOT / 'install' / 'cd_control' / 'lib' / 'cd_control'
-SITE = ROOT / 'install' / 'cd_control' / 'lib' / 'python3.11' / 'site-packages'
+# colcon installs into lib/pythonX.Y of the interpreter that built it: this one.
+SITE = (ROOT / 'install' / 'cd_control' / 'lib'
+        / f'python{sys.version_info.major}.{sys.version_info.minor}' / 'site-packages')
 
 
 def installed(name: str) -> str:
