@@ -1,0 +1,133 @@
+"""
+The CD performance monitor's figures (issue 14, item 1), each against an independent computation.
+
+Synthetic profiles with a known make-up: an MD/CD/residual split built to order, cosines at
+known spatial frequencies, a picket fence, a CUSUM written out as its textbook recursion, and
+the model-mismatch indicator on the package's own simulator (a perfect model) and on a plant
+with 1.5 times the model's gain.
+"""
+
+import math
+
+from cd_control import monitor
+from cd_core.metrics import best_achievable, two_sigma
+from cd_core.model import load_model
+from cd_plant_sim.simulator import PlantSimulator, SimulatorConfig
+import numpy as np
+import pytest
+
+
+def test_variance_split_recovers_a_known_md_cd_residual_make_up():
+    """Scans = 5 + md_k + cd_j + e_kj (zero-mean parts, e double-centred): each variance back."""
+    rng = np.random.default_rng(1)
+    md = rng.normal(0.0, 0.3, 40)
+    md -= md.mean()
+    cd = np.sin(np.linspace(0.0, 6.0, 120)) * 0.2
+    cd -= cd.mean()
+    e = rng.normal(0.0, 0.05, (40, 120))
+    e = e - e.mean(axis=1, keepdims=True) - e.mean(axis=0, keepdims=True) + e.mean()
+    split = monitor.variance_split(5.0 + md[:, None] + cd[None, :] + e)
+    assert split.md == pytest.approx(np.mean(md ** 2), rel=1e-12)
+    assert split.cd == pytest.approx(np.mean(cd ** 2), rel=1e-12)
+    assert split.residual == pytest.approx(np.mean(e ** 2), rel=1e-12)
+    assert split.total == pytest.approx(split.md + split.cd + split.residual, rel=1e-12)
+    assert split.cd_2sigma == pytest.approx(two_sigma(cd), rel=1e-12)
+
+
+def test_spectrum_of_two_cosines_and_its_split_at_the_cutoff():
+    """Cosines of amplitude a at bins k/m have power a^2/2; the cut-off from U splits them."""
+    m = 200
+    lanes = np.arange(m)
+    low, high = 0.3 * np.cos(2 * np.pi * 4 * lanes / m), 0.1 * np.cos(2 * np.pi * 40 * lanes / m)
+    freqs, power = monitor.spatial_spectrum(1.0 + low + high)
+    assert power[4] == pytest.approx(0.3 ** 2 / 2, rel=1e-12)
+    assert power[40] == pytest.approx(0.1 ** 2 / 2, rel=1e-12)
+    assert power.sum() == pytest.approx(np.var(low + high), rel=1e-12)  # Parseval
+    assert freqs[40] == pytest.approx(40 / m)
+    # Orthonormal cosine columns at 1..10 cycles, controlled up to 6: cut-off 6/m.
+    u = np.column_stack([np.cos(2 * np.pi * k * lanes / m) for k in range(1, 11)])
+    u /= np.linalg.norm(u, axis=0)
+    controlled = np.arange(1, 11) <= 6
+    cutoff = monitor.controllable_cutoff(u, controlled)
+    assert cutoff == pytest.approx(6 / m, rel=1e-12)
+    below, above = monitor.spectrum_split(low + high, cutoff)
+    assert below == pytest.approx(0.3 ** 2 / 2, rel=1e-12)
+    assert above == pytest.approx(0.1 ** 2 / 2, rel=1e-12)
+    inside, outside = monitor.reachable_split(low + high, u[:, controlled])
+    assert inside == pytest.approx(0.3 ** 2 / 2, rel=1e-10)
+    assert outside == pytest.approx(np.var(best_achievable(low + high, u[:, controlled])),
+                                    rel=1e-12)
+    assert math.isnan(monitor.controllable_cutoff(u, np.zeros(10, bool)))
+
+
+def test_picketing_index_of_a_fence_a_ramp_and_a_constant():
+    """Alternating +-a: (n - 2)/n; a straight ramp: 0; a constant: 0."""
+    n = 130
+    fence = 0.4 * (-1.0) ** np.arange(n)
+    assert monitor.picketing_index(fence) == pytest.approx((n - 2) / n, rel=1e-12)
+    assert monitor.picketing_index(np.linspace(-1, 1, n)) == pytest.approx(0.0, abs=1e-20)
+    assert monitor.picketing_index(np.full(n, 0.3)) == 0.0
+
+
+def test_cusum_follows_the_textbook_recursion_and_alarms_on_a_shift():
+    """Baseline 1 +- 0.1 alternating, steady, then +0.2: alarm on the 4th shifted sample."""
+    values = np.concatenate([1.0 + 0.1 * (-1.0) ** np.arange(60), np.full(40, 1.2)])
+    cusum = monitor.Cusum(baseline_samples=30, k_sigma=0.5, h_sigma=5.0)
+    alarms = [cusum.update(v) for v in values]
+    mu, s = np.mean(values[:30]), np.std(values[:30], ddof=1)
+    total, first = 0.0, None
+    for k in range(30, values.size):  # the recursion as Montgomery writes it
+        total = max(0.0, total + values[k] - mu - 0.5 * s)
+        if first is None and total > 5.0 * s:
+            first = k
+    # By hand: s = 0.1 sqrt(30/29); each shifted sample adds 0.2 - s/2 = 0.149 > 5 s / 4.
+    assert first == 63
+    assert alarms.index(True) == first and not any(alarms[:63])
+    assert cusum.mean == pytest.approx(1.0, abs=1e-15)
+    assert cusum.sigma == pytest.approx(0.1 * math.sqrt(30 / 29), rel=1e-12)
+
+
+def _run_plant(sim, moves):
+    """Yield (positions applied over a sample, profile at its end) as plant_sim publishes."""
+    yield sim.actuator_positions.copy(), sim.profile()
+    for u in moves:
+        applied = sim.step(u)
+        yield applied, sim.profile()
+
+
+def test_model_mismatch_is_zero_on_the_simulator_of_the_same_model():
+    """The package's simulator (nominal plant, streak) against the design's own U, sigma, V."""
+    model = load_model('paper_machine')
+    sim = PlantSimulator(model, SimulatorConfig(sample_time_s=20.0))
+    u, sigma, vt = np.linalg.svd(model.interaction_matrix(), full_matrices=False)
+    mismatch = monitor.ModelMismatch(u, vt.T, sigma, sigma > 0.12,
+                                     math.exp(-20.0 / model.tau_s), 6, window=40)
+    rng = np.random.default_rng(3)
+    for positions, profile in _run_plant(sim, rng.normal(0, 0.05, (60, 130)).cumsum(axis=0)):
+        mismatch.update(positions, profile)
+    figures = mismatch.figures()
+    assert figures['samples'] == 40
+    assert figures['mismatch'] == pytest.approx(0.0, abs=1e-9)
+    np.testing.assert_allclose(figures['gain_ratio'], 1.0, atol=1e-6)
+
+
+def test_model_mismatch_sees_a_gain_error():
+    """A plant with 1.5 x the model's gain: every gain ratio 1.5, relative residual 0.5."""
+    rng = np.random.default_rng(5)
+    m, n, pole, delay = 40, 8, 0.6, 2
+    u, _ = np.linalg.qr(rng.normal(size=(m, n)))
+    v, _ = np.linalg.qr(rng.normal(size=(n, n)))
+    sigma = np.linspace(2.0, 0.5, n)
+    plant = 1.5 * u @ np.diag(sigma) @ v.T
+    mismatch = monitor.ModelMismatch(u, v, sigma, np.ones(n, bool), pole, delay, window=30)
+    state, line, positions = np.zeros(n), [np.zeros(n)] * delay, np.zeros(n)
+    disturbance = rng.normal(size=m)
+    mismatch.update(positions, plant @ state + disturbance)
+    for _ in range(50):
+        positions = positions + rng.normal(0, 0.1, n)
+        line.append(positions)
+        state = pole * state + (1 - pole) * line.pop(0)
+        mismatch.update(positions, plant @ state + disturbance)
+    figures = mismatch.figures()
+    np.testing.assert_allclose(figures['gain_ratio'], 1.5, rtol=1e-9)
+    assert figures['mismatch'] == pytest.approx(0.5, rel=1e-9)
