@@ -15,6 +15,7 @@ CONSOLE_SCRIPTS = [
     'demo = cd_control.demo:main',
     'record = cd_control.record_node:main',
     'analyze = cd_control.analyze:main',
+    'cd_monitor = cd_control.monitor_node:main',
 ]
 
 setup(

@@ -47,7 +47,7 @@ def installed_env() -> dict:
 
 
 @pytest.mark.parametrize('name', ['plant_sim', 'design', 'svd_controller', 'bringup', 'demo',
-                                  'record', 'analyze'])
+                                  'record', 'analyze', 'cd_monitor'])
 def test_installed_executable_answers_help(name):
     """Each declared executable is in lib/cd_control and answers --help with exit 0."""
     done = subprocess.run([installed(name), '--help'], capture_output=True, text=True,

@@ -24,7 +24,7 @@ ALLOWED = {'cd_core': {'cd_core'},
            'cd_control': {'cd_core', 'cd_design', 'cd_control'}}
 #: What running one deployment module must never load (module prefixes).
 DEPLOYMENT_MODULES = ['cd_control.controller_node', 'cd_design.node', 'cd_control.record_node',
-                      'cd_control.analyze']
+                      'cd_control.analyze', 'cd_control.monitor_node']
 HEAVY_FOR_CONTROLLER = {'cd_plant_sim', 'control', 'matplotlib', 'slycot'}
 
 

@@ -1,0 +1,58 @@
+"""
+The cd_monitor node in a closed loop (issue 14, item 1): its topics against independent numbers.
+
+design, svd_controller, plant_sim (lockstep, nominal plant, the streak) and cd_monitor in one
+private Context. References: the window's CD 2-sigma recomputed here with plain numpy from the
+profiles the probe received; the best achievable 0.01045 lbs of the README (test_controller);
+a model mismatch of 0 (the plant is the design's own model, the disturbance constant, no noise).
+"""
+
+from cd_control.controller_node import SvdControllerNode
+from cd_control.monitor_node import DATA_QOS, FLOAT_TOPICS, MonitorNode
+from cd_core import codec
+from cd_design.node import DesignNode
+from cd_plant_sim.node import PlantSimNode
+import numpy as np
+import pytest
+from std_msgs.msg import Bool, Float64, Float64MultiArray, String
+
+from ros_harness import json_of, RosHarness  # noqa: I100 - the test folder's own helper
+
+pytestmark = pytest.mark.ros
+
+
+def test_monitor_figures_on_a_closed_loop_run():
+    """After 120 samples: every topic published; figures match numpy; mismatch 0; no alarm."""
+    world = RosHarness()
+    try:
+        world.add(DesignNode(context=world.context))
+        world.add(SvdControllerNode(context=world.context))
+        monitor = world.add(MonitorNode(context=world.context))
+        plant = world.add(PlantSimNode(context=world.context))
+        profiles = world.collect(Float64MultiArray, 'profile', DATA_QOS)
+        status = world.collect(String, 'monitor/status', DATA_QOS)
+        floats = {name: world.collect(Float64, f'monitor/{name}', DATA_QOS)
+                  for name in FLOAT_TOPICS}
+        alarms = world.collect(Bool, 'monitor/cusum_alarm', DATA_QOS)
+        spectra = world.collect(String, 'monitor/spectrum', DATA_QOS)
+        world.spin_until(lambda: plant.sim.step_index >= 120)
+        world.spin_until(lambda: monitor.monitor.profiles >= len(profiles) >= 100
+                         and bool(status) and json_of(status[-1])['profiles']
+                         == monitor.monitor.profiles)
+    finally:
+        world.close()
+    last = json_of(status[-1])
+    assert last['state'] == 'monitoring'
+    assert all(floats[name] for name in FLOAT_TOPICS), [n for n in FLOAT_TOPICS
+                                                         if not floats[n]]
+    scans = np.array([codec.from_msg(m, expected_shape=650) for m in profiles[-30:]])
+    assert last['profiles'] == len(profiles)
+    cd = scans.mean(axis=0) - scans.mean()
+    assert last['cd_2sigma'] == pytest.approx(2 * np.sqrt(np.mean(cd ** 2)), rel=1e-9)
+    assert last['md_variance'] == pytest.approx(np.var(scans.mean(axis=1)), rel=1e-9, abs=1e-30)
+    assert last['best_achievable_2sigma'] == pytest.approx(0.01045, rel=0.01)
+    assert last['mismatch'] == pytest.approx(0.0, abs=1e-6)
+    assert 0 <= last['picketing_index'] < 0.05  # the smooth streak answer, no picket fence
+    assert not any(a.data for a in alarms)  # 2-sigma only fell
+    spectrum = json_of(spectra[-1])
+    assert len(spectrum['power']) == 326 and 0 < spectrum['cutoff'] <= 0.5
