@@ -120,8 +120,9 @@ class MonitorNode(Node):
                                                   parts['summary']))
         except ValueError:
             return  # parts of two designs in flight: wait for the rest
-        self.get_logger().info(f"design {self.monitor.design.design_hash[:12]}: cut-off "
-                               f'{self.monitor.design.cutoff:.4g} cycles/lane')
+        design = self.monitor.design
+        self.get_logger().info(f'design {design.design_hash[:12]}: cut-off '
+                               f'{design.cutoff:.4g} cycles/lane')
 
     def _on_profile(self, msg: Float64MultiArray) -> None:
         try:

@@ -51,8 +51,8 @@ class MonitorDesign:
                              f'({r},) do not fit together')
         try:
             self.epsilon = float(summary['epsilon'])
-            theta, tau, period = (float(summary[k]) for k in ('theta_s', 'tau_s',
-                                                               'sample_time_s'))
+            keys = ('theta_s', 'tau_s', 'sample_time_s')
+            theta, tau, period = (float(summary[k]) for k in keys)
         except (KeyError, TypeError, ValueError) as err:
             raise ValueError(f'design summary lacks a number: {err}') from err
         if not (tau > 0 and period > 0 and theta >= 0):

@@ -43,8 +43,8 @@ def test_monitor_figures_on_a_closed_loop_run():
         world.close()
     last = json_of(status[-1])
     assert last['state'] == 'monitoring'
-    assert all(floats[name] for name in FLOAT_TOPICS), [n for n in FLOAT_TOPICS
-                                                         if not floats[n]]
+    silent = [name for name in FLOAT_TOPICS if not floats[name]]
+    assert not silent, f'no message on monitor/{silent}'
     scans = np.array([codec.from_msg(m, expected_shape=650) for m in profiles[-30:]])
     assert last['profiles'] == len(profiles)
     cd = scans.mean(axis=0) - scans.mean()
