@@ -1,13 +1,8 @@
 """
 Read a rosbag2 bag of a CD control run and compute its figures of merit; no rclpy, no plots.
 
-The bag is read through rosbags' ``AnyReader`` alone (MCAP or sqlite3, from ``record`` or from
-``ros2 bag record``), so nothing here depends on how our recorder writes its metadata. Topics
-are found by their relative name (``profile``, ``actuator_setpoints``, ``disturbance``,
-``design/U``, ``design/V``, ``design/sigma``, ``design/summary``, ``controller/status``) under
-one namespace: the one given, or the one of the only ``.../profile`` topic. ``/parameter_events``
-is global; with a namespace only events of that namespace's nodes count. Times are seconds
-since the bag's first message.
+The bag is read by :mod:`cd_control.bag_data` (rosbags' ``AnyReader``; topics by relative name
+under one namespace; times in seconds since the bag's first message).
 
 Definitions (the keys of :func:`compute_metrics`'s dict, written as ``metrics.json``):
 
@@ -19,96 +14,38 @@ Definitions (the keys of :func:`compute_metrics`'s dict, written as ``metrics.js
   (else the first profile), U_c the columns of the last ``design/U`` whose singular value is
   controlled: sigma_i > max(epsilon, max(m, n) eps sigma_1), the rule of
   :meth:`cd_design.svd.PlantSvd.controlled`; epsilon from ``--epsilon`` or the summary JSON.
+  It is the bound of the nominal model: ``best_achievable.plant`` says so, and
+  ``best_achievable.plant_uncertainty`` gives the perturbation the plant ran with (from
+  ``plant_sim/status``); a perturbed plant has other output directions and another bound.
 - ``max_actuator_excursion``: max |u|; ``max_bending``: max |u_{j-1} - 2 u_j + u_{j+1}| over
   every ``actuator_setpoints`` message.
 - ``saturation``: from the ``saturated`` field of the ``controller/status`` JSON (a count, or
   a list of indices or flags).
 - ``parameter_changes`` / ``parameter_declared``: ``lambda`` and ``epsilon`` values changed /
   declared in ``/parameter_events``, with node name and time.
+- ``monitor``: the figures of ``cd_monitor`` (:mod:`cd_control.monitor`) replayed over the
+  run: ``final`` (last values, with the per-mode ``gain_ratio``), ``series`` (``[t_s, value]``
+  per figure), ``cusum_alarm_t_s``, ``cusum_threshold`` and the last profile's ``spectrum``.
 
 Whatever cannot be computed is ``None`` with the reason in ``notes``.
 """
 
-from dataclasses import dataclass, field
-import json
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Dict, List, Optional, Sequence, Tuple
+from typing import Any, Dict, List, Optional, Tuple
 
-from cd_core.codec import from_msg
+from cd_control.bag_data import (BagData, BagError, Design, find_topics, ParameterChange,
+                                 read_bag, ROLES)
+from cd_control.performance import MonitorDesign, replay
 from cd_core.metrics import best_achievable, two_sigma
 import numpy as np
-from rosbags.highlevel import AnyReader
 
 __all__ = ['Analysis', 'BagData', 'BagError', 'Design', 'ParameterChange', 'ROLES',
            'SETTLING_BAND', 'analyze', 'compute_metrics', 'controlled_mask', 'find_topics',
            'max_bending', 'read_bag', 'settling_time']
 
-#: Relative topic name of each role, and the type it must have.
-ROLES = {'profile': 'std_msgs/msg/Float64MultiArray',
-         'actuator_setpoints': 'std_msgs/msg/Float64MultiArray',
-         'disturbance': 'std_msgs/msg/Float64MultiArray',
-         'design/U': 'std_msgs/msg/Float64MultiArray',
-         'design/V': 'std_msgs/msg/Float64MultiArray',
-         'design/sigma': 'std_msgs/msg/Float64MultiArray',
-         'design/summary': 'std_msgs/msg/String',
-         'controller/status': 'std_msgs/msg/String',
-         'parameter_events': 'rcl_interfaces/msg/ParameterEvent'}
 #: Settling band, relative to the final 2-sigma.
 SETTLING_BAND = 0.05
-#: Parameters whose changes are reported.
-TUNING = ('lambda', 'epsilon')
-_ARRAYS = ('profile', 'actuator_setpoints', 'disturbance')
-_VALUE_FIELDS = {1: 'bool_value', 2: 'integer_value', 3: 'double_value', 4: 'string_value',
-                 5: 'byte_array_value', 6: 'bool_array_value', 7: 'integer_array_value',
-                 8: 'double_array_value', 9: 'string_array_value'}
-
-
-class BagError(Exception):
-    """A bag that cannot be analyzed; the message names the bag and the problem."""
-
-
-@dataclass(frozen=True)
-class ParameterChange:
-    """One parameter value seen in ``/parameter_events``."""
-
-    t_s: float
-    node: str
-    name: str
-    value: Any
-
-
-@dataclass
-class Design:
-    """The last design seen: U (m x r), sigma (r,), V (n x r) if recorded, summary JSON."""
-
-    u: Optional[np.ndarray] = None
-    sigma: Optional[np.ndarray] = None
-    v: Optional[np.ndarray] = None
-    summary: Dict[str, Any] = field(default_factory=dict)
-
-
-@dataclass
-class BagData:
-    """The arrays of a run, read from a bag; times in seconds since the bag's start."""
-
-    path: Path
-    start_ns: int
-    duration_s: float
-    topics: Dict[str, str]
-    series: Dict[str, Tuple[np.ndarray, np.ndarray]]
-    design: Design
-    status: List[Tuple[float, Dict[str, Any]]]
-    changes: List[ParameterChange]
-    declared: List[ParameterChange]
-    notes: List[str]
-
-    def times(self, role: str) -> np.ndarray:
-        """Return the message times, in seconds, of an array topic (empty if not recorded)."""
-        return self.series[role][0] if role in self.series else np.zeros(0)
-
-    def values(self, role: str) -> np.ndarray:
-        """Return the stacked values of an array topic, one row per message."""
-        return self.series[role][1] if role in self.series else np.zeros((0, 0))
 
 
 @dataclass
@@ -119,140 +56,6 @@ class Analysis:
     metrics: Dict[str, Any]
     best_profile: Optional[np.ndarray]
     controlled: Optional[np.ndarray]
-
-
-def _prefix(namespace: str) -> str:
-    return '/' + namespace.strip('/') if namespace.strip('/') else ''
-
-
-def find_topics(names: Sequence[str], namespace: Optional[str] = None) -> Dict[str, str]:
-    """
-    Return the bag topic of each role found, by relative name under one namespace.
-
-    Raises
-    ------
-    BagError
-        When several ``profile`` topics match and no namespace chooses one.
-
-    """
-    if namespace is None:
-        profiles = sorted(n for n in names if n == '/profile' or n.endswith('/profile'))
-        if len(profiles) > 1:
-            raise BagError(f"several profile topics ({', '.join(profiles)}); choose one "
-                           'with --namespace')
-        prefix = profiles[0][:-len('/profile')] if profiles else ''
-    else:
-        prefix = _prefix(namespace)
-    found = {}
-    for role in ROLES:
-        exact = '/parameter_events' if role == 'parameter_events' else f'{prefix}/{role}'
-        if exact in names:
-            found[role] = exact
-    return found
-
-
-def _value(parameter_value: Any) -> Any:
-    attr = _VALUE_FIELDS.get(int(parameter_value.type))
-    value = getattr(parameter_value, attr) if attr else None
-    return value.tolist() if hasattr(value, 'tolist') else value
-
-
-def _read(path: Path, namespace: Optional[str]) -> BagData:
-    series: Dict[str, List[Tuple[float, np.ndarray]]] = {r: [] for r in _ARRAYS}
-    design, status, notes = Design(), [], []
-    changes: List[ParameterChange] = []
-    declared: List[ParameterChange] = []
-    with AnyReader([path]) as reader:
-        start = reader.start_time
-        duration_s = max(reader.end_time - 1 - start, 0) * 1e-9 if reader.message_count else 0.0
-        names = sorted({c.topic for c in reader.connections})
-        topics = find_topics(names, namespace)
-        if 'profile' not in topics:
-            where = f' under {_prefix(namespace) or "/"}' if namespace is not None else ''
-            raise BagError(f"{path}: no profile topic{where} (topics: {', '.join(names)})")
-        for role, topic in list(topics.items()):
-            types = {c.msgtype for c in reader.connections if c.topic == topic}
-            if types != {ROLES[role]}:
-                if role == 'profile':
-                    raise BagError(f'{path}: {topic} has type {types}, not {ROLES[role]}')
-                notes.append(f'{topic} ignored: type {types}, not {ROLES[role]}')
-                del topics[role]
-        by_topic = {t: r for r, t in topics.items()}
-        node_prefix = topics['profile'][:-len('profile')]
-        wanted = [c for c in reader.connections if c.topic in by_topic]
-        skipped: Dict[str, int] = {}
-        for conn, t_ns, raw in reader.messages(connections=wanted):
-            role = by_topic[conn.topic]
-            t_s = (t_ns - start) * 1e-9
-            try:
-                msg = reader.deserialize(raw, conn.msgtype)
-                values = from_msg(msg, what=conn.topic) if ROLES[role].endswith('Array') \
-                    else None
-            except Exception:  # noqa: B902 - a bad message is counted and skipped, whatever
-                skipped[conn.topic] = skipped.get(conn.topic, 0) + 1
-                continue
-            if role in series:
-                series[role].append((t_s, values))
-            elif values is not None:
-                setattr(design, {'design/U': 'u', 'design/V': 'v'}.get(role, 'sigma'), values)
-            elif role in ('design/summary', 'controller/status'):
-                try:
-                    parsed = json.loads(msg.data)
-                except ValueError as err:
-                    notes.append(f'{conn.topic} at {t_s:.3f} s is not JSON: {err}')
-                    continue
-                if role == 'design/summary':
-                    design.summary = parsed if isinstance(parsed, dict) else {}
-                elif isinstance(parsed, dict):
-                    status.append((t_s, parsed))
-            elif msg.node.startswith(node_prefix):
-                for kind, params in ((changes, msg.changed_parameters),
-                                     (declared, msg.new_parameters)):
-                    kind.extend(ParameterChange(t_s, msg.node, p.name, _value(p.value))
-                                for p in params if p.name.split('.')[-1] in TUNING)
-        notes.extend(f'{topic}: skipped {count} message(s) that do not decode'
-                     for topic, count in sorted(skipped.items()))
-    stacked = {}
-    for role, items in series.items():
-        if not items:
-            continue
-        lengths = {v.size for _, v in items}
-        if len(lengths) != 1 or any(v.ndim != 1 for _, v in items):
-            raise BagError(f'{path}: {topics[role]} messages have different lengths '
-                           f'{sorted(lengths)}')
-        stacked[role] = (np.array([t for t, _ in items]), np.vstack([v for _, v in items]))
-    if 'profile' not in stacked:
-        raise BagError(f"{path}: topic {topics['profile']} has no (decodable) messages")
-    return BagData(path, start, duration_s, topics, stacked, design, status, changes,
-                   declared, notes)
-
-
-def read_bag(path: Path, namespace: Optional[str] = None) -> BagData:
-    """
-    Read the run's topics from a bag folder (or a single .mcap/.db3 file).
-
-    Raises
-    ------
-    BagError
-        For a missing path, an empty folder, a folder without metadata.yaml, a file rosbags
-        cannot read, messages that do not decode, or a bag without profile messages.
-
-    """
-    path = Path(path)
-    if not path.exists():
-        raise BagError(f'{path}: no such bag')
-    if path.is_dir() and not (path / 'metadata.yaml').exists():
-        if not any(path.iterdir()):
-            raise BagError(f'{path}: empty folder, not a rosbag2 bag')
-        raise BagError(f'{path}: no metadata.yaml (an interrupted recording? '
-                       f'`record --reindex {path}` rebuilds it)')
-    try:
-        return _read(path, namespace)
-    except BagError:
-        raise
-    except Exception as err:  # noqa: B902 - a corrupt file makes rosbags raise many kinds
-        reason = str(err).replace('\n', ' ') or type(err).__name__
-        raise BagError(f'{path}: cannot read the bag: {reason}') from err
 
 
 def controlled_mask(sigma: np.ndarray, epsilon: float, shape: Tuple[int, int]) -> np.ndarray:
@@ -322,13 +125,49 @@ def _best(data: BagData, epsilon: Optional[float], info: Dict[str, Any],
     else:
         d, d_source = data.values('profile')[0], 'first profile'
     info.update(epsilon=float(epsilon), epsilon_source=source,
-                n_controlled=int(mask.sum()), disturbance_source=d_source)
+                n_controlled=int(mask.sum()), disturbance_source=d_source,
+                **_plant_of(data, notes))
     if source == 'design/summary':
         for change in data.changes:
             if change.name.split('.')[-1] == 'epsilon' and change.value != epsilon:
                 notes.append(f'{change.node} set epsilon = {change.value} at {change.t_s:.1f} '
                              f's; best achievable uses {epsilon} (choose with --epsilon)')
     return best_achievable(d, u[:, mask]), mask
+
+
+def _plant_of(data: BagData, notes: List[str]) -> Dict[str, Any]:
+    """Say whose bound the best achievable is: the nominal model's (design/U columns)."""
+    kinds = {s.get('uncertainty') for _, s in data.plant_status if 'uncertainty' in s}
+    plant = {'plant': 'nominal model (the design U columns)',
+             'plant_uncertainty': sorted(kinds)[0] if len(kinds) == 1 else
+             (sorted(kinds) if kinds else 'unknown (no plant_sim/status with uncertainty)')}
+    perturbed = sorted(k for k in kinds if k != 'none')
+    if perturbed:
+        notes.append(f"best achievable is the nominal model's bound; the plant ran with "
+                     f"uncertainty {', '.join(perturbed)}, whose true plant has other output "
+                     'directions and its own bound (not in the bag), so final/best may differ '
+                     'from 100 % in either direction')
+    return plant
+
+
+def _monitor(data: BagData, epsilon: Optional[float], notes: List[str]) -> Dict[str, Any]:
+    """Replay the performance monitor (cd_monitor's figures) over the recorded run."""
+    design, d = None, data.design
+    if d.u is not None and d.v is not None and d.sigma is not None:
+        summary = dict(d.summary)
+        if epsilon is not None:
+            summary['epsilon'] = epsilon
+        try:
+            design = MonitorDesign(d.u, d.v, d.sigma, summary)
+        except ValueError as err:
+            notes.append(f'monitor without a design (no cut-off, no mismatch): {err}')
+    else:
+        notes.append('monitor without a design (no cut-off, no mismatch): design/U, V or '
+                     'sigma not recorded')
+    if 'actuator_positions' not in data.series:
+        notes.append('monitor: no actuator_positions recorded (no picketing, no mismatch)')
+    return replay(data.times('profile'), data.values('profile'),
+                  data.times('actuator_positions'), data.values('actuator_positions'), design)
 
 
 def compute_metrics(data: BagData, epsilon: Optional[float] = None
@@ -369,6 +208,7 @@ def compute_metrics(data: BagData, epsilon: Optional[float] = None
         'saturation': saturation,
         'parameter_changes': [vars(c) for c in data.changes],
         'parameter_declared': [vars(c) for c in data.declared],
+        'monitor': _monitor(data, epsilon, notes),
         'notes': notes}
     return metrics, best, mask
 

@@ -145,3 +145,45 @@ class PerformanceMonitor:
             self.figures['gain_ratio'] = result['gain_ratio']
         self._pending = None
         return self.figures
+
+
+#: Figures kept as time series by :func:`replay` (after each profile, or each positions).
+SERIES = ('scan_2sigma', 'cd_2sigma', 'md_variance', 'cd_variance', 'residual_variance',
+          'controllable_power', 'uncontrollable_power', 'cusum', 'picketing_index', 'mismatch')
+
+
+def replay(profile_t: np.ndarray, profiles: np.ndarray, positions_t: np.ndarray,
+           positions: np.ndarray, design: Optional[MonitorDesign], window: int = 30,
+           cusum: Optional[Cusum] = None) -> Dict[str, Any]:
+    """
+    Run the monitor over a recorded run, in time order (a profile before positions of its time).
+
+    Returns
+    -------
+    dict
+        ``final`` (the last figures), ``series`` (per figure ``[t_s, value]`` pairs),
+        ``cusum_alarm_t_s`` (first alarm, or None), ``cusum_threshold``, ``spectrum``.
+
+    """
+    monitor = PerformanceMonitor(window, cusum)
+    if design is not None:
+        monitor.set_design(design)
+    events = sorted([(float(t), 0, i) for i, t in enumerate(profile_t)]
+                    + [(float(t), 1, i) for i, t in enumerate(positions_t)])
+    series: Dict[str, list] = {name: [] for name in SERIES}
+    alarm_at = None
+    for t_s, kind, index in events:
+        figures = (monitor.on_profile(profiles[index]) if kind == 0
+                   else monitor.on_positions(positions[index]))
+        for name in (SERIES[:-2] if kind == 0 else SERIES[-2:]):
+            value = figures.get(name)
+            if isinstance(value, float) and math.isfinite(value):
+                series[name].append([t_s, value])
+        if alarm_at is None and figures.get('cusum_alarm'):
+            alarm_at = t_s
+    final = {k: v for k, v in monitor.figures.items()
+             if not (isinstance(v, float) and not math.isfinite(v))}
+    return {'final': final, 'series': series, 'cusum_alarm_t_s': alarm_at,
+            'cusum_threshold': monitor.cusum.h_sigma * monitor.cusum.sigma
+            if math.isfinite(monitor.cusum.sigma) else None,
+            'profiles_skipped': monitor.skipped_profiles, 'spectrum': monitor.spectrum()}

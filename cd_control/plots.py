@@ -11,7 +11,8 @@ Drawn with matplotlib's object API on the Agg canvas (no pyplot, no display, no 
 - ``singular_values.png``: the singular values of P_CD (log scale), controlled ones filled,
   with the epsilon line;
 - ``mu.png``: mu against frequency in rad/min (as Fig. 5 of the paper), when the design
-  summary carries ``mu_curve`` = {``omega_rad_s``, ``mu``}.
+  summary carries ``mu_curve`` = {``omega_rad_s``, ``mu``};
+- the performance monitor's plots (``monitor_*.png``, :mod:`cd_control.monitor_plots`).
 
 A plot whose data was not recorded is left out. Time is in minutes for runs over 10 minutes.
 """
@@ -20,6 +21,7 @@ from pathlib import Path
 from typing import List, Optional, Sequence, Tuple
 
 from cd_control.analysis import Analysis, ParameterChange
+from cd_control.monitor_plots import monitor_figures
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 import numpy as np
@@ -207,6 +209,8 @@ def write_plots(analysis: Analysis, out_dir: Path, profile_units: str = 'lbs',
     curve = _mu_curve(data.design.summary)
     if curve is not None:
         figures['mu'] = plot_mu(*curve)
+    if metrics.get('monitor'):
+        figures.update(monitor_figures(metrics['monitor'], profile_units))
     written = []
     for name, fig in figures.items():
         path = Path(out_dir) / f'{name}.png'

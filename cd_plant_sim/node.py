@@ -349,7 +349,8 @@ class PlantSimNode(Node):
                 'rejected_setpoints': self.rejected_setpoints,
                 'last_rejection': self._rejections.last_reason, 'held_steps': self.held_steps,
                 'model': self.model.name, 'n_lanes': self.model.n_lanes,
-                'n_actuators': self.model.n_actuators}
+                'n_actuators': self.model.n_actuators,
+                'uncertainty': self._values['uncertainty']}
 
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response
                   ) -> Trigger.Response:

@@ -170,8 +170,9 @@ def test_demo_short_run_writes_a_bag_and_a_report(tmp_path: Path, capsys) -> Non
     assert metrics['scenario']['name'] == 'fig8_epsilon'
     assert metrics['final_2sigma'] < 0.5 * metrics['open_loop_2sigma']
     pngs = sorted(p.name for p in (tmp_path / 'report').glob('*.png'))
-    assert pngs == ['actuators.png', 'mu.png', 'profile_map.png', 'profiles.png',
-                    'singular_values.png', 'two_sigma.png']
+    assert pngs == ['actuators.png', 'monitor_actuators.png', 'monitor_cusum.png',
+                    'monitor_spectrum.png', 'monitor_variance.png', 'mu.png', 'profile_map.png',
+                    'profiles.png', 'singular_values.png', 'two_sigma.png']
     # An independent reader (the mcap package, not rosbags) sees the same run: ROS 2 schemas,
     # CDR messages, 31 profiles at the same stamps.
     mcap_file = next((tmp_path / 'bag').glob('*.mcap'))

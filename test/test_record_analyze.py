@@ -142,11 +142,24 @@ def test_metrics_equal_an_independent_numpy_computation(tmp_path: Path, storage:
     np.testing.assert_allclose([s[0] for s in seen],
                                [(c[0] - T0_NS) * 1e-9 for c in run['changes']], **close)
     assert metrics['topics']['profile'] == '/pm1/profile'
-    assert metrics['notes'] == []
+    # The monitor's figures over the same 30 scans (its window): numpy's two-way split.
+    monitor = metrics['monitor']
+    np.testing.assert_allclose(np.array(monitor['series']['scan_2sigma']),
+                               np.column_stack([t, sig]), **close)
+    scans = run['profiles']
+    cd_profile = scans.mean(axis=0) - scans.mean()
+    np.testing.assert_allclose(monitor['final']['cd_2sigma'],
+                               2.0 * np.sqrt(np.mean(cd_profile ** 2)), **close)
+    np.testing.assert_allclose(monitor['final']['md_variance'], np.var(scans.mean(axis=1)),
+                               **close)
+    # No V and no positions in this bag: the monitor says what it could not compute.
+    assert all(note.startswith('monitor') for note in metrics['notes']), metrics['notes']
+    assert len(metrics['notes']) == 2
+    assert metrics['best_achievable']['plant'].startswith('nominal model')
 
 
 def test_analyze_writes_metrics_and_readable_plots(tmp_path: Path, capsys: Any) -> None:
-    """Run the analyze CLI on a bag and check metrics.json and the six PNG plots."""
+    """Run the analyze CLI on a bag and check metrics.json and the nine PNG plots."""
     write_run_bag(tmp_path / 'bag', 'mcap')
     out = tmp_path / 'report'
     assert analyze_cli.main([str(tmp_path / 'bag'), '--out', str(out), '--epsilon', '0']) == 0
@@ -154,7 +167,9 @@ def test_analyze_writes_metrics_and_readable_plots(tmp_path: Path, capsys: Any) 
     assert metrics['best_achievable']['epsilon_source'] == 'option --epsilon'
     assert metrics['best_achievable']['n_controlled'] == 8
     names = sorted(p.name for p in out.glob('*.png'))
-    assert names == ['actuators.png', 'mu.png', 'profile_map.png', 'profiles.png',
+    # No positions in this bag: no monitor_actuators.png (picketing, mismatch).
+    assert names == ['actuators.png', 'monitor_cusum.png', 'monitor_spectrum.png',
+                     'monitor_variance.png', 'mu.png', 'profile_map.png', 'profiles.png',
                      'singular_values.png', 'two_sigma.png']
     for png in out.glob('*.png'):
         assert png.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
