@@ -33,6 +33,7 @@ from cd_control.design_input import (check_summary, ControllerDesign, DesignReje
 from cd_core import codec
 from cd_core.diagnostics import NodeDiagnostics
 from cd_core.health import controller_health
+from cd_core.input_bounds import check_bound, profile_bound
 from cd_core.limits import ActuatorLimits
 from cd_core.metrics import two_sigma
 from cd_core.model import load_model, ModelError
@@ -104,6 +105,7 @@ class SvdControllerNode(Node):
         super().__init__(NODE_NAME, **kwargs)
         self._values = declare_specs(self, PARAMETERS)
         self.model = load_model(self._values['model'])
+        self._profile_bound = profile_bound(self.model, limits_of(self._values))
         self.design: Optional[ControllerDesign] = None
         self.weights = self._weights_of(None)
         self.controller: Optional[SvdController] = None
@@ -352,7 +354,8 @@ class SvdControllerNode(Node):
 
     def _on_profile(self, msg: Float64MultiArray) -> None:
         try:
-            profile = codec.from_msg(msg, self.model.n_lanes, what='profile')
+            profile = check_bound(codec.from_msg(msg, self.model.n_lanes, what='profile'),
+                                  self._profile_bound, 'profile')
         except codec.CodecError as err:
             self._profiles.reject(str(err))
             self._publish_status()

@@ -17,7 +17,8 @@ k + 1 at once. After ``lockstep_timeout`` wall seconds without valid setpoints i
 actuators and advances (0 waits forever). ``realtime``: a timer every sample_time /
 time_scale wall seconds applies the latest valid setpoints (held if none came yet).
 
-Setpoints of the wrong length or holding NaN/Inf are refused with a throttled warning and
+Setpoints of the wrong length, holding NaN/Inf or beyond the physical bound of
+:mod:`cd_core.input_bounds` (10 x the actuator span) are refused with a throttled warning and
 counted (:attr:`PlantSimNode.rejected_setpoints`, and ``rejected_setpoints`` in the status);
 the actuators hold and the node keeps running.
 
@@ -37,6 +38,7 @@ from typing import Any, Dict, FrozenSet, List, Optional
 from cd_core import codec
 from cd_core.diagnostics import NodeDiagnostics
 from cd_core.health import plant_health
+from cd_core.input_bounds import check_bound, setpoint_bound
 from cd_core.limits import ActuatorLimits
 from cd_core.model import CdModel, load_model, ModelError
 from cd_core.ros_main import run_node
@@ -312,9 +314,10 @@ class PlantSimNode(Node):
     def _on_setpoints(self, msg: Float64MultiArray) -> None:
         """Take a setpoint message: refuse and count a bad one, else use it."""
         try:
-            setpoints = codec.finite_or_raise(
+            setpoints = check_bound(codec.finite_or_raise(
                 codec.from_msg(msg, self.model.n_actuators, what='actuator_setpoints'),
-                what='actuator_setpoints')
+                what='actuator_setpoints'), setpoint_bound(self.sim.config.limits),
+                'actuator_setpoints')
         except codec.CodecError as err:
             self._rejections.reject(str(err))
             return

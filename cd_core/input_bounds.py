@@ -1,0 +1,73 @@
+"""
+Physical bounds on the arrays a node takes: values beyond them are refused, never computed with.
+
+A profile of 1e308 is finite but overflows the first matrix-vector product (U^T y): the
+arithmetic then fills the log with numpy warnings and the actuators could get Inf. So each input
+is checked against a bound taken from the model, with a wide margin (a real sheet never comes
+near it; a corrupt or hostile message does):
+
+- actuator setpoints (plant_sim): ``SAFETY`` x the actuator span, the larger of |minimum| and
+  |maximum| of the range, or ``ACTUATOR_SPAN`` actuator units when the range is unlimited;
+- profiles (svd_controller): ``SAFETY`` x (||P_CD||_inf x span + ``DISTURBANCE_MARGIN``), the
+  largest response any lane can show to actuators anywhere in that span (the largest absolute
+  row sum of P_CD times the span) plus the largest disturbance allowed for, in output units.
+
+For the paper machine with unlimited actuators: setpoints beyond 1e4 mils and profiles beyond
+3.67e4 lbs are refused.
+"""
+
+import math
+from typing import Optional
+
+from cd_core.codec import CodecError
+from cd_core.limits import ActuatorLimits
+from cd_core.model import CdModel
+import numpy as np
+
+__all__ = ['ACTUATOR_SPAN', 'DISTURBANCE_MARGIN', 'SAFETY', 'actuator_span', 'check_bound',
+           'profile_bound', 'setpoint_bound']
+
+#: Margin on every bound.
+SAFETY = 10.0
+#: Actuator span (actuator units) assumed when the range is unlimited: 1000 mils = 1 inch.
+ACTUATOR_SPAN = 1e3
+#: Largest output disturbance allowed for (output units), beyond the actuators' response.
+DISTURBANCE_MARGIN = 1e3
+
+
+def actuator_span(limits: Optional[ActuatorLimits] = None) -> float:
+    """Return max(|minimum|, |maximum|) of a finite range, else :data:`ACTUATOR_SPAN`."""
+    if limits is None:
+        return ACTUATOR_SPAN
+    span = max(abs(limits.minimum), abs(limits.maximum))
+    return span if math.isfinite(span) else ACTUATOR_SPAN
+
+
+def setpoint_bound(limits: Optional[ActuatorLimits] = None) -> float:
+    """Return the largest |setpoint| accepted (actuator units)."""
+    return SAFETY * actuator_span(limits)
+
+
+def profile_bound(model: CdModel, limits: Optional[ActuatorLimits] = None) -> float:
+    """Return the largest |profile value| accepted (output units) for a model."""
+    gain = float(np.abs(model.interaction_matrix()).sum(axis=1).max())
+    return SAFETY * (gain * actuator_span(limits) + DISTURBANCE_MARGIN)
+
+
+def check_bound(values: np.ndarray, bound: float, what: str) -> np.ndarray:
+    """
+    Return the values unchanged if every finite one is within +-bound (NaN/Inf pass through).
+
+    Raises
+    ------
+    CodecError
+        Naming how many values exceed the bound, the first index and the bound.
+
+    """
+    with np.errstate(invalid='ignore'):
+        beyond = np.flatnonzero(np.abs(values) > bound)
+    if beyond.size:
+        first = int(beyond[0])
+        raise CodecError(f'{what}: {beyond.size} value(s) beyond the physical bound +-{bound:.3g} '
+                         f'(first at index {first}: {float(values.flat[first]):.3g})')
+    return values
