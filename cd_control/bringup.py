@@ -14,7 +14,9 @@ in a thread of its own (:class:`RecorderThread`). With
 ``--processes`` each runs as its own child process through its executable (``design``,
 ``plant_sim``, ``svd_controller``, ``record``: next to this script in ``lib/cd_control``, else on
 PATH, else the module's ``main`` through ``python -c``); their output is forwarded with a
-``[name]`` prefix.
+``[name]`` prefix. ``--managed`` makes plant_sim and svd_controller lifecycle nodes
+(:mod:`cd_core.lifecycle`) and drives them through their ``change_state`` services: configure
+both, then activate svd_controller and plant_sim (:class:`cd_core.lifecycle.LifecycleDriver`).
 
 It runs until SIGINT or SIGTERM, ``--duration`` wall seconds or plant step ``--steps``, then
 shuts down cleanly and exits 0: children get SIGINT, then SIGTERM, then SIGKILL (10 s and 5 s
@@ -35,11 +37,14 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 from cd_control.cli import OneLineParser
 from cd_control.controller_node import SvdControllerNode
+from cd_control.managed_controller import ManagedSvdControllerNode
 from cd_control.record_node import RecorderNode
 from cd_control.recorder import BagRecorder, RecorderConfig, RecorderError, STORAGES
 from cd_control.scenarios import find_config, ScenarioError
 from cd_control.supervise import Child, exit_reason, program_command, stop_children, StopSignals
+from cd_core.lifecycle import LifecycleDriver
 from cd_design.node import DesignNode
+from cd_plant_sim.managed import ManagedPlantSimNode
 from cd_plant_sim.node import MODES, PlantSimNode
 import rclpy
 from rclpy.context import Context
@@ -61,6 +66,8 @@ NODE_PROGRAMS = {'cd_design': ('design', 'cd_design.node'),
                  'svd_controller': ('svd_controller', 'cd_control.controller_node'),
                  'recorder': ('record', 'cd_control.record_node')}
 NODES = ('cd_design', 'plant_sim', 'svd_controller')
+#: Managed with ``--managed``, in activation order (the first profile finds a controller).
+MANAGED = ('svd_controller', 'plant_sim')
 #: What ``--record`` records (relative names resolve in the namespace).
 RECORDED_TOPICS = ('profile', 'actuator_setpoints', 'actuator_positions', 'disturbance',
                    'design/U', 'design/V', 'design/sigma', 'design/modes', 'design/summary',
@@ -81,6 +88,7 @@ class Plan:
     node_params: Dict[str, List[str]] = field(default_factory=dict)
     record: Optional[Path] = None
     storage: str = 'mcap'
+    managed: bool = False
 
     def node_args(self, node: str) -> List[str]:
         """Return one node's ``--ros-args ...`` (the user's extra arguments last, so they win)."""
@@ -141,6 +149,8 @@ def build_nodes(context: Context, plan: Plan, names: Sequence[str] = NODES,
     """
     kinds = {'cd_design': DesignNode, 'plant_sim': PlantSimNode,
              'svd_controller': SvdControllerNode}
+    if plan.managed:
+        kinds.update(plant_sim=ManagedPlantSimNode, svd_controller=ManagedSvdControllerNode)
     nodes: Dict[str, Node] = {}
     for name in names:
         try:
@@ -240,11 +250,16 @@ def run_in_process(plan: Plan, steps: Optional[int] = None, duration: Optional[f
             recorder, code = None, 2
             return code
         nodes['bringup'] = StepWatcher(steps, context=context, namespace=plan.namespace or None)
+        driver = LifecycleDriver(nodes['bringup'], MANAGED) if plan.managed else None
         for node in nodes.values():
             executor.add_node(node)
         deadline = None if duration is None else time.monotonic() + duration
         while context.ok() and not stop.is_set() and not nodes['bringup'].done:
             if deadline is not None and time.monotonic() >= deadline:
+                break
+            if driver is not None and driver.failure:
+                print(f'bringup: {driver.failure}', file=sys.stderr)
+                code = 1
                 break
             executor.spin_once(timeout_sec=POLL_S)
     except Exception as err:  # noqa: B902 - a callback raised: that node is dead
@@ -269,6 +284,8 @@ def start_children(plan: Plan, names: Sequence[str], who: str = 'bringup') -> Li
     for name in names:
         own = ['-o', str(plan.record), '-s', plan.storage, *RECORDED_TOPICS] \
             if name == 'recorder' else []
+        if plan.managed and name in MANAGED:
+            own = ['--managed']
         child = Child(name, program_command(*NODE_PROGRAMS[name]) + own + plan.node_args(name))
         print(f"{who}: started {name} (pid {child.proc.pid}): {' '.join(child.command)}",
               file=sys.stderr, flush=True)
@@ -282,18 +299,21 @@ def run_processes(plan: Plan, steps: Optional[int] = None, duration: Optional[fl
     stop = stop or threading.Event()
     names = list(NODES) + (['recorder'] if plan.record is not None else [])
     children, failure = start_children(plan, names), None
-    context = watcher = executor = None
+    context = watcher = executor = driver = None
     try:
-        if steps is not None:
+        if steps is not None or plan.managed:
             context = Context()
             rclpy.init(args=['bringup', '--ros-args', *plan.ros_args], context=context,
                        signal_handler_options=SignalHandlerOptions.NO)
             watcher = StepWatcher(steps, context=context, namespace=plan.namespace or None)
+            driver = LifecycleDriver(watcher, MANAGED) if plan.managed else None
             executor = SingleThreadedExecutor(context=context)
             executor.add_node(watcher)
         deadline = None if duration is None else time.monotonic() + duration
         while not stop.is_set():
             failure = next((c for c in children if c.poll() is not None), None)
+            if driver is not None and driver.failure and failure is None:
+                break
             if failure is not None or (watcher is not None and watcher.done) or (
                     deadline is not None and time.monotonic() >= deadline):
                 break
@@ -309,6 +329,9 @@ def run_processes(plan: Plan, steps: Optional[int] = None, duration: Optional[fl
             rclpy.try_shutdown(context=context)
     if failure is not None:
         print(f'bringup: {failure.describe()}', file=sys.stderr)
+        return 1
+    if driver is not None and driver.failure:
+        print(f'bringup: {driver.failure}', file=sys.stderr)
         return 1
     # 0, or ended by the forwarded signal itself (e.g. still importing when it came).
     unclean = [c for c in children
@@ -337,6 +360,8 @@ def _parser() -> argparse.ArgumentParser:
                         help='bag storage (default mcap)')
     parser.add_argument('--duration', type=float, metavar='S', help='stop after S wall seconds')
     parser.add_argument('--steps', type=int, metavar='N', help='stop after plant step N')
+    parser.add_argument('--managed', action='store_true', help='plant_sim and svd_controller '
+                        'as lifecycle nodes, configured and activated by bringup')
     return parser
 
 
@@ -392,7 +417,7 @@ def _plan(args: argparse.Namespace, ros_args: List[str]) -> Plan:
     if args.record is not None and args.record.exists():
         raise ValueError(f'{args.record} exists already; give a new bag folder')
     return Plan(Path(params_file).resolve(), namespace, args.mode, args.time_scale, ros_args,
-                record=args.record, storage=args.storage)
+                record=args.record, storage=args.storage, managed=args.managed)
 
 
 def main(argv: Optional[List[str]] = None) -> int:

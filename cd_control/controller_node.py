@@ -453,12 +453,21 @@ def _parser() -> argparse.ArgumentParser:
         prog=NODE_NAME, formatter_class=argparse.RawDescriptionHelpFormatter,
         description='The SVD controller node. Parameters (--ros-args -p name:=value or '
                     '--params-file):\n' + describe_specs(PARAMETERS))
+    parser.add_argument('--managed', action='store_true', help='a lifecycle node: controls '
+                        'only while active, holds the actuators while inactive')
     return parser
+
+
+def _make_node(options: argparse.Namespace) -> SvdControllerNode:
+    if options.managed:
+        from cd_control.managed_controller import ManagedSvdControllerNode  # subclasses ours
+        return ManagedSvdControllerNode()
+    return SvdControllerNode()
 
 
 def main(args=None) -> int:
     """Run the svd_controller node until SIGINT or SIGTERM; 2 for bad parameters or files."""
-    return run_node(NODE_NAME, _parser(), lambda options: SvdControllerNode(),
+    return run_node(NODE_NAME, _parser(), _make_node,
                     (ParameterSpecError, ModelError, DesignRejected), args)
 
 

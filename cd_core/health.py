@@ -92,6 +92,8 @@ def controller_health(status: Mapping[str, Any], previous: Optional[Mapping[str,
     health.add('state', state)
     if 'lifecycle' in status:
         health.add('lifecycle', status['lifecycle'])
+        if status['lifecycle'] != 'active':
+            health.flag(WARN, f"lifecycle state {status['lifecycle']}: holding the actuators")
     for key in ('profile_2sigma', 'modes_controlled', 'lambda_s', 'epsilon', 'form', 'mu_rs',
                 'enabled', 'saturated', 'missing_lanes', 'rejected_profiles',
                 'rejected_designs', 're_anchored', 'samples'):

@@ -367,12 +367,22 @@ class PlantSimNode(Node):
 
 
 def _parser() -> argparse.ArgumentParser:
-    return argparse.ArgumentParser(
+    parser = argparse.ArgumentParser(
         prog=NODE_NAME, formatter_class=argparse.RawDescriptionHelpFormatter,
         description='The cd_control paper-machine simulator node (plant_sim).',
         epilog='usage with ROS arguments:\n  plant_sim --ros-args --params-file '
                'config/paper_machine.yaml -p mode:=realtime -r __ns:=/pm1\n\n'
                'parameters:\n' + describe_specs(PARAMETERS))
+    parser.add_argument('--managed', action='store_true', help='a lifecycle node: simulates '
+                        'only once configured and activated (ros2 lifecycle set)')
+    return parser
+
+
+def _make_node(options: argparse.Namespace) -> PlantSimNode:
+    if options.managed:
+        from cd_plant_sim.managed import ManagedPlantSimNode  # it subclasses this module's node
+        return ManagedPlantSimNode()
+    return PlantSimNode()
 
 
 def main(args: Optional[List[str]] = None) -> int:
@@ -385,7 +395,7 @@ def main(args: Optional[List[str]] = None) -> int:
         0 after a clean shutdown, 2 for bad arguments, parameters or model.
 
     """
-    return run_node(NODE_NAME, _parser(), lambda options: PlantSimNode(),
+    return run_node(NODE_NAME, _parser(), _make_node,
                     (ParameterSpecError, ModelError, SimulatorError), args)
 
 
