@@ -44,13 +44,12 @@ import sqlite3
 import time
 from typing import Any, Callable, Dict, List, Optional, Sequence
 
+from cd_control.rosbags_adapter import AdapterError, flush_storage, storage_path
 from rosbags.interfaces import Qos
 from rosbags.rosbag2 import StoragePlugin, Writer, WriterError
-from rosbags.rosbag2.storage_mcap import McapWriter
-from rosbags.rosbag2.storage_sqlite3 import Sqlite3Writer
 from rosbags.typesys import get_typestore, Stores, TypesysError
 from rosbags.typesys.store import Typestore
-from ruamel.yaml import YAML
+import yaml
 
 __all__ = ['BAG_VERSION', 'BagRecorder', 'EXTENSIONS', 'NO_MESSAGES', 'RecorderConfig',
            'RecorderError', 'STORAGES', 'TopicCounts', 'fsync_path', 'write_metadata']
@@ -133,12 +132,6 @@ def fsync_path(path: Path) -> None:
         os.close(fd)
 
 
-def _yaml() -> YAML:
-    yaml = YAML(typ='safe')
-    yaml.default_flow_style = False
-    return yaml
-
-
 def write_metadata(path: Path, infos: Sequence[Dict[str, Any]]) -> None:
     """
     Merge per-file metadata into ``path/metadata.yaml``, atomically (tmp file, fsync, rename).
@@ -179,7 +172,7 @@ def write_metadata(path: Path, infos: Sequence[Dict[str, Any]]) -> None:
         'ros_distro': infos[0].get('ros_distro', 'rosbags')}}
     tmp = path / 'metadata.yaml.tmp'
     with tmp.open('w', encoding='utf8') as stream:
-        _yaml().dump(merged, stream)
+        yaml.safe_dump(merged, stream, default_flow_style=False, sort_keys=False)
         stream.flush()
         os.fsync(stream.fileno())
     os.replace(tmp, path / 'metadata.yaml')
@@ -332,20 +325,16 @@ class BagRecorder:
         return True
 
     def _segment_size(self) -> int:
-        assert self._writer is not None and self._writer.storage is not None
-        return self._writer.storage.path.stat().st_size + self._unflushed_bytes
+        assert self._writer is not None
+        return storage_path(self._writer).stat().st_size + self._unflushed_bytes
 
     def flush(self) -> None:
         """Hand everything written so far to the kernel (MCAP chunk out, sqlite3 commit)."""
-        storage = self._writer.storage if self._writer is not None else None
-        if isinstance(storage, McapWriter):
-            if storage.chunk.msgs:
-                storage.close_chunk()
-            storage.bio.flush()
-        elif isinstance(storage, Sqlite3Writer):
-            storage.conn.commit()
-        elif storage is not None:
-            raise RecorderError(f'cannot flush a {type(storage).__name__}')
+        if self._writer is not None:
+            try:
+                flush_storage(self._writer)  # the only use of rosbags internals
+            except AdapterError as err:
+                raise RecorderError(str(err)) from err
         self._mark_flushed()
 
     def _mark_flushed(self) -> None:
@@ -366,7 +355,7 @@ class BagRecorder:
             elif (self.config.flush_interval_s
                   and now - self._last_flush >= self.config.flush_interval_s):
                 self.flush()
-        except (OSError, WriterError, sqlite3.Error) as err:
+        except (OSError, WriterError, sqlite3.Error, RecorderError) as err:
             self.last_error = f'flush: {err}'
 
     def split(self) -> None:
@@ -383,11 +372,11 @@ class BagRecorder:
             shutil.rmtree(staging)
             return
         try:
-            name = writer.storage.path.name
+            name = storage_path(writer).name
             writer.close()
             fsync_path(staging / name)
             os.replace(staging / name, self.config.path / name)
-            info = _yaml().load((staging / 'metadata.yaml').read_text('utf8'))
+            info = yaml.safe_load((staging / 'metadata.yaml').read_text('utf8'))
             shutil.rmtree(staging)
         except (OSError, WriterError, sqlite3.Error) as err:
             raise RecorderError(f'cannot close {staging.name}: {err}') from err

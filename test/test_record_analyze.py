@@ -34,8 +34,8 @@ from rclpy.task import Future
 from rosbags.highlevel import AnyReader
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import get_typestore, Stores
-from ruamel.yaml import YAML
 from std_msgs.msg import Float64MultiArray, String
+import yaml
 
 ROOT = Path(__file__).resolve().parent.parent
 JAZZY = get_typestore(Stores.ROS2_JAZZY)
@@ -234,7 +234,7 @@ def _read_all(bag: Path) -> List[tuple]:
 
 def _metadata(bag: Path) -> Dict[str, Any]:
     text = (bag / 'metadata.yaml').read_text()
-    return YAML(typ='safe').load(text)['rosbag2_bagfile_information']
+    return yaml.safe_load(text)['rosbag2_bagfile_information']
 
 
 @pytest.mark.parametrize('storage', ['mcap', 'sqlite3'])
