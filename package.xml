@@ -18,16 +18,18 @@
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
-  <exec_depend>python3-control-pip</exec_depend>
-  <exec_depend>python3-slycot-pip</exec_depend>
-  <exec_depend>python3-rosbags-pip</exec_depend>
+  <exec_depend>diagnostic_msgs</exec_depend>
+  <exec_depend>lifecycle_msgs</exec_depend>
+  <!-- No rosdep key exists for python-control, slycot or rosbags (rosdistro's
+       rosdep/python.yaml has none): they come from pip, see README 'On a real ROS 2 Jazzy
+       machine' (pip install control==0.10.2 slycot==0.7.1 rosbags==0.11.9). -->
 
   <test_depend>ament_copyright</test_depend>
   <test_depend>ament_flake8</test_depend>
   <test_depend>ament_pep257</test_depend>
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-hypothesis</test_depend>
-  <test_depend>python3-mcap-pip</test_depend>
+  <!-- The tests' independent MCAP reader, mcap==1.6.0, is pip-only as well. -->
 
   <export>
     <build_type>ament_python</build_type>
