@@ -30,6 +30,7 @@ setup(
         ('share/' + PACKAGE_NAME + '/config', glob('config/*.yaml')),
         ('share/' + PACKAGE_NAME + '/config/models', glob('config/models/*.yaml')),
         ('share/' + PACKAGE_NAME + '/config/scenarios', glob('config/scenarios/*.yaml')),
+        ('share/' + PACKAGE_NAME + '/config/plotjuggler', glob('config/plotjuggler/*.xml')),
     ],
     install_requires=['setuptools'],
     zip_safe=True,

@@ -14,9 +14,10 @@ in a thread of its own (:class:`RecorderThread`). With
 ``--processes`` each runs as its own child process through its executable (``design``,
 ``plant_sim``, ``svd_controller``, ``record``: next to this script in ``lib/cd_control``, else on
 PATH, else the module's ``main`` through ``python -c``); their output is forwarded with a
-``[name]`` prefix. ``--managed`` makes plant_sim and svd_controller lifecycle nodes
-(:mod:`cd_core.lifecycle`) and drives them through their ``change_state`` services: configure
-both, then activate svd_controller and plant_sim (:class:`cd_core.lifecycle.LifecycleDriver`).
+``[name]`` prefix. ``--monitor`` also starts ``cd_monitor``. ``--managed`` makes plant_sim
+and svd_controller lifecycle nodes (:mod:`cd_core.lifecycle`) and drives them through their
+``change_state`` services: configure both, then activate svd_controller and plant_sim
+(:class:`cd_core.lifecycle.LifecycleDriver`).
 
 It runs until SIGINT or SIGTERM, ``--duration`` wall seconds or plant step ``--steps``, then
 shuts down cleanly and exits 0: children get SIGINT, then SIGTERM, then SIGKILL (10 s and 5 s
@@ -38,6 +39,7 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple
 from cd_control.cli import OneLineParser
 from cd_control.controller_node import SvdControllerNode
 from cd_control.managed_controller import ManagedSvdControllerNode
+from cd_control.monitor_node import MonitorNode
 from cd_control.record_node import RecorderNode
 from cd_control.recorder import BagRecorder, RecorderConfig, RecorderError, STORAGES
 from cd_control.scenarios import find_config, ScenarioError
@@ -64,7 +66,8 @@ __all__ = ['Child', 'NODE_PROGRAMS', 'NODES', 'Plan', 'RECORDED_TOPICS', 'Record
 NODE_PROGRAMS = {'cd_design': ('design', 'cd_design.node'),
                  'plant_sim': ('plant_sim', 'cd_plant_sim.node'),
                  'svd_controller': ('svd_controller', 'cd_control.controller_node'),
-                 'recorder': ('record', 'cd_control.record_node')}
+                 'recorder': ('record', 'cd_control.record_node'),
+                 'cd_monitor': ('cd_monitor', 'cd_control.monitor_node')}
 NODES = ('cd_design', 'plant_sim', 'svd_controller')
 #: Managed with ``--managed``, in activation order (the first profile finds a controller).
 MANAGED = ('svd_controller', 'plant_sim')
@@ -89,6 +92,11 @@ class Plan:
     record: Optional[Path] = None
     storage: str = 'mcap'
     managed: bool = False
+    monitor: bool = False
+
+    def nodes(self) -> List[str]:
+        """Return the nodes to start (without the recorder)."""
+        return list(NODES) + (['cd_monitor'] if self.monitor else [])
 
     def node_args(self, node: str) -> List[str]:
         """Return one node's ``--ros-args ...`` (the user's extra arguments last, so they win)."""
@@ -148,7 +156,7 @@ def build_nodes(context: Context, plan: Plan, names: Sequence[str] = NODES,
 
     """
     kinds = {'cd_design': DesignNode, 'plant_sim': PlantSimNode,
-             'svd_controller': SvdControllerNode}
+             'svd_controller': SvdControllerNode, 'cd_monitor': MonitorNode}
     if plan.managed:
         kinds.update(plant_sim=ManagedPlantSimNode, svd_controller=ManagedSvdControllerNode)
     nodes: Dict[str, Node] = {}
@@ -241,7 +249,7 @@ def run_in_process(plan: Plan, steps: Optional[int] = None, duration: Optional[f
     executor = _Executor(context=context)
     try:
         try:
-            nodes = build_nodes(context, plan)
+            nodes = build_nodes(context, plan, plan.nodes())
             if plan.record is not None:
                 recorder = RecorderThread(context, plan)
                 recorder.start()
@@ -297,7 +305,7 @@ def run_processes(plan: Plan, steps: Optional[int] = None, duration: Optional[fl
                   stop: Optional[threading.Event] = None) -> int:
     """Run each node as a child process and supervise them; return the exit code."""
     stop = stop or threading.Event()
-    names = list(NODES) + (['recorder'] if plan.record is not None else [])
+    names = plan.nodes() + (['recorder'] if plan.record is not None else [])
     children, failure = start_children(plan, names), None
     context = watcher = executor = driver = None
     try:
@@ -360,6 +368,7 @@ def _parser() -> argparse.ArgumentParser:
                         help='bag storage (default mcap)')
     parser.add_argument('--duration', type=float, metavar='S', help='stop after S wall seconds')
     parser.add_argument('--steps', type=int, metavar='N', help='stop after plant step N')
+    parser.add_argument('--monitor', action='store_true', help='also start cd_monitor')
     parser.add_argument('--managed', action='store_true', help='plant_sim and svd_controller '
                         'as lifecycle nodes, configured and activated by bringup')
     return parser
@@ -417,7 +426,8 @@ def _plan(args: argparse.Namespace, ros_args: List[str]) -> Plan:
     if args.record is not None and args.record.exists():
         raise ValueError(f'{args.record} exists already; give a new bag folder')
     return Plan(Path(params_file).resolve(), namespace, args.mode, args.time_scale, ros_args,
-                record=args.record, storage=args.storage, managed=args.managed)
+                record=args.record, storage=args.storage, managed=args.managed,
+                monitor=args.monitor)
 
 
 def main(argv: Optional[List[str]] = None) -> int:

@@ -110,9 +110,9 @@ def _statuses(bag) -> list:
 
 
 def test_bringup_managed_in_process_configures_and_activates(tmp_path: Path) -> None:
-    """``bringup --managed --steps 30``: bringup takes both nodes to active; the loop runs."""
+    """``bringup --managed --monitor --steps 30``: both nodes go active; the loop runs."""
     bag = tmp_path / 'bag'
-    assert bringup.main(['--managed', '--steps', '30', '--namespace', 'managed', '--record',
+    assert bringup.main(['--managed', '--monitor', '--steps', '30', '--namespace', 'managed', '--record',
                          str(bag), '--ros-args', '--log-level', 'warn']) == 0
     running = [s for s in _statuses(bag) if s.get('state') == 'running']
     assert running and all(s['lifecycle'] == 'active' for s in running)
