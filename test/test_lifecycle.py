@@ -112,8 +112,8 @@ def _statuses(bag) -> list:
 def test_bringup_managed_in_process_configures_and_activates(tmp_path: Path) -> None:
     """``bringup --managed --monitor --steps 30``: both nodes go active; the loop runs."""
     bag = tmp_path / 'bag'
-    assert bringup.main(['--managed', '--monitor', '--steps', '30', '--namespace', 'managed', '--record',
-                         str(bag), '--ros-args', '--log-level', 'warn']) == 0
+    assert bringup.main(['--managed', '--monitor', '--steps', '30', '--namespace', 'managed',
+                         '--record', str(bag), '--ros-args', '--log-level', 'warn']) == 0
     running = [s for s in _statuses(bag) if s.get('state') == 'running']
     assert running and all(s['lifecycle'] == 'active' for s in running)
     assert running[-1]['profile_2sigma'] < 0.2801  # the streak is being removed
