@@ -9,6 +9,7 @@ private Context and waits until each one's DiagnosticStatus arrived.
 from pathlib import Path
 
 from cd_control.controller_node import SvdControllerNode
+from cd_control.monitor_node import MonitorNode
 from cd_control.record_node import RecorderNode
 from cd_control.recorder import BagRecorder, RecorderConfig
 from cd_core import health
@@ -63,18 +64,19 @@ def test_design_and_recorder_levels():
 
 @pytest.mark.ros
 def test_every_node_publishes_on_diagnostics(tmp_path: Path):
-    """design, svd_controller, plant_sim and record each publish a named DiagnosticStatus."""
+    """design, svd_controller, plant_sim, record and cd_monitor each publish a named status."""
     world = RosHarness()
     recorder = BagRecorder(RecorderConfig(tmp_path / 'bag'))
     arrays = world.collect(DiagnosticArray, '/diagnostics', 10)
     wanted = {'cd_design: design', 'svd_controller: control loop', 'plant_sim: simulation',
-              'recorder: recorder'}
+              'recorder: recorder', 'cd_monitor: performance'}
     try:
         recorder.start()
         world.add(DesignNode(context=world.context))
         controller = world.add(SvdControllerNode(context=world.context))
         world.add(PlantSimNode(context=world.context))
         world.add(RecorderNode(recorder, ['profile'], context=world.context))
+        world.add(MonitorNode(context=world.context))
         # Two reports of the controller: the second has its rate and the running state.
         world.spin_until(lambda: wanted <= names(arrays)
                          and sum(1 for s in statuses(arrays)
@@ -93,6 +95,8 @@ def test_every_node_publishes_on_diagnostics(tmp_path: Path):
     assert {'state', 'mu_rs', 'saturated', 'rejected_profiles', 'samples_per_s'} <= set(loop)
     assert float(loop['mu_rs']) < 1.0  # the mu-optimal PI lambda is robustly stable
     assert latest['plant_sim: simulation'].hardware_id == 'paper_machine'
+    monitor = {kv.key: kv.value for kv in latest['cd_monitor: performance'].values}
+    assert monitor['state'] == 'monitoring' and int(monitor['profiles']) > 0
     assert all(a.header.stamp.sec > 0 for a in arrays)
 
 
