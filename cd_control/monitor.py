@@ -206,15 +206,16 @@ class ModelMismatch:
         self._line: Deque[np.ndarray] = deque()
         self._last_modes: Optional[np.ndarray] = None
 
-    def update(self, positions: np.ndarray, profile: np.ndarray) -> None:
+    def update(self, positions: np.ndarray, profile: Optional[np.ndarray]) -> None:
         """
         Take the positions applied over the last sample and the profile at its end.
 
         The first call only sets the predictor at steady state on those positions (the
-        history before is unknown) and the reference profile.
+        history before is unknown) and the reference profile. A profile of None (one that
+        could not be used) advances the predictor and compares nothing until the next two.
         """
         drive = self._gain_v.T @ np.asarray(positions, dtype=float)
-        modes = self._u.T @ np.asarray(profile, dtype=float)
+        modes = None if profile is None else self._u.T @ np.asarray(profile, dtype=float)
         if self._state is None:
             self._state = drive.copy()
             self._line = deque([drive.copy()] * self.delay_samples)
@@ -223,7 +224,8 @@ class ModelMismatch:
         previous = self._state
         self._line.append(drive)
         self._state = self.pole * previous + (1.0 - self.pole) * self._line.popleft()
-        self._window.append((modes - self._last_modes, self._state - previous))
+        if modes is not None and self._last_modes is not None:
+            self._window.append((modes - self._last_modes, self._state - previous))
         self._last_modes = modes
 
     def figures(self) -> Dict[str, object]:

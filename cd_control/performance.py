@@ -85,6 +85,7 @@ class PerformanceMonitor:
         self._scans: Deque[np.ndarray] = deque(maxlen=self.window)
         self._mismatch: Optional[ModelMismatch] = None
         self._pending: Optional[np.ndarray] = None
+        self._skipped_pending = False
         self.profiles = 0
         self.skipped_profiles = 0
         self.figures: Dict[str, Any] = {}
@@ -100,12 +101,14 @@ class PerformanceMonitor:
         y = np.asarray(profile, dtype=float)
         if not np.all(np.isfinite(y)):
             self.skipped_profiles += 1
+            self._pending = None  # its positions still advance the mismatch predictor
+            self._skipped_pending = True
             return self.figures
         if self._scans and self._scans[-1].shape != y.shape:
             self._scans.clear()
         self.profiles += 1
         self._scans.append(y)
-        self._pending = y
+        self._pending, self._skipped_pending = y, False
         split = variance_split(np.array(self._scans))
         scan_2sigma = two_sigma(y)
         self.cusum.update(scan_2sigma)
@@ -137,13 +140,14 @@ class PerformanceMonitor:
         u = np.asarray(positions, dtype=float)
         self.figures['picketing_index'] = picketing_index(u)
         design, mismatch, profile = self.design, self._mismatch, self._pending
-        if mismatch is not None and profile is not None and design.v.shape[0] == u.size \
-                and design.u.shape[0] == profile.size:
+        usable = profile is not None or self._skipped_pending
+        if mismatch is not None and usable and design.v.shape[0] == u.size \
+                and (profile is None or design.u.shape[0] == profile.size):
             mismatch.update(u, profile)
             result = mismatch.figures()
             self.figures['mismatch'] = result['mismatch']
             self.figures['gain_ratio'] = result['gain_ratio']
-        self._pending = None
+        self._pending, self._skipped_pending = None, False
         return self.figures
 
 

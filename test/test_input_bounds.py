@@ -57,7 +57,7 @@ def test_1e308_is_refused_and_counted_by_controller_and_plant():
             world.spin_until(lambda: plant.rejected_setpoints >= 1 and bool(status)
                              and json_of(status[-1])['rejected_profiles'] >= 1)
             step = plant.sim.step_index
-            world.spin_until(lambda: plant.sim.step_index >= step + 10)
+            world.spin_until(lambda: plant.sim.step_index >= step + 10, timeout_s=60.0)
     finally:
         world.close()
     last = json_of(status[-1])

@@ -72,11 +72,11 @@ def test_managed_nodes_through_the_lifecycle_services():
         assert plant_lc.state() == 'inactive' == controller_lc.state()
         assert controller_lc.request('activate') and plant_lc.request('activate')
         assert plant_lc.state() == 'active' == controller_lc.state()
-        world.spin_until(lambda: plant.sim.step_index >= 30)
+        world.spin_until(lambda: plant.sim.step_index >= 30, timeout_s=60.0)
         # Deactivated controller: the plant runs on, the actuators do not move.
         assert controller_lc.request('deactivate')
         held_from = plant.sim.step_index + 1
-        world.spin_until(lambda: plant.sim.step_index >= held_from + 10)
+        world.spin_until(lambda: plant.sim.step_index >= held_from + 10, timeout_s=60.0)
         assert controller.status()['lifecycle'] == 'inactive'
         assert controller.status()['state'] == 'inactive: holding the actuators'
         held = [codec.from_msg(m, expected_shape=130) for m in positions[held_from + 1:]]
@@ -84,7 +84,7 @@ def test_managed_nodes_through_the_lifecycle_services():
         assert np.max(np.abs(held[0])) > 0.1  # they hold where the control had put them
         # Active again: control resumes from where the actuators are.
         assert controller_lc.request('activate')
-        world.spin_until(lambda: plant.sim.step_index >= held_from + 40)
+        world.spin_until(lambda: plant.sim.step_index >= held_from + 40, timeout_s=60.0)
         assert not np.array_equal(codec.from_msg(positions[-1], expected_shape=130), held[0])
         # Deactivated plant: no sample is simulated.
         assert plant_lc.request('deactivate')

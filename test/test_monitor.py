@@ -112,7 +112,7 @@ def test_model_mismatch_is_zero_on_the_simulator_of_the_same_model():
 
 
 def test_model_mismatch_sees_a_gain_error():
-    """A plant with 1.5 x the model's gain: every gain ratio 1.5, relative residual 0.5."""
+    """1.5 x the model's gain: every gain ratio 1.5, residual 0.5, also across a lost profile."""
     rng = np.random.default_rng(5)
     m, n, pole, delay = 40, 8, 0.6, 2
     u, _ = np.linalg.qr(rng.normal(size=(m, n)))
@@ -123,11 +123,24 @@ def test_model_mismatch_sees_a_gain_error():
     state, line, positions = np.zeros(n), [np.zeros(n)] * delay, np.zeros(n)
     disturbance = rng.normal(size=m)
     mismatch.update(positions, plant @ state + disturbance)
-    for _ in range(50):
+    for k in range(50):
         positions = positions + rng.normal(0, 0.1, n)
         line.append(positions)
         state = pole * state + (1 - pole) * line.pop(0)
-        mismatch.update(positions, plant @ state + disturbance)
+        mismatch.update(positions, None if k == 35 else plant @ state + disturbance)
     figures = mismatch.figures()
+    assert figures['samples'] == 30  # 48 comparisons (none into or out of the gap), window 30
     np.testing.assert_allclose(figures['gain_ratio'], 1.5, rtol=1e-9)
     assert figures['mismatch'] == pytest.approx(0.5, rel=1e-9)
+
+
+def test_performance_monitor_skips_a_profile_with_nan_lanes():
+    """A NaN profile is counted and leaves the window as it was (the split needs every lane)."""
+    from cd_control.performance import PerformanceMonitor
+    monitor = PerformanceMonitor(window=5)
+    first = dict(monitor.on_profile(np.linspace(0.0, 1.0, 20)))
+    bad = np.linspace(0.0, 1.0, 20)
+    bad[3] = np.nan
+    assert monitor.on_profile(bad) == first and monitor.skipped_profiles == 1
+    assert monitor.profiles == 1 and first['window_scans'] == 1
+    assert first['scan_2sigma'] == pytest.approx(2 * np.std(np.linspace(0.0, 1.0, 20)), rel=1e-12)

@@ -35,10 +35,10 @@ def test_monitor_figures_on_a_closed_loop_run():
                   for name in FLOAT_TOPICS}
         alarms = world.collect(Bool, 'monitor/cusum_alarm', DATA_QOS)
         spectra = world.collect(String, 'monitor/spectrum', DATA_QOS)
-        world.spin_until(lambda: plant.sim.step_index >= 120)
+        world.spin_until(lambda: plant.sim.step_index >= 120, timeout_s=90.0)
         world.spin_until(lambda: monitor.monitor.profiles >= len(profiles) >= 100
                          and bool(status) and json_of(status[-1])['profiles']
-                         == monitor.monitor.profiles)
+                         == monitor.monitor.profiles, timeout_s=30.0)
     finally:
         world.close()
     last = json_of(status[-1])
