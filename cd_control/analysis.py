@@ -42,7 +42,7 @@ import numpy as np
 
 __all__ = ['Analysis', 'BagData', 'BagError', 'Design', 'ParameterChange', 'ROLES',
            'SETTLING_BAND', 'analyze', 'compute_metrics', 'controlled_mask', 'find_topics',
-           'max_bending', 'read_bag', 'settling_time']
+           'max_bending', 'read_bag', 'settling_time', 'true_plant_steady_state']
 
 #: Settling band, relative to the final 2-sigma.
 SETTLING_BAND = 0.05
@@ -125,29 +125,52 @@ def _best(data: BagData, epsilon: Optional[float], info: Dict[str, Any],
     else:
         d, d_source = data.values('profile')[0], 'first profile'
     info.update(epsilon=float(epsilon), epsilon_source=source,
-                n_controlled=int(mask.sum()), disturbance_source=d_source,
-                **_plant_of(data, notes))
+                n_controlled=int(mask.sum()), disturbance_source=d_source)
     if source == 'design/summary':
         for change in data.changes:
             if change.name.split('.')[-1] == 'epsilon' and change.value != epsilon:
                 notes.append(f'{change.node} set epsilon = {change.value} at {change.t_s:.1f} '
                              f's; best achievable uses {epsilon} (choose with --epsilon)')
-    return best_achievable(d, u[:, mask]), mask
+    nominal = best_achievable(d, u[:, mask])
+    true = _true_plant_best(data, d, mask, info, notes)
+    if true is not None:
+        info['nominal_best_achievable_2sigma'] = two_sigma(nominal)
+        return true, mask
+    return nominal, mask
 
 
-def _plant_of(data: BagData, notes: List[str]) -> Dict[str, Any]:
-    """Say whose bound the best achievable is: the nominal model's (design/U columns)."""
+def true_plant_steady_state(gain: np.ndarray, d: np.ndarray, u_c: np.ndarray,
+                            v_c: np.ndarray) -> np.ndarray:
+    """
+    Return the steady-state profile an integrating SVD controller leaves on a true plant.
+
+    The controlled modes integrate U_c^T y to zero with moves in span(V_c): y = d + G V_c a
+    with U_c^T y = 0, so a = -(U_c^T G V_c)^-1 U_c^T d (least squares if singular). With
+    G = U Sigma V^T (the nominal plant) this is (I - U_c U_c^T) d, the nominal bound.
+    """
+    directions = gain @ v_c
+    coef = np.linalg.lstsq(u_c.T @ directions, -(u_c.T @ d), rcond=None)[0]
+    return d + directions @ coef
+
+
+def _true_plant_best(data: BagData, d: np.ndarray, mask: np.ndarray, info: Dict[str, Any],
+                     notes: List[str]) -> Optional[np.ndarray]:
+    """Return the true plant's best profile if the bag has its gain; say whose bound it is."""
     kinds = {s.get('uncertainty') for _, s in data.plant_status if 'uncertainty' in s}
-    plant = {'plant': 'nominal model (the design U columns)',
-             'plant_uncertainty': sorted(kinds)[0] if len(kinds) == 1 else
-             (sorted(kinds) if kinds else 'unknown (no plant_sim/status with uncertainty)')}
+    info['plant_uncertainty'] = (sorted(kinds)[0] if len(kinds) == 1 else sorted(kinds)) \
+        if kinds else 'unknown (no plant_sim/status with uncertainty)'
+    info['plant'] = 'nominal model (the design U columns)'
+    gain, v = data.true_gain, data.design.v
+    m = d.size
+    if gain is not None and v is not None and gain.shape == (m, v.shape[0]):
+        info['plant'] = 'true plant (steady-state gain from plant_sim/true_gain)'
+        return true_plant_steady_state(gain, d, data.design.u[:, mask], v[:, mask])
     perturbed = sorted(k for k in kinds if k != 'none')
     if perturbed:
         notes.append(f"best achievable is the nominal model's bound; the plant ran with "
-                     f"uncertainty {', '.join(perturbed)}, whose true plant has other output "
-                     'directions and its own bound (not in the bag), so final/best may differ '
-                     'from 100 % in either direction')
-    return plant
+                     f"uncertainty {', '.join(perturbed)}, but the bag has no usable "
+                     'plant_sim/true_gain (and design/V) for the own bound of the true plant')
+    return None
 
 
 def _monitor(data: BagData, epsilon: Optional[float], notes: List[str]) -> Dict[str, Any]:

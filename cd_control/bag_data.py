@@ -32,6 +32,7 @@ ROLES = {'profile': 'std_msgs/msg/Float64MultiArray',
          'controller/status': 'std_msgs/msg/String',
          'actuator_positions': 'std_msgs/msg/Float64MultiArray',
          'plant_sim/status': 'std_msgs/msg/String',
+         'plant_sim/true_gain': 'std_msgs/msg/Float64MultiArray',
          'parameter_events': 'rcl_interfaces/msg/ParameterEvent'}
 #: Parameters whose changes are reported.
 TUNING = ('lambda', 'epsilon')
@@ -81,6 +82,7 @@ class BagData:
     declared: List[ParameterChange]
     notes: List[str]
     plant_status: List[Tuple[float, Dict[str, Any]]] = field(default_factory=list)
+    true_gain: Optional[np.ndarray] = None
 
     def times(self, role: str) -> np.ndarray:
         """Return the message times, in seconds, of an array topic (empty if not recorded)."""
@@ -146,6 +148,7 @@ class _Collector:
         self.design, self.notes = Design(), []
         self.status: List[Tuple[float, Dict[str, Any]]] = []
         self.plant_status: List[Tuple[float, Dict[str, Any]]] = []
+        self.true_gain: Optional[np.ndarray] = None
         self.changes: List[ParameterChange] = []
         self.declared: List[ParameterChange] = []
         self._node_prefix = node_prefix
@@ -154,6 +157,8 @@ class _Collector:
         """Keep one decoded message of a role."""
         if role in self.series:
             self.series[role].append((t_s, values))
+        elif role == 'plant_sim/true_gain':
+            self.true_gain = values
         elif values is not None:
             setattr(self.design, {'design/U': 'u', 'design/V': 'v'}.get(role, 'sigma'), values)
         elif role in _JSON_ROLES:
@@ -221,7 +226,7 @@ def _read(path: Path, namespace: Optional[str]) -> BagData:
                  for topic, count in sorted(skipped.items()))
     return BagData(path, start, duration_s, topics, _stack(path, topics, found.series),
                    found.design, found.status, found.changes, found.declared, notes,
-                   found.plant_status)
+                   found.plant_status, found.true_gain)
 
 
 def read_bag(path: Path, namespace: Optional[str] = None) -> BagData:

@@ -75,6 +75,8 @@ MANAGED = ('svd_controller', 'plant_sim')
 RECORDED_TOPICS = ('profile', 'actuator_setpoints', 'actuator_positions', 'disturbance',
                    'design/U', 'design/V', 'design/sigma', 'design/modes', 'design/summary',
                    'controller/status', 'profile_2sigma', 'plant_sim/status', '/parameter_events')
+#: Recorded when published (perturbed plants only), never waited for.
+OPTIONAL_TOPICS = ('plant_sim/true_gain',)
 #: Wall period of the supervision loop.
 POLL_S = 0.05
 
@@ -163,7 +165,8 @@ def build_nodes(context: Context, plan: Plan, names: Sequence[str] = NODES,
     for name in names:
         try:
             kwargs = {'context': context, 'cli_args': plan.node_args(name)}
-            nodes[name] = (RecorderNode(recorder, topics, **kwargs) if name == 'recorder'
+            nodes[name] = (RecorderNode(recorder, topics, optional=OPTIONAL_TOPICS, **kwargs)
+                           if name == 'recorder'
                            else kinds[name](**kwargs))
         except Exception as err:  # noqa: B902 - parameter, model and rcl errors alike
             for node in nodes.values():

@@ -134,8 +134,10 @@ def summary_lines(scenario: Scenario, result: Dict[str, Any]) -> List[str]:
     ratio = '' if not best else f", {100.0 * m['final_2sigma'] / best:.1f} % of best"
     perturbed = m['best_achievable'].get('plant_uncertainty')
     if ratio and isinstance(perturbed, str) and perturbed != 'none':
-        # The bound is the nominal model's; the true plant's own bound is not in the bag.
-        ratio += f' of the nominal model; the plant ran with {perturbed}'
+        # Whose bound: the true plant's when the bag has its gain, else the nominal model's.
+        whose = 'the true' if m['best_achievable'].get('plant', '').startswith('true') \
+            else 'the nominal model of the'
+        ratio += f' of {whose} {perturbed} plant'
     settle = m['settling_time_s']
     lines = [f'demo {scenario.name}: {scenario.description}',
              f"  {minutes:g} simulated min ({t['samples']} samples) closed loop in "

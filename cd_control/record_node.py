@@ -96,18 +96,22 @@ class RecorderNode(Node):
         Topics to record (relative names resolve in the node's namespace); None: all.
     scan_period_s : float
         Period of the graph scan for new topics.
+    optional : sequence of str
+        Topics recorded when they appear but not waited for (with a list of ``topics``).
     **kwargs
         Passed to ``rclpy.node.Node`` (``context``, ``parameter_overrides``, ...).
 
     """
 
     def __init__(self, recorder: BagRecorder, topics: Optional[Sequence[str]] = None,
-                 scan_period_s: float = 1.0, **kwargs: Any) -> None:
+                 scan_period_s: float = 1.0, optional: Sequence[str] = (),
+                 **kwargs: Any) -> None:
         super().__init__(NODE_NAME, **kwargs)
         self.recorder = recorder
         self._status_pub = self.create_publisher(String, '~/status', 10)
         self._own = {self._status_pub.topic_name}
         self._wanted = None if topics is None else {self.resolve_topic_name(t) for t in topics}
+        self._optional = {self.resolve_topic_name(t) for t in optional}
         self._recorded: Dict[str, Any] = {}
         self._skipped: Dict[str, str] = {}
         flush_s = recorder.config.flush_interval_s
@@ -128,7 +132,7 @@ class RecorderNode(Node):
         if name in self._own or name in self._recorded or name in self._skipped:
             return False
         if self._wanted is not None:
-            return name in self._wanted
+            return name in self._wanted or name in self._optional
         return not any(part.startswith('_') for part in name.split('/'))
 
     def scan(self) -> None:

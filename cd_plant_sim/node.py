@@ -7,7 +7,8 @@ the simulator core. Topics (relative names, so ``__ns:=/pm1`` separates machines
 - publishes ``profile`` (m values, dim label ``sensor``), ``actuator_positions`` (n values,
   ``actuator``: what the actuators did after the limits), ``disturbance`` (m values, the true
   output disturbance) and ``~/status`` (std_msgs/String, JSON: step, time_s, mode,
-  waiting, rejected_setpoints, last_rejection, held_steps), all reliable, keep last 10;
+  waiting, rejected_setpoints, last_rejection, held_steps), all reliable, keep last 10, and,
+  for a perturbed plant, ``~/true_gain`` (m x n, latched: its steady-state gain);
 - subscribes ``actuator_setpoints`` (n values);
 - serves ``~/reset`` (std_srvs/Trigger): back to k = 0 with the same configuration.
 
@@ -49,7 +50,7 @@ from cd_plant_sim.simulator import (DISTURBANCES, PlantSimulator, SimulatorConfi
                                     UNCERTAINTIES)
 import numpy as np
 from rclpy.node import Node
-from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64MultiArray, String
 from std_srvs.srv import Trigger
 
@@ -187,6 +188,10 @@ class PlantSimNode(Node):
         self._pub_disturbance = self.create_publisher(Float64MultiArray, 'disturbance',
                                                       DATA_QOS)
         self._pub_status = self.create_publisher(String, '~/status', DATA_QOS)
+        # Latched, perturbed plants only: the true steady-state gain, for analyze's bound.
+        self._pub_true_gain = self.create_publisher(Float64MultiArray, '~/true_gain', QoSProfile(
+            depth=1, reliability=ReliabilityPolicy.RELIABLE,
+            durability=DurabilityPolicy.TRANSIENT_LOCAL))
         self.create_subscription(Float64MultiArray, 'actuator_setpoints', self._on_setpoints,
                                  DATA_QOS)
         self.create_service(Trigger, '~/reset', self._on_reset)
@@ -263,6 +268,8 @@ class PlantSimNode(Node):
 
     def _start(self, publish: bool) -> None:
         """Create the timers of the current mode; publish the current profile if asked."""
+        if publish and self._values['uncertainty'] != 'none':  # else it is the model's
+            self._pub_true_gain.publish(codec.to_msg(self.sim.true_gain()))
         self._destroy_timers()
         self.waiting = False
         if self._values['mode'] == 'realtime':

@@ -101,6 +101,27 @@ class Perturbation:
     def _mix(filtered: np.ndarray, matrix: Optional[np.ndarray]) -> np.ndarray:
         return filtered if matrix is None else matrix @ filtered
 
+    def steady_state_gain(self, nominal: np.ndarray) -> np.ndarray:
+        """
+        Return the true plant's steady-state gain (I + w_O(0) Delta_O) P (I + w_I(0) Delta_I).
+
+        Parameters
+        ----------
+        nominal : numpy.ndarray
+            The nominal P_CD (m x n).
+
+        """
+        gain = np.asarray(nominal, dtype=float)
+        for bank, matrix, side in ((self.input_bank, self.input_matrix, 'input'),
+                                   (self.output_bank, self.output_matrix, 'output')):
+            if bank is None:
+                continue
+            dc = float(np.real(frequency_response(bank, np.zeros(1))[0]))  # z = 1
+            size = gain.shape[1] if side == 'input' else gain.shape[0]
+            multiplier = np.eye(size) + dc * (np.eye(size) if matrix is None else matrix)
+            gain = gain @ multiplier if side == 'input' else multiplier @ gain
+        return gain
+
     def reset(self) -> None:
         """Zero the filter states."""
         for bank in (self.input_bank, self.output_bank):

@@ -200,6 +200,10 @@ class PlantSimulator:
         self._measure()
         return realized.copy()
 
+    def true_gain(self) -> np.ndarray:
+        """Return the steady-state gain (m x n) of the plant simulated, perturbation included."""
+        return self._perturbation.steady_state_gain(self._matrix)
+
     def hold(self) -> np.ndarray:
         """Advance one sample with the actuators where they are."""
         return self.step(self.actuator_positions)

@@ -229,6 +229,12 @@ def test_full_block_scenario_within_25_percent_of_the_true_plants_best(paper, tm
     coef = np.linalg.lstsq(directions, -d, rcond=None)[0]
     true_best = two_sigma(d + directions @ coef)
     assert metrics['final_2sigma'] <= 1.25 * true_best
+    # analyze's bound is the true plant's (the bag carries plant_sim/true_gain): the steady
+    # state of the integrating loop, at least the least-squares residual and 0.09 % above it
+    # here; the simulated loop settles on it.
+    assert metrics['best_achievable']['plant'].startswith('true plant')
+    assert true_best <= metrics['best_achievable_2sigma'] <= 1.001 * true_best
+    assert metrics['final_2sigma'] == pytest.approx(metrics['best_achievable_2sigma'], rel=1e-4)
     assert np.ptp(_last_minutes(metrics, 10.0)) < 0.05 * true_best
 
 
