@@ -45,6 +45,18 @@ class ManagedMixin:
         self.get_logger().info(f'lifecycle: {target}')
         return TransitionCallbackReturn.SUCCESS
 
+    def destroy_node(self) -> None:
+        """
+        Destroy the node and its lifecycle state machine.
+
+        rclpy 7.1's LifecycleNode leaves the state machine to the garbage collector; collected
+        later (in a forked child, e.g. flake8's worker pool) it crashes CPython 3.12.
+        """
+        machine = getattr(self, '_state_machine', None)
+        super().destroy_node()
+        if machine is not None:
+            machine.destroy_when_not_in_use()
+
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
         """Unconfigured -> inactive: the parameters were checked at construction."""
         return self._run_hook('_lifecycle_pause', 'inactive')
