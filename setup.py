@@ -16,6 +16,8 @@ CONSOLE_SCRIPTS = [
     'record = cd_control.record_node:main',
     'analyze = cd_control.analyze:main',
     'cd_monitor = cd_control.monitor_node:main',
+    'bump_test = cd_control.bump_test_node:main',
+    'identify = cd_control.identify_cli:main',
 ]
 
 setup(
@@ -23,6 +25,7 @@ setup(
     version='0.1.0',
     packages=find_packages(include=['cd_core', 'cd_core.*', 'cd_plant_sim', 'cd_plant_sim.*',
                                     'cd_design', 'cd_design.*',
+                                    'cd_identify', 'cd_identify.*',
                                     'cd_control', 'cd_control.*']),
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE_NAME]),

@@ -15,8 +15,9 @@ The controller starts bumplessly from the first ``actuator_positions`` and re-an
 whenever they match none of its recent setpoints (a plant reset, tighter plant limits, a restart
 of this node), so it never winds up against the real actuators. Parameters ``lambda``,
 ``epsilon``, ``controller_form``, the limits and ``enabled`` retune it live through the
-standard parameter services; a lambda whose robust-stability mu (seed eq. 35, for the design's
-weights) is not below 1 is refused with that mu unless ``allow_nonrobust`` is true.
+standard parameter services; a lambda whose sampled-loop robust-stability mu (seed eq. 35, for the
+design's weights, up to Nyquist) is not below 1 is refused with that mu unless ``allow_nonrobust``
+is true.
 """
 
 import argparse
@@ -70,8 +71,10 @@ PARAMETERS = (
     ParamSpec('sample_time', 20.0, 'Controller sample time T', 's', minimum=0.0,
               exclusive_minimum=True, read_only=True),
     ParamSpec('lambda', 495.6, 'IMC closed-loop time constant of every controlled mode '
-              '(eq. 29-31); the paper mu-optimal value is 495.6 s', 's', minimum=0.0,
-              maximum=1e7, exclusive_minimum=True),
+              "(eq. 29-31); default the seed's 8.26 min (section 5.3); the mu-optimal value "
+              "for the model and weights is the design's lambda_s (design/summary), which "
+              'use_design_tuning takes', 's', minimum=0.0, maximum=1e7,
+              exclusive_minimum=True),
     ParamSpec('epsilon', 0.12, 'Modes with singular value <= epsilon are left uncontrolled',
               'units of P_CD', minimum=0.0, maximum=1e6),
     ParamSpec('controller_form', 'pi', 'IMC-PI (eq. 31) or IMC-PID (eq. 29-30)',
@@ -112,8 +115,12 @@ class SvdControllerNode(Node):
         self._received: Dict[str, Any] = {}
         self._rs_cache: tuple = (None, math.nan)
         self._last_2sigma = math.nan
+        self._unmeasured: Optional[np.ndarray] = None  # latest profile, 2-sigma not yet taken
         self._positions: Optional[np.ndarray] = None
         self._recent = deque(maxlen=SETPOINT_HISTORY)
+        # Whether the current positions match a recent setpoint: judged when they arrive,
+        # before the profile, and judged again if the recent setpoints changed since.
+        self._positions_explained: Optional[bool] = None
         self._pending_profile: Optional[np.ndarray] = None
         self._fresh_positions = False  # positions came after the last answer
         self._last_profile_time = time.monotonic()
@@ -153,12 +160,13 @@ class SvdControllerNode(Node):
         return Weights()
 
     def rs_mu(self, lambda_s: float, form: str) -> float:
-        """Return the robust-stability mu peak (eq. 35) of the IMC loop at lambda."""
+        """Return the sampled loop's robust-stability mu peak (eq. 35) of the IMC loop."""
         weights = self.weights
         key = (lambda_s, form, id(weights))
         if self._rs_cache[0] != key:
             self._rs_cache = (key, robust_stability_mu_peak(
-                lambda_s, self.model.theta_s, self.model.tau_s, weights, form))
+                lambda_s, self.model.theta_s, self.model.tau_s, weights, form,
+                sample_time_s=self._values['sample_time']))
         return self._rs_cache[1]
 
     def _adopt_tuning(self, summary: Dict[str, Any]) -> None:
@@ -191,8 +199,11 @@ class SvdControllerNode(Node):
         mu = self.rs_mu(values['lambda'], values['controller_form']) if self._imc_running() \
             else 0.0
         if not mu < 1.0 and not values['allow_nonrobust']:  # NaN (absurd weights) is not < 1
-            return (f"lambda {values['lambda']:g} s is not robustly stable: robust-stability "
-                    f'mu = {mu:.3f} >= 1 (eq. 35); set allow_nonrobust to force it')
+            what = ('its sampled loop is nominally unstable' if mu == math.inf else
+                    f'sampled robust-stability mu = {mu:.3f} >= 1 (eq. 35)')
+            return (f"lambda {values['lambda']:g} s is not robustly stable on the sampled loop "
+                    f"(T = {values['sample_time']:g} s): {what}; set allow_nonrobust to "
+                    'force it')
         if values['design_file'] != self._values['design_file'] and values['design_file']:
             try:
                 self._load_file(values['design_file'])
@@ -338,6 +349,7 @@ class SvdControllerNode(Node):
             self.controller.start(positions)
             self._recent.clear()
             self._recent.append(self.controller.setpoints)
+            self._positions_explained = None
 
     def _on_positions(self, msg: Float64MultiArray) -> None:
         try:
@@ -350,31 +362,41 @@ class SvdControllerNode(Node):
         self._fresh_positions = True
         if self.controller is not None and not self.controller.started:
             self._anchor(positions)
+        self._positions_explained = self._explained(positions)  # off the profile's path
         self._try_control()
 
     def _on_profile(self, msg: Float64MultiArray) -> None:
         try:
-            profile = check_bound(codec.from_msg(msg, self.model.n_lanes, what='profile'),
-                                  self._profile_bound, 'profile')
+            # A read-only view, no copy: the controller never writes into a profile.
+            profile = check_bound(codec.from_msg(msg, self.model.n_lanes, what='profile',
+                                                 copy=False), self._profile_bound, 'profile')
         except codec.CodecError as err:
             self._profiles.reject(str(err))
             self._publish_status()
             return
         self._last_profile_time = time.monotonic()
-        self._last_2sigma = two_sigma(profile)
+        self._unmeasured = profile  # its 2-sigma is taken after the setpoints went out
         overdue = self._pending_profile is not None  # its positions never came: go on
         self._pending_profile = profile
-        self._try_control(overdue)  # setpoints first: the status can wait a few microseconds
-        self._pub_2sigma.publish(Float64(data=self._last_2sigma))
+        self._try_control(overdue)  # setpoints first, then status and 2-sigma
+        self._pub_2sigma.publish(Float64(data=self._profile_2sigma()))
+
+    def _profile_2sigma(self) -> float:
+        """Return the 2-sigma of the latest valid profile (NaN before the first)."""
+        if self._unmeasured is not None:
+            self._last_2sigma, self._unmeasured = two_sigma(self._unmeasured), None
+        return self._last_2sigma
 
     def _try_control(self, overdue: bool = False) -> None:
         """
         Answer the latest unanswered profile once a design and the positions are there.
 
-        The plant publishes a sample's positions right after its profile, so a profile waits
-        for the next positions: judged against the previous ones, a move the plant's own
-        limits cut would be found one sample late and undone by the re-anchoring. A profile
-        still waiting when the next one arrives (``overdue``: positions lost) is not held up.
+        plant_sim publishes a sample's positions just before its profile, so the profile is
+        answered the moment it arrives. A plant that sends them the other way round makes
+        the profile wait for its positions: judged against the previous ones, a move the
+        plant's own limits cut would be found one sample late and undone by the
+        re-anchoring. A profile still waiting when the next one arrives (``overdue``:
+        positions lost) is not held up.
         """
         if self._pending_profile is None:
             return
@@ -393,11 +415,15 @@ class SvdControllerNode(Node):
 
     def _explained(self, positions: np.ndarray) -> bool:
         scale = MATCH_TOLERANCE * (1.0 + float(np.max(np.abs(positions))))
-        return any(np.max(np.abs(positions - s)) <= scale for s in self._recent)
+        # Newest first: in a running loop the positions are the last setpoints.
+        return any(np.max(np.abs(positions - s)) <= scale for s in reversed(self._recent))
 
     def _control(self, profile: np.ndarray) -> None:
         controller = self.controller
-        if self._positions is not None and not self._explained(self._positions):
+        explained = self._positions_explained
+        if explained is None and self._positions is not None:
+            explained = self._explained(self._positions)
+        if self._positions is not None and not explained:
             self.re_anchored += 1
             self._anchor(self._positions)
         if not self._values['enabled']:
@@ -409,6 +435,7 @@ class SvdControllerNode(Node):
         self.last_step = step
         self.samples += 1
         self._recent.append(step.setpoints)
+        self._positions_explained = None
         self._pub_setpoints.publish(codec.to_msg(step.setpoints, ('actuator',)))
         self._publish_status()
 
@@ -429,11 +456,14 @@ class SvdControllerNode(Node):
         step = self.last_step
         return {
             'state': self.state,
-            'profile_2sigma': None if math.isnan(self._last_2sigma) else self._last_2sigma,
+            'profile_2sigma': None if math.isnan(self._profile_2sigma())
+            else self._last_2sigma,
             'modes_controlled': None if controlled is None else int(controlled.sum()),
             'lambda_s': v['lambda'], 'epsilon': v['epsilon'], 'form': v['controller_form'],
             'mu_rs': self.rs_mu(v['lambda'], v['controller_form']) if self._imc_running()
-            else self.design.summary.get('mu_rs_peak'),
+            else (self.design.summary.get('sampled') or {}).get(
+                'mu_rs_peak', self.design.summary.get('mu_rs_peak')),
+            'mu_rs_analysis': 'sampled',
             'enabled': v['enabled'],
             'saturated': 0 if step is None else int(np.count_nonzero(step.saturated)),
             'missing_lanes': 0 if step is None else step.missing_lanes,

@@ -42,6 +42,7 @@ class _ControllerLifecycle(SvdControllerNode):
             step = self.controller.hold(self.state)
             self.last_step = step
             self._recent.append(step.setpoints)
+            self._positions_explained = None
             self._pub_setpoints.publish(codec.to_msg(step.setpoints, ('actuator',)))
         self._publish_status()
 

@@ -7,15 +7,26 @@ controller per singular mode (seed eq. 14, 25). One step costs O(c q^2) for c ch
 q: vectorized over channels, no Python loop per channel.
 """
 
-from typing import Optional, Sequence, Tuple
+from typing import Callable, Optional, Tuple
 
+from cd_core.lti import Lti
 import numpy as np
-from scipy import signal
+from numpy.typing import ArrayLike
 
 __all__ = ['SisoBank', 'discretize_siso']
 
 
-def discretize_siso(num: Sequence[float], den: Sequence[float], sample_time_s: float,
+def _einsum_rowdot(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Return the row-wise dot products of x and y (numpy 1.x has no vecdot)."""
+    return np.asarray(np.einsum('...i,...i->...', x, y))
+
+
+#: numpy >= 2.0: one ufunc call for a batch of dot products (half einsum's call overhead);
+#: numpy 1.x (e.g. Ubuntu 24.04's python3-numpy under a ROS install): einsum.
+_rowdot: Callable[[np.ndarray, np.ndarray], np.ndarray] = getattr(np, 'vecdot', _einsum_rowdot)
+
+
+def discretize_siso(num: ArrayLike, den: ArrayLike, sample_time_s: float,
                     method: str = 'zoh') -> Tuple[np.ndarray, np.ndarray, np.ndarray, float]:
     """
     Discretize a proper continuous SISO transfer function num(s)/den(s).
@@ -38,6 +49,7 @@ def discretize_siso(num: Sequence[float], den: Sequence[float], sample_time_s: f
         Feedthrough.
 
     """
+    from scipy import signal  # lazily: 0.7 s of imports that only discretization needs
     a, b, c, d = signal.tf2ss(num, den)
     q = a.shape[0]
     if q == 0:
@@ -58,7 +70,8 @@ class SisoBank:
         Shapes (c, q, q), (c, q), (c, q), (c,). A channel of lower order is padded with
         zero states.
     sample_time_s : float
-        Sample time in seconds (kept for checks; the arithmetic does not use it).
+        Sample time in seconds, > 0: the bank is discrete (the arithmetic does not use it;
+        :meth:`frequency_response` and :meth:`system` do).
 
     """
 
@@ -77,10 +90,13 @@ class SisoBank:
                 raise ValueError(f'SisoBank {name} has shape {getattr(self, name).shape}, '
                                  f'expected {shape} for {channels} channels of order {order}')
         self.sample_time_s = float(sample_time_s)
+        if not (np.isfinite(self.sample_time_s) and self.sample_time_s > 0):
+            raise ValueError(f'a SisoBank is discrete: sample_time_s must be > 0 s, got '
+                             f'{sample_time_s!r}')
         self.state = np.zeros((channels, order))
 
     @classmethod
-    def replicate(cls, num: Sequence[float], den: Sequence[float], channels: int,
+    def replicate(cls, num: ArrayLike, den: ArrayLike, channels: int,
                   sample_time_s: float, method: str = 'zoh') -> 'SisoBank':
         """Return a bank of ``channels`` copies of the discretized num(s)/den(s)."""
         ad, bd, cd, dd = discretize_siso(num, den, sample_time_s, method)
@@ -91,12 +107,12 @@ class SisoBank:
     @property
     def channels(self) -> int:
         """Return the number of channels c."""
-        return self.d.shape[0]
+        return int(self.d.shape[0])
 
     @property
     def order(self) -> int:
         """Return the common state order q."""
-        return self.b.shape[1]
+        return int(self.b.shape[1])
 
     def reset(self, state: Optional[np.ndarray] = None) -> None:
         """Set the state to zero, or to ``state`` of shape (c, q)."""
@@ -104,11 +120,19 @@ class SisoBank:
 
     def output(self, u: np.ndarray) -> np.ndarray:
         """Return y[k] = C x[k] + D u[k] without advancing the state."""
-        return np.einsum('cq,cq->c', self.c, self.state) + self.d * u
+        y = _rowdot(self.c, self.state)  # half the call overhead of einsum, per sample
+        y += self.d * u
+        return y
 
     def advance(self, u: np.ndarray) -> None:
-        """Advance x[k+1] = A x[k] + B u[k] with the input u[k] actually applied."""
-        self.state = np.einsum('cij,cj->ci', self.a, self.state) + self.b * u[:, None]
+        """
+        Advance x[k+1] = A x[k] + B u[k] with the input u[k] actually applied.
+
+        The new state is a new array: a caller holding the old one can restore it.
+        """
+        state = _rowdot(self.a, self.state[:, None, :])
+        state += self.b * u[:, None]
+        self.state = state
 
     def step(self, u: np.ndarray) -> np.ndarray:
         """Return y[k] and advance the state with u[k], shape (c,) each."""
@@ -116,6 +140,16 @@ class SisoBank:
         y = self.output(u)
         self.advance(u)
         return y
+
+    def system(self, channel: int = 0) -> Lti:
+        """Return one channel as a discrete :class:`Lti` (dt = the bank's sample time)."""
+        return Lti(self.a[channel], self.b[channel], self.c[channel], self.d[channel],
+                   dt=self.sample_time_s)
+
+    def frequency_response(self, omega_rad_s: np.ndarray, channel: int = 0) -> np.ndarray:
+        """Return one channel's response at z = e^{j omega T}, shape omega.shape (complex)."""
+        omega = np.asarray(omega_rad_s, dtype=float)
+        return self.system(channel).response(omega)[:, 0, 0].reshape(omega.shape)
 
     def dc_gain(self) -> np.ndarray:
         """Return each channel's steady-state gain C (I - A)^-1 B + D (inf at a pole z=1)."""

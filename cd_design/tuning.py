@@ -29,10 +29,10 @@ from cd_design.mu import default_frequency_grid, mode_closed_loop, mu_curve, MuC
 from cd_design.mu import robust_stability_mu
 from cd_design.siso import controller_response, imc_parameters, loop_response
 import numpy as np
-from scipy.optimize import brentq, minimize_scalar
 
 __all__ = ['LambdaSearch', 'fastest_robust_lambda', 'imc_closed_loop', 'imc_mu_curve',
-           'mu_optimal_lambda', 'nominal_lambda_limit', 'robust_stability_peak']
+           'lambda_search_range', 'mu_optimal_lambda', 'nominal_lambda_limit',
+           'robust_stability_peak']
 
 
 def imc_closed_loop(lambda_s: float, theta_s: float, tau_s: float, weights: Weights,
@@ -47,6 +47,8 @@ def imc_closed_loop(lambda_s: float, theta_s: float, tau_s: float, weights: Weig
 
 def _phase_margin(form: str, lambda_s: float, theta_s: float, tau_s: float) -> float:
     """Return the phase margin (rad) of the IMC loop L at its single gain crossover."""
+    # Imported here, not above: the controller node loads this module but needs no optimizer.
+    from scipy.optimize import brentq
     params = imc_parameters(form, lambda_s, theta_s, tau_s)
 
     def log_gain(log_w: float) -> float:
@@ -74,6 +76,7 @@ def nominal_lambda_limit(theta_s: float, tau_s: float, form: str = 'pi') -> floa
     lo, hi = 1e-4 * theta_s, 1e2 * theta_s
     if _phase_margin(form, lo, theta_s, tau_s) > 0:
         return 0.0  # e.g. the IMC-PID of eq. (29): |L| tends to 1/2 < 1 above 1/theta
+    from scipy.optimize import brentq
     return float(brentq(lambda lam: _phase_margin(form, lam, theta_s, tau_s), lo, hi,
                         xtol=1e-10 * theta_s))
 
@@ -103,7 +106,12 @@ def robust_stability_peak(lambda_s: float, theta_s: float, tau_s: float, weights
     return float(np.max(robust_stability_mu(m)))
 
 
-def _search_range(theta_s: float, tau_s: float, form: str) -> Tuple[float, float]:
+def lambda_search_range(theta_s: float, tau_s: float, form: str = 'pi') -> Tuple[float, float]:
+    """
+    Return the lambda range searched (s): 1.001 x the nominal limit to 100 (theta + tau).
+
+    The low end is at least 1e-3 (theta + tau) (a dead time of 0 has no limit).
+    """
     low = nominal_lambda_limit(theta_s, tau_s, form)
     floor = 1e-3 * (theta_s + tau_s)
     return max(low * (1.0 + 1e-3), floor), 100.0 * (theta_s + tau_s)
@@ -161,8 +169,9 @@ def mu_optimal_lambda(theta_s: float, tau_s: float, weights: Weights, form: str 
         Tolerance of the Brent search in log(lambda) (relative tolerance in lambda).
 
     """
+    from scipy.optimize import minimize_scalar
     omega = default_frequency_grid() if omega_rad_s is None else np.asarray(omega_rad_s, float)
-    low, high = _search_range(theta_s, tau_s, form)
+    low, high = lambda_search_range(theta_s, tau_s, form)
     cache: Dict[float, MuCurve] = {}
 
     def peak(log_lam: float) -> float:
@@ -197,8 +206,9 @@ def fastest_robust_lambda(theta_s: float, tau_s: float, weights: Weights, form: 
     Above it (up to the next grid point at least) the peak is below 1. Raises ValueError when
     no lambda in the search range is robustly stable.
     """
+    from scipy.optimize import brentq
     omega = default_frequency_grid() if omega_rad_s is None else np.asarray(omega_rad_s, float)
-    low, high = _search_range(theta_s, tau_s, form)
+    low, high = lambda_search_range(theta_s, tau_s, form)
 
     def excess(log_lam: float) -> float:
         m = imc_closed_loop(float(np.exp(log_lam)), theta_s, tau_s, weights, form, omega)

@@ -7,14 +7,16 @@ independent evaluations (Theorem 5, eq. 25; the shared-scale mu of Corollary 5, 
 """
 
 from cd_control.controller import SvdController
+from cd_core.lti import Lti, ss_response
 from cd_core.metrics import best_achievable, two_sigma
 from cd_core.model import load_model
 from cd_design.design import compute_design, parse_design_params
 from cd_design.design_files import load_design, save_design
 from cd_design.dk import dk_full_order
+from cd_design.generalized_plant import discrete_fopdt
 from cd_design.methods import dk_frequency_grid
-from cd_design.mimo_reference import discrete_fopdt, ss_response
 from cd_design.mu import closed_loop_from_responses, mu_upper_bound
+from cd_design.sampled import sampled_closed_loop, SampledPlant
 from cd_design.siso import controller_response, imc_parameters
 from cd_plant_sim.simulator import PlantSimulator, SimulatorConfig
 import numpy as np
@@ -45,7 +47,7 @@ def test_dk_design_agrees_with_the_module(model, dk):
     """The summary's mu and the per-step history are those of dk_full_order itself."""
     res = dk_full_order(model.theta_s, model.tau_s, dk.weights, T_S, design_model='pade',
                         omega_rad_s=dk_frequency_grid('pade', 400, T_S))
-    summary = dk.summary()
+    summary = dk.summary().to_dict()
     assert summary['mu_peak'] == pytest.approx(res.peak_mu, rel=1e-9)
     assert summary['details']['mu_per_step'] == pytest.approx(list(res.mu_per_step), rel=1e-9)
     assert summary['details']['order'] == res.order
@@ -81,8 +83,14 @@ def test_dk_every_mode_has_the_same_mu(model, dk):
         curves.append(unit)
     np.testing.assert_allclose(curves[1], curves[0], rtol=1e-6)
     np.testing.assert_allclose(curves[2], curves[0], rtol=1e-6)
-    # dk.py evaluates the discrete loop on its own grid: the peaks agree to the grid's spacing.
-    assert np.max(curves[0]) == pytest.approx(dk.info['peak_mu_discrete'], rel=2e-3)
+    # The reported sampled-loop mu (cd_design.sampled: weighted plants discretized whole) of a
+    # bank row scaled back to sigma = 1: the bank realizes eq. (25) and the report is its mu.
+    row, bank = rows[0], dk.modes
+    unit = Lti(bank.a[row], bank.b[row][:, None], dk.sigma[row] * bank.c[row][None, :],
+               np.array([[dk.sigma[row] * bank.d[row]]]), T_S)
+    sampled = mu_upper_bound(sampled_closed_loop(SampledPlant(model.theta_s, model.tau_s, T_S),
+                                                 unit, dk.weights, omega)).mu
+    assert np.max(sampled) == pytest.approx(dk.info['peak_mu_discrete'], rel=2e-3)
     assert not np.any(dk.modes.to_rows()[~dk.controlled])
 
 
@@ -101,10 +109,10 @@ def test_dk_design_files_round_trip(dk, tmp_path):
 
 def test_full_block_tau_p_default():
     """tau_p defaults to 480 s for full_block only, and a given tau_p wins."""
-    assert parse_design_params({'method': 'full_block'})['weights'].tau_p_s == 480.0
-    assert parse_design_params({'method': 'dk_full_order'})['weights'].tau_p_s == 300.0
+    assert parse_design_params({'method': 'full_block'}).weights.tau_p_s == 480.0
+    assert parse_design_params({'method': 'dk_full_order'}).weights.tau_p_s == 300.0
     given = parse_design_params({'method': 'full_block', 'tau_p': 300.0})
-    assert given['weights'].tau_p_s == 300.0
+    assert given.weights.tau_p_s == 300.0
 
 
 def test_full_block_mu_is_the_shared_scale_peak(model, full_block):
@@ -140,27 +148,25 @@ def test_full_block_design_files_round_trip(full_block, tmp_path):
     assert loaded.design_hash == full_block.design_hash
     for key, value in full_block.extras.items():
         np.testing.assert_array_equal(loaded.extras[key], value)
-    assert loaded.summary()['details']['d1'] == full_block.info['d1']
+    assert loaded.summary().to_dict()['details']['d1'] == full_block.info['d1']
 
 
-#: The sampled-model DK controller does not settle on the Pade-delay plant: a sustained
-#: oscillation between 1.0 and 1.67 times the best achievable 2-sigma, still 1.0..1.64 after
-#: 10 h (found while wiring the method in; not yet explained). The seed's Pade design settles.
-SAMPLED_OSCILLATES = pytest.mark.xfail(strict=True, reason='dk sampled design oscillates on '
-                                       'the pade_delay plant (see SAMPLED_OSCILLATES)')
-
-
-@pytest.mark.parametrize('design_model', [pytest.param('sampled', marks=SAMPLED_OSCILLATES),
-                                          'pade'])
+@pytest.mark.parametrize('design_model', ['sampled', 'pade'])
 def test_dk_closed_loop_on_the_pade_delay_plant(model, dk, design_model):
-    """DK controller, Pade-delay plant: stable, the streak removed to the best achievable."""
+    """
+    DK controller, Pade-delay plant: stable, the streak removed to the best achievable in 2 h.
+
+    The sampled-model design used to oscillate on the simulator's plant: the perturbation
+    filters were discretized apart from the plant, which made its loop marginal. On the plant
+    discretized in one piece (issue 11, item 4) it settles, more slowly than the Pade design.
+    """
     if design_model != dk.info['design_model']:
         dk = compute_design(model, {'method': 'dk_full_order', 'dk_design_model': design_model})
     sim = PlantSimulator(model, SimulatorConfig(sample_time_s=T_S, uncertainty='pade_delay'))
     controller = SvdController(dk.u, dk.v, dk.new_mode_bank(), dk.controlled)
     controller.start(sim.actuator_positions)
     sigmas, setpoints = [], []
-    for _ in range(181):  # 60 min
+    for _ in range(361):  # 2 h
         profile = sim.profile()
         sigmas.append(two_sigma(profile))
         step = controller.update(profile)
@@ -169,7 +175,7 @@ def test_dk_closed_loop_on_the_pade_delay_plant(model, dk, design_model):
         sim.step(step.setpoints)
     sigmas, setpoints = np.array(sigmas), np.array(setpoints)
     best = two_sigma(best_achievable(sim.disturbance_profile, dk.u[:, dk.controlled]))
-    assert sigmas[-1] <= 1.25 * best
+    assert sigmas[-1] <= 1.01 * best
     last = sigmas[-30:]  # the last 10 minutes barely move
     assert np.ptp(last) <= 0.01 * sigmas[0]
     moves = np.abs(np.diff(setpoints[-30:], axis=0)).max()
