@@ -96,7 +96,7 @@ class MonitorNode(Node):
         try:
             design = load_design(path)
             self.monitor.set_design(MonitorDesign(design.u, design.v, design.sigma,
-                                                  design.summary()))
+                                                  design.summary().to_dict()))
         except (DesignFileError, ValueError) as err:
             raise ParameterSpecError(f'design_file {path}: {err}') from err
 

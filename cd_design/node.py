@@ -98,7 +98,8 @@ class DesignNode(Node):
         self.create_service(Trigger, '~/redesign', self._on_redesign)
         register_callbacks(self, PARAMETERS, self._apply, self._check)
         self.diagnostics = NodeDiagnostics(
-            self, 'design', lambda: {**self.design.summary(), 'published': self.published},
+            self, 'design',
+            lambda: {**self.design.summary().to_dict(), 'published': self.published},
             design_health, hardware_id=self.model.name)
         self.publish()
 

@@ -56,3 +56,25 @@ def test_monitor_figures_on_a_closed_loop_run():
     assert not any(a.data for a in alarms)  # 2-sigma only fell
     spectrum = json_of(spectra[-1])
     assert len(spectrum['power']) == 326 and 0 < spectrum['cutoff'] <= 0.5
+
+
+def test_monitor_reads_a_design_file(tmp_path):
+    """``design_file``: the cut-off of the file's U and epsilon, the same as from the topics."""
+    from cd_design.node import offline
+    from rclpy.parameter import Parameter
+    offline(None, str(tmp_path), [])
+    world = RosHarness()
+    try:
+        node = world.add(MonitorNode(context=world.context, parameter_overrides=[
+            Parameter('design_file', value=str(tmp_path))]))
+        design = node.monitor.design
+    finally:
+        world.close()
+    assert design is not None and int(design.controlled.sum()) == 118  # README: 118 of 130
+    # Recomputed column by column: the highest peak frequency among the controlled columns.
+    peaks = []
+    for column in design.u[:, design.controlled].T:
+        power = np.abs(np.fft.fft(column - column.mean())[:326]) ** 2
+        peaks.append(int(np.argmax(power)) / 650)
+    assert design.cutoff == pytest.approx(max(peaks), rel=1e-12)
+    assert 0.1 <= design.cutoff < 0.2  # about the actuators' Nyquist frequency, 1/(2 x 5 lanes)
