@@ -38,6 +38,8 @@ __all__ = ['FLOAT_TOPICS', 'MonitorNode', 'PARAMETERS', 'main']
 
 NODE_NAME = 'cd_monitor'
 DATA_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+#: Inputs: reliable with a deep queue, so a monitor slower than a lockstep loop drops no scan.
+INPUT_QOS = QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE)
 LATCHED_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
 #: Float64 topics under ``monitor/`` and the figure each carries.
@@ -78,9 +80,9 @@ class MonitorNode(Node):
         self._pub_alarm = self.create_publisher(Bool, 'monitor/cusum_alarm', DATA_QOS)
         self._pub_spectrum = self.create_publisher(String, 'monitor/spectrum', DATA_QOS)
         self._pub_status = self.create_publisher(String, 'monitor/status', DATA_QOS)
-        self.create_subscription(Float64MultiArray, 'profile', self._on_profile, DATA_QOS)
+        self.create_subscription(Float64MultiArray, 'profile', self._on_profile, INPUT_QOS)
         self.create_subscription(Float64MultiArray, 'actuator_positions', self._on_positions,
-                                 DATA_QOS)
+                                 INPUT_QOS)
         for name in ('U', 'V', 'sigma'):
             self.create_subscription(Float64MultiArray, f'design/{name}',
                                      lambda msg, key=name: self._on_design(key, msg),

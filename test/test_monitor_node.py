@@ -14,11 +14,15 @@ from cd_design.node import DesignNode
 from cd_plant_sim.node import PlantSimNode
 import numpy as np
 import pytest
+from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Bool, Float64, Float64MultiArray, String
 
 from ros_harness import json_of, RosHarness  # noqa: I100 - the test folder's own helper
 
 pytestmark = pytest.mark.ros
+#: The probe keeps every profile (the reference needs the monitor's whole window).
+DEEP = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 
 
 def test_monitor_figures_on_a_closed_loop_run():
@@ -26,16 +30,18 @@ def test_monitor_figures_on_a_closed_loop_run():
     world = RosHarness()
     try:
         world.add(DesignNode(context=world.context))
-        world.add(SvdControllerNode(context=world.context))
+        controller = world.add(SvdControllerNode(context=world.context))
         monitor = world.add(MonitorNode(context=world.context))
-        plant = world.add(PlantSimNode(context=world.context))
-        profiles = world.collect(Float64MultiArray, 'profile', DATA_QOS)
+        plant = world.add(PlantSimNode(context=world.context, parameter_overrides=[
+            Parameter('lockstep_timeout', value=0.0)]))  # waits for setpoints forever
+        profiles = world.collect(Float64MultiArray, 'profile', DEEP)
         status = world.collect(String, 'monitor/status', DATA_QOS)
         floats = {name: world.collect(Float64, f'monitor/{name}', DATA_QOS)
                   for name in FLOAT_TOPICS}
         alarms = world.collect(Bool, 'monitor/cusum_alarm', DATA_QOS)
         spectra = world.collect(String, 'monitor/spectrum', DATA_QOS)
         world.spin_until(lambda: plant.sim.step_index >= 120, timeout_s=90.0)
+        world.executor.remove_node(controller)  # the lockstep loop stops: let the rest drain
         world.spin_until(lambda: monitor.monitor.profiles >= len(profiles) >= 100
                          and bool(status) and json_of(status[-1])['profiles']
                          == monitor.monitor.profiles, timeout_s=30.0)
