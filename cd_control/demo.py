@@ -140,6 +140,12 @@ def summary_lines(scenario: Scenario, result: Dict[str, Any]) -> List[str]:
     minutes = t['steps'] * t['sample_time_s'] / 60.0
     best = m['best_achievable_2sigma']
     ratio = '' if not best else f", {100.0 * m['final_2sigma'] / best:.1f} % of best"
+    perturbed = m['best_achievable'].get('plant_uncertainty')
+    if ratio and isinstance(perturbed, str) and perturbed != 'none':
+        # Whose bound: the true plant's when the bag has its gain, else the nominal model's.
+        whose = 'the true' if m['best_achievable'].get('plant', '').startswith('true') \
+            else 'the nominal model of the'
+        ratio += f' of {whose} {perturbed} plant'
     settle = m['settling_time_s']
     lines = [f'demo {scenario.name}: {scenario.description}',
              f"  {minutes:g} simulated min ({t['samples']} samples) closed loop in "

@@ -171,8 +171,9 @@ def test_demo_short_run_writes_a_bag_and_a_report(tmp_path: Path, capsys) -> Non
     assert metrics['scenario']['name'] == 'fig8_epsilon'
     assert metrics['final_2sigma'] < 0.5 * metrics['open_loop_2sigma']
     pngs = sorted(p.name for p in (tmp_path / 'report').glob('*.png'))
-    assert pngs == ['actuators.png', 'mu.png', 'profile_map.png', 'profiles.png',
-                    'singular_values.png', 'two_sigma.png']
+    assert pngs == ['actuators.png', 'monitor_actuators.png', 'monitor_cusum.png',
+                    'monitor_spectrum.png', 'monitor_variance.png', 'mu.png', 'profile_map.png',
+                    'profiles.png', 'singular_values.png', 'two_sigma.png']
     # An independent reader (the mcap package, not rosbags) sees the same run: ROS 2 schemas,
     # CDR messages, 31 profiles at the same stamps.
     mcap_file = next((tmp_path / 'bag').glob('*.mcap'))
@@ -230,6 +231,12 @@ def test_full_block_scenario_within_25_percent_of_the_true_plants_best(paper, tm
     coef = np.linalg.lstsq(directions, -d, rcond=None)[0]
     true_best = two_sigma(d + directions @ coef)
     assert metrics['final_2sigma'] <= 1.01 * true_best
+    # analyze's bound is the true plant's (the bag carries plant_sim/true_gain): the steady
+    # state of the integrating loop, at least the least-squares residual and within 0.1 % of
+    # it here; the simulated loop settles on it.
+    assert metrics['best_achievable']['plant'].startswith('true plant')
+    assert true_best <= metrics['best_achievable_2sigma'] <= 1.001 * true_best
+    assert metrics['final_2sigma'] == pytest.approx(metrics['best_achievable_2sigma'], rel=1e-4)
     assert np.ptp(_last_minutes(metrics, 10.0)) < 0.05 * true_best
 
 
