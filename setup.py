@@ -16,6 +16,7 @@ CONSOLE_SCRIPTS = [
     'demo = cd_control.demo:main',
     'record = cd_control.record_node:main',
     'analyze = cd_control.analyze:main',
+    'cd_monitor = cd_control.monitor_node:main',
     'bump_test = cd_control.bump_test_node:main',
     'identify = cd_control.identify_cli:main',
 ]
@@ -33,6 +34,7 @@ setup(
         ('share/' + PACKAGE_NAME + '/config', glob('config/*.yaml')),
         ('share/' + PACKAGE_NAME + '/config/models', glob('config/models/*.yaml')),
         ('share/' + PACKAGE_NAME + '/config/scenarios', glob('config/scenarios/*.yaml')),
+        ('share/' + PACKAGE_NAME + '/config/plotjuggler', glob('config/plotjuggler/*.xml')),
     ],
     install_requires=['setuptools'],
     zip_safe=True,

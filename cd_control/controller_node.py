@@ -33,6 +33,9 @@ from cd_control.design_input import (check_summary, ControllerDesign, DesignReje
                                      parse_summary)
 from cd_control.off_control import off_mask, reduced_design, StuckZoneDetector
 from cd_core import codec
+from cd_core.diagnostics import NodeDiagnostics
+from cd_core.health import controller_health
+from cd_core.input_bounds import check_bound, profile_bound
 from cd_core.limits import ActuatorLimits
 from cd_core.metrics import two_sigma
 from cd_core.model import load_model, ModelError
@@ -151,6 +154,7 @@ class SvdControllerNode(Node):
         super().__init__(NODE_NAME, **kwargs)
         self._values = declare_specs(self, PARAMETERS)
         self.model = load_model(self._values['model'])
+        self._profile_bound = profile_bound(self.model, limits_of(self._values))
         try:
             self._cleanup = self._cleanup_of(self._values)
         except ValueError as err:
@@ -178,6 +182,7 @@ class SvdControllerNode(Node):
         self.state = 'no design yet'
         self.re_anchored = 0
         self.last_step = None
+        self.samples = 0  # profiles answered, for the rate in /diagnostics
         self._profiles = RejectionCounter(self.get_logger(), 'profile')
         self._designs = RejectionCounter(self.get_logger(), 'design')
         self._pub_setpoints = self.create_publisher(Float64MultiArray, 'actuator_setpoints',
@@ -197,6 +202,8 @@ class SvdControllerNode(Node):
         if self._values['design_file']:
             self._take_design(self._load_file(self._values['design_file']))
         self.create_timer(min(1.0, self._values['stale_timeout'] / 2), self._on_watchdog)
+        self.diagnostics = NodeDiagnostics(self, 'control loop', self.status, controller_health,
+                                           hardware_id=self.model.name)
 
     # -- parameters -------------------------------------------------------------------------
 
@@ -465,7 +472,8 @@ class SvdControllerNode(Node):
     def _on_profile(self, msg: Float64MultiArray) -> None:
         try:
             # A read-only view, no copy: the controller never writes into a profile.
-            profile = codec.from_msg(msg, self.model.n_lanes, what='profile', copy=False)
+            profile = check_bound(codec.from_msg(msg, self.model.n_lanes, what='profile',
+                                                 copy=False), self._profile_bound, 'profile')
         except codec.CodecError as err:
             self._profiles.reject(str(err))
             self._publish_status()
@@ -551,6 +559,7 @@ class SvdControllerNode(Node):
             step = controller.update(profile)
             self.state = f'holding: {step.reason}' if step.held else 'running'
         self.last_step = step
+        self.samples += 1
         self._recent.append(step.setpoints)
         self._positions_explained = None
         self._pub_setpoints.publish(codec.to_msg(step.setpoints, ('actuator',)))
@@ -590,6 +599,7 @@ class SvdControllerNode(Node):
             'off_control': [int(z) for z in v['actuators_off_control']],
             'stuck_zones': [int(z) for z in np.flatnonzero(self.detector.flagged)],
             'design_hash': None if self.design is None else self.design.design_hash,
+            'samples': self.samples,
         }
 
     def _publish_status(self) -> None:
@@ -601,12 +611,21 @@ def _parser() -> argparse.ArgumentParser:
         prog=NODE_NAME, formatter_class=argparse.RawDescriptionHelpFormatter,
         description='The SVD controller node. Parameters (--ros-args -p name:=value or '
                     '--params-file):\n' + describe_specs(PARAMETERS))
+    parser.add_argument('--managed', action='store_true', help='a lifecycle node: controls '
+                        'only while active, holds the actuators while inactive')
     return parser
+
+
+def _make_node(options: argparse.Namespace) -> SvdControllerNode:
+    if options.managed:
+        from cd_control.managed_controller import ManagedSvdControllerNode  # subclasses ours
+        return ManagedSvdControllerNode()
+    return SvdControllerNode()
 
 
 def main(args=None) -> int:
     """Run the svd_controller node until SIGINT or SIGTERM; 2 for bad parameters or files."""
-    return run_node(NODE_NAME, _parser(), lambda options: SvdControllerNode(),
+    return run_node(NODE_NAME, _parser(), _make_node,
                     (ParameterSpecError, ModelError, DesignRejected), args)
 
 

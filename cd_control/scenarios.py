@@ -25,6 +25,7 @@ import math
 from pathlib import Path
 from typing import Any, Dict, List, Mapping, Optional, Tuple, Union
 
+from cd_core.model import load_model, ModelError
 import yaml
 
 __all__ = ['Action', 'CONTROLLERS', 'NODES', 'Scenario', 'ScenarioError', 'config_dirs',
@@ -83,6 +84,15 @@ class Scenario:
     actions: Tuple[Action, ...] = ()
     path: Optional[Path] = None
     controller: str = 'svd_controller'
+
+    def units(self) -> Tuple[str, str]:
+        """Return (profile, actuator) units of the scenario's plant model (its model file's)."""
+        name = self.parameters.get('plant_sim', {}).get('model', 'paper_machine')
+        try:
+            units = load_model(str(name)).units
+        except ModelError:
+            return 'profile units', 'actuator units'
+        return units.measurement or 'profile units', units.actuator or 'actuator units'
 
     def node_args(self, node: str) -> List[str]:
         """Return the ``-p name:=value`` arguments of one node's start-up parameters."""

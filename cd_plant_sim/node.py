@@ -7,7 +7,8 @@ the simulator core. Topics (relative names, so ``__ns:=/pm1`` separates machines
 - publishes ``profile`` (m values, dim label ``sensor``), ``actuator_positions`` (n values,
   ``actuator``: what the actuators did after the limits), ``disturbance`` (m values, the true
   output disturbance) and ``~/status`` (std_msgs/String, JSON: step, time_s, mode,
-  waiting, rejected_setpoints, last_rejection, held_steps), all reliable, keep last 10;
+  waiting, rejected_setpoints, last_rejection, held_steps), all reliable, keep last 10, and,
+  for a perturbed plant, ``~/true_gain`` (m x n, latched: its steady-state gain);
 - subscribes ``actuator_setpoints`` (n values);
 - publishes ``scanner/raw`` with ``measurement: scanner`` (3 x m: the values, lanes and times
   of the scan in the order measured; ``profile`` is then the MD/CD separation's estimate);
@@ -19,7 +20,8 @@ k + 1 at once. After ``lockstep_timeout`` wall seconds without valid setpoints i
 actuators and advances (0 waits forever). ``realtime``: a timer every sample_time /
 time_scale wall seconds applies the latest valid setpoints (held if none came yet).
 
-Setpoints of the wrong length or holding NaN/Inf are refused with a throttled warning and
+Setpoints of the wrong length, holding NaN/Inf or beyond the physical bound of
+:mod:`cd_core.input_bounds` (10 x the actuator span) are refused with a throttled warning and
 counted (:attr:`PlantSimNode.rejected_setpoints`, and ``rejected_setpoints`` in the status);
 the actuators hold and the node keeps running.
 
@@ -37,6 +39,9 @@ import time
 from typing import Any, Dict, FrozenSet, List, Optional
 
 from cd_core import codec
+from cd_core.diagnostics import NodeDiagnostics
+from cd_core.health import plant_health
+from cd_core.input_bounds import check_bound, setpoint_bound
 from cd_core.limits import ActuatorLimits
 from cd_core.model import CdModel, load_model, ModelError
 from cd_core.ros_main import run_node
@@ -48,7 +53,7 @@ from cd_plant_sim.simulator import (DISTURBANCES, ESTIMATORS, MEASUREMENTS, Plan
                                     SimulatorConfig, SimulatorError, UNCERTAINTIES)
 import numpy as np
 from rclpy.node import Node
-from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64MultiArray, String
 from std_srvs.srv import Trigger
 
@@ -219,10 +224,16 @@ class PlantSimNode(Node):
                                                       DATA_QOS)
         self._pub_status = self.create_publisher(String, '~/status', DATA_QOS)
         self._pub_scan = self.create_publisher(Float64MultiArray, 'scanner/raw', DATA_QOS)
+        # Latched, perturbed plants only: the true steady-state gain, for analyze's bound.
+        self._pub_true_gain = self.create_publisher(Float64MultiArray, '~/true_gain', QoSProfile(
+            depth=1, reliability=ReliabilityPolicy.RELIABLE,
+            durability=DurabilityPolicy.TRANSIENT_LOCAL))
         self.create_subscription(Float64MultiArray, 'actuator_setpoints', self._on_setpoints,
                                  DATA_QOS)
         self.create_service(Trigger, '~/reset', self._on_reset)
         register_callbacks(self, PARAMETERS, self._apply, self._check)
+        self.diagnostics = NodeDiagnostics(self, 'simulation', self.status, plant_health,
+                                           hardware_id=self.model.name)
         self._start(publish=True)
         self.get_logger().info(
             f'model {self.model.name} ({self.model.n_lanes} lanes, {self.model.n_actuators} '
@@ -293,6 +304,8 @@ class PlantSimNode(Node):
 
     def _start(self, publish: bool) -> None:
         """Create the timers of the current mode; publish the current profile if asked."""
+        if publish and self._values['uncertainty'] != 'none':  # else it is the model's
+            self._pub_true_gain.publish(codec.to_msg(self.sim.true_gain()))
         self._destroy_timers()
         self.waiting = False
         if self._values['mode'] == 'realtime':
@@ -344,9 +357,10 @@ class PlantSimNode(Node):
     def _on_setpoints(self, msg: Float64MultiArray) -> None:
         """Take a setpoint message: refuse and count a bad one, else use it."""
         try:
-            setpoints = codec.finite_or_raise(
+            setpoints = check_bound(codec.finite_or_raise(
                 codec.from_msg(msg, self.model.n_actuators, what='actuator_setpoints'),
-                what='actuator_setpoints')
+                what='actuator_setpoints'), setpoint_bound(self.sim.config.limits),
+                'actuator_setpoints')
         except codec.CodecError as err:
             self._rejections.reject(str(err))
             return
@@ -387,7 +401,8 @@ class PlantSimNode(Node):
                 'rejected_setpoints': self.rejected_setpoints,
                 'last_rejection': self._rejections.last_reason, 'held_steps': self.held_steps,
                 'model': self.model.name, 'n_lanes': self.model.n_lanes,
-                'n_actuators': self.model.n_actuators}
+                'n_actuators': self.model.n_actuators,
+                'uncertainty': self._values['uncertainty']}
 
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response
                   ) -> Trigger.Response:
@@ -401,12 +416,22 @@ class PlantSimNode(Node):
 
 
 def _parser() -> argparse.ArgumentParser:
-    return argparse.ArgumentParser(
+    parser = argparse.ArgumentParser(
         prog=NODE_NAME, formatter_class=argparse.RawDescriptionHelpFormatter,
         description='The cd_control paper-machine simulator node (plant_sim).',
         epilog='usage with ROS arguments:\n  plant_sim --ros-args --params-file '
                'config/paper_machine.yaml -p mode:=realtime -r __ns:=/pm1\n\n'
                'parameters:\n' + describe_specs(PARAMETERS))
+    parser.add_argument('--managed', action='store_true', help='a lifecycle node: simulates '
+                        'only once configured and activated (ros2 lifecycle set)')
+    return parser
+
+
+def _make_node(options: argparse.Namespace) -> PlantSimNode:
+    if options.managed:
+        from cd_plant_sim.managed import ManagedPlantSimNode  # it subclasses this module's node
+        return ManagedPlantSimNode()
+    return PlantSimNode()
 
 
 def main(args: Optional[List[str]] = None) -> int:
@@ -419,7 +444,7 @@ def main(args: Optional[List[str]] = None) -> int:
         0 after a clean shutdown, 2 for bad arguments, parameters or model.
 
     """
-    return run_node(NODE_NAME, _parser(), lambda options: PlantSimNode(),
+    return run_node(NODE_NAME, _parser(), _make_node,
                     (ParameterSpecError, ModelError, SimulatorError), args)
 
 

@@ -21,7 +21,7 @@ from cd_control import demo
 from cd_control.demo_loop import Progress, SimTimeRecorder
 from cd_control.recorder import RecorderConfig
 from cd_control.scenarios import (list_scenarios, load_scenario, parse_scenario, ros_value,
-                                  ScenarioError)
+                                  Scenario, ScenarioError)
 from cd_core.metrics import best_achievable, two_sigma
 from cd_core.model import load_model
 from cd_design.svd import plant_svd
@@ -139,7 +139,7 @@ def test_progress_bar_in_place_on_a_tty_and_few_lines_otherwise() -> None:
     """On a pipe five lines for a whole run; on a terminal one line redrawn with CR."""
     pipe, tty = io.StringIO(), _Terminal()
     for stream in (pipe, tty):
-        bar = Progress(stream, 60.0)
+        bar = Progress(stream, 60.0, 'lbs')
         for k in range(181):
             bar.update(k / 3.0, 0.28 * 0.98 ** k)
         bar.close()
@@ -173,8 +173,9 @@ def test_demo_short_run_writes_a_bag_and_a_report(tmp_path: Path, capsys) -> Non
     assert metrics['scenario']['name'] == 'fig8_epsilon'
     assert metrics['final_2sigma'] < 0.5 * metrics['open_loop_2sigma']
     pngs = sorted(p.name for p in (tmp_path / 'report').glob('*.png'))
-    assert pngs == ['actuators.png', 'mu.png', 'profile_map.png', 'profiles.png',
-                    'singular_values.png', 'two_sigma.png']
+    assert pngs == ['actuators.png', 'monitor_actuators.png', 'monitor_cusum.png',
+                    'monitor_spectrum.png', 'monitor_variance.png', 'mu.png', 'profile_map.png',
+                    'profiles.png', 'singular_values.png', 'two_sigma.png']
     # An independent reader (the mcap package, not rosbags) sees the same run: ROS 2 schemas,
     # CDR messages, 31 profiles at the same stamps.
     mcap_file = next((tmp_path / 'bag').glob('*.mcap'))
@@ -232,6 +233,12 @@ def test_full_block_scenario_within_25_percent_of_the_true_plants_best(paper, tm
     coef = np.linalg.lstsq(directions, -d, rcond=None)[0]
     true_best = two_sigma(d + directions @ coef)
     assert metrics['final_2sigma'] <= 1.01 * true_best
+    # analyze's bound is the true plant's (the bag carries plant_sim/true_gain): the steady
+    # state of the integrating loop, at least the least-squares residual and within 0.1 % of
+    # it here; the simulated loop settles on it.
+    assert metrics['best_achievable']['plant'].startswith('true plant')
+    assert true_best <= metrics['best_achievable_2sigma'] <= 1.001 * true_best
+    assert metrics['final_2sigma'] == pytest.approx(metrics['best_achievable_2sigma'], rel=1e-4)
     assert np.ptp(_last_minutes(metrics, 10.0)) < 0.05 * true_best
 
 
@@ -316,3 +323,11 @@ def test_demo_exits_0_on_sigint_with_the_bag_closed(tmp_path: Path) -> None:
     assert out == ''
     with AnyReader([tmp_path / 'run' / 'bag']) as reader:
         assert reader.message_count > 0
+
+
+def test_report_units_come_from_the_model_file() -> None:
+    """Issue 12: no 'lbs' hard-coded: the paper machine's file says lbs and mils, others not."""
+    assert Scenario('a', 'b', 1.0, {'plant_sim': {'model': 'paper_machine'}}).units() == (
+        'lbs', 'mils')
+    assert Scenario('a', 'b', 1.0, {'plant_sim': {'model': 'film_extruder_50'}}).units() == (
+        'profile units', 'actuator units')
