@@ -167,6 +167,8 @@ def sampled_rs_peak(lambda_s: float, theta_s: float, tau_s: float, sample_time_s
         return float('inf')
     plant = SampledPlant(theta_s, tau_s, sample_time_s)
     controller = imc_discrete_controller(form, lambda_s, theta_s, tau_s, sample_time_s)
+    if not all(np.all(np.isfinite(m)) for m in controller):  # e.g. lambda 5e-324: gain inf
+        return float('inf')
     return robust_stability_peak(plant, controller, weights, omega_rad_s).value
 
 
