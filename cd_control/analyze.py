@@ -15,11 +15,12 @@ from pathlib import Path
 import signal
 import sys
 import threading
-from typing import Any, List, Optional
+from typing import Any, List, Optional, Tuple
 
 from cd_control.analysis import analyze, BagError
 from cd_control.cli import OneLineParser, write_json
 from cd_control.plots import write_plots
+from cd_core.model import load_model, ModelError
 from rclpy.utilities import remove_ros_args
 
 __all__ = ['main']
@@ -35,10 +36,23 @@ def _parser() -> argparse.ArgumentParser:
                         'sigma_i > E (default: epsilon in design/summary)')
     parser.add_argument('--namespace', metavar='NS', help='machine namespace, e.g. /pm1, '
                         'when the bag holds several')
-    parser.add_argument('--profile-units', default='lbs', help='profile units (default lbs)')
-    parser.add_argument('--actuator-units', default='mils',
-                        help='actuator units (default mils)')
+    parser.add_argument('--profile-units', help='profile units (default: the units of the '
+                        "design's model file, e.g. lbs for the paper machine)")
+    parser.add_argument('--actuator-units', help="actuator units (default: the model file's)")
     return parser
+
+
+def _units(result: Any, profile: Optional[str], actuator: Optional[str]) -> Tuple[str, str]:
+    """Return the report's units: as given, else the model file's named in design/summary."""
+    model_units = None
+    name = result.data.design.summary.get('model_name')
+    if name and (profile is None or actuator is None):
+        try:
+            model_units = load_model(str(name)).units
+        except ModelError:
+            pass  # a model this machine does not ship: generic labels
+    return (profile or (model_units.measurement if model_units else '') or 'profile units',
+            actuator or (model_units.actuator if model_units else '') or 'actuator units')
 
 
 def _raise_interrupt(signum: int, frame: Any) -> None:
@@ -77,6 +91,8 @@ def main(argv: Optional[List[str]] = None) -> int:
     previous = signal.signal(signal.SIGTERM, _raise_interrupt) if in_main else None
     try:
         result = analyze(args.bag, args.namespace, args.epsilon)
+        args.profile_units, args.actuator_units = _units(result, args.profile_units,
+                                                         args.actuator_units)
         args.out.mkdir(parents=True, exist_ok=True)
         result.metrics['units'] = {'profile': args.profile_units,
                                    'actuator': args.actuator_units, 'time': 's'}

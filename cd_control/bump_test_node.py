@@ -37,6 +37,7 @@ from cd_control.cli import OneLineParser
 from cd_control.recorder import BagRecorder, RecorderConfig, RecorderError, STORAGES
 from cd_core import codec
 from cd_core.limits import ActuatorLimits
+from cd_core.qos import DATA_QOS, LATCHED_QOS
 from cd_core.ros_main import split_ros_args
 from cd_core.ros_params import (actuator_limit_specs, declare_specs, describe_specs,
                                 ParameterSpecError, ParamSpec)
@@ -47,7 +48,6 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import serialize_message
 from rclpy.signals import SignalHandlerOptions
 from rclpy.task import Future
@@ -56,9 +56,6 @@ from std_msgs.msg import Float64MultiArray, String
 __all__ = ['BumpTestNode', 'PARAMETERS', 'main']
 
 NODE_NAME = 'bump_test'
-DATA_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-LATCHED_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
 ARRAY, STRING = 'std_msgs/msg/Float64MultiArray', 'std_msgs/msg/String'
 
 PARAMETERS = (

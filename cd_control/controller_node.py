@@ -40,6 +40,7 @@ from cd_core.limits import ActuatorLimits
 from cd_core.metrics import two_sigma
 from cd_core.model import load_model, ModelError
 from cd_core.profile_cleanup import EDGE_PADDINGS, ProfileCleanup
+from cd_core.qos import DATA_QOS, LATCHED_QOS
 from cd_core.ros_main import run_node
 from cd_core.ros_params import (actuator_limit_specs, declare_specs, describe_specs, get_values,
                                 integer_list, ParameterSpecError, ParamSpec, register_callbacks,
@@ -50,16 +51,11 @@ from cd_design.design_files import DesignFileError, load_design
 import numpy as np
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64, Float64MultiArray, String
 
 __all__ = ['PARAMETERS', 'SvdControllerNode', 'main']
 
 NODE_NAME = 'svd_controller'
-DATA_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-#: Latched design topics: a controller started after the design still gets it.
-LATCHED_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
 DESIGN_TOPICS = ('U', 'V', 'sigma', 'modes')
 #: Recent setpoints that reported actuator positions may still answer (topics interleave).
 SETPOINT_HISTORY = 4

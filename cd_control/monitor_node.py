@@ -25,23 +25,21 @@ from cd_control.performance import MonitorDesign, PerformanceMonitor
 from cd_core import codec
 from cd_core.diagnostics import NodeDiagnostics
 from cd_core.health import monitor_health
+from cd_core.qos import DATA_QOS, LATCHED_QOS
 from cd_core.ros_main import run_node
 from cd_core.ros_params import (declare_specs, describe_specs, ParameterSpecError, ParamSpec,
                                 RejectionCounter)
 from cd_design.design_files import DesignFileError, load_design
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Bool, Float64, Float64MultiArray, String
 from std_srvs.srv import Trigger
 
 __all__ = ['FLOAT_TOPICS', 'MonitorNode', 'PARAMETERS', 'main']
 
 NODE_NAME = 'cd_monitor'
-DATA_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 #: Inputs: reliable with a deep queue, so a monitor slower than a lockstep loop drops no scan.
 INPUT_QOS = QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE)
-LATCHED_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
 #: Float64 topics under ``monitor/`` and the figure each carries.
 FLOAT_TOPICS = {'scan_2sigma': 'scan_2sigma', 'cd_2sigma': 'cd_2sigma',
                 'md_variance': 'md_variance', 'cd_variance': 'cd_variance',

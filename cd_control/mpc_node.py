@@ -27,6 +27,7 @@ from cd_core import codec
 from cd_core.limits import ActuatorLimits
 from cd_core.metrics import two_sigma
 from cd_core.model import load_model, ModelError
+from cd_core.qos import DATA_QOS, LATCHED_QOS
 from cd_core.ros_main import run_node
 from cd_core.ros_params import (actuator_limit_specs, declare_specs, describe_specs,
                                 integer_list, ParameterSpecError, ParamSpec, register_callbacks,
@@ -34,15 +35,11 @@ from cd_core.ros_params import (actuator_limit_specs, declare_specs, describe_sp
 from cd_design.design_files import DesignFileError, load_design
 import numpy as np
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64, Float64MultiArray, String
 
 __all__ = ['MpcControllerNode', 'PARAMETERS', 'main']
 
 NODE_NAME = 'mpc_controller'
-DATA_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-LATCHED_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
 INF = math.inf
 
 PARAMETERS = (

@@ -30,6 +30,7 @@ from cd_core import codec
 from cd_core.diagnostics import NodeDiagnostics
 from cd_core.health import design_health
 from cd_core.model import CdModel, load_model, ModelError
+from cd_core.qos import LATCHED_QOS
 from cd_core.ros_main import run_node, split_ros_args
 from cd_core.ros_params import (check_value, declare_specs, describe_specs, ParameterSpecError,
                                 ParamSpec, register_callbacks)
@@ -37,7 +38,6 @@ from cd_design.design import compute_design, Design
 from cd_design.design_files import save_design
 from cd_design.params import DESIGN_PARAMETERS, DesignParameter, lambda_reason
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64MultiArray, String
 from std_srvs.srv import Trigger
 import yaml
@@ -45,9 +45,6 @@ import yaml
 __all__ = ['PARAMETERS', 'DesignNode', 'design_params', 'main', 'offline']
 
 NODE_NAME = 'cd_design'
-#: Latched: late subscribers (a restarted controller) get the last design (interfaces.md).
-LATCHED_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
 #: Written beside the design files by ``design --offline`` for a full_block design.
 SWEEP_PNG = 'mu_against_epsilon.png'
 

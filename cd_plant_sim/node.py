@@ -44,6 +44,7 @@ from cd_core.health import plant_health
 from cd_core.input_bounds import check_bound, setpoint_bound
 from cd_core.limits import ActuatorLimits
 from cd_core.model import CdModel, load_model, ModelError
+from cd_core.qos import DATA_QOS, LATCHED_QOS
 from cd_core.ros_main import run_node
 from cd_core.ros_params import (actuator_limit_specs, declare_specs, describe_specs,
                                 integer_list, ParameterSpecError, ParamSpec, register_callbacks,
@@ -53,7 +54,6 @@ from cd_plant_sim.simulator import (DISTURBANCES, ESTIMATORS, MEASUREMENTS, Plan
                                     SimulatorConfig, SimulatorError, UNCERTAINTIES)
 import numpy as np
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64MultiArray, String
 from std_srvs.srv import Trigger
 
@@ -62,7 +62,6 @@ __all__ = ['MODES', 'PARAMETERS', 'PlantSimNode', 'main', 'simulator_config']
 NODE_NAME = 'plant_sim'
 MODES = ('lockstep', 'realtime')
 #: Data topics: reliable, keep last 10 (interfaces.md).
-DATA_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 #: Wall period (s) of the check for a first ``profile`` subscriber in lockstep mode.
 START_POLL_S = 0.05
 #: Wall period (s) of re-sending actuator_positions while a lockstep answer is overdue.
@@ -225,9 +224,7 @@ class PlantSimNode(Node):
         self._pub_status = self.create_publisher(String, '~/status', DATA_QOS)
         self._pub_scan = self.create_publisher(Float64MultiArray, 'scanner/raw', DATA_QOS)
         # Latched, perturbed plants only: the true steady-state gain, for analyze's bound.
-        self._pub_true_gain = self.create_publisher(Float64MultiArray, '~/true_gain', QoSProfile(
-            depth=1, reliability=ReliabilityPolicy.RELIABLE,
-            durability=DurabilityPolicy.TRANSIENT_LOCAL))
+        self._pub_true_gain = self.create_publisher(Float64MultiArray, '~/true_gain', LATCHED_QOS)
         self.create_subscription(Float64MultiArray, 'actuator_setpoints', self._on_setpoints,
                                  DATA_QOS)
         self.create_service(Trigger, '~/reset', self._on_reset)

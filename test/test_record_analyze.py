@@ -166,6 +166,9 @@ def test_analyze_writes_metrics_and_readable_plots(tmp_path: Path, capsys: Any) 
     metrics = json.loads((out / 'metrics.json').read_text())
     assert metrics['best_achievable']['epsilon_source'] == 'option --epsilon'
     assert metrics['best_achievable']['n_controlled'] == 8
+    # No model named in this bag's design/summary: generic unit labels, never a guessed 'lbs'.
+    assert metrics['units'] == {'profile': 'profile units', 'actuator': 'actuator units',
+                                'time': 's'}
     names = sorted(p.name for p in out.glob('*.png'))
     # No positions in this bag: no monitor_actuators.png (picketing, mismatch).
     assert names == ['actuators.png', 'monitor_cusum.png', 'monitor_spectrum.png',
