@@ -133,6 +133,17 @@ def _write_report(scenario: Scenario, bag: Path, report: Path, timing: Dict[str,
     return {'metrics': metrics, 'design': design, 'plots': written}
 
 
+def _mu_words(design: Dict[str, Any]) -> str:
+    """Return the design's mu for people: the sampled loop's, the paper's continuous beside."""
+    sampled = design.get('sampled') or {}
+    continuous = (f"continuous mu {design.get('mu_peak', float('nan')):.3f} (robust stability "
+                  f"{design.get('mu_rs_peak', float('nan')):.3f})")
+    if sampled.get('mu_peak') is None:
+        return continuous
+    return (f"sampled-loop mu {sampled['mu_peak']:.3f} (robust stability "
+            f"{sampled.get('mu_rs_peak', float('nan')):.3f}); {continuous}")
+
+
 def summary_lines(scenario: Scenario, result: Dict[str, Any]) -> List[str]:
     """Return the printed summary of a finished demo."""
     m, d, t = result['metrics'], result['design'], result['timing']
@@ -159,9 +170,8 @@ def summary_lines(scenario: Scenario, result: Dict[str, Any]) -> List[str]:
     if d:
         lines.append(f"  design: {d.get('method')}, lambda {d.get('lambda_s', 0):.1f} s "
                      f"({d.get('lambda_min', 0):.2f} min), epsilon {d.get('epsilon')}, "
-                     f"{d.get('n_controlled')} of {d.get('n_modes')} modes, mu "
-                     f"{d.get('mu_peak', float('nan')):.3f} (robust stability "
-                     f"{d.get('mu_rs_peak', float('nan')):.3f})")
+                     f"{d.get('n_controlled')} of {d.get('n_modes')} modes, "
+                     + _mu_words(d))
     for action in t['actions']:
         state = 'done' if action['successful'] else f"refused: {action['reason']}"
         lines.append(f"  at {action['sent_at_s'] / 60.0:.1f} min: {action['node']} "
