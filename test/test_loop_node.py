@@ -47,8 +47,8 @@ def set_param(world, name, value):
 
 
 def run_to(world, step):
-    """Spin until plant_sim reached a step."""
-    world.spin_until(lambda: world.plant.sim.step_index >= step)
+    """Spin until plant_sim reached a step (a time-out, not a sleep: generous on a loaded CI)."""
+    world.spin_until(lambda: world.plant.sim.step_index >= step, timeout_s=90.0)
 
 
 def test_loop_closes_and_retunes(loop):
