@@ -58,7 +58,9 @@ node.create_subscription(Float64MultiArray, 'profile', on_profile, qos)
 node.create_subscription(String, 'controller/status',
                          lambda m: status.update(json.loads(m.data)), qos)
 end = time.monotonic() + deadline
-while time.monotonic() < end and not (len(sigmas) >= wanted and sigmas[-1] < near_best):
+# Also wait for a controller status: its publisher may be discovered after the profile's.
+while time.monotonic() < end and not (len(sigmas) >= wanted and sigmas[-1] < near_best
+                                      and status):
     rclpy.spin_once(node, timeout_sec=0.1)
 print(json.dumps({'profiles': len(sigmas), 'first': sigmas[0] if sigmas else None,
                   'last': sigmas[-1] if sigmas else None, 'status': status}), flush=True)
