@@ -75,13 +75,25 @@ def ip(*args, check=True):
                           check=check)
 
 
+def _cannot_run(reason: str) -> None:
+    """Fail on CI, skip elsewhere: the two-host test needs root and network namespaces."""
+    if os.environ.get('CI') == 'true':
+        pytest.fail(f'two-host test cannot run on CI: {reason}')
+    pytest.skip(reason)
+
+
 @pytest.fixture
 def hosts():
-    """Yield the two namespaces and their veth names; delete them afterwards."""
+    """
+    Yield the two namespaces and their veth names; delete them afterwards.
+
+    Off CI a machine without root or iproute2 skips (issue 7 allows it); on CI (CI=true, root,
+    the machine this project runs on) a missing prerequisite fails, so the test cannot vanish.
+    """
     if os.geteuid() != 0:
-        pytest.skip('network namespaces need root (ip netns add)')
+        _cannot_run('network namespaces need root (ip netns add)')
     if shutil.which('ip') is None:
-        pytest.skip('the ip command (iproute2) is not installed')
+        _cannot_run('the ip command (iproute2) is not installed')
     tag = f'{os.getpid() % 100000}'
     ns = {h: f'cdtest{tag}{h}' for h in 'ab'}
     veth = {h: f'cdv{tag}{h}' for h in 'ab'}
@@ -90,7 +102,7 @@ def hosts():
         for h in 'ab':
             added = ip('netns', 'add', ns[h], check=False)
             if added.returncode != 0:
-                pytest.skip(f'ip netns add failed: {added.stderr.strip()}')
+                _cannot_run(f'ip netns add failed: {added.stderr.strip()}')
             made.append(ns[h])
         ip('link', 'add', veth['a'], 'type', 'veth', 'peer', 'name', veth['b'])
         for h in 'ab':
