@@ -1,7 +1,7 @@
 """
 Benchmark of the SVD controller: compute per sample, and DDS latency against a bare relay.
 
-Run as ``python bench/bench_controller.py [--quick]`` (``make bench``).
+Run as ``python bench/bench_controller.py [--quick] [--part compute|latency]`` (``make bench``).
 
 1. Compute per sample of :meth:`SvdController.update` (error projection, mode update, limits,
    realized-mode feedback) for the 650 x 130 paper machine and a 10,000 x 1,000 machine, as a
@@ -227,60 +227,83 @@ def latency_rounds(rounds: int, *args) -> dict:
             for kind, times in pooled.items()}
 
 
-def main(argv=None) -> int:
-    """Run both parts and print markdown tables."""
-    parser = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
-    parser.add_argument('--quick', action='store_true', help='fewer samples, paper size only')
-    args = parser.parse_args(argv)
-    paper = load_model('paper_machine')
-    big = model_from_dict(BIG_MODEL)
-    designs, products_us = {}, {}
+def compute_part(models, quick: bool, designs: dict, products_us: dict) -> None:
+    """Print the compute tables (closed loop with loose and binding bending, random)."""
     print('### Compute per sample, closed loop on the simulator after settling (median, us)\n')
     print('| size | max_bending | update | U^T e + V v | ratio | samples a limit bound | '
           'float32 products | update with float32 products | '
-          'max rel. error of float32 setpoints |')
-    print('| --- | --- | --- | --- | --- | --- | --- | --- | --- |')
-    runs = [(model, bending) for model in ([paper] if args.quick else [paper, big])
-            for bending in (LOOSE_BENDING, LIMITS.max_bending)]
-    for model, bending in runs:
-        if model.name not in designs:
-            designs[model.name] = compute_design(model, {'lambda': 495.6})
-        limits = dataclasses.replace(LIMITS, max_bending=bending)
-        row = closed_loop_compute(model, designs[model.name], limits, 200,
-                                  100 if args.quick else 300)
-        products_us.setdefault(model.name, row['bare'])
-        print(f"| {row['size']} | {bending:g} | {row['update']:.0f} | {row['bare']:.0f} | "
-              f"{row['ratio']:.2f} | {100 * row['bound']:.0f} % | {row['bare32']:.0f} | "
-              f"{row['update32']:.0f} | {row['max_rel_error32']:.1e} |", flush=True)
+          'max rel. error of float32 setpoints | projections by daqp / failed |')
+    print('| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |')
+    for model in models:
+        for bending in (LOOSE_BENDING, LIMITS.max_bending):
+            limits = dataclasses.replace(LIMITS, max_bending=bending)
+            row = closed_loop_compute(model, designs[model.name], limits, 200,
+                                      100 if quick else 300)
+            products_us[model.name] = row['bare']
+            print(f"| {row['size']} | {bending:g} | {row['update']:.0f} | {row['bare']:.0f} | "
+                  f"{row['ratio']:.2f} | {100 * row['bound']:.0f} % | {row['bare32']:.0f} | "
+                  f"{row['update32']:.0f} | {row['max_rel_error32']:.1e} | "
+                  f'{limits.stats.by_daqp} / {limits.stats.failed} |', flush=True)
     print('\n### Compute per sample, independent random profiles: bending binds (median, us)\n')
     print('| size | update | U^T e + V v | ratio | samples a limit bound |')
     print('| --- | --- | --- | --- | --- |')
-    for model in ([paper] if args.quick else [paper, big]):
-        row = random_profile_compute(model, designs[model.name], 100 if args.quick else 300)
+    for model in models:
+        row = random_profile_compute(model, designs[model.name], 100 if quick else 300)
         print(f"| {row['size']} | {row['update']:.0f} | {row['bare']:.0f} | "
               f"{row['ratio']:.2f} | {100 * row['bound']:.0f} % |", flush=True)
+
+
+def products_time_us(design, samples: int = 200) -> float:
+    """Return the median time of U^T e + V v (us) for a design."""
+    e = 0.01 * np.random.default_rng(0).standard_normal(design.u.shape[0])
+    return statistics.median(_timed(lambda x: design.v @ (design.u.T @ x), e)[0]
+                             for _ in range(samples)) * 1e6
+
+
+def latency_part(models, quick: bool, designs: dict, products_us: dict) -> None:
+    """Print the DDS latency table: the controller node against a bare relay."""
     print('\n### Latency profile -> actuator_setpoints through DDS, two processes (ms)\n')
     print('| size | relay median / p99 | controller median / p99 | ratio of medians | '
           'controller - relay | 1.2 x U^T e + V v |')
     print('| --- | --- | --- | --- | --- | --- |')
     domain = 150 + os.getpid() % 50
     with tempfile.TemporaryDirectory() as tmp:
-        for model, cfg in ([(paper, None)] if args.quick else [(paper, None), (big, BIG_MODEL)]):
+        for model in models:
             model_path = 'paper_machine'
-            if cfg is not None:
+            if model.name == BIG_MODEL['name']:
                 model_path = str(Path(tmp) / 'big.yaml')
-                Path(model_path).write_text(yaml.safe_dump(cfg))
+                Path(model_path).write_text(yaml.safe_dump(BIG_MODEL))
             design_dir = str(Path(tmp) / model.name)
             save_design(designs[model.name], design_dir)
-            found = latency_rounds(2 if args.quick else 3, model_path, design_dir,
-                                   model.n_lanes, model.n_actuators, 30 if args.quick else 100,
+            found = latency_rounds(2 if quick else 3, model_path, design_dir,
+                                   model.n_lanes, model.n_actuators, 30 if quick else 100,
                                    domain)
             relay, ctrl = found['relay'], found['controller']
+            products = products_us.get(model.name) or products_time_us(designs[model.name])
             print(f'| {model.n_lanes} x {model.n_actuators} | {relay["median_ms"]:.2f} / '
                   f'{relay["p99_ms"]:.2f} | {ctrl["median_ms"]:.2f} / {ctrl["p99_ms"]:.2f} | '
                   f'{ctrl["median_ms"] / relay["median_ms"]:.2f} | '
                   f'{ctrl["median_ms"] - relay["median_ms"]:.2f} | '
-                  f'{1.2e-3 * products_us[model.name]:.2f} |', flush=True)
+                  f'{1.2e-3 * products:.2f} |', flush=True)
+
+
+def main(argv=None) -> int:
+    """Run both parts (or one, ``--part``) and print markdown tables."""
+    parser = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
+    parser.add_argument('--quick', action='store_true', help='fewer samples, paper size only')
+    parser.add_argument('--part', choices=('all', 'compute', 'latency'), default='all',
+                        help='run only the compute or only the DDS latency part')
+    parser.add_argument('--paper-only', action='store_true', help='650 x 130 only')
+    args = parser.parse_args(argv)
+    models = [load_model('paper_machine')]
+    if not (args.quick or args.paper_only):
+        models.append(model_from_dict(BIG_MODEL))
+    designs = {model.name: compute_design(model, {'lambda': 495.6}) for model in models}
+    products_us: dict = {}
+    if args.part in ('all', 'compute'):
+        compute_part(models, args.quick, designs, products_us)
+    if args.part in ('all', 'latency'):
+        latency_part(models, args.quick, designs, products_us)
     return 0
 
 

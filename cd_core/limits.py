@@ -9,34 +9,31 @@ The constraint set for the next actuator profile u, given the previous one u_pre
     average_min <= mean(u) <= average_max  (the average held at a value or in a band),
     u_j = u_prev,j  for zones held off control.
 
-:meth:`ActuatorLimits.apply` returns a point of that set close to the request: Dykstra's
-alternating projections onto sets whose projections are closed-form (the box of range, move
-and held zones; the second-difference slabs split into three groups j = 1, 2, 0 mod 3 and the
-first-difference slabs into two groups of disjoint pairs, so the stencils of a group do not
-overlap; the average slab, a shift of every zone), followed by an exact safety step that moves
-from u_prev towards the Dykstra point only as far as every constraint allows. Each iteration is
-O(n), so 1,000 actuators cost a few tens of microseconds per iteration; the result is always
-feasible when u_prev is (otherwise no bend limit gets worse than u_prev had it). Dykstra aims
-a relative ``margin`` (1e-5) inside the bend and average limits, so that its last iterate is
-feasible: an infeasible one would make the safety step stop the whole profile. An optional
-picketing penalty (``picketing_weight`` rho) first replaces the request r by the minimizer of
+:meth:`ActuatorLimits.apply` returns the Euclidean projection of the request onto that set,
+computed exactly by a dual active-set method warm-started from the previous sample's active set
+(:mod:`cd_core.projection`: one banded O(n) solve per step, one step when the active set did not
+change); if it needs more than ``iterations`` steps, daqp solves the same QP. Both are exact to
+``tolerance`` (1e-9 relative). If neither succeeds (the set is empty: a previous profile that a
+fault left outside the bend limits) the report says so (``exact`` False, ``method`` 'failed')
+and the profile is a safe step that moves from u_prev towards the request only as far as every
+constraint allows, so no bend limit gets worse than u_prev had it; :attr:`ActuatorLimits.stats`
+counts projections, daqp solves and failures. An optional picketing penalty
+(``picketing_weight`` rho) first replaces the request r by the minimizer of
 ||x - r||^2 + rho ||D2 x||^2, one banded solve. :meth:`ActuatorLimits.admits` is the quick
 test for the common case that no limit binds. Used by both the plant (what the actuators can
 really do) and the controllers.
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 import math
-from typing import List, Optional, Tuple
+from typing import Optional, Tuple
 
+from cd_core.projection import ActiveSet, Polytope, project
 import numpy as np
 
-__all__ = ['ActuatorLimits', 'bending', 'first_difference', 'LimitReport']
+__all__ = ['ActuatorLimits', 'bending', 'first_difference', 'LimitReport', 'ProjectionStats']
 
 _STENCIL = np.array([1.0, -2.0, 1.0])  # the second difference
-_STENCIL_NORM2 = 6.0  # ||(1, -2, 1)||^2
-_PAIR = np.array([-1.0, 1.0])  # the first difference
-_PAIR_NORM2 = 2.0  # ||(-1, 1)||^2
 
 
 def bending(u: np.ndarray) -> np.ndarray:
@@ -52,18 +49,81 @@ def first_difference(u: np.ndarray) -> np.ndarray:
 
 @dataclass(frozen=True)
 class LimitReport:
-    """What the limits did to one request: the realized profile and which limits bound it."""
+    """
+    What the limits did to one request: the realized profile and which limits bound it.
+
+    ``method`` says how the profile was found: 'none' (the request clipped to the box met
+    every limit), 'active_set' or 'daqp' (the exact projection), 'failed' (no projection: a
+    safe step, ``exact`` False).
+    """
 
     realized: np.ndarray
-    at_range: np.ndarray
-    at_move: np.ndarray
-    at_bending: np.ndarray
-    at_average: bool = False
+    requested: np.ndarray
+    previous: np.ndarray
+    limits: 'ActuatorLimits'
+    exact: bool = True
+    method: str = 'none'
 
+    # The masks are computed on use: the controller needs only ``saturated``.
     @property
     def saturated(self) -> np.ndarray:
-        """Return a mask of the actuators held by any limit."""
-        return np.asarray(self.at_range | self.at_move | self.at_bending)
+        """Return a mask of the actuators held by any limit (moved from the request)."""
+        tol = 1e-12 * (1.0 + np.abs(self.requested))
+        return np.asarray(np.abs(self.realized - self.requested) > tol)
+
+    @property
+    def at_range(self) -> np.ndarray:
+        """Return a mask of the actuators held at the range."""
+        x, tol = self.realized, 1e-12 * (1.0 + np.abs(self.requested))
+        return np.asarray(self.saturated & ((x <= self.limits.minimum + tol)
+                                            | (x >= self.limits.maximum - tol)))
+
+    @property
+    def at_move(self) -> np.ndarray:
+        """Return a mask of the actuators held at the move limit (and not at the range)."""
+        tol = 1e-12 * (1.0 + np.abs(self.requested))
+        return np.asarray(self.saturated & ~self.at_range & (
+            np.abs(self.realized - self.previous) >= self.limits.max_move - tol))
+
+    @property
+    def at_bending(self) -> np.ndarray:
+        """Return a mask of the actuators moved by the bend or average limits only."""
+        return np.asarray(self.saturated & ~self.at_range & ~self.at_move)
+
+    @property
+    def at_average(self) -> bool:
+        """Return whether the average band bound the profile."""
+        x, limits = self.realized, self.limits
+        if not (x.size and limits._has_average and np.any(self.saturated)):
+            return False
+        mean = float(np.mean(x))
+        band_tol = 1e-9 * (1.0 + abs(mean))
+        return mean <= limits.average_min + band_tol or mean >= limits.average_max - band_tol
+
+
+@dataclass
+class ProjectionStats:
+    """
+    Counts of the projections one :class:`ActuatorLimits` ran, and its warm start.
+
+    Attributes
+    ----------
+    projections : int
+        Requests that needed a projection (some limit beyond the box bound).
+    by_daqp : int
+        Projections the active-set steps did not finish within ``iterations``: daqp solved them
+        (still exact).
+    failed : int
+        Projections neither finished (``exact`` False): a safe step was returned instead.
+    active : ActiveSet or None
+        The last active set, the warm start of the next projection.
+
+    """
+
+    projections: int = 0
+    by_daqp: int = 0
+    failed: int = 0
+    active: Optional[ActiveSet] = None
 
 
 @dataclass(frozen=True)
@@ -80,15 +140,17 @@ class ActuatorLimits:
     max_bending : float
         Largest |second difference| across the machine (> 0).
     iterations : int
-        Dykstra iterations at most; the safety step makes any count feasible.
+        Active-set steps (linear solves) of one projection before daqp takes over.
+    tolerance : float
+        Relative feasibility and multiplier-sign tolerance of the projection (times 1 + max |x|).
     max_bend1 : float
         Largest |first difference| between neighbours (> 0).
     average_min, average_max : float
         Band for the mean of the profile (equal values hold the mean at that value).
     picketing_weight : float
         rho >= 0 of the optional picketing penalty rho ||D2 u||^2 (0: none).
-    margin : float
-        Dykstra aims this much (relative) inside the bend and average limits.
+    stats : ProjectionStats
+        Counters and the warm start (mutable; not part of equality or hashing).
 
     """
 
@@ -102,7 +164,8 @@ class ActuatorLimits:
     average_min: float = -math.inf
     average_max: float = math.inf
     picketing_weight: float = 0.0
-    margin: float = 1e-5
+    stats: ProjectionStats = field(default_factory=ProjectionStats, init=False, compare=False,
+                                   repr=False)
 
     def validate(self) -> None:
         """Raise ValueError, saying why, unless the limits describe a non-empty set."""
@@ -148,7 +211,7 @@ class ActuatorLimits:
         return lower, upper
 
     def _feasible(self, x: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> bool:
-        # Reductions rather than masks: this runs once per Dykstra iteration.
+        # Reductions rather than masks: a few O(n) calls.
         tol = self.tolerance * (1.0 + np.maximum.reduce(np.abs(x), initial=0.0))
         if np.maximum.reduce(lower - x, initial=-math.inf) > tol or np.maximum.reduce(
                 x - upper, initial=-math.inf) > tol:
@@ -285,85 +348,33 @@ class ActuatorLimits:
                 raise ValueError(f'held mask shape {held.shape} differs from {previous.shape}')
         lower, upper = self._box(previous, held)
         wanted = self.smooth(requested)
+        poly = Polytope(lower, upper, self.max_bend1, self.max_bending, self.average_min,
+                        self.average_max)
+        warm = self.stats.active
+        if warm is not None and warm.cache is not None:
+            # A limit bound the last sample: most likely the same ones bind now (one solve).
+            x = warm.cache.kkt_point(wanted, poly, lower == upper, self.tolerance)
+            if x is not None:
+                self.stats.projections += 1
+                return LimitReport(x, requested, previous, self, True, 'active_set')
         x = np.clip(wanted, lower, upper)
+        exact, method = True, 'none'
         if not self._feasible(x, lower, upper):
-            x = self._dykstra(wanted, lower, upper)
-            if not self._feasible(x, lower, upper):
-                x = self._safety_step(x, previous, lower, upper)
-        return self._classify(requested, previous, x)
+            x, exact, method = self._project(wanted, previous, poly)
+        return LimitReport(x, requested, previous, self, exact, method)
 
-    def _classify(self, requested: np.ndarray, previous: np.ndarray,
-                  x: np.ndarray) -> LimitReport:
-        tol = 1e-12 * (1.0 + np.abs(requested))
-        moved = np.abs(x - requested) > tol
-        at_range = moved & ((x <= self.minimum + tol) | (x >= self.maximum - tol))
-        at_move = moved & ~at_range & (np.abs(x - previous) >= self.max_move - tol)
-        at_bending = moved & ~at_range & ~at_move
-        mean = float(np.mean(x)) if x.size else 0.0
-        band_tol = 1e-9 * (1.0 + abs(mean))
-        at_average = bool(self._has_average and np.any(moved) and (
-            mean <= self.average_min + band_tol or mean >= self.average_max - band_tol))
-        return LimitReport(realized=x, at_range=at_range, at_move=at_move,
-                           at_bending=at_bending, at_average=at_average)
-
-    def _inner_average(self) -> Tuple[float, float]:
-        # The average band a relative margin inside (as it is when one side is infinite).
-        centre = 0.5 * (self.average_min + self.average_max)
-        half = 0.5 * (self.average_max - self.average_min)
-        if math.isfinite(centre) and math.isfinite(half):
-            keep = 1.0 - self.margin
-            return centre - keep * half, centre + keep * half
-        return self.average_min, self.average_max
-
-    @staticmethod
-    def _groups(n: int, starts: Tuple[int, ...], width: int,
-                step: int) -> List[Tuple[slice, int, np.ndarray]]:
-        # Disjoint stencils of ``width`` zones: a contiguous (count, width) view of x each.
-        groups = []
-        for start in starts:
-            count = len(range(start, n - width + 1, step))
-            if count:
-                groups.append((slice(start, start + width * count), count,
-                               np.zeros((count, width))))
-        return groups
-
-    def _dykstra(self, requested: np.ndarray, lower: np.ndarray,
-                 upper: np.ndarray) -> np.ndarray:
-        x = requested.copy()
-        box_increment = np.zeros_like(x)
-        shifted = np.empty_like(x)
-        keep = 1.0 - self.margin
-        # Slab families: (groups of disjoint stencils, the stencil / its norm^2, the limit).
-        # Bending group g (g = 1, 2, 3) holds the stencils centred on g, g + 3, ...; the
-        # first-difference groups the pairs from 0 and from 1. Each group's Dykstra increment
-        # lives on its stencils only, kept as a (count, width) array.
-        families = []
-        if math.isfinite(self.max_bending):
-            families.append((self._groups(x.size, (0, 1, 2), 3, 3), _STENCIL / _STENCIL_NORM2,
-                             _STENCIL, keep * self.max_bending))
-        if math.isfinite(self.max_bend1):
-            families.append((self._groups(x.size, (0, 1), 2, 2), _PAIR / _PAIR_NORM2, _PAIR,
-                             keep * self.max_bend1))
-        average_low, average_high = self._inner_average()
-        average_increment = 0.0
-        # maximum/minimum rather than np.clip: the same result at a third of the call overhead.
-        for _ in range(self.iterations):
-            np.add(x, box_increment, out=shifted)
-            np.minimum(np.maximum(shifted, lower, out=x), upper, out=x)
-            np.subtract(shifted, x, out=box_increment)
-            for groups, scaled, stencil, limit in families:
-                for span, count, increment in groups:
-                    cells = x[span].reshape(count, stencil.size)  # a view: updated in place
-                    cells += increment
-                    curve = cells @ stencil
-                    excess = curve - np.minimum(np.maximum(curve, -limit), limit)
-                    np.multiply.outer(excess, scaled, out=increment)
-                    cells -= increment
-            if self._has_average:
-                x += average_increment
-                mean = float(np.mean(x))
-                average_increment = mean - min(max(mean, average_low), average_high)
-                x -= average_increment
-            if self._feasible(x, lower, upper):
-                break
-        return np.asarray(np.clip(x, lower, upper))
+    def _project(self, wanted: np.ndarray, previous: np.ndarray,
+                 poly: Polytope) -> Tuple[np.ndarray, bool, str]:
+        stats = self.stats
+        lower, upper = poly.lower, poly.upper
+        result = project(wanted, poly, stats.active, self.iterations, self.tolerance)
+        stats.projections += 1
+        stats.by_daqp += result.method == 'daqp'
+        x = result.x
+        # The active-set result is checked inside (KKT); daqp's is checked here.
+        if result.exact and (result.method == 'active_set' or self._feasible(x, lower, upper)):
+            stats.active = result.active
+            return x, True, result.method
+        stats.failed += 1
+        stats.active = None
+        return self._safety_step(x, previous, lower, upper), False, 'failed'

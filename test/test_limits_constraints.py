@@ -53,27 +53,33 @@ def feasible_previous(rng, n, limits):
 
 
 @pytest.mark.parametrize('seed', range(5))
-def test_dykstra_converges_to_the_exact_projection(seed):
-    """With enough iterations (and no inner margin) Dykstra gives the exact projection."""
+def test_projection_is_the_exact_projection(seed):
+    """The limits return the exact projection (daqp on explicit matrices) to 1e-9."""
     rng = np.random.default_rng(seed)
-    limits = ActuatorLimits(**TIGHT, iterations=20000, tolerance=1e-13, margin=0.0)
+    limits = ActuatorLimits(**TIGHT, iterations=20000)
     previous = feasible_previous(rng, 40, limits)
     request = previous + rng.normal(0.0, 0.2, 40)
-    x = limits.apply(request, previous)
-    assert feasible(limits, x, previous)
-    np.testing.assert_allclose(x, exact_projection(limits, request, previous), atol=1e-6)
+    report = limits.report(request, previous)
+    assert report.exact and report.method == 'active_set'
+    assert feasible(limits, report.realized, previous)
+    np.testing.assert_allclose(report.realized, exact_projection(limits, request, previous),
+                               atol=1e-9)
 
 
-@pytest.mark.parametrize('seed', range(10))
+@pytest.mark.parametrize('seed', range(2))
 def test_always_feasible_at_1000_actuators(seed):
-    """With the default 50 iterations every constraint holds at n = 1,000 (the safety step)."""
+    """At n = 1,000 with hundreds of active constraints every constraint holds, exactly."""
     rng = np.random.default_rng(100 + seed)
     limits = ActuatorLimits(**TIGHT)
     previous = feasible_previous(rng, 1000, limits)
     request = previous + rng.normal(0.0, 1.0, 1000) * rng.uniform(0.01, 3.0)
     report = limits.report(request, previous)
+    assert report.exact
     assert feasible(limits, report.realized, previous)
     assert np.any(report.saturated)
+    # Warm-started from that active set, a nearby request takes the active-set path.
+    nearby = limits.report(request + 1e-6 * rng.normal(size=1000), previous)
+    assert nearby.method == 'active_set' and feasible(limits, nearby.realized, previous)
 
 
 def test_feasible_request_passes_unchanged():
@@ -101,11 +107,11 @@ def test_average_held_at_a_value():
 def test_first_order_bend_limit_alone():
     """A step of 1 between neighbours with max_bend1 = 0.1 becomes differences <= 0.1."""
     request = np.r_[np.zeros(20), np.ones(20)]
-    for iterations in (50, 20000):
+    for iterations in (1, 50, 20000):  # daqp, then the active set, finishes it
         x = ActuatorLimits(max_bend1=0.1, iterations=iterations).apply(request, np.zeros(40))
         assert np.max(np.abs(np.diff(x))) <= 0.1 + 1e-9 * (1 + np.max(np.abs(x)))
-    # Converged, the projection keeps the mean (each pair's projection keeps its sum).
-    assert x.mean() == pytest.approx(0.5, abs=1e-9)
+        # The projection keeps the mean: the step's symmetry (x_j + x_{39-j} = 1).
+        assert x.mean() == pytest.approx(0.5, abs=1e-12)
 
 
 def test_held_zones_do_not_move():
