@@ -150,7 +150,7 @@ class Director(Node):
     def _on_two_sigma(self, msg: Float64) -> None:
         self.two_sigma = float(msg.data)
 
-    def set_parameters(self, node: str, values: Dict[str, Any]) -> Any:
+    def set_remote_parameters(self, node: str, values: Dict[str, Any]) -> Any:
         """Send a parameter set to a node; return the future of its response."""
         return self.param_clients[node].set_parameters(
             [Parameter(k, value=v) for k, v in values.items()])
@@ -162,9 +162,9 @@ class Director(Node):
             if not self.param_clients[action.node].services_are_ready():
                 return
             self.pending.pop(0)
+            future = self.set_remote_parameters(action.node, action.parameters)
             self.sent.append({'at_s': action.at_s, 'node': action.node, 'set': action.parameters,
-                              'sent_at_s': t_s,
-                              'future': self.set_parameters(action.node, action.parameters)})
+                              'sent_at_s': t_s, 'future': future})
 
     def outcomes(self) -> List[Dict[str, Any]]:
         """Return the sent actions with their result; warn about refused ones."""
@@ -172,9 +172,10 @@ class Director(Node):
         for item in self.sent:
             entry = {k: v for k, v in item.items() if k != 'future'}
             future = item['future']
-            results = future.result().results if future.done() and future.result() else None
+            answer = future.result() if future.done() else None
+            results = list(answer.results) if answer else []
             entry['successful'] = bool(results) and all(r.successful for r in results)
-            entry['reason'] = '; '.join(r.reason for r in results or [] if r.reason) or (
+            entry['reason'] = '; '.join(r.reason for r in results if r.reason) or (
                 '' if results else 'no answer')
             if not entry['successful']:
                 print(f"demo: {item['node']} refused {item['set']}: {entry['reason']}",
@@ -220,7 +221,8 @@ class _Loop:
     director: Director
     recorder: SimTimeRecorder
     executor: SingleThreadedExecutor
-    nodes: Dict[str, Node]
+    #: Node subclasses by name (the recorder, controllers: their own attributes are read).
+    nodes: Dict[str, Any]
     stop: threading.Event
     children: List[Any] = field(default_factory=list)
     plant: Optional[Node] = None
@@ -282,7 +284,7 @@ def _run_samples(loop: _Loop, steps: int, sample_time: float, progress: Progress
         loop.executor.add_node(loop.plant)
         loop.nodes['plant_sim'] = loop.plant
     elif not loop.stop.is_set():
-        director.set_parameters('plant_sim', {'mode': 'lockstep'})
+        director.set_remote_parameters('plant_sim', {'mode': 'lockstep'})
     last, last_change = -1, time.monotonic()
     while recorder.sample < steps and not loop.stop.is_set():
         loop.spin_until(lambda: recorder.sample != last, STALL_S,

@@ -10,14 +10,16 @@ The constraint set for the next actuator profile u, given the previous one u_pre
     u_j = u_prev,j  for zones held off control.
 
 :meth:`ActuatorLimits.apply` returns the Euclidean projection of the request onto that set,
-computed exactly by a dual active-set method warm-started from the previous sample's active set
-(:mod:`cd_core.projection`: one banded O(n) solve per step, one step when the active set did not
-change); if it needs more than ``iterations`` steps, daqp solves the same QP. Both are exact to
-``tolerance`` (1e-9 relative). If neither succeeds (the set is empty: a previous profile that a
-fault left outside the bend limits) the report says so (``exact`` False, ``method`` 'failed')
-and the profile is a safe step that moves from u_prev towards the request only as far as every
-constraint allows, so no bend limit gets worse than u_prev had it; :attr:`ActuatorLimits.stats`
-counts projections, daqp solves and failures. An optional picketing penalty
+computed exactly: when the constraints that bound the previous projection still bound this one,
+one dense solve of their normal equations, checked against every KKT condition; otherwise the
+dual active set of :mod:`cd_core.projection` (one banded O(n) solve per step, warm-started from
+the previous active set) for at most ``iterations`` steps, then daqp on the same QP. All are
+exact to ``tolerance`` (1e-9 relative). If none succeeds (the set is empty: a previous profile
+that a fault left outside the bend limits) the report says so (``exact`` False, ``method``
+'failed') and the profile is a safe step that moves from u_prev towards the request only as
+far as every constraint allows, so no bend limit gets worse than u_prev had it;
+:attr:`ActuatorLimits.stats` counts projections, daqp solves and failures. An optional
+picketing penalty
 (``picketing_weight`` rho) first replaces the request r by the minimizer of
 ||x - r||^2 + rho ||D2 x||^2, one banded solve. :meth:`ActuatorLimits.admits` is the quick
 test for the common case that no limit binds. Used by both the plant (what the actuators can
@@ -140,7 +142,10 @@ class ActuatorLimits:
     max_bending : float
         Largest |second difference| across the machine (> 0).
     iterations : int
-        Active-set steps (linear solves) of one projection before daqp takes over.
+        Active-set steps (linear solves) of one projection, after the warm start's one solve
+        failed, before daqp takes over. 0 (the default) picks none below 200 actuators and
+        2 (n / 130)^2 steps, at most 200, from there: about as long as daqp takes (dense: 0.1-
+        0.2 ms at n = 130, 7 ms at 1,000 with few active rows) at ~0.1 ms per step.
     tolerance : float
         Relative feasibility and multiplier-sign tolerance of the projection (times 1 + max |x|).
     max_bend1 : float
@@ -158,7 +163,7 @@ class ActuatorLimits:
     maximum: float = math.inf
     max_move: float = math.inf
     max_bending: float = math.inf
-    iterations: int = 50
+    iterations: int = 0
     tolerance: float = 1e-9
     max_bend1: float = math.inf
     average_min: float = -math.inf
@@ -367,7 +372,10 @@ class ActuatorLimits:
                  poly: Polytope) -> Tuple[np.ndarray, bool, str]:
         stats = self.stats
         lower, upper = poly.lower, poly.upper
-        result = project(wanted, poly, stats.active, self.iterations, self.tolerance)
+        steps = self.iterations
+        if steps == 0:  # about as long as daqp would take (see ``iterations``)
+            steps = 0 if wanted.size < 200 else min(200, round(2.0 * (wanted.size / 130) ** 2))
+        result = project(wanted, poly, stats.active, steps, self.tolerance, fast=False)
         stats.projections += 1
         stats.by_daqp += result.method == 'daqp'
         x = result.x

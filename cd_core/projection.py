@@ -7,26 +7,31 @@ first-difference slabs |x_{j+1} - x_j| <= b1, the second-difference slabs
 argmin ||x - r||^2 is a QP with identity Hessian whose constraint rows are stencils of at most
 three neighbouring zones (plus the average row).
 
-Method: a primal-dual active set (Hintermueller, Ito and Kunisch, SIAM J. Optim. 13, 2003),
-warm-started from the previous sample's active set. For a guess of the active set (box bounds
-fixed by elimination, active slab rows held at their bound) the equality-constrained projection
-is x = z - C^T lambda with (C C^T) lambda = C z - b, where z is r with the fixed zones at their
-bounds. C C^T is banded in the order of the stencils (bandwidth <= 6), solved densely when
-few rows are active and by a banded Cholesky otherwise, O(n) per iteration; the average row is
-a border (one more right-hand side). The guess is then corrected at once: violated constraints
-join it, those whose multiplier has the wrong sign leave it. When no constraint is violated and
-every multiplier has the sign of its side, x satisfies the KKT conditions of the projection: it
-is the exact projection (to the stated tolerance).
+For a set W of active constraints (box bounds fixed by elimination, active slab rows held at
+their bound) the equality-constrained projection is x = z - C^T lambda with
+(C C^T) lambda = C z - b, where z is r with the fixed zones at their bounds. C C^T is banded in
+the order of the stencils (bandwidth <= 6): solved densely when few rows are active and by a
+banded Cholesky otherwise, O(n); the average row is a border (one more right-hand side). x is
+the projection when it violates no constraint and every multiplier has the sign of its side
+(the KKT conditions, checked to the tolerance).
 
-The iteration is not guaranteed to terminate for every polytope. If it has not converged after
-``max_iterations``, or a guess makes C C^T singular (dependent active rows), the same QP is
-solved by daqp (an exact dual active-set solver, dense) and the result says so (``method``).
-If that fails too (the set is empty: a previous profile a fault left outside the bend limits),
-the result is not the projection and says so (``exact`` False); the caller then takes a safe
-step.
+Three ways, cheapest first (:func:`project`):
+
+1. the warm start's W again: its rows and the inverse of their normal matrix are cached
+   (:class:`ActiveSet` ``cache``), so one sample costs three small products and the checks;
+2. the dual active-set method of Goldfarb and Idnani (Math. Programming 27, 1983) from W,
+   after dropping its wrong-sign rows: the most violated constraint joins, blocking ones leave
+   on the way (one linear solve per step, finite, exact);
+3. daqp (an exact dual active-set solver, dense: O(n^2) memory), when (2) has used its step
+   budget or meets dependent rows.
+
+If daqp fails too (the set is empty: a previous profile that a fault left outside the bend
+limits) the result is not the projection and says so (``exact`` False); the caller then takes
+a safe step.
 """
 
 from dataclasses import dataclass, field
+from functools import lru_cache
 import math
 from typing import Optional, Tuple
 
@@ -36,6 +41,8 @@ __all__ = ['ActiveSet', 'Polytope', 'ProjectionResult', 'project']
 
 _D1 = np.array([-1.0, 1.0, 0.0])  # first difference, padded to the three-zone stencil
 _D2 = np.array([1.0, -2.0, 1.0])  # second difference
+_STENCILS = np.array([_D2, _D1])  # indexed by "is a first difference"
+_THREE = np.arange(3)
 _DENSE_ROWS = 48  # up to this many active rows: dense normal equations (fewer calls)
 
 
@@ -129,11 +136,11 @@ class _Guess:
         order = np.argsort(starts, kind='stable')
         self.starts = starts[order]
         self.flat = np.concatenate([n + i1, n + n1 + i2])[order]
-        self.stencils = np.concatenate([np.broadcast_to(_D1, (i1.size, 3)),
-                                        np.broadcast_to(_D2, (i2.size, 3))])[order]
-        self.limits = np.where(self.stencils[:, 2] == 0.0, poly.max_bend1, poly.max_bending)
+        is_bend1 = order < i1.size
+        self.stencils = _STENCILS[is_bend1.view(np.int8)]
+        self.limits = np.where(is_bend1, poly.max_bend1, poly.max_bending)
         padded_free = np.concatenate([self.free, np.zeros(2, bool)])
-        self.coef = self.stencils * padded_free[self.starts[:, None] + np.arange(3)]
+        self.coef = self.stencils * padded_free[self.starts[:, None] + _THREE]
         self.average = int(sides[-1])
 
     def _solve(self, rows_rhs: np.ndarray, avg_rhs: float) -> Tuple[np.ndarray, float]:
@@ -300,10 +307,10 @@ def _dual_feasible(r: np.ndarray, poly: Polytope, sides: np.ndarray, held: np.nd
         except np.linalg.LinAlgError:  # dependent rows in the warm start: start cold
             sides[:] = 0
             continue
-        worst = int(np.argmin(u))
-        if u[worst] >= -dual_tol or not np.all(np.isfinite(x)):
+        wrong = u < -dual_tol
+        if not wrong.any() or not np.all(np.isfinite(x)):
             return x, u, steps
-        sides[worst] = 0
+        sides[wrong] = 0  # all at once: a subset of a dual-feasible start need not be one
 
 
 def _add(r: np.ndarray, poly: Polytope, sides: np.ndarray, held: np.ndarray, x: np.ndarray,
@@ -337,7 +344,7 @@ def _add(r: np.ndarray, poly: Polytope, sides: np.ndarray, held: np.ndarray, x: 
 
 
 def project(r: np.ndarray, poly: Polytope, warm: Optional[ActiveSet] = None,
-            max_steps: int = 2000, tolerance: float = 1e-9) -> ProjectionResult:
+            max_steps: int = 2000, tolerance: float = 1e-9, fast: bool = True) -> ProjectionResult:
     """
     Return the Euclidean projection of r onto the polytope.
 
@@ -350,10 +357,12 @@ def project(r: np.ndarray, poly: Polytope, warm: Optional[ActiveSet] = None,
     warm : ActiveSet, optional
         The active set of a previous, similar projection (ignored if of another size).
     max_steps : int
-        Active-set steps (linear solves) before daqp takes over.
+        Active-set steps (linear solves) before daqp takes over (0: daqp at once).
     tolerance : float
         Relative tolerance of feasibility (times 1 + max |x|) and of the multipliers' signs
         (times 1 + max |r|).
+    fast : bool
+        Try the warm start's cached dense solve first (False: the caller just did).
 
     Returns
     -------
@@ -363,7 +372,9 @@ def project(r: np.ndarray, poly: Polytope, warm: Optional[ActiveSet] = None,
     """
     n = r.size
     held = poly.lower == poly.upper
-    if warm is not None and warm.n == n and warm.cache is not None:
+    if max_steps <= 0:
+        return _by_daqp(r, poly, tolerance, 0)
+    if fast and warm is not None and warm.n == n and warm.cache is not None:
         x = warm.cache.kkt_point(r, poly, held, tolerance)
         if x is not None:  # the same active set again: one dense solve, KKT checked
             return ProjectionResult(x, True, 'active_set', 1, warm)
@@ -459,36 +470,47 @@ def _stencil_values(starts: np.ndarray, coef: np.ndarray, z: np.ndarray) -> np.n
     return np.asarray(np.einsum('ij,ij->i', coef, padded[starts[:, None] + np.arange(3)]))
 
 
+@lru_cache(maxsize=8)
+def _dense_constraints(n: int, bend1: float, bending: float, average_min: float,
+                       average_max: float) -> Tuple[np.ndarray, ...]:
+    """Return (identity, slab rows, their upper and lower bounds, places in sides), once."""
+    eye = np.eye(n)
+    rows, upper, places = [np.zeros((0, n))], [np.zeros(0)], [np.arange(n)]
+    if math.isfinite(bend1) and n >= 2:
+        rows.append(eye[1:] - eye[:-1])
+        upper.append(np.full(n - 1, bend1))
+        places.append(n + np.arange(n - 1))
+    if math.isfinite(bending) and n >= 3:
+        rows.append(eye[:-2] - 2.0 * eye[1:-1] + eye[2:])
+        upper.append(np.full(n - 2, bending))
+        places.append(n + max(n - 1, 0) + np.arange(n - 2))
+    lower = [-np.concatenate(upper)]
+    if math.isfinite(average_min) or math.isfinite(average_max):
+        rows.append(np.full((1, n), 1.0 / n))
+        upper.append(np.array([min(average_max, 1e30)]))
+        lower.append(np.array([max(average_min, -1e30)]))
+        places.append(np.array([_count(n) - 1]))
+    # Writable: daqp takes memoryviews (it does not change them: test_limits_exact).
+    return (eye, np.vstack(rows), np.concatenate(upper), np.concatenate(lower),
+            np.concatenate(places))
+
+
 def _by_daqp(r: np.ndarray, poly: Polytope, tolerance: float, steps: int) -> ProjectionResult:
     """Solve the projection QP with daqp (dense); exact when daqp reports success."""
-    import daqp  # only when the active-set steps did not converge
+    import daqp  # only when the active-set steps did not finish
     n = r.size
-    eye = np.eye(n)
-    rows, upper, lower = [np.zeros((0, n))], [poly.upper], [poly.lower]
-    # Where each family's rows sit among the flat constraints of ActiveSet.sides.
-    places = [np.arange(n)]
-    for limit, stencil, first in ((poly.max_bend1, eye[1:] - eye[:-1], n),
-                                  (poly.max_bending, eye[:-2] - 2.0 * eye[1:-1] + eye[2:],
-                                   n + max(n - 1, 0))):
-        if math.isfinite(limit) and stencil.size:
-            rows.append(stencil)
-            upper.append(np.full(stencil.shape[0], limit))
-            lower.append(np.full(stencil.shape[0], -limit))
-            places.append(first + np.arange(stencil.shape[0]))
-    if poly.has_average:
-        rows.append(np.full((1, n), 1.0 / n))
-        upper.append(np.array([min(poly.average_max, 1e30)]))
-        lower.append(np.array([max(poly.average_min, -1e30)]))
-        places.append(np.array([_count(n) - 1]))
-    bu, bl = np.concatenate(upper), np.concatenate(lower)
+    eye, rows, upper, lower, places = _dense_constraints(
+        n, poly.max_bend1, poly.max_bending, poly.average_min, poly.average_max)
+    bu, bl = np.concatenate([poly.upper, upper]), np.concatenate([poly.lower, lower])
     sense = np.where(bu == bl, 5, 0).astype(np.int32)
-    x, _, flag, info = daqp.solve(eye, -r, np.vstack(rows), bu, bl, sense,
-                                  primal_tol=tolerance * 1e-3)
+    x, _, flag, info = daqp.solve(eye, -r, rows, bu, bl, sense, primal_tol=tolerance * 1e-3)
     x = np.clip(np.asarray(x, dtype=float), poly.lower, poly.upper)
     if flag != 1 or not np.all(np.isfinite(x)):
         return ProjectionResult(np.clip(r, poly.lower, poly.upper), False, 'failed', steps,
                                 ActiveSet.empty(n))
     # daqp's multipliers: > 0 at an upper bound, < 0 at a lower one, on independent rows.
     sides = np.zeros(_count(n), np.int8)
-    sides[np.concatenate(places)] = np.sign(np.asarray(info['lam'])) * (sense != 5)
-    return ProjectionResult(x, True, 'daqp', steps, ActiveSet(n, sides))
+    sides[places] = np.sign(np.asarray(info['lam'])) * (sense != 5)
+    held = poly.lower == poly.upper
+    return ProjectionResult(x, True, 'daqp', steps,
+                            ActiveSet(n, sides, _Dense.of(poly, sides, held)))

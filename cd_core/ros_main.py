@@ -60,8 +60,8 @@ def run_node(name: str, parser: argparse.ArgumentParser,
     """
     try:
         argv, own = split_ros_args(name, args)
-    except SystemExit as stop:
-        return int(stop.code)
+    except SystemExit as stop:  # --help (0) or an argparse error (2)
+        return stop.code if isinstance(stop.code, int) else 0 if stop.code is None else 2
     options = parser.parse_args(own)
     return spin_node(name, argv, lambda: make_node(options), errors)
 
@@ -79,17 +79,19 @@ def spin_node(name: str, argv: Sequence[str], make_node: Callable[[], Node],
 
     """
     try:
-        rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.ALL)
+        rclpy.init(args=list(argv), signal_handler_options=SignalHandlerOptions.ALL)
     except Exception as err:  # noqa: B902 - as above
         print(f'{name}: bad ROS arguments: {err}'.replace('\n', ' '), file=sys.stderr)
         return 2
     node = None
     code = 0
+    passed_on: Tuple[Type[BaseException], ...] = (KeyboardInterrupt, ExternalShutdownException,
+                                                  *errors)
     try:
         executor = SingleThreadedExecutor()
         try:
             node = make_node()
-        except (KeyboardInterrupt, ExternalShutdownException, *errors):
+        except passed_on:
             raise
         except Exception as err:  # noqa: B902 - rcl's own refusals (e.g. DDS security)
             if not rclpy.ok():

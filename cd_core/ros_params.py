@@ -19,7 +19,8 @@ import array
 from dataclasses import dataclass
 import math
 import time
-from typing import Any, Callable, Dict, FrozenSet, Iterable, List, Optional, Sequence
+from typing import (Any, Callable, Dict, FrozenSet, Iterable, List, Optional, Sequence,
+                    Tuple)
 
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
@@ -152,7 +153,8 @@ def check_value(spec: ParamSpec, value: Any) -> Optional[str]:
             return f'{spec.name} must be a bool, integer, double or string, got {value!r}'
         return spec.validator(value) if spec.validator is not None else None
     if got != spec.type_:
-        got_name = _TYPE_NAMES.get(got, type(value).__name__)
+        got_name = _TYPE_NAMES.get(got, type(value).__name__) if got is not None else \
+            type(value).__name__
         return f'{spec.name} must be a {_TYPE_NAMES[spec.type_]}, got {got_name} {value!r}'
     if spec.type_ == Parameter.Type.DOUBLE:
         if math.isnan(value) or (math.isinf(value) and not spec.allow_infinite):
@@ -368,7 +370,7 @@ def _not_infinite(value: float, refused: float, name: str) -> Optional[str]:
         else None
 
 
-def actuator_limit_specs(names: Sequence[str], subject: str) -> tuple:
+def actuator_limit_specs(names: Sequence[str], subject: str) -> Tuple[ParamSpec, ...]:
     """
     Return the ParamSpecs of the actuator limits (range, move, bending) under given names.
 

@@ -31,7 +31,8 @@ STRICT = ['cd_core/codec.py', 'cd_core/limits.py', 'cd_core/projection.py', 'cd_
           'cd_design/sigma3.py',
           'cd_design/siso.py', 'cd_design/svd.py', 'cd_design/tuning.py']
 #: Modules that import rclpy or the simulator, checked without --strict.
-PLAIN = ['cd_control/demo.py', 'cd_design/node.py', 'cd_plant_sim/exact_plant.py',
+PLAIN = ['cd_control/demo.py', 'cd_control/demo_loop.py', 'cd_core/ros_main.py',
+         'cd_core/ros_params.py', 'cd_design/node.py', 'cd_plant_sim/exact_plant.py',
          'cd_plant_sim/perturbations.py', 'cd_plant_sim/simulator.py']
 #: The running interpreter's Python version (3.11 here, 3.12 on a stock Jazzy machine).
 COMMON = ['--ignore-missing-imports', '--follow-imports=silent', '--no-incremental',
