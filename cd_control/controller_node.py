@@ -29,31 +29,29 @@ import time
 from typing import Any, Dict, FrozenSet, Optional
 
 from cd_control.controller import SvdController
-from cd_control.design_input import (check_summary, ControllerDesign, DesignRejected, IMC_METHODS,
-                                     parse_summary)
+from cd_control.controller_design import DesignTaking
+from cd_control.controller_params import cleanup_of, LIMITS, limits_of, PARAMETERS, TUNING
+from cd_control.controller_status import controller_status, LimitFailures
+from cd_control.design_input import ControllerDesign, DesignRejected, IMC_METHODS
+from cd_control.design_receiver import DesignParts
 from cd_control.off_control import off_mask, reduced_design, StuckZoneDetector
 from cd_core import codec
 from cd_core.diagnostics import NodeDiagnostics
 from cd_core.health import controller_health
 from cd_core.input_bounds import check_bound, profile_bound
-from cd_core.limits import ActuatorLimits
 from cd_core.metrics import two_sigma
 from cd_core.model import load_model, ModelError
-from cd_core.profile_cleanup import EDGE_PADDINGS, ProfileCleanup
+from cd_core.profile_cleanup import ProfileCleanup
 from cd_core.qos import DATA_QOS, LATCHED_QOS
 from cd_core.ros_main import run_node
-from cd_core.ros_params import (actuator_limit_specs, declare_specs, describe_specs, get_values,
-                                integer_list, ParameterSpecError, ParamSpec, register_callbacks,
-                                RejectionCounter)
-from cd_core.weights import Weights
-from cd_design.design import robust_stability_mu_peak
-from cd_design.design_files import DesignFileError, load_design
+from cd_core.ros_params import (declare_specs, describe_specs, ParameterSpecError,
+                                register_callbacks, RejectionCounter)
 import numpy as np
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from std_msgs.msg import Float64, Float64MultiArray, String
 
-__all__ = ['PARAMETERS', 'SvdControllerNode', 'main']
+__all__ = ['LATCHED_QOS', 'PARAMETERS', 'SvdControllerNode', 'main']  # the QoS: for tests
 
 NODE_NAME = 'svd_controller'
 DESIGN_TOPICS = ('U', 'V', 'sigma', 'modes')
@@ -63,87 +61,7 @@ SETPOINT_HISTORY = 4
 MATCH_TOLERANCE = 1e-9
 
 
-PARAMETERS = (
-    ParamSpec('model', 'paper_machine', 'Model YAML path or shipped model name; designs for '
-              'another model are refused', read_only=True),
-    ParamSpec('sample_time', 20.0, 'Controller sample time T', 's', minimum=0.0,
-              exclusive_minimum=True, read_only=True),
-    ParamSpec('lambda', 495.6, 'IMC closed-loop time constant of every controlled mode '
-              "(eq. 29-31); default the seed's 8.26 min (section 5.3); the mu-optimal value "
-              "for the model and weights is the design's lambda_s (design/summary), which "
-              'use_design_tuning takes', 's', minimum=0.0, maximum=1e7,
-              exclusive_minimum=True),
-    ParamSpec('epsilon', 0.12, 'Modes with singular value <= epsilon are left uncontrolled',
-              'units of P_CD', minimum=0.0, maximum=1e6),
-    ParamSpec('controller_form', 'pi', 'IMC-PI (eq. 31) or IMC-PID (eq. 29-30)',
-              choices=('pi', 'pid')),
-    ParamSpec('use_design_tuning', True, 'Take lambda, epsilon and the form from each new '
-              'design (parameters still retune it afterwards)'),
-    ParamSpec('enabled', True, 'False holds the actuators where they are'),
-    ParamSpec('design_file', '', 'design.npz or its folder; empty = the latched design topics'),
-    ParamSpec('allow_nonrobust', False, 'Accept a lambda whose robust-stability mu is >= 1'),
-    ParamSpec('stale_timeout', 60.0, 'Wall time without a profile before holding', 's',
-              minimum=0.0, exclusive_minimum=True),
-    ParamSpec('max_missing_fraction', 0.25, 'Largest fraction of NaN lanes acted on',
-              minimum=0.0, maximum=1.0),
-    ParamSpec('actuators_off_control', [], 'Zones (0-based) off control: they hold and the '
-              'decoupling is redesigned without them (IMC designs)', dynamic=True,
-              validator=lambda value: integer_list(value, 'actuators_off_control')),
-    ParamSpec('auto_off_control', False, 'Take zones whose positions do not follow their '
-              'setpoints off control (they are reported in the status either way)'),
-    ParamSpec('stuck_tolerance', 1e-3, 'Largest |position - setpoint| of a working zone',
-              'actuator units', minimum=0.0, exclusive_minimum=True),
-    ParamSpec('stuck_samples', 3, 'Consecutive samples off its setpoint before a zone is '
-              'reported stuck', minimum=1, maximum=10000),
-    ParamSpec('max_bend1', math.inf, 'Largest |u[j+1] - u[j]| (first-order bend limit; inf = '
-              'none)', 'actuator units', minimum=0.0, exclusive_minimum=True,
-              allow_infinite=True),
-    ParamSpec('average_min', -math.inf, 'Lowest mean setpoint (-inf = none)', 'actuator units',
-              minimum=-math.inf, maximum=math.inf, allow_infinite=True),
-    ParamSpec('average_max', math.inf, 'Highest mean setpoint (inf = none)', 'actuator units',
-              minimum=-math.inf, maximum=math.inf, allow_infinite=True),
-    ParamSpec('cleanup_trim', 0, 'Lanes off the sheet at each edge, trimmed before control',
-              'lanes', minimum=0),
-    ParamSpec('cleanup_spike_window', 0, 'Running-median width for spike removal (odd; 0 = '
-              'off)', 'lanes', minimum=0, maximum=1001),
-    ParamSpec('cleanup_spike_threshold', 5.0, 'Robust noise deviations that make a spike',
-              minimum=0.0, exclusive_minimum=True),
-    ParamSpec('cleanup_missing', 'mask', 'Missing lanes: mask (zero error) or fill (linear '
-              'interpolation)', choices=('mask', 'fill')),
-    ParamSpec('cleanup_edge_padding', 'none', 'Trimmed edge lanes: none (zero error), average, '
-              'linear or reflection padding', choices=EDGE_PADDINGS),
-    ParamSpec('cleanup_edge_window', 10, 'Lanes next to an edge used by average and linear '
-              'padding', 'lanes', minimum=2),
-    ParamSpec('picketing_weight', 0.0, 'Picketing penalty rho ||D2 u||^2 on each request '
-              '(0 = none)', minimum=0.0, maximum=1e6),
-) + actuator_limit_specs(('actuator_min', 'actuator_max', 'max_move', 'max_bending'),
-                         'actuator setpoint')
-
-TUNING = frozenset({'lambda', 'epsilon', 'controller_form'})
-LIMITS = frozenset({'actuator_min', 'actuator_max', 'max_move', 'max_bending', 'max_bend1',
-                    'average_min', 'average_max', 'picketing_weight'})
-
-
-def cleanup_of(values: Dict[str, Any]) -> ProfileCleanup:
-    """Return the profile clean-up of a parameter set."""
-    return ProfileCleanup(trim=values['cleanup_trim'],
-                          spike_window=values['cleanup_spike_window'],
-                          spike_threshold=values['cleanup_spike_threshold'],
-                          missing=values['cleanup_missing'],
-                          edge_padding=values['cleanup_edge_padding'],
-                          edge_window=values['cleanup_edge_window'])
-
-
-def limits_of(values: Dict[str, Any]) -> ActuatorLimits:
-    """Return the actuator limits of a parameter set."""
-    return ActuatorLimits(minimum=values['actuator_min'], maximum=values['actuator_max'],
-                          max_move=values['max_move'], max_bending=values['max_bending'],
-                          max_bend1=values['max_bend1'], average_min=values['average_min'],
-                          average_max=values['average_max'],
-                          picketing_weight=values['picketing_weight'])
-
-
-class SvdControllerNode(Node):
+class SvdControllerNode(DesignTaking, Node):
     """The SVD controller node (name ``svd_controller``); ``**kwargs`` go to Node."""
 
     def __init__(self, **kwargs: Any) -> None:
@@ -163,7 +81,6 @@ class SvdControllerNode(Node):
                                           self._values['stuck_samples'])
         self.weights = self._weights_of(None)
         self.controller: Optional[SvdController] = None
-        self._received: Dict[str, Any] = {}
         self._rs_cache: tuple = (None, math.nan)
         self._last_2sigma = math.nan
         self._unmeasured: Optional[np.ndarray] = None  # latest profile, 2-sigma not yet taken
@@ -179,6 +96,7 @@ class SvdControllerNode(Node):
         self.re_anchored = 0
         self.last_step = None
         self.samples = 0  # profiles answered, for the rate in /diagnostics
+        self.limit_failures = LimitFailures(self.get_logger())
         self._profiles = RejectionCounter(self.get_logger(), 'profile')
         self._designs = RejectionCounter(self.get_logger(), 'design')
         self._pub_setpoints = self.create_publisher(Float64MultiArray, 'actuator_setpoints',
@@ -188,12 +106,7 @@ class SvdControllerNode(Node):
         self.create_subscription(Float64MultiArray, 'profile', self._on_profile, DATA_QOS)
         self.create_subscription(Float64MultiArray, 'actuator_positions', self._on_positions,
                                  DATA_QOS)
-        for name in DESIGN_TOPICS:
-            self.create_subscription(Float64MultiArray, f'design/{name}',
-                                     lambda msg, key=name: self._on_design_part(key, msg),
-                                     LATCHED_QOS)
-        self.create_subscription(String, 'design/summary',
-                                 lambda msg: self._on_design_part('summary', msg), LATCHED_QOS)
+        self._design_parts = DesignParts(self, self._on_design_part, DESIGN_TOPICS)
         register_callbacks(self, PARAMETERS, self._apply, self._check)
         if self._values['design_file']:
             self._take_design(self._load_file(self._values['design_file']))
@@ -202,40 +115,6 @@ class SvdControllerNode(Node):
                                            hardware_id=self.model.name)
 
     # -- parameters -------------------------------------------------------------------------
-
-    @staticmethod
-    def _weights_of(design: Optional[ControllerDesign]) -> Weights:
-        """Return the weights of a design; the paper's when there is no design (yet)."""
-        if design is not None and isinstance(design.summary.get('weights'), dict):
-            return Weights.from_dict(design.summary['weights'])
-        return Weights()
-
-    def rs_mu(self, lambda_s: float, form: str) -> float:
-        """Return the sampled loop's robust-stability mu peak (eq. 35) of the IMC loop."""
-        weights = self.weights
-        key = (lambda_s, form, id(weights))
-        if self._rs_cache[0] != key:
-            self._rs_cache = (key, robust_stability_mu_peak(
-                lambda_s, self.model.theta_s, self.model.tau_s, weights, form,
-                sample_time_s=self._values['sample_time']))
-        return self._rs_cache[1]
-
-    def _adopt_tuning(self, summary: Dict[str, Any]) -> None:
-        """Set epsilon (and, for IMC designs, lambda and the form) to the design's values."""
-        wanted = {'epsilon': summary.get('epsilon')}
-        if summary.get('lambda_s') is not None:  # IMC designs; full-order ones have no lambda
-            wanted['lambda'] = summary['lambda_s']
-            wanted['controller_form'] = summary.get('form')
-        current = get_values(self, PARAMETERS)
-        updates = [Parameter(name, value=float(v) if name != 'controller_form' else v)
-                   for name, v in wanted.items()
-                   if v is not None and (name != 'controller_form' or v in ('pi', 'pid'))
-                   and v != current[name]]  # unchanged values make no parameter event
-        self.controller = None  # the post-set step must not retune the old design
-        for result in self.set_parameters(updates):
-            if not result.successful:
-                self.get_logger().warning(f'kept own tuning: {result.reason}')
-        self._values = get_values(self, PARAMETERS)
 
     def _imc_running(self) -> bool:
         """Return whether lambda means anything: no design yet, or an IMC design."""
@@ -259,7 +138,7 @@ class SvdControllerNode(Node):
         if values['design_file'] != self._values['design_file'] and values['design_file']:
             try:
                 self._load_file(values['design_file'])
-            except (DesignFileError, DesignRejected) as err:
+            except DesignRejected as err:
                 return str(err)
         if self.design is not None:
             try:
@@ -336,111 +215,6 @@ class SvdControllerNode(Node):
         self.detector.clear(np.flatnonzero(held))
         self.get_logger().info(f'zones off control: {list(np.flatnonzero(held))}; '
                                f'{int(np.count_nonzero(self.controller.controlled))} modes')
-
-    # -- design -----------------------------------------------------------------------------
-
-    def _load_file(self, path: str) -> ControllerDesign:
-        try:
-            return self._validated(ControllerDesign.from_design(load_design(path), self.model))
-        except DesignRejected:
-            raise
-        except DesignFileError as err:
-            raise DesignRejected(f'design_file {path}: {err}') from err
-        except Exception as err:  # noqa: B902 - a corrupt file must not escape as a crash
-            reason = str(err).replace('\n', ' ') or type(err).__name__
-            raise DesignRejected(f'design_file {path} is unreadable: {reason}') from err
-
-    def _validated(self, design: ControllerDesign) -> ControllerDesign:
-        if not design.sample_time_matches(self._values['sample_time']):
-            raise DesignRejected(f"design sample time {design.summary.get('sample_time_s')} s "
-                                 f"differs from the controller's {self._values['sample_time']} s")
-        return design
-
-    def _on_design_part(self, key: str, msg: Any) -> None:
-        """Keep one design topic; take the design once all parts agree."""
-        if self._values['design_file']:
-            return
-        try:
-            if key == 'summary':
-                part = parse_summary(msg.data)
-                check_summary(part)
-            else:
-                part = self._design_array(key, msg)
-        except (DesignRejected, codec.CodecError) as err:
-            self._designs.reject(str(err))
-            return
-        self._received[key] = part
-        parts = self._received
-        if not all(k in parts for k in ('U', 'V', 'sigma', 'summary')):
-            return
-        summary = parts['summary']
-        u, v, sigma = parts['U'], parts['V'], parts['sigma'].ravel()
-        if (u.ndim != 2 or v.ndim != 2 or u.shape[1] != sigma.size
-                or summary.get('n_modes', sigma.size) != sigma.size):
-            return  # parts of two designs in flight: wait for the rest
-        if self.design is not None and summary.get('design_hash') == self.design.design_hash:
-            return
-        try:
-            self._take_design(self._validated(ControllerDesign.from_arrays(
-                u, v, sigma, parts.get('modes'), summary, self.model)))
-        except DesignRejected as err:
-            self._designs.reject(str(err))
-
-    def _design_array(self, key: str, msg: Float64MultiArray) -> np.ndarray:
-        """Decode one design matrix; refuse one that fits no design of this model."""
-        if key == 'sigma':
-            return codec.from_msg(msg, what='design/sigma')
-        rows = {'U': self.model.n_lanes, 'V': self.model.n_actuators}.get(key)  # modes: any
-        return codec.from_msg(msg, (rows, None), what=f'design/{key}')
-
-    def _take_design(self, design: ControllerDesign) -> None:
-        """
-        Switch to a validated design, bumplessly, adopting its tuning if asked.
-
-        Raises
-        ------
-        DesignRejected
-            When no mode controllers can be built for it; the previous design, controller
-            and tuning then stay as they were.
-
-        """
-        old = (self.design, self.weights, self.controller,
-               {k: self._values[k] for k in sorted(TUNING)})
-        previous = self.controller.setpoints if self.controller is not None else None
-        old_running = self.running_design
-        self.weights = self._weights_of(design)
-        self.design = design
-        summary = design.summary
-        try:
-            if self._values['use_design_tuning']:
-                self._adopt_tuning(summary)
-            zones = self._values['actuators_off_control']
-            running = self.running_design = self._reduced(design, zones)
-            controller = SvdController(
-                running.u, running.v, self._bank(), running.controlled(self._values['epsilon']),
-                limits_of(self._values), max_missing_fraction=self._values['max_missing_fraction'])
-            controller.held = off_mask(zones, self.model.n_actuators)
-        except (DesignRejected, ValueError) as err:
-            self._restore(*old)
-            self.running_design = old_running
-            raise DesignRejected(f'design {design.design_hash[:12]} cannot run: {err}') from err
-        self.controller = controller
-        self.state = 'design received'
-        n_on = int(np.count_nonzero(self.controller.controlled))
-        self.get_logger().info(f'design {design.design_hash[:12]} ({design.method}, '
-                               f'{n_on} modes)')
-        self._anchor(previous if previous is not None else self._positions)
-        self._try_control()
-
-    def _restore(self, design: Optional[ControllerDesign], weights: Weights,
-                 controller: Optional[SvdController], tuning: Dict[str, Any]) -> None:
-        """Go back to a previous design, its controller and its tuning."""
-        self.design, self.weights, self.controller = design, weights, None
-        changed = [Parameter(k, value=v) for k, v in tuning.items() if self._values[k] != v]
-        if changed:
-            self.set_parameters(changed)
-        self._values = get_values(self, PARAMETERS)
-        self.controller = controller
 
     # -- data -------------------------------------------------------------------------------
 
@@ -559,6 +333,7 @@ class SvdControllerNode(Node):
         self._recent.append(step.setpoints)
         self._positions_explained = None
         self._pub_setpoints.publish(codec.to_msg(step.setpoints, ('actuator',)))
+        self.limit_failures.check(controller.limits)  # after the setpoints went out
         self._publish_status()
 
     def _on_watchdog(self) -> None:
@@ -573,30 +348,7 @@ class SvdControllerNode(Node):
 
     def status(self) -> Dict[str, Any]:
         """Return the status that ``controller/status`` publishes."""
-        v = self._values
-        controlled = self.controller.controlled if self.controller is not None else None
-        step = self.last_step
-        return {
-            'state': self.state,
-            'profile_2sigma': None if math.isnan(self._profile_2sigma())
-            else self._last_2sigma,
-            'modes_controlled': None if controlled is None else int(controlled.sum()),
-            'lambda_s': v['lambda'], 'epsilon': v['epsilon'], 'form': v['controller_form'],
-            'mu_rs': self.rs_mu(v['lambda'], v['controller_form']) if self._imc_running()
-            else (self.design.summary.get('sampled') or {}).get(
-                'mu_rs_peak', self.design.summary.get('mu_rs_peak')),
-            'mu_rs_analysis': 'sampled',
-            'enabled': v['enabled'],
-            'saturated': 0 if step is None else int(np.count_nonzero(step.saturated)),
-            'missing_lanes': 0 if step is None else step.missing_lanes,
-            'rejected_profiles': self._profiles.count, 'rejected_designs': self._designs.count,
-            'last_rejection': self._profiles.last_reason or self._designs.last_reason,
-            're_anchored': self.re_anchored,
-            'off_control': [int(z) for z in v['actuators_off_control']],
-            'stuck_zones': [int(z) for z in np.flatnonzero(self.detector.flagged)],
-            'design_hash': None if self.design is None else self.design.design_hash,
-            'samples': self.samples,
-        }
+        return controller_status(self)
 
     def _publish_status(self) -> None:
         self._pub_status.publish(String(data=json.dumps(self.status())))

@@ -20,16 +20,17 @@ import math
 import sys
 from typing import Any, Dict, List, Optional
 
+from cd_control.design_input import DesignRejected
+from cd_control.design_receiver import DesignParts, json_summary, read_design_file
 from cd_control.monitor import Cusum
 from cd_control.performance import MonitorDesign, PerformanceMonitor
 from cd_core import codec
 from cd_core.diagnostics import NodeDiagnostics
 from cd_core.health import monitor_health
-from cd_core.qos import DATA_QOS, LATCHED_QOS
+from cd_core.qos import DATA_QOS
 from cd_core.ros_main import run_node
 from cd_core.ros_params import (declare_specs, describe_specs, ParameterSpecError, ParamSpec,
                                 RejectionCounter)
-from cd_design.design_files import DesignFileError, load_design
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Bool, Float64, Float64MultiArray, String
@@ -71,7 +72,6 @@ class MonitorNode(Node):
         values = declare_specs(self, PARAMETERS)
         self.monitor = PerformanceMonitor(values['window'], Cusum(
             values['baseline_samples'], values['cusum_k'], values['cusum_h']))
-        self._parts: Dict[str, Any] = {}
         self._rejections = RejectionCounter(self.get_logger(), 'monitor input')
         self._pubs = {name: self.create_publisher(Float64, f'monitor/{name}', DATA_QOS)
                       for name in FLOAT_TOPICS}
@@ -81,12 +81,7 @@ class MonitorNode(Node):
         self.create_subscription(Float64MultiArray, 'profile', self._on_profile, INPUT_QOS)
         self.create_subscription(Float64MultiArray, 'actuator_positions', self._on_positions,
                                  INPUT_QOS)
-        for name in ('U', 'V', 'sigma'):
-            self.create_subscription(Float64MultiArray, f'design/{name}',
-                                     lambda msg, key=name: self._on_design(key, msg),
-                                     LATCHED_QOS)
-        self.create_subscription(String, 'design/summary',
-                                 lambda msg: self._on_design('summary', msg), LATCHED_QOS)
+        self._design_parts = DesignParts(self, self._on_design)
         self.create_service(Trigger, '~/reset_baseline', self._on_reset_baseline)
         if values['design_file']:
             self._load_file(values['design_file'])
@@ -94,24 +89,23 @@ class MonitorNode(Node):
 
     def _load_file(self, path: str) -> None:
         try:
-            design = load_design(path)
+            design = read_design_file(path)
             self.monitor.set_design(MonitorDesign(design.u, design.v, design.sigma,
                                                   design.summary().to_dict()))
-        except (DesignFileError, ValueError) as err:
+        except DesignRejected as err:
+            raise ParameterSpecError(str(err)) from err
+        except ValueError as err:
             raise ParameterSpecError(f'design_file {path}: {err}') from err
 
     def _on_design(self, key: str, msg: Any) -> None:
         """Keep one design part; take the design once U, V, sigma and summary agree."""
         try:
-            self._parts[key] = json.loads(msg.data) if key == 'summary' \
-                else codec.from_msg(msg, what=f'design/{key}')
+            if not self._design_parts.offer(key, msg, json_summary):
+                return
         except (ValueError, codec.CodecError) as err:
             self._rejections.reject(str(err))
             return
-        parts = self._parts
-        if not {'U', 'V', 'sigma', 'summary'} <= set(parts) or not isinstance(
-                parts['summary'], dict):
-            return
+        parts = self._design_parts.parts
         current = self.monitor.design
         if current is not None and current.design_hash == parts['summary'].get('design_hash'):
             return

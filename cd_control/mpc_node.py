@@ -18,8 +18,9 @@ import math
 import sys
 from typing import Any, Dict, FrozenSet, Optional
 
-from cd_control.design_input import (check_summary, ControllerDesign, DesignRejected,
-                                     parse_summary)
+from cd_control.controller_params import limits_of as _limits_with_picketing
+from cd_control.design_input import ControllerDesign, DesignRejected
+from cd_control.design_receiver import checked_summary, DesignParts, read_design_file
 from cd_control.mpc import CdMpc, MpcConfig
 from cd_control.off_control import off_mask
 from cd_control.qp_solvers import QP_SOLVERS
@@ -27,12 +28,11 @@ from cd_core import codec
 from cd_core.limits import ActuatorLimits
 from cd_core.metrics import two_sigma
 from cd_core.model import load_model, ModelError
-from cd_core.qos import DATA_QOS, LATCHED_QOS
+from cd_core.qos import DATA_QOS
 from cd_core.ros_main import run_node
 from cd_core.ros_params import (actuator_limit_specs, declare_specs, describe_specs,
                                 integer_list, ParameterSpecError, ParamSpec, register_callbacks,
                                 RejectionCounter)
-from cd_design.design_files import DesignFileError, load_design
 import numpy as np
 from rclpy.node import Node
 from std_msgs.msg import Float64, Float64MultiArray, String
@@ -71,11 +71,8 @@ PARAMETERS = (
 
 
 def limits_of(values: Dict[str, Any]) -> ActuatorLimits:
-    """Return the constraint set of a parameter set."""
-    return ActuatorLimits(minimum=values['actuator_min'], maximum=values['actuator_max'],
-                          max_move=values['max_move'], max_bending=values['max_bending'],
-                          max_bend1=values['max_bend1'], average_min=values['average_min'],
-                          average_max=values['average_max'])
+    """Return the constraint set of a parameter set (``picketing_weight`` is a cost here)."""
+    return _limits_with_picketing(values, picketing=False)
 
 
 class MpcControllerNode(Node):
@@ -93,7 +90,6 @@ class MpcControllerNode(Node):
         self.mpc: Optional[CdMpc] = None
         self.design_hash = ''
         self.state = 'no design yet'
-        self._received: Dict[str, Any] = {}
         self._positions: Optional[np.ndarray] = None
         self._pending: Optional[np.ndarray] = None
         self._last_2sigma = math.nan
@@ -107,12 +103,7 @@ class MpcControllerNode(Node):
         self.create_subscription(Float64MultiArray, 'profile', self._on_profile, DATA_QOS)
         self.create_subscription(Float64MultiArray, 'actuator_positions', self._on_positions,
                                  DATA_QOS)
-        for key in ('U', 'V', 'sigma'):
-            self.create_subscription(Float64MultiArray, f'design/{key}',
-                                     lambda msg, k=key: self._on_design_part(k, msg),
-                                     LATCHED_QOS)
-        self.create_subscription(String, 'design/summary',
-                                 lambda msg: self._on_design_part('summary', msg), LATCHED_QOS)
+        self._design_parts = DesignParts(self, self._on_design_part)
         register_callbacks(self, PARAMETERS, self._apply, self._check)
         if self._values['design_file']:
             self._take(self._load_file(self._values['design_file']))
@@ -132,33 +123,24 @@ class MpcControllerNode(Node):
             self.mpc.held = off_mask(values['actuators_off_control'], self.model.n_actuators)
 
     def _load_file(self, path: str) -> ControllerDesign:
-        try:
-            return ControllerDesign.from_design(load_design(path), self.model)
-        except DesignFileError as err:
-            raise DesignRejected(f'design_file {path}: {err}') from err
+        return read_design_file(
+            path, lambda design: ControllerDesign.from_design(design, self.model))
 
     def _on_design_part(self, key: str, msg: Any) -> None:
         if self._values['design_file']:
             return
         try:
-            if key == 'summary':
-                part = parse_summary(msg.data)
-                check_summary(part)
-            else:
-                part = codec.from_msg(msg, what=f'design/{key}')
+            if not self._design_parts.offer(key, msg, checked_summary):
+                return
         except (DesignRejected, codec.CodecError) as err:
             self._rejections.reject(str(err))
             return
-        self._received[key] = part
-        parts = self._received
-        if not all(k in parts for k in ('U', 'V', 'sigma', 'summary')):
-            return
-        u, v, sigma = parts['U'], parts['V'], parts['sigma'].ravel()
+        u, v, sigma, summary = self._design_parts.arrays()
         if u.ndim != 2 or v.ndim != 2 or u.shape[1] != sigma.size or v.shape[1] != sigma.size:
             return  # parts of two designs in flight
-        if parts['summary'].get('design_hash') == self.design_hash:
+        if summary.get('design_hash') == self.design_hash:
             return
-        summary = dict(parts['summary'], method='imc_pi')  # the MPC uses U, sigma, V only
+        summary = dict(summary, method='imc_pi')  # the MPC uses U, sigma, V only
         try:
             self._take(ControllerDesign.from_arrays(u, v, sigma, None, summary, self.model))
         except DesignRejected as err:
