@@ -6,7 +6,7 @@ Tests wait on futures completed by callbacks or by a polling timer, through
 """
 
 import json
-from typing import Any, Callable, List, Type
+from typing import Any, Callable, Dict, List, Optional, Type
 
 import rclpy
 from rclpy.executors import Executor, SingleThreadedExecutor
@@ -70,6 +70,47 @@ class RosHarness:
             node.destroy_node()
         self.executor.shutdown()
         rclpy.try_shutdown(context=self.context)
+
+
+def closed_loop(executor_class: Type[Executor] = SingleThreadedExecutor,
+                controller_params: Optional[Dict[str, Any]] = None,
+                plant_params: Optional[Dict[str, Any]] = None, client: bool = True) -> RosHarness:
+    """
+    Return a harness running cd_design, svd_controller and plant_sim (parameter overrides).
+
+    Attributes added: ``design``, ``controller``, ``plant`` (the nodes), ``status`` and
+    ``setpoints`` (the controller's messages as they come) and, with ``client``, ``client``
+    (a parameter client of svd_controller, its services up).
+    """
+    from cd_control.controller_node import SvdControllerNode
+    from cd_core.qos import DATA_QOS
+    from cd_design.node import DesignNode
+    from cd_plant_sim.node import PlantSimNode
+    from rclpy.parameter import Parameter
+    from rclpy.parameter_client import AsyncParameterClient
+    from std_msgs.msg import Float64MultiArray
+
+    def overrides(values: Optional[Dict[str, Any]]) -> List[Parameter]:
+        return [Parameter(k, value=v) for k, v in (values or {}).items()]
+
+    world: Any = RosHarness(executor_class)
+    world.design = world.add(DesignNode(context=world.context))
+    world.controller = world.add(SvdControllerNode(
+        context=world.context, parameter_overrides=overrides(controller_params)))
+    world.plant = world.add(PlantSimNode(context=world.context,
+                                         parameter_overrides=overrides(plant_params)))
+    world.status = world.collect(String, 'controller/status', DATA_QOS)
+    world.setpoints = world.collect(Float64MultiArray, 'actuator_setpoints', DATA_QOS)
+    if client:
+        world.client = AsyncParameterClient(world.probe, 'svd_controller')
+        assert world.client.wait_for_services(timeout_sec=10.0)
+    return world
+
+
+def set_param(world: Any, name: str, value: Any) -> Any:
+    """Set one svd_controller parameter through ``world.client``; return the result."""
+    from rclpy.parameter import Parameter
+    return world.spin_for(world.client.set_parameters([Parameter(name, value=value)])).results[0]
 
 
 def json_of(msg: String) -> dict:

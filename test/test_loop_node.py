@@ -6,18 +6,14 @@ Every test runs under both rclpy executors (issue 10, item 6): the single-thread
 multi-threaded one that bringup uses, where the three nodes' callbacks run in parallel.
 """
 
-from cd_control.controller_node import LATCHED_QOS, SvdControllerNode
 from cd_core import codec
-from cd_design.node import DesignNode
-from cd_plant_sim.node import DATA_QOS, PlantSimNode
+from cd_core.qos import DATA_QOS, LATCHED_QOS
 import numpy as np
 import pytest
 from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor
-from rclpy.parameter import Parameter
-from rclpy.parameter_client import AsyncParameterClient
-from std_msgs.msg import Float64MultiArray, String
+from std_msgs.msg import Float64MultiArray
 
-from ros_harness import json_of, RosHarness  # noqa: I100 - the test folder's own helper
+from ros_harness import closed_loop, json_of, set_param  # noqa: I100 - the test folder's
 
 pytestmark = pytest.mark.ros
 MAX_MOVE = 0.05  # mils per sample
@@ -27,23 +23,9 @@ MAX_MOVE = 0.05  # mils per sample
                 ids=['single_threaded', 'multi_threaded'])
 def loop(request):
     """Yield a harness running design, svd_controller (with a move limit) and plant_sim."""
-    world = RosHarness(request.param)
-    world.design = world.add(DesignNode(context=world.context))
-    world.controller = world.add(SvdControllerNode(
-        context=world.context, parameter_overrides=[Parameter('max_move', value=MAX_MOVE)]))
-    world.plant = world.add(PlantSimNode(context=world.context))
-    world.status = world.collect(String, 'controller/status', DATA_QOS)
-    world.setpoints = world.collect(Float64MultiArray, 'actuator_setpoints', DATA_QOS)
-    world.client = AsyncParameterClient(world.probe, 'svd_controller')
-    assert world.client.wait_for_services(timeout_sec=10.0)
+    world = closed_loop(request.param, {'max_move': MAX_MOVE})
     yield world
     world.close()
-
-
-def set_param(world, name, value):
-    """Set one svd_controller parameter through the parameter service; return the result."""
-    return world.spin_for(world.client.set_parameters([Parameter(name, value=value)]))\
-        .results[0]
 
 
 def run_to(world, step):

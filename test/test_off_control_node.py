@@ -8,17 +8,13 @@ at the switch, for the mode count the number of singular values of P_CD[:, on] a
 (np.linalg.svd of the column subset, computed here).
 """
 
-from cd_control.controller_node import SvdControllerNode
 from cd_core import codec
-from cd_design.node import DesignNode
-from cd_plant_sim.node import DATA_QOS, PlantSimNode
+from cd_core.qos import DATA_QOS
 import numpy as np
 import pytest
-from rclpy.parameter import Parameter
-from rclpy.parameter_client import AsyncParameterClient
-from std_msgs.msg import Float64MultiArray, String
+from std_msgs.msg import Float64MultiArray
 
-from ros_harness import json_of, RosHarness  # noqa: I100 - the test folder's own helper
+from ros_harness import closed_loop, json_of, set_param  # noqa: I100 - the test folder's
 
 pytestmark = pytest.mark.ros
 MAX_MOVE = 0.05
@@ -27,23 +23,9 @@ MAX_MOVE = 0.05
 @pytest.fixture
 def loop():
     """Yield a harness running design, svd_controller (with a move limit) and plant_sim."""
-    world = RosHarness()
-    world.design = world.add(DesignNode(context=world.context))
-    world.controller = world.add(SvdControllerNode(
-        context=world.context, parameter_overrides=[Parameter('max_move', value=MAX_MOVE)]))
-    world.plant = world.add(PlantSimNode(context=world.context))
-    world.status = world.collect(String, 'controller/status', DATA_QOS)
-    world.setpoints = world.collect(Float64MultiArray, 'actuator_setpoints', DATA_QOS)
-    world.client = AsyncParameterClient(world.probe, 'svd_controller')
-    assert world.client.wait_for_services(timeout_sec=10.0)
+    world = closed_loop(controller_params={'max_move': MAX_MOVE})
     yield world
     world.close()
-
-
-def set_param(world, name, value):
-    """Set one svd_controller parameter through the parameter service; return the result."""
-    return world.spin_for(world.client.set_parameters([Parameter(name, value=value)]))\
-        .results[0]
 
 
 def test_zones_off_control_mid_run_switch_without_a_jump(loop):
@@ -88,15 +70,8 @@ def test_bad_zone_lists_are_refused_with_the_reason(loop, bad, reason):
 
 def make_loop(controller_params, plant_params):
     """Return a harness with design, svd_controller and plant_sim with the given overrides."""
-    world = RosHarness()
-    world.design = world.add(DesignNode(context=world.context))
-    world.controller = world.add(SvdControllerNode(context=world.context, parameter_overrides=[
-        Parameter(k, value=v) for k, v in controller_params.items()]))
-    world.plant = world.add(PlantSimNode(context=world.context, parameter_overrides=[
-        Parameter(k, value=v) for k, v in plant_params.items()]))
-    world.status = world.collect(String, 'controller/status', DATA_QOS)
-    world.setpoints = world.collect(Float64MultiArray, 'actuator_setpoints', DATA_QOS)
-    return world
+    return closed_loop(controller_params=controller_params, plant_params=plant_params,
+                       client=False)
 
 
 def test_zone_sticking_mid_run_is_found_and_taken_off():
