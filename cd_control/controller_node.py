@@ -298,12 +298,12 @@ class SvdControllerNode(DesignTaking, Node):
         # Newest first: in a running loop the positions are the last setpoints.
         return any(np.max(np.abs(positions - s)) <= scale for s in reversed(self._recent))
 
-    def _watch_zones(self) -> None:
+    def _watch_zones(self, last: Optional[np.ndarray]) -> None:
         """Compare the last setpoints with the positions; take stuck zones off if asked."""
-        if self._positions is None or not self._recent:
+        if self._positions is None or last is None:
             return
         previous, self._watched = self._watched, self._positions
-        flagged = self.detector.update(self._recent[-1], self._positions, previous)
+        flagged = self.detector.update(last, self._positions, previous)
         off = {int(z) for z in self._values['actuators_off_control']}
         new = sorted({int(z) for z in np.flatnonzero(flagged)} - off)
         if new and self._values['auto_off_control']:
@@ -314,7 +314,12 @@ class SvdControllerNode(DesignTaking, Node):
                                      f'{result.reason}')
 
     def _control(self, profile: np.ndarray) -> None:
-        self._watch_zones()
+        last = self._recent[-1] if self._recent else None  # what the positions answer
+        # Zones taken off automatically must be off before this sample's update; if they are
+        # only reported, the comparison waits until the setpoints are out (latency).
+        auto_off = self._values['auto_off_control']
+        if auto_off:
+            self._watch_zones(last)
         controller = self.controller
         explained = self._positions_explained
         if explained is None and self._positions is not None:
@@ -333,6 +338,8 @@ class SvdControllerNode(DesignTaking, Node):
         self._recent.append(step.setpoints)
         self._positions_explained = None
         self._pub_setpoints.publish(codec.to_msg(step.setpoints, ('actuator',)))
+        if not auto_off:
+            self._watch_zones(last)
         self.limit_failures.check(controller.limits)  # after the setpoints went out
         self._publish_status()
 
