@@ -88,7 +88,9 @@ def closed_loop_compute(model, design, limits, settle: int, samples: int) -> dic
     from cd_plant_sim.simulator import PlantSimulator, SimulatorConfig  # the bench's plant
 
     sim = PlantSimulator(model, SimulatorConfig(noise_std=NOISE_STD, seed=1))
-    c64, c32 = _controller(design, limits), _controller(design, limits, 'float32')
+    # Each its own limits (warm start and counters); the table reports the float64 ones.
+    c64, c32 = _controller(design, limits), _controller(design, dataclasses.replace(limits),
+                                                        'float32')
     for controller in (c64, c32):
         controller.start(sim.actuator_positions)
     u, v = design.u, design.v
