@@ -23,8 +23,9 @@ import warnings
 
 from cd_core.lti_bank import SisoBank
 from cd_core.weights import Weights
+from cd_design.frequency_grid import plant_frequency_grid
 from cd_design.method_names import DESIGN_METHODS, FULL_ORDER_METHODS, IMC_DESIGN_METHODS
-from cd_design.mu import default_frequency_grid, MuCurve, robust_stability_mu
+from cd_design.mu import MuCurve, robust_stability_mu
 from cd_design.params import DesignConfig, parse_design_params
 from cd_design.sampled import SampledPlant, spectral_radius
 from cd_design.sampled_report import mode_loop_report, SampledReport
@@ -33,7 +34,7 @@ from cd_design.sampled_tuning import (imc_discrete_controller, sampled_fastest_r
                                       sampled_rs_peak)
 from cd_design.siso import IMC_FORMS, imc_mode_bank, imc_parameters
 from cd_design.svd import plant_svd
-from cd_design.tuning import fastest_robust_lambda, imc_closed_loop, imc_mu_curve
+from cd_design.tuning import fastest_robust_lambda, imc_closed_loop, imc_mu_curve, imc_peaks
 from cd_design.tuning import mu_optimal_lambda, nominal_lambda_limit, robust_stability_peak
 import numpy as np
 from numpy.typing import ArrayLike
@@ -72,6 +73,7 @@ class MethodFields:
     extras: Dict[str, np.ndarray] = field(default_factory=dict)
     info: Dict[str, InfoValue] = field(default_factory=dict)
     sampled: Optional[SampledReport] = None
+    mu_rs_peak: Optional[float] = None  # refined; None: the grid maximum of mu_rs
 
     def as_kwargs(self) -> Dict[str, Any]:
         """Return the fields by name (shallow: the arrays are shared, not copied)."""
@@ -114,6 +116,7 @@ class DesignSummary:
     design_hash: str
     details: Optional[Dict[str, Union[InfoValue, List[float]]]] = None
     sampled: Optional[Dict[str, Any]] = None
+    peak_at_grid_end: bool = False
 
     def to_dict(self) -> Dict[str, Any]:
         """Return the JSON-serializable mapping (strict JSON: no NaN)."""
@@ -157,7 +160,8 @@ class Design:
     d_scales : numpy.ndarray
         The optimal D-scales of the robust-performance mu, shape (N, 3).
     mu_peak, mu_peak_omega_rad_s, mu_rs_peak : float
-        Peaks over the grid (and where the robust-performance peak is).
+        Peaks over frequency (and where the robust-performance peak is); refined between grid
+        points for the IMC methods, the grid maxima otherwise.
     lambda_rs_limit_s : float
         The fastest robustly stable lambda (s) of eq. (35) for this form and these weights
         (NaN for the full-order methods).
@@ -220,6 +224,12 @@ class Design:
         """Return the number of controlled modes."""
         return int(np.count_nonzero(self.controlled))
 
+    @property
+    def peak_at_grid_end(self) -> bool:
+        """Return True when the maximum of mu or mu_rs is the first or last grid point."""
+        return any(curve.size > 0 and int(np.argmax(curve)) in (0, curve.size - 1)
+                   for curve in (np.asarray(self.mu), np.asarray(self.mu_rs)))
+
     def new_mode_bank(self) -> SisoBank:
         """Return an independent copy of the mode controllers with zero state."""
         return SisoBank.from_rows(self.modes.to_rows(), self.sample_time_s)
@@ -246,7 +256,8 @@ class Design:
             theta_s=float(self.theta_s), tau_s=float(self.tau_s), tau_p_s=float(self.tau_p_s),
             weights=self.weights.to_dict(), model_name=self.model_name,
             model_fingerprint=self.model_fingerprint, design_hash=self.design_hash,
-            details=details, sampled=None if self.sampled is None else self.sampled.to_dict())
+            details=details, sampled=None if self.sampled is None else self.sampled.to_dict(),
+            peak_at_grid_end=self.peak_at_grid_end)
 
 
 def _finite(value: float) -> Optional[float]:
@@ -284,21 +295,22 @@ def read_only(array: ArrayLike) -> np.ndarray:
     return out
 
 
-def _imc_lambda(cfg: DesignConfig, theta: float, tau: float,
-                omega: np.ndarray) -> Tuple[float, MuCurve, SampledReport]:
+def _imc_lambda(cfg: DesignConfig, theta: float, tau: float, omega: np.ndarray,
+                omega_sampled: np.ndarray) -> Tuple[float, MuCurve, SampledReport]:
     """
     Return lambda, its continuous mu curve and the sampled lambda figures (issue 11).
 
     ``auto``: both mu-optimal lambdas are computed; ``lambda_choice`` picks one (the sampled
     loop's by default). A given lambda whose sampled loop is nominally unstable is refused.
+    ``omega``, ``omega_sampled``: the plant's continuous and sampled grids.
     """
     form, weights, period = cfg.form, cfg.weights, cfg.sample_time_s
     sampled_limit = sampled_nominal_lambda_limit(theta, tau, period, form)
     continuous = mu_optimal_lambda(theta, tau, weights, form, omega)
-    sampled = sampled_mu_optimal_lambda(theta, tau, period, weights, form)
+    sampled = sampled_mu_optimal_lambda(theta, tau, period, weights, form, omega_sampled)
     figures = SampledReport(spectral_radius=math.nan, nominal_lambda_limit_s=sampled_limit,
                             lambda_rs_limit_s=sampled_fastest_robust_lambda(
-                                theta, tau, period, weights, form),
+                                theta, tau, period, weights, form, omega_sampled),
                             lambda_star_s=sampled.lambda_s,
                             continuous_lambda_star_s=continuous.lambda_s)
     if cfg.lambda_s is None:
@@ -323,8 +335,10 @@ def imc_method(cfg: DesignConfig, theta: float, tau: float, sigma: np.ndarray,
     """
     Return the method-dependent fields of the IMC-PI/PID design (section 5.3, eq. 29-31).
 
-    The top-level mu curves are the paper's continuous analysis at the chosen lambda; the
-    ``sampled`` report holds the sampled loop's (filled in by :func:`compute_design`).
+    The top-level mu curves are the paper's continuous analysis at the chosen lambda, on the
+    plant's grid (:func:`cd_design.frequency_grid.plant_frequency_grid`) with both peaks
+    refined; the ``sampled`` report holds the sampled loop's (filled in by
+    :func:`compute_design`).
 
     Raises
     ------
@@ -332,9 +346,11 @@ def imc_method(cfg: DesignConfig, theta: float, tau: float, sigma: np.ndarray,
         For a given lambda whose sampled loop is nominally unstable.
 
     """
-    form, weights = cfg.form, cfg.weights
-    omega = default_frequency_grid(cfg.n_frequencies)
-    lambda_s, curve, figures = _imc_lambda(cfg, theta, tau, omega)
+    form, weights, n = cfg.form, cfg.weights, cfg.n_frequencies
+    omega = plant_frequency_grid(theta, tau, n_points=n)
+    omega_sampled = plant_frequency_grid(theta, tau, cfg.sample_time_s, n_points=n)
+    lambda_s, curve, figures = _imc_lambda(cfg, theta, tau, omega, omega_sampled)
+    rp, rs = imc_peaks(lambda_s, theta, tau, weights, form, omega, curve)
     mu_rs = robust_stability_mu(imc_closed_loop(lambda_s, theta, tau, weights, form, omega))
     bank = imc_mode_bank(imc_parameters(form, lambda_s, theta, tau), sigma, controlled,
                          cfg.sample_time_s)
@@ -343,8 +359,8 @@ def imc_method(cfg: DesignConfig, theta: float, tau: float, sigma: np.ndarray,
                         lambda_rs_limit_s=fastest_robust_lambda(theta, tau, weights, form,
                                                                 omega),
                         omega_rad_s=omega, mu=mu, mu_rs=mu_rs, d_scales=d_scales,
-                        mu_peak=float(curve.peak),
-                        mu_peak_omega_rad_s=float(curve.peak_omega_rad_s), sampled=figures)
+                        mu_peak=rp.value, mu_peak_omega_rad_s=rp.omega_rad_s, sampled=figures,
+                        mu_rs_peak=rs.value)
 
 
 def _sampled_figures(cfg: DesignConfig, result: MethodFields, theta: float, tau: float,
@@ -353,8 +369,9 @@ def _sampled_figures(cfg: DesignConfig, result: MethodFields, theta: float, tau:
     full_block = cfg.method == 'full_block'
     note = ('full_block: full-block uncertainty; its sampled mu is not computed (the '
             'continuous analysis only), nominal stability is' if full_block else '')
+    omega = plant_frequency_grid(theta, tau, cfg.sample_time_s, n_points=cfg.n_frequencies)
     report = mode_loop_report(result.modes, sigma, controlled, theta, tau, cfg.weights,
-                              with_mu=not full_block, note=note)
+                              with_mu=not full_block, note=note, omega_rad_s=omega)
     if result.sampled is not None:  # the IMC lambda figures
         lambdas = {k: v for k, v in result.sampled.to_dict().items()
                    if k.startswith(('nominal_lambda', 'lambda_', 'continuous_lambda'))}
@@ -403,12 +420,19 @@ def compute_design(model: Any, params: Optional[Mapping[str, Any]] = None) -> De
     result = method(cfg, theta, tau, svd.sigma, controlled)
     fields_ = result.as_kwargs()
     fields_['sampled'] = _sampled_figures(cfg, result, theta, tau, svd.sigma, controlled)
-    return _finish(Design(method=cfg.method, u=svd.u, v=svd.v, sigma=svd.sigma,
-                          controlled=controlled, epsilon=cfg.epsilon,
-                          sample_time_s=cfg.sample_time_s, weights=cfg.weights,
-                          mu_rs_peak=float(np.max(result.mu_rs)), theta_s=theta, tau_s=tau,
-                          model_name=str(model.name), model_fingerprint=model.fingerprint(),
-                          **fields_))
+    rs_peak = fields_.pop('mu_rs_peak')
+    design = _finish(Design(method=cfg.method, u=svd.u, v=svd.v, sigma=svd.sigma,
+                            controlled=controlled, epsilon=cfg.epsilon,
+                            sample_time_s=cfg.sample_time_s, weights=cfg.weights,
+                            mu_rs_peak=float(np.max(result.mu_rs) if rs_peak is None
+                                             else rs_peak),
+                            theta_s=theta, tau_s=tau, model_name=str(model.name),
+                            model_fingerprint=model.fingerprint(), **fields_))
+    if design.peak_at_grid_end:
+        warnings.warn(f'{cfg.method}: a continuous mu peak lies at an end of the frequency '
+                      f'grid ({design.omega_rad_s[0]:.3g} .. {design.omega_rad_s[-1]:.3g} '
+                      'rad/s): the worst frequency may lie outside it', RuntimeWarning)
+    return design
 
 
 def _finish(design: Design) -> Design:

@@ -18,7 +18,10 @@ So the largest root lambda_max = sigma_max^2 (convex in x), its gradient and its
 explicit, and a vectorized damped Newton iteration (started from the Frobenius-optimal,
 Osborne-like scaling, or from a warm start) converges in a few steps at a few microseconds per
 frequency. Frequencies where the top two singular values meet at the optimum (a non-smooth point;
-non-generic for complex M) are finished by a nested golden-section search. The robust-stability
+non-generic for complex M) are finished by a nested golden-section search. So are those where a
+Newton step failed (a non-finite step, or no decrease along it while the Newton decrement is
+still above round-off): that is no convergence, and it is flagged (``MuUpperBound.newton_failed``
+and a RuntimeWarning), never counted as converged. The robust-stability
 mu of the top-left 2 x 2 block has the closed form
 mu^2 = (F + sqrt(F^2 - 4 |det|^2)) / 2, F = |m11|^2 + |m22|^2 + 2 |m12 m21|.
 
@@ -29,6 +32,7 @@ then refines by a pattern search.
 
 from dataclasses import dataclass
 from typing import Optional, Tuple
+import warnings
 
 from cd_core.weights import Weights
 from cd_design.golden import golden_section
@@ -41,6 +45,9 @@ __all__ = ['MuCurve', 'MuUpperBound', 'closed_loop_from_responses', 'default_fre
            'robust_stability_mu', 'rs_mu_curve']
 
 _X_MAX = 23.0  # bound on |log d|: d in [1e-10, 1e10]
+#: A line search that finds no decrease is round-off (converged) when the Newton decrement
+#: -g.step ~ 2 (f - f*) is below this fraction of f; above, the step failed.
+_ROUND_OFF_DECREMENT = 1e-9
 
 
 def default_frequency_grid(n_points: int = 400, low_rad_per_min: float = 1e-4,
@@ -109,12 +116,16 @@ class MuUpperBound:
         The optimal D = diag(d_1, ..., d_b) with d_b = 1, shape (N, b).
     refined : numpy.ndarray
         Where the Newton iteration was finished by the golden-section search, shape (N,).
+    newton_failed : numpy.ndarray
+        Where a Newton step failed (non-finite, or no decrease above round-off), shape (N,);
+        those matrices are among ``refined`` and a RuntimeWarning says how many.
 
     """
 
     mu: np.ndarray
     d_scales: np.ndarray
     refined: np.ndarray
+    newton_failed: np.ndarray
 
 
 def _lambda_max(x: np.ndarray, a1: np.ndarray, a2: np.ndarray, c3: np.ndarray) -> np.ndarray:
@@ -159,9 +170,15 @@ def _objective(x: np.ndarray, a1: np.ndarray, a2: np.ndarray, c3: np.ndarray,
 
 
 def _newton(x: np.ndarray, a1: np.ndarray, a2: np.ndarray, c3: np.ndarray, frobenius: bool,
-            max_iter: int) -> Tuple[np.ndarray, np.ndarray]:
-    """Damped Newton on c1 (frobenius) or on lambda_max; return x and a convergence mask."""
+            max_iter: int) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """
+    Damped Newton on c1 (frobenius) or on lambda_max; return x, converged and failed masks.
+
+    A row stops when converged, or failed: a non-finite step, or a line search without decrease
+    while the Newton decrement is above round-off (:data:`_ROUND_OFF_DECREMENT`).
+    """
     done = np.zeros(x.shape[0], dtype=bool)
+    failed = np.zeros(x.shape[0], dtype=bool)
     active = np.arange(x.shape[0])
     for _ in range(max_iter):
         if active.size == 0:
@@ -173,9 +190,10 @@ def _newton(x: np.ndarray, a1: np.ndarray, a2: np.ndarray, c3: np.ndarray, frobe
             slope = np.einsum('ni,ni->n', grad, step)
         bad = ~np.all(np.isfinite(step), axis=1) | ~np.isfinite(slope)
         # Newton decrement -g.step ~ 2 (f - f*): below 1e-12 f the bound is exact to ~1e-12.
-        converged = bad | (-slope <= 1e-12 * f) | (np.abs(step).max(axis=1) < 1e-12)
+        converged = ~bad & ((-slope <= 1e-12 * f) | (np.abs(step).max(axis=1) < 1e-12))
         done[active[converged]] = True
-        keep = ~converged
+        failed[active[bad]] = True
+        keep = ~(converged | bad)
         active, f, step, slope = active[keep], f[keep], step[keep], slope[keep]
         pending, t = np.arange(active.size), np.ones(active.size)
         for _ in range(40):
@@ -190,9 +208,13 @@ def _newton(x: np.ndarray, a1: np.ndarray, a2: np.ndarray, c3: np.ndarray, frobe
             pending, t = pending[~ok], t[~ok] * 0.5
             if pending.size == 0:
                 break
-        done[active[pending]] = True  # no decrease along a descent direction: round-off level
+        # No decrease along a descent direction: round-off if the decrement is tiny, else a
+        # failed step (not converged: the caller refines and flags it).
+        round_off = -slope[pending] <= _ROUND_OFF_DECREMENT * f[pending]
+        done[active[pending[round_off]]] = True
+        failed[active[pending[~round_off]]] = True
         active = np.setdiff1d(active, active[pending], assume_unique=True)
-    return x, done
+    return x, done, failed
 
 
 def _sigma_max(m: np.ndarray, x: np.ndarray) -> np.ndarray:
@@ -218,27 +240,34 @@ def _refine_nonsmooth(a1: np.ndarray, a2: np.ndarray, c3: np.ndarray, x: np.ndar
     return np.asarray(np.clip(np.stack([x0, inner(x0, np.arange(n))], axis=1), -_X_MAX, _X_MAX))
 
 
-def _upper_bound_3x3(m: np.ndarray,
-                     log_d0: Optional[np.ndarray]) -> Tuple[np.ndarray, np.ndarray]:
+def _upper_bound_3x3(m: np.ndarray, log_d0: Optional[np.ndarray]
+                     ) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Return log D, the refined mask and the Newton-failure mask (module docstring)."""
     n = m.shape[0]
     a1, a2, c3 = invariants(m)
-    if log_d0 is None:
-        x, _ = _newton(np.zeros((n, 2)), a1, a2, c3, frobenius=True, max_iter=30)
+    if log_d0 is None:  # only a starting point: a failure here costs iterations, not accuracy
+        x = _newton(np.zeros((n, 2)), a1, a2, c3, frobenius=True, max_iter=30)[0]
     else:
         x = np.clip(np.array(log_d0, dtype=float).reshape(n, 2), -_X_MAX, _X_MAX)
-    x, done = _newton(x, a1, a2, c3, frobenius=False, max_iter=60)
+    x, done, failed = _newton(x, a1, a2, c3, frobenius=False, max_iter=60)
     c1, c2 = char_coefficients(x, a1, a2, derivatives=False)
     lam = largest_root(c1, c2, c3)
     # (lambda_1 - lambda_2)(lambda_1 - lambda_3) / lambda_1^2: near 0 the top two singular
     # values meet and lambda_max may be non-smooth at the optimum (only for special M).
     gap = ((3.0 * lam - 2.0 * c1) * lam + c2) / np.maximum(lam * lam, 1e-300)
-    refined = (~done | (gap < 1e-6)) & (lam > 0)
+    refined = (~done | failed | (gap < 1e-6)) & (lam > 0)
     if np.any(refined):
         idx = np.flatnonzero(refined)
         better = _refine_nonsmooth(a1[idx], a2[idx], c3[idx], x[idx])
         keep = _sigma_max(m[idx], better) < _sigma_max(m[idx], x[idx])
         x[idx[keep]] = better[keep]
-    return x, refined
+    failed &= lam > 0  # M = 0: nothing to scale
+    if np.any(failed):
+        warnings.warn(f'mu_upper_bound: a Newton step on the D-scales failed at '
+                      f'{int(np.count_nonzero(failed))} of {n} matrices (non-finite, or no '
+                      'decrease above round-off); finished there by the golden-section search '
+                      '(MuUpperBound.newton_failed)', RuntimeWarning, stacklevel=3)
+    return x, refined, failed
 
 
 def mu_upper_bound(m: np.ndarray, log_d0: Optional[np.ndarray] = None) -> MuUpperBound:
@@ -255,7 +284,8 @@ def mu_upper_bound(m: np.ndarray, log_d0: Optional[np.ndarray] = None) -> MuUppe
     Returns
     -------
     MuUpperBound
-        mu (...,), d_scales (..., b), refined (...,). For b <= 3 the bound equals mu.
+        mu (...,), d_scales (..., b), refined (...,), newton_failed (...,). For b <= 3 the
+        bound equals mu.
 
     """
     m = np.asarray(m, dtype=complex)
@@ -263,22 +293,21 @@ def mu_upper_bound(m: np.ndarray, log_d0: Optional[np.ndarray] = None) -> MuUppe
         raise ValueError(f'mu_upper_bound needs (..., b, b) matrices with b <= 3, got {m.shape}')
     lead, b = m.shape[:-2], m.shape[-1]
     flat = m.reshape((-1, b, b))
+    refined = np.zeros(flat.shape[0], dtype=bool)  # b <= 2: closed forms, no iteration
+    failed = np.zeros(flat.shape[0], dtype=bool)
     if b == 1:
-        mu, x, refined = np.abs(flat[:, 0, 0]), np.zeros((flat.shape[0], 0)), None
+        mu, x = np.abs(flat[:, 0, 0]), np.zeros((flat.shape[0], 0))
     elif b == 2:
         mu, x = _mu_2x2(flat)
-        refined = None
     else:
         scale = np.abs(flat).max(axis=(1, 2))
         safe = np.where(scale > 0, scale, 1.0)
         warm = None if log_d0 is None else np.asarray(log_d0).reshape(-1, 2)
-        x, refined = _upper_bound_3x3(flat / safe[:, None, None], warm)
+        x, refined, failed = _upper_bound_3x3(flat / safe[:, None, None], warm)
         mu = _sigma_max(flat, x)
-    if refined is None:
-        refined = np.zeros(flat.shape[0], dtype=bool)
     d = np.exp(np.concatenate([x, np.zeros((flat.shape[0], 1))], axis=1))
     return MuUpperBound(mu=mu.reshape(lead), d_scales=d.reshape(lead + (b,)),
-                        refined=refined.reshape(lead))
+                        refined=refined.reshape(lead), newton_failed=failed.reshape(lead))
 
 
 def _mu_2x2(m: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:

@@ -36,7 +36,9 @@ diag(Delta_I, Delta_O, Delta_P) is, with S = 1 / (1 + P k) and Q_x = z^-N ZOH{w_
          [ w_P S Q_I,               w_P S,    -w_P S  ]]
 
 which for T -> 0 is diag(1/w_I, 1, 1) M_cont diag(w_I, 1, 1): the same mu as the paper's M_i.
-Frequencies run up to the Nyquist frequency pi / T. Times in seconds, frequencies in rad/s.
+Frequencies run up to the Nyquist frequency pi / T (the grid of
+:func:`cd_design.frequency_grid.plant_frequency_grid`, shared with the continuous analysis).
+Times in seconds, frequencies in rad/s.
 """
 
 from dataclasses import dataclass
@@ -49,8 +51,8 @@ import numpy as np
 from numpy.typing import ArrayLike
 from scipy.linalg import expm
 
-__all__ = ['SampledPlant', 'closed_loop_poles', 'sampled_closed_loop', 'sampled_frequency_grid',
-           'siso_response', 'spectral_radius', 'zoh']
+__all__ = ['SampledPlant', 'closed_loop_poles', 'sampled_closed_loop', 'siso_response',
+           'spectral_radius', 'zoh']
 
 #: Largest N = theta / T handled (a state per sample of dead time).
 MAX_DELAY_SAMPLES = 10_000
@@ -220,23 +222,3 @@ def closed_loop_poles(plant: SampledPlant, controller: Lti) -> np.ndarray:
 def spectral_radius(plant: SampledPlant, controller: Lti) -> float:
     """Return max |pole| of the sampled closed loop: < 1 is nominal stability."""
     return float(np.max(np.abs(closed_loop_poles(plant, controller))))
-
-
-def sampled_frequency_grid(theta_s: float, tau_s: float, sample_time_s: float,
-                           n_points: int = 400, decades_below: float = 3.0,
-                           nyquist_fraction: float = 0.9999,
-                           low_rad_s: Optional[float] = None) -> np.ndarray:
-    """
-    Return a log grid (rad/s) that follows the plant: from well below 1 / (theta + tau) to Nyquist.
-
-    The low end is ``decades_below`` decades under 1 / (theta + tau + T) (the slowest dynamics of
-    the loop, so the integral action's range is covered), the high end ``nyquist_fraction`` of
-    pi / T (the sampled loop has nothing above).
-    """
-    nyquist = np.pi / float(sample_time_s)
-    low = (1.0 / (theta_s + tau_s + sample_time_s) * 10.0 ** (-decades_below)
-           if low_rad_s is None else float(low_rad_s))
-    high = nyquist_fraction * nyquist
-    if n_points < 2 or not 0 < low < high:
-        raise ValueError(f'bad grid: n_points {n_points}, {low} .. {high} rad/s')
-    return np.logspace(np.log10(low), np.log10(high), int(n_points))

@@ -83,12 +83,13 @@ def unit_controller(bank: SisoBank, row: int, sigma: float) -> Lti:
 
 def mode_loop_report(bank: SisoBank, sigma: np.ndarray, controlled: np.ndarray, theta_s: float,
                      tau_s: float, weights: Weights, with_mu: bool = True,
-                     note: str = '') -> SampledReport:
+                     note: str = '', omega_rad_s: Optional[np.ndarray] = None) -> SampledReport:
     """
     Return the sampled figures of a mode bank: nominal stability of every mode, mu of the first.
 
     With k_i = k / sigma_i (IMC, DK) every mode loop is the same, so mu of the first controlled
     mode is every mode's; ``with_mu`` False (full_block) reports nominal stability alone.
+    ``omega_rad_s``: the grid up to Nyquist (default: the plant's 400-point sampled grid).
     """
     plant = SampledPlant(theta_s, tau_s, bank.sample_time_s)
     rows = np.flatnonzero(controlled)
@@ -98,7 +99,7 @@ def mode_loop_report(bank: SisoBank, sigma: np.ndarray, controlled: np.ndarray, 
         return SampledReport(spectral_radius=float(radius), note=note)
     first = int(rows[0])
     analysis = analyse_sampled_loop(plant, unit_controller(bank, first, float(sigma[first])),
-                                    weights)
+                                    weights, omega_rad_s)
     return SampledReport(spectral_radius=float(radius), mu_peak=analysis.rp.value,
                          mu_peak_omega_rad_s=analysis.rp.omega_rad_s,
                          mu_rs_peak=analysis.rs.value,

@@ -5,9 +5,10 @@ Robustness and tuning of the sampled loop (issue 11): the loop the node runs, an
 here are the checks built on them:
 
 - :func:`analyse_sampled_loop`: nominal stability (spectral radius of the closed loop), the
-  robust-performance and robust-stability mu peaks up to Nyquist, each peak refined between its
-  grid neighbours by a bounded Brent search on log omega, and a flag when a peak lies at an end
-  of the grid (the grid then does not cover the worst frequency).
+  robust-performance and robust-stability mu peaks up to Nyquist on the plant's grid
+  (:func:`cd_design.frequency_grid.plant_frequency_grid`, shared with the continuous analysis),
+  each peak refined between its grid neighbours by a golden-section search on log omega, and a
+  flag when a peak lies at an end of the grid (the grid then does not cover the worst frequency).
 - :func:`sampled_nominal_lambda_limit`: the smallest IMC lambda whose sampled loop is stable
   (86.3 s for the paper machine at T = 20 s, against 2 theta / pi = 76.4 s for the continuous
   loop).
@@ -18,41 +19,20 @@ Times in seconds, frequencies in rad/s.
 """
 
 from dataclasses import dataclass
-from typing import Callable, Dict, Optional, Tuple
+from typing import Dict, Optional, Tuple
 
 from cd_core.lti import Lti
 from cd_core.weights import Weights
-from cd_design.golden import golden_section
+from cd_design.frequency_grid import Peak, plant_frequency_grid, refined_peak
 from cd_design.mu import mu_upper_bound, robust_stability_mu
-from cd_design.sampled import (sampled_closed_loop, sampled_frequency_grid, SampledPlant,
-                               spectral_radius)
+from cd_design.sampled import sampled_closed_loop, SampledPlant, spectral_radius
 from cd_design.siso import discretize_imc, imc_parameters
+from cd_design.tuning import first_negative
 import numpy as np
 
 __all__ = ['Peak', 'SampledAnalysis', 'analyse_sampled_loop', 'imc_discrete_controller',
            'sampled_fastest_robust_lambda', 'sampled_mu_optimal_lambda',
            'robust_stability_peak', 'sampled_nominal_lambda_limit', 'sampled_rs_peak']
-
-
-@dataclass(frozen=True)
-class Peak:
-    """
-    The peak over frequency of a mu curve.
-
-    Attributes
-    ----------
-    value : float
-        The refined peak (at least the grid maximum).
-    omega_rad_s : float
-        Where it is.
-    at_grid_end : bool
-        True when the grid maximum is the first or last grid point.
-
-    """
-
-    value: float
-    omega_rad_s: float
-    at_grid_end: bool
 
 
 @dataclass(frozen=True, eq=False)
@@ -96,19 +76,11 @@ def imc_discrete_controller(form: str, lambda_s: float, theta_s: float, tau_s: f
     return Lti(a, b[:, None], c[None, :], np.array([[d]]), sample_time_s)
 
 
-def _refined_peak(values: np.ndarray, omega: np.ndarray,
-                  at_omega: Callable[[float], float]) -> Peak:
-    """Refine the grid maximum of ``values`` by a bounded Brent search on log omega."""
-    i = int(np.argmax(values))
-    at_end = i in (0, omega.size - 1)
-    lo, hi = np.log(omega[max(i - 1, 0)]), np.log(omega[min(i + 1, omega.size - 1)])
-    best_value, best_omega = float(values[i]), float(omega[i])
-    if hi > lo:  # golden sections on log omega: the bracket shrinks to 1e-7 of its width
-        found = golden_section(lambda x: np.array([-at_omega(float(np.exp(x[0])))]),
-                               np.array([lo]), np.array([hi]), 34)
-        if -float(found.best_f[0]) > best_value:
-            best_value, best_omega = -float(found.best_f[0]), float(np.exp(found.best_x[0]))
-    return Peak(best_value, best_omega, bool(at_end))
+def _grid(plant: SampledPlant, omega_rad_s: Optional[np.ndarray]) -> np.ndarray:
+    """Return ``omega_rad_s``, or the plant's sampled grid up to Nyquist when it is None."""
+    if omega_rad_s is None:
+        return plant_frequency_grid(plant.theta_s, plant.tau_s, plant.sample_time_s)
+    return np.asarray(omega_rad_s, dtype=float)
 
 
 def analyse_sampled_loop(plant: SampledPlant, controller: Lti, weights: Weights,
@@ -127,15 +99,14 @@ def analyse_sampled_loop(plant: SampledPlant, controller: Lti, weights: Weights,
     weights : Weights
         w_I, w_O, w_P of eq. (46)-(48).
     omega_rad_s : array_like, optional
-        Grid up to Nyquist; default :func:`cd_design.sampled.sampled_frequency_grid`.
+        Grid up to Nyquist; default :func:`cd_design.frequency_grid.plant_frequency_grid`.
     refine : bool
         Refine both peaks between their grid neighbours (False: the grid maxima, for searches).
     log_d0 : array_like, optional
         Warm start of the D-scales, log(d1, d2) per frequency (from a neighbouring lambda).
 
     """
-    omega = (sampled_frequency_grid(plant.theta_s, plant.tau_s, plant.sample_time_s)
-             if omega_rad_s is None else np.asarray(omega_rad_s, dtype=float))
+    omega = _grid(plant, omega_rad_s)
     radius = spectral_radius(plant, controller)
     m = sampled_closed_loop(plant, controller, weights, omega)
     bound = mu_upper_bound(m, log_d0)
@@ -155,7 +126,7 @@ def analyse_sampled_loop(plant: SampledPlant, controller: Lti, weights: Weights,
                                Peak(float(bound.mu[i]), float(omega[i]), i in ends),
                                Peak(float(mu_rs[j]), float(omega[j]), j in ends))
     return SampledAnalysis(radius, omega, bound.mu, mu_rs, bound.d_scales,
-                           _refined_peak(bound.mu, omega, rp_at),
+                           refined_peak(bound.mu, omega, rp_at),
                            robust_stability_peak(plant, controller, weights, omega))
 
 
@@ -175,15 +146,14 @@ def sampled_rs_peak(lambda_s: float, theta_s: float, tau_s: float, sample_time_s
 def robust_stability_peak(plant: SampledPlant, controller: Lti, weights: Weights,
                           omega_rad_s: Optional[np.ndarray] = None) -> Peak:
     """Return the refined robust-stability mu peak alone (infinite if nominally unstable)."""
-    omega = (sampled_frequency_grid(plant.theta_s, plant.tau_s, plant.sample_time_s)
-             if omega_rad_s is None else np.asarray(omega_rad_s, dtype=float))
+    omega = _grid(plant, omega_rad_s)
     if spectral_radius(plant, controller) >= 1.0:
         return Peak(float('inf'), float('nan'), False)
 
     def rs_at(w: np.ndarray) -> np.ndarray:
         return robust_stability_mu(sampled_closed_loop(plant, controller, weights, w))
 
-    return _refined_peak(rs_at(omega), omega, lambda w: float(rs_at(np.array([w]))[0]))
+    return refined_peak(rs_at(omega), omega, lambda w: float(rs_at(np.array([w]))[0]))
 
 
 def _radius(lambda_s: float, plant: SampledPlant, form: str) -> float:
@@ -202,22 +172,12 @@ def sampled_nominal_lambda_limit(theta_s: float, tau_s: float, sample_time_s: fl
     Raises ValueError when no lambda of the range is stable. Returns the grid's low end when
     even that is stable (a loop with no dead time and a short sample time).
     """
-    from scipy.optimize import brentq  # design-time only: the node never searches
     plant = SampledPlant(theta_s, tau_s, sample_time_s)
     scale = theta_s + tau_s + sample_time_s
-    grid = np.linspace(np.log(1e-3 * scale), np.log(1e2 * scale), n_coarse)
-    excess = np.array([_radius(float(np.exp(g)), plant, form) - 1.0 for g in grid])
-    stable = excess < 0
-    if not np.any(stable):
-        raise ValueError('no lambda in the searched range gives a stable sampled loop')
-    j = int(np.flatnonzero(stable)[0])
-    if not np.all(stable[j:]):
-        raise ValueError('the sampled loop is stable only in bands of lambda: no single limit')
-    if j == 0:
-        return float(np.exp(grid[0]))
-    root = brentq(lambda g: _radius(float(np.exp(g)), plant, form) - 1.0, grid[j - 1], grid[j],
-                  xtol=1e-12)
-    return float(np.exp(root))
+    return first_negative(lambda g: _radius(float(np.exp(g)), plant, form) - 1.0, 1e-3 * scale,
+                          1e2 * scale, n_coarse, 1e-12,
+                          'no lambda in the searched range gives a stable sampled loop',
+                          'the sampled loop is stable only in bands of lambda: no single limit')
 
 
 @dataclass(frozen=True)
@@ -294,20 +254,12 @@ def sampled_fastest_robust_lambda(theta_s: float, tau_s: float, sample_time_s: f
                                   omega_rad_s: Optional[np.ndarray] = None,
                                   n_coarse: int = 32) -> float:
     """Return the smallest lambda (s) whose sampled robust-stability mu peak is 1 (eq. 35)."""
-    from scipy.optimize import brentq  # design-time only
     low, high = _lambda_range(theta_s, tau_s, sample_time_s, form)
 
     def excess(log_lam: float) -> float:
         return sampled_rs_peak(float(np.exp(log_lam)), theta_s, tau_s, sample_time_s, weights,
                                form, omega_rad_s) - 1.0
 
-    grid = np.linspace(np.log(low), np.log(high), n_coarse)
-    values = np.array([excess(g) for g in grid])
-    below = np.flatnonzero(values < 0)
-    if below.size == 0:
-        raise ValueError('no lambda in the searched range is robustly stable on the sampled '
-                         'loop: reduce the uncertainty weights or the sample time')
-    j = int(below[0])
-    if j == 0:
-        return float(np.exp(grid[0]))
-    return float(np.exp(brentq(excess, grid[j - 1], grid[j], xtol=1e-10)))
+    return first_negative(excess, low, high, n_coarse, 1e-10,
+                          'no lambda in the searched range is robustly stable on the sampled '
+                          'loop: reduce the uncertainty weights or the sample time')

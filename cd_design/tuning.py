@@ -8,38 +8,51 @@ loop L_i = sigma_i p k_i of every controlled mode is the same function of lambda
 D_sigma M_1 D_sigma^-1 with D_sigma = diag(1/sigma_i, 1, 1), a D-scaling that mu ignores; so one
 SISO problem (sigma = 1) serves all modes, and one lambda.
 
-Two choices of lambda are offered:
+This is the paper's continuous analysis. Its frequency grid follows the plant
+(:func:`cd_design.frequency_grid.plant_frequency_grid`: from 3 decades under 1 / (theta + tau)
+to 2 decades over 1 / min(theta, tau)), and its peaks are refined between grid points, with a
+flag when a peak lies at a grid end (:func:`imc_peaks`). Two choices of lambda are offered:
 
 - :func:`mu_optimal_lambda`: minimize over lambda the peak over frequency of the
   robust-performance mu (section 5.3: lambda = 8.26 min, mu = 1.028 for the paper machine);
   a coarse log grid, then a bounded Brent search on log lambda around the best grid point, each
-  mu curve warm-started from the D-scales of the nearest lambda already evaluated.
-- :func:`fastest_robust_lambda`: the smallest lambda whose robust-stability mu peak (top-left
-  2 x 2 block of M) is below one, eq. (35): a grid scan upwards, then Brent's root finder.
+  mu curve warm-started from the D-scales of the nearest lambda already evaluated; the peak at
+  the chosen lambda is then refined.
+- :func:`fastest_robust_lambda`: the smallest lambda whose refined robust-stability mu peak (top-
+  left 2 x 2 block of M) is below one, eq. (35): a log-grid scan upwards, then Brent's root
+  finder (:func:`first_negative`, shared with the sampled analysis).
 
 Both search only nominally stable lambdas (lambda above :func:`nominal_lambda_limit`): mu is a
 robustness test only for a nominally stable loop. Times in seconds, frequencies in rad/s.
 """
 
 from dataclasses import dataclass
-from typing import Dict, Optional, Tuple
+from typing import Callable, Dict, Optional, Tuple
 
 from cd_core.weights import Weights
-from cd_design.mu import default_frequency_grid, mode_closed_loop, mu_curve, MuCurve
+from cd_design.frequency_grid import Peak, plant_frequency_grid, refined_peak
+from cd_design.mu import mode_closed_loop, mu_curve, mu_upper_bound, MuCurve
 from cd_design.mu import robust_stability_mu
 from cd_design.siso import controller_response, imc_parameters, loop_response
 import numpy as np
 
-__all__ = ['LambdaSearch', 'fastest_robust_lambda', 'imc_closed_loop', 'imc_mu_curve',
-           'lambda_search_range', 'mu_optimal_lambda', 'nominal_lambda_limit',
-           'robust_stability_peak']
+__all__ = ['LambdaSearch', 'fastest_robust_lambda', 'first_negative', 'imc_closed_loop',
+           'imc_mu_curve', 'imc_peaks', 'lambda_search_range', 'mu_optimal_lambda',
+           'nominal_lambda_limit', 'robust_stability_peak', 'rs_peak']
+
+
+def _grid(theta_s: float, tau_s: float, omega_rad_s: Optional[np.ndarray]) -> np.ndarray:
+    """Return ``omega_rad_s``, or the continuous grid of the plant when it is None."""
+    if omega_rad_s is None:
+        return plant_frequency_grid(theta_s, tau_s)
+    return np.asarray(omega_rad_s, dtype=float)
 
 
 def imc_closed_loop(lambda_s: float, theta_s: float, tau_s: float, weights: Weights,
                     form: str = 'pi', omega_rad_s: Optional[np.ndarray] = None,
                     sigma: float = 1.0) -> np.ndarray:
-    """Return M_i(j omega) (N, 3, 3) of the IMC controller of mode sigma_i (default grid)."""
-    omega = default_frequency_grid() if omega_rad_s is None else np.asarray(omega_rad_s, float)
+    """Return M_i(j omega) (N, 3, 3) of the IMC controller of mode sigma_i (plant grid)."""
+    omega = _grid(theta_s, tau_s, omega_rad_s)
     params = imc_parameters(form, lambda_s, theta_s, tau_s)
     k = controller_response(params, omega, sigma)
     return mode_closed_loop(omega, k, sigma, theta_s, tau_s, weights)
@@ -84,26 +97,57 @@ def nominal_lambda_limit(theta_s: float, tau_s: float, form: str = 'pi') -> floa
 def imc_mu_curve(lambda_s: float, theta_s: float, tau_s: float, weights: Weights,
                  form: str = 'pi', omega_rad_s: Optional[np.ndarray] = None,
                  log_d0: Optional[np.ndarray] = None) -> MuCurve:
-    """Return the robust-performance mu curve of the IMC design at ``lambda_s``."""
-    omega = default_frequency_grid() if omega_rad_s is None else np.asarray(omega_rad_s, float)
+    """Return the robust-performance mu curve (grid maximum as ``peak``) at ``lambda_s``."""
+    omega = _grid(theta_s, tau_s, omega_rad_s)
     m = imc_closed_loop(lambda_s, theta_s, tau_s, weights, form, omega)
     return mu_curve(omega, m, log_d0)
+
+
+def imc_peaks(lambda_s: float, theta_s: float, tau_s: float, weights: Weights,
+              form: str = 'pi', omega_rad_s: Optional[np.ndarray] = None,
+              curve: Optional[MuCurve] = None) -> Tuple[Peak, Peak]:
+    """
+    Return the refined robust-performance and robust-stability mu peaks at ``lambda_s``.
+
+    Each is refined between the grid neighbours of its grid maximum and flagged when that
+    maximum is at a grid end (:func:`cd_design.frequency_grid.refined_peak`). ``curve``: the
+    robust-performance curve on the same grid, when already computed.
+    """
+    omega = _grid(theta_s, tau_s, omega_rad_s)
+    if curve is None:
+        curve = imc_mu_curve(lambda_s, theta_s, tau_s, weights, form, omega)
+
+    def loop(w: float) -> np.ndarray:
+        return imc_closed_loop(lambda_s, theta_s, tau_s, weights, form, np.array([w]))
+
+    rp = refined_peak(curve.mu, omega, lambda w: float(mu_upper_bound(loop(w)).mu[0]))
+    return rp, rs_peak(lambda_s, theta_s, tau_s, weights, form, omega)
+
+
+def rs_peak(lambda_s: float, theta_s: float, tau_s: float, weights: Weights, form: str = 'pi',
+            omega_rad_s: Optional[np.ndarray] = None) -> Peak:
+    """Return the refined robust-stability mu peak at ``lambda_s`` (no check of stability)."""
+    omega = _grid(theta_s, tau_s, omega_rad_s)
+
+    def at(w: np.ndarray) -> np.ndarray:
+        return robust_stability_mu(imc_closed_loop(lambda_s, theta_s, tau_s, weights, form, w))
+
+    return refined_peak(at(omega), omega, lambda w: float(at(np.array([w]))[0]))
 
 
 def robust_stability_peak(lambda_s: float, theta_s: float, tau_s: float, weights: Weights,
                           form: str = 'pi', omega_rad_s: Optional[np.ndarray] = None) -> float:
     """
-    Return the peak over frequency of the robust-stability mu at ``lambda_s`` (eq. 35).
+    Return the refined peak over frequency of the robust-stability mu at ``lambda_s`` (eq. 35).
 
     Returns inf when the nominal loop is unstable (lambda at or below the nominal limit), since
-    no uncertainty is then tolerated. Closed form per frequency: well under a millisecond.
+    no uncertainty is then tolerated. Closed form per frequency: about a millisecond.
     """
     if not (np.isfinite(lambda_s) and lambda_s > 0):
         return float('inf')
     if lambda_s <= nominal_lambda_limit(theta_s, tau_s, form):
         return float('inf')
-    m = imc_closed_loop(lambda_s, theta_s, tau_s, weights, form, omega_rad_s)
-    return float(np.max(robust_stability_mu(m)))
+    return rs_peak(lambda_s, theta_s, tau_s, weights, form, omega_rad_s).value
 
 
 def lambda_search_range(theta_s: float, tau_s: float, form: str = 'pi') -> Tuple[float, float]:
@@ -117,6 +161,37 @@ def lambda_search_range(theta_s: float, tau_s: float, form: str = 'pi') -> Tuple
     return max(low * (1.0 + 1e-3), floor), 100.0 * (theta_s + tau_s)
 
 
+def first_negative(excess: Callable[[float], float], low_s: float, high_s: float,
+                   n_coarse: int, xtol: float, none_negative: str,
+                   bands: Optional[str] = None) -> float:
+    """
+    Return the smallest lambda (s) of [low_s, high_s] where ``excess(log lambda)`` turns < 0.
+
+    A log grid of ``n_coarse`` points brackets the first negative value, then Brent's method
+    finds the root (``xtol`` in log lambda); the grid's low end when ``excess`` is negative
+    there already. Used for the fastest robustly stable lambda of both analyses (eq. 35) and the
+    sampled nominal limit.
+
+    Raises
+    ------
+    ValueError
+        ``none_negative`` when no grid point is negative; ``bands`` (if given) when a grid point
+        above the first negative one is not negative.
+
+    """
+    from scipy.optimize import brentq  # design-time only: the node never searches
+    grid = np.linspace(np.log(low_s), np.log(high_s), int(n_coarse))
+    negative = np.array([excess(float(g)) for g in grid]) < 0
+    if not np.any(negative):
+        raise ValueError(none_negative)
+    j = int(np.flatnonzero(negative)[0])
+    if bands is not None and not np.all(negative[j:]):
+        raise ValueError(bands)
+    if j == 0:
+        return float(np.exp(grid[0]))
+    return float(np.exp(brentq(excess, grid[j - 1], grid[j], xtol=xtol)))
+
+
 @dataclass(frozen=True, eq=False)
 class LambdaSearch:
     """
@@ -127,15 +202,17 @@ class LambdaSearch:
     lambda_s : float
         The chosen lambda, seconds.
     mu_peak : float
-        Peak over frequency of the robust-performance mu at ``lambda_s``.
+        Refined peak over frequency of the robust-performance mu at ``lambda_s``.
     curve : MuCurve
-        The robust-performance mu curve at ``lambda_s``.
+        The robust-performance mu curve at ``lambda_s`` (its ``peak``: the grid maximum).
     n_evaluations : int
         Mu curves computed.
     bounds_s : tuple of float
         The lambda interval searched, seconds.
     at_bound : bool
         True when the optimum lies on the edge of the searched interval.
+    peak : Peak
+        The refined robust-performance peak (value ``mu_peak``, its frequency, the grid-end flag).
 
     """
 
@@ -145,6 +222,7 @@ class LambdaSearch:
     n_evaluations: int
     bounds_s: Tuple[float, float]
     at_bound: bool
+    peak: Peak
 
 
 def mu_optimal_lambda(theta_s: float, tau_s: float, weights: Weights, form: str = 'pi',
@@ -162,15 +240,21 @@ def mu_optimal_lambda(theta_s: float, tau_s: float, weights: Weights, form: str 
     form : str
         ``pi`` or ``pid``.
     omega_rad_s : array_like, optional
-        Frequency grid (rad/s); default :func:`default_frequency_grid` (400 points).
+        Frequency grid (rad/s); default the plant's 400-point continuous grid
+        (:func:`cd_design.frequency_grid.plant_frequency_grid`).
     n_coarse : int
         Points of the coarse log-lambda grid.
     xtol : float
         Tolerance of the Brent search in log(lambda) (relative tolerance in lambda).
 
+    Notes
+    -----
+    The search minimizes the grid maximum (smooth enough for Brent on a 400-point grid); the
+    peak at the chosen lambda is refined (``peak``, ``mu_peak``).
+
     """
     from scipy.optimize import minimize_scalar
-    omega = default_frequency_grid() if omega_rad_s is None else np.asarray(omega_rad_s, float)
+    omega = _grid(theta_s, tau_s, omega_rad_s)
     low, high = lambda_search_range(theta_s, tau_s, form)
     cache: Dict[float, MuCurve] = {}
 
@@ -192,36 +276,29 @@ def mu_optimal_lambda(theta_s: float, tau_s: float, weights: Weights, form: str 
     best = min(cache, key=lambda k: cache[k].peak)
     at_bound = bool(np.isclose(best, grid[0], atol=2 * xtol)
                     or np.isclose(best, grid[-1], atol=2 * xtol))
-    curve = cache[best]
-    return LambdaSearch(lambda_s=float(np.exp(best)), mu_peak=curve.peak, curve=curve,
-                        n_evaluations=len(cache), bounds_s=(low, high), at_bound=at_bound)
+    curve, lambda_s = cache[best], float(np.exp(best))
+    refined = imc_peaks(lambda_s, theta_s, tau_s, weights, form, omega, curve)[0]
+    return LambdaSearch(lambda_s=lambda_s, mu_peak=refined.value, curve=curve,
+                        n_evaluations=len(cache), bounds_s=(low, high), at_bound=at_bound,
+                        peak=refined)
 
 
 def fastest_robust_lambda(theta_s: float, tau_s: float, weights: Weights, form: str = 'pi',
                           omega_rad_s: Optional[np.ndarray] = None, n_coarse: int = 32,
                           rtol: float = 1e-9) -> float:
     """
-    Return the smallest lambda (s) whose robust-stability mu peak is 1, eq. (35).
+    Return the smallest lambda (s) whose refined robust-stability mu peak is 1, eq. (35).
 
     Above it (up to the next grid point at least) the peak is below 1. Raises ValueError when
     no lambda in the search range is robustly stable.
     """
-    from scipy.optimize import brentq
-    omega = default_frequency_grid() if omega_rad_s is None else np.asarray(omega_rad_s, float)
+    omega = _grid(theta_s, tau_s, omega_rad_s)
     low, high = lambda_search_range(theta_s, tau_s, form)
 
     def excess(log_lam: float) -> float:
-        m = imc_closed_loop(float(np.exp(log_lam)), theta_s, tau_s, weights, form, omega)
-        return float(np.max(robust_stability_mu(m))) - 1.0
+        return robust_stability_peak(float(np.exp(log_lam)), theta_s, tau_s, weights, form,
+                                     omega) - 1.0
 
-    grid = np.linspace(np.log(low), np.log(high), n_coarse)
-    values = np.array([excess(g) for g in grid])
-    below = np.flatnonzero(values < 0)
-    if below.size == 0:
-        raise ValueError('no lambda in the searched range is robustly stable: reduce the '
-                         'uncertainty weights')
-    j = int(below[0])
-    if j == 0:
-        return float(np.exp(grid[0]))
-    root = brentq(excess, grid[j - 1], grid[j], xtol=rtol)
-    return float(np.exp(root))
+    return first_negative(excess, low, high, n_coarse, rtol,
+                          'no lambda in the searched range is robustly stable: reduce the '
+                          'uncertainty weights')

@@ -1,0 +1,115 @@
+"""
+The frequency grid of the mu analyses, built from the plant, and the peak of a curve on it.
+
+One builder serves the paper's continuous analysis (:mod:`cd_design.tuning`) and the sampled one
+(:mod:`cd_design.sampled_tuning`), issue 11 item 7. The grid is log-spaced between
+
+- low: ``decades_below`` decades under 1 / (theta + tau + T), the slowest dynamics of the loop
+  (T = 0 for the continuous loop), so the integral action's range is covered;
+- high: for the sampled loop ``nyquist_fraction`` of pi / T (it has nothing above); for the
+  continuous one ``decades_above`` decades over 1 / min(theta, tau) (the larger of the two when
+  one is zero), where mu of every IMC design has settled at its high-frequency level (about
+  w_P(j inf) = 0.5 for the paper's weights).
+
+So a time scaling t -> c t of theta, tau and T maps the grid to omega / c point by point: the mu
+curves of a plant, its weights and lambda scaled together map exactly (mu is invariant under that
+scaling), and no fixed band in rad/min decides what a slow or fast process gets.
+
+The peak over the grid is refined between the grid neighbours of the grid maximum by a golden-
+section search on log omega (:mod:`cd_design.golden`, 34 steps: the bracket shrinks to 1e-7 of
+its width), and flagged when the grid maximum is the first or last point: the worst frequency
+may then lie outside the grid. Frequencies in rad/s, times in seconds.
+"""
+
+from dataclasses import dataclass
+from typing import Callable, Optional
+
+from cd_design.golden import golden_section
+import numpy as np
+
+__all__ = ['Peak', 'plant_frequency_grid', 'refined_peak']
+
+
+def plant_frequency_grid(theta_s: float, tau_s: float, sample_time_s: Optional[float] = None,
+                         n_points: int = 400, decades_below: float = 3.0,
+                         decades_above: float = 2.0,
+                         nyquist_fraction: float = 0.9999) -> np.ndarray:
+    """
+    Return a log grid (rad/s) that follows the plant (module docstring).
+
+    Parameters
+    ----------
+    theta_s, tau_s : float
+        Dead time and time constant of p(s), eq. (28), seconds.
+    sample_time_s : float, optional
+        T in seconds: the grid of the sampled loop, up to ``nyquist_fraction`` pi / T. None:
+        the continuous loop's, up to ``decades_above`` decades over 1 / min(theta, tau).
+    n_points : int
+        Number of frequencies (>= 2).
+    decades_below, decades_above : float
+        Decades under 1 / (theta + tau + T) and over 1 / min(theta, tau).
+    nyquist_fraction : float
+        Top of the sampled grid as a fraction of the Nyquist frequency, in (0, 1].
+
+    """
+    period = 0.0 if sample_time_s is None else float(sample_time_s)
+    slow = float(theta_s) + float(tau_s) + period
+    if not (np.isfinite(slow) and slow > 0 and theta_s >= 0 and tau_s >= 0 and period >= 0):
+        raise ValueError(f'need theta >= 0, tau >= 0, T >= 0 s and theta + tau + T > 0, got '
+                         f'{theta_s}, {tau_s}, {sample_time_s}')
+    low = 10.0 ** (-float(decades_below)) / slow
+    if sample_time_s is None:
+        positive = [t for t in (float(theta_s), float(tau_s)) if t > 0]
+        high = 10.0 ** float(decades_above) / min(positive)
+    else:
+        if not (period > 0 and 0 < nyquist_fraction <= 1):
+            raise ValueError(f'need T > 0 and 0 < nyquist_fraction <= 1, got {sample_time_s}, '
+                             f'{nyquist_fraction}')
+        high = nyquist_fraction * np.pi / period
+    if int(n_points) < 2 or not 0 < low < high:
+        raise ValueError(f'bad grid: n_points {n_points}, {low} .. {high} rad/s')
+    return np.logspace(np.log10(low), np.log10(high), int(n_points))
+
+
+@dataclass(frozen=True)
+class Peak:
+    """
+    The peak over frequency of a mu curve.
+
+    Attributes
+    ----------
+    value : float
+        The refined peak (at least the grid maximum).
+    omega_rad_s : float
+        Where it is, rad/s.
+    at_grid_end : bool
+        True when the grid maximum is the first or last grid point.
+
+    """
+
+    value: float
+    omega_rad_s: float
+    at_grid_end: bool
+
+
+def refined_peak(values: np.ndarray, omega_rad_s: np.ndarray,
+                 at_omega: Callable[[float], float]) -> Peak:
+    """
+    Return the peak of ``values`` over ``omega_rad_s``, refined between its grid neighbours.
+
+    ``at_omega`` evaluates the curve at one frequency (rad/s). The refinement is a golden-
+    section search on log omega over the two grid intervals around the grid maximum; the
+    result is never below the grid maximum.
+    """
+    values = np.asarray(values, dtype=float)
+    omega = np.asarray(omega_rad_s, dtype=float)
+    i = int(np.argmax(values))
+    at_end = i in (0, omega.size - 1)
+    lo, hi = np.log(omega[max(i - 1, 0)]), np.log(omega[min(i + 1, omega.size - 1)])
+    best_value, best_omega = float(values[i]), float(omega[i])
+    if hi > lo:
+        found = golden_section(lambda x: np.array([-at_omega(float(np.exp(x[0])))]),
+                               np.array([lo]), np.array([hi]), 34)
+        if -float(found.best_f[0]) > best_value:
+            best_value, best_omega = -float(found.best_f[0]), float(np.exp(found.best_x[0]))
+    return Peak(best_value, best_omega, bool(at_end))
