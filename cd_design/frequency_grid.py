@@ -15,19 +15,22 @@ So a time scaling t -> c t of theta, tau and T maps the grid to omega / c point 
 curves of a plant, its weights and lambda scaled together map exactly (mu is invariant under that
 scaling), and no fixed band in rad/min decides what a slow or fast process gets.
 
-The peak over the grid is refined between the grid neighbours of the grid maximum by a golden-
-section search on log omega (:mod:`cd_design.golden`, 34 steps: the bracket shrinks to 1e-7 of
-its width), and flagged when the grid maximum is the first or last point: the worst frequency
-may then lie outside the grid. Frequencies in rad/s, times in seconds.
+The peak over the grid is refined between the grid neighbours of the grid maximum by a
+vectorized zoom on log omega (:func:`refined_peak`: six stages of 17 points, each shrinking the
+bracket 8-fold, so one call per stage instead of one per golden-section step), and flagged when
+the grid maximum is the first or last point: the worst frequency may then lie outside the grid.
+Frequencies in rad/s, times in seconds.
 """
 
 from dataclasses import dataclass
 from typing import Callable, Optional
 
-from cd_design.golden import golden_section
 import numpy as np
 
 __all__ = ['Peak', 'plant_frequency_grid', 'refined_peak']
+
+#: Stages and points per stage of the peak refinement (:func:`refined_peak`).
+_ZOOM_STAGES, _ZOOM_POINTS = 6, 17
 
 
 def plant_frequency_grid(theta_s: float, tau_s: float, sample_time_s: Optional[float] = None,
@@ -93,13 +96,15 @@ class Peak:
 
 
 def refined_peak(values: np.ndarray, omega_rad_s: np.ndarray,
-                 at_omega: Callable[[float], float]) -> Peak:
+                 at_omega: Callable[[np.ndarray], np.ndarray]) -> Peak:
     """
     Return the peak of ``values`` over ``omega_rad_s``, refined between its grid neighbours.
 
-    ``at_omega`` evaluates the curve at one frequency (rad/s). The refinement is a golden-
-    section search on log omega over the two grid intervals around the grid maximum; the
-    result is never below the grid maximum.
+    ``at_omega`` evaluates the curve at an array of frequencies (rad/s), vectorized. The
+    refinement zooms in on log omega: 17 points across the two grid intervals around the grid
+    maximum, then 17 across the two intervals around the best of those, six times (each stage
+    shrinks the bracket 8-fold: to 4e-6 of a grid interval, so the peak value is exact to the
+    curve's curvature times that squared). The result is never below the grid maximum.
     """
     values = np.asarray(values, dtype=float)
     omega = np.asarray(omega_rad_s, dtype=float)
@@ -107,9 +112,11 @@ def refined_peak(values: np.ndarray, omega_rad_s: np.ndarray,
     at_end = i in (0, omega.size - 1)
     lo, hi = np.log(omega[max(i - 1, 0)]), np.log(omega[min(i + 1, omega.size - 1)])
     best_value, best_omega = float(values[i]), float(omega[i])
-    if hi > lo:
-        found = golden_section(lambda x: np.array([-at_omega(float(np.exp(x[0])))]),
-                               np.array([lo]), np.array([hi]), 34)
-        if -float(found.best_f[0]) > best_value:
-            best_value, best_omega = -float(found.best_f[0]), float(np.exp(found.best_x[0]))
+    for _ in range(_ZOOM_STAGES if hi > lo else 0):
+        trial = np.linspace(lo, hi, _ZOOM_POINTS)
+        found = np.asarray(at_omega(np.exp(trial)), dtype=float)
+        j = int(np.argmax(found))
+        if found[j] > best_value:
+            best_value, best_omega = float(found[j]), float(np.exp(trial[j]))
+        lo, hi = trial[max(j - 1, 0)], trial[min(j + 1, _ZOOM_POINTS - 1)]
     return Peak(best_value, best_omega, bool(at_end))

@@ -19,9 +19,9 @@ explicit, and a vectorized damped Newton iteration (started from the Frobenius-o
 Osborne-like scaling, or from a warm start) converges in a few steps at a few microseconds per
 frequency. Frequencies where the top two singular values meet at the optimum (a non-smooth point;
 non-generic for complex M) are finished by a nested golden-section search. So are those where a
-Newton step failed (a non-finite step, or no decrease along it while the Newton decrement is
-still above round-off): that is no convergence, and it is flagged (``MuUpperBound.newton_failed``
-and a RuntimeWarning), never counted as converged. The robust-stability
+Newton step failed (a non-finite step, an ascent direction, or no decrease along it while the
+Newton decrement is still above round-off): that is no convergence, and it is flagged
+(``MuUpperBound.newton_failed`` and a RuntimeWarning), never counted as converged. The robust-stability
 mu of the top-left 2 x 2 block has the closed form
 mu^2 = (F + sqrt(F^2 - 4 |det|^2)) / 2, F = |m11|^2 + |m22|^2 + 2 |m12 m21|.
 
@@ -174,8 +174,9 @@ def _newton(x: np.ndarray, a1: np.ndarray, a2: np.ndarray, c3: np.ndarray, frobe
     """
     Damped Newton on c1 (frobenius) or on lambda_max; return x, converged and failed masks.
 
-    A row stops when converged, or failed: a non-finite step, or a line search without decrease
-    while the Newton decrement is above round-off (:data:`_ROUND_OFF_DECREMENT`).
+    A row stops when converged, or failed: a non-finite step, a step that is not a descent
+    direction, or a line search without decrease while the Newton decrement is above round-off
+    (:data:`_ROUND_OFF_DECREMENT`).
     """
     done = np.zeros(x.shape[0], dtype=bool)
     failed = np.zeros(x.shape[0], dtype=bool)
@@ -188,9 +189,13 @@ def _newton(x: np.ndarray, a1: np.ndarray, a2: np.ndarray, c3: np.ndarray, frobe
                                        frobenius)
             step = _newton_direction(grad, hess)
             slope = np.einsum('ni,ni->n', grad, step)
+        tiny = np.abs(step).max(axis=1) < 1e-12
+        # A failed step: non-finite, or not a descent direction (H is shifted positive definite,
+        # so only a wrong gradient or Hessian gives one).
         bad = ~np.all(np.isfinite(step), axis=1) | ~np.isfinite(slope)
+        bad |= (slope > 1e-12 * f) & ~tiny
         # Newton decrement -g.step ~ 2 (f - f*): below 1e-12 f the bound is exact to ~1e-12.
-        converged = ~bad & ((-slope <= 1e-12 * f) | (np.abs(step).max(axis=1) < 1e-12))
+        converged = ~bad & ((-slope <= 1e-12 * f) | tiny)
         done[active[converged]] = True
         failed[active[bad]] = True
         keep = ~(converged | bad)
@@ -264,8 +269,8 @@ def _upper_bound_3x3(m: np.ndarray, log_d0: Optional[np.ndarray]
     failed &= lam > 0  # M = 0: nothing to scale
     if np.any(failed):
         warnings.warn(f'mu_upper_bound: a Newton step on the D-scales failed at '
-                      f'{int(np.count_nonzero(failed))} of {n} matrices (non-finite, or no '
-                      'decrease above round-off); finished there by the golden-section search '
+                      f'{int(np.count_nonzero(failed))} of {n} matrices (non-finite, ascent, or '
+                      'no decrease above round-off); finished there by the golden-section search '
                       '(MuUpperBound.newton_failed)', RuntimeWarning, stacklevel=3)
     return x, refined, failed
 

@@ -115,9 +115,11 @@ def analyse_sampled_loop(plant: SampledPlant, controller: Lti, weights: Weights,
         inf = Peak(float('inf'), float('nan'), False)
         return SampledAnalysis(radius, omega, bound.mu, mu_rs, bound.d_scales, inf, inf)
 
-    def rp_at(w: float) -> float:
-        return float(mu_upper_bound(sampled_closed_loop(plant, controller, weights,
-                                                        np.array([w]))).mu[0])
+    def rp_at(w: np.ndarray) -> np.ndarray:
+        return mu_upper_bound(sampled_closed_loop(plant, controller, weights, w)).mu
+
+    def rs_at(w: np.ndarray) -> np.ndarray:
+        return robust_stability_mu(sampled_closed_loop(plant, controller, weights, w))
 
     if not refine:
         i, j = int(np.argmax(bound.mu)), int(np.argmax(mu_rs))
@@ -126,8 +128,7 @@ def analyse_sampled_loop(plant: SampledPlant, controller: Lti, weights: Weights,
                                Peak(float(bound.mu[i]), float(omega[i]), i in ends),
                                Peak(float(mu_rs[j]), float(omega[j]), j in ends))
     return SampledAnalysis(radius, omega, bound.mu, mu_rs, bound.d_scales,
-                           refined_peak(bound.mu, omega, rp_at),
-                           robust_stability_peak(plant, controller, weights, omega))
+                           refined_peak(bound.mu, omega, rp_at), refined_peak(mu_rs, omega, rs_at))
 
 
 def sampled_rs_peak(lambda_s: float, theta_s: float, tau_s: float, sample_time_s: float,
@@ -153,7 +154,7 @@ def robust_stability_peak(plant: SampledPlant, controller: Lti, weights: Weights
     def rs_at(w: np.ndarray) -> np.ndarray:
         return robust_stability_mu(sampled_closed_loop(plant, controller, weights, w))
 
-    return refined_peak(rs_at(omega), omega, lambda w: float(rs_at(np.array([w]))[0]))
+    return refined_peak(rs_at(omega), omega, rs_at)
 
 
 def _radius(lambda_s: float, plant: SampledPlant, form: str) -> float:
@@ -214,8 +215,8 @@ def sampled_mu_optimal_lambda(theta_s: float, tau_s: float, sample_time_s: float
     """
     Return the lambda minimizing the sampled loop's robust-performance mu peak.
 
-    The search minimizes the grid maximum (smooth enough for Brent on a 400-point grid); the
-    analysis returned at the chosen lambda has both peaks refined.
+    The search minimizes the refined peak (the grid maximum alone is not smooth enough in lambda:
+    it moved lambda* by 0.07 %), with the D-scales warm-started from the nearest lambda done.
     """
     from scipy.optimize import minimize_scalar  # design-time only
     plant = SampledPlant(theta_s, tau_s, sample_time_s)
@@ -232,7 +233,7 @@ def sampled_mu_optimal_lambda(theta_s: float, tau_s: float, sample_time_s: float
                 if np.all(np.isfinite(nearest.d_scales)):
                     warm = np.log(nearest.d_scales[:, :2])
             cache[log_lam] = analyse_sampled_loop(plant, controller, weights, omega_rad_s,
-                                                  refine=False, log_d0=warm)
+                                                  log_d0=warm)
         return cache[log_lam].rp.value
 
     grid = np.linspace(np.log(low), np.log(high), n_coarse)
@@ -243,10 +244,7 @@ def sampled_mu_optimal_lambda(theta_s: float, tau_s: float, sample_time_s: float
     best = min(cache, key=lambda k: cache[k].rp.value)
     at_bound = bool(np.isclose(best, grid[0], atol=2 * xtol)
                     or np.isclose(best, grid[-1], atol=2 * xtol))
-    lambda_s = float(np.exp(best))
-    controller = imc_discrete_controller(form, lambda_s, theta_s, tau_s, sample_time_s)
-    return SampledLambda(lambda_s, analyse_sampled_loop(plant, controller, weights, omega_rad_s),
-                         at_bound)
+    return SampledLambda(float(np.exp(best)), cache[best], at_bound)
 
 
 def sampled_fastest_robust_lambda(theta_s: float, tau_s: float, sample_time_s: float,

@@ -116,12 +116,17 @@ def imc_peaks(lambda_s: float, theta_s: float, tau_s: float, weights: Weights,
     omega = _grid(theta_s, tau_s, omega_rad_s)
     if curve is None:
         curve = imc_mu_curve(lambda_s, theta_s, tau_s, weights, form, omega)
+    return (_refined_rp(lambda_s, theta_s, tau_s, weights, form, omega, curve),
+            rs_peak(lambda_s, theta_s, tau_s, weights, form, omega))
 
-    def loop(w: float) -> np.ndarray:
-        return imc_closed_loop(lambda_s, theta_s, tau_s, weights, form, np.array([w]))
 
-    rp = refined_peak(curve.mu, omega, lambda w: float(mu_upper_bound(loop(w)).mu[0]))
-    return rp, rs_peak(lambda_s, theta_s, tau_s, weights, form, omega)
+def _refined_rp(lambda_s: float, theta_s: float, tau_s: float, weights: Weights, form: str,
+                omega: np.ndarray, curve: MuCurve) -> Peak:
+    """Return the refined robust-performance peak of ``curve`` (on ``omega``)."""
+    def rp_at(w: np.ndarray) -> np.ndarray:
+        return mu_upper_bound(imc_closed_loop(lambda_s, theta_s, tau_s, weights, form, w)).mu
+
+    return refined_peak(curve.mu, omega, rp_at)
 
 
 def rs_peak(lambda_s: float, theta_s: float, tau_s: float, weights: Weights, form: str = 'pi',
@@ -132,7 +137,7 @@ def rs_peak(lambda_s: float, theta_s: float, tau_s: float, weights: Weights, for
     def at(w: np.ndarray) -> np.ndarray:
         return robust_stability_mu(imc_closed_loop(lambda_s, theta_s, tau_s, weights, form, w))
 
-    return refined_peak(at(omega), omega, lambda w: float(at(np.array([w]))[0]))
+    return refined_peak(at(omega), omega, at)
 
 
 def robust_stability_peak(lambda_s: float, theta_s: float, tau_s: float, weights: Weights,
@@ -249,36 +254,38 @@ def mu_optimal_lambda(theta_s: float, tau_s: float, weights: Weights, form: str 
 
     Notes
     -----
-    The search minimizes the grid maximum (smooth enough for Brent on a 400-point grid); the
-    peak at the chosen lambda is refined (``peak``, ``mu_peak``).
+    The search minimizes the refined peak: the grid maximum alone is not smooth enough in lambda
+    (on the plant's 400-point grid it moved lambda* of the paper machine from 495.90 s to
+    496.01 s).
 
     """
     from scipy.optimize import minimize_scalar
     omega = _grid(theta_s, tau_s, omega_rad_s)
     low, high = lambda_search_range(theta_s, tau_s, form)
-    cache: Dict[float, MuCurve] = {}
+    cache: Dict[float, Tuple[MuCurve, Peak]] = {}
 
     def peak(log_lam: float) -> float:
         if log_lam not in cache:
             warm = None
             if cache:
                 nearest = min(cache, key=lambda k: abs(k - log_lam))
-                warm = np.log(cache[nearest].d_scales[:, :2])
-            cache[log_lam] = imc_mu_curve(float(np.exp(log_lam)), theta_s, tau_s, weights,
-                                          form, omega, warm)
-        return cache[log_lam].peak
+                warm = np.log(cache[nearest][0].d_scales[:, :2])
+            lambda_s = float(np.exp(log_lam))
+            curve = imc_mu_curve(lambda_s, theta_s, tau_s, weights, form, omega, warm)
+            cache[log_lam] = curve, _refined_rp(lambda_s, theta_s, tau_s, weights, form, omega,
+                                                curve)
+        return cache[log_lam][1].value
 
     grid = np.linspace(np.log(low), np.log(high), n_coarse)
     values = np.array([peak(g) for g in grid])
     i = int(np.argmin(values))
     lo, hi = grid[max(i - 1, 0)], grid[min(i + 1, n_coarse - 1)]
     minimize_scalar(peak, bounds=(lo, hi), method='bounded', options={'xatol': xtol})
-    best = min(cache, key=lambda k: cache[k].peak)
+    best = min(cache, key=lambda k: cache[k][1].value)
     at_bound = bool(np.isclose(best, grid[0], atol=2 * xtol)
                     or np.isclose(best, grid[-1], atol=2 * xtol))
-    curve, lambda_s = cache[best], float(np.exp(best))
-    refined = imc_peaks(lambda_s, theta_s, tau_s, weights, form, omega, curve)[0]
-    return LambdaSearch(lambda_s=lambda_s, mu_peak=refined.value, curve=curve,
+    curve, refined = cache[best]
+    return LambdaSearch(lambda_s=float(np.exp(best)), mu_peak=refined.value, curve=curve,
                         n_evaluations=len(cache), bounds_s=(low, high), at_bound=at_bound,
                         peak=refined)
 

@@ -2,6 +2,7 @@
 
 
 from cd_core.weights import Weights
+import cd_design.mu as mu_module
 from cd_design.mu import closed_loop_from_responses, default_frequency_grid, mode_closed_loop
 from cd_design.mu import mu_curve, mu_lower_bound, mu_upper_bound, robust_stability_mu
 from cd_design.siso import controller_response, imc_parameters
@@ -195,3 +196,38 @@ def test_multivariable_mu_is_the_largest_mode_mu():
     lower = np.max(np.abs(np.linalg.eigvals(q[:, None] * big)))
     assert upper == pytest.approx(bound.mu.max(), rel=1e-9)
     assert lower == pytest.approx(bound.mu.max(), rel=1e-9)
+
+
+@pytest.mark.parametrize('failure', ['non-finite step', 'ascent direction', 'no decrease'])
+def test_failed_newton_step_is_flagged_not_converged(monkeypatch, failure):
+    """
+    A Newton step that fails is flagged (field + warning) and finished by the golden section.
+
+    Forced three ways: the step made NaN; the step reversed (an ascent direction); the gradient
+    reversed, so the step looks like descent but the line search finds no decrease far above
+    round-off. Reference: the Nelder-Mead oracle, since the golden-section finish must still
+    reach mu; and the unforced run flags nothing.
+    """
+    rng = np.random.default_rng(11)
+    m = rng.standard_normal((5, 3, 3)) + 1j * rng.standard_normal((5, 3, 3))
+    clean = mu_upper_bound(m)
+    assert not np.any(clean.newton_failed)
+    direction, objective = mu_module._newton_direction, mu_module._objective
+
+    def broken_direction(grad, hess):
+        step = direction(grad, hess)
+        return np.full_like(step, np.nan) if failure == 'non-finite step' else -step
+
+    def broken_objective(x, a1, a2, c3, frobenius):
+        f, grad, hess = objective(x, a1, a2, c3, frobenius)
+        return f, (grad if frobenius else -grad), hess
+
+    if failure == 'no decrease':
+        monkeypatch.setattr(mu_module, '_objective', broken_objective)
+    else:
+        monkeypatch.setattr(mu_module, '_newton_direction', broken_direction)
+    with pytest.warns(RuntimeWarning, match='Newton step on the D-scales failed at 5 of 5'):
+        forced = mu_upper_bound(m)
+    assert np.all(forced.newton_failed) and np.all(forced.refined)
+    oracle = np.array([_nelder_mead_mu(mj) for mj in m])
+    np.testing.assert_allclose(forced.mu, oracle, rtol=1e-6)

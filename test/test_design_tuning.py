@@ -3,14 +3,16 @@
 from cd_core.model import load_model
 from cd_core.weights import Weights
 from cd_design.design import compute_design, robust_stability_mu_peak
-from cd_design.mu import default_frequency_grid, mu_upper_bound, robust_stability_mu
+from cd_design.frequency_grid import plant_frequency_grid
+from cd_design.mu import mu_upper_bound, robust_stability_mu
 from cd_design.siso import controller_response, discretize_imc, imc_mode_bank, imc_parameters
 from cd_design.siso import loop_response
 from cd_design.tuning import fastest_robust_lambda, imc_closed_loop, mu_optimal_lambda
-from cd_design.tuning import nominal_lambda_limit, robust_stability_peak
+from cd_design.tuning import nominal_lambda_limit
 import numpy as np
 import pytest
 from scipy import signal
+from scipy.optimize import minimize_scalar
 
 THETA, TAU = 120.0, 31.98  # seed eq. (40) in seconds
 T_SAMPLE = 20.0
@@ -43,7 +45,7 @@ def test_paper_weights_in_seconds():
 
 def test_corollary8_mode_independence():
     """Check M_i(sigma) = D M_1 D^-1: same mu for sigma = 1 and 0.2, d_1 scaled by sigma."""
-    omega = default_frequency_grid()
+    omega = plant_frequency_grid(THETA, TAU)
     w = Weights()
     one = mu_upper_bound(imc_closed_loop(495.6, THETA, TAU, w, 'pi', omega, sigma=1.0))
     low = mu_upper_bound(imc_closed_loop(495.6, THETA, TAU, w, 'pi', omega, sigma=0.2))
@@ -56,15 +58,58 @@ def test_corollary8_mode_independence():
                                rtol=1e-12)
 
 
+def plain_rs_peak(lambda_s, form):
+    """
+    Return the robust-stability mu peak of the IMC loop, computed apart from cd_design.
+
+    The loop from eq. (28)-(31) written out (sigma = 1), w_I = w_O of eq. (46) in seconds; mu of
+    the 2 x 2 block [[-w T, -w k S], [w p S, -w T]] with two complex scalar blocks is its
+    D-scaled bound, minimized over log d by scipy's bounded Brent; the peak over a 300-point log
+    grid of 1e-4..1 rad/s is refined by a bounded search around the best point.
+    """
+    th, ta = THETA, TAU
+    if form == 'pi':  # eq. (31)
+        gain, tau_i, tau_d, tau_f = ta / lambda_s, ta, 0.0, 0.0
+    else:  # eq. (29)-(30)
+        gain, tau_i = (2 * ta + th) / (2 * (lambda_s + th)), ta + th / 2
+        tau_d, tau_f = ta * th / (2 * ta + th), lambda_s * th / (2 * (lambda_s + th))
+
+    def mu_at(w):
+        s = 1j * w
+        p = np.exp(-th * s) / (ta * s + 1)
+        k = gain * (tau_i * tau_d * s * s + tau_i * s + 1) / (tau_i * s * (tau_f * s + 1))
+        wio = 0.1 * (600.0 * s + 1) / (60.0 * s + 1)
+        sens = 1 / (1 + p * k)
+        comp = p * k * sens
+
+        def scaled(x):
+            m = np.array([[-wio * comp, -wio * k * sens * np.exp(x)],
+                          [wio * p * sens * np.exp(-x), -wio * comp]])
+            return np.linalg.norm(m, 2)
+        return minimize_scalar(scaled, bounds=(-20, 20), method='bounded',
+                               options={'xatol': 1e-10}).fun
+
+    grid = np.logspace(-4, 0, 300)
+    best = int(np.argmax([mu_at(w) for w in grid]))
+    found = minimize_scalar(lambda x: -mu_at(np.exp(x)), method='bounded',
+                            bounds=(np.log(grid[best - 1]), np.log(grid[best + 1])),
+                            options={'xatol': 1e-9})
+    return -found.fun
+
+
 @pytest.mark.parametrize('form', ['pi', 'pid'])
 def test_fastest_robustly_stable_lambda(form):
-    """Check eq. (35): RS mu peak is 1 at the fastest lambda and below 1 just above it."""
+    """
+    Eq. (35): the fastest robustly stable lambda, checked by a computation apart from cd_design.
+
+    The plain robust-stability mu peak (:func:`plain_rs_peak`) is 1 there within 1e-4, above 1
+    at 0.998 lambda and below 1 at 1.002 lambda.
+    """
     w = Weights()
     lam = fastest_robust_lambda(THETA, TAU, w, form)
-    assert robust_stability_peak(lam, THETA, TAU, w, form) == pytest.approx(1.0, abs=1e-3)
-    assert robust_stability_peak(lam * 1.002, THETA, TAU, w, form) < 1.0
-    assert robust_stability_peak(lam * 0.998, THETA, TAU, w, form) > 1.0
     assert lam > nominal_lambda_limit(THETA, TAU, form)
+    assert plain_rs_peak(lam, form) == pytest.approx(1.0, abs=1e-4)
+    assert plain_rs_peak(lam * 0.998, form) > 1.0 > plain_rs_peak(lam * 1.002, form)
 
 
 def test_nominal_stability_limit_pi():
@@ -73,13 +118,21 @@ def test_nominal_stability_limit_pi():
     assert robust_stability_mu_peak(0.99 * 2 * THETA / np.pi, THETA, TAU, Weights()) == np.inf
 
 
-def test_robust_stability_check_matches_the_curve():
-    """Check the controller node's live check equals the peak of the full RS mu curve."""
+def test_robust_stability_check_finds_the_peak():
+    """
+    The controller node's live (continuous) check is the true peak over frequency.
+
+    Reference: the same closed-form mu (checked against Nelder-Mead in test_design_mu) on a dense
+    20,000-point grid over the plant's band; the refined peak may exceed it only by that grid's
+    resolution, and is never below it. The independent value is :func:`plain_rs_peak`.
+    """
     w = Weights()
-    value = robust_stability_mu_peak(495.6, THETA, TAU, w, 'pi')
-    curve = robust_stability_mu(imc_closed_loop(495.6, THETA, TAU, w, 'pi',
-                                                default_frequency_grid()))
-    assert value == pytest.approx(float(np.max(curve)), rel=1e-12)
+    value = robust_stability_mu_peak(495.9, THETA, TAU, w, 'pi')
+    dense = np.logspace(-4, 0, 20000)
+    scan = robust_stability_mu(imc_closed_loop(495.9, THETA, TAU, w, 'pi', dense)).max()
+    assert scan <= value * (1 + 1e-12)
+    assert value == pytest.approx(scan, rel=1e-6)
+    assert value == pytest.approx(plain_rs_peak(495.9, 'pi'), rel=1e-7)
     assert 0 < value < 1
 
 
