@@ -21,8 +21,8 @@ frequency. Frequencies where the top two singular values meet at the optimum (a 
 non-generic for complex M) are finished by a nested golden-section search. So are those where a
 Newton step failed (a non-finite step, an ascent direction, or no decrease along it while the
 Newton decrement is still above round-off): that is no convergence, and it is flagged
-(``MuUpperBound.newton_failed`` and a RuntimeWarning), never counted as converged. The robust-stability
-mu of the top-left 2 x 2 block has the closed form
+(``MuUpperBound.newton_failed`` and a RuntimeWarning), never counted as converged. The
+robust-stability mu of the top-left 2 x 2 block has the closed form
 mu^2 = (F + sqrt(F^2 - 4 |det|^2)) / 2, F = |m11|^2 + |m22|^2 + 2 |m12 m21|.
 
 The lower bound max over unit-modulus diagonal Q of rho(Q M) (eq. 10) is a check: it starts from
