@@ -89,7 +89,9 @@ DESIGN_PARAMETERS: Tuple[DesignParameter, ...] = (
                     read_only=True),
     DesignParameter('sample_time', 20.0, 'Controller sample time T', 's', minimum=0.0,
                     exclusive_minimum=True, read_only=True),
-    DesignParameter('n_frequencies', 400, 'Points of the log frequency grid 1e-4..1e2 rad/min',
+    DesignParameter('n_frequencies', 400, 'Points of the log frequency grids of mu, which '
+                    'follow the plant: from 1e-3 / (theta + tau + T) to 100 / min(theta, tau) '
+                    '(continuous) or to the Nyquist frequency pi / T (sampled), in rad/s',
                     minimum=50, maximum=100000, read_only=True),
     DesignParameter('method', 'imc_pi', 'Design method', choices=DESIGN_METHODS),
     DesignParameter('lambda', 'auto', "IMC time constant: 'auto' (mu-optimal) or seconds > 0 "
@@ -179,7 +181,7 @@ class DesignConfig:
     weights : Weights
         w_I, w_O, w_P with tau_p resolved (the method's default when none was given).
     n_frequencies : int
-        Points of the frequency grid.
+        Points of the frequency grids (continuous and sampled; both follow the plant).
     dk_design_model : str
         ``pade`` or ``sampled``.
     dk_reduced : bool

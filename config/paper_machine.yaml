@@ -43,11 +43,11 @@
     # --- fixed at start-up (read-only) ---
     model: paper_machine          # the same model as plant_sim's (the controller checks)
     sample_time: 20.0             # s, the controller's sample time
-    n_frequencies: 400            # log grid 1e-4..1e2 rad/min for mu
+    n_frequencies: 400            # points of the mu grids (they follow theta, tau and pi / T)
 
     # --- the design (a change recomputes and republishes) ---
     method: imc_pi                # imc_pi (eq. 31) | imc_pid (eq. 29-30) | dk_full_order | full_block
-    lambda: auto                  # auto = mu-optimal (8.26 min in the paper), or seconds
+    lambda: auto                  # auto = mu-optimal for the sampled loop (paper: 8.26 min), or s
     epsilon: 0.12                 # modes with sigma <= epsilon are left uncontrolled
     tau_p: 0.0                    # s, tau_p of w_P; 0 = method default: 300 (5 min), full_block 480
     dk_design_model: pade         # dk_full_order: pade (the seed) | sampled (exact sampled loop)
