@@ -89,9 +89,10 @@ DESIGN_PARAMETERS: Tuple[DesignParameter, ...] = (
                     read_only=True),
     DesignParameter('sample_time', 20.0, 'Controller sample time T', 's', minimum=0.0,
                     exclusive_minimum=True, read_only=True),
-    DesignParameter('n_frequencies', 400, 'Points of the log frequency grids of mu, which '
+    DesignParameter('n_frequencies', 400, 'Points of the log frequency grids of mu; they '
                     'follow the plant: from 1e-3 / (theta + tau + T) to 100 / min(theta, tau) '
-                    '(continuous) or to the Nyquist frequency pi / T (sampled), in rad/s',
+                    '(continuous IMC) or to the Nyquist frequency pi / T (sampled), in rad/s; '
+                    'dk_full_order and full_block: 1e-4..1e2 rad/min',
                     minimum=50, maximum=100000, read_only=True),
     DesignParameter('method', 'imc_pi', 'Design method', choices=DESIGN_METHODS),
     DesignParameter('lambda', 'auto', "IMC time constant: 'auto' (mu-optimal) or seconds > 0 "
