@@ -145,7 +145,7 @@ def test_progress_bar_in_place_on_a_tty_and_few_lines_otherwise() -> None:
         bar.close()
     lines = pipe.getvalue().splitlines()
     assert lines[0] == '[....................] 0/60 min, 2-sigma 0.28 lbs'
-    assert lines[2] == '[##########..........] 30/60 min, 2-sigma 0.0454 lbs'
+    assert lines[2] == f'[##########..........] 30/60 min, 2-sigma {0.28 * 0.98 ** 90:.3g} lbs'
     assert len(lines) == 5 and lines[-1].startswith('[####################] 60/60 min')
     assert tty.getvalue().count('\n') == 1 and tty.getvalue().startswith('\r[')
     assert '60/60 min' in tty.getvalue().rsplit('\r', 1)[-1]
@@ -220,7 +220,7 @@ def test_scenarios_meet_the_closed_loop_bounds(paper, tmp_path, name, epsilon, b
     assert np.ptp(_last_minutes(metrics, 10.0)) < 0.05 * best  # stable: barely moves
 
 
-def test_full_block_scenario_within_25_percent_of_the_true_plants_best(paper, tmp_path):
+def test_full_block_scenario_reaches_the_true_plants_best(paper, tmp_path):
     """Fig. 11: within 1 % of the least-squares best over the true plant's directions."""
     model, svd = paper
     metrics = _run('fig11_full_block', tmp_path)
@@ -252,7 +252,7 @@ def test_retune_shows_the_lambda_change(paper, tmp_path) -> None:
     assert [c['value'] for c in retunes] == [495.6]
     assert 900.0 <= retunes[0]['t_s'] <= 960.0  # sent at 15 min, lands within 3 samples
     assert metrics['design']['lambda_s'] == 1500.0
-    assert metrics['final_2sigma'] <= 1.05 * metrics['best_achievable_2sigma']
+    assert metrics['final_2sigma'] <= 1.01 * metrics['best_achievable_2sigma']  # settled
     at_15 = np.array(metrics['two_sigma_over_time'])[45, 1]
     assert at_15 > 0.5 * metrics['open_loop_2sigma']  # sluggish before the retune
 

@@ -10,7 +10,9 @@ the profiles (the controller's ``profile`` is remapped to ``profile_lossy``).
 Every test judges the actuator trajectory the probe collected (finite, inside the
 controller's range, no step beyond ``max_move`` except a re-anchoring onto positions the plant
 really reported) and the recovery of the profile's 2-sigma to near the best achievable
-(0.01045 lbs for the default streak, test_controller) within the usual settling time.
+(0.01045 lbs for the default streak, derived in reference_values.streak_best_two_sigma) within
+the usual settling time: 'near' is below 0.011 lbs, 5.2 % above it (the claim is recovery, not
+the best itself, which test_controller checks to 1 %).
 """
 
 import heapq
@@ -40,7 +42,7 @@ pytestmark = pytest.mark.ros
 ROOT = Path(__file__).resolve().parent.parent
 MAX_MOVE = 0.05  # mils per sample
 LIMIT = 1.0  # controller range +-1 mils (the streak needs -0.86)
-NEAR_BEST = 0.011  # lbs; best achievable 0.01045
+NEAR_BEST = 0.011  # lbs: within 5.2 % of the best achievable 0.01045 (module docstring)
 SETTLE = 185  # samples (about 60 min) from open loop to near best, as in test_loop_node
 TOL = 1e-9
 CONTROLLER_ARGS = {'max_move': MAX_MOVE, 'actuator_min': -LIMIT, 'actuator_max': LIMIT}
@@ -277,7 +279,7 @@ def test_plant_reset_re_anchors_without_windup(world):
 
 
 def test_lost_delayed_and_reordered_profiles(quick_world):
-    """30 % of the profiles lost, the rest delayed up to 0.15 s: control goes on, then best."""
+    """30 % of the profiles lost, the rest delayed up to 0.15 s: control goes on; near best."""
     world = quick_world
     relay = world.add(Relay(world.context))
     relay.loss, relay.max_delay_s = 0.3, 0.15
@@ -294,7 +296,7 @@ def test_lost_delayed_and_reordered_profiles(quick_world):
 
 
 def test_nan_lanes_for_minutes_then_too_many(world):
-    """60 NaN lanes over the streak for 20 min; then 200 (over 25 %): holds; then best."""
+    """60 NaN lanes over the streak for 20 min; then 200 (over 25 %): holds; then near best."""
     relay = world.add(Relay(world.context))
     controller = add_controller(world, remap=True)
     run_to(world, 30)

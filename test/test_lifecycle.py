@@ -27,7 +27,8 @@ from rclpy.task import Future
 from rosbags.highlevel import AnyReader
 from std_msgs.msg import Float64MultiArray
 
-from ros_harness import RosHarness  # noqa: I100 - the test folder's own helper
+from reference_values import streak_open_loop_two_sigma  # noqa: I100 - test folder helpers
+from ros_harness import RosHarness
 
 pytestmark = pytest.mark.ros
 
@@ -116,7 +117,7 @@ def test_bringup_managed_in_process_configures_and_activates(tmp_path: Path) -> 
                          '--record', str(bag), '--ros-args', '--log-level', 'warn']) == 0
     running = [s for s in _statuses(bag) if s.get('state') == 'running']
     assert running and all(s['lifecycle'] == 'active' for s in running)
-    assert running[-1]['profile_2sigma'] < 0.2801  # the streak is being removed
+    assert running[-1]['profile_2sigma'] < streak_open_loop_two_sigma()  # being removed
 
 
 def test_bringup_managed_processes_reach_the_steps(tmp_path: Path) -> None:

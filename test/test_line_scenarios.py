@@ -3,9 +3,10 @@ The demo scenarios of issue 13 from the demo executable's entry point, read back
 
 Each run must give finite setpoints, inside the limits it was given, without a jump beyond the
 move limit (at a switch included). References: the limits as configured; the best achievable
-2-sigma of fig8_epsilon (0.01045 lbs, README, test_controller); for the off-control runs, the
-least-squares residual over the singular directions of P_CD without the off columns above
-epsilon (np.linalg.svd here).
+2-sigma of the streak under the 118 controlled modes, derived from the streak formula and
+numpy's SVD of P_CD (reference_values.streak_best_two_sigma: 0.01045 lbs); for the off-control
+runs, the least-squares residual over the singular directions of P_CD without the off columns
+above epsilon (np.linalg.svd here). A loop that reaches its best gets within 1 % of it.
 """
 
 import io
@@ -21,6 +22,8 @@ from cd_core.model import load_model
 from cd_plant_sim.simulator import PlantSimulator, SimulatorConfig
 import numpy as np
 import pytest
+from reference_values import streak_best_two_sigma  # noqa: I100 - test folder helper
+from reference_values import streak_open_loop_two_sigma
 
 pytestmark = pytest.mark.ros
 NEW = ('scanner_md', 'zone_sticks', 'zone_off_control', 'tight_constraints',
@@ -54,24 +57,25 @@ def test_new_scenarios_are_listed():
 
 
 def test_scanner_scenario_price(tmp_path):
-    """On the scanner estimate the loop ends within 5 % of the full-profile best (0.01045)."""
+    """On the scanner estimate the loop reaches the full-profile best (within 1 %)."""
     metrics, u = run('scanner_md', tmp_path)
     # The recorded profile is the estimate (MD residue in it); judge the true profile at
     # steady state, P_CD u + d, over the setpoints of the last 10 minutes.
     _, gain = best_without([])
     d = PlantSimulator(load_model('paper_machine'), SimulatorConfig()).disturbance_profile
     true = np.mean([two_sigma(gain @ x + d) for x in u[-30:]])
-    assert true <= 1.05 * 0.01045
-    assert metrics['final_2sigma'] < 0.1 * 0.2801
+    assert true <= 1.01 * streak_best_two_sigma()
+    assert metrics['final_2sigma'] < 0.1 * streak_open_loop_two_sigma()
 
 
 def test_zone_sticks_scenario(tmp_path):
-    """Zone 60 is taken off control; no jump beyond 0.05; it holds after being taken off."""
+    """Zone 60 is taken off control; no jump beyond 0.05; held after; best without it (1 %)."""
     metrics, u = run('zone_sticks', tmp_path)
     assert np.max(np.abs(np.diff(u, axis=0))) <= 0.05 + 1e-12
     assert np.ptp(u[-60:, 60]) == 0.0
     best, _ = best_without([60])
-    assert metrics['final_2sigma'] <= 1.05 * best
+    # At most the best of the other zones (the stuck zone's frozen move helps a little: 0.94 x).
+    assert metrics['final_2sigma'] <= 1.01 * best
 
 
 def test_zone_off_control_scenario(tmp_path):
@@ -82,7 +86,7 @@ def test_zone_off_control_scenario(tmp_path):
     assert np.max(np.abs(np.diff(u, axis=0))) <= 0.05 + 1e-12
     assert np.ptp(u[-120:, [12, 57]], axis=0).max() == 0.0
     best, _ = best_without([12, 57])
-    assert metrics['final_2sigma'] <= 1.05 * best
+    assert metrics['final_2sigma'] <= 1.01 * best
 
 
 def test_tight_constraints_svd_against_mpc(tmp_path):

@@ -52,7 +52,7 @@ def run_to(world, step):
 
 
 def test_loop_closes_and_retunes(loop):
-    """2-sigma falls to best; lambda retunes live; bad lambdas are refused with reasons."""
+    """2-sigma falls to near best (5.2 %); lambda retunes live; bad lambdas are refused."""
     run_to(loop, 30)
     first = next(s for s in map(json_of, loop.status) if s['state'] == 'running')
     assert first['modes_controlled'] == 118
@@ -63,7 +63,7 @@ def test_loop_closes_and_retunes(loop):
     last = json_of(loop.status[-1])
     assert last['lambda_s'] == 600.0 and last['state'] == 'running'
     assert 0 < last['mu_rs'] < 1
-    assert last['profile_2sigma'] < 0.011  # best achievable 0.01045 lbs (test_controller)
+    assert last['profile_2sigma'] < 0.011  # 5.2 % above the best 0.01045 (reference_values)
     limit = loop.design.design.lambda_rs_limit_s
     for bad in (-1.0, float('nan'), 'fast', 0.9 * limit):
         outcome = set_param(loop, 'lambda', bad)

@@ -15,7 +15,8 @@ from cd_plant_sim.simulator import PlantSimulator, SimulatorConfig
 import numpy as np
 import pytest
 
-from test_controller import make_controller  # noqa: I100 - the test folder's own helper
+from reference_values import streak_best_two_sigma  # noqa: I100 - the test folder's own helper
+from test_controller import make_controller
 
 M = 650
 
@@ -114,7 +115,7 @@ def closed_loop_two_sigma(**config):
 def test_price_of_the_scanner_in_closed_loop():
     """The loop on the scanner's estimate reaches the full-profile 2-sigma within 5 %."""
     full = closed_loop_two_sigma()
-    assert full == pytest.approx(0.01045, rel=1e-3)  # best achievable, test_controller
+    assert full == pytest.approx(streak_best_two_sigma(), rel=1e-3)  # reaches the best
     for estimator in ('exponential', 'zigzag'):
         scanned = closed_loop_two_sigma(measurement='scanner', estimator=estimator)
         assert scanned <= 1.05 * full

@@ -3,8 +3,9 @@ The cd_monitor node in a closed loop (issue 14, item 1): its topics against inde
 
 design, svd_controller, plant_sim (lockstep, nominal plant, the streak) and cd_monitor in one
 private Context. References: the window's CD 2-sigma recomputed here with plain numpy from the
-profiles the probe received; the best achievable 0.01045 lbs of the README (test_controller);
-a model mismatch of 0 (the plant is the design's own model, the disturbance constant, no noise).
+profiles the probe received; the best achievable 0.01045 lbs (derived from the streak formula and
+numpy's SVD, reference_values.streak_best_two_sigma); a model mismatch of 0 (the plant is the
+design's own model, the disturbance constant, no noise).
 """
 
 from cd_control.controller_node import SvdControllerNode
@@ -18,7 +19,8 @@ from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Bool, Float64, Float64MultiArray, String
 
-from ros_harness import json_of, RosHarness  # noqa: I100 - the test folder's own helper
+from reference_values import streak_best_two_sigma  # noqa: I100 - test folder helpers
+from ros_harness import json_of, RosHarness
 
 pytestmark = pytest.mark.ros
 #: The probe keeps every profile (the reference needs the monitor's whole window).
@@ -56,7 +58,7 @@ def test_monitor_figures_on_a_closed_loop_run():
     cd = scans.mean(axis=0) - scans.mean()
     assert last['cd_2sigma'] == pytest.approx(2 * np.sqrt(np.mean(cd ** 2)), rel=1e-9)
     assert last['md_variance'] == pytest.approx(np.var(scans.mean(axis=1)), rel=1e-9, abs=1e-30)
-    assert last['best_achievable_2sigma'] == pytest.approx(0.01045, rel=0.01)
+    assert last['best_achievable_2sigma'] == pytest.approx(streak_best_two_sigma(), rel=0.01)
     assert last['mismatch'] == pytest.approx(0.0, abs=1e-6)
     assert 0 <= last['picketing_index'] < 0.05  # the smooth streak answer, no picket fence
     assert not any(a.data for a in alarms)  # 2-sigma only fell

@@ -3,7 +3,7 @@ The mpc_controller node in the loop (issue 13, items 5 and 6): design topics, li
 
 References: the limits as set (no setpoint beyond them), the move limit as the largest jump
 (also when zones are taken off mid-run), the open-loop 2-sigma of the streak (0.2801 lbs,
-README) that the loop must reduce.
+from the streak formula in reference_values) that the loop must reduce.
 """
 
 from cd_control.mpc_node import MpcControllerNode
@@ -17,7 +17,8 @@ from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
 from std_msgs.msg import Float64MultiArray, String
 
-from ros_harness import json_of, RosHarness  # noqa: I100 - the test folder's own helper
+from reference_values import streak_open_loop_two_sigma  # noqa: I100 - test folder helpers
+from ros_harness import json_of, RosHarness
 
 pytestmark = pytest.mark.ros
 LIMITS = {'actuator_min': -0.5, 'actuator_max': 0.5, 'max_move': 0.05, 'max_bending': 0.1,
@@ -56,7 +57,7 @@ def test_mpc_node_closes_the_loop_inside_every_limit():
         np.testing.assert_array_equal(held, np.broadcast_to(held[0], held.shape))
         last = json_of(status[-1])
         assert last['state'] == 'running' and last['off_control'] == [12, 57]
-        assert last['profile_2sigma'] < 0.5 * 0.2801
+        assert last['profile_2sigma'] < 0.5 * streak_open_loop_two_sigma()
         assert mpc.mpc is not None
     finally:
         world.close()

@@ -26,7 +26,7 @@ import pytest
 
 pytestmark = pytest.mark.ros
 ROOT = Path(__file__).resolve().parent.parent
-NEAR_BEST = 0.011  # lbs; best achievable 0.01045 for the default streak (test_controller)
+NEAR_BEST = 0.011  # lbs: 5.2 % above the best 0.01045 (reference_values.streak_best_two_sigma)
 ADDRESSES = {'a': '10.231.0.1', 'b': '10.231.0.2'}
 PROFILE_BYTES = 650 * 8
 SETPOINT_BYTES = 130 * 8

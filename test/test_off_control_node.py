@@ -144,5 +144,6 @@ def test_profile_cleanup_before_the_controller(loop):
     loop.spin_until(lambda: loop.plant.sim.step_index >= 150)
     status = json_of(loop.status[-1])
     assert status['state'] == 'running' and status['rejected_profiles'] == 0
-    # The streak is in the middle: trimming 3 edge lanes costs little (best 0.01045).
+    # The streak is in the middle: trimming 3 edge lanes costs little (best 0.01045, as
+    # reference_values.streak_best_two_sigma derives).
     assert status['profile_2sigma'] < 0.012

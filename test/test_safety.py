@@ -31,7 +31,7 @@ from ros_harness import json_of, RosHarness  # noqa: I100 - the test folder's ow
 pytestmark = pytest.mark.ros
 ROOT = Path(__file__).resolve().parent.parent
 #: Best achievable 2-sigma of the default streak (test_controller), with a margin.
-NEAR_BEST = 0.011
+NEAR_BEST = 0.011  # lbs: 5.2 % above the best 0.01045 (reference_values.streak_best_two_sigma)
 #: Parameters every rclpy node declares itself; not ours to describe.
 RCLPY_OWN = {'use_sim_time', 'start_type_description_service'}
 TOL = 1e-9
@@ -112,7 +112,7 @@ def test_plant_limits_tighter_than_the_controller(worlds):
 
 
 def test_plant_move_limit_alone_still_reaches_best(worlds):
-    """Plant moves of at most 0.02 per sample, unknown to the controller: 2-sigma to best."""
+    """Plant moves of at most 0.02 per sample, unknown to the controller: near best (5.2 %)."""
     world = start_loop(plant={'actuator_max_move': 0.02})
     worlds.append(world)
     run_to(world, 185)
@@ -122,7 +122,7 @@ def test_plant_move_limit_alone_still_reaches_best(worlds):
 
 
 def test_disabled_holds_and_reenabling_is_bumpless(worlds):
-    """enabled:=false holds every setpoint; true resumes from them and 2-sigma gets to best."""
+    """enabled:=false holds every setpoint; true resumes from them; near best again (5.2 %)."""
     world = start_loop()
     worlds.append(world)
     run_to(world, 30)
