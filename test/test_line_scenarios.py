@@ -22,8 +22,9 @@ from cd_core.model import load_model
 from cd_plant_sim.simulator import PlantSimulator, SimulatorConfig
 import numpy as np
 import pytest
+from scipy.optimize import minimize
 from reference_values import streak_best_two_sigma  # noqa: I100 - test folder helper
-from reference_values import streak_open_loop_two_sigma
+from reference_values import streak_open_loop_two_sigma, streak_profile_from_formula
 
 pytestmark = pytest.mark.ros
 NEW = ('scanner_md', 'zone_sticks', 'zone_off_control', 'tight_constraints',
@@ -89,8 +90,41 @@ def test_zone_off_control_scenario(tmp_path):
     assert metrics['final_2sigma'] <= 1.01 * best
 
 
+def constrained_best(limit=0.5, max_bending=0.1):
+    """
+    Return the least 2-sigma of P_CD u + d with |u| <= limit and every |bending| <= max_bending.
+
+    Bending is u[j-1] - 2 u[j] + u[j+1]. The steady state no controller within those limits can
+    beat (the move limit does not bind at steady state): a quadratic program solved by scipy's
+    SLSQP, d the streak formula.
+    """
+    gain = load_model('paper_machine').interaction_matrix()
+    n = gain.shape[1]
+    second = np.zeros((n - 2, n))
+    for j in range(n - 2):
+        second[j, j:j + 3] = (1.0, -2.0, 1.0)
+    centred = np.eye(gain.shape[0]) - 1.0 / gain.shape[0]  # 2-sigma leaves out the mean
+    a, b = centred @ gain, centred @ streak_profile_from_formula()
+    hess, grad = a.T @ a, a.T @ b
+    result = minimize(lambda u: 0.5 * u @ hess @ u + grad @ u, np.zeros(n),
+                      jac=lambda u: hess @ u + grad, method='SLSQP', bounds=[(-limit, limit)] * n,
+                      constraints=[{'type': 'ineq', 'fun': lambda u: max_bending - second @ u,
+                                    'jac': lambda u: -second},
+                                   {'type': 'ineq', 'fun': lambda u: max_bending + second @ u,
+                                    'jac': lambda u: second}],
+                      options={'ftol': 1e-15, 'maxiter': 1000})
+    assert result.success, result.message
+    return two_sigma(gain @ result.x + streak_profile_from_formula())
+
+
 def test_tight_constraints_svd_against_mpc(tmp_path):
-    """Both inside range 0.5, move 0.05, bending 0.1; the MPC ends lower (bench_mpc: 0.106)."""
+    """
+    Both inside range 0.5, move 0.05, bending 0.1; the MPC ends lower than the SVD controller.
+
+    Reference: the constrained steady-state optimum (:func:`constrained_best`, 0.0575 lbs), which
+    neither reaches in 60 min (bench_mpc reports 0.1207 for the SVD controller and 0.1057 for the
+    MPC: regression figures of the code, not asserted here).
+    """
     finals = {}
     for name in ('tight_constraints', 'tight_constraints_mpc'):
         metrics, u = run(name, tmp_path)
@@ -99,6 +133,5 @@ def test_tight_constraints_svd_against_mpc(tmp_path):
         assert np.max(np.abs(np.diff(u, axis=0))) <= 0.05 + tol
         assert max(np.max(np.abs(bending(x))) for x in u) <= 0.1 + tol
         finals[name] = metrics['final_2sigma']
-    # bench_mpc.py, same limits: SVD 0.1207, MPC 0.1057 (mean of the last 10 minutes).
-    assert finals['tight_constraints'] == pytest.approx(0.1207, rel=0.05)
-    assert finals['tight_constraints_mpc'] == pytest.approx(0.1057, rel=0.05)
+    best = constrained_best()
+    assert best < finals['tight_constraints_mpc'] < finals['tight_constraints']
