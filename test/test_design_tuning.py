@@ -3,6 +3,7 @@
 from cd_core.model import load_model
 from cd_core.weights import Weights
 from cd_design.design import compute_design, robust_stability_mu_peak
+from cd_design.sampled_tuning import sampled_nominal_lambda_limit
 from cd_design.frequency_grid import plant_frequency_grid
 from cd_design.mu import mu_upper_bound, robust_stability_mu
 from cd_design.siso import controller_response, discretize_imc, imc_mode_bank, imc_parameters
@@ -21,11 +22,12 @@ T_SAMPLE = 20.0
 def test_paper_mu_optimal_lambda():
     """Check section 5.3: IMC-PI mu-optimal lambda = 8.26 min, mu = 1.028 (timing: bench)."""
     result = mu_optimal_lambda(THETA, TAU, Weights(), 'pi')
-    # Reference: seed section 5.3 (lambda = 8.26 min, mu = 1.028); the model note computes
-    # mu = 1.027 at 8.26 min with the exact delay.
-    assert result.lambda_s / 60 == pytest.approx(8.26, abs=0.05)
-    assert result.mu_peak == pytest.approx(1.028, abs=0.005)
-    assert not result.at_bound
+    # Reference: seed section 5.3 (lambda = 8.26 min, mu = 1.028: to their last digit); the
+    # model note computes mu = 1.027 at 8.26 min with the exact delay.
+    assert result.lambda_s / 60 == pytest.approx(8.26, abs=0.005)
+    assert result.mu_peak == pytest.approx(1.028, abs=0.001)
+    assert result.mu_peak == pytest.approx(1.027, abs=0.0005)
+    assert not result.at_bound and not result.peak.at_grid_end
 
 
 def test_paper_weights_in_seconds():
@@ -113,9 +115,19 @@ def test_fastest_robustly_stable_lambda(form):
 
 
 def test_nominal_stability_limit_pi():
-    """Check the IMC-PI loop exp(-theta s)/(lambda s) is stable iff lambda > 2 theta / pi."""
-    assert nominal_lambda_limit(THETA, TAU, 'pi') == pytest.approx(2 * THETA / np.pi)
-    assert robust_stability_mu_peak(0.99 * 2 * THETA / np.pi, THETA, TAU, Weights()) == np.inf
+    """
+    The IMC-PI loop exp(-theta s)/(lambda s) is stable iff lambda > 2 theta / pi.
+
+    Reference apart from the formula the code returns: the sampled loop's limit from its closed-
+    loop eigenvalues at T = 2 s and 4 s (60 and 30 samples of dead time) lies above 2 theta / pi
+    by an excess linear in T (the hold's delay); their Richardson extrapolation to T = 0 is the
+    continuous limit.
+    """
+    limit = nominal_lambda_limit(THETA, TAU, 'pi')
+    at_2, at_4 = (sampled_nominal_lambda_limit(THETA, TAU, t) for t in (2.0, 4.0))
+    assert limit < at_2 < at_4
+    assert 2.0 * at_2 - at_4 == pytest.approx(limit, rel=1e-3)
+    assert robust_stability_mu_peak(0.99 * limit, THETA, TAU, Weights()) == np.inf
 
 
 def test_robust_stability_check_finds_the_peak():
@@ -210,7 +222,7 @@ def test_compute_design_paper_machine():
     design = compute_design(model, {'method': 'imc_pi', 'lambda': 'auto', 'epsilon': 0.12,
                                     'lambda_choice': 'continuous'})
     assert design.n_controlled == 118
-    assert design.lambda_s / 60 == pytest.approx(8.26, abs=0.05)
+    assert design.lambda_s / 60 == pytest.approx(8.26, abs=0.005)
     assert design.mu_peak == pytest.approx(1.028, abs=0.005)
     assert design.mu_rs_peak < 1
     assert design.modes.channels == 130 and design.modes.order == 1
@@ -247,7 +259,7 @@ def test_default_design_chooses_lambda_on_the_sampled_loop():
     paper = compute_design(model, {'lambda_choice': 'continuous'})
     sampled, at_paper = design.sampled, paper.sampled
     assert design.lambda_s == sampled.lambda_star_s
-    assert sampled.continuous_lambda_star_s / 60 == pytest.approx(8.26, abs=0.05)
+    assert sampled.continuous_lambda_star_s / 60 == pytest.approx(8.26, abs=0.005)
     assert paper.lambda_s == pytest.approx(sampled.continuous_lambda_star_s, rel=1e-12)
     assert at_paper.mu_peak == pytest.approx(1.08, rel=0.01)
     assert sampled.mu_peak < at_paper.mu_peak
