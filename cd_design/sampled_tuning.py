@@ -7,8 +7,8 @@ here are the checks built on them:
 - :func:`analyse_sampled_loop`: nominal stability (spectral radius of the closed loop), the
   robust-performance and robust-stability mu peaks up to Nyquist on the plant's grid
   (:func:`cd_design.frequency_grid.plant_frequency_grid`, shared with the continuous analysis),
-  each peak refined between its grid neighbours by a golden-section search on log omega, and a
-  flag when a peak lies at an end of the grid (the grid then does not cover the worst frequency).
+  each peak refined between its grid neighbours (:func:`cd_design.frequency_grid.refined_peak`),
+  and a flag when a peak lies at an end of the grid (it then may miss the worst frequency).
 - :func:`sampled_nominal_lambda_limit`: the smallest IMC lambda whose sampled loop is stable
   (86.3 s for the paper machine at T = 20 s, against 2 theta / pi = 76.4 s for the continuous
   loop).

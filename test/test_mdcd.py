@@ -113,9 +113,9 @@ def closed_loop_two_sigma(**config):
 
 
 def test_price_of_the_scanner_in_closed_loop():
-    """The loop on the scanner's estimate reaches the full-profile 2-sigma within 5 %."""
+    """The loop on the scanner's estimate reaches the full-profile 2-sigma (within 1 %)."""
     full = closed_loop_two_sigma()
     assert full == pytest.approx(streak_best_two_sigma(), rel=1e-3)  # reaches the best
     for estimator in ('exponential', 'zigzag'):
         scanned = closed_loop_two_sigma(measurement='scanner', estimator=estimator)
-        assert scanned <= 1.05 * full
+        assert scanned <= 1.01 * full  # measured 0.983 x: the scan's lag smooths a little
