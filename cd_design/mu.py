@@ -25,9 +25,8 @@ Newton decrement is still above round-off): that is no convergence, and it is fl
 robust-stability mu of the top-left 2 x 2 block has the closed form
 mu^2 = (F + sqrt(F^2 - 4 |det|^2)) / 2, F = |m11|^2 + |m22|^2 + 2 |m12 m21|.
 
-The lower bound max over unit-modulus diagonal Q of rho(Q M) (eq. 10) is a check: it starts from
-the phase alignment of the optimal singular vectors (exact at a smooth optimum) and a phase grid,
-then refines by a pattern search.
+The lower bound max over unit-modulus diagonal Q of rho(Q M) (eq. 10), a check of this one, is
+:func:`cd_design.mu_lower.mu_lower_bound`.
 """
 
 from dataclasses import dataclass
@@ -41,7 +40,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 __all__ = ['MuCurve', 'MuUpperBound', 'closed_loop_from_responses', 'default_frequency_grid',
-           'fopdt_response', 'mode_closed_loop', 'mu_curve', 'mu_lower_bound', 'mu_upper_bound',
+           'fopdt_response', 'mode_closed_loop', 'mu_curve', 'mu_upper_bound',
            'robust_stability_mu', 'rs_mu_curve']
 
 _X_MAX = 23.0  # bound on |log d|: d in [1e-10, 1e10]
@@ -332,81 +331,6 @@ def robust_stability_mu(m: np.ndarray) -> np.ndarray:
     m = np.asarray(m, dtype=complex)
     block = m[..., :2, :2]
     return np.asarray(_mu_2x2(block.reshape((-1, 2, 2)))[0].reshape(block.shape[:-2]))
-
-
-def mu_lower_bound(m: np.ndarray, d_scales: Optional[np.ndarray] = None, grid: int = 8,
-                   n_starts: int = 3, min_step: float = 1e-7) -> np.ndarray:
-    """
-    Return a lower bound max over unit-modulus diagonal Q of rho(Q M), eq. (10).
-
-    Parameters
-    ----------
-    m : array_like
-        Shape (N, b, b), b in {2, 3}.
-    d_scales : array_like, optional
-        Optimal D-scales (N, b) of the upper bound: their singular vectors give the phase
-        alignment Q = diag(v_j / u_j), which attains mu at a smooth optimum.
-    grid : int
-        Phases per block of the starting grid.
-    n_starts : int
-        Pattern searches per matrix, from the best grid points (and the alignment).
-    min_step : float
-        A pattern search stops when its phase step (rad) falls below this.
-
-    Returns
-    -------
-    numpy.ndarray
-        The bound, shape (N,); it is attained by some Q, so it never exceeds mu.
-
-    """
-    m = np.asarray(m, dtype=complex)
-    n, b = m.shape[0], m.shape[-1]
-
-    def rho(phases: np.ndarray, src: np.ndarray) -> np.ndarray:
-        q = np.exp(1j * np.concatenate([phases, np.zeros(phases.shape[:-1] + (1,))], axis=-1))
-        return np.asarray(np.abs(np.linalg.eigvals(q[..., :, None] * m[src])).max(axis=-1))
-
-    rows = np.arange(n)
-    phase, best, src = np.zeros((0, b - 1)), np.zeros(0), np.zeros(0, dtype=int)
-    if d_scales is not None:
-        d = np.asarray(d_scales, dtype=float)
-        u, sv, vh = np.linalg.svd(d[:, :, None] * m / d[:, None, :])
-        phases = np.angle(np.conj(vh[:, 0, :])) - np.angle(u[:, :, 0])  # Q = diag(v_j / u_j)
-        phase = phases[:, :-1] - phases[:, -1:]
-        best = rho(phase, rows)
-        src = rows
-        # Where rho(Q M) already meets sigma_max(D M D^-1) the two bounds certify mu: done.
-        rows = rows[best < (1.0 - 1e-12) * sv[:, 0]]
-    axes = np.meshgrid(*([np.linspace(0, 2 * np.pi, grid, endpoint=False)] * (b - 1)),
-                       indexing='ij')
-    starts = np.broadcast_to(np.stack([a.ravel() for a in axes], axis=1),
-                             (rows.size, grid ** (b - 1), b - 1))
-    values = rho(starts, rows[:, None])
-    order = np.argsort(-values, axis=1)[:, :n_starts]
-    local = np.arange(rows.size)[:, None]
-    phase = np.concatenate([phase, starts[local, order].reshape(-1, b - 1)])
-    best = np.concatenate([best, values[local, order].ravel()])
-    src = np.concatenate([src, np.repeat(rows, order.shape[1])])
-    searched = np.ones(src.size, dtype=bool)
-    if d_scales is not None:
-        searched[:n] = np.isin(np.arange(n), rows)
-    step = np.full(src.size, np.pi / grid)
-    moves = np.array([v for v in np.ndindex(*([3] * (b - 1))) if any(c != 1 for c in v)]) - 1.0
-    active = searched
-    while np.any(active):
-        idx = np.flatnonzero(active)
-        improved = np.zeros(idx.size, dtype=bool)
-        for move in moves:  # axis and diagonal moves: ridges of rho need not follow the axes
-            trial = phase[idx] + step[idx, None] * move[None, :]
-            value = rho(trial, src[idx])
-            up = value > best[idx] * (1.0 + 1e-14)  # ignore round-off gains
-            phase[idx[up]], best[idx[up]] = trial[up], value[up]
-            improved |= up
-        step[idx[~improved]] *= 0.5
-        active[idx] = step[idx] >= min_step
-    out = np.zeros(n)
-    np.maximum.at(out, src, best)
-    return out
 
 
 @dataclass(frozen=True, eq=False)

@@ -4,7 +4,8 @@
 from cd_core.weights import Weights
 import cd_design.mu as mu_module
 from cd_design.mu import closed_loop_from_responses, default_frequency_grid, mode_closed_loop
-from cd_design.mu import mu_curve, mu_lower_bound, mu_upper_bound, robust_stability_mu
+from cd_design.mu import mu_curve, mu_upper_bound, robust_stability_mu
+from cd_design.mu_lower import mu_lower_bound
 from cd_design.siso import controller_response, imc_parameters
 import numpy as np
 import pytest

@@ -3,9 +3,9 @@
 from cd_core.model import load_model
 from cd_core.weights import Weights
 from cd_design.design import compute_design, robust_stability_mu_peak
-from cd_design.sampled_tuning import sampled_nominal_lambda_limit
 from cd_design.frequency_grid import plant_frequency_grid
 from cd_design.mu import mu_upper_bound, robust_stability_mu
+from cd_design.sampled_tuning import sampled_nominal_lambda_limit
 from cd_design.siso import controller_response, discretize_imc, imc_mode_bank, imc_parameters
 from cd_design.siso import loop_response
 from cd_design.tuning import fastest_robust_lambda, imc_closed_loop, mu_optimal_lambda

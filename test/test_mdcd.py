@@ -118,4 +118,4 @@ def test_price_of_the_scanner_in_closed_loop():
     assert full == pytest.approx(streak_best_two_sigma(), rel=1e-3)  # reaches the best
     for estimator in ('exponential', 'zigzag'):
         scanned = closed_loop_two_sigma(measurement='scanner', estimator=estimator)
-        assert scanned <= 1.01 * full  # measured 0.983 x: the scan's lag smooths a little
+        assert scanned <= 1.01 * full  # measured: 0.983 x full for both estimators

@@ -26,6 +26,7 @@ STRICT = ['cd_core/codec.py', 'cd_core/limits.py', 'cd_core/lti.py', 'cd_core/lt
           'cd_design/frequency_grid.py', 'cd_design/golden.py', 'cd_design/hinf.py',
           'cd_design/method_names.py',
           'cd_design/methods.py', 'cd_design/mimo_benchmark.py', 'cd_design/mu.py',
+          'cd_design/mu_lower.py',
           'cd_design/norms.py', 'cd_design/params.py', 'cd_design/plots.py',
           'cd_design/sampled.py', 'cd_design/sampled_report.py', 'cd_design/sampled_tuning.py',
           'cd_design/sigma3.py',
