@@ -1,0 +1,219 @@
+"""
+Constraint-aware SVD control: the limits projected in the scaled mode space (issue 15, item 4).
+
+Today's SVD controller clips its request to the limits (a Euclidean projection). Its fixed point
+under active limits minimises the ACTUATOR-space distance ||V_c^T x - S_c^-1 U_c^T b|| over
+the limits (see :mod:`cd_control.steady_state`): the huge least-squares solution of an
+ill-conditioned plant clipped, 2-sigma worse than doing nothing on a two-beam moisture machine.
+
+Here the request w is projected in the metric of the modes,
+
+    x = argmin_{x in C} (x - w)^T H (x - w),
+    H = V_c diag(s_i / D_i) V_c^T + mu (I - V_c V_c^T),
+
+D_i the feedthrough of mode i's controller (IMC: D / s_i, eq. 25), mu the smallest controlled
+s_i / D_i. The anti-windup of :class:`cd_control.controller.SvdController` is unchanged: it
+feeds the realized modes V^T u_real back, so the states integrate only what the actuators did
+(windup-free), and a request inside the limits is returned as it is (bumpless: with no active
+limit the controller is today's). Its fixed point minimises the PROFILE-space error
+||U_c^T (b - G_s x)|| over C, the constrained least squares that the CD-MPC settles at too.
+
+:class:`MetricProjection` has the interface of the limits the controller calls (``validate``,
+``clip_range``, ``admits``, ``report``), so the hook is the ``limits`` argument: no change to
+the controller's sample. Each projection is one QP with the constant Hessian H (daqp); a
+sample whose request meets every limit does no QP.
+"""
+
+from typing import Optional
+
+from cd_control.controller import SvdController
+from cd_control.qp_solvers import make_qp_solver
+from cd_core.beam_limits import ZoneLimits
+from cd_core.limits import LimitReport
+from cd_core.lti_bank import SisoBank
+import numpy as np
+
+__all__ = ['ConstraintAwareSvdController', 'MetricProjection', 'mode_metric', 'request_gains']
+
+
+def request_gains(modes: SisoBank, controlled: np.ndarray) -> np.ndarray:
+    """
+    Return k_i = C_i B_i, the step a settled mode requests per unit of error (r,).
+
+    With the tracking anti-windup of :class:`ConstraintAwareSvdController` a mode whose
+    output was cut restarts from the realized position and integrates the error: the next
+    request is v_r + C_i B_i e_i (the feedthrough cancels once e is steady).
+
+    Raises
+    ------
+    ValueError
+        Unless every controlled mode is a first-order integrator (A_i = 1, a PI) with
+        C_i B_i > 0: for other controllers the fixed point is not the one of the metric.
+
+    """
+    controlled = np.asarray(controlled, dtype=bool)
+    if modes.order != 1 or not np.allclose(modes.a[controlled, 0, 0], 1.0, rtol=0, atol=1e-12):
+        raise ValueError('the scaled-mode projection needs first-order integrating mode '
+                         'controllers (IMC-PI); got order '
+                         f'{modes.order}')
+    gains = modes.c[:, 0] * modes.b[:, 0]
+    if np.any(gains[controlled] <= 0):
+        raise ValueError('a controlled mode has C B <= 0: not an integrating controller')
+    return np.where(controlled, gains, 0.0)
+
+
+def mode_metric(v_matrix: np.ndarray, sigma: np.ndarray, gains: np.ndarray,
+                controlled: np.ndarray) -> np.ndarray:
+    """
+    Return H = V_c diag(s_i / k_i) V_c^T + mu (I - V_c V_c^T), mu = min s_i / k_i (n x n).
+
+    H is divided by its largest weight (the projection does not change, the QP is better
+    scaled).
+    """
+    controlled = np.asarray(controlled, dtype=bool)
+    v_c = np.asarray(v_matrix, dtype=float)[:, controlled]
+    weights = np.asarray(sigma, dtype=float)[controlled] / np.asarray(gains)[controlled]
+    weights = weights / float(np.max(weights))
+    mu = float(np.min(weights)) if weights.size else 1.0
+    metric = (v_c * (weights - mu)) @ v_c.T + mu * np.eye(v_c.shape[0])
+    return 0.5 * (metric + metric.T)
+
+
+class MetricProjection:
+    """
+    The limits of a stacked actuator vector, projected onto in a metric H (identity: clipping).
+
+    Parameters
+    ----------
+    limits : ZoneLimits
+        The constraint set, in the controller's coordinates.
+    metric : numpy.ndarray, optional
+        H (n x n), symmetric positive definite; None for the Euclidean projection (a clip when
+        there are no bend limits).
+
+    """
+
+    def __init__(self, limits: ZoneLimits, metric: Optional[np.ndarray] = None) -> None:
+        limits.validate()
+        self.zone_limits = limits
+        self.metric = None if metric is None else np.asarray(metric, dtype=float)
+        rows, self._row_low, self._row_high = limits.rows()
+        self._rows = rows
+        self._solver = None
+        if self.metric is not None or rows.shape[0] > 0:
+            hessian = np.eye(limits.n) if self.metric is None else self.metric
+            self._solver = make_qp_solver('daqp', hessian, rows, 1e-10)
+
+    def validate(self) -> None:
+        """Raise ValueError for limits that describe an empty set."""
+        self.zone_limits.validate()
+
+    def clip_range(self, u: np.ndarray) -> np.ndarray:
+        """Return u clipped to the zones' ranges."""
+        return self.zone_limits.clip_range(u)
+
+    def box(self, previous: np.ndarray, held: Optional[np.ndarray] = None):
+        """Return (lower, upper) of range, move and held zones given ``previous``."""
+        return self.zone_limits.box(previous, held)
+
+    def admits(self, requested: np.ndarray, previous: np.ndarray,
+               held: Optional[np.ndarray] = None) -> bool:
+        """Return True when the request meets every limit (then it is realized as it is)."""
+        return self.zone_limits.admits(requested, previous, held)
+
+    def report(self, requested: np.ndarray, previous: np.ndarray,
+               held: Optional[np.ndarray] = None) -> LimitReport:
+        """
+        Return the projection of ``requested`` onto the limits with the masks of what bound.
+
+        Raises
+        ------
+        cd_control.qp_solvers.QpError
+            When the QP is not solved (the controller then holds; nothing falls back).
+
+        """
+        requested = np.asarray(requested, dtype=float)
+        previous = np.asarray(previous, dtype=float)
+        low, high = self.zone_limits.box(previous, held)
+        if self._solver is None:
+            x = np.clip(requested, low, high)
+        else:
+            hessian = np.eye(requested.size) if self.metric is None else self.metric
+            x, _ = self._solver.solve(-(hessian @ requested), low, high, self._row_low,
+                                      self._row_high, previous)
+            x = np.clip(x, low, high)
+        return self._classify(requested, previous, x)
+
+    def _classify(self, requested: np.ndarray, previous: np.ndarray,
+                  x: np.ndarray) -> LimitReport:
+        limits = self.zone_limits
+        tol = 1e-9 * (1.0 + np.abs(requested))
+        moved = np.abs(x - requested) > tol
+        at_range = (np.abs(x - limits.lower) <= tol) | (np.abs(x - limits.upper) <= tol)
+        at_move = ~at_range & (np.abs(x - previous) >= limits.max_move - tol)
+        at_bending = moved & ~at_range & ~at_move
+        return LimitReport(realized=x, at_range=at_range & (moved | (x != previous)),
+                           at_move=at_move, at_bending=at_bending)
+
+
+class ConstraintAwareSvdController(SvdController):
+    """
+    The SVD controller with its limits projected in the scaled mode space.
+
+    Parameters
+    ----------
+    u_matrix, v_matrix, modes, controlled
+        As for :class:`cd_control.controller.SvdController` (scaled coordinates).
+    sigma : numpy.ndarray
+        The singular values (r,) of the scaled plant.
+    limits : ZoneLimits
+        The limits in the controller's (scaled) coordinates.
+    metric : str
+        ``modes`` (H of :func:`mode_metric`) or ``euclidean`` (today's clipping, for comparison).
+    **kwargs
+        Passed to :class:`SvdController` (anti_windup, max_missing_fraction, ...).
+
+    """
+
+    def __init__(self, u_matrix: np.ndarray, v_matrix: np.ndarray, modes: SisoBank,
+                 controlled: np.ndarray, sigma: np.ndarray, limits: ZoneLimits,
+                 metric: str = 'modes', **kwargs) -> None:
+        if metric not in ('modes', 'euclidean'):
+            raise ValueError(f"metric '{metric}' is unknown (modes or euclidean)")
+        self.sigma = np.asarray(sigma, dtype=float)
+        self.metric_name, self.zone_limits = metric, limits
+        super().__init__(u_matrix, v_matrix, modes, controlled,
+                         self._projection(v_matrix, modes, controlled), **kwargs)
+
+    def _projection(self, v_matrix: np.ndarray, modes: SisoBank,
+                    controlled: np.ndarray) -> MetricProjection:
+        if self.metric_name == 'euclidean':
+            return MetricProjection(self.zone_limits)
+        return MetricProjection(self.zone_limits, mode_metric(
+            v_matrix, self.sigma, request_gains(modes, controlled), controlled))
+
+    def _advance(self, error: np.ndarray, command: np.ndarray, realized: np.ndarray) -> None:
+        # Tracking anti-windup: shift each cut mode's state along C so that its output, with
+        # this sample's error, equals the realized position; then integrate the plain error.
+        # Hanus' conditioning e + (v_r - v) / D moves the state by (C B / D) (v_r - v): for a
+        # near-static plant sampled slowly (tau 1 s, T 30 s) C B / D ~ 144 > 2, and the
+        # conditioned controller A - B C / D is unstable (its zero lies outside |z| = 1).
+        modes, on = self._modes, self._controlled
+        excess = np.where(on, realized - command, 0.0)
+        c = modes.c
+        norm2 = np.einsum('cq,cq->c', c, c)
+        scale = np.where(on & (norm2 > 0), excess / np.where(norm2 > 0, norm2, 1.0), 0.0)
+        modes.state = modes.state + scale[:, None] * c
+        modes.advance(np.where(on, error, 0.0))
+
+    def set_modes(self, modes: SisoBank, controlled: np.ndarray) -> None:
+        """Replace the mode controllers bumplessly and re-form the metric they define."""
+        projection = self._projection(self.v_matrix, modes, controlled)
+        super().set_modes(modes, controlled)
+        self.limits = projection
+
+    def set_decoupling(self, u_matrix: np.ndarray, v_matrix: np.ndarray, modes: SisoBank,
+                       controlled: np.ndarray, held: np.ndarray) -> None:
+        """Not offered: new decouplers need their singular values; build a new controller."""
+        raise NotImplementedError('ConstraintAwareSvdController: build a new controller for '
+                                  'new decouplers (their sigma define the metric)')

@@ -1,0 +1,189 @@
+"""
+Steady-state performance prediction: where a controller settles under its limits (issue 15).
+
+Everything is in the scaled coordinates of :mod:`cd_design.stacked`: x = W_u u, G_s = W_y G
+W_u^-1 = U S V^T, and a profile y measured with the actuators at u0 gives the disturbance
+d = y - G u0 and the scaled error e(x) = W_y (t - d) - G_s x = b - G_s x. C is the set of
+:class:`cd_core.beam_limits.ZoneLimits` (range and bends; the move limit does not bind at a
+fixed point, where u = u_prev). U_c, S_c, V_c are the controlled modes (sigma_i > epsilon).
+
+SVD controller (:mod:`cd_control.controller`). Per mode v_i = b_i + C_i x_i + D_i e_i with
+IMC gains D_i = D / s_i (eq. 25); the realized modes v_r = V^T (u_real - u_perp) condition the
+state, e_r = e + (v_r - v) / D_i (Hanus). A fixed point has a stationary integrator, e_r = 0,
+so the request is w = u + V_c D_c U_c^T e (uncontrolled modes request where they are) and the
+limits return u itself: u = Pi(w). Then
+
+- Euclidean projection (clipping, :class:`cd_core.limits.ActuatorLimits` and the box):
+  V_c D_c U_c^T e is in the normal cone of C at u. With D_c = D S_c^-1 it is D V_c (z* - V_c^T
+  u), z* = S_c^-1 U_c^T b: the KKT condition of min_C ||V_c^T x - z*||^2, the projection of the
+  huge least-squares solution onto the limits in ACTUATOR space.
+- Projection in the metric H = V_c diag(s_i / D_i) V_c^T + mu V_perp V_perp^T
+  (:mod:`cd_control.constrained_svd`): H V_c D_c U_c^T e = V_c S_c U_c^T e = G_c^T e is in the
+  normal cone: the KKT condition of min_C ||U_c^T (b - G_s x)||^2, the constrained least
+  squares in PROFILE space. With all modes that is what the constrained MPC settles at.
+- Neither depends on lambda, tau or D: IMC scales every mode's gain by the same factor.
+
+Both objectives are flat along the uncontrolled modes V_perp (epsilon > 0); the loop moves
+those only through the projection, so the prediction takes, among the minimisers, the one
+nearest the start in V_perp: a tie-break delta ||V_perp^T (x - x0)||^2, delta 1e-6 relative.
+
+The constrained CD-MPC (:mod:`cd_control.mpc`) with Hu = 1 settles, once u = u_prev, at the
+minimiser over C of s1 q ||G_s x - b||^2 + p ||D2 x||^2 (its move term vanishes there); here in
+the same scaled coordinates. Each prediction is one QP (daqp), not a simulation.
+"""
+
+from dataclasses import dataclass
+from typing import Optional
+
+from cd_control.qp_solvers import make_qp_solver
+from cd_core.beam_limits import ZoneLimits
+from cd_design.stacked import StackedProblem
+import numpy as np
+from scipy import sparse
+
+__all__ = ['Prediction', 'STRATEGIES', 'disturbance_rhs', 'predict']
+
+#: Controllers whose steady state :func:`predict` computes.
+STRATEGIES = ('svd_clipping', 'svd_constrained', 'mpc')
+_TIE_BREAK = 1e-6
+
+
+@dataclass(frozen=True, eq=False)
+class Prediction:
+    """
+    A predicted steady state, in actuator and measurement units.
+
+    Attributes
+    ----------
+    strategy : str
+        One of :data:`STRATEGIES`.
+    setpoints : numpy.ndarray
+        The actuator positions the loop settles at (n,).
+    profile : numpy.ndarray
+        The profile there, d + G u (m,).
+    at_limit : numpy.ndarray
+        Zones at a range limit (n,).
+    n_controlled : int
+        Modes the SVD controller controls (all for the MPC).
+    iterations : int
+        QP iterations.
+
+    """
+
+    strategy: str
+    setpoints: np.ndarray
+    profile: np.ndarray
+    at_limit: np.ndarray
+    n_controlled: int
+    iterations: int
+
+
+def disturbance_rhs(problem: StackedProblem, profile: np.ndarray,
+                    positions: np.ndarray) -> np.ndarray:
+    """
+    Return b = W_y (t - d) with d = y - G u0 (scaled, m,); missing (NaN) bins give 0.
+
+    Raises
+    ------
+    ValueError
+        When the profile or positions have the wrong length, or positions are not finite.
+
+    """
+    profile = np.asarray(profile, dtype=float)
+    positions = np.asarray(positions, dtype=float)
+    m, n = problem.gain.shape
+    if profile.shape != (m,) or positions.shape != (n,) or not np.all(np.isfinite(positions)):
+        raise ValueError(f'profile must have {m} values and positions {n} finite values, got '
+                         f'{profile.shape} and {positions.shape}')
+    disturbance = profile - problem.gain @ positions
+    b = problem.output_scale * (problem.target - disturbance)
+    return np.where(np.isfinite(b), b, 0.0)
+
+
+def _objective(problem: StackedProblem, strategy: str, b: np.ndarray, x0: np.ndarray,
+               controlled: np.ndarray, picketing: float):
+    """Return (H, f) of 0.5 x^T H x + f^T x for a strategy (module docstring)."""
+    svd = problem.svd
+    u_c, s_c, v_c = svd.u[:, controlled], svd.sigma[controlled], svd.v[:, controlled]
+    n = x0.size
+    if strategy == 'mpc':
+        g_s = problem.scaled_gain
+        d2 = _second_differences(problem.limits)
+        delta = _TIE_BREAK * float(svd.sigma[0]) ** 2
+        hessian = g_s.T @ g_s + picketing * (d2.T @ d2).toarray() + delta * np.eye(n)
+        return hessian, -(g_s.T @ b + delta * x0)
+    if strategy == 'svd_clipping':
+        weights, linear = np.ones(s_c.size), (u_c.T @ b) / s_c
+    else:
+        weights, linear = s_c ** 2, s_c * (u_c.T @ b)
+    delta = _TIE_BREAK * float(np.max(weights))
+    perp = np.eye(n) - v_c @ v_c.T
+    hessian = (v_c * weights) @ v_c.T + delta * perp
+    return 0.5 * (hessian + hessian.T), -(v_c @ linear + delta * (perp @ x0))
+
+
+def _second_differences(limits: ZoneLimits) -> sparse.csr_matrix:
+    blocks = []
+    for size in limits.sizes:
+        if size >= 3:
+            ones = np.ones(size - 2)
+            blocks.append(sparse.diags([ones, -2 * ones, ones], [0, 1, 2], (size - 2, size)))
+        else:
+            blocks.append(sparse.csr_matrix((0, size)))
+    return sparse.block_diag(blocks).tocsr()
+
+
+def predict(problem: StackedProblem, profile: np.ndarray, positions: np.ndarray,
+            strategy: str = 'svd_constrained', epsilon: float = 0.0,
+            picketing: float = 0.0, held: Optional[np.ndarray] = None) -> Prediction:
+    """
+    Return the steady state a controller settles at from a measured profile, by one QP.
+
+    Parameters
+    ----------
+    problem : StackedProblem
+        The scaled stacked problem (:func:`cd_design.stacked.stacked_problem`).
+    profile : numpy.ndarray
+        The measured profile (m,), measurement units, with the actuators at ``positions``.
+    positions : numpy.ndarray
+        The actuator positions u0 (n,), actuator units (absolute, inside the range).
+    strategy : str
+        ``svd_clipping`` (today's Euclidean limits), ``svd_constrained`` (the projection in
+        the scaled mode space) or ``mpc`` (the constrained CD-MPC).
+    epsilon : float
+        SVD controllers: modes with sigma_i > epsilon (units of G_s) are controlled.
+    picketing : float
+        MPC: the weight p of ||D2 x||^2 relative to q s1 (scaled units).
+    held : numpy.ndarray, optional
+        Zones off control (n,), kept at ``positions``.
+
+    Raises
+    ------
+    ValueError
+        For a bad strategy, sizes, epsilon, or a QP the solver did not solve (QpError).
+
+    """
+    if strategy not in STRATEGIES:
+        raise ValueError(f"strategy '{strategy}' is unknown (one of {', '.join(STRATEGIES)})")
+    b = disturbance_rhs(problem, profile, positions)
+    w_u = problem.input_scale
+    x0 = w_u * np.asarray(positions, dtype=float)
+    controlled = (np.ones(problem.svd.sigma.size, bool) if strategy == 'mpc'
+                  else problem.svd.controlled(epsilon))
+    if not np.any(controlled):
+        raise ValueError(f'epsilon {epsilon:g} leaves no controlled mode')
+    hessian, f = _objective(problem, strategy, b, x0, controlled, picketing)
+    scaled = problem.scaled_limits()
+    rows, row_low, row_high = scaled.rows()
+    # At a fixed point u = u_prev: only the range (and held zones) bound, not the move.
+    low = np.where(held, x0, scaled.lower) if held is not None else scaled.lower
+    high = np.where(held, x0, scaled.upper) if held is not None else scaled.upper
+    solver = make_qp_solver('daqp', hessian, rows, 1e-10)
+    x, iterations = solver.solve(f, low, high, row_low, row_high, x0)
+    setpoints = np.clip(x / w_u, problem.limits.lower, problem.limits.upper)
+    predicted = np.asarray(profile, dtype=float) + problem.gain @ (setpoints - positions)
+    tol = 1e-7 * (1.0 + np.abs(setpoints))
+    at_limit = ((np.abs(setpoints - problem.limits.lower) <= tol)
+                | (np.abs(setpoints - problem.limits.upper) <= tol))
+    return Prediction(strategy, setpoints, predicted, at_limit, int(np.count_nonzero(controlled)),
+                      iterations)

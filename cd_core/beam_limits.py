@@ -1,0 +1,152 @@
+"""
+Per-zone limits of a stacked actuator vector of several beams (issue 15, item 1).
+
+The constraint set C of the stacked vector u = (u_1, ..., u_B) is
+
+    lower_j <= u_j <= upper_j,   |u_j - u_prev,j| <= max_move_j,   u_j = u_prev,j (held),
+    |D1 u_b| <= max_bend1_b,     |D2 u_b| <= max_bending_b         (inside each beam b),
+
+with per-zone arrays for the range and the move (absolute positions, e.g. 0..100 %) and bend
+limits that never couple the last zone of one beam with the first of the next. The range and
+move bounds are a box; the bend limits are rows A u of :meth:`ZoneLimits.rows`. The projection
+onto C (Euclidean or in a metric) is a QP and lives in :mod:`cd_control.constrained_svd`; this
+module only describes C. Nothing here imports rclpy or a QP solver.
+"""
+
+from dataclasses import dataclass
+from typing import Optional, Tuple
+
+import numpy as np
+from scipy import sparse
+
+__all__ = ['ZoneLimits']
+
+
+def _difference(n: int, order: int) -> sparse.csr_matrix:
+    if n <= order:
+        return sparse.csr_matrix((0, n))
+    stencil = [[-1.0, 1.0], [1.0, -2.0, 1.0]][order - 1]
+    rows = n - order
+    return sparse.diags([np.full(rows, c) for c in stencil], list(range(order + 1)),
+                        (rows, n)).tocsr()
+
+
+@dataclass(frozen=True, eq=False)
+class ZoneLimits:
+    """
+    The constraint set of a stacked actuator vector, every entry in actuator units.
+
+    Attributes
+    ----------
+    lower, upper : numpy.ndarray
+        Range of each zone, shape (n,) (+-inf where unbounded).
+    max_move : numpy.ndarray
+        Largest change per sample of each zone (n,), > 0 (inf: none).
+    sizes : tuple of int
+        Zones of each beam, in stacking order; they sum to n.
+    max_bend1, max_bending : tuple of float
+        Per beam, the largest |first| and |second| difference inside the beam (inf: none).
+
+    """
+
+    lower: np.ndarray
+    upper: np.ndarray
+    max_move: np.ndarray
+    sizes: Tuple[int, ...]
+    max_bend1: Tuple[float, ...]
+    max_bending: Tuple[float, ...]
+
+    @property
+    def n(self) -> int:
+        """Return the number of zones n."""
+        return int(self.lower.size)
+
+    def validate(self) -> None:
+        """Raise ValueError, saying why, unless the limits describe a non-empty set."""
+        n = self.n
+        if any(np.shape(a) != (n,) for a in (self.upper, self.max_move)) or sum(self.sizes) != n:
+            raise ValueError(f'zone limits: arrays and beam sizes {self.sizes} disagree on n')
+        if len(self.max_bend1) != len(self.sizes) or len(self.max_bending) != len(self.sizes):
+            raise ValueError('zone limits: one bend limit of each order per beam')
+        if np.any(np.isnan(self.lower)) or np.any(np.isnan(self.upper)):
+            raise ValueError('zone limits must not be NaN')
+        if np.any(self.lower > self.upper):
+            raise ValueError('zone limits: a minimum exceeds its maximum')
+        bends = self.max_bend1 + self.max_bending
+        if not (np.all(self.max_move > 0) and all(b > 0 for b in bends)):
+            raise ValueError('zone limits: max_move and the bend limits must be > 0')
+
+    def scaled(self, scale: np.ndarray) -> 'ZoneLimits':
+        """
+        Return the limits of x = scale * u (scale > 0, constant inside each beam).
+
+        Raises
+        ------
+        ValueError
+            When a scale is not positive or varies inside a beam (bend limits would not scale).
+
+        """
+        scale = np.asarray(scale, dtype=float)
+        edges = np.cumsum((0,) + self.sizes)
+        per_beam = [scale[a:b] for a, b in zip(edges[:-1], edges[1:])]
+        if np.any(scale <= 0) or any(np.ptp(s) > 1e-12 * s[0] for s in per_beam if s.size):
+            raise ValueError('a zone scaling must be > 0 and the same inside each beam')
+        first = [float(s[0]) if s.size else 1.0 for s in per_beam]
+        return ZoneLimits(lower=self.lower * scale, upper=self.upper * scale,
+                          max_move=self.max_move * scale, sizes=self.sizes,
+                          max_bend1=tuple(b * f for b, f in zip(self.max_bend1, first)),
+                          max_bending=tuple(b * f for b, f in zip(self.max_bending, first)))
+
+    def rows(self) -> Tuple[sparse.csr_matrix, np.ndarray, np.ndarray]:
+        """Return (A, lower, upper) of the finite bend limits, per beam, as bl <= A u <= bu."""
+        if '_rows' not in self.__dict__:
+            object.__setattr__(self, '_rows', self._make_rows())
+        return self.__dict__['_rows']
+
+    def _make_rows(self) -> Tuple[sparse.csr_matrix, np.ndarray, np.ndarray]:
+        blocks, lows, highs = [], [], []
+        start = 0
+        for size, bend1, bending in zip(self.sizes, self.max_bend1, self.max_bending):
+            for order, limit in ((1, bend1), (2, bending)):
+                if np.isfinite(limit) and size > order:
+                    local = _difference(size, order)
+                    blocks.append(sparse.hstack([sparse.csr_matrix((local.shape[0], start)),
+                                                 local, sparse.csr_matrix(
+                                                     (local.shape[0], self.n - start - size))]))
+                    lows.append(np.full(local.shape[0], -limit))
+                    highs.append(np.full(local.shape[0], limit))
+            start += size
+        if not blocks:
+            return sparse.csr_matrix((0, self.n)), np.zeros(0), np.zeros(0)
+        return sparse.vstack(blocks).tocsr(), np.concatenate(lows), np.concatenate(highs)
+
+    def clip_range(self, u: np.ndarray) -> np.ndarray:
+        """Return u clipped to the zones' ranges."""
+        return np.asarray(np.clip(u, self.lower, self.upper))
+
+    def box(self, previous: np.ndarray,
+            held: Optional[np.ndarray] = None) -> Tuple[np.ndarray, np.ndarray]:
+        """Return (lower, upper) of range, move and held zones given ``previous``."""
+        previous = np.asarray(previous, dtype=float)
+        low = np.maximum(self.lower, previous - self.max_move)
+        high = np.minimum(self.upper, previous + self.max_move)
+        high = np.maximum(high, low)  # outside the range: move towards it as fast as allowed
+        if held is not None:
+            low, high = np.where(held, previous, low), np.where(held, previous, high)
+        return low, high
+
+    def admits(self, requested: np.ndarray, previous: np.ndarray,
+               held: Optional[np.ndarray] = None) -> bool:
+        """Return True when ``requested`` meets every limit as it is (strict, NaN never)."""
+        requested = np.asarray(requested, dtype=float)
+        low, high = self.box(previous, held)
+        if not (np.all(requested >= low) and np.all(requested <= high)):
+            return False
+        moving = np.abs(requested - previous)
+        if np.any((moving >= self.max_move * (1.0 - 1e-12)) & (moving > 0)):
+            return False  # a move at its limit binds
+        rows, bl, bu = self.rows()
+        if rows.shape[0] == 0:
+            return bool(np.all(np.isfinite(requested)))
+        values = rows @ requested
+        return bool(np.all(values >= bl) and np.all(values <= bu))

@@ -1,0 +1,146 @@
+"""
+The SVD design of a stacked multi-beam problem: scaling, then the SVD (issue 15, item 2).
+
+The stacked plant y = G u + d (:mod:`cd_core.beams`) mixes units (moisture in %, weight in
+g/m^2; actuators in %, mm, kW) and resolutions (14 wide zones next to 91 narrow ones). Before
+the SVD it is scaled,
+
+    G_s = W_y G W_u^-1,   y_s = W_y y,   x = W_u u,
+
+with diagonal W_y and W_u chosen as follows.
+
+- Outputs: bin k of measurement p gets w_y = weight_p / sqrt(N_p) on the sheet (N_p on-sheet
+  bins) and 0 off the sheet. Then ||W_y (y - t)||^2 = sum_p weight_p^2 var_p + bias terms: each
+  property counts by its weight per unit of the property (set weight_p = 1 / the 2-sigma one
+  would accept, to trade % of moisture against g/m^2), not by how many bins its scanner has, and
+  off-sheet bins, which no actuator reaches, count not at all.
+- Inputs: zone j of beam b gets w_u = 1 / span_b, the beam's mean range (maximum - minimum) over
+  its bounded zones (1 for an unbounded beam). A move then counts as a fraction of what the
+  beam can do. This is the metric the controller's limits projection and the epsilon cut act in:
+  without it a beam in kW would swamp one in %. The spatial resolution is deliberately not
+  scaled away: a wide zone moves more sheet per fraction of its range, so its columns of G_s
+  are larger and the top (low spatial frequency) modes use mostly the coarse beam, the fine
+  modes the narrow zones, which is how the two beams should share the work.
+
+The per-mode robust design is then today's (:func:`cd_design.design.compute_design`) on G_s when
+every pair has the same dynamics p(s) (the paper's per-mode problem, eq. 25-31). When pairs
+differ the stacked plant is not p(s) G: :meth:`cd_core.beams.BeamModel.common_dynamics`
+refuses it with the pairs' dynamics in the message, rather than design for the wrong plant.
+"""
+
+from dataclasses import dataclass
+import hashlib
+from typing import Any, Mapping, Optional, Tuple
+
+from cd_core.beam_limits import ZoneLimits
+from cd_core.beams import BeamModel
+from cd_design.svd import plant_svd, PlantSvd
+import numpy as np
+
+__all__ = ['StackedPlant', 'StackedProblem', 'stacked_design', 'stacked_problem']
+
+
+@dataclass(frozen=True, eq=False)
+class StackedProblem:
+    """
+    The scaled stacked problem of a :class:`cd_core.beams.BeamModel`.
+
+    Attributes
+    ----------
+    gain : numpy.ndarray
+        G (m x n), measurement units per actuator unit, unscaled.
+    output_scale, input_scale : numpy.ndarray
+        The diagonals w_y (m,) and w_u (n,).
+    svd : PlantSvd
+        The economy SVD of G_s = W_y G W_u^-1.
+    limits : ZoneLimits
+        The actuator limits in actuator units.
+    target : numpy.ndarray
+        The stacked target profile t (m,).
+
+    """
+
+    gain: np.ndarray
+    output_scale: np.ndarray
+    input_scale: np.ndarray
+    svd: PlantSvd
+    limits: ZoneLimits
+    target: np.ndarray
+
+    @property
+    def scaled_gain(self) -> np.ndarray:
+        """Return G_s = W_y G W_u^-1 (m x n)."""
+        return np.asarray(self.output_scale[:, None] * self.gain / self.input_scale[None, :])
+
+    def scaled_limits(self) -> ZoneLimits:
+        """Return the limits of x = W_u u."""
+        return self.limits.scaled(self.input_scale)
+
+
+def _input_scale(model: BeamModel) -> np.ndarray:
+    scales = []
+    for beam in model.beams:
+        span = beam.span[np.isfinite(beam.span) & (beam.span > 0)]
+        scales.append(np.full(beam.n_zones, 1.0 / float(np.mean(span)) if span.size else 1.0))
+    return np.concatenate(scales)
+
+
+def _output_scale(model: BeamModel) -> np.ndarray:
+    scales = []
+    for meas in model.measurements:
+        n_on = meas.last - meas.first + 1
+        scales.append(np.where(meas.on_sheet, meas.weight / np.sqrt(n_on), 0.0))
+    return np.concatenate(scales)
+
+
+def stacked_problem(model: BeamModel) -> StackedProblem:
+    """Return the scaled stacked problem of ``model`` (the scaling of the module docstring)."""
+    gain = model.interaction_matrix()
+    w_y, w_u = _output_scale(model), _input_scale(model)
+    svd = plant_svd(w_y[:, None] * gain / w_u[None, :])
+    return StackedProblem(gain=gain, output_scale=w_y, input_scale=w_u, svd=svd,
+                          limits=model.limits(), target=model.target())
+
+
+@dataclass(frozen=True, eq=False)
+class StackedPlant:
+    """
+    The scaled stacked plant in the form :func:`cd_design.design.compute_design` designs for.
+
+    ``interaction_matrix()`` is G_s; theta and tau are the pairs' common dynamics.
+    """
+
+    name: str
+    scaled_gain: np.ndarray
+    theta_s: float
+    tau_s: float
+
+    def interaction_matrix(self) -> np.ndarray:
+        """Return G_s (m x n)."""
+        return self.scaled_gain
+
+    def fingerprint(self) -> str:
+        """Return a SHA-256 hex digest of G_s, theta and tau."""
+        digest = hashlib.sha256(np.ascontiguousarray(self.scaled_gain).tobytes())
+        digest.update(np.array([self.theta_s, self.tau_s]).tobytes())
+        return digest.hexdigest()
+
+
+def stacked_design(model: BeamModel,
+                   params: Optional[Mapping[str, Any]] = None) -> Tuple[Any, StackedProblem]:
+    """
+    Return (design, problem): the robust per-mode design of the scaled stacked plant.
+
+    Raises
+    ------
+    cd_core.model.ModelError
+        When the pairs' dynamics differ (see the module docstring).
+    ValueError
+        For design parameters :func:`cd_design.design.compute_design` refuses.
+
+    """
+    from cd_design.design import compute_design  # the mu machinery only when designing
+    theta, tau = model.common_dynamics()
+    problem = stacked_problem(model)
+    plant = StackedPlant(model.name, problem.scaled_gain, theta, tau)
+    return compute_design(plant, params), problem
