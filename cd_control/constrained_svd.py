@@ -199,6 +199,9 @@ class ConstraintAwareSvdController(SvdController):
         # near-static plant sampled slowly (tau 1 s, T 30 s) C B / D ~ 144 > 2, and the
         # conditioned controller A - B C / D is unstable (its zero lies outside |z| = 1).
         modes, on = self._modes, self._controlled
+        if not self.anti_windup:  # only to show what windup does
+            modes.advance(np.where(on, error, 0.0))
+            return
         excess = np.where(on, realized - command, 0.0)
         c = modes.c
         norm2 = np.einsum('cq,cq->c', c, c)

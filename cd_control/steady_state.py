@@ -46,6 +46,7 @@ __all__ = ['Prediction', 'STRATEGIES', 'disturbance_rhs', 'predict']
 #: Controllers whose steady state :func:`predict` computes.
 STRATEGIES = ('svd_clipping', 'svd_constrained', 'mpc')
 _TIE_BREAK = 1e-6
+_MPC_REGULARIZATION = 1e-10
 
 
 @dataclass(frozen=True, eq=False)
@@ -109,7 +110,7 @@ def _objective(problem: StackedProblem, strategy: str, b: np.ndarray, x0: np.nda
     if strategy == 'mpc':
         g_s = problem.scaled_gain
         d2 = _second_differences(problem.limits)
-        delta = _TIE_BREAK * float(svd.sigma[0]) ** 2
+        delta = _MPC_REGULARIZATION * float(svd.sigma[0]) ** 2  # only for a rank-deficient G
         hessian = g_s.T @ g_s + picketing * (d2.T @ d2).toarray() + delta * np.eye(n)
         return hessian, -(g_s.T @ b + delta * x0)
     if strategy == 'svd_clipping':

@@ -66,7 +66,8 @@ class Measurement:
     One measured property: ``n_bins`` bins, the sheet on bins ``first..last`` (0-based).
 
     ``target`` (n_bins,) in ``units``; ``weight`` scales the property in the stacked problem
-    (per unit of the property, see :mod:`cd_design.stacked`).
+    (per unit of the property, see :mod:`cd_design.stacked`); ``bin_width_mm`` (optional)
+    places the bins across the machine for plots.
     """
 
     name: str
@@ -76,6 +77,7 @@ class Measurement:
     last: int
     target: np.ndarray
     weight: float
+    bin_width_mm: Optional[float] = None
 
     @property
     def on_sheet(self) -> np.ndarray:
@@ -231,6 +233,7 @@ def _measurement(cfg: Mapping[str, Any], index: int) -> Measurement:
         sheet = cfg.get('sheet', [0, n - 1])
         first, last = int(sheet[0]), int(sheet[1])
         weight = float(cfg.get('weight', 1.0))
+        width = None if cfg.get('bin_width_mm') is None else float(cfg['bin_width_mm'])
     except (KeyError, TypeError, ValueError, IndexError) as err:
         raise ModelError(f'{where} lacks or mangles {err} (needs name, n_bins; sheet is '
                          '[first, last] 0-based bins)') from err
@@ -239,10 +242,12 @@ def _measurement(cfg: Mapping[str, Any], index: int) -> Measurement:
         raise ModelError(f'{where}: the sheet [{first}, {last}] must lie inside bins 0..{n - 1}')
     if not (np.isfinite(weight) and weight > 0):
         raise ModelError(f'{where}: weight must be finite and > 0, got {weight}')
+    if width is not None and not (np.isfinite(width) and width > 0):
+        raise ModelError(f'{where}: bin_width_mm must be a positive length')
     target = _per_zone(cfg, 'target', n, 0.0, where)
     if not np.all(np.isfinite(target)):
         raise ModelError(f'{where}: target must be finite')
-    return Measurement(name, n, str(cfg.get('units', '')), first, last, target, weight)
+    return Measurement(name, n, str(cfg.get('units', '')), first, last, target, weight, width)
 
 
 def _response_function(cfg: Mapping[str, Any], where: str):
@@ -350,7 +355,8 @@ def _legacy(cfg: Mapping[str, Any]) -> BeamModel:
     n, m = single.n_actuators, single.n_lanes
     beam = Beam('actuators', n, single.units.actuator, np.full(n, -np.inf), np.full(n, np.inf),
                 np.full(n, np.inf), np.inf, np.inf)
-    meas = Measurement('profile', m, single.units.measurement, 0, m - 1, np.zeros(m), 1.0)
+    meas = Measurement('profile', m, single.units.measurement, 0, m - 1, np.zeros(m), 1.0,
+                       single.units.lane_width_mm)
     pair = Pair(meas.name, beam.name, np.array(single.interaction_matrix()), single.theta_s,
                 single.tau_s)
     return BeamModel(single.name, (beam,), (meas,), (pair,))

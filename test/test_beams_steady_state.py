@@ -1,0 +1,185 @@
+"""
+Steady-state prediction against closed loops, constraint-aware SVD against CD-MPC (issue 15).
+
+Cases (test/beam_cases.py): one beam, two beams of very different resolution (91 + 14 zones on
+466 bins, the issue's structure) and two measurements sharing a beam, each with a profile that
+drives about a third of the zones to a limit. References: closed loops simulated sample by
+sample (plant and controller, no prediction code), the existing constrained CD-MPC core
+(cd_control.mpc.CdMpc, Hp = 20, Hu = 1) run closed loop, and scipy's bounded least squares
+(lsq_linear, BVLS), an independent solver of the constrained least squares.
+"""
+
+from beam_cases import (case_model, case_profile, closed_loop, controller,  # noqa: I100
+                        one_beam_cfg, two_sigma_on_sheet)
+from cd_control.controller import SvdController
+from cd_control.mpc import CdMpc, MpcConfig
+from cd_control.steady_state import predict
+from cd_core.beams import beam_model_from_dict
+from cd_core.limits import ActuatorLimits
+from cd_design.siso import imc_mode_bank, imc_parameters
+from cd_design.stacked import stacked_problem
+import numpy as np
+import pytest
+from scipy.optimize import lsq_linear
+
+CASES = ['one_beam', 'two_beams', 'shared_beam']
+#: Samples of the closed loops: the slowest case settles to 1e-9 within about 300.
+SAMPLES = 400
+
+
+def _case(name):
+    model = case_model(name)
+    problem = stacked_problem(model)
+    profile, u0 = case_profile(model)
+    return model, problem, profile, u0
+
+
+def _mpc_closed_loop(model, problem, profile, u0, samples=300):
+    """Run the existing CdMpc on the output-weighted plant W_y G; return the last profile."""
+    gain = problem.output_scale[:, None] * problem.gain
+    mpc = CdMpc(gain, 1.0, 30.0, 0, ActuatorLimits(0.0, 100.0, max_move=20.0),
+                MpcConfig(horizon=20, move_weight=1e-4 * float(np.max(gain)) ** 2 * 450))
+    disturbance = profile - problem.gain @ u0
+    mpc.start(u0)
+    x = u0.copy()
+    for _ in range(samples):
+        step = mpc.update(problem.output_scale * (disturbance + problem.gain @ x))
+        assert not step.held, step.reason
+        x = step.setpoints
+    return disturbance + problem.gain @ x, x
+
+
+@pytest.mark.parametrize('name', CASES)
+def test_a_third_of_the_zones_end_at_a_limit(name):
+    """The premise of the cases: 25 % to 40 % of the zones at a limit under the MPC."""
+    _, problem, profile, u0 = _case(name)
+    at_limit = predict(problem, profile, u0, 'mpc').at_limit
+    assert 0.25 <= np.mean(at_limit) <= 0.40
+
+
+@pytest.mark.parametrize('metric,strategy', [('euclidean', 'svd_clipping'),
+                                             ('modes', 'svd_constrained')])
+@pytest.mark.parametrize('name', CASES)
+def test_prediction_agrees_with_the_closed_loop(name, metric, strategy):
+    """The QP's steady state is where the loop settles: 2-sigma within 2 % (the issue)."""
+    model, problem, profile, u0 = _case(name)
+    predicted = predict(problem, profile, u0, strategy)
+    final, setpoints = closed_loop(problem, controller(problem, metric), profile, u0, SAMPLES)
+    np.testing.assert_allclose(two_sigma_on_sheet(model, predicted.profile),
+                               two_sigma_on_sheet(model, final), rtol=0.02)
+    # All modes controlled: the fixed point is unique, so the setpoints agree too (% units).
+    np.testing.assert_allclose(predicted.setpoints, setpoints, rtol=0, atol=1e-3)
+
+
+def test_prediction_with_epsilon_agrees_with_the_closed_loop():
+    """With epsilon 5 % of sigma_max (91 of 105 modes) the 2-sigma agrees within 2 % too."""
+    model, problem, profile, u0 = _case('two_beams')
+    epsilon = 0.05 * problem.svd.sigma[0]
+    for metric, strategy in (('euclidean', 'svd_clipping'), ('modes', 'svd_constrained')):
+        predicted = predict(problem, profile, u0, strategy, epsilon=epsilon)
+        assert predicted.n_controlled == 91
+        final, _ = closed_loop(problem, controller(problem, metric, epsilon), profile, u0,
+                               SAMPLES)
+        np.testing.assert_allclose(two_sigma_on_sheet(model, predicted.profile),
+                                   two_sigma_on_sheet(model, final), rtol=0.02)
+
+
+def test_prediction_with_bend_limits_agrees_with_the_closed_loop():
+    """Second-order bend limits (rows of the QP) active: prediction and loop agree."""
+    cfg = one_beam_cfg()
+    cfg['beams'][0].update(max_bending=8.0, max_move=20.0)
+    model = beam_model_from_dict(cfg)
+    problem = stacked_problem(model)
+    profile, u0 = case_profile(model)
+    for metric, strategy in (('euclidean', 'svd_clipping'), ('modes', 'svd_constrained')):
+        predicted = predict(problem, profile, u0, strategy)
+        assert np.max(np.abs(np.diff(predicted.setpoints, 2))) == pytest.approx(8.0, rel=1e-6)
+        final, setpoints = closed_loop(problem, controller(problem, metric), profile, u0,
+                                       SAMPLES)
+        np.testing.assert_allclose(two_sigma_on_sheet(model, predicted.profile),
+                                   two_sigma_on_sheet(model, final), rtol=0.02)
+        np.testing.assert_allclose(predicted.setpoints, setpoints, rtol=0, atol=1e-3)
+
+
+@pytest.mark.parametrize('name', CASES)
+def test_mpc_prediction_is_the_bounded_least_squares(name):
+    """The MPC's steady state is the weighted bounded least squares (scipy BVLS)."""
+    _, problem, profile, u0 = _case(name)
+    predicted = predict(problem, profile, u0, 'mpc')
+    weighted = problem.output_scale[:, None] * problem.gain
+    rhs = problem.output_scale * (problem.target - profile + problem.gain @ u0)
+    reference = lsq_linear(weighted, rhs, bounds=(0.0, 100.0), method='bvls', tol=1e-12).x
+    np.testing.assert_allclose(predicted.setpoints, reference, rtol=0, atol=1e-3)
+
+
+@pytest.mark.parametrize('name', CASES)
+def test_constraint_aware_svd_within_ten_percent_of_mpc(name):
+    """Constraint-aware SVD's closed loop within 10 % of the CdMpc closed loop's 2-sigma."""
+    model, problem, profile, u0 = _case(name)
+    svd_final, _ = closed_loop(problem, controller(problem, 'modes'), profile, u0, SAMPLES)
+    mpc_final, _ = _mpc_closed_loop(model, problem, profile, u0)
+    svd_2s, mpc_2s = two_sigma_on_sheet(model, svd_final), two_sigma_on_sheet(model, mpc_final)
+    assert np.all(svd_2s <= 1.10 * mpc_2s)
+    # The MPC's closed loop settles where the prediction says (its move weight is tiny).
+    np.testing.assert_allclose(two_sigma_on_sheet(model, predict(problem, profile, u0,
+                                                                 'mpc').profile), mpc_2s,
+                               rtol=0.02)
+
+
+def test_clipping_svd_is_worse_on_two_beams():
+    """Two beams, cond ~180: clipping ends 1.5 x the MPC's 2-sigma, constraint-aware at it."""
+    model, problem, profile, u0 = _case('two_beams')
+    before = two_sigma_on_sheet(model, profile)[0]
+    clipped = two_sigma_on_sheet(model, predict(problem, profile, u0, 'svd_clipping').profile)
+    aware = two_sigma_on_sheet(model, predict(problem, profile, u0, 'svd_constrained').profile)
+    mpc = two_sigma_on_sheet(model, predict(problem, profile, u0, 'mpc').profile)
+    assert clipped[0] > 1.4 * mpc[0]
+    assert aware[0] <= 1.001 * mpc[0] < 0.5 * before
+
+
+def test_bumpless_start_and_no_limit_is_todays_controller():
+    """Started at u0 the first setpoints are u0; with no limit active it is SvdController."""
+    _, problem, profile, _ = _case('two_beams')
+    u0 = np.full(105, 50.0)  # mid-range: a small correction binds no limit
+    w_y, w_u, svd = problem.output_scale, problem.input_scale, problem.svd
+    aware = controller(problem, 'modes')
+    plain = SvdController(svd.u, svd.v, imc_mode_bank(imc_parameters('pi', 60.0, 0.0, 1.0),
+                                                      svd.sigma, aware.controlled, 30.0),
+                          aware.controlled)
+    for ctl in (aware, plain):
+        ctl.set_target(w_y * problem.target)
+        ctl.start(w_u * u0)
+    on_target = aware.update(w_y * problem.target)  # no error: the actuators stay put
+    np.testing.assert_allclose(on_target.setpoints, w_u * u0, rtol=0, atol=1e-13)
+    plain.update(w_y * problem.target)
+    small = 0.02 * profile  # a correction well inside the limits
+    for _ in range(5):
+        a, p = aware.update(w_y * small), plain.update(w_y * small)
+        assert not a.saturated.any()
+        np.testing.assert_allclose(a.setpoints, p.setpoints, rtol=0, atol=1e-12)
+
+
+def _recovery(anti_windup):
+    """Saturate 300 samples on 3 x the profile, then a reachable one: 2-sigma per sample."""
+    model, problem, profile, u0 = _case('two_beams')
+    w_y, w_u, gain = problem.output_scale, problem.input_scale, problem.gain
+    ctl = controller(problem, 'modes')
+    ctl.anti_windup = anti_windup
+    ctl.set_target(w_y * problem.target)
+    ctl.start(w_u * u0)
+    x, history = u0.copy(), []
+    for k in range(330):
+        disturbance = (3.0 if k < 300 else 0.02) * profile - gain @ u0
+        x = ctl.update(w_y * (disturbance + gain @ x)).setpoints / w_u
+        history.append(two_sigma_on_sheet(model, disturbance + gain @ x)[0])
+    return np.array(history[300:]), 2 * np.std(0.02 * profile[model.on_sheet()])
+
+
+def test_windup_free_recovery_after_long_saturation():
+    """After 300 saturated samples the loop recovers at once; without anti-windup it does not."""
+    with_aw, start = _recovery(True)
+    without, _ = _recovery(False)
+    # Measured: 0.013 % (with) against 0.60 % (without) ten samples after the switch, from
+    # 1.05 % on the first; the reachable profile is corrected to under a tenth of its 2-sigma.
+    assert with_aw[10] < 0.05 * with_aw[0] and with_aw[-1] < 0.1 * start
+    assert without[10] > 0.5 * without[0]
