@@ -19,6 +19,7 @@ CONSOLE_SCRIPTS = [
     'cd_monitor = cd_control.monitor_node:main',
     'bump_test = cd_control.bump_test_node:main',
     'identify = cd_control.identify_cli:main',
+    'predict = cd_control.predict:main',
 ]
 
 setup(

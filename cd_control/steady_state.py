@@ -33,15 +33,18 @@ the same scaled coordinates. Each prediction is one QP (daqp), not a simulation.
 """
 
 from dataclasses import dataclass
-from typing import Optional
+from typing import Optional, Tuple
 
 from cd_control.qp_solvers import make_qp_solver
 from cd_core.beam_limits import ZoneLimits
+from cd_core.beams import BeamModel
+from cd_core.metrics import two_sigma
 from cd_design.stacked import StackedProblem
 import numpy as np
 from scipy import sparse
 
-__all__ = ['Prediction', 'STRATEGIES', 'disturbance_rhs', 'predict']
+__all__ = ['Prediction', 'STRATEGIES', 'best_epsilon', 'disturbance_rhs', 'epsilon_candidates',
+           'predict', 'weighted_two_sigma']
 
 #: Controllers whose steady state :func:`predict` computes.
 STRATEGIES = ('svd_clipping', 'svd_constrained', 'mpc')
@@ -188,3 +191,60 @@ def predict(problem: StackedProblem, profile: np.ndarray, positions: np.ndarray,
                 | (np.abs(setpoints - problem.limits.upper) <= tol))
     return Prediction(strategy, setpoints, predicted, at_limit, int(np.count_nonzero(controlled)),
                       iterations)
+
+
+def weighted_two_sigma(model: BeamModel, profile: np.ndarray) -> Tuple[np.ndarray, float]:
+    """
+    Return (each measurement's on-sheet 2-sigma, their combination).
+
+    The combination is sqrt(sum_p (weight_p 2-sigma_p)^2): the figure the stacked problem's
+    output scaling trades the properties by (one measurement: weight times its 2-sigma).
+    """
+    values = np.array([two_sigma(profile[s][m.on_sheet]) for s, m in
+                       zip(model.measurement_slices(), model.measurements)])
+    weights = np.array([m.weight for m in model.measurements])
+    return values, float(np.sqrt(np.sum((weights * values) ** 2)))
+
+
+def epsilon_candidates(sigma: np.ndarray, stride: int = 1) -> np.ndarray:
+    """
+    Return one epsilon per number of controlled modes k (every ``stride``-th, and k = r).
+
+    epsilon_k lies halfway between sigma_k and sigma_(k+1) (0 for all r modes), so that exactly
+    k modes have sigma_i > epsilon_k.
+    """
+    sigma = np.asarray(sigma, dtype=float)
+    r = sigma.size
+    counts = sorted(set(range(stride, r, stride)) | {r})
+    return np.array([0.5 * (sigma[k - 1] + sigma[k]) if k < r else 0.0 for k in counts])
+
+
+def best_epsilon(model: BeamModel, problem: StackedProblem, profile: np.ndarray,
+                 positions: np.ndarray, strategy: str = 'svd_clipping',
+                 stride: int = 4) -> Tuple[float, Prediction, np.ndarray]:
+    """
+    Return (epsilon, its prediction, table): the epsilon of the best predicted 2-sigma.
+
+    The number of modes k is searched on every ``stride``-th count, then every count within
+    ``stride`` of the best (a coarse-to-fine search: the 2-sigma against k is not unimodal
+    everywhere, but varies slowly at this scale). ``table`` has rows (k, epsilon, combined
+    2-sigma) of every k evaluated, sorted by k.
+    """
+    sigma = problem.svd.sigma
+    tried = {}
+
+    def evaluate(epsilon: float) -> None:
+        result = predict(problem, profile, positions, strategy, epsilon=epsilon)
+        tried[result.n_controlled] = (epsilon, weighted_two_sigma(model, result.profile)[1],
+                                      result)
+
+    for epsilon in epsilon_candidates(sigma, stride):
+        evaluate(float(epsilon))
+    best_k = min(tried, key=lambda k: tried[k][1])
+    every = epsilon_candidates(sigma, 1)  # index k - 1 holds epsilon_k
+    for k in range(max(1, best_k - stride + 1), min(sigma.size, best_k + stride - 1) + 1):
+        if k not in tried:
+            evaluate(float(every[k - 1]))
+    best_k = min(tried, key=lambda k: tried[k][1])
+    table = np.array([(k, tried[k][0], tried[k][1]) for k in sorted(tried)])
+    return tried[best_k][0], tried[best_k][2], table
