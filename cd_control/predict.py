@@ -89,8 +89,8 @@ def read_vector(path: Path, size: int, what: str) -> np.ndarray:
 
 
 def _per_beam(model: BeamModel, mask: np.ndarray) -> Dict[str, int]:
-    return {b.name: int(np.count_nonzero(mask[s])) for s, b in zip(model.beam_slices(),
-                                                                     model.beams)}
+    slices = model.beam_slices()
+    return {b.name: int(np.count_nonzero(mask[s])) for s, b in zip(slices, model.beams)}
 
 
 def _summary(model: BeamModel, problem: StackedProblem, profile: np.ndarray,

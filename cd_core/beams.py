@@ -422,8 +422,9 @@ def zone_positions(model: BeamModel, positions: Optional[np.ndarray] = None) -> 
     """Return the starting positions: ``positions`` checked, or mid-range (0 if unbounded)."""
     limits = model.limits()
     if positions is None:
-        middle = 0.5 * (limits.lower + limits.upper)
-        return np.where(np.isfinite(middle), middle, np.clip(0.0, limits.lower, limits.upper))
+        bounded = np.isfinite(limits.lower) & np.isfinite(limits.upper)
+        middle = 0.5 * (np.where(bounded, limits.lower, 0.0) + np.where(bounded, limits.upper, 0.0))
+        return np.where(bounded, middle, np.clip(0.0, limits.lower, limits.upper))
     positions = np.asarray(positions, dtype=float)
     if positions.shape != (model.n_zones,) or not np.all(np.isfinite(positions)):
         raise ModelError(f'positions must be {model.n_zones} finite values (all beams stacked), '

@@ -1,0 +1,130 @@
+"""
+The ``predict`` executable (issue 15, item 3): its report, its files, bad input refused.
+
+Reference values: 2-sigma before computed here with numpy from the profile file; the steady
+states from the core (cd_control.steady_state, checked against closed loops in
+test_beams_steady_state.py); without limits the least-squares residual over all modes
+(cd_core.metrics.best_achievable, an independent projection).
+"""
+
+import json
+import subprocess
+
+from beam_cases import case_model, case_profile  # noqa: I100 - test folder helper
+from cd_control.predict import main
+from cd_control.steady_state import predict
+from cd_core.beams import load_beam_model
+from cd_core.metrics import best_achievable
+from cd_design.stacked import stacked_problem
+import numpy as np
+import pytest
+from test_installed import installed, installed_env  # noqa: I100 - test folder helper
+
+
+@pytest.fixture(name='files')
+def fixture_files(tmp_path):
+    """Write the two-beam case's profile (.npy) and positions (text) into tmp_path."""
+    model = case_model('two_beams')
+    profile, u0 = case_profile(model)
+    np.save(tmp_path / 'profile.npy', profile)
+    np.savetxt(tmp_path / 'positions.txt', u0)
+    return tmp_path, profile, u0
+
+
+def test_report_of_the_two_beam_case(files, capsys):
+    """The JSON holds 2-sigma before/after, zones at a limit, the best epsilon; files exist."""
+    folder, profile, u0 = files
+    out = folder / 'report'
+    assert main(['moisture_two_beams', '--profile', str(folder / 'profile.npy'), '--positions',
+                 str(folder / 'positions.txt'), '--projection', 'modes', '--out',
+                 str(out)]) == 0
+    summary = json.loads((out / 'prediction.json').read_text())
+    model = load_beam_model('moisture_two_beams')
+    sheet = model.on_sheet()
+    measured = summary['measurements'][0]
+    assert measured['two_sigma_before'] == pytest.approx(2 * np.std(profile[sheet]), rel=1e-12)
+    core = predict(stacked_problem(model), profile, u0, 'svd_constrained')
+    assert measured['two_sigma_after'] == pytest.approx(2 * np.std(core.profile[sheet]),
+                                                        rel=1e-9)
+    assert measured['two_sigma_mpc'] == pytest.approx(measured['two_sigma_after'], rel=1e-3)
+    assert sum(summary['zones_at_limit'].values()) == int(np.count_nonzero(core.at_limit))
+    offer = summary['best_epsilon']
+    searched = [row['two_sigma'] for row in offer['searched']]
+    assert offer['combined_two_sigma_after'] == min(searched)
+    np.testing.assert_allclose(np.loadtxt(out / 'setpoints.csv', delimiter=','),
+                               core.setpoints, rtol=0, atol=1e-9)
+    for name in ('profiles.png', 'setpoints.png', 'profile_after.csv'):
+        assert (out / name).stat().st_size > 0
+    printed = capsys.readouterr().out
+    assert 'devronizer' in printed and 'best epsilon' in printed
+
+
+def test_clipping_and_mpc_reports(files, capsys):
+    """Today's clipping SVD is predicted worse than the MPC; --controller mpc reports it."""
+    folder, _, _ = files
+    common = ['moisture_two_beams', '--profile', str(folder / 'profile.npy'), '--positions',
+              str(folder / 'positions.txt'), '--no-plots']
+    assert main(common + ['--out', str(folder / 'svd')]) == 0
+    assert main(common + ['--controller', 'mpc', '--out', str(folder / 'mpc')]) == 0
+    svd = json.loads((folder / 'svd' / 'prediction.json').read_text())
+    mpc = json.loads((folder / 'mpc' / 'prediction.json').read_text())
+    assert svd['strategy'] == 'svd_clipping' and mpc['strategy'] == 'mpc'
+    assert not (folder / 'svd' / 'profiles.png').exists()
+    after = svd['measurements'][0]['two_sigma_after']
+    assert after > 1.4 * mpc['measurements'][0]['two_sigma_after']
+    assert svd['best_epsilon']['combined_two_sigma_after'] < after
+
+
+def test_single_beam_model_without_limits_is_least_squares(tmp_path):
+    """paper_machine has no limits in its file: the prediction is the least-squares residual."""
+    model = load_beam_model('paper_machine')
+    profile = np.sin(np.arange(650) / 20.0) + 0.1 * np.cos(np.arange(650) / 3.0)
+    np.savetxt(tmp_path / 'profile.txt', profile)
+    assert main(['paper_machine', '--profile', str(tmp_path / 'profile.txt'), '--out',
+                 str(tmp_path / 'out'), '--no-plots']) == 0
+    summary = json.loads((tmp_path / 'out' / 'prediction.json').read_text())
+    residual = best_achievable(profile, np.linalg.svd(model.interaction_matrix(),
+                                                      full_matrices=False)[0])
+    assert summary['measurements'][0]['two_sigma_after'] == pytest.approx(
+        2 * np.std(residual), rel=1e-6)
+    assert summary['zones_at_limit'] == {'actuators': 0}
+
+
+@pytest.mark.parametrize('change,reason', [
+    (lambda f: np.save(f / 'profile.npy', np.zeros(465)), '465 values, the model needs 466'),
+    (lambda f: np.savetxt(f / 'positions.txt', np.full(105, 120.0)), 'outside the actuator'),
+    (lambda f: (f / 'positions.txt').write_text('a b c\n'), 'cannot read positions'),
+])
+def test_bad_files_refused_with_one_line(files, capsys, change, reason):
+    """A bad profile or positions file: exit 2, one line naming it, nothing written."""
+    folder, _, _ = files
+    change(folder)
+    code = main(['moisture_two_beams', '--profile', str(folder / 'profile.npy'),
+                 '--positions', str(folder / 'positions.txt'), '--out', str(folder / 'out')])
+    err = capsys.readouterr().err
+    assert code == 2 and reason in err and err.count('\n') == 1
+    assert not (folder / 'out').exists()
+
+
+def test_bad_arguments_exit_two(files, capsys):
+    """An unknown model and a missing --profile give exit 2 and one line."""
+    folder, _, _ = files
+    assert main(['no_such_machine', '--profile', str(folder / 'profile.npy')]) == 2
+    assert 'no_such_machine' in capsys.readouterr().err
+    with pytest.raises(SystemExit) as stop:
+        main(['moisture_two_beams'])
+    assert stop.value.code == 2
+
+
+def test_installed_predict_runs(files):
+    """The colcon-installed ``predict`` answers --help and runs with --ros-args."""
+    folder, _, _ = files
+    done = subprocess.run([installed('predict'), '--help'], capture_output=True, text=True,
+                          timeout=60, env=installed_env())
+    assert done.returncode == 0 and 'usage' in done.stdout.lower()
+    done = subprocess.run([installed('predict'), 'moisture_two_beams', '--profile',
+                           str(folder / 'profile.npy'), '--positions',
+                           str(folder / 'positions.txt'), '--ros-args', '-p', 'x:=1'],
+                          capture_output=True, text=True, timeout=60, env=installed_env())
+    assert done.returncode == 0, done.stderr
+    assert 'zones at a limit' in done.stdout
