@@ -196,8 +196,8 @@ class ConstraintAwareSvdController(SvdController):
         # Tracking anti-windup: shift each cut mode's state along C so that its output, with
         # this sample's error, equals the realized position; then integrate the plain error.
         # Hanus' conditioning e + (v_r - v) / D moves the state by (C B / D) (v_r - v): for a
-        # near-static plant sampled slowly (tau 1 s, T 30 s) C B / D ~ 144 > 2, and the
-        # conditioned controller A - B C / D is unstable (its zero lies outside |z| = 1).
+        # near-static plant sampled slowly (tau 1 s, T 30 s) C B / D = T / tau = 30 > 2, and
+        # the conditioned controller A - B C / D = -29 is unstable (its zero is outside |z| = 1).
         modes, on = self._modes, self._controlled
         if not self.anti_windup:  # only to show what windup does
             modes.advance(np.where(on, error, 0.0))

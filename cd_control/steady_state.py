@@ -221,30 +221,29 @@ def epsilon_candidates(sigma: np.ndarray, stride: int = 1) -> np.ndarray:
 
 def best_epsilon(model: BeamModel, problem: StackedProblem, profile: np.ndarray,
                  positions: np.ndarray, strategy: str = 'svd_clipping',
-                 stride: int = 4) -> Tuple[float, Prediction, np.ndarray]:
+                 strides: Tuple[int, ...] = (12, 4, 1)) -> Tuple[float, Prediction, np.ndarray]:
     """
     Return (epsilon, its prediction, table): the epsilon of the best predicted 2-sigma.
 
-    The number of modes k is searched on every ``stride``-th count, then every count within
-    ``stride`` of the best (a coarse-to-fine search: the 2-sigma against k is not unimodal
-    everywhere, but varies slowly at this scale). ``table`` has rows (k, epsilon, combined
-    2-sigma) of every k evaluated, sorted by k.
+    The number of modes k is searched coarse to fine: every ``strides[0]``-th count, then
+    every ``strides[1]``-th within ``strides[0]`` of the best so far, and so on down to 1
+    (about 23 QPs for 105 modes instead of 105). The 2-sigma against k is not unimodal
+    everywhere, so a narrow dip between two coarse counts can be missed; on the two-beam case
+    of the tests it finds the exhaustive search's best (90 modes). ``table`` has rows (k,
+    epsilon, combined 2-sigma) of every k evaluated, sorted by k.
     """
     sigma = problem.svd.sigma
-    tried = {}
-
-    def evaluate(epsilon: float) -> None:
-        result = predict(problem, profile, positions, strategy, epsilon=epsilon)
-        tried[result.n_controlled] = (epsilon, weighted_two_sigma(model, result.profile)[1],
-                                      result)
-
-    for epsilon in epsilon_candidates(sigma, stride):
-        evaluate(float(epsilon))
-    best_k = min(tried, key=lambda k: tried[k][1])
     every = epsilon_candidates(sigma, 1)  # index k - 1 holds epsilon_k
-    for k in range(max(1, best_k - stride + 1), min(sigma.size, best_k + stride - 1) + 1):
-        if k not in tried:
-            evaluate(float(every[k - 1]))
-    best_k = min(tried, key=lambda k: tried[k][1])
+    tried = {}
+    r = sigma.size
+    window = (1, r)
+    for stride in strides:
+        counts = set(range(window[0], window[1] + 1, max(stride, 1))) | {window[1]}
+        for k in sorted(counts - set(tried)):
+            result = predict(problem, profile, positions, strategy, epsilon=float(every[k - 1]))
+            tried[k] = (float(every[k - 1]), weighted_two_sigma(model, result.profile)[1],
+                        result)
+        best_k = min(tried, key=lambda k: tried[k][1])
+        window = (max(1, best_k - stride + 1), min(r, best_k + stride - 1))
     table = np.array([(k, tried[k][0], tried[k][1]) for k in sorted(tried)])
     return tried[best_k][0], tried[best_k][2], table

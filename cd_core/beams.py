@@ -423,7 +423,8 @@ def zone_positions(model: BeamModel, positions: Optional[np.ndarray] = None) -> 
     limits = model.limits()
     if positions is None:
         bounded = np.isfinite(limits.lower) & np.isfinite(limits.upper)
-        middle = 0.5 * (np.where(bounded, limits.lower, 0.0) + np.where(bounded, limits.upper, 0.0))
+        low, high = np.where(bounded, limits.lower, 0.0), np.where(bounded, limits.upper, 0.0)
+        middle = 0.5 * (low + high)
         return np.where(bounded, middle, np.clip(0.0, limits.lower, limits.upper))
     positions = np.asarray(positions, dtype=float)
     if positions.shape != (model.n_zones,) or not np.all(np.isfinite(positions)):

@@ -13,7 +13,7 @@ from beam_cases import (case_model, case_profile, closed_loop, controller,  # no
                         one_beam_cfg, two_sigma_on_sheet)
 from cd_control.controller import SvdController
 from cd_control.mpc import CdMpc, MpcConfig
-from cd_control.steady_state import predict
+from cd_control.steady_state import best_epsilon, epsilon_candidates, predict
 from cd_core.beams import beam_model_from_dict
 from cd_core.limits import ActuatorLimits
 from cd_design.siso import imc_mode_bank, imc_parameters
@@ -183,3 +183,34 @@ def test_windup_free_recovery_after_long_saturation():
     # 1.05 % on the first; the reachable profile is corrected to under a tenth of its 2-sigma.
     assert with_aw[10] < 0.05 * with_aw[0] and with_aw[-1] < 0.1 * start
     assert without[10] > 0.5 * without[0]
+
+
+def test_best_epsilon_is_the_exhaustive_best():
+    """The coarse-to-fine search finds the mode count an exhaustive search over all k finds."""
+    model, problem, profile, u0 = _case('two_beams')
+    epsilon, result, table = best_epsilon(model, problem, profile, u0, 'svd_clipping')
+    scores = [two_sigma_on_sheet(model, predict(problem, profile, u0, 'svd_clipping',
+                                                epsilon=e).profile)[0]
+              for e in epsilon_candidates(problem.svd.sigma)]
+    assert result.n_controlled == int(np.argmin(scores)) + 1
+    assert two_sigma_on_sheet(model, result.profile)[0] == pytest.approx(min(scores), rel=1e-9)
+    assert len(table) < 30 and problem.svd.controlled(epsilon).sum() == result.n_controlled
+    # With the best epsilon the clipping controller nearly reaches the MPC (issue: 0.43 %
+    # against 0.42 % at epsilon ~20 % of sigma_max); here 0.2325 % against 0.2257 %.
+    mpc = two_sigma_on_sheet(model, predict(problem, profile, u0, 'mpc').profile)[0]
+    assert two_sigma_on_sheet(model, result.profile)[0] < 1.05 * mpc
+
+
+def test_todays_controller_settles_at_the_clipping_prediction():
+    """Today's SvdController (Hanus, ActuatorLimits) with tau 60 s settles where predicted."""
+    model, problem, profile, u0 = _case('two_beams')
+    svd = problem.svd
+    controlled = svd.controlled(0.0)
+    bank = imc_mode_bank(imc_parameters('pi', 60.0, 0.0, 60.0), svd.sigma, controlled, 30.0)
+    # Both beams range over 0..100 %: in scaled units (w_u = 1 / 100) the box is 0..1.
+    today = SvdController(svd.u, svd.v, bank, controlled, ActuatorLimits(0.0, 1.0))
+    final, setpoints = closed_loop(problem, today, profile, u0, SAMPLES, tau_s=60.0)
+    predicted = predict(problem, profile, u0, 'svd_clipping')
+    np.testing.assert_allclose(two_sigma_on_sheet(model, final),
+                               two_sigma_on_sheet(model, predicted.profile), rtol=0.02)
+    np.testing.assert_allclose(setpoints, predicted.setpoints, rtol=0, atol=1e-3)
