@@ -41,7 +41,7 @@ def _median_time(func, repeats: int) -> float:
     return statistics.median(times)
 
 
-def case(model):
+def two_beam_case(model):
     """Return the profile and positions of test/beam_cases.py's two-beam case (seed 3)."""
     rng = np.random.default_rng(3)
     z = np.concatenate([np.linspace(0.0, 1.0, b.n_zones) for b in model.beams])
@@ -59,7 +59,7 @@ def main(argv: list) -> int:
     repeats = 5 if args.quick else 21
     model = load_beam_model(MODEL)
     problem = stacked_problem(model)
-    profile, u0 = case(model)
+    profile, u0 = two_beam_case(model)
     folder = Path(tempfile.mkdtemp(prefix='bench_predict_'))
     np.save(folder / 'bench_predict_profile.npy', profile)
     np.savetxt(folder / 'bench_predict_positions.txt', u0)
