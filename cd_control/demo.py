@@ -23,7 +23,7 @@ import threading
 import time
 from typing import Any, Dict, List, Optional, Sequence, TextIO
 
-from cd_control import demo_identify
+from cd_control import demo_beams, demo_identify
 from cd_control.analysis import analyze, BagError
 from cd_control.bringup import split_argv, StopSignals
 from cd_control.cli import write_json
@@ -269,9 +269,12 @@ def main(argv: Optional[List[str]] = None) -> int:
         for name in list_scenarios():
             print(f'{name:20s} {load_scenario(name).description}')
         print(f'{demo_identify.NAME:20s} {demo_identify.DESCRIPTION}')
+        print(f'{demo_beams.NAME:20s} {demo_beams.DESCRIPTION}')
         return 0
     if args.scenario == demo_identify.NAME:
         return demo_identify.main_from_args(args, sys.stderr)
+    if args.scenario == demo_beams.NAME:  # issue 15: in the simulator core, not the nodes
+        return demo_beams.main_from_args(args, sys.stdout)
     try:
         scenario = load_scenario(args.scenario)
     except ScenarioError as err:

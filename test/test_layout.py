@@ -17,7 +17,7 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 #: Modules allowed to import the simulator: they start it.
 STARTS_SIMULATOR = {'cd_control/bringup.py', 'cd_control/demo.py', 'cd_control/demo_loop.py',
-                    'cd_control/demo_identify.py'}
+                    'cd_control/demo_identify.py', 'cd_control/demo_beams.py'}
 #: Which top-level packages each package may import from this project.
 ALLOWED = {'cd_core': {'cd_core'},
            'cd_plant_sim': {'cd_core', 'cd_plant_sim'},
