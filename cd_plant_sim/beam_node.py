@@ -1,0 +1,147 @@
+"""
+The ``beam_plant_sim`` node: a multi-beam machine in lockstep, one topic per beam and property.
+
+A thin wrapper around :class:`cd_plant_sim.beam_plant.BeamPlant` for a multi-beam model file
+(:mod:`cd_core.beams`). Subscribes ``actuator_setpoints/<beam>`` (Float64MultiArray, the beam's
+zones); publishes ``actuator_positions/<beam>`` and ``profile/<measurement>`` (the bins of one
+property) and ``beam_plant_sim/status`` (JSON). Lockstep: the first sample is published once
+every profile topic has a subscriber; after that the plant advances one sample when a setpoint
+of every beam has arrived, then publishes the positions of every beam before the profiles. A
+setpoint of the wrong length or with NaN/Inf is refused and counted; the plant keeps waiting.
+"""
+
+import argparse
+import json
+import sys
+from typing import Any, Dict, List, Optional
+
+from cd_core import codec
+from cd_core.beams import load_beam_model, zone_positions
+from cd_core.model import ModelError
+from cd_core.qos import DATA_QOS
+from cd_core.ros_main import run_node
+from cd_core.ros_params import (declare_specs, describe_specs, ParameterSpecError, ParamSpec,
+                                RejectionCounter)
+from cd_plant_sim.beam_plant import BeamPlant
+import numpy as np
+from rclpy.node import Node
+from std_msgs.msg import Float64MultiArray, String
+
+__all__ = ['BeamPlantNode', 'PARAMETERS', 'main', 'read_values']
+
+NODE_NAME = 'beam_plant_sim'
+
+PARAMETERS = (
+    ParamSpec('model', 'moisture_two_beams', 'Multi-beam model file or shipped name',
+              read_only=True),
+    ParamSpec('sample_time', 30.0, 'Sample time T', 's', minimum=0.0, exclusive_minimum=True,
+              read_only=True),
+    ParamSpec('disturbance_file', '', 'Output disturbance d, all measurements stacked (.npy '
+              'or text); empty = none', read_only=True),
+    ParamSpec('positions_file', '', 'Actuator positions at the start, all beams stacked; '
+              'empty = mid-range', read_only=True),
+    ParamSpec('noise_std', 0.0, 'Standard deviation of the measurement noise per bin',
+              'measurement units', minimum=0.0, read_only=True),
+    ParamSpec('seed', 0, 'Seed of the noise', minimum=0, read_only=True),
+)
+
+
+def read_values(path: str, size: int, what: str) -> np.ndarray:
+    """Return ``size`` finite values from a .npy or text file; ParameterSpecError if not."""
+    try:
+        values = (np.load(path, allow_pickle=False) if path.endswith('.npy')
+                  else np.loadtxt(path, delimiter=',' if path.endswith('.csv') else None))
+    except (OSError, ValueError) as err:
+        raise ParameterSpecError(f'{what} {path}: {err}') from err
+    values = np.asarray(values, dtype=float).ravel()
+    if values.size != size or not np.all(np.isfinite(values)):
+        raise ParameterSpecError(f'{what} {path}: needs {size} finite values, has '
+                                 f'{values.size}')
+    return values
+
+
+class BeamPlantNode(Node):
+    """The multi-beam plant node (name ``beam_plant_sim``); ``**kwargs`` go to Node."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(NODE_NAME, **kwargs)
+        values = declare_specs(self, PARAMETERS)
+        try:
+            model = load_beam_model(values['model'])
+        except ModelError as err:
+            raise ParameterSpecError(f"model {values['model']}: {err}") from err
+        disturbance = (read_values(values['disturbance_file'], model.n_bins, 'disturbance_file')
+                       if values['disturbance_file'] else np.zeros(model.n_bins))
+        positions = zone_positions(model, read_values(
+            values['positions_file'], model.n_zones, 'positions_file')
+            if values['positions_file'] else None)
+        self.model = model
+        self.plant = BeamPlant(model, values['sample_time'], disturbance, positions,
+                               values['noise_std'], values['seed'])
+        self._rejections = RejectionCounter(self.get_logger(), 'setpoint')
+        self._slices = dict(zip((b.name for b in model.beams), model.beam_slices()))
+        self._pending: Dict[str, np.ndarray] = {}
+        self._positions_pubs = {b.name: self.create_publisher(
+            Float64MultiArray, f'actuator_positions/{b.name}', DATA_QOS) for b in model.beams}
+        self._profile_pubs = {m.name: self.create_publisher(
+            Float64MultiArray, f'profile/{m.name}', DATA_QOS) for m in model.measurements}
+        self._status_pub = self.create_publisher(String, f'{NODE_NAME}/status', DATA_QOS)
+        for beam in model.beams:
+            self.create_subscription(Float64MultiArray, f'actuator_setpoints/{beam.name}',
+                                     lambda msg, name=beam.name: self._on_setpoints(name, msg),
+                                     DATA_QOS)
+        self._started = False
+        self._start_timer = self.create_timer(0.05, self._start_when_heard)
+
+    def _start_when_heard(self) -> None:
+        if all(p.get_subscription_count() > 0 for p in self._profile_pubs.values()):
+            self.destroy_timer(self._start_timer)
+            self._started = True
+            self._publish()
+
+    def _on_setpoints(self, beam: str, msg: Float64MultiArray) -> None:
+        try:
+            values = codec.finite_or_raise(codec.from_msg(
+                msg, (self._slices[beam].stop - self._slices[beam].start,),
+                what=f'actuator_setpoints/{beam}'), f'actuator_setpoints/{beam}')
+        except codec.CodecError as err:
+            self._rejections.reject(str(err))
+            return
+        self._pending[beam] = values
+        if self._started and len(self._pending) == len(self._slices):
+            setpoints = np.concatenate([self._pending[b.name] for b in self.model.beams])
+            self._pending = {}
+            self.plant.step(setpoints)
+            self._publish()
+
+    def _publish(self) -> None:
+        positions, profile = self.plant.positions, self.plant.profile()
+        for name, part in self._slices.items():
+            self._positions_pubs[name].publish(codec.to_msg(positions[part], 'actuator'))
+        for meas, part in zip(self.model.measurements, self.model.measurement_slices()):
+            self._profile_pubs[meas.name].publish(codec.to_msg(profile[part], 'sensor'))
+        self._status_pub.publish(String(data=json.dumps(self.status())))
+
+    def status(self) -> Dict[str, Any]:
+        """Return what ``beam_plant_sim/status`` publishes."""
+        return {'step': self.plant.samples, 'model': self.model.name,
+                'waiting_for': sorted(set(self._slices) - set(self._pending)),
+                'rejected_setpoints': self._rejections.count}
+
+
+def _parser() -> argparse.ArgumentParser:
+    return argparse.ArgumentParser(
+        prog=NODE_NAME, formatter_class=argparse.RawDescriptionHelpFormatter,
+        description='A multi-beam CD machine in lockstep (beam_plant_sim). Parameters '
+                    '(--ros-args -p name:=value or --params-file):\n'
+                    + describe_specs(PARAMETERS))
+
+
+def main(args: Optional[List[str]] = None) -> int:
+    """Run the beam_plant_sim node until SIGINT or SIGTERM; 2 for bad parameters or files."""
+    return run_node(NODE_NAME, _parser(), lambda options: BeamPlantNode(),
+                    (ParameterSpecError, ModelError), args)
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,86 @@
+"""
+The multi-beam nodes (issue 15, item 2): beam_plant_sim and beam_svd_controller in lockstep.
+
+Reference values: the steady-state QPs of cd_control.steady_state (checked against independent
+closed loops in test_beams_steady_state.py) and the issue's 2 % agreement.
+"""
+
+import json
+import subprocess
+
+from beam_cases import case_model, case_profile  # noqa: I100 - test folder helper
+from cd_control.beam_controller_node import BeamControllerNode
+from cd_control.steady_state import predict
+from cd_core import codec
+from cd_core.qos import DATA_QOS
+from cd_design.stacked import stacked_problem
+from cd_plant_sim.beam_node import BeamPlantNode
+import numpy as np
+import pytest
+from rclpy.parameter import Parameter
+from ros_harness import RosHarness  # noqa: I100 - test folder helper
+from std_msgs.msg import Float64MultiArray, String
+from test_installed import installed, installed_env  # noqa: I100 - test folder helper
+
+pytestmark = pytest.mark.ros
+
+
+@pytest.fixture(name='harness')
+def fixture_harness():
+    """Yield a private rclpy world, closed afterwards."""
+    harness = RosHarness()
+    yield harness
+    harness.close()
+
+
+@pytest.mark.parametrize('projection,strategy', [('modes', 'svd_constrained'),
+                                                 ('clipping', 'svd_clipping')])
+def test_nodes_settle_where_predicted(harness, tmp_path, projection, strategy):
+    """Two beams, one profile topic: the loop of the nodes ends within 2 % of the QP."""
+    model = case_model('two_beams')
+    profile, u0 = case_profile(model)
+    np.save(tmp_path / 'd.npy', profile - model.interaction_matrix() @ u0)
+    np.savetxt(tmp_path / 'u0.txt', u0)
+    context = harness.context
+    plant = harness.add(BeamPlantNode(context=context, parameter_overrides=[
+        Parameter('disturbance_file', value=str(tmp_path / 'd.npy')),
+        Parameter('positions_file', value=str(tmp_path / 'u0.txt'))]))
+    ctl = harness.add(BeamControllerNode(context=context, parameter_overrides=[
+        Parameter('lambda', value=60.0), Parameter('projection', value=projection)]))
+    profiles = harness.collect(Float64MultiArray, 'profile/moisture', DATA_QOS)
+    statuses = harness.collect(String, 'beam_svd_controller/status', DATA_QOS)
+    harness.spin_until(lambda: ctl.samples >= 200, timeout_s=120.0)
+    final = codec.from_msg(profiles[-1])
+    predicted = predict(stacked_problem(model), profile, u0, strategy)
+    sheet = model.on_sheet()
+    assert 2 * np.std(final[sheet]) == pytest.approx(2 * np.std(predicted.profile[sheet]),
+                                                     rel=0.02)
+    status = json.loads(statuses[-1].data)
+    assert status['rejected_inputs'] == 0 and status['projection'] == (
+        'modes' if projection == 'modes' else 'euclidean')
+    assert set(status['zones_at_limit']) == {'devronizer', 'hood_dampers'}
+    assert plant.status()['rejected_setpoints'] == 0
+
+
+def test_bad_setpoints_are_refused_and_counted(harness):
+    """A setpoint of the wrong length or with NaN is counted; the plant does not step."""
+    plant = harness.add(BeamPlantNode(context=harness.context))
+    publisher = harness.probe.create_publisher(Float64MultiArray,
+                                               'actuator_setpoints/devronizer', DATA_QOS)
+    harness.spin_until(lambda: publisher.get_subscription_count() > 0)
+    publisher.publish(codec.to_msg(np.zeros(90), 'actuator'))
+    publisher.publish(codec.to_msg(np.full(91, np.nan), 'actuator'))
+    harness.spin_until(lambda: plant.status()['rejected_setpoints'] == 2)
+    assert plant.plant.samples == 0
+
+
+@pytest.mark.parametrize('name', ['beam_plant_sim', 'beam_svd_controller'])
+def test_installed_executables_answer_help_and_refuse_bad_models(name):
+    """Both executables answer --help (exit 0) and refuse a bad model with exit 2, one line."""
+    done = subprocess.run([installed(name), '--help'], capture_output=True, text=True,
+                          timeout=60, env=installed_env())
+    assert done.returncode == 0 and 'usage' in done.stdout.lower()
+    done = subprocess.run([installed(name), '--ros-args', '-p', 'model:=no_such_machine'],
+                          capture_output=True, text=True, timeout=60, env=installed_env())
+    assert done.returncode == 2 and 'no_such_machine' in done.stderr
+    assert done.stderr.strip().count('\n') == 0
