@@ -15,10 +15,10 @@ import os
 from pathlib import Path
 import platform
 import resource
-import statistics
 import sys
-import time
 import tracemalloc
+
+from benchlib import median_seconds
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -33,15 +33,6 @@ def _import_project():
     from cd_core.weights import Weights
     from cd_core.model import load_model, model_from_dict
     return numpy, compute_design, mu_optimal_lambda, Weights, load_model, model_from_dict
-
-
-def _median_time(func, repeats: int) -> float:
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        func()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times)
 
 
 def _peak_mb(func) -> float:
@@ -82,9 +73,9 @@ def main(argv=None) -> int:
     for label, model, repeats in cases:
         p_cd = numpy.array(model.interaction_matrix())
         model.fingerprint()  # build and cache P_CD outside the timings
-        baseline = _median_time(lambda: numpy.linalg.svd(p_cd, full_matrices=False), repeats)
-        design_time = _median_time(lambda: compute_design(model, params), repeats)
-        search_time = _median_time(
+        baseline = median_seconds(lambda: numpy.linalg.svd(p_cd, full_matrices=False), repeats)
+        design_time = median_seconds(lambda: compute_design(model, params), repeats)
+        search_time = median_seconds(
             lambda: mu_optimal_lambda(model.theta_s, model.tau_s, weights_cls(), 'pi'), repeats)
         peak = _peak_mb(lambda: compute_design(model, params))
         design = compute_design(model, params)

@@ -13,9 +13,9 @@ built around). Reports medians and the ratio. Target: the 10,000 x 1,000 identif
 
 import argparse
 from pathlib import Path
-import statistics
 import sys
-import time
+
+from benchlib import median_seconds
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -33,15 +33,6 @@ def _import_project():
     from cd_plant_sim.simulator import PlantSimulator, SimulatorConfig
     return (numpy, load_model, model_from_dict, ExperimentData, find_excitation, fopdt_filter,
             make_plan, identify, PlantSimulator, SimulatorConfig)
-
-
-def _median_time(func, repeats: int) -> float:
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        func()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times)
 
 
 def _wide(model_from_dict):
@@ -90,9 +81,9 @@ def main(argv: list) -> int:
     for model in (tools[1]('paper_machine'), _wide(tools[2])):
         data = _experiment(tools, model)
         solve = _baseline(tools, data, model)
-        t_base = _median_time(solve, max(repeats, 3))
+        t_base = median_seconds(solve, max(repeats, 3))
         result = {}
-        t_ident = _median_time(lambda: result.setdefault('fit', identify(data)), repeats)
+        t_ident = median_seconds(lambda: result.setdefault('fit', identify(data)), repeats)
         fit = identify(data) if repeats > 1 else result['fit']
         rms = float(tools[0].sqrt(tools[0].mean(
             (fit.mapping.centres - model.actuator_centres) ** 2)))

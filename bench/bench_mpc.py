@@ -28,6 +28,7 @@ if str(ROOT) not in sys.path:
 sys.path.insert(0, str(ROOT / 'bench'))
 
 from bench_controller import BIG_MODEL  # noqa: E402
+from benchlib import median_seconds  # noqa: E402
 from cd_control.controller import SvdController  # noqa: E402
 from cd_control.mpc import CdMpc, MpcConfig  # noqa: E402
 from cd_control.off_control import off_mask, reduced_svd  # noqa: E402
@@ -165,12 +166,7 @@ def redesign_timing(repeats: int = 30) -> dict:
     off = off_mask([12, 57], 130)
 
     def median(func):
-        times = []
-        for _ in range(repeats):
-            start = time.perf_counter()
-            func()
-            times.append(time.perf_counter() - start)
-        return statistics.median(times) * 1e3
+        return median_seconds(func, repeats) * 1e3
     reduced = median(lambda: reduced_svd(design.u, design.sigma, design.v, off))
     full = median(lambda: np.linalg.svd(gain[:, ~off], full_matrices=False))
     return {'reduced_ms': reduced, 'full_ms': full}

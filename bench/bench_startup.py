@@ -26,7 +26,6 @@ for this process; the benchmark re-runs itself with it): what is measured is the
 import argparse
 import os
 from pathlib import Path
-import signal
 import statistics
 import subprocess
 import sys
@@ -37,6 +36,7 @@ ROOT = Path(__file__).resolve().parent.parent
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
+from benchlib import stop_child  # noqa: E402
 from cd_core import codec  # noqa: E402
 import numpy as np  # noqa: E402
 import rclpy  # noqa: E402
@@ -88,15 +88,6 @@ def import_rclpy_s(domain: int) -> float:
     return time.perf_counter() - start
 
 
-def _stop(child: subprocess.Popen) -> None:
-    child.send_signal(signal.SIGINT)
-    try:
-        child.wait(timeout=30)
-    except subprocess.TimeoutExpired:
-        child.kill()
-        child.wait()
-
-
 def first_message_s(cmd: list, domain: int, listen: str, feed: bool) -> float:
     """
     Start ``cmd`` and return the seconds until its first message on ``listen``.
@@ -126,7 +117,7 @@ def first_message_s(cmd: list, domain: int, listen: str, feed: bool) -> float:
         while not got and time.perf_counter() - start < TIMEOUT_S and child.poll() is None:
             executor.spin_once(timeout_sec=0.01)
     finally:
-        _stop(child)
+        stop_child(child)
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown(context=context)

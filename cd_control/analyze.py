@@ -18,10 +18,9 @@ import threading
 from typing import Any, List, Optional, Tuple
 
 from cd_control.analysis import analyze, BagError
-from cd_control.cli import OneLineParser, write_json
+from cd_control.cli import OneLineParser, parse_program_args, write_json
 from cd_control.plots import write_plots
 from cd_core.model import load_model, ModelError
-from rclpy.utilities import remove_ros_args
 
 __all__ = ['main']
 
@@ -75,14 +74,9 @@ def main(argv: Optional[List[str]] = None) -> int:
         analyzed or a report that cannot be written, 2 for bad arguments.
 
     """
-    full = ['analyze', *(sys.argv[1:] if argv is None else argv)]
-    try:
-        args = _parser().parse_args(remove_ros_args(full)[1:])
-    except SystemExit as exit_:
-        return int(exit_.code or 0)
-    except Exception as err:  # noqa: B902 - rcl reports bad --ros-args as RCLError types
-        print(f'analyze: bad ROS arguments: {err}'.replace('\n', ' '), file=sys.stderr)
-        return 2
+    args = parse_program_args(_parser(), argv)
+    if isinstance(args, int):
+        return args
     if args.epsilon is not None and not (math.isfinite(args.epsilon) and args.epsilon >= 0):
         print(f'analyze: error: --epsilon must be finite and >= 0, got {args.epsilon}',
               file=sys.stderr)

@@ -12,7 +12,7 @@ message.
 from dataclasses import dataclass, field
 import json
 from pathlib import Path
-from typing import Any, Dict, List, Optional, Sequence, Tuple
+from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple
 
 from cd_core.codec import from_msg
 import numpy as np
@@ -97,9 +97,13 @@ def _prefix(namespace: str) -> str:
     return '/' + namespace.strip('/') if namespace.strip('/') else ''
 
 
-def find_topics(names: Sequence[str], namespace: Optional[str] = None) -> Dict[str, str]:
+def find_topics(names: Sequence[str], namespace: Optional[str] = None,
+                roles: Optional[Mapping[str, str]] = None) -> Dict[str, str]:
     """
     Return the bag topic of each role found, by relative name under one namespace.
+
+    ``roles`` (default :data:`ROLES`) names the relative topics to look for; without a
+    namespace, the one of the single ``profile`` topic is taken.
 
     Raises
     ------
@@ -116,7 +120,7 @@ def find_topics(names: Sequence[str], namespace: Optional[str] = None) -> Dict[s
     else:
         prefix = _prefix(namespace)
     found = {}
-    for role in ROLES:
+    for role in ROLES if roles is None else roles:
         exact = '/parameter_events' if role == 'parameter_events' else f'{prefix}/{role}'
         if exact in names:
             found[role] = exact

@@ -23,6 +23,7 @@ import json
 from pathlib import Path
 from typing import Any, Dict, List, Optional, Tuple
 
+from cd_control.bag_data import BagError, find_topics
 from cd_core.codec import from_msg
 from cd_identify.data import ExperimentData, IdentifyError
 import numpy as np
@@ -50,15 +51,10 @@ class BagExperiment:
 
 
 def _topics(names: List[str], namespace: Optional[str], path: Path) -> Dict[str, str]:
-    if namespace is None:
-        profiles = sorted(n for n in names if n == '/profile' or n.endswith('/profile'))
-        if len(profiles) > 1:
-            raise IdentifyError(f"{path}: several profile topics ({', '.join(profiles)}); "
-                                'choose one with --namespace')
-        prefix = profiles[0][:-len('/profile')] if profiles else ''
-    else:
-        prefix = '/' + namespace.strip('/') if namespace.strip('/') else ''
-    return {role: f'{prefix}/{role}' for role in ROLES if f'{prefix}/{role}' in names}
+    try:
+        return find_topics(names, namespace, ROLES)
+    except BagError as err:
+        raise IdentifyError(f'{path}: {err}') from None
 
 
 def _series(path: Path, namespace: Optional[str]) -> Tuple[Dict[str, list], Dict[str, str]]:

@@ -18,7 +18,7 @@ from pathlib import Path
 import sys
 from typing import Dict, List, Optional, Tuple
 
-from cd_control.cli import OneLineParser, write_json
+from cd_control.cli import OneLineParser, parse_program_args, write_json
 from cd_control.identify_bag import BagExperiment, INPUT_SOURCES, read_experiment
 from cd_core.model import load_model, ModelError
 from cd_core.model_forms import ModelUnits
@@ -27,7 +27,6 @@ from cd_identify.identify import (DRIFT_MODELS, Identification, identify, Identi
                                   RESPONSE_FORMS)
 from cd_identify.report import report_dict
 import numpy as np
-from rclpy.utilities import remove_ros_args
 import yaml
 
 __all__ = ['build_parser', 'main', 'run_identify']
@@ -170,14 +169,9 @@ def summary_lines(report: Dict) -> List[str]:
 
 def main(argv: Optional[List[str]] = None) -> int:
     """Run ``identify``; 0 when the model is written, 1 when it cannot be, 2 for bad args."""
-    full = ['identify', *(sys.argv[1:] if argv is None else argv)]
-    try:
-        args = build_parser().parse_args(remove_ros_args(full)[1:])
-    except SystemExit as exit_:
-        return int(exit_.code or 0)
-    except Exception as err:  # noqa: B902 - rcl reports bad --ros-args as RCLError types
-        print(f'identify: bad ROS arguments: {err}'.replace('\n', ' '), file=sys.stderr)
-        return 2
+    args = parse_program_args(build_parser(), argv)
+    if isinstance(args, int):
+        return args
     if args.sample_time is not None and not (math.isfinite(args.sample_time)
                                              and args.sample_time > 0):
         print('identify: error: --sample-time must be positive', file=sys.stderr)
