@@ -46,6 +46,11 @@ class _ControllerLifecycle(SvdControllerNode):
             self._pub_setpoints.publish(codec.to_msg(step.setpoints, ('actuator',)))
         self._publish_status()
 
+    def _on_watchdog(self) -> None:
+        """Hold on a stale profile only where setpoints are published (active, inactive)."""
+        if self.lifecycle in ('active', 'inactive'):
+            super()._on_watchdog()
+
     def status(self) -> Dict[str, Any]:
         """Return the status of ``controller/status`` with the lifecycle state."""
         return dict(super().status(), lifecycle=self.lifecycle)

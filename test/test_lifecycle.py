@@ -8,6 +8,7 @@ unconfigured -> finalized); 'holds the actuators' = positions bit-identical whil
 """
 
 import json
+import math
 import os
 from pathlib import Path
 import subprocess
@@ -64,6 +65,7 @@ def test_managed_nodes_through_the_lifecycle_services():
         controller = world.add(ManagedSvdControllerNode(context=world.context))
         plant = world.add(ManagedPlantSimNode(context=world.context))
         positions = world.collect(Float64MultiArray, 'actuator_positions', DATA_QOS)
+        setpoints = world.collect(Float64MultiArray, 'actuator_setpoints', DATA_QOS)
         plant_lc, controller_lc = Lifecycle(world, 'plant_sim'), Lifecycle(world, 'svd_controller')
         assert plant_lc.state() == 'unconfigured' == controller_lc.state()
         idle(world, 0.5)
@@ -95,6 +97,12 @@ def test_managed_nodes_through_the_lifecycle_services():
         assert plant.sim.step_index == 0  # cleanup resets the run
         assert not controller_lc.request('cleanup')  # active: no cleanup transition from there
         assert controller_lc.request('deactivate') and controller_lc.request('cleanup')
+        # Unconfigured: a stale profile does not make the watchdog republish setpoints.
+        sent = len(setpoints)
+        controller._last_profile_time = -math.inf
+        controller._on_watchdog()
+        idle(world, 0.3)
+        assert len(setpoints) == sent
         assert plant_lc.request('shutdown') and controller_lc.request('shutdown')
         assert plant_lc.state() == 'finalized' == controller_lc.state()
     finally:
