@@ -13,7 +13,8 @@ CD performance monitoring figures (pure numpy, no rclpy): used by ``cd_monitor``
 - :func:`picketing_index`: sum (u_{j-1} - 2 u_j + u_{j+1})^2 / (16 sum (u_j - mean u)^2), in
   [0, 1): 0 for a straight profile, (n - 2)/n for a pure alternating (picket-fence) one.
 - :class:`Cusum`: one-sided upper CUSUM of the per-scan CD 2-sigma against a baseline (mean and
-  standard deviation of the first ``baseline_samples`` scans), alarm when S > h.
+  standard deviation of the first settled window of ``baseline_samples`` scans), alarm when
+  S > h.
 - :class:`ModelMismatch`: per controlled mode, the measured profile change U_i^T (y_k - y_k-1)
   against the change the model predicts from the actuator moves (sigma_i V_i^T u through the
   sampled first-order-plus-dead-time response); the gain ratio per mode and the relative
@@ -132,7 +133,15 @@ class Cusum:
     Parameters
     ----------
     baseline_samples : int
-        The first samples (after a reset) that set the baseline mean mu and deviation s.
+        The samples that set the baseline mean mu and deviation s: the first window of this
+        many consecutive samples (after a reset) that has settled.
+    settle_t : float
+        A window has settled when the means of its two halves differ by at most ``settle_t``
+        standard errors (a two-sample t statistic, |m2 - m1| / (s sqrt(4 / n)); 2 by default:
+        a stationary figure passes about 95 % of windows, a miss only delays the baseline).
+        Why: a baseline taken during the start-up transient (a streak being removed) has an
+        inflated mean and deviation, and the CUSUM would miss a later real loss of
+        performance. ``math.inf`` takes the first window, settled or not.
     k_sigma, h_sigma : float
         Allowance K = k_sigma s and alarm threshold h = h_sigma s (0.5 and 5: a shift of one
         deviation is found in about 10 samples, Montgomery's rule of thumb).
@@ -143,33 +152,44 @@ class Cusum:
     """
 
     def __init__(self, baseline_samples: int = 30, k_sigma: float = 0.5, h_sigma: float = 5.0,
-                 min_relative_sigma: float = 0.01) -> None:
+                 min_relative_sigma: float = 0.01, settle_t: float = 2.0) -> None:
         if baseline_samples < 2:
             raise ValueError(f'baseline_samples must be >= 2, got {baseline_samples}')
+        if not settle_t > 0:
+            raise ValueError(f'settle_t must be > 0, got {settle_t}')
         self.baseline_samples = int(baseline_samples)
+        self.settle_t = float(settle_t)
         self.k_sigma, self.h_sigma = float(k_sigma), float(h_sigma)
         self.min_relative_sigma = float(min_relative_sigma)
         self.reset()
 
     def reset(self) -> None:
         """Forget the baseline and the sum: the next samples set a new baseline."""
-        self._baseline: list = []
+        self._baseline: Deque[float] = deque(maxlen=self.baseline_samples)
+        self.settled = False
         self.mean = self.sigma = math.nan
         self.statistic = 0.0
         self.alarm = False
 
     def update(self, value: float) -> bool:
         """Take one sample; return whether the alarm is on (it stays on until reset)."""
-        if len(self._baseline) < self.baseline_samples:
+        if not self.settled:
             self._baseline.append(float(value))
             if len(self._baseline) == self.baseline_samples:
-                self.mean = float(np.mean(self._baseline))
-                self.sigma = max(float(np.std(self._baseline, ddof=1)),
-                                 self.min_relative_sigma * abs(self.mean))
+                self._try_baseline(np.array(self._baseline))
             return self.alarm
         self.statistic = max(0.0, self.statistic + value - self.mean - self.k_sigma * self.sigma)
         self.alarm = self.alarm or self.statistic > self.h_sigma * self.sigma
         return self.alarm
+
+    def _try_baseline(self, window: np.ndarray) -> None:
+        """Take ``window`` as the baseline if its two halves agree (see ``settle_t``)."""
+        mean = float(np.mean(window))
+        sigma = max(float(np.std(window, ddof=1)), self.min_relative_sigma * abs(mean))
+        half = window.size // 2
+        shift = abs(float(np.mean(window[-half:]) - np.mean(window[:half])))
+        if shift <= self.settle_t * sigma * math.sqrt(2.0 / half):
+            self.mean, self.sigma, self.settled = mean, sigma, True
 
 
 class ModelMismatch:

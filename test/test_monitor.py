@@ -15,6 +15,7 @@ from cd_core.model import load_model
 from cd_plant_sim.simulator import PlantSimulator, SimulatorConfig
 import numpy as np
 import pytest
+from scipy import stats
 
 
 def test_variance_split_recovers_a_known_md_cd_residual_make_up():
@@ -85,6 +86,56 @@ def test_cusum_follows_the_textbook_recursion_and_alarms_on_a_shift():
     assert alarms.index(True) == first and not any(alarms[:63])
     assert cusum.mean == pytest.approx(1.0, abs=1e-15)
     assert cusum.sigma == pytest.approx(0.1 * math.sqrt(30 / 29), rel=1e-12)
+
+
+def test_cusum_baseline_waits_for_the_start_up_transient_to_settle():
+    """
+    Decaying start-up, plateau, then a two-deviation shift: alarmed after settling.
+
+    The scan 2-sigma of a loop removing a streak falls like 0.28 exp(-k / 15) onto a plateau of
+    0.01 +- 0.001 (seeded white noise); from scan 300 it is 0.002 higher. With a baseline of the
+    first 30 scans (``settle_t = inf``) the mean is inflated more than 4 times and the shift
+    is never alarmed. The settled baseline is the plateau's mean (computed here from the
+    generated plateau) within 10 %, taken after the transient has fallen below the noise
+    (0.28 exp(-k / 15) < 0.001 from k = 85), and the shift is alarmed within 10 scans.
+    """
+    rng = np.random.default_rng(4)
+    k = np.arange(400)
+    plateau = 0.01 + 0.001 * rng.standard_normal(k.size)
+    values = 0.28 * np.exp(-k / 15.0) + plateau + np.where(k >= 300, 0.002, 0.0)
+    settled = monitor.Cusum(baseline_samples=30)
+    first_window = monitor.Cusum(baseline_samples=30, settle_t=math.inf)
+    alarms, settled_at = [], None
+    for index, value in enumerate(values):
+        alarms.append(settled.update(value))
+        if settled_at is None and settled.settled:
+            settled_at = index
+    stale_alarms = [first_window.update(v) for v in values]
+    assert first_window.mean > 4.0 * 0.01 and not any(stale_alarms)
+    assert settled_at is not None and settled_at >= 85
+    assert settled.mean == pytest.approx(np.mean(plateau[100:300]), rel=0.10)
+    assert not any(alarms[:300]) and 300 <= alarms.index(True) < 310
+
+
+def test_cusum_settling_test_passes_stationary_windows_at_its_nominal_rate():
+    """
+    White noise: the first window settles in about 95 % of cases (|t| <= 2, t law).
+
+    For Gaussian samples the two-half statistic is close to a t variable with 28 degrees of
+    freedom, so P(|t| <= 2) = 0.944 (scipy.stats.t); 400 seeded sequences give that rate
+    within its binomial spread (sd 0.011).
+    """
+    passed = 0
+    for seed in range(400):
+        values = 1.0 + 0.05 * np.random.default_rng(seed).standard_normal(30)
+        cusum = monitor.Cusum(baseline_samples=30)
+        for v in values:
+            cusum.update(v)
+        passed += cusum.settled
+        if cusum.settled:
+            assert cusum.mean == pytest.approx(np.mean(values), rel=1e-12)
+    expected = stats.t.cdf(2.0, 28) - stats.t.cdf(-2.0, 28)
+    assert passed / 400 == pytest.approx(expected, abs=0.04)
 
 
 def _run_plant(sim, moves):
