@@ -13,16 +13,16 @@ with the MPC reference). Baseline, in the same process: one unconstrained least 
 
 import argparse
 from pathlib import Path
-import statistics
 import sys
 import tempfile
-import time
 from types import SimpleNamespace
 
 ROOT = Path(__file__).resolve().parent.parent
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / 'bench'))
 
+from benchlib import median_seconds  # noqa: E402
 from cd_control.predict import run_predict  # noqa: E402
 from cd_control.steady_state import best_epsilon, predict  # noqa: E402
 from cd_core.beams import load_beam_model  # noqa: E402
@@ -30,15 +30,6 @@ from cd_design.stacked import stacked_problem  # noqa: E402
 import numpy as np  # noqa: E402
 
 MODEL = 'moisture_two_beams'
-
-
-def _median_time(func, repeats: int) -> float:
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        func()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times)
 
 
 def two_beam_case(model):
@@ -65,7 +56,7 @@ def main(argv: list) -> int:
     np.savetxt(folder / 'bench_predict_positions.txt', u0)
     scaled = problem.scaled_gain
     rhs = problem.output_scale * (problem.target - profile + problem.gain @ u0)
-    base = _median_time(lambda: np.linalg.lstsq(scaled, rhs, rcond=None), max(repeats, 11))
+    base = median_seconds(lambda: np.linalg.lstsq(scaled, rhs, rcond=None), max(repeats, 11))
     options = SimpleNamespace(model=MODEL, profile=folder / 'bench_predict_profile.npy',
                               positions=folder / 'bench_predict_positions.txt',
                               controller='svd', projection='clipping', epsilon=0.0,
@@ -82,7 +73,7 @@ def main(argv: list) -> int:
     print('| --- | --- | --- |')
     for label, func in rows:
         func()  # warm: imports, daqp
-        spent = _median_time(func, repeats)
+        spent = median_seconds(func, repeats)
         print(f'| {label} | {spent * 1e3:.1f} | {spent / base:.2g} |', flush=True)
     return 0
 

@@ -27,7 +27,7 @@ from pathlib import Path
 import sys
 from typing import Any, Dict, List, Optional
 
-from cd_control.cli import OneLineParser, write_json
+from cd_control.cli import OneLineParser, parse_program_args, write_json
 from cd_control.qp_solvers import QpError
 from cd_control.steady_state import best_epsilon, predict, Prediction, weighted_two_sigma
 from cd_core.beams import BeamModel, load_beam_model, zone_positions
@@ -173,12 +173,9 @@ def _write(out: Path, computed: Dict[str, Any], plots: bool) -> None:
 
 def main(argv: Optional[List[str]] = None) -> int:
     """Run ``predict``; return the exit status (0 ok, 2 bad arguments or files)."""
-    args = list(sys.argv[1:] if argv is None else argv)
-    if '--ros-args' in args:  # ROS arguments run to a '--' or the end: no node here
-        start = args.index('--ros-args')
-        stop = args.index('--', start) + 1 if '--' in args[start:] else len(args)
-        args = args[:start] + args[stop:]
-    options = build_parser().parse_args(args)
+    options = parse_program_args(build_parser(), argv)
+    if isinstance(options, int):  # --help, or a bad argument already reported
+        return options
     os.environ.setdefault('MPLBACKEND', 'Agg')
     try:
         computed = run_predict(options)

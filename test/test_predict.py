@@ -111,9 +111,8 @@ def test_bad_arguments_exit_two(files, capsys):
     folder, _, _ = files
     assert main(['no_such_machine', '--profile', str(folder / 'profile.npy')]) == 2
     assert 'no_such_machine' in capsys.readouterr().err
-    with pytest.raises(SystemExit) as stop:
-        main(['moisture_two_beams'])
-    assert stop.value.code == 2
+    assert main(['moisture_two_beams']) == 2
+    assert 'required: --profile' in capsys.readouterr().err
 
 
 def test_installed_predict_runs(files):
