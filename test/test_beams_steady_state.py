@@ -11,6 +11,7 @@ sample (plant and controller, no prediction code), the existing constrained CD-M
 
 from beam_cases import (case_model, case_profile, closed_loop, controller,  # noqa: I100
                         one_beam_cfg, two_sigma_on_sheet)
+from cd_control.constrained_svd import ConstraintAwareSvdController
 from cd_control.controller import SvdController
 from cd_control.mpc import CdMpc, MpcConfig
 from cd_control.steady_state import best_epsilon, epsilon_candidates, predict
@@ -214,3 +215,42 @@ def test_todays_controller_settles_at_the_clipping_prediction():
     np.testing.assert_allclose(two_sigma_on_sheet(model, final),
                                two_sigma_on_sheet(model, predicted.profile), rtol=0.02)
     np.testing.assert_allclose(setpoints, predicted.setpoints, rtol=0, atol=1e-3)
+
+
+def test_retune_is_bumpless_and_the_metric_follows():
+    """A new lambda restarts every mode at its realized position: no jump; metric re-formed."""
+    _, problem, profile, u0 = _case('two_beams')
+    w_y, w_u, svd = problem.output_scale, problem.input_scale, problem.svd
+    ctl = controller(problem, 'modes')
+    ctl.set_target(w_y * problem.target)
+    ctl.start(w_u * u0)
+    for _ in range(5):
+        before = ctl.update(w_y * profile).setpoints
+    old_metric = ctl.limits.metric
+    faster = imc_mode_bank(imc_parameters('pi', 45.0, 0.0, 1.0), svd.sigma, ctl.controlled,
+                           30.0)
+    ctl.set_modes(faster, ctl.controlled)
+    after = ctl.update(w_y * profile).setpoints
+    # Scaled units (1 = a beam's range): 1e-9 is the round-off of V V^T and the QP's tolerance.
+    np.testing.assert_allclose(after, before, rtol=0, atol=1e-9)
+    # IMC scales every mode's gain alike: the normalised metric is unchanged by lambda.
+    np.testing.assert_allclose(ctl.limits.metric, old_metric, rtol=0, atol=1e-12)
+
+
+def test_constraint_aware_refuses_what_it_cannot_do():
+    """A PID (order 2) bank and new decouplers are refused with the reason."""
+    _, problem, _, _ = _case('one_beam')
+    svd = problem.svd
+    on = svd.controlled(0.0)
+    pid = imc_mode_bank(imc_parameters('pid', 600.0, 120.0, 60.0), svd.sigma, on, 30.0)
+    with pytest.raises(ValueError, match='first-order integrating'):
+        controller_cls(svd, pid, on, problem)
+    ctl = controller(problem, 'modes')
+    with pytest.raises(NotImplementedError, match='new controller'):
+        ctl.set_decoupling(svd.u, svd.v, ctl._modes, on, np.zeros(91, bool))
+
+
+def controller_cls(svd, bank, on, problem):
+    """Build a constraint-aware controller from a given bank."""
+    return ConstraintAwareSvdController(svd.u, svd.v, bank, on, svd.sigma,
+                                        problem.scaled_limits())
