@@ -8,7 +8,7 @@ closed loops in test_beams_steady_state.py) and the issue's 2 % agreement.
 import json
 import subprocess
 
-from beam_cases import case_model, case_profile  # noqa: I100 - test folder helper
+from beam_cases import case_model, case_profile, shared_beam_cfg  # noqa: I100
 from cd_control.beam_controller_node import BeamControllerNode
 from cd_control.steady_state import predict
 from cd_core import codec
@@ -21,6 +21,7 @@ from rclpy.parameter import Parameter
 from ros_harness import RosHarness  # noqa: I100 - test folder helper
 from std_msgs.msg import Float64MultiArray, String
 from test_installed import installed, installed_env  # noqa: I100 - test folder helper
+import yaml
 
 pytestmark = pytest.mark.ros
 
@@ -60,6 +61,31 @@ def test_nodes_settle_where_predicted(harness, tmp_path, projection, strategy):
         'modes' if projection == 'modes' else 'euclidean')
     assert set(status['zones_at_limit']) == {'devronizer', 'hood_dampers'}
     assert plant.status()['rejected_setpoints'] == 0
+
+
+def test_two_measurements_one_topic_each(harness, tmp_path):
+    """Moisture and weight sharing a beam: two profile topics, both within 2 % of the QP."""
+    cfg_path = tmp_path / 'shared.yaml'
+    cfg_path.write_text(yaml.safe_dump(shared_beam_cfg()))
+    model = case_model('shared_beam')
+    profile, u0 = case_profile(model)
+    np.save(tmp_path / 'd.npy', profile - model.interaction_matrix() @ u0)
+    np.savetxt(tmp_path / 'u0.txt', u0)
+    model_parameter = Parameter('model', value=str(cfg_path))
+    harness.add(BeamPlantNode(context=harness.context, parameter_overrides=[
+        model_parameter, Parameter('disturbance_file', value=str(tmp_path / 'd.npy')),
+        Parameter('positions_file', value=str(tmp_path / 'u0.txt'))]))
+    ctl = harness.add(BeamControllerNode(context=harness.context, parameter_overrides=[
+        model_parameter, Parameter('lambda', value=60.0)]))
+    received = {name: harness.collect(Float64MultiArray, f'profile/{name}', DATA_QOS)
+                for name in ('moisture', 'weight')}
+    harness.spin_until(lambda: ctl.samples >= 200, timeout_s=120.0)
+    predicted = predict(stacked_problem(model), profile, u0, 'svd_constrained')
+    for meas, part in zip(model.measurements, model.measurement_slices()):
+        final = codec.from_msg(received[meas.name][-1])
+        assert final.size == meas.n_bins
+        expected = 2 * np.std(predicted.profile[part][meas.on_sheet])
+        assert 2 * np.std(final[meas.on_sheet]) == pytest.approx(expected, rel=0.02)
 
 
 def test_bad_setpoints_are_refused_and_counted(harness):
