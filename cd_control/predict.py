@@ -5,8 +5,8 @@ The ``predict`` executable: the steady state a controller will reach, before it 
 clipping|modes] [--epsilon E | --epsilon-fraction F] [--picketing P] [--out DIR]``
 
 MODEL is a model file or a shipped name (single- or multi-beam, :mod:`cd_core.beams`); P the
-measured profile (all measurements stacked in the model's order, one value per bin; NaN for a
-missing bin) and U0 the actuator positions it was measured at (all beams stacked; default:
+measured profile (all measurements stacked in the model's order, one value per bin; NaN only
+off the sheet) and U0 the actuator positions it was measured at (all beams stacked; default:
 mid-range), each a ``.npy`` file or text with one value per line (or comma separated). It prints,
 and writes to ``DIR/prediction.json`` with ``DIR/setpoints.csv``, ``DIR/profile_after.csv`` and
 the before/after plots: per measurement the 2-sigma before and after (on the sheet), per beam

@@ -85,12 +85,13 @@ class Prediction:
 def disturbance_rhs(problem: StackedProblem, profile: np.ndarray,
                     positions: np.ndarray) -> np.ndarray:
     """
-    Return b = W_y (t - d) with d = y - G u0 (scaled, m,); missing (NaN) bins give 0.
+    Return b = W_y (t - d) with d = y - G u0 (scaled, m,); off-sheet bins may be NaN.
 
     Raises
     ------
     ValueError
-        When the profile or positions have the wrong length, or positions are not finite.
+        When the profile or positions have the wrong length, positions are not finite, or an
+        on-sheet bin of the profile is missing (NaN/Inf).
 
     """
     profile = np.asarray(profile, dtype=float)
@@ -99,9 +100,12 @@ def disturbance_rhs(problem: StackedProblem, profile: np.ndarray,
     if profile.shape != (m,) or positions.shape != (n,) or not np.all(np.isfinite(positions)):
         raise ValueError(f'profile must have {m} values and positions {n} finite values, got '
                          f'{profile.shape} and {positions.shape}')
-    disturbance = profile - problem.gain @ positions
-    b = problem.output_scale * (problem.target - disturbance)
-    return np.where(np.isfinite(b), b, 0.0)
+    missing = ~np.isfinite(profile) & (problem.output_scale > 0)
+    if np.any(missing):
+        raise ValueError(f'the profile has {int(np.count_nonzero(missing))} missing (NaN/Inf) '
+                         'bins on the sheet; the prediction needs every on-sheet bin')
+    disturbance = np.where(np.isfinite(profile), profile, 0.0) - problem.gain @ positions
+    return problem.output_scale * (problem.target - disturbance)
 
 
 def _objective(problem: StackedProblem, strategy: str, b: np.ndarray, x0: np.ndarray,

@@ -94,6 +94,8 @@ def test_single_beam_model_without_limits_is_least_squares(tmp_path):
     (lambda f: np.save(f / 'profile.npy', np.zeros(465)), '465 values, the model needs 466'),
     (lambda f: np.savetxt(f / 'positions.txt', np.full(105, 120.0)), 'outside the actuator'),
     (lambda f: (f / 'positions.txt').write_text('a b c\n'), 'cannot read positions'),
+    (lambda f: np.save(f / 'profile.npy', np.r_[np.zeros(20), np.nan, np.zeros(445)]),
+     '1 missing (NaN/Inf) bins on the sheet'),
 ])
 def test_bad_files_refused_with_one_line(files, capsys, change, reason):
     """A bad profile or positions file: exit 2, one line naming it, nothing written."""
@@ -127,3 +129,18 @@ def test_installed_predict_runs(files):
                           capture_output=True, text=True, timeout=60, env=installed_env())
     assert done.returncode == 0, done.stderr
     assert 'zones at a limit' in done.stdout
+
+
+def test_off_sheet_bins_may_be_missing(files, tmp_path):
+    """NaN off the sheet (bins 0..8, 459..465) changes nothing: those bins weigh nothing."""
+    folder, profile, u0 = files
+    holes = profile.copy()
+    holes[:9] = holes[459:] = np.nan
+    np.save(folder / 'holes.npy', holes)
+    for name, out in (('profile.npy', 'full'), ('holes.npy', 'holes')):
+        assert main(['moisture_two_beams', '--profile', str(folder / name), '--positions',
+                     str(folder / 'positions.txt'), '--no-plots', '--out',
+                     str(tmp_path / out)]) == 0
+    full, cut = (json.loads((tmp_path / o / 'prediction.json').read_text())
+                 for o in ('full', 'holes'))
+    assert cut['measurements'] == full['measurements']
