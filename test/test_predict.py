@@ -132,7 +132,7 @@ def test_installed_predict_runs(files):
 
 
 def test_off_sheet_bins_may_be_missing(files, tmp_path):
-    """NaN off the sheet (bins 0..8, 459..465) changes nothing: those bins weigh nothing."""
+    """Missing bins off the sheet (0..8, 459..465) change nothing: those bins weigh nothing."""
     folder, profile, u0 = files
     holes = profile.copy()
     holes[:9] = holes[459:] = np.nan
