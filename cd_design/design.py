@@ -88,7 +88,8 @@ class DesignSummary:
     Times in seconds (``lambda_min`` in minutes). ``lambda_s``, ``lambda_min`` and
     ``lambda_rs_limit_s`` are None without a value (NaN); the full-order methods have no single
     lambda, so :meth:`to_dict` leaves the lambda keys out and adds ``lambda_note`` and
-    ``details`` (their ``info`` and short 1-D ``extras``).
+    ``details`` (their ``info`` and short 1-D ``extras``). ``peak_at_grid_end``: the continuous
+    mu or mu_rs maximum is the first or last grid point (``sampled`` has its own flag).
     """
 
     method: str
