@@ -101,7 +101,7 @@ def analyse_sampled_loop(plant: SampledPlant, controller: Lti, weights: Weights,
     omega_rad_s : array_like, optional
         Grid up to Nyquist; default :func:`cd_design.frequency_grid.plant_frequency_grid`.
     refine : bool
-        Refine both peaks between their grid neighbours (False: the grid maxima, for searches).
+        Refine both peaks between their grid neighbours (False: the grid maxima).
     log_d0 : array_like, optional
         Warm start of the D-scales, log(d1, d2) per frequency (from a neighbouring lambda).
 
