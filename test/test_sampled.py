@@ -19,7 +19,7 @@ from cd_design.sampled_tuning import (analyse_sampled_loop, imc_discrete_control
                                       sampled_nominal_lambda_limit, sampled_rs_peak)
 from cd_design.siso import imc_mode_bank, imc_parameters
 from cd_design.svd import plant_svd
-from cd_design.tuning import imc_mu_curve, nominal_lambda_limit, robust_stability_peak
+from cd_design.tuning import imc_peaks, nominal_lambda_limit, robust_stability_peak
 from cd_plant_sim.simulator import PlantSimulator, SimulatorConfig
 import numpy as np
 import pytest
@@ -78,7 +78,7 @@ def test_poles_equal_the_characteristic_polynomial(form, lambda_s):
 
 def test_sampled_analysis_tends_to_the_continuous_one():
     """As T -> 0 the sampled mu tends to the paper's continuous mu (lambda 495.9 s: 1.0272)."""
-    continuous_rp = imc_mu_curve(495.9, THETA_S, TAU_S, WEIGHTS).peak
+    continuous_rp = imc_peaks(495.9, THETA_S, TAU_S, WEIGHTS)[0].value  # refined, as sampled
     continuous_rs = robust_stability_peak(495.9, THETA_S, TAU_S, WEIGHTS)
     fine = analyse_sampled_loop(SampledPlant(THETA_S, TAU_S, 0.5),
                                 imc_discrete_controller('pi', 495.9, THETA_S, TAU_S, 0.5),
