@@ -14,10 +14,14 @@ lowered), when a mode's controller changes (lambda retuned) or when the actuator
 somewhere else than commanded, the state is reset and b_i chosen so that v_i equals the
 realized mode position at that instant. Uncontrolled modes hold their realized position.
 
-Anti-windup (section 4.4) is the conditioning technique of Hanus in SVD coordinates: after the
-limits, the realized modes v_r = V^T (u_real - u_perp) are fed back as the error that would have
-produced them, e_r = e + (v_r - v) / D_i, so the state only integrates what the actuators did.
-For a mode with D_i = 0 the state is instead corrected to reproduce v_r before it advances.
+Anti-windup (section 4.4) is the observer form of Astrom and Wittenmark in SVD coordinates
+(:mod:`cd_core.anti_windup`): after the limits, the realized modes v_r = V^T (u_real - u_perp)
+correct every state, x_i[k+1] = A_i x_i + B_i e_i + L_i (v_r,i - v_i), with L_i computed once
+when the modes are set. For the IMC-PI/PID banks (D_i != 0, zeros inside the unit circle)
+L_i = B_i / D_i: the conditioning technique of Hanus, the realized move fed back as the error that
+would have produced it. For the full-order controllers (D_i = 0, or a zero outside the unit
+circle) L_i places the poles of A_i - L_i C_i at the controller's poles contracted by
+exp(-T / 20 s), so every state, the near-integrator included, follows the realized move.
 
 A sample where no limit binds (:meth:`ActuatorLimits.admits`, a few O(n) reductions) skips the
 projection and the product V^T u_real: then v_r is the command itself and nothing is conditioned,
@@ -29,13 +33,12 @@ from dataclasses import dataclass
 import math
 from typing import Optional
 
+from cd_core.anti_windup import anti_windup_gains
 from cd_core.limits import ActuatorLimits
 from cd_core.lti_bank import SisoBank
 import numpy as np
 
 __all__ = ['ControlStep', 'SvdController']
-
-_TINY_FEEDTHROUGH = 1e-12
 
 
 @dataclass(frozen=True)
@@ -116,6 +119,7 @@ class SvdController:
         self.target = np.zeros(m)
         self._modes = self._check_modes(modes, controlled)
         self._controlled = np.asarray(controlled, dtype=bool).copy()
+        self._aw_gains = anti_windup_gains(self._modes).gains
         self._offset = np.zeros(r)
         self._anchor_pending = np.zeros(r, dtype=bool)
         self._any_pending = False
@@ -203,6 +207,7 @@ class SvdController:
         else:
             old_state = self._modes.state
         modes.reset(np.where(restart[:, None] | ~controlled[:, None], 0.0, old_state))
+        self._aw_gains = anti_windup_gains(modes).gains
         self._modes, self._controlled = modes, controlled
         if self._setpoints is not None:
             self._offset = np.where(controlled & ~restart, self._offset, self._realized_modes)
@@ -227,10 +232,12 @@ class SvdController:
         old = (self.u_matrix, self.v_matrix)
         self.u_matrix, self.v_matrix = u_matrix, v_matrix
         try:
-            self._modes = self._check_modes(modes, controlled)
+            new_modes = self._check_modes(modes, controlled)
+            gains = anti_windup_gains(new_modes).gains
         except ValueError:
             self.u_matrix, self.v_matrix = old
             raise
+        self._modes, self._aw_gains = new_modes, gains
         dtype = self._u_product.dtype
         self._u_product = u_matrix.astype(dtype, copy=False)
         self._v_product = v_matrix.astype(dtype, copy=False)
@@ -329,18 +336,9 @@ class SvdController:
         return ControlStep(realized.copy(), saturated, False, '', n_missing)
 
     def _advance(self, error: np.ndarray, command: np.ndarray, realized: np.ndarray) -> None:
+        """Advance the modes and correct every state from the realized moves (observer form)."""
         modes, on = self._modes, self._controlled
-        if not self.anti_windup:
-            modes.advance(np.where(on, error, 0.0))
-            return
-        excess = np.where(on, realized - command, 0.0)
-        d = modes.d
-        has_d = np.abs(d) > _TINY_FEEDTHROUGH
-        conditioned = error + np.where(has_d, excess / np.where(has_d, d, 1.0), 0.0)
-        if not np.all(has_d) and modes.order > 0:
-            # D = 0: shift the state along C^T so that its output reproduces the realized move.
-            c = modes.c
-            norm2 = np.einsum('cq,cq->c', c, c)
-            scale = np.where(~has_d & (norm2 > 0), excess / np.where(norm2 > 0, norm2, 1.0), 0.0)
-            modes.state = modes.state + scale[:, None] * c
-        modes.advance(np.where(on, conditioned, 0.0))
+        modes.advance(np.where(on, error, 0.0))
+        if self.anti_windup:
+            excess = np.where(on, realized - command, 0.0)
+            modes.state += self._aw_gains * excess[:, None]  # advance made a new array
