@@ -72,6 +72,7 @@ class MethodFields:
     extras: Dict[str, np.ndarray] = field(default_factory=dict)
     info: Dict[str, InfoValue] = field(default_factory=dict)
     sampled: Optional[SampledReport] = None
+    flags: Tuple[str, ...] = ()
 
     def as_kwargs(self) -> Dict[str, Any]:
         """Return the fields by name (shallow: the arrays are shared, not copied)."""
@@ -114,11 +115,14 @@ class DesignSummary:
     design_hash: str
     details: Optional[Dict[str, Union[InfoValue, List[float]]]] = None
     sampled: Optional[Dict[str, Any]] = None
+    flags: Tuple[str, ...] = ()
+    controller_cond_a: float = 1.0
 
     def to_dict(self) -> Dict[str, Any]:
         """Return the JSON-serializable mapping (strict JSON: no NaN)."""
         out = {f.name: getattr(self, f.name) for f in fields(self) if f.name != 'details'}
         out['weights'] = dict(self.weights)
+        out['flags'] = list(self.flags)
         out['analysis'] = ANALYSIS_NOTE
         if self.method not in IMC_DESIGN_METHODS:
             # No single lambda: leave the keys out (a consumer keeps its own lambda).
@@ -175,6 +179,8 @@ class Design:
         Method-specific JSON scalars (order, d1, d2, design_model, ...); empty for IMC.
     sampled : SampledReport
         The sampled loop's figures (:mod:`cd_design.sampled_report`): what guards the loop.
+    flags : tuple of str
+        What the design did not do as asked (a fallback of the method, each warned about).
 
     """
 
@@ -204,6 +210,7 @@ class Design:
     extras: Dict[str, np.ndarray] = field(default_factory=dict)
     info: Dict[str, InfoValue] = field(default_factory=dict)
     sampled: Optional[SampledReport] = None
+    flags: Tuple[str, ...] = ()
 
     @property
     def form(self) -> str:
@@ -246,7 +253,15 @@ class Design:
             theta_s=float(self.theta_s), tau_s=float(self.tau_s), tau_p_s=float(self.tau_p_s),
             weights=self.weights.to_dict(), model_name=self.model_name,
             model_fingerprint=self.model_fingerprint, design_hash=self.design_hash,
-            details=details, sampled=None if self.sampled is None else self.sampled.to_dict())
+            details=details, sampled=None if self.sampled is None else self.sampled.to_dict(),
+            flags=tuple(self.flags), controller_cond_a=mode_cond_a(self.modes, self.controlled))
+
+
+def mode_cond_a(modes: SisoBank, controlled: np.ndarray) -> float:
+    """Return the largest cond(A) (2-norm) of the controlled modes' controllers (1 if none)."""
+    if modes.order == 0 or not np.any(controlled):
+        return 1.0
+    return float(np.max(np.linalg.cond(modes.a[np.asarray(controlled, bool)])))
 
 
 def _finite(value: float) -> Optional[float]:

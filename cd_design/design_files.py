@@ -17,7 +17,8 @@ key                shape            content
 ``extra_<name>``   any              the full-order methods' ``Design.extras`` (optional)
 =================  ===============  ===================================================
 
-``meta_json`` also holds ``info`` (``Design.info``, absent or empty for IMC designs); a
+``meta_json`` also holds ``info`` (``Design.info``, absent or empty for IMC designs), ``flags``
+(``Design.flags``: what the design did not do as asked; absent when none); a
 ``lambda_s`` or ``lambda_rs_limit_s`` without a value (the full-order methods) is ``null``.
 Version-1 files of the IMC methods are unchanged (same arrays, same hash).
 
@@ -101,6 +102,8 @@ def save_design(design: Design, out_dir: Union[str, Path]) -> Tuple[Path, Path]:
     meta = {key: summary.get(key) for key in _META}
     if design.info:
         meta['info'] = design.info
+    if design.flags:
+        meta['flags'] = list(design.flags)
     if design.sampled is not None:
         meta['sampled'] = design.sampled.to_dict()
     arrays: Dict[str, Any] = {_EXTRA + key: np.asarray(value, dtype=float)
@@ -223,6 +226,9 @@ def _load_design(path: Union[str, Path]) -> Design:
         raise DesignFileError(f"{npz_path}: method '{meta['method']}' is unknown")
     if not isinstance(meta.get('info', {}), dict):
         raise DesignFileError(f'{npz_path}: meta_json info is not an object')
+    flags = meta.get('flags', [])
+    if not (isinstance(flags, list) and all(isinstance(f, str) for f in flags)):
+        raise DesignFileError(f'{npz_path}: meta_json flags is not a list of strings')
     _check_arrays(arrays, npz_path, meta['method'])
     for key in arrays:
         arrays[key].setflags(write=False)  # a design is a value, as when computed
@@ -246,7 +252,8 @@ def _load_design(path: Union[str, Path]) -> Design:
                     model_name=str(meta['model_name']),
                     model_fingerprint=str(meta['model_fingerprint']),
                     design_hash=str(meta['design_hash']), extras=extras,
-                    info=dict(meta.get('info', {})), sampled=_sampled(meta, npz_path))
+                    info=dict(meta.get('info', {})), sampled=_sampled(meta, npz_path),
+                    flags=tuple(flags))
     if design_hash(design) != design.design_hash:
         raise DesignFileError(f'{npz_path}: content does not match its design_hash '
                               '(edited or corrupted)')

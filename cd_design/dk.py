@@ -52,6 +52,7 @@ because of the Pade, not of the discretization, hence ``sampled``. Times in seco
 from dataclasses import dataclass, field
 import time
 from typing import Dict, List, NamedTuple, Optional, Tuple, Union
+import warnings
 
 from cd_core.lti import Lti
 from cd_core.lti_bank import SisoBank
@@ -64,6 +65,8 @@ from cd_design.method_names import DESIGN_MODELS
 from cd_design.mu import closed_loop_from_responses, default_frequency_grid, fopdt_response
 from cd_design.mu import mu_upper_bound, MuUpperBound
 from cd_design.norms import closed_loop_stable, hinf_norm
+from cd_design.realization import conditioned_realization, ConditionedRealization
+from cd_design.realization import REALIZATION_TOLERANCE
 from cd_design.sampled import closed_loop_poles, sampled_closed_loop, SampledPlant
 from cd_design.siso import scaled_mode_bank
 import control as ct
@@ -167,7 +170,8 @@ class DkResult:
         Continuous k(s), s in rad/s (the w-plane controller for ``sampled``), input
         target - measured, positive gain.
     discrete : Lti
-        Discrete k (dt = ``sample_time_s``) by ``discretization``.
+        Discrete k (dt = ``sample_time_s``) by ``discretization``, stored minimal and balanced
+        (``conditioning``).
     mu_per_step, gamma_per_step : numpy.ndarray
         Peak design-model mu and gamma of each K-step; step 0 has D = I.
     omega_rad_s, mu : numpy.ndarray
@@ -184,6 +188,14 @@ class DkResult:
         (d1, d2) DFit of each D-step.
     timings : dict
         Seconds: ``k_steps`` and ``d_steps`` (lists), ``reduction``, ``total``.
+    conditioning, reduced_conditioning : ConditionedRealization
+        What :func:`cd_design.realization.conditioned_realization` did to ``discrete`` and
+        ``reduced_discrete`` (stored minimal and balanced, cond(A) about 1e6 instead of 1e20):
+        orders, cond(A) before and after, the largest relative change of the response.
+    flags : tuple of str
+        Every place where the design did not do what was asked (each also warned about): a
+        K-step's H-inf controller from the bisection's end, a bracket that was not finite, an
+        automatic reduction that found no stable order within the tolerance. Empty when none.
 
     """
 
@@ -214,6 +226,9 @@ class DkResult:
     d_fits: List[Tuple[DFit, DFit]] = field(default_factory=list)
     timings: Dict[str, Union[float, List[float]]] = field(default_factory=dict)
     weights: Optional[Weights] = None
+    conditioning: Optional[ConditionedRealization] = None
+    reduced_conditioning: Optional[ConditionedRealization] = None
+    flags: Tuple[str, ...] = ()
 
     def closed_loop(self, reduced: bool = False) -> np.ndarray:
         """Return M(j omega) (N, 3, 3) of the design model on ``omega_rad_s`` (for mu_rs, D)."""
@@ -269,6 +284,7 @@ class _Iteration(NamedTuple):
     fits: List[Tuple[DFit, DFit]]
     k_times: List[float]
     d_times: List[float]
+    flags: List[str]
 
 
 def _iterate(g: ct.StateSpace, ev: _Evaluator, theta_s: float, tau_s: float, d_order: int,
@@ -278,15 +294,18 @@ def _iterate(g: ct.StateSpace, ev: _Evaluator, theta_s: float, tau_s: float, d_o
     lam = 2.0 * theta_s + tau_s
     bound = hinf_norm(g, Lti(np.zeros((1, 1)), np.ones((1, 1)), np.array([[1.0 / lam]]),
                              np.array([[tau_s / lam]])))
-    run = _Iteration([], [], [], [])
+    run = _Iteration([], [], [], [], [])
     d1: Optional[DFit] = None
     d2: Optional[DFit] = None
     for step in range(max(int(max_steps), 1)):
         gs = scaled_plant(g, d1, d2)
         if run.steps:
             bound = hinf_norm(gs, run.steps[-1].controller)
-        syn = hinf_synthesis(gs, 1.05 * bound if np.isfinite(bound) else 10.0,
-                             suboptimality=suboptimality)
+        if not np.isfinite(bound):
+            bound = _unbounded(run, step)
+        syn = hinf_synthesis(gs, 1.05 * bound, suboptimality=suboptimality)
+        if syn.fallback:
+            run.flags.append(f'k_step_{step}: {syn.fallback}')
         run.k_times.append(syn.seconds)
         t0 = time.perf_counter()
         ub = ev.design(syn.controller)
@@ -303,6 +322,18 @@ def _iterate(g: ct.StateSpace, ev: _Evaluator, theta_s: float, tau_s: float, d_o
         run.fits.append((d1, d2))
         run.d_times.append(time.perf_counter() - t0)
     return run
+
+
+def _unbounded(run: _Iteration, step: int) -> float:
+    """Flag and warn that K-step ``step`` has no finite bracket; return where to start instead."""
+    start = run.steps[-1].gamma if run.steps else 1.0
+    what = ('the controller of the previous K-step does not stabilize the newly scaled plant'
+            if run.steps else 'the IMC-PI at lambda = 2 theta + tau does not stabilize it')
+    flag = (f'k_step_{step}: the H-inf norm of the bracket is not finite ({what}); the '
+            f'bisection starts from gamma = {1.05 * start:.6g} and doubles until admissible')
+    warnings.warn(f'dk_full_order: {flag}', RuntimeWarning, stacklevel=3)
+    run.flags.append(flag)
+    return start
 
 
 def dk_full_order(theta_s: float, tau_s: float, weights: Weights, sample_time_s: float = 20.0,
@@ -338,7 +369,8 @@ def dk_full_order(theta_s: float, tau_s: float, weights: Weights, sample_time_s:
         Each K-step's controller is built at (1 + suboptimality) gamma_opt.
     reduced_order : int, optional
         Order of the balanced truncation; default the smallest whose design peak mu is within
-        ``reduction_tolerance`` of the full order's, with a stable loop.
+        ``reduction_tolerance`` of the full order's, with a stable loop (if none is, the full
+        order, flagged). A given order whose loop is unstable is refused (ValueError).
     reduction_tolerance : float
         Relative mu loss allowed by the automatic choice of ``reduced_order``.
     discretization : str
@@ -356,12 +388,14 @@ def dk_full_order(theta_s: float, tau_s: float, weights: Weights, sample_time_s:
     best = min(run.steps, key=lambda st: st.peak)
     k, mu = best.controller, best.mu
     t0 = time.perf_counter()
-    red, red_mu = _choose_reduction(k, g, ev, reduced_order, reduction_tolerance, mu.max())
+    red, red_mu = _choose_reduction(k, g, ev, reduced_order, reduction_tolerance, mu.max(),
+                                    run.flags)
     t_red = time.perf_counter() - t0
     method = 'tustin' if sampled else discretization
     prewarp = _crossover(k, tau_s, omega) if (method == 'tustin' and not sampled) else None
-    kd = discretize_controller(k, sample_time_s, method, prewarp)
-    red_d = discretize_controller(red, sample_time_s, method, prewarp)
+    cond = _conditioned(k, sample_time_s, method, prewarp, run.flags, 'discrete')
+    red_cond = _conditioned(red, sample_time_s, method, prewarp, run.flags, 'reduced_discrete')
+    kd, red_d = cond.system, red_cond.system
     mu_exact, red_exact = ev.exact(k), ev.exact(red)
     return DkResult(
         controller=k, discrete=kd, sample_time_s=float(sample_time_s), discretization=method,
@@ -373,22 +407,46 @@ def dk_full_order(theta_s: float, tau_s: float, weights: Weights, sample_time_s:
         reduced_peak_mu_exact=float(np.max(red_exact)),
         reduced_peak_mu_discrete=ev.discrete(red_d), theta_s=float(theta_s),
         tau_s=float(tau_s), pade_order=int(pade_order), prewarp_rad_s=prewarp, d_fits=run.fits,
-        weights=weights,
+        weights=weights, conditioning=cond, reduced_conditioning=red_cond,
+        flags=tuple(run.flags),
         timings={'k_steps': run.k_times, 'd_steps': run.d_times, 'reduction': t_red,
                  'total': time.perf_counter() - t_start})
 
 
+def _conditioned(k: Lti, period: float, method: str, prewarp: Optional[float],
+                 flags: List[str], what: str) -> ConditionedRealization:
+    """Return the discretized K in a minimal balanced realization; flag a changed response."""
+    result = conditioned_realization(discretize_controller(k, period, method, prewarp))
+    if result.response_change > REALIZATION_TOLERANCE:
+        flag = (f'{what}: the conditioned realization changes the frequency response by '
+                f'{result.response_change:.3g} (relative), more than {REALIZATION_TOLERANCE:g}')
+        warnings.warn(f'dk_full_order: {flag}', RuntimeWarning, stacklevel=3)
+        flags.append(flag)
+    return result
+
+
 def _choose_reduction(k: Lti, g: ct.StateSpace, ev: _Evaluator, order: Optional[int],
-                      tolerance: float, full_peak: float) -> Tuple[Lti, float]:
+                      tolerance: float, full_peak: float,
+                      flags: List[str]) -> Tuple[Lti, float]:
     """Return (reduced K, its design peak mu): the smallest order within the tolerance."""
     n = k.order
-    for q in ([int(order)] if order is not None else range(1, n)):
-        red = reduce_controller(k, q)
+    if order is not None:
+        red = reduce_controller(k, int(order))
         if not closed_loop_stable(g, red):
-            continue
-        peak = float(ev.design(red).mu.max())
-        if order is not None or peak <= full_peak * (1.0 + tolerance):
-            return red, peak
+            raise ValueError(f'dk_full_order: the requested reduced order {int(order)} (of '
+                             f'{n}) gives an unstable closed loop on the design model')
+        return red, float(ev.design(red).mu.max())
+    for q in range(1, n):
+        red = reduce_controller(k, q)
+        if closed_loop_stable(g, red):
+            peak = float(ev.design(red).mu.max())
+            if peak <= full_peak * (1.0 + tolerance):
+                return red, peak
+    flag = (f'reduced: no balanced truncation of order 1..{n - 1} has a stable loop with a '
+            f'design mu within {tolerance:g} of that of the full order; the reduced controller is '
+            f'the full order {n}')
+    warnings.warn(f'dk_full_order: {flag}', RuntimeWarning, stacklevel=3)
+    flags.append(flag)
     return k, float(full_peak)
 
 
@@ -425,7 +483,8 @@ def dk_mode_bank(result: DkResult, sigma: np.ndarray, controlled: np.ndarray,
     if period != result.sample_time_s:
         if result.design_model == 'sampled':
             raise ValueError(f'a sampled design is for T = {result.sample_time_s} s only')
-        kd = discretize_controller(result.reduced if reduced else result.controller, period,
-                                   result.discretization, result.prewarp_rad_s)
+        kd = conditioned_realization(discretize_controller(
+            result.reduced if reduced else result.controller, period, result.discretization,
+            result.prewarp_rad_s)).system
     a, b, c, d = kd.require_discrete(period, 'the DK mode controller')
     return scaled_mode_bank(a, b[:, 0], c[0], float(d[0, 0]), sigma, controlled, period)

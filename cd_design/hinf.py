@@ -9,11 +9,14 @@ previous controller is admissible for the newly scaled plant: its H-inf norm is 
 returns the controller at the end of the bisection, next to the singular optimum, with a pole
 near -1e6 rad/s that Tustin maps next to z = -1. Here: bisection (``job=1``) from the bracket,
 then the controller at (1 + suboptimality) gamma_opt (``job=4``, default 0.1 %), returned as a
-continuous :class:`cd_core.lti.Lti` (dt = 0). Times in seconds, s in rad/s.
+continuous :class:`cd_core.lti.Lti` (dt = 0). When sb10ad fails at every margin up to 50 %, the
+controller is the bisection's own, next to the singular optimum: that is flagged
+(``HinfResult.fallback``) and warned about, never silent. Times in seconds, s in rad/s.
 """
 
 from dataclasses import dataclass
 import time
+import warnings
 
 from cd_core.lti import Lti
 import control as ct
@@ -24,12 +27,18 @@ __all__ = ['HinfResult', 'hinf_synthesis']
 
 @dataclass(frozen=True, eq=False)
 class HinfResult:
-    """A K-step: the continuous controller, gamma_opt, the gamma it was built for, seconds."""
+    """
+    A K-step: the continuous controller, gamma_opt, the gamma it was built for, seconds.
+
+    ``fallback`` is '' when the controller was built at the requested suboptimal gamma, else
+    why it is the bisection's near-singular one (job=1).
+    """
 
     controller: Lti
     gamma_opt: float
     gamma: float
     seconds: float
+    fallback: str = ''
 
 
 def hinf_synthesis(g: ct.StateSpace, gamma_upper: float, gtol: float = 1e-4,
@@ -47,7 +56,8 @@ def hinf_synthesis(g: ct.StateSpace, gamma_upper: float, gtol: float = 1e-4,
         Bisection tolerance on gamma.
     suboptimality : float
         The controller is built at (1 + suboptimality) gamma_opt (0: at the bisection's end);
-        if sb10ad fails there, at 10 and 100 times that margin, else at the bisection's end.
+        if sb10ad fails there, at 10 and 100 times that margin, else at the bisection's end
+        (flagged in ``fallback`` with a RuntimeWarning).
     ncon, nmeas : int
         Numbers of control inputs and measurements.
 
@@ -55,6 +65,8 @@ def hinf_synthesis(g: ct.StateSpace, gamma_upper: float, gtol: float = 1e-4,
     from slycot import sb10ad
     from slycot.exceptions import SlycotArithmeticError
 
+    if not 0.0 <= suboptimality < 0.5:
+        raise ValueError(f'suboptimality must be in [0, 0.5), got {suboptimality!r}')
     start = time.perf_counter()
     a, b, c, d = (np.asarray(x, float) for x in (g.A, g.B, g.C, g.D))
     dims = (a.shape[0], b.shape[1], c.shape[0], int(ncon), int(nmeas))
@@ -69,13 +81,20 @@ def hinf_synthesis(g: ct.StateSpace, gamma_upper: float, gtol: float = 1e-4,
         raise RuntimeError(f'sb10ad found no admissible controller up to gamma = {gamma:g}')
     gamma_opt = target = float(out[0])
     margin = float(suboptimality)
+    built, error = margin <= 0, ''
     while 0 < margin < 0.5:  # sb10ad may fail near the optimum: back off, else keep job=1's
         try:
             out = sb10ad(*dims, gamma_opt * (1.0 + margin), a, b, c, d, job=4)
-            target = gamma_opt * (1.0 + margin)
+            target, built = gamma_opt * (1.0 + margin), True
             break
-        except SlycotArithmeticError:
-            margin *= 10.0
+        except SlycotArithmeticError as err:
+            margin, error = margin * 10.0, str(err).strip().splitlines()[0]
+    fallback = '' if built else (
+        f'sb10ad failed at every margin from {suboptimality:g} to {margin / 10.0:g} above '
+        f'gamma_opt = {gamma_opt:.6g} ({error}): the controller is that of the bisection '
+        '(job=1), next to the singular optimum')
+    if fallback:
+        warnings.warn(f'hinf_synthesis: {fallback}', RuntimeWarning, stacklevel=2)
     k = Lti(np.array(out[1], dtype=float), np.array(out[2], dtype=float),
             np.array(out[3], dtype=float), np.array(out[4], dtype=float))
-    return HinfResult(k, gamma_opt, target, time.perf_counter() - start)
+    return HinfResult(k, gamma_opt, target, time.perf_counter() - start, fallback)

@@ -11,8 +11,9 @@ single IMC lambda; full_block's per-mode lambdas are in ``extras`` and their med
 ``info``), ``extras`` (arrays) and ``info`` (JSON scalars).
 """
 
-from typing import Dict
+from typing import Dict, Optional
 
+from cd_core.anti_windup import anti_windup_gains
 from cd_core.weights import Weights
 from cd_design.design import Design, InfoValue, MethodFields, read_only
 from cd_design.dk import dk_frequency_grid, dk_full_order, dk_mode_bank
@@ -23,6 +24,7 @@ from cd_design.method_names import FULL_ORDER_METHODS
 from cd_design.mu import closed_loop_from_responses, default_frequency_grid, fopdt_response
 from cd_design.mu import mu_upper_bound, robust_stability_mu
 from cd_design.params import DesignConfig
+from cd_design.realization import ConditionedRealization
 from cd_design.siso import controller_response, imc_parameters
 import numpy as np
 
@@ -49,7 +51,7 @@ def dk_method(cfg: DesignConfig, theta: float, tau: float, sigma: np.ndarray,
     info: Dict[str, InfoValue] = {
         'design_model': model, 'discretization': res.discretization, 'order': res.order,
         'reduced_order': res.reduced_order, 'reduced': reduced,
-        'bank_order': res.reduced_order if reduced else res.order, 'kept_step': kept,
+        'bank_order': bank.order, 'kept_step': kept,
         'n_steps': int(res.mu_per_step.size), 'peak_mu_full_order': float(res.peak_mu),
         'peak_mu_discrete': float(res.reduced_peak_mu_discrete if reduced
                                   else res.peak_mu_discrete),
@@ -57,6 +59,10 @@ def dk_method(cfg: DesignConfig, theta: float, tau: float, sigma: np.ndarray,
     exact = res.reduced_peak_mu_exact if reduced else res.peak_mu_exact
     if np.isfinite(exact):  # pade only
         info['peak_mu_exact_delay'] = float(exact)
+    info.update(_realization_info(res.reduced_conditioning if reduced else res.conditioning))
+    forms = anti_windup_gains(bank)
+    info['anti_windup'] = '/'.join(sorted(set(forms.forms) - {'none'}))
+    info['anti_windup_max_pole'] = forms.max_pole
     extras = {'mu_per_step': read_only(res.mu_per_step),
               'gamma_per_step': read_only(res.gamma_per_step)}
     return MethodFields(modes=bank, lambda_s=float('nan'), lambda_rs_limit_s=float('nan'),
@@ -64,7 +70,16 @@ def dk_method(cfg: DesignConfig, theta: float, tau: float, sigma: np.ndarray,
                         mu_rs=read_only(robust_stability_mu(m)),
                         d_scales=read_only(bound.d_scales), mu_peak=float(mu[peak]),
                         mu_peak_omega_rad_s=float(res.omega_rad_s[peak]), extras=extras,
-                        info=info)
+                        info=info, flags=res.flags)
+
+
+def _realization_info(cond: Optional[ConditionedRealization]) -> Dict[str, InfoValue]:
+    """Return the stored realization's figures: orders, cond(A) before/after, response change."""
+    if cond is None:
+        return {}
+    return {'discrete_order_unconditioned': cond.original_order,
+            'cond_a_unconditioned': cond.original_cond_a, 'cond_a': cond.cond_a,
+            'realization_response_change': cond.response_change}
 
 
 def _shared_scale_rs(res: FullBlockResult, theta: float, tau: float,

@@ -29,12 +29,15 @@ from cd_core.lti import Lti
 import numpy as np
 from scipy import linalg
 
-__all__ = ['ConditionedRealization', 'conditioned_realization', 'response_change']
+__all__ = ['ConditionedRealization', 'conditioned_realization', 'REALIZATION_TOLERANCE',
+           'response_change']
 
 #: Fast poles |z| below this become one state there (bounds cond(A) near 1 / z_floor).
 Z_FLOOR = 1e-6
 #: Hankel singular values below this fraction of the largest are dropped (near-cancellations).
 HSV_TOL = 1e-8
+#: A larger relative change of the response is flagged by the caller (``cd_design.dk``).
+REALIZATION_TOLERANCE = 1e-3
 
 
 class ConditionedRealization(NamedTuple):
@@ -77,7 +80,7 @@ def _balanced(a: np.ndarray, b: np.ndarray, c: np.ndarray, hsv_tol: float):
     n = a.shape[0]
     if n == 0:
         return a, b, c, np.zeros(0)
-    hsv = ab09ad('D', 'B', 'N', n, 1, 1, a.copy(), b.copy(), c.copy(), nr=n)[4]
+    hsv = ab09ad('D', 'B', 'N', n, 1, 1, a.copy(), b.copy(), c.copy())[4]  # minimal
     tol = hsv_tol * float(hsv[0])
     nr, ar, br, cr, hsv = ab09ad('D', 'B', 'N', n, 1, 1, a.copy(), b.copy(), c.copy(),
                                  tol=tol)
