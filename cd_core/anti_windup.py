@@ -54,12 +54,13 @@ class AntiWindup(NamedTuple):
 
 def _hanus_channels(bank: SisoBank) -> np.ndarray:
     """Return the mask of channels with D != 0 and every zero (of A - B C / D) in |z| < 1."""
-    has_d = np.abs(bank.d) > _TINY_FEEDTHROUGH
+    has_d: np.ndarray = np.abs(bank.d) > _TINY_FEEDTHROUGH
     if bank.order == 0 or not np.any(has_d):
         return has_d
     d = np.where(has_d, bank.d, 1.0)
     zeros = np.linalg.eigvals(bank.a - bank.b[:, :, None] * bank.c[:, None, :] / d[:, None, None])
-    return has_d & (np.max(np.abs(zeros), axis=1) < _HANUS_MAX_ZERO)
+    inside: np.ndarray = np.max(np.abs(zeros), axis=1) < _HANUS_MAX_ZERO
+    return np.asarray(has_d & inside)
 
 
 def _kalman_gain(a: np.ndarray, c: np.ndarray, weight: float) -> np.ndarray:
@@ -114,7 +115,7 @@ def anti_windup_gains(bank: SisoBank, weight: float = MEASUREMENT_WEIGHT) -> Ant
         poles = np.max(np.abs(np.linalg.eigvals(closed)), axis=1)
         max_pole = float(poles.max())
         if not max_pole < 1.0:
-            i = int(np.flatnonzero(active)[np.argmax(poles)])
-            raise ValueError(f'mode {i}: the anti-windup form A - L C has a pole at '
+            worst = int(np.flatnonzero(active)[np.argmax(poles)])
+            raise ValueError(f'mode {worst}: the anti-windup form A - L C has a pole at '
                              f'|z| = {max_pole:.6g} >= 1 (a mode its output does not see)')
     return AntiWindup(gains, tuple(str(f) for f in forms), max_pole)

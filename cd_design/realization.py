@@ -23,7 +23,7 @@ cannot reach cond(A) <= 1e8; :func:`conditioned_realization` does three things:
 The caller checks the sampled mu of what is returned (``cd_design.dk``); times in seconds.
 """
 
-from typing import NamedTuple
+from typing import NamedTuple, Tuple
 
 from cd_core.lti import Lti
 import numpy as np
@@ -60,7 +60,12 @@ def response_change(old: Lti, new: Lti, n_frequencies: int = 400) -> float:
     return float(np.max(np.abs(k_new - k_old) / np.abs(k_old)))
 
 
-def _split_fast(a: np.ndarray, b: np.ndarray, c: np.ndarray, z_floor: float):
+#: A realization (A, B, C) without D.
+_Abc = Tuple[np.ndarray, np.ndarray, np.ndarray]
+
+
+def _split_fast(a: np.ndarray, b: np.ndarray, c: np.ndarray,
+                z_floor: float) -> Tuple[_Abc, _Abc]:
     """Return (A1, B1, C1) of the slow poles and (A2, B2, C2) of the fast ones, decoupled."""
     t, q, n_slow = linalg.schur(a, output='real',
                                 sort=lambda re, im: bool(np.hypot(re, im) >= z_floor))
@@ -73,7 +78,8 @@ def _split_fast(a: np.ndarray, b: np.ndarray, c: np.ndarray, z_floor: float):
     return (a11, b1, cq[:, :n_slow]), (a22, bq[n_slow:], c2)
 
 
-def _balanced(a: np.ndarray, b: np.ndarray, c: np.ndarray, hsv_tol: float):
+def _balanced(a: np.ndarray, b: np.ndarray, c: np.ndarray,
+              hsv_tol: float) -> Tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Return the balanced truncation of a stable discrete (A, B, C) and its Hankel values."""
     from slycot import ab09ad
 

@@ -160,14 +160,14 @@ def test_mode_bank_follows_eq25(design):
     controlled = sigma > 0.12
     bank = dk_mode_bank(design, sigma, controlled)
     ad, bd, cd, dd = design.discrete
-    assert bank.channels == 4 and bank.order == design.order
+    assert bank.channels == 4 and bank.order == design.discrete.order < design.order
     np.testing.assert_allclose(bank.c[1], cd[0], rtol=1e-14)
     np.testing.assert_allclose(bank.c[0], cd[0] / 3.6, rtol=1e-14)
     np.testing.assert_allclose(bank.d[2], dd[0, 0] / 0.2, rtol=1e-14)
     assert np.all(bank.a[3] == 0) and np.all(bank.c[3] == 0) and bank.d[3] == 0
     # Stepping the bank equals stepping the sigma = 1 controller and dividing by sigma_i.
     e = np.sin(np.arange(30.0))
-    x = np.zeros(design.order)
+    x = np.zeros(design.discrete.order)
     for value in e:
         y = cd[0] @ x + dd[0, 0] * value
         x = ad @ x + bd[:, 0] * value

@@ -1,0 +1,129 @@
+"""
+Well-conditioned stored controllers and no silent fallbacks in the DK design (issue 11, item 6).
+
+The conditioned realization is checked against independent computations: the frequency response
+of the raw ZOH controller evaluated here (``ss_response``, a grid of its own up to Nyquist), its
+DC gain, the poles kept, and the sampled mu of both realizations. Each fallback is forced (a
+patched function) and must give its flag and a RuntimeWarning, or an error with its reason.
+"""
+
+from cd_core.lti import Lti, ss_response
+from cd_core.model import load_model
+from cd_core.weights import Weights
+from cd_design import dk, hinf
+from cd_design.design import compute_design
+from cd_design.design_files import load_design, save_design
+from cd_design.dk import discrete_mu, discretize_controller, dk_full_order
+from cd_design.generalized_plant import siso_generalized_plant
+from cd_design.realization import conditioned_realization
+import numpy as np
+import pytest
+import yaml
+
+THETA_S, TAU_S, T_S = 120.0, 31.98, 20.0
+
+
+@pytest.fixture(scope='module')
+def design():
+    """Return the DK design of section 5.2 (Pade model; about 3 s)."""
+    return dk_full_order(THETA_S, TAU_S, Weights(), T_S)
+
+
+def test_stored_controller_is_well_conditioned_and_unchanged(design):
+    """cond(A) <= 1e8 (raw ZOH: > 1e15), same response to 1e-5, same sampled mu to 1e-5."""
+    raw = discretize_controller(design.controller, T_S, 'zoh')
+    assert np.linalg.cond(raw.a) > 1e15  # poles at z ~ 1e-16 (exp(-2.19 rad/s x 20 s))
+    stored = design.discrete
+    assert stored.dt == T_S and np.linalg.cond(stored.a) <= 1e8
+    assert design.conditioning.cond_a == pytest.approx(np.linalg.cond(stored.a))
+    assert stored.order < raw.order
+    omega = np.linspace(1e-7, np.pi / T_S, 997)  # linear up to Nyquist: not the module's grid
+    z = np.exp(1j * omega * T_S)
+    k_raw, k_new = ss_response(*raw, z)[:, 0, 0], ss_response(*stored, z)[:, 0, 0]
+    np.testing.assert_allclose(k_new, k_raw, rtol=1e-5)
+    dc = [float((c @ np.linalg.solve(np.eye(a.shape[0]) - a, b) + d)[0, 0])
+          for a, b, c, d in (tuple(raw), tuple(stored))]
+    assert dc[1] == pytest.approx(dc[0], rel=1e-5)
+    # The integral action: the near-integrator of w_P (pole 6.7e-6 rad/s) is kept exactly.
+    slow = np.max(np.abs(np.linalg.eigvals(raw.a)))
+    assert np.max(np.abs(np.linalg.eigvals(stored.a))) == pytest.approx(slow, rel=1e-9)
+    omega_mu = np.logspace(np.log10(1e-4 / 60), np.log10(0.999 * np.pi / T_S), 300)
+    mu_raw = discrete_mu(raw, THETA_S, TAU_S, Weights(), T_S, omega_mu)[1].max()
+    mu_new = discrete_mu(stored, THETA_S, TAU_S, Weights(), T_S, omega_mu)[1].max()
+    assert mu_new == pytest.approx(mu_raw, rel=1e-5)
+    assert design.peak_mu_discrete == pytest.approx(1.32, abs=0.005)  # the README's figure
+    assert design.flags == ()
+
+
+def test_conditioning_refuses_what_it_cannot_do():
+    """A continuous or an unstable controller is refused with the reason."""
+    with pytest.raises(ValueError, match='discrete'):
+        conditioned_realization(Lti(np.array([[-1.0]]), [1.0], [1.0], [[0.0]]))
+    with pytest.raises(ValueError, match='stable'):
+        conditioned_realization(Lti(np.array([[1.0]]), [1.0], [1.0], [[0.0]], dt=T_S))
+
+
+def test_design_yaml_reports_cond_a_and_flags(tmp_path):
+    """design.yaml holds controller_cond_a (<= 1e8 for DK) and the (empty) flags list."""
+    model = load_model('paper_machine')
+    design = compute_design(model, {'method': 'dk_full_order'})
+    save_design(design, tmp_path)
+    doc = yaml.safe_load((tmp_path / 'design.yaml').read_text())
+    cond = max(np.linalg.cond(a) for a in design.modes.a[design.controlled])
+    assert doc['controller_cond_a'] == pytest.approx(cond) and cond <= 1e8
+    assert doc['flags'] == []
+    assert doc['details']['cond_a_unconditioned'] > 1e15
+    assert doc['details']['realization_response_change'] < 1e-4
+    assert load_design(tmp_path).flags == ()
+
+
+def _failing_job4(real):
+    """Return an sb10ad that fails whenever the suboptimal controller (job=4) is asked for."""
+    from slycot.exceptions import SlycotArithmeticError
+
+    def sb10ad(*args, job=1, **kwargs):
+        if job == 4:
+            raise SlycotArithmeticError('forced by the test', 1)
+        return real(*args, job=job, **kwargs)
+    return sb10ad
+
+
+def test_hinf_bisection_fallback_is_flagged(monkeypatch):
+    """sb10ad failing at every margin: the job=1 controller, flagged and warned about."""
+    import slycot
+
+    g = siso_generalized_plant(THETA_S, TAU_S, Weights(), 1.0)
+    good = hinf.hinf_synthesis(g, 2.0)
+    assert good.fallback == '' and good.gamma == pytest.approx(1.001 * good.gamma_opt)
+    monkeypatch.setattr(slycot, 'sb10ad', _failing_job4(slycot.sb10ad))
+    with pytest.warns(RuntimeWarning, match='job=1'):
+        syn = hinf.hinf_synthesis(g, 2.0)
+    assert 'job=1' in syn.fallback and syn.gamma == syn.gamma_opt
+    with pytest.warns(RuntimeWarning, match='job=1'):
+        result = dk_full_order(THETA_S, TAU_S, Weights(), T_S, max_steps=2)
+    assert [f[:9] for f in result.flags] == ['k_step_0:', 'k_step_1:']
+
+
+def test_non_finite_bracket_is_flagged(monkeypatch):
+    """An H-inf norm that is not finite no longer becomes gamma = 10 silently."""
+    monkeypatch.setattr(dk, 'hinf_norm', lambda g, k: float('inf'))
+    with pytest.warns(RuntimeWarning, match='not finite'):
+        result = dk_full_order(THETA_S, TAU_S, Weights(), T_S, max_steps=2)
+    assert len(result.flags) == 2 and all('not finite' in f for f in result.flags)
+    assert 'IMC-PI' in result.flags[0] and 'previous K-step' in result.flags[1]
+    assert result.peak_mu < 1.0  # the bisection still found its controllers
+
+
+def test_unstable_reduced_order_is_refused_or_flagged(monkeypatch, tmp_path):
+    """A requested unstable order: ValueError; none found automatically: flag and warning."""
+    monkeypatch.setattr(dk, 'closed_loop_stable', lambda g, k: False)  # only reductions ask
+    with pytest.raises(ValueError, match='reduced order 4'):
+        dk_full_order(THETA_S, TAU_S, Weights(), T_S, max_steps=2, reduced_order=4)
+    with pytest.warns(RuntimeWarning, match='no balanced truncation'):
+        design = compute_design(load_model('paper_machine'), {'method': 'dk_full_order'})
+    assert any(f.startswith('reduced: no balanced truncation') for f in design.flags)
+    assert design.info['reduced_order'] == design.info['order']
+    save_design(design, tmp_path)
+    doc = yaml.safe_load((tmp_path / 'design.yaml').read_text())
+    assert doc['flags'] == list(design.flags)
+    assert load_design(tmp_path).flags == design.flags
