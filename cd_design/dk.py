@@ -29,6 +29,13 @@ lambda = 2 theta + tau as its bracket. D-step: the optimal D-scales at every fre
 by (mu/peak)^4 + 1e-3 so the fit is tight where mu is near its peak. Stop when the peak mu falls
 by less than 1e-3 (relative) or after 10 K-steps; the best step is kept.
 
+The discrete controllers (``discrete``, ``reduced_discrete``) are stored minimal and balanced by
+:func:`cd_design.realization.conditioned_realization` (cond(A) about 1e6 instead of 1e20, the
+response changed by about 1e-6, the sampled mu unchanged to 1e-5). Nothing falls back silently:
+a K-step controller from the bisection's end, a bracket norm that is not finite and an automatic
+reduction that keeps the full order are each a flag (``DkResult.flags``) and a RuntimeWarning; a
+requested reduced order with an unstable loop is a ValueError.
+
 mu is reported three ways: with the design model (the Pade; what the seed's mu-toolbox
 computed), with the exact delay, and for the discrete controller in the loop with the exact
 sampled plant (the delay then exactly theta/T samples; weights at j omega, omega below the
