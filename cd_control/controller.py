@@ -20,8 +20,8 @@ correct every state, x_i[k+1] = A_i x_i + B_i e_i + L_i (v_r,i - v_i), with L_i 
 when the modes are set. For the IMC-PI/PID banks (D_i != 0, zeros inside the unit circle)
 L_i = B_i / D_i: the conditioning technique of Hanus, the realized move fed back as the error that
 would have produced it. For the full-order controllers (D_i = 0, or a zero outside the unit
-circle) L_i places the poles of A_i - L_i C_i at the controller's poles contracted by
-exp(-T / 20 s), so every state, the near-integrator included, follows the realized move.
+circle) L_i is the steady-state Kalman predictor gain of the mode controller's own (balanced)
+realization, so the states, the near-integrator first, follow the realized move.
 
 A sample where no limit binds (:meth:`ActuatorLimits.admits`, a few O(n) reductions) skips the
 projection and the product V^T u_real: then v_r is the command itself and nothing is conditioned,

@@ -20,13 +20,15 @@ while the actuators are held; :func:`anti_windup_gains` chooses L per channel:
   measurement noise ``r`` |C|^2, L = A P C^T / (C P C^T + r |C|^2) with P from the discrete
   Riccati equation. A - L C is then stable whatever the realization; in a balanced realization
   (what ``cd_design.realization`` stores) unit state noise weighs each state by its Hankel
-  importance, so the well-observable slow poles, the near-integrator of a DK controller
-  (z = 0.99987) first, become fast, while weakly observable states keep their own stable poles
-  and L stays small (a prescribed pole placement needs gains of 1e4..1e6 for those, and made
-  the saturated loop worse). r = 1e-2 is the cheap-measurement end (1e-4 gives the same poles).
+  importance, so the strongly observable modes move, the near-integrator of a DK controller
+  (z = 0.99987) first, while weakly observable states keep nearly their own stable poles and
+  L stays small (|L| < 1 for the paper's DK controller; a prescribed placement of every pole
+  needed gains of 1e4..1e6 for those states and made the saturated loop worse). For that
+  controller the poles of A - L C are at most 0.953 (its own next-slowest pole, kept). r = 1e-2
+  is the cheap-measurement end (1e-4 gives the same poles).
 
 L is computed once per bank (when the controller's modes are set), channels that share A and
-the direction of C share one placement: for C_i = C / s_i, L_i = s_i L. Times in seconds.
+the direction of C share one Riccati solution: for C_i = C / s_i, L_i = s_i L. Times in seconds.
 """
 
 from typing import Dict, NamedTuple, Tuple

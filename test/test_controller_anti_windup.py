@@ -41,9 +41,11 @@ def model():
 
 @pytest.fixture(scope='module')
 def designs(model):
-    """Return the default IMC-PI and DK (Pade design model) designs, a few seconds."""
+    """Return the default IMC-PI and the DK designs (Pade and sampled models), a few seconds."""
     return {'imc_pi': compute_design(model),
-            'dk_full_order': compute_design(model, {'method': 'dk_full_order'})}
+            'dk_full_order': compute_design(model, {'method': 'dk_full_order'}),
+            'dk_sampled': compute_design(model, {'method': 'dk_full_order',
+                                                 'dk_design_model': 'sampled'})}
 
 
 def _windup_run(model, design, anti_windup):
@@ -75,7 +77,7 @@ def recovery_time_s(sigmas):
 
 
 def test_dk_full_order_recovers_within_twice_imc_pi_and_twice_as_fast(model, designs):
-    """The issue's test: DK <= 2 x IMC-PI's recovery time and <= half of DK without AW."""
+    """The issue's test: DK <= 2 x the IMC-PI recovery time and <= half of DK without AW."""
     times = {}
     for name, design in designs.items():
         for anti_windup in (True, False):
@@ -85,10 +87,11 @@ def test_dk_full_order_recovers_within_twice_imc_pi_and_twice_as_fast(model, des
             assert np.max(np.abs(setpoints[ON - 30:ON])) < RANGE
             assert np.max(np.abs(setpoints[OFF - 1])) == pytest.approx(RANGE)
             times[name, anti_windup] = recovery_time_s(sigmas)
-    imc, dk = times['imc_pi', True], times['dk_full_order', True]
+    imc = times['imc_pi', True]
     assert 0.0 < imc < 3600.0, times
-    assert dk <= 2.0 * imc, times
-    assert 2.0 * dk <= times['dk_full_order', False], times
+    for dk in ('dk_full_order', 'dk_sampled'):  # sampled: D != 0 but a zero at |z| = 1.05
+        assert times[dk, True] <= 2.0 * imc, times
+        assert 2.0 * times[dk, True] <= times[dk, False], times
 
 
 def test_pi_and_pid_banks_keep_hanus_conditioning(model):

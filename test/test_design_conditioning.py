@@ -114,6 +114,14 @@ def test_non_finite_bracket_is_flagged(monkeypatch):
     assert result.peak_mu < 1.0  # the bisection still found its controllers
 
 
+def test_changed_realization_is_flagged(monkeypatch):
+    """A conditioned response that moved by more than the tolerance: flag and warning."""
+    monkeypatch.setattr(dk, 'REALIZATION_TOLERANCE', 1e-9)  # the change is about 1e-6
+    with pytest.warns(RuntimeWarning, match='conditioned realization'):
+        result = dk_full_order(THETA_S, TAU_S, Weights(), T_S, max_steps=2)
+    assert [f.split(':')[0] for f in result.flags] == ['discrete', 'reduced_discrete']
+
+
 def test_unstable_reduced_order_is_refused_or_flagged(monkeypatch, tmp_path):
     """A requested unstable order: ValueError; none found automatically: flag and warning."""
     monkeypatch.setattr(dk, 'closed_loop_stable', lambda g, k: False)  # only reductions ask
