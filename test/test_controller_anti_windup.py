@@ -41,7 +41,7 @@ def model():
 
 @pytest.fixture(scope='module')
 def designs(model):
-    """Return the default IMC-PI and the two DK designs (Pade, sampled model): a few seconds."""
+    """Return the default IMC-PI design and both DK ones, Pade and sampled model: a few s."""
     return {'imc_pi': compute_design(model),
             'dk_full_order': compute_design(model, {'method': 'dk_full_order'}),
             'dk_sampled': compute_design(model, {'method': 'dk_full_order',
