@@ -39,13 +39,37 @@ def model():
     return load_model('paper_machine')
 
 
+#: The controllers of the recovery test, by the design parameters that make them.
+CONTROLLERS = {'imc_pi': {}, 'dk_full_order': {'method': 'dk_full_order'},
+               'dk_sampled': {'method': 'dk_full_order', 'dk_design_model': 'sampled'},
+               'dk_reduced': {'method': 'dk_full_order', 'dk_reduced': True},
+               'imc_pid': {'method': 'imc_pid'}}
+
+
 @pytest.fixture(scope='module')
 def designs(model):
-    """Return the default IMC-PI design and both DK ones, Pade and sampled model: a few s."""
-    return {'imc_pi': compute_design(model),
-            'dk_full_order': compute_design(model, {'method': 'dk_full_order'}),
-            'dk_sampled': compute_design(model, {'method': 'dk_full_order',
-                                                 'dk_design_model': 'sampled'})}
+    """Return a cache of designs by CONTROLLERS name, computed on first use (3-13 s each)."""
+    class Designs(dict):
+        def __missing__(self, name):
+            self[name] = compute_design(model, CONTROLLERS[name])
+            return self[name]
+    return Designs()
+
+
+@pytest.fixture(scope='module')
+def imc_pi_recovery_s(model, designs):
+    """Return the IMC-PI recovery time of the scenario, measured here (s)."""
+    return _recovery(model, designs['imc_pi'], anti_windup=True)
+
+
+def _recovery(model, design, anti_windup):
+    """Run the scenario, check the limits bind only during the big streak; return the time."""
+    sigmas, setpoints = _windup_run(model, design, anti_windup)
+    assert np.all(np.abs(setpoints) <= RANGE + 1e-12)
+    # Before the big streak nothing is saturated; during it the range binds.
+    assert np.max(np.abs(setpoints[ON - 30:ON])) < RANGE
+    assert np.max(np.abs(setpoints[OFF - 1])) == pytest.approx(RANGE)
+    return recovery_time_s(sigmas)
 
 
 def _windup_run(model, design, anti_windup):
@@ -76,22 +100,16 @@ def recovery_time_s(sigmas):
     return np.inf if late[-1] == END - OFF - 1 else float((late[-1] + 1) * T_S)
 
 
-def test_dk_full_order_recovers_within_twice_imc_pi_and_twice_as_fast(model, designs):
-    """The issue's test: DK <= 2 x the IMC-PI recovery time and <= half of DK without AW."""
-    times = {}
-    for name, design in designs.items():
-        for anti_windup in (True, False):
-            sigmas, setpoints = _windup_run(model, design, anti_windup)
-            assert np.all(np.abs(setpoints) <= RANGE + 1e-12)
-            # Before the big streak nothing is saturated; during it the range binds.
-            assert np.max(np.abs(setpoints[ON - 30:ON])) < RANGE
-            assert np.max(np.abs(setpoints[OFF - 1])) == pytest.approx(RANGE)
-            times[name, anti_windup] = recovery_time_s(sigmas)
-    imc = times['imc_pi', True]
-    assert 0.0 < imc < 3600.0, times
-    for dk in ('dk_full_order', 'dk_sampled'):  # sampled: D != 0 but a zero at |z| = 1.05
-        assert times[dk, True] <= 2.0 * imc, times
-        assert 2.0 * times[dk, True] <= times[dk, False], times
+@pytest.mark.parametrize('name', ['dk_full_order', 'dk_sampled', 'dk_reduced', 'imc_pid'])
+def test_recovers_within_twice_imc_pi_and_twice_as_fast(model, designs, imc_pi_recovery_s,
+                                                        name):
+    """The issue's test: <= 2 x the IMC-PI recovery time and <= half of that without AW."""
+    assert 0.0 < imc_pi_recovery_s < 3600.0
+    with_aw = _recovery(model, designs[name], anti_windup=True)
+    without = _recovery(model, designs[name], anti_windup=False)
+    # dk_sampled has D != 0 but a zero at |z| = 1.05: Hanus's form would be unstable.
+    assert with_aw <= 2.0 * imc_pi_recovery_s, (with_aw, imc_pi_recovery_s)
+    assert 2.0 * with_aw <= without, (with_aw, without)
 
 
 def test_pi_and_pid_banks_keep_hanus_conditioning(model):
