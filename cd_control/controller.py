@@ -32,6 +32,7 @@ so such a sample costs the two products plus O(n + m) (issue 10: at most 3 x the
 from dataclasses import dataclass
 import math
 from typing import Optional
+import warnings
 
 from cd_core.anti_windup import anti_windup_gains
 from cd_core.limits import ActuatorLimits
@@ -39,6 +40,21 @@ from cd_core.lti_bank import SisoBank
 import numpy as np
 
 __all__ = ['ControlStep', 'SvdController']
+
+#: A pole of A - L C at least this slow (|z|) winds up for hours: warned about.
+_SLOW_ANTI_WINDUP_POLE = 0.999
+
+
+def _anti_windup_gains(modes: SisoBank) -> np.ndarray:
+    """Return the banks's anti-windup gains L; warn when A - L C keeps a pole near z = 1."""
+    result = anti_windup_gains(modes)
+    if result.max_pole >= _SLOW_ANTI_WINDUP_POLE:
+        warnings.warn(f'anti-windup: A - L C keeps a pole at |z| = {result.max_pole:.6f}, so a '
+                      'mode state winds up while a limit binds (an ill-conditioned controller '
+                      'realization, e.g. a design file written before the DK controllers were '
+                      'stored balanced: compute the design again)', RuntimeWarning,
+                      stacklevel=3)
+    return result.gains
 
 
 @dataclass(frozen=True)
@@ -119,7 +135,7 @@ class SvdController:
         self.target = np.zeros(m)
         self._modes = self._check_modes(modes, controlled)
         self._controlled = np.asarray(controlled, dtype=bool).copy()
-        self._aw_gains = anti_windup_gains(self._modes).gains
+        self._aw_gains = _anti_windup_gains(self._modes)
         self._offset = np.zeros(r)
         self._anchor_pending = np.zeros(r, dtype=bool)
         self._any_pending = False
@@ -207,7 +223,7 @@ class SvdController:
         else:
             old_state = self._modes.state
         modes.reset(np.where(restart[:, None] | ~controlled[:, None], 0.0, old_state))
-        self._aw_gains = anti_windup_gains(modes).gains
+        self._aw_gains = _anti_windup_gains(modes)
         self._modes, self._controlled = modes, controlled
         if self._setpoints is not None:
             self._offset = np.where(controlled & ~restart, self._offset, self._realized_modes)
@@ -233,7 +249,7 @@ class SvdController:
         self.u_matrix, self.v_matrix = u_matrix, v_matrix
         try:
             new_modes = self._check_modes(modes, controlled)
-            gains = anti_windup_gains(new_modes).gains
+            gains = _anti_windup_gains(new_modes)
         except ValueError:
             self.u_matrix, self.v_matrix = old
             raise

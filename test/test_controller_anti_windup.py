@@ -10,6 +10,8 @@ is added for 30 min and removed. "Recovered" (defined here): the profile 2-sigma
 the removal. The IMC-PI time is measured in the same test, on the same scenario.
 """
 
+import warnings
+
 from cd_control.controller import SvdController
 from cd_core.anti_windup import anti_windup_gains
 from cd_core.limits import ActuatorLimits
@@ -17,7 +19,9 @@ from cd_core.lti import Lti
 from cd_core.lti_bank import SisoBank
 from cd_core.metrics import two_sigma
 from cd_core.model import load_model
+from cd_core.weights import Weights
 from cd_design.design import compute_design
+from cd_design.dk import discretize_controller, dk_full_order
 from cd_design.siso import imc_mode_bank, imc_parameters, scaled_mode_bank
 from cd_plant_sim.disturbances import streak_profile
 from cd_plant_sim.simulator import PlantSimulator, SimulatorConfig
@@ -190,3 +194,22 @@ def test_observer_form_changes_nothing_while_no_limit_binds(designs):
         e0 = float(design.u[:, 0] @ -profile)
         x = k.a @ x + k.b[:, 0] * e0
     np.testing.assert_allclose(controller._modes.state[0], x, rtol=1e-9, atol=1e-15)
+
+
+def test_an_unconditioned_dk_controller_is_warned_about(designs):
+    """The raw ZOH of sb10ad's controller (cond(A) 1e19) keeps its near-integrator: a warning."""
+    result = dk_full_order(120.0, 31.98, Weights(), T_S, max_steps=2)
+    design = designs['dk_full_order']
+
+    def bank_of(k):
+        return scaled_mode_bank(k.a, k.b[:, 0], k.c[0], float(k.d[0, 0]), design.sigma,
+                                design.controlled, T_S)
+    raw = bank_of(discretize_controller(result.controller, T_S))
+    assert anti_windup_gains(raw).max_pole > 0.999
+    with pytest.warns(RuntimeWarning, match='compute the design again'):
+        SvdController(design.u, design.v, raw, design.controlled)
+    stored = bank_of(result.discrete)  # conditioned: no warning
+    assert anti_windup_gains(stored).max_pole < 0.99
+    with warnings.catch_warnings():
+        warnings.simplefilter('error')
+        SvdController(design.u, design.v, stored, design.controlled)
