@@ -41,15 +41,16 @@ import numpy as np
 
 __all__ = ['ControlStep', 'SvdController']
 
-#: A pole of A - L C at least this slow (|z|) winds up for hours: warned about.
+#: An observer-form pole of A - L C at least this slow (|z|) winds up for hours: warned about.
 _SLOW_ANTI_WINDUP_POLE = 0.999
 
 
 def _anti_windup_gains(modes: SisoBank) -> np.ndarray:
-    """Return the banks's anti-windup gains L; warn when A - L C keeps a pole near z = 1."""
+    """Return the bank's anti-windup gains L; warn when A - L C keeps a pole near z = 1."""
     result = anti_windup_gains(modes)
-    if result.max_pole >= _SLOW_ANTI_WINDUP_POLE:
-        warnings.warn(f'anti-windup: A - L C keeps a pole at |z| = {result.max_pole:.6f}, so a '
+    if result.observer_max_pole >= _SLOW_ANTI_WINDUP_POLE:
+        warnings.warn(f'anti-windup: A - L C keeps a pole at |z| = '
+                      f'{result.observer_max_pole:.6f}, so a '
                       'mode state winds up while a limit binds (an ill-conditioned controller '
                       'realization, e.g. a design file written before the DK controllers were '
                       'stored balanced: compute the design again)', RuntimeWarning,

@@ -47,11 +47,12 @@ _HANUS_MAX_ZERO = 1.0 - 1e-9
 
 
 class AntiWindup(NamedTuple):
-    """The gains L (c, q) of a bank, the form of each channel and the poles of A - L C."""
+    """The gains L (c, q), each channel's form, the largest |pole| of A - L C (all, observer)."""
 
     gains: np.ndarray
     forms: Tuple[str, ...]
     max_pole: float
+    observer_max_pole: float = 0.0
 
 
 def _hanus_channels(bank: SisoBank) -> np.ndarray:
@@ -111,13 +112,15 @@ def anti_windup_gains(bank: SisoBank, weight: float = MEASUREMENT_WEIGHT) -> Ant
         gain, c_ref = cache[key]
         gains[i] = gain * float(c_ref @ c_ref) / float(c_ref @ c)  # C_i = C_ref / s: L_i = s L
         forms[i] = 'observer'
-    max_pole = 0.0
+    max_pole = observer_max = 0.0
     if bank.order and np.any(active):
         closed = bank.a[active] - gains[active][:, :, None] * bank.c[active][:, None, :]
         poles = np.max(np.abs(np.linalg.eigvals(closed)), axis=1)
         max_pole = float(poles.max())
+        observer = forms[active] == 'observer'
+        observer_max = float(poles[observer].max()) if np.any(observer) else 0.0
         if not max_pole < 1.0:
             worst = int(np.flatnonzero(active)[np.argmax(poles)])
             raise ValueError(f'mode {worst}: the anti-windup form A - L C has a pole at '
                              f'|z| = {max_pole:.6g} >= 1 (a mode its output does not see)')
-    return AntiWindup(gains, tuple(str(f) for f in forms), max_pole)
+    return AntiWindup(gains, tuple(str(f) for f in forms), max_pole, observer_max)

@@ -205,7 +205,7 @@ def test_an_unconditioned_dk_controller_is_warned_about(designs):
         return scaled_mode_bank(k.a, k.b[:, 0], k.c[0], float(k.d[0, 0]), design.sigma,
                                 design.controlled, T_S)
     raw = bank_of(discretize_controller(result.controller, T_S))
-    assert anti_windup_gains(raw).max_pole > 0.999
+    assert anti_windup_gains(raw).observer_max_pole > 0.999
     with pytest.warns(RuntimeWarning, match='compute the design again'):
         SvdController(design.u, design.v, raw, design.controlled)
     stored = bank_of(result.discrete)  # conditioned: no warning
