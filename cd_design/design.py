@@ -48,6 +48,8 @@ ANALYSIS_NOTE = ('sampled: the loop as it runs (discrete controller, ZOH plant w
                  'whole-sample dead time, mu up to Nyquist), which every check uses; mu_peak, '
                  'mu_rs_peak and lambda_rs_limit_s at the top level: the continuous analysis '
                  'of the paper (seed section 4) at the same lambda')
+#: Largest cond(A) of a stored mode controller before the design is flagged (issue 11).
+MAX_COND_A = 1e8
 #: A JSON scalar of ``Design.info``.
 InfoValue = Union[str, int, float, bool]
 
@@ -418,12 +420,25 @@ def compute_design(model: Any, params: Optional[Mapping[str, Any]] = None) -> De
     result = method(cfg, theta, tau, svd.sigma, controlled)
     fields_ = result.as_kwargs()
     fields_['sampled'] = _sampled_figures(cfg, result, theta, tau, svd.sigma, controlled)
+    fields_['flags'] = result.flags + _conditioning_flags(cfg.method, result.modes, controlled)
     return _finish(Design(method=cfg.method, u=svd.u, v=svd.v, sigma=svd.sigma,
                           controlled=controlled, epsilon=cfg.epsilon,
                           sample_time_s=cfg.sample_time_s, weights=cfg.weights,
                           mu_rs_peak=float(np.max(result.mu_rs)), theta_s=theta, tau_s=tau,
                           model_name=str(model.name), model_fingerprint=model.fingerprint(),
                           **fields_))
+
+
+def _conditioning_flags(method: str, modes: SisoBank,
+                        controlled: np.ndarray) -> Tuple[str, ...]:
+    """Return a flag (and warn) when a stored mode controller has cond(A) > MAX_COND_A."""
+    cond = mode_cond_a(modes, controlled)
+    if cond <= MAX_COND_A:
+        return ()
+    flag = (f'controller_cond_a: a stored {method} mode controller has cond(A) = {cond:.3g} > '
+            f'{MAX_COND_A:g}')
+    warnings.warn(flag, RuntimeWarning, stacklevel=3)
+    return (flag,)
 
 
 def _finish(design: Design) -> Design:

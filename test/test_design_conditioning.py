@@ -135,3 +135,23 @@ def test_unstable_reduced_order_is_refused_or_flagged(monkeypatch, tmp_path):
     doc = yaml.safe_load((tmp_path / 'design.yaml').read_text())
     assert doc['flags'] == list(design.flags)
     assert load_design(tmp_path).flags == design.flags
+
+
+def test_ill_conditioned_stored_controller_is_flagged(monkeypatch):
+    """A stored mode controller above cond(A) = 1e8 is flagged with a warning (forced here)."""
+    from cd_design import design as design_module
+
+    pid = compute_design(load_model('paper_machine'), {'method': 'imc_pid'})
+    # The PID's A = diag(1, exp(-T / tau_F)) (cd_design.siso): cond(A) = exp(T / tau_F).
+    assert pid.summary().controller_cond_a == pytest.approx(
+        np.exp(T_S / imc_filter_time_constant_s(pid)), rel=1e-12)
+    assert pid.flags == ()
+    monkeypatch.setattr(design_module, 'MAX_COND_A', 1.1)
+    with pytest.warns(RuntimeWarning, match='cond'):
+        flagged = compute_design(load_model('paper_machine'), {'method': 'imc_pid'})
+    assert flagged.flags and flagged.flags[0].startswith('controller_cond_a:')
+
+
+def imc_filter_time_constant_s(design):
+    """Return tau_F = lambda theta / (2 (lambda + theta)) of the IMC-PID, eq. (30)."""
+    return design.lambda_s * design.theta_s / (2.0 * (design.lambda_s + design.theta_s))
