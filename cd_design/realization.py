@@ -1,5 +1,5 @@
 """
-A well-conditioned, minimal realization of a stable discrete SISO controller (issue 11, item 6).
+A well-conditioned, minimal realization of a discrete SISO controller (issue 11, item 6).
 
 The H-infinity controllers of the DK-iteration come out of sb10ad with cond(A) about 1e20 (19
 states for the paper's problem): poles at z ~ 1e-16 and 4e-9 (the ZOH images of continuous
@@ -8,8 +8,9 @@ weight's pole) whose mode is scaled badly against the others. Any realization of
 function with a pole at z ~ 1e-16 has cond(A) >= max |z| / min |z| ~ 1e16, so minimality alone
 cannot reach cond(A) <= 1e8; :func:`conditioned_realization` does three things:
 
-1. Splits the poles by an ordered real Schur form and a Sylvester equation (no eigenvectors)
-   into slow ones (|z| >= ``z_floor``) and fast ones (|z| < ``z_floor``). The fast part is
+1. Splits the poles by ordered real Schur forms and Sylvester equations (no eigenvectors) into
+   unstable ones (|z| >= 1, kept as they are), slow ones (``z_floor`` <= |z| < 1) and fast ones
+   (|z| < ``z_floor``). The fast part is
    g z^-1 up to O(|z_fast|) (its ZOH limit: a static gain delayed by one sample); it becomes
    one real state at z = ``z_floor``, g (1 - z_floor) / (z - z_floor), with the same DC gain g.
    On the unit circle that changes the response by at most 2 |g| z_floor / (1 - z_floor).
@@ -17,7 +18,7 @@ cannot reach cond(A) <= 1e8; :func:`conditioned_realization` does three things:
    whose Hankel singular values are below ``hsv_tol`` times the largest (near pole-zero
    cancellations); the error is at most twice the sum of those dropped. The integral action
    (the near-integrator) has by far the largest Hankel singular value and is always kept.
-3. Returns the block-diagonal (balanced slow part, fast state) realization with D unchanged,
+3. Returns the block-diagonal (unstable, balanced slow part, fast state) realization, D the same,
    and the measured largest relative change of the frequency response up to Nyquist.
 
 The caller checks the sampled mu of what is returned (``cd_design.dk``); times in seconds.
@@ -64,11 +65,10 @@ def response_change(old: Lti, new: Lti, n_frequencies: int = 400) -> float:
 _Abc = Tuple[np.ndarray, np.ndarray, np.ndarray]
 
 
-def _split_fast(a: np.ndarray, b: np.ndarray, c: np.ndarray,
-                z_floor: float) -> Tuple[_Abc, _Abc]:
-    """Return (A1, B1, C1) of the slow poles and (A2, B2, C2) of the fast ones, decoupled."""
+def _split(a: np.ndarray, b: np.ndarray, c: np.ndarray, radius: float) -> Tuple[_Abc, _Abc]:
+    """Return (A1, B1, C1) of the poles |z| >= radius and (A2, B2, C2) of the rest, decoupled."""
     t, q, n_slow = linalg.schur(a, output='real',
-                                sort=lambda re, im: bool(np.hypot(re, im) >= z_floor))
+                                sort=lambda re, im: bool(np.hypot(re, im) >= radius))
     a11, a12, a22 = t[:n_slow, :n_slow], t[:n_slow, n_slow:], t[n_slow:, n_slow:]
     # S = [[I, X], [0, I]] with A11 X - X A22 = -A12 makes S^-1 T S block diagonal.
     x = linalg.solve_sylvester(a11, -a22, -a12) if a12.size else np.zeros(a12.shape)
@@ -96,12 +96,14 @@ def _balanced(a: np.ndarray, b: np.ndarray, c: np.ndarray,
 def conditioned_realization(system: Lti, z_floor: float = Z_FLOOR,
                             hsv_tol: float = HSV_TOL) -> ConditionedRealization:
     """
-    Return a minimal, balanced, well-conditioned realization of a stable discrete SISO K.
+    Return a minimal, balanced, well-conditioned realization of a discrete SISO K.
 
     Parameters
     ----------
     system : Lti
-        Discrete SISO controller, every pole |z| < 1.
+        Discrete SISO controller. Poles with |z| >= 1 (rare; an H-inf controller may have
+        them) are kept in their real Schur block, unbalanced; the rest is treated as in the
+        module notes.
     z_floor : float
         Poles with |z| below it are merged into one state at z = z_floor (module notes).
     hsv_tol : float
@@ -110,21 +112,21 @@ def conditioned_realization(system: Lti, z_floor: float = Z_FLOOR,
     Raises
     ------
     ValueError
-        For a continuous, non-SISO or unstable controller.
+        For a continuous or a non-SISO controller.
 
     """
     a, b, c, d = system.require_discrete(what='the controller to condition')
     if b.shape[1] != 1 or c.shape[0] != 1:
         raise ValueError(f'conditioned_realization is for SISO controllers, got {d.shape}')
-    if a.size and np.max(np.abs(np.linalg.eigvals(a))) >= 1.0:
-        raise ValueError('conditioned_realization needs a stable controller (|z| < 1)')
-    (a1, b1, c1), (a2, b2, c2) = _split_fast(a, b, c, z_floor)
+    # Unstable poles (an H-inf controller may have some) stay in their real Schur block.
+    unstable, (a1, b1, c1) = _split(a, b, c, 1.0)
+    (a1, b1, c1), (a2, b2, c2) = _split(a1, b1, c1, z_floor)
     a1, b1, c1, hsv = _balanced(a1, b1, c1, hsv_tol)
-    blocks_a, blocks_b, blocks_c = [a1], [b1], [c1]
+    blocks_a, blocks_b, blocks_c = [unstable[0], a1], [unstable[1], b1], [unstable[2], c1]
     if a2.size:
         gain = float((c2 @ np.linalg.solve(np.eye(a2.shape[0]) - a2, b2))[0, 0])
-        scale = np.sqrt(abs(gain) * (1.0 - z_floor))
-        if scale > hsv_tol * (float(hsv[0]) if hsv.size else 1.0):  # else: not observable
+        if abs(gain) > hsv_tol * (float(hsv[0]) if hsv.size else 1.0):  # else: unobservable
+            scale = np.sqrt(abs(gain) * (1.0 - z_floor))
             blocks_a.append(np.array([[z_floor]]))
             blocks_b.append(np.array([[scale]]))
             blocks_c.append(np.array([[np.sign(gain) * scale]]))
@@ -135,5 +137,5 @@ def conditioned_realization(system: Lti, z_floor: float = Z_FLOOR,
 
 
 def _cond(a: np.ndarray) -> float:
-    """Return the 2-norm condition number of A (1 for no states)."""
-    return float(np.linalg.cond(a)) if a.size else 1.0
+    """Return the 2-norm condition number of A (1 for no states, 1e300 for a singular A)."""
+    return min(float(np.linalg.cond(a)), 1e300) if a.size else 1.0

@@ -55,12 +55,24 @@ def test_stored_controller_is_well_conditioned_and_unchanged(design):
     assert design.flags == ()
 
 
-def test_conditioning_refuses_what_it_cannot_do():
-    """A continuous or an unstable controller is refused with the reason."""
+def test_conditioning_keeps_unstable_poles_and_refuses_a_continuous_controller():
+    """An unstable pole stays, a z ~ 1e-14 pole becomes z = 1e-6; a continuous K is refused."""
     with pytest.raises(ValueError, match='discrete'):
         conditioned_realization(Lti(np.array([[-1.0]]), [1.0], [1.0], [[0.0]]))
-    with pytest.raises(ValueError, match='stable'):
-        conditioned_realization(Lti(np.array([[1.0]]), [1.0], [1.0], [[0.0]], dt=T_S))
+    poles = np.array([1.02, 0.9, 1e-14])
+    # A similarity transform with cond about 1e3 hides the modal form.
+    rng = np.random.default_rng(5)
+    t = rng.standard_normal((3, 3)) @ np.diag([1.0, 30.0, 1e3])
+    a = t @ np.diag(poles) @ np.linalg.inv(t)
+    k = Lti(a, t @ np.array([1.0, 2.0, 3.0]), np.array([1.0, -1.0, 0.5]) @ np.linalg.inv(t),
+            [[0.1]], dt=T_S)
+    result = conditioned_realization(k)
+    new = np.sort(np.abs(np.linalg.eigvals(result.system.a)))
+    np.testing.assert_allclose(new, [1e-6, 0.9, 1.02], rtol=1e-9)
+    # Residue r = 1.5 of the fast pole: the response moves by about 2 r 1e-6 / |K|.
+    z = np.exp(1j * np.linspace(1e-4, np.pi / T_S, 500) * T_S)
+    np.testing.assert_allclose(result.system.at(z), k.at(z), rtol=1e-4)
+    assert result.response_change < 1e-4 and result.cond_a < 1e8
 
 
 def test_design_yaml_reports_cond_a_and_flags(tmp_path):
