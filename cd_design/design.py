@@ -260,10 +260,20 @@ class Design:
 
 
 def mode_cond_a(modes: SisoBank, controlled: np.ndarray) -> float:
-    """Return the largest cond(A) (2-norm) of the controlled modes' controllers (1 if none)."""
-    if modes.order == 0 or not np.any(controlled):
-        return 1.0
-    return float(np.max(np.linalg.cond(modes.a[np.asarray(controlled, bool)])))
+    """
+    Return the largest cond(A) (2-norm) of the controlled modes' controllers (1 if none).
+
+    Padding states (zero rows and columns of A, B and C: a PID with theta = 0 is a PI padded to
+    order 2) are left out; capped at 1e300 (a singular A) for strict JSON.
+    """
+    worst = 1.0
+    for i in np.flatnonzero(np.asarray(controlled, bool)) if modes.order else ():
+        a = modes.a[i]
+        used = ((modes.b[i] != 0) | (modes.c[i] != 0) | np.any(a != 0, axis=0)
+                | np.any(a != 0, axis=1))
+        if np.any(used):
+            worst = max(worst, float(np.linalg.cond(a[np.ix_(used, used)])))
+    return min(worst, 1e300)
 
 
 def _finite(value: float) -> Optional[float]:

@@ -167,3 +167,17 @@ def test_ill_conditioned_stored_controller_is_flagged(monkeypatch):
 def imc_filter_time_constant_s(design):
     """Return tau_F = lambda theta / (2 (lambda + theta)) of the IMC-PID, eq. (30)."""
     return design.lambda_s * design.theta_s / (2.0 * (design.lambda_s + design.theta_s))
+
+
+def test_padding_states_do_not_count_in_cond_a():
+    """A PID with theta = 0 is a PI padded to order 2 (A = diag(1, 0)): its cond(A) is 1."""
+    from cd_design.design import mode_cond_a
+    from cd_design.siso import imc_mode_bank, imc_parameters
+
+    sigma, on = np.array([1.0, 0.3, 0.01]), np.array([True, True, False])
+    padded = imc_mode_bank(imc_parameters('pid', 500.0, 0.0, TAU_S), sigma, on, T_S)
+    assert np.linalg.cond(padded.a[0]) > 1e300 or not np.isfinite(np.linalg.cond(padded.a[0]))
+    assert mode_cond_a(padded, on) == 1.0
+    pid = imc_mode_bank(imc_parameters('pid', 500.0, THETA_S, TAU_S), sigma, on, T_S)
+    tau_f = 500.0 * THETA_S / (2.0 * (500.0 + THETA_S))  # eq. (30)
+    assert mode_cond_a(pid, on) == pytest.approx(np.exp(T_S / tau_f), rel=1e-12)
