@@ -10,10 +10,10 @@ cannot reach cond(A) <= 1e8; :func:`conditioned_realization` does three things:
 
 1. Splits the poles by ordered real Schur forms and Sylvester equations (no eigenvectors) into
    unstable ones (|z| >= 1, kept as they are), slow ones (``z_floor`` <= |z| < 1) and fast ones
-   (|z| < ``z_floor``). The fast part is
-   g z^-1 up to O(|z_fast|) (its ZOH limit: a static gain delayed by one sample); it becomes
-   one real state at z = ``z_floor``, g (1 - z_floor) / (z - z_floor), with the same DC gain g.
-   On the unit circle that changes the response by at most 2 |g| z_floor / (1 - z_floor).
+   (|z| < ``z_floor``). The fast part is g z^-1 up to O(|z_fast|) (its ZOH limit: a static
+   gain delayed by one sample); it becomes one real state at z = ``z_floor``,
+   g (1 - z_floor) / (z - z_floor), with the same DC gain g. On the unit circle that changes
+   the response by g z_floor (1 - z) / (z (z - z_floor)), at most 2 |g| z_floor / (1 - z_floor).
 2. Balances the slow part (slycot ab09ad, square-root balanced truncation) and drops the states
    whose Hankel singular values are below ``hsv_tol`` times the largest (near pole-zero
    cancellations); the error is at most twice the sum of those dropped. The integral action
@@ -21,7 +21,8 @@ cannot reach cond(A) <= 1e8; :func:`conditioned_realization` does three things:
 3. Returns the block-diagonal (unstable, balanced slow part, fast state) realization, D the same,
    and the measured largest relative change of the frequency response up to Nyquist.
 
-The caller checks the sampled mu of what is returned (``cd_design.dk``); times in seconds.
+``cd_design.dk`` flags a change above :data:`REALIZATION_TOLERANCE`; the tests check that the
+sampled mu is unchanged (``test/test_design_conditioning.py``). Times in seconds.
 """
 
 from typing import NamedTuple, Tuple
