@@ -71,6 +71,7 @@ def assert_same_in_plant_units(design, reference, scale):
                                                                rel=1e-3)
     summary = design.summary().to_dict()
     assert summary['peak_at_grid_end'] is False and summary['sampled']['peak_at_grid_end'] is False
+    assert 'mu_peak_at_grid_end' not in summary['flags']
 
 
 def test_paper_machine_reference(paper_t20):
@@ -128,6 +129,8 @@ def test_peak_at_a_grid_end_is_flagged(monkeypatch):
     cfg = yaml.safe_load((ROOT / 'config' / 'models' / 'paper_machine.yaml').read_text())
     with pytest.warns(RuntimeWarning, match='continuous mu peak lies at an end'):
         design = compute_design(model_from_dict(cfg), {'lambda': 600.0})
-    assert design.peak_at_grid_end and design.summary().to_dict()['peak_at_grid_end'] is True
+    summary = design.summary().to_dict()
+    assert design.peak_at_grid_end and summary['peak_at_grid_end'] is True
+    assert 'mu_peak_at_grid_end' in design.flags and 'mu_peak_at_grid_end' in summary['flags']
     assert design.mu_peak == pytest.approx(cut.value, rel=1e-9)
     assert not design.sampled.peak_at_grid_end  # the sampled grid is the plant's own
