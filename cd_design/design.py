@@ -23,8 +23,9 @@ import warnings
 
 from cd_core.lti_bank import SisoBank
 from cd_core.weights import Weights
+from cd_design.frequency_grid import plant_frequency_grid
 from cd_design.method_names import DESIGN_METHODS, FULL_ORDER_METHODS, IMC_DESIGN_METHODS
-from cd_design.mu import default_frequency_grid, MuCurve, robust_stability_mu
+from cd_design.mu import MuCurve, robust_stability_mu
 from cd_design.params import DesignConfig, parse_design_params
 from cd_design.sampled import SampledPlant, spectral_radius
 from cd_design.sampled_report import mode_loop_report, SampledReport
@@ -33,7 +34,7 @@ from cd_design.sampled_tuning import (imc_discrete_controller, sampled_fastest_r
                                       sampled_rs_peak)
 from cd_design.siso import IMC_FORMS, imc_mode_bank, imc_parameters
 from cd_design.svd import plant_svd
-from cd_design.tuning import fastest_robust_lambda, imc_closed_loop, imc_mu_curve
+from cd_design.tuning import fastest_robust_lambda, imc_closed_loop, imc_mu_curve, imc_peaks
 from cd_design.tuning import mu_optimal_lambda, nominal_lambda_limit, robust_stability_peak
 import numpy as np
 from numpy.typing import ArrayLike
@@ -48,6 +49,8 @@ ANALYSIS_NOTE = ('sampled: the loop as it runs (discrete controller, ZOH plant w
                  'whole-sample dead time, mu up to Nyquist), which every check uses; mu_peak, '
                  'mu_rs_peak and lambda_rs_limit_s at the top level: the continuous analysis '
                  'of the paper (seed section 4) at the same lambda')
+#: Largest cond(A) of a stored mode controller before the design is flagged (issue 11).
+MAX_COND_A = 1e8
 #: A JSON scalar of ``Design.info``.
 InfoValue = Union[str, int, float, bool]
 
@@ -72,6 +75,8 @@ class MethodFields:
     extras: Dict[str, np.ndarray] = field(default_factory=dict)
     info: Dict[str, InfoValue] = field(default_factory=dict)
     sampled: Optional[SampledReport] = None
+    flags: Tuple[str, ...] = ()
+    mu_rs_peak: Optional[float] = None  # refined; None: the grid maximum of mu_rs
 
     def as_kwargs(self) -> Dict[str, Any]:
         """Return the fields by name (shallow: the arrays are shared, not copied)."""
@@ -86,7 +91,8 @@ class DesignSummary:
     Times in seconds (``lambda_min`` in minutes). ``lambda_s``, ``lambda_min`` and
     ``lambda_rs_limit_s`` are None without a value (NaN); the full-order methods have no single
     lambda, so :meth:`to_dict` leaves the lambda keys out and adds ``lambda_note`` and
-    ``details`` (their ``info`` and short 1-D ``extras``).
+    ``details`` (their ``info`` and short 1-D ``extras``). ``peak_at_grid_end``: the continuous
+    mu or mu_rs maximum is the first or last grid point (``sampled`` has its own flag).
     """
 
     method: str
@@ -114,11 +120,15 @@ class DesignSummary:
     design_hash: str
     details: Optional[Dict[str, Union[InfoValue, List[float]]]] = None
     sampled: Optional[Dict[str, Any]] = None
+    flags: Tuple[str, ...] = ()
+    controller_cond_a: float = 1.0
+    peak_at_grid_end: bool = False
 
     def to_dict(self) -> Dict[str, Any]:
         """Return the JSON-serializable mapping (strict JSON: no NaN)."""
         out = {f.name: getattr(self, f.name) for f in fields(self) if f.name != 'details'}
         out['weights'] = dict(self.weights)
+        out['flags'] = list(self.flags)
         out['analysis'] = ANALYSIS_NOTE
         if self.method not in IMC_DESIGN_METHODS:
             # No single lambda: leave the keys out (a consumer keeps its own lambda).
@@ -157,7 +167,8 @@ class Design:
     d_scales : numpy.ndarray
         The optimal D-scales of the robust-performance mu, shape (N, 3).
     mu_peak, mu_peak_omega_rad_s, mu_rs_peak : float
-        Peaks over the grid (and where the robust-performance peak is).
+        Peaks over frequency (and where the robust-performance peak is); refined between grid
+        points for the IMC methods, the grid maxima otherwise.
     lambda_rs_limit_s : float
         The fastest robustly stable lambda (s) of eq. (35) for this form and these weights
         (NaN for the full-order methods).
@@ -175,6 +186,8 @@ class Design:
         Method-specific JSON scalars (order, d1, d2, design_model, ...); empty for IMC.
     sampled : SampledReport
         The sampled loop's figures (:mod:`cd_design.sampled_report`): what guards the loop.
+    flags : tuple of str
+        What the design did not do as asked (a fallback of the method, each warned about).
 
     """
 
@@ -204,6 +217,7 @@ class Design:
     extras: Dict[str, np.ndarray] = field(default_factory=dict)
     info: Dict[str, InfoValue] = field(default_factory=dict)
     sampled: Optional[SampledReport] = None
+    flags: Tuple[str, ...] = ()
 
     @property
     def form(self) -> str:
@@ -219,6 +233,12 @@ class Design:
     def n_controlled(self) -> int:
         """Return the number of controlled modes."""
         return int(np.count_nonzero(self.controlled))
+
+    @property
+    def peak_at_grid_end(self) -> bool:
+        """Return True when the maximum of mu or mu_rs is the first or last grid point."""
+        return any(curve.size > 0 and int(np.argmax(curve)) in (0, curve.size - 1)
+                   for curve in (np.asarray(self.mu), np.asarray(self.mu_rs)))
 
     def new_mode_bank(self) -> SisoBank:
         """Return an independent copy of the mode controllers with zero state."""
@@ -246,7 +266,26 @@ class Design:
             theta_s=float(self.theta_s), tau_s=float(self.tau_s), tau_p_s=float(self.tau_p_s),
             weights=self.weights.to_dict(), model_name=self.model_name,
             model_fingerprint=self.model_fingerprint, design_hash=self.design_hash,
-            details=details, sampled=None if self.sampled is None else self.sampled.to_dict())
+            details=details, sampled=None if self.sampled is None else self.sampled.to_dict(),
+            flags=tuple(self.flags), controller_cond_a=mode_cond_a(self.modes, self.controlled),
+            peak_at_grid_end=self.peak_at_grid_end)
+
+
+def mode_cond_a(modes: SisoBank, controlled: np.ndarray) -> float:
+    """
+    Return the largest cond(A) (2-norm) of the controlled modes' controllers (1 if none).
+
+    Padding states (zero rows and columns of A, B and C: a PID with theta = 0 is a PI padded to
+    order 2) are left out; capped at 1e300 (a singular A) for strict JSON.
+    """
+    worst = 1.0
+    for i in np.flatnonzero(np.asarray(controlled, bool)) if modes.order else ():
+        a = modes.a[i]
+        used = ((modes.b[i] != 0) | (modes.c[i] != 0) | np.any(a != 0, axis=0)
+                | np.any(a != 0, axis=1))
+        if np.any(used):
+            worst = max(worst, float(np.linalg.cond(a[np.ix_(used, used)])))
+    return min(worst, 1e300)
 
 
 def _finite(value: float) -> Optional[float]:
@@ -284,21 +323,22 @@ def read_only(array: ArrayLike) -> np.ndarray:
     return out
 
 
-def _imc_lambda(cfg: DesignConfig, theta: float, tau: float,
-                omega: np.ndarray) -> Tuple[float, MuCurve, SampledReport]:
+def _imc_lambda(cfg: DesignConfig, theta: float, tau: float, omega: np.ndarray,
+                omega_sampled: np.ndarray) -> Tuple[float, MuCurve, SampledReport]:
     """
     Return lambda, its continuous mu curve and the sampled lambda figures (issue 11).
 
     ``auto``: both mu-optimal lambdas are computed; ``lambda_choice`` picks one (the sampled
     loop's by default). A given lambda whose sampled loop is nominally unstable is refused.
+    ``omega``, ``omega_sampled``: the plant's continuous and sampled grids.
     """
     form, weights, period = cfg.form, cfg.weights, cfg.sample_time_s
     sampled_limit = sampled_nominal_lambda_limit(theta, tau, period, form)
     continuous = mu_optimal_lambda(theta, tau, weights, form, omega)
-    sampled = sampled_mu_optimal_lambda(theta, tau, period, weights, form)
+    sampled = sampled_mu_optimal_lambda(theta, tau, period, weights, form, omega_sampled)
     figures = SampledReport(spectral_radius=math.nan, nominal_lambda_limit_s=sampled_limit,
                             lambda_rs_limit_s=sampled_fastest_robust_lambda(
-                                theta, tau, period, weights, form),
+                                theta, tau, period, weights, form, omega_sampled),
                             lambda_star_s=sampled.lambda_s,
                             continuous_lambda_star_s=continuous.lambda_s)
     if cfg.lambda_s is None:
@@ -323,8 +363,10 @@ def imc_method(cfg: DesignConfig, theta: float, tau: float, sigma: np.ndarray,
     """
     Return the method-dependent fields of the IMC-PI/PID design (section 5.3, eq. 29-31).
 
-    The top-level mu curves are the paper's continuous analysis at the chosen lambda; the
-    ``sampled`` report holds the sampled loop's (filled in by :func:`compute_design`).
+    The top-level mu curves are the paper's continuous analysis at the chosen lambda, on the
+    plant's grid (:func:`cd_design.frequency_grid.plant_frequency_grid`) with both peaks
+    refined; the ``sampled`` report holds the sampled loop's (filled in by
+    :func:`compute_design`).
 
     Raises
     ------
@@ -332,9 +374,11 @@ def imc_method(cfg: DesignConfig, theta: float, tau: float, sigma: np.ndarray,
         For a given lambda whose sampled loop is nominally unstable.
 
     """
-    form, weights = cfg.form, cfg.weights
-    omega = default_frequency_grid(cfg.n_frequencies)
-    lambda_s, curve, figures = _imc_lambda(cfg, theta, tau, omega)
+    form, weights, n = cfg.form, cfg.weights, cfg.n_frequencies
+    omega = plant_frequency_grid(theta, tau, n_points=n)
+    omega_sampled = plant_frequency_grid(theta, tau, cfg.sample_time_s, n_points=n)
+    lambda_s, curve, figures = _imc_lambda(cfg, theta, tau, omega, omega_sampled)
+    rp, rs = imc_peaks(lambda_s, theta, tau, weights, form, omega, curve)
     mu_rs = robust_stability_mu(imc_closed_loop(lambda_s, theta, tau, weights, form, omega))
     bank = imc_mode_bank(imc_parameters(form, lambda_s, theta, tau), sigma, controlled,
                          cfg.sample_time_s)
@@ -343,8 +387,8 @@ def imc_method(cfg: DesignConfig, theta: float, tau: float, sigma: np.ndarray,
                         lambda_rs_limit_s=fastest_robust_lambda(theta, tau, weights, form,
                                                                 omega),
                         omega_rad_s=omega, mu=mu, mu_rs=mu_rs, d_scales=d_scales,
-                        mu_peak=float(curve.peak),
-                        mu_peak_omega_rad_s=float(curve.peak_omega_rad_s), sampled=figures)
+                        mu_peak=rp.value, mu_peak_omega_rad_s=rp.omega_rad_s, sampled=figures,
+                        mu_rs_peak=rs.value)
 
 
 def _sampled_figures(cfg: DesignConfig, result: MethodFields, theta: float, tau: float,
@@ -353,8 +397,9 @@ def _sampled_figures(cfg: DesignConfig, result: MethodFields, theta: float, tau:
     full_block = cfg.method == 'full_block'
     note = ('full_block: full-block uncertainty; its sampled mu is not computed (the '
             'continuous analysis only), nominal stability is' if full_block else '')
+    omega = plant_frequency_grid(theta, tau, cfg.sample_time_s, n_points=cfg.n_frequencies)
     report = mode_loop_report(result.modes, sigma, controlled, theta, tau, cfg.weights,
-                              with_mu=not full_block, note=note)
+                              with_mu=not full_block, note=note, omega_rad_s=omega)
     if result.sampled is not None:  # the IMC lambda figures
         lambdas = {k: v for k, v in result.sampled.to_dict().items()
                    if k.startswith(('nominal_lambda', 'lambda_', 'continuous_lambda'))}
@@ -403,12 +448,39 @@ def compute_design(model: Any, params: Optional[Mapping[str, Any]] = None) -> De
     result = method(cfg, theta, tau, svd.sigma, controlled)
     fields_ = result.as_kwargs()
     fields_['sampled'] = _sampled_figures(cfg, result, theta, tau, svd.sigma, controlled)
+    fields_['flags'] = (result.flags + _conditioning_flags(cfg.method, result.modes, controlled)
+                        + _grid_end_flags(cfg.method, result))
+    rs_peak = fields_.pop('mu_rs_peak')
     return _finish(Design(method=cfg.method, u=svd.u, v=svd.v, sigma=svd.sigma,
                           controlled=controlled, epsilon=cfg.epsilon,
                           sample_time_s=cfg.sample_time_s, weights=cfg.weights,
-                          mu_rs_peak=float(np.max(result.mu_rs)), theta_s=theta, tau_s=tau,
-                          model_name=str(model.name), model_fingerprint=model.fingerprint(),
-                          **fields_))
+                          mu_rs_peak=float(np.max(result.mu_rs) if rs_peak is None else rs_peak),
+                          theta_s=theta, tau_s=tau, model_name=str(model.name),
+                          model_fingerprint=model.fingerprint(), **fields_))
+
+
+def _grid_end_flags(method: str, result: MethodFields) -> Tuple[str, ...]:
+    """Return a flag (and warn) when a continuous mu or mu_rs maximum is at a grid end."""
+    omega = result.omega_rad_s
+    if not any(curve.size > 0 and int(np.argmax(curve)) in (0, curve.size - 1)
+               for curve in (np.asarray(result.mu), np.asarray(result.mu_rs))):
+        return ()
+    warnings.warn(f'{method}: a continuous mu peak lies at an end of the frequency grid '
+                  f'({omega[0]:.3g} .. {omega[-1]:.3g} rad/s): the worst frequency may lie '
+                  'outside it', RuntimeWarning)
+    return ('mu_peak_at_grid_end',)
+
+
+def _conditioning_flags(method: str, modes: SisoBank,
+                        controlled: np.ndarray) -> Tuple[str, ...]:
+    """Return a flag (and warn) when a stored mode controller has cond(A) > MAX_COND_A."""
+    cond = mode_cond_a(modes, controlled)
+    if cond <= MAX_COND_A:
+        return ()
+    flag = (f'controller_cond_a: a stored {method} mode controller has cond(A) = {cond:.3g} > '
+            f'{MAX_COND_A:g}')
+    warnings.warn(flag, RuntimeWarning, stacklevel=3)
+    return (flag,)
 
 
 def _finish(design: Design) -> Design:

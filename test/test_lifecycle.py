@@ -8,6 +8,7 @@ unconfigured -> finalized); 'holds the actuators' = positions bit-identical whil
 """
 
 import json
+import math
 import os
 from pathlib import Path
 import subprocess
@@ -27,7 +28,8 @@ from rclpy.task import Future
 from rosbags.highlevel import AnyReader
 from std_msgs.msg import Float64MultiArray
 
-from ros_harness import RosHarness  # noqa: I100 - the test folder's own helper
+from reference_values import streak_open_loop_two_sigma  # noqa: I100 - test folder helpers
+from ros_harness import RosHarness
 
 pytestmark = pytest.mark.ros
 
@@ -64,6 +66,7 @@ def test_managed_nodes_through_the_lifecycle_services():
         controller = world.add(ManagedSvdControllerNode(context=world.context))
         plant = world.add(ManagedPlantSimNode(context=world.context))
         positions = world.collect(Float64MultiArray, 'actuator_positions', DATA_QOS)
+        setpoints = world.collect(Float64MultiArray, 'actuator_setpoints', DATA_QOS)
         plant_lc, controller_lc = Lifecycle(world, 'plant_sim'), Lifecycle(world, 'svd_controller')
         assert plant_lc.state() == 'unconfigured' == controller_lc.state()
         idle(world, 0.5)
@@ -95,6 +98,12 @@ def test_managed_nodes_through_the_lifecycle_services():
         assert plant.sim.step_index == 0  # cleanup resets the run
         assert not controller_lc.request('cleanup')  # active: no cleanup transition from there
         assert controller_lc.request('deactivate') and controller_lc.request('cleanup')
+        # Unconfigured: a stale profile does not make the watchdog republish setpoints.
+        sent = len(setpoints)
+        controller._last_profile_time = -math.inf
+        controller._on_watchdog()
+        idle(world, 0.3)
+        assert len(setpoints) == sent
         assert plant_lc.request('shutdown') and controller_lc.request('shutdown')
         assert plant_lc.state() == 'finalized' == controller_lc.state()
     finally:
@@ -116,7 +125,7 @@ def test_bringup_managed_in_process_configures_and_activates(tmp_path: Path) -> 
                          '--record', str(bag), '--ros-args', '--log-level', 'warn']) == 0
     running = [s for s in _statuses(bag) if s.get('state') == 'running']
     assert running and all(s['lifecycle'] == 'active' for s in running)
-    assert running[-1]['profile_2sigma'] < 0.2801  # the streak is being removed
+    assert running[-1]['profile_2sigma'] < streak_open_loop_two_sigma()  # being removed
 
 
 def test_bringup_managed_processes_reach_the_steps(tmp_path: Path) -> None:
