@@ -18,7 +18,8 @@ the projection when it violates no constraint and every multiplier has the sign 
 Three ways, cheapest first (:func:`project`):
 
 1. the warm start's W again: its rows and the inverse of their normal matrix are cached
-   (:class:`ActiveSet` ``cache``), so one sample costs three small products and the checks;
+   (:class:`ActiveSet` ``cache``, up to 160 active rows), so one sample costs three small
+   products and the checks;
 2. the dual active-set method of Goldfarb and Idnani (Math. Programming 27, 1983) from W,
    after dropping its wrong-sign rows: the most violated constraint joins, blocking ones leave
    on the way (one linear solve per step, finite, exact);
@@ -44,6 +45,8 @@ _D2 = np.array([1.0, -2.0, 1.0])  # second difference
 _STENCILS = np.array([_D2, _D1])  # indexed by "is a first difference"
 _THREE = np.arange(3)
 _DENSE_ROWS = 48  # up to this many active rows: dense normal equations (fewer calls)
+#: Up to this many active rows the warm start keeps its dense rows and inverse (one solve).
+_CACHE_ROWS = 160
 
 
 @dataclass(frozen=True)
@@ -197,7 +200,7 @@ class _Dense:
         """Return the dense form of a set of few rows (None for many, or singular)."""
         guess = _Guess(poly, sides, held)
         k = guess.starts.size
-        if k + 1 > _DENSE_ROWS:
+        if k + 1 > _CACHE_ROWS:
             return None
         n = held.size
         full = np.zeros((k + 1, n + 2))

@@ -157,3 +157,22 @@ def test_daqp_leaves_the_cached_constraint_matrices_alone():
            TIGHT['average_max'])
     for cached, fresh in zip(_dense_constraints(*key), _dense_constraints.__wrapped__(*key)):
         np.testing.assert_array_equal(cached, fresh)
+
+
+@pytest.mark.parametrize('seed, n, spread', [(1000, 40, 0.3), (1001, 130, 0.05),
+                                             (1002, 260, 0.3)])
+def test_a_random_walk_of_requests_stays_exact(seed, n, spread):
+    """Warm-started along a random walk (every path taken), each sample is daqp's projection."""
+    limits = ActuatorLimits(**TIGHT)
+    previous, request, held = case(seed, n, spread)
+    rng = np.random.default_rng(seed)
+    methods = set()
+    for _ in range(20):
+        request = request + rng.normal(0.0, 1e-4, n)
+        report = limits.report(request, previous, held)
+        methods.add(report.method)
+        assert report.exact and feasible(limits, report.realized, previous, held)
+        np.testing.assert_allclose(report.realized,
+                                   daqp_projection(limits, request, previous, held),
+                                   rtol=0, atol=ATOL)
+    assert 'active_set' in methods  # the warm start's cached solve was taken, and checked
