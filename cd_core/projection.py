@@ -32,10 +32,11 @@ a safe step.
 """
 
 from dataclasses import dataclass, field
-from functools import lru_cache
 import math
 from typing import Optional, Tuple
 
+from cd_core.stencil_rows import (dense_constraints, multipliers, stencil_values,
+                                  transpose_product)
 import numpy as np
 
 __all__ = ['ActiveSet', 'Polytope', 'ProjectionResult', 'project']
@@ -44,7 +45,6 @@ _D1 = np.array([-1.0, 1.0, 0.0])  # first difference, padded to the three-zone s
 _D2 = np.array([1.0, -2.0, 1.0])  # second difference
 _STENCILS = np.array([_D2, _D1])  # indexed by "is a first difference"
 _THREE = np.arange(3)
-_DENSE_ROWS = 48  # up to this many active rows: dense normal equations (fewer calls)
 #: Up to this many active rows the warm start keeps its dense rows and inverse (one solve).
 _CACHE_ROWS = 160
 
@@ -147,11 +147,11 @@ class _Guess:
         self.average = int(sides[-1])
 
     def _solve(self, rows_rhs: np.ndarray, avg_rhs: float) -> Tuple[np.ndarray, float]:
-        return _multipliers(self.starts, self.coef, rows_rhs, self.free, self.n,
-                            avg_rhs if self.average else None)
+        return multipliers(self.starts, self.coef, rows_rhs, self.free, self.n,
+                           avg_rhs if self.average else None)
 
     def _pull(self, lam: np.ndarray, eta: float) -> np.ndarray:
-        return _transpose_product(self.starts, self.stencils, lam, self.n) + eta / self.n
+        return transpose_product(self.starts, self.stencils, lam, self.n) + eta / self.n
 
     def point(self, r: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
         """Return x and the oriented multipliers (>= 0 when dual feasible), flat."""
@@ -163,7 +163,7 @@ class _Guess:
         if self.average:
             avg_rhs = float(np.mean(z)) - (poly.average_max if self.average > 0
                                            else poly.average_min)
-        lam, eta = self._solve(_stencil_values(self.starts, self.stencils, z) - bound, avg_rhs)
+        lam, eta = self._solve(stencil_values(self.starts, self.stencils, z) - bound, avg_rhs)
         pull = self._pull(lam, eta)
         raw = np.zeros(self.sides.size)
         raw[:self.n] = np.where(self.fixed, r - z - pull, 0.0)
@@ -173,7 +173,7 @@ class _Guess:
 
     def direction(self, normal: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
         """Return the primal step d (orthogonal to the active rows) and the dual step rho."""
-        rho_rows, rho_avg = self._solve(_stencil_values(self.starts, self.coef, normal),
+        rho_rows, rho_avg = self._solve(stencil_values(self.starts, self.coef, normal),
                                         float(normal @ self.free) / self.n)
         rest = normal - self._pull(rho_rows, rho_avg)
         raw = np.zeros(self.sides.size)
@@ -404,105 +404,11 @@ def project(r: np.ndarray, poly: Polytope, warm: Optional[ActiveSet] = None,
     return _by_daqp(r, poly, tolerance, steps)
 
 
-def _gram_banded(starts: np.ndarray, coef: np.ndarray) -> np.ndarray:
-    """Return C C^T in lower banded form for stencil rows sorted by start."""
-    k = starts.size
-    reach = np.searchsorted(starts, starts + 2, side='right') - np.arange(k) - 1
-    width = int(reach.max()) if k else 0
-    bands = np.zeros((width + 1, k))
-    bands[0] = np.einsum('ij,ij->i', coef, coef)
-    for offset in range(1, width + 1):
-        shift = starts[offset:] - starts[:-offset]
-        a, b = coef[:-offset], coef[offset:]
-        value = np.zeros(k - offset)
-        for sh in (0, 1, 2):
-            value += np.where(shift == sh, np.einsum('ij,ij->i', a[:, sh:], b[:, :3 - sh]), 0.0)
-        bands[offset, :k - offset] = value
-    return bands
-
-
-def _multipliers(starts: np.ndarray, coef: np.ndarray, rhs: np.ndarray, free: np.ndarray,
-                 n: int, avg_rhs: Optional[float]) -> Tuple[np.ndarray, float]:
-    """Solve the normal equations (C C^T) [lambda; eta] = [rhs; avg_rhs] (eta: average row)."""
-    k = starts.size
-    if avg_rhs is None:
-        if k == 0:
-            return np.zeros(0), 0.0
-        if k <= _DENSE_ROWS:
-            return np.linalg.solve(_gram_dense(starts, coef, n, None), rhs), 0.0
-        from scipy.linalg import solveh_banded  # only for many active rows
-        return np.asarray(solveh_banded(_gram_banded(starts, coef), rhs, lower=True)), 0.0
-    border = coef.sum(axis=1) / n  # (masked row i) . (masked average row)
-    corner = float(np.count_nonzero(free)) / (n * n)
-    if k == 0:
-        return np.zeros(0), avg_rhs / corner
-    if k <= _DENSE_ROWS:
-        solution = np.linalg.solve(_gram_dense(starts, coef, n, free),
-                                   np.append(rhs, avg_rhs))
-        return solution[:-1], float(solution[-1])
-    from scipy.linalg import solveh_banded
-    both = np.asarray(solveh_banded(_gram_banded(starts, coef), np.column_stack([rhs, border]),
-                                    lower=True))
-    schur = corner - float(border @ both[:, 1])
-    eta = (avg_rhs - float(border @ both[:, 0])) / schur
-    return both[:, 0] - eta * both[:, 1], eta
-
-
-def _gram_dense(starts: np.ndarray, coef: np.ndarray, n: int,
-                free: Optional[np.ndarray]) -> np.ndarray:
-    """Return C C^T of a few rows as a dense matrix (with the average row last if ``free``)."""
-    k = starts.size
-    rows = np.zeros((k + (free is not None), n + 2))
-    rows[np.arange(k)[:, None], starts[:, None] + np.arange(3)] = coef  # no repeats in a row
-    if free is not None:
-        rows[-1, :n] = free / n
-    rows = rows[:, :n]
-    return np.asarray(rows @ rows.T)
-
-
-def _transpose_product(starts: np.ndarray, coef: np.ndarray, lam: np.ndarray,
-                       n: int) -> np.ndarray:
-    """Return C^T lambda (n,) for stencil rows."""
-    index = (starts[:, None] + np.arange(3)).ravel()
-    return np.bincount(index, weights=(coef * lam[:, None]).ravel(), minlength=n + 2)[:n]
-
-
-def _stencil_values(starts: np.ndarray, coef: np.ndarray, z: np.ndarray) -> np.ndarray:
-    """Return C z for stencil rows."""
-    padded = np.concatenate([z, np.zeros(2)])
-    return np.asarray(np.einsum('ij,ij->i', coef, padded[starts[:, None] + np.arange(3)]))
-
-
-@lru_cache(maxsize=8)
-def _dense_constraints(n: int, bend1: float, bending: float, average_min: float,
-                       average_max: float) -> Tuple[np.ndarray, ...]:
-    """Return (identity, slab rows, their upper and lower bounds, places in sides), once."""
-    eye = np.eye(n)
-    rows, upper, places = [np.zeros((0, n))], [np.zeros(0)], [np.arange(n)]
-    if math.isfinite(bend1) and n >= 2:
-        rows.append(eye[1:] - eye[:-1])
-        upper.append(np.full(n - 1, bend1))
-        places.append(n + np.arange(n - 1))
-    if math.isfinite(bending) and n >= 3:
-        rows.append(eye[:-2] - 2.0 * eye[1:-1] + eye[2:])
-        upper.append(np.full(n - 2, bending))
-        places.append(n + max(n - 1, 0) + np.arange(n - 2))
-    lower = [-np.concatenate(upper)]
-    if math.isfinite(average_min) or math.isfinite(average_max):
-        rows.append(np.full((1, n), 1.0 / n))
-        upper.append(np.array([min(average_max, 1e30)]))
-        lower.append(np.array([max(average_min, -1e30)]))
-        places.append(np.array([_count(n) - 1]))
-    # Writable: daqp takes memoryviews (it does not change them: test_limits_exact).
-    return (eye, np.vstack(rows), np.concatenate(upper), np.concatenate(lower),
-            np.concatenate(places))
-
-
 def _by_daqp(r: np.ndarray, poly: Polytope, tolerance: float, steps: int) -> ProjectionResult:
     """Solve the projection QP with daqp (dense); exact when daqp reports success."""
     import daqp  # only when the active-set steps did not finish
     n = r.size
-    eye, rows, upper, lower, places = _dense_constraints(
+    eye, rows, upper, lower, places = dense_constraints(
         n, poly.max_bend1, poly.max_bending, poly.average_min, poly.average_max)
     bu, bl = np.concatenate([poly.upper, upper]), np.concatenate([poly.lower, lower])
     sense = np.where(bu == bl, 5, 0).astype(np.int32)

@@ -147,7 +147,7 @@ def test_an_empty_set_is_flagged_and_the_profile_stays_safe():
 
 def test_daqp_leaves_the_cached_constraint_matrices_alone():
     """The cached dense rows that daqp reads through writable buffers stay as built."""
-    from cd_core.projection import _dense_constraints
+    from cd_core.stencil_rows import dense_constraints
     limits = ActuatorLimits(**TIGHT)  # n < 200: a cold projection goes to daqp
     for seed in range(3):
         previous, request, held = case(seed, 40, 0.5)
@@ -155,7 +155,7 @@ def test_daqp_leaves_the_cached_constraint_matrices_alone():
     assert limits.stats.by_daqp >= 1
     key = (40, TIGHT['max_bend1'], TIGHT['max_bending'], TIGHT['average_min'],
            TIGHT['average_max'])
-    for cached, fresh in zip(_dense_constraints(*key), _dense_constraints.__wrapped__(*key)):
+    for cached, fresh in zip(dense_constraints(*key), dense_constraints.__wrapped__(*key)):
         np.testing.assert_array_equal(cached, fresh)
 
 
