@@ -1,0 +1,101 @@
+"""
+The multi-beam CD-MPC node (issue 15, item 2): beam_mpc_controller with beam_plant_sim.
+
+Reference values: the steady-state QP of ``predict --controller mpc`` (cd_control.steady_state,
+the minimiser of q s1 ||G_s x - b||^2 + p ||D2 x||^2 over the limits) and the issue's 2 %.
+"""
+
+import subprocess
+
+from beam_cases import case_model, case_profile  # noqa: I100
+from cd_control.beam_mpc_node import BeamMpcNode
+from cd_control.steady_state import predict
+from cd_core import codec
+from cd_core.qos import DATA_QOS
+from cd_design.stacked import stacked_problem
+from cd_plant_sim.beam_node import BeamPlantNode
+import numpy as np
+import pytest
+from rclpy.parameter import Parameter
+from ros_harness import RosHarness  # noqa: I100 - test folder helper
+from std_msgs.msg import Float64MultiArray
+from test_installed import installed, installed_env  # noqa: I100 - test folder helper
+
+pytestmark = pytest.mark.ros
+
+
+@pytest.fixture(name='harness')
+def fixture_harness():
+    """Yield a private rclpy world, closed afterwards."""
+    harness = RosHarness()
+    yield harness
+    harness.close()
+
+
+def _loop(harness, tmp_path, **mpc_parameters):
+    model = case_model('two_beams')
+    profile, u0 = case_profile(model)
+    np.save(tmp_path / 'd.npy', profile - model.interaction_matrix() @ u0)
+    np.savetxt(tmp_path / 'u0.txt', u0)
+    plant = harness.add(BeamPlantNode(context=harness.context, parameter_overrides=[
+        Parameter('disturbance_file', value=str(tmp_path / 'd.npy')),
+        Parameter('positions_file', value=str(tmp_path / 'u0.txt'))]))
+    ctl = harness.add(BeamMpcNode(context=harness.context, parameter_overrides=[
+        Parameter(name, value=value) for name, value in mpc_parameters.items()]))
+    return model, profile, u0, plant, ctl
+
+
+@pytest.mark.parametrize('picketing', [0.0, 0.05])
+def test_mpc_node_settles_where_predicted(harness, tmp_path, picketing):
+    """Two beams in lockstep: the MPC's loop ends within 2 % of predict --controller mpc."""
+    model, profile, u0, plant, ctl = _loop(harness, tmp_path, picketing=picketing)
+    profiles = harness.collect(Float64MultiArray, 'profile/moisture', DATA_QOS)
+    harness.spin_until(lambda: ctl.samples >= 60, timeout_s=120.0)
+    predicted = predict(stacked_problem(model), profile, u0, 'mpc', picketing=picketing)
+    sheet = model.on_sheet()
+    final = codec.from_msg(profiles[-1])
+    assert 2 * np.std(final[sheet]) == pytest.approx(2 * np.std(predicted.profile[sheet]),
+                                                     rel=0.02)
+    # The limits decide: about a third of the zones end at one, as the prediction says.
+    at_limit = sum(ctl.status()['zones_at_limit'].values())
+    assert at_limit == pytest.approx(np.count_nonzero(predicted.at_limit), abs=3)
+    assert at_limit > model.n_zones / 5
+    assert ctl.status()['rejected_inputs'] == 0 and plant.status()['rejected_setpoints'] == 0
+
+
+def test_mpc_node_disabled_holds_the_beams(harness, tmp_path):
+    """Disabled holds the beams at their positions; true again reaches the prediction."""
+    model, profile, u0, plant, ctl = _loop(harness, tmp_path, enabled=False)
+    harness.spin_until(lambda: ctl.samples >= 5)
+    np.testing.assert_allclose(plant.plant.positions, u0, rtol=0, atol=1e-12)
+    assert ctl.status()['held'] and ctl.status()['reason'] == 'disabled'
+    result = ctl.set_parameters([Parameter('enabled', value=True)])[0]
+    assert result.successful
+    start = ctl.samples
+    harness.spin_until(lambda: ctl.samples >= start + 40, timeout_s=60.0)
+    # Back on control from where the beams were held: the profile goes where predicted (the
+    # setpoints' weak directions, damped by the move weight, converge more slowly).
+    predicted = predict(stacked_problem(model), profile, u0, 'mpc')
+    sheet = model.on_sheet()
+    after = plant.plant.settled_profile()
+    assert 2 * np.std(after[sheet]) == pytest.approx(2 * np.std(predicted.profile[sheet]),
+                                                     rel=0.02)
+
+
+def test_mpc_node_refuses_a_bad_weight(harness):
+    """A negative move weight is refused at start with the parameter's name."""
+    with pytest.raises(Exception, match='move_weight'):
+        BeamMpcNode(context=harness.context,
+                    parameter_overrides=[Parameter('move_weight', value=-1.0)])
+
+
+def test_installed_beam_mpc_controller_answers_help_and_refuses_bad_models():
+    """The executable answers --help (exit 0) and refuses a bad model with exit 2, one line."""
+    name = 'beam_mpc_controller'
+    done = subprocess.run([installed(name), '--help'], capture_output=True, text=True,
+                          timeout=60, env=installed_env())
+    assert done.returncode == 0 and 'usage' in done.stdout.lower()
+    done = subprocess.run([installed(name), '--ros-args', '-p', 'model:=no_such_machine'],
+                          capture_output=True, text=True, timeout=60, env=installed_env())
+    assert done.returncode == 2 and 'no_such_machine' in done.stderr
+    assert done.stderr.strip().count('\n') == 0
