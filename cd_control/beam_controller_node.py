@@ -8,26 +8,36 @@ it at start-up: IMC-PI, lambda ``auto`` = mu-optimal or given, epsilon). Subscri
 ``actuator_setpoints/<beam>`` (every beam, actuator units) and ``beam_svd_controller/status``
 (JSON: samples, the 2-sigma of each measurement on the sheet, zones at a limit per beam,
 rejected inputs). It starts bumplessly on the first positions of every beam and acts once a
-profile of every measurement has arrived. ``projection``: ``modes`` (constraint-aware) or
-``clipping`` (today's Euclidean limits, both with the tracking anti-windup). A profile of the
-wrong length is refused and counted; NaN bins are missing (zero error).
+profile of every measurement has arrived. Live parameters, checked in the on-set callback and
+applied in one step, each change bumpless: ``lambda`` (s; 0 = the mu-optimal lambda of the
+start-up design) and ``epsilon`` retune the mode controllers (modes that change restart from
+where they are); a lambda whose sampled robust-stability mu (eq. 35) is >= 1 is refused unless
+``allow_nonrobust``; an epsilon that leaves no mode is refused. ``constraint_handling``:
+``mode_space`` (the projection in the scaled modes, :mod:`cd_control.constrained_svd`) or
+``clipping`` (the Euclidean projection), both with the tracking anti-windup; a switch re-anchors
+at the last setpoints. ``enabled`` false holds the beams where they are; true again re-anchors
+on their positions. A profile of the wrong length is refused and counted; NaN bins are missing
+(zero error).
 """
 
 import argparse
 import json
 import sys
-from typing import Any, Dict, List, Optional
+from typing import Any, Dict, FrozenSet, List, Optional
 
 from cd_control.constrained_svd import ConstraintAwareSvdController
 from cd_control.qp_solvers import QpError
 from cd_control.steady_state import weighted_two_sigma
 from cd_core import codec
 from cd_core.beams import load_beam_model
+from cd_core.lti_bank import SisoBank
 from cd_core.model import ModelError
 from cd_core.qos import DATA_QOS
 from cd_core.ros_main import run_node
 from cd_core.ros_params import (declare_specs, describe_specs, ParameterSpecError, ParamSpec,
-                                RejectionCounter)
+                                register_callbacks, RejectionCounter)
+from cd_design.design import robust_stability_mu_peak
+from cd_design.siso import imc_mode_bank, imc_parameters
 from cd_design.stacked import stacked_design
 import numpy as np
 from rclpy.node import Node
@@ -37,17 +47,24 @@ __all__ = ['BeamControllerNode', 'PARAMETERS', 'main']
 
 NODE_NAME = 'beam_svd_controller'
 
+#: constraint_handling -> the projection of ConstraintAwareSvdController.
+METRICS = {'mode_space': 'modes', 'clipping': 'euclidean'}
+
 PARAMETERS = (
     ParamSpec('model', 'moisture_two_beams', 'Multi-beam model file or shipped name',
               read_only=True),
     ParamSpec('sample_time', 30.0, 'Controller sample time T', 's', minimum=0.0,
               exclusive_minimum=True, read_only=True),
-    ParamSpec('lambda', 0.0, 'IMC time constant; 0 = mu-optimal (auto)', 's', minimum=0.0,
-              read_only=True),
+    ParamSpec('lambda', 0.0, 'IMC closed-loop time constant of every controlled mode; 0 = '
+              'the mu-optimal lambda of the start-up design', 's', minimum=0.0),
     ParamSpec('epsilon', 0.0, 'Modes with singular value <= epsilon (scaled plant) are not '
-              'controlled', minimum=0.0, read_only=True),
-    ParamSpec('projection', 'modes', 'Limits: modes (constraint-aware) or clipping',
-              choices=('modes', 'clipping'), read_only=True),
+              'controlled', minimum=0.0),
+    ParamSpec('allow_nonrobust', False, 'Accept a lambda whose sampled robust-stability mu '
+              'is >= 1'),
+    ParamSpec('constraint_handling', 'mode_space', 'Limits: mode_space (projection in the '
+              'scaled modes) or clipping (Euclidean projection)',
+              choices=tuple(METRICS)),
+    ParamSpec('enabled', True, 'False holds the beams where they are'),
 )
 
 
@@ -59,18 +76,26 @@ class BeamControllerNode(Node):
         values = declare_specs(self, PARAMETERS)
         try:
             self.model = load_beam_model(values['model'])
+            self._dynamics = self.model.common_dynamics()
             params = {'sample_time': values['sample_time'], 'epsilon': values['epsilon']}
             if values['lambda'] > 0:
                 params['lambda'] = values['lambda']
             self.design, self.problem = stacked_design(self.model, params)
         except (ModelError, ValueError) as err:
             raise ParameterSpecError(f"model {values['model']}: {err}") from err
-        design = self.design
-        metric = 'modes' if values['projection'] == 'modes' else 'euclidean'
+        # The mu-optimal lambda exists only when the start-up design searched for it.
+        self._auto_lambda = None if values['lambda'] > 0 else self.design.lambda_s
+        reason = self._check(values)
+        if reason:
+            raise ParameterSpecError(reason)
+        self._values = values
         self.controller = ConstraintAwareSvdController(
-            design.u, design.v, design.new_mode_bank(), design.controlled, design.sigma,
-            self.problem.scaled_limits(), metric=metric)
+            self.design.u, self.design.v, self._bank(values), self._controlled(values),
+            self.design.sigma, self.problem.scaled_limits(),
+            metric=METRICS[values['constraint_handling']])
         self.controller.set_target(self.problem.output_scale * self.problem.target)
+        self._reanchor = False
+        register_callbacks(self, PARAMETERS, self._apply, self._check)
         model = self.model
         self._beams = dict(zip((b.name for b in model.beams), model.beam_slices()))
         self._bins = dict(zip((m.name for m in model.measurements), model.measurement_slices()))
@@ -89,6 +114,46 @@ class BeamControllerNode(Node):
         for name in self._bins:
             self.create_subscription(Float64MultiArray, f'profile/{name}',
                                      lambda msg, n=name: self._on_profile(n, msg), DATA_QOS)
+
+    def _lambda_of(self, values: Dict[str, Any]) -> Optional[float]:
+        return values['lambda'] if values['lambda'] > 0 else self._auto_lambda
+
+    def _controlled(self, values: Dict[str, Any]) -> np.ndarray:
+        return self.problem.svd.controlled(values['epsilon'])
+
+    def _bank(self, values: Dict[str, Any]) -> SisoBank:
+        theta_s, tau_s = self._dynamics
+        params = imc_parameters('pi', self._lambda_of(values), theta_s, tau_s)
+        return imc_mode_bank(params, self.design.sigma, self._controlled(values),
+                             values['sample_time'])
+
+    def _check(self, values: Dict[str, Any]) -> Optional[str]:
+        """Return why a merged parameter set cannot run, or None."""
+        lambda_s = self._lambda_of(values)
+        if lambda_s is None:
+            return ('lambda 0 (mu-optimal) is only known when the node started with lambda 0; '
+                    'give lambda in s')
+        if not np.any(self._controlled(values)):
+            return (f"epsilon {values['epsilon']:g} leaves no mode controlled (sigma_max "
+                    f'{float(self.design.sigma[0]):.4g})')
+        theta_s, tau_s = self._dynamics
+        mu = robust_stability_mu_peak(lambda_s, theta_s, tau_s, self.design.weights, 'pi',
+                                      sample_time_s=values['sample_time'])
+        if not mu < 1.0 and not values['allow_nonrobust']:  # NaN is not < 1 either
+            return (f'lambda {lambda_s:g} s is not robustly stable on the sampled loop (T = '
+                    f"{values['sample_time']:g} s): mu = {mu:.3g} >= 1 (eq. 35); set "
+                    'allow_nonrobust to force it')
+        return None
+
+    def _apply(self, values: Dict[str, Any], changed: FrozenSet[str]) -> None:
+        """Apply an accepted parameter set in one step (each change bumpless)."""
+        old, self._values = self._values, values
+        if {'lambda', 'epsilon'} & changed:
+            self.controller.set_modes(self._bank(values), self._controlled(values))
+        if 'constraint_handling' in changed:
+            self.controller.set_metric(METRICS[values['constraint_handling']])
+        if values['enabled'] and not old['enabled']:
+            self._reanchor = True  # on the positions of the next sample
 
     def _size(self, part: slice) -> int:
         return part.stop - part.start
@@ -118,11 +183,21 @@ class BeamControllerNode(Node):
             return
         profile = np.concatenate([self._profiles[m] for m in self._bins])
         self._profiles = {}
+        if not self._values['enabled']:
+            self._publish(self.controller.hold('disabled'), profile)
+            return
+        if self._reanchor:
+            stacked = np.concatenate([self._positions[b] for b in self._beams])
+            self.controller.start(self.problem.input_scale * stacked)
+            self._reanchor = False
         try:
             step = self.controller.update(self.problem.output_scale * profile)
         except QpError as err:  # the projection was not solved: hold, say why, count it
             self._rejections.reject(f'limits projection: {err}')
             step = self.controller.hold(f'limits projection: {err}')
+        self._publish(step, profile)
+
+    def _publish(self, step: Any, profile: np.ndarray) -> None:
         setpoints = step.setpoints / self.problem.input_scale
         for name, part in self._beams.items():
             self._pubs[name].publish(codec.to_msg(setpoints[part], 'actuator'))
@@ -136,8 +211,10 @@ class BeamControllerNode(Node):
     def status(self) -> Dict[str, Any]:
         """Return what ``beam_svd_controller/status`` publishes."""
         return {'samples': self.samples, 'model': self.model.name,
-                'lambda_s': self.design.lambda_s, 'modes_controlled': self.design.n_controlled,
-                'projection': self.controller.metric_name, 'started': self.controller.started,
+                'lambda_s': self._lambda_of(self._values), 'epsilon': self._values['epsilon'],
+                'modes_controlled': int(np.count_nonzero(self.controller.controlled)),
+                'constraint_handling': self._values['constraint_handling'],
+                'enabled': self._values['enabled'], 'started': self.controller.started,
                 'rejected_inputs': self._rejections.count, **self._last}
 
 

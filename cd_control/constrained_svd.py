@@ -215,6 +215,20 @@ class ConstraintAwareSvdController(SvdController):
         super().set_modes(modes, controlled)
         self.limits = projection
 
+    def set_metric(self, metric: str) -> None:
+        """
+        Switch the projection (``modes`` or ``euclidean``) bumplessly.
+
+        The controller re-anchors at its last setpoints (every mode restarts from where it
+        is), so the first setpoints after the switch equal the last ones before it.
+        """
+        if metric not in ('modes', 'euclidean'):
+            raise ValueError(f"metric '{metric}' is unknown (modes or euclidean)")
+        self.metric_name = metric
+        self.limits = self._projection(self.v_matrix, self._modes, self._controlled)
+        if self.started:
+            self.start(self.setpoints)
+
     def set_decoupling(self, u_matrix: np.ndarray, v_matrix: np.ndarray, modes: SisoBank,
                        controlled: np.ndarray, held: np.ndarray) -> None:
         """Not offered: new decouplers need their singular values; build a new controller."""

@@ -34,9 +34,9 @@ def fixture_harness():
     harness.close()
 
 
-@pytest.mark.parametrize('projection,strategy', [('modes', 'svd_constrained'),
-                                                 ('clipping', 'svd_clipping')])
-def test_nodes_settle_where_predicted(harness, tmp_path, projection, strategy):
+@pytest.mark.parametrize('handling,strategy', [('mode_space', 'svd_constrained'),
+                                               ('clipping', 'svd_clipping')])
+def test_nodes_settle_where_predicted(harness, tmp_path, handling, strategy):
     """Two beams, one profile topic: the loop of the nodes ends within 2 % of the QP."""
     model = case_model('two_beams')
     profile, u0 = case_profile(model)
@@ -47,7 +47,8 @@ def test_nodes_settle_where_predicted(harness, tmp_path, projection, strategy):
         Parameter('disturbance_file', value=str(tmp_path / 'd.npy')),
         Parameter('positions_file', value=str(tmp_path / 'u0.txt'))]))
     ctl = harness.add(BeamControllerNode(context=context, parameter_overrides=[
-        Parameter('lambda', value=60.0), Parameter('projection', value=projection)]))
+        Parameter('lambda', value=60.0), Parameter('allow_nonrobust', value=True),
+        Parameter('constraint_handling', value=handling)]))
     profiles = harness.collect(Float64MultiArray, 'profile/moisture', DATA_QOS)
     statuses = harness.collect(String, 'beam_svd_controller/status', DATA_QOS)
     harness.spin_until(lambda: ctl.samples >= 200, timeout_s=120.0)
@@ -57,8 +58,7 @@ def test_nodes_settle_where_predicted(harness, tmp_path, projection, strategy):
     assert 2 * np.std(final[sheet]) == pytest.approx(2 * np.std(predicted.profile[sheet]),
                                                      rel=0.02)
     status = json.loads(statuses[-1].data)
-    assert status['rejected_inputs'] == 0 and status['projection'] == (
-        'modes' if projection == 'modes' else 'euclidean')
+    assert status['rejected_inputs'] == 0 and status['constraint_handling'] == handling
     assert set(status['zones_at_limit']) == {'devronizer', 'hood_dampers'}
     assert plant.status()['rejected_setpoints'] == 0
 
@@ -76,7 +76,8 @@ def test_two_measurements_one_topic_each(harness, tmp_path):
         model_parameter, Parameter('disturbance_file', value=str(tmp_path / 'd.npy')),
         Parameter('positions_file', value=str(tmp_path / 'u0.txt'))]))
     ctl = harness.add(BeamControllerNode(context=harness.context, parameter_overrides=[
-        model_parameter, Parameter('lambda', value=60.0)]))
+        model_parameter, Parameter('lambda', value=60.0),
+        Parameter('allow_nonrobust', value=True)]))
     received = {name: harness.collect(Float64MultiArray, f'profile/{name}', DATA_QOS)
                 for name in ('moisture', 'weight')}
     harness.spin_until(lambda: ctl.samples >= 200, timeout_s=120.0)

@@ -1,0 +1,141 @@
+"""
+Live parameters of beam_svd_controller (issue 15): validated on set, applied in one step, bumpless.
+
+Reference values: bumpless means the first setpoints after a change equal the last ones before
+(the controller re-anchors, cd_control.controller.SvdController.start / set_modes); the loop's
+end is the steady-state QP of cd_control.steady_state (independent of lambda, module docstring),
+within the issue's 2 %; the refusals' reasons are the node's own checks (robust-stability mu of
+cd_design.design, eq. 35).
+"""
+
+from beam_cases import case_model, case_profile  # noqa: I100
+from cd_control.beam_controller_node import BeamControllerNode
+from cd_control.steady_state import predict
+from cd_design.stacked import stacked_problem
+from cd_plant_sim.beam_node import BeamPlantNode
+import numpy as np
+import pytest
+from rclpy.parameter import Parameter
+from ros_harness import RosHarness  # noqa: I100 - test folder helper
+
+pytestmark = pytest.mark.ros
+
+
+@pytest.fixture(name='loop')
+def fixture_loop(tmp_path):
+    """Yield (harness, model, profile, u0, plant, controller, setpoints recorded per sample)."""
+    harness = RosHarness()
+    model = case_model('two_beams')
+    profile, u0 = case_profile(model)
+    np.save(tmp_path / 'd.npy', profile - model.interaction_matrix() @ u0)
+    np.savetxt(tmp_path / 'u0.txt', u0)
+    plant = harness.add(BeamPlantNode(context=harness.context, parameter_overrides=[
+        Parameter('disturbance_file', value=str(tmp_path / 'd.npy')),
+        Parameter('positions_file', value=str(tmp_path / 'u0.txt'))]))
+    ctl = harness.add(BeamControllerNode(context=harness.context, parameter_overrides=[
+        Parameter('lambda', value=60.0), Parameter('allow_nonrobust', value=True),
+        Parameter('constraint_handling', value='clipping')]))
+    recorded = []
+    publish = ctl._publish
+
+    def record(step, measured):
+        recorded.append(step.setpoints / ctl.problem.input_scale)
+        publish(step, measured)
+    ctl._publish = record
+    yield harness, model, profile, u0, plant, ctl, recorded
+    harness.close()
+
+
+def _run(harness, ctl, samples):
+    target = ctl.samples + samples
+    harness.spin_until(lambda: ctl.samples >= target, timeout_s=120.0)
+
+
+def _set(ctl, **values):
+    results = ctl.set_parameters([Parameter(k, value=v) for k, v in values.items()])
+    return results[0] if len(results) == 1 else results
+
+
+def _two_sigma(model, profile):
+    return 2 * np.std(profile[model.on_sheet()])
+
+
+def test_switches_are_bumpless_and_end_where_predicted(loop):
+    """constraint_handling, lambda, epsilon changed while moving: no bump, then the prediction."""
+    harness, model, profile, u0, plant, ctl, recorded = loop
+    _run(harness, ctl, 2)
+    for change in ({'constraint_handling': 'mode_space'}, {'lambda': 600.0},
+                   {'lambda': 60.0, 'epsilon': 0.0}):
+        before = len(recorded)
+        moving = np.max(np.abs(recorded[before - 1] - recorded[before - 2]))
+        assert moving > 0.1  # % of a zone's range: the loop is still moving
+        result = ctl.set_parameters_atomically([Parameter(k, value=v)
+                                                for k, v in change.items()])
+        assert result.successful, result.reason
+        _run(harness, ctl, 2)
+        np.testing.assert_allclose(recorded[before], recorded[before - 1], rtol=0, atol=1e-9)
+    assert ctl.status()['constraint_handling'] == 'mode_space'
+    _run(harness, ctl, 200)
+    predicted = predict(stacked_problem(model), profile, u0, 'svd_constrained')
+    assert _two_sigma(model, plant.plant.settled_profile()) == pytest.approx(
+        _two_sigma(model, predicted.profile), rel=0.02)
+
+
+def test_disabled_holds_the_beams_and_resumes_bumplessly(loop):
+    """Disabled: the setpoints stay where the beams are; true again starts from there."""
+    harness, model, profile, u0, plant, ctl, recorded = loop
+    _run(harness, ctl, 10)
+    assert _set(ctl, enabled=False).successful
+    held_at = plant.plant.positions.copy()
+    before = len(recorded)
+    _run(harness, ctl, 10)
+    for setpoints in recorded[before:]:
+        np.testing.assert_allclose(setpoints, held_at, rtol=0, atol=1e-9)
+    assert ctl.status()['held'] and ctl.status()['reason'] == 'disabled'
+    assert not ctl.status()['enabled']
+    assert _set(ctl, enabled=True).successful
+    before = len(recorded)
+    _run(harness, ctl, 200)
+    np.testing.assert_allclose(recorded[before], held_at, rtol=0, atol=1e-9)
+    predicted = predict(stacked_problem(model), profile, u0, 'svd_clipping')
+    assert _two_sigma(model, plant.plant.settled_profile()) == pytest.approx(
+        _two_sigma(model, predicted.profile), rel=0.02)
+
+
+def test_epsilon_retunes_the_modes_live(loop):
+    """Epsilon switches modes off and on live; the count follows sigma > epsilon."""
+    harness, model, profile, u0, plant, ctl, recorded = loop
+    sigma = ctl.design.sigma
+    _run(harness, ctl, 10)
+    epsilon = 0.2 * float(sigma[0])
+    assert _set(ctl, epsilon=epsilon).successful
+    _run(harness, ctl, 2)
+    assert ctl.status()['modes_controlled'] == int(np.count_nonzero(sigma > epsilon)) < sigma.size
+    assert _set(ctl, epsilon=0.0).successful
+    _run(harness, ctl, 2)
+    assert ctl.status()['modes_controlled'] == sigma.size
+
+
+@pytest.mark.parametrize('values,reason', [
+    ({'lambda': 30.0, 'allow_nonrobust': False}, 'not robustly stable'),
+    ({'lambda': 0.0}, 'only known when the node started with lambda 0'),
+    ({'epsilon': 1.0}, 'leaves no mode controlled'),
+    ({'constraint_handling': 'projection'}, 'constraint_handling'),
+    ({'lambda': -5.0}, 'lambda'),
+])
+def test_bad_values_are_refused_with_a_reason(loop, values, reason):
+    """A refused set changes nothing and says why."""
+    harness, model, profile, u0, plant, ctl, recorded = loop
+    before = {k: ctl.get_parameter(k).value for k in values}
+    result = ctl.set_parameters_atomically([Parameter(k, value=v) for k, v in values.items()])
+    assert not result.successful and reason in result.reason
+    assert {k: ctl.get_parameter(k).value for k in values} == before
+    assert ctl.status()['modes_controlled'] == ctl.design.sigma.size
+
+
+def test_a_nonrobust_lambda_is_refused_at_start(loop):
+    """Starting with lambda 60 s (sampled mu about 2 on this plant) needs allow_nonrobust."""
+    harness = loop[0]
+    with pytest.raises(ValueError, match='not robustly stable'):
+        BeamControllerNode(context=harness.context,
+                           parameter_overrides=[Parameter('lambda', value=60.0)])
