@@ -18,8 +18,8 @@ from cd_core.model_forms import DampedCosine, ModelUnits, shrinkage_centres
 import numpy as np
 import yaml
 
-__all__ = ['CdModel', 'ModelError', 'load_model', 'model_from_dict', 'model_search_dirs',
-           'paper_gain_profile', 'paper_response']
+__all__ = ['CdModel', 'ModelError', 'MULTI_BEAM_REFUSAL', 'load_model', 'model_from_dict',
+           'model_search_dirs', 'paper_gain_profile', 'paper_response']
 
 #: Largest distance (lanes) at which the paper's actuator response is non-zero, eq. (43).
 PAPER_RESPONSE_REACH = 38
@@ -209,6 +209,13 @@ def _gains(cfg: Mapping[str, Any], n_actuators: int) -> np.ndarray:
     return gains
 
 
+#: Why a single-beam tool refuses a multi-beam model, and what to run instead.
+MULTI_BEAM_REFUSAL = ('a multi-beam model (it has beams:) needs the multi-beam executables: '
+                      'beam_plant_sim for plant_sim, beam_svd_controller for svd_controller '
+                      '(it designs the stacked problem at start-up, no design run), '
+                      'beam_mpc_controller for mpc_controller; predict reads it too')
+
+
 def model_from_dict(cfg: Mapping[str, Any]) -> CdModel:
     """
     Build a :class:`CdModel` from a parsed model description.
@@ -221,9 +228,13 @@ def model_from_dict(cfg: Mapping[str, Any]) -> CdModel:
     Raises
     ------
     ModelError
-        When a key is missing or a value does not make a model, naming which.
+        When a key is missing or a value does not make a model, naming which; for a
+        multi-beam description (``beams:``, :mod:`cd_core.beams`), naming the executables
+        that run it.
 
     """
+    if 'beams' in cfg:
+        raise ModelError(MULTI_BEAM_REFUSAL)
     try:
         n_act = int(cfg['n_actuators'])
         n_lanes = int(cfg['n_lanes'])
@@ -307,4 +318,6 @@ def load_model(name_or_path: Union[str, Path] = 'paper_machine') -> CdModel:
         raise ModelError(f'cannot read model file {path}: {err}') from err
     if not isinstance(cfg, Mapping):
         raise ModelError(f'model file {path} does not hold a mapping')
+    if 'beams' in cfg:
+        raise ModelError(f'{path}: {MULTI_BEAM_REFUSAL}')
     return model_from_dict(cfg)
