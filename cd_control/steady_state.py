@@ -26,6 +26,13 @@ limits return u itself: u = Pi(w). Then
 Both objectives are flat along the uncontrolled modes V_perp (epsilon > 0); the loop moves
 those only through the projection, so the prediction takes, among the minimisers, the one
 nearest the start in V_perp: a tie-break delta ||V_perp^T (x - x0)||^2, delta 1e-6 relative.
+The loop ends at another minimiser (the projection moves V_perp on its way there), but along
+the minimisers the profile hardly changes (those directions have sigma_i <= epsilon): on the
+two-beam case at epsilon 5, 10, 20 % of sigma_max the loop's 2-sigma ends within 0.3 % of the
+predicted one, its setpoints up to 31 % (clipping) and 8 % (mode space) of a range apart, after
+20,000 samples. At 20 % the loop creeps there,
+through the projection only: at lambda 60 s it needs 1,100 samples (mode space) and 6,300
+(clipping) to come within 2 % (``bench/epsilon_convergence.py``); the time scales with lambda.
 
 The constrained CD-MPC (:mod:`cd_control.mpc`) with Hu = 1 settles, once u = u_prev, at the
 minimiser over C of s1 q ||G_s x - b||^2 + p ||D2 x||^2 (its move term vanishes there); here in

@@ -5,10 +5,12 @@ Reference values: the steady-state QP of ``predict --controller mpc`` (cd_contro
 the minimiser of q s1 ||G_s x - b||^2 + p ||D2 x||^2 over the limits) and the issue's 2 %.
 """
 
+import json
 import subprocess
 
 from beam_cases import case_model, case_profile  # noqa: I100
 from cd_control.beam_mpc_node import BeamMpcNode
+from cd_control.predict import main as predict_main
 from cd_control.steady_state import predict
 from cd_core import codec
 from cd_core.qos import DATA_QOS
@@ -54,8 +56,16 @@ def test_mpc_node_settles_where_predicted(harness, tmp_path, picketing):
     predicted = predict(stacked_problem(model), profile, u0, 'mpc', picketing=picketing)
     sheet = model.on_sheet()
     final = codec.from_msg(profiles[-1])
-    assert 2 * np.std(final[sheet]) == pytest.approx(2 * np.std(predicted.profile[sheet]),
-                                                     rel=0.02)
+    # The figure of the predict executable itself, from the same files.
+    np.savetxt(tmp_path / 'profile.txt', profile)
+    assert predict_main(['moisture_two_beams', '--profile', str(tmp_path / 'profile.txt'),
+                         '--positions', str(tmp_path / 'u0.txt'), '--controller', 'mpc',
+                         '--picketing', str(picketing), '--out', str(tmp_path / 'out'),
+                         '--no-plots']) == 0
+    summary = json.loads((tmp_path / 'out' / 'prediction.json').read_text())
+    expected = summary['measurements'][0]['two_sigma_after']
+    assert expected == pytest.approx(2 * np.std(predicted.profile[sheet]), rel=1e-9)
+    assert 2 * np.std(final[sheet]) == pytest.approx(expected, rel=0.02)
     # The limits decide: about a third of the zones end at one, as the prediction says.
     at_limit = sum(ctl.status()['zones_at_limit'].values())
     assert at_limit == pytest.approx(np.count_nonzero(predicted.at_limit), abs=3)

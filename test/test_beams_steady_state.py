@@ -72,17 +72,27 @@ def test_prediction_agrees_with_the_closed_loop(name, metric, strategy):
     np.testing.assert_allclose(predicted.setpoints, setpoints, rtol=0, atol=1e-3)
 
 
-def test_prediction_with_epsilon_agrees_with_the_closed_loop():
-    """With epsilon 5 % of sigma_max (91 of 105 modes) the 2-sigma agrees within 2 % too."""
+#: Samples the loops with epsilon > 0 get (lambda 60 s, T 30 s). The uncontrolled modes move
+#: only through the projection, so at 20 % of sigma_max the loop creeps to its limit: measured
+#: by bench/epsilon_convergence.py, it stays within 2 % of the prediction after 1,119 samples
+#: (mode space) and 6,299 (clipping); at 5 % and 10 % after under 10.
+EPSILON_SAMPLES = {0.05: 400, 0.10: 400}
+
+
+@pytest.mark.parametrize('metric,strategy,samples_20', [('euclidean', 'svd_clipping', 8000),
+                                                        ('modes', 'svd_constrained', 1500)])
+@pytest.mark.parametrize('fraction', [0.05, 0.10, 0.20])
+def test_prediction_with_epsilon_agrees_with_the_closed_loop(fraction, metric, strategy,
+                                                             samples_20):
+    """Epsilon 5, 10, 20 % of sigma_max: the loop ends within 2 % of the prediction (issue)."""
     model, problem, profile, u0 = _case('two_beams')
-    epsilon = 0.05 * problem.svd.sigma[0]
-    for metric, strategy in (('euclidean', 'svd_clipping'), ('modes', 'svd_constrained')):
-        predicted = predict(problem, profile, u0, strategy, epsilon=epsilon)
-        assert predicted.n_controlled == 91
-        final, _ = closed_loop(problem, controller(problem, metric, epsilon), profile, u0,
-                               SAMPLES)
-        np.testing.assert_allclose(two_sigma_on_sheet(model, predicted.profile),
-                                   two_sigma_on_sheet(model, final), rtol=0.02)
+    epsilon = fraction * problem.svd.sigma[0]
+    predicted = predict(problem, profile, u0, strategy, epsilon=epsilon)
+    assert predicted.n_controlled == np.count_nonzero(problem.svd.sigma > epsilon) < 105
+    samples = samples_20 if fraction == 0.20 else EPSILON_SAMPLES[fraction]
+    final, _ = closed_loop(problem, controller(problem, metric, epsilon), profile, u0, samples)
+    np.testing.assert_allclose(two_sigma_on_sheet(model, predicted.profile),
+                               two_sigma_on_sheet(model, final), rtol=0.02)
 
 
 def test_prediction_with_bend_limits_agrees_with_the_closed_loop():
