@@ -5,7 +5,8 @@ Not a speed benchmark (``run_all`` runs only ``bench_*.py``): a measurement. On 
 case of ``test/beam_cases.py`` (IMC-PI, lambda 60 s, T 30 s) it runs the closed loop sample by
 sample for each epsilon (5, 10, 20 % of sigma_max) and projection and prints the predicted and
 final 2-sigma and the last sample at which the loop was 2 % and 0.5 % away from the
-prediction, and how far its setpoints are from the predicted ones (actuator units). Run: ``PYTHONPATH=.:test python bench/epsilon_convergence.py [SAMPLES]``.
+prediction, and how far its setpoints are from the predicted ones (actuator units). Run:
+``PYTHONPATH=.:test python bench/epsilon_convergence.py [SAMPLES]`` (20,000: about 2 minutes).
 """
 
 import sys
