@@ -11,7 +11,7 @@ sample (plant and controller, no prediction code), the existing constrained CD-M
 
 from beam_cases import (case_model, case_profile, closed_loop, controller,  # noqa: I100
                         one_beam_cfg, two_sigma_on_sheet)
-from cd_control.constrained_svd import ConstraintAwareSvdController
+from cd_control.constrained_svd import ConstraintAwareSvdController, request_gains
 from cd_control.controller import SvdController
 from cd_control.mpc import CdMpc, MpcConfig
 from cd_control.steady_state import best_epsilon, epsilon_candidates, predict
@@ -247,14 +247,72 @@ def test_retune_is_bumpless_and_the_metric_follows():
     np.testing.assert_allclose(ctl.limits.metric, old_metric, rtol=0, atol=1e-12)
 
 
+def _simulated_request_gain(bank, mode, steps=400):
+    """Run the tracking rule on one cut mode, e = 1 and realized 0: the settled request."""
+    a, b, c, d = bank.a[mode], bank.b[mode], bank.c[mode], float(bank.d[mode])
+    x = np.zeros(b.size)
+    for _ in range(steps):
+        x = x + (0.0 - (c @ x + d)) / (c @ c) * c  # output shifted onto the realized 0
+        x = a @ x + b  # advanced with the error 1
+    return float(c @ x + d)
+
+
+@pytest.mark.parametrize('form,theta_s', [('pi', 30.0), ('pid', 30.0), ('pid', 120.0)])
+def test_request_gains_are_those_of_the_tracking_loop(form, theta_s):
+    """k_i, in closed form, equals the request of a cut mode run sample by sample."""
+    sigma = np.array([0.2, 0.05, 0.01])
+    on = np.ones(3, bool)
+    bank = imc_mode_bank(imc_parameters(form, 120.0, theta_s, 60.0), sigma, on, 30.0)
+    gains = request_gains(bank, on)
+    np.testing.assert_allclose(gains, [_simulated_request_gain(bank, i) for i in range(3)],
+                               rtol=1e-9)
+    if form == 'pi':  # a first-order integrator: C B (the feedthrough cancels)
+        np.testing.assert_allclose(gains, bank.c[:, 0] * bank.b[:, 0], rtol=1e-12)
+
+
+@pytest.mark.parametrize('theta_s', [30.0, 120.0])
+def test_pid_bank_settles_at_the_constrained_prediction(theta_s):
+    """IMC-PID modes on a plant with dead time: the loop ends where svd_constrained says."""
+    model, problem, profile, u0 = _case('two_beams')
+    svd = problem.svd
+    on = svd.controlled(0.0)
+    bank = imc_mode_bank(imc_parameters('pid', 120.0, theta_s, 60.0), svd.sigma, on, 30.0)
+    assert bank.order == 2
+    ctl = controller_cls(svd, bank, on, problem)
+    final, setpoints = _delayed_loop(problem, ctl, profile, u0, 300, theta_s, 60.0)
+    predicted = predict(problem, profile, u0, 'svd_constrained')
+    np.testing.assert_allclose(two_sigma_on_sheet(model, final),
+                               two_sigma_on_sheet(model, predicted.profile), rtol=0.02)
+    # All modes controlled: the fixed point is unique, the setpoints agree too (% units).
+    np.testing.assert_allclose(setpoints, predicted.setpoints, rtol=0, atol=1e-3)
+
+
+def _delayed_loop(problem, ctl, profile, u0, samples, theta_s, tau_s):
+    """Run a plant with dead time (whole samples) and a first-order lag; return (y, u)."""
+    w_y, w_u, gain = problem.output_scale, problem.input_scale, problem.gain
+    disturbance = profile - gain @ u0
+    ctl.set_target(w_y * problem.target)
+    ctl.start(w_u * u0)
+    pole = np.exp(-30.0 / tau_s)
+    line = [u0.copy()] * int(round(theta_s / 30.0))
+    x = u0.copy()
+    for _ in range(samples):
+        step = ctl.update(w_y * (disturbance + gain @ x))
+        assert not step.held, step.reason
+        line.append(step.setpoints / w_u)
+        x = pole * x + (1.0 - pole) * line.pop(0)
+    return disturbance + gain @ x, step.setpoints / w_u
+
+
 def test_constraint_aware_refuses_what_it_cannot_do():
-    """A PID (order 2) bank and new decouplers are refused with the reason."""
+    """A mode controller without integrator and new decouplers are refused with the reason."""
     _, problem, _, _ = _case('one_beam')
     svd = problem.svd
     on = svd.controlled(0.0)
-    pid = imc_mode_bank(imc_parameters('pid', 600.0, 120.0, 60.0), svd.sigma, on, 30.0)
-    with pytest.raises(ValueError, match='first-order integrating'):
-        controller_cls(svd, pid, on, problem)
+    leaky = imc_mode_bank(imc_parameters('pi', 600.0, 0.0, 1.0), svd.sigma, on, 30.0)
+    leaky.a[:] = 0.9  # a first-order lag: no integrator, the request depends on the position
+    with pytest.raises(ValueError, match='integrating mode controllers'):
+        controller_cls(svd, leaky, on, problem)
     ctl = controller(problem, 'modes')
     with pytest.raises(NotImplementedError, match='new controller'):
         ctl.set_decoupling(svd.u, svd.v, ctl._modes, on, np.zeros(91, bool))
