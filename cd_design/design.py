@@ -48,6 +48,8 @@ ANALYSIS_NOTE = ('sampled: the loop as it runs (discrete controller, ZOH plant w
                  'whole-sample dead time, mu up to Nyquist), which every check uses; mu_peak, '
                  'mu_rs_peak and lambda_rs_limit_s at the top level: the continuous analysis '
                  'of the paper (seed section 4) at the same lambda')
+#: Largest cond(A) of a stored mode controller before the design is flagged (issue 11).
+MAX_COND_A = 1e8
 #: A JSON scalar of ``Design.info``.
 InfoValue = Union[str, int, float, bool]
 
@@ -72,6 +74,7 @@ class MethodFields:
     extras: Dict[str, np.ndarray] = field(default_factory=dict)
     info: Dict[str, InfoValue] = field(default_factory=dict)
     sampled: Optional[SampledReport] = None
+    flags: Tuple[str, ...] = ()
 
     def as_kwargs(self) -> Dict[str, Any]:
         """Return the fields by name (shallow: the arrays are shared, not copied)."""
@@ -114,11 +117,14 @@ class DesignSummary:
     design_hash: str
     details: Optional[Dict[str, Union[InfoValue, List[float]]]] = None
     sampled: Optional[Dict[str, Any]] = None
+    flags: Tuple[str, ...] = ()
+    controller_cond_a: float = 1.0
 
     def to_dict(self) -> Dict[str, Any]:
         """Return the JSON-serializable mapping (strict JSON: no NaN)."""
         out = {f.name: getattr(self, f.name) for f in fields(self) if f.name != 'details'}
         out['weights'] = dict(self.weights)
+        out['flags'] = list(self.flags)
         out['analysis'] = ANALYSIS_NOTE
         if self.method not in IMC_DESIGN_METHODS:
             # No single lambda: leave the keys out (a consumer keeps its own lambda).
@@ -175,6 +181,8 @@ class Design:
         Method-specific JSON scalars (order, d1, d2, design_model, ...); empty for IMC.
     sampled : SampledReport
         The sampled loop's figures (:mod:`cd_design.sampled_report`): what guards the loop.
+    flags : tuple of str
+        What the design did not do as asked (a fallback of the method, each warned about).
 
     """
 
@@ -204,6 +212,7 @@ class Design:
     extras: Dict[str, np.ndarray] = field(default_factory=dict)
     info: Dict[str, InfoValue] = field(default_factory=dict)
     sampled: Optional[SampledReport] = None
+    flags: Tuple[str, ...] = ()
 
     @property
     def form(self) -> str:
@@ -246,7 +255,25 @@ class Design:
             theta_s=float(self.theta_s), tau_s=float(self.tau_s), tau_p_s=float(self.tau_p_s),
             weights=self.weights.to_dict(), model_name=self.model_name,
             model_fingerprint=self.model_fingerprint, design_hash=self.design_hash,
-            details=details, sampled=None if self.sampled is None else self.sampled.to_dict())
+            details=details, sampled=None if self.sampled is None else self.sampled.to_dict(),
+            flags=tuple(self.flags), controller_cond_a=mode_cond_a(self.modes, self.controlled))
+
+
+def mode_cond_a(modes: SisoBank, controlled: np.ndarray) -> float:
+    """
+    Return the largest cond(A) (2-norm) of the controlled modes' controllers (1 if none).
+
+    Padding states (zero rows and columns of A, B and C: a PID with theta = 0 is a PI padded to
+    order 2) are left out; capped at 1e300 (a singular A) for strict JSON.
+    """
+    worst = 1.0
+    for i in np.flatnonzero(np.asarray(controlled, bool)) if modes.order else ():
+        a = modes.a[i]
+        used = ((modes.b[i] != 0) | (modes.c[i] != 0) | np.any(a != 0, axis=0)
+                | np.any(a != 0, axis=1))
+        if np.any(used):
+            worst = max(worst, float(np.linalg.cond(a[np.ix_(used, used)])))
+    return min(worst, 1e300)
 
 
 def _finite(value: float) -> Optional[float]:
@@ -403,12 +430,25 @@ def compute_design(model: Any, params: Optional[Mapping[str, Any]] = None) -> De
     result = method(cfg, theta, tau, svd.sigma, controlled)
     fields_ = result.as_kwargs()
     fields_['sampled'] = _sampled_figures(cfg, result, theta, tau, svd.sigma, controlled)
+    fields_['flags'] = result.flags + _conditioning_flags(cfg.method, result.modes, controlled)
     return _finish(Design(method=cfg.method, u=svd.u, v=svd.v, sigma=svd.sigma,
                           controlled=controlled, epsilon=cfg.epsilon,
                           sample_time_s=cfg.sample_time_s, weights=cfg.weights,
                           mu_rs_peak=float(np.max(result.mu_rs)), theta_s=theta, tau_s=tau,
                           model_name=str(model.name), model_fingerprint=model.fingerprint(),
                           **fields_))
+
+
+def _conditioning_flags(method: str, modes: SisoBank,
+                        controlled: np.ndarray) -> Tuple[str, ...]:
+    """Return a flag (and warn) when a stored mode controller has cond(A) > MAX_COND_A."""
+    cond = mode_cond_a(modes, controlled)
+    if cond <= MAX_COND_A:
+        return ()
+    flag = (f'controller_cond_a: a stored {method} mode controller has cond(A) = {cond:.3g} > '
+            f'{MAX_COND_A:g}')
+    warnings.warn(flag, RuntimeWarning, stacklevel=3)
+    return (flag,)
 
 
 def _finish(design: Design) -> Design:
