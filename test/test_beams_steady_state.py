@@ -212,15 +212,18 @@ def test_best_epsilon_is_the_exhaustive_best():
     assert two_sigma_on_sheet(model, result.profile)[0] < 1.05 * mpc
 
 
-def test_todays_controller_settles_at_the_clipping_prediction():
-    """Today's SvdController (Hanus, ActuatorLimits) with tau 60 s settles where predicted."""
+@pytest.mark.parametrize('tau_s', [60.0, 1.0])
+def test_todays_controller_settles_at_the_clipping_prediction(tau_s):
+    """Today's SvdController (observer anti-windup, ActuatorLimits) settles where predicted."""
+    # tau 1 s at T 30 s is the issue's near-static moisture case, where the Hanus conditioning
+    # that main had before the observer form diverged (its zero at -29).
     model, problem, profile, u0 = _case('two_beams')
     svd = problem.svd
     controlled = svd.controlled(0.0)
-    bank = imc_mode_bank(imc_parameters('pi', 60.0, 0.0, 60.0), svd.sigma, controlled, 30.0)
+    bank = imc_mode_bank(imc_parameters('pi', 60.0, 0.0, tau_s), svd.sigma, controlled, 30.0)
     # Both beams range over 0..100 %: in scaled units (w_u = 1 / 100) the box is 0..1.
     today = SvdController(svd.u, svd.v, bank, controlled, ActuatorLimits(0.0, 1.0))
-    final, setpoints = closed_loop(problem, today, profile, u0, SAMPLES, tau_s=60.0)
+    final, setpoints = closed_loop(problem, today, profile, u0, SAMPLES, tau_s=tau_s)
     predicted = predict(problem, profile, u0, 'svd_clipping')
     np.testing.assert_allclose(two_sigma_on_sheet(model, final),
                                two_sigma_on_sheet(model, predicted.profile), rtol=0.02)
