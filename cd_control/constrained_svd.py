@@ -255,7 +255,37 @@ class ConstraintAwareSvdController(SvdController):
             self.start(self.setpoints)
 
     def set_decoupling(self, u_matrix: np.ndarray, v_matrix: np.ndarray, modes: SisoBank,
-                       controlled: np.ndarray, held: np.ndarray) -> None:
-        """Not offered: new decouplers need their singular values; build a new controller."""
-        raise NotImplementedError('ConstraintAwareSvdController: build a new controller for '
-                                  'new decouplers (their sigma define the metric)')
+                       controlled: np.ndarray, held: np.ndarray,
+                       sigma: Optional[np.ndarray] = None) -> None:
+        """
+        Switch to new decouplers (zones off control) bumplessly, with their singular values.
+
+        As :meth:`cd_control.controller.SvdController.set_decoupling` (the held zones are
+        bounds of the projection, every mode restarts at the current setpoints); ``sigma``
+        (r,) are the singular values of the new decouplers (the plant without the held
+        zones' columns), which define the metric.
+
+        Raises
+        ------
+        NotImplementedError
+            Without ``sigma``: the metric cannot be formed.
+        ValueError
+            For shapes that do not fit or mode controllers the metric cannot take; nothing
+            changes then.
+
+        """
+        if sigma is None:
+            raise NotImplementedError('ConstraintAwareSvdController: new decouplers need their '
+                                      'singular values (sigma=...) to form the metric; or build '
+                                      'a new controller')
+        sigma = np.asarray(sigma, dtype=float)
+        if sigma.shape != (np.shape(u_matrix)[1],) or not np.all(np.isfinite(sigma)):
+            raise ValueError(f'sigma must be {np.shape(u_matrix)[1]} finite singular values')
+        old_sigma, self.sigma = self.sigma, sigma
+        try:
+            projection = self._projection(np.asarray(v_matrix, dtype=float), modes, controlled)
+            super().set_decoupling(u_matrix, v_matrix, modes, controlled, held)
+        except ValueError:
+            self.sigma = old_sigma
+            raise
+        self.limits = projection

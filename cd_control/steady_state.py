@@ -47,6 +47,7 @@ from cd_core.beam_limits import ZoneLimits
 from cd_core.beams import BeamModel
 from cd_core.metrics import two_sigma
 from cd_design.stacked import StackedProblem
+from cd_design.svd import plant_svd, PlantSvd
 import numpy as np
 from scipy import sparse
 
@@ -115,10 +116,9 @@ def disturbance_rhs(problem: StackedProblem, profile: np.ndarray,
     return problem.output_scale * (problem.target - disturbance)
 
 
-def _objective(problem: StackedProblem, strategy: str, b: np.ndarray, x0: np.ndarray,
-               controlled: np.ndarray, picketing: float):
+def _objective(problem: StackedProblem, svd: PlantSvd, strategy: str, b: np.ndarray,
+               x0: np.ndarray, controlled: np.ndarray, picketing: float):
     """Return (H, f) of 0.5 x^T H x + f^T x for a strategy (module docstring)."""
-    svd = problem.svd
     u_c, s_c, v_c = svd.u[:, controlled], svd.sigma[controlled], svd.v[:, controlled]
     n = x0.size
     if strategy == 'mpc':
@@ -170,7 +170,8 @@ def predict(problem: StackedProblem, profile: np.ndarray, positions: np.ndarray,
     picketing : float
         MPC: the weight p of ||D2 x||^2 relative to q s1 (scaled units).
     held : numpy.ndarray, optional
-        Zones off control (n,), kept at ``positions``.
+        Zones off control (n,), kept at ``positions``; the SVD controllers then decouple the
+        plant without them (the SVD of G_s with their columns zero), as svd_controller does.
 
     Raises
     ------
@@ -183,11 +184,17 @@ def predict(problem: StackedProblem, profile: np.ndarray, positions: np.ndarray,
     b = disturbance_rhs(problem, profile, positions)
     w_u = problem.input_scale
     x0 = w_u * np.asarray(positions, dtype=float)
-    controlled = (np.ones(problem.svd.sigma.size, bool) if strategy == 'mpc'
-                  else problem.svd.controlled(epsilon))
+    svd = problem.svd
+    if held is not None and np.any(held) and strategy != 'mpc':
+        # Zones off control: the SVD controller runs the decouplers of the plant without them.
+        held = np.asarray(held, dtype=bool)
+        svd = plant_svd(problem.scaled_gain * ~held[None, :])
+        b = b - problem.scaled_gain @ np.where(held, x0, 0.0)  # what the held zones do
+    controlled = (np.ones(svd.sigma.size, bool) if strategy == 'mpc'
+                  else svd.controlled(epsilon))
     if not np.any(controlled):
         raise ValueError(f'epsilon {epsilon:g} leaves no controlled mode')
-    hessian, f = _objective(problem, strategy, b, x0, controlled, picketing)
+    hessian, f = _objective(problem, svd, strategy, b, x0, controlled, picketing)
     scaled = problem.scaled_limits()
     rows, row_low, row_high = scaled.rows()
     # At a fixed point u = u_prev: only the range (and held zones) bound, not the move.

@@ -19,6 +19,7 @@ from cd_core.beams import beam_model_from_dict
 from cd_core.limits import ActuatorLimits
 from cd_design.siso import imc_mode_bank, imc_parameters
 from cd_design.stacked import stacked_problem
+from cd_design.svd import plant_svd
 import numpy as np
 import pytest
 from scipy.optimize import lsq_linear
@@ -317,8 +318,47 @@ def test_constraint_aware_refuses_what_it_cannot_do():
     with pytest.raises(ValueError, match='integrating mode controllers'):
         controller_cls(svd, leaky, on, problem)
     ctl = controller(problem, 'modes')
-    with pytest.raises(NotImplementedError, match='new controller'):
+    with pytest.raises(NotImplementedError, match='singular values'):
         ctl.set_decoupling(svd.u, svd.v, ctl._modes, on, np.zeros(91, bool))
+
+
+@pytest.mark.parametrize('metric,strategy', [('modes', 'svd_constrained'),
+                                             ('euclidean', 'svd_clipping')])
+def test_zones_off_control_switch_bumplessly_and_end_where_predicted(metric, strategy):
+    """Ten zones taken off control mid-run: no bump, they hold, the loop ends as predicted."""
+    model, problem, profile, u0 = _case('two_beams')
+    held = np.zeros(model.n_zones, bool)
+    held[[3, 17, 40, 41, 42, 60, 88, 92, 97, 101]] = True  # both beams, at and off limits
+    reduced = plant_svd(problem.scaled_gain * ~held[None, :])  # the plant without them
+    on = reduced.controlled(0.0)
+    assert np.count_nonzero(on) == model.n_zones - held.sum()
+    bank = imc_mode_bank(imc_parameters('pi', 60.0, 0.0, 1.0), reduced.sigma, on, 30.0)
+    ctl = controller(problem, metric)
+    w_y, w_u, gain = problem.output_scale, problem.input_scale, problem.gain
+    disturbance = profile - gain @ u0
+    ctl.set_target(w_y * problem.target)
+    ctl.start(w_u * u0)
+    u = u0.copy()
+    for _ in range(3):  # still moving when the zones go off control
+        u = ctl.update(w_y * (disturbance + gain @ u)).setpoints / w_u
+    ctl.set_decoupling(reduced.u, reduced.v, bank, on, held, sigma=reduced.sigma)
+    first = ctl.update(w_y * (disturbance + gain @ u)).setpoints / w_u
+    np.testing.assert_allclose(first, u, rtol=0, atol=1e-9)
+    positions_at_switch = u.copy()
+    for _ in range(SAMPLES):
+        step = ctl.update(w_y * (disturbance + gain @ u))
+        assert not step.held, step.reason
+        u = step.setpoints / w_u
+    np.testing.assert_allclose(u[held], positions_at_switch[held], rtol=0, atol=1e-9)
+    # The prediction from the switch on: held zones stay where they were then.
+    measured = disturbance + gain @ positions_at_switch
+    predicted = predict(problem, measured, positions_at_switch, strategy, held=held)
+    np.testing.assert_allclose(two_sigma_on_sheet(model, disturbance + gain @ u),
+                               two_sigma_on_sheet(model, predicted.profile), rtol=0.02)
+    if strategy == 'svd_constrained':  # all modes: the MPC's QP on the full G, held as bounds
+        mpc = predict(problem, measured, positions_at_switch, 'mpc', held=held)
+        np.testing.assert_allclose(two_sigma_on_sheet(model, predicted.profile),
+                                   two_sigma_on_sheet(model, mpc.profile), rtol=1e-6)
 
 
 def controller_cls(svd, bank, on, problem):
