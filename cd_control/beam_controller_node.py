@@ -16,16 +16,18 @@ where they are); a lambda whose sampled robust-stability mu (eq. 35) is >= 1 is 
 ``mode_space`` (the projection in the scaled modes, :mod:`cd_control.constrained_svd`) or
 ``clipping`` (the Euclidean projection), both with the tracking anti-windup; a switch re-anchors
 at the last setpoints. ``enabled`` false holds the beams where they are; true again re-anchors
-on their positions. A profile of the wrong length is refused and counted; NaN bins are missing
-(zero error).
+on their positions. ``actuators_off_control`` (zones of all beams stacked) holds those zones at
+their last setpoints and switches to the decouplers of the plant without them. A profile of the
+wrong length is refused and counted; NaN bins are missing (zero error).
 """
 
 import argparse
 import json
 import sys
-from typing import Any, Dict, FrozenSet, List, Optional
+from typing import Any, Dict, FrozenSet, List, Optional, Tuple
 
 from cd_control.constrained_svd import ConstraintAwareSvdController
+from cd_control.off_control import off_mask
 from cd_control.qp_solvers import QpError
 from cd_control.steady_state import weighted_two_sigma
 from cd_core import codec
@@ -34,11 +36,13 @@ from cd_core.lti_bank import SisoBank
 from cd_core.model import ModelError
 from cd_core.qos import DATA_QOS
 from cd_core.ros_main import run_node
-from cd_core.ros_params import (declare_specs, describe_specs, ParameterSpecError, ParamSpec,
-                                register_callbacks, RejectionCounter)
+from cd_core.ros_params import (declare_specs, describe_specs, integer_list,
+                                ParameterSpecError, ParamSpec, register_callbacks,
+                                RejectionCounter)
 from cd_design.design import robust_stability_mu_peak
 from cd_design.siso import imc_mode_bank, imc_parameters
 from cd_design.stacked import stacked_design
+from cd_design.svd import plant_svd, PlantSvd
 import numpy as np
 from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray, String
@@ -65,6 +69,9 @@ PARAMETERS = (
               'scaled modes) or clipping (Euclidean projection)',
               choices=tuple(METRICS)),
     ParamSpec('enabled', True, 'False holds the beams where they are'),
+    ParamSpec('actuators_off_control', [], 'Zones (0-based, all beams stacked) that hold and '
+              'are left out of the decouplers', dynamic=True,
+              validator=lambda value: integer_list(value, 'actuators_off_control')),
 )
 
 
@@ -85,14 +92,16 @@ class BeamControllerNode(Node):
             raise ParameterSpecError(f"model {values['model']}: {err}") from err
         # The mu-optimal lambda exists only when the start-up design searched for it.
         self._auto_lambda = None if values['lambda'] > 0 else self.design.lambda_s
+        self._reduced: Tuple[Tuple[int, ...], Optional[PlantSvd]] = ((), None)
         reason = self._check(values)
         if reason:
             raise ParameterSpecError(reason)
         self._values = values
+        svd, held = self._decoupling(values)
         self.controller = ConstraintAwareSvdController(
-            self.design.u, self.design.v, self._bank(values), self._controlled(values),
-            self.design.sigma, self.problem.scaled_limits(),
-            metric=METRICS[values['constraint_handling']])
+            svd.u, svd.v, self._bank(values), self._controlled(values), svd.sigma,
+            self.problem.scaled_limits(), metric=METRICS[values['constraint_handling']])
+        self.controller.held = held
         self.controller.set_target(self.problem.output_scale * self.problem.target)
         self._reanchor = False
         register_callbacks(self, PARAMETERS, self._apply, self._check)
@@ -118,13 +127,23 @@ class BeamControllerNode(Node):
     def _lambda_of(self, values: Dict[str, Any]) -> Optional[float]:
         return values['lambda'] if values['lambda'] > 0 else self._auto_lambda
 
+    def _decoupling(self, values: Dict[str, Any]) -> Tuple[PlantSvd, np.ndarray]:
+        """Return (SVD, held mask): the decouplers of the plant without the zones off control."""
+        held = off_mask(values['actuators_off_control'], self.model.n_zones)
+        if not np.any(held):
+            return self.problem.svd, held
+        key = tuple(np.flatnonzero(held))
+        if self._reduced[0] != key:  # one SVD per set of zones, not per parameter event
+            self._reduced = (key, plant_svd(self.problem.scaled_gain * ~held[None, :]))
+        return self._reduced[1], held
+
     def _controlled(self, values: Dict[str, Any]) -> np.ndarray:
-        return self.problem.svd.controlled(values['epsilon'])
+        return self._decoupling(values)[0].controlled(values['epsilon'])
 
     def _bank(self, values: Dict[str, Any]) -> SisoBank:
         theta_s, tau_s = self._dynamics
         params = imc_parameters('pi', self._lambda_of(values), theta_s, tau_s)
-        return imc_mode_bank(params, self.design.sigma, self._controlled(values),
+        return imc_mode_bank(params, self._decoupling(values)[0].sigma, self._controlled(values),
                              values['sample_time'])
 
     def _check(self, values: Dict[str, Any]) -> Optional[str]:
@@ -133,6 +152,10 @@ class BeamControllerNode(Node):
         if lambda_s is None:
             return ('lambda 0 (mu-optimal) is only known when the node started with lambda 0; '
                     'give lambda in s')
+        try:
+            self._decoupling(values)
+        except ValueError as err:
+            return f'actuators_off_control: {err}'
         if not np.any(self._controlled(values)):
             return (f"epsilon {values['epsilon']:g} leaves no mode controlled (sigma_max "
                     f'{float(self.design.sigma[0]):.4g})')
@@ -148,12 +171,25 @@ class BeamControllerNode(Node):
     def _apply(self, values: Dict[str, Any], changed: FrozenSet[str]) -> None:
         """Apply an accepted parameter set in one step (each change bumpless)."""
         old, self._values = self._values, values
-        if {'lambda', 'epsilon'} & changed:
+        if 'actuators_off_control' in changed:
+            self._switch_off_control(values)
+        elif {'lambda', 'epsilon'} & changed:
             self.controller.set_modes(self._bank(values), self._controlled(values))
         if 'constraint_handling' in changed:
             self.controller.set_metric(METRICS[values['constraint_handling']])
         if values['enabled'] and not old['enabled']:
             self._reanchor = True  # on the positions of the next sample
+
+    def _switch_off_control(self, values: Dict[str, Any]) -> None:
+        """
+        Switch to the decouplers without the off zones, bumplessly (checked in _check).
+
+        The off zones hold at their last setpoints (the beams realize them: no stuck-zone
+        detection here, unlike svd_controller).
+        """
+        svd, held = self._decoupling(values)
+        self.controller.set_decoupling(svd.u, svd.v, self._bank(values),
+                                       self._controlled(values), held, sigma=svd.sigma)
 
     def _size(self, part: slice) -> int:
         return part.stop - part.start

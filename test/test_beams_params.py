@@ -86,11 +86,12 @@ def test_disabled_holds_the_beams_and_resumes_bumplessly(loop):
     harness, model, profile, u0, plant, ctl, recorded = loop
     _run(harness, ctl, 10)
     assert _set(ctl, enabled=False).successful
-    held_at = plant.plant.positions.copy()
     before = len(recorded)
+    held_at = recorded[before - 1]  # the last setpoints (the plant may not have them yet)
     _run(harness, ctl, 10)
     for setpoints in recorded[before:]:
         np.testing.assert_allclose(setpoints, held_at, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(plant.plant.positions, held_at, rtol=0, atol=1e-9)
     assert ctl.status()['held'] and ctl.status()['reason'] == 'disabled'
     assert not ctl.status()['enabled']
     assert _set(ctl, enabled=True).successful
@@ -116,7 +117,33 @@ def test_epsilon_retunes_the_modes_live(loop):
     assert ctl.status()['modes_controlled'] == sigma.size
 
 
+def test_zones_off_control_switch_bumplessly_and_hold(loop):
+    """actuators_off_control mid-run: no bump, the zones hold, the loop ends as predicted."""
+    harness, model, profile, u0, plant, ctl, recorded = loop
+    off = [3, 17, 40, 41, 42, 60, 88, 92, 97, 101]  # both beams
+    _run(harness, ctl, 3)
+    before = len(recorded)
+    assert _set(ctl, actuators_off_control=off).successful
+    at_switch = recorded[before - 1]  # the last setpoints: where the beams go and hold
+    _run(harness, ctl, 200)
+    np.testing.assert_allclose(recorded[before], recorded[before - 1], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(plant.plant.positions[off], at_switch[off], rtol=0, atol=1e-9)
+    assert ctl.status()['modes_controlled'] == model.n_zones - len(off)
+    held = np.isin(np.arange(model.n_zones), off)
+    disturbance = profile - model.interaction_matrix() @ u0
+    measured = disturbance + model.interaction_matrix() @ at_switch
+    predicted = predict(stacked_problem(model), measured, at_switch, 'svd_clipping', held=held)
+    assert _two_sigma(model, plant.plant.settled_profile()) == pytest.approx(
+        _two_sigma(model, predicted.profile), rel=0.02)
+    assert _set(ctl, actuators_off_control=[]).successful
+    _run(harness, ctl, 2)
+    assert ctl.status()['modes_controlled'] == model.n_zones
+
+
 @pytest.mark.parametrize('values,reason', [
+    ({'actuators_off_control': [105]}, 'outside 0 .. 104'),
+    ({'actuators_off_control': [4, 4]}, 'repeat'),
+    ({'actuators_off_control': 'all'}, 'list of integers'),
     ({'lambda': 30.0, 'allow_nonrobust': False}, 'not robustly stable'),
     ({'lambda': 0.0}, 'only known when the node started with lambda 0'),
     ({'epsilon': 1.0}, 'leaves no mode controlled'),
