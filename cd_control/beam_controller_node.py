@@ -238,9 +238,10 @@ class BeamControllerNode(Node):
         for name, part in self._beams.items():
             self._pubs[name].publish(codec.to_msg(setpoints[part], 'actuator'))
         self.samples += 1
+        at_limit = self.problem.limits.at_range(setpoints)
         self._last = {'held': step.held, 'reason': step.reason,
                       'two_sigma': weighted_two_sigma(self.model, profile)[0].tolist(),
-                      'zones_at_limit': {n: int(np.count_nonzero(step.saturated[p]))
+                      'zones_at_limit': {n: int(np.count_nonzero(at_limit[p]))
                                          for n, p in self._beams.items()}}
         self._status_pub.publish(String(data=json.dumps(self.status())))
 
@@ -251,6 +252,7 @@ class BeamControllerNode(Node):
                 'modes_controlled': int(np.count_nonzero(self.controller.controlled)),
                 'constraint_handling': self._values['constraint_handling'],
                 'enabled': self._values['enabled'], 'started': self.controller.started,
+                'zones_off_control': [int(z) for z in self._values['actuators_off_control']],
                 'rejected_inputs': self._rejections.count, **self._last}
 
 

@@ -155,18 +155,12 @@ class BeamMpcNode(Node):
         for name, beam_part in self._beams.items():
             self._pubs[name].publish(codec.to_msg(setpoints[beam_part], 'actuator'))
         self.samples += 1
-        at_limit = self._at_limit(setpoints)
+        at_limit = self.problem.limits.at_range(setpoints)
         self._last = {'held': held, 'reason': reason, 'iterations': iterations,
                       'two_sigma': weighted_two_sigma(self.model, profile)[0].tolist(),
                       'zones_at_limit': {n: int(np.count_nonzero(at_limit[p]))
                                          for n, p in self._beams.items()}}
         self._status_pub.publish(String(data=json.dumps(self.status())))
-
-    def _at_limit(self, setpoints: np.ndarray) -> np.ndarray:
-        limits = self.problem.limits
-        tol = 1e-7 * (1.0 + np.abs(setpoints))
-        at_upper = np.abs(setpoints - limits.upper) <= tol
-        return (np.abs(setpoints - limits.lower) <= tol) | at_upper
 
     def status(self) -> Dict[str, Any]:
         """Return what ``beam_mpc_controller/status`` publishes."""

@@ -120,6 +120,12 @@ class ZoneLimits:
             return sparse.csr_matrix((0, self.n)), np.zeros(0), np.zeros(0)
         return sparse.vstack(blocks).tocsr(), np.concatenate(lows), np.concatenate(highs)
 
+    def at_range(self, u: np.ndarray, rtol: float = 1e-7) -> np.ndarray:
+        """Return the mask of zones at their minimum or maximum (within rtol (1 + |u|))."""
+        u = np.asarray(u, dtype=float)
+        tol = rtol * (1.0 + np.abs(u))
+        return (np.abs(u - self.lower) <= tol) | (np.abs(u - self.upper) <= tol)
+
     def clip_range(self, u: np.ndarray) -> np.ndarray:
         """Return u clipped to the zones' ranges."""
         return np.asarray(np.clip(u, self.lower, self.upper))

@@ -60,6 +60,9 @@ def test_nodes_settle_where_predicted(harness, tmp_path, handling, strategy):
     status = json.loads(statuses[-1].data)
     assert status['rejected_inputs'] == 0 and status['constraint_handling'] == handling
     assert set(status['zones_at_limit']) == {'devronizer', 'hood_dampers'}
+    # Zones at their range, as the prediction counts them (a third of them, the premise).
+    assert sum(status['zones_at_limit'].values()) == pytest.approx(
+        np.count_nonzero(predicted.at_limit), abs=3)
     assert plant.status()['rejected_setpoints'] == 0
 
 

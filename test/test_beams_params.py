@@ -129,6 +129,7 @@ def test_zones_off_control_switch_bumplessly_and_hold(loop):
     np.testing.assert_allclose(recorded[before], recorded[before - 1], rtol=0, atol=1e-9)
     np.testing.assert_allclose(plant.plant.positions[off], at_switch[off], rtol=0, atol=1e-9)
     assert ctl.status()['modes_controlled'] == model.n_zones - len(off)
+    assert ctl.status()['zones_off_control'] == off
     held = np.isin(np.arange(model.n_zones), off)
     disturbance = profile - model.interaction_matrix() @ u0
     measured = disturbance + model.interaction_matrix() @ at_switch
