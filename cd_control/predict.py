@@ -108,6 +108,10 @@ def _summary(model: BeamModel, problem: StackedProblem, profile: np.ndarray,
                          for m, b, a, c in zip(model.measurements, before, after, mpc_after)],
         'combined_two_sigma_before': before_all, 'combined_two_sigma_after': after_all,
         'zones_at_limit': _per_beam(model, result.at_limit),
+        # Uncontrolled modes with a limit active: other setpoints give the same 2-sigma, and
+        # the loop may end at those (cd_control.steady_state).
+        'setpoints_unique': bool(result.n_controlled == problem.svd.sigma.size
+                                 or not np.any(result.at_limit)),
         'zones': {b.name: b.n_zones for b in model.beams},
         'best_epsilon': offer,
     }
@@ -152,6 +156,9 @@ def _print(summary: Dict[str, Any]) -> None:
               f"{m['units']} (constrained MPC: {m['two_sigma_mpc']:.4g})")
     for name, count in summary['zones_at_limit'].items():
         print(f"  {name}: {count} of {summary['zones'][name]} zones at a limit")
+    if not summary['setpoints_unique']:
+        print('  setpoints not unique (uncontrolled modes, limits active): the loop may end at '
+              'other setpoints with the same 2-sigma, slowly')
     offer = summary['best_epsilon']
     if offer:
         print(f"  best epsilon {offer['epsilon']:.4g} ({offer['epsilon_fraction']:.1%} of "

@@ -73,6 +73,18 @@ def test_clipping_and_mpc_reports(files, capsys):
     after = svd['measurements'][0]['two_sigma_after']
     assert after > 1.4 * mpc['measurements'][0]['two_sigma_after']
     assert svd['best_epsilon']['combined_two_sigma_after'] < after
+    assert svd['setpoints_unique'] and mpc['setpoints_unique']  # all modes: one fixed point
+
+
+def test_epsilon_flags_setpoints_that_are_not_unique(files, capsys):
+    """With uncontrolled modes and limits active the report says the setpoints may differ."""
+    folder, _, _ = files
+    assert main(['moisture_two_beams', '--profile', str(folder / 'profile.npy'), '--positions',
+                 str(folder / 'positions.txt'), '--epsilon-fraction', '0.2', '--no-plots',
+                 '--out', str(folder / 'eps')]) == 0
+    summary = json.loads((folder / 'eps' / 'prediction.json').read_text())
+    assert summary['modes_controlled'] == 73 and not summary['setpoints_unique']
+    assert 'setpoints not unique' in capsys.readouterr().out
 
 
 def test_single_beam_model_without_limits_is_least_squares(tmp_path):
