@@ -10,8 +10,8 @@ it at start-up: IMC-PI, lambda ``auto`` = mu-optimal or given, epsilon). Subscri
 rejected inputs). It starts bumplessly on the first positions of every beam and acts once a
 profile of every measurement has arrived. Live parameters, checked in the on-set callback and
 applied in one step, each change bumpless: ``lambda`` (s; 0 = the mu-optimal lambda of the
-start-up design) and ``epsilon`` retune the mode controllers (modes that change restart from
-where they are); a lambda whose sampled robust-stability mu (eq. 35) is >= 1 is refused unless
+start-up design) and ``epsilon`` retune the mode controllers (every mode re-anchors at the
+last setpoints); a lambda whose sampled robust-stability mu (eq. 35) is >= 1 is refused unless
 ``allow_nonrobust``; an epsilon that leaves no mode is refused. ``constraint_handling``:
 ``mode_space`` (the projection in the scaled modes, :mod:`cd_control.constrained_svd`) or
 ``clipping`` (the Euclidean projection), both with the tracking anti-windup; a switch re-anchors
@@ -175,6 +175,10 @@ class BeamControllerNode(Node):
             self._switch_off_control(values)
         elif {'lambda', 'epsilon'} & changed:
             self.controller.set_modes(self._bank(values), self._controlled(values))
+            if self.controller.started:
+                # Re-anchor every mode at the last setpoints: under an active limit the modes
+                # switched off stop pushing, which would otherwise move the projection at once.
+                self.controller.start(self.controller.setpoints)
         if 'constraint_handling' in changed:
             self.controller.set_metric(METRICS[values['constraint_handling']])
         if values['enabled'] and not old['enabled']:

@@ -104,16 +104,18 @@ def test_disabled_holds_the_beams_and_resumes_bumplessly(loop):
 
 
 def test_epsilon_retunes_the_modes_live(loop):
-    """Epsilon switches modes off and on live; the count follows sigma > epsilon."""
+    """Epsilon switches modes off and on live, without a jump; the count follows sigma."""
     harness, model, profile, u0, plant, ctl, recorded = loop
     sigma = ctl.design.sigma
-    _run(harness, ctl, 10)
-    epsilon = 0.2 * float(sigma[0])
-    assert _set(ctl, epsilon=epsilon).successful
-    _run(harness, ctl, 2)
-    assert ctl.status()['modes_controlled'] == int(np.count_nonzero(sigma > epsilon)) < sigma.size
-    assert _set(ctl, epsilon=0.0).successful
-    _run(harness, ctl, 2)
+    _run(harness, ctl, 100)  # settled, against the limits: the moves are tiny
+    assert np.max(np.abs(recorded[-1] - recorded[-2])) < 1e-6
+    for epsilon in (0.2 * float(sigma[0]), 0.0):  # and back while moving
+        before = len(recorded)
+        assert _set(ctl, epsilon=epsilon).successful
+        _run(harness, ctl, 2)
+        # The modes switched off stop pushing against the limits: re-anchored, no jump.
+        np.testing.assert_allclose(recorded[before], recorded[before - 1], rtol=0, atol=1e-9)
+        assert ctl.status()['modes_controlled'] == int(np.count_nonzero(sigma > epsilon))
     assert ctl.status()['modes_controlled'] == sigma.size
 
 
