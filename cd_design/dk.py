@@ -65,11 +65,12 @@ from cd_core.lti import Lti
 from cd_core.lti_bank import SisoBank
 from cd_core.weights import Weights
 from cd_design.dfit import DFit, fit_d_scale
+from cd_design.frequency_grid import seed_scaled_grid
 from cd_design.generalized_plant import lft_response, scaled_plant
 from cd_design.generalized_plant import siso_generalized_plant
 from cd_design.hinf import hinf_synthesis
 from cd_design.method_names import DESIGN_MODELS
-from cd_design.mu import closed_loop_from_responses, default_frequency_grid, fopdt_response
+from cd_design.mu import closed_loop_from_responses, fopdt_response
 from cd_design.mu import mu_upper_bound, MuUpperBound
 from cd_design.norms import closed_loop_stable, hinf_norm
 from cd_design.realization import conditioned_realization, ConditionedRealization
@@ -85,17 +86,16 @@ __all__ = ['DESIGN_MODELS', 'DkResult', 'design_grid', 'discrete_mode_loop', 'di
            'reduce_controller']
 
 
-def dk_frequency_grid(design_model: str, n_frequencies: int = 400,
-                      sample_time_s: float = 20.0) -> np.ndarray:
+def dk_frequency_grid(design_model: str, n_frequencies: int, sample_time_s: float,
+                      theta_s: float, tau_s: float) -> np.ndarray:
     """
-    Return the DK grid (rad/s): 1e-4..1e2 rad/min, or 1e-4 rad/min..0.999 Nyquist (``sampled``).
+    Return the DK grid (rad/s): the seed's, scaled to the plant (``seed_scaled_grid``).
 
-    With 400 points these are the defaults of :func:`dk_full_order`.
+    ``pade``: 1e-4..1e2 rad/min on the paper machine; ``sampled``: 1e-4 rad/min to 0.999 of
+    the Nyquist frequency pi / T. Both follow theta, tau and T.
     """
-    if design_model == 'pade':
-        return default_frequency_grid(n_frequencies)
-    return np.logspace(np.log10(1e-4 / 60.0), np.log10(0.999 * np.pi / sample_time_s),
-                       n_frequencies)
+    period = sample_time_s if design_model == 'sampled' else None
+    return seed_scaled_grid(theta_s, tau_s, period, n_points=n_frequencies)
 
 
 def design_grid(omega_rad_s: np.ndarray, design_model: str,
@@ -366,8 +366,8 @@ def dk_full_order(theta_s: float, tau_s: float, weights: Weights, sample_time_s:
         At most ``max_steps`` K-steps, the first with D = I; stop when the peak mu falls by less
         than ``rel_tol`` (relative) from one step to the next.
     omega_rad_s : array_like, optional
-        Grid of the D-steps and mu curves; default 400 points, 1e-4..1e2 rad/min (``sampled``:
-        1e-4 rad/min to 0.999 of the Nyquist frequency).
+        Grid of the D-steps and mu curves; default :func:`dk_frequency_grid` with 400 points
+        (it follows theta, tau and, for ``sampled``, pi / T).
     pade_order : int
         Order of the delay's Pade approximant (``pade`` model).
     design_model : str
@@ -386,8 +386,8 @@ def dk_full_order(theta_s: float, tau_s: float, weights: Weights, sample_time_s:
     """
     t_start = time.perf_counter()
     sampled = design_model == 'sampled'
-    omega = (dk_frequency_grid(design_model, 400, sample_time_s) if omega_rad_s is None
-             else np.asarray(omega_rad_s, float))
+    omega = (dk_frequency_grid(design_model, 400, sample_time_s, theta_s, tau_s)
+             if omega_rad_s is None else np.asarray(omega_rad_s, float))
     g = siso_generalized_plant(theta_s, tau_s, weights, 1.0, pade_order,
                                sample_time_s if sampled else None)
     ev = _Evaluator(g, theta_s, tau_s, weights, omega, design_model, sample_time_s)

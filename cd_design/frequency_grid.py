@@ -27,7 +27,7 @@ from typing import Callable, Optional
 
 import numpy as np
 
-__all__ = ['Peak', 'plant_frequency_grid', 'refined_peak']
+__all__ = ['Peak', 'plant_frequency_grid', 'refined_peak', 'seed_scaled_grid']
 
 #: Stages and points per stage of the peak refinement (:func:`refined_peak`).
 _ZOOM_STAGES, _ZOOM_POINTS = 6, 17
@@ -72,6 +72,32 @@ def plant_frequency_grid(theta_s: float, tau_s: float, sample_time_s: Optional[f
     if int(n_points) < 2 or not 0 < low < high:
         raise ValueError(f'bad grid: n_points {n_points}, {low} .. {high} rad/s')
     return np.logspace(np.log10(low), np.log10(high), int(n_points))
+
+
+#: The seed's grid for the full-order designs, 1e-4..1e2 rad/min on the paper machine (theta
+#: 120 s, tau 31.98 s; its sampled form ends at 0.999 pi / T with T = 20 s), written as decades
+#: around the plant's time scales so that it follows theta, tau and T like the IMC grid.
+_SEED_LOW_RAD_S, _SEED_HIGH_RAD_S = 1e-4 / 60.0, 1e2 / 60.0
+_SEED_THETA_S, _SEED_TAU_S, _SEED_T_S = 120.0, 31.98, 20.0
+
+
+def seed_scaled_grid(theta_s: float, tau_s: float, sample_time_s: Optional[float] = None,
+                     n_points: int = 400) -> np.ndarray:
+    """
+    Return the full-order designs' grid (rad/s): the seed's, scaled to the plant.
+
+    The DK-iteration (:mod:`cd_design.dk`) and the full-block design fit D-scales over the grid,
+    and their fits and figures (seed section 5.2: mu 0.96) were checked on the seed's 1e-4..1e2
+    rad/min. This grid is exactly that on the paper machine and maps to omega / c under a time
+    scaling t -> c t of theta, tau and T, as :func:`plant_frequency_grid` does (which it calls
+    with the decades that give the seed's ends).
+    """
+    period = None if sample_time_s is None else float(sample_time_s)
+    seed_slow = _SEED_THETA_S + _SEED_TAU_S + (0.0 if period is None else _SEED_T_S)
+    below = float(np.log10(1.0 / (seed_slow * _SEED_LOW_RAD_S)))
+    above = float(np.log10(_SEED_HIGH_RAD_S * min(_SEED_THETA_S, _SEED_TAU_S)))
+    return plant_frequency_grid(theta_s, tau_s, period, n_points=n_points, decades_below=below,
+                                decades_above=above, nyquist_fraction=0.999)
 
 
 @dataclass(frozen=True)

@@ -54,10 +54,11 @@ from cd_core.lti_bank import SisoBank
 from cd_core.weights import Weights
 from cd_design.dfit import DFit
 from cd_design.dk import discretize_controller
+from cd_design.frequency_grid import seed_scaled_grid
 from cd_design.generalized_plant import plant_dynamics, scaled_plant, siso_generalized_plant
 from cd_design.golden import golden_section
 from cd_design.hinf import hinf_synthesis
-from cd_design.mu import closed_loop_from_responses, default_frequency_grid, fopdt_response
+from cd_design.mu import closed_loop_from_responses, fopdt_response
 from cd_design.sigma3 import invariants, scaled_sigma_max
 from cd_design.siso import controller_response, discretize_imc, imc_parameters
 from cd_design.tuning import lambda_search_range
@@ -169,10 +170,12 @@ def scale_table(theta_s: float, tau_s: float, weights: Weights, controller: str 
     Tabulate g(e, d2) (module docstring) for the IMC-PI or the H-inf mode controller.
 
     Defaults: log e over 1e-4..1e3 (6 points per decade), log d2 over 1e-2..1e2 (4 per decade),
-    the default 400-point grid (1e-4..1e2 rad/min). ``hinf`` uses a 3rd-order Pade.
+    the seed's 400-point grid scaled to the plant (``frequency_grid.seed_scaled_grid``).
+    ``hinf`` uses a 3rd-order Pade.
     """
     start = time.perf_counter()
-    omega = default_frequency_grid() if omega_rad_s is None else np.asarray(omega_rad_s, float)
+    omega = (seed_scaled_grid(theta_s, tau_s) if omega_rad_s is None
+             else np.asarray(omega_rad_s, float))
     log_e = np.log(np.logspace(-4, 3, 43)) if log_e is None else np.asarray(log_e, float)
     log_d2 = np.log(np.logspace(-2, 2, 17)) if log_d2 is None else np.asarray(log_d2, float)
     if controller == 'imc_pi':
@@ -319,11 +322,12 @@ def full_block_design(sigma: np.ndarray, epsilon: float, theta_s: float, tau_s: 
     table : ScaleTable, optional
         A precomputed :func:`scale_table` (same weights and controller).
     omega_rad_s : array_like, optional
-        Frequency grid (default 400 points 1e-4..1e2 rad/min).
+        Frequency grid (default: the plant's 400-point grid of theta and tau).
 
     """
     start = time.perf_counter()
-    omega = default_frequency_grid() if omega_rad_s is None else np.asarray(omega_rad_s, float)
+    omega = (seed_scaled_grid(theta_s, tau_s) if omega_rad_s is None
+             else np.asarray(omega_rad_s, float))
     sigma = np.asarray(sigma, dtype=float)
     controlled = sigma > epsilon
     if not np.any(controlled):

@@ -17,11 +17,12 @@ from cd_core.anti_windup import anti_windup_gains
 from cd_core.weights import Weights
 from cd_design.design import Design, InfoValue, MethodFields, read_only
 from cd_design.dk import dk_frequency_grid, dk_full_order, dk_mode_bank
+from cd_design.frequency_grid import seed_scaled_grid
 from cd_design.full_block import EpsilonSweep, full_block_design, full_block_mode_bank
 from cd_design.full_block import FullBlockResult
 from cd_design.full_block import mu_against_epsilon
 from cd_design.method_names import FULL_ORDER_METHODS
-from cd_design.mu import closed_loop_from_responses, default_frequency_grid, fopdt_response
+from cd_design.mu import closed_loop_from_responses, fopdt_response
 from cd_design.mu import mu_upper_bound, robust_stability_mu
 from cd_design.params import DesignConfig
 from cd_design.realization import ConditionedRealization
@@ -39,7 +40,7 @@ def dk_method(cfg: DesignConfig, theta: float, tau: float, sigma: np.ndarray,
     """Return the method-dependent Design fields of the DK-iteration design (section 5.2)."""
     period, model = cfg.sample_time_s, cfg.dk_design_model
     reduced = cfg.dk_reduced
-    omega = dk_frequency_grid(model, cfg.n_frequencies, period)
+    omega = dk_frequency_grid(model, cfg.n_frequencies, period, theta, tau)
     res = dk_full_order(theta, tau, cfg.weights, period, omega_rad_s=omega,
                         design_model=model)
     bank = dk_mode_bank(res, sigma, controlled, period, reduced=reduced)
@@ -105,7 +106,8 @@ def _shared_scale_rs(res: FullBlockResult, theta: float, tau: float,
 def full_block_method(cfg: DesignConfig, theta: float, tau: float, sigma: np.ndarray,
                       controlled: np.ndarray) -> MethodFields:
     """Return the method-dependent Design fields of the full-block design (section 5.4)."""
-    weights, omega = cfg.weights, default_frequency_grid(cfg.n_frequencies)
+    weights = cfg.weights
+    omega = seed_scaled_grid(theta, tau, n_points=cfg.n_frequencies)
     res = full_block_design(sigma, cfg.epsilon, theta, tau, weights, controller='imc_pi',
                             omega_rad_s=omega)
     if not np.array_equal(res.controlled, controlled):

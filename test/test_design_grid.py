@@ -19,8 +19,9 @@ from cd_core.model import model_from_dict
 from cd_core.weights import Weights
 import cd_design.design as design_module
 from cd_design.design import compute_design
-from cd_design.frequency_grid import plant_frequency_grid
+from cd_design.frequency_grid import plant_frequency_grid, seed_scaled_grid
 from cd_design.tuning import imc_peaks
+import numpy as np
 import pytest
 import yaml
 
@@ -134,3 +135,16 @@ def test_peak_at_a_grid_end_is_flagged(monkeypatch):
     assert 'mu_peak_at_grid_end' in design.flags and 'mu_peak_at_grid_end' in summary['flags']
     assert design.mu_peak == pytest.approx(cut.value, rel=1e-9)
     assert not design.sampled.peak_at_grid_end  # the sampled grid is the plant's own
+
+
+@pytest.mark.parametrize('period', [None, 20.0])
+def test_full_order_grid_is_the_seeds_on_the_paper_machine_and_scales(period):
+    """DK/full_block grid: 1e-4..1e2 rad/min (seed section 5.2) and omega / c under t -> c t."""
+    omega = seed_scaled_grid(120.0, 31.98, period)
+    top = 1e2 / 60.0 if period is None else 0.999 * np.pi / period
+    seed = np.logspace(np.log10(1e-4 / 60.0), np.log10(top), 400)
+    np.testing.assert_allclose(omega, seed, rtol=1e-12)
+    scale = 360.0  # theta 2 h
+    scaled = seed_scaled_grid(120.0 * scale, 31.98 * scale,
+                              None if period is None else period * scale)
+    np.testing.assert_allclose(scaled, omega / scale, rtol=1e-12)

@@ -46,7 +46,8 @@ def full_block(model):
 def test_dk_design_agrees_with_the_module(model, dk):
     """The summary's mu and the per-step history are those of dk_full_order itself."""
     res = dk_full_order(model.theta_s, model.tau_s, dk.weights, T_S, design_model='pade',
-                        omega_rad_s=dk_frequency_grid('pade', 400, T_S))
+                        omega_rad_s=dk_frequency_grid('pade', 400, T_S, model.theta_s,
+                                                      model.tau_s))
     summary = dk.summary().to_dict()
     assert summary['mu_peak'] == pytest.approx(res.peak_mu, rel=1e-9)
     assert summary['details']['mu_per_step'] == pytest.approx(list(res.mu_per_step), rel=1e-9)
@@ -68,7 +69,7 @@ def _row_response(design, row, z):
 
 def test_dk_every_mode_has_the_same_mu(model, dk):
     """Theorem 5, eq. (25): k_i = k / sigma_i gives every mode the sigma = 1 mu (1e-6)."""
-    omega = dk_frequency_grid('sampled', 400, T_S)  # the discrete loop's grid, below Nyquist
+    omega = dk_frequency_grid('sampled', 400, T_S, model.theta_s, model.tau_s)  # below Nyquist
     z = np.exp(1j * omega * T_S)
     pd = ss_response(*discrete_fopdt(model.theta_s, model.tau_s, T_S), z)[:, 0, 0]
     weights = dk.weights.evaluate(1j * omega)
