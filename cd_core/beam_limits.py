@@ -101,7 +101,8 @@ class ZoneLimits:
         """Return (A, lower, upper) of the finite bend limits, per beam, as bl <= A u <= bu."""
         if '_rows' not in self.__dict__:
             object.__setattr__(self, '_rows', self._make_rows())
-        return self.__dict__['_rows']
+        rows: Tuple[sparse.csr_matrix, np.ndarray, np.ndarray] = self.__dict__['_rows']
+        return rows
 
     def _make_rows(self) -> Tuple[sparse.csr_matrix, np.ndarray, np.ndarray]:
         blocks, lows, highs = [], [], []
@@ -124,7 +125,8 @@ class ZoneLimits:
         """Return the mask of zones at their minimum or maximum (within rtol (1 + |u|))."""
         u = np.asarray(u, dtype=float)
         tol = rtol * (1.0 + np.abs(u))
-        return (np.abs(u - self.lower) <= tol) | (np.abs(u - self.upper) <= tol)
+        at: np.ndarray = (np.abs(u - self.lower) <= tol) | (np.abs(u - self.upper) <= tol)
+        return at
 
     def clip_range(self, u: np.ndarray) -> np.ndarray:
         """Return u clipped to the zones' ranges."""

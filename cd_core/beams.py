@@ -21,7 +21,7 @@ Nothing here imports rclpy.
 """
 
 from pathlib import Path
-from typing import Any, Mapping, Sequence, Union
+from typing import Any, Callable, Dict, List, Mapping, Sequence, Union
 
 from cd_core.beam_model import Beam, BeamModel, Measurement, Pair, zone_positions
 from cd_core.model import (load_model, model_from_dict, model_search_dirs, ModelError,
@@ -66,8 +66,7 @@ def _beam(cfg: Mapping[str, Any], index: int) -> Beam:
                          f'{np.flatnonzero(low > high)[:5].tolist()}')
     if np.any(move <= 0):
         raise ModelError(f'{where}: max_move must be > 0')
-    bends = [float(cfg.get(k) if cfg.get(k) is not None else np.inf)
-             for k in ('max_bend1', 'max_bending')]
+    bends = [float(np.inf if cfg.get(k) is None else cfg[k]) for k in ('max_bend1', 'max_bending')]
     if not all(b > 0 for b in bends):
         raise ModelError(f'{where}: max_bend1 and max_bending must be > 0')
     return Beam(name, n, str(cfg.get('units', '')), low, high, move, *bends)
@@ -97,7 +96,7 @@ def _measurement(cfg: Mapping[str, Any], index: int) -> Measurement:
     return Measurement(name, n, str(cfg.get('units', '')), first, last, target, weight, width)
 
 
-def _response_function(cfg: Mapping[str, Any], where: str):
+def _response_function(cfg: Mapping[str, Any], where: str) -> Callable[[np.ndarray], np.ndarray]:
     shape = cfg.get('shape', 'damped_cosine')
     if shape == 'damped_cosine':
         try:
@@ -188,7 +187,7 @@ def _pair(cfg: Mapping[str, Any], beams: Mapping[str, Beam],
     return Pair(meas.name, beam.name, _block(cfg, beam, meas, where), theta, tau)
 
 
-def _unique(items: Sequence[Any], kind: str) -> dict:
+def _unique(items: Sequence[Any], kind: str) -> Dict[str, Any]:
     names = [item.name for item in items]
     doubles = sorted({n for n in names if names.count(n) > 1})
     if doubles:
@@ -222,7 +221,7 @@ def beam_model_from_dict(cfg: Mapping[str, Any]) -> BeamModel:
     """
     if 'beams' not in cfg:
         return _legacy(cfg)
-    lists = [cfg.get(k) for k in ('beams', 'measurements', 'responses')]
+    lists: List[List[Any]] = [cfg.get(k) or [] for k in ('beams', 'measurements', 'responses')]
     if not all(isinstance(x, list) and x for x in lists):
         raise ModelError('a multi-beam model needs non-empty lists beams, measurements and '
                          'responses')

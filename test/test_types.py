@@ -16,7 +16,8 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 #: Pure modules, checked with --strict.
-STRICT = ['cd_core/anti_windup.py', 'cd_core/codec.py', 'cd_core/limits.py', 'cd_core/lti.py',
+STRICT = ['cd_core/anti_windup.py', 'cd_core/beam_limits.py', 'cd_core/beam_model.py',
+          'cd_core/beams.py', 'cd_core/codec.py', 'cd_core/limits.py', 'cd_core/lti.py',
           'cd_core/lti_bank.py',
           'cd_core/health.py', 'cd_core/input_bounds.py', 'cd_core/mdcd.py',
           'cd_core/metrics.py', 'cd_core/model.py', 'cd_core/model_forms.py',
@@ -31,7 +32,7 @@ STRICT = ['cd_core/anti_windup.py', 'cd_core/codec.py', 'cd_core/limits.py', 'cd
           'cd_design/norms.py', 'cd_design/params.py', 'cd_design/plots.py',
           'cd_design/realization.py',
           'cd_design/sampled.py', 'cd_design/sampled_report.py', 'cd_design/sampled_tuning.py',
-          'cd_design/sigma3.py',
+          'cd_design/sigma3.py', 'cd_design/stacked.py',
           'cd_design/siso.py', 'cd_design/svd.py', 'cd_design/tuning.py']
 #: Modules that import rclpy or the simulator, checked without --strict.
 PLAIN = ['cd_control/demo.py', 'cd_design/node.py', 'cd_plant_sim/exact_plant.py',
