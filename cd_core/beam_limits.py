@@ -101,7 +101,8 @@ class ZoneLimits:
         """Return (A, lower, upper) of the finite bend limits, per beam, as bl <= A u <= bu."""
         if '_rows' not in self.__dict__:
             object.__setattr__(self, '_rows', self._make_rows())
-        return self.__dict__['_rows']
+        rows: Tuple[sparse.csr_matrix, np.ndarray, np.ndarray] = self.__dict__['_rows']
+        return rows
 
     def _make_rows(self) -> Tuple[sparse.csr_matrix, np.ndarray, np.ndarray]:
         blocks, lows, highs = [], [], []
@@ -119,6 +120,13 @@ class ZoneLimits:
         if not blocks:
             return sparse.csr_matrix((0, self.n)), np.zeros(0), np.zeros(0)
         return sparse.vstack(blocks).tocsr(), np.concatenate(lows), np.concatenate(highs)
+
+    def at_range(self, u: np.ndarray, rtol: float = 1e-7) -> np.ndarray:
+        """Return the mask of zones at their minimum or maximum (within rtol (1 + |u|))."""
+        u = np.asarray(u, dtype=float)
+        tol = rtol * (1.0 + np.abs(u))
+        at: np.ndarray = (np.abs(u - self.lower) <= tol) | (np.abs(u - self.upper) <= tol)
+        return at
 
     def clip_range(self, u: np.ndarray) -> np.ndarray:
         """Return u clipped to the zones' ranges."""

@@ -11,7 +11,7 @@ sample (plant and controller, no prediction code), the existing constrained CD-M
 
 from beam_cases import (case_model, case_profile, closed_loop, controller,  # noqa: I100
                         one_beam_cfg, two_sigma_on_sheet)
-from cd_control.constrained_svd import ConstraintAwareSvdController
+from cd_control.constrained_svd import ConstraintAwareSvdController, request_gains
 from cd_control.controller import SvdController
 from cd_control.mpc import CdMpc, MpcConfig
 from cd_control.steady_state import best_epsilon, epsilon_candidates, predict
@@ -19,6 +19,7 @@ from cd_core.beams import beam_model_from_dict
 from cd_core.limits import ActuatorLimits
 from cd_design.siso import imc_mode_bank, imc_parameters
 from cd_design.stacked import stacked_problem
+from cd_design.svd import plant_svd
 import numpy as np
 import pytest
 from scipy.optimize import lsq_linear
@@ -72,17 +73,27 @@ def test_prediction_agrees_with_the_closed_loop(name, metric, strategy):
     np.testing.assert_allclose(predicted.setpoints, setpoints, rtol=0, atol=1e-3)
 
 
-def test_prediction_with_epsilon_agrees_with_the_closed_loop():
-    """With epsilon 5 % of sigma_max (91 of 105 modes) the 2-sigma agrees within 2 % too."""
+#: Samples the loops with epsilon > 0 get (lambda 60 s, T 30 s). The uncontrolled modes move
+#: only through the projection, so at 20 % of sigma_max the loop creeps to its limit: measured
+#: by bench/epsilon_convergence.py, it stays within 2 % of the prediction after 1,119 samples
+#: (mode space) and 6,299 (clipping); at 5 % and 10 % after under 10.
+EPSILON_SAMPLES = {0.05: 400, 0.10: 400}
+
+
+@pytest.mark.parametrize('metric,strategy,samples_20', [('euclidean', 'svd_clipping', 8000),
+                                                        ('modes', 'svd_constrained', 1500)])
+@pytest.mark.parametrize('fraction', [0.05, 0.10, 0.20])
+def test_prediction_with_epsilon_agrees_with_the_closed_loop(fraction, metric, strategy,
+                                                             samples_20):
+    """Epsilon 5, 10, 20 % of sigma_max: the loop ends within 2 % of the prediction (issue)."""
     model, problem, profile, u0 = _case('two_beams')
-    epsilon = 0.05 * problem.svd.sigma[0]
-    for metric, strategy in (('euclidean', 'svd_clipping'), ('modes', 'svd_constrained')):
-        predicted = predict(problem, profile, u0, strategy, epsilon=epsilon)
-        assert predicted.n_controlled == 91
-        final, _ = closed_loop(problem, controller(problem, metric, epsilon), profile, u0,
-                               SAMPLES)
-        np.testing.assert_allclose(two_sigma_on_sheet(model, predicted.profile),
-                                   two_sigma_on_sheet(model, final), rtol=0.02)
+    epsilon = fraction * problem.svd.sigma[0]
+    predicted = predict(problem, profile, u0, strategy, epsilon=epsilon)
+    assert predicted.n_controlled == np.count_nonzero(problem.svd.sigma > epsilon) < 105
+    samples = samples_20 if fraction == 0.20 else EPSILON_SAMPLES[fraction]
+    final, _ = closed_loop(problem, controller(problem, metric, epsilon), profile, u0, samples)
+    np.testing.assert_allclose(two_sigma_on_sheet(model, predicted.profile),
+                               two_sigma_on_sheet(model, final), rtol=0.02)
 
 
 def test_prediction_with_bend_limits_agrees_with_the_closed_loop():
@@ -202,15 +213,18 @@ def test_best_epsilon_is_the_exhaustive_best():
     assert two_sigma_on_sheet(model, result.profile)[0] < 1.05 * mpc
 
 
-def test_todays_controller_settles_at_the_clipping_prediction():
-    """Today's SvdController (Hanus, ActuatorLimits) with tau 60 s settles where predicted."""
+@pytest.mark.parametrize('tau_s', [60.0, 1.0])
+def test_todays_controller_settles_at_the_clipping_prediction(tau_s):
+    """Today's SvdController (observer anti-windup, ActuatorLimits) settles where predicted."""
+    # tau 1 s at T 30 s is the issue's near-static moisture case, where the Hanus conditioning
+    # that main had before the observer form diverged (its zero at -29).
     model, problem, profile, u0 = _case('two_beams')
     svd = problem.svd
     controlled = svd.controlled(0.0)
-    bank = imc_mode_bank(imc_parameters('pi', 60.0, 0.0, 60.0), svd.sigma, controlled, 30.0)
+    bank = imc_mode_bank(imc_parameters('pi', 60.0, 0.0, tau_s), svd.sigma, controlled, 30.0)
     # Both beams range over 0..100 %: in scaled units (w_u = 1 / 100) the box is 0..1.
     today = SvdController(svd.u, svd.v, bank, controlled, ActuatorLimits(0.0, 1.0))
-    final, setpoints = closed_loop(problem, today, profile, u0, SAMPLES, tau_s=60.0)
+    final, setpoints = closed_loop(problem, today, profile, u0, SAMPLES, tau_s=tau_s)
     predicted = predict(problem, profile, u0, 'svd_clipping')
     np.testing.assert_allclose(two_sigma_on_sheet(model, final),
                                two_sigma_on_sheet(model, predicted.profile), rtol=0.02)
@@ -237,17 +251,114 @@ def test_retune_is_bumpless_and_the_metric_follows():
     np.testing.assert_allclose(ctl.limits.metric, old_metric, rtol=0, atol=1e-12)
 
 
+def _simulated_request_gain(bank, mode, steps=400):
+    """Run the tracking rule on one cut mode, e = 1 and realized 0: the settled request."""
+    a, b, c, d = bank.a[mode], bank.b[mode], bank.c[mode], float(bank.d[mode])
+    x = np.zeros(b.size)
+    for _ in range(steps):
+        x = x + (0.0 - (c @ x + d)) / (c @ c) * c  # output shifted onto the realized 0
+        x = a @ x + b  # advanced with the error 1
+    return float(c @ x + d)
+
+
+@pytest.mark.parametrize('form,theta_s', [('pi', 30.0), ('pid', 30.0), ('pid', 120.0)])
+def test_request_gains_are_those_of_the_tracking_loop(form, theta_s):
+    """k_i, in closed form, equals the request of a cut mode run sample by sample."""
+    sigma = np.array([0.2, 0.05, 0.01])
+    on = np.ones(3, bool)
+    bank = imc_mode_bank(imc_parameters(form, 120.0, theta_s, 60.0), sigma, on, 30.0)
+    gains = request_gains(bank, on)
+    np.testing.assert_allclose(gains, [_simulated_request_gain(bank, i) for i in range(3)],
+                               rtol=1e-9)
+    if form == 'pi':  # a first-order integrator: C B (the feedthrough cancels)
+        np.testing.assert_allclose(gains, bank.c[:, 0] * bank.b[:, 0], rtol=1e-12)
+
+
+@pytest.mark.parametrize('theta_s', [30.0, 120.0])
+def test_pid_bank_settles_at_the_constrained_prediction(theta_s):
+    """IMC-PID modes on a plant with dead time: the loop ends where svd_constrained says."""
+    model, problem, profile, u0 = _case('two_beams')
+    svd = problem.svd
+    on = svd.controlled(0.0)
+    bank = imc_mode_bank(imc_parameters('pid', 120.0, theta_s, 60.0), svd.sigma, on, 30.0)
+    assert bank.order == 2
+    ctl = controller_cls(svd, bank, on, problem)
+    final, setpoints = _delayed_loop(problem, ctl, profile, u0, 300, theta_s, 60.0)
+    predicted = predict(problem, profile, u0, 'svd_constrained')
+    np.testing.assert_allclose(two_sigma_on_sheet(model, final),
+                               two_sigma_on_sheet(model, predicted.profile), rtol=0.02)
+    # All modes controlled: the fixed point is unique, the setpoints agree too (% units).
+    np.testing.assert_allclose(setpoints, predicted.setpoints, rtol=0, atol=1e-3)
+
+
+def _delayed_loop(problem, ctl, profile, u0, samples, theta_s, tau_s):
+    """Run a plant with dead time (whole samples) and a first-order lag; return (y, u)."""
+    w_y, w_u, gain = problem.output_scale, problem.input_scale, problem.gain
+    disturbance = profile - gain @ u0
+    ctl.set_target(w_y * problem.target)
+    ctl.start(w_u * u0)
+    pole = np.exp(-30.0 / tau_s)
+    line = [u0.copy()] * int(round(theta_s / 30.0))
+    x = u0.copy()
+    for _ in range(samples):
+        step = ctl.update(w_y * (disturbance + gain @ x))
+        assert not step.held, step.reason
+        line.append(step.setpoints / w_u)
+        x = pole * x + (1.0 - pole) * line.pop(0)
+    return disturbance + gain @ x, step.setpoints / w_u
+
+
 def test_constraint_aware_refuses_what_it_cannot_do():
-    """A PID (order 2) bank and new decouplers are refused with the reason."""
+    """A mode controller without integrator and new decouplers are refused with the reason."""
     _, problem, _, _ = _case('one_beam')
     svd = problem.svd
     on = svd.controlled(0.0)
-    pid = imc_mode_bank(imc_parameters('pid', 600.0, 120.0, 60.0), svd.sigma, on, 30.0)
-    with pytest.raises(ValueError, match='first-order integrating'):
-        controller_cls(svd, pid, on, problem)
+    leaky = imc_mode_bank(imc_parameters('pi', 600.0, 0.0, 1.0), svd.sigma, on, 30.0)
+    leaky.a[:] = 0.9  # a first-order lag: no integrator, the request depends on the position
+    with pytest.raises(ValueError, match='integrating mode controllers'):
+        controller_cls(svd, leaky, on, problem)
     ctl = controller(problem, 'modes')
-    with pytest.raises(NotImplementedError, match='new controller'):
+    with pytest.raises(NotImplementedError, match='singular values'):
         ctl.set_decoupling(svd.u, svd.v, ctl._modes, on, np.zeros(91, bool))
+
+
+@pytest.mark.parametrize('metric,strategy', [('modes', 'svd_constrained'),
+                                             ('euclidean', 'svd_clipping')])
+def test_zones_off_control_switch_bumplessly_and_end_where_predicted(metric, strategy):
+    """Ten zones taken off control mid-run: no bump, they hold, the loop ends as predicted."""
+    model, problem, profile, u0 = _case('two_beams')
+    held = np.zeros(model.n_zones, bool)
+    held[[3, 17, 40, 41, 42, 60, 88, 92, 97, 101]] = True  # both beams, at and off limits
+    reduced = plant_svd(problem.scaled_gain * ~held[None, :])  # the plant without them
+    on = reduced.controlled(0.0)
+    assert np.count_nonzero(on) == model.n_zones - held.sum()
+    bank = imc_mode_bank(imc_parameters('pi', 60.0, 0.0, 1.0), reduced.sigma, on, 30.0)
+    ctl = controller(problem, metric)
+    w_y, w_u, gain = problem.output_scale, problem.input_scale, problem.gain
+    disturbance = profile - gain @ u0
+    ctl.set_target(w_y * problem.target)
+    ctl.start(w_u * u0)
+    u = u0.copy()
+    for _ in range(3):  # still moving when the zones go off control
+        u = ctl.update(w_y * (disturbance + gain @ u)).setpoints / w_u
+    ctl.set_decoupling(reduced.u, reduced.v, bank, on, held, sigma=reduced.sigma)
+    first = ctl.update(w_y * (disturbance + gain @ u)).setpoints / w_u
+    np.testing.assert_allclose(first, u, rtol=0, atol=1e-9)
+    positions_at_switch = u.copy()
+    for _ in range(SAMPLES):
+        step = ctl.update(w_y * (disturbance + gain @ u))
+        assert not step.held, step.reason
+        u = step.setpoints / w_u
+    np.testing.assert_allclose(u[held], positions_at_switch[held], rtol=0, atol=1e-9)
+    # The prediction from the switch on: held zones stay where they were then.
+    measured = disturbance + gain @ positions_at_switch
+    predicted = predict(problem, measured, positions_at_switch, strategy, held=held)
+    np.testing.assert_allclose(two_sigma_on_sheet(model, disturbance + gain @ u),
+                               two_sigma_on_sheet(model, predicted.profile), rtol=0.02)
+    if strategy == 'svd_constrained':  # all modes: the MPC's QP on the full G, held as bounds
+        mpc = predict(problem, measured, positions_at_switch, 'mpc', held=held)
+        np.testing.assert_allclose(two_sigma_on_sheet(model, predicted.profile),
+                                   two_sigma_on_sheet(model, mpc.profile), rtol=1e-6)
 
 
 def controller_cls(svd, bank, on, problem):
