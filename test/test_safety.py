@@ -12,14 +12,19 @@ from pathlib import Path
 import subprocess
 import sys
 
+from cd_control.controller import SvdController
 from cd_control.controller_node import PARAMETERS as CONTROLLER_PARAMETERS
 from cd_control.controller_node import SvdControllerNode
 from cd_core import codec
+from cd_core.limits import ActuatorLimits
 from cd_core.metrics import two_sigma
+from cd_core.model import load_model
+from cd_design.design import compute_design
 from cd_design.node import DesignNode
 from cd_design.node import PARAMETERS as DESIGN_PARAMETERS
 from cd_plant_sim.node import DATA_QOS, PlantSimNode
 from cd_plant_sim.node import PARAMETERS as PLANT_PARAMETERS
+from cd_plant_sim.simulator import PlantSimulator, SimulatorConfig
 import numpy as np
 import pytest
 from rclpy.parameter import Parameter
@@ -76,6 +81,25 @@ def worlds():
         world.close()
 
 
+def known_limits_two_sigma(samples):
+    """
+    Return the profile 2-sigma after ``samples`` samples with the limits known to the controller.
+
+    The pure core's loop (simulator, the design node's default design, SvdController) with plant
+    and controller limits both range +-0.4 and move 0.02: the reference of "as good as".
+    """
+    model = load_model('paper_machine')
+    design = compute_design(model, {})
+    limits = ActuatorLimits(minimum=-0.4, maximum=0.4, max_move=0.02)
+    sim = PlantSimulator(model, SimulatorConfig(sample_time_s=20.0, limits=limits))
+    controller = SvdController(design.u, design.v, design.new_mode_bank(), design.controlled,
+                               limits=limits)
+    controller.start(sim.actuator_positions)
+    for _ in range(samples):
+        sim.step(controller.update(sim.profile()).setpoints)
+    return two_sigma(sim.profile())
+
+
 def test_controller_limits_tighter_than_the_plant(worlds):
     """Controller range +-0.5 and move 0.02 inside the plant's +-0.7: both hold at once."""
     world = start_loop(controller={'actuator_min': -0.5, 'actuator_max': 0.5,
@@ -105,10 +129,12 @@ def test_plant_limits_tighter_than_the_controller(worlds):
     assert y.min() == pytest.approx(-0.4)
     # The controller re-anchors on what the plant did: its setpoints stay by the plant's
     # range instead of integrating towards its own -0.7 (or the -0.86 the streak wants), and
-    # the profile is as good as with the limit known to the controller (0.1562 lbs).
+    # the profile is as good (1 %) as with the limits known to the controller, which the
+    # pure core computes here for the same number of samples.
     assert json_of(world.status[-1])['re_anchored'] > 0
     assert u.min() >= -0.4 - 0.05, u.min()
-    assert two_sigma(codec.from_msg(world.profiles[-1], 650)) < 0.158
+    reference = known_limits_two_sigma(len(world.profiles) - 1)
+    assert two_sigma(codec.from_msg(world.profiles[-1], 650)) <= 1.01 * reference
 
 
 def test_plant_move_limit_alone_still_reaches_best(worlds):
