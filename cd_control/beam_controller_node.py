@@ -22,30 +22,25 @@ wrong length is refused and counted; NaN bins are missing (zero error).
 """
 
 import argparse
-import json
 import sys
 from typing import Any, Dict, FrozenSet, List, Optional, Tuple
 
+from cd_control.beam_topics import BeamTopics
 from cd_control.constrained_svd import ConstraintAwareSvdController
 from cd_control.off_control import off_mask
 from cd_control.qp_solvers import QpError
-from cd_control.steady_state import weighted_two_sigma
-from cd_core import codec
 from cd_core.beams import load_beam_model
 from cd_core.lti_bank import SisoBank
 from cd_core.model import ModelError
-from cd_core.qos import DATA_QOS
 from cd_core.ros_main import run_node
 from cd_core.ros_params import (declare_specs, describe_specs, integer_list,
-                                ParameterSpecError, ParamSpec, register_callbacks,
-                                RejectionCounter)
+                                ParameterSpecError, ParamSpec, register_callbacks)
 from cd_design.design import robust_stability_mu_peak
 from cd_design.siso import imc_mode_bank, imc_parameters
 from cd_design.stacked import stacked_design
 from cd_design.svd import plant_svd, PlantSvd
 import numpy as np
 from rclpy.node import Node
-from std_msgs.msg import Float64MultiArray, String
 
 __all__ = ['BeamControllerNode', 'PARAMETERS', 'main']
 
@@ -105,24 +100,9 @@ class BeamControllerNode(Node):
         self.controller.set_target(self.problem.output_scale * self.problem.target)
         self._reanchor = False
         register_callbacks(self, PARAMETERS, self._apply, self._check)
-        model = self.model
-        self._beams = dict(zip((b.name for b in model.beams), model.beam_slices()))
-        self._bins = dict(zip((m.name for m in model.measurements), model.measurement_slices()))
-        self._positions: Dict[str, np.ndarray] = {}
-        self._profiles: Dict[str, np.ndarray] = {}
-        self._rejections = RejectionCounter(self.get_logger(), 'controller input')
         self.samples = 0
         self._last: Dict[str, Any] = {}
-        self._pubs = {name: self.create_publisher(Float64MultiArray,
-                                                  f'actuator_setpoints/{name}', DATA_QOS)
-                      for name in self._beams}
-        self._status_pub = self.create_publisher(String, f'{NODE_NAME}/status', DATA_QOS)
-        for name in self._beams:
-            self.create_subscription(Float64MultiArray, f'actuator_positions/{name}',
-                                     lambda msg, n=name: self._on_positions(n, msg), DATA_QOS)
-        for name in self._bins:
-            self.create_subscription(Float64MultiArray, f'profile/{name}',
-                                     lambda msg, n=name: self._on_profile(n, msg), DATA_QOS)
+        self.topics = BeamTopics(self, self.model, self._on_positions, self._on_profile)
 
     def _lambda_of(self, values: Dict[str, Any]) -> Optional[float]:
         return values['lambda'] if values['lambda'] > 0 else self._auto_lambda
@@ -195,59 +175,32 @@ class BeamControllerNode(Node):
         self.controller.set_decoupling(svd.u, svd.v, self._bank(values),
                                        self._controlled(values), held, sigma=svd.sigma)
 
-    def _size(self, part: slice) -> int:
-        return part.stop - part.start
-
-    def _on_positions(self, beam: str, msg: Float64MultiArray) -> None:
-        try:
-            values = codec.finite_or_raise(codec.from_msg(
-                msg, (self._size(self._beams[beam]),), what=f'actuator_positions/{beam}'),
-                f'actuator_positions/{beam}')
-        except codec.CodecError as err:
-            self._rejections.reject(str(err))
-            return
-        self._positions[beam] = values
-        if not self.controller.started and len(self._positions) == len(self._beams):
-            stacked = np.concatenate([self._positions[b] for b in self._beams])
+    def _on_positions(self, stacked: np.ndarray) -> None:
+        if not self.controller.started:
             self.controller.start(self.problem.input_scale * stacked)
 
-    def _on_profile(self, measurement: str, msg: Float64MultiArray) -> None:
-        try:
-            values = codec.from_msg(msg, (self._size(self._bins[measurement]),),
-                                    what=f'profile/{measurement}')
-        except codec.CodecError as err:
-            self._rejections.reject(str(err))
+    def _on_profile(self, profile: np.ndarray) -> None:
+        if not self.controller.started:
             return
-        self._profiles[measurement] = values
-        if len(self._profiles) < len(self._bins) or not self.controller.started:
-            return
-        profile = np.concatenate([self._profiles[m] for m in self._bins])
-        self._profiles = {}
         if not self._values['enabled']:
             self._publish(self.controller.hold('disabled'), profile)
             return
         if self._reanchor:
-            stacked = np.concatenate([self._positions[b] for b in self._beams])
-            self.controller.start(self.problem.input_scale * stacked)
+            self.controller.start(self.problem.input_scale * self.topics.stacked_positions())
             self._reanchor = False
         try:
             step = self.controller.update(self.problem.output_scale * profile)
         except QpError as err:  # the projection was not solved: hold, say why, count it
-            self._rejections.reject(f'limits projection: {err}')
+            self.topics.rejections.reject(f'limits projection: {err}')
             step = self.controller.hold(f'limits projection: {err}')
         self._publish(step, profile)
 
     def _publish(self, step: Any, profile: np.ndarray) -> None:
         setpoints = step.setpoints / self.problem.input_scale
-        for name, part in self._beams.items():
-            self._pubs[name].publish(codec.to_msg(setpoints[part], 'actuator'))
+        figures = self.topics.publish_setpoints(setpoints, self.problem.limits, profile)
         self.samples += 1
-        at_limit = self.problem.limits.at_range(setpoints)
-        self._last = {'held': step.held, 'reason': step.reason,
-                      'two_sigma': weighted_two_sigma(self.model, profile)[0].tolist(),
-                      'zones_at_limit': {n: int(np.count_nonzero(at_limit[p]))
-                                         for n, p in self._beams.items()}}
-        self._status_pub.publish(String(data=json.dumps(self.status())))
+        self._last = {'held': step.held, 'reason': step.reason, **figures}
+        self.topics.publish_status(self.status())
 
     def status(self) -> Dict[str, Any]:
         """Return what ``beam_svd_controller/status`` publishes."""
@@ -257,7 +210,7 @@ class BeamControllerNode(Node):
                 'constraint_handling': self._values['constraint_handling'],
                 'enabled': self._values['enabled'], 'started': self.controller.started,
                 'zones_off_control': [int(z) for z in self._values['actuators_off_control']],
-                'rejected_inputs': self._rejections.count, **self._last}
+                'rejected_inputs': self.topics.rejections.count, **self._last}
 
 
 def _parser() -> argparse.ArgumentParser:

@@ -16,25 +16,21 @@ NaN, on-sheet NaN bins keep their last value (CdMpc's rule).
 """
 
 import argparse
-import json
 import sys
 from typing import Any, Dict, List, Optional
 
 from cd_control.beam_mpc import StackedMpc
+from cd_control.beam_topics import BeamTopics
 from cd_control.mpc import MpcConfig
 from cd_control.qp_solvers import QP_SOLVERS
-from cd_control.steady_state import weighted_two_sigma
-from cd_core import codec
 from cd_core.beams import load_beam_model
 from cd_core.model import ModelError
-from cd_core.qos import DATA_QOS
 from cd_core.ros_main import run_node
 from cd_core.ros_params import (declare_specs, describe_specs, ParameterSpecError, ParamSpec,
-                                register_callbacks, RejectionCounter)
+                                register_callbacks)
 from cd_design.stacked import stacked_problem
 import numpy as np
 from rclpy.node import Node
-from std_msgs.msg import Float64MultiArray, String
 
 __all__ = ['BeamMpcNode', 'PARAMETERS', 'main']
 
@@ -87,61 +83,24 @@ class BeamMpcNode(Node):
         self.mpc.set_target(self.problem.output_scale * self.problem.target)
         self.enabled, self._reanchor = values['enabled'], False
         register_callbacks(self, PARAMETERS, self._apply)
-        self._beams = dict(zip((b.name for b in self.model.beams), self.model.beam_slices()))
-        self._bins = dict(zip((m.name for m in self.model.measurements),
-                              self.model.measurement_slices()))
-        self._positions: Dict[str, np.ndarray] = {}
-        self._profiles: Dict[str, np.ndarray] = {}
-        self._rejections = RejectionCounter(self.get_logger(), 'controller input')
         self.samples = 0
         self._last: Dict[str, Any] = {}
-        self._pubs = {name: self.create_publisher(Float64MultiArray,
-                                                  f'actuator_setpoints/{name}', DATA_QOS)
-                      for name in self._beams}
-        self._status_pub = self.create_publisher(String, f'{NODE_NAME}/status', DATA_QOS)
-        for name in self._beams:
-            self.create_subscription(Float64MultiArray, f'actuator_positions/{name}',
-                                     lambda msg, n=name: self._on_positions(n, msg), DATA_QOS)
-        for name in self._bins:
-            self.create_subscription(Float64MultiArray, f'profile/{name}',
-                                     lambda msg, n=name: self._on_profile(n, msg), DATA_QOS)
+        self.topics = BeamTopics(self, self.model, self._on_positions, self._on_profile)
 
     def _apply(self, values: Dict[str, Any], changed: frozenset) -> None:
         # Back on control: re-anchor on the positions of the next sample (bumpless).
         self._reanchor = self._reanchor or (values['enabled'] and not self.enabled)
         self.enabled = values['enabled']
 
-    def _on_positions(self, beam: str, msg: Float64MultiArray) -> None:
-        part = self._beams[beam]
-        try:
-            values = codec.finite_or_raise(codec.from_msg(
-                msg, (part.stop - part.start,), what=f'actuator_positions/{beam}'),
-                f'actuator_positions/{beam}')
-        except codec.CodecError as err:
-            self._rejections.reject(str(err))
-            return
-        self._positions[beam] = values
-        if self.mpc.setpoints is None and len(self._positions) == len(self._beams):
-            self.mpc.start(self.problem.input_scale * self._stacked_positions())
+    def _on_positions(self, stacked: np.ndarray) -> None:
+        if self.mpc.setpoints is None:
+            self.mpc.start(self.problem.input_scale * stacked)
 
-    def _stacked_positions(self) -> np.ndarray:
-        return np.concatenate([self._positions[b] for b in self._beams])
-
-    def _on_profile(self, measurement: str, msg: Float64MultiArray) -> None:
-        part = self._bins[measurement]
-        try:
-            values = codec.from_msg(msg, (part.stop - part.start,),
-                                    what=f'profile/{measurement}')
-        except codec.CodecError as err:
-            self._rejections.reject(str(err))
+    def _on_profile(self, profile: np.ndarray) -> None:
+        if self.mpc.setpoints is None:
             return
-        self._profiles[measurement] = values
-        if len(self._profiles) < len(self._bins) or self.mpc.setpoints is None:
-            return
-        profile = np.concatenate([self._profiles[m] for m in self._bins])
-        self._profiles = {}
         w_y, w_u = self.problem.output_scale, self.problem.input_scale
-        realized = w_u * self._stacked_positions()
+        realized = w_u * self.topics.stacked_positions()
         if self.enabled and self._reanchor:
             self.mpc.start(realized)
             self._reanchor = False
@@ -152,21 +111,16 @@ class BeamMpcNode(Node):
             iterations = step.iterations
         else:
             setpoints, held, reason, iterations = realized / w_u, True, 'disabled', 0
-        for name, beam_part in self._beams.items():
-            self._pubs[name].publish(codec.to_msg(setpoints[beam_part], 'actuator'))
+        figures = self.topics.publish_setpoints(setpoints, self.problem.limits, profile)
         self.samples += 1
-        at_limit = self.problem.limits.at_range(setpoints)
-        self._last = {'held': held, 'reason': reason, 'iterations': iterations,
-                      'two_sigma': weighted_two_sigma(self.model, profile)[0].tolist(),
-                      'zones_at_limit': {n: int(np.count_nonzero(at_limit[p]))
-                                         for n, p in self._beams.items()}}
-        self._status_pub.publish(String(data=json.dumps(self.status())))
+        self._last = {'held': held, 'reason': reason, 'iterations': iterations, **figures}
+        self.topics.publish_status(self.status())
 
     def status(self) -> Dict[str, Any]:
         """Return what ``beam_mpc_controller/status`` publishes."""
         return {'samples': self.samples, 'model': self.model.name, 'enabled': self.enabled,
                 'horizon': self.mpc.config.horizon, 'started': self.mpc.setpoints is not None,
-                'rejected_inputs': self._rejections.count, **self._last}
+                'rejected_inputs': self.topics.rejections.count, **self._last}
 
 
 def _parser() -> argparse.ArgumentParser:
