@@ -21,23 +21,11 @@ from typing import Optional
 
 from cd_control.mpc import CdMpc, MpcConfig
 from cd_control.qp_solvers import make_qp_solver
-from cd_core.beam_limits import ZoneLimits
+from cd_core.beam_limits import block_differences, ZoneLimits
 import numpy as np
 from scipy import sparse
 
-__all__ = ['StackedMpc', 'beam_second_differences']
-
-
-def beam_second_differences(sizes) -> sparse.csr_matrix:
-    """Return D2 = blockdiag(D2_1, ..., D2_B): second differences inside each beam."""
-    blocks = []
-    for size in sizes:
-        if size >= 3:
-            ones = np.ones(size - 2)
-            blocks.append(sparse.diags([ones, -2 * ones, ones], [0, 1, 2], (size - 2, size)))
-        else:
-            blocks.append(sparse.csr_matrix((0, size)))
-    return sparse.block_diag(blocks).tocsr()
+__all__ = ['StackedMpc']
 
 
 class _BoxOnly:
@@ -89,7 +77,7 @@ class StackedMpc(CdMpc):
         self._exact = _BoxOnly(limits)
         n = self.n_actuators
         q, r, p = config.output_weight, config.move_weight, config.picketing_weight
-        d2 = beam_second_differences(limits.sizes)
+        d2 = block_differences(limits.sizes)
         hessian = 2.0 * (q * float(np.sum(self.coeffs ** 2)) * sparse.csr_matrix(self._gram)
                          + r * sparse.identity(n) + p * (d2.T @ d2))
         self._rows, self._row_lower, self._row_upper = limits.rows()

@@ -43,13 +43,12 @@ from dataclasses import dataclass
 from typing import Optional, Tuple
 
 from cd_control.qp_solvers import make_qp_solver
-from cd_core.beam_limits import ZoneLimits
+from cd_core.beam_limits import block_differences
 from cd_core.beams import BeamModel
 from cd_core.metrics import two_sigma
 from cd_design.stacked import StackedProblem
 from cd_design.svd import plant_svd, PlantSvd
 import numpy as np
-from scipy import sparse
 
 __all__ = ['Prediction', 'STRATEGIES', 'best_epsilon', 'disturbance_rhs', 'epsilon_candidates',
            'predict', 'weighted_two_sigma']
@@ -123,7 +122,7 @@ def _objective(problem: StackedProblem, svd: PlantSvd, strategy: str, b: np.ndar
     n = x0.size
     if strategy == 'mpc':
         g_s = problem.scaled_gain
-        d2 = _second_differences(problem.limits)
+        d2 = block_differences(problem.limits.sizes)
         delta = _MPC_REGULARIZATION * float(svd.sigma[0]) ** 2  # only for a rank-deficient G
         hessian = g_s.T @ g_s + picketing * (d2.T @ d2).toarray() + delta * np.eye(n)
         return hessian, -(g_s.T @ b + delta * x0)
@@ -135,17 +134,6 @@ def _objective(problem: StackedProblem, svd: PlantSvd, strategy: str, b: np.ndar
     perp = np.eye(n) - v_c @ v_c.T
     hessian = (v_c * weights) @ v_c.T + delta * perp
     return 0.5 * (hessian + hessian.T), -(v_c @ linear + delta * (perp @ x0))
-
-
-def _second_differences(limits: ZoneLimits) -> sparse.csr_matrix:
-    blocks = []
-    for size in limits.sizes:
-        if size >= 3:
-            ones = np.ones(size - 2)
-            blocks.append(sparse.diags([ones, -2 * ones, ones], [0, 1, 2], (size - 2, size)))
-        else:
-            blocks.append(sparse.csr_matrix((0, size)))
-    return sparse.block_diag(blocks).tocsr()
 
 
 def predict(problem: StackedProblem, profile: np.ndarray, positions: np.ndarray,

@@ -14,12 +14,12 @@ module only describes C. Nothing here imports rclpy or a QP solver.
 """
 
 from dataclasses import dataclass
-from typing import Optional, Tuple
+from typing import Optional, Sequence, Tuple
 
 import numpy as np
 from scipy import sparse
 
-__all__ = ['ZoneLimits']
+__all__ = ['ZoneLimits', 'block_differences']
 
 
 def _difference(n: int, order: int) -> sparse.csr_matrix:
@@ -29,6 +29,11 @@ def _difference(n: int, order: int) -> sparse.csr_matrix:
     rows = n - order
     return sparse.diags([np.full(rows, c) for c in stencil], list(range(order + 1)),
                         (rows, n)).tocsr()
+
+
+def block_differences(sizes: Sequence[int], order: int = 2) -> sparse.csr_matrix:
+    """Return blockdiag(D_1, ..., D_B): first (order 1) or second differences inside each beam."""
+    return sparse.block_diag([_difference(int(n), order) for n in sizes], format='csr')
 
 
 @dataclass(frozen=True, eq=False)

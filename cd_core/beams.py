@@ -25,10 +25,9 @@ from typing import Any, Callable, Dict, List, Mapping, Sequence, Union
 
 from cd_core.beam_model import Beam, BeamModel, Measurement, Pair, zone_positions
 from cd_core.model import (load_model, model_from_dict, model_search_dirs, ModelError,
-                           paper_response)
+                           paper_response, read_model_file)
 from cd_core.model_forms import DampedCosine, shrinkage_centres
 import numpy as np
-import yaml
 
 __all__ = ['Beam', 'BeamModel', 'EDGE_PADDINGS', 'Measurement', 'Pair', 'beam_model_from_dict',
            'load_beam_model', 'zone_positions']
@@ -246,13 +245,7 @@ def load_beam_model(name_or_path: Union[str, Path]) -> BeamModel:
     if not path.is_file():
         # A shipped name: the single-beam loader knows where they live and says where it looked.
         return _from_shipped(str(name_or_path))
-    try:
-        cfg = yaml.safe_load(path.read_text())
-    except (OSError, yaml.YAMLError) as err:
-        raise ModelError(f'cannot read model file {path}: {err}') from err
-    if not isinstance(cfg, Mapping):
-        raise ModelError(f'model file {path} does not hold a mapping')
-    return beam_model_from_dict(cfg)
+    return beam_model_from_dict(read_model_file(path))
 
 
 def _from_shipped(name: str) -> BeamModel:

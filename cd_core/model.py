@@ -19,7 +19,7 @@ import numpy as np
 import yaml
 
 __all__ = ['CdModel', 'ModelError', 'MULTI_BEAM_REFUSAL', 'load_model', 'model_from_dict',
-           'model_search_dirs', 'paper_gain_profile', 'paper_response']
+           'model_search_dirs', 'paper_gain_profile', 'paper_response', 'read_model_file']
 
 #: Largest distance (lanes) at which the paper's actuator response is non-zero, eq. (43).
 PAPER_RESPONSE_REACH = 38
@@ -288,6 +288,17 @@ def model_search_dirs() -> List[Path]:
     return dirs
 
 
+def read_model_file(path: Path) -> Mapping[str, Any]:
+    """Return the mapping of a model YAML file; ModelError when it cannot be read or is none."""
+    try:
+        cfg = yaml.safe_load(Path(path).read_text())
+    except (OSError, yaml.YAMLError) as err:
+        raise ModelError(f'cannot read model file {path}: {err}') from err
+    if not isinstance(cfg, Mapping):
+        raise ModelError(f'model file {path} does not hold a mapping')
+    return cfg
+
+
 def load_model(name_or_path: Union[str, Path] = 'paper_machine') -> CdModel:
     """
     Load a model from a YAML path or by the name of a shipped model.
@@ -312,12 +323,7 @@ def load_model(name_or_path: Union[str, Path] = 'paper_machine') -> CdModel:
             raise ModelError(f"model '{name_or_path}' is neither a file nor a shipped model "
                              f'(looked in {", ".join(str(d) for d in model_search_dirs())})')
         path = found[0]
-    try:
-        cfg = yaml.safe_load(path.read_text())
-    except (OSError, yaml.YAMLError) as err:
-        raise ModelError(f'cannot read model file {path}: {err}') from err
-    if not isinstance(cfg, Mapping):
-        raise ModelError(f'model file {path} does not hold a mapping')
+    cfg = read_model_file(path)
     if 'beams' in cfg:
         raise ModelError(f'{path}: {MULTI_BEAM_REFUSAL}')
     return model_from_dict(cfg)
