@@ -7,6 +7,8 @@ Set before anything imports rclpy, so every node and child process of the suite 
 import os
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parent.parent
 
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
@@ -15,3 +17,12 @@ os.environ.setdefault('ROS_DOMAIN_ID', str(1 + os.getpid() % 100))
 os.environ.setdefault('ROS_LOG_DIR', str(ROOT / 'build' / 'ros_log'))
 os.environ.setdefault('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')
 os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')
+
+
+@pytest.fixture(name='harness')
+def fixture_harness():
+    """Yield a private rclpy world (test/ros_harness.py), closed afterwards."""
+    from ros_harness import RosHarness  # here, not above: after the environment is set
+    world = RosHarness()
+    yield world
+    world.close()

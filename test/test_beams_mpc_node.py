@@ -8,40 +8,24 @@ the minimiser of q s1 ||G_s x - b||^2 + p ||D2 x||^2 over the limits) and the is
 import json
 import subprocess
 
-from beam_cases import case_model, case_profile  # noqa: I100
+from beam_loop import start_beam_plant  # noqa: I100 - the test folder's helper
 from cd_control.beam_mpc_node import BeamMpcNode
 from cd_control.predict import main as predict_main
 from cd_control.steady_state import predict
 from cd_core import codec
 from cd_core.qos import DATA_QOS
 from cd_design.stacked import stacked_problem
-from cd_plant_sim.beam_node import BeamPlantNode
 import numpy as np
 import pytest
 from rclpy.parameter import Parameter
-from ros_harness import RosHarness  # noqa: I100 - test folder helper
 from std_msgs.msg import Float64MultiArray
 from test_installed import installed, installed_env  # noqa: I100 - test folder helper
 
 pytestmark = pytest.mark.ros
 
 
-@pytest.fixture(name='harness')
-def fixture_harness():
-    """Yield a private rclpy world, closed afterwards."""
-    harness = RosHarness()
-    yield harness
-    harness.close()
-
-
 def _loop(harness, tmp_path, **mpc_parameters):
-    model = case_model('two_beams')
-    profile, u0 = case_profile(model)
-    np.save(tmp_path / 'd.npy', profile - model.interaction_matrix() @ u0)
-    np.savetxt(tmp_path / 'u0.txt', u0)
-    plant = harness.add(BeamPlantNode(context=harness.context, parameter_overrides=[
-        Parameter('disturbance_file', value=str(tmp_path / 'd.npy')),
-        Parameter('positions_file', value=str(tmp_path / 'u0.txt'))]))
+    model, profile, u0, plant = start_beam_plant(harness, tmp_path)
     ctl = harness.add(BeamMpcNode(context=harness.context, parameter_overrides=[
         Parameter(name, value=value) for name, value in mpc_parameters.items()]))
     return model, profile, u0, plant, ctl

@@ -8,7 +8,8 @@ closed loops in test_beams_steady_state.py) and the issue's 2 % agreement.
 import json
 import subprocess
 
-from beam_cases import case_model, case_profile, shared_beam_cfg  # noqa: I100
+from beam_cases import shared_beam_cfg  # noqa: I100
+from beam_loop import start_beam_plant  # noqa: I100 - the test folder's helper
 from cd_control.beam_controller_node import BeamControllerNode
 from cd_control.steady_state import predict
 from cd_core import codec
@@ -18,7 +19,6 @@ from cd_plant_sim.beam_node import BeamPlantNode
 import numpy as np
 import pytest
 from rclpy.parameter import Parameter
-from ros_harness import RosHarness  # noqa: I100 - test folder helper
 from std_msgs.msg import Float64MultiArray, String
 from test_installed import installed, installed_env  # noqa: I100 - test folder helper
 import yaml
@@ -26,27 +26,12 @@ import yaml
 pytestmark = pytest.mark.ros
 
 
-@pytest.fixture(name='harness')
-def fixture_harness():
-    """Yield a private rclpy world, closed afterwards."""
-    harness = RosHarness()
-    yield harness
-    harness.close()
-
-
 @pytest.mark.parametrize('handling,strategy', [('mode_space', 'svd_constrained'),
                                                ('clipping', 'svd_clipping')])
 def test_nodes_settle_where_predicted(harness, tmp_path, handling, strategy):
     """Two beams, one profile topic: the loop of the nodes ends within 2 % of the QP."""
-    model = case_model('two_beams')
-    profile, u0 = case_profile(model)
-    np.save(tmp_path / 'd.npy', profile - model.interaction_matrix() @ u0)
-    np.savetxt(tmp_path / 'u0.txt', u0)
-    context = harness.context
-    plant = harness.add(BeamPlantNode(context=context, parameter_overrides=[
-        Parameter('disturbance_file', value=str(tmp_path / 'd.npy')),
-        Parameter('positions_file', value=str(tmp_path / 'u0.txt'))]))
-    ctl = harness.add(BeamControllerNode(context=context, parameter_overrides=[
+    model, profile, u0, plant = start_beam_plant(harness, tmp_path)
+    ctl = harness.add(BeamControllerNode(context=harness.context, parameter_overrides=[
         Parameter('lambda', value=60.0), Parameter('allow_nonrobust', value=True),
         Parameter('constraint_handling', value=handling)]))
     profiles = harness.collect(Float64MultiArray, 'profile/moisture', DATA_QOS)
@@ -70,14 +55,8 @@ def test_two_measurements_one_topic_each(harness, tmp_path):
     """Moisture and weight sharing a beam: two profile topics, both within 2 % of the QP."""
     cfg_path = tmp_path / 'shared.yaml'
     cfg_path.write_text(yaml.safe_dump(shared_beam_cfg()))
-    model = case_model('shared_beam')
-    profile, u0 = case_profile(model)
-    np.save(tmp_path / 'd.npy', profile - model.interaction_matrix() @ u0)
-    np.savetxt(tmp_path / 'u0.txt', u0)
     model_parameter = Parameter('model', value=str(cfg_path))
-    harness.add(BeamPlantNode(context=harness.context, parameter_overrides=[
-        model_parameter, Parameter('disturbance_file', value=str(tmp_path / 'd.npy')),
-        Parameter('positions_file', value=str(tmp_path / 'u0.txt'))]))
+    model, profile, u0, _ = start_beam_plant(harness, tmp_path, 'shared_beam', model_parameter)
     ctl = harness.add(BeamControllerNode(context=harness.context, parameter_overrides=[
         model_parameter, Parameter('lambda', value=60.0),
         Parameter('allow_nonrobust', value=True)]))

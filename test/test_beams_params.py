@@ -8,11 +8,10 @@ within the issue's 2 %; the refusals' reasons are the node's own checks (robust-
 cd_design.design, eq. 35).
 """
 
-from beam_cases import case_model, case_profile  # noqa: I100
+from beam_loop import start_beam_plant  # noqa: I100 - the test folder's helper
 from cd_control.beam_controller_node import BeamControllerNode
 from cd_control.steady_state import predict
 from cd_design.stacked import stacked_problem
-from cd_plant_sim.beam_node import BeamPlantNode
 import numpy as np
 import pytest
 from rclpy.parameter import Parameter
@@ -25,13 +24,7 @@ pytestmark = pytest.mark.ros
 def fixture_loop(tmp_path):
     """Yield (harness, model, profile, u0, plant, controller, setpoints recorded per sample)."""
     harness = RosHarness()
-    model = case_model('two_beams')
-    profile, u0 = case_profile(model)
-    np.save(tmp_path / 'd.npy', profile - model.interaction_matrix() @ u0)
-    np.savetxt(tmp_path / 'u0.txt', u0)
-    plant = harness.add(BeamPlantNode(context=harness.context, parameter_overrides=[
-        Parameter('disturbance_file', value=str(tmp_path / 'd.npy')),
-        Parameter('positions_file', value=str(tmp_path / 'u0.txt'))]))
+    model, profile, u0, plant = start_beam_plant(harness, tmp_path)
     ctl = harness.add(BeamControllerNode(context=harness.context, parameter_overrides=[
         Parameter('lambda', value=60.0), Parameter('allow_nonrobust', value=True),
         Parameter('constraint_handling', value='clipping')]))
