@@ -73,8 +73,8 @@ PARAMETERS = (
 class BeamControllerNode(Node):
     """The multi-beam SVD controller node; ``**kwargs`` go to Node."""
 
-    def __init__(self, **kwargs: Any) -> None:
-        super().__init__(NODE_NAME, **kwargs)
+    def __init__(self, node_name: str = NODE_NAME, **kwargs: Any) -> None:
+        super().__init__(node_name, **kwargs)
         values = declare_specs(self, PARAMETERS)
         try:
             self.model = load_beam_model(values['model'])

@@ -70,8 +70,8 @@ def _mpc_of(problem: Any, theta_s: float, tau_s: float, values: Dict[str, Any]) 
 class BeamMpcNode(Node):
     """The multi-beam CD-MPC node (name ``beam_mpc_controller``); ``**kwargs`` go to Node."""
 
-    def __init__(self, **kwargs: Any) -> None:
-        super().__init__(NODE_NAME, **kwargs)
+    def __init__(self, node_name: str = NODE_NAME, **kwargs: Any) -> None:
+        super().__init__(node_name, **kwargs)
         values = declare_specs(self, PARAMETERS)
         try:
             self.model = load_beam_model(values['model'])

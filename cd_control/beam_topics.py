@@ -4,7 +4,8 @@ The topics of a multi-beam controller node, shared by beam_svd_controller and be
 :class:`BeamTopics` subscribes ``actuator_positions/<beam>`` and ``profile/<measurement>`` for
 every beam and measurement of a multi-beam model (:mod:`cd_core.beams`), checks each message
 (length, finite positions; refused messages are counted and logged, throttled), and calls the
-node back with the stacked arrays once every beam (or every measurement) has arrived; it
+node back with the stacked arrays once every beam (or every measurement) has arrived (a profile
+waits for the first positions of every beam, whichever comes first); it
 publishes the setpoints of every beam (``actuator_setpoints/<beam>``, actuator units) and the
 node's JSON status (``<node>/status``). The conversion to and from Float64MultiArray is the
 package's codec.
@@ -80,6 +81,7 @@ class BeamTopics:
         self._positions[beam] = values
         if len(self._positions) == len(self.beams):
             self._on_positions_cb(self.stacked_positions())
+            self._deliver_profile()
 
     def _on_profile(self, measurement: str, msg: Float64MultiArray) -> None:
         part = self.bins[measurement]
@@ -90,7 +92,16 @@ class BeamTopics:
             self.rejections.reject(str(err))
             return
         self._profiles[measurement] = values
-        if len(self._profiles) < len(self.bins):
+        self._deliver_profile()
+
+    def _deliver_profile(self) -> None:
+        """
+        Hand over a complete profile once every beam's positions are known as well.
+
+        DDS keeps no order between topics: the first profile may come before the first
+        positions, and a lockstep plant would wait for setpoints forever if it were dropped.
+        """
+        if len(self._profiles) < len(self.bins) or len(self._positions) < len(self.beams):
             return
         profile = np.concatenate([self._profiles[m] for m in self.bins])
         self._profiles = {}

@@ -40,10 +40,10 @@ from cd_core.diagnostics import NodeDiagnostics
 from cd_core.health import controller_health
 from cd_core.input_bounds import check_bound, profile_bound
 from cd_core.metrics import two_sigma
-from cd_core.model import load_model, ModelError
+from cd_core.model import is_multi_beam, load_model, ModelError
 from cd_core.profile_cleanup import ProfileCleanup
 from cd_core.qos import DATA_QOS, LATCHED_QOS
-from cd_core.ros_main import run_node
+from cd_core.ros_main import parameter_given, run_node
 from cd_core.ros_params import (declare_specs, describe_specs, ParameterSpecError,
                                 register_callbacks, RejectionCounter)
 import numpy as np
@@ -371,7 +371,11 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _make_node(options: argparse.Namespace) -> SvdControllerNode:
+def _make_node(options: argparse.Namespace) -> Node:
+    model = parameter_given(NODE_NAME, 'model', 'paper_machine')
+    if is_multi_beam(model):  # the same executable and node name run a multi-beam machine
+        from cd_control.beam_controller_node import BeamControllerNode
+        return BeamControllerNode(node_name=NODE_NAME)
     if options.managed:
         from cd_control.managed_controller import ManagedSvdControllerNode  # subclasses ours
         return ManagedSvdControllerNode()

@@ -18,8 +18,9 @@ from cd_core.model_forms import DampedCosine, ModelUnits, shrinkage_centres
 import numpy as np
 import yaml
 
-__all__ = ['CdModel', 'ModelError', 'MULTI_BEAM_REFUSAL', 'load_model', 'model_from_dict',
-           'model_search_dirs', 'paper_gain_profile', 'paper_response', 'read_model_file']
+__all__ = ['CdModel', 'ModelError', 'MULTI_BEAM_REFUSAL', 'is_multi_beam', 'load_model',
+           'model_from_dict', 'model_search_dirs', 'paper_gain_profile', 'paper_response',
+           'read_model_file']
 
 #: Largest distance (lanes) at which the paper's actuator response is non-zero, eq. (43).
 PAPER_RESPONSE_REACH = 38
@@ -210,10 +211,10 @@ def _gains(cfg: Mapping[str, Any], n_actuators: int) -> np.ndarray:
 
 
 #: Why a single-beam tool refuses a multi-beam model, and what to run instead.
-MULTI_BEAM_REFUSAL = ('a multi-beam model (it has beams:) needs the multi-beam executables: '
-                      'beam_plant_sim for plant_sim, beam_svd_controller for svd_controller '
-                      '(it designs the stacked problem at start-up, no design run), '
-                      'beam_mpc_controller for mpc_controller; predict reads it too')
+MULTI_BEAM_REFUSAL = ('a multi-beam model (it has beams:) is run by plant_sim, svd_controller '
+                      'and mpc_controller (their multi-beam nodes, also as beam_plant_sim, '
+                      'beam_svd_controller, beam_mpc_controller; the controller designs the '
+                      'stacked problem at start-up, no design run) and read by predict')
 
 
 def model_from_dict(cfg: Mapping[str, Any]) -> CdModel:
@@ -297,6 +298,25 @@ def read_model_file(path: Path) -> Mapping[str, Any]:
     if not isinstance(cfg, Mapping):
         raise ModelError(f'model file {path} does not hold a mapping')
     return cfg
+
+
+def is_multi_beam(name_or_path: Union[str, Path]) -> bool:
+    """
+    Return whether a model name or file describes a multi-beam model (it has ``beams:``).
+
+    False for anything that cannot be read: the single-beam loader then says why.
+    """
+    path = Path(name_or_path)
+    if not path.is_file():
+        found = [d / f'{name_or_path}.yaml' for d in model_search_dirs()
+                 if (d / f'{name_or_path}.yaml').is_file()]
+        if not found:
+            return False
+        path = found[0]
+    try:
+        return 'beams' in read_model_file(path)
+    except ModelError:
+        return False
 
 
 def load_model(name_or_path: Union[str, Path] = 'paper_machine') -> CdModel:

@@ -16,7 +16,7 @@ from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 from rclpy.utilities import remove_ros_args
 
-__all__ = ['run_node', 'spin_node', 'split_ros_args']
+__all__ = ['parameter_given', 'run_node', 'spin_node', 'split_ros_args']
 
 
 def split_ros_args(name: str, args: Optional[Sequence[str]]) -> Tuple[List[str], List[str]]:
@@ -35,6 +35,24 @@ def split_ros_args(name: str, args: Optional[Sequence[str]]) -> Tuple[List[str],
     except Exception as err:  # noqa: B902 - rcl reports bad --ros-args as RCLError types
         print(f'{name}: bad ROS arguments: {err}'.replace('\n', ' '), file=sys.stderr)
         raise SystemExit(2) from err
+
+
+def parameter_given(node_name: str, parameter: str, default: str) -> str:
+    """
+    Return the value this process's arguments give a node's parameter, before the node exists.
+
+    A short-lived probe node of that name reads its overrides (``-p``, ``--params-file``, in
+    the sections that match the name) and is destroyed; an executable uses it to choose the
+    node class (for example a multi-beam model). rclpy must be initialized.
+    """
+    probe = Node(node_name, automatically_declare_parameters_from_overrides=True,
+                 start_parameter_services=False, enable_rosout=False)
+    try:
+        if probe.has_parameter(parameter):
+            return str(probe.get_parameter(parameter).value)
+        return default
+    finally:
+        probe.destroy_node()
 
 
 def run_node(name: str, parser: argparse.ArgumentParser,

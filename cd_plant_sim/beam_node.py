@@ -63,8 +63,8 @@ def read_values(path: str, size: int, what: str) -> np.ndarray:
 class BeamPlantNode(Node):
     """The multi-beam plant node (name ``beam_plant_sim``); ``**kwargs`` go to Node."""
 
-    def __init__(self, **kwargs: Any) -> None:
-        super().__init__(NODE_NAME, **kwargs)
+    def __init__(self, node_name: str = NODE_NAME, **kwargs: Any) -> None:
+        super().__init__(node_name, **kwargs)
         values = declare_specs(self, PARAMETERS)
         try:
             model = load_beam_model(values['model'])
@@ -85,7 +85,7 @@ class BeamPlantNode(Node):
             Float64MultiArray, f'actuator_positions/{b.name}', DATA_QOS) for b in model.beams}
         self._profile_pubs = {m.name: self.create_publisher(
             Float64MultiArray, f'profile/{m.name}', DATA_QOS) for m in model.measurements}
-        self._status_pub = self.create_publisher(String, f'{NODE_NAME}/status', DATA_QOS)
+        self._status_pub = self.create_publisher(String, f'{node_name}/status', DATA_QOS)
         for beam in model.beams:
             self.create_subscription(Float64MultiArray, f'actuator_setpoints/{beam.name}',
                                      lambda msg, name=beam.name: self._on_setpoints(name, msg),

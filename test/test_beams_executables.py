@@ -1,0 +1,77 @@
+"""
+Multi-beam model files through the package's executables (issue 15, item 2).
+
+Reference: the contract (docs/interfaces.md): plant_sim, svd_controller and mpc_controller
+given a multi-beam model run their multi-beam nodes under their own names, on the beam topics;
+the single-beam loader (cd_core.model, used by design and the rest) refuses such a file in one
+line saying what runs it.
+"""
+
+import json
+import signal
+import subprocess
+
+from beam_cases import one_beam_cfg  # noqa: I100
+from cd_core import codec
+from cd_core.beams import load_beam_model
+from cd_core.model import load_model, model_from_dict, ModelError
+from cd_core.qos import DATA_QOS
+import pytest
+from std_msgs.msg import Float64MultiArray, String
+from test_installed import installed, installed_env  # noqa: I100 - test folder helper
+import yaml
+
+
+def test_load_model_refuses_a_multi_beam_file_naming_the_beam_executables(tmp_path):
+    """load_model and model_from_dict refuse beams:; load_beam_model still reads the file."""
+    path = tmp_path / 'one_beam.yaml'
+    path.write_text(yaml.safe_dump(one_beam_cfg()))
+    for load in (lambda: load_model(path), lambda: load_model('moisture_two_beams'),
+                 lambda: model_from_dict(one_beam_cfg())):
+        with pytest.raises(ModelError, match='multi-beam') as refused:
+            load()
+        for name in ('plant_sim', 'svd_controller', 'mpc_controller', 'predict'):
+            assert name in str(refused.value)
+    assert load_beam_model(path).n_zones == 91
+    assert load_beam_model('moisture_two_beams').n_zones == 91 + 14
+    assert load_model('paper_machine').n_actuators == 130  # single-beam files unchanged
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize('controller', ['svd_controller', 'mpc_controller'])
+def test_the_single_beam_executables_run_a_multi_beam_model(harness, controller):
+    """plant_sim and a controller given moisture_two_beams: the beam topics, the same names."""
+    model = load_beam_model('moisture_two_beams')
+    children = [subprocess.Popen([installed(name), '--ros-args', '-p',
+                                  'model:=moisture_two_beams'],
+                                 env=installed_env(), stderr=subprocess.PIPE, text=True)
+                for name in ('plant_sim', controller)]
+    # The lockstep plant starts once its profile has a subscriber: let that be the controller.
+    harness.spin_until(lambda: harness.probe.count_subscribers('/profile/moisture') >= 1,
+                       timeout_s=90.0)
+    setpoints = {beam.name: harness.collect(Float64MultiArray, f'actuator_setpoints/{beam.name}',
+                                            DATA_QOS) for beam in model.beams}
+    statuses = harness.collect(String, f'{controller}/status', DATA_QOS)
+    profiles = harness.collect(Float64MultiArray, 'profile/moisture', DATA_QOS)
+    try:
+        harness.spin_until(lambda: len(statuses) >= 3 and all(setpoints.values())
+                           and profiles, timeout_s=90.0)
+    finally:
+        for child in children:
+            child.send_signal(signal.SIGINT)
+        codes = [child.wait(timeout=30) for child in children]
+    assert codes == [0, 0], [child.stderr.read() for child in children]
+    for beam in model.beams:
+        assert codec.from_msg(setpoints[beam.name][-1]).size == beam.n_zones
+    assert codec.from_msg(profiles[-1]).size == model.measurements[0].n_bins
+    assert json.loads(statuses[-1].data)['samples'] >= 1
+
+
+@pytest.mark.ros
+def test_design_refuses_a_multi_beam_model_in_one_line():
+    """The design executable has nothing to do for a multi-beam model: exit 2, one line."""
+    done = subprocess.run([installed('design'), '--ros-args', '-p', 'model:=moisture_two_beams'],
+                          capture_output=True, text=True, timeout=60, env=installed_env())
+    assert done.returncode == 2, done.stderr
+    assert done.stderr.strip().count('\n') == 0
+    assert 'designs the stacked problem at start-up' in done.stderr
