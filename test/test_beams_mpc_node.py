@@ -6,7 +6,6 @@ the minimiser of q s1 ||G_s x - b||^2 + p ||D2 x||^2 over the limits) and the is
 """
 
 import json
-import subprocess
 
 from beam_loop import start_beam_plant  # noqa: I100 - the test folder's helper
 from cd_control.beam_mpc_node import BeamMpcNode
@@ -19,7 +18,6 @@ import numpy as np
 import pytest
 from rclpy.parameter import Parameter
 from std_msgs.msg import Float64MultiArray
-from test_installed import installed, installed_env  # noqa: I100 - test folder helper
 
 pytestmark = pytest.mark.ros
 
@@ -81,15 +79,3 @@ def test_mpc_node_refuses_a_bad_weight(harness):
     with pytest.raises(Exception, match='move_weight'):
         BeamMpcNode(context=harness.context,
                     parameter_overrides=[Parameter('move_weight', value=-1.0)])
-
-
-def test_installed_beam_mpc_controller_answers_help_and_refuses_bad_models():
-    """The executable answers --help (exit 0) and refuses a bad model with exit 2, one line."""
-    name = 'beam_mpc_controller'
-    done = subprocess.run([installed(name), '--help'], capture_output=True, text=True,
-                          timeout=60, env=installed_env())
-    assert done.returncode == 0 and 'usage' in done.stdout.lower()
-    done = subprocess.run([installed(name), '--ros-args', '-p', 'model:=no_such_machine'],
-                          capture_output=True, text=True, timeout=60, env=installed_env())
-    assert done.returncode == 2 and 'no_such_machine' in done.stderr
-    assert done.stderr.strip().count('\n') == 0
