@@ -40,10 +40,10 @@ from cd_core.diagnostics import NodeDiagnostics
 from cd_core.health import controller_health
 from cd_core.input_bounds import check_bound, profile_bound
 from cd_core.metrics import two_sigma
-from cd_core.model import is_multi_beam, load_model, ModelError
+from cd_core.model import load_model, ModelError
 from cd_core.profile_cleanup import ProfileCleanup
 from cd_core.qos import DATA_QOS, LATCHED_QOS
-from cd_core.ros_main import parameter_given, run_node
+from cd_core.ros_main import node_for_model, run_node
 from cd_core.ros_params import (declare_specs, describe_specs, ParameterSpecError,
                                 register_callbacks, RejectionCounter)
 import numpy as np
@@ -372,14 +372,20 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _make_node(options: argparse.Namespace) -> Node:
-    model = parameter_given(NODE_NAME, 'model', 'paper_machine')
-    if is_multi_beam(model):  # the same executable and node name run a multi-beam machine
-        from cd_control.beam_controller_node import BeamControllerNode
-        return BeamControllerNode(node_name=NODE_NAME)
+    return node_for_model(NODE_NAME, 'paper_machine', lambda: _single_beam_node(options),
+                          _multi_beam_node)
+
+
+def _single_beam_node(options: argparse.Namespace) -> SvdControllerNode:
     if options.managed:
         from cd_control.managed_controller import ManagedSvdControllerNode  # subclasses ours
         return ManagedSvdControllerNode()
     return SvdControllerNode()
+
+
+def _multi_beam_node(node_name: str) -> Node:
+    from cd_control.beam_controller_node import BeamControllerNode  # only for such models
+    return BeamControllerNode(node_name=node_name)
 
 
 def main(args=None) -> int:

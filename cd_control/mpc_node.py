@@ -27,9 +27,9 @@ from cd_control.qp_solvers import QP_SOLVERS
 from cd_core import codec
 from cd_core.limits import ActuatorLimits
 from cd_core.metrics import two_sigma
-from cd_core.model import is_multi_beam, load_model, ModelError
+from cd_core.model import load_model, ModelError
 from cd_core.qos import DATA_QOS
-from cd_core.ros_main import parameter_given, run_node
+from cd_core.ros_main import node_for_model, run_node
 from cd_core.ros_params import (actuator_limit_specs, declare_specs, describe_specs,
                                 integer_list, ParameterSpecError, ParamSpec, register_callbacks,
                                 RejectionCounter)
@@ -237,16 +237,16 @@ def _parser() -> argparse.ArgumentParser:
                     'Parameters:\n' + describe_specs(PARAMETERS))
 
 
-def _make_node(options: argparse.Namespace) -> Node:
-    if is_multi_beam(parameter_given(NODE_NAME, 'model', 'paper_machine')):
-        from cd_control.beam_mpc_node import BeamMpcNode  # the multi-beam machine's MPC
-        return BeamMpcNode(node_name=NODE_NAME)
-    return MpcControllerNode()
+def _multi_beam_node(node_name: str) -> Node:
+    from cd_control.beam_mpc_node import BeamMpcNode  # the multi-beam machine's MPC
+    return BeamMpcNode(node_name=node_name)
 
 
 def main(args=None) -> int:
     """Run the mpc_controller node until SIGINT or SIGTERM; 2 for bad parameters or files."""
-    return run_node(NODE_NAME, _parser(), _make_node,
+    return run_node(NODE_NAME, _parser(),
+                    lambda options: node_for_model(NODE_NAME, 'paper_machine',
+                                                   MpcControllerNode, _multi_beam_node),
                     (ParameterSpecError, ModelError, DesignRejected), args)
 
 

@@ -16,7 +16,7 @@ from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 from rclpy.utilities import remove_ros_args
 
-__all__ = ['parameter_given', 'run_node', 'spin_node', 'split_ros_args']
+__all__ = ['node_for_model', 'parameter_given', 'run_node', 'spin_node', 'split_ros_args']
 
 
 def split_ros_args(name: str, args: Optional[Sequence[str]]) -> Tuple[List[str], List[str]]:
@@ -53,6 +53,20 @@ def parameter_given(node_name: str, parameter: str, default: str) -> str:
         return default
     finally:
         probe.destroy_node()
+
+
+def node_for_model(node_name: str, default_model: str, single_beam: Callable[[], Node],
+                   multi_beam: Callable[[str], Node]) -> Node:
+    """
+    Build the node an executable runs for its ``model`` parameter (issue 15).
+
+    ``multi_beam(node_name)`` when the model is a multi-beam file (``beams:``), so that the
+    same executable and node name run a multi-beam machine; ``single_beam()`` otherwise.
+    """
+    from cd_core.model import is_multi_beam  # here: ros_main stays light for --help
+    if is_multi_beam(parameter_given(node_name, 'model', default_model)):
+        return multi_beam(node_name)
+    return single_beam()
 
 
 def run_node(name: str, parser: argparse.ArgumentParser,

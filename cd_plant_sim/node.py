@@ -43,9 +43,9 @@ from cd_core.diagnostics import NodeDiagnostics
 from cd_core.health import plant_health
 from cd_core.input_bounds import check_bound, setpoint_bound
 from cd_core.limits import ActuatorLimits
-from cd_core.model import CdModel, is_multi_beam, load_model, ModelError
+from cd_core.model import CdModel, load_model, ModelError
 from cd_core.qos import DATA_QOS, LATCHED_QOS
-from cd_core.ros_main import parameter_given, run_node
+from cd_core.ros_main import node_for_model, run_node
 from cd_core.ros_params import (actuator_limit_specs, declare_specs, describe_specs,
                                 integer_list, ParameterSpecError, ParamSpec, register_callbacks,
                                 RejectionCounter)
@@ -425,14 +425,20 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _make_node(options: argparse.Namespace) -> Node:
-    model = parameter_given(NODE_NAME, 'model', 'paper_machine')
-    if is_multi_beam(model):  # the same executable and node name run a multi-beam machine
-        from cd_plant_sim.beam_node import BeamPlantNode
-        return BeamPlantNode(node_name=NODE_NAME)
+    return node_for_model(NODE_NAME, 'paper_machine', lambda: _single_beam_node(options),
+                          _multi_beam_node)
+
+
+def _single_beam_node(options: argparse.Namespace) -> PlantSimNode:
     if options.managed:
         from cd_plant_sim.managed import ManagedPlantSimNode  # it subclasses this module's node
         return ManagedPlantSimNode()
     return PlantSimNode()
+
+
+def _multi_beam_node(node_name: str) -> Node:
+    from cd_plant_sim.beam_node import BeamPlantNode  # only for such models
+    return BeamPlantNode(node_name=node_name)
 
 
 def main(args: Optional[List[str]] = None) -> int:
