@@ -31,12 +31,13 @@ so such a sample costs the two products plus O(n + m) (issue 10: at most 3 x the
 
 from dataclasses import dataclass
 import math
-from typing import Optional
+from typing import Optional, Tuple
 import warnings
 
 from cd_core.anti_windup import anti_windup_gains
 from cd_core.limits import ActuatorLimits
 from cd_core.lti_bank import SisoBank
+from cd_core.warm_limits import WarmLimits
 import numpy as np
 
 __all__ = ['ControlStep', 'SvdController']
@@ -131,6 +132,7 @@ class SvdController:
                              'they need the same number of columns r')
         limits.validate()
         self.limits = limits
+        self._warm: Optional[WarmLimits] = None  # the limits' warm path, made when first used
         self.anti_windup = anti_windup
         self.max_missing_fraction = float(max_missing_fraction)
         self.target = np.zeros(m)
@@ -321,7 +323,8 @@ class SvdController:
         saved = (self._offset, self._anchor_pending, self._any_pending, self._modes.state)
         modes, on = self._modes, self._controlled
         output = modes.output(error)
-        if self._any_pending:  # anchor modes that (re)started, so they start where they are
+        new_offset = self._any_pending
+        if new_offset:  # anchor modes that (re)started, so they start where they are
             self._offset = self._offset - np.where(self._anchor_pending & on, output, 0.0)
             self._anchor_pending = np.zeros_like(on)
             self._any_pending = False
@@ -331,31 +334,58 @@ class SvdController:
         else:
             requested = (self._v_product @ command.astype(self._v_product.dtype)).astype(float)
         requested += self._u_perp
-        held = self.held if self.held.any() else None
-        if (self.limits.admits(requested, self._setpoints) if held is None
-                else self.limits.admits(requested, self._setpoints, held)):
+        held = self.held if np.count_nonzero(self.held) else None
+        limits = self.limits
+        if (limits.admits(requested, self._setpoints) if held is None
+                else limits.admits(requested, self._setpoints, held)):
             realized, realized_modes = requested, command
             saturated = np.zeros(requested.size, bool)
-            modes.advance(np.where(on, error, 0.0))  # nothing cut: no anti-windup correction
+            modes.advance(self._on_modes(error))  # nothing cut: no anti-windup correction
+            finite = type(limits) is ActuatorLimits  # it admits finite requests only
         else:
-            report = (self.limits.report(requested, self._setpoints) if held is None
-                      else self.limits.report(requested, self._setpoints, held))
-            realized, saturated = report.realized, report.saturated
+            realized, saturated, finite = self._limit(requested, held)
             realized_modes = self._mode_positions(realized)
             self._advance(error, command, realized_modes)
-        new_arrays = (realized, modes.state, self._offset)
-        # One sum per array is finite unless some entry is not (or huge ones overflow the sum).
-        if not math.isfinite(sum(np.add.reduce(x, axis=None) for x in new_arrays)) and not all(
-                np.all(np.isfinite(x)) for x in new_arrays):
+        # The offset is finite unless just changed; the realized profile when the limits say.
+        if self._overflowed((modes.state,) + (() if finite else (realized,))
+                            + ((self._offset,) if new_offset else ())):
             self._offset, self._anchor_pending, self._any_pending, modes.state = saved
             return self.hold('profile values so large that the update overflows', n_missing)
         self._setpoints, self._realized_modes = realized, realized_modes
         return ControlStep(realized.copy(), saturated, False, '', n_missing)
 
+    @staticmethod
+    def _overflowed(arrays: Tuple[np.ndarray, ...]) -> bool:
+        """Return whether some entry of the arrays is NaN or Inf."""
+        # One sum per array is finite unless some entry is not (or huge ones overflow the sum).
+        return not math.isfinite(sum(np.add.reduce(x, axis=None) for x in arrays)) and not all(
+            np.all(np.isfinite(x)) for x in arrays)
+
+    def _on_modes(self, values: np.ndarray) -> np.ndarray:
+        """Return ``values`` in the controlled modes, zero in the others (a new array)."""
+        masked = np.zeros(values.size)
+        np.copyto(masked, values, where=self._controlled)  # half the cost of np.where
+        return masked
+
+    def _limit(self, requested: np.ndarray,
+               held: Optional[np.ndarray]) -> Tuple[np.ndarray, np.ndarray, bool]:
+        """Return the realized profile, saturated mask and whether the profile is finite."""
+        limits = self.limits
+        if type(limits) is ActuatorLimits:  # its warm path, if the last active set holds
+            if self._warm is None or self._warm.limits is not limits:
+                self._warm = WarmLimits(limits, self.n_actuators)
+            found = self._warm.report(requested, self._setpoints, held)
+            if found is not None:
+                return found + (True,)  # the warm path returns finite profiles only
+        report = (limits.report(requested, self._setpoints) if held is None
+                  else limits.report(requested, self._setpoints, held))
+        return report.realized, report.saturated, False
+
     def _advance(self, error: np.ndarray, command: np.ndarray, realized: np.ndarray) -> None:
         """Advance the modes and correct every state from the realized moves (observer form)."""
-        modes, on = self._modes, self._controlled
-        modes.advance(np.where(on, error, 0.0))
+        modes = self._modes
+        modes.advance(self._on_modes(error))
         if self.anti_windup:
-            excess = np.where(on, realized - command, 0.0)
+            excess = np.zeros(realized.size)
+            np.subtract(realized, command, out=excess, where=self._controlled)
             modes.state += self._aw_gains * excess[:, None]  # advance made a new array

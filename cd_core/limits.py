@@ -28,7 +28,7 @@ really do) and the controllers.
 
 from dataclasses import dataclass, field
 import math
-from typing import Optional, Tuple
+from typing import Callable, Dict, Optional, Tuple
 
 from cd_core.projection import ActiveSet, Polytope, project
 import numpy as np
@@ -147,6 +147,9 @@ class ProjectionStats:
         Projections neither finished (``exact`` False): a safe step was returned instead.
     active : ActiveSet or None
         The last active set, the warm start of the next projection.
+    refused_by : str
+        The limit that refused the last request :meth:`ActuatorLimits.admits` refused
+        ('range', 'move', 'average', 'bend1' or 'bending'; '' before any), tested first next.
 
     """
 
@@ -154,6 +157,7 @@ class ProjectionStats:
     by_daqp: int = 0
     failed: int = 0
     active: Optional[ActiveSet] = None
+    refused_by: str = ''
 
 
 @dataclass(frozen=True)
@@ -296,7 +300,9 @@ class ActuatorLimits:
         projection); False sends the request to :meth:`report`. It is strict (no tolerance,
         a move within 1e-12 of ``max_move`` counts as binding, NaN is never admitted), so it
         admits only requests that :meth:`report` would also return as they are. With a
-        picketing penalty nothing is admitted (the request is always smoothed).
+        picketing penalty nothing is admitted (the request is always smoothed). The limit that
+        refused the last request is tested first (a limit that binds mostly binds again), so a
+        refusal costs one test; the order changes no answer.
         """
         if requested.size == 0:
             return True
@@ -305,22 +311,17 @@ class ActuatorLimits:
         if held is not None and np.any(held) and not np.array_equal(
                 requested[held], previous[held]):
             return False
-        if (self.minimum > -math.inf or self.maximum < math.inf) and not (
-                requested.min() >= self.minimum and requested.max() <= self.maximum):
+        stats = self.stats
+        first = _MEETS[stats.refused_by] if stats.refused_by else None
+        if first is not None and not first(self, requested, previous):
             return False
-        if self.max_move < math.inf and not (np.maximum.reduce(np.abs(
-                requested - previous)) <= self.max_move * (1.0 - 1e-12)):
-            return False
-        if self._has_average and not (self.average_min <= np.mean(requested)
-                                      <= self.average_max):
-            return False
-        if requested.size >= 2 and self.max_bend1 < math.inf and not (np.maximum.reduce(
-                np.abs(np.diff(requested))) <= self.max_bend1):
-            return False
-        if requested.size >= 3 and self.max_bending < math.inf:
-            return bool(np.maximum.reduce(np.abs(np.correlate(requested, _STENCIL, 'valid')))
-                        <= self.max_bending)
-        return bool(np.all(np.isfinite(requested)))
+        for name, meets in _MEETS.items():
+            if meets is not first and not meets(self, requested, previous):
+                stats.refused_by = name
+                return False
+        # The bending test passes only for finite values; without it NaN is refused here.
+        return requested.size >= 3 and self.max_bending < math.inf or bool(
+            np.all(np.isfinite(requested)))
 
     def smooth(self, requested: np.ndarray) -> np.ndarray:
         """
@@ -416,3 +417,36 @@ class ActuatorLimits:
         stats.failed += 1
         stats.active = None
         return self._safety_step(x, previous, lower, upper), False, 'failed'
+
+
+# The tests of ActuatorLimits.admits, one per limit: True when the request meets that limit.
+def _meets_range(limits: ActuatorLimits, requested: np.ndarray, previous: np.ndarray) -> bool:
+    return not (limits.minimum > -math.inf or limits.maximum < math.inf) or bool(
+        requested.min() >= limits.minimum and requested.max() <= limits.maximum)
+
+
+def _meets_move(limits: ActuatorLimits, requested: np.ndarray, previous: np.ndarray) -> bool:
+    return not limits.max_move < math.inf or bool(np.maximum.reduce(np.abs(
+        requested - previous)) <= limits.max_move * (1.0 - 1e-12))
+
+
+def _meets_average(limits: ActuatorLimits, requested: np.ndarray,
+                   previous: np.ndarray) -> bool:
+    return not limits._has_average or bool(limits.average_min <= np.mean(requested)
+                                           <= limits.average_max)
+
+
+def _meets_bend1(limits: ActuatorLimits, requested: np.ndarray, previous: np.ndarray) -> bool:
+    return requested.size < 2 or not limits.max_bend1 < math.inf or bool(np.maximum.reduce(
+        np.abs(np.diff(requested))) <= limits.max_bend1)
+
+
+def _meets_bending(limits: ActuatorLimits, requested: np.ndarray,
+                   previous: np.ndarray) -> bool:
+    return requested.size < 3 or not limits.max_bending < math.inf or bool(np.maximum.reduce(
+        np.abs(np.correlate(requested, _STENCIL, 'valid'))) <= limits.max_bending)
+
+
+_MEETS: Dict[str, Callable[[ActuatorLimits, np.ndarray, np.ndarray], bool]] = {
+    'range': _meets_range, 'move': _meets_move, 'average': _meets_average,
+    'bend1': _meets_bend1, 'bending': _meets_bending}

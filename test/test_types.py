@@ -23,7 +23,7 @@ STRICT = ['cd_core/anti_windup.py', 'cd_core/beam_limits.py', 'cd_core/beam_mode
           'cd_core/health.py', 'cd_core/input_bounds.py', 'cd_core/mdcd.py',
           'cd_core/metrics.py', 'cd_core/model.py', 'cd_core/model_forms.py',
           'cd_core/profile_cleanup.py',
-          'cd_core/weights.py',
+          'cd_core/warm_limits.py', 'cd_core/weights.py',
           'cd_design/design.py', 'cd_design/design_files.py', 'cd_design/design_types.py',
           'cd_design/dfit.py',
           'cd_design/dk.py', 'cd_design/full_block.py', 'cd_design/generalized_plant.py',

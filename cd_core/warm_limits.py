@@ -1,0 +1,152 @@
+"""
+The limits' warm path for a caller that knows its shapes: a controller sample while limits bind.
+
+When a limit bound the last projection, :class:`cd_core.limits.ActuatorLimits` keeps that active
+set with the dense inverse of its normal matrix (``ActiveSet.cache``, :mod:`cd_core.projection`)
+and tries it first: one small solve, checked against every KKT condition. At n = 130 with a few
+active rows that solve is a dozen numpy calls of 130 values, and what ``report`` spends around
+it (shape checks, the box in five arrays, a Polytope, a LimitReport, the saturated mask on
+demand) costs as much again. :class:`WarmLimits` runs the same solve with that removed: the box
+as one preallocated 2 x n array, the two box checks as one reduction, the mask at once.
+
+It returns exactly what ``report`` returns on its cached path (the same arithmetic for every
+value and every decision: test/test_warm_limits.py compares them bit for bit), or None when the
+cached set is not the active one at the new request; the caller then calls ``report`` (the full
+path: the dual active set, daqp). Call it only for a request that
+:meth:`~cd_core.limits.ActuatorLimits.admits` refused, as ``report`` is called.
+"""
+
+import math
+from typing import Optional, Tuple
+
+from cd_core.limits import ActuatorLimits
+from cd_core.projection import _Dense
+import numpy as np
+
+__all__ = ['WarmLimits']
+
+_D2 = np.array([1.0, -2.0, 1.0])  # the second difference
+
+
+class WarmLimits:
+    """
+    ``ActuatorLimits.report`` on its warm-start path, for requests of n zones.
+
+    Parameters
+    ----------
+    limits : ActuatorLimits
+        The limits; their ``stats`` (the warm active set, the projection count) are shared.
+    n : int
+        The number of zones of every request.
+
+    """
+
+    def __init__(self, limits: ActuatorLimits, n: int) -> None:
+        self.limits, self.n = limits, n
+        self._key = (limits.max_bend1, limits.max_bending, limits.average_min,
+                     limits.average_max)
+        # The scalars of the box and the mask as arrays: an array-array ufunc call costs about
+        # half an array-scalar one at n = 130, and the values are the same.
+        self._move, self._ones, self._relative = (np.full(n, limits.max_move), np.ones(n),
+                                                  np.full(n, 1e-12))
+        self._minimum = np.full(n, limits.minimum) if limits.minimum > -math.inf else None
+        self._maximum = np.full(n, limits.maximum) if limits.maximum < math.inf else None
+        self._lower = self._upper = self._magnitude = np.empty(0)  # of the request at hand
+
+    def report(self, requested: np.ndarray, previous: np.ndarray,
+               held: Optional[np.ndarray] = None) -> Optional[Tuple[np.ndarray, np.ndarray]]:
+        """
+        Return (realized, saturated) as ``report`` would, if the warm active set still holds.
+
+        Parameters
+        ----------
+        requested, previous : numpy.ndarray
+            The request and the previous profile, float (n,) each (not checked).
+        held : numpy.ndarray, optional
+            Boolean mask (n,) of the zones held at ``previous``.
+
+        Returns
+        -------
+        tuple of numpy.ndarray or None
+            The projection (n,), finite, and the mask of the zones it moved from the request
+            (the report's ``saturated``), new arrays; None when there is no cached active set,
+            it is not the active one at this request or the point is not finite (nothing
+            counted then).
+
+        """
+        limits = self.limits
+        warm = limits.stats.active
+        if warm is None or warm.cache is None:
+            return None
+        self._box(previous, held)
+        wanted = requested if limits.picketing_weight == 0.0 else limits.smooth(requested)
+        x = self._kkt_point(warm.cache, wanted, self._lower == self._upper)
+        if x is None:
+            return None
+        limits.stats.projections += 1
+        # LimitReport.saturated: |x - r| > 1e-12 (1 + |r|), r the request (not smoothed).
+        magnitude = self._magnitude if wanted is requested else np.abs(requested)
+        moved = np.subtract(x, requested)
+        np.abs(moved, out=moved)
+        slack = np.add(self._ones, magnitude, out=magnitude)
+        return x, np.greater(moved, np.multiply(self._relative, slack, out=slack))
+
+    def _box(self, previous: np.ndarray, held: Optional[np.ndarray]) -> None:
+        # limits._box: the same values (max(-inf, v) and min(inf, v) are v: skipped).
+        lower = np.subtract(previous, self._move)
+        if self._minimum is not None:
+            np.maximum(self._minimum, lower, out=lower)
+        upper = np.add(previous, self._move)
+        if self._maximum is not None:
+            np.minimum(self._maximum, upper, out=upper)
+        np.maximum(upper, lower, out=upper)  # a previous profile outside the range
+        if held is not None:
+            held = np.asarray(held, dtype=bool)
+            lower = np.where(held, previous, lower)
+            upper = np.where(held, previous, upper)
+        self._lower, self._upper = lower, upper
+
+    def _kkt_point(self, cache: _Dense, r: np.ndarray,
+                   held: np.ndarray) -> Optional[np.ndarray]:
+        # _Dense.kkt_point on this request's box: the same operations in the same order.
+        if r.size != cache.held.size or self._key != cache.key:
+            return None
+        if (cache.any_held or np.count_nonzero(held)) and not np.array_equal(held, cache.held):
+            return None
+        lower, upper = self._lower, self._upper
+        z = r
+        if cache.any_fixed:
+            z = np.where(cache.box > 0, upper, np.where(cache.box < 0, lower, r))
+            z = np.where(held, lower, z)
+        lam = cache.inverse @ (cache.rows @ z - cache.bound)
+        self._magnitude = magnitude = np.abs(r)  # kept for the saturated mask
+        dual_tol = self.limits.tolerance * (1.0 + float(np.maximum.reduce(magnitude,
+                                                                          initial=0.0)))
+        if np.minimum.reduce(lam * cache.row_sides, initial=0.0) < -dual_tol:
+            return None
+        pull = lam @ cache.rows
+        x = z - pull
+        if cache.any_fixed:
+            x = np.where(cache.fixed, z, x)
+            box_mult = (r - z - pull) * cache.box
+            if np.min(box_mult, initial=0.0) < -dual_tol:
+                return None
+        return x if self._feasible(x) else None
+
+    def _feasible(self, x: np.ndarray) -> bool:
+        # projection._feasible on this request's box.
+        limits = self.limits
+        tol = limits.tolerance * (1.0 + np.maximum.reduce(np.abs(x), initial=0.0))
+        if not math.isfinite(tol):  # x has a NaN or Inf: left to report (the same x, and the
+            return False            # caller's overflow guard), so what this returns is finite
+        if np.maximum.reduce(self._lower - x, initial=-math.inf) > tol or np.maximum.reduce(
+                x - self._upper, initial=-math.inf) > tol:
+            return False
+        if (math.isfinite(limits.average_min) or math.isfinite(limits.average_max)) and not (
+                limits.average_min - tol <= np.mean(x) <= limits.average_max + tol):
+            return False
+        if x.size >= 2 and math.isfinite(limits.max_bend1) and np.maximum.reduce(
+                np.abs(np.diff(x))) > limits.max_bend1 + tol:
+            return False
+        return x.size < 3 or not math.isfinite(limits.max_bending) or bool(np.maximum.reduce(
+            np.abs(np.correlate(x, _D2, 'valid'))) <= limits.max_bending + tol)
