@@ -305,17 +305,23 @@ class SvdController:
             return self.hold('not started: no actuator positions yet')
         if profile.shape != (self.n_lanes,):
             return self.hold(f'profile has {profile.size} values, expected {self.n_lanes}')
-        with np.errstate(over='ignore', invalid='ignore'):
-            lane_error = np.subtract(self.target, profile, out=self._lane_error)
-            n_missing = 0
-            if not math.isfinite(np.add.reduce(lane_error)):  # one sum finds any NaN/Inf lane
-                missing = ~np.isfinite(profile)
-                n_missing = int(np.count_nonzero(missing))
-                if n_missing > self.max_missing_fraction * self.n_lanes:
-                    return self.hold(f'{n_missing} of {self.n_lanes} lanes missing', n_missing)
-                lane_error[missing] = 0.0
-            return self._act((self._u_product.T @ lane_error).astype(float, copy=False),
-                             n_missing)
+        return self._sample(profile)
+
+    # NaN and Inf are handled below (missing lanes, the overflow hold): no warnings. The
+    # decorator form costs half of a ``with np.errstate`` block per sample.
+    @np.errstate(over='ignore', invalid='ignore')
+    def _sample(self, profile: np.ndarray) -> ControlStep:
+        """Run one sample on a profile of the right shape (the body of :meth:`update`)."""
+        lane_error = np.subtract(self.target, profile, out=self._lane_error)
+        n_missing = 0
+        if not math.isfinite(np.add.reduce(lane_error)):  # one sum finds any NaN/Inf lane
+            missing = ~np.isfinite(profile)
+            n_missing = int(np.count_nonzero(missing))
+            if n_missing > self.max_missing_fraction * self.n_lanes:
+                return self.hold(f'{n_missing} of {self.n_lanes} lanes missing', n_missing)
+            lane_error[missing] = 0.0
+        return self._act((self._u_product.T @ lane_error).astype(float, copy=False),
+                         n_missing)
 
     def _act(self, error: np.ndarray, n_missing: int) -> ControlStep:
         """Run the mode controllers on a mode error, apply the limits, advance the modes."""
@@ -347,19 +353,21 @@ class SvdController:
             realized_modes = self._mode_positions(realized)
             self._advance(error, command, realized_modes)
         # The offset is finite unless just changed; the realized profile when the limits say.
-        if self._overflowed((modes.state,) + (() if finite else (realized,))
-                            + ((self._offset,) if new_offset else ())):
+        if self._overflowed(modes.state, *(() if finite else (realized,)),
+                            *((self._offset,) if new_offset else ())):
             self._offset, self._anchor_pending, self._any_pending, modes.state = saved
             return self.hold('profile values so large that the update overflows', n_missing)
         self._setpoints, self._realized_modes = realized, realized_modes
         return ControlStep(realized.copy(), saturated, False, '', n_missing)
 
     @staticmethod
-    def _overflowed(arrays: Tuple[np.ndarray, ...]) -> bool:
+    def _overflowed(*arrays: np.ndarray) -> bool:
         """Return whether some entry of the arrays is NaN or Inf."""
         # One sum per array is finite unless some entry is not (or huge ones overflow the sum).
-        return not math.isfinite(sum(np.add.reduce(x, axis=None) for x in arrays)) and not all(
-            np.all(np.isfinite(x)) for x in arrays)
+        total = 0.0
+        for values in arrays:
+            total += np.add.reduce(values, axis=None)
+        return not math.isfinite(total) and not all(np.all(np.isfinite(x)) for x in arrays)
 
     def _on_modes(self, values: np.ndarray) -> np.ndarray:
         """Return ``values`` in the controlled modes, zero in the others (a new array)."""
