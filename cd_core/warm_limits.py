@@ -52,6 +52,10 @@ class WarmLimits:
         self._minimum = np.full(n, limits.minimum) if limits.minimum > -math.inf else None
         self._maximum = np.full(n, limits.maximum) if limits.maximum < math.inf else None
         self._lower = self._upper = self._magnitude = np.empty(0)  # of the request at hand
+        self._tolerance = limits.tolerance
+        self._average = math.isfinite(limits.average_min) or math.isfinite(limits.average_max)
+        self._bend1 = n >= 2 and math.isfinite(limits.max_bend1)
+        self._bending = n >= 3 and math.isfinite(limits.max_bending)
 
     def report(self, requested: np.ndarray, previous: np.ndarray,
                held: Optional[np.ndarray] = None) -> Optional[Tuple[np.ndarray, np.ndarray]]:
@@ -109,7 +113,7 @@ class WarmLimits:
     def _kkt_point(self, cache: _Dense, r: np.ndarray,
                    held: np.ndarray) -> Optional[np.ndarray]:
         # _Dense.kkt_point on this request's box: the same operations in the same order.
-        if r.size != cache.held.size or self._key != cache.key:
+        if r.size != self.n or cache.held.size != self.n or self._key != cache.key:
             return None
         if (cache.any_held or np.count_nonzero(held)) and not np.array_equal(held, cache.held):
             return None
@@ -120,8 +124,7 @@ class WarmLimits:
             z = np.where(held, lower, z)
         lam = cache.inverse @ (cache.rows @ z - cache.bound)
         self._magnitude = magnitude = np.abs(r)  # kept for the saturated mask
-        dual_tol = self.limits.tolerance * (1.0 + float(np.maximum.reduce(magnitude,
-                                                                          initial=0.0)))
+        dual_tol = self._tolerance * (1.0 + float(np.maximum.reduce(magnitude, initial=0.0)))
         if np.minimum.reduce(lam * cache.row_sides, initial=0.0) < -dual_tol:
             return None
         pull = lam @ cache.rows
@@ -134,19 +137,18 @@ class WarmLimits:
         return x if self._feasible(x) else None
 
     def _feasible(self, x: np.ndarray) -> bool:
-        # projection._feasible on this request's box.
+        # projection._feasible on this request's box (x.size is n: the size tests are made).
         limits = self.limits
-        tol = limits.tolerance * (1.0 + np.maximum.reduce(np.abs(x), initial=0.0))
+        tol = self._tolerance * (1.0 + np.maximum.reduce(np.abs(x), initial=0.0))
         if not math.isfinite(tol):  # x has a NaN or Inf: left to report (the same x, and the
             return False            # caller's overflow guard), so what this returns is finite
         if np.maximum.reduce(self._lower - x, initial=-math.inf) > tol or np.maximum.reduce(
                 x - self._upper, initial=-math.inf) > tol:
             return False
-        if (math.isfinite(limits.average_min) or math.isfinite(limits.average_max)) and not (
-                limits.average_min - tol <= np.mean(x) <= limits.average_max + tol):
+        if self._average and not (limits.average_min - tol <= np.mean(x)
+                                  <= limits.average_max + tol):
             return False
-        if x.size >= 2 and math.isfinite(limits.max_bend1) and np.maximum.reduce(
-                np.abs(np.diff(x))) > limits.max_bend1 + tol:
+        if self._bend1 and np.maximum.reduce(np.abs(np.diff(x))) > limits.max_bend1 + tol:
             return False
-        return x.size < 3 or not math.isfinite(limits.max_bending) or bool(np.maximum.reduce(
-            np.abs(np.correlate(x, _D2, 'valid'))) <= limits.max_bending + tol)
+        return not self._bending or bool(np.maximum.reduce(np.abs(np.correlate(
+            x, _D2, 'valid'))) <= limits.max_bending + tol)
