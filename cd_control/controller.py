@@ -26,7 +26,10 @@ realization, so the states, the near-integrator first, follow the realized move.
 A sample where no limit binds (:meth:`ActuatorLimits.admits`, a few O(n) reductions) skips the
 projection and the product V^T u_real: then v_r is the command itself and nothing is conditioned,
 so such a sample costs the two products plus O(n + m) (issue 10: at most 3 x the products at
-650 x 130, 1.3 x at 10,000 x 1,000; ``bench/bench_controller.py``).
+650 x 130, 1.3 x at 10,000 x 1,000; ``bench/bench_controller.py``). A sample where a limit binds
+as it bound the last one takes the limits' warm path (:class:`cd_core.warm_limits.WarmLimits`:
+the cached active set's one solve without the objects and checks ``ActuatorLimits.report``
+builds around it), with exactly the result of ``report``; ``admits`` then refuses after one test.
 """
 
 from dataclasses import dataclass
