@@ -4,10 +4,12 @@ The limits' warm path for a caller that knows its shapes: a controller sample wh
 When a limit bound the last projection, :class:`cd_core.limits.ActuatorLimits` keeps that active
 set with the dense inverse of its normal matrix (``ActiveSet.cache``, :mod:`cd_core.projection`)
 and tries it first: one small solve, checked against every KKT condition. At n = 130 with a few
-active rows that solve is a dozen numpy calls of 130 values, and what ``report`` spends around
-it (shape checks, the box in five arrays, a Polytope, a LimitReport, the saturated mask on
-demand) costs as much again. :class:`WarmLimits` runs the same solve with that removed: the box
-as one preallocated 2 x n array, the two box checks as one reduction, the mask at once.
+active rows that solve is a dozen numpy calls of 130 values, each about 1 us in the loop, and
+``report`` spends about as much around it (shape checks, a Polytope, a LimitReport, the
+saturated mask on demand, array-scalar ufuncs). :class:`WarmLimits` runs the same solve without
+that: no objects, the limits' scalars as arrays of n (an array-array ufunc call costs about half
+an array-scalar one), |r| computed once for the dual tolerance and the mask. A fused box check (one
+reduction over a 2 x n array) was tried and dropped: broadcasting made each call slower.
 
 It returns exactly what ``report`` returns on its cached path (the same arithmetic for every
 value and every decision: test/test_warm_limits.py compares them bit for bit), or None when the
