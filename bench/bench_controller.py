@@ -56,6 +56,8 @@ BIG_MODEL = {'name': 'big_10000x1000', 'n_actuators': 1000, 'n_lanes': 10000,
 #: actuator spacing, more than 0.5): 0.2 binds at every sample, 5 nowhere.
 LIMITS = ActuatorLimits(minimum=-10.0, maximum=10.0, max_move=0.5, max_bending=0.2)
 LOOSE_BENDING = 5.0
+#: Time between profiles in the latency runs (s): 20 Hz, like the transport anchors.
+PROFILE_PERIOD_S = 0.05
 #: Measurement noise of the closed-loop scenario (lbs per lane; the settled 2-sigma is 0.0105).
 NOISE_STD = 0.005
 
@@ -201,9 +203,8 @@ def latency(kind: str, model_path: str, design_dir: str, n_lanes: int, n_actuato
             executor.spin_until_future_complete(state['future'], timeout_sec=5.0)
             if state['future'].done() and k >= 10:  # the first answers warm up
                 times.append(state['future'].result() * 1e3)
-            # 20 Hz, like the transport anchors
-            executor.spin_once(timeout_sec=max(0.0, 0.05 - (time.perf_counter()
-                                                            - state['sent'])))
+            executor.spin_once(timeout_sec=max(0.0, PROFILE_PERIOD_S - (
+                time.perf_counter() - state['sent'])))
     finally:
         child.send_signal(signal.SIGINT)
         try:
@@ -255,18 +256,29 @@ def compute_part(models, quick: bool, designs: dict, products_us: dict) -> None:
               f"{row['ratio']:.2f} | {100 * row['bound']:.0f} % |", flush=True)
 
 
-def products_time_us(design, samples: int = 200) -> float:
-    """Return the median time of U^T e + V v (us) for a design."""
+def products_time_us(design, samples: int = 200, idle_s: float = 0.0) -> float:
+    """
+    Return the median time of U^T e + V v (us) for a design.
+
+    With ``idle_s`` > 0 each product follows that long an idle (a sleep), as in a node that
+    waits for its next profile: the caches are then cold (on a shared virtual machine other
+    tenants use them meanwhile) and the same products take longer than back to back.
+    """
     e = 0.01 * np.random.default_rng(0).standard_normal(design.u.shape[0])
-    return statistics.median(_timed(lambda x: design.v @ (design.u.T @ x), e)[0]
-                             for _ in range(samples)) * 1e6
+    times = []
+    for _ in range(samples):
+        if idle_s > 0:
+            time.sleep(idle_s)
+        times.append(_timed(lambda x: design.v @ (design.u.T @ x), e)[0])
+    return statistics.median(times) * 1e6
 
 
 def latency_part(models, quick: bool, designs: dict, products_us: dict) -> None:
     """Print the DDS latency table: the controller node against a bare relay."""
     print('\n### Latency profile -> actuator_setpoints through DDS, two processes (ms)\n')
     print('| size | relay median / p99 | controller median / p99 | ratio of medians | '
-          'controller - relay | 1.2 x U^T e + V v |')
+          'controller - relay | 1.2 x U^T e + V v back to back / after the idle between '
+          'profiles |')
     print('| --- | --- | --- | --- | --- | --- |')
     domain = 150 + os.getpid() % 50
     with tempfile.TemporaryDirectory() as tmp:
@@ -282,11 +294,12 @@ def latency_part(models, quick: bool, designs: dict, products_us: dict) -> None:
                                    domain)
             relay, ctrl = found['relay'], found['controller']
             products = products_us.get(model.name) or products_time_us(designs[model.name])
+            idle_products = products_time_us(designs[model.name], 40, PROFILE_PERIOD_S)
             print(f'| {model.n_lanes} x {model.n_actuators} | {relay["median_ms"]:.2f} / '
                   f'{relay["p99_ms"]:.2f} | {ctrl["median_ms"]:.2f} / {ctrl["p99_ms"]:.2f} | '
                   f'{ctrl["median_ms"] / relay["median_ms"]:.2f} | '
                   f'{ctrl["median_ms"] - relay["median_ms"]:.2f} | '
-                  f'{1.2e-3 * products:.2f} |', flush=True)
+                  f'{1.2e-3 * products:.2f} / {1.2e-3 * idle_products:.2f} |', flush=True)
 
 
 def main(argv=None) -> int:

@@ -106,7 +106,8 @@ class SvdControllerNode(DesignTaking, Node):
         self.create_subscription(Float64MultiArray, 'profile', self._on_profile, DATA_QOS)
         self.create_subscription(Float64MultiArray, 'actuator_positions', self._on_positions,
                                  DATA_QOS)
-        self._design_parts = DesignParts(self, self._on_design_part, DESIGN_TOPICS)
+        self._design_parts = DesignParts(self, self._on_design_part, DESIGN_TOPICS,
+                                         follow=not self._values['design_file'])
         register_callbacks(self, PARAMETERS, self._apply, self._check)
         if self._values['design_file']:
             self._take_design(self._load_file(self._values['design_file']))
@@ -173,11 +174,14 @@ class SvdControllerNode(DesignTaking, Node):
         old, self._values = self._values, values
         self._cleanup = self._cleanup_of(values)  # checked in _check
         if 'design_file' in changed and values['design_file']:
+            self._design_parts.unfollow()
             try:
                 self._take_design(self._load_file(values['design_file']))
             except DesignRejected as err:  # checked in _check: only if the file changed since
                 self._designs.reject(str(err))
             return
+        if 'design_file' in changed:
+            self._design_parts.follow()  # back to the topics: their latched design comes again
         if self.controller is None:
             return
         if changed & LIMITS:

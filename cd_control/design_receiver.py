@@ -10,7 +10,7 @@ the node. :func:`read_design_file` loads a file with one error type for every wa
 """
 
 import json
-from typing import Any, Callable, Dict, Mapping, Optional, Sequence
+from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence
 
 from cd_control.design_input import check_summary, DesignRejected, parse_summary
 from cd_core import codec
@@ -18,6 +18,7 @@ from cd_core.qos import LATCHED_QOS
 from cd_design.design_files import Design, DesignFileError, load_design
 import numpy as np
 from rclpy.node import Node
+from rclpy.subscription import Subscription
 from std_msgs.msg import Float64MultiArray, String
 
 __all__ = ['checked_summary', 'DesignParts', 'json_summary', 'read_design_file', 'REQUIRED']
@@ -53,17 +54,48 @@ class DesignParts:
         Called with the topic's key ('U', 'V', 'sigma', 'modes' or 'summary') and the message.
     arrays : sequence of str
         The array topics to follow under ``design/``.
+    follow : bool
+        Subscribe now (False: only once :meth:`follow` is called; a node reading a design file
+        does not follow the topics).
 
     """
 
     def __init__(self, node: Node, on_part: Callable[[str, Any], None],
-                 arrays: Sequence[str] = ('U', 'V', 'sigma')) -> None:
+                 arrays: Sequence[str] = ('U', 'V', 'sigma'), follow: bool = True) -> None:
         self.parts: Dict[str, Any] = {}
-        for key in arrays:
+        self._node, self._on_part, self._arrays = node, on_part, tuple(arrays)
+        self._subscriptions: List[Subscription] = []
+        if follow:
+            self.follow()
+
+    @property
+    def following(self) -> bool:
+        """Return whether the design topics are subscribed."""
+        return bool(self._subscriptions)
+
+    def follow(self) -> None:
+        """
+        Subscribe to the design topics (nothing if already); the latched parts come again.
+
+        A node that reads a design file does not follow the topics: every subscription adds
+        wait-set entries (and QoS event handlers) that each sample's executor pass pays for.
+        """
+        if self._subscriptions:
+            return
+        node, on_part = self._node, self._on_part
+        self._subscriptions = [
             node.create_subscription(Float64MultiArray, f'design/{key}',
                                      lambda msg, k=key: on_part(k, msg), LATCHED_QOS)
-        node.create_subscription(String, 'design/summary', lambda msg: on_part('summary', msg),
-                                 LATCHED_QOS)
+            for key in self._arrays]
+        self._subscriptions.append(node.create_subscription(
+            String, 'design/summary', lambda msg: on_part('summary', msg), LATCHED_QOS))
+
+    def unfollow(self) -> None:
+        """Drop the design topics' subscriptions and the parts kept from them."""
+        for subscription in self._subscriptions:
+            self._node.destroy_subscription(subscription)
+        self._subscriptions = []
+        self.parts = {}
 
     def offer(self, key: str, msg: Any, decode_summary: Callable[[str], Dict[str, Any]],
               rows: Optional[Mapping[str, int]] = None) -> bool:

@@ -81,7 +81,8 @@ class MonitorNode(Node):
         self.create_subscription(Float64MultiArray, 'profile', self._on_profile, INPUT_QOS)
         self.create_subscription(Float64MultiArray, 'actuator_positions', self._on_positions,
                                  INPUT_QOS)
-        self._design_parts = DesignParts(self, self._on_design)
+        self._design_parts = DesignParts(self, self._on_design,
+                                         follow=not values['design_file'])
         self.create_service(Trigger, '~/reset_baseline', self._on_reset_baseline)
         if values['design_file']:
             self._load_file(values['design_file'])

@@ -103,7 +103,8 @@ class MpcControllerNode(Node):
         self.create_subscription(Float64MultiArray, 'profile', self._on_profile, DATA_QOS)
         self.create_subscription(Float64MultiArray, 'actuator_positions', self._on_positions,
                                  DATA_QOS)
-        self._design_parts = DesignParts(self, self._on_design_part)
+        self._design_parts = DesignParts(self, self._on_design_part,
+                                         follow=not self._values['design_file'])
         register_callbacks(self, PARAMETERS, self._apply, self._check)
         if self._values['design_file']:
             self._take(self._load_file(self._values['design_file']))

@@ -64,8 +64,10 @@ def check_bound(values: np.ndarray, bound: float, what: str) -> np.ndarray:
         Naming how many values exceed the bound, the first index and the bound.
 
     """
-    with np.errstate(invalid='ignore'):
-        beyond = np.flatnonzero(np.abs(values) > bound)
+    # One reduction in the common case; fmax skips NaN, so a NaN lane hides no huge one.
+    if np.fmax.reduce(np.abs(values), axis=None, initial=0.0) <= bound:
+        return values
+    beyond = np.flatnonzero(np.abs(values) > bound)  # NaN compares False: passes through
     if beyond.size:
         first = int(beyond[0])
         raise CodecError(f'{what}: {beyond.size} value(s) beyond the physical bound +-{bound:.3g} '

@@ -90,3 +90,36 @@ def test_positions_elsewhere_still_re_anchor(node):
     node._on_profile(profile(1))
     assert node.re_anchored == 1
     np.testing.assert_allclose(node.last_step.setpoints, moved, rtol=0, atol=1e-12)
+
+
+def test_design_topics_followed_only_without_a_design_file(design_dir):
+    """
+    With a design file the node subscribes to no design topic (each costs every wait).
+
+    Clearing ``design_file`` subscribes to the latched topics and takes the design node's
+    design from them (lambda 400 s there, 495.6 s in the file: two design hashes); naming a
+    file again drops the subscriptions.
+    """
+    from cd_design.node import DesignNode
+    from ros_harness import RosHarness
+    world = RosHarness()
+    try:
+        world.add(DesignNode(context=world.context,
+                             parameter_overrides=[Parameter('lambda', value=400.0)]))
+        controller = world.add(SvdControllerNode(context=world.context, parameter_overrides=[
+            Parameter('design_file', value=design_dir)]))
+
+        def topics():
+            return sorted(s.topic_name for s in controller.subscriptions)
+        assert topics() == ['/actuator_positions', '/profile']
+        file_hash = controller.design.design_hash
+        assert controller.set_parameters([Parameter('design_file', value='')])[0].successful
+        assert set(topics()) >= {'/design/U', '/design/V', '/design/sigma', '/design/summary'}
+        world.spin_until(lambda: controller.design.design_hash != file_hash)
+        assert controller.design.summary['lambda_s'] == pytest.approx(400.0, rel=1e-12)
+        assert controller.set_parameters([Parameter('design_file',
+                                                    value=design_dir)])[0].successful
+        assert topics() == ['/actuator_positions', '/profile']
+        assert controller.design.design_hash == file_hash
+    finally:
+        world.close()
