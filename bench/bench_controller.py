@@ -162,9 +162,10 @@ def latency(kind: str, model_path: str, design_dir: str, n_lanes: int, n_actuato
     if kind == 'relay':
         cmd = [sys.executable, str(ROOT / 'bench' / 'relay_node.py'), str(n_actuators)]
     else:
+        precision = 'float32' if kind == 'controller_float32' else 'float64'
         cmd = [sys.executable, '-m', 'cd_control.controller_node', '--ros-args',
                '-p', f'model:={model_path}', '-p', f'design_file:={design_dir}',
-               '-p', 'stale_timeout:=1000.0']
+               '-p', 'stale_timeout:=1000.0', '-p', f'product_precision:={precision}']
     child = subprocess.Popen(cmd, env=_env(domain), stdout=subprocess.DEVNULL,
                              stderr=subprocess.PIPE)
     context = rclpy.Context()
@@ -220,9 +221,9 @@ def latency(kind: str, model_path: str, design_dir: str, n_lanes: int, n_actuato
     return times
 
 
-def latency_rounds(rounds: int, *args) -> dict:
-    """Alternate relay and controller runs, so that a change of machine load hits both."""
-    pooled = {'relay': [], 'controller': []}
+def latency_rounds(rounds: int, *args, kinds=('relay', 'controller')) -> dict:
+    """Alternate the kinds' runs, so that a change of machine load hits all of them."""
+    pooled = {kind: [] for kind in kinds}
     for _ in range(rounds):
         for kind, times in pooled.items():
             times.extend(latency(kind, *args))
@@ -283,23 +284,28 @@ def latency_part(models, quick: bool, designs: dict, products_us: dict) -> None:
     domain = 150 + os.getpid() % 50
     with tempfile.TemporaryDirectory() as tmp:
         for model in models:
-            model_path = 'paper_machine'
-            if model.name == BIG_MODEL['name']:
+            model_path, big = 'paper_machine', model.name == BIG_MODEL['name']
+            if big:
                 model_path = str(Path(tmp) / 'big.yaml')
                 Path(model_path).write_text(yaml.safe_dump(BIG_MODEL))
             design_dir = str(Path(tmp) / model.name)
             save_design(designs[model.name], design_dir)
+            kinds = ('relay', 'controller') + (('controller_float32',) if big else ())
             found = latency_rounds(2 if quick else 3, model_path, design_dir,
                                    model.n_lanes, model.n_actuators, 30 if quick else 100,
-                                   domain)
-            relay, ctrl = found['relay'], found['controller']
+                                   domain, kinds=kinds)
+            relay = found['relay']
             products = products_us.get(model.name) or products_time_us(designs[model.name])
             idle_products = products_time_us(designs[model.name], 40, PROFILE_PERIOD_S)
-            print(f'| {model.n_lanes} x {model.n_actuators} | {relay["median_ms"]:.2f} / '
-                  f'{relay["p99_ms"]:.2f} | {ctrl["median_ms"]:.2f} / {ctrl["p99_ms"]:.2f} | '
-                  f'{ctrl["median_ms"] / relay["median_ms"]:.2f} | '
-                  f'{ctrl["median_ms"] - relay["median_ms"]:.2f} | '
-                  f'{1.2e-3 * products:.2f} / {1.2e-3 * idle_products:.2f} |', flush=True)
+            for kind in kinds[1:]:
+                ctrl = found[kind]
+                label = ' (float32 products)' if kind == 'controller_float32' else ''
+                print(f'| {model.n_lanes} x {model.n_actuators}{label} | '
+                      f'{relay["median_ms"]:.2f} / {relay["p99_ms"]:.2f} | '
+                      f'{ctrl["median_ms"]:.2f} / {ctrl["p99_ms"]:.2f} | '
+                      f'{ctrl["median_ms"] / relay["median_ms"]:.2f} | '
+                      f'{ctrl["median_ms"] - relay["median_ms"]:.2f} | '
+                      f'{1.2e-3 * products:.2f} / {1.2e-3 * idle_products:.2f} |', flush=True)
 
 
 def main(argv=None) -> int:

@@ -134,7 +134,8 @@ class DesignTaking:
             running = self.running_design = self._reduced(design, zones)
             controller = SvdController(
                 running.u, running.v, self._bank(), running.controlled(self._values['epsilon']),
-                limits_of(self._values), max_missing_fraction=self._values['max_missing_fraction'])
+                limits_of(self._values), max_missing_fraction=self._values['max_missing_fraction'],
+                product_dtype=self._values['product_precision'])
             controller.held = off_mask(zones, self.model.n_actuators)
         except (DesignRejected, ValueError) as err:
             self._restore(*old)

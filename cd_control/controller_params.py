@@ -68,6 +68,10 @@ PARAMETERS = (
               'linear or reflection padding', choices=EDGE_PADDINGS),
     ParamSpec('cleanup_edge_window', 10, 'Lanes next to an edge used by average and linear '
               'padding', 'lanes', minimum=2),
+    ParamSpec('product_precision', 'float64', 'Precision of the two per-sample products '
+              'U^T e and V v (mode states, limits and setpoints stay float64); float32 halves '
+              'their memory traffic, for machines of thousands of lanes', read_only=True,
+              choices=('float64', 'float32')),
     ParamSpec('picketing_weight', 0.0, 'Picketing penalty rho ||D2 u||^2 on each request '
               '(0 = none)', minimum=0.0, maximum=1e6),
 ) + actuator_limit_specs(('actuator_min', 'actuator_max', 'max_move', 'max_bending'),

@@ -123,3 +123,39 @@ def test_design_topics_followed_only_without_a_design_file(design_dir):
         assert controller.design.design_hash == file_hash
     finally:
         world.close()
+
+
+def test_float32_products_follow_the_float64_node(design_dir):
+    """
+    product_precision float32: float32 products, setpoints within 1e-5 of the float64 node's.
+
+    Reference: the same node in float64 on the same profiles; 1e-5 relative is the bound the
+    controller benchmark finds for float32 products with binding limits (7.7e-6 at
+    10,000 x 1,000, bench/bench_controller.py), over 20 samples here.
+    """
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    nodes = []
+    try:
+        nodes += [SvdControllerNode(context=context, parameter_overrides=[
+            Parameter('design_file', value=design_dir),
+            Parameter('product_precision', value=precision)])
+            for precision in ('float64', 'float32')]
+        assert [n.controller._u_product.dtype for n in nodes] == [np.float64, np.float32]
+        result = nodes[1].set_parameters([Parameter('product_precision', value='float64')])[0]
+        assert not result.successful  # read-only: sizes and precision are structure
+        for node in nodes:
+            node._on_positions(positions(np.zeros(130)))
+        for k in range(20):
+            steps = []
+            for node in nodes:
+                node._on_profile(profile(k))
+                steps.append(node.last_step.setpoints)
+                node._on_positions(positions(node.last_step.setpoints))
+            assert np.all(np.isfinite(steps[1]))
+            np.testing.assert_allclose(steps[1], steps[0], rtol=0,
+                                       atol=1e-5 * np.max(np.abs(steps[0])))
+    finally:
+        for node in nodes:
+            node.destroy_node()
+        rclpy.try_shutdown(context=context)
