@@ -123,6 +123,15 @@ class ActuatorLimits:
     stats: ProjectionStats = field(default_factory=ProjectionStats, init=False, compare=False,
                                    repr=False)
 
+    def __post_init__(self) -> None:
+        # The quick tests of the limits that limit anything, fixed with the (frozen) fields:
+        # a sample without limits then pays no call per absent limit.
+        limited = {'range': self.minimum > -math.inf or self.maximum < math.inf,
+                   'move': self.max_move < math.inf, 'average': self._has_average,
+                   'bend1': self.max_bend1 < math.inf, 'bending': self.max_bending < math.inf}
+        object.__setattr__(self, '_tests', {name: meets for name, meets in _MEETS.items()
+                                            if limited[name]})
+
     def validate(self) -> None:
         """Raise ValueError, saying why, unless the limits describe a non-empty set."""
         values = (self.minimum, self.maximum, self.max_move, self.max_bending, self.max_bend1,
@@ -230,14 +239,16 @@ class ActuatorLimits:
         if held is not None and np.any(held) and not np.array_equal(
                 requested[held], previous[held]):
             return False
-        stats = self.stats
-        first = _MEETS[stats.refused_by] if stats.refused_by else None
-        if first is not None and not first(self, requested, previous):
-            return False
-        for name, meets in _MEETS.items():
-            if meets is not first and not meets(self, requested, previous):
-                stats.refused_by = name
+        tests = self._tests
+        if tests:
+            stats = self.stats
+            first = tests.get(stats.refused_by) if stats.refused_by else None
+            if first is not None and not first(self, requested, previous):
                 return False
+            for name, meets in tests.items():
+                if meets is not first and not meets(self, requested, previous):
+                    stats.refused_by = name
+                    return False
         # The bending test passes only for finite values; without it NaN is refused here.
         return requested.size >= 3 and self.max_bending < math.inf or bool(
             np.all(np.isfinite(requested)))
