@@ -122,6 +122,8 @@ class ActuatorLimits:
     picketing_weight: float = 0.0
     stats: ProjectionStats = field(default_factory=ProjectionStats, init=False, compare=False,
                                    repr=False)
+    _tests: Dict[str, '_Meets'] = field(default_factory=dict, init=False, compare=False,
+                                        repr=False)
 
     def __post_init__(self) -> None:
         # The quick tests of the limits that limit anything, fixed with the (frozen) fields:
@@ -377,6 +379,7 @@ def _meets_bending(limits: ActuatorLimits, requested: np.ndarray,
         np.abs(np.correlate(requested, _STENCIL, 'valid'))) <= limits.max_bending)
 
 
-_MEETS: Dict[str, Callable[[ActuatorLimits, np.ndarray, np.ndarray], bool]] = {
+_Meets = Callable[[ActuatorLimits, np.ndarray, np.ndarray], bool]
+_MEETS: Dict[str, _Meets] = {
     'range': _meets_range, 'move': _meets_move, 'average': _meets_average,
     'bend1': _meets_bend1, 'bending': _meets_bending}
