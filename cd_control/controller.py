@@ -26,10 +26,13 @@ realization, so the states, the near-integrator first, follow the realized move.
 A sample where no limit binds (:meth:`ActuatorLimits.admits`, a few O(n) reductions) skips the
 projection and the product V^T u_real: then v_r is the command itself and nothing is conditioned,
 so such a sample costs the two products plus O(n + m) (issue 10: at most 3 x the products at
-650 x 130, 1.3 x at 10,000 x 1,000; ``bench/bench_controller.py``). A sample where a limit binds
-as it bound the last one takes the limits' warm path (:class:`cd_core.warm_limits.WarmLimits`:
-the cached active set's one solve without the objects and checks ``ActuatorLimits.report``
-builds around it), with exactly the result of ``report``; ``admits`` then refuses after one test.
+650 x 130, 1.3 x at 10,000 x 1,000; ``bench/bench_controller.py``). A sample after one a
+limit bound first tries the fused path (:class:`cd_core.fused_limits.FusedLimits`: while the
+cached active set holds and fixes no zone, the request, the projection, its multipliers and
+the realized modes are one affine map of the command, built once per active set), skipping
+``admits``; failing that, the limits' warm path (:class:`cd_core.warm_limits.WarmLimits`: the
+cached set's solve without the objects ``ActuatorLimits.report`` builds, exactly its result),
+then ``report``. The fused path equals them up to rounding (``fuse_limits`` False: not taken).
 """
 
 from dataclasses import dataclass
@@ -38,6 +41,7 @@ from typing import Optional, Tuple
 import warnings
 
 from cd_core.anti_windup import anti_windup_gains
+from cd_core.fused_limits import FusedLimits
 from cd_core.limits import ActuatorLimits
 from cd_core.lti_bank import SisoBank
 from cd_core.warm_limits import WarmLimits
@@ -136,6 +140,10 @@ class SvdController:
         limits.validate()
         self.limits = limits
         self._warm: Optional[WarmLimits] = None  # the limits' warm path, made when first used
+        self._fused: Optional[FusedLimits] = None  # its fused form (cd_core.fused_limits)
+        self._limited = False  # the last sample's request was limited: try the fused path
+        #: Take the fused path while a limit binds (False: the plain path, to compare).
+        self.fuse_limits = True
         self.anti_windup = anti_windup
         self.max_missing_fraction = float(max_missing_fraction)
         self.target = np.zeros(m)
@@ -338,6 +346,24 @@ class SvdController:
             self._anchor_pending = np.zeros_like(on)
             self._any_pending = False
         command = np.where(on, self._offset + output, self._realized_modes)
+        fused = self._fused_limit(command) if self._limited else None
+        if fused is not None:  # the last active set again, as one map of the command
+            realized, saturated, realized_modes = fused
+            self._advance(error, command, realized_modes)
+            finite = True
+        else:
+            realized, saturated, realized_modes, finite = self._plain(error, command)
+        # The offset is finite unless just changed; the realized profile when the limits say.
+        if self._overflowed(modes.state, *(() if finite else (realized,)),
+                            *((self._offset,) if new_offset else ())):
+            self._offset, self._anchor_pending, self._any_pending, modes.state = saved
+            return self.hold('profile values so large that the update overflows', n_missing)
+        self._setpoints, self._realized_modes = realized, realized_modes
+        return ControlStep(realized.copy(), saturated, False, '', n_missing)
+
+    def _plain(self, error: np.ndarray,
+               command: np.ndarray) -> Tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
+        """Limit V c + u_perp (admits, else the warm path or report) and advance the modes."""
         if self._v_product.dtype == command.dtype:
             requested = self._v_product @ command
         else:
@@ -347,21 +373,30 @@ class SvdController:
         limits = self.limits
         if (limits.admits(requested, self._setpoints) if held is None
                 else limits.admits(requested, self._setpoints, held)):
-            realized, realized_modes = requested, command
-            saturated = np.zeros(requested.size, bool)
-            modes.advance(self._on_modes(error))  # nothing cut: no anti-windup correction
-            finite = type(limits) is ActuatorLimits  # it admits finite requests only
-        else:
-            realized, saturated, finite = self._limit(requested, held)
-            realized_modes = self._mode_positions(realized)
-            self._advance(error, command, realized_modes)
-        # The offset is finite unless just changed; the realized profile when the limits say.
-        if self._overflowed(modes.state, *(() if finite else (realized,)),
-                            *((self._offset,) if new_offset else ())):
-            self._offset, self._anchor_pending, self._any_pending, modes.state = saved
-            return self.hold('profile values so large that the update overflows', n_missing)
-        self._setpoints, self._realized_modes = realized, realized_modes
-        return ControlStep(realized.copy(), saturated, False, '', n_missing)
+            self._limited = False
+            self._modes.advance(self._on_modes(error))  # nothing cut: no anti-windup
+            # ActuatorLimits admits finite requests only.
+            return requested, np.zeros(requested.size, bool), command, type(
+                limits) is ActuatorLimits
+        # The fused path: float64 products, no zone held, ActuatorLimits themselves.
+        self._limited = (held is None and self.fuse_limits and type(limits) is ActuatorLimits
+                         and self._v_product.dtype == command.dtype)
+        realized, saturated, finite = self._limit(requested, held)
+        realized_modes = self._mode_positions(realized)
+        self._advance(error, command, realized_modes)
+        return realized, saturated, realized_modes, finite
+
+    def _fused_limit(self, command: np.ndarray) -> Optional[
+            Tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        """Return the fused path's (realized, saturated, realized modes), or None."""
+        limits = self.limits  # as _plain found it, unless changed since (or held zones)
+        if (type(limits) is not ActuatorLimits or not self.fuse_limits
+                or np.count_nonzero(self.held)):
+            return None
+        if self._fused is None or self._fused.limits is not limits:
+            self._fused = FusedLimits(limits, self.n_actuators)
+        assert self._setpoints is not None
+        return self._fused.project(command, self._setpoints, self._v_product, self._u_perp)
 
     @staticmethod
     def _overflowed(*arrays: np.ndarray) -> bool:

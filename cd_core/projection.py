@@ -192,6 +192,10 @@ class _Dense:
         self.box = guess.sides[:held.size].copy()
         self.fixed, self.held = guess.fixed, held
         self.any_fixed, self.any_held = bool(guess.fixed.any()), bool(held.any())
+        # The stencil rows' first zones and coefficients (the first rows), and whether the
+        # last row is the average: C V in O(k r) (cd_core.fused_limits).
+        self.starts, self.stencils = guess.starts, guess.stencils
+        self.average = bool(guess.average)
         poly = guess.poly
         self.key = (poly.max_bend1, poly.max_bending, poly.average_min, poly.average_max)
 

@@ -160,6 +160,8 @@ def test_closed_loop_is_bit_for_bit_the_plain_path(monkeypatch):
     monkeypatch.setattr(warm_limits.WarmLimits, 'report', counted)
     binding = 0
     for k, fast, slow, profile in paper_loop(BINDING, 360):
+        if k == 0:  # the warm path itself (the fused one is rounding-equal: test_fused_limits)
+            fast.fuse_limits = False
         if k == 200:  # zones off control
             held = np.zeros(fast.n_actuators, bool)
             held[[10, 11, 60]] = True

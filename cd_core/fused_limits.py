@@ -1,0 +1,169 @@
+"""
+The controller's binding-limit sample as one affine map of its mode command (a fused warm path).
+
+While the cached active set of :class:`cd_core.limits.ActuatorLimits` (``stats.active.cache``,
+:class:`cd_core.projection._Dense`: rows C, k x n, with G^-1 = (C C^T)^-1) still holds and fixes
+no zone (no box-active or held zone: bending, bend1 and average rows only), the projection of
+the request r = V c + u_perp, c the mode command, is
+
+    x = r - C^T lambda,   lambda = G^-1 (C r - b) = K c + k0,
+    K = G^-1 (C V),  k0 = G^-1 (C u_perp - b),
+
+and the realized modes are V^T (x - u_perp) = c - (C V)^T lambda (V^T V = I, V^T u_perp = 0).
+:class:`FusedLimits` stacks [V; diag(s) K] once per (active set, V, u_perp), s the rows' sides,
+built in O(k^2 r + k n) from the stencils, so a sample is one product of (n + k) x r for r and
+the oriented multipliers, one of k x (n + r) for C^T lambda and (C V)^T lambda, and the checks.
+
+The checks are :meth:`_Dense.kkt_point`'s, one of them stricter: every oriented multiplier
+>= 0 (``kkt_point`` allows -tolerance (1 + max |r|)), and x inside every limit to the same
+tolerance (range and move as min / max of x and |x - previous|, bend1, bending, average). A
+request inside every limit has some multiplier < 0 (lambda^T G lambda = lambda^T (C r - b) <= 0
+when all are >= 0, so lambda = 0), so it is never taken here: the caller's plain path then runs
+``admits`` and returns it unchanged, as before. On any failure the caller runs its plain path
+(``admits``, :class:`cd_core.warm_limits.WarmLimits`, ``report``): the decisions are those of
+``report`` except at exact ties, the values the same up to rounding
+(test/test_fused_limits.py).
+"""
+
+import math
+from typing import Optional, Tuple
+
+from cd_core.limits import ActuatorLimits
+from cd_core.projection import _Dense
+import numpy as np
+
+__all__ = ['FusedLimits']
+
+_D2 = np.array([1.0, -2.0, 1.0])  # the second difference
+#: Relative threshold of the saturated mask (LimitReport.saturated: |x - r| > 1e-12 (1 + |r|)).
+_MOVED = 1e-12
+
+
+class FusedLimits:
+    """
+    The limits' cached active set as an affine map of a controller's mode command.
+
+    Parameters
+    ----------
+    limits : ActuatorLimits
+        The limits (no picketing penalty); their ``stats`` are shared (``projections`` counted).
+    n : int
+        The number of zones.
+
+    Attributes
+    ----------
+    samples : int
+        Samples this path returned (a count for tests and benchmarks).
+
+    """
+
+    def __init__(self, limits: ActuatorLimits, n: int) -> None:
+        self.limits, self.n, self.samples = limits, n, 0
+        self._key = (limits.max_bend1, limits.max_bending, limits.average_min,
+                     limits.average_max)
+        self._built: Tuple[object, ...] = ()  # (cache, V, u_perp) of the stack below
+        self._stack = self._offset = self._pull = np.empty((0, 0))
+        self._tolerance = limits.tolerance
+        self._range = limits.minimum > -math.inf or limits.maximum < math.inf
+        self._move = limits.max_move < math.inf
+        self._average = math.isfinite(limits.average_min) or math.isfinite(limits.average_max)
+        self._bend1 = n >= 2 and math.isfinite(limits.max_bend1)
+        self._bending = n >= 3 and math.isfinite(limits.max_bending)
+        self._ones, self._relative = np.ones(n), np.full(n, _MOVED)
+
+    def _fits(self, cache: _Dense) -> bool:
+        """Return whether the cached set fixes no zone and belongs to these limits."""
+        return (not cache.any_fixed and not cache.any_held and cache.key == self._key
+                and cache.held.size == self.n and cache.rows.shape[0] > 0
+                and self.limits.picketing_weight == 0.0)
+
+    def _build(self, cache: _Dense, v: np.ndarray, u_perp: np.ndarray) -> None:
+        """Stack [V; diag(s) K] and [u_perp; s k0], and diag(s) [C, C V] (s the sides)."""
+        n, r = v.shape
+        rows, sides = cache.rows, cache.row_sides[:, None]
+        k_stencil = cache.starts.size
+        cv = np.empty((rows.shape[0], r))
+        # C V from the stencils (three zones each; a padded bend1 stencil ends in a zero).
+        places = np.minimum(cache.starts[:, None] + np.arange(3), n - 1)
+        cv[:k_stencil] = np.einsum('ij,ijr->ir', cache.stencils, v[places])
+        if cache.average:
+            cv[-1] = rows[-1] @ v
+        stack = np.empty((n + rows.shape[0], r))
+        stack[:n] = v
+        stack[n:] = sides * (cache.inverse @ cv)
+        self._stack = stack
+        self._offset = np.concatenate(
+            [u_perp, cache.row_sides * (cache.inverse @ (rows @ u_perp - cache.bound))])
+        self._pull = sides * np.hstack([rows, cv])
+        self._built = (cache, v, u_perp)
+
+    def project(self, command: np.ndarray, previous: np.ndarray, v: np.ndarray,
+                u_perp: np.ndarray) -> Optional[Tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        """
+        Return (realized, saturated, realized modes) if the cached active set still holds.
+
+        Parameters
+        ----------
+        command : numpy.ndarray
+            The mode command c (r,); the request is V c + u_perp.
+        previous : numpy.ndarray
+            The previous profile (n,), no zone held.
+        v, u_perp : numpy.ndarray
+            V (n x r, orthonormal columns) and u_perp (n,); the stack is rebuilt when either
+            is another object than last time (they are replaced, never changed in place).
+
+        Returns
+        -------
+        tuple of numpy.ndarray or None
+            The projection x (n,), finite; the mask of the zones it moved from the request;
+            V^T (x - u_perp) (r,). None when there is no usable cached set or it does not
+            hold at this request (nothing counted then).
+
+        """
+        warm = self.limits.stats.active
+        cache = None if warm is None else warm.cache
+        built = self._built
+        if not built or built[0] is not cache or built[1] is not v or built[2] is not u_perp:
+            if cache is None or not self._fits(cache):
+                return None
+            self._build(cache, v, u_perp)
+        n = self.n
+        out = self._stack @ command
+        out += self._offset
+        requested, oriented = out[:n], out[n:]
+        if np.minimum.reduce(oriented, initial=0.0) < 0.0:  # stricter than kkt_point's test
+            return None
+        pull = oriented @ self._pull  # C^T lambda, then (C V)^T lambda
+        moved = pull[:n]
+        x = np.subtract(requested, moved)
+        if not self._feasible(x, previous):
+            return None
+        self.limits.stats.projections += 1
+        self.samples += 1
+        np.abs(moved, out=moved)
+        slack = np.abs(requested)  # |r|, for the mask only: the mask's tolerance
+        np.add(self._ones, slack, out=slack)
+        saturated = np.greater(moved, np.multiply(self._relative, slack, out=slack))
+        return x, saturated, np.subtract(command, pull[n:])
+
+    def _feasible(self, x: np.ndarray, previous: np.ndarray) -> bool:
+        """Return whether x meets every limit to the tolerance (projection._feasible's)."""
+        limits = self.limits
+        high, low = float(np.maximum.reduce(x)), float(np.minimum.reduce(x))
+        tol = self._tolerance * (1.0 + max(high, -low))
+        if not math.isfinite(tol):  # a NaN or Inf: left to the plain path
+            return False
+        # The box max(minimum, prev - move) <= x <= min(maximum, prev + move), as two tests.
+        if self._range and (low < limits.minimum - tol or high > limits.maximum + tol):
+            return False
+        if self._move and np.maximum.reduce(np.abs(np.subtract(x, previous))) > (
+                limits.max_move + tol):
+            return False
+        if self._average and not (limits.average_min - tol <= np.add.reduce(x) / self.n
+                                  <= limits.average_max + tol):
+            return False
+        if self._bend1 and np.maximum.reduce(np.abs(np.subtract(x[1:], x[:-1]))) > (
+                limits.max_bend1 + tol):
+            return False
+        return not self._bending or bool(np.maximum.reduce(np.abs(np.correlate(
+            x, _D2, 'valid'))) <= limits.max_bending + tol)
