@@ -141,7 +141,7 @@ class SvdController:
         self.limits = limits
         self._warm: Optional[WarmLimits] = None  # the limits' warm path, made when first used
         self._fused: Optional[FusedLimits] = None  # its fused form (cd_core.fused_limits)
-        self._limited = False  # the last sample's request was limited: try the fused path
+        self._fuse_next = False  # the last sample's active set was reused: try it fused
         #: Take the fused path while a limit binds (False: the plain path, to compare).
         self.fuse_limits = True
         self.anti_windup = anti_windup
@@ -346,13 +346,35 @@ class SvdController:
             self._anchor_pending = np.zeros_like(on)
             self._any_pending = False
         command = np.where(on, self._offset + output, self._realized_modes)
-        fused = self._fused_limit(command) if self._limited else None
+        fused = self._fused_limit(command) if self._fuse_next else None
         if fused is not None:  # the last active set again, as one map of the command
             realized, saturated, realized_modes = fused
             self._advance(error, command, realized_modes)
             finite = True
         else:
-            realized, saturated, realized_modes, finite = self._plain(error, command)
+            if self._v_product.dtype == command.dtype:
+                requested = self._v_product @ command
+            else:
+                requested = (self._v_product @ command.astype(self._v_product.dtype)).astype(
+                    float)
+            requested += self._u_perp
+            held = self.held if np.count_nonzero(self.held) else None
+            limits = self.limits
+            if (limits.admits(requested, self._setpoints) if held is None
+                    else limits.admits(requested, self._setpoints, held)):
+                realized, realized_modes = requested, command
+                saturated = np.zeros(requested.size, bool)
+                modes.advance(self._on_modes(error))  # nothing cut: no anti-windup correction
+                finite = type(limits) is ActuatorLimits  # it admits finite requests only
+                self._fuse_next = False
+            else:
+                realized, saturated, finite = self._limit(requested, held)
+                realized_modes = self._mode_positions(realized)
+                self._advance(error, command, realized_modes)
+                # The fused path next, once the warm path found the set reused (a set that
+                # changes every sample is not worth its build): float64, no zone held.
+                self._fuse_next = (finite and held is None and self.fuse_limits
+                                   and self._v_product.dtype == command.dtype)
         # The offset is finite unless just changed; the realized profile when the limits say.
         if self._overflowed(modes.state, *(() if finite else (realized,)),
                             *((self._offset,) if new_offset else ())):
@@ -361,35 +383,10 @@ class SvdController:
         self._setpoints, self._realized_modes = realized, realized_modes
         return ControlStep(realized.copy(), saturated, False, '', n_missing)
 
-    def _plain(self, error: np.ndarray,
-               command: np.ndarray) -> Tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
-        """Limit V c + u_perp (admits, else the warm path or report) and advance the modes."""
-        if self._v_product.dtype == command.dtype:
-            requested = self._v_product @ command
-        else:
-            requested = (self._v_product @ command.astype(self._v_product.dtype)).astype(float)
-        requested += self._u_perp
-        held = self.held if np.count_nonzero(self.held) else None
-        limits = self.limits
-        if (limits.admits(requested, self._setpoints) if held is None
-                else limits.admits(requested, self._setpoints, held)):
-            self._limited = False
-            self._modes.advance(self._on_modes(error))  # nothing cut: no anti-windup
-            # ActuatorLimits admits finite requests only.
-            return requested, np.zeros(requested.size, bool), command, type(
-                limits) is ActuatorLimits
-        # The fused path: float64 products, no zone held, ActuatorLimits themselves.
-        self._limited = (held is None and self.fuse_limits and type(limits) is ActuatorLimits
-                         and self._v_product.dtype == command.dtype)
-        realized, saturated, finite = self._limit(requested, held)
-        realized_modes = self._mode_positions(realized)
-        self._advance(error, command, realized_modes)
-        return realized, saturated, realized_modes, finite
-
     def _fused_limit(self, command: np.ndarray) -> Optional[
             Tuple[np.ndarray, np.ndarray, np.ndarray]]:
         """Return the fused path's (realized, saturated, realized modes), or None."""
-        limits = self.limits  # as _plain found it, unless changed since (or held zones)
+        limits = self.limits  # the last sample's, unless replaced since (or zones held)
         if (type(limits) is not ActuatorLimits or not self.fuse_limits
                 or np.count_nonzero(self.held)):
             return None

@@ -70,6 +70,7 @@ class FusedLimits:
         self._bend1 = n >= 2 and math.isfinite(limits.max_bend1)
         self._bending = n >= 3 and math.isfinite(limits.max_bending)
         self._ones, self._relative = np.ones(n), np.full(n, _MOVED)
+        self._buffer = np.empty(n)  # scratch of the checks
 
     def _fits(self, cache: _Dense) -> bool:
         """Return whether the cached set fixes no zone and belongs to these limits."""
@@ -148,22 +149,26 @@ class FusedLimits:
 
     def _feasible(self, x: np.ndarray, previous: np.ndarray) -> bool:
         """Return whether x meets every limit to the tolerance (projection._feasible's)."""
-        limits = self.limits
-        high, low = float(np.maximum.reduce(x)), float(np.minimum.reduce(x))
+        limits, reduce_max = self.limits, np.maximum.reduce
+        high, low = reduce_max(x), np.minimum.reduce(x)
         tol = self._tolerance * (1.0 + max(high, -low))
         if not math.isfinite(tol):  # a NaN or Inf: left to the plain path
             return False
         # The box max(minimum, prev - move) <= x <= min(maximum, prev + move), as two tests.
         if self._range and (low < limits.minimum - tol or high > limits.maximum + tol):
             return False
-        if self._move and np.maximum.reduce(np.abs(np.subtract(x, previous))) > (
-                limits.max_move + tol):
-            return False
+        if self._move:
+            step = np.subtract(x, previous, out=self._buffer)
+            if reduce_max(np.abs(step, out=step)) > limits.max_move + tol:
+                return False
         if self._average and not (limits.average_min - tol <= np.add.reduce(x) / self.n
                                   <= limits.average_max + tol):
             return False
-        if self._bend1 and np.maximum.reduce(np.abs(np.subtract(x[1:], x[:-1]))) > (
-                limits.max_bend1 + tol):
-            return False
-        return not self._bending or bool(np.maximum.reduce(np.abs(np.correlate(
-            x, _D2, 'valid'))) <= limits.max_bending + tol)
+        if self._bend1:
+            step = np.subtract(x[1:], x[:-1], out=self._buffer[1:])
+            if reduce_max(np.abs(step, out=step)) > limits.max_bend1 + tol:
+                return False
+        if not self._bending:
+            return True
+        curvature = np.correlate(x, _D2, 'valid')
+        return bool(reduce_max(np.abs(curvature, out=curvature)) <= limits.max_bending + tol)

@@ -16,6 +16,7 @@ from cd_core import fused_limits, warm_limits
 from cd_core.fused_limits import FusedLimits
 from cd_core.limits import ActuatorLimits
 from cd_core.projection import Polytope
+from cd_core.warm_limits import WarmLimits
 import numpy as np
 import pytest
 from test_warm_limits import BINDING, CASES, paper_loop, plain
@@ -32,19 +33,27 @@ LOOPS = {
 
 @pytest.fixture
 def counts(monkeypatch):
-    """Count the samples FusedLimits.project and WarmLimits.report returned (not None)."""
-    found = {'fused': 0, 'warm': 0}
+    """Count FusedLimits.project's results and failures, WarmLimits.report's and its sets."""
+    found = {'fused': 0, 'fused_failed': 0, 'warm': 0, 'sets': 0}
+    caches = []  # the active sets the warm path took (kept: no id reused)
+    fused_project, warm_report = FusedLimits.project, WarmLimits.report
 
-    def counting(owner, method, key):
-        original = getattr(owner, method)
+    def fused(self, *args):
+        result = fused_project(self, *args)
+        found['fused' if result is not None else 'fused_failed'] += 1
+        return result
 
-        def counted(self, *args):
-            result = original(self, *args)
-            found[key] += result is not None
-            return result
-        monkeypatch.setattr(owner, method, counted)
-    counting(fused_limits.FusedLimits, 'project', 'fused')
-    counting(warm_limits.WarmLimits, 'report', 'warm')
+    def warm(self, *args):
+        cache = self.limits.stats.active.cache if self.limits.stats.active else None
+        result = warm_report(self, *args)
+        if result is not None:
+            found['warm'] += 1
+            if not any(cache is seen for seen in caches):
+                caches.append(cache)
+                found['sets'] += 1
+        return result
+    monkeypatch.setattr(fused_limits.FusedLimits, 'project', fused)
+    monkeypatch.setattr(warm_limits.WarmLimits, 'report', warm)
     return found
 
 
@@ -84,17 +93,17 @@ def test_closed_loop_equals_the_plain_path(name, counts):
             assert a.held and 'overflows' in a.reason
     assert binding > 300
     assert fast.limits.stats.projections == slow.limits.stats.projections
-    # The fused path ran wherever the cached set held (the warm path ran after it only where
-    # a multiplier was in [-tolerance, 0) or a box zone was active).
-    fused, warm = counts['fused'], counts['warm']
+    # The warm path ran once per active set (the fused path builds on its second use) and
+    # after the fused path declined (a box-active zone, a multiplier in [-tolerance, 0)).
+    assert counts['warm'] <= counts['sets'] + counts['fused_failed']
     if name == 'move':  # box-active zones: the fused path does not apply
-        assert fused < binding // 2
+        assert counts['fused'] < binding // 2
     else:
-        assert fused > 0.9 * (fused + warm) and fused > binding // 2
+        assert counts['fused'] > binding // 2
 
 
-def test_held_zones_and_float32_take_the_plain_path(counts):
-    """Zones off control, then float32 products: the plain path, the same steps."""
+def test_held_zones_take_the_plain_path(counts):
+    """Zones off control: the plain path, the same steps."""
     for k, fast, slow, profile in paper_loop(BINDING, 120):
         if k == 0:
             slow.fuse_limits = False
@@ -104,7 +113,7 @@ def test_held_zones_and_float32_take_the_plain_path(counts):
             fast.held, slow.held = held, held.copy()
             before = counts['fused']
         assert_same_step(fast.update(profile), slow.update(profile))
-    assert before > 30 and counts['fused'] == before and counts['warm'] > 30
+    assert before > 20 and counts['fused'] == before and counts['warm'] > 30
 
 
 def random_modes(n, r, seed):
