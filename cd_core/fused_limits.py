@@ -11,8 +11,10 @@ the request r = V c + u_perp, c the mode command, is
 
 and the realized modes are V^T (x - u_perp) = c - (C V)^T lambda (V^T V = I, V^T u_perp = 0).
 :class:`FusedLimits` stacks [V; diag(s) K] once per (active set, V, u_perp), s the rows' sides,
-built in O(k^2 r + k n) from the stencils, so a sample is one product of (n + k) x r for r and
-the oriented multipliers, one of k x (n + r) for C^T lambda and (C V)^T lambda, and the checks.
+built in O(k^2 r + k n + n r) from the stencils (the controller builds it once the warm path
+has reused the set: not for sets that change every sample), so a sample is one product of
+(n + k) x r for r and the oriented multipliers, one of k x (n + r) for C^T lambda and
+(C V)^T lambda, and the checks. It holds a copy of V: (n + k) r floats.
 
 The checks are :meth:`_Dense.kkt_point`'s, one of them stricter: every oriented multiplier
 >= 0 (``kkt_point`` allows -tolerance (1 + max |r|)), and x inside every limit to the same
