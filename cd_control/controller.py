@@ -26,11 +26,11 @@ realization, so the states, the near-integrator first, follow the realized move.
 A sample where no limit binds (:meth:`ActuatorLimits.admits`, a few O(n) reductions) skips the
 projection and the product V^T u_real: then v_r is the command itself and nothing is conditioned,
 so such a sample costs the two products plus O(n + m) (issue 10: at most 3 x the products at
-650 x 130, 1.3 x at 10,000 x 1,000; ``bench/bench_controller.py``). A sample after one a
-limit bound first tries the fused path (:class:`cd_core.fused_limits.FusedLimits`: while the
-cached active set holds and fixes no zone, the request, the projection, its multipliers and
-the realized modes are one affine map of the command, built once per active set), skipping
-``admits``; failing that, the limits' warm path (:class:`cd_core.warm_limits.WarmLimits`: the
+650 x 130, 1.3 x at 10,000 x 1,000; ``bench/bench_controller.py``). A sample after one whose
+cached active set held first tries the fused path (:class:`cd_core.fused_limits.FusedLimits`:
+while that set holds and fixes no zone, the request, the projection, its multipliers and the
+realized modes are one affine map of the command, built once per set), skipping ``admits``;
+failing that, ``admits``, the limits' warm path (:class:`cd_core.warm_limits.WarmLimits`: the
 cached set's solve without the objects ``ActuatorLimits.report`` builds, exactly its result),
 then ``report``. The fused path equals them up to rounding (``fuse_limits`` False: not taken).
 """
