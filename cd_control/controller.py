@@ -37,33 +37,15 @@ then ``report``. The fused path equals them up to rounding (``fuse_limits`` Fals
 
 from dataclasses import dataclass
 import math
-from typing import Optional, Tuple
-import warnings
+from typing import Optional
 
-from cd_core.anti_windup import anti_windup_gains
-from cd_core.fused_limits import FusedLimits
+from cd_control.limit_paths import LimitPaths
+from cd_core.anti_windup import checked_gains
 from cd_core.limits import ActuatorLimits
 from cd_core.lti_bank import SisoBank
-from cd_core.warm_limits import WarmLimits
 import numpy as np
 
 __all__ = ['ControlStep', 'SvdController']
-
-#: An observer-form pole of A - L C at least this slow (|z|) winds up for hours: warned about.
-_SLOW_ANTI_WINDUP_POLE = 0.999
-
-
-def _anti_windup_gains(modes: SisoBank) -> np.ndarray:
-    """Return the bank's anti-windup gains L; warn when A - L C keeps a pole near z = 1."""
-    result = anti_windup_gains(modes)
-    if result.observer_max_pole >= _SLOW_ANTI_WINDUP_POLE:
-        warnings.warn(f'anti-windup: A - L C keeps a pole at |z| = '
-                      f'{result.observer_max_pole:.6f}, so a '
-                      'mode state winds up while a limit binds (an ill-conditioned controller '
-                      'realization, e.g. a design file written before the DK controllers were '
-                      'stored balanced: compute the design again)', RuntimeWarning,
-                      stacklevel=3)
-    return result.gains
 
 
 @dataclass(frozen=True)
@@ -139,9 +121,7 @@ class SvdController:
                              'they need the same number of columns r')
         limits.validate()
         self.limits = limits
-        self._warm: Optional[WarmLimits] = None  # the limits' warm path, made when first used
-        self._fused: Optional[FusedLimits] = None  # its fused form (cd_core.fused_limits)
-        self._fuse_next = False  # the last sample's active set was reused: try it fused
+        self._paths = LimitPaths(n)  # the limits' fused and warm forms
         #: Take the fused path while a limit binds (False: the plain path, to compare).
         self.fuse_limits = True
         self.anti_windup = anti_windup
@@ -149,7 +129,7 @@ class SvdController:
         self.target = np.zeros(m)
         self._modes = self._check_modes(modes, controlled)
         self._controlled = np.asarray(controlled, dtype=bool).copy()
-        self._aw_gains = _anti_windup_gains(self._modes)
+        self._aw_gains = checked_gains(self._modes)
         self._offset = np.zeros(r)
         self._anchor_pending = np.zeros(r, dtype=bool)
         self._any_pending = False
@@ -237,7 +217,7 @@ class SvdController:
         else:
             old_state = self._modes.state
         modes.reset(np.where(restart[:, None] | ~controlled[:, None], 0.0, old_state))
-        self._aw_gains = _anti_windup_gains(modes)
+        self._aw_gains = checked_gains(modes)
         self._modes, self._controlled = modes, controlled
         if self._setpoints is not None:
             self._offset = np.where(controlled & ~restart, self._offset, self._realized_modes)
@@ -263,7 +243,7 @@ class SvdController:
         self.u_matrix, self.v_matrix = u_matrix, v_matrix
         try:
             new_modes = self._check_modes(modes, controlled)
-            gains = _anti_windup_gains(new_modes)
+            gains = checked_gains(new_modes)
         except ValueError:
             self.u_matrix, self.v_matrix = old
             raise
@@ -346,7 +326,10 @@ class SvdController:
             self._anchor_pending = np.zeros_like(on)
             self._any_pending = False
         command = np.where(on, self._offset + output, self._realized_modes)
-        fused = self._fused_limit(command) if self._fuse_next else None
+        paths = self._paths
+        fused = (paths.fused(self.limits, command, self._setpoints, self._v_product,
+                             self._u_perp, self.held)
+                 if paths.fuse_next and self.fuse_limits else None)
         if fused is not None:  # the last active set again, as one map of the command
             realized, saturated, realized_modes = fused
             self._advance(error, command, realized_modes)
@@ -366,14 +349,15 @@ class SvdController:
                 saturated = np.zeros(requested.size, bool)
                 modes.advance(self._on_modes(error))  # nothing cut: no anti-windup correction
                 finite = type(limits) is ActuatorLimits  # it admits finite requests only
-                self._fuse_next = False
+                paths.fuse_next = False
             else:
-                realized, saturated, finite = self._limit(requested, held)
+                realized, saturated, finite = paths.limited(limits, requested,
+                                                            self._setpoints, held)
                 realized_modes = self._mode_positions(realized)
                 self._advance(error, command, realized_modes)
                 # The fused path next, once the warm path found the set reused (a set that
                 # changes every sample is not worth its build): float64, no zone held.
-                self._fuse_next = (finite and held is None and self.fuse_limits
+                paths.fuse_next = (finite and held is None and self.fuse_limits
                                    and self._v_product.dtype == command.dtype)
         # The offset is finite unless just changed; the realized profile when the limits say.
         if self._overflowed(modes.state, *(() if finite else (realized,)),
@@ -382,18 +366,6 @@ class SvdController:
             return self.hold('profile values so large that the update overflows', n_missing)
         self._setpoints, self._realized_modes = realized, realized_modes
         return ControlStep(realized.copy(), saturated, False, '', n_missing)
-
-    def _fused_limit(self, command: np.ndarray) -> Optional[
-            Tuple[np.ndarray, np.ndarray, np.ndarray]]:
-        """Return the fused path's (realized, saturated, realized modes), or None."""
-        limits = self.limits  # the last sample's, unless replaced since (or zones held)
-        if (type(limits) is not ActuatorLimits or not self.fuse_limits
-                or np.count_nonzero(self.held)):
-            return None
-        if self._fused is None or self._fused.limits is not limits:
-            self._fused = FusedLimits(limits, self.n_actuators)
-        assert self._setpoints is not None
-        return self._fused.project(command, self._setpoints, self._v_product, self._u_perp)
 
     @staticmethod
     def _overflowed(*arrays: np.ndarray) -> bool:
@@ -409,20 +381,6 @@ class SvdController:
         masked = np.zeros(values.size)
         np.copyto(masked, values, where=self._controlled)  # half the cost of np.where
         return masked
-
-    def _limit(self, requested: np.ndarray,
-               held: Optional[np.ndarray]) -> Tuple[np.ndarray, np.ndarray, bool]:
-        """Return the realized profile, saturated mask and whether the profile is finite."""
-        limits = self.limits
-        if type(limits) is ActuatorLimits:  # its warm path, if the last active set holds
-            if self._warm is None or self._warm.limits is not limits:
-                self._warm = WarmLimits(limits, self.n_actuators)
-            found = self._warm.report(requested, self._setpoints, held)
-            if found is not None:
-                return found + (True,)  # the warm path returns finite profiles only
-        report = (limits.report(requested, self._setpoints) if held is None
-                  else limits.report(requested, self._setpoints, held))
-        return report.realized, report.saturated, False
 
     def _advance(self, error: np.ndarray, command: np.ndarray, realized: np.ndarray) -> None:
         """Advance the modes and correct every state from the realized moves (observer form)."""

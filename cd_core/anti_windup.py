@@ -32,11 +32,13 @@ the direction of C share one Riccati solution: for C_i = C / s_i, L_i = s_i L. T
 """
 
 from typing import Dict, NamedTuple, Tuple
+import warnings
 
 from cd_core.lti_bank import SisoBank
 import numpy as np
 
-__all__ = ['AntiWindup', 'anti_windup_gains', 'MEASUREMENT_WEIGHT']
+__all__ = ['AntiWindup', 'anti_windup_gains', 'checked_gains', 'MEASUREMENT_WEIGHT',
+           'SLOW_OBSERVER_POLE']
 
 #: r of the observer channels' Kalman predictor (relative to |C|^2, unit state noise).
 MEASUREMENT_WEIGHT = 1e-2
@@ -124,3 +126,24 @@ def anti_windup_gains(bank: SisoBank, weight: float = MEASUREMENT_WEIGHT) -> Ant
             raise ValueError(f'mode {worst}: the anti-windup form A - L C has a pole at '
                              f'|z| = {max_pole:.6g} >= 1 (a mode its output does not see)')
     return AntiWindup(gains, tuple(str(f) for f in forms), max_pole, observer_max)
+
+
+#: An observer-form pole of A - L C at least this slow (|z|) winds up for hours: warned about.
+SLOW_OBSERVER_POLE = 0.999
+
+
+def checked_gains(bank: SisoBank, stacklevel: int = 2) -> np.ndarray:
+    """
+    Return the bank's anti-windup gains L (c, q); warn when A - L C keeps a pole near z = 1.
+
+    ``stacklevel`` is the warning's, counted from the caller of this function.
+    """
+    result = anti_windup_gains(bank)
+    if result.observer_max_pole >= SLOW_OBSERVER_POLE:
+        warnings.warn(f'anti-windup: A - L C keeps a pole at |z| = '
+                      f'{result.observer_max_pole:.6f}, so a '
+                      'mode state winds up while a limit binds (an ill-conditioned controller '
+                      'realization, e.g. a design file written before the DK controllers were '
+                      'stored balanced: compute the design again)', RuntimeWarning,
+                      stacklevel=stacklevel + 1)
+    return result.gains
