@@ -31,7 +31,7 @@ import math
 from typing import Callable, Dict, Optional, Tuple
 
 from cd_core.limit_report import LimitReport
-from cd_core.projection import ActiveSet, Polytope, project
+from cd_core.projection import ActiveSet, feasible, Polytope, project
 import numpy as np
 
 __all__ = ['ActuatorLimits', 'bending', 'first_difference', 'LimitReport', 'ProjectionStats']
@@ -178,19 +178,8 @@ class ActuatorLimits:
         return lower, upper
 
     def _feasible(self, x: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> bool:
-        # Reductions rather than masks: a few O(n) calls.
-        tol = self.tolerance * (1.0 + np.maximum.reduce(np.abs(x), initial=0.0))
-        if np.maximum.reduce(lower - x, initial=-math.inf) > tol or np.maximum.reduce(
-                x - upper, initial=-math.inf) > tol:
-            return False
-        if self._has_average and not (self.average_min - tol <= np.mean(x)
-                                      <= self.average_max + tol):
-            return False
-        if x.size >= 2 and self.max_bend1 < math.inf and np.maximum.reduce(
-                np.abs(np.diff(x))) > self.max_bend1 + tol:
-            return False
-        return x.size < 3 or bool(np.maximum.reduce(np.abs(np.correlate(
-            x, _STENCIL, 'valid'))) <= self.max_bending + tol)
+        return feasible(x, lower, upper, self.tolerance, self.max_bend1, self.max_bending,
+                        self.average_min, self.average_max)
 
     @staticmethod
     def _largest_step(value: np.ndarray, rate: np.ndarray, limit: float) -> float:

@@ -39,7 +39,7 @@ from cd_core.stencil_rows import (dense_constraints, multipliers, stencil_values
                                   transpose_product)
 import numpy as np
 
-__all__ = ['ActiveSet', 'Polytope', 'ProjectionResult', 'project']
+__all__ = ['ActiveSet', 'feasible', 'Polytope', 'ProjectionResult', 'project']
 
 _D1 = np.array([-1.0, 1.0, 0.0])  # first difference, padded to the three-zone stencil
 _D2 = np.array([1.0, -2.0, 1.0])  # second difference
@@ -223,6 +223,30 @@ class _Dense:
             bound = np.append(bound, poly.average_max if guess.average > 0 else poly.average_min)
         return cls(full, inverse, bound, row_sides, guess, held)
 
+    def solve(self, r: np.ndarray, lower: np.ndarray, upper: np.ndarray, held: np.ndarray,
+              dual_tol: float) -> Optional[np.ndarray]:
+        """
+        Return this set's equality-constrained projection of r, or None.
+
+        None when a multiplier (row or box bound) has the wrong sign beyond ``dual_tol``; the
+        other constraints are not tested here (the caller's feasibility test does that).
+        """
+        z = r
+        if self.any_fixed:
+            z = np.where(self.box > 0, upper, np.where(self.box < 0, lower, r))
+            z = np.where(held, lower, z)
+        lam = self.inverse @ (self.rows @ z - self.bound)
+        if np.minimum.reduce(lam * self.row_sides, initial=0.0) < -dual_tol:
+            return None
+        pull = lam @ self.rows
+        x: np.ndarray = z - pull
+        if self.any_fixed:
+            x = np.where(self.fixed, z, x)
+            box_mult = (r - z - pull) * self.box
+            if np.min(box_mult, initial=0.0) < -dual_tol:
+                return None
+        return x
+
     def kkt_point(self, r: np.ndarray, poly: Polytope, held: np.ndarray,
                   tolerance: float) -> Optional[np.ndarray]:
         """Return the projection if this set is still the active one at it, else None."""
@@ -231,38 +255,39 @@ class _Dense:
             return None
         if (self.any_held or held.any()) and not np.array_equal(held, self.held):
             return None
-        z = r
-        if self.any_fixed:
-            z = np.where(self.box > 0, poly.upper, np.where(self.box < 0, poly.lower, r))
-            z = np.where(held, poly.lower, z)
-        lam = self.inverse @ (self.rows @ z - self.bound)
         dual_tol = tolerance * (1.0 + float(np.maximum.reduce(np.abs(r), initial=0.0)))
-        if np.minimum.reduce(lam * self.row_sides, initial=0.0) < -dual_tol:
-            return None
-        pull = lam @ self.rows
-        x = z - pull
-        if self.any_fixed:
-            x = np.where(self.fixed, z, x)
-            box_mult = (r - z - pull) * self.box
-            if np.min(box_mult, initial=0.0) < -dual_tol:
-                return None
-        return x if _feasible(x, poly, tolerance) else None
+        x = self.solve(r, poly.lower, poly.upper, held, dual_tol)
+        return x if x is not None and _feasible(x, poly, tolerance) else None
+
+
+def feasible(x: np.ndarray, lower: np.ndarray, upper: np.ndarray, tolerance: float,
+             max_bend1: float = math.inf, max_bending: float = math.inf,
+             average_min: float = -math.inf, average_max: float = math.inf) -> bool:
+    """
+    Return whether x meets every constraint to the tolerance (a few O(n) reductions).
+
+    The tolerance is relative (times 1 + max |x|); an x with NaN or Inf meets none.
+    """
+    tol = tolerance * (1.0 + np.maximum.reduce(np.abs(x), initial=0.0))
+    if not math.isfinite(tol):
+        return False
+    if np.maximum.reduce(lower - x, initial=-math.inf) > tol or np.maximum.reduce(
+            x - upper, initial=-math.inf) > tol:
+        return False
+    if (math.isfinite(average_min) or math.isfinite(average_max)) and not (
+            average_min - tol <= np.mean(x) <= average_max + tol):
+        return False
+    if x.size >= 2 and math.isfinite(max_bend1) and np.maximum.reduce(
+            np.abs(np.diff(x))) > max_bend1 + tol:
+        return False
+    return x.size < 3 or not math.isfinite(max_bending) or bool(np.maximum.reduce(
+        np.abs(np.correlate(x, _D2, 'valid'))) <= max_bending + tol)
 
 
 def _feasible(x: np.ndarray, poly: Polytope, tolerance: float) -> bool:
-    """Return whether x meets every constraint to the tolerance (a few O(n) reductions)."""
-    tol = tolerance * (1.0 + np.maximum.reduce(np.abs(x), initial=0.0))
-    if np.maximum.reduce(poly.lower - x, initial=-math.inf) > tol or np.maximum.reduce(
-            x - poly.upper, initial=-math.inf) > tol:
-        return False
-    if poly.has_average and not (poly.average_min - tol <= np.mean(x)
-                                 <= poly.average_max + tol):
-        return False
-    if x.size >= 2 and math.isfinite(poly.max_bend1) and np.maximum.reduce(
-            np.abs(np.diff(x))) > poly.max_bend1 + tol:
-        return False
-    return x.size < 3 or not math.isfinite(poly.max_bending) or bool(np.maximum.reduce(
-        np.abs(np.correlate(x, _D2, 'valid'))) <= poly.max_bending + tol)
+    """Return whether x is in the polytope to the tolerance (:func:`feasible`)."""
+    return feasible(x, poly.lower, poly.upper, tolerance, poly.max_bend1, poly.max_bending,
+                    poly.average_min, poly.average_max)
 
 
 def _violation(x: np.ndarray, poly: Polytope, sides: np.ndarray, held: np.ndarray,

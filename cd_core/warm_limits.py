@@ -22,12 +22,10 @@ import math
 from typing import Optional, Tuple
 
 from cd_core.limits import ActuatorLimits
-from cd_core.projection import _Dense
+from cd_core.projection import _Dense, feasible
 import numpy as np
 
 __all__ = ['WarmLimits']
-
-_D2 = np.array([1.0, -2.0, 1.0])  # the second difference
 
 
 class WarmLimits:
@@ -55,9 +53,6 @@ class WarmLimits:
         self._maximum = np.full(n, limits.maximum) if limits.maximum < math.inf else None
         self._lower = self._upper = self._magnitude = np.empty(0)  # of the request at hand
         self._tolerance = limits.tolerance
-        self._average = math.isfinite(limits.average_min) or math.isfinite(limits.average_max)
-        self._bend1 = n >= 2 and math.isfinite(limits.max_bend1)
-        self._bending = n >= 3 and math.isfinite(limits.max_bending)
 
     def report(self, requested: np.ndarray, previous: np.ndarray,
                held: Optional[np.ndarray] = None) -> Optional[Tuple[np.ndarray, np.ndarray]]:
@@ -114,43 +109,19 @@ class WarmLimits:
 
     def _kkt_point(self, cache: _Dense, r: np.ndarray,
                    held: np.ndarray) -> Optional[np.ndarray]:
-        # _Dense.kkt_point on this request's box: the same operations in the same order.
+        # _Dense.kkt_point on this request's box: its checks, its solve, the same feasibility.
         if r.size != self.n or cache.held.size != self.n or self._key != cache.key:
             return None
         if (cache.any_held or np.count_nonzero(held)) and not np.array_equal(held, cache.held):
             return None
-        lower, upper = self._lower, self._upper
-        z = r
-        if cache.any_fixed:
-            z = np.where(cache.box > 0, upper, np.where(cache.box < 0, lower, r))
-            z = np.where(held, lower, z)
-        lam = cache.inverse @ (cache.rows @ z - cache.bound)
         self._magnitude = magnitude = np.abs(r)  # kept for the saturated mask
         dual_tol = self._tolerance * (1.0 + float(np.maximum.reduce(magnitude, initial=0.0)))
-        if np.minimum.reduce(lam * cache.row_sides, initial=0.0) < -dual_tol:
-            return None
-        pull = lam @ cache.rows
-        x = z - pull
-        if cache.any_fixed:
-            x = np.where(cache.fixed, z, x)
-            box_mult = (r - z - pull) * cache.box
-            if np.min(box_mult, initial=0.0) < -dual_tol:
-                return None
-        return x if self._feasible(x) else None
+        x = cache.solve(r, self._lower, self._upper, held, dual_tol)
+        return x if x is not None and self._feasible(x) else None
 
     def _feasible(self, x: np.ndarray) -> bool:
-        # projection._feasible on this request's box (x.size is n: the size tests are made).
+        # projection.feasible on this request's box (NaN or Inf: left to report, the same x
+        # and the caller's overflow guard, so what this returns is finite).
         limits = self.limits
-        tol = self._tolerance * (1.0 + np.maximum.reduce(np.abs(x), initial=0.0))
-        if not math.isfinite(tol):  # x has a NaN or Inf: left to report (the same x, and the
-            return False            # caller's overflow guard), so what this returns is finite
-        if np.maximum.reduce(self._lower - x, initial=-math.inf) > tol or np.maximum.reduce(
-                x - self._upper, initial=-math.inf) > tol:
-            return False
-        if self._average and not (limits.average_min - tol <= np.mean(x)
-                                  <= limits.average_max + tol):
-            return False
-        if self._bend1 and np.maximum.reduce(np.abs(np.diff(x))) > limits.max_bend1 + tol:
-            return False
-        return not self._bending or bool(np.maximum.reduce(np.abs(np.correlate(
-            x, _D2, 'valid'))) <= limits.max_bending + tol)
+        return feasible(x, self._lower, self._upper, self._tolerance, limits.max_bend1,
+                        limits.max_bending, limits.average_min, limits.average_max)
