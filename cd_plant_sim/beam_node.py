@@ -6,13 +6,17 @@ A thin wrapper around :class:`cd_plant_sim.beam_plant.BeamPlant` for a multi-bea
 zones); publishes ``actuator_positions/<beam>`` and ``profile/<measurement>`` (the bins of one
 property) and ``beam_plant_sim/status`` (JSON). Lockstep: the first sample is published once
 every profile topic has a subscriber; after that the plant advances one sample when a setpoint
-of every beam has arrived, then publishes the positions of every beam before the profiles. A
-setpoint of the wrong length or with NaN/Inf is refused and counted; the plant keeps waiting.
+of every beam has arrived, then publishes the positions of every beam before the profiles.
+While the answer is overdue it sends the positions again every ``RESEND_POSITIONS_S`` (as
+plant_sim does): a controller whose positions subscription matched after a sample went out
+waits for them before it answers, and would otherwise stall the lockstep. A setpoint of the
+wrong length or with NaN/Inf is refused and counted; the plant keeps waiting.
 """
 
 import argparse
 import json
 import sys
+import time
 from typing import Any, Dict, List, Optional
 
 from cd_core import codec
@@ -23,6 +27,7 @@ from cd_core.ros_main import run_node
 from cd_core.ros_params import (declare_specs, describe_specs, ParameterSpecError, ParamSpec,
                                 RejectionCounter)
 from cd_plant_sim.beam_plant import BeamPlant
+from cd_plant_sim.node import RESEND_POSITIONS_S
 import numpy as np
 from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray, String
@@ -91,13 +96,26 @@ class BeamPlantNode(Node):
                                      lambda msg, name=beam.name: self._on_setpoints(name, msg),
                                      DATA_QOS)
         self._started = False
+        self._published_at = time.monotonic()
         self._start_timer = self.create_timer(0.05, self._start_when_heard)
+        self.create_timer(RESEND_POSITIONS_S, self._on_resend)
 
     def _start_when_heard(self) -> None:
         if all(p.get_subscription_count() > 0 for p in self._profile_pubs.values()):
             self.destroy_timer(self._start_timer)
             self._started = True
             self._publish()
+
+    def _on_resend(self) -> None:
+        """Send every beam's positions again while the answer to a sample is overdue."""
+        if (self._started and len(self._pending) < len(self._slices)
+                and time.monotonic() - self._published_at >= RESEND_POSITIONS_S):
+            self._publish_positions()
+
+    def _publish_positions(self) -> None:
+        positions = self.plant.positions
+        for name, part in self._slices.items():
+            self._positions_pubs[name].publish(codec.to_msg(positions[part], 'actuator'))
 
     def _on_setpoints(self, beam: str, msg: Float64MultiArray) -> None:
         try:
@@ -115,9 +133,9 @@ class BeamPlantNode(Node):
             self._publish()
 
     def _publish(self) -> None:
-        positions, profile = self.plant.positions, self.plant.profile()
-        for name, part in self._slices.items():
-            self._positions_pubs[name].publish(codec.to_msg(positions[part], 'actuator'))
+        self._publish_positions()
+        profile = self.plant.profile()
+        self._published_at = time.monotonic()
         for meas, part in zip(self.model.measurements, self.model.measurement_slices()):
             self._profile_pubs[meas.name].publish(codec.to_msg(profile[part], 'sensor'))
         self._status_pub.publish(String(data=json.dumps(self.status())))

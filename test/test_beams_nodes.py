@@ -94,3 +94,22 @@ def test_installed_executables_answer_help_and_refuse_bad_models(name):
                           capture_output=True, text=True, timeout=60, env=installed_env())
     assert done.returncode == 2 and 'no_such_machine' in done.stderr
     assert done.stderr.strip().count('\n') == 0
+
+
+def test_positions_sent_again_while_the_answer_is_overdue(harness, tmp_path):
+    """
+    A positions subscriber matched after a sample went out still gets that sample's positions.
+
+    A controller waits for its first positions before it answers; without the repeat the
+    lockstep stalls when its positions subscription matched late. The profile is not repeated.
+    """
+    model, _, _, plant = start_beam_plant(harness, tmp_path)
+    profiles = harness.collect(Float64MultiArray, 'profile/moisture', DATA_QOS)  # starts it
+    harness.spin_until(lambda: len(profiles) >= 1)
+    late = {beam.name: harness.collect(Float64MultiArray, f'actuator_positions/{beam.name}',
+                                       DATA_QOS) for beam in model.beams}
+    harness.spin_until(lambda: all(late.values()), timeout_s=30.0)
+    for beam, part in zip(model.beams, model.beam_slices()):
+        np.testing.assert_array_equal(codec.from_msg(late[beam.name][-1]),
+                                      plant.plant.positions[part])
+    assert len(profiles) == 1 and plant.plant.samples == 0
