@@ -38,7 +38,7 @@ from cd_control.recorder import BagRecorder, RecorderConfig, RecorderError, STOR
 from cd_core import codec
 from cd_core.limits import ActuatorLimits
 from cd_core.qos import DATA_QOS, LATCHED_QOS
-from cd_core.ros_main import split_ros_args
+from cd_core.ros_main import shut_down, split_ros_args, stopped_by_signal
 from cd_core.ros_params import (actuator_limit_specs, declare_specs, describe_specs,
                                 ParameterSpecError, ParamSpec)
 from cd_identify.experiment import BumpPlan, check_limits, ExperimentError, make_plan, MODES
@@ -339,10 +339,13 @@ def main(args: Optional[List[str]] = None) -> int:
     except (ParameterSpecError, RecorderError) as err:
         print(f'{NODE_NAME}: {err}'.replace('\n', ' '), file=sys.stderr)
         code = 2
+    except Exception:  # noqa: B902 - raised at signal time: see stopped_by_signal
+        if not stopped_by_signal():
+            raise
     finally:
         if node is not None:
             node.destroy_node()
-        rclpy.try_shutdown()
+        shut_down()
     return code
 
 

@@ -8,15 +8,22 @@ one-line reason on stderr and exit 2.
 
 import argparse
 import sys
+import time
 from typing import Callable, List, Optional, Sequence, Tuple, Type
 
 import rclpy
+from rclpy.context import Context
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 from rclpy.utilities import remove_ros_args
 
-__all__ = ['node_for_model', 'parameter_given', 'run_node', 'spin_node', 'split_ros_args']
+__all__ = ['node_for_model', 'parameter_given', 'run_node', 'shut_down', 'spin_node',
+           'split_ros_args', 'stopped_by_signal']
+
+#: How long a failure is given to turn out a signal's doing, in s (the signal thread shuts the
+#: context down within a few ms of the KeyboardInterrupt; see ``stopped_by_signal``).
+SIGNAL_SHUTDOWN_WAIT_S = 1.0
 
 
 def split_ros_args(name: str, args: Optional[Sequence[str]]) -> Tuple[List[str], List[str]]:
@@ -138,12 +145,45 @@ def spin_node(name: str, argv: Sequence[str], make_node: Callable[[], Node],
         print(f'{name}: {err}'.replace('\n', ' '), file=sys.stderr)
         code = 2
     except Exception:  # noqa: B902 - see below
-        if rclpy.ok():
-            raise
         # A signal shut the context down while the node was starting (rcl then refuses to
-        # create entities): a requested shutdown, not a failure.
+        # create entities) or taking a message: a requested shutdown, not a failure.
+        if not stopped_by_signal():
+            raise
     finally:
         if node is not None:
             node.destroy_node()
-        rclpy.try_shutdown()
+        shut_down()
     return code
+
+
+def stopped_by_signal(context: Optional[Context] = None,
+                      wait_s: float = SIGNAL_SHUTDOWN_WAIT_S) -> bool:
+    """
+    Return whether the context is shut down, or becomes so within ``wait_s`` (s).
+
+    rclpy's SIGINT/SIGTERM handler shuts the contexts down from its own thread, a few ms after
+    (or before) the KeyboardInterrupt reaches the main thread; an error raised in between (a
+    ``take_message`` interrupted mid-call, say) is the signal's doing once the context is down.
+    Called only on a failure path, so the bounded poll costs a healthy node nothing.
+    """
+    deadline = time.monotonic() + wait_s
+    while rclpy.ok(context=context):
+        if time.monotonic() >= deadline:
+            return False
+        time.sleep(0.01)
+    return True
+
+
+def shut_down(context: Optional[Context] = None) -> None:
+    """
+    Shut the context down unless it is already (``rclpy.try_shutdown`` without its race).
+
+    ``try_shutdown`` checks and shuts down under the Python lock only; rclpy's signal thread
+    calls ``rcl_shutdown`` outside it, so the check can pass and the shutdown find it done
+    (RCLError 'rcl_shutdown already called'). That is the shutdown asked for, not a failure.
+    """
+    try:
+        rclpy.try_shutdown(context=context)
+    except Exception:  # noqa: B902 - rclpy's RCLError is not exported under a stable name
+        if rclpy.ok(context=context):
+            raise

@@ -1,0 +1,93 @@
+"""
+The node ``main()`` at signal time (``cd_core.ros_main``): a signal's shutdown is a clean exit.
+
+rclpy's signal handler shuts the context down from its own thread, concurrently with the main
+thread (a KeyboardInterrupt for SIGINT). CI saw both halves of that race fail a node's exit:
+``try_shutdown`` finding the context shut down between its check and its call (RCLError
+'rcl_shutdown already called'), and ``take_message`` interrupted mid-call with the context
+still up for a few ms.
+"""
+
+import os
+import subprocess
+import sys
+import textwrap
+
+from cd_core.ros_main import shut_down, stopped_by_signal
+import pytest
+import rclpy
+
+# A node whose timer sends this process a signal and raises at once: the error comes before
+# rclpy's signal thread has shut the context down, as a take_message interrupted by SIGINT.
+_NODE_RAISING = textwrap.dedent("""
+    import os, signal, sys
+    from cd_core.ros_main import spin_node
+    from rclpy.node import Node
+
+    def make_node():
+        node = Node('raising')
+        def tick():
+            if {signal}:
+                os.kill(os.getpid(), signal.SIGTERM)
+            raise RuntimeError('interrupted mid-call')
+        node.create_timer(0.05, tick)
+        return node
+
+    sys.exit(spin_node('raising', ['raising'], make_node))
+""")
+
+
+def _run(send_signal: bool) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, '-c', _NODE_RAISING.format(signal=send_signal)],
+                          env=dict(os.environ, PYTHONUNBUFFERED='1'), capture_output=True,
+                          text=True, timeout=60)
+
+
+def test_an_error_at_signal_time_is_a_clean_exit():
+    """Exit 0 when the context goes down (SIGTERM) just after the spin raised."""
+    done = _run(send_signal=True)
+    assert done.returncode == 0, done.stderr
+
+
+def test_an_error_without_a_signal_still_fails():
+    """The same error with no signal is a failure: the traceback and a non-zero exit."""
+    done = _run(send_signal=False)
+    assert done.returncode != 0
+    assert 'RuntimeError: interrupted mid-call' in done.stderr, done.stderr
+
+
+class _RacedContext:
+    """Stands in for a Context that the signal thread shut down after try_shutdown's check."""
+
+    def __init__(self, down_after_raise: bool) -> None:
+        self.down = False
+        self.down_after_raise = down_after_raise
+
+    def try_shutdown(self) -> None:
+        self.down = self.down_after_raise
+        raise RuntimeError('failed to shutdown: rcl_shutdown already called')
+
+    def ok(self) -> bool:
+        return not self.down
+
+
+def test_shut_down_accepts_a_context_the_signal_thread_shut_down():
+    """The RCLError of the lost race is swallowed once the context is down."""
+    shut_down(context=_RacedContext(down_after_raise=True))
+
+
+def test_shut_down_passes_on_a_failure_that_left_the_context_up():
+    """A shutdown that failed and left the context running is reported."""
+    with pytest.raises(RuntimeError, match='rcl_shutdown'):
+        shut_down(context=_RacedContext(down_after_raise=False))
+
+
+def test_stopped_by_signal_answers_for_a_live_and_a_shut_down_context():
+    """False after the wait for a running context; True at once for one shut down."""
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    try:
+        assert stopped_by_signal(context=context, wait_s=0.05) is False
+    finally:
+        rclpy.try_shutdown(context=context)
+    assert stopped_by_signal(context=context, wait_s=0.0) is True
