@@ -56,7 +56,9 @@ def profile_bound(model: CdModel, limits: Optional[ActuatorLimits] = None) -> fl
 
 def check_bound(values: np.ndarray, bound: float, what: str) -> np.ndarray:
     """
-    Return the values unchanged if every finite one is within +-bound (NaN/Inf pass through).
+    Return the values unchanged if none is beyond +-bound; NaN (a missing lane) passes.
+
+    +-Inf is beyond any finite bound and refused, as is every finite value beyond it.
 
     Raises
     ------

@@ -93,6 +93,24 @@ def test_wrong_length_message_names_the_sizes():
         from_msg(to_msg(np.zeros(4)), (2, 2))
 
 
+def test_every_form_of_the_expected_shape_reads_a_dense_vector():
+    """A dense vector (what to_msg sends) is read alike for 650, (650,), (None,) and no shape.
+
+    A shape of another size or rank is refused as before, so the short path for dense
+    vectors changes no answer (reference: the layout rules in the module docstring).
+    """
+    x = np.linspace(0.0, 1.0, 650)
+    msg = to_msg(x)
+    for shape in (650, np.int64(650), (650,), [None], None):
+        np.testing.assert_array_equal(from_msg(msg, shape), x)
+        view = from_msg(msg, shape, copy=False)
+        assert not view.flags.writeable and np.shares_memory(view, np.frombuffer(msg.data))
+    for shape, reason in (((651,), 'has 650 values, expected 651'), ((650, None), 'is 1-D'),
+                          (649, 'has 650 values, expected 649')):
+        with pytest.raises(CodecError, match=reason):
+            from_msg(msg, shape)
+
+
 def test_inconsistent_layouts_are_refused():
     """Refuse layouts that disagree with the data length or with row-major strides."""
     msg = to_msg(np.zeros(5))

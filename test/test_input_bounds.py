@@ -37,6 +37,29 @@ def test_bounds_from_the_model():
         check_bound(values, 4.9, 'x')
 
 
+@pytest.mark.parametrize('bound', [5.0, 1e3, 1e200, math.inf])
+def test_check_bound_agrees_with_its_definition(bound):
+    """Refused exactly when some |value| > bound (NaN passes, Inf is refused), any shape.
+
+    Reference: the definition, value by value in Python; the fast sum-of-squares path must
+    neither accept a profile with one lane beyond the bound nor refuse one within it.
+    """
+    rng = np.random.default_rng(3)
+    for trial in range(300):
+        values = rng.standard_normal(rng.integers(1, 40)) * 10.0 ** rng.uniform(-3, 200)
+        for special in rng.choice([np.nan, np.inf, -np.inf, bound, -bound, 0.0],
+                                  size=rng.integers(0, 3)):
+            values[rng.integers(values.size)] = special
+        if trial % 3 == 0 and values.size % 2 == 0:
+            values = values.reshape(2, -1)
+        beyond = any(abs(v) > bound for v in values.ravel().tolist())  # NaN > b is False
+        if beyond:
+            with pytest.raises(codec.CodecError, match='beyond the physical bound'):
+                check_bound(values, bound, 'x')
+        else:
+            assert check_bound(values, bound, 'x') is values
+
+
 @pytest.mark.ros
 def test_1e308_is_refused_and_counted_by_controller_and_plant():
     """No overflow warning anywhere; both counters grow; the loop keeps running."""
