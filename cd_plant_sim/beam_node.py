@@ -9,15 +9,18 @@ every profile topic has a subscriber; after that the plant advances one sample w
 of every beam has arrived, then publishes the positions of every beam before the profiles.
 While the answer is overdue it sends the positions again every ``RESEND_POSITIONS_S`` (as
 plant_sim does): a controller whose positions subscription matched after a sample went out
-waits for them before it answers, and would otherwise stall the lockstep. A setpoint of the
-wrong length or with NaN/Inf is refused and counted; the plant keeps waiting.
+waits for them before it answers, and would otherwise stall the lockstep. After
+``lockstep_timeout`` wall seconds (0 = wait forever; live) without a complete set, it advances
+anyway, as plant_sim does: the beams whose setpoints came are applied, the others hold their
+positions, and each held beam is counted (``held_steps`` per beam in the status). A setpoint of
+the wrong length or with NaN/Inf is refused and counted; the plant keeps waiting.
 """
 
 import argparse
 import json
 import sys
 import time
-from typing import Any, Dict, List, Optional
+from typing import Any, Dict, FrozenSet, List, Optional
 
 from cd_core import codec
 from cd_core.beams import load_beam_model, zone_positions
@@ -25,9 +28,10 @@ from cd_core.model import ModelError
 from cd_core.qos import DATA_QOS
 from cd_core.ros_main import run_node
 from cd_core.ros_params import (declare_specs, describe_specs, ParameterSpecError, ParamSpec,
-                                RejectionCounter)
+                                register_callbacks, RejectionCounter)
 from cd_plant_sim.beam_plant import BeamPlant
-from cd_plant_sim.node import RESEND_POSITIONS_S
+from cd_plant_sim.lockstep import (LOCKSTEP_TIMEOUT, LockstepTimeout, RESEND_POSITIONS_S,
+                                   START_POLL_S)
 import numpy as np
 from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray, String
@@ -48,6 +52,7 @@ PARAMETERS = (
     ParamSpec('noise_std', 0.0, 'Standard deviation of the measurement noise per bin',
               'measurement units', minimum=0.0, read_only=True),
     ParamSpec('seed', 0, 'Seed of the noise', minimum=0, read_only=True),
+    LOCKSTEP_TIMEOUT,
 )
 
 
@@ -86,6 +91,7 @@ class BeamPlantNode(Node):
         self._rejections = RejectionCounter(self.get_logger(), 'setpoint')
         self._slices = dict(zip((b.name for b in model.beams), model.beam_slices()))
         self._pending: Dict[str, np.ndarray] = {}
+        self.held_steps = dict.fromkeys(self._slices, 0)
         self._positions_pubs = {b.name: self.create_publisher(
             Float64MultiArray, f'actuator_positions/{b.name}', DATA_QOS) for b in model.beams}
         self._profile_pubs = {m.name: self.create_publisher(
@@ -97,8 +103,16 @@ class BeamPlantNode(Node):
                                      DATA_QOS)
         self._started = False
         self._published_at = time.monotonic()
-        self._start_timer = self.create_timer(0.05, self._start_when_heard)
+        self._timeout = LockstepTimeout(self, self._on_timeout)
+        self._timeout.configure(values['lockstep_timeout'], running=False)
+        register_callbacks(self, PARAMETERS, self._apply)
+        self._start_timer = self.create_timer(START_POLL_S, self._start_when_heard)
         self.create_timer(RESEND_POSITIONS_S, self._on_resend)
+
+    def _apply(self, values: Dict[str, Any], changed: FrozenSet[str]) -> None:
+        """Apply an accepted set (checked by the specs): only lockstep_timeout is live."""
+        if LOCKSTEP_TIMEOUT.name in changed:
+            self._timeout.configure(values[LOCKSTEP_TIMEOUT.name], running=self._started)
 
     def _start_when_heard(self) -> None:
         if all(p.get_subscription_count() > 0 for p in self._profile_pubs.values()):
@@ -127,15 +141,35 @@ class BeamPlantNode(Node):
             return
         self._pending[beam] = values
         if self._started and len(self._pending) == len(self._slices):
-            setpoints = np.concatenate([self._pending[b.name] for b in self.model.beams])
-            self._pending = {}
-            self.plant.step(setpoints)
-            self._publish()
+            self._advance()
+
+    def _on_timeout(self) -> None:
+        """Advance without a complete set: the beams that answered move, the others hold."""
+        if not self._started:
+            return
+        missing = sorted(set(self._slices) - set(self._pending))
+        for name in missing:
+            self.held_steps[name] += 1
+        names = ', '.join(missing)
+        self.get_logger().warning(
+            f'no setpoints of {names} within {self._timeout.timeout_s:g} s at step '
+            f'{self.plant.samples}: holding them', throttle_duration_sec=10.0)
+        self._advance()
+
+    def _advance(self) -> None:
+        """Step with the pending setpoints, each missing beam at its positions; publish."""
+        setpoints = self.plant.positions.copy()
+        for name, values in self._pending.items():
+            setpoints[self._slices[name]] = values
+        self._pending = {}
+        self.plant.step(setpoints)
+        self._publish()
 
     def _publish(self) -> None:
         self._publish_positions()
         profile = self.plant.profile()
         self._published_at = time.monotonic()
+        self._timeout.restart()  # the countdown of this sample starts now
         for meas, part in zip(self.model.measurements, self.model.measurement_slices()):
             self._profile_pubs[meas.name].publish(codec.to_msg(profile[part], 'sensor'))
         self._status_pub.publish(String(data=json.dumps(self.status())))
@@ -144,7 +178,8 @@ class BeamPlantNode(Node):
         """Return what ``beam_plant_sim/status`` publishes."""
         return {'step': self.plant.samples, 'model': self.model.name,
                 'waiting_for': sorted(set(self._slices) - set(self._pending)),
-                'rejected_setpoints': self._rejections.count}
+                'rejected_setpoints': self._rejections.count,
+                'held_steps': dict(self.held_steps)}
 
 
 def _parser() -> argparse.ArgumentParser:
