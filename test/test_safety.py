@@ -23,7 +23,7 @@ from cd_design.design import compute_design
 from cd_design.node import DesignNode
 from cd_design.node import PARAMETERS as DESIGN_PARAMETERS
 from cd_plant_sim.node import DATA_QOS, PlantSimNode
-from cd_plant_sim.node import PARAMETERS as PLANT_PARAMETERS
+from cd_plant_sim.plant_params import PARAMETERS as PLANT_PARAMETERS
 from cd_plant_sim.simulator import PlantSimulator, SimulatorConfig
 import numpy as np
 import pytest
