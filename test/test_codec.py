@@ -94,10 +94,11 @@ def test_wrong_length_message_names_the_sizes():
 
 
 def test_every_form_of_the_expected_shape_reads_a_dense_vector():
-    """A dense vector (what to_msg sends) is read alike for 650, (650,), (None,) and no shape.
+    """
+    Read a dense vector (what to_msg sends) alike for 650, (650,), (None,) and no shape.
 
-    A shape of another size or rank is refused as before, so the short path for dense
-    vectors changes no answer (reference: the layout rules in the module docstring).
+    A shape of another size or rank is refused (reference: the layout rules in the module
+    docstring).
     """
     x = np.linspace(0.0, 1.0, 650)
     msg = to_msg(x)

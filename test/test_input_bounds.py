@@ -39,9 +39,10 @@ def test_bounds_from_the_model():
 
 @pytest.mark.parametrize('bound', [5.0, 1e3, 1e200, math.inf])
 def test_check_bound_agrees_with_its_definition(bound):
-    """Refused exactly when some |value| > bound (NaN passes, Inf is refused), any shape.
+    """
+    Refuse exactly when some |value| > bound (NaN passes, Inf is refused), any shape.
 
-    Reference: the definition, value by value in Python; the fast sum-of-squares path must
+    Reference: the definition, value by value in Python; the one-reduction quick accept must
     neither accept a profile with one lane beyond the bound nor refuse one within it.
     """
     rng = np.random.default_rng(3)
