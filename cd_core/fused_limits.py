@@ -2,7 +2,7 @@
 The controller's binding-limit sample as one affine map of its mode command (a fused warm path).
 
 While the cached active set of :class:`cd_core.limits.ActuatorLimits` (``stats.active.cache``,
-:class:`cd_core.projection._Dense`: rows C, k x n, with G^-1 = (C C^T)^-1) still holds and fixes
+:class:`cd_core.polytope.Dense`: rows C, k x n, with G^-1 = (C C^T)^-1) still holds and fixes
 no zone (no box-active or held zone: bending, bend1 and average rows only), the projection of
 the request r = V c + u_perp, c the mode command, is
 
@@ -16,7 +16,7 @@ has reused the set: not for sets that change every sample), so a sample is one p
 (n + k) x r for r and the oriented multipliers, one of k x (n + r) for C^T lambda and
 (C V)^T lambda, and the checks. It holds a copy of V: (n + k) r floats.
 
-The checks are :meth:`_Dense.kkt_point`'s, one of them stricter: every oriented multiplier
+The checks are :meth:`Dense.kkt_point`'s, one of them stricter: every oriented multiplier
 >= 0 (``kkt_point`` allows -tolerance (1 + max |r|)), and x inside every limit to the same
 tolerance (range and move as min / max of x and |x - previous|, bend1, bending, average). A
 request inside every limit has some multiplier < 0 (lambda^T G lambda = lambda^T (C r - b) <= 0
@@ -31,7 +31,7 @@ import math
 from typing import Optional, Tuple
 
 from cd_core.limits import ActuatorLimits
-from cd_core.projection import _Dense
+from cd_core.polytope import Dense
 import numpy as np
 
 __all__ = ['FusedLimits']
@@ -74,13 +74,13 @@ class FusedLimits:
         self._ones, self._relative = np.ones(n), np.full(n, _MOVED)
         self._buffer = np.empty(n)  # scratch of the checks
 
-    def _fits(self, cache: _Dense) -> bool:
+    def _fits(self, cache: Dense) -> bool:
         """Return whether the cached set fixes no zone and belongs to these limits."""
         return (not cache.any_fixed and not cache.any_held and cache.key == self._key
                 and cache.held.size == self.n and cache.rows.shape[0] > 0
                 and self.limits.picketing_weight == 0.0)
 
-    def _build(self, cache: _Dense, v: np.ndarray, u_perp: np.ndarray) -> None:
+    def _build(self, cache: Dense, v: np.ndarray, u_perp: np.ndarray) -> None:
         """Stack [V; diag(s) K] and [u_perp; s k0], and diag(s) [C, C V] (s the sides)."""
         n, r = v.shape
         rows, sides = cache.rows, cache.row_sides[:, None]
@@ -150,7 +150,7 @@ class FusedLimits:
         return x, saturated, np.subtract(command, pull[n:])
 
     def _feasible(self, x: np.ndarray, previous: np.ndarray) -> bool:
-        """Return whether x meets every limit to the tolerance (projection._feasible's)."""
+        """Return whether x meets every limit to the tolerance (polytope._feasible's)."""
         limits, reduce_max = self.limits, np.maximum.reduce
         high, low = reduce_max(x), np.minimum.reduce(x)
         tol = self._tolerance * (1.0 + max(high, -low))

@@ -31,7 +31,8 @@ import math
 from typing import Callable, Dict, Optional, Tuple
 
 from cd_core.limit_report import LimitReport
-from cd_core.projection import ActiveSet, feasible, Polytope, project
+from cd_core.polytope import feasible, Polytope
+from cd_core.projection import ActiveSet, project
 import numpy as np
 
 __all__ = ['ActuatorLimits', 'bending', 'first_difference', 'LimitReport', 'ProjectionStats']

@@ -22,7 +22,7 @@ import math
 from typing import Optional, Tuple
 
 from cd_core.limits import ActuatorLimits
-from cd_core.projection import _Dense, feasible
+from cd_core.polytope import Dense, feasible
 import numpy as np
 
 __all__ = ['WarmLimits']
@@ -107,9 +107,9 @@ class WarmLimits:
             upper = np.where(held, previous, upper)
         self._lower, self._upper = lower, upper
 
-    def _kkt_point(self, cache: _Dense, r: np.ndarray,
+    def _kkt_point(self, cache: Dense, r: np.ndarray,
                    held: np.ndarray) -> Optional[np.ndarray]:
-        # _Dense.kkt_point on this request's box: its checks, its solve, the same feasibility.
+        # Dense.kkt_point on this request's box: its checks, its solve, the same feasibility.
         if r.size != self.n or cache.held.size != self.n or self._key != cache.key:
             return None
         if (cache.any_held or np.count_nonzero(held)) and not np.array_equal(held, cache.held):
@@ -120,7 +120,7 @@ class WarmLimits:
         return x if x is not None and self._feasible(x) else None
 
     def _feasible(self, x: np.ndarray) -> bool:
-        # projection.feasible on this request's box (NaN or Inf: left to report, the same x
+        # polytope.feasible on this request's box (NaN or Inf: left to report, the same x
         # and the caller's overflow guard, so what this returns is finite).
         limits = self.limits
         return feasible(x, self._lower, self._upper, self._tolerance, limits.max_bend1,

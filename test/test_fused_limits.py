@@ -15,7 +15,7 @@ from dataclasses import replace
 from cd_core import fused_limits, warm_limits
 from cd_core.fused_limits import FusedLimits
 from cd_core.limits import ActuatorLimits
-from cd_core.projection import Polytope
+from cd_core.polytope import Polytope
 from cd_core.warm_limits import WarmLimits
 import numpy as np
 import pytest

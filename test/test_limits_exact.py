@@ -8,7 +8,8 @@ no code with the limits); the non-expansiveness of a Euclidean projection onto a
 """
 
 from cd_core.limits import ActuatorLimits, bending, first_difference
-from cd_core.projection import Polytope, project
+from cd_core.polytope import Polytope
+from cd_core.projection import project
 import daqp
 import numpy as np
 import pytest

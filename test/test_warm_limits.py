@@ -5,7 +5,7 @@ When a limit bound the last sample, the SVD controller runs the cached active se
 through :class:`WarmLimits` instead of ``ActuatorLimits.report``, and ``admits`` tests first
 the limit that refused last. Neither may change a result: these tests compare with the plain
 path (a subclass of ActuatorLimits, which the controller sends through ``admits`` and
-``report`` as before), with the original ``_Dense.kkt_point`` and with an independent test of
+``report`` as before), with the original ``Dense.kkt_point`` and with an independent test of
 every limit, exactly (array_equal), and check that the warm path really ran.
 """
 
@@ -15,7 +15,7 @@ from cd_control.controller import SvdController
 from cd_core import warm_limits
 from cd_core.limits import ActuatorLimits
 from cd_core.model import load_model
-from cd_core.projection import Polytope
+from cd_core.polytope import Polytope
 from cd_core.warm_limits import WarmLimits
 from cd_design.siso import imc_mode_bank, imc_parameters
 from cd_design.svd import plant_svd
