@@ -31,12 +31,11 @@ import math
 from typing import Optional, Tuple
 
 from cd_core.limits import ActuatorLimits
-from cd_core.polytope import Dense
+from cd_core.polytope import D2, Dense
 import numpy as np
 
 __all__ = ['FusedLimits']
 
-_D2 = np.array([1.0, -2.0, 1.0])  # the second difference
 #: Relative threshold of the saturated mask (LimitReport.saturated: |x - r| > 1e-12 (1 + |r|)).
 _MOVED = 1e-12
 
@@ -172,5 +171,5 @@ class FusedLimits:
                 return False
         if not self._bending:
             return True
-        curvature = np.correlate(x, _D2, 'valid')
+        curvature = np.correlate(x, D2, 'valid')
         return bool(reduce_max(np.abs(curvature, out=curvature)) <= limits.max_bending + tol)

@@ -7,7 +7,8 @@ The active rows of an actuator constraint set are stencils of at most three neig
 C C^T of such rows is banded in the order of the starts (bandwidth <= 6): :func:`multipliers`
 solves it densely for few rows and by a banded Cholesky (scipy) for many, with the average row
 as a border. :func:`dense_constraints` builds the dense constraint matrices daqp takes, once
-per size and limits. Used by :mod:`cd_core.projection`.
+per size and limits. Used by :mod:`cd_core.polytope` (the one-face solves) and
+:mod:`cd_core.projection` (daqp's matrices).
 """
 
 from functools import lru_cache
