@@ -48,12 +48,9 @@ exact sampled plant (``generalized_plant.plant_dynamics``), the controller mappe
 (exact: the inverse of the w-plane map), is a discrete-time mu-synthesis with the exact delay
 (mu about 0.965 for the sampled loop at T = 20 s). This is the design to run on the machine.
 
-Discretization of the ``pade`` controller: ``zoh`` by default. The H-inf controller can have fast
-poles (up to ~1e6 rad/s at the optimum, a few rad/s at 1.001 gamma_opt, against pi/T = 0.16
-rad/s): ZOH maps them to z = exp(-T |p|) ~ 0, harmless, where Tustin puts them next to z = -1
-(lightly damped alternation) and pre-warping only fixes one frequency. On the paper's problem the
-sampled-loop mu was 1.33 (ZOH) against 2.84 (Tustin pre-warped at crossover); both are above 1
-because of the Pade, not of the discretization, hence ``sampled``. Times in seconds, s in rad/s.
+The discrete-time helpers (the grids, the balanced truncation, the discretization and why
+it is ``zoh`` for the ``pade`` controller, the sampled loop's poles and mu) are in
+:mod:`cd_design.dk_discrete`. Times in seconds, s in rad/s.
 """
 
 from dataclasses import dataclass, field
@@ -65,105 +62,21 @@ from cd_core.lti import Lti
 from cd_core.lti_bank import SisoBank
 from cd_core.weights import Weights
 from cd_design.dfit import DFit, fit_d_scale
-from cd_design.frequency_grid import seed_scaled_grid
+from cd_design.dk_discrete import choose_reduction, conditioned_discrete, crossover_frequency
+from cd_design.dk_discrete import design_grid, discrete_mu, discretize_controller
+from cd_design.dk_discrete import dk_frequency_grid
 from cd_design.generalized_plant import lft_response, scaled_plant
 from cd_design.generalized_plant import siso_generalized_plant
 from cd_design.hinf import hinf_synthesis
-from cd_design.method_names import DESIGN_MODELS
 from cd_design.mu import closed_loop_from_responses, fopdt_response
 from cd_design.mu import mu_upper_bound, MuUpperBound
-from cd_design.norms import closed_loop_stable, hinf_norm
+from cd_design.norms import hinf_norm
 from cd_design.realization import conditioned_realization, ConditionedRealization
-from cd_design.realization import REALIZATION_TOLERANCE
-from cd_design.sampled import closed_loop_poles, sampled_closed_loop, SampledPlant
 from cd_design.siso import scaled_mode_bank
 import control as ct
 import numpy as np
-from scipy import signal
 
-__all__ = ['DESIGN_MODELS', 'DkResult', 'design_grid', 'discrete_mode_loop', 'discrete_mu',
-           'discretize_controller', 'dk_frequency_grid', 'dk_full_order', 'dk_mode_bank',
-           'reduce_controller']
-
-
-def dk_frequency_grid(design_model: str, n_frequencies: int, sample_time_s: float,
-                      theta_s: float, tau_s: float) -> np.ndarray:
-    """
-    Return the DK grid (rad/s): the seed's, scaled to the plant (``seed_scaled_grid``).
-
-    ``pade``: 1e-4..1e2 rad/min on the paper machine; ``sampled``: 1e-4 rad/min to 0.999 of
-    the Nyquist frequency pi / T. Both follow theta, tau and T.
-    """
-    period = sample_time_s if design_model == 'sampled' else None
-    return seed_scaled_grid(theta_s, tau_s, period, n_points=n_frequencies)
-
-
-def design_grid(omega_rad_s: np.ndarray, design_model: str,
-                sample_time_s: float) -> Tuple[np.ndarray, np.ndarray]:
-    """
-    Return (omega, s) of the design model's mu curve: s = j omega, or j nu for ``sampled``.
-
-    ``sampled`` keeps omega below 0.999 of the Nyquist frequency and maps it to the w-plane
-    frequency nu = (2/T) tan(omega T / 2).
-    """
-    omega = np.asarray(omega_rad_s, dtype=float)
-    if design_model == 'pade':
-        return omega, 1j * omega
-    if design_model != 'sampled':
-        raise ValueError(f"design_model '{design_model}' is unknown (use {DESIGN_MODELS})")
-    omega = omega[omega <= 0.999 * np.pi / sample_time_s]
-    return omega, 2j / sample_time_s * np.tan(omega * sample_time_s / 2.0)
-
-
-def reduce_controller(k: Lti, order: int) -> Lti:
-    """Return the balanced truncation of a continuous K to ``order`` states (slycot ab09ad)."""
-    sys = ct.balred(ct.ss(*k.require_continuous('a controller to reduce')), int(order),
-                    method='truncate')
-    return Lti(sys.A, sys.B, sys.C, sys.D)
-
-
-def discretize_controller(k: Lti, sample_time_s: float, method: str = 'zoh',
-                          prewarp_rad_s: Optional[float] = None) -> Lti:
-    """Return the discrete K (dt = T) of a continuous K: ``zoh`` (step invariant) or ``tustin``."""
-    k.require_continuous('a controller to discretize')
-    if method == 'zoh':
-        ad, bd, cd, dd, _ = signal.cont2discrete(tuple(k), sample_time_s, method='zoh')
-    elif method == 'tustin':
-        sys = ct.c2d(ct.ss(*k), sample_time_s, method='tustin', prewarp_frequency=prewarp_rad_s)
-        ad, bd, cd, dd = sys.A, sys.B, sys.C, sys.D
-    else:
-        raise ValueError(f"discretization '{method}' is unknown (use zoh or tustin)")
-    return Lti(ad, bd, cd, dd, dt=float(sample_time_s))
-
-
-def discrete_mode_loop(kd: Lti, sigma: float, theta_s: float, tau_s: float,
-                       sample_time_s: float) -> np.ndarray:
-    """
-    Return the closed-loop poles (z) of one mode: discrete K with the exact sampled plant.
-
-    Mode i's plant is sigma_i z^-N ZOH{1/(tau s + 1)}; the poles of (sigma p, k) are those of
-    (p, sigma k), which :func:`cd_design.sampled.closed_loop_poles` assembles. ``kd`` must be a
-    discrete :class:`Lti` at ``sample_time_s`` (a continuous one is refused).
-    """
-    kd.require_discrete(sample_time_s, 'the mode controller')
-    scaled = Lti(kd.a, kd.b, sigma * kd.c, sigma * kd.d, kd.dt)
-    return closed_loop_poles(SampledPlant(theta_s, tau_s, sample_time_s), scaled)
-
-
-def discrete_mu(kd: Lti, theta_s: float, tau_s: float, weights: Weights, sample_time_s: float,
-                omega_rad_s: np.ndarray, sigma: float = 1.0) -> Tuple[np.ndarray, np.ndarray]:
-    """
-    Return (omega, mu) of the sampled loop below the Nyquist frequency (exact delay).
-
-    The sampled-loop M of :mod:`cd_design.sampled` (the weighted plants discretized whole);
-    mu does not depend on sigma (k_i = k / sigma_i), so ``kd`` / sigma is analysed at sigma = 1.
-    ``kd`` must be a discrete :class:`Lti` at ``sample_time_s``.
-    """
-    kd.require_discrete(sample_time_s, 'the controller of the sampled loop')
-    omega = np.asarray(omega_rad_s, float)
-    omega = omega[omega < np.pi / sample_time_s]
-    m = sampled_closed_loop(SampledPlant(theta_s, tau_s, sample_time_s), kd, weights, omega)
-    return omega, mu_upper_bound(m).mu
+__all__ = ['DkResult', 'dk_full_order', 'dk_mode_bank']
 
 
 @dataclass(frozen=True, eq=False)
@@ -395,13 +308,15 @@ def dk_full_order(theta_s: float, tau_s: float, weights: Weights, sample_time_s:
     best = min(run.steps, key=lambda st: st.peak)
     k, mu = best.controller, best.mu
     t0 = time.perf_counter()
-    red, red_mu = _choose_reduction(k, g, ev, reduced_order, reduction_tolerance, mu.max(),
-                                    run.flags)
+    red, red_mu = choose_reduction(k, g, lambda kr: float(ev.design(kr).mu.max()),
+                                   reduced_order, reduction_tolerance, mu.max(), run.flags)
     t_red = time.perf_counter() - t0
     method = 'tustin' if sampled else discretization
-    prewarp = _crossover(k, tau_s, omega) if (method == 'tustin' and not sampled) else None
-    cond = _conditioned(k, sample_time_s, method, prewarp, run.flags, 'discrete')
-    red_cond = _conditioned(red, sample_time_s, method, prewarp, run.flags, 'reduced_discrete')
+    tustin_pade = method == 'tustin' and not sampled
+    prewarp = crossover_frequency(k, tau_s, omega) if tustin_pade else None
+    cond = conditioned_discrete(k, sample_time_s, method, prewarp, run.flags, 'discrete')
+    red_cond = conditioned_discrete(red, sample_time_s, method, prewarp, run.flags,
+                                    'reduced_discrete')
     kd, red_d = cond.system, red_cond.system
     mu_exact, red_exact = ev.exact(k), ev.exact(red)
     return DkResult(
@@ -418,51 +333,6 @@ def dk_full_order(theta_s: float, tau_s: float, weights: Weights, sample_time_s:
         flags=tuple(run.flags),
         timings={'k_steps': run.k_times, 'd_steps': run.d_times, 'reduction': t_red,
                  'total': time.perf_counter() - t_start})
-
-
-def _conditioned(k: Lti, period: float, method: str, prewarp: Optional[float],
-                 flags: List[str], what: str) -> ConditionedRealization:
-    """Return the discretized K in a minimal balanced realization; flag a changed response."""
-    result = conditioned_realization(discretize_controller(k, period, method, prewarp))
-    if result.response_change > REALIZATION_TOLERANCE:
-        flag = (f'{what}: the conditioned realization changes the frequency response by '
-                f'{result.response_change:.3g} (relative), more than {REALIZATION_TOLERANCE:g}')
-        warnings.warn(f'dk_full_order: {flag}', RuntimeWarning, stacklevel=3)
-        flags.append(flag)
-    return result
-
-
-def _choose_reduction(k: Lti, g: ct.StateSpace, ev: _Evaluator, order: Optional[int],
-                      tolerance: float, full_peak: float,
-                      flags: List[str]) -> Tuple[Lti, float]:
-    """Return (reduced K, its design peak mu): the smallest order within the tolerance."""
-    n = k.order
-    if order is not None:
-        red = reduce_controller(k, int(order))
-        if not closed_loop_stable(g, red):
-            raise ValueError(f'dk_full_order: the requested reduced order {int(order)} (of '
-                             f'{n}) gives an unstable closed loop on the design model')
-        return red, float(ev.design(red).mu.max())
-    for q in range(1, n):
-        red = reduce_controller(k, q)
-        if closed_loop_stable(g, red):
-            peak = float(ev.design(red).mu.max())
-            if peak <= full_peak * (1.0 + tolerance):
-                return red, peak
-    flag = (f'reduced: no balanced truncation of order 1..{n - 1} has a stable loop with a '
-            f'design mu within {tolerance:g} of that of the full order; the reduced controller is '
-            f'the full order {n}')
-    warnings.warn(f'dk_full_order: {flag}', RuntimeWarning, stacklevel=3)
-    flags.append(flag)
-    return k, float(full_peak)
-
-
-def _crossover(k: Lti, tau_s: float, omega: np.ndarray) -> float:
-    """Return the first frequency (rad/s) where |L| = |p k| falls below 1."""
-    s = 1j * omega
-    loop = np.abs(k.at(s)[:, 0, 0] / (tau_s * s + 1.0))
-    below = np.flatnonzero(loop < 1.0)
-    return float(omega[below[0]]) if below.size else float(omega[-1])
 
 
 def dk_mode_bank(result: DkResult, sigma: np.ndarray, controlled: np.ndarray,

@@ -31,192 +31,33 @@ the shared scales it adds sigma_i (d2 / d1) max_omega |w_O p| to the maximum
 (``include_uncontrolled``): a full Delta_O can route a controlled mode's error through an
 uncontrolled one.
 
-Computation: g(e, d2) = min over the mode controller of sup_omega sigma_max(diag(e, d2, 1) M_1
-diag(1/e, 1/d2, 1)) is tabulated once over log e and log d2, and then for any (d1, d2) and any set
-of modes the objective is max_i g(d1 / sigma_i, d2), which makes the epsilon sweep (every possible
-set of controlled modes) nearly free. ``imc_pi``: the per-mode minimum over the IMC lambda
-(vectorized golden section in log lambda over all table points). ``hinf``: the per-mode H-inf
-optimum with constant scales (one sb10ad bisection per table point; the paper's full-order
-design), evaluated, like the seed, on its design model (3rd-order Pade): its exact-delay peak is
-far higher (``mu_exact``; the reason is in ``cd_design.dk``). sigma_max of the scaled 3 x 3
-matrices comes from the invariants of M (|m_jk|^2, squared 2 x 2 minors, |det M|^2), so a new
-scaling costs one matrix product. The returned design is then re-evaluated mode by mode at its
-scales (``FullBlockResult.mode_peaks``).
+The best shared scales come from the table g(e, d2) of :mod:`cd_design.full_block_scales` (for
+any (d1, d2) and any set of modes the objective is max_i g(d1 / sigma_i, d2)), the epsilon sweep
+is :mod:`cd_design.full_block_sweep`. The returned design is then re-evaluated mode by mode at its
+scales (:func:`shared_scale_peaks`, ``FullBlockResult.mode_peaks``): the exact delay for both
+controllers, and the 3rd-order Pade for ``hinf`` (its design model). Times in seconds, s in
+rad/s.
 """
 
 from dataclasses import dataclass, field
-from functools import cached_property
 import time
-from typing import Any, List, Optional, Tuple, Union
+from typing import List, Optional, Tuple, Union
 
 from cd_core.lti import Lti, ss_response
 from cd_core.lti_bank import SisoBank
 from cd_core.weights import Weights
-from cd_design.dfit import DFit
-from cd_design.dk import discretize_controller
+from cd_design.dk_discrete import discretize_controller
 from cd_design.frequency_grid import seed_scaled_grid
-from cd_design.generalized_plant import plant_dynamics, scaled_plant, siso_generalized_plant
-from cd_design.golden import golden_section
-from cd_design.hinf import hinf_synthesis
+from cd_design.full_block_scales import best_shared_scales, hinf_peak, imc_peaks
+from cd_design.full_block_scales import scale_table, ScaleTable
+from cd_design.generalized_plant import plant_dynamics, siso_generalized_plant
 from cd_design.mu import closed_loop_from_responses, fopdt_response
-from cd_design.sigma3 import invariants, scaled_sigma_max
 from cd_design.siso import controller_response, discretize_imc, imc_parameters
 from cd_design.tuning import lambda_search_range
 import numpy as np
-from scipy.interpolate import RegularGridInterpolator
-from scipy.optimize import minimize, minimize_scalar
+from scipy.optimize import minimize_scalar
 
-__all__ = ['CONTROLLERS', 'EpsilonSweep', 'FullBlockResult', 'ScaleTable', 'full_block_design',
-           'full_block_mode_bank', 'mu_against_epsilon', 'scale_table',
-           'shared_scale_peaks']
-
-CONTROLLERS = ('imc_pi', 'hinf')
-
-
-@dataclass(frozen=True, eq=False)
-class ScaleTable:
-    """
-    g(e, d2): the best per-mode peak for the effective scales (e = d1 / sigma_i, d2).
-
-    Attributes
-    ----------
-    log_e, log_d2 : numpy.ndarray
-        Natural-log grids, shapes (Ne,), (Nd,).
-    peak : numpy.ndarray
-        g, shape (Nd, Ne).
-    lambda_s : numpy.ndarray
-        The minimizing IMC lambda (s) per point (``imc_pi``; NaN for ``hinf``).
-    controller : str
-        ``imc_pi`` or ``hinf``.
-    w_o_p_peak : float
-        max over omega of |w_O(j omega) p(j omega)| (the uncontrolled-mode term).
-    seconds : float
-        Time to build the table.
-    theta_s, tau_s : float
-        The dynamics it was built for, seconds.
-
-    """
-
-    log_e: np.ndarray
-    log_d2: np.ndarray
-    peak: np.ndarray
-    lambda_s: np.ndarray
-    controller: str
-    w_o_p_peak: float
-    seconds: float
-    theta_s: float = 0.0
-    tau_s: float = 0.0
-
-    @cached_property
-    def _interpolator(self) -> RegularGridInterpolator:
-        return RegularGridInterpolator((self.log_d2, self.log_e), np.log(self.peak),
-                                       method='cubic' if min(self.peak.shape) > 3 else 'linear')
-
-    def __call__(self, log_e: np.ndarray, log_d2: float) -> np.ndarray:
-        """Return g at log e (any shape) and one log d2, cubic in both (clamped to the grid)."""
-        interp = self._interpolator
-        le = np.clip(np.asarray(log_e, float), self.log_e[0], self.log_e[-1])
-        ld = np.clip(float(log_d2), self.log_d2[0], self.log_d2[-1])
-        pts = np.stack([np.full(le.size, ld), le.ravel()], axis=1)
-        return np.asarray(np.exp(interp(pts)).reshape(le.shape))
-
-
-def _imc_peaks(log_lam: np.ndarray, x: np.ndarray, theta: float, tau: float, weights: Weights,
-               omega: np.ndarray) -> np.ndarray:
-    """Return sup_omega sigma_max of the scaled IMC-PI M_1 for paired (lambda_j, x_j)."""
-    s = 1j * omega
-    lam = np.exp(log_lam)[:, None]
-    k = tau / lam * (1.0 + 1.0 / (tau * s[None, :]))  # eq. (31), sigma = 1
-    m = closed_loop_from_responses(fopdt_response(theta, tau, s), k, 1.0, *weights.evaluate(s))
-    a1, a2, c3 = invariants(m)
-    return np.asarray(scaled_sigma_max(a1, a2, c3, x[:, None, :]).max(axis=1))
-
-
-def _imc_table(log_e: np.ndarray, log_d2: np.ndarray, theta: float, tau: float,
-               weights: Weights, omega: np.ndarray,
-               chunk: int = 256) -> Tuple[np.ndarray, np.ndarray]:
-    """Return (peak, lambda) over the (log_d2, log_e) grid, minimized over lambda."""
-    x = np.stack(np.meshgrid(log_e, log_d2), axis=-1).reshape(-1, 2)
-
-    def f(ll: np.ndarray) -> np.ndarray:  # ll paired with the rows of x
-        return np.concatenate([_imc_peaks(ll[j:j + chunk], x[j:j + chunk], theta, tau, weights,
-                                          omega) for j in range(0, ll.size, chunk)])
-
-    lo, hi = np.log(lambda_search_range(theta, tau, 'pi'))
-    coarse = np.linspace(lo, hi, 17)
-    best = np.stack([f(np.full(len(x), ll)) for ll in coarse], axis=1)
-    idx, step = np.argmin(best, axis=1), coarse[1] - coarse[0]
-    # The bracket of two coarse steps shrinks to 0.618^24 ~ 1e-5 of its width.
-    found = golden_section(f, np.maximum(coarse[idx] - step, lo),
-                           np.minimum(coarse[idx] + step, hi), 24)
-    shape = (log_d2.size, log_e.size)
-    return (np.minimum(found.best_f, best.min(axis=1)).reshape(shape),
-            np.exp(found.best_x).reshape(shape))
-
-
-def _hinf_peak(e: float, d2: float, g: Any, upper: float) -> Tuple[float, Lti]:
-    """Return (gamma, controller) of the sigma = 1 problem with constant scales (e, d2)."""
-    def const(v: float) -> DFit:
-        return DFit(np.array([v]), np.array([1.0]), 0.0, 0.0)
-
-    syn = hinf_synthesis(scaled_plant(g, const(e), const(d2)), upper, suboptimality=0.001)
-    return syn.gamma, syn.controller
-
-
-def scale_table(theta_s: float, tau_s: float, weights: Weights, controller: str = 'imc_pi',
-                log_e: Optional[np.ndarray] = None, log_d2: Optional[np.ndarray] = None,
-                omega_rad_s: Optional[np.ndarray] = None) -> ScaleTable:
-    """
-    Tabulate g(e, d2) (module docstring) for the IMC-PI or the H-inf mode controller.
-
-    Defaults: log e over 1e-4..1e3 (6 points per decade), log d2 over 1e-2..1e2 (4 per decade),
-    the seed's 400-point grid scaled to the plant (``frequency_grid.seed_scaled_grid``).
-    ``hinf`` uses a 3rd-order Pade.
-    """
-    start = time.perf_counter()
-    omega = (seed_scaled_grid(theta_s, tau_s) if omega_rad_s is None
-             else np.asarray(omega_rad_s, float))
-    log_e = np.log(np.logspace(-4, 3, 43)) if log_e is None else np.asarray(log_e, float)
-    log_d2 = np.log(np.logspace(-2, 2, 17)) if log_d2 is None else np.asarray(log_d2, float)
-    if controller == 'imc_pi':
-        peak, lam = _imc_table(log_e, log_d2, theta_s, tau_s, weights, omega)
-    elif controller == 'hinf':
-        g = siso_generalized_plant(theta_s, tau_s, weights)
-        peak = np.empty((log_d2.size, log_e.size))
-        upper = 10.0
-        for i, ld in enumerate(log_d2):
-            for j, le in enumerate(log_e):
-                peak[i, j] = _hinf_peak(np.exp(le), np.exp(ld), g, upper)[0]
-                upper = 1.2 * peak[i, j]
-            upper = 1.2 * peak[i, 0]
-        lam = np.full_like(peak, np.nan)
-    else:
-        raise ValueError(f"controller '{controller}' is unknown (use one of {CONTROLLERS})")
-    s = 1j * omega
-    w_o_p = float(np.max(np.abs(weights.w_o(s) / (tau_s * s + 1.0))))
-    return ScaleTable(log_e, log_d2, peak, lam, controller, w_o_p, time.perf_counter() - start,
-                      float(theta_s), float(tau_s))
-
-
-def _objective(table: ScaleTable, x: np.ndarray, sigma_c: np.ndarray, sigma_u: float) -> float:
-    """Return max_i g(d1 / sigma_i, d2) (+ the uncontrolled term) at x = (log d1, log d2)."""
-    value = float(np.max(table(x[0] - np.log(sigma_c), x[1])))
-    if sigma_u > 0:
-        value = max(value, sigma_u * np.exp(x[1] - x[0]) * table.w_o_p_peak)
-    return value
-
-
-def _best_scales(table: ScaleTable, sigma_c: np.ndarray, sigma_u: float) -> np.ndarray:
-    """Return (log d1, log d2) minimizing the shared-scale objective: grid, then Nelder-Mead."""
-    log_d1 = np.linspace(table.log_e[0] + np.log(sigma_c.min()),
-                         table.log_e[-1] + np.log(sigma_c.max()), 161)
-    grid = np.array([[_objective(table, np.array([l1, ld]), sigma_c, sigma_u) for l1 in log_d1]
-                     for ld in table.log_d2])
-    i, j = np.unravel_index(np.argmin(grid), grid.shape)
-    arg = np.array([log_d1[j], table.log_d2[i]])
-    sol = minimize(lambda x: _objective(table, x, sigma_c, sigma_u), arg, method='Nelder-Mead',
-                   options={'xatol': 1e-4, 'fatol': 1e-7})
-    return sol.x if sol.fun <= grid[i, j] else arg
+__all__ = ['FullBlockResult', 'full_block_design', 'full_block_mode_bank', 'shared_scale_peaks']
 
 
 @dataclass(frozen=True, eq=False)
@@ -337,7 +178,7 @@ def full_block_design(sigma: np.ndarray, epsilon: float, theta_s: float, tau_s: 
     sig_c = sigma[controlled]
     sig_u = float(sigma[~controlled].max()) if (include_uncontrolled and
                                                 np.any(~controlled)) else 0.0
-    x = _best_scales(table, sig_c, sig_u)
+    x = best_shared_scales(table, sig_c, sig_u)
     d1, d2 = float(np.exp(x[0])), float(np.exp(x[1]))
     lambdas = np.full(sig_c.size, np.nan)
     controllers: List[Lti] = []
@@ -350,7 +191,7 @@ def full_block_design(sigma: np.ndarray, epsilon: float, theta_s: float, tau_s: 
         g = siso_generalized_plant(theta_s, tau_s, weights)
         for i, sig in enumerate(sig_c):
             peak0 = float(table(np.log(d1 / sig), np.log(d2)))
-            _, (a, b, c, d) = _hinf_peak(d1 / sig, d2, g, 1.2 * peak0)
+            _, (a, b, c, d) = hinf_peak(d1 / sig, d2, g, 1.2 * peak0)
             controllers.append(Lti(a, b, c / sig, d / sig))
             responses[i] = ss_response(a, b, c / sig, d / sig, 1j * omega)[:, 0, 0]
     exact, worst = shared_scale_peaks(d1, d2, sig_c, responses, theta_s, tau_s, weights, omega,
@@ -370,8 +211,8 @@ def full_block_mode_bank(result: FullBlockResult, sample_time_s: float) -> SisoB
     Return the discrete bank of every mode's own controller (zero rows for uncontrolled modes).
 
     ``imc_pi``: the step-invariant IMC-PI of each mode's lambda (``siso.discretize_imc``) divided
-    by sigma_i; ``hinf``: each mode's 7-state controller by ZOH (see ``cd_design.dk``). Modes
-    in the order of ``result.sigma``.
+    by sigma_i; ``hinf``: each mode's 7-state controller by ZOH (see ``cd_design.dk_discrete``).
+    Modes in the order of ``result.sigma``.
     """
     rows = np.flatnonzero(result.controlled)
     if result.controller == 'imc_pi':
@@ -399,67 +240,11 @@ def _best_lambda(e: float, d2: float, sig: float, theta: float, tau: float, weig
     x = np.array([[np.log(e), np.log(d2)]])
     lo, hi = np.log(lambda_search_range(theta, tau, 'pi'))
     grid = np.linspace(lo, hi, 33)
-    vals = _imc_peaks(grid, np.repeat(x, grid.size, axis=0), theta, tau, weights, omega)
+    vals = imc_peaks(grid, np.repeat(x, grid.size, axis=0), theta, tau, weights, omega)
     j = int(np.argmin(vals))
-    sol = minimize_scalar(lambda ll: float(_imc_peaks(np.array([ll]), x, theta, tau, weights,
-                                                      omega)[0]),
+    sol = minimize_scalar(lambda ll: float(imc_peaks(np.array([ll]), x, theta, tau, weights,
+                                                     omega)[0]),
                           bounds=(grid[max(j - 1, 0)], grid[min(j + 1, grid.size - 1)]),
                           method='bounded', options={'xatol': 1e-6})
     lam = float(np.exp(sol.x))
     return lam, controller_response(imc_parameters('pi', lam, theta, tau), omega, sig)
-
-
-@dataclass(frozen=True, eq=False)
-class EpsilonSweep:
-    """
-    mu against epsilon: the best shared-scale mu for every possible set of controlled modes.
-
-    Entry j: epsilon[j] = sigma_(j+2) (0 for the last), which controls exactly the
-    n_controlled[j] = j + 1 largest modes; mu[j], d1[j], d2[j] from the scale table.
-    """
-
-    epsilon: np.ndarray
-    n_controlled: np.ndarray
-    mu: np.ndarray
-    d1: np.ndarray
-    d2: np.ndarray
-    sigma: np.ndarray
-    controller: str
-    include_uncontrolled: bool
-
-
-def mu_against_epsilon(sigma: np.ndarray, theta_s: float, tau_s: float, weights: Weights,
-                       controller: str = 'imc_pi', include_uncontrolled: bool = True,
-                       table: Optional[ScaleTable] = None) -> EpsilonSweep:
-    """Return the :class:`EpsilonSweep` of the singular values ``sigma`` (tool to pick epsilon)."""
-    sig = np.sort(np.asarray(sigma, dtype=float))[::-1]
-    sig = sig[sig > 0]
-    table = scale_table(theta_s, tau_s, weights, controller) if table is None else table
-    n = sig.size
-    log_d1 = np.linspace(table.log_e[0] + np.log(sig[-1]), table.log_e[-1] + np.log(sig[0]),
-                         321)
-    best = np.full(n, np.inf)
-    arg = np.zeros((n, 2))
-    for ld in table.log_d2:
-        vals = table(log_d1[:, None] - np.log(sig)[None, :], ld)  # (N1, n)
-        running = np.maximum.accumulate(vals, axis=1)             # modes 1..k controlled
-        if include_uncontrolled:
-            nxt = np.append(sig[1:], 0.0)
-            unc = nxt[None, :] * np.exp(ld - log_d1)[:, None] * table.w_o_p_peak
-            running = np.maximum(running, unc)
-        j = np.argmin(running, axis=0)
-        value = running[j, np.arange(n)]
-        better = value < best
-        best[better] = value[better]
-        arg[better] = np.stack([log_d1[j], np.full(n, ld)], axis=1)[better]
-    step = log_d1[1] - log_d1[0]
-    for k in range(n):  # refine d1 between the neighbouring grid points (d2 kept)
-        sig_next = float(sig[k + 1]) if (include_uncontrolled and k + 1 < n) else 0.0
-        sol = minimize_scalar(
-            lambda l1: _objective(table, np.array([l1, arg[k, 1]]), sig[:k + 1], sig_next),
-            bounds=(arg[k, 0] - step, arg[k, 0] + step), method='bounded',
-            options={'xatol': 1e-5})
-        if sol.fun < best[k]:
-            best[k], arg[k, 0] = sol.fun, sol.x
-    return EpsilonSweep(np.append(sig[1:], 0.0), np.arange(1, n + 1), best, np.exp(arg[:, 0]),
-                        np.exp(arg[:, 1]), sig, table.controller, include_uncontrolled)

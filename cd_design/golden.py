@@ -2,8 +2,9 @@
 Vectorized golden-section search: many independent unimodal minimizations at once.
 
 Used by the non-smooth refinement of the D-scales (:mod:`cd_design.mu`) and by the per-point
-IMC lambda of the full-block scale table (:mod:`cd_design.full_block`). Each bracket [lo, hi]
-shrinks by 0.618 per iteration, one function evaluation (vectorized over all brackets) each.
+IMC lambda of the full-block scale table (:mod:`cd_design.full_block_scales`). Each bracket
+[lo, hi] shrinks by 0.618 per iteration, one function evaluation (vectorized over all brackets)
+each.
 """
 
 from typing import Callable, NamedTuple

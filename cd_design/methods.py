@@ -16,11 +16,12 @@ from typing import Dict, Optional
 from cd_core.anti_windup import anti_windup_gains
 from cd_core.weights import Weights
 from cd_design.design import Design, InfoValue, MethodFields, read_only
-from cd_design.dk import dk_frequency_grid, dk_full_order, dk_mode_bank
+from cd_design.dk import dk_full_order, dk_mode_bank
+from cd_design.dk_discrete import dk_frequency_grid
 from cd_design.frequency_grid import seed_scaled_grid
-from cd_design.full_block import EpsilonSweep, full_block_design, full_block_mode_bank
+from cd_design.full_block import full_block_design, full_block_mode_bank
 from cd_design.full_block import FullBlockResult
-from cd_design.full_block import mu_against_epsilon
+from cd_design.full_block_sweep import EpsilonSweep, mu_against_epsilon
 from cd_design.method_names import FULL_ORDER_METHODS
 from cd_design.mu import closed_loop_from_responses, fopdt_response
 from cd_design.mu import mu_upper_bound, robust_stability_mu

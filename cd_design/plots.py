@@ -9,7 +9,7 @@ from pathlib import Path
 from typing import Optional, TYPE_CHECKING, Union
 
 if TYPE_CHECKING:  # the sweep's module loads python-control; only its type is needed here
-    from cd_design.full_block import EpsilonSweep
+    from cd_design.full_block_sweep import EpsilonSweep
 
 __all__ = ['plot_mu_against_epsilon']
 

@@ -21,8 +21,8 @@ cannot reach cond(A) <= 1e8; :func:`conditioned_realization` does three things:
 3. Returns the block-diagonal (unstable, balanced slow part, fast state) realization, D the same,
    and the measured largest relative change of the frequency response up to Nyquist.
 
-``cd_design.dk`` flags a change above :data:`REALIZATION_TOLERANCE`; the tests check that the
-sampled mu is unchanged (``test/test_design_conditioning.py``). Times in seconds.
+``cd_design.dk_discrete`` flags a change above :data:`REALIZATION_TOLERANCE`; the tests check
+that the sampled mu is unchanged (``test/test_design_conditioning.py``). Times in seconds.
 """
 
 from typing import NamedTuple, Tuple
@@ -38,7 +38,7 @@ __all__ = ['ConditionedRealization', 'conditioned_realization', 'REALIZATION_TOL
 Z_FLOOR = 1e-6
 #: Hankel singular values below this fraction of the largest are dropped (near-cancellations).
 HSV_TOL = 1e-8
-#: A larger relative change of the response is flagged by the caller (``cd_design.dk``).
+#: A larger relative change of the response is flagged by the caller (``cd_design.dk_discrete``).
 REALIZATION_TOLERANCE = 1e-3
 
 

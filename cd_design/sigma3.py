@@ -6,7 +6,7 @@ c1 = ||A||_F^2 = sum_jk |m_jk|^2 d_j^2 / d_k^2, c2 = the sum of the squared 2 x 
 (each |minor of M|^2 times a product of d^2) and c3 = |det M|^2 (independent of D). So once the
 invariants (|m_jk|^2, squared minors, |det M|^2) of M are known, a new scaling costs one matrix
 product: the D-step of mu (:mod:`cd_design.mu`, Newton on x = log d) and the shared-scale search
-of :mod:`cd_design.full_block` both use this one routine. Pure numpy, vectorized over any
+of :mod:`cd_design.full_block_scales` both use this one routine. Pure numpy, vectorized over any
 leading shape.
 """
 

@@ -21,7 +21,8 @@ from cd_core.metrics import two_sigma
 from cd_core.model import load_model
 from cd_core.weights import Weights
 from cd_design.design import compute_design
-from cd_design.dk import discretize_controller, dk_full_order
+from cd_design.dk import dk_full_order
+from cd_design.dk_discrete import discretize_controller
 from cd_design.siso import imc_mode_bank, imc_parameters, scaled_mode_bank
 from cd_plant_sim.disturbances import streak_profile
 from cd_plant_sim.simulator import PlantSimulator, SimulatorConfig

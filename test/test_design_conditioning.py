@@ -10,10 +10,11 @@ patched function) and must give its flag and a RuntimeWarning, or an error with 
 from cd_core.lti import Lti, ss_response
 from cd_core.model import load_model
 from cd_core.weights import Weights
-from cd_design import dk, hinf
+from cd_design import dk, dk_discrete, hinf
 from cd_design.design import compute_design
 from cd_design.design_files import load_design, save_design
-from cd_design.dk import discrete_mu, discretize_controller, dk_full_order
+from cd_design.dk import dk_full_order
+from cd_design.dk_discrete import discrete_mu, discretize_controller
 from cd_design.generalized_plant import siso_generalized_plant
 from cd_design.realization import conditioned_realization
 import numpy as np
@@ -128,7 +129,7 @@ def test_non_finite_bracket_is_flagged(monkeypatch):
 
 def test_changed_realization_is_flagged(monkeypatch):
     """A conditioned response that moved by more than the tolerance: flag and warning."""
-    monkeypatch.setattr(dk, 'REALIZATION_TOLERANCE', 1e-9)  # the change is about 1e-6
+    monkeypatch.setattr(dk_discrete, 'REALIZATION_TOLERANCE', 1e-9)  # the change is about 1e-6
     with pytest.warns(RuntimeWarning, match='conditioned realization'):
         result = dk_full_order(THETA_S, TAU_S, Weights(), T_S, max_steps=2)
     assert [f.split(':')[0] for f in result.flags] == ['discrete', 'reduced_discrete']
@@ -136,7 +137,7 @@ def test_changed_realization_is_flagged(monkeypatch):
 
 def test_unstable_reduced_order_is_refused_or_flagged(monkeypatch, tmp_path):
     """A requested unstable order: ValueError; none found automatically: flag and warning."""
-    monkeypatch.setattr(dk, 'closed_loop_stable', lambda g, k: False)  # only reductions ask
+    monkeypatch.setattr(dk_discrete, 'closed_loop_stable', lambda g, k: False)  # reductions only
     with pytest.raises(ValueError, match='reduced order 4'):
         dk_full_order(THETA_S, TAU_S, Weights(), T_S, max_steps=2, reduced_order=4)
     with pytest.warns(RuntimeWarning, match='no balanced truncation'):

@@ -13,7 +13,8 @@ except for the ``sampled`` design, whose loop uses the exact sampled plant.
 from cd_core.lti import Lti, ss_response
 from cd_core.weights import Weights
 from cd_design.dfit import DFit, fit_d_scale
-from cd_design.dk import discrete_mode_loop, discrete_mu, dk_full_order, dk_mode_bank
+from cd_design.dk import dk_full_order, dk_mode_bank
+from cd_design.dk_discrete import discrete_mode_loop, discrete_mu
 from cd_design.generalized_plant import lft_response, plant_dynamics, siso_generalized_plant
 from cd_design.mu import closed_loop_from_responses, mode_closed_loop, mu_upper_bound
 from cd_design.siso import controller_response, imc_parameters

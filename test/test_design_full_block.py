@@ -18,9 +18,10 @@ the optimum by about 0.1 % (mu 2.069 here, 2.066 with the default table and 400 
 
 from cd_core.model import load_model, model_from_dict
 from cd_core.weights import Weights
-from cd_design.dk import discrete_mode_loop
+from cd_design.dk_discrete import discrete_mode_loop
 from cd_design.full_block import full_block_design, full_block_mode_bank
-from cd_design.full_block import mu_against_epsilon, scale_table
+from cd_design.full_block_scales import scale_table
+from cd_design.full_block_sweep import mu_against_epsilon
 from cd_design.generalized_plant import generalized_plant, lft_response
 from cd_design.generalized_plant import siso_generalized_plant
 from cd_design.mimo_benchmark import mimo_hinf

@@ -27,7 +27,9 @@ STRICT = ['cd_control/limit_paths.py',
           'cd_core/warm_limits.py', 'cd_core/weights.py',
           'cd_design/design.py', 'cd_design/design_files.py', 'cd_design/design_types.py',
           'cd_design/dfit.py',
-          'cd_design/dk.py', 'cd_design/full_block.py', 'cd_design/generalized_plant.py',
+          'cd_design/dk.py', 'cd_design/dk_discrete.py', 'cd_design/full_block.py',
+          'cd_design/full_block_scales.py', 'cd_design/full_block_sweep.py',
+          'cd_design/generalized_plant.py',
           'cd_design/frequency_grid.py', 'cd_design/golden.py', 'cd_design/hinf.py',
           'cd_design/method_names.py',
           'cd_design/methods.py', 'cd_design/mimo_benchmark.py', 'cd_design/mu.py',
@@ -77,7 +79,7 @@ def test_continuous_system_is_refused_where_a_discrete_one_is_meant():
     from cd_core.lti import Lti
     from cd_core.lti_bank import SisoBank
     from cd_core.weights import Weights
-    from cd_design.dk import discrete_mode_loop, discrete_mu, discretize_controller
+    from cd_design.dk_discrete import discrete_mode_loop, discrete_mu, discretize_controller
     from cd_design.generalized_plant import tustin_to_continuous
     import numpy as np
 
