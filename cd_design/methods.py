@@ -3,7 +3,8 @@ The full-order design methods of :func:`cd_design.design.compute_design`, seed s
 
 ``dk_full_order`` (:mod:`cd_design.dk`): one SISO DK-iteration for sigma = 1, every mode
 k_i = k / sigma_i (Theorem 5, eq. 25). ``full_block`` (:mod:`cd_design.full_block`): shared
-constant scales (d1, d2) and an IMC-PI lambda per mode, plus the mu-against-epsilon sweep.
+constant scales (d1, d2) and an IMC-PI lambda per mode, plus the mu-against-epsilon sweep
+(:mod:`cd_design.full_block_sweep`).
 
 Each function returns the :class:`cd_design.design.MethodFields` of its method: the mode bank,
 the mu curves and D-scales, ``lambda_s`` and ``lambda_rs_limit_s`` (NaN: neither method has a
