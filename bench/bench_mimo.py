@@ -37,7 +37,8 @@ if str(ROOT) not in sys.path:
 
 from cd_core.model import load_model, model_from_dict  # noqa: E402
 from cd_core.weights import Weights  # noqa: E402
-from cd_design.dk import dk_full_order, dk_mode_bank, siso_generalized_plant  # noqa: E402
+from cd_design.dk import dk_full_order, dk_mode_bank  # noqa: E402
+from cd_design.generalized_plant import siso_generalized_plant  # noqa: E402
 from cd_design.mimo_benchmark import mimo_hinf, mode_mu  # noqa: E402
 from cd_design.mu import default_frequency_grid  # noqa: E402
 from cd_design.svd import plant_svd  # noqa: E402

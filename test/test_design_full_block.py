@@ -1,7 +1,8 @@
 """
 Full-block uncertainty (section 5.4) and the full-MIMO reference plant (45).
 
-Modules: cd_design.full_block (Theorem 1, Corollary 5: scales shared by all modes) and
+Modules: cd_design.full_block (Theorem 1, Corollary 5: scales shared by all modes), its scale
+table cd_design.full_block_scales, the sweep cd_design.full_block_sweep, and
 cd_design.mimo_benchmark.
 
 Reference values: the seed reports d1 = 0.15, d2 = 1, mu = 0.99 for tau_p = 8 min (section 5.4);
