@@ -10,7 +10,9 @@ Run as ``python bench/bench_controller.py [--quick] [--part compute|latency]`` (
    Three loads: the closed loop on the simulator after settling with a bending limit that
    binds nowhere (5) and with one that binds at every sample (0.2: the Dykstra projection
    runs), and independent random profiles. The same closed loop also times float32 products
-   and the setpoints' relative error against float64.
+   and the setpoints' relative error against float64, and the update with U^T e factored
+   through the sparse interaction matrix (cd_core.mode_projection; as svd_controller runs it
+   where it pays: at 10,000 x 1,000, not at 650 x 130) with its deviation from the dense one.
 2. End-to-end latency profile -> actuator_setpoints through DDS between two processes: this
    process publishes a profile and times the answer; the other runs either the svd_controller
    node (with an offline design file) or a bare relay node that answers each profile with an
@@ -67,9 +69,9 @@ def percentile(values, q):
     return float(np.percentile(np.asarray(values), q))
 
 
-def _controller(design, limits=LIMITS, product_dtype='float64'):
+def _controller(design, limits=LIMITS, product_dtype='float64', interaction=None):
     return SvdController(design.u, design.v, design.new_mode_bank(), design.controlled, limits,
-                         product_dtype=product_dtype)
+                         product_dtype=product_dtype, interaction=interaction)
 
 
 def _timed(func, *args):
@@ -93,12 +95,14 @@ def closed_loop_compute(model, design, limits, settle: int, samples: int) -> dic
     # Each its own limits (warm start and counters); the table reports the float64 ones.
     c64, c32 = _controller(design, limits), _controller(design, dataclasses.replace(limits),
                                                         'float32')
-    for controller in (c64, c32):
+    cfac = _controller(design, dataclasses.replace(limits),
+                       interaction=model.interaction_matrix())
+    for controller in (c64, c32, cfac):
         controller.start(sim.actuator_positions)
     u, v = design.u, design.v
     u32, v32 = u.astype(np.float32), v.astype(np.float32)
-    times = {key: [] for key in ('bare', 'update', 'bare32', 'update32')}
-    bound, errors = 0, []
+    times = {key: [] for key in ('bare', 'update', 'bare32', 'update32', 'update_factored')}
+    bound, errors, deviations = 0, [], []
     for k in range(settle + samples):
         profile = sim.profile()
         e32 = profile.astype(np.float32)
@@ -106,19 +110,22 @@ def closed_loop_compute(model, design, limits, settle: int, samples: int) -> dic
         t_update, step = _timed(c64.update, profile)
         t_bare32, _ = _timed(lambda e: v32 @ (u32.T @ e), e32)
         t_update32, step32 = _timed(c32.update, profile)
+        t_factored, step_factored = _timed(cfac.update, profile)
         sim.step(step.setpoints)
         if k < settle:
             continue
-        for key, value in zip(times, (t_bare, t_update, t_bare32, t_update32)):
+        for key, value in zip(times, (t_bare, t_update, t_bare32, t_update32, t_factored)):
             times[key].append(value)
         bound += bool(np.any(step.saturated))
-        errors.append(np.linalg.norm(step32.setpoints - step.setpoints)
-                      / max(np.linalg.norm(step.setpoints), 1e-300))
+        scale = max(np.linalg.norm(step.setpoints), 1e-300)
+        errors.append(np.linalg.norm(step32.setpoints - step.setpoints) / scale)
+        deviations.append(np.linalg.norm(step_factored.setpoints - step.setpoints) / scale)
     row = {key: statistics.median(value) * 1e6 for key, value in times.items()}
     row.update(size=f'{model.n_lanes} x {model.n_actuators}', bound=bound / samples,
                max_bending=limits.max_bending,
                ratio=row['update'] / row['bare'], ratio32=row['update32'] / row['bare'],
-               max_rel_error32=float(np.max(errors)))
+               max_rel_error32=float(np.max(errors)), max_rel_factored=float(np.max(deviations)),
+               factored=cfac.mode_projection.factored)
     return row
 
 
@@ -236,8 +243,9 @@ def compute_part(models, quick: bool, designs: dict, products_us: dict) -> None:
     print('### Compute per sample, closed loop on the simulator after settling (median, us)\n')
     print('| size | max_bending | update | U^T e + V v | ratio | samples a limit bound | '
           'float32 products | update with float32 products | '
-          'max rel. error of float32 setpoints | projections by daqp / failed |')
-    print('| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |')
+          'max rel. error of float32 setpoints | projections by daqp / failed | '
+          'update with factored U^T e (max rel. deviation) |')
+    print('| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |')
     for model in models:
         for bending in (LOOSE_BENDING, LIMITS.max_bending):
             limits = dataclasses.replace(LIMITS, max_bending=bending)
@@ -247,7 +255,9 @@ def compute_part(models, quick: bool, designs: dict, products_us: dict) -> None:
             print(f"| {row['size']} | {bending:g} | {row['update']:.0f} | {row['bare']:.0f} | "
                   f"{row['ratio']:.2f} | {100 * row['bound']:.0f} % | {row['bare32']:.0f} | "
                   f"{row['update32']:.0f} | {row['max_rel_error32']:.1e} | "
-                  f'{limits.stats.by_daqp} / {limits.stats.failed} |', flush=True)
+                  f'{limits.stats.by_daqp} / {limits.stats.failed} | ' + (
+                      f"{row['update_factored']:.0f} ({row['max_rel_factored']:.0e})"
+                      if row['factored'] else 'dense: not sparse enough') + ' |', flush=True)
     print('\n### Compute per sample, independent random profiles: bending binds (median, us)\n')
     print('| size | update | U^T e + V v | ratio | samples a limit bound |')
     print('| --- | --- | --- | --- | --- |')

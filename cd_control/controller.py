@@ -43,6 +43,7 @@ from cd_control.limit_paths import LimitPaths
 from cd_core.anti_windup import checked_gains
 from cd_core.limits import ActuatorLimits
 from cd_core.lti_bank import SisoBank
+from cd_core.mode_projection import ModeProjection
 import numpy as np
 
 __all__ = ['ControlStep', 'SvdController']
@@ -100,13 +101,18 @@ class SvdController:
         U^T e and V v (mode states, limits and setpoints stay float64). float32 halves the
         memory traffic of the products; ``bench/bench_controller.py`` measures what it costs
         in accuracy.
+    interaction : numpy.ndarray, optional
+        The interaction matrix P_CD (m x n) of which U and V are the SVD: U^T e then runs as
+        S^-1 V^T (P_CD^T e) through its sparse form where that reads far fewer bytes (see
+        :mod:`cd_core.mode_projection`; ``mode_projection.reason`` says why not otherwise).
 
     """
 
     def __init__(self, u_matrix: np.ndarray, v_matrix: np.ndarray, modes: SisoBank,
                  controlled: np.ndarray, limits: ActuatorLimits = ActuatorLimits(),
                  anti_windup: bool = True, max_missing_fraction: float = 0.25,
-                 product_dtype: str = 'float64') -> None:
+                 product_dtype: str = 'float64',
+                 interaction: Optional[np.ndarray] = None) -> None:
         self.u_matrix = np.asarray(u_matrix, dtype=float)
         self.v_matrix = np.asarray(v_matrix, dtype=float)
         if product_dtype not in ('float64', 'float32'):
@@ -114,6 +120,7 @@ class SvdController:
                              f'{product_dtype!r}')
         self._u_product = self.u_matrix.astype(product_dtype, copy=False)
         self._v_product = self.v_matrix.astype(product_dtype, copy=False)
+        self._interaction = interaction
         m, r = self.u_matrix.shape
         n = self.v_matrix.shape[0]
         if self.v_matrix.shape != (n, r):
@@ -138,6 +145,8 @@ class SvdController:
         # V^T (setpoints - u_perp), kept from the last sample instead of recomputed.
         self._realized_modes = np.zeros(r)
         self._lane_error = np.zeros(m, product_dtype)  # preallocated: target - profile
+        #: U^T e, factored through the sparse interaction matrix where that pays.
+        self.mode_projection = ModeProjection(self._u_product, self.v_matrix, interaction)
         #: Zones off control: their setpoints stay where they are (see set_decoupling).
         self.held = np.zeros(n, dtype=bool)
 
@@ -251,6 +260,7 @@ class SvdController:
         dtype = self._u_product.dtype
         self._u_product = u_matrix.astype(dtype, copy=False)
         self._v_product = v_matrix.astype(dtype, copy=False)
+        self.mode_projection = ModeProjection(self._u_product, v_matrix, self._interaction)
         self._controlled = np.asarray(controlled, dtype=bool).copy()
         self.held = held.copy()
         r = u_matrix.shape[1]
@@ -311,8 +321,7 @@ class SvdController:
             if n_missing > self.max_missing_fraction * self.n_lanes:
                 return self.hold(f'{n_missing} of {self.n_lanes} lanes missing', n_missing)
             lane_error[missing] = 0.0
-        return self._act((self._u_product.T @ lane_error).astype(float, copy=False),
-                         n_missing)
+        return self._act(self.mode_projection(lane_error), n_missing)
 
     def _act(self, error: np.ndarray, n_missing: int) -> ControlStep:
         """Run the mode controllers on a mode error, apply the limits, advance the modes."""

@@ -135,7 +135,8 @@ class DesignTaking:
             controller = SvdController(
                 running.u, running.v, self._bank(), running.controlled(self._values['epsilon']),
                 limits_of(self._values), max_missing_fraction=self._values['max_missing_fraction'],
-                product_dtype=self._values['product_precision'])
+                product_dtype=self._values['product_precision'],
+                interaction=self.model.interaction_matrix())
             controller.held = off_mask(zones, self.model.n_actuators)
         except (DesignRejected, ValueError) as err:
             self._restore(*old)

@@ -19,7 +19,7 @@ ROOT = Path(__file__).resolve().parent.parent
 STRICT = ['cd_control/limit_paths.py',
           'cd_core/anti_windup.py', 'cd_core/beam_limits.py', 'cd_core/beam_model.py',
           'cd_core/beams.py', 'cd_core/codec.py', 'cd_core/limits.py', 'cd_core/polytope.py',
-          'cd_core/projection.py',
+          'cd_core/projection.py', 'cd_core/mode_projection.py',
           'cd_core/stencil_rows.py', 'cd_core/lti.py',
           'cd_core/limit_report.py', 'cd_core/fused_limits.py', 'cd_core/lti_bank.py',
           'cd_core/health.py', 'cd_core/input_bounds.py', 'cd_core/mdcd.py',
