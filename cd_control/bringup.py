@@ -49,7 +49,8 @@ from cd_control.supervise import Child, exit_reason, program_command, stop_child
 from cd_core.lifecycle import LifecycleDriver
 from cd_design.node import DesignNode
 from cd_plant_sim.managed import ManagedPlantSimNode
-from cd_plant_sim.node import MODES, PlantSimNode
+from cd_plant_sim.node import PlantSimNode
+from cd_plant_sim.plant_params import MODES
 import rclpy
 from rclpy.context import Context
 from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor

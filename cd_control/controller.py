@@ -120,7 +120,6 @@ class SvdController:
                              f'{product_dtype!r}')
         self._u_product = self.u_matrix.astype(product_dtype, copy=False)
         self._v_product = self.v_matrix.astype(product_dtype, copy=False)
-        self._interaction = interaction
         m, r = self.u_matrix.shape
         n = self.v_matrix.shape[0]
         if self.v_matrix.shape != (n, r):
@@ -260,7 +259,8 @@ class SvdController:
         dtype = self._u_product.dtype
         self._u_product = u_matrix.astype(dtype, copy=False)
         self._v_product = v_matrix.astype(dtype, copy=False)
-        self.mode_projection = ModeProjection(self._u_product, v_matrix, self._interaction)
+        self.mode_projection = ModeProjection(self._u_product, v_matrix,
+                                              self.mode_projection.interaction)
         self._controlled = np.asarray(controlled, dtype=bool).copy()
         self.held = held.copy()
         r = u_matrix.shape[1]

@@ -69,11 +69,6 @@ def controller_status(node: Any) -> Dict[str, Any]:
         'stuck_zones': [int(z) for z in np.flatnonzero(node.detector.flagged)],
         'design_hash': None if node.design is None else node.design.design_hash,
         'samples': node.samples,
-        'mode_products': None if node.controller is None else
-        _mode_products(node.controller.mode_projection),
+        'mode_products': None if node.controller is None
+        else node.controller.mode_projection.summary,
     }
-
-
-def _mode_products(projection: Any) -> str:
-    """Return 'factored' or 'dense (why)': how the node computes U^T e."""
-    return 'factored' if projection.factored else f'dense ({projection.reason})'

@@ -51,6 +51,8 @@ class ModeProjection:
     def __init__(self, u_matrix: np.ndarray, v_matrix: np.ndarray,
                  interaction: Optional[np.ndarray] = None) -> None:
         self._u = u_matrix
+        #: The P_CD given (None: dense by request), kept for new U and V of the same machine.
+        self.interaction = interaction
         # (P_CD^T as CSR, S^-1 V^T) when factored.
         self._factors: Optional[Tuple[Any, np.ndarray]] = None
         #: Why the product is dense ('' when factored).
@@ -60,6 +62,11 @@ class ModeProjection:
     def factored(self) -> bool:
         """Return whether U^T e runs as S^-1 V^T (P_CD^T e)."""
         return self._factors is not None
+
+    @property
+    def summary(self) -> str:
+        """Return 'factored' or 'dense (why)', as ``controller/status`` reports it."""
+        return 'factored' if self.factored else f'dense ({self.reason})'
 
     def _factor(self, v_matrix: np.ndarray, interaction: Optional[np.ndarray]) -> str:
         """Set up the factored form if it pays and is right; return why not ('' if it is)."""

@@ -48,16 +48,15 @@ from cd_core.ros_main import node_for_model, run_node
 from cd_core.ros_params import (declare_specs, describe_specs, ParameterSpecError,
                                 register_callbacks, RejectionCounter)
 from cd_plant_sim.lockstep import LockstepTimeout, RESEND_POSITIONS_S, START_POLL_S
-from cd_plant_sim.plant_params import (build_simulator, MODES, PARAMETERS, simulator_config,
-                                       TIMING, timing_problem)
+from cd_plant_sim.plant_params import (build_simulator, PARAMETERS, simulator_config, TIMING,
+                                       timing_problem)
 from cd_plant_sim.simulator import PlantSimulator, SimulatorError
 import numpy as np
 from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray, String
 from std_srvs.srv import Trigger
 
-# MODES, PARAMETERS and simulator_config live in cd_plant_sim.plant_params; re-exported here.
-__all__ = ['MODES', 'PARAMETERS', 'PlantSimNode', 'main', 'simulator_config']
+__all__ = ['PlantSimNode', 'main']
 
 NODE_NAME = 'plant_sim'
 

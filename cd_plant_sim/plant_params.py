@@ -6,8 +6,7 @@ Pure of the node itself: the :class:`~cd_core.ros_params.ParamSpec` list of plan
 translation of a set of parameter values into a
 :class:`~cd_plant_sim.simulator.SimulatorConfig` and a simulator (:func:`simulator_config`,
 :func:`build_simulator`). :mod:`cd_plant_sim.node` declares and applies them; tests and tools
-that only need the specs or the configuration import them from here (or from the node module,
-which re-exports them).
+that only need the specs or the configuration import them from here.
 """
 
 from typing import Any, Dict, Optional

@@ -34,8 +34,8 @@ from cd_design.design import compute_design
 from cd_design.design_files import DesignFileError, load_design, save_design
 from cd_design.node import design_params, DesignNode, summary_message
 from cd_design.node import PARAMETERS as DESIGN_PARAMETERS
-from cd_plant_sim.node import DATA_QOS, PlantSimNode, simulator_config
-from cd_plant_sim.plant_params import PARAMETERS as PLANT_PARAMETERS
+from cd_plant_sim.node import DATA_QOS, PlantSimNode
+from cd_plant_sim.plant_params import PARAMETERS as PLANT_PARAMETERS, simulator_config
 from cd_plant_sim.simulator import PlantSimulator, SimulatorConfig
 from hypothesis import given, HealthCheck, settings, strategies as st
 from hypothesis.extra.numpy import arrays

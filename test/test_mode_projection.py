@@ -156,3 +156,32 @@ def test_svd_controller_reports_how_it_computes_the_mode_error(tmp_path, medium)
             rclpy.try_shutdown(context=context)
     assert found['paper_machine'].startswith('dense (the sparse form would read 0.37')
     assert found['medium_2000x200'] == 'factored'
+
+
+def test_zones_taken_off_control_keep_the_controller_factored(medium):
+    """set_decoupling to the SVD without four zones: still factored, the dense setpoints."""
+    model, g, svd = medium
+    held = np.zeros(200, dtype=bool)
+    held[[0, 57, 58, 199]] = True
+    reduced = plant_svd(g[:, ~held])
+    v = np.zeros((200, reduced.v.shape[1]))
+    v[~held] = reduced.v
+    params = imc_parameters('pi', 495.6, model.theta_s, model.tau_s)
+    sim = PlantSimulator(model, SimulatorConfig(noise_std=0.005, seed=3))
+    controllers = []
+    for interaction in (None, g):
+        bank = imc_mode_bank(params, svd.sigma, svd.controlled(0.12), 20.0)
+        c = SvdController(svd.u, svd.v, bank, svd.controlled(0.12), interaction=interaction)
+        c.start(sim.actuator_positions)
+        reduced_bank = imc_mode_bank(params, reduced.sigma, reduced.controlled(0.12), 20.0)
+        c.set_decoupling(reduced.u, v, reduced_bank, reduced.controlled(0.12), held)
+        controllers.append(c)
+    dense, factored = controllers
+    assert factored.mode_projection.summary == 'factored'
+    assert dense.mode_projection.summary == 'dense (no interaction matrix given)'
+    for _ in range(20):
+        profile = sim.profile()
+        step, other = dense.update(profile), factored.update(profile)
+        np.testing.assert_allclose(other.setpoints, step.setpoints, rtol=0,
+                                   atol=1e-10 * np.max(np.abs(step.setpoints)))
+        sim.step(step.setpoints)
