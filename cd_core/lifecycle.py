@@ -16,9 +16,10 @@ what each state means through three hooks:
 ``finalized``). A hook that raises fails the transition (the reason is logged).
 """
 
+import time
 from typing import Any, List, Optional, Sequence, Tuple, Type
 
-from lifecycle_msgs.srv import ChangeState
+from lifecycle_msgs.srv import ChangeState, GetState
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.node import Node
 from rclpy.task import Future
@@ -28,6 +29,8 @@ __all__ = ['LIFECYCLE_STATES', 'LifecycleDriver', 'ManagedMixin', 'TRANSITIONS',
 
 LIFECYCLE_STATES = ('unconfigured', 'inactive', 'active', 'finalized')
 TRANSITIONS = ('configure', 'activate', 'deactivate', 'cleanup', 'shutdown')
+#: Wall seconds a driver waits for a lifecycle service's reply before asking the node's state.
+RESPONSE_TIMEOUT_S = 5.0
 
 
 class ManagedMixin:
@@ -123,6 +126,10 @@ class LifecycleDriver:
     Asynchronous: :meth:`poll` (called from a timer of ``node``) sends the next request once
     the previous answered, so the driver never blocks an executor. The order of ``targets``
     is the activation order (svd_controller before plant_sim: the first profile is answered).
+    A reply can be lost (DDS drops a service response whose reader it has not matched yet:
+    'failed to send response (timeout)'); a request unanswered after ``response_timeout_s``
+    is followed by a ``get_state`` query, and the step counts as done when the node is in the
+    transition's goal state, else the transition is asked again.
 
     Parameters
     ----------
@@ -132,38 +139,84 @@ class LifecycleDriver:
         Node names, relative to ``node``'s namespace.
     period_s : float
         Wall period of the polling timer.
+    response_timeout_s : float
+        Wall seconds to wait for a reply before asking the node's state.
 
     """
 
-    def __init__(self, node: Node, targets: Sequence[str], period_s: float = 0.05) -> None:
+    #: The state each transition leads to.
+    GOAL = {'configure': 'inactive', 'activate': 'active'}
+
+    def __init__(self, node: Node, targets: Sequence[str], period_s: float = 0.05,
+                 response_timeout_s: float = RESPONSE_TIMEOUT_S) -> None:
         self._node = node
         self._steps: List[Tuple[str, str]] = [(t, 'configure') for t in targets] + \
             [(t, 'activate') for t in targets]
         self._clients = {t: node.create_client(ChangeState, f'{t}/change_state')
                          for t in targets}
+        self._state_clients = {t: node.create_client(GetState, f'{t}/get_state')
+                               for t in targets}
         self._pending: Optional[Future] = None
+        self._asking_state = False  # the pending request is a get_state query
+        self._sent_at = 0.0
+        self._timeout_s = float(response_timeout_s)
+        #: Replies that did not come in time (each followed by a get_state query).
+        self.lost_replies = 0
         self.done = False
         self.failure: Optional[str] = None
         self._timer = node.create_timer(period_s, self.poll)
 
     def poll(self) -> None:
-        """Send the next transition request, or take the answer of the last one."""
+        """Send the next request, take the answer of the last one, or ask after a lost one."""
         if self.done or self.failure:
             return
         if self._pending is not None:
             if not self._pending.done():
+                if time.monotonic() - self._sent_at >= self._timeout_s:
+                    self._give_up_on_reply()
                 return
-            target, label = self._steps.pop(0)
-            result = self._pending.result()
-            self._pending = None
-            if result is None or not result.success:
-                self.failure = f'{target}: lifecycle transition {label} failed'
+            self._take_answer()
+            if self._pending is not None or self.failure:
                 return
-            self._node.get_logger().info(f'{target}: {label} done')
         if not self._steps:
             self.done = True
             self._node.destroy_timer(self._timer)
             return
         target, label = self._steps[0]
         if self._clients[target].service_is_ready():
-            self._pending = self._clients[target].call_async(change_state_request(label))
+            self._send(self._clients[target], change_state_request(label), asking_state=False)
+
+    def _send(self, client: Any, request: Any, asking_state: bool) -> None:
+        self._pending = client.call_async(request)
+        self._asking_state, self._sent_at = asking_state, time.monotonic()
+
+    def _give_up_on_reply(self) -> None:
+        """Forget an unanswered request and ask the target's state instead."""
+        target, _ = self._steps[0]
+        client = self._state_clients[target] if self._asking_state else self._clients[target]
+        client.remove_pending_request(self._pending)
+        self._pending = None
+        self.lost_replies += 1
+        self._node.get_logger().warning(f'{target}: no reply within {self._timeout_s:g} s; '
+                                        'asking its state')
+        self._send(self._state_clients[target], GetState.Request(), asking_state=True)
+
+    def _take_answer(self) -> None:
+        """Take the answer of a transition or of a state query; step on, or ask again."""
+        target, label = self._steps[0]
+        result, asked_state = self._pending.result(), self._asking_state
+        self._pending = None
+        if asked_state:
+            if result is not None and result.current_state.label == self.GOAL[label]:
+                self._finish_step()
+            # else not there yet: poll sends the transition again
+            return
+        if result is None or not result.success:
+            self._steps.pop(0)
+            self.failure = f'{target}: lifecycle transition {label} failed'
+            return
+        self._finish_step()
+
+    def _finish_step(self) -> None:
+        target, label = self._steps.pop(0)
+        self._node.get_logger().info(f'{target}: {label} done')

@@ -17,7 +17,7 @@ import sys
 from cd_control import bringup
 from cd_control.managed_controller import ManagedSvdControllerNode
 from cd_core import codec
-from cd_core.lifecycle import change_state_request
+from cd_core.lifecycle import change_state_request, LifecycleDriver
 from cd_design.node import DesignNode
 from cd_plant_sim.managed import ManagedPlantSimNode
 from cd_plant_sim.node import DATA_QOS
@@ -106,6 +106,36 @@ def test_managed_nodes_through_the_lifecycle_services():
         assert len(setpoints) == sent
         assert plant_lc.request('shutdown') and controller_lc.request('shutdown')
         assert plant_lc.state() == 'finalized' == controller_lc.state()
+    finally:
+        world.close()
+
+
+def test_driver_asks_the_state_after_a_lost_reply():
+    """
+    A configure whose reply never comes (DDS lost it) is found done by get_state; on to active.
+
+    CI once saw svd_controller's 'failed to send response (timeout)' and bringup waiting for the
+    reply for good. Here the driver's first change_state call is sent but its future is replaced
+    by one that never completes, as a lost reply looks to the client.
+    """
+    world = RosHarness()
+    try:
+        plant = world.add(ManagedPlantSimNode(context=world.context))
+        driver = LifecycleDriver(world.probe, ['plant_sim'], response_timeout_s=0.5)
+        client = driver._clients['plant_sim']
+        real_call, lost = client.call_async, []
+
+        def call_losing_the_first_reply(request):
+            future = real_call(request)
+            if lost:
+                return future
+            lost.append(future)
+            return Future()  # the reply is lost: this future never completes
+        client.call_async = call_losing_the_first_reply
+        world.spin_until(lambda: driver.done or driver.failure is not None, timeout_s=30.0)
+        assert driver.failure is None and driver.lost_replies == 1
+        assert plant.lifecycle == 'active'
+        assert Lifecycle(world, 'plant_sim').state() == 'active'
     finally:
         world.close()
 
