@@ -66,14 +66,20 @@ def test_factored_equals_the_dense_product(medium):
                                    atol=1e-12 * np.max(np.abs(dense)))
 
 
+def without_zones(g):
+    """Return (held, the SVD of P_CD without four zones' columns, its V with their rows zero)."""
+    held = np.zeros(g.shape[1], dtype=bool)
+    held[[0, 57, 58, g.shape[1] - 1]] = True
+    reduced = plant_svd(g[:, ~held])
+    v = np.zeros((g.shape[1], reduced.v.shape[1]))
+    v[~held] = reduced.v
+    return held, reduced, v
+
+
 def test_zones_off_control_keep_the_factorization(medium):
     """V with zero rows for held zones (the SVD of P_CD without their columns) still factors."""
     _, g, _ = medium
-    held = np.zeros(200, dtype=bool)
-    held[[0, 57, 58, 199]] = True
-    reduced = plant_svd(g[:, ~held])
-    v = np.zeros((200, reduced.v.shape[1]))
-    v[~held] = reduced.v
+    _, reduced, v = without_zones(g)
     projection = ModeProjection(np.asarray(reduced.u), v, g)
     assert projection.factored
     e = np.random.default_rng(6).standard_normal(2000)
@@ -161,11 +167,7 @@ def test_svd_controller_reports_how_it_computes_the_mode_error(tmp_path, medium)
 def test_zones_taken_off_control_keep_the_controller_factored(medium):
     """set_decoupling to the SVD without four zones: still factored, the dense setpoints."""
     model, g, svd = medium
-    held = np.zeros(200, dtype=bool)
-    held[[0, 57, 58, 199]] = True
-    reduced = plant_svd(g[:, ~held])
-    v = np.zeros((200, reduced.v.shape[1]))
-    v[~held] = reduced.v
+    held, reduced, v = without_zones(g)
     params = imc_parameters('pi', 495.6, model.theta_s, model.tau_s)
     sim = PlantSimulator(model, SimulatorConfig(noise_std=0.005, seed=3))
     controllers = []
