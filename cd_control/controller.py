@@ -76,6 +76,17 @@ class ControlStep:
     missing_lanes: int
 
 
+def _acted(setpoints: np.ndarray, saturated: np.ndarray, missing: int) -> ControlStep:
+    """Return the ControlStep of a sample that acted (the frozen __init__ at a third its cost)."""
+    step = _NEW(ControlStep)
+    step.__dict__.update(setpoints=setpoints, saturated=saturated, held=False, reason='',
+                         missing_lanes=missing)
+    return step
+
+
+_NEW = object.__new__
+
+
 class SvdController:
     """
     SVD controller with per-mode SISO controllers, bumpless switching and anti-windup.
@@ -134,8 +145,7 @@ class SvdController:
         self.max_missing_fraction = float(max_missing_fraction)
         self.target = np.zeros(m)
         self._modes = self._check_modes(modes, controlled)
-        self._controlled = np.asarray(controlled, dtype=bool).copy()
-        self._aw_gains = checked_gains(self._modes)
+        self._set_controlled(controlled, checked_gains(self._modes))
         self._offset = np.zeros(r)
         self._anchor_pending = np.zeros(r, dtype=bool)
         self._any_pending = False
@@ -184,6 +194,13 @@ class SvdController:
                 raise ValueError(f'mode controllers have non-finite {name.upper()}')
         return modes
 
+    def _set_controlled(self, controlled: np.ndarray, gains: np.ndarray) -> None:
+        """Set the controlled mask and what a sample needs of it, with the modes' gains L."""
+        self._controlled = on = np.asarray(controlled, dtype=bool).copy()
+        self._off = ~on
+        self._masked = np.zeros(on.size)  # zero in the uncontrolled modes, never written there
+        self._aw_gains = gains * on[:, None]  # L, zero in the uncontrolled modes
+
     def _mode_positions(self, actuators: np.ndarray) -> np.ndarray:
         return self.v_matrix.T @ (actuators - self._u_perp)
 
@@ -225,8 +242,8 @@ class SvdController:
         else:
             old_state = self._modes.state
         modes.reset(np.where(restart[:, None] | ~controlled[:, None], 0.0, old_state))
-        self._aw_gains = checked_gains(modes)
-        self._modes, self._controlled = modes, controlled
+        self._modes = modes
+        self._set_controlled(controlled, checked_gains(modes))
         if self._setpoints is not None:
             self._offset = np.where(controlled & ~restart, self._offset, self._realized_modes)
             self._anchor_pending = self._anchor_pending | restart
@@ -255,13 +272,13 @@ class SvdController:
         except ValueError:
             self.u_matrix, self.v_matrix = old
             raise
-        self._modes, self._aw_gains = new_modes, gains
+        self._modes = new_modes
         dtype = self._u_product.dtype
         self._u_product = u_matrix.astype(dtype, copy=False)
         self._v_product = v_matrix.astype(dtype, copy=False)
         self.mode_projection = ModeProjection(self._u_product, v_matrix,
                                               self.mode_projection.interaction)
-        self._controlled = np.asarray(controlled, dtype=bool).copy()
+        self._set_controlled(controlled, gains)
         self.held = held.copy()
         r = u_matrix.shape[1]
         if self._setpoints is not None:
@@ -328,13 +345,15 @@ class SvdController:
         # Every update below makes new arrays, so these references undo an overflowed sample.
         saved = (self._offset, self._anchor_pending, self._any_pending, self._modes.state)
         modes, on = self._modes, self._controlled
-        output = modes.output(error)
+        command = modes.output(error)  # a new array: the command is made in it
         new_offset = self._any_pending
         if new_offset:  # anchor modes that (re)started, so they start where they are
-            self._offset = self._offset - np.where(self._anchor_pending & on, output, 0.0)
+            self._offset = self._offset - np.where(self._anchor_pending & on, command, 0.0)
             self._anchor_pending = np.zeros_like(on)
             self._any_pending = False
-        command = np.where(on, self._offset + output, self._realized_modes)
+        # offset + output in the controlled modes, the realized position in the others.
+        np.add(self._offset, command, out=command)
+        np.copyto(command, self._realized_modes, where=self._off)  # half np.where's cost
         paths = self._paths
         fused = (paths.fused(self.limits, command, self._setpoints, self._v_product,
                              self._u_perp, self.held)
@@ -369,12 +388,14 @@ class SvdController:
                 paths.fuse_next = (finite and held is None and self.fuse_limits
                                    and self._v_product.dtype == command.dtype)
         # The offset is finite unless just changed; the realized profile when the limits say.
-        if self._overflowed(modes.state, *(() if finite else (realized,)),
-                            *((self._offset,) if new_offset else ())):
+        quick = finite and not new_offset  # then the one sum of the states, inline
+        if (not (quick and math.isfinite(np.add.reduce(modes.state, axis=None)))
+                and self._overflowed(modes.state, *(() if finite else (realized,)),
+                                     *((self._offset,) if new_offset else ()))):
             self._offset, self._anchor_pending, self._any_pending, modes.state = saved
             return self.hold('profile values so large that the update overflows', n_missing)
         self._setpoints, self._realized_modes = realized, realized_modes
-        return ControlStep(realized.copy(), saturated, False, '', n_missing)
+        return _acted(realized.copy(), saturated, n_missing)
 
     @staticmethod
     def _overflowed(*arrays: np.ndarray) -> bool:
@@ -386,8 +407,8 @@ class SvdController:
         return not math.isfinite(total) and not all(np.all(np.isfinite(x)) for x in arrays)
 
     def _on_modes(self, values: np.ndarray) -> np.ndarray:
-        """Return ``values`` in the controlled modes, zero in the others (a new array)."""
-        masked = np.zeros(values.size)
+        """Return ``values`` in the controlled modes, zero in the others (reused per call)."""
+        masked = self._masked
         np.copyto(masked, values, where=self._controlled)  # half the cost of np.where
         return masked
 
@@ -395,7 +416,5 @@ class SvdController:
         """Advance the modes and correct every state from the realized moves (observer form)."""
         modes = self._modes
         modes.advance(self._on_modes(error))
-        if self.anti_windup:
-            excess = np.zeros(realized.size)
-            np.subtract(realized, command, out=excess, where=self._controlled)
-            modes.state += self._aw_gains * excess[:, None]  # advance made a new array
+        if self.anti_windup:  # L is zero in the uncontrolled modes: no mask of the excess
+            modes.state += self._aw_gains * np.subtract(realized, command)[:, None]

@@ -71,7 +71,9 @@ class FusedLimits:
         self._bend1 = n >= 2 and math.isfinite(limits.max_bend1)
         self._bending = n >= 3 and math.isfinite(limits.max_bending)
         self._ones, self._relative = np.ones(n), np.full(n, _MOVED)
-        self._buffer = np.empty(n)  # scratch of the checks
+        # The largest |x| and, if range limits exist, the half-width that admits |x| at once.
+        self._radius = min(limits.maximum, -limits.minimum)
+        self._checks = np.zeros((0, n))  # rows of the checks, reduced in one call (_build)
 
     def _fits(self, cache: Dense) -> bool:
         """Return whether the cached set fixes no zone and belongs to these limits."""
@@ -97,6 +99,10 @@ class FusedLimits:
         self._offset = np.concatenate(
             [u_perp, cache.row_sides * (cache.inverse @ (rows @ u_perp - cache.bound))])
         self._pull = sides * np.hstack([rows, cv])
+        # One row per check, zero-padded (a padding 0 changes no maximum of these rows): |x|,
+        # |x - previous|, |first differences|, |second differences|, -oriented multipliers.
+        checks = 2 + self._move + self._bend1 + self._bending
+        self._checks = np.zeros((checks, max(n, rows.shape[0])))
         self._built = (cache, v, u_perp)
 
     def project(self, command: np.ndarray, previous: np.ndarray, v: np.ndarray,
@@ -133,12 +139,10 @@ class FusedLimits:
         out = self._stack @ command
         out += self._offset
         requested, oriented = out[:n], out[n:]
-        if np.minimum.reduce(oriented, initial=0.0) < 0.0:  # stricter than kkt_point's test
-            return None
         pull = oriented @ self._pull  # C^T lambda, then (C V)^T lambda
         moved = pull[:n]
         x = np.subtract(requested, moved)
-        if not self._feasible(x, previous):
+        if not self._feasible(x, previous, oriented):
             return None
         self.limits.stats.projections += 1
         self.samples += 1
@@ -148,28 +152,41 @@ class FusedLimits:
         saturated = np.greater(moved, np.multiply(self._relative, slack, out=slack))
         return x, saturated, np.subtract(command, pull[n:])
 
-    def _feasible(self, x: np.ndarray, previous: np.ndarray) -> bool:
-        """Return whether x meets every limit to the tolerance (polytope._feasible's)."""
-        limits, reduce_max = self.limits, np.maximum.reduce
-        high, low = reduce_max(x), np.minimum.reduce(x)
-        tol = self._tolerance * (1.0 + max(high, -low))
+    def _feasible(self, x: np.ndarray, previous: np.ndarray, oriented: np.ndarray) -> bool:
+        """Return whether x meets every limit to the tolerance and every multiplier >= 0."""
+        # The rows of the checks, then their maxima in one reduction (about the cost of one
+        # per check): the values of polytope._feasible's tests, so the same decisions.
+        limits, n, checks = self.limits, self.n, self._checks
+        np.abs(x, out=checks[0])
+        row = 1
+        if self._move:
+            step = np.subtract(x, previous, out=checks[1])
+            np.abs(step, out=step)
+            row = 2
+        if self._bend1:
+            step = np.subtract(x[1:], x[:-1], out=checks[row, :n - 1])
+            np.abs(step, out=step)
+            row += 1
+        if self._bending:
+            np.abs(np.correlate(x, D2, 'valid'), out=checks[row, :n - 2])
+        # Some oriented multiplier < 0, i.e. -oriented > 0 (stricter than kkt_point's test).
+        np.negative(oriented, out=checks[-1, :oriented.size])
+        peaks = np.maximum.reduce(checks, axis=1).tolist()
+        if peaks[-1] > 0.0:  # a NaN multiplier makes x NaN: the tolerance's test below
+            return False
+        tol = self._tolerance * (1.0 + peaks[0])
         if not math.isfinite(tol):  # a NaN or Inf: left to the plain path
             return False
-        # The box max(minimum, prev - move) <= x <= min(maximum, prev + move), as two tests.
-        if self._range and (low < limits.minimum - tol or high > limits.maximum + tol):
+        # Range: |x| within the narrower side admits x; otherwise the two exact tests.
+        if self._range and not peaks[0] <= self._radius + tol and (
+                np.minimum.reduce(x) < limits.minimum - tol
+                or np.maximum.reduce(x) > limits.maximum + tol):
             return False
-        if self._move:
-            step = np.subtract(x, previous, out=self._buffer)
-            if reduce_max(np.abs(step, out=step)) > limits.max_move + tol:
-                return False
-        if self._average and not (limits.average_min - tol <= np.add.reduce(x) / self.n
+        if self._move and peaks[1] > limits.max_move + tol:
+            return False
+        if self._average and not (limits.average_min - tol <= np.add.reduce(x) / n
                                   <= limits.average_max + tol):
             return False
-        if self._bend1:
-            step = np.subtract(x[1:], x[:-1], out=self._buffer[1:])
-            if reduce_max(np.abs(step, out=step)) > limits.max_bend1 + tol:
-                return False
-        if not self._bending:
-            return True
-        curvature = np.correlate(x, D2, 'valid')
-        return bool(reduce_max(np.abs(curvature, out=curvature)) <= limits.max_bending + tol)
+        if self._bend1 and peaks[1 + self._move] > limits.max_bend1 + tol:
+            return False
+        return not self._bending or peaks[-2] <= limits.max_bending + tol

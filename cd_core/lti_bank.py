@@ -120,7 +120,11 @@ class SisoBank:
 
     def output(self, u: np.ndarray) -> np.ndarray:
         """Return y[k] = C x[k] + D u[k] without advancing the state."""
-        y = _rowdot(self.c, self.state)  # half the call overhead of einsum, per sample
+        c, state = self.c, self.state
+        if c.shape[1] == 1:  # first order: one product per channel, a third of a rowdot call
+            y = np.multiply(c[:, 0], state[:, 0])
+        else:
+            y = _rowdot(c, state)  # half the call overhead of einsum, per sample
         y += self.d * u
         return y
 
@@ -130,7 +134,9 @@ class SisoBank:
 
         The new state is a new array: a caller holding the old one can restore it.
         """
-        state = _rowdot(self.a, self.state[:, None, :])
+        a = self.a
+        # First order: A x is one product per channel (the rowdot's single term, exactly).
+        state = a[:, 0] * self.state if a.shape[1] == 1 else _rowdot(a, self.state[:, None, :])
         state += self.b * u[:, None]
         self.state = state
 
