@@ -122,7 +122,7 @@ class SisoBank:
         """Return y[k] = C x[k] + D u[k] without advancing the state."""
         c, state = self.c, self.state
         if c.shape[1] == 1:  # first order: one product per channel, a third of a rowdot call
-            y = np.multiply(c[:, 0], state[:, 0])
+            y: np.ndarray = np.multiply(c[:, 0], state[:, 0])
         else:
             y = _rowdot(c, state)  # half the call overhead of einsum, per sample
         y += self.d * u
