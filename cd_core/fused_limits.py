@@ -10,15 +10,19 @@ the request r = V c + u_perp, c the mode command, is
     K = G^-1 (C V),  k0 = G^-1 (C u_perp - b),
 
 and the realized modes are V^T (x - u_perp) = c - (C V)^T lambda (V^T V = I, V^T u_perp = 0).
-:class:`FusedLimits` stacks [V; diag(s) K] once per (active set, V, u_perp), s the rows' sides,
-built in O(k^2 r + k n + n r) from the stencils (the controller builds it once the warm path
-has reused the set: not for sets that change every sample), so a sample is one product of
-(n + k) x r for r and the oriented multipliers, one of k x (n + r) for C^T lambda and
-(C V)^T lambda, and the checks. It holds a copy of V: (n + k) r floats.
+:class:`FusedLimits` forms -diag(s) K and -diag(s) k0 once per (active set, V, u_perp), s the
+rows' sides, in O(k^2 r + k n) from the stencils (the controller builds them once the warm path
+has reused the set: not for sets that change every sample), so a sample is the request
+r = V c + u_perp (the plain path's own product, with the V the controller's other products
+keep in the cache; a stacked copy of V read cold cost more than the extra call), one product
+of k x r for the oriented multipliers, one of k x (n + r) for C^T lambda and (C V)^T lambda,
+and the checks. It holds k (n + 2 r) floats.
 
 The checks are :meth:`Dense.kkt_point`'s, one of them stricter: every oriented multiplier
 >= 0 (``kkt_point`` allows -tolerance (1 + max |r|)), and x inside every limit to the same
-tolerance (range and move as min / max of x and |x - previous|, bend1, bending, average). A
+tolerance (range and move as max |x| and max |x - previous|, bend1, bending, average). Their
+maxima come from one reduction over a buffer with a row per check (numpy calls, not flops,
+are the cost at n = 130), with the same values, so the same decisions, as one per check. A
 request inside every limit has some multiplier < 0 (lambda^T G lambda = lambda^T (C r - b) <= 0
 when all are >= 0, so lambda = 0), so it is never taken here: the caller's plain path then runs
 ``admits`` and returns it unchanged, as before. On any failure the caller runs its plain path
@@ -62,8 +66,8 @@ class FusedLimits:
         self.limits, self.n, self.samples = limits, n, 0
         self._key = (limits.max_bend1, limits.max_bending, limits.average_min,
                      limits.average_max)
-        self._built: Tuple[object, ...] = ()  # (cache, V, u_perp) of the stack below
-        self._stack = self._offset = self._pull = np.empty((0, 0))
+        self._built: Tuple[object, ...] = ()  # (cache, V, u_perp) of the maps below
+        self._gain = self._offset = self._pull = np.empty((0, 0))
         self._tolerance = limits.tolerance
         self._range = limits.minimum > -math.inf or limits.maximum < math.inf
         self._move = limits.max_move < math.inf
@@ -82,7 +86,7 @@ class FusedLimits:
                 and self.limits.picketing_weight == 0.0)
 
     def _build(self, cache: Dense, v: np.ndarray, u_perp: np.ndarray) -> None:
-        """Stack [V; diag(s) K] and [u_perp; s k0], and diag(s) [C, C V] (s the sides)."""
+        """Form -diag(s) K, -s k0 and -diag(s) [C, C V] (s the sides; negated: see project)."""
         n, r = v.shape
         rows, sides = cache.rows, cache.row_sides[:, None]
         k_stencil = cache.starts.size
@@ -92,13 +96,9 @@ class FusedLimits:
         cv[:k_stencil] = np.einsum('ij,ijr->ir', cache.stencils, v[places])
         if cache.average:
             cv[-1] = rows[-1] @ v
-        stack = np.empty((n + rows.shape[0], r))
-        stack[:n] = v
-        stack[n:] = sides * (cache.inverse @ cv)
-        self._stack = stack
-        self._offset = np.concatenate(
-            [u_perp, cache.row_sides * (cache.inverse @ (rows @ u_perp - cache.bound))])
-        self._pull = sides * np.hstack([rows, cv])
+        self._gain = -sides * (cache.inverse @ cv)
+        self._offset = -cache.row_sides * (cache.inverse @ (rows @ u_perp - cache.bound))
+        self._pull = -sides * np.hstack([rows, cv])
         # One row per check, zero-padded (a padding 0 changes no maximum of these rows): |x|,
         # |x - previous|, |first differences|, |second differences|, -oriented multipliers.
         checks = 2 + self._move + self._bend1 + self._bending
@@ -135,14 +135,17 @@ class FusedLimits:
             if cache is None or not self._fits(cache):
                 return None
             self._build(cache, v, u_perp)
-        n = self.n
-        out = self._stack @ command
-        out += self._offset
-        requested, oriented = out[:n], out[n:]
-        pull = oriented @ self._pull  # C^T lambda, then (C V)^T lambda
+        n, gain = self.n, self._gain
+        requested = v @ command  # the request as the plain path makes it, bit for bit
+        requested += u_perp
+        # The negated oriented multipliers, right into the row of their check (-lambda > 0 is
+        # a wrong sign); (-lambda) (-diag(s) [C, C V]) is exactly C^T lambda, (C V)^T lambda.
+        negated = np.matmul(gain, command, out=self._checks[-1, :gain.shape[0]])
+        negated += self._offset
+        pull = negated @ self._pull
         moved = pull[:n]
         x = np.subtract(requested, moved)
-        if not self._feasible(x, previous, oriented):
+        if not self._feasible(x, previous):
             return None
         self.limits.stats.projections += 1
         self.samples += 1
@@ -152,7 +155,7 @@ class FusedLimits:
         saturated = np.greater(moved, np.multiply(self._relative, slack, out=slack))
         return x, saturated, np.subtract(command, pull[n:])
 
-    def _feasible(self, x: np.ndarray, previous: np.ndarray, oriented: np.ndarray) -> bool:
+    def _feasible(self, x: np.ndarray, previous: np.ndarray) -> bool:
         """Return whether x meets every limit to the tolerance and every multiplier >= 0."""
         # The rows of the checks, then their maxima in one reduction (about the cost of one
         # per check): the values of polytope._feasible's tests, so the same decisions.
@@ -169,10 +172,10 @@ class FusedLimits:
             row += 1
         if self._bending:
             np.abs(np.correlate(x, D2, 'valid'), out=checks[row, :n - 2])
-        # Some oriented multiplier < 0, i.e. -oriented > 0 (stricter than kkt_point's test).
-        np.negative(oriented, out=checks[-1, :oriented.size])
         peaks = np.maximum.reduce(checks, axis=1).tolist()
-        if peaks[-1] > 0.0:  # a NaN multiplier makes x NaN: the tolerance's test below
+        # Some oriented multiplier < 0 (stricter than kkt_point's test); a NaN one makes x NaN,
+        # which the tolerance's test below finds.
+        if peaks[-1] > 0.0:
             return False
         tol = self._tolerance * (1.0 + peaks[0])
         if not math.isfinite(tol):  # a NaN or Inf: left to the plain path
