@@ -26,13 +26,12 @@ realization, so the states, the near-integrator first, follow the realized move.
 A sample where no limit binds (:meth:`ActuatorLimits.admits`, a few O(n) reductions) skips the
 projection and the product V^T u_real: then v_r is the command itself and nothing is conditioned,
 so such a sample costs the two products plus O(n + m) (issue 10: at most 3 x the products at
-650 x 130, 1.3 x at 10,000 x 1,000; ``bench/bench_controller.py``). A sample after one whose
-cached active set held first tries the fused path (:class:`cd_core.fused_limits.FusedLimits`:
-while that set holds and fixes no zone, the request, the projection, its multipliers and the
-realized modes are one affine map of the command, built once per set), skipping ``admits``;
-failing that, ``admits``, the limits' warm path (:class:`cd_core.warm_limits.WarmLimits`: the
-cached set's solve without the objects ``ActuatorLimits.report`` builds, exactly its result),
-then ``report``. The fused path equals them up to rounding (``fuse_limits`` False: not taken).
+650 x 130, 1.3 x at 10,000 x 1,000; ``bench/bench_controller.py``). While a limit binds with the
+same active set, the fused path (:mod:`cd_control.limit_paths`, :mod:`cd_core.fused_limits`)
+takes the projection as one affine map of the command, equal to the plain path up to rounding
+(``fuse_limits`` False: not taken). At n = 130 numpy calls, not flops, are the cost of a sample
+(about 0.3-1 us each), so the per-mode masks, the anti-windup gains of the uncontrolled modes
+(zero) and the check buffers are made when the modes or the active set change, not per sample.
 """
 
 from dataclasses import dataclass
@@ -362,31 +361,15 @@ class SvdController:
             realized, saturated, realized_modes = fused
             self._advance(error, command, realized_modes)
             finite = True
-        else:
-            if self._v_product.dtype == command.dtype:
-                requested = self._v_product @ command
-            else:
-                requested = (self._v_product @ command.astype(self._v_product.dtype)).astype(
-                    float)
-            requested += self._u_perp
-            held = self.held if np.count_nonzero(self.held) else None
-            limits = self.limits
-            if (limits.admits(requested, self._setpoints) if held is None
-                    else limits.admits(requested, self._setpoints, held)):
-                realized, realized_modes = requested, command
-                saturated = np.zeros(requested.size, bool)
+        else:  # the limits' quick test, their warm path, their report
+            realized, saturated, finite, admitted = paths.plain(
+                self.limits, command, self._setpoints, self._v_product, self._u_perp, self.held)
+            if admitted:
+                realized_modes = command
                 modes.advance(self._on_modes(error))  # nothing cut: no anti-windup correction
-                finite = type(limits) is ActuatorLimits  # it admits finite requests only
-                paths.fuse_next = False
             else:
-                realized, saturated, finite = paths.limited(limits, requested,
-                                                            self._setpoints, held)
                 realized_modes = self._mode_positions(realized)
                 self._advance(error, command, realized_modes)
-                # The fused path next, once the warm path found the set reused (a set that
-                # changes every sample is not worth its build): float64, no zone held.
-                paths.fuse_next = (finite and held is None and self.fuse_limits
-                                   and self._v_product.dtype == command.dtype)
         # The offset is finite unless just changed; the realized profile when the limits say.
         quick = finite and not new_offset  # then the one sum of the states, inline
         if (not (quick and math.isfinite(np.add.reduce(modes.state, axis=None)))

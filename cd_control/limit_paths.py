@@ -51,6 +51,39 @@ class LimitPaths:
             self._fused = FusedLimits(limits, self.n)
         return self._fused.project(command, previous, v_product, u_perp)
 
+    def plain(self, limits: ActuatorLimits, command: np.ndarray, previous: np.ndarray,
+              v_product: np.ndarray, u_perp: np.ndarray,
+              held: np.ndarray) -> Tuple[np.ndarray, np.ndarray, bool, bool]:
+        """
+        Return the request V c + u_perp met by the limits: paths 2 to 4.
+
+        Returns
+        -------
+        realized, saturated : numpy.ndarray
+            The profile (n,) and the mask of the zones the limits moved.
+        finite : bool
+            Whether the profile is known finite (else the caller checks it).
+        admitted : bool
+            Whether the request met every limit as it was (realized is the request).
+
+        """
+        if v_product.dtype == command.dtype:
+            requested = v_product @ command
+        else:
+            requested = (v_product @ command.astype(v_product.dtype)).astype(float)
+        requested += u_perp
+        zones_held = held if np.count_nonzero(held) else None
+        if (limits.admits(requested, previous) if zones_held is None
+                else limits.admits(requested, previous, zones_held)):
+            self.fuse_next = False
+            # ActuatorLimits admits finite requests only.
+            return requested, np.zeros(requested.size, bool), type(limits) is ActuatorLimits, True
+        realized, saturated, finite = self.limited(limits, requested, previous, zones_held)
+        # The fused path next, once the warm path found the set reused (a set that changes
+        # every sample is not worth its build): float64, no zone held.
+        self.fuse_next = finite and zones_held is None and v_product.dtype == command.dtype
+        return realized, saturated, finite, False
+
     def limited(self, limits: ActuatorLimits, requested: np.ndarray, previous: np.ndarray,
                 held: Optional[np.ndarray]) -> Tuple[np.ndarray, np.ndarray, bool]:
         """Return the realized profile, saturated mask and whether the profile is finite."""

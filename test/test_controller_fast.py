@@ -10,6 +10,7 @@ float32 products, the overflow hold and the quick limits test keep their promise
 from dataclasses import dataclass
 
 from cd_control.controller import SvdController
+from cd_core.anti_windup import anti_windup_gains
 from cd_core.limits import ActuatorLimits
 from cd_core.model import load_model
 from cd_design.siso import imc_mode_bank, imc_parameters
@@ -140,3 +141,37 @@ def test_admits_is_strict():
     for bad in (bent, moved, np.where(np.arange(9) == 3, np.nan, inside)):
         assert not limits.admits(bad, previous)
     assert not ActuatorLimits(maximum=0.01).admits(ranged, previous)
+
+
+def test_cut_sample_is_the_anti_windup_update_written_out(paper):
+    """Binding limits: x+ = A x + B e + L (v_r - v) where controlled, the others' state stays 0."""
+    model, svd, controlled, bank = paper
+    params = imc_parameters('pi', LAMBDA_S, model.theta_s, model.tau_s)
+    # Every mode has a controller (and L != 0); the 20 weakest controlled ones are off.
+    modes = imc_mode_bank(params, svd.sigma, np.ones_like(controlled), T_S)
+    on = controlled.copy()
+    on[np.flatnonzero(on)[-20:]] = False
+    gains = anti_windup_gains(modes).gains
+    assert np.all(gains[~on & controlled] != 0.0)
+    limits = ActuatorLimits(minimum=-10.0, maximum=10.0, max_move=0.5, max_bending=0.002)
+    controller = SvdController(svd.u, svd.v, modes, on, limits)
+    controller.start(np.zeros(model.n_actuators))
+    bias = -0.2 * np.exp(-0.5 * ((np.arange(model.n_lanes) - 325) / 20.0) ** 2)
+    controller.update(bias)  # the first sample anchors the modes (bumpless start)
+    cut = 0
+    for y in profiles(model, 40) + bias:
+        x, offset = controller._modes.state.copy(), controller._offset.copy()
+        last_modes, u_perp = controller._realized_modes.copy(), controller._u_perp.copy()
+        e = svd.u.T @ -y
+        a, b, c, d = modes.a[:, 0, 0], modes.b[:, 0], modes.c[:, 0], modes.d
+        command = np.where(on, offset + c * x[:, 0] + d * e, last_modes)
+        step = controller.update(y)
+        realized_modes = svd.v.T @ (step.setpoints - u_perp)
+        expected = a * x[:, 0] + np.where(on, b * e + gains[:, 0] * (realized_modes - command),
+                                          0.0)
+        state = controller._modes.state[:, 0]
+        np.testing.assert_allclose(state, expected, rtol=0.0,
+                                   atol=1e-12 * np.max(np.abs(expected)))
+        assert np.all(state[~on] == 0.0)
+        cut += bool(np.any(step.saturated))
+    assert cut > 20

@@ -15,7 +15,7 @@ from dataclasses import replace
 from cd_core import fused_limits, warm_limits
 from cd_core.fused_limits import FusedLimits
 from cd_core.limits import ActuatorLimits
-from cd_core.polytope import Polytope
+from cd_core.polytope import feasible, Polytope
 from cd_core.warm_limits import WarmLimits
 import numpy as np
 import pytest
@@ -206,3 +206,38 @@ def test_picketing_takes_the_plain_path():
     limits.report(v @ command, np.zeros(n))
     assert limits.stats.active.cache is not None
     assert FusedLimits(limits, n).project(command, np.zeros(n), v, u_perp) is None
+
+
+def test_checks_decide_as_the_polytope_test():
+    """The fused checks (their maxima in one reduction) accept the x that feasible accepts."""
+    # An asymmetric range: |x| beyond the narrow side (0.05) takes the two exact range tests.
+    limits = ActuatorLimits(minimum=-0.05, maximum=0.3, max_move=0.05, max_bend1=0.04,
+                            max_bending=0.05, average_min=-0.01, average_max=0.2)
+    n, r = 40, 40
+    v, u_perp = random_modes(n, r, 4)
+    fused = FusedLimits(limits, n)
+    previous = np.zeros(n)
+    request = np.zeros(n)
+    request[20] = 0.04  # the bending limit binds at the spike alone: no zone fixed
+    limits.report(request, previous)
+    assert fused.project(v.T @ (request - u_perp), previous, v, u_perp) is not None
+    rng = np.random.default_rng(8)
+    decided = {True: 0, False: 0}
+    for k in range(600):
+        previous = np.full(n, 0.2 if k % 2 else 0.0)  # inside the range
+        walk = np.cumsum(rng.standard_normal(n)) * 10.0 ** rng.uniform(-3.5, -1.5)
+        x = previous + walk - walk.mean() * (k % 3 == 0) + rng.uniform(-0.04, 0.04)
+        fused._checks[-1] = 0.0  # the multipliers' row: none of the wrong sign here
+        expected = feasible(x, *limits.box(previous), limits.tolerance, limits.max_bend1,
+                            limits.max_bending, limits.average_min, limits.average_max)
+        assert fused._feasible(x, previous) == expected
+        decided[expected] += 1
+    assert min(decided.values()) > 100  # both answers, many times
+    x = np.full(n, 0.2)
+    fused._checks[-1] = 0.0
+    assert fused._feasible(x, x)  # inside the wide side only
+    fused._checks[-1, 3] = 1e-300  # one multiplier of the wrong sign
+    assert not fused._feasible(x, x)
+    fused._checks[-1] = 0.0
+    x[5] = np.nan
+    assert not fused._feasible(x, np.full(n, 0.2))
