@@ -201,7 +201,7 @@ class SvdController:
         self._aw_gains = gains * on[:, None]  # L, zero in the uncontrolled modes
 
     def _mode_positions(self, actuators: np.ndarray) -> np.ndarray:
-        return self.v_matrix.T @ (actuators - self._u_perp)
+        return np.dot(self.v_matrix.T, actuators - self._u_perp)  # matmul's, cheaper
 
     def start(self, actuator_positions: np.ndarray) -> None:
         """
@@ -320,7 +320,7 @@ class SvdController:
         profile = np.asarray(profile, dtype=float)
         if self._setpoints is None:
             return self.hold('not started: no actuator positions yet')
-        if profile.shape != (self.n_lanes,):
+        if profile.shape != self._lane_error.shape:  # (m,)
             return self.hold(f'profile has {profile.size} values, expected {self.n_lanes}')
         return self._sample(profile)
 

@@ -68,7 +68,7 @@ class LimitPaths:
 
         """
         if v_product.dtype == command.dtype:
-            requested = v_product @ command
+            requested = np.dot(v_product, command)  # matmul's product, a little cheaper
         else:
             requested = (v_product @ command.astype(v_product.dtype)).astype(float)
         requested += u_perp

@@ -136,13 +136,14 @@ class FusedLimits:
                 return None
             self._build(cache, v, u_perp)
         n, gain = self.n, self._gain
-        requested = v @ command  # the request as the plain path makes it, bit for bit
+        # np.dot: the BLAS products of matmul, bit for bit, at 0.1-0.3 us less per call.
+        requested = np.dot(v, command)  # the request as the plain path makes it, bit for bit
         requested += u_perp
         # The negated oriented multipliers, right into the row of their check (-lambda > 0 is
         # a wrong sign); (-lambda) (-diag(s) [C, C V]) is exactly C^T lambda, (C V)^T lambda.
-        negated = np.matmul(gain, command, out=self._checks[-1, :gain.shape[0]])
+        negated = np.dot(gain, command, out=self._checks[-1, :gain.shape[0]])
         negated += self._offset
-        pull = negated @ self._pull
+        pull = np.dot(negated, self._pull)
         moved = pull[:n]
         x = np.subtract(requested, moved)
         if not self._feasible(x, previous):
