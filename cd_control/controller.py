@@ -77,13 +77,10 @@ class ControlStep:
 
 def _acted(setpoints: np.ndarray, saturated: np.ndarray, missing: int) -> ControlStep:
     """Return the ControlStep of a sample that acted (the frozen __init__ at a third its cost)."""
-    step = _NEW(ControlStep)
+    step = object.__new__(ControlStep)
     step.__dict__.update(setpoints=setpoints, saturated=saturated, held=False, reason='',
                          missing_lanes=missing)
     return step
-
-
-_NEW = object.__new__
 
 
 class SvdController:
@@ -391,9 +388,8 @@ class SvdController:
 
     def _on_modes(self, values: np.ndarray) -> np.ndarray:
         """Return ``values`` in the controlled modes, zero in the others (reused per call)."""
-        masked = self._masked
-        np.copyto(masked, values, where=self._controlled)  # half the cost of np.where
-        return masked
+        np.copyto(self._masked, values, where=self._controlled)  # half the cost of np.where
+        return self._masked
 
     def _advance(self, error: np.ndarray, command: np.ndarray, realized: np.ndarray) -> None:
         """Advance the modes and correct every state from the realized moves (observer form)."""

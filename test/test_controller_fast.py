@@ -7,9 +7,9 @@ independent computation of the PI update, with the general path forced on, and c
 float32 products, the overflow hold and the quick limits test keep their promises.
 """
 
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass, FrozenInstanceError, replace
 
-from cd_control.controller import SvdController
+from cd_control.controller import ControlStep, SvdController
 from cd_core.anti_windup import anti_windup_gains
 from cd_core.limits import ActuatorLimits
 from cd_core.model import load_model
@@ -175,3 +175,17 @@ def test_cut_sample_is_the_anti_windup_update_written_out(paper):
         assert np.all(state[~on] == 0.0)
         cut += bool(np.any(step.saturated))
     assert cut > 20
+
+
+def test_a_step_that_acted_is_a_frozen_control_step(paper):
+    """The acting sample's ControlStep (built without __init__) is the dataclass, frozen."""
+    model, svd, controlled, bank = paper
+    controller = SvdController(svd.u, svd.v, bank(), controlled, LOOSE)
+    controller.start(np.zeros(model.n_actuators))
+    step = controller.update(profiles(model, 1)[0])
+    assert type(step) is ControlStep and not step.held
+    expected = ControlStep(step.setpoints, step.saturated, False, '', 0)
+    assert repr(step) == repr(expected) and asdict(step).keys() == asdict(expected).keys()
+    assert replace(step, held=True).held and not step.held
+    with pytest.raises(FrozenInstanceError):
+        step.held = True
