@@ -13,10 +13,11 @@ and the realized modes are V^T (x - u_perp) = c - (C V)^T lambda (V^T V = I, V^T
 :class:`FusedLimits` forms -diag(s) K and -diag(s) k0 once per (active set, V, u_perp), s the
 rows' sides, in O(k^2 r + k n) from the stencils (the controller builds them once the warm path
 has reused the set: not for sets that change every sample), so a sample is the request
-r = V c + u_perp (the plain path's own product, with the V the controller's other products
-keep in the cache; a stacked copy of V read cold cost more than the extra call), one product
-of k x r for the oriented multipliers, one of k x (n + r) for C^T lambda and (C V)^T lambda,
-and the checks. It holds k (n + 2 r) floats.
+r = V c + u_perp (the plain path's own product, bit for bit, on the controller's V: a stacked
+copy [V; diag(s) K] saves a call but was read cold, 3-4 us a sample in the benchmark's loop,
+whose other products keep that V in the cache), one product of k x r for the oriented
+multipliers, one of k x (n + r) for C^T lambda and (C V)^T lambda, and the checks. It holds
+about k (n + 2 r) + 5 n floats.
 
 The checks are :meth:`Dense.kkt_point`'s, one of them stricter: every oriented multiplier
 >= 0 (``kkt_point`` allows -tolerance (1 + max |r|)), and x inside every limit to the same
@@ -75,7 +76,7 @@ class FusedLimits:
         self._bend1 = n >= 2 and math.isfinite(limits.max_bend1)
         self._bending = n >= 3 and math.isfinite(limits.max_bending)
         self._ones, self._relative = np.ones(n), np.full(n, _MOVED)
-        # The largest |x| and, if range limits exist, the half-width that admits |x| at once.
+        # With range limits, an x with max |x| <= min(maximum, -minimum) meets them: one test.
         self._radius = min(limits.maximum, -limits.minimum)
         self._checks = np.zeros((0, n))  # rows of the checks, reduced in one call (_build)
 
@@ -117,7 +118,7 @@ class FusedLimits:
         previous : numpy.ndarray
             The previous profile (n,), no zone held.
         v, u_perp : numpy.ndarray
-            V (n x r, orthonormal columns) and u_perp (n,); the stack is rebuilt when either
+            V (n x r, orthonormal columns) and u_perp (n,); the maps are rebuilt when either
             is another object than last time (they are replaced, never changed in place).
 
         Returns
