@@ -43,6 +43,7 @@ from cd_core.metrics import two_sigma
 from cd_core.model import load_model, ModelError
 from cd_core.profile_cleanup import ProfileCleanup
 from cd_core.qos import DATA_QOS, LATCHED_QOS
+from cd_core.qos_watch import QosWatch
 from cd_core.ros_main import node_for_model, run_node
 from cd_core.ros_params import (declare_specs, describe_specs, ParameterSpecError,
                                 register_callbacks, RejectionCounter)
@@ -99,13 +100,13 @@ class SvdControllerNode(DesignTaking, Node):
         self.limit_failures = LimitFailures(self.get_logger())
         self._profiles = RejectionCounter(self.get_logger(), 'profile')
         self._designs = RejectionCounter(self.get_logger(), 'design')
-        self._pub_setpoints = self.create_publisher(Float64MultiArray, 'actuator_setpoints',
-                                                    DATA_QOS)
-        self._pub_status = self.create_publisher(String, 'controller/status', DATA_QOS)
-        self._pub_2sigma = self.create_publisher(Float64, 'profile_2sigma', DATA_QOS)
-        self.create_subscription(Float64MultiArray, 'profile', self._on_profile, DATA_QOS)
-        self.create_subscription(Float64MultiArray, 'actuator_positions', self._on_positions,
-                                 DATA_QOS)
+        # No per-endpoint event handlers: the executor visits each at every wake-up (latency).
+        self.qos_watch = watch = QosWatch(self)
+        self._pub_setpoints = watch.publisher(Float64MultiArray, 'actuator_setpoints', DATA_QOS)
+        self._pub_status = watch.publisher(String, 'controller/status', DATA_QOS)
+        self._pub_2sigma = watch.publisher(Float64, 'profile_2sigma', DATA_QOS)
+        watch.subscription(Float64MultiArray, 'profile', self._on_profile, DATA_QOS)
+        watch.subscription(Float64MultiArray, 'actuator_positions', self._on_positions, DATA_QOS)
         self._design_parts = DesignParts(self, self._on_design_part, DESIGN_TOPICS,
                                          follow=not self._values['design_file'])
         register_callbacks(self, PARAMETERS, self._apply, self._check)
@@ -113,7 +114,7 @@ class SvdControllerNode(DesignTaking, Node):
             self._take_design(self._load_file(self._values['design_file']))
         self.create_timer(min(1.0, self._values['stale_timeout'] / 2), self._on_watchdog)
         self.diagnostics = NodeDiagnostics(self, 'control loop', self.status, controller_health,
-                                           hardware_id=self.model.name)
+                                           hardware_id=self.model.name, watch=watch)
 
     # -- parameters -------------------------------------------------------------------------
 

@@ -71,4 +71,5 @@ def controller_status(node: Any) -> Dict[str, Any]:
         'samples': node.samples,
         'mode_products': None if node.controller is None
         else node.controller.mode_projection.summary,
+        'qos_mismatches': node.qos_watch.mismatches,
     }
