@@ -322,7 +322,8 @@ class SvdController:
         return self._sample(profile)
 
     # NaN and Inf are handled below (missing lanes, the overflow hold): no warnings. The
-    # decorator form costs half of a ``with np.errstate`` block per sample.
+    # decorator form costs half of a ``with np.errstate`` block per sample; with each ufunc's
+    # extra cost under it, about 3 us of a binding sample at 650 x 130 (measured without it).
     @np.errstate(over='ignore', invalid='ignore')
     def _sample(self, profile: np.ndarray) -> ControlStep:
         """Run one sample on a profile of the right shape (the body of :meth:`update`)."""
