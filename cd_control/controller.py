@@ -34,10 +34,10 @@ takes the projection as one affine map of the command, equal to the plain path u
 (zero) and the check buffers are made when the modes or the active set change, not per sample.
 """
 
-from dataclasses import dataclass
 import math
-from typing import Optional
+from typing import Optional, Tuple
 
+from cd_control.control_step import acted, ControlStep
 from cd_control.limit_paths import LimitPaths
 from cd_core.anti_windup import checked_gains
 from cd_core.limits import ActuatorLimits
@@ -45,42 +45,7 @@ from cd_core.lti_bank import SisoBank
 from cd_core.mode_projection import ModeProjection
 import numpy as np
 
-__all__ = ['ControlStep', 'SvdController']
-
-
-@dataclass(frozen=True)
-class ControlStep:
-    """
-    The outcome of one controller sample.
-
-    Attributes
-    ----------
-    setpoints : numpy.ndarray
-        Actuator setpoints (n,), finite and inside the limits.
-    saturated : numpy.ndarray
-        Mask of actuators held by a limit (n,).
-    held : bool
-        True when the controller held the actuators instead of acting (see ``reason``).
-    reason : str
-        Why it held ('' when it acted).
-    missing_lanes : int
-        Lanes of the profile that were NaN or Inf, treated as missing.
-
-    """
-
-    setpoints: np.ndarray
-    saturated: np.ndarray
-    held: bool
-    reason: str
-    missing_lanes: int
-
-
-def _acted(setpoints: np.ndarray, saturated: np.ndarray, missing: int) -> ControlStep:
-    """Return the ControlStep of a sample that acted (the frozen __init__ at a third its cost)."""
-    step = object.__new__(ControlStep)
-    step.__dict__.update(setpoints=setpoints, saturated=saturated, held=False, reason='',
-                         missing_lanes=missing)
-    return step
+__all__ = ['SvdController']
 
 
 class SvdController:
@@ -152,8 +117,8 @@ class SvdController:
         self._lane_error = np.zeros(m, product_dtype)  # preallocated: target - profile
         #: U^T e, factored through the sparse interaction matrix where that pays.
         self.mode_projection = ModeProjection(self._u_product, self.v_matrix, interaction)
-        #: Zones off control: their setpoints stay where they are (see set_decoupling).
-        self.held = np.zeros(n, dtype=bool)
+        self.held = np.zeros(n, dtype=bool)  # zones off control (see set_decoupling)
+        self._pending: Optional[Tuple] = None  # the sample whose modes are not advanced yet
 
     @property
     def n_lanes(self) -> int:
@@ -169,6 +134,16 @@ class SvdController:
     def controlled(self) -> np.ndarray:
         """Return a copy of the controlled-mode mask (r,)."""
         return self._controlled.copy()
+
+    @property
+    def held(self) -> np.ndarray:
+        """Return the mask of zones off control (n,): their setpoints stay where they are."""
+        return self._held
+
+    @held.setter
+    def held(self, mask: np.ndarray) -> None:
+        self._held = np.asarray(mask, dtype=bool)
+        self._zones_held = self._held if np.any(self._held) else None  # None: no mask per sample
 
     @property
     def started(self) -> bool:
@@ -207,6 +182,7 @@ class SvdController:
         Called at start-up (bumpless start) and whenever the actuators are found somewhere
         else than commanded (a plant reset, a restart of this node).
         """
+        self.complete()
         positions = np.asarray(actuator_positions, dtype=float)
         if positions.shape != (self.n_actuators,) or not np.all(np.isfinite(positions)):
             raise ValueError(f'actuator positions must be {self.n_actuators} finite values')
@@ -226,6 +202,7 @@ class SvdController:
         Modes whose controller changed, or that were switched on, restart from a zero state
         anchored at their realized position; modes switched off drop their state and hold.
         """
+        self.complete()
         modes = self._check_modes(modes, controlled)
         controlled = np.asarray(controlled, dtype=bool).copy()
         if self._modes.order != modes.order:
@@ -254,6 +231,7 @@ class SvdController:
         anchored at the current setpoints, so the first setpoints after the switch equal
         the last ones before it.
         """
+        self.complete()
         u_matrix, v_matrix = np.asarray(u_matrix, float), np.asarray(v_matrix, float)
         held = np.asarray(held, dtype=bool)
         if (u_matrix.shape[0] != self.n_lanes or v_matrix.shape[0] != self.n_actuators
@@ -286,6 +264,7 @@ class SvdController:
 
     def set_target(self, target: np.ndarray) -> None:
         """Set the target profile (m,), finite; the default is flat (zero deviation)."""
+        self.complete()
         target = np.asarray(target, dtype=float)
         if target.shape != (self.n_lanes,) or not np.all(np.isfinite(target)):
             raise ValueError(f'target must be {self.n_lanes} finite values')
@@ -293,6 +272,7 @@ class SvdController:
 
     def hold(self, reason: str, missing: int = 0) -> ControlStep:
         """Return the last setpoints unchanged, states frozen."""
+        self.complete()
         setpoints = self._setpoints if self._setpoints is not None else np.zeros(
             self.n_actuators)
         return ControlStep(setpoints.copy(), np.zeros(self.n_actuators, bool), True, reason,
@@ -301,6 +281,8 @@ class SvdController:
     def update(self, profile: np.ndarray) -> ControlStep:
         """
         Run one sample on a measured profile and return the actuator setpoints.
+
+        :meth:`output` and :meth:`complete` in one call (and under one error state).
 
         Parameters
         ----------
@@ -314,19 +296,50 @@ class SvdController:
             many lanes are missing, or when absurd values would overflow the update.
 
         """
-        profile = np.asarray(profile, dtype=float)
-        if self._setpoints is None:
-            return self.hold('not started: no actuator positions yet')
-        if profile.shape != self._lane_error.shape:  # (m,)
-            return self.hold(f'profile has {profile.size} values, expected {self.n_lanes}')
-        return self._sample(profile)
+        return self._sample(profile, True)
+
+    def output(self, profile: np.ndarray) -> ControlStep:
+        """
+        Return the setpoints of a profile (as :meth:`update`); the modes advance in complete.
+
+        Output first, state update after (Astrom and Wittenmark's way to shorten the
+        computational delay): a node publishes the setpoints, then calls :meth:`complete`.
+        Every other method completes a pending sample first, so none sees it half done.
+        """
+        return self._sample(profile, False)
+
+    @np.errstate(over='ignore', invalid='ignore')
+    def complete(self) -> Optional[str]:
+        """
+        Advance the modes of the sample :meth:`output` answered (nothing if none is pending).
+
+        Returns
+        -------
+        str or None
+            None; or why the sample was undone: the mode states overflowed (absurd profile
+            values), so states, offsets and setpoints are back where they were before it.
+
+        """
+        return None if self._pending is None else self._complete()
+
+    @property
+    def pending(self) -> bool:
+        """Return whether a sample's setpoints went out and its modes are not advanced yet."""
+        return self._pending is not None
 
     # NaN and Inf are handled below (missing lanes, the overflow hold): no warnings. The
     # decorator form costs half of a ``with np.errstate`` block per sample; with each ufunc's
     # extra cost under it, about 3 us of a binding sample at 650 x 130 (measured without it).
     @np.errstate(over='ignore', invalid='ignore')
-    def _sample(self, profile: np.ndarray) -> ControlStep:
-        """Run one sample on a profile of the right shape (the body of :meth:`update`)."""
+    def _sample(self, profile: np.ndarray, complete: bool) -> ControlStep:
+        """Run one sample (the body of :meth:`update` and :meth:`output`)."""
+        if self._pending is not None:
+            self._complete()
+        profile = np.asarray(profile, dtype=float)
+        if self._setpoints is None:
+            return self.hold('not started: no actuator positions yet')
+        if profile.shape != self._lane_error.shape:  # (m,)
+            return self.hold(f'profile has {profile.size} values, expected {self.n_lanes}')
         lane_error = np.subtract(self.target, profile, out=self._lane_error)
         n_missing = 0
         if not math.isfinite(np.add.reduce(lane_error)):  # one sum finds any NaN/Inf lane
@@ -335,10 +348,15 @@ class SvdController:
             if n_missing > self.max_missing_fraction * self.n_lanes:
                 return self.hold(f'{n_missing} of {self.n_lanes} lanes missing', n_missing)
             lane_error[missing] = 0.0
-        return self._act(self.mode_projection(lane_error), n_missing)
+        step = self._act(self.mode_projection(lane_error), n_missing)
+        if complete and self._pending is not None:
+            reason = self._complete()
+            if reason is not None:
+                return self.hold(reason, n_missing)
+        return step
 
     def _act(self, error: np.ndarray, n_missing: int) -> ControlStep:
-        """Run the mode controllers on a mode error, apply the limits, advance the modes."""
+        """Run the mode controllers on a mode error and apply the limits; advance pending."""
         # Every update below makes new arrays, so these references undo an overflowed sample.
         saved = (self._offset, self._anchor_pending, self._any_pending, self._modes.state)
         modes, on = self._modes, self._controlled
@@ -353,30 +371,43 @@ class SvdController:
         np.copyto(command, self._realized_modes, where=self._off)  # half np.where's cost
         paths = self._paths
         fused = (paths.fused(self.limits, command, self._setpoints, self._v_product,
-                             self._u_perp, self.held)
+                             self._u_perp, self._zones_held)
                  if paths.fuse_next and self.fuse_limits else None)
         if fused is not None:  # the last active set again, as one map of the command
             realized, saturated, realized_modes = fused
-            self._advance(error, command, realized_modes)
-            finite = True
+            finite, admitted = True, False
         else:  # the limits' quick test, their warm path, their report
             realized, saturated, finite, admitted = paths.plain(
-                self.limits, command, self._setpoints, self._v_product, self._u_perp, self.held)
-            if admitted:
-                realized_modes = command
-                modes.advance(self._on_modes(error))  # nothing cut: no anti-windup correction
-            else:
-                realized_modes = self._mode_positions(realized)
-                self._advance(error, command, realized_modes)
+                self.limits, command, self._setpoints, self._v_product, self._u_perp,
+                self._zones_held)
+            realized_modes = command if admitted else None  # V^T u_realized in complete
         # The offset is finite unless just changed; the realized profile when the limits say.
-        quick = finite and not new_offset  # then the one sum of the states, inline
-        if (not (quick and math.isfinite(np.add.reduce(modes.state, axis=None)))
-                and self._overflowed(modes.state, *(() if finite else (realized,)),
-                                     *((self._offset,) if new_offset else ()))):
-            self._offset, self._anchor_pending, self._any_pending, modes.state = saved
+        if (not finite or new_offset) and self._overflowed(
+                *(() if finite else (realized,)), *((self._offset,) if new_offset else ())):
+            self._offset, self._anchor_pending, self._any_pending = saved[:3]
             return self.hold('profile values so large that the update overflows', n_missing)
-        self._setpoints, self._realized_modes = realized, realized_modes
-        return _acted(realized.copy(), saturated, n_missing)
+        self._pending = (error, command, realized_modes, admitted, saved, self._setpoints,
+                         self._realized_modes)
+        self._setpoints = realized
+        return acted(realized.copy(), saturated, n_missing)
+
+    def _complete(self) -> Optional[str]:
+        """Advance the pending sample's modes (the body of :meth:`complete`)."""
+        error, command, realized_modes, admitted, saved, setpoints, modes_before = self._pending
+        self._pending = None
+        if realized_modes is None:
+            realized_modes = self._mode_positions(self._setpoints)
+        if admitted:
+            self._modes.advance(self._on_modes(error))  # nothing cut: no anti-windup correction
+        else:
+            self._advance(error, command, realized_modes)
+        self._realized_modes = realized_modes
+        if math.isfinite(np.add.reduce(self._modes.state, axis=None)) or not self._overflowed(
+                self._modes.state):
+            return None
+        self._offset, self._anchor_pending, self._any_pending, self._modes.state = saved
+        self._setpoints, self._realized_modes = setpoints, modes_before
+        return 'profile values so large that the update overflows'
 
     @staticmethod
     def _overflowed(*arrays: np.ndarray) -> bool:

@@ -336,13 +336,17 @@ class SvdControllerNode(DesignTaking, Node):
             self.state = 'disabled: holding the actuators'
             step = controller.hold(self.state)
         else:
-            step = controller.update(profile)
+            step = controller.output(profile)  # the modes advance after the publish
             self.state = f'holding: {step.reason}' if step.held else 'running'
         self.last_step = step
         self.samples += 1
         self._recent.append(step.setpoints)
         self._positions_explained = None
         self._pub_setpoints.publish(codec.to_msg(step.setpoints, ('actuator',)))
+        undone = controller.complete()
+        if undone is not None:  # the setpoints went out: go on bumplessly from them
+            self._profiles.reject(undone)
+            self._anchor(step.setpoints)
         if not auto_off:
             self._watch_zones(last)
         self.limit_failures.check(controller.limits)  # after the setpoints went out

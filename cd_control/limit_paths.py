@@ -43,9 +43,9 @@ class LimitPaths:
 
     def fused(self, limits: ActuatorLimits, command: np.ndarray, previous: np.ndarray,
               v_product: np.ndarray, u_perp: np.ndarray,
-              held: np.ndarray) -> Optional[Tuple[np.ndarray, np.ndarray, np.ndarray]]:
+              held: Optional[np.ndarray]) -> Optional[Tuple[np.ndarray, np.ndarray, np.ndarray]]:
         """Return the fused path's (realized, saturated, realized modes), or None."""
-        if type(limits) is not ActuatorLimits or np.count_nonzero(held):
+        if type(limits) is not ActuatorLimits or held is not None:
             return None
         if self._fused is None or self._fused.limits is not limits:
             self._fused = FusedLimits(limits, self.n)
@@ -53,9 +53,11 @@ class LimitPaths:
 
     def plain(self, limits: ActuatorLimits, command: np.ndarray, previous: np.ndarray,
               v_product: np.ndarray, u_perp: np.ndarray,
-              held: np.ndarray) -> Tuple[np.ndarray, np.ndarray, bool, bool]:
+              held: Optional[np.ndarray]) -> Tuple[np.ndarray, np.ndarray, bool, bool]:
         """
         Return the request V c + u_perp met by the limits: paths 2 to 4.
+
+        ``held`` is the mask of the zones off control, None when there are none.
 
         Returns
         -------
@@ -72,16 +74,15 @@ class LimitPaths:
         else:
             requested = (v_product @ command.astype(v_product.dtype)).astype(float)
         requested += u_perp
-        zones_held = held if np.count_nonzero(held) else None
-        if (limits.admits(requested, previous) if zones_held is None
-                else limits.admits(requested, previous, zones_held)):
+        if (limits.admits(requested, previous) if held is None
+                else limits.admits(requested, previous, held)):
             self.fuse_next = False
             # ActuatorLimits admits finite requests only.
             return requested, np.zeros(requested.size, bool), type(limits) is ActuatorLimits, True
-        realized, saturated, finite = self.limited(limits, requested, previous, zones_held)
+        realized, saturated, finite = self.limited(limits, requested, previous, held)
         # The fused path next, once the warm path found the set reused (a set that changes
         # every sample is not worth its build): float64, no zone held.
-        self.fuse_next = finite and zones_held is None and v_product.dtype == command.dtype
+        self.fuse_next = finite and held is None and v_product.dtype == command.dtype
         return realized, saturated, finite, False
 
     def limited(self, limits: ActuatorLimits, requested: np.ndarray, previous: np.ndarray,
