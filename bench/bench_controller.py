@@ -301,8 +301,11 @@ def latency_part(models, quick: bool, designs: dict, products_us: dict) -> None:
             design_dir = str(Path(tmp) / model.name)
             save_design(designs[model.name], design_dir)
             kinds = ('relay', 'controller') + (('controller_float32',) if big else ())
-            found = latency_rounds(2 if quick else 3, model_path, design_dir,
-                                   model.n_lanes, model.n_actuators, 30 if quick else 100,
+            # The machine's load drifts between runs a few seconds apart: more, shorter
+            # alternating rounds where the ratio is close to its target (650 x 130).
+            rounds, samples = (3, 100) if big else (8, 50)
+            found = latency_rounds(2 if quick else rounds, model_path, design_dir,
+                                   model.n_lanes, model.n_actuators, 30 if quick else samples,
                                    domain, kinds=kinds)
             relay = found['relay']
             products = products_us.get(model.name) or products_time_us(designs[model.name])
