@@ -19,7 +19,10 @@ Run as ``python bench/bench_controller.py [--quick] [--part compute|latency]`` (
    n-value message (bench/relay_node.py). Same message sizes, same QoS, same run: the ratio of
    the medians is the controller's cost over the transport (target <= 1.3 for 650 x 130; at
    10,000 x 1,000 at most the relay plus 1.2 x the products' time). The positions go out
-   when the answer arrives, a sample before the next profile, as a plant sends them.
+   when the answer arrives, a sample before the next profile, as a plant sends them. The
+   node warms up 3 ms before each profile is due (``prewarm_lead``, cd_control.prewarm); at
+   650 x 130 a third kind runs it with ``prewarm_lead:=0`` (its cold cost), at
+   10,000 x 1,000 one with float32 products.
 """
 
 import argparse
@@ -170,9 +173,10 @@ def latency(kind: str, model_path: str, design_dir: str, n_lanes: int, n_actuato
         cmd = [sys.executable, str(ROOT / 'bench' / 'relay_node.py'), str(n_actuators)]
     else:
         precision = 'float32' if kind == 'controller_float32' else 'float64'
+        lead = ['-p', 'prewarm_lead:=0.0'] if kind == 'controller_no_prewarm' else []
         cmd = [sys.executable, '-m', 'cd_control.controller_node', '--ros-args',
                '-p', f'model:={model_path}', '-p', f'design_file:={design_dir}',
-               '-p', 'stale_timeout:=1000.0', '-p', f'product_precision:={precision}']
+               '-p', 'stale_timeout:=1000.0', '-p', f'product_precision:={precision}', *lead]
     child = subprocess.Popen(cmd, env=_env(domain), stdout=subprocess.DEVNULL,
                              stderr=subprocess.PIPE)
     context = rclpy.Context()
@@ -300,7 +304,8 @@ def latency_part(models, quick: bool, designs: dict, products_us: dict) -> None:
                 Path(model_path).write_text(yaml.safe_dump(BIG_MODEL))
             design_dir = str(Path(tmp) / model.name)
             save_design(designs[model.name], design_dir)
-            kinds = ('relay', 'controller') + (('controller_float32',) if big else ())
+            kinds = ('relay', 'controller') + (('controller_float32',) if big
+                                               else ('controller_no_prewarm',))
             # The machine's load drifts between runs a few seconds apart: more, shorter
             # alternating rounds where the ratio is close to its target (650 x 130).
             rounds, samples = (3, 100) if big else (8, 50)
@@ -312,7 +317,8 @@ def latency_part(models, quick: bool, designs: dict, products_us: dict) -> None:
             idle_products = products_time_us(designs[model.name], 40, PROFILE_PERIOD_S)
             for kind in kinds[1:]:
                 ctrl = found[kind]
-                label = ' (float32 products)' if kind == 'controller_float32' else ''
+                label = {'controller_float32': ' (float32 products)',
+                         'controller_no_prewarm': ' (prewarm_lead 0: no warm-up)'}.get(kind, '')
                 print(f'| {model.n_lanes} x {model.n_actuators}{label} | '
                       f'{relay["median_ms"]:.2f} / {relay["p99_ms"]:.2f} | '
                       f'{ctrl["median_ms"]:.2f} / {ctrl["p99_ms"]:.2f} | '

@@ -322,6 +322,26 @@ class SvdController:
         """
         return None if self._pending is None else self._complete()
 
+    @np.errstate(over='ignore', invalid='ignore')
+    def rehearse(self) -> None:
+        """
+        Run a sample's products and checks on the last lane error, changing nothing.
+
+        Called just before a profile is due (cd_control.prewarm), so that the sample meets
+        warm caches: U^T e, V v and the small operations of :meth:`output`, into scratch.
+        """
+        if self._setpoints is None:
+            return
+        lane_error = self._lane_error
+        math.isfinite(np.add.reduce(lane_error))
+        command = self._modes.output(self.mode_projection(lane_error))
+        np.copyto(command, self._realized_modes, where=self._off)
+        requested = np.dot(self._v_product, command) + self._u_perp
+        stats = self.limits.stats
+        refused_by = stats.refused_by  # the only thing admits keeps (which test goes first)
+        self.limits.admits(requested, self._setpoints)
+        stats.refused_by = refused_by
+
     @property
     def pending(self) -> bool:
         """Return whether a sample's setpoints went out and its modes are not advanced yet."""

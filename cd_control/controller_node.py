@@ -35,6 +35,7 @@ from cd_control.controller_status import controller_status, LimitFailures
 from cd_control.design_input import ControllerDesign, DesignRejected, IMC_METHODS
 from cd_control.design_receiver import DesignParts
 from cd_control.off_control import off_mask, reduced_design, StuckZoneDetector
+from cd_control.prewarm import ArrivalClock
 from cd_core import codec
 from cd_core.diagnostics import NodeDiagnostics
 from cd_core.health import controller_health
@@ -113,6 +114,9 @@ class SvdControllerNode(DesignTaking, Node):
         if self._values['design_file']:
             self._take_design(self._load_file(self._values['design_file']))
         self.create_timer(min(1.0, self._values['stale_timeout'] / 2), self._on_watchdog)
+        self.arrivals, self.prewarms = ArrivalClock(self._values['prewarm_lead']), 0
+        self._prewarm_timer = self.create_timer(3600.0, self._on_prewarm)  # set per profile
+        self._prewarm_timer.cancel()
         self.diagnostics = NodeDiagnostics(self, 'control loop', self.status, controller_health,
                                            hardware_id=self.model.name, watch=watch)
 
@@ -174,6 +178,7 @@ class SvdControllerNode(DesignTaking, Node):
         """Apply an accepted parameter set in one step."""
         old, self._values = self._values, values
         self._cleanup = self._cleanup_of(values)  # checked in _check
+        self.arrivals.lead_s = values['prewarm_lead']
         if 'design_file' in changed and values['design_file']:
             self._design_parts.unfollow()
             try:
@@ -254,6 +259,7 @@ class SvdControllerNode(DesignTaking, Node):
             self._publish_status()
             return
         self._last_profile_time = time.monotonic()
+        self.arrivals.arrived(self._last_profile_time)
         self._unmeasured = profile  # its 2-sigma is taken after the setpoints went out
         if self._cleanup is not None:
             try:
@@ -265,6 +271,16 @@ class SvdControllerNode(DesignTaking, Node):
         self._pending_profile = profile
         self._try_control(overdue)  # setpoints first, then status and 2-sigma
         self._pub_2sigma.publish(Float64(data=self._profile_2sigma()))
+        delay = self.arrivals.warm_up_in(time.monotonic())
+        if delay is not None:  # wake up just before the next profile (cd_control.prewarm)
+            self._prewarm_timer.timer_period_ns = int(delay * 1e9)
+            self._prewarm_timer.reset()
+
+    def _on_prewarm(self) -> None:
+        self._prewarm_timer.cancel()  # once per profile: the next one sets it again
+        if self.controller is not None:
+            self.controller.rehearse()
+            self.prewarms += 1
 
     def _profile_2sigma(self) -> float:
         """Return the 2-sigma of the latest valid profile (NaN before the first)."""

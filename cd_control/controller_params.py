@@ -38,6 +38,9 @@ PARAMETERS = (
     ParamSpec('allow_nonrobust', False, 'Accept a lambda whose robust-stability mu is >= 1'),
     ParamSpec('stale_timeout', 60.0, 'Wall time without a profile before holding', 's',
               minimum=0.0, exclusive_minimum=True),
+    ParamSpec('prewarm_lead', 0.003, 'Run the sample path on the last data this long before '
+              'the next profile is due (the median of the last intervals), so it meets warm '
+              'caches (0 = off)', 's', minimum=0.0, maximum=10.0),
     ParamSpec('max_missing_fraction', 0.25, 'Largest fraction of NaN lanes acted on',
               minimum=0.0, maximum=1.0),
     ParamSpec('actuators_off_control', [], 'Zones (0-based) off control: they hold and the '

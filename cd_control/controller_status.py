@@ -72,4 +72,5 @@ def controller_status(node: Any) -> Dict[str, Any]:
         'mode_products': None if node.controller is None
         else node.controller.mode_projection.summary,
         'qos_mismatches': node.qos_watch.mismatches,
+        'prewarms': node.prewarms,
     }

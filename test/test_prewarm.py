@@ -1,0 +1,107 @@
+"""
+The warm-up before each profile (cd_control.prewarm, svd_controller ``prewarm_lead``).
+
+References: the definition (the median of the last intervals, the lead before it), an
+invariant (rehearsing changes no number of the controller: a twin that never rehearses gives
+the same setpoints bit for bit) and the node's own counters.
+"""
+
+import dataclasses
+
+from cd_control.controller import SvdController
+from cd_control.controller_node import SvdControllerNode
+from cd_control.prewarm import ArrivalClock
+from cd_core import codec
+from cd_core.limits import ActuatorLimits
+from cd_core.model import load_model
+from cd_design.design import compute_design
+from cd_design.design_files import save_design
+from cd_design.siso import imc_mode_bank, imc_parameters
+from cd_design.svd import plant_svd
+from cd_plant_sim.simulator import PlantSimulator, SimulatorConfig
+import numpy as np
+import pytest
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from ros_harness import RosHarness
+from std_msgs.msg import Float64MultiArray
+
+BINDING = ActuatorLimits(minimum=-10.0, maximum=10.0, max_move=0.5, max_bending=0.2)
+
+
+def test_the_warm_up_comes_the_lead_before_the_median_interval():
+    clock = ArrivalClock(0.003)
+    assert clock.warm_up_in(0.0) is None
+    clock.arrived(10.0)
+    assert clock.warm_up_in(10.0) is None  # one arrival: no interval yet
+    for t in (10.05, 10.10, 10.15, 10.30, 10.35):  # one late profile (0.15 s)
+        clock.arrived(t)
+    assert clock.interval_s == pytest.approx(0.05, abs=1e-12)  # the median ignores it
+    assert clock.warm_up_in(10.36) == pytest.approx(10.35 + 0.05 - 0.003 - 10.36, abs=1e-12)
+    assert clock.warm_up_in(10.398) is None  # that moment has passed
+    clock.lead_s = 0.0
+    assert clock.warm_up_in(10.36) is None  # off
+    clock.lead_s = 0.03
+    assert clock.warm_up_in(10.36) is None  # interval <= 2 x lead: nothing to gain
+
+
+@pytest.mark.parametrize('bending', [5.0, 0.2], ids=['loose', 'bending binds'])
+def test_rehearsing_changes_no_number(bending):
+    model = load_model('paper_machine')
+    svd = plant_svd(model.interaction_matrix())
+    params = imc_parameters('pi', 495.6, model.theta_s, model.tau_s)
+    limits = dataclasses.replace(BINDING, max_bending=bending)
+    pair = [SvdController(svd.u, svd.v, imc_mode_bank(params, svd.sigma, svd.controlled(0.12),
+                                                      20.0),
+                          svd.controlled(0.12), dataclasses.replace(limits)) for _ in range(2)]
+    sim = PlantSimulator(model, SimulatorConfig(noise_std=0.005, seed=4))
+    rehearsed, plain = pair
+    rehearsed.rehearse()  # before start: nothing to rehearse
+    for controller in pair:
+        controller.start(sim.actuator_positions)
+    for _ in range(60):
+        profile = sim.profile()
+        rehearsed.rehearse()
+        a, b = rehearsed.update(profile), plain.update(profile)
+        np.testing.assert_array_equal(a.setpoints, b.setpoints)
+        np.testing.assert_array_equal(a.saturated, b.saturated)
+        np.testing.assert_array_equal(rehearsed._modes.state, plain._modes.state)
+        for field in ('refused_by', 'by_daqp', 'failed'):
+            assert getattr(rehearsed.limits.stats, field) == getattr(plain.limits.stats, field)
+        sim.step(a.setpoints)
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize('lead', [0.003, 0.0], ids=['on', 'off'])
+def test_svd_controller_warms_up_before_each_profile(tmp_path, lead):
+    """Profiles every 0.1 s: from the third on, a warm-up precedes each (none when off)."""
+    save_design(compute_design(load_model('paper_machine'), {'lambda': 495.6}), tmp_path)
+    harness = RosHarness()
+    try:
+        node = harness.add(SvdControllerNode(context=harness.context, parameter_overrides=[
+            Parameter('design_file', value=str(tmp_path)), Parameter('prewarm_lead', value=lead)]))
+        probe: Node = harness.probe
+        profiles = probe.create_publisher(Float64MultiArray, 'profile', 10)
+        positions = probe.create_publisher(Float64MultiArray, 'actuator_positions', 10)
+        harness.spin_until(lambda: profiles.get_subscription_count() > 0
+                           and positions.get_subscription_count() > 0)
+        sent = []
+
+        def send() -> None:
+            last = node.controller.setpoints if node.controller.started else np.zeros(130)
+            positions.publish(codec.to_msg(last, 'actuator'))
+            profiles.publish(codec.to_msg(0.01 * np.sin(np.arange(650) / 40.0 + len(sent)),
+                                          'sensor'))
+            sent.append(len(sent))
+        probe.create_timer(0.1, send)
+        harness.spin_until(lambda: node.samples >= 10)
+        warmed = node.status()['prewarms']
+        if lead > 0:
+            assert node.samples - 3 <= warmed <= node.samples
+        else:
+            assert warmed == 0
+        for bad in (-0.001, float('nan'), 11.0):
+            assert not node.set_parameters([Parameter('prewarm_lead', value=bad)])[0].successful
+        assert node.arrivals.lead_s == lead
+    finally:
+        harness.close()
