@@ -279,7 +279,9 @@ class SvdControllerNode(DesignTaking, Node):
     def _on_prewarm(self) -> None:
         self._prewarm_timer.cancel()  # once per profile: the next one sets it again
         if self.controller is not None:
+            start = time.monotonic()
             self.controller.rehearse()
+            self.arrivals.rehearsal_s = time.monotonic() - start
             self.prewarms += 1
 
     def _profile_2sigma(self) -> float:

@@ -33,6 +33,9 @@ class ArrivalClock:
 
     def __init__(self, lead_s: float) -> None:
         self.lead_s = float(lead_s)
+        #: How long the last warm-up took (s): it starts that much earlier, so that it ends
+        #: ``lead_s`` before the profile (on a large machine it takes milliseconds).
+        self.rehearsal_s = 0.0
         self._last: Optional[float] = None
         self._intervals: Deque[float] = deque(maxlen=HISTORY)
 
@@ -51,12 +54,13 @@ class ArrivalClock:
         """
         Return the seconds from ``now_s`` to the warm-up before the next profile, or None.
 
-        None when off, before two arrivals, when the intervals are not longer than twice the
-        lead (nothing to gain), or when that moment has passed.
+        The warm-up starts ``lead_s + rehearsal_s`` before the predicted arrival. None when
+        off, before two arrivals, when the intervals are not longer than twice that (nothing
+        to gain), or when that moment has passed.
         """
-        interval = self.interval_s
-        if not self.lead_s > 0 or interval is None or interval <= 2.0 * self.lead_s \
+        interval, ahead = self.interval_s, self.lead_s + self.rehearsal_s
+        if not self.lead_s > 0 or interval is None or interval <= 2.0 * ahead \
                 or self._last is None:
             return None
-        delay = self._last + interval - self.lead_s - now_s
+        delay = self._last + interval - ahead - now_s
         return delay if delay > 0 else None

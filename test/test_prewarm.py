@@ -39,6 +39,9 @@ def test_the_warm_up_comes_the_lead_before_the_median_interval():
     assert clock.interval_s == pytest.approx(0.05, abs=1e-12)  # the median ignores it
     assert clock.warm_up_in(10.36) == pytest.approx(10.35 + 0.05 - 0.003 - 10.36, abs=1e-12)
     assert clock.warm_up_in(10.398) is None  # that moment has passed
+    clock.rehearsal_s = 0.002  # a warm-up of 2 ms starts 2 ms earlier
+    assert clock.warm_up_in(10.36) == pytest.approx(10.35 + 0.05 - 0.005 - 10.36, abs=1e-12)
+    clock.rehearsal_s = 0.0
     clock.lead_s = 0.0
     assert clock.warm_up_in(10.36) is None  # off
     clock.lead_s = 0.03
