@@ -90,13 +90,20 @@ def test_what_comes_between_the_halves_sees_the_completed_sample(paper):
     run_pair(model, make, BINDING, 80, between)
 
 
+def started_pair(model, make, y=None):
+    """Return two controllers started at zero (loose limits), each updated on ``y`` if given."""
+    pair = make(LOOSE), make(LOOSE)
+    for controller in pair:
+        controller.start(np.zeros(model.n_actuators))
+        if y is not None:
+            controller.update(y)
+    return pair
+
+
 def test_two_outputs_in_a_row_complete_the_first(paper):
     model, _, make = paper
-    whole, split = make(LOOSE), make(LOOSE)
-    ys = 0.01 * np.random.default_rng(5).standard_normal((3, model.n_lanes))
-    for controller in (whole, split):
-        controller.start(np.zeros(model.n_actuators))
-    for y in ys:
+    whole, split = started_pair(model, make)
+    for y in 0.01 * np.random.default_rng(5).standard_normal((3, model.n_lanes)):
         np.testing.assert_array_equal(split.output(y).setpoints, whole.update(y).setpoints)
     split.complete()
     np.testing.assert_array_equal(split._modes.state, whole._modes.state)
@@ -105,11 +112,8 @@ def test_two_outputs_in_a_row_complete_the_first(paper):
 def test_an_overflowing_profile_holds_in_output(paper):
     """1e308 lanes: output holds before anything goes out; nothing is left pending."""
     model, _, make = paper
-    whole, split = make(LOOSE), make(LOOSE)
     y = 0.01 * np.ones(model.n_lanes)
-    for controller in (whole, split):
-        controller.start(np.zeros(model.n_actuators))
-        controller.update(y)
+    whole, split = started_pair(model, make, y)
     a, b = whole.update(np.full(model.n_lanes, 1e308)), split.output(np.full(model.n_lanes, 1e308))
     assert a.held and b.held and b.reason == a.reason and 'overflows' in b.reason
     assert not split.pending and split.complete() is None
@@ -119,11 +123,8 @@ def test_an_overflowing_profile_holds_in_output(paper):
 def test_modes_that_overflow_in_complete_undo_the_sample(paper):
     """The states overflow (a stand-in advance gives Inf): complete says so and undoes it all."""
     model, _, make = paper
-    whole, split = make(LOOSE), make(LOOSE)
     ys = 0.01 * np.random.default_rng(7).standard_normal((5, model.n_lanes))
-    for controller in (whole, split):
-        controller.start(np.zeros(model.n_actuators))
-        controller.update(ys[0])
+    whole, split = started_pair(model, make, ys[0])
     before, states = split.setpoints, split._modes.state.copy()
     for controller in (whole, split):
         bank = controller._modes

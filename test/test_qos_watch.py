@@ -64,22 +64,26 @@ def peers_seen(harness, node, topic: str, publishers: int = 0, subscriptions: in
                        and node.count_subscribers(topic) >= subscriptions)
 
 
-def test_a_compatible_peer_is_no_mismatch(world):
-    harness, node, watch, warnings = world
+def profile_from_scanner(world, qos):
+    """Watch a reliable ``profile`` subscription; a node 'scanner' publishes it with ``qos``."""
+    harness, node, watch, _ = world
     watch.subscription(Float64MultiArray, 'profile', lambda msg: None, DATA_QOS)
     peer = harness.add(Node('scanner', context=harness.context))
-    peer.create_publisher(Float64MultiArray, 'profile', DATA_QOS)
+    publisher = peer.create_publisher(Float64MultiArray, 'profile', qos)
     peers_seen(harness, node, '/profile', publishers=1)
+    return peer, publisher
+
+
+def test_a_compatible_peer_is_no_mismatch(world):
+    _, _, watch, warnings = world
+    profile_from_scanner(world, DATA_QOS)
     assert watch.check(force=True) == []
     assert warnings.texts == []
 
 
 def test_best_effort_publisher_for_our_reliable_subscription(world):
-    harness, node, watch, warnings = world
-    watch.subscription(Float64MultiArray, 'profile', lambda msg: None, DATA_QOS)
-    peer = harness.add(Node('scanner', context=harness.context))
-    peer.create_publisher(Float64MultiArray, 'profile', BEST_EFFORT)
-    peers_seen(harness, node, '/profile', publishers=1)
+    _, _, watch, warnings = world
+    profile_from_scanner(world, BEST_EFFORT)
     found = watch.check(force=True)
     assert len(found) == 1
     assert found[0].startswith('/profile: publisher of /scanner has incompatible QoS')
@@ -124,10 +128,7 @@ def test_a_peer_of_another_type(world):
 
 def test_a_mismatch_gone_is_dropped_and_checks_are_spaced(world):
     harness, node, watch, _ = world
-    watch.subscription(Float64MultiArray, 'profile', lambda msg: None, DATA_QOS)
-    peer = harness.add(Node('scanner', context=harness.context))
-    publisher = peer.create_publisher(Float64MultiArray, 'profile', BEST_EFFORT)
-    peers_seen(harness, node, '/profile', publishers=1)
+    peer, publisher = profile_from_scanner(world, BEST_EFFORT)
     assert len(watch.check(force=True)) == 1
     checks = watch.checks
     assert len(watch.check()) == 1 and watch.checks == checks  # within period_s: no new look
@@ -137,14 +138,11 @@ def test_a_mismatch_gone_is_dropped_and_checks_are_spaced(world):
 
 
 def test_diagnostics_warn_on_a_mismatch(world):
-    harness, node, watch, _ = world
-    watch.subscription(Float64MultiArray, 'profile', lambda msg: None, DATA_QOS)
+    _, node, watch, _ = world
     diagnostics = NodeDiagnostics(node, 'control loop', lambda: {}, lambda s, p, e: Health(),
                                   watch=watch)
     assert diagnostics.health().level == OK
-    peer = harness.add(Node('scanner', context=harness.context))
-    peer.create_publisher(Float64MultiArray, 'profile', BEST_EFFORT)
-    peers_seen(harness, node, '/profile', publishers=1)
+    profile_from_scanner(world, BEST_EFFORT)
     watch.check(force=True)
     health = diagnostics.health()
     assert health.level == WARN
