@@ -98,6 +98,9 @@ class SvdControllerNode(DesignTaking, Node):
         self.re_anchored = 0
         self.last_step = None
         self.samples = 0  # profiles answered, for the rate in /diagnostics
+        self.arrivals, self.prewarms = ArrivalClock(self._values['prewarm_lead']), 0
+        self._prewarm_timer = self.create_timer(3600.0, self._on_prewarm)  # set per profile
+        self._prewarm_timer.cancel()
         self.limit_failures = LimitFailures(self.get_logger())
         self._profiles = RejectionCounter(self.get_logger(), 'profile')
         self._designs = RejectionCounter(self.get_logger(), 'design')
@@ -114,9 +117,6 @@ class SvdControllerNode(DesignTaking, Node):
         if self._values['design_file']:
             self._take_design(self._load_file(self._values['design_file']))
         self.create_timer(min(1.0, self._values['stale_timeout'] / 2), self._on_watchdog)
-        self.arrivals, self.prewarms = ArrivalClock(self._values['prewarm_lead']), 0
-        self._prewarm_timer = self.create_timer(3600.0, self._on_prewarm)  # set per profile
-        self._prewarm_timer.cancel()
         self.diagnostics = NodeDiagnostics(self, 'control loop', self.status, controller_health,
                                            hardware_id=self.model.name, watch=watch)
 
