@@ -39,7 +39,7 @@ from typing import Optional, Tuple
 
 from cd_control.control_step import acted, ControlStep
 from cd_control.controller_switching import BumplessSwitching
-from cd_control.limit_paths import LimitPaths
+from cd_control.limit_paths import LimitPaths, request
 from cd_core.anti_windup import checked_gains
 from cd_core.limits import ActuatorLimits
 from cd_core.lti_bank import SisoBank
@@ -231,22 +231,18 @@ class SvdController(BumplessSwitching):
     @np.errstate(over='ignore', invalid='ignore')
     def rehearse(self) -> None:
         """
-        Run a sample's products and checks on the last lane error, changing nothing.
+        Run a sample's products and command on the last lane error, changing nothing.
 
         Called just before a profile is due (cd_control.prewarm), so that the sample meets
-        warm caches: U^T e, V v and the small operations of :meth:`output`, into scratch.
+        warm caches: the finiteness sum, U^T e, the mode outputs, the command and V c + u_perp
+        of :meth:`output`, on new arrays (the limits, which keep statistics, are left out).
         """
         if self._setpoints is None:
             return
         lane_error = self._lane_error
         math.isfinite(np.add.reduce(lane_error))
-        command = self._modes.output(self.mode_projection(lane_error))
-        np.copyto(command, self._realized_modes, where=self._off)
-        requested = np.dot(self._v_product, command) + self._u_perp
-        stats = self.limits.stats
-        refused_by = stats.refused_by  # the only thing admits keeps (which test goes first)
-        self.limits.admits(requested, self._setpoints)
-        stats.refused_by = refused_by
+        command = self._command(self._modes.output(self.mode_projection(lane_error)))
+        request(command, self._v_product, self._u_perp)
 
     @property
     def pending(self) -> bool:
@@ -292,9 +288,7 @@ class SvdController(BumplessSwitching):
             self._offset = self._offset - np.where(self._anchor_pending & on, command, 0.0)
             self._anchor_pending = np.zeros_like(on)
             self._any_pending = False
-        # offset + output in the controlled modes, the realized position in the others.
-        np.add(self._offset, command, out=command)
-        np.copyto(command, self._realized_modes, where=self._off)  # half np.where's cost
+        self._command(command)
         paths = self._paths
         fused = (paths.fused(self.limits, command, self._setpoints, self._v_product,
                              self._u_perp, self._zones_held)
@@ -316,6 +310,12 @@ class SvdController(BumplessSwitching):
                          self._realized_modes)
         self._setpoints = realized
         return acted(realized.copy(), saturated, n_missing)
+
+    def _command(self, output: np.ndarray) -> np.ndarray:
+        """Make the mode outputs the command, in place: b + output where controlled, else v_r."""
+        np.add(self._offset, output, out=output)
+        np.copyto(output, self._realized_modes, where=self._off)  # half np.where's cost
+        return output
 
     def _complete(self) -> Optional[str]:
         """Advance the pending sample's modes (the body of :meth:`complete`)."""

@@ -20,7 +20,18 @@ from cd_core.limits import ActuatorLimits
 from cd_core.warm_limits import WarmLimits
 import numpy as np
 
-__all__ = ['LimitPaths']
+__all__ = ['LimitPaths', 'request']
+
+
+def request(command: np.ndarray, v_product: np.ndarray, u_perp: np.ndarray) -> np.ndarray:
+    """Return the requested setpoints V c + u_perp (n,), float64, for a mode command c."""
+    requested: np.ndarray
+    if v_product.dtype == command.dtype:
+        requested = np.dot(v_product, command)  # matmul's product, a little cheaper
+    else:
+        requested = (v_product @ command.astype(v_product.dtype)).astype(float)
+    requested += u_perp
+    return requested
 
 
 class LimitPaths:
@@ -69,11 +80,7 @@ class LimitPaths:
             Whether the request met every limit as it was (realized is the request).
 
         """
-        if v_product.dtype == command.dtype:
-            requested = np.dot(v_product, command)  # matmul's product, a little cheaper
-        else:
-            requested = (v_product @ command.astype(v_product.dtype)).astype(float)
-        requested += u_perp
+        requested = request(command, v_product, u_perp)
         if (limits.admits(requested, previous) if held is None
                 else limits.admits(requested, previous, held)):
             self.fuse_next = False

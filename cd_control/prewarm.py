@@ -59,8 +59,8 @@ class ArrivalClock:
         to gain), or when that moment has passed.
         """
         interval, ahead = self.interval_s, self.lead_s + self.rehearsal_s
-        if not self.lead_s > 0 or interval is None or interval <= 2.0 * ahead \
-                or self._last is None:
+        last = self._last  # set whenever there is an interval (for the type checker too)
+        if not self.lead_s > 0 or interval is None or last is None or interval <= 2.0 * ahead:
             return None
-        delay = self._last + interval - ahead - now_s
+        delay = last + interval - ahead - now_s
         return delay if delay > 0 else None

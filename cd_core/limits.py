@@ -241,10 +241,9 @@ class ActuatorLimits:
                 if meets is not first and not meets(self, requested, previous):
                     stats.refused_by = name
                     return False
-        # The bending test passes only for finite values; without it NaN and Inf are refused
-        # here, by one sum (non-finite if any value is, or if huge ones overflow it: refused).
-        return requested.size >= 3 and self.max_bending < math.inf or math.isfinite(
-            np.add.reduce(requested))
+        # The bending test passes only for finite values; without it NaN is refused here.
+        return requested.size >= 3 and self.max_bending < math.inf or bool(
+            np.all(np.isfinite(requested)))
 
     def smooth(self, requested: np.ndarray) -> np.ndarray:
         """

@@ -24,7 +24,7 @@ import time
 
 import pytest
 
-pytestmark = pytest.mark.ros
+pytestmark = [pytest.mark.ros, pytest.mark.multihost]
 ROOT = Path(__file__).resolve().parent.parent
 NEAR_BEST = 0.011  # lbs: 5.2 % above the best 0.01045 (reference_values.streak_best_two_sigma)
 ADDRESSES = {'a': '10.231.0.1', 'b': '10.231.0.2'}
@@ -76,10 +76,9 @@ def ip(*args, check=True):
 
 
 def _cannot_run(reason: str) -> None:
-    """Fail on CI, skip elsewhere: the two-host test needs root and network namespaces."""
-    if os.environ.get('CI') == 'true':
-        pytest.fail(f'two-host test cannot run on CI: {reason}')
-    pytest.skip(reason)
+    """Fail: the two-host test needs root and network namespaces, and it must not vanish."""
+    pytest.fail(f'two-host test cannot run here: {reason} (on a machine without them, '
+                'deselect it explicitly: pytest -m "not multihost")')
 
 
 @pytest.fixture
@@ -87,8 +86,8 @@ def hosts():
     """
     Yield the two namespaces and their veth names; delete them afterwards.
 
-    Off CI a machine without root or iproute2 skips (issue 7 allows it); on CI (CI=true, root,
-    the machine this project runs on) a missing prerequisite fails, so the test cannot vanish.
+    A missing prerequisite (root, iproute2, network namespaces) fails the test, on CI and
+    off it, so it cannot vanish from a run; a machine without them deselects it by name.
     """
     if os.geteuid() != 0:
         _cannot_run('network namespaces need root (ip netns add)')
