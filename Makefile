@@ -38,8 +38,10 @@ build: setup
 demo: build
 	demo
 
+# TESTS picks a subset: make test TESTS='test/test_model.py -x'
+TESTS ?= test
 test: build
-	$(PY) -m pytest -q -p no:cacheprovider test
+	$(PY) -m pytest -q -p no:cacheprovider $(TESTS)
 
 bench: build
 	$(PY) bench/run_all.py
