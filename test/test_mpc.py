@@ -7,17 +7,36 @@ closed loop's steady state against the least-squares residual of the disturbance
 actuators (np.linalg.lstsq); three independent QP solvers against each other.
 """
 
-from cd_control.mpc import CdMpc, MpcConfig
+from cd_control.mpc import model_mpc, MpcConfig
+from cd_control.steady_state import predict
+from cd_core.beam_limits import ZoneLimits
+from cd_core.beams import load_beam_model
 from cd_core.limits import ActuatorLimits, bending
 from cd_core.metrics import two_sigma
 from cd_core.model import load_model
+from cd_design.stacked import stacked_problem
 from cd_plant_sim.simulator import dead_time_samples, PlantSimulator, SimulatorConfig
 import numpy as np
 import pytest
+from test_line_scenarios import constrained_best  # noqa: I100 - test folder helper
 
 T_S = 20.0
 TIGHT = ActuatorLimits(minimum=-0.3, maximum=0.3, max_move=0.05, max_bending=0.02,
                        max_bend1=0.06)
+NONE = ActuatorLimits()
+
+
+def zone_limits(limits):
+    """Return the ZoneLimits of a single-beam ActuatorLimits (130 zones)."""
+    n = 130
+    return ZoneLimits(lower=np.full(n, limits.minimum), upper=np.full(n, limits.maximum),
+                      max_move=np.full(n, limits.max_move), sizes=(n,),
+                      max_bend1=(limits.max_bend1,), max_bending=(limits.max_bending,))
+
+
+def make_mpc(limits, config=MpcConfig()):
+    """Return the paper machine's MPC at T_S under single-beam limits."""
+    return model_mpc(load_beam_model('paper_machine'), T_S, config, zone_limits(limits))
 
 
 @pytest.fixture(scope='module')
@@ -43,7 +62,7 @@ def test_unconstrained_step_is_the_least_squares_minimizer(paper):
     model, gain, delay = paper
     rng = np.random.default_rng(3)
     config = MpcConfig(move_weight=0.02, picketing_weight=0.5)
-    mpc = CdMpc(gain, model.tau_s, T_S, delay, ActuatorLimits(), config)
+    mpc = make_mpc(NONE, config)
     previous = 0.05 * rng.normal(size=130)
     mpc.start(previous)
     profile = gain @ previous + 0.1 * rng.normal(size=650)
@@ -55,8 +74,15 @@ def test_unconstrained_step_is_the_least_squares_minimizer(paper):
                         for e in np.eye(130)], axis=1)
     disturbance = np.tile(profile - gain @ previous, 8)
     d2 = np.eye(130)[:-2] - 2 * np.eye(130)[1:-1] + np.eye(130)[2:]
-    lhs = np.vstack([columns, np.sqrt(0.02) * np.eye(130), np.sqrt(0.5) * d2])
-    rhs = np.concatenate([-(base + disturbance), np.sqrt(0.02) * previous, np.zeros(128)])
+    # The documented relative weights on the scaled plant G / sqrt(650) (one measurement of
+    # 650 bins, weight 1; unbounded actuators, scale 1): q = 1, r = 0.02 s2 sigma_max^2,
+    # p = 0.5 s1, c_i = 1 - a^i.
+    c = 1 - np.exp(-T_S / model.tau_s) ** np.arange(1, 9)
+    sigma_max = np.linalg.norm(gain / np.sqrt(650), 2)
+    r, p = 0.02 * np.sum(c ** 2) * sigma_max ** 2, 0.5 * np.sum(c)
+    lhs = np.vstack([columns / np.sqrt(650), np.sqrt(r) * np.eye(130), np.sqrt(p) * d2])
+    rhs = np.concatenate([-(base + disturbance) / np.sqrt(650), np.sqrt(r) * previous,
+                          np.zeros(128)])
     reference = np.linalg.lstsq(lhs, rhs, rcond=None)[0]
     np.testing.assert_allclose(u, reference, rtol=0, atol=1e-7 * np.max(np.abs(reference)))
 
@@ -78,7 +104,7 @@ def run_loop(model, mpc, limits, steps, **sim_kwargs):
 def test_nominal_loop_reaches_the_least_squares_residual(paper):
     """Without limits the loop settles at the LS residual of the streak over all actuators."""
     model, gain, delay = paper
-    mpc = CdMpc(gain, model.tau_s, T_S, delay, ActuatorLimits(), MpcConfig())
+    mpc = make_mpc(NONE)
     sigmas, _, sim = run_loop(model, mpc, ActuatorLimits(), 120)
     disturbance = sim.disturbance_profile
     residual = disturbance - gain @ np.linalg.lstsq(gain, disturbance, rcond=None)[0]
@@ -91,7 +117,7 @@ def test_solvers_agree_and_limits_hold_under_tight_constraints(paper):
     model, gain, delay = paper
     results = {}
     for solver in ('daqp', 'osqp', 'proxsuite'):
-        mpc = CdMpc(gain, model.tau_s, T_S, delay, TIGHT, MpcConfig(solver=solver))
+        mpc = make_mpc(TIGHT, MpcConfig(solver=solver))
         results[solver] = run_loop(model, mpc, TIGHT, 30)
     for sigmas, positions, _ in results.values():
         np.testing.assert_allclose(sigmas, results['daqp'][0], rtol=1e-4)
@@ -107,10 +133,12 @@ def test_solvers_agree_and_limits_hold_under_tight_constraints(paper):
 def test_held_zones_stay_put(paper):
     """Zones in ``held`` keep their positions while the rest move."""
     model, gain, delay = paper
-    mpc = CdMpc(gain, model.tau_s, T_S, delay, TIGHT, MpcConfig())
+    mpc = make_mpc(TIGHT)
     mpc.held[[12, 57]] = True
     _, positions, _ = run_loop(model, mpc, TIGHT, 15)
-    np.testing.assert_array_equal(positions[:, [12, 57]], 0.0)
+    # The MPC requests them where they are; the plant's projection may move them by its
+    # tolerance (1e-9 relative; seen: 5e-14) when the request exceeds a bend row by daqp's 1e-13.
+    np.testing.assert_allclose(positions[:, [12, 57]], 0.0, rtol=0, atol=1e-12)
     assert np.max(np.abs(positions[-1])) > 0.01
 
 
@@ -121,7 +149,7 @@ def test_bad_tuning_is_refused(paper, bad, reason):
     """A tuning the MPC cannot run raises ValueError with the reason."""
     model, gain, delay = paper
     with pytest.raises(ValueError, match=reason):
-        CdMpc(gain, model.tau_s, T_S, delay, TIGHT, MpcConfig(**bad))
+        make_mpc(TIGHT, MpcConfig(**bad))
 
 
 def test_missing_lanes_keep_their_last_value_and_too_many_hold(paper):
@@ -134,7 +162,7 @@ def test_missing_lanes_keep_their_last_value_and_too_many_hold(paper):
     filled = np.where(np.isnan(holed), first, second)
     steps = []
     for profile in (holed, filled):
-        mpc = CdMpc(gain, model.tau_s, T_S, delay, TIGHT, MpcConfig())
+        mpc = make_mpc(TIGHT)
         mpc.start(np.zeros(130))
         mpc.update(first)
         steps.append(mpc.update(profile).setpoints)
@@ -143,3 +171,31 @@ def test_missing_lanes_keep_their_last_value_and_too_many_hold(paper):
     step = mpc.update(too_many)
     assert step.held and 'missing' in step.reason
     np.testing.assert_array_equal(step.setpoints, steps[1])
+
+
+PAPER_TIGHT = ActuatorLimits(minimum=-0.5, maximum=0.5, max_move=0.05, max_bending=0.1)
+
+
+@pytest.mark.parametrize('mean_free', [False, True])
+def test_tight_loop_ends_at_the_steady_state_prediction(paper, mean_free):
+    """
+    Range 0.5, move 0.05, bending 0.1 (the tight demo scenarios): the loop ends at its optimum.
+
+    References: with the mean weighed, predict's ``mpc`` QP (one daqp solve, no simulation);
+    mean-free, scipy's SLSQP minimum of the centred 2-sigma (test_line_scenarios, 0.05749
+    lbs, itself to about 1e-6). Achieved: 1e-11 against predict, 9e-7 against SLSQP.
+    """
+    model, gain, _ = paper
+    mpc = make_mpc(PAPER_TIGHT, MpcConfig(mean_free=mean_free))
+    sigmas, positions, sim = run_loop(model, mpc, PAPER_TIGHT, 120)
+    if mean_free:
+        expected = constrained_best()
+    else:
+        beams = load_beam_model('paper_machine')
+        problem = stacked_problem(beams)
+        problem = type(problem)(problem.gain, problem.output_scale, problem.input_scale,
+                                problem.svd, zone_limits(PAPER_TIGHT), problem.target)
+        expected = two_sigma(predict(problem, sim.disturbance_profile, np.zeros(130),
+                                     'mpc').profile)
+    assert sigmas[-1] == pytest.approx(expected, rel=1e-6 if not mean_free else 1e-5)
+    assert np.max(np.abs(positions)) <= 0.5 + 1e-9
