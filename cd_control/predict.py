@@ -1,8 +1,9 @@
 """
 The ``predict`` executable: the steady state a controller will reach, before it goes live.
 
-``predict MODEL --profile P [--positions U0] [--controller svd|mpc] [--projection
-clipping|modes] [--epsilon E | --epsilon-fraction F] [--picketing P] [--out DIR]``
+``predict MODEL --profile P [--positions U0] [--controller svd|mpc] [--constraint-handling
+mode_space|clipping] [--epsilon E | --epsilon-fraction F] [--picketing P] [--mean-free]
+[--out DIR]``
 
 MODEL is a model file or a shipped name (single- or multi-beam, :mod:`cd_core.beams`); P the
 measured profile (all measurements stacked in the model's order, one value per bin; NaN only
@@ -14,8 +15,10 @@ the zones at a limit, the predicted setpoints and profile, the constrained MPC's
 reference, and the epsilon that gives the best predicted 2-sigma under the limits (offered to
 the design). The steady state is one QP (:mod:`cd_control.steady_state`), not a simulation.
 
-``--projection clipping`` (default) is today's svd_controller, which clips to the limits;
-``modes`` the constraint-aware controller (:mod:`cd_control.constrained_svd`). The prediction
+``--constraint-handling mode_space`` (default, as svd_controller's) is the projection in the
+scaled mode space, which lands where the constrained MPC lands; ``clipping`` the Euclidean
+limits (``--projection`` and ``modes`` are the same options under their older names).
+``--mean-free`` (MPC) weighs each profile about its mean, as the 2-sigma does. The prediction
 assumes the loop settles (a stable anti-windup; see the README on slowly sampled static
 plants). Bad arguments or files: exit 2 with one line on stderr, nothing written.
 ``--ros-args`` are accepted and ignored: no node is started.
@@ -37,8 +40,8 @@ import numpy as np
 
 __all__ = ['build_parser', 'main', 'read_vector', 'run_predict']
 
-_STRATEGY = {('svd', 'clipping'): 'svd_clipping', ('svd', 'modes'): 'svd_constrained',
-             ('mpc', 'clipping'): 'mpc', ('mpc', 'modes'): 'mpc'}
+_STRATEGY = {('svd', 'clipping'): 'svd_clipping', ('svd', 'mode_space'): 'svd_constrained',
+             ('mpc', 'clipping'): 'mpc', ('mpc', 'mode_space'): 'mpc'}
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -51,8 +54,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--positions', type=Path, metavar='U0',
                         help='actuator positions at the profile (default: mid-range)')
     parser.add_argument('--controller', choices=('svd', 'mpc'), default='svd')
-    parser.add_argument('--projection', choices=('clipping', 'modes'), default='clipping',
-                        help='SVD: clip to the limits (today) or project in the scaled modes')
+    parser.add_argument('--constraint-handling', '--projection', dest='projection',
+                        choices=('mode_space', 'modes', 'clipping'), default='mode_space',
+                        help='SVD: project in the scaled modes (default) or clip to the limits')
     group = parser.add_mutually_exclusive_group()
     group.add_argument('--epsilon', type=float, default=0.0,
                        help='SVD: modes with sigma > epsilon (scaled plant) are controlled')
@@ -60,6 +64,8 @@ def build_parser() -> argparse.ArgumentParser:
                        help='SVD: epsilon as a fraction of the largest singular value')
     parser.add_argument('--picketing', type=float, default=0.0,
                         help='MPC: weight of the second differences (scaled units)')
+    parser.add_argument('--mean-free', action='store_true',
+                        help='MPC: weigh each profile about its mean (the 2-sigma)')
     parser.add_argument('--out', type=Path, metavar='DIR', help='folder for JSON, CSV, plots')
     parser.add_argument('--no-plots', action='store_true', help='write no plots')
     return parser
@@ -88,6 +94,13 @@ def read_vector(path: Path, size: int, what: str) -> np.ndarray:
     return values
 
 
+def _sheets(model: BeamModel, mean_free: bool) -> Optional[List[np.ndarray]]:
+    if not mean_free:
+        return None
+    return [np.flatnonzero(m.on_sheet) + part.start
+            for m, part in zip(model.measurements, model.measurement_slices())]
+
+
 def _per_beam(model: BeamModel, mask: np.ndarray) -> Dict[str, int]:
     slices = model.beam_slices()
     return {b.name: int(np.count_nonzero(mask[s])) for s, b in zip(slices, model.beams)}
@@ -95,12 +108,13 @@ def _per_beam(model: BeamModel, mask: np.ndarray) -> Dict[str, int]:
 
 def _summary(model: BeamModel, problem: StackedProblem, profile: np.ndarray,
              result: Prediction, epsilon: float, reference: Prediction,
-             offer: Dict[str, Any]) -> Dict[str, Any]:
+             offer: Dict[str, Any], mean_free: bool = False) -> Dict[str, Any]:
     before, before_all = weighted_two_sigma(model, profile)
     after, after_all = weighted_two_sigma(model, result.profile)
     mpc_after = weighted_two_sigma(model, reference.profile)[0]
     return {
         'model': model.name, 'strategy': result.strategy, 'epsilon': epsilon,
+        'mean_free': mean_free,
         'epsilon_fraction': epsilon / float(problem.svd.sigma[0]),
         'modes_controlled': result.n_controlled, 'modes': int(problem.svd.sigma.size),
         'measurements': [{'name': m.name, 'units': m.units, 'two_sigma_before': float(b),
@@ -126,13 +140,17 @@ def run_predict(options: argparse.Namespace) -> Dict[str, Any]:
         options.positions, model.n_zones, 'positions'))
     if np.any(positions < model.limits().lower) or np.any(positions > model.limits().upper):
         raise ValueError('positions lie outside the actuator limits of the model')
-    strategy = _STRATEGY[(options.controller, options.projection)]
+    handling = 'mode_space' if options.projection == 'modes' else options.projection
+    strategy = _STRATEGY[(options.controller, handling)]
+    if options.mean_free and options.controller != 'mpc':
+        raise ValueError('--mean-free applies to --controller mpc only')
     epsilon = (options.epsilon if options.epsilon_fraction is None
                else options.epsilon_fraction * float(problem.svd.sigma[0]))
     result = predict(problem, profile, positions, strategy, epsilon=epsilon,
-                     picketing=options.picketing)
+                     picketing=options.picketing, sheets=_sheets(model, options.mean_free))
     reference = (result if strategy == 'mpc' else
-                 predict(problem, profile, positions, 'mpc', picketing=options.picketing))
+                 predict(problem, profile, positions, 'mpc', picketing=options.picketing,
+                         sheets=_sheets(model, options.mean_free)))
     offer: Dict[str, Any] = {}
     if strategy != 'mpc':
         best, best_result, table = best_epsilon(model, problem, profile, positions, strategy)
@@ -141,7 +159,8 @@ def run_predict(options: argparse.Namespace) -> Dict[str, Any]:
                  'combined_two_sigma_after': weighted_two_sigma(model, best_result.profile)[1],
                  'searched': [{'modes': int(k), 'epsilon': float(e), 'two_sigma': float(s)}
                               for k, e, s in table]}
-    summary = _summary(model, problem, profile, result, epsilon, reference, offer)
+    summary = _summary(model, problem, profile, result, epsilon, reference, offer,
+                       options.mean_free)
     return {'summary': summary, 'model': model, 'profile': profile, 'positions': positions,
             'result': result}
 

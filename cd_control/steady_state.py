@@ -35,12 +35,15 @@ through the projection only: at lambda 60 s it needs 1,100 samples (mode space) 
 (clipping) to come within 2 % (``bench/epsilon_convergence.py``); the time scales with lambda.
 
 The constrained CD-MPC (:mod:`cd_control.mpc`) with Hu = 1 settles, once u = u_prev, at the
-minimiser over C of s1 q ||G_s x - b||^2 + p ||D2 x||^2 (its move term vanishes there); here in
-the same scaled coordinates. Each prediction is one QP (daqp), not a simulation.
+minimiser over C of ||C (G_s x - b)||^2 + picketing ||D2 x||^2 (its move term vanishes there;
+C removes each measurement's on-sheet mean when it is ``mean_free``, else C = I); here in the
+same scaled coordinates. Each prediction is one QP through
+:func:`cd_control.qp_solvers.make_qp_solver` (daqp), not a simulation; a QP not solved raises
+its status (QpError).
 """
 
 from dataclasses import dataclass
-from typing import Optional, Tuple
+from typing import Optional, Sequence, Tuple
 
 from cd_control.qp_solvers import make_qp_solver
 from cd_core.beam_limits import block_differences
@@ -115,13 +118,24 @@ def disturbance_rhs(problem: StackedProblem, profile: np.ndarray,
     return problem.output_scale * (problem.target - disturbance)
 
 
+def _centred(values: np.ndarray, sheets: Optional[Sequence[np.ndarray]]) -> np.ndarray:
+    """Return values (rows) less each sheet's mean (unchanged without sheets)."""
+    if sheets is None:
+        return values
+    out = np.array(values, dtype=float)
+    for sheet in sheets:
+        out[sheet] -= np.mean(out[sheet], axis=0)
+    return out
+
+
 def _objective(problem: StackedProblem, svd: PlantSvd, strategy: str, b: np.ndarray,
-               x0: np.ndarray, controlled: np.ndarray, picketing: float):
+               x0: np.ndarray, controlled: np.ndarray, picketing: float,
+               sheets: Optional[Sequence[np.ndarray]] = None):
     """Return (H, f) of 0.5 x^T H x + f^T x for a strategy (module docstring)."""
     u_c, s_c, v_c = svd.u[:, controlled], svd.sigma[controlled], svd.v[:, controlled]
     n = x0.size
     if strategy == 'mpc':
-        g_s = problem.scaled_gain
+        g_s, b = _centred(problem.scaled_gain, sheets), _centred(b, sheets)
         d2 = block_differences(problem.limits.sizes)
         delta = _MPC_REGULARIZATION * float(svd.sigma[0]) ** 2  # only for a rank-deficient G
         hessian = g_s.T @ g_s + picketing * (d2.T @ d2).toarray() + delta * np.eye(n)
@@ -138,7 +152,8 @@ def _objective(problem: StackedProblem, svd: PlantSvd, strategy: str, b: np.ndar
 
 def predict(problem: StackedProblem, profile: np.ndarray, positions: np.ndarray,
             strategy: str = 'svd_constrained', epsilon: float = 0.0,
-            picketing: float = 0.0, held: Optional[np.ndarray] = None) -> Prediction:
+            picketing: float = 0.0, held: Optional[np.ndarray] = None,
+            sheets: Optional[Sequence[np.ndarray]] = None) -> Prediction:
     """
     Return the steady state a controller settles at from a measured profile, by one QP.
 
@@ -160,6 +175,9 @@ def predict(problem: StackedProblem, profile: np.ndarray, positions: np.ndarray,
     held : numpy.ndarray, optional
         Zones off control (n,), kept at ``positions``; the SVD controllers then decouple the
         plant without them (the SVD of G_s with their columns zero), as svd_controller does.
+    sheets : sequence of numpy.ndarray, optional
+        MPC: each measurement's on-sheet bins; given, the cost weighs each profile about its
+        mean (the MPC's ``mean_free``), as the 2-sigma does.
 
     Raises
     ------
@@ -169,6 +187,8 @@ def predict(problem: StackedProblem, profile: np.ndarray, positions: np.ndarray,
     """
     if strategy not in STRATEGIES:
         raise ValueError(f"strategy '{strategy}' is unknown (one of {', '.join(STRATEGIES)})")
+    if sheets is not None and strategy != 'mpc':
+        raise ValueError('a mean-free prediction (sheets) is the MPC\'s only')
     b = disturbance_rhs(problem, profile, positions)
     w_u = problem.input_scale
     x0 = w_u * np.asarray(positions, dtype=float)
@@ -182,7 +202,7 @@ def predict(problem: StackedProblem, profile: np.ndarray, positions: np.ndarray,
                   else svd.controlled(epsilon))
     if not np.any(controlled):
         raise ValueError(f'epsilon {epsilon:g} leaves no controlled mode')
-    hessian, f = _objective(problem, svd, strategy, b, x0, controlled, picketing)
+    hessian, f = _objective(problem, svd, strategy, b, x0, controlled, picketing, sheets)
     scaled = problem.scaled_limits()
     rows, row_low, row_high = scaled.rows()
     # At a fixed point u = u_prev: only the range (and held zones) bound, not the move.

@@ -1,5 +1,5 @@
 """
-The multi-beam CD-MPC node (issue 15, item 2): beam_mpc_controller with beam_plant_sim.
+mpc_controller on a multi-beam model (the beam topics) with the plant of that model.
 
 Reference values: the steady-state QP of ``predict --controller mpc`` (cd_control.steady_state,
 the minimiser of q s1 ||G_s x - b||^2 + p ||D2 x||^2 over the limits) and the issue's 2 %.
@@ -8,7 +8,7 @@ the minimiser of q s1 ||G_s x - b||^2 + p ||D2 x||^2 over the limits) and the is
 import json
 
 from beam_loop import start_beam_plant  # noqa: I100 - the test folder's helper
-from cd_control.beam_mpc_node import BeamMpcNode
+from cd_control.mpc_node import MpcControllerNode
 from cd_control.predict import main as predict_main
 from cd_control.steady_state import predict
 from cd_core import codec
@@ -24,15 +24,16 @@ pytestmark = pytest.mark.ros
 
 def _loop(harness, tmp_path, **mpc_parameters):
     model, profile, u0, plant = start_beam_plant(harness, tmp_path)
-    ctl = harness.add(BeamMpcNode(context=harness.context, parameter_overrides=[
-        Parameter(name, value=value) for name, value in mpc_parameters.items()]))
+    ctl = harness.add(MpcControllerNode(context=harness.context, parameter_overrides=[
+        Parameter(name, value=value) for name, value in
+        {'model': 'moisture_two_beams', **mpc_parameters}.items()]))
     return model, profile, u0, plant, ctl
 
 
 @pytest.mark.parametrize('picketing', [0.0, 0.05])
 def test_mpc_node_settles_where_predicted(harness, tmp_path, picketing):
     """Two beams in lockstep: the MPC's loop ends within 2 % of predict --controller mpc."""
-    model, profile, u0, plant, ctl = _loop(harness, tmp_path, picketing=picketing)
+    model, profile, u0, plant, ctl = _loop(harness, tmp_path, picketing_weight=picketing)
     profiles = harness.collect(Float64MultiArray, 'profile/moisture', DATA_QOS)
     harness.spin_until(lambda: ctl.samples >= 60, timeout_s=120.0)
     predicted = predict(stacked_problem(model), profile, u0, 'mpc', picketing=picketing)
@@ -60,7 +61,7 @@ def test_mpc_node_disabled_holds_the_beams(harness, tmp_path):
     model, profile, u0, plant, ctl = _loop(harness, tmp_path, enabled=False)
     harness.spin_until(lambda: ctl.samples >= 5)
     np.testing.assert_allclose(plant.plant.positions, u0, rtol=0, atol=1e-12)
-    assert ctl.status()['held'] and ctl.status()['reason'] == 'disabled'
+    assert ctl.status()['state'].startswith('disabled')
     result = ctl.set_parameters([Parameter('enabled', value=True)])[0]
     assert result.successful
     start = ctl.samples
@@ -77,5 +78,14 @@ def test_mpc_node_disabled_holds_the_beams(harness, tmp_path):
 def test_mpc_node_refuses_a_bad_weight(harness):
     """A negative move weight is refused at start with the parameter's name."""
     with pytest.raises(Exception, match='move_weight'):
-        BeamMpcNode(context=harness.context,
-                    parameter_overrides=[Parameter('move_weight', value=-1.0)])
+        MpcControllerNode(context=harness.context,
+                          parameter_overrides=[Parameter('model', value='moisture_two_beams'),
+                                               Parameter('move_weight', value=-1.0)])
+
+
+def test_mpc_node_refuses_single_beam_limits_on_a_multi_beam_model(harness):
+    """The limit parameters do not apply to a multi-beam model (its file has them): refused."""
+    with pytest.raises(Exception, match='max_bending'):
+        MpcControllerNode(context=harness.context,
+                          parameter_overrides=[Parameter('model', value='moisture_two_beams'),
+                                               Parameter('max_bending', value=1.0)])

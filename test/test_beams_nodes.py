@@ -83,8 +83,7 @@ def test_bad_setpoints_are_refused_and_counted(harness):
     assert plant.plant.samples == 0
 
 
-@pytest.mark.parametrize('name', ['beam_plant_sim', 'beam_svd_controller',
-                                  'beam_mpc_controller'])
+@pytest.mark.parametrize('name', ['beam_plant_sim', 'beam_svd_controller'])
 def test_installed_executables_answer_help_and_refuse_bad_models(name):
     """Each executable answers --help (exit 0) and refuse a bad model with exit 2, one line."""
     done = subprocess.run([installed(name), '--help'], capture_output=True, text=True,

@@ -32,12 +32,11 @@ def fixture_files(tmp_path):
 
 
 def test_report_of_the_two_beam_case(files, capsys):
-    """The JSON holds 2-sigma before/after, zones at a limit, the best epsilon; files exist."""
+    """By default mode_space: 2-sigma before/after, zones at a limit, best epsilon, files."""
     folder, profile, u0 = files
     out = folder / 'report'
     assert main(['moisture_two_beams', '--profile', str(folder / 'profile.npy'), '--positions',
-                 str(folder / 'positions.txt'), '--projection', 'modes', '--out',
-                 str(out)]) == 0
+                 str(folder / 'positions.txt'), '--out', str(out)]) == 0
     summary = json.loads((out / 'prediction.json').read_text())
     model = load_beam_model('moisture_two_beams')
     sheet = model.on_sheet()
@@ -64,7 +63,8 @@ def test_clipping_and_mpc_reports(files, capsys):
     folder, _, _ = files
     common = ['moisture_two_beams', '--profile', str(folder / 'profile.npy'), '--positions',
               str(folder / 'positions.txt'), '--no-plots']
-    assert main(common + ['--out', str(folder / 'svd')]) == 0
+    assert main(common + ['--constraint-handling', 'clipping', '--out',
+                          str(folder / 'svd')]) == 0
     assert main(common + ['--controller', 'mpc', '--out', str(folder / 'mpc')]) == 0
     svd = json.loads((folder / 'svd' / 'prediction.json').read_text())
     mpc = json.loads((folder / 'mpc' / 'prediction.json').read_text())
@@ -156,3 +156,42 @@ def test_off_sheet_bins_may_be_missing(files, tmp_path):
     full, cut = (json.loads((tmp_path / o / 'prediction.json').read_text())
                  for o in ('full', 'holes'))
     assert cut['measurements'] == full['measurements']
+
+
+def test_mean_free_mpc_prediction_is_the_centred_least_squares(files):
+    """
+    --mean-free: the MPC's steady state minimises the on-sheet variance, not the mean square.
+
+    Reference: the same QP written here in actuator units with the centring matrix
+    (I - 11^T/N on the sheet), solved by OSQP directly (eps 1e-10, polished) over the model's
+    range and bend limits; 2-sigma to 1e-6 relative (achieved about 1e-9).
+    """
+    import osqp
+    from scipy import sparse
+    folder, profile, u0 = files
+    out = folder / 'centred'
+    assert main(['moisture_two_beams', '--profile', str(folder / 'profile.npy'), '--positions',
+                 str(folder / 'positions.txt'), '--controller', 'mpc', '--mean-free',
+                 '--no-plots', '--out', str(out)]) == 0
+    model = load_beam_model('moisture_two_beams')
+    sheet = model.on_sheet()
+    gain = model.interaction_matrix()[sheet]
+    d = (profile - model.interaction_matrix() @ u0)[sheet]
+    centre = np.eye(gain.shape[0]) - 1.0 / gain.shape[0]
+    a, b = centre @ gain, centre @ d
+    limits = model.limits()
+    rows, low, high = limits.rows()
+    n = gain.shape[1]
+    solver = osqp.OSQP()
+    solver.setup(P=sparse.csc_matrix(a.T @ a), q=a.T @ b,
+                 A=sparse.vstack([sparse.identity(n), rows]).tocsc(),
+                 l=np.concatenate([limits.lower, low]), u=np.concatenate([limits.upper, high]),
+                 eps_abs=1e-10, eps_rel=1e-10, polishing=True, max_iter=200000, verbose=False)
+    result = solver.solve()
+    assert result.info.status_val == 1, result.info.status
+    expected = 2 * np.std(gain @ result.x + d)
+    summary = json.loads((out / 'prediction.json').read_text())
+    assert summary['mean_free']
+    assert summary['measurements'][0]['two_sigma_after'] == pytest.approx(expected, rel=1e-6)
+    plain = predict(stacked_problem(model), profile, u0, 'mpc')
+    assert expected <= 2 * np.std(plain.profile[sheet]) * (1 + 1e-6)
