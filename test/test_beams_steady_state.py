@@ -13,7 +13,7 @@ from beam_cases import (case_model, case_profile, closed_loop, controller,  # no
                         one_beam_cfg, two_sigma_on_sheet)
 from cd_control.constrained_svd import ConstraintAwareSvdController, request_gains
 from cd_control.controller import SvdController
-from cd_control.mpc import CdMpc, MpcConfig
+from cd_control.mpc import model_mpc, MpcConfig
 from cd_control.steady_state import best_epsilon, epsilon_candidates, predict
 from cd_core.beams import beam_model_from_dict
 from cd_core.limits import ActuatorLimits
@@ -37,15 +37,13 @@ def _case(name):
 
 
 def _mpc_closed_loop(model, problem, profile, u0, samples=300):
-    """Run the existing CdMpc on the output-weighted plant W_y G; return the last profile."""
-    gain = problem.output_scale[:, None] * problem.gain
-    mpc = CdMpc(gain, 1.0, 30.0, 0, ActuatorLimits(0.0, 100.0, max_move=20.0),
-                MpcConfig(horizon=20, move_weight=1e-4 * float(np.max(gain)) ** 2 * 450))
+    """Run the MPC of the model (its limits, T = 30 s); return the last profile."""
+    mpc = model_mpc(model, 30.0, MpcConfig(horizon=20), problem=problem)
     disturbance = profile - problem.gain @ u0
     mpc.start(u0)
     x = u0.copy()
     for _ in range(samples):
-        step = mpc.update(problem.output_scale * (disturbance + problem.gain @ x))
+        step = mpc.update(disturbance + problem.gain @ x)
         assert not step.held, step.reason
         x = step.setpoints
     return disturbance + problem.gain @ x, x
