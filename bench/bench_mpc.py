@@ -30,15 +30,18 @@ sys.path.insert(0, str(ROOT / 'bench'))
 from bench_controller import BIG_MODEL  # noqa: E402
 from benchlib import median_seconds  # noqa: E402
 from cd_control.controller import SvdController  # noqa: E402
-from cd_control.mpc import CdMpc, MpcConfig  # noqa: E402
+from cd_control.mpc import model_mpc, MpcConfig  # noqa: E402
 from cd_control.off_control import off_mask, reduced_svd  # noqa: E402
+from cd_control.steady_state import predict  # noqa: E402
+from cd_core.beam_limits import ZoneLimits  # noqa: E402
+from cd_core.beams import beam_model_from_dict, load_beam_model  # noqa: E402
 from cd_core.limits import ActuatorLimits, bending  # noqa: E402
 from cd_core.metrics import two_sigma  # noqa: E402
 from cd_core.model import load_model, model_from_dict  # noqa: E402
 from cd_design.design import compute_design  # noqa: E402
-from cd_plant_sim.simulator import dead_time_samples, PlantSimulator, SimulatorConfig  # noqa
+from cd_design.stacked import stacked_problem  # noqa: E402
+from cd_plant_sim.simulator import PlantSimulator, SimulatorConfig  # noqa: E402
 import numpy as np  # noqa: E402
-from scipy import sparse  # noqa: E402
 
 T_S = 20.0
 TIGHT = ActuatorLimits(minimum=-0.5, maximum=0.5, max_move=0.05, max_bending=0.1)
@@ -62,12 +65,28 @@ def svd_controller(model, limits):
     return controller, lambda profile, positions: controller.update(profile).setpoints
 
 
-def mpc_controller(model, limits, solver, gain=None):
-    """Return a CD-MPC and its step function."""
-    gain = model.interaction_matrix() if gain is None else gain
-    mpc = CdMpc(gain, model.tau_s, T_S, dead_time_samples(model.theta_s, T_S), limits,
-                MpcConfig(solver=solver))
+def zone_limits(limits: ActuatorLimits, n: int) -> ZoneLimits:
+    """Return the one-beam ZoneLimits of single-beam ActuatorLimits."""
+    return ZoneLimits(lower=np.full(n, limits.minimum), upper=np.full(n, limits.maximum),
+                      max_move=np.full(n, limits.max_move), sizes=(n,),
+                      max_bend1=(limits.max_bend1,), max_bending=(limits.max_bending,))
+
+
+def mpc_controller(beams, limits, solver, mean_free=False, problem=None):
+    """Return a CD-MPC of a (one-beam) model and its step function."""
+    mpc = model_mpc(beams, T_S, MpcConfig(solver=solver, mean_free=mean_free),
+                    zone_limits(limits, beams.n_zones), problem)
     return mpc, lambda profile, positions: mpc.update(profile, positions).setpoints
+
+
+def predicted(beams, limits, disturbance, mean_free):
+    """Return predict's 2-sigma of the MPC's constrained steady state (one QP)."""
+    problem = stacked_problem(beams)
+    problem = type(problem)(problem.gain, problem.output_scale, problem.input_scale,
+                            problem.svd, zone_limits(limits, beams.n_zones), problem.target)
+    sheets = [np.arange(beams.n_bins)] if mean_free else None
+    return two_sigma(predict(problem, disturbance, np.zeros(beams.n_zones), 'mpc',
+                             sheets=sheets).profile)
 
 
 def closed_loop(model, limits, make, steps):
@@ -105,12 +124,13 @@ def big_compute(samples_svd: int, samples_mpc: int) -> dict:
     profiles = 0.3 * rng.standard_normal((8, model.n_lanes))
     controller, svd_step = svd_controller(model, limits)
     controller.start(np.zeros(model.n_actuators))
-    gain = sparse.csr_matrix(model.interaction_matrix())
+    beams = beam_model_from_dict(BIG_MODEL)
+    problem = stacked_problem(beams)
     out = {}
     for name, (obj, step), samples in (
             ('svd', (controller, svd_step), samples_svd),
-            ('mpc_osqp', mpc_controller(model, limits, 'osqp', gain), samples_mpc),
-            ('mpc_daqp', mpc_controller(model, limits, 'daqp', gain), samples_mpc)):
+            ('mpc_osqp', mpc_controller(beams, limits, 'osqp', problem=problem), samples_mpc),
+            ('mpc_daqp', mpc_controller(beams, limits, 'daqp', problem=problem), samples_mpc)):
         if name != 'svd':
             obj.start(np.zeros(model.n_actuators))
         times, positions = [], np.zeros(model.n_actuators)
@@ -138,14 +158,21 @@ def main(argv=None) -> int:
     print(f'unconstrained best (controlled modes): {best_unconstrained(paper):.4f}\n')
     print('| controller | 2-sigma reached | actuators at a limit, mean / end | ms per sample |')
     print('| --- | --- | --- | --- |')
+    beams = load_beam_model('paper_machine')
     rows = {'svd': lambda: svd_controller(paper, TIGHT)}
     for solver in ('daqp', 'osqp', 'proxsuite'):
-        rows[f'mpc {solver}'] = lambda s=solver: mpc_controller(paper, TIGHT, s)
+        rows[f'mpc {solver}'] = lambda s=solver: mpc_controller(beams, TIGHT, s)
+    rows['mpc daqp mean-free'] = lambda: mpc_controller(beams, TIGHT, 'daqp', True)
     results = {}
     for name, make in rows.items():
         results[name] = row = closed_loop(paper, TIGHT, make, steps)
         print(f"| {name} | {row['two_sigma']:.4f} | {row['active_mean']:.2f} / "
               f"{row['active_end']:.2f} | {row['ms']:.2f} |", flush=True)
+    disturbance = PlantSimulator(paper, SimulatorConfig(sample_time_s=T_S)).disturbance_profile
+    for mean_free, name in ((False, 'mpc daqp'), (True, 'mpc daqp mean-free')):
+        best = predicted(beams, TIGHT, disturbance, mean_free)
+        print(f"\npredict's MPC optimum{' (mean-free)' if mean_free else ''}: {best:.4f}; "
+              f"{name} ends at {results[name]['two_sigma'] / best:.4f} x it")
     svd, mpc = results['svd'], results['mpc daqp']
     print(f"\nSVD 2-sigma / MPC (daqp) 2-sigma: {svd['two_sigma'] / mpc['two_sigma']:.3f} "
           f"(goal <= 1.10); MPC / SVD compute: {mpc['ms'] / svd['ms']:.1f} (goal >= 100)")

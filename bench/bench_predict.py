@@ -59,13 +59,18 @@ def main(argv: list) -> int:
     base = median_seconds(lambda: np.linalg.lstsq(scaled, rhs, rcond=None), max(repeats, 11))
     options = SimpleNamespace(model=MODEL, profile=folder / 'bench_predict_profile.npy',
                               positions=folder / 'bench_predict_positions.txt',
-                              controller='svd', projection='clipping', epsilon=0.0,
-                              epsilon_fraction=None, picketing=0.0)
+                              controller='svd', projection='mode_space', epsilon=0.0,
+                              epsilon_fraction=None, picketing=0.0, mean_free=False)
+    sheets = [np.flatnonzero(m.on_sheet) + part.start
+              for m, part in zip(model.measurements, model.measurement_slices())]
     rows = [('load model + scaled SVD', lambda: stacked_problem(load_beam_model(MODEL)))]
     for strategy in ('svd_clipping', 'svd_constrained', 'mpc'):
         rows.append((f'steady state {strategy}',
                      lambda s=strategy: predict(problem, profile, u0, s)))
-    rows.append(('best epsilon (clipping)', lambda: best_epsilon(model, problem, profile, u0)))
+    rows.append(('steady state mpc, mean-free',
+                 lambda: predict(problem, profile, u0, 'mpc', sheets=sheets)))
+    rows.append(('best epsilon (mode_space)',
+                 lambda: best_epsilon(model, problem, profile, u0, 'svd_constrained')))
     rows.append(('run_predict (all of predict but writing)', lambda: run_predict(options)))
     print(f'{MODEL}: {model.n_bins} bins x {model.n_zones} zones; baseline one lstsq '
           f'{base * 1e3:.2f} ms (median of {max(repeats, 11)})\n')

@@ -1,5 +1,5 @@
 """
-The topics of a multi-beam controller node, shared by beam_svd_controller and beam_mpc_controller.
+The topics of a multi-beam controller node (beam_svd_controller; mpc_controller on such a model).
 
 :class:`BeamTopics` subscribes ``actuator_positions/<beam>`` and ``profile/<measurement>`` for
 every beam and measurement of a multi-beam model (:mod:`cd_core.beams`), checks each message

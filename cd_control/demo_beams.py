@@ -25,10 +25,9 @@ from typing import Any, Dict, List, TextIO
 
 from cd_control.cli import write_json
 from cd_control.constrained_svd import ConstraintAwareSvdController
-from cd_control.mpc import CdMpc, MpcConfig
+from cd_control.mpc import model_mpc, MpcConfig
 from cd_control.steady_state import best_epsilon, predict, weighted_two_sigma
 from cd_core.beams import BeamModel, load_beam_model
-from cd_core.limits import ActuatorLimits
 from cd_core.model import ModelError
 from cd_design.stacked import stacked_design, StackedProblem
 from cd_plant_sim.beam_plant import BeamPlant
@@ -59,15 +58,9 @@ def moisture_case(model: BeamModel, seed: int = 3) -> Dict[str, np.ndarray]:
     return {'positions': u0, 'profile': -model.interaction_matrix() @ delta + noise}
 
 
-def _controller(name: str, design: Any, problem: StackedProblem):
-    if name == 'mpc':
-        gain = problem.output_scale[:, None] * problem.gain  # weighted, actuator units
-        move = 1e-4 * float(np.max(np.abs(gain))) ** 2 * gain.shape[0]
-        limits = problem.limits
-        return CdMpc(gain, 1.0, T_S, 0, ActuatorLimits(float(np.min(limits.lower)),
-                                                       float(np.max(limits.upper)),
-                                                       max_move=float(np.min(limits.max_move))),
-                     MpcConfig(horizon=20, move_weight=move))
+def _controller(name: str, design: Any, problem: StackedProblem, model: BeamModel):
+    if name == 'mpc':  # the model's limits, profiles and setpoints in their own units
+        return model_mpc(model, T_S, MpcConfig(horizon=20), problem=problem)
     metric = 'euclidean' if name == 'svd_clipping' else 'modes'
     return ConstraintAwareSvdController(design.u, design.v, design.new_mode_bank(),
                                         design.controlled, design.sigma,
@@ -80,9 +73,8 @@ def _closed_loop(name: str, model: BeamModel, design: Any, problem: StackedProbl
     w_y, w_u = problem.output_scale, problem.input_scale
     u0 = start['positions']
     plant = BeamPlant(model, T_S, start['profile'] - problem.gain @ u0, u0)
-    ctl = _controller(name, design, problem)
+    ctl = _controller(name, design, problem, model)
     if name == 'mpc':
-        ctl.set_target(w_y * problem.target)
         ctl.start(u0)
     else:
         ctl.set_target(w_y * problem.target)
@@ -91,7 +83,7 @@ def _closed_loop(name: str, model: BeamModel, design: Any, problem: StackedProbl
     for _ in range(samples):
         y = plant.profile()
         history.append(weighted_two_sigma(model, y)[1])
-        step = ctl.update(w_y * y)
+        step = ctl.update(y if name == 'mpc' else w_y * y)
         if step.held:
             raise RuntimeError(f'{name} held: {step.reason}')
         plant.step(step.setpoints if name == 'mpc' else step.setpoints / w_u)

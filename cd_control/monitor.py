@@ -17,8 +17,8 @@ CD performance monitoring figures (pure numpy, no rclpy): used by ``cd_monitor``
   S > h.
 - :class:`ModelMismatch`: per controlled mode, the measured profile change U_i^T (y_k - y_k-1)
   against the change the model predicts from the actuator moves (sigma_i V_i^T u through the
-  sampled first-order-plus-dead-time response); the gain ratio per mode and the relative
-  residual over a window.
+  sampled first-order-plus-dead-time response of :mod:`cd_core.fopdt`); the gain ratio per mode
+  and the relative residual over a window.
 """
 
 from collections import deque
@@ -26,6 +26,7 @@ from dataclasses import dataclass
 import math
 from typing import Deque, Dict, Optional, Tuple
 
+from cd_core.fopdt import DelayLine, SampledFopdt
 import numpy as np
 
 __all__ = ['Cusum', 'ModelMismatch', 'VarianceSplit', 'controllable_cutoff',
@@ -204,26 +205,23 @@ class ModelMismatch:
         Singular values (r,).
     controlled : numpy.ndarray
         Mask of the controlled modes (r,); only they are compared.
-    pole : float
-        exp(-T / tau) of the sampled first-order response.
-    delay_samples : int
-        Dead time theta / T in samples.
+    dynamics : SampledFopdt
+        The design's p(s) sampled at T (:mod:`cd_core.fopdt`, a fractional dead time too).
     window : int
         Samples in the sliding window.
 
     """
 
     def __init__(self, u_matrix: np.ndarray, v_matrix: np.ndarray, sigma: np.ndarray,
-                 controlled: np.ndarray, pole: float, delay_samples: int,
+                 controlled: np.ndarray, dynamics: SampledFopdt,
                  window: int = 30) -> None:
         mask = np.asarray(controlled, dtype=bool)
         self._u = np.asarray(u_matrix, dtype=float)[:, mask]
         self._gain_v = (np.asarray(v_matrix, dtype=float)[:, mask]
                         * np.asarray(sigma, dtype=float)[mask])
-        self.pole, self.delay_samples = float(pole), int(delay_samples)
+        self.dynamics = dynamics
         self._window: Deque[Tuple[np.ndarray, np.ndarray]] = deque(maxlen=int(window))
-        self._state: Optional[np.ndarray] = None
-        self._line: Deque[np.ndarray] = deque()
+        self._line: Optional[DelayLine] = None
         self._last_modes: Optional[np.ndarray] = None
 
     def update(self, positions: np.ndarray, profile: Optional[np.ndarray]) -> None:
@@ -236,16 +234,14 @@ class ModelMismatch:
         """
         drive = self._gain_v.T @ np.asarray(positions, dtype=float)
         modes = None if profile is None else self._u.T @ np.asarray(profile, dtype=float)
-        if self._state is None:
-            self._state = drive.copy()
-            self._line = deque([drive.copy()] * self.delay_samples)
+        if self._line is None:
+            self._line = DelayLine(self.dynamics, drive)
             self._last_modes = modes
             return
-        previous = self._state
-        self._line.append(drive)
-        self._state = self.pole * previous + (1.0 - self.pole) * self._line.popleft()
+        previous = self._line.state
+        state = self._line.advance(drive)
         if modes is not None and self._last_modes is not None:
-            self._window.append((modes - self._last_modes, self._state - previous))
+            self._window.append((modes - self._last_modes, state - previous))
         self._last_modes = modes
 
     def figures(self) -> Dict[str, object]:

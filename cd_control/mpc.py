@@ -177,8 +177,8 @@ class CdMpc:
                           < _DENSE_ABOVE * dense.size else dense)
         m, n = dense.shape
         on = self._w_y > 0
-        self._sheets = [np.flatnonzero(on)] if sheets is None else [np.asarray(s) for s in
-                                                                     sheets]
+        given = [np.flatnonzero(on)] if sheets is None else sheets
+        self._sheets = [np.asarray(sheet) for sheet in given]
         self.coeffs = dynamics.step_response(config.horizon)
         s1, s2 = float(np.sum(self.coeffs)), float(np.sum(self.coeffs ** 2))
         # The cost divided by sigma_max^2 (same minimiser): H of order s2 on any scaling, which
@@ -214,7 +214,7 @@ class CdMpc:
 
     @property
     def setpoints(self) -> Optional[np.ndarray]:
-        """Return the last setpoints (n, actuator units), or None before :meth:`start`."""
+        """Return the last setpoint profile in actuator units (n,), or None before start."""
         return None if self._setpoints is None else self._setpoints / self._w_u
 
     def _centred(self, scaled: np.ndarray) -> np.ndarray:

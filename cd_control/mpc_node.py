@@ -98,11 +98,12 @@ def single_beam_limits(values: Dict[str, Any], n: int) -> ZoneLimits:
         When they describe an empty set, or an average band is asked of limits that hold none.
 
     """
-    keywords: Dict[str, Any] = dict(
-        lower=np.full(n, float(values['actuator_min'])),
-        upper=np.full(n, float(values['actuator_max'])),
-        max_move=np.full(n, float(values['max_move'])), sizes=(n,),
-        max_bend1=(float(values['max_bend1']),), max_bending=(float(values['max_bending']),))
+    keywords: Dict[str, Any] = {
+        'lower': np.full(n, float(values['actuator_min'])),
+        'upper': np.full(n, float(values['actuator_max'])),
+        'max_move': np.full(n, float(values['max_move'])), 'sizes': (n,),
+        'max_bend1': (float(values['max_bend1']),),
+        'max_bending': (float(values['max_bending']),)}
     band = (float(values['average_min']), float(values['average_max']))
     if not band[0] <= band[1]:
         raise ValueError(f'average_min {band[0]} exceeds average_max {band[1]}')
@@ -136,8 +137,8 @@ class MpcControllerNode(Node):
                 refused = [k for k in LIMIT_PARAMETERS + ('design_file',)
                            if v[k] != _DEFAULTS[k]]
                 if refused:
-                    raise ValueError(f'{", ".join(refused)}: not for a multi-beam model (its '
-                                     'limits are in the model file, its G is the model\'s)')
+                    raise ValueError(', '.join(refused) + ': not for a multi-beam model (its '
+                                     'limits are in the model file, its G is the file G)')
                 self.limits = self.model.limits()
             else:
                 self.limits = single_beam_limits(v, self.model.n_zones)
@@ -251,7 +252,7 @@ class MpcControllerNode(Node):
         if start is not None:
             self.mpc.start(start)
         self.state = 'design received' if start is None else 'running'
-        self.get_logger().info(f"MPC on {source}, Hp = {self._config.horizon}, solver "
+        self.get_logger().info(f'MPC on {source}, Hp = {self._config.horizon}, solver '
                                f'{self._config.solver}')
 
     # -- data -------------------------------------------------------------------------------

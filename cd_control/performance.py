@@ -15,6 +15,7 @@ from typing import Any, Deque, Dict, Mapping, Optional
 from cd_control.monitor import (controllable_cutoff, Cusum, ModelMismatch, picketing_index,
                                 reachable_split, spatial_spectrum, spectrum_split,
                                 variance_split)
+from cd_core.fopdt import SampledFopdt
 from cd_core.metrics import two_sigma
 import numpy as np
 
@@ -57,8 +58,7 @@ class MonitorDesign:
             raise ValueError(f'design summary lacks a number: {err}') from err
         if not (tau > 0 and period > 0 and theta >= 0):
             raise ValueError(f'design summary has theta {theta}, tau {tau}, T {period}')
-        self.pole = math.exp(-period / tau)
-        self.delay_samples = int(round(theta / period))
+        self.dynamics = SampledFopdt.from_continuous(theta, tau, period)
         self.controlled = controlled_of(self.sigma, self.epsilon,
                                         (self.u.shape[0], self.v.shape[0]))
         self.cutoff = controllable_cutoff(self.u, self.controlled)
@@ -94,7 +94,7 @@ class PerformanceMonitor:
         """Take a (new) design: the cut-off changes and the mismatch predictor restarts."""
         self.design = design
         self._mismatch = ModelMismatch(design.u, design.v, design.sigma, design.controlled,
-                                       design.pole, design.delay_samples, self.window)
+                                       design.dynamics, self.window)
 
     def on_profile(self, profile: np.ndarray) -> Dict[str, Any]:
         """Take a profile; return the updated figures (unchanged if it has NaN/Inf lanes)."""

@@ -188,7 +188,7 @@ def predict(problem: StackedProblem, profile: np.ndarray, positions: np.ndarray,
     if strategy not in STRATEGIES:
         raise ValueError(f"strategy '{strategy}' is unknown (one of {', '.join(STRATEGIES)})")
     if sheets is not None and strategy != 'mpc':
-        raise ValueError('a mean-free prediction (sheets) is the MPC\'s only')
+        raise ValueError('a mean-free prediction (sheets) is for the MPC only')
     b = disturbance_rhs(problem, profile, positions)
     w_u = problem.input_scale
     x0 = w_u * np.asarray(positions, dtype=float)

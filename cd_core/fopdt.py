@@ -85,7 +85,7 @@ class SampledFopdt:
         """Return c_i = 1 - a^(i - f), i = 1 .. samples: a unit step's response after D."""
         return np.asarray(1.0 - self.pole ** (np.arange(1, samples + 1) - self.fraction))
 
-    def filter(self, signals: np.ndarray) -> np.ndarray:
+    def response(self, signals: np.ndarray) -> np.ndarray:
         """
         Return x[k] driven by ``signals`` (N, q) from rest (x[0] = 0, u[k < 0] = 0).
 

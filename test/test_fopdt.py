@@ -13,7 +13,7 @@ import pytest
 
 @pytest.mark.parametrize('theta_s', [0.0, 40.0, 47.5, 13.0])
 def test_delay_line_and_filter_follow_the_continuous_step(theta_s):
-    """DelayLine.advance, SampledFopdt.filter and step_response give the sampled step."""
+    """DelayLine.advance, SampledFopdt.response and step_response give the sampled step."""
     tau, period = 30.0, 10.0
     dyn = SampledFopdt.from_continuous(theta_s, tau, period)
     t = period * np.arange(1, 25)
@@ -21,7 +21,7 @@ def test_delay_line_and_filter_follow_the_continuous_step(theta_s):
     line = DelayLine(dyn, np.zeros(2))
     stepped = np.array([line.advance(np.ones(2))[0] for _ in t])
     np.testing.assert_allclose(stepped, expected, rtol=0, atol=1e-12)
-    filtered = dyn.filter(np.ones((25, 1)))[1:, 0]
+    filtered = dyn.response(np.ones((25, 1)))[1:, 0]
     np.testing.assert_allclose(filtered, expected, rtol=0, atol=1e-12)
     after = expected[dyn.delay:dyn.delay + 8]
     np.testing.assert_allclose(dyn.step_response(8), after, rtol=0, atol=1e-12)

@@ -90,6 +90,22 @@ def test_zone_off_control_scenario(tmp_path):
     assert metrics['final_2sigma'] <= 1.01 * best
 
 
+def mpc_optimum(limit=0.5, max_bending=0.1):
+    """Return predict's 2-sigma of the MPC's steady state under the tight limits (one QP)."""
+    from cd_control.steady_state import predict
+    from cd_core.beam_limits import ZoneLimits
+    from cd_core.beams import load_beam_model
+    from cd_design.stacked import stacked_problem
+    problem = stacked_problem(load_beam_model('paper_machine'))
+    n = problem.gain.shape[1]
+    limits = ZoneLimits(lower=np.full(n, -limit), upper=np.full(n, limit),
+                        max_move=np.full(n, 0.05), sizes=(n,), max_bend1=(np.inf,),
+                        max_bending=(max_bending,))
+    problem = type(problem)(problem.gain, problem.output_scale, problem.input_scale,
+                            problem.svd, limits, problem.target)
+    return two_sigma(predict(problem, streak_profile_from_formula(), np.zeros(n), 'mpc').profile)
+
+
 def constrained_best(limit=0.5, max_bending=0.1):
     """
     Return the least 2-sigma of P_CD u + d with |u| <= limit and every |bending| <= max_bending.
@@ -119,11 +135,14 @@ def constrained_best(limit=0.5, max_bending=0.1):
 
 def test_tight_constraints_svd_against_mpc(tmp_path):
     """
-    Both inside range 0.5, move 0.05, bending 0.1; the MPC ends lower than the SVD controller.
+    Both inside range 0.5, move 0.05, bending 0.1; the MPC ends at its steady-state optimum.
 
-    Reference: the constrained steady-state optimum (:func:`constrained_best`, 0.0575 lbs), which
-    neither reaches in 60 min (bench_mpc reports 0.1207 for the SVD controller and 0.1057 for the
-    MPC: regression figures of the code, not asserted here).
+    References: the MPC's constrained steady state as ``predict`` computes it (one daqp QP of
+    the MPC's cost, mean included: 0.1057 lbs), reached to 1e-9 in the simulator core
+    (bench_mpc), asserted to 1e-6; and the constrained optimum of the 2-sigma itself
+    (:func:`constrained_best`, the mean left out, scipy's SLSQP: 0.0575 lbs), which the MPC's
+    cost does not aim at unless ``mean_free`` (then it ends there: test_mpc.py). The SVD
+    controller ends above the MPC (0.1207 in bench_mpc).
     """
     finals = {}
     for name in ('tight_constraints', 'tight_constraints_mpc'):
@@ -135,3 +154,4 @@ def test_tight_constraints_svd_against_mpc(tmp_path):
         finals[name] = metrics['final_2sigma']
     best = constrained_best()
     assert best < finals['tight_constraints_mpc'] < finals['tight_constraints']
+    assert finals['tight_constraints_mpc'] == pytest.approx(mpc_optimum(), rel=1e-6)

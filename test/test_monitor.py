@@ -10,6 +10,7 @@ with 1.5 times the model's gain.
 import math
 
 from cd_control import monitor
+from cd_core.fopdt import SampledFopdt
 from cd_core.metrics import best_achievable, two_sigma
 from cd_core.model import load_model
 from cd_plant_sim.simulator import PlantSimulator, SimulatorConfig
@@ -152,7 +153,7 @@ def test_model_mismatch_is_zero_on_the_simulator_of_the_same_model():
     sim = PlantSimulator(model, SimulatorConfig(sample_time_s=20.0))
     u, sigma, vt = np.linalg.svd(model.interaction_matrix(), full_matrices=False)
     mismatch = monitor.ModelMismatch(u, vt.T, sigma, sigma > 0.12,
-                                     math.exp(-20.0 / model.tau_s), 6, window=40)
+                                     SampledFopdt(math.exp(-20.0 / model.tau_s), 6), window=40)
     rng = np.random.default_rng(3)
     for positions, profile in _run_plant(sim, rng.normal(0, 0.05, (60, 130)).cumsum(axis=0)):
         mismatch.update(positions, profile)
@@ -170,7 +171,8 @@ def test_model_mismatch_sees_a_gain_error():
     v, _ = np.linalg.qr(rng.normal(size=(n, n)))
     sigma = np.linspace(2.0, 0.5, n)
     plant = 1.5 * u @ np.diag(sigma) @ v.T
-    mismatch = monitor.ModelMismatch(u, v, sigma, np.ones(n, bool), pole, delay, window=30)
+    mismatch = monitor.ModelMismatch(u, v, sigma, np.ones(n, bool), SampledFopdt(pole, delay),
+                                     window=30)
     state, line, positions = np.zeros(n), [np.zeros(n)] * delay, np.zeros(n)
     disturbance = rng.normal(size=m)
     mismatch.update(positions, plant @ state + disturbance)
