@@ -127,11 +127,11 @@ def constraint_rows(limits: ZoneLimits) -> Tuple[sparse.csr_matrix, np.ndarray, 
     when the limits carry them and their ``rows()`` does not already hold them.
     """
     rows, low, high = limits.rows()
-    averages = (getattr(limits, 'average_min', None), getattr(limits, 'average_max', None))
-    if averages[0] is None or rows.shape[0] > _bend_row_count(limits):
+    minima, maxima = getattr(limits, 'average_min', None), getattr(limits, 'average_max', None)
+    if minima is None or maxima is None or rows.shape[0] > _bend_row_count(limits):
         return rows, low, high
     blocks, lows, highs, start = [rows], [low], [high], 0
-    for size, a_min, a_max in zip(limits.sizes, *averages):
+    for size, a_min, a_max in zip(limits.sizes, minima, maxima):
         if math.isfinite(a_min) or math.isfinite(a_max):
             row = np.zeros((1, limits.n))
             row[0, start:start + size] = 1.0 / size

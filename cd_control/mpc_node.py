@@ -288,6 +288,7 @@ class MpcControllerNode(Node):
         self._pub_2sigma.publish(Float64(data=self._last_2sigma))
 
     def _on_stacked_profile(self, profile: np.ndarray) -> None:
+        assert self.topics is not None  # the multi-beam callback
         self._positions = self.topics.stacked_positions()
         self._control(profile)
 
@@ -296,9 +297,11 @@ class MpcControllerNode(Node):
             self.state = 'no design yet' if self.mpc is None else 'waiting for positions'
             self._publish_status()
             return
+        setpoints: np.ndarray
         if not self._values['enabled']:
             self.state = 'disabled: holding the actuators'
-            setpoints = self._positions if self.multi_beam else self.mpc.setpoints
+            held = self._positions if self.multi_beam else self.mpc.setpoints
+            setpoints = self.mpc.setpoints if held is None else held
         else:
             step = self.mpc.update(profile, self._positions)
             self.last_iterations, self.last_saturated = step.iterations, step.saturated

@@ -74,12 +74,12 @@ class SampledFopdt:
     @property
     def b0(self) -> float:
         """Return the weight of u[k-D]: 1 - a^(1-f)."""
-        return 1.0 - self.pole ** (1.0 - self.fraction)
+        return float(1.0 - self.pole ** (1.0 - self.fraction))
 
     @property
     def b1(self) -> float:
         """Return the weight of u[k-D-1]: a^(1-f) - a (0 for a whole dead time)."""
-        return self.pole ** (1.0 - self.fraction) - self.pole
+        return float(self.pole ** (1.0 - self.fraction) - self.pole)
 
     def step_response(self, samples: int) -> np.ndarray:
         """Return c_i = 1 - a^(i - f), i = 1 .. samples: a unit step's response after D."""

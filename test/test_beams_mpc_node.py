@@ -12,8 +12,10 @@ from cd_control.mpc_node import MpcControllerNode
 from cd_control.predict import main as predict_main
 from cd_control.steady_state import predict
 from cd_core import codec
+from cd_core.health import WARN
 from cd_core.qos import DATA_QOS
 from cd_design.stacked import stacked_problem
+from diagnostic_msgs.msg import DiagnosticArray
 import numpy as np
 import pytest
 from rclpy.parameter import Parameter
@@ -58,8 +60,14 @@ def test_mpc_node_settles_where_predicted(harness, tmp_path, picketing):
 
 def test_mpc_node_disabled_holds_the_beams(harness, tmp_path):
     """Disabled holds the beams at their positions; true again reaches the prediction."""
+    arrays = harness.collect(DiagnosticArray, '/diagnostics', 10)
     model, profile, u0, plant, ctl = _loop(harness, tmp_path, enabled=False)
     harness.spin_until(lambda: ctl.samples >= 5)
+    # /diagnostics: the loop's entry, at WARN while it holds the beams.
+    harness.spin_until(lambda: any(s.name == 'mpc_controller: control loop'
+                                   for a in arrays for s in a.status), timeout_s=30.0)
+    entry = [s for a in arrays for s in a.status if s.name == 'mpc_controller: control loop'][-1]
+    assert entry.level == bytes([WARN]) and 'disabled' in entry.message
     np.testing.assert_allclose(plant.plant.positions, u0, rtol=0, atol=1e-12)
     assert ctl.status()['state'].startswith('disabled')
     result = ctl.set_parameters([Parameter('enabled', value=True)])[0]
