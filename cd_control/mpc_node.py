@@ -2,12 +2,13 @@
 The ``mpc_controller`` node: the CD-MPC of :mod:`cd_control.mpc` for every model.
 
 A drop-in for ``svd_controller`` to measure against (run one or the other). A single-beam model
-(one beam, one measurement) keeps svd_controller's topics: it subscribes ``profile``,
+(a file without ``beams:``) keeps svd_controller's topics: it subscribes ``profile``,
 ``actuator_positions`` and the latched design topics (or reads ``design_file``), publishes
 ``actuator_setpoints``, ``controller/status`` (JSON) and ``profile_2sigma``; the prediction
 model is the design's own P_CD = U diag(sigma) V^T with the model's dead time and time
-constant. A multi-beam model uses ``profile/<measurement>``, ``actuator_positions/<beam>`` and
-``actuator_setpoints/<beam>`` (:class:`cd_control.beam_topics.BeamTopics`), its status on
+constant. A multi-beam model file uses ``profile/<measurement>``,
+``actuator_positions/<beam>`` and ``actuator_setpoints/<beam>``
+(:class:`cd_control.beam_topics.BeamTopics`), its status on
 ``mpc_controller/status``; the prediction model is the model file's stacked G and limits.
 Both publish ``/diagnostics``. Each profile is answered once the positions of the same sample
 have come, so the model advances with what the actuators really did. Zones in
@@ -37,7 +38,7 @@ from cd_core.beams import load_beam_model
 from cd_core.diagnostics import NodeDiagnostics
 from cd_core.health import controller_health
 from cd_core.metrics import two_sigma
-from cd_core.model import ModelError
+from cd_core.model import is_multi_beam, ModelError
 from cd_core.qos import DATA_QOS
 from cd_core.ros_main import run_node
 from cd_core.ros_params import (actuator_limit_specs, declare_specs, describe_specs,
@@ -127,7 +128,9 @@ class MpcControllerNode(Node):
         v = self._values
         try:
             self.model = load_beam_model(v['model'])
-            self.multi_beam = len(self.model.beams) > 1 or len(self.model.measurements) > 1
+            # The topics follow the file, as plant_sim's and svd_controller's do: a file with
+            # beams: (even one beam) gets the beam topics and predicts with its own G.
+            self.multi_beam = is_multi_beam(v['model'])
             self.problem = stacked_problem(self.model)
             self._config = MpcConfig(horizon=v['horizon'], move_weight=v['move_weight'],
                                      picketing_weight=v['picketing_weight'],
