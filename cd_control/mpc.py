@@ -33,7 +33,7 @@ word. Nothing here imports rclpy.
 
 from dataclasses import dataclass
 import math
-from typing import Any, Optional, Sequence, Tuple
+from typing import Any, Dict, Mapping, Optional, Sequence, Tuple
 
 from cd_control.qp_solvers import make_qp_solver, QpError
 from cd_core.beam_limits import block_differences, ZoneLimits
@@ -42,7 +42,8 @@ from cd_design.stacked import stacked_problem, StackedProblem
 import numpy as np
 from scipy import sparse
 
-__all__ = ['CdMpc', 'MpcConfig', 'MpcStep', 'model_mpc', 'DEFAULT_MOVE_WEIGHT']
+__all__ = ['CdMpc', 'MpcConfig', 'MpcStep', 'model_mpc', 'DEFAULT_MOVE_WEIGHT',
+           'single_beam_limits']
 
 #: The relative move weight that gives the paper machine (Hp 8, T 20 s) its r = 0.0144.
 DEFAULT_MOVE_WEIGHT = 1.75e-4
@@ -328,3 +329,36 @@ def model_mpc(model: Any, sample_time_s: float, config: MpcConfig = MpcConfig(),
     mpc = CdMpc(problem, SampledFopdt.from_continuous(theta_s, tau_s, sample_time_s), config,
                 limits, sheets)
     return mpc
+
+
+def single_beam_limits(values: Mapping[str, Any], n: int) -> ZoneLimits:
+    """
+    Return the one-beam limits of svd_controller's and mpc_controller's parameters (n zones).
+
+    ``values`` holds ``actuator_min``, ``actuator_max``, ``max_move``, ``max_bend1``,
+    ``max_bending``, ``average_min`` and ``average_max`` (actuator units, +-inf: none).
+
+    Raises
+    ------
+    ValueError
+        When they describe an empty set, or an average band is asked of limits that hold none.
+
+    """
+    keywords: Dict[str, Any] = {
+        'lower': np.full(n, float(values['actuator_min'])),
+        'upper': np.full(n, float(values['actuator_max'])),
+        'max_move': np.full(n, float(values['max_move'])), 'sizes': (n,),
+        'max_bend1': (float(values['max_bend1']),),
+        'max_bending': (float(values['max_bending']),)}
+    band = (float(values['average_min']), float(values['average_max']))
+    if not band[0] <= band[1]:
+        raise ValueError(f'average_min {band[0]} exceeds average_max {band[1]}')
+    if math.isfinite(band[0]) or math.isfinite(band[1]):
+        keywords.update(average_min=(band[0],), average_max=(band[1],))
+    try:
+        limits = ZoneLimits(**keywords)
+    except TypeError as err:  # limits without per-beam averages
+        raise ValueError(f'average_min/average_max: not supported by these limits ({err})') \
+            from err
+    limits.validate()
+    return limits

@@ -29,11 +29,10 @@ from typing import Any, Dict, FrozenSet, Optional
 from cd_control.beam_topics import BeamTopics
 from cd_control.design_input import ControllerDesign, DesignRejected
 from cd_control.design_receiver import checked_summary, DesignParts, read_design_file
-from cd_control.mpc import DEFAULT_MOVE_WEIGHT, model_mpc, MpcConfig
+from cd_control.mpc import DEFAULT_MOVE_WEIGHT, model_mpc, MpcConfig, single_beam_limits
 from cd_control.off_control import off_mask
 from cd_control.qp_solvers import QP_SOLVERS
 from cd_core import codec
-from cd_core.beam_limits import ZoneLimits
 from cd_core.beams import load_beam_model
 from cd_core.diagnostics import NodeDiagnostics
 from cd_core.health import controller_health
@@ -87,36 +86,6 @@ PARAMETERS = (
 ) + tuple(ParamSpec(**{**s.__dict__, 'read_only': True}) for s in actuator_limit_specs(
     ('actuator_min', 'actuator_max', 'max_move', 'max_bending'), 'actuator setpoint'))
 _DEFAULTS = {s.name: s.default for s in PARAMETERS}
-
-
-def single_beam_limits(values: Dict[str, Any], n: int) -> ZoneLimits:
-    """
-    Return the limits of a single-beam machine's parameters (n zones).
-
-    Raises
-    ------
-    ValueError
-        When they describe an empty set, or an average band is asked of limits that hold none.
-
-    """
-    keywords: Dict[str, Any] = {
-        'lower': np.full(n, float(values['actuator_min'])),
-        'upper': np.full(n, float(values['actuator_max'])),
-        'max_move': np.full(n, float(values['max_move'])), 'sizes': (n,),
-        'max_bend1': (float(values['max_bend1']),),
-        'max_bending': (float(values['max_bending']),)}
-    band = (float(values['average_min']), float(values['average_max']))
-    if not band[0] <= band[1]:
-        raise ValueError(f'average_min {band[0]} exceeds average_max {band[1]}')
-    if math.isfinite(band[0]) or math.isfinite(band[1]):
-        keywords.update(average_min=(band[0],), average_max=(band[1],))
-    try:
-        limits = ZoneLimits(**keywords)
-    except TypeError as err:  # limits without per-beam averages
-        raise ValueError(f'average_min/average_max: not supported by these limits ({err})') \
-            from err
-    limits.validate()
-    return limits
 
 
 class MpcControllerNode(Node):

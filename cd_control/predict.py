@@ -3,7 +3,7 @@ The ``predict`` executable: the steady state a controller will reach, before it 
 
 ``predict MODEL --profile P [--positions U0] [--controller svd|mpc] [--constraint-handling
 mode_space|clipping] [--epsilon E | --epsilon-fraction F] [--picketing P] [--mean-free]
-[--out DIR]``
+[--actuator-min A] [--actuator-max B] [--max-bending C] [--max-bend1 E] [--out DIR]``
 
 MODEL is a model file or a shipped name (single- or multi-beam, :mod:`cd_core.beams`); P the
 measured profile (all measurements stacked in the model's order, one value per bin; NaN only
@@ -18,23 +18,27 @@ the design). The steady state is one QP (:mod:`cd_control.steady_state`), not a 
 ``--constraint-handling mode_space`` (default, as svd_controller's) is the projection in the
 scaled mode space, which lands where the constrained MPC lands; ``clipping`` the Euclidean
 limits (``--projection`` and ``modes`` are the same options under their older names).
-``--mean-free`` (MPC) weighs each profile about its mean, as the 2-sigma does. The prediction
+``--mean-free`` (MPC) weighs each profile about its mean, as the 2-sigma does. A single-beam
+model file holds no limits: the ``--actuator-*`` and ``--max-*`` flags give them (the
+controllers' parameters of the same names). The prediction
 assumes the loop settles (a stable anti-windup; see the README on slowly sampled static
 plants). Bad arguments or files: exit 2 with one line on stderr, nothing written.
 ``--ros-args`` are accepted and ignored: no node is started.
 """
 
 import argparse
+from dataclasses import replace
 import os
 from pathlib import Path
 import sys
 from typing import Any, Dict, List, Optional
 
 from cd_control.cli import OneLineParser, parse_program_args, write_json
+from cd_control.mpc import single_beam_limits
 from cd_control.qp_solvers import QpError
 from cd_control.steady_state import best_epsilon, predict, Prediction, weighted_two_sigma
 from cd_core.beams import BeamModel, load_beam_model, zone_positions
-from cd_core.model import ModelError
+from cd_core.model import is_multi_beam, ModelError
 from cd_design.stacked import stacked_problem, StackedProblem
 import numpy as np
 
@@ -64,6 +68,12 @@ def build_parser() -> argparse.ArgumentParser:
                        help='SVD: epsilon as a fraction of the largest singular value')
     parser.add_argument('--picketing', type=float, default=0.0,
                         help='MPC: weight of the second differences (scaled units)')
+    for flag, what in (('--actuator-min', 'lowest setpoint'),
+                       ('--actuator-max', 'highest setpoint'),
+                       ('--max-bending', 'largest |second difference|'),
+                       ('--max-bend1', 'largest |first difference|')):
+        parser.add_argument(flag, type=float, help=f'single-beam model: {what} (actuator units; '
+                            'a multi-beam file has its limits)')
     parser.add_argument('--mean-free', action='store_true',
                         help='MPC: weigh each profile about its mean (the 2-sigma)')
     parser.add_argument('--out', type=Path, metavar='DIR', help='folder for JSON, CSV, plots')
@@ -92,6 +102,23 @@ def read_vector(path: Path, size: int, what: str) -> np.ndarray:
     if values.size != size:
         raise ValueError(f'{what} {path} has {values.size} values, the model needs {size}')
     return values
+
+
+_LIMIT_FLAGS = {'actuator_min': -np.inf, 'actuator_max': np.inf, 'max_bending': np.inf,
+                'max_bend1': np.inf}
+
+
+def _with_limits(problem: StackedProblem, options: argparse.Namespace) -> StackedProblem:
+    """Return the problem under the limit flags of a single-beam model (none: unchanged)."""
+    given = {k: getattr(options, k, None) for k in _LIMIT_FLAGS}
+    if all(v is None for v in given.values()):
+        return problem
+    if is_multi_beam(options.model):
+        raise ValueError('--actuator-min/--actuator-max/--max-bending/--max-bend1 apply to '
+                         'single-beam models; a multi-beam file has its limits')
+    values = {k: _LIMIT_FLAGS[k] if v is None else v for k, v in given.items()}
+    values.update(max_move=np.inf, average_min=-np.inf, average_max=np.inf)
+    return replace(problem, limits=single_beam_limits(values, problem.gain.shape[1]))
 
 
 def _sheets(model: BeamModel, mean_free: bool) -> Optional[List[np.ndarray]]:
@@ -134,11 +161,11 @@ def _summary(model: BeamModel, problem: StackedProblem, profile: np.ndarray,
 def run_predict(options: argparse.Namespace) -> Dict[str, Any]:
     """Compute the prediction of parsed options; ValueError / ModelError / QpError if bad."""
     model = load_beam_model(options.model)
-    problem = stacked_problem(model)
+    problem = _with_limits(stacked_problem(model), options)
     profile = read_vector(options.profile, model.n_bins, 'profile')
     positions = zone_positions(model, None if options.positions is None else read_vector(
         options.positions, model.n_zones, 'positions'))
-    if np.any(positions < model.limits().lower) or np.any(positions > model.limits().upper):
+    if np.any(positions < problem.limits.lower) or np.any(positions > problem.limits.upper):
         raise ValueError('positions lie outside the actuator limits of the model')
     handling = 'mode_space' if options.projection == 'modes' else options.projection
     strategy = _STRATEGY[(options.controller, handling)]

@@ -195,3 +195,32 @@ def test_mean_free_mpc_prediction_is_the_centred_least_squares(files):
     assert summary['measurements'][0]['two_sigma_after'] == pytest.approx(expected, rel=1e-6)
     plain = predict(stacked_problem(model), profile, u0, 'mpc')
     assert expected <= 2 * np.std(plain.profile[sheet]) * (1 + 1e-6)
+
+
+def test_single_beam_limits_from_flags_and_the_mean_free_optimum(tmp_path, capsys):
+    """
+    The paper machine under the tight demo limits: --mean-free gives the least 2-sigma.
+
+    Reference: scipy's SLSQP minimum of the centred 2-sigma under |u| <= 0.5 and |bending| <=
+    0.1 (test_line_scenarios.constrained_best, 0.05749 lbs), to 1e-5 relative (SLSQP's own
+    accuracy, about 1e-6). The plain MPC optimum weighs the mean too: higher 2-sigma. A
+    multi-beam file refuses the flags (its limits are in the file).
+    """
+    from test_line_scenarios import constrained_best  # noqa: I100 - test folder helper
+    from reference_values import streak_profile_from_formula
+    np.savetxt(tmp_path / 'streak.txt', streak_profile_from_formula())
+    flags = ['paper_machine', '--profile', str(tmp_path / 'streak.txt'), '--controller', 'mpc',
+             '--actuator-min', '-0.5', '--actuator-max', '0.5', '--max-bending', '0.1',
+             '--no-plots']
+    assert main(flags + ['--mean-free', '--out', str(tmp_path / 'free')]) == 0
+    assert main(flags + ['--out', str(tmp_path / 'plain')]) == 0
+    free, plain = (json.loads((tmp_path / name / 'prediction.json').read_text())
+                   for name in ('free', 'plain'))
+    best = free['measurements'][0]['two_sigma_after']
+    assert best == pytest.approx(constrained_best(), rel=1e-5)
+    assert plain['measurements'][0]['two_sigma_after'] > 1.5 * best
+    setpoints = np.loadtxt(tmp_path / 'free' / 'setpoints.csv', delimiter=',')
+    assert np.max(np.abs(setpoints)) <= 0.5 + 1e-9
+    assert main(['moisture_two_beams', '--profile', str(tmp_path / 'streak.txt'),
+                 '--max-bending', '1']) == 2
+    assert 'single-beam' in capsys.readouterr().err
