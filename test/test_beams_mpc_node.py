@@ -58,8 +58,8 @@ def test_mpc_node_settles_where_predicted(harness, tmp_path, picketing):
     assert ctl.status()['rejected_inputs'] == 0 and plant.status()['rejected_setpoints'] == 0
 
 
-def test_mpc_node_disabled_holds_the_beams(harness, tmp_path):
-    """Disabled holds the beams at their positions; true again reaches the prediction."""
+def test_mpc_node_disabled_holds_the_beams(harness, tmp_path, capfd):
+    """Disabled holds the beams at their positions; true again (logged) reaches the prediction."""
     arrays = harness.collect(DiagnosticArray, '/diagnostics', 10)
     model, profile, u0, plant, ctl = _loop(harness, tmp_path, enabled=False)
     harness.spin_until(lambda: ctl.samples >= 5)
@@ -72,6 +72,7 @@ def test_mpc_node_disabled_holds_the_beams(harness, tmp_path):
     assert ctl.status()['state'].startswith('disabled')
     result = ctl.set_parameters([Parameter('enabled', value=True)])[0]
     assert result.successful
+    assert 'enabled: False -> True' in capfd.readouterr().err  # the retune at INFO
     start = ctl.samples
     harness.spin_until(lambda: ctl.samples >= start + 40, timeout_s=60.0)
     # Back on control from where the beams were held: the profile goes where predicted (the
