@@ -5,12 +5,14 @@ The constraint set C of the stacked vector u = (u_1, ..., u_B) is
 
     lower_j <= u_j <= upper_j,   |u_j - u_prev,j| <= max_move_j,   u_j = u_prev,j (held),
     |D1 u_b| <= max_bend1_b,     |D2 u_b| <= max_bending_b         (inside each beam b),
+    average_min_b <= mean(u_b) <= average_max_b,
 
 with per-zone arrays for the range and the move (absolute positions, e.g. 0..100 %) and bend
 limits that never couple the last zone of one beam with the first of the next. The range and
-move bounds are a box; the bend limits are rows A u of :meth:`ZoneLimits.rows`. The projection
-onto C (Euclidean or in a metric) is a QP and lives in :mod:`cd_control.constrained_svd`; this
-module only describes C. Nothing here imports rclpy or a QP solver.
+move bounds are a box; the bend and average limits are rows A u of :meth:`ZoneLimits.rows`.
+The projection onto C (Euclidean or in a metric) is a QP and lives in
+:mod:`cd_control.constrained_svd`; this module only describes C. Nothing here imports rclpy
+or a QP solver.
 """
 
 from dataclasses import dataclass
@@ -51,6 +53,8 @@ class ZoneLimits:
         Zones of each beam, in stacking order; they sum to n.
     max_bend1, max_bending : tuple of float
         Per beam, the largest |first| and |second| difference inside the beam (inf: none).
+    average_min, average_max : tuple of float
+        Per beam, the band of the beam's mean position (+-inf: none; empty: none for all).
 
     """
 
@@ -60,6 +64,14 @@ class ZoneLimits:
     sizes: Tuple[int, ...]
     max_bend1: Tuple[float, ...]
     max_bending: Tuple[float, ...]
+    average_min: Tuple[float, ...] = ()
+    average_max: Tuple[float, ...] = ()
+
+    def __post_init__(self) -> None:
+        """Fill empty average bands with none per beam."""
+        for name, none in (('average_min', -np.inf), ('average_max', np.inf)):
+            if not getattr(self, name):
+                object.__setattr__(self, name, (none,) * len(self.sizes))
 
     @property
     def n(self) -> int:
@@ -77,6 +89,10 @@ class ZoneLimits:
             raise ValueError('zone limits must not be NaN')
         if np.any(self.lower > self.upper):
             raise ValueError('zone limits: a minimum exceeds its maximum')
+        if len(self.average_min) != len(self.sizes) or len(self.average_max) != len(self.sizes):
+            raise ValueError('zone limits: one average band per beam')
+        if any(not lo <= hi for lo, hi in zip(self.average_min, self.average_max)):
+            raise ValueError('zone limits: an average_min exceeds its average_max (or is NaN)')
         bends = self.max_bend1 + self.max_bending
         if not (np.all(self.max_move > 0) and all(b > 0 for b in bends)):
             raise ValueError('zone limits: max_move and the bend limits must be > 0')
@@ -100,10 +116,12 @@ class ZoneLimits:
         return ZoneLimits(lower=self.lower * scale, upper=self.upper * scale,
                           max_move=self.max_move * scale, sizes=self.sizes,
                           max_bend1=tuple(b * f for b, f in zip(self.max_bend1, first)),
-                          max_bending=tuple(b * f for b, f in zip(self.max_bending, first)))
+                          max_bending=tuple(b * f for b, f in zip(self.max_bending, first)),
+                          average_min=tuple(a * f for a, f in zip(self.average_min, first)),
+                          average_max=tuple(a * f for a, f in zip(self.average_max, first)))
 
     def rows(self) -> Tuple[sparse.csr_matrix, np.ndarray, np.ndarray]:
-        """Return (A, lower, upper) of the finite bend limits, per beam, as bl <= A u <= bu."""
+        """Return (A, lower, upper) of the finite bend and average limits as bl <= A u <= bu."""
         if '_rows' not in self.__dict__:
             object.__setattr__(self, '_rows', self._make_rows())
         rows: Tuple[sparse.csr_matrix, np.ndarray, np.ndarray] = self.__dict__['_rows']
@@ -112,15 +130,20 @@ class ZoneLimits:
     def _make_rows(self) -> Tuple[sparse.csr_matrix, np.ndarray, np.ndarray]:
         blocks, lows, highs = [], [], []
         start = 0
-        for size, bend1, bending in zip(self.sizes, self.max_bend1, self.max_bending):
-            for order, limit in ((1, bend1), (2, bending)):
+        for b, size in enumerate(self.sizes):
+            local_rows = []
+            for order, limit in ((1, self.max_bend1[b]), (2, self.max_bending[b])):
                 if np.isfinite(limit) and size > order:
-                    local = _difference(size, order)
-                    blocks.append(sparse.hstack([sparse.csr_matrix((local.shape[0], start)),
-                                                 local, sparse.csr_matrix(
-                                                     (local.shape[0], self.n - start - size))]))
-                    lows.append(np.full(local.shape[0], -limit))
-                    highs.append(np.full(local.shape[0], limit))
+                    local_rows.append((_difference(size, order), -limit, limit))
+            band = (self.average_min[b], self.average_max[b])
+            if size and (np.isfinite(band[0]) or np.isfinite(band[1])):
+                local_rows.append((sparse.csr_matrix(np.full((1, size), 1.0 / size)), *band))
+            for local, low, high in local_rows:
+                blocks.append(sparse.hstack([sparse.csr_matrix((local.shape[0], start)), local,
+                                             sparse.csr_matrix(
+                                                 (local.shape[0], self.n - start - size))]))
+                lows.append(np.full(local.shape[0], low))
+                highs.append(np.full(local.shape[0], high))
             start += size
         if not blocks:
             return sparse.csr_matrix((0, self.n)), np.zeros(0), np.zeros(0)

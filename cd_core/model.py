@@ -1,322 +1,288 @@
 """
-The cross-directional process model: interaction matrix and scalar dynamics.
+The cross-directional process model: beams x measurements, a single beam the 1 x 1 case.
 
-The model of a sheet or film process is y(s) = p(s) P_CD u(s) (seed eq. 40), with
-p(s) = exp(-theta s) / (tau s + 1) (eq. 28) and P_CD = C Lambda_G (eq. 41): C holds each
-actuator's spatial response, Lambda_G the actuator gains. Times are in seconds (REP 103).
+A model of a sheet or film process has B actuator beams and M measured properties; its stacked
+interaction matrix
 
-A model is described by a YAML file (``config/models/*.yaml``); :func:`load_model` takes a path
-or the name of a shipped model. Nothing here imports rclpy.
+    G = [[G_11 ... G_1B], ..., [G_M1 ... G_MB]],   y = G u + d,
+
+has one block row per measurement (its bins) and one block column per beam (its zones). The block
+G_mb is the spatial response of eq. (41)-(42), P_CD = C Lambda_G, of that pair, with the pair's
+dynamics p(s) = exp(-theta s) / (tau s + 1) of eq. (28); a single-beam machine is y(s) = p(s)
+P_CD u(s) (seed eq. 40). Times are in seconds (REP 103).
+
+A model is described by a YAML file of either kind (``config/models/*.yaml``, parsed by
+:mod:`cd_core.model_file`); :func:`load_model` takes a path or the name of a shipped model.
+Nothing here imports rclpy.
 """
 
 from dataclasses import dataclass, field
 import hashlib
 from pathlib import Path
-from typing import Any, Dict, List, Mapping, Union
+from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple, Union
 
-from cd_core.model_forms import DampedCosine, ModelUnits, shrinkage_centres
+from cd_core.beam_limits import ZoneLimits
+from cd_core.model_file import (find_model_file, model_search_dirs, parse_model,
+                                read_model_file, response_block)
+from cd_core.model_forms import (DampedCosine, ModelError, ModelUnits, paper_gain_profile,
+                                 paper_response)
+from cd_core.model_parts import Beam, Measurement, Pair
 import numpy as np
-import yaml
 
-__all__ = ['CdModel', 'ModelError', 'MULTI_BEAM_REFUSAL', 'is_multi_beam', 'load_model',
+__all__ = ['Beam', 'CdModel', 'Measurement', 'ModelError', 'Pair', 'load_model',
            'model_from_dict', 'model_search_dirs', 'paper_gain_profile', 'paper_response',
-           'read_model_file']
-
-#: Largest distance (lanes) at which the paper's actuator response is non-zero, eq. (43).
-PAPER_RESPONSE_REACH = 38
-
-
-class ModelError(ValueError):
-    """A model description that cannot be turned into a model, with the reason."""
-
-
-def paper_response(distance_lanes: np.ndarray) -> np.ndarray:
-    """
-    Evaluate the paper's actuator response c_k of eq. (43).
-
-    Parameters
-    ----------
-    distance_lanes : array_like
-        Distance k >= 0 from the actuator's centre lane, in lanes (may be fractional).
-
-    Returns
-    -------
-    numpy.ndarray
-        c_k (dimensionless shape), zero beyond k = 38.
-
-    """
-    k = np.abs(np.asarray(distance_lanes, dtype=float))
-    near = 1.0 - 0.1322 * k
-    tail = np.polyval([-1.3178e-8, 2.1221e-6, -1.4006e-4, 4.8607e-3, -9.4066e-2, 0.97362,
-                       -4.3108], k)
-    out = np.where(k <= 10.0, near, tail)
-    # The integer rule of the model note: k = 11..38 uses the polynomial; between 10 and 11
-    # the two pieces are joined linearly so that fractional centres stay continuous.
-    between = (k > 10.0) & (k < 11.0)
-    if np.any(between):
-        c10, c11 = 1.0 - 1.322, np.polyval([-1.3178e-8, 2.1221e-6, -1.4006e-4, 4.8607e-3,
-                                            -9.4066e-2, 0.97362, -4.3108], 11.0)
-        out = np.where(between, c10 + (k - 10.0) * (c11 - c10), out)
-    return np.where(k <= PAPER_RESPONSE_REACH, out, 0.0)
-
-
-def paper_gain_profile(n_actuators: int = 130) -> np.ndarray:
-    """
-    Return the reconstructed actuator gains Lambda_G of eq. (44).
-
-    The seed's eq. (44) is legible only for i = 1..10; the rest is the project's documented
-    reconstruction (``paper_machine_model.md``): a cosine rise with zero end slopes to 1.0 at
-    i = 44, 1.0 across the middle and the mirror image on the far edge.
-
-    Parameters
-    ----------
-    n_actuators : int
-        Must be 130, the machine the reconstruction describes.
-
-    Returns
-    -------
-    numpy.ndarray
-        Gains (dimensionless), shape (130,).
-
-    """
-    if n_actuators != 130:
-        raise ModelError(f'gain_profile paper_reconstruction is defined for 130 actuators, '
-                         f'not {n_actuators}; give gain_profile shape: list instead')
-    i = np.arange(1, 131, dtype=float)
-    edge = 7.4167e-4 * i ** 2 - 2.1971e-3 * i + 0.3015
-    g10 = edge[9]
-    rise = g10 + (1.0 - g10) * (1.0 - np.cos(np.pi * (i - 10.0) / 34.0)) / 2.0
-    gains = np.where(i <= 10, edge, np.where(i <= 43, rise, 1.0))
-    left = gains[:65]
-    return np.concatenate([left, left[::-1]])
+           'read_model_file', 'zone_positions']
 
 
 @dataclass(frozen=True)
 class CdModel:
     """
-    A cross-directional process: m sensor lanes, n actuators, FOPDT dynamics.
+    A CD process of several beams and measurements; :meth:`interaction_matrix` stacks the pairs.
+
+    The single-beam view (``n_actuators``, ``n_lanes``, ``theta_s``, ``tau_s``, ``dynamics``,
+    ``fingerprint``) is defined for every model on the stacked vectors; what belongs to one
+    pair (``actuator_centres``, ``gains``, ``response``, ``response_matrix``, ``units``,
+    ``damped_cosine``, ``response_coefficients``) is defined for a 1 x 1 model and raises
+    :class:`ModelError` naming the pairs otherwise (read ``pair(m, b)`` then).
 
     Attributes
     ----------
     name : str
         Model name.
-    n_lanes, n_actuators : int
-        Sizes m and n.
-    actuator_centres : numpy.ndarray
-        Centre lane of each actuator's response (0-based lanes), shape (n,).
-    response_coefficients : numpy.ndarray or None
-        Table c_0, c_1, ... (linear interpolation between lanes), or None for eq. (43) or the
-        damped cosine.
-    gains : numpy.ndarray
-        Actuator gains, the diagonal of Lambda_G, shape (n,).
-    theta_s, tau_s : float
-        Dead time and time constant of p(s), in seconds.
-    damped_cosine : DampedCosine or None
-        The parametric response (``response: {shape: damped_cosine}``), else None.
-    units : ModelUnits
-        Units of actuators and measurements, lane width and actuator spacing (optional).
+    beams, measurements : tuple
+        :class:`Beam` and :class:`Measurement` in stacking order.
+    pairs : tuple of Pair
+        One per (measurement, beam), measurements outer, beams inner.
 
     """
 
     name: str
-    n_lanes: int
-    n_actuators: int
-    actuator_centres: np.ndarray
-    response_coefficients: Union[np.ndarray, None]
-    gains: np.ndarray
-    theta_s: float
-    tau_s: float
-    damped_cosine: Union[DampedCosine, None] = None
-    units: ModelUnits = ModelUnits()
+    beams: Tuple[Beam, ...]
+    measurements: Tuple[Measurement, ...]
+    pairs: Tuple[Pair, ...]
     _cache: Dict[str, np.ndarray] = field(default_factory=dict, repr=False, compare=False)
 
-    def response(self, distance_lanes: np.ndarray) -> np.ndarray:
-        """Return the spatial response c(k) at distances k (lanes) from a centre."""
-        if self.damped_cosine is not None:
-            return self.damped_cosine(distance_lanes)
-        k = np.abs(np.asarray(distance_lanes, dtype=float))
-        if self.response_coefficients is None:
-            return paper_response(k)
-        table = self.response_coefficients
-        return np.asarray(np.interp(k, np.arange(table.size, dtype=float), table, right=0.0))
+    @property
+    def n_zones(self) -> int:
+        """Return the number of actuator zones of all beams, n."""
+        return sum(b.n_zones for b in self.beams)
 
-    def response_matrix(self) -> np.ndarray:
-        """Return C of eq. (41)-(42), shape (m, n)."""
-        lanes = np.arange(self.n_lanes, dtype=float)
-        return self.response(lanes[:, None] - self.actuator_centres[None, :])
+    @property
+    def n_bins(self) -> int:
+        """Return the number of bins of all measurements, m."""
+        return sum(m.n_bins for m in self.measurements)
+
+    @property
+    def is_single(self) -> bool:
+        """Return True for one beam and one measurement (a 1 x 1 model)."""
+        return len(self.pairs) == 1
+
+    def beam_slices(self) -> List[slice]:
+        """Return each beam's slice of the stacked actuator vector."""
+        return _slices([b.n_zones for b in self.beams])
+
+    def measurement_slices(self) -> List[slice]:
+        """Return each measurement's slice of the stacked profile."""
+        return _slices([m.n_bins for m in self.measurements])
+
+    def pair(self, measurement: str, beam: str) -> Pair:
+        """Return the pair of a measurement and a beam by name; ModelError when there is none."""
+        for p in self.pairs:
+            if p.measurement == measurement and p.beam == beam:
+                return p
+        raise ModelError(f"model '{self.name}' has no pair {measurement}/{beam} (pairs: "
+                         f"{', '.join(p.name for p in self.pairs)})")
 
     def interaction_matrix(self) -> np.ndarray:
         """
-        Return P_CD = C Lambda_G of eq. (41), shape (m, n), computed once and cached.
+        Return the stacked G (m x n) of eq. (41) per pair, computed once and cached.
 
-        The returned array is read-only: a model is a value.
+        Measurement units per actuator unit. The returned array is read-only: a model is a value.
         """
-        if 'P' not in self._cache:
-            matrix = self.response_matrix() * self.gains[None, :]
+        if 'G' not in self._cache:
+            matrix = np.block([[self.pair(m.name, b.name).block for b in self.beams]
+                               for m in self.measurements])
             matrix.setflags(write=False)
-            self._cache['P'] = matrix
-        return np.asarray(self._cache['P'])
+            self._cache['G'] = matrix
+        return np.asarray(self._cache['G'])
+
+    def target(self) -> np.ndarray:
+        """Return the stacked target profile (m,)."""
+        return np.concatenate([m.target for m in self.measurements])
+
+    def on_sheet(self) -> np.ndarray:
+        """Return the stacked on-sheet mask (m,)."""
+        return np.concatenate([m.on_sheet for m in self.measurements])
+
+    def limits(self) -> ZoneLimits:
+        """Return the per-zone limits of the stacked actuator vector (actuator units)."""
+        return ZoneLimits(lower=np.concatenate([b.minimum for b in self.beams]),
+                          upper=np.concatenate([b.maximum for b in self.beams]),
+                          max_move=np.concatenate([b.max_move for b in self.beams]),
+                          sizes=tuple(b.n_zones for b in self.beams),
+                          max_bend1=tuple(b.max_bend1 for b in self.beams),
+                          max_bending=tuple(b.max_bending for b in self.beams),
+                          average_min=tuple(b.average_min for b in self.beams),
+                          average_max=tuple(b.average_max for b in self.beams))
+
+    def common_dynamics(self) -> Tuple[float, float]:
+        """
+        Return (theta_s, tau_s) shared by every pair with a response.
+
+        Raises
+        ------
+        ModelError
+            When the pairs' dynamics differ: the per-mode robust design of the paper needs one
+            scalar p(s) for the whole stacked plant (see :mod:`cd_design.stacked`).
+
+        """
+        active = [p for p in self.pairs if p.active] or list(self.pairs)
+        found = sorted({(p.theta_s, p.tau_s) for p in active})
+        if len(found) > 1:
+            listed = ', '.join(f'{p.name}: theta {p.theta_s:g} s, tau {p.tau_s:g} s'
+                               for p in active)
+            raise ModelError(f'the pairs have different dynamics ({listed}); the per-mode design '
+                             'needs one p(s) for all pairs')
+        return found[0]
+
+    # The single-beam view.
+    @property
+    def n_actuators(self) -> int:
+        """Return n, the length of the stacked actuator vector (all beams' zones)."""
+        return self.n_zones
+
+    @property
+    def n_lanes(self) -> int:
+        """Return m, the length of the stacked profile (all measurements' bins)."""
+        return self.n_bins
+
+    @property
+    def theta_s(self) -> float:
+        """Return the dead time (s) of p(s): the pairs' common one (ModelError if they differ)."""
+        return self.common_dynamics()[0]
+
+    @property
+    def tau_s(self) -> float:
+        """Return the time constant (s) of p(s): the pairs' common one (ModelError otherwise)."""
+        return self.common_dynamics()[1]
 
     def dynamics(self, s: np.ndarray) -> np.ndarray:
-        """Return p(s) = exp(-theta s) / (tau s + 1) of eq. (28), s in rad/s."""
+        """Return p(s) = exp(-theta s) / (tau s + 1) of eq. (28), s in rad/s (common p(s))."""
+        theta, tau = self.common_dynamics()
         s = np.asarray(s, dtype=complex)
-        return np.exp(-self.theta_s * s) / (self.tau_s * s + 1.0)
+        return np.exp(-theta * s) / (tau * s + 1.0)
 
     def fingerprint(self) -> str:
-        """Return a SHA-256 hex digest of P_CD, theta and tau: two equal models match."""
+        """
+        Return a SHA-256 hex digest of G and the dynamics: two equal models match.
+
+        A 1 x 1 model (or any with one p(s)) hashes G, theta and tau; a model with several
+        beams or measurements also hashes the beam and measurement sizes and weights, and,
+        when the pairs' dynamics differ, each pair's.
+        """
         digest = hashlib.sha256()
         digest.update(np.ascontiguousarray(self.interaction_matrix()).tobytes())
-        digest.update(np.array([self.theta_s, self.tau_s]).tobytes())
+        try:
+            digest.update(np.array(self.common_dynamics()).tobytes())
+        except ModelError:
+            digest.update(np.array([(p.theta_s, p.tau_s) for p in self.pairs]).tobytes())
+        if not self.is_single:
+            digest.update(np.array([b.n_zones for b in self.beams]
+                                   + [m.n_bins for m in self.measurements]).tobytes())
+            digest.update(np.array([m.weight for m in self.measurements]).tobytes())
         return digest.hexdigest()
 
+    def single_pair(self, what: str = 'this') -> Pair:
+        """Return the only pair of a 1 x 1 model; ModelError naming the pairs otherwise."""
+        if not self.is_single:
+            raise ModelError(f"{what} is one pair's and model '{self.name}' has "
+                             f"{len(self.pairs)} ({', '.join(p.name for p in self.pairs)}): "
+                             'read model.pair(measurement, beam)')
+        return self.pairs[0]
 
-def _centres(cfg: Mapping[str, Any], n_actuators: int, n_lanes: int) -> np.ndarray:
-    rule = cfg.get('rule', 'uniform')
-    if rule == 'uniform':
-        spacing = float(cfg.get('spacing_lanes', n_lanes / n_actuators))
-        first = float(cfg.get('first_centre_lane', (spacing - 1.0) / 2.0))
-        centres = first + spacing * np.arange(n_actuators)
-    elif rule == 'list':
-        centres = np.asarray(cfg.get('centres', []), dtype=float)
-    elif rule == 'shrinkage':
-        try:
-            centres = shrinkage_centres(cfg, n_actuators, n_lanes)
-        except (TypeError, ValueError) as err:
-            raise ModelError(f'actuator_centres shrinkage: {err}') from err
-    else:
-        raise ModelError(f"actuator_centres rule '{rule}' is unknown "
-                         '(use uniform, list or shrinkage)')
-    if centres.shape != (n_actuators,):
-        raise ModelError(f'actuator_centres gives {centres.size} centres for '
-                         f'{n_actuators} actuators')
-    if not np.all(np.isfinite(centres)) or np.any(np.diff(centres) <= 0):
-        raise ModelError('actuator_centres must be finite and strictly increasing')
-    return centres
+    def _acting_pair(self, what: str) -> Pair:
+        pair = self.single_pair(what)
+        if pair.response is None or pair.centres is None or pair.gains is None:
+            raise ModelError(f'{what}: pair {pair.name} has no response')
+        return pair
+
+    @property
+    def actuator_centres(self) -> np.ndarray:
+        """Return the centre lane of each actuator's response (0-based lanes), 1 x 1 only."""
+        return np.asarray(self._acting_pair('actuator_centres').centres)
+
+    @property
+    def gains(self) -> np.ndarray:
+        """Return the actuator gains, the diagonal of Lambda_G (n,), 1 x 1 only."""
+        return np.asarray(self._acting_pair('gains').gains)
+
+    @property
+    def units(self) -> ModelUnits:
+        """Return the units of actuators and measurements, lane width and spacing, 1 x 1 only."""
+        beam, meas = self.beams[0], self.measurements[0]
+        self.single_pair('units')
+        return ModelUnits(beam.units, meas.units, meas.bin_width_mm, beam.spacing_mm)
+
+    @property
+    def damped_cosine(self) -> Optional[DampedCosine]:
+        """Return the damped-cosine response of a 1 x 1 model, None for another shape."""
+        return self._acting_pair('damped_cosine').response.damped  # type: ignore[union-attr]
+
+    @property
+    def response_coefficients(self) -> Optional[np.ndarray]:
+        """Return the table c_0, c_1, ... of a 1 x 1 model, None for another shape."""
+        pair = self._acting_pair('response_coefficients')
+        return pair.response.coefficients  # type: ignore[union-attr]
+
+    def response(self, distance_lanes: np.ndarray) -> np.ndarray:
+        """Return the spatial response c(k) at distances k (lanes) from a centre, 1 x 1 only."""
+        return self._acting_pair('response').response(distance_lanes)  # type: ignore[misc]
+
+    def response_matrix(self) -> np.ndarray:
+        """Return C of eq. (41)-(42) (m x n, without the gains), 1 x 1 only."""
+        pair = self._acting_pair('response_matrix')
+        return response_block(pair.response, pair.centres,  # type: ignore[arg-type]
+                              self.measurements[0], pair.edge_padding)
 
 
-def _gains(cfg: Mapping[str, Any], n_actuators: int) -> np.ndarray:
-    shape = cfg.get('shape', 'uniform')
-    if shape == 'paper_reconstruction':
-        gains = paper_gain_profile(n_actuators)
-    elif shape == 'uniform':
-        gains = np.full(n_actuators, float(cfg.get('value', 1.0)))
-    elif shape == 'list':
-        gains = np.asarray(cfg.get('values', []), dtype=float)
-    else:
-        raise ModelError(f"gain_profile shape '{shape}' is unknown "
-                         '(use paper_reconstruction, uniform or list)')
-    if gains.shape != (n_actuators,) or not np.all(np.isfinite(gains)):
-        raise ModelError(f'gain_profile must give {n_actuators} finite gains')
-    return gains
+def _slices(sizes: Sequence[int]) -> List[slice]:
+    edges = np.concatenate([[0], np.cumsum(sizes)]).astype(int)
+    return [slice(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:])]
 
 
-#: Why a single-beam tool refuses a multi-beam model, and what to run instead.
-MULTI_BEAM_REFUSAL = ('a multi-beam model (it has beams:) is run by plant_sim, svd_controller '
-                      'and mpc_controller (their multi-beam nodes, also as beam_plant_sim, '
-                      'beam_svd_controller, beam_mpc_controller; the controller designs the '
-                      'stacked problem at start-up, no design run) and read by predict')
+def zone_positions(model: CdModel, positions: Optional[np.ndarray] = None) -> np.ndarray:
+    """Return the starting positions: ``positions`` checked, or mid-range (0 if unbounded)."""
+    limits = model.limits()
+    if positions is None:
+        bounded = np.isfinite(limits.lower) & np.isfinite(limits.upper)
+        low, high = np.where(bounded, limits.lower, 0.0), np.where(bounded, limits.upper, 0.0)
+        middle = 0.5 * (low + high)
+        return np.where(bounded, middle, np.clip(0.0, limits.lower, limits.upper))
+    positions = np.asarray(positions, dtype=float)
+    if positions.shape != (model.n_zones,) or not np.all(np.isfinite(positions)):
+        raise ModelError(f'positions must be {model.n_zones} finite values (all beams stacked), '
+                         f'got shape {positions.shape}')
+    return positions
 
 
 def model_from_dict(cfg: Mapping[str, Any]) -> CdModel:
     """
-    Build a :class:`CdModel` from a parsed model description.
+    Build a :class:`CdModel` from a parsed model file of either kind.
 
     Parameters
     ----------
     cfg : mapping
-        The YAML content (see ``config/models/paper_machine.yaml`` for every key).
+        The YAML content (``config/models/paper_machine.yaml`` for a single beam,
+        ``config/models/moisture_two_beams.yaml`` for several; :mod:`cd_core.model_file`).
 
     Raises
     ------
     ModelError
-        When a key is missing or a value does not make a model, naming which; for a
-        multi-beam description (``beams:``, :mod:`cd_core.beams`), naming the executables
-        that run it.
+        When a key is unknown (named, with the known keys) or missing, or a value does not make
+        a model, naming which.
 
     """
-    if 'beams' in cfg:
-        raise ModelError(MULTI_BEAM_REFUSAL)
-    try:
-        n_act = int(cfg['n_actuators'])
-        n_lanes = int(cfg['n_lanes'])
-        dyn = cfg['dynamics']
-        theta, tau = float(dyn['theta_s']), float(dyn['tau_s'])
-    except (KeyError, TypeError, ValueError) as err:
-        raise ModelError(f'model description lacks or mangles {err}') from err
-    if n_act < 1 or n_lanes < 1:
-        raise ModelError('n_actuators and n_lanes must be positive')
-    if not (np.isfinite(theta) and theta >= 0 and np.isfinite(tau) and tau > 0):
-        raise ModelError('dynamics need theta_s >= 0 and tau_s > 0 (seconds)')
-    response = cfg.get('response', {}) or {}
-    table, parametric = None, None
-    if response.get('shape', 'vanantwerp2001') == 'vanantwerp2001':
-        pass
-    elif response.get('shape') == 'damped_cosine':
-        try:
-            parametric = DampedCosine.from_dict(response)
-        except ValueError as err:
-            raise ModelError(str(err)) from err
-    elif response.get('shape') == 'table':
-        table = np.asarray(response.get('coefficients', []), dtype=float)
-        if table.ndim != 1 or table.size < 1 or not np.all(np.isfinite(table)):
-            raise ModelError('response table needs a list of finite coefficients c_0, c_1, ...')
-    else:
-        raise ModelError(f"response shape '{response.get('shape')}' is unknown "
-                         '(use vanantwerp2001, damped_cosine or table)')
-    try:
-        units = ModelUnits.from_dict(cfg.get('units', {}) or {}, cfg.get('geometry', {}) or {})
-    except (AttributeError, TypeError, ValueError) as err:
-        raise ModelError(f'units/geometry: {err}') from err
-    return CdModel(name=str(cfg.get('name', 'unnamed')), n_lanes=n_lanes, n_actuators=n_act,
-                   actuator_centres=_centres(cfg.get('actuator_centres', {}) or {}, n_act,
-                                             n_lanes),
-                   response_coefficients=table,
-                   gains=_gains(cfg.get('gain_profile', {}) or {}, n_act),
-                   theta_s=theta, tau_s=tau, damped_cosine=parametric, units=units)
-
-
-def model_search_dirs() -> List[Path]:
-    """Return the folders searched for a model given by name, in order."""
-    here = Path(__file__).resolve()
-    dirs = [here.parent.parent / 'config' / 'models']  # a source checkout
-    if len(here.parents) > 4:  # <prefix>/lib/python3.X/site-packages/cd_core/model.py
-        dirs.append(here.parents[4] / 'share' / 'cd_control' / 'config' / 'models')
-    try:
-        from ament_index_python.packages import get_package_share_directory
-        dirs.append(Path(get_package_share_directory('cd_control')) / 'config' / 'models')
-    except Exception:  # noqa: B902 - not installed through colcon: the source tree is enough
-        pass
-    return dirs
-
-
-def read_model_file(path: Path) -> Mapping[str, Any]:
-    """Return the mapping of a model YAML file; ModelError when it cannot be read or is none."""
-    try:
-        cfg = yaml.safe_load(Path(path).read_text())
-    except (OSError, yaml.YAMLError) as err:
-        raise ModelError(f'cannot read model file {path}: {err}') from err
-    if not isinstance(cfg, Mapping):
-        raise ModelError(f'model file {path} does not hold a mapping')
-    return cfg
-
-
-def is_multi_beam(name_or_path: Union[str, Path]) -> bool:
-    """
-    Return whether a model name or file describes a multi-beam model (it has ``beams:``).
-
-    False for anything that cannot be read: the single-beam loader then says why.
-    """
-    path = Path(name_or_path)
-    if not path.is_file():
-        found = [d / f'{name_or_path}.yaml' for d in model_search_dirs()
-                 if (d / f'{name_or_path}.yaml').is_file()]
-        if not found:
-            return False
-        path = found[0]
-    try:
-        return 'beams' in read_model_file(path)
-    except ModelError:
-        return False
+    return CdModel(*parse_model(cfg))
 
 
 def load_model(name_or_path: Union[str, Path] = 'paper_machine') -> CdModel:
@@ -327,7 +293,7 @@ def load_model(name_or_path: Union[str, Path] = 'paper_machine') -> CdModel:
     ----------
     name_or_path : str or pathlib.Path
         A path to a model YAML file, or a name such as ``paper_machine`` or
-        ``film_extruder_50`` looked up in :func:`model_search_dirs`.
+        ``moisture_two_beams`` looked up in :func:`model_search_dirs`.
 
     Raises
     ------
@@ -335,15 +301,8 @@ def load_model(name_or_path: Union[str, Path] = 'paper_machine') -> CdModel:
         When the file is missing or unreadable, or its content is not a model.
 
     """
-    path = Path(name_or_path)
-    if not path.is_file():
-        candidates = [d / f'{name_or_path}.yaml' for d in model_search_dirs()]
-        found = [c for c in candidates if c.is_file()]
-        if not found:
-            raise ModelError(f"model '{name_or_path}' is neither a file nor a shipped model "
-                             f'(looked in {", ".join(str(d) for d in model_search_dirs())})')
-        path = found[0]
-    cfg = read_model_file(path)
-    if 'beams' in cfg:
-        raise ModelError(f'{path}: {MULTI_BEAM_REFUSAL}')
-    return model_from_dict(cfg)
+    path = find_model_file(name_or_path)
+    try:
+        return model_from_dict(read_model_file(path))
+    except ModelError as err:
+        raise ModelError(f'{path}: {err}') from err

@@ -1,5 +1,8 @@
 """
-Model forms of identified machines: the damped-cosine response, mappings with shrinkage, units.
+The forms a model file describes: spatial responses, actuator mappings, units; the key check.
+
+The responses: the paper's c_k of eq. (43) (``vanantwerp2001``), a table c_0, c_1, ... and the
+damped cosine.
 
 The damped cosine is the parametric spatial response used by industrial CD identification
 (Gorinevsky and Gheorghe, IEEE TCST 11(5), 2003): with gain g, width xi (lanes), attenuation a
@@ -21,17 +24,103 @@ a sheet that shrinks more at its edges does). Nothing here imports rclpy.
 
 from dataclasses import dataclass
 import math
-from typing import Any, Dict, Mapping, Optional
+from typing import Any, Collection, Dict, Mapping, Optional
 
 import numpy as np
 
-__all__ = ['DampedCosine', 'MAPPING_RULES', 'ModelUnits', 'damped_cosine',
-           'mapping_basis', 'shrinkage_centres']
+__all__ = ['DampedCosine', 'MAPPING_RULES', 'ModelError', 'ModelUnits', 'RESPONSE_SHAPES',
+           'SpatialResponse', 'check_keys', 'damped_cosine', 'mapping_basis',
+           'paper_gain_profile', 'paper_response', 'shrinkage_centres']
 
+#: Largest distance (lanes) at which the paper's actuator response is non-zero, eq. (43).
+PAPER_RESPONSE_REACH = 38
 #: Mapping rules a model file may give under ``actuator_centres: rule``.
 MAPPING_RULES = ('uniform', 'list', 'shrinkage')
 #: Normalisation of the cubic s (1 - s) (1 - 2 s): its largest value is 1 / (6 sqrt(3)).
 _CUBIC_SCALE = 6.0 * math.sqrt(3.0)
+#: Response shapes and the keys each takes besides ``shape``.
+RESPONSE_SHAPES = {'vanantwerp2001': ('gain',), 'table': ('coefficients', 'gain'),
+                   'damped_cosine': ('gain', 'width_lanes', 'attenuation', 'divergence')}
+
+
+class ModelError(ValueError):
+    """A model description that cannot be turned into a model, with the reason."""
+
+
+def check_keys(cfg: Mapping[str, Any], known: Collection[str], where: str) -> None:
+    """
+    Refuse a mapping with a key outside ``known``, naming it and the known keys.
+
+    Raises
+    ------
+    ModelError
+        ``<where>: unknown key(s) [...] (known: [...])``; also when ``cfg`` is no mapping.
+
+    """
+    if not isinstance(cfg, Mapping):
+        raise ModelError(f'{where} must be a mapping, got {cfg!r}')
+    unknown = sorted(str(k) for k in cfg if k not in known)
+    if unknown:
+        raise ModelError(f'{where}: unknown key(s) {unknown} (known: {sorted(known)})')
+
+
+def paper_response(distance_lanes: np.ndarray) -> np.ndarray:
+    """
+    Evaluate the paper's actuator response c_k of eq. (43).
+
+    Parameters
+    ----------
+    distance_lanes : array_like
+        Distance k >= 0 from the actuator's centre lane, in lanes (may be fractional).
+
+    Returns
+    -------
+    numpy.ndarray
+        c_k (dimensionless shape), zero beyond k = 38.
+
+    """
+    k = np.abs(np.asarray(distance_lanes, dtype=float))
+    tail_coefficients = [-1.3178e-8, 2.1221e-6, -1.4006e-4, 4.8607e-3, -9.4066e-2, 0.97362,
+                         -4.3108]
+    out = np.where(k <= 10.0, 1.0 - 0.1322 * k, np.polyval(tail_coefficients, k))
+    # The integer rule of the model note: k = 11..38 uses the polynomial; between 10 and 11
+    # the two pieces are joined linearly so that fractional centres stay continuous.
+    between = (k > 10.0) & (k < 11.0)
+    if np.any(between):
+        c10, c11 = 1.0 - 1.322, np.polyval(tail_coefficients, 11.0)
+        out = np.where(between, c10 + (k - 10.0) * (c11 - c10), out)
+    return np.where(k <= PAPER_RESPONSE_REACH, out, 0.0)
+
+
+def paper_gain_profile(n_actuators: int = 130) -> np.ndarray:
+    """
+    Return the reconstructed actuator gains Lambda_G of eq. (44).
+
+    The seed's eq. (44) is legible only for i = 1..10; the rest is the project's documented
+    reconstruction (``paper_machine_model.md``): a cosine rise with zero end slopes to 1.0 at
+    i = 44, 1.0 across the middle and the mirror image on the far edge.
+
+    Parameters
+    ----------
+    n_actuators : int
+        Must be 130, the machine the reconstruction describes.
+
+    Returns
+    -------
+    numpy.ndarray
+        Gains (dimensionless), shape (130,).
+
+    """
+    if n_actuators != 130:
+        raise ModelError(f'gain_profile paper_reconstruction is defined for 130 actuators, '
+                         f'not {n_actuators}; give gain_profile shape: list instead')
+    i = np.arange(1, 131, dtype=float)
+    edge = 7.4167e-4 * i ** 2 - 2.1971e-3 * i + 0.3015
+    g10 = edge[9]
+    rise = g10 + (1.0 - g10) * (1.0 - np.cos(np.pi * (i - 10.0) / 34.0)) / 2.0
+    gains = np.where(i <= 10, edge, np.where(i <= 43, rise, 1.0))
+    left = gains[:65]
+    return np.concatenate([left, left[::-1]])
 
 
 def damped_cosine(x: np.ndarray, width: float, attenuation: float, divergence: float,
@@ -111,6 +200,77 @@ class DampedCosine:
     def __call__(self, x: np.ndarray) -> np.ndarray:
         """Return b(x) at signed distances x (lanes)."""
         return damped_cosine(x, self.width_lanes, self.attenuation, self.divergence, self.gain)
+
+
+@dataclass(frozen=True, eq=False)
+class SpatialResponse:
+    """
+    One pair's spatial response c(x) against the signed distance x (lanes or bins).
+
+    Attributes
+    ----------
+    shape : str
+        ``vanantwerp2001`` (eq. 43), ``table`` or ``damped_cosine``.
+    gain : float
+        Multiplies the shape (the damped cosine's own g for ``damped_cosine``).
+    coefficients : numpy.ndarray or None
+        The table c_0, c_1, ... (linear interpolation, zero beyond), for ``table``.
+    damped : DampedCosine or None
+        The damped cosine, for ``damped_cosine``.
+
+    """
+
+    shape: str
+    gain: float = 1.0
+    coefficients: Optional[np.ndarray] = None
+    damped: Optional[DampedCosine] = None
+
+    @classmethod
+    def from_dict(cls, cfg: Mapping[str, Any], where: str,
+                  default_shape: str) -> 'SpatialResponse':
+        """Return the response a ``response`` mapping describes; ModelError names the fault."""
+        shape = cfg.get('shape', default_shape) if isinstance(cfg, Mapping) else None
+        if shape not in RESPONSE_SHAPES:
+            raise ModelError(f"{where}: response shape '{shape}' is unknown (use "
+                             f"{', '.join(RESPONSE_SHAPES)})")
+        check_keys(cfg, ('shape',) + RESPONSE_SHAPES[shape], f'{where} response')
+        try:
+            gain = float(cfg.get('gain', 1.0))
+            if shape == 'damped_cosine':
+                damped = DampedCosine.from_dict(cfg)
+                return cls(shape, damped.gain, damped=damped)
+        except (TypeError, ValueError) as err:
+            raise ModelError(f'{where}: {err}') from err
+        if not math.isfinite(gain):
+            raise ModelError(f'{where}: the response gain must be finite')
+        if shape == 'table':
+            table = np.asarray(cfg.get('coefficients', []), dtype=float)
+            if table.ndim != 1 or table.size < 1 or not np.all(np.isfinite(table)):
+                raise ModelError(f'{where}: response table needs finite coefficients c_0, c_1, '
+                                 '...')
+            return cls(shape, gain, coefficients=table)
+        return cls(shape, gain)
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        """Return c(x) at signed distances x."""
+        if self.damped is not None:
+            return self.damped(x)
+        k = np.abs(np.asarray(x, dtype=float))
+        if self.coefficients is not None:
+            table = self.coefficients
+            return self.gain * np.interp(k, np.arange(table.size, dtype=float), table, right=0.0)
+        return self.gain * paper_response(k)
+
+    def to_dict(self) -> Dict[str, Any]:
+        """Return the ``response`` mapping of a model file."""
+        if self.damped is not None:
+            return self.damped.to_dict()
+        out: Dict[str, Any] = {'shape': self.shape}
+        if self.coefficients is not None:
+            out['coefficients'] = [float(c) for c in self.coefficients]
+        if self.gain != 1.0:
+            out['gain'] = float(self.gain)
+        return out
 
 
 def mapping_basis(n_actuators: int) -> np.ndarray:

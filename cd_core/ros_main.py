@@ -70,10 +70,14 @@ def node_for_model(node_name: str, default_model: str, single_beam: Callable[[],
     ``multi_beam(node_name)`` when the model is a multi-beam file (``beams:``), so that the
     same executable and node name run a multi-beam machine; ``single_beam()`` otherwise.
     """
-    from cd_core.model import is_multi_beam  # here: ros_main stays light for --help
-    if is_multi_beam(parameter_given(node_name, 'model', default_model)):
-        return multi_beam(node_name)
-    return single_beam()
+    # Imported here: ros_main stays light for --help.
+    from cd_core.model_file import find_model_file, ModelError, read_model_file
+    try:
+        multi = 'beams' in read_model_file(find_model_file(
+            parameter_given(node_name, 'model', default_model)))
+    except ModelError:
+        multi = False  # the node's own loader says why
+    return multi_beam(node_name) if multi else single_beam()
 
 
 def run_node(name: str, parser: argparse.ArgumentParser,
