@@ -1,18 +1,23 @@
 """
 The ``design`` executable: node ``cd_design``, and ``design --offline PARAMS.yaml --out DIR``.
 
-The node computes the robust SVD design (:func:`cd_design.design.compute_design`) from its
-parameters on start and publishes it on latched topics (reliable, transient-local, keep last 1,
-so a controller started later still gets it): ``design/U`` (m x r), ``design/V`` (n x r),
-``design/sigma`` (r), ``design/modes`` (r x (q+1)^2: each mode's discrete controller, see
-:meth:`SisoBank.to_rows`), ``design/summary`` (std_msgs/String JSON, with the mu curve).
+The node computes the robust SVD design of its model (:func:`cd_design.stacked.model_design`:
+the paper's design of a single-beam model, the scaled stacked SVD of a model of several beams or
+measurements, whose pairs share one p(s)) from its parameters on start and publishes it on
+latched topics (reliable, transient-local, keep last 1, so a controller started later still gets
+it): ``design/U`` (m x r), ``design/V`` (n x r), ``design/sigma`` (r), ``design/modes`` (r x
+(q+1)^2: each mode's discrete controller, see :meth:`SisoBank.to_rows`), ``design/summary``
+(std_msgs/String JSON, with the mu curve; for a stacked design also ``stacked``: the beams, the
+measurements and the scalings w_u, w_y, so that U and V are those of G_s = W_y G W_u^-1).
 ``~/redesign`` (std_srvs/Trigger) recomputes and republishes; a change of ``method``,
 ``lambda``, ``epsilon``, ``tau_p`` or a weight is validated by computing the new design, which is
 then published in one step (a refused set changes nothing).
 
 Offline: ``design --offline config/paper_machine.yaml --out DIR [-p name:=value ...]`` reads the
 ``cd_design`` section of a ROS params file, applies the overrides, and writes ``design.npz`` and
-``design.yaml`` without starting ROS; for ``full_block`` also ``mu_against_epsilon.png``.
+``design.yaml`` without starting ROS (a stacked design's scalings are in design.npz as
+``extra_input_scale`` and ``extra_output_scale``); for ``full_block`` also
+``mu_against_epsilon.png``.
 
 ``lambda`` is used by the IMC methods only; ``dk_full_order`` and ``full_block`` ignore it (the
 summary says so in ``lambda_note``). ``tau_p`` 0 means the method's default: 300 s, 480 s for
@@ -34,9 +39,10 @@ from cd_core.qos import LATCHED_QOS
 from cd_core.ros_main import run_node, split_ros_args
 from cd_core.ros_params import (check_value, declare_specs, describe_specs, ParameterSpecError,
                                 ParamSpec, register_callbacks)
-from cd_design.design import compute_design, Design
+from cd_design.design import Design
 from cd_design.design_files import save_design
 from cd_design.params import DESIGN_PARAMETERS, DesignParameter, lambda_reason
+from cd_design.stacked import model_design
 from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray, String
 from std_srvs.srv import Trigger
@@ -69,12 +75,23 @@ def design_params(values: Dict[str, Any]) -> Dict[str, Any]:
     return {k: v for k, v in values.items() if k != 'model'}
 
 
-def summary_message(design: Design) -> String:
-    """Return design/summary: the summary JSON with the mu curves (the paper's Fig. 5)."""
+def summary_message(design: Design, model: Optional[CdModel] = None) -> String:
+    """
+    Return design/summary: the summary JSON with the mu curves (the paper's Fig. 5).
+
+    For a stacked design of ``model`` also ``stacked``: beams and measurements (name and size,
+    in stacking order) and the scalings ``input_scale`` (n) and ``output_scale`` (m).
+    """
     summary = design.summary().to_dict()
     summary['mu_curve'] = {'omega_rad_s': design.omega_rad_s.tolist(),
                            'mu': design.mu.tolist(), 'mu_rs': design.mu_rs.tolist()}
     summary['sigma'] = design.sigma.tolist()
+    if 'input_scale' in design.extras and model is not None:
+        summary['stacked'] = {
+            'beams': [{'name': b.name, 'n_zones': b.n_zones} for b in model.beams],
+            'measurements': [{'name': m.name, 'n_bins': m.n_bins} for m in model.measurements],
+            'input_scale': design.extras['input_scale'].tolist(),
+            'output_scale': design.extras['output_scale'].tolist()}
     return String(data=json.dumps(summary))
 
 
@@ -85,7 +102,7 @@ class DesignNode(Node):
         super().__init__(NODE_NAME, **kwargs)
         self._values = declare_specs(self, PARAMETERS)
         self.model: CdModel = load_model(self._values['model'])
-        self.design = compute_design(self.model, design_params(self._values))
+        self.design = model_design(self.model, design_params(self._values))
         self._pending: Optional[Design] = None
         self.published = 0
         self._pubs = {name: self.create_publisher(Float64MultiArray, f'design/{name}',
@@ -104,7 +121,7 @@ class DesignNode(Node):
         """Compute the design a parameter set asks for; return why it fails, or None."""
         self._pending = None
         try:
-            self._pending = compute_design(self.model, design_params(values))
+            self._pending = model_design(self.model, design_params(values))
         except ValueError as err:
             return str(err)
         return None
@@ -123,7 +140,7 @@ class DesignNode(Node):
         self._pubs['sigma'].publish(codec.to_msg(design.sigma, ('mode',)))
         self._pubs['modes'].publish(codec.to_msg(design.modes.to_rows(),
                                                  ('mode', 'coefficient')))
-        self._pub_summary.publish(summary_message(design))
+        self._pub_summary.publish(summary_message(design, self.model))
         self.published += 1
         self.get_logger().info(
             f'published design {design.design_hash[:12]}: {design.method}, '
@@ -133,7 +150,7 @@ class DesignNode(Node):
     def _on_redesign(self, request: Trigger.Request, response: Trigger.Response
                      ) -> Trigger.Response:
         try:
-            self.design = compute_design(self.model, design_params(self._values))
+            self.design = model_design(self.model, design_params(self._values))
         except ValueError as err:
             response.success, response.message = False, str(err)
             return response
@@ -194,7 +211,7 @@ def offline(params_file: Optional[str], out_dir: str, overrides: List[str]) -> D
     reasons = [r for r in (check_value(s, values[s.name]) for s in PARAMETERS) if r]
     if reasons:
         raise ValueError('; '.join(reasons))
-    design = compute_design(load_model(values['model']), design_params(values))
+    design = model_design(load_model(values['model']), design_params(values))
     save_design(design, out_dir)
     if design.method == 'full_block':
         # Loaded only here: the plot needs matplotlib, the sweep python-control.

@@ -1,9 +1,9 @@
 """
-The SVD design of a stacked multi-beam problem: scaling, then the SVD (issue 15, item 2).
+The SVD design of a stacked multi-beam problem: scaling, then the SVD.
 
-The stacked plant y = G u + d (:mod:`cd_core.beams`) mixes units (moisture in %, weight in
-g/m^2; actuators in %, mm, kW) and resolutions (14 wide zones next to 91 narrow ones). Before
-the SVD it is scaled,
+The stacked plant y = G u + d (:class:`cd_core.model.CdModel`) mixes units (moisture in %,
+weight in g/m^2; actuators in %, mm, kW) and resolutions (14 wide zones next to 91 narrow ones).
+Before the SVD it is scaled,
 
     G_s = W_y G W_u^-1,   y_s = W_y y,   x = W_u u,
 
@@ -23,27 +23,31 @@ with diagonal W_y and W_u chosen as follows.
   modes the narrow zones, which is how the two beams should share the work.
 
 The per-mode robust design is then today's (:func:`cd_design.design.compute_design`) on G_s when
-every pair has the same dynamics p(s) (the paper's per-mode problem, eq. 25-31). When pairs
-differ the stacked plant is not p(s) G: :meth:`cd_core.beams.BeamModel.common_dynamics`
-refuses it with the pairs' dynamics in the message, rather than design for the wrong plant.
+every pair has the same dynamics p(s) (the paper's per-mode problem, eq. 25-31); the design
+carries w_u and w_y as its extras ``input_scale`` and ``output_scale`` (saved in the design
+files), and the model's fingerprint. When pairs differ the stacked plant is not p(s) G:
+:meth:`cd_core.model.CdModel.common_dynamics` refuses it with the pairs' dynamics in the
+message, rather than design for the wrong plant. :func:`model_design` is the design of any
+model: the paper's unscaled design of a 1 x 1 model, the scaled stacked one otherwise.
 """
 
-from dataclasses import dataclass
-import hashlib
+from dataclasses import dataclass, replace
 from typing import Any, Mapping, Optional, Tuple
 
 from cd_core.beam_limits import ZoneLimits
-from cd_core.beams import BeamModel
+from cd_core.model import CdModel
+from cd_design.design_types import Design, design_hash, read_only
 from cd_design.svd import plant_svd, PlantSvd
 import numpy as np
 
-__all__ = ['StackedPlant', 'StackedProblem', 'stacked_design', 'stacked_problem']
+__all__ = ['StackedPlant', 'StackedProblem', 'model_design', 'stacked_design',
+           'stacked_problem']
 
 
 @dataclass(frozen=True, eq=False)
 class StackedProblem:
     """
-    The scaled stacked problem of a :class:`cd_core.beams.BeamModel`.
+    The scaled stacked problem of a :class:`cd_core.model.CdModel`.
 
     Attributes
     ----------
@@ -77,7 +81,7 @@ class StackedProblem:
         return self.limits.scaled(self.input_scale)
 
 
-def _input_scale(model: BeamModel) -> np.ndarray:
+def _input_scale(model: CdModel) -> np.ndarray:
     scales = []
     for beam in model.beams:
         span = beam.span[np.isfinite(beam.span) & (beam.span > 0)]
@@ -85,7 +89,7 @@ def _input_scale(model: BeamModel) -> np.ndarray:
     return np.concatenate(scales)
 
 
-def _output_scale(model: BeamModel) -> np.ndarray:
+def _output_scale(model: CdModel) -> np.ndarray:
     scales = []
     for meas in model.measurements:
         n_on = meas.last - meas.first + 1
@@ -93,7 +97,7 @@ def _output_scale(model: BeamModel) -> np.ndarray:
     return np.concatenate(scales)
 
 
-def stacked_problem(model: BeamModel) -> StackedProblem:
+def stacked_problem(model: CdModel) -> StackedProblem:
     """Return the scaled stacked problem of ``model`` (the scaling of the module docstring)."""
     gain = model.interaction_matrix()
     w_y, w_u = _output_scale(model), _input_scale(model)
@@ -107,27 +111,28 @@ class StackedPlant:
     """
     The scaled stacked plant in the form :func:`cd_design.design.compute_design` designs for.
 
-    ``interaction_matrix()`` is G_s; theta and tau are the pairs' common dynamics.
+    ``interaction_matrix()`` is G_s; theta and tau are the pairs' common dynamics; the
+    fingerprint is the model's (:meth:`cd_core.model.CdModel.fingerprint`), so a controller of
+    that model takes the design.
     """
 
     name: str
     scaled_gain: np.ndarray
     theta_s: float
     tau_s: float
+    model_fingerprint: str
 
     def interaction_matrix(self) -> np.ndarray:
         """Return G_s (m x n)."""
         return self.scaled_gain
 
     def fingerprint(self) -> str:
-        """Return a SHA-256 hex digest of G_s, theta and tau."""
-        digest = hashlib.sha256(np.ascontiguousarray(self.scaled_gain).tobytes())
-        digest.update(np.array([self.theta_s, self.tau_s]).tobytes())
-        return digest.hexdigest()
+        """Return the model's SHA-256 fingerprint."""
+        return self.model_fingerprint
 
 
-def stacked_design(model: BeamModel,
-                   params: Optional[Mapping[str, Any]] = None) -> Tuple[Any, StackedProblem]:
+def stacked_design(model: CdModel,
+                   params: Optional[Mapping[str, Any]] = None) -> Tuple[Design, StackedProblem]:
     """
     Return (design, problem): the robust per-mode design of the scaled stacked plant.
 
@@ -142,5 +147,28 @@ def stacked_design(model: BeamModel,
     from cd_design.design import compute_design  # the mu machinery only when designing
     theta, tau = model.common_dynamics()
     problem = stacked_problem(model)
-    plant = StackedPlant(model.name, problem.scaled_gain, theta, tau)
-    return compute_design(plant, params), problem
+    plant = StackedPlant(model.name, problem.scaled_gain, theta, tau, model.fingerprint())
+    design = compute_design(plant, params)
+    extras = {**design.extras, 'input_scale': read_only(problem.input_scale),
+              'output_scale': read_only(problem.output_scale)}
+    scaled = replace(design, extras=extras, design_hash='')
+    object.__setattr__(scaled, 'design_hash', design_hash(scaled))
+    return scaled, problem
+
+
+def model_design(model: CdModel, params: Optional[Mapping[str, Any]] = None) -> Design:
+    """
+    Return the design of any model: a 1 x 1 model's as the paper, else the scaled stacked one.
+
+    Raises
+    ------
+    cd_core.model.ModelError
+        For a model of several beams or measurements whose pairs' dynamics differ.
+    ValueError
+        For design parameters :func:`cd_design.design.compute_design` refuses.
+
+    """
+    if model.is_single:
+        from cd_design.design import compute_design
+        return compute_design(model, params)
+    return stacked_design(model, params)[0]

@@ -1,16 +1,17 @@
 """
-Multi-beam model files (issue 15, item 1): stacking, per-zone limits, bad files refused.
+Multi-beam model files: stacking, per-zone limits, unknown keys and bad files refused.
 
 Reference values: the damped cosine of Gorinevsky and Gheorghe (2003) written out here by hand
-(not through cd_core.model_forms), the single-beam loader of cd_core.model for today's files,
-and the definitions of the mapping (zones spread evenly over the sheet) and of reflection
-padding (image centred at 2 e - c, e half a bin outside the edge bin).
+(not through cd_core.model_forms), the paper's C Lambda_G of eq. (41)-(44) built here from
+cd_core.model_forms' c_k and gains for the single-beam file, and the definitions of the
+mapping (zones spread evenly over the sheet) and of reflection padding (image centred at
+2 e - c, e half a bin outside the edge bin).
 """
 
 import copy
 
-from cd_core.beams import beam_model_from_dict, load_beam_model
-from cd_core.model import load_model, ModelError
+from cd_core.model import load_model, model_from_dict, ModelError
+from cd_core.model_forms import paper_gain_profile, paper_response
 from cd_design.stacked import stacked_design, stacked_problem
 import numpy as np
 import pytest
@@ -24,19 +25,101 @@ def hand_damped_cosine(x, g, xi, a, b):
                       + np.exp(-a * ((x - b * xi) / xi) ** 2) * np.cos(np.pi * (x - b * xi) / xi))
 
 
-@pytest.mark.parametrize('name', ['paper_machine', 'film_extruder_50'])
-def test_single_beam_files_stay_valid(name):
-    """Today's files load as one beam and one measurement with the same interaction matrix."""
-    model, single = load_beam_model(name), load_model(name)
-    assert [b.n_zones for b in model.beams] == [single.n_actuators]
-    assert [m.n_bins for m in model.measurements] == [single.n_lanes]
-    np.testing.assert_array_equal(model.interaction_matrix(), single.interaction_matrix())
-    assert model.common_dynamics() == (single.theta_s, single.tau_s)
+def test_single_beam_file_is_the_1_by_1_model():
+    """paper_machine: one beam, one measurement, G = C Lambda_G of eq. (41)-(44), its view."""
+    model = load_model('paper_machine')
+    assert [b.n_zones for b in model.beams] == [130] and model.n_actuators == 130
+    assert [m.n_bins for m in model.measurements] == [650] and model.n_lanes == 650
+    centres = 5.0 * np.arange(130) + 2.0  # the file's uniform rule: 5 j + 2
+    expected = paper_response(np.arange(650.0)[:, None] - centres) * paper_gain_profile()
+    np.testing.assert_array_equal(model.interaction_matrix(), expected)
+    np.testing.assert_array_equal(model.actuator_centres, centres)
+    np.testing.assert_array_equal(model.pair('profile', 'actuators').centres, centres)
+    assert model.common_dynamics() == (model.theta_s, model.tau_s) == (120.0, 31.98)
+    assert (model.units.actuator, model.units.measurement) == ('mils', 'lbs')
+    assert model.beams[0].units == 'mils' and model.measurements[0].units == 'lbs'
+    assert model.limits().admits(np.full(130, 1e6), np.zeros(130))  # unbounded
+
+
+def test_the_1_by_1_view_of_a_multi_beam_model():
+    """Stacked sizes and the common p(s) for every model; one pair's fields name the pairs."""
+    model = load_model('moisture_two_beams')
+    assert (model.n_actuators, model.n_lanes) == (105, 466)
+    assert (model.theta_s, model.tau_s) == (0.0, 1.0)
+    np.testing.assert_allclose(model.dynamics(np.array([1j])), 1.0 / (1.0 + 1j), rtol=1e-15)
+    for field in ('actuator_centres', 'gains', 'units', 'damped_cosine'):
+        with pytest.raises(ModelError, match='moisture/devronizer, moisture/hood_dampers'):
+            getattr(model, field)
+    assert model.pair('moisture', 'hood_dampers').response.damped.width_lanes == 13.8
+    assert model.fingerprint() != load_model('paper_machine').fingerprint()
+    cfg = shared_beam_cfg()
+    cfg['responses'][2]['dynamics'] = {'theta_s': 30.0, 'tau_s': 60.0}
+    with pytest.raises(ModelError, match='weight/steambox: theta 30 s'):
+        model_from_dict(cfg).theta_s
+
+
+UNKNOWN_KEYS = [
+    ('top level', lambda c: c.update(actuators=3), "unknown key\\(s\\) \\['actuators'\\]"),
+    ('beam', lambda c: c['beams'][0].update(mean_max=50.0), "beam 1: unknown.*'mean_max'"),
+    ('measurement', lambda c: c['measurements'][1].update(bins=300), "'bins'.*known.*'n_bins'"),
+    ('response entry', lambda c: c['responses'][0].update(delay=3), "response entry.*'delay'"),
+    ('response', lambda c: c['responses'][0]['response'].update(width=3.0), "'width'"),
+    ('mapping', lambda c: c['responses'][0].update(mapping={'rule': 'uniform', 'bow': 1.0}),
+     "mapping \\(rule uniform\\): unknown key\\(s\\) \\['bow'\\]"),
+    ('dynamics', lambda c: c['responses'][0].update(dynamics={'tau_s': 1.0, 'theta': 1.0}),
+     "dynamics: unknown.*'theta'"),
+]
+
+
+@pytest.mark.parametrize('label,change,reason', UNKNOWN_KEYS, ids=[u[0] for u in UNKNOWN_KEYS])
+def test_unknown_keys_are_refused_with_their_name(label, change, reason):
+    """A key the loader does not know is refused, named, with the known keys."""
+    cfg = copy.deepcopy(shared_beam_cfg())
+    change(cfg)
+    with pytest.raises(ModelError, match=reason):
+        model_from_dict(cfg)
+
+
+def test_unknown_keys_of_a_single_beam_file_are_refused():
+    """The same for a single-beam file: top level, response, gain profile, geometry."""
+    import yaml
+    from cd_core.model_file import find_model_file
+    base = yaml.safe_load(find_model_file('paper_machine').read_text())
+    for change, reason in ((lambda c: c.update(n_actuator=130), "'n_actuator'"),
+                           (lambda c: c['response'].update(coefficients=[1.0]),
+                            "response: unknown.*'coefficients'"),
+                           (lambda c: c['gain_profile'].update(value=2.0), "'value'"),
+                           (lambda c: c.update(geometry={'lane_mm': 5.0}), "'lane_mm'")):
+        cfg = copy.deepcopy(base)
+        change(cfg)
+        with pytest.raises(ModelError, match=reason):
+            model_from_dict(cfg)
+
+
+def test_average_limits_are_read_into_the_limits():
+    """Per-beam average_min/average_max: the band of mean(u_b) in the limits, rows and admits."""
+    cfg = shared_beam_cfg()
+    cfg['beams'][1].update(average_min=20.0, average_max=30.0)
+    limits = model_from_dict(cfg).limits()
+    assert limits.average_min == (-np.inf, 20.0) and limits.average_max == (np.inf, 30.0)
+    rows, low, high = limits.rows()
+    # One row, the mean of the dilution beam's 40 zones (stacked after the steambox's 60).
+    np.testing.assert_array_equal(rows.toarray(), np.r_[np.zeros(60), np.full(40, 1 / 40)][None])
+    assert (low.tolist(), high.tolist()) == ([20.0], [30.0])
+    previous = np.full(100, 25.0)
+    assert limits.admits(previous + np.r_[np.zeros(60), np.full(40, 4.0)], previous)
+    assert not limits.admits(previous + np.r_[np.zeros(60), np.full(40, 6.0)], previous)
+    assert limits.scaled(np.full(100, 0.5)).average_max == (np.inf, 15.0)
+    for band, reason in (({'average_min': 40.0, 'average_max': 30.0}, 'exceeds average_max'),
+                         ({'average_min': 120.0}, 'outside the mean range')):
+        cfg['beams'][1] = {**cfg['beams'][1], 'average_min': None, 'average_max': None, **band}
+        with pytest.raises(ModelError, match=reason):
+            model_from_dict(cfg)
 
 
 def test_two_beam_file_stacks_the_pairs():
     """466 x 105: each zone's column is the hand-written damped cosine at its mapped centre."""
-    model = load_beam_model('moisture_two_beams')
+    model = load_model('moisture_two_beams')
     gain = model.interaction_matrix()
     assert gain.shape == (466, 105)
     bins = np.arange(466.0)
@@ -53,7 +136,7 @@ def test_two_beam_file_stacks_the_pairs():
 
 def test_reflection_padding_at_the_edge():
     """The first zone's response is its own plus its mirror image; nothing off the sheet."""
-    model = load_beam_model('moisture_two_beams')
+    model = load_model('moisture_two_beams')
     column = model.interaction_matrix()[:, 0]
     bins = np.arange(466.0)
     centre = 8.5 + 450.0 / 91 * 0.5
@@ -66,7 +149,7 @@ def test_reflection_padding_at_the_edge():
     assert np.all(column[:9] == 0.0)
     cfg = one_beam_cfg()
     cfg['responses'][0]['edge_padding'] = 'none'
-    cut = beam_model_from_dict(cfg).interaction_matrix()[:, 0]
+    cut = model_from_dict(cfg).interaction_matrix()[:, 0]
     np.testing.assert_allclose(cut[9:459], hand_damped_cosine(bins - centre, *shape)[9:459],
                                rtol=0, atol=1e-15)
 
@@ -77,7 +160,7 @@ def test_per_zone_limits_and_bends_per_beam():
     cfg['beams'][0]['maximum'] = list(np.linspace(80.0, 100.0, 60))
     cfg['beams'][0]['max_bending'] = 5.0
     cfg['beams'][1]['max_bend1'] = 7.0
-    limits = beam_model_from_dict(cfg).limits()
+    limits = model_from_dict(cfg).limits()
     np.testing.assert_array_equal(limits.upper[:60], np.linspace(80.0, 100.0, 60))
     assert np.all(limits.upper[60:] == 100.0) and np.all(limits.lower == 0.0)
     rows, low, high = limits.rows()
@@ -92,7 +175,7 @@ def test_per_zone_limits_and_bends_per_beam():
 
 def test_shared_beam_blocks():
     """A measurement a beam does not act on has a zero block; the others are filled."""
-    model = beam_model_from_dict(shared_beam_cfg())
+    model = model_from_dict(shared_beam_cfg())
     gain = model.interaction_matrix()
     assert gain.shape == (766, 100)
     assert np.all(gain[:466, 60:] == 0.0) and np.any(gain[:466, :60])
@@ -129,7 +212,7 @@ BAD_FILES = [
 def test_bad_model_files_refused_with_reason(label, change, reason):
     """Each broken file is refused by a ModelError naming what is wrong."""
     with pytest.raises(ModelError, match=reason):
-        beam_model_from_dict(_broken(change))
+        model_from_dict(_broken(change))
 
 
 def test_unreadable_file_refused(tmp_path):
@@ -137,19 +220,19 @@ def test_unreadable_file_refused(tmp_path):
     bad = tmp_path / 'bad.yaml'
     bad.write_text('beams: [\n')
     with pytest.raises(ModelError, match='cannot read'):
-        load_beam_model(bad)
+        load_model(bad)
     bad.write_text('- 1\n- 2\n')
     with pytest.raises(ModelError, match='mapping'):
-        load_beam_model(bad)
+        load_model(bad)
     with pytest.raises(ModelError, match='neither a file nor a shipped model'):
-        load_beam_model('no_such_machine')
+        load_model('no_such_machine')
 
 
 def test_scaling_of_the_stacked_problem():
     """w_y = weight / sqrt(on-sheet bins), 0 off the sheet; w_u = 1 / range."""
     cfg = shared_beam_cfg()
     cfg['beams'][1]['maximum'] = 50.0
-    model = beam_model_from_dict(cfg)
+    model = model_from_dict(cfg)
     problem = stacked_problem(model)
     np.testing.assert_allclose(problem.output_scale[9:459], 1.0 / np.sqrt(450.0), rtol=1e-15)
     np.testing.assert_allclose(problem.output_scale[466 + 5:466 + 295], 0.5 / np.sqrt(290.0),
@@ -164,7 +247,7 @@ def test_scaling_of_the_stacked_problem():
 
 def test_stacked_design_and_differing_dynamics():
     """Common dynamics: today's per-mode design of G_s; differing dynamics refused, named."""
-    model = load_beam_model('moisture_two_beams')
+    model = load_model('moisture_two_beams')
     design, problem = stacked_design(model, {'sample_time': 30.0, 'epsilon': 0.0,
                                              'lambda': 60.0})
     np.testing.assert_array_equal(design.sigma, problem.svd.sigma)
@@ -172,4 +255,4 @@ def test_stacked_design_and_differing_dynamics():
     cfg = shared_beam_cfg()
     cfg['responses'][2]['dynamics'] = {'theta_s': 30.0, 'tau_s': 60.0}
     with pytest.raises(ModelError, match='different dynamics.*weight/steambox: theta 30 s'):
-        stacked_design(beam_model_from_dict(cfg))
+        stacked_design(model_from_dict(cfg))

@@ -3,8 +3,7 @@ Multi-beam model files through the package's executables (issue 15, item 2).
 
 Reference: the contract (docs/interfaces.md): plant_sim, svd_controller and mpc_controller
 given a multi-beam model run their multi-beam nodes under their own names, on the beam topics;
-the single-beam loader (cd_core.model, used by design and the rest) refuses such a file in one
-line saying what runs it.
+the design executable designs the scaled stacked problem of such a file.
 """
 
 import json
@@ -13,8 +12,8 @@ import subprocess
 
 from beam_cases import one_beam_cfg  # noqa: I100
 from cd_core import codec
-from cd_core.beams import load_beam_model
-from cd_core.model import load_model, model_from_dict, ModelError
+from cd_core.model import load_model, model_from_dict
+from cd_design.design_files import load_design
 from cd_core.qos import DATA_QOS
 import pytest
 from std_msgs.msg import Float64MultiArray, String
@@ -22,26 +21,20 @@ from test_installed import installed, installed_env  # noqa: I100 - test folder 
 import yaml
 
 
-def test_load_model_refuses_a_multi_beam_file_naming_the_beam_executables(tmp_path):
-    """load_model and model_from_dict refuse beams:; load_beam_model still reads the file."""
+def test_load_model_reads_both_kinds(tmp_path):
+    """load_model and model_from_dict take a multi-beam file; single-beam files unchanged."""
     path = tmp_path / 'one_beam.yaml'
     path.write_text(yaml.safe_dump(one_beam_cfg()))
-    for load in (lambda: load_model(path), lambda: load_model('moisture_two_beams'),
-                 lambda: model_from_dict(one_beam_cfg())):
-        with pytest.raises(ModelError, match='multi-beam') as refused:
-            load()
-        for name in ('plant_sim', 'svd_controller', 'mpc_controller', 'predict'):
-            assert name in str(refused.value)
-    assert load_beam_model(path).n_zones == 91
-    assert load_beam_model('moisture_two_beams').n_zones == 91 + 14
-    assert load_model('paper_machine').n_actuators == 130  # single-beam files unchanged
+    assert load_model(path).n_zones == model_from_dict(one_beam_cfg()).n_zones == 91
+    assert load_model('moisture_two_beams').n_zones == 91 + 14
+    assert load_model('paper_machine').n_actuators == 130
 
 
 @pytest.mark.ros
 @pytest.mark.parametrize('controller', ['svd_controller', 'mpc_controller'])
 def test_the_single_beam_executables_run_a_multi_beam_model(harness, controller):
     """plant_sim and a controller given moisture_two_beams: the beam topics, the same names."""
-    model = load_beam_model('moisture_two_beams')
+    model = load_model('moisture_two_beams')
     children = [subprocess.Popen([installed(name), '--ros-args', '-p',
                                   'model:=moisture_two_beams'],
                                  env=installed_env(), stderr=subprocess.PIPE, text=True)
@@ -67,11 +60,13 @@ def test_the_single_beam_executables_run_a_multi_beam_model(harness, controller)
     assert json.loads(statuses[-1].data)['samples'] >= 1
 
 
-@pytest.mark.ros
-def test_design_refuses_a_multi_beam_model_in_one_line():
-    """The design executable has nothing to do for a multi-beam model: exit 2, one line."""
-    done = subprocess.run([installed('design'), '--ros-args', '-p', 'model:=moisture_two_beams'],
-                          capture_output=True, text=True, timeout=60, env=installed_env())
-    assert done.returncode == 2, done.stderr
-    assert done.stderr.strip().count('\n') == 0
-    assert 'designs the stacked problem at start-up' in done.stderr
+def test_design_executable_designs_a_multi_beam_model(tmp_path):
+    """design --offline with model moisture_two_beams writes the stacked design's files."""
+    done = subprocess.run([installed('design'), '--offline', '--out', str(tmp_path), '-p',
+                           'model:=moisture_two_beams', '-p', 'sample_time:=30.0', '-p',
+                           'lambda:=60.0'],
+                          capture_output=True, text=True, timeout=120, env=installed_env())
+    assert done.returncode == 0, done.stderr
+    loaded = load_design(tmp_path)
+    assert loaded.u.shape == (466, 105) and loaded.extras['input_scale'].shape == (105,)
+    assert loaded.model_fingerprint == load_model('moisture_two_beams').fingerprint()

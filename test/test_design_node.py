@@ -138,3 +138,37 @@ def test_node_parameters_are_the_design_table():
         assert check_value(specs['lambda'], good) is None
         assert parse_design_params({'lambda': good}).lambda_s in (80.0, None)
     assert parse_design_params({'tau_p': 480}).weights.tau_p_s == 480.0  # YAML's int seconds
+
+
+def test_a_two_beam_model_is_designed_and_published(tmp_path):
+    """moisture_two_beams: the scaled stacked SVD on the latched topics and in design files."""
+    overrides = [Parameter('model', value='moisture_two_beams'),
+                 Parameter('sample_time', value=30.0), Parameter('lambda', value=60.0)]
+    harness = RosHarness()
+    try:
+        node = harness.add(DesignNode(context=harness.context, parameter_overrides=overrides))
+        parts = {name: harness.collect(Float64MultiArray, f'design/{name}', LATCHED_QOS)
+                 for name in ('U', 'V', 'sigma', 'modes')}
+        summaries = harness.collect(String, 'design/summary', LATCHED_QOS)
+        harness.spin_until(lambda: summaries and all(parts.values()))
+    finally:
+        harness.close()
+    u = codec.from_msg(parts['U'][0], expected_shape=(466, 105))
+    v = codec.from_msg(parts['V'][0], expected_shape=(105, 105))
+    sigma = codec.from_msg(parts['sigma'][0], expected_shape=105)
+    # The scaling of cd_design.stacked written out: w_y = 1 / sqrt(450) on the sheet (bins
+    # 9..458, weight 1), 0 off it; w_u = 1 / 100 (both beams 0..100 %).
+    w_y = np.where((np.arange(466) >= 9) & (np.arange(466) <= 458), 1.0 / np.sqrt(450.0), 0.0)
+    scaled = w_y[:, None] * node.model.interaction_matrix() * 100.0
+    np.testing.assert_allclose((u * sigma) @ v.T, scaled, rtol=0, atol=1e-12)
+    summary = json_of(summaries[0])
+    assert summary['model_fingerprint'] == node.model.fingerprint()
+    assert [b['n_zones'] for b in summary['stacked']['beams']] == [91, 14]
+    np.testing.assert_allclose(summary['stacked']['input_scale'], 0.01, rtol=1e-15)
+    np.testing.assert_allclose(summary['stacked']['output_scale'], w_y, rtol=1e-15)
+    assert summary['lambda_s'] == 60.0 and summary['sampled']['spectral_radius'] < 1.0
+    design = offline(None, str(tmp_path), ['model:=moisture_two_beams', 'sample_time:=30.0',
+                                           'lambda:=60.0'])
+    loaded = load_design(tmp_path)
+    assert loaded.design_hash == design.design_hash == summary['design_hash']
+    np.testing.assert_allclose(loaded.extras['output_scale'], w_y, rtol=1e-15)
