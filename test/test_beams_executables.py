@@ -13,8 +13,8 @@ import subprocess
 from beam_cases import one_beam_cfg  # noqa: I100
 from cd_core import codec
 from cd_core.model import load_model, model_from_dict
-from cd_design.design_files import load_design
 from cd_core.qos import DATA_QOS
+from cd_design.design_files import load_design
 import pytest
 from std_msgs.msg import Float64MultiArray, String
 from test_installed import installed, installed_env  # noqa: I100 - test folder helper
@@ -61,7 +61,7 @@ def test_the_single_beam_executables_run_a_multi_beam_model(harness, controller)
 
 
 def test_design_executable_designs_a_multi_beam_model(tmp_path):
-    """design --offline with model moisture_two_beams writes the stacked design's files."""
+    """The design executable (--offline) given moisture_two_beams writes the stacked design's files."""
     done = subprocess.run([installed('design'), '--offline', '--out', str(tmp_path), '-p',
                            'model:=moisture_two_beams', '-p', 'sample_time:=30.0', '-p',
                            'lambda:=60.0'],
