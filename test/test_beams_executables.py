@@ -61,7 +61,7 @@ def test_the_single_beam_executables_run_a_multi_beam_model(harness, controller)
 
 
 def test_design_executable_designs_a_multi_beam_model(tmp_path):
-    """The design executable, --offline, of moisture_two_beams writes the stacked design's files."""
+    """The design executable, --offline, of moisture_two_beams writes the stacked design."""
     done = subprocess.run([installed('design'), '--offline', '--out', str(tmp_path), '-p',
                            'model:=moisture_two_beams', '-p', 'sample_time:=30.0', '-p',
                            'lambda:=60.0'],
