@@ -27,9 +27,8 @@ from cd_control.cli import write_json
 from cd_control.constrained_svd import ConstraintAwareSvdController
 from cd_control.mpc import CdMpc, MpcConfig
 from cd_control.steady_state import best_epsilon, predict, weighted_two_sigma
-from cd_core.beams import BeamModel, load_beam_model
 from cd_core.limits import ActuatorLimits
-from cd_core.model import ModelError
+from cd_core.model import CdModel, load_model, ModelError
 from cd_design.stacked import stacked_design, StackedProblem
 from cd_plant_sim.beam_plant import BeamPlant
 import numpy as np
@@ -43,7 +42,7 @@ T_S = 30.0
 LOOPS = ('svd_clipping', 'svd_constrained', 'mpc')
 
 
-def moisture_case(model: BeamModel, seed: int = 3) -> Dict[str, np.ndarray]:
+def moisture_case(model: CdModel, seed: int = 3) -> Dict[str, np.ndarray]:
     """
     Return the demo's start: positions u0 and the measured profile there.
 
@@ -74,7 +73,7 @@ def _controller(name: str, design: Any, problem: StackedProblem):
                                         problem.scaled_limits(), metric=metric)
 
 
-def _closed_loop(name: str, model: BeamModel, design: Any, problem: StackedProblem,
+def _closed_loop(name: str, model: CdModel, design: Any, problem: StackedProblem,
                  start: Dict[str, np.ndarray], samples: int) -> Dict[str, Any]:
     """Run one loop on the plant core; return its 2-sigma history and where it ended."""
     w_y, w_u = problem.output_scale, problem.input_scale
@@ -103,7 +102,7 @@ def _closed_loop(name: str, model: BeamModel, design: Any, problem: StackedProbl
 def run_two_beams(out_dir: Path, minutes: float, stream: TextIO,
                   plots: bool = True) -> Dict[str, Any]:
     """Run the demo into ``out_dir``; print to ``stream``; return the metrics."""
-    model = load_beam_model(NAME)
+    model = load_model(NAME)
     design, problem = stacked_design(model, {'sample_time': T_S, 'epsilon': 0.0})
     start = moisture_case(model)
     samples = int(round(minutes * 60.0 / T_S))

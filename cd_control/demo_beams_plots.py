@@ -9,7 +9,7 @@ the limits; ``two_sigma.png``: the 2-sigma of each loop against time with its pr
 from pathlib import Path
 from typing import Any, Dict
 
-from cd_core.beams import BeamModel
+from cd_core.model import CdModel
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 import numpy as np
@@ -23,7 +23,7 @@ def _save(fig: Figure, path: Path) -> None:
     fig.savefig(path, dpi=90)
 
 
-def write_plots(out: Path, model: BeamModel, start: Dict[str, np.ndarray],
+def write_plots(out: Path, model: CdModel, start: Dict[str, np.ndarray],
                 predicted: Dict[str, Any], loops: Dict[str, Dict[str, Any]],
                 sample_time_s: float) -> None:
     """Write profiles.png, setpoints.png and two_sigma.png into ``out``."""

@@ -7,18 +7,22 @@ is checked against a bound taken from the model, with a wide margin (a real shee
 near it; a corrupt or hostile message does):
 
 - actuator setpoints (plant_sim): ``SAFETY`` x the actuator span, the larger of |minimum| and
-  |maximum| of the range, or ``ACTUATOR_SPAN`` actuator units when the range is unlimited;
-- profiles (svd_controller): ``SAFETY`` x (||P_CD||_inf x span + ``DISTURBANCE_MARGIN``), the
-  largest response any lane can show to actuators anywhere in that span (the largest absolute
-  row sum of P_CD times the span) plus the largest disturbance allowed for, in output units.
+  |maximum| of the range, or ``ACTUATOR_SPAN`` actuator units when the range is unlimited (with
+  per-zone limits, the largest zone span);
+- profiles (svd_controller): ``SAFETY`` x (max_i sum_j |G_ij| span_j + ``DISTURBANCE_MARGIN``),
+  the largest response any bin can show to actuators anywhere in their spans (span_j of zone j:
+  of the limits given, else of the model's own per-beam limits) plus the largest disturbance
+  allowed for, in output units. For a single-beam model with one range it is
+  ||P_CD||_inf x span + margin.
 
 For the paper machine with unlimited actuators: setpoints beyond 1e4 mils and profiles beyond
 3.67e4 lbs are refused.
 """
 
 import math
-from typing import Optional
+from typing import Optional, Union
 
+from cd_core.beam_limits import ZoneLimits
 from cd_core.codec import CodecError
 from cd_core.limits import ActuatorLimits
 from cd_core.model import CdModel
@@ -35,23 +39,38 @@ ACTUATOR_SPAN = 1e3
 DISTURBANCE_MARGIN = 1e3
 
 
-def actuator_span(limits: Optional[ActuatorLimits] = None) -> float:
-    """Return max(|minimum|, |maximum|) of a finite range, else :data:`ACTUATOR_SPAN`."""
+Limits = Union[ActuatorLimits, ZoneLimits]
+
+
+def _zone_spans(limits: ZoneLimits) -> np.ndarray:
+    """Return max(|lower|, |upper|) per zone, :data:`ACTUATOR_SPAN` where unbounded."""
+    span = np.maximum(np.abs(limits.lower), np.abs(limits.upper))
+    return np.where(np.isfinite(span), span, ACTUATOR_SPAN)
+
+
+def actuator_span(limits: Optional[Limits] = None) -> float:
+    """Return max(|minimum|, |maximum|) of a finite range (the largest zone's), else 1000."""
     if limits is None:
         return ACTUATOR_SPAN
+    if isinstance(limits, ZoneLimits):
+        return float(np.max(_zone_spans(limits), initial=0.0))
     span = max(abs(limits.minimum), abs(limits.maximum))
     return span if math.isfinite(span) else ACTUATOR_SPAN
 
 
-def setpoint_bound(limits: Optional[ActuatorLimits] = None) -> float:
+def setpoint_bound(limits: Optional[Limits] = None) -> float:
     """Return the largest |setpoint| accepted (actuator units)."""
     return SAFETY * actuator_span(limits)
 
 
-def profile_bound(model: CdModel, limits: Optional[ActuatorLimits] = None) -> float:
-    """Return the largest |profile value| accepted (output units) for a model."""
-    gain = float(np.abs(model.interaction_matrix()).sum(axis=1).max())
-    return SAFETY * (gain * actuator_span(limits) + DISTURBANCE_MARGIN)
+def profile_bound(model: CdModel, limits: Optional[Limits] = None) -> float:
+    """Return the largest |profile value| accepted (output units) for a model (any beams)."""
+    if isinstance(limits, ActuatorLimits):
+        spans = np.full(model.n_zones, actuator_span(limits))
+    else:
+        spans = _zone_spans(model.limits() if limits is None else limits)
+    gain = float((np.abs(model.interaction_matrix()) @ spans).max())
+    return SAFETY * (gain + DISTURBANCE_MARGIN)
 
 
 def check_bound(values: np.ndarray, bound: float, what: str) -> np.ndarray:

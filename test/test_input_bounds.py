@@ -37,6 +37,14 @@ def test_bounds_from_the_model():
         check_bound(values, 4.9, 'x')
 
 
+def test_bounds_of_a_two_beam_model_use_its_zone_limits():
+    """moisture_two_beams (0..100 % per zone): 10 (max bin sum_j |G_ij| 100 % + 1000 %)."""
+    model = load_model('moisture_two_beams')
+    gain = max(sum(abs(x) for x in row) for row in model.interaction_matrix().tolist())
+    assert profile_bound(model) == pytest.approx(10 * (gain * 100.0 + 1e3), rel=1e-12)
+    assert setpoint_bound(model.limits()) == 1e3
+
+
 @pytest.mark.parametrize('bound', [5.0, 1e3, 1e200, math.inf])
 def test_check_bound_agrees_with_its_definition(bound):
     """

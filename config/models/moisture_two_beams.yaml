@@ -2,8 +2,9 @@
 # reel moisture in %, 466 bins of 15 mm, the sheet on bins 10..459 (1-based), sample time 30 s;
 # a devronizer of 91 zones and hood dampers of 14 zones, both in % with absolute limits 0..100,
 # both mapped linearly onto the sheet; the same damped-cosine response for both pairs, reflection
-# padding at the sheet edges, negligible dynamics. Load it with cd_core.beams.load_beam_model
-# (`predict moisture_two_beams --profile P`); single-beam tools read single-beam files only.
+# padding at the sheet edges, negligible dynamics. cd_core.model.load_model reads it (every key is
+# checked: an unknown one is refused); `predict moisture_two_beams --profile P`, `design`.
+# Per beam also: max_bend1, max_bending (first/second differences), average_min, average_max.
 name: moisture_two_beams
 measurements:
   - name: moisture
