@@ -258,7 +258,8 @@ class SpatialResponse:
         k = np.abs(np.asarray(x, dtype=float))
         if self.coefficients is not None:
             table = self.coefficients
-            return self.gain * np.interp(k, np.arange(table.size, dtype=float), table, right=0.0)
+            return np.asarray(self.gain * np.interp(k, np.arange(table.size, dtype=float), table,
+                                                    right=0.0))
         return self.gain * paper_response(k)
 
     def to_dict(self) -> Dict[str, Any]:
