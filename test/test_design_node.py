@@ -172,3 +172,17 @@ def test_a_two_beam_model_is_designed_and_published(tmp_path):
     loaded = load_design(tmp_path)
     assert loaded.design_hash == design.design_hash == summary['design_hash']
     np.testing.assert_allclose(loaded.extras['output_scale'], w_y, rtol=1e-15)
+
+
+def test_a_model_whose_pairs_differ_in_dynamics_is_refused_naming_them(tmp_path):
+    """Pairs with different p(s): no per-mode robust design; the reason names the pairs."""
+    import yaml
+    from beam_cases import shared_beam_cfg
+    from cd_core.model import ModelError
+    cfg = shared_beam_cfg()
+    cfg['responses'][2]['dynamics'] = {'theta_s': 30.0, 'tau_s': 60.0}
+    path = tmp_path / 'differing.yaml'
+    path.write_text(yaml.safe_dump(cfg))
+    with pytest.raises(ModelError, match='weight/steambox: theta 30 s, tau 60 s'):
+        offline(None, str(tmp_path / 'out'), [f'model:={path}'])
+    assert not (tmp_path / 'out').exists()
