@@ -182,6 +182,22 @@ def test_shared_beam_blocks():
     assert np.any(gain[466:, 60:]) and np.any(gain[466:, :60])
 
 
+def test_predict_keeps_a_beam_average_band_from_the_file():
+    """The constrained steady state (predict) keeps a beam's mean in its band (invariant)."""
+    from cd_control.steady_state import predict
+    import yaml
+    from cd_core.model_file import find_model_file
+    cfg = yaml.safe_load(find_model_file('moisture_two_beams').read_text())
+    profile = np.random.default_rng(3).normal(0.0, 0.3, 466)
+    means = []
+    for band in ({}, {'average_min': 35.0}):
+        cfg['beams'][1].update(band)
+        result = predict(stacked_problem(model_from_dict(cfg)), profile, np.full(105, 50.0))
+        means.append(float(np.mean(result.setpoints[91:])))
+    assert means[0] < 34.0  # without the band the optimum lies below it: the band binds
+    assert means[1] == pytest.approx(35.0, abs=1e-6)
+
+
 def _broken(change):
     cfg = copy.deepcopy(shared_beam_cfg())
     change(cfg)
