@@ -8,7 +8,11 @@ latched topics (reliable, transient-local, keep last 1, so a controller started 
 it): ``design/U`` (m x r), ``design/V`` (n x r), ``design/sigma`` (r), ``design/modes`` (r x
 (q+1)^2: each mode's discrete controller, see :meth:`SisoBank.to_rows`), ``design/summary``
 (std_msgs/String JSON, with the mu curve; for a stacked design also ``stacked``: the beams, the
-measurements and the scalings w_u, w_y, so that U and V are those of G_s = W_y G W_u^-1).
+measurements and the scalings w_u, w_y, so that U and V are those of G_s = W_y G W_u^-1). When
+the pairs of such a model differ in dynamics there is no per-mode robust design (one p(s) is what
+it needs): the node then publishes the scaled stacked SVD only (U, V, sigma; no modes) with a
+summary saying so (``robust_design`` false, ``reason`` naming the pairs), warns, and its
+/diagnostics entry is an error; a parameter set asking for a design is refused with that reason.
 ``~/redesign`` (std_srvs/Trigger) recomputes and republishes; a change of ``method``,
 ``lambda``, ``epsilon``, ``tau_p`` or a weight is validated by computing the new design, which is
 then published in one step (a refused set changes nothing).
@@ -42,7 +46,8 @@ from cd_core.ros_params import (check_value, declare_specs, describe_specs, Para
 from cd_design.design import Design
 from cd_design.design_files import save_design
 from cd_design.params import DESIGN_PARAMETERS, DesignParameter, lambda_reason
-from cd_design.stacked import model_design
+from cd_design.stacked import model_design, stacked_problem
+import numpy as np
 from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray, String
 from std_srvs.srv import Trigger
@@ -87,12 +92,17 @@ def summary_message(design: Design, model: Optional[CdModel] = None) -> String:
                            'mu': design.mu.tolist(), 'mu_rs': design.mu_rs.tolist()}
     summary['sigma'] = design.sigma.tolist()
     if 'input_scale' in design.extras and model is not None:
-        summary['stacked'] = {
-            'beams': [{'name': b.name, 'n_zones': b.n_zones} for b in model.beams],
-            'measurements': [{'name': m.name, 'n_bins': m.n_bins} for m in model.measurements],
-            'input_scale': design.extras['input_scale'].tolist(),
-            'output_scale': design.extras['output_scale'].tolist()}
+        summary['stacked'] = stacking(model, design.extras['input_scale'],
+                                      design.extras['output_scale'])
     return String(data=json.dumps(summary))
+
+
+def stacking(model: CdModel, input_scale: np.ndarray, output_scale: np.ndarray
+             ) -> Dict[str, Any]:
+    """Return the summary's ``stacked``: beams, measurements (in stacking order), scalings."""
+    return {'beams': [{'name': b.name, 'n_zones': b.n_zones} for b in model.beams],
+            'measurements': [{'name': m.name, 'n_bins': m.n_bins} for m in model.measurements],
+            'input_scale': input_scale.tolist(), 'output_scale': output_scale.tolist()}
 
 
 class DesignNode(Node):
@@ -102,7 +112,13 @@ class DesignNode(Node):
         super().__init__(NODE_NAME, **kwargs)
         self._values = declare_specs(self, PARAMETERS)
         self.model: CdModel = load_model(self._values['model'])
-        self.design = model_design(self.model, design_params(self._values))
+        #: Why there is no robust design ('' when there is one): pairs with differing p(s).
+        self.svd_only = ''
+        self.design: Optional[Design] = None
+        try:
+            self.design = model_design(self.model, design_params(self._values))
+        except ModelError as err:  # only a stacked model's differing dynamics raise it
+            self.svd_only = str(err)
         self._pending: Optional[Design] = None
         self.published = 0
         self._pubs = {name: self.create_publisher(Float64MultiArray, f'design/{name}',
@@ -113,7 +129,8 @@ class DesignNode(Node):
         register_callbacks(self, PARAMETERS, self._apply, self._check)
         self.diagnostics = NodeDiagnostics(
             self, 'design',
-            lambda: {**self.design.summary().to_dict(), 'published': self.published},
+            lambda: {**({} if self.design is None else self.design.summary().to_dict()),
+                     'published': self.published},
             design_health, hardware_id=self.model.name)
         self.publish()
 
@@ -133,8 +150,11 @@ class DesignNode(Node):
             self.publish()
 
     def publish(self) -> None:
-        """Publish the current design on the latched topics."""
+        """Publish the current design on the latched topics (or the stacked SVD only)."""
         design = self.design
+        if design is None:
+            self._publish_svd_only()
+            return
         self._pubs['U'].publish(codec.to_msg(design.u))
         self._pubs['V'].publish(codec.to_msg(design.v))
         self._pubs['sigma'].publish(codec.to_msg(design.sigma, ('mode',)))
@@ -146,6 +166,22 @@ class DesignNode(Node):
             f'published design {design.design_hash[:12]}: {design.method}, '
             f'{_lambda_text(design)}, epsilon {design.epsilon:g}, {design.n_controlled} modes, '
             f'mu {design.mu_peak:.3f}')
+
+    def _publish_svd_only(self) -> None:
+        """Publish U, V, sigma of the scaled stacked plant and a summary saying why no more."""
+        problem = stacked_problem(self.model)
+        svd = problem.svd
+        self._pubs['U'].publish(codec.to_msg(svd.u))
+        self._pubs['V'].publish(codec.to_msg(svd.v))
+        self._pubs['sigma'].publish(codec.to_msg(svd.sigma, ('mode',)))
+        summary = {'model_name': self.model.name, 'model_fingerprint': self.model.fingerprint(),
+                   'robust_design': False, 'reason': self.svd_only,
+                   'sigma': svd.sigma.tolist(),
+                   'stacked': stacking(self.model, problem.input_scale, problem.output_scale)}
+        self._pub_summary.publish(String(data=json.dumps(summary)))
+        self.published += 1
+        self.get_logger().warning(f'published the scaled stacked SVD only ({svd.sigma.size} '
+                                  f'modes), no robust design: {self.svd_only}')
 
     def _on_redesign(self, request: Trigger.Request, response: Trigger.Response
                      ) -> Trigger.Response:

@@ -174,15 +174,40 @@ def test_a_two_beam_model_is_designed_and_published(tmp_path):
     np.testing.assert_allclose(loaded.extras['output_scale'], w_y, rtol=1e-15)
 
 
-def test_a_model_whose_pairs_differ_in_dynamics_is_refused_naming_them(tmp_path):
-    """Pairs with different p(s): no per-mode robust design; the reason names the pairs."""
+def test_pairs_differing_in_dynamics_get_the_stacked_svd_only(tmp_path):
+    """Pairs with different p(s): U, V, sigma of G_s, no robust design; its reason names them."""
     import yaml
     from beam_cases import shared_beam_cfg
     from cd_core.model import ModelError
+    from cd_design.stacked import stacked_problem
     cfg = shared_beam_cfg()
     cfg['responses'][2]['dynamics'] = {'theta_s': 30.0, 'tau_s': 60.0}
     path = tmp_path / 'differing.yaml'
     path.write_text(yaml.safe_dump(cfg))
-    with pytest.raises(ModelError, match='weight/steambox: theta 30 s, tau 60 s'):
+    reason = 'weight/steambox: theta 30 s, tau 60 s'
+    with pytest.raises(ModelError, match=reason):
         offline(None, str(tmp_path / 'out'), [f'model:={path}'])
     assert not (tmp_path / 'out').exists()
+    harness = RosHarness()
+    try:
+        node = harness.add(DesignNode(context=harness.context,
+                                      parameter_overrides=[Parameter('model', value=str(path))]))
+        parts = {name: harness.collect(Float64MultiArray, f'design/{name}', LATCHED_QOS)
+                 for name in ('U', 'V', 'sigma')}
+        summaries = harness.collect(String, 'design/summary', LATCHED_QOS)
+        harness.spin_until(lambda: summaries and all(parts.values()))
+        client = AsyncParameterClient(harness.probe, 'cd_design')
+        assert client.wait_for_services(timeout_sec=10.0)
+        refused = harness.spin_for(client.set_parameters([Parameter('lambda', value=600.0)]))
+    finally:
+        harness.close()
+    assert node.design is None and node.published == 1
+    summary = json_of(summaries[0])
+    assert summary['robust_design'] is False and reason in summary['reason']
+    assert not refused.results[0].successful and reason in refused.results[0].reason
+    u = codec.from_msg(parts['U'][0], expected_shape=(766, 100))
+    v = codec.from_msg(parts['V'][0], expected_shape=(100, 100))
+    sigma = codec.from_msg(parts['sigma'][0], expected_shape=100)
+    problem = stacked_problem(node.model)
+    np.testing.assert_allclose((u * sigma) @ v.T, problem.scaled_gain, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(summary['stacked']['input_scale'], problem.input_scale)
