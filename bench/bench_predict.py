@@ -25,7 +25,7 @@ sys.path.insert(0, str(ROOT / 'bench'))
 from benchlib import median_seconds  # noqa: E402
 from cd_control.predict import run_predict  # noqa: E402
 from cd_control.steady_state import best_epsilon, predict  # noqa: E402
-from cd_core.beams import load_beam_model  # noqa: E402
+from cd_core.model import load_model  # noqa: E402
 from cd_design.stacked import stacked_problem  # noqa: E402
 import numpy as np  # noqa: E402
 
@@ -48,7 +48,7 @@ def main(argv: list) -> int:
     parser.add_argument('--quick', action='store_true', help='fewer repetitions')
     args = parser.parse_args(argv)
     repeats = 5 if args.quick else 21
-    model = load_beam_model(MODEL)
+    model = load_model(MODEL)
     problem = stacked_problem(model)
     profile, u0 = two_beam_case(model)
     folder = Path(tempfile.mkdtemp(prefix='bench_predict_'))
@@ -61,7 +61,7 @@ def main(argv: list) -> int:
                               positions=folder / 'bench_predict_positions.txt',
                               controller='svd', projection='clipping', epsilon=0.0,
                               epsilon_fraction=None, picketing=0.0)
-    rows = [('load model + scaled SVD', lambda: stacked_problem(load_beam_model(MODEL)))]
+    rows = [('load model + scaled SVD', lambda: stacked_problem(load_model(MODEL)))]
     for strategy in ('svd_clipping', 'svd_constrained', 'mpc'):
         rows.append((f'steady state {strategy}',
                      lambda s=strategy: predict(problem, profile, u0, s)))

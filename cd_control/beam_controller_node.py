@@ -29,9 +29,8 @@ from cd_control.beam_topics import BeamTopics
 from cd_control.constrained_svd import ConstraintAwareSvdController
 from cd_control.off_control import off_mask
 from cd_control.qp_solvers import QpError
-from cd_core.beams import load_beam_model
 from cd_core.lti_bank import SisoBank
-from cd_core.model import ModelError
+from cd_core.model import load_model, ModelError
 from cd_core.ros_main import run_node
 from cd_core.ros_params import (declare_specs, describe_specs, integer_list,
                                 ParameterSpecError, ParamSpec, register_callbacks)
@@ -77,7 +76,7 @@ class BeamControllerNode(Node):
         super().__init__(node_name, **kwargs)
         values = declare_specs(self, PARAMETERS)
         try:
-            self.model = load_beam_model(values['model'])
+            self.model = load_model(values['model'])
             self._dynamics = self.model.common_dynamics()
             params = {'sample_time': values['sample_time'], 'epsilon': values['epsilon']}
             if values['lambda'] > 0:

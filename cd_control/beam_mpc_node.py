@@ -23,8 +23,7 @@ from cd_control.beam_mpc import StackedMpc
 from cd_control.beam_topics import BeamTopics
 from cd_control.mpc import MpcConfig
 from cd_control.qp_solvers import QP_SOLVERS
-from cd_core.beams import load_beam_model
-from cd_core.model import ModelError
+from cd_core.model import load_model, ModelError
 from cd_core.ros_main import run_node
 from cd_core.ros_params import (declare_specs, describe_specs, ParameterSpecError, ParamSpec,
                                 register_callbacks)
@@ -74,7 +73,7 @@ class BeamMpcNode(Node):
         super().__init__(node_name, **kwargs)
         values = declare_specs(self, PARAMETERS)
         try:
-            self.model = load_beam_model(values['model'])
+            self.model = load_model(values['model'])
             theta_s, tau_s = self.model.common_dynamics()
             self.problem = stacked_problem(self.model)
             self.mpc = _mpc_of(self.problem, theta_s, tau_s, values)

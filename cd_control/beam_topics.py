@@ -2,7 +2,7 @@
 The topics of a multi-beam controller node, shared by beam_svd_controller and beam_mpc_controller.
 
 :class:`BeamTopics` subscribes ``actuator_positions/<beam>`` and ``profile/<measurement>`` for
-every beam and measurement of a multi-beam model (:mod:`cd_core.beams`), checks each message
+every beam and measurement of a multi-beam model (:mod:`cd_core.model`), checks each message
 (length, finite positions; refused messages are counted and logged, throttled), and calls the
 node back with the stacked arrays once every beam (or every measurement) has arrived (a profile
 waits for the first positions of every beam, whichever comes first); it
@@ -17,7 +17,7 @@ from typing import Any, Callable, Dict
 from cd_control.steady_state import weighted_two_sigma
 from cd_core import codec
 from cd_core.beam_limits import ZoneLimits
-from cd_core.beams import BeamModel
+from cd_core.model import CdModel
 from cd_core.qos import DATA_QOS
 from cd_core.ros_params import RejectionCounter
 import numpy as np
@@ -35,7 +35,7 @@ class BeamTopics:
     ----------
     node : rclpy.node.Node
         The node that owns the publishers and subscriptions.
-    model : BeamModel
+    model : CdModel
         The multi-beam model: its beams and measurements name the topics.
     on_positions : callable
         Called with the stacked positions (all beams, actuator units) whenever a beam's
@@ -46,7 +46,7 @@ class BeamTopics:
 
     """
 
-    def __init__(self, node: Node, model: BeamModel, on_positions: Callable[[np.ndarray], None],
+    def __init__(self, node: Node, model: CdModel, on_positions: Callable[[np.ndarray], None],
                  on_profile: Callable[[np.ndarray], None]) -> None:
         self.beams = dict(zip((b.name for b in model.beams), model.beam_slices()))
         self.bins = dict(zip((m.name for m in model.measurements), model.measurement_slices()))

@@ -4,7 +4,7 @@ The ``predict`` executable: the steady state a controller will reach, before it 
 ``predict MODEL --profile P [--positions U0] [--controller svd|mpc] [--projection
 clipping|modes] [--epsilon E | --epsilon-fraction F] [--picketing P] [--out DIR]``
 
-MODEL is a model file or a shipped name (single- or multi-beam, :mod:`cd_core.beams`); P the
+MODEL is a model file or a shipped name (single- or multi-beam, :mod:`cd_core.model`); P the
 measured profile (all measurements stacked in the model's order, one value per bin; NaN only
 off the sheet) and U0 the actuator positions it was measured at (all beams stacked; default:
 mid-range), each a ``.npy`` file or text with one value per line (or comma separated). It prints,
@@ -30,8 +30,7 @@ from typing import Any, Dict, List, Optional
 from cd_control.cli import OneLineParser, parse_program_args, write_json
 from cd_control.qp_solvers import QpError
 from cd_control.steady_state import best_epsilon, predict, Prediction, weighted_two_sigma
-from cd_core.beams import BeamModel, load_beam_model, zone_positions
-from cd_core.model import ModelError
+from cd_core.model import CdModel, load_model, ModelError, zone_positions
 from cd_design.stacked import stacked_problem, StackedProblem
 import numpy as np
 
@@ -88,12 +87,12 @@ def read_vector(path: Path, size: int, what: str) -> np.ndarray:
     return values
 
 
-def _per_beam(model: BeamModel, mask: np.ndarray) -> Dict[str, int]:
+def _per_beam(model: CdModel, mask: np.ndarray) -> Dict[str, int]:
     slices = model.beam_slices()
     return {b.name: int(np.count_nonzero(mask[s])) for s, b in zip(slices, model.beams)}
 
 
-def _summary(model: BeamModel, problem: StackedProblem, profile: np.ndarray,
+def _summary(model: CdModel, problem: StackedProblem, profile: np.ndarray,
              result: Prediction, epsilon: float, reference: Prediction,
              offer: Dict[str, Any]) -> Dict[str, Any]:
     before, before_all = weighted_two_sigma(model, profile)
@@ -119,7 +118,7 @@ def _summary(model: BeamModel, problem: StackedProblem, profile: np.ndarray,
 
 def run_predict(options: argparse.Namespace) -> Dict[str, Any]:
     """Compute the prediction of parsed options; ValueError / ModelError / QpError if bad."""
-    model = load_beam_model(options.model)
+    model = load_model(options.model)
     problem = stacked_problem(model)
     profile = read_vector(options.profile, model.n_bins, 'profile')
     positions = zone_positions(model, None if options.positions is None else read_vector(

@@ -9,7 +9,7 @@ The plots of a ``predict`` report, for people (matplotlib's object API on the Ag
 from pathlib import Path
 
 from cd_control.steady_state import Prediction
-from cd_core.beams import BeamModel
+from cd_core.model import CdModel
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 import numpy as np
@@ -23,7 +23,7 @@ def _save(fig: Figure, path: Path) -> None:
     fig.savefig(path, dpi=90)
 
 
-def _profiles(model: BeamModel, before: np.ndarray, result: Prediction, path: Path) -> None:
+def _profiles(model: CdModel, before: np.ndarray, result: Prediction, path: Path) -> None:
     fig = Figure(figsize=(9, 2.8 * len(model.measurements)))
     axes = fig.subplots(len(model.measurements), 1, squeeze=False)[:, 0]
     for ax, part, meas in zip(axes, model.measurement_slices(), model.measurements):
@@ -42,7 +42,7 @@ def _profiles(model: BeamModel, before: np.ndarray, result: Prediction, path: Pa
     _save(fig, path)
 
 
-def _setpoints(model: BeamModel, positions: np.ndarray, result: Prediction, path: Path) -> None:
+def _setpoints(model: CdModel, positions: np.ndarray, result: Prediction, path: Path) -> None:
     fig = Figure(figsize=(9, 2.6 * len(model.beams)))
     axes = fig.subplots(len(model.beams), 1, squeeze=False)[:, 0]
     for ax, part, beam in zip(axes, model.beam_slices(), model.beams):
@@ -59,7 +59,7 @@ def _setpoints(model: BeamModel, positions: np.ndarray, result: Prediction, path
     _save(fig, path)
 
 
-def plot_prediction(out: Path, model: BeamModel, profile: np.ndarray, positions: np.ndarray,
+def plot_prediction(out: Path, model: CdModel, profile: np.ndarray, positions: np.ndarray,
                     result: Prediction) -> None:
     """Write ``profiles.png`` and ``setpoints.png`` into ``out``."""
     _profiles(model, np.asarray(profile, dtype=float), result, Path(out) / 'profiles.png')

@@ -44,8 +44,8 @@ from typing import Optional, Tuple
 
 from cd_control.qp_solvers import make_qp_solver
 from cd_core.beam_limits import block_differences
-from cd_core.beams import BeamModel
 from cd_core.metrics import two_sigma
+from cd_core.model import CdModel
 from cd_design.stacked import StackedProblem
 from cd_design.svd import plant_svd, PlantSvd
 import numpy as np
@@ -199,7 +199,7 @@ def predict(problem: StackedProblem, profile: np.ndarray, positions: np.ndarray,
                       iterations)
 
 
-def weighted_two_sigma(model: BeamModel, profile: np.ndarray) -> Tuple[np.ndarray, float]:
+def weighted_two_sigma(model: CdModel, profile: np.ndarray) -> Tuple[np.ndarray, float]:
     """
     Return (each measurement's on-sheet 2-sigma, their combination).
 
@@ -225,7 +225,7 @@ def epsilon_candidates(sigma: np.ndarray, stride: int = 1) -> np.ndarray:
     return np.array([0.5 * (sigma[k - 1] + sigma[k]) if k < r else 0.0 for k in counts])
 
 
-def best_epsilon(model: BeamModel, problem: StackedProblem, profile: np.ndarray,
+def best_epsilon(model: CdModel, problem: StackedProblem, profile: np.ndarray,
                  positions: np.ndarray, strategy: str = 'svd_clipping',
                  strides: Tuple[int, ...] = (12, 4, 1)) -> Tuple[float, Prediction, np.ndarray]:
     """

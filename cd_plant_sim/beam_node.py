@@ -2,7 +2,7 @@
 The ``beam_plant_sim`` node: a multi-beam machine in lockstep, one topic per beam and property.
 
 A thin wrapper around :class:`cd_plant_sim.beam_plant.BeamPlant` for a multi-beam model file
-(:mod:`cd_core.beams`). Subscribes ``actuator_setpoints/<beam>`` (Float64MultiArray, the beam's
+(:mod:`cd_core.model`). Subscribes ``actuator_setpoints/<beam>`` (Float64MultiArray, the beam's
 zones); publishes ``actuator_positions/<beam>`` and ``profile/<measurement>`` (the bins of one
 property) and ``beam_plant_sim/status`` (JSON). Lockstep: the first sample is published once
 every profile topic has a subscriber; after that the plant advances one sample when a setpoint
@@ -23,8 +23,7 @@ import time
 from typing import Any, Dict, FrozenSet, List, Optional
 
 from cd_core import codec
-from cd_core.beams import load_beam_model, zone_positions
-from cd_core.model import ModelError
+from cd_core.model import load_model, ModelError, zone_positions
 from cd_core.qos import DATA_QOS
 from cd_core.ros_main import run_node
 from cd_core.ros_params import (declare_specs, describe_specs, ParameterSpecError, ParamSpec,
@@ -77,7 +76,7 @@ class BeamPlantNode(Node):
         super().__init__(node_name, **kwargs)
         values = declare_specs(self, PARAMETERS)
         try:
-            model = load_beam_model(values['model'])
+            model = load_model(values['model'])
         except ModelError as err:
             raise ParameterSpecError(f"model {values['model']}: {err}") from err
         disturbance = (read_values(values['disturbance_file'], model.n_bins, 'disturbance_file')

@@ -4,14 +4,14 @@ A multi-beam plant for simulation: every (measurement, beam) pair with its own d
 y_p[k] = d_p + sum_b G_pb x_pb[k] + noise,   x_pb[k+1] = a_pb x_pb[k] + (1 - a_pb) u_b[k - D_pb],
 
 a_pb = exp(-T / tau_pb) and D_pb = round(theta_pb / T) whole samples (zero-order hold, the
-sampling of :mod:`cd_plant_sim.simulator`), per pair of a :class:`cd_core.beams.BeamModel`.
+sampling of :mod:`cd_plant_sim.simulator`), per pair of a :class:`cd_core.model.CdModel`.
 The actuators realize their setpoints clipped to the beam's range. Pure: no rclpy.
 """
 
 from collections import deque
 from typing import List, Optional
 
-from cd_core.beams import BeamModel
+from cd_core.model import CdModel
 import numpy as np
 
 __all__ = ['BeamPlant']
@@ -23,7 +23,7 @@ class BeamPlant:
 
     Parameters
     ----------
-    model : BeamModel
+    model : CdModel
         Beams, measurements and pairs.
     sample_time_s : float
         T in seconds, > 0.
@@ -38,7 +38,7 @@ class BeamPlant:
 
     """
 
-    def __init__(self, model: BeamModel, sample_time_s: float, disturbance: np.ndarray,
+    def __init__(self, model: CdModel, sample_time_s: float, disturbance: np.ndarray,
                  positions: np.ndarray, noise_std: float = 0.0,
                  seed: Optional[int] = None) -> None:
         if not sample_time_s > 0:

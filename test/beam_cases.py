@@ -13,7 +13,7 @@ controller under test, sample by sample.
 from typing import Any, Dict, Optional, Tuple
 
 from cd_control.constrained_svd import ConstraintAwareSvdController
-from cd_core.beams import beam_model_from_dict, BeamModel, load_beam_model
+from cd_core.model import CdModel, load_model, model_from_dict
 from cd_design.siso import imc_mode_bank, imc_parameters
 from cd_design.stacked import StackedProblem
 import numpy as np
@@ -64,18 +64,18 @@ def shared_beam_cfg() -> Dict[str, Any]:
                                                           width_lanes=7.0))]}
 
 
-def case_model(name: str) -> BeamModel:
+def case_model(name: str) -> CdModel:
     """Return the model of a case: ``one_beam``, ``two_beams`` or ``shared_beam``."""
     if name == 'two_beams':
-        return load_beam_model('moisture_two_beams')
-    return beam_model_from_dict(one_beam_cfg() if name == 'one_beam' else shared_beam_cfg())
+        return load_model('moisture_two_beams')
+    return model_from_dict(one_beam_cfg() if name == 'one_beam' else shared_beam_cfg())
 
 
 #: The correction's amplitude (%) of each case: about a third of the zones end at a limit.
 AMPLITUDES = {'one_beam': 20.0, 'moisture_two_beams': 20.0, 'shared_beam': 30.0}
 
 
-def case_profile(model: BeamModel, seed: int = 3, amplitude: Optional[float] = None,
+def case_profile(model: CdModel, seed: int = 3, amplitude: Optional[float] = None,
                  noise: float = 0.03) -> Tuple[np.ndarray, np.ndarray]:
     """
     Return (profile, u0): a measured profile and the actuator positions it was measured at.
@@ -95,7 +95,7 @@ def case_profile(model: BeamModel, seed: int = 3, amplitude: Optional[float] = N
     return -gain @ delta + measured, u0
 
 
-def two_sigma_on_sheet(model: BeamModel, profile: np.ndarray) -> np.ndarray:
+def two_sigma_on_sheet(model: CdModel, profile: np.ndarray) -> np.ndarray:
     """Return each measurement's 2-sigma over its on-sheet bins."""
     return np.array([2.0 * np.std(profile[s][m.on_sheet])
                      for s, m in zip(model.measurement_slices(), model.measurements)])

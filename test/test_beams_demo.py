@@ -10,7 +10,7 @@ import json
 
 from beam_cases import one_beam_cfg  # noqa: I100 - test folder helper
 from cd_control.demo import main
-from cd_core.beams import beam_model_from_dict
+from cd_core.model import model_from_dict
 from cd_plant_sim.beam_plant import BeamPlant
 import numpy as np
 import pytest
@@ -39,7 +39,7 @@ def test_beam_plant_dynamics_and_delay():
     """A pair with tau 60 s and 60 s dead time: nothing for 2 samples, then 1 - exp(-k T/tau)."""
     cfg = one_beam_cfg()
     cfg['responses'][0]['dynamics'] = {'theta_s': 60.0, 'tau_s': 60.0}
-    model = beam_model_from_dict(cfg)
+    model = model_from_dict(cfg)
     gain = model.interaction_matrix()
     u0, u1 = np.full(91, 50.0), np.full(91, 60.0)
     plant = BeamPlant(model, 30.0, np.zeros(model.n_bins), u0)

@@ -15,8 +15,8 @@ from cd_control.constrained_svd import ConstraintAwareSvdController, request_gai
 from cd_control.controller import SvdController
 from cd_control.mpc import CdMpc, MpcConfig
 from cd_control.steady_state import best_epsilon, epsilon_candidates, predict
-from cd_core.beams import beam_model_from_dict
 from cd_core.limits import ActuatorLimits
+from cd_core.model import model_from_dict
 from cd_design.siso import imc_mode_bank, imc_parameters
 from cd_design.stacked import stacked_problem
 from cd_design.svd import plant_svd
@@ -100,7 +100,7 @@ def test_prediction_with_bend_limits_agrees_with_the_closed_loop():
     """Second-order bend limits (rows of the QP) active: prediction and loop agree."""
     cfg = one_beam_cfg()
     cfg['beams'][0].update(max_bending=8.0, max_move=20.0)
-    model = beam_model_from_dict(cfg)
+    model = model_from_dict(cfg)
     problem = stacked_problem(model)
     profile, u0 = case_profile(model)
     for metric, strategy in (('euclidean', 'svd_clipping'), ('modes', 'svd_constrained')):

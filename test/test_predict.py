@@ -13,8 +13,8 @@ import subprocess
 from beam_cases import case_model, case_profile  # noqa: I100 - test folder helper
 from cd_control.predict import main
 from cd_control.steady_state import predict
-from cd_core.beams import load_beam_model
 from cd_core.metrics import best_achievable
+from cd_core.model import load_model
 from cd_design.stacked import stacked_problem
 import numpy as np
 import pytest
@@ -39,7 +39,7 @@ def test_report_of_the_two_beam_case(files, capsys):
                  str(folder / 'positions.txt'), '--projection', 'modes', '--out',
                  str(out)]) == 0
     summary = json.loads((out / 'prediction.json').read_text())
-    model = load_beam_model('moisture_two_beams')
+    model = load_model('moisture_two_beams')
     sheet = model.on_sheet()
     measured = summary['measurements'][0]
     assert measured['two_sigma_before'] == pytest.approx(2 * np.std(profile[sheet]), rel=1e-12)
@@ -89,7 +89,7 @@ def test_epsilon_flags_setpoints_that_are_not_unique(files, capsys):
 
 def test_single_beam_model_without_limits_is_least_squares(tmp_path):
     """paper_machine has no limits in its file: the prediction is the least-squares residual."""
-    model = load_beam_model('paper_machine')
+    model = load_model('paper_machine')
     profile = np.sin(np.arange(650) / 20.0) + 0.1 * np.cos(np.arange(650) / 3.0)
     np.savetxt(tmp_path / 'profile.txt', profile)
     assert main(['paper_machine', '--profile', str(tmp_path / 'profile.txt'), '--out',

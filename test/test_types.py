@@ -17,8 +17,8 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 #: Pure modules, checked with --strict.
 STRICT = ['cd_control/limit_paths.py',
-          'cd_core/anti_windup.py', 'cd_core/beam_limits.py', 'cd_core/beam_model.py',
-          'cd_core/beams.py', 'cd_core/codec.py', 'cd_core/limits.py', 'cd_core/polytope.py',
+          'cd_core/anti_windup.py', 'cd_core/beam_limits.py',
+          'cd_core/codec.py', 'cd_core/limits.py', 'cd_core/polytope.py',
           'cd_core/projection.py', 'cd_core/mode_projection.py',
           'cd_core/stencil_rows.py', 'cd_core/lti.py',
           'cd_core/limit_report.py', 'cd_core/fused_limits.py', 'cd_core/lti_bank.py',
