@@ -34,7 +34,6 @@ from cd_control.mpc import model_mpc, MpcConfig  # noqa: E402
 from cd_control.off_control import off_mask, reduced_svd  # noqa: E402
 from cd_control.steady_state import predict  # noqa: E402
 from cd_core.beam_limits import ZoneLimits  # noqa: E402
-from cd_core.beams import beam_model_from_dict, load_beam_model  # noqa: E402
 from cd_core.limits import ActuatorLimits, bending  # noqa: E402
 from cd_core.metrics import two_sigma  # noqa: E402
 from cd_core.model import load_model, model_from_dict  # noqa: E402
@@ -124,7 +123,7 @@ def big_compute(samples_svd: int, samples_mpc: int) -> dict:
     profiles = 0.3 * rng.standard_normal((8, model.n_lanes))
     controller, svd_step = svd_controller(model, limits)
     controller.start(np.zeros(model.n_actuators))
-    beams = beam_model_from_dict(BIG_MODEL)
+    beams = model_from_dict(BIG_MODEL)
     problem = stacked_problem(beams)
     out = {}
     for name, (obj, step), samples in (
@@ -158,7 +157,7 @@ def main(argv=None) -> int:
     print(f'unconstrained best (controlled modes): {best_unconstrained(paper):.4f}\n')
     print('| controller | 2-sigma reached | actuators at a limit, mean / end | ms per sample |')
     print('| --- | --- | --- | --- |')
-    beams = load_beam_model('paper_machine')
+    beams = load_model('paper_machine')
     rows = {'svd': lambda: svd_controller(paper, TIGHT)}
     for solver in ('daqp', 'osqp', 'proxsuite'):
         rows[f'mpc {solver}'] = lambda s=solver: mpc_controller(beams, TIGHT, s)

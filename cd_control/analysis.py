@@ -34,8 +34,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Dict, List, Optional, Tuple
 
-from cd_control.bag_data import (BagData, BagError, Design, find_topics, ParameterChange,
-                                 read_bag, ROLES)
+from cd_control.bag_data import (BagData, BagError, Design, find_topics, ParameterChange, read_bag,
+                                 ROLES)
 from cd_control.performance import MonitorDesign, replay
 from cd_core.metrics import best_achievable, two_sigma
 import numpy as np

@@ -14,8 +14,7 @@ import sqlite3
 import struct
 from typing import Any, Dict
 
-from cd_control.recorder import (BAG_VERSION, EXTENSIONS, NO_MESSAGES, RecorderError,
-                                 write_metadata)
+from cd_control.recorder import BAG_VERSION, EXTENSIONS, NO_MESSAGES, RecorderError, write_metadata
 from rosbags.interfaces import MessageDefinitionFormat
 from rosbags.rosbag2 import Reader, ReaderError
 from rosbags.rosbag2.metadata import dump_qos_v9

@@ -35,8 +35,8 @@ import threading
 import time
 from typing import Any, Dict, List, Optional, Sequence
 
-from cd_control.bringup_plan import (MANAGED, NODE_PROGRAMS, NODES, OPTIONAL_TOPICS, Plan,
-                                     plan_of, RECORDED_TOPICS, split_argv)
+from cd_control.bringup_plan import (MANAGED, NODE_PROGRAMS, NODES, OPTIONAL_TOPICS, Plan, plan_of,
+                                     RECORDED_TOPICS, split_argv)
 from cd_control.cli import OneLineParser
 from cd_control.controller_node import SvdControllerNode
 from cd_control.managed_controller import ManagedSvdControllerNode

@@ -33,15 +33,15 @@ from cd_control.mpc import DEFAULT_MOVE_WEIGHT, model_mpc, MpcConfig, single_bea
 from cd_control.off_control import off_mask
 from cd_control.qp_solvers import QP_SOLVERS
 from cd_core import codec
-from cd_core.beams import load_beam_model
 from cd_core.diagnostics import NodeDiagnostics
 from cd_core.health import controller_health
 from cd_core.metrics import two_sigma
-from cd_core.model import is_multi_beam, ModelError
+from cd_core.model import load_model, ModelError
+from cd_core.model_file import has_beams
 from cd_core.qos import DATA_QOS
 from cd_core.ros_main import run_node
-from cd_core.ros_params import (actuator_limit_specs, declare_specs, describe_specs,
-                                integer_list, ParameterSpecError, ParamSpec, register_callbacks,
+from cd_core.ros_params import (actuator_limit_specs, declare_specs, describe_specs, integer_list,
+                                ParameterSpecError, ParamSpec, register_callbacks,
                                 RejectionCounter)
 from cd_design.stacked import stacked_problem
 from cd_design.svd import PlantSvd
@@ -96,10 +96,10 @@ class MpcControllerNode(Node):
         self._values = declare_specs(self, PARAMETERS)
         v = self._values
         try:
-            self.model = load_beam_model(v['model'])
+            self.model = load_model(v['model'])
             # The topics follow the file, as plant_sim's and svd_controller's do: a file with
             # beams: (even one beam) gets the beam topics and predicts with its own G.
-            self.multi_beam = is_multi_beam(v['model'])
+            self.multi_beam = has_beams(v['model'])
             self.problem = stacked_problem(self.model)
             self._config = MpcConfig(horizon=v['horizon'], move_weight=v['move_weight'],
                                      picketing_weight=v['picketing_weight'],

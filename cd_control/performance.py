@@ -13,8 +13,7 @@ import math
 from typing import Any, Deque, Dict, Mapping, Optional
 
 from cd_control.monitor import (controllable_cutoff, Cusum, ModelMismatch, picketing_index,
-                                reachable_split, spatial_spectrum, spectrum_split,
-                                variance_split)
+                                reachable_split, spatial_spectrum, spectrum_split, variance_split)
 from cd_core.fopdt import SampledFopdt
 from cd_core.metrics import two_sigma
 import numpy as np

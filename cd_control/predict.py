@@ -5,7 +5,7 @@ The ``predict`` executable: the steady state a controller will reach, before it 
 mode_space|clipping] [--epsilon E | --epsilon-fraction F] [--picketing P] [--mean-free]
 [--actuator-min A] [--actuator-max B] [--max-bending C] [--max-bend1 E] [--out DIR]``
 
-MODEL is a model file or a shipped name (single- or multi-beam, :mod:`cd_core.beams`); P the
+MODEL is a model file or a shipped name (single- or multi-beam, :mod:`cd_core.model`); P the
 measured profile (all measurements stacked in the model's order, one value per bin; NaN only
 off the sheet) and U0 the actuator positions it was measured at (all beams stacked; default:
 mid-range), each a ``.npy`` file or text with one value per line (or comma separated). It prints,
@@ -37,8 +37,7 @@ from cd_control.cli import OneLineParser, parse_program_args, write_json
 from cd_control.mpc import single_beam_limits
 from cd_control.qp_solvers import QpError
 from cd_control.steady_state import best_epsilon, predict, Prediction, weighted_two_sigma
-from cd_core.beams import BeamModel, load_beam_model, zone_positions
-from cd_core.model import is_multi_beam, ModelError
+from cd_core.model import CdModel, load_model, ModelError, zone_positions
 from cd_design.stacked import stacked_problem, StackedProblem
 import numpy as np
 
@@ -108,12 +107,13 @@ _LIMIT_FLAGS = {'actuator_min': -np.inf, 'actuator_max': np.inf, 'max_bending': 
                 'max_bend1': np.inf}
 
 
-def _with_limits(problem: StackedProblem, options: argparse.Namespace) -> StackedProblem:
+def _with_limits(model: CdModel, problem: StackedProblem,
+                 options: argparse.Namespace) -> StackedProblem:
     """Return the problem under the limit flags of a single-beam model (none: unchanged)."""
     given = {k: getattr(options, k, None) for k in _LIMIT_FLAGS}
     if all(v is None for v in given.values()):
         return problem
-    if is_multi_beam(options.model):
+    if len(model.beams) > 1 or len(model.measurements) > 1:
         raise ValueError('--actuator-min/--actuator-max/--max-bending/--max-bend1 apply to '
                          'single-beam models; a multi-beam file has its limits')
     values = {k: _LIMIT_FLAGS[k] if v is None else v for k, v in given.items()}
@@ -121,19 +121,19 @@ def _with_limits(problem: StackedProblem, options: argparse.Namespace) -> Stacke
     return replace(problem, limits=single_beam_limits(values, problem.gain.shape[1]))
 
 
-def _sheets(model: BeamModel, mean_free: bool) -> Optional[List[np.ndarray]]:
+def _sheets(model: CdModel, mean_free: bool) -> Optional[List[np.ndarray]]:
     if not mean_free:
         return None
     return [np.flatnonzero(m.on_sheet) + part.start
             for m, part in zip(model.measurements, model.measurement_slices())]
 
 
-def _per_beam(model: BeamModel, mask: np.ndarray) -> Dict[str, int]:
+def _per_beam(model: CdModel, mask: np.ndarray) -> Dict[str, int]:
     slices = model.beam_slices()
     return {b.name: int(np.count_nonzero(mask[s])) for s, b in zip(slices, model.beams)}
 
 
-def _summary(model: BeamModel, problem: StackedProblem, profile: np.ndarray,
+def _summary(model: CdModel, problem: StackedProblem, profile: np.ndarray,
              result: Prediction, epsilon: float, reference: Prediction,
              offer: Dict[str, Any], mean_free: bool = False) -> Dict[str, Any]:
     before, before_all = weighted_two_sigma(model, profile)
@@ -160,8 +160,8 @@ def _summary(model: BeamModel, problem: StackedProblem, profile: np.ndarray,
 
 def run_predict(options: argparse.Namespace) -> Dict[str, Any]:
     """Compute the prediction of parsed options; ValueError / ModelError / QpError if bad."""
-    model = load_beam_model(options.model)
-    problem = _with_limits(stacked_problem(model), options)
+    model = load_model(options.model)
+    problem = _with_limits(model, stacked_problem(model), options)
     profile = read_vector(options.profile, model.n_bins, 'profile')
     positions = zone_positions(model, None if options.positions is None else read_vector(
         options.positions, model.n_zones, 'positions'))

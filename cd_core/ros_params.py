@@ -19,8 +19,7 @@ import array
 from dataclasses import dataclass
 import math
 import time
-from typing import (Any, Callable, Dict, FrozenSet, Iterable, List, Optional, Sequence,
-                    Tuple)
+from typing import Any, Callable, Dict, FrozenSet, Iterable, List, Optional, Sequence, Tuple
 
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)

@@ -28,8 +28,8 @@ from typing import Any, List, Mapping, Optional, Tuple
 
 from cd_core.lti_bank import SisoBank
 from cd_core.weights import Weights
-from cd_plant_sim.perturbations import (pade3, PAPER_PERTURBATION_DELAY_S,
-                                        random_unit_norm_matrix, UNCERTAINTIES)
+from cd_plant_sim.perturbations import (pade3, PAPER_PERTURBATION_DELAY_S, random_unit_norm_matrix,
+                                        UNCERTAINTIES)
 import numpy as np
 from numpy.typing import ArrayLike
 

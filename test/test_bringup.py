@@ -25,9 +25,9 @@ import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.task import Future
+from reference_values import streak_open_loop_two_sigma  # noqa: I100 - test folder helper
 from rosbags.highlevel import AnyReader
 from std_msgs.msg import String
-from reference_values import streak_open_loop_two_sigma  # noqa: I100 - test folder helper
 
 pytestmark = pytest.mark.ros
 ROOT = Path(__file__).resolve().parent.parent

@@ -30,9 +30,9 @@ from mcap.reader import make_reader
 import numpy as np
 import pytest
 from rclpy.serialization import serialize_message
+from reference_values import streak_open_loop_two_sigma  # noqa: I100 - test folder helper
 from rosbags.highlevel import AnyReader
 from std_msgs.msg import String
-from reference_values import streak_open_loop_two_sigma  # noqa: I100 - test folder helper
 
 ROOT = Path(__file__).resolve().parent.parent
 SHIPPED = ['fig10_neg_pade', 'fig11_full_block', 'fig7_all_modes', 'fig8_epsilon', 'fig9_pade',

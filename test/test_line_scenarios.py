@@ -22,9 +22,9 @@ from cd_core.model import load_model
 from cd_plant_sim.simulator import PlantSimulator, SimulatorConfig
 import numpy as np
 import pytest
-from scipy.optimize import minimize
 from reference_values import streak_best_two_sigma  # noqa: I100 - test folder helper
 from reference_values import streak_open_loop_two_sigma, streak_profile_from_formula
+from scipy.optimize import minimize
 
 pytestmark = pytest.mark.ros
 NEW = ('scanner_md', 'zone_sticks', 'zone_off_control', 'tight_constraints',
@@ -94,9 +94,9 @@ def mpc_optimum(limit=0.5, max_bending=0.1):
     """Return predict's 2-sigma of the MPC's steady state under the tight limits (one QP)."""
     from cd_control.steady_state import predict
     from cd_core.beam_limits import ZoneLimits
-    from cd_core.beams import load_beam_model
+    from cd_core.model import load_model
     from cd_design.stacked import stacked_problem
-    problem = stacked_problem(load_beam_model('paper_machine'))
+    problem = stacked_problem(load_model('paper_machine'))
     n = problem.gain.shape[1]
     limits = ZoneLimits(lower=np.full(n, -limit), upper=np.full(n, limit),
                         max_move=np.full(n, 0.05), sizes=(n,), max_bend1=(np.inf,),

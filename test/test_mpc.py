@@ -10,7 +10,6 @@ actuators (np.linalg.lstsq); three independent QP solvers against each other.
 from cd_control.mpc import model_mpc, MpcConfig
 from cd_control.steady_state import predict
 from cd_core.beam_limits import ZoneLimits
-from cd_core.beams import load_beam_model
 from cd_core.limits import ActuatorLimits, bending
 from cd_core.metrics import two_sigma
 from cd_core.model import load_model
@@ -36,7 +35,7 @@ def zone_limits(limits):
 
 def make_mpc(limits, config=MpcConfig()):
     """Return the paper machine's MPC at T_S under single-beam limits."""
-    return model_mpc(load_beam_model('paper_machine'), T_S, config, zone_limits(limits))
+    return model_mpc(load_model('paper_machine'), T_S, config, zone_limits(limits))
 
 
 @pytest.fixture(scope='module')
@@ -191,7 +190,7 @@ def test_tight_loop_ends_at_the_steady_state_prediction(paper, mean_free):
     if mean_free:
         expected = constrained_best()
     else:
-        beams = load_beam_model('paper_machine')
+        beams = load_model('paper_machine')
         problem = stacked_problem(beams)
         problem = type(problem)(problem.gain, problem.output_scale, problem.input_scale,
                                 problem.svd, zone_limits(PAPER_TIGHT), problem.target)
