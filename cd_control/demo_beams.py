@@ -27,7 +27,6 @@ from cd_control.cli import write_json
 from cd_control.constrained_svd import ConstraintAwareSvdController
 from cd_control.mpc import model_mpc, MpcConfig
 from cd_control.steady_state import best_epsilon, predict, weighted_two_sigma
-from cd_core.limits import ActuatorLimits
 from cd_core.model import CdModel, load_model, ModelError
 from cd_design.stacked import stacked_design, StackedProblem
 from cd_plant_sim.beam_plant import BeamPlant
