@@ -20,7 +20,6 @@ CONSOLE_SCRIPTS = [
     'bump_test = cd_control.bump_test_node:main',
     'identify = cd_control.identify_cli:main',
     'predict = cd_control.predict:main',
-    'beam_plant_sim = cd_plant_sim.beam_node:main',
     'beam_svd_controller = cd_control.beam_controller_node:main',
     'beam_mpc_controller = cd_control.beam_mpc_node:main',
 ]

@@ -9,8 +9,8 @@ about a third of the zones past a limit. The demo
 1. designs the stacked problem (scaling, SVD, IMC-PI at the mu-optimal lambda; all modes);
 2. predicts the steady state (one QP each) of the clipping SVD controller, the constraint-aware
    one and the constrained CD-MPC, and the epsilon that is best for the clipping controller;
-3. closes the three loops on the multi-beam plant core (:class:`cd_plant_sim.beam_plant
-   .BeamPlant`), sample by sample, and compares where they end with the prediction;
+3. closes the three loops on the multi-beam plant core (:class:`cd_plant_sim.simulator
+   .PlantSimulator`), sample by sample, and compares where they end with the prediction;
 4. writes ``DIR/metrics.json`` and the before/after plots ``DIR/profiles.png``,
    ``DIR/setpoints.png`` and ``DIR/two_sigma.png``.
 
@@ -31,7 +31,7 @@ from cd_core.beams import BeamModel, load_beam_model
 from cd_core.limits import ActuatorLimits
 from cd_core.model import ModelError
 from cd_design.stacked import stacked_design, StackedProblem
-from cd_plant_sim.beam_plant import BeamPlant
+from cd_plant_sim.simulator import PlantSimulator, SimulatorConfig
 import numpy as np
 
 __all__ = ['DESCRIPTION', 'NAME', 'main_from_args', 'moisture_case', 'run_two_beams']
@@ -79,7 +79,9 @@ def _closed_loop(name: str, model: BeamModel, design: Any, problem: StackedProbl
     """Run one loop on the plant core; return its 2-sigma history and where it ended."""
     w_y, w_u = problem.output_scale, problem.input_scale
     u0 = start['positions']
-    plant = BeamPlant(model, T_S, start['profile'] - problem.gain @ u0, u0)
+    plant = PlantSimulator(model, SimulatorConfig(
+        sample_time_s=T_S, disturbance='step_profile',
+        disturbance_params={'values': start['profile']}, start_positions=tuple(u0)))
     ctl = _controller(name, design, problem)
     if name == 'mpc':
         ctl.set_target(w_y * problem.target)
@@ -96,7 +98,7 @@ def _closed_loop(name: str, model: BeamModel, design: Any, problem: StackedProbl
             raise RuntimeError(f'{name} held: {step.reason}')
         plant.step(step.setpoints if name == 'mpc' else step.setpoints / w_u)
     final = plant.profile()
-    return {'history': history, 'profile': final, 'setpoints': plant.positions.copy(),
+    return {'history': history, 'profile': final, 'setpoints': plant.actuator_positions.copy(),
             'two_sigma': weighted_two_sigma(model, final)[0]}
 
 

@@ -46,7 +46,7 @@ def streak_profile(n_lanes: int, amplitude: float = 1.0,
     return amplitude * np.exp(-0.5 * ((lanes - centre) / width_lanes) ** 2)
 
 
-def load_profile_file(path: str, n_lanes: int) -> np.ndarray:
+def load_profile_file(path: str, n_lanes: int, what: str = 'disturbance profile') -> np.ndarray:
     """
     Read an m-lane profile from ``.npy``, ``.yaml`` (a list) or text (one value per line/CSV).
 
@@ -65,10 +65,10 @@ def load_profile_file(path: str, n_lanes: int) -> np.ndarray:
         else:
             values = np.loadtxt(file, delimiter=',' if file.suffix == '.csv' else None)
     except (OSError, ValueError, TypeError, yaml.YAMLError) as err:
-        raise ValueError(f'cannot read disturbance profile {path}: {err}') from err
+        raise ValueError(f'cannot read {what} {path}: {err}') from err
     values = np.asarray(values, dtype=float).ravel()
     if values.shape != (n_lanes,) or not np.all(np.isfinite(values)):
-        raise ValueError(f'disturbance profile {path} holds {values.size} values, '
+        raise ValueError(f'{what} {path} holds {values.size} values, '
                          f'expected {n_lanes} finite ones')
     return values
 
@@ -138,7 +138,8 @@ def make_disturbance(name: str, params: Mapping[str, Any], n_lanes: int,
         One of :data:`DISTURBANCES`.
     params : mapping
         ``amplitude`` (output units, default 1), ``width_lanes``, ``centre_lane`` (streak),
-        ``file`` (step_profile), ``wavelength_lanes``, ``period_s`` (sinusoid), ``step_std``,
+        ``file`` or its ``values`` (step_profile), ``wavelength_lanes``, ``period_s``
+        (sinusoid), ``step_std``,
         ``width_lanes`` as smoothing (random_walk). Missing keys take their defaults.
     n_lanes : int
         Number of sensor lanes m.
@@ -164,9 +165,12 @@ def make_disturbance(name: str, params: Mapping[str, Any], n_lanes: int,
             raise ValueError('streak width_lanes must be positive')
         base = streak_profile(n_lanes, amplitude, width, float(params.get('centre_lane', -1.0)))
     elif name == 'step_profile':
-        if not params.get('file'):
+        if 'values' in params:
+            base = amplitude * np.asarray(params['values'], dtype=float)
+        elif params.get('file'):
+            base = amplitude * load_profile_file(str(params['file']), n_lanes)
+        else:
             raise ValueError('disturbance step_profile needs a file (disturbance_file)')
-        base = amplitude * load_profile_file(str(params['file']), n_lanes)
     elif name == 'sinusoid':
         wavelength = float(params.get('wavelength_lanes', 50.0))
         if not wavelength > 0:

@@ -1,13 +1,12 @@
 """
-What the two lockstep plants share: plant_sim (:mod:`cd_plant_sim.node`) and beam_plant_sim.
+The lockstep timing of plant_sim (:mod:`cd_plant_sim.node`).
 
-In lockstep a plant publishes a sample and waits for the controller's answer. The pieces both
-need are here once: the timer periods (the first-subscriber poll, the re-send of the positions
-while an answer is overdue), the longest period a ROS timer holds, the ``lockstep_timeout``
-parameter (wall s, 0 = wait forever, <= :data:`MAX_TIMER_S`, changeable live) and
-:class:`LockstepTimeout`, the countdown that starts when a sample goes out and, when it runs
-out before the answer, calls the plant's hold step (again every ``lockstep_timeout`` while no
-answer comes).
+In lockstep the plant publishes a sample and waits for the controller's answer. The pieces are
+the timer periods (the first-subscriber poll, the re-send of the positions while an answer is
+overdue), the longest period a ROS timer holds, the ``lockstep_timeout`` parameter (wall s,
+0 = wait forever, <= :data:`MAX_TIMER_S`, changeable live) and :class:`LockstepTimeout`, the
+countdown that starts when a sample goes out and, when it runs out before the answer, calls the
+plant's hold step (again every ``lockstep_timeout`` while no answer comes).
 """
 
 from typing import Callable, Optional
@@ -25,7 +24,7 @@ START_POLL_S = 0.05
 RESEND_POSITIONS_S = 0.5
 #: Longest timer period (s) that a ROS timer holds (int64 nanoseconds, with a margin).
 MAX_TIMER_S = 1e9
-#: The ``lockstep_timeout`` parameter of both plants (checked in their on-set callbacks).
+#: The ``lockstep_timeout`` parameter (checked in the node's on-set callback).
 LOCKSTEP_TIMEOUT = ParamSpec(
     'lockstep_timeout', 5.0, 'Wall time to wait for setpoints before holding the actuators '
     'and advancing (0 = wait forever)', 's', minimum=0.0, maximum=MAX_TIMER_S)

@@ -32,7 +32,7 @@ class _PlantSimLifecycle(PlantSimNode):
 
     def _lifecycle_reset(self) -> None:
         self.sim.reset()
-        self._latest = None
+        self._latest = {}
 
     def _start(self, publish: bool) -> None:
         """Create the timers only while active (parameter changes call this too)."""

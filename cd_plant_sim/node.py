@@ -1,35 +1,42 @@
 """
-The ``plant_sim`` node: the paper-machine simulator on ROS 2 topics.
+The ``plant_sim`` node: the CD-process simulator of every model on ROS 2 topics.
 
 A thin wrapper around :class:`cd_plant_sim.simulator.PlantSimulator`; all the arithmetic is in
-the simulator core. Topics (relative names, so ``__ns:=/pm1`` separates machines):
+the simulator core. One node for single- and multi-beam models. Topics (relative names, so
+``__ns:=/pm1`` separates machines); a single-beam machine (one beam, one measurement) uses the
+names without a suffix, a multi-beam one a topic per measurement ``/<measurement>`` and per beam
+``/<beam>``:
 
-- publishes ``profile`` (m values, dim label ``sensor``), ``actuator_positions`` (n values,
-  ``actuator``: what the actuators did after the limits), ``disturbance`` (m values, the true
-  output disturbance) and ``~/status`` (std_msgs/String, JSON: step, time_s, mode,
-  waiting, rejected_setpoints, last_rejection, held_steps), all reliable, keep last 10, and,
-  for a perturbed plant, ``~/true_gain`` (m x n, latched: its steady-state gain);
-- subscribes ``actuator_setpoints`` (n values);
-- publishes ``scanner/raw`` with ``measurement: scanner`` (3 x m: the values, lanes and times
-  of the scan in the order measured; ``profile`` is then the MD/CD separation's estimate);
+- publishes ``profile[/<measurement>]`` (dim label ``sensor``), ``actuator_positions[/<beam>]``
+  (``actuator``: what the actuators did after the limits), ``disturbance[/<measurement>]`` (the
+  true output disturbance: the profile with the actuators at their start positions) and
+  ``~/status`` (std_msgs/String, JSON: step, time_s, mode, waiting, waiting_for,
+  rejected_setpoints, last_rejection, held_steps, held_beams, ...), all reliable, keep last 10,
+  /diagnostics, and, for a perturbed plant, ``~/true_gain`` (m x n, latched);
+- subscribes ``actuator_setpoints[/<beam>]``;
+- publishes ``scanner/raw[/<measurement>]`` with ``measurement: scanner`` (3 x bins: the values,
+  bins and times of the scan in the order measured; the profile is then the MD/CD estimate);
 - serves ``~/reset`` (std_srvs/Trigger): back to k = 0 with the same configuration.
 
-Modes. ``lockstep``: the run starts when ``profile`` has a subscriber; the plant publishes
-profile k, applies the first valid setpoints that arrive after it, advances and publishes
-k + 1 at once. After ``lockstep_timeout`` wall seconds without valid setpoints it holds the
-actuators and advances (0 waits forever). ``realtime``: a timer every sample_time /
-time_scale wall seconds applies the latest valid setpoints (held if none came yet).
+Modes. ``lockstep``: the run starts when every profile topic has a subscriber; the plant
+publishes sample k, applies the first valid setpoints of every beam that arrive after it,
+advances and publishes k + 1 at once. After ``lockstep_timeout`` wall seconds without setpoints
+of every beam it advances anyway: the beams that answered move, the others hold (counted in
+``held_steps`` and per beam in ``held_beams``; 0 waits forever). ``realtime``: a timer every
+sample_time / time_scale wall seconds applies the latest valid setpoints of each beam (a beam
+without any holds).
 
 Setpoints of the wrong length, holding NaN/Inf or beyond the physical bound of
-:mod:`cd_core.input_bounds` (10 x the actuator span) are refused with a throttled warning and
-counted (:attr:`PlantSimNode.rejected_setpoints`, and ``rejected_setpoints`` in the status);
-the actuators hold and the node keeps running.
+:mod:`cd_core.input_bounds` (10 x the beam's span) are refused with a throttled warning and
+counted (``rejected_setpoints`` in the status); the actuators hold and the node keeps running.
 
 Parameters: ``sample_time``, ``model`` are read-only. ``mode``, ``time_scale`` and
 ``lockstep_timeout`` change the timing live. A change of any simulation parameter
-(disturbance*, noise_std, seed, uncertainty, actuator_*) is checked by building the new
-simulator, then swaps it in one step: the run restarts at k = 0 with the new configuration,
-as after ``~/reset`` (setting a value it already has changes nothing).
+(disturbance*, positions_file, noise_std, seed, uncertainty, actuator_*, ...) is checked by
+building the new simulator, then swaps it in one step: the run restarts at k = 0 with the new
+configuration, as after ``~/reset`` (setting a value it already has changes nothing). The
+``actuator_*`` limits apply to a single-beam machine only: for a multi-beam model they are
+refused (its file gives each beam's limits).
 """
 
 import argparse
@@ -39,17 +46,18 @@ import time
 from typing import Any, Dict, FrozenSet, List, Optional
 
 from cd_core import codec
+from cd_core.beams import load_beam_model
 from cd_core.diagnostics import NodeDiagnostics
 from cd_core.health import plant_health
-from cd_core.input_bounds import check_bound, setpoint_bound
-from cd_core.model import load_model, ModelError
+from cd_core.input_bounds import check_bound
+from cd_core.model import ModelError
 from cd_core.qos import DATA_QOS, LATCHED_QOS
-from cd_core.ros_main import node_for_model, run_node
+from cd_core.ros_main import run_node
 from cd_core.ros_params import (declare_specs, describe_specs, ParameterSpecError,
                                 register_callbacks, RejectionCounter)
 from cd_plant_sim.lockstep import LockstepTimeout, RESEND_POSITIONS_S, START_POLL_S
-from cd_plant_sim.plant_params import (build_simulator, PARAMETERS, simulator_config, TIMING,
-                                       timing_problem)
+from cd_plant_sim.plant_params import (build_simulator, not_applicable, PARAMETERS,
+                                       simulator_config, TIMING, timing_problem)
 from cd_plant_sim.simulator import PlantSimulator, SimulatorError
 import numpy as np
 from rclpy.node import Node
@@ -63,7 +71,7 @@ NODE_NAME = 'plant_sim'
 
 class PlantSimNode(Node):
     """
-    The paper-machine simulator node (name ``plant_sim``).
+    The CD-process simulator node (name ``plant_sim``) of any model.
 
     Parameters
     ----------
@@ -83,37 +91,54 @@ class PlantSimNode(Node):
         values = declare_specs(self, PARAMETERS)
         if timing_problem(values):
             raise ParameterSpecError(timing_problem(values))
-        self.model = load_model(values['model'])
-        self.sim = build_simulator(self.model, values)
+        self.model = model = load_beam_model(values['model'])
+        problem = not_applicable(model, values)
+        if problem:
+            raise ParameterSpecError(problem)
+        self.sim = build_simulator(model, values)
         self._values = values
-        self._pending: Optional[PlantSimulator] = None
+        self._pending_sim: Optional[PlantSimulator] = None
         self._rejections = RejectionCounter(self.get_logger(), 'actuator_setpoints')
-        self._latest: Optional[np.ndarray] = None
+        self._latest: Dict[str, np.ndarray] = {}  # the last valid setpoints of each beam
+        self._answered: Dict[str, np.ndarray] = {}  # lockstep: this sample's answers
         self._published_at = time.monotonic()
         self.waiting = False
         self.held_steps = 0
         self._tick_timer = self._start_timer = self._resend_timer = None
         self._timeout = LockstepTimeout(self, self._on_timeout)
-        self._pub_profile = self.create_publisher(Float64MultiArray, 'profile', DATA_QOS)
-        self._pub_positions = self.create_publisher(Float64MultiArray, 'actuator_positions',
-                                                    DATA_QOS)
-        self._pub_disturbance = self.create_publisher(Float64MultiArray, 'disturbance',
-                                                      DATA_QOS)
+        single = len(model.beams) == 1 and len(model.measurements) == 1
+        beams = {b.name: ('' if single else f'/{b.name}') for b in model.beams}
+        bins = {m.name: ('' if single else f'/{m.name}') for m in model.measurements}
+        self._slices = dict(zip(beams, model.beam_slices()))
+        self._rows = dict(zip(bins, model.measurement_slices()))
+        self.held_beams = dict.fromkeys(beams, 0)
+
+        def publishers(stem: str, names: Dict[str, str]) -> Dict[str, Any]:
+            return {name: self.create_publisher(Float64MultiArray, stem + suffix, DATA_QOS)
+                    for name, suffix in names.items()}
+        self._pub_profile = publishers('profile', bins)
+        self._pub_positions = publishers('actuator_positions', beams)
+        self._pub_disturbance = publishers('disturbance', bins)
+        self._pub_scan = publishers('scanner/raw', bins)
         self._pub_status = self.create_publisher(String, '~/status', DATA_QOS)
-        self._pub_scan = self.create_publisher(Float64MultiArray, 'scanner/raw', DATA_QOS)
         # Latched, perturbed plants only: the true steady-state gain, for analyze's bound.
         self._pub_true_gain = self.create_publisher(Float64MultiArray, '~/true_gain', LATCHED_QOS)
-        self.create_subscription(Float64MultiArray, 'actuator_setpoints', self._on_setpoints,
-                                 DATA_QOS)
+        self._topics = {name: 'actuator_setpoints' + suffix for name, suffix in beams.items()}
+        for name, topic in self._topics.items():
+            self.create_subscription(Float64MultiArray, topic,
+                                     lambda msg, beam=name: self._on_setpoints(beam, msg),
+                                     DATA_QOS)
         self.create_service(Trigger, '~/reset', self._on_reset)
         register_callbacks(self, PARAMETERS, self._apply, self._check)
         self.diagnostics = NodeDiagnostics(self, 'simulation', self.status, plant_health,
-                                           hardware_id=self.model.name)
+                                           hardware_id=model.name)
         self._start(publish=True)
+        shape = ', '.join(f'{b.name} {b.n_zones} zones' for b in model.beams) + '; ' + \
+            ', '.join(f'{m.name} {m.n_bins} bins' for m in model.measurements)
         self.get_logger().info(
-            f'model {self.model.name} ({self.model.n_lanes} lanes, {self.model.n_actuators} '
-            f"actuators), T = {values['sample_time']:g} s, mode {values['mode']}, "
-            f"disturbance {values['disturbance']}, uncertainty {values['uncertainty']}")
+            f"model {model.name} ({shape}), T = {values['sample_time']:g} s, mode "
+            f"{values['mode']}, disturbance {values['disturbance']}, uncertainty "
+            f"{values['uncertainty']}")
 
     @property
     def rejected_setpoints(self) -> int:
@@ -124,13 +149,14 @@ class PlantSimNode(Node):
 
     def _check(self, values: Dict[str, Any]) -> Optional[str]:
         """Return why a merged set of values cannot run, building the simulator to find out."""
-        self._pending = None
+        self._pending_sim = None
         if timing_problem(values):
             return timing_problem(values)
-        if simulator_config(values) == self.sim.config:
-            return None
         try:
-            self._pending = build_simulator(self.model, values)
+            if not_applicable(self.model, values) is None and \
+                    simulator_config(self.model, values) == self.sim.config:
+                return None
+            self._pending_sim = build_simulator(self.model, values)
         except SimulatorError as err:
             return str(err)
         return None
@@ -138,16 +164,10 @@ class PlantSimNode(Node):
     def _apply(self, values: Dict[str, Any], changed: FrozenSet[str]) -> None:
         """Apply accepted values in one step: swap the simulator, or retime."""
         old_mode, self._values = self._values['mode'], values
-        pending, self._pending = self._pending, None
-        if changed - TIMING and simulator_config(values) != self.sim.config:
-            try:
-                if pending is None or pending.config != simulator_config(values):
-                    pending = build_simulator(self.model, values)
-            except SimulatorError as err:  # checked in _check: only if the files changed since
-                self.get_logger().error(f'kept the old simulator: {err}')
-                return
+        pending, self._pending_sim = self._pending_sim, None
+        if pending is not None and changed - TIMING:
             self.sim = pending
-            self._latest = None
+            self._latest = {}
             self.get_logger().info(f"restarted at k = 0 after {', '.join(sorted(changed))} "
                                    'changed')
             self._start(publish=True)
@@ -174,6 +194,7 @@ class PlantSimNode(Node):
             self._pub_true_gain.publish(codec.to_msg(self.sim.true_gain()))
         self._destroy_timers()
         self.waiting = False
+        self._answered = {}
         if self._values['mode'] == 'realtime':
             period = self._values['sample_time'] / self._values['time_scale']
             self._tick_timer = self.create_timer(period, self._on_tick)
@@ -195,44 +216,60 @@ class PlantSimNode(Node):
         answered both copies would fall a sample behind).
         """
         if self.waiting and time.monotonic() - self._published_at >= RESEND_POSITIONS_S:
-            self._pub_positions.publish(codec.to_msg(self.sim.actuator_positions,
-                                                     ('actuator',)))
+            self._publish_positions()
 
     def _on_start_poll(self) -> None:
-        """Publish the first lockstep profile once ``profile`` has a subscriber."""
-        if self._pub_profile.get_subscription_count() > 0:
+        """Publish the first lockstep sample once every profile topic has a subscriber."""
+        if all(p.get_subscription_count() > 0 for p in self._pub_profile.values()):
             self.destroy_timer(self._start_timer)
             self._start_timer = None
             self._publish()
 
     def _on_tick(self) -> None:
-        """Advance one sample in realtime mode with the latest valid setpoints."""
-        self._advance(self._latest)
+        """Advance one sample in realtime mode with the latest valid setpoints of each beam."""
+        self._advance(self._merged(self._latest))
 
     def _on_timeout(self) -> None:
-        """Hold the actuators and advance when lockstep setpoints did not come in time."""
-        if self.waiting:
-            self.held_steps += 1
-            self.get_logger().warning(
-                f"no valid actuator_setpoints within {self._values['lockstep_timeout']:g} s at "
-                f'step {self.sim.step_index}: holding the actuators', throttle_duration_sec=10.0)
-            self._advance(None)
+        """Advance without every beam's setpoints: those that answered move, the others hold."""
+        if not self.waiting:
+            return
+        missing = sorted(set(self._slices) - set(self._answered))
+        self.held_steps += 1
+        for name in missing:
+            self.held_beams[name] += 1
+        self.get_logger().warning(
+            f"no valid {', '.join(self._topics[n] for n in missing)} within "
+            f"{self._values['lockstep_timeout']:g} s at step {self.sim.step_index}: holding "
+            'the actuators', throttle_duration_sec=10.0)
+        self._advance(self._merged(self._answered))
 
     # -- data -------------------------------------------------------------------------------
 
-    def _on_setpoints(self, msg: Float64MultiArray) -> None:
-        """Take a setpoint message: refuse and count a bad one, else use it."""
+    def _merged(self, setpoints: Dict[str, np.ndarray]) -> Optional[np.ndarray]:
+        """Return the stacked setpoints, each beam without any at its positions (None: all)."""
+        if not setpoints:
+            return None
+        stacked = self.sim.actuator_positions.copy()
+        for name, values in setpoints.items():
+            stacked[self._slices[name]] = values
+        return stacked
+
+    def _on_setpoints(self, beam: str, msg: Float64MultiArray) -> None:
+        """Take a beam's setpoint message: refuse and count a bad one, else use it."""
+        topic, part = self._topics[beam], self._slices[beam]
+        index = list(self._slices).index(beam)
         try:
             setpoints = check_bound(codec.finite_or_raise(
-                codec.from_msg(msg, self.model.n_actuators, what='actuator_setpoints'),
-                what='actuator_setpoints'), setpoint_bound(self.sim.config.limits),
-                'actuator_setpoints')
+                codec.from_msg(msg, (part.stop - part.start,), what=topic), what=topic),
+                self.sim.limits.setpoint_bound(index), topic)
         except codec.CodecError as err:
             self._rejections.reject(str(err))
             return
-        self._latest = setpoints
+        self._latest[beam] = setpoints
         if self._values['mode'] == 'lockstep' and self.waiting:
-            self._advance(setpoints)
+            self._answered[beam] = setpoints
+            if len(self._answered) == len(self._slices):
+                self._advance(self._merged(self._answered))
 
     def _advance(self, setpoints: Optional[np.ndarray]) -> None:
         """Step the simulator (holding the actuators if no setpoints) and publish."""
@@ -242,17 +279,26 @@ class PlantSimNode(Node):
             self.sim.step(setpoints)
         self._publish()
 
+    def _publish_positions(self) -> None:
+        positions = self.sim.actuator_positions
+        for name, part in self._slices.items():
+            self._pub_positions[name].publish(codec.to_msg(positions[part], ('actuator',)))
+
     def _publish(self) -> None:
-        """Publish the current positions, profile, disturbance and status, in that order."""
+        """Publish the current positions, profiles, disturbances and status, in that order."""
         # Positions first: a controller that has them answers the profile when it arrives.
-        self._pub_positions.publish(codec.to_msg(self.sim.actuator_positions, ('actuator',)))
-        self._pub_profile.publish(codec.to_msg(self.sim.profile(), ('sensor',)))
-        self._pub_disturbance.publish(codec.to_msg(self.sim.disturbance_profile, ('sensor',)))
-        scan = self.sim.last_scan
-        if scan is not None:  # rows: values, lanes (0-based), times (s), in the order measured
-            self._pub_scan.publish(codec.to_msg(np.stack(
-                [scan['values'], scan['lanes'].astype(float), scan['times_s']]),
-                ('field', 'point')))
+        self._answered = {}
+        self._publish_positions()
+        profile, disturbance = self.sim.profile(), self.sim.disturbance_profile
+        scans = self.sim.last_scans
+        for index, (name, part) in enumerate(self._rows.items()):
+            self._pub_profile[name].publish(codec.to_msg(profile[part], ('sensor',)))
+            self._pub_disturbance[name].publish(codec.to_msg(disturbance[part], ('sensor',)))
+            if scans is not None:  # rows: values, bins (0-based), times (s), in scan order
+                scan = scans[index]
+                self._pub_scan[name].publish(codec.to_msg(np.stack(
+                    [scan['values'], scan['lanes'].astype(float), scan['times_s']]),
+                    ('field', 'point')))
         self._published_at = time.monotonic()
         if self._values['mode'] == 'lockstep':
             self.waiting = True
@@ -263,17 +309,20 @@ class PlantSimNode(Node):
         """Return the status that ``~/status`` publishes."""
         return {'step': self.sim.step_index, 'time_s': self.sim.time_s,
                 'mode': self._values['mode'], 'waiting': self.waiting,
+                'waiting_for': sorted(set(self._slices) - set(self._answered))
+                if self.waiting else [],
                 'rejected_setpoints': self.rejected_setpoints,
                 'last_rejection': self._rejections.last_reason, 'held_steps': self.held_steps,
-                'model': self.model.name, 'n_lanes': self.model.n_lanes,
-                'n_actuators': self.model.n_actuators,
+                'held_beams': dict(self.held_beams), 'model': self.model.name,
+                'n_lanes': self.model.n_bins, 'n_actuators': self.model.n_zones,
+                'beams': list(self._slices), 'measurements': list(self._rows),
                 'uncertainty': self._values['uncertainty']}
 
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response
                   ) -> Trigger.Response:
         """Serve ``~/reset``: back to k = 0 with the same configuration."""
         self.sim.reset()
-        self._latest = None
+        self._latest = {}
         self._start(publish=True)
         response.success = True
         response.message = f'plant_sim reset to k = 0 (model {self.model.name})'
@@ -283,7 +332,8 @@ class PlantSimNode(Node):
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog=NODE_NAME, formatter_class=argparse.RawDescriptionHelpFormatter,
-        description='The cd_control paper-machine simulator node (plant_sim).',
+        description='The cd_control CD-process simulator node (plant_sim), for single- and '
+                    'multi-beam models.',
         epilog='usage with ROS arguments:\n  plant_sim --ros-args --params-file '
                'config/paper_machine.yaml -p mode:=realtime -r __ns:=/pm1\n\n'
                'parameters:\n' + describe_specs(PARAMETERS))
@@ -293,20 +343,10 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _make_node(options: argparse.Namespace) -> Node:
-    return node_for_model(NODE_NAME, 'paper_machine', lambda: _single_beam_node(options),
-                          _multi_beam_node)
-
-
-def _single_beam_node(options: argparse.Namespace) -> PlantSimNode:
     if options.managed:
         from cd_plant_sim.managed import ManagedPlantSimNode  # it subclasses this module's node
         return ManagedPlantSimNode()
     return PlantSimNode()
-
-
-def _multi_beam_node(node_name: str) -> Node:
-    from cd_plant_sim.beam_node import BeamPlantNode  # only for such models
-    return BeamPlantNode(node_name=node_name)
 
 
 def main(args: Optional[List[str]] = None) -> int:

@@ -1,26 +1,30 @@
 """
-The parameters of the ``plant_sim`` node and the simulator they describe.
+The parameters of the ``plant_sim`` node and the simulator they describe, for every model.
 
 Pure of the node itself: the :class:`~cd_core.ros_params.ParamSpec` list of plant_sim
-(:data:`PARAMETERS`), the check of the realtime timer period (:func:`timing_problem`) and the
+(:data:`PARAMETERS`), the check of the realtime timer period (:func:`timing_problem`), the
+refusal of parameters that do not apply to the model (:func:`not_applicable`: the
+``actuator_*`` limits of a multi-beam model come from its file, one set per beam) and the
 translation of a set of parameter values into a
 :class:`~cd_plant_sim.simulator.SimulatorConfig` and a simulator (:func:`simulator_config`,
 :func:`build_simulator`). :mod:`cd_plant_sim.node` declares and applies them; tests and tools
 that only need the specs or the configuration import them from here.
 """
 
+import math
 from typing import Any, Dict, Optional
 
+from cd_core.beams import BeamModel
 from cd_core.limits import ActuatorLimits
-from cd_core.model import CdModel
 from cd_core.ros_params import actuator_limit_specs, integer_list, ParamSpec
+from cd_plant_sim.disturbances import load_profile_file
 from cd_plant_sim.lockstep import LOCKSTEP_TIMEOUT, MAX_TIMER_S
 from cd_plant_sim.scanner import ScannerConfig
 from cd_plant_sim.simulator import (DISTURBANCES, ESTIMATORS, MEASUREMENTS, PlantSimulator,
                                     SimulatorConfig, SimulatorError, UNCERTAINTIES)
 
-__all__ = ['MODES', 'PARAMETERS', 'TIMING', 'build_simulator', 'simulator_config',
-           'timing_problem']
+__all__ = ['LIMIT_PARAMETERS', 'MODES', 'PARAMETERS', 'TIMING', 'build_simulator',
+           'not_applicable', 'simulator_config', 'timing_problem']
 
 MODES = ('lockstep', 'realtime')
 #: Parameters that only change the timing, applied without rebuilding the simulator.
@@ -39,8 +43,8 @@ def timing_problem(values: Dict[str, Any]) -> Optional[str]:
 PARAMETERS = (
     ParamSpec('sample_time', 20.0, 'Sample time T; the dead time must be a whole number of '
               'samples', 's', minimum=0.0, exclusive_minimum=True, read_only=True),
-    ParamSpec('model', 'paper_machine', 'Model YAML path, or the name of a shipped model',
-              read_only=True),
+    ParamSpec('model', 'paper_machine', 'Model YAML path, or the name of a shipped model '
+              '(single- or multi-beam)', read_only=True),
     ParamSpec('mode', 'lockstep', 'lockstep waits for each setpoint; realtime runs on a timer',
               choices=MODES),
     ParamSpec('time_scale', 1.0, 'Simulated seconds per wall second (realtime mode)', 's/s',
@@ -51,17 +55,20 @@ PARAMETERS = (
               minimum=-1e6, maximum=1e6),
     ParamSpec('disturbance_width_lanes', 7.5, 'Streak standard deviation; random_walk '
               'spatial smoothing', 'lanes', minimum=0.0, exclusive_minimum=True),
-    ParamSpec('disturbance_centre_lane', -1, 'Streak centre lane, 0-based (-1 = middle)',
-              'lane', minimum=-1),
-    ParamSpec('disturbance_file', '', 'm-lane profile (.npy, .yaml, .csv, text) of '
-              'step_profile'),
+    ParamSpec('disturbance_centre_lane', -1, 'Streak centre bin of every measurement, 0-based '
+              '(-1 = middle)', 'lane', minimum=-1),
+    ParamSpec('disturbance_file', '', 'Profile of step_profile (.npy, .yaml, .csv, text): '
+              'every bin, all measurements stacked, with the actuators at their start '
+              'positions'),
+    ParamSpec('positions_file', '', 'Actuator positions at the start (.npy, .yaml, .csv, '
+              'text), all beams stacked; empty = mid-range (0 where unbounded)'),
     ParamSpec('disturbance_wavelength_lanes', 50.0, 'Sinusoid wavelength across the sheet',
               'lanes', minimum=0.0, exclusive_minimum=True),
     ParamSpec('disturbance_period_s', 0.0, 'Sinusoid period in time (0 = constant)', 's',
               minimum=0.0),
     ParamSpec('disturbance_step_std', 0.01, 'Random-walk increment per sample',
               'output units', minimum=0.0),
-    ParamSpec('noise_std', 0.0, 'Measurement noise standard deviation per lane',
+    ParamSpec('noise_std', 0.0, 'Measurement noise standard deviation per on-sheet bin',
               'output units', minimum=0.0),
     ParamSpec('seed', 0, 'Seed of every random draw (noise, random walk, perturbations)',
               minimum=0, maximum=2 ** 32 - 1),
@@ -84,19 +91,78 @@ PARAMETERS = (
               maximum=1.0, exclusive_minimum=True),
     ParamSpec('md_cd_window', 4, 'Scans in the zigzag least-squares fit', minimum=2,
               maximum=100),
-    ParamSpec('stuck_zones', [], 'Zones (0-based) that stick from faults_from_step on',
+    ParamSpec('stuck_zones', [], 'Zones (0-based, all beams stacked) that stick from '
+              'faults_from_step on',
               dynamic=True, validator=lambda value: integer_list(value, 'stuck_zones')),
     ParamSpec('dead_zones', [], 'Zones (0-based) that go dead (to 0) from faults_from_step on',
               dynamic=True, validator=lambda value: integer_list(value, 'dead_zones')),
     ParamSpec('faults_from_step', 0, 'Sample from which the stuck and dead zones fail',
               minimum=0),
-) + actuator_limit_specs(('actuator_min', 'actuator_max', 'actuator_max_move',
-                         'actuator_max_bending'), 'actuator position')
+)
+
+#: The limits of a single-beam machine; a multi-beam model's come from its file, per beam.
+LIMIT_PARAMETERS = actuator_limit_specs(('actuator_min', 'actuator_max', 'actuator_max_move',
+                                         'actuator_max_bending'), 'actuator position') + (
+    ParamSpec('actuator_max_bend1', math.inf, 'Largest |u[j+1] - u[j]| (inf = none)',
+              'actuator units', minimum=0.0, exclusive_minimum=True, allow_infinite=True),
+    ParamSpec('actuator_average_min', -math.inf, 'Lowest mean of the actuator positions '
+              '(-inf = none)', 'actuator units', minimum=-math.inf, maximum=math.inf,
+              allow_infinite=True),
+    ParamSpec('actuator_average_max', math.inf, 'Highest mean of the actuator positions '
+              '(inf = none)', 'actuator units', minimum=-math.inf, maximum=math.inf,
+              allow_infinite=True),
+)
+PARAMETERS = PARAMETERS + LIMIT_PARAMETERS
 
 
-def simulator_config(values: Dict[str, Any]) -> SimulatorConfig:
-    """Return the SimulatorConfig that a set of plant_sim parameter values describes."""
+def _limits_given(values: Dict[str, Any]) -> Dict[str, Any]:
+    return {spec.name: values[spec.name] for spec in LIMIT_PARAMETERS
+            if values[spec.name] != spec.default}
+
+
+def not_applicable(model: BeamModel, values: Dict[str, Any]) -> Optional[str]:
+    """Return why a set of values does not apply to a model, or None."""
+    given = _limits_given(values)
+    if given and len(model.beams) > 1:
+        return (f"{', '.join(sorted(given))} {'does' if len(given) == 1 else 'do'} not apply to "
+                f'the multi-beam model {model.name}: '
+                'its actuator limits come from the model file, one set per beam')
+    smallest = min(m.n_bins for m in model.measurements)
+    if values['disturbance_centre_lane'] >= smallest:
+        return (f"disturbance_centre_lane {values['disturbance_centre_lane']} is beyond the "
+                f'{smallest} bins of a measurement of {model.name}')
+    return None
+
+
+def simulator_config(model: BeamModel, values: Dict[str, Any]) -> SimulatorConfig:
+    """
+    Return the SimulatorConfig that a set of plant_sim parameter values describes.
+
+    The ``actuator_*`` values, when any is set, are the limits of a single-beam machine (they
+    replace its file's); else the model's own limits hold.
+
+    Raises
+    ------
+    SimulatorError
+        When ``positions_file`` cannot be read or has the wrong size.
+
+    """
     centre = values['disturbance_centre_lane']
+    positions = None
+    if values['positions_file']:
+        try:
+            positions = tuple(load_profile_file(values['positions_file'], model.n_zones,
+                                                'positions_file').tolist())
+        except ValueError as err:
+            raise SimulatorError(f'{err} (all beams stacked)') from err
+    limits = None
+    if _limits_given(values):
+        limits = ActuatorLimits(minimum=values['actuator_min'], maximum=values['actuator_max'],
+                                max_move=values['actuator_max_move'],
+                                max_bending=values['actuator_max_bending'],
+                                max_bend1=values['actuator_max_bend1'],
+                                average_min=values['actuator_average_min'],
+                                average_max=values['actuator_average_max'])
     return SimulatorConfig(
         sample_time_s=values['sample_time'], disturbance=values['disturbance'],
         disturbance_params={'amplitude': values['disturbance_amplitude'],
@@ -107,9 +173,7 @@ def simulator_config(values: Dict[str, Any]) -> SimulatorConfig:
                             'period_s': values['disturbance_period_s'],
                             'step_std': values['disturbance_step_std']},
         noise_std=values['noise_std'], seed=values['seed'], uncertainty=values['uncertainty'],
-        limits=ActuatorLimits(minimum=values['actuator_min'], maximum=values['actuator_max'],
-                              max_move=values['actuator_max_move'],
-                              max_bending=values['actuator_max_bending']),
+        limits=limits, start_positions=positions,
         stuck_zones=tuple(int(z) for z in values['stuck_zones']),
         dead_zones=tuple(int(z) for z in values['dead_zones']),
         faults_from_step=values['faults_from_step'], measurement=values['measurement'],
@@ -121,17 +185,18 @@ def simulator_config(values: Dict[str, Any]) -> SimulatorConfig:
         estimator_window=values['md_cd_window'])
 
 
-def build_simulator(model: CdModel, values: Dict[str, Any]) -> PlantSimulator:
+def build_simulator(model: BeamModel, values: Dict[str, Any]) -> PlantSimulator:
     """
     Return a simulator for a model and parameter values.
 
     Raises
     ------
     SimulatorError
-        When the values do not make a runnable simulation (the message says why).
+        When the values do not make a runnable simulation or do not apply to the model (the
+        message says why).
 
     """
-    if values['disturbance_centre_lane'] >= model.n_lanes:
-        raise SimulatorError(f"disturbance_centre_lane {values['disturbance_centre_lane']} is "
-                             f'beyond the {model.n_lanes} lanes of {model.name}')
-    return PlantSimulator(model, simulator_config(values))
+    problem = not_applicable(model, values)
+    if problem:
+        raise SimulatorError(problem)
+    return PlantSimulator(model, simulator_config(model, values))

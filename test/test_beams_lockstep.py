@@ -1,20 +1,21 @@
 """
-beam_plant_sim's lockstep timeout: a lost setpoint of one beam no longer stalls the machine.
+plant_sim's lockstep timeout on a multi-beam model: a lost setpoint of one beam stalls nothing.
 
 Reference: the contract of plant_sim's ``lockstep_timeout`` (docs/interfaces.md: wall s, 0 =
 wait forever, <= 1e9, live; after that long without setpoints the actuators hold and the plant
 advances), applied per beam: the beams whose setpoints came move to them (inside the 0..100 %
-range of moisture_two_beams, so the range clip leaves them unchanged: exact equality), the
-silent beams keep their positions, and ``held_steps`` counts the samples each beam held.
+range and the 20 % move limit of moisture_two_beams, so the limits leave them unchanged: exact
+equality), the silent beams keep their positions, ``held_beams`` counts the samples each beam
+held and ``held_steps`` the samples advanced without every beam.
 """
 
 import json
 import math
 
+from beam_cases import case_model, case_profile  # noqa: I100 - the test folder's helper
 from beam_loop import start_beam_plant  # noqa: I100 - the test folder's helper
 from cd_core import codec
 from cd_core.qos import DATA_QOS
-from cd_plant_sim.beam_node import BeamPlantNode
 from cd_plant_sim.node import PlantSimNode
 import numpy as np
 import pytest
@@ -27,14 +28,19 @@ pytestmark = pytest.mark.ros
 ANSWERING, SILENT = 'devronizer', 'hood_dampers'
 
 
+#: The answering beam's start positions (those start_beam_plant gives the plant).
+START = case_profile(case_model('two_beams'))[1][:91]
+
+
 def answer(k: int) -> np.ndarray:
-    """Return the answering beam's setpoints for sample k: flat, inside 0..100, new each k."""
-    return np.full(91, 10.0 + 5.0 * k)
+    """Return the answering beam's setpoints for sample k: new each k, inside every limit."""
+    # 1 + 2 k % from the start towards mid-range: inside 0..100 and the 20 % move limit.
+    return START + np.where(START < 50.0, 1.0, -1.0) * (1.0 + 2.0 * k)
 
 
 class StatusWatch:
     """
-    The probe's subscription to ``beam_plant_sim/status``: statuses, futures per step, answers.
+    The probe's subscription to ``plant_sim/status``: statuses, futures per step, answers.
 
     With ``publisher``, it answers each sample's status with :func:`answer` of that sample, as
     the answering beam's controller would.
@@ -44,7 +50,7 @@ class StatusWatch:
         self.statuses = []
         self._futures = {}
         self._publisher = publisher
-        harness.probe.create_subscription(String, 'beam_plant_sim/status', self._on_status,
+        harness.probe.create_subscription(String, 'plant_sim/status', self._on_status,
                                           DATA_QOS)
 
     def _on_status(self, msg: String) -> None:
@@ -63,7 +69,7 @@ class StatusWatch:
 
 def wired_plant(harness, tmp_path, timeout_s: float, answering: bool):
     """
-    Start beam_plant_sim with a timeout and a setpoint publisher of one beam only.
+    Start plant_sim with a timeout and a setpoint publisher of one beam only.
 
     Returns (model, u0, plant, publisher, watch); the plant has published sample 0, and the
     publisher and the status subscription were matched before it did (no status is missed).
@@ -74,7 +80,7 @@ def wired_plant(harness, tmp_path, timeout_s: float, answering: bool):
                                                f'actuator_setpoints/{ANSWERING}', DATA_QOS)
     watch = StatusWatch(harness, publisher if answering else None)
     harness.spin_until(lambda: publisher.get_subscription_count() > 0
-                       and plant._status_pub.get_subscription_count() > 0)
+                       and plant._pub_status.get_subscription_count() > 0)
     harness.collect(Float64MultiArray, 'profile/moisture', DATA_QOS)  # the plant starts
     harness.spin_for(watch.step(0))
     return model, u0, plant, publisher, watch
@@ -87,11 +93,12 @@ def test_a_silent_beam_holds_and_the_plant_advances(harness, tmp_path):
                                          DATA_QOS) for b in model.beams}
     status = harness.spin_for(watch.step(3), timeout_s=30.0)
     part = dict(zip((b.name for b in model.beams), model.beam_slices()))
-    assert [s['held_steps'] for s in watch.statuses[:4]] == [
+    assert [s['held_beams'] for s in watch.statuses[:4]] == [
         {ANSWERING: 0, SILENT: k} for k in range(4)]
+    assert [s['held_steps'] for s in watch.statuses[:4]] == [0, 1, 2, 3]
     assert status['waiting_for'] == [ANSWERING, SILENT]  # the held step cleared the rest
-    np.testing.assert_array_equal(plant.plant.positions[part[ANSWERING]], answer(2))
-    np.testing.assert_array_equal(plant.plant.positions[part[SILENT]], u0[part[SILENT]])
+    np.testing.assert_array_equal(plant.sim.actuator_positions[part[ANSWERING]], answer(2))
+    np.testing.assert_array_equal(plant.sim.actuator_positions[part[SILENT]], u0[part[SILENT]])
     harness.spin_until(lambda: all(positions.values()))
     np.testing.assert_array_equal(codec.from_msg(positions[SILENT][-1]), u0[part[SILENT]])
     assert plant.status()['rejected_setpoints'] == 0
@@ -104,21 +111,21 @@ def test_timeout_zero_waits_for_every_beam_and_a_live_timeout_releases_it(harnes
     harness.spin_until(lambda: plant.status()['waiting_for'] == [SILENT])
     step1 = watch.step(1)
     harness.executor.spin_until_future_complete(step1, timeout_sec=2.0)  # must expire
-    assert not step1.done() and plant.plant.samples == 0
+    assert not step1.done() and plant.sim.step_index == 0
     (result,) = plant.set_parameters([Parameter('lockstep_timeout', value=0.3)])
     assert result.successful, result.reason
     status = harness.spin_for(step1)
     part = dict(zip((b.name for b in model.beams), model.beam_slices()))
-    assert status['held_steps'] == {ANSWERING: 0, SILENT: 1}
-    np.testing.assert_array_equal(plant.plant.positions[part[ANSWERING]], answer(0))
-    np.testing.assert_array_equal(plant.plant.positions[part[SILENT]], u0[part[SILENT]])
+    assert status['held_beams'] == {ANSWERING: 0, SILENT: 1} and status['held_steps'] == 1
+    np.testing.assert_array_equal(plant.sim.actuator_positions[part[ANSWERING]], answer(0))
+    np.testing.assert_array_equal(plant.sim.actuator_positions[part[SILENT]], u0[part[SILENT]])
 
 
 def test_a_bad_live_timeout_is_refused_and_changes_nothing(harness):
-    """-1, NaN, Inf and 2e9 s: refused by both plants with the same reason; 1 s is taken."""
-    start = [Parameter('lockstep_timeout', value=2.0)]
-    plants = [harness.add(node_class(context=harness.context, parameter_overrides=start))
-              for node_class in (BeamPlantNode, PlantSimNode)]
+    """-1, NaN, Inf and 2e9 s: refused for both models with the same reason; 1 s is taken."""
+    plants = [harness.add(PlantSimNode(context=harness.context, parameter_overrides=[
+        Parameter('lockstep_timeout', value=2.0), Parameter('model', value=model)]))
+        for model in ('moisture_two_beams', 'paper_machine')]
     for value in (-1.0, math.nan, math.inf, 2e9):
         reasons = []
         for plant in plants:

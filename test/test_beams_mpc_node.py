@@ -59,7 +59,7 @@ def test_mpc_node_disabled_holds_the_beams(harness, tmp_path):
     """Disabled holds the beams at their positions; true again reaches the prediction."""
     model, profile, u0, plant, ctl = _loop(harness, tmp_path, enabled=False)
     harness.spin_until(lambda: ctl.samples >= 5)
-    np.testing.assert_allclose(plant.plant.positions, u0, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(plant.sim.actuator_positions, u0, rtol=0, atol=1e-12)
     assert ctl.status()['held'] and ctl.status()['reason'] == 'disabled'
     result = ctl.set_parameters([Parameter('enabled', value=True)])[0]
     assert result.successful
@@ -69,7 +69,7 @@ def test_mpc_node_disabled_holds_the_beams(harness, tmp_path):
     # setpoints' weak directions, damped by the move weight, converge more slowly).
     predicted = predict(stacked_problem(model), profile, u0, 'mpc')
     sheet = model.on_sheet()
-    after = plant.plant.settled_profile()
+    after = plant.sim.settled_profile()
     assert 2 * np.std(after[sheet]) == pytest.approx(2 * np.std(predicted.profile[sheet]),
                                                      rel=0.02)
 

@@ -1,5 +1,5 @@
 """
-The multi-beam nodes (issue 15, item 2): beam_plant_sim and beam_svd_controller in lockstep.
+The multi-beam nodes: plant_sim on a multi-beam model and beam_svd_controller in lockstep.
 
 Reference values: the steady-state QPs of cd_control.steady_state (checked against independent
 closed loops in test_beams_steady_state.py) and the issue's 2 % agreement.
@@ -15,7 +15,7 @@ from cd_control.steady_state import predict
 from cd_core import codec
 from cd_core.qos import DATA_QOS
 from cd_design.stacked import stacked_problem
-from cd_plant_sim.beam_node import BeamPlantNode
+from cd_plant_sim.node import PlantSimNode
 import numpy as np
 import pytest
 from rclpy.parameter import Parameter
@@ -73,18 +73,18 @@ def test_two_measurements_one_topic_each(harness, tmp_path):
 
 def test_bad_setpoints_are_refused_and_counted(harness):
     """A setpoint of the wrong length or with NaN is counted; the plant does not step."""
-    plant = harness.add(BeamPlantNode(context=harness.context))
+    plant = harness.add(PlantSimNode(context=harness.context, parameter_overrides=[
+        Parameter('model', value='moisture_two_beams')]))
     publisher = harness.probe.create_publisher(Float64MultiArray,
                                                'actuator_setpoints/devronizer', DATA_QOS)
     harness.spin_until(lambda: publisher.get_subscription_count() > 0)
     publisher.publish(codec.to_msg(np.zeros(90), 'actuator'))
     publisher.publish(codec.to_msg(np.full(91, np.nan), 'actuator'))
     harness.spin_until(lambda: plant.status()['rejected_setpoints'] == 2)
-    assert plant.plant.samples == 0
+    assert plant.sim.step_index == 0
 
 
-@pytest.mark.parametrize('name', ['beam_plant_sim', 'beam_svd_controller',
-                                  'beam_mpc_controller'])
+@pytest.mark.parametrize('name', ['beam_svd_controller', 'beam_mpc_controller'])
 def test_installed_executables_answer_help_and_refuse_bad_models(name):
     """Each executable answers --help (exit 0) and refuse a bad model with exit 2, one line."""
     done = subprocess.run([installed(name), '--help'], capture_output=True, text=True,
@@ -111,5 +111,5 @@ def test_positions_sent_again_while_the_answer_is_overdue(harness, tmp_path):
     harness.spin_until(lambda: all(late.values()), timeout_s=30.0)
     for beam, part in zip(model.beams, model.beam_slices()):
         np.testing.assert_array_equal(codec.from_msg(late[beam.name][-1]),
-                                      plant.plant.positions[part])
-    assert len(profiles) == 1 and plant.plant.samples == 0
+                                      plant.sim.actuator_positions[part])
+    assert len(profiles) == 1 and plant.sim.step_index == 0

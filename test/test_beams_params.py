@@ -70,7 +70,7 @@ def test_switches_are_bumpless_and_end_where_predicted(loop):
     assert ctl.status()['constraint_handling'] == 'mode_space'
     _run(harness, ctl, 200)
     predicted = predict(stacked_problem(model), profile, u0, 'svd_constrained')
-    assert _two_sigma(model, plant.plant.settled_profile()) == pytest.approx(
+    assert _two_sigma(model, plant.sim.settled_profile()) == pytest.approx(
         _two_sigma(model, predicted.profile), rel=0.02)
 
 
@@ -84,7 +84,7 @@ def test_disabled_holds_the_beams_and_resumes_bumplessly(loop):
     _run(harness, ctl, 10)
     for setpoints in recorded[before:]:
         np.testing.assert_allclose(setpoints, held_at, rtol=0, atol=1e-9)
-    np.testing.assert_allclose(plant.plant.positions, held_at, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(plant.sim.actuator_positions, held_at, rtol=0, atol=1e-9)
     assert ctl.status()['held'] and ctl.status()['reason'] == 'disabled'
     assert not ctl.status()['enabled']
     assert _set(ctl, enabled=True).successful
@@ -92,7 +92,7 @@ def test_disabled_holds_the_beams_and_resumes_bumplessly(loop):
     _run(harness, ctl, 200)
     np.testing.assert_allclose(recorded[before], held_at, rtol=0, atol=1e-9)
     predicted = predict(stacked_problem(model), profile, u0, 'svd_clipping')
-    assert _two_sigma(model, plant.plant.settled_profile()) == pytest.approx(
+    assert _two_sigma(model, plant.sim.settled_profile()) == pytest.approx(
         _two_sigma(model, predicted.profile), rel=0.02)
 
 
@@ -122,14 +122,15 @@ def test_zones_off_control_switch_bumplessly_and_hold(loop):
     at_switch = recorded[before - 1]  # the last setpoints: where the beams go and hold
     _run(harness, ctl, 200)
     np.testing.assert_allclose(recorded[before], recorded[before - 1], rtol=0, atol=1e-9)
-    np.testing.assert_allclose(plant.plant.positions[off], at_switch[off], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(plant.sim.actuator_positions[off], at_switch[off], rtol=0,
+                               atol=1e-9)
     assert ctl.status()['modes_controlled'] == model.n_zones - len(off)
     assert ctl.status()['zones_off_control'] == off
     held = np.isin(np.arange(model.n_zones), off)
     disturbance = profile - model.interaction_matrix() @ u0
     measured = disturbance + model.interaction_matrix() @ at_switch
     predicted = predict(stacked_problem(model), measured, at_switch, 'svd_clipping', held=held)
-    assert _two_sigma(model, plant.plant.settled_profile()) == pytest.approx(
+    assert _two_sigma(model, plant.sim.settled_profile()) == pytest.approx(
         _two_sigma(model, predicted.profile), rel=0.02)
     assert _set(ctl, actuators_off_control=[]).successful
     _run(harness, ctl, 2)

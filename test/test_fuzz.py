@@ -408,7 +408,7 @@ def test_plant_parameters(plant):
     def consistent(node):
         values = get_values(node, PLANT_PARAMETERS)
         assert node._values == values
-        assert node.sim.config == simulator_config(values)
+        assert node.sim.config == simulator_config(node.model, values)
         node._advance(None)
         assert np.all(np.isfinite(codec.from_msg(node.positions.values[-1], N)))
 

@@ -121,10 +121,11 @@ class Harness:
 
     def connected(self) -> None:
         """Wait until the plant and the probe are matched on every topic used."""
+        plant = self.plant
+        publishers = [*plant._pub_positions.values(), *plant._pub_disturbance.values(),
+                      plant._pub_status]
         self.spin_until(lambda: (self.probe.setpoints.get_subscription_count() > 0
-                                 and self.plant._pub_positions.get_subscription_count() > 0
-                                 and self.plant._pub_disturbance.get_subscription_count() > 0
-                                 and self.plant._pub_status.get_subscription_count() > 0))
+                                 and all(p.get_subscription_count() > 0 for p in publishers)))
 
     def send(self, values) -> None:
         """Publish a setpoint message (an array, or a ready message)."""

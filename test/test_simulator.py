@@ -128,7 +128,7 @@ def io_factor(sign):
 
 def simulated_step(sim, actuator, steps):
     """Return the profile after a unit step of one actuator, k = 0..steps, shape (steps+1, m)."""
-    u = np.zeros(sim.model.n_actuators)
+    u = np.zeros(sim.model.n_zones)
     u[actuator] = 1.0
     out = [sim.profile()]
     for _ in range(steps):
@@ -167,7 +167,7 @@ def test_pade_perturbation_gain_at_one_rad_per_min(paper):
     frequency response times the hold's half-sample lag; the old chained filters were not.
     """
     sim = PlantSimulator(paper, SimulatorConfig(disturbance='none', uncertainty='pade_delay'))
-    (term,) = sim._dynamics.terms
+    (term,) = sim.dynamics[0][1].terms
     omega = np.array([1.0 / 60.0])
     z = np.exp(1j * omega * 20.0)
     bank = term.bank
