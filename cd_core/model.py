@@ -212,7 +212,7 @@ def _gains(cfg: Mapping[str, Any], n_actuators: int) -> np.ndarray:
 
 #: Why a single-beam tool refuses a multi-beam model, and what to run instead.
 MULTI_BEAM_REFUSAL = ('a multi-beam model (it has beams:) is run by plant_sim, svd_controller '
-                      'and mpc_controller (their multi-beam nodes, also as beam_plant_sim, '
+                      'and mpc_controller (their multi-beam nodes, also as '
                       'beam_svd_controller, beam_mpc_controller; the controller designs the '
                       'stacked problem at start-up, no design run) and read by predict')
 
