@@ -284,9 +284,9 @@ def plant():
     """Yield a lockstep plant_sim whose publishers are captured."""
     world = RosHarness()
     node = world.add(PlantSimNode(context=world.context))
-    node.profiles = Capture(node._pub_profile)
-    node.positions = Capture(node._pub_positions)
-    Capture(node._pub_disturbance)
+    node.profiles = Capture(node._pub_profile['profile'])
+    node.positions = Capture(node._pub_positions['actuators'])
+    Capture(node._pub_disturbance['profile'])
     Capture(node._pub_status)
     yield node
     world.close()
@@ -302,13 +302,13 @@ def test_plant_setpoints(plant):
         plant.sim.reset()
         plant.waiting = True
         before, sent = plant.rejected_setpoints, len(plant.positions.values)
-        plant._on_setpoints(msg)
+        plant._on_setpoints('actuators', msg)
         result = outcome_of(plant._rejections, before) or 'applied'
         outcomes[result] += 1
         if result == 'applied':
             applied = codec.from_msg(msg, N)
             assert plant.sim.step_index == 1 and len(plant.positions.values) == sent + 1
-            for _ in range(plant.sim.delay_samples + 1):  # until the move shows
+            for _ in range(max(plant.sim.delays.values()) + 1):  # until the move shows
                 plant._advance(None)
             assert np.all(np.isfinite(codec.from_msg(plant.positions.values[-1], N)))
             if np.max(np.abs(applied)) < 1e100:
