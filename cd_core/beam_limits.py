@@ -13,16 +13,21 @@ onto C (Euclidean or in a metric) is a QP and lives in :mod:`cd_control.constrai
 module only describes C. Nothing here imports rclpy or a QP solver.
 """
 
+from __future__ import annotations
+
 from dataclasses import dataclass
-from typing import Optional, Sequence, Tuple
+from typing import Optional, Sequence, Tuple, TYPE_CHECKING
 
 import numpy as np
-from scipy import sparse
+
+if TYPE_CHECKING:  # scipy.sparse (1 s of imports) only once bend rows are built
+    from scipy import sparse
 
 __all__ = ['ZoneLimits', 'block_differences']
 
 
 def _difference(n: int, order: int) -> sparse.csr_matrix:
+    from scipy import sparse
     if n <= order:
         return sparse.csr_matrix((0, n))
     stencil = [[-1.0, 1.0], [1.0, -2.0, 1.0]][order - 1]
@@ -33,6 +38,7 @@ def _difference(n: int, order: int) -> sparse.csr_matrix:
 
 def block_differences(sizes: Sequence[int], order: int = 2) -> sparse.csr_matrix:
     """Return blockdiag(D_1, ..., D_B): first (order 1) or second differences inside each beam."""
+    from scipy import sparse
     return sparse.block_diag([_difference(int(n), order) for n in sizes], format='csr')
 
 
@@ -110,6 +116,7 @@ class ZoneLimits:
         return rows
 
     def _make_rows(self) -> Tuple[sparse.csr_matrix, np.ndarray, np.ndarray]:
+        from scipy import sparse
         blocks, lows, highs = [], [], []
         start = 0
         for size, bend1, bending in zip(self.sizes, self.max_bend1, self.max_bending):

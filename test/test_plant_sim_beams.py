@@ -1,5 +1,5 @@
 """
-plant_sim on a multi-beam model: realtime mode, /diagnostics, parameters that do not apply.
+plant_sim on a multi-beam model: realtime, --managed, /diagnostics, parameters that do not apply.
 
 Reference: the contract of plant_sim in docs/interfaces.md (one executable for every model;
 ``mode: realtime`` advances on a timer of sample_time / time_scale wall seconds; the
@@ -11,8 +11,10 @@ the start positions default to mid-range, 50 %).
 import json
 
 from cd_core import codec
+from cd_core.lifecycle import LifecycleDriver
 from cd_core.qos import DATA_QOS
 from cd_core.ros_params import ParameterSpecError
+from cd_plant_sim.managed import ManagedPlantSimNode
 from cd_plant_sim.node import PlantSimNode
 from diagnostic_msgs.msg import DiagnosticArray
 import numpy as np
@@ -65,3 +67,16 @@ def test_single_beam_limits_are_refused_for_a_multi_beam_model(harness):
     assert plant.sim is sim and plant.get_parameter('actuator_max_bending').value == np.inf
     (result,) = plant.set_parameters([Parameter('disturbance_file', value='/no/such.npy')])
     assert not result.successful and 'step_profile only' in result.reason
+
+
+def test_managed_multi_beam_plant_simulates_only_once_active(harness):
+    """--managed: no sample before activation; configured and activated, it runs in realtime."""
+    plant = harness.add(ManagedPlantSimNode(context=harness.context, parameter_overrides=[
+        TWO_BEAMS, Parameter('mode', value='realtime'), Parameter('time_scale', value=300.0)]))
+    profiles = harness.collect(Float64MultiArray, 'profile/moisture', DATA_QOS)
+    assert plant.lifecycle == 'unconfigured' and plant.sim.step_index == 0
+    driver = LifecycleDriver(harness.probe, ['plant_sim'], response_timeout_s=5.0)
+    harness.spin_until(lambda: driver.done or driver.failure is not None, timeout_s=30.0)
+    assert driver.failure is None and plant.lifecycle == 'active'
+    harness.spin_until(lambda: plant.sim.step_index >= 2 and len(profiles) >= 2, timeout_s=30.0)
+    assert plant.status()['lifecycle'] == 'active'
