@@ -116,3 +116,13 @@ def test_two_measurements_disturbance_noise_and_scanner():
     scanning = PlantSimulator(model, SimulatorConfig(sample_time_s=T_S, measurement='scanner',
                                                      scanner=ScannerConfig(scan_time_s=T_S)))
     assert [scan['values'].size for scan in scanning.last_scans] == [466, 300]
+
+
+def test_default_run_starts_mid_range_on_the_streak():
+    """No files: the zones start at 50 % and the profile is the streak, not G u0 (parked at 0)."""
+    model = load_beam_model('moisture_two_beams')
+    sim = PlantSimulator(model, SimulatorConfig(sample_time_s=T_S))
+    np.testing.assert_array_equal(sim.start_positions, np.full(105, 50.0))
+    # The streak of seed Fig. 6: amplitude 1, 7.5 bins standard deviation, on bin 466 // 2.
+    streak = np.exp(-0.5 * ((np.arange(466) - 233) / 7.5) ** 2)
+    np.testing.assert_allclose(sim.profile(), streak, rtol=0, atol=1e-15)
