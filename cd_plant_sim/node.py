@@ -110,6 +110,7 @@ class PlantSimNode(Node):
         beams = {b.name: ('' if single else f'/{b.name}') for b in model.beams}
         bins = {m.name: ('' if single else f'/{m.name}') for m in model.measurements}
         self._slices = dict(zip(beams, model.beam_slices()))
+        self._beam_index = {name: index for index, name in enumerate(beams)}
         self._rows = dict(zip(bins, model.measurement_slices()))
         self.held_beams = dict.fromkeys(beams, 0)
 
@@ -257,7 +258,7 @@ class PlantSimNode(Node):
     def _on_setpoints(self, beam: str, msg: Float64MultiArray) -> None:
         """Take a beam's setpoint message: refuse and count a bad one, else use it."""
         topic, part = self._topics[beam], self._slices[beam]
-        index = list(self._slices).index(beam)
+        index = self._beam_index[beam]
         try:
             setpoints = check_bound(codec.finite_or_raise(
                 codec.from_msg(msg, (part.stop - part.start,), what=topic), what=topic),

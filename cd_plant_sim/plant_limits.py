@@ -92,32 +92,22 @@ class PlantLimits:
         edges = np.cumsum((0,) + tuple(int(s) for s in sizes))
         self.beams = tuple(beams)
         self.slices = [slice(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:])]
+        ranges = [(limit.minimum, limit.maximum) if isinstance(limit, ActuatorLimits)
+                  else (limit.lower, limit.upper) for limit in self.beams]
+        #: The per-zone range (lower, upper) of the stacked vector.
+        self.lower, self.upper = (np.concatenate([
+            np.broadcast_to(np.asarray(r[i], dtype=float), (part.stop - part.start,))
+            for r, part in zip(ranges, self.slices)]) for i in (0, 1))
 
     def clip_range(self, u: np.ndarray) -> np.ndarray:
         """Return u clipped to every zone's range."""
-        return np.concatenate([limit.clip_range(u[part])
-                               for limit, part in zip(self.beams, self.slices)])
-
-    def bounds(self) -> Tuple[np.ndarray, np.ndarray]:
-        """Return the per-zone range (lower, upper) of the stacked vector."""
-        lows, highs = [], []
-        for limit, part in zip(self.beams, self.slices):
-            size = part.stop - part.start
-            if isinstance(limit, ActuatorLimits):
-                lows.append(np.full(size, limit.minimum))
-                highs.append(np.full(size, limit.maximum))
-            else:
-                lows.append(limit.lower)
-                highs.append(limit.upper)
-        return np.concatenate(lows), np.concatenate(highs)
+        return np.asarray(np.clip(u, self.lower, self.upper))
 
     def setpoint_bound(self, beam: int) -> float:
         """Return the largest |setpoint| a beam accepts (10 x its span, see input_bounds)."""
-        limit = self.beams[beam]
-        if isinstance(limit, ZoneLimits):
-            limit = ActuatorLimits(minimum=float(np.min(limit.lower)),
-                                   maximum=float(np.max(limit.upper)))
-        return setpoint_bound(limit)
+        part = self.slices[beam]
+        return setpoint_bound(ActuatorLimits(minimum=float(np.min(self.lower[part])),
+                                             maximum=float(np.max(self.upper[part]))))
 
     def apply(self, requested: np.ndarray, previous: np.ndarray,
               held: Optional[np.ndarray] = None) -> np.ndarray:

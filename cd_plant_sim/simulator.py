@@ -198,7 +198,7 @@ class PlantSimulator:
 
     def _start_positions(self, given: Optional[Tuple[float, ...]]) -> np.ndarray:
         """Return u0: the given positions, checked, or mid-range (0 where unbounded)."""
-        low, high = self.limits.bounds()
+        low, high = self.limits.lower, self.limits.upper
         if given is None:
             bounded = np.isfinite(low) & np.isfinite(high)
             middle = 0.5 * (np.where(bounded, low, 0.0) + np.where(bounded, high, 0.0))
