@@ -56,7 +56,7 @@ def as_stacked(model: Any) -> BeamModel:
                 np.full(n, np.inf), np.inf, np.inf)
     meas = Measurement('profile', m, model.units.measurement, 0, m - 1, np.zeros(m), 1.0,
                        model.units.lane_width_mm)
-    pair = Pair(meas.name, beam.name, np.array(model.interaction_matrix()), model.theta_s,
+    pair = Pair(meas.name, beam.name, np.asarray(model.interaction_matrix()), model.theta_s,
                 model.tau_s)
     return BeamModel(model.name, (beam,), (meas,), (pair,))
 
@@ -216,6 +216,9 @@ class PlantSimulator:
     def _group_pairs(self) -> List[Tuple[int, float, np.ndarray]]:
         """Return (dead time D, tau, embedded m x n matrix) per distinct pair dynamics."""
         model = self.model
+        if len(model.pairs) == 1:  # a single-beam machine: its matrix as it is, no copy
+            pair = model.pairs[0]
+            return [(self.delays[(pair.measurement, pair.beam)], float(pair.tau_s), pair.block)]
         cols = dict(zip((b.name for b in model.beams), model.beam_slices()))
         rows = dict(zip((m.name for m in model.measurements), self._rows))
         classes: Dict[Tuple[int, float], np.ndarray] = {}
