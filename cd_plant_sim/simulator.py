@@ -327,11 +327,6 @@ class PlantSimulator:
         """Return the noise-free profile y_k (m,)."""
         return self._output + self.disturbance_profile
 
-    @property
-    def last_scan(self) -> Optional[Dict[str, np.ndarray]]:
-        """Return the first measurement's last scan (the only one of a single-beam machine)."""
-        return None if self.last_scans is None else self.last_scans[0]
-
     def profile(self) -> np.ndarray:
         """Return the measured profile y_k + noise_k (m,); the same until the next step."""
         return self._measured.copy()
