@@ -112,6 +112,8 @@ class PlantLimits:
     def apply(self, requested: np.ndarray, previous: np.ndarray,
               held: Optional[np.ndarray] = None) -> np.ndarray:
         """Return the realized positions: each beam's request inside its limits."""
+        if len(self.beams) == 1 and isinstance(self.beams[0], ActuatorLimits):
+            return self.beams[0].apply(requested, previous, held)
         out = []
         for limit, part in zip(self.beams, self.slices):
             mask = None if held is None else held[part]

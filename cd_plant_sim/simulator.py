@@ -302,8 +302,8 @@ class PlantSimulator:
         return [{'values': stacked[part]} for part in self._rows]
 
     def _dynamics_output(self) -> np.ndarray:
-        out = np.zeros(self.model.n_bins)
-        for _, dynamics in self.dynamics:
+        out = self.dynamics[0][1].output()
+        for _, dynamics in self.dynamics[1:]:
             out += dynamics.output()
         return out
 
@@ -392,7 +392,7 @@ class PlantSimulator:
 
     def _faulted(self, realized: np.ndarray) -> np.ndarray:
         cfg = self.config
-        if self.step_index < cfg.faults_from_step:
+        if self.step_index < cfg.faults_from_step or not (cfg.stuck_zones or cfg.dead_zones):
             return realized
         stuck, dead = list(cfg.stuck_zones), list(cfg.dead_zones)
         realized[stuck] = self.actuator_positions[stuck]
