@@ -68,7 +68,7 @@ def test_mpc_node_disabled_holds_the_beams(harness, tmp_path, capfd):
                                    for a in arrays for s in a.status), timeout_s=30.0)
     entry = [s for a in arrays for s in a.status if s.name == 'mpc_controller: control loop'][-1]
     assert entry.level == bytes([WARN]) and 'disabled' in entry.message
-    np.testing.assert_allclose(plant.plant.positions, u0, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(plant.sim.actuator_positions, u0, rtol=0, atol=1e-12)
     assert ctl.status()['state'].startswith('disabled')
     result = ctl.set_parameters([Parameter('enabled', value=True)])[0]
     assert result.successful
@@ -79,7 +79,7 @@ def test_mpc_node_disabled_holds_the_beams(harness, tmp_path, capfd):
     # setpoints' weak directions, damped by the move weight, converge more slowly).
     predicted = predict(stacked_problem(model), profile, u0, 'mpc')
     sheet = model.on_sheet()
-    after = plant.plant.settled_profile()
+    after = plant.sim.settled_profile()
     assert 2 * np.std(after[sheet]) == pytest.approx(2 * np.std(predicted.profile[sheet]),
                                                      rel=0.02)
 
