@@ -46,10 +46,10 @@ import time
 from typing import Any, Dict, FrozenSet, List, Optional
 
 from cd_core import codec
-from cd_core.beams import load_beam_model
 from cd_core.diagnostics import NodeDiagnostics
 from cd_core.health import plant_health
 from cd_core.input_bounds import check_bound
+from cd_core.model import load_model
 from cd_core.model import ModelError
 from cd_core.qos import DATA_QOS, LATCHED_QOS
 from cd_core.ros_main import run_node
@@ -91,7 +91,7 @@ class PlantSimNode(Node):
         values = declare_specs(self, PARAMETERS)
         if timing_problem(values):
             raise ParameterSpecError(timing_problem(values))
-        self.model = model = load_beam_model(values['model'])
+        self.model = model = load_model(values['model'])
         problem = not_applicable(model, values)
         if problem:
             raise ParameterSpecError(problem)

@@ -14,8 +14,8 @@ that only need the specs or the configuration import them from here.
 import math
 from typing import Any, Dict, Optional
 
-from cd_core.beams import BeamModel
 from cd_core.limits import ActuatorLimits
+from cd_core.model import CdModel
 from cd_core.ros_params import actuator_limit_specs, integer_list, ParamSpec
 from cd_plant_sim.disturbances import load_profile_file
 from cd_plant_sim.lockstep import LOCKSTEP_TIMEOUT, MAX_TIMER_S
@@ -120,7 +120,7 @@ def _limits_given(values: Dict[str, Any]) -> Dict[str, Any]:
             if values[spec.name] != spec.default}
 
 
-def not_applicable(model: BeamModel, values: Dict[str, Any]) -> Optional[str]:
+def not_applicable(model: CdModel, values: Dict[str, Any]) -> Optional[str]:
     """Return why a set of values does not apply to a model, or None."""
     given = _limits_given(values)
     if given and len(model.beams) > 1:
@@ -134,7 +134,7 @@ def not_applicable(model: BeamModel, values: Dict[str, Any]) -> Optional[str]:
     return None
 
 
-def simulator_config(model: BeamModel, values: Dict[str, Any]) -> SimulatorConfig:
+def simulator_config(model: CdModel, values: Dict[str, Any]) -> SimulatorConfig:
     """
     Return the SimulatorConfig that a set of plant_sim parameter values describes.
 
@@ -185,7 +185,7 @@ def simulator_config(model: BeamModel, values: Dict[str, Any]) -> SimulatorConfi
         estimator_window=values['md_cd_window'])
 
 
-def build_simulator(model: BeamModel, values: Dict[str, Any]) -> PlantSimulator:
+def build_simulator(model: CdModel, values: Dict[str, Any]) -> PlantSimulator:
     """
     Return a simulator for a model and parameter values.
 

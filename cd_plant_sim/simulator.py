@@ -24,9 +24,9 @@ from dataclasses import dataclass, field
 import math
 from typing import Any, Deque, Dict, List, Optional, Tuple, Union
 
-from cd_core.beams import Beam, BeamModel, Measurement, Pair
 from cd_core.limits import ActuatorLimits
 from cd_core.mdcd import ExponentialFilter, ZigzagLeastSquares
+from cd_core.model import CdModel
 from cd_core.weights import Weights
 from cd_plant_sim.disturbances import DISTURBANCES, make_disturbance
 from cd_plant_sim.exact_plant import make_plant_dynamics, PlantDynamics, SIMULATOR_UNCERTAINTIES
@@ -37,7 +37,7 @@ import numpy as np
 
 __all__ = ['DISTURBANCES', 'ESTIMATORS', 'MEASUREMENTS', 'PlantSimulator',
            'SIMULATOR_UNCERTAINTIES', 'SimulatorConfig', 'SimulatorError', 'UNCERTAINTIES',
-           'as_stacked', 'dead_time_samples']
+           'dead_time_samples']
 
 MEASUREMENTS = ('full_profile', 'scanner')
 ESTIMATORS = ('exponential', 'zigzag')
@@ -45,20 +45,6 @@ ESTIMATORS = ('exponential', 'zigzag')
 
 class SimulatorError(ValueError):
     """A simulator configuration that cannot run, with the reason."""
-
-
-def as_stacked(model: Any) -> BeamModel:
-    """Return a model as beams x measurements: itself, or a single-beam model as 1 x 1."""
-    if hasattr(model, 'pairs'):
-        return model
-    n, m = model.n_actuators, model.n_lanes
-    beam = Beam('actuators', n, model.units.actuator, np.full(n, -np.inf), np.full(n, np.inf),
-                np.full(n, np.inf), np.inf, np.inf)
-    meas = Measurement('profile', m, model.units.measurement, 0, m - 1, np.zeros(m), 1.0,
-                       model.units.lane_width_mm)
-    pair = Pair(meas.name, beam.name, np.asarray(model.interaction_matrix()), model.theta_s,
-                model.tau_s)
-    return BeamModel(model.name, (beam,), (meas,), (pair,))
 
 
 def dead_time_samples(theta_s: float, sample_time_s: float) -> int:
@@ -148,7 +134,7 @@ class SimulatorConfig:
     estimator_window: int = 4
 
 
-def _plant_limits(model: BeamModel, spec: LimitsSpec) -> PlantLimits:
+def _plant_limits(model: CdModel, spec: LimitsSpec) -> PlantLimits:
     sizes = [b.n_zones for b in model.beams]
     try:
         if spec is None:
@@ -164,7 +150,7 @@ class PlantSimulator:
 
     Parameters
     ----------
-    model : BeamModel
+    model : CdModel
         The nominal process, beams x measurements (a single-beam model is taken as 1 x 1).
     config : SimulatorConfig
         Disturbance, noise, perturbation, limits and start positions.
@@ -177,7 +163,7 @@ class PlantSimulator:
     """
 
     def __init__(self, model: Any, config: SimulatorConfig) -> None:
-        self.model = model = as_stacked(model)
+        self.model = model
         self.config = config
         self.delays = {(p.measurement, p.beam): dead_time_samples(p.theta_s,
                                                                   config.sample_time_s)

@@ -7,8 +7,8 @@ limits of moisture_two_beams (0..100 %, 20 % per sample), and the model's own bl
 """
 
 from beam_cases import one_beam_cfg, shared_beam_cfg  # noqa: I100 - the test folder's helper
-from cd_core.beams import beam_model_from_dict, load_beam_model
 from cd_core.limits import ActuatorLimits
+from cd_core.model import load_model, model_from_dict
 from cd_plant_sim.scanner import ScannerConfig
 from cd_plant_sim.simulator import PlantSimulator, SimulatorConfig, SimulatorError
 import numpy as np
@@ -26,7 +26,7 @@ def test_a_pair_with_dead_time_starts_settled_at_its_positions():
     """One pair (tau 60 s, dead time 60 s): zero for 2 samples, then 1 - exp(-(k - 2) T / tau)."""
     cfg = one_beam_cfg()
     cfg['responses'][0]['dynamics'] = {'theta_s': 60.0, 'tau_s': 60.0}
-    model = beam_model_from_dict(cfg)
+    model = model_from_dict(cfg)
     gain = model.interaction_matrix()
     u0, u1 = np.full(91, 50.0), np.full(91, 60.0)
     sim = PlantSimulator(model, SimulatorConfig(sample_time_s=T_S, disturbance='none',
@@ -49,7 +49,7 @@ def test_each_pair_has_its_own_dead_time_and_time_constant():
     for response in cfg['responses']:
         theta, tau = dynamics[response['beam']]
         response['dynamics'] = {'theta_s': theta, 'tau_s': tau}
-    model = beam_model_from_dict(cfg)
+    model = model_from_dict(cfg)
     sim = PlantSimulator(model, SimulatorConfig(sample_time_s=T_S, disturbance='none'))
     np.testing.assert_array_equal(sim.start_positions, np.full(100, 50.0))  # mid-range
     assert sim.delays == {('moisture', 'steambox'): 0, ('moisture', 'dilution'): 2}
@@ -64,7 +64,7 @@ def test_each_pair_has_its_own_dead_time_and_time_constant():
 
 def test_every_beam_keeps_its_limits_and_its_start_positions():
     """moisture_two_beams: 0..100 %, 20 % per sample, per beam; settled_profile agrees."""
-    model = load_beam_model('moisture_two_beams')
+    model = load_model('moisture_two_beams')
     u0 = np.concatenate([np.full(91, 30.0), np.full(14, 90.0)])
     sim = PlantSimulator(model, SimulatorConfig(sample_time_s=T_S, start_positions=tuple(u0)))
     first = sim.step(np.full(105, 200.0))
@@ -81,7 +81,7 @@ def test_every_beam_keeps_its_limits_and_its_start_positions():
 
 def test_limits_that_do_not_fit_the_model_are_refused():
     """One ActuatorLimits for two beams, start positions outside the range, bends per zone."""
-    model = load_beam_model('moisture_two_beams')
+    model = load_model('moisture_two_beams')
     with pytest.raises(SimulatorError, match='2 beams but 1 sets'):
         PlantSimulator(model, SimulatorConfig(sample_time_s=T_S, limits=ActuatorLimits()))
     with pytest.raises(SimulatorError, match='outside the actuator range at zones'):
@@ -93,16 +93,16 @@ def test_limits_that_do_not_fit_the_model_are_refused():
     cfg['beams'][0]['maximum'] = list(np.linspace(60.0, 100.0, 91))
     cfg['beams'][0]['max_bending'] = 5.0
     with pytest.raises(SimulatorError, match='per-zone ranges or moves together with bend'):
-        PlantSimulator(beam_model_from_dict(cfg), SimulatorConfig(sample_time_s=T_S))
+        PlantSimulator(model_from_dict(cfg), SimulatorConfig(sample_time_s=T_S))
     del cfg['beams'][0]['max_bending']  # per-zone ranges alone: the box, zone by zone
-    sim = PlantSimulator(beam_model_from_dict(cfg), SimulatorConfig(sample_time_s=T_S))
+    sim = PlantSimulator(model_from_dict(cfg), SimulatorConfig(sample_time_s=T_S))
     np.testing.assert_allclose(sim.step(np.full(91, 1e3)), np.linspace(60.0, 100.0, 91),
                                rtol=0, atol=1e-12)
 
 
 def test_two_measurements_disturbance_noise_and_scanner():
     """A stacked step profile splits per measurement; noise stays on the sheet; two scans."""
-    model = beam_model_from_dict(shared_beam_cfg())
+    model = model_from_dict(shared_beam_cfg())
     stacked = np.arange(model.n_bins, dtype=float)
     sim = PlantSimulator(model, SimulatorConfig(
         sample_time_s=T_S, disturbance='step_profile', disturbance_params={'values': stacked},
@@ -120,7 +120,7 @@ def test_two_measurements_disturbance_noise_and_scanner():
 
 def test_default_run_starts_mid_range_on_the_streak():
     """No files: the zones start at 50 % and the profile is the streak, not G u0 (parked at 0)."""
-    model = load_beam_model('moisture_two_beams')
+    model = load_model('moisture_two_beams')
     sim = PlantSimulator(model, SimulatorConfig(sample_time_s=T_S))
     np.testing.assert_array_equal(sim.start_positions, np.full(105, 50.0))
     # The streak of seed Fig. 6: amplitude 1, 7.5 bins standard deviation, on bin 466 // 2.
