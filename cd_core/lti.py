@@ -13,6 +13,7 @@ the points; :meth:`Lti.response` evaluates a system at j omega (continuous) or e
 """
 
 from dataclasses import dataclass
+from functools import lru_cache
 import math
 from typing import Iterator, Optional, Tuple
 
@@ -45,10 +46,28 @@ def ss_response(a: ArrayLike, b: ArrayLike, c: ArrayLike, d: ArrayLike,
     n = a2.shape[0] if a2.size else 0
     if n == 0:
         return np.broadcast_to(d2.astype(complex), (points.size,) + d2.shape).copy()
-    rhs = np.broadcast_to(b2.astype(complex), (points.size,) + b2.shape)
-    solved = np.linalg.solve(points[:, None, None] * np.eye(n) - a2, rhs)
-    out: NDArray[np.complex128] = c2 @ solved + d2
+    # A = Q T Q^H (complex Schur, backward stable): (x I - T) is triangular at every point, so
+    # one back substitution, vectorized over the points, replaces a solve per point.
+    t, q = _schur(a2.tobytes(), n)
+    rhs = q.conj().T @ b2
+    y = np.empty((points.size, n, b2.shape[1]), dtype=complex)
+    for i in range(n - 1, -1, -1):
+        acc = rhs[i] + t[i, i + 1:] @ y[:, i + 1:, :] if i < n - 1 else np.broadcast_to(
+            rhs[i], (points.size, b2.shape[1]))
+        y[:, i, :] = acc / (points - t[i, i])[:, None]
+    out: NDArray[np.complex128] = (c2 @ q) @ y + d2
     return out
+
+
+@lru_cache(maxsize=256)
+def _schur(a_bytes: bytes, n: int) -> Tuple[NDArray[np.complex128], NDArray[np.complex128]]:
+    """Return the complex Schur form (T, Q) of A (given by its bytes: searches reuse it)."""
+    a = np.frombuffer(a_bytes, dtype=float).reshape(n, n)
+    if not np.any(np.tril(a, -1)):  # already triangular (e.g. diagonal controllers)
+        return a.astype(complex), np.eye(n, dtype=complex)
+    from scipy.linalg import schur
+    t, q = schur(a, output='complex')
+    return t, q
 
 
 @dataclass(frozen=True, eq=False)

@@ -23,14 +23,16 @@ Frequencies in rad/s, times in seconds.
 """
 
 from dataclasses import dataclass
-from typing import Callable, Optional
+from typing import Callable, List, Optional, Tuple
 
+from cd_design.mu import curve_start, grid_maximum, mu_upper_bound
 import numpy as np
 
-__all__ = ['Peak', 'plant_frequency_grid', 'refined_peak', 'seed_scaled_grid']
+__all__ = ['Peak', 'mu_peaks', 'plant_frequency_grid', 'refine_mu_peaks', 'refined_peak',
+           'refined_peaks', 'seed_scaled_grid']
 
-#: Stages and points per stage of the peak refinement (:func:`refined_peak`).
-_ZOOM_STAGES, _ZOOM_POINTS = 6, 17
+#: Points of the first stage of the peak refinement (:func:`refined_peaks`).
+_ZOOM_POINTS = 17
 
 
 def plant_frequency_grid(theta_s: float, tau_s: float, sample_time_s: Optional[float] = None,
@@ -126,23 +128,119 @@ def refined_peak(values: np.ndarray, omega_rad_s: np.ndarray,
     """
     Return the peak of ``values`` over ``omega_rad_s``, refined between its grid neighbours.
 
-    ``at_omega`` evaluates the curve at an array of frequencies (rad/s), vectorized. The
-    refinement zooms in on log omega: 17 points across the two grid intervals around the grid
-    maximum, then 17 across the two intervals around the best of those, six times (each stage
-    shrinks the bracket 8-fold: to 4e-6 of a grid interval, so the peak value is exact to the
-    curve's curvature times that squared). The result is never below the grid maximum.
+    ``at_omega`` evaluates the curve at an array of frequencies (rad/s), vectorized. One curve
+    of :func:`refined_peaks`.
     """
-    values = np.asarray(values, dtype=float)
+    return refined_peaks(np.asarray(values, dtype=float)[None], omega_rad_s,
+                         lambda w: np.asarray(at_omega(w[0]), dtype=float)[None])[0]
+
+
+def _vertex(t: np.ndarray, f: np.ndarray, step: np.ndarray) -> np.ndarray:
+    """Return the vertex of the parabola through (t, f) (K, 3) spaced by ``step``, clamped."""
+    curvature = f[:, 0] - 2.0 * f[:, 1] + f[:, 2]
+    concave = np.isfinite(curvature) & (curvature < 0)
+    offset = np.divide(0.5 * (f[:, 0] - f[:, 2]), curvature, out=np.zeros_like(curvature),
+                       where=concave)
+    return np.asarray(t[:, 1] + step * np.clip(offset, -1.0, 1.0))
+
+
+def refined_peaks(values: np.ndarray, omega_rad_s: np.ndarray,
+                  at_omega: Callable[[np.ndarray], np.ndarray]) -> List[Peak]:
+    """
+    Return the peaks of K curves ``values`` (K, N) over ``omega_rad_s`` (N,), refined at once.
+
+    ``at_omega`` maps frequencies (K, P) (rad/s, row k for curve k) to the curves' values there,
+    (K, P). The refinement works on log omega, every curve in the same call: 17 points across
+    the two grid intervals around the grid maximum (spacing h = 1/8 interval); then the vertex
+    of the parabola through the best of them and its neighbours, with two points h/8 either
+    side; then the vertex of those three. Each parabola step squares the distance to a smooth
+    maximum (to about 1e-7 h here), so the value is exact to round-off; at a non-smooth peak the
+    vertex steps are clamped to their brackets and the best point evaluated counts. A peak is
+    the largest value evaluated, never below its grid maximum; entries of ``values`` known to be
+    below their curve's maximum may be -inf.
+    """
+    values = np.atleast_2d(np.asarray(values, dtype=float))
     omega = np.asarray(omega_rad_s, dtype=float)
-    i = int(np.argmax(values))
-    at_end = i in (0, omega.size - 1)
-    lo, hi = np.log(omega[max(i - 1, 0)]), np.log(omega[min(i + 1, omega.size - 1)])
-    best_value, best_omega = float(values[i]), float(omega[i])
-    for _ in range(_ZOOM_STAGES if hi > lo else 0):
-        trial = np.linspace(lo, hi, _ZOOM_POINTS)
+    rows = np.arange(values.shape[0])
+    i = np.argmax(values, axis=1)
+    at_end = (i == 0) | (i == omega.size - 1)
+    best_value, best_omega = values[rows, i], omega[i]
+    if omega.size > 1:
+        lo = np.log(omega[np.maximum(i - 1, 0)])
+        hi = np.log(omega[np.minimum(i + 1, omega.size - 1)])
+        trial = np.linspace(lo, hi, _ZOOM_POINTS, axis=1)
+        step = (hi - lo) / (_ZOOM_POINTS - 1)
         found = np.asarray(at_omega(np.exp(trial)), dtype=float)
-        j = int(np.argmax(found))
-        if found[j] > best_value:
-            best_value, best_omega = float(found[j]), float(np.exp(trial[j]))
-        lo, hi = trial[max(j - 1, 0)], trial[min(j + 1, _ZOOM_POINTS - 1)]
-    return Peak(best_value, best_omega, bool(at_end))
+        j = np.argmax(found, axis=1)
+        stages = [(trial, found)]
+        centre = np.clip(j, 1, _ZOOM_POINTS - 2)
+        around = centre[:, None] + np.arange(-1, 2)[None, :]
+        t = _vertex(trial[rows[:, None], around], found[rows[:, None], around], step)
+        step = step / 8.0
+        # Kept inside the bracket: at a grid end nothing outside the grid is evaluated.
+        trial = np.clip(t[:, None] + step[:, None] * np.arange(-1.0, 2.0)[None, :],
+                        lo[:, None], hi[:, None])
+        found = np.asarray(at_omega(np.exp(trial)), dtype=float)
+        stages.append((trial, found))
+        trial = np.clip(_vertex(trial, found, step), lo, hi)[:, None]
+        stages.append((trial, np.asarray(at_omega(np.exp(trial)), dtype=float)))
+        for trial, found in stages:
+            j = np.argmax(found, axis=1)
+            better = found[rows, j] > best_value
+            best_value = np.where(better, found[rows, j], best_value)
+            best_omega = np.where(better, np.exp(trial[rows, j]), best_omega)
+    return [Peak(float(v), float(w), bool(e)) for v, w, e in zip(best_value, best_omega, at_end)]
+
+
+def mu_peaks(closed_loops: Callable[[np.ndarray], np.ndarray], omega_rad_s: np.ndarray,
+             n_loops: int, log_d0: Optional[np.ndarray] = None
+             ) -> Tuple[List[Peak], np.ndarray]:
+    """
+    Return the refined robust-performance mu peaks of ``n_loops`` loops and their grid log D.
+
+    Parameters
+    ----------
+    closed_loops : callable
+        Maps frequencies (K, P) rad/s (row k for loop k) to M (K, P, 3, 3).
+    omega_rad_s : array_like
+        The grid (N,), rad/s.
+    n_loops : int
+        K.
+    log_d0 : array_like, optional
+        Warm start log(d1, d2) on the grid, (K, N, 2) (a neighbouring lambda's); default
+        :func:`cd_design.mu.curve_start`.
+
+    Returns
+    -------
+    peaks : list of Peak
+        Each loop's peak: the grid maximum of :func:`cd_design.mu.grid_maximum` (mu iterated
+        only where it can be the maximum), refined by :func:`refined_peaks` with the D-scales
+        started from the grid's, interpolated in log omega.
+    log_d : numpy.ndarray
+        log(d1, d2) on the grid (K, N, 2): optimal where mu was iterated, the start elsewhere.
+
+    """
+    omega = np.asarray(omega_rad_s, dtype=float)
+    m = closed_loops(np.broadcast_to(omega, (int(n_loops), omega.size)))
+    values, log_d = grid_maximum(m, curve_start(m) if log_d0 is None else log_d0)
+    return refine_mu_peaks(closed_loops, omega, values, log_d), log_d
+
+
+def refine_mu_peaks(closed_loops: Callable[[np.ndarray], np.ndarray], omega_rad_s: np.ndarray,
+                    values: np.ndarray, log_d: np.ndarray) -> List[Peak]:
+    """
+    Return the refined mu peaks of K curves ``values`` (K, N) on ``omega_rad_s``.
+
+    :func:`refined_peaks` with mu from :func:`cd_design.mu.mu_upper_bound`, its D-scales
+    started from the grid's ``log_d`` (K, N, 2), interpolated in log omega.
+    """
+    omega = np.asarray(omega_rad_s, dtype=float)
+    log_w = np.log(omega)
+
+    def at(w: np.ndarray) -> np.ndarray:
+        lw = np.log(w)
+        start = np.stack([np.stack([np.interp(lw[k], log_w, log_d[k, :, c]) for c in (0, 1)],
+                                   axis=-1) for k in range(lw.shape[0])])
+        return mu_upper_bound(closed_loops(w), start).mu
+
+    return refined_peaks(values, omega, at)

@@ -39,9 +39,9 @@ from cd_design.sigma3 import char_coefficients, invariants, largest_root
 import numpy as np
 from numpy.typing import ArrayLike
 
-__all__ = ['MuCurve', 'MuUpperBound', 'closed_loop_from_responses', 'default_frequency_grid',
-           'fopdt_response', 'mode_closed_loop', 'mu_curve', 'mu_upper_bound',
-           'robust_stability_mu', 'rs_mu_curve']
+__all__ = ['MuCurve', 'MuUpperBound', 'closed_loop_from_responses', 'curve_start',
+           'default_frequency_grid', 'fopdt_response', 'grid_maximum', 'mode_closed_loop',
+           'mu_curve', 'mu_upper_bound', 'robust_stability_mu', 'rs_mu_curve']
 
 _X_MAX = 23.0  # bound on |log d|: d in [1e-10, 1e10]
 #: A line search that finds no decrease is round-off (converged) when the Newton decrement
@@ -274,6 +274,92 @@ def _upper_bound_3x3(m: np.ndarray, log_d0: Optional[np.ndarray]
     return x, refined, failed
 
 
+def _rank_one_start(m: np.ndarray) -> np.ndarray:
+    """
+    Return log(d1, d2) optimal for the rank-one part u1 s1 v1^H of M (N, 3, 3).
+
+    sigma_max(D u v^H D^-1) = ||D u|| ||D^-1 v|| is least at d_j^2 = |v_j| / |u_j|.
+    """
+    u, _, vh = np.linalg.svd(m)
+    with np.errstate(divide='ignore'):
+        half = 0.5 * (np.log(np.abs(vh[:, 0, :])) - np.log(np.abs(u[:, :, 0])))
+    x = np.nan_to_num(half[:, :2] - half[:, 2:], nan=0.0, posinf=_X_MAX, neginf=-_X_MAX)
+    return np.asarray(np.clip(x, -_X_MAX, _X_MAX))
+
+
+def curve_start(m: np.ndarray, stride: int = 8) -> np.ndarray:
+    """
+    Return a warm start log(d1, d2) (..., N, 2) for matrices M (..., N, 3, 3) along a curve.
+
+    The optimal D-scales vary smoothly along a frequency curve: every ``stride``-th matrix (and
+    the last) is solved from the scaling of its rank-one part, the others start from the linear
+    interpolation between them. Only a starting point: it changes the iterations, not the bound.
+    """
+    m = np.asarray(m, dtype=complex)
+    n = m.shape[-3]
+    lead = m.shape[:-3]
+    flat = m.reshape((-1, n, 3, 3))
+    knots = np.unique(np.r_[np.arange(0, n, max(int(stride), 1)), n - 1])
+    sub = flat[:, knots].reshape(-1, 3, 3)
+    scale = np.abs(sub).max(axis=(1, 2))
+    sub = sub / np.where(scale > 0, scale, 1.0)[:, None, None]
+    x_knots = _upper_bound_3x3(sub, _rank_one_start(sub))[0].reshape(
+        flat.shape[0], knots.size, 2)
+    index = np.arange(n)
+    x = np.stack([np.stack([np.interp(index, knots, row[:, k]) for k in range(2)], axis=-1)
+                  for row in x_knots])
+    return np.asarray(x.reshape(lead + (n, 2)))
+
+
+def grid_maximum(m: np.ndarray, log_d0: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+    """
+    Return mu_upper_bound(m, log_d0).mu where it can be a curve's largest (-inf elsewhere).
+
+    Any D gives an upper bound sigma_max(D M D^-1) >= mu (eq. 10), so the bound at the warm
+    start D0 (from the invariants, one cubic per matrix) caps every matrix: those whose cap is
+    below the largest mu computed on their curve cannot hold its maximum and are not iterated.
+    The others (the top caps first, then every cap still reaching the maximum found) get the
+    D-iteration of :func:`mu_upper_bound`, so each curve's maximum and its index are exactly
+    those of the full curve.
+
+    Parameters
+    ----------
+    m : array_like
+        Curves of matrices (..., N, 3, 3) with three complex scalar blocks.
+    log_d0 : array_like
+        Warm start log(d1, d2), shape (..., N, 2) (:func:`curve_start`, or a neighbouring
+        lambda's).
+
+    Returns
+    -------
+    values : numpy.ndarray
+        mu where computed, -inf where it is certified below its curve's maximum, (..., N).
+    log_d : numpy.ndarray
+        The optimal log D where computed, ``log_d0`` elsewhere, shape (..., N, 2).
+
+    """
+    m = np.asarray(m, dtype=complex)
+    lead = m.shape[:-2]
+    curves = m.reshape((-1, lead[-1] if lead else 1, 3, 3))
+    flat = curves.reshape(-1, 3, 3)
+    x = np.clip(np.array(log_d0, dtype=float).reshape(-1, 2), -_X_MAX, _X_MAX)
+    scale = np.abs(flat).max(axis=(1, 2))
+    norm = flat / np.where(scale > 0, scale, 1.0)[:, None, None]
+    a1, a2, c3 = invariants(norm)
+    with np.errstate(over='ignore', invalid='ignore'):
+        cap = np.sqrt(np.maximum(_lambda_max(x, a1, a2, c3), 0.0)) * scale
+    cap = np.where(np.isfinite(cap), cap, np.inf).reshape(curves.shape[:2])
+    values = np.full(cap.shape, -np.inf)
+    todo = cap >= (1.0 - 1e-3) * cap.max(axis=1, keepdims=True)
+    while np.any(todo):
+        idx = np.flatnonzero(todo)
+        x[idx] = _upper_bound_3x3(norm[idx], x[idx])[0]
+        values.flat[idx] = _sigma_max(flat[idx], x[idx])
+        # The cubic's round-off is far below this margin, so no maximum is pruned.
+        todo = ~np.isfinite(values) & (cap >= (1.0 - 1e-9) * values.max(axis=1, keepdims=True))
+    return values.reshape(lead), x.reshape(lead + (2,))
+
+
 def mu_upper_bound(m: np.ndarray, log_d0: Optional[np.ndarray] = None) -> MuUpperBound:
     """
     Return min over D of sigma_max(D M D^-1) for 1, 2 or 3 complex scalar blocks, eq. (10).
@@ -363,6 +449,8 @@ class MuCurve:
 def mu_curve(omega_rad_s: np.ndarray, m: np.ndarray,
              log_d0: Optional[np.ndarray] = None) -> MuCurve:
     """Return the robust-performance mu curve of M (N, 3, 3) over ``omega_rad_s``."""
+    if log_d0 is None and np.shape(m)[-1] == 3:
+        log_d0 = curve_start(m)
     bound = mu_upper_bound(m, log_d0)
     i = int(np.argmax(bound.mu))
     return MuCurve(np.asarray(omega_rad_s, float), bound.mu, bound.d_scales,

@@ -43,7 +43,7 @@ Times in seconds, frequencies in rad/s.
 
 from dataclasses import dataclass
 from functools import lru_cache
-from typing import Optional, Tuple
+from typing import Optional, Sequence, Tuple
 
 from cd_core.lti import Lti
 from cd_core.weights import Weights
@@ -51,8 +51,8 @@ import numpy as np
 from numpy.typing import ArrayLike
 from scipy.linalg import expm
 
-__all__ = ['SampledPlant', 'closed_loop_poles', 'sampled_closed_loop', 'siso_response',
-           'spectral_radius', 'zoh']
+__all__ = ['SampledPlant', 'closed_loop_matrix', 'closed_loop_poles', 'sampled_closed_loop',
+           'sampled_closed_loops', 'siso_response', 'spectral_radii', 'spectral_radius', 'zoh']
 
 #: Largest N = theta / T handled (a state per sample of dead time).
 MAX_DELAY_SAMPLES = 10_000
@@ -175,10 +175,22 @@ def sampled_closed_loop(plant: SampledPlant, controller: Lti, weights: Weights,
     ``controller`` is the sigma = 1 mode controller k(z) as the node runs it: a discrete
     :class:`cd_core.lti.Lti` at the plant's sample time (a continuous one is refused).
     """
-    controller.require_discrete(plant.sample_time_s, 'the mode controller')
     omega = np.asarray(omega_rad_s, dtype=float)
+    return sampled_closed_loops(plant, [controller], weights, omega.ravel()[None])[0]
+
+
+def sampled_closed_loops(plant: SampledPlant, controllers: Sequence[Lti], weights: Weights,
+                         omega_rad_s: np.ndarray) -> np.ndarray:
+    """
+    Return M of K controllers at once: frequencies (K, P) rad/s (row k for controller k).
+
+    Returns shape (K, P, 3, 3); every controller as in :func:`sampled_closed_loop`.
+    """
+    for controller in controllers:
+        controller.require_discrete(plant.sample_time_s, 'the mode controller')
+    omega = np.asarray(omega_rad_s, dtype=float).reshape(len(controllers), -1)
     p, q_i, q_o, q_io = plant.weighted_responses(weights, omega)
-    k = siso_response(controller, omega)
+    k = np.stack([siso_response(c, w) for c, w in zip(controllers, omega)])
     w_p = weights.w_p(1j * omega)
     sens = 1.0 / (1.0 + p * k)
     ks = k * sens
@@ -187,9 +199,9 @@ def sampled_closed_loop(plant: SampledPlant, controller: Lti, weights: Weights,
     return np.stack([np.stack(row, axis=-1) for row in rows], axis=-2)
 
 
-def closed_loop_poles(plant: SampledPlant, controller: Lti) -> np.ndarray:
+def closed_loop_matrix(plant: SampledPlant, controller: Lti) -> np.ndarray:
     """
-    Return the eigenvalues of the sampled closed loop (lag, N delay states, controller states).
+    Return the state matrix of the sampled closed loop (lag, N delay states, controller states).
 
     The loop is u = k (r - y), y[k] = C_p x_p[k], x_p driven by u delayed N samples.
     """
@@ -216,9 +228,37 @@ def closed_loop_poles(plant: SampledPlant, controller: Lti) -> np.ndarray:
         a[d0 + 1:k0, d0:k0 - 1] = np.eye(n_delay - 1)
     a[k0:, k0:] = controller.a
     a[k0:, :lag.order] -= np.outer(k_b, lag_c)
-    return np.linalg.eigvals(a)
+    return a
+
+
+def closed_loop_poles(plant: SampledPlant, controller: Lti) -> np.ndarray:
+    """Return the eigenvalues of the sampled closed loop (:func:`closed_loop_matrix`)."""
+    return np.linalg.eigvals(closed_loop_matrix(plant, controller))
 
 
 def spectral_radius(plant: SampledPlant, controller: Lti) -> float:
     """Return max |pole| of the sampled closed loop: < 1 is nominal stability."""
     return float(np.max(np.abs(closed_loop_poles(plant, controller))))
+
+
+def spectral_radii(plant: SampledPlant, controllers: Sequence[Lti]) -> np.ndarray:
+    """
+    Return max |pole| of the sampled closed loops of many controllers, shape (K,).
+
+    Controllers with the same realization share one eigenvalue problem; those of one order are
+    solved in one batched call.
+    """
+    out = np.empty(len(controllers))
+    unique: dict = {}
+    for i, controller in enumerate(controllers):
+        key = b''.join(np.ascontiguousarray(m).tobytes() for m in controller)
+        unique.setdefault((controller.order, key), []).append(i)
+    by_order: dict = {}
+    for (order, _), rows in unique.items():
+        by_order.setdefault(order, []).append(rows)
+    for groups in by_order.values():
+        mats = np.stack([closed_loop_matrix(plant, controllers[rows[0]]) for rows in groups])
+        radii = np.max(np.abs(np.linalg.eigvals(mats)), axis=-1)
+        for rows, radius in zip(groups, radii):
+            out[rows] = radius
+    return out

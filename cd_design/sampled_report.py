@@ -17,7 +17,7 @@ from typing import Any, Dict, Mapping, Optional
 from cd_core.lti import Lti
 from cd_core.lti_bank import SisoBank
 from cd_core.weights import Weights
-from cd_design.sampled import SampledPlant, spectral_radius
+from cd_design.sampled import SampledPlant, spectral_radii
 from cd_design.sampled_tuning import analyse_sampled_loop
 import numpy as np
 
@@ -93,8 +93,8 @@ def mode_loop_report(bank: SisoBank, sigma: np.ndarray, controlled: np.ndarray, 
     """
     plant = SampledPlant(theta_s, tau_s, bank.sample_time_s)
     rows = np.flatnonzero(controlled)
-    radius = max(spectral_radius(plant, unit_controller(bank, int(i), float(sigma[i])))
-                 for i in rows)
+    radius = float(np.max(spectral_radii(
+        plant, [unit_controller(bank, int(i), float(sigma[i])) for i in rows])))
     if not with_mu:
         return SampledReport(spectral_radius=float(radius), note=note)
     first = int(rows[0])

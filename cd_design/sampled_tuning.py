@@ -19,15 +19,16 @@ Times in seconds, frequencies in rad/s.
 """
 
 from dataclasses import dataclass
-from typing import Dict, Optional, Tuple
+from functools import lru_cache
+from typing import Optional, Sequence, Tuple
 
 from cd_core.lti import Lti
 from cd_core.weights import Weights
-from cd_design.frequency_grid import Peak, plant_frequency_grid, refined_peak
-from cd_design.mu import mu_upper_bound, robust_stability_mu
-from cd_design.sampled import sampled_closed_loop, SampledPlant, spectral_radius
+from cd_design.frequency_grid import Peak, plant_frequency_grid, refine_mu_peaks
+from cd_design.mu import curve_start, mu_upper_bound, robust_stability_mu
+from cd_design.sampled import sampled_closed_loops, SampledPlant, spectral_radius
 from cd_design.siso import discretize_imc, imc_parameters
-from cd_design.tuning import first_negative
+from cd_design.tuning import ClosedLoops, first_negative, PeakSearch, rs_peaks
 import numpy as np
 
 __all__ = ['Peak', 'SampledAnalysis', 'analyse_sampled_loop', 'imc_discrete_controller',
@@ -83,6 +84,17 @@ def _grid(plant: SampledPlant, omega_rad_s: Optional[np.ndarray]) -> np.ndarray:
     return np.asarray(omega_rad_s, dtype=float)
 
 
+def sampled_loops(plant: SampledPlant, controllers: Sequence[Lti],
+                  weights: Weights) -> ClosedLoops:
+    """Return the sampled closed loops of K controllers as a function of frequencies (K, P)."""
+    controllers = list(controllers)
+
+    def loops(omega_rad_s: np.ndarray) -> np.ndarray:
+        return sampled_closed_loops(plant, controllers, weights, omega_rad_s)
+
+    return loops
+
+
 def analyse_sampled_loop(plant: SampledPlant, controller: Lti, weights: Weights,
                          omega_rad_s: Optional[np.ndarray] = None,
                          refine: bool = True,
@@ -108,40 +120,58 @@ def analyse_sampled_loop(plant: SampledPlant, controller: Lti, weights: Weights,
     """
     omega = _grid(plant, omega_rad_s)
     radius = spectral_radius(plant, controller)
-    m = sampled_closed_loop(plant, controller, weights, omega)
-    bound = mu_upper_bound(m, log_d0)
-    mu_rs = robust_stability_mu(m)
+    loops = sampled_loops(plant, [controller], weights)
+    m = loops(omega[None])
+    bound = mu_upper_bound(m[0], curve_start(m)[0] if log_d0 is None else log_d0)
+    mu_rs = robust_stability_mu(m[0])
     if radius >= 1.0:
         inf = Peak(float('inf'), float('nan'), False)
         return SampledAnalysis(radius, omega, bound.mu, mu_rs, bound.d_scales, inf, inf)
-
-    def rp_at(w: np.ndarray) -> np.ndarray:
-        return mu_upper_bound(sampled_closed_loop(plant, controller, weights, w)).mu
-
-    def rs_at(w: np.ndarray) -> np.ndarray:
-        return robust_stability_mu(sampled_closed_loop(plant, controller, weights, w))
-
     if not refine:
         i, j = int(np.argmax(bound.mu)), int(np.argmax(mu_rs))
         ends = (0, omega.size - 1)
         return SampledAnalysis(radius, omega, bound.mu, mu_rs, bound.d_scales,
                                Peak(float(bound.mu[i]), float(omega[i]), i in ends),
                                Peak(float(mu_rs[j]), float(omega[j]), j in ends))
-    return SampledAnalysis(radius, omega, bound.mu, mu_rs, bound.d_scales,
-                           refined_peak(bound.mu, omega, rp_at), refined_peak(mu_rs, omega, rs_at))
+    rp = refine_mu_peaks(loops, omega, bound.mu[None], np.log(bound.d_scales[None, :, :2]))[0]
+    return SampledAnalysis(radius, omega, bound.mu, mu_rs, bound.d_scales, rp,
+                           rs_peaks(loops, omega, 1)[0])
+
+
+def _controllers(lambdas_s: Sequence[float], plant: SampledPlant, form: str) -> Sequence[Lti]:
+    return [imc_discrete_controller(form, float(lam), plant.theta_s, plant.tau_s,
+                                    plant.sample_time_s) for lam in lambdas_s]
+
+
+def _rs_excess(lambdas_s: np.ndarray, plant: SampledPlant, weights: Weights, form: str,
+               omega_rad_s: Optional[np.ndarray]) -> np.ndarray:
+    """Return the sampled robust-stability peaks minus 1 of many lambdas, inf if unstable."""
+    lambdas = np.atleast_1d(np.asarray(lambdas_s, dtype=float))
+    out = np.full(lambdas.shape, np.inf)
+    stable = []
+    with np.errstate(over='ignore', divide='ignore', invalid='ignore'):
+        for i, lam in enumerate(lambdas):
+            if not (np.isfinite(lam) and lam > 0):
+                continue
+            controller = _controllers([lam], plant, form)[0]
+            # e.g. lambda 5e-324: gain inf, no loop to analyse
+            if all(np.all(np.isfinite(m)) for m in controller) and \
+                    spectral_radius(plant, controller) < 1.0:
+                stable.append((i, controller))
+    if stable:
+        omega = _grid(plant, omega_rad_s)
+        loops = sampled_loops(plant, [c for _, c in stable], weights)
+        peaks = rs_peaks(loops, omega, len(stable))
+        out[[i for i, _ in stable]] = [p.value - 1.0 for p in peaks]
+    return out
 
 
 def sampled_rs_peak(lambda_s: float, theta_s: float, tau_s: float, sample_time_s: float,
                     weights: Weights, form: str = 'pi',
                     omega_rad_s: Optional[np.ndarray] = None) -> float:
     """Return the sampled robust-stability mu peak at ``lambda_s`` (inf if nominally unstable)."""
-    if not (np.isfinite(lambda_s) and lambda_s > 0):
-        return float('inf')
     plant = SampledPlant(theta_s, tau_s, sample_time_s)
-    controller = imc_discrete_controller(form, lambda_s, theta_s, tau_s, sample_time_s)
-    if not all(np.all(np.isfinite(m)) for m in controller):  # e.g. lambda 5e-324: gain inf
-        return float('inf')
-    return robust_stability_peak(plant, controller, weights, omega_rad_s).value
+    return float(_rs_excess(np.array([lambda_s]), plant, weights, form, omega_rad_s)[0]) + 1.0
 
 
 def robust_stability_peak(plant: SampledPlant, controller: Lti, weights: Weights,
@@ -150,11 +180,7 @@ def robust_stability_peak(plant: SampledPlant, controller: Lti, weights: Weights
     omega = _grid(plant, omega_rad_s)
     if spectral_radius(plant, controller) >= 1.0:
         return Peak(float('inf'), float('nan'), False)
-
-    def rs_at(w: np.ndarray) -> np.ndarray:
-        return robust_stability_mu(sampled_closed_loop(plant, controller, weights, w))
-
-    return refined_peak(rs_at(omega), omega, rs_at)
+    return rs_peaks(sampled_loops(plant, [controller], weights), omega, 1)[0]
 
 
 def _radius(lambda_s: float, plant: SampledPlant, form: str) -> float:
@@ -163,6 +189,7 @@ def _radius(lambda_s: float, plant: SampledPlant, form: str) -> float:
     return spectral_radius(plant, controller)
 
 
+@lru_cache(maxsize=64)
 def sampled_nominal_lambda_limit(theta_s: float, tau_s: float, sample_time_s: float,
                                  form: str = 'pi', n_coarse: int = 48) -> float:
     """
@@ -171,12 +198,16 @@ def sampled_nominal_lambda_limit(theta_s: float, tau_s: float, sample_time_s: fl
     A log grid from 1e-3 (theta + tau + T) to 100 (theta + tau + T) finds the first stable
     lambda whose next grid point is stable too, then Brent's method finds spectral radius = 1.
     Raises ValueError when no lambda of the range is stable. Returns the grid's low end when
-    even that is stable (a loop with no dead time and a short sample time).
+    even that is stable (a loop with no dead time and a short sample time). Cached: a design's
+    searches all start from it.
     """
     plant = SampledPlant(theta_s, tau_s, sample_time_s)
     scale = theta_s + tau_s + sample_time_s
-    return first_negative(lambda g: _radius(float(np.exp(g)), plant, form) - 1.0, 1e-3 * scale,
-                          1e2 * scale, n_coarse, 1e-12,
+
+    def excess(log_lambdas: np.ndarray) -> np.ndarray:
+        return np.array([_radius(float(np.exp(g)), plant, form) - 1.0 for g in log_lambdas])
+
+    return first_negative(excess, 1e-3 * scale, 1e2 * scale, n_coarse, 1e-12,
                           'no lambda in the searched range gives a stable sampled loop',
                           'the sampled loop is stable only in bands of lambda: no single limit')
 
@@ -218,33 +249,15 @@ def sampled_mu_optimal_lambda(theta_s: float, tau_s: float, sample_time_s: float
     The search minimizes the refined peak (the grid maximum alone is not smooth enough in lambda:
     it moved lambda* by 0.07 %), with the D-scales warm-started from the nearest lambda done.
     """
-    from scipy.optimize import minimize_scalar  # design-time only
     plant = SampledPlant(theta_s, tau_s, sample_time_s)
     low, high = _lambda_range(theta_s, tau_s, sample_time_s, form)
-    cache: Dict[float, SampledAnalysis] = {}
-
-    def peak(log_lam: float) -> float:
-        if log_lam not in cache:
-            controller = imc_discrete_controller(form, float(np.exp(log_lam)), theta_s, tau_s,
-                                                 sample_time_s)
-            warm = None
-            if cache:
-                nearest = cache[min(cache, key=lambda k: abs(k - log_lam))]
-                if np.all(np.isfinite(nearest.d_scales)):
-                    warm = np.log(nearest.d_scales[:, :2])
-            cache[log_lam] = analyse_sampled_loop(plant, controller, weights, omega_rad_s,
-                                                  log_d0=warm)
-        return cache[log_lam].rp.value
-
-    grid = np.linspace(np.log(low), np.log(high), n_coarse)
-    values = np.array([peak(g) for g in grid])
-    i = int(np.argmin(values))
-    lo, hi = grid[max(i - 1, 0)], grid[min(i + 1, n_coarse - 1)]
-    minimize_scalar(peak, bounds=(lo, hi), method='bounded', options={'xatol': xtol})
-    best = min(cache, key=lambda k: cache[k].rp.value)
-    at_bound = bool(np.isclose(best, grid[0], atol=2 * xtol)
-                    or np.isclose(best, grid[-1], atol=2 * xtol))
-    return SampledLambda(float(np.exp(best)), cache[best], at_bound)
+    omega = _grid(plant, omega_rad_s)
+    search = PeakSearch(lambda lams: sampled_loops(plant, _controllers(lams, plant, form),
+                                                   weights), omega)
+    lambda_s, _, log_d, at_bound = search.minimize(low, high, n_coarse, xtol)
+    controller = _controllers([lambda_s], plant, form)[0]
+    analysis = analyse_sampled_loop(plant, controller, weights, omega, log_d0=log_d)
+    return SampledLambda(lambda_s, analysis, at_bound)
 
 
 def sampled_fastest_robust_lambda(theta_s: float, tau_s: float, sample_time_s: float,
@@ -253,11 +266,9 @@ def sampled_fastest_robust_lambda(theta_s: float, tau_s: float, sample_time_s: f
                                   n_coarse: int = 32) -> float:
     """Return the smallest lambda (s) whose sampled robust-stability mu peak is 1 (eq. 35)."""
     low, high = _lambda_range(theta_s, tau_s, sample_time_s, form)
-
-    def excess(log_lam: float) -> float:
-        return sampled_rs_peak(float(np.exp(log_lam)), theta_s, tau_s, sample_time_s, weights,
-                               form, omega_rad_s) - 1.0
-
-    return first_negative(excess, low, high, n_coarse, 1e-10,
+    plant = SampledPlant(theta_s, tau_s, sample_time_s)
+    omega = _grid(plant, omega_rad_s)
+    return first_negative(lambda g: _rs_excess(np.exp(g), plant, weights, form, omega), low,
+                          high, n_coarse, 1e-10,
                           'no lambda in the searched range is robustly stable on the sampled '
                           'loop: reduce the uncertainty weights or the sample time')

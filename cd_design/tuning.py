@@ -27,18 +27,23 @@ robustness test only for a nominally stable loop. Times in seconds, frequencies 
 """
 
 from dataclasses import dataclass
-from typing import Callable, Dict, Optional, Tuple
+from typing import Callable, Dict, List, Optional, Sequence, Tuple
 
 from cd_core.weights import Weights
-from cd_design.frequency_grid import Peak, plant_frequency_grid, refined_peak
-from cd_design.mu import mode_closed_loop, mu_curve, mu_upper_bound, MuCurve
-from cd_design.mu import robust_stability_mu
+from cd_design.frequency_grid import mu_peaks, Peak, plant_frequency_grid, refine_mu_peaks
+from cd_design.frequency_grid import refined_peaks
+from cd_design.mu import closed_loop_from_responses, fopdt_response, mu_curve, MuCurve
+from cd_design.mu import mode_closed_loop, robust_stability_mu
 from cd_design.siso import controller_response, imc_parameters, loop_response
 import numpy as np
 
-__all__ = ['LambdaSearch', 'fastest_robust_lambda', 'first_negative', 'imc_closed_loop',
-           'imc_mu_curve', 'imc_peaks', 'lambda_search_range', 'mu_optimal_lambda',
-           'nominal_lambda_limit', 'robust_stability_peak', 'rs_peak']
+#: Maps frequencies (K, P) rad/s to the closed loops M (K, P, 3, 3) of K lambdas.
+ClosedLoops = Callable[[np.ndarray], np.ndarray]
+
+__all__ = ['ClosedLoops', 'LambdaSearch', 'PeakSearch', 'fastest_robust_lambda', 'first_negative',
+           'imc_closed_loop', 'imc_closed_loops', 'imc_mu_curve', 'imc_peaks',
+           'lambda_search_range', 'mu_optimal_lambda', 'nominal_lambda_limit', 'rs_peaks',
+           'robust_stability_peak', 'rs_peak']
 
 
 def _grid(theta_s: float, tau_s: float, omega_rad_s: Optional[np.ndarray]) -> np.ndarray:
@@ -46,6 +51,26 @@ def _grid(theta_s: float, tau_s: float, omega_rad_s: Optional[np.ndarray]) -> np
     if omega_rad_s is None:
         return plant_frequency_grid(theta_s, tau_s)
     return np.asarray(omega_rad_s, dtype=float)
+
+
+def imc_closed_loops(lambdas_s: Sequence[float], theta_s: float, tau_s: float,
+                     weights: Weights, form: str = 'pi') -> ClosedLoops:
+    """
+    Return the closed loops of the IMC controllers of K lambdas (sigma = 1) as a function.
+
+    The function maps frequencies (K, P) rad/s, row k for ``lambdas_s[k]``, to M (K, P, 3, 3)
+    of :func:`cd_design.mu.closed_loop_from_responses` with p(s) of eq. (28).
+    """
+    params = [imc_parameters(form, lam, theta_s, tau_s) for lam in lambdas_s]
+
+    def loops(omega_rad_s: np.ndarray) -> np.ndarray:
+        omega = np.asarray(omega_rad_s, dtype=float).reshape(len(params), -1)
+        s = 1j * omega
+        k = np.stack([controller_response(p, w) for p, w in zip(params, omega)])
+        return closed_loop_from_responses(fopdt_response(theta_s, tau_s, s), k, 1.0,
+                                          *weights.evaluate(s))
+
+    return loops
 
 
 def imc_closed_loop(lambda_s: float, theta_s: float, tau_s: float, weights: Weights,
@@ -110,34 +135,47 @@ def imc_peaks(lambda_s: float, theta_s: float, tau_s: float, weights: Weights,
     Return the refined robust-performance and robust-stability mu peaks at ``lambda_s``.
 
     Each is refined between the grid neighbours of its grid maximum and flagged when that
-    maximum is at a grid end (:func:`cd_design.frequency_grid.refined_peak`). ``curve``: the
-    robust-performance curve on the same grid, when already computed.
+    maximum is at a grid end (:func:`cd_design.frequency_grid.refined_peaks`). ``curve``: the
+    robust-performance curve on the same grid, when already computed (its D-scales start the
+    refinement).
     """
     omega = _grid(theta_s, tau_s, omega_rad_s)
+    loops = imc_closed_loops([lambda_s], theta_s, tau_s, weights, form)
     if curve is None:
-        curve = imc_mu_curve(lambda_s, theta_s, tau_s, weights, form, omega)
-    return (_refined_rp(lambda_s, theta_s, tau_s, weights, form, omega, curve),
-            rs_peak(lambda_s, theta_s, tau_s, weights, form, omega))
+        rp = mu_peaks(loops, omega, 1)[0][0]
+    else:
+        rp = refine_mu_peaks(loops, omega, curve.mu[None], np.log(curve.d_scales[None, :, :2]))[0]
+    return rp, rs_peaks(loops, omega, 1)[0]
 
 
-def _refined_rp(lambda_s: float, theta_s: float, tau_s: float, weights: Weights, form: str,
-                omega: np.ndarray, curve: MuCurve) -> Peak:
-    """Return the refined robust-performance peak of ``curve`` (on ``omega``)."""
-    def rp_at(w: np.ndarray) -> np.ndarray:
-        return mu_upper_bound(imc_closed_loop(lambda_s, theta_s, tau_s, weights, form, w)).mu
+def rs_peaks(closed_loops: ClosedLoops, omega_rad_s: np.ndarray, n_loops: int) -> List[Peak]:
+    """Return the refined robust-stability mu peaks of K closed loops (no check of stability)."""
+    omega = np.asarray(omega_rad_s, dtype=float)
 
-    return refined_peak(curve.mu, omega, rp_at)
+    def at(w: np.ndarray) -> np.ndarray:
+        return robust_stability_mu(closed_loops(w))
+
+    return refined_peaks(at(np.broadcast_to(omega, (int(n_loops), omega.size))), omega, at)
 
 
 def rs_peak(lambda_s: float, theta_s: float, tau_s: float, weights: Weights, form: str = 'pi',
             omega_rad_s: Optional[np.ndarray] = None) -> Peak:
     """Return the refined robust-stability mu peak at ``lambda_s`` (no check of stability)."""
     omega = _grid(theta_s, tau_s, omega_rad_s)
+    return rs_peaks(imc_closed_loops([lambda_s], theta_s, tau_s, weights, form), omega, 1)[0]
 
-    def at(w: np.ndarray) -> np.ndarray:
-        return robust_stability_mu(imc_closed_loop(lambda_s, theta_s, tau_s, weights, form, w))
 
-    return refined_peak(at(omega), omega, at)
+def _rs_excess(lambdas_s: np.ndarray, theta_s: float, tau_s: float, weights: Weights,
+               form: str, omega: np.ndarray) -> np.ndarray:
+    """Return the refined robust-stability peaks minus 1 of many lambdas, inf if unstable."""
+    lambdas = np.asarray(lambdas_s, dtype=float)
+    out = np.full(lambdas.shape, np.inf)
+    ok = np.isfinite(lambdas) & (lambdas > 0)
+    ok[ok] = lambdas[ok] > nominal_lambda_limit(theta_s, tau_s, form)
+    if np.any(ok):
+        loops = imc_closed_loops(lambdas[ok], theta_s, tau_s, weights, form)
+        out[ok] = [p.value - 1.0 for p in rs_peaks(loops, omega, int(np.count_nonzero(ok)))]
+    return out
 
 
 def robust_stability_peak(lambda_s: float, theta_s: float, tau_s: float, weights: Weights,
@@ -146,13 +184,10 @@ def robust_stability_peak(lambda_s: float, theta_s: float, tau_s: float, weights
     Return the refined peak over frequency of the robust-stability mu at ``lambda_s`` (eq. 35).
 
     Returns inf when the nominal loop is unstable (lambda at or below the nominal limit), since
-    no uncertainty is then tolerated. Closed form per frequency: about a millisecond.
+    no uncertainty is then tolerated. Closed form per frequency.
     """
-    if not (np.isfinite(lambda_s) and lambda_s > 0):
-        return float('inf')
-    if lambda_s <= nominal_lambda_limit(theta_s, tau_s, form):
-        return float('inf')
-    return rs_peak(lambda_s, theta_s, tau_s, weights, form, omega_rad_s).value
+    omega = _grid(theta_s, tau_s, omega_rad_s)
+    return float(_rs_excess(np.array([lambda_s]), theta_s, tau_s, weights, form, omega)[0]) + 1.0
 
 
 def lambda_search_range(theta_s: float, tau_s: float, form: str = 'pi') -> Tuple[float, float]:
@@ -166,15 +201,16 @@ def lambda_search_range(theta_s: float, tau_s: float, form: str = 'pi') -> Tuple
     return max(low * (1.0 + 1e-3), floor), 100.0 * (theta_s + tau_s)
 
 
-def first_negative(excess: Callable[[float], float], low_s: float, high_s: float,
+def first_negative(excess: Callable[[np.ndarray], np.ndarray], low_s: float, high_s: float,
                    n_coarse: int, xtol: float, none_negative: str,
                    bands: Optional[str] = None) -> float:
     """
     Return the smallest lambda (s) of [low_s, high_s] where ``excess(log lambda)`` turns < 0.
 
-    A log grid of ``n_coarse`` points brackets the first negative value, then Brent's method
-    finds the root (``xtol`` in log lambda); the grid's low end when ``excess`` is negative
-    there already. Used for the fastest robustly stable lambda of both analyses (eq. 35) and the
+    ``excess`` maps an array of log lambdas to their values, all at once. A log grid of
+    ``n_coarse`` points (one call) brackets the first negative value, then Brent's method finds
+    the root (``xtol`` in log lambda); the grid's low end when ``excess`` is negative there
+    already. Used for the fastest robustly stable lambda of both analyses (eq. 35) and the
     sampled nominal limit.
 
     Raises
@@ -186,7 +222,7 @@ def first_negative(excess: Callable[[float], float], low_s: float, high_s: float
     """
     from scipy.optimize import brentq  # design-time only: the node never searches
     grid = np.linspace(np.log(low_s), np.log(high_s), int(n_coarse))
-    negative = np.array([excess(float(g)) for g in grid]) < 0
+    negative = np.asarray(excess(grid)) < 0
     if not np.any(negative):
         raise ValueError(none_negative)
     j = int(np.flatnonzero(negative)[0])
@@ -194,7 +230,65 @@ def first_negative(excess: Callable[[float], float], low_s: float, high_s: float
         raise ValueError(bands)
     if j == 0:
         return float(np.exp(grid[0]))
-    return float(np.exp(brentq(excess, grid[j - 1], grid[j], xtol=xtol)))
+    return float(np.exp(brentq(lambda g: float(excess(np.array([g]))[0]), grid[j - 1], grid[j],
+                               xtol=xtol)))
+
+
+class PeakSearch:
+    """
+    The mu-optimal lambda search shared by the continuous and the sampled analyses.
+
+    Minimizes over log lambda the refined robust-performance mu peak: a coarse log grid (every
+    lambda of it in one vectorized evaluation), then a bounded Brent search around the best grid
+    point, each lambda's D-scales started from the nearest lambda already evaluated.
+
+    Parameters
+    ----------
+    loops_of : callable
+        Maps lambdas (K,) in seconds to their :data:`ClosedLoops`.
+    omega_rad_s : numpy.ndarray
+        The frequency grid, rad/s.
+
+    """
+
+    def __init__(self, loops_of: Callable[[np.ndarray], ClosedLoops],
+                 omega_rad_s: np.ndarray) -> None:
+        """Keep the loops and the grid; nothing is evaluated yet."""
+        self._loops_of, self._omega = loops_of, np.asarray(omega_rad_s, dtype=float)
+        self.cache: Dict[float, Tuple[Peak, np.ndarray]] = {}
+
+    def peaks(self, log_lambdas: np.ndarray) -> np.ndarray:
+        """Return the refined peaks at ``log_lambdas``, evaluating those not yet done at once."""
+        new = [float(g) for g in dict.fromkeys(np.atleast_1d(log_lambdas).tolist())
+               if float(g) not in self.cache]
+        if new:
+            warm = None
+            if self.cache:
+                warm = np.stack([self.cache[min(self.cache, key=lambda k: abs(k - g))][1]
+                                 for g in new])
+            found, log_d = mu_peaks(self._loops_of(np.exp(new)), self._omega, len(new), warm)
+            self.cache.update(zip(new, zip(found, log_d)))
+        return np.array([self.cache[float(g)][0].value for g in np.atleast_1d(log_lambdas)])
+
+    def minimize(self, low_s: float, high_s: float, n_coarse: int,
+                 xtol: float) -> Tuple[float, Peak, np.ndarray, bool]:
+        """
+        Return lambda* (s), its peak, its grid log D and whether it is at the range's edge.
+
+        ``xtol``: the Brent tolerance in log lambda.
+        """
+        from scipy.optimize import minimize_scalar  # design-time only
+        grid = np.linspace(np.log(low_s), np.log(high_s), int(n_coarse))
+        values = self.peaks(grid)
+        i = int(np.argmin(values))
+        lo, hi = grid[max(i - 1, 0)], grid[min(i + 1, grid.size - 1)]
+        minimize_scalar(lambda g: float(self.peaks(np.array([g]))[0]), bounds=(lo, hi),
+                        method='bounded', options={'xatol': xtol})
+        best = min(self.cache, key=lambda k: self.cache[k][0].value)
+        at_bound = bool(np.isclose(best, grid[0], atol=2 * xtol)
+                        or np.isclose(best, grid[-1], atol=2 * xtol))
+        peak, log_d = self.cache[best]
+        return float(np.exp(best)), peak, log_d, at_bound
 
 
 @dataclass(frozen=True, eq=False)
@@ -259,35 +353,14 @@ def mu_optimal_lambda(theta_s: float, tau_s: float, weights: Weights, form: str 
     496.01 s).
 
     """
-    from scipy.optimize import minimize_scalar
     omega = _grid(theta_s, tau_s, omega_rad_s)
     low, high = lambda_search_range(theta_s, tau_s, form)
-    cache: Dict[float, Tuple[MuCurve, Peak]] = {}
-
-    def peak(log_lam: float) -> float:
-        if log_lam not in cache:
-            warm = None
-            if cache:
-                nearest = min(cache, key=lambda k: abs(k - log_lam))
-                warm = np.log(cache[nearest][0].d_scales[:, :2])
-            lambda_s = float(np.exp(log_lam))
-            curve = imc_mu_curve(lambda_s, theta_s, tau_s, weights, form, omega, warm)
-            cache[log_lam] = curve, _refined_rp(lambda_s, theta_s, tau_s, weights, form, omega,
-                                                curve)
-        return cache[log_lam][1].value
-
-    grid = np.linspace(np.log(low), np.log(high), n_coarse)
-    values = np.array([peak(g) for g in grid])
-    i = int(np.argmin(values))
-    lo, hi = grid[max(i - 1, 0)], grid[min(i + 1, n_coarse - 1)]
-    minimize_scalar(peak, bounds=(lo, hi), method='bounded', options={'xatol': xtol})
-    best = min(cache, key=lambda k: cache[k][1].value)
-    at_bound = bool(np.isclose(best, grid[0], atol=2 * xtol)
-                    or np.isclose(best, grid[-1], atol=2 * xtol))
-    curve, refined = cache[best]
-    return LambdaSearch(lambda_s=float(np.exp(best)), mu_peak=refined.value, curve=curve,
-                        n_evaluations=len(cache), bounds_s=(low, high), at_bound=at_bound,
-                        peak=refined)
+    search = PeakSearch(lambda lams: imc_closed_loops(lams, theta_s, tau_s, weights, form), omega)
+    lambda_s, peak, log_d, at_bound = search.minimize(low, high, n_coarse, xtol)
+    curve = imc_mu_curve(lambda_s, theta_s, tau_s, weights, form, omega, log_d)
+    return LambdaSearch(lambda_s=lambda_s, mu_peak=peak.value, curve=curve,
+                        n_evaluations=len(search.cache), bounds_s=(low, high), at_bound=at_bound,
+                        peak=peak)
 
 
 def fastest_robust_lambda(theta_s: float, tau_s: float, weights: Weights, form: str = 'pi',
@@ -301,11 +374,7 @@ def fastest_robust_lambda(theta_s: float, tau_s: float, weights: Weights, form: 
     """
     omega = _grid(theta_s, tau_s, omega_rad_s)
     low, high = lambda_search_range(theta_s, tau_s, form)
-
-    def excess(log_lam: float) -> float:
-        return robust_stability_peak(float(np.exp(log_lam)), theta_s, tau_s, weights, form,
-                                     omega) - 1.0
-
-    return first_negative(excess, low, high, n_coarse, rtol,
-                          'no lambda in the searched range is robustly stable: reduce the '
-                          'uncertainty weights')
+    return first_negative(
+        lambda g: _rs_excess(np.exp(g), theta_s, tau_s, weights, form, omega), low, high,
+        n_coarse, rtol, 'no lambda in the searched range is robustly stable: reduce the '
+        'uncertainty weights')
