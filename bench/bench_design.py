@@ -1,12 +1,16 @@
 """
 Benchmark of the SVD/IMC robust design (run as ``python bench/bench_design.py``).
 
-Times the whole IMC-PI design (economy SVD, epsilon mask, mu-optimal lambda search, mu and
-robust-stability curves, discrete mode bank, hash) of the 650 x 130 paper machine and of a
-10,000-lane x 1,000-actuator machine, against a baseline measured in the same process: one plain
+Times the whole IMC-PI design (economy SVD, epsilon mask, the continuous and the sampled
+mu-optimal lambda searches, the robust-stability limits, mu and robust-stability curves, discrete
+mode bank, hash) of the 650 x 130 paper machine and of a 10,000-lane x 1,000-actuator machine,
+its two lambda searches alone, and one live-gate decision (the sampled robust-stability mu peak
+the svd_controller computes for a live lambda retune, :func:`cd_design.design.
+robust_stability_mu_peak`), against a baseline measured in the same process: one plain
 ``numpy.linalg.svd(P, full_matrices=False)`` of the same matrix. Reports medians, the ratio to
-the baseline, and peak memory (tracemalloc peak of one separate run, and the process's maximum
-resident set size). Set OPENBLAS_NUM_THREADS=1 in the environment for single-thread figures
+the baseline, the target where one is set (the whole design at 650 x 130 within 0.3 s, at
+10,000 x 1,000 within 1.5 SVDs; a live-gate decision within 50 ms), and peak memory
+(tracemalloc peak of one separate run, and the process's maximum resident set size). Set OPENBLAS_NUM_THREADS=1 in the environment for single-thread figures
 (the shared anchors in docs/measured_anchors.md are single-threaded).
 """
 
@@ -28,11 +32,13 @@ def _import_project():
     if str(ROOT) not in sys.path:
         sys.path.insert(0, str(ROOT))
     import numpy
-    from cd_design.design import compute_design
+    from cd_design.design import compute_design, robust_stability_mu_peak
+    from cd_design.sampled_tuning import sampled_mu_optimal_lambda
     from cd_design.tuning import mu_optimal_lambda
     from cd_core.weights import Weights
     from cd_core.model import load_model, model_from_dict
-    return numpy, compute_design, mu_optimal_lambda, Weights, load_model, model_from_dict
+    return (numpy, compute_design, robust_stability_mu_peak, sampled_mu_optimal_lambda,
+            mu_optimal_lambda, Weights, load_model, model_from_dict)
 
 
 def _peak_mb(func) -> float:
@@ -63,36 +69,53 @@ def main(argv=None) -> int:
     parser.add_argument('--big-repeats', type=int, default=3, help='runs per 10k x 1k figure')
     parser.add_argument('--skip-big', action='store_true', help='only the paper machine')
     args = parser.parse_args(argv)
-    numpy, compute_design, mu_optimal_lambda, weights_cls, load_model, model_from_dict = (
-        _import_project())
+    (numpy, compute_design, robust_stability_mu_peak, sampled_mu_optimal_lambda,
+     mu_optimal_lambda, weights_cls, load_model, model_from_dict) = _import_project()
     params = {'method': 'imc_pi', 'lambda': 'auto', 'epsilon': 0.12, 'sample_time': 20.0}
+    period = params['sample_time']
     rows = []
-    cases = [('paper machine 650 x 130', load_model('paper_machine'), args.repeats)]
+    cases = [('paper machine 650 x 130', load_model('paper_machine'), args.repeats, 0.3)]
     if not args.skip_big:
-        cases.append(('10,000 x 1,000', _wide_machine(model_from_dict), args.big_repeats))
-    for label, model, repeats in cases:
+        cases.append(('10,000 x 1,000', _wide_machine(model_from_dict), args.big_repeats, None))
+    for label, model, repeats, design_target_s in cases:
         p_cd = numpy.array(model.interaction_matrix())
         model.fingerprint()  # build and cache P_CD outside the timings
+        theta, tau, weights = model.theta_s, model.tau_s, weights_cls()
         baseline = median_seconds(lambda: numpy.linalg.svd(p_cd, full_matrices=False), repeats)
         design_time = median_seconds(lambda: compute_design(model, params), repeats)
-        search_time = median_seconds(
-            lambda: mu_optimal_lambda(model.theta_s, model.tau_s, weights_cls(), 'pi'), repeats)
         peak = _peak_mb(lambda: compute_design(model, params))
         design = compute_design(model, params)
-        rows.append((label, 'numpy economy SVD (baseline)', baseline, 1.0, float('nan'), ''))
-        rows.append((label, 'mu-optimal lambda search (400 freq.)', search_time,
-                     search_time / baseline, float('nan'), ''))
-        rows.append((label, 'whole IMC-PI design', design_time, design_time / baseline, peak,
-                     f'lambda {design.lambda_s / 60:.3f} min, mu {design.mu_peak:.4f}, '
+        design_target = (f'<= {design_target_s / baseline:.1f} ({design_target_s} s)'
+                         if design_target_s else '<= 1.5')
+        rows.append((label, 'numpy economy SVD (baseline)', baseline, 1.0, '', float('nan'), ''))
+        if design_target_s is not None:  # the searches and the gate do not depend on the size
+            search_time = median_seconds(
+                lambda: mu_optimal_lambda(theta, tau, weights, 'pi'), repeats)
+            sampled_time = median_seconds(
+                lambda: sampled_mu_optimal_lambda(theta, tau, period, weights, 'pi'), repeats)
+            # The live gate on a lambda retune (240 s: robustly stable on the paper machine).
+            gate_time = median_seconds(lambda: robust_stability_mu_peak(
+                240.0, theta, tau, weights, 'pi', sample_time_s=period), max(repeats, 20))
+            rows.append((label, 'continuous mu-optimal lambda search (400 freq.)', search_time,
+                         search_time / baseline, '', float('nan'), ''))
+            rows.append((label, 'sampled mu-optimal lambda search (400 freq.)', sampled_time,
+                         sampled_time / baseline, '', float('nan'), ''))
+            rows.append((label, 'live-gate decision (sampled RS mu, one lambda)', gate_time,
+                         gate_time / baseline, f'<= {0.05 / baseline:.1f} (50 ms)',
+                         float('nan'), ''))
+        rows.append((label, 'whole IMC-PI design', design_time, design_time / baseline,
+                     design_target, peak,
+                     f'lambda {design.lambda_s:.1f} s, sampled mu {design.sampled.mu_peak:.4f}, '
                      f'{design.n_controlled} modes'))
     print(f'Python {platform.python_version()}, numpy {numpy.__version__}, '
           f'OPENBLAS_NUM_THREADS={os.environ.get("OPENBLAS_NUM_THREADS", "unset")}, '
           f'{os.cpu_count()} CPUs; medians; peak = tracemalloc peak of one design run\n')
-    print('| machine | stage | median (s) | ratio to SVD | peak (MB) | result |')
-    print('| --- | --- | --- | --- | --- | --- |')
-    for label, stage, seconds, ratio, peak, note in rows:
+    print('| machine | stage | median (s) | ratio to SVD | target ratio | peak (MB) | result |')
+    print('| --- | --- | --- | --- | --- | --- | --- |')
+    for label, stage, seconds, ratio, target, peak, note in rows:
         peak_text = '' if peak != peak else f'{peak:.0f}'
-        print(f'| {label} | {stage} | {seconds:.4f} | {ratio:.2f} | {peak_text} | {note} |')
+        print(f'| {label} | {stage} | {seconds:.4f} | {ratio:.2f} | {target} | {peak_text} '
+              f'| {note} |')
     rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     print(f'\nprocess max RSS: {rss_mb:.0f} MB')
     return 0

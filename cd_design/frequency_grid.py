@@ -15,10 +15,12 @@ So a time scaling t -> c t of theta, tau and T maps the grid to omega / c point 
 curves of a plant, its weights and lambda scaled together map exactly (mu is invariant under that
 scaling), and no fixed band in rad/min decides what a slow or fast process gets.
 
-The peak over the grid is refined between the grid neighbours of the grid maximum by a
-vectorized zoom on log omega (:func:`refined_peak`: six stages of 17 points, each shrinking the
-bracket 8-fold, so one call per stage instead of one per golden-section step), and flagged when
-the grid maximum is the first or last point: the worst frequency may then lie outside the grid.
+The peak over the grid is refined between the grid neighbours of the grid maximum on log omega,
+for many curves at once (:func:`refined_peaks`: 17 points, then two parabola steps, one call per
+stage for all curves), and flagged when the grid maximum is the first or last point: the worst
+frequency may then lie outside the grid. For mu (:func:`mu_peaks`) the grid maximum is found
+without iterating the D-scales where a cheap upper bound already rules a frequency out
+(:func:`cd_design.mu.grid_maximum`), and the refinement starts its D-scales from the grid's.
 Frequencies in rad/s, times in seconds.
 """
 
@@ -28,8 +30,8 @@ from typing import Callable, List, Optional, Tuple
 from cd_design.mu import curve_start, grid_maximum, mu_upper_bound
 import numpy as np
 
-__all__ = ['Peak', 'mu_peaks', 'plant_frequency_grid', 'refine_mu_peaks', 'refined_peak',
-           'refined_peaks', 'seed_scaled_grid']
+__all__ = ['Peak', 'mu_peaks', 'plant_frequency_grid', 'refine_mu_peaks', 'refined_peaks',
+           'seed_scaled_grid']
 
 #: Points of the first stage of the peak refinement (:func:`refined_peaks`).
 _ZOOM_POINTS = 17
@@ -121,18 +123,6 @@ class Peak:
     value: float
     omega_rad_s: float
     at_grid_end: bool
-
-
-def refined_peak(values: np.ndarray, omega_rad_s: np.ndarray,
-                 at_omega: Callable[[np.ndarray], np.ndarray]) -> Peak:
-    """
-    Return the peak of ``values`` over ``omega_rad_s``, refined between its grid neighbours.
-
-    ``at_omega`` evaluates the curve at an array of frequencies (rad/s), vectorized. One curve
-    of :func:`refined_peaks`.
-    """
-    return refined_peaks(np.asarray(values, dtype=float)[None], omega_rad_s,
-                         lambda w: np.asarray(at_omega(w[0]), dtype=float)[None])[0]
 
 
 def _vertex(t: np.ndarray, f: np.ndarray, step: np.ndarray) -> np.ndarray:

@@ -25,8 +25,11 @@ Newton decrement is still above round-off): that is no convergence, and it is fl
 robust-stability mu of the top-left 2 x 2 block has the closed form
 mu^2 = (F + sqrt(F^2 - 4 |det|^2)) / 2, F = |m11|^2 + |m22|^2 + 2 |m12 m21|.
 
-The lower bound max over unit-modulus diagonal Q of rho(Q M) (eq. 10), a check of this one, is
-:func:`cd_design.mu_lower.mu_lower_bound`.
+Along a frequency curve the D-scales vary smoothly: :func:`curve_start` solves every eighth
+frequency and interpolates a warm start for the rest, and :func:`grid_maximum` finds a curve's
+largest mu iterating only the frequencies whose upper bound at the warm start (any D bounds mu)
+still reaches it. The lower bound max over unit-modulus diagonal Q of rho(Q M) (eq. 10), a check
+of this one, is :func:`cd_design.mu_lower.mu_lower_bound`.
 """
 
 from dataclasses import dataclass

@@ -7,13 +7,15 @@ here are the checks built on them:
 - :func:`analyse_sampled_loop`: nominal stability (spectral radius of the closed loop), the
   robust-performance and robust-stability mu peaks up to Nyquist on the plant's grid
   (:func:`cd_design.frequency_grid.plant_frequency_grid`, shared with the continuous analysis),
-  each peak refined between its grid neighbours (:func:`cd_design.frequency_grid.refined_peak`),
+  each peak refined between its grid neighbours (:func:`cd_design.frequency_grid.refined_peaks`),
   and a flag when a peak lies at an end of the grid (it then may miss the worst frequency).
 - :func:`sampled_nominal_lambda_limit`: the smallest IMC lambda whose sampled loop is stable
   (86.3 s for the paper machine at T = 20 s, against 2 theta / pi = 76.4 s for the continuous
   loop).
 - :func:`sampled_mu_optimal_lambda` and :func:`sampled_fastest_robust_lambda`: the section 4.2
-  choices of lambda, made on the sampled loop.
+  choices of lambda, made on the sampled loop (the searches of :mod:`cd_design.tuning`, each
+  coarse grid evaluated at once through :func:`sampled_loops`, the loops of many controllers).
+- :func:`sampled_rs_peak`: the robust-stability peak of one lambda, the live gate of a retune.
 
 Times in seconds, frequencies in rad/s.
 """

@@ -15,12 +15,13 @@ flag when a peak lies at a grid end (:func:`imc_peaks`). Two choices of lambda a
 
 - :func:`mu_optimal_lambda`: minimize over lambda the peak over frequency of the
   robust-performance mu (section 5.3: lambda = 8.26 min, mu = 1.028 for the paper machine);
-  a coarse log grid, then a bounded Brent search on log lambda around the best grid point, of
-  the refined peak, each mu curve warm-started from the D-scales of the nearest lambda already
-  evaluated.
+  a coarse log grid (all its lambdas in one vectorized evaluation), then a bounded Brent search
+  on log lambda around the best grid point, of the refined peak, each mu curve warm-started from
+  the D-scales of the nearest lambda already evaluated (:class:`PeakSearch`, shared with the
+  sampled analysis).
 - :func:`fastest_robust_lambda`: the smallest lambda whose refined robust-stability mu peak (top-
-  left 2 x 2 block of M) is below one, eq. (35): a log-grid scan upwards, then Brent's root
-  finder (:func:`first_negative`, shared with the sampled analysis).
+  left 2 x 2 block of M) is below one, eq. (35): a log-grid scan (every grid lambda at once),
+  then Brent's root finder (:func:`first_negative`, shared with the sampled analysis).
 
 Both search only nominally stable lambdas (lambda above :func:`nominal_lambda_limit`): mu is a
 robustness test only for a nominally stable loop. Times in seconds, frequencies in rad/s.
