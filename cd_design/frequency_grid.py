@@ -16,8 +16,8 @@ curves of a plant, its weights and lambda scaled together map exactly (mu is inv
 scaling), and no fixed band in rad/min decides what a slow or fast process gets.
 
 The peak over the grid is refined between the grid neighbours of the grid maximum on log omega,
-for many curves at once (:func:`refined_peaks`: 17 points, then two parabola steps, one call per
-stage for all curves), and flagged when the grid maximum is the first or last point: the worst
+for many curves at once (:func:`refined_peaks`: 17 points, then the maximum of a quartic through
+the best five, one call per stage for all curves), and flagged when the grid maximum is the first or last point: the worst
 frequency may then lie outside the grid. For mu (:func:`mu_peaks`) the grid maximum is found
 without iterating the D-scales where a cheap upper bound already rules a frequency out
 (:func:`cd_design.mu.grid_maximum`), and the refinement starts its D-scales from the grid's.
@@ -125,29 +125,49 @@ class Peak:
     at_grid_end: bool
 
 
-def _vertex(t: np.ndarray, f: np.ndarray, step: np.ndarray) -> np.ndarray:
-    """Return the vertex of the parabola through (t, f) (K, 3) spaced by ``step``, clamped."""
-    curvature = f[:, 0] - 2.0 * f[:, 1] + f[:, 2]
-    concave = np.isfinite(curvature) & (curvature < 0)
-    offset = np.divide(0.5 * (f[:, 0] - f[:, 2]), curvature, out=np.zeros_like(curvature),
-                       where=concave)
-    return np.asarray(t[:, 1] + step * np.clip(offset, -1.0, 1.0))
+#: Maps five values at u = -2..2 to the coefficients a_0..a_4 of their quartic in u.
+_QUARTIC = np.linalg.inv(np.vander(np.arange(-2.0, 3.0), 5, increasing=True))
+
+
+def _quartic_vertex(f: np.ndarray) -> np.ndarray:
+    """
+    Return the maximum u in [-1, 1] of the quartic through f (K, 5) at u = -2..2 (0 if none).
+
+    Newton's method on the quartic's derivative from u = 0, where the curve is concave.
+    """
+    a = f @ _QUARTIC.T
+    u = np.zeros(f.shape[0])
+    for _ in range(6):
+        slope = a[:, 1] + u * (2.0 * a[:, 2] + u * (3.0 * a[:, 3] + u * 4.0 * a[:, 4]))
+        curvature = 2.0 * a[:, 2] + u * (6.0 * a[:, 3] + u * 12.0 * a[:, 4])
+        step = np.divide(slope, curvature, out=np.zeros_like(u), where=curvature < 0)
+        u = np.clip(u - step, -1.0, 1.0)
+    return np.where(np.isfinite(u), u, 0.0)
+
+
+def _first_stage(omega: np.ndarray, i: np.ndarray) -> np.ndarray:
+    """Return the first refinement points (K, 17), log omega, around grid indices i (K,)."""
+    lo = np.log(omega[np.maximum(i - 1, 0)])
+    hi = np.log(omega[np.minimum(i + 1, omega.size - 1)])
+    return np.asarray(np.linspace(lo, hi, _ZOOM_POINTS, axis=1))
 
 
 def refined_peaks(values: np.ndarray, omega_rad_s: np.ndarray,
-                  at_omega: Callable[[np.ndarray], np.ndarray]) -> List[Peak]:
+                  at_omega: Callable[[np.ndarray], np.ndarray],
+                  first: Optional[Tuple[np.ndarray, np.ndarray]] = None) -> List[Peak]:
     """
     Return the peaks of K curves ``values`` (K, N) over ``omega_rad_s`` (N,), refined at once.
 
     ``at_omega`` maps frequencies (K, P) (rad/s, row k for curve k) to the curves' values there,
     (K, P). The refinement works on log omega, every curve in the same call: 17 points across
-    the two grid intervals around the grid maximum (spacing h = 1/8 interval); then the vertex
-    of the parabola through the best of them and its neighbours, with two points h/8 either
-    side; then the vertex of those three. Each parabola step squares the distance to a smooth
-    maximum (to about 1e-7 h here), so the value is exact to round-off; at a non-smooth peak the
-    vertex steps are clamped to their brackets and the best point evaluated counts. A peak is
-    the largest value evaluated, never below its grid maximum; entries of ``values`` known to be
-    below their curve's maximum may be -inf.
+    the two grid intervals around the grid maximum (spacing h = 1/8 interval), then one point at
+    the maximum of the quartic through the best of them and its four neighbours (within h of
+    the best). At a smooth maximum that point is within about (h / peak width)^4 h of it, so
+    its value is exact to round-off; at a non-smooth one the best point evaluated counts. A
+    peak is the largest value evaluated, never below its grid maximum; entries of ``values``
+    known to be below their curve's maximum may be -inf. ``first``: grid indices (K,) and the
+    values (K, 17) at their first-stage points, computed ahead (used when the indices are the
+    grid maxima).
     """
     values = np.atleast_2d(np.asarray(values, dtype=float))
     omega = np.asarray(omega_rad_s, dtype=float)
@@ -156,29 +176,26 @@ def refined_peaks(values: np.ndarray, omega_rad_s: np.ndarray,
     at_end = (i == 0) | (i == omega.size - 1)
     best_value, best_omega = values[rows, i], omega[i]
     if omega.size > 1:
-        lo = np.log(omega[np.maximum(i - 1, 0)])
-        hi = np.log(omega[np.minimum(i + 1, omega.size - 1)])
-        trial = np.linspace(lo, hi, _ZOOM_POINTS, axis=1)
+        trial = _first_stage(omega, i)
+        lo, hi = trial[:, 0], trial[:, -1]
         step = (hi - lo) / (_ZOOM_POINTS - 1)
-        found = np.asarray(at_omega(np.exp(trial)), dtype=float)
+        if first is not None and np.array_equal(first[0], i):
+            found = np.asarray(first[1], dtype=float)
+        else:
+            found = np.asarray(at_omega(np.exp(trial)), dtype=float)
         j = np.argmax(found, axis=1)
-        stages = [(trial, found)]
-        centre = np.clip(j, 1, _ZOOM_POINTS - 2)
-        around = centre[:, None] + np.arange(-1, 2)[None, :]
-        t = _vertex(trial[rows[:, None], around], found[rows[:, None], around], step)
-        step = step / 8.0
-        # Kept inside the bracket: at a grid end nothing outside the grid is evaluated.
-        trial = np.clip(t[:, None] + step[:, None] * np.arange(-1.0, 2.0)[None, :],
-                        lo[:, None], hi[:, None])
-        found = np.asarray(at_omega(np.exp(trial)), dtype=float)
-        stages.append((trial, found))
-        trial = np.clip(_vertex(trial, found, step), lo, hi)[:, None]
-        stages.append((trial, np.asarray(at_omega(np.exp(trial)), dtype=float)))
-        for trial, found in stages:
-            j = np.argmax(found, axis=1)
-            better = found[rows, j] > best_value
-            best_value = np.where(better, found[rows, j], best_value)
-            best_omega = np.where(better, np.exp(trial[rows, j]), best_omega)
+        centre = np.clip(j, 2, _ZOOM_POINTS - 3)
+        around = centre[:, None] + np.arange(-2, 3)[None, :]
+        u = _quartic_vertex(found[rows[:, None], around]) + (centre - j)
+        # Within h of the best point and inside the bracket: nothing outside the grid.
+        u = np.clip(u, -1.0, 1.0)
+        vertex = np.clip(trial[rows, j] + step * u, lo, hi)[:, None]
+        for trial, found in ((trial, found), (vertex, at_omega(np.exp(vertex)))):
+            found = np.asarray(found, dtype=float)
+            k = np.argmax(found, axis=1)
+            better = found[rows, k] > best_value
+            best_value = np.where(better, found[rows, k], best_value)
+            best_omega = np.where(better, np.exp(trial[rows, k]), best_omega)
     return [Peak(float(v), float(w), bool(e)) for v, w, e in zip(best_value, best_omega, at_end)]
 
 
@@ -212,25 +229,41 @@ def mu_peaks(closed_loops: Callable[[np.ndarray], np.ndarray], omega_rad_s: np.n
     """
     omega = np.asarray(omega_rad_s, dtype=float)
     m = closed_loops(np.broadcast_to(omega, (int(n_loops), omega.size)))
-    values, log_d = grid_maximum(m, curve_start(m) if log_d0 is None else log_d0)
-    return refine_mu_peaks(closed_loops, omega, values, log_d), log_d
+    start = curve_start(m) if log_d0 is None else np.asarray(log_d0, dtype=float)
+    log_w = np.log(omega)
+    ahead = []
+
+    def first_stage(i: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+        # The refinement's first points around the largest cap, iterated with the grid's.
+        trial = _first_stage(omega, i)
+        ahead.append(i)
+        return closed_loops(np.exp(trial)), _interpolate(start, log_w, trial)
+
+    values, log_d, first_mu = grid_maximum(m, start, first_stage)
+    first = None if first_mu is None else (ahead[0], first_mu.reshape(len(ahead[0]), -1))
+    return refine_mu_peaks(closed_loops, omega, values, log_d, first), log_d
+
+
+def _interpolate(log_d: np.ndarray, log_w: np.ndarray, trial: np.ndarray) -> np.ndarray:
+    """Return log D (K, N, 2) on the grid log_w interpolated at log omega ``trial`` (K, P)."""
+    return np.stack([np.stack([np.interp(trial[k], log_w, log_d[k, :, c]) for c in (0, 1)],
+                              axis=-1) for k in range(trial.shape[0])])
 
 
 def refine_mu_peaks(closed_loops: Callable[[np.ndarray], np.ndarray], omega_rad_s: np.ndarray,
-                    values: np.ndarray, log_d: np.ndarray) -> List[Peak]:
+                    values: np.ndarray, log_d: np.ndarray,
+                    first: Optional[Tuple[np.ndarray, np.ndarray]] = None) -> List[Peak]:
     """
     Return the refined mu peaks of K curves ``values`` (K, N) on ``omega_rad_s``.
 
-    :func:`refined_peaks` with mu from :func:`cd_design.mu.mu_upper_bound`, its D-scales
-    started from the grid's ``log_d`` (K, N, 2), interpolated in log omega.
+    :func:`refined_peaks` (``first`` passed on) with mu from
+    :func:`cd_design.mu.mu_upper_bound`, its D-scales started from the grid's ``log_d``
+    (K, N, 2), interpolated in log omega.
     """
     omega = np.asarray(omega_rad_s, dtype=float)
     log_w = np.log(omega)
 
     def at(w: np.ndarray) -> np.ndarray:
-        lw = np.log(w)
-        start = np.stack([np.stack([np.interp(lw[k], log_w, log_d[k, :, c]) for c in (0, 1)],
-                                   axis=-1) for k in range(lw.shape[0])])
-        return mu_upper_bound(closed_loops(w), start).mu
+        return mu_upper_bound(closed_loops(w), _interpolate(log_d, log_w, np.log(w))).mu
 
-    return refined_peaks(values, omega, at)
+    return refined_peaks(values, omega, at, first)

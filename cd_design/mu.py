@@ -33,7 +33,7 @@ of this one, is :func:`cd_design.mu_lower.mu_lower_bound`.
 """
 
 from dataclasses import dataclass
-from typing import Optional, Tuple
+from typing import Callable, Optional, Tuple
 import warnings
 
 from cd_core.weights import Weights
@@ -82,7 +82,11 @@ def closed_loop_from_responses(p: ArrayLike, k: ArrayLike, sigma: ArrayLike, w_i
     comp, ks, gs = gp * k * sens, k * sens, gp * sens
     rows = ((-w_i * comp, -w_i * ks, w_i * ks), (w_o * gs, -w_o * comp, w_o * comp),
             (w_p * gs, w_p * sens, -w_p * sens))
-    return np.stack([np.stack(row, axis=-1) for row in rows], axis=-2)
+    m = np.empty(p.shape + (3, 3), dtype=complex)
+    for r, row in enumerate(rows):
+        for col, entry in enumerate(row):
+            m[..., r, col] = entry
+    return m
 
 
 def fopdt_response(theta_s: float, tau_s: float, s: np.ndarray) -> np.ndarray:
@@ -178,17 +182,18 @@ def _newton(x: np.ndarray, a1: np.ndarray, a2: np.ndarray, c3: np.ndarray, frobe
 
     A row stops when converged, or failed: a non-finite step, a step that is not a descent
     direction, or a line search without decrease while the Newton decrement is above round-off
-    (:data:`_ROUND_OFF_DECREMENT`).
+    (:data:`_ROUND_OFF_DECREMENT`). The full step is tried with the objective's derivatives, so
+    when it is accepted (near the optimum, always) it is the next iteration's objective.
     """
     done = np.zeros(x.shape[0], dtype=bool)
     failed = np.zeros(x.shape[0], dtype=bool)
     active = np.arange(x.shape[0])
+    with np.errstate(over='ignore', invalid='ignore', divide='ignore'):
+        f, grad, hess = _objective(x, a1, a2, c3, frobenius)
     for _ in range(max_iter):
         if active.size == 0:
             break
         with np.errstate(over='ignore', invalid='ignore', divide='ignore'):
-            f, grad, hess = _objective(x[active], a1[active], a2[active], c3[active],
-                                       frobenius)
             step = _newton_direction(grad, hess)
             slope = np.einsum('ni,ni->n', grad, step)
         tiny = np.abs(step).max(axis=1) < 1e-12
@@ -202,25 +207,42 @@ def _newton(x: np.ndarray, a1: np.ndarray, a2: np.ndarray, c3: np.ndarray, frobe
         failed[active[bad]] = True
         keep = ~(converged | bad)
         active, f, step, slope = active[keep], f[keep], step[keep], slope[keep]
-        pending, t = np.arange(active.size), np.ones(active.size)
-        for _ in range(40):
+        if active.size == 0:
+            break
+        trial = np.clip(x[active] + step, -_X_MAX, _X_MAX)
+        with np.errstate(over='ignore', invalid='ignore', divide='ignore'):
+            f_new, grad, hess = _objective(trial, a1[active], a2[active], c3[active], frobenius)
+        ok = f_new <= f + 1e-4 * slope + 1e-15 * f
+        x[active[ok]] = trial[ok]
+        pending, t = np.flatnonzero(~ok), np.full(int(np.count_nonzero(~ok)), 0.5)
+        moved = []
+        for _ in range(39):
+            if pending.size == 0:
+                break
             rows = active[pending]
             trial = np.clip(x[rows] + t[:, None] * step[pending], -_X_MAX, _X_MAX)
             if frobenius:
                 value = char_coefficients(trial, a1[rows], a2[rows], False)[0]
             else:
                 value = _lambda_max(trial, a1[rows], a2[rows], c3[rows])
-            ok = value <= f[pending] + 1e-4 * t * slope[pending] + 1e-15 * f[pending]
-            x[rows[ok]] = trial[ok]
-            pending, t = pending[~ok], t[~ok] * 0.5
-            if pending.size == 0:
-                break
+            down = value <= f[pending] + 1e-4 * t * slope[pending] + 1e-15 * f[pending]
+            x[rows[down]] = trial[down]
+            moved.append(pending[down])
+            pending, t = pending[~down], t[~down] * 0.5
         # No decrease along a descent direction: round-off if the decrement is tiny, else a
         # failed step (not converged: the caller refines and flags it).
         round_off = -slope[pending] <= _ROUND_OFF_DECREMENT * f[pending]
         done[active[pending[round_off]]] = True
         failed[active[pending[~round_off]]] = True
-        active = np.setdiff1d(active, active[pending], assume_unique=True)
+        if moved and np.concatenate(moved).size:
+            back = np.concatenate(moved)
+            rows = active[back]
+            with np.errstate(over='ignore', invalid='ignore', divide='ignore'):
+                f_new[back], grad[back], hess[back] = _objective(x[rows], a1[rows], a2[rows],
+                                                                 c3[rows], frobenius)
+        going = np.ones(active.size, dtype=bool)
+        going[pending] = False
+        active, f, grad, hess = active[going], f_new[going], grad[going], hess[going]
     return x, done, failed
 
 
@@ -314,7 +336,9 @@ def curve_start(m: np.ndarray, stride: int = 8) -> np.ndarray:
     return np.asarray(x.reshape(lead + (n, 2)))
 
 
-def grid_maximum(m: np.ndarray, log_d0: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+def grid_maximum(m: np.ndarray, log_d0: np.ndarray,
+                 extra: Optional[Callable[[np.ndarray], Tuple[np.ndarray, np.ndarray]]] = None
+                 ) -> Tuple[np.ndarray, np.ndarray, Optional[np.ndarray]]:
     """
     Return mu_upper_bound(m, log_d0).mu where it can be a curve's largest (-inf elsewhere).
 
@@ -328,22 +352,26 @@ def grid_maximum(m: np.ndarray, log_d0: np.ndarray) -> Tuple[np.ndarray, np.ndar
     Parameters
     ----------
     m : array_like
-        Curves of matrices (..., N, 3, 3) with three complex scalar blocks.
+        Curves of matrices (K, N, 3, 3) with three complex scalar blocks.
     log_d0 : array_like
-        Warm start log(d1, d2), shape (..., N, 2) (:func:`curve_start`, or a neighbouring
+        Warm start log(d1, d2), shape (K, N, 2) (:func:`curve_start`, or a neighbouring
         lambda's).
+    extra : callable, optional
+        Maps each curve's index of the largest cap (K,) to more matrices (R, 3, 3) and their
+        warm starts (R, 2), iterated with the first candidates (e.g. the points a refinement
+        around the likely maximum needs: one iteration instead of two).
 
     Returns
     -------
     values : numpy.ndarray
-        mu where computed, -inf where it is certified below its curve's maximum, (..., N).
+        mu where computed, -inf where it is certified below its curve's maximum, (K, N).
     log_d : numpy.ndarray
-        The optimal log D where computed, ``log_d0`` elsewhere, shape (..., N, 2).
+        The optimal log D where computed, ``log_d0`` elsewhere, shape (K, N, 2).
+    extra_mu : numpy.ndarray or None
+        mu of the ``extra`` matrices (R,).
 
     """
-    m = np.asarray(m, dtype=complex)
-    lead = m.shape[:-2]
-    curves = m.reshape((-1, lead[-1] if lead else 1, 3, 3))
+    curves = np.asarray(m, dtype=complex)
     flat = curves.reshape(-1, 3, 3)
     x = np.clip(np.array(log_d0, dtype=float).reshape(-1, 2), -_X_MAX, _X_MAX)
     scale = np.abs(flat).max(axis=(1, 2))
@@ -354,13 +382,24 @@ def grid_maximum(m: np.ndarray, log_d0: np.ndarray) -> Tuple[np.ndarray, np.ndar
     cap = np.where(np.isfinite(cap), cap, np.inf).reshape(curves.shape[:2])
     values = np.full(cap.shape, -np.inf)
     todo = cap >= (1.0 - 1e-3) * cap.max(axis=1, keepdims=True)
+    extra_mu = None
+    if extra is not None:
+        more, more_x = extra(np.argmax(cap, axis=1))
+        more = np.asarray(more, dtype=complex).reshape(-1, 3, 3)
+        idx = np.flatnonzero(todo)
+        bound = mu_upper_bound(np.concatenate([flat[idx], more]),
+                               np.concatenate([x[idx], np.asarray(more_x).reshape(-1, 2)]))
+        x[idx] = np.log(bound.d_scales[:idx.size, :2])
+        values.flat[idx] = bound.mu[:idx.size]
+        extra_mu = bound.mu[idx.size:]
+        todo = ~np.isfinite(values) & (cap >= (1.0 - 1e-9) * values.max(axis=1, keepdims=True))
     while np.any(todo):
         idx = np.flatnonzero(todo)
         x[idx] = _upper_bound_3x3(norm[idx], x[idx])[0]
         values.flat[idx] = _sigma_max(flat[idx], x[idx])
         # The cubic's round-off is far below this margin, so no maximum is pruned.
         todo = ~np.isfinite(values) & (cap >= (1.0 - 1e-9) * values.max(axis=1, keepdims=True))
-    return values.reshape(lead), x.reshape(lead + (2,))
+    return values, x.reshape(curves.shape[:2] + (2,)), extra_mu
 
 
 def mu_upper_bound(m: np.ndarray, log_d0: Optional[np.ndarray] = None) -> MuUpperBound:

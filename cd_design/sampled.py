@@ -150,8 +150,8 @@ class SampledPlant:
         """Return P, Q_I, Q_O, Q_IO of the module docstring at z = exp(j omega T)."""
         omega = np.asarray(omega_rad_s, dtype=float)
         delay = np.exp(-1j * omega * self.sample_time_s * self.delay_samples)
-        p, q_i, q_o, q_io = (delay * siso_response(piece, omega)
-                             for piece in _weighted_pieces(self, weights))
+        pieces = _stacked_pieces(self, weights).response(omega.ravel())[:, :, 0]
+        p, q_i, q_o, q_io = (delay * pieces[:, k].reshape(omega.shape) for k in range(4))
         return p, q_i, q_o, q_io
 
 
@@ -165,6 +165,21 @@ def _weighted_pieces(plant: SampledPlant,
     pieces = (_polymul(plant.lag), _polymul(w_i, plant.lag), _polymul(w_o, plant.lag),
               _polymul(w_o, w_i, plant.lag))
     return tuple(zoh(num, den, plant.sample_time_s) for num, den in pieces)
+
+
+@lru_cache(maxsize=64)
+def _stacked_pieces(plant: SampledPlant, weights: Weights) -> Lti:
+    """Return the four weighted pieces as one system with four outputs (one evaluation)."""
+    pieces = _weighted_pieces(plant, weights)
+    n = sum(piece.order for piece in pieces)
+    a, b, c = np.zeros((n, n)), np.zeros((n, 1)), np.zeros((len(pieces), n))
+    start = 0
+    for row, piece in enumerate(pieces):
+        stop = start + piece.order
+        a[start:stop, start:stop], b[start:stop], c[row, start:stop] = piece.a, piece.b, piece.c
+        start = stop
+    d = np.array([[float(piece.d[0, 0])] for piece in pieces])
+    return Lti(a, b, c, d, plant.sample_time_s)
 
 
 def sampled_closed_loop(plant: SampledPlant, controller: Lti, weights: Weights,
@@ -196,7 +211,11 @@ def sampled_closed_loops(plant: SampledPlant, controllers: Sequence[Lti], weight
     ks = k * sens
     rows = ((-ks * q_i, -ks, ks), (q_io - q_o * ks * q_i, -q_o * ks, q_o * ks),
             (w_p * sens * q_i, w_p * sens, -w_p * sens))
-    return np.stack([np.stack(row, axis=-1) for row in rows], axis=-2)
+    m = np.empty(omega.shape + (3, 3), dtype=complex)
+    for r, row in enumerate(rows):
+        for col, entry in enumerate(row):
+            m[..., r, col] = entry
+    return m
 
 
 def closed_loop_matrix(plant: SampledPlant, controller: Lti) -> np.ndarray:

@@ -57,7 +57,8 @@ def test_pruned_grid_maximum_is_the_full_curves(analysis):
     full = mu_upper_bound(m).mu
     warm = np.log(mu_upper_bound(neighbour).d_scales[:, :2])  # a neighbouring lambda's D
     for start in (curve_start(m), warm):
-        values, log_d = grid_maximum(m, start)
+        values, log_d, _ = grid_maximum(m[None], start[None])
+        values, log_d = values[0], log_d[0]
         done = np.isfinite(values)
         assert np.argmax(values) == np.argmax(full)
         assert values.max() == pytest.approx(full.max(), rel=1e-12)  # Newton to ~1e-13
