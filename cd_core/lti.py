@@ -8,19 +8,19 @@ continuous controller cannot be put into the sampled loop by mistake. An :class:
 ``a, b, c, d = system`` like the plain tuples it replaces.
 
 :func:`ss_response` evaluates C (xI - A)^-1 B + D at complex points x (s or z), vectorized over
-the points; :meth:`Lti.response` evaluates a system at j omega (continuous) or e^{j omega dt}
-(discrete). Every frequency response of a state-space system in the package goes through it.
+the points (:func:`responses`: many systems of one order at once); :meth:`Lti.response`
+evaluates a system at j omega (continuous) or e^{j omega dt} (discrete). Every frequency response of a state-space system in the package goes through it.
 """
 
 from dataclasses import dataclass
 from functools import lru_cache
 import math
-from typing import Iterator, Optional, Tuple
+from typing import Iterator, Optional, Sequence, Tuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ['Abcd', 'Lti', 'ss_response']
+__all__ = ['Abcd', 'Lti', 'responses', 'ss_response']
 
 #: A state-space quadruple (A, B, C, D) without a sample time.
 Abcd = Tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]
@@ -43,19 +43,39 @@ def ss_response(a: ArrayLike, b: ArrayLike, c: ArrayLike, d: ArrayLike,
     a2, b2, c2, d2 = (np.atleast_2d(np.asarray(m, dtype=float)) for m in (a, b, c, d))
     if b2.shape[0] == 1 and a2.shape[0] > 1:
         b2 = b2.T
-    n = a2.shape[0] if a2.size else 0
-    if n == 0:
+    if not a2.size:
         return np.broadcast_to(d2.astype(complex), (points.size,) + d2.shape).copy()
-    # A = Q T Q^H (complex Schur, backward stable): (x I - T) is triangular at every point, so
-    # one back substitution, vectorized over the points, replaces a solve per point.
-    t, q = _schur(a2.tobytes(), n)
-    rhs = q.conj().T @ b2
-    y = np.empty((points.size, n, b2.shape[1]), dtype=complex)
+    return responses([(a2, b2, c2, d2)], points[None])[0]
+
+
+def responses(systems: Sequence[Abcd], x: ArrayLike) -> NDArray[np.complex128]:
+    """
+    Return K systems of one order at their own points: x (K, N) -> (K, N, outputs, inputs).
+
+    A = Q T Q^H (complex Schur, backward stable, cached per A): (x I - T) is triangular at every
+    point, so one back substitution vectorized over all systems and points replaces a solve per
+    point. The systems share their state, input and output dimensions (2-D realizations).
+    """
+    points = np.asarray(x, dtype=complex)
+    a = np.stack([np.asarray(s[0], dtype=float) for s in systems])
+    b = np.stack([np.asarray(s[1], dtype=float) for s in systems])
+    c = np.stack([np.asarray(s[2], dtype=float) for s in systems])
+    d = np.stack([np.asarray(s[3], dtype=float) for s in systems])
+    n = a.shape[1]
+    if n == 0:
+        return np.asarray(np.broadcast_to(d[:, None].astype(complex), points.shape + d.shape[1:]))
+    forms = [_schur(ak.tobytes(), n) for ak in a]
+    t = np.stack([f[0] for f in forms])
+    q = np.stack([f[1] for f in forms])
+    rhs = np.conj(np.swapaxes(q, 1, 2)) @ b  # (K, n, inputs)
+    inverse = 1.0 / (points[:, :, None] - np.diagonal(t, axis1=1, axis2=2)[:, None, :])
+    y = np.empty(points.shape + (n, b.shape[2]), dtype=complex)  # (K, N, n, inputs)
     for i in range(n - 1, -1, -1):
-        acc = rhs[i] + t[i, i + 1:] @ y[:, i + 1:, :] if i < n - 1 else np.broadcast_to(
-            rhs[i], (points.size, b2.shape[1]))
-        y[:, i, :] = acc / (points - t[i, i])[:, None]
-    out: NDArray[np.complex128] = (c2 @ q) @ y + d2
+        acc = rhs[:, None, i, :]
+        if i < n - 1:
+            acc = acc + (t[:, None, None, i, i + 1:] @ y[:, :, i + 1:, :])[:, :, 0, :]
+        y[:, :, i, :] = acc * inverse[:, :, i, None]
+    out: NDArray[np.complex128] = (c @ q)[:, None] @ y + d[:, None]
     return out
 
 

@@ -25,7 +25,7 @@ Newton decrement is still above round-off): that is no convergence, and it is fl
 robust-stability mu of the top-left 2 x 2 block has the closed form
 mu^2 = (F + sqrt(F^2 - 4 |det|^2)) / 2, F = |m11|^2 + |m22|^2 + 2 |m12 m21|.
 
-Along a frequency curve the D-scales vary smoothly: :func:`curve_start` solves every eighth
+Along a frequency curve the D-scales vary smoothly: :func:`curve_start` solves every 16th
 frequency and interpolates a warm start for the rest, and :func:`grid_maximum` finds a curve's
 largest mu iterating only the frequencies whose upper bound at the warm start (any D bounds mu)
 still reaches it. The lower bound max over unit-modulus diagonal Q of rho(Q M) (eq. 10), a check
@@ -312,7 +312,7 @@ def _rank_one_start(m: np.ndarray) -> np.ndarray:
     return np.asarray(np.clip(x, -_X_MAX, _X_MAX))
 
 
-def curve_start(m: np.ndarray, stride: int = 8) -> np.ndarray:
+def curve_start(m: np.ndarray, stride: int = 16) -> np.ndarray:
     """
     Return a warm start log(d1, d2) (..., N, 2) for matrices M (..., N, 3, 3) along a curve.
 

@@ -45,14 +45,14 @@ from dataclasses import dataclass
 from functools import lru_cache
 from typing import Optional, Sequence, Tuple
 
-from cd_core.lti import Lti
+from cd_core.lti import Lti, responses
 from cd_core.weights import Weights
 import numpy as np
 from numpy.typing import ArrayLike
 from scipy.linalg import expm
 
 __all__ = ['SampledPlant', 'closed_loop_matrix', 'closed_loop_poles', 'sampled_closed_loop',
-           'sampled_closed_loops', 'siso_response', 'spectral_radii', 'spectral_radius', 'zoh']
+           'sampled_closed_loops', 'controller_responses', 'siso_response', 'spectral_radii', 'spectral_radius', 'zoh']
 
 #: Largest N = theta / T handled (a state per sample of dead time).
 MAX_DELAY_SAMPLES = 10_000
@@ -93,6 +93,18 @@ def siso_response(system: Lti, omega_rad_s: np.ndarray) -> np.ndarray:
     """Return a SISO system's frequency response at omega (rad/s), shape of omega."""
     omega = np.asarray(omega_rad_s, dtype=float)
     return system.response(omega.ravel())[:, 0, 0].reshape(omega.shape)
+
+
+def controller_responses(controllers: Sequence[Lti], omega_rad_s: np.ndarray) -> np.ndarray:
+    """Return K SISO discrete controllers' responses, row k at its own omega (K, P) rad/s."""
+    omega = np.asarray(omega_rad_s, dtype=float).reshape(len(controllers), -1)
+    out = np.empty(omega.shape, dtype=complex)
+    orders = np.array([c.order for c in controllers])
+    for order in np.unique(orders):  # one batched evaluation per controller order
+        rows = np.flatnonzero(orders == order)
+        z = np.exp(1j * omega[rows] * np.array([controllers[r].dt for r in rows])[:, None])
+        out[rows] = responses([tuple(controllers[r]) for r in rows], z)[:, :, 0, 0]
+    return out
 
 
 def _polymul(*factors: Tuple[ArrayLike, ArrayLike]) -> Tuple[np.ndarray, np.ndarray]:
@@ -205,7 +217,7 @@ def sampled_closed_loops(plant: SampledPlant, controllers: Sequence[Lti], weight
         controller.require_discrete(plant.sample_time_s, 'the mode controller')
     omega = np.asarray(omega_rad_s, dtype=float).reshape(len(controllers), -1)
     p, q_i, q_o, q_io = plant.weighted_responses(weights, omega)
-    k = np.stack([siso_response(c, w) for c, w in zip(controllers, omega)])
+    k = controller_responses(controllers, omega)
     w_p = weights.w_p(1j * omega)
     sens = 1.0 / (1.0 + p * k)
     ks = k * sens

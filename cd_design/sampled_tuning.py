@@ -21,14 +21,15 @@ Times in seconds, frequencies in rad/s.
 """
 
 from dataclasses import dataclass
-from functools import lru_cache
-from typing import Optional, Sequence, Tuple
+from functools import cached_property, lru_cache
+from typing import Callable, Optional, Sequence, Tuple
 
 from cd_core.lti import Lti
 from cd_core.weights import Weights
 from cd_design.frequency_grid import Peak, plant_frequency_grid, refine_mu_peaks
 from cd_design.mu import curve_start, mu_upper_bound, robust_stability_mu
-from cd_design.sampled import sampled_closed_loops, SampledPlant, spectral_radius
+from cd_design.sampled import sampled_closed_loops, SampledPlant, spectral_radii
+from cd_design.sampled import spectral_radius
 from cd_design.siso import discretize_imc, imc_parameters
 from cd_design.tuning import ClosedLoops, first_negative, PeakSearch, rs_peaks
 import numpy as np
@@ -150,16 +151,17 @@ def _rs_excess(lambdas_s: np.ndarray, plant: SampledPlant, weights: Weights, for
     """Return the sampled robust-stability peaks minus 1 of many lambdas, inf if unstable."""
     lambdas = np.atleast_1d(np.asarray(lambdas_s, dtype=float))
     out = np.full(lambdas.shape, np.inf)
-    stable = []
+    candidates = []
     with np.errstate(over='ignore', divide='ignore', invalid='ignore'):
         for i, lam in enumerate(lambdas):
             if not (np.isfinite(lam) and lam > 0):
                 continue
             controller = _controllers([lam], plant, form)[0]
             # e.g. lambda 5e-324: gain inf, no loop to analyse
-            if all(np.all(np.isfinite(m)) for m in controller) and \
-                    spectral_radius(plant, controller) < 1.0:
-                stable.append((i, controller))
+            if all(np.all(np.isfinite(m)) for m in controller):
+                candidates.append((i, controller))
+    radii = spectral_radii(plant, [c for _, c in candidates]) if candidates else []
+    stable = [pair for pair, radius in zip(candidates, radii) if radius < 1.0]
     if stable:
         omega = _grid(plant, omega_rad_s)
         loops = sampled_loops(plant, [c for _, c in stable], weights)
@@ -214,7 +216,7 @@ def sampled_nominal_lambda_limit(theta_s: float, tau_s: float, sample_time_s: fl
                           'the sampled loop is stable only in bands of lambda: no single limit')
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class SampledLambda:
     """
     A lambda chosen on the sampled loop.
@@ -223,16 +225,21 @@ class SampledLambda:
     ----------
     lambda_s : float
         The lambda, seconds.
-    analysis : SampledAnalysis
-        The sampled loop at that lambda.
     at_bound : bool
         True when the optimum lies at an end of the searched interval.
+    analysis_of : callable
+        Returns the sampled loop's analysis at that lambda (:attr:`analysis`).
 
     """
 
     lambda_s: float
-    analysis: SampledAnalysis
     at_bound: bool
+    analysis_of: Callable[[], SampledAnalysis]
+
+    @cached_property
+    def analysis(self) -> SampledAnalysis:
+        """Return the sampled loop at ``lambda_s`` (computed on first use)."""
+        return self.analysis_of()
 
 
 def _lambda_range(theta_s: float, tau_s: float, sample_time_s: float,
@@ -257,9 +264,8 @@ def sampled_mu_optimal_lambda(theta_s: float, tau_s: float, sample_time_s: float
     search = PeakSearch(lambda lams: sampled_loops(plant, _controllers(lams, plant, form),
                                                    weights), omega)
     lambda_s, _, log_d, at_bound = search.minimize(low, high, n_coarse, xtol)
-    controller = _controllers([lambda_s], plant, form)[0]
-    analysis = analyse_sampled_loop(plant, controller, weights, omega, log_d0=log_d)
-    return SampledLambda(lambda_s, analysis, at_bound)
+    return SampledLambda(lambda_s, at_bound, lambda: analyse_sampled_loop(
+        plant, _controllers([lambda_s], plant, form)[0], weights, omega, log_d0=log_d))
 
 
 def sampled_fastest_robust_lambda(theta_s: float, tau_s: float, sample_time_s: float,

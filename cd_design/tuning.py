@@ -28,6 +28,7 @@ robustness test only for a nominally stable loop. Times in seconds, frequencies 
 """
 
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Callable, Dict, List, Optional, Sequence, Tuple
 
 from cd_core.weights import Weights
@@ -303,8 +304,6 @@ class LambdaSearch:
         The chosen lambda, seconds.
     mu_peak : float
         Refined peak over frequency of the robust-performance mu at ``lambda_s``.
-    curve : MuCurve
-        The robust-performance mu curve at ``lambda_s`` (its ``peak``: the grid maximum).
     n_evaluations : int
         Mu curves computed.
     bounds_s : tuple of float
@@ -313,16 +312,26 @@ class LambdaSearch:
         True when the optimum lies on the edge of the searched interval.
     peak : Peak
         The refined robust-performance peak (value ``mu_peak``, its frequency, the grid-end flag).
+    curve_of : callable
+        Returns the whole robust-performance mu curve at ``lambda_s`` (:attr:`curve`).
 
     """
 
     lambda_s: float
     mu_peak: float
-    curve: MuCurve
     n_evaluations: int
     bounds_s: Tuple[float, float]
     at_bound: bool
     peak: Peak
+    curve_of: Callable[[], MuCurve]
+
+    @cached_property
+    def curve(self) -> MuCurve:
+        """Return the robust-performance mu curve at ``lambda_s`` (its ``peak``: the grid max).
+
+        Computed on first use: the search itself needs only the peaks.
+        """
+        return self.curve_of()
 
 
 def mu_optimal_lambda(theta_s: float, tau_s: float, weights: Weights, form: str = 'pi',
@@ -358,10 +367,10 @@ def mu_optimal_lambda(theta_s: float, tau_s: float, weights: Weights, form: str 
     low, high = lambda_search_range(theta_s, tau_s, form)
     search = PeakSearch(lambda lams: imc_closed_loops(lams, theta_s, tau_s, weights, form), omega)
     lambda_s, peak, log_d, at_bound = search.minimize(low, high, n_coarse, xtol)
-    curve = imc_mu_curve(lambda_s, theta_s, tau_s, weights, form, omega, log_d)
-    return LambdaSearch(lambda_s=lambda_s, mu_peak=peak.value, curve=curve,
+    return LambdaSearch(lambda_s=lambda_s, mu_peak=peak.value,
                         n_evaluations=len(search.cache), bounds_s=(low, high), at_bound=at_bound,
-                        peak=peak)
+                        peak=peak, curve_of=lambda: imc_mu_curve(lambda_s, theta_s, tau_s,
+                                                                 weights, form, omega, log_d))
 
 
 def fastest_robust_lambda(theta_s: float, tau_s: float, weights: Weights, form: str = 'pi',
