@@ -57,16 +57,12 @@ def responses(systems: Sequence[Abcd], x: ArrayLike) -> NDArray[np.complex128]:
     point. The systems share their state, input and output dimensions (2-D realizations).
     """
     points = np.asarray(x, dtype=complex)
-    a = np.stack([np.asarray(s[0], dtype=float) for s in systems])
-    b = np.stack([np.asarray(s[1], dtype=float) for s in systems])
-    c = np.stack([np.asarray(s[2], dtype=float) for s in systems])
-    d = np.stack([np.asarray(s[3], dtype=float) for s in systems])
+    a, b, c, d = (np.array([s[k] for s in systems], dtype=float) for k in range(4))
     n = a.shape[1]
     if n == 0:
         return np.asarray(np.broadcast_to(d[:, None].astype(complex), points.shape + d.shape[1:]))
     forms = [_schur(ak.tobytes(), n) for ak in a]
-    t = np.stack([f[0] for f in forms])
-    q = np.stack([f[1] for f in forms])
+    t, q = np.array([f[0] for f in forms]), np.array([f[1] for f in forms])
     rhs = np.conj(np.swapaxes(q, 1, 2)) @ b  # (K, n, inputs)
     inverse = 1.0 / (points[:, :, None] - np.diagonal(t, axis1=1, axis2=2)[:, None, :])
     y = np.empty(points.shape + (n, b.shape[2]), dtype=complex)  # (K, N, n, inputs)

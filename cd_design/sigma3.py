@@ -57,17 +57,16 @@ def char_coefficients(x: np.ndarray, a1: np.ndarray, a2: np.ndarray,
 def largest_root(c1: np.ndarray, c2: np.ndarray, c3: np.ndarray) -> np.ndarray:
     """Return the largest root of l^3 - c1 l^2 + c2 l - c3 (all roots real and >= 0)."""
     q = np.maximum((c1 * c1 - 3.0 * c2) / 9.0, 0.0)
-    r = (-2.0 * c1 ** 3 + 9.0 * c1 * c2 - 27.0 * c3) / 54.0
+    r = (c1 * (9.0 * c2 - 2.0 * c1 * c1) - 27.0 * c3) / 54.0
     sq = np.sqrt(q)
     denom = sq ** 3
     ratio = np.divide(r, denom, out=np.zeros_like(r), where=denom > 0)
     lam = c1 / 3.0 - 2.0 * sq * np.cos((np.arccos(np.clip(ratio, -1.0, 1.0)) + 2 * np.pi) / 3)
-    for _ in range(2):  # polish on the cubic where the root is simple
-        slope = (3.0 * lam - 2.0 * c1) * lam + c2
-        step = np.divide(((lam - c1) * lam + c2) * lam - c3, slope, out=np.zeros_like(lam),
-                         where=slope > 1e-8 * lam * lam)
-        lam = np.where(np.abs(step) < 1e-3 * lam, lam - step, lam)
-    return np.asarray(lam)
+    # One Newton step on the cubic where the root is simple squares the trigonometric error.
+    slope = (3.0 * lam - 2.0 * c1) * lam + c2
+    step = np.divide(((lam - c1) * lam + c2) * lam - c3, slope, out=np.zeros_like(lam),
+                     where=slope > 1e-8 * lam * lam)
+    return np.asarray(np.where(np.abs(step) < 1e-3 * lam, lam - step, lam))
 
 
 def scaled_sigma_max(a1: np.ndarray, a2: np.ndarray, c3: np.ndarray,
