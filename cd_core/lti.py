@@ -45,7 +45,8 @@ def ss_response(a: ArrayLike, b: ArrayLike, c: ArrayLike, d: ArrayLike,
         b2 = b2.T
     if not a2.size:
         return np.broadcast_to(d2.astype(complex), (points.size,) + d2.shape).copy()
-    return responses([(a2, b2, c2, d2)], points[None])[0]
+    out: NDArray[np.complex128] = responses([(a2, b2, c2, d2)], points[None])[0]
+    return out
 
 
 def responses(systems: Sequence[Abcd], x: ArrayLike) -> NDArray[np.complex128]:

@@ -43,7 +43,7 @@ Times in seconds, frequencies in rad/s.
 
 from dataclasses import dataclass
 from functools import lru_cache
-from typing import Optional, Sequence, Tuple
+from typing import Dict, List, Optional, Sequence, Tuple
 
 from cd_core.lti import Lti, responses
 from cd_core.weights import Weights
@@ -101,9 +101,10 @@ def controller_responses(controllers: Sequence[Lti], omega_rad_s: np.ndarray) ->
     out = np.empty(omega.shape, dtype=complex)
     orders = np.array([c.order for c in controllers])
     for order in np.unique(orders):  # one batched evaluation per controller order
-        rows = np.flatnonzero(orders == order)
+        rows = [int(r) for r in np.flatnonzero(orders == order)]
         z = np.exp(1j * omega[rows] * np.array([controllers[r].dt for r in rows])[:, None])
-        out[rows] = responses([tuple(controllers[r]) for r in rows], z)[:, :, 0, 0]
+        realizations = [(c.a, c.b, c.c, c.d) for c in (controllers[r] for r in rows)]
+        out[rows] = responses(realizations, z)[:, :, 0, 0]
     return out
 
 
@@ -203,7 +204,8 @@ def sampled_closed_loop(plant: SampledPlant, controller: Lti, weights: Weights,
     :class:`cd_core.lti.Lti` at the plant's sample time (a continuous one is refused).
     """
     omega = np.asarray(omega_rad_s, dtype=float)
-    return sampled_closed_loops(plant, [controller], weights, omega.ravel()[None])[0]
+    m: np.ndarray = sampled_closed_loops(plant, [controller], weights, omega.ravel()[None])[0]
+    return m
 
 
 def sampled_closed_loops(plant: SampledPlant, controllers: Sequence[Lti], weights: Weights,
@@ -280,11 +282,11 @@ def spectral_radii(plant: SampledPlant, controllers: Sequence[Lti]) -> np.ndarra
     solved in one batched call.
     """
     out = np.empty(len(controllers))
-    unique: dict = {}
+    unique: Dict[Tuple[int, bytes], List[int]] = {}
     for i, controller in enumerate(controllers):
         key = b''.join(np.ascontiguousarray(m).tobytes() for m in controller)
         unique.setdefault((controller.order, key), []).append(i)
-    by_order: dict = {}
+    by_order: Dict[int, List[List[int]]] = {}
     for (order, _), rows in unique.items():
         by_order.setdefault(order, []).append(rows)
     for groups in by_order.values():

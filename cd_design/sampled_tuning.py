@@ -22,7 +22,7 @@ Times in seconds, frequencies in rad/s.
 
 from dataclasses import dataclass
 from functools import cached_property, lru_cache
-from typing import Callable, Optional, Sequence, Tuple
+from typing import Callable, Optional, Sequence, Tuple, Union
 
 from cd_core.lti import Lti
 from cd_core.weights import Weights
@@ -141,7 +141,8 @@ def analyse_sampled_loop(plant: SampledPlant, controller: Lti, weights: Weights,
                            rs_peaks(loops, omega, 1)[0])
 
 
-def _controllers(lambdas_s: Sequence[float], plant: SampledPlant, form: str) -> Sequence[Lti]:
+def _controllers(lambdas_s: Union[Sequence[float], np.ndarray], plant: SampledPlant,
+                 form: str) -> Sequence[Lti]:
     return [imc_discrete_controller(form, float(lam), plant.theta_s, plant.tau_s,
                                     plant.sample_time_s) for lam in lambdas_s]
 
@@ -160,7 +161,7 @@ def _rs_excess(lambdas_s: np.ndarray, plant: SampledPlant, weights: Weights, for
             # e.g. lambda 5e-324: gain inf, no loop to analyse
             if all(np.all(np.isfinite(m)) for m in controller):
                 candidates.append((i, controller))
-    radii = spectral_radii(plant, [c for _, c in candidates]) if candidates else []
+    radii = spectral_radii(plant, [c for _, c in candidates]) if candidates else np.zeros(0)
     stable = [pair for pair, radius in zip(candidates, radii) if radius < 1.0]
     if stable:
         omega = _grid(plant, omega_rad_s)

@@ -33,7 +33,9 @@ def invariants(m: np.ndarray) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
     a1 = np.abs(m.reshape(m.shape[:-2] + (9,))) ** 2
     minors = [m[..., r1, c1] * m[..., r2, c2] - m[..., r1, c2] * m[..., r2, c1]
               for r1, r2 in _PAIRS for c1, c2 in _PAIRS]
-    return a1, np.abs(np.stack(minors, axis=-1)) ** 2, np.abs(np.linalg.det(m)) ** 2
+    # Laplace expansion along row 0 with the minors of rows (1, 2): columns (1, 2), (0, 2), (0, 1).
+    det = m[..., 0, 0] * minors[8] - m[..., 0, 1] * minors[7] + m[..., 0, 2] * minors[6]
+    return a1, np.abs(np.stack(minors, axis=-1)) ** 2, np.abs(det) ** 2
 
 
 def char_coefficients(x: np.ndarray, a1: np.ndarray, a2: np.ndarray,

@@ -29,7 +29,7 @@ robustness test only for a nominally stable loop. Times in seconds, frequencies 
 
 from dataclasses import dataclass
 from functools import cached_property
-from typing import Callable, Dict, List, Optional, Sequence, Tuple
+from typing import Callable, Dict, List, Optional, Sequence, Tuple, Union
 
 from cd_core.weights import Weights
 from cd_design.frequency_grid import mu_peaks, Peak, plant_frequency_grid, refine_mu_peaks
@@ -55,8 +55,8 @@ def _grid(theta_s: float, tau_s: float, omega_rad_s: Optional[np.ndarray]) -> np
     return np.asarray(omega_rad_s, dtype=float)
 
 
-def imc_closed_loops(lambdas_s: Sequence[float], theta_s: float, tau_s: float,
-                     weights: Weights, form: str = 'pi') -> ClosedLoops:
+def imc_closed_loops(lambdas_s: Union[Sequence[float], np.ndarray], theta_s: float,
+                     tau_s: float, weights: Weights, form: str = 'pi') -> ClosedLoops:
     """
     Return the closed loops of the IMC controllers of K lambdas (sigma = 1) as a function.
 
