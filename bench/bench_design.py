@@ -10,8 +10,9 @@ robust_stability_mu_peak`), against a baseline measured in the same process: one
 ``numpy.linalg.svd(P, full_matrices=False)`` of the same matrix. Reports medians, the ratio to
 the baseline, the target where one is set (the whole design at 650 x 130 within 0.3 s, at
 10,000 x 1,000 within 1.5 SVDs; a live-gate decision within 50 ms), and peak memory
-(tracemalloc peak of one separate run, and the process's maximum resident set size). Set OPENBLAS_NUM_THREADS=1 in the environment for single-thread figures
-(the shared anchors in docs/measured_anchors.md are single-threaded).
+(tracemalloc peak of one separate run, and the process's maximum resident set size). Set
+OPENBLAS_NUM_THREADS=1 in the environment for single-thread figures (the shared anchors in
+docs/measured_anchors.md are single-threaded).
 """
 
 import argparse

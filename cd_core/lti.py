@@ -9,7 +9,8 @@ continuous controller cannot be put into the sampled loop by mistake. An :class:
 
 :func:`ss_response` evaluates C (xI - A)^-1 B + D at complex points x (s or z), vectorized over
 the points (:func:`responses`: many systems of one order at once); :meth:`Lti.response`
-evaluates a system at j omega (continuous) or e^{j omega dt} (discrete). Every frequency response of a state-space system in the package goes through it.
+evaluates a system at j omega (continuous) or e^{j omega dt} (discrete). Every frequency
+response of a state-space system in the package goes through it.
 """
 
 from dataclasses import dataclass

@@ -17,10 +17,11 @@ scaling), and no fixed band in rad/min decides what a slow or fast process gets.
 
 The peak over the grid is refined between the grid neighbours of the grid maximum on log omega,
 for many curves at once (:func:`refined_peaks`: 17 points, then the maximum of a quartic through
-the best five, one call per stage for all curves), and flagged when the grid maximum is the first or last point: the worst
-frequency may then lie outside the grid. For mu (:func:`mu_peaks`) the grid maximum is found
-without iterating the D-scales where a cheap upper bound already rules a frequency out
-(:func:`cd_design.mu.grid_maximum`), and the refinement starts its D-scales from the grid's.
+the best five, one call per stage for all curves), and flagged when the grid maximum is the
+first or last point: the worst frequency may then lie outside the grid. For mu
+(:func:`mu_peaks`) the grid maximum is found without iterating the D-scales where a cheap upper
+bound already rules a frequency out (:func:`cd_design.mu.grid_maximum`), and the refinement
+starts its D-scales from the grid's.
 Frequencies in rad/s, times in seconds.
 """
 

@@ -52,7 +52,8 @@ from numpy.typing import ArrayLike
 from scipy.linalg import expm
 
 __all__ = ['SampledPlant', 'closed_loop_matrix', 'closed_loop_poles', 'sampled_closed_loop',
-           'sampled_closed_loops', 'controller_responses', 'siso_response', 'spectral_radii', 'spectral_radius', 'zoh']
+           'sampled_closed_loops', 'controller_responses', 'siso_response', 'spectral_radii',
+           'spectral_radius', 'zoh']
 
 #: Largest N = theta / T handled (a state per sample of dead time).
 MAX_DELAY_SAMPLES = 10_000

@@ -327,7 +327,8 @@ class LambdaSearch:
 
     @cached_property
     def curve(self) -> MuCurve:
-        """Return the robust-performance mu curve at ``lambda_s`` (its ``peak``: the grid max).
+        """
+        Return the robust-performance mu curve at ``lambda_s`` (its ``peak``: the grid max).
 
         Computed on first use: the search itself needs only the peaks.
         """
