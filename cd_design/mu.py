@@ -25,12 +25,15 @@ Newton decrement is still above round-off): that is no convergence, and it is fl
 robust-stability mu of the top-left 2 x 2 block has the closed form
 mu^2 = (F + sqrt(F^2 - 4 |det|^2)) / 2, F = |m11|^2 + |m22|^2 + 2 |m12 m21|.
 
-The lower bound max over unit-modulus diagonal Q of rho(Q M) (eq. 10), a check of this one, is
-:func:`cd_design.mu_lower.mu_lower_bound`.
+Along a frequency curve the D-scales vary smoothly: :func:`curve_start` solves every 16th
+frequency and interpolates a warm start for the rest, and :func:`grid_maximum` finds a curve's
+largest mu iterating only the frequencies whose upper bound at the warm start (any D bounds mu)
+still reaches it. The lower bound max over unit-modulus diagonal Q of rho(Q M) (eq. 10), a check
+of this one, is :func:`cd_design.mu_lower.mu_lower_bound`.
 """
 
 from dataclasses import dataclass
-from typing import Optional, Tuple
+from typing import Callable, Optional, Tuple
 import warnings
 
 from cd_core.weights import Weights
@@ -39,9 +42,9 @@ from cd_design.sigma3 import char_coefficients, invariants, largest_root
 import numpy as np
 from numpy.typing import ArrayLike
 
-__all__ = ['MuCurve', 'MuUpperBound', 'closed_loop_from_responses', 'default_frequency_grid',
-           'fopdt_response', 'mode_closed_loop', 'mu_curve', 'mu_upper_bound',
-           'robust_stability_mu', 'rs_mu_curve']
+__all__ = ['MuCurve', 'MuUpperBound', 'closed_loop_from_responses', 'curve_start',
+           'default_frequency_grid', 'fopdt_response', 'grid_maximum', 'mode_closed_loop',
+           'mu_curve', 'mu_upper_bound', 'robust_stability_mu', 'rs_mu_curve']
 
 _X_MAX = 23.0  # bound on |log d|: d in [1e-10, 1e10]
 #: A line search that finds no decrease is round-off (converged) when the Newton decrement
@@ -79,7 +82,11 @@ def closed_loop_from_responses(p: ArrayLike, k: ArrayLike, sigma: ArrayLike, w_i
     comp, ks, gs = gp * k * sens, k * sens, gp * sens
     rows = ((-w_i * comp, -w_i * ks, w_i * ks), (w_o * gs, -w_o * comp, w_o * comp),
             (w_p * gs, w_p * sens, -w_p * sens))
-    return np.stack([np.stack(row, axis=-1) for row in rows], axis=-2)
+    m = np.empty(p.shape + (3, 3), dtype=complex)
+    for r, row in enumerate(rows):
+        for col, entry in enumerate(row):
+            m[..., r, col] = entry
+    return m
 
 
 def fopdt_response(theta_s: float, tau_s: float, s: np.ndarray) -> np.ndarray:
@@ -175,17 +182,18 @@ def _newton(x: np.ndarray, a1: np.ndarray, a2: np.ndarray, c3: np.ndarray, frobe
 
     A row stops when converged, or failed: a non-finite step, a step that is not a descent
     direction, or a line search without decrease while the Newton decrement is above round-off
-    (:data:`_ROUND_OFF_DECREMENT`).
+    (:data:`_ROUND_OFF_DECREMENT`). The full step is tried with the objective's derivatives, so
+    when it is accepted (near the optimum, always) it is the next iteration's objective.
     """
     done = np.zeros(x.shape[0], dtype=bool)
     failed = np.zeros(x.shape[0], dtype=bool)
     active = np.arange(x.shape[0])
+    with np.errstate(over='ignore', invalid='ignore', divide='ignore'):
+        f, grad, hess = _objective(x, a1, a2, c3, frobenius)
     for _ in range(max_iter):
         if active.size == 0:
             break
         with np.errstate(over='ignore', invalid='ignore', divide='ignore'):
-            f, grad, hess = _objective(x[active], a1[active], a2[active], c3[active],
-                                       frobenius)
             step = _newton_direction(grad, hess)
             slope = np.einsum('ni,ni->n', grad, step)
         tiny = np.abs(step).max(axis=1) < 1e-12
@@ -199,25 +207,42 @@ def _newton(x: np.ndarray, a1: np.ndarray, a2: np.ndarray, c3: np.ndarray, frobe
         failed[active[bad]] = True
         keep = ~(converged | bad)
         active, f, step, slope = active[keep], f[keep], step[keep], slope[keep]
-        pending, t = np.arange(active.size), np.ones(active.size)
-        for _ in range(40):
+        if active.size == 0:
+            break
+        trial = np.clip(x[active] + step, -_X_MAX, _X_MAX)
+        with np.errstate(over='ignore', invalid='ignore', divide='ignore'):
+            f_new, grad, hess = _objective(trial, a1[active], a2[active], c3[active], frobenius)
+        ok = f_new <= f + 1e-4 * slope + 1e-15 * f
+        x[active[ok]] = trial[ok]
+        pending, t = np.flatnonzero(~ok), np.full(int(np.count_nonzero(~ok)), 0.5)
+        moved = []
+        for _ in range(39):
+            if pending.size == 0:
+                break
             rows = active[pending]
             trial = np.clip(x[rows] + t[:, None] * step[pending], -_X_MAX, _X_MAX)
             if frobenius:
                 value = char_coefficients(trial, a1[rows], a2[rows], False)[0]
             else:
                 value = _lambda_max(trial, a1[rows], a2[rows], c3[rows])
-            ok = value <= f[pending] + 1e-4 * t * slope[pending] + 1e-15 * f[pending]
-            x[rows[ok]] = trial[ok]
-            pending, t = pending[~ok], t[~ok] * 0.5
-            if pending.size == 0:
-                break
+            down = value <= f[pending] + 1e-4 * t * slope[pending] + 1e-15 * f[pending]
+            x[rows[down]] = trial[down]
+            moved.append(pending[down])
+            pending, t = pending[~down], t[~down] * 0.5
         # No decrease along a descent direction: round-off if the decrement is tiny, else a
         # failed step (not converged: the caller refines and flags it).
         round_off = -slope[pending] <= _ROUND_OFF_DECREMENT * f[pending]
         done[active[pending[round_off]]] = True
         failed[active[pending[~round_off]]] = True
-        active = np.setdiff1d(active, active[pending], assume_unique=True)
+        if moved and np.concatenate(moved).size:
+            back = np.concatenate(moved)
+            rows = active[back]
+            with np.errstate(over='ignore', invalid='ignore', divide='ignore'):
+                f_new[back], grad[back], hess[back] = _objective(x[rows], a1[rows], a2[rows],
+                                                                 c3[rows], frobenius)
+        going = np.ones(active.size, dtype=bool)
+        going[pending] = False
+        active, f, grad, hess = active[going], f_new[going], grad[going], hess[going]
     return x, done, failed
 
 
@@ -272,6 +297,109 @@ def _upper_bound_3x3(m: np.ndarray, log_d0: Optional[np.ndarray]
                       'no decrease above round-off); finished there by the golden-section search '
                       '(MuUpperBound.newton_failed)', RuntimeWarning, stacklevel=3)
     return x, refined, failed
+
+
+def _rank_one_start(m: np.ndarray) -> np.ndarray:
+    """
+    Return log(d1, d2) optimal for the rank-one part u1 s1 v1^H of M (N, 3, 3).
+
+    sigma_max(D u v^H D^-1) = ||D u|| ||D^-1 v|| is least at d_j^2 = |v_j| / |u_j|.
+    """
+    u, _, vh = np.linalg.svd(m)
+    with np.errstate(divide='ignore'):
+        half = 0.5 * (np.log(np.abs(vh[:, 0, :])) - np.log(np.abs(u[:, :, 0])))
+    x = np.nan_to_num(half[:, :2] - half[:, 2:], nan=0.0, posinf=_X_MAX, neginf=-_X_MAX)
+    return np.asarray(np.clip(x, -_X_MAX, _X_MAX))
+
+
+def curve_start(m: np.ndarray, stride: int = 16) -> np.ndarray:
+    """
+    Return a warm start log(d1, d2) (..., N, 2) for matrices M (..., N, 3, 3) along a curve.
+
+    The optimal D-scales vary smoothly along a frequency curve: every ``stride``-th matrix (and
+    the last) is solved from the scaling of its rank-one part, the others start from the linear
+    interpolation between them. Only a starting point: it changes the iterations, not the bound.
+    """
+    m = np.asarray(m, dtype=complex)
+    n = m.shape[-3]
+    lead = m.shape[:-3]
+    flat = m.reshape((-1, n, 3, 3))
+    knots = np.unique(np.r_[np.arange(0, n, max(int(stride), 1)), n - 1])
+    sub = flat[:, knots].reshape(-1, 3, 3)
+    scale = np.abs(sub).max(axis=(1, 2))
+    sub = sub / np.where(scale > 0, scale, 1.0)[:, None, None]
+    x_knots = _upper_bound_3x3(sub, _rank_one_start(sub))[0].reshape(
+        flat.shape[0], knots.size, 2)
+    index = np.arange(n)
+    x = np.stack([np.stack([np.interp(index, knots, row[:, k]) for k in range(2)], axis=-1)
+                  for row in x_knots])
+    return np.asarray(x.reshape(lead + (n, 2)))
+
+
+def grid_maximum(m: np.ndarray, log_d0: np.ndarray,
+                 extra: Optional[Callable[[np.ndarray], Tuple[np.ndarray, np.ndarray]]] = None
+                 ) -> Tuple[np.ndarray, np.ndarray, Optional[np.ndarray]]:
+    """
+    Return mu_upper_bound(m, log_d0).mu where it can be a curve's largest (-inf elsewhere).
+
+    Any D gives an upper bound sigma_max(D M D^-1) >= mu (eq. 10), so the bound at the warm
+    start D0 (from the invariants, one cubic per matrix) caps every matrix: those whose cap is
+    below the largest mu computed on their curve cannot hold its maximum and are not iterated.
+    The others (the top caps first, then every cap still reaching the maximum found) get the
+    D-iteration of :func:`mu_upper_bound`, so each curve's maximum and its index are exactly
+    those of the full curve.
+
+    Parameters
+    ----------
+    m : array_like
+        Curves of matrices (K, N, 3, 3) with three complex scalar blocks.
+    log_d0 : array_like
+        Warm start log(d1, d2), shape (K, N, 2) (:func:`curve_start`, or a neighbouring
+        lambda's).
+    extra : callable, optional
+        Maps each curve's index of the largest cap (K,) to more matrices (R, 3, 3) and their
+        warm starts (R, 2), iterated with the first candidates (e.g. the points a refinement
+        around the likely maximum needs: one iteration instead of two).
+
+    Returns
+    -------
+    values : numpy.ndarray
+        mu where computed, -inf where it is certified below its curve's maximum, (K, N).
+    log_d : numpy.ndarray
+        The optimal log D where computed, ``log_d0`` elsewhere, shape (K, N, 2).
+    extra_mu : numpy.ndarray or None
+        mu of the ``extra`` matrices (R,).
+
+    """
+    curves = np.asarray(m, dtype=complex)
+    flat = curves.reshape(-1, 3, 3)
+    x = np.clip(np.array(log_d0, dtype=float).reshape(-1, 2), -_X_MAX, _X_MAX)
+    scale = np.abs(flat).max(axis=(1, 2))
+    norm = flat / np.where(scale > 0, scale, 1.0)[:, None, None]
+    a1, a2, c3 = invariants(norm)
+    with np.errstate(over='ignore', invalid='ignore'):
+        cap = np.sqrt(np.maximum(_lambda_max(x, a1, a2, c3), 0.0)) * scale
+    cap = np.where(np.isfinite(cap), cap, np.inf).reshape(curves.shape[:2])
+    values = np.full(cap.shape, -np.inf)
+    todo = cap >= (1.0 - 1e-3) * cap.max(axis=1, keepdims=True)
+    extra_mu = None
+    if extra is not None:
+        more, more_x = extra(np.argmax(cap, axis=1))
+        more = np.asarray(more, dtype=complex).reshape(-1, 3, 3)
+        idx = np.flatnonzero(todo)
+        bound = mu_upper_bound(np.concatenate([flat[idx], more]),
+                               np.concatenate([x[idx], np.asarray(more_x).reshape(-1, 2)]))
+        x[idx] = np.log(bound.d_scales[:idx.size, :2])
+        values.flat[idx] = bound.mu[:idx.size]
+        extra_mu = bound.mu[idx.size:]
+        todo = ~np.isfinite(values) & (cap >= (1.0 - 1e-9) * values.max(axis=1, keepdims=True))
+    while np.any(todo):
+        idx = np.flatnonzero(todo)
+        x[idx] = _upper_bound_3x3(norm[idx], x[idx])[0]
+        values.flat[idx] = _sigma_max(flat[idx], x[idx])
+        # The cubic's round-off is far below this margin, so no maximum is pruned.
+        todo = ~np.isfinite(values) & (cap >= (1.0 - 1e-9) * values.max(axis=1, keepdims=True))
+    return values, x.reshape(curves.shape[:2] + (2,)), extra_mu
 
 
 def mu_upper_bound(m: np.ndarray, log_d0: Optional[np.ndarray] = None) -> MuUpperBound:
@@ -363,6 +491,8 @@ class MuCurve:
 def mu_curve(omega_rad_s: np.ndarray, m: np.ndarray,
              log_d0: Optional[np.ndarray] = None) -> MuCurve:
     """Return the robust-performance mu curve of M (N, 3, 3) over ``omega_rad_s``."""
+    if log_d0 is None and np.shape(m)[-1] == 3:
+        log_d0 = curve_start(m)
     bound = mu_upper_bound(m, log_d0)
     i = int(np.argmax(bound.mu))
     return MuCurve(np.asarray(omega_rad_s, float), bound.mu, bound.d_scales,

@@ -43,15 +43,16 @@ Times in seconds, frequencies in rad/s.
 
 from dataclasses import dataclass
 from functools import lru_cache
-from typing import Optional, Tuple
+from typing import Dict, List, Optional, Sequence, Tuple
 
-from cd_core.lti import Lti
+from cd_core.lti import Lti, responses
 from cd_core.weights import Weights
 import numpy as np
 from numpy.typing import ArrayLike
 from scipy.linalg import expm
 
-__all__ = ['SampledPlant', 'closed_loop_poles', 'sampled_closed_loop', 'siso_response',
+__all__ = ['SampledPlant', 'closed_loop_matrix', 'closed_loop_poles', 'sampled_closed_loop',
+           'sampled_closed_loops', 'controller_responses', 'siso_response', 'spectral_radii',
            'spectral_radius', 'zoh']
 
 #: Largest N = theta / T handled (a state per sample of dead time).
@@ -93,6 +94,19 @@ def siso_response(system: Lti, omega_rad_s: np.ndarray) -> np.ndarray:
     """Return a SISO system's frequency response at omega (rad/s), shape of omega."""
     omega = np.asarray(omega_rad_s, dtype=float)
     return system.response(omega.ravel())[:, 0, 0].reshape(omega.shape)
+
+
+def controller_responses(controllers: Sequence[Lti], omega_rad_s: np.ndarray) -> np.ndarray:
+    """Return K SISO discrete controllers' responses, row k at its own omega (K, P) rad/s."""
+    omega = np.asarray(omega_rad_s, dtype=float).reshape(len(controllers), -1)
+    out = np.empty(omega.shape, dtype=complex)
+    orders = np.array([c.order for c in controllers])
+    for order in np.unique(orders):  # one batched evaluation per controller order
+        rows = [int(r) for r in np.flatnonzero(orders == order)]
+        z = np.exp(1j * omega[rows] * np.array([controllers[r].dt for r in rows])[:, None])
+        realizations = [(c.a, c.b, c.c, c.d) for c in (controllers[r] for r in rows)]
+        out[rows] = responses(realizations, z)[:, :, 0, 0]
+    return out
 
 
 def _polymul(*factors: Tuple[ArrayLike, ArrayLike]) -> Tuple[np.ndarray, np.ndarray]:
@@ -150,8 +164,8 @@ class SampledPlant:
         """Return P, Q_I, Q_O, Q_IO of the module docstring at z = exp(j omega T)."""
         omega = np.asarray(omega_rad_s, dtype=float)
         delay = np.exp(-1j * omega * self.sample_time_s * self.delay_samples)
-        p, q_i, q_o, q_io = (delay * siso_response(piece, omega)
-                             for piece in _weighted_pieces(self, weights))
+        pieces = _stacked_pieces(self, weights).response(omega.ravel())[:, :, 0]
+        p, q_i, q_o, q_io = (delay * pieces[:, k].reshape(omega.shape) for k in range(4))
         return p, q_i, q_o, q_io
 
 
@@ -167,6 +181,21 @@ def _weighted_pieces(plant: SampledPlant,
     return tuple(zoh(num, den, plant.sample_time_s) for num, den in pieces)
 
 
+@lru_cache(maxsize=64)
+def _stacked_pieces(plant: SampledPlant, weights: Weights) -> Lti:
+    """Return the four weighted pieces as one system with four outputs (one evaluation)."""
+    pieces = _weighted_pieces(plant, weights)
+    n = sum(piece.order for piece in pieces)
+    a, b, c = np.zeros((n, n)), np.zeros((n, 1)), np.zeros((len(pieces), n))
+    start = 0
+    for row, piece in enumerate(pieces):
+        stop = start + piece.order
+        a[start:stop, start:stop], b[start:stop], c[row, start:stop] = piece.a, piece.b, piece.c
+        start = stop
+    d = np.array([[float(piece.d[0, 0])] for piece in pieces])
+    return Lti(a, b, c, d, plant.sample_time_s)
+
+
 def sampled_closed_loop(plant: SampledPlant, controller: Lti, weights: Weights,
                         omega_rad_s: np.ndarray) -> np.ndarray:
     """
@@ -175,21 +204,38 @@ def sampled_closed_loop(plant: SampledPlant, controller: Lti, weights: Weights,
     ``controller`` is the sigma = 1 mode controller k(z) as the node runs it: a discrete
     :class:`cd_core.lti.Lti` at the plant's sample time (a continuous one is refused).
     """
-    controller.require_discrete(plant.sample_time_s, 'the mode controller')
     omega = np.asarray(omega_rad_s, dtype=float)
+    m: np.ndarray = sampled_closed_loops(plant, [controller], weights, omega.ravel()[None])[0]
+    return m
+
+
+def sampled_closed_loops(plant: SampledPlant, controllers: Sequence[Lti], weights: Weights,
+                         omega_rad_s: np.ndarray) -> np.ndarray:
+    """
+    Return M of K controllers at once: frequencies (K, P) rad/s (row k for controller k).
+
+    Returns shape (K, P, 3, 3); every controller as in :func:`sampled_closed_loop`.
+    """
+    for controller in controllers:
+        controller.require_discrete(plant.sample_time_s, 'the mode controller')
+    omega = np.asarray(omega_rad_s, dtype=float).reshape(len(controllers), -1)
     p, q_i, q_o, q_io = plant.weighted_responses(weights, omega)
-    k = siso_response(controller, omega)
+    k = controller_responses(controllers, omega)
     w_p = weights.w_p(1j * omega)
     sens = 1.0 / (1.0 + p * k)
     ks = k * sens
     rows = ((-ks * q_i, -ks, ks), (q_io - q_o * ks * q_i, -q_o * ks, q_o * ks),
             (w_p * sens * q_i, w_p * sens, -w_p * sens))
-    return np.stack([np.stack(row, axis=-1) for row in rows], axis=-2)
+    m = np.empty(omega.shape + (3, 3), dtype=complex)
+    for r, row in enumerate(rows):
+        for col, entry in enumerate(row):
+            m[..., r, col] = entry
+    return m
 
 
-def closed_loop_poles(plant: SampledPlant, controller: Lti) -> np.ndarray:
+def closed_loop_matrix(plant: SampledPlant, controller: Lti) -> np.ndarray:
     """
-    Return the eigenvalues of the sampled closed loop (lag, N delay states, controller states).
+    Return the state matrix of the sampled closed loop (lag, N delay states, controller states).
 
     The loop is u = k (r - y), y[k] = C_p x_p[k], x_p driven by u delayed N samples.
     """
@@ -216,9 +262,37 @@ def closed_loop_poles(plant: SampledPlant, controller: Lti) -> np.ndarray:
         a[d0 + 1:k0, d0:k0 - 1] = np.eye(n_delay - 1)
     a[k0:, k0:] = controller.a
     a[k0:, :lag.order] -= np.outer(k_b, lag_c)
-    return np.linalg.eigvals(a)
+    return a
+
+
+def closed_loop_poles(plant: SampledPlant, controller: Lti) -> np.ndarray:
+    """Return the eigenvalues of the sampled closed loop (:func:`closed_loop_matrix`)."""
+    return np.linalg.eigvals(closed_loop_matrix(plant, controller))
 
 
 def spectral_radius(plant: SampledPlant, controller: Lti) -> float:
     """Return max |pole| of the sampled closed loop: < 1 is nominal stability."""
     return float(np.max(np.abs(closed_loop_poles(plant, controller))))
+
+
+def spectral_radii(plant: SampledPlant, controllers: Sequence[Lti]) -> np.ndarray:
+    """
+    Return max |pole| of the sampled closed loops of many controllers, shape (K,).
+
+    Controllers with the same realization share one eigenvalue problem; those of one order are
+    solved in one batched call.
+    """
+    out = np.empty(len(controllers))
+    unique: Dict[Tuple[int, bytes], List[int]] = {}
+    for i, controller in enumerate(controllers):
+        key = b''.join(np.ascontiguousarray(m).tobytes() for m in controller)
+        unique.setdefault((controller.order, key), []).append(i)
+    by_order: Dict[int, List[List[int]]] = {}
+    for (order, _), rows in unique.items():
+        by_order.setdefault(order, []).append(rows)
+    for groups in by_order.values():
+        mats = np.stack([closed_loop_matrix(plant, controllers[rows[0]]) for rows in groups])
+        radii = np.max(np.abs(np.linalg.eigvals(mats)), axis=-1)
+        for rows, radius in zip(groups, radii):
+            out[rows] = radius
+    return out

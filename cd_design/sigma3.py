@@ -33,7 +33,9 @@ def invariants(m: np.ndarray) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
     a1 = np.abs(m.reshape(m.shape[:-2] + (9,))) ** 2
     minors = [m[..., r1, c1] * m[..., r2, c2] - m[..., r1, c2] * m[..., r2, c1]
               for r1, r2 in _PAIRS for c1, c2 in _PAIRS]
-    return a1, np.abs(np.stack(minors, axis=-1)) ** 2, np.abs(np.linalg.det(m)) ** 2
+    # Laplace expansion along row 0 with the minors of rows (1, 2): columns (1, 2), (0, 2), (0, 1).
+    det = m[..., 0, 0] * minors[8] - m[..., 0, 1] * minors[7] + m[..., 0, 2] * minors[6]
+    return a1, np.abs(np.stack(minors, axis=-1)) ** 2, np.abs(det) ** 2
 
 
 def char_coefficients(x: np.ndarray, a1: np.ndarray, a2: np.ndarray,
@@ -57,17 +59,16 @@ def char_coefficients(x: np.ndarray, a1: np.ndarray, a2: np.ndarray,
 def largest_root(c1: np.ndarray, c2: np.ndarray, c3: np.ndarray) -> np.ndarray:
     """Return the largest root of l^3 - c1 l^2 + c2 l - c3 (all roots real and >= 0)."""
     q = np.maximum((c1 * c1 - 3.0 * c2) / 9.0, 0.0)
-    r = (-2.0 * c1 ** 3 + 9.0 * c1 * c2 - 27.0 * c3) / 54.0
+    r = (c1 * (9.0 * c2 - 2.0 * c1 * c1) - 27.0 * c3) / 54.0
     sq = np.sqrt(q)
     denom = sq ** 3
     ratio = np.divide(r, denom, out=np.zeros_like(r), where=denom > 0)
     lam = c1 / 3.0 - 2.0 * sq * np.cos((np.arccos(np.clip(ratio, -1.0, 1.0)) + 2 * np.pi) / 3)
-    for _ in range(2):  # polish on the cubic where the root is simple
-        slope = (3.0 * lam - 2.0 * c1) * lam + c2
-        step = np.divide(((lam - c1) * lam + c2) * lam - c3, slope, out=np.zeros_like(lam),
-                         where=slope > 1e-8 * lam * lam)
-        lam = np.where(np.abs(step) < 1e-3 * lam, lam - step, lam)
-    return np.asarray(lam)
+    # One Newton step on the cubic where the root is simple squares the trigonometric error.
+    slope = (3.0 * lam - 2.0 * c1) * lam + c2
+    step = np.divide(((lam - c1) * lam + c2) * lam - c3, slope, out=np.zeros_like(lam),
+                     where=slope > 1e-8 * lam * lam)
+    return np.asarray(np.where(np.abs(step) < 1e-3 * lam, lam - step, lam))
 
 
 def scaled_sigma_max(a1: np.ndarray, a2: np.ndarray, c3: np.ndarray,
