@@ -59,7 +59,7 @@ BIG_MODEL = {'name': 'big_10000x1000', 'n_actuators': 1000, 'n_lanes': 10000,
 #: Limits of the compute runs (mils). Settled on the streak, the unconstrained paper machine
 #: needs a bending of 0.27 (the 10,000 x 1,000 machine, whose streak is narrower than an
 #: actuator spacing, more than 0.5): 0.2 binds at every sample, 5 nowhere.
-LIMITS = ActuatorLimits(minimum=-10.0, maximum=10.0, max_move=0.5, max_bending=0.2)
+LIMITS = ActuatorLimits.single(minimum=-10.0, maximum=10.0, max_move=0.5, max_bending=0.2)
 LOOSE_BENDING = 5.0
 #: Time between profiles in the latency runs (s): 20 Hz, like the transport anchors.
 PROFILE_PERIOD_S = 0.05
@@ -74,7 +74,7 @@ def percentile(values, q):
 
 def _controller(design, limits=LIMITS, product_dtype='float64', interaction=None):
     return SvdController(design.u, design.v, design.new_mode_bank(), design.controlled, limits,
-                         product_dtype=product_dtype, interaction=interaction)
+                         product_dtype=product_dtype, interaction=interaction, sigma=design.sigma)
 
 
 def _timed(func, *args):

@@ -41,7 +41,7 @@ import numpy as np  # noqa: E402
 from scipy import sparse  # noqa: E402
 
 T_S = 20.0
-TIGHT = ActuatorLimits(minimum=-0.5, maximum=0.5, max_move=0.05, max_bending=0.1)
+TIGHT = ActuatorLimits.single(minimum=-0.5, maximum=0.5, max_move=0.05, max_bending=0.1)
 
 
 def activity(positions: np.ndarray, limits: ActuatorLimits) -> float:
@@ -58,7 +58,7 @@ def svd_controller(model, limits):
     """Return an SVD controller at the mu-optimal IMC-PI lambda and its step function."""
     design = compute_design(model, {'lambda': 495.6})
     controller = SvdController(design.u, design.v, design.new_mode_bank(), design.controlled,
-                               limits)
+                               limits, sigma=design.sigma)
     return controller, lambda profile, positions: controller.update(profile).setpoints
 
 

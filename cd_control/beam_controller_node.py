@@ -1,7 +1,7 @@
 """
 The ``beam_svd_controller`` node: the SVD controller of a multi-beam model, one topic each.
 
-A thin wrapper around :class:`cd_control.constrained_svd.ConstraintAwareSvdController` on the
+A thin wrapper around :class:`cd_control.controller.SvdController` on the
 scaled stacked problem of a multi-beam model file (:mod:`cd_design.stacked`; the node designs
 it at start-up: IMC-PI, lambda ``auto`` = mu-optimal or given, epsilon). Subscribes
 ``profile/<measurement>`` and ``actuator_positions/<beam>``; publishes
@@ -13,8 +13,8 @@ applied in one step, each change bumpless: ``lambda`` (s; 0 = the mu-optimal lam
 start-up design) and ``epsilon`` retune the mode controllers (every mode re-anchors at the
 last setpoints); a lambda whose sampled robust-stability mu (eq. 35) is >= 1 is refused unless
 ``allow_nonrobust``; an epsilon that leaves no mode is refused. ``constraint_handling``:
-``mode_space`` (the projection in the scaled modes, :mod:`cd_control.constrained_svd`) or
-``clipping`` (the Euclidean projection), both with the tracking anti-windup; a switch re-anchors
+``mode_space`` (the projection in the scaled modes, :mod:`cd_control.controller_constraints`) or
+``clipping`` (the Euclidean projection), each with its anti-windup; a switch re-anchors
 at the last setpoints. ``enabled`` false holds the beams where they are; true again re-anchors
 on their positions. ``actuators_off_control`` (zones of all beams stacked) holds those zones at
 their last setpoints and switches to the decouplers of the plant without them. A profile of the
@@ -26,7 +26,8 @@ import sys
 from typing import Any, Dict, FrozenSet, List, Optional, Tuple
 
 from cd_control.beam_topics import BeamTopics
-from cd_control.constrained_svd import ConstraintAwareSvdController
+from cd_control.controller import SvdController
+from cd_control.controller_constraints import CONSTRAINT_HANDLINGS
 from cd_control.off_control import off_mask
 from cd_control.qp_solvers import QpError
 from cd_core.beams import load_beam_model
@@ -46,9 +47,6 @@ __all__ = ['BeamControllerNode', 'PARAMETERS', 'main']
 
 NODE_NAME = 'beam_svd_controller'
 
-#: constraint_handling -> the projection of ConstraintAwareSvdController.
-METRICS = {'mode_space': 'modes', 'clipping': 'euclidean'}
-
 PARAMETERS = (
     ParamSpec('model', 'moisture_two_beams', 'Multi-beam model file or shipped name',
               read_only=True),
@@ -62,7 +60,7 @@ PARAMETERS = (
               'is >= 1'),
     ParamSpec('constraint_handling', 'mode_space', 'Limits: mode_space (projection in the '
               'scaled modes) or clipping (Euclidean projection)',
-              choices=tuple(METRICS)),
+              choices=CONSTRAINT_HANDLINGS),
     ParamSpec('enabled', True, 'False holds the beams where they are'),
     ParamSpec('actuators_off_control', [], 'Zones (0-based, all beams stacked) that hold and '
               'are left out of the decouplers', dynamic=True,
@@ -93,9 +91,10 @@ class BeamControllerNode(Node):
             raise ParameterSpecError(reason)
         self._values = values
         svd, held = self._decoupling(values)
-        self.controller = ConstraintAwareSvdController(
-            svd.u, svd.v, self._bank(values), self._controlled(values), svd.sigma,
-            self.problem.scaled_limits(), metric=METRICS[values['constraint_handling']])
+        self.controller = SvdController(
+            svd.u, svd.v, self._bank(values), self._controlled(values),
+            self.problem.scaled_limits(), sigma=svd.sigma,
+            constraint_handling=values['constraint_handling'])
         self.controller.held = held
         self.controller.set_target(self.problem.output_scale * self.problem.target)
         self._reanchor = False
@@ -160,7 +159,7 @@ class BeamControllerNode(Node):
                 # switched off stop pushing, which would otherwise move the projection at once.
                 self.controller.start(self.controller.setpoints)
         if 'constraint_handling' in changed:
-            self.controller.set_metric(METRICS[values['constraint_handling']])
+            self.controller.set_constraint_handling(values['constraint_handling'])
         if values['enabled'] and not old['enabled']:
             self._reanchor = True  # on the positions of the next sample
 

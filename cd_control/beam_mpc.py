@@ -5,7 +5,7 @@ The constrained CD-MPC of a multi-beam model, on its scaled stacked problem (iss
 the move and the picketing, DMC disturbance estimate) applied to the scaled stacked plant of
 :mod:`cd_design.stacked`: G_s = W_y G W_u^-1, x = W_u u, y_s = W_y y, with the common dynamics
 of the pairs. Only the constraint set differs from the single-beam MPC: the per-zone ranges and
-moves of :class:`cd_core.beam_limits.ZoneLimits` are the QP's bounds, the bend limits of each
+moves of :class:`cd_core.limits.ActuatorLimits` are the QP's bounds, the bend limits of each
 beam its rows, and the picketing term p ||D2_b x_b||^2 is summed inside each beam (never across
 the joint of two beams). The Hessian is
 
@@ -20,8 +20,8 @@ Nothing here imports rclpy.
 from typing import Optional
 
 from cd_control.mpc import CdMpc, MpcConfig
-from cd_control.qp_solvers import make_qp_solver
-from cd_core.beam_limits import block_differences, ZoneLimits
+from cd_core.limits import ActuatorLimits as ZoneLimits, block_differences
+from cd_core.qp import make_qp_solver
 import numpy as np
 from scipy import sparse
 

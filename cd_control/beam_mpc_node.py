@@ -22,9 +22,9 @@ from typing import Any, Dict, List, Optional
 from cd_control.beam_mpc import StackedMpc
 from cd_control.beam_topics import BeamTopics
 from cd_control.mpc import MpcConfig
-from cd_control.qp_solvers import QP_SOLVERS
 from cd_core.beams import load_beam_model
 from cd_core.model import ModelError
+from cd_core.qp import QP_SOLVERS
 from cd_core.ros_main import run_node
 from cd_core.ros_params import (declare_specs, describe_specs, ParameterSpecError, ParamSpec,
                                 register_callbacks)

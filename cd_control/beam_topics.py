@@ -16,8 +16,8 @@ from typing import Any, Callable, Dict
 
 from cd_control.steady_state import weighted_two_sigma
 from cd_core import codec
-from cd_core.beam_limits import ZoneLimits
 from cd_core.beams import BeamModel
+from cd_core.limits import ActuatorLimits as ZoneLimits
 from cd_core.qos import DATA_QOS
 from cd_core.ros_params import RejectionCounter
 import numpy as np

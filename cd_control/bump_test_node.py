@@ -120,8 +120,8 @@ class BumpTestNode(Node):
         self.values = v = declare_specs(self, PARAMETERS)
         if not v['bag']:
             raise ParameterSpecError('needs bag:=DIR, the folder to record the experiment into')
-        self.limits = ActuatorLimits(v['actuator_min'], v['actuator_max'], v['max_move'],
-                                     v['max_bending'])
+        self.limits = ActuatorLimits.single(v['actuator_min'], v['actuator_max'], v['max_move'],
+                                            v['max_bending'])
         try:
             self.limits.validate()
         except ValueError as err:

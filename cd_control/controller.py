@@ -23,33 +23,45 @@ would have produced it. For the full-order controllers (D_i = 0, or a zero outsi
 circle) L_i is the steady-state Kalman predictor gain of the mode controller's own (balanced)
 realization, so the states, the near-integrator first, follow the realized move.
 
-A sample where no limit binds (:meth:`ActuatorLimits.admits`, a few O(n) reductions) skips the
-projection and the product V^T u_real: then v_r is the command itself and nothing is conditioned,
-so such a sample costs the two products plus O(n + m) (issue 10: at most 3 x the products at
-650 x 130, 1.3 x at 10,000 x 1,000; ``bench/bench_controller.py``). While a limit binds with the
-same active set, the fused path (:mod:`cd_control.limit_paths`, :mod:`cd_core.fused_limits`)
-takes the projection as one affine map of the command, equal to the plain path up to rounding
-(``fuse_limits`` False: not taken). At n = 130 numpy calls, not flops, are the cost of a sample
-(about 0.3-1 us each), so the per-mode masks, the anti-windup gains of the uncontrolled modes
-(zero) and the check buffers are made when the modes or the active set change, not per sample.
+The limits: ``constraint_handling`` 'mode_space' (the default: the projection in the scaled
+mode metric with tracking anti-windup) or 'clipping' (the Euclidean projection with the
+observer form above); see :mod:`cd_control.controller_constraints`. A sample where no limit
+binds (:meth:`ActuatorLimits.admits`, a few O(n) reductions) skips the projection and the
+product V^T u_real: then v_r is the command itself and nothing is conditioned, so such a sample
+costs the two products plus O(n + m) (at most 3 x the products at 650 x 130, 1.3 x at
+10,000 x 1,000; ``bench/bench_controller.py``). At n = 130 numpy calls, not flops, are the cost
+of a sample (about 0.3-1 us each), so the per-mode masks and the anti-windup gains of the
+uncontrolled modes (zero) are made when the modes change, not per sample.
 """
 
 import math
 from typing import Optional, Tuple
 
 from cd_control.control_step import acted, ControlStep
+from cd_control.controller_constraints import ConstraintHandling
 from cd_control.controller_switching import BumplessSwitching
-from cd_control.limit_paths import LimitPaths, request
 from cd_core.anti_windup import checked_gains
 from cd_core.limits import ActuatorLimits
 from cd_core.lti_bank import SisoBank
 from cd_core.mode_projection import ModeProjection
+from cd_core.qp import QpError
 import numpy as np
 
-__all__ = ['SvdController']
+__all__ = ['request', 'SvdController']
 
 
-class SvdController(BumplessSwitching):
+def request(command: np.ndarray, v_product: np.ndarray, u_perp: np.ndarray) -> np.ndarray:
+    """Return the requested setpoints V c + u_perp (n,), float64, for a mode command c."""
+    requested: np.ndarray
+    if v_product.dtype == command.dtype:
+        requested = np.dot(v_product, command)  # matmul's product, a little cheaper
+    else:
+        requested = (v_product @ command.astype(v_product.dtype)).astype(float)
+    requested += u_perp
+    return requested
+
+
+class SvdController(ConstraintHandling, BumplessSwitching):
     """
     SVD controller with per-mode SISO controllers, bumpless switching and anti-windup.
 
@@ -64,7 +76,7 @@ class SvdController(BumplessSwitching):
     controlled : numpy.ndarray
         Boolean mask (r,): modes with sigma_i > epsilon.
     limits : ActuatorLimits
-        Range, move and bending limits enforced on every setpoint.
+        Range, move, bend and average limits enforced on every setpoint.
     anti_windup : bool
         Feed the realized moves back into the mode states (switch off only to compare).
     max_missing_fraction : float
@@ -78,6 +90,21 @@ class SvdController(BumplessSwitching):
         The interaction matrix P_CD (m x n) of which U and V are the SVD: U^T e then runs as
         S^-1 V^T (P_CD^T e) through its sparse form where that reads far fewer bytes (see
         :mod:`cd_core.mode_projection`; ``mode_projection.reason`` says why not otherwise).
+    constraint_handling : str
+        'mode_space' (default) or 'clipping' (:mod:`cd_control.controller_constraints`).
+    sigma : numpy.ndarray, optional
+        The singular values (r,) of the plant U and V decouple; mode_space needs them (its
+        metric) unless the limits limit nothing.
+    qp_solver : str
+        The projection's QP solver: 'auto' (:mod:`cd_core.limit_projection`), 'daqp', 'osqp'
+        or 'proxsuite'.
+
+    Raises
+    ------
+    ValueError
+        For shapes that do not fit, limits that describe an empty set, or a constraint
+        handling that cannot be formed (mode_space without sigma or with mode controllers that
+        do not integrate).
 
     """
 
@@ -85,7 +112,9 @@ class SvdController(BumplessSwitching):
                  controlled: np.ndarray, limits: ActuatorLimits = ActuatorLimits(),
                  anti_windup: bool = True, max_missing_fraction: float = 0.25,
                  product_dtype: str = 'float64',
-                 interaction: Optional[np.ndarray] = None) -> None:
+                 interaction: Optional[np.ndarray] = None,
+                 constraint_handling: str = 'mode_space', sigma: Optional[np.ndarray] = None,
+                 qp_solver: str = 'auto') -> None:
         self.u_matrix = np.asarray(u_matrix, dtype=float)
         self.v_matrix = np.asarray(v_matrix, dtype=float)
         if product_dtype not in ('float64', 'float32'):
@@ -98,16 +127,14 @@ class SvdController(BumplessSwitching):
         if self.v_matrix.shape != (n, r):
             raise ValueError(f'U is {self.u_matrix.shape} and V is {self.v_matrix.shape}: '
                              'they need the same number of columns r')
-        limits.validate()
-        self.limits = limits
-        self._paths = LimitPaths(n)  # the limits' fused and warm forms
-        #: Take the fused path while a limit binds (False: the plain path, to compare).
-        self.fuse_limits = True
+        self.sigma = self._checked_sigma(sigma, r)
+        self._handling, self.qp_solver = constraint_handling, qp_solver
         self.anti_windup = anti_windup
         self.max_missing_fraction = float(max_missing_fraction)
         self.target = np.zeros(m)
         self._modes = self._check_modes(modes, controlled)
         self._set_controlled(controlled, checked_gains(self._modes))
+        self.limits = limits  # forms the projection of the constraint handling
         self._offset = np.zeros(r)
         self._anchor_pending = np.zeros(r, dtype=bool)
         self._any_pending = False
@@ -235,7 +262,8 @@ class SvdController(BumplessSwitching):
 
         Called just before a profile is due (cd_control.prewarm), so that the sample meets
         warm caches: the finiteness sum, U^T e, the mode outputs, the command and V c + u_perp
-        of :meth:`output`, on new arrays (the limits, which keep statistics, are left out).
+        of :meth:`output`, on new arrays (the limits, which keep a QP's warm start and
+        statistics, are left out).
         """
         if self._setpoints is None:
             return
@@ -289,21 +317,25 @@ class SvdController(BumplessSwitching):
             self._anchor_pending = np.zeros_like(on)
             self._any_pending = False
         self._command(command)
-        paths = self._paths
-        fused = (paths.fused(self.limits, command, self._setpoints, self._v_product,
-                             self._u_perp, self._zones_held)
-                 if paths.fuse_next and self.fuse_limits else None)
-        if fused is not None:  # the last active set again, as one map of the command
-            realized, saturated, realized_modes = fused
-            finite, admitted = True, False
-        else:  # the limits' quick test, their warm path, their report
-            realized, saturated, finite, admitted = paths.plain(
-                self.limits, command, self._setpoints, self._v_product, self._u_perp,
-                self._zones_held)
-            realized_modes = command if admitted else None  # V^T u_realized in complete
-        # The offset is finite unless just changed; the realized profile when the limits say.
-        if (not finite or new_offset) and self._overflowed(
-                *(() if finite else (realized,)), *((self._offset,) if new_offset else ())):
+        requested = request(command, self._v_product, self._u_perp)
+        held = self._zones_held
+        admitted = (self._limits.admits(requested, self._setpoints) if held is None
+                    else self._limits.admits(requested, self._setpoints, held))
+        if admitted:
+            realized, saturated, realized_modes = requested, np.zeros(requested.size, bool), \
+                command
+        elif self._overflowed(requested):
+            realized = requested  # the overflow hold below; no projection of NaN
+        else:
+            try:
+                realized, saturated = self._limited(requested, self._setpoints, held)
+            except QpError as err:  # not solved: hold, states as they were, say why
+                self._offset, self._anchor_pending, self._any_pending = saved[:3]
+                return self.hold(f'limits projection: {err}', n_missing)
+            realized_modes = None  # V^T u_realized in complete
+        # The offset is finite unless just changed; the request unless the limits refused it.
+        if (not admitted or new_offset) and self._overflowed(
+                *(() if admitted else (realized,)), *((self._offset,) if new_offset else ())):
             self._offset, self._anchor_pending, self._any_pending = saved[:3]
             return self.hold('profile values so large that the update overflows', n_missing)
         self._pending = (error, command, realized_modes, admitted, saved, self._setpoints,
@@ -350,8 +382,11 @@ class SvdController(BumplessSwitching):
         return self._masked
 
     def _advance(self, error: np.ndarray, command: np.ndarray, realized: np.ndarray) -> None:
-        """Advance the modes and correct every state from the realized moves (observer form)."""
+        """Advance the modes and correct every state from the realized moves."""
         modes = self._modes
-        modes.advance(self._on_modes(error))
+        if self._handling == 'mode_space' and self.anti_windup:
+            self._track(error, command, realized, self._controlled)
+            return
+        modes.advance(self._on_modes(error))  # and the observer form of the module docstring
         if self.anti_windup:  # L is zero in the uncontrolled modes: no mask of the excess
             modes.state += self._aw_gains * np.subtract(realized, command)[:, None]

@@ -136,7 +136,8 @@ class DesignTaking:
                 running.u, running.v, self._bank(), running.controlled(self._values['epsilon']),
                 limits_of(self._values), max_missing_fraction=self._values['max_missing_fraction'],
                 product_dtype=self._values['product_precision'],
-                interaction=self.model.interaction_matrix())
+                interaction=self.model.interaction_matrix(), sigma=running.sigma,
+                constraint_handling=self._values['constraint_handling'])
             controller.held = off_mask(zones, self.model.n_actuators)
         except (DesignRejected, ValueError) as err:
             self._restore(*old)

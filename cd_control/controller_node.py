@@ -14,10 +14,11 @@ A thin wrapper around :class:`cd_control.controller.SvdController`. Topics (rela
 The controller starts bumplessly from the first ``actuator_positions`` and re-anchors on them
 whenever they match none of its recent setpoints (a plant reset, tighter plant limits, a restart
 of this node), so it never winds up against the real actuators. Parameters ``lambda``,
-``epsilon``, ``controller_form``, the limits and ``enabled`` retune it live through the
-standard parameter services; a lambda whose sampled-loop robust-stability mu (seed eq. 35, for the
-design's weights, up to Nyquist) is not below 1 is refused with that mu unless ``allow_nonrobust``
-is true.
+``epsilon``, ``controller_form``, the limits, ``constraint_handling`` (mode_space: the
+projection in the scaled mode metric, the default; clipping: the Euclidean projection) and
+``enabled`` retune it live through the standard parameter services, bumplessly; a lambda
+whose sampled-loop robust-stability mu (seed eq. 35, for the design's weights, up to Nyquist)
+is not below 1 is refused with that mu unless ``allow_nonrobust`` is true.
 """
 
 import argparse
@@ -146,6 +147,11 @@ class SvdControllerNode(DesignTaking, Node):
                 self._load_file(values['design_file'])
             except DesignRejected as err:
                 return str(err)
+        if (self.controller is not None
+                and values['constraint_handling'] != self._values['constraint_handling']):
+            reason = self.controller.check_constraint_handling(values['constraint_handling'])
+            if reason is not None:
+                return reason
         if self.design is not None:
             try:
                 design = self._reduced(self.design, values['actuators_off_control'])
@@ -192,6 +198,10 @@ class SvdControllerNode(DesignTaking, Node):
             return
         if changed & LIMITS:
             self.controller.limits = limits_of(values)
+        if 'constraint_handling' in changed:
+            self.controller.set_constraint_handling(values['constraint_handling'])
+            self.get_logger().info(f"constraint_handling: {old['constraint_handling']} -> "
+                                   f"{values['constraint_handling']}")
         if {'stuck_tolerance', 'stuck_samples'} & changed:
             self.detector = StuckZoneDetector(self.model.n_actuators, values['stuck_tolerance'],
                                               values['stuck_samples'])
@@ -221,7 +231,7 @@ class SvdControllerNode(DesignTaking, Node):
         self.controller.set_decoupling(self.running_design.u, self.running_design.v,
                                        self._bank(),
                                        self.running_design.controlled(self._values['epsilon']),
-                                       held)
+                                       held, sigma=self.running_design.sigma)
         self.detector.clear(np.flatnonzero(held))
         self.get_logger().info(f'zones off control: {list(np.flatnonzero(held))}; '
                                f'{int(np.count_nonzero(self.controller.controlled))} modes')

@@ -10,6 +10,7 @@ the parameters that retune the mode controllers and that rebuild the limits.
 import math
 from typing import Any, Dict, Mapping
 
+from cd_control.controller_constraints import CONSTRAINT_HANDLINGS
 from cd_core.limits import ActuatorLimits
 from cd_core.profile_cleanup import EDGE_PADDINGS, ProfileCleanup
 from cd_core.ros_params import actuator_limit_specs, integer_list, ParamSpec
@@ -77,6 +78,9 @@ PARAMETERS = (
               choices=('float64', 'float32')),
     ParamSpec('picketing_weight', 0.0, 'Picketing penalty rho ||D2 u||^2 on each request '
               '(0 = none)', minimum=0.0, maximum=1e6),
+    ParamSpec('constraint_handling', 'mode_space', 'Limits: mode_space (projection in the '
+              'scaled mode metric, tracking anti-windup) or clipping (Euclidean projection); '
+              'a change re-anchors bumplessly', choices=CONSTRAINT_HANDLINGS),
 ) + actuator_limit_specs(('actuator_min', 'actuator_max', 'max_move', 'max_bending'),
                          'actuator setpoint')
 
@@ -102,8 +106,9 @@ def limits_of(values: Mapping[str, Any], picketing: bool = True) -> ActuatorLimi
     ``picketing`` False leaves the picketing penalty out (the MPC's ``picketing_weight`` is
     its own cost term, not a limit).
     """
-    return ActuatorLimits(minimum=values['actuator_min'], maximum=values['actuator_max'],
-                          max_move=values['max_move'], max_bending=values['max_bending'],
-                          max_bend1=values['max_bend1'], average_min=values['average_min'],
-                          average_max=values['average_max'],
-                          picketing_weight=values['picketing_weight'] if picketing else 0.0)
+    return ActuatorLimits.single(
+        minimum=values['actuator_min'], maximum=values['actuator_max'],
+        max_move=values['max_move'], max_bending=values['max_bending'],
+        max_bend1=values['max_bend1'], average_min=values['average_min'],
+        average_max=values['average_max'],
+        picketing_weight=values['picketing_weight'] if picketing else 0.0)

@@ -24,7 +24,7 @@ import sys
 from typing import Any, Dict, List, TextIO
 
 from cd_control.cli import write_json
-from cd_control.constrained_svd import ConstraintAwareSvdController
+from cd_control.controller import SvdController
 from cd_control.mpc import CdMpc, MpcConfig
 from cd_control.steady_state import best_epsilon, predict, weighted_two_sigma
 from cd_core.beams import BeamModel, load_beam_model
@@ -68,10 +68,10 @@ def _controller(name: str, design: Any, problem: StackedProblem):
                                                        float(np.max(limits.upper)),
                                                        max_move=float(np.min(limits.max_move))),
                      MpcConfig(horizon=20, move_weight=move))
-    metric = 'euclidean' if name == 'svd_clipping' else 'modes'
-    return ConstraintAwareSvdController(design.u, design.v, design.new_mode_bank(),
-                                        design.controlled, design.sigma,
-                                        problem.scaled_limits(), metric=metric)
+    handling = 'clipping' if name == 'svd_clipping' else 'mode_space'
+    return SvdController(design.u, design.v, design.new_mode_bank(), design.controlled,
+                         problem.scaled_limits(), sigma=design.sigma,
+                         constraint_handling=handling)
 
 
 def _closed_loop(name: str, model: BeamModel, design: Any, problem: StackedProblem,

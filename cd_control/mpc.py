@@ -26,8 +26,8 @@ from dataclasses import dataclass, replace
 import math
 from typing import Optional
 
-from cd_control.qp_solvers import make_qp_solver, QpError
 from cd_core.limits import ActuatorLimits
+from cd_core.qp import make_qp_solver, QpError
 import numpy as np
 from scipy import sparse
 

@@ -23,12 +23,12 @@ from cd_control.design_input import ControllerDesign, DesignRejected
 from cd_control.design_receiver import checked_summary, DesignParts, read_design_file
 from cd_control.mpc import CdMpc, MpcConfig
 from cd_control.off_control import off_mask
-from cd_control.qp_solvers import QP_SOLVERS
 from cd_core import codec
 from cd_core.limits import ActuatorLimits
 from cd_core.metrics import two_sigma
 from cd_core.model import load_model, ModelError
 from cd_core.qos import DATA_QOS
+from cd_core.qp import QP_SOLVERS
 from cd_core.ros_main import node_for_model, run_node
 from cd_core.ros_params import (actuator_limit_specs, declare_specs, describe_specs,
                                 integer_list, ParameterSpecError, ParamSpec, register_callbacks,

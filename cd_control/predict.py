@@ -15,9 +15,9 @@ reference, and the epsilon that gives the best predicted 2-sigma under the limit
 the design). The steady state is one QP (:mod:`cd_control.steady_state`), not a simulation.
 
 ``--projection clipping`` (default) is today's svd_controller, which clips to the limits;
-``modes`` the constraint-aware controller (:mod:`cd_control.constrained_svd`). The prediction
-assumes the loop settles (a stable anti-windup; see the README on slowly sampled static
-plants). Bad arguments or files: exit 2 with one line on stderr, nothing written.
+``modes`` the constraint-aware controller (:mod:`cd_control.controller_constraints`). The
+prediction assumes the loop settles (a stable anti-windup; see the README on slowly sampled
+static plants). Bad arguments or files: exit 2 with one line on stderr, nothing written.
 ``--ros-args`` are accepted and ignored: no node is started.
 """
 
@@ -28,10 +28,10 @@ import sys
 from typing import Any, Dict, List, Optional
 
 from cd_control.cli import OneLineParser, parse_program_args, write_json
-from cd_control.qp_solvers import QpError
 from cd_control.steady_state import best_epsilon, predict, Prediction, weighted_two_sigma
 from cd_core.beams import BeamModel, load_beam_model, zone_positions
 from cd_core.model import ModelError
+from cd_core.qp import QpError
 from cd_design.stacked import stacked_problem, StackedProblem
 import numpy as np
 

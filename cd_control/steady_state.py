@@ -4,7 +4,7 @@ Steady-state performance prediction: where a controller settles under its limits
 Everything is in the scaled coordinates of :mod:`cd_design.stacked`: x = W_u u, G_s = W_y G
 W_u^-1 = U S V^T, and a profile y measured with the actuators at u0 gives the disturbance
 d = y - G u0 and the scaled error e(x) = W_y (t - d) - G_s x = b - G_s x. C is the set of
-:class:`cd_core.beam_limits.ZoneLimits` (range and bends; the move limit does not bind at a
+:class:`cd_core.limits.ActuatorLimits` (range and bends; the move limit does not bind at a
 fixed point, where u = u_prev). U_c, S_c, V_c are the controlled modes (sigma_i > epsilon).
 
 SVD controller (:mod:`cd_control.controller`). Per mode v_i = b_i + C_i x_i + D_i e_i with
@@ -18,8 +18,8 @@ limits return u itself: u = Pi(w). Then
   u), z* = S_c^-1 U_c^T b: the KKT condition of min_C ||V_c^T x - z*||^2, the projection of the
   huge least-squares solution onto the limits in ACTUATOR space.
 - Projection in the metric H = V_c diag(s_i / D_i) V_c^T + mu V_perp V_perp^T
-  (:mod:`cd_control.constrained_svd`): H V_c D_c U_c^T e = V_c S_c U_c^T e = G_c^T e is in the
-  normal cone: the KKT condition of min_C ||U_c^T (b - G_s x)||^2, the constrained least
+  (:mod:`cd_control.controller_constraints`): H V_c D_c U_c^T e = V_c S_c U_c^T e = G_c^T e is
+  in the normal cone: the KKT condition of min_C ||U_c^T (b - G_s x)||^2, the constrained least
   squares in PROFILE space. With all modes that is what the constrained MPC settles at.
 - Neither depends on lambda, tau or D: IMC scales every mode's gain by the same factor.
 
@@ -42,10 +42,10 @@ the same scaled coordinates. Each prediction is one QP (daqp), not a simulation.
 from dataclasses import dataclass
 from typing import Optional, Tuple
 
-from cd_control.qp_solvers import make_qp_solver
-from cd_core.beam_limits import block_differences
 from cd_core.beams import BeamModel
+from cd_core.limits import block_differences
 from cd_core.metrics import two_sigma
+from cd_core.qp import make_qp_solver
 from cd_design.stacked import StackedProblem
 from cd_design.svd import plant_svd, PlantSvd
 import numpy as np

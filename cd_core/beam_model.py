@@ -15,7 +15,7 @@ rclpy.
 from dataclasses import dataclass
 from typing import List, Optional, Sequence, Tuple
 
-from cd_core.beam_limits import ZoneLimits
+from cd_core.limits import ActuatorLimits as ZoneLimits
 from cd_core.model import ModelError
 import numpy as np
 

@@ -1,43 +1,42 @@
 """
-Actuator constraints of a CD array: the industrial constraint set (seed section 4.4).
+Actuator constraints of one or several CD beams: the industrial constraint set (seed 4.4).
 
-The constraint set for the next actuator profile u, given the previous one u_prev, is
+The actuator vector u stacks the zones of B beams (sizes n_1, ..., n_B; one beam: B = 1). The
+constraint set for the next profile u, given the previous one u_prev, is
 
-    minimum <= u_j <= maximum,  |u_j - u_prev,j| <= max_move,
-    |u_{j+1} - u_j| <= max_bend1  (first-order bend limit, neighbour differences),
-    |u_{j-1} - 2 u_j + u_{j+1}| <= max_bending  (second-order bend limit, interior j),
-    average_min <= mean(u) <= average_max  (the average held at a value or in a band),
-    u_j = u_prev,j  for zones held off control.
+    lower_j <= u_j <= upper_j,   |u_j - u_prev,j| <= max_move_j,   u_j = u_prev,j (held zones),
+    |u_{j+1} - u_j| <= max_bend1_b        (first-order bend, neighbours inside beam b),
+    |u_{j-1} - 2 u_j + u_{j+1}| <= max_bending_b   (second-order bend, inside beam b),
+    average_min_b <= mean(u_b) <= average_max_b    (the average of beam b in a band),
 
-:meth:`ActuatorLimits.apply` returns the Euclidean projection of the request onto that set,
-computed exactly: when the constraints that bound the previous projection still bound this one,
-one dense solve of their normal equations, checked against every KKT condition; otherwise the
-dual active set of :mod:`cd_core.projection` (one banded O(n) solve per step, warm-started from
-the previous active set) for at most ``iterations`` steps, then daqp on the same QP. All are
-exact to ``tolerance`` (1e-9 relative). If none succeeds (the set is empty: a previous profile
-that a fault left outside the bend limits) the report says so (``exact`` False, ``method``
-'failed') and the profile is a safe step that moves from u_prev towards the request only as
-far as every constraint allows, so no bend limit gets worse than u_prev had it;
-:attr:`ActuatorLimits.stats` counts projections, daqp solves and failures. An optional
-picketing penalty
-(``picketing_weight`` rho) first replaces the request r by the minimizer of
-||x - r||^2 + rho ||D2 x||^2, one banded solve. :meth:`ActuatorLimits.admits` is the quick
-test for the common case that no limit binds. Used by both the plant (what the actuators can
-really do) and the controllers.
+with per-zone range and move (scalars apply to every zone) and per-beam bend and average limits
+(a scalar applies to every beam) that never couple the last zone of one beam with the first of
+the next. Range, move and held zones are a box (:meth:`ActuatorLimits.box`); the bend and
+average limits are rows A u (:meth:`ActuatorLimits.rows`). An optional picketing penalty
+(``picketing_weight`` rho) first replaces the request r by argmin ||x - r||^2 + rho ||D2 x||^2.
+
+:meth:`ActuatorLimits.report` returns the Euclidean projection of a request onto the set, a QP
+of :mod:`cd_core.limit_projection` (the QP layer :mod:`cd_core.qp`); a QP not solved raises
+:class:`cd_core.qp.QpError` (counted in ``stats.failed``). :meth:`ActuatorLimits.apply` is
+the plant's: there an empty set (a previous profile a fault left outside the bend limits) gives
+:meth:`ActuatorLimits.safe_step`, the actuators moving as far towards the request as no limit
+gets worse, counted too. :meth:`ActuatorLimits.admits` is the quick test that no limit binds.
 """
 
 from dataclasses import dataclass, field
 import math
-from typing import Callable, Dict, Optional, Tuple
+from typing import Any, Dict, Optional, Sequence, Tuple, Union
 
-from cd_core.limit_report import LimitReport
-from cd_core.polytope import feasible, Polytope
-from cd_core.projection import ActiveSet, project
+from cd_core.limit_projection import LimitProjection
+from cd_core.qp import QpError
 import numpy as np
+from scipy import sparse
 
-__all__ = ['ActuatorLimits', 'bending', 'first_difference', 'LimitReport', 'ProjectionStats']
+__all__ = ['ActuatorLimits', 'bending', 'block_differences', 'first_difference',
+           'LimitReport', 'ProjectionStats']
 
-_STENCIL = np.array([1.0, -2.0, 1.0])  # the second difference
+Zones = Union[float, np.ndarray]  # one value for every zone, or one per zone
+Beams = Union[float, Tuple[float, ...]]  # one value for every beam, or one per beam
 
 
 def bending(u: np.ndarray) -> np.ndarray:
@@ -51,248 +50,318 @@ def first_difference(u: np.ndarray) -> np.ndarray:
     return np.diff(np.asarray(u, dtype=float))
 
 
+def _difference(n: int, order: int) -> sparse.csr_matrix:
+    if n <= order:
+        return sparse.csr_matrix((0, n))
+    stencil = [[-1.0, 1.0], [1.0, -2.0, 1.0]][order - 1]
+    return sparse.diags([np.full(n - order, c) for c in stencil], list(range(order + 1)),
+                        (n - order, n)).tocsr()
+
+
+def block_differences(sizes: Sequence[int], order: int = 2) -> sparse.csr_matrix:
+    """Return blockdiag(D_1, ..., D_B): first (order 1) or second differences inside each beam."""
+    return sparse.block_diag([_difference(int(n), order) for n in sizes], format='csr')
+
+
 @dataclass
 class ProjectionStats:
     """
-    Counts of the projections one :class:`ActuatorLimits` ran, and its warm start.
+    Counts of the projections one :class:`ActuatorLimits` ran.
 
     Attributes
     ----------
     projections : int
-        Requests that needed a projection (some limit beyond the box bound).
-    by_daqp : int
-        Projections the active-set steps did not finish within ``iterations``: daqp solved them
-        (still exact).
+        Requests that needed a QP (some limit beyond the box bound).
     failed : int
-        Projections neither finished (``exact`` False): a safe step was returned instead.
-    active : ActiveSet or None
-        The last active set, the warm start of the next projection.
-    refused_by : str
-        The limit that refused the last request :meth:`ActuatorLimits.admits` refused
-        ('range', 'move', 'average', 'bend1' or 'bending'; '' before any), tested first next.
+        QPs not solved (:class:`cd_core.qp.QpError`).
 
     """
 
     projections: int = 0
-    by_daqp: int = 0
     failed: int = 0
-    active: Optional[ActiveSet] = None
-    refused_by: str = ''
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class ActuatorLimits:
     """
-    Limits on the actuator profile, in the actuators' units (mils for the paper machine).
+    Limits on a stacked actuator profile, in the actuators' units (mils, %, ...).
 
     Attributes
     ----------
-    minimum, maximum : float
-        Range of every actuator.
-    max_move : float
-        Largest change of any actuator in one sample (> 0).
-    max_bending : float
-        Largest |second difference| across the machine (> 0).
-    iterations : int
-        Active-set steps (linear solves) of one projection, after the warm start's one solve
-        failed, before daqp takes over. 0 (the default) picks none below 200 actuators and
-        2 (n / 130)^2 steps, at most 200, from there: about as long as daqp takes (dense: 0.1-
-        0.2 ms at n = 130, 7 ms at 1,000 with few active rows) at ~0.1 ms per step.
-    tolerance : float
-        Relative feasibility and multiplier-sign tolerance of the projection (times 1 + max |x|).
-    max_bend1 : float
-        Largest |first difference| between neighbours (> 0).
-    average_min, average_max : float
-        Band for the mean of the profile (equal values hold the mean at that value).
+    lower, upper : float or numpy.ndarray
+        Range of every zone, or of each zone (n,) (+-inf: unbounded).
+    max_move : float or numpy.ndarray
+        Largest change per sample of every (or each) zone, > 0 (inf: none).
+    sizes : tuple of int, optional
+        Zones of each beam in stacking order (they sum to n); None: one beam of any size.
+    max_bend1, max_bending : float or tuple of float
+        Largest |first| and |second| difference inside every (or each) beam, > 0.
+    average_min, average_max : float or tuple of float
+        Band of the mean of every (or each) beam (equal values hold the mean there).
     picketing_weight : float
         rho >= 0 of the optional picketing penalty rho ||D2 u||^2 (0: none).
     stats : ProjectionStats
-        Counters and the warm start (mutable; not part of equality or hashing).
+        Counters (mutable; not part of the constructor).
 
     """
 
-    minimum: float = -math.inf
-    maximum: float = math.inf
-    max_move: float = math.inf
-    max_bending: float = math.inf
-    iterations: int = 0
-    tolerance: float = 1e-9
-    max_bend1: float = math.inf
-    average_min: float = -math.inf
-    average_max: float = math.inf
+    lower: Zones = -math.inf
+    upper: Zones = math.inf
+    max_move: Zones = math.inf
+    sizes: Optional[Tuple[int, ...]] = None
+    max_bend1: Beams = math.inf
+    max_bending: Beams = math.inf
+    average_min: Beams = -math.inf
+    average_max: Beams = math.inf
     picketing_weight: float = 0.0
-    stats: ProjectionStats = field(default_factory=ProjectionStats, init=False, compare=False,
-                                   repr=False)
-    _tests: Dict[str, '_Meets'] = field(default_factory=dict, init=False, compare=False,
-                                        repr=False)
+    stats: ProjectionStats = field(default_factory=ProjectionStats, init=False, repr=False)
+    _cache: Dict[Any, Any] = field(default_factory=dict, init=False, repr=False)
 
     def __post_init__(self) -> None:
-        # The quick tests of the limits that limit anything, fixed with the (frozen) fields:
-        # a sample without limits then pays no call per absent limit.
-        limited = {'range': self.minimum > -math.inf or self.maximum < math.inf,
-                   'move': self.max_move < math.inf, 'average': self._has_average,
-                   'bend1': self.max_bend1 < math.inf, 'bending': self.max_bending < math.inf}
-        object.__setattr__(self, '_tests', {name: meets for name, meets in _MEETS.items()
-                                            if limited[name]})
+        for name in ('lower', 'upper', 'max_move'):
+            value = getattr(self, name)
+            if np.ndim(value) == 0:
+                object.__setattr__(self, name, float(value))
+            else:
+                object.__setattr__(self, name, np.array(value, dtype=float))
+        for name in ('max_bend1', 'max_bending', 'average_min', 'average_max'):
+            value = getattr(self, name)
+            object.__setattr__(self, name, float(value) if np.ndim(value) == 0 else tuple(
+                float(v) for v in value))
+        if self.sizes is not None:
+            object.__setattr__(self, 'sizes', tuple(int(s) for s in self.sizes))
 
-    def validate(self) -> None:
+    @classmethod
+    def single(cls, minimum: float = -math.inf, maximum: float = math.inf,
+               max_move: float = math.inf, max_bending: float = math.inf,
+               max_bend1: float = math.inf, average_min: float = -math.inf,
+               average_max: float = math.inf, picketing_weight: float = 0.0) -> 'ActuatorLimits':
+        """Return the limits of one beam from scalars (the plant's and the nodes' parameters)."""
+        return cls(lower=minimum, upper=maximum, max_move=max_move, max_bend1=max_bend1,
+                   max_bending=max_bending, average_min=average_min, average_max=average_max,
+                   picketing_weight=picketing_weight)
+
+    @property
+    def minimum(self) -> float:
+        """Return the lowest minimum of any zone."""
+        return float(np.min(self.lower))
+
+    @property
+    def maximum(self) -> float:
+        """Return the highest maximum of any zone."""
+        return float(np.max(self.upper))
+
+    def beam_sizes(self, n: int) -> Tuple[int, ...]:
+        """Return the beams' sizes for a profile of n zones (one beam of n without ``sizes``)."""
+        return (n,) if self.sizes is None else self.sizes
+
+    def per_beam(self, name: str, n: int) -> Tuple[float, ...]:
+        """Return a bend or average limit (by field name) per beam for n zones."""
+        value = getattr(self, name)
+        count = len(self.beam_sizes(n))
+        return (value,) * count if isinstance(value, float) else value
+
+    def validate(self, n: Optional[int] = None) -> None:
         """Raise ValueError, saying why, unless the limits describe a non-empty set."""
-        values = (self.minimum, self.maximum, self.max_move, self.max_bending, self.max_bend1,
-                  self.average_min, self.average_max, self.picketing_weight)
+        arrays = [np.atleast_1d(getattr(self, k)) for k in ('lower', 'upper', 'max_move')]
+        sized = {a.size for a in arrays if a.size > 1} | ({n} if n is not None else set())
+        if self.sizes is not None:
+            sized.add(sum(self.sizes))
+            if any(s < 0 for s in self.sizes):
+                raise ValueError(f'beam sizes {self.sizes} must be >= 0')
+        if len(sized) > 1:
+            raise ValueError(f'actuator limits: per-zone arrays and beam sizes disagree on the '
+                             f'number of zones ({sorted(sized)})')
+        beams = None if self.sizes is None else len(self.sizes)
+        for name in ('max_bend1', 'max_bending', 'average_min', 'average_max'):
+            value = getattr(self, name)
+            if isinstance(value, tuple) and len(value) != (beams or 1):
+                raise ValueError(f'{name} has {len(value)} values for {beams or 1} beam(s)')
+        values = [v for a in arrays for v in a] + [self.picketing_weight] + [
+            v for k in ('max_bend1', 'max_bending', 'average_min', 'average_max')
+            for v in np.atleast_1d(getattr(self, k))]
         if any(math.isnan(v) for v in values):
             raise ValueError('actuator limits must not be NaN')
-        if not self.minimum <= self.maximum:
-            raise ValueError(f'actuator minimum {self.minimum} exceeds maximum {self.maximum}')
-        if not (self.max_move > 0 and self.max_bending > 0 and self.max_bend1 > 0):
+        if np.any(arrays[0] > arrays[1]):
+            raise ValueError(f'actuator minimum {self.minimum} exceeds maximum {self.maximum}'
+                             if arrays[0].size == 1 == arrays[1].size
+                             else 'actuator limits: a zone minimum exceeds its maximum')
+        bends = np.concatenate([np.atleast_1d(self.max_bend1), np.atleast_1d(self.max_bending)])
+        if not (np.all(arrays[2] > 0) and np.all(bends > 0)):
             raise ValueError('max_move, max_bending and max_bend1 must be positive')
-        if not self.average_min <= self.average_max:
+        low, high = np.atleast_1d(self.average_min), np.atleast_1d(self.average_max)
+        if np.any(low > high):
             raise ValueError(f'average_min {self.average_min} exceeds average_max '
                              f'{self.average_max}')
-        if self.average_max < self.minimum or self.average_min > self.maximum:
+        if np.any(high < self.minimum) or np.any(low > self.maximum):
             raise ValueError(f'the average band [{self.average_min}, {self.average_max}] lies '
                              f'outside the range [{self.minimum}, {self.maximum}]')
         if not (0.0 <= self.picketing_weight < math.inf):
             raise ValueError('picketing_weight must be finite and >= 0')
 
-    @property
-    def _has_average(self) -> bool:
-        return math.isfinite(self.average_min) or math.isfinite(self.average_max)
+    def scaled(self, scale: np.ndarray) -> 'ActuatorLimits':
+        """
+        Return the limits of x = scale * u (scale > 0, constant inside each beam).
+
+        Raises
+        ------
+        ValueError
+            When a scale is not positive or varies inside a beam (bend limits would not scale).
+
+        """
+        scale = np.asarray(scale, dtype=float)
+        sizes = self.beam_sizes(scale.size)
+        edges = np.cumsum((0,) + sizes)
+        parts = [scale[a:b] for a, b in zip(edges[:-1], edges[1:])]
+        if np.any(scale <= 0) or any(np.ptp(s) > 1e-12 * s[0] for s in parts if s.size):
+            raise ValueError('a zone scaling must be > 0 and the same inside each beam')
+        first = [float(s[0]) if s.size else 1.0 for s in parts]
+
+        def beams(name: str) -> Tuple[float, ...]:
+            return tuple(b * f for b, f in zip(self.per_beam(name, scale.size), first))
+        return ActuatorLimits(lower=self.lower * scale, upper=self.upper * scale,
+                              max_move=self.max_move * scale, sizes=sizes,
+                              max_bend1=beams('max_bend1'), max_bending=beams('max_bending'),
+                              average_min=beams('average_min'),
+                              average_max=beams('average_max'),
+                              picketing_weight=self.picketing_weight)  # both terms scale
 
     def clip_range(self, u: np.ndarray) -> np.ndarray:
-        """Return u clipped to [minimum, maximum]."""
-        return np.asarray(np.clip(u, self.minimum, self.maximum))
+        """Return u clipped to the zones' ranges."""
+        return np.asarray(np.clip(u, self.lower, self.upper))
+
+    def at_range(self, u: np.ndarray, rtol: float = 1e-7) -> np.ndarray:
+        """Return the mask of zones at their minimum or maximum (within rtol (1 + |u|))."""
+        u = np.asarray(u, dtype=float)
+        tol = rtol * (1.0 + np.abs(u))
+        at: np.ndarray = (np.abs(u - self.lower) <= tol) | (np.abs(u - self.upper) <= tol)
+        return at
 
     def box(self, previous: np.ndarray,
             held: Optional[np.ndarray] = None) -> Tuple[np.ndarray, np.ndarray]:
         """Return (lower, upper) per zone of range, move and held zones given ``previous``."""
-        return self._box(np.asarray(previous, dtype=float), held)
-
-    def _box(self, previous: np.ndarray,
-             held: Optional[np.ndarray] = None) -> Tuple[np.ndarray, np.ndarray]:
-        lower = np.maximum(self.minimum, previous - self.max_move)
-        upper = np.minimum(self.maximum, previous + self.max_move)
-        # A previous profile outside the range: move towards the range as fast as allowed.
-        upper = np.maximum(upper, lower)
+        previous = np.asarray(previous, dtype=float)
+        low = np.maximum(self.lower, previous - self.max_move)
+        high = np.minimum(self.upper, previous + self.max_move)
+        high = np.maximum(high, low)  # outside the range: move towards it as fast as allowed
         if held is not None:
-            lower = np.where(held, previous, lower)
-            upper = np.where(held, previous, upper)
-        return lower, upper
+            low, high = np.where(held, previous, low), np.where(held, previous, high)
+        return low, high
 
-    def _feasible(self, x: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> bool:
-        return feasible(x, lower, upper, self.tolerance, self.max_bend1, self.max_bending,
-                        self.average_min, self.average_max)
+    def rows(self, n: Optional[int] = None) -> Tuple[sparse.csr_matrix, np.ndarray, np.ndarray]:
+        """Return (A, low, high) of the finite bend and average limits, as low <= A u <= high."""
+        n = self._size(n)
+        key = ('rows', n)
+        if key not in self._cache:
+            self._cache[key] = self._make_rows(n)
+        rows: Tuple[sparse.csr_matrix, np.ndarray, np.ndarray] = self._cache[key]
+        return rows
 
-    @staticmethod
-    def _largest_step(value: np.ndarray, rate: np.ndarray, limit: float) -> float:
-        # Largest t >= 0 with |value + t rate| <= limit for every entry; an entry already
-        # beyond the limit (a previous profile a fault left infeasible) may not get worse.
-        limit = np.maximum(limit, np.abs(value))
-        with np.errstate(divide='ignore', invalid='ignore'):
-            up = np.where(rate > 0, (limit - value) / rate, np.inf)
-            down = np.where(rate < 0, (-limit - value) / rate, np.inf)
-        return float(np.min(np.minimum(up, down), initial=np.inf))
+    def _size(self, n: Optional[int]) -> int:
+        if n is not None:
+            return int(n)
+        for value in (self.lower, self.upper, self.max_move):
+            if isinstance(value, np.ndarray):
+                return int(value.size)
+        if self.sizes is not None:
+            return sum(self.sizes)
+        raise ValueError('scalar limits of one beam: give the number of zones n')
 
-    def _safety_step(self, target: np.ndarray, previous: np.ndarray, lower: np.ndarray,
-                     upper: np.ndarray) -> np.ndarray:
-        # Largest t in [0, 1] with previous + t (target - previous) inside every constraint.
-        delta = target - previous
-        t = 1.0
-        if previous.size >= 3 and math.isfinite(self.max_bending):
-            t = min(t, self._largest_step(bending(previous), bending(delta), self.max_bending))
-        if previous.size >= 2 and math.isfinite(self.max_bend1):
-            t = min(t, self._largest_step(first_difference(previous), first_difference(delta),
-                                          self.max_bend1))
-        if self._has_average:
-            mean_prev, mean_delta = float(np.mean(previous)), float(np.mean(delta))
-            if mean_delta > 0 and math.isfinite(self.average_max):
-                t = min(t, (self.average_max - mean_prev) / mean_delta)
-            elif mean_delta < 0 and math.isfinite(self.average_min):
-                t = min(t, (self.average_min - mean_prev) / mean_delta)
-        t = max(t, 0.0)
-        return np.asarray(np.clip(previous + t * delta, lower, upper))
+    def _make_rows(self, n: int) -> Tuple[sparse.csr_matrix, np.ndarray, np.ndarray]:
+        blocks, lows, highs = [], [], []
+        start = 0
+        sizes = self.beam_sizes(n)
+        limits = zip(sizes, self.per_beam('max_bend1', n), self.per_beam('max_bending', n),
+                     self.per_beam('average_min', n), self.per_beam('average_max', n))
+        for size, bend1, bend2, avg_low, avg_high in limits:
+            local = []
+            for order, limit in ((1, bend1), (2, bend2)):
+                if math.isfinite(limit) and size > order:
+                    local.append((_difference(size, order), -limit, limit))
+            if size and (math.isfinite(avg_low) or math.isfinite(avg_high)):
+                local.append((sparse.csr_matrix(np.full((1, size), 1.0 / size)), avg_low,
+                              avg_high))
+            for matrix, low, high in local:
+                blocks.append(sparse.hstack([sparse.csr_matrix((matrix.shape[0], start)),
+                                             matrix, sparse.csr_matrix(
+                                                 (matrix.shape[0], n - start - size))]))
+                lows.append(np.full(matrix.shape[0], low))
+                highs.append(np.full(matrix.shape[0], high))
+            start += size
+        if not blocks:
+            return sparse.csr_matrix((0, n)), np.zeros(0), np.zeros(0)
+        return sparse.vstack(blocks).tocsr(), np.concatenate(lows), np.concatenate(highs)
 
     def admits(self, requested: np.ndarray, previous: np.ndarray,
                held: Optional[np.ndarray] = None) -> bool:
         """
-        Return True when ``requested`` already meets every limit, so it is realized unchanged.
+        Return True when ``requested`` meets every limit as it is (realized unchanged).
 
-        A quick test for the common sample where no limit binds (a few O(n) reductions, no
-        projection); False sends the request to :meth:`report`. It is strict (no tolerance,
-        a move within 1e-12 of ``max_move`` counts as binding, NaN is never admitted), so it
-        admits only requests that :meth:`report` would also return as they are. With a
-        picketing penalty nothing is admitted (the request is always smoothed). The limit that
-        refused the last request is tested first (a limit that binds mostly binds again), so a
-        refusal costs one test; the order changes no answer.
+        Strict: a move within 1e-12 of ``max_move`` counts as binding, NaN is never admitted;
+        with a picketing penalty nothing is (the request is always smoothed).
         """
         if requested.size == 0:
             return True
         if self.picketing_weight > 0:
             return False
-        if held is not None and np.any(held) and not np.array_equal(
-                requested[held], previous[held]):
+        if held is not None and not np.array_equal(requested[held], previous[held]):
             return False
-        tests = self._tests
-        if tests:
-            stats = self.stats
-            first = tests.get(stats.refused_by) if stats.refused_by else None
-            if first is not None and not first(self, requested, previous):
+        if not (np.min(requested) >= self.minimum and np.max(requested) <= self.maximum):
+            return False  # also refuses NaN
+        if isinstance(self.lower, np.ndarray) or isinstance(self.upper, np.ndarray):
+            if not (np.all(requested >= self.lower) and np.all(requested <= self.upper)):
                 return False
-            for name, meets in tests.items():
-                if meets is not first and not meets(self, requested, previous):
-                    stats.refused_by = name
-                    return False
-        # The bending test passes only for finite values; without it NaN is refused here.
-        return requested.size >= 3 and self.max_bending < math.inf or bool(
-            np.all(np.isfinite(requested)))
+        if np.any(np.isfinite(self.max_move)) and not np.all(
+                np.abs(requested - previous) <= self.max_move * (1.0 - 1e-12)):
+            return False
+        if self.sizes is None or len(self.sizes) == 1:
+            return self._admits_one_beam(requested)
+        rows, low, high = self.rows(requested.size)
+        if rows.shape[0] == 0:
+            return True
+        values = rows @ requested
+        return bool(np.all(values >= low) and np.all(values <= high))
+
+    def _admits_one_beam(self, u: np.ndarray) -> bool:
+        bend1, bend2 = self.per_beam('max_bend1', u.size)[0], self.per_beam(
+            'max_bending', u.size)[0]
+        if bend2 < math.inf and u.size >= 3 and not np.max(np.abs(
+                u[:-2] - 2.0 * u[1:-1] + u[2:])) <= bend2:
+            return False
+        if bend1 < math.inf and u.size >= 2 and not np.max(np.abs(np.diff(u))) <= bend1:
+            return False
+        low, high = self.per_beam('average_min', u.size)[0], self.per_beam(
+            'average_max', u.size)[0]
+        return low == -math.inf and high == math.inf or bool(low <= np.mean(u) <= high)
 
     def smooth(self, requested: np.ndarray) -> np.ndarray:
-        """
-        Return argmin ||x - r||^2 + rho ||D2 x||^2 (the picketing penalty), or r if rho = 0.
-
-        (I + rho D2^T D2) x = r is pentadiagonal and positive definite: one O(n) banded solve.
-        """
+        """Return argmin ||x - r||^2 + rho ||D2 x||^2 inside each beam (r itself if rho = 0)."""
         n, rho = requested.size, self.picketing_weight
         if rho == 0.0 or n < 3:
             return requested
-        from scipy.linalg import solveh_banded  # only with picketing: the plant needs no scipy
-        # Upper banded form of D2^T D2 (rows (1, -2, 1) of D2 summed where they overlap).
-        bands = np.zeros((3, n))
-        bands[2, :-2] += 1.0
-        bands[2, 1:-1] += 4.0
-        bands[2, 2:] += 1.0
-        bands[1, 1:-1] -= 2.0
-        bands[1, 2:] -= 2.0
-        bands[0, 2:] = 1.0
-        bands *= rho
-        bands[2] += 1.0
-        return np.asarray(solveh_banded(bands, requested))
+        key = ('smooth', n)
+        if key not in self._cache:
+            from scipy.sparse.linalg import factorized
+            d2 = block_differences(self.beam_sizes(n), 2)
+            self._cache[key] = factorized((sparse.identity(n) + rho * (d2.T @ d2)).tocsc())
+        return np.asarray(self._cache[key](requested))
 
-    def apply(self, requested: np.ndarray, previous: np.ndarray,
-              held: Optional[np.ndarray] = None) -> np.ndarray:
-        """
-        Return the realized actuator profile for a request.
-
-        Parameters
-        ----------
-        requested : numpy.ndarray
-            Wanted profile, shape (n,); must be finite.
-        previous : numpy.ndarray
-            Profile realized one sample before, shape (n,).
-        held : numpy.ndarray, optional
-            Boolean mask (n,) of zones that must stay at ``previous`` (off control).
-
-        Returns
-        -------
-        numpy.ndarray
-            A profile inside every limit (when ``previous`` satisfies the bend and average
-            limits), equal to ``requested`` when that already is (and rho = 0).
-
-        """
-        return self.report(requested, previous, held).realized
+    def projection(self, n: int, metric: Optional[np.ndarray] = None,
+                   solver: str = 'auto') -> LimitProjection:
+        """Return the projection onto these limits for n zones, in metric H (None: Euclidean)."""
+        return LimitProjection(self, n, metric, solver)
 
     def report(self, requested: np.ndarray, previous: np.ndarray,
-               held: Optional[np.ndarray] = None) -> LimitReport:
-        """Return the realized profile with the masks of the limits that bound it."""
+               held: Optional[np.ndarray] = None) -> 'LimitReport':
+        """
+        Return the Euclidean projection of ``requested`` with what bound it.
+
+        Raises
+        ------
+        cd_core.qp.QpError
+            When the QP was not solved (an empty set, a solver failure); counted.
+
+        """
         requested = np.asarray(requested, dtype=float)
         previous = np.asarray(previous, dtype=float)
         if requested.shape != previous.shape or requested.ndim != 1:
@@ -302,74 +371,93 @@ class ActuatorLimits:
             held = np.asarray(held, dtype=bool)
             if held.shape != previous.shape:
                 raise ValueError(f'held mask shape {held.shape} differs from {previous.shape}')
-        lower, upper = self._box(previous, held)
-        wanted = self.smooth(requested)
-        poly = Polytope(lower, upper, self.max_bend1, self.max_bending, self.average_min,
-                        self.average_max)
-        warm = self.stats.active
-        if warm is not None and warm.cache is not None:
-            # A limit bound the last sample: most likely the same ones bind now (one solve).
-            x = warm.cache.kkt_point(wanted, poly, lower == upper, self.tolerance)
-            if x is not None:
-                self.stats.projections += 1
-                return LimitReport(x, exact=True, method='active_set', requested=requested,
-                                   previous=previous, limits=self)
-        x = np.clip(wanted, lower, upper)
-        exact, method = True, 'none'
-        if not self._feasible(x, lower, upper):
-            x, exact, method = self._project(wanted, previous, poly)
-        return LimitReport(x, exact=exact, method=method, requested=requested,
-                           previous=previous, limits=self)
+        key = ('euclidean', requested.size)
+        if key not in self._cache:
+            self._cache[key] = self.projection(requested.size)
+        realized = self._cache[key].project(requested, previous, held)
+        return LimitReport(realized, requested, previous, self)
 
-    def _project(self, wanted: np.ndarray, previous: np.ndarray,
-                 poly: Polytope) -> Tuple[np.ndarray, bool, str]:
-        stats = self.stats
-        lower, upper = poly.lower, poly.upper
-        steps = self.iterations
-        if steps == 0:  # about as long as daqp would take (see ``iterations``)
-            steps = 0 if wanted.size < 200 else min(200, round(2.0 * (wanted.size / 130) ** 2))
-        result = project(wanted, poly, stats.active, steps, self.tolerance, fast=False)
-        stats.projections += 1
-        stats.by_daqp += result.method == 'daqp'
-        x = result.x
-        # The active-set result is checked inside (KKT); daqp's is checked here.
-        if result.exact and (result.method == 'active_set' or self._feasible(x, lower, upper)):
-            stats.active = result.active
-            return x, True, result.method
-        stats.failed += 1
-        stats.active = None
-        return self._safety_step(x, previous, lower, upper), False, 'failed'
+    def apply(self, requested: np.ndarray, previous: np.ndarray,
+              held: Optional[np.ndarray] = None) -> np.ndarray:
+        """
+        Return the profile the actuators realize for a request (the plant's limits).
 
+        The projection of :meth:`report`; where that set is empty (a previous profile outside
+        the bend or average limits), :meth:`safe_step` (counted in ``stats.failed``).
+        """
+        try:
+            return self.report(requested, previous, held).realized
+        except QpError:
+            return self.safe_step(np.asarray(requested, float), np.asarray(previous, float),
+                                  held)
 
-# The tests of ActuatorLimits.admits, one per limit: True when the request meets that limit.
-def _meets_range(limits: ActuatorLimits, requested: np.ndarray, previous: np.ndarray) -> bool:
-    return not (limits.minimum > -math.inf or limits.maximum < math.inf) or bool(
-        requested.min() >= limits.minimum and requested.max() <= limits.maximum)
+    def safe_step(self, target: np.ndarray, previous: np.ndarray,
+                  held: Optional[np.ndarray] = None) -> np.ndarray:
+        """Return previous + t (target - previous), the largest t in [0, 1] no limit forbids."""
+        low, high = self.box(previous, held)
+        delta = target - previous
+        rows, row_low, row_high = self.rows(target.size)
+        t = 1.0
+        if rows.shape[0]:
+            value, rate = rows @ previous, rows @ delta
+            # A row already beyond its bound (the fault) may not get worse.
+            upper, lower = np.maximum(row_high, value), np.minimum(row_low, value)
+            with np.errstate(divide='ignore', invalid='ignore'):
+                up = np.where(rate > 0, (upper - value) / rate, np.inf)
+                down = np.where(rate < 0, (lower - value) / rate, np.inf)
+            t = min(t, float(np.min(np.minimum(up, down), initial=np.inf)))
+        return np.asarray(np.clip(previous + max(t, 0.0) * delta, low, high))
 
 
-def _meets_move(limits: ActuatorLimits, requested: np.ndarray, previous: np.ndarray) -> bool:
-    return not limits.max_move < math.inf or bool(np.maximum.reduce(np.abs(
-        requested - previous)) <= limits.max_move * (1.0 - 1e-12))
+class LimitReport:
+    """
+    What the limits did to one request: the realized profile and which limits bound it.
 
+    The masks are computed when asked for (a controller needs only ``saturated``).
+    """
 
-def _meets_average(limits: ActuatorLimits, requested: np.ndarray,
-                   previous: np.ndarray) -> bool:
-    return not limits._has_average or bool(limits.average_min <= np.mean(requested)
-                                           <= limits.average_max)
+    __slots__ = ('realized', 'requested', 'previous', 'limits')
 
+    def __init__(self, realized: np.ndarray, requested: np.ndarray, previous: np.ndarray,
+                 limits: ActuatorLimits) -> None:
+        self.realized, self.requested, self.previous = realized, requested, previous
+        self.limits = limits
 
-def _meets_bend1(limits: ActuatorLimits, requested: np.ndarray, previous: np.ndarray) -> bool:
-    return requested.size < 2 or not limits.max_bend1 < math.inf or bool(np.maximum.reduce(
-        np.abs(np.diff(requested))) <= limits.max_bend1)
+    @property
+    def saturated(self) -> np.ndarray:
+        """Return a mask of the zones moved from the request by any limit."""
+        tol = 1e-9 * (1.0 + np.abs(self.requested))
+        return np.asarray(np.abs(self.realized - self.requested) > tol)
 
+    @property
+    def at_range(self) -> np.ndarray:
+        """Return a mask of the moved zones held at their range."""
+        return np.asarray(self.saturated & self.limits.at_range(self.realized, 1e-9))
 
-def _meets_bending(limits: ActuatorLimits, requested: np.ndarray,
-                   previous: np.ndarray) -> bool:
-    return requested.size < 3 or not limits.max_bending < math.inf or bool(np.maximum.reduce(
-        np.abs(np.correlate(requested, _STENCIL, 'valid'))) <= limits.max_bending)
+    @property
+    def at_move(self) -> np.ndarray:
+        """Return a mask of the moved zones at the move limit (and not at the range)."""
+        tol = 1e-9 * (1.0 + np.abs(self.requested))
+        moving = np.abs(self.realized - self.previous) >= self.limits.max_move - tol
+        return np.asarray(self.saturated & ~self.at_range & moving)
 
+    @property
+    def at_bending(self) -> np.ndarray:
+        """Return a mask of the zones moved by the bend or average limits only."""
+        return np.asarray(self.saturated & ~self.at_range & ~self.at_move)
 
-_Meets = Callable[[ActuatorLimits, np.ndarray, np.ndarray], bool]
-_MEETS: Dict[str, _Meets] = {
-    'range': _meets_range, 'move': _meets_move, 'average': _meets_average,
-    'bend1': _meets_bend1, 'bending': _meets_bending}
+    @property
+    def at_average(self) -> bool:
+        """Return whether some beam's average band bound the profile."""
+        x, limits = self.realized, self.limits
+        if not (x.size and np.any(self.saturated)):
+            return False
+        start = 0
+        for size, low, high in zip(limits.beam_sizes(x.size), limits.per_beam(
+                'average_min', x.size), limits.per_beam('average_max', x.size)):
+            mean = float(np.mean(x[start:start + size])) if size else 0.0
+            tol = 1e-9 * (1.0 + abs(mean))
+            if size and (mean <= low + tol or mean >= high - tol):
+                return True
+            start += size
+        return False

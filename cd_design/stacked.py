@@ -32,8 +32,8 @@ from dataclasses import dataclass
 import hashlib
 from typing import Any, Mapping, Optional, Tuple
 
-from cd_core.beam_limits import ZoneLimits
 from cd_core.beams import BeamModel
+from cd_core.limits import ActuatorLimits as ZoneLimits
 from cd_design.svd import plant_svd, PlantSvd
 import numpy as np
 

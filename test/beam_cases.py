@@ -12,7 +12,7 @@ controller under test, sample by sample.
 
 from typing import Any, Dict, Optional, Tuple
 
-from cd_control.constrained_svd import ConstraintAwareSvdController
+from cd_control.controller import SvdController
 from cd_core.beams import beam_model_from_dict, BeamModel, load_beam_model
 from cd_design.siso import imc_mode_bank, imc_parameters
 from cd_design.stacked import StackedProblem
@@ -101,15 +101,15 @@ def two_sigma_on_sheet(model: BeamModel, profile: np.ndarray) -> np.ndarray:
                      for s, m in zip(model.measurement_slices(), model.measurements)])
 
 
-def controller(problem: StackedProblem, metric: str, epsilon: float = 0.0,
-               lambda_s: float = 60.0) -> ConstraintAwareSvdController:
+def controller(problem: StackedProblem, handling: str, epsilon: float = 0.0,
+               lambda_s: float = 60.0) -> SvdController:
     """Return an IMC-PI SVD controller of the scaled problem (scaled coordinates)."""
     svd = problem.svd
     controlled = svd.controlled(epsilon)
     bank = imc_mode_bank(imc_parameters('pi', lambda_s, 0.0, 1.0), svd.sigma, controlled,
                          SAMPLE_TIME_S)
-    return ConstraintAwareSvdController(svd.u, svd.v, bank, controlled, svd.sigma,
-                                        problem.scaled_limits(), metric=metric)
+    return SvdController(svd.u, svd.v, bank, controlled, problem.scaled_limits(),
+                         sigma=svd.sigma, constraint_handling=handling)
 
 
 def closed_loop(problem: StackedProblem, ctl: Any, profile: np.ndarray, u0: np.ndarray,

@@ -11,8 +11,8 @@ sample (plant and controller, no prediction code), the existing constrained CD-M
 
 from beam_cases import (case_model, case_profile, closed_loop, controller,  # noqa: I100
                         one_beam_cfg, two_sigma_on_sheet)
-from cd_control.constrained_svd import ConstraintAwareSvdController, request_gains
 from cd_control.controller import SvdController
+from cd_control.mode_metric import request_gains
 from cd_control.mpc import CdMpc, MpcConfig
 from cd_control.steady_state import best_epsilon, epsilon_candidates, predict
 from cd_core.beams import beam_model_from_dict
@@ -59,8 +59,8 @@ def test_a_third_of_the_zones_end_at_a_limit(name):
     assert 0.25 <= np.mean(at_limit) <= 0.40
 
 
-@pytest.mark.parametrize('metric,strategy', [('euclidean', 'svd_clipping'),
-                                             ('modes', 'svd_constrained')])
+@pytest.mark.parametrize('metric,strategy', [('clipping', 'svd_clipping'),
+                                             ('mode_space', 'svd_constrained')])
 @pytest.mark.parametrize('name', CASES)
 def test_prediction_agrees_with_the_closed_loop(name, metric, strategy):
     """The QP's steady state is where the loop settles: 2-sigma within 2 % (the issue)."""
@@ -80,8 +80,8 @@ def test_prediction_agrees_with_the_closed_loop(name, metric, strategy):
 EPSILON_SAMPLES = {0.05: 400, 0.10: 400}
 
 
-@pytest.mark.parametrize('metric,strategy,samples_20', [('euclidean', 'svd_clipping', 8000),
-                                                        ('modes', 'svd_constrained', 1500)])
+@pytest.mark.parametrize('metric,strategy,samples_20', [('clipping', 'svd_clipping', 8000),
+                                                        ('mode_space', 'svd_constrained', 1500)])
 @pytest.mark.parametrize('fraction', [0.05, 0.10, 0.20])
 def test_prediction_with_epsilon_agrees_with_the_closed_loop(fraction, metric, strategy,
                                                              samples_20):
@@ -103,7 +103,7 @@ def test_prediction_with_bend_limits_agrees_with_the_closed_loop():
     model = beam_model_from_dict(cfg)
     problem = stacked_problem(model)
     profile, u0 = case_profile(model)
-    for metric, strategy in (('euclidean', 'svd_clipping'), ('modes', 'svd_constrained')):
+    for metric, strategy in (('clipping', 'svd_clipping'), ('mode_space', 'svd_constrained')):
         predicted = predict(problem, profile, u0, strategy)
         assert np.max(np.abs(np.diff(predicted.setpoints, 2))) == pytest.approx(8.0, rel=1e-6)
         final, setpoints = closed_loop(problem, controller(problem, metric), profile, u0,
@@ -128,7 +128,7 @@ def test_mpc_prediction_is_the_bounded_least_squares(name):
 def test_constraint_aware_svd_within_ten_percent_of_mpc(name):
     """Constraint-aware SVD's closed loop within 10 % of the CdMpc closed loop's 2-sigma."""
     model, problem, profile, u0 = _case(name)
-    svd_final, _ = closed_loop(problem, controller(problem, 'modes'), profile, u0, SAMPLES)
+    svd_final, _ = closed_loop(problem, controller(problem, 'mode_space'), profile, u0, SAMPLES)
     mpc_final, _ = _mpc_closed_loop(model, problem, profile, u0)
     svd_2s, mpc_2s = two_sigma_on_sheet(model, svd_final), two_sigma_on_sheet(model, mpc_final)
     assert np.all(svd_2s <= 1.10 * mpc_2s)
@@ -154,10 +154,10 @@ def test_bumpless_start_and_no_limit_is_todays_controller():
     _, problem, profile, _ = _case('two_beams')
     u0 = np.full(105, 50.0)  # mid-range: a small correction binds no limit
     w_y, w_u, svd = problem.output_scale, problem.input_scale, problem.svd
-    aware = controller(problem, 'modes')
+    aware = controller(problem, 'mode_space')
     plain = SvdController(svd.u, svd.v, imc_mode_bank(imc_parameters('pi', 60.0, 0.0, 1.0),
                                                       svd.sigma, aware.controlled, 30.0),
-                          aware.controlled)
+                          aware.controlled, sigma=svd.sigma)
     for ctl in (aware, plain):
         ctl.set_target(w_y * problem.target)
         ctl.start(w_u * u0)
@@ -175,7 +175,7 @@ def _recovery(anti_windup):
     """Saturate 300 samples on 3 x the profile, then a reachable one: 2-sigma per sample."""
     model, problem, profile, u0 = _case('two_beams')
     w_y, w_u, gain = problem.output_scale, problem.input_scale, problem.gain
-    ctl = controller(problem, 'modes')
+    ctl = controller(problem, 'mode_space')
     ctl.anti_windup = anti_windup
     ctl.set_target(w_y * problem.target)
     ctl.start(w_u * u0)
@@ -223,7 +223,8 @@ def test_todays_controller_settles_at_the_clipping_prediction(tau_s):
     controlled = svd.controlled(0.0)
     bank = imc_mode_bank(imc_parameters('pi', 60.0, 0.0, tau_s), svd.sigma, controlled, 30.0)
     # Both beams range over 0..100 %: in scaled units (w_u = 1 / 100) the box is 0..1.
-    today = SvdController(svd.u, svd.v, bank, controlled, ActuatorLimits(0.0, 1.0))
+    today = SvdController(svd.u, svd.v, bank, controlled, ActuatorLimits(0.0, 1.0),
+                          constraint_handling='clipping')
     final, setpoints = closed_loop(problem, today, profile, u0, SAMPLES, tau_s=tau_s)
     predicted = predict(problem, profile, u0, 'svd_clipping')
     np.testing.assert_allclose(two_sigma_on_sheet(model, final),
@@ -235,12 +236,12 @@ def test_retune_is_bumpless_and_the_metric_follows():
     """A new lambda restarts every mode at its realized position: no jump; metric re-formed."""
     _, problem, profile, u0 = _case('two_beams')
     w_y, w_u, svd = problem.output_scale, problem.input_scale, problem.svd
-    ctl = controller(problem, 'modes')
+    ctl = controller(problem, 'mode_space')
     ctl.set_target(w_y * problem.target)
     ctl.start(w_u * u0)
     for _ in range(5):
         before = ctl.update(w_y * profile).setpoints
-    old_metric = ctl.limits.metric
+    old_metric = ctl.projection.metric
     faster = imc_mode_bank(imc_parameters('pi', 45.0, 0.0, 1.0), svd.sigma, ctl.controlled,
                            30.0)
     ctl.set_modes(faster, ctl.controlled)
@@ -248,7 +249,7 @@ def test_retune_is_bumpless_and_the_metric_follows():
     # Scaled units (1 = a beam's range): 1e-9 is the round-off of V V^T and the QP's tolerance.
     np.testing.assert_allclose(after, before, rtol=0, atol=1e-9)
     # IMC scales every mode's gain alike: the normalised metric is unchanged by lambda.
-    np.testing.assert_allclose(ctl.limits.metric, old_metric, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(ctl.projection.metric, old_metric, rtol=0, atol=1e-12)
 
 
 def _simulated_request_gain(bank, mode, steps=400):
@@ -317,13 +318,13 @@ def test_constraint_aware_refuses_what_it_cannot_do():
     leaky.a[:] = 0.9  # a first-order lag: no integrator, the request depends on the position
     with pytest.raises(ValueError, match='integrating mode controllers'):
         controller_cls(svd, leaky, on, problem)
-    ctl = controller(problem, 'modes')
+    ctl = controller(problem, 'mode_space')
     with pytest.raises(NotImplementedError, match='singular values'):
         ctl.set_decoupling(svd.u, svd.v, ctl._modes, on, np.zeros(91, bool))
 
 
-@pytest.mark.parametrize('metric,strategy', [('modes', 'svd_constrained'),
-                                             ('euclidean', 'svd_clipping')])
+@pytest.mark.parametrize('metric,strategy', [('mode_space', 'svd_constrained'),
+                                             ('clipping', 'svd_clipping')])
 def test_zones_off_control_switch_bumplessly_and_end_where_predicted(metric, strategy):
     """Ten zones taken off control mid-run: no bump, they hold, the loop ends as predicted."""
     model, problem, profile, u0 = _case('two_beams')
@@ -363,5 +364,4 @@ def test_zones_off_control_switch_bumplessly_and_end_where_predicted(metric, str
 
 def controller_cls(svd, bank, on, problem):
     """Build a constraint-aware controller from a given bank."""
-    return ConstraintAwareSvdController(svd.u, svd.v, bank, on, svd.sigma,
-                                        problem.scaled_limits())
+    return SvdController(svd.u, svd.v, bank, on, problem.scaled_limits(), sigma=svd.sigma)

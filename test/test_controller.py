@@ -36,7 +36,7 @@ def make_controller(model, svd, epsilon=EPSILON, lambda_s=LAMBDA_S, form='pi', *
     controlled = svd.controlled(epsilon)
     bank = imc_mode_bank(imc_parameters(form, lambda_s, model.theta_s, model.tau_s),
                          svd.sigma, controlled, T_S)
-    return SvdController(svd.u, svd.v, bank, controlled, **kwargs)
+    return SvdController(svd.u, svd.v, bank, controlled, **kwargs, sigma=svd.sigma)
 
 
 def run(sim, controller, steps, extra_disturbance=None):
@@ -144,7 +144,7 @@ def test_perturbed_plants_robust(paper, uncertainty):
 def test_anti_windup_recovers_twice_as_fast(paper):
     """A disturbance beyond the actuator range for 30 min, then gone: AW recovers 2x faster."""
     model, svd = paper
-    limits = ActuatorLimits(minimum=-0.05, maximum=0.05)
+    limits = ActuatorLimits.single(minimum=-0.05, maximum=0.05)
     big_streak = -np.asarray(PlantSimulator(model, SimulatorConfig()).disturbance_profile)
 
     def removed_after_30_min(k):
@@ -209,7 +209,7 @@ def test_bumpless_start_and_retuning(paper):
 def test_limits_and_missing_lanes(paper):
     """Every setpoint is inside the limits; NaN lanes are missing; too many missing holds."""
     model, svd = paper
-    limits = ActuatorLimits(minimum=-0.2, maximum=0.2, max_move=0.01, max_bending=0.004)
+    limits = ActuatorLimits.single(minimum=-0.2, maximum=0.2, max_move=0.01, max_bending=0.004)
     sim = PlantSimulator(model, SimulatorConfig(sample_time_s=T_S, limits=limits))
     controller = make_controller(model, svd, limits=limits)
     controller.start(sim.actuator_positions)

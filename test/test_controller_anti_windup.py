@@ -79,12 +79,13 @@ def _recovery(model, design, anti_windup):
 
 def _windup_run(model, design, anti_windup):
     """Run the scenario of the module notes; return 2-sigma per sample and the setpoints."""
-    limits = ActuatorLimits(minimum=-RANGE, maximum=RANGE)
+    limits = ActuatorLimits.single(minimum=-RANGE, maximum=RANGE)
     sim = PlantSimulator(model, SimulatorConfig(
         sample_time_s=T_S, disturbance='streak', limits=limits,
         disturbance_params={'amplitude': BASE_AMPLITUDE}))
     controller = SvdController(design.u, design.v, design.new_mode_bank(), design.controlled,
-                               limits=limits, anti_windup=anti_windup)
+                               limits=limits, anti_windup=anti_windup,
+                               constraint_handling='clipping')  # the observer form
     big = streak_profile(model.n_lanes)
     controller.start(sim.actuator_positions)
     sigmas, setpoints = np.empty(END), np.empty((END, model.n_actuators))
@@ -130,10 +131,11 @@ def test_pi_and_pid_banks_keep_hanus_conditioning(model):
         assert np.all(aw.gains[2] == 0.0)
     # One sample through SvdController with a binding range, against the formula by hand.
     u = np.eye(3)
-    limits = ActuatorLimits(minimum=-0.01, maximum=0.01)
+    limits = ActuatorLimits.single(minimum=-0.01, maximum=0.01)
     bank = imc_mode_bank(imc_parameters('pi', 515.6, model.theta_s, model.tau_s), sigma,
                          controlled, T_S)
-    controller = SvdController(u, u, bank, controlled, limits=limits)
+    controller = SvdController(u, u, bank, controlled, limits=limits,
+                               constraint_handling='clipping')
     controller.start(np.zeros(3))
     controller.update(np.zeros(3))  # the bumpless first sample: state and offsets stay 0
     error = np.array([1.0, -0.3, 0.2])
@@ -208,9 +210,9 @@ def test_an_unconditioned_dk_controller_is_warned_about(designs):
     raw = bank_of(discretize_controller(result.controller, T_S))
     assert anti_windup_gains(raw).observer_max_pole > 0.999
     with pytest.warns(RuntimeWarning, match='compute the design again'):
-        SvdController(design.u, design.v, raw, design.controlled)
+        SvdController(design.u, design.v, raw, design.controlled, sigma=design.sigma)
     stored = bank_of(result.discrete)  # conditioned: no warning
     assert anti_windup_gains(stored).max_pole < 0.99
     with warnings.catch_warnings():
         warnings.simplefilter('error')
-        SvdController(design.u, design.v, stored, design.controlled)
+        SvdController(design.u, design.v, stored, design.controlled, sigma=design.sigma)

@@ -22,7 +22,7 @@ import pytest
 T_S = 20.0
 LAMBDA_S = 495.6
 #: Loose limits: range, move and bending all finite, none reached by 0.01-lbs profiles.
-LOOSE = ActuatorLimits(minimum=-10.0, maximum=10.0, max_move=0.5, max_bending=0.5)
+LOOSE = ActuatorLimits.single(minimum=-10.0, maximum=10.0, max_move=0.5, max_bending=0.5)
 
 
 @dataclass(frozen=True)
@@ -55,7 +55,7 @@ def profiles(model, count, scale=0.01, seed=3):
 def test_second_sample_is_the_pi_update(paper):
     """u_2 = u_0 + V diag(C B e_1 - D e_1 + D e_2) U^T, written out from eq. (14) and (31)."""
     model, svd, controlled, bank = paper
-    controller = SvdController(svd.u, svd.v, bank(), controlled, LOOSE)
+    controller = SvdController(svd.u, svd.v, bank(), controlled, LOOSE, sigma=svd.sigma)
     start = 0.05 * np.sin(np.linspace(0.0, 3.0, model.n_actuators))
     controller.start(start)
     y1, y2 = profiles(model, 2)
@@ -71,31 +71,35 @@ def test_second_sample_is_the_pi_update(paper):
     assert not second.held and not np.any(second.saturated)
 
 
-@pytest.mark.parametrize('limits', [LOOSE, ActuatorLimits(), ActuatorLimits(
+@pytest.mark.parametrize('handling', ['mode_space', 'clipping'])
+@pytest.mark.parametrize('limits', [LOOSE, ActuatorLimits(), ActuatorLimits.single(
     minimum=-0.3, maximum=0.3, max_move=0.01, max_bending=0.02)], ids=['loose', 'none', 'tight'])
-def test_quick_path_equals_the_general_path(paper, limits):
+def test_quick_path_equals_the_general_path(paper, limits, handling):
     """Setpoints and saturation masks agree with a controller that always projects."""
     model, svd, controlled, bank = paper
-    quick = SvdController(svd.u, svd.v, bank(), controlled, limits)
+    quick = SvdController(svd.u, svd.v, bank(), controlled, limits, sigma=svd.sigma,
+                          constraint_handling=handling)
     general = SvdController(svd.u, svd.v, bank(), controlled, NeverAdmits(**{
-        name: getattr(limits, name) for name in ('minimum', 'maximum', 'max_move',
-                                                 'max_bending')}))
+        name: getattr(limits, name) for name in ('lower', 'upper', 'max_move', 'max_bending')}),
+        sigma=svd.sigma, constraint_handling=handling)
     for controller in (quick, general):
         controller.start(np.zeros(model.n_actuators))
     # A streak-like bias makes the integrators walk, so the tight limits bind for a while.
     bias = -0.2 * np.exp(-0.5 * ((np.arange(model.n_lanes) - 325) / 20.0) ** 2)
     for y in profiles(model, 60) + bias:
         a, b = quick.update(y), general.update(y)
-        # Rounding only: V^T (u_perp + V v - u_perp) is v to a few ulps.
-        np.testing.assert_allclose(a.setpoints, b.setpoints, rtol=0, atol=1e-12)
+        # Rounding only: V^T (u_perp + V v - u_perp) is v to a few ulps; a QP of a request
+        # already inside the limits returns it to its tolerance (1e-10 asked, 1e-12 seen).
+        np.testing.assert_allclose(a.setpoints, b.setpoints, rtol=0, atol=5e-11)
         np.testing.assert_array_equal(a.saturated, b.saturated)
 
 
 def test_float32_products_stay_close(paper):
     """float32 U^T e and V v: setpoints within 1e-5 relative of float64 over 100 samples."""
     model, svd, controlled, bank = paper
-    c64 = SvdController(svd.u, svd.v, bank(), controlled, LOOSE)
-    c32 = SvdController(svd.u, svd.v, bank(), controlled, LOOSE, product_dtype='float32')
+    c64 = SvdController(svd.u, svd.v, bank(), controlled, LOOSE, sigma=svd.sigma)
+    c32 = SvdController(svd.u, svd.v, bank(), controlled, LOOSE, product_dtype='float32',
+                        sigma=svd.sigma)
     for controller in (c64, c32):
         controller.start(np.full(model.n_actuators, 0.05))
     worst = 0.0
@@ -107,14 +111,14 @@ def test_float32_products_stay_close(paper):
     # float32 rounds to 6e-8 relative; sums over 650 lanes and the integrators grow that.
     assert 0.0 < worst < 1e-5
     with pytest.raises(ValueError, match='product_dtype'):
-        SvdController(svd.u, svd.v, bank(), controlled, product_dtype='float16')
+        SvdController(svd.u, svd.v, bank(), controlled, product_dtype='float16', sigma=svd.sigma)
 
 
 def test_overflowing_profile_holds_and_changes_nothing(paper):
     """A profile of 1e308s holds; the next samples equal those of a controller never sent it."""
     model, svd, controlled, bank = paper
-    hit = SvdController(svd.u, svd.v, bank(), controlled, LOOSE)
-    clean = SvdController(svd.u, svd.v, bank(), controlled, LOOSE)
+    hit = SvdController(svd.u, svd.v, bank(), controlled, LOOSE, sigma=svd.sigma)
+    clean = SvdController(svd.u, svd.v, bank(), controlled, LOOSE, sigma=svd.sigma)
     ys = profiles(model, 6)
     for controller in (hit, clean):
         controller.start(np.zeros(model.n_actuators))
@@ -127,7 +131,7 @@ def test_overflowing_profile_holds_and_changes_nothing(paper):
 
 def test_admits_is_strict():
     """A request inside every limit is admitted and realized unchanged; a hair outside is not."""
-    limits = ActuatorLimits(minimum=-1.0, maximum=1.0, max_move=0.1, max_bending=0.05)
+    limits = ActuatorLimits.single(minimum=-1.0, maximum=1.0, max_move=0.1, max_bending=0.05)
     previous = np.zeros(9)
     inside = np.array([0.0, 0.01, 0.03, 0.06, 0.09, 0.09, 0.08, 0.05, 0.02])
     assert limits.admits(inside, previous)
@@ -141,7 +145,7 @@ def test_admits_is_strict():
     ranged = np.full(9, 0.05)
     for bad in (bent, moved, np.where(np.arange(9) == 3, np.nan, inside)):
         assert not limits.admits(bad, previous)
-    assert not ActuatorLimits(maximum=0.01).admits(ranged, previous)
+    assert not ActuatorLimits.single(maximum=0.01).admits(ranged, previous)
 
 
 def test_cut_sample_is_the_anti_windup_update_written_out(paper):
@@ -154,8 +158,8 @@ def test_cut_sample_is_the_anti_windup_update_written_out(paper):
     on[np.flatnonzero(on)[-20:]] = False
     gains = anti_windup_gains(modes).gains
     assert np.all(gains[~on & controlled] != 0.0)
-    limits = ActuatorLimits(minimum=-10.0, maximum=10.0, max_move=0.5, max_bending=0.002)
-    controller = SvdController(svd.u, svd.v, modes, on, limits)
+    limits = ActuatorLimits.single(minimum=-10.0, maximum=10.0, max_move=0.5, max_bending=0.002)
+    controller = SvdController(svd.u, svd.v, modes, on, limits, constraint_handling='clipping')
     controller.start(np.zeros(model.n_actuators))
     bias = -0.2 * np.exp(-0.5 * ((np.arange(model.n_lanes) - 325) / 20.0) ** 2)
     controller.update(bias)  # the first sample anchors the modes (bumpless start)
@@ -181,7 +185,7 @@ def test_cut_sample_is_the_anti_windup_update_written_out(paper):
 def test_a_step_that_acted_is_a_frozen_control_step(paper):
     """The acting sample's ControlStep (built without __init__) is the dataclass, frozen."""
     model, svd, controlled, bank = paper
-    controller = SvdController(svd.u, svd.v, bank(), controlled, LOOSE)
+    controller = SvdController(svd.u, svd.v, bank(), controlled, LOOSE, sigma=svd.sigma)
     controller.start(np.zeros(model.n_actuators))
     step = controller.update(profiles(model, 1)[0])
     assert type(step) is ControlStep and not step.held

@@ -21,7 +21,7 @@ import pytest
 T_S = 20.0
 LAMBDA_S = 495.6
 #: bench_controller's limits: bending 0.2 binds at every settled sample (the fused path runs).
-BINDING = ActuatorLimits(minimum=-10.0, maximum=10.0, max_move=0.5, max_bending=0.2)
+BINDING = ActuatorLimits.single(minimum=-10.0, maximum=10.0, max_move=0.5, max_bending=0.2)
 LOOSE = dataclasses.replace(BINDING, max_bending=5.0)
 
 
@@ -34,7 +34,7 @@ def paper():
         params = imc_parameters('pi', lam, model.theta_s, model.tau_s)
         bank = imc_mode_bank(params, svd.sigma, svd.controlled(epsilon), T_S)
         return SvdController(svd.u, svd.v, bank, svd.controlled(epsilon),
-                             dataclasses.replace(limits))
+                             dataclasses.replace(limits), sigma=svd.sigma)
     return model, svd, controller
 
 

@@ -8,7 +8,9 @@ warnings follow from the number of such samples.
 
 from cd_control.controller_status import LimitFailures, WARNING_PERIOD_S
 from cd_core.limits import ActuatorLimits
+from cd_core.qp import QpError
 import numpy as np
+import pytest
 
 
 class Logger:
@@ -23,10 +25,11 @@ class Logger:
 
 
 def fail_once(limits):
-    """Run one projection that cannot succeed (the set is empty)."""
+    """Run one projection that cannot succeed (the set is empty): the QP layer says so."""
     previous = np.zeros(20)
     previous[10] = 1.0
-    assert not limits.report(previous + 0.5, previous).exact
+    with pytest.raises(QpError):
+        limits.report(previous + 0.5, previous)
 
 
 def test_failures_are_counted_across_new_limits_and_logged_throttled():

@@ -29,8 +29,8 @@ def test_bounds_from_the_model():
     gain = max(sum(abs(x) for x in row) for row in model.interaction_matrix().tolist())
     assert profile_bound(model) == pytest.approx(10 * (gain * 1e3 + 1e3), rel=1e-12)
     assert setpoint_bound() == 1e4
-    assert setpoint_bound(ActuatorLimits(minimum=-2.0, maximum=0.5)) == 20.0
-    assert setpoint_bound(ActuatorLimits(minimum=-math.inf, maximum=0.5)) == 1e4
+    assert setpoint_bound(ActuatorLimits.single(minimum=-2.0, maximum=0.5)) == 20.0
+    assert setpoint_bound(ActuatorLimits.single(minimum=-math.inf, maximum=0.5)) == 1e4
     values = np.array([0.0, np.nan, 5.0])
     assert check_bound(values, 5.0, 'x') is values  # NaN (a missing lane) is not judged here
     with pytest.raises(codec.CodecError, match='1 value.*index 2'):

@@ -122,7 +122,7 @@ def test_closed_loop_setpoints_equal_the_dense_controller(medium, limits):
     def controller(interaction):
         bank = imc_mode_bank(params, svd.sigma, controlled, 20.0)
         return SvdController(svd.u, svd.v, bank, controlled, dataclasses.replace(limits),
-                             interaction=interaction)
+                             interaction=interaction, sigma=svd.sigma)
     dense, factored = controller(None), controller(g)
     assert factored.mode_projection.factored and not dense.mode_projection.factored
     sim = PlantSimulator(model, SimulatorConfig(noise_std=0.005, seed=2))

@@ -16,8 +16,8 @@ import numpy as np
 import pytest
 
 T_S = 20.0
-TIGHT = ActuatorLimits(minimum=-0.3, maximum=0.3, max_move=0.05, max_bending=0.02,
-                       max_bend1=0.06)
+TIGHT = ActuatorLimits.single(minimum=-0.3, maximum=0.3, max_move=0.05, max_bending=0.02,
+                              max_bend1=0.06)
 
 
 @pytest.fixture(scope='module')

@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 T_S, LAMBDA_S, EPSILON = 20.0, 495.6, 0.12
-LIMITS = ActuatorLimits(minimum=-1.0, maximum=1.0, max_move=0.05, max_bending=1.0)
+LIMITS = ActuatorLimits.single(minimum=-1.0, maximum=1.0, max_move=0.05, max_bending=1.0)
 
 
 @pytest.fixture(scope='module')
@@ -75,7 +75,7 @@ def test_stuck_zone_is_found_taken_off_and_the_rest_controlled(paper):
     sim = PlantSimulator(model, SimulatorConfig(sample_time_s=T_S, limits=LIMITS,
                                                 stuck_zones=(60,), faults_from_step=5))
     bank, controlled = bank_for(model, svd.sigma)
-    controller = SvdController(svd.u, svd.v, bank, controlled, LIMITS)
+    controller = SvdController(svd.u, svd.v, bank, controlled, LIMITS, sigma=svd.sigma)
     controller.start(sim.actuator_positions)
     detector = StuckZoneDetector(130, tolerance=1e-4, samples=3)
     switched_at, setpoints = None, []
@@ -91,7 +91,7 @@ def test_stuck_zone_is_found_taken_off_and_the_rest_controlled(paper):
             bank, on = bank_for(model, sigma)
             anchor = positions.copy()
             controller.start(positions)  # the stuck zone's real position is the anchor
-            controller.set_decoupling(u, v, bank, on, flags)
+            controller.set_decoupling(u, v, bank, on, flags, sigma=sigma)
     assert switched_at is not None and 5 <= switched_at <= 15
     setpoints = np.array(setpoints)
     after = setpoints[switched_at + 1:]

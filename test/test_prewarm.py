@@ -26,7 +26,7 @@ from rclpy.parameter import Parameter
 from ros_harness import RosHarness
 from std_msgs.msg import Float64MultiArray
 
-BINDING = ActuatorLimits(minimum=-10.0, maximum=10.0, max_move=0.5, max_bending=0.2)
+BINDING = ActuatorLimits.single(minimum=-10.0, maximum=10.0, max_move=0.5, max_bending=0.2)
 
 
 def test_the_warm_up_comes_the_lead_before_the_median_interval():
@@ -56,7 +56,8 @@ def test_rehearsing_changes_no_number(bending):
     limits = dataclasses.replace(BINDING, max_bending=bending)
     pair = [SvdController(svd.u, svd.v, imc_mode_bank(params, svd.sigma, svd.controlled(0.12),
                                                       20.0),
-                          svd.controlled(0.12), dataclasses.replace(limits)) for _ in range(2)]
+                          svd.controlled(0.12), dataclasses.replace(limits), sigma=svd.sigma)
+            for _ in range(2)]
     sim = PlantSimulator(model, SimulatorConfig(noise_std=0.005, seed=4))
     rehearsed, plain = pair
     rehearsed.rehearse()  # before start: nothing to rehearse
@@ -69,7 +70,7 @@ def test_rehearsing_changes_no_number(bending):
         np.testing.assert_array_equal(a.setpoints, b.setpoints)
         np.testing.assert_array_equal(a.saturated, b.saturated)
         np.testing.assert_array_equal(rehearsed._modes.state, plain._modes.state)
-        for field in ('refused_by', 'by_daqp', 'failed'):
+        for field in ('projections', 'failed'):
             assert getattr(rehearsed.limits.stats, field) == getattr(plain.limits.stats, field)
         sim.step(a.setpoints)
 

@@ -86,14 +86,16 @@ def known_limits_two_sigma(samples):
     Return the profile 2-sigma after ``samples`` samples with the limits known to the controller.
 
     The pure core's loop (simulator, the design node's default design, SvdController) with plant
-    and controller limits both range +-0.4 and move 0.02: the reference of "as good as".
+    and controller limits both range +-0.4 and move 0.02: the reference of "as good as". The
+    controller clips: limits it does not know are the plant's, which clip too (the mode-space
+    projection with the limits known ends lower, 0.133 against 0.156 here).
     """
     model = load_model('paper_machine')
     design = compute_design(model, {})
-    limits = ActuatorLimits(minimum=-0.4, maximum=0.4, max_move=0.02)
+    limits = ActuatorLimits.single(minimum=-0.4, maximum=0.4, max_move=0.02)
     sim = PlantSimulator(model, SimulatorConfig(sample_time_s=20.0, limits=limits))
     controller = SvdController(design.u, design.v, design.new_mode_bank(), design.controlled,
-                               limits=limits)
+                               limits=limits, constraint_handling='clipping')
     controller.start(sim.actuator_positions)
     for _ in range(samples):
         sim.step(controller.update(sim.profile()).setpoints)

@@ -51,7 +51,7 @@ def test_dead_time_must_be_whole_samples():
 
 def test_limits_hold_under_extreme_setpoints(paper):
     """Range, move and bending limits hold whatever is asked (the plant enforces them)."""
-    limits = ActuatorLimits(minimum=-2.0, maximum=3.0, max_move=0.5, max_bending=0.2)
+    limits = ActuatorLimits.single(minimum=-2.0, maximum=3.0, max_move=0.5, max_bending=0.2)
     sim = PlantSimulator(paper, SimulatorConfig(limits=limits))
     rng = np.random.default_rng(3)
     previous = sim.actuator_positions
@@ -69,7 +69,7 @@ def test_limits_hold_under_extreme_setpoints(paper):
 
 def test_limits_pass_a_feasible_request():
     """A request inside every limit is returned unchanged and flagged as unsaturated."""
-    limits = ActuatorLimits(minimum=-1, maximum=1, max_move=1, max_bending=1)
+    limits = ActuatorLimits.single(minimum=-1, maximum=1, max_move=1, max_bending=1)
     request = 0.1 * np.sin(np.linspace(0, 3, 1000))
     report = limits.report(request, np.zeros(1000))
     np.testing.assert_array_equal(report.realized, request)
