@@ -8,11 +8,16 @@ Run as ``python bench/bench_controller.py [--quick] [--part compute|latency]`` (
    ratio against the two bare matrix-vector products U^T e and V v of the same sizes, measured
    in the same process.
    Three loads: the closed loop on the simulator after settling with a bending limit that
-   binds nowhere (5) and with one that binds at every sample (0.2: the Dykstra projection
-   runs), and independent random profiles. The same closed loop also times float32 products
-   and the setpoints' relative error against float64, and the update with U^T e factored
-   through the sparse interaction matrix (cd_core.mode_projection; as svd_controller runs it
-   where it pays: at 10,000 x 1,000, not at 650 x 130) with its deviation from the dense one.
+   binds nowhere (5) and with one that binds at every sample (0.2: the QP projection runs,
+   in both constraint handlings), and independent random profiles. The same closed loop also
+   times float32 products and the setpoints' relative error against float64, and the update
+   with U^T e factored through the sparse interaction matrix (cd_core.mode_projection; as
+   svd_controller runs it where it pays: at 10,000 x 1,000, not at 650 x 130) with its
+   deviation from the dense one.
+   Then the constrained update under the bench_mpc limits (range +-0.5, move 0.05, bending
+   0.1) on bench_mpc's random 0.3-lbs profiles, mode_space and clipping, against the MPC on
+   OSQP built as bench_mpc builds it, in the same process (targets: no slower than the MPC at
+   10,000 x 1,000, under 1 ms at 650 x 130).
 2. End-to-end latency profile -> actuator_setpoints through DDS between two processes: this
    process publishes a profile and times the answer; the other runs either the svd_controller
    node (with an offline design file) or a bare relay node that answers each profile with an
@@ -72,9 +77,11 @@ def percentile(values, q):
     return float(np.percentile(np.asarray(values), q))
 
 
-def _controller(design, limits=LIMITS, product_dtype='float64', interaction=None):
+def _controller(design, limits=LIMITS, product_dtype='float64', interaction=None,
+                handling='mode_space'):
     return SvdController(design.u, design.v, design.new_mode_bank(), design.controlled, limits,
-                         product_dtype=product_dtype, interaction=interaction, sigma=design.sigma)
+                         product_dtype=product_dtype, interaction=interaction, sigma=design.sigma,
+                         constraint_handling=handling)
 
 
 def _timed(func, *args):
@@ -83,7 +90,8 @@ def _timed(func, *args):
     return time.perf_counter() - start, result
 
 
-def closed_loop_compute(model, design, limits, settle: int, samples: int) -> dict:
+def closed_loop_compute(model, design, limits, settle: int, samples: int,
+                        handling: str = 'mode_space') -> dict:
     """
     Time update on the paper machine's closed loop (streak, noise), interleaved with products.
 
@@ -96,10 +104,10 @@ def closed_loop_compute(model, design, limits, settle: int, samples: int) -> dic
 
     sim = PlantSimulator(model, SimulatorConfig(noise_std=NOISE_STD, seed=1))
     # Each its own limits (warm start and counters); the table reports the float64 ones.
-    c64, c32 = _controller(design, limits), _controller(design, dataclasses.replace(limits),
-                                                        'float32')
+    c64 = _controller(design, limits, handling=handling)
+    c32 = _controller(design, dataclasses.replace(limits), 'float32', handling=handling)
     cfac = _controller(design, dataclasses.replace(limits),
-                       interaction=model.interaction_matrix())
+                       interaction=model.interaction_matrix(), handling=handling)
     for controller in (c64, c32, cfac):
         controller.start(sim.actuator_positions)
     u, v = design.u, design.v
@@ -128,8 +136,46 @@ def closed_loop_compute(model, design, limits, settle: int, samples: int) -> dic
                max_bending=limits.max_bending,
                ratio=row['update'] / row['bare'], ratio32=row['update32'] / row['bare'],
                max_rel_error32=float(np.max(errors)), max_rel_factored=float(np.max(deviations)),
-               factored=cfac.mode_projection.factored)
+               factored=cfac.mode_projection.factored, solver=c64.qp_solver_name,
+               stats=c64.limits.stats)
     return row
+
+
+def constrained_compute(model, design, samples_svd: int, samples_mpc: int) -> dict:
+    """
+    Time one constrained sample of each controller under the bench_mpc limits (ms, medians).
+
+    The profiles are bench_mpc's (random, 0.3 lbs: many constraints active every sample); the
+    SVD controller in both constraint handlings and the MPC on OSQP (sparse P_CD) run here,
+    each on its own closed loop of ideal actuators (positions = setpoints).
+    """
+    from bench_mpc import mpc_controller, TIGHT  # bench_mpc imports this module: not at the top
+    from scipy import sparse
+    profiles = 0.3 * np.random.default_rng(0).standard_normal((8, model.n_lanes))
+    out = {}
+    makers = {'mode_space': lambda: _controller(design, dataclasses.replace(TIGHT),
+                                                handling='mode_space'),
+              'clipping': lambda: _controller(design, dataclasses.replace(TIGHT),
+                                              handling='clipping'),
+              'mpc_osqp': lambda: mpc_controller(model, dataclasses.replace(TIGHT), 'osqp',
+                                                 sparse.csr_matrix(model.interaction_matrix()))[0]}
+    for name, make in makers.items():
+        controller = make()
+        controller.start(np.zeros(model.n_actuators))
+        mpc = name.startswith('mpc')
+        times, positions, held = [], np.zeros(model.n_actuators), 0
+        for k in range(samples_mpc if mpc else samples_svd):
+            start = time.perf_counter()
+            step = controller.update(profiles[k % 8], positions) if mpc else \
+                controller.update(profiles[k % 8])
+            times.append(time.perf_counter() - start)
+            positions = step.setpoints
+            held += bool(step.held)
+        out[name] = statistics.median(times) * 1e3
+        out[name + '_held'] = held
+        if not mpc:
+            out[name + '_solver'] = controller.qp_solver_name
+    return out
 
 
 def random_profile_compute(model, design, samples: int) -> dict:
@@ -247,19 +293,24 @@ def compute_part(models, quick: bool, designs: dict, products_us: dict) -> None:
     print('### Compute per sample, closed loop on the simulator after settling (median, us)\n')
     print('| size | max_bending | update | U^T e + V v | ratio | samples a limit bound | '
           'float32 products | update with float32 products | '
-          'max rel. error of float32 setpoints | projections by daqp / failed | '
+          'max rel. error of float32 setpoints | QP projections / failed (solver) | '
           'update with factored U^T e (max rel. deviation) |')
     print('| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |')
     for model in models:
-        for bending in (LOOSE_BENDING, LIMITS.max_bending):
+        for bending, handling in ((LOOSE_BENDING, 'mode_space'),
+                                  (LIMITS.max_bending, 'mode_space'),
+                                  (LIMITS.max_bending, 'clipping')):
             limits = dataclasses.replace(LIMITS, max_bending=bending)
             row = closed_loop_compute(model, designs[model.name], limits, 200,
-                                      100 if quick else 300)
-            products_us[model.name] = row['bare']
-            print(f"| {row['size']} | {bending:g} | {row['update']:.0f} | {row['bare']:.0f} | "
+                                      100 if quick else 300, handling)
+            if bending == LOOSE_BENDING:
+                products_us[model.name] = row['bare']
+            stats = row['stats']
+            print(f"| {row['size']} | {bending:g} ({handling}) | {row['update']:.0f} | "
+                  f"{row['bare']:.0f} | "
                   f"{row['ratio']:.2f} | {100 * row['bound']:.0f} % | {row['bare32']:.0f} | "
                   f"{row['update32']:.0f} | {row['max_rel_error32']:.1e} | "
-                  f'{limits.stats.by_daqp} / {limits.stats.failed} | ' + (
+                  f"{stats.projections} / {stats.failed} ({row['solver']}) | " + (
                       f"{row['update_factored']:.0f} ({row['max_rel_factored']:.0e})"
                       if row['factored'] else 'dense: not sparse enough') + ' |', flush=True)
     print('\n### Compute per sample, independent random profiles: bending binds (median, us)\n')
@@ -269,6 +320,20 @@ def compute_part(models, quick: bool, designs: dict, products_us: dict) -> None:
         row = random_profile_compute(model, designs[model.name], 100 if quick else 300)
         print(f"| {row['size']} | {row['update']:.0f} | {row['bare']:.0f} | "
               f"{row['ratio']:.2f} | {100 * row['bound']:.0f} % |", flush=True)
+    print('\n### Constrained update under the bench_mpc limits (range +-0.5, move 0.05, '
+          'bending 0.1), random 0.3-lbs profiles, against the MPC on OSQP (median, ms)\n')
+    print('| size | SVD mode_space (QP solver) | SVD clipping (QP solver) | MPC osqp | '
+          'mode_space / MPC | holds (mode_space / clipping / MPC) |')
+    print('| --- | --- | --- | --- | --- | --- |')
+    for model in models:
+        big = model.name == BIG_MODEL['name']
+        row = constrained_compute(model, designs[model.name], 30 if quick else 100,
+                                  5 if big else (30 if quick else 100))
+        print(f"| {model.n_lanes} x {model.n_actuators} | {row['mode_space']:.2f} "
+              f"({row['mode_space_solver']}) | {row['clipping']:.2f} ({row['clipping_solver']}) "
+              f"| {row['mpc_osqp']:.2f} | {row['mode_space'] / row['mpc_osqp']:.2f} | "
+              f"{row['mode_space_held']} / {row['clipping_held']} / {row['mpc_osqp_held']} |",
+              flush=True)
 
 
 def products_time_us(design, samples: int = 200, idle_s: float = 0.0) -> float:

@@ -29,10 +29,10 @@ from cd_control.beam_topics import BeamTopics
 from cd_control.controller import SvdController
 from cd_control.controller_constraints import CONSTRAINT_HANDLINGS
 from cd_control.off_control import off_mask
-from cd_control.qp_solvers import QpError
 from cd_core.beams import load_beam_model
 from cd_core.lti_bank import SisoBank
 from cd_core.model import ModelError
+from cd_core.qp import QpError
 from cd_core.ros_main import run_node
 from cd_core.ros_params import (declare_specs, describe_specs, integer_list,
                                 ParameterSpecError, ParamSpec, register_callbacks)

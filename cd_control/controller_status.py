@@ -3,8 +3,8 @@ What the ``svd_controller`` node reports: the ``controller/status`` JSON and lim
 
 :func:`controller_status` builds the status dictionary (docs/interfaces.md) from the node's
 state; :class:`LimitFailures` watches the actuator limits' projection counters and logs, at
-most once a minute, when a sample's setpoints were a safe step instead of the exact projection
-(:mod:`cd_core.limits`: no point of the constraint set was reachable).
+most once a minute, when a sample's limits QP was not solved (:mod:`cd_core.qp`: an empty
+constraint set, a solver failure), so that the controller held.
 """
 
 import math
@@ -39,8 +39,9 @@ class LimitFailures:
             self.count += new
             self._logger.warning(
                 f'actuator limits: no exact projection in {self.count} sample(s) so far (the '
-                'constraint set is empty from the previous setpoints); the setpoints were a '
-                'safe step towards the request', throttle_duration_sec=WARNING_PERIOD_S)
+                'limits QP was not solved: an empty constraint set from the previous setpoints '
+                'or a solver failure); the controller held',
+                throttle_duration_sec=WARNING_PERIOD_S)
 
 
 def controller_status(node: Any) -> Dict[str, Any]:
@@ -73,4 +74,6 @@ def controller_status(node: Any) -> Dict[str, Any]:
         else node.controller.mode_projection.summary,
         'qos_mismatches': node.qos_watch.mismatches,
         'prewarms': node.prewarms,
+        'constraint_handling': v['constraint_handling'],
+        'qp_solver': None if node.controller is None else node.controller.qp_solver_name,
     }

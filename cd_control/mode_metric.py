@@ -35,11 +35,12 @@ def request_gains(modes: SisoBank, controlled: np.ndarray) -> np.ndarray:
     Return k_i, the step a settled, cut mode requests per unit of steady error (r,).
 
     With the tracking anti-windup of mode_space (:class:`cd_control.controller.SvdController`)
-    the state of a mode whose output was cut is shifted along C_i so that its output is the realized position r,
-    then advanced with the error e: x_s <- P_i (A_i x_s + B_i e) + c_i (r - D_i e) / |c_i|^2,
-    P_i = I - c_i c_i^T / |c_i|^2. When that map settles (spectral radius of P_i A_i < 1) the
-    request is r + k_i e. For a first-order integrator (IMC-PI) k_i = C_i B_i; for higher
-    orders (IMC-PID with its derivative filter) k_i comes from the settled tracked state.
+    the state of a mode whose output was cut is shifted along C_i so that its output is the
+    realized position r, then advanced with the error e:
+    x_s <- P_i (A_i x_s + B_i e) + c_i (r - D_i e) / |c_i|^2, P_i = I - c_i c_i^T / |c_i|^2.
+    When that map settles (spectral radius of P_i A_i < 1) the request is r + k_i e. For a
+    first-order integrator (IMC-PI) k_i = C_i B_i; for higher orders (IMC-PID with its
+    derivative filter) k_i comes from the settled tracked state.
 
     Raises
     ------
@@ -81,4 +82,4 @@ def mode_metric(v_matrix: np.ndarray, sigma: np.ndarray, gains: np.ndarray,
     weights = weights / float(np.max(weights))
     mu = float(np.min(weights)) if weights.size else 1.0
     metric = (v_c * (weights - mu)) @ v_c.T + mu * np.eye(v_c.shape[0])
-    return 0.5 * (metric + metric.T)
+    return np.asarray(0.5 * (metric + metric.T))

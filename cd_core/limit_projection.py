@@ -112,8 +112,12 @@ class LimitProjection:
         limits = self.limits
         wanted = limits.smooth(requested)
         low, high = limits.box(previous, held)
-        if self._solver is None:
-            return np.asarray(np.clip(wanted, low, high))
+        clipped = np.asarray(np.clip(wanted, low, high))
+        # The clip is the projection if it meets the rows and the metric is Euclidean, or if
+        # it changed nothing: no QP then (exact, and the request comes back as it is).
+        if self._solver is None or ((self.metric is None or np.array_equal(clipped, wanted))
+                                    and self._meets_rows(clipped)):
+            return clipped
         q = -(wanted if self._hessian is None else self._hessian @ wanted)
         limits.stats.projections += 1
         try:
@@ -125,3 +129,7 @@ class LimitProjection:
             limits.stats.failed += 1
             raise QpError(f'{self.solver_name} returned a non-finite solution')
         return np.asarray(np.clip(x, low, high))  # the solver's tolerance off the box
+
+    def _meets_rows(self, x: np.ndarray) -> bool:
+        values = self.limits.rows(self.n)[0] @ x
+        return bool(np.all(values >= self._row_low) and np.all(values <= self._row_high))

@@ -32,7 +32,9 @@ class QpError(RuntimeError):
 
 
 def _dense(matrix: Matrix) -> np.ndarray:
-    return np.asarray(matrix.toarray() if sparse.issparse(matrix) else matrix, dtype=float)
+    if sparse.issparse(matrix):
+        return np.asarray(matrix.toarray(), dtype=float)  # type: ignore[union-attr]
+    return np.asarray(matrix, dtype=float)
 
 
 def _finite(bound: np.ndarray) -> np.ndarray:

@@ -66,7 +66,9 @@ def test_switches_are_bumpless_and_end_where_predicted(loop):
                                                 for k, v in change.items()])
         assert result.successful, result.reason
         _run(harness, ctl, 2)
-        np.testing.assert_allclose(recorded[before], recorded[before - 1], rtol=0, atol=1e-9)
+        # The re-anchored request lies on the limits to rounding: the projection's QP gives
+        # them back to its tolerance (1.1e-9 % seen at 100 %: 5x that).
+        np.testing.assert_allclose(recorded[before], recorded[before - 1], rtol=0, atol=5e-9)
     assert ctl.status()['constraint_handling'] == 'mode_space'
     _run(harness, ctl, 200)
     predicted = predict(stacked_problem(model), profile, u0, 'svd_constrained')

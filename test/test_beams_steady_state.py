@@ -319,7 +319,7 @@ def test_constraint_aware_refuses_what_it_cannot_do():
     with pytest.raises(ValueError, match='integrating mode controllers'):
         controller_cls(svd, leaky, on, problem)
     ctl = controller(problem, 'mode_space')
-    with pytest.raises(NotImplementedError, match='singular values'):
+    with pytest.raises(ValueError, match='singular values'):
         ctl.set_decoupling(svd.u, svd.v, ctl._modes, on, np.zeros(91, bool))
 
 

@@ -119,7 +119,7 @@ def test_projection_in_a_metric_meets_kkt():
 
 
 def test_sparse_metric_at_1000_zones_goes_to_osqp_and_is_feasible():
-    """n = 1,000, a banded H: OSQP on the sparse form, feasible and KKT (polished)."""
+    """At n = 1,000 a banded H goes to OSQP on the sparse form: feasible and KKT."""
     rng = np.random.default_rng(3)
     n = 1000
     d = sparse.diags([np.ones(n - 1), -np.ones(n - 1)], [0, 1], (n - 1, n))
@@ -284,7 +284,7 @@ def test_bad_beam_limits_are_refused_with_a_reason():
 
 
 def test_scaled_limits_scale_every_kind():
-    """x = s u with s constant per beam: ranges, moves, bends and averages scale by s."""
+    """Limits of x = s u, s constant per beam: ranges, moves, bends and averages scale by s."""
     limits = ActuatorLimits(lower=np.zeros(5), upper=np.full(5, 100.0), max_move=np.full(5, 20),
                             sizes=(2, 3), max_bending=(np.inf, 10.0), average_min=(0.0, 30.0),
                             average_max=(100.0, 40.0))
@@ -298,8 +298,8 @@ def test_scaled_limits_scale_every_kind():
 class _Inaccurate:
     """An OSQP result that says 'solved inaccurate' (status_val 2)."""
 
-    class info:  # noqa: N801 - OSQP's attribute name
-        status_val, status, iter = 2, 'solved inaccurate', 10
+    class info:  # noqa: N801, A003 - OSQP's attribute names
+        status_val, status, iter = 2, 'solved inaccurate', 10  # noqa: A003
 
     x = np.zeros(2)
 

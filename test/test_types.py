@@ -16,16 +16,15 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 #: Pure modules, checked with --strict.
-STRICT = ['cd_control/limit_paths.py',
-          'cd_core/anti_windup.py', 'cd_core/beam_limits.py', 'cd_core/beam_model.py',
-          'cd_core/beams.py', 'cd_core/codec.py', 'cd_core/limits.py', 'cd_core/polytope.py',
-          'cd_core/projection.py', 'cd_core/mode_projection.py',
-          'cd_core/stencil_rows.py', 'cd_core/lti.py',
-          'cd_core/limit_report.py', 'cd_core/fused_limits.py', 'cd_core/lti_bank.py',
+STRICT = ['cd_control/mode_metric.py',
+          'cd_core/anti_windup.py', 'cd_core/beam_model.py',
+          'cd_core/beams.py', 'cd_core/codec.py', 'cd_core/limits.py',
+          'cd_core/limit_projection.py', 'cd_core/mode_projection.py', 'cd_core/qp.py',
+          'cd_core/lti.py', 'cd_core/lti_bank.py',
           'cd_core/health.py', 'cd_core/input_bounds.py', 'cd_core/mdcd.py',
           'cd_core/metrics.py', 'cd_core/model.py', 'cd_core/model_forms.py',
           'cd_core/profile_cleanup.py',
-          'cd_core/warm_limits.py', 'cd_core/weights.py',
+          'cd_core/weights.py',
           'cd_design/design.py', 'cd_design/design_files.py', 'cd_design/design_types.py',
           'cd_design/dfit.py',
           'cd_design/dk.py', 'cd_design/dk_discrete.py', 'cd_design/full_block.py',
