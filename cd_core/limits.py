@@ -25,7 +25,7 @@ gets worse, counted too. :meth:`ActuatorLimits.admits` is the quick test that no
 
 from dataclasses import dataclass, field
 import math
-from typing import Any, Dict, Optional, Sequence, Tuple, Union
+from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple, Union
 
 from cd_core.limit_projection import LimitProjection
 from cd_core.qp import QpError
@@ -302,37 +302,15 @@ class ActuatorLimits:
         """
         if requested.size == 0:
             return True
-        if self.picketing_weight > 0:
-            return False
         if held is not None and not np.array_equal(requested[held], previous[held]):
             return False
-        if not (np.min(requested) >= self.minimum and np.max(requested) <= self.maximum):
-            return False  # also refuses NaN
-        if isinstance(self.lower, np.ndarray) or isinstance(self.upper, np.ndarray):
-            if not (np.all(requested >= self.lower) and np.all(requested <= self.upper)):
+        key = ('admits', requested.size)
+        if key not in self._cache:
+            self._cache[key] = _admit_tests(self, requested.size)
+        for meets in self._cache[key]:  # one O(n) test per limit that limits anything
+            if not meets(requested, previous):
                 return False
-        if np.any(np.isfinite(self.max_move)) and not np.all(
-                np.abs(requested - previous) <= self.max_move * (1.0 - 1e-12)):
-            return False
-        if self.sizes is None or len(self.sizes) == 1:
-            return self._admits_one_beam(requested)
-        rows, low, high = self.rows(requested.size)
-        if rows.shape[0] == 0:
-            return True
-        values = rows @ requested
-        return bool(np.all(values >= low) and np.all(values <= high))
-
-    def _admits_one_beam(self, u: np.ndarray) -> bool:
-        bend1, bend2 = self.per_beam('max_bend1', u.size)[0], self.per_beam(
-            'max_bending', u.size)[0]
-        if bend2 < math.inf and u.size >= 3 and not np.max(np.abs(
-                u[:-2] - 2.0 * u[1:-1] + u[2:])) <= bend2:
-            return False
-        if bend1 < math.inf and u.size >= 2 and not np.max(np.abs(np.diff(u))) <= bend1:
-            return False
-        low, high = self.per_beam('average_min', u.size)[0], self.per_beam(
-            'average_max', u.size)[0]
-        return low == -math.inf and high == math.inf or bool(low <= np.mean(u) <= high)
+        return True
 
     def smooth(self, requested: np.ndarray) -> np.ndarray:
         """Return argmin ||x - r||^2 + rho ||D2 x||^2 inside each beam (r itself if rho = 0)."""
@@ -407,6 +385,54 @@ class ActuatorLimits:
                 down = np.where(rate < 0, (lower - value) / rate, np.inf)
             t = min(t, float(np.min(np.minimum(up, down), initial=np.inf)))
         return np.asarray(np.clip(previous + max(t, 0.0) * delta, low, high))
+
+
+_Test = Callable[[np.ndarray, np.ndarray], bool]
+_STENCIL = np.array([1.0, -2.0, 1.0])  # the second difference
+
+
+def _admit_tests(limits: ActuatorLimits, n: int) -> List[_Test]:
+    """Return the quick tests of :meth:`ActuatorLimits.admits` for n zones (NaN fails one)."""
+    if limits.picketing_weight > 0:
+        return [lambda r, p: False]  # the request is always smoothed
+    tests: List[_Test] = []
+    finite_tests = 0  # tests that refuse NaN and Inf (the range's, the bending's)
+    lower, upper, move = limits.lower, limits.upper, limits.max_move
+    low, high = np.minimum.reduce, np.maximum.reduce
+    if isinstance(lower, float) and isinstance(upper, float):
+        if lower > -math.inf and upper < math.inf:
+            finite_tests += 1
+        if lower > -math.inf or upper < math.inf:
+            tests.append(lambda r, p: bool(low(r) >= lower and high(r) <= upper))
+    else:
+        tests.append(lambda r, p: bool(np.all(r >= lower) and np.all(r <= upper)))
+    strict = move * (1.0 - 1e-12)  # a move at its limit binds
+    if isinstance(strict, float):
+        if strict < math.inf:
+            tests.append(lambda r, p: bool(high(np.abs(r - p)) <= strict))
+    else:
+        tests.append(lambda r, p: bool(np.all(np.abs(r - p) <= strict)))
+    sizes = limits.beam_sizes(n)
+    if len(sizes) == 1:
+        bend1, bend2 = limits.per_beam('max_bend1', n)[0], limits.per_beam('max_bending', n)[0]
+        if bend2 < math.inf and n >= 3:
+            finite_tests += 1
+            tests.append(lambda r, p: bool(high(np.abs(np.correlate(r, _STENCIL, 'valid')))
+                                           <= bend2))
+        if bend1 < math.inf and n >= 2:
+            tests.append(lambda r, p: bool(high(np.abs(np.diff(r))) <= bend1))
+        avg_low, avg_high = (limits.per_beam('average_min', n)[0],
+                             limits.per_beam('average_max', n)[0])
+        if avg_low > -math.inf or avg_high < math.inf:
+            tests.append(lambda r, p: bool(avg_low <= np.add.reduce(r) / n <= avg_high))
+    else:
+        rows, row_low, row_high = limits.rows(n)
+        if rows.shape[0]:
+            tests.append(lambda r, p: bool(np.all(rows @ r >= row_low)
+                                           and np.all(rows @ r <= row_high)))
+    if not finite_tests:  # NaN or Inf: never admitted
+        tests.append(lambda r, p: math.isfinite(np.add.reduce(r)))
+    return tests
 
 
 class LimitReport:
