@@ -119,11 +119,12 @@ def constrained_best(limit=0.5, max_bending=0.1):
 
 def test_tight_constraints_svd_against_mpc(tmp_path):
     """
-    Both inside range 0.5, move 0.05, bending 0.1; the MPC ends lower than the SVD controller.
+    Both inside range 0.5, move 0.05, bending 0.1; the SVD controller within 2 % of the MPC.
 
-    Reference: the constrained steady-state optimum (:func:`constrained_best`, 0.0575 lbs), which
-    neither reaches in 60 min (bench_mpc reports 0.1207 for the SVD controller and 0.1057 for the
-    MPC: regression figures of the code, not asserted here).
+    The SVD controller projects in the scaled mode metric (constraint_handling mode_space, the
+    default), where the constrained CD-MPC settles too: both end at 0.1057 lbs (clipping ends
+    at 0.1207). Reference: the constrained steady-state optimum (:func:`constrained_best`,
+    0.0575 lbs), which neither reaches in 60 min.
     """
     finals = {}
     for name in ('tight_constraints', 'tight_constraints_mpc'):
@@ -134,4 +135,5 @@ def test_tight_constraints_svd_against_mpc(tmp_path):
         assert max(np.max(np.abs(bending(x))) for x in u) <= 0.1 + tol
         finals[name] = metrics['final_2sigma']
     best = constrained_best()
-    assert best < finals['tight_constraints_mpc'] < finals['tight_constraints']
+    assert best < finals['tight_constraints_mpc']
+    assert best < finals['tight_constraints'] <= 1.02 * finals['tight_constraints_mpc']
