@@ -239,3 +239,25 @@ def test_security_requested_on_this_build_refuses_to_start(tmp_path):
     last = done.stderr.strip().splitlines()[-1]
     assert 'Traceback' not in done.stderr and last.startswith('svd_controller: cannot start'), \
         done.stderr[-2000:]
+
+
+def test_constraint_handling_retunes_live_and_bumplessly(worlds):
+    """constraint_handling clipping then back: accepted, in the status, no jump; bad refused."""
+    limits = {'actuator_min': -0.5, 'actuator_max': 0.5, 'max_move': 0.05, 'max_bending': 0.1}
+    world = start_loop(controller=limits, plant={'actuator_min': -0.5, 'actuator_max': 0.5})
+    worlds.append(world)
+    node = world.controller
+    assert node.get_parameter('constraint_handling').value == 'mode_space'  # the default
+    run_to(world, 30)
+    for handling in ('clipping', 'mode_space'):
+        before = node.controller.setpoints
+        assert node.set_parameters(params(constraint_handling=handling))[0].successful
+        assert node.controller.constraint_handling == handling
+        np.testing.assert_array_equal(node.controller.setpoints, before)  # re-anchored there
+        start = world.plant.sim.step_index
+        run_to(world, start + 5)
+        assert json_of(world.status[-1])['constraint_handling'] == handling
+    result = node.set_parameters(params(constraint_handling='dykstra'))[0]
+    assert not result.successful and node.controller.constraint_handling == 'mode_space'
+    u = arrays(world.setpoints, 130)
+    assert np.max(np.abs(np.diff(u, axis=0))) <= 0.05 + TOL  # no jump at either switch
