@@ -134,7 +134,6 @@ class SvdController(ConstraintHandling, BumplessSwitching):
         self.target = np.zeros(m)
         self._modes = self._check_modes(modes, controlled)
         self._set_controlled(controlled, checked_gains(self._modes))
-        self.limits = limits  # forms the projection of the constraint handling
         self._offset = np.zeros(r)
         self._anchor_pending = np.zeros(r, dtype=bool)
         self._any_pending = False
@@ -147,6 +146,7 @@ class SvdController(ConstraintHandling, BumplessSwitching):
         self.mode_projection = ModeProjection(self._u_product, self.v_matrix, interaction)
         self.held = np.zeros(n, dtype=bool)  # zones off control (see set_decoupling)
         self._pending: Optional[Tuple] = None  # the sample whose modes are not advanced yet
+        self.limits = limits  # forms the projection of the constraint handling
 
     @property
     def n_lanes(self) -> int:

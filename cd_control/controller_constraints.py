@@ -67,6 +67,9 @@ class ConstraintHandling:
         self._projection = self._projection_of(limits, self._handling, self.v_matrix,
                                                self._modes, self._controlled, self.sigma)
         self._limits = limits
+        setpoints = self.setpoints
+        if setpoints is not None and not np.array_equal(limits.clip_range(setpoints), setpoints):
+            self.start(setpoints)  # re-anchored inside the new range (start clips to it)
 
     @property
     def constraint_handling(self) -> str:
@@ -83,11 +86,19 @@ class ConstraintHandling:
         """Return the QP solver of the projection ('none': a clip)."""
         return self._projection.solver_name
 
-    def check_constraint_handling(self, handling: str) -> Optional[str]:
-        """Return why ``handling`` cannot run on this controller, or None."""
+    def check_constraint_handling(self, handling: str, limits: Optional[ActuatorLimits] = None,
+                                  v_matrix: Optional[np.ndarray] = None,
+                                  modes: Optional[SisoBank] = None,
+                                  controlled: Optional[np.ndarray] = None,
+                                  sigma: Optional[np.ndarray] = None) -> Optional[str]:
+        """Return why ``handling`` cannot run (with new limits, decouplers, modes), or None."""
         try:
-            self._projection_of(self._limits, handling, self.v_matrix, self._modes,
-                                self._controlled, self.sigma)
+            self._projection_of(
+                self._limits if limits is None else limits, handling,
+                self.v_matrix if v_matrix is None else v_matrix,
+                self._modes if modes is None else modes,
+                self._controlled if controlled is None else np.asarray(controlled, bool),
+                self.sigma if sigma is None else sigma)
         except ValueError as err:
             return f'constraint_handling {handling}: {err}'
         return None

@@ -147,18 +147,20 @@ class SvdControllerNode(DesignTaking, Node):
                 self._load_file(values['design_file'])
             except DesignRejected as err:
                 return str(err)
-        if (self.controller is not None
-                and values['constraint_handling'] != self._values['constraint_handling']):
-            reason = self.controller.check_constraint_handling(values['constraint_handling'])
-            if reason is not None:
-                return reason
         if self.design is not None:
             try:
                 design = self._reduced(self.design, values['actuators_off_control'])
-                design.mode_bank(values['lambda'], values['epsilon'], values['controller_form'],
-                                 self.model, values['sample_time'])
+                bank = design.mode_bank(values['lambda'], values['epsilon'],
+                                        values['controller_form'], self.model,
+                                        values['sample_time'])
             except (DesignRejected, ValueError) as err:
                 return str(err)
+            if self.controller is not None:  # the limits' projection of the new set forms
+                reason = self.controller.check_constraint_handling(
+                    values['constraint_handling'], limits_of(values), design.v, bank,
+                    design.controlled(values['epsilon']), design.sigma)
+                if reason is not None:
+                    return reason
         else:
             try:
                 off_mask(values['actuators_off_control'], self.model.n_actuators)

@@ -79,6 +79,8 @@ def mode_metric(v_matrix: np.ndarray, sigma: np.ndarray, gains: np.ndarray,
     controlled = np.asarray(controlled, dtype=bool)
     v_c = np.asarray(v_matrix, dtype=float)[:, controlled]
     weights = np.asarray(sigma, dtype=float)[controlled] / np.asarray(gains)[controlled]
+    if not weights.size:  # no mode controlled: nothing moves, any metric will do
+        return np.eye(v_c.shape[0])
     weights = weights / float(np.max(weights))
     mu = float(np.min(weights)) if weights.size else 1.0
     metric = (v_c * (weights - mu)) @ v_c.T + mu * np.eye(v_c.shape[0])

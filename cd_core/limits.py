@@ -131,6 +131,14 @@ class ActuatorLimits:
         if self.sizes is not None:
             object.__setattr__(self, 'sizes', tuple(int(s) for s in self.sizes))
 
+    def __eq__(self, other: object) -> bool:
+        """Return whether two limits describe the same set (arrays compared entry by entry)."""
+        if not isinstance(other, ActuatorLimits):
+            return NotImplemented
+        return all(np.array_equal(getattr(self, k), getattr(other, k)) for k in _FIELDS)
+
+    __hash__ = None  # type: ignore[assignment]  # mutable arrays inside
+
     @classmethod
     def single(cls, minimum: float = -math.inf, maximum: float = math.inf,
                max_move: float = math.inf, max_bending: float = math.inf,
@@ -387,6 +395,8 @@ class ActuatorLimits:
         return np.asarray(np.clip(previous + max(t, 0.0) * delta, low, high))
 
 
+_FIELDS = ('lower', 'upper', 'max_move', 'sizes', 'max_bend1', 'max_bending', 'average_min',
+           'average_max', 'picketing_weight')
 _Test = Callable[[np.ndarray, np.ndarray], bool]
 _STENCIL = np.array([1.0, -2.0, 1.0])  # the second difference
 
