@@ -33,7 +33,6 @@ from cd_control.controller import SvdController  # noqa: E402
 from cd_control.mpc import model_mpc, MpcConfig  # noqa: E402
 from cd_control.off_control import off_mask, reduced_svd  # noqa: E402
 from cd_control.steady_state import predict  # noqa: E402
-from cd_core.beam_limits import ZoneLimits  # noqa: E402
 from cd_core.limits import ActuatorLimits, bending  # noqa: E402
 from cd_core.metrics import two_sigma  # noqa: E402
 from cd_core.model import load_model, model_from_dict  # noqa: E402
@@ -43,7 +42,7 @@ from cd_plant_sim.simulator import PlantSimulator, SimulatorConfig  # noqa: E402
 import numpy as np  # noqa: E402
 
 T_S = 20.0
-TIGHT = ActuatorLimits(minimum=-0.5, maximum=0.5, max_move=0.05, max_bending=0.1)
+TIGHT = ActuatorLimits.single(minimum=-0.5, maximum=0.5, max_move=0.05, max_bending=0.1)
 
 
 def activity(positions: np.ndarray, limits: ActuatorLimits) -> float:
@@ -60,15 +59,15 @@ def svd_controller(model, limits):
     """Return an SVD controller at the mu-optimal IMC-PI lambda and its step function."""
     design = compute_design(model, {'lambda': 495.6})
     controller = SvdController(design.u, design.v, design.new_mode_bank(), design.controlled,
-                               limits)
+                               limits, sigma=design.sigma)
     return controller, lambda profile, positions: controller.update(profile).setpoints
 
 
-def zone_limits(limits: ActuatorLimits, n: int) -> ZoneLimits:
-    """Return the one-beam ZoneLimits of single-beam ActuatorLimits."""
-    return ZoneLimits(lower=np.full(n, limits.minimum), upper=np.full(n, limits.maximum),
-                      max_move=np.full(n, limits.max_move), sizes=(n,),
-                      max_bend1=(limits.max_bend1,), max_bending=(limits.max_bending,))
+def zone_limits(limits: ActuatorLimits, n: int) -> ActuatorLimits:
+    """Return the one-beam ActuatorLimits of single-beam ActuatorLimits."""
+    return ActuatorLimits(lower=np.full(n, limits.minimum), upper=np.full(n, limits.maximum),
+                          max_move=np.full(n, limits.max_move), sizes=(n,),
+                          max_bend1=(limits.max_bend1,), max_bending=(limits.max_bending,))
 
 
 def mpc_controller(beams, limits, solver, mean_free=False, problem=None):

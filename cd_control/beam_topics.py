@@ -16,7 +16,7 @@ from typing import Any, Callable, Dict
 
 from cd_control.steady_state import weighted_two_sigma
 from cd_core import codec
-from cd_core.beam_limits import ZoneLimits
+from cd_core.limits import ActuatorLimits
 from cd_core.model import CdModel
 from cd_core.qos import DATA_QOS
 from cd_core.ros_params import RejectionCounter
@@ -107,7 +107,7 @@ class BeamTopics:
         self._profiles = {}
         self._on_profile_cb(profile)
 
-    def publish_setpoints(self, setpoints: np.ndarray, limits: ZoneLimits,
+    def publish_setpoints(self, setpoints: np.ndarray, limits: ActuatorLimits,
                           profile: np.ndarray) -> Dict[str, Any]:
         """
         Publish every beam's setpoints (stacked, actuator units); return their figures.

@@ -24,7 +24,7 @@ import sys
 from typing import Any, Dict, List, TextIO
 
 from cd_control.cli import write_json
-from cd_control.constrained_svd import ConstraintAwareSvdController
+from cd_control.controller import SvdController
 from cd_control.mpc import model_mpc, MpcConfig
 from cd_control.steady_state import best_epsilon, predict, weighted_two_sigma
 from cd_core.model import CdModel, load_model, ModelError
@@ -60,10 +60,10 @@ def moisture_case(model: CdModel, seed: int = 3) -> Dict[str, np.ndarray]:
 def _controller(name: str, design: Any, problem: StackedProblem, model: CdModel):
     if name == 'mpc':  # the model's limits, profiles and setpoints in their own units
         return model_mpc(model, T_S, MpcConfig(horizon=20), problem=problem)
-    metric = 'euclidean' if name == 'svd_clipping' else 'modes'
-    return ConstraintAwareSvdController(design.u, design.v, design.new_mode_bank(),
-                                        design.controlled, design.sigma,
-                                        problem.scaled_limits(), metric=metric)
+    handling = 'clipping' if name == 'svd_clipping' else 'mode_space'
+    return SvdController(design.u, design.v, design.new_mode_bank(), design.controlled,
+                         problem.scaled_limits(), sigma=design.sigma,
+                         constraint_handling=handling)
 
 
 def _closed_loop(name: str, model: CdModel, design: Any, problem: StackedProblem,

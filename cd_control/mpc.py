@@ -25,7 +25,7 @@ the limits of ||C (G_s x - b)||^2 + ``picketing_weight`` ||D2 x||^2: the ``mpc``
 
 Every limit of the model (range, move and held zones as bounds; each beam's first- and
 second-order bend limits and average as rows) is a QP constraint, solved through
-:func:`cd_control.qp_solvers.make_qp_solver` with its status checked (a QP not solved holds the
+:func:`cd_core.qp.make_qp_solver` with its status checked (a QP not solved holds the
 actuators). The result is clipped to the box; what the solver's tolerance leaves of a row
 limit exceeded is reported (:attr:`MpcStep.row_excess`), and the plant's limits have the last
 word. Nothing here imports rclpy.
@@ -35,9 +35,9 @@ from dataclasses import dataclass
 import math
 from typing import Any, Dict, Mapping, Optional, Sequence, Tuple
 
-from cd_control.qp_solvers import make_qp_solver, QpError
-from cd_core.beam_limits import block_differences, ZoneLimits
 from cd_core.fopdt import DelayLine, SampledFopdt
+from cd_core.limits import ActuatorLimits, block_differences
+from cd_core.qp import make_qp_solver, QpError
 from cd_design.stacked import stacked_problem, StackedProblem
 import numpy as np
 from scipy import sparse
@@ -114,13 +114,13 @@ class MpcStep:
     row_excess: float = 0.0
 
 
-def _bend_row_count(limits: ZoneLimits) -> int:
+def _bend_row_count(limits: ActuatorLimits) -> int:
     return sum((n - 1 if math.isfinite(b1) and n > 1 else 0)
                + (n - 2 if math.isfinite(b2) and n > 2 else 0)
                for n, b1, b2 in zip(limits.sizes, limits.max_bend1, limits.max_bending))
 
 
-def constraint_rows(limits: ZoneLimits) -> Tuple[sparse.csr_matrix, np.ndarray, np.ndarray]:
+def constraint_rows(limits: ActuatorLimits) -> Tuple[sparse.csr_matrix, np.ndarray, np.ndarray]:
     """
     Return (A, lower, upper) of every row limit: each beam's bends, then its average band.
 
@@ -155,7 +155,7 @@ class CdMpc:
         The pairs' common p(s) sampled at the controller's sample time.
     config : MpcConfig
         Horizon, relative weights, mean handling and QP solver.
-    limits : ZoneLimits, optional
+    limits : ActuatorLimits, optional
         The constraint set in actuator units (default: the problem's, from the model).
     sheets : sequence of numpy.ndarray, optional
         Each measurement's on-sheet bins (indices into the stacked profile); needed by
@@ -164,7 +164,7 @@ class CdMpc:
     """
 
     def __init__(self, problem: StackedProblem, dynamics: SampledFopdt,
-                 config: MpcConfig = MpcConfig(), limits: Optional[ZoneLimits] = None,
+                 config: MpcConfig = MpcConfig(), limits: Optional[ActuatorLimits] = None,
                  sheets: Optional[Sequence[np.ndarray]] = None) -> None:
         config.validate()
         limits = problem.limits if limits is None else limits
@@ -312,7 +312,7 @@ class CdMpc:
 
 
 def model_mpc(model: Any, sample_time_s: float, config: MpcConfig = MpcConfig(),
-              limits: Optional[ZoneLimits] = None,
+              limits: Optional[ActuatorLimits] = None,
               problem: Optional[StackedProblem] = None) -> CdMpc:
     """
     Return the MPC of a model (beams x measurements) at a sample time.
@@ -331,7 +331,7 @@ def model_mpc(model: Any, sample_time_s: float, config: MpcConfig = MpcConfig(),
     return mpc
 
 
-def single_beam_limits(values: Mapping[str, Any], n: int) -> ZoneLimits:
+def single_beam_limits(values: Mapping[str, Any], n: int) -> ActuatorLimits:
     """
     Return the one-beam limits of svd_controller's and mpc_controller's parameters (n zones).
 
@@ -356,7 +356,7 @@ def single_beam_limits(values: Mapping[str, Any], n: int) -> ZoneLimits:
     if math.isfinite(band[0]) or math.isfinite(band[1]):
         keywords.update(average_min=(band[0],), average_max=(band[1],))
     try:
-        limits = ZoneLimits(**keywords)
+        limits = ActuatorLimits(**keywords)
     except TypeError as err:  # limits without per-beam averages
         raise ValueError(f'average_min/average_max: not supported by these limits ({err})') \
             from err

@@ -31,7 +31,6 @@ from cd_control.design_input import ControllerDesign, DesignRejected
 from cd_control.design_receiver import checked_summary, DesignParts, read_design_file
 from cd_control.mpc import DEFAULT_MOVE_WEIGHT, model_mpc, MpcConfig, single_beam_limits
 from cd_control.off_control import off_mask
-from cd_control.qp_solvers import QP_SOLVERS
 from cd_core import codec
 from cd_core.diagnostics import NodeDiagnostics
 from cd_core.health import controller_health
@@ -39,6 +38,7 @@ from cd_core.metrics import two_sigma
 from cd_core.model import load_model, ModelError
 from cd_core.model_file import has_beams
 from cd_core.qos import DATA_QOS
+from cd_core.qp import QP_SOLVERS
 from cd_core.ros_main import run_node
 from cd_core.ros_params import (actuator_limit_specs, declare_specs, describe_specs, integer_list,
                                 ParameterSpecError, ParamSpec, register_callbacks,

@@ -35,9 +35,9 @@ from typing import Any, Dict, List, Optional
 
 from cd_control.cli import OneLineParser, parse_program_args, write_json
 from cd_control.mpc import single_beam_limits
-from cd_control.qp_solvers import QpError
 from cd_control.steady_state import best_epsilon, predict, Prediction, weighted_two_sigma
 from cd_core.model import CdModel, load_model, ModelError, zone_positions
+from cd_core.qp import QpError
 from cd_design.stacked import stacked_problem, StackedProblem
 import numpy as np
 

@@ -20,9 +20,8 @@ For the paper machine with unlimited actuators: setpoints beyond 1e4 mils and pr
 """
 
 import math
-from typing import Optional, Union
+from typing import Optional
 
-from cd_core.beam_limits import ZoneLimits
 from cd_core.codec import CodecError
 from cd_core.limits import ActuatorLimits
 from cd_core.model import CdModel
@@ -39,10 +38,10 @@ ACTUATOR_SPAN = 1e3
 DISTURBANCE_MARGIN = 1e3
 
 
-Limits = Union[ActuatorLimits, ZoneLimits]
+Limits = ActuatorLimits
 
 
-def _zone_spans(limits: ZoneLimits) -> np.ndarray:
+def _zone_spans(limits: ActuatorLimits) -> np.ndarray:
     """Return max(|lower|, |upper|) per zone, :data:`ACTUATOR_SPAN` where unbounded."""
     span = np.maximum(np.abs(limits.lower), np.abs(limits.upper))
     return np.where(np.isfinite(span), span, ACTUATOR_SPAN)
@@ -52,7 +51,7 @@ def actuator_span(limits: Optional[Limits] = None) -> float:
     """Return max(|minimum|, |maximum|) of a finite range (the largest zone's), else 1000."""
     if limits is None:
         return ACTUATOR_SPAN
-    if isinstance(limits, ZoneLimits):
+    if isinstance(limits, ActuatorLimits):
         return float(np.max(_zone_spans(limits), initial=0.0))
     span = max(abs(limits.minimum), abs(limits.maximum))
     return span if math.isfinite(span) else ACTUATOR_SPAN

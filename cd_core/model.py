@@ -21,7 +21,7 @@ import hashlib
 from pathlib import Path
 from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple, Union
 
-from cd_core.beam_limits import ZoneLimits
+from cd_core.limits import ActuatorLimits
 from cd_core.model_file import (find_model_file, model_search_dirs, parse_model, read_model_file,
                                 response_block)
 from cd_core.model_forms import (DampedCosine, ModelError, ModelUnits, paper_gain_profile,
@@ -114,16 +114,16 @@ class CdModel:
         """Return the stacked on-sheet mask (m,)."""
         return np.concatenate([m.on_sheet for m in self.measurements])
 
-    def limits(self) -> ZoneLimits:
+    def limits(self) -> ActuatorLimits:
         """Return the per-zone limits of the stacked actuator vector (actuator units)."""
-        return ZoneLimits(lower=np.concatenate([b.minimum for b in self.beams]),
-                          upper=np.concatenate([b.maximum for b in self.beams]),
-                          max_move=np.concatenate([b.max_move for b in self.beams]),
-                          sizes=tuple(b.n_zones for b in self.beams),
-                          max_bend1=tuple(b.max_bend1 for b in self.beams),
-                          max_bending=tuple(b.max_bending for b in self.beams),
-                          average_min=tuple(b.average_min for b in self.beams),
-                          average_max=tuple(b.average_max for b in self.beams))
+        return ActuatorLimits(lower=np.concatenate([b.minimum for b in self.beams]),
+                              upper=np.concatenate([b.maximum for b in self.beams]),
+                              max_move=np.concatenate([b.max_move for b in self.beams]),
+                              sizes=tuple(b.n_zones for b in self.beams),
+                              max_bend1=tuple(b.max_bend1 for b in self.beams),
+                              max_bending=tuple(b.max_bending for b in self.beams),
+                              average_min=tuple(b.average_min for b in self.beams),
+                              average_max=tuple(b.average_max for b in self.beams))
 
     def common_dynamics(self) -> Tuple[float, float]:
         """

@@ -34,7 +34,7 @@ model: the paper's unscaled design of a 1 x 1 model, the scaled stacked one othe
 from dataclasses import dataclass, replace
 from typing import Any, Mapping, Optional, Tuple
 
-from cd_core.beam_limits import ZoneLimits
+from cd_core.limits import ActuatorLimits
 from cd_core.model import CdModel
 from cd_design.design_types import Design, design_hash, read_only
 from cd_design.svd import plant_svd, PlantSvd
@@ -57,7 +57,7 @@ class StackedProblem:
         The diagonals w_y (m,) and w_u (n,).
     svd : PlantSvd
         The economy SVD of G_s = W_y G W_u^-1.
-    limits : ZoneLimits
+    limits : ActuatorLimits
         The actuator limits in actuator units.
     target : numpy.ndarray
         The stacked target profile t (m,).
@@ -68,7 +68,7 @@ class StackedProblem:
     output_scale: np.ndarray
     input_scale: np.ndarray
     svd: PlantSvd
-    limits: ZoneLimits
+    limits: ActuatorLimits
     target: np.ndarray
 
     @property
@@ -76,7 +76,7 @@ class StackedProblem:
         """Return G_s = W_y G W_u^-1 (m x n)."""
         return np.asarray(self.output_scale[:, None] * self.gain / self.input_scale[None, :])
 
-    def scaled_limits(self) -> ZoneLimits:
+    def scaled_limits(self) -> ActuatorLimits:
         """Return the limits of x = W_u u."""
         return self.limits.scaled(self.input_scale)
 

@@ -157,12 +157,13 @@ def simulator_config(model: CdModel, values: Dict[str, Any]) -> SimulatorConfig:
             raise SimulatorError(f'{err} (all beams stacked)') from err
     limits = None
     if _limits_given(values):
-        limits = ActuatorLimits(minimum=values['actuator_min'], maximum=values['actuator_max'],
-                                max_move=values['actuator_max_move'],
-                                max_bending=values['actuator_max_bending'],
-                                max_bend1=values['actuator_max_bend1'],
-                                average_min=values['actuator_average_min'],
-                                average_max=values['actuator_average_max'])
+        limits = ActuatorLimits.single(minimum=values['actuator_min'],
+                                       maximum=values['actuator_max'],
+                                       max_move=values['actuator_max_move'],
+                                       max_bending=values['actuator_max_bending'],
+                                       max_bend1=values['actuator_max_bend1'],
+                                       average_min=values['actuator_average_min'],
+                                       average_max=values['actuator_average_max'])
     return SimulatorConfig(
         sample_time_s=values['sample_time'], disturbance=values['disturbance'],
         disturbance_params={'amplitude': values['disturbance_amplitude'],

@@ -9,7 +9,6 @@ actuators (np.linalg.lstsq); three independent QP solvers against each other.
 
 from cd_control.mpc import model_mpc, MpcConfig
 from cd_control.steady_state import predict
-from cd_core.beam_limits import ZoneLimits
 from cd_core.limits import ActuatorLimits, bending
 from cd_core.metrics import two_sigma
 from cd_core.model import load_model
@@ -20,17 +19,17 @@ import pytest
 from test_line_scenarios import constrained_best  # noqa: I100 - test folder helper
 
 T_S = 20.0
-TIGHT = ActuatorLimits(minimum=-0.3, maximum=0.3, max_move=0.05, max_bending=0.02,
-                       max_bend1=0.06)
+TIGHT = ActuatorLimits.single(minimum=-0.3, maximum=0.3, max_move=0.05, max_bending=0.02,
+                              max_bend1=0.06)
 NONE = ActuatorLimits()
 
 
 def zone_limits(limits):
-    """Return the ZoneLimits of a single-beam ActuatorLimits (130 zones)."""
+    """Return the per-zone limits of a single-beam ActuatorLimits (130 zones)."""
     n = 130
-    return ZoneLimits(lower=np.full(n, limits.minimum), upper=np.full(n, limits.maximum),
-                      max_move=np.full(n, limits.max_move), sizes=(n,),
-                      max_bend1=(limits.max_bend1,), max_bending=(limits.max_bending,))
+    return ActuatorLimits(lower=np.full(n, limits.minimum), upper=np.full(n, limits.maximum),
+                          max_move=np.full(n, limits.max_move), sizes=(n,),
+                          max_bend1=(limits.max_bend1,), max_bending=(limits.max_bending,))
 
 
 def make_mpc(limits, config=MpcConfig()):
@@ -172,7 +171,7 @@ def test_missing_lanes_keep_their_last_value_and_too_many_hold(paper):
     np.testing.assert_array_equal(step.setpoints, steps[1])
 
 
-PAPER_TIGHT = ActuatorLimits(minimum=-0.5, maximum=0.5, max_move=0.05, max_bending=0.1)
+PAPER_TIGHT = ActuatorLimits.single(minimum=-0.5, maximum=0.5, max_move=0.05, max_bending=0.1)
 
 
 @pytest.mark.parametrize('mean_free', [False, True])

@@ -86,14 +86,16 @@ def known_limits_two_sigma(samples):
     Return the profile 2-sigma after ``samples`` samples with the limits known to the controller.
 
     The pure core's loop (simulator, the design node's default design, SvdController) with plant
-    and controller limits both range +-0.4 and move 0.02: the reference of "as good as".
+    and controller limits both range +-0.4 and move 0.02: the reference of "as good as". The
+    controller clips: limits it does not know are the plant's, which clip too (the mode-space
+    projection with the limits known ends lower, 0.133 against 0.156 here).
     """
     model = load_model('paper_machine')
     design = compute_design(model, {})
-    limits = ActuatorLimits(minimum=-0.4, maximum=0.4, max_move=0.02)
+    limits = ActuatorLimits.single(minimum=-0.4, maximum=0.4, max_move=0.02)
     sim = PlantSimulator(model, SimulatorConfig(sample_time_s=20.0, limits=limits))
     controller = SvdController(design.u, design.v, design.new_mode_bank(), design.controlled,
-                               limits=limits)
+                               limits=limits, constraint_handling='clipping')
     controller.start(sim.actuator_positions)
     for _ in range(samples):
         sim.step(controller.update(sim.profile()).setpoints)
@@ -237,3 +239,25 @@ def test_security_requested_on_this_build_refuses_to_start(tmp_path):
     last = done.stderr.strip().splitlines()[-1]
     assert 'Traceback' not in done.stderr and last.startswith('svd_controller: cannot start'), \
         done.stderr[-2000:]
+
+
+def test_constraint_handling_retunes_live_and_bumplessly(worlds):
+    """constraint_handling clipping then back: accepted, in the status, no jump; bad refused."""
+    limits = {'actuator_min': -0.5, 'actuator_max': 0.5, 'max_move': 0.05, 'max_bending': 0.1}
+    world = start_loop(controller=limits, plant={'actuator_min': -0.5, 'actuator_max': 0.5})
+    worlds.append(world)
+    node = world.controller
+    assert node.get_parameter('constraint_handling').value == 'mode_space'  # the default
+    run_to(world, 30)
+    for handling in ('clipping', 'mode_space'):
+        before = node.controller.setpoints
+        assert node.set_parameters(params(constraint_handling=handling))[0].successful
+        assert node.controller.constraint_handling == handling
+        np.testing.assert_array_equal(node.controller.setpoints, before)  # re-anchored there
+        start = world.plant.sim.step_index
+        run_to(world, start + 5)
+        assert json_of(world.status[-1])['constraint_handling'] == handling
+    result = node.set_parameters(params(constraint_handling='dykstra'))[0]
+    assert not result.successful and node.controller.constraint_handling == 'mode_space'
+    u = arrays(world.setpoints, 130)
+    assert np.max(np.abs(np.diff(u, axis=0))) <= 0.05 + TOL  # no jump at either switch

@@ -80,7 +80,7 @@ def test_every_beam_keeps_its_limits_and_its_start_positions():
 
 
 def test_limits_that_do_not_fit_the_model_are_refused():
-    """One ActuatorLimits for two beams, start positions outside the range, bends per zone."""
+    """One ActuatorLimits for two beams, start positions outside the range; per-zone ranges."""
     model = load_model('moisture_two_beams')
     with pytest.raises(SimulatorError, match='2 beams but 1 sets'):
         PlantSimulator(model, SimulatorConfig(sample_time_s=T_S, limits=ActuatorLimits()))
@@ -92,8 +92,11 @@ def test_limits_that_do_not_fit_the_model_are_refused():
     cfg = one_beam_cfg()
     cfg['beams'][0]['maximum'] = list(np.linspace(60.0, 100.0, 91))
     cfg['beams'][0]['max_bending'] = 5.0
-    with pytest.raises(SimulatorError, match='per-zone ranges or moves together with bend'):
-        PlantSimulator(model_from_dict(cfg), SimulatorConfig(sample_time_s=T_S))
+    # Per-zone ranges with a bending limit: both hold after the projection (an invariant).
+    bent = PlantSimulator(model_from_dict(cfg), SimulatorConfig(sample_time_s=T_S))
+    realized = bent.step(np.full(91, 1e3))
+    assert np.all(realized <= np.linspace(60.0, 100.0, 91) + 1e-9)
+    assert np.max(np.abs(np.diff(realized, 2))) <= 5.0 + 1e-9
     del cfg['beams'][0]['max_bending']  # per-zone ranges alone: the box, zone by zone
     sim = PlantSimulator(model_from_dict(cfg), SimulatorConfig(sample_time_s=T_S))
     np.testing.assert_allclose(sim.step(np.full(91, 1e3)), np.linspace(60.0, 100.0, 91),
