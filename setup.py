@@ -10,17 +10,17 @@ PACKAGE_NAME = 'cd_control'
 CONSOLE_SCRIPTS = [
     'plant_sim = cd_plant_sim.node:main',
     'design = cd_design.node:main',
-    'svd_controller = cd_control.controller_node:main',
-    'mpc_controller = cd_control.mpc_node:main',
-    'bringup = cd_control.bringup:main',
-    'demo = cd_control.demo:main',
-    'record = cd_control.record_node:main',
-    'analyze = cd_control.analyze:main',
-    'cd_monitor = cd_control.monitor_node:main',
-    'bump_test = cd_control.bump_test_node:main',
-    'identify = cd_control.identify_cli:main',
-    'predict = cd_control.predict:main',
-    'beam_svd_controller = cd_control.beam_controller_node:main',
+    'svd_controller = cd_control.nodes.svd_controller:main',
+    'mpc_controller = cd_control.nodes.mpc_controller:main',
+    'bringup = cd_control.launch.bringup:main',
+    'demo = cd_control.launch.demo:main',
+    'record = cd_control.nodes.record:main',
+    'analyze = cd_control.launch.analyze:main',
+    'cd_monitor = cd_control.nodes.cd_monitor:main',
+    'bump_test = cd_control.nodes.bump_test:main',
+    'identify = cd_control.launch.identify:main',
+    'predict = cd_control.launch.predict:main',
+    'beam_svd_controller = cd_control.nodes.beam_svd_controller:main',
 ]
 
 setup(

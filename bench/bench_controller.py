@@ -25,7 +25,7 @@ Run as ``python bench/bench_controller.py [--quick] [--part compute|latency]`` (
    the medians is the controller's cost over the transport (target <= 1.3 for 650 x 130; at
    10,000 x 1,000 at most the relay plus 1.2 x the products' time). The positions go out
    when the answer arrives, a sample before the next profile, as a plant sends them. The
-   node warms up 3 ms before each profile is due (``prewarm_lead``, cd_control.prewarm); at
+   node warms up 3 ms before each profile is due (``prewarm_lead``, cd_control.svd.prewarm); at
    650 x 130 a third kind runs it with ``prewarm_lead:=0`` (its cold cost), at
    10,000 x 1,000 one with float32 products.
 """
@@ -45,7 +45,7 @@ ROOT = Path(__file__).resolve().parent.parent
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from cd_control.controller import SvdController  # noqa: E402
+from cd_control.svd.controller import SvdController  # noqa: E402
 from cd_core import codec  # noqa: E402
 from cd_core.limits import ActuatorLimits  # noqa: E402
 from cd_core.model import load_model, model_from_dict  # noqa: E402
@@ -220,7 +220,7 @@ def latency(kind: str, model_path: str, design_dir: str, n_lanes: int, n_actuato
     else:
         precision = 'float32' if kind == 'controller_float32' else 'float64'
         lead = ['-p', 'prewarm_lead:=0.0'] if kind == 'controller_no_prewarm' else []
-        cmd = [sys.executable, '-m', 'cd_control.controller_node', '--ros-args',
+        cmd = [sys.executable, '-m', 'cd_control.nodes.svd_controller', '--ros-args',
                '-p', f'model:={model_path}', '-p', f'design_file:={design_dir}',
                '-p', 'stale_timeout:=1000.0', '-p', f'product_precision:={precision}', *lead]
     child = subprocess.Popen(cmd, env=_env(domain), stdout=subprocess.DEVNULL,

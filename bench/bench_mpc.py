@@ -29,10 +29,10 @@ sys.path.insert(0, str(ROOT / 'bench'))
 
 from bench_controller import BIG_MODEL  # noqa: E402
 from benchlib import median_seconds  # noqa: E402
-from cd_control.controller import SvdController  # noqa: E402
-from cd_control.mpc import model_mpc, MpcConfig  # noqa: E402
-from cd_control.off_control import off_mask, reduced_svd  # noqa: E402
-from cd_control.steady_state import predict  # noqa: E402
+from cd_control.mpc.controller import model_mpc, MpcConfig  # noqa: E402
+from cd_control.predict.steady_state import predict  # noqa: E402
+from cd_control.svd.controller import SvdController  # noqa: E402
+from cd_control.svd.off_control import off_mask, reduced_svd  # noqa: E402
 from cd_core.limits import ActuatorLimits, bending  # noqa: E402
 from cd_core.metrics import two_sigma  # noqa: E402
 from cd_core.model import load_model, model_from_dict  # noqa: E402

@@ -23,8 +23,8 @@ if str(ROOT) not in sys.path:
 sys.path.insert(0, str(ROOT / 'bench'))
 
 from benchlib import median_seconds  # noqa: E402
-from cd_control.predict import run_predict  # noqa: E402
-from cd_control.steady_state import best_epsilon, predict  # noqa: E402
+from cd_control.launch.predict import run_predict  # noqa: E402
+from cd_control.predict.steady_state import best_epsilon, predict  # noqa: E402
 from cd_core.model import load_model  # noqa: E402
 from cd_design.stacked import stacked_problem  # noqa: E402
 import numpy as np  # noqa: E402

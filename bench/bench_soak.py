@@ -7,7 +7,7 @@ centres 10 lanes apart, the paper's response ``vanantwerp2001``, uniform gains, 
 tau 31.98 s) and its offline design (``design --offline``) are written to a temporary folder;
 then three child processes run: plant_sim (realtime, sample_time 20 s, time_scale 200: 10
 samples a wall second), svd_controller (``design_file``) and the recorder (``python -m
-cd_control.record_node``), each ``python -m ...`` with loopback DDS and a private domain.
+cd_control.nodes.record``), each ``python -m ...`` with loopback DDS and a private domain.
 
 Reported, as a markdown table:
 
@@ -164,10 +164,10 @@ def run(minutes: float, work: Path) -> dict:
     logs = {name: work / f'{name}.log' for name in ('controller', 'recorder', 'plant')}
     procs = {}
     try:
-        procs['recorder'] = child(['-m', 'cd_control.record_node', '-o', str(bag), *TOPICS],
+        procs['recorder'] = child(['-m', 'cd_control.nodes.record', '-o', str(bag), *TOPICS],
                                   logs['recorder'], env)
         procs['controller'] = child(
-            ['-m', 'cd_control.controller_node', '--ros-args', '-p', f'model:={model_path}',
+            ['-m', 'cd_control.nodes.svd_controller', '--ros-args', '-p', f'model:={model_path}',
              '-p', f"design_file:={work / 'design'}"], logs['controller'], env)
         wait_for_text(logs['controller'], 'modes)', procs['controller'], 300.0)
         procs['plant'] = child(

@@ -163,7 +163,7 @@ def main(argv=None) -> int:
                 [sys.executable, str(ROOT / 'bench' / 'relay_node.py'), '130'],
                 'actuator_setpoints', True),
             'svd_controller with a design file, first actuator_setpoints': (
-                executable('svd_controller', 'cd_control.controller_node') + [
+                executable('svd_controller', 'cd_control.nodes.svd_controller') + [
                     '--ros-args', '-p', f'design_file:={design}'],
                 'actuator_setpoints', True),
             'plant_sim, first profile': (

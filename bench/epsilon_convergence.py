@@ -12,7 +12,7 @@ prediction, and how far its setpoints are from the predicted ones (actuator unit
 import sys
 
 from beam_cases import case_model, case_profile, controller
-from cd_control.steady_state import predict
+from cd_control.predict.steady_state import predict
 from cd_design.stacked import stacked_problem
 import numpy as np
 

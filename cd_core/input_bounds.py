@@ -22,9 +22,9 @@ For the paper machine with unlimited actuators: setpoints beyond 1e4 mils and pr
 import math
 from typing import Optional
 
-from cd_core.codec import CodecError
 from cd_core.limits import ActuatorLimits
 from cd_core.model import CdModel
+from cd_core.ros.codec import CodecError
 import numpy as np
 
 __all__ = ['ACTUATOR_SPAN', 'DISTURBANCE_MARGIN', 'SAFETY', 'actuator_span', 'check_bound',

@@ -4,7 +4,7 @@ The projection of a request onto the actuator limits, in a metric H: one QP of t
     x = argmin_{x in C} (x - w)^T H (x - w),   C the limits of :mod:`cd_core.limits`,
 
 with H the identity for the Euclidean projection ('clipping': a clip when C is a box) or the
-controller's metric ('mode_space', :mod:`cd_control.mode_metric`). H and the rows of C are
+controller's metric ('mode_space', :mod:`cd_control.svd.mode_metric`). H and the rows of C are
 fixed, so the solver is set up once and warm-started every sample (:mod:`cd_core.qp`).
 
 Which solver (``solver='auto'``), as measured on the bench_mpc limits (range +-0.5, move 0.05,

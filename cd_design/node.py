@@ -35,14 +35,14 @@ from pathlib import Path
 import sys
 from typing import Any, Dict, FrozenSet, List, Optional
 
-from cd_core import codec
-from cd_core.diagnostics import NodeDiagnostics
 from cd_core.health import design_health
 from cd_core.model import CdModel, load_model, ModelError
-from cd_core.qos import LATCHED_QOS
-from cd_core.ros_main import run_node, split_ros_args
-from cd_core.ros_params import (check_value, declare_specs, describe_specs, ParameterSpecError,
+from cd_core.ros import codec
+from cd_core.ros.diagnostics import NodeDiagnostics
+from cd_core.ros.main import run_node, split_ros_args
+from cd_core.ros.params import (check_value, declare_specs, describe_specs, ParameterSpecError,
                                 ParamSpec, register_callbacks)
+from cd_core.ros.qos import LATCHED_QOS
 from cd_design.design import Design
 from cd_design.design_files import save_design
 from cd_design.params import DESIGN_PARAMETERS, DesignParameter, lambda_reason

@@ -34,7 +34,7 @@ class DesignParameter:
     """
     One design parameter: its name, default (whose Python type is its type) and constraints.
 
-    The fields are those of :class:`cd_core.ros_params.ParamSpec`, without the rclpy types.
+    The fields are those of :class:`cd_core.ros.params.ParamSpec`, without the rclpy types.
     """
 
     name: str

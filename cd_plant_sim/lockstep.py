@@ -11,7 +11,7 @@ plant's hold step (again every ``lockstep_timeout`` while no answer comes).
 
 from typing import Callable, Optional
 
-from cd_core.ros_params import ParamSpec
+from cd_core.ros.params import ParamSpec
 from rclpy.node import Node
 from rclpy.timer import Timer
 

@@ -11,7 +11,7 @@ active again in realtime mode).
 
 from typing import Any, Dict, Optional
 
-from cd_core.lifecycle import managed
+from cd_core.ros.lifecycle import managed
 from cd_plant_sim.node import PlantSimNode
 import numpy as np
 
@@ -19,7 +19,7 @@ __all__ = ['ManagedPlantSimNode']
 
 
 class _PlantSimLifecycle(PlantSimNode):
-    """PlantSimNode with the lifecycle hooks of :mod:`cd_core.lifecycle`."""
+    """PlantSimNode with the lifecycle hooks of :mod:`cd_core.ros.lifecycle`."""
 
     lifecycle = 'unconfigured'
 

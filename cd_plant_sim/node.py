@@ -45,16 +45,16 @@ import sys
 import time
 from typing import Any, Dict, FrozenSet, List, Optional
 
-from cd_core import codec
-from cd_core.diagnostics import NodeDiagnostics
 from cd_core.health import plant_health
 from cd_core.input_bounds import check_bound
 from cd_core.model import load_model
 from cd_core.model import ModelError
-from cd_core.qos import DATA_QOS, LATCHED_QOS
-from cd_core.ros_main import run_node
-from cd_core.ros_params import (declare_specs, describe_specs, ParameterSpecError,
+from cd_core.ros import codec
+from cd_core.ros.diagnostics import NodeDiagnostics
+from cd_core.ros.main import run_node
+from cd_core.ros.params import (declare_specs, describe_specs, ParameterSpecError,
                                 register_callbacks, RejectionCounter)
+from cd_core.ros.qos import DATA_QOS, LATCHED_QOS
 from cd_plant_sim.lockstep import LockstepTimeout, RESEND_POSITIONS_S, START_POLL_S
 from cd_plant_sim.plant_params import (build_simulator, not_applicable, PARAMETERS,
                                        simulator_config, TIMING, timing_problem)

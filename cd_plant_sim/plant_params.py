@@ -1,7 +1,7 @@
 """
 The parameters of the ``plant_sim`` node and the simulator they describe, for every model.
 
-Pure of the node itself: the :class:`~cd_core.ros_params.ParamSpec` list of plant_sim
+Pure of the node itself: the :class:`~cd_core.ros.params.ParamSpec` list of plant_sim
 (:data:`PARAMETERS`), the check of the realtime timer period (:func:`timing_problem`), the
 refusal of parameters that do not apply to the model (:func:`not_applicable`: the
 ``actuator_*`` limits of a multi-beam model come from its file, one set per beam) and the
@@ -16,7 +16,7 @@ from typing import Any, Dict, Optional
 
 from cd_core.limits import ActuatorLimits
 from cd_core.model import CdModel
-from cd_core.ros_params import actuator_limit_specs, integer_list, ParamSpec
+from cd_core.ros.params import actuator_limit_specs, integer_list, ParamSpec
 from cd_plant_sim.disturbances import load_profile_file
 from cd_plant_sim.lockstep import LOCKSTEP_TIMEOUT, MAX_TIMER_S
 from cd_plant_sim.scanner import ScannerConfig

@@ -12,7 +12,7 @@ controller under test, sample by sample.
 
 from typing import Any, Dict, Optional, Tuple
 
-from cd_control.controller import SvdController
+from cd_control.svd.controller import SvdController
 from cd_core.model import CdModel, load_model, model_from_dict
 from cd_design.siso import imc_mode_bank, imc_parameters
 from cd_design.stacked import StackedProblem

@@ -82,8 +82,8 @@ def closed_loop(executor_class: Type[Executor] = SingleThreadedExecutor,
     ``setpoints`` (the controller's messages as they come) and, with ``client``, ``client``
     (a parameter client of svd_controller, its services up).
     """
-    from cd_control.controller_node import SvdControllerNode
-    from cd_core.qos import DATA_QOS
+    from cd_control.nodes.svd_controller import SvdControllerNode
+    from cd_core.ros.qos import DATA_QOS
     from cd_design.node import DesignNode
     from cd_plant_sim.node import PlantSimNode
     from rclpy.parameter import Parameter

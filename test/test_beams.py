@@ -184,7 +184,7 @@ def test_shared_beam_blocks():
 
 def test_predict_keeps_a_beam_average_band_from_the_file():
     """The constrained steady state (predict) keeps a beam's mean in its band (invariant)."""
-    from cd_control.steady_state import predict
+    from cd_control.predict.steady_state import predict
     import yaml
     from cd_core.model_file import find_model_file
     cfg = yaml.safe_load(find_model_file('moisture_two_beams').read_text())

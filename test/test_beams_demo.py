@@ -1,14 +1,15 @@
 """
 ``demo --scenario moisture_two_beams`` (issue 15, item 6): the loops end where predicted.
 
-Reference values: the steady-state QPs of cd_control.steady_state (checked against independent
+Reference values: the steady-state QPs of cd_control.predict.steady_state (checked against
+independent
 closed loops and scipy's bounded least squares in test_beams_steady_state.py); the issue's
 2 % agreement between prediction and closed loop.
 """
 
 import json
 
-from cd_control.demo import main
+from cd_control.launch.demo import main
 import numpy as np
 
 

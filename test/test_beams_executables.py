@@ -11,9 +11,9 @@ import signal
 import subprocess
 
 from beam_cases import one_beam_cfg  # noqa: I100
-from cd_core import codec
 from cd_core.model import load_model, model_from_dict
-from cd_core.qos import DATA_QOS
+from cd_core.ros import codec
+from cd_core.ros.qos import DATA_QOS
 from cd_design.design_files import load_design
 import pytest
 from std_msgs.msg import Float64MultiArray, String

@@ -14,8 +14,8 @@ import math
 
 from beam_cases import case_model, case_profile  # noqa: I100 - the test folder's helper
 from beam_loop import start_beam_plant  # noqa: I100 - the test folder's helper
-from cd_core import codec
-from cd_core.qos import DATA_QOS
+from cd_core.ros import codec
+from cd_core.ros.qos import DATA_QOS
 from cd_plant_sim.node import PlantSimNode
 import numpy as np
 import pytest

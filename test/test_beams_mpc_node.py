@@ -1,19 +1,20 @@
 """
 mpc_controller on a multi-beam model (the beam topics) with the plant of that model.
 
-Reference values: the steady-state QP of ``predict --controller mpc`` (cd_control.steady_state,
+Reference values: the steady-state QP of ``predict --controller mpc``
+(cd_control.predict.steady_state,
 the minimiser of q s1 ||G_s x - b||^2 + p ||D2 x||^2 over the limits) and the issue's 2 %.
 """
 
 import json
 
 from beam_loop import start_beam_plant  # noqa: I100 - the test folder's helper
-from cd_control.mpc_node import MpcControllerNode
-from cd_control.predict import main as predict_main
-from cd_control.steady_state import predict
-from cd_core import codec
+from cd_control.launch.predict import main as predict_main
+from cd_control.nodes.mpc_controller import MpcControllerNode
+from cd_control.predict.steady_state import predict
 from cd_core.health import WARN
-from cd_core.qos import DATA_QOS
+from cd_core.ros import codec
+from cd_core.ros.qos import DATA_QOS
 from cd_design.stacked import stacked_problem
 from diagnostic_msgs.msg import DiagnosticArray
 import numpy as np

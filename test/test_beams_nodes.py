@@ -1,7 +1,8 @@
 """
 The multi-beam nodes: plant_sim on a multi-beam model and beam_svd_controller in lockstep.
 
-Reference values: the steady-state QPs of cd_control.steady_state (checked against independent
+Reference values: the steady-state QPs of cd_control.predict.steady_state (checked against
+independent
 closed loops in test_beams_steady_state.py) and the issue's 2 % agreement.
 """
 
@@ -10,10 +11,10 @@ import subprocess
 
 from beam_cases import shared_beam_cfg  # noqa: I100
 from beam_loop import start_beam_plant  # noqa: I100 - the test folder's helper
-from cd_control.beam_controller_node import BeamControllerNode
-from cd_control.steady_state import predict
-from cd_core import codec
-from cd_core.qos import DATA_QOS
+from cd_control.nodes.beam_svd_controller import BeamControllerNode
+from cd_control.predict.steady_state import predict
+from cd_core.ros import codec
+from cd_core.ros.qos import DATA_QOS
 from cd_design.stacked import stacked_problem
 from cd_plant_sim.node import PlantSimNode
 import numpy as np

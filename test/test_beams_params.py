@@ -2,15 +2,16 @@
 Live parameters of beam_svd_controller (issue 15): validated on set, applied in one step, bumpless.
 
 Reference values: bumpless means the first setpoints after a change equal the last ones before
-(the controller re-anchors, cd_control.controller.SvdController.start / set_modes); the loop's
-end is the steady-state QP of cd_control.steady_state (independent of lambda, module docstring),
+(the controller re-anchors, cd_control.svd.controller.SvdController.start / set_modes); the loop's
+end is the steady-state QP of cd_control.predict.steady_state (independent of lambda, module
+docstring),
 within the issue's 2 %; the refusals' reasons are the node's own checks (robust-stability mu of
 cd_design.design, eq. 35).
 """
 
 from beam_loop import start_beam_plant  # noqa: I100 - the test folder's helper
-from cd_control.beam_controller_node import BeamControllerNode
-from cd_control.steady_state import predict
+from cd_control.nodes.beam_svd_controller import BeamControllerNode
+from cd_control.predict.steady_state import predict
 from cd_design.stacked import stacked_problem
 import numpy as np
 import pytest

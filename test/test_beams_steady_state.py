@@ -5,16 +5,17 @@ Cases (test/beam_cases.py): one beam, two beams of very different resolution (91
 466 bins, the issue's structure) and two measurements sharing a beam, each with a profile that
 drives about a third of the zones to a limit. References: closed loops simulated sample by
 sample (plant and controller, no prediction code), the existing constrained CD-MPC core
-(cd_control.mpc.CdMpc, Hp = 20, Hu = 1) run closed loop, and scipy's bounded least squares
+(cd_control.mpc.controller.CdMpc, Hp = 20, Hu = 1) run closed loop, and scipy's bounded least
+squares
 (lsq_linear, BVLS), an independent solver of the constrained least squares.
 """
 
 from beam_cases import (case_model, case_profile, closed_loop, controller, one_beam_cfg,
                         two_sigma_on_sheet)
-from cd_control.controller import SvdController
-from cd_control.mode_metric import request_gains
-from cd_control.mpc import model_mpc, MpcConfig
-from cd_control.steady_state import best_epsilon, epsilon_candidates, predict
+from cd_control.mpc.controller import model_mpc, MpcConfig
+from cd_control.predict.steady_state import best_epsilon, epsilon_candidates, predict
+from cd_control.svd.controller import SvdController
+from cd_control.svd.mode_metric import request_gains
 from cd_core.limits import ActuatorLimits
 from cd_core.model import model_from_dict
 from cd_design.siso import imc_mode_bank, imc_parameters

@@ -17,9 +17,9 @@ import sys
 import time
 from typing import Dict, List
 
-from cd_control import bringup
-from cd_control.bringup import build_nodes, Plan
-from cd_control.scenarios import find_config
+from cd_control.launch import bringup
+from cd_control.launch.bringup import build_nodes, Plan
+from cd_control.launch.scenarios import find_config
 import pytest
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
@@ -42,7 +42,7 @@ def bringup_command() -> List[str]:
     """Return how to run bringup: the installed executable, else the source module."""
     if INSTALLED.is_file() and os.access(INSTALLED, os.X_OK):
         return [str(INSTALLED)]
-    return [sys.executable, '-m', 'cd_control.bringup']
+    return [sys.executable, '-m', 'cd_control.launch.bringup']
 
 
 def bringup_env() -> Dict[str, str]:

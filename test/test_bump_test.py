@@ -9,12 +9,12 @@ bags without inputs, with NaN, with profiles of different sizes: a clear message
 
 import json
 
-from cd_control.bump_test_node import BumpTestNode
-from cd_control.identify_bag import read_experiment
-from cd_control.identify_cli import main as identify_main
-from cd_control.recorder import BagRecorder, RecorderConfig
-from cd_core.codec import to_msg
+from cd_control.bags.identify_bag import read_experiment
+from cd_control.bags.recorder import BagRecorder, RecorderConfig
+from cd_control.launch.identify import main as identify_main
+from cd_control.nodes.bump_test import BumpTestNode
 from cd_core.model import load_model
+from cd_core.ros.codec import to_msg
 from cd_plant_sim.node import DATA_QOS, PlantSimNode
 import numpy as np
 import pytest
@@ -141,7 +141,7 @@ def test_identify_refuses_bad_bags(tmp_path, capsys, case, reason):
 
 def test_demo_identify_chain(tmp_path, capsys):
     """The demo scenario: identified against true within tolerances, loop within 5 %."""
-    from cd_control.demo_identify import run_identify_chain, TRUE_MODEL
+    from cd_control.launch.demo_identify import run_identify_chain, TRUE_MODEL
     import sys
     result = run_identify_chain(tmp_path, 20.0, sys.stderr)
     compare = result['compare']
@@ -157,7 +157,7 @@ def test_demo_identify_chain(tmp_path, capsys):
 
 def relayed_loop(bump_parameters, seconds_after=200.0):
     """Run design, svd_controller (relayed), bump_test and plant_sim; return what happened."""
-    from cd_control.controller_node import SvdControllerNode
+    from cd_control.nodes.svd_controller import SvdControllerNode
     from cd_design.node import DesignNode
     from rclpy.parameter_client import AsyncParameterClient
     from std_msgs.msg import String

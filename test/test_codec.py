@@ -1,4 +1,4 @@
-"""Tests of cd_core.codec: numpy arrays to and from std_msgs/Float64MultiArray."""
+"""Tests of cd_core.ros.codec: numpy arrays to and from std_msgs/Float64MultiArray."""
 
 import array
 import math
@@ -7,7 +7,7 @@ from pathlib import Path
 import subprocess
 import sys
 
-from cd_core.codec import CodecError, finite_or_raise, from_msg, nonfinite_indices, to_msg
+from cd_core.ros.codec import CodecError, finite_or_raise, from_msg, nonfinite_indices, to_msg
 import numpy as np
 import pytest
 from std_msgs.msg import _float64_multi_array, _multi_array_dimension, _multi_array_layout
@@ -209,7 +209,7 @@ def test_check_fields_in_process(monkeypatch):
 def test_check_fields_in_a_fresh_interpreter():
     """Run a round trip in a process started with ROS_PYTHON_CHECK_FIELDS=1."""
     code = ('import numpy as np\n'
-            'from cd_core.codec import from_msg, to_msg\n'
+            'from cd_core.ros.codec import from_msg, to_msg\n'
             'm = to_msg(np.arange(650.0))\n'
             'assert m._check_fields\n'
             'assert (from_msg(m, 650) == np.arange(650.0)).all()\n'

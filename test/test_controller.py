@@ -7,7 +7,7 @@ full-block perturbation the true plant's output directions differ from U, so its
 the least-squares residual over the true plant's controlled input directions.
 """
 
-from cd_control.controller import SvdController
+from cd_control.svd.controller import SvdController
 from cd_core.limits import ActuatorLimits, bending
 from cd_core.metrics import best_achievable, two_sigma
 from cd_core.model import load_model

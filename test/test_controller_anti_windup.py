@@ -12,7 +12,7 @@ the removal. The IMC-PI time is measured in the same test, on the same scenario.
 
 import warnings
 
-from cd_control.controller import SvdController
+from cd_control.svd.controller import SvdController
 from cd_core.anti_windup import anti_windup_gains
 from cd_core.limits import ActuatorLimits
 from cd_core.lti import Lti

@@ -5,7 +5,7 @@ References: the definitions (a bumpless switch leaves the setpoints where they w
 returns the last setpoints), and an empty constraint set built by construction.
 """
 
-from cd_control.controller import SvdController
+from cd_control.svd.controller import SvdController
 from cd_core.limits import ActuatorLimits, bending
 from cd_core.model import load_model
 from cd_design.siso import imc_mode_bank, imc_parameters

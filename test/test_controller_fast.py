@@ -9,8 +9,8 @@ float32 products, the overflow hold and the quick limits test keep their promise
 
 from dataclasses import asdict, dataclass, FrozenInstanceError, replace
 
-from cd_control.control_step import ControlStep
-from cd_control.controller import SvdController
+from cd_control.svd.control_step import ControlStep
+from cd_control.svd.controller import SvdController
 from cd_core.anti_windup import anti_windup_gains
 from cd_core.limits import ActuatorLimits
 from cd_core.model import load_model

@@ -1,9 +1,9 @@
 """The svd_controller node runs the full-order designs from their files (issue 6, item 3)."""
 
-from cd_control.controller_node import SvdControllerNode
-from cd_core import codec
+from cd_control.nodes.svd_controller import SvdControllerNode
 from cd_core.metrics import best_achievable, two_sigma
 from cd_core.model import load_model
+from cd_core.ros import codec
 from cd_design.design import compute_design
 from cd_design.design_files import save_design
 from cd_plant_sim.node import DATA_QOS, PlantSimNode

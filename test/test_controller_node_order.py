@@ -7,9 +7,9 @@ that sends the profile first is still answered, when its positions arrive. In pr
 the node's callbacks directly (no DDS timing in the way).
 """
 
-from cd_control.controller_node import SvdControllerNode
-from cd_core import codec
+from cd_control.nodes.svd_controller import SvdControllerNode
 from cd_core.model import load_model
+from cd_core.ros import codec
 from cd_design.design import compute_design
 from cd_design.design_files import save_design
 import numpy as np

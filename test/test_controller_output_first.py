@@ -9,7 +9,7 @@ update's, whatever comes between the two halves.
 
 import dataclasses
 
-from cd_control.controller import SvdController
+from cd_control.svd.controller import SvdController
 from cd_core.limits import ActuatorLimits
 from cd_core.model import load_model
 from cd_design.siso import imc_mode_bank, imc_parameters

@@ -6,7 +6,7 @@ limit, a move limit too small to get back), so every projection must fail; the c
 warnings follow from the number of such samples.
 """
 
-from cd_control.controller_status import LimitFailures, WARNING_PERIOD_S
+from cd_control.nodes.svd_controller_status import LimitFailures, WARNING_PERIOD_S
 from cd_core.limits import ActuatorLimits
 from cd_core.qp import QpError
 import numpy as np

@@ -1,7 +1,7 @@
 """
 Tests of the demo: scenario files, the simulated-time recorder, the progress bar, and runs.
 
-The closed-loop runs go through :func:`cd_control.demo.run_demo` in this process (a private
+The closed-loop runs go through :func:`cd_control.launch.demo.run_demo` in this process (a private
 Context each; about a second of compute per scenario) and are checked against the closed-loop
 bounds of the controller issue, with the reference values computed here from the model (see
 test_controller.py). One short run goes through ``main`` and is read back with rosbags'
@@ -17,11 +17,11 @@ import subprocess
 import sys
 import time
 
-from cd_control import demo
-from cd_control.demo_loop import Progress, SimTimeRecorder
-from cd_control.recorder import RecorderConfig
-from cd_control.scenarios import (list_scenarios, load_scenario, parse_scenario, ros_value,
-                                  Scenario, ScenarioError)
+from cd_control.bags.recorder import RecorderConfig
+from cd_control.launch import demo
+from cd_control.launch.demo_loop import Progress, SimTimeRecorder
+from cd_control.launch.scenarios import (list_scenarios, load_scenario, parse_scenario, ros_value,
+                                         Scenario, ScenarioError)
 from cd_core.metrics import best_achievable, two_sigma
 from cd_core.model import load_model
 from cd_design.svd import plant_svd
@@ -303,9 +303,9 @@ def test_demo_exits_0_on_sigint_with_the_bag_closed(tmp_path: Path) -> None:
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT),
                                                        os.environ.get('PYTHONPATH', '')]))
     with log.open('w') as stderr:
-        proc = subprocess.Popen([sys.executable, '-m', 'cd_control.demo', '--minutes', '1e6',
-                                 '--out', str(tmp_path / 'run')], stdout=subprocess.PIPE,
-                                stderr=stderr, env=env, text=True)
+        proc = subprocess.Popen([sys.executable, '-m', 'cd_control.launch.demo',
+                                 '--minutes', '1e6', '--out', str(tmp_path / 'run')],
+                                stdout=subprocess.PIPE, stderr=stderr, env=env, text=True)
         try:
             deadline = time.monotonic() + 60.0
             while '/1e+06 min' not in log.read_text() and time.monotonic() < deadline:

@@ -6,7 +6,7 @@ The full-order methods through the design pipeline: compute_design, design files
 independent evaluations (Theorem 5, eq. 25; the shared-scale mu of Corollary 5, eq. 32).
 """
 
-from cd_control.controller import SvdController
+from cd_control.svd.controller import SvdController
 from cd_core.lti import Lti, ss_response
 from cd_core.metrics import best_achievable, two_sigma
 from cd_core.model import load_model

@@ -1,6 +1,6 @@
 """The design node in process (issue 3): latched topics, parameter checks, ~/redesign."""
 
-from cd_core import codec
+from cd_core.ros import codec
 from cd_design.design_files import load_design
 from cd_design.node import DesignNode, LATCHED_QOS, offline
 import numpy as np
@@ -111,7 +111,7 @@ def test_offline_lambda_string(tmp_path):
 
 def test_no_computed_number_in_the_lambda_descriptions():
     """Issue 14: the mu-optimal lambda is computed (495.9 s), so no description states one."""
-    from cd_control.controller_node import PARAMETERS as CONTROLLER
+    from cd_control.nodes.svd_controller import PARAMETERS as CONTROLLER
     from cd_design.node import PARAMETERS as DESIGN
     texts = [s.description for s in CONTROLLER + DESIGN if s.name == 'lambda']
     assert len(texts) == 2
@@ -120,7 +120,7 @@ def test_no_computed_number_in_the_lambda_descriptions():
 
 def test_node_parameters_are_the_design_table():
     """One table (cd_design.params): the node's specs and compute_design refuse the same values."""
-    from cd_core.ros_params import check_value
+    from cd_core.ros.params import check_value
     from cd_design.node import PARAMETERS
     from cd_design.params import DESIGN_PARAMETERS, parse_design_params
     fields = ('name', 'default', 'description', 'units', 'minimum', 'maximum',

@@ -8,10 +8,10 @@ private Context and waits until each one's DiagnosticStatus arrived.
 
 from pathlib import Path
 
-from cd_control.controller_node import SvdControllerNode
-from cd_control.monitor_node import MonitorNode
-from cd_control.record_node import RecorderNode
-from cd_control.recorder import BagRecorder, RecorderConfig
+from cd_control.bags.recorder import BagRecorder, RecorderConfig
+from cd_control.nodes.cd_monitor import MonitorNode
+from cd_control.nodes.record import RecorderNode
+from cd_control.nodes.svd_controller import SvdControllerNode
 from cd_core import health
 from cd_design.node import DesignNode
 from cd_plant_sim.node import PlantSimNode

@@ -24,9 +24,9 @@ import subprocess
 import sys
 import time
 
-from cd_control.controller_node import SvdControllerNode
-from cd_core import codec
+from cd_control.nodes.svd_controller import SvdControllerNode
 from cd_core.metrics import two_sigma
+from cd_core.ros import codec
 from cd_design.node import DesignNode
 from cd_plant_sim.node import DATA_QOS, PlantSimNode
 import numpy as np
@@ -214,7 +214,7 @@ def statuses_since(world, index):
 
 def test_controller_killed_and_restarted_resumes_bumplessly(world, children, tmp_path):
     """SIGKILL svd_controller mid-run; a new one takes the latched design and resumes."""
-    children.append(spawn('cd_control.controller_node', tmp_path / 'c1.log',
+    children.append(spawn('cd_control.nodes.svd_controller', tmp_path / 'c1.log',
                           *controller_args()))
     world.spin_until(lambda: any(s['state'] == 'running'
                                  for s in statuses_since(world, 0)), 30.0)
@@ -226,7 +226,7 @@ def test_controller_killed_and_restarted_resumes_bumplessly(world, children, tmp
     world.spin_until(lambda: world.plant.held_steps >= held + 3)  # the plant holds and goes on
     before, seen = len(world.setpoints), len(world.status)
     last_old = codec.from_msg(world.setpoints[-1], expected_shape=130)
-    children.append(spawn('cd_control.controller_node', tmp_path / 'c2.log',
+    children.append(spawn('cd_control.nodes.svd_controller', tmp_path / 'c2.log',
                           *controller_args()))
     world.spin_until(lambda: any(s['state'] == 'running'
                                  for s in statuses_since(world, seen)), 30.0)

@@ -23,13 +23,13 @@ from pathlib import Path
 import shutil
 
 from cd_control import analyze as analyze_cli
-from cd_control.controller_node import LATCHED_QOS
-from cd_control.controller_node import PARAMETERS as CONTROLLER_PARAMETERS
-from cd_control.controller_node import SvdControllerNode
-from cd_control.design_input import ControllerDesign
-from cd_core import codec
+from cd_control.nodes.svd_controller import LATCHED_QOS
+from cd_control.nodes.svd_controller import PARAMETERS as CONTROLLER_PARAMETERS
+from cd_control.nodes.svd_controller import SvdControllerNode
+from cd_control.svd.design_input import ControllerDesign
 from cd_core.model import load_model
-from cd_core.ros_params import get_values
+from cd_core.ros import codec
+from cd_core.ros.params import get_values
 from cd_design.design import compute_design
 from cd_design.design_files import DesignFileError, load_design, save_design
 from cd_design.node import design_params, DesignNode, summary_message

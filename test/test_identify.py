@@ -11,7 +11,7 @@ within 5 % of the 2-sigma the design from the true model reaches.
 
 import math
 
-from cd_control.controller import SvdController
+from cd_control.svd.controller import SvdController
 from cd_core.limits import ActuatorLimits
 from cd_core.metrics import two_sigma
 from cd_core.model import load_model, model_from_dict

@@ -9,11 +9,11 @@ numpy warnings turned into errors, and checks the rejection counters and that th
 import math
 import warnings
 
-from cd_control.controller_node import SvdControllerNode
-from cd_core import codec
+from cd_control.nodes.svd_controller import SvdControllerNode
 from cd_core.input_bounds import check_bound, profile_bound, setpoint_bound
 from cd_core.limits import ActuatorLimits
 from cd_core.model import load_model
+from cd_core.ros import codec
 from cd_design.node import DesignNode
 from cd_plant_sim.node import DATA_QOS, PlantSimNode
 import numpy as np

@@ -12,7 +12,7 @@ import signal
 import subprocess
 import sys
 
-from cd_core import codec
+from cd_core.ros import codec
 import numpy as np
 import pytest
 import rclpy

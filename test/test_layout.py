@@ -16,8 +16,9 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 #: Modules allowed to import the simulator: they start it.
-STARTS_SIMULATOR = {'cd_control/bringup.py', 'cd_control/demo.py', 'cd_control/demo_loop.py',
-                    'cd_control/demo_identify.py', 'cd_control/demo_beams.py'}
+STARTS_SIMULATOR = {'cd_control/launch/bringup.py', 'cd_control/launch/demo.py',
+                    'cd_control/launch/demo_loop.py', 'cd_control/launch/demo_identify.py',
+                    'cd_control/launch/demo_beams.py'}
 #: Which top-level packages each package may import from this project.
 ALLOWED = {'cd_core': {'cd_core'},
            'cd_plant_sim': {'cd_core', 'cd_plant_sim'},
@@ -25,9 +26,10 @@ ALLOWED = {'cd_core': {'cd_core'},
            'cd_identify': {'cd_core', 'cd_identify'},
            'cd_control': {'cd_core', 'cd_design', 'cd_identify', 'cd_control'}}
 #: What running one deployment module must never load (module prefixes).
-DEPLOYMENT_MODULES = ['cd_control.controller_node', 'cd_design.node', 'cd_control.record_node',
-                      'cd_control.analyze', 'cd_control.monitor_node',
-                      'cd_control.bump_test_node', 'cd_control.identify_cli']
+DEPLOYMENT_MODULES = ['cd_control.nodes.svd_controller', 'cd_design.node',
+                      'cd_control.nodes.record', 'cd_control.launch.analyze',
+                      'cd_control.nodes.cd_monitor', 'cd_control.nodes.bump_test',
+                      'cd_control.launch.identify']
 HEAVY_FOR_CONTROLLER = {'cd_plant_sim', 'control', 'matplotlib', 'slycot'}
 
 
@@ -49,7 +51,7 @@ def test_imports_run_one_way():
     """Every module of every package imports only the packages below it."""
     wrong = []
     for package, allowed in ALLOWED.items():
-        for path in sorted((ROOT / package).glob('*.py')):
+        for path in sorted((ROOT / package).rglob('*.py')):
             relative = path.relative_to(ROOT).as_posix()
             extra = project_imports(path) - allowed
             if relative in STARTS_SIMULATOR:
@@ -75,7 +77,7 @@ def test_deployment_modules_load_no_simulator(module):
 
 def test_controller_node_is_light():
     """The controller node loads neither python-control, slycot, matplotlib nor the DK code."""
-    loaded = loaded_modules('cd_control.controller_node')
+    loaded = loaded_modules('cd_control.nodes.svd_controller')
     heavy = [m for m in loaded
              if m.split('.')[0] in HEAVY_FOR_CONTROLLER or m.startswith('cd_design.dk')]
     assert heavy == []
@@ -86,3 +88,16 @@ def test_design_node_is_light(module):
     """The design node (and the IMC design) load python-control, slycot, matplotlib on use only."""
     loaded = loaded_modules(module)
     assert [m for m in loaded if m.split('.')[0] in {'control', 'matplotlib', 'slycot'}] == []
+
+
+def test_rclpy_glue_of_cd_core_lives_in_its_ros_subpackage():
+    """cd_core's pure modules import no ROS package; the node glue is cd_core.ros."""
+    ros = {'rclpy', 'std_msgs', 'diagnostic_msgs', 'lifecycle_msgs', 'rcl_interfaces'}
+    wrong = []
+    for path in sorted((ROOT / 'cd_core').glob('*.py')):
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            names = ([a.name for a in node.names] if isinstance(node, ast.Import) else
+                     [node.module or ''] if isinstance(node, ast.ImportFrom) else [])
+            wrong += [f'{path.name} imports {n}' for n in names if n.split('.')[0] in ros]
+    assert wrong == []
+    assert (ROOT / 'cd_core' / 'ros' / 'main.py').is_file()

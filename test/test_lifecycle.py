@@ -14,10 +14,10 @@ from pathlib import Path
 import subprocess
 import sys
 
-from cd_control import bringup
-from cd_control.managed_controller import ManagedSvdControllerNode
-from cd_core import codec
-from cd_core.lifecycle import change_state_request, LifecycleDriver
+from cd_control.launch import bringup
+from cd_control.nodes.managed_svd_controller import ManagedSvdControllerNode
+from cd_core.ros import codec
+from cd_core.ros.lifecycle import change_state_request, LifecycleDriver
 from cd_design.node import DesignNode
 from cd_plant_sim.managed import ManagedPlantSimNode
 from cd_plant_sim.node import DATA_QOS
@@ -161,7 +161,7 @@ def test_bringup_managed_in_process_configures_and_activates(tmp_path: Path) -> 
 def test_bringup_managed_processes_reach_the_steps(tmp_path: Path) -> None:
     """``--processes --managed``: the children are lifecycle nodes that bringup activates."""
     log = tmp_path / 'stderr.txt'
-    done = subprocess.run([sys.executable, '-m', 'cd_control.bringup', '--processes',
+    done = subprocess.run([sys.executable, '-m', 'cd_control.launch.bringup', '--processes',
                            '--managed', '--steps', '5', '--namespace', f'/lc{os.getpid()}',
                            '--ros-args', '--log-level', 'warn'], stdout=subprocess.DEVNULL,
                           stderr=log.open('w'), timeout=90)

@@ -20,8 +20,8 @@ import sys
 import numpy as np
 import rclpy
 from rclpy.parameter import Parameter
-from cd_control.controller_node import SvdControllerNode
-from cd_core import codec
+from cd_control.nodes.svd_controller import SvdControllerNode
+from cd_core.ros import codec
 design_dir = sys.argv[1]
 rclpy.init()
 node = SvdControllerNode(parameter_overrides=[Parameter('design_file', value=design_dir)])

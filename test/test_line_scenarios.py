@@ -13,9 +13,9 @@ import io
 import json
 from pathlib import Path
 
-from cd_control import demo
-from cd_control.analysis import read_bag
-from cd_control.scenarios import list_scenarios, load_scenario
+from cd_control.bags.analysis import read_bag
+from cd_control.launch import demo
+from cd_control.launch.scenarios import list_scenarios, load_scenario
 from cd_core.limits import bending
 from cd_core.metrics import two_sigma
 from cd_core.model import load_model
@@ -92,7 +92,7 @@ def test_zone_off_control_scenario(tmp_path):
 
 def mpc_optimum(limit=0.5, max_bending=0.1):
     """Return predict's 2-sigma of the MPC's steady state under the tight limits (one QP)."""
-    from cd_control.steady_state import predict
+    from cd_control.predict.steady_state import predict
     from cd_core.limits import ActuatorLimits
     from cd_core.model import load_model
     from cd_design.stacked import stacked_problem

@@ -6,8 +6,8 @@ Every test runs under both rclpy executors (issue 10, item 6): the single-thread
 multi-threaded one that bringup uses, where the three nodes' callbacks run in parallel.
 """
 
-from cd_core import codec
-from cd_core.qos import DATA_QOS, LATCHED_QOS
+from cd_core.ros import codec
+from cd_core.ros.qos import DATA_QOS, LATCHED_QOS
 import numpy as np
 import pytest
 from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor

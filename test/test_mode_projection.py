@@ -8,8 +8,8 @@ from its nonzero entries: (12 nnz + 8 n r) / (8 m r) with nnz = 9714, m = 650, n
 
 import dataclasses
 
-from cd_control.controller import SvdController
-from cd_control.controller_node import SvdControllerNode
+from cd_control.nodes.svd_controller import SvdControllerNode
+from cd_control.svd.controller import SvdController
 from cd_core.limits import ActuatorLimits
 from cd_core.mode_projection import MAX_TRAFFIC_RATIO, ModeProjection
 from cd_core.model import load_model, model_from_dict

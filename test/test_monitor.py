@@ -9,7 +9,7 @@ with 1.5 times the model's gain.
 
 import math
 
-from cd_control import monitor
+from cd_control.monitor.figures import figures as monitor
 from cd_core.fopdt import SampledFopdt
 from cd_core.metrics import best_achievable, two_sigma
 from cd_core.model import load_model
@@ -189,7 +189,7 @@ def test_model_mismatch_sees_a_gain_error():
 
 def test_performance_monitor_skips_a_profile_with_nan_lanes():
     """A NaN profile is counted and leaves the window as it was (the split needs every lane)."""
-    from cd_control.performance import PerformanceMonitor
+    from cd_control.monitor.performance import PerformanceMonitor
     monitor = PerformanceMonitor(window=5)
     first = dict(monitor.on_profile(np.linspace(0.0, 1.0, 20)))
     bad = np.linspace(0.0, 1.0, 20)

@@ -8,9 +8,9 @@ numpy's SVD, reference_values.streak_best_two_sigma); a model mismatch of 0 (the
 design's own model, the disturbance constant, no noise).
 """
 
-from cd_control.controller_node import SvdControllerNode
-from cd_control.monitor_node import DATA_QOS, FLOAT_TOPICS, MonitorNode
-from cd_core import codec
+from cd_control.nodes.cd_monitor import DATA_QOS, FLOAT_TOPICS, MonitorNode
+from cd_control.nodes.svd_controller import SvdControllerNode
+from cd_core.ros import codec
 from cd_design.node import DesignNode
 from cd_plant_sim.node import PlantSimNode
 import numpy as np

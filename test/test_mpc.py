@@ -7,8 +7,8 @@ closed loop's steady state against the least-squares residual of the disturbance
 actuators (np.linalg.lstsq); three independent QP solvers against each other.
 """
 
-from cd_control.mpc import model_mpc, MpcConfig
-from cd_control.steady_state import predict
+from cd_control.mpc.controller import model_mpc, MpcConfig
+from cd_control.predict.steady_state import predict
 from cd_core.limits import ActuatorLimits, bending
 from cd_core.metrics import two_sigma
 from cd_core.model import load_model

@@ -6,9 +6,9 @@ References: the limits as set (no setpoint beyond them), the move limit as the l
 from the streak formula in reference_values) that the loop must reduce.
 """
 
-from cd_control.mpc_node import MpcControllerNode
-from cd_core import codec
+from cd_control.nodes.mpc_controller import MpcControllerNode
 from cd_core.limits import bending
+from cd_core.ros import codec
 from cd_design.node import DesignNode
 from cd_plant_sim.node import DATA_QOS, PlantSimNode
 import numpy as np

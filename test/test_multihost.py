@@ -34,7 +34,7 @@ SETPOINT_BYTES = 130 * 8
 #: Host B's probe: 2-sigma of the profiles arriving from host A, and the controller's status.
 PROBE = r"""
 import json, sys, time
-from cd_core import codec
+from cd_core.ros import codec
 from cd_core.metrics import two_sigma
 import rclpy
 from rclpy.node import Node
@@ -185,7 +185,7 @@ def test_loop_closes_across_two_hosts(hosts, tmp_path):
         first = read_line(probe, 30.0)
         logs = {p.name: p.read_text()[-1500:] for p in tmp_path.glob('*.log')}
         assert first, f'no profile reached host B within 30 s: {logs}'
-        procs.append(start(ns, 'b', ['-m', 'cd_control.controller_node'],
+        procs.append(start(ns, 'b', ['-m', 'cd_control.nodes.svd_controller'],
                            tmp_path / 'controller.log'))
         last = read_line(probe, 50.0)
         logs = {p.name: p.read_text()[-1500:] for p in tmp_path.glob('*.log')}

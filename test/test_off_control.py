@@ -7,8 +7,8 @@ the remaining zones, (I - U_c U_c^T) d' with d' the disturbance plus the stuck z
 contribution, U_c from that independent SVD.
 """
 
-from cd_control.controller import SvdController
-from cd_control.off_control import off_mask, reduced_svd, StuckZoneDetector
+from cd_control.svd.controller import SvdController
+from cd_control.svd.off_control import off_mask, reduced_svd, StuckZoneDetector
 from cd_core.limits import ActuatorLimits, bending
 from cd_core.metrics import two_sigma
 from cd_core.model import load_model

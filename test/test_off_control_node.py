@@ -8,8 +8,8 @@ at the switch, for the mode count the number of singular values of P_CD[:, on] a
 (np.linalg.svd of the column subset, computed here).
 """
 
-from cd_core import codec
-from cd_core.qos import DATA_QOS
+from cd_core.ros import codec
+from cd_core.ros.qos import DATA_QOS
 import numpy as np
 import pytest
 from std_msgs.msg import Float64MultiArray

@@ -10,10 +10,10 @@ the start positions default to mid-range, 50 %).
 
 import json
 
-from cd_core import codec
-from cd_core.lifecycle import LifecycleDriver
-from cd_core.qos import DATA_QOS
-from cd_core.ros_params import ParameterSpecError
+from cd_core.ros import codec
+from cd_core.ros.lifecycle import LifecycleDriver
+from cd_core.ros.params import ParameterSpecError
+from cd_core.ros.qos import DATA_QOS
 from cd_plant_sim.managed import ManagedPlantSimNode
 from cd_plant_sim.node import PlantSimNode
 from diagnostic_msgs.msg import DiagnosticArray

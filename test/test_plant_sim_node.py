@@ -18,8 +18,8 @@ import sys
 import time
 from typing import Callable, List
 
-from cd_core import codec
-from cd_core.ros_params import make_on_set_callback, ParamSpec, RejectionCounter
+from cd_core.ros import codec
+from cd_core.ros.params import make_on_set_callback, ParamSpec, RejectionCounter
 from cd_plant_sim.node import DATA_QOS, PlantSimNode
 import numpy as np
 import pytest

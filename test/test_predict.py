@@ -2,7 +2,7 @@
 The ``predict`` executable (issue 15, item 3): its report, its files, bad input refused.
 
 Reference values: 2-sigma before computed here with numpy from the profile file; the steady
-states from the core (cd_control.steady_state, checked against closed loops in
+states from the core (cd_control.predict.steady_state, checked against closed loops in
 test_beams_steady_state.py); without limits the least-squares residual over all modes
 (cd_core.metrics.best_achievable, an independent projection).
 """
@@ -11,8 +11,8 @@ import json
 import subprocess
 
 from beam_cases import case_model, case_profile  # noqa: I100 - test folder helper
-from cd_control.predict import main
-from cd_control.steady_state import predict
+from cd_control.launch.predict import main
+from cd_control.predict.steady_state import predict
 from cd_core.metrics import best_achievable
 from cd_core.model import load_model
 from cd_design.stacked import stacked_problem

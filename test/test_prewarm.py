@@ -1,5 +1,5 @@
 """
-The warm-up before each profile (cd_control.prewarm, svd_controller ``prewarm_lead``).
+The warm-up before each profile (cd_control.svd.prewarm, svd_controller ``prewarm_lead``).
 
 References: the definition (the median of the last intervals, the lead before it), an
 invariant (rehearsing changes no number of the controller: a twin that never rehearses gives
@@ -8,12 +8,12 @@ the same setpoints bit for bit) and the node's own counters.
 
 import dataclasses
 
-from cd_control.controller import SvdController
-from cd_control.controller_node import SvdControllerNode
-from cd_control.prewarm import ArrivalClock
-from cd_core import codec
+from cd_control.nodes.svd_controller import SvdControllerNode
+from cd_control.svd.controller import SvdController
+from cd_control.svd.prewarm import ArrivalClock
 from cd_core.limits import ActuatorLimits
 from cd_core.model import load_model
+from cd_core.ros import codec
 from cd_design.design import compute_design
 from cd_design.design_files import save_design
 from cd_design.siso import imc_mode_bank, imc_parameters

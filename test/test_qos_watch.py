@@ -1,5 +1,7 @@
 """
-cd_core.qos_watch: endpoints without rclpy's event handlers, and the graph check replacing them.
+Endpoints without rclpy's event handlers, and the graph check replacing them.
+
+The module is cd_core.ros.qos_watch.
 
 Reference behaviour: rclpy's own Node.create_publisher/create_subscription, which add event
 handler waitables per endpoint, and the DDS matching rules (a best-effort publisher cannot serve
@@ -8,10 +10,10 @@ a reliable subscription; a volatile publisher cannot serve a transient-local one
 
 from typing import List
 
-from cd_core.diagnostics import NodeDiagnostics
 from cd_core.health import Health, OK, WARN
-from cd_core.qos import DATA_QOS, LATCHED_QOS
-from cd_core.qos_watch import QosWatch, type_name
+from cd_core.ros.diagnostics import NodeDiagnostics
+from cd_core.ros.qos import DATA_QOS, LATCHED_QOS
+from cd_core.ros.qos_watch import QosWatch, type_name
 import pytest
 import rclpy
 from rclpy.node import Node
@@ -153,7 +155,7 @@ def test_diagnostics_warn_on_a_mismatch(world):
 @pytest.mark.ros
 def test_svd_controller_has_no_event_handlers_and_reports_mismatches(tmp_path):
     """svd_controller on a design file: the waitables of a bare Node; status lists mismatches."""
-    from cd_control.controller_node import SvdControllerNode
+    from cd_control.nodes.svd_controller import SvdControllerNode
     from cd_core.model import load_model
     from cd_design.design import compute_design
     from cd_design.design_files import save_design

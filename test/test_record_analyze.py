@@ -17,12 +17,12 @@ import sys
 from typing import Any, Callable, Dict, List
 
 from cd_control import analyze as analyze_cli
-from cd_control import record_node
-from cd_control.analysis import analyze, BagError, read_bag
-from cd_control.bag_reindex import reindex, repair_mcap
-from cd_control.record_node import RecorderNode
-from cd_control.recorder import BagRecorder, RecorderConfig
-from cd_core.codec import from_msg, to_msg
+from cd_control.bags.analysis import analyze, BagError, read_bag
+from cd_control.bags.recorder import BagRecorder, RecorderConfig
+from cd_control.bags.reindex import reindex, repair_mcap
+from cd_control.nodes import record as record_node
+from cd_control.nodes.record import RecorderNode
+from cd_core.ros.codec import from_msg, to_msg
 import numpy as np
 import pytest
 import rclpy
@@ -368,7 +368,7 @@ def test_child_recorder_survives_kill_and_term(tmp_path: Path, storage: str,
     """Kill a recording child after a flush: all flushed messages come back (SIGTERM: all)."""
     bag = tmp_path / 'bag'
     child = subprocess.Popen(
-        [sys.executable, '-m', 'cd_control.record_node', '-o', str(bag), '--storage', storage,
+        [sys.executable, '-m', 'cd_control.nodes.record', '-o', str(bag), '--storage', storage,
          '--flush-interval', '0.2', 'profile', '--ros-args', '-r', '__ns:=/pmk'],
         env=dict(os.environ, PYTHONPATH=str(ROOT)), stdout=subprocess.PIPE,
         stderr=subprocess.PIPE, text=True)

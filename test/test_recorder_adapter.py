@@ -9,7 +9,7 @@ with the mcap package / sqlite3 directly, not through rosbags.
 from pathlib import Path
 import sqlite3
 
-from cd_control import rosbags_adapter
+from cd_control.bags import rosbags_adapter
 from mcap.exceptions import EndOfFile
 from mcap.records import Message
 from mcap.stream_reader import StreamReader

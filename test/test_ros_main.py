@@ -1,5 +1,5 @@
 """
-The node ``main()`` at signal time (``cd_core.ros_main``): a signal's shutdown is a clean exit.
+The node ``main()`` at signal time (``cd_core.ros.main``): a signal's shutdown is a clean exit.
 
 rclpy's signal handler shuts the context down from its own thread, concurrently with the main
 thread (a KeyboardInterrupt for SIGINT). CI saw both halves of that race fail a node's exit:
@@ -13,7 +13,7 @@ import subprocess
 import sys
 import textwrap
 
-from cd_core.ros_main import shut_down, stopped_by_signal
+from cd_core.ros.main import shut_down, stopped_by_signal
 import pytest
 import rclpy
 
@@ -21,7 +21,7 @@ import rclpy
 # rclpy's signal thread has shut the context down, as a take_message interrupted by SIGINT.
 _NODE_RAISING = textwrap.dedent("""
     import os, signal, sys
-    from cd_core.ros_main import spin_node
+    from cd_core.ros.main import spin_node
     from rclpy.node import Node
 
     def make_node():

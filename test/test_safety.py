@@ -12,13 +12,13 @@ from pathlib import Path
 import subprocess
 import sys
 
-from cd_control.controller import SvdController
-from cd_control.controller_node import PARAMETERS as CONTROLLER_PARAMETERS
-from cd_control.controller_node import SvdControllerNode
-from cd_core import codec
+from cd_control.nodes.svd_controller import PARAMETERS as CONTROLLER_PARAMETERS
+from cd_control.nodes.svd_controller import SvdControllerNode
+from cd_control.svd.controller import SvdController
 from cd_core.limits import ActuatorLimits
 from cd_core.metrics import two_sigma
 from cd_core.model import load_model
+from cd_core.ros import codec
 from cd_design.design import compute_design
 from cd_design.node import DesignNode
 from cd_design.node import PARAMETERS as DESIGN_PARAMETERS
@@ -229,7 +229,7 @@ def test_security_requested_on_this_build_refuses_to_start(tmp_path):
                ROS_SECURITY_KEYSTORE=str(tmp_path / 'keystore'),
                PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get('PYTHONPATH', '')]))
     done = subprocess.run(
-        [sys.executable, '-m', 'cd_control.controller_node', '--ros-args', '--enclave',
+        [sys.executable, '-m', 'cd_control.nodes.svd_controller', '--ros-args', '--enclave',
          '/cd_control/svd_controller'], env=env, cwd=ROOT, capture_output=True, text=True,
         timeout=60)
     assert done.returncode != 0

@@ -6,7 +6,7 @@ polynomial, the continuous analysis as T -> 0, closed-loop simulations of the pl
 or from the issue's own figures where cited.
 """
 
-from cd_control.controller import SvdController
+from cd_control.svd.controller import SvdController
 from cd_core.lti import Lti
 from cd_core.metrics import two_sigma
 from cd_core.model import load_model

@@ -9,7 +9,7 @@ filters of H-infinity norm 1 with that phase at that frequency, put into the pla
 with mu < 1, 50 random admissible all-pass perturbations must all leave the loop stable.
 """
 
-from cd_control.controller import SvdController
+from cd_control.svd.controller import SvdController
 from cd_core.metrics import two_sigma
 from cd_core.model import load_model
 from cd_core.weights import Weights

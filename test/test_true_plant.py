@@ -6,7 +6,7 @@ Reference: the invariant that on the nominal plant the integrating loop's steady
 tested in test_simulator.py; the closed loop reaching this bound in test_demo.py (Fig. 11).
 """
 
-from cd_control.analysis import true_plant_steady_state
+from cd_control.bags.analysis import true_plant_steady_state
 from cd_core.metrics import best_achievable
 from cd_core.model import load_model
 import numpy as np

@@ -16,8 +16,8 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 #: Pure modules, checked with --strict.
-STRICT = ['cd_control/mode_metric.py',
-          'cd_core/anti_windup.py', 'cd_core/codec.py', 'cd_core/limits.py',
+STRICT = ['cd_control/svd/mode_metric.py',
+          'cd_core/anti_windup.py', 'cd_core/ros/codec.py', 'cd_core/limits.py',
           'cd_core/limit_projection.py', 'cd_core/mode_projection.py', 'cd_core/qp.py',
           'cd_core/lti.py', 'cd_core/lti_bank.py',
           'cd_core/fopdt.py', 'cd_core/health.py', 'cd_core/input_bounds.py', 'cd_core/mdcd.py',
@@ -40,8 +40,8 @@ STRICT = ['cd_control/mode_metric.py',
           'cd_design/sigma3.py', 'cd_design/stacked.py',
           'cd_design/siso.py', 'cd_design/svd.py', 'cd_design/tuning.py']
 #: Modules that import rclpy or the simulator, checked without --strict.
-PLAIN = ['cd_control/demo.py', 'cd_control/demo_loop.py', 'cd_core/ros_main.py',
-         'cd_core/ros_params.py', 'cd_design/node.py', 'cd_plant_sim/exact_plant.py',
+PLAIN = ['cd_control/launch/demo.py', 'cd_control/launch/demo_loop.py', 'cd_core/ros/main.py',
+         'cd_core/ros/params.py', 'cd_design/node.py', 'cd_plant_sim/exact_plant.py',
          'cd_plant_sim/perturbations.py', 'cd_plant_sim/simulator.py']
 #: The running interpreter's Python version (3.11 here, 3.12 on a stock Jazzy machine).
 COMMON = ['--ignore-missing-imports', '--follow-imports=silent', '--no-incremental',
@@ -61,7 +61,7 @@ def imports_rclpy(path: Path) -> bool:
 def test_strict_list_covers_the_pure_core():
     """Every cd_core and cd_design module that does not import rclpy is in the strict list."""
     pure = [p.relative_to(ROOT).as_posix()
-            for package in ('cd_core', 'cd_design') for p in sorted((ROOT / package).glob('*.py'))
+            for package in ('cd_core', 'cd_design') for p in sorted((ROOT / package).rglob('*.py'))
             if p.name != '__init__.py' and not imports_rclpy(p)]
     assert sorted(set(pure) - set(STRICT)) == []
 

@@ -1,0 +1,197 @@
+"""
+The ``identify`` executable: a model file from a bump-test bag, and its report.
+
+``identify BAG --out MODEL.yaml [--report DIR] [options]`` reads the experiment
+(:mod:`cd_control.bags.identify_bag`), identifies the model (:mod:`cd_identify.identify`) and
+writes MODEL.yaml (loadable by plant_sim, design and svd_controller unchanged) and a report
+folder (default ``MODEL_report/`` beside it) with ``identification.json`` and the plots of
+:mod:`cd_control.bags.identify_plots`. Everything is computed before anything is written; a bag
+that
+cannot be identified from (missing topics, NaN, wrong sizes, no excitation, no response above
+the noise) gives exit status 1, one line on stderr, and no file. Bad arguments give 2.
+``--ros-args`` are accepted and ignored: no node is started.
+"""
+
+import argparse
+import math
+import os
+from pathlib import Path
+import sys
+from typing import Dict, List, Optional, Tuple
+
+from cd_control.bags.identify_bag import BagExperiment, INPUT_SOURCES, read_experiment
+from cd_control.launch.cli import OneLineParser, parse_program_args, write_json
+from cd_core.model import load_model, ModelError
+from cd_core.model_forms import ModelUnits
+from cd_identify.data import Excitation, IdentifyError
+from cd_identify.identify import (DRIFT_MODELS, Identification, identify, IdentifyOptions,
+                                  RESPONSE_FORMS)
+from cd_identify.report import report_dict
+import numpy as np
+import yaml
+
+__all__ = ['build_parser', 'main', 'run_identify']
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """Return the parser of ``identify``'s arguments."""
+    parser = OneLineParser(prog='identify', description='Identify a CD process model '
+                           '(dynamics, spatial response, mapping, gains) from a bump-test bag.')
+    parser.add_argument('bag', type=Path, help='bag folder (or .mcap/.db3 file)')
+    parser.add_argument('--out', type=Path, required=True, metavar='MODEL.yaml',
+                        help='model file to write')
+    parser.add_argument('--report', type=Path, metavar='DIR',
+                        help='report folder (default: MODEL_report beside the model)')
+    parser.add_argument('--namespace', metavar='NS', help='machine namespace, e.g. /pm1')
+    parser.add_argument('--input', choices=INPUT_SOURCES, default='auto',
+                        help='actuator topic to use (default: setpoints when recorded)')
+    parser.add_argument('--sample-time', type=float, metavar='S',
+                        help='sample time in s (default: from plant_sim/status or the plan)')
+    parser.add_argument('--response', choices=RESPONSE_FORMS, default='damped_cosine',
+                        help='response form written to the model file')
+    parser.add_argument('--drift', choices=DRIFT_MODELS, default='auto',
+                        help='disturbance model: constant per lane, differences (random '
+                        'walk), or auto (decided from the residual)')
+    parser.add_argument('--prior', metavar='MODEL', help='model whose mapping is the prior and '
+                        'whose units and geometry are copied (default: uniform mapping)')
+    parser.add_argument('--reach-lanes', type=int, metavar='L',
+                        help='half-width of a response window (default 8 actuator spacings)')
+    parser.add_argument('--max-delay-samples', type=int, metavar='D',
+                        help='largest dead time searched (default N/4, at most 30)')
+    parser.add_argument('--name', default='identified', help='model name')
+    parser.add_argument('--profile-units', help='measurement units (default: from the prior '
+                        'or the experiment)')
+    parser.add_argument('--actuator-units', help='actuator units (default as above)')
+    parser.add_argument('--no-plots', action='store_true', help='write identification.json only')
+    return parser
+
+
+def _units(args: argparse.Namespace, prior_units: ModelUnits, experiment: Dict) -> ModelUnits:
+    stated = experiment.get('units', {}) if isinstance(experiment.get('units'), dict) else {}
+    return ModelUnits(args.actuator_units or prior_units.actuator or stated.get('actuator', ''),
+                      args.profile_units or prior_units.measurement or
+                      stated.get('measurement', ''),
+                      prior_units.lane_width_mm, prior_units.actuator_spacing_mm)
+
+
+def _dither(experiment: BagExperiment) -> Optional[Excitation]:
+    """Return the recorded dither of a closed-loop test (None for open-loop bump tests)."""
+    plan = experiment.experiment.get('plan', {})
+    if experiment.experiment.get('mode') != 'dither' or 'signals' not in plan:
+        return None
+    try:
+        signals = np.asarray(plan['signals'], dtype=float)
+        groups = [np.asarray(g, dtype=int) for g in plan['groups']]
+    except (TypeError, ValueError) as err:
+        raise IdentifyError(f'bump_test/experiment holds an unreadable dither: {err}') from err
+    n = experiment.data.n_samples
+    if signals.ndim != 2 or signals.shape[1] != len(groups):
+        raise IdentifyError('bump_test/experiment dither signals do not match its groups')
+    # Sample 0 of the plan answered the first recorded profile; past its end the dither is 0.
+    fitted = np.zeros((n, signals.shape[1]))
+    fitted[:min(n, signals.shape[0])] = signals[:n]
+    return Excitation(fitted, groups)
+
+
+def _write_atomically(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + '.tmp')
+    tmp.write_text(text, encoding='utf8')
+    os.replace(tmp, path)
+
+
+def run_identify(args: argparse.Namespace) -> Tuple[Dict, Identification]:
+    """
+    Identify from ``args.bag``, write the model and the report; return the report and the fit.
+
+    Raises
+    ------
+    IdentifyError, ModelError
+        When nothing can be identified (nothing is written then).
+    OSError
+        When the files cannot be written.
+
+    """
+    experiment = read_experiment(args.bag, args.namespace, args.input, args.sample_time)
+    prior = load_model(args.prior) if args.prior else None
+    if prior is not None and (prior.n_actuators, prior.n_lanes) != (
+            experiment.data.n_actuators, experiment.data.n_lanes):
+        raise IdentifyError(f'prior {args.prior} has {prior.n_actuators} actuators and '
+                            f'{prior.n_lanes} lanes; the bag {experiment.data.n_actuators} and '
+                            f'{experiment.data.n_lanes}')
+    units = _units(args, prior.units if prior else ModelUnits(), experiment.experiment)
+    options = IdentifyOptions(max_delay_samples=args.max_delay_samples,
+                              reach_lanes=args.reach_lanes, drift=args.drift,
+                              response=args.response, units=units, name=args.name,
+                              prior_centres=None if prior is None else prior.actuator_centres,
+                              known_excitation=_dither(experiment))
+    ident = identify(experiment.data, options)
+    model_text = yaml.safe_dump(ident.model_dict(), sort_keys=False)
+    ident.model()  # the file must load: raises ModelError before anything is written
+    shown = {'actuator': units.actuator or 'actuator units',
+             'measurement': units.measurement or 'profile units'}
+    report = report_dict(ident, shown)
+    report['bag'] = {'path': str(args.bag), 'topics': experiment.topics,
+                     'input_source': experiment.input_source,
+                     'sample_time_source': experiment.sample_time_source,
+                     'experiment': experiment.experiment}
+    report['notes'] = experiment.notes + report['notes']
+    report_dir = args.report or args.out.with_name(args.out.stem + '_report')
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    report_dir.mkdir(parents=True, exist_ok=True)
+    if not args.no_plots:
+        from cd_control.bags.identify_plots import write_identification_plots
+        report['plots'] = write_identification_plots(ident, report_dir, shown)
+    write_json(report_dir / 'identification.json', report)
+    _write_atomically(args.out, '# Identified by cd_control identify from ' + str(args.bag) +
+                      '\n' + model_text)
+    report['report_dir'] = str(report_dir)
+    return report, ident
+
+
+def summary_lines(report: Dict) -> List[str]:
+    """Return what ``identify`` prints: the parameters and their standard errors."""
+    dyn, resp = report['dynamics'], report['response']['damped_cosine']
+    se = [s if s is not None else math.nan for s in resp['standard_errors']]
+    mapping = report['mapping']
+    lines = [f"dead time {dyn['theta_s']:g} s ({dyn['delay_samples']} samples; fractional "
+             f"{dyn['theta_fractional_s']:.2f} +/- {dyn['theta_se_s']:.2f} s), tau "
+             f"{dyn['tau_s']:.2f} +/- {dyn['tau_se_s']:.2f} s",
+             f"damped cosine: width {resp['width_lanes']:.3f} +/- {se[0]:.3f} lanes, "
+             f"attenuation {resp['attenuation']:.3f} +/- {se[1]:.3f}, divergence "
+             f"{resp['divergence']:.3f} +/- {se[2]:.3f}",
+             f"mapping {mapping['kind']}: " + ', '.join(
+                 f'{k} {v:.3f}' for k, v in mapping['coefficients'].items() if v is not None),
+             f"gains of {len(report['gains']['actuators'])} actuators identified; noise std "
+             f"{report['noise_std']:.4g} {report['units']['measurement']}; R^2 "
+             f"{report['quality']['r_squared']:.4f}, residual 2-sigma "
+             f"{report['quality']['residual_2sigma']:.4g}"]
+    return lines + [f'note: {n}' for n in report['notes']]
+
+
+def main(argv: Optional[List[str]] = None) -> int:
+    """Run ``identify``; 0 when the model is written, 1 when it cannot be, 2 for bad args."""
+    args = parse_program_args(build_parser(), argv)
+    if isinstance(args, int):
+        return args
+    if args.sample_time is not None and not (math.isfinite(args.sample_time)
+                                             and args.sample_time > 0):
+        print('identify: error: --sample-time must be positive', file=sys.stderr)
+        return 2
+    try:
+        report, _ = run_identify(args)
+    except (IdentifyError, ModelError) as err:
+        print(f'identify: {err}'.replace('\n', ' '), file=sys.stderr)
+        return 1
+    except OSError as err:
+        print(f'identify: cannot write {args.out}: {err}', file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print('identify: interrupted; nothing written', file=sys.stderr)
+        return 0
+    print('\n'.join(summary_lines(report)))
+    print(f"model: {args.out}\nreport: {report['report_dir']}")
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

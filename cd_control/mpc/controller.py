@@ -1,0 +1,364 @@
+"""
+The constrained CD-MPC of the industrial kind, for every model (beams x measurements).
+
+It runs on the scaled stacked problem of :mod:`cd_design.stacked`: G_s = W_y G W_u^-1,
+x = W_u u, y_s = W_y y (a single-beam machine is one beam and one measurement). The prediction
+model is y = p(s) G u + d with the pairs' common FOPDT p(s), sampled exactly
+(:mod:`cd_core.fopdt`: pole a, dead time D + f samples). The output disturbance d is estimated
+as the last measurement minus the model output and held over the horizon (DMC, offset-free).
+
+With a control horizon Hu = 1 the next setpoint x is held over the prediction horizon, the Hp
+samples k + D + i, i = 1 .. Hp, after the dead time, so x[k+D+i] = x_free,i + c_i x with
+c_i = 1 - a^(i - f), and the cost (quadratic on the predicted profile, the move and the
+picketing inside each beam)
+
+    J = q sum_i ||C (G_s x[k+D+i] + d - t)||^2 + r ||x - x_prev||^2 + p ||D2 x||^2
+
+is 0.5 x^T H x + f^T x with the constant H = 2 (q s2 G_s^T C G_s + r I + p D2^T D2),
+s2 = sum c_i^2, D2 = blockdiag of each beam's second differences. C is the identity, or with
+``mean_free`` the removal of each measurement's on-sheet mean (the 2-sigma's own measure: the
+mean is the MD controls' job). The weights are relative, so that they mean the same on any
+scaling: q = 1, r = ``move_weight`` s2 sigma_max(G_s)^2, p = ``picketing_weight`` s1
+(s1 = sum c_i). Once x = x_prev the move term vanishes and the loop settles at the minimiser over
+the limits of ||C (G_s x - b)||^2 + ``picketing_weight`` ||D2 x||^2: the ``mpc`` prediction of
+:func:`cd_control.predict.steady_state.predict` (with the same ``mean_free``).
+
+Every limit of the model (range, move and held zones as bounds; each beam's first- and
+second-order bend limits and average as rows) is a QP constraint, solved through
+:func:`cd_core.qp.make_qp_solver` with its status checked (a QP not solved holds the
+actuators). The result is clipped to the box; what the solver's tolerance leaves of a row
+limit exceeded is reported (:attr:`MpcStep.row_excess`), and the plant's limits have the last
+word. Nothing here imports rclpy.
+"""
+
+from dataclasses import dataclass
+import math
+from typing import Any, Dict, Mapping, Optional, Sequence, Tuple
+
+from cd_core.fopdt import DelayLine, SampledFopdt
+from cd_core.limits import ActuatorLimits, block_differences
+from cd_core.qp import make_qp_solver, QpError
+from cd_design.stacked import stacked_problem, StackedProblem
+import numpy as np
+from scipy import sparse
+
+__all__ = ['CdMpc', 'MpcConfig', 'MpcStep', 'model_mpc', 'DEFAULT_MOVE_WEIGHT',
+           'single_beam_limits']
+
+#: The relative move weight that gives the paper machine (Hp 8, T 20 s) its r = 0.0144.
+DEFAULT_MOVE_WEIGHT = 1.75e-4
+_DENSE_ABOVE = 0.1  # a scaled gain with more non-zeros than this fraction stays dense
+
+
+@dataclass(frozen=True)
+class MpcConfig:
+    """
+    Tuning of the CD-MPC (relative weights, module docstring).
+
+    Attributes
+    ----------
+    horizon : int
+        Hp, prediction samples after the dead time (industry: about 8).
+    control_horizon : int
+        Hu; only 1 (the setpoint held over the horizon) is implemented.
+    move_weight : float
+        r relative to s2 sigma_max(G_s)^2, >= 0.
+    picketing_weight : float
+        p relative to s1, >= 0: the ``picketing`` of the steady-state prediction.
+    mean_free : bool
+        Weigh each measurement's profile about its on-sheet mean (the 2-sigma), not the mean.
+    solver : str
+        'daqp', 'osqp' or 'proxsuite'.
+    tolerance : float
+        The QP solver's tolerance.
+
+    """
+
+    horizon: int = 8
+    control_horizon: int = 1
+    move_weight: float = DEFAULT_MOVE_WEIGHT
+    picketing_weight: float = 0.0
+    mean_free: bool = False
+    solver: str = 'daqp'
+    tolerance: float = 1e-8
+
+    def validate(self) -> None:
+        """Raise ValueError, saying why, for a tuning the MPC cannot run."""
+        if self.control_horizon != 1:
+            raise ValueError(f'control_horizon {self.control_horizon}: only 1 is implemented')
+        if self.horizon < 1:
+            raise ValueError(f'horizon must be >= 1, got {self.horizon}')
+        weights = (self.move_weight, self.picketing_weight)
+        if not all(math.isfinite(w) and w >= 0 for w in weights):
+            raise ValueError(f'move_weight and picketing_weight must be finite and >= 0, got '
+                             f'{weights}')
+        if not (math.isfinite(self.tolerance) and self.tolerance > 0):
+            raise ValueError(f'tolerance must be > 0, got {self.tolerance}')
+
+
+@dataclass(frozen=True)
+class MpcStep:
+    """
+    One MPC sample: setpoints (n, actuator units), QP iterations, hold reason, saturation.
+
+    ``saturated`` counts the zones at a range or move bound (held zones excluded);
+    ``row_excess`` is the largest amount by which the setpoints exceed a bend or average limit
+    (scaled units, 0 when all hold): the solver's tolerance (daqp: 1e-13; OSQP: up to 3e-7).
+    """
+
+    setpoints: np.ndarray
+    iterations: int
+    held: bool
+    reason: str
+    saturated: int = 0
+    row_excess: float = 0.0
+
+
+def _bend_row_count(limits: ActuatorLimits) -> int:
+    return sum((n - 1 if math.isfinite(b1) and n > 1 else 0)
+               + (n - 2 if math.isfinite(b2) and n > 2 else 0)
+               for n, b1, b2 in zip(limits.sizes, limits.max_bend1, limits.max_bending))
+
+
+def constraint_rows(limits: ActuatorLimits) -> Tuple[sparse.csr_matrix, np.ndarray, np.ndarray]:
+    """
+    Return (A, lower, upper) of every row limit: each beam's bends, then its average band.
+
+    The average rows come from per-beam ``average_min``/``average_max`` (tuples, one per beam)
+    when the limits carry them and their ``rows()`` does not already hold them.
+    """
+    rows, low, high = limits.rows()
+    minima, maxima = getattr(limits, 'average_min', None), getattr(limits, 'average_max', None)
+    if minima is None or maxima is None or rows.shape[0] > _bend_row_count(limits):
+        return rows, low, high
+    blocks, lows, highs, start = [rows], [low], [high], 0
+    for size, a_min, a_max in zip(limits.sizes, minima, maxima):
+        if math.isfinite(a_min) or math.isfinite(a_max):
+            row = np.zeros((1, limits.n))
+            row[0, start:start + size] = 1.0 / size
+            blocks.append(sparse.csr_matrix(row))
+            lows.append(np.array([a_min]))
+            highs.append(np.array([a_max]))
+        start += size
+    return sparse.vstack(blocks).tocsr(), np.concatenate(lows), np.concatenate(highs)
+
+
+class CdMpc:
+    """
+    CD-MPC with Hu = 1 on a scaled stacked problem; profiles and setpoints in their own units.
+
+    Parameters
+    ----------
+    problem : StackedProblem
+        G, the scalings W_y and W_u, the scaled SVD (its sigma_max sets r) and the target.
+    dynamics : SampledFopdt
+        The pairs' common p(s) sampled at the controller's sample time.
+    config : MpcConfig
+        Horizon, relative weights, mean handling and QP solver.
+    limits : ActuatorLimits, optional
+        The constraint set in actuator units (default: the problem's, from the model).
+    sheets : sequence of numpy.ndarray, optional
+        Each measurement's on-sheet bins (indices into the stacked profile); needed by
+        ``mean_free`` (default: all bins with W_y > 0 as one measurement).
+
+    """
+
+    def __init__(self, problem: StackedProblem, dynamics: SampledFopdt,
+                 config: MpcConfig = MpcConfig(), limits: Optional[ActuatorLimits] = None,
+                 sheets: Optional[Sequence[np.ndarray]] = None) -> None:
+        config.validate()
+        limits = problem.limits if limits is None else limits
+        limits.validate()
+        self.config, self.limits, self.dynamics = config, limits, dynamics
+        self._w_y = np.asarray(problem.output_scale, dtype=float)
+        self._w_u = np.asarray(problem.input_scale, dtype=float)
+        self._scaled_limits = limits.scaled(self._w_u)
+        dense = problem.scaled_gain
+        self.gain: Any = (sparse.csr_matrix(dense) if np.count_nonzero(dense)
+                          < _DENSE_ABOVE * dense.size else dense)
+        m, n = dense.shape
+        on = self._w_y > 0
+        given = [np.flatnonzero(on)] if sheets is None else sheets
+        self._sheets = [np.asarray(sheet) for sheet in given]
+        self.coeffs = dynamics.step_response(config.horizon)
+        s1, s2 = float(np.sum(self.coeffs)), float(np.sum(self.coeffs ** 2))
+        # The cost divided by sigma_max^2 (same minimiser): H of order s2 on any scaling, which
+        # the solvers' absolute tolerances and infeasibility tests assume.
+        sigma_max = float(problem.svd.sigma[0])
+        self.gain = self.gain / sigma_max
+        self._r = config.move_weight * s2
+        p = config.picketing_weight * s1 / sigma_max ** 2
+        gram = self.gain.T @ self.gain
+        if config.mean_free:
+            means = np.stack([np.asarray(self.gain[s].sum(axis=0)).ravel() / np.sqrt(s.size)
+                              for s in self._sheets])
+            gram = (gram.toarray() if sparse.issparse(gram) else gram) - means.T @ means
+        self._gram = gram
+        d2 = block_differences(limits.sizes)
+        hessian = (2.0 * (s2 * sparse.csr_matrix(gram) + self._r * sparse.identity(n)
+                          + p * (d2.T @ d2))).tocsr()
+        self._rows, self._row_low, self._row_high = constraint_rows(self._scaled_limits)
+        self._solver = make_qp_solver(config.solver, hessian, self._rows, config.tolerance)
+        self._gt_target = self.gain.T @ self._centred(self._w_y * problem.target / sigma_max)
+        self._profile_scale = 1.0 / sigma_max
+        self._line: Optional[DelayLine] = None
+        self._setpoints: Optional[np.ndarray] = None
+        self._advanced = False
+        self.held = np.zeros(n, dtype=bool)
+        self.max_missing_fraction = 0.25
+        self._last_profile = np.zeros(m)
+
+    @property
+    def n_actuators(self) -> int:
+        """Return the number of actuator zones n (all beams)."""
+        return int(self._w_u.size)
+
+    @property
+    def setpoints(self) -> Optional[np.ndarray]:
+        """Return the last setpoint profile in actuator units (n,), or None before start."""
+        return None if self._setpoints is None else self._setpoints / self._w_u
+
+    def _centred(self, scaled: np.ndarray) -> np.ndarray:
+        if not self.config.mean_free:
+            return scaled
+        out = scaled.copy()
+        for sheet in self._sheets:
+            out[sheet] -= np.mean(out[sheet])
+        return out
+
+    def set_target(self, target: np.ndarray) -> None:
+        """Set the target profile (m, measurement units), finite on the sheet."""
+        target = np.asarray(target, dtype=float)
+        if target.shape != self._w_y.shape or not np.all(np.isfinite(target[self._w_y > 0])):
+            raise ValueError(f'target must be {self._w_y.size} values, finite on the sheet')
+        self._gt_target = self.gain.T @ self._centred(self._w_y * self._profile_scale
+                                                      * np.nan_to_num(target))
+
+    def start(self, positions: np.ndarray) -> None:
+        """Anchor on the actuators' positions (actuator units), the process settled there."""
+        positions = np.asarray(positions, dtype=float)
+        if positions.shape != (self.n_actuators,) or not np.all(np.isfinite(positions)):
+            raise ValueError(f'actuator positions must be {self.n_actuators} finite values')
+        x = self._w_u * positions
+        self._line = DelayLine(self.dynamics, x)
+        self._setpoints = x.copy()
+        self._advanced = True
+
+    def _hold(self, previous: np.ndarray, reason: str) -> MpcStep:
+        return MpcStep(previous / self._w_u, 0, True, reason)
+
+    def update(self, profile: np.ndarray, realized: Optional[np.ndarray] = None) -> MpcStep:
+        """
+        Run one sample: advance the model with the last realized move, solve the QP.
+
+        Parameters
+        ----------
+        profile : numpy.ndarray
+            Measured profile (m,), measurement units. Off-sheet bins are ignored; NaN or Inf
+            on-sheet bins are missing and keep their last value. More than
+            ``max_missing_fraction`` of the on-sheet bins missing: hold.
+        realized : numpy.ndarray, optional
+            Where the actuators went for the last setpoints (default: the setpoints).
+
+        """
+        if self._setpoints is None or self._line is None:
+            return MpcStep(np.zeros(self.n_actuators), 0, True, 'not started')
+        previous = (self._setpoints if realized is None
+                    else self._w_u * np.asarray(realized, dtype=float))
+        profile = np.asarray(profile, dtype=float)
+        if profile.shape != self._w_y.shape:
+            return self._hold(previous, f'profile has {profile.size} values, expected '
+                                        f'{self._w_y.size}')
+        if previous.shape != (self.n_actuators,) or not np.all(np.isfinite(previous)):
+            return self._hold(self._setpoints, 'realized positions not finite or wrong size')
+        on = self._w_y > 0
+        missing = ~np.isfinite(profile) & on
+        count = int(np.count_nonzero(missing))
+        if count > self.max_missing_fraction * np.count_nonzero(on):
+            return self._hold(previous, f'{count} of {int(np.count_nonzero(on))} on-sheet '
+                                        'bins missing')
+        scaled = np.where(on, self._w_y * self._profile_scale
+                          * np.where(np.isfinite(profile), profile, 0.0), 0.0)
+        scaled = np.where(missing, self._last_profile, scaled)
+        self._last_profile = scaled
+        if not self._advanced:
+            self._line.advance(previous)
+        self._advanced = False
+        s1 = float(np.sum(self.coeffs))
+        free = self.coeffs @ self._line.free_response(self.config.horizon)
+        gt_error = self.gain.T @ self._centred(scaled - self.gain @ self._line.state)
+        f = 2.0 * (self._gram @ free + s1 * (gt_error - self._gt_target) - self._r * previous)
+        lower, upper = self._scaled_limits.box(previous, self.held)
+        try:
+            x, iterations = self._solver.solve(f, lower, upper, self._row_low, self._row_high,
+                                               previous)
+        except QpError as err:
+            self._setpoints = previous.copy()
+            return self._hold(previous, str(err))
+        if not np.all(np.isfinite(x)):
+            self._setpoints = previous.copy()
+            return self._hold(previous, f'{self.config.solver} returned non-finite setpoints')
+        self._setpoints = np.clip(x, lower, upper)
+        tol = 1e-9 * (1.0 + np.abs(self._setpoints))
+        at_bound = ((np.abs(self._setpoints - lower) <= tol)
+                    | (np.abs(self._setpoints - upper) <= tol))
+        saturated = int(np.count_nonzero(at_bound & ~self.held))
+        excess = 0.0
+        if self._rows.shape[0]:
+            values = self._rows @ self._setpoints
+            excess = max(0.0, float(np.max(np.maximum(values - self._row_high,
+                                                      self._row_low - values))))
+        return MpcStep(self._setpoints / self._w_u, iterations, False, '', saturated, excess)
+
+
+def model_mpc(model: Any, sample_time_s: float, config: MpcConfig = MpcConfig(),
+              limits: Optional[ActuatorLimits] = None,
+              problem: Optional[StackedProblem] = None) -> CdMpc:
+    """
+    Return the MPC of a model (beams x measurements) at a sample time.
+
+    ``problem`` defaults to :func:`cd_design.stacked.stacked_problem` of the model (give one to
+    predict with another G, e.g. a design's); ``limits`` to the model's. The dynamics are the
+    pairs' common (theta, tau) (``common_dynamics`` refuses pairs that differ), sampled
+    exactly, a fractional dead time included.
+    """
+    theta_s, tau_s = model.common_dynamics()
+    problem = stacked_problem(model) if problem is None else problem
+    sheets = [np.flatnonzero(on) + part.start for on, part in
+              zip((m.on_sheet for m in model.measurements), model.measurement_slices())]
+    mpc = CdMpc(problem, SampledFopdt.from_continuous(theta_s, tau_s, sample_time_s), config,
+                limits, sheets)
+    return mpc
+
+
+def single_beam_limits(values: Mapping[str, Any], n: int) -> ActuatorLimits:
+    """
+    Return the one-beam limits of svd_controller's and mpc_controller's parameters (n zones).
+
+    ``values`` holds ``actuator_min``, ``actuator_max``, ``max_move``, ``max_bend1``,
+    ``max_bending``, ``average_min`` and ``average_max`` (actuator units, +-inf: none).
+
+    Raises
+    ------
+    ValueError
+        When they describe an empty set, or an average band is asked of limits that hold none.
+
+    """
+    keywords: Dict[str, Any] = {
+        'lower': np.full(n, float(values['actuator_min'])),
+        'upper': np.full(n, float(values['actuator_max'])),
+        'max_move': np.full(n, float(values['max_move'])), 'sizes': (n,),
+        'max_bend1': (float(values['max_bend1']),),
+        'max_bending': (float(values['max_bending']),)}
+    band = (float(values['average_min']), float(values['average_max']))
+    if not band[0] <= band[1]:
+        raise ValueError(f'average_min {band[0]} exceeds average_max {band[1]}')
+    if math.isfinite(band[0]) or math.isfinite(band[1]):
+        keywords.update(average_min=(band[0],), average_max=(band[1],))
+    try:
+        limits = ActuatorLimits(**keywords)
+    except TypeError as err:  # limits without per-beam averages
+        raise ValueError(f'average_min/average_max: not supported by these limits ({err})') \
+            from err
+    limits.validate()
+    return limits

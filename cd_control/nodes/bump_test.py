@@ -1,0 +1,353 @@
+"""
+The ``bump_test`` executable: node ``bump_test`` runs an identification experiment on a plant.
+
+It drives ``actuator_setpoints`` sample by sample (one setpoint message per ``profile``, so it
+works with plant_sim in lockstep and in realtime, and with a real machine's I/O) through the plan
+of :mod:`cd_identify.experiment` (``mode``: single, spaced, prbs, dither), records ``profile``,
+``actuator_positions``, its own ``actuator_setpoints`` and ``bump_test/experiment`` (String
+JSON: the plan, sample time, start positions, units; latched) into a bag with
+:class:`cd_control.bags.recorder.BagRecorder`, returns the actuators to where they were and stops.
+
+Safety. The plan is checked against the actuator limits (range, move per sample, bending) at
+the start positions before anything moves; a plan that breaks one is refused. In dither mode
+every setpoint also passes :meth:`cd_core.limits.ActuatorLimits.apply`.
+
+A controller. bump_test refuses to start while another node publishes ``actuator_setpoints``
+(it names it): two writers on one actuator array is never safe. To test under a running
+controller, remap the controller's output and its positions input into bump_test
+(``svd_controller --ros-args -r actuator_setpoints:=controller/actuator_setpoints -r
+actuator_positions:=controller/actuator_positions``): bump_test then relays the setpoints to the
+plant and the positions to the controller (in dither mode without the dither, so that the
+controller does not re-anchor on, and integrate, each dither step). In the bump modes it takes
+over only with ``takeover:=true``: it sets the controller's ``enabled:=false`` (the controller
+holds), runs the bumps, returns the actuators to where they were, and sets ``enabled:=true``;
+the controller re-anchors on the actuator positions when enabled, so the hand-back is
+bumpless. In ``dither`` mode the controller keeps running and the PRBS is added on top of its
+setpoints (closed-loop identification). After the experiment it keeps relaying while the
+controller publishes, and exits 0 once nothing is left to relay (or on SIGINT/SIGTERM); a
+refusal exits 1 with one line.
+"""
+
+import argparse
+import json
+import sys
+from typing import Any, List, Optional
+
+from cd_control.bags.recorder import BagRecorder, RecorderConfig, RecorderError, STORAGES
+from cd_control.launch.cli import OneLineParser
+from cd_core.limits import ActuatorLimits
+from cd_core.ros import codec
+from cd_core.ros.main import shut_down, split_ros_args, stopped_by_signal
+from cd_core.ros.params import (actuator_limit_specs, declare_specs, describe_specs,
+                                ParameterSpecError, ParamSpec)
+from cd_core.ros.qos import DATA_QOS, LATCHED_QOS
+from cd_identify.experiment import BumpPlan, check_limits, ExperimentError, make_plan, MODES
+import numpy as np
+import rclpy
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.parameter_client import AsyncParameterClient
+from rclpy.serialization import serialize_message
+from rclpy.signals import SignalHandlerOptions
+from rclpy.task import Future
+from std_msgs.msg import Float64MultiArray, String
+
+__all__ = ['BumpTestNode', 'PARAMETERS', 'main']
+
+NODE_NAME = 'bump_test'
+ARRAY, STRING = 'std_msgs/msg/Float64MultiArray', 'std_msgs/msg/String'
+
+PARAMETERS = (
+    ParamSpec('mode', 'spaced', 'single, spaced (a comb at once), prbs (on interleaved '
+              'combs) or dither (prbs on top of a relayed controller)', choices=MODES,
+              read_only=True),
+    ParamSpec('amplitude', 1.0, 'Bump or PRBS amplitude', 'actuator units', minimum=-1e9,
+              maximum=1e9, read_only=True),
+    ParamSpec('duration', 600.0, 'Bump length (single/spaced) or PRBS length', 's',
+              minimum=0.0, exclusive_minimum=True, read_only=True),
+    ParamSpec('pre', 60.0, 'Time at rest recorded before the first bump', 's', minimum=0.0,
+              read_only=True),
+    ParamSpec('settle', 600.0, 'Time back at the start after each bump', 's', minimum=0.0,
+              read_only=True),
+    ParamSpec('first_actuator', 0, 'First actuator bumped (0-based)', minimum=0,
+              read_only=True),
+    ParamSpec('spacing', 16, 'Actuators between simultaneously bumped ones', minimum=1,
+              read_only=True),
+    ParamSpec('sequence', 1, 'spaced: combs bumped one after the other, shifted', minimum=1,
+              read_only=True),
+    ParamSpec('bit_period', 60.0, 'PRBS bit length', 's', minimum=0.0, exclusive_minimum=True,
+              read_only=True),
+    ParamSpec('seed', 0, 'Seed of the PRBS', minimum=0, maximum=2 ** 32 - 1, read_only=True),
+    ParamSpec('sample_time', 20.0, 'Plant sample time', 's', minimum=0.0,
+              exclusive_minimum=True, read_only=True),
+    ParamSpec('bag', '', 'Bag folder to record the experiment into (must not exist)',
+              read_only=True),
+    ParamSpec('storage', 'mcap', 'Bag storage', choices=STORAGES, read_only=True),
+    ParamSpec('takeover', False, 'Disable a relayed controller during bumps and hand back',
+              read_only=True),
+    ParamSpec('controller', 'svd_controller', 'Node name of the relayed controller',
+              read_only=True),
+    ParamSpec('input_topic', 'controller/actuator_setpoints', 'Relayed controller setpoints',
+              read_only=True),
+    ParamSpec('positions_topic', 'controller/actuator_positions', 'Positions relayed to the '
+              'controller (in dither mode without the dither)', read_only=True),
+    ParamSpec('actuator_units', '', 'Actuator units, recorded with the plan', read_only=True),
+    ParamSpec('profile_units', '', 'Profile units, recorded with the plan', read_only=True),
+) + actuator_limit_specs(('actuator_min', 'actuator_max', 'max_move', 'max_bending'),
+                         'actuator setpoint')
+
+
+def _samples(seconds: float, sample_time: float) -> int:
+    return int(round(seconds / sample_time))
+
+
+class BumpTestNode(Node):
+    """
+    The bump-test node (name ``bump_test``); see the module docstring.
+
+    Attributes
+    ----------
+    done : rclpy.task.Future
+        Completed with ``'done'`` after the experiment, or with ``'refused: reason'``.
+    state : str
+        waiting, running, relaying (after the test, a controller is relayed), done, refused.
+
+    """
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(NODE_NAME, **kwargs)
+        self.values = v = declare_specs(self, PARAMETERS)
+        if not v['bag']:
+            raise ParameterSpecError('needs bag:=DIR, the folder to record the experiment into')
+        self.limits = ActuatorLimits.single(v['actuator_min'], v['actuator_max'], v['max_move'],
+                                            v['max_bending'])
+        try:
+            self.limits.validate()
+        except ValueError as err:
+            raise ParameterSpecError(str(err)) from err
+        self.done, self.state = Future(), 'waiting'
+        self.plan: Optional[BumpPlan] = None
+        self.start_positions: Optional[np.ndarray] = None
+        self._positions: Optional[np.ndarray] = None
+        self._relayed: Optional[np.ndarray] = None
+        self._pending: Optional[Float64MultiArray] = None
+        self._k = 0
+        self._took_over = False
+        self._recorder: Optional[BagRecorder] = None
+        self._pub = self.create_publisher(Float64MultiArray, 'actuator_setpoints', DATA_QOS)
+        self._pub_plan = self.create_publisher(String, '~/experiment', LATCHED_QOS)
+        self._names = {'profile': self.resolve_topic_name('profile'),
+                       'actuator_positions': self.resolve_topic_name('actuator_positions'),
+                       'actuator_setpoints': self.resolve_topic_name('actuator_setpoints'),
+                       'experiment': self.resolve_topic_name('~/experiment')}
+        self.create_subscription(Float64MultiArray, 'profile', self._on_profile, DATA_QOS)
+        self.create_subscription(Float64MultiArray, 'actuator_positions', self._on_positions,
+                                 DATA_QOS)
+        self.create_subscription(Float64MultiArray, v['input_topic'], self._on_relayed,
+                                 DATA_QOS)
+        self._params = AsyncParameterClient(self, v['controller'])
+        self._pub_positions = self.create_publisher(Float64MultiArray, v['positions_topic'],
+                                                    DATA_QOS)
+        self._sent: List[tuple] = []  # (setpoints, dither offsets) of the last few samples
+
+    # -- inputs -----------------------------------------------------------------------------
+
+    def _record(self, role: str, msg: Any) -> None:
+        if self._recorder is not None:
+            self._recorder.write(self._names[role], self.get_clock().now().nanoseconds,
+                                 serialize_message(msg))
+            self._recorder.tick()
+
+    def _on_positions(self, msg: Float64MultiArray) -> None:
+        try:
+            self._positions = codec.finite_or_raise(codec.from_msg(msg), 'actuator_positions')
+        except codec.CodecError as err:
+            self.get_logger().warning(str(err), throttle_duration_sec=5.0)
+            return
+        self._record('actuator_positions', msg)
+        self._relay_positions(self._positions)
+        if self.state == 'waiting':
+            self._advance()  # a profile may be waiting for the first positions
+
+    def _relay_positions(self, positions: np.ndarray) -> None:
+        """
+        Send the controller the positions, in dither mode without the dither.
+
+        A controller that sees its actuators somewhere it did not put them re-anchors there,
+        which would add each dither step into its own setpoints; without the dither it sees
+        the positions it commanded, and the dither's effect on the profile as a disturbance.
+        """
+        offset = 0.0
+        if self._sent:
+            gaps = [np.max(np.abs(positions - sent)) for sent, _ in self._sent]
+            offset = self._sent[int(np.argmin(gaps))][1]
+        self._pub_positions.publish(codec.to_msg(positions - offset, ('actuator',)))
+
+    def _on_relayed(self, msg: Float64MultiArray) -> None:
+        try:
+            self._relayed = codec.finite_or_raise(codec.from_msg(msg), 'relayed setpoints')
+        except codec.CodecError as err:
+            self.get_logger().warning(str(err), throttle_duration_sec=5.0)
+            return
+        if self.state in ('relaying', 'waiting'):
+            self._pub.publish(msg)  # outside the experiment: the controller drives
+
+    def _on_profile(self, msg: Float64MultiArray) -> None:
+        self._pending = msg
+        self._advance()
+
+    def _advance(self) -> None:
+        """Answer the pending profile: start the test once positions are known, then step."""
+        if self._pending is None:
+            return
+        if self.state == 'waiting':
+            if self._positions is None:
+                return  # the start positions come with the profile; the answer waits for them
+            self._begin()
+        if self.state == 'running':
+            self._record('profile', self._pending)
+            self._step()
+        self._pending = None
+
+    # -- the experiment ---------------------------------------------------------------------
+
+    def _refuse(self, reason: str) -> None:
+        self.state = 'refused'
+        self.get_logger().error(f'refused: {reason}')
+        if not self.done.done():
+            self.done.set_result(f'refused: {reason}')
+
+    def _other_writers(self) -> List[str]:
+        infos = self.get_publishers_info_by_topic(self._names['actuator_setpoints'])
+        return sorted({f'{i.node_namespace.rstrip("/")}/{i.node_name}' for i in infos
+                       if i.node_name != self.get_name()
+                       or i.node_namespace != self.get_namespace()})
+
+    def _begin(self) -> None:
+        v = self.values
+        writers = self._other_writers()
+        if writers:
+            return self._refuse(f"{', '.join(writers)} publish(es) actuator_setpoints; remap "
+                                f"the controller's output to {v['input_topic']} (see --help)")
+        relayed = self.count_publishers(v['input_topic']) > 0
+        if relayed and v['mode'] != 'dither' and not v['takeover']:
+            return self._refuse(f"a controller publishes {v['input_topic']}; set "
+                                'takeover:=true to disable it during the bumps')
+        t_s = v['sample_time']
+        try:
+            plan = make_plan(v['mode'], self._positions.size, v['amplitude'],
+                             max(_samples(v['duration'], t_s), 1), _samples(v['pre'], t_s),
+                             _samples(v['settle'], t_s), v['first_actuator'], v['spacing'],
+                             v['sequence'], max(_samples(v['bit_period'], t_s), 1), v['seed'])
+            if v['mode'] != 'dither':
+                check_limits(plan, self._positions, self.limits)
+            self._recorder = BagRecorder(RecorderConfig(v['bag'], storage=v['storage']))
+            self._recorder.start()
+            for role in ('profile', 'actuator_positions', 'actuator_setpoints'):
+                self._recorder.add_topic(self._names[role], ARRAY)
+            self._recorder.add_topic(self._names['experiment'], STRING)
+        except (ExperimentError, RecorderError) as err:
+            self._recorder = None
+            return self._refuse(str(err))
+        self.plan, self.start_positions = plan, self._positions.copy()
+        experiment = String(data=json.dumps({
+            'plan': plan.describe(), 'sample_time_s': t_s, 'mode': v['mode'],
+            'start_positions': self.start_positions.tolist(),
+            'units': {'actuator': v['actuator_units'], 'measurement': v['profile_units']}}))
+        self._pub_plan.publish(experiment)
+        self._record('experiment', experiment)
+        if relayed and v['mode'] != 'dither':
+            self._took_over = True
+            self._params.set_parameters([Parameter('enabled', value=False)])
+        self.state = 'running'
+        self.get_logger().info(f"{v['mode']} test: {plan.n_samples} samples, groups "
+                               f'{[g.tolist()[:4] for g in plan.groups][:4]}...')
+
+    def _return_target(self) -> np.ndarray:
+        return self.start_positions if self.values['mode'] != 'dither' or self._relayed is None \
+            else self._relayed
+
+    def _publish(self, target: np.ndarray, offsets: float = 0.0) -> None:
+        previous = self._positions if self._positions is not None else target
+        setpoints = self.limits.apply(target, previous)
+        if self.values['mode'] == 'dither':
+            self._sent = (self._sent + [(setpoints, offsets)])[-4:]
+        msg = codec.to_msg(setpoints, ('actuator',))
+        self._pub.publish(msg)
+        self._record('actuator_setpoints', msg)
+
+    def _step(self) -> None:
+        assert self.plan is not None and self.start_positions is not None
+        if self._k >= self.plan.n_samples:
+            return self._finish()
+        base = self.start_positions if self.values['mode'] != 'dither' or \
+            self._relayed is None else self._relayed
+        offsets = self.plan.offsets(self._k)
+        self._publish(base + offsets, offsets if self.values['mode'] == 'dither' else 0.0)
+        self._k += 1
+
+    def _finish(self) -> None:
+        self._publish(self._return_target())
+        if self._recorder is not None:
+            self._recorder.close()
+        if self._took_over:
+            self._params.set_parameters([Parameter('enabled', value=True)])
+        self.state = 'relaying' if self.count_publishers(self.values['input_topic']) else 'done'
+        self.get_logger().info(f"experiment recorded into {self.values['bag']}")
+        if not self.done.done():
+            self.done.set_result('done')
+
+    def destroy_node(self) -> None:
+        """Close the bag if the experiment was interrupted."""
+        if self._recorder is not None:
+            self._recorder.close()
+        super().destroy_node()
+
+
+def _parser() -> argparse.ArgumentParser:
+    return OneLineParser(prog=NODE_NAME, formatter_class=argparse.RawDescriptionHelpFormatter,
+                         description=__doc__.split('\n\n')[0].strip(),
+                         epilog='usage: bump_test --ros-args -p bag:=bump1 -p mode:=spaced '
+                         '-p amplitude:=1.0\n\nparameters:\n' + describe_specs(PARAMETERS))
+
+
+def main(args: Optional[List[str]] = None) -> int:
+    """Run one experiment; 0 when recorded (or on SIGINT/SIGTERM), 1 refused, 2 bad params."""
+    try:
+        argv, own = split_ros_args(NODE_NAME, args)
+    except SystemExit as stop:
+        return int(stop.code)
+    _parser().parse_args(own)
+    rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.ALL)
+    node, code = None, 0
+    try:
+        node = BumpTestNode()
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        executor.spin_until_future_complete(node.done)
+        outcome = node.done.result() if node.done.done() else ''
+        if outcome.startswith('refused'):
+            print(f'{NODE_NAME}: {outcome}', file=sys.stderr)
+            code = 1
+        while rclpy.ok() and node.state == 'relaying':
+            executor.spin_once(timeout_sec=0.5)
+            if node.count_publishers(node.values['input_topic']) == 0:
+                break
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except (ParameterSpecError, RecorderError) as err:
+        print(f'{NODE_NAME}: {err}'.replace('\n', ' '), file=sys.stderr)
+        code = 2
+    except Exception:  # noqa: B902 - raised at signal time: see stopped_by_signal
+        if not stopped_by_signal():
+            raise
+    finally:
+        if node is not None:
+            node.destroy_node()
+        shut_down()
+    return code
+
+
+if __name__ == '__main__':
+    sys.exit(main())
