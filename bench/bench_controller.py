@@ -46,9 +46,9 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 from cd_control.svd.controller import SvdController  # noqa: E402
-from cd_core import codec  # noqa: E402
 from cd_core.limits import ActuatorLimits  # noqa: E402
 from cd_core.model import load_model, model_from_dict  # noqa: E402
+from cd_core.ros import codec  # noqa: E402
 from cd_design.design import compute_design  # noqa: E402
 from cd_design.design_files import save_design  # noqa: E402
 import numpy as np  # noqa: E402

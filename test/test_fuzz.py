@@ -22,7 +22,7 @@ import math
 from pathlib import Path
 import shutil
 
-from cd_control import analyze as analyze_cli
+from cd_control.launch import analyze as analyze_cli
 from cd_control.nodes.svd_controller import LATCHED_QOS
 from cd_control.nodes.svd_controller import PARAMETERS as CONTROLLER_PARAMETERS
 from cd_control.nodes.svd_controller import SvdControllerNode

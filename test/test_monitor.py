@@ -9,7 +9,7 @@ with 1.5 times the model's gain.
 
 import math
 
-from cd_control.monitor.figures import figures as monitor
+from cd_control.monitor import figures as monitor
 from cd_core.fopdt import SampledFopdt
 from cd_core.metrics import best_achievable, two_sigma
 from cd_core.model import load_model

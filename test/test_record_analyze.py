@@ -16,10 +16,10 @@ import subprocess
 import sys
 from typing import Any, Callable, Dict, List
 
-from cd_control import analyze as analyze_cli
 from cd_control.bags.analysis import analyze, BagError, read_bag
 from cd_control.bags.recorder import BagRecorder, RecorderConfig
 from cd_control.bags.reindex import reindex, repair_mcap
+from cd_control.launch import analyze as analyze_cli
 from cd_control.nodes import record as record_node
 from cd_control.nodes.record import RecorderNode
 from cd_core.ros.codec import from_msg, to_msg
