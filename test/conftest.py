@@ -26,3 +26,23 @@ def fixture_harness():
     world = RosHarness()
     yield world
     world.close()
+
+
+@pytest.fixture(name='paper', scope='module')
+def fixture_paper():
+    """
+    Return the paper machine, its SVD, its mask and an IMC-PI mode-bank factory.
+
+    epsilon 0.12, lambda 495.6 s, T = 20 s: the paper's section 5.3 design.
+    """
+    from cd_core.model import load_model
+    from cd_design.siso import imc_mode_bank, imc_parameters
+    from cd_design.svd import plant_svd
+    model = load_model('paper_machine')
+    svd = plant_svd(model.interaction_matrix())
+    controlled = svd.controlled(0.12)
+
+    def bank():
+        return imc_mode_bank(imc_parameters('pi', 495.6, model.theta_s, model.tau_s),
+                             svd.sigma, controlled, 20.0)
+    return model, svd, controlled, bank

@@ -7,26 +7,10 @@ returns the last setpoints), and an empty constraint set built by construction.
 
 from cd_control.svd.controller import SvdController
 from cd_core.limits import ActuatorLimits, bending
-from cd_core.model import load_model
-from cd_design.siso import imc_mode_bank, imc_parameters
-from cd_design.svd import plant_svd
 import numpy as np
 import pytest
 
 TIGHT = ActuatorLimits.single(minimum=-0.5, maximum=0.5, max_move=0.05, max_bending=0.1)
-
-
-@pytest.fixture(scope='module')
-def paper():
-    """Return the paper machine, its SVD and a mode-bank factory (IMC-PI, epsilon 0.12)."""
-    model = load_model('paper_machine')
-    svd = plant_svd(model.interaction_matrix())
-    controlled = svd.controlled(0.12)
-
-    def bank():
-        return imc_mode_bank(imc_parameters('pi', 495.6, model.theta_s, model.tau_s),
-                             svd.sigma, controlled, 20.0)
-    return model, svd, controlled, bank
 
 
 def streak(model):

@@ -13,9 +13,7 @@ from cd_control.svd.control_step import ControlStep
 from cd_control.svd.controller import SvdController
 from cd_core.anti_windup import anti_windup_gains
 from cd_core.limits import ActuatorLimits
-from cd_core.model import load_model
 from cd_design.siso import imc_mode_bank, imc_parameters
-from cd_design.svd import plant_svd
 import numpy as np
 import pytest
 
@@ -32,19 +30,6 @@ class NeverAdmits(ActuatorLimits):
     def admits(self, requested: np.ndarray, previous: np.ndarray) -> bool:
         """Return False: send every request through :meth:`report`."""
         return False
-
-
-@pytest.fixture(scope='module')
-def paper():
-    """Return the paper machine, its SVD and the mode bank factory (epsilon 0.12)."""
-    model = load_model('paper_machine')
-    svd = plant_svd(model.interaction_matrix())
-    controlled = svd.controlled(0.12)
-
-    def bank():
-        params = imc_parameters('pi', LAMBDA_S, model.theta_s, model.tau_s)
-        return imc_mode_bank(params, svd.sigma, controlled, T_S)
-    return model, svd, controlled, bank
 
 
 def profiles(model, count, scale=0.01, seed=3):
