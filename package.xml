@@ -20,9 +20,10 @@
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>lifecycle_msgs</exec_depend>
-  <!-- No rosdep key exists for python-control, slycot or rosbags (rosdistro's
-       rosdep/python.yaml has none): they come from pip, see README 'On a real ROS 2 Jazzy
-       machine' (pip install control==0.10.2 slycot==0.7.1 rosbags==0.11.9). -->
+  <!-- No rosdep key exists for python-control, slycot, rosbags or the QP solvers (rosdistro's
+       rosdep/python.yaml has none): they come from pip, see docs/deployment.md (pip install
+       control==0.10.2 slycot==0.7.1 rosbags==0.11.9 daqp==0.11.0 osqp==1.1.3
+       proxsuite==0.8.0). -->
 
   <test_depend>ament_copyright</test_depend>
   <test_depend>ament_flake8</test_depend>

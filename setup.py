@@ -6,7 +6,7 @@ from setuptools import find_packages, setup
 
 PACKAGE_NAME = 'cd_control'
 
-# Executables are added here only once they really work (see README, 'Executables').
+# Executables are added here only once they really work (README, 'Executables').
 CONSOLE_SCRIPTS = [
     'plant_sim = cd_plant_sim.node:main',
     'design = cd_design.node:main',
