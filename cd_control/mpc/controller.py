@@ -33,7 +33,7 @@ word. Nothing here imports rclpy.
 
 from dataclasses import dataclass
 import math
-from typing import Any, Dict, Mapping, Optional, Sequence, Tuple
+from typing import Any, Mapping, Optional, Sequence
 
 from cd_core.fopdt import DelayLine, SampledFopdt
 from cd_core.limits import ActuatorLimits, block_differences
@@ -114,35 +114,6 @@ class MpcStep:
     row_excess: float = 0.0
 
 
-def _bend_row_count(limits: ActuatorLimits) -> int:
-    return sum((n - 1 if math.isfinite(b1) and n > 1 else 0)
-               + (n - 2 if math.isfinite(b2) and n > 2 else 0)
-               for n, b1, b2 in zip(limits.sizes, limits.max_bend1, limits.max_bending))
-
-
-def constraint_rows(limits: ActuatorLimits) -> Tuple[sparse.csr_matrix, np.ndarray, np.ndarray]:
-    """
-    Return (A, lower, upper) of every row limit: each beam's bends, then its average band.
-
-    The average rows come from per-beam ``average_min``/``average_max`` (tuples, one per beam)
-    when the limits carry them and their ``rows()`` does not already hold them.
-    """
-    rows, low, high = limits.rows()
-    minima, maxima = getattr(limits, 'average_min', None), getattr(limits, 'average_max', None)
-    if minima is None or maxima is None or rows.shape[0] > _bend_row_count(limits):
-        return rows, low, high
-    blocks, lows, highs, start = [rows], [low], [high], 0
-    for size, a_min, a_max in zip(limits.sizes, minima, maxima):
-        if math.isfinite(a_min) or math.isfinite(a_max):
-            row = np.zeros((1, limits.n))
-            row[0, start:start + size] = 1.0 / size
-            blocks.append(sparse.csr_matrix(row))
-            lows.append(np.array([a_min]))
-            highs.append(np.array([a_max]))
-        start += size
-    return sparse.vstack(blocks).tocsr(), np.concatenate(lows), np.concatenate(highs)
-
-
 class CdMpc:
     """
     CD-MPC with Hu = 1 on a scaled stacked problem; profiles and setpoints in their own units.
@@ -197,7 +168,7 @@ class CdMpc:
         d2 = block_differences(limits.sizes)
         hessian = (2.0 * (s2 * sparse.csr_matrix(gram) + self._r * sparse.identity(n)
                           + p * (d2.T @ d2))).tocsr()
-        self._rows, self._row_low, self._row_high = constraint_rows(self._scaled_limits)
+        self._rows, self._row_low, self._row_high = self._scaled_limits.rows()
         self._solver = make_qp_solver(config.solver, hessian, self._rows, config.tolerance)
         self._gt_target = self.gain.T @ self._centred(self._w_y * problem.target / sigma_max)
         self._profile_scale = 1.0 / sigma_max
@@ -341,24 +312,17 @@ def single_beam_limits(values: Mapping[str, Any], n: int) -> ActuatorLimits:
     Raises
     ------
     ValueError
-        When they describe an empty set, or an average band is asked of limits that hold none.
+        When they describe an empty set (the reason names the limit).
 
     """
-    keywords: Dict[str, Any] = {
-        'lower': np.full(n, float(values['actuator_min'])),
-        'upper': np.full(n, float(values['actuator_max'])),
-        'max_move': np.full(n, float(values['max_move'])), 'sizes': (n,),
-        'max_bend1': (float(values['max_bend1']),),
-        'max_bending': (float(values['max_bending']),)}
     band = (float(values['average_min']), float(values['average_max']))
     if not band[0] <= band[1]:
         raise ValueError(f'average_min {band[0]} exceeds average_max {band[1]}')
-    if math.isfinite(band[0]) or math.isfinite(band[1]):
-        keywords.update(average_min=(band[0],), average_max=(band[1],))
-    try:
-        limits = ActuatorLimits(**keywords)
-    except TypeError as err:  # limits without per-beam averages
-        raise ValueError(f'average_min/average_max: not supported by these limits ({err})') \
-            from err
+    limits = ActuatorLimits(lower=np.full(n, float(values['actuator_min'])),
+                            upper=np.full(n, float(values['actuator_max'])),
+                            max_move=np.full(n, float(values['max_move'])), sizes=(n,),
+                            max_bend1=(float(values['max_bend1']),),
+                            max_bending=(float(values['max_bending']),),
+                            average_min=(band[0],), average_max=(band[1],))
     limits.validate()
     return limits
