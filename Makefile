@@ -41,7 +41,7 @@ demo: build
 # TESTS picks a subset: make test TESTS='test/test_model.py -x'
 TESTS ?= test
 test: build
-	$(PY) -m pytest -q -p no:cacheprovider $(TESTS)
+	$(PY) -m pytest -q -p no:cacheprovider --durations=25 $(TESTS)
 
 bench: build
 	$(PY) bench/run_all.py

@@ -159,9 +159,16 @@ def check_trajectory(world, re_anchorings=0):
 
 
 def spawn(module, log_path, *ros_args):
-    """Start ``python -m module --ros-args ...`` as a child with its output in a file."""
+    """
+    Start ``python -m module --ros-args ...`` as a child with its output in a file.
+
+    The children are SIGKILLed, and a process that restarts after a SIGKILL can stay deaf on
+    Fast DDS's shared-memory transport (eProsima/Fast-DDS#5053, #5469): they talk UDP on
+    loopback, the workaround docs/operations.md gives for a mill.
+    """
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT),
-                                                       os.environ.get('PYTHONPATH', '')]))
+                                                       os.environ.get('PYTHONPATH', '')]),
+               FASTDDS_BUILTIN_TRANSPORTS='UDPv4')
     log = open(log_path, 'w')
     try:
         return subprocess.Popen([sys.executable, '-m', module, '--ros-args', *ros_args],
@@ -228,8 +235,11 @@ def test_controller_killed_and_restarted_resumes_bumplessly(world, children, tmp
     last_old = codec.from_msg(world.setpoints[-1], expected_shape=130)
     children.append(spawn('cd_control.nodes.svd_controller', tmp_path / 'c2.log',
                           *controller_args()))
-    world.spin_until(lambda: any(s['state'] == 'running'
-                                 for s in statuses_since(world, seen)), 30.0)
+    try:
+        world.spin_until(lambda: any(s['state'] == 'running'
+                                     for s in statuses_since(world, seen)), 30.0)
+    except AssertionError as error:  # say what the new controller printed
+        raise AssertionError(f'{error}; c2.log:\n{(tmp_path / "c2.log").read_text()}') from None
     fresh = statuses_since(world, seen)
     assert fresh[-1]['design_hash'] == world.design.design.design_hash
     assert fresh[-1]['rejected_designs'] == 0
