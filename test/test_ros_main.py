@@ -8,14 +8,16 @@ thread (a KeyboardInterrupt for SIGINT). CI saw both halves of that race fail a 
 still up for a few ms.
 """
 
+import gc
 import os
 import subprocess
 import sys
 import textwrap
 
-from cd_core.ros.main import shut_down, stopped_by_signal
+from cd_core.ros.main import ignore_half_built_futures, shut_down, stopped_by_signal
 import pytest
 import rclpy
+from rclpy.task import Task
 
 # A node whose timer sends this process a signal and raises at once: the error comes before
 # rclpy's signal thread has shut the context down, as a take_message interrupted by SIGINT.
@@ -91,3 +93,23 @@ def test_stopped_by_signal_answers_for_a_live_and_a_shut_down_context():
     finally:
         rclpy.try_shutdown(context=context)
     assert stopped_by_signal(context=context, wait_s=0.0) is True
+
+
+class _RaisesOnDelete:
+    """An object whose ``__del__`` raises: an unraisable error the hook must pass on."""
+
+    def __del__(self):
+        raise ValueError('a real error in __del__')
+
+
+def test_only_the_half_built_rclpy_future_is_silenced(monkeypatch, capsys):
+    """A Future whose __init__ never ran dies silently; any other unraisable error is shown."""
+    monkeypatch.setattr(sys, 'unraisablehook', ignore_half_built_futures)
+    half_built = Task.__new__(Task)  # what a KeyboardInterrupt inside Task.__init__ leaves
+    del half_built
+    gc.collect()
+    assert capsys.readouterr().err == ''
+    other = _RaisesOnDelete()
+    del other
+    gc.collect()
+    assert 'a real error in __del__' in capsys.readouterr().err

@@ -18,8 +18,8 @@ from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 from rclpy.utilities import remove_ros_args
 
-__all__ = ['node_for_model', 'parameter_given', 'run_node', 'shut_down', 'spin_node',
-           'split_ros_args', 'stopped_by_signal']
+__all__ = ['ignore_half_built_futures', 'node_for_model', 'parameter_given', 'run_node',
+           'shut_down', 'spin_node', 'split_ros_args', 'stopped_by_signal']
 
 #: How long a failure is given to turn out a signal's doing, in s (the signal thread shuts the
 #: context down within a few ms of the KeyboardInterrupt; see ``stopped_by_signal``).
@@ -117,6 +117,7 @@ def spin_node(name: str, argv: Sequence[str], make_node: Callable[[], Node],
         2 for bad ROS arguments or one of ``errors``.
 
     """
+    sys.unraisablehook = ignore_half_built_futures
     try:
         rclpy.init(args=list(argv), signal_handler_options=SignalHandlerOptions.ALL)
     except Exception as err:  # noqa: B902 - as above
@@ -154,6 +155,23 @@ def spin_node(name: str, argv: Sequence[str], make_node: Callable[[], Node],
             node.destroy_node()
         shut_down()
     return code
+
+
+def ignore_half_built_futures(unraisable: 'sys.UnraisableHookArgs') -> None:
+    """
+    Drop the one known-harmless unraisable error of a signal-stopped node; pass on the rest.
+
+    A SIGINT/SIGTERM's KeyboardInterrupt can land inside ``rclpy.task.Task.__init__`` before
+    ``Future.__init__`` ran; the half-built object's ``__del__`` then raises AttributeError
+    ('no attribute _exception') and Python prints a traceback on stderr after a clean stop.
+    Installed as ``sys.unraisablehook`` by :func:`spin_node`.
+    """
+    function = unraisable.object
+    if (isinstance(unraisable.exc_value, AttributeError)
+            and getattr(function, '__module__', '') == 'rclpy.task'
+            and getattr(function, '__name__', '') == '__del__'):
+        return
+    sys.__unraisablehook__(unraisable)
 
 
 def stopped_by_signal(context: Optional[Context] = None,
