@@ -143,7 +143,7 @@ def prepare(work: Path, env: dict) -> Path:
     model_path = work / 'soak_model.yaml'
     model_path.write_text(yaml.safe_dump(MODEL, sort_keys=False))
     params = work / 'design_params.yaml'
-    params.write_text(yaml.safe_dump({'/**/cd_design': {'ros__parameters': {
+    params.write_text(yaml.safe_dump({'/**/design': {'ros__parameters': {
         'model': str(model_path), 'sample_time': SAMPLE_TIME_S}}}))
     started = time.monotonic()
     done = subprocess.run([sys.executable, '-m', 'cd_design.node', '--offline', str(params),

@@ -1,5 +1,5 @@
 """
-The ``design`` executable: node ``cd_design``, and ``design --offline PARAMS.yaml --out DIR``.
+The ``design`` executable: node ``design``, and ``design --offline PARAMS.yaml --out DIR``.
 
 The node computes the robust SVD design of its model (:func:`cd_design.stacked.model_design`:
 the paper's design of a single-beam model, the scaled stacked SVD of a model of several beams or
@@ -18,7 +18,7 @@ summary saying so (``robust_design`` false, ``reason`` naming the pairs), warns,
 then published in one step (a refused set changes nothing).
 
 Offline: ``design --offline config/paper_machine.yaml --out DIR [-p name:=value ...]`` reads the
-``cd_design`` section of a ROS params file, applies the overrides, and writes ``design.npz`` and
+``design`` section of a ROS params file, applies the overrides, and writes ``design.npz`` and
 ``design.yaml`` without starting ROS (a stacked design's scalings are in design.npz as
 ``extra_input_scale`` and ``extra_output_scale``); for ``full_block`` also
 ``mu_against_epsilon.png``.
@@ -55,7 +55,7 @@ import yaml
 
 __all__ = ['PARAMETERS', 'DesignNode', 'design_params', 'main', 'offline']
 
-NODE_NAME = 'cd_design'
+NODE_NAME = 'design'
 #: Written beside the design files by ``design --offline`` for a full_block design.
 SWEEP_PNG = 'mu_against_epsilon.png'
 
@@ -106,7 +106,7 @@ def stacking(model: CdModel, input_scale: np.ndarray, output_scale: np.ndarray
 
 
 class DesignNode(Node):
-    """The design node (name ``cd_design``); ``**kwargs`` go to Node."""
+    """The design node (name ``design``); ``**kwargs`` go to Node."""
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, **kwargs)
@@ -205,7 +205,7 @@ def _parse_override(text: str) -> tuple:
 
 
 def read_params_file(path: str) -> Dict[str, Any]:
-    """Return the ``cd_design`` section of a ROS params file (any ``*/cd_design`` key)."""
+    """Return the ``design`` section of a ROS params file (any ``*/design`` key)."""
     try:
         content = yaml.safe_load(Path(path).read_text()) or {}
     except (OSError, yaml.YAMLError) as err:
@@ -233,12 +233,12 @@ def offline(params_file: Optional[str], out_dir: str, overrides: List[str]) -> D
         given = read_params_file(params_file)
         unknown = sorted(set(given) - set(values) - {'use_sim_time'})
         if unknown:
-            raise ValueError(f'unknown cd_design parameter(s) {unknown} in {params_file}')
+            raise ValueError(f'unknown design parameter(s) {unknown} in {params_file}')
         values.update({k: v for k, v in given.items() if k in values})
     for text in overrides:
         name, value = _parse_override(text)
         if name not in values:
-            raise ValueError(f'unknown cd_design parameter {name!r}')
+            raise ValueError(f'unknown design parameter {name!r}')
         values[name] = value
     for spec in PARAMETERS:
         value = values[spec.name]
@@ -272,10 +272,10 @@ def _lambda_text(design: Design) -> str:
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog='design', formatter_class=argparse.RawDescriptionHelpFormatter,
-        description='The robust SVD design node (cd_design), or --offline to write the design '
+        description='The robust SVD design node (named design), or --offline to write the design '
                     'files. Parameters:\n' + describe_specs(PARAMETERS))
     parser.add_argument('--offline', metavar='PARAMS.yaml', nargs='?', const='',
-                        help='compute without ROS from a params file (its cd_design section)')
+                        help='compute without ROS from a params file (its design section)')
     parser.add_argument('--out', metavar='DIR', help='folder for design.npz and design.yaml')
     parser.add_argument('-p', '--param', action='append', default=[], metavar='NAME:=VALUE',
                         help='override a parameter (offline)')

@@ -38,7 +38,7 @@
     md_cd_estimator: exponential  # exponential | zigzag (scanner only)
     # stuck_zones: [60]           # zones that stick from faults_from_step on (simulation)
 
-/**/cd_design:
+/**/design:
   ros__parameters:
     # --- fixed at start-up (read-only) ---
     model: paper_machine          # the same model as plant_sim's (the controller checks)

@@ -76,7 +76,7 @@ def closed_loop(executor_class: Type[Executor] = SingleThreadedExecutor,
                 controller_params: Optional[Dict[str, Any]] = None,
                 plant_params: Optional[Dict[str, Any]] = None, client: bool = True) -> RosHarness:
     """
-    Return a harness running cd_design, svd_controller and plant_sim (parameter overrides).
+    Return a harness running design, svd_controller and plant_sim (parameter overrides).
 
     Attributes added: ``design``, ``controller``, ``plant`` (the nodes), ``status`` and
     ``setpoints`` (the controller's messages as they come) and, with ``client``, ``client``

@@ -166,11 +166,11 @@ def test_bad_parameter_fails_the_start_naming_the_node(capsys) -> None:
 def test_node_arguments() -> None:
     """Every node gets the params file, the namespace and the extra ROS arguments, in order."""
     plan = Plan(Path('/p.yaml'), '/pm1', 'realtime', 50.0, ['-p', 'seed:=3'],
-                {'cd_design': ['-p', 'epsilon:=0.0']})
+                {'design': ['-p', 'epsilon:=0.0']})
     assert plan.node_args('plant_sim') == [
         '--ros-args', '--params-file', '/p.yaml', '-r', '__ns:=/pm1', '-p', 'mode:=realtime',
         '-p', 'time_scale:=50.0', '-p', 'seed:=3']
-    assert plan.node_args('cd_design') == [
+    assert plan.node_args('design') == [
         '--ros-args', '--params-file', '/p.yaml', '-r', '__ns:=/pm1', '-p', 'epsilon:=0.0',
         '-p', 'seed:=3']
     assert bringup.split_argv(['--steps', '3', '--ros-args', '-p', 'a:=1', '--', '--mode',

@@ -51,8 +51,8 @@ def test_shipped_scenarios_load() -> None:
     """Every shipped scenario parses, with the settings its figure needs."""
     assert set(SHIPPED) <= set(list_scenarios())
     scenarios = {name: load_scenario(name) for name in SHIPPED}
-    assert scenarios['fig7_all_modes'].parameters['cd_design']['epsilon'] == 0.0
-    assert scenarios['fig8_epsilon'].parameters['cd_design']['epsilon'] == 0.12
+    assert scenarios['fig7_all_modes'].parameters['design']['epsilon'] == 0.0
+    assert scenarios['fig8_epsilon'].parameters['design']['epsilon'] == 0.12
     for name, kind in (('fig9_pade', 'pade_delay'), ('fig10_neg_pade', 'neg_pade_delay'),
                        ('fig11_full_block', 'full_block_random')):
         assert scenarios[name].parameters['plant_sim']['uncertainty'] == kind
@@ -60,8 +60,8 @@ def test_shipped_scenarios_load() -> None:
     (action,) = scenarios['retune'].actions
     assert (action.at_s, action.node, action.parameters) == (900.0, 'svd_controller',
                                                              {'lambda': 495.6})
-    assert scenarios['fig7_all_modes'].node_args('cd_design') == ['-p', 'lambda:=auto',
-                                                                  '-p', 'epsilon:=0.0']
+    assert scenarios['fig7_all_modes'].node_args('design') == ['-p', 'lambda:=auto',
+                                                               '-p', 'epsilon:=0.0']
     assert all(s.description for s in scenarios.values())
 
 

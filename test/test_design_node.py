@@ -52,7 +52,7 @@ def test_latched_topics_reach_a_late_subscriber(world):
 def test_bad_parameters_are_refused(world, name, value):
     """Epsilon -1, lambda 0 / NaN / 'fast', method 'foo' are refused and change nothing."""
     old_hash = world.design.design.design_hash
-    client = AsyncParameterClient(world.probe, 'cd_design')
+    client = AsyncParameterClient(world.probe, 'design')
     assert client.wait_for_services(timeout_sec=10.0)
     result = world.spin_for(client.set_parameters([Parameter(name, value=value)]))
     outcome = result.results[0]
@@ -65,13 +65,13 @@ def test_changed_lambda_republishes_and_redesign_service(world):
     """A good lambda recomputes and republishes; ~/redesign republishes the same design."""
     summaries = world.collect(String, 'design/summary', LATCHED_QOS)
     world.spin_until(lambda: len(summaries) >= 1)
-    client = AsyncParameterClient(world.probe, 'cd_design')
+    client = AsyncParameterClient(world.probe, 'design')
     assert client.wait_for_services(timeout_sec=10.0)
     result = world.spin_for(client.set_parameters([Parameter('lambda', value=600.0)]))
     assert result.results[0].successful, result.results[0].reason
     world.spin_until(lambda: len(summaries) >= 2)
     assert json_of(summaries[-1])['lambda_s'] == 600.0
-    service = world.probe.create_client(Trigger, 'cd_design/redesign')
+    service = world.probe.create_client(Trigger, 'design/redesign')
     assert service.wait_for_service(timeout_sec=10.0)
     response = world.spin_for(service.call_async(Trigger.Request()))
     assert response.success, response.message
@@ -85,7 +85,7 @@ def test_offline_design_files(tmp_path):
     loaded = load_design(tmp_path)
     assert loaded.design_hash == design.design_hash
     assert loaded.epsilon == 0.2 and loaded.weights.tau_p_s == 480.0
-    with pytest.raises(ValueError, match='unknown cd_design parameter'):
+    with pytest.raises(ValueError, match='unknown design parameter'):
         offline(None, str(tmp_path), ['lambada:=3'])
 
 
@@ -94,7 +94,7 @@ def test_lambda_accepts_a_numeric_string(world, text):
     """Issue 14: lambda is dynamically typed, so a scenario's '600.0' is 600 s, not refused."""
     summaries = world.collect(String, 'design/summary', LATCHED_QOS)
     world.spin_until(lambda: len(summaries) >= 1)
-    client = AsyncParameterClient(world.probe, 'cd_design')
+    client = AsyncParameterClient(world.probe, 'design')
     assert client.wait_for_services(timeout_sec=10.0)
     result = world.spin_for(client.set_parameters([Parameter('lambda', value=text)]))
     assert result.results[0].successful, result.results[0].reason
@@ -196,7 +196,7 @@ def test_pairs_differing_in_dynamics_get_the_stacked_svd_only(tmp_path):
                  for name in ('U', 'V', 'sigma')}
         summaries = harness.collect(String, 'design/summary', LATCHED_QOS)
         harness.spin_until(lambda: summaries and all(parts.values()))
-        client = AsyncParameterClient(harness.probe, 'cd_design')
+        client = AsyncParameterClient(harness.probe, 'design')
         assert client.wait_for_services(timeout_sec=10.0)
         refused = harness.spin_for(client.set_parameters([Parameter('lambda', value=600.0)]))
     finally:

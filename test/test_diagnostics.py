@@ -68,7 +68,7 @@ def test_every_node_publishes_on_diagnostics(tmp_path: Path):
     world = RosHarness()
     recorder = BagRecorder(RecorderConfig(tmp_path / 'bag'))
     arrays = world.collect(DiagnosticArray, '/diagnostics', 10)
-    wanted = {'cd_design: design', 'svd_controller: control loop', 'plant_sim: simulation',
+    wanted = {'design: design', 'svd_controller: control loop', 'plant_sim: simulation',
               'recorder: recorder', 'cd_monitor: performance'}
     try:
         recorder.start()

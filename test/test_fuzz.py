@@ -418,7 +418,7 @@ def test_plant_parameters(plant):
 
 
 def test_design_parameters():
-    """Random values and types for every cd_design parameter: never raises, design follows."""
+    """Random values and types for every design parameter: never raises, design follows."""
     world = RosHarness()
     try:
         node = world.add(DesignNode(context=world.context))
@@ -435,7 +435,7 @@ def test_design_parameters():
         outcomes = check_parameter_sets(node, specs, 30, consistent)
     finally:
         world.close()
-    record('cd_design parameters', outcomes, 30)
+    record('design parameters', outcomes, 30)
     assert outcomes['refused'] > 10
 
 

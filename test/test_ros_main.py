@@ -73,6 +73,42 @@ class _RacedContext:
         return not self.down
 
 
+# A node whose timer takes the mean of an empty array (numpy's RuntimeWarning 'Mean of empty
+# slice') and divides by zero, then stops itself with SIGTERM.
+_NODE_WARNING = textwrap.dedent("""
+    import os, signal, sys
+    import numpy as np
+    from cd_core.ros.main import spin_node
+    from rclpy.node import Node
+
+    def make_node():
+        node = Node('warning')
+        def tick():
+            np.mean(np.array([]))
+            np.array([1.0]) / 0.0
+            os.kill(os.getpid(), signal.SIGTERM)
+        node.create_timer(0.05, tick)
+        return node
+
+    sys.exit(spin_node('warning', ['warning'], make_node))
+""")
+
+
+def test_numpy_warnings_become_log_lines_of_the_node():
+    """Each numpy RuntimeWarning is one WARN line of the node's logger; no raw warning text."""
+    done = subprocess.run([sys.executable, '-c', _NODE_WARNING],
+                          env=dict(os.environ, PYTHONUNBUFFERED='1'), capture_output=True,
+                          text=True, timeout=60)
+    assert done.returncode == 0, done.stderr
+    lines = [line for line in done.stderr.splitlines() if 'Warning' in line]
+    # np.mean of nothing warns twice (the empty slice, then its 0/0); the division once.
+    assert len(lines) == 3, done.stderr
+    assert all(line.startswith('[WARN]') and '[warning]: RuntimeWarning: ' in line
+               for line in lines), done.stderr
+    assert 'Mean of empty slice' in lines[0] and 'divide by zero' in lines[2], done.stderr
+    assert 'np.mean' not in done.stderr, done.stderr  # Python's source-line echo
+
+
 def test_shut_down_accepts_a_context_the_signal_thread_shut_down():
     """The RCLError of the lost race is swallowed once the context is down."""
     shut_down(context=_RacedContext(down_after_raise=True))

@@ -3,7 +3,7 @@ The ``bringup`` executable: design, plant_sim and svd_controller from one params
 
 ``bringup [--params-file F] [--namespace NS] [--mode lockstep|realtime] [--time-scale X]
 [--record DIR [--storage mcap|sqlite3]] [--processes] [--duration S | --steps N]
-[--ros-args ...]`` starts the nodes ``cd_design``, ``plant_sim`` and ``svd_controller`` (and the
+[--ros-args ...]`` starts the nodes ``design``, ``plant_sim`` and ``svd_controller`` (and the
 ``recorder`` with ``--record``), every one with the same ROS arguments: ``--params-file F -r
 __ns:=NS``, ``-p mode:=`` / ``-p time_scale:=`` for plant_sim, then the extra ``--ros-args``.
 F defaults to ``config/paper_machine.yaml`` (the source tree's, else the installed share folder's).
@@ -112,7 +112,7 @@ def build_nodes(context: Context, plan: Plan, names: Sequence[str] = NODES,
         the nodes built so far are destroyed.
 
     """
-    kinds = {'cd_design': DesignNode, 'plant_sim': PlantSimNode,
+    kinds = {'design': DesignNode, 'plant_sim': PlantSimNode,
              'svd_controller': SvdControllerNode, 'cd_monitor': MonitorNode,
              'mpc_controller': MpcControllerNode}
     if plan.managed:
@@ -310,7 +310,7 @@ def run_processes(plan: Plan, steps: Optional[int] = None, duration: Optional[fl
 
 
 def _parser() -> argparse.ArgumentParser:
-    parser = OneLineParser(prog='bringup', description='Start cd_design, plant_sim and '
+    parser = OneLineParser(prog='bringup', description='Start design, plant_sim and '
                            'svd_controller (and the recorder) from one params file. Arguments '
                            'after --ros-args go to every node.')
     parser.add_argument('--params-file', type=Path, metavar='FILE',

@@ -22,13 +22,13 @@ __all__ = ['MANAGED', 'NODE_PROGRAMS', 'NODES', 'OPTIONAL_TOPICS', 'Plan', 'plan
            'RECORDED_TOPICS', 'split_argv']
 
 #: Node name -> (executable, module), in start order.
-NODE_PROGRAMS = {'cd_design': ('design', 'cd_design.node'),
+NODE_PROGRAMS = {'design': ('design', 'cd_design.node'),
                  'plant_sim': ('plant_sim', 'cd_plant_sim.node'),
                  'svd_controller': ('svd_controller', 'cd_control.nodes.svd_controller'),
                  'mpc_controller': ('mpc_controller', 'cd_control.nodes.mpc_controller'),
                  'recorder': ('record', 'cd_control.nodes.record'),
                  'cd_monitor': ('cd_monitor', 'cd_control.nodes.cd_monitor')}
-NODES = ('cd_design', 'plant_sim', 'svd_controller')
+NODES = ('design', 'plant_sim', 'svd_controller')
 #: Managed with ``--managed``, in activation order (the first profile finds a controller).
 MANAGED = ('svd_controller', 'plant_sim')
 #: What ``--record`` records (relative names resolve in the namespace).

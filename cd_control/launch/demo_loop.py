@@ -246,7 +246,7 @@ def _start_nodes(loop: _Loop, plan: Plan, context: Context, processes: bool) -> 
         loop.children = start_children(plan, ['plant_sim'], 'demo')
         loop.spin_until(lambda: director.count_publishers('plant_sim/status') > 0,
                         READY_TIMEOUT_S, 'plant_sim did not come up')
-        loop.children += start_children(plan, ['cd_design', loop.controller], 'demo')
+        loop.children += start_children(plan, ['design', loop.controller], 'demo')
     else:
         nodes.update(build_nodes(context, plan, tuple(
             n if n != 'svd_controller' else loop.controller for n in NODES)))

@@ -7,14 +7,14 @@ scenarios``), named after the file::
     description: IMC-PI, epsilon = 0.12, the streak of Fig. 6 (the paper's Fig. 8)
     minutes: 60.0                 # simulated minutes
     parameters:                   # per node, on top of the params file (as -p name:=value)
-      cd_design: {epsilon: 0.12}
+      design: {epsilon: 0.12}
       plant_sim: {uncertainty: none}
     actions:                      # optional, in simulated time
       - at_min: 15.0
         node: svd_controller
         set: {lambda: 495.6}      # through the node's parameter service
 
-Nodes are ``plant_sim``, ``cd_design``, ``svd_controller`` and ``mpc_controller``; the key
+Nodes are ``plant_sim``, ``design``, ``svd_controller`` and ``mpc_controller``; the key
 ``controller: mpc_controller`` runs the CD-MPC in place of the SVD controller. Values keep
 their YAML types: write doubles with a decimal point (``600.0``), as in a ROS params file,
 since a ROS double parameter refuses an integer; zone lists are lists of integers.
@@ -33,7 +33,7 @@ __all__ = ['Action', 'CONTROLLERS', 'NODES', 'Scenario', 'ScenarioError', 'confi
            'scenario_dirs']
 
 #: The nodes a scenario may configure, by node name.
-NODES = ('plant_sim', 'cd_design', 'svd_controller', 'mpc_controller')
+NODES = ('plant_sim', 'design', 'svd_controller', 'mpc_controller')
 #: The controllers a scenario may run (``controller:``; svd_controller by default).
 CONTROLLERS = ('svd_controller', 'mpc_controller')
 _KEYS = {'description', 'minutes', 'parameters', 'actions', 'controller'}

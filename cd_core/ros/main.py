@@ -7,19 +7,22 @@ one-line reason on stderr and exit 2.
 """
 
 import argparse
+from pathlib import Path
 import sys
 import time
-from typing import Callable, List, Optional, Sequence, Tuple, Type
+from typing import Any, Callable, List, Optional, Sequence, TextIO, Tuple, Type
+import warnings
 
 import rclpy
 from rclpy.context import Context
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.logging import get_logger
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 from rclpy.utilities import remove_ros_args
 
 __all__ = ['ignore_half_built_futures', 'node_for_model', 'parameter_given', 'run_node',
-           'shut_down', 'spin_node', 'split_ros_args', 'stopped_by_signal']
+           'shut_down', 'spin_node', 'split_ros_args', 'stopped_by_signal', 'WarningsToLog']
 
 #: How long a failure is given to turn out a signal's doing, in s (the signal thread shuts the
 #: context down within a few ms of the KeyboardInterrupt; see ``stopped_by_signal``).
@@ -123,6 +126,15 @@ def spin_node(name: str, argv: Sequence[str], make_node: Callable[[], Node],
     except Exception as err:  # noqa: B902 - as above
         print(f'{name}: bad ROS arguments: {err}'.replace('\n', ' '), file=sys.stderr)
         return 2
+    with warnings.catch_warnings():  # restores showwarning for an in-process caller
+        to_log = WarningsToLog(get_logger(name))
+        warnings.showwarning = to_log.show
+        return _spin(name, make_node, errors, to_log)
+
+
+def _spin(name: str, make_node: Callable[[], Node], errors: Tuple[Type[BaseException], ...],
+          to_log: 'WarningsToLog') -> int:
+    # spin_node's body once rclpy is up; warnings go to the node's logger once it exists.
     node = None
     code = 0
     passed_on: Tuple[Type[BaseException], ...] = (KeyboardInterrupt, ExternalShutdownException,
@@ -138,6 +150,7 @@ def spin_node(name: str, argv: Sequence[str], make_node: Callable[[], Node],
                 raise
             print(f'{name}: cannot start: {err}'.replace('\n', ' '), file=sys.stderr)
             return 1
+        to_log.logger = node.get_logger()
         executor.add_node(node)
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
@@ -155,6 +168,26 @@ def spin_node(name: str, argv: Sequence[str], make_node: Callable[[], Node],
             node.destroy_node()
         shut_down()
     return code
+
+
+class WarningsToLog:
+    """
+    Python warnings (numpy's RuntimeWarnings among them) as WARN lines of a ROS logger.
+
+    :func:`spin_node` installs :meth:`show` as ``warnings.showwarning``: a warning a node's
+    numerics raise (``invalid value encountered in divide``, ``Mean of empty slice``) becomes one
+    log line of that node (and ``/rosout``) naming the category and the source line, instead of
+    Python's two raw lines on stderr. The warnings filters are untouched, so a warning repeated
+    at one place is still shown once.
+    """
+
+    def __init__(self, logger: Any) -> None:
+        self.logger = logger
+
+    def show(self, message: Any, category: Type[Warning], filename: str, lineno: int,
+             file: Optional[TextIO] = None, line: Optional[str] = None) -> None:
+        """Log one warning (the signature of ``warnings.showwarning``; ``file`` is unused)."""
+        self.logger.warning(f'{category.__name__}: {message} ({Path(filename).name}:{lineno})')
 
 
 def ignore_half_built_futures(unraisable: 'sys.UnraisableHookArgs') -> None:

@@ -2,7 +2,7 @@
 description: epsilon = 0.12 against a plant perturbed by a -Pade delay (Fig. 10)
 minutes: 90.0
 parameters:
-  cd_design:
+  design:
     epsilon: 0.12
   plant_sim:
     disturbance: streak

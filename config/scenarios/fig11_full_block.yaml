@@ -4,7 +4,7 @@
 description: epsilon = 0.12 against a plant with full random block perturbations (Fig. 11)
 minutes: 90.0
 parameters:
-  cd_design:
+  design:
     epsilon: 0.12
   plant_sim:
     disturbance: streak

@@ -3,7 +3,7 @@
 description: IMC-PI, mu-optimal lambda, epsilon = 0 (all 130 modes), streak disturbance (Fig. 7)
 minutes: 90.0
 parameters:
-  cd_design:
+  design:
     lambda: auto
     epsilon: 0.0
   plant_sim:

@@ -3,7 +3,7 @@
 description: IMC-PI, mu-optimal lambda, epsilon = 0.12 (118 of 130 modes), streak disturbance (Fig. 8)
 minutes: 60.0
 parameters:
-  cd_design:
+  design:
     lambda: auto
     epsilon: 0.12
   plant_sim:

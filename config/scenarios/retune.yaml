@@ -7,7 +7,7 @@
 description: lambda 1500 s, retuned to 495.6 s at 15 min through the parameter service
 minutes: 60.0
 parameters:
-  cd_design:
+  design:
     lambda: 1500.0
     epsilon: 0.12
   plant_sim:

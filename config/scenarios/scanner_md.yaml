@@ -5,7 +5,7 @@
 description: scanner with MD variation, zigzag least-squares MD/CD separation, streak
 minutes: 60.0
 parameters:
-  cd_design:
+  design:
     lambda: auto
     epsilon: 0.12
   plant_sim:

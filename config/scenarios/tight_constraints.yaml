@@ -4,7 +4,7 @@
 description: tight range (+-0.5), move (0.05) and bending (0.1) limits, SVD controller
 minutes: 60.0
 parameters:
-  cd_design:
+  design:
     lambda: auto
     epsilon: 0.12
   plant_sim:

@@ -4,7 +4,7 @@
 description: zones 12 and 57 taken off control by a parameter set at 15 min
 minutes: 60.0
 parameters:
-  cd_design:
+  design:
     lambda: auto
     epsilon: 0.12
   plant_sim:

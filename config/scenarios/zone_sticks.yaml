@@ -4,7 +4,7 @@
 description: zone 60 sticks at 15 min, found and taken off control (auto_off_control)
 minutes: 60.0
 parameters:
-  cd_design:
+  design:
     lambda: auto
     epsilon: 0.12
   plant_sim:
