@@ -116,7 +116,7 @@ def controller_health(status: Mapping[str, Any], previous: Optional[Mapping[str,
 
 def design_health(status: Mapping[str, Any], previous: Optional[Mapping[str, Any]],
                   elapsed_s: float) -> Health:
-    """Return the design node's entry from the summary plus ``published`` (empty: no design yet)."""
+    """Return the design node's entry of the summary plus ``published`` (empty: no design)."""
     health = Health()
     health.add('published', status.get('published', 0))
     if not status.get('design_hash'):
