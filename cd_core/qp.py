@@ -12,26 +12,65 @@ Warm starts: daqp keeps its workspace (H factorized once, :class:`daqp.Model`) a
 solve from the last working set; OSQP keeps its factorization and starts from its last primal
 and dual iterates; ProxQP starts from the equality-constrained guess (its warm start from the
 previous result reported feasible MPC problems primal infeasible below 1e-4).
+
+The solvers are imported at their first set-up (a node that never meets a binding limit does
+not pay for the import); :func:`require_qp_solvers` is the start-time check a node calls so that
+a missing one stops it at start with one line rather than at the first binding limit.
 """
 
-from typing import Any, Dict, Optional, Tuple, Type, Union
+import importlib.util
+from typing import Any, Dict, Optional, Tuple, Type, TYPE_CHECKING, Union
 
 import numpy as np
-from scipy import sparse
 
-__all__ = ['make_qp_solver', 'QP_SOLVERS', 'QpError']
+if TYPE_CHECKING:  # scipy loads with the first sparse matrix, not with the start-time check
+    from scipy import sparse
+
+__all__ = ['make_qp_solver', 'PROJECTION_SOLVERS', 'QP_SOLVERS', 'QpError', 'QpSolverMissing',
+           'require_qp_solvers']
 
 QP_SOLVERS = ('daqp', 'osqp', 'proxsuite')
+#: The back-ends a limits projection (``cd_core.limit_projection``, solver 'auto') picks from.
+PROJECTION_SOLVERS = ('daqp', 'osqp')
 _BIG = 1e9  # what 'no bound' is passed as to solvers that want finite numbers
 
-Matrix = Union[np.ndarray, sparse.spmatrix]
+Matrix = Union[np.ndarray, 'sparse.spmatrix']
 
 
 class QpError(RuntimeError):
     """A QP the back-end did not solve, with its status."""
 
 
+class QpSolverMissing(ImportError):
+    """A QP solver a node may need is not installed (one line: which, and the pip command)."""
+
+
+def require_qp_solvers(names: Tuple[str, ...]) -> None:
+    """
+    Raise :class:`QpSolverMissing` unless every solver of ``names`` can be imported.
+
+    Finds the packages without importing them (``importlib.util.find_spec``: no import cost at
+    start); the pip distribution of each back-end has the back-end's name.
+
+    Raises
+    ------
+    QpSolverMissing
+        Naming the missing solvers and the pip command that installs them.
+    ValueError
+        For a name that is no back-end of :data:`QP_SOLVERS`.
+
+    """
+    unknown = [name for name in names if name not in QP_SOLVERS]
+    if unknown:
+        raise ValueError(f'unknown QP solver {unknown[0]!r}; one of {", ".join(QP_SOLVERS)}')
+    missing = [name for name in names if importlib.util.find_spec(name) is None]
+    if missing:
+        raise QpSolverMissing(f'QP solver {", ".join(missing)} not installed (pip install '
+                              f'{" ".join(missing)}; docs/deployment.md)')
+
+
 def _dense(matrix: Matrix) -> np.ndarray:
+    from scipy import sparse
     if sparse.issparse(matrix):
         return np.asarray(matrix.toarray(), dtype=float)  # type: ignore[union-attr]
     return np.asarray(matrix, dtype=float)
@@ -85,6 +124,7 @@ class _Osqp:
     def __init__(self, hessian: Matrix, rows: Matrix, tolerance: float,
                  **settings: Any) -> None:
         import osqp
+        from scipy import sparse
         n = hessian.shape[0]
         a = sparse.vstack([sparse.identity(n, format='csc'), sparse.csc_matrix(rows)]).tocsc()
         self._solver = osqp.OSQP()

@@ -144,7 +144,9 @@ class DesignNode(Node):
         return None
 
     def _apply(self, values: Dict[str, Any], changed: FrozenSet[str]) -> None:
-        self._values = values
+        old, self._values = self._values, values
+        for name in sorted(changed):
+            self.get_logger().info(f'{name}: {old[name]} -> {values[name]}')
         if changed & DESIGN_KEYS and self._pending is not None:
             self.design, self._pending = self._pending, None
             self.publish()

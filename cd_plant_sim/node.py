@@ -49,6 +49,7 @@ from cd_core.health import plant_health
 from cd_core.input_bounds import check_bound
 from cd_core.model import load_model
 from cd_core.model import ModelError
+from cd_core.qp import PROJECTION_SOLVERS
 from cd_core.ros import codec
 from cd_core.ros.diagnostics import NodeDiagnostics
 from cd_core.ros.main import run_node
@@ -361,7 +362,8 @@ def main(args: Optional[List[str]] = None) -> int:
 
     """
     return run_node(NODE_NAME, _parser(), _make_node,
-                    (ParameterSpecError, ModelError, SimulatorError), args)
+                    (ParameterSpecError, ModelError, SimulatorError), args,
+                    qp_solvers=PROJECTION_SOLVERS)
 
 
 if __name__ == '__main__':

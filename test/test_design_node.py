@@ -5,14 +5,17 @@ from cd_design.design_files import load_design
 from cd_design.node import DesignNode, LATCHED_QOS, offline
 import numpy as np
 import pytest
+from rcl_interfaces.msg import Log
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64MultiArray, String
 from std_srvs.srv import Trigger
 
 from ros_harness import json_of, RosHarness  # noqa: I100 - the test folder's own helper
 
 pytestmark = pytest.mark.ros
+ROSOUT_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
 
 
 @pytest.fixture
@@ -65,12 +68,17 @@ def test_changed_lambda_republishes_and_redesign_service(world):
     """A good lambda recomputes and republishes; ~/redesign republishes the same design."""
     summaries = world.collect(String, 'design/summary', LATCHED_QOS)
     world.spin_until(lambda: len(summaries) >= 1)
+    logs = world.collect(Log, '/rosout', ROSOUT_QOS)
     client = AsyncParameterClient(world.probe, 'design')
     assert client.wait_for_services(timeout_sec=10.0)
     result = world.spin_for(client.set_parameters([Parameter('lambda', value=600.0)]))
     assert result.results[0].successful, result.results[0].reason
     world.spin_until(lambda: len(summaries) >= 2)
     assert json_of(summaries[-1])['lambda_s'] == 600.0
+    world.spin_until(lambda: any(m.name == 'design' and m.msg.startswith('lambda: ')
+                                 for m in logs))
+    retune = [m.msg for m in logs if m.name == 'design' and m.msg.startswith('lambda: ')]
+    assert retune[0].endswith(' -> 600.0') and retune[0] != 'lambda: 600.0 -> 600.0'
     service = world.probe.create_client(Trigger, 'design/redesign')
     assert service.wait_for_service(timeout_sec=10.0)
     response = world.spin_for(service.call_async(Trigger.Request()))

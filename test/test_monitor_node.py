@@ -86,3 +86,23 @@ def test_monitor_reads_a_design_file(tmp_path):
         peaks.append(int(np.argmax(power)) / 650)
     assert design.cutoff == pytest.approx(max(peaks), rel=1e-12)
     assert 0.1 <= design.cutoff < 0.2  # about the actuators' Nyquist frequency, 1/(2 x 5 lanes)
+
+
+def test_monitor_counts_a_nan_profile():
+    """A profile with NaN lanes leaves the figures and is counted as skipped and rejected."""
+    world = RosHarness()
+    try:
+        node = world.add(MonitorNode(context=world.context))
+        status = world.collect(String, 'monitor/status', DATA_QOS)
+        profile = world.probe.create_publisher(Float64MultiArray, 'profile', DATA_QOS)
+        bad = np.zeros(650)
+        bad[[3, 70]] = np.nan
+        world.spin_until(lambda: profile.get_subscription_count() > 0)
+        profile.publish(codec.to_msg(bad))
+        world.spin_until(lambda: bool(status))
+    finally:
+        world.close()
+    last = json_of(status[-1])
+    assert (last['profiles'], last['skipped_profiles'], last['rejected_profiles']) == (0, 1, 1)
+    assert node._rejections.last_reason == ('profile: 2 of 650 values NaN/Inf: the figures '
+                                            'are not updated')

@@ -64,7 +64,7 @@ def test_mpc_node_closes_the_loop_inside_every_limit():
 
 
 def test_mpc_node_counts_garbage_and_runs_on():
-    """Wrong-length profiles and NaN positions are counted; the loop runs on, never NaN."""
+    """Wrong-length and all-NaN profiles, NaN positions are counted; the loop runs on, no NaN."""
     world = RosHarness()
     try:
         world.add(DesignNode(context=world.context))
@@ -79,11 +79,15 @@ def test_mpc_node_counts_garbage_and_runs_on():
         profile.publish(codec.to_msg(np.zeros(649)))
         positions.publish(codec.to_msg(np.full(130, np.nan)))
         world.spin_until(lambda: status and json_of(status[-1])['rejected_inputs'] >= 2)
+        profile.publish(codec.to_msg(np.full(650, np.nan)))  # held, counted when answered
+        world.spin_until(lambda: json_of(status[-1])['rejected_inputs'] >= 3)
+        nan_reason = json_of(status[-1])['last_rejection']
         world.spin_until(lambda: plant.sim.step_index >= 40)
         u = np.array([codec.from_msg(m, expected_shape=130) for m in setpoints])
         assert np.all(np.isfinite(u))
         last = json_of(status[-1])
-        assert last['state'] == 'running' and last['rejected_inputs'] == 2
+        assert last['state'] == 'running' and last['rejected_inputs'] == 3
+        assert nan_reason.startswith('profile: 650 of 650 values NaN/Inf'), nan_reason
         assert plant.rejected_setpoints == 0
     finally:
         world.close()

@@ -31,7 +31,7 @@ from cd_control.svd.controller import SvdController
 from cd_control.svd.off_control import off_mask
 from cd_core.lti_bank import SisoBank
 from cd_core.model import load_model, ModelError
-from cd_core.qp import QpError
+from cd_core.qp import PROJECTION_SOLVERS, QpError
 from cd_core.ros.main import run_node
 from cd_core.ros.params import (declare_specs, describe_specs, integer_list, ParameterSpecError,
                                 ParamSpec, register_callbacks)
@@ -222,7 +222,7 @@ def _parser() -> argparse.ArgumentParser:
 def main(args: Optional[List[str]] = None) -> int:
     """Run the beam_svd_controller node until SIGINT or SIGTERM; 2 for bad parameters."""
     return run_node(NODE_NAME, _parser(), lambda options: BeamControllerNode(),
-                    (ParameterSpecError,), args)
+                    (ParameterSpecError,), args, qp_solvers=PROJECTION_SOLVERS)
 
 
 if __name__ == '__main__':

@@ -12,7 +12,9 @@ reads ``design_file``). Publishes, after each profile (std_msgs/Float64 unless s
 (std_msgs/Bool), ``monitor/spectrum`` (std_msgs/String JSON: cycles_per_lane, power,
 cutoff) and ``monitor/status`` (JSON: every figure, the per-mode gain ratios, the state);
 after each positions message ``monitor/picketing_index`` and ``monitor/model_mismatch``.
-``~/reset_baseline`` (std_srvs/Trigger) restarts the CUSUM baseline.
+``~/reset_baseline`` (std_srvs/Trigger) restarts the CUSUM baseline. A profile with a NaN or
+Inf value leaves the figures as they were; it is counted (``skipped_profiles`` and
+``rejected_profiles`` of the status) and warned about, throttled.
 """
 
 import argparse
@@ -32,6 +34,7 @@ from cd_core.ros.main import run_node
 from cd_core.ros.params import (declare_specs, describe_specs, ParameterSpecError, ParamSpec,
                                 RejectionCounter)
 from cd_core.ros.qos import DATA_QOS
+import numpy as np
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Bool, Float64, Float64MultiArray, String
@@ -126,7 +129,12 @@ class MonitorNode(Node):
         except codec.CodecError as err:
             self._rejections.reject(str(err))
             return
+        skipped = self.monitor.skipped_profiles
         figures = self.monitor.on_profile(profile)
+        if self.monitor.skipped_profiles > skipped:
+            bad = int(np.count_nonzero(~np.isfinite(profile)))
+            self._rejections.reject(f'profile: {bad} of {profile.size} values NaN/Inf: the '
+                                    'figures are not updated')
         for name, key in FLOAT_TOPICS.items():
             if name not in _AFTER_POSITIONS and key in figures:
                 self._pubs[name].publish(Float64(data=float(figures[key])))

@@ -16,7 +16,9 @@ have come, so the model advances with what the actuators really did. Zones in
 read-only (the QP is set up once); ``enabled`` and ``actuators_off_control`` are live, every
 accepted change logged at INFO (old -> new). A parameter that does not apply to the model (the
 limit parameters and ``design_file`` on a multi-beam model, whose limits are in its file) is
-refused at start, naming it.
+refused at start, naming it, as is a ``qp_solver`` that is not installed. A profile with more
+than a quarter of its values NaN or Inf (the MPC's ``max_missing_fraction``: it holds the
+actuators) is counted in ``rejected_inputs`` and warned about, throttled.
 """
 
 import argparse
@@ -35,7 +37,7 @@ from cd_core.health import controller_health
 from cd_core.metrics import two_sigma
 from cd_core.model import load_model, ModelError
 from cd_core.model_file import has_beams
-from cd_core.qp import QP_SOLVERS
+from cd_core.qp import QP_SOLVERS, QpSolverMissing, require_qp_solvers
 from cd_core.ros import codec
 from cd_core.ros.diagnostics import NodeDiagnostics
 from cd_core.ros.main import run_node
@@ -105,6 +107,7 @@ class MpcControllerNode(Node):
                                      picketing_weight=v['picketing_weight'],
                                      mean_free=v['mean_free'], solver=v['qp_solver'])
             self._config.validate()
+            require_qp_solvers((self._config.solver,))
             if self.multi_beam:
                 refused = [k for k in LIMIT_PARAMETERS + ('design_file',)
                            if v[k] != _DEFAULTS[k]]
@@ -115,7 +118,7 @@ class MpcControllerNode(Node):
             else:
                 self.limits = single_beam_limits(v, self.model.n_zones)
             off_mask(v['actuators_off_control'], self.model.n_zones)
-        except (ModelError, ValueError) as err:
+        except (ModelError, ValueError, QpSolverMissing) as err:
             raise ParameterSpecError(f"mpc_controller ({v['model']}): {err}") from err
         self.mpc: Any = None
         self._design_model: Any = None
@@ -253,7 +256,8 @@ class MpcControllerNode(Node):
             self._rejections.reject(str(err))
             self._publish_status()
             return
-        self._last_2sigma = two_sigma(profile)
+        # No finite value has no 2-sigma (and np.std of nothing warns): NaN, published as such.
+        self._last_2sigma = two_sigma(profile) if np.isfinite(profile).any() else math.nan
         if self._pending is not None:  # its positions never came: answer it now
             self._control(self._pending)
         self._pending = profile
@@ -264,7 +268,18 @@ class MpcControllerNode(Node):
         self._positions = self.topics.stacked_positions()
         self._control(profile)
 
+    def _count_missing(self, profile: np.ndarray) -> None:
+        """Count and warn (throttled) about a profile too incomplete for the MPC to act on."""
+        if self.mpc is None:
+            return  # no design yet: no profile is acted on
+        fraction = self.mpc.max_missing_fraction
+        missing = int(np.count_nonzero(~np.isfinite(profile)))
+        if missing > fraction * profile.size:
+            self._rejections.reject(f'profile: {missing} of {profile.size} values NaN/Inf '
+                                    f'(more than {fraction:.0%} missing): the actuators hold')
+
     def _control(self, profile: np.ndarray) -> None:
+        self._count_missing(profile)
         if self.mpc is None or self.mpc.setpoints is None:
             self.state = 'no design yet' if self.mpc is None else 'waiting for positions'
             self._publish_status()

@@ -43,6 +43,7 @@ from cd_core.input_bounds import check_bound, profile_bound
 from cd_core.metrics import two_sigma
 from cd_core.model import load_model, ModelError
 from cd_core.profile_cleanup import ProfileCleanup
+from cd_core.qp import PROJECTION_SOLVERS
 from cd_core.ros import codec
 from cd_core.ros.diagnostics import NodeDiagnostics
 from cd_core.ros.main import node_for_model, run_node
@@ -432,7 +433,8 @@ def _multi_beam_node(node_name: str) -> Node:
 def main(args=None) -> int:
     """Run the svd_controller node until SIGINT or SIGTERM; 2 for bad parameters or files."""
     return run_node(NODE_NAME, _parser(), _make_node,
-                    (ParameterSpecError, ModelError, DesignRejected), args)
+                    (ParameterSpecError, ModelError, DesignRejected), args,
+                    qp_solvers=PROJECTION_SOLVERS)
 
 
 if __name__ == '__main__':

@@ -82,7 +82,7 @@ def node_for_model(node_name: str, default_model: str, single_beam: Callable[[],
 def run_node(name: str, parser: argparse.ArgumentParser,
              make_node: Callable[[argparse.Namespace], Node],
              errors: Tuple[Type[BaseException], ...],
-             args: Optional[Sequence[str]] = None) -> int:
+             args: Optional[Sequence[str]] = None, qp_solvers: Tuple[str, ...] = ()) -> int:
     """
     Parse arguments, start rclpy, spin one node until shutdown, and return the exit code.
 
@@ -98,6 +98,9 @@ def run_node(name: str, parser: argparse.ArgumentParser,
         Errors of bad parameters or files: printed on one line, exit 2.
     args : sequence of str, optional
         Command line with the program name first; ``sys.argv`` by default.
+    qp_solvers : tuple of str
+        The QP solvers the node may need (:func:`cd_core.qp.require_qp_solvers`): a missing one
+        is one line on stderr and exit 1, before rclpy starts.
 
     """
     try:
@@ -105,6 +108,13 @@ def run_node(name: str, parser: argparse.ArgumentParser,
     except SystemExit as stop:  # --help (0) or an argparse error (2)
         return stop.code if isinstance(stop.code, int) else 0 if stop.code is None else 2
     options = parser.parse_args(own)
+    if qp_solvers:
+        from cd_core.qp import QpSolverMissing, require_qp_solvers  # scipy: only when needed
+        try:
+            require_qp_solvers(qp_solvers)
+        except QpSolverMissing as err:
+            print(f'{name}: cannot start: {err}', file=sys.stderr)
+            return 1
     return spin_node(name, argv, lambda: make_node(options), errors)
 
 
