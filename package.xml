@@ -11,6 +11,7 @@
   <license>Apache-2.0</license>
 
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>ament_index_python</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>std_srvs</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
@@ -20,10 +21,11 @@
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>lifecycle_msgs</exec_depend>
-  <!-- No rosdep key exists for python-control, slycot, rosbags or the QP solvers (rosdistro's
-       rosdep/python.yaml has none): they come from pip, see docs/deployment.md (pip install
-       control==0.10.2 slycot==0.7.1 rosbags==0.11.9 daqp==0.11.0 osqp==1.1.3
-       proxsuite==0.8.0). -->
+  <!-- No rosdep key exists for python-control, slycot, rosbags or the QP solvers daqp, osqp
+       and proxsuite (rosdistro's rosdep/python.yaml has none): they come from pip, see
+       docs/deployment.md (pip install control==0.10.2 slycot==0.7.1 rosbags==0.11.9
+       daqp==0.11.0 osqp==1.1.3 proxsuite==0.8.0). The nodes that need a QP solver check at
+       start that it is installed (cd_core.qp.require_qp_solvers). -->
 
   <test_depend>ament_copyright</test_depend>
   <test_depend>ament_flake8</test_depend>
