@@ -25,8 +25,6 @@ from typing import Any, Dict, List, Optional
 
 from cd_control.monitor.figures import Cusum
 from cd_control.monitor.performance import MonitorDesign, PerformanceMonitor
-from cd_control.nodes.design_receiver import DesignParts, json_summary, read_design_file
-from cd_control.svd.design_input import DesignRejected
 from cd_core.health import monitor_health
 from cd_core.ros import codec
 from cd_core.ros.diagnostics import NodeDiagnostics
@@ -73,6 +71,8 @@ class MonitorNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, **kwargs)
+        # The design intake loads scipy (through the design types): with the node, not --help.
+        from cd_control.nodes.design_receiver import DesignParts
         values = declare_specs(self, PARAMETERS)
         self.monitor = PerformanceMonitor(values['window'], Cusum(
             values['baseline_samples'], values['cusum_k'], values['cusum_h']))
@@ -93,6 +93,8 @@ class MonitorNode(Node):
         self.diagnostics = NodeDiagnostics(self, 'performance', self.status, monitor_health)
 
     def _load_file(self, path: str) -> None:
+        from cd_control.nodes.design_receiver import read_design_file
+        from cd_control.svd.design_input import DesignRejected
         try:
             design = read_design_file(path)
             self.monitor.set_design(MonitorDesign(design.u, design.v, design.sigma,
@@ -104,6 +106,7 @@ class MonitorNode(Node):
 
     def _on_design(self, key: str, msg: Any) -> None:
         """Keep one design part; take the design once U, V, sigma and summary agree."""
+        from cd_control.nodes.design_receiver import json_summary
         try:
             if not self._design_parts.offer(key, msg, json_summary):
                 return
