@@ -1,4 +1,4 @@
-"""The design node in process (issue 3): latched topics, parameter checks, ~/redesign."""
+"""The design node in process: latched topics, parameter checks, ~/redesign."""
 
 from cd_core.ros import codec
 from cd_design.design_files import load_design
@@ -99,7 +99,7 @@ def test_offline_design_files(tmp_path):
 
 @pytest.mark.parametrize('text', ['600', '600.0', ' 6e2 '])
 def test_lambda_accepts_a_numeric_string(world, text):
-    """Issue 14: lambda is dynamically typed, so a scenario's '600.0' is 600 s, not refused."""
+    """Lambda is dynamically typed, so a scenario's '600.0' is 600 s, not refused."""
     summaries = world.collect(String, 'design/summary', LATCHED_QOS)
     world.spin_until(lambda: len(summaries) >= 1)
     client = AsyncParameterClient(world.probe, 'design')
@@ -118,7 +118,7 @@ def test_offline_lambda_string(tmp_path):
 
 
 def test_no_computed_number_in_the_lambda_descriptions():
-    """Issue 14: the mu-optimal lambda is computed (495.9 s), so no description states one."""
+    """The mu-optimal lambda is computed (495.9 s), so no description states one."""
     from cd_control.nodes.svd_controller import PARAMETERS as CONTROLLER
     from cd_design.node import PARAMETERS as DESIGN
     texts = [s.description for s in CONTROLLER + DESIGN if s.name == 'lambda']

@@ -1,5 +1,5 @@
 """
-Light nodes (issue 10, item 2): a node loads only what it runs.
+Light nodes: a node loads only what it runs.
 
 scipy.signal (0.7 s of imports) is for discretizing transfer functions and scipy.optimize
 (0.5 s) for the design searches; the controller node running an IMC-PI design file needs
@@ -59,4 +59,15 @@ def test_controller_node_runs_a_sample_without_heavy_modules(tmp_path):
 def test_plant_sim_node_imports_no_scipy():
     """Importing the plant_sim node loads no scipy module (perturbations load it on demand)."""
     modules = loaded_after('import sys, cd_plant_sim.node; print("\\n".join(sys.modules))')
+    assert [m for m in modules if m.split('.')[0] == 'scipy'] == []
+
+
+def test_monitor_recorder_and_the_qp_check_import_no_scipy():
+    """cd_monitor and record load no scipy at import; the QP solvers' start check none either."""
+    code = ('import sys, cd_control.nodes.cd_monitor, cd_control.nodes.record\n'
+            'from cd_core.qp import PROJECTION_SOLVERS, require_qp_solvers\n'
+            'require_qp_solvers(PROJECTION_SOLVERS)\n'
+            'print("\\n".join(sys.modules))')
+    modules = loaded_after(code)
+    assert 'cd_control.nodes.cd_monitor' in modules and 'cd_core.qp' in modules
     assert [m for m in modules if m.split('.')[0] == 'scipy'] == []

@@ -1,5 +1,5 @@
 """
-The CD performance monitor's figures (issue 14, item 1), each against an independent computation.
+The CD performance monitor's figures, each against an independent computation.
 
 Synthetic profiles with a known make-up: an MD/CD/residual split built to order, cosines at
 known spatial frequencies, a picket fence, a CUSUM written out as its textbook recursion, and

@@ -1,5 +1,5 @@
 """
-The cd_monitor node in a closed loop (issue 14, item 1): its topics against independent numbers.
+The cd_monitor node in a closed loop: its topics against independent numbers.
 
 design, svd_controller, plant_sim (lockstep, nominal plant, the streak) and cd_monitor in one
 private Context. References: the window's CD 2-sigma recomputed here with plain numpy from the

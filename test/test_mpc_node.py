@@ -1,5 +1,5 @@
 """
-The mpc_controller node in the loop (issue 13, items 5 and 6): design topics, limits, no NaN.
+The mpc_controller node in the loop: design topics, limits, no NaN.
 
 References: the limits as set (no setpoint beyond them), the move limit as the largest jump
 (also when zones are taken off mid-run), the open-loop 2-sigma of the streak (0.2801 lbs,

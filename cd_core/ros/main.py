@@ -68,7 +68,7 @@ def parameter_given(node_name: str, parameter: str, default: str) -> str:
 def node_for_model(node_name: str, default_model: str, single_beam: Callable[[], Node],
                    multi_beam: Callable[[str], Node]) -> Node:
     """
-    Build the node an executable runs for its ``model`` parameter (issue 15).
+    Build the node an executable runs for its ``model`` parameter.
 
     ``multi_beam(node_name)`` when the model is a multi-beam file (``beams:``), so that the
     same executable and node name run a multi-beam machine; ``single_beam()`` otherwise.
