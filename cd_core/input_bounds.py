@@ -19,7 +19,6 @@ For the paper machine with unlimited actuators: setpoints beyond 1e4 mils and pr
 3.67e4 lbs are refused.
 """
 
-import math
 from typing import Optional
 
 from cd_core.limits import ActuatorLimits
@@ -38,36 +37,31 @@ ACTUATOR_SPAN = 1e3
 DISTURBANCE_MARGIN = 1e3
 
 
-Limits = ActuatorLimits
-
-
 def _zone_spans(limits: ActuatorLimits) -> np.ndarray:
     """Return max(|lower|, |upper|) per zone, :data:`ACTUATOR_SPAN` where unbounded."""
     span = np.maximum(np.abs(limits.lower), np.abs(limits.upper))
     return np.where(np.isfinite(span), span, ACTUATOR_SPAN)
 
 
-def actuator_span(limits: Optional[Limits] = None) -> float:
-    """Return max(|minimum|, |maximum|) of a finite range (the largest zone's), else 1000."""
+def actuator_span(limits: Optional[ActuatorLimits] = None, zones: slice = slice(None)) -> float:
+    """Return max(|minimum|, |maximum|) of the zones' finite ranges (the largest), else 1000."""
     if limits is None:
         return ACTUATOR_SPAN
-    if isinstance(limits, ActuatorLimits):
-        return float(np.max(_zone_spans(limits), initial=0.0))
-    span = max(abs(limits.minimum), abs(limits.maximum))
-    return span if math.isfinite(span) else ACTUATOR_SPAN
+    spans = _zone_spans(limits)
+    return float(np.max(spans[zones] if spans.ndim else spans, initial=0.0))
 
 
-def setpoint_bound(limits: Optional[Limits] = None) -> float:
-    """Return the largest |setpoint| accepted (actuator units)."""
-    return SAFETY * actuator_span(limits)
+def setpoint_bound(limits: Optional[ActuatorLimits] = None, zones: slice = slice(None)) -> float:
+    """Return the largest |setpoint| accepted (actuator units), for ``zones`` of the stack."""
+    return SAFETY * actuator_span(limits, zones)
 
 
-def profile_bound(model: CdModel, limits: Optional[Limits] = None) -> float:
+def profile_bound(model: CdModel, limits: Optional[ActuatorLimits] = None) -> float:
     """Return the largest |profile value| accepted (output units) for a model (any beams)."""
-    if isinstance(limits, ActuatorLimits):
+    if limits is not None:
         spans = np.full(model.n_zones, actuator_span(limits))
     else:
-        spans = _zone_spans(model.limits() if limits is None else limits)
+        spans = _zone_spans(model.limits())
     gain = float((np.abs(model.interaction_matrix()) @ spans).max())
     return SAFETY * (gain + DISTURBANCE_MARGIN)
 

@@ -15,20 +15,19 @@ the next. Range, move and held zones are a box (:meth:`ActuatorLimits.box`); the
 average limits are rows A u (:meth:`ActuatorLimits.rows`). An optional picketing penalty
 (``picketing_weight`` rho) first replaces the request r by argmin ||x - r||^2 + rho ||D2 x||^2.
 
-:meth:`ActuatorLimits.report` returns the Euclidean projection of a request onto the set, a QP
-of :mod:`cd_core.limit_projection` (the QP layer :mod:`cd_core.qp`); a QP not solved raises
-:class:`cd_core.qp.QpError` (counted in ``stats.failed``). :meth:`ActuatorLimits.apply` is
-the plant's: there an empty set (a previous profile a fault left outside the bend limits) gives
-:meth:`ActuatorLimits.safe_step`, the actuators moving as far towards the request as no limit
-gets worse, counted too. :meth:`ActuatorLimits.admits` is the quick test that no limit binds.
+:meth:`ActuatorLimits.report` is the Euclidean projection onto the set (a QP of
+:mod:`cd_core.limit_projection`; one not solved raises :class:`cd_core.qp.QpError`, counted);
+the plant's :meth:`ActuatorLimits.apply` takes :meth:`ActuatorLimits.safe_step` on an empty set.
+:meth:`ActuatorLimits.admits` is the quick test that no limit binds (:mod:`cd_core.limit_checks`).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 import math
-from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple, TYPE_CHECKING, Union
+from typing import Any, Callable, Dict, Optional, Sequence, Tuple, TYPE_CHECKING, Union
 
+from cd_core.limit_checks import admit_tests, LimitReport
 import numpy as np
 
 if TYPE_CHECKING:  # scipy and the solvers load on first use: a node's start stays light
@@ -125,10 +124,8 @@ class ActuatorLimits:
     def __post_init__(self) -> None:
         for name in ('lower', 'upper', 'max_move'):
             value = getattr(self, name)
-            if np.ndim(value) == 0:
-                object.__setattr__(self, name, float(value))
-            else:
-                object.__setattr__(self, name, np.array(value, dtype=float))
+            object.__setattr__(self, name, float(value) if np.ndim(value) == 0
+                               else np.array(value, dtype=float))
         for name in ('max_bend1', 'max_bending', 'average_min', 'average_max'):
             value = getattr(self, name)
             object.__setattr__(self, name, float(value) if np.ndim(value) == 0 else tuple(
@@ -171,8 +168,7 @@ class ActuatorLimits:
     def per_beam(self, name: str, n: int) -> Tuple[float, ...]:
         """Return a bend or average limit (by field name) per beam for n zones."""
         value = getattr(self, name)
-        count = len(self.beam_sizes(n))
-        return (value,) * count if isinstance(value, float) else value
+        return (value,) * len(self.beam_sizes(n)) if isinstance(value, float) else value
 
     def validate(self, n: Optional[int] = None) -> None:
         """Raise ValueError, saying why, unless the limits describe a non-empty set."""
@@ -264,11 +260,15 @@ class ActuatorLimits:
     def rows(self, n: Optional[int] = None) -> Tuple[sparse.csr_matrix, np.ndarray, np.ndarray]:
         """Return (A, low, high) of the finite bend and average limits, as low <= A u <= high."""
         n = self._size(n)
-        key = ('rows', n)
-        if key not in self._cache:
-            self._cache[key] = self._make_rows(n)
-        rows: Tuple[sparse.csr_matrix, np.ndarray, np.ndarray] = self._cache[key]
+        rows: Tuple[sparse.csr_matrix, np.ndarray, np.ndarray] = self._cached(
+            ('rows', n), lambda: self._make_rows(n))
         return rows
+
+    def _cached(self, key: Any, make: Callable[[], Any]) -> Any:
+        """Return what ``make()`` built for ``key`` (built once: the limits never change)."""
+        if key not in self._cache:
+            self._cache[key] = make()
+        return self._cache[key]
 
     def _size(self, n: Optional[int]) -> int:
         if n is not None:
@@ -276,9 +276,9 @@ class ActuatorLimits:
         for value in (self.lower, self.upper, self.max_move):
             if isinstance(value, np.ndarray):
                 return int(value.size)
-        if self.sizes is not None:
-            return sum(self.sizes)
-        raise ValueError('scalar limits of one beam: give the number of zones n')
+        if self.sizes is None:
+            raise ValueError('scalar limits of one beam: give the number of zones n')
+        return sum(self.sizes)
 
     def _make_rows(self, n: int) -> Tuple[sparse.csr_matrix, np.ndarray, np.ndarray]:
         from scipy import sparse
@@ -318,26 +318,22 @@ class ActuatorLimits:
             return True
         if held is not None and not np.array_equal(requested[held], previous[held]):
             return False
-        key = ('admits', requested.size)
-        if key not in self._cache:
-            self._cache[key] = _admit_tests(self, requested.size)
-        for meets in self._cache[key]:  # one O(n) test per limit that limits anything
-            if not meets(requested, previous):
-                return False
-        return True
+        tests = self._cached(('admits', requested.size), lambda: admit_tests(self, requested.size))
+        # One O(n) test per limit that limits anything.
+        return all(meets(requested, previous) for meets in tests)
 
     def smooth(self, requested: np.ndarray) -> np.ndarray:
         """Return argmin ||x - r||^2 + rho ||D2 x||^2 inside each beam (r itself if rho = 0)."""
         n, rho = requested.size, self.picketing_weight
         if rho == 0.0 or n < 3:
             return requested
-        key = ('smooth', n)
-        if key not in self._cache:
+
+        def factor() -> Any:
             from scipy import sparse
             from scipy.sparse.linalg import factorized
             d2 = block_differences(self.beam_sizes(n), 2)
-            self._cache[key] = factorized((sparse.identity(n) + rho * (d2.T @ d2)).tocsc())
-        return np.asarray(self._cache[key](requested))
+            return factorized((sparse.identity(n) + rho * (d2.T @ d2)).tocsc())
+        return np.asarray(self._cached(('smooth', n), factor)(requested))
 
     def projection(self, n: int, metric: Optional[np.ndarray] = None,
                    solver: str = 'auto') -> LimitProjection:
@@ -356,19 +352,14 @@ class ActuatorLimits:
             When the QP was not solved (an empty set, a solver failure); counted.
 
         """
-        requested = np.asarray(requested, dtype=float)
-        previous = np.asarray(previous, dtype=float)
-        if requested.shape != previous.shape or requested.ndim != 1:
-            raise ValueError(f'requested shape {requested.shape} differs from previous '
-                             f'{previous.shape}')
-        if held is not None:
-            held = np.asarray(held, dtype=bool)
-            if held.shape != previous.shape:
-                raise ValueError(f'held mask shape {held.shape} differs from {previous.shape}')
-        key = ('euclidean', requested.size)
-        if key not in self._cache:
-            self._cache[key] = self.projection(requested.size)
-        realized = self._cache[key].project(requested, previous, held)
+        requested, previous = np.asarray(requested, float), np.asarray(previous, float)
+        held = None if held is None else np.asarray(held, dtype=bool)
+        for what, shape in (('previous', previous.shape), ('held mask', requested.shape if held
+                                                           is None else held.shape)):
+            if requested.ndim != 1 or shape != requested.shape:
+                raise ValueError(f'requested shape {requested.shape} differs from {what} {shape}')
+        realized = self._cached(('euclidean', requested.size), lambda: self.projection(
+            requested.size)).project(requested, previous, held)
         return LimitReport(realized, requested, previous, self)
 
     def apply(self, requested: np.ndarray, previous: np.ndarray,
@@ -406,103 +397,3 @@ class ActuatorLimits:
 
 _FIELDS = ('lower', 'upper', 'max_move', 'sizes', 'max_bend1', 'max_bending', 'average_min',
            'average_max', 'picketing_weight')
-_Test = Callable[[np.ndarray, np.ndarray], bool]
-_STENCIL = np.array([1.0, -2.0, 1.0])  # the second difference
-
-
-def _admit_tests(limits: ActuatorLimits, n: int) -> List[_Test]:
-    """Return the quick tests of :meth:`ActuatorLimits.admits` for n zones (NaN fails one)."""
-    if limits.picketing_weight > 0:
-        return [lambda r, p: False]  # the request is always smoothed
-    tests: List[_Test] = []
-    finite_tests = 0  # tests that refuse NaN and Inf (the range's, the bending's)
-    lower, upper, move = limits.lower, limits.upper, limits.max_move
-    low, high = np.minimum.reduce, np.maximum.reduce
-    if isinstance(lower, float) and isinstance(upper, float):
-        if lower > -math.inf and upper < math.inf:
-            finite_tests += 1
-        if lower > -math.inf or upper < math.inf:
-            tests.append(lambda r, p: bool(low(r) >= lower and high(r) <= upper))
-    else:
-        tests.append(lambda r, p: bool(np.all(r >= lower) and np.all(r <= upper)))
-    strict = move * (1.0 - 1e-12)  # a move at its limit binds
-    if isinstance(strict, float):
-        if strict < math.inf:
-            tests.append(lambda r, p: bool(high(np.abs(r - p)) <= strict))
-    else:
-        tests.append(lambda r, p: bool(np.all(np.abs(r - p) <= strict)))
-    sizes = limits.beam_sizes(n)
-    if len(sizes) == 1:
-        bend1, bend2 = limits.per_beam('max_bend1', n)[0], limits.per_beam('max_bending', n)[0]
-        if bend2 < math.inf and n >= 3:
-            finite_tests += 1
-            tests.append(lambda r, p: bool(high(np.abs(np.correlate(r, _STENCIL, 'valid')))
-                                           <= bend2))
-        if bend1 < math.inf and n >= 2:
-            tests.append(lambda r, p: bool(high(np.abs(np.diff(r))) <= bend1))
-        avg_low, avg_high = (limits.per_beam('average_min', n)[0],
-                             limits.per_beam('average_max', n)[0])
-        if avg_low > -math.inf or avg_high < math.inf:
-            tests.append(lambda r, p: bool(avg_low <= np.add.reduce(r) / n <= avg_high))
-    else:
-        rows, row_low, row_high = limits.rows(n)
-        if rows.shape[0]:
-            tests.append(lambda r, p: bool(np.all(rows @ r >= row_low)
-                                           and np.all(rows @ r <= row_high)))
-    if not finite_tests:  # NaN or Inf: never admitted
-        tests.append(lambda r, p: math.isfinite(np.add.reduce(r)))
-    return tests
-
-
-class LimitReport:
-    """
-    What the limits did to one request: the realized profile and which limits bound it.
-
-    The masks are computed when asked for (a controller needs only ``saturated``).
-    """
-
-    __slots__ = ('realized', 'requested', 'previous', 'limits')
-
-    def __init__(self, realized: np.ndarray, requested: np.ndarray, previous: np.ndarray,
-                 limits: ActuatorLimits) -> None:
-        self.realized, self.requested, self.previous = realized, requested, previous
-        self.limits = limits
-
-    @property
-    def saturated(self) -> np.ndarray:
-        """Return a mask of the zones moved from the request by any limit."""
-        tol = 1e-9 * (1.0 + np.abs(self.requested))
-        return np.asarray(np.abs(self.realized - self.requested) > tol)
-
-    @property
-    def at_range(self) -> np.ndarray:
-        """Return a mask of the moved zones held at their range."""
-        return np.asarray(self.saturated & self.limits.at_range(self.realized, 1e-9))
-
-    @property
-    def at_move(self) -> np.ndarray:
-        """Return a mask of the moved zones at the move limit (and not at the range)."""
-        tol = 1e-9 * (1.0 + np.abs(self.requested))
-        moving = np.abs(self.realized - self.previous) >= self.limits.max_move - tol
-        return np.asarray(self.saturated & ~self.at_range & moving)
-
-    @property
-    def at_bending(self) -> np.ndarray:
-        """Return a mask of the zones moved by the bend or average limits only."""
-        return np.asarray(self.saturated & ~self.at_range & ~self.at_move)
-
-    @property
-    def at_average(self) -> bool:
-        """Return whether some beam's average band bound the profile."""
-        x, limits = self.realized, self.limits
-        if not (x.size and np.any(self.saturated)):
-            return False
-        start = 0
-        for size, low, high in zip(limits.beam_sizes(x.size), limits.per_beam(
-                'average_min', x.size), limits.per_beam('average_max', x.size)):
-            mean = float(np.mean(x[start:start + size])) if size else 0.0
-            tol = 1e-9 * (1.0 + abs(mean))
-            if size and (mean <= low + tol or mean >= high - tol):
-                return True
-            start += size
-        return False

@@ -46,7 +46,7 @@ import time
 from typing import Any, Dict, FrozenSet, List, Optional
 
 from cd_core.health import plant_health
-from cd_core.input_bounds import check_bound
+from cd_core.input_bounds import check_bound, setpoint_bound
 from cd_core.model import load_model
 from cd_core.model import ModelError
 from cd_core.ros import codec
@@ -67,6 +67,15 @@ from std_srvs.srv import Trigger
 __all__ = ['PlantSimNode', 'main']
 
 NODE_NAME = 'plant_sim'
+
+
+def _plain(value: Any) -> str:
+    """Return a parameter value as people write it: 0.5, [3, 4], streak (no numpy types)."""
+    if isinstance(value, str):
+        return value
+    if np.ndim(value):
+        return '[' + ', '.join(_plain(v) for v in value) + ']'
+    return f'{value:g}' if isinstance(value, (float, np.floating)) else str(value)
 
 
 class PlantSimNode(Node):
@@ -110,7 +119,6 @@ class PlantSimNode(Node):
         beams = {b.name: ('' if single else f'/{b.name}') for b in model.beams}
         bins = {m.name: ('' if single else f'/{m.name}') for m in model.measurements}
         self._slices = dict(zip(beams, model.beam_slices()))
-        self._beam_index = {name: index for index, name in enumerate(beams)}
         self._rows = dict(zip(bins, model.measurement_slices()))
         self.held_beams = dict.fromkeys(beams, 0)
 
@@ -164,7 +172,10 @@ class PlantSimNode(Node):
 
     def _apply(self, values: Dict[str, Any], changed: FrozenSet[str]) -> None:
         """Apply accepted values in one step: swap the simulator, or retime."""
-        old_mode, self._values = self._values['mode'], values
+        old, self._values = self._values, values
+        old_mode = old['mode']
+        for name in sorted(changed):
+            self.get_logger().info(f'{name}: {_plain(old[name])} -> {_plain(values[name])}')
         pending, self._pending_sim = self._pending_sim, None
         if pending is not None and changed - TIMING:
             self.sim = pending
@@ -258,11 +269,10 @@ class PlantSimNode(Node):
     def _on_setpoints(self, beam: str, msg: Float64MultiArray) -> None:
         """Take a beam's setpoint message: refuse and count a bad one, else use it."""
         topic, part = self._topics[beam], self._slices[beam]
-        index = self._beam_index[beam]
         try:
             setpoints = check_bound(codec.finite_or_raise(
                 codec.from_msg(msg, (part.stop - part.start,), what=topic), what=topic),
-                self.sim.limits.setpoint_bound(index), topic)
+                setpoint_bound(self.sim.limits, part), topic)
         except codec.CodecError as err:
             self._rejections.reject(str(err))
             return

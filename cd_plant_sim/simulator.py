@@ -22,7 +22,7 @@ with a message naming the sample times that would work. Nothing here imports rcl
 from collections import deque
 from dataclasses import dataclass, field
 import math
-from typing import Any, Deque, Dict, List, Optional, Tuple, Union
+from typing import Any, Deque, Dict, List, Optional, Tuple
 
 from cd_core.limits import ActuatorLimits
 from cd_core.mdcd import ExponentialFilter, ZigzagLeastSquares
@@ -31,7 +31,6 @@ from cd_core.weights import Weights
 from cd_plant_sim.disturbances import DISTURBANCES, make_disturbance
 from cd_plant_sim.exact_plant import make_plant_dynamics, PlantDynamics, SIMULATOR_UNCERTAINTIES
 from cd_plant_sim.perturbations import UNCERTAINTIES
-from cd_plant_sim.plant_limits import beam_limits_of, PlantLimits
 from cd_plant_sim.scanner import ScannerConfig, ScanningGauge
 import numpy as np
 
@@ -69,11 +68,6 @@ def dead_time_samples(theta_s: float, sample_time_s: float) -> int:
     return int(whole)
 
 
-#: The plant's actuator limits: None (the model's, per beam), one ActuatorLimits (a single-beam
-#: machine) or one per beam.
-LimitsSpec = Union[None, ActuatorLimits, Tuple[ActuatorLimits, ...]]
-
-
 @dataclass
 class SimulatorConfig:
     """
@@ -96,9 +90,9 @@ class SimulatorConfig:
         One of :data:`SIMULATOR_UNCERTAINTIES` (the node offers :data:`UNCERTAINTIES`);
         ``uncertainty_params`` holds Delta_I and Delta_O of ``scalar_dynamic``, see
         :func:`cd_plant_sim.exact_plant.make_plant_dynamics`.
-    limits : None, ActuatorLimits or tuple of them
-        What the actuators can physically do: the model's own limits (None), or one
-        :class:`ActuatorLimits` per beam (one for a single-beam machine).
+    limits : ActuatorLimits, optional
+        What the actuators can physically do: the model's own limits (None), or the stacked
+        limits of every beam (``sizes`` one per beam; without, a single-beam machine's).
     start_positions : tuple of float, optional
         The positions u0 at k = 0, all beams stacked; None: mid-range, or 0 where unbounded.
     weights : Weights
@@ -121,7 +115,7 @@ class SimulatorConfig:
     seed: int = 0
     uncertainty: str = 'none'
     uncertainty_params: Dict[str, Any] = field(default_factory=dict)
-    limits: LimitsSpec = None
+    limits: Optional[ActuatorLimits] = None
     start_positions: Optional[Tuple[float, ...]] = None
     weights: Weights = field(default_factory=Weights)
     stuck_zones: Tuple[int, ...] = ()
@@ -134,14 +128,20 @@ class SimulatorConfig:
     estimator_window: int = 4
 
 
-def _plant_limits(model: CdModel, spec: LimitsSpec) -> PlantLimits:
-    sizes = [b.n_zones for b in model.beams]
+def _plant_limits(model: CdModel, spec: Optional[ActuatorLimits]) -> ActuatorLimits:
+    """Return the plant's stacked limits: the model's (None), else the given ones, checked."""
+    if spec is None:
+        return model.limits()
+    sizes = tuple(b.n_zones for b in model.beams)
+    given = len(spec.sizes) if spec.sizes is not None else 1
     try:
-        if spec is None:
-            return PlantLimits(beam_limits_of(model.limits()), sizes)
-        return PlantLimits((spec,) if isinstance(spec, ActuatorLimits) else tuple(spec), sizes)
+        if spec.sizes not in (None, sizes) or (spec.sizes is None and len(sizes) > 1):
+            raise ValueError(f'the plant has {len(sizes)} beams but {given} sets of actuator '
+                             f'limits were given (one per beam, sizes {sizes})')
+        spec.validate(model.n_zones)
     except ValueError as err:
         raise SimulatorError(f'actuator limits of {model.name}: {err}') from err
+    return spec
 
 
 class PlantSimulator:
@@ -184,7 +184,8 @@ class PlantSimulator:
 
     def _start_positions(self, given: Optional[Tuple[float, ...]]) -> np.ndarray:
         """Return u0: the given positions, checked, or mid-range (0 where unbounded)."""
-        low, high = self.limits.lower, self.limits.upper
+        n = self.model.n_zones
+        low, high = (np.broadcast_to(v, (n,)) for v in (self.limits.lower, self.limits.upper))
         if given is None:
             bounded = np.isfinite(low) & np.isfinite(high)
             middle = 0.5 * (np.where(bounded, low, 0.0) + np.where(bounded, high, 0.0))

@@ -281,9 +281,24 @@ def test_parameters_through_the_parameter_service(ros):
     assert plant.sim.config.noise_std == 0.5
 
 
-def test_live_change_rebuilds_the_simulator(ros):
+class _Lines:
+    """A logger that keeps the INFO lines (and passes the rest to the node's own)."""
+
+    def __init__(self, logger):
+        self.logger, self.info_lines = logger, []
+
+    def info(self, text, **kwargs):
+        self.info_lines.append(text)
+
+    def __getattr__(self, name):
+        return getattr(self.logger, name)
+
+
+def test_live_change_rebuilds_the_simulator(ros, monkeypatch):
     """Rebuild the simulator in one step when disturbance parameters change; restart at k=0."""
     plant = _started(ros, lockstep_timeout=60.0)
+    lines = _Lines(plant.get_logger())
+    monkeypatch.setattr(plant, 'get_logger', lambda: lines)
     step1 = ros.probe.step(1)
     ros.send(np.zeros(130))
     ros.spin_for(step1)
@@ -295,6 +310,9 @@ def test_live_change_rebuilds_the_simulator(ros):
         Parameter('disturbance_centre_lane', value=100),
         Parameter('disturbance_amplitude', value=2.0)])
     assert result.successful, result.reason
+    # Every accepted retune at INFO, old -> new, as plain numbers.
+    assert 'disturbance_amplitude: 1 -> 2' in lines.info_lines
+    assert 'disturbance_centre_lane: -1 -> 100' in lines.info_lines
     assert codec.from_msg(ros.spin_for(moved), 650).max() == pytest.approx(2.0)
     ros.spin_for(step0)
     assert plant.sim.step_index == 0
