@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple, Union
 
 from cd_core.limits import ActuatorLimits
-from cd_core.model_file import (find_model_file, model_search_dirs, parse_model, read_model_file,
+from cd_core.model_file import (config_dirs, find_model_file, parse_model, read_model_file,
                                 response_block)
 from cd_core.model_forms import (DampedCosine, ModelError, ModelUnits, paper_gain_profile,
                                  paper_response)
@@ -30,7 +30,7 @@ from cd_core.model_parts import Beam, Measurement, Pair
 import numpy as np
 
 __all__ = ['Beam', 'CdModel', 'Measurement', 'ModelError', 'Pair', 'load_model',
-           'model_from_dict', 'model_search_dirs', 'paper_gain_profile', 'paper_response',
+           'model_from_dict', 'config_dirs', 'paper_gain_profile', 'paper_response',
            'read_model_file', 'zone_positions']
 
 
@@ -293,7 +293,7 @@ def load_model(name_or_path: Union[str, Path] = 'paper_machine') -> CdModel:
     ----------
     name_or_path : str or pathlib.Path
         A path to a model YAML file, or a name such as ``paper_machine`` or
-        ``moisture_two_beams`` looked up in :func:`model_search_dirs`.
+        ``moisture_two_beams`` looked up in ``models/`` of :func:`config_dirs`.
 
     Raises
     ------

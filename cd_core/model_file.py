@@ -26,7 +26,7 @@ from cd_core.model_parts import Beam, EDGE_PADDINGS, Measurement, Pair
 import numpy as np
 import yaml
 
-__all__ = ['ModelParts', 'find_model_file', 'model_search_dirs', 'parse_model',
+__all__ = ['ModelParts', 'config_dirs', 'find_model_file', 'parse_model',
            'read_model_file', 'response_block']
 
 #: What :func:`parse_model` returns: name, beams, measurements, pairs.
@@ -47,15 +47,15 @@ MAPPING_RULES = {'uniform': ('spacing_bins', 'first_centre_bin'), 'list': ('cent
 GAIN_SHAPES = {'uniform': ('value',), 'paper_reconstruction': (), 'list': ('values',)}
 
 
-def model_search_dirs() -> List[Path]:
-    """Return the folders searched for a model given by name, in order."""
+def config_dirs() -> List[Path]:
+    """Return the folders that may hold the package's ``config/``, source tree first."""
     here = Path(__file__).resolve()
-    dirs = [here.parent.parent / 'config' / 'models']  # a source checkout
+    dirs = [here.parents[1] / 'config']  # a source checkout
     if len(here.parents) > 4:  # <prefix>/lib/python3.X/site-packages/cd_core/model_file.py
-        dirs.append(here.parents[4] / 'share' / 'cd_control' / 'config' / 'models')
+        dirs.append(here.parents[4] / 'share' / 'cd_control' / 'config')
     try:
         from ament_index_python.packages import get_package_share_directory
-        dirs.append(Path(get_package_share_directory('cd_control')) / 'config' / 'models')
+        dirs.append(Path(get_package_share_directory('cd_control')) / 'config')
     except Exception:  # noqa: B902 - not installed through colcon: the source tree is enough
         pass
     return dirs
@@ -66,11 +66,12 @@ def find_model_file(name_or_path: Union[str, Path]) -> Path:
     path = Path(name_or_path)
     if path.is_file():
         return path
-    for folder in model_search_dirs():
+    folders = [d / 'models' for d in config_dirs()]
+    for folder in folders:
         if (folder / f'{name_or_path}.yaml').is_file():
             return folder / f'{name_or_path}.yaml'
     raise ModelError(f"model '{name_or_path}' is neither a file nor a shipped model "
-                     f'(looked in {", ".join(str(d) for d in model_search_dirs())})')
+                     f'(looked in {", ".join(str(d) for d in folders)})')
 
 
 def read_model_file(path: Union[str, Path]) -> Mapping[str, Any]:

@@ -36,12 +36,13 @@ from typing import Any, Dict, List, Optional, Tuple
 
 from cd_control.bags.reader import (BagData, BagError, Design, find_topics, ParameterChange,
                                     read_bag, ROLES)
-from cd_control.monitor.performance import MonitorDesign, replay
+from cd_control.monitor.performance import controlled_of, MonitorDesign, replay
+from cd_core.limits import bending
 from cd_core.metrics import best_achievable, two_sigma
 import numpy as np
 
 __all__ = ['Analysis', 'BagData', 'BagError', 'Design', 'ParameterChange', 'ROLES',
-           'SETTLING_BAND', 'analyze', 'compute_metrics', 'controlled_mask', 'find_topics',
+           'SETTLING_BAND', 'analyze', 'compute_metrics', 'find_topics',
            'max_bending', 'read_bag', 'settling_time', 'true_plant_steady_state']
 
 #: Settling band, relative to the final 2-sigma.
@@ -58,13 +59,6 @@ class Analysis:
     controlled: Optional[np.ndarray]
 
 
-def controlled_mask(sigma: np.ndarray, epsilon: float, shape: Tuple[int, int]) -> np.ndarray:
-    """Return sigma_i > max(epsilon, max(m, n) eps sigma_1), as PlantSvd.controlled does."""
-    sigma = np.asarray(sigma, dtype=float)
-    top = float(sigma[0]) if sigma.size else 0.0
-    return sigma > max(float(epsilon), max(shape) * np.finfo(float).eps * top)
-
-
 def settling_time(t_s: np.ndarray, values: np.ndarray,
                   band: float = SETTLING_BAND) -> Optional[float]:
     """Return the time from t_s[0] until values stay within band x |final| of the final one."""
@@ -78,9 +72,7 @@ def settling_time(t_s: np.ndarray, values: np.ndarray,
 def max_bending(u: np.ndarray) -> float:
     """Return max |u_{j-1} - 2 u_j + u_{j+1}| over the rows of u (0 for fewer than 3 columns)."""
     u = np.atleast_2d(np.asarray(u, dtype=float))
-    if u.shape[1] < 3:
-        return 0.0
-    return float(np.abs(u[:, :-2] - 2.0 * u[:, 1:-1] + u[:, 2:]).max())
+    return float(np.abs(bending(u.T)).max()) if u.shape[1] >= 3 else 0.0
 
 
 def _saturation(status: List[Tuple[float, Dict[str, Any]]]) -> Optional[Dict[str, Any]]:
@@ -119,7 +111,7 @@ def _best(data: BagData, epsilon: Optional[float], info: Dict[str, Any],
                      f'({m}, {sigma.size}) for {m} lanes and {sigma.size} singular values')
         return None, None
     n = design.v.shape[0] if design.v is not None and design.v.ndim == 2 else m
-    mask = controlled_mask(sigma, epsilon, (m, n))
+    mask = controlled_of(sigma, epsilon, (m, n))
     if 'disturbance' in data.series and data.values('disturbance').shape[1] == m:
         d, d_source = data.values('disturbance')[-1], 'last disturbance message'
     else:

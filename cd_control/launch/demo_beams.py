@@ -12,7 +12,7 @@ about a third of the zones past a limit. The demo
 3. closes the three loops on the multi-beam plant core (:class:`cd_plant_sim.simulator
    .PlantSimulator`), sample by sample, and compares where they end with the prediction;
 4. writes ``DIR/metrics.json`` and the before/after plots ``DIR/profiles.png``,
-   ``DIR/setpoints.png`` and ``DIR/two_sigma.png``.
+   ``DIR/setpoints.png`` (:mod:`cd_control.predict.plots`) and ``DIR/two_sigma.png``.
 
 The loops run in the simulator core, not through ROS nodes: the nodes do not run multi-beam
 models yet.
@@ -120,11 +120,35 @@ def run_two_beams(out_dir: Path, minutes: float, stream: TextIO,
     out_dir.mkdir(parents=True, exist_ok=True)
     write_json(out_dir / 'metrics.json', metrics)
     if plots:
-        from cd_control.launch.demo_beams_plots import write_plots  # matplotlib only when plotting
-        write_plots(out_dir, model, start, predicted, loops, T_S)
+        _write_plots(out_dir, model, start, predicted, loops)
     for line in summary_lines(metrics):
         print(line, file=stream)
     return metrics
+
+
+def _write_plots(out: Path, model: CdModel, start: Dict[str, np.ndarray],
+                 predicted: Dict[str, Any], loops: Dict[str, Dict[str, Any]]) -> None:
+    """Write profiles.png, setpoints.png and two_sigma.png (each loop against its prediction)."""
+    from cd_control.predict import plots  # matplotlib only when plotting
+    from matplotlib.figure import Figure
+    after = {}
+    for name, loop in loops.items():
+        after[f'{name} simulated'] = loop['profile']
+        after[f'{name} predicted'] = predicted[name].profile
+    plots.plot_profiles(out / 'profiles.png', model, start['profile'], after)
+    plots.plot_setpoints(out / 'setpoints.png', model, start['positions'],
+                         {name: loop['setpoints'] for name, loop in loops.items()})
+    fig = Figure(figsize=(8, 4))
+    ax = fig.subplots()
+    for name, loop in loops.items():
+        line, = ax.plot(np.arange(len(loop['history'])) * T_S / 60.0, loop['history'], lw=1.0,
+                        label=f'{name} (simulated)')
+        ax.axhline(weighted_two_sigma(model, predicted[name].profile)[1], ls='--', lw=0.8,
+                   color=line.get_color(), label=f'{name} (predicted)')
+    ax.set_xlabel('time [min]')
+    ax.set_ylabel('2-sigma, weighted over the measurements')
+    ax.legend(fontsize=7)
+    plots.save(fig, out / 'two_sigma.png')
 
 
 def summary_lines(metrics: Dict[str, Any]) -> List[str]:

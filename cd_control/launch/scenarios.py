@@ -26,6 +26,7 @@ from pathlib import Path
 from typing import Any, Dict, List, Mapping, Optional, Tuple, Union
 
 from cd_core.model import load_model, ModelError
+from cd_core.model_file import config_dirs
 import yaml
 
 __all__ = ['Action', 'CONTROLLERS', 'NODES', 'Scenario', 'ScenarioError', 'config_dirs',
@@ -100,20 +101,6 @@ class Scenario:
         for name, value in self.parameters.get(node, {}).items():
             args += ['-p', f'{name}:={ros_value(value)}']
         return args
-
-
-def config_dirs() -> List[Path]:
-    """Return the folders that may hold the package's ``config/``, source tree first."""
-    here = Path(__file__).resolve()
-    dirs = [here.parents[2] / 'config']
-    if len(here.parents) > 5:  # <prefix>/lib/python3.X/site-packages/cd_control/launch/...
-        dirs.append(here.parents[5] / 'share' / 'cd_control' / 'config')
-    try:
-        from ament_index_python.packages import get_package_share_directory
-        dirs.append(Path(get_package_share_directory('cd_control')) / 'config')
-    except Exception:  # noqa: B902 - not installed through colcon: the source tree is enough
-        pass
-    return dirs
 
 
 def find_config(name: str) -> Path:

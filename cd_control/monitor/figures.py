@@ -27,6 +27,7 @@ import math
 from typing import Deque, Dict, Optional, Tuple
 
 from cd_core.fopdt import DelayLine, SampledFopdt
+from cd_core.limits import bending
 import numpy as np
 
 __all__ = ['Cusum', 'ModelMismatch', 'VarianceSplit', 'controllable_cutoff',
@@ -123,8 +124,7 @@ def picketing_index(positions: np.ndarray) -> float:
     spread = float(np.sum((u - u.mean()) ** 2))
     if u.size < 3 or spread == 0.0:
         return 0.0
-    bending = u[:-2] - 2.0 * u[1:-1] + u[2:]
-    return float(np.sum(bending ** 2) / (16.0 * spread))
+    return float(np.sum(bending(u) ** 2) / (16.0 * spread))
 
 
 class Cusum:
