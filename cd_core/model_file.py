@@ -3,8 +3,9 @@ Model files: finding, reading and parsing both kinds into beams, measurements an
 
 A single-beam file (``config/models/paper_machine.yaml``: ``n_actuators``, ``n_lanes``,
 ``actuator_centres``, ``response``, ``gain_profile``, ``dynamics``, optional ``units`` and
-``geometry``) is one beam ``actuators`` (unbounded) and one measurement ``profile`` covering all
-lanes, the block C Lambda_G of eq. (41)-(42). A multi-beam file
+``geometry``) is the 1 x 1 case of the multi-beam parse: one beam ``actuators`` (unbounded), one
+measurement ``profile`` whose bins are the lanes (``actuator_centres`` is the mapping, its
+``*_lane(s)`` keys in bins) and the block C Lambda_G of eq. (41)-(42). A multi-beam file
 (``config/models/moisture_two_beams.yaml``) lists ``beams`` (zones, units, limits),
 ``measurements`` (bins, units, on-sheet range, target, weight) and ``responses``: one entry per
 (measurement, beam) with the response, the mapping of the beam's zones onto the measurement's
@@ -39,9 +40,7 @@ BEAM_KEYS = ('name', 'n_zones', 'units', 'minimum', 'maximum', 'max_move', 'max_
 MEASUREMENT_KEYS = ('name', 'n_bins', 'units', 'sheet', 'bin_width_mm', 'target', 'weight')
 PAIR_KEYS = ('measurement', 'beam', 'response', 'mapping', 'gain_profile', 'edge_padding',
              'dynamics')
-#: Keys of each mapping rule (single-beam file in lanes, multi-beam file in bins).
-CENTRE_RULES = {'uniform': ('spacing_lanes', 'first_centre_lane'), 'list': ('centres',),
-                'shrinkage': ('first_centre_lane', 'last_centre_lane', 'bow', 'shrinkage')}
+#: Keys of each mapping rule, in bins (a single-beam file's ``*_lane(s)`` keys: its lanes).
 MAPPING_RULES = {'uniform': ('spacing_bins', 'first_centre_bin'), 'list': ('centres',),
                  'shrinkage': ('first_centre_bin', 'last_centre_bin', 'bow', 'shrinkage')}
 GAIN_SHAPES = {'uniform': ('value',), 'paper_reconstruction': (), 'list': ('values',)}
@@ -113,31 +112,6 @@ def _rule_keys(cfg: Mapping[str, Any], key: str, rules: Mapping[str, Sequence[st
     return rule
 
 
-def _checked_centres(centres: np.ndarray, n: int, where: str) -> np.ndarray:
-    if centres.shape != (n,) or not np.all(np.isfinite(centres)):
-        raise ModelError(f'{where} gives {centres.size} centres for {n} zones')
-    return centres
-
-
-def _single_centres(cfg: Mapping[str, Any], n: int, n_lanes: int) -> np.ndarray:
-    rule = _rule_keys(cfg, 'rule', CENTRE_RULES, 'actuator_centres')
-    try:
-        if rule == 'uniform':
-            spacing = float(cfg.get('spacing_lanes', n_lanes / n))
-            first = float(cfg.get('first_centre_lane', (spacing - 1.0) / 2.0))
-            centres = first + spacing * np.arange(n)
-        elif rule == 'list':
-            centres = np.asarray(cfg.get('centres', []), dtype=float)
-        else:
-            centres = shrinkage_centres(cfg, n, n_lanes)
-    except (TypeError, ValueError) as err:
-        raise ModelError(f'actuator_centres {rule}: {err}') from err
-    _checked_centres(centres, n, 'actuator_centres')
-    if np.any(np.diff(centres) <= 0):
-        raise ModelError('actuator_centres must be finite and strictly increasing')
-    return centres
-
-
 def _single_gains(cfg: Mapping[str, Any], n: int) -> np.ndarray:
     shape = _rule_keys(cfg, 'shape', GAIN_SHAPES, 'gain_profile')
     try:
@@ -181,7 +155,7 @@ def response_block(response: SpatialResponse, centres: np.ndarray, meas: Measure
 
 
 def _single(cfg: Mapping[str, Any]) -> ModelParts:
-    """One beam and one measurement from a single-beam file."""
+    """One beam ``actuators`` and one measurement ``profile`` (its lanes are the bins)."""
     check_keys(cfg, SINGLE_KEYS, 'single-beam model file')
     try:
         n_act, n_lanes = int(cfg['n_actuators']), int(cfg['n_lanes'])
@@ -189,8 +163,7 @@ def _single(cfg: Mapping[str, Any]) -> ModelParts:
         raise ModelError(f'model description lacks or mangles {err}') from err
     if n_act < 1 or n_lanes < 1:
         raise ModelError('n_actuators and n_lanes must be positive')
-    theta, tau = _dynamics(cfg, 'model', need_theta=True)
-    response = SpatialResponse.from_dict(_section(cfg, 'response'), 'model', 'vanantwerp2001')
+    _dynamics(cfg, 'model', need_theta=True)
     units_cfg, geometry = _section(cfg, 'units'), _section(cfg, 'geometry')
     check_keys(units_cfg, ('actuator', 'measurement'), 'units')
     check_keys(geometry, ('lane_width_mm', 'actuator_spacing_mm'), 'geometry')
@@ -198,15 +171,18 @@ def _single(cfg: Mapping[str, Any]) -> ModelParts:
         units = ModelUnits.from_dict(units_cfg, geometry)
     except (TypeError, ValueError) as err:
         raise ModelError(f'units/geometry: {err}') from err
-    centres = _single_centres(_section(cfg, 'actuator_centres'), n_act, n_lanes)
-    gains = _single_gains(_section(cfg, 'gain_profile'), n_act)
     beam = Beam('actuators', n_act, units.actuator, np.full(n_act, -np.inf),
                 np.full(n_act, np.inf), np.full(n_act, np.inf), np.inf, np.inf,
                 spacing_mm=units.actuator_spacing_mm)
     meas = Measurement('profile', n_lanes, units.measurement, 0, n_lanes - 1, np.zeros(n_lanes),
                        1.0, units.lane_width_mm)
-    block = response_block(response, centres, meas, 'none') * gains[None, :]
-    pair = Pair(meas.name, beam.name, block, theta, tau, response, centres, gains, 'none')
+    mapping = {k.replace('_lanes', '_bins').replace('_lane', '_bin'): v
+               for k, v in _section(cfg, 'actuator_centres').items()}
+    pair = _pair({'measurement': meas.name, 'beam': beam.name, 'dynamics': cfg['dynamics'],
+                  'response': {'shape': 'vanantwerp2001', **_section(cfg, 'response')},
+                  'mapping': mapping, 'edge_padding': 'none',
+                  'gain_profile': _single_gains(_section(cfg, 'gain_profile'), n_act).tolist()},
+                 {beam.name: beam}, {meas.name: meas})
     return str(cfg.get('name', 'unnamed')), (beam,), (meas,), (pair,)
 
 
@@ -305,7 +281,10 @@ def _zone_centres(cfg: Mapping[str, Any], beam: Beam, meas: Measurement, where: 
                 n, meas.n_bins)
     except (TypeError, ValueError) as err:
         raise ModelError(f'{where}: mapping {rule}: {err}') from err
-    _checked_centres(centres, n, f'{where}: the mapping')
+    if centres.shape != (n,) or not np.all(np.isfinite(centres)):
+        raise ModelError(f'{where}: the mapping gives {centres.size} centres for {n} zones')
+    if np.any(np.diff(centres) <= 0):
+        raise ModelError(f'{where}: the mapping gives centres that do not strictly increase')
     off = (centres < meas.first - 0.5) | (centres > meas.last + 0.5)
     if np.any(off):
         raise ModelError(f'{where}: beam mapped off the sheet: zones '
