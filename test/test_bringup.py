@@ -17,7 +17,7 @@ import sys
 import time
 from typing import Dict, List
 
-from cd_control.launch import bringup
+from cd_control.launch import bringup, cli
 from cd_control.launch.bringup import build_nodes, Plan
 from cd_control.launch.scenarios import find_config
 import pytest
@@ -173,9 +173,9 @@ def test_node_arguments() -> None:
     assert plan.node_args('cd_design') == [
         '--ros-args', '--params-file', '/p.yaml', '-r', '__ns:=/pm1', '-p', 'epsilon:=0.0',
         '-p', 'seed:=3']
-    assert bringup.split_argv(['--steps', '3', '--ros-args', '-p', 'a:=1', '--', '--mode',
-                               'realtime']) == (['--steps', '3', '--mode', 'realtime'],
-                                                ['-p', 'a:=1'])
+    assert cli.split_argv(['--steps', '3', '--ros-args', '-p', 'a:=1', '--', '--mode',
+                           'realtime']) == (['--steps', '3', '--mode', 'realtime'],
+                                            ['-p', 'a:=1'])
 
 
 def test_in_process_runs_the_steps_and_records(tmp_path: Path) -> None:

@@ -61,19 +61,10 @@ def _raise_interrupt(signum: int, frame: Any) -> None:
 
 def main(argv: Optional[List[str]] = None) -> int:
     """
-    Analyze a bag and write the report.
+    Analyze a bag and write the report; ``argv`` without the program name (``sys.argv[1:]``).
 
-    Parameters
-    ----------
-    argv : list of str, optional
-        Arguments without the program name; ``sys.argv[1:]`` by default.
-
-    Returns
-    -------
-    int
-        0 when the report is written (or on SIGINT/SIGTERM), 1 for a bag that cannot be
-        analyzed or a report that cannot be written, 2 for bad arguments.
-
+    Returns 0 when the report is written (or on SIGINT/SIGTERM), 1 for a bag that cannot be
+    analyzed or a report that cannot be written, 2 for bad arguments.
     """
     args = parse_program_args(_parser(), argv)
     if isinstance(args, int):

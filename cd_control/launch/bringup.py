@@ -33,12 +33,12 @@ import signal
 import sys
 import threading
 import time
-from typing import Any, Dict, List, Optional, Sequence
+from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
 
 from cd_control.bags.recorder import BagRecorder, RecorderConfig, RecorderError, STORAGES
 from cd_control.launch.bringup_plan import (MANAGED, NODE_PROGRAMS, NODES, OPTIONAL_TOPICS, Plan,
-                                            plan_of, RECORDED_TOPICS, split_argv)
-from cd_control.launch.cli import OneLineParser
+                                            plan_of, RECORDED_TOPICS)
+from cd_control.launch.cli import OneLineParser, parse_program_args
 from cd_control.launch.scenarios import ScenarioError
 from cd_control.launch.supervise import (Child, exit_reason, program_command, stop_children,
                                          StopSignals)
@@ -61,7 +61,7 @@ from std_msgs.msg import String
 
 __all__ = ['Child', 'NODE_PROGRAMS', 'NODES', 'Plan', 'RECORDED_TOPICS', 'RecorderThread',
            'StepWatcher', 'StopSignals', 'build_nodes', 'main', 'run_in_process', 'run_processes',
-           'split_argv', 'start_children', 'stop_children']
+           'start_children', 'stop_children']
 
 #: Wall period of the supervision loop.
 POLL_S = 0.05
@@ -187,6 +187,30 @@ class RecorderThread:
         return self.error
 
 
+def _watcher(plan: Plan, steps: Optional[int]) -> Tuple[Context, StepWatcher, Any]:
+    """Return a private context, the StepWatcher in it and its LifecycleDriver (or None)."""
+    context = Context()
+    rclpy.init(args=['bringup', '--ros-args', *plan.ros_args], context=context,
+               signal_handler_options=SignalHandlerOptions.NO)
+    watcher = StepWatcher(steps, context=context, namespace=plan.namespace or None)
+    return context, watcher, LifecycleDriver(watcher, MANAGED) if plan.managed else None
+
+
+def _until_done(stop: threading.Event, duration: Optional[float], watcher: Optional[StepWatcher],
+                driver: Any, failed: Callable[[], Optional[str]], wait: Callable[[], Any],
+                alive: Callable[[], bool] = lambda: True) -> Optional[str]:
+    """Wait until a stop, the duration, the steps or ``not alive()`` (None) or a failure."""
+    deadline = None if duration is None else time.monotonic() + duration
+    while alive() and not stop.is_set() and not (watcher is not None and watcher.done):
+        if deadline is not None and time.monotonic() >= deadline:
+            return None
+        failure = failed() or (driver.failure if driver is not None else None)
+        if failure:
+            return failure
+        wait()
+    return None
+
+
 def run_in_process(plan: Plan, steps: Optional[int] = None, duration: Optional[float] = None,
                    stop: Optional[threading.Event] = None) -> int:
     """
@@ -199,50 +223,38 @@ def run_in_process(plan: Plan, steps: Optional[int] = None, duration: Optional[f
         start.
 
     """
-    stop = stop or threading.Event()
-    context = Context()
-    rclpy.init(args=['bringup', '--ros-args', *plan.ros_args], context=context,
-               signal_handler_options=SignalHandlerOptions.NO)
-    nodes: Dict[str, Node] = {}
-    recorder, code = None, 0
+    context, watcher, driver = _watcher(plan, steps)
+    nodes: Dict[str, Node] = {'bringup': watcher}
+    recorder, failure = None, None
     executor = _Executor(context=context)
     try:
         try:
-            nodes = build_nodes(context, plan, plan.nodes())
+            nodes.update(build_nodes(context, plan, plan.nodes()))
             if plan.record is not None:
                 recorder = RecorderThread(context, plan)
                 recorder.start()
         except RuntimeError as err:
             print(f'bringup: {err}', file=sys.stderr)
-            recorder, code = None, 2
-            return code
-        nodes['bringup'] = StepWatcher(steps, context=context, namespace=plan.namespace or None)
-        driver = LifecycleDriver(nodes['bringup'], MANAGED) if plan.managed else None
+            recorder = None
+            return 2
         for node in nodes.values():
             executor.add_node(node)
-        deadline = None if duration is None else time.monotonic() + duration
-        while context.ok() and not stop.is_set() and not nodes['bringup'].done:
-            if deadline is not None and time.monotonic() >= deadline:
-                break
-            if driver is not None and driver.failure:
-                print(f'bringup: {driver.failure}', file=sys.stderr)
-                code = 1
-                break
-            executor.spin_once(timeout_sec=POLL_S)
+        failure = _until_done(stop or threading.Event(), duration, watcher, driver,
+                              lambda: None, lambda: executor.spin_once(timeout_sec=POLL_S),
+                              context.ok)
     except Exception as err:  # noqa: B902 - a callback raised: that node is dead
-        print(f'bringup: a node failed: {type(err).__name__}: {err}'.replace('\n', ' '),
-              file=sys.stderr)
-        code = 1
+        failure = f'a node failed: {type(err).__name__}: {err}'.replace('\n', ' ')
     finally:
         executor.shutdown()
-        failed = recorder.stop() if recorder is not None else None
+        stopped = recorder.stop() if recorder is not None else None
+        failure = '; '.join(f for f in (failure, stopped) if f)
         for node in nodes.values():
             node.destroy_node()
         rclpy.try_shutdown(context=context)
-    if failed:
-        print(f'bringup: {failed}', file=sys.stderr)
+    if failure:
+        print(f'bringup: {failure}', file=sys.stderr)
         return 1
-    return code
+    return 0
 
 
 def start_children(plan: Plan, names: Sequence[str], who: str = 'bringup') -> List[Child]:
@@ -263,42 +275,28 @@ def start_children(plan: Plan, names: Sequence[str], who: str = 'bringup') -> Li
 def run_processes(plan: Plan, steps: Optional[int] = None, duration: Optional[float] = None,
                   stop: Optional[threading.Event] = None) -> int:
     """Run each node as a child process and supervise them; return the exit code."""
-    stop = stop or threading.Event()
     names = plan.nodes() + (['recorder'] if plan.record is not None else [])
-    children, failure = start_children(plan, names), None
-    context = watcher = executor = driver = None
+    children = start_children(plan, names)
+    context = watcher = driver = executor = None
     try:
-        if steps is not None or plan.managed:
-            context = Context()
-            rclpy.init(args=['bringup', '--ros-args', *plan.ros_args], context=context,
-                       signal_handler_options=SignalHandlerOptions.NO)
-            watcher = StepWatcher(steps, context=context, namespace=plan.namespace or None)
-            driver = LifecycleDriver(watcher, MANAGED) if plan.managed else None
+        if steps is not None or plan.managed:  # else no ROS in this process
+            context, watcher, driver = _watcher(plan, steps)
             executor = SingleThreadedExecutor(context=context)
             executor.add_node(watcher)
-        deadline = None if duration is None else time.monotonic() + duration
-        while not stop.is_set():
-            failure = next((c for c in children if c.poll() is not None), None)
-            if driver is not None and driver.failure and failure is None:
-                break
-            if failure is not None or (watcher is not None and watcher.done) or (
-                    deadline is not None and time.monotonic() >= deadline):
-                break
-            if executor is not None:
-                executor.spin_once(timeout_sec=POLL_S)
-            else:
-                stop.wait(POLL_S)
+        stop = stop or threading.Event()
+        failure = _until_done(
+            stop, duration, watcher, driver,
+            lambda: next((c.describe() for c in children if c.poll() is not None), None),
+            (lambda: executor.spin_once(timeout_sec=POLL_S)) if executor is not None
+            else (lambda: stop.wait(POLL_S)))
     finally:
         stop_children(children)
         if executor is not None:
             executor.shutdown()
             watcher.destroy_node()
             rclpy.try_shutdown(context=context)
-    if failure is not None:
-        print(f'bringup: {failure.describe()}', file=sys.stderr)
-        return 1
-    if driver is not None and driver.failure:
-        print(f'bringup: {driver.failure}', file=sys.stderr)
+    if failure:
+        print(f'bringup: {failure}', file=sys.stderr)
         return 1
     # 0, or ended by the forwarded signal itself (e.g. still importing when it came).
     unclean = [c for c in children
@@ -335,26 +333,15 @@ def _parser() -> argparse.ArgumentParser:
 
 def main(argv: Optional[List[str]] = None) -> int:
     """
-    Start the nodes, supervise them until a stop, and return the exit code.
+    Start the nodes, supervise them until a stop (``argv`` without the program name).
 
-    Parameters
-    ----------
-    argv : list of str, optional
-        Arguments without the program name; ``sys.argv[1:]`` by default.
-
-    Returns
-    -------
-    int
-        0 after a clean shutdown, 1 when a node died, 2 for bad arguments or files.
-
+    Returns 0 after a clean shutdown, 1 when a node died, 2 for bad arguments or files.
     """
-    argv = list(sys.argv[1:] if argv is None else argv)
+    args = parse_program_args(_parser(), argv)
+    if isinstance(args, int):
+        return args
     try:
-        own, ros_args = split_argv(argv)
-        args = _parser().parse_args(own)
-        plan = plan_of(args, ros_args)
-    except SystemExit as exit_:
-        return int(exit_.code or 0)
+        plan = plan_of(args)
     except (ValueError, ScenarioError) as err:
         print(f'bringup: {err}', file=sys.stderr)
         return 2

@@ -2,24 +2,22 @@
 What ``bringup`` starts: the nodes, their ROS arguments and the command line that says so.
 
 :class:`Plan` holds what to start (nodes, params file, namespace, plant mode and time scale,
-recording, managed nodes, the monitor) and gives every node its ``--ros-args``;
-:func:`split_argv` separates bringup's own arguments from the ROS ones and :func:`plan_of`
-checks the parsed arguments into a Plan (ValueError with a one-line reason). No node is
-started here (``cd_control.launch.bringup`` does that).
+recording, managed nodes, the monitor) and gives every node its ``--ros-args``; :func:`plan_of`
+checks the parsed arguments into a Plan (ValueError with a one-line reason). No node is started
+here (``cd_control.launch.bringup`` does that).
 """
 
 import argparse
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Dict, List, Optional, Sequence, Tuple
+from typing import Dict, List, Optional
 
 from cd_control.launch.scenarios import find_config
-from rclpy.utilities import remove_ros_args
 from rclpy.validate_namespace import validate_namespace
 import yaml
 
 __all__ = ['MANAGED', 'NODE_PROGRAMS', 'NODES', 'OPTIONAL_TOPICS', 'Plan', 'plan_of',
-           'RECORDED_TOPICS', 'split_argv']
+           'RECORDED_TOPICS']
 
 #: Node name -> (executable, module), in start order.
 NODE_PROGRAMS = {'cd_design': ('design', 'cd_design.node'),
@@ -70,33 +68,7 @@ class Plan:
         return args + list(self.node_params.get(node, [])) + list(self.ros_args)
 
 
-def split_argv(argv: Sequence[str]) -> Tuple[List[str], List[str]]:
-    """
-    Return (own arguments, the ROS arguments of every ``--ros-args`` block, without markers).
-
-    Raises
-    ------
-    ValueError
-        When rcl cannot parse the ROS arguments.
-
-    """
-    full = ['bringup', *argv]
-    try:
-        own = remove_ros_args(full)[1:]
-    except Exception as err:  # noqa: B902 - rcl reports bad --ros-args as RCLError types
-        raise ValueError(f'bad ROS arguments: {err}'.replace('\n', ' ')) from err
-    ros, inside = [], False
-    for token in argv:
-        if token == '--ros-args':
-            inside = True
-        elif inside and token == '--':
-            inside = False
-        elif inside:
-            ros.append(token)
-    return own, ros
-
-
-def plan_of(args: argparse.Namespace, ros_args: List[str]) -> Plan:
+def plan_of(args: argparse.Namespace) -> Plan:
     """Return the Plan of parsed arguments; raise ValueError with a one-line reason."""
     if args.time_scale is not None and not 0 < args.time_scale < float('inf'):
         raise ValueError(f'--time-scale must be positive, got {args.time_scale}')
@@ -121,6 +93,6 @@ def plan_of(args: argparse.Namespace, ros_args: List[str]) -> Plan:
         raise ValueError(f'params file {params_file} does not hold a mapping')
     if args.record is not None and args.record.exists():
         raise ValueError(f'{args.record} exists already; give a new bag folder')
-    return Plan(Path(params_file).resolve(), namespace, args.mode, args.time_scale, ros_args,
+    return Plan(Path(params_file).resolve(), namespace, args.mode, args.time_scale, args.ros_args,
                 record=args.record, storage=args.storage, managed=args.managed,
                 monitor=args.monitor)

@@ -4,7 +4,7 @@ Small pieces shared by the package's command-line programs.
 :class:`OneLineParser` turns a bad argument into one line on stderr and exit code 2 (the
 interface promises a one-line reason); :func:`write_json` writes a report as strict JSON
 (NaN and Inf, which JSON lacks, become null); :func:`parse_program_args` parses a program's own
-arguments from a command line that may carry ``--ros-args``.
+arguments from a command line that may carry ``--ros-args`` (:func:`split_argv` keeps those).
 """
 
 import argparse
@@ -12,11 +12,11 @@ import json
 import math
 from pathlib import Path
 import sys
-from typing import Any, List, NoReturn, Optional, Union
+from typing import Any, List, NoReturn, Optional, Sequence, Tuple, Union
 
 from rclpy.utilities import remove_ros_args
 
-__all__ = ['OneLineParser', 'json_safe', 'parse_program_args', 'write_json']
+__all__ = ['OneLineParser', 'json_safe', 'parse_program_args', 'split_argv', 'write_json']
 
 
 class OneLineParser(argparse.ArgumentParser):
@@ -43,10 +43,35 @@ def write_json(path: Path, value: Any) -> None:
     Path(path).write_text(json.dumps(json_safe(value), indent=2) + '\n', encoding='utf8')
 
 
+def split_argv(argv: Sequence[str]) -> Tuple[List[str], List[str]]:
+    """
+    Return (own arguments, the ROS arguments of every ``--ros-args`` block, without markers).
+
+    Raises
+    ------
+    ValueError
+        When rcl cannot parse the ROS arguments.
+
+    """
+    try:
+        own = remove_ros_args(['program', *argv])[1:]
+    except Exception as err:  # noqa: B902 - rcl reports bad --ros-args as RCLError types
+        raise ValueError(f'bad ROS arguments: {err}'.replace('\n', ' ')) from err
+    ros, inside = [], False
+    for token in argv:
+        if token == '--ros-args':
+            inside = True
+        elif inside and token == '--':
+            inside = False
+        elif inside:
+            ros.append(token)
+    return own, ros
+
+
 def parse_program_args(parser: argparse.ArgumentParser,
                        argv: Optional[List[str]] = None) -> Union[argparse.Namespace, int]:
     """
-    Parse a program's own arguments, ignoring ``--ros-args ...``.
+    Parse a program's own arguments; the ``--ros-args ...`` go to ``ros_args`` (a list).
 
     Parameters
     ----------
@@ -62,11 +87,13 @@ def parse_program_args(parser: argparse.ArgumentParser,
         ``--help``, 2 for a bad argument or bad ROS arguments (with one line on stderr).
 
     """
-    full = [parser.prog, *(sys.argv[1:] if argv is None else argv)]
     try:
-        return parser.parse_args(remove_ros_args(full)[1:])
+        own, ros_args = split_argv(list(sys.argv[1:] if argv is None else argv))
+        args = parser.parse_args(own)
     except SystemExit as exit_:
         return int(exit_.code or 0)
-    except Exception as err:  # noqa: B902 - rcl reports bad --ros-args as RCLError types
-        print(f'{parser.prog}: bad ROS arguments: {err}'.replace('\n', ' '), file=sys.stderr)
+    except ValueError as err:
+        print(f'{parser.prog}: {err}', file=sys.stderr)
         return 2
+    args.ros_args = ros_args
+    return args

@@ -28,10 +28,10 @@ from cd_control.bags.analysis import analyze, BagError
 from cd_control.bags.plots import write_plots
 from cd_control.bags.recorder import RecorderError
 from cd_control.launch import demo_beams, demo_identify
-from cd_control.launch.bringup import split_argv, StopSignals
-from cd_control.launch.cli import write_json
+from cd_control.launch.cli import OneLineParser, parse_program_args, write_json
 from cd_control.launch.demo_loop import DemoError, record_loop
 from cd_control.launch.scenarios import list_scenarios, load_scenario, Scenario, ScenarioError
+from cd_control.launch.supervise import StopSignals
 from cd_core.metrics import two_sigma
 from cd_core.model import load_model, ModelError
 from cd_plant_sim.simulator import PlantSimulator, SimulatorConfig, SimulatorError
@@ -219,7 +219,7 @@ def _open_loop(args: argparse.Namespace) -> int:
 
 
 def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = OneLineParser(
         prog='demo', description='Run a scenario closed loop, record it, analyze it.',
         epilog='scenarios: config/scenarios/*.yaml (see --list)')
     parser.add_argument('--scenario', default=DEFAULT_SCENARIO,
@@ -250,17 +250,9 @@ def main(argv: Optional[List[str]] = None) -> int:
         arguments or scenario files.
 
     """
-    argv = list(sys.argv[1:] if argv is None else argv)
-    parser = _parser()
-    try:
-        own, ros_args = split_argv(argv)
-    except ValueError as err:
-        print(f'demo: {err}', file=sys.stderr)
-        return 2
-    try:
-        args = parser.parse_args(own)
-    except SystemExit as exit_:
-        return int(exit_.code or 0)
+    args = parse_program_args(_parser(), argv)
+    if isinstance(args, int):
+        return args
     if args.minutes is not None and not 0 < args.minutes < math.inf:
         print(f'demo: --minutes must be positive, got {args.minutes}', file=sys.stderr)
         return 2
@@ -285,7 +277,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     with StopSignals() as signals:
         try:
             result = run_demo(scenario, out, args.minutes, args.processes, not args.no_plots,
-                              sys.stderr, signals.event, args.storage, ros_args)
+                              sys.stderr, signals.event, args.storage, args.ros_args)
         except DemoError as err:
             print(f'demo: {err}'.replace('\n', ' '), file=sys.stderr)
             return 1

@@ -30,14 +30,13 @@ from typing import Any, Callable, Dict, List, Optional, Sequence
 
 from cd_control.bags.recorder import BagRecorder, RecorderConfig, RecorderError, STORAGES
 from cd_control.bags.reindex import reindex
-from cd_control.launch.cli import OneLineParser
+from cd_control.launch.cli import OneLineParser, parse_program_args
 from cd_core.health import recorder_health
 from cd_core.ros.diagnostics import NodeDiagnostics
 from cd_core.ros.main import spin_node
 from rclpy.exceptions import InvalidTopicNameException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.utilities import remove_ros_args
 from rclpy.validate_topic_name import validate_topic_name
 from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness, QosReliability,
                                 QosTime)
@@ -221,39 +220,28 @@ def _close(recorder: BagRecorder) -> int:
 
 def main(argv: Optional[List[str]] = None) -> int:
     """
-    Run the recorder until SIGINT or SIGTERM, or reindex a bag.
+    Run the recorder until SIGINT or SIGTERM, or reindex a bag (``argv`` without the program).
 
-    Parameters
-    ----------
-    argv : list of str, optional
-        Arguments without the program name; ``sys.argv[1:]`` by default.
-
-    Returns
-    -------
-    int
-        0 after a clean shutdown, 1 when the bag cannot be written, 2 for bad arguments.
-
+    Returns 0 after a clean shutdown, 1 when the bag cannot be written, 2 for bad arguments.
     """
     full = ['record', *(sys.argv[1:] if argv is None else argv)]
+    parser = _parser()
+    args = parse_program_args(parser, full[1:])
+    if isinstance(args, int):
+        return args
     try:
-        own = remove_ros_args(full)[1:]
-    except Exception as err:  # noqa: B902 - rcl reports bad --ros-args as RCLError types
-        print(f'record: bad ROS arguments: {err}'.replace('\n', ' '), file=sys.stderr)
-        return 2
-    try:
-        args = _parser().parse_args(own)
         if args.reindex is not None:
             summary = reindex(args.reindex)
             print(f"reindexed {args.reindex}: {summary['message_count']} messages in "
                   f"{len(summary['files'])} file(s), recovered {summary['recovered'] or 'none'}")
             return 0
         if args.all == bool(args.topics):
-            _parser().error('give topics to record or --all, not both')
+            parser.error('give topics to record or --all, not both')
         for topic in args.topics:
             try:
                 validate_topic_name(topic)
             except InvalidTopicNameException as err:
-                _parser().error(str(err).splitlines()[0] + f' {topic!r}')
+                parser.error(str(err).splitlines()[0] + f' {topic!r}')
         output = args.output or Path(datetime.now().strftime('rosbag2_%Y_%m_%d-%H_%M_%S'))
         config = RecorderConfig(output, args.storage, args.max_bag_size,
                                 args.max_bag_duration, args.flush_interval)
