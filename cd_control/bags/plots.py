@@ -21,38 +21,25 @@ from pathlib import Path
 from typing import List, Optional, Sequence, Tuple
 
 from cd_control.bags.analysis import Analysis, ParameterChange
-from cd_control.monitor.plots import monitor_figures
-from matplotlib.backends.backend_agg import FigureCanvasAgg
+from cd_control.monitor.plots import figure, monitor_figures, time_scale
 from matplotlib.figure import Figure
 import numpy as np
 
-__all__ = ['FIGSIZE', 'plot_actuators', 'plot_mu', 'plot_profile_map', 'plot_profiles',
+__all__ = ['plot_actuators', 'plot_mu', 'plot_profile_map', 'plot_profiles',
            'plot_singular_values', 'plot_two_sigma', 'write_plots']
 
-FIGSIZE = (9.0, 5.0)
-DPI = 110
 #: Most rows drawn in the heat map; longer runs are thinned evenly.
 MAX_MAP_ROWS = 1000
-
-
-def _figure() -> Tuple[Figure, object]:
-    fig = Figure(figsize=FIGSIZE, dpi=DPI, layout='constrained')
-    FigureCanvasAgg(fig)
-    return fig, fig.add_subplot()
-
-
-def _time_scale(duration_s: float) -> Tuple[float, str]:
-    return (60.0, 'min') if duration_s > 600.0 else (1.0, 's')
 
 
 def plot_profile_map(t_s: np.ndarray, profiles: np.ndarray, units: str) -> Figure:
     """Return the heat map of the profiles (lanes x time)."""
     step = max(1, int(np.ceil(len(t_s) / MAX_MAP_ROWS)))
     t_s, profiles = t_s[::step], profiles[::step]
-    scale, unit = _time_scale(float(t_s[-1] - t_s[0]) if len(t_s) else 0.0)
+    scale, unit = time_scale(float(t_s[-1] - t_s[0]) if len(t_s) else 0.0)
     centre = float(np.nanmean(profiles))
     spread = float(np.nanmax(np.abs(profiles - centre))) or 1.0
-    fig, ax = _figure()
+    fig, (ax,) = figure()
     lanes = np.arange(1, profiles.shape[1] + 1)
     mesh = ax.pcolormesh(lanes, t_s / scale, profiles, shading='nearest', cmap='RdBu_r',
                          vmin=centre - spread, vmax=centre + spread, rasterized=True)
@@ -67,8 +54,8 @@ def plot_two_sigma(t_s: np.ndarray, two_sigma: np.ndarray, units: str,
                    best: Optional[float] = None,
                    changes: Sequence[ParameterChange] = ()) -> Figure:
     """Return 2-sigma against time, with the best achievable level and the retuning times."""
-    scale, unit = _time_scale(float(t_s[-1] - t_s[0]) if len(t_s) else 0.0)
-    fig, ax = _figure()
+    scale, unit = time_scale(float(t_s[-1] - t_s[0]) if len(t_s) else 0.0)
+    fig, (ax,) = figure()
     ax.plot(t_s / scale, two_sigma, color='tab:blue', lw=1.5, label='profile 2-sigma')
     if best is not None:
         ax.axhline(best, color='tab:green', ls='--', lw=1.2,
@@ -93,7 +80,7 @@ def plot_two_sigma(t_s: np.ndarray, two_sigma: np.ndarray, units: str,
 def plot_profiles(first: np.ndarray, final: np.ndarray, units: str,
                   best: Optional[np.ndarray] = None) -> Figure:
     """Return the first and final profiles (and the best achievable) against lane."""
-    fig, ax = _figure()
+    fig, (ax,) = figure()
     lanes = np.arange(1, first.size + 1)
     two = [2.0 * np.nanstd(p) for p in (first, final)]
     ax.plot(lanes, first, color='tab:gray', lw=1.2, label=f'initial (2-sigma {two[0]:.3g})')
@@ -111,7 +98,7 @@ def plot_profiles(first: np.ndarray, final: np.ndarray, units: str,
 
 def plot_actuators(setpoints: np.ndarray, units: str, bending: Optional[float] = None) -> Figure:
     """Return the final actuator setpoint profile against actuator number."""
-    fig, ax = _figure()
+    fig, (ax,) = figure()
     index = np.arange(1, setpoints.size + 1)
     ax.step(index, setpoints, where='mid', color='tab:purple', lw=1.5)
     ax.axhline(0.0, color='black', lw=0.6)
@@ -127,7 +114,7 @@ def plot_actuators(setpoints: np.ndarray, units: str, bending: Optional[float] =
 def plot_singular_values(sigma: np.ndarray, epsilon: Optional[float],
                          controlled: Optional[np.ndarray], units: str = 'lbs/mils') -> Figure:
     """Return the singular values on a log scale, controlled ones filled, and epsilon."""
-    fig, ax = _figure()
+    fig, (ax,) = figure()
     index = np.arange(1, sigma.size + 1)
     positive = sigma > 0
     mask = np.ones(sigma.size, bool) if controlled is None else np.asarray(controlled, bool)
@@ -149,7 +136,7 @@ def plot_singular_values(sigma: np.ndarray, epsilon: Optional[float],
 
 def plot_mu(omega_rad_s: np.ndarray, mu: np.ndarray) -> Figure:
     """Return mu against frequency in rad/min (log frequency axis)."""
-    fig, ax = _figure()
+    fig, (ax,) = figure()
     ax.semilogx(np.asarray(omega_rad_s) * 60.0, mu, color='tab:blue', lw=1.5, label='mu')
     ax.axhline(1.0, color='tab:red', ls='--', lw=1.0, label='mu = 1')
     ax.set_xlabel('frequency [rad/min]')

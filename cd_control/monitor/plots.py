@@ -13,22 +13,28 @@ The performance monitor's plots in the ``analyze`` report (matplotlib object API
 A plot whose figures were not computed (no design, no positions) is left out.
 """
 
-from typing import Any, Dict, Mapping
+from typing import Any, Dict, Mapping, Tuple
 
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 import numpy as np
 
-__all__ = ['monitor_figures']
+__all__ = ['FIGSIZE', 'figure', 'monitor_figures', 'time_scale']
 
 FIGSIZE = (9.0, 5.0)
 DPI = 110
 
 
-def _figure(rows: int = 1) -> tuple:
+def figure(rows: int = 1) -> tuple:
+    """Return a report figure on the Agg canvas and its ``rows`` axes (sharing the x axis)."""
     fig = Figure(figsize=FIGSIZE, dpi=DPI, layout='constrained')
     FigureCanvasAgg(fig)
     return fig, fig.subplots(rows, 1, sharex=True, squeeze=False)[:, 0]
+
+
+def time_scale(span_s: float) -> Tuple[float, str]:
+    """Return (seconds per unit, unit) of a time axis: minutes for runs over 10 minutes."""
+    return (60.0, 'min') if span_s > 600.0 else (1.0, 's')
 
 
 def _series(monitor: Mapping[str, Any], name: str, scale: float) -> tuple:
@@ -38,14 +44,13 @@ def _series(monitor: Mapping[str, Any], name: str, scale: float) -> tuple:
 
 def _time_axis(monitor: Mapping[str, Any]) -> tuple:
     times = [p[0] for values in monitor['series'].values() for p in values]
-    span = (max(times) - min(times)) if times else 0.0
-    return (60.0, 'min') if span > 600.0 else (1.0, 's')
+    return time_scale((max(times) - min(times)) if times else 0.0)
 
 
 def plot_variance(monitor: Mapping[str, Any], units: str) -> Figure:
     """Return the MD / CD / residual variances of the window against time."""
     scale, unit = _time_axis(monitor)
-    fig, (ax,) = _figure()
+    fig, (ax,) = figure()
     for name, label, color in (('md_variance', 'MD', 'tab:orange'),
                                ('cd_variance', 'CD', 'tab:blue'),
                                ('residual_variance', 'residual', 'tab:gray')):
@@ -63,7 +68,7 @@ def plot_spectrum(spectrum: Mapping[str, Any], units: str) -> Figure:
     """Return the last profile's spatial power spectrum with the controllable cut-off."""
     freqs = np.asarray(spectrum['cycles_per_lane'], dtype=float)
     power = np.asarray(spectrum['power'], dtype=float)
-    fig, (ax,) = _figure()
+    fig, (ax,) = figure()
     ax.semilogy(freqs[1:], np.maximum(power[1:], 1e-300), color='tab:blue', lw=1.0)
     cutoff = spectrum.get('cutoff')
     if isinstance(cutoff, float) and np.isfinite(cutoff):
@@ -81,7 +86,7 @@ def plot_spectrum(spectrum: Mapping[str, Any], units: str) -> Figure:
 def plot_cusum(monitor: Mapping[str, Any], units: str) -> Figure:
     """Return the scan 2-sigma and the CUSUM statistic with its threshold and alarm."""
     scale, unit = _time_axis(monitor)
-    fig, (top, bottom) = _figure(2)
+    fig, (top, bottom) = figure(2)
     top.plot(*_series(monitor, 'scan_2sigma', scale), color='tab:blue', lw=1.4)
     baseline = monitor['final'].get('cusum_baseline')
     if isinstance(baseline, float):
@@ -107,7 +112,7 @@ def plot_cusum(monitor: Mapping[str, Any], units: str) -> Figure:
 def plot_actuator_health(monitor: Mapping[str, Any]) -> Figure:
     """Return the picketing index and the model-mismatch indicator against time."""
     scale, unit = _time_axis(monitor)
-    fig, (top, bottom) = _figure(2)
+    fig, (top, bottom) = figure(2)
     top.plot(*_series(monitor, 'picketing_index', scale), color='tab:orange', lw=1.4)
     top.set_ylabel('picketing index [-]')
     top.set_title('Actuator picketing and model mismatch')
