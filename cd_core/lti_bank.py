@@ -11,9 +11,8 @@ from typing import Callable, Optional, Tuple
 
 from cd_core.lti import Lti
 import numpy as np
-from numpy.typing import ArrayLike
 
-__all__ = ['SisoBank', 'discretize_siso']
+__all__ = ['SisoBank']
 
 
 def _einsum_rowdot(x: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -24,38 +23,6 @@ def _einsum_rowdot(x: np.ndarray, y: np.ndarray) -> np.ndarray:
 #: numpy >= 2.0: one ufunc call for a batch of dot products (half einsum's call overhead);
 #: numpy 1.x (e.g. Ubuntu 24.04's python3-numpy under a ROS install): einsum.
 _rowdot: Callable[[np.ndarray, np.ndarray], np.ndarray] = getattr(np, 'vecdot', _einsum_rowdot)
-
-
-def discretize_siso(num: ArrayLike, den: ArrayLike, sample_time_s: float,
-                    method: str = 'zoh') -> Tuple[np.ndarray, np.ndarray, np.ndarray, float]:
-    """
-    Discretize a proper continuous SISO transfer function num(s)/den(s).
-
-    Parameters
-    ----------
-    num, den : sequence of float
-        Polynomial coefficients in s (s in rad/s), highest power first.
-    sample_time_s : float
-        Sample time T in seconds.
-    method : str
-        A :func:`scipy.signal.cont2discrete` method: ``zoh`` (exact for piecewise-constant
-        inputs), ``bilinear`` (Tustin), ...
-
-    Returns
-    -------
-    A, B, C : numpy.ndarray
-        Shapes (q, q), (q,), (q,) of the discrete realization.
-    D : float
-        Feedthrough.
-
-    """
-    from scipy import signal  # lazily: 0.7 s of imports that only discretization needs
-    a, b, c, d = signal.tf2ss(num, den)
-    q = a.shape[0]
-    if q == 0:
-        return np.zeros((0, 0)), np.zeros(0), np.zeros(0), float(np.asarray(d).ravel()[0])
-    ad, bd, cd, dd, _ = signal.cont2discrete((a, b, c, d), sample_time_s, method=method)
-    return ad, bd.ravel(), cd.ravel(), float(dd.ravel()[0])
 
 
 class SisoBank:
@@ -71,7 +38,7 @@ class SisoBank:
         zero states.
     sample_time_s : float
         Sample time in seconds, > 0: the bank is discrete (the arithmetic does not use it;
-        :meth:`frequency_response` and :meth:`system` do).
+        :meth:`system` does).
 
     """
 
@@ -96,13 +63,26 @@ class SisoBank:
         self.state = np.zeros((channels, order))
 
     @classmethod
-    def replicate(cls, num: ArrayLike, den: ArrayLike, channels: int,
-                  sample_time_s: float, method: str = 'zoh') -> 'SisoBank':
-        """Return a bank of ``channels`` copies of the discretized num(s)/den(s)."""
-        ad, bd, cd, dd = discretize_siso(num, den, sample_time_s, method)
+    def replicate(cls, system: Tuple[np.ndarray, ...], channels: int,
+                  sample_time_s: float) -> 'SisoBank':
+        """
+        Return ``channels`` copies of the exact ZOH equivalent of a continuous (A, B, C, D).
+
+        Raises
+        ------
+        ValueError
+            For a system without states.
+
+        """
+        from scipy import signal  # lazily: 0.7 s of imports that only discretization needs
+        if np.shape(system[0])[0] == 0:
+            raise ValueError('a replicated filter needs at least one state')
+        ad, bd, cd, dd, _ = signal.cont2discrete(tuple(system), sample_time_s, method='zoh')
         q = ad.shape[0]
-        return cls(np.broadcast_to(ad, (channels, q, q)), np.broadcast_to(bd, (channels, q)),
-                   np.broadcast_to(cd, (channels, q)), np.full(channels, dd), sample_time_s)
+        return cls(np.broadcast_to(ad, (channels, q, q)),
+                   np.broadcast_to(bd.ravel(), (channels, q)),
+                   np.broadcast_to(cd.ravel(), (channels, q)),
+                   np.full(channels, float(np.ravel(dd)[0])), sample_time_s)
 
     @property
     def channels(self) -> int:
@@ -151,11 +131,6 @@ class SisoBank:
         """Return one channel as a discrete :class:`Lti` (dt = the bank's sample time)."""
         return Lti(self.a[channel], self.b[channel], self.c[channel], self.d[channel],
                    dt=self.sample_time_s)
-
-    def frequency_response(self, omega_rad_s: np.ndarray, channel: int = 0) -> np.ndarray:
-        """Return one channel's response at z = e^{j omega T}, shape omega.shape (complex)."""
-        omega = np.asarray(omega_rad_s, dtype=float)
-        return self.system(channel).response(omega)[:, 0, 0].reshape(omega.shape)
 
     def dc_gain(self) -> np.ndarray:
         """Return each channel's steady-state gain C (I - A)^-1 B + D (inf at a pole z=1)."""

@@ -77,20 +77,6 @@ def scalar_factor_ss(weight: Rational, delta: Rational) -> StateSpace:
     return _one_plus(_series(rational_ss(*delta), rational_ss(*weight)))
 
 
-def _bank(system: StateSpace, channels: int, sample_time_s: float) -> SisoBank:
-    """Return ``channels`` copies of the exact ZOH equivalent of a continuous system."""
-    from scipy import signal
-    a, b, c, d = system
-    if a.shape[0] == 0:
-        raise ValueError('the plant filter needs at least one state')
-    ad, bd, cd, dd, _ = signal.cont2discrete((a, b, c, d), sample_time_s, method='zoh')
-    q = ad.shape[0]
-    return SisoBank(np.broadcast_to(ad, (channels, q, q)),
-                    np.broadcast_to(bd.ravel(), (channels, q)),
-                    np.broadcast_to(cd.ravel(), (channels, q)),
-                    np.full(channels, float(np.ravel(dd)[0])), sample_time_s)
-
-
 @dataclass
 class PlantTerm:
     """One term y += matrix @ filter(u) of the plant: an actuator-coordinate filter bank."""
@@ -135,25 +121,25 @@ class PlantDynamics:
         """Return P_CD ZOH{output_factor input_factor p}: scalar perturbations, in one piece."""
         lag = rational_ss([1.0], [tau_s, 1.0])
         whole = _series(_series(input_factor, lag), output_factor)
-        return cls([PlantTerm(_bank(whole, matrix.shape[1], sample_time_s), matrix)])
+        return cls([PlantTerm(SisoBank.replicate(whole, matrix.shape[1], sample_time_s), matrix)])
 
     @classmethod
     def full_block(cls, matrix: np.ndarray, tau_s: float, sample_time_s: float,
                    weight_input: Rational, weight_output: Rational, delta_input: np.ndarray,
                    delta_output: np.ndarray) -> 'PlantDynamics':
         """Return the plant of constant full-block Delta_I (n x n), Delta_O (m x m)."""
-        n = matrix.shape[1]
         lag = rational_ss([1.0], [tau_s, 1.0])
         w_i, w_o = rational_ss(*weight_input), rational_ss(*weight_output)
-        both = _bank(_series(_series(lag, w_i), w_o), n, sample_time_s)
-        terms = [PlantTerm(_bank(lag, n, sample_time_s), matrix)]
+
+        def term(system: StateSpace, gain: np.ndarray) -> PlantTerm:
+            return PlantTerm(SisoBank.replicate(system, matrix.shape[1], sample_time_s), gain)
+        terms = [term(lag, matrix)]
         if _same(weight_input, weight_output):
-            terms.append(PlantTerm(_bank(_series(lag, w_i), n, sample_time_s),
-                                   delta_output @ matrix + matrix @ delta_input))
+            terms.append(term(_series(lag, w_i), delta_output @ matrix + matrix @ delta_input))
         else:
-            terms += [PlantTerm(_bank(_series(lag, w_i), n, sample_time_s), matrix @ delta_input),
-                      PlantTerm(_bank(_series(lag, w_o), n, sample_time_s), delta_output @ matrix)]
-        terms.append(PlantTerm(both, delta_output @ matrix @ delta_input))
+            terms += [term(_series(lag, w_i), matrix @ delta_input),
+                      term(_series(lag, w_o), delta_output @ matrix)]
+        terms.append(term(_series(_series(lag, w_i), w_o), delta_output @ matrix @ delta_input))
         return cls(terms, deltas=(delta_input, delta_output))
 
     def steady_state_gain(self) -> np.ndarray:
