@@ -30,7 +30,7 @@ from cd_core.model_parts import Beam, Measurement, Pair
 import numpy as np
 
 __all__ = ['Beam', 'CdModel', 'Measurement', 'ModelError', 'Pair', 'load_model',
-           'model_from_dict', 'config_dirs', 'paper_gain_profile', 'paper_response',
+           'model_from_dict', 'model_units', 'config_dirs', 'paper_gain_profile', 'paper_response',
            'read_model_file', 'zone_positions']
 
 
@@ -306,3 +306,16 @@ def load_model(name_or_path: Union[str, Path] = 'paper_machine') -> CdModel:
         return model_from_dict(read_model_file(path))
     except ModelError as err:
         raise ModelError(f'{path}: {err}') from err
+
+
+def model_units(name: Any, profile: Optional[str] = None,
+                actuator: Optional[str] = None) -> Tuple[str, str]:
+    """Return (profile, actuator) units: as given, else the named model file's, else generic."""
+    units = None
+    if name and (profile is None or actuator is None):
+        try:
+            units = load_model(str(name)).units
+        except ModelError:
+            pass  # a model this machine does not ship: generic labels
+    return (profile or (units.measurement if units else '') or 'profile units',
+            actuator or (units.actuator if units else '') or 'actuator units')

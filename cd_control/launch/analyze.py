@@ -16,12 +16,12 @@ from pathlib import Path
 import signal
 import sys
 import threading
-from typing import Any, List, Optional, Tuple
+from typing import Any, List, Optional
 
 from cd_control.bags.analysis import analyze, BagError
 from cd_control.bags.plots import write_plots
 from cd_control.launch.cli import OneLineParser, parse_program_args, write_json
-from cd_core.model import load_model, ModelError
+from cd_core.model import model_units
 
 __all__ = ['main']
 
@@ -40,19 +40,6 @@ def _parser() -> argparse.ArgumentParser:
                         "design's model file, e.g. lbs for the paper machine)")
     parser.add_argument('--actuator-units', help="actuator units (default: the model file's)")
     return parser
-
-
-def _units(result: Any, profile: Optional[str], actuator: Optional[str]) -> Tuple[str, str]:
-    """Return the report's units: as given, else the model file's named in design/summary."""
-    model_units = None
-    name = result.data.design.summary.get('model_name')
-    if name and (profile is None or actuator is None):
-        try:
-            model_units = load_model(str(name)).units
-        except ModelError:
-            pass  # a model this machine does not ship: generic labels
-    return (profile or (model_units.measurement if model_units else '') or 'profile units',
-            actuator or (model_units.actuator if model_units else '') or 'actuator units')
 
 
 def _raise_interrupt(signum: int, frame: Any) -> None:
@@ -77,8 +64,8 @@ def main(argv: Optional[List[str]] = None) -> int:
     previous = signal.signal(signal.SIGTERM, _raise_interrupt) if in_main else None
     try:
         result = analyze(args.bag, args.namespace, args.epsilon)
-        args.profile_units, args.actuator_units = _units(result, args.profile_units,
-                                                         args.actuator_units)
+        args.profile_units, args.actuator_units = model_units(
+            result.data.design.summary.get('model_name'), args.profile_units, args.actuator_units)
         args.out.mkdir(parents=True, exist_ok=True)
         result.metrics['units'] = {'profile': args.profile_units,
                                    'actuator': args.actuator_units, 'time': 's'}

@@ -196,24 +196,6 @@ def _sample_time(params_file: Path, scenario: Scenario) -> float:
     return 20.0
 
 
-def _spin_until(executor: SingleThreadedExecutor, condition: Any, timeout_s: float,
-                what: str, children: Sequence[Any] = (), stop: Any = None,
-                each: Any = None) -> None:
-    """Spin until condition() holds; raise DemoError after timeout_s or when a child died."""
-    deadline = time.monotonic() + timeout_s
-    while not condition():
-        if stop is not None and stop.is_set():
-            return
-        dead = next((c for c in children if c.poll() is not None), None)
-        if dead is not None:
-            raise DemoError(dead.describe())
-        if time.monotonic() > deadline:
-            raise DemoError(f'{what} within {timeout_s:g} s')
-        executor.spin_once(timeout_sec=0.05)
-        if each is not None:
-            each()
-
-
 @dataclass
 class _Loop:
     """The nodes, recorder and executor of one recorded demo run (:func:`record_loop`)."""
@@ -230,8 +212,17 @@ class _Loop:
 
     def spin_until(self, condition: Callable[[], bool], timeout_s: float, what: str,
                    each: Optional[Callable[[], None]] = None) -> None:
-        """Spin until ``condition()`` (see :func:`_spin_until`)."""
-        _spin_until(self.executor, condition, timeout_s, what, self.children, self.stop, each)
+        """Spin until ``condition()`` or a stop; DemoError after timeout_s or if a child died."""
+        deadline = time.monotonic() + timeout_s
+        while not condition() and not self.stop.is_set():
+            dead = next((c for c in self.children if c.poll() is not None), None)
+            if dead is not None:
+                raise DemoError(dead.describe())
+            if time.monotonic() > deadline:
+                raise DemoError(f'{what} within {timeout_s:g} s')
+            self.executor.spin_once(timeout_sec=0.05)
+            if each is not None:
+                each()
 
 
 def _start_nodes(loop: _Loop, plan: Plan, context: Context, processes: bool) -> None:

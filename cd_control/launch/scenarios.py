@@ -25,7 +25,7 @@ import math
 from pathlib import Path
 from typing import Any, Dict, List, Mapping, Optional, Tuple, Union
 
-from cd_core.model import load_model, ModelError
+from cd_core.model import model_units
 from cd_core.model_file import config_dirs
 import yaml
 
@@ -88,12 +88,7 @@ class Scenario:
 
     def units(self) -> Tuple[str, str]:
         """Return (profile, actuator) units of the scenario's plant model (its model file's)."""
-        name = self.parameters.get('plant_sim', {}).get('model', 'paper_machine')
-        try:
-            units = load_model(str(name)).units
-        except ModelError:
-            return 'profile units', 'actuator units'
-        return units.measurement or 'profile units', units.actuator or 'actuator units'
+        return model_units(self.parameters.get('plant_sim', {}).get('model', 'paper_machine'))
 
     def node_args(self, node: str) -> List[str]:
         """Return the ``-p name:=value`` arguments of one node's start-up parameters."""
