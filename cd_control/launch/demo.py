@@ -34,6 +34,7 @@ from cd_control.launch.scenarios import list_scenarios, load_scenario, Scenario,
 from cd_control.launch.supervise import StopSignals
 from cd_core.metrics import two_sigma
 from cd_core.model import load_model, ModelError
+from cd_core.model_file import has_beams
 from cd_plant_sim.simulator import PlantSimulator, SimulatorConfig, SimulatorError
 
 __all__ = ['DEFAULT_SCENARIO', 'main', 'run_demo', 'run_open_loop', 'summary_lines']
@@ -262,17 +263,16 @@ def main(argv: Optional[List[str]] = None) -> int:
         for name in list_scenarios():
             print(f'{name:20s} {load_scenario(name).description}')
         print(f'{demo_identify.NAME:20s} {demo_identify.DESCRIPTION}')
-        print(f'{demo_beams.NAME:20s} {demo_beams.DESCRIPTION}')
         return 0
     if args.scenario == demo_identify.NAME:
         return demo_identify.main_from_args(args, sys.stderr)
-    if args.scenario == demo_beams.NAME:  # issue 15: in the simulator core, not the nodes
-        return demo_beams.main_from_args(args, sys.stdout)
     try:
         scenario = load_scenario(args.scenario)
     except ScenarioError as err:
         print(f'demo: {err}', file=sys.stderr)
         return 2
+    if has_beams(scenario.model):  # a multi-beam plant: the loops in the simulator core
+        return demo_beams.main_from_args(args, scenario, sys.stdout)
     out = args.out or Path('out') / 'demo' / scenario.name
     with StopSignals() as signals:
         try:

@@ -1,5 +1,5 @@
 """
-The ``demo --scenario moisture_two_beams`` run: two beams on one sheet, predicted and simulated.
+The demo of a multi-beam scenario (``demo --scenario moisture_two_beams``): predicted, simulated.
 
 The synthetic two-beam moisture machine of ``config/models/moisture_two_beams.yaml`` (91
 devronizer zones and 14 hood dampers on 466 bins, limits 0..100 %, T = 30 s) starts from
@@ -14,8 +14,8 @@ about a third of the zones past a limit. The demo
 4. writes ``DIR/metrics.json`` and the before/after plots ``DIR/profiles.png``,
    ``DIR/setpoints.png`` (:mod:`cd_control.predict.plots`) and ``DIR/two_sigma.png``.
 
-The loops run in the simulator core, not through ROS nodes: the nodes do not run multi-beam
-models yet.
+The scenario (``config/scenarios/moisture_two_beams.yaml``) names the plant's model; the loops
+run in the simulator core, not through the ROS nodes.
 """
 
 import argparse
@@ -24,6 +24,7 @@ import sys
 from typing import Any, Dict, List, TextIO
 
 from cd_control.launch.cli import write_json
+from cd_control.launch.scenarios import Scenario
 from cd_control.mpc.controller import model_mpc, MpcConfig
 from cd_control.predict.steady_state import best_epsilon, predict, weighted_two_sigma
 from cd_control.svd.controller import SvdController
@@ -32,11 +33,8 @@ from cd_design.stacked import stacked_design, StackedProblem
 from cd_plant_sim.simulator import PlantSimulator, SimulatorConfig
 import numpy as np
 
-__all__ = ['DESCRIPTION', 'NAME', 'main_from_args', 'moisture_case', 'run_two_beams']
+__all__ = ['main_from_args', 'moisture_case', 'run_two_beams']
 
-NAME = 'moisture_two_beams'
-DESCRIPTION = ('two beams (91 + 14 zones) on one moisture profile: predicted steady state '
-               'against the closed loops of clipping SVD, constraint-aware SVD and CD-MPC')
 T_S = 30.0
 LOOPS = ('svd_clipping', 'svd_constrained', 'mpc')
 
@@ -93,10 +91,10 @@ def _closed_loop(name: str, model: CdModel, design: Any, problem: StackedProblem
             'two_sigma': weighted_two_sigma(model, final)[0]}
 
 
-def run_two_beams(out_dir: Path, minutes: float, stream: TextIO,
+def run_two_beams(scenario: Scenario, out_dir: Path, minutes: float, stream: TextIO,
                   plots: bool = True) -> Dict[str, Any]:
     """Run the demo into ``out_dir``; print to ``stream``; return the metrics."""
-    model = load_model(NAME)
+    model = load_model(scenario.model)
     design, problem = stacked_design(model, {'sample_time': T_S, 'epsilon': 0.0})
     start = moisture_case(model)
     samples = int(round(minutes * 60.0 / T_S))
@@ -121,7 +119,7 @@ def run_two_beams(out_dir: Path, minutes: float, stream: TextIO,
     write_json(out_dir / 'metrics.json', metrics)
     if plots:
         _write_plots(out_dir, model, start, predicted, loops)
-    for line in summary_lines(metrics):
+    for line in summary_lines(scenario, metrics):
         print(line, file=stream)
     return metrics
 
@@ -151,9 +149,9 @@ def _write_plots(out: Path, model: CdModel, start: Dict[str, np.ndarray],
     plots.save(fig, out / 'two_sigma.png')
 
 
-def summary_lines(metrics: Dict[str, Any]) -> List[str]:
+def summary_lines(scenario: Scenario, metrics: Dict[str, Any]) -> List[str]:
     """Return the printed summary of a run's metrics."""
-    lines = [f'demo {NAME}: {DESCRIPTION}',
+    lines = [f'demo {scenario.name}: {scenario.description}',
              f"  {metrics['samples']} samples of {metrics['sample_time_s']:g} s, IMC-PI lambda "
              f"{metrics['lambda_s']:.0f} s, all modes; 2-sigma before "
              f"{metrics['two_sigma_before'][0]:.4f} %"]
@@ -167,11 +165,11 @@ def summary_lines(metrics: Dict[str, Any]) -> List[str]:
     return lines
 
 
-def main_from_args(args: argparse.Namespace, stream: TextIO) -> int:
+def main_from_args(args: argparse.Namespace, scenario: Scenario, stream: TextIO) -> int:
     """Run it for ``demo --scenario moisture_two_beams``; 0 when done, 1 when it failed."""
     try:
-        run_two_beams(args.out or Path('out') / 'demo' / NAME, args.minutes or 180.0, stream,
-                      not args.no_plots)
+        run_two_beams(scenario, args.out or Path('out') / 'demo' / scenario.name,
+                      args.minutes or scenario.minutes, stream, not args.no_plots)
     except (RuntimeError, ModelError, OSError, ValueError) as err:
         print(f'demo: {err}'.replace('\n', ' '), file=sys.stderr)
         return 1

@@ -86,9 +86,14 @@ class Scenario:
     path: Optional[Path] = None
     controller: str = 'svd_controller'
 
+    @property
+    def model(self) -> str:
+        """Return the name of the plant's model file (the paper machine unless plant_sim's)."""
+        return str(self.parameters.get('plant_sim', {}).get('model', 'paper_machine'))
+
     def units(self) -> Tuple[str, str]:
         """Return (profile, actuator) units of the scenario's plant model (its model file's)."""
-        return model_units(self.parameters.get('plant_sim', {}).get('model', 'paper_machine'))
+        return model_units(self.model)
 
     def node_args(self, node: str) -> List[str]:
         """Return the ``-p name:=value`` arguments of one node's start-up parameters."""
