@@ -28,10 +28,11 @@ from cd_core.model_forms import (DampedCosine, ModelError, ModelUnits, paper_gai
                                  paper_response)
 from cd_core.model_parts import Beam, Measurement, Pair
 import numpy as np
+import yaml
 
 __all__ = ['Beam', 'CdModel', 'Measurement', 'ModelError', 'Pair', 'load_model',
            'model_from_dict', 'model_units', 'config_dirs', 'paper_gain_profile', 'paper_response',
-           'read_model_file', 'zone_positions']
+           'read_model_file', 'read_vector', 'zone_positions']
 
 
 @dataclass(frozen=True)
@@ -319,3 +320,35 @@ def model_units(name: Any, profile: Optional[str] = None,
             pass  # a model this machine does not ship: generic labels
     return (profile or (units.measurement if units else '') or 'profile units',
             actuator or (units.actuator if units else '') or 'actuator units')
+
+
+def read_vector(path: Union[str, Path], size: int, what: str,
+                finite: bool = True) -> np.ndarray:
+    """
+    Return ``size`` values (a profile or positions) from ``.npy``, ``.yaml`` (a list) or text.
+
+    Text holds one value per line or comma-separated values (``.csv``); ``finite=False``
+    lets NaN through (a profile's missing bins).
+
+    Raises
+    ------
+    ValueError
+        When the file cannot be read, holds another number of values or (``finite``) a NaN.
+
+    """
+    file = Path(path)
+    try:
+        if file.suffix == '.npy':
+            values = np.load(file, allow_pickle=False)
+        elif file.suffix in ('.yaml', '.yml'):
+            values = np.asarray(yaml.safe_load(file.read_text()), dtype=float)
+        else:
+            values = np.loadtxt(file, delimiter=',' if file.suffix == '.csv' else None)
+    except (OSError, ValueError, TypeError, yaml.YAMLError) as err:
+        raise ValueError(f'cannot read {what} {path}: {err}') from err
+    values = np.asarray(values, dtype=float).ravel()
+    if values.size != size:
+        raise ValueError(f'{what} {path} has {values.size} values, the model needs {size}')
+    if finite and not np.all(np.isfinite(values)):
+        raise ValueError(f'{what} {path} has values that are not finite')
+    return values

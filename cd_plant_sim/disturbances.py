@@ -7,14 +7,12 @@ handed in, so a seed fixes the whole run.
 """
 
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any, Mapping
 
+from cd_core.model import read_vector
 import numpy as np
-import yaml
 
-__all__ = ['DISTURBANCES', 'Disturbance', 'load_profile_file', 'make_disturbance',
-           'streak_profile']
+__all__ = ['DISTURBANCES', 'Disturbance', 'make_disturbance', 'streak_profile']
 
 DISTURBANCES = ('none', 'streak', 'step_profile', 'random_walk', 'sinusoid')
 
@@ -44,33 +42,6 @@ def streak_profile(n_lanes: int, amplitude: float = 1.0,
     centre = n_lanes // 2 if centre_lane < 0 else centre_lane
     lanes = np.arange(n_lanes, dtype=float)
     return amplitude * np.exp(-0.5 * ((lanes - centre) / width_lanes) ** 2)
-
-
-def load_profile_file(path: str, n_lanes: int, what: str = 'disturbance profile') -> np.ndarray:
-    """
-    Read an m-lane profile from ``.npy``, ``.yaml`` (a list) or text (one value per line/CSV).
-
-    Raises
-    ------
-    ValueError
-        When the file cannot be read, or does not hold m finite values.
-
-    """
-    file = Path(path)
-    try:
-        if file.suffix == '.npy':
-            values = np.load(file, allow_pickle=False)
-        elif file.suffix in ('.yaml', '.yml'):
-            values = np.asarray(yaml.safe_load(file.read_text()), dtype=float)
-        else:
-            values = np.loadtxt(file, delimiter=',' if file.suffix == '.csv' else None)
-    except (OSError, ValueError, TypeError, yaml.YAMLError) as err:
-        raise ValueError(f'cannot read {what} {path}: {err}') from err
-    values = np.asarray(values, dtype=float).ravel()
-    if values.shape != (n_lanes,) or not np.all(np.isfinite(values)):
-        raise ValueError(f'{what} {path} holds {values.size} values, '
-                         f'expected {n_lanes} finite ones')
-    return values
 
 
 @dataclass
@@ -168,7 +139,7 @@ def make_disturbance(name: str, params: Mapping[str, Any], n_lanes: int,
         if 'values' in params:
             base = amplitude * np.asarray(params['values'], dtype=float)
         elif params.get('file'):
-            base = amplitude * load_profile_file(str(params['file']), n_lanes)
+            base = amplitude * read_vector(str(params['file']), n_lanes, 'disturbance profile')
         else:
             raise ValueError('disturbance step_profile needs a file (disturbance_file)')
     elif name == 'sinusoid':

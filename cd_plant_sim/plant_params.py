@@ -15,9 +15,8 @@ import math
 from typing import Any, Dict, Optional
 
 from cd_core.limits import ActuatorLimits
-from cd_core.model import CdModel
+from cd_core.model import CdModel, read_vector
 from cd_core.ros.params import actuator_limit_specs, integer_list, ParamSpec
-from cd_plant_sim.disturbances import load_profile_file
 from cd_plant_sim.lockstep import LOCKSTEP_TIMEOUT, MAX_TIMER_S
 from cd_plant_sim.scanner import ScannerConfig
 from cd_plant_sim.simulator import (DISTURBANCES, ESTIMATORS, MEASUREMENTS, PlantSimulator,
@@ -151,8 +150,8 @@ def simulator_config(model: CdModel, values: Dict[str, Any]) -> SimulatorConfig:
     positions = None
     if values['positions_file']:
         try:
-            positions = tuple(load_profile_file(values['positions_file'], model.n_zones,
-                                                'positions_file').tolist())
+            positions = tuple(read_vector(values['positions_file'], model.n_zones,
+                                          'positions_file').tolist())
         except ValueError as err:
             raise SimulatorError(f'{err} (all beams stacked)') from err
     limits = None

@@ -26,7 +26,7 @@ from typing import Any, Deque, Dict, List, Optional, Tuple
 
 from cd_core.limits import ActuatorLimits
 from cd_core.mdcd import ExponentialFilter, ZigzagLeastSquares
-from cd_core.model import CdModel
+from cd_core.model import CdModel, read_vector
 from cd_core.weights import Weights
 from cd_plant_sim.disturbances import DISTURBANCES, make_disturbance
 from cd_plant_sim.exact_plant import make_plant_dynamics, PlantDynamics, SIMULATOR_UNCERTAINTIES
@@ -277,9 +277,8 @@ class PlantSimulator:
         if not file and values is None:
             return [{}] * len(self.model.measurements)
         if values is None:
-            from cd_plant_sim.disturbances import load_profile_file
             try:
-                values = load_profile_file(str(file), self.model.n_bins)
+                values = read_vector(str(file), self.model.n_bins, 'disturbance profile')
             except ValueError as err:
                 raise SimulatorError(f'{err} (all measurements stacked)') from err
         stacked = np.asarray(values, dtype=float)

@@ -104,7 +104,7 @@ def test_other_disturbances(paper, tmp_path):
     sim.hold()
     sim.hold()
     assert np.std(sim.disturbance_profile) > 0
-    with pytest.raises(SimulatorError, match='expected 650'):
+    with pytest.raises(SimulatorError, match='has 10 values, the model needs 650'):
         np.save(tmp_path / 'short.npy', shape[:10])
         PlantSimulator(paper, SimulatorConfig(disturbance='step_profile',
                                               disturbance_params={'file': str(tmp_path /

@@ -36,12 +36,12 @@ from typing import Any, Dict, List, Optional
 from cd_control.launch.cli import OneLineParser, parse_program_args, write_json
 from cd_control.mpc.controller import single_beam_limits
 from cd_control.predict.steady_state import best_epsilon, predict, Prediction, weighted_two_sigma
-from cd_core.model import CdModel, load_model, ModelError, zone_positions
+from cd_core.model import CdModel, load_model, ModelError, read_vector, zone_positions
 from cd_core.qp import QpError
 from cd_design.stacked import stacked_problem, StackedProblem
 import numpy as np
 
-__all__ = ['build_parser', 'main', 'read_vector', 'run_predict']
+__all__ = ['build_parser', 'main', 'run_predict']
 
 _STRATEGY = {('svd', 'clipping'): 'svd_clipping', ('svd', 'mode_space'): 'svd_constrained',
              ('mpc', 'clipping'): 'mpc', ('mpc', 'mode_space'): 'mpc'}
@@ -78,29 +78,6 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--out', type=Path, metavar='DIR', help='folder for JSON, CSV, plots')
     parser.add_argument('--no-plots', action='store_true', help='write no plots')
     return parser
-
-
-def read_vector(path: Path, size: int, what: str) -> np.ndarray:
-    """
-    Return a vector of ``size`` values read from ``.npy`` or text.
-
-    Raises
-    ------
-    ValueError
-        When the file cannot be read or holds another number of values.
-
-    """
-    try:
-        if path.suffix == '.npy':
-            values = np.load(path, allow_pickle=False)
-        else:
-            values = np.loadtxt(path, delimiter=',' if path.suffix == '.csv' else None)
-    except (OSError, ValueError) as err:
-        raise ValueError(f'cannot read {what} {path}: {err}') from err
-    values = np.asarray(values, dtype=float).ravel()
-    if values.size != size:
-        raise ValueError(f'{what} {path} has {values.size} values, the model needs {size}')
-    return values
 
 
 _LIMIT_FLAGS = {'actuator_min': -np.inf, 'actuator_max': np.inf, 'max_bending': np.inf,
@@ -162,7 +139,7 @@ def run_predict(options: argparse.Namespace) -> Dict[str, Any]:
     """Compute the prediction of parsed options; ValueError / ModelError / QpError if bad."""
     model = load_model(options.model)
     problem = _with_limits(model, stacked_problem(model), options)
-    profile = read_vector(options.profile, model.n_bins, 'profile')
+    profile = read_vector(options.profile, model.n_bins, 'profile', finite=False)
     positions = zone_positions(model, None if options.positions is None else read_vector(
         options.positions, model.n_zones, 'positions'))
     if np.any(positions < problem.limits.lower) or np.any(positions > problem.limits.upper):
