@@ -39,6 +39,11 @@ class Health:
             text = str(value)
         self.values[key] = text
 
+    def add_keys(self, status: Mapping[str, Any], keys: Sequence[str]) -> None:
+        """Add ``status[key]`` for each key (None, shown as ``''``, where it is missing)."""
+        for key in keys:
+            self.add(key, status.get(key))
+
     def flag(self, level: int, message: str) -> None:
         """Raise the level to ``level`` (never lower it); the worst problem gives the message."""
         if level > self.level or (level == self.level and self.message == 'OK'):
@@ -71,9 +76,8 @@ def plant_health(status: Mapping[str, Any], previous: Optional[Mapping[str, Any]
     """Return plant_sim's entry from its ``~/status`` dict (and the previous one)."""
     health = Health()
     health.add('state', status.get('lifecycle', 'active'))
-    for key in ('mode', 'step', 'time_s', 'waiting', 'rejected_setpoints', 'held_steps',
-                'model'):
-        health.add(key, status.get(key))
+    health.add_keys(status, ('mode', 'step', 'time_s', 'waiting', 'rejected_setpoints',
+                             'held_steps', 'model'))
     health.add('steps_per_s', rate('step', status, previous, elapsed_s))
     if 'rejected_setpoints' in grown(['rejected_setpoints'], status, previous):
         health.flag(WARN, f"rejected actuator_setpoints ({status.get('last_rejection')})")
@@ -94,10 +98,9 @@ def controller_health(status: Mapping[str, Any], previous: Optional[Mapping[str,
         health.add('lifecycle', status['lifecycle'])
         if status['lifecycle'] != 'active':
             health.flag(WARN, f"lifecycle state {status['lifecycle']}: holding the actuators")
-    for key in ('profile_2sigma', 'modes_controlled', 'lambda_s', 'epsilon', 'form', 'mu_rs',
-                'enabled', 'saturated', 'missing_lanes', 'rejected_profiles',
-                'rejected_designs', 're_anchored', 'samples'):
-        health.add(key, status.get(key))
+    health.add_keys(status, ('profile_2sigma', 'modes_controlled', 'lambda_s', 'epsilon', 'form',
+                             'mu_rs', 'enabled', 'saturated', 'missing_lanes',
+                             'rejected_profiles', 'rejected_designs', 're_anchored', 'samples'))
     health.add('samples_per_s', rate('samples', status, previous, elapsed_s))
     if state.startswith('stale') or state == 'no design yet':
         health.flag(ERROR, state)
@@ -122,13 +125,11 @@ def design_health(status: Mapping[str, Any], previous: Optional[Mapping[str, Any
     if not status.get('design_hash'):
         health.flag(ERROR, 'no design published')
         return health
-    summary = status
-    for key in ('method', 'lambda_s', 'epsilon', 'n_controlled', 'mu_peak', 'mu_rs_peak',
-                'design_hash'):
-        health.add(key, summary.get(key))
+    health.add_keys(status, ('method', 'lambda_s', 'epsilon', 'n_controlled', 'mu_peak',
+                             'mu_rs_peak', 'design_hash'))
     # Robust performance slightly above 1 is the paper's own design (mu = 1.028): reported in
     # the values, not a fault. Robust stability lost is one.
-    mu_rs = summary.get('mu_rs_peak')
+    mu_rs = status.get('mu_rs_peak')
     if isinstance(mu_rs, (int, float)) and not mu_rs < 1.0:
         health.flag(ERROR, f'design is not robustly stable: mu_rs = {mu_rs:.3f}')
     return health
@@ -139,8 +140,7 @@ def recorder_health(status: Mapping[str, Any], previous: Optional[Mapping[str, A
     """Return the recorder's entry from its ``~/status`` dict."""
     health = Health()
     health.add('state', 'recording' if status.get('open_file') else 'idle')
-    for key in ('bag', 'storage', 'received', 'written', 'lost', 'last_error'):
-        health.add(key, status.get(key))
+    health.add_keys(status, ('bag', 'storage', 'received', 'written', 'lost', 'last_error'))
     health.add('written_per_s', rate('written', status, previous, elapsed_s))
     health.add('topics', len(status.get('topics', {}) or {}))
     if status.get('last_error'):
@@ -157,9 +157,8 @@ def monitor_health(status: Mapping[str, Any], previous: Optional[Mapping[str, An
     """Return cd_monitor's entry from its ``monitor/status`` dict."""
     health = Health()
     health.add('state', status.get('state'))
-    for key in ('profiles', 'rejected_profiles', 'cd_2sigma', 'cusum', 'cusum_alarm',
-                'picketing_index', 'mismatch'):
-        health.add(key, status.get(key))
+    health.add_keys(status, ('profiles', 'rejected_profiles', 'cd_2sigma', 'cusum',
+                             'cusum_alarm', 'picketing_index', 'mismatch'))
     health.add('profiles_per_s', rate('profiles', status, previous, elapsed_s))
     if status.get('cusum_alarm'):
         health.flag(WARN, 'CD 2-sigma degraded from its baseline (CUSUM alarm)')

@@ -23,9 +23,9 @@ The filters run in actuator coordinates (n channels), so the cost stays that of 
 """
 
 from dataclasses import dataclass
-import math
 from typing import Any, List, Mapping, Optional, Tuple
 
+from cd_core.fopdt import SampledFopdt
 from cd_core.lti_bank import SisoBank
 from cd_core.weights import Weights
 from cd_plant_sim.perturbations import (pade3, PAPER_PERTURBATION_DELAY_S, random_unit_norm_matrix,
@@ -110,8 +110,8 @@ class PlantDynamics:
     @classmethod
     def nominal(cls, matrix: np.ndarray, tau_s: float, sample_time_s: float) -> 'PlantDynamics':
         """Return P_CD ZOH{1 / (tau s + 1)}: x+ = a x + (1 - a) u, a = exp(-T / tau)."""
-        n, pole = matrix.shape[1], math.exp(-sample_time_s / tau_s)
-        bank = SisoBank(np.full((n, 1, 1), pole), np.full((n, 1), 1.0 - pole), np.ones((n, 1)),
+        n, lag = matrix.shape[1], SampledFopdt.from_continuous(0.0, tau_s, sample_time_s)
+        bank = SisoBank(np.full((n, 1, 1), lag.pole), np.full((n, 1), lag.b0), np.ones((n, 1)),
                         np.zeros(n), sample_time_s)
         return cls([PlantTerm(bank, matrix)])
 

@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 import math
 from typing import Any, Deque, Dict, List, Optional, Tuple
 
+from cd_core.fopdt import SampledFopdt
 from cd_core.limits import ActuatorLimits
 from cd_core.mdcd import ExponentialFilter, ZigzagLeastSquares
 from cd_core.model import CdModel, read_vector
@@ -48,24 +49,25 @@ class SimulatorError(ValueError):
 
 def dead_time_samples(theta_s: float, sample_time_s: float) -> int:
     """
-    Return D = theta / T, refusing a dead time that is not a whole number of samples.
+    Return D = theta / T (:class:`cd_core.fopdt.SampledFopdt`), refusing a fractional one.
 
     Raises
     ------
     SimulatorError
-        When theta / T is not an integer to 1e-9 relative.
+        When theta / T is not a whole number (to 1e-9 of a sample) or T is not positive.
 
     """
-    if not (math.isfinite(sample_time_s) and sample_time_s > 0):
-        raise SimulatorError(f'sample_time must be positive and finite, got {sample_time_s}')
-    ratio = theta_s / sample_time_s
-    whole = round(ratio)
-    if abs(ratio - whole) > 1e-9 * max(1.0, ratio):
+    try:
+        sampled = SampledFopdt.from_continuous(theta_s, 1.0, sample_time_s)  # tau: any
+    except ValueError as err:
+        raise SimulatorError(f'cannot sample the dynamics: {err}') from err
+    if sampled.fraction:
+        whole = round(theta_s / sample_time_s)
         options = ', '.join(f'{theta_s / d:g}' for d in range(max(1, whole), whole + 3)
                             if d > 0)
         raise SimulatorError(f'dead time {theta_s:g} s is not a whole number of samples of '
                              f'{sample_time_s:g} s; sample times that divide it: {options} s')
-    return int(whole)
+    return sampled.delay
 
 
 @dataclass
