@@ -126,14 +126,11 @@ def run_two_beams(scenario: Scenario, out_dir: Path, minutes: float, stream: Tex
 
 def _write_plots(out: Path, model: CdModel, start: Dict[str, np.ndarray],
                  predicted: Dict[str, Any], loops: Dict[str, Dict[str, Any]]) -> None:
-    """Write profiles.png, setpoints.png and two_sigma.png (each loop against its prediction)."""
+    """Write profiles.png and setpoints.png (where each loop ends), two_sigma.png (predicted)."""
     from cd_control.predict import plots  # matplotlib only when plotting
     from matplotlib.figure import Figure
-    after = {}
-    for name, loop in loops.items():
-        after[f'{name} simulated'] = loop['profile']
-        after[f'{name} predicted'] = predicted[name].profile
-    plots.plot_profiles(out / 'profiles.png', model, start['profile'], after)
+    plots.plot_profiles(out / 'profiles.png', model, start['profile'],
+                        {name: loop['profile'] for name, loop in loops.items()})
     plots.plot_setpoints(out / 'setpoints.png', model, start['positions'],
                          {name: loop['setpoints'] for name, loop in loops.items()})
     fig = Figure(figsize=(8, 4))
