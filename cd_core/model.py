@@ -22,16 +22,17 @@ from pathlib import Path
 from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple, Union
 
 from cd_core.limits import ActuatorLimits
-from cd_core.model_file import (find_model_file, model_search_dirs, parse_model, read_model_file,
+from cd_core.model_file import (config_dirs, find_model_file, parse_model, read_model_file,
                                 response_block)
 from cd_core.model_forms import (DampedCosine, ModelError, ModelUnits, paper_gain_profile,
                                  paper_response)
 from cd_core.model_parts import Beam, Measurement, Pair
 import numpy as np
+import yaml
 
 __all__ = ['Beam', 'CdModel', 'Measurement', 'ModelError', 'Pair', 'load_model',
-           'model_from_dict', 'model_search_dirs', 'paper_gain_profile', 'paper_response',
-           'read_model_file', 'zone_positions']
+           'model_from_dict', 'model_units', 'config_dirs', 'paper_gain_profile', 'paper_response',
+           'read_model_file', 'read_vector', 'zone_positions']
 
 
 @dataclass(frozen=True)
@@ -293,7 +294,7 @@ def load_model(name_or_path: Union[str, Path] = 'paper_machine') -> CdModel:
     ----------
     name_or_path : str or pathlib.Path
         A path to a model YAML file, or a name such as ``paper_machine`` or
-        ``moisture_two_beams`` looked up in :func:`model_search_dirs`.
+        ``moisture_two_beams`` looked up in ``models/`` of :func:`config_dirs`.
 
     Raises
     ------
@@ -306,3 +307,48 @@ def load_model(name_or_path: Union[str, Path] = 'paper_machine') -> CdModel:
         return model_from_dict(read_model_file(path))
     except ModelError as err:
         raise ModelError(f'{path}: {err}') from err
+
+
+def model_units(name: Any, profile: Optional[str] = None,
+                actuator: Optional[str] = None) -> Tuple[str, str]:
+    """Return (profile, actuator) units: as given, else the named model file's, else generic."""
+    units = None
+    if name and (profile is None or actuator is None):
+        try:
+            units = load_model(str(name)).units
+        except ModelError:
+            pass  # a model this machine does not ship: generic labels
+    return (profile or (units.measurement if units else '') or 'profile units',
+            actuator or (units.actuator if units else '') or 'actuator units')
+
+
+def read_vector(path: Union[str, Path], size: int, what: str,
+                finite: bool = True) -> np.ndarray:
+    """
+    Return ``size`` values (a profile or positions) from ``.npy``, ``.yaml`` (a list) or text.
+
+    Text holds one value per line or comma-separated values (``.csv``); ``finite=False``
+    lets NaN through (a profile's missing bins).
+
+    Raises
+    ------
+    ValueError
+        When the file cannot be read, holds another number of values or (``finite``) a NaN.
+
+    """
+    file = Path(path)
+    try:
+        if file.suffix == '.npy':
+            values = np.load(file, allow_pickle=False)
+        elif file.suffix in ('.yaml', '.yml'):
+            values = np.asarray(yaml.safe_load(file.read_text()), dtype=float)
+        else:
+            values = np.loadtxt(file, delimiter=',' if file.suffix == '.csv' else None)
+    except (OSError, ValueError, TypeError, yaml.YAMLError) as err:
+        raise ValueError(f'cannot read {what} {path}: {err}') from err
+    values = np.asarray(values, dtype=float).ravel()
+    if values.size != size:
+        raise ValueError(f'{what} {path} has {values.size} values, the model needs {size}')
+    if finite and not np.all(np.isfinite(values)):
+        raise ValueError(f'{what} {path} has values that are not finite')
+    return values

@@ -25,7 +25,8 @@ import math
 from pathlib import Path
 from typing import Any, Dict, List, Mapping, Optional, Tuple, Union
 
-from cd_core.model import load_model, ModelError
+from cd_core.model import model_units
+from cd_core.model_file import config_dirs
 import yaml
 
 __all__ = ['Action', 'CONTROLLERS', 'NODES', 'Scenario', 'ScenarioError', 'config_dirs',
@@ -85,14 +86,14 @@ class Scenario:
     path: Optional[Path] = None
     controller: str = 'svd_controller'
 
+    @property
+    def model(self) -> str:
+        """Return the name of the plant's model file (the paper machine unless plant_sim's)."""
+        return str(self.parameters.get('plant_sim', {}).get('model', 'paper_machine'))
+
     def units(self) -> Tuple[str, str]:
         """Return (profile, actuator) units of the scenario's plant model (its model file's)."""
-        name = self.parameters.get('plant_sim', {}).get('model', 'paper_machine')
-        try:
-            units = load_model(str(name)).units
-        except ModelError:
-            return 'profile units', 'actuator units'
-        return units.measurement or 'profile units', units.actuator or 'actuator units'
+        return model_units(self.model)
 
     def node_args(self, node: str) -> List[str]:
         """Return the ``-p name:=value`` arguments of one node's start-up parameters."""
@@ -100,20 +101,6 @@ class Scenario:
         for name, value in self.parameters.get(node, {}).items():
             args += ['-p', f'{name}:={ros_value(value)}']
         return args
-
-
-def config_dirs() -> List[Path]:
-    """Return the folders that may hold the package's ``config/``, source tree first."""
-    here = Path(__file__).resolve()
-    dirs = [here.parents[2] / 'config']
-    if len(here.parents) > 5:  # <prefix>/lib/python3.X/site-packages/cd_control/launch/...
-        dirs.append(here.parents[5] / 'share' / 'cd_control' / 'config')
-    try:
-        from ament_index_python.packages import get_package_share_directory
-        dirs.append(Path(get_package_share_directory('cd_control')) / 'config')
-    except Exception:  # noqa: B902 - not installed through colcon: the source tree is enough
-        pass
-    return dirs
 
 
 def find_config(name: str) -> Path:
