@@ -24,14 +24,15 @@ from cd_core.weights import Weights
 from cd_design.design_types import (Design, design_hash, DesignSummary, InfoValue, MAX_COND_A,
                                     MethodFields, mode_cond_a, read_only)
 from cd_design.frequency_grid import plant_frequency_grid
+from cd_design.harmonic_tuning import (exact_fastest_robust_lambda, exact_mu_optimal_lambda,
+                                       exact_rs_peak)
 from cd_design.method_names import DESIGN_METHODS, FULL_ORDER_METHODS
 from cd_design.mu import MuCurve, robust_stability_mu
 from cd_design.params import DesignConfig, parse_design_params
 from cd_design.sampled import SampledPlant, spectral_radius
 from cd_design.sampled_report import mode_loop_report, SampledReport
 from cd_design.sampled_tuning import (imc_discrete_controller, sampled_fastest_robust_lambda,
-                                      sampled_mu_optimal_lambda, sampled_nominal_lambda_limit,
-                                      sampled_rs_peak)
+                                      sampled_nominal_lambda_limit)
 from cd_design.siso import IMC_FORMS, imc_mode_bank, imc_parameters
 from cd_design.svd import plant_svd
 from cd_design.tuning import fastest_robust_lambda, imc_closed_loop, imc_mu_curve, imc_peaks
@@ -55,16 +56,19 @@ def _imc_lambda(cfg: DesignConfig, theta: float, tau: float, omega: np.ndarray,
     form, weights, period = cfg.form, cfg.weights, cfg.sample_time_s
     sampled_limit = sampled_nominal_lambda_limit(theta, tau, period, form)
     continuous = mu_optimal_lambda(theta, tau, weights, form, omega)
-    sampled = sampled_mu_optimal_lambda(theta, tau, period, weights, form, omega_sampled)
+    exact_star = exact_mu_optimal_lambda(theta, tau, period, weights, form, omega_sampled,
+                                         guess_s=continuous.lambda_s)[0]
+    hold_limit = sampled_fastest_robust_lambda(theta, tau, period, weights, form, omega_sampled)
     figures = SampledReport(spectral_radius=math.nan, nominal_lambda_limit_s=sampled_limit,
-                            lambda_rs_limit_s=sampled_fastest_robust_lambda(
-                                theta, tau, period, weights, form, omega_sampled),
-                            lambda_star_s=sampled.lambda_s,
-                            continuous_lambda_star_s=continuous.lambda_s)
+                            lambda_rs_limit_s=exact_fastest_robust_lambda(
+                                theta, tau, period, weights, form, omega_sampled, hold_limit),
+                            lambda_star_s=exact_star,
+                            continuous_lambda_star_s=continuous.lambda_s,
+                            constant_hold_lambda_rs_limit_s=hold_limit)
     if cfg.lambda_s is None:
         if cfg.lambda_choice == 'continuous':
             return continuous.lambda_s, continuous.curve, figures
-        lambda_s = sampled.lambda_s
+        lambda_s = exact_star
     else:
         lambda_s = cfg.lambda_s
         radius = spectral_radius(SampledPlant(theta, tau, period), imc_discrete_controller(
@@ -122,7 +126,7 @@ def _sampled_figures(cfg: DesignConfig, result: MethodFields, theta: float, tau:
                               with_mu=not full_block, note=note, omega_rad_s=omega)
     if result.sampled is not None:  # the IMC lambda figures
         lambdas = {k: v for k, v in result.sampled.to_dict().items()
-                   if k.startswith(('nominal_lambda', 'lambda_', 'continuous_lambda'))}
+                   if 'lambda' in k}
         report = report.with_lambdas(**lambdas)
     if not report.spectral_radius < 1.0:
         raise ValueError(f'the sampled loop of the {cfg.method} design (T = '
@@ -217,8 +221,9 @@ def robust_stability_mu_peak(lambda_s: float, theta: float, tau: float,
     Return the robust-stability mu peak (eq. 35) of the IMC loop at ``lambda_s`` seconds.
 
     For the controller node's live lambda check: reject a lambda whose peak is >= 1. With
-    ``sample_time_s`` (what the node passes) it is the sampled loop's, refined up to Nyquist
-    (:func:`cd_design.sampled_tuning.sampled_rs_peak`, about 10 ms); without, the paper's
+    ``sample_time_s`` (what the node passes) it is the sampled loop's upper bound that holds
+    for every stable LTI perturbation of the weights, refined up to Nyquist
+    (:func:`cd_design.harmonic_tuning.exact_rs_peak`, about 35 ms); without, the paper's
     continuous analysis (closed form, 0.2 ms). ``form`` is ``pi`` or ``pid`` (``imc_pi``/
     ``imc_pid`` accepted); theta and tau in seconds. Returns inf for a nominally unstable lambda.
     """
@@ -226,5 +231,5 @@ def robust_stability_mu_peak(lambda_s: float, theta: float, tau: float,
     if form not in IMC_FORMS:
         raise ValueError(f"controller form '{form}' is unknown (use one of {IMC_FORMS})")
     if sample_time_s is not None:
-        return sampled_rs_peak(lambda_s, theta, tau, sample_time_s, weights or Weights(), form)
+        return exact_rs_peak(lambda_s, theta, tau, sample_time_s, weights or Weights(), form)
     return robust_stability_peak(lambda_s, theta, tau, weights or Weights(), form)

@@ -27,10 +27,12 @@ __all__ = ['ANALYSIS_NOTE', 'Design', 'DesignSummary', 'InfoValue', 'MAX_COND_A'
 #: 1-D extras up to this size also go into the summary's ``details`` as lists.
 _SUMMARY_LIST_SIZE = 32
 #: How the summary's figures are labelled: which analysis guards the loop that runs.
-ANALYSIS_NOTE = ('sampled: the loop as it runs (discrete controller, ZOH plant with its '
-                 'whole-sample dead time, mu up to Nyquist), which every check uses; mu_peak, '
-                 'mu_rs_peak and lambda_rs_limit_s at the top level: the continuous analysis '
-                 'of the paper (seed section 4) at the same lambda')
+ANALYSIS_NOTE = ('sampled: the loop as it runs (discrete controller, ZOH plant with its dead '
+                 'time, mu up to Nyquist) as the upper bound that holds for every stable LTI '
+                 'perturbation (bound: exact_lti_upper), which every check uses; beside it '
+                 'constant_hold_*: Delta constant through the hold (a lower bound; mu_gap the '
+                 'difference); mu_peak, mu_rs_peak and lambda_rs_limit_s at the top level: the '
+                 'continuous analysis of the paper (seed section 4) at the same lambda')
 #: Largest cond(A) of a stored mode controller before the design is flagged (issue 11).
 MAX_COND_A = 1e8
 #: A JSON scalar of ``Design.info``.

@@ -1,13 +1,18 @@
 """
-The sampled-loop figures of a design (issue 11): what guards the loop that runs.
+The sampled-loop figures of a design: what guards the loop that runs.
 
 Every design reports, beside the paper's continuous analysis (``Design.mu_peak`` and friends),
-the analysis of the loop as the node runs it (:mod:`cd_design.sampled`): the largest closed-loop
-pole magnitude over all controlled modes, and the robust-performance and robust-stability mu of
-the sampled mode loop up to Nyquist. For the IMC methods it adds the sampled nominal lambda
-limit, the sampled fastest robustly stable lambda and both mu-optimal lambdas. For
-``full_block`` the uncertainty is a full block, whose sampled mu is not computed here: the
-report says so in ``note`` and leaves the mu fields empty (nominal stability is still checked).
+the analysis of the loop as the node runs it: the largest closed-loop pole magnitude over all
+controlled modes (:mod:`cd_design.sampled`), and the robust-performance and robust-stability mu
+of the sampled mode loop up to Nyquist as the upper bound that holds for every stable LTI
+perturbation of the weights (:mod:`cd_design.harmonic`, ``bound``: ``exact_lti_upper``). Beside
+it, labelled, the analysis that holds the perturbation constant through the hold
+(``constant_hold_*``): a lower bound of the same mu, so ``mu_gap`` (upper minus lower) says how
+far the two can be apart. For the IMC methods it adds the sampled nominal lambda limit, the
+fastest robustly stable lambda of both sampled analyses and the mu-optimal lambdas of the exact
+bound and of the paper's continuous analysis. For ``full_block`` the uncertainty is a full block,
+whose sampled mu is not computed here: the report says so in ``note`` and leaves the mu fields
+empty (nominal stability is still checked).
 """
 
 from dataclasses import asdict, dataclass
@@ -17,6 +22,7 @@ from typing import Any, Dict, Mapping, Optional
 from cd_core.lti import Lti
 from cd_core.lti_bank import SisoBank
 from cd_core.weights import Weights
+from cd_design.harmonic import harmonic_peaks
 from cd_design.sampled import SampledPlant, spectral_radii
 from cd_design.sampled_tuning import analyse_sampled_loop
 import numpy as np
@@ -34,15 +40,25 @@ class SampledReport:
     spectral_radius : float
         max |closed-loop pole| over every controlled mode; < 1 is nominal stability.
     mu_peak, mu_rs_peak : float or None
-        Robust-performance and robust-stability mu peaks of the sampled mode loop (refined).
+        Robust-performance and robust-stability peaks of the sampled mode loop (refined), the
+        upper bound that holds for LTI perturbations (``bound``).
     mu_peak_omega_rad_s, mu_rs_peak_omega_rad_s : float or None
         Where they are, rad/s (at most the Nyquist frequency pi / T).
     peak_at_grid_end : bool
         A peak lies at an end of the grid (the grid does not cover the worst frequency).
     nominal_lambda_limit_s, lambda_rs_limit_s : float or None
-        IMC: the smallest lambda of a stable sampled loop; the fastest robustly stable one.
+        IMC: the smallest lambda of a stable sampled loop; the fastest robustly stable one on
+        the upper bound.
     lambda_star_s, continuous_lambda_star_s : float or None
-        IMC: the mu-optimal lambda of the sampled loop and of the paper's continuous analysis.
+        IMC: the lambda minimizing the upper bound, and the paper's continuous mu-optimal one.
+    bound : str
+        Which bound guards the loop: ``exact_lti_upper`` (:mod:`cd_design.harmonic`).
+    constant_hold_mu_peak, constant_hold_mu_rs_peak : float or None
+        The same peaks with Delta constant through the hold (a lower bound of the LTI mu).
+    constant_hold_lambda_rs_limit_s : float or None
+        IMC: the fastest robustly stable lambda of the constant-hold analysis.
+    mu_gap : float or None
+        mu_peak minus constant_hold_mu_peak: how far the upper and the lower bound are apart.
     note : str
         What the report leaves out, and why.
 
@@ -58,6 +74,11 @@ class SampledReport:
     lambda_rs_limit_s: Optional[float] = None
     lambda_star_s: Optional[float] = None
     continuous_lambda_star_s: Optional[float] = None
+    bound: str = 'exact_lti_upper'
+    constant_hold_mu_peak: Optional[float] = None
+    constant_hold_mu_rs_peak: Optional[float] = None
+    constant_hold_lambda_rs_limit_s: Optional[float] = None
+    mu_gap: Optional[float] = None
     note: str = ''
 
     def to_dict(self) -> Dict[str, Any]:
@@ -88,7 +109,8 @@ def mode_loop_report(bank: SisoBank, sigma: np.ndarray, controlled: np.ndarray, 
     Return the sampled figures of a mode bank: nominal stability of every mode, mu of the first.
 
     With k_i = k / sigma_i (IMC, DK) every mode loop is the same, so mu of the first controlled
-    mode is every mode's; ``with_mu`` False (full_block) reports nominal stability alone.
+    mode is every mode's; ``with_mu`` False (full_block) reports nominal stability alone. The
+    mu fields are the exact LTI upper bound, the constant-hold analysis beside them.
     ``omega_rad_s``: the grid up to Nyquist (default: the plant's 400-point sampled grid).
     """
     plant = SampledPlant(theta_s, tau_s, bank.sample_time_s)
@@ -98,11 +120,15 @@ def mode_loop_report(bank: SisoBank, sigma: np.ndarray, controlled: np.ndarray, 
     if not with_mu:
         return SampledReport(spectral_radius=float(radius), note=note)
     first = int(rows[0])
-    analysis = analyse_sampled_loop(plant, unit_controller(bank, first, float(sigma[first])),
-                                    weights, omega_rad_s)
-    return SampledReport(spectral_radius=float(radius), mu_peak=analysis.rp.value,
-                         mu_peak_omega_rad_s=analysis.rp.omega_rad_s,
-                         mu_rs_peak=analysis.rs.value,
-                         mu_rs_peak_omega_rad_s=analysis.rs.omega_rad_s,
-                         peak_at_grid_end=analysis.rp.at_grid_end or analysis.rs.at_grid_end,
-                         note=note)
+    controller = unit_controller(bank, first, float(sigma[first]))
+    analysis = analyse_sampled_loop(plant, controller, weights, omega_rad_s)
+    rp, rs = (harmonic_peaks(plant, [controller], weights, analysis.omega_rad_s, performance)[0]
+              for performance in (True, False))
+    return SampledReport(spectral_radius=float(radius), mu_peak=rp.value,
+                         mu_peak_omega_rad_s=rp.omega_rad_s, mu_rs_peak=rs.value,
+                         mu_rs_peak_omega_rad_s=rs.omega_rad_s,
+                         peak_at_grid_end=any(p.at_grid_end
+                                              for p in (rp, rs, analysis.rp, analysis.rs)),
+                         constant_hold_mu_peak=analysis.rp.value,
+                         constant_hold_mu_rs_peak=analysis.rs.value,
+                         mu_gap=rp.value - analysis.rp.value, note=note)

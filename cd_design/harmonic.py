@@ -1,0 +1,271 @@
+"""
+Exact sampled-data robustness for LTI perturbations: the harmonic (alias) form of the loop.
+
+The node runs k(z) at the sample time T behind a zero-order hold; the true plant of one mode is
+(1 + w_O Delta_O) p (1 + w_I Delta_I) with continuous, stable, linear time-invariant Delta of
+H-infinity norm <= 1. Such a Delta takes independent values at the aliases
+omega_j = omega + j 2 pi / T of a base frequency omega (it is not constant through the hold, as
+:mod:`cd_design.sampled` assumes). With h_j = (1 - exp(-j omega_j T)) / (j omega_j) (the hold)
+and p_j = p(j omega_j), the held-and-sampled perturbed plant at z = exp(j omega T) is exactly::
+
+    P~(z) = (1 / T) sum_j h_j p_j (1 + w_O,j d_O,j)(1 + w_I,j d_I,j),   |d_x,j| <= 1,
+
+and its nominal part is the step-invariant P(z). The loop k P~ closes through the sampler, so
+det(I - M Delta) of the harmonic closed loop is (1 + k P~) / (1 + k P): the sampled loop is
+robustly stable at scale r (every |d| <= r) when -(1 + k P) lies outside the Minkowski sum
+
+    K_r = sum_j u_j (D(1, r |w_I,j|) D(1, r |w_O,j|) - 1),   u_j = k h_j p_j / T,
+
+(D(c, rho) a disk, the product of two disks taken pointwise), plus the disk r |w_P| for robust
+performance (a scalar performance block on the sampled error, as in the constant-hold analysis).
+mu is 1 / (the smallest such r). The upper bound here replaces each summand by its convex hull:
+the sum of hulls is convex, so the target is outside it exactly when a direction phi separates
+them, <target, e^{j phi}> > H(phi, r) = sum_j h_j(phi, r), where the support h_j of a product of
+two disks is a maximum over one angle (Newton to round-off from the best of 9 points on the arc
+that holds it). For any phi the root r(phi) of that inequality bounds mu from above by
+1 / r(phi); the best phi is found by iterating the support point onto the target.
+
+Aliases |j| <= J are taken exactly; the rest are bounded by a disk of radius
+sum_{|j|>J} |u_j| ((1 + r wbar_I)(1 + r wbar_O) - 1) with |p_j| <= 1 / (tau |omega_j|) and
+wbar the largest weight magnitude beyond the first omitted alias, the sum in closed form by the
+trigamma function: so the bound holds for every alias, and the default J = 4 moves mu by less
+than 1e-4 of its value against J = 40 on the paper machine. At the base frequencies 0 and
+pi / T two aliases are complex conjugates of each other; treating them as independent only
+enlarges the set, so the bound holds there too. The lower bound beside it is
+:mod:`cd_design.harmonic_worst`: a stable rational Delta built from the support points.
+Times in seconds, frequencies in rad/s.
+"""
+
+from dataclasses import dataclass
+from typing import List, Optional, Sequence, Tuple
+
+from cd_core.lti import Lti
+from cd_core.weights import LeadLagWeight, Weights
+from cd_design.frequency_grid import Peak, refined_peaks
+from cd_design.sampled import controller_responses, SampledPlant
+import numpy as np
+
+__all__ = ['HarmonicTerms', 'harmonic_cap', 'harmonic_mu', 'harmonic_peaks', 'harmonic_terms',
+           'DEFAULT_ALIASES']
+
+#: Aliases taken exactly on each side of the base frequency (the rest: the tail bound).
+DEFAULT_ALIASES = 4
+#: Most steps of the support point onto the target (it converges in about 6).
+_MAX_STEPS = 40
+
+
+@dataclass(frozen=True, eq=False)
+class HarmonicTerms:
+    """
+    The harmonic form of K sampled loops at P base frequencies (module docstring).
+
+    Attributes
+    ----------
+    target : numpy.ndarray
+        -(1 + k P) at the base frequencies, (K, P).
+    u : numpy.ndarray
+        k h_j p_j / T of the aliases |j| <= J, (K, P, 2 J + 1).
+    w_i, w_o : numpy.ndarray
+        |w_I|, |w_O| at the aliases, (K, P, 2 J + 1).
+    tail : numpy.ndarray
+        Bound of sum over |j| > J of |u_j|, (K, P).
+    wbar_i, wbar_o : numpy.ndarray
+        Largest |w_I|, |w_O| over the omitted aliases, (K, P).
+    w_p : numpy.ndarray
+        |w_P| at the base frequencies (zeros: robust stability), (K, P).
+
+    """
+
+    target: np.ndarray
+    u: np.ndarray
+    w_i: np.ndarray
+    w_o: np.ndarray
+    tail: np.ndarray
+    wbar_i: np.ndarray
+    wbar_o: np.ndarray
+    w_p: np.ndarray
+
+
+def _beyond(weight: LeadLagWeight, omega_rad_s: np.ndarray) -> np.ndarray:
+    """Return max |w(j w)| over |w| >= omega (a first-order weight is monotone in |w|)."""
+    return np.asarray(np.maximum(np.abs(weight(1j * omega_rad_s)), weight.hf_gain))
+
+
+def _trigamma(x: np.ndarray) -> np.ndarray:
+    from scipy.special import polygamma  # design time only
+    return np.asarray(polygamma(1, x))
+
+
+def harmonic_terms(plant: SampledPlant, controllers: Sequence[Lti], weights: Weights,
+                   omega_rad_s: np.ndarray, performance: bool = True,
+                   aliases: int = DEFAULT_ALIASES) -> HarmonicTerms:
+    """Return the harmonic form of the loops of K controllers at base frequencies (K, P) rad/s."""
+    omega = np.asarray(omega_rad_s, dtype=float).reshape(len(controllers), -1)
+    period, tau = plant.sample_time_s, plant.tau_s
+    omega_s = 2.0 * np.pi / period
+    j = np.arange(-aliases, aliases + 1)
+    s = 1j * (omega[..., None] + j * omega_s)
+    hold = (1.0 - np.exp(-s * period)) / s
+    p = np.exp(-plant.theta_s * s) / (tau * s + 1.0)
+    k = controller_responses(controllers, omega)
+    nominal = plant.weighted_responses(weights, omega)[0]
+    ratio = omega / omega_s
+    tail_sum = (_trigamma(aliases + 1 + ratio) + _trigamma(aliases + 1 - ratio)) / omega_s ** 2
+    tail = np.abs(k) * np.abs(1.0 - np.exp(-1j * omega * period)) * tail_sum / (period * tau)
+    first_omitted = (aliases + 1) * omega_s - omega
+    w_p = np.abs(weights.w_p(1j * omega)) if performance else np.zeros(omega.shape)
+    return HarmonicTerms(-(1.0 + k * nominal), k[..., None] * hold * p / period,
+                         np.abs(weights.w_i(s)), np.abs(weights.w_o(s)), tail,
+                         _beyond(weights.w_i, first_omitted), _beyond(weights.w_o, first_omitted),
+                         w_p)
+
+
+def _arc_maximum(gamma: np.ndarray, alpha: np.ndarray, beta: np.ndarray,
+                 x: Optional[np.ndarray]) -> np.ndarray:
+    """
+    Return the x maximizing alpha cos x + beta |e^{j gamma} + alpha e^{j x}|.
+
+    Both terms fall away from the short arc between 0 and gamma, so the maximum lies on it:
+    the best of 9 points on the arc (or the warm start ``x``), then Newton steps.
+    """
+    steps = 3
+    if x is None:
+        arc = gamma[..., None] * np.linspace(0.0, 1.0, 9)
+        a, g = alpha[..., None], gamma[..., None]
+        values = a * np.cos(arc) + beta[..., None] * np.sqrt(1 + a * a + 2 * a * np.cos(arc - g))
+        x = np.take_along_axis(arc, np.argmax(values, axis=-1)[..., None], -1)[..., 0]
+        steps = 4
+    low, high = np.minimum(gamma, 0.0), np.maximum(gamma, 0.0)
+    x = np.clip(x, low, high)
+    for _ in range(steps):
+        c, sn = np.cos(x - gamma), np.sin(x - gamma)
+        root = np.sqrt(1.0 + alpha * alpha + 2.0 * alpha * c)
+        slope = -alpha * np.sin(x) - beta * alpha * sn / root
+        curve = (-alpha * np.cos(x) - beta * alpha * c / root
+                 - beta * (alpha * sn) ** 2 / root ** 3)
+        step = np.divide(slope, curve, out=np.zeros_like(x), where=curve < 0)
+        x = np.clip(x - step, low, high)
+    return x
+
+
+def _support(terms: HarmonicTerms, rows: np.ndarray, phi: np.ndarray, r: np.ndarray,
+             x: Optional[np.ndarray]) -> Tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """
+    Return H(phi, r), dH/dr, the support point and the arc angles at the points ``rows``.
+
+    ``rows`` index the flattened (K, P) points; phi and r are per point.
+    """
+    n_alias = terms.u.shape[-1]
+    u = terms.u.reshape(-1, n_alias)[rows]
+    w_i, w_o = terms.w_i.reshape(-1, n_alias)[rows], terms.w_o.reshape(-1, n_alias)[rows]
+    v = u * np.exp(-1j * phi)[:, None]
+    gamma, size = np.angle(v), np.abs(v)
+    alpha, beta = r[:, None] * w_i, r[:, None] * w_o
+    x = _arc_maximum(gamma, alpha, beta, x)
+    z1 = 1.0 + alpha * np.exp(1j * (x - gamma))
+    vz = v * z1
+    z2 = 1.0 + beta * np.exp(-1j * np.angle(vz))
+    value = size * (alpha * np.cos(x) + beta * np.sqrt(1 + alpha * alpha
+                                                       + 2 * alpha * np.cos(x - gamma)))
+    slope = w_i * np.real(v * np.exp(1j * (x - gamma)) * z2) + w_o * np.abs(vz)
+    point = (u * (z1 * z2 - 1.0)).sum(axis=1)
+    tail = terms.tail.reshape(-1)[rows]
+    wbi, wbo = terms.wbar_i.reshape(-1)[rows], terms.wbar_o.reshape(-1)[rows]
+    w_p = terms.w_p.reshape(-1)[rows]
+    disk = tail * (r * (wbi + wbo) + r * r * wbi * wbo) + r * w_p
+    disk_slope = tail * (wbi + wbo + 2.0 * r * wbi * wbo) + w_p
+    return (value.sum(axis=1) + disk, slope.sum(axis=1) + disk_slope,
+            point + disk * np.exp(1j * phi), x)
+
+
+def harmonic_cap(terms: HarmonicTerms) -> np.ndarray:
+    """
+    Return a cheap upper bound of :func:`harmonic_mu` (K, P): every summand in a disk at 0.
+
+    The disk of u_j (D(1, a) D(1, b) - 1) has radius |u_j| (a + b + a b); the radius of the sum
+    reaches |target| at the root of a quadratic in r.
+    """
+    size = np.abs(terms.u)
+    quad = (size * terms.w_i * terms.w_o).sum(-1) + terms.tail * terms.wbar_i * terms.wbar_o
+    lin = ((size * (terms.w_i + terms.w_o)).sum(-1) + terms.tail * (terms.wbar_i + terms.wbar_o)
+           + terms.w_p)
+    reach = np.abs(terms.target)
+    r = 2.0 * reach / (lin + np.sqrt(lin * lin + 4.0 * quad * reach))
+    with np.errstate(divide='ignore'):
+        return np.asarray(1.0 / r)
+
+
+def _mu_at(terms: HarmonicTerms, rows: np.ndarray) -> np.ndarray:
+    """
+    Return the upper bound of mu at the flattened points ``rows``.
+
+    One support evaluation per step moves r by Newton's step onto the hyperplane of direction
+    phi through the target and phi by the tangential miss over the curvature radius (about
+    r dH/dr); every (phi, r) whose support stays below the target's reach certifies
+    mu <= 1 / r, and the largest such r counts. A point stops when both steps are at round-off.
+    """
+    target = terms.target.reshape(-1)[rows]
+    r = 1.0 / harmonic_cap(terms).reshape(-1)[rows]  # r(phi) >= this at phi = arg(target)
+    phi = np.angle(target)
+    best = np.zeros(rows.size)
+    active = np.arange(rows.size)
+    x: Optional[np.ndarray] = None
+    for _ in range(_MAX_STEPS):
+        h, slope, point, x = _support(terms, rows[active], phi, r, x)
+        reach = np.real(np.exp(-1j * phi) * target[active])
+        slope = np.maximum(slope, 1e-300)
+        # Below the reach r <= r(phi); just above, its first-order correction is (to round-off).
+        safe = r - np.maximum(h - reach, 0.0) / slope
+        best[active] = np.maximum(best[active], safe)
+        step = (reach - h) / slope
+        turn = np.imag(np.exp(-1j * phi) * (target[active] - point)) / (r * slope)
+        done = (np.abs(step) <= 1e-12 * r) & (np.abs(turn) <= 1e-9)
+        keep = ~done
+        active, x = active[keep], x[keep]
+        r = np.maximum(r[keep] + step[keep], 0.5 * r[keep])
+        phi = phi[keep] + np.clip(turn[keep], -0.5, 0.5)
+        if active.size == 0:
+            break
+    with np.errstate(divide='ignore'):
+        return np.asarray(1.0 / best)
+
+
+def harmonic_mu(terms: HarmonicTerms, mask: Optional[np.ndarray] = None) -> np.ndarray:
+    """
+    Return the upper bound of the exact sampled-data mu (K, P); -inf outside ``mask``.
+
+    Robust performance when the terms carry w_P, robust stability when not.
+    """
+    out = np.full(terms.target.shape, -np.inf)
+    rows = np.flatnonzero(np.ones(out.shape, dtype=bool) if mask is None else mask)
+    if rows.size:
+        out.flat[rows] = _mu_at(terms, rows)
+    return out
+
+
+def harmonic_peaks(plant: SampledPlant, controllers: Sequence[Lti], weights: Weights,
+                   omega_rad_s: np.ndarray, performance: bool,
+                   aliases: int = DEFAULT_ALIASES) -> List[Peak]:
+    """
+    Return the refined peaks over ``omega_rad_s`` (N,) of the exact bound of K loops.
+
+    The cheap disk cap (:func:`harmonic_cap`) rules frequencies out: the bound is computed
+    only where the cap still reaches the largest bound found on the loop's curve, so each
+    curve's grid maximum is that of the whole curve; then :func:`refined_peaks`.
+    """
+    omega = np.asarray(omega_rad_s, dtype=float)
+    grid = np.broadcast_to(omega, (len(controllers), omega.size))
+    terms = harmonic_terms(plant, controllers, weights, grid, performance, aliases)
+    cap = harmonic_cap(terms)
+    values = np.full(cap.shape, -np.inf)
+    todo = cap >= cap.max(axis=1, keepdims=True) * (1.0 - 1e-3)
+    todo[np.arange(cap.shape[0]), np.argmax(cap, axis=1)] = True
+    while np.any(todo):
+        values[todo] = harmonic_mu(terms, todo)[todo]
+        todo = ~np.isfinite(values) & (cap >= values.max(axis=1, keepdims=True))
+
+    def at(w: np.ndarray) -> np.ndarray:
+        return harmonic_mu(harmonic_terms(plant, controllers, weights, w, performance,
+                                          aliases))
+
+    return refined_peaks(values, omega, at)
