@@ -45,8 +45,8 @@ from cd_design.frequency_grid import Peak, refined_peaks
 from cd_design.sampled import controller_responses, SampledPlant
 import numpy as np
 
-__all__ = ['HarmonicTerms', 'harmonic_cap', 'harmonic_mu', 'harmonic_peaks', 'harmonic_terms',
-           'DEFAULT_ALIASES']
+__all__ = ['DEFAULT_ALIASES', 'HarmonicTerms', 'harmonic_cap', 'harmonic_mu', 'harmonic_peaks',
+           'harmonic_terms', 'worst_deltas']
 
 #: Aliases taken exactly on each side of the base frequency (the rest: the tail bound).
 DEFAULT_ALIASES = 4
@@ -73,6 +73,8 @@ class HarmonicTerms:
         Largest |w_I|, |w_O| over the omitted aliases, (K, P).
     w_p : numpy.ndarray
         |w_P| at the base frequencies (zeros: robust stability), (K, P).
+    sample_time_s : float
+        T, seconds.
 
     """
 
@@ -84,6 +86,7 @@ class HarmonicTerms:
     wbar_i: np.ndarray
     wbar_o: np.ndarray
     w_p: np.ndarray
+    sample_time_s: float
 
 
 def _beyond(weight: LeadLagWeight, omega_rad_s: np.ndarray) -> np.ndarray:
@@ -117,7 +120,7 @@ def harmonic_terms(plant: SampledPlant, controllers: Sequence[Lti], weights: Wei
     return HarmonicTerms(-(1.0 + k * nominal), k[..., None] * hold * p / period,
                          np.abs(weights.w_i(s)), np.abs(weights.w_o(s)), tail,
                          _beyond(weights.w_i, first_omitted), _beyond(weights.w_o, first_omitted),
-                         w_p)
+                         w_p, period)
 
 
 def _arc_maximum(gamma: np.ndarray, alpha: np.ndarray, beta: np.ndarray,
@@ -195,9 +198,9 @@ def harmonic_cap(terms: HarmonicTerms) -> np.ndarray:
         return np.asarray(1.0 / r)
 
 
-def _mu_at(terms: HarmonicTerms, rows: np.ndarray) -> np.ndarray:
+def _mu_at(terms: HarmonicTerms, rows: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
     """
-    Return the upper bound of mu at the flattened points ``rows``.
+    Return the upper bound of mu at the flattened points ``rows`` and the best direction phi.
 
     One support evaluation per step moves r by Newton's step onto the hyperplane of direction
     phi through the target and phi by the tangential miss over the curvature radius (about
@@ -207,7 +210,7 @@ def _mu_at(terms: HarmonicTerms, rows: np.ndarray) -> np.ndarray:
     target = terms.target.reshape(-1)[rows]
     r = 1.0 / harmonic_cap(terms).reshape(-1)[rows]  # r(phi) >= this at phi = arg(target)
     phi = np.angle(target)
-    best = np.zeros(rows.size)
+    best, best_phi = np.zeros(rows.size), phi.copy()
     active = np.arange(rows.size)
     x: Optional[np.ndarray] = None
     for _ in range(_MAX_STEPS):
@@ -216,7 +219,8 @@ def _mu_at(terms: HarmonicTerms, rows: np.ndarray) -> np.ndarray:
         slope = np.maximum(slope, 1e-300)
         # Below the reach r <= r(phi); just above, its first-order correction is (to round-off).
         safe = r - np.maximum(h - reach, 0.0) / slope
-        best[active] = np.maximum(best[active], safe)
+        better = safe > best[active]
+        best[active[better]], best_phi[active[better]] = safe[better], phi[better]
         step = (reach - h) / slope
         turn = np.imag(np.exp(-1j * phi) * (target[active] - point)) / (r * slope)
         done = (np.abs(step) <= 1e-12 * r) & (np.abs(turn) <= 1e-9)
@@ -227,7 +231,7 @@ def _mu_at(terms: HarmonicTerms, rows: np.ndarray) -> np.ndarray:
         if active.size == 0:
             break
     with np.errstate(divide='ignore'):
-        return np.asarray(1.0 / best)
+        return np.asarray(1.0 / best), best_phi
 
 
 def harmonic_mu(terms: HarmonicTerms, mask: Optional[np.ndarray] = None) -> np.ndarray:
@@ -239,8 +243,35 @@ def harmonic_mu(terms: HarmonicTerms, mask: Optional[np.ndarray] = None) -> np.n
     out = np.full(terms.target.shape, -np.inf)
     rows = np.flatnonzero(np.ones(out.shape, dtype=bool) if mask is None else mask)
     if rows.size:
-        out.flat[rows] = _mu_at(terms, rows)
+        out.flat[rows] = _mu_at(terms, rows)[0]
     return out
+
+
+def worst_deltas(terms: HarmonicTerms, weights: Weights, omega_rad_s: np.ndarray
+                 ) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """
+    Return 1 / mu and the support point's Delta_I, Delta_O at the aliases of every point.
+
+    ``omega_rad_s``: the base frequencies of ``terms`` (K, P). The values (K, P, 2 J + 1) have
+    modulus 1 / mu: at the best direction they are the extreme points of the hulls whose sum
+    reaches the target, the perturbation that a stable Delta interpolating them would need
+    (:mod:`cd_design.harmonic_worst`).
+    """
+    rows = np.arange(terms.target.size)
+    mu, phi = _mu_at(terms, rows)
+    r = 1.0 / mu
+    x = _support(terms, rows, phi, r, None)[3]
+    n_alias = terms.u.shape[-1]
+    v = terms.u.reshape(-1, n_alias) * np.exp(-1j * phi)[:, None]
+    gamma = np.angle(v)
+    alias = np.asarray(omega_rad_s, dtype=float).reshape(-1)[:, None] + (
+        np.arange(n_alias) - n_alias // 2) * (2.0 * np.pi / terms.sample_time_s)
+    w_i, w_o = weights.w_i(1j * alias), weights.w_o(1j * alias)
+    z1 = 1.0 + r[:, None] * np.abs(w_i) * np.exp(1j * (x - gamma))
+    delta_i = r[:, None] * np.exp(1j * (x - gamma - np.angle(w_i)))
+    delta_o = r[:, None] * np.exp(-1j * (np.angle(v * z1) + np.angle(w_o)))
+    shape = terms.target.shape + (n_alias,)
+    return r.reshape(terms.target.shape), delta_i.reshape(shape), delta_o.reshape(shape)
 
 
 def harmonic_peaks(plant: SampledPlant, controllers: Sequence[Lti], weights: Weights,

@@ -51,9 +51,9 @@ import numpy as np
 from numpy.typing import ArrayLike
 from scipy.linalg import expm
 
-__all__ = ['SampledPlant', 'closed_loop_matrix', 'closed_loop_poles', 'sampled_closed_loop',
-           'sampled_closed_loops', 'controller_responses', 'siso_response', 'spectral_radii',
-           'spectral_radius', 'zoh']
+__all__ = ['SampledPlant', 'closed_loop_matrix', 'closed_loop_poles', 'controller_responses',
+           'loop_matrix', 'sampled_closed_loop', 'sampled_closed_loops', 'siso_response',
+           'spectral_radii', 'spectral_radius', 'zoh']
 
 #: Largest N = theta / T handled (a state per sample of dead time).
 MAX_DELAY_SAMPLES = 10_000
@@ -239,11 +239,20 @@ def closed_loop_matrix(plant: SampledPlant, controller: Lti) -> np.ndarray:
 
     The loop is u = k (r - y), y[k] = C_p x_p[k], x_p driven by u delayed N samples.
     """
-    controller.require_discrete(plant.sample_time_s, 'the mode controller')
-    lag = plant.discrete_lag()
+    return loop_matrix(plant.discrete_lag(), plant.delay_samples, controller)
+
+
+def loop_matrix(lag: Lti, n_delay: int, controller: Lti) -> np.ndarray:
+    """
+    Return the closed-loop state matrix of u = -k y with y = z^-n_delay lag(z) u.
+
+    ``lag``: a strictly proper discrete plant (lag states first), ``controller`` k(z) at the
+    same sample time.
+    """
+    controller.require_discrete(lag.dt, 'the mode controller')
     lag_b, lag_c = lag.b[:, 0], lag.c[0]
     k_b, k_c, k_d = controller.b[:, 0], controller.c[0], float(controller.d[0, 0])
-    n_delay, q = plant.delay_samples, controller.order
+    q = controller.order
     n = lag.order + n_delay + q
     a = np.zeros((n, n))
     a[:lag.order, :lag.order] = lag.a
