@@ -54,14 +54,17 @@ def _imc_lambda(cfg: DesignConfig, theta: float, tau: float, omega: np.ndarray,
     ``omega``, ``omega_sampled``: the plant's continuous and sampled grids.
     """
     form, weights, period = cfg.form, cfg.weights, cfg.sample_time_s
-    sampled_limit = sampled_nominal_lambda_limit(theta, tau, period, form)
+    alpha = cfg.estimator_alpha
+    sampled_limit = sampled_nominal_lambda_limit(theta, tau, period, form, estimator_alpha=alpha)
     continuous = mu_optimal_lambda(theta, tau, weights, form, omega)
     exact_star = exact_mu_optimal_lambda(theta, tau, period, weights, form, omega_sampled,
-                                         guess_s=continuous.lambda_s)[0]
-    hold_limit = sampled_fastest_robust_lambda(theta, tau, period, weights, form, omega_sampled)
+                                         guess_s=continuous.lambda_s, estimator_alpha=alpha)[0]
+    hold_limit = sampled_fastest_robust_lambda(theta, tau, period, weights, form, omega_sampled,
+                                               estimator_alpha=alpha)
     figures = SampledReport(spectral_radius=math.nan, nominal_lambda_limit_s=sampled_limit,
                             lambda_rs_limit_s=exact_fastest_robust_lambda(
-                                theta, tau, period, weights, form, omega_sampled, hold_limit),
+                                theta, tau, period, weights, form, omega_sampled, hold_limit,
+                                estimator_alpha=alpha),
                             lambda_star_s=exact_star,
                             continuous_lambda_star_s=continuous.lambda_s,
                             constant_hold_lambda_rs_limit_s=hold_limit)
@@ -71,8 +74,8 @@ def _imc_lambda(cfg: DesignConfig, theta: float, tau: float, omega: np.ndarray,
         lambda_s = exact_star
     else:
         lambda_s = cfg.lambda_s
-        radius = spectral_radius(SampledPlant(theta, tau, period), imc_discrete_controller(
-            form, lambda_s, theta, tau, period))
+        radius = spectral_radius(SampledPlant(theta, tau, period, alpha),
+                                 imc_discrete_controller(form, lambda_s, theta, tau, period))
         if radius >= 1.0:
             raise ValueError(
                 f'lambda {lambda_s:g} s: the sampled IMC-{form.upper()} loop (T = {period:g} s) '
@@ -123,7 +126,8 @@ def _sampled_figures(cfg: DesignConfig, result: MethodFields, theta: float, tau:
             'continuous analysis only), nominal stability is' if full_block else '')
     omega = plant_frequency_grid(theta, tau, cfg.sample_time_s, n_points=cfg.n_frequencies)
     report = mode_loop_report(result.modes, sigma, controlled, theta, tau, cfg.weights,
-                              with_mu=not full_block, note=note, omega_rad_s=omega)
+                              with_mu=not full_block, note=note, omega_rad_s=omega,
+                              estimator_alpha=cfg.estimator_alpha)
     if result.sampled is not None:  # the IMC lambda figures
         lambdas = {k: v for k, v in result.sampled.to_dict().items()
                    if 'lambda' in k}
@@ -216,7 +220,8 @@ def _finish(design: Design) -> Design:
 
 def robust_stability_mu_peak(lambda_s: float, theta: float, tau: float,
                              weights: Optional[Weights] = None, form: str = 'pi',
-                             sample_time_s: Optional[float] = None) -> float:
+                             sample_time_s: Optional[float] = None,
+                             estimator_alpha: float = 1.0) -> float:
     """
     Return the robust-stability mu peak (eq. 35) of the IMC loop at ``lambda_s`` seconds.
 
@@ -224,12 +229,14 @@ def robust_stability_mu_peak(lambda_s: float, theta: float, tau: float,
     ``sample_time_s`` (what the node passes) it is the sampled loop's upper bound that holds
     for every stable LTI perturbation of the weights, refined up to Nyquist
     (:func:`cd_design.harmonic_tuning.exact_rs_peak`, about 35 ms); without, the paper's
-    continuous analysis (closed form, 0.2 ms). ``form`` is ``pi`` or ``pid`` (``imc_pi``/
+    continuous analysis (closed form, 0.2 ms). ``estimator_alpha`` < 1: the scanner's MD/CD
+    filter in the sampled loop. ``form`` is ``pi`` or ``pid`` (``imc_pi``/
     ``imc_pid`` accepted); theta and tau in seconds. Returns inf for a nominally unstable lambda.
     """
     form = form[4:] if form.startswith('imc_') else form
     if form not in IMC_FORMS:
         raise ValueError(f"controller form '{form}' is unknown (use one of {IMC_FORMS})")
     if sample_time_s is not None:
-        return exact_rs_peak(lambda_s, theta, tau, sample_time_s, weights or Weights(), form)
+        return exact_rs_peak(lambda_s, theta, tau, sample_time_s, weights or Weights(), form,
+                             estimator_alpha=estimator_alpha)
     return robust_stability_peak(lambda_s, theta, tau, weights or Weights(), form)

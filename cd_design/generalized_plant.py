@@ -31,6 +31,7 @@ plant); :func:`lft_response` is F_l(G, K) on a frequency grid. Times in seconds,
 
 from typing import Optional, Union
 
+from cd_core.fopdt import SampledFopdt
 from cd_core.lti import Abcd, Lti, ss_response
 from cd_core.weights import LeadLagWeight, Weights
 from cd_design.dfit import DFit
@@ -64,22 +65,18 @@ def discrete_fopdt(theta_s: float, tau_s: float, sample_time_s: float,
     """
     Return the exact ZOH model of gain exp(-theta s)/(tau s + 1) at T = ``sample_time_s``.
 
-    A discrete :class:`Lti` (dt = T).
-
-    theta = d T + f, 0 <= f < T: y[k+1] = a y[k] + gain (b0 u[k-d] + b1 u[k-d-1]) with
-    a = exp(-T/tau), b0 = 1 - exp(-(T - f)/tau), b1 = exp(-(T - f)/tau) - a. States: y, then
-    u[k-1] .. u[k-d-1] (d + 2 states; for theta = 6 T: y[k+1] = a y[k] + (1 - a) u[k-6]).
+    A discrete :class:`Lti` (dt = T) of the one modified z-transform,
+    :class:`cd_core.fopdt.SampledFopdt`: theta = (d + f) T, y[k+1] = a y[k] + gain (b0 u[k-d]
+    + b1 u[k-d-1]). States: y, then u[k-1] .. u[k-d-1] (d + 2 states; for theta = 6 T:
+    y[k+1] = a y[k] + (1 - a) u[k-6]).
     """
-    period = float(sample_time_s)
-    whole = int(np.floor(theta_s / period + 1e-9))
-    frac = max(theta_s - whole * period, 0.0)
-    pole = np.exp(-period / tau_s)
-    b0 = gain * (1.0 - np.exp(-(period - frac) / tau_s))
-    b1 = gain * (np.exp(-(period - frac) / tau_s) - pole)
+    fopdt = SampledFopdt.from_continuous(theta_s, tau_s, sample_time_s)
+    whole = fopdt.delay
+    b0, b1 = gain * fopdt.b0, gain * fopdt.b1
     n = whole + 2
     a = np.zeros((n, n))
     b = np.zeros((n, 1))
-    a[0, 0] = pole
+    a[0, 0] = fopdt.pole
     for j in range(1, n - 1):
         a[j + 1, j] = 1.0
     if whole == 0:
@@ -90,7 +87,7 @@ def discrete_fopdt(theta_s: float, tau_s: float, sample_time_s: float,
         a[0, whole], a[0, whole + 1] = b0, b1
     c = np.zeros((1, n))
     c[0, 0] = 1.0
-    return Lti(a, b, c, np.zeros((1, 1)), dt=period)
+    return Lti(a, b, c, np.zeros((1, 1)), dt=float(sample_time_s))
 
 
 def tustin_to_continuous(system: Lti) -> Lti:

@@ -110,7 +110,7 @@ def harmonic_terms(plant: SampledPlant, controllers: Sequence[Lti], weights: Wei
     s = 1j * (omega[..., None] + j * omega_s)
     hold = (1.0 - np.exp(-s * period)) / s
     p = np.exp(-plant.theta_s * s) / (tau * s + 1.0)
-    k = controller_responses(controllers, omega)
+    k = controller_responses(controllers, omega) * plant.estimator_response(omega)
     nominal = plant.weighted_responses(weights, omega)[0]
     ratio = omega / omega_s
     tail_sum = (_trigamma(aliases + 1 + ratio) + _trigamma(aliases + 1 - ratio)) / omega_s ** 2

@@ -5,7 +5,8 @@ The checks that guard the loop use the bound that holds for every stable LTI per
 the continuous weights: :func:`exact_rs_peak` (the live gate of a retune),
 :func:`exact_fastest_robust_lambda` (the smallest lambda whose robust-stability bound is 1,
 eq. 35) and :func:`exact_mu_optimal_lambda` (the lambda minimizing the robust-performance
-bound, section 4.2). Each lambda is first checked for nominal stability (the closed-loop poles
+bound, section 4.2), all with the scanner's MD/CD filter in the loop when ``estimator_alpha``
+< 1. Each lambda is first checked for nominal stability (the closed-loop poles
 of :mod:`cd_design.sampled`); the searches are those of :mod:`cd_design.tuning` (a coarse log
 grid evaluated at once, then Brent). Times in seconds, frequencies in rad/s.
 """
@@ -64,21 +65,23 @@ def exact_peaks(lambdas_s: np.ndarray, plant: SampledPlant, weights: Weights, fo
 
 def exact_rs_peak(lambda_s: float, theta_s: float, tau_s: float, sample_time_s: float,
                   weights: Weights, form: str = 'pi',
-                  omega_rad_s: Optional[np.ndarray] = None) -> float:
+                  omega_rad_s: Optional[np.ndarray] = None, estimator_alpha: float = 1.0) -> float:
     """Return the exact-bound robust-stability peak at ``lambda_s`` (inf if unstable)."""
-    plant = SampledPlant(theta_s, tau_s, sample_time_s)
+    plant = SampledPlant(theta_s, tau_s, sample_time_s, estimator_alpha)
     return exact_peaks(np.array([lambda_s]), plant, weights, form, False, omega_rad_s)[0].value
 
 
 def _lambda_range(plant: SampledPlant, form: str) -> Tuple[float, float]:
-    low = sampled_nominal_lambda_limit(plant.theta_s, plant.tau_s, plant.sample_time_s, form)
+    low = sampled_nominal_lambda_limit(plant.theta_s, plant.tau_s, plant.sample_time_s, form,
+                                       estimator_alpha=plant.estimator_alpha)
     return low * (1.0 + 1e-3), 100.0 * (plant.theta_s + plant.tau_s + plant.sample_time_s)
 
 
 def exact_fastest_robust_lambda(theta_s: float, tau_s: float, sample_time_s: float,
                                 weights: Weights, form: str = 'pi',
                                 omega_rad_s: Optional[np.ndarray] = None,
-                                start_s: Optional[float] = None, n_coarse: int = 24) -> float:
+                                start_s: Optional[float] = None, n_coarse: int = 24,
+                                estimator_alpha: float = 1.0) -> float:
     """
     Return the smallest lambda (s) whose exact robust-stability bound peak is 1 (eq. 35).
 
@@ -88,7 +91,7 @@ def exact_fastest_robust_lambda(theta_s: float, tau_s: float, sample_time_s: flo
     :func:`cd_design.tuning.first_negative`.
     """
     from scipy.optimize import brentq  # design time only
-    plant = SampledPlant(theta_s, tau_s, sample_time_s)
+    plant = SampledPlant(theta_s, tau_s, sample_time_s, estimator_alpha)
     omega = _grid(plant, omega_rad_s)
     low, high = _lambda_range(plant, form)
 
@@ -113,7 +116,8 @@ def exact_mu_optimal_lambda(theta_s: float, tau_s: float, sample_time_s: float,
                             weights: Weights, form: str = 'pi',
                             omega_rad_s: Optional[np.ndarray] = None,
                             guess_s: Optional[float] = None, n_coarse: int = 12,
-                            xtol: float = 1e-3) -> Tuple[float, Peak, bool]:
+                            xtol: float = 1e-3, estimator_alpha: float = 1.0
+                            ) -> Tuple[float, Peak, bool]:
     """
     Return the lambda (s) minimizing the exact robust-performance bound, its peak, at_bound.
 
@@ -123,7 +127,7 @@ def exact_mu_optimal_lambda(theta_s: float, tau_s: float, sample_time_s: float,
     a coarse log grid. ``at_bound`` when the optimum is at the end of the searched range.
     """
     from scipy.optimize import minimize_scalar  # design time only
-    plant = SampledPlant(theta_s, tau_s, sample_time_s)
+    plant = SampledPlant(theta_s, tau_s, sample_time_s, estimator_alpha)
     omega = _grid(plant, omega_rad_s)
     low, high = np.log(_lambda_range(plant, form))
     cache: Dict[float, Peak] = {}

@@ -25,6 +25,8 @@ __all__ = ['DESIGN_PARAMETERS', 'DesignConfig', 'DesignParameter', 'LAMBDA_CHOIC
            'WEIGHT_KEYS', 'lambda_reason', 'parse_design_params', 'parse_lambda']
 
 Scalar = Union[bool, int, float, str]
+#: The measurements the sampled analysis knows (as plant_sim's ``measurement``).
+MEASUREMENTS = ('full_profile', 'scanner')
 #: Which analysis chooses the mu-optimal lambda: the sampled loop (default) or the paper's.
 LAMBDA_CHOICES = ('sampled', 'continuous')
 
@@ -100,6 +102,11 @@ DESIGN_PARAMETERS: Tuple[DesignParameter, ...] = (
     DesignParameter('lambda_choice', 'sampled', "Which mu-optimal lambda 'auto' takes: the "
                     "sampled loop's (the loop that runs) or the paper's continuous analysis",
                     choices=LAMBDA_CHOICES),
+    DesignParameter('measurement', 'full_profile', "The loop's measurement: full_profile (every "
+                    'lane every sample) or scanner (the MD/CD exponential filter of md_cd_alpha '
+                    'in the loop, in every sampled analysis)', choices=MEASUREMENTS),
+    DesignParameter('md_cd_alpha', 0.5, 'measurement scanner: weight of the newest scan in the '
+                    'MD/CD filter', '', minimum=0.0, exclusive_minimum=True, maximum=1.0),
     DesignParameter('epsilon', 0.12, 'Modes with singular value <= epsilon are not controlled',
                     'units of P_CD', minimum=0.0, maximum=1e6),
     DesignParameter('tau_p', 0.0, 'Desired closed-loop time constant of w_P, eq. (48); 0 = '
@@ -187,6 +194,8 @@ class DesignConfig:
         ``pade`` or ``sampled``.
     dk_reduced : bool
         Run the balanced truncation of the DK controller.
+    estimator_alpha : float
+        The MD/CD filter weight in the loop (``measurement: scanner``); 1: none.
 
     """
 
@@ -200,6 +209,7 @@ class DesignConfig:
     dk_design_model: str
     dk_reduced: bool
     lambda_choice: str = 'sampled'
+    estimator_alpha: float = 1.0
 
 
 def _checked(params: Mapping[str, Any]) -> Dict[str, Any]:
@@ -263,4 +273,6 @@ def parse_design_params(params: Optional[Mapping[str, Any]] = None) -> DesignCon
                         n_frequencies=int(values['n_frequencies']),
                         dk_design_model=str(values['dk_design_model']),
                         dk_reduced=bool(values['dk_reduced']),
-                        lambda_choice=str(values['lambda_choice']))
+                        lambda_choice=str(values['lambda_choice']),
+                        estimator_alpha=(float(values['md_cd_alpha'])
+                                         if values['measurement'] == 'scanner' else 1.0))

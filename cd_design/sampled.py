@@ -1,15 +1,20 @@
 """
-The loop that runs: per-mode analysis of the sampled SVD loop (issue 11).
+The loop that runs: per-mode analysis of the sampled SVD loop.
 
 The node runs each mode controller as a discrete system k(z) at the sample time T, the actuators
-hold each setpoint for one sample (zero-order hold) and the profile is sampled. So the loop whose
-stability and robustness matter is the discrete one::
+hold each setpoint for one sample (zero-order hold) and the profile is sampled (through the
+scanner's MD/CD estimator F(z), if any). So the loop whose stability and robustness matter is
+the discrete one::
 
-    L(z) = k(z) P(z),  P(z) = z^-N ZOH{1 / (tau s + 1)},  N = theta / T (a whole number)
+    L(z) = k(z) F(z) P(z),  P(z) = z^-N ZOH{exp(-f T s) / (tau s + 1)},  theta = (N + f) T,
 
-(sigma_i cancels against k_i = k / sigma_i, eq. 25, as in Corollary 8). Nominal stability is
-read from the eigenvalues of the closed-loop state matrix (plant lag, N delay states, controller
-states).
+with 0 <= f < 1 (the modified z-transform: a fractional dead time adds one state holding the
+previous input, :func:`zoh`), and F(z) = alpha z / (z - (1 - alpha)) the exponential filter of
+:class:`cd_core.mdcd.ExponentialFilter` (alpha = 1: no estimator, F = 1). The estimator acts on
+the measurement, so every formula below holds with k F in place of k (:meth:`SampledPlant.in_loop`)
+while the uncertainty and the performance stay on the physical output. sigma_i cancels against
+k_i = k / sigma_i, eq. 25, as in Corollary 8. Nominal stability is read from the eigenvalues of
+the closed-loop state matrix (plant lag, N delay states, estimator and controller states).
 
 How the continuous uncertainty weights enter. The true plant of one mode is
 (1 + w_O Delta_O) p (1 + w_I Delta_I) acting on the held actuator signal, sampled at the scanner.
@@ -45,6 +50,7 @@ from dataclasses import dataclass
 from functools import lru_cache
 from typing import Dict, List, Optional, Sequence, Tuple
 
+from cd_core.fopdt import SampledFopdt
 from cd_core.lti import Lti, responses
 from cd_core.weights import Weights
 import numpy as np
@@ -52,19 +58,22 @@ from numpy.typing import ArrayLike
 from scipy.linalg import expm
 
 __all__ = ['SampledPlant', 'closed_loop_matrix', 'closed_loop_poles', 'controller_responses',
-           'loop_matrix', 'sampled_closed_loop', 'sampled_closed_loops', 'siso_response',
+           'loop_matrix', 'sampled_closed_loop', 'sampled_closed_loops', 'series', 'siso_response',
            'spectral_radii', 'spectral_radius', 'zoh']
 
 #: Largest N = theta / T handled (a state per sample of dead time).
 MAX_DELAY_SAMPLES = 10_000
 
 
-def zoh(num: ArrayLike, den: ArrayLike, sample_time_s: float) -> Lti:
+def zoh(num: ArrayLike, den: ArrayLike, sample_time_s: float, fraction: float = 0.0) -> Lti:
     """
-    Return the zero-order-hold (step-invariant) equivalent of num(s)/den(s), s in rad/s.
+    Return the zero-order-hold equivalent of exp(-f T s) num(s)/den(s), s in rad/s, 0 <= f < 1.
 
-    Exact: the matrix exponential of [[A, B], [0, 0]] T of a controllable canonical realization.
-    A proper (not strictly proper) num/den keeps its feedthrough.
+    Exact: the matrix exponential of [[A, B], [0, 0]] t of a controllable canonical realization.
+    A proper (not strictly proper) num/den keeps its feedthrough. With f > 0 (the modified
+    z-transform) the input of the last sample is one more state: over a sample the system sees
+    u[k-1] for f T, then u[k], so x[k+1] = Phi x[k] + G0 u[k] + G1 u[k-1] with
+    G0 = int_0^{(1-f) T} e^{A s} ds B and G1 = e^{A (1-f) T} int_0^{f T} e^{A s} ds B.
     """
     numerator = np.trim_zeros(np.atleast_1d(np.asarray(num, dtype=float)), 'f')
     denominator = np.trim_zeros(np.atleast_1d(np.asarray(den, dtype=float)), 'f')
@@ -85,9 +94,17 @@ def zoh(num: ArrayLike, den: ArrayLike, sample_time_s: float) -> Lti:
     c = numerator[1:] - d * denominator[1:]
     block = np.zeros((n + 1, n + 1))
     block[:n, :n], block[:n, n] = a, b
-    phi = expm(block * float(sample_time_s))
-    return Lti(phi[:n, :n], phi[:n, n:].copy(), c[None, :], np.array([[d]]),
-               float(sample_time_s))
+    period = float(sample_time_s)
+    if fraction <= 0.0:
+        phi = expm(block * period)
+        return Lti(phi[:n, :n], phi[:n, n:].copy(), c[None, :], np.array([[d]]), period)
+    late, early = expm(block * (1.0 - fraction) * period), expm(block * fraction * period)
+    g1 = late[:n, :n] @ early[:n, n]
+    big = np.zeros((n + 1, n + 1))
+    big[:n, :n], big[:n, n] = late[:n, :n] @ early[:n, :n], g1
+    b_big = np.concatenate([late[:n, n], [1.0]])[:, None]
+    # At t = kT the delayed input is still u[k-1]: the feedthrough reads the extra state.
+    return Lti(big, b_big, np.concatenate([c, [d]])[None, :], np.zeros((1, 1)), period)
 
 
 def siso_response(system: Lti, omega_rad_s: np.ndarray) -> np.ndarray:
@@ -125,30 +142,43 @@ class SampledPlant:
     Attributes
     ----------
     theta_s, tau_s : float
-        Dead time and time constant of p(s), eq. (28), seconds.
+        Dead time and time constant of p(s), eq. (28), seconds; theta need not be a whole
+        number of samples (the modified z-transform).
     sample_time_s : float
-        T in seconds; theta must be a whole number of samples (as the simulator requires).
+        T in seconds.
+    estimator_alpha : float
+        Weight of the newest scan in the scanner's MD/CD filter, 0 < alpha <= 1 (1: the whole
+        profile is measured, no estimator in the loop).
 
     """
 
     theta_s: float
     tau_s: float
     sample_time_s: float
+    estimator_alpha: float = 1.0
 
     def __post_init__(self) -> None:
-        """Refuse a dead time that is not a whole number of samples."""
+        """Refuse a dead time, time constant, sample time or estimator that cannot run."""
         samples = self.theta_s / self.sample_time_s
         if not (np.isfinite(samples) and samples >= 0 and self.tau_s > 0):
             raise ValueError(f'need theta >= 0, tau > 0 and T > 0 seconds, got {self.theta_s}, '
                              f'{self.tau_s}, {self.sample_time_s}')
-        if abs(samples - round(samples)) > 1e-9 * max(1.0, samples) or samples > MAX_DELAY_SAMPLES:
-            raise ValueError(f'dead time {self.theta_s} s is not a whole number of samples of '
-                             f'{self.sample_time_s} s (at most {MAX_DELAY_SAMPLES})')
+        if samples > MAX_DELAY_SAMPLES:
+            raise ValueError(f'dead time {self.theta_s} s is more than {MAX_DELAY_SAMPLES} '
+                             f'samples of {self.sample_time_s} s')
+        if not 0.0 < self.estimator_alpha <= 1.0:
+            raise ValueError(f'estimator alpha must be in (0, 1], got {self.estimator_alpha}')
 
     @property
     def delay_samples(self) -> int:
-        """Return N = theta / T."""
-        return int(round(self.theta_s / self.sample_time_s))
+        """Return N, the whole samples of the dead time."""
+        return SampledFopdt.from_continuous(self.theta_s, self.tau_s, self.sample_time_s).delay
+
+    @property
+    def fraction(self) -> float:
+        """Return f, the rest of the dead time in samples (0 <= f < 1)."""
+        return SampledFopdt.from_continuous(self.theta_s, self.tau_s,
+                                            self.sample_time_s).fraction
 
     @property
     def lag(self) -> Tuple[np.ndarray, np.ndarray]:
@@ -156,8 +186,28 @@ class SampledPlant:
         return np.array([1.0]), np.array([self.tau_s, 1.0])
 
     def discrete_lag(self) -> Lti:
-        """Return ZOH{1 / (tau s + 1)} (without the delay)."""
+        """Return ZOH{exp(-f T s) / (tau s + 1)} (without the N whole samples)."""
         return _weighted_pieces(self, None)[0]
+
+    def estimator(self) -> Optional[Lti]:
+        """Return F(z) = alpha z / (z - (1 - alpha)) of the module docstring; None if alpha 1."""
+        alpha = self.estimator_alpha
+        if alpha >= 1.0:
+            return None
+        keep = 1.0 - alpha
+        return Lti(np.array([[keep]]), np.array([[1.0]]), np.array([[alpha * keep]]),
+                   np.array([[alpha]]), self.sample_time_s)
+
+    def in_loop(self, controller: Lti) -> Lti:
+        """Return k(z) F(z): the controller behind the estimator (``controller`` if none)."""
+        estimator = self.estimator()
+        return controller if estimator is None else series(estimator, controller)
+
+    def estimator_response(self, omega_rad_s: np.ndarray) -> np.ndarray:
+        """Return F(e^{j omega T}) (ones without an estimator)."""
+        z = np.exp(1j * np.asarray(omega_rad_s, dtype=float) * self.sample_time_s)
+        alpha = self.estimator_alpha
+        return np.asarray(alpha * z / (z - (1.0 - alpha)))
 
     def weighted_responses(self, weights: Weights, omega_rad_s: np.ndarray
                            ) -> Tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -169,16 +219,26 @@ class SampledPlant:
         return p, q_i, q_o, q_io
 
 
+def series(first: Lti, second: Lti) -> Lti:
+    """Return second(z) first(z) of two SISO discrete systems (the input enters ``first``)."""
+    a1, b1, c1, d1 = first
+    a2, b2, c2, d2 = second
+    n1, n2 = a1.shape[0], a2.shape[0]
+    a = np.zeros((n1 + n2, n1 + n2))
+    a[:n1, :n1], a[n1:, :n1], a[n1:, n1:] = a1, b2 @ c1, a2
+    return Lti(a, np.vstack([b1, b2 @ d1]), np.hstack([d2 @ c1, c2]), d2 @ d1, first.dt)
+
+
 @lru_cache(maxsize=64)
 def _weighted_pieces(plant: SampledPlant,
                      weights: Optional[Weights]) -> Tuple[Lti, ...]:
     """Return ZOH{p}, ZOH{w_I p}, ZOH{w_O p}, ZOH{w_O w_I p} (cached: searches reuse them)."""
     if weights is None:
-        return (zoh(*plant.lag, plant.sample_time_s),)
+        return (zoh(*plant.lag, plant.sample_time_s, plant.fraction),)
     w_i, w_o = weights.w_i.num_den(), weights.w_o.num_den()
     pieces = (_polymul(plant.lag), _polymul(w_i, plant.lag), _polymul(w_o, plant.lag),
               _polymul(w_o, w_i, plant.lag))
-    return tuple(zoh(num, den, plant.sample_time_s) for num, den in pieces)
+    return tuple(zoh(num, den, plant.sample_time_s, plant.fraction) for num, den in pieces)
 
 
 @lru_cache(maxsize=64)
@@ -220,7 +280,7 @@ def sampled_closed_loops(plant: SampledPlant, controllers: Sequence[Lti], weight
         controller.require_discrete(plant.sample_time_s, 'the mode controller')
     omega = np.asarray(omega_rad_s, dtype=float).reshape(len(controllers), -1)
     p, q_i, q_o, q_io = plant.weighted_responses(weights, omega)
-    k = controller_responses(controllers, omega)
+    k = controller_responses(controllers, omega) * plant.estimator_response(omega)
     w_p = weights.w_p(1j * omega)
     sens = 1.0 / (1.0 + p * k)
     ks = k * sens
@@ -239,7 +299,8 @@ def closed_loop_matrix(plant: SampledPlant, controller: Lti) -> np.ndarray:
 
     The loop is u = k (r - y), y[k] = C_p x_p[k], x_p driven by u delayed N samples.
     """
-    return loop_matrix(plant.discrete_lag(), plant.delay_samples, controller)
+    controller.require_discrete(plant.sample_time_s, 'the mode controller')
+    return loop_matrix(plant.discrete_lag(), plant.delay_samples, plant.in_loop(controller))
 
 
 def loop_matrix(lag: Lti, n_delay: int, controller: Lti) -> np.ndarray:

@@ -59,6 +59,8 @@ class SampledReport:
         IMC: the fastest robustly stable lambda of the constant-hold analysis.
     mu_gap : float or None
         mu_peak minus constant_hold_mu_peak: how far the upper and the lower bound are apart.
+    estimator_alpha : float
+        The scanner's MD/CD filter weight in the analysed loop (1: the whole profile measured).
     note : str
         What the report leaves out, and why.
 
@@ -79,6 +81,7 @@ class SampledReport:
     constant_hold_mu_rs_peak: Optional[float] = None
     constant_hold_lambda_rs_limit_s: Optional[float] = None
     mu_gap: Optional[float] = None
+    estimator_alpha: float = 1.0
     note: str = ''
 
     def to_dict(self) -> Dict[str, Any]:
@@ -104,21 +107,24 @@ def unit_controller(bank: SisoBank, row: int, sigma: float) -> Lti:
 
 def mode_loop_report(bank: SisoBank, sigma: np.ndarray, controlled: np.ndarray, theta_s: float,
                      tau_s: float, weights: Weights, with_mu: bool = True,
-                     note: str = '', omega_rad_s: Optional[np.ndarray] = None) -> SampledReport:
+                     note: str = '', omega_rad_s: Optional[np.ndarray] = None,
+                     estimator_alpha: float = 1.0) -> SampledReport:
     """
     Return the sampled figures of a mode bank: nominal stability of every mode, mu of the first.
 
     With k_i = k / sigma_i (IMC, DK) every mode loop is the same, so mu of the first controlled
     mode is every mode's; ``with_mu`` False (full_block) reports nominal stability alone. The
     mu fields are the exact LTI upper bound, the constant-hold analysis beside them.
-    ``omega_rad_s``: the grid up to Nyquist (default: the plant's 400-point sampled grid).
+    ``omega_rad_s``: the grid up to Nyquist (default: the plant's 400-point sampled grid);
+    ``estimator_alpha``: the scanner's MD/CD filter in the loop (1: none).
     """
-    plant = SampledPlant(theta_s, tau_s, bank.sample_time_s)
+    plant = SampledPlant(theta_s, tau_s, bank.sample_time_s, estimator_alpha)
     rows = np.flatnonzero(controlled)
     radius = float(np.max(spectral_radii(
         plant, [unit_controller(bank, int(i), float(sigma[i])) for i in rows])))
     if not with_mu:
-        return SampledReport(spectral_radius=float(radius), note=note)
+        return SampledReport(spectral_radius=float(radius), estimator_alpha=estimator_alpha,
+                             note=note)
     first = int(rows[0])
     controller = unit_controller(bank, first, float(sigma[first]))
     analysis = analyse_sampled_loop(plant, controller, weights, omega_rad_s)
@@ -131,4 +137,5 @@ def mode_loop_report(bank: SisoBank, sigma: np.ndarray, controlled: np.ndarray, 
                                               for p in (rp, rs, analysis.rp, analysis.rs)),
                          constant_hold_mu_peak=analysis.rp.value,
                          constant_hold_mu_rs_peak=analysis.rs.value,
-                         mu_gap=rp.value - analysis.rp.value, note=note)
+                         mu_gap=rp.value - analysis.rp.value, estimator_alpha=estimator_alpha,
+                         note=note)

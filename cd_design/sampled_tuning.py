@@ -173,9 +173,10 @@ def _rs_excess(lambdas_s: np.ndarray, plant: SampledPlant, weights: Weights, for
 
 def sampled_rs_peak(lambda_s: float, theta_s: float, tau_s: float, sample_time_s: float,
                     weights: Weights, form: str = 'pi',
-                    omega_rad_s: Optional[np.ndarray] = None) -> float:
+                    omega_rad_s: Optional[np.ndarray] = None,
+                    estimator_alpha: float = 1.0) -> float:
     """Return the sampled robust-stability mu peak at ``lambda_s`` (inf if nominally unstable)."""
-    plant = SampledPlant(theta_s, tau_s, sample_time_s)
+    plant = SampledPlant(theta_s, tau_s, sample_time_s, estimator_alpha)
     return float(_rs_excess(np.array([lambda_s]), plant, weights, form, omega_rad_s)[0]) + 1.0
 
 
@@ -196,7 +197,8 @@ def _radius(lambda_s: float, plant: SampledPlant, form: str) -> float:
 
 @lru_cache(maxsize=64)
 def sampled_nominal_lambda_limit(theta_s: float, tau_s: float, sample_time_s: float,
-                                 form: str = 'pi', n_coarse: int = 48) -> float:
+                                 form: str = 'pi', n_coarse: int = 48,
+                                 estimator_alpha: float = 1.0) -> float:
     """
     Return the smallest lambda (s) above which the sampled IMC loop is nominally stable.
 
@@ -204,9 +206,10 @@ def sampled_nominal_lambda_limit(theta_s: float, tau_s: float, sample_time_s: fl
     lambda whose next grid point is stable too, then Brent's method finds spectral radius = 1.
     Raises ValueError when no lambda of the range is stable. Returns the grid's low end when
     even that is stable (a loop with no dead time and a short sample time). Cached: a design's
-    searches all start from it.
+    searches all start from it. ``estimator_alpha``: the scanner's MD/CD filter in the loop
+    (1: none).
     """
-    plant = SampledPlant(theta_s, tau_s, sample_time_s)
+    plant = SampledPlant(theta_s, tau_s, sample_time_s, estimator_alpha)
     scale = theta_s + tau_s + sample_time_s
 
     def excess(log_lambdas: np.ndarray) -> np.ndarray:
@@ -244,8 +247,9 @@ class SampledLambda:
 
 
 def _lambda_range(theta_s: float, tau_s: float, sample_time_s: float,
-                  form: str) -> Tuple[float, float]:
-    low = sampled_nominal_lambda_limit(theta_s, tau_s, sample_time_s, form)
+                  form: str, estimator_alpha: float = 1.0) -> Tuple[float, float]:
+    low = sampled_nominal_lambda_limit(theta_s, tau_s, sample_time_s, form,
+                                       estimator_alpha=estimator_alpha)
     return low * (1.0 + 1e-3), 100.0 * (theta_s + tau_s + sample_time_s)
 
 
@@ -272,10 +276,10 @@ def sampled_mu_optimal_lambda(theta_s: float, tau_s: float, sample_time_s: float
 def sampled_fastest_robust_lambda(theta_s: float, tau_s: float, sample_time_s: float,
                                   weights: Weights, form: str = 'pi',
                                   omega_rad_s: Optional[np.ndarray] = None,
-                                  n_coarse: int = 32) -> float:
+                                  n_coarse: int = 32, estimator_alpha: float = 1.0) -> float:
     """Return the smallest lambda (s) whose sampled robust-stability mu peak is 1 (eq. 35)."""
-    low, high = _lambda_range(theta_s, tau_s, sample_time_s, form)
-    plant = SampledPlant(theta_s, tau_s, sample_time_s)
+    low, high = _lambda_range(theta_s, tau_s, sample_time_s, form, estimator_alpha)
+    plant = SampledPlant(theta_s, tau_s, sample_time_s, estimator_alpha)
     omega = _grid(plant, omega_rad_s)
     return first_negative(lambda g: _rs_excess(np.exp(g), plant, weights, form, omega), low,
                           high, n_coarse, 1e-10,

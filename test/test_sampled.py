@@ -52,11 +52,13 @@ def test_continuous_controller_is_refused():
         sampled_closed_loop(plant, continuous, WEIGHTS, np.array([1e-3]))
 
 
-def test_dead_time_must_be_whole_samples():
-    """The dead time 120 s is 6 samples of 20 s; 7 s is not a whole number of samples."""
+def test_dead_time_in_whole_samples_and_a_fraction():
+    """120 s is 6 samples of 20 s; of 7 s it is 17 samples and 1/7 (the modified z-transform)."""
     assert SampledPlant(THETA_S, TAU_S, T_S).delay_samples == 6
-    with pytest.raises(ValueError, match='whole number'):
-        SampledPlant(THETA_S, TAU_S, 7.0)
+    plant = SampledPlant(THETA_S, TAU_S, 7.0)
+    assert plant.delay_samples == 17 and plant.fraction == pytest.approx(1.0 / 7.0, rel=1e-9)
+    with pytest.raises(ValueError, match='more than'):
+        SampledPlant(1e6, TAU_S, 1.0)
 
 
 @pytest.mark.parametrize('form, lambda_s', [('pi', 100.0), ('pi', 495.9), ('pid', 367.5)])
