@@ -1,12 +1,14 @@
 """
 Benchmark of the SVD/IMC robust design (run as ``python bench/bench_design.py``).
 
-Times the whole IMC-PI design (economy SVD, epsilon mask, the continuous and the sampled
-mu-optimal lambda searches, the robust-stability limits, mu and robust-stability curves, discrete
-mode bank, hash) of the 650 x 130 paper machine and of a 10,000-lane x 1,000-actuator machine,
-its two lambda searches alone, and one live-gate decision (the sampled robust-stability mu peak
-the svd_controller computes for a live lambda retune, :func:`cd_design.design.
-robust_stability_mu_peak`), against a baseline measured in the same process: one plain
+Times the whole IMC-PI design (economy SVD, epsilon mask, the continuous lambda search and the
+exact sampled-data one, the robust-stability limits of the exact and the constant-hold analyses,
+mu and robust-stability curves, discrete mode bank, hash) of the 650 x 130 paper machine and of a
+10,000-lane x 1,000-actuator machine, its lambda searches alone (continuous, exact sampled,
+constant-hold), the exact robust-stability limit alone, and one live-gate decision (the exact
+sampled robust-stability bound the svd_controller computes for a live lambda retune,
+:func:`cd_design.design.robust_stability_mu_peak`), against a baseline measured in the same
+process: one plain
 ``numpy.linalg.svd(P, full_matrices=False)`` of the same matrix. Reports medians, the ratio to
 the baseline, the target where one is set (the whole design at 650 x 130 within 0.3 s, at
 10,000 x 1,000 within 1.5 SVDs; a live-gate decision within 50 ms), and peak memory
@@ -34,12 +36,14 @@ def _import_project():
         sys.path.insert(0, str(ROOT))
     import numpy
     from cd_design.design import compute_design, robust_stability_mu_peak
+    from cd_design.harmonic_tuning import exact_fastest_robust_lambda, exact_mu_optimal_lambda
     from cd_design.sampled_tuning import sampled_mu_optimal_lambda
     from cd_design.tuning import mu_optimal_lambda
     from cd_core.weights import Weights
     from cd_core.model import load_model, model_from_dict
     return (numpy, compute_design, robust_stability_mu_peak, sampled_mu_optimal_lambda,
-            mu_optimal_lambda, Weights, load_model, model_from_dict)
+            mu_optimal_lambda, Weights, load_model, model_from_dict, exact_mu_optimal_lambda,
+            exact_fastest_robust_lambda)
 
 
 def _peak_mb(func) -> float:
@@ -71,7 +75,8 @@ def main(argv=None) -> int:
     parser.add_argument('--skip-big', action='store_true', help='only the paper machine')
     args = parser.parse_args(argv)
     (numpy, compute_design, robust_stability_mu_peak, sampled_mu_optimal_lambda,
-     mu_optimal_lambda, weights_cls, load_model, model_from_dict) = _import_project()
+     mu_optimal_lambda, weights_cls, load_model, model_from_dict, exact_mu_optimal_lambda,
+     exact_fastest_robust_lambda) = _import_project()
     params = {'method': 'imc_pi', 'lambda': 'auto', 'epsilon': 0.12, 'sample_time': 20.0}
     period = params['sample_time']
     rows = []
@@ -94,14 +99,24 @@ def main(argv=None) -> int:
                 lambda: mu_optimal_lambda(theta, tau, weights, 'pi'), repeats)
             sampled_time = median_seconds(
                 lambda: sampled_mu_optimal_lambda(theta, tau, period, weights, 'pi'), repeats)
+            guess = design.sampled.continuous_lambda_star_s
+            exact_time = median_seconds(lambda: exact_mu_optimal_lambda(
+                theta, tau, period, weights, 'pi', guess_s=guess), repeats)
+            limit_time = median_seconds(lambda: exact_fastest_robust_lambda(
+                theta, tau, period, weights, 'pi',
+                start_s=design.sampled.constant_hold_lambda_rs_limit_s), repeats)
             # The live gate on a lambda retune (240 s: robustly stable on the paper machine).
             gate_time = median_seconds(lambda: robust_stability_mu_peak(
                 240.0, theta, tau, weights, 'pi', sample_time_s=period), max(repeats, 20))
             rows.append((label, 'continuous mu-optimal lambda search (400 freq.)', search_time,
                          search_time / baseline, '', float('nan'), ''))
-            rows.append((label, 'sampled mu-optimal lambda search (400 freq.)', sampled_time,
-                         sampled_time / baseline, '', float('nan'), ''))
-            rows.append((label, 'live-gate decision (sampled RS mu, one lambda)', gate_time,
+            rows.append((label, 'constant-hold mu-optimal lambda search (400 freq.)',
+                         sampled_time, sampled_time / baseline, '', float('nan'), ''))
+            rows.append((label, 'exact sampled-data mu-optimal lambda search', exact_time,
+                         exact_time / baseline, '', float('nan'), ''))
+            rows.append((label, 'exact sampled-data robust-stability limit', limit_time,
+                         limit_time / baseline, '', float('nan'), ''))
+            rows.append((label, 'live-gate decision (exact RS bound, one lambda)', gate_time,
                          gate_time / baseline, f'<= {0.05 / baseline:.1f} (50 ms)',
                          float('nan'), ''))
         rows.append((label, 'whole IMC-PI design', design_time, design_time / baseline,

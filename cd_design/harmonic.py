@@ -223,7 +223,7 @@ def _mu_at(terms: HarmonicTerms, rows: np.ndarray) -> Tuple[np.ndarray, np.ndarr
         best[active[better]], best_phi[active[better]] = safe[better], phi[better]
         step = (reach - h) / slope
         turn = np.imag(np.exp(-1j * phi) * (target[active] - point)) / (r * slope)
-        done = (np.abs(step) <= 1e-12 * r) & (np.abs(turn) <= 1e-9)
+        done = (np.abs(step) <= 1e-10 * r) & (np.abs(turn) <= 1e-6)
         keep = ~done
         active, x = active[keep], x[keep]
         r = np.maximum(r[keep] + step[keep], 0.5 * r[keep])

@@ -109,7 +109,7 @@ def exact_fastest_robust_lambda(theta_s: float, tau_s: float, sample_time_s: flo
         lo, hi = hi, hi + np.log(1.05)
         if hi > np.log(high):
             raise ValueError(none)
-    return float(np.exp(brentq(lambda g: float(excess(np.array([g]))[0]), lo, hi, xtol=1e-7)))
+    return float(np.exp(brentq(lambda g: float(excess(np.array([g]))[0]), lo, hi, xtol=1e-5)))
 
 
 def exact_mu_optimal_lambda(theta_s: float, tau_s: float, sample_time_s: float,
