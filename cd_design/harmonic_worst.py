@@ -23,7 +23,7 @@ from typing import Dict, List, Sequence, Tuple
 from cd_core.lti import Lti
 from cd_core.weights import Weights
 from cd_design.harmonic import harmonic_peaks, harmonic_terms, worst_deltas
-from cd_design.sampled import loop_matrix, SampledPlant
+from cd_design.sampled import loop_matrix, SampledPlant, series
 import numpy as np
 from scipy.linalg import expm
 
@@ -52,11 +52,11 @@ def matched_all_pass(frequencies_rad_s: Sequence[float], phases_rad: Sequence[fl
     sign, a, w_n = 1.0, 1e9 * omega[0], omega[1:].copy()
 
     def sections(w: np.ndarray, at: np.ndarray) -> np.ndarray:
-        return -2.0 * np.arctan2(2 * zeta * w[:, None] * at, w[:, None] ** 2 - at ** 2)
+        return np.asarray(-2.0 * np.arctan2(2 * zeta * w[:, None] * at, w[:, None] ** 2 - at ** 2))
 
     def phase(at: np.ndarray) -> np.ndarray:
-        return (np.angle(sign) - 2.0 * np.arctan(at / a)
-                + sections(w_n, at).sum(axis=0))
+        return np.asarray(np.angle(sign) - 2.0 * np.arctan(at / a)
+                          + sections(w_n, at).sum(axis=0))
 
     for _ in range(sweeps):
         need = float(_wrap(target[0] - sections(w_n, omega[:1]).sum(), 0.0))
@@ -112,21 +112,12 @@ def worst_perturbation(plant: SampledPlant, controller: Lti, weights: Weights,
     return out, float(r[0, 0])
 
 
-def _ss(num: np.ndarray, den: np.ndarray) -> Tuple[np.ndarray, ...]:
+def _ss(num: np.ndarray, den: np.ndarray) -> Lti:
+    """Return a continuous realization of num(s)/den(s)."""
     from scipy import signal
     a, b, c, d = signal.tf2ss(num, den)
-    return np.atleast_2d(a), np.reshape(b, (-1, 1)), np.reshape(c, (1, -1)), np.atleast_2d(d)
-
-
-def _series(first: Tuple[np.ndarray, ...], second: Tuple[np.ndarray, ...]
-            ) -> Tuple[np.ndarray, ...]:
-    """Return second(s) first(s) as (A, B, C, D)."""
-    a1, b1, c1, d1 = first
-    a2, b2, c2, d2 = second
-    n1, n2 = a1.shape[0], a2.shape[0]
-    a = np.zeros((n1 + n2, n1 + n2))
-    a[:n1, :n1], a[n1:, :n1], a[n1:, n1:] = a1, b2 @ c1, a2
-    return a, np.vstack([b1, b2 @ d1]), np.hstack([d2 @ c1, c2]), d2 @ d1
+    return Lti(np.atleast_2d(a), np.reshape(b, (-1, 1)), np.reshape(c, (1, -1)),
+               np.atleast_2d(d))
 
 
 def perturbed_radius(plant: SampledPlant, controller: Lti, weights: Weights,
@@ -144,7 +135,7 @@ def perturbed_radius(plant: SampledPlant, controller: Lti, weights: Weights,
         d_den = np.asarray(deltas[key]['den'], dtype=float)
         den = np.polymul(w_den, d_den)
         num = np.polyadd(den, np.polymul(w_num, d_num))
-        system = _series(system, _ss(num, den))
+        system = series(system, _ss(num, den))
     a, b, c, _ = system
     n = a.shape[0]
     block = np.zeros((n + 1, n + 1))

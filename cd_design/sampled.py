@@ -220,7 +220,7 @@ class SampledPlant:
 
 
 def series(first: Lti, second: Lti) -> Lti:
-    """Return second(z) first(z) of two SISO discrete systems (the input enters ``first``)."""
+    """Return second first of two SISO systems of one sample time (the input enters first)."""
     a1, b1, c1, d1 = first
     a2, b2, c2, d2 = second
     n1, n2 = a1.shape[0], a2.shape[0]
