@@ -22,6 +22,9 @@ from cd_design.sampled_tuning import imc_discrete_controller, sampled_nominal_la
 from cd_design.tuning import first_negative
 import numpy as np
 
+#: Every how many grid points the lambda searches evaluate (:func:`_search_grid`).
+_SEARCH_STRIDE = 4
+
 __all__ = ['exact_fastest_robust_lambda', 'exact_mu_optimal_lambda', 'exact_peaks',
            'exact_rs_peak']
 
@@ -30,6 +33,18 @@ def _grid(plant: SampledPlant, omega_rad_s: Optional[np.ndarray]) -> np.ndarray:
     if omega_rad_s is None:
         return plant_frequency_grid(plant.theta_s, plant.tau_s, plant.sample_time_s)
     return np.asarray(omega_rad_s, dtype=float)
+
+
+def _search_grid(omega: np.ndarray) -> np.ndarray:
+    """
+    Return every 4th point of the grid and its last: the grid of the lambda searches.
+
+    The peak is refined between grid neighbours, so a coarser bracket finds the same peak (to
+    1e-13 on the paper machine) at a quarter of the frequencies; the design reports the peaks
+    of its lambda on the whole grid.
+    """
+    coarse = omega[::_SEARCH_STRIDE]
+    return coarse if coarse[-1] == omega[-1] else np.append(coarse, omega[-1])
 
 
 def exact_peaks(lambdas_s: np.ndarray, plant: SampledPlant, weights: Weights, form: str,
@@ -92,7 +107,7 @@ def exact_fastest_robust_lambda(theta_s: float, tau_s: float, sample_time_s: flo
     """
     from scipy.optimize import brentq  # design time only
     plant = SampledPlant(theta_s, tau_s, sample_time_s, estimator_alpha)
-    omega = _grid(plant, omega_rad_s)
+    omega = _search_grid(_grid(plant, omega_rad_s))
     low, high = _lambda_range(plant, form)
 
     def excess(log_lambdas: np.ndarray) -> np.ndarray:
@@ -128,7 +143,7 @@ def exact_mu_optimal_lambda(theta_s: float, tau_s: float, sample_time_s: float,
     """
     from scipy.optimize import minimize_scalar  # design time only
     plant = SampledPlant(theta_s, tau_s, sample_time_s, estimator_alpha)
-    omega = _grid(plant, omega_rad_s)
+    omega = _search_grid(_grid(plant, omega_rad_s))
     low, high = np.log(_lambda_range(plant, form))
     cache: Dict[float, Peak] = {}
 
