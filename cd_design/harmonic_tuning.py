@@ -101,9 +101,9 @@ def exact_fastest_robust_lambda(theta_s: float, tau_s: float, sample_time_s: flo
     Return the smallest lambda (s) whose exact robust-stability bound peak is 1 (eq. 35).
 
     ``start_s``: a lambda not above it (the constant-hold limit: the exact bound is above the
-    constant-hold mu, so its limit is not below). From there the bracket grows by 5 % until the
-    bound is below 1, then Brent's method; without a start, the log-grid scan of
-    :func:`cd_design.tuning.first_negative`.
+    constant-hold mu, so its limit is not below). From there a step of log mu in log lambda
+    (mu falls about as 1 / lambda) brackets the limit, then Brent's method on log mu; without a
+    start, the log-grid scan of :func:`cd_design.tuning.first_negative`.
     """
     from scipy.optimize import brentq  # design time only
     plant = SampledPlant(theta_s, tau_s, sample_time_s, estimator_alpha)
@@ -116,15 +116,25 @@ def exact_fastest_robust_lambda(theta_s: float, tau_s: float, sample_time_s: flo
 
     none = ('no lambda in the searched range is robustly stable on the exact sampled-data '
             'bound: reduce the uncertainty weights or the sample time')
-    if start_s is None or not excess(np.log([start_s]))[0] >= 0:
+    start_excess = -1.0 if start_s is None else float(excess(np.log([start_s]))[0])
+    if start_s is None or not start_excess >= 0:
         return first_negative(excess, low, high, n_coarse, 1e-7, none)
+    seen: Dict[float, float] = {float(np.log(start_s)): float(np.log1p(start_excess))}
+
+    def log_mu(g: float) -> float:
+        if g not in seen:  # Brent asks for the bracket's ends again
+            seen[g] = float(np.log1p(excess(np.array([g]))[0]))
+        return seen[g]
+
+    # mu falls about as 1 / lambda there: step log lambda by log mu (and a little more).
     lo = float(np.log(start_s))
-    hi = lo + np.log(1.05)
-    while excess(np.array([hi]))[0] >= 0:
-        lo, hi = hi, hi + np.log(1.05)
+    value = log_mu(lo)
+    hi = lo + value + 1e-4
+    while log_mu(hi) >= 0:
+        lo, hi = hi, hi + max(2.0 * (hi - lo), 1e-3)
         if hi > np.log(high):
             raise ValueError(none)
-    return float(np.exp(brentq(lambda g: float(excess(np.array([g]))[0]), lo, hi, xtol=1e-5)))
+    return float(np.exp(brentq(log_mu, lo, hi, xtol=1e-5)))
 
 
 def exact_mu_optimal_lambda(theta_s: float, tau_s: float, sample_time_s: float,
@@ -137,7 +147,7 @@ def exact_mu_optimal_lambda(theta_s: float, tau_s: float, sample_time_s: float,
     Return the lambda (s) minimizing the exact robust-performance bound, its peak, at_bound.
 
     A bounded Brent search on log lambda (``xtol``: 1e-3 is 0.1 % of lambda; mu is flat
-    there) within a factor 1.3 of ``guess_s`` (the continuous mu-optimal lambda), moved while
+    there) within a factor 1.15 of ``guess_s`` (the continuous mu-optimal lambda), moved while
     the optimum sits at its edge; without a guess, between the neighbours of the best point of
     a coarse log grid. ``at_bound`` when the optimum is at the end of the searched range.
     """
@@ -163,7 +173,7 @@ def exact_mu_optimal_lambda(theta_s: float, tau_s: float, sample_time_s: float,
         i = int(np.argmin([p.value for p in peaks(grid)]))
         search(grid[max(i - 1, 0)], grid[min(i + 1, grid.size - 1)])
     else:
-        centre, half = float(np.log(guess_s)), float(np.log(1.3))
+        centre, half = float(np.log(guess_s)), float(np.log(1.15))
         for _ in range(8):
             lo, hi = max(centre - half, low), min(centre + half, high)
             best = search(lo, hi)
