@@ -134,7 +134,7 @@ def exact_fastest_robust_lambda(theta_s: float, tau_s: float, sample_time_s: flo
         lo, hi = hi, hi + max(2.0 * (hi - lo), 1e-3)
         if hi > np.log(high):
             raise ValueError(none)
-    return float(np.exp(brentq(log_mu, lo, hi, xtol=1e-5)))
+    return float(np.exp(brentq(log_mu, lo, hi, xtol=1e-9)))
 
 
 def exact_mu_optimal_lambda(theta_s: float, tau_s: float, sample_time_s: float,

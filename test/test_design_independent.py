@@ -36,9 +36,9 @@ def reference_peak_mu(lambda_s, w_io_gain, tau_p_s):
         def scaled(x):
             d = np.array([np.exp(x[0]), np.exp(x[1]), 1.0])
             return np.linalg.norm(d[:, None] * m / d[None, :], 2)
-        peak = max(peak, min(minimize(scaled, x0, method='Nelder-Mead',
-                                      options={'xatol': 1e-6, 'fatol': 1e-9}).fun
-                             for x0 in ([0.0, 0.0], [2.0, -2.0])))
+        # sigma_max(D M D^-1) is convex in log D: one Nelder-Mead start finds its minimum.
+        peak = max(peak, minimize(scaled, [0.0, 0.0], method='Nelder-Mead',
+                                  options={'xatol': 1e-6, 'fatol': 1e-9}).fun)
     return peak
 
 
