@@ -42,11 +42,14 @@ class DesignTaking:
     def rs_mu(self, lambda_s: float, form: str) -> float:
         """Return the sampled loop's robust-stability mu peak (eq. 35) of the IMC loop."""
         weights = self.weights
-        key = (lambda_s, form, id(weights))
+        # The design's loop: the scanner's MD/CD filter too, when it was designed with one.
+        sampled = self.design.summary.get('sampled') if self.design is not None else None
+        alpha = float((sampled or {}).get('estimator_alpha') or 1.0)
+        key = (lambda_s, form, id(weights), alpha)
         if self._rs_cache[0] != key:
             self._rs_cache = (key, robust_stability_mu_peak(
                 lambda_s, self.model.theta_s, self.model.tau_s, weights, form,
-                sample_time_s=self._values['sample_time']))
+                sample_time_s=self._values['sample_time'], estimator_alpha=alpha))
         return self._rs_cache[1]
 
     def _adopt_tuning(self, summary: Dict[str, Any]) -> None:
