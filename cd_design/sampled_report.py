@@ -22,9 +22,11 @@ from typing import Any, Dict, Mapping, Optional
 from cd_core.lti import Lti
 from cd_core.lti_bank import SisoBank
 from cd_core.weights import Weights
+from cd_design.frequency_grid import mu_peaks, plant_frequency_grid
 from cd_design.harmonic import harmonic_peaks
 from cd_design.sampled import SampledPlant, spectral_radii
-from cd_design.sampled_tuning import analyse_sampled_loop
+from cd_design.sampled_tuning import sampled_loops
+from cd_design.tuning import rs_peaks
 import numpy as np
 
 __all__ = ['SampledReport', 'mode_loop_report', 'unit_controller']
@@ -127,15 +129,18 @@ def mode_loop_report(bank: SisoBank, sigma: np.ndarray, controlled: np.ndarray, 
                              note=note)
     first = int(rows[0])
     controller = unit_controller(bank, first, float(sigma[first]))
-    analysis = analyse_sampled_loop(plant, controller, weights, omega_rad_s)
-    rp, rs = (harmonic_peaks(plant, [controller], weights, analysis.omega_rad_s, performance)[0]
+    omega = (plant_frequency_grid(theta_s, tau_s, bank.sample_time_s) if omega_rad_s is None
+             else np.asarray(omega_rad_s, dtype=float))
+    loops = sampled_loops(plant, [controller], weights)
+    hold_rp, hold_rs = mu_peaks(loops, omega, 1)[0][0], rs_peaks(loops, omega, 1)[0]
+    rp, rs = (harmonic_peaks(plant, [controller], weights, omega, performance)[0]
               for performance in (True, False))
     return SampledReport(spectral_radius=float(radius), mu_peak=rp.value,
                          mu_peak_omega_rad_s=rp.omega_rad_s, mu_rs_peak=rs.value,
                          mu_rs_peak_omega_rad_s=rs.omega_rad_s,
                          peak_at_grid_end=any(p.at_grid_end
-                                              for p in (rp, rs, analysis.rp, analysis.rs)),
-                         constant_hold_mu_peak=analysis.rp.value,
-                         constant_hold_mu_rs_peak=analysis.rs.value,
-                         mu_gap=rp.value - analysis.rp.value, estimator_alpha=estimator_alpha,
+                                              for p in (rp, rs, hold_rp, hold_rs)),
+                         constant_hold_mu_peak=hold_rp.value,
+                         constant_hold_mu_rs_peak=hold_rs.value,
+                         mu_gap=rp.value - hold_rp.value, estimator_alpha=estimator_alpha,
                          note=note)
