@@ -9,7 +9,9 @@ y(s) = p(s) P_CD u(s)):
    ``drift='auto'`` a residual whose lag-1 autocorrelation exceeds 0.5 (a drifting,
    random-walk disturbance) makes the fit run again on first differences, and says so;
 3. the nonparametric responses H (m x q) at the fitted dynamics, with their standard errors;
-4. damped cosine, gains and centres (:mod:`cd_identify.spatial`), the mapping
+4. each bumped actuator's centre located from its response (:mod:`cd_identify.locate`; no
+   prior needed when the sheet lies inside the scan), then the damped cosine, gains and
+   centres (:mod:`cd_identify.spatial`), the mapping across the centres
    (:mod:`cd_identify.mapping`), the noise and the fit quality of the whole model.
 
 The result writes a model file (:meth:`Identification.model_dict`) that
@@ -25,6 +27,7 @@ from cd_core.model import CdModel, model_from_dict
 from cd_core.model_forms import ModelUnits
 from cd_identify.data import Excitation, ExperimentData, find_excitation, IdentifyError
 from cd_identify.dynamics import DynamicsFit, fit_dynamics, fopdt_filter
+from cd_identify.locate import locate_centres, uniform_between
 from cd_identify.mapping import fit_mapping, MappingFit
 from cd_identify.spatial import fit_spatial, SpatialFit
 import numpy as np
@@ -62,7 +65,11 @@ class IdentifyOptions:
     response : str
         Form written to the model file: ``damped_cosine`` or ``table``.
     prior_centres : numpy.ndarray or None
-        Centres assumed before the fit (default uniform).
+        A measured mapping: each response found goes to the actuator of the nearest prior
+        centre (default: none; the centres are located from the data).
+    sheet_edges_lanes : tuple or None
+        First and last lane the sheet covers (0-based): the uniform mapping between them is
+        the reference of responses that cannot be assigned in order (default: the scan).
     units : ModelUnits
         Units and geometry copied into the model file.
     name : str
@@ -81,6 +88,7 @@ class IdentifyOptions:
     drift: str = 'auto'
     response: str = 'damped_cosine'
     prior_centres: Optional[np.ndarray] = None
+    sheet_edges_lanes: Optional[tuple] = None
     units: ModelUnits = field(default_factory=ModelUnits)
     name: str = 'identified'
     known_excitation: Optional[Excitation] = None
@@ -120,8 +128,7 @@ class Identification:
                         'width_lanes': sp.width_lanes, 'attenuation': sp.attenuation,
                         'divergence': sp.divergence}
             profile = self.gains / reference
-        centres = (self.mapping.to_dict() if self.mapping.kind != 'prior' else
-                   {'rule': 'list', 'centres': [float(c) for c in self.mapping.centres]})
+        centres = self.mapping.to_dict()
         out = {'name': self.options.name, 'n_actuators': data.n_actuators,
                'n_lanes': data.n_lanes, 'actuator_centres': centres, 'response': response,
                'gain_profile': {'shape': 'list', 'values': [float(g) for g in profile]},
@@ -161,8 +168,16 @@ def _defaults(data: ExperimentData, options: IdentifyOptions) -> tuple:
     bounds = options.tau_bounds_s or (t_s / 10.0, n_samples * t_s / 4.0)
     spacing = data.n_lanes / data.n_actuators
     reach = options.reach_lanes or int(math.ceil(8.0 * spacing))
-    prior = (uniform_centres(data.n_actuators, data.n_lanes) if options.prior_centres is None
-             else np.asarray(options.prior_centres, dtype=float))
+    if options.prior_centres is not None:
+        prior = np.asarray(options.prior_centres, dtype=float)
+    elif options.sheet_edges_lanes is not None:
+        first, last = (float(e) for e in options.sheet_edges_lanes)
+        if not 0 <= first < last <= data.n_lanes - 1:
+            raise IdentifyError(f'sheet edges {first:g}..{last:g} are not increasing lanes '
+                                f'within 0..{data.n_lanes - 1}')
+        prior = uniform_between(data.n_actuators, first, last)
+    else:
+        prior = uniform_centres(data.n_actuators, data.n_lanes)
     if prior.shape != (data.n_actuators,):
         raise IdentifyError(f'prior mapping has {prior.size} centres for {data.n_actuators} '
                             'actuators')
@@ -288,7 +303,10 @@ def identify(data: ExperimentData, options: Optional[IdentifyOptions] = None) ->
                      f'samples; the model file rounds it to {dyn.delay_samples} (the simulator '
                      'and the design need whole samples)')
     q = len(exc.groups)
-    sp = fit_spatial(responses[:, :q], se[:q], exc.groups, prior, reach)
+    located = locate_centres(responses[:, :q], se[:q], exc.groups, prior,
+                             options.prior_centres is not None)
+    notes.extend(located.notes)
+    sp = fit_spatial(responses[:, :q], se[:q], exc.groups, located.centres, reach)
     if sp.weak:
         notes.append(f'no response above the noise at bumped actuators {sp.weak[:20]}: not '
                      'fitted')

@@ -63,9 +63,14 @@ def report_dict(ident: Identification, units: Dict[str, str]) -> Dict[str, Any]:
                                               'shrinkage'), _list(mp.coefficients))),
                     'standard_errors': _list(mp.standard_errors),
                     'rms_residual_lanes': _num(mp.rms_residual_lanes),
+                    'tests': {k: {n: _num(v) for n, v in t.items()}
+                              for k, t in mp.tests.items()},
+                    'centres': _list(mp.centres), 'centres_se': _list(mp.centres_se),
                     'measured': {'actuators': sp.actuators.tolist(),
                                  'centres': _list(sp.centres),
-                                 'standard_errors': _list(sp.centres_se)}},
+                                 'standard_errors': _list(sp.centres_se),
+                                 'minus_fitted_lanes': _list(
+                                     sp.centres - mp.centres[sp.actuators])}},
         'gains': {'actuators': sp.actuators.tolist(), 'values': _list(sp.gains),
                   'standard_errors': _list(sp.gains_se),
                   'peak_response_per_gain': _num(sp.shape(np.zeros(1))[0]),

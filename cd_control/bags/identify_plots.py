@@ -2,8 +2,9 @@
 The plots of an identification report, for people (matplotlib's object API on the Agg canvas).
 
 ``responses.png``: measured against fitted response at bumped actuators; ``mapping.png``:
-centre lane against actuator index, with the uniform prior; ``step_response.png``: the
-identified step response in time, with the measured response of the strongest bump;
+the centres found from the bumps against the fitted mapping, and their residuals from it;
+``step_response.png``: the identified step response in time, with the measured response of
+the strongest bump;
 ``residuals.png``: the residual profiles (time x lane) and their 2-sigma over time.
 """
 
@@ -49,23 +50,27 @@ def _responses(ident: Identification, units: Dict[str, str], path: Path) -> None
 
 
 def _mapping(ident: Identification, path: Path) -> None:
-    sp, n = ident.spatial, ident.data.n_actuators
+    """Centres found against the fitted mapping (top) and their residuals from it (bottom)."""
+    sp, mp, n = ident.spatial, ident.mapping, ident.data.n_actuators
     fig = Figure(figsize=(7, 6))
     top, bottom = fig.subplots(2, 1, sharex=True)
-    prior = uniform_centres(n, ident.data.n_lanes)
     index = np.arange(n)
-    top.plot(index, prior, '--', color='grey', label='uniform prior')
-    top.plot(index, ident.mapping.centres, '-', label=f'fitted ({ident.mapping.kind})')
+    top.plot(index, uniform_centres(n, ident.data.n_lanes), '--', color='grey',
+             label='uniform over the scan')
+    top.plot(index, mp.centres, '-', label=f'fitted ({mp.kind})')
     top.errorbar(sp.actuators, sp.centres, yerr=2 * np.nan_to_num(sp.centres_se), fmt='.',
-                 ms=4, label='measured (2 se)')
+                 ms=4, label='found from the bumps (2 se)')
     top.set_ylabel('centre lane')
     top.legend(fontsize=8)
-    bottom.axhline(0.0, color='grey', lw=0.8)
-    bottom.plot(index, ident.mapping.centres - prior, '-', label='fitted - prior')
-    bottom.plot(sp.actuators, sp.centres - prior[sp.actuators], '.', ms=4,
-                label='measured - prior')
+    band = 2 * np.nan_to_num(mp.centres_se)
+    bottom.fill_between(index, -band, band, color='C0', alpha=0.2, label='fitted (2 se)')
+    bottom.axhline(0.0, color='C0', lw=0.8)
+    bottom.errorbar(sp.actuators, sp.centres - mp.centres[sp.actuators],
+                    yerr=2 * np.nan_to_num(sp.centres_se), fmt='.', ms=4, color='C1',
+                    label='found - fitted (2 se)')
     bottom.set_xlabel('actuator index')
-    bottom.set_ylabel('offset from prior [lanes]')
+    bottom.set_ylabel('found - fitted [lanes]')
+    bottom.set_title(f'RMS {mp.rms_residual_lanes:.3f} lanes', fontsize=9)
     bottom.legend(fontsize=8)
     fig.tight_layout()
     FigureCanvasAgg(fig)

@@ -52,8 +52,12 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--drift', choices=DRIFT_MODELS, default='auto',
                         help='disturbance model: constant per lane, differences (random '
                         'walk), or auto (decided from the residual)')
-    parser.add_argument('--prior', metavar='MODEL', help='model whose mapping is the prior and '
-                        'whose units and geometry are copied (default: uniform mapping)')
+    parser.add_argument('--prior', metavar='MODEL', help='model whose mapping assigns the '
+                        'responses found to actuators and whose units and geometry are copied '
+                        '(default: the centres are found from the bumps alone)')
+    parser.add_argument('--sheet-edges', type=float, nargs=2, metavar=('FIRST', 'LAST'),
+                        help='first and last lane the sheet covers (default: the centres are '
+                        'found from the bumps alone)')
     parser.add_argument('--reach-lanes', type=int, metavar='L',
                         help='half-width of a response window (default 8 actuator spacings)')
     parser.add_argument('--max-delay-samples', type=int, metavar='D',
@@ -123,6 +127,7 @@ def run_identify(args: argparse.Namespace) -> Tuple[Dict, Identification]:
                               reach_lanes=args.reach_lanes, drift=args.drift,
                               response=args.response, units=units, name=args.name,
                               prior_centres=None if prior is None else prior.actuator_centres,
+                              sheet_edges_lanes=args.sheet_edges,
                               known_excitation=_dither(experiment))
     ident = identify(experiment.data, options)
     model_text = yaml.safe_dump(ident.model_dict(), sort_keys=False)
