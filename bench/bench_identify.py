@@ -27,11 +27,11 @@ def _import_project():
     import numpy
     from cd_core.model import load_model, model_from_dict
     from cd_identify.data import ExperimentData, find_excitation
-    from cd_identify.dynamics import fopdt_filter
+    from cd_identify.dynamics import fopdt_state
     from cd_identify.experiment import make_plan
     from cd_identify.identify import identify
     from cd_plant_sim.simulator import PlantSimulator, SimulatorConfig
-    return (numpy, load_model, model_from_dict, ExperimentData, find_excitation, fopdt_filter,
+    return (numpy, load_model, model_from_dict, ExperimentData, find_excitation, fopdt_state,
             make_plan, identify, PlantSimulator, SimulatorConfig)
 
 
@@ -60,9 +60,9 @@ def _experiment(tools, model):
 
 
 def _baseline(tools, data, model):
-    np, _, _, _, find_excitation, fopdt_filter, *_ = tools
+    np, _, _, _, find_excitation, fopdt_state, *_ = tools
     signals = find_excitation(data).signals
-    z = fopdt_filter(signals, model.theta_s, model.tau_s, data.sample_time_s)
+    z = fopdt_state(signals, model.theta_s, model.tau_s, data.sample_time_s)
     z = np.column_stack([z, np.ones(z.shape[0])])
     return lambda: np.linalg.lstsq(z, data.profiles, rcond=None)
 
@@ -76,7 +76,7 @@ def main(argv: list) -> int:
     identify = tools[7]
     repeats = 1 if args.quick else 3
     print('| machine | samples x lanes x actuators | identify [s] | one lstsq [s] | ratio |'
-          ' theta [samples] | tau [s] | centres RMS [lanes] |')
+          ' theta [s] | tau [s] | centres RMS [lanes] |')
     print('| --- | --- | --- | --- | --- | --- | --- | --- |')
     for model in (tools[1]('paper_machine'), _wide(tools[2])):
         data = _experiment(tools, model)
@@ -89,7 +89,7 @@ def main(argv: list) -> int:
             (fit.mapping.centres - model.actuator_centres) ** 2)))
         print(f'| {model.name} | {data.n_samples} x {data.n_lanes} x {data.n_actuators} | '
               f'{t_ident:.2f} | {t_base:.3f} | {t_ident / t_base:.0f} | '
-              f'{fit.dynamics.delay_samples} | {fit.dynamics.tau_s:.2f} | {rms:.3f} |',
+              f'{fit.dynamics.theta_s:.2f} | {fit.dynamics.tau_s:.2f} | {rms:.3f} |',
               flush=True)
     return 0
 

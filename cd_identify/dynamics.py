@@ -6,13 +6,14 @@ and theta = (D + f) T, D whole and 0 <= f < 1, is exactly (modified z-transform)
 
     x[k+1] = a x[k] + (1 - a^(1-f)) u[k-D] + (a^(1-f) - a) u[k-D-1],   a = exp(-T/tau),
 
-so with f = 0 it is the simulator's recursion. The profile is y[k] = H x[k] + c + e[k]: H the
-m x q spatial responses of the q excitation signals, c a constant per lane, e noise. For a
-trial (theta, tau) the best H and c are linear least squares, so the fit minimises the profiled
-residual over (theta, tau) alone (variable projection): a grid over whole samples D, a bounded
-search over tau for each, then a joint refinement of the fractional theta and tau. The search
-runs on the data projected onto the span of the responses (m -> q columns), which keeps every
-trial at O(N q^2); the span is found from a first pass and refreshed once.
+so with f = 0 it is the simulator's recursion (:class:`cd_core.fopdt.SampledFopdt` runs it). The
+profile is y[k] = H x[k] + c + e[k]: H the m x q spatial responses of the q excitation signals, c a
+constant per lane, e noise. For a trial (theta, tau) the best H and c are linear least squares, so
+the fit minimises the profiled residual over (theta, tau) alone (variable projection): a grid over
+whole samples D, a bounded search over tau for each, then a joint refinement of the fractional
+theta and tau. The search runs on the data projected onto the span of the responses (m -> q
+columns), which keeps every trial at O(N q^2); the span is found from a first pass and refreshed
+once.
 
 Standard errors come from the curvature of the profiled residual (numerical Hessian):
 cov = 2 s^2 Hess^-1, s^2 the residual variance. Nothing here imports rclpy.
@@ -22,10 +23,11 @@ from dataclasses import dataclass
 import math
 from typing import Tuple
 
+from cd_core.fopdt import SampledFopdt
 import numpy as np
-from scipy import linalg, optimize, signal
+from scipy import linalg, optimize
 
-__all__ = ['DynamicsFit', 'fit_dynamics', 'fopdt_filter', 'profiled_sse']
+__all__ = ['DynamicsFit', 'fit_dynamics', 'fopdt_state', 'profiled_sse']
 
 #: Relative tolerance of the time-constant searches.
 _TAU_XTOL = 1e-4
@@ -38,10 +40,8 @@ class DynamicsFit:
 
     Attributes
     ----------
-    delay_samples : int
-        Dead time in whole samples (the fractional estimate rounded).
     theta_s, tau_s : float
-        Dead time (fractional estimate) and time constant (s).
+        Dead time (any fraction of a sample) and time constant (s).
     theta_se_s, tau_se_s : float
         Their standard errors (s).
     sse : float
@@ -49,7 +49,6 @@ class DynamicsFit:
 
     """
 
-    delay_samples: int
     theta_s: float
     tau_s: float
     theta_se_s: float
@@ -57,28 +56,15 @@ class DynamicsFit:
     sse: float
 
 
-def fopdt_filter(signals: np.ndarray, theta_s: float, tau_s: float,
-                 sample_time_s: float) -> np.ndarray:
+def fopdt_state(signals: np.ndarray, theta_s: float, tau_s: float,
+                sample_time_s: float) -> np.ndarray:
     """
-    Return the FOPDT state x[k] driven by input deviations u[k] (columns), x[0] = 0.
+    Return x[k] of :class:`cd_core.fopdt.SampledFopdt` driven by ``signals`` (N, q), from rest.
 
-    Parameters
-    ----------
-    signals : numpy.ndarray
-        Input deviations, shape (N, q), u[k] held over [t_k, t_{k+1}).
-    theta_s, tau_s, sample_time_s : float
-        Dead time (any value >= 0), time constant and sample time (s).
-
+    A trial dead time below 0 (a finite-difference step at theta = 0) counts as 0.
     """
-    ratio = max(theta_s, 0.0) / sample_time_s
-    whole = int(math.floor(ratio + 1e-12))
-    frac = min(max(ratio - whole, 0.0), 1.0)
-    a = math.exp(-sample_time_s / tau_s)
-    partial = a ** (1.0 - frac)
-    numerator = np.zeros(whole + 3)
-    numerator[whole + 1] = 1.0 - partial
-    numerator[whole + 2] = partial - a
-    return signal.lfilter(numerator, [1.0, -a], signals, axis=0)
+    return SampledFopdt.from_continuous(max(theta_s, 0.0), tau_s, sample_time_s).response(
+        signals)
 
 
 def _centre(values: np.ndarray, difference: bool) -> np.ndarray:
@@ -96,7 +82,7 @@ def profiled_sse(projected: np.ndarray, total: float, signals: np.ndarray, theta
     ``projected`` are the centred profiles in the span of the responses (N x r) and ``total``
     their squared norm.
     """
-    z = _centre(fopdt_filter(signals, theta_s, tau_s, sample_time_s), difference)
+    z = _centre(fopdt_state(signals, theta_s, tau_s, sample_time_s), difference)
     gram, cross = z.T @ z, z.T @ projected
     # ||P_Z Y||^2 = tr(Y^T Z (Z^T Z)^-1 Z^T Y): matrix products instead of a QR per trial.
     try:
@@ -123,7 +109,7 @@ def _best_tau(objective, tau_bounds: Tuple[float, float]) -> Tuple[float, float]
 def _span(profiles_c: np.ndarray, signals: np.ndarray, theta_s: float, tau_s: float,
           sample_time_s: float, difference: bool) -> np.ndarray:
     """Return an orthonormal basis (m x q) of the responses at a trial (theta, tau)."""
-    z = _centre(fopdt_filter(signals, theta_s, tau_s, sample_time_s), difference)
+    z = _centre(fopdt_state(signals, theta_s, tau_s, sample_time_s), difference)
     h, *_ = np.linalg.lstsq(z, profiles_c, rcond=None)
     basis, _ = np.linalg.qr(h.T)
     return basis
@@ -185,13 +171,13 @@ def fit_dynamics(profiles: np.ndarray, signals: np.ndarray, sample_time_s: float
     p = res.x if res.fun <= objective(start) else start
     theta_s, tau_s = float(p[0] * t_s), float(math.exp(p[1]))
     se = _standard_errors(objective, p, profiles_c, basis, signals, t_s, difference)
-    return DynamicsFit(delay_samples=int(round(p[0])), theta_s=theta_s, tau_s=tau_s,
+    return DynamicsFit(theta_s=theta_s, tau_s=tau_s,
                        theta_se_s=se[0] * t_s, tau_se_s=se[1] * tau_s, sse=float(objective(p)))
 
 
 def _standard_errors(objective, p, profiles_c, basis, signals, t_s, difference) -> np.ndarray:
     """Return the standard errors of (theta / T, log tau) from the profiled curvature."""
-    z = _centre(fopdt_filter(signals, p[0] * t_s, math.exp(p[1]), t_s), difference)
+    z = _centre(fopdt_state(signals, p[0] * t_s, math.exp(p[1]), t_s), difference)
     h, *_ = np.linalg.lstsq(z, profiles_c, rcond=None)
     residual = profiles_c - z @ h
     dof = max(residual.size - h.size - profiles_c.shape[1] - 2, 1)

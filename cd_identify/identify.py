@@ -26,7 +26,7 @@ from typing import Any, Dict, List, Optional
 from cd_core.model import CdModel, model_from_dict
 from cd_core.model_forms import ModelUnits
 from cd_identify.data import Excitation, ExperimentData, find_excitation, IdentifyError
-from cd_identify.dynamics import DynamicsFit, fit_dynamics, fopdt_filter
+from cd_identify.dynamics import DynamicsFit, fit_dynamics, fopdt_state
 from cd_identify.locate import locate_centres, uniform_between
 from cd_identify.mapping import fit_mapping, MappingFit
 from cd_identify.spatial import fit_spatial, SpatialFit
@@ -132,10 +132,9 @@ class Identification:
         out = {'name': self.options.name, 'n_actuators': data.n_actuators,
                'n_lanes': data.n_lanes, 'actuator_centres': centres, 'response': response,
                'gain_profile': {'shape': 'list', 'values': [float(g) for g in profile]},
-               'dynamics': {'theta_s': dyn.delay_samples * data.sample_time_s,
-                            'tau_s': dyn.tau_s}}
+               'dynamics': {'theta_s': dyn.theta_s, 'tau_s': dyn.tau_s}}
         out.update(self.options.units.to_dict())
-        out['identified'] = {'theta_fractional_s': dyn.theta_s, 'theta_se_s': dyn.theta_se_s,
+        out['identified'] = {'theta_se_s': dyn.theta_se_s,
                              'tau_se_s': dyn.tau_se_s, 'sample_time_s': data.sample_time_s,
                              'noise_std': self.noise_std, 'peak_response_per_gain': peak,
                              'r_squared': self.quality['r_squared'],
@@ -214,8 +213,7 @@ def _regressors(data: ExperimentData, options: IdentifyOptions, notes: List[str]
 def _responses(data: ExperimentData, signals: np.ndarray, dyn: DynamicsFit,
                difference: bool):
     """Return H (m x q), its standard error per column, the residual and the regressors."""
-    z = _centred(fopdt_filter(signals, dyn.theta_s, dyn.tau_s, data.sample_time_s),
-                 difference)
+    z = _centred(fopdt_state(signals, dyn.theta_s, dyn.tau_s, data.sample_time_s), difference)
     y = _centred(data.profiles, difference)
     coef, *_ = np.linalg.lstsq(z, y, rcond=None)
     residual = y - z @ coef
@@ -247,7 +245,7 @@ def _all_gains(n: int, actuators: np.ndarray, gains: np.ndarray, notes: List[str
 
 def _quality(data, exc, signals, responses, dyn, sp, gains, mapping, difference
              ) -> Dict[str, float]:
-    """R^2 and residual 2-sigma of the parametric model (whole-sample dead time)."""
+    """R^2 and residual 2-sigma of the parametric model (at the dead time written)."""
     lanes = np.arange(data.n_lanes, dtype=float)
     cols = []
     for group in exc.groups:
@@ -255,8 +253,7 @@ def _quality(data, exc, signals, responses, dyn, sp, gains, mapping, difference
         cols.append(sp.shape(lanes[:, None] - c[None, :]) @ gains[group])
     # Nuisance (closed-loop controller) components keep their nonparametric responses.
     h = np.column_stack(cols + [responses[:, len(exc.groups):]])
-    z = _centred(fopdt_filter(signals, dyn.delay_samples * data.sample_time_s, dyn.tau_s,
-                              data.sample_time_s), difference)
+    z = _centred(fopdt_state(signals, dyn.theta_s, dyn.tau_s, data.sample_time_s), difference)
     y = _centred(data.profiles, difference)
     residual = y - z @ h.T
     r2 = 1.0 - float(np.sum(residual ** 2)) / float(np.sum(y ** 2))
@@ -298,10 +295,6 @@ def identify(data: ExperimentData, options: Optional[IdentifyOptions] = None) ->
         dyn = fit_dynamics(data.profiles, signals, data.sample_time_s, max_delay, bounds,
                            True)
         responses, se, residual, noise = _responses(data, signals, dyn, True)
-    if abs(dyn.theta_s / data.sample_time_s - dyn.delay_samples) > 0.25:
-        notes.append(f'dead time {dyn.theta_s:.1f} s is {dyn.theta_s / data.sample_time_s:.2f} '
-                     f'samples; the model file rounds it to {dyn.delay_samples} (the simulator '
-                     'and the design need whole samples)')
     q = len(exc.groups)
     located = locate_centres(responses[:, :q], se[:q], exc.groups, prior,
                              options.prior_centres is not None)

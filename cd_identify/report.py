@@ -47,9 +47,7 @@ def report_dict(ident: Identification, units: Dict[str, str]) -> Dict[str, Any]:
                  'excitation_groups': [g.tolist() for g in ident.excitation.groups],
                  'drift_model': ident.drift},
         'units': units,
-        'dynamics': {'delay_samples': dyn.delay_samples, 'theta_s': dyn.delay_samples * t_s,
-                     'theta_fractional_s': _num(dyn.theta_s),
-                     'theta_fractional_samples': _num(dyn.theta_s / t_s),
+        'dynamics': {'theta_s': _num(dyn.theta_s), 'theta_samples': _num(dyn.theta_s / t_s),
                      'theta_se_s': _num(dyn.theta_se_s), 'tau_s': _num(dyn.tau_s),
                      'tau_se_s': _num(dyn.tau_se_s)},
         'response': {'form_written': ident.options.response,
@@ -87,8 +85,9 @@ def compare_with(ident: Identification, true_model: Any) -> Dict[str, float]:
     """
     Return identified against true figures (a model with the same sizes).
 
-    Keys: dead time (samples), tau (relative error), centres (RMS lanes over all actuators),
-    gain (largest relative error of the peak response over the identified actuators).
+    Keys: dead time (s, identified and true), tau (relative error), centres (RMS lanes over all
+    actuators), gain (largest relative error of the peak response over the identified
+    actuators).
     """
     sp = ident.spatial
     peak = ident.model().interaction_matrix()
@@ -96,8 +95,7 @@ def compare_with(ident: Identification, true_model: Any) -> Dict[str, float]:
     cols = sp.actuators
     ident_peak, true_peak = np.max(np.abs(peak[:, cols]), axis=0), np.max(
         np.abs(truth[:, cols]), axis=0)
-    return {'delay_samples': ident.dynamics.delay_samples,
-            'true_delay_samples': true_model.theta_s / ident.data.sample_time_s,
+    return {'theta_s': ident.dynamics.theta_s, 'true_theta_s': true_model.theta_s,
             'tau_relative_error': ident.dynamics.tau_s / true_model.tau_s - 1.0,
             'centres_rms_lanes': float(np.sqrt(np.mean(
                 (ident.mapping.centres - true_model.actuator_centres) ** 2))),

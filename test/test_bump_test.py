@@ -70,7 +70,8 @@ def test_bump_test_then_identify(model_file, tmp_path, storage, capsys):
     out = tmp_path / 'model.yaml'
     assert identify_main([str(bag), '--out', str(out)]) == 0
     true, identified = load_model(model_file), load_model(out)
-    assert identified.theta_s == true.theta_s  # 4 samples of 20 s, exactly
+    # The estimated dead time, unrounded (measured 0.012 s off).
+    assert identified.theta_s == pytest.approx(true.theta_s, abs=0.1)
     assert identified.tau_s == pytest.approx(true.tau_s, rel=0.05)
     assert identified.damped_cosine.width_lanes == pytest.approx(13.0, rel=0.05)
     rms = np.sqrt(np.mean((identified.actuator_centres - true.actuator_centres) ** 2))
@@ -145,7 +146,7 @@ def test_demo_identify_chain(tmp_path, capsys):
     import sys
     result = run_identify_chain(tmp_path, 20.0, sys.stderr)
     compare = result['compare']
-    assert compare['delay_samples'] == compare['true_delay_samples'] == 5
+    assert compare['theta_s'] == pytest.approx(compare['true_theta_s'], abs=1.0)  # 1/20 sample
     assert abs(compare['tau_relative_error']) < 0.05
     assert compare['centres_rms_lanes'] < 0.5
     assert compare['gain_max_relative_error'] < 0.05
@@ -212,7 +213,7 @@ def test_dither_under_the_running_controller_then_identify(tmp_path):
     assert 'disabled: holding the actuators' not in states  # the controller kept running
     assert identify_main([str(bag), '--out', str(out), '--response', 'table']) == 0
     identified, true = load_model(out), load_model('paper_machine')
-    assert identified.theta_s == true.theta_s
+    assert identified.theta_s == pytest.approx(true.theta_s, abs=0.7)  # measured 0.13 s off
     assert identified.tau_s == pytest.approx(true.tau_s, rel=0.05)
     rms = np.sqrt(np.mean((identified.actuator_centres - true.actuator_centres) ** 2))
     assert rms < 0.5
@@ -242,7 +243,7 @@ def test_executables_chain_on_an_unshipped_model(model_file, tmp_path):
                           env=env, capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr
     true, identified = load_model(model_file), load_model(out)
-    assert identified.theta_s == true.theta_s
+    assert identified.theta_s == pytest.approx(true.theta_s, abs=0.1)  # measured 0.012 s off
     assert identified.tau_s == pytest.approx(true.tau_s, rel=0.05)
     assert identified.damped_cosine.width_lanes == pytest.approx(13.0, rel=0.05)
     rms = np.sqrt(np.mean((identified.actuator_centres - true.actuator_centres) ** 2))

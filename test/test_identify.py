@@ -11,6 +11,7 @@ within 5 % of the 2-sigma the design from the true model reaches.
 
 import math
 
+from cd_control.launch.demo_identify import designable
 from cd_control.svd.controller import SvdController
 from cd_core.limits import ActuatorLimits
 from cd_core.metrics import two_sigma
@@ -26,6 +27,8 @@ import numpy as np
 import pytest
 
 T_S = 20.0
+#: Dead time, unrounded, of the open-loop tests (measured: at most 0.04 s off, 0.002 T).
+THETA_ATOL_S = 0.2
 #: eq. (43): c_k = 1 - 0.1322 k crosses zero at k = 1 / 0.1322 lanes.
 PAPER_ZERO_CROSSING = 1.0 / 0.1322
 #: A plant none of the shipped files describe: damped cosine, shrinkage, uneven gains.
@@ -127,7 +130,7 @@ def test_paper_machine_identified_within_tolerances(paper):
     """Dead time exact, tau 5 %, zero crossing 5 %, centres 0.5 lane RMS, gains 5 %."""
     model, ident = paper
     result = compare_with(ident, model)
-    assert ident.dynamics.delay_samples == 6
+    assert ident.dynamics.theta_s == pytest.approx(120.0, abs=THETA_ATOL_S)
     assert abs(result['tau_relative_error']) < 0.05
     table = ident.spatial.table
     k = int(np.flatnonzero(table < 0)[0])
@@ -141,7 +144,7 @@ def test_paper_machine_identified_within_tolerances(paper):
 def test_paper_machine_design_from_identified_model(paper):
     """The loop designed on the identified model reaches the true design's 2-sigma +/- 5 %."""
     model, ident = paper
-    reached = closed_loop_2sigma(ident.model(), model)
+    reached = closed_loop_2sigma(designable(ident.model_dict(), T_S)[0], model)
     reference = closed_loop_2sigma(model, model)
     assert reached == pytest.approx(reference, rel=0.05)
 
@@ -150,7 +153,7 @@ def test_shrinkage_plant_identified_within_tolerances(shrunk):
     """The damped cosine's width, the shrinkage mapping and the gains of an unshipped plant."""
     model, ident, walk = shrunk
     result = compare_with(ident, model)
-    assert ident.dynamics.delay_samples == 4
+    assert ident.dynamics.theta_s == pytest.approx(80.0, abs=THETA_ATOL_S)
     assert abs(result['tau_relative_error']) < 0.05
     assert ident.spatial.width_lanes == pytest.approx(13.0, rel=0.05)
     assert result['centres_rms_lanes'] < 0.5
@@ -162,7 +165,7 @@ def test_shrinkage_plant_identified_within_tolerances(shrunk):
 def test_shrinkage_plant_design_from_identified_model(shrunk):
     """Closed loop on the true plant within 5 % of the true design's 2-sigma."""
     model, ident, _ = shrunk
-    reached = closed_loop_2sigma(ident.model(), model)
+    reached = closed_loop_2sigma(designable(ident.model_dict(), T_S)[0], model)
     assert reached == pytest.approx(closed_loop_2sigma(model, model), rel=0.05)
 
 
@@ -259,11 +262,11 @@ def test_closed_loop_dither_recovers_the_model():
                                            known_excitation=Excitation(plan.signals,
                                                                        plan.groups)))
     result = compare_with(ident, model)
-    assert ident.dynamics.delay_samples == 6
+    assert ident.dynamics.theta_s == pytest.approx(120.0, abs=0.7)  # measured 0.13 s off
     assert abs(result['tau_relative_error']) < 0.05
     assert result['centres_rms_lanes'] < 0.5
     assert result['gain_max_relative_error'] < 0.10
-    assert closed_loop_2sigma(ident.model(), model) == pytest.approx(
+    assert closed_loop_2sigma(designable(ident.model_dict(), T_S)[0], model) == pytest.approx(
         closed_loop_2sigma(model, model), rel=0.05)
 
 

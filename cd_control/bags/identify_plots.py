@@ -11,7 +11,7 @@ the strongest bump;
 from pathlib import Path
 from typing import Dict, List
 
-from cd_identify.dynamics import fopdt_filter
+from cd_identify.dynamics import fopdt_state
 from cd_identify.identify import Identification, uniform_centres
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
@@ -81,17 +81,17 @@ def _step(ident: Identification, units: Dict[str, str], path: Path) -> None:
     data, dyn = ident.data, ident.dynamics
     t_s = data.sample_time_s
     k = np.arange(60)
-    step = fopdt_filter(np.ones((k.size, 1)), dyn.delay_samples * t_s, dyn.tau_s, t_s)[:, 0]
+    step = fopdt_state(np.ones((k.size, 1)), dyn.theta_s, dyn.tau_s, t_s)[:, 0]
     g = int(np.argmax(np.max(np.abs(ident.responses), axis=0)))
     lane = int(np.argmax(np.abs(ident.responses[:, g])))
-    drive = fopdt_filter(ident.excitation.signals[:, [g]], dyn.theta_s, dyn.tau_s, t_s)[:, 0]
+    drive = fopdt_state(ident.excitation.signals[:, [g]], dyn.theta_s, dyn.tau_s, t_s)[:, 0]
     y = data.profiles[:, lane]
     fig = Figure(figsize=(10, 3.6))
     left, right = fig.subplots(1, 2)
     left.step(k * t_s / 60.0, step, where='post')
     left.set_xlabel('time after a unit step [min]')
     left.set_ylabel('p(t) step response [-]')
-    left.set_title(f'theta = {dyn.delay_samples * t_s:g} s, tau = {dyn.tau_s:.1f} s',
+    left.set_title(f'theta = {dyn.theta_s:.1f} s, tau = {dyn.tau_s:.1f} s',
                    fontsize=9)
     t_min = np.arange(data.n_samples) * t_s / 60.0
     right.plot(t_min, y - y[0], '.', ms=3, label=f'measured, lane {lane}')
@@ -106,7 +106,7 @@ def _step(ident: Identification, units: Dict[str, str], path: Path) -> None:
 
 def _residuals(ident: Identification, units: Dict[str, str], path: Path) -> None:
     data, dyn = ident.data, ident.dynamics
-    z = fopdt_filter(ident.excitation.signals, dyn.theta_s, dyn.tau_s, data.sample_time_s)
+    z = fopdt_state(ident.excitation.signals, dyn.theta_s, dyn.tau_s, data.sample_time_s)
     fitted = z @ ident.responses.T
     residual = data.profiles - fitted
     residual = residual - residual.mean(axis=0)

@@ -158,8 +158,8 @@ def summary_lines(report: Dict) -> List[str]:
     dyn, resp = report['dynamics'], report['response']['damped_cosine']
     se = [s if s is not None else math.nan for s in resp['standard_errors']]
     mapping = report['mapping']
-    lines = [f"dead time {dyn['theta_s']:g} s ({dyn['delay_samples']} samples; fractional "
-             f"{dyn['theta_fractional_s']:.2f} +/- {dyn['theta_se_s']:.2f} s), tau "
+    lines = [f"dead time {dyn['theta_s']:.2f} +/- {dyn['theta_se_s']:.2f} s "
+             f"({dyn['theta_samples']:.3f} samples), tau "
              f"{dyn['tau_s']:.2f} +/- {dyn['tau_se_s']:.2f} s",
              f"damped cosine: width {resp['width_lanes']:.3f} +/- {se[0]:.3f} lanes, "
              f"attenuation {resp['attenuation']:.3f} +/- {se[1]:.3f}, divergence "
