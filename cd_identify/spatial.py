@@ -23,7 +23,7 @@ from typing import List, Optional, Sequence
 from cd_core.model_forms import damped_cosine
 from cd_identify.data import IdentifyError
 import numpy as np
-from scipy import stats
+from scipy import interpolate, stats
 
 __all__ = ['SIGNIFICANCE', 'SpatialFit', 'fit_spatial', 'windows']
 
@@ -253,7 +253,9 @@ def _table(win: Windows, gains: np.ndarray, shifts: np.ndarray) -> np.ndarray:
             if d.size < 2:
                 continue
             inside = (grid >= d[0]) & (grid <= d[-1])
-            total[inside] += np.interp(grid[inside], d, v)
+            # A cubic through the lanes: linear interpolation would flatten a sharp peak.
+            total[inside] += (interpolate.CubicSpline(d, v)(grid[inside]) if d.size >= 4 else
+                              np.interp(grid[inside], d, v))
             count[inside] += 1
     return np.where(count > 0, total / np.maximum(count, 1), 0.0)
 
