@@ -14,7 +14,7 @@ from typing import List
 
 import numpy as np
 
-__all__ = ['Excitation', 'ExperimentData', 'IdentifyError', 'find_excitation']
+__all__ = ['Excitation', 'ExperimentData', 'IdentifyError', 'NoResponse', 'find_excitation']
 
 #: Deviations below this fraction of the largest one count as no move (rounding of the wire).
 _MOVE_TOLERANCE = 1e-9
@@ -22,6 +22,10 @@ _MOVE_TOLERANCE = 1e-9
 
 class IdentifyError(ValueError):
     """Data that cannot be identified from, with the reason (nothing is written then)."""
+
+
+class NoResponse(IdentifyError):
+    """The profile does not respond to the excitation above the noise (the test says which)."""
 
 
 @dataclass(frozen=True)

@@ -33,7 +33,7 @@ from cd_identify.spatial import fit_spatial, SpatialFit
 import numpy as np
 
 __all__ = ['Identification', 'IdentifyOptions', 'RESPONSE_FORMS', 'identify',
-           'uniform_centres']
+           'uniform_centres', 'yaml_ready']
 
 RESPONSE_FORMS = ('damped_cosine', 'table')
 DRIFT_MODELS = ('auto', 'constant', 'difference')
@@ -139,19 +139,19 @@ class Identification:
                              'noise_std': self.noise_std, 'peak_response_per_gain': peak,
                              'r_squared': self.quality['r_squared'],
                              'notes': list(self.notes)}
-        return _plain(out)
+        return yaml_ready(out)
 
     def model(self) -> CdModel:
         """Return the identified model as :func:`cd_core.model.load_model` would."""
         return model_from_dict(self.model_dict())
 
 
-def _plain(value: Any) -> Any:
+def yaml_ready(value: Any) -> Any:
     """Return ``value`` with numpy scalars as Python numbers (for YAML), recursively."""
     if isinstance(value, dict):
-        return {k: _plain(v) for k, v in value.items()}
+        return {k: yaml_ready(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
-        return [_plain(v) for v in value]
+        return [yaml_ready(v) for v in value]
     if isinstance(value, np.integer):
         return int(value)
     if isinstance(value, np.floating):

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 from typing import List, Optional, Sequence
 
 from cd_core.model_forms import damped_cosine
-from cd_identify.data import IdentifyError
+from cd_identify.data import IdentifyError, NoResponse
 import numpy as np
 from scipy import interpolate, stats
 
@@ -267,19 +267,21 @@ def fit_spatial(responses: np.ndarray, response_se: np.ndarray, groups: Sequence
 
     Raises
     ------
+    NoResponse
+        When no bumped actuator's window holds a response above the noise.
     IdentifyError
-        When no bumped actuator's window holds a response above the noise, or the responses
-        have both signs (the profile moved against some bumps: a sign or mapping error).
+        When the responses have both signs (the profile moved against some bumps: a sign or
+        mapping error).
 
     """
     win = windows(responses, response_se, groups, prior_centres, reach_lanes)
     significant = _significant(win)
     weak = sorted(int(j) for j in win.actuators[~significant])
     if not np.any(significant):
-        raise IdentifyError('no response above the noise at any bumped actuator: the bumps '
-                            'are too small for the noise, or the profile does not react '
-                            f'(tested {win.actuators.size} actuator windows at p = '
-                            f'{SIGNIFICANCE:g})')
+        raise NoResponse('no response above the noise at any bumped actuator: the bumps '
+                         'are too small for the noise, or the profile does not react '
+                         f'(tested {win.actuators.size} actuator windows at p = '
+                         f'{SIGNIFICANCE:g})')
     win = Windows(win.actuators[significant], win.anchor[significant], win.offsets,
                   win.values[significant], win.mask[significant], win.scale[significant])
     centre = win.offsets == 0

@@ -5,7 +5,7 @@ The machine: 64 zones over 400 lanes, the sheet narrower than the scan so that t
 act 1.5 zone spacings inside where a uniform mapping over the scan puts them, with bow and
 shrinkage between; a difference-of-Gaussians response (not the damped cosine the package fits);
 an uneven gain profile; a first-order lag with a dead time of 4.35 samples. It is integrated in
-continuous time on a grid of T / 100, exactly for the actuator input held between samples,
+continuous time on a grid of T / 20, exactly for the actuator input held between samples,
 and sampled at t_k = k T with white measurement noise (5 % of a bump's peak response). The
 excitation is a PRBS on 8 interleaved combs, generated here. Nothing of the package simulates,
 maps or shapes the data; ``identify`` reads it from a bag without a prior.
@@ -25,8 +25,8 @@ import yaml
 T_S = 20.0
 N_ZONES, N_LANES = 64, 400
 THETA_S, TAU_S = 87.0, 55.0
-#: Grid of the continuous-time integration: T / 100 (the dead time lies on it: 87 / 0.2).
-SUBSTEPS = 100
+#: Grid of the continuous-time integration: T / 20 = 1 s (every dead time here lies on it).
+SUBSTEPS = 20
 SCAN_SPACING = N_LANES / N_ZONES
 #: Edge zones 1.5 spacings inside the uniform-over-the-scan centres (2.625 and 396.375).
 FIRST_CENTRE = (SCAN_SPACING - 1.0) / 2.0 + 1.5 * SCAN_SPACING
@@ -143,3 +143,72 @@ def test_crooked_and_dead_zones_give_a_list_mapping():
     assert ident.mapping.centres[44] == pytest.approx(centres[44], abs=0.012)
     assert ident.spatial.weak == [44]
     assert any('peaks for 8 actuators' in note for note in ident.notes)
+
+
+#: A 2-beam x 2-measurement machine: per pair (bins, mapping first/last/bow/shrink, widths,
+#: gain, theta, tau); the caliper does not respond to the water sprays.
+BEAMS = {'steam': 40, 'water': 24}
+MEASUREMENTS = {'moisture': 240, 'caliper': 160}
+PAIRS = {('moisture', 'steam'): ((6.0, 233.0, 1.5, 2.0), (2.2, 5.0), -0.6, 47.0, 40.0),
+         ('moisture', 'water'): ((9.0, 230.0, -1.0, 1.0), (3.5, 8.0), 0.9, 33.0, 25.0),
+         ('caliper', 'steam'): ((4.0, 155.0, 1.0, -1.5), (1.8, 4.0), -0.4, 66.0, 60.0)}
+
+
+def pair_block(bins, zones, truth):
+    """Return a pair's block: a difference of Gaussians at its shrinkage-mapped centres."""
+    (first, last, bow, shrink), (narrow, wide), gain = truth[:3]
+    s = np.arange(zones) / (zones - 1.0)
+    centres = (first + (last - first) * s + bow * 4.0 * s * (1.0 - s)
+               + shrink * 6.0 * math.sqrt(3.0) * s * (1.0 - s) * (1.0 - 2.0 * s))
+    x = np.arange(bins)[:, None] - centres[None, :]
+    return gain * (np.exp(-0.5 * (x / narrow) ** 2) - 0.3 * np.exp(-0.5 * (x / wide) ** 2))
+
+
+def two_beam_test(seed=21):
+    """Return (inputs, profiles) per beam and measurement: each beam's PRBS test in turn."""
+    rng = np.random.default_rng(seed)
+    runs, settle = 180, 40
+    inputs = {}
+    for i, (beam, zones) in enumerate(BEAMS.items()):
+        u = np.zeros((5 + 2 * (runs + settle), zones))
+        start = 5 + i * (runs + settle)
+        for comb in range(6):
+            bits = rng.choice([-1.0, 1.0], size=runs // 3)
+            u[start:start + runs, comb::6] = np.repeat(bits, 3)[:, None]
+        inputs[beam] = u + 50.0
+    profiles = {}
+    for meas, bins in MEASUREMENTS.items():
+        y = np.zeros((inputs['steam'].shape[0], bins))
+        for beam, zones in BEAMS.items():
+            if (meas, beam) in PAIRS:
+                truth = PAIRS[meas, beam]
+                y += continuous_response(inputs[beam] - 50.0, truth[3], truth[4]) @ pair_block(
+                    bins, zones, truth).T
+        peak = max(abs(PAIRS[p][2]) for p in PAIRS if p[0] == meas) * 0.7
+        profiles[meas] = y + 10.0 + rng.normal(0.0, 0.05 * peak, y.shape)
+    return inputs, profiles
+
+
+def test_two_beams_two_measurements_every_pair():
+    """
+    Blocks within 5 %, the absent pair none, dead times and time constants per pair.
+
+    Measured: block errors 2.5 %, 1.1 %, 3.6 % (Frobenius; the narrow responses lose most to
+    the model file's linear interpolation of the table between bins), dead times within 0.016 s,
+    time constants within 0.2 %. Tolerances: the 5 % asked for the blocks, 5x for the rest.
+    """
+    from cd_core.model import model_from_dict
+    from cd_identify.multi import identify_beams
+    inputs, profiles = two_beam_test()
+    result = identify_beams(profiles, inputs, T_S, IdentifyOptions(response='table'))
+    model = model_from_dict(result.model_dict())
+    assert result.pair('caliper', 'water').ident is None
+    assert 'no response above the noise' in result.pair('caliper', 'water').reason
+    assert not np.any(model.pair('caliper', 'water').block)
+    for (meas, beam), truth in PAIRS.items():
+        block = pair_block(MEASUREMENTS[meas], BEAMS[beam], truth)
+        pair = model.pair(meas, beam)
+        error = np.linalg.norm(pair.block - block) / np.linalg.norm(block)
+        assert error < 0.05
+        assert pair.theta_s == pytest.approx(truth[3], abs=0.08)
+        assert pair.tau_s == pytest.approx(truth[4], rel=0.01)
