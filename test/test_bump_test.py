@@ -101,11 +101,15 @@ def test_bump_test_refuses_a_plan_beyond_the_limits(model_file, tmp_path):
     assert outcome.startswith('refused') and 'outside' in outcome
 
 
-def write_bag(path, profiles, setpoints=None):
-    """Write a bag of profile (and setpoint) messages, one per 20 s."""
+def write_bag(path, profiles, setpoints=None, experiment=None):
+    """Write a bag of profile (and setpoint) messages, one per 20 s, and an experiment record."""
     recorder = BagRecorder(RecorderConfig(path))
     recorder.start()
     recorder.add_topic('/profile', ARRAY)
+    if experiment is not None:
+        from std_msgs.msg import String
+        recorder.add_topic('/bump_test/experiment', 'std_msgs/msg/String')
+        recorder.write('/bump_test/experiment', 0, serialize_message(String(data=experiment)))
     if setpoints is not None:
         recorder.add_topic('/actuator_setpoints', ARRAY)
     for k, profile in enumerate(profiles):
@@ -121,7 +125,8 @@ def write_bag(path, profiles, setpoints=None):
     ('nan', 'NaN'),
     ('sizes', 'different sizes'),
     ('missing', 'no such bag'),
-    ('still', 'no excitation')])
+    ('still', 'no excitation'),
+    ('record', 'cannot be decoded')])
 def test_identify_refuses_bad_bags(tmp_path, capsys, case, reason):
     """A bag identify cannot use: exit 1, the reason on one line, no model file."""
     bag = tmp_path / 'bag'
@@ -132,7 +137,8 @@ def test_identify_refuses_bad_bags(tmp_path, capsys, case, reason):
     if case == 'sizes':
         profiles[7] = np.zeros(41)
     if case != 'missing':
-        write_bag(bag, profiles, None if case == 'no_inputs' else setpoints)
+        write_bag(bag, profiles, None if case == 'no_inputs' else setpoints,
+                  '{"mode": "dither", "plan": ' if case == 'record' else None)
     out = tmp_path / 'model.yaml'
     assert identify_main([str(bag), '--out', str(out)]) == 1
     err = capsys.readouterr().err

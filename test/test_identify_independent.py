@@ -212,3 +212,55 @@ def test_two_beams_two_measurements_every_pair():
         assert error < 0.05
         assert pair.theta_s == pytest.approx(truth[3], abs=0.08)
         assert pair.tau_s == pytest.approx(truth[4], rel=0.01)
+
+
+def write_two_beam_bag(path, inputs, profiles):
+    """
+    Write the test's record as a rosbag2 (MCAP) with rosbags alone, as another tool would.
+
+    Topics ``/profile/<measurement>`` and ``/actuator_setpoints/<beam>``
+    (std_msgs/Float64MultiArray, one per 20 s; a setpoint 1 ms after the profile it answers).
+    """
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import get_typestore, Stores
+    store = get_typestore(Stores.ROS2_JAZZY)
+    array, layout = store.types['std_msgs/msg/Float64MultiArray'], \
+        store.types['std_msgs/msg/MultiArrayLayout']
+
+    def raw(values):
+        msg = array(layout=layout(dim=[], data_offset=0), data=np.asarray(values, float))
+        return store.serialize_cdr(msg, 'std_msgs/msg/Float64MultiArray')
+    with Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+        topics = {f'/profile/{m}': v for m, v in profiles.items()}
+        topics.update({f'/actuator_setpoints/{b}': v for b, v in inputs.items()})
+        conns = {t: writer.add_connection(t, 'std_msgs/msg/Float64MultiArray', typestore=store)
+                 for t in topics}
+        for k in range(len(profiles['moisture'])):
+            for topic, values in topics.items():
+                stamp = k * 20 * 10 ** 9 + (10 ** 6 if 'setpoints' in topic else 0)
+                writer.write(conns[topic], stamp, raw(values[k]))
+
+
+def test_two_beam_bag_through_identify(tmp_path, capsys):
+    """
+    The executable on a bag no project code wrote: the multi-beam file, the absent pair.
+
+    The record of the test above, through the bag: the same figures, the same tolerances.
+    """
+    inputs, profiles = two_beam_test()
+    write_two_beam_bag(tmp_path / 'bag', inputs, profiles)
+    out = tmp_path / 'model.yaml'
+    assert identify_main([str(tmp_path / 'bag'), '--out', str(out), '--response',
+                          'table']) == 0
+    content = yaml.safe_load(out.read_text())
+    model = load_model(out)
+    assert [b['name'] for b in content['beams']] == ['steam', 'water']
+    assert model.pair('caliper', 'water').response is None
+    for (meas, beam), truth in PAIRS.items():
+        block = pair_block(MEASUREMENTS[meas], BEAMS[beam], truth)
+        pair = model.pair(meas, beam)
+        error = np.linalg.norm(pair.block - block) / np.linalg.norm(block)
+        assert error < 0.05
+        assert pair.theta_s == pytest.approx(truth[3], abs=0.08)
+        assert pair.tau_s == pytest.approx(truth[4], rel=0.01)
+    assert 'caliper/water: response none' in capsys.readouterr().out

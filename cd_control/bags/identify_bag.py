@@ -5,7 +5,11 @@ Read through rosbags' ``AnyReader`` (MCAP or sqlite3, from ``record``, ``bump_te
 ``ros2 bag record``). Topics by relative name under one namespace (the given one, or that of
 the only ``.../profile`` topic): ``profile`` and ``actuator_positions`` or
 ``actuator_setpoints`` (std_msgs/Float64MultiArray); optional ``plant_sim/status`` and
-``bump_test/experiment`` (std_msgs/String, JSON) for the sample time and units.
+``bump_test/experiment`` (std_msgs/String, JSON) for the sample time and units. A multi-beam
+bag holds ``profile/<measurement>`` and ``actuator_setpoints/<beam>`` (or
+``actuator_positions/<beam>``) instead: every measurement on the first one's sampling (the
+same number of profiles each), every beam's input held as below. An experiment record that
+cannot be decoded is an error with its reason (its dither would be lost).
 
 Inputs are put on the profiles' sampling (see :mod:`cd_identify.data`): the input held over
 [t_k, t_{k+1}) is, from ``actuator_positions``, the message nearest to t_{k+1} (the plant sends
@@ -40,21 +44,54 @@ INPUT_SOURCES = ('auto', 'positions', 'setpoints')
 
 @dataclass
 class BagExperiment:
-    """The experiment read from a bag, where it came from, and what was noticed."""
+    """
+    The experiment read from a bag, where it came from, and what was noticed.
 
-    data: ExperimentData
+    ``data`` is the single-beam experiment (None for a multi-beam bag); ``profiles`` (per
+    measurement, N x bins) and ``inputs`` (per beam, N x zones) are the multi-beam one.
+    """
+
+    data: Optional[ExperimentData]
     topics: Dict[str, str]
     input_source: str
     sample_time_source: str
     experiment: Dict[str, Any] = field(default_factory=dict)
     notes: List[str] = field(default_factory=list)
+    profiles: Dict[str, np.ndarray] = field(default_factory=dict)
+    inputs: Dict[str, np.ndarray] = field(default_factory=dict)
+    sample_time_s: float = 0.0
+
+
+#: Relative names of the multi-beam topics, each followed by /<measurement> or /<beam>.
+MULTI_ROLES = ('profile', 'actuator_positions', 'actuator_setpoints')
+
+
+def _role_type(role: str) -> str:
+    return ARRAY if role.split('/')[0] in MULTI_ROLES else ROLES[role]
 
 
 def _topics(names: List[str], namespace: Optional[str], path: Path) -> Dict[str, str]:
-    try:
-        return find_topics(names, namespace, ROLES)
-    except BagError as err:
-        raise IdentifyError(f'{path}: {err}') from None
+    """Return role -> topic: the single-beam roles, or the multi-beam ones beside them."""
+    multi = [n for n in names if any(f'/{r}/' in n for r in MULTI_ROLES)]
+    if any(n == '/profile' or n.endswith('/profile') for n in names) or not multi:
+        try:
+            return find_topics(names, namespace, ROLES)
+        except BagError as err:
+            raise IdentifyError(f'{path}: {err}') from None
+    prefix = '' if namespace is None else '/' + namespace.strip('/')
+    if namespace is None:
+        prefixes = sorted({n[:n.index('/profile/')] for n in multi if '/profile/' in n})
+        if len(prefixes) > 1:
+            raise IdentifyError(f'{path}: profile topics under several namespaces '
+                                f"({', '.join(p or '/' for p in prefixes)}); choose one with "
+                                '--namespace')
+        prefix = prefixes[0] if prefixes else ''
+    found = {role: f'{prefix}/{role}' for role in ROLES if f'{prefix}/{role}' in names}
+    for name in multi:
+        rest = name[len(prefix) + 1:] if name.startswith(prefix + '/') else ''
+        if rest.split('/')[0] in MULTI_ROLES and rest.count('/') == 1:
+            found[rest] = name
+    return found
 
 
 def _series(path: Path, namespace: Optional[str]) -> Tuple[Dict[str, list], Dict[str, str]]:
@@ -62,23 +99,23 @@ def _series(path: Path, namespace: Optional[str]) -> Tuple[Dict[str, list], Dict
     with AnyReader([path]) as reader:
         names = sorted({c.topic for c in reader.connections})
         topics = _topics(names, namespace, path)
-        if 'profile' not in topics:
+        if 'profile' not in topics and not any(r.startswith('profile/') for r in topics):
             raise IdentifyError(f"{path}: no profile topic (topics: {', '.join(names) or '-'})")
-        if 'actuator_positions' not in topics and 'actuator_setpoints' not in topics:
+        if not any(r.split('/')[0] in MULTI_ROLES[1:] for r in topics):
             raise IdentifyError(f'{path}: neither actuator_positions nor actuator_setpoints '
-                                f"beside {topics['profile']}: no inputs to identify from")
+                                'beside the profiles: no inputs to identify from')
         for role, topic in topics.items():
             types = {c.msgtype for c in reader.connections if c.topic == topic}
-            if types != {ROLES[role]}:
+            if types != {_role_type(role)}:
                 raise IdentifyError(f'{path}: {topic} has type {sorted(types)}, not '
-                                    f'{ROLES[role]}')
+                                    f'{_role_type(role)}')
         by_topic = {t: r for r, t in topics.items()}
         out: Dict[str, list] = {role: [] for role in topics}
         wanted = [c for c in reader.connections if c.topic in by_topic]
         for conn, t_ns, raw in reader.messages(connections=wanted):
             role = by_topic[conn.topic]
             msg = reader.deserialize(raw, conn.msgtype)
-            if ROLES[role] == ARRAY:
+            if _role_type(role) == ARRAY:
                 try:
                     value = from_msg(msg, what=conn.topic)
                 except ValueError as err:
@@ -86,8 +123,12 @@ def _series(path: Path, namespace: Optional[str]) -> Tuple[Dict[str, list], Dict
             else:
                 try:
                     value = json.loads(msg.data)
-                except ValueError:
-                    continue
+                except ValueError as err:
+                    if role != 'bump_test/experiment':
+                        continue  # a status line is only a hint of the sample time
+                    raise IdentifyError(f'{path}: the {conn.topic} record at {t_ns * 1e-9:.3f} '
+                                        f's cannot be decoded ({err}); its plan and dither '
+                                        'would be lost') from err
             out[role].append((int(t_ns), value))
     return out, topics
 
@@ -151,6 +192,10 @@ def read_experiment(path: Path, namespace: Optional[str] = None, source: str = '
     except Exception as err:  # noqa: B902 - a corrupt file makes rosbags raise many kinds
         reason = str(err).replace('\n', ' ') or type(err).__name__
         raise IdentifyError(f'{path}: cannot read the bag: {reason}') from err
+    experiment = next((e for _, e in series.get('bump_test/experiment', [])
+                       if isinstance(e, dict)), {})
+    if any(r.startswith('profile/') for r in series):
+        return _multi_experiment(series, topics, source, sample_time_s, path, experiment)
     if source == 'auto':
         source = 'setpoints' if series.get('actuator_setpoints') else 'positions'
     role = f'actuator_{source}'
@@ -163,11 +208,46 @@ def read_experiment(path: Path, namespace: Optional[str] = None, source: str = '
     t_in, inputs = _stack(series[role], topics[role], path)
     held = _held_inputs(t_profile, t_in, inputs, source)
     t_s, t_source = _sample_time(series, t_profile, sample_time_s)
-    experiment = next((e for _, e in series.get('bump_test/experiment', [])
-                       if isinstance(e, dict)), {})
     data = ExperimentData(profiles[:-1], held, t_s)
-    notes = [] if t_source != 'profile message times' else [
+    return BagExperiment(data, topics, source, t_source, experiment, _time_notes(t_s, t_source),
+                         sample_time_s=t_s)
+
+
+def _time_notes(t_s: float, t_source: str) -> List[str]:
+    return [] if t_source != 'profile message times' else [
         f'sample time {t_s:g} s taken from the profile message times (no plant_sim/status or '
         'bump_test/experiment recorded); give --sample-time if the bag was not stamped in '
         'process time']
-    return BagExperiment(data, topics, source, t_source, experiment, notes)
+
+
+def _multi_experiment(series, topics, source, sample_time_s, path, experiment
+                      ) -> BagExperiment:
+    """Return the multi-beam experiment: profiles per measurement, inputs per beam."""
+    names = sorted(series)
+    if source == 'auto':
+        source = 'setpoints' if any(r.startswith('actuator_setpoints/') for r in names) else \
+            'positions'
+    measurements = [r.split('/', 1)[1] for r in names if r.startswith('profile/')]
+    beams = [r.split('/', 1)[1] for r in names if r.startswith(f'actuator_{source}/')]
+    if not beams:
+        raise IdentifyError(f'{path}: no actuator_{source}/<beam> topics beside the profiles')
+    stacked = {m: _stack(series[f'profile/{m}'], topics[f'profile/{m}'], path)
+               for m in measurements}
+    t_profile = stacked[measurements[0]][0]
+    counts = {m: t.size for m, (t, _) in stacked.items()}
+    if len(set(counts.values())) != 1 or t_profile.size < 2:
+        raise IdentifyError(f'{path}: the measurements hold different numbers of profiles '
+                            f'{counts} (at least 2, on one sampling)')
+    inputs = {}
+    for beam in beams:
+        role = f'actuator_{source}/{beam}'
+        if len(series[role]) < 2:
+            raise IdentifyError(f'{path}: {len(series[role])} {role} message(s), too few')
+        t_in, values = _stack(series[role], topics[role], path)
+        inputs[beam] = _held_inputs(t_profile, t_in, values, source)
+    t_s, t_source = _sample_time(series, t_profile, sample_time_s)
+    profiles = {m: v[:-1] for m, (_, v) in stacked.items()}
+    for values in [*profiles.values(), *inputs.values()]:
+        ExperimentData(values, values[:, :1], t_s)  # the same checks: NaN, sizes, too few
+    return BagExperiment(None, topics, source, t_source, experiment, _time_notes(t_s, t_source),
+                         profiles, inputs, t_s)

@@ -5,10 +5,13 @@ The ``identify`` executable: a model file from a bump-test bag, and its report.
 (:mod:`cd_control.bags.identify_bag`), identifies the model (:mod:`cd_identify.identify`) and
 writes MODEL.yaml (loadable by plant_sim, design and svd_controller unchanged) and a report
 folder (default ``MODEL_report/`` beside it) with ``identification.json`` and the plots of
-:mod:`cd_control.bags.identify_plots`. Everything is computed before anything is written; a bag
-that
-cannot be identified from (missing topics, NaN, wrong sizes, no excitation, no response above
-the noise) gives exit status 1, one line on stderr, and no file. Bad arguments give 2.
+:mod:`cd_control.bags.identify_plots`. A multi-beam bag (``profile/<measurement>``,
+``actuator_setpoints/<beam>``, one beam bumped at a time) gives the multi-beam model file of
+every (measurement, beam) pair (:mod:`cd_identify.multi`; ``response: none`` where a beam does
+not move a measurement) and a report of every pair, without plots. Everything is computed
+before anything is written; a bag that cannot be identified from (missing topics, NaN, wrong
+sizes, no excitation, no response above the noise, an experiment record that cannot be
+decoded) gives exit status 1, one line on stderr, and no file. Bad arguments give 2.
 ``--ros-args`` are accepted and ignored: no node is started.
 """
 
@@ -17,15 +20,16 @@ import math
 import os
 from pathlib import Path
 import sys
-from typing import Dict, List, Optional, Tuple
+from typing import Any, Dict, List, Optional, Tuple
 
 from cd_control.bags.identify_bag import BagExperiment, INPUT_SOURCES, read_experiment
 from cd_control.launch.cli import OneLineParser, parse_program_args, write_json
-from cd_core.model import load_model, ModelError
+from cd_core.model import load_model, model_from_dict, ModelError
 from cd_core.model_forms import ModelUnits
 from cd_identify.data import Excitation, IdentifyError
 from cd_identify.identify import (DRIFT_MODELS, Identification, identify, IdentifyOptions,
                                   RESPONSE_FORMS)
+from cd_identify.multi import identify_beams
 from cd_identify.report import report_dict
 import numpy as np
 import yaml
@@ -116,6 +120,8 @@ def run_identify(args: argparse.Namespace) -> Tuple[Dict, Identification]:
 
     """
     experiment = read_experiment(args.bag, args.namespace, args.input, args.sample_time)
+    if experiment.data is None:
+        return _run_multi(args, experiment)
     prior = load_model(args.prior) if args.prior else None
     if prior is not None and (prior.n_actuators, prior.n_lanes) != (
             experiment.data.n_actuators, experiment.data.n_lanes):
@@ -140,21 +146,73 @@ def run_identify(args: argparse.Namespace) -> Tuple[Dict, Identification]:
                      'sample_time_source': experiment.sample_time_source,
                      'experiment': experiment.experiment}
     report['notes'] = experiment.notes + report['notes']
-    report_dir = args.report or args.out.with_name(args.out.stem + '_report')
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    report_dir.mkdir(parents=True, exist_ok=True)
+    report_dir = _report_dir(args)
     if not args.no_plots:
         from cd_control.bags.identify_plots import write_identification_plots
         report['plots'] = write_identification_plots(ident, report_dir, shown)
+    _write(args, report_dir, report, model_text)
+    return report, ident
+
+
+def _report_dir(args: argparse.Namespace) -> Path:
+    report_dir = args.report or args.out.with_name(args.out.stem + '_report')
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    report_dir.mkdir(parents=True, exist_ok=True)
+    return report_dir
+
+
+def _write(args: argparse.Namespace, report_dir: Path, report: Dict, model_text: str) -> None:
     write_json(report_dir / 'identification.json', report)
     _write_atomically(args.out, '# Identified by cd_control identify from ' + str(args.bag) +
                       '\n' + model_text)
     report['report_dir'] = str(report_dir)
-    return report, ident
+
+
+def _run_multi(args: argparse.Namespace, experiment: BagExperiment) -> Tuple[Dict, Any]:
+    """Identify every (measurement, beam) pair of a multi-beam bag; write the model file."""
+    given = {'--prior': args.prior, '--sheet-edges': args.sheet_edges}
+    refused = [flag for flag, value in given.items() if value is not None]
+    if refused or experiment.experiment.get('mode') == 'dither':
+        what = ', '.join(refused) or 'a closed-loop dither record'
+        raise IdentifyError(f'{what}: not supported for a multi-beam bag (the centres of every '
+                            'pair are found from its bumps; bump one beam at a time, open loop)')
+    options = IdentifyOptions(max_delay_samples=args.max_delay_samples,
+                              reach_lanes=args.reach_lanes, drift=args.drift,
+                              response=args.response)
+    result = identify_beams(experiment.profiles, experiment.inputs, experiment.sample_time_s,
+                            options, args.name)
+    content = result.model_dict()
+    model_from_dict(content)  # the file must load: raises ModelError before anything is written
+    pairs = []
+    for pair in result.pairs:
+        entry = {'measurement': pair.measurement, 'beam': pair.beam,
+                 'samples': list(pair.samples), 'response': 'none' if pair.ident is None
+                 else 'identified', 'reason': pair.reason}
+        if pair.ident is not None:
+            entry.update(report_dict(pair.ident, {'actuator': pair.beam,
+                                                  'measurement': pair.measurement}))
+        pairs.append(entry)
+    report = {'pairs': pairs, 'sample_time_s': result.sample_time_s,
+              'bag': {'path': str(args.bag), 'topics': experiment.topics,
+                      'input_source': experiment.input_source,
+                      'sample_time_source': experiment.sample_time_source,
+                      'experiment': experiment.experiment},
+              'notes': list(experiment.notes)}
+    _write(args, _report_dir(args), report, yaml.safe_dump(content, sort_keys=False))
+    return report, result
 
 
 def summary_lines(report: Dict) -> List[str]:
     """Return what ``identify`` prints: the parameters and their standard errors."""
+    if 'pairs' in report:
+        lines = []
+        for pair in report['pairs']:
+            name = f"{pair['measurement']}/{pair['beam']}"
+            if pair['response'] == 'none':
+                lines.append(f"{name}: response none ({pair['reason']})")
+            else:
+                lines += [f'{name}: {line}' for line in summary_lines(pair)]
+        return lines + [f'note: {n}' for n in report['notes']]
     dyn, resp = report['dynamics'], report['response']['damped_cosine']
     se = [s if s is not None else math.nan for s in resp['standard_errors']]
     mapping = report['mapping']
