@@ -23,7 +23,7 @@ from typing import List, Optional, Sequence
 from cd_core.model_forms import damped_cosine
 from cd_identify.data import IdentifyError, NoResponse
 import numpy as np
-from scipy import interpolate, stats
+from scipy import stats
 
 __all__ = ['SIGNIFICANCE', 'SpatialFit', 'fit_spatial', 'windows']
 
@@ -238,25 +238,42 @@ def _standard_errors(blocks, residual, n_params):
             np.sqrt(np.clip(local_var, 0.0, None) * variance))
 
 
+def _at(values: np.ndarray, mask: np.ndarray, position: np.ndarray) -> np.ndarray:
+    """
+    Return each row of ``values`` at fractional indices ``position`` (rows x G), NaN outside.
+
+    Cubic convolution (Keys, a = -1/2) where the four lanes around are in the window, linear
+    where only the two are: linear interpolation would flatten a sharp peak.
+    """
+    size = values.shape[1]
+    base = np.floor(position).astype(int)
+    t = position - base
+    rows = np.arange(values.shape[0])[:, None]
+
+    def tap(k):
+        index = base + k
+        inside = (index >= 0) & (index < size)
+        clipped = np.clip(index, 0, size - 1)
+        return values[rows, clipped], inside & mask[rows, clipped]
+    (v0, m0), (v1, m1), (v2, m2), (v3, m3) = (tap(k) for k in (-1, 0, 1, 2))
+    cubic = 0.5 * ((-t ** 3 + 2 * t ** 2 - t) * v0 + (3 * t ** 3 - 5 * t ** 2 + 2) * v1
+                   + (-3 * t ** 3 + 4 * t ** 2 + t) * v2 + (t ** 3 - t ** 2) * v3)
+    linear = (1.0 - t) * v1 + t * v2
+    return np.where(m0 & m1 & m2 & m3, cubic, np.where(m1 & m2, linear, np.nan))
+
+
 def _table(win: Windows, gains: np.ndarray, shifts: np.ndarray) -> np.ndarray:
     """Return the folded, gain-normalised mean response at 0..R lanes from the centres."""
     grid = np.arange(win.offsets.max() + 1, dtype=float)
-    total, count = np.zeros(grid.size), np.zeros(grid.size)
-    for row in range(win.values.shape[0]):
-        dist = win.offsets - shifts[row]
-        keep = win.mask[row]
-        for side in (1.0, -1.0):
-            d = side * dist[keep]
-            v = win.values[row, keep] / gains[row]
-            order = np.argsort(d)
-            d, v = d[order], v[order]
-            if d.size < 2:
-                continue
-            inside = (grid >= d[0]) & (grid <= d[-1])
-            # A cubic through the lanes: linear interpolation would flatten a sharp peak.
-            total[inside] += (interpolate.CubicSpline(d, v)(grid[inside]) if d.size >= 4 else
-                              np.interp(grid[inside], d, v))
-            count[inside] += 1
+    reach = float(win.offsets.max())
+    scaled = win.values / gains[:, None]
+    # Lane offset o lies at index o + R of a window; distance g on each side of the centre
+    # c = anchor + shift is the offset shift + g or shift - g.
+    sides = [_at(scaled, win.mask, reach + shifts[:, None] + sign * grid[None, :])
+             for sign in (1.0, -1.0)]
+    stacked = np.concatenate(sides, axis=0)
+    count = np.sum(np.isfinite(stacked), axis=0)
+    total = np.nansum(stacked, axis=0)
     return np.where(count > 0, total / np.maximum(count, 1), 0.0)
 
 
