@@ -189,6 +189,17 @@ def two_beam_test(seed=21):
     return inputs, profiles
 
 
+def assert_pairs_identified(model):
+    """Every present pair's block within 5 %, dead time within 0.08 s, tau within 1 %."""
+    for (meas, beam), truth in PAIRS.items():
+        block = pair_block(MEASUREMENTS[meas], BEAMS[beam], truth)
+        pair = model.pair(meas, beam)
+        error = np.linalg.norm(pair.block - block) / np.linalg.norm(block)
+        assert error < 0.05
+        assert pair.theta_s == pytest.approx(truth[3], abs=0.08)
+        assert pair.tau_s == pytest.approx(truth[4], rel=0.01)
+
+
 def test_two_beams_two_measurements_every_pair():
     """
     Blocks within 5 %, the absent pair none, dead times and time constants per pair.
@@ -205,13 +216,7 @@ def test_two_beams_two_measurements_every_pair():
     assert result.pair('caliper', 'water').ident is None
     assert 'no response above the noise' in result.pair('caliper', 'water').reason
     assert not np.any(model.pair('caliper', 'water').block)
-    for (meas, beam), truth in PAIRS.items():
-        block = pair_block(MEASUREMENTS[meas], BEAMS[beam], truth)
-        pair = model.pair(meas, beam)
-        error = np.linalg.norm(pair.block - block) / np.linalg.norm(block)
-        assert error < 0.05
-        assert pair.theta_s == pytest.approx(truth[3], abs=0.08)
-        assert pair.tau_s == pytest.approx(truth[4], rel=0.01)
+    assert_pairs_identified(model)
 
 
 def write_two_beam_bag(path, inputs, profiles):
@@ -256,11 +261,5 @@ def test_two_beam_bag_through_identify(tmp_path, capsys):
     model = load_model(out)
     assert [b['name'] for b in content['beams']] == ['steam', 'water']
     assert model.pair('caliper', 'water').response is None
-    for (meas, beam), truth in PAIRS.items():
-        block = pair_block(MEASUREMENTS[meas], BEAMS[beam], truth)
-        pair = model.pair(meas, beam)
-        error = np.linalg.norm(pair.block - block) / np.linalg.norm(block)
-        assert error < 0.05
-        assert pair.theta_s == pytest.approx(truth[3], abs=0.08)
-        assert pair.tau_s == pytest.approx(truth[4], rel=0.01)
+    assert_pairs_identified(model)
     assert 'caliper/water: response none' in capsys.readouterr().out
