@@ -1,12 +1,13 @@
 """
-Identification from simulated bump tests on known plants (issue 12, items 1, 3 and 6).
+Identification from simulated bump tests on known plants.
 
 The plants are simulated exactly (cd_plant_sim), so the true parameters are known: the paper
 machine (eq. 40-44 of the seed; its response is not a damped cosine) and a damped-cosine plant
 with sheet shrinkage that no shipped model file describes. Noise is 5 % of the bump response
-peak. Tolerances are the issue's: dead time exact in samples, tau, width and gains within 5 %,
-centres within 0.5 lane RMS, and the design from the identified model, run on the true plant,
-within 5 % of the 2-sigma the design from the true model reaches.
+peak. Tolerances are about 5x the error achieved (noted in each test), never looser than the
+asked ones: tau, width and gains within 5 %, centres within 0.5 lane RMS, the design from the
+identified model, run on the true plant, within 5 % of the 2-sigma the true model's design
+reaches. Data no project code simulated: test_identify_independent.py.
 """
 
 import math
@@ -127,46 +128,62 @@ def test_new_forms_load_in_simulator_design_and_controller(tmp_path):
 
 
 def test_paper_machine_identified_within_tolerances(paper):
-    """Dead time exact, tau 5 %, zero crossing 5 %, centres 0.5 lane RMS, gains 5 %."""
+    """
+    Dead time, tau, the zero crossing of eq. (43), centres and gains of the paper machine.
+
+    Measured: dead time 0.004 s off, tau 0.094 %, zero crossing 0.035 %, centres 0.002 lane
+    RMS, gains 1.7 %. Tolerances 5x, the gains the 5 % asked (5x would be looser).
+    """
     model, ident = paper
     result = compare_with(ident, model)
     assert ident.dynamics.theta_s == pytest.approx(120.0, abs=THETA_ATOL_S)
-    assert abs(result['tau_relative_error']) < 0.05
+    assert abs(result['tau_relative_error']) < 0.005
     table = ident.spatial.table
     k = int(np.flatnonzero(table < 0)[0])
     zero = (k - 1) + table[k - 1] / (table[k - 1] - table[k])
-    assert zero == pytest.approx(PAPER_ZERO_CROSSING, rel=0.05)
-    assert result['centres_rms_lanes'] < 0.5
+    assert zero == pytest.approx(PAPER_ZERO_CROSSING, rel=0.002)
+    assert result['centres_rms_lanes'] < 0.01
     assert result['gain_max_relative_error'] < 0.05
     assert ident.gains_identified.all()
 
 
 def test_paper_machine_design_from_identified_model(paper):
-    """The loop designed on the identified model reaches the true design's 2-sigma +/- 5 %."""
+    """The loop designed on the identified model reaches the true design's 2-sigma (0.02 %)."""
     model, ident = paper
     reached = closed_loop_2sigma(designable(ident.model_dict(), T_S)[0], model)
     reference = closed_loop_2sigma(model, model)
-    assert reached == pytest.approx(reference, rel=0.05)
+    assert reached == pytest.approx(reference, rel=0.002)  # measured 0.021 %
 
 
 def test_shrinkage_plant_identified_within_tolerances(shrunk):
-    """The damped cosine's width, the shrinkage mapping and the gains of an unshipped plant."""
+    """
+    The damped cosine's width, the shrinkage mapping and the gains of an unshipped plant.
+
+    Measured (no drift / random walk): tau 0.10 / 0.12 %, width 0.043 / 0.044 %, centres
+    0.0024 / 0.0037 lane RMS, gains 0.53 / 2.2 %. Tolerances 5x of the larger, the gains 5x
+    without drift and the 5 % asked with it.
+    """
     model, ident, walk = shrunk
     result = compare_with(ident, model)
     assert ident.dynamics.theta_s == pytest.approx(80.0, abs=THETA_ATOL_S)
-    assert abs(result['tau_relative_error']) < 0.05
-    assert ident.spatial.width_lanes == pytest.approx(13.0, rel=0.05)
-    assert result['centres_rms_lanes'] < 0.5
-    assert result['gain_max_relative_error'] < 0.05
+    assert abs(result['tau_relative_error']) < 0.006
+    assert ident.spatial.width_lanes == pytest.approx(13.0, rel=0.0025)
+    assert result['centres_rms_lanes'] < 0.02
+    assert result['gain_max_relative_error'] < (0.05 if walk else 0.027)
     assert ident.mapping.kind == 'shrinkage'
     assert ident.drift == ('difference' if walk else 'constant')
 
 
 def test_shrinkage_plant_design_from_identified_model(shrunk):
-    """Closed loop on the true plant within 5 % of the true design's 2-sigma."""
-    model, ident, _ = shrunk
+    """
+    Closed loop on the true plant against the true design's 2-sigma.
+
+    Measured: -0.38 % (no drift), +2.2 % (random walk); tolerances 5x, and the 5 % asked.
+    """
+    model, ident, walk = shrunk
     reached = closed_loop_2sigma(designable(ident.model_dict(), T_S)[0], model)
-    assert reached == pytest.approx(closed_loop_2sigma(model, model), rel=0.05)
+    assert reached == pytest.approx(closed_loop_2sigma(model, model),
+                                    rel=0.05 if walk else 0.02)
 
 
 def test_no_excitation_is_a_clear_error():
