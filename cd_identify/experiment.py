@@ -23,7 +23,8 @@ from typing import List, Sequence
 from cd_core.limits import ActuatorLimits, bending
 import numpy as np
 
-__all__ = ['BumpPlan', 'ExperimentError', 'MODES', 'check_limits', 'make_plan']
+__all__ = ['BumpPlan', 'ExperimentError', 'MODES', 'check_limits', 'make_plan',
+           'one_after_another']
 
 MODES = ('single', 'spaced', 'prbs', 'dither')
 
@@ -127,6 +128,24 @@ def make_plan(mode: str, n_actuators: int, amplitude: float, duration: int, pre:
         for g in range(len(groups)):
             signals[pre:pre + duration, g] = amplitude * _prbs(rng, duration, bit_samples)
     return BumpPlan(mode, groups, signals, n_actuators)
+
+
+def one_after_another(plans: Sequence[BumpPlan]) -> BumpPlan:
+    """
+    Return the plans of several beams run one after the other, on their zones side by side.
+
+    The zones of plan i are numbered after those of plans 0..i-1 (the beams' setpoints
+    concatenated in order); plan i starts when plan i-1 has ended, so one beam moves at a time.
+    """
+    starts = np.cumsum([0] + [p.n_actuators for p in plans])
+    steps = np.cumsum([0] + [p.n_samples for p in plans])
+    groups = [g + starts[i] for i, p in enumerate(plans) for g in p.groups]
+    signals = np.zeros((int(steps[-1]), len(groups)))
+    column = 0
+    for i, p in enumerate(plans):
+        signals[steps[i]:steps[i + 1], column:column + len(p.groups)] = p.signals
+        column += len(p.groups)
+    return BumpPlan(plans[0].mode, groups, signals, int(starts[-1]))
 
 
 def check_limits(plan: BumpPlan, start: np.ndarray, limits: ActuatorLimits,

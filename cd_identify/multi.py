@@ -10,8 +10,8 @@ alone (:func:`cd_identify.identify.identify`): its own dead time and time consta
 mapping onto the measurement's bins and gains.
 
 A pair is ``response: none`` when no bumped zone's window holds more energy than the noise
-would: the chi-square test of :mod:`cd_identify.spatial` at p = :data:`SIGNIFICANCE` per window
-(the response windows of the standard-error-scaled responses). The result writes the
+would: the chi-square test of :mod:`cd_identify.spatial` (p = 1e-6 per window, on the
+standard-error-scaled responses). The result writes the
 multi-beam model file of :mod:`cd_core.model_file` (mappings in bins, ``edge_padding: none``:
 the identified responses are what the scanner saw at the edges). Nothing here imports rclpy.
 """
@@ -21,7 +21,6 @@ from typing import Any, Dict, List, Mapping, Optional, Tuple
 
 from cd_identify.data import ExperimentData, IdentifyError, NoResponse
 from cd_identify.identify import Identification, identify, IdentifyOptions, yaml_ready
-from cd_identify.spatial import SIGNIFICANCE
 import numpy as np
 
 __all__ = ['LEAD_SAMPLES', 'MultiIdentification', 'PairResult', 'beam_segments',
@@ -163,8 +162,7 @@ def identify_beams(profiles: Mapping[str, np.ndarray], inputs: Mapping[str, np.n
                 data = ExperimentData(y[start:stop], u[start:stop], sample_time_s)
                 pairs.append(PairResult(meas, beam, (start, stop), identify(data, options)))
             except NoResponse as err:
-                pairs.append(PairResult(meas, beam, (start, stop), None,
-                                        f'{err} (chi-square per window, p = {SIGNIFICANCE:g})'))
+                pairs.append(PairResult(meas, beam, (start, stop), None, str(err)))
             except IdentifyError as err:
                 raise IdentifyError(f'pair {meas}/{beam}: {err}') from err
     return MultiIdentification(name, sample_time_s, {b: u.shape[1] for b, u in inputs.items()},

@@ -1,5 +1,5 @@
 """
-The ``bump_test`` node and the ``identify`` command on bags (issue 12, items 2, 3 and 6).
+The ``bump_test`` node and the ``identify`` command on bags.
 
 plant_sim runs a model file written here (not shipped) in lockstep with noise; bump_test
 excites it and records the bag; ``identify`` fits it. Reference values are the true model's
@@ -256,3 +256,51 @@ def test_executables_chain_on_an_unshipped_model(model_file, tmp_path):
     assert rms < 0.5
     np.testing.assert_allclose(np.max(identified.interaction_matrix(), axis=0),
                                np.max(true.interaction_matrix(), axis=0), rtol=0.05)
+
+
+#: A two-beam, two-measurement machine no shipped file describes; caliper ignores the water.
+TWO_BEAMS = {
+    'name': 'two_beam_test_plant',
+    'beams': [{'name': 'steam', 'n_zones': 20}, {'name': 'water', 'n_zones': 12}],
+    'measurements': [{'name': 'moisture', 'n_bins': 120}, {'name': 'caliper', 'n_bins': 80}],
+    'responses': [
+        {'measurement': m, 'beam': b, 'edge_padding': 'none',
+         'response': {'shape': 'damped_cosine', 'gain': g, 'width_lanes': w, 'attenuation': 1.5,
+                      'divergence': 0.2},
+         'mapping': {'rule': 'shrinkage', 'shrinkage': 1.0},
+         'dynamics': {'theta_s': theta, 'tau_s': tau}}
+        for m, b, g, w, theta, tau in (('moisture', 'steam', -0.8, 10.0, 60.0, 40.0),
+                                       ('moisture', 'water', 0.6, 16.0, 40.0, 30.0),
+                                       ('caliper', 'steam', 0.5, 8.0, 80.0, 50.0))]
+    + [{'measurement': 'caliper', 'beam': 'water', 'response': 'none',
+        'dynamics': {'tau_s': 20.0}}]}
+
+
+def test_bump_test_on_a_multi_beam_machine(tmp_path):
+    """
+    bump_test drives each beam in turn on plant_sim; identify finds every pair from the bag.
+
+    Reference: the plant's own model file (plant_sim simulates it exactly, whole-sample dead
+    times). Measured: blocks within 1.02 %, dead times within 0.19 s, tau within 0.91 %; the
+    absent pair none. Tolerances 5x (the blocks' is the 5 % asked).
+    """
+    model_file = tmp_path / 'two_beams.yaml'
+    model_file.write_text(yaml.safe_dump(TWO_BEAMS))
+    bag = tmp_path / 'bag'
+    outcome, _ = run_bump_test(model_file, bag, [
+        Parameter('beams', value='steam,water'),
+        Parameter('measurements', value='moisture,caliper'),
+        Parameter('duration', value=3600.0)])
+    assert outcome == 'done'
+    out = tmp_path / 'model.yaml'
+    assert identify_main([str(bag), '--out', str(out)]) == 0
+    true, identified = load_model(model_file), load_model(out)
+    assert identified.pair('caliper', 'water').response is None
+    for pair in true.pairs:
+        if pair.response is None:
+            continue
+        found = identified.pair(pair.measurement, pair.beam)
+        error = np.linalg.norm(found.block - pair.block) / np.linalg.norm(pair.block)
+        assert error < 0.05
+        assert found.theta_s == pytest.approx(pair.theta_s, abs=1.0)
+        assert found.tau_s == pytest.approx(pair.tau_s, rel=0.045)

@@ -20,7 +20,7 @@ from cd_core.model import load_model, model_from_dict
 from cd_core.model_forms import damped_cosine, mapping_basis, shrinkage_centres
 from cd_design.design import compute_design
 from cd_identify.data import Excitation, ExperimentData, IdentifyError
-from cd_identify.experiment import check_limits, ExperimentError, make_plan
+from cd_identify.experiment import check_limits, ExperimentError, make_plan, one_after_another
 from cd_identify.identify import identify, IdentifyOptions
 from cd_identify.report import compare_with
 from cd_plant_sim.simulator import PlantSimulator, SimulatorConfig
@@ -322,3 +322,16 @@ def test_units_and_geometry_reach_the_model_file_and_report():
     report = report_dict(ident, {'actuator': 'percent', 'measurement': 'g/m2'})
     assert report['geometry']['width_mm'] == pytest.approx(10.0 * ident.spatial.width_lanes,
                                                            rel=1e-12)
+
+
+def test_beams_one_after_another():
+    """Two beams' plans in turn: the zones side by side, one beam moving at a time."""
+    first = make_plan('spaced', 6, 1.0, 4, pre=1, settle=2, spacing=3)
+    second = make_plan('single', 4, -2.0, 3, pre=0, settle=1, first=2)
+    both = one_after_another([first, second])
+    assert both.n_actuators == 10 and both.n_samples == first.n_samples + second.n_samples
+    assert [g.tolist() for g in both.groups] == [[0, 3], [8]]
+    np.testing.assert_array_equal(both.offsets(1), [1, 0, 0, 1, 0, 0, 0, 0, 0, 0])
+    np.testing.assert_array_equal(both.offsets(first.n_samples), [0] * 8 + [-2, 0])
+    moving = [np.flatnonzero(both.offsets(k)) for k in range(both.n_samples)]
+    assert all(np.all(m < 6) or np.all(m >= 6) for m in moving)

@@ -26,6 +26,13 @@ bumpless. In ``dither`` mode the controller keeps running and the PRBS is added 
 setpoints (closed-loop identification). After the experiment it keeps relaying while the
 controller publishes, and exits 0 once nothing is left to relay (or on SIGINT/SIGTERM); a
 refusal exits 1 with one line.
+
+Several beams. With ``beams:=steam,water`` and ``measurements:=moisture,caliper`` it drives a
+multi-beam machine (plant_sim's ``actuator_setpoints/<beam>``, ``actuator_positions/<beam>``,
+``profile/<measurement>``): the plan runs on each beam in turn, one beam at a time, the others
+held at their start positions; it answers a sample once every measurement's profile has come,
+records every topic, and checks each beam's plan against the limits on its own zones. A relayed
+controller and the dither are refused there (open-loop bumps only).
 """
 
 import argparse
@@ -41,7 +48,8 @@ from cd_core.ros.main import shut_down, split_ros_args, stopped_by_signal
 from cd_core.ros.params import (actuator_limit_specs, declare_specs, describe_specs,
                                 ParameterSpecError, ParamSpec)
 from cd_core.ros.qos import DATA_QOS, LATCHED_QOS
-from cd_identify.experiment import BumpPlan, check_limits, ExperimentError, make_plan, MODES
+from cd_identify.experiment import (BumpPlan, check_limits, ExperimentError, make_plan, MODES,
+                                    one_after_another)
 import numpy as np
 import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
@@ -94,6 +102,10 @@ PARAMETERS = (
               'controller (in dither mode without the dither)', read_only=True),
     ParamSpec('actuator_units', '', 'Actuator units, recorded with the plan', read_only=True),
     ParamSpec('profile_units', '', 'Profile units, recorded with the plan', read_only=True),
+    ParamSpec('beams', '', 'Multi-beam machine: its beams, comma-separated, bumped in this '
+              'order (empty: one beam, topics without a suffix)', read_only=True),
+    ParamSpec('measurements', '', 'Multi-beam machine: its measurements, comma-separated',
+              read_only=True),
 ) + actuator_limit_specs(('actuator_min', 'actuator_max', 'max_move', 'max_bending'),
                          'actuator setpoint')
 
@@ -126,26 +138,46 @@ class BumpTestNode(Node):
             self.limits.validate()
         except ValueError as err:
             raise ParameterSpecError(str(err)) from err
+        self.beams = [b.strip() for b in v['beams'].split(',') if b.strip()]
+        self.measurements = [m.strip() for m in v['measurements'].split(',') if m.strip()]
+        if bool(self.beams) != bool(self.measurements):
+            raise ParameterSpecError('a multi-beam machine needs both beams:= and '
+                                     'measurements:= (comma-separated names)')
+        if self.beams and v['mode'] == 'dither':
+            raise ParameterSpecError('mode dither: not supported on a multi-beam machine '
+                                     '(open-loop bumps, one beam at a time)')
+        self._beam_positions: dict = {}
+        self._profiles: dict = {}
+        self._zones: List[int] = []
         self.done, self.state = Future(), 'waiting'
         self.plan: Optional[BumpPlan] = None
         self.start_positions: Optional[np.ndarray] = None
         self._positions: Optional[np.ndarray] = None
         self._relayed: Optional[np.ndarray] = None
-        self._pending: Optional[Float64MultiArray] = None
+        self._pending: Optional[dict] = None  # the profile of each measurement
         self._k = 0
         self._took_over = False
         self._recorder: Optional[BagRecorder] = None
-        self._pub = self.create_publisher(Float64MultiArray, 'actuator_setpoints', DATA_QOS)
         self._pub_plan = self.create_publisher(String, '~/experiment', LATCHED_QOS)
-        self._names = {'profile': self.resolve_topic_name('profile'),
-                       'actuator_positions': self.resolve_topic_name('actuator_positions'),
-                       'actuator_setpoints': self.resolve_topic_name('actuator_setpoints'),
-                       'experiment': self.resolve_topic_name('~/experiment')}
-        self.create_subscription(Float64MultiArray, 'profile', self._on_profile, DATA_QOS)
-        self.create_subscription(Float64MultiArray, 'actuator_positions', self._on_positions,
-                                 DATA_QOS)
-        self.create_subscription(Float64MultiArray, v['input_topic'], self._on_relayed,
-                                 DATA_QOS)
+        self._names = {'experiment': self.resolve_topic_name('~/experiment')}
+        beam_suffixes = [f'/{b}' for b in self.beams] or ['']
+        self._pubs = []
+        for suffix in beam_suffixes:
+            for role in ('actuator_positions', 'actuator_setpoints'):
+                self._names[role + suffix] = self.resolve_topic_name(role + suffix)
+            self._pubs.append(self.create_publisher(Float64MultiArray,
+                                                    'actuator_setpoints' + suffix, DATA_QOS))
+            self.create_subscription(Float64MultiArray, 'actuator_positions' + suffix,
+                                     lambda msg, b=suffix: self._on_positions(msg, b),
+                                     DATA_QOS)
+        self._pub = self._pubs[0]
+        for suffix in [f'/{m}' for m in self.measurements] or ['']:
+            self._names['profile' + suffix] = self.resolve_topic_name('profile' + suffix)
+            self.create_subscription(Float64MultiArray, 'profile' + suffix,
+                                     lambda msg, m=suffix: self._on_profile(msg, m), DATA_QOS)
+        if not self.beams:
+            self.create_subscription(Float64MultiArray, v['input_topic'], self._on_relayed,
+                                     DATA_QOS)
         self._params = AsyncParameterClient(self, v['controller'])
         self._pub_positions = self.create_publisher(Float64MultiArray, v['positions_topic'],
                                                     DATA_QOS)
@@ -159,14 +191,23 @@ class BumpTestNode(Node):
                                  serialize_message(msg))
             self._recorder.tick()
 
-    def _on_positions(self, msg: Float64MultiArray) -> None:
+    def _on_positions(self, msg: Float64MultiArray, suffix: str = '') -> None:
         try:
-            self._positions = codec.finite_or_raise(codec.from_msg(msg), 'actuator_positions')
+            positions = codec.finite_or_raise(codec.from_msg(msg), 'actuator_positions' + suffix)
         except codec.CodecError as err:
             self.get_logger().warning(str(err), throttle_duration_sec=5.0)
             return
-        self._record('actuator_positions', msg)
-        self._relay_positions(self._positions)
+        self._record('actuator_positions' + suffix, msg)
+        if self.beams:
+            self._beam_positions[suffix] = positions
+            if len(self._beam_positions) < len(self.beams):
+                return
+            ordered = [self._beam_positions[f'/{b}'] for b in self.beams]
+            self._zones = [p.size for p in ordered]
+            self._positions = np.concatenate(ordered)
+        else:
+            self._positions = positions
+            self._relay_positions(self._positions)
         if self.state == 'waiting':
             self._advance()  # a profile may be waiting for the first positions
 
@@ -193,8 +234,11 @@ class BumpTestNode(Node):
         if self.state in ('relaying', 'waiting'):
             self._pub.publish(msg)  # outside the experiment: the controller drives
 
-    def _on_profile(self, msg: Float64MultiArray) -> None:
-        self._pending = msg
+    def _on_profile(self, msg: Float64MultiArray, suffix: str = '') -> None:
+        self._profiles[suffix] = msg
+        if len(self._profiles) < max(len(self.measurements), 1):
+            return  # a sample is answered once every measurement's profile has come
+        self._pending, self._profiles = self._profiles, {}
         self._advance()
 
     def _advance(self) -> None:
@@ -206,7 +250,8 @@ class BumpTestNode(Node):
                 return  # the start positions come with the profile; the answer waits for them
             self._begin()
         if self.state == 'running':
-            self._record('profile', self._pending)
+            for suffix, msg in self._pending.items():
+                self._record('profile' + suffix, msg)
             self._step()
         self._pending = None
 
@@ -219,10 +264,35 @@ class BumpTestNode(Node):
             self.done.set_result(f'refused: {reason}')
 
     def _other_writers(self) -> List[str]:
-        infos = self.get_publishers_info_by_topic(self._names['actuator_setpoints'])
+        infos = [i for role, topic in self._names.items() if role.startswith('actuator_setp')
+                 for i in self.get_publishers_info_by_topic(topic)]
         return sorted({f'{i.node_namespace.rstrip("/")}/{i.node_name}' for i in infos
                        if i.node_name != self.get_name()
                        or i.node_namespace != self.get_namespace()})
+
+    def _make_plan(self) -> BumpPlan:
+        """Return the plan (one beam after another on a multi-beam machine), checked."""
+        v, t_s = self.values, self.values['sample_time']
+        assert self._positions is not None
+
+        def plan_for(n: int) -> BumpPlan:
+            return make_plan(v['mode'], n, v['amplitude'], max(_samples(v['duration'], t_s), 1),
+                             _samples(v['pre'], t_s), _samples(v['settle'], t_s),
+                             v['first_actuator'], v['spacing'], v['sequence'],
+                             max(_samples(v['bit_period'], t_s), 1), v['seed'])
+        if not self.beams:
+            plan = plan_for(self._positions.size)
+            if v['mode'] != 'dither':
+                check_limits(plan, self._positions, self.limits)
+            return plan
+        plans = [plan_for(n) for n in self._zones]
+        for beam, plan, start in zip(self.beams, plans, np.split(
+                self._positions, np.cumsum(self._zones)[:-1])):
+            try:
+                check_limits(plan, start, self.limits)
+            except ExperimentError as err:
+                raise ExperimentError(f'beam {beam}: {err}') from err
+        return one_after_another(plans)
 
     def _begin(self) -> None:
         v = self.values
@@ -231,21 +301,20 @@ class BumpTestNode(Node):
             return self._refuse(f"{', '.join(writers)} publish(es) actuator_setpoints; remap "
                                 f"the controller's output to {v['input_topic']} (see --help)")
         relayed = self.count_publishers(v['input_topic']) > 0
+        if relayed and self.beams:
+            return self._refuse(f"a controller publishes {v['input_topic']}: a multi-beam bump "
+                                'test runs open loop; stop the controller first')
         if relayed and v['mode'] != 'dither' and not v['takeover']:
             return self._refuse(f"a controller publishes {v['input_topic']}; set "
                                 'takeover:=true to disable it during the bumps')
         t_s = v['sample_time']
         try:
-            plan = make_plan(v['mode'], self._positions.size, v['amplitude'],
-                             max(_samples(v['duration'], t_s), 1), _samples(v['pre'], t_s),
-                             _samples(v['settle'], t_s), v['first_actuator'], v['spacing'],
-                             v['sequence'], max(_samples(v['bit_period'], t_s), 1), v['seed'])
-            if v['mode'] != 'dither':
-                check_limits(plan, self._positions, self.limits)
+            plan = self._make_plan()
             self._recorder = BagRecorder(RecorderConfig(v['bag'], storage=v['storage']))
             self._recorder.start()
-            for role in ('profile', 'actuator_positions', 'actuator_setpoints'):
-                self._recorder.add_topic(self._names[role], ARRAY)
+            for role, topic in self._names.items():
+                if role != 'experiment':
+                    self._recorder.add_topic(topic, ARRAY)
             self._recorder.add_topic(self._names['experiment'], STRING)
         except (ExperimentError, RecorderError) as err:
             self._recorder = None
@@ -254,6 +323,7 @@ class BumpTestNode(Node):
         experiment = String(data=json.dumps({
             'plan': plan.describe(), 'sample_time_s': t_s, 'mode': v['mode'],
             'start_positions': self.start_positions.tolist(),
+            'beams': dict(zip(self.beams, self._zones)), 'measurements': self.measurements,
             'units': {'actuator': v['actuator_units'], 'measurement': v['profile_units']}}))
         self._pub_plan.publish(experiment)
         self._record('experiment', experiment)
@@ -270,12 +340,17 @@ class BumpTestNode(Node):
 
     def _publish(self, target: np.ndarray, offsets: float = 0.0) -> None:
         previous = self._positions if self._positions is not None else target
-        setpoints = self.limits.apply(target, previous)
+        cuts = np.cumsum(self._zones)[:-1] if self.beams else []
+        # Each beam's limits on its own zones (the bending does not cross from beam to beam).
+        setpoints = np.concatenate([self.limits.apply(t, p) for t, p in zip(
+            np.split(target, cuts), np.split(previous, cuts))])
         if self.values['mode'] == 'dither':
             self._sent = (self._sent + [(setpoints, offsets)])[-4:]
-        msg = codec.to_msg(setpoints, ('actuator',))
-        self._pub.publish(msg)
-        self._record('actuator_setpoints', msg)
+        for suffix, pub, piece in zip([f'/{b}' for b in self.beams] or [''], self._pubs,
+                                      np.split(setpoints, cuts)):
+            msg = codec.to_msg(piece, ('actuator',))
+            pub.publish(msg)
+            self._record('actuator_setpoints' + suffix, msg)
 
     def _step(self) -> None:
         assert self.plan is not None and self.start_positions is not None
