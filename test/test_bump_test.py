@@ -1,5 +1,5 @@
 """
-The ``bump_test`` node and the ``identify`` command on bags (issue 12, items 2, 3 and 6).
+The ``bump_test`` node and the ``identify`` command on bags.
 
 plant_sim runs a model file written here (not shipped) in lockstep with noise; bump_test
 excites it and records the bag; ``identify`` fits it. Reference values are the true model's
@@ -70,7 +70,8 @@ def test_bump_test_then_identify(model_file, tmp_path, storage, capsys):
     out = tmp_path / 'model.yaml'
     assert identify_main([str(bag), '--out', str(out)]) == 0
     true, identified = load_model(model_file), load_model(out)
-    assert identified.theta_s == true.theta_s  # 4 samples of 20 s, exactly
+    # The estimated dead time, unrounded (measured 0.012 s off).
+    assert identified.theta_s == pytest.approx(true.theta_s, abs=0.1)
     assert identified.tau_s == pytest.approx(true.tau_s, rel=0.05)
     assert identified.damped_cosine.width_lanes == pytest.approx(13.0, rel=0.05)
     rms = np.sqrt(np.mean((identified.actuator_centres - true.actuator_centres) ** 2))
@@ -100,11 +101,15 @@ def test_bump_test_refuses_a_plan_beyond_the_limits(model_file, tmp_path):
     assert outcome.startswith('refused') and 'outside' in outcome
 
 
-def write_bag(path, profiles, setpoints=None):
-    """Write a bag of profile (and setpoint) messages, one per 20 s."""
+def write_bag(path, profiles, setpoints=None, experiment=None):
+    """Write a bag of profile (and setpoint) messages, one per 20 s, and an experiment record."""
     recorder = BagRecorder(RecorderConfig(path))
     recorder.start()
     recorder.add_topic('/profile', ARRAY)
+    if experiment is not None:
+        from std_msgs.msg import String
+        recorder.add_topic('/bump_test/experiment', 'std_msgs/msg/String')
+        recorder.write('/bump_test/experiment', 0, serialize_message(String(data=experiment)))
     if setpoints is not None:
         recorder.add_topic('/actuator_setpoints', ARRAY)
     for k, profile in enumerate(profiles):
@@ -120,7 +125,8 @@ def write_bag(path, profiles, setpoints=None):
     ('nan', 'NaN'),
     ('sizes', 'different sizes'),
     ('missing', 'no such bag'),
-    ('still', 'no excitation')])
+    ('still', 'no excitation'),
+    ('record', 'cannot be decoded')])
 def test_identify_refuses_bad_bags(tmp_path, capsys, case, reason):
     """A bag identify cannot use: exit 1, the reason on one line, no model file."""
     bag = tmp_path / 'bag'
@@ -131,7 +137,8 @@ def test_identify_refuses_bad_bags(tmp_path, capsys, case, reason):
     if case == 'sizes':
         profiles[7] = np.zeros(41)
     if case != 'missing':
-        write_bag(bag, profiles, None if case == 'no_inputs' else setpoints)
+        write_bag(bag, profiles, None if case == 'no_inputs' else setpoints,
+                  '{"mode": "dither", "plan": ' if case == 'record' else None)
     out = tmp_path / 'model.yaml'
     assert identify_main([str(bag), '--out', str(out)]) == 1
     err = capsys.readouterr().err
@@ -145,7 +152,7 @@ def test_demo_identify_chain(tmp_path, capsys):
     import sys
     result = run_identify_chain(tmp_path, 20.0, sys.stderr)
     compare = result['compare']
-    assert compare['delay_samples'] == compare['true_delay_samples'] == 5
+    assert compare['theta_s'] == pytest.approx(compare['true_theta_s'], abs=1.0)  # 1/20 sample
     assert abs(compare['tau_relative_error']) < 0.05
     assert compare['centres_rms_lanes'] < 0.5
     assert compare['gain_max_relative_error'] < 0.05
@@ -212,7 +219,7 @@ def test_dither_under_the_running_controller_then_identify(tmp_path):
     assert 'disabled: holding the actuators' not in states  # the controller kept running
     assert identify_main([str(bag), '--out', str(out), '--response', 'table']) == 0
     identified, true = load_model(out), load_model('paper_machine')
-    assert identified.theta_s == true.theta_s
+    assert identified.theta_s == pytest.approx(true.theta_s, abs=0.7)  # measured 0.13 s off
     assert identified.tau_s == pytest.approx(true.tau_s, rel=0.05)
     rms = np.sqrt(np.mean((identified.actuator_centres - true.actuator_centres) ** 2))
     assert rms < 0.5
@@ -242,10 +249,58 @@ def test_executables_chain_on_an_unshipped_model(model_file, tmp_path):
                           env=env, capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr
     true, identified = load_model(model_file), load_model(out)
-    assert identified.theta_s == true.theta_s
+    assert identified.theta_s == pytest.approx(true.theta_s, abs=0.1)  # measured 0.012 s off
     assert identified.tau_s == pytest.approx(true.tau_s, rel=0.05)
     assert identified.damped_cosine.width_lanes == pytest.approx(13.0, rel=0.05)
     rms = np.sqrt(np.mean((identified.actuator_centres - true.actuator_centres) ** 2))
     assert rms < 0.5
     np.testing.assert_allclose(np.max(identified.interaction_matrix(), axis=0),
                                np.max(true.interaction_matrix(), axis=0), rtol=0.05)
+
+
+#: A two-beam, two-measurement machine no shipped file describes; caliper ignores the water.
+TWO_BEAMS = {
+    'name': 'two_beam_test_plant',
+    'beams': [{'name': 'steam', 'n_zones': 20}, {'name': 'water', 'n_zones': 12}],
+    'measurements': [{'name': 'moisture', 'n_bins': 120}, {'name': 'caliper', 'n_bins': 80}],
+    'responses': [
+        {'measurement': m, 'beam': b, 'edge_padding': 'none',
+         'response': {'shape': 'damped_cosine', 'gain': g, 'width_lanes': w, 'attenuation': 1.5,
+                      'divergence': 0.2},
+         'mapping': {'rule': 'shrinkage', 'shrinkage': 1.0},
+         'dynamics': {'theta_s': theta, 'tau_s': tau}}
+        for m, b, g, w, theta, tau in (('moisture', 'steam', -0.8, 10.0, 60.0, 40.0),
+                                       ('moisture', 'water', 0.6, 16.0, 40.0, 30.0),
+                                       ('caliper', 'steam', 0.5, 8.0, 80.0, 50.0))]
+    + [{'measurement': 'caliper', 'beam': 'water', 'response': 'none',
+        'dynamics': {'tau_s': 20.0}}]}
+
+
+def test_bump_test_on_a_multi_beam_machine(tmp_path):
+    """
+    bump_test drives each beam in turn on plant_sim; identify finds every pair from the bag.
+
+    Reference: the plant's own model file (plant_sim simulates it exactly, whole-sample dead
+    times). Measured: blocks within 1.02 %, dead times within 0.19 s, tau within 0.91 %; the
+    absent pair none. Tolerances 5x (the blocks' is the 5 % asked).
+    """
+    model_file = tmp_path / 'two_beams.yaml'
+    model_file.write_text(yaml.safe_dump(TWO_BEAMS))
+    bag = tmp_path / 'bag'
+    outcome, _ = run_bump_test(model_file, bag, [
+        Parameter('beams', value='steam,water'),
+        Parameter('measurements', value='moisture,caliper'),
+        Parameter('duration', value=3600.0)])
+    assert outcome == 'done'
+    out = tmp_path / 'model.yaml'
+    assert identify_main([str(bag), '--out', str(out)]) == 0
+    true, identified = load_model(model_file), load_model(out)
+    assert identified.pair('caliper', 'water').response is None
+    for pair in true.pairs:
+        if pair.response is None:
+            continue
+        found = identified.pair(pair.measurement, pair.beam)
+        error = np.linalg.norm(found.block - pair.block) / np.linalg.norm(pair.block)
+        assert error < 0.05
+        assert found.theta_s == pytest.approx(pair.theta_s, abs=1.0)
+        assert found.tau_s == pytest.approx(pair.tau_s, rel=0.045)

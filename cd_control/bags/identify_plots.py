@@ -2,15 +2,16 @@
 The plots of an identification report, for people (matplotlib's object API on the Agg canvas).
 
 ``responses.png``: measured against fitted response at bumped actuators; ``mapping.png``:
-centre lane against actuator index, with the uniform prior; ``step_response.png``: the
-identified step response in time, with the measured response of the strongest bump;
+the centres found from the bumps against the fitted mapping, and their residuals from it;
+``step_response.png``: the identified step response in time, with the measured response of
+the strongest bump;
 ``residuals.png``: the residual profiles (time x lane) and their 2-sigma over time.
 """
 
 from pathlib import Path
 from typing import Dict, List
 
-from cd_identify.dynamics import fopdt_filter
+from cd_identify.dynamics import fopdt_state
 from cd_identify.identify import Identification, uniform_centres
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
@@ -49,23 +50,27 @@ def _responses(ident: Identification, units: Dict[str, str], path: Path) -> None
 
 
 def _mapping(ident: Identification, path: Path) -> None:
-    sp, n = ident.spatial, ident.data.n_actuators
+    """Centres found against the fitted mapping (top) and their residuals from it (bottom)."""
+    sp, mp, n = ident.spatial, ident.mapping, ident.data.n_actuators
     fig = Figure(figsize=(7, 6))
     top, bottom = fig.subplots(2, 1, sharex=True)
-    prior = uniform_centres(n, ident.data.n_lanes)
     index = np.arange(n)
-    top.plot(index, prior, '--', color='grey', label='uniform prior')
-    top.plot(index, ident.mapping.centres, '-', label=f'fitted ({ident.mapping.kind})')
+    top.plot(index, uniform_centres(n, ident.data.n_lanes), '--', color='grey',
+             label='uniform over the scan')
+    top.plot(index, mp.centres, '-', label=f'fitted ({mp.kind})')
     top.errorbar(sp.actuators, sp.centres, yerr=2 * np.nan_to_num(sp.centres_se), fmt='.',
-                 ms=4, label='measured (2 se)')
+                 ms=4, label='found from the bumps (2 se)')
     top.set_ylabel('centre lane')
     top.legend(fontsize=8)
-    bottom.axhline(0.0, color='grey', lw=0.8)
-    bottom.plot(index, ident.mapping.centres - prior, '-', label='fitted - prior')
-    bottom.plot(sp.actuators, sp.centres - prior[sp.actuators], '.', ms=4,
-                label='measured - prior')
+    band = 2 * np.nan_to_num(mp.centres_se)
+    bottom.fill_between(index, -band, band, color='C0', alpha=0.2, label='fitted (2 se)')
+    bottom.axhline(0.0, color='C0', lw=0.8)
+    bottom.errorbar(sp.actuators, sp.centres - mp.centres[sp.actuators],
+                    yerr=2 * np.nan_to_num(sp.centres_se), fmt='.', ms=4, color='C1',
+                    label='found - fitted (2 se)')
     bottom.set_xlabel('actuator index')
-    bottom.set_ylabel('offset from prior [lanes]')
+    bottom.set_ylabel('found - fitted [lanes]')
+    bottom.set_title(f'RMS {mp.rms_residual_lanes:.3f} lanes', fontsize=9)
     bottom.legend(fontsize=8)
     fig.tight_layout()
     FigureCanvasAgg(fig)
@@ -76,17 +81,17 @@ def _step(ident: Identification, units: Dict[str, str], path: Path) -> None:
     data, dyn = ident.data, ident.dynamics
     t_s = data.sample_time_s
     k = np.arange(60)
-    step = fopdt_filter(np.ones((k.size, 1)), dyn.delay_samples * t_s, dyn.tau_s, t_s)[:, 0]
+    step = fopdt_state(np.ones((k.size, 1)), dyn.theta_s, dyn.tau_s, t_s)[:, 0]
     g = int(np.argmax(np.max(np.abs(ident.responses), axis=0)))
     lane = int(np.argmax(np.abs(ident.responses[:, g])))
-    drive = fopdt_filter(ident.excitation.signals[:, [g]], dyn.theta_s, dyn.tau_s, t_s)[:, 0]
+    drive = fopdt_state(ident.excitation.signals[:, [g]], dyn.theta_s, dyn.tau_s, t_s)[:, 0]
     y = data.profiles[:, lane]
     fig = Figure(figsize=(10, 3.6))
     left, right = fig.subplots(1, 2)
     left.step(k * t_s / 60.0, step, where='post')
     left.set_xlabel('time after a unit step [min]')
     left.set_ylabel('p(t) step response [-]')
-    left.set_title(f'theta = {dyn.delay_samples * t_s:g} s, tau = {dyn.tau_s:.1f} s',
+    left.set_title(f'theta = {dyn.theta_s:.1f} s, tau = {dyn.tau_s:.1f} s',
                    fontsize=9)
     t_min = np.arange(data.n_samples) * t_s / 60.0
     right.plot(t_min, y - y[0], '.', ms=3, label=f'measured, lane {lane}')
@@ -101,7 +106,7 @@ def _step(ident: Identification, units: Dict[str, str], path: Path) -> None:
 
 def _residuals(ident: Identification, units: Dict[str, str], path: Path) -> None:
     data, dyn = ident.data, ident.dynamics
-    z = fopdt_filter(ident.excitation.signals, dyn.theta_s, dyn.tau_s, data.sample_time_s)
+    z = fopdt_state(ident.excitation.signals, dyn.theta_s, dyn.tau_s, data.sample_time_s)
     fitted = z @ ident.responses.T
     residual = data.profiles - fitted
     residual = residual - residual.mean(axis=0)
