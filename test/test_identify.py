@@ -12,7 +12,6 @@ reaches. Data no project code simulated: test_identify_independent.py.
 
 import math
 
-from cd_control.launch.demo_identify import designable
 from cd_control.svd.controller import SvdController
 from cd_core.limits import ActuatorLimits
 from cd_core.metrics import two_sigma
@@ -150,7 +149,7 @@ def test_paper_machine_identified_within_tolerances(paper):
 def test_paper_machine_design_from_identified_model(paper):
     """The loop designed on the identified model reaches the true design's 2-sigma (0.02 %)."""
     model, ident = paper
-    reached = closed_loop_2sigma(designable(ident.model_dict(), T_S)[0], model)
+    reached = closed_loop_2sigma(model_from_dict(ident.model_dict()), model)
     reference = closed_loop_2sigma(model, model)
     assert reached == pytest.approx(reference, rel=0.002)  # measured 0.021 %
 
@@ -181,7 +180,7 @@ def test_shrinkage_plant_design_from_identified_model(shrunk):
     Measured: -0.38 % (no drift), +2.2 % (random walk); tolerances 5x, and the 5 % asked.
     """
     model, ident, walk = shrunk
-    reached = closed_loop_2sigma(designable(ident.model_dict(), T_S)[0], model)
+    reached = closed_loop_2sigma(model_from_dict(ident.model_dict()), model)
     assert reached == pytest.approx(closed_loop_2sigma(model, model),
                                     rel=0.05 if walk else 0.02)
 
@@ -283,7 +282,7 @@ def test_closed_loop_dither_recovers_the_model():
     assert abs(result['tau_relative_error']) < 0.05
     assert result['centres_rms_lanes'] < 0.5
     assert result['gain_max_relative_error'] < 0.10
-    assert closed_loop_2sigma(designable(ident.model_dict(), T_S)[0], model) == pytest.approx(
+    assert closed_loop_2sigma(model_from_dict(ident.model_dict()), model) == pytest.approx(
         closed_loop_2sigma(model, model), rel=0.05)
 
 

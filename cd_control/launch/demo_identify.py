@@ -10,8 +10,7 @@ The ``demo --scenario identify_chain`` run: identify an unknown machine, design,
 4. The design (IMC-PI, mu-optimal lambda) is computed from the identified model; the loop with
    that design is closed on the true plant (the simulator core, streak disturbance) and
    compared with the loop the design from the true model gives. identify writes the dead
-   time it estimated (a fraction of a sample off the truth); a design that takes whole samples
-   only is given it rounded, and the demo prints so (:func:`designable`).
+   time it estimated (a fraction of a sample off the truth), and the design takes it.
 
 It prints identified against true parameters and the 2-sigma of both loops.
 """
@@ -19,15 +18,14 @@ It prints identified against true parameters and the 2-sigma of both loops.
 import argparse
 from pathlib import Path
 import shutil
-from typing import Any, Dict, List, Optional, TextIO, Tuple
+from typing import Any, Dict, List, Optional, TextIO
 
 from cd_control.launch.identify import build_parser, run_identify
 from cd_control.nodes.bump_test import BumpTestNode
 from cd_control.svd.controller import SvdController
 from cd_core.metrics import two_sigma
-from cd_core.model import CdModel, load_model, model_from_dict
+from cd_core.model import load_model
 from cd_design.design import compute_design
-from cd_design.sampled import SampledPlant
 from cd_identify.data import IdentifyError
 from cd_identify.report import compare_with
 from cd_plant_sim.node import PlantSimNode
@@ -38,7 +36,7 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 import yaml
 
-__all__ = ['NAME', 'TRUE_MODEL', 'designable', 'run_identify_chain']
+__all__ = ['NAME', 'TRUE_MODEL', 'run_identify_chain']
 
 NAME = 'identify_chain'
 DESCRIPTION = ('bump test, identification, design and closed loop on a machine whose model '
@@ -82,27 +80,6 @@ def _bump_test(model_path: Path, bag: Path, noise: float, timeout_s: float = 120
             node.destroy_node()
         executor.shutdown()
         rclpy.try_shutdown(context=context)
-
-
-def designable(content: Dict[str, Any], sample_time_s: float) -> Tuple[CdModel, Optional[str]]:
-    """
-    Return the model of a model file's ``content`` as the design takes it, and what changed.
-
-    A design that refuses a dead time that is not a whole number of samples gets it rounded to
-    the nearest sample; the second value says so (None when nothing changed).
-    """
-    model = model_from_dict(content)
-    theta = float(content['dynamics']['theta_s'])
-    try:
-        SampledPlant(theta, float(content['dynamics']['tau_s']), sample_time_s)
-        return model, None
-    except ValueError as err:
-        if 'whole number of samples' not in str(err):
-            raise
-    whole = round(theta / sample_time_s) * sample_time_s
-    rounded = dict(content, dynamics=dict(content['dynamics'], theta_s=whole))
-    return model_from_dict(rounded), (f'the design takes whole samples only: dead time '
-                                      f'{theta:.2f} s designed as {whole:g} s')
 
 
 def _closed_loop(design_model: Any, true_model: Any, samples: int) -> List[float]:
@@ -156,9 +133,7 @@ def run_identify_chain(out_dir: Path, minutes: Optional[float], stream: TextIO) 
     args = build_parser().parse_args([str(out_dir / 'bump_bag'), '--out',
                                       str(out_dir / 'identified.yaml')])
     report, fit = run_identify(args)
-    # The file, as the design would read it.
-    ident, design_note = designable(yaml.safe_load((out_dir / 'identified.yaml').read_text()),
-                                    T_S)
+    ident = load_model(out_dir / 'identified.yaml')  # the file, as the design reads it
     result = compare_with(fit, true)
     samples = int(round((minutes or 60.0) * 60.0 / T_S))
     with_fit = _closed_loop(ident, true, samples)
@@ -173,7 +148,6 @@ def run_identify_chain(out_dir: Path, minutes: Optional[float], stream: TextIO) 
               f'{with_truth[-1]:.5f} {unit} with the true one '
               f'({with_fit[-1] / with_truth[-1] - 1.0:+.1%})',
               f"  model: {out_dir / 'identified.yaml'}, report: {report['report_dir']}"]
-    lines += [f'  note: {design_note}'] if design_note else []
     print('\n'.join(lines))
     return {'compare': result, 'two_sigma_identified': with_fit[-1],
             'two_sigma_true': with_truth[-1], 'report': report}
