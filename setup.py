@@ -20,7 +20,6 @@ CONSOLE_SCRIPTS = [
     'bump_test = cd_control.nodes.bump_test:main',
     'identify = cd_control.launch.identify:main',
     'predict = cd_control.launch.predict:main',
-    'beam_svd_controller = cd_control.nodes.beam_svd_controller:main',
 ]
 
 setup(

@@ -1,5 +1,5 @@
 """
-The multi-beam nodes: plant_sim on a multi-beam model and beam_svd_controller in lockstep.
+The multi-beam nodes: plant_sim on a multi-beam model and svd_controller in lockstep.
 
 Reference values: the steady-state QPs of cd_control.predict.steady_state (checked against
 independent
@@ -11,12 +11,13 @@ import subprocess
 
 from beam_cases import shared_beam_cfg  # noqa: I100
 from beam_loop import start_beam_plant  # noqa: I100 - the test folder's helper
-from cd_control.nodes.beam_svd_controller import BeamControllerNode
+from cd_control.nodes.svd_controller import SvdControllerNode
 from cd_control.predict.steady_state import predict
 from cd_core.ros import codec
 from cd_core.ros.qos import DATA_QOS
 from cd_design.stacked import stacked_problem
 from cd_plant_sim.node import PlantSimNode
+from diagnostic_msgs.msg import DiagnosticArray
 import numpy as np
 import pytest
 from rclpy.parameter import Parameter
@@ -27,24 +28,34 @@ import yaml
 pytestmark = pytest.mark.ros
 
 
-@pytest.mark.parametrize('handling,strategy', [('mode_space', 'svd_constrained'),
-                                               ('clipping', 'svd_clipping')])
-def test_nodes_settle_where_predicted(harness, tmp_path, handling, strategy):
-    """Two beams, one profile topic: the loop of the nodes ends within 2 % of the QP."""
+def test_done_when_the_two_beam_loop_ends_at_the_default_prediction(harness, tmp_path):
+    """
+    plant_sim + svd_controller on moisture_two_beams, as the contract starts them.
+
+    The plant starts from a measured profile and positions given as files; the controller is
+    started with the model alone (its own start-up design, the mu-optimal lambda, epsilon 0,
+    mode_space) and ends at the default ``predict`` (svd_constrained, every mode). The claim
+    is 2 %; after 60 samples the loop is within 3e-4 .. 5e-4 of it (seen), so 2.5e-3 (5x).
+    Both nodes report on /diagnostics.
+    """
     model, profile, u0, plant = start_beam_plant(harness, tmp_path)
-    ctl = harness.add(BeamControllerNode(context=harness.context, parameter_overrides=[
-        Parameter('lambda', value=60.0), Parameter('allow_nonrobust', value=True),
-        Parameter('constraint_handling', value=handling)]))
-    profiles = harness.collect(Float64MultiArray, 'profile/moisture', DATA_QOS)
-    statuses = harness.collect(String, 'beam_svd_controller/status', DATA_QOS)
-    harness.spin_until(lambda: ctl.samples >= 200, timeout_s=120.0)
-    final = codec.from_msg(profiles[-1])
-    predicted = predict(stacked_problem(model), profile, u0, strategy)
+    diagnostics = harness.collect(DiagnosticArray, '/diagnostics', 10)
+    ctl = harness.add(SvdControllerNode(context=harness.context, parameter_overrides=[
+        Parameter('model', value='moisture_two_beams')]))
+    statuses = harness.collect(String, 'svd_controller/status', DATA_QOS)
+    wanted = {'svd_controller: control loop', 'plant_sim: simulation'}
+    harness.spin_until(lambda: ctl.samples >= 60 and wanted <= {
+        s.name for a in diagnostics for s in a.status}, timeout_s=60.0)
+    predicted = predict(stacked_problem(model), profile, u0)  # the defaults
     sheet = model.on_sheet()
-    assert 2 * np.std(final[sheet]) == pytest.approx(2 * np.std(predicted.profile[sheet]),
-                                                     rel=0.02)
+    settled = plant.sim.settled_profile()
+    assert 2 * np.std(settled[sheet]) == pytest.approx(2 * np.std(predicted.profile[sheet]),
+                                                       rel=2.5e-3)
     status = json.loads(statuses[-1].data)
-    assert status['rejected_inputs'] == 0 and status['constraint_handling'] == handling
+    assert status['state'] == 'running' and status['rejected_profiles'] == 0
+    assert status['constraint_handling'] == 'mode_space' and status['epsilon'] == 0.0
+    assert status['modes_controlled'] == model.n_zones
+    assert status['mu_rs'] < 1.0  # the start-up design's lambda is robustly stable
     assert set(status['zones_at_limit']) == {'devronizer', 'hood_dampers'}
     # Zones at their range, as the prediction counts them (a third of them, the premise).
     assert sum(status['zones_at_limit'].values()) == pytest.approx(
@@ -58,13 +69,13 @@ def test_two_measurements_one_topic_each(harness, tmp_path):
     cfg_path.write_text(yaml.safe_dump(shared_beam_cfg()))
     model_parameter = Parameter('model', value=str(cfg_path))
     model, profile, u0, _ = start_beam_plant(harness, tmp_path, 'shared_beam', model_parameter)
-    ctl = harness.add(BeamControllerNode(context=harness.context, parameter_overrides=[
-        model_parameter, Parameter('lambda', value=60.0),
-        Parameter('allow_nonrobust', value=True)]))
+    ctl = harness.add(SvdControllerNode(context=harness.context, parameter_overrides=[
+        model_parameter, Parameter('use_design_tuning', value=False),
+        Parameter('lambda', value=60.0), Parameter('allow_nonrobust', value=True)]))
     received = {name: harness.collect(Float64MultiArray, f'profile/{name}', DATA_QOS)
                 for name in ('moisture', 'weight')}
     harness.spin_until(lambda: ctl.samples >= 200, timeout_s=120.0)
-    predicted = predict(stacked_problem(model), profile, u0, 'svd_constrained')
+    predicted = predict(stacked_problem(model), profile, u0, 'svd_constrained', epsilon=0.0)
     for meas, part in zip(model.measurements, model.measurement_slices()):
         final = codec.from_msg(received[meas.name][-1])
         assert final.size == meas.n_bins
@@ -85,7 +96,7 @@ def test_bad_setpoints_are_refused_and_counted(harness):
     assert plant.sim.step_index == 0
 
 
-@pytest.mark.parametrize('name', ['beam_svd_controller'])
+@pytest.mark.parametrize('name', ['svd_controller'])
 def test_installed_executables_answer_help_and_refuse_bad_models(name):
     """Each executable answers --help (exit 0) and refuse a bad model with exit 2, one line."""
     done = subprocess.run([installed(name), '--help'], capture_output=True, text=True,

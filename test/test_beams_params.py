@@ -1,5 +1,5 @@
 """
-Live parameters of beam_svd_controller (issue 15): validated on set, applied in one step, bumpless.
+Live parameters of svd_controller on a multi-beam model: validated on set, applied in one step.
 
 Reference values: bumpless means the first setpoints after a change equal the last ones before
 (the controller re-anchors, cd_control.svd.controller.SvdController.start / set_modes); the loop's
@@ -10,7 +10,7 @@ cd_design.design, eq. 35).
 """
 
 from beam_loop import start_beam_plant  # noqa: I100 - the test folder's helper
-from cd_control.nodes.beam_svd_controller import BeamControllerNode
+from cd_control.nodes.svd_controller import SvdControllerNode
 from cd_control.predict.steady_state import predict
 from cd_design.stacked import stacked_problem
 import numpy as np
@@ -19,6 +19,10 @@ from rclpy.parameter import Parameter
 from ros_harness import RosHarness  # noqa: I100 - test folder helper
 
 pytestmark = pytest.mark.ros
+#: The two-beam machine at the node's own lambda of 60 s (sampled mu about 2: forced).
+TWO_BEAMS = (Parameter('model', value='moisture_two_beams'),
+             Parameter('use_design_tuning', value=False), Parameter('lambda', value=60.0),
+             Parameter('allow_nonrobust', value=True))
 
 
 @pytest.fixture(name='loop')
@@ -26,16 +30,15 @@ def fixture_loop(tmp_path):
     """Yield (harness, model, profile, u0, plant, controller, setpoints recorded per sample)."""
     harness = RosHarness()
     model, profile, u0, plant = start_beam_plant(harness, tmp_path)
-    ctl = harness.add(BeamControllerNode(context=harness.context, parameter_overrides=[
-        Parameter('lambda', value=60.0), Parameter('allow_nonrobust', value=True),
-        Parameter('constraint_handling', value='clipping')]))
+    ctl = harness.add(SvdControllerNode(context=harness.context, parameter_overrides=[
+        *TWO_BEAMS, Parameter('constraint_handling', value='clipping')]))
     recorded = []
-    publish = ctl._publish
+    publish = ctl._publish_setpoints
 
-    def record(step, measured):
-        recorded.append(step.setpoints / ctl.problem.input_scale)
-        publish(step, measured)
-    ctl._publish = record
+    def record(setpoints):
+        recorded.append(ctl.scaling.actuators(setpoints))
+        publish(setpoints)
+    ctl._publish_setpoints = record
     yield harness, model, profile, u0, plant, ctl, recorded
     harness.close()
 
@@ -88,7 +91,7 @@ def test_disabled_holds_the_beams_and_resumes_bumplessly(loop):
     for setpoints in recorded[before:]:
         np.testing.assert_allclose(setpoints, held_at, rtol=0, atol=1e-9)
     np.testing.assert_allclose(plant.sim.actuator_positions, held_at, rtol=0, atol=1e-9)
-    assert ctl.status()['held'] and ctl.status()['reason'] == 'disabled'
+    assert ctl.status()['state'] == 'disabled: holding the actuators'
     assert not ctl.status()['enabled']
     assert _set(ctl, enabled=True).successful
     before = len(recorded)
@@ -128,7 +131,7 @@ def test_zones_off_control_switch_bumplessly_and_hold(loop):
     np.testing.assert_allclose(plant.sim.actuator_positions[off], at_switch[off], rtol=0,
                                atol=1e-9)
     assert ctl.status()['modes_controlled'] == model.n_zones - len(off)
-    assert ctl.status()['zones_off_control'] == off
+    assert ctl.status()['off_control'] == off
     held = np.isin(np.arange(model.n_zones), off)
     disturbance = profile - model.interaction_matrix() @ u0
     measured = disturbance + model.interaction_matrix() @ at_switch
@@ -145,7 +148,9 @@ def test_zones_off_control_switch_bumplessly_and_hold(loop):
     ({'actuators_off_control': [4, 4]}, 'repeat'),
     ({'actuators_off_control': 'all'}, 'list of integers'),
     ({'lambda': 30.0, 'allow_nonrobust': False}, 'not robustly stable'),
-    ({'lambda': 0.0}, 'only known when the node started with lambda 0'),
+    ({'lambda': 0.0}, 'lambda'),
+    ({'max_move': 1.0}, 'max_move: not for a multi-beam model'),
+    ({'cleanup_trim': 3}, 'cleanup_trim: not for a multi-beam model'),
     ({'epsilon': 1.0}, 'leaves no mode controlled'),
     ({'constraint_handling': 'projection'}, 'constraint_handling'),
     ({'lambda': -5.0}, 'lambda'),
@@ -164,5 +169,12 @@ def test_a_nonrobust_lambda_is_refused_at_start(loop):
     """Starting with lambda 60 s (sampled mu about 2 on this plant) needs allow_nonrobust."""
     harness = loop[0]
     with pytest.raises(ValueError, match='not robustly stable'):
-        BeamControllerNode(context=harness.context,
-                           parameter_overrides=[Parameter('lambda', value=60.0)])
+        SvdControllerNode(context=harness.context, parameter_overrides=list(TWO_BEAMS[:3]))
+
+
+@pytest.mark.parametrize('name,value', [('actuator_max', 50.0), ('cleanup_missing', 'fill')])
+def test_a_parameter_that_does_not_apply_is_refused_at_start(harness, name, value):
+    """The limits are the model file's, the clean-up a single measurement's: named, refused."""
+    with pytest.raises(ValueError, match=f'{name}: not for a multi-beam model'):
+        SvdControllerNode(context=harness.context, parameter_overrides=[
+            TWO_BEAMS[0], Parameter(name, value=value)])

@@ -15,7 +15,7 @@ import subprocess
 import sys
 
 from cd_control.launch import bringup
-from cd_control.nodes.managed_svd_controller import ManagedSvdControllerNode
+from cd_control.nodes.svd_controller import ManagedSvdControllerNode
 from cd_core.ros import codec
 from cd_core.ros.lifecycle import change_state_request, LifecycleDriver
 from cd_design.node import DesignNode

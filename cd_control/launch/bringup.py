@@ -43,10 +43,9 @@ from cd_control.launch.scenarios import ScenarioError
 from cd_control.launch.supervise import (Child, exit_reason, program_command, stop_children,
                                          StopSignals)
 from cd_control.nodes.cd_monitor import MonitorNode
-from cd_control.nodes.managed_svd_controller import ManagedSvdControllerNode
 from cd_control.nodes.mpc_controller import MpcControllerNode
 from cd_control.nodes.record import RecorderNode
-from cd_control.nodes.svd_controller import SvdControllerNode
+from cd_control.nodes.svd_controller import ManagedSvdControllerNode, SvdControllerNode
 from cd_core.ros.lifecycle import LifecycleDriver
 from cd_design.node import DesignNode
 from cd_plant_sim.managed import ManagedPlantSimNode

@@ -1,21 +1,21 @@
 """
-The topics of a multi-beam controller node (beam_svd_controller; mpc_controller on such a model).
+The topics of a controller node on a multi-beam model (svd_controller, mpc_controller).
 
 :class:`BeamTopics` subscribes ``actuator_positions/<beam>`` and ``profile/<measurement>`` for
 every beam and measurement of a multi-beam model (:mod:`cd_core.model`), checks each message
 (length, finite positions; refused messages are counted and logged, throttled), and calls the
-node back with the stacked arrays once every beam (or every measurement) has arrived (a profile
-waits for the first positions of every beam, whichever comes first); it
+node back with the stacked arrays once every beam has sent new positions (or every measurement
+a profile; a profile waits for the first positions of every beam, whichever comes first); it
 publishes the setpoints of every beam (``actuator_setpoints/<beam>``, actuator units) and the
 node's JSON status (``<node>/status``). The conversion to and from Float64MultiArray is the
 package's codec.
 """
 
 import json
-from typing import Any, Callable, Dict
+from typing import Any, Callable, Dict, Optional
 
-from cd_control.predict.steady_state import weighted_two_sigma
 from cd_core.limits import ActuatorLimits
+from cd_core.metrics import two_sigma
 from cd_core.model import CdModel
 from cd_core.ros import codec
 from cd_core.ros.params import RejectionCounter
@@ -24,7 +24,12 @@ import numpy as np
 from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray, String
 
-__all__ = ['BeamTopics']
+__all__ = ['BeamTopics', 'finite_two_sigma']
+
+
+def finite_two_sigma(profile: np.ndarray) -> Optional[float]:
+    """Return the 2-sigma of a profile's finite values; None when none is finite."""
+    return two_sigma(profile) if np.any(np.isfinite(profile)) else None
 
 
 class BeamTopics:
@@ -38,8 +43,8 @@ class BeamTopics:
     model : CdModel
         The multi-beam model: its beams and measurements name the topics.
     on_positions : callable
-        Called with the stacked positions (all beams, actuator units) whenever a beam's
-        positions arrive and every beam has reported at least once.
+        Called with the stacked positions (all beams, actuator units) once every beam has
+        sent positions since the last call (a sample's positions, complete).
     on_profile : callable
         Called with the stacked profile (all measurements, their units) once a profile of
         every measurement has arrived since the last call.
@@ -53,6 +58,7 @@ class BeamTopics:
         self._model = model
         self._on_positions_cb, self._on_profile_cb = on_positions, on_profile
         self._positions: Dict[str, np.ndarray] = {}
+        self._fresh: set = set()  # beams whose positions came since the last callback
         self._profiles: Dict[str, np.ndarray] = {}
         self.rejections = RejectionCounter(node.get_logger(), 'controller input')
         self._pubs = {name: node.create_publisher(Float64MultiArray,
@@ -79,7 +85,9 @@ class BeamTopics:
             self.rejections.reject(str(err))
             return
         self._positions[beam] = values
-        if len(self._positions) == len(self.beams):
+        self._fresh.add(beam)
+        if len(self._fresh) == len(self.beams):
+            self._fresh = set()
             self._on_positions_cb(self.stacked_positions())
             self._deliver_profile()
 
@@ -112,14 +120,15 @@ class BeamTopics:
         """
         Publish every beam's setpoints (stacked, actuator units); return their figures.
 
-        The figures are ``two_sigma`` (per measurement, on the sheet, of ``profile``) and
-        ``zones_at_limit`` (per beam, zones at their range under ``limits``, which are in
-        the units of ``setpoints``).
+        The figures are ``two_sigma`` (per measurement, on the sheet, of ``profile``'s finite
+        bins; None when it has none) and ``zones_at_limit`` (per beam, zones at their range
+        under ``limits``, which are in the units of ``setpoints``).
         """
         for name, part in self.beams.items():
             self._pubs[name].publish(codec.to_msg(setpoints[part], 'actuator'))
         at_limit = limits.at_range(setpoints)
-        return {'two_sigma': weighted_two_sigma(self._model, profile)[0].tolist(),
+        sheets = zip(self._model.measurement_slices(), self._model.measurements)
+        return {'two_sigma': [finite_two_sigma(profile[s][m.on_sheet]) for s, m in sheets],
                 'zones_at_limit': {n: int(np.count_nonzero(at_limit[p]))
                                    for n, p in self.beams.items()}}
 

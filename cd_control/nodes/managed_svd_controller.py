@@ -1,5 +1,5 @@
 """
-svd_controller as a managed (lifecycle) node: ``svd_controller --managed``.
+svd_controller as a managed (lifecycle) node: ``svd_controller --managed``, any model.
 
 Built at once (parameters checked, design topics subscribed, a design taken when it comes), it
 controls only while ``active``. ``inactive`` (configured, or deactivated) holds the actuators:
@@ -7,20 +7,23 @@ every profile is answered with the last setpoints unchanged, the mode states fro
 lockstep plant goes on with the actuators where they are. ``unconfigured`` and ``finalized``
 publish no setpoints. Activate restarts bumplessly from the reported actuator positions (as
 ``enabled`` false -> true does).
+
+:class:`ControllerLifecycle` is that behaviour as a mixin over the node class, and
+:func:`managed_controller` makes the managed class of a node class with it; the node module
+builds ``ManagedSvdControllerNode`` from them, so that this module does not import it.
 """
 
-from typing import Any, Dict
+from typing import Any, Dict, Type
 
-from cd_control.nodes.svd_controller import SvdControllerNode
-from cd_core.ros import codec
 from cd_core.ros.lifecycle import managed
 import numpy as np
+from rclpy.node import Node
 
-__all__ = ['ManagedSvdControllerNode']
+__all__ = ['ControllerLifecycle', 'managed_controller']
 
 
-class _ControllerLifecycle(SvdControllerNode):
-    """SvdControllerNode with the lifecycle hooks of :mod:`cd_core.ros.lifecycle`."""
+class ControllerLifecycle:
+    """The lifecycle hooks of :mod:`cd_core.ros.lifecycle` for the svd_controller node."""
 
     lifecycle = 'unconfigured'
 
@@ -43,7 +46,7 @@ class _ControllerLifecycle(SvdControllerNode):
             self.last_step = step
             self._recent.append(step.setpoints)
             self._positions_explained = None
-            self._pub_setpoints.publish(codec.to_msg(step.setpoints, ('actuator',)))
+            self._publish_setpoints(step.setpoints)
         self._publish_status()
 
     def _on_watchdog(self) -> None:
@@ -52,8 +55,14 @@ class _ControllerLifecycle(SvdControllerNode):
             super()._on_watchdog()
 
     def status(self) -> Dict[str, Any]:
-        """Return the status of ``controller/status`` with the lifecycle state."""
+        """Return the node's status with the lifecycle state."""
         return dict(super().status(), lifecycle=self.lifecycle)
 
 
-ManagedSvdControllerNode = managed(_ControllerLifecycle)
+def managed_controller(node_class: Type[Node]) -> Type[Node]:
+    """Return the managed (lifecycle) class of the svd_controller node class."""
+    lifecycle = type(f'{node_class.__name__}Lifecycle', (ControllerLifecycle, node_class), {
+        '__doc__': f'{node_class.__name__} with the lifecycle hooks.'})
+    managed_class = managed(lifecycle)
+    managed_class.__name__ = managed_class.__qualname__ = f'Managed{node_class.__name__}'
+    return managed_class

@@ -7,20 +7,26 @@ How the ``svd_controller`` node takes a design: receiving it, adopting its tunin
 latched design topics (:class:`cd_control.nodes.design_receiver.DesignParts`) or from
 ``design_file``; it is checked against the model and the sample time, its weights replace the
 robust-stability gate's, its lambda, epsilon and form are adopted if ``use_design_tuning``,
-and the controller switches to it bumplessly. A design that cannot run changes nothing.
+and the controller switches to it bumplessly. A design that cannot run changes nothing. A
+multi-beam model without ``design_file`` starts on its own design
+(:func:`cd_design.stacked.model_design`, the scaled stacked SVD: mu-optimal lambda, or the
+node's lambda when ``use_design_tuning`` is false) and still follows the design topics.
 """
 
 from typing import Any, Dict, Optional
+import warnings
 
 from cd_control.nodes.design_receiver import checked_summary, read_design_file
-from cd_control.nodes.svd_controller_params import limits_of, PARAMETERS, TUNING
+from cd_control.nodes.svd_controller_params import PARAMETERS, TUNING
 from cd_control.svd.controller import SvdController
 from cd_control.svd.design_input import ControllerDesign, DesignRejected
 from cd_control.svd.off_control import off_mask
+from cd_core.model import ModelError
 from cd_core.ros import codec
 from cd_core.ros.params import get_values
 from cd_core.weights import Weights
 from cd_design.design import robust_stability_mu_peak
+from cd_design.stacked import model_design
 import numpy as np
 from rclpy.parameter import Parameter
 
@@ -65,6 +71,23 @@ class DesignTaking:
             if not result.successful:
                 self.get_logger().warning(f'kept own tuning: {result.reason}')
         self._values = get_values(self, PARAMETERS)
+
+    def _startup_design(self) -> ControllerDesign:
+        """Return the model's own design (a multi-beam model without design_file)."""
+        v = self._values
+        params = {'sample_time': v['sample_time'], 'epsilon': v['epsilon'],
+                  'method': f"imc_{v['controller_form']}"}
+        if not v['use_design_tuning']:
+            params['lambda'] = v['lambda']
+        try:
+            with warnings.catch_warnings(record=True) as caught:  # to the node's log instead
+                warnings.simplefilter('always')
+                design = model_design(self.model, params)
+        except (ModelError, ValueError) as err:
+            raise DesignRejected(f"start-up design of model '{self.model.name}': {err}") from err
+        for warning in caught:
+            self.get_logger().warning(f'start-up design: {warning.message}')
+        return ControllerDesign.from_design(design, self.model)
 
     # -- design -----------------------------------------------------------------------------
 
@@ -135,11 +158,14 @@ class DesignTaking:
             running = self.running_design = self._reduced(design, zones)
             controller = SvdController(
                 running.u, running.v, self._bank(), running.controlled(self._values['epsilon']),
-                limits_of(self._values), max_missing_fraction=self._values['max_missing_fraction'],
+                self._limits_of(self._values),
+                max_missing_fraction=self._values['max_missing_fraction'],
                 product_dtype=self._values['product_precision'],
-                interaction=self.model.interaction_matrix(), sigma=running.sigma,
+                interaction=self.scaling.gain, sigma=running.sigma,
                 constraint_handling=self._values['constraint_handling'])
             controller.held = off_mask(zones, self.model.n_actuators)
+            if self.scaling.target is not None:
+                controller.set_target(self.scaling.target)
         except (DesignRejected, ValueError) as err:
             self._restore(*old)
             self.running_design = old_running

@@ -2,20 +2,25 @@
 The parameters of the ``svd_controller`` node (docs/interfaces.md), and what they build.
 
 One table (:data:`PARAMETERS`) declares, describes and validates every parameter
-(:mod:`cd_core.ros.params`); :func:`cleanup_of` and :func:`limits_of` turn a checked parameter
-set into the profile clean-up and the actuator limits. :data:`TUNING` and :data:`LIMITS` name
-the parameters that retune the mode controllers and that rebuild the limits.
+(:mod:`cd_core.ros.params`); :func:`parameters_for` is the table of a model's kind (a multi-beam
+model's epsilon is 0 by default: its scaled singular values are small). :func:`cleanup_of` and
+:func:`limits_of` turn a checked parameter set into the profile clean-up and the actuator
+limits. :data:`TUNING` and :data:`LIMITS` name the parameters that retune the mode controllers
+and that rebuild the limits; :data:`SINGLE_BEAM_ONLY` those a multi-beam model refuses (its
+limits are in its file, the clean-up works on one measurement's lanes).
 """
 
+from dataclasses import replace
 import math
-from typing import Any, Dict, Mapping
+from typing import Any, Dict, Mapping, Tuple
 
 from cd_control.svd.constraints import CONSTRAINT_HANDLINGS
 from cd_core.limits import ActuatorLimits
 from cd_core.profile_cleanup import EDGE_PADDINGS, ProfileCleanup
 from cd_core.ros.params import actuator_limit_specs, integer_list, ParamSpec
 
-__all__ = ['cleanup_of', 'limits_of', 'LIMITS', 'PARAMETERS', 'TUNING']
+__all__ = ['cleanup_of', 'limits_of', 'LIMITS', 'parameters_for', 'PARAMETERS',
+           'refused_for_beams', 'SINGLE_BEAM_ONLY', 'TUNING']
 
 
 PARAMETERS = (
@@ -87,6 +92,28 @@ PARAMETERS = (
 TUNING = frozenset({'lambda', 'epsilon', 'controller_form'})
 LIMITS = frozenset({'actuator_min', 'actuator_max', 'max_move', 'max_bending', 'max_bend1',
                     'average_min', 'average_max', 'picketing_weight'})
+SINGLE_BEAM_ONLY = LIMITS | frozenset(
+    {'cleanup_trim', 'cleanup_spike_window', 'cleanup_spike_threshold', 'cleanup_missing',
+     'cleanup_edge_padding', 'cleanup_edge_window'})
+#: The defaults that differ for a multi-beam model.
+_MULTI_BEAM_DEFAULTS = {'epsilon': 0.0}
+
+
+def parameters_for(multi_beam: bool) -> Tuple[Any, ...]:
+    """Return the parameter table of a single-beam or a multi-beam model."""
+    if not multi_beam:
+        return PARAMETERS
+    return tuple(replace(s, default=_MULTI_BEAM_DEFAULTS[s.name])
+                 if s.name in _MULTI_BEAM_DEFAULTS else s for s in PARAMETERS)
+
+
+def refused_for_beams(values: Mapping[str, Any], reference: Mapping[str, Any]) -> str:
+    """Return why a multi-beam model refuses ``values`` ('' if it does not)."""
+    refused = sorted(k for k in SINGLE_BEAM_ONLY if values[k] != reference[k])
+    if not refused:
+        return ''
+    return (', '.join(refused) + ': not for a multi-beam model (its limits are in the model '
+            'file; the profile clean-up is for a single measurement)')
 
 
 def cleanup_of(values: Dict[str, Any]) -> ProfileCleanup:

@@ -2,9 +2,9 @@
 What the ``svd_controller`` node reports: the ``controller/status`` JSON and limit failures.
 
 :func:`controller_status` builds the status dictionary (docs/interfaces.md) from the node's
-state; :class:`LimitFailures` watches the actuator limits' projection counters and logs, at
-most once a minute, when a sample's limits QP was not solved (:mod:`cd_core.qp`: an empty
-constraint set, a solver failure), so that the controller held.
+public, read-only state; :class:`LimitFailures` watches the actuator limits' projection
+counters and logs, at most once a minute, when a sample's limits QP was not solved
+(:mod:`cd_core.qp`: an empty constraint set, a solver failure), so that the controller held.
 """
 
 import math
@@ -45,35 +45,45 @@ class LimitFailures:
 
 
 def controller_status(node: Any) -> Dict[str, Any]:
-    """Return the status that ``controller/status`` publishes for an SvdControllerNode."""
-    v = node._values
-    controlled = node.controller.controlled if node.controller is not None else None
-    step = node.last_step
-    return {
+    """
+    Return the status that an SvdControllerNode publishes (its public attributes only).
+
+    A multi-beam model adds ``model``, ``started``, ``two_sigma`` (per measurement) and
+    ``zones_at_limit`` (per beam).
+    """
+    v = node.values
+    controller, design, step = node.controller, node.design, node.last_step
+    profiles, designs = node.profile_rejections, node.design_rejections
+    two_sigma = node.profile_2sigma
+    status = {
         'state': node.state,
-        'profile_2sigma': None if math.isnan(node._profile_2sigma())
-        else node._last_2sigma,
-        'modes_controlled': None if controlled is None else int(controlled.sum()),
+        'profile_2sigma': None if math.isnan(two_sigma) else two_sigma,
+        'modes_controlled': None if controller is None
+        else int(np.count_nonzero(controller.controlled)),
         'lambda_s': v['lambda'], 'epsilon': v['epsilon'], 'form': v['controller_form'],
-        'mu_rs': node.rs_mu(v['lambda'], v['controller_form']) if node._imc_running()
-        else (node.design.summary.get('sampled') or {}).get(
-            'mu_rs_peak', node.design.summary.get('mu_rs_peak')),
+        'mu_rs': node.rs_mu(v['lambda'], v['controller_form']) if node.imc_running()
+        else (design.summary.get('sampled') or {}).get(
+            'mu_rs_peak', design.summary.get('mu_rs_peak')),
         'mu_rs_analysis': 'sampled',
         'enabled': v['enabled'],
         'saturated': 0 if step is None else int(np.count_nonzero(step.saturated)),
-        'missing_lanes': 0 if step is None else step.missing_lanes,
+        'missing_lanes': 0 if step is None else int(step.missing_lanes),
         'limit_failures': node.limit_failures.count,
-        'rejected_profiles': node._profiles.count, 'rejected_designs': node._designs.count,
-        'last_rejection': node._profiles.last_reason or node._designs.last_reason,
+        'rejected_profiles': profiles.count, 'rejected_designs': designs.count,
+        'last_rejection': profiles.last_reason or designs.last_reason,
         're_anchored': node.re_anchored,
         'off_control': [int(z) for z in v['actuators_off_control']],
         'stuck_zones': [int(z) for z in np.flatnonzero(node.detector.flagged)],
-        'design_hash': None if node.design is None else node.design.design_hash,
+        'design_hash': None if design is None else design.design_hash,
         'samples': node.samples,
-        'mode_products': None if node.controller is None
-        else node.controller.mode_projection.summary,
+        'mode_products': None if controller is None else controller.mode_projection.summary,
         'qos_mismatches': node.qos_watch.mismatches,
         'prewarms': node.prewarms,
         'constraint_handling': v['constraint_handling'],
-        'qp_solver': None if node.controller is None else node.controller.qp_solver_name,
+        'qp_solver': None if controller is None else controller.qp_solver_name,
     }
+    if node.multi_beam:
+        status.update(model=node.model.name,
+                      started=controller is not None and controller.started,
+                      **node.beam_figures)
+    return status
