@@ -11,7 +11,7 @@ import subprocess
 
 from beam_cases import shared_beam_cfg  # noqa: I100
 from beam_loop import start_beam_plant  # noqa: I100 - the test folder's helper
-from cd_control.nodes.svd_controller import SvdControllerNode
+from cd_control.nodes.svd_controller import ManagedSvdControllerNode, SvdControllerNode
 from cd_control.predict.steady_state import predict
 from cd_core.ros import codec
 from cd_core.ros.qos import DATA_QOS
@@ -33,15 +33,16 @@ def test_done_when_the_two_beam_loop_ends_at_the_default_prediction(harness, tmp
     plant_sim + svd_controller on moisture_two_beams, as the contract starts them.
 
     The plant starts from a measured profile and positions given as files; the controller is
-    started with the model alone (its own start-up design, the mu-optimal lambda, epsilon 0,
-    mode_space) and ends at the default ``predict`` (svd_constrained, every mode). The claim
-    is 2 %; after 60 samples the loop is within 3e-4 .. 5e-4 of it (seen), so 2.5e-3 (5x).
+    started with the model and the plant's sample time alone (its own start-up design, the
+    mu-optimal lambda, epsilon 0, mode_space) and ends at the default ``predict``
+    (svd_constrained, every mode). The claim is 2 %; after 60 samples the loop is within
+    2.5e-4 .. 2.7e-4 of it (seen): 1.5e-3 (5x).
     Both nodes report on /diagnostics.
     """
     model, profile, u0, plant = start_beam_plant(harness, tmp_path)
     diagnostics = harness.collect(DiagnosticArray, '/diagnostics', 10)
     ctl = harness.add(SvdControllerNode(context=harness.context, parameter_overrides=[
-        Parameter('model', value='moisture_two_beams')]))
+        Parameter('model', value='moisture_two_beams'), Parameter('sample_time', value=30.0)]))
     statuses = harness.collect(String, 'svd_controller/status', DATA_QOS)
     wanted = {'svd_controller: control loop', 'plant_sim: simulation'}
     harness.spin_until(lambda: ctl.samples >= 60 and wanted <= {
@@ -50,7 +51,7 @@ def test_done_when_the_two_beam_loop_ends_at_the_default_prediction(harness, tmp
     sheet = model.on_sheet()
     settled = plant.sim.settled_profile()
     assert 2 * np.std(settled[sheet]) == pytest.approx(2 * np.std(predicted.profile[sheet]),
-                                                       rel=2.5e-3)
+                                                       rel=1.5e-3)
     status = json.loads(statuses[-1].data)
     assert status['state'] == 'running' and status['rejected_profiles'] == 0
     assert status['constraint_handling'] == 'mode_space' and status['epsilon'] == 0.0
@@ -61,6 +62,25 @@ def test_done_when_the_two_beam_loop_ends_at_the_default_prediction(harness, tmp
     assert sum(status['zones_at_limit'].values()) == pytest.approx(
         np.count_nonzero(predicted.at_limit), abs=3)
     assert plant.status()['rejected_setpoints'] == 0
+
+
+def test_managed_on_two_beams_holds_until_active(harness, tmp_path):
+    """--managed on a multi-beam model: inactive holds every beam where it is, active runs."""
+    model, profile, u0, plant = start_beam_plant(harness, tmp_path)
+    ctl = harness.add(ManagedSvdControllerNode(context=harness.context, parameter_overrides=[
+        Parameter('model', value='moisture_two_beams'), Parameter('sample_time', value=30.0)]))
+    ctl.trigger_configure()
+    harness.spin_until(lambda: plant.sim.step_index >= 5, timeout_s=60.0)
+    assert ctl.status()['lifecycle'] == 'inactive' and ctl.status()['samples'] == 0
+    # Held: no move but the rounding of the scaling's round trip u -> W_u u -> u (7e-15 seen).
+    np.testing.assert_allclose(plant.sim.actuator_positions, u0, rtol=0, atol=1e-12)
+    ctl.trigger_activate()
+    harness.spin_until(lambda: ctl.samples >= 60, timeout_s=60.0)
+    predicted = predict(stacked_problem(model), profile, u0)
+    sheet = model.on_sheet()
+    # From the held start, as from the first sample (the test above): 1.5e-3.
+    assert 2 * np.std(plant.sim.settled_profile()[sheet]) == pytest.approx(
+        2 * np.std(predicted.profile[sheet]), rel=1.5e-3)
 
 
 def test_two_measurements_one_topic_each(harness, tmp_path):

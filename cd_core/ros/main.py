@@ -18,8 +18,8 @@ from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 from rclpy.utilities import remove_ros_args
 
-__all__ = ['ignore_half_built_futures', 'node_for_model', 'parameter_given', 'run_node',
-           'shut_down', 'spin_node', 'split_ros_args', 'stopped_by_signal']
+__all__ = ['ignore_half_built_futures', 'run_node', 'shut_down', 'spin_node', 'split_ros_args',
+           'stopped_by_signal']
 
 #: How long a failure is given to turn out a signal's doing, in s (the signal thread shuts the
 #: context down within a few ms of the KeyboardInterrupt; see ``stopped_by_signal``).
@@ -42,38 +42,6 @@ def split_ros_args(name: str, args: Optional[Sequence[str]]) -> Tuple[List[str],
     except Exception as err:  # noqa: B902 - rcl reports bad --ros-args as RCLError types
         print(f'{name}: bad ROS arguments: {err}'.replace('\n', ' '), file=sys.stderr)
         raise SystemExit(2) from err
-
-
-def parameter_given(node_name: str, parameter: str, default: str) -> str:
-    """
-    Return the value this process's arguments give a node's parameter, before the node exists.
-
-    A short-lived probe node of that name reads its overrides (``-p``, ``--params-file``, in
-    the sections that match the name) and is destroyed; an executable uses it to choose the
-    node class (for example a multi-beam model). rclpy must be initialized.
-    """
-    probe = Node(node_name, automatically_declare_parameters_from_overrides=True,
-                 start_parameter_services=False, enable_rosout=False)
-    try:
-        if probe.has_parameter(parameter):
-            return str(probe.get_parameter(parameter).value)
-        return default
-    finally:
-        probe.destroy_node()
-
-
-def node_for_model(node_name: str, default_model: str, single_beam: Callable[[], Node],
-                   multi_beam: Callable[[str], Node]) -> Node:
-    """
-    Build the node an executable runs for its ``model`` parameter (issue 15).
-
-    ``multi_beam(node_name)`` when the model is a multi-beam file (``beams:``), so that the
-    same executable and node name run a multi-beam machine; ``single_beam()`` otherwise.
-    """
-    # Imported here: ros_main stays light for --help.
-    from cd_core.model_file import has_beams
-    multi = has_beams(parameter_given(node_name, 'model', default_model))
-    return multi_beam(node_name) if multi else single_beam()
 
 
 def run_node(name: str, parser: argparse.ArgumentParser,
