@@ -17,35 +17,22 @@ from cd_control.nodes.svd_controller import SvdControllerNode
 from cd_core.model import load_model
 from cd_core.ros import codec
 from cd_core.weights import Weights
-from cd_design.design import compute_design, robust_stability_mu_peak
-from cd_design.design_files import save_design
+from cd_design.design import robust_stability_mu_peak
 import numpy as np
 import pytest
-import rclpy
 from rclpy.parameter import Parameter
+from test_controller_node_order import design_dir  # noqa: F401, I100 - its fixture
 
 pytestmark = pytest.mark.ros
 
 
-@pytest.fixture(scope='module')
-def design_dir(tmp_path_factory):
-    """Return a folder holding the paper machine's IMC-PI design files."""
-    folder = tmp_path_factory.mktemp('design')
-    save_design(compute_design(load_model('paper_machine'), {'lambda': 495.6}), folder)
-    return str(folder)
-
-
 @pytest.fixture
-def node(design_dir):
-    """Yield an svd_controller on the design file, started on zero positions."""
-    context = rclpy.Context()
-    rclpy.init(context=context)
-    controller = SvdControllerNode(context=context, parameter_overrides=[
-        Parameter('design_file', value=design_dir)])
+def node(harness, design_dir):  # noqa: F811 - the imported fixture
+    """Return an svd_controller on the design file, started on zero positions."""
+    controller = harness.add(SvdControllerNode(context=harness.context, parameter_overrides=[
+        Parameter('design_file', value=design_dir)]))
     controller._on_positions(codec.to_msg(np.zeros(130), 'actuator'))
-    yield controller
-    controller.destroy_node()
-    rclpy.try_shutdown(context=context)
+    return controller
 
 
 def _set(node, **values):
