@@ -178,3 +178,29 @@ def test_a_parameter_that_does_not_apply_is_refused_at_start(harness, name, valu
     with pytest.raises(ValueError, match=f'{name}: not for a multi-beam model'):
         SvdControllerNode(context=harness.context, parameter_overrides=[
             TWO_BEAMS[0], Parameter(name, value=value)])
+
+
+def test_a_stuck_zone_of_either_beam_is_found_and_taken_off(harness, tmp_path):
+    """Zones 20 (devronizer) and 93 (hood_dampers) stick at sample 5: found, taken off, held."""
+    stuck = [20, 93]  # both still moving at sample 5
+    model, profile, u0, plant = start_beam_plant(
+        harness, tmp_path, 'two_beams', Parameter('stuck_zones', value=stuck),
+        Parameter('faults_from_step', value=5))
+    ctl = harness.add(SvdControllerNode(context=harness.context, parameter_overrides=[
+        *TWO_BEAMS, Parameter('auto_off_control', value=True)]))
+    recorded = []
+    publish = ctl._publish_setpoints
+
+    def record(setpoints):
+        recorded.append(ctl.scaling.actuators(setpoints))
+        publish(setpoints)
+    ctl._publish_setpoints = record
+    _run(harness, ctl, 40)
+    status = ctl.status()
+    # The detector compares in actuator units (stuck_tolerance 1e-3 of a % or of a kW).
+    assert status['off_control'] == stuck and status['state'] == 'running'
+    assert status['modes_controlled'] == model.n_zones - len(stuck)
+    # Off control, they are held where they stuck (to the scaling's rounding).
+    np.testing.assert_allclose(np.array(recorded[-10:])[:, stuck],
+                               np.tile(plant.sim.actuator_positions[stuck], (10, 1)),
+                               rtol=0, atol=1e-9)
