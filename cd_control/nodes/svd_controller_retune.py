@@ -17,6 +17,7 @@ from cd_control.nodes.svd_controller_params import (cleanup_of, LIMITS, limits_o
                                                     refused_for_beams, TUNING)
 from cd_control.svd.design_input import ControllerDesign, DesignRejected, IMC_METHODS
 from cd_control.svd.off_control import off_mask, reduced_design, StuckZoneDetector
+from cd_core.anti_windup import anti_windup_gains
 from cd_core.profile_cleanup import ProfileCleanup
 from cd_design.sampled_tuning import sampled_fastest_robust_lambda, sampled_nominal_lambda_limit
 import numpy as np
@@ -96,6 +97,7 @@ class Retuning:
             bank = design.mode_bank(values['lambda'], values['epsilon'],
                                     values['controller_form'], self.model,
                                     values['sample_time'])
+            anti_windup_gains(bank)  # an absurd lambda (1e-100 s, forced) has none
         except (DesignRejected, ValueError) as err:
             return str(err)
         controlled = design.controlled(values['epsilon'])
