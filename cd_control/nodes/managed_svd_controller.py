@@ -10,7 +10,8 @@ publish no setpoints. Activate restarts bumplessly from the reported actuator po
 
 :class:`ControllerLifecycle` is that behaviour as a mixin over the node class, and
 :func:`managed_controller` makes the managed class of a node class with it; the node module
-builds ``ManagedSvdControllerNode`` from them, so that this module does not import it.
+builds ``ManagedSvdControllerNode`` from them on first use (so that this module does not import
+it, and a node that is not managed never loads rclpy.lifecycle).
 """
 
 from typing import Any, Dict, Type

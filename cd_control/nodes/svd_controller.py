@@ -33,6 +33,7 @@ live through the standard parameter services, bumplessly, each change logged at 
 
 import argparse
 from collections import deque
+import functools
 import json
 import math
 import sys
@@ -42,7 +43,6 @@ from typing import Any, Dict, Mapping, Optional
 
 from cd_control.nodes.beam_topics import BeamTopics
 from cd_control.nodes.design_receiver import DesignParts
-from cd_control.nodes.managed_svd_controller import managed_controller
 from cd_control.nodes.svd_controller_design import DesignTaking
 from cd_control.nodes.svd_controller_input import Inputs
 from cd_control.nodes.svd_controller_params import (limits_of, PARAMETERS, parameters_for,
@@ -71,8 +71,8 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from std_msgs.msg import Float64, Float64MultiArray, String
 
-__all__ = ['LATCHED_QOS', 'ManagedSvdControllerNode', 'PARAMETERS', 'SvdControllerNode',
-           'main']  # the QoS: for tests
+# The QoS: for tests; ManagedSvdControllerNode too (module __getattr__, built on first use).
+__all__ = ['LATCHED_QOS', 'PARAMETERS', 'SvdControllerNode', 'main']
 
 NODE_NAME = 'svd_controller'
 DESIGN_TOPICS = ('U', 'V', 'sigma', 'modes')
@@ -303,8 +303,18 @@ class SvdControllerNode(DesignTaking, Retuning, Inputs, Node):
             self._pub_status.publish(String(data=json.dumps(self.status())))
 
 
-#: svd_controller --managed: the node under the lifecycle of cd_core.ros.lifecycle.
-ManagedSvdControllerNode = managed_controller(SvdControllerNode)
+@functools.lru_cache(maxsize=None)
+def _managed_class() -> type:
+    """Return the managed node class, built on first use (rclpy.lifecycle loads only then)."""
+    from cd_control.nodes.managed_svd_controller import managed_controller
+    return managed_controller(SvdControllerNode)
+
+
+def __getattr__(name: str) -> Any:
+    """Return ``ManagedSvdControllerNode`` (svd_controller --managed), built on first use."""
+    if name == 'ManagedSvdControllerNode':
+        return _managed_class()
+    raise AttributeError(f'module {__name__!r} has no attribute {name!r}')
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -320,7 +330,7 @@ def _parser() -> argparse.ArgumentParser:
 def main(args=None) -> int:
     """Run the svd_controller node until SIGINT or SIGTERM; 2 for bad parameters or files."""
     return run_node(NODE_NAME, _parser(),
-                    lambda options: (ManagedSvdControllerNode if options.managed
+                    lambda options: (_managed_class() if options.managed
                                      else SvdControllerNode)(),
                     (ParameterSpecError, ModelError, DesignRejected), args)
 
