@@ -9,13 +9,19 @@ within the issue's 2 %; the refusals' reasons are the node's own checks (robust-
 cd_design.design, eq. 35).
 """
 
+import math
+
 from beam_loop import start_beam_plant  # noqa: I100 - the test folder's helper
 from cd_control.nodes.svd_controller import SvdControllerNode
 from cd_control.predict.steady_state import predict
+from cd_core.model import load_model
+from cd_core.ros import codec
+from cd_core.ros.qos import DATA_QOS
 from cd_design.stacked import stacked_problem
 import numpy as np
 import pytest
 from rclpy.parameter import Parameter
+from std_msgs.msg import Float64MultiArray
 from ros_harness import RosHarness  # noqa: I100 - test folder helper
 
 pytestmark = pytest.mark.ros
@@ -204,3 +210,24 @@ def test_a_stuck_zone_of_either_beam_is_found_and_taken_off(harness, tmp_path):
     np.testing.assert_allclose(np.array(recorded[-10:])[:, stuck],
                                np.tile(plant.sim.actuator_positions[stuck], (10, 1)),
                                rtol=0, atol=1e-9)
+
+
+def test_the_stale_watchdog_holds_every_beam(harness):
+    """No profile within stale_timeout: every beam gets its held setpoints, the state says so."""
+    model = load_model('moisture_two_beams')
+    ctl = harness.add(SvdControllerNode(context=harness.context, parameter_overrides=list(
+        TWO_BEAMS)))
+    received = {b.name: harness.collect(Float64MultiArray, f'actuator_setpoints/{b.name}',
+                                        DATA_QOS) for b in model.beams}
+    u0 = np.linspace(10.0, 90.0, model.n_zones)  # inside every range
+    for beam, part in zip(model.beams, model.beam_slices()):
+        ctl.topics._on_positions(beam.name, codec.to_msg(u0[part], 'actuator'))
+    assert ctl.controller.started
+    ctl._last_profile_time = -math.inf
+    ctl._on_watchdog()
+    harness.spin_until(lambda: all(received.values()))
+    assert ctl.status()['state'].startswith('stale')
+    for beam, part in zip(model.beams, model.beam_slices()):
+        # The positions it started on, through the scaling and back (rounding only).
+        np.testing.assert_allclose(codec.from_msg(received[beam.name][-1]), u0[part], rtol=0,
+                                   atol=1e-12)
