@@ -31,13 +31,8 @@ TWO_BEAMS = (Parameter('model', value='moisture_two_beams'),
              Parameter('allow_nonrobust', value=True))
 
 
-@pytest.fixture(name='loop')
-def fixture_loop(tmp_path):
-    """Yield (harness, model, profile, u0, plant, controller, setpoints recorded per sample)."""
-    harness = RosHarness()
-    model, profile, u0, plant = start_beam_plant(harness, tmp_path)
-    ctl = harness.add(SvdControllerNode(context=harness.context, parameter_overrides=[
-        *TWO_BEAMS, Parameter('constraint_handling', value='clipping')]))
+def recording(ctl):
+    """Return the list that gets the controller's setpoints (actuator units) every sample."""
     recorded = []
     publish = ctl._publish_setpoints
 
@@ -45,6 +40,17 @@ def fixture_loop(tmp_path):
         recorded.append(ctl.scaling.actuators(setpoints))
         publish(setpoints)
     ctl._publish_setpoints = record
+    return recorded
+
+
+@pytest.fixture(name='loop')
+def fixture_loop(tmp_path):
+    """Yield (harness, model, profile, u0, plant, controller, setpoints recorded per sample)."""
+    harness = RosHarness()
+    model, profile, u0, plant = start_beam_plant(harness, tmp_path)
+    ctl = harness.add(SvdControllerNode(context=harness.context, parameter_overrides=[
+        *TWO_BEAMS, Parameter('constraint_handling', value='clipping')]))
+    recorded = recording(ctl)
     yield harness, model, profile, u0, plant, ctl, recorded
     harness.close()
 
@@ -194,13 +200,7 @@ def test_a_stuck_zone_of_either_beam_is_found_and_taken_off(harness, tmp_path):
         Parameter('faults_from_step', value=5))
     ctl = harness.add(SvdControllerNode(context=harness.context, parameter_overrides=[
         *TWO_BEAMS, Parameter('auto_off_control', value=True)]))
-    recorded = []
-    publish = ctl._publish_setpoints
-
-    def record(setpoints):
-        recorded.append(ctl.scaling.actuators(setpoints))
-        publish(setpoints)
-    ctl._publish_setpoints = record
+    recorded = recording(ctl)
     _run(harness, ctl, 40)
     status = ctl.status()
     # The detector compares in actuator units (stuck_tolerance 1e-3 of a % or of a kW).
