@@ -84,7 +84,12 @@ def test_managed_on_two_beams_holds_until_active(harness, tmp_path):
 
 
 def test_two_measurements_one_topic_each(harness, tmp_path):
-    """Moisture and weight sharing a beam: two profile topics, both within 2 % of the QP."""
+    """
+    Moisture and weight sharing a beam: two profile topics, both at the QP's 2-sigma.
+
+    At lambda 60 s the loop is within 3e-11 of it after 40 samples and 4e-9 after 30 (seen):
+    1e-8 allows a sample of lag between the count and the profile received.
+    """
     cfg_path = tmp_path / 'shared.yaml'
     cfg_path.write_text(yaml.safe_dump(shared_beam_cfg()))
     model_parameter = Parameter('model', value=str(cfg_path))
@@ -94,13 +99,13 @@ def test_two_measurements_one_topic_each(harness, tmp_path):
         Parameter('lambda', value=60.0), Parameter('allow_nonrobust', value=True)]))
     received = {name: harness.collect(Float64MultiArray, f'profile/{name}', DATA_QOS)
                 for name in ('moisture', 'weight')}
-    harness.spin_until(lambda: ctl.samples >= 200, timeout_s=120.0)
+    harness.spin_until(lambda: ctl.samples >= 40, timeout_s=120.0)
     predicted = predict(stacked_problem(model), profile, u0, 'svd_constrained', epsilon=0.0)
     for meas, part in zip(model.measurements, model.measurement_slices()):
         final = codec.from_msg(received[meas.name][-1])
         assert final.size == meas.n_bins
         expected = 2 * np.std(predicted.profile[part][meas.on_sheet])
-        assert 2 * np.std(final[meas.on_sheet]) == pytest.approx(expected, rel=0.02)
+        assert 2 * np.std(final[meas.on_sheet]) == pytest.approx(expected, rel=1e-8)
 
 
 def test_bad_setpoints_are_refused_and_counted(harness):

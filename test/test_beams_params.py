@@ -4,8 +4,8 @@ Live parameters of svd_controller on a multi-beam model: validated on set, appli
 Reference values: bumpless means the first setpoints after a change equal the last ones before
 (the controller re-anchors, cd_control.svd.controller.SvdController.start / set_modes); the loop's
 end is the steady-state QP of cd_control.predict.steady_state (independent of lambda, module
-docstring),
-within the issue's 2 %; the refusals' reasons are the node's own checks (robust-stability mu of
+docstring): the issue asks 2 %; after 80 samples at lambda 60 s the loops are within 2e-13 of
+it (seen), so 1e-10; the refusals' reasons are the node's own checks (robust-stability mu of
 cd_design.design, eq. 35).
 """
 
@@ -86,10 +86,10 @@ def test_switches_are_bumpless_and_end_where_predicted(loop):
         # them back to its tolerance (1.1e-9 % seen at 100 %: 5x that).
         np.testing.assert_allclose(recorded[before], recorded[before - 1], rtol=0, atol=5e-9)
     assert ctl.status()['constraint_handling'] == 'mode_space'
-    _run(harness, ctl, 200)
+    _run(harness, ctl, 80)
     predicted = predict(stacked_problem(model), profile, u0, 'svd_constrained')
     assert _two_sigma(model, plant.sim.settled_profile()) == pytest.approx(
-        _two_sigma(model, predicted.profile), rel=0.02)
+        _two_sigma(model, predicted.profile), rel=1e-10)
 
 
 def test_disabled_holds_the_beams_and_resumes_bumplessly(loop):
@@ -107,11 +107,11 @@ def test_disabled_holds_the_beams_and_resumes_bumplessly(loop):
     assert not ctl.status()['enabled']
     assert _set(ctl, enabled=True).successful
     before = len(recorded)
-    _run(harness, ctl, 200)
+    _run(harness, ctl, 80)
     np.testing.assert_allclose(recorded[before], held_at, rtol=0, atol=1e-9)
     predicted = predict(stacked_problem(model), profile, u0, 'svd_clipping')
     assert _two_sigma(model, plant.sim.settled_profile()) == pytest.approx(
-        _two_sigma(model, predicted.profile), rel=0.02)
+        _two_sigma(model, predicted.profile), rel=1e-10)
 
 
 def test_epsilon_retunes_the_modes_live(loop):
@@ -138,7 +138,7 @@ def test_zones_off_control_switch_bumplessly_and_hold(loop):
     before = len(recorded)
     assert _set(ctl, actuators_off_control=off).successful
     at_switch = recorded[before - 1]  # the last setpoints: where the beams go and hold
-    _run(harness, ctl, 200)
+    _run(harness, ctl, 80)
     np.testing.assert_allclose(recorded[before], recorded[before - 1], rtol=0, atol=1e-9)
     np.testing.assert_allclose(plant.sim.actuator_positions[off], at_switch[off], rtol=0,
                                atol=1e-9)
@@ -149,37 +149,41 @@ def test_zones_off_control_switch_bumplessly_and_hold(loop):
     measured = disturbance + model.interaction_matrix() @ at_switch
     predicted = predict(stacked_problem(model), measured, at_switch, 'svd_clipping', held=held)
     assert _two_sigma(model, plant.sim.settled_profile()) == pytest.approx(
-        _two_sigma(model, predicted.profile), rel=0.02)
+        _two_sigma(model, predicted.profile), rel=1e-10)
     assert _set(ctl, actuators_off_control=[]).successful
     _run(harness, ctl, 2)
     assert ctl.status()['modes_controlled'] == model.n_zones
 
 
-@pytest.mark.parametrize('values,reason', [
+#: Refused sets and a word of each reason (the node's own checks, and the specs' ranges).
+REFUSED = [
     ({'actuators_off_control': [105]}, 'outside 0 .. 104'),
     ({'actuators_off_control': [4, 4]}, 'repeat'),
     ({'actuators_off_control': 'all'}, 'list of integers'),
-    ({'lambda': 30.0, 'allow_nonrobust': False}, 'not robustly stable'),
+    ({'lambda': 30.0, 'allow_nonrobust': False}, 'below the robust-stability limit'),
     ({'lambda': 0.0}, 'lambda'),
     ({'max_move': 1.0}, 'max_move: not for a multi-beam model'),
     ({'cleanup_trim': 3}, 'cleanup_trim: not for a multi-beam model'),
     ({'epsilon': 1.0}, 'leaves no mode controlled'),
     ({'constraint_handling': 'projection'}, 'constraint_handling'),
     ({'lambda': -5.0}, 'lambda'),
-])
-def test_bad_values_are_refused_with_a_reason(loop, values, reason):
-    """A refused set changes nothing and says why."""
+]
+
+
+def test_bad_values_are_refused_with_a_reason(loop):
+    """A refused set changes nothing and says why (one loop for every case: none changes it)."""
     harness, model, profile, u0, plant, ctl, recorded = loop
-    before = {k: ctl.get_parameter(k).value for k in values}
-    result = ctl.set_parameters_atomically([Parameter(k, value=v) for k, v in values.items()])
-    assert not result.successful and reason in result.reason
-    assert {k: ctl.get_parameter(k).value for k in values} == before
-    assert ctl.status()['modes_controlled'] == ctl.design.sigma.size
+    for values, reason in REFUSED:
+        before = {k: ctl.get_parameter(k).value for k in values}
+        result = ctl.set_parameters_atomically([Parameter(k, value=v)
+                                                for k, v in values.items()])
+        assert not result.successful and reason in result.reason, (values, result.reason)
+        assert {k: ctl.get_parameter(k).value for k in values} == before
+        assert ctl.status()['modes_controlled'] == ctl.design.sigma.size
 
 
-def test_a_nonrobust_lambda_is_refused_at_start(loop):
+def test_a_nonrobust_lambda_is_refused_at_start(harness):
     """Starting with lambda 60 s (sampled mu about 2 on this plant) needs allow_nonrobust."""
-    harness = loop[0]
     with pytest.raises(ValueError, match='not robustly stable'):
         SvdControllerNode(context=harness.context, parameter_overrides=list(TWO_BEAMS[:3]))
 
