@@ -44,7 +44,7 @@ def test_loop_closes_and_retunes(loop):
     run_to(loop, 185)
     last = json_of(loop.status[-1])
     assert last['lambda_s'] == 600.0 and last['state'] == 'running'
-    assert 0 < last['mu_rs'] < 1
+    assert 0 < last['mu_rs'] < 1 and last['mu_rs_analysis'] == 'exact_lti_upper'
     assert last['profile_2sigma'] < 0.011  # 5.2 % above the best 0.01045 (reference_values)
     limit = loop.design.design.lambda_rs_limit_s
     for bad in (-1.0, float('nan'), 'fast', 0.9 * limit):

@@ -55,6 +55,7 @@ def controller_status(node: Any) -> Dict[str, Any]:
     controller, design, step = node.controller, node.design, node.last_step
     profiles, designs = node.profile_rejections, node.design_rejections
     two_sigma = node.profile_2sigma
+    sampled = (design.summary.get('sampled') or {}) if design is not None else {}
     status = {
         'state': node.state,
         'profile_2sigma': None if math.isnan(two_sigma) else two_sigma,
@@ -62,9 +63,11 @@ def controller_status(node: Any) -> Dict[str, Any]:
         else int(np.count_nonzero(controller.controlled)),
         'lambda_s': v['lambda'], 'epsilon': v['epsilon'], 'form': v['controller_form'],
         'mu_rs': node.rs_mu(v['lambda'], v['controller_form']) if node.imc_running()
-        else (design.summary.get('sampled') or {}).get(
-            'mu_rs_peak', design.summary.get('mu_rs_peak')),
-        'mu_rs_analysis': 'sampled',
+        else sampled.get('mu_rs_peak', design.summary.get('mu_rs_peak')),
+        # The live gate's bound is the exact one for LTI perturbations; a design's own
+        # figure is labelled with the bound its file names.
+        'mu_rs_analysis': 'exact_lti_upper' if node.imc_running()
+        else sampled.get('bound', 'sampled'),
         'enabled': v['enabled'],
         'saturated': 0 if step is None else int(np.count_nonzero(step.saturated)),
         'missing_lanes': 0 if step is None else int(step.missing_lanes),
