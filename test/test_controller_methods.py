@@ -41,8 +41,8 @@ def test_node_runs_a_dk_design_file_and_adopts_its_epsilon(dk_file):
         assert last['state'] == 'running' and last['modes_controlled'] == int(
             np.sum(controller.design.sigma > 0.2))
         assert last['mu_rs'] == pytest.approx(controller.design.summary['sampled']['mu_rs_peak'])
-        assert last['mu_rs_analysis'] == controller.design.summary['sampled'].get('bound',
-                                                                                   'sampled')
+        bound = controller.design.summary['sampled'].get('bound', 'sampled')
+        assert last['mu_rs_analysis'] == bound
         design = controller.design
         best = two_sigma(best_achievable(plant.sim.disturbance_profile,
                                          design.u[:, design.sigma > 0.2]))
