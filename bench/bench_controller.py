@@ -146,19 +146,21 @@ def constrained_compute(model, design, samples_svd: int, samples_mpc: int) -> di
     Time one constrained sample of each controller under the bench_mpc limits (ms, medians).
 
     The profiles are bench_mpc's (random, 0.3 lbs: many constraints active every sample); the
-    SVD controller in both constraint handlings and the MPC on OSQP (sparse P_CD) run here,
-    each on its own closed loop of ideal actuators (positions = setpoints).
+    SVD controller in both constraint handlings (built as svd_controller builds it) and the
+    MPC on OSQP run here, each on its own closed loop of ideal actuators (positions =
+    setpoints).
     """
     from bench_mpc import mpc_controller, TIGHT  # bench_mpc imports this module: not at the top
-    from scipy import sparse
     profiles = 0.3 * np.random.default_rng(0).standard_normal((8, model.n_lanes))
     out = {}
+    # As svd_controller builds it: with the interaction matrix, which it factors U^T e
+    # through where that pays (cd_core.mode_projection).
+    gain = model.interaction_matrix()
     makers = {'mode_space': lambda: _controller(design, dataclasses.replace(TIGHT),
-                                                handling='mode_space'),
+                                                interaction=gain, handling='mode_space'),
               'clipping': lambda: _controller(design, dataclasses.replace(TIGHT),
-                                              handling='clipping'),
-              'mpc_osqp': lambda: mpc_controller(model, dataclasses.replace(TIGHT), 'osqp',
-                                                 sparse.csr_matrix(model.interaction_matrix()))[0]}
+                                              interaction=gain, handling='clipping'),
+              'mpc_osqp': lambda: mpc_controller(model, dataclasses.replace(TIGHT), 'osqp')[0]}
     for name, make in makers.items():
         controller = make()
         controller.start(np.zeros(model.n_actuators))
