@@ -20,7 +20,7 @@ PYV = $(shell $(if $(wildcard $(PY)),$(PY),$(PYTHON)) -c \
 export PYTHONPATH = $(CURDIR)/$(INSTALL)/lib/$(PYV)/site-packages:$(PYTHONPATH_OUTER)
 
 
-.PHONY: setup build demo test bench lint clean
+.PHONY: setup build demo test test-fast bench lint clean
 
 setup: $(STAMP)
 
@@ -38,10 +38,16 @@ build: setup
 demo: build
 	demo
 
-# TESTS picks a subset: make test TESTS='test/test_model.py -x'
+# TESTS picks a subset: make test TESTS='test/test_model.py -x'. -rfEs: the summary names
+# failures, errors and every skip with its reason (test_multihost's without root).
 TESTS ?= test
+PYTEST := $(PY) -m pytest -q -p no:cacheprovider -rfEs --durations=25
 test: build
-	$(PY) -m pytest -q -p no:cacheprovider --durations=25 $(TESTS)
+	$(PYTEST) $(TESTS)
+
+# The tests without the ros marker: the pure modules, no ROS context (test/conftest.py).
+test-fast: build
+	$(PYTEST) -m 'not ros' $(TESTS)
 
 bench: build
 	$(PY) bench/run_all.py

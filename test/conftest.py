@@ -2,10 +2,13 @@
 Test-wide environment: DDS on loopback, a private ROS domain, logs inside the build folder.
 
 Set before anything imports rclpy, so every node and child process of the suite inherits it.
+A test that starts ROS (a Context, in process or in a child) carries the ``ros`` marker:
+``make test-fast`` leaves those out, and a test without the marker cannot start ROS (below).
 """
 
 import os
 from pathlib import Path
+import sys
 
 import pytest
 
@@ -17,6 +20,24 @@ os.environ.setdefault('ROS_DOMAIN_ID', str(1 + os.getpid() % 100))
 os.environ.setdefault('ROS_LOG_DIR', str(ROOT / 'build' / 'ros_log'))
 os.environ.setdefault('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')
 os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')
+
+#: The domain of a test without the ``ros`` marker: rcl refuses a domain id that is not a
+#: number, so neither the test nor a child it starts can make a Context.
+NOT_ROS_DOMAIN = 'unmarked-test-mark-it-pytest.mark.ros'
+
+
+@pytest.fixture(autouse=True)
+def _ros_only_with_the_marker(request, monkeypatch):
+    """Refuse rclpy.init in a test without the ``ros`` marker, and in its child processes."""
+    if request.node.get_closest_marker('ros') is not None:
+        return
+    monkeypatch.setenv('ROS_DOMAIN_ID', NOT_ROS_DOMAIN)
+    context = sys.modules.get('rclpy.context')
+    if context is not None:  # in process, say why (children see rcl's own refusal)
+
+        def refuse(*args, **kwargs):
+            raise RuntimeError(f'{request.node.nodeid} starts ROS: mark it pytest.mark.ros')
+        monkeypatch.setattr(context.Context, 'init', refuse)
 
 
 @pytest.fixture(name='harness')

@@ -15,14 +15,11 @@ the usual settling time: 'near' is below 0.011 lbs, 5.2 % above it (the claim is
 the best itself, which test_controller checks to 1 %).
 """
 
-import heapq
-import itertools
 import os
 from pathlib import Path
 import signal
 import subprocess
 import sys
-import time
 
 from cd_control.nodes.svd_controller import SvdControllerNode
 from cd_core.metrics import two_sigma
@@ -50,23 +47,22 @@ CONTROLLER_ARGS = {'max_move': MAX_MOVE, 'actuator_min': -LIMIT, 'actuator_max':
 
 class Relay(Node):
     """
-    Relay ``profile`` to ``profile_lossy``, losing, delaying or NaN-ing on demand.
+    Relay ``profile`` to ``profile_lossy``, losing, holding back or NaN-ing on demand.
 
-    Delays are drawn per message, so a late profile can be overtaken by the next one.
+    Faults are counted in profiles, not seconds, so a loaded machine does not change them: a
+    lost profile is never sent; a late one is held back until the next profile comes and sent
+    after it (overtaken: it arrives late and out of order).
     """
 
     def __init__(self, context, seed: int = 7) -> None:
         super().__init__('relay', context=context)
         self.rng = np.random.default_rng(seed)
-        self.loss = 0.0
-        self.max_delay_s = 0.0
+        self.loss = self.late = 0.0  # probabilities per profile
         self.nan_lanes = np.zeros(0, dtype=int)
-        self.dropped = self.relayed = self.nan_profiles = 0
-        self._queue = []
-        self._order = itertools.count()
+        self.dropped = self.relayed = self.overtaken = self.nan_profiles = 0
+        self._held = None
         self._pub = self.create_publisher(Float64MultiArray, 'profile_lossy', DATA_QOS)
         self.create_subscription(Float64MultiArray, 'profile', self._on_profile, DATA_QOS)
-        self.create_timer(0.005, self._flush)
 
     def _on_profile(self, msg: Float64MultiArray) -> None:
         if self.rng.random() < self.loss:
@@ -76,14 +72,25 @@ class Relay(Node):
         if self.nan_lanes.size:
             values[self.nan_lanes] = np.nan
             self.nan_profiles += 1
-        due = time.monotonic() + self.rng.uniform(0.0, self.max_delay_s)
-        heapq.heappush(self._queue, (due, next(self._order), codec.to_msg(values, 'sensor')))
-        self._flush()
+        held, self._held = self._held, None
+        if self.rng.random() < self.late:
+            self._held = codec.to_msg(values, 'sensor')
+        else:
+            self._send(codec.to_msg(values, 'sensor'))
+        if held is not None:
+            self._send(held)
+            self.overtaken += 1
 
-    def _flush(self) -> None:
-        while self._queue and self._queue[0][0] <= time.monotonic():
-            self._pub.publish(heapq.heappop(self._queue)[2])
-            self.relayed += 1
+    def _send(self, msg: Float64MultiArray) -> None:
+        self._pub.publish(msg)
+        self.relayed += 1
+
+    def heal(self) -> None:
+        """Lose and hold back nothing from now on; send a profile still held back."""
+        self.loss = self.late = 0.0
+        held, self._held = self._held, None
+        if held is not None:
+            self._send(held)
 
 
 def params(**values):
@@ -258,14 +265,17 @@ def test_design_node_killed_the_controller_keeps_its_design(children, tmp_path):
         controller = add_controller(world)
         world.spin_until(lambda: controller.design is not None, 30.0)
         run_to(world, world.plant.sim.step_index + 40)
-        design_hash, held = controller.design.design_hash, world.plant.held_steps
+        design_hash = controller.design.design_hash
+        profiles, answers = len(world.profiles), len(world.setpoints)
         children[0].kill()
         children[0].wait(timeout=10)
         run_to(world, world.plant.sim.step_index + SETTLE)
         status = json_of(world.status[-1])
         assert status['state'] == 'running' and status['design_hash'] == design_hash
         assert status['rejected_designs'] == 0
-        assert world.plant.held_steps <= held + 2  # answered (a loaded CI may miss 0.3 s)
+        # Every profile answered (a count, not the plant's 0.3 s: a loaded CI may miss that);
+        # the answer to the last one may still be on its way.
+        assert len(world.setpoints) - answers >= len(world.profiles) - profiles - 1
         check_trajectory(world)
         assert last_2sigma(world) < NEAR_BEST
     finally:
@@ -289,16 +299,24 @@ def test_plant_reset_re_anchors_without_windup(world):
 
 
 def test_lost_delayed_and_reordered_profiles(quick_world):
-    """30 % of the profiles lost, the rest delayed up to 0.15 s: control goes on; near best."""
+    """
+    30 % of the profiles lost, a third of the rest overtaken: control goes on; near best.
+
+    The plant holds after 0.1 s without an answer, so on a loaded machine slow answers add
+    holds; nothing asserted depends on how many. The recovery runs with a 2 s timeout: the
+    loop is in lockstep then, each profile answered, however loaded the machine.
+    """
     world = quick_world
     relay = world.add(Relay(world.context))
-    relay.loss, relay.max_delay_s = 0.3, 0.15
+    relay.loss, relay.late = 0.3, 1.0 / 3.0
     controller = add_controller(world, remap=True)
     run_to(world, 150, timeout_s=60.0)
     assert 0.2 < relay.dropped / (relay.dropped + relay.relayed) < 0.4
+    assert relay.overtaken > 20  # late and out of order, the next profile first
     assert world.plant.held_steps > 20  # the plant had to hold and go on
     assert last_2sigma(world) < 0.5 * two_sigma(codec.from_msg(world.profiles[0], 650))
-    relay.loss, relay.max_delay_s = 0.0, 0.0
+    assert world.plant.set_parameters(params(lockstep_timeout=2.0))[0].successful
+    relay.heal()
     run_to(world, 150 + SETTLE)
     check_trajectory(world)
     assert last_2sigma(world) < NEAR_BEST

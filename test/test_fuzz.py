@@ -16,10 +16,12 @@ Examples are derandomized, so every run tries the same cases.
 from collections import Counter
 import contextlib
 from dataclasses import replace
+import hashlib
 import io
 import json
 import math
 from pathlib import Path
+import pickle
 import shutil
 
 from cd_control.launch import analyze as analyze_cli
@@ -570,9 +572,31 @@ def run_analyze(args):
     return code, err.getvalue()
 
 
-def test_corrupt_bags_for_analyze(good_bags, tmp_path):
+def draw_each_analysis_once(monkeypatch):
+    """
+    Make analyze's ``write_plots`` draw each distinct input once; return the draw counts.
+
+    The plots are a function of the analysis and the units alone (drawing is most of a case's
+    time), and most corruptions that still analyze leave the analysis as it was: an input
+    equal, pickled byte for byte, to one drawn before gives the files of that drawing.
+    """
+    drawn, counts = {}, Counter()
+    draw = analyze_cli.write_plots
+
+    def once(analysis, out_dir, *units):
+        key = hashlib.sha256(pickle.dumps((analysis, units))).digest()
+        counts['drawn' if key not in drawn else 'equal to one drawn'] += 1
+        if key not in drawn:
+            drawn[key] = draw(analysis, out_dir, *units)
+        return drawn[key]
+    monkeypatch.setattr(analyze_cli, 'write_plots', once)
+    return counts
+
+
+def test_corrupt_bags_for_analyze(good_bags, tmp_path, monkeypatch):
     """Truncated, flipped, random and mislabelled bags: non-zero with one line, or a report."""
     outcomes = Counter()
+    plots = draw_each_analysis_once(monkeypatch)
 
     @fuzz_settings(70)
     @given(st.sampled_from(['mcap', 'sqlite3']), st.booleans(),
@@ -613,6 +637,7 @@ def test_corrupt_bags_for_analyze(good_bags, tmp_path):
     check()
     record('corrupt bags (analyze)', outcomes, 70)
     assert sum(v for k, v in outcomes.items() if 'refused' in k) > 30
+    assert plots['drawn'] >= 2  # the good bag's analysis and at least one changed one
 
 
 # -- over DDS --------------------------------------------------------------------------------

@@ -8,8 +8,10 @@ LOCALHOST`` with ``ROS_STATIC_PEERS`` naming the other host (Jazzy; it works wit
 Fast DDS build), so nothing is multicast and no traffic leaves the namespaces. The veth byte
 counters show that profiles and setpoints really crossed the link (not shared memory).
 
-It needs root and ``ip``; where ``ip netns add`` cannot make a namespace, the test is skipped
-with the reason. The namespaces are deleted afterwards, also on failure.
+It needs root and ``ip``. Where it cannot make the namespaces it is skipped with a one-line
+reason (``make test`` prints it in the summary), except when ``CI`` is set: the CI runs as
+root, so there the test is required and fails instead. The namespaces are deleted afterwards,
+also on failure.
 """
 
 import json
@@ -76,9 +78,10 @@ def ip(*args, check=True):
 
 
 def _cannot_run(reason: str) -> None:
-    """Fail: the two-host test needs root and network namespaces, and it must not vanish."""
-    pytest.fail(f'two-host test cannot run here: {reason} (on a machine without them, '
-                'deselect it explicitly: pytest -m "not multihost")')
+    """Skip with the reason; on CI (``CI`` set), where the test is required, fail instead."""
+    if os.environ.get('CI', '').lower() not in ('', '0', 'false'):
+        pytest.fail(f'the two-host test is required on CI and cannot run: {reason}')
+    pytest.skip(f'two hosts need root and network namespaces: {reason}')
 
 
 @pytest.fixture
@@ -86,11 +89,10 @@ def hosts():
     """
     Yield the two namespaces and their veth names; delete them afterwards.
 
-    A missing prerequisite (root, iproute2, network namespaces) fails the test, on CI and
-    off it, so it cannot vanish from a run; a machine without them deselects it by name.
+    Without root, iproute2 or network namespaces the test is skipped, or fails on CI.
     """
     if os.geteuid() != 0:
-        _cannot_run('network namespaces need root (ip netns add)')
+        _cannot_run(f'running as uid {os.geteuid()}, not root')
     if shutil.which('ip') is None:
         _cannot_run('the ip command (iproute2) is not installed')
     tag = f'{os.getpid() % 100000}'
@@ -101,7 +103,7 @@ def hosts():
         for h in 'ab':
             added = ip('netns', 'add', ns[h], check=False)
             if added.returncode != 0:
-                _cannot_run(f'ip netns add failed: {added.stderr.strip()}')
+                _cannot_run('ip netns add failed: ' + ' '.join(added.stderr.split()))
             made.append(ns[h])
         ip('link', 'add', veth['a'], 'type', 'veth', 'peer', 'name', veth['b'])
         for h in 'ab':

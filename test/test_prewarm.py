@@ -7,6 +7,7 @@ the same setpoints bit for bit) and the node's own counters.
 """
 
 import dataclasses
+import time
 
 from cd_control.nodes.svd_controller import SvdControllerNode
 from cd_control.svd.controller import SvdController
@@ -78,7 +79,14 @@ def test_rehearsing_changes_no_number(bending):
 @pytest.mark.ros
 @pytest.mark.parametrize('lead', [0.003, 0.0], ids=['on', 'off'])
 def test_svd_controller_warms_up_before_each_profile(tmp_path, lead):
-    """Profiles every 0.1 s: from the third on, a warm-up precedes each (none when off)."""
+    """
+    Profiles 0.1 s apart: from the third on, a warm-up precedes each (none when off).
+
+    The probe sends the next profile once 0.1 s have passed and the node answered the last
+    one, and, with a lead, once the warm-up before it came: so each profile from the third
+    on is preceded by a warm-up, and the counts are exact, however late a loaded machine
+    runs a timer (a missing warm-up fails by the harness's time-out, not by a margin).
+    """
     save_design(compute_design(load_model('paper_machine'), {'lambda': 495.6}), tmp_path)
     harness = RosHarness()
     try:
@@ -89,21 +97,27 @@ def test_svd_controller_warms_up_before_each_profile(tmp_path, lead):
         positions = probe.create_publisher(Float64MultiArray, 'actuator_positions', 10)
         harness.spin_until(lambda: profiles.get_subscription_count() > 0
                            and positions.get_subscription_count() > 0)
-        sent = []
+        sent, due = [], [0.0]
+
+        def ready() -> bool:
+            warmed_up = lead == 0 or len(sent) < 2 or node.prewarms >= len(sent) - 1
+            return time.monotonic() >= due[0] and node.samples >= len(sent) and warmed_up
 
         def send() -> None:
+            if len(sent) >= 10 or not ready():
+                return
+            due[0] = time.monotonic() + 0.1
             last = node.controller.setpoints if node.controller.started else np.zeros(130)
             positions.publish(codec.to_msg(last, 'actuator'))
             profiles.publish(codec.to_msg(0.01 * np.sin(np.arange(650) / 40.0 + len(sent)),
                                           'sensor'))
             sent.append(len(sent))
-        probe.create_timer(0.1, send)
+        probe.create_timer(0.005, send)
         harness.spin_until(lambda: node.samples >= 10)
-        warmed = node.status()['prewarms']
-        if lead > 0:
-            assert node.samples - 3 <= warmed <= node.samples
+        if lead > 0:  # one before each of profiles 3..10; the one before an 11th may follow
+            assert 8 <= node.status()['prewarms'] <= 9
         else:
-            assert warmed == 0
+            assert node.status()['prewarms'] == 0
         for bad in (-0.001, float('nan'), 11.0):
             assert not node.set_parameters([Parameter('prewarm_lead', value=bad)])[0].successful
         assert node.arrivals.lead_s == lead

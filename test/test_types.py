@@ -43,9 +43,10 @@ STRICT = ['cd_control/svd/mode_metric.py',
 PLAIN = ['cd_control/launch/demo.py', 'cd_control/launch/demo_loop.py', 'cd_core/ros/main.py',
          'cd_core/ros/params.py', 'cd_design/node.py', 'cd_plant_sim/exact_plant.py',
          'cd_plant_sim/perturbations.py', 'cd_plant_sim/simulator.py']
-#: The running interpreter's Python version (3.11 here, 3.12 on a stock Jazzy machine).
-COMMON = ['--ignore-missing-imports', '--follow-imports=silent', '--no-incremental',
-          '--cache-dir', '/dev/null']
+COMMON = ['--ignore-missing-imports', '--follow-imports=silent']
+#: mypy's incremental cache, one per list (their options differ): a second run rechecks only
+#: what changed since, the stubs of numpy and the standard library are read once.
+CACHE = ROOT / 'build' / 'mypy_cache'
 
 
 def imports_rclpy(path: Path) -> bool:
@@ -70,7 +71,8 @@ def test_strict_list_covers_the_pure_core():
                          ids=['strict', 'plain'])
 def test_mypy(flags, modules):
     """Check that mypy finds no error in the modules of the list."""
-    out, err, status = api.run(COMMON + flags + [str(ROOT / m) for m in modules])
+    cache = ['--cache-dir', str(CACHE / ('strict' if flags else 'plain'))]
+    out, err, status = api.run(COMMON + cache + flags + [str(ROOT / m) for m in modules])
     assert status == 0, out + err
 
 
