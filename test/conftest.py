@@ -26,18 +26,21 @@ os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')
 NOT_ROS_DOMAIN = 'unmarked-test-mark-it-pytest.mark.ros'
 
 
-@pytest.fixture(autouse=True)
-def _ros_only_with_the_marker(request, monkeypatch):
-    """Refuse rclpy.init in a test without the ``ros`` marker, and in its child processes."""
-    if request.node.get_closest_marker('ros') is not None:
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_protocol(item, nextitem):
+    """Refuse rclpy.init in a test without the ``ros`` marker, its fixtures and its children."""
+    if item.get_closest_marker('ros') is not None:
+        yield
         return
-    monkeypatch.setenv('ROS_DOMAIN_ID', NOT_ROS_DOMAIN)
-    context = sys.modules.get('rclpy.context')
-    if context is not None:  # in process, say why (children see rcl's own refusal)
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setenv('ROS_DOMAIN_ID', NOT_ROS_DOMAIN)
+        context = sys.modules.get('rclpy.context')
+        if context is not None:  # in process, say why (children see rcl's own refusal)
 
-        def refuse(*args, **kwargs):
-            raise RuntimeError(f'{request.node.nodeid} starts ROS: mark it pytest.mark.ros')
-        monkeypatch.setattr(context.Context, 'init', refuse)
+            def refuse(*args, **kwargs):
+                raise RuntimeError(f'{item.nodeid} starts ROS: mark it pytest.mark.ros')
+            patch.setattr(context.Context, 'init', refuse)
+        yield
 
 
 @pytest.fixture(name='harness')

@@ -126,15 +126,23 @@ def start_bringup(args: List[str], log: Path) -> subprocess.Popen:
                             stderr=log.open('w'), env=bringup_env(), text=True)
 
 
+def kill(proc: subprocess.Popen) -> None:
+    """SIGKILL bringup and its children; reap it."""
+    for pid in children_of(proc.pid):
+        try:
+            os.kill(pid, signal.SIGKILL)
+        except ProcessLookupError:  # it ended meanwhile
+            pass
+    proc.kill()
+    proc.wait()
+
+
 def finish(proc: subprocess.Popen, timeout_s: float = 40.0) -> int:
-    """Wait for bringup to end (kill it and its group if it hangs); return its exit code."""
+    """Wait for bringup to end (kill it and its children if it hangs); return its exit code."""
     try:
         return proc.wait(timeout_s)
     except subprocess.TimeoutExpired:
-        for pid in children_of(proc.pid):
-            os.kill(pid, signal.SIGKILL)
-        proc.kill()
-        proc.wait()
+        kill(proc)
         raise
 
 
@@ -285,8 +293,8 @@ def test_signal_stops_cleanly_and_leaves_no_child(tmp_path: Path, processes: boo
         code = finish(proc)
     finally:
         probe.close()
-        if proc.poll() is None:
-            finish(proc, 0.1)
+        if proc.poll() is None:  # a check above failed: keep its message, stop the run
+            kill(proc)
     assert code == 0, log.read_text()
     assert 'Traceback' not in log.read_text() and 'died' not in log.read_text()
     assert not [pid for pid in children if exists(pid)], 'children left behind'
@@ -310,8 +318,8 @@ def test_dead_child_ends_bringup_naming_it(tmp_path: Path) -> None:
         code = finish(proc)
     finally:
         probe.close()
-        if proc.poll() is None:
-            finish(proc, 0.1)
+        if proc.poll() is None:  # a check above failed: keep its message, stop the run
+            kill(proc)
     last = [line for line in log.read_text().splitlines() if line.startswith('bringup: ')][-1]
     assert code == 1
     assert last.startswith(f'bringup: svd_controller (pid {victim}) died: killed by SIGKILL')

@@ -25,6 +25,7 @@ from std_msgs.msg import Float64MultiArray
 from test_identify import SHRUNK
 import yaml
 
+pytestmark = pytest.mark.ros
 ARRAY = 'std_msgs/msg/Float64MultiArray'
 
 

@@ -151,6 +151,7 @@ def test_progress_bar_in_place_on_a_tty_and_few_lines_otherwise() -> None:
     assert '60/60 min' in tty.getvalue().rsplit('\r', 1)[-1]
 
 
+@pytest.mark.ros
 def test_demo_short_run_writes_a_bag_and_a_report(tmp_path: Path, capsys) -> None:
     """Check that ``demo --minutes 10`` writes an MCAP bag in simulated time and the report."""
     assert demo.main(['--minutes', '10', '--out', str(tmp_path), '--ros-args',
@@ -202,6 +203,7 @@ def _last_minutes(metrics: dict, minutes: float) -> np.ndarray:
     return series[series[:, 0] >= series[-1, 0] - minutes * 60.0, 1]
 
 
+@pytest.mark.ros
 @pytest.mark.parametrize('name, epsilon, bound, minutes', [
     ('fig8_epsilon', 0.12, 1.01, 60.0), ('fig7_all_modes', 0.0, 1.01, 90.0),
     ('fig9_pade', 0.12, 1.01, 90.0), ('fig10_neg_pade', 0.12, 1.01, 90.0)])
@@ -220,6 +222,7 @@ def test_scenarios_meet_the_closed_loop_bounds(paper, tmp_path, name, epsilon, b
     assert np.ptp(_last_minutes(metrics, 10.0)) < 0.05 * best  # stable: barely moves
 
 
+@pytest.mark.ros
 def test_full_block_scenario_reaches_the_true_plants_best(paper, tmp_path):
     """Fig. 11: within 1 % of the least-squares best over the true plant's directions."""
     model, svd = paper
@@ -242,6 +245,7 @@ def test_full_block_scenario_reaches_the_true_plants_best(paper, tmp_path):
     assert np.ptp(_last_minutes(metrics, 10.0)) < 0.05 * true_best
 
 
+@pytest.mark.ros
 def test_retune_shows_the_lambda_change(paper, tmp_path) -> None:
     """The retune scenario's lambda set is in parameter_changes at 15 min, and it still settles."""
     metrics = _run('retune', tmp_path)
@@ -257,6 +261,7 @@ def test_retune_shows_the_lambda_change(paper, tmp_path) -> None:
     assert at_15 > 0.5 * metrics['open_loop_2sigma']  # sluggish before the retune
 
 
+@pytest.mark.ros
 def test_demo_with_child_processes_matches_one_process(tmp_path) -> None:
     """
     Check ``--processes`` runs the same loop: the same profiles, to rounding.
@@ -297,6 +302,7 @@ def test_open_loop_option_still_works(capsys) -> None:
     assert expected in capsys.readouterr().out
 
 
+@pytest.mark.ros
 def test_demo_exits_0_on_sigint_with_the_bag_closed(tmp_path: Path) -> None:
     """A SIGINT during the run closes the bag and exits 0 (no report)."""
     log = tmp_path / 'stderr.txt'

@@ -46,15 +46,30 @@ def installed_env() -> dict:
     return env
 
 
-@pytest.mark.parametrize('name', ['plant_sim', 'design', 'svd_controller', 'mpc_controller',
-                                  'bringup', 'demo', 'record', 'analyze', 'cd_monitor',
-                                  'bump_test', 'identify'])
-def test_installed_executable_answers_help(name):
+HELPED = ['plant_sim', 'design', 'svd_controller', 'mpc_controller', 'bringup', 'demo', 'record',
+          'analyze', 'cd_monitor', 'bump_test', 'identify']
+
+
+@pytest.fixture(scope='module')
+def helps():
+    """Start every installed executable's ``--help`` at once (the imports take seconds each)."""
+    procs = {name: subprocess.Popen([str(LIB / name), '--help'], stdout=subprocess.PIPE,
+                                    stderr=subprocess.PIPE, text=True, env=installed_env())
+             for name in HELPED if os.access(LIB / name, os.X_OK)}
+    yield procs
+    for proc in procs.values():
+        if proc.poll() is None:
+            proc.kill()
+        proc.communicate()
+
+
+@pytest.mark.parametrize('name', HELPED)
+def test_installed_executable_answers_help(name, helps):
     """Each declared executable is in lib/cd_control and answers --help with exit 0."""
-    done = subprocess.run([installed(name), '--help'], capture_output=True, text=True,
-                          timeout=60, env=installed_env())
-    assert done.returncode == 0, done.stderr
-    assert 'usage' in done.stdout.lower()
+    installed(name)
+    out, err = helps[name].communicate(timeout=60)
+    assert helps[name].returncode == 0, err
+    assert 'usage' in out.lower()
 
 
 def test_installed_plant_sim_publishes_while_refusing_bad_setpoints():

@@ -12,6 +12,7 @@ import subprocess
 import sys
 
 from conftest import ROOT
+import pytest
 
 HEAVY = ('scipy.signal', 'scipy.optimize', 'control', 'slycot', 'matplotlib')
 
@@ -46,6 +47,7 @@ def heavy_in(modules: list) -> list:
     return [m for m in modules if any(m == h or m.startswith(h + '.') for h in HEAVY)]
 
 
+@pytest.mark.ros
 def test_controller_node_runs_a_sample_without_heavy_modules(tmp_path):
     """Build svd_controller on an IMC-PI design file and answer a profile: no heavy module."""
     from cd_core.model import load_model

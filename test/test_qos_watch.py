@@ -21,6 +21,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from ros_harness import RosHarness
 from std_msgs.msg import Float64MultiArray, String
 
+pytestmark = pytest.mark.ros
 BEST_EFFORT = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)
 
 
@@ -152,7 +153,6 @@ def test_diagnostics_warn_on_a_mismatch(world):
     assert health.message.startswith('/profile: publisher of /scanner has incompatible QoS')
 
 
-@pytest.mark.ros
 def test_svd_controller_has_no_event_handlers_and_reports_mismatches(tmp_path):
     """svd_controller on a design file: the waitables of a bare Node; status lists mismatches."""
     from cd_control.nodes.svd_controller import SvdControllerNode

@@ -45,12 +45,14 @@ def _run(send_signal: bool) -> subprocess.CompletedProcess:
                           text=True, timeout=60)
 
 
+@pytest.mark.ros
 def test_an_error_at_signal_time_is_a_clean_exit():
     """Exit 0 when the context goes down (SIGTERM) just after the spin raised."""
     done = _run(send_signal=True)
     assert done.returncode == 0, done.stderr
 
 
+@pytest.mark.ros
 def test_an_error_without_a_signal_still_fails():
     """The same error with no signal is a failure: the traceback and a non-zero exit."""
     done = _run(send_signal=False)
@@ -84,6 +86,7 @@ def test_shut_down_passes_on_a_failure_that_left_the_context_up():
         shut_down(context=_RacedContext(down_after_raise=False))
 
 
+@pytest.mark.ros
 def test_stopped_by_signal_answers_for_a_live_and_a_shut_down_context():
     """False after the wait for a running context; True at once for one shut down."""
     context = rclpy.Context()
