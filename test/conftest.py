@@ -70,3 +70,18 @@ def fixture_paper():
         return imc_mode_bank(imc_parameters('pi', 495.6, model.theta_s, model.tau_s),
                              svd.sigma, controlled, 20.0)
     return model, svd, controlled, bank
+
+
+@pytest.fixture(name='paper_design_folder', scope='session')
+def fixture_paper_design_folder(tmp_path_factory):
+    """
+    Return a folder holding the paper machine's IMC-PI design at lambda 495.6 s (design_file).
+
+    Designed once per run (its mu analysis takes seconds); the tests only read it.
+    """
+    from cd_core.model import load_model
+    from cd_design.design import compute_design
+    from cd_design.design_files import save_design
+    folder = tmp_path_factory.mktemp('paper_design')
+    save_design(compute_design(load_model('paper_machine'), {'lambda': 495.6}), folder)
+    return folder

@@ -48,14 +48,9 @@ def heavy_in(modules: list) -> list:
 
 
 @pytest.mark.ros
-def test_controller_node_runs_a_sample_without_heavy_modules(tmp_path):
+def test_controller_node_runs_a_sample_without_heavy_modules(paper_design_folder):
     """Build svd_controller on an IMC-PI design file and answer a profile: no heavy module."""
-    from cd_core.model import load_model
-    from cd_design.design import compute_design
-    from cd_design.design_files import save_design
-
-    save_design(compute_design(load_model('paper_machine'), {'lambda': 495.6}), tmp_path)
-    assert heavy_in(loaded_after(CONTROLLER_SAMPLE, str(tmp_path))) == []
+    assert heavy_in(loaded_after(CONTROLLER_SAMPLE, str(paper_design_folder))) == []
 
 
 def test_plant_sim_node_imports_no_scipy():

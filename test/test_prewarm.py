@@ -15,8 +15,6 @@ from cd_control.svd.prewarm import ArrivalClock
 from cd_core.limits import ActuatorLimits
 from cd_core.model import load_model
 from cd_core.ros import codec
-from cd_design.design import compute_design
-from cd_design.design_files import save_design
 from cd_design.siso import imc_mode_bank, imc_parameters
 from cd_design.svd import plant_svd
 from cd_plant_sim.simulator import PlantSimulator, SimulatorConfig
@@ -78,7 +76,7 @@ def test_rehearsing_changes_no_number(bending):
 
 @pytest.mark.ros
 @pytest.mark.parametrize('lead', [0.003, 0.0], ids=['on', 'off'])
-def test_svd_controller_warms_up_before_each_profile(tmp_path, lead):
+def test_svd_controller_warms_up_before_each_profile(paper_design_folder, lead):
     """
     Profiles 0.1 s apart: from the third on, a warm-up precedes each (none when off).
 
@@ -87,11 +85,11 @@ def test_svd_controller_warms_up_before_each_profile(tmp_path, lead):
     on is preceded by a warm-up, and the counts are exact, however late a loaded machine
     runs a timer (a missing warm-up fails by the harness's time-out, not by a margin).
     """
-    save_design(compute_design(load_model('paper_machine'), {'lambda': 495.6}), tmp_path)
     harness = RosHarness()
     try:
         node = harness.add(SvdControllerNode(context=harness.context, parameter_overrides=[
-            Parameter('design_file', value=str(tmp_path)), Parameter('prewarm_lead', value=lead)]))
+            Parameter('design_file', value=str(paper_design_folder)),
+            Parameter('prewarm_lead', value=lead)]))
         probe: Node = harness.probe
         profiles = probe.create_publisher(Float64MultiArray, 'profile', 10)
         positions = probe.create_publisher(Float64MultiArray, 'actuator_positions', 10)

@@ -153,20 +153,16 @@ def test_diagnostics_warn_on_a_mismatch(world):
     assert health.message.startswith('/profile: publisher of /scanner has incompatible QoS')
 
 
-def test_svd_controller_has_no_event_handlers_and_reports_mismatches(tmp_path):
+def test_svd_controller_has_no_event_handlers_and_reports_mismatches(paper_design_folder):
     """svd_controller on a design file: the waitables of a bare Node; status lists mismatches."""
     from cd_control.nodes.svd_controller import SvdControllerNode
-    from cd_core.model import load_model
-    from cd_design.design import compute_design
-    from cd_design.design_files import save_design
     from rclpy.parameter import Parameter
 
-    save_design(compute_design(load_model('paper_machine'), {'lambda': 495.6}), tmp_path)
     harness = RosHarness()
     try:
         bare = harness.add(Node('bare', context=harness.context))
         node = harness.add(SvdControllerNode(context=harness.context, parameter_overrides=[
-            Parameter('design_file', value=str(tmp_path))]))
+            Parameter('design_file', value=str(paper_design_folder))]))
         assert len(list(node.waitables)) == len(list(bare.waitables))
         assert node.status()['qos_mismatches'] == []
         harness.probe.create_publisher(Float64MultiArray, 'profile', BEST_EFFORT)
