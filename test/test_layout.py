@@ -61,33 +61,40 @@ def test_imports_run_one_way():
     assert wrong == []
 
 
-def loaded_modules(module: str) -> list:
-    """Import ``module`` in a fresh interpreter; return every module name it loaded."""
-    code = f'import sys, {module}; print("\\n".join(sorted(sys.modules)))'
-    out = subprocess.run([sys.executable, '-c', code], check=True, capture_output=True,
-                         text=True, cwd=ROOT, timeout=120)
-    return out.stdout.split()
+@pytest.fixture(name='loaded', scope='module')
+def fixture_loaded() -> dict:
+    """Return every module name each checked module loads, imported in fresh interpreters."""
+    modules = sorted(set(DEPLOYMENT_MODULES) | {'cd_design.design'})
+    procs = {module: subprocess.Popen(
+        [sys.executable, '-c', f'import sys, {module}; print("\\n".join(sorted(sys.modules)))'],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+        for module in modules}  # all at once: each takes seconds of imports
+    found = {}
+    for module, proc in procs.items():
+        out, err = proc.communicate(timeout=120)
+        assert proc.returncode == 0, err
+        found[module] = out.split()
+    return found
 
 
 @pytest.mark.parametrize('module', DEPLOYMENT_MODULES)
-def test_deployment_modules_load_no_simulator(module):
+def test_deployment_modules_load_no_simulator(loaded, module):
     """No deployment module (design, controller, record, analyze, bump_test, identify) loads it."""
-    assert [m for m in loaded_modules(module) if m.split('.')[0] == 'cd_plant_sim'] == []
+    assert [m for m in loaded[module] if m.split('.')[0] == 'cd_plant_sim'] == []
 
 
-def test_controller_node_is_light():
+def test_controller_node_is_light(loaded):
     """The controller node loads neither python-control, slycot, matplotlib nor the DK code."""
-    loaded = loaded_modules('cd_control.nodes.svd_controller')
-    heavy = [m for m in loaded
+    heavy = [m for m in loaded['cd_control.nodes.svd_controller']
              if m.split('.')[0] in HEAVY_FOR_CONTROLLER or m.startswith('cd_design.dk')]
     assert heavy == []
 
 
 @pytest.mark.parametrize('module', ['cd_design.node', 'cd_design.design'])
-def test_design_node_is_light(module):
+def test_design_node_is_light(loaded, module):
     """The design node (and the IMC design) load python-control, slycot, matplotlib on use only."""
-    loaded = loaded_modules(module)
-    assert [m for m in loaded if m.split('.')[0] in {'control', 'matplotlib', 'slycot'}] == []
+    assert [m for m in loaded[module]
+            if m.split('.')[0] in {'control', 'matplotlib', 'slycot'}] == []
 
 
 def test_rclpy_glue_of_cd_core_lives_in_its_ros_subpackage():
