@@ -2,10 +2,13 @@
 Test-wide environment: DDS on loopback, a private ROS domain, logs inside the build folder.
 
 Set before anything imports rclpy, so every node and child process of the suite inherits it.
+A test that starts ROS (a Context, in process or in a child) carries the ``ros`` marker:
+``make test-fast`` leaves those out, and a test without the marker cannot start ROS (below).
 """
 
 import os
 from pathlib import Path
+import sys
 
 import pytest
 
@@ -17,6 +20,27 @@ os.environ.setdefault('ROS_DOMAIN_ID', str(1 + os.getpid() % 100))
 os.environ.setdefault('ROS_LOG_DIR', str(ROOT / 'build' / 'ros_log'))
 os.environ.setdefault('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')
 os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')
+
+#: The domain of a test without the ``ros`` marker: rcl refuses a domain id that is not a
+#: number, so neither the test nor a child it starts can make a Context.
+NOT_ROS_DOMAIN = 'unmarked-test-mark-it-pytest.mark.ros'
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_protocol(item, nextitem):
+    """Refuse rclpy.init in a test without the ``ros`` marker, its fixtures and its children."""
+    if item.get_closest_marker('ros') is not None:
+        yield
+        return
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setenv('ROS_DOMAIN_ID', NOT_ROS_DOMAIN)
+        context = sys.modules.get('rclpy.context')
+        if context is not None:  # in process, say why (children see rcl's own refusal)
+
+            def refuse(*args, **kwargs):
+                raise RuntimeError(f'{item.nodeid} starts ROS: mark it pytest.mark.ros')
+            patch.setattr(context.Context, 'init', refuse)
+        yield
 
 
 @pytest.fixture(name='harness')
@@ -46,3 +70,18 @@ def fixture_paper():
         return imc_mode_bank(imc_parameters('pi', 495.6, model.theta_s, model.tau_s),
                              svd.sigma, controlled, 20.0)
     return model, svd, controlled, bank
+
+
+@pytest.fixture(name='paper_design_folder', scope='session')
+def fixture_paper_design_folder(tmp_path_factory):
+    """
+    Return a folder holding the paper machine's IMC-PI design at lambda 495.6 s (design_file).
+
+    Designed once per run (its mu analysis takes seconds); the tests only read it.
+    """
+    from cd_core.model import load_model
+    from cd_design.design import compute_design
+    from cd_design.design_files import save_design
+    folder = tmp_path_factory.mktemp('paper_design')
+    save_design(compute_design(load_model('paper_machine'), {'lambda': 495.6}), folder)
+    return folder

@@ -12,6 +12,7 @@ import subprocess
 import sys
 
 from conftest import ROOT
+import pytest
 
 HEAVY = ('scipy.signal', 'scipy.optimize', 'control', 'slycot', 'matplotlib')
 
@@ -46,14 +47,10 @@ def heavy_in(modules: list) -> list:
     return [m for m in modules if any(m == h or m.startswith(h + '.') for h in HEAVY)]
 
 
-def test_controller_node_runs_a_sample_without_heavy_modules(tmp_path):
+@pytest.mark.ros
+def test_controller_node_runs_a_sample_without_heavy_modules(paper_design_folder):
     """Build svd_controller on an IMC-PI design file and answer a profile: no heavy module."""
-    from cd_core.model import load_model
-    from cd_design.design import compute_design
-    from cd_design.design_files import save_design
-
-    save_design(compute_design(load_model('paper_machine'), {'lambda': 495.6}), tmp_path)
-    assert heavy_in(loaded_after(CONTROLLER_SAMPLE, str(tmp_path))) == []
+    assert heavy_in(loaded_after(CONTROLLER_SAMPLE, str(paper_design_folder))) == []
 
 
 def test_plant_sim_node_imports_no_scipy():
