@@ -45,9 +45,10 @@ PYTEST := $(PY) -m pytest -q -p no:cacheprovider -rfEs --durations=25
 test: build
 	$(PYTEST) $(TESTS)
 
-# The tests without the ros marker: the pure modules, no ROS context (test/conftest.py).
+# The tests without the ros marker (the pure modules, no ROS context: test/conftest.py) and
+# without the slow one (heavy syntheses and brute-force references, which make test runs).
 test-fast: build
-	$(PYTEST) -m 'not ros' $(TESTS)
+	$(PYTEST) -m 'not ros and not slow' $(TESTS)
 
 bench: build
 	$(PY) bench/run_all.py

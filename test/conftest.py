@@ -30,6 +30,11 @@ NOT_ROS_DOMAIN = 'unmarked-test-mark-it-pytest.mark.ros'
 def pytest_runtest_protocol(item, nextitem):
     """Refuse rclpy.init in a test without the ``ros`` marker, its fixtures and its children."""
     if item.get_closest_marker('ros') is not None:
+        # An in-process rclpy.init with '--log-level warn' (a quiet demo or bringup) sets the
+        # process-wide default severity, which outlives its context: INFO again for this test.
+        logging = sys.modules.get('rclpy.logging')
+        if logging is not None:
+            logging.set_logger_level('', logging.LoggingSeverity.INFO)
         yield
         return
     with pytest.MonkeyPatch.context() as patch:

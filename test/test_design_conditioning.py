@@ -21,6 +21,8 @@ import numpy as np
 import pytest
 import yaml
 
+pytestmark = pytest.mark.slow  # DK syntheses (not in make test-fast)
+
 THETA_S, TAU_S, T_S = 120.0, 31.98, 20.0
 
 

@@ -21,6 +21,8 @@ from cd_design.siso import controller_response, imc_parameters
 import numpy as np
 import pytest
 
+pytestmark = pytest.mark.slow  # DK-iteration syntheses (not in make test-fast)
+
 THETA_S, TAU_S, T_S = 120.0, 31.98, 20.0
 #: IMC-PI lambda of seed section 5.3 (8.26 min).
 LAMBDA_S = 495.6

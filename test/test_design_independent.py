@@ -12,6 +12,8 @@ import numpy as np
 import pytest
 from scipy.optimize import minimize, minimize_scalar
 
+pytestmark = pytest.mark.slow  # the brute-force Nelder-Mead reference (not in make test-fast)
+
 THETA, TAU = 120.0, 31.98
 OMEGA = np.logspace(-3, 1, 60) / 60.0  # rad/min -> rad/s, around the peak of Fig. 5
 

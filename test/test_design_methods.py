@@ -22,6 +22,8 @@ from cd_plant_sim.simulator import PlantSimulator, SimulatorConfig
 import numpy as np
 import pytest
 
+pytestmark = pytest.mark.slow  # DK-iteration and full-block syntheses (not in make test-fast)
+
 T_S = 20.0
 
 

@@ -96,6 +96,7 @@ _NODE_WARNING = textwrap.dedent("""
 """)
 
 
+@pytest.mark.ros
 def test_numpy_warnings_become_log_lines_of_the_node():
     """Each numpy RuntimeWarning is one WARN line of the node's logger; no raw warning text."""
     done = subprocess.run([sys.executable, '-c', _NODE_WARNING],

@@ -45,12 +45,15 @@ class DesignTaking:
             return Weights.from_dict(design.summary['weights'])
         return Weights()
 
+    @property
+    def estimator_alpha(self) -> float:
+        """Return the MD/CD estimator alpha of the design's loop (1: the full profile)."""
+        sampled = self.design.summary.get('sampled') if self.design is not None else None
+        return float((sampled or {}).get('estimator_alpha') or 1.0)
+
     def rs_mu(self, lambda_s: float, form: str) -> float:
         """Return the sampled loop's robust-stability mu peak (eq. 35) of the IMC loop."""
-        weights = self.weights
-        # The design's loop: the scanner's MD/CD filter too, when it was designed with one.
-        sampled = self.design.summary.get('sampled') if self.design is not None else None
-        alpha = float((sampled or {}).get('estimator_alpha') or 1.0)
+        weights, alpha = self.weights, self.estimator_alpha
         key = (lambda_s, form, id(weights), alpha)
         if self._rs_cache[0] != key:
             self._rs_cache = (key, robust_stability_mu_peak(

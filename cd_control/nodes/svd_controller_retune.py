@@ -19,6 +19,7 @@ from cd_control.svd.design_input import ControllerDesign, DesignRejected, IMC_ME
 from cd_control.svd.off_control import off_mask, reduced_design, StuckZoneDetector
 from cd_core.anti_windup import anti_windup_gains
 from cd_core.profile_cleanup import ProfileCleanup
+from cd_design.harmonic_tuning import exact_fastest_robust_lambda
 from cd_design.sampled_tuning import sampled_fastest_robust_lambda, sampled_nominal_lambda_limit
 import numpy as np
 
@@ -55,12 +56,19 @@ class Retuning:
             return None
         theta, tau, period = self.model.theta_s, self.model.tau_s, values['sample_time']
         loop = f'the sampled loop (T = {period:g} s, IMC-{form.upper()})'
+        alpha = self.estimator_alpha
         try:
             if mu == math.inf:
-                limit = sampled_nominal_lambda_limit(theta, tau, period, form)
+                limit = sampled_nominal_lambda_limit(theta, tau, period, form,
+                                                     estimator_alpha=alpha)
                 return (f'lambda {lambda_s:g} s is below the nominal stability limit '
                         f'{limit:.1f} s of {loop}: not robustly stable either')
-            limit = sampled_fastest_robust_lambda(theta, tau, period, self.weights, form)
+            # The gate's own bound (exact for LTI perturbations), searched up from the
+            # constant-hold limit, which is not above it.
+            start = sampled_fastest_robust_lambda(theta, tau, period, self.weights, form,
+                                                  estimator_alpha=alpha)
+            limit = exact_fastest_robust_lambda(theta, tau, period, self.weights, form,
+                                                start_s=start, estimator_alpha=alpha)
         except ValueError as err:  # no lambda of the searched range is stable
             return f'lambda {lambda_s:g} s is not robustly stable on {loop}: {err}'
         return (f'lambda {lambda_s:g} s is not robustly stable on {loop}: below the '
