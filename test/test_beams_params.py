@@ -77,7 +77,9 @@ def test_switches_are_bumpless_and_end_where_predicted(loop):
                    {'lambda': 60.0, 'epsilon': 0.0}):
         before = len(recorded)
         moving = np.max(np.abs(recorded[before - 1] - recorded[before - 2]))
-        assert moving > 0.1  # % of a zone's range: the loop is still moving
+        # % of a zone's range: the loop is still moving (after two samples at lambda 600 s
+        # the move was 0.024 in one run, above 0.1 in others), 2e6 x the bump tolerance.
+        assert moving > 0.01
         result = ctl.set_parameters_atomically([Parameter(k, value=v)
                                                 for k, v in change.items()])
         assert result.successful, result.reason
