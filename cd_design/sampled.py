@@ -55,7 +55,6 @@ from cd_core.lti import Lti, responses
 from cd_core.weights import Weights
 import numpy as np
 from numpy.typing import ArrayLike
-from scipy.linalg import expm
 
 __all__ = ['SampledPlant', 'closed_loop_matrix', 'closed_loop_poles', 'controller_responses',
            'loop_matrix', 'sampled_closed_loop', 'sampled_closed_loops', 'series', 'siso_response',
@@ -92,6 +91,7 @@ def zoh(num: ArrayLike, den: ArrayLike, sample_time_s: float, fraction: float = 
     b = np.zeros(n)
     b[0] = 1.0
     c = numerator[1:] - d * denominator[1:]
+    from scipy.linalg import expm  # design time only: the node's start stays without scipy
     block = np.zeros((n + 1, n + 1))
     block[:n, :n], block[:n, n] = a, b
     period = float(sample_time_s)

@@ -44,7 +44,7 @@ from cd_control.bags.recorder import BagRecorder, RecorderConfig, RecorderError,
 from cd_control.launch.cli import OneLineParser
 from cd_core.limits import ActuatorLimits
 from cd_core.ros import codec
-from cd_core.ros.main import shut_down, split_ros_args, stopped_by_signal
+from cd_core.ros.main import run_node
 from cd_core.ros.params import (actuator_limit_specs, declare_specs, describe_specs,
                                 ParameterSpecError, ParamSpec)
 from cd_core.ros.qos import DATA_QOS, LATCHED_QOS
@@ -52,12 +52,11 @@ from cd_identify.experiment import (BumpPlan, check_limits, ExperimentError, mak
                                     one_after_another)
 import numpy as np
 import rclpy
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
 from rclpy.serialization import serialize_message
-from rclpy.signals import SignalHandlerOptions
 from rclpy.task import Future
 from std_msgs.msg import Float64MultiArray, String
 
@@ -387,41 +386,25 @@ def _parser() -> argparse.ArgumentParser:
                          '-p amplitude:=1.0\n\nparameters:\n' + describe_specs(PARAMETERS))
 
 
+def _run_experiment(executor: SingleThreadedExecutor, node: 'BumpTestNode') -> int:
+    """Spin until the experiment ends (then while relaying); 1 when it was refused."""
+    executor.spin_until_future_complete(node.done)
+    outcome = node.done.result() if node.done.done() else ''
+    code = 0
+    if outcome.startswith('refused'):
+        print(f'{NODE_NAME}: {outcome}', file=sys.stderr)
+        code = 1
+    while rclpy.ok() and node.state == 'relaying':
+        executor.spin_once(timeout_sec=0.5)
+        if node.count_publishers(node.values['input_topic']) == 0:
+            break
+    return code
+
+
 def main(args: Optional[List[str]] = None) -> int:
     """Run one experiment; 0 when recorded (or on SIGINT/SIGTERM), 1 refused, 2 bad params."""
-    try:
-        argv, own = split_ros_args(NODE_NAME, args)
-    except SystemExit as stop:
-        return int(stop.code)
-    _parser().parse_args(own)
-    rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.ALL)
-    node, code = None, 0
-    try:
-        node = BumpTestNode()
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        executor.spin_until_future_complete(node.done)
-        outcome = node.done.result() if node.done.done() else ''
-        if outcome.startswith('refused'):
-            print(f'{NODE_NAME}: {outcome}', file=sys.stderr)
-            code = 1
-        while rclpy.ok() and node.state == 'relaying':
-            executor.spin_once(timeout_sec=0.5)
-            if node.count_publishers(node.values['input_topic']) == 0:
-                break
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except (ParameterSpecError, RecorderError) as err:
-        print(f'{NODE_NAME}: {err}'.replace('\n', ' '), file=sys.stderr)
-        code = 2
-    except Exception:  # noqa: B902 - raised at signal time: see stopped_by_signal
-        if not stopped_by_signal():
-            raise
-    finally:
-        if node is not None:
-            node.destroy_node()
-        shut_down()
-    return code
+    return run_node(NODE_NAME, _parser(), lambda options: BumpTestNode(),
+                    (ParameterSpecError, RecorderError), args, spin=_run_experiment)
 
 
 if __name__ == '__main__':

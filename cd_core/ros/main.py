@@ -22,7 +22,10 @@ from rclpy.signals import SignalHandlerOptions
 from rclpy.utilities import remove_ros_args
 
 __all__ = ['ignore_half_built_futures', 'run_node', 'shut_down', 'spin_node',
-           'split_ros_args', 'stopped_by_signal', 'WarningsToLog']
+           'Spin', 'split_ros_args', 'stopped_by_signal', 'WarningsToLog']
+
+#: A node's own spin: (executor, node) -> exit code.
+Spin = Callable[[SingleThreadedExecutor, Node], int]
 
 #: How long a failure is given to turn out a signal's doing, in s (the signal thread shuts the
 #: context down within a few ms of the KeyboardInterrupt; see ``stopped_by_signal``).
@@ -50,7 +53,8 @@ def split_ros_args(name: str, args: Optional[Sequence[str]]) -> Tuple[List[str],
 def run_node(name: str, parser: argparse.ArgumentParser,
              make_node: Callable[[argparse.Namespace], Node],
              errors: Tuple[Type[BaseException], ...],
-             args: Optional[Sequence[str]] = None, qp_solvers: Tuple[str, ...] = ()) -> int:
+             args: Optional[Sequence[str]] = None, qp_solvers: Tuple[str, ...] = (),
+             spin: Optional[Spin] = None) -> int:
     """
     Parse arguments, start rclpy, spin one node until shutdown, and return the exit code.
 
@@ -69,6 +73,9 @@ def run_node(name: str, parser: argparse.ArgumentParser,
     qp_solvers : tuple of str
         The QP solvers the node may need (:func:`cd_core.qp.require_qp_solvers`): a missing one
         is one line on stderr and exit 1, before rclpy starts.
+    spin : callable, optional
+        ``spin(executor, node) -> exit code`` in place of ``executor.spin()``, for a node that
+        ends by itself (bump_test's experiment).
 
     """
     try:
@@ -83,11 +90,12 @@ def run_node(name: str, parser: argparse.ArgumentParser,
         except QpSolverMissing as err:
             print(f'{name}: cannot start: {err}', file=sys.stderr)
             return 1
-    return spin_node(name, argv, lambda: make_node(options), errors)
+    return spin_node(name, argv, lambda: make_node(options), errors, spin)
 
 
 def spin_node(name: str, argv: Sequence[str], make_node: Callable[[], Node],
-              errors: Tuple[Type[BaseException], ...] = ()) -> int:
+              errors: Tuple[Type[BaseException], ...] = (),
+              spin: Optional[Spin] = None) -> int:
     """
     Start rclpy with ``argv``, spin the node ``make_node()`` builds until shutdown, and clean up.
 
@@ -107,11 +115,11 @@ def spin_node(name: str, argv: Sequence[str], make_node: Callable[[], Node],
     with warnings.catch_warnings():  # restores showwarning for an in-process caller
         to_log = WarningsToLog(get_logger(name))
         warnings.showwarning = to_log.show
-        return _spin(name, make_node, errors, to_log)
+        return _spin(name, make_node, errors, to_log, spin)
 
 
 def _spin(name: str, make_node: Callable[[], Node], errors: Tuple[Type[BaseException], ...],
-          to_log: 'WarningsToLog') -> int:
+          to_log: 'WarningsToLog', spin: Optional[Spin]) -> int:
     # spin_node's body once rclpy is up; warnings go to the node's logger once it exists.
     node = None
     code = 0
@@ -130,7 +138,10 @@ def _spin(name: str, make_node: Callable[[], Node], errors: Tuple[Type[BaseExcep
             return 1
         to_log.logger = node.get_logger()
         executor.add_node(node)
-        executor.spin()
+        if spin is None:
+            executor.spin()
+        else:
+            code = spin(executor, node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except errors as err:
