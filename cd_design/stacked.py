@@ -25,15 +25,21 @@ with diagonal W_y and W_u chosen as follows.
 The per-mode robust design is then today's (:func:`cd_design.design.compute_design`) on G_s when
 every pair has the same dynamics p(s) (the paper's per-mode problem, eq. 25-31); the design
 carries w_u and w_y as its extras ``input_scale`` and ``output_scale`` (saved in the design
-files), and the model's fingerprint. When pairs differ the stacked plant is not p(s) G:
-:meth:`cd_core.model.CdModel.common_dynamics` refuses it with the pairs' dynamics in the
-message, rather than design for the wrong plant. :func:`model_design` is the design of any
-model: the paper's unscaled design of a 1 x 1 model, the scaled stacked one otherwise.
+files), and the model's fingerprint. When the pairs differ in dead time the controller makes
+the stacked plant p_0(s) G with whole-sample delays per beam and measurement
+(:mod:`cd_core.compensation`); the design is then the one of p_0(s) G, and it carries the delays
+as the extras ``beam_delay_samples`` and ``measurement_delay_samples`` (a controller refuses a
+design whose delays are not the ones it applies). Pairs that no such delays equalise (time
+constants that differ, dead times that are not a measurement part plus a beam part, or a delay
+that is not a whole number of samples) are refused with the reason, rather than designed for
+the wrong plant. :func:`model_design` is the design of any model: the paper's unscaled design
+of a 1 x 1 model, the scaled stacked one otherwise.
 """
 
 from dataclasses import dataclass, replace
 from typing import Any, Mapping, Optional, Tuple
 
+from cd_core.compensation import dynamics_compensation
 from cd_core.limits import ActuatorLimits
 from cd_core.model import CdModel
 from cd_design.design_types import Design, design_hash, read_only
@@ -111,7 +117,8 @@ class StackedPlant:
     """
     The scaled stacked plant in the form :func:`cd_design.design.compute_design` designs for.
 
-    ``interaction_matrix()`` is G_s; theta and tau are the pairs' common dynamics; the
+    ``interaction_matrix()`` is G_s; theta and tau are p_0(s), the pairs' compensated dynamics
+    (:func:`cd_core.compensation.dynamics_compensation`); the
     fingerprint is the model's (:meth:`cd_core.model.CdModel.fingerprint`), so a controller of
     that model takes the design.
     """
@@ -139,18 +146,25 @@ def stacked_design(model: CdModel,
     Raises
     ------
     cd_core.model.ModelError
-        When the pairs' dynamics differ (see the module docstring).
+        When no delays per beam and measurement give the pairs one p(s) (module docstring).
     ValueError
         For design parameters :func:`cd_design.design.compute_design` refuses.
 
     """
     from cd_design.design import compute_design  # the mu machinery only when designing
-    theta, tau = model.common_dynamics()
+    from cd_design.params import parse_design_params
+    period = parse_design_params(params or {}).sample_time_s
+    comp = dynamics_compensation(model, period)
     problem = stacked_problem(model)
-    plant = StackedPlant(model.name, problem.scaled_gain, theta, tau, model.fingerprint())
+    plant = StackedPlant(model.name, problem.scaled_gain, comp.theta_s, comp.tau_s,
+                         model.fingerprint())
     design = compute_design(plant, params)
     extras = {**design.extras, 'input_scale': read_only(problem.input_scale),
               'output_scale': read_only(problem.output_scale)}
+    if not comp.is_identity:
+        extras['beam_delay_samples'] = read_only(np.array(comp.beam_delay_samples, dtype=float))
+        extras['measurement_delay_samples'] = read_only(
+            np.array(comp.measurement_delay_samples, dtype=float))
     scaled = replace(design, extras=extras, design_hash='')
     object.__setattr__(scaled, 'design_hash', design_hash(scaled))
     return scaled, problem
@@ -163,7 +177,7 @@ def model_design(model: CdModel, params: Optional[Mapping[str, Any]] = None) -> 
     Raises
     ------
     cd_core.model.ModelError
-        For a model of several beams or measurements whose pairs' dynamics differ.
+        For a model of several beams or measurements whose pairs no delays equalise.
     ValueError
         For design parameters :func:`cd_design.design.compute_design` refuses.
 

@@ -262,7 +262,7 @@ def test_scaling_of_the_stacked_problem():
 
 
 def test_stacked_design_and_differing_dynamics():
-    """Common dynamics: today's per-mode design of G_s; differing dynamics refused, named."""
+    """Common dynamics: the per-mode design of G_s; a lag that differs is refused, named."""
     model = load_model('moisture_two_beams')
     design, problem = stacked_design(model, {'sample_time': 30.0, 'epsilon': 0.0,
                                              'lambda': 60.0})
@@ -270,5 +270,5 @@ def test_stacked_design_and_differing_dynamics():
     assert design.n_controlled == 105 and design.tau_s == 1.0
     cfg = shared_beam_cfg()
     cfg['responses'][2]['dynamics'] = {'theta_s': 30.0, 'tau_s': 60.0}
-    with pytest.raises(ModelError, match='different dynamics.*weight/steambox: theta 30 s'):
+    with pytest.raises(ModelError, match='different time constants.*weight/steambox: tau 60 s'):
         stacked_design(model_from_dict(cfg))
