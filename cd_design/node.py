@@ -3,14 +3,18 @@ The ``design`` executable: node ``design``, and ``design --offline PARAMS.yaml -
 
 The node computes the robust SVD design of its model (:func:`cd_design.stacked.model_design`:
 the paper's design of a single-beam model, the scaled stacked SVD of a model of several beams or
-measurements, whose pairs share one p(s)) from its parameters on start and publishes it on
-latched topics (reliable, transient-local, keep last 1, so a controller started later still gets
-it): ``design/U`` (m x r), ``design/V`` (n x r), ``design/sigma`` (r), ``design/modes`` (r x
-(q+1)^2: each mode's discrete controller, see :meth:`SisoBank.to_rows`), ``design/summary``
-(std_msgs/String JSON, with the mu curve; for a stacked design also ``stacked``: the beams, the
-measurements and the scalings w_u, w_y, so that U and V are those of G_s = W_y G W_u^-1). When
-the pairs of such a model differ in dynamics there is no per-mode robust design (one p(s) is what
-it needs): the node then publishes the scaled stacked SVD only (U, V, sigma; no modes) with a
+measurements) from its parameters on start and publishes it on latched topics (reliable,
+transient-local, keep last 1, so a controller started later still gets it): ``design/U``
+(m x r), ``design/V`` (n x r), ``design/sigma`` (r), ``design/modes`` (r x (q+1)^2: each mode's
+discrete controller, see :meth:`SisoBank.to_rows`), ``design/summary`` (std_msgs/String JSON,
+with the mu curve; for a stacked design also ``stacked``: the beams, the measurements, the
+scalings w_u, w_y, so that U and V are those of G_s = W_y G W_u^-1, and ``compensation``: the
+p_0(s) the design is for, the whole-sample delays per beam and measurement that make every pair
+p_0(s) and the dead time they add to each pair, :func:`cd_design.stacked.compensation_summary`;
+the node logs the same at INFO when there are delays). When no such delays give the pairs one
+p_0(s) (time constants that differ, dead times that are not a measurement part plus a beam part,
+a delay that is not a whole number of samples of ``sample_time``) there is no per-mode robust
+design: the node then publishes the scaled stacked SVD only (U, V, sigma; no modes) with a
 summary saying so (``robust_design`` false, ``reason`` naming the pairs), warns, and its
 /diagnostics entry is an error; a parameter set asking for a design is refused with that reason.
 ``~/redesign`` (std_srvs/Trigger) recomputes and republishes; a change of ``method``,
@@ -19,9 +23,11 @@ then published in one step (a refused set changes nothing).
 
 Offline: ``design --offline config/paper_machine.yaml --out DIR [-p name:=value ...]`` reads the
 ``design`` section of a ROS params file, applies the overrides, and writes ``design.npz`` and
-``design.yaml`` without starting ROS (a stacked design's scalings are in design.npz as
-``extra_input_scale`` and ``extra_output_scale``); for ``full_block`` also
-``mu_against_epsilon.png``.
+``design.yaml`` without starting ROS (a stacked design's scalings and delays are in design.npz as
+``extra_input_scale``, ``extra_output_scale``, ``extra_beam_delay_samples`` and
+``extra_measurement_delay_samples``; the command prints the compensation line); for
+``full_block`` also ``mu_against_epsilon.png``. A model the delays cannot compensate is refused
+with the reason (exit status 2), and nothing is written.
 
 ``lambda`` is used by the IMC methods only; ``dk_full_order`` and ``full_block`` ignore it (the
 summary says so in ``lambda_note``). ``tau_p`` 0 means the method's default: 300 s, 480 s for
@@ -33,7 +39,7 @@ import argparse
 import json
 from pathlib import Path
 import sys
-from typing import Any, Dict, FrozenSet, List, Optional
+from typing import Any, Callable, Dict, FrozenSet, List, Optional
 
 from cd_core.health import design_health
 from cd_core.model import CdModel, load_model, ModelError
@@ -46,7 +52,7 @@ from cd_core.ros.qos import LATCHED_QOS
 from cd_design.design import Design
 from cd_design.design_files import save_design
 from cd_design.params import DESIGN_PARAMETERS, DesignParameter, lambda_reason
-from cd_design.stacked import model_design, stacked_problem
+from cd_design.stacked import compensation_summary, model_design, stacked_problem
 import numpy as np
 from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray, String
@@ -85,7 +91,8 @@ def summary_message(design: Design, model: Optional[CdModel] = None) -> String:
     Return design/summary: the summary JSON with the mu curves (the paper's Fig. 5).
 
     For a stacked design of ``model`` also ``stacked``: beams and measurements (name and size,
-    in stacking order) and the scalings ``input_scale`` (n) and ``output_scale`` (m).
+    in stacking order), the scalings ``input_scale`` (n) and ``output_scale`` (m) and
+    ``compensation`` (:func:`cd_design.stacked.compensation_summary`).
     """
     summary = design.summary().to_dict()
     summary['mu_curve'] = {'omega_rad_s': design.omega_rad_s.tolist(),
@@ -94,6 +101,7 @@ def summary_message(design: Design, model: Optional[CdModel] = None) -> String:
     if 'input_scale' in design.extras and model is not None:
         summary['stacked'] = stacking(model, design.extras['input_scale'],
                                       design.extras['output_scale'])
+        summary['stacked']['compensation'] = compensation_summary(model, design.sample_time_s)
     return String(data=json.dumps(summary))
 
 
@@ -117,7 +125,7 @@ class DesignNode(Node):
         self.design: Optional[Design] = None
         try:
             self.design = model_design(self.model, design_params(self._values))
-        except ModelError as err:  # only a stacked model's differing dynamics raise it
+        except ModelError as err:  # only a stacked model whose pairs no delays equalise
             self.svd_only = str(err)
         self._pending: Optional[Design] = None
         self.published = 0
@@ -168,6 +176,9 @@ class DesignNode(Node):
             f'published design {design.design_hash[:12]}: {design.method}, '
             f'{_lambda_text(design)}, epsilon {design.epsilon:g}, {design.n_controlled} modes, '
             f'mu {design.mu_peak:.3f}')
+        if 'beam_delay_samples' in design.extras:
+            self.get_logger().info(compensation_summary(self.model,
+                                                        design.sample_time_s)['note'])
 
     def _publish_svd_only(self) -> None:
         """Publish U, V, sigma of the scaled stacked plant and a summary saying why no more."""
@@ -220,9 +231,12 @@ def read_params_file(path: str) -> Dict[str, Any]:
     return {}
 
 
-def offline(params_file: Optional[str], out_dir: str, overrides: List[str]) -> Design:
+def offline(params_file: Optional[str], out_dir: str, overrides: List[str],
+            report: Callable[[str], None] = lambda text: None) -> Design:
     """
     Compute the design of a params file (plus overrides) and write design.npz/design.yaml.
+
+    ``report`` gets the compensation line of a stacked design whose pairs need delays.
 
     Raises
     ------
@@ -249,8 +263,11 @@ def offline(params_file: Optional[str], out_dir: str, overrides: List[str]) -> D
     reasons = [r for r in (check_value(s, values[s.name]) for s in PARAMETERS) if r]
     if reasons:
         raise ValueError('; '.join(reasons))
-    design = model_design(load_model(values['model']), design_params(values))
+    model = load_model(values['model'])
+    design = model_design(model, design_params(values))
     save_design(design, out_dir)
+    if 'beam_delay_samples' in design.extras:
+        report(compensation_summary(model, design.sample_time_s)['note'])
     if design.method == 'full_block':
         # Loaded only here: the plot needs matplotlib, the sweep python-control.
         from cd_design.methods import epsilon_sweep_of
@@ -299,7 +316,7 @@ def main(args: Optional[List[str]] = None) -> int:
         print('design: --offline needs --out DIR', file=sys.stderr)
         return 2
     try:
-        design = offline(options.offline or None, options.out, options.param)
+        design = offline(options.offline or None, options.out, options.param, print)
     except (ValueError, ModelError, OSError) as err:
         print(f'design: {err}'.replace('\n', ' '), file=sys.stderr)
         return 2

@@ -37,7 +37,7 @@ of a 1 x 1 model, the scaled stacked one otherwise.
 """
 
 from dataclasses import dataclass, replace
-from typing import Any, Mapping, Optional, Tuple
+from typing import Any, Dict, Mapping, Optional, Tuple
 
 from cd_core.compensation import dynamics_compensation
 from cd_core.limits import ActuatorLimits
@@ -46,8 +46,8 @@ from cd_design.design_types import Design, design_hash, read_only
 from cd_design.svd import plant_svd, PlantSvd
 import numpy as np
 
-__all__ = ['StackedPlant', 'StackedProblem', 'model_design', 'stacked_design',
-           'stacked_problem']
+__all__ = ['StackedPlant', 'StackedProblem', 'compensation_summary', 'model_design',
+           'stacked_design', 'stacked_problem']
 
 
 @dataclass(frozen=True, eq=False)
@@ -186,3 +186,34 @@ def model_design(model: CdModel, params: Optional[Mapping[str, Any]] = None) -> 
         from cd_design.design import compute_design
         return compute_design(model, params)
     return stacked_design(model, params)[0]
+
+
+def compensation_summary(model: CdModel, sample_time_s: float) -> Dict[str, Any]:
+    """
+    Return the compensation a stacked design at T is for, by name: p_0(s), the delays, the price.
+
+    ``theta_s``, ``tau_s``: p_0(s) (s); ``beam_delay_samples`` and ``measurement_delay_samples``
+    per beam and measurement name (samples of ``sample_time_s``); ``added_delay_s`` per acting
+    pair (``measurement/beam``): the dead time the delays add to it (s), the price of the common
+    p_0(s); ``note``: the same in one line for a person.
+
+    Raises
+    ------
+    cd_core.model.ModelError
+        When no delays per beam and measurement give the pairs one p(s) (module docstring).
+
+    """
+    comp = dynamics_compensation(model, sample_time_s)
+    period = comp.sample_time_s
+    beams = dict(zip((b.name for b in model.beams), comp.beam_delay_samples))
+    measurements = dict(zip((m.name for m in model.measurements),
+                            comp.measurement_delay_samples))
+    delays = [f'{kind} {name} {k} samples ({k * period:g} s)'
+              for kind, named in (('beam', beams), ('measurement', measurements))
+              for name, k in named.items() if k]
+    added = ', '.join(f'{name} +{extra:g} s' for name, extra in comp.added_delay_s.items())
+    note = (f'designed for p_0(s) = exp(-{comp.theta_s:g} s) / ({comp.tau_s:g} s + 1): delays '
+            f"{', '.join(delays) or 'none'}; added dead time {added}")
+    return {'theta_s': comp.theta_s, 'tau_s': comp.tau_s, 'sample_time_s': period,
+            'beam_delay_samples': beams, 'measurement_delay_samples': measurements,
+            'added_delay_s': dict(comp.added_delay_s), 'note': note}

@@ -137,3 +137,24 @@ def test_yaml_from_another_design(saved):
     path.write_text(yaml.safe_dump(doc))
     with pytest.raises(DesignFileError, match='does not describe'):
         load_design(saved)
+
+
+def test_a_stacked_design_keeps_its_delays_and_its_hash_covers_them(tmp_path):
+    """The coater at T = 15 s: the blade's 2-sample delay survives the files and is hashed."""
+    from dataclasses import replace
+    from cd_design.design import design_hash
+    from cd_design.stacked import stacked_design
+    design, _ = stacked_design(load_model('coater_two_dead_times'), {'sample_time': 15.0})
+    save_design(design, tmp_path)
+    loaded = load_design(tmp_path)
+    assert loaded.design_hash == design.design_hash
+    for key in ('beam_delay_samples', 'measurement_delay_samples', 'input_scale',
+                'output_scale'):
+        np.testing.assert_array_equal(loaded.extras[key], design.extras[key])
+    np.testing.assert_array_equal(loaded.extras['beam_delay_samples'], [2.0, 0.0])
+    other = replace(design, extras={**design.extras,
+                                    'beam_delay_samples': np.array([0.0, 0.0])})
+    assert design_hash(other) != design.design_hash
+    _rewrite(tmp_path / 'design.npz', extra_beam_delay_samples=np.array([1.0, 0.0]))
+    with pytest.raises(DesignFileError, match='design_hash'):
+        load_design(tmp_path)

@@ -182,8 +182,8 @@ def test_a_two_beam_model_is_designed_and_published(tmp_path):
     np.testing.assert_allclose(loaded.extras['output_scale'], w_y, rtol=1e-15)
 
 
-def test_pairs_differing_in_dynamics_get_the_stacked_svd_only(tmp_path):
-    """Pairs with different p(s): U, V, sigma of G_s, no robust design; its reason names them."""
+def test_pairs_differing_in_lag_get_the_stacked_svd_only(tmp_path):
+    """A lag no delay equalises: U, V, sigma of G_s, no robust design; its reason names it."""
     import yaml
     from beam_cases import shared_beam_cfg
     from cd_core.model import ModelError
@@ -192,7 +192,7 @@ def test_pairs_differing_in_dynamics_get_the_stacked_svd_only(tmp_path):
     cfg['responses'][2]['dynamics'] = {'theta_s': 30.0, 'tau_s': 60.0}
     path = tmp_path / 'differing.yaml'
     path.write_text(yaml.safe_dump(cfg))
-    reason = 'weight/steambox: theta 30 s, tau 60 s'
+    reason = 'weight/steambox: tau 60 s'
     with pytest.raises(ModelError, match=reason):
         offline(None, str(tmp_path / 'out'), [f'model:={path}'])
     assert not (tmp_path / 'out').exists()
@@ -219,3 +219,49 @@ def test_pairs_differing_in_dynamics_get_the_stacked_svd_only(tmp_path):
     problem = stacked_problem(node.model)
     np.testing.assert_allclose((u * sigma) @ v.T, problem.scaled_gain, rtol=0, atol=1e-12)
     np.testing.assert_allclose(summary['stacked']['input_scale'], problem.input_scale)
+
+
+def test_the_coater_is_designed_for_p0_and_says_so(tmp_path, capsys):
+    """
+    T = 15 s: designed for exp(-60 s) / (40 s + 1) with the blade 2 samples late, said where seen.
+
+    The model file: blade pairs 30 s, steam box 60 s, so the blade waits 30 s = 2 samples and
+    its pairs pay 30 s; at T = 20 s that is 1.5 samples, refused with the reason, no files.
+    """
+    from cd_design.node import main
+    from rclpy.qos import DurabilityPolicy
+    coater = ['model:=coater_two_dead_times']
+    assert main(['design', '--offline', '--out', str(tmp_path / 'offline'), '-p', coater[0],
+                 '-p', 'sample_time:=15.0']) == 0
+    printed = capsys.readouterr().out
+    assert 'p_0(s) = exp(-60 s) / (40 s + 1)' in printed
+    assert 'beam blade 2 samples (30 s)' in printed and 'moisture/blade +30 s' in printed
+    design = load_design(tmp_path / 'offline')
+    np.testing.assert_array_equal(design.extras['beam_delay_samples'], [2.0, 0.0])
+    np.testing.assert_array_equal(design.extras['measurement_delay_samples'], [0.0, 0.0])
+    assert (design.theta_s, design.tau_s) == (60.0, 40.0)
+    assert main(['design', '--offline', '--out', str(tmp_path / 'refused'), '-p', coater[0],
+                 '-p', 'sample_time:=20.0']) == 2
+    assert '30 s = 1.5 samples of T = 20 s' in capsys.readouterr().err
+    assert not (tmp_path / 'refused').exists()
+    overrides = [Parameter('model', value='coater_two_dead_times'),
+                 Parameter('sample_time', value=15.0)]
+    harness = RosHarness()
+    try:
+        logs = harness.collect(Log, '/rosout', QoSProfile(
+            depth=1000, reliability=ReliabilityPolicy.RELIABLE,
+            durability=DurabilityPolicy.TRANSIENT_LOCAL))
+        harness.add(DesignNode(context=harness.context, parameter_overrides=overrides))
+        summaries = harness.collect(String, 'design/summary', LATCHED_QOS)
+        harness.spin_until(lambda: summaries and any('p_0(s)' in m.msg for m in logs))
+    finally:
+        harness.close()
+    summary = json_of(summaries[0])
+    assert summary['design_hash'] == design.design_hash
+    compensation = summary['stacked']['compensation']
+    assert (compensation['theta_s'], compensation['tau_s']) == (60.0, 40.0)
+    assert compensation['beam_delay_samples'] == {'blade': 2, 'steam_box': 0}
+    assert compensation['measurement_delay_samples'] == {'coat_weight': 0, 'moisture': 0}
+    assert compensation['added_delay_s'] == {'coat_weight/blade': 30.0,
+                                             'moisture/blade': 30.0, 'moisture/steam_box': 0.0}
+    assert [m.msg for m in logs if 'p_0(s)' in m.msg] == [compensation['note']]

@@ -18,7 +18,7 @@ ROOT = Path(__file__).resolve().parent.parent
 #: Pure modules, checked with --strict.
 STRICT = ['cd_control/svd/mode_metric.py', 'cd_control/svd/scaling.py',
           'cd_core/anti_windup.py', 'cd_core/ros/codec.py', 'cd_core/limits.py',
-          'cd_core/limit_checks.py',
+          'cd_core/compensation.py', 'cd_core/limit_checks.py',
           'cd_core/limit_projection.py', 'cd_core/mode_projection.py', 'cd_core/qp.py',
           'cd_core/lti.py', 'cd_core/lti_bank.py',
           'cd_core/fopdt.py', 'cd_core/health.py', 'cd_core/input_bounds.py', 'cd_core/mdcd.py',
