@@ -14,7 +14,8 @@ key                shape            content
 ``omega_rad_s``    (N,)             frequency grid, rad/s
 ``mu``, ``mu_rs``  (N,)             robust-performance and robust-stability mu
 ``d_scales``       (N, 3)           optimal D-scales of the robust-performance mu
-``extra_<name>``   any              the full-order methods' ``Design.extras`` (optional)
+``extra_<name>``   any              ``Design.extras`` (optional): the full-order methods'
+                                    figures; a stacked design's scalings and delays
 =================  ===============  ===================================================
 
 ``meta_json`` also holds ``info`` (``Design.info``, absent or empty for IMC designs), ``flags``
