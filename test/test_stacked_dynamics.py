@@ -2,9 +2,10 @@
 The stacked loop of pairs that differ in dead time, built here from the true per-pair plant.
 
 The coater (``coater_two_dead_times``: blade pairs 30 s, steam box 60 s, tau 40 s) is designed at
-T = 15 s for p_0(s) = exp(-60 s) / (40 s + 1) with the blade's commands delayed 2 samples. This
-file builds, with numpy and scipy alone, the sampled closed loop the controller closes on the
-TRUE plant: every pair (m, b) its own block G_mb, whole-sample dead time theta_mb / T and lag
+T = 15 s for p_0(s) = exp(-60 s) / (40 s + 1) with the blade's commands delayed 2 samples (and a
+variant with moisture/blade at 45 s, whose coat-weight profiles wait a sample too). This file
+builds, with numpy and scipy alone, the sampled closed loop the controller closes on the TRUE
+plant: every pair (m, b) its own block G_mb, whole-sample dead time theta_mb / T and lag
 discretized exactly by its hold, the controller K(z) = W_u^-1 V diag(k_i(z)) U^T W_y of the
 design's matrices behind the beam delay line z^-k_b and the measurement delay line z^-k_m. A
 whole-sample delay on one pair's path commutes with everything else on that path, so each path
@@ -20,7 +21,11 @@ lag, lag w_I delta_I, w_O delta_O lag and w_O delta_O lag w_I delta_I, each real
 in cascade and held and sampled by one matrix exponential, each with its path's delay.
 """
 
-from cd_core.model import load_model
+import copy
+from functools import lru_cache
+
+from cd_core.model import model_from_dict, read_model_file
+from cd_core.model_file import find_model_file
 from cd_core.weights import Weights
 from cd_design.harmonic_tuning import exact_fastest_robust_lambda
 from cd_design.harmonic_worst import perturbed_radius, worst_perturbation
@@ -36,12 +41,37 @@ from scipy.linalg import block_diag, expm
 T_S, THETA_0, TAU = 15.0, 60.0, 40.0
 
 
-@pytest.fixture(scope='module')
-def coater():
-    """Return the coater and its IMC-PI design at T = 15 s (lambda auto)."""
-    model = load_model('coater_two_dead_times')
+#: Dead times that differ from the coater's file (s) and the delays they need, in samples of
+#: 15 s, worked out by hand: the coater's blade pairs (30 s) wait 30 s on the blade; with
+#: moisture/blade at 45 s, theta = x_m + y_b with x = (0, 15) s, y = (30, 45) s, so the blade
+#: waits 15 s and coat weight 15 s (every pair then 60 s).
+MACHINES = {'coater': ({}, [2.0, 0.0], [0.0, 0.0]),
+            'coat_weight_later': ({('moisture', 'blade'): 45.0}, [1.0, 0.0], [1.0, 0.0])}
+
+
+@lru_cache(maxsize=None)
+def _designed(name):
+    """Return a machine of :data:`MACHINES` and its IMC-PI design at T = 15 s (lambda auto)."""
+    cfg = copy.deepcopy(read_model_file(find_model_file('coater_two_dead_times')))
+    for pair in cfg['responses']:
+        theta = MACHINES[name][0].get((pair['measurement'], pair['beam']))
+        if theta is not None:
+            pair['dynamics'] = {'theta_s': theta, 'tau_s': TAU}
+    model = model_from_dict(cfg)
     design, _ = stacked_design(model, {'sample_time': T_S})
     return model, design
+
+
+@pytest.fixture(params=sorted(MACHINES))
+def machine(request):
+    """Return (name, model, design) of each machine."""
+    return (request.param, *_designed(request.param))
+
+
+@pytest.fixture()
+def coater():
+    """Return the coater of the model file and its design."""
+    return _designed('coater')
 
 
 def _realize(num, den):
@@ -177,11 +207,12 @@ def _delays(design):
     return design.extras['beam_delay_samples'], design.extras['measurement_delay_samples']
 
 
-def test_the_stacked_loop_on_the_true_plant_is_the_loop_of_p0_g(coater):
+def test_the_stacked_loop_on_the_true_plant_is_the_loop_of_p0_g(machine):
     """Its spectral radius is the design's; without the controller's delays it is not."""
-    model, design = coater
+    name, model, design = machine
     assert (design.theta_s, design.tau_s) == (THETA_0, TAU)
-    np.testing.assert_array_equal(design.extras['beam_delay_samples'], [2.0, 0.0])
+    np.testing.assert_array_equal(design.extras['beam_delay_samples'], MACHINES[name][1])
+    np.testing.assert_array_equal(design.extras['measurement_delay_samples'], MACHINES[name][2])
     beam_delay, measurement_delay = _delays(design)
     radius = _closed_loop_radius(design, _plant(model, design, beam_delay, measurement_delay),
                                  design.modes)
@@ -195,7 +226,7 @@ def test_the_stacked_loop_on_the_true_plant_is_the_loop_of_p0_g(coater):
 
 
 @pytest.mark.parametrize('mode', [0, -1])
-def test_the_worst_perturbation_falsifies_the_exact_limit_in_the_stacked_loop(coater, mode):
+def test_the_worst_perturbation_falsifies_the_exact_limit_in_the_stacked_loop(machine, mode):
     """
     2 % below lambda_rs the worst Delta in mode ``mode`` destabilizes; 2 % above it does not.
 
@@ -204,7 +235,7 @@ def test_the_worst_perturbation_falsifies_the_exact_limit_in_the_stacked_loop(co
     :func:`perturbed_radius`, beside the other modes' nominal loops and the open-loop lag
     (error achieved 1.4e-14: atol 1e-13).
     """
-    model, design = coater
+    _, model, design = machine
     assert design.sampled.bound == 'exact_lti_upper'
     limit = design.sampled.lambda_rs_limit_s
     weights = design.weights
