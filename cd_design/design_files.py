@@ -18,6 +18,9 @@ key                shape            content
                                     figures; a stacked design's scalings and delays
 =================  ===============  ===================================================
 
+design.yaml lists a stacked design's delays (``delays``: ``beam_delay_samples`` and
+``measurement_delay_samples``, whole samples in stacking order) when it has any.
+
 ``meta_json`` also holds ``info`` (``Design.info``, absent or empty for IMC designs), ``flags``
 (``Design.flags``: what the design did not do as asked; absent when none); a
 ``lambda_s`` or ``lambda_rs_limit_s`` without a value (the full-order methods) is ``null``.
@@ -55,6 +58,8 @@ NPZ_NAME, YAML_NAME = 'design.npz', 'design.yaml'
 _ARRAYS = ('u', 'v', 'sigma', 'controlled', 'mode_rows', 'omega_rad_s', 'mu', 'mu_rs',
            'd_scales')
 _EXTRA = 'extra_'
+#: A stacked design's whole-sample delays per beam and measurement (cd_design.stacked).
+_DELAYS = ('beam_delay_samples', 'measurement_delay_samples')
 _META = ('method', 'lambda_s', 'epsilon', 'sample_time_s', 'theta_s', 'tau_s', 'weights',
          'mu_peak', 'mu_peak_omega_rad_s', 'mu_rs_peak', 'lambda_rs_limit_s', 'model_name',
          'model_fingerprint', 'design_hash')
@@ -121,6 +126,10 @@ def save_design(design: Design, out_dir: Union[str, Path]) -> Tuple[Path, Path]:
     doc = {'format_version': DESIGN_FORMAT_VERSION, 'package': 'cd_control',
            'package_version': PACKAGE_VERSION, 'matrices': NPZ_NAME, **summary,
            'versions': _versions()}
+    delays = {key: [int(k) for k in design.extras[key]] for key in _DELAYS
+              if key in design.extras}
+    if delays:  # what the controller must apply, beside the p_0 (theta_s, tau_s) it is for
+        doc['delays'] = delays
     header = ('# cd_control SVD/IMC robust design (VanAntwerp, Featherstone and Braatz 2001).\n'
               '# Times in seconds (lambda_min is lambda in minutes); the matrices U, V, the\n'
               f'# mode controllers and the mu curves are in {NPZ_NAME}.\n')

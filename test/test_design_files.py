@@ -152,6 +152,9 @@ def test_a_stacked_design_keeps_its_delays_and_its_hash_covers_them(tmp_path):
                 'output_scale'):
         np.testing.assert_array_equal(loaded.extras[key], design.extras[key])
     np.testing.assert_array_equal(loaded.extras['beam_delay_samples'], [2.0, 0.0])
+    doc = yaml.safe_load((tmp_path / 'design.yaml').read_text())
+    assert doc['delays'] == {'beam_delay_samples': [2, 0], 'measurement_delay_samples': [0, 0]}
+    assert (doc['theta_s'], doc['tau_s']) == (60.0, 40.0)
     other = replace(design, extras={**design.extras,
                                     'beam_delay_samples': np.array([0.0, 0.0])})
     assert design_hash(other) != design.design_hash
