@@ -32,7 +32,7 @@ class ControllerLifecycle:
         """Stop nothing: :meth:`_control` holds while not active."""
 
     def _lifecycle_resume(self) -> None:
-        self._anchor(self._positions)
+        self._anchor(self._positions)  # and the command delay line: where the actuators are
 
     def _lifecycle_reset(self) -> None:
         """Keep the design and the tuning; the next activation re-anchors."""
@@ -42,12 +42,14 @@ class ControllerLifecycle:
             super()._control(profile)
             return
         self.state = f'{self.lifecycle}: holding the actuators'
+        self.compensation.profiles.push(profile)  # the sheet's history goes on
         if self.lifecycle == 'inactive' and self.controller.started:
             step = self.controller.hold(self.state)
             self.last_step = step
-            self._recent.append(step.setpoints)
+            held = self._held_commands()  # the last published: the commands in flight wait
+            self._recent.append(held)
             self._positions_explained = None
-            self._publish_setpoints(step.setpoints)
+            self._publish_setpoints(held)
         self._publish_status()
 
     def _on_watchdog(self) -> None:

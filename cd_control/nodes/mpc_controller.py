@@ -102,6 +102,7 @@ class MpcControllerNode(Node):
             # The topics follow the file, as plant_sim's and svd_controller's do: a file with
             # beams: (even one beam) gets the beam topics and predicts with its own G.
             self.multi_beam = has_beams(v['model'])
+            self._one_dynamics(self.model)
             self.problem = stacked_problem(self.model)
             self._config = MpcConfig(horizon=v['horizon'], move_weight=v['move_weight'],
                                      picketing_weight=v['picketing_weight'],
@@ -212,6 +213,15 @@ class MpcControllerNode(Node):
                           svd=PlantSvd(design.u, design.sigma * ratio, design.v))
         self.design_hash = design.design_hash
         self._build(problem, f'design {self.design_hash[:12]}')
+
+    @staticmethod
+    def _one_dynamics(model: Any) -> None:
+        """Refuse a model whose pairs differ in dynamics, saying what the MPC needs."""
+        try:
+            model.common_dynamics()
+        except ModelError as err:
+            raise ModelError(f'{err}: the MPC predicts every pair with one p(s) and does not '
+                             'compensate dead times (svd_controller does)') from err
 
     def _build(self, problem: Any, source: str) -> None:
         """Build the MPC; continue from the last setpoints (or positions) if any."""

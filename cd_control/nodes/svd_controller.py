@@ -50,6 +50,7 @@ from cd_control.nodes.svd_controller_params import (limits_of, PARAMETERS, param
 from cd_control.nodes.svd_controller_retune import Retuning
 from cd_control.nodes.svd_controller_status import controller_status, LimitFailures
 from cd_control.svd.controller import SvdController
+from cd_control.svd.dead_time import DeadTimeCompensation
 from cd_control.svd.design_input import ControllerDesign, DesignRejected
 from cd_control.svd.off_control import StuckZoneDetector
 from cd_control.svd.prewarm import ArrivalClock
@@ -101,6 +102,13 @@ class SvdControllerNode(DesignTaking, Retuning, Inputs, Node):
             self._cleanup = self._cleanup_of(self._values)
         except (ModelError, ValueError) as err:
             raise ParameterSpecError(f"model {self._values['model']}: {err}") from err
+        try:
+            #: The delays that make every pair p_0(s) (cd_control.svd.dead_time).
+            self.compensation = DeadTimeCompensation.of(self.model, self._values['sample_time'])
+        except ModelError as err:
+            raise ParameterSpecError(
+                f"model {self._values['model']} at sample_time {self._values['sample_time']:g}"
+                f' s: its pairs cannot be compensated to one p(s): {err}') from err
         self._profile_bound = profile_bound(
             self.model, None if self.multi_beam else limits_of(self._values))
         self.design: Optional[ControllerDesign] = None
@@ -147,7 +155,7 @@ class SvdControllerNode(DesignTaking, Retuning, Inputs, Node):
             if reason is not None:
                 raise ParameterSpecError(reason)
         self.create_timer(min(1.0, self._values['stale_timeout'] / 2), self._on_watchdog)
-        self.diagnostics = NodeDiagnostics(self, 'control loop', self.status, controller_health,
+        self.diagnostics = NodeDiagnostics(self, 'control loop', self.status, _health,
                                            hardware_id=self.model.name, watch=self.qos_watch)
 
     def _make_topics(self) -> None:
@@ -190,11 +198,21 @@ class SvdControllerNode(DesignTaking, Retuning, Inputs, Node):
 
     # -- data -------------------------------------------------------------------------------
 
-    def _anchor(self, positions: Optional[np.ndarray]) -> None:
+    def _anchor(self, positions: Optional[np.ndarray], refill: bool = True) -> None:
+        """
+        Start the controller at ``positions``; ``refill``: the published commands too.
+
+        Positions the actuators report refill the command delay line (what goes out next is
+        where they are); the controller's own command (a retune, an undone sample) keeps the
+        commands in flight (cd_control.svd.dead_time).
+        """
         if self.controller is not None and positions is not None:
             self.controller.start(positions)
+            line = self.compensation.commands
+            if refill or not line.filled:
+                line.fill(self.controller.setpoints)
             self._recent.clear()
-            self._recent.append(self.controller.setpoints)
+            self._recent.append(line.last)
             self._positions_explained = None
 
     def _try_control(self, overdue: bool = False) -> None:
@@ -254,25 +272,35 @@ class SvdControllerNode(DesignTaking, Retuning, Inputs, Node):
         if self._positions is not None and not explained:
             self.re_anchored += 1
             self._anchor(self._positions)
+        delayed = self.compensation.profiles.push(profile)  # every sample: time goes on
         if not self._values['enabled']:
             self.state = 'disabled: holding the actuators'
             step = controller.hold(self.state)
+            published = self._held_commands()
         else:
-            step = controller.output(profile)  # the modes advance after the publish
+            step = controller.output(delayed)  # the modes advance after the publish
             self.state = f'holding: {step.reason}' if step.held else 'running'
+            published = self.compensation.commands.push(step.setpoints)
         self.last_step = step
         self.samples += 1
-        self._recent.append(step.setpoints)
+        self._recent.append(published)
         self._positions_explained = None
-        self._publish_setpoints(step.setpoints)
+        self._publish_setpoints(published)
         undone = controller.complete()
-        if undone is not None:  # the setpoints went out: go on bumplessly from them
+        if undone is not None:  # its command entered the line: go on bumplessly from it
             self._profiles.reject(undone)
-            self._anchor(step.setpoints)
+            self._anchor(step.setpoints, refill=False)
         if not auto_off:
             self._watch_zones(last)
         self.limit_failures.check(controller.limits)  # after the setpoints went out
         self._publish_status()
+
+    def _held_commands(self) -> np.ndarray:
+        """Return the last published setpoints: the actuators hold, the line does not advance."""
+        line = self.compensation.commands
+        if not line.filled:
+            line.fill(self.controller.setpoints)
+        return line.last
 
     def _publish_setpoints(self, setpoints: np.ndarray) -> None:
         """Publish setpoints (controller coordinates) on the model's setpoint topics."""
@@ -290,7 +318,7 @@ class SvdControllerNode(DesignTaking, Retuning, Inputs, Node):
         if age > self._values['stale_timeout']:
             self.state = f'stale: no profile for {age:.0f} s, holding'
             if self.controller is not None and self.controller.started:
-                self._publish_setpoints(self.controller.setpoints)
+                self._publish_setpoints(self._held_commands())
             self._publish_status()
 
     def status(self) -> Dict[str, Any]:
@@ -302,6 +330,16 @@ class SvdControllerNode(DesignTaking, Retuning, Inputs, Node):
             self.topics.publish_status(self.status())
         else:
             self._pub_status.publish(String(data=json.dumps(self.status())))
+
+
+def _health(status: Mapping[str, Any], previous: Optional[Mapping[str, Any]],
+            elapsed_s: float) -> Any:
+    """Return the /diagnostics entry: :func:`controller_health` and the delays applied."""
+    health = controller_health(status, previous, elapsed_s)
+    applied = status.get('dead_time_compensation') or {}
+    for key in ('theta_s', 'beam_delay_samples', 'measurement_delay_samples'):
+        health.add(f'compensation_{key}', applied.get(key))
+    return health
 
 
 @functools.lru_cache(maxsize=None)

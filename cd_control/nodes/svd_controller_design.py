@@ -19,7 +19,7 @@ import warnings
 from cd_control.nodes.design_receiver import checked_summary, read_design_file
 from cd_control.nodes.svd_controller_params import PARAMETERS, TUNING
 from cd_control.svd.controller import SvdController
-from cd_control.svd.design_input import ControllerDesign, DesignRejected
+from cd_control.svd.design_input import ControllerDesign, DELAY_KEYS, DesignRejected
 from cd_control.svd.off_control import off_mask
 from cd_core.model import ModelError
 from cd_core.ros import codec
@@ -55,9 +55,10 @@ class DesignTaking:
         """Return the sampled loop's robust-stability mu peak (eq. 35) of the IMC loop."""
         weights, alpha = self.weights, self.estimator_alpha
         key = (lambda_s, form, id(weights), alpha)
+        p0 = self.compensation.dynamics  # p_0(s): the loop the controller closes
         if self._rs_cache[0] != key:
             self._rs_cache = (key, robust_stability_mu_peak(
-                lambda_s, self.model.theta_s, self.model.tau_s, weights, form,
+                lambda_s, p0.theta_s, p0.tau_s, weights, form,
                 sample_time_s=self._values['sample_time'], estimator_alpha=alpha))
         return self._rs_cache[1]
 
@@ -114,6 +115,11 @@ class DesignTaking:
         if not design.sample_time_matches(self._values['sample_time']):
             raise DesignRejected(f"design sample time {design.summary.get('sample_time_s')} s "
                                  f"differs from the controller's {self._values['sample_time']} s")
+        summary = design.summary
+        reason = self.compensation.refusal(*(design.stated_delays(k) for k in DELAY_KEYS),
+                                           summary.get('theta_s'), summary.get('tau_s'))
+        if reason is not None:
+            raise DesignRejected(reason)
         return design
 
     def _on_design_part(self, key: str, msg: Any) -> None:
@@ -181,7 +187,8 @@ class DesignTaking:
         n_on = int(np.count_nonzero(self.controller.controlled))
         self.get_logger().info(f'design {design.design_hash[:12]} ({design.method}, '
                                f'{n_on} modes)')
-        self._anchor(previous if previous is not None else self._positions)
+        self._anchor(previous if previous is not None else self._positions,
+                     refill=previous is None)  # the commands in flight still go out
         self._try_control()
 
     def _restore(self, design: Optional[ControllerDesign], weights: Weights,

@@ -54,7 +54,8 @@ class Retuning:
         mu = self.rs_mu(lambda_s, form)
         if mu < 1.0:
             return None
-        theta, tau, period = self.model.theta_s, self.model.tau_s, values['sample_time']
+        p0, period = self.compensation.dynamics, values['sample_time']  # p_0(s), the loop's
+        theta, tau = p0.theta_s, p0.tau_s
         loop = f'the sampled loop (T = {period:g} s, IMC-{form.upper()})'
         alpha = self.estimator_alpha
         try:
@@ -165,7 +166,7 @@ class Retuning:
             if self.controller.started:
                 # Every mode re-anchors at the last setpoints: under an active limit the modes
                 # switched off stop pushing, which would otherwise move the projection at once.
-                self._anchor(self.controller.setpoints)
+                self._anchor(self.controller.setpoints, refill=False)
         if 'enabled' in changed and values['enabled'] and not old['enabled']:
             self._anchor(self._positions)
         self.controller.max_missing_fraction = values['max_missing_fraction']
@@ -183,7 +184,10 @@ class Retuning:
             # An off zone holds at its last setpoint; one found stuck where it really is.
             stuck = held & self.detector.flagged
             self.controller.start(np.where(stuck, self._positions, self.controller.setpoints))
-            self._recent.append(self.controller.setpoints)
+            # A stuck zone's commands in flight go where it is; the others' still go out.
+            line = self.compensation.commands
+            line.fill_where(stuck, self.controller.setpoints)
+            self._recent.append(line.last)
             self._positions_explained = None
         self.controller.set_decoupling(self.running_design.u, self.running_design.v,
                                        self._bank(),

@@ -84,6 +84,8 @@ def controller_status(node: Any) -> Dict[str, Any]:
         'prewarms': node.prewarms,
         'constraint_handling': v['constraint_handling'],
         'qp_solver': None if controller is None else controller.qp_solver_name,
+        # p_0(s) and the delays that make every pair it (cd_control.svd.dead_time).
+        'dead_time_compensation': node.compensation.summary(),
     }
     if node.multi_beam:
         status.update(model=node.model.name,

@@ -11,16 +11,17 @@ refused with the reason and the previous one stays. Nothing here imports rclpy.
 from dataclasses import dataclass
 import json
 import math
-from typing import Any, Dict, Mapping, Optional
+from typing import Any, Dict, List, Mapping, Optional
 
+from cd_core.compensation import dynamics_compensation
 from cd_core.lti_bank import SisoBank
-from cd_core.model import CdModel
+from cd_core.model import CdModel, ModelError
 from cd_core.weights import Weights
 from cd_design.design import Design
 from cd_design.siso import IMC_FORMS, imc_mode_bank, imc_parameters
 import numpy as np
 
-__all__ = ['ControllerDesign', 'DesignRejected', 'IMC_METHODS', 'check_summary',
+__all__ = ['ControllerDesign', 'DELAY_KEYS', 'DesignRejected', 'IMC_METHODS', 'check_summary',
            'parse_summary']
 
 #: Design methods whose mode controllers the controller rebuilds itself for a live lambda.
@@ -28,6 +29,8 @@ IMC_METHODS = ('imc_pi', 'imc_pid')
 _ORTHO_TOL = 1e-6
 #: Summary fields that must be finite numbers when present.
 _SUMMARY_NUMBERS = ('lambda_s', 'epsilon', 'sample_time_s')
+#: The design's dead-time compensation (:mod:`cd_design.stacked`): samples per beam, measurement.
+DELAY_KEYS = ('beam_delay_samples', 'measurement_delay_samples')
 
 
 class DesignRejected(ValueError):
@@ -66,6 +69,14 @@ def check_summary(summary: Mapping[str, Any]) -> None:
     for key in ('method', 'form', 'design_hash', 'model_fingerprint'):
         if key in summary and not isinstance(summary[key], str):
             raise DesignRejected(f'design/summary {key} must be a string, got {summary[key]!r}')
+    details = summary.get('details')
+    for key in DELAY_KEYS:
+        value = summary.get(key, details.get(key) if isinstance(details, dict) else None)
+        if value is not None and (not isinstance(value, list) or not all(
+                isinstance(k, (int, float)) and not isinstance(k, bool) and math.isfinite(k)
+                and k >= 0 and k == round(k) for k in value)):
+            raise DesignRejected(f'design/summary {key} must be a list of whole numbers of '
+                                 f'samples >= 0, got {value!r}')
     if 'weights' in summary:
         if not isinstance(summary['weights'], dict):
             raise DesignRejected('design/summary weights must be an object, got '
@@ -113,8 +124,12 @@ class ControllerDesign:
     @classmethod
     def from_design(cls, design: Design, model: CdModel) -> 'ControllerDesign':
         """Return the validated controller view of a computed or loaded :class:`Design`."""
+        summary = design.summary().to_dict()
+        for key in DELAY_KEYS:  # the file's extras; the summary lists them for some methods
+            if key in design.extras:
+                summary.setdefault(key, [float(k) for k in design.extras[key]])
         return cls.from_arrays(design.u, design.v, design.sigma, design.modes.to_rows(),
-                               design.summary().to_dict(), model)
+                               summary, model)
 
     @classmethod
     def from_arrays(cls, u: np.ndarray, v: np.ndarray, sigma: np.ndarray,
@@ -171,6 +186,12 @@ class ControllerDesign:
         check_summary(summary)
         return cls(u=u, v=v, sigma=sigma, modes=modes, summary=dict(summary))
 
+    def stated_delays(self, key: str) -> Optional[List[float]]:
+        """Return the design's delays ``key`` of :data:`DELAY_KEYS` (None: not stated)."""
+        details = self.summary.get('details')
+        value = self.summary.get(key, details.get(key) if isinstance(details, dict) else None)
+        return None if value is None else [float(k) for k in value]
+
     def controlled(self, epsilon: float) -> np.ndarray:
         """Return the mask sigma_i > epsilon (never a numerically zero singular value)."""
         top = float(self.sigma[0]) if self.sigma.size else 0.0
@@ -182,14 +203,20 @@ class ControllerDesign:
         """
         Return the r discrete mode controllers for a tuning (eq. 29-31, 25).
 
-        IMC designs are rebuilt from lambda, epsilon and the form, so both retune live. Other
-        designs run their own mode controllers; epsilon may only switch modes off there.
+        IMC designs are rebuilt from lambda, epsilon and the form, so both retune live, for
+        p_0(s) of the model's dead-time compensation at T (:mod:`cd_core.compensation`; the
+        model's p(s) when its pairs share it). Other designs run their own mode controllers;
+        epsilon may only switch modes off there.
         """
         controlled = self.controlled(epsilon)
         if self.method in IMC_METHODS:
             if form not in IMC_FORMS:
                 raise DesignRejected(f"controller_form '{form}' is not one of {IMC_FORMS}")
-            params = imc_parameters(form, lambda_s, model.theta_s, model.tau_s)
+            try:
+                p0 = dynamics_compensation(model, sample_time_s)
+            except ModelError as err:
+                raise DesignRejected(str(err)) from err
+            params = imc_parameters(form, lambda_s, p0.theta_s, p0.tau_s)
             return imc_mode_bank(params, self.sigma, controlled, sample_time_s)
         bank = SisoBank.from_rows(self.modes, sample_time_s)
         designed = np.any(self.modes != 0.0, axis=1)
