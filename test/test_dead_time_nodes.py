@@ -178,3 +178,57 @@ def test_a_period_that_cannot_compensate_is_refused_at_start(harness):
                           parameter_overrides=[COATER, Parameter('sample_time', value=20.0)])
     with pytest.raises(ParameterSpecError, match='the MPC predicts every pair with one p.s.'):
         MpcControllerNode(context=harness.context, parameter_overrides=[COATER, PERIOD])
+
+
+def start_coater_loop(harness, folder):
+    """Start plant_sim and svd_controller (lambda 170 s) on the coater case; record each step."""
+    model, profile, u0 = coater_case(folder)
+    plant = harness.add(PlantSimNode(context=harness.context, parameter_overrides=[
+        COATER, PERIOD, Parameter('disturbance', value='step_profile'),
+        Parameter('disturbance_file', value=str(folder / 'profile.npy')),
+        Parameter('positions_file', value=str(folder / 'u0.txt'))]))
+    realized = []
+    step = plant.sim.step
+    plant.sim.step = lambda setpoints: realized.append(step(setpoints)) or realized[-1]
+    ctl = harness.add(SvdControllerNode(context=harness.context, parameter_overrides=[
+        COATER, PERIOD, Parameter('use_design_tuning', value=False),
+        Parameter('lambda', value=LAMBDA_S), Parameter('epsilon', value=0.0)]))
+    return model, profile, u0, plant, ctl, realized
+
+
+def test_disable_holds_at_once_and_enable_restarts_from_the_positions(harness, tmp_path):
+    """
+    Disabled mid-move the actuators stop at once (the blade's commands in flight wait).
+
+    Enabled again, the first setpoints are the positions (the blade's delay refilled with
+    them, the steam box's command bumpless): the realized positions repeat exactly (up to
+    the scaling's round trip u -> W_u u -> u, 1e-12). The lagging positions are never taken
+    for a plant reset (``re_anchored`` 0), and the loop still ends at ``predict`` (1.2e-5,
+    as above).
+    """
+    model, profile, u0, plant, ctl, realized = start_coater_loop(harness, tmp_path)
+    harness.spin_until(lambda: len(realized) >= 8, timeout_s=60.0)
+    (result,) = ctl.set_parameters([Parameter('enabled', value=False)])
+    assert result.successful
+    off = len(realized)
+    harness.spin_until(lambda: len(realized) >= off + 4, timeout_s=60.0)
+    held = realized[off - 1]
+    assert np.max(np.abs(held - u0)) > 0.1  # it was moving
+    for positions in realized[off:]:
+        np.testing.assert_allclose(positions, held, rtol=0, atol=1e-12)
+    (result,) = ctl.set_parameters([Parameter('enabled', value=True)])
+    assert result.successful
+    on = len(realized)
+    harness.spin_until(lambda: len(realized) >= on + 80, timeout_s=90.0)
+    np.testing.assert_allclose(realized[on], held, rtol=0, atol=1e-12)
+    # A disabled answer may still have been on its way at the switch: the blade's first two
+    # enabled setpoints are the positions either way (its delay of 2 samples, refilled).
+    blade = slice(0, model.beams[0].n_zones)
+    np.testing.assert_allclose(realized[on + 1][blade], held[blade], rtol=0, atol=1e-12)
+    assert np.max(np.abs(realized[on + 3] - held)) > 1e-3  # and it moves on
+    status = ctl.status()
+    assert status['re_anchored'] == 0 and status['rejected_profiles'] == 0
+    predicted = predict(stacked_problem(model), profile, u0)
+    assert status['two_sigma'] == pytest.approx(
+        [2 * np.std(predicted.profile[part][meas.on_sheet])
+         for meas, part in zip(model.measurements, model.measurement_slices())], rel=1.2e-5)

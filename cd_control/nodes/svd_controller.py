@@ -19,7 +19,10 @@ its status on ``svd_controller/status`` (with ``two_sigma`` per measurement and
 :mod:`cd_design.stacked` (:class:`cd_control.svd.scaling.ModelScaling`) with the model file's
 limits, and starts on the model's own design unless ``design_file`` is given (it follows the
 design topics as well). The limit and clean-up parameters do not apply there: refused, at
-start and live. Both kinds publish /diagnostics and run ``--managed``.
+start and live. When the pairs differ in dead time the node delays each beam's setpoints and
+each measurement's profile whole samples so that every pair is p_0(s)
+(:mod:`cd_control.svd.dead_time`); a model whose pairs cannot be so compensated at
+``sample_time`` is refused at start. Both kinds publish /diagnostics and run ``--managed``.
 
 The controller starts bumplessly from the first positions and re-anchors on them whenever they
 match none of its recent setpoints (a plant reset, tighter plant limits, a restart of this

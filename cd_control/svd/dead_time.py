@@ -128,9 +128,13 @@ class DelayLine:
         Return the output of one sample: each block's input of k samples ago.
 
         A line not filled yet is filled with ``values`` first (a bumpless start). The input is
-        not kept (its delayed blocks are copied), the output is a new array.
+        not kept (its delayed blocks are copied), the output is a new array; a line that
+        delays nothing returns its input itself (no copy per sample).
         """
         values = self._checked(values)
+        if not self._rings:
+            self.last = values
+            return values
         if not self.filled:
             self.fill(values)
         out = values.copy()
