@@ -120,6 +120,8 @@ class DesignSummary:
                 out.pop(key)
             out['lambda_note'] = f'the lambda parameter is not used by {self.method}'
             out['details'] = dict(self.details or {})
+        elif self.details:  # an IMC design's dead-time compensation delays
+            out['details'] = dict(self.details)
         return out
 
 
@@ -237,6 +239,9 @@ class Design:
             details.update({key: [float(x) for x in value] for key, value in
                             sorted(self.extras.items())
                             if value.ndim == 1 and value.size <= _SUMMARY_LIST_SIZE})
+        elif 'beam_delay_samples' in self.extras:  # a controller checks them on the topic
+            details = {key: [float(x) for x in self.extras[key]]
+                       for key in ('beam_delay_samples', 'measurement_delay_samples')}
         return DesignSummary(
             method=self.method, form=self.form, lambda_s=_finite(self.lambda_s),
             lambda_min=_finite(self.lambda_s / 60.0), epsilon=float(self.epsilon),

@@ -9,11 +9,14 @@ eq. (25), (31) and the step-invariant plant z^-4 (1 - a) / (z - a), a = exp(-T /
 of an IMC design has the same loop (the mode controller is k / sigma_i).
 """
 
+import json
+
 from cd_control.svd.controller import SvdController
 from cd_control.svd.dead_time import DeadTimeCompensation, DelayLine
 from cd_control.svd.design_input import ControllerDesign
 from cd_control.svd.scaling import ModelScaling
 from cd_core.model import load_model, model_from_dict, ModelError
+from cd_design.node import summary_message
 from cd_design.stacked import model_design
 from cd_plant_sim.simulator import PlantSimulator, SimulatorConfig
 import numpy as np
@@ -249,3 +252,17 @@ def test_measurement_delays_make_a_two_scanner_model_p0():
     scale = np.max(np.abs(compensated[0]))
     np.testing.assert_allclose(compensated, np.outer(expected, compensated[0]), rtol=0,
                                atol=1e-13 * scale)
+
+
+def test_the_design_topic_states_the_delays_the_controller_checks():
+    """design/summary of an IMC design of the coater lists the delays (topics carry no extras)."""
+    model = load_model('coater_two_dead_times')
+    design = model_design(model, {'sample_time': T_S, 'epsilon': 0.0, 'method': 'imc_pi',
+                                  'lambda': LAMBDA_S})
+    summary = json.loads(summary_message(design, model).data)
+    # The file's coater: the blade (beam 0) waits 30 s / 15 s = 2 samples, nothing else.
+    assert summary['details'] == {'beam_delay_samples': [2.0, 0.0],
+                                  'measurement_delay_samples': [0.0, 0.0]}
+    received = ControllerDesign.from_arrays(design.u, design.v, design.sigma,
+                                            design.modes.to_rows(), summary, model)
+    assert received.stated_delays('beam_delay_samples') == [2.0, 0.0]
