@@ -9,7 +9,8 @@ measurement ``profile`` whose bins are the lanes (``actuator_centres`` is the ma
 (``config/models/moisture_two_beams.yaml``) lists ``beams`` (zones, units, limits),
 ``measurements`` (bins, units, on-sheet range, target, weight) and ``responses``: one entry per
 (measurement, beam) with the response, the mapping of the beam's zones onto the measurement's
-bins, the gain profile, the edge padding and the dynamics.
+bins, the gain profile, the edge padding and the dynamics (a ``response: none`` entry may leave
+them out: nothing acts through the pair, its theta_s and tau_s are NaN).
 
 Edge padding ``reflect``: the sheet edge mirrors the response, so a zone near the edge also
 acts through its image centred at 2 e - c (e the edge, half a bin outside the first or last
@@ -302,8 +303,9 @@ def _pair(cfg: Mapping[str, Any], beams: Mapping[str, Beam],
         raise ModelError(f'response entry {dict(cfg)} names an unknown measurement or beam '
                          f'({err}); known: {sorted(measurements)} and {sorted(beams)}') from err
     where = f'pair {meas.name}/{beam.name}'
-    theta, tau = _dynamics(cfg, where, need_theta=False)
     given = cfg.get('response')
+    theta, tau = (float('nan'),) * 2 if given == 'none' and 'dynamics' not in cfg else \
+        _dynamics(cfg, where, need_theta=False)
     if given is None:
         raise ModelError(f'{where}: missing response (give one, or response: none)')
     if given == 'none':

@@ -18,13 +18,14 @@ would leave the actuator range or break the move and bending limits. Nothing her
 """
 
 from dataclasses import dataclass
-from typing import List, Sequence
+from typing import Any, List, Mapping, Sequence
 
 from cd_core.limits import ActuatorLimits, bending
+from cd_identify.data import Excitation, IdentifyError
 import numpy as np
 
 __all__ = ['BumpPlan', 'ExperimentError', 'MODES', 'check_limits', 'make_plan',
-           'one_after_another']
+           'one_after_another', 'recorded_dither', 'side_by_side']
 
 MODES = ('single', 'spaced', 'prbs', 'dither')
 
@@ -130,6 +131,18 @@ def make_plan(mode: str, n_actuators: int, amplitude: float, duration: int, pre:
     return BumpPlan(mode, groups, signals, n_actuators)
 
 
+def _beams_plan(plans: Sequence[BumpPlan], steps: Sequence[int]) -> BumpPlan:
+    """Return the plans on their beams' zones stacked in order, plan i from sample steps[i]."""
+    starts = np.cumsum([0] + [p.n_actuators for p in plans])
+    groups = [g + starts[i] for i, p in enumerate(plans) for g in p.groups]
+    signals = np.zeros((max(s + p.n_samples for s, p in zip(steps, plans)), len(groups)))
+    column = 0
+    for step, p in zip(steps, plans):
+        signals[step:step + p.n_samples, column:column + len(p.groups)] = p.signals
+        column += len(p.groups)
+    return BumpPlan(plans[0].mode, groups, signals, int(starts[-1]))
+
+
 def one_after_another(plans: Sequence[BumpPlan]) -> BumpPlan:
     """
     Return the plans of several beams run one after the other, on their zones side by side.
@@ -137,15 +150,12 @@ def one_after_another(plans: Sequence[BumpPlan]) -> BumpPlan:
     The zones of plan i are numbered after those of plans 0..i-1 (the beams' setpoints
     concatenated in order); plan i starts when plan i-1 has ended, so one beam moves at a time.
     """
-    starts = np.cumsum([0] + [p.n_actuators for p in plans])
-    steps = np.cumsum([0] + [p.n_samples for p in plans])
-    groups = [g + starts[i] for i, p in enumerate(plans) for g in p.groups]
-    signals = np.zeros((int(steps[-1]), len(groups)))
-    column = 0
-    for i, p in enumerate(plans):
-        signals[steps[i]:steps[i + 1], column:column + len(p.groups)] = p.signals
-        column += len(p.groups)
-    return BumpPlan(plans[0].mode, groups, signals, int(starts[-1]))
+    return _beams_plan(plans, np.cumsum([0] + [p.n_samples for p in plans[:-1]]).tolist())
+
+
+def side_by_side(plans: Sequence[BumpPlan]) -> BumpPlan:
+    """Return the plans of several beams run at the same time (zones numbered as above)."""
+    return _beams_plan(plans, [0] * len(plans))
 
 
 def check_limits(plan: BumpPlan, start: np.ndarray, limits: ActuatorLimits,
@@ -181,3 +191,46 @@ def check_limits(plan: BumpPlan, start: np.ndarray, limits: ActuatorLimits,
             raise ExperimentError(f'sample {k}: bending {np.max(bend):g} beyond max_bending '
                                   f'{limits.max_bending:g}; lower the amplitude')
         previous = target
+
+
+def recorded_dither(record: Mapping[str, Any], n_samples: int,
+                    zones: Sequence[int]) -> List[Excitation]:
+    """
+    Return the dither of a recorded closed-loop plan, per beam, on ``n_samples`` samples.
+
+    ``record`` is the experiment record (``mode`` and ``plan`` with ``groups`` and
+    ``signals``, as :meth:`BumpPlan.describe` writes them); ``zones`` the beams' zone counts in
+    the order their zones are numbered (one beam: its count). Sample 0 of the plan answered the
+    first recorded profile; past the plan's end the dither is 0. Each beam's groups are
+    renumbered on its own zones.
+
+    Raises
+    ------
+    IdentifyError
+        When the record holds no dither or one that does not match its groups or the beams.
+
+    """
+    plan = record.get('plan')
+    if record.get('mode') != 'dither' or not isinstance(plan, Mapping) or \
+            'signals' not in plan:
+        raise IdentifyError('the experiment record holds no dither plan (mode dither, plan '
+                            'with signals)')
+    try:
+        signals = np.asarray(plan['signals'], dtype=float)
+        groups = [np.asarray(g, dtype=int) for g in plan['groups']]
+    except (KeyError, TypeError, ValueError) as err:
+        raise IdentifyError(f'the experiment record holds an unreadable dither: {err}') from err
+    if signals.ndim != 2 or signals.shape[1] != len(groups) or \
+            any(g.ndim != 1 or g.size == 0 for g in groups):
+        raise IdentifyError("the experiment record's dither signals do not match its groups")
+    fitted = np.zeros((n_samples, signals.shape[1]))
+    fitted[:min(n_samples, signals.shape[0])] = signals[:n_samples]
+    starts = np.cumsum([0] + list(zones))
+    beam_of = [int(np.searchsorted(starts, g.min(), side='right')) - 1 for g in groups]
+    if any(b < 0 or g.max() >= starts[b + 1] for b, g in zip(beam_of, groups)
+           if b < len(zones)) or any(b >= len(zones) for b in beam_of):
+        raise IdentifyError(f"the experiment record's dither groups do not lie each on one "
+                            f'beam of {list(zones)} zones')
+    return [Excitation(fitted[:, [g for g, b in enumerate(beam_of) if b == i]],
+                       [groups[g] - starts[i] for g, b in enumerate(beam_of) if b == i])
+            for i in range(len(zones))]

@@ -32,8 +32,8 @@ from cd_identify.mapping import fit_mapping, MappingFit
 from cd_identify.spatial import fit_spatial, SpatialFit
 import numpy as np
 
-__all__ = ['Identification', 'IdentifyOptions', 'RESPONSE_FORMS', 'identify',
-           'uniform_centres', 'yaml_ready']
+__all__ = ['Identification', 'IdentifyOptions', 'RESPONSE_FORMS', 'dither_offsets', 'identify',
+           'rest_inputs', 'uniform_centres', 'yaml_ready']
 
 RESPONSE_FORMS = ('damped_cosine', 'table')
 DRIFT_MODELS = ('auto', 'constant', 'difference')
@@ -189,6 +189,26 @@ def _centred(values: np.ndarray, difference: bool) -> np.ndarray:
     return values - values.mean(axis=0)
 
 
+def dither_offsets(exc: Excitation, n_actuators: int) -> np.ndarray:
+    """Return the dither's offset of every actuator per sample (N x n, actuator units)."""
+    offsets = np.zeros((exc.signals.shape[0], n_actuators))
+    for g, group in enumerate(exc.groups):
+        offsets[:, group] += exc.signals[:, [g]]
+    return offsets
+
+
+def rest_inputs(inputs: np.ndarray, exc: Optional[Excitation]) -> np.ndarray:
+    """
+    Return the inputs before the experiment: u[0] less the dither's first offsets.
+
+    A dither that starts at the first sample is already in u[0]; the plant was at rest at
+    u[0] - dither[0] before it.
+    """
+    if exc is None:
+        return inputs[0]
+    return inputs[0] - dither_offsets(exc, inputs.shape[1])[0]
+
+
 def _regressors(data: ExperimentData, options: IdentifyOptions, notes: List[str]) -> tuple:
     """Return the excitation and every input signal (the excitation's first, then nuisance)."""
     if options.known_excitation is None:
@@ -198,10 +218,8 @@ def _regressors(data: ExperimentData, options: IdentifyOptions, notes: List[str]
     if exc.signals.shape[0] != data.n_samples:
         raise IdentifyError(f'the dither has {exc.signals.shape[0]} samples, the data '
                             f'{data.n_samples}')
-    offsets = np.zeros_like(data.inputs)
-    for g, group in enumerate(exc.groups):
-        offsets[:, group] += exc.signals[:, [g]]
-    rest = data.inputs - data.inputs[0] - offsets
+    offsets = dither_offsets(exc, data.n_actuators)
+    rest = data.inputs - rest_inputs(data.inputs, exc) - offsets
     left, values, _ = np.linalg.svd(rest, full_matrices=False)
     r = min(options.nuisance_components, int(np.sum(values > 1e-9 * max(values[0], 1e-300))))
     captured = float(np.sum(values[:r] ** 2) / max(np.sum(values ** 2), 1e-300))

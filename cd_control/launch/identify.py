@@ -27,11 +27,11 @@ from cd_control.launch.cli import OneLineParser, parse_program_args, write_json
 from cd_core.model import load_model, model_from_dict, ModelError
 from cd_core.model_forms import ModelUnits
 from cd_identify.data import Excitation, IdentifyError
+from cd_identify.experiment import recorded_dither
 from cd_identify.identify import (DRIFT_MODELS, Identification, identify, IdentifyOptions,
                                   RESPONSE_FORMS)
-from cd_identify.multi import identify_beams
+from cd_identify.multi import identify_beams, identify_closed_loop
 from cd_identify.report import report_dict
-import numpy as np
 import yaml
 
 __all__ = ['build_parser', 'main', 'run_identify']
@@ -82,23 +82,29 @@ def _units(args: argparse.Namespace, prior_units: ModelUnits, experiment: Dict) 
                       prior_units.lane_width_mm, prior_units.actuator_spacing_mm)
 
 
-def _dither(experiment: BagExperiment) -> Optional[Excitation]:
-    """Return the recorded dither of a closed-loop test (None for open-loop bump tests)."""
-    plan = experiment.experiment.get('plan', {})
-    if experiment.experiment.get('mode') != 'dither' or 'signals' not in plan:
+def _dither(experiment: BagExperiment) -> Optional[Dict[str, Excitation]]:
+    """
+    Return the recorded dither of a closed-loop test per beam (None for bump tests).
+
+    One beam's is under ''; a multi-beam record numbers the zones over its ``beams`` in the
+    order listed there, which must name the bag's beams with their zone counts.
+    """
+    record = experiment.experiment
+    if record.get('mode') != 'dither':
         return None
+    if experiment.data is not None:
+        n, beams = experiment.data.n_samples, {'': experiment.data.n_actuators}
+    else:
+        n = len(next(iter(experiment.inputs.values())))
+        beams = record.get('beams') if isinstance(record.get('beams'), dict) else {}
+        found = {b: u.shape[1] for b, u in experiment.inputs.items()}
+        if sorted(beams.items()) != sorted(found.items()):
+            raise IdentifyError(f"bump_test/experiment: its beams {beams} are not the bag's "
+                                f'{found} (name: zones)')
     try:
-        signals = np.asarray(plan['signals'], dtype=float)
-        groups = [np.asarray(g, dtype=int) for g in plan['groups']]
-    except (TypeError, ValueError) as err:
-        raise IdentifyError(f'bump_test/experiment holds an unreadable dither: {err}') from err
-    n = experiment.data.n_samples
-    if signals.ndim != 2 or signals.shape[1] != len(groups):
-        raise IdentifyError('bump_test/experiment dither signals do not match its groups')
-    # Sample 0 of the plan answered the first recorded profile; past its end the dither is 0.
-    fitted = np.zeros((n, signals.shape[1]))
-    fitted[:min(n, signals.shape[0])] = signals[:n]
-    return Excitation(fitted, groups)
+        return dict(zip(beams, recorded_dither(record, n, list(beams.values()))))
+    except IdentifyError as err:
+        raise IdentifyError(f'bump_test/experiment: {err}') from err
 
 
 def _write_atomically(path: Path, text: str) -> None:
@@ -134,7 +140,7 @@ def run_identify(args: argparse.Namespace) -> Tuple[Dict, Identification]:
                               response=args.response, units=units, name=args.name,
                               prior_centres=None if prior is None else prior.actuator_centres,
                               sheet_edges_lanes=args.sheet_edges,
-                              known_excitation=_dither(experiment))
+                              known_excitation=(_dither(experiment) or {}).get(''))
     ident = identify(experiment.data, options)
     model_text = yaml.safe_dump(ident.model_dict(), sort_keys=False)
     ident.model()  # the file must load: raises ModelError before anything is written
@@ -172,15 +178,19 @@ def _run_multi(args: argparse.Namespace, experiment: BagExperiment) -> Tuple[Dic
     """Identify every (measurement, beam) pair of a multi-beam bag; write the model file."""
     given = {'--prior': args.prior, '--sheet-edges': args.sheet_edges}
     refused = [flag for flag, value in given.items() if value is not None]
-    if refused or experiment.experiment.get('mode') == 'dither':
-        what = ', '.join(refused) or 'a closed-loop dither record'
-        raise IdentifyError(f'{what}: not supported for a multi-beam bag (the centres of every '
-                            'pair are found from its bumps; bump one beam at a time, open loop)')
+    if refused:
+        raise IdentifyError(f"{', '.join(refused)}: not supported for a multi-beam bag (the "
+                            'centres of every pair are found from its bumps)')
     options = IdentifyOptions(max_delay_samples=args.max_delay_samples,
                               reach_lanes=args.reach_lanes, drift=args.drift,
                               response=args.response)
-    result = identify_beams(experiment.profiles, experiment.inputs, experiment.sample_time_s,
-                            options, args.name)
+    dither = _dither(experiment)
+    if dither is None:
+        result = identify_beams(experiment.profiles, experiment.inputs,
+                                experiment.sample_time_s, options, args.name)
+    else:
+        result = identify_closed_loop(experiment.profiles, experiment.inputs, dither,
+                                      experiment.sample_time_s, options, args.name)
     content = result.model_dict()
     model_from_dict(content)  # the file must load: raises ModelError before anything is written
     pairs = []

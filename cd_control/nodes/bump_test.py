@@ -16,23 +16,27 @@ A controller. bump_test refuses to start while another node publishes ``actuator
 (it names it): two writers on one actuator array is never safe. To test under a running
 controller, remap the controller's output and its positions input into bump_test
 (``svd_controller --ros-args -r actuator_setpoints:=controller/actuator_setpoints -r
-actuator_positions:=controller/actuator_positions``): bump_test then relays the setpoints to the
-plant and the positions to the controller (in dither mode without the dither, so that the
-controller does not re-anchor on, and integrate, each dither step). In the bump modes it takes
-over only with ``takeover:=true``: it sets the controller's ``enabled:=false`` (the controller
-holds), runs the bumps, returns the actuators to where they were, and sets ``enabled:=true``;
-the controller re-anchors on the actuator positions when enabled, so the hand-back is
-bumpless. In ``dither`` mode the controller keeps running and the PRBS is added on top of its
-setpoints (closed-loop identification). After the experiment it keeps relaying while the
-controller publishes, and exits 0 once nothing is left to relay (or on SIGINT/SIGTERM); a
-refusal exits 1 with one line.
+actuator_positions:=controller/actuator_positions``; on a multi-beam machine per beam,
+``-r actuator_setpoints/<beam>:=controller/actuator_setpoints/<beam>`` and the same for
+``actuator_positions/<beam>``): bump_test then relays the setpoints to the plant and the
+positions to the controller (:mod:`cd_control.nodes.bump_relay`; in dither mode without the
+dither, so that the controller does not re-anchor on, and integrate, each dither step). In
+the bump modes it takes over only with ``takeover:=true``: it sets the controller's
+``enabled:=false`` (the controller holds), runs the bumps, returns the actuators to where they
+were, and sets ``enabled:=true``; the controller re-anchors on the actuator positions when
+enabled, so the hand-back is bumpless. In ``dither`` mode the controller keeps running and
+the PRBS is added on top of its setpoints (closed-loop identification). After the experiment
+it keeps relaying while the controller publishes, and exits 0 once nothing is left to relay
+(or on SIGINT/SIGTERM); a refusal exits 1 with one line.
 
 Several beams. With ``beams:=steam,water`` and ``measurements:=moisture,caliper`` it drives a
 multi-beam machine (plant_sim's ``actuator_setpoints/<beam>``, ``actuator_positions/<beam>``,
 ``profile/<measurement>``): the plan runs on each beam in turn, one beam at a time, the others
 held at their start positions; it answers a sample once every measurement's profile has come,
-records every topic, and checks each beam's plan against the limits on its own zones. A relayed
-controller and the dither are refused there (open-loop bumps only).
+records every topic, and checks each beam's plan against the limits on its own zones. In dither
+mode every beam is dithered at once, each with its own PRBS (seed ``seed`` + the beam's index),
+on top of the relayed controller's setpoints of that beam; the plan recorded holds every
+beam's sequences (groups numbered over the beams' zones stacked in order).
 """
 
 import argparse
@@ -42,6 +46,7 @@ from typing import Any, List, Optional
 
 from cd_control.bags.recorder import BagRecorder, RecorderConfig, RecorderError, STORAGES
 from cd_control.launch.cli import OneLineParser
+from cd_control.nodes.bump_relay import ControllerRelay
 from cd_core.limits import ActuatorLimits
 from cd_core.ros import codec
 from cd_core.ros.main import run_node
@@ -49,7 +54,7 @@ from cd_core.ros.params import (actuator_limit_specs, declare_specs, describe_sp
                                 ParameterSpecError, ParamSpec)
 from cd_core.ros.qos import DATA_QOS, LATCHED_QOS
 from cd_identify.experiment import (BumpPlan, check_limits, ExperimentError, make_plan, MODES,
-                                    one_after_another)
+                                    one_after_another, side_by_side)
 import numpy as np
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
@@ -95,10 +100,11 @@ PARAMETERS = (
               read_only=True),
     ParamSpec('controller', 'svd_controller', 'Node name of the relayed controller',
               read_only=True),
-    ParamSpec('input_topic', 'controller/actuator_setpoints', 'Relayed controller setpoints',
-              read_only=True),
+    ParamSpec('input_topic', 'controller/actuator_setpoints', 'Relayed controller setpoints '
+              '(multi-beam: INPUT_TOPIC/<beam>)', read_only=True),
     ParamSpec('positions_topic', 'controller/actuator_positions', 'Positions relayed to the '
-              'controller (in dither mode without the dither)', read_only=True),
+              'controller, in dither mode without the dither (multi-beam: POSITIONS_TOPIC/'
+              '<beam>)', read_only=True),
     ParamSpec('actuator_units', '', 'Actuator units, recorded with the plan', read_only=True),
     ParamSpec('profile_units', '', 'Profile units, recorded with the plan', read_only=True),
     ParamSpec('beams', '', 'Multi-beam machine: its beams, comma-separated, bumped in this '
@@ -142,9 +148,6 @@ class BumpTestNode(Node):
         if bool(self.beams) != bool(self.measurements):
             raise ParameterSpecError('a multi-beam machine needs both beams:= and '
                                      'measurements:= (comma-separated names)')
-        if self.beams and v['mode'] == 'dither':
-            raise ParameterSpecError('mode dither: not supported on a multi-beam machine '
-                                     '(open-loop bumps, one beam at a time)')
         self._beam_positions: dict = {}
         self._profiles: dict = {}
         self._zones: List[int] = []
@@ -152,7 +155,6 @@ class BumpTestNode(Node):
         self.plan: Optional[BumpPlan] = None
         self.start_positions: Optional[np.ndarray] = None
         self._positions: Optional[np.ndarray] = None
-        self._relayed: Optional[np.ndarray] = None
         self._pending: Optional[dict] = None  # the profile of each measurement
         self._k = 0
         self._took_over = False
@@ -169,18 +171,14 @@ class BumpTestNode(Node):
             self.create_subscription(Float64MultiArray, 'actuator_positions' + suffix,
                                      lambda msg, b=suffix: self._on_positions(msg, b),
                                      DATA_QOS)
-        self._pub = self._pubs[0]
+        self._suffixes = beam_suffixes
         for suffix in [f'/{m}' for m in self.measurements] or ['']:
             self._names['profile' + suffix] = self.resolve_topic_name('profile' + suffix)
             self.create_subscription(Float64MultiArray, 'profile' + suffix,
                                      lambda msg, m=suffix: self._on_profile(msg, m), DATA_QOS)
-        if not self.beams:
-            self.create_subscription(Float64MultiArray, v['input_topic'], self._on_relayed,
-                                     DATA_QOS)
         self._params = AsyncParameterClient(self, v['controller'])
-        self._pub_positions = self.create_publisher(Float64MultiArray, v['positions_topic'],
-                                                    DATA_QOS)
-        self._sent: List[tuple] = []  # (setpoints, dither offsets) of the last few samples
+        self.relay = ControllerRelay(self, beam_suffixes, v['input_topic'], v['positions_topic'],
+                                     self._on_relayed)
 
     # -- inputs -----------------------------------------------------------------------------
 
@@ -197,41 +195,19 @@ class BumpTestNode(Node):
             self.get_logger().warning(str(err), throttle_duration_sec=5.0)
             return
         self._record('actuator_positions' + suffix, msg)
-        if self.beams:
-            self._beam_positions[suffix] = positions
-            if len(self._beam_positions) < len(self.beams):
-                return
-            ordered = [self._beam_positions[f'/{b}'] for b in self.beams]
-            self._zones = [p.size for p in ordered]
-            self._positions = np.concatenate(ordered)
-        else:
-            self._positions = positions
-            self._relay_positions(self._positions)
+        self.relay.positions(suffix, positions)
+        self._beam_positions[suffix] = positions
+        if len(self._beam_positions) < max(len(self.beams), 1):
+            return
+        ordered = [self._beam_positions[s] for s in [f'/{b}' for b in self.beams] or ['']]
+        self._zones = [p.size for p in ordered]
+        self._positions = np.concatenate(ordered)
         if self.state == 'waiting':
             self._advance()  # a profile may be waiting for the first positions
 
-    def _relay_positions(self, positions: np.ndarray) -> None:
-        """
-        Send the controller the positions, in dither mode without the dither.
-
-        A controller that sees its actuators somewhere it did not put them re-anchors there,
-        which would add each dither step into its own setpoints; without the dither it sees
-        the positions it commanded, and the dither's effect on the profile as a disturbance.
-        """
-        offset = 0.0
-        if self._sent:
-            gaps = [np.max(np.abs(positions - sent)) for sent, _ in self._sent]
-            offset = self._sent[int(np.argmin(gaps))][1]
-        self._pub_positions.publish(codec.to_msg(positions - offset, ('actuator',)))
-
-    def _on_relayed(self, msg: Float64MultiArray) -> None:
-        try:
-            self._relayed = codec.finite_or_raise(codec.from_msg(msg), 'relayed setpoints')
-        except codec.CodecError as err:
-            self.get_logger().warning(str(err), throttle_duration_sec=5.0)
-            return
-        if self.state in ('relaying', 'waiting'):
-            self._pub.publish(msg)  # outside the experiment: the controller drives
+    def _on_relayed(self, suffix: str, msg: Float64MultiArray) -> None:
+        if self.state in ('relaying', 'waiting'):  # outside the experiment: the controller drives
+            self._pubs[self._suffixes.index(suffix)].publish(msg)
 
     def _on_profile(self, msg: Float64MultiArray, suffix: str = '') -> None:
         self._profiles[suffix] = msg
@@ -274,17 +250,17 @@ class BumpTestNode(Node):
         v, t_s = self.values, self.values['sample_time']
         assert self._positions is not None
 
-        def plan_for(n: int) -> BumpPlan:
+        def plan_for(n: int, seed: int) -> BumpPlan:
             return make_plan(v['mode'], n, v['amplitude'], max(_samples(v['duration'], t_s), 1),
                              _samples(v['pre'], t_s), _samples(v['settle'], t_s),
                              v['first_actuator'], v['spacing'], v['sequence'],
-                             max(_samples(v['bit_period'], t_s), 1), v['seed'])
+                             max(_samples(v['bit_period'], t_s), 1), seed)
+        plans = [plan_for(n, v['seed'] + i) for i, n in enumerate(self._zones)]
+        if v['mode'] == 'dither':  # on top of the controller: limited sample by sample
+            return side_by_side(plans)
         if not self.beams:
-            plan = plan_for(self._positions.size)
-            if v['mode'] != 'dither':
-                check_limits(plan, self._positions, self.limits)
-            return plan
-        plans = [plan_for(n) for n in self._zones]
+            check_limits(plans[0], self._positions, self.limits)
+            return plans[0]
         for beam, plan, start in zip(self.beams, plans, np.split(
                 self._positions, np.cumsum(self._zones)[:-1])):
             try:
@@ -299,13 +275,10 @@ class BumpTestNode(Node):
         if writers:
             return self._refuse(f"{', '.join(writers)} publish(es) actuator_setpoints; remap "
                                 f"the controller's output to {v['input_topic']} (see --help)")
-        relayed = self.count_publishers(v['input_topic']) > 0
-        if relayed and self.beams:
-            return self._refuse(f"a controller publishes {v['input_topic']}: a multi-beam bump "
-                                'test runs open loop; stop the controller first')
+        relayed = self.relay.controller_publishes()
         if relayed and v['mode'] != 'dither' and not v['takeover']:
-            return self._refuse(f"a controller publishes {v['input_topic']}; set "
-                                'takeover:=true to disable it during the bumps')
+            return self._refuse(f"a controller publishes {', '.join(self.relay.input_topics)};"
+                                ' set takeover:=true to disable it during the bumps')
         t_s = v['sample_time']
         try:
             plan = self._make_plan()
@@ -333,20 +306,24 @@ class BumpTestNode(Node):
         self.get_logger().info(f"{v['mode']} test: {plan.n_samples} samples, groups "
                                f'{[g.tolist()[:4] for g in plan.groups][:4]}...')
 
-    def _return_target(self) -> np.ndarray:
-        return self.start_positions if self.values['mode'] != 'dither' or self._relayed is None \
-            else self._relayed
+    def _base(self) -> np.ndarray:
+        """Return the setpoints the plan adds to: the controller's in dither mode, else u0."""
+        assert self.start_positions is not None
+        relayed = self.relay.setpoints()
+        return self.start_positions if self.values['mode'] != 'dither' or relayed is None or \
+            relayed.shape != self.start_positions.shape else relayed
 
-    def _publish(self, target: np.ndarray, offsets: float = 0.0) -> None:
+    def _publish(self, target: np.ndarray, offsets: Optional[np.ndarray] = None) -> None:
         previous = self._positions if self._positions is not None else target
         cuts = np.cumsum(self._zones)[:-1] if self.beams else []
         # Each beam's limits on its own zones (the bending does not cross from beam to beam).
         setpoints = np.concatenate([self.limits.apply(t, p) for t, p in zip(
             np.split(target, cuts), np.split(previous, cuts))])
-        if self.values['mode'] == 'dither':
-            self._sent = (self._sent + [(setpoints, offsets)])[-4:]
-        for suffix, pub, piece in zip([f'/{b}' for b in self.beams] or [''], self._pubs,
-                                      np.split(setpoints, cuts)):
+        dither = np.split(np.zeros_like(setpoints) if offsets is None else offsets, cuts)
+        for suffix, pub, piece, part in zip(self._suffixes, self._pubs,
+                                            np.split(setpoints, cuts), dither):
+            if self.values['mode'] == 'dither':
+                self.relay.sent(suffix, piece, part)
             msg = codec.to_msg(piece, ('actuator',))
             pub.publish(msg)
             self._record('actuator_setpoints' + suffix, msg)
@@ -355,19 +332,17 @@ class BumpTestNode(Node):
         assert self.plan is not None and self.start_positions is not None
         if self._k >= self.plan.n_samples:
             return self._finish()
-        base = self.start_positions if self.values['mode'] != 'dither' or \
-            self._relayed is None else self._relayed
         offsets = self.plan.offsets(self._k)
-        self._publish(base + offsets, offsets if self.values['mode'] == 'dither' else 0.0)
+        self._publish(self._base() + offsets, offsets)
         self._k += 1
 
     def _finish(self) -> None:
-        self._publish(self._return_target())
+        self._publish(self._base())
         if self._recorder is not None:
             self._recorder.close()
         if self._took_over:
             self._params.set_parameters([Parameter('enabled', value=True)])
-        self.state = 'relaying' if self.count_publishers(self.values['input_topic']) else 'done'
+        self.state = 'relaying' if self.relay.controller_publishes() else 'done'
         self.get_logger().info(f"experiment recorded into {self.values['bag']}")
         if not self.done.done():
             self.done.set_result('done')
@@ -396,7 +371,7 @@ def _run_experiment(executor: SingleThreadedExecutor, node: 'BumpTestNode') -> i
         code = 1
     while rclpy.ok() and node.state == 'relaying':
         executor.spin_once(timeout_sec=0.5)
-        if node.count_publishers(node.values['input_topic']) == 0:
+        if not node.relay.controller_publishes():
             break
     return code
 

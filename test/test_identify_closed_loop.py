@@ -1,0 +1,154 @@
+"""
+Closed-loop identification of a multi-beam machine: the dither on top of a running controller.
+
+plant_sim runs a 2 x 2 machine written here (not shipped; one pair absent, shrinkage mappings)
+in lockstep with noise; the multi-beam svd_controller runs on it, its output and positions
+remapped per beam into bump_test, which dithers every beam at once (each its own PRBS) on top of
+the controller's setpoints; ``identify`` fits every pair from the bag. Reference values: the
+plant's own model file. The pairs share their dynamics because svd_controller's per-mode design
+needs one p(s) for the whole machine (a machine whose pairs' dead times differ needs the
+controller's dead-time compensation).
+"""
+
+import json
+
+from cd_control.bags.identify_bag import read_experiment
+from cd_control.bags.recorder import BagRecorder, RecorderConfig
+from cd_control.launch.identify import main as identify_main
+from cd_control.nodes.bump_test import BumpTestNode
+from cd_control.nodes.svd_controller import SvdControllerNode
+from cd_core.model import load_model
+from cd_core.ros.codec import to_msg
+from cd_plant_sim.node import PlantSimNode
+import numpy as np
+import pytest
+from rclpy.parameter import Parameter
+from rclpy.serialization import serialize_message
+from ros_harness import RosHarness
+from std_msgs.msg import String
+import yaml
+
+BEAMS, MEASUREMENTS = ('steam', 'water'), ('moisture', 'caliper')
+THETA_S, TAU_S, T_S = 40.0, 40.0, 20.0
+#: A 2 x 2 machine no shipped file describes; caliper ignores the water.
+MACHINE = {
+    'name': 'closed_loop_two_beams',
+    'beams': [{'name': 'steam', 'n_zones': 20, 'minimum': -10.0, 'maximum': 10.0},
+              {'name': 'water', 'n_zones': 12, 'minimum': -10.0, 'maximum': 10.0}],
+    'measurements': [{'name': 'moisture', 'n_bins': 80}, {'name': 'caliper', 'n_bins': 60}],
+    'responses': [
+        {'measurement': m, 'beam': b, 'edge_padding': 'none',
+         'response': {'shape': 'damped_cosine', 'gain': g, 'width_lanes': w, 'attenuation': 1.5,
+                      'divergence': 0.2},
+         'mapping': {'rule': 'shrinkage', 'shrinkage': 1.0},
+         'dynamics': {'theta_s': THETA_S, 'tau_s': TAU_S}}
+        for m, b, g, w in (('moisture', 'steam', -0.8, 8.0), ('moisture', 'water', 0.6, 12.0),
+                           ('caliper', 'steam', 0.5, 8.0))]
+    + [{'measurement': 'caliper', 'beam': 'water', 'response': 'none'}]}
+
+
+def dither_under_the_controller(model_file, bag):
+    """Run plant_sim, the remapped svd_controller and bump_test (dither); return both nodes."""
+    remaps = ['--ros-args']
+    for beam in BEAMS:
+        for role in ('actuator_setpoints', 'actuator_positions'):
+            remaps += ['-r', f'{role}/{beam}:=controller/{role}/{beam}']
+    world = RosHarness()
+    try:
+        controller = world.add(SvdControllerNode(
+            context=world.context, cli_args=remaps, parameter_overrides=[
+                Parameter('model', value=str(model_file)),
+                Parameter('sample_time', value=T_S)]))
+        bump = world.add(BumpTestNode(context=world.context, parameter_overrides=[
+            Parameter('bag', value=str(bag)), Parameter('mode', value='dither'),
+            Parameter('amplitude', value=1.0), Parameter('duration', value=4000.0),
+            Parameter('bit_period', value=60.0), Parameter('spacing', value=10),
+            Parameter('pre', value=60.0), Parameter('settle', value=0.0),
+            Parameter('sample_time', value=T_S), Parameter('beams', value=','.join(BEAMS)),
+            Parameter('measurements', value=','.join(MEASUREMENTS))]))
+        # plant_sim last: in lockstep its first profile must find bump_test listening.
+        world.add(PlantSimNode(context=world.context, parameter_overrides=[
+            Parameter('model', value=str(model_file)), Parameter('sample_time', value=T_S),
+            Parameter('lockstep_timeout', value=0.0), Parameter('noise_std', value=0.01),
+            Parameter('disturbance', value='none')]))
+        outcome = world.spin_for(bump.done, 120.0)
+        return outcome, bump, controller.samples
+    finally:
+        world.close()
+
+
+@pytest.mark.ros
+def test_closed_loop_dither_identifies_every_pair(tmp_path):
+    """
+    Every beam dithered at once under the running controller; identify finds every pair.
+
+    203 samples of 20 s, dither +/-1 on 10 combs per beam, noise 0.01 (a bump's peak response
+    is 0.5 to 0.8). Measured: blocks within 0.14 %, 0.13 %, 0.28 % of the truth, dead times
+    within 0.037 s, tau within 0.15 %; the absent pair none. Tolerances 5x: blocks 1.4 %, dead
+    time 0.19 s, tau 0.75 %. The controller's own moves are 28 % of the dither's (RMS).
+    """
+    model_file = tmp_path / 'machine.yaml'
+    model_file.write_text(yaml.safe_dump(MACHINE))
+    bag, out = tmp_path / 'bag', tmp_path / 'model.yaml'
+    outcome, bump, controller_samples = dither_under_the_controller(model_file, bag)
+    assert outcome == 'done' and controller_samples >= bump.plan.n_samples
+    record = read_experiment(bag).experiment
+    assert record['beams'] == {'steam': 20, 'water': 12} and record['mode'] == 'dither'
+    signals = np.asarray(record['plan']['signals'])
+    assert signals.shape == (203, 20)  # 10 combs on each beam, one PRBS each
+    # Independent sequences per beam: no comb of one beam repeats one of the other.
+    assert np.max(np.abs(np.corrcoef(signals[3:].T)[:10, 10:])) < 0.5
+    assert identify_main([str(bag), '--out', str(out), '--max-delay-samples', '5']) == 0
+    true, identified = load_model(model_file), load_model(out)
+    assert identified.pair('caliper', 'water').response is None
+    for pair in true.pairs:
+        if pair.response is None:
+            continue
+        found = identified.pair(pair.measurement, pair.beam)
+        error = np.linalg.norm(found.block - pair.block) / np.linalg.norm(pair.block)
+        assert error < 0.014, pair.name
+        assert found.theta_s == pytest.approx(pair.theta_s, abs=0.19)
+        assert found.tau_s == pytest.approx(pair.tau_s, rel=0.0075)
+    report = json.loads((tmp_path / 'model_report' / 'identification.json').read_text())
+    none = next(p for p in report['pairs'] if p['response'] == 'none')
+    assert 'no response above the noise' in none['reason']
+
+
+def write_multi_bag(path, record):
+    """Write a two-beam bag with a dither record (``record``: its JSON text), 30 samples."""
+    rng = np.random.default_rng(1)
+    recorder = BagRecorder(RecorderConfig(path))
+    recorder.start()
+    topics = [f'/profile/{m}' for m in MEASUREMENTS] + [
+        f'/actuator_setpoints/{b}' for b in BEAMS]
+    for topic in topics:
+        recorder.add_topic(topic, 'std_msgs/msg/Float64MultiArray')
+    recorder.add_topic('/bump_test/experiment', 'std_msgs/msg/String')
+    recorder.write('/bump_test/experiment', 0, serialize_message(String(data=record)))
+    for k in range(30):
+        for i, topic in enumerate(topics):
+            size = (8, 6, 4, 3)[i]
+            recorder.write(topic, k * 20 * 10 ** 9 + i,
+                           serialize_message(to_msg(rng.standard_normal(size))))
+    recorder.close()
+
+
+@pytest.mark.parametrize('record, reason', [
+    ('{"mode": "dither", "plan": ', 'cannot be decoded'),
+    (json.dumps({'mode': 'dither', 'beams': {'steam': 4, 'water': 3},
+                 'plan': {'groups': [[0, 4]], 'signals': [[1.0]] * 30}}),
+     'do not lie each on one beam'),
+    (json.dumps({'mode': 'dither', 'beams': {'steam': 4},
+                 'plan': {'groups': [[0]], 'signals': [[1.0]] * 30}}), 'are not the bag'),
+    (json.dumps({'mode': 'dither', 'beams': {'steam': 4, 'water': 3},
+                 'plan': {'groups': [[0], [4]], 'signals': [[1.0]] * 30}}),
+     'do not match its groups')])
+def test_a_multi_beam_dither_record_that_cannot_be_used_is_an_error(tmp_path, capsys, record,
+                                                                    reason):
+    """A broken or mismatched dither record: exit 1, the reason on one line, no model file."""
+    bag, out = tmp_path / 'bag', tmp_path / 'model.yaml'
+    write_multi_bag(bag, record)
+    assert identify_main([str(bag), '--out', str(out)]) == 1
+    err = capsys.readouterr().err
+    assert reason in err and err.count('\n') == 1
+    assert not out.exists()
