@@ -167,11 +167,11 @@ class PlantSimulator:
     def __init__(self, model: Any, config: SimulatorConfig) -> None:
         self.model = model
         self.config = config
-        # A pair with response: none has no dynamics to simulate (its file may give none).
-        self._acting = [p for p in model.pairs if p.active] or list(model.pairs)
+        # A response: none pair whose file gives no dynamics (NaN) has nothing to simulate.
+        self._with_dynamics = [p for p in model.pairs if math.isfinite(p.tau_s)] or list(model.pairs)
         self.delays = {(p.measurement, p.beam): dead_time_samples(p.theta_s,
                                                                   config.sample_time_s)
-                       for p in self._acting}
+                       for p in self._with_dynamics}
         if not (math.isfinite(config.noise_std) and config.noise_std >= 0):
             raise SimulatorError(f'noise_std must be finite and >= 0, got {config.noise_std}')
         self.limits = _plant_limits(model, config.limits)
@@ -213,7 +213,7 @@ class PlantSimulator:
         cols = dict(zip((b.name for b in model.beams), model.beam_slices()))
         rows = dict(zip((m.name for m in model.measurements), self._rows))
         classes: Dict[Tuple[int, float], np.ndarray] = {}
-        for pair in self._acting:
+        for pair in self._with_dynamics:
             key = (self.delays[(pair.measurement, pair.beam)], float(pair.tau_s))
             matrix = classes.setdefault(key, np.zeros((model.n_bins, model.n_zones)))
             matrix[rows[pair.measurement], cols[pair.beam]] += pair.block

@@ -44,7 +44,7 @@ MACHINE = {
          'dynamics': {'theta_s': THETA_S, 'tau_s': TAU_S}}
         for m, b, g, w in (('moisture', 'steam', -0.8, 8.0), ('moisture', 'water', 0.6, 12.0),
                            ('caliper', 'steam', 0.5, 8.0))]
-    + [{'measurement': 'caliper', 'beam': 'water', 'response': 'none'}]}
+    + [{'measurement': 'caliper', 'beam': 'water', 'response': 'none'}]}  # no dynamics: none
 
 
 def dither_under_the_controller(model_file, bag):
@@ -101,6 +101,10 @@ def test_closed_loop_dither_identifies_every_pair(tmp_path):
     assert identify_main([str(bag), '--out', str(out), '--max-delay-samples', '5']) == 0
     true, identified = load_model(model_file), load_model(out)
     assert identified.pair('caliper', 'water').response is None
+    # Written without dynamics (none invented); the file loads (above) with theta, tau NaN.
+    written = yaml.safe_load(out.read_text())['responses']
+    assert {'measurement': 'caliper', 'beam': 'water', 'response': 'none'} in written
+    assert np.isnan(identified.pair('caliper', 'water').tau_s)
     for pair in true.pairs:
         if pair.response is None:
             continue
@@ -112,6 +116,15 @@ def test_closed_loop_dither_identifies_every_pair(tmp_path):
     report = json.loads((tmp_path / 'model_report' / 'identification.json').read_text())
     none = next(p for p in report['pairs'] if p['response'] == 'none')
     assert 'no response above the noise' in none['reason']
+    # The report draws every identified pair's plots and the grid of pairs (none marked).
+    acting = [f'{p.measurement}_{p.beam}_' for p in true.pairs if p.response is not None]
+    assert sorted(report['plots']) == sorted(['pairs.png'] + [
+        a + n for a in acting for n in ('responses.png', 'mapping.png', 'step_response.png')])
+    for name in report['plots']:
+        assert (tmp_path / 'model_report' / name).read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
+    steam = next(p for p in report['pairs'] if (p['measurement'], p['beam']) == (
+        'moisture', 'steam'))
+    assert steam['units'] == {'actuator': 'steam units', 'measurement': 'moisture units'}
 
 
 def write_multi_bag(path, record):

@@ -6,18 +6,25 @@ the centres found from the bumps against the fitted mapping, and their residuals
 ``step_response.png``: the identified step response in time, with the measured response of
 the strongest bump;
 ``residuals.png``: the residual profiles (time x lane) and their 2-sigma over time.
+
+A multi-beam identification (:func:`write_multi_plots`) draws the first three per identified
+pair, ``<measurement>_<beam>_responses.png`` and so on (lanes are the measurement's bins), and
+``pairs.png``: every pair's identified step response on the grid of measurements x beams, the
+``response: none`` pairs marked with the test's reason.
 """
 
 from pathlib import Path
-from typing import Dict, List
+import textwrap
+from typing import Callable, Dict, List
 
 from cd_identify.dynamics import fopdt_state
 from cd_identify.identify import Identification, uniform_centres
+from cd_identify.multi import MultiIdentification
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 import numpy as np
 
-__all__ = ['write_identification_plots']
+__all__ = ['write_identification_plots', 'write_multi_plots']
 
 #: Most bumped actuators drawn in responses.png.
 MAX_PANELS = 12
@@ -77,18 +84,24 @@ def _mapping(ident: Identification, path: Path) -> None:
     fig.savefig(path, dpi=90)
 
 
+def _unit_step(ident: Identification, samples: int = 60) -> tuple:
+    """Return the times (min) and the identified p(t) step response."""
+    dyn, t_s = ident.dynamics, ident.data.sample_time_s
+    k = np.arange(samples)
+    return k * t_s / 60.0, fopdt_state(np.ones((k.size, 1)), dyn.theta_s, dyn.tau_s, t_s)[:, 0]
+
+
 def _step(ident: Identification, units: Dict[str, str], path: Path) -> None:
     data, dyn = ident.data, ident.dynamics
     t_s = data.sample_time_s
-    k = np.arange(60)
-    step = fopdt_state(np.ones((k.size, 1)), dyn.theta_s, dyn.tau_s, t_s)[:, 0]
+    minutes, step = _unit_step(ident)
     g = int(np.argmax(np.max(np.abs(ident.responses), axis=0)))
     lane = int(np.argmax(np.abs(ident.responses[:, g])))
     drive = fopdt_state(ident.excitation.signals[:, [g]], dyn.theta_s, dyn.tau_s, t_s)[:, 0]
     y = data.profiles[:, lane]
     fig = Figure(figsize=(10, 3.6))
     left, right = fig.subplots(1, 2)
-    left.step(k * t_s / 60.0, step, where='post')
+    left.step(minutes, step, where='post')
     left.set_xlabel('time after a unit step [min]')
     left.set_ylabel('p(t) step response [-]')
     left.set_title(f'theta = {dyn.theta_s:.1f} s, tau = {dyn.tau_s:.1f} s',
@@ -126,15 +139,68 @@ def _residuals(ident: Identification, units: Dict[str, str], path: Path) -> None
     fig.savefig(path, dpi=90)
 
 
+def _draw_all(out_dir: Path, prefix: str,
+              plots: Dict[str, Callable[[Path], None]]) -> List[str]:
+    names = []
+    for name, draw in plots.items():
+        draw(Path(out_dir) / (prefix + name))
+        names.append(prefix + name)
+    return names
+
+
 def write_identification_plots(ident: Identification, out_dir: Path,
                                units: Dict[str, str]) -> List[str]:
     """Draw the four plots into ``out_dir``; return their file names."""
-    out_dir = Path(out_dir)
-    names = []
-    for name, draw in (('responses.png', lambda p: _responses(ident, units, p)),
-                       ('mapping.png', lambda p: _mapping(ident, p)),
-                       ('step_response.png', lambda p: _step(ident, units, p)),
-                       ('residuals.png', lambda p: _residuals(ident, units, p))):
-        draw(out_dir / name)
-        names.append(name)
+    return _draw_all(out_dir, '', {'responses.png': lambda p: _responses(ident, units, p),
+                                   'mapping.png': lambda p: _mapping(ident, p),
+                                   'step_response.png': lambda p: _step(ident, units, p),
+                                   'residuals.png': lambda p: _residuals(ident, units, p)})
+
+
+def _pairs(result: MultiIdentification, units: Callable[[str, str], Dict[str, str]],
+           path: Path) -> None:
+    """Every pair's step response (measurement rows, beam columns); none pairs marked."""
+    beams, measurements = list(result.beams), list(result.measurements)
+    fig = Figure(figsize=(3.6 * len(beams), 2.6 * len(measurements)))
+    axes = fig.subplots(len(measurements), len(beams), squeeze=False, sharex=True)
+    for pair in result.pairs:
+        ax = axes[measurements.index(pair.measurement), beams.index(pair.beam)]
+        ax.set_title(f'{pair.measurement} / {pair.beam}', fontsize=9)
+        if pair.ident is None:
+            ax.text(0.5, 0.5, 'response: none\n' + textwrap.fill(pair.reason[:160], 40),
+                    ha='center', va='center', fontsize=6, transform=ax.transAxes)
+            ax.set_facecolor('0.92')
+            continue
+        minutes, step = _unit_step(pair.ident)
+        peak = float(np.max(np.abs(pair.ident.model().interaction_matrix())))
+        dyn = pair.ident.dynamics
+        ax.step(minutes, step * peak, where='post',
+                label=f'theta {dyn.theta_s:.1f} s, tau {dyn.tau_s:.1f} s')
+        shown = units(pair.measurement, pair.beam)
+        ax.set_ylabel(f"largest response [{shown['measurement']} per {shown['actuator']}]",
+                      fontsize=6)
+        ax.legend(fontsize=6)
+    for ax in axes[-1]:
+        ax.set_xlabel('time after a unit step [min]')
+    fig.tight_layout()
+    FigureCanvasAgg(fig)
+    fig.savefig(path, dpi=90)
+
+
+def write_multi_plots(result: MultiIdentification, out_dir: Path,
+                      units: Callable[[str, str], Dict[str, str]]) -> List[str]:
+    """
+    Draw ``pairs.png`` and each identified pair's plots into ``out_dir``; return the names.
+
+    ``units(measurement, beam)`` gives a pair's ``actuator`` and ``measurement`` units.
+    """
+    names = _draw_all(out_dir, '', {'pairs.png': lambda p: _pairs(result, units, p)})
+    for pair in result.pairs:
+        ident, shown = pair.ident, units(pair.measurement, pair.beam)
+        if ident is None:
+            continue
+        names += _draw_all(out_dir, f'{pair.measurement}_{pair.beam}_', {
+            'responses.png': lambda p: _responses(ident, shown, p),
+            'mapping.png': lambda p: _mapping(ident, p),
+            'step_response.png': lambda p: _step(ident, shown, p)})
     return names

@@ -8,7 +8,9 @@ folder (default ``MODEL_report/`` beside it) with ``identification.json`` and th
 :mod:`cd_control.bags.identify_plots`. A multi-beam bag (``profile/<measurement>``,
 ``actuator_setpoints/<beam>``, one beam bumped at a time) gives the multi-beam model file of
 every (measurement, beam) pair (:mod:`cd_identify.multi`; ``response: none`` where a beam does
-not move a measurement) and a report of every pair, without plots. Everything is computed
+not move a measurement; a closed-loop dither record, every beam dithered at once, is fitted by
+:func:`cd_identify.multi.identify_closed_loop`) and a report of every pair, with the plots of
+:func:`cd_control.bags.identify_plots.write_multi_plots`. Everything is computed
 before anything is written; a bag that cannot be identified from (missing topics, NaN, wrong
 sizes, no excitation, no response above the noise, an experiment record that cannot be
 decoded) gives exit status 1, one line on stderr, and no file. Bad arguments give 2.
@@ -193,14 +195,18 @@ def _run_multi(args: argparse.Namespace, experiment: BagExperiment) -> Tuple[Dic
                                       experiment.sample_time_s, options, args.name)
     content = result.model_dict()
     model_from_dict(content)  # the file must load: raises ModelError before anything is written
+    stated = _units(args, ModelUnits(), experiment.experiment)
+
+    def units(measurement: str, beam: str) -> Dict[str, str]:
+        return {'actuator': stated.actuator or f'{beam} units',
+                'measurement': stated.measurement or f'{measurement} units'}
     pairs = []
     for pair in result.pairs:
         entry = {'measurement': pair.measurement, 'beam': pair.beam,
                  'samples': list(pair.samples), 'response': 'none' if pair.ident is None
                  else 'identified', 'reason': pair.reason}
         if pair.ident is not None:
-            entry.update(report_dict(pair.ident, {'actuator': pair.beam,
-                                                  'measurement': pair.measurement}))
+            entry.update(report_dict(pair.ident, units(pair.measurement, pair.beam)))
         pairs.append(entry)
     report = {'pairs': pairs, 'sample_time_s': result.sample_time_s,
               'bag': {'path': str(args.bag), 'topics': experiment.topics,
@@ -208,7 +214,11 @@ def _run_multi(args: argparse.Namespace, experiment: BagExperiment) -> Tuple[Dic
                       'sample_time_source': experiment.sample_time_source,
                       'experiment': experiment.experiment},
               'notes': list(experiment.notes)}
-    _write(args, _report_dir(args), report, yaml.safe_dump(content, sort_keys=False))
+    report_dir = _report_dir(args)
+    if not args.no_plots:
+        from cd_control.bags.identify_plots import write_multi_plots
+        report['plots'] = write_multi_plots(result, report_dir, units)
+    _write(args, report_dir, report, yaml.safe_dump(content, sort_keys=False))
     return report, result
 
 
