@@ -168,7 +168,8 @@ class PlantSimulator:
         self.model = model
         self.config = config
         # A response: none pair whose file gives no dynamics (NaN) has nothing to simulate.
-        self._with_dynamics = [p for p in model.pairs if math.isfinite(p.tau_s)] or list(model.pairs)
+        self._with_dynamics = [p for p in model.pairs
+                               if math.isfinite(p.tau_s)] or list(model.pairs)
         self.delays = {(p.measurement, p.beam): dead_time_samples(p.theta_s,
                                                                   config.sample_time_s)
                        for p in self._with_dynamics}
