@@ -220,7 +220,8 @@ def test_dither_under_the_running_controller_then_identify(tmp_path):
     assert 'disabled: holding the actuators' not in states  # the controller kept running
     assert identify_main([str(bag), '--out', str(out), '--response', 'table']) == 0
     identified, true = load_model(out), load_model('paper_machine')
-    assert identified.theta_s == pytest.approx(true.theta_s, abs=0.7)  # measured 0.13 s off
+    # Measured: 0.07 s off, tau 1.6 %, centres 0.012 lane RMS; the dead time held at 5x.
+    assert identified.theta_s == pytest.approx(true.theta_s, abs=0.35)
     assert identified.tau_s == pytest.approx(true.tau_s, rel=0.05)
     rms = np.sqrt(np.mean((identified.actuator_centres - true.actuator_centres) ** 2))
     assert rms < 0.5
@@ -259,20 +260,23 @@ def test_executables_chain_on_an_unshipped_model(model_file, tmp_path):
                                np.max(true.interaction_matrix(), axis=0), rtol=0.05)
 
 
+def damped_cosine_pairs(rows):
+    """Return response entries of (measurement, beam, gain, width, theta_s, tau_s) rows."""
+    return [{'measurement': m, 'beam': b, 'edge_padding': 'none',
+             'response': {'shape': 'damped_cosine', 'gain': g, 'width_lanes': w,
+                          'attenuation': 1.5, 'divergence': 0.2},
+             'mapping': {'rule': 'shrinkage', 'shrinkage': 1.0},
+             'dynamics': {'theta_s': theta, 'tau_s': tau}} for m, b, g, w, theta, tau in rows]
+
+
 #: A two-beam, two-measurement machine no shipped file describes; caliper ignores the water.
 TWO_BEAMS = {
     'name': 'two_beam_test_plant',
     'beams': [{'name': 'steam', 'n_zones': 20}, {'name': 'water', 'n_zones': 12}],
     'measurements': [{'name': 'moisture', 'n_bins': 120}, {'name': 'caliper', 'n_bins': 80}],
-    'responses': [
-        {'measurement': m, 'beam': b, 'edge_padding': 'none',
-         'response': {'shape': 'damped_cosine', 'gain': g, 'width_lanes': w, 'attenuation': 1.5,
-                      'divergence': 0.2},
-         'mapping': {'rule': 'shrinkage', 'shrinkage': 1.0},
-         'dynamics': {'theta_s': theta, 'tau_s': tau}}
-        for m, b, g, w, theta, tau in (('moisture', 'steam', -0.8, 10.0, 60.0, 40.0),
-                                       ('moisture', 'water', 0.6, 16.0, 40.0, 30.0),
-                                       ('caliper', 'steam', 0.5, 8.0, 80.0, 50.0))]
+    'responses': damped_cosine_pairs((('moisture', 'steam', -0.8, 10.0, 60.0, 40.0),
+                                      ('moisture', 'water', 0.6, 16.0, 40.0, 30.0),
+                                      ('caliper', 'steam', 0.5, 8.0, 80.0, 50.0)))
     + [{'measurement': 'caliper', 'beam': 'water', 'response': 'none',
         'dynamics': {'tau_s': 20.0}}]}
 

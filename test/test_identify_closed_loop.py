@@ -26,6 +26,7 @@ from rclpy.parameter import Parameter
 from rclpy.serialization import serialize_message
 from ros_harness import RosHarness
 from std_msgs.msg import String
+from test_bump_test import damped_cosine_pairs
 import yaml
 
 BEAMS, MEASUREMENTS = ('steam', 'water'), ('moisture', 'caliper')
@@ -36,14 +37,9 @@ MACHINE = {
     'beams': [{'name': 'steam', 'n_zones': 20, 'minimum': -10.0, 'maximum': 10.0},
               {'name': 'water', 'n_zones': 12, 'minimum': -10.0, 'maximum': 10.0}],
     'measurements': [{'name': 'moisture', 'n_bins': 80}, {'name': 'caliper', 'n_bins': 60}],
-    'responses': [
-        {'measurement': m, 'beam': b, 'edge_padding': 'none',
-         'response': {'shape': 'damped_cosine', 'gain': g, 'width_lanes': w, 'attenuation': 1.5,
-                      'divergence': 0.2},
-         'mapping': {'rule': 'shrinkage', 'shrinkage': 1.0},
-         'dynamics': {'theta_s': THETA_S, 'tau_s': TAU_S}}
-        for m, b, g, w in (('moisture', 'steam', -0.8, 8.0), ('moisture', 'water', 0.6, 12.0),
-                           ('caliper', 'steam', 0.5, 8.0))]
+    'responses': damped_cosine_pairs((m, b, g, w, THETA_S, TAU_S) for m, b, g, w in (
+        ('moisture', 'steam', -0.8, 8.0), ('moisture', 'water', 0.6, 12.0),
+        ('caliper', 'steam', 0.5, 8.0)))
     + [{'measurement': 'caliper', 'beam': 'water', 'response': 'none'}]}  # no dynamics: none
 
 

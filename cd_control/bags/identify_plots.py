@@ -167,9 +167,11 @@ def _pairs(result: MultiIdentification, units: Callable[[str, str], Dict[str, st
         ax = axes[measurements.index(pair.measurement), beams.index(pair.beam)]
         ax.set_title(f'{pair.measurement} / {pair.beam}', fontsize=9)
         if pair.ident is None:
-            ax.text(0.5, 0.5, 'response: none\n' + textwrap.fill(pair.reason[:160], 40),
+            ax.text(0.5, 0.5, 'response: none\n' + textwrap.fill(pair.reason, 48),
                     ha='center', va='center', fontsize=6, transform=ax.transAxes)
             ax.set_facecolor('0.92')
+            ax.set_xticks([])
+            ax.set_yticks([])
             continue
         minutes, step = _unit_step(pair.ident)
         peak = float(np.max(np.abs(pair.ident.model().interaction_matrix())))
