@@ -9,15 +9,8 @@ moving at once is refused. On each segment every measurement is identified again
 alone (:func:`cd_identify.identify.identify`): its own dead time and time constant, response,
 mapping onto the measurement's bins and gains.
 
-Closed loop (:func:`identify_closed_loop`): every beam dithered at once, each with its own known
-PRBS, on top of a running controller's moves. A measurement sees every beam, each through its
-own dynamics, and the controller's moves on one beam answer the dither of the others, so each
-beam is fitted (:func:`cd_identify.identify.identify` with its dither as the known excitation
-and its controller moves as nuisance inputs) on the profiles less the other beams' modelled
-effect (their identified block and dynamics driven by their whole recorded input), beam after
-beam, pass after pass (backfitting), until no beam's modelled effect changes by more than
-:data:`PASS_TOLERANCE` of the profiles' deviation, at most :data:`MAX_PASSES` passes (the
-notes say how many, or that it did not settle).
+A closed-loop test, every beam dithered at once under a controller, is
+:mod:`cd_identify.closed_loop`'s.
 
 A pair is ``response: none`` when no bumped zone's window holds more energy than the noise
 would: the chi-square test of :mod:`cd_identify.spatial` (p = 1e-6 per window, on the
@@ -27,25 +20,18 @@ the identified responses are what the scanner saw at the edges; a ``none`` pair 
 dynamics). Nothing here imports rclpy.
 """
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Any, Dict, List, Mapping, Optional, Tuple
 
-from cd_identify.data import Excitation, ExperimentData, IdentifyError, NoResponse
-from cd_identify.dynamics import fopdt_state
-from cd_identify.identify import (Identification, identify, IdentifyOptions, rest_inputs,
-                                  yaml_ready)
+from cd_identify.data import ExperimentData, IdentifyError, NoResponse
+from cd_identify.identify import Identification, identify, IdentifyOptions, yaml_ready
 import numpy as np
 
-__all__ = ['LEAD_SAMPLES', 'MAX_PASSES', 'MultiIdentification', 'PASS_TOLERANCE', 'PairResult',
-           'beam_segments', 'identify_beams', 'identify_closed_loop']
+__all__ = ['LEAD_SAMPLES', 'MultiIdentification', 'PairResult', 'beam_segments',
+           'identify_beams']
 
 #: Samples at rest kept before a beam's first move (the reference of its deviations).
 LEAD_SAMPLES = 3
-#: Most passes over the beams of the closed-loop fit.
-MAX_PASSES = 10
-#: Largest change of a beam's modelled effect, relative to the profiles' deviation (2-norms),
-#: at which the closed-loop passes stop.
-PASS_TOLERANCE = 1e-4
 #: Keys of a single-beam mapping renamed for a multi-beam file (lanes are bins there).
 _BIN_KEYS = {'first_centre_lane': 'first_centre_bin', 'last_centre_lane': 'last_centre_bin'}
 
@@ -181,83 +167,5 @@ def identify_beams(profiles: Mapping[str, np.ndarray], inputs: Mapping[str, np.n
                 pairs.append(PairResult(meas, beam, (start, stop), None, str(err)))
             except IdentifyError as err:
                 raise IdentifyError(f'pair {meas}/{beam}: {err}') from err
-    return MultiIdentification(name, sample_time_s, {b: u.shape[1] for b, u in inputs.items()},
-                               {m: y.shape[1] for m, y in profiles.items()}, pairs)
-
-
-def _effect(ident: Identification, inputs: np.ndarray) -> np.ndarray:
-    """Return a beam's modelled effect on a measurement: G p(q) (u - u[0]), N x bins."""
-    rest = rest_inputs(inputs, ident.options.known_excitation)
-    state = fopdt_state(inputs - rest, ident.dynamics.theta_s, ident.dynamics.tau_s,
-                        ident.data.sample_time_s)
-    return state @ ident.model().interaction_matrix().T
-
-
-def _closed_loop_measurement(measurement: str, y: np.ndarray, inputs: Mapping[str, np.ndarray],
-                             dither: Mapping[str, Excitation], sample_time_s: float,
-                             options: IdentifyOptions) -> List[PairResult]:
-    """Return the pairs of one measurement by backfitting over the beams (module docstring)."""
-    effects = {b: np.zeros_like(y) for b in inputs}
-    found: Dict[str, Any] = {}
-    scale = max(float(np.linalg.norm(y - y.mean(axis=0))), 1e-300)
-    for passes in range(1, MAX_PASSES + 1):
-        change = 0.0
-        for beam, u in inputs.items():
-            others = sum((effects[o] for o in inputs if o != beam), np.zeros_like(y))
-            try:
-                found[beam] = identify(ExperimentData(y - others, u, sample_time_s),
-                                       replace(options, known_excitation=dither[beam]))
-                effect = _effect(found[beam], u)
-            except IdentifyError as err:  # none, or not yet: decided after the last pass
-                found[beam], effect = err, np.zeros_like(y)
-            change = max(change, float(np.linalg.norm(effect - effects[beam])) / scale)
-            effects[beam] = effect
-        if change <= PASS_TOLERANCE:
-            break
-    settled = 'settled' if change <= PASS_TOLERANCE else 'NOT settled'
-    note = ("closed loop: fitted beam after beam on the profiles less the other beams' "
-            f'modelled effect; {settled} after {passes} passes (last change {change:.1e} of '
-            f"the profiles' deviation, tolerance {PASS_TOLERANCE:g})")
-    pairs = []
-    for beam, result in found.items():
-        span = (0, len(y))
-        if isinstance(result, NoResponse):
-            pairs.append(PairResult(measurement, beam, span, None, f'{result}; {note}'))
-        elif isinstance(result, IdentifyError):
-            raise IdentifyError(f'pair {measurement}/{beam}: {result}') from result
-        else:
-            result.notes.append(note)
-            pairs.append(PairResult(measurement, beam, span, result))
-    return pairs
-
-
-def identify_closed_loop(profiles: Mapping[str, np.ndarray], inputs: Mapping[str, np.ndarray],
-                         dither: Mapping[str, Excitation], sample_time_s: float,
-                         options: Optional[IdentifyOptions] = None,
-                         name: str = 'identified') -> MultiIdentification:
-    """
-    Identify every (measurement, beam) pair of a closed-loop test, every beam dithered at once.
-
-    Parameters
-    ----------
-    profiles, inputs, sample_time_s, options, name
-        As :func:`identify_beams` (the inputs are the setpoints sent: controller plus dither).
-    dither : mapping of str to Excitation
-        Per beam, its known dither (groups on the beam's own zones, signals N x q).
-
-    Raises
-    ------
-    IdentifyError
-        When a beam has no dither, or a pair cannot be identified for another reason than no
-        response after the last pass (the message names the pair).
-
-    """
-    options = options or IdentifyOptions()
-    missing = [b for b in inputs if b not in dither or not dither[b].groups]
-    if missing:
-        raise IdentifyError(f'beams {missing} carry no dither: nothing tells their effect from '
-                            "the controller's moves")
-    pairs = [p for meas, y in profiles.items() for p in _closed_loop_measurement(
-        meas, y, inputs, dither, sample_time_s, options)]
     return MultiIdentification(name, sample_time_s, {b: u.shape[1] for b, u in inputs.items()},
                                {m: y.shape[1] for m, y in profiles.items()}, pairs)

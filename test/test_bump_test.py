@@ -301,11 +301,17 @@ def test_bump_test_on_a_multi_beam_machine(tmp_path):
     assert identify_main([str(bag), '--out', str(out)]) == 0
     true, identified = load_model(model_file), load_model(out)
     assert identified.pair('caliper', 'water').response is None
+    assert_pairs(true, identified, 0.05, 1.0, 0.045)
+
+
+def assert_pairs(true, identified, block_rtol, theta_atol_s, tau_rtol):
+    """Assert every acting pair's block (2-norm, relative; a number or one per pair name)."""
     for pair in true.pairs:
         if pair.response is None:
             continue
         found = identified.pair(pair.measurement, pair.beam)
         error = np.linalg.norm(found.block - pair.block) / np.linalg.norm(pair.block)
-        assert error < 0.05
-        assert found.theta_s == pytest.approx(pair.theta_s, abs=1.0)
-        assert found.tau_s == pytest.approx(pair.tau_s, rel=0.045)
+        limit = block_rtol[pair.name] if isinstance(block_rtol, dict) else block_rtol
+        assert error < limit, f'{pair.name}: block {error:.4f} off'
+        assert found.theta_s == pytest.approx(pair.theta_s, abs=theta_atol_s)
+        assert found.tau_s == pytest.approx(pair.tau_s, rel=tau_rtol)

@@ -26,7 +26,7 @@ from rclpy.parameter import Parameter
 from rclpy.serialization import serialize_message
 from ros_harness import RosHarness
 from std_msgs.msg import String
-from test_bump_test import damped_cosine_pairs
+from test_bump_test import assert_pairs, damped_cosine_pairs
 import yaml
 
 BEAMS, MEASUREMENTS = ('steam', 'water'), ('moisture', 'caliper')
@@ -79,7 +79,7 @@ def test_closed_loop_dither_identifies_every_pair(tmp_path):
     Every beam dithered at once under the running controller; identify finds every pair.
 
     203 samples of 20 s, dither +/-1 on 10 combs per beam, noise 0.01 (a bump's peak response
-    is 0.5 to 0.8). Measured: blocks within 0.14 %, 0.13 %, 0.28 % of the truth, dead times
+    is 0.5 to 0.8). Measured: blocks within 0.14 %, 0.19 %, 0.28 % of the truth, dead times
     within 0.037 s, tau within 0.15 %; the absent pair none. Tolerances 5x: blocks 1.4 %, dead
     time 0.19 s, tau 0.75 %. The controller's own moves are 28 % of the dither's (RMS).
     """
@@ -101,14 +101,7 @@ def test_closed_loop_dither_identifies_every_pair(tmp_path):
     written = yaml.safe_load(out.read_text())['responses']
     assert {'measurement': 'caliper', 'beam': 'water', 'response': 'none'} in written
     assert np.isnan(identified.pair('caliper', 'water').tau_s)
-    for pair in true.pairs:
-        if pair.response is None:
-            continue
-        found = identified.pair(pair.measurement, pair.beam)
-        error = np.linalg.norm(found.block - pair.block) / np.linalg.norm(pair.block)
-        assert error < 0.014, pair.name
-        assert found.theta_s == pytest.approx(pair.theta_s, abs=0.19)
-        assert found.tau_s == pytest.approx(pair.tau_s, rel=0.0075)
+    assert_pairs(true, identified, 0.014, 0.19, 0.0075)
     report = json.loads((tmp_path / 'model_report' / 'identification.json').read_text())
     none = next(p for p in report['pairs'] if p['response'] == 'none')
     assert 'no response above the noise' in none['reason']
@@ -161,3 +154,58 @@ def test_a_multi_beam_dither_record_that_cannot_be_used_is_an_error(tmp_path, ca
     err = capsys.readouterr().err
     assert reason in err and err.count('\n') == 1
     assert not out.exists()
+
+
+def test_two_dead_times_in_closed_loop():
+    """
+    The coater's pairs, dead times 30 s and 60 s, under an integral controller, fitted together.
+
+    config/models/coater_two_dead_times.yaml with every measurement on all its bins and the
+    responses not reflected at the edge (the identified file knows no sheet, and a zone's
+    response cut at the sheet's edge is no damped cosine), simulated by the package's
+    simulator at T = 15 s (whole-sample dead times 2 and 4) with noise 0.002 on both
+    measurements; the controller is u <- u - 0.2 G^+ y on the stacked profile, written here;
+    the blade dithered +/-5 um and the steam box +/-2 %, 300 samples, the positions the
+    plant realized recorded (its move limits clip some). Reference: the file. Measured: blocks
+    within 0.21 % (coat weight/blade), 0.87 % (moisture/blade, the weakest: a bump's peak is
+    10 times the noise), 0.68 % (moisture/steam box); dead times within 0.063 s, tau within
+    0.12 %; coat weight/steam box none. Tolerances 5x.
+    """
+    from cd_core.model import model_from_dict
+    from cd_core.model_file import find_model_file, read_model_file
+    from cd_identify.closed_loop import identify_closed_loop
+    from cd_identify.data import Excitation
+    from cd_identify.experiment import make_plan
+    from cd_identify.identify import IdentifyOptions
+    from cd_plant_sim.simulator import PlantSimulator, SimulatorConfig
+    cfg = read_model_file(find_model_file('coater_two_dead_times'))
+    for measurement in cfg['measurements']:
+        measurement.pop('sheet')
+    for response in cfg['responses']:
+        if response['response'] != 'none':
+            response['edge_padding'] = 'none'
+    model = model_from_dict(cfg)
+    plans = [make_plan('dither', beam.n_zones, amplitude, 300, pre=3, settle=0, spacing=10,
+                       bit_samples=3, seed=i)
+             for i, (beam, amplitude) in enumerate(zip(model.beams, (5.0, 2.0)))]
+    offsets = np.hstack([[p.offsets(k) for k in range(p.n_samples)] for p in plans])
+    sim = PlantSimulator(model, SimulatorConfig(sample_time_s=15.0, noise_std=0.002,
+                                                disturbance='none', seed=2))
+    gain = 0.2 * np.linalg.pinv(model.interaction_matrix())
+    commanded = sim.actuator_positions.copy()
+    profiles, positions = [], []
+    for k in range(offsets.shape[0]):
+        profiles.append(sim.profile())
+        commanded = commanded - gain @ profiles[-1]  # integral action towards a flat profile
+        positions.append(sim.step(commanded + offsets[k]))
+    y, u = np.array(profiles), np.array(positions)
+    result = identify_closed_loop(
+        {m.name: y[:, s] for m, s in zip(model.measurements, model.measurement_slices())},
+        {b.name: u[:, s] for b, s in zip(model.beams, model.beam_slices())},
+        {b.name: Excitation(p.signals, p.groups) for b, p in zip(model.beams, plans)}, 15.0,
+        IdentifyOptions(max_delay_samples=8))
+    identified = model_from_dict(result.model_dict())
+    measured = {'coat_weight/blade': 0.0021, 'moisture/blade': 0.0087,
+                'moisture/steam_box': 0.0068}
+    assert identified.pair('coat_weight', 'steam_box').response is None
+    assert_pairs(model, identified, {k: 5 * v for k, v in measured.items()}, 0.32, 0.006)

@@ -9,7 +9,7 @@ folder (default ``MODEL_report/`` beside it) with ``identification.json`` and th
 ``actuator_setpoints/<beam>``, one beam bumped at a time) gives the multi-beam model file of
 every (measurement, beam) pair (:mod:`cd_identify.multi`; ``response: none`` where a beam does
 not move a measurement; a closed-loop dither record, every beam dithered at once, is fitted by
-:func:`cd_identify.multi.identify_closed_loop`) and a report of every pair, with the plots of
+:func:`cd_identify.closed_loop.identify_closed_loop`) and a report of every pair, with the plots of
 :func:`cd_control.bags.identify_plots.write_multi_plots`. Everything is computed
 before anything is written; a bag that cannot be identified from (missing topics, NaN, wrong
 sizes, no excitation, no response above the noise, an experiment record that cannot be
@@ -28,11 +28,12 @@ from cd_control.bags.identify_bag import BagExperiment, INPUT_SOURCES, read_expe
 from cd_control.launch.cli import OneLineParser, parse_program_args, write_json
 from cd_core.model import load_model, model_from_dict, ModelError
 from cd_core.model_forms import ModelUnits
+from cd_identify.closed_loop import identify_closed_loop
 from cd_identify.data import Excitation, IdentifyError
 from cd_identify.experiment import recorded_dither
 from cd_identify.identify import (DRIFT_MODELS, Identification, identify, IdentifyOptions,
                                   RESPONSE_FORMS)
-from cd_identify.multi import identify_beams, identify_closed_loop
+from cd_identify.multi import identify_beams
 from cd_identify.report import report_dict
 import yaml
 
