@@ -127,7 +127,8 @@ def write_bag(path, profiles, setpoints=None, experiment=None):
     ('sizes', 'different sizes'),
     ('missing', 'no such bag'),
     ('still', 'no excitation'),
-    ('record', 'cannot be decoded')])
+    ('record', 'cannot be decoded'),
+    ('no_dither', 'holds no dither plan')])
 def test_identify_refuses_bad_bags(tmp_path, capsys, case, reason):
     """A bag identify cannot use: exit 1, the reason on one line, no model file."""
     bag = tmp_path / 'bag'
@@ -138,8 +139,9 @@ def test_identify_refuses_bad_bags(tmp_path, capsys, case, reason):
     if case == 'sizes':
         profiles[7] = np.zeros(41)
     if case != 'missing':
-        write_bag(bag, profiles, None if case == 'no_inputs' else setpoints,
-                  '{"mode": "dither", "plan": ' if case == 'record' else None)
+        records = {'record': '{"mode": "dither", "plan": ',
+                   'no_dither': '{"mode": "dither", "plan": {"groups": [[0]]}}'}
+        write_bag(bag, profiles, None if case == 'no_inputs' else setpoints, records.get(case))
     out = tmp_path / 'model.yaml'
     assert identify_main([str(bag), '--out', str(out)]) == 1
     err = capsys.readouterr().err

@@ -19,6 +19,7 @@ from cd_control.nodes.bump_test import BumpTestNode
 from cd_control.nodes.svd_controller import SvdControllerNode
 from cd_core.model import load_model
 from cd_core.ros.codec import to_msg
+from cd_core.ros.qos import DATA_QOS
 from cd_plant_sim.node import PlantSimNode
 import numpy as np
 import pytest
@@ -43,8 +44,17 @@ MACHINE = {
     + [{'measurement': 'caliper', 'beam': 'water', 'response': 'none'}]}  # no dynamics: none
 
 
-def dither_under_the_controller(model_file, bag):
-    """Run plant_sim, the remapped svd_controller and bump_test (dither); return both nodes."""
+#: bump_test's dither on top of the controller: +/-1 on 10 combs per beam, 3 samples at rest first.
+DITHER = {'mode': 'dither', 'amplitude': 1.0, 'duration': 4000.0, 'bit_period': 60.0,
+          'spacing': 10, 'pre': 60.0, 'settle': 0.0}
+
+
+def under_the_controller(model_file, bag, bump_parameters):
+    """
+    Run plant_sim, the remapped svd_controller and bump_test; return what happened.
+
+    Returns the outcome, bump_test, the controller's states (its status) and ``enabled``.
+    """
     remaps = ['--ros-args']
     for beam in BEAMS:
         for role in ('actuator_setpoints', 'actuator_positions'):
@@ -55,20 +65,23 @@ def dither_under_the_controller(model_file, bag):
             context=world.context, cli_args=remaps, parameter_overrides=[
                 Parameter('model', value=str(model_file)),
                 Parameter('sample_time', value=T_S)]))
+        status = world.collect(String, 'svd_controller/status', DATA_QOS)
         bump = world.add(BumpTestNode(context=world.context, parameter_overrides=[
-            Parameter('bag', value=str(bag)), Parameter('mode', value='dither'),
-            Parameter('amplitude', value=1.0), Parameter('duration', value=4000.0),
-            Parameter('bit_period', value=60.0), Parameter('spacing', value=10),
-            Parameter('pre', value=60.0), Parameter('settle', value=0.0),
-            Parameter('sample_time', value=T_S), Parameter('beams', value=','.join(BEAMS)),
-            Parameter('measurements', value=','.join(MEASUREMENTS))]))
+            Parameter('bag', value=str(bag)), Parameter('sample_time', value=T_S),
+            Parameter('beams', value=','.join(BEAMS)),
+            Parameter('measurements', value=','.join(MEASUREMENTS))] + [
+            Parameter(name, value=value) for name, value in bump_parameters.items()]))
         # plant_sim last: in lockstep its first profile must find bump_test listening.
         world.add(PlantSimNode(context=world.context, parameter_overrides=[
             Parameter('model', value=str(model_file)), Parameter('sample_time', value=T_S),
             Parameter('lockstep_timeout', value=0.0), Parameter('noise_std', value=0.01),
             Parameter('disturbance', value='none')]))
         outcome = world.spin_for(bump.done, 120.0)
-        return outcome, bump, controller.samples
+        if bump_parameters.get('takeover'):  # until the hand-back is served and running
+            world.spin_until(lambda: controller.get_parameter('enabled').value and json.loads(
+                status[-1].data)['state'] == 'running')
+        states = [json.loads(m.data)['state'] for m in status]
+        return outcome, bump, states, controller.get_parameter('enabled').value
     finally:
         world.close()
 
@@ -86,8 +99,10 @@ def test_closed_loop_dither_identifies_every_pair(tmp_path):
     model_file = tmp_path / 'machine.yaml'
     model_file.write_text(yaml.safe_dump(MACHINE))
     bag, out = tmp_path / 'bag', tmp_path / 'model.yaml'
-    outcome, bump, controller_samples = dither_under_the_controller(model_file, bag)
-    assert outcome == 'done' and controller_samples >= bump.plan.n_samples
+    outcome, bump, states, _ = under_the_controller(model_file, bag, DITHER)
+    assert outcome == 'done' and not any(s.startswith('disabled') for s in states)
+    # The controller ran through the test (its status of the last sample may come too late).
+    assert states.count('running') >= bump.plan.n_samples - 1
     record = read_experiment(bag).experiment
     assert record['beams'] == {'steam': 20, 'water': 12} and record['mode'] == 'dither'
     signals = np.asarray(record['plan']['signals'])
@@ -114,6 +129,29 @@ def test_closed_loop_dither_identifies_every_pair(tmp_path):
     steam = next(p for p in report['pairs'] if (p['measurement'], p['beam']) == (
         'moisture', 'steam'))
     assert steam['units'] == {'actuator': 'steam units', 'measurement': 'moisture units'}
+
+
+@pytest.mark.ros
+def test_bumps_on_a_multi_beam_machine_take_the_controller_over(tmp_path):
+    """
+    takeover:=true on a multi-beam machine: the controller holds, each beam bumped, handed back.
+
+    The setpoints sent are the start positions plus the plan exactly (the controller held), the
+    last ones the start positions, and the controller is enabled again afterwards.
+    """
+    model_file = tmp_path / 'machine.yaml'
+    model_file.write_text(yaml.safe_dump(MACHINE))
+    outcome, bump, states, enabled = under_the_controller(model_file, tmp_path / 'bag', {
+        'mode': 'spaced', 'amplitude': 0.5, 'duration': 100.0, 'settle': 100.0, 'pre': 40.0,
+        'spacing': 6, 'takeover': True})
+    assert outcome == 'done' and enabled
+    assert any(s.startswith('disabled') for s in states) and states[-1] == 'running'
+    experiment = read_experiment(tmp_path / 'bag')
+    sent = np.hstack([experiment.inputs[b] for b in BEAMS])
+    planned = np.array([bump.plan.offsets(k) for k in range(sent.shape[0])])
+    np.testing.assert_allclose(sent - bump.start_positions, planned, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(sent[-1], bump.start_positions)
+    assert np.abs(planned).max() == 0.5
 
 
 def write_multi_bag(path, record):
