@@ -33,8 +33,9 @@ Several beams. With ``beams:=steam,water`` and ``measurements:=moisture,caliper`
 multi-beam machine (plant_sim's ``actuator_setpoints/<beam>``, ``actuator_positions/<beam>``,
 ``profile/<measurement>``): the plan runs on each beam in turn, one beam at a time, the others
 held at their start positions; it answers a sample once every measurement's profile has come,
-records every topic, and checks each beam's plan against the limits on its own zones. In dither
-mode every beam is dithered at once, each with its own PRBS (seed ``seed`` + the beam's index),
+records every topic, and checks each beam's plan against the limits on its own zones. A relayed
+controller is taken over and handed back as above (``takeover:=true``). In dither mode every
+beam is dithered at once, each with its own PRBS (seed ``seed`` + the beam's index),
 on top of the relayed controller's setpoints of that beam; the plan recorded holds every
 beam's sequences (groups numbered over the beams' zones stacked in order).
 """
