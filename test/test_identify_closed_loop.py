@@ -18,7 +18,7 @@ from cd_control.launch.identify import main as identify_main
 from cd_control.nodes.bump_test import BumpTestNode
 from cd_control.nodes.svd_controller import SvdControllerNode
 from cd_core.model import load_model
-from cd_core.ros.codec import to_msg
+from cd_core.ros.codec import from_msg, to_msg
 from cd_core.ros.qos import DATA_QOS
 from cd_plant_sim.node import PlantSimNode
 import numpy as np
@@ -26,7 +26,7 @@ import pytest
 from rclpy.parameter import Parameter
 from rclpy.serialization import serialize_message
 from ros_harness import RosHarness
-from std_msgs.msg import String
+from std_msgs.msg import Float64MultiArray, String
 from test_bump_test import assert_pairs, damped_cosine_pairs
 import yaml
 
@@ -53,7 +53,8 @@ def under_the_controller(model_file, bag, bump_parameters):
     """
     Run plant_sim, the remapped svd_controller and bump_test; return what happened.
 
-    Returns the outcome, bump_test, the controller's states (its status) and ``enabled``.
+    Returns the outcome, bump_test (with ``relayed_steam``, the steam positions it sent the
+    controller), the controller's states (its status) and ``enabled``.
     """
     remaps = ['--ros-args']
     for beam in BEAMS:
@@ -66,6 +67,8 @@ def under_the_controller(model_file, bag, bump_parameters):
                 Parameter('model', value=str(model_file)),
                 Parameter('sample_time', value=T_S)]))
         status = world.collect(String, 'svd_controller/status', DATA_QOS)
+        relayed = world.collect(Float64MultiArray, 'controller/actuator_positions/steam',
+                                DATA_QOS)
         bump = world.add(BumpTestNode(context=world.context, parameter_overrides=[
             Parameter('bag', value=str(bag)), Parameter('sample_time', value=T_S),
             Parameter('beams', value=','.join(BEAMS)),
@@ -81,6 +84,7 @@ def under_the_controller(model_file, bag, bump_parameters):
             world.spin_until(lambda: controller.get_parameter('enabled').value and json.loads(
                 status[-1].data)['state'] == 'running')
         states = [json.loads(m.data)['state'] for m in status]
+        bump.relayed_steam = [from_msg(m) for m in relayed]
         return outcome, bump, states, controller.get_parameter('enabled').value
     finally:
         world.close()
@@ -103,12 +107,21 @@ def test_closed_loop_dither_identifies_every_pair(tmp_path):
     assert outcome == 'done' and not any(s.startswith('disabled') for s in states)
     # The controller ran through the test (its status of the last sample may come too late).
     assert states.count('running') >= bump.plan.n_samples - 1
-    record = read_experiment(bag).experiment
+    experiment = read_experiment(bag)
+    record = experiment.experiment
     assert record['beams'] == {'steam': 20, 'water': 12} and record['mode'] == 'dither'
     signals = np.asarray(record['plan']['signals'])
     assert signals.shape == (203, 20)  # 10 combs on each beam, one PRBS each
     # Independent sequences per beam: no comb of one beam repeats one of the other.
     assert np.max(np.abs(np.corrcoef(signals[3:].T)[:10, 10:])) < 0.5
+    # The controller saw its own setpoints, without the dither: each positions message it got
+    # is the start or a setpoint sent less that sample's dither (to rounding).
+    steam = MACHINE['beams'][0]['n_zones']
+    without = [bump.start_positions[:steam]] + [
+        experiment.inputs['steam'][k] - bump.plan.offsets(k)[:steam]
+        for k in range(len(experiment.inputs['steam']))]
+    assert len(bump.relayed_steam) >= bump.plan.n_samples - 1
+    assert max(min(np.max(np.abs(r - w)) for w in without) for r in bump.relayed_steam) < 1e-9
     assert identify_main([str(bag), '--out', str(out), '--max-delay-samples', '5']) == 0
     true, identified = load_model(model_file), load_model(out)
     assert identified.pair('caliper', 'water').response is None
