@@ -9,11 +9,15 @@ moving at once is refused. On each segment every measurement is identified again
 alone (:func:`cd_identify.identify.identify`): its own dead time and time constant, response,
 mapping onto the measurement's bins and gains.
 
+A closed-loop test, every beam dithered at once under a controller, is
+:mod:`cd_identify.closed_loop`'s.
+
 A pair is ``response: none`` when no bumped zone's window holds more energy than the noise
 would: the chi-square test of :mod:`cd_identify.spatial` (p = 1e-6 per window, on the
 standard-error-scaled responses). The result writes the
 multi-beam model file of :mod:`cd_core.model_file` (mappings in bins, ``edge_padding: none``:
-the identified responses are what the scanner saw at the edges). Nothing here imports rclpy.
+the identified responses are what the scanner saw at the edges; a ``none`` pair without
+dynamics). Nothing here imports rclpy.
 """
 
 from dataclasses import dataclass, field
@@ -56,12 +60,10 @@ class PairResult:
     ident: Optional[Identification]
     reason: str = ''
 
-    def entry(self, sample_time_s: float) -> Dict[str, Any]:
+    def entry(self) -> Dict[str, Any]:
         """Return the pair's ``responses`` entry of a multi-beam model file."""
         if self.ident is None:
-            # The file needs a time constant; a pair without response never uses it.
-            return {'measurement': self.measurement, 'beam': self.beam, 'response': 'none',
-                    'dynamics': {'theta_s': 0.0, 'tau_s': sample_time_s}}
+            return {'measurement': self.measurement, 'beam': self.beam, 'response': 'none'}
         single = self.ident.model_dict()
         mapping = {_BIN_KEYS.get(k, k): v for k, v in single['actuator_centres'].items()}
         return {'measurement': self.measurement, 'beam': self.beam,
@@ -93,7 +95,7 @@ class MultiIdentification:
                       for b, n in self.beams.items()],
             'measurements': [{'name': m, 'n_bins': n, 'units': self.units.get(m, '')}
                              for m, n in self.measurements.items()],
-            'responses': [p.entry(self.sample_time_s) for p in self.pairs]})
+            'responses': [p.entry() for p in self.pairs]})
 
 
 def beam_segments(inputs: Mapping[str, np.ndarray]) -> Dict[str, Tuple[int, int]]:

@@ -127,7 +127,8 @@ def write_bag(path, profiles, setpoints=None, experiment=None):
     ('sizes', 'different sizes'),
     ('missing', 'no such bag'),
     ('still', 'no excitation'),
-    ('record', 'cannot be decoded')])
+    ('record', 'cannot be decoded'),
+    ('no_dither', 'holds no dither plan')])
 def test_identify_refuses_bad_bags(tmp_path, capsys, case, reason):
     """A bag identify cannot use: exit 1, the reason on one line, no model file."""
     bag = tmp_path / 'bag'
@@ -138,8 +139,9 @@ def test_identify_refuses_bad_bags(tmp_path, capsys, case, reason):
     if case == 'sizes':
         profiles[7] = np.zeros(41)
     if case != 'missing':
-        write_bag(bag, profiles, None if case == 'no_inputs' else setpoints,
-                  '{"mode": "dither", "plan": ' if case == 'record' else None)
+        records = {'record': '{"mode": "dither", "plan": ',
+                   'no_dither': '{"mode": "dither", "plan": {"groups": [[0]]}}'}
+        write_bag(bag, profiles, None if case == 'no_inputs' else setpoints, records.get(case))
     out = tmp_path / 'model.yaml'
     assert identify_main([str(bag), '--out', str(out)]) == 1
     err = capsys.readouterr().err
@@ -220,7 +222,8 @@ def test_dither_under_the_running_controller_then_identify(tmp_path):
     assert 'disabled: holding the actuators' not in states  # the controller kept running
     assert identify_main([str(bag), '--out', str(out), '--response', 'table']) == 0
     identified, true = load_model(out), load_model('paper_machine')
-    assert identified.theta_s == pytest.approx(true.theta_s, abs=0.7)  # measured 0.13 s off
+    # Measured: 0.07 s off, tau 1.6 %, centres 0.012 lane RMS; the dead time held at 5x.
+    assert identified.theta_s == pytest.approx(true.theta_s, abs=0.35)
     assert identified.tau_s == pytest.approx(true.tau_s, rel=0.05)
     rms = np.sqrt(np.mean((identified.actuator_centres - true.actuator_centres) ** 2))
     assert rms < 0.5
@@ -259,20 +262,23 @@ def test_executables_chain_on_an_unshipped_model(model_file, tmp_path):
                                np.max(true.interaction_matrix(), axis=0), rtol=0.05)
 
 
+def damped_cosine_pairs(rows):
+    """Return response entries of (measurement, beam, gain, width, theta_s, tau_s) rows."""
+    return [{'measurement': m, 'beam': b, 'edge_padding': 'none',
+             'response': {'shape': 'damped_cosine', 'gain': g, 'width_lanes': w,
+                          'attenuation': 1.5, 'divergence': 0.2},
+             'mapping': {'rule': 'shrinkage', 'shrinkage': 1.0},
+             'dynamics': {'theta_s': theta, 'tau_s': tau}} for m, b, g, w, theta, tau in rows]
+
+
 #: A two-beam, two-measurement machine no shipped file describes; caliper ignores the water.
 TWO_BEAMS = {
     'name': 'two_beam_test_plant',
     'beams': [{'name': 'steam', 'n_zones': 20}, {'name': 'water', 'n_zones': 12}],
     'measurements': [{'name': 'moisture', 'n_bins': 120}, {'name': 'caliper', 'n_bins': 80}],
-    'responses': [
-        {'measurement': m, 'beam': b, 'edge_padding': 'none',
-         'response': {'shape': 'damped_cosine', 'gain': g, 'width_lanes': w, 'attenuation': 1.5,
-                      'divergence': 0.2},
-         'mapping': {'rule': 'shrinkage', 'shrinkage': 1.0},
-         'dynamics': {'theta_s': theta, 'tau_s': tau}}
-        for m, b, g, w, theta, tau in (('moisture', 'steam', -0.8, 10.0, 60.0, 40.0),
-                                       ('moisture', 'water', 0.6, 16.0, 40.0, 30.0),
-                                       ('caliper', 'steam', 0.5, 8.0, 80.0, 50.0))]
+    'responses': damped_cosine_pairs((('moisture', 'steam', -0.8, 10.0, 60.0, 40.0),
+                                      ('moisture', 'water', 0.6, 16.0, 40.0, 30.0),
+                                      ('caliper', 'steam', 0.5, 8.0, 80.0, 50.0)))
     + [{'measurement': 'caliper', 'beam': 'water', 'response': 'none',
         'dynamics': {'tau_s': 20.0}}]}
 
@@ -297,11 +303,17 @@ def test_bump_test_on_a_multi_beam_machine(tmp_path):
     assert identify_main([str(bag), '--out', str(out)]) == 0
     true, identified = load_model(model_file), load_model(out)
     assert identified.pair('caliper', 'water').response is None
+    assert_pairs(true, identified, 0.05, 1.0, 0.045)
+
+
+def assert_pairs(true, identified, block_rtol, theta_atol_s, tau_rtol):
+    """Assert every acting pair's block (2-norm, relative; a number or one per pair name)."""
     for pair in true.pairs:
         if pair.response is None:
             continue
         found = identified.pair(pair.measurement, pair.beam)
         error = np.linalg.norm(found.block - pair.block) / np.linalg.norm(pair.block)
-        assert error < 0.05
-        assert found.theta_s == pytest.approx(pair.theta_s, abs=1.0)
-        assert found.tau_s == pytest.approx(pair.tau_s, rel=0.045)
+        limit = block_rtol[pair.name] if isinstance(block_rtol, dict) else block_rtol
+        assert error < limit, f'{pair.name}: block {error:.4f} off'
+        assert found.theta_s == pytest.approx(pair.theta_s, abs=theta_atol_s)
+        assert found.tau_s == pytest.approx(pair.tau_s, rel=tau_rtol)
