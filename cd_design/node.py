@@ -41,11 +41,11 @@ from cd_core.ros import codec
 from cd_core.ros.diagnostics import NodeDiagnostics
 from cd_core.ros.main import run_node, split_ros_args
 from cd_core.ros.params import (check_value, declare_specs, describe_specs, ParameterSpecError,
-                                ParamSpec, register_callbacks)
+                                register_callbacks)
 from cd_core.ros.qos import LATCHED_QOS
 from cd_design.design import Design
 from cd_design.design_files import save_design
-from cd_design.params import DESIGN_PARAMETERS, DesignParameter, lambda_reason
+from cd_design.params import DESIGN_PARAMETERS
 from cd_design.stacked import model_design, stacked_problem
 import numpy as np
 from rclpy.node import Node
@@ -60,17 +60,8 @@ NODE_NAME = 'design'
 SWEEP_PNG = 'mu_against_epsilon.png'
 
 
-def _spec(parameter: DesignParameter) -> ParamSpec:
-    """Return the ROS parameter spec of a row of the design's parameter table."""
-    return ParamSpec(parameter.name, parameter.default, parameter.description, parameter.units,
-                     minimum=parameter.minimum, maximum=parameter.maximum,
-                     exclusive_minimum=parameter.exclusive_minimum, choices=parameter.choices,
-                     read_only=parameter.read_only, dynamic=parameter.dynamic,
-                     validator=lambda_reason if parameter.dynamic else None)
-
-
 #: The node's parameters: the rows of :data:`cd_design.params.DESIGN_PARAMETERS`.
-PARAMETERS = tuple(_spec(p) for p in DESIGN_PARAMETERS)
+PARAMETERS = DESIGN_PARAMETERS
 #: The parameters that shape the design (a change of one redesigns).
 DESIGN_KEYS = frozenset(s.name for s in PARAMETERS) - {'model'}
 

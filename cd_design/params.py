@@ -15,60 +15,31 @@ ignores ``model`` and ``use_sim_time``.
 
 from dataclasses import dataclass
 import math
-from typing import Any, Dict, Mapping, Optional, Tuple, Union
+from typing import Any, Dict, Mapping, Optional, Tuple
 
+from cd_core.param_spec import ParamSpec
 from cd_core.weights import Weights
 from cd_design.method_names import DEFAULT_TAU_P_S, DESIGN_METHODS, DESIGN_MODELS
 import numpy as np
 
-__all__ = ['DESIGN_PARAMETERS', 'DesignConfig', 'DesignParameter', 'LAMBDA_CHOICES',
+__all__ = ['DESIGN_PARAMETERS', 'DesignConfig', 'LAMBDA_CHOICES',
            'WEIGHT_KEYS', 'lambda_reason', 'parse_design_params', 'parse_lambda']
 
-Scalar = Union[bool, int, float, str]
 #: The measurements the sampled analysis knows (as plant_sim's ``measurement``).
 MEASUREMENTS = ('full_profile', 'scanner')
 #: Which analysis chooses the mu-optimal lambda: the sampled loop (default) or the paper's.
 LAMBDA_CHOICES = ('sampled', 'continuous')
 
 
-@dataclass(frozen=True)
-class DesignParameter:
-    """
-    One design parameter: its name, default (whose Python type is its type) and constraints.
-
-    The fields are those of :class:`cd_core.ros.params.ParamSpec`, without the rclpy types.
-    """
-
-    name: str
-    default: Scalar
-    description: str
-    units: str = ''
-    minimum: Optional[float] = None
-    maximum: Optional[float] = None
-    exclusive_minimum: bool = False
-    choices: Tuple[str, ...] = ()
-    read_only: bool = False
-    dynamic: bool = False
-
-    def reason(self, value: Any) -> Optional[str]:
-        """Return why ``value`` is not acceptable (type, finiteness, range, choices), or None."""
-        if self.dynamic:  # only lambda: 'auto' or seconds
-            return lambda_reason(value)
-        kind = type(self.default)
-        given, value = value, _as_type(value, kind)
-        if value is None:
-            return f'{self.name} must be a {kind.__name__}, got {given!r}'
-        if kind is float and not math.isfinite(value):
-            return f'{self.name} must be finite, got {value}'
-        if self.minimum is not None and (value < self.minimum or (
-                self.exclusive_minimum and value == self.minimum)):
-            relation = '>' if self.exclusive_minimum else '>='
-            return f'{self.name} must be {relation} {self.minimum}, got {value}'
-        if self.maximum is not None and value > self.maximum:
-            return f'{self.name} must be <= {self.maximum}, got {value}'
-        if self.choices and value not in self.choices:
-            return f"{self.name} must be one of {', '.join(self.choices)}, got {value!r}"
-        return None
+def _reason(spec: ParamSpec, value: Any) -> Optional[str]:
+    """Return why ``value`` is not acceptable (type, then :meth:`ParamSpec.value_reason`)."""
+    if spec.dynamic:  # only lambda: 'auto' or seconds, its validator's to check
+        return spec.validator(value) if spec.validator is not None else None
+    kind = type(spec.default)
+    typed = _as_type(value, kind)
+    if typed is None:
+        return f'{spec.name} must be a {kind.__name__}, got {value!r}'
+    return spec.value_reason(typed)
 
 
 def _as_type(value: Any, kind: type) -> Any:
@@ -84,55 +55,6 @@ def _as_type(value: Any, kind: type) -> Any:
     if kind is float and isinstance(value, (float, np.floating)):
         return float(value)
     return None
-
-
-DESIGN_PARAMETERS: Tuple[DesignParameter, ...] = (
-    DesignParameter('model', 'paper_machine', 'Model YAML path or shipped model name',
-                    read_only=True),
-    DesignParameter('sample_time', 20.0, 'Controller sample time T', 's', minimum=0.0,
-                    exclusive_minimum=True, read_only=True),
-    DesignParameter('n_frequencies', 400, 'Points of the log frequency grids of mu; they '
-                    'follow the plant: from 1e-3 / (theta + tau + T) to 100 / min(theta, tau) '
-                    '(continuous IMC) or to the Nyquist frequency pi / T (sampled), in rad/s; '
-                    'dk_full_order and full_block: 1e-4..1e2 rad/min',
-                    minimum=50, maximum=100000, read_only=True),
-    DesignParameter('method', 'imc_pi', 'Design method', choices=DESIGN_METHODS),
-    DesignParameter('lambda', 'auto', "IMC time constant: 'auto' (mu-optimal) or seconds > 0 "
-                    '(a number or a numeric string)', 's', dynamic=True),
-    DesignParameter('lambda_choice', 'sampled', "Which mu-optimal lambda 'auto' takes: the "
-                    "sampled loop's (the loop that runs) or the paper's continuous analysis",
-                    choices=LAMBDA_CHOICES),
-    DesignParameter('measurement', 'full_profile', "The loop's measurement: full_profile (every "
-                    'lane every sample) or scanner (the MD/CD exponential filter of md_cd_alpha '
-                    'in the loop, in every sampled analysis)', choices=MEASUREMENTS),
-    DesignParameter('md_cd_alpha', 0.5, 'measurement scanner: weight of the newest scan in the '
-                    'MD/CD filter', '', minimum=0.0, exclusive_minimum=True, maximum=1.0),
-    DesignParameter('epsilon', 0.12, 'Modes with singular value <= epsilon are not controlled',
-                    'units of P_CD', minimum=0.0, maximum=1e6),
-    DesignParameter('tau_p', 0.0, 'Desired closed-loop time constant of w_P, eq. (48); 0 = '
-                    "the method's default (300 s; 480 s for full_block)", 's', minimum=0.0,
-                    maximum=1e7),
-    DesignParameter('dk_design_model', 'pade', "dk_full_order: design on the seed's 3rd-order "
-                    'Pade (settles on every test plant) or on the exact sampled plant',
-                    choices=DESIGN_MODELS),
-    DesignParameter('dk_reduced', False, 'dk_full_order: run the balanced-truncation '
-                    'controller'),
-    DesignParameter('w_io_gain', 0.1, 'Steady-state gain of w_I and w_O, eq. (46)',
-                    'relative error', minimum=0.0, exclusive_minimum=True, maximum=10.0),
-    DesignParameter('w_io_high_gain', 1.0, 'High-frequency gain of w_I and w_O',
-                    'relative error', minimum=0.0, exclusive_minimum=True, maximum=100.0),
-    DesignParameter('w_io_time_constant_s', 60.0, 'Denominator time constant of w_I and w_O',
-                    's', minimum=0.0, exclusive_minimum=True, maximum=1e7),
-    DesignParameter('w_p_gain', 0.5, 'High-frequency gain b of w_P, eq. (5)', '', minimum=0.0,
-                    exclusive_minimum=True, maximum=100.0),
-    DesignParameter('w_p_steady_state_error', 0.004, 'Allowed steady-state error 1 / w_P(0)',
-                    '', minimum=0.0, exclusive_minimum=True, maximum=1.0),
-)
-#: The weight parameters of the table (the flat keys of :meth:`Weights.from_dict`).
-WEIGHT_KEYS = ('w_io_gain', 'w_io_high_gain', 'w_io_time_constant_s', 'w_p_gain',
-               'w_p_steady_state_error')
-_BY_NAME = {p.name: p for p in DESIGN_PARAMETERS}
-_IGNORED = ('model', 'use_sim_time')
 
 
 def parse_lambda(value: Any) -> Optional[float]:
@@ -169,6 +91,55 @@ def lambda_reason(value: Any) -> Optional[str]:
     except ValueError as err:
         return str(err)
     return None
+
+
+DESIGN_PARAMETERS: Tuple[ParamSpec, ...] = (
+    ParamSpec('model', 'paper_machine', 'Model YAML path or shipped model name',
+              read_only=True),
+    ParamSpec('sample_time', 20.0, 'Controller sample time T', 's', minimum=0.0,
+              exclusive_minimum=True, read_only=True),
+    ParamSpec('n_frequencies', 400, 'Points of the log frequency grids of mu; they '
+              'follow the plant: from 1e-3 / (theta + tau + T) to 100 / min(theta, tau) '
+              '(continuous IMC) or to the Nyquist frequency pi / T (sampled), in rad/s; '
+              'dk_full_order and full_block: 1e-4..1e2 rad/min',
+              minimum=50, maximum=100000, read_only=True),
+    ParamSpec('method', 'imc_pi', 'Design method', choices=DESIGN_METHODS),
+    ParamSpec('lambda', 'auto', "IMC time constant: 'auto' (mu-optimal) or seconds > 0 "
+              '(a number or a numeric string)', 's', dynamic=True, validator=lambda_reason),
+    ParamSpec('lambda_choice', 'sampled', "Which mu-optimal lambda 'auto' takes: the "
+              "sampled loop's (the loop that runs) or the paper's continuous analysis",
+              choices=LAMBDA_CHOICES),
+    ParamSpec('measurement', 'full_profile', "The loop's measurement: full_profile (every "
+              'lane every sample) or scanner (the MD/CD exponential filter of md_cd_alpha '
+              'in the loop, in every sampled analysis)', choices=MEASUREMENTS),
+    ParamSpec('md_cd_alpha', 0.5, 'measurement scanner: weight of the newest scan in the '
+              'MD/CD filter', '', minimum=0.0, exclusive_minimum=True, maximum=1.0),
+    ParamSpec('epsilon', 0.12, 'Modes with singular value <= epsilon are not controlled',
+              'units of P_CD', minimum=0.0, maximum=1e6),
+    ParamSpec('tau_p', 0.0, 'Desired closed-loop time constant of w_P, eq. (48); 0 = '
+              "the method's default (300 s; 480 s for full_block)", 's', minimum=0.0,
+              maximum=1e7),
+    ParamSpec('dk_design_model', 'pade', "dk_full_order: design on the seed's 3rd-order "
+              'Pade (settles on every test plant) or on the exact sampled plant',
+              choices=DESIGN_MODELS),
+    ParamSpec('dk_reduced', False, 'dk_full_order: run the balanced-truncation '
+              'controller'),
+    ParamSpec('w_io_gain', 0.1, 'Steady-state gain of w_I and w_O, eq. (46)',
+              'relative error', minimum=0.0, exclusive_minimum=True, maximum=10.0),
+    ParamSpec('w_io_high_gain', 1.0, 'High-frequency gain of w_I and w_O',
+              'relative error', minimum=0.0, exclusive_minimum=True, maximum=100.0),
+    ParamSpec('w_io_time_constant_s', 60.0, 'Denominator time constant of w_I and w_O',
+              's', minimum=0.0, exclusive_minimum=True, maximum=1e7),
+    ParamSpec('w_p_gain', 0.5, 'High-frequency gain b of w_P, eq. (5)', '', minimum=0.0,
+              exclusive_minimum=True, maximum=100.0),
+    ParamSpec('w_p_steady_state_error', 0.004, 'Allowed steady-state error 1 / w_P(0)',
+              '', minimum=0.0, exclusive_minimum=True, maximum=1.0),
+)
+#: The weight parameters of the table (the flat keys of :meth:`Weights.from_dict`).
+WEIGHT_KEYS = ('w_io_gain', 'w_io_high_gain', 'w_io_time_constant_s', 'w_p_gain',
+               'w_p_steady_state_error')
+_BY_NAME = {p.name: p for p in DESIGN_PARAMETERS}
+_IGNORED = ('model', 'use_sim_time')
 
 
 @dataclass(frozen=True)
@@ -225,7 +196,7 @@ def _checked(params: Mapping[str, Any]) -> Dict[str, Any]:
     if values['method'] not in DESIGN_METHODS:
         raise ValueError(f"design method {values['method']!r} is unknown; use one of "
                          f'{DESIGN_METHODS}')
-    reasons = [r for r in (p.reason(values[p.name]) for p in DESIGN_PARAMETERS
+    reasons = [r for r in (_reason(p, values[p.name]) for p in DESIGN_PARAMETERS
                            if p.name not in _IGNORED) if r]
     if reasons:
         raise ValueError('; '.join(reasons))

@@ -16,11 +16,11 @@ here is specific to one node.
 """
 
 import array
-from dataclasses import dataclass
 import math
 import time
 from typing import Any, Callable, Dict, FrozenSet, Iterable, List, Optional, Sequence, Tuple
 
+from cd_core.param_spec import ParamSpec
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
 from rclpy.node import Node
@@ -31,8 +31,6 @@ __all__ = ['ParamSpec', 'ParameterSpecError', 'RejectionCounter', 'actuator_limi
            'declare_specs', 'describe_specs', 'get_values', 'make_descriptor',
            'make_on_set_callback', 'register_callbacks']
 
-#: A per-parameter validator: return None when the value is fine, else the reason.
-Validator = Callable[[Any], Optional[str]]
 #: A whole-state check: gets every own value (current merged with the new ones).
 StateCheck = Callable[[Dict[str, Any]], Optional[str]]
 
@@ -47,130 +45,51 @@ class ParameterSpecError(ValueError):
     """Parameter values (from a params file or the command line) that a node cannot use."""
 
 
-@dataclass(frozen=True)
-class ParamSpec:
-    """
-    One parameter of a node: name, default, documentation and constraints.
-
-    Attributes
-    ----------
-    name : str
-        Parameter name.
-    default : bool, int, float or str
-        Default value; its Python type is the parameter's type.
-    description : str
-        What it means, for ``ros2 param describe``.
-    units : str
-        Units (SI, REP 103), appended to the description as ``[units]``.
-    minimum, maximum : float or int, optional
-        Inclusive range for numbers (a FloatingPointRange or IntegerRange, step 0).
-    exclusive_minimum : bool
-        Refuse a value equal to ``minimum`` (the descriptor range stays inclusive).
-    allow_infinite : bool
-        Accept +/-Inf for a double (e.g. 'no limit'); NaN is always refused.
-    choices : sequence of str
-        Accepted values of a string parameter.
-    read_only : bool
-        Settable only at start-up (params file, ``-p``).
-    dynamic : bool
-        Accept any type (descriptor ``dynamic_typing``); the validator then checks the value,
-        e.g. a parameter that is either the string ``auto`` or a number.
-    validator : callable, optional
-        Extra check ``validator(value) -> reason or None``.
-
-    """
-
-    name: str
-    default: Any
-    description: str
-    units: str = ''
-    minimum: Optional[float] = None
-    maximum: Optional[float] = None
-    exclusive_minimum: bool = False
-    allow_infinite: bool = False
-    choices: Sequence[str] = ()
-    read_only: bool = False
-    dynamic: bool = False
-    validator: Optional[Validator] = None
-
-    @property
-    def type_(self) -> Parameter.Type:
-        """Return the rclpy parameter type, from the default's Python type (lists: dynamic)."""
-        return _TYPES.get(type(self.default), Parameter.Type.NOT_SET)
-
-    def constraints(self) -> str:
-        """Return the constraints in words, for the descriptor."""
-        words = []
-        if self.choices:
-            words.append('one of: ' + ', '.join(self.choices))
-        if self.minimum is not None:
-            words.append(('> ' if self.exclusive_minimum else '>= ') + str(self.minimum))
-        if self.maximum is not None:
-            words.append('<= ' + str(self.maximum))
-        if self.type_ == Parameter.Type.DOUBLE:
-            words.append('NaN refused' if self.allow_infinite else 'finite')
-        if self.read_only:
-            words.append('read-only')
-        return '; '.join(words)
+def _rclpy_type(spec: ParamSpec) -> Parameter.Type:
+    """Return the rclpy parameter type of a spec, from its default's Python type (lists: any)."""
+    return _TYPES.get(type(spec.default), Parameter.Type.NOT_SET)
 
 
 def make_descriptor(spec: ParamSpec) -> ParameterDescriptor:
     """Return the ParameterDescriptor of a spec (units in the description, inclusive range)."""
     description = f'{spec.description} [{spec.units}]' if spec.units else spec.description
-    descriptor = ParameterDescriptor(name=spec.name, type=spec.type_.value,
+    kind = _rclpy_type(spec)
+    descriptor = ParameterDescriptor(name=spec.name, type=kind.value,
                                      description=description,
                                      additional_constraints=spec.constraints(),
                                      read_only=spec.read_only,
                                      dynamic_typing=spec.dynamic)
-    if spec.type_ == Parameter.Type.DOUBLE and (spec.minimum is not None
-                                                or spec.maximum is not None):
+    if kind == Parameter.Type.DOUBLE and (spec.minimum is not None
+                                          or spec.maximum is not None):
         low = -math.inf if spec.minimum is None else float(spec.minimum)
         high = math.inf if spec.maximum is None else float(spec.maximum)
         descriptor.floating_point_range = [FloatingPointRange(from_value=low, to_value=high,
                                                               step=0.0)]
-    elif spec.type_ == Parameter.Type.INTEGER and (spec.minimum is not None
-                                                   or spec.maximum is not None):
+    elif kind == Parameter.Type.INTEGER and (spec.minimum is not None
+                                             or spec.maximum is not None):
         low = -2 ** 63 if spec.minimum is None else int(spec.minimum)
         high = 2 ** 63 - 1 if spec.maximum is None else int(spec.maximum)
         descriptor.integer_range = [IntegerRange(from_value=low, to_value=high, step=0)]
     return descriptor
 
 
-def _type_of(value: Any) -> Optional[Parameter.Type]:
-    return _TYPES.get(type(value))
-
-
 def check_value(spec: ParamSpec, value: Any) -> Optional[str]:
     """
     Return why a value is not acceptable for a spec, or None when it is.
 
-    Checks, in order: type, finiteness (doubles), range, choices, the spec's validator.
+    Checks the type (rclpy's: an integer is no double), then :meth:`ParamSpec.value_reason`.
     """
-    got = _type_of(value)
+    got = _TYPES.get(type(value))
     if spec.dynamic:
         if got is None and not isinstance(value, (list, tuple, array.array)):
             return f'{spec.name} must be a bool, integer, double or string, got {value!r}'
         return spec.validator(value) if spec.validator is not None else None
-    if got != spec.type_:
+    kind = _rclpy_type(spec)
+    if got != kind:
         got_name = _TYPE_NAMES.get(got, type(value).__name__) if got is not None else \
             type(value).__name__
-        return f'{spec.name} must be a {_TYPE_NAMES[spec.type_]}, got {got_name} {value!r}'
-    if spec.type_ == Parameter.Type.DOUBLE:
-        if math.isnan(value) or (math.isinf(value) and not spec.allow_infinite):
-            return f"{spec.name} must be {'a number' if spec.allow_infinite else 'finite'}, " \
-                   f'got {value}'
-    if spec.type_ in (Parameter.Type.DOUBLE, Parameter.Type.INTEGER):
-        if spec.minimum is not None and (value < spec.minimum or (
-                spec.exclusive_minimum and value == spec.minimum)):
-            relation = '>' if spec.exclusive_minimum else '>='
-            return f'{spec.name} must be {relation} {spec.minimum}, got {value}'
-        if spec.maximum is not None and value > spec.maximum:
-            return f'{spec.name} must be <= {spec.maximum}, got {value}'
-    if spec.choices and value not in spec.choices:
-        return f"{spec.name} must be one of {', '.join(spec.choices)}, got {value!r}"
-    if spec.validator is not None:
-        return spec.validator(value)
-    return None
+        return f'{spec.name} must be a {_TYPE_NAMES[kind]}, got {got_name} {value!r}'
+    return spec.value_reason(value)
 
 
 def get_values(node: Node, specs: Iterable[ParamSpec]) -> Dict[str, Any]:
@@ -350,7 +269,7 @@ def describe_specs(specs: Iterable[ParamSpec]) -> str:
     lines = []
     for s in specs:
         units = f' [{s.units}]' if s.units else ''
-        lines.append(f'  {s.name} ({_TYPE_NAMES[s.type_]}, default {s.default!r}){units}: '
+        lines.append(f'  {s.name} ({_TYPE_NAMES[_rclpy_type(s)]}, default {s.default!r}){units}: '
                      f'{s.description}' + (f' ({s.constraints()})' if s.constraints() else ''))
     return '\n'.join(lines)
 
