@@ -27,8 +27,8 @@ def plot_mu_against_epsilon(sweep: 'EpsilonSweep', path: Union[str, Path],
     ax.semilogx(sweep.epsilon[keep], sweep.mu[keep], 'o-', ms=2.5, color='C0',
                 label='best shared-scale mu')
     ax.axhline(1.0, color='grey', lw=0.8, ls='--')
-    ax.set_xlabel('epsilon: singular value threshold (units of P_CD)')
-    ax.set_ylabel('peak mu, full-block uncertainty (-)')
+    ax.set(xlabel='epsilon: singular value threshold (units of P_CD)',
+           ylabel='peak mu, full-block uncertainty (-)')
     ax.grid(True, which='both', lw=0.3)
     twin = ax.twinx()
     twin.semilogx(sweep.epsilon[keep], sweep.n_controlled[keep], color='C1', lw=1.0,

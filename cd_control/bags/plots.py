@@ -39,14 +39,12 @@ def plot_profile_map(t_s: np.ndarray, profiles: np.ndarray, units: str) -> Figur
     scale, unit = time_scale(float(t_s[-1] - t_s[0]) if len(t_s) else 0.0)
     centre = float(np.nanmean(profiles))
     spread = float(np.nanmax(np.abs(profiles - centre))) or 1.0
-    fig, (ax,) = figure()
+    fig, (ax,) = figure(grid=False)
     lanes = np.arange(1, profiles.shape[1] + 1)
     mesh = ax.pcolormesh(lanes, t_s / scale, profiles, shading='nearest', cmap='RdBu_r',
                          vmin=centre - spread, vmax=centre + spread, rasterized=True)
     fig.colorbar(mesh, ax=ax, label=f'profile [{units}]')
-    ax.set_xlabel('lane (1 = front side)')
-    ax.set_ylabel(f'time [{unit}]')
-    ax.set_title('CD profile over time')
+    ax.set(xlabel='lane (1 = front side)', ylabel=f'time [{unit}]', title='CD profile over time')
     return fig
 
 
@@ -69,10 +67,8 @@ def plot_two_sigma(t_s: np.ndarray, two_sigma: np.ndarray, units: str,
                     'axes fraction'), rotation=90, va='top', ha='right', fontsize=8,
                     color='tab:red')
     ax.set_ylim(bottom=0.0)
-    ax.set_xlabel(f'time [{unit}]')
-    ax.set_ylabel(f'2-sigma [{units}]')
-    ax.set_title('Profile 2-sigma (dotted lines: retuning)')
-    ax.grid(alpha=0.3)
+    ax.set(xlabel=f'time [{unit}]', ylabel=f'2-sigma [{units}]',
+           title='Profile 2-sigma (dotted lines: retuning)')
     ax.legend(loc='upper right')
     return fig
 
@@ -88,10 +84,8 @@ def plot_profiles(first: np.ndarray, final: np.ndarray, units: str,
     if best is not None:
         ax.plot(lanes, best, color='tab:green', ls='--', lw=1.2,
                 label=f'best achievable (2-sigma {2.0 * np.std(best):.3g})')
-    ax.set_xlabel('lane (1 = front side)')
-    ax.set_ylabel(f'profile [{units}]')
-    ax.set_title('Initial and final CD profiles')
-    ax.grid(alpha=0.3)
+    ax.set(xlabel='lane (1 = front side)', ylabel=f'profile [{units}]',
+           title='Initial and final CD profiles')
     ax.legend(loc='best')
     return fig
 
@@ -102,12 +96,9 @@ def plot_actuators(setpoints: np.ndarray, units: str, bending: Optional[float] =
     index = np.arange(1, setpoints.size + 1)
     ax.step(index, setpoints, where='mid', color='tab:purple', lw=1.5)
     ax.axhline(0.0, color='black', lw=0.6)
-    ax.set_xlabel('actuator (1 = front side)')
-    ax.set_ylabel(f'actuator setpoint [{units}]')
     extra = '' if bending is None else f'; largest bending in the run {bending:.3g} {units}'
-    ax.set_title(f'Final actuator profile (max |u| {np.abs(setpoints).max():.3g} {units}'
-                 f'{extra})')
-    ax.grid(alpha=0.3)
+    ax.set(xlabel='actuator (1 = front side)', ylabel=f'actuator setpoint [{units}]',
+           title=f'Final actuator profile (max |u| {np.abs(setpoints).max():.3g} {units}{extra})')
     return fig
 
 
@@ -126,10 +117,8 @@ def plot_singular_values(sigma: np.ndarray, epsilon: Optional[float],
                 label=f'not controlled ({int((positive & ~mask).sum())})')
     if epsilon is not None and epsilon > 0:
         ax.axhline(epsilon, color='tab:red', ls='--', label=f'epsilon = {epsilon:g}')
-    ax.set_xlabel('mode i')
-    ax.set_ylabel(f'singular value sigma_i of P_CD [{units}]')
-    ax.set_title('Singular values of the interaction matrix')
-    ax.grid(alpha=0.3, which='both')
+    ax.set(xlabel='mode i', ylabel=f'singular value sigma_i of P_CD [{units}]',
+           title='Singular values of the interaction matrix')
     ax.legend(loc='upper right')
     return fig
 
@@ -139,10 +128,8 @@ def plot_mu(omega_rad_s: np.ndarray, mu: np.ndarray) -> Figure:
     fig, (ax,) = figure()
     ax.semilogx(np.asarray(omega_rad_s) * 60.0, mu, color='tab:blue', lw=1.5, label='mu')
     ax.axhline(1.0, color='tab:red', ls='--', lw=1.0, label='mu = 1')
-    ax.set_xlabel('frequency [rad/min]')
-    ax.set_ylabel('mu')
-    ax.set_title('Structured singular value against frequency')
-    ax.grid(alpha=0.3, which='both')
+    ax.set(xlabel='frequency [rad/min]', ylabel='mu',
+           title='Structured singular value against frequency')
     ax.legend(loc='best')
     return fig
 

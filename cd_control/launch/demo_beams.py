@@ -140,8 +140,7 @@ def _write_plots(out: Path, model: CdModel, start: Dict[str, np.ndarray],
                         label=f'{name} (simulated)')
         ax.axhline(weighted_two_sigma(model, predicted[name].profile)[1], ls='--', lw=0.8,
                    color=line.get_color(), label=f'{name} (predicted)')
-    ax.set_xlabel('time [min]')
-    ax.set_ylabel('2-sigma, weighted over the measurements')
+    ax.set(xlabel='time [min]', ylabel='2-sigma, weighted over the measurements')
     ax.legend(fontsize=7)
     plots.save(fig, out / 'two_sigma.png')
 

@@ -25,11 +25,14 @@ FIGSIZE = (9.0, 5.0)
 DPI = 110
 
 
-def figure(rows: int = 1) -> tuple:
+def figure(rows: int = 1, grid: bool = True) -> tuple:
     """Return a report figure on the Agg canvas and its ``rows`` axes (sharing the x axis)."""
     fig = Figure(figsize=FIGSIZE, dpi=DPI, layout='constrained')
     FigureCanvasAgg(fig)
-    return fig, fig.subplots(rows, 1, sharex=True, squeeze=False)[:, 0]
+    axes = fig.subplots(rows, 1, sharex=True, squeeze=False)[:, 0]
+    for ax in axes if grid else ():
+        ax.grid(alpha=0.3, which='both')  # minor lines only where a log axis has minor ticks
+    return fig, axes
 
 
 def time_scale(span_s: float) -> Tuple[float, str]:
@@ -56,10 +59,8 @@ def plot_variance(monitor: Mapping[str, Any], units: str) -> Figure:
                                ('residual_variance', 'residual', 'tab:gray')):
         t, v = _series(monitor, name, scale)
         ax.semilogy(t, np.maximum(v, 1e-300), color=color, lw=1.4, label=label)
-    ax.set_xlabel(f'time [{unit}]')
-    ax.set_ylabel(f'variance [{units}$^2$]')
-    ax.set_title('Variance of the sliding window: MD, CD, residual (TAPPI TIP 1101)')
-    ax.grid(alpha=0.3, which='both')
+    ax.set(xlabel=f'time [{unit}]', ylabel=f'variance [{units}$^2$]',
+           title='Variance of the sliding window: MD, CD, residual (TAPPI TIP 1101)')
     ax.legend(loc='upper right')
     return fig
 
@@ -76,10 +77,8 @@ def plot_spectrum(spectrum: Mapping[str, Any], units: str) -> Figure:
                    label=f'controllable cut-off {cutoff:.3g} cycles/lane')
         ax.axvspan(0.0, cutoff, color='tab:green', alpha=0.08, label='controllable band')
         ax.legend(loc='upper right')
-    ax.set_xlabel('spatial frequency [cycles/lane]')
-    ax.set_ylabel(f'power [{units}$^2$]')
-    ax.set_title('Spatial power spectrum of the last profile')
-    ax.grid(alpha=0.3, which='both')
+    ax.set(xlabel='spatial frequency [cycles/lane]', ylabel=f'power [{units}$^2$]',
+           title='Spatial power spectrum of the last profile')
     return fig
 
 
@@ -93,8 +92,7 @@ def plot_cusum(monitor: Mapping[str, Any], units: str) -> Figure:
         top.axhline(baseline, color='tab:green', ls='--', lw=1.0,
                     label=f'baseline {baseline:.3g} {units}')
         top.legend(loc='upper right')
-    top.set_ylabel(f'scan 2-sigma [{units}]')
-    top.set_title('CD 2-sigma and its CUSUM alarm')
+    top.set(ylabel=f'scan 2-sigma [{units}]', title='CD 2-sigma and its CUSUM alarm')
     bottom.plot(*_series(monitor, 'cusum', scale), color='tab:purple', lw=1.4)
     if monitor.get('cusum_threshold') is not None:
         bottom.axhline(monitor['cusum_threshold'], color='tab:red', ls='--', lw=1.0,
@@ -102,10 +100,7 @@ def plot_cusum(monitor: Mapping[str, Any], units: str) -> Figure:
         bottom.legend(loc='upper left')
     if monitor.get('cusum_alarm_t_s') is not None:
         bottom.axvline(monitor['cusum_alarm_t_s'] / scale, color='tab:red', lw=1.2)
-    bottom.set_ylabel(f'CUSUM [{units}]')
-    bottom.set_xlabel(f'time [{unit}]')
-    for ax in (top, bottom):
-        ax.grid(alpha=0.3)
+    bottom.set(ylabel=f'CUSUM [{units}]', xlabel=f'time [{unit}]')
     return fig
 
 
@@ -114,13 +109,9 @@ def plot_actuator_health(monitor: Mapping[str, Any]) -> Figure:
     scale, unit = _time_axis(monitor)
     fig, (top, bottom) = figure(2)
     top.plot(*_series(monitor, 'picketing_index', scale), color='tab:orange', lw=1.4)
-    top.set_ylabel('picketing index [-]')
-    top.set_title('Actuator picketing and model mismatch')
+    top.set(ylabel='picketing index [-]', title='Actuator picketing and model mismatch')
     bottom.plot(*_series(monitor, 'mismatch', scale), color='tab:brown', lw=1.4)
-    bottom.set_ylabel('model mismatch [-]')
-    bottom.set_xlabel(f'time [{unit}]')
-    for ax in (top, bottom):
-        ax.grid(alpha=0.3)
+    bottom.set(ylabel='model mismatch [-]', xlabel=f'time [{unit}]')
     return fig
 
 

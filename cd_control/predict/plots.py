@@ -38,8 +38,8 @@ def plot_profiles(path: Path, model: CdModel, before: np.ndarray,
         for label, profile in {'before': before, **after}.items():
             ax.plot(where[sheet], profile[part][sheet], lw=0.8,
                     label=f'{label}, 2-sigma {2 * np.std(profile[part][sheet]):.3g}')
-        ax.set_xlabel('cross direction [mm]' if meas.bin_width_mm else 'cross direction [bin]')
-        ax.set_ylabel(f'{meas.name} [{meas.units or "units"}]')
+        ax.set(xlabel='cross direction [mm]' if meas.bin_width_mm else 'cross direction [bin]',
+               ylabel=f'{meas.name} [{meas.units or "units"}]')
         ax.legend(fontsize=7, loc='upper right')
     save(fig, path)
 
@@ -56,8 +56,7 @@ def plot_setpoints(path: Path, model: CdModel, before: np.ndarray,
         for bound in (beam.minimum, beam.maximum):
             if np.all(np.isfinite(bound)):
                 ax.step(zones, bound, where='mid', color='grey', ls='--', lw=0.7)
-        ax.set_xlabel(f'{beam.name} zone')
-        ax.set_ylabel(f'position [{beam.units or "units"}]')
+        ax.set(xlabel=f'{beam.name} zone', ylabel=f'position [{beam.units or "units"}]')
         ax.legend(fontsize=7, loc='upper right')
     save(fig, path)
 
