@@ -1,5 +1,5 @@
 """
-A well-conditioned, minimal realization of a discrete SISO controller (issue 11, item 6).
+A well-conditioned, minimal realization of a discrete SISO controller.
 
 The H-infinity controllers of the DK-iteration come out of sb10ad with cond(A) about 1e20 (19
 states for the paper's problem): poles at z ~ 1e-16 and 4e-9 (the ZOH images of continuous

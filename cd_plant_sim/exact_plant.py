@@ -1,5 +1,5 @@
 """
-The perturbed plant discretized in one piece (issue 11, item 4).
+The perturbed plant discretized in one piece.
 
 The true plant is (I + w_O Delta_O) P_CD p(s) (I + w_I Delta_I) with p(s) = exp(-theta s) /
 (tau s + 1). Discretizing the weighted perturbations apart from the plant (a zero-order hold of

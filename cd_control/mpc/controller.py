@@ -31,7 +31,7 @@ limit exceeded is reported (:attr:`MpcStep.row_excess`), and the plant's limits 
 word. Nothing here imports rclpy.
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 import math
 from typing import Any, Mapping, Optional, Sequence
 
@@ -315,14 +315,8 @@ def single_beam_limits(values: Mapping[str, Any], n: int) -> ActuatorLimits:
         When they describe an empty set (the reason names the limit).
 
     """
-    band = (float(values['average_min']), float(values['average_max']))
-    if not band[0] <= band[1]:
-        raise ValueError(f'average_min {band[0]} exceeds average_max {band[1]}')
-    limits = ActuatorLimits(lower=np.full(n, float(values['actuator_min'])),
-                            upper=np.full(n, float(values['actuator_max'])),
-                            max_move=np.full(n, float(values['max_move'])), sizes=(n,),
-                            max_bend1=(float(values['max_bend1']),),
-                            max_bending=(float(values['max_bending']),),
-                            average_min=(band[0],), average_max=(band[1],))
+    limits = replace(ActuatorLimits.single(*(float(values[k]) for k in (
+        'actuator_min', 'actuator_max', 'max_move', 'max_bending', 'max_bend1', 'average_min',
+        'average_max'))), sizes=(n,))
     limits.validate()
     return limits

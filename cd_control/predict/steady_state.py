@@ -1,5 +1,5 @@
 """
-Steady-state performance prediction: where a controller settles under its limits (issue 15).
+Steady-state performance prediction: where a controller settles under its limits.
 
 Everything is in the scaled coordinates of :mod:`cd_design.stacked`: x = W_u u, G_s = W_y G
 W_u^-1 = U S V^T, and a profile y measured with the actuators at u0 gives the disturbance

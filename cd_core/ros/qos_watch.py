@@ -5,7 +5,7 @@ By default rclpy gives every publisher and subscription event handlers (incompat
 incompatible type) that log when a peer cannot be matched. Each is a waitable that the executor
 visits in Python at every wake-up, before any callback runs: on the 2-core machine here the
 controller's 14 cost about 150 us of its profile -> setpoints latency, 10-15 us each
-(``bench/bench_controller.py``; issue 10). :class:`QosWatch` creates a node's endpoints without
+(``bench/bench_controller.py``). :class:`QosWatch` creates a node's endpoints without
 them and asks the graph instead, at most every ``period_s`` and off the sample's path (the node
 calls :meth:`QosWatch.check` from a timer it has anyway): a peer whose QoS cannot match ours
 (``rclpy.qos.qos_check_compatible`` says ERROR) or whose message type differs is logged once,
