@@ -130,25 +130,14 @@ def list_scenarios() -> List[str]:
 
 
 def ros_value(value: Any) -> str:
-    """Return a value as the YAML text of a ROS ``-p name:=value`` argument."""
-    if isinstance(value, bool):
-        return 'true' if value else 'false'
-    if isinstance(value, float):
-        if math.isnan(value):
-            return '.nan'
-        if math.isinf(value):
-            return '.inf' if value > 0 else '-.inf'
-        return repr(value)
-    if isinstance(value, int):
-        return str(value)
-    if isinstance(value, list) and all(isinstance(v, int) and not isinstance(v, bool)
-                                       for v in value):
-        return '[' + ', '.join(str(v) for v in value) + ']'  # an integer array (zone lists)
-    if isinstance(value, str):
-        # Quoted when YAML would read it as something else than this string.
-        return value if yaml.safe_load(value) == value and value.strip() == value \
-            else "'" + value.replace("'", "''") + "'"
-    raise ScenarioError(f'cannot pass {value!r} as a ROS parameter value')
+    """Return a value as the YAML text of a ROS ``-p name:=value`` argument (same type back)."""
+    integers = isinstance(value, list) and all(isinstance(v, int) and not isinstance(v, bool)
+                                               for v in value)  # an integer array (zone lists)
+    if not (isinstance(value, (bool, int, float, str)) or integers):
+        raise ScenarioError(f'cannot pass {value!r} as a ROS parameter value')
+    # PyYAML quotes a string it would read back as something else ('1.5', 'yes', ' x').
+    return yaml.safe_dump(value, default_flow_style=True, width=math.inf).removesuffix(
+        '...\n').strip()
 
 
 def _check_parameters(where: str, params: Any) -> Dict[str, Any]:
