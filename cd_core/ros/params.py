@@ -54,22 +54,19 @@ def make_descriptor(spec: ParamSpec) -> ParameterDescriptor:
     """Return the ParameterDescriptor of a spec (units in the description, inclusive range)."""
     description = f'{spec.description} [{spec.units}]' if spec.units else spec.description
     kind = _rclpy_type(spec)
-    descriptor = ParameterDescriptor(name=spec.name, type=kind.value,
-                                     description=description,
+    descriptor = ParameterDescriptor(name=spec.name, type=kind.value, description=description,
                                      additional_constraints=spec.constraints(),
-                                     read_only=spec.read_only,
-                                     dynamic_typing=spec.dynamic)
-    if kind == Parameter.Type.DOUBLE and (spec.minimum is not None
-                                          or spec.maximum is not None):
-        low = -math.inf if spec.minimum is None else float(spec.minimum)
-        high = math.inf if spec.maximum is None else float(spec.maximum)
-        descriptor.floating_point_range = [FloatingPointRange(from_value=low, to_value=high,
-                                                              step=0.0)]
-    elif kind == Parameter.Type.INTEGER and (spec.minimum is not None
-                                             or spec.maximum is not None):
-        low = -2 ** 63 if spec.minimum is None else int(spec.minimum)
-        high = 2 ** 63 - 1 if spec.maximum is None else int(spec.maximum)
-        descriptor.integer_range = [IntegerRange(from_value=low, to_value=high, step=0)]
+                                     read_only=spec.read_only, dynamic_typing=spec.dynamic)
+    if spec.minimum is None and spec.maximum is None:
+        return descriptor
+    if kind == Parameter.Type.DOUBLE:
+        descriptor.floating_point_range = [FloatingPointRange(
+            from_value=-math.inf if spec.minimum is None else float(spec.minimum),
+            to_value=math.inf if spec.maximum is None else float(spec.maximum), step=0.0)]
+    elif kind == Parameter.Type.INTEGER:
+        descriptor.integer_range = [IntegerRange(
+            from_value=-2 ** 63 if spec.minimum is None else int(spec.minimum),
+            to_value=2 ** 63 - 1 if spec.maximum is None else int(spec.maximum), step=0)]
     return descriptor
 
 
