@@ -31,7 +31,7 @@ key                         default  meaning
 ==========================  =======  ===================================================
 """
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import astuple, dataclass, field
 import math
 from typing import Any, Dict, Mapping, Tuple
 
@@ -162,13 +162,9 @@ class Weights:
         """Return the flat parameter dict (JSON-serializable) that :meth:`from_dict` reads."""
         out: Dict[str, float] = {}
         for prefix, weight in (('w_i', self.w_i), ('w_o', self.w_o)):
-            values = asdict(weight)
-            out[f'{prefix}_gain'] = values['dc_gain']
-            out[f'{prefix}_high_gain'] = values['hf_gain']
-            out[f'{prefix}_time_constant_s'] = values['time_constant_s']
-        out['w_p_gain'] = self.w_p_gain
-        out['tau_p_s'] = self.tau_p_s
-        out['w_p_steady_state_error'] = self.w_p_steady_state_error
+            out.update({f'{prefix}_{s}': v for s, v in zip(_IO_SUFFIXES, astuple(weight))})
+        out.update(w_p_gain=self.w_p_gain, tau_p_s=self.tau_p_s,
+                   w_p_steady_state_error=self.w_p_steady_state_error)
         return out
 
     @classmethod
@@ -199,9 +195,7 @@ class Weights:
             numbers = {k: float(v) for k, v in params.items()}
         except (TypeError, ValueError) as err:
             raise ValueError(f'weight parameters must be numbers: {err}') from err
-        paper = asdict(_paper_io_weight())
-        defaults = {'gain': paper['dc_gain'], 'high_gain': paper['hf_gain'],
-                    'time_constant_s': paper['time_constant_s']}
+        defaults = dict(zip(_IO_SUFFIXES, astuple(_paper_io_weight())))
 
         def io_weight(prefix: str) -> LeadLagWeight:
             values = {s: numbers.get(f'{prefix}_{s}', numbers.get(f'w_io_{s}', defaults[s]))
@@ -209,6 +203,7 @@ class Weights:
             return LeadLagWeight(values['gain'], values['high_gain'], values['time_constant_s'])
 
         return cls(w_i=io_weight('w_i'), w_o=io_weight('w_o'),
-                   w_p_gain=numbers.get('w_p_gain', 0.5),
-                   tau_p_s=numbers.get('tau_p_s', numbers.get('tau_p', 300.0)),
-                   w_p_steady_state_error=numbers.get('w_p_steady_state_error', 0.004))
+                   w_p_gain=numbers.get('w_p_gain', cls.w_p_gain),
+                   tau_p_s=numbers.get('tau_p_s', numbers.get('tau_p', cls.tau_p_s)),
+                   w_p_steady_state_error=numbers.get('w_p_steady_state_error',
+                                                      cls.w_p_steady_state_error))
