@@ -5,7 +5,7 @@ The true plant is (I + w_O Delta_O) P_CD p(s) (I + w_I Delta_I) with p(s) = exp(
 (tau s + 1). Discretizing the weighted perturbations apart from the plant (a zero-order hold of
 w Delta, then chained with the held plant) is not exact: w Delta's output is not piecewise
 constant, so the plant sees something else than the hold assumes (at T = 20 s and 1 rad/min the
-old filter's gain was 0.98 against 0.71 for the continuous w x Pade). Here every term of the
+separate filter's gain is 0.98 against 0.71 for the continuous w x Pade). Here every term of the
 product is discretized whole, exactly for the held actuator signal:
 
 - scalar Delta (``pade_delay``, ``neg_pade_delay``, ``scalar_dynamic``): the scalar factors

@@ -12,7 +12,7 @@ time), writes the report of ``analyze`` (``metrics.json`` plus PNG plots) into `
 and prints a summary. DIR defaults to ``out/demo/<scenario>`` under the current folder; its
 ``bag`` and ``report`` folders are replaced.
 
-``demo --open-loop --minutes M`` keeps the former open-loop run (no ROS, no recording).
+``demo --open-loop --minutes M`` runs the plant alone, open loop (no ROS, no recording).
 """
 
 import argparse
@@ -235,7 +235,7 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument('--no-plots', action='store_true', help='metrics.json only')
     parser.add_argument('--list', action='store_true', help='list the scenarios and exit')
     parser.add_argument('--open-loop', action='store_true',
-                        help='the former open-loop run without ROS (no recording)')
+                        help='the plant alone, open loop, without ROS (no recording)')
     parser.add_argument('--model', default='paper_machine', help='model of --open-loop')
     return parser
 
