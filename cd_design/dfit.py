@@ -102,18 +102,11 @@ class DFit:
         (1, 1).
         """
         num, den = (self.den, self.num) if inverse else (self.num, self.den)
-        lead = den[0]
-        num, den = np.asarray(num, float) / lead, np.asarray(den, float) / lead
-        n = self.order
-        d = np.array([[num[0]]])
-        if n == 0:
-            return np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)), d
-        a = np.zeros((n, n))
-        a[0, :] = -den[1:]
-        a[1:, :-1] = np.eye(n - 1)
-        b = np.zeros((n, 1))
-        b[0, 0] = 1.0
-        c = (num[1:] - num[0] * den[1:])[None, :]
+        if self.order == 0:
+            return np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)), np.array(
+                [[num[0] / den[0]]])
+        from scipy import signal  # tf2ss: the controller canonical form
+        a, b, c, d = signal.tf2ss(num, den)
         return a, b, c, d
 
 
