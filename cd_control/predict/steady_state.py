@@ -167,7 +167,7 @@ def predict(problem: StackedProblem, profile: np.ndarray, positions: np.ndarray,
     positions : numpy.ndarray
         The actuator positions u0 (n,), actuator units (absolute, inside the range).
     strategy : str
-        ``svd_clipping`` (today's Euclidean limits), ``svd_constrained`` (the projection in
+        ``svd_clipping`` (the Euclidean limits), ``svd_constrained`` (the projection in
         the scaled mode space) or ``mpc`` (the constrained CD-MPC).
     epsilon : float
         SVD controllers: modes with sigma_i > epsilon (units of G_s) are controlled.
@@ -211,13 +211,10 @@ def predict(problem: StackedProblem, profile: np.ndarray, positions: np.ndarray,
     high = np.where(held, x0, scaled.upper) if held is not None else scaled.upper
     solver = make_qp_solver('daqp', hessian, rows, 1e-10)
     x, iterations = solver.solve(f, low, high, row_low, row_high, x0)
-    setpoints = np.clip(x / w_u, problem.limits.lower, problem.limits.upper)
+    setpoints = problem.limits.clip_range(x / w_u)
     predicted = np.asarray(profile, dtype=float) + problem.gain @ (setpoints - positions)
-    tol = 1e-7 * (1.0 + np.abs(setpoints))
-    at_limit = ((np.abs(setpoints - problem.limits.lower) <= tol)
-                | (np.abs(setpoints - problem.limits.upper) <= tol))
-    return Prediction(strategy, setpoints, predicted, at_limit, int(np.count_nonzero(controlled)),
-                      iterations)
+    return Prediction(strategy, setpoints, predicted, problem.limits.at_range(setpoints),
+                      int(np.count_nonzero(controlled)), iterations)
 
 
 def weighted_two_sigma(model: CdModel, profile: np.ndarray) -> Tuple[np.ndarray, float]:
