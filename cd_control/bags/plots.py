@@ -22,6 +22,7 @@ from typing import List, Optional, Sequence, Tuple
 
 from cd_control.bags.analysis import Analysis, ParameterChange
 from cd_control.monitor.plots import figure, monitor_figures, time_scale
+from cd_core.metrics import two_sigma
 from matplotlib.figure import Figure
 import numpy as np
 
@@ -78,12 +79,12 @@ def plot_profiles(first: np.ndarray, final: np.ndarray, units: str,
     """Return the first and final profiles (and the best achievable) against lane."""
     fig, (ax,) = figure()
     lanes = np.arange(1, first.size + 1)
-    two = [2.0 * np.nanstd(p) for p in (first, final)]
+    two = [two_sigma(p) for p in (first, final)]
     ax.plot(lanes, first, color='tab:gray', lw=1.2, label=f'initial (2-sigma {two[0]:.3g})')
     ax.plot(lanes, final, color='tab:blue', lw=1.5, label=f'final (2-sigma {two[1]:.3g})')
     if best is not None:
         ax.plot(lanes, best, color='tab:green', ls='--', lw=1.2,
-                label=f'best achievable (2-sigma {2.0 * np.std(best):.3g})')
+                label=f'best achievable (2-sigma {two_sigma(best):.3g})')
     ax.set(xlabel='lane (1 = front side)', ylabel=f'profile [{units}]',
            title='Initial and final CD profiles')
     ax.legend(loc='best')

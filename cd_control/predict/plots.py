@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Dict
 
 from cd_control.predict.steady_state import Prediction
+from cd_core.metrics import two_sigma
 from cd_core.model import CdModel
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
@@ -37,7 +38,7 @@ def plot_profiles(path: Path, model: CdModel, before: np.ndarray,
         ax.axvspan(meas.first * scale, meas.last * scale, color='0.93', label='sheet')
         for label, profile in {'before': before, **after}.items():
             ax.plot(where[sheet], profile[part][sheet], lw=0.8,
-                    label=f'{label}, 2-sigma {2 * np.std(profile[part][sheet]):.3g}')
+                    label=f'{label}, 2-sigma {two_sigma(profile[part][sheet]):.3g}')
         ax.set(xlabel='cross direction [mm]' if meas.bin_width_mm else 'cross direction [bin]',
                ylabel=f'{meas.name} [{meas.units or "units"}]')
         ax.legend(fontsize=7, loc='upper right')
