@@ -43,7 +43,7 @@ import numpy as np
 from scipy import sparse
 
 __all__ = ['CdMpc', 'MpcConfig', 'MpcStep', 'model_mpc', 'DEFAULT_MOVE_WEIGHT',
-           'single_beam_limits']
+           'centred_on_sheets', 'single_beam_limits']
 
 #: The relative move weight that gives the paper machine (Hp 8, T 20 s) its r = 0.0144.
 DEFAULT_MOVE_WEIGHT = 1.75e-4
@@ -190,12 +190,7 @@ class CdMpc:
         return None if self._setpoints is None else self._setpoints / self._w_u
 
     def _centred(self, scaled: np.ndarray) -> np.ndarray:
-        if not self.config.mean_free:
-            return scaled
-        out = scaled.copy()
-        for sheet in self._sheets:
-            out[sheet] -= np.mean(out[sheet])
-        return out
+        return centred_on_sheets(scaled, self._sheets if self.config.mean_free else None)
 
     def set_target(self, target: np.ndarray) -> None:
         """Set the target profile (m, measurement units), finite on the sheet."""
@@ -280,6 +275,17 @@ class CdMpc:
             excess = max(0.0, float(np.max(np.maximum(values - self._row_high,
                                                       self._row_low - values))))
         return MpcStep(self._setpoints / self._w_u, iterations, False, '', saturated, excess)
+
+
+def centred_on_sheets(values: np.ndarray,
+                      sheets: Optional[Sequence[np.ndarray]]) -> np.ndarray:
+    """Return values (or the rows of a matrix) less each sheet's mean; unchanged without sheets."""
+    if sheets is None:
+        return values
+    out = np.array(values, dtype=float)
+    for sheet in sheets:
+        out[sheet] -= np.mean(out[sheet], axis=0)
+    return out
 
 
 def model_mpc(model: Any, sample_time_s: float, config: MpcConfig = MpcConfig(),

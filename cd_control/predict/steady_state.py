@@ -46,6 +46,7 @@ its status (QpError).
 from dataclasses import dataclass
 from typing import Optional, Sequence, Tuple
 
+from cd_control.mpc.controller import centred_on_sheets
 from cd_core.limits import block_differences
 from cd_core.metrics import two_sigma
 from cd_core.model import CdModel
@@ -119,16 +120,6 @@ def disturbance_rhs(problem: StackedProblem, profile: np.ndarray,
     return problem.output_scale * (problem.target - disturbance)
 
 
-def _centred(values: np.ndarray, sheets: Optional[Sequence[np.ndarray]]) -> np.ndarray:
-    """Return values (rows) less each sheet's mean (unchanged without sheets)."""
-    if sheets is None:
-        return values
-    out = np.array(values, dtype=float)
-    for sheet in sheets:
-        out[sheet] -= np.mean(out[sheet], axis=0)
-    return out
-
-
 def _objective(problem: StackedProblem, svd: PlantSvd, strategy: str, b: np.ndarray,
                x0: np.ndarray, controlled: np.ndarray, picketing: float,
                sheets: Optional[Sequence[np.ndarray]] = None):
@@ -136,7 +127,7 @@ def _objective(problem: StackedProblem, svd: PlantSvd, strategy: str, b: np.ndar
     u_c, s_c, v_c = svd.u[:, controlled], svd.sigma[controlled], svd.v[:, controlled]
     n = x0.size
     if strategy == 'mpc':
-        g_s, b = _centred(problem.scaled_gain, sheets), _centred(b, sheets)
+        g_s, b = centred_on_sheets(problem.scaled_gain, sheets), centred_on_sheets(b, sheets)
         d2 = block_differences(problem.limits.sizes)
         delta = _MPC_REGULARIZATION * float(svd.sigma[0]) ** 2  # only for a rank-deficient G
         hessian = g_s.T @ g_s + picketing * (d2.T @ d2).toarray() + delta * np.eye(n)
