@@ -251,14 +251,15 @@ def _slices(sizes: Sequence[int]) -> List[slice]:
     return [slice(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:])]
 
 
-def zone_positions(model: CdModel, positions: Optional[np.ndarray] = None) -> np.ndarray:
+def zone_positions(model: CdModel, positions: Optional[np.ndarray] = None,
+                   limits: Optional[ActuatorLimits] = None) -> np.ndarray:
     """Return the starting positions: ``positions`` checked, or mid-range (0 if unbounded)."""
-    limits = model.limits()
     if positions is None:
-        bounded = np.isfinite(limits.lower) & np.isfinite(limits.upper)
-        low, high = np.where(bounded, limits.lower, 0.0), np.where(bounded, limits.upper, 0.0)
-        middle = 0.5 * (low + high)
-        return np.where(bounded, middle, np.clip(0.0, limits.lower, limits.upper))
+        bounds = model.limits() if limits is None else limits  # the given, else the model's
+        low, high = (np.broadcast_to(v, (model.n_zones,)) for v in (bounds.lower, bounds.upper))
+        bounded = np.isfinite(low) & np.isfinite(high)
+        middle = 0.5 * (np.where(bounded, low, 0.0) + np.where(bounded, high, 0.0))
+        return np.where(bounded, middle, np.clip(0.0, low, high))
     positions = np.asarray(positions, dtype=float)
     if positions.shape != (model.n_zones,) or not np.all(np.isfinite(positions)):
         raise ModelError(f'positions must be {model.n_zones} finite values (all beams stacked), '

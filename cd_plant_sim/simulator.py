@@ -27,7 +27,7 @@ from typing import Any, Deque, Dict, List, Optional, Tuple
 from cd_core.fopdt import SampledFopdt
 from cd_core.limits import ActuatorLimits
 from cd_core.mdcd import ExponentialFilter, ZigzagLeastSquares
-from cd_core.model import CdModel, read_vector
+from cd_core.model import CdModel, read_vector, zone_positions
 from cd_core.weights import Weights
 from cd_plant_sim.disturbances import DISTURBANCES, make_disturbance
 from cd_plant_sim.exact_plant import make_plant_dynamics, PlantDynamics, SIMULATOR_UNCERTAINTIES
@@ -186,17 +186,13 @@ class PlantSimulator:
 
     def _start_positions(self, given: Optional[Tuple[float, ...]]) -> np.ndarray:
         """Return u0: the given positions, checked, or mid-range (0 where unbounded)."""
-        n = self.model.n_zones
-        low, high = (np.broadcast_to(v, (n,)) for v in (self.limits.lower, self.limits.upper))
         if given is None:
-            bounded = np.isfinite(low) & np.isfinite(high)
-            middle = 0.5 * (np.where(bounded, low, 0.0) + np.where(bounded, high, 0.0))
-            return np.where(bounded, middle, np.clip(0.0, low, high))
+            return zone_positions(self.model, limits=self.limits)
         u0 = np.asarray(given, dtype=float)
         if u0.shape != (self.model.n_zones,) or not np.all(np.isfinite(u0)):
             raise SimulatorError(f'start positions must be {self.model.n_zones} finite values '
                                  f'(all beams stacked), got shape {u0.shape}')
-        outside = np.flatnonzero((u0 < low) | (u0 > high))
+        outside = np.flatnonzero((u0 < self.limits.lower) | (u0 > self.limits.upper))
         if outside.size:
             raise SimulatorError(f'start positions outside the actuator range at zones '
                                  f'{outside[:5].tolist()} (all beams stacked, 0-based)')
