@@ -31,7 +31,7 @@ limit exceeded is reported (:attr:`MpcStep.row_excess`), and the plant's limits 
 word. Nothing here imports rclpy.
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 import math
 from typing import Any, Mapping, Optional, Sequence
 
@@ -43,7 +43,7 @@ import numpy as np
 from scipy import sparse
 
 __all__ = ['CdMpc', 'MpcConfig', 'MpcStep', 'model_mpc', 'DEFAULT_MOVE_WEIGHT',
-           'single_beam_limits']
+           'centred_on_sheets', 'single_beam_limits']
 
 #: The relative move weight that gives the paper machine (Hp 8, T 20 s) its r = 0.0144.
 DEFAULT_MOVE_WEIGHT = 1.75e-4
@@ -190,12 +190,7 @@ class CdMpc:
         return None if self._setpoints is None else self._setpoints / self._w_u
 
     def _centred(self, scaled: np.ndarray) -> np.ndarray:
-        if not self.config.mean_free:
-            return scaled
-        out = scaled.copy()
-        for sheet in self._sheets:
-            out[sheet] -= np.mean(out[sheet])
-        return out
+        return centred_on_sheets(scaled, self._sheets if self.config.mean_free else None)
 
     def set_target(self, target: np.ndarray) -> None:
         """Set the target profile (m, measurement units), finite on the sheet."""
@@ -282,6 +277,17 @@ class CdMpc:
         return MpcStep(self._setpoints / self._w_u, iterations, False, '', saturated, excess)
 
 
+def centred_on_sheets(values: np.ndarray,
+                      sheets: Optional[Sequence[np.ndarray]]) -> np.ndarray:
+    """Return values (or the rows of a matrix) less each sheet's mean; unchanged without sheets."""
+    if sheets is None:
+        return values
+    out = np.array(values, dtype=float)
+    for sheet in sheets:
+        out[sheet] -= np.mean(out[sheet], axis=0)
+    return out
+
+
 def model_mpc(model: Any, sample_time_s: float, config: MpcConfig = MpcConfig(),
               limits: Optional[ActuatorLimits] = None,
               problem: Optional[StackedProblem] = None) -> CdMpc:
@@ -315,14 +321,8 @@ def single_beam_limits(values: Mapping[str, Any], n: int) -> ActuatorLimits:
         When they describe an empty set (the reason names the limit).
 
     """
-    band = (float(values['average_min']), float(values['average_max']))
-    if not band[0] <= band[1]:
-        raise ValueError(f'average_min {band[0]} exceeds average_max {band[1]}')
-    limits = ActuatorLimits(lower=np.full(n, float(values['actuator_min'])),
-                            upper=np.full(n, float(values['actuator_max'])),
-                            max_move=np.full(n, float(values['max_move'])), sizes=(n,),
-                            max_bend1=(float(values['max_bend1']),),
-                            max_bending=(float(values['max_bending']),),
-                            average_min=(band[0],), average_max=(band[1],))
+    limits = replace(ActuatorLimits.single(*(float(values[k]) for k in (
+        'actuator_min', 'actuator_max', 'max_move', 'max_bending', 'max_bend1', 'average_min',
+        'average_max'))), sizes=(n,))
     limits.validate()
     return limits

@@ -1,5 +1,5 @@
 """
-Steady-state performance prediction: where a controller settles under its limits (issue 15).
+Steady-state performance prediction: where a controller settles under its limits.
 
 Everything is in the scaled coordinates of :mod:`cd_design.stacked`: x = W_u u, G_s = W_y G
 W_u^-1 = U S V^T, and a profile y measured with the actuators at u0 gives the disturbance
@@ -46,6 +46,7 @@ its status (QpError).
 from dataclasses import dataclass
 from typing import Optional, Sequence, Tuple
 
+from cd_control.mpc.controller import centred_on_sheets
 from cd_core.limits import block_differences
 from cd_core.metrics import two_sigma
 from cd_core.model import CdModel
@@ -119,16 +120,6 @@ def disturbance_rhs(problem: StackedProblem, profile: np.ndarray,
     return problem.output_scale * (problem.target - disturbance)
 
 
-def _centred(values: np.ndarray, sheets: Optional[Sequence[np.ndarray]]) -> np.ndarray:
-    """Return values (rows) less each sheet's mean (unchanged without sheets)."""
-    if sheets is None:
-        return values
-    out = np.array(values, dtype=float)
-    for sheet in sheets:
-        out[sheet] -= np.mean(out[sheet], axis=0)
-    return out
-
-
 def _objective(problem: StackedProblem, svd: PlantSvd, strategy: str, b: np.ndarray,
                x0: np.ndarray, controlled: np.ndarray, picketing: float,
                sheets: Optional[Sequence[np.ndarray]] = None):
@@ -136,7 +127,7 @@ def _objective(problem: StackedProblem, svd: PlantSvd, strategy: str, b: np.ndar
     u_c, s_c, v_c = svd.u[:, controlled], svd.sigma[controlled], svd.v[:, controlled]
     n = x0.size
     if strategy == 'mpc':
-        g_s, b = _centred(problem.scaled_gain, sheets), _centred(b, sheets)
+        g_s, b = centred_on_sheets(problem.scaled_gain, sheets), centred_on_sheets(b, sheets)
         d2 = block_differences(problem.limits.sizes)
         delta = _MPC_REGULARIZATION * float(svd.sigma[0]) ** 2  # only for a rank-deficient G
         hessian = g_s.T @ g_s + picketing * (d2.T @ d2).toarray() + delta * np.eye(n)
@@ -167,7 +158,7 @@ def predict(problem: StackedProblem, profile: np.ndarray, positions: np.ndarray,
     positions : numpy.ndarray
         The actuator positions u0 (n,), actuator units (absolute, inside the range).
     strategy : str
-        ``svd_clipping`` (today's Euclidean limits), ``svd_constrained`` (the projection in
+        ``svd_clipping`` (the Euclidean limits), ``svd_constrained`` (the projection in
         the scaled mode space) or ``mpc`` (the constrained CD-MPC).
     epsilon : float
         SVD controllers: modes with sigma_i > epsilon (units of G_s) are controlled.
@@ -211,13 +202,10 @@ def predict(problem: StackedProblem, profile: np.ndarray, positions: np.ndarray,
     high = np.where(held, x0, scaled.upper) if held is not None else scaled.upper
     solver = make_qp_solver('daqp', hessian, rows, 1e-10)
     x, iterations = solver.solve(f, low, high, row_low, row_high, x0)
-    setpoints = np.clip(x / w_u, problem.limits.lower, problem.limits.upper)
+    setpoints = problem.limits.clip_range(x / w_u)
     predicted = np.asarray(profile, dtype=float) + problem.gain @ (setpoints - positions)
-    tol = 1e-7 * (1.0 + np.abs(setpoints))
-    at_limit = ((np.abs(setpoints - problem.limits.lower) <= tol)
-                | (np.abs(setpoints - problem.limits.upper) <= tol))
-    return Prediction(strategy, setpoints, predicted, at_limit, int(np.count_nonzero(controlled)),
-                      iterations)
+    return Prediction(strategy, setpoints, predicted, problem.limits.at_range(setpoints),
+                      int(np.count_nonzero(controlled)), iterations)
 
 
 def weighted_two_sigma(model: CdModel, profile: np.ndarray) -> Tuple[np.ndarray, float]:
