@@ -211,10 +211,11 @@ def test_disable_holds_at_once_and_enable_restarts_from_the_positions(harness, t
     (result,) = ctl.set_parameters([Parameter('enabled', value=False)])
     assert result.successful
     off = len(realized)
-    harness.spin_until(lambda: len(realized) >= off + 4, timeout_s=60.0)
-    held = realized[off - 1]
+    harness.spin_until(lambda: len(realized) >= off + 5, timeout_s=60.0)
+    # An answer already on its way at the switch is still applied: hold from the next one on.
+    held = realized[off]
     assert np.max(np.abs(held - u0)) > 0.1  # it was moving
-    for positions in realized[off:]:
+    for positions in realized[off + 1:]:
         np.testing.assert_allclose(positions, held, rtol=0, atol=1e-12)
     (result,) = ctl.set_parameters([Parameter('enabled', value=True)])
     assert result.successful
