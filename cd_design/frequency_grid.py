@@ -32,7 +32,7 @@ from cd_design.mu import curve_start, grid_maximum, mu_upper_bound
 import numpy as np
 
 __all__ = ['Peak', 'mu_peaks', 'plant_frequency_grid', 'refine_mu_peaks', 'refined_peaks',
-           'seed_scaled_grid']
+           'refinement_points', 'seed_scaled_grid']
 
 #: Points of the first stage of the peak refinement (:func:`refined_peaks`).
 _ZOOM_POINTS = 17
@@ -146,7 +146,7 @@ def _quartic_vertex(f: np.ndarray) -> np.ndarray:
     return np.where(np.isfinite(u), u, 0.0)
 
 
-def _first_stage(omega: np.ndarray, i: np.ndarray) -> np.ndarray:
+def refinement_points(omega: np.ndarray, i: np.ndarray) -> np.ndarray:
     """Return the first refinement points (K, 17), log omega, around grid indices i (K,)."""
     lo = np.log(omega[np.maximum(i - 1, 0)])
     hi = np.log(omega[np.minimum(i + 1, omega.size - 1)])
@@ -177,7 +177,7 @@ def refined_peaks(values: np.ndarray, omega_rad_s: np.ndarray,
     at_end = (i == 0) | (i == omega.size - 1)
     best_value, best_omega = values[rows, i], omega[i]
     if omega.size > 1:
-        trial = _first_stage(omega, i)
+        trial = refinement_points(omega, i)
         lo, hi = trial[:, 0], trial[:, -1]
         step = (hi - lo) / (_ZOOM_POINTS - 1)
         if first is not None and np.array_equal(first[0], i):
@@ -236,7 +236,7 @@ def mu_peaks(closed_loops: Callable[[np.ndarray], np.ndarray], omega_rad_s: np.n
 
     def first_stage(i: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
         # The refinement's first points around the largest cap, iterated with the grid's.
-        trial = _first_stage(omega, i)
+        trial = refinement_points(omega, i)
         ahead.append(i)
         return closed_loops(np.exp(trial)), _interpolate(start, log_w, trial)
 

@@ -37,11 +37,11 @@ Times in seconds, frequencies in rad/s.
 """
 
 from dataclasses import dataclass
-from typing import List, Optional, Sequence, Tuple
+from typing import List, Optional, Sequence, Tuple, Union
 
 from cd_core.lti import Lti
 from cd_core.weights import LeadLagWeight, Weights
-from cd_design.frequency_grid import Peak, refined_peaks
+from cd_design.frequency_grid import Peak, refined_peaks, refinement_points
 from cd_design.sampled import controller_responses, SampledPlant
 import numpy as np
 
@@ -50,8 +50,10 @@ __all__ = ['DEFAULT_ALIASES', 'HarmonicTerms', 'harmonic_cap', 'harmonic_mu', 'h
 
 #: Aliases taken exactly on each side of the base frequency (the rest: the tail bound).
 DEFAULT_ALIASES = 4
-#: Most steps of the support point onto the target (it converges in about 6).
+#: Most steps of the support point onto the target (it converges in about 5).
 _MAX_STEPS = 40
+#: The 9 points of the arc search of :func:`_arc_maximum`, as fractions of the arc.
+_ARC = np.linspace(0.0, 1.0, 9)
 
 
 @dataclass(frozen=True, eq=False)
@@ -100,9 +102,14 @@ def _trigamma(x: np.ndarray) -> np.ndarray:
 
 
 def harmonic_terms(plant: SampledPlant, controllers: Sequence[Lti], weights: Weights,
-                   omega_rad_s: np.ndarray, performance: bool = True,
+                   omega_rad_s: np.ndarray, performance: Union[bool, Sequence[bool]] = True,
                    aliases: int = DEFAULT_ALIASES) -> HarmonicTerms:
-    """Return the harmonic form of the loops of K controllers at base frequencies (K, P) rad/s."""
+    """
+    Return the harmonic form of the loops of K controllers at base frequencies (K, P) rad/s.
+
+    ``performance``: with w_P (robust performance) or without (stability), for all loops or one
+    per loop.
+    """
     omega = np.asarray(omega_rad_s, dtype=float).reshape(len(controllers), -1)
     period, tau = plant.sample_time_s, plant.tau_s
     omega_s = 2.0 * np.pi / period
@@ -116,7 +123,8 @@ def harmonic_terms(plant: SampledPlant, controllers: Sequence[Lti], weights: Wei
     tail_sum = (_trigamma(aliases + 1 + ratio) + _trigamma(aliases + 1 - ratio)) / omega_s ** 2
     tail = np.abs(k) * np.abs(1.0 - np.exp(-1j * omega * period)) * tail_sum / (period * tau)
     first_omitted = (aliases + 1) * omega_s - omega
-    w_p = np.abs(weights.w_p(1j * omega)) if performance else np.zeros(omega.shape)
+    with_w_p = np.broadcast_to(np.asarray(performance, dtype=bool), (len(controllers),))
+    w_p = np.where(with_w_p[:, None], np.abs(weights.w_p(1j * omega)), 0.0)
     return HarmonicTerms(-(1.0 + k * nominal), k[..., None] * hold * p / period,
                          np.abs(weights.w_i(s)), np.abs(weights.w_o(s)), tail,
                          _beyond(weights.w_i, first_omitted), _beyond(weights.w_o, first_omitted),
@@ -133,21 +141,22 @@ def _arc_maximum(gamma: np.ndarray, alpha: np.ndarray, beta: np.ndarray,
     """
     steps = 3
     if x is None:
-        arc = gamma[..., None] * np.linspace(0.0, 1.0, 9)
+        arc = gamma[..., None] * _ARC
         a, g = alpha[..., None], gamma[..., None]
         values = a * np.cos(arc) + beta[..., None] * np.sqrt(1 + a * a + 2 * a * np.cos(arc - g))
         x = np.take_along_axis(arc, np.argmax(values, axis=-1)[..., None], -1)[..., 0]
         steps = 4
     low, high = np.minimum(gamma, 0.0), np.maximum(gamma, 0.0)
-    x = np.clip(x, low, high)
+    x = np.minimum(np.maximum(x, low), high)
     for _ in range(steps):
         c, sn = np.cos(x - gamma), np.sin(x - gamma)
         root = np.sqrt(1.0 + alpha * alpha + 2.0 * alpha * c)
         slope = -alpha * np.sin(x) - beta * alpha * sn / root
         curve = (-alpha * np.cos(x) - beta * alpha * c / root
                  - beta * (alpha * sn) ** 2 / root ** 3)
-        step = np.divide(slope, curve, out=np.zeros_like(x), where=curve < 0)
-        x = np.clip(x - step, low, high)
+        concave = curve < 0  # elsewhere no step (np.where: cheaper than a masked divide here)
+        step = np.where(concave, slope / np.where(concave, curve, -1.0), 0.0)
+        x = np.minimum(np.maximum(x - step, low), high)
     return x
 
 
@@ -198,21 +207,33 @@ def harmonic_cap(terms: HarmonicTerms) -> np.ndarray:
         return np.asarray(1.0 / r)
 
 
-def _mu_at(terms: HarmonicTerms, rows: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+def _mu_at(terms: HarmonicTerms, rows: np.ndarray,
+           start: Optional[Tuple[np.ndarray, np.ndarray]] = None
+           ) -> Tuple[np.ndarray, np.ndarray]:
     """
     Return the upper bound of mu at the flattened points ``rows`` and the best direction phi.
 
     One support evaluation per step moves r by Newton's step onto the hyperplane of direction
     phi through the target and phi by the tangential miss over the curvature radius (about
-    r dH/dr); every (phi, r) whose support stays below the target's reach certifies
-    mu <= 1 / r, and the largest such r counts. A point stops when both steps are at round-off.
+    r dH/dr), that turn scaled by the secant through the last two (a miss that shrinks by a
+    steady ratio is a turn short by that ratio); every (phi, r) whose support stays below the
+    target's reach certifies mu <= 1 / r, and the largest such r counts. A point stops when
+    both steps are at round-off. ``start``: phi and mu per point to start from (a neighbouring
+    frequency's; a non-finite entry starts cold, from the direction of the target and the
+    disk cap): the directions of a separating line form one arc, so the iteration reaches the
+    same best direction from any start.
     """
     target = terms.target.reshape(-1)[rows]
     r = 1.0 / harmonic_cap(terms).reshape(-1)[rows]  # r(phi) >= this at phi = arg(target)
     phi = np.angle(target)
+    if start is not None:
+        warm = np.isfinite(start[0]) & np.isfinite(start[1]) & (start[1] > 0)
+        phi = np.where(warm, start[0], phi)
+        r = np.where(warm, 1.0 / np.where(warm, start[1], 1.0), r)
     best, best_phi = np.zeros(rows.size), phi.copy()
     active = np.arange(rows.size)
     x: Optional[np.ndarray] = None
+    last_turn, last_step = np.zeros(rows.size), np.zeros(rows.size)
     for _ in range(_MAX_STEPS):
         h, slope, point, x = _support(terms, rows[active], phi, r, x)
         reach = np.real(np.exp(-1j * phi) * target[active])
@@ -226,8 +247,16 @@ def _mu_at(terms: HarmonicTerms, rows: np.ndarray) -> Tuple[np.ndarray, np.ndarr
         done = (np.abs(step) <= 1e-10 * r) & (np.abs(turn) <= 1e-6)
         keep = ~done
         active, x = active[keep], x[keep]
-        r = np.maximum(r[keep] + step[keep], 0.5 * r[keep])
-        phi = phi[keep] + np.clip(turn[keep], -0.5, 0.5)
+        turn, step, r, phi = turn[keep], step[keep], r[keep], phi[keep]
+        # The secant gain: the last turn over the miss it removed (1 for a plain turn).
+        removed = last_turn[keep] - turn
+        gain = np.divide(last_step[keep], removed, out=np.ones_like(turn),
+                         where=np.abs(removed) > 0)
+        gain = np.where((gain > 0.5) & (gain < 8.0), gain, 1.0)
+        last_step = np.clip(gain * turn, -0.5, 0.5)
+        last_turn = turn
+        r = np.maximum(r + step, 0.5 * r)
+        phi = phi + last_step
         if active.size == 0:
             break
     with np.errstate(divide='ignore'):
@@ -274,29 +303,63 @@ def worst_deltas(terms: HarmonicTerms, weights: Weights, omega_rad_s: np.ndarray
     return r.reshape(terms.target.shape), delta_i.reshape(shape), delta_o.reshape(shape)
 
 
+def _joined(first: HarmonicTerms, second: HarmonicTerms) -> HarmonicTerms:
+    """Return the terms of both sets of base frequencies, side by side (K, P1 + P2)."""
+    arrays = {name: np.concatenate([getattr(first, name), getattr(second, name)], axis=1)
+              for name in ('target', 'u', 'w_i', 'w_o', 'tail', 'wbar_i', 'wbar_o', 'w_p')}
+    return HarmonicTerms(sample_time_s=first.sample_time_s, **arrays)
+
+
 def harmonic_peaks(plant: SampledPlant, controllers: Sequence[Lti], weights: Weights,
-                   omega_rad_s: np.ndarray, performance: bool,
+                   omega_rad_s: np.ndarray, performance: Union[bool, Sequence[bool]],
                    aliases: int = DEFAULT_ALIASES) -> List[Peak]:
     """
     Return the refined peaks over ``omega_rad_s`` (N,) of the exact bound of K loops.
 
     The cheap disk cap (:func:`harmonic_cap`) rules frequencies out: the bound is computed
     only where the cap still reaches the largest bound found on the loop's curve, so each
-    curve's grid maximum is that of the whole curve; then :func:`refined_peaks`.
+    curve's grid maximum is that of the whole curve; then :func:`refined_peaks`. Each round of
+    grid points also computes the first refinement points around the curve's best point so far
+    (the largest cap at first), so the refinement rarely needs a round of its own; its last
+    point starts from the nearest first one. ``performance``: robust performance or stability,
+    for all loops or one per loop.
     """
     omega = np.asarray(omega_rad_s, dtype=float)
-    grid = np.broadcast_to(omega, (len(controllers), omega.size))
-    terms = harmonic_terms(plant, controllers, weights, grid, performance, aliases)
+    n_loops, n = len(controllers), omega.size
+    loops = np.arange(n_loops)
+    terms = harmonic_terms(plant, controllers, weights, np.broadcast_to(omega, (n_loops, n)),
+                           performance, aliases)
     cap = harmonic_cap(terms)
     values = np.full(cap.shape, -np.inf)
+    best = np.argmax(cap, axis=1)
     todo = cap >= cap.max(axis=1, keepdims=True) * (1.0 - 1e-3)
-    todo[np.arange(cap.shape[0]), np.argmax(cap, axis=1)] = True
-    while np.any(todo):
-        values[todo] = harmonic_mu(terms, todo)[todo]
+    todo[loops, best] = True
+    stage_at = np.full(n_loops, -1)
+    stage = refinement_points(omega, best)  # log omega (K, Z)
+    stage_mu, stage_phi = np.full(stage.shape, np.nan), np.full(stage.shape, np.nan)
+    while True:
+        move = stage_at != best
+        if not (np.any(todo) or np.any(move)):
+            break
+        stage = np.where(move[:, None], refinement_points(omega, best), stage)
+        both = _joined(terms, harmonic_terms(plant, controllers, weights, np.exp(stage),
+                                             performance, aliases))
+        mask = np.concatenate([todo, np.broadcast_to(move[:, None], stage.shape)], axis=1)
+        rows = np.flatnonzero(mask)
+        found, phi = np.full(mask.shape, np.nan), np.full(mask.shape, np.nan)
+        found.flat[rows], phi.flat[rows] = _mu_at(both, rows)
+        values[todo] = found[:, :n][todo]
+        stage_mu[move], stage_phi[move], stage_at[move] = found[move, n:], phi[move, n:], \
+            best[move]
         todo = ~np.isfinite(values) & (cap >= values.max(axis=1, keepdims=True))
+        best = np.argmax(values, axis=1)
 
     def at(w: np.ndarray) -> np.ndarray:
-        return harmonic_mu(harmonic_terms(plant, controllers, weights, w, performance,
-                                          aliases))
+        w = np.asarray(w, dtype=float)
+        near = np.argmin(np.abs(np.log(w)[:, :, None] - stage[:, None, :]), axis=-1)
+        start = (np.take_along_axis(stage_phi, near, 1).ravel(),
+                 np.take_along_axis(stage_mu, near, 1).ravel())
+        found = harmonic_terms(plant, controllers, weights, w, performance, aliases)
+        return _mu_at(found, np.arange(w.size), start)[0].reshape(w.shape)
 
-    return refined_peaks(values, omega, at)
+    return refined_peaks(values, omega, at, (stage_at, stage_mu))

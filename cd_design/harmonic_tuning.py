@@ -7,8 +7,8 @@ the continuous weights: :func:`exact_rs_peak` (the live gate of a retune),
 eq. 35) and :func:`exact_mu_optimal_lambda` (the lambda minimizing the robust-performance
 bound, section 4.2), all with the scanner's MD/CD filter in the loop when ``estimator_alpha``
 < 1. Each lambda is first checked for nominal stability (the closed-loop poles
-of :mod:`cd_design.sampled`); the searches are those of :mod:`cd_design.tuning` (a coarse log
-grid evaluated at once, then Brent). Times in seconds, frequencies in rad/s.
+of :mod:`cd_design.sampled`); the searches are those of :mod:`cd_design.golden` (a few lambdas
+evaluated at once per round). Times in seconds, frequencies in rad/s.
 """
 
 from typing import Dict, List, Optional, Tuple
@@ -16,6 +16,7 @@ from typing import Dict, List, Optional, Tuple
 from cd_core.lti import Lti
 from cd_core.weights import Weights
 from cd_design.frequency_grid import Peak, plant_frequency_grid
+from cd_design.golden import batched_minimum, bracketed_root
 from cd_design.harmonic import harmonic_peaks
 from cd_design.sampled import SampledPlant, spectral_radii
 from cd_design.sampled_tuning import imc_discrete_controller, sampled_nominal_lambda_limit
@@ -24,6 +25,8 @@ import numpy as np
 
 #: Every how many grid points the lambda searches evaluate (:func:`_search_grid`).
 _SEARCH_STRIDE = 4
+#: log lambda above the start of :func:`exact_fastest_robust_lambda` evaluated at first.
+_START_STEPS = np.array([0.0, 0.02, 0.05, 0.1])
 
 __all__ = ['exact_fastest_robust_lambda', 'exact_mu_optimal_lambda', 'exact_peaks',
            'exact_rs_peak']
@@ -101,11 +104,11 @@ def exact_fastest_robust_lambda(theta_s: float, tau_s: float, sample_time_s: flo
     Return the smallest lambda (s) whose exact robust-stability bound peak is 1 (eq. 35).
 
     ``start_s``: a lambda not above it (the constant-hold limit: the exact bound is above the
-    constant-hold mu, so its limit is not below). From there a step of log mu in log lambda
-    (mu falls about as 1 / lambda) brackets the limit, then Brent's method on log mu; without a
-    start, the log-grid scan of :func:`cd_design.tuning.first_negative`.
+    constant-hold mu, so its limit is not below). From there lambdas up to 10 % above it, one
+    evaluation, bracket the limit (further steps, each twice as long, when they do not), then
+    :func:`cd_design.golden.bracketed_root` on log mu to 1e-9 in log lambda; without a start,
+    the log-grid scan of :func:`cd_design.tuning.first_negative`.
     """
-    from scipy.optimize import brentq  # design time only
     plant = SampledPlant(theta_s, tau_s, sample_time_s, estimator_alpha)
     omega = _search_grid(_grid(plant, omega_rad_s))
     low, high = _lambda_range(plant, form)
@@ -116,25 +119,24 @@ def exact_fastest_robust_lambda(theta_s: float, tau_s: float, sample_time_s: flo
 
     none = ('no lambda in the searched range is robustly stable on the exact sampled-data '
             'bound: reduce the uncertainty weights or the sample time')
-    start_excess = -1.0 if start_s is None else float(excess(np.log([start_s]))[0])
-    if start_s is None or not start_excess >= 0:
+    if start_s is None:
         return first_negative(excess, low, high, n_coarse, 1e-7, none)
-    seen: Dict[float, float] = {float(np.log(start_s)): float(np.log1p(start_excess))}
 
-    def log_mu(g: float) -> float:
-        if g not in seen:  # Brent asks for the bracket's ends again
-            seen[g] = float(np.log1p(excess(np.array([g]))[0]))
-        return seen[g]
+    def log_mu(log_lambdas: np.ndarray) -> np.ndarray:
+        return np.asarray(np.log1p(excess(log_lambdas)))
 
-    # mu falls about as 1 / lambda there: step log lambda by log mu (and a little more).
-    lo = float(np.log(start_s))
-    value = log_mu(lo)
-    hi = lo + value + 1e-4
-    while log_mu(hi) >= 0:
-        lo, hi = hi, hi + max(2.0 * (hi - lo), 1e-3)
-        if hi > np.log(high):
+    # The limit is a few per cent above the constant-hold one on the paper machine: these
+    # steps bracket it in one evaluation (mu falls about as 1 / lambda there).
+    x = float(np.log(start_s)) + _START_STEPS
+    f = log_mu(x)
+    if not f[0] >= 0:
+        return first_negative(excess, low, high, n_coarse, 1e-7, none)
+    while not np.any(f < 0):
+        if x[-1] > np.log(high):
             raise ValueError(none)
-    return float(np.exp(brentq(log_mu, lo, hi, xtol=1e-9)))
+        more = x[-1] + 2.0 * (x[-1] - x[0]) * np.array([0.5, 1.0])
+        x, f = np.append(x, more), np.append(f, log_mu(more))
+    return float(np.exp(bracketed_root(log_mu, x, f, 1e-9)))
 
 
 def exact_mu_optimal_lambda(theta_s: float, tau_s: float, sample_time_s: float,
@@ -146,40 +148,39 @@ def exact_mu_optimal_lambda(theta_s: float, tau_s: float, sample_time_s: float,
     """
     Return the lambda (s) minimizing the exact robust-performance bound, its peak, at_bound.
 
-    A bounded Brent search on log lambda (``xtol``: 1e-3 is 0.1 % of lambda; mu is flat
-    there) within a factor 1.15 of ``guess_s`` (the continuous mu-optimal lambda), moved while
-    the optimum sits at its edge; without a guess, between the neighbours of the best point of
-    a coarse log grid. ``at_bound`` when the optimum is at the end of the searched range.
+    :func:`cd_design.golden.batched_minimum` on log lambda (``xtol``: 1e-3 is 0.1 % of lambda;
+    mu is flat there) from five lambdas within a factor 1.15 of ``guess_s`` (the continuous
+    mu-optimal lambda), the range extended while the best of them is at its end; without a
+    guess, from a coarse log grid. ``at_bound`` when the optimum is at the end of the searched
+    range.
     """
-    from scipy.optimize import minimize_scalar  # design time only
     plant = SampledPlant(theta_s, tau_s, sample_time_s, estimator_alpha)
     omega = _search_grid(_grid(plant, omega_rad_s))
     low, high = np.log(_lambda_range(plant, form))
     cache: Dict[float, Peak] = {}
 
-    def peaks(log_lambdas: np.ndarray) -> List[Peak]:
+    def peaks(log_lambdas: np.ndarray) -> np.ndarray:
         new = [float(g) for g in log_lambdas if float(g) not in cache]
         if new:
             cache.update(zip(new, exact_peaks(np.exp(new), plant, weights, form, True, omega)))
-        return [cache[float(g)] for g in log_lambdas]
-
-    def search(lo: float, hi: float) -> float:
-        found = minimize_scalar(lambda g: peaks(np.array([g]))[0].value, bounds=(lo, hi),
-                                method='bounded', options={'xatol': xtol})
-        return float(found.x)
+        return np.array([cache[float(g)].value for g in log_lambdas])
 
     if guess_s is None:
-        grid = np.linspace(low, high, int(n_coarse))
-        i = int(np.argmin([p.value for p in peaks(grid)]))
-        search(grid[max(i - 1, 0)], grid[min(i + 1, grid.size - 1)])
+        x = np.linspace(low, high, int(n_coarse))
     else:
-        centre, half = float(np.log(guess_s)), float(np.log(1.15))
-        for _ in range(8):
-            lo, hi = max(centre - half, low), min(centre + half, high)
-            best = search(lo, hi)
-            if not ((best - lo < 2 * xtol and lo > low) or (hi - best < 2 * xtol and hi < high)):
-                break
-            centre = best
-    best = min(cache, key=lambda g: cache[g].value)
+        half = float(np.log(1.15))
+        x = np.clip(float(np.log(guess_s)) + half * np.linspace(-1.0, 1.0, 5), low, high)
+        x = np.unique(x)
+    f = peaks(x)
+    for _ in range(16):  # move the range while its best point is at an end
+        i = int(np.argmin(f))
+        step = 2.0 * (x[-1] - x[-2] if i == x.size - 1 else x[0] - x[1])
+        if 0 < i < x.size - 1 or step == 0.0 or not low <= x[i] + step <= high:
+            break
+        more = np.clip(x[i] + step * np.array([0.5, 1.0]), low, high)
+        x, f = np.append(x, more), np.append(f, peaks(more))
+        order = np.argsort(x)
+        x, f = x[order], f[order]
+    best = batched_minimum(peaks, x, f, xtol)[0]
     at_bound = bool(np.isclose(best, low, atol=2 * xtol) or np.isclose(best, high, atol=2 * xtol))
     return float(np.exp(best)), cache[best], at_bound

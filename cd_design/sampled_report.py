@@ -133,8 +133,7 @@ def mode_loop_report(bank: SisoBank, sigma: np.ndarray, controlled: np.ndarray, 
              else np.asarray(omega_rad_s, dtype=float))
     loops = sampled_loops(plant, [controller], weights)
     hold_rp, hold_rs = mu_peaks(loops, omega, 1)[0][0], rs_peaks(loops, omega, 1)[0]
-    rp, rs = (harmonic_peaks(plant, [controller], weights, omega, performance)[0]
-              for performance in (True, False))
+    rp, rs = harmonic_peaks(plant, [controller, controller], weights, omega, (True, False))
     return SampledReport(spectral_radius=float(radius), mu_peak=rp.value,
                          mu_peak_omega_rad_s=rp.omega_rad_s, mu_rs_peak=rs.value,
                          mu_rs_peak_omega_rad_s=rs.omega_rad_s,

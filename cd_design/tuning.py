@@ -15,13 +15,14 @@ flag when a peak lies at a grid end (:func:`imc_peaks`). Two choices of lambda a
 
 - :func:`mu_optimal_lambda`: minimize over lambda the peak over frequency of the
   robust-performance mu (section 5.3: lambda = 8.26 min, mu = 1.028 for the paper machine);
-  a coarse log grid (all its lambdas in one vectorized evaluation), then a bounded Brent search
-  on log lambda around the best grid point, of the refined peak, each mu curve warm-started from
-  the D-scales of the nearest lambda already evaluated (:class:`PeakSearch`, shared with the
-  sampled analysis).
+  a coarse log grid (all its lambdas in one vectorized evaluation), then a bracketed parabolic
+  search on log lambda around the best grid point (:func:`cd_design.golden.batched_minimum`: a
+  few lambdas per evaluation), of the refined peak, each mu curve warm-started from the D-scales
+  of the nearest lambda already evaluated (:class:`PeakSearch`, shared with the sampled
+  analysis).
 - :func:`fastest_robust_lambda`: the smallest lambda whose refined robust-stability mu peak (top-
   left 2 x 2 block of M) is below one, eq. (35): a log-grid scan (every grid lambda at once),
-  then Brent's root finder (:func:`first_negative`, shared with the sampled analysis).
+  then a bracketed root finder (:func:`first_negative`, shared with the sampled analysis).
 
 Both search only nominally stable lambdas (lambda above :func:`nominal_lambda_limit`): mu is a
 robustness test only for a nominally stable loop. Times in seconds, frequencies in rad/s.
@@ -34,6 +35,7 @@ from typing import Callable, Dict, List, Optional, Sequence, Tuple, Union
 from cd_core.weights import Weights
 from cd_design.frequency_grid import mu_peaks, Peak, plant_frequency_grid, refine_mu_peaks
 from cd_design.frequency_grid import refined_peaks
+from cd_design.golden import batched_minimum, bracketed_root
 from cd_design.mu import closed_loop_from_responses, fopdt_response, mu_curve, MuCurve
 from cd_design.mu import mode_closed_loop, robust_stability_mu
 from cd_design.siso import controller_response, imc_parameters, loop_response
@@ -85,17 +87,24 @@ def imc_closed_loop(lambda_s: float, theta_s: float, tau_s: float, weights: Weig
     return mode_closed_loop(omega, k, sigma, theta_s, tau_s, weights)
 
 
+def _scalar_root(func: Callable[[float], float], lo: float, hi: float, xtol: float) -> float:
+    """Return the root in [lo, hi] of a scalar ``func`` that is >= 0 at lo and < 0 at hi."""
+    def values(x: np.ndarray) -> np.ndarray:
+        return np.array([func(float(v)) for v in x])
+
+    ends = np.array([lo, hi])
+    return bracketed_root(values, ends, values(ends), xtol)
+
+
 def _phase_margin(form: str, lambda_s: float, theta_s: float, tau_s: float) -> float:
     """Return the phase margin (rad) of the IMC loop L at its single gain crossover."""
-    # Imported here, not above: the controller node loads this module but needs no optimizer.
-    from scipy.optimize import brentq
     params = imc_parameters(form, lambda_s, theta_s, tau_s)
 
     def log_gain(log_w: float) -> float:
         return float(np.log(np.abs(loop_response(params, np.array([np.exp(log_w)]))[0])))
 
     lo, hi = np.log(1e-6 / lambda_s), np.log(1e6 / lambda_s)
-    w_c = np.exp(brentq(log_gain, lo, hi, xtol=1e-12))
+    w_c = np.exp(_scalar_root(log_gain, lo, hi, 1e-12))
     return float(np.angle(loop_response(params, np.array([w_c]))[0] * np.exp(1j * theta_s * w_c))
                  - theta_s * w_c + np.pi)
 
@@ -116,9 +125,8 @@ def nominal_lambda_limit(theta_s: float, tau_s: float, form: str = 'pi') -> floa
     lo, hi = 1e-4 * theta_s, 1e2 * theta_s
     if _phase_margin(form, lo, theta_s, tau_s) > 0:
         return 0.0  # e.g. the IMC-PID of eq. (29): |L| tends to 1/2 < 1 above 1/theta
-    from scipy.optimize import brentq
-    return float(brentq(lambda lam: _phase_margin(form, lam, theta_s, tau_s), lo, hi,
-                        xtol=1e-10 * theta_s))
+    return _scalar_root(lambda lam: -_phase_margin(form, lam, theta_s, tau_s), lo, hi,
+                        1e-10 * theta_s)
 
 
 def imc_mu_curve(lambda_s: float, theta_s: float, tau_s: float, weights: Weights,
@@ -210,10 +218,10 @@ def first_negative(excess: Callable[[np.ndarray], np.ndarray], low_s: float, hig
     Return the smallest lambda (s) of [low_s, high_s] where ``excess(log lambda)`` turns < 0.
 
     ``excess`` maps an array of log lambdas to their values, all at once. A log grid of
-    ``n_coarse`` points (one call) brackets the first negative value, then Brent's method finds
-    the root (``xtol`` in log lambda); the grid's low end when ``excess`` is negative there
-    already. Used for the fastest robustly stable lambda of both analyses (eq. 35) and the
-    sampled nominal limit.
+    ``n_coarse`` points (one call) brackets the first negative value, then
+    :func:`cd_design.golden.bracketed_root` finds the root (``xtol`` in log lambda), a few
+    lambdas per call; the grid's low end when ``excess`` is negative there already. Used for
+    the fastest robustly stable lambda of the analyses (eq. 35) and the sampled nominal limit.
 
     Raises
     ------
@@ -222,9 +230,9 @@ def first_negative(excess: Callable[[np.ndarray], np.ndarray], low_s: float, hig
         above the first negative one is not negative.
 
     """
-    from scipy.optimize import brentq  # design-time only: the node never searches
     grid = np.linspace(np.log(low_s), np.log(high_s), int(n_coarse))
-    negative = np.asarray(excess(grid)) < 0
+    values = np.asarray(excess(grid), dtype=float)
+    negative = values < 0
     if not np.any(negative):
         raise ValueError(none_negative)
     j = int(np.flatnonzero(negative)[0])
@@ -232,8 +240,7 @@ def first_negative(excess: Callable[[np.ndarray], np.ndarray], low_s: float, hig
         raise ValueError(bands)
     if j == 0:
         return float(np.exp(grid[0]))
-    return float(np.exp(brentq(lambda g: float(excess(np.array([g]))[0]), grid[j - 1], grid[j],
-                               xtol=xtol)))
+    return float(np.exp(bracketed_root(excess, grid[:j + 1], values[:j + 1], xtol)))
 
 
 class PeakSearch:
@@ -241,8 +248,9 @@ class PeakSearch:
     The mu-optimal lambda search shared by the continuous and the sampled analyses.
 
     Minimizes over log lambda the refined robust-performance mu peak: a coarse log grid (every
-    lambda of it in one vectorized evaluation), then a bounded Brent search around the best grid
-    point, each lambda's D-scales started from the nearest lambda already evaluated.
+    lambda of it in one vectorized evaluation), then a bracketed parabolic search around the
+    best grid point (a few lambdas per evaluation), each lambda's D-scales started from the
+    nearest lambda already evaluated.
 
     Parameters
     ----------
@@ -277,16 +285,11 @@ class PeakSearch:
         """
         Return lambda* (s), its peak, its grid log D and whether it is at the range's edge.
 
-        ``xtol``: the Brent tolerance in log lambda.
+        ``xtol``: the tolerance in log lambda (:func:`cd_design.golden.batched_minimum` from
+        the coarse grid: a few lambdas per evaluation).
         """
-        from scipy.optimize import minimize_scalar  # design-time only
         grid = np.linspace(np.log(low_s), np.log(high_s), int(n_coarse))
-        values = self.peaks(grid)
-        i = int(np.argmin(values))
-        lo, hi = grid[max(i - 1, 0)], grid[min(i + 1, grid.size - 1)]
-        minimize_scalar(lambda g: float(self.peaks(np.array([g]))[0]), bounds=(lo, hi),
-                        method='bounded', options={'xatol': xtol})
-        best = min(self.cache, key=lambda k: self.cache[k][0].value)
+        best = batched_minimum(self.peaks, grid, self.peaks(grid), xtol)[0]
         at_bound = bool(np.isclose(best, grid[0], atol=2 * xtol)
                         or np.isclose(best, grid[-1], atol=2 * xtol))
         peak, log_d = self.cache[best]
@@ -355,7 +358,7 @@ def mu_optimal_lambda(theta_s: float, tau_s: float, weights: Weights, form: str 
     n_coarse : int
         Points of the coarse log-lambda grid.
     xtol : float
-        Tolerance of the Brent search in log(lambda) (relative tolerance in lambda).
+        Tolerance of the search in log(lambda) (relative tolerance in lambda).
 
     Notes
     -----
