@@ -262,12 +262,14 @@ def mode_cond_a(modes: SisoBank, controlled: np.ndarray) -> float:
     Padding states (zero rows and columns of A, B and C: a PID with theta = 0 is a PI padded to
     order 2) are left out; capped at 1e300 (a singular A) for strict JSON.
     """
-    worst = 1.0
+    worst, seen = 1.0, set()
     for i in np.flatnonzero(np.asarray(controlled, bool)) if modes.order else ():
         a = modes.a[i]
         used = ((modes.b[i] != 0) | (modes.c[i] != 0) | np.any(a != 0, axis=0)
                 | np.any(a != 0, axis=1))
-        if np.any(used):
+        key = (a.tobytes(), used.tobytes())  # the IMC modes share one A: one cond
+        if np.any(used) and key not in seen:
+            seen.add(key)
             worst = max(worst, float(np.linalg.cond(a[np.ix_(used, used)])))
     return min(worst, 1e300)
 

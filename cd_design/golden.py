@@ -100,10 +100,11 @@ def batched_minimum(func: Callable[[np.ndarray], np.ndarray], x: np.ndarray, f: 
     ``x``, ``f``: points already evaluated (at least three, not all at one end) and their
     values. Each round takes the best point and its two neighbours (the bracket of the
     minimum), evaluates the vertex of their parabola and the points ``d`` either side of it,
-    ``d`` a fifth of the vertex's last move (at least ``xtol``, at most a quarter of the
+    ``d`` a tenth of the vertex's last move (at least ``xtol``, at most a quarter of the
     bracket), and the bracket halves' midpoints when the last round did not shrink it three
     times; it stops when both neighbours of the best point are within ``xtol`` (the minimum
-    of a unimodal function is then within ``xtol`` of it). A best point at an end of the
+    of a unimodal function is then within ``xtol`` of it), with one more point at the vertex
+    when that is more than ``xtol`` / 4 from the best. A best point at an end of the
     evaluated range is returned as it is (the caller decides whether to move the range).
     """
     xs, fs = [float(v) for v in np.ravel(x)], [float(v) for v in np.ravel(f)]
@@ -115,12 +116,18 @@ def batched_minimum(func: Callable[[np.ndarray], np.ndarray], x: np.ndarray, f: 
         if i in (0, px.size - 1):
             break
         lo, hi = px[i - 1], px[i + 1]
-        if max(px[i] - lo, hi - px[i]) <= xtol:
-            break
         vertex = min(max(_vertex(px[i - 1:i + 2], pf[i - 1:i + 2]), lo), hi)
+        if max(px[i] - lo, hi - px[i]) <= xtol:
+            # Within xtol already; the vertex of the three closest points, when it is not
+            # next to the best, is evaluated too (a more central answer for one more point).
+            new = _new_points([vertex], px, lo, hi, 0.25 * xtol)
+            if new:
+                xs += new
+                fs += [float(v) for v in np.asarray(func(np.asarray(new)))]
+            break
         move = (hi - lo) if last_vertex is None else abs(vertex - last_vertex)
         # Just inside xtol: the round that brackets the vertex so closely is the last.
-        d = min(max(0.2 * move, 0.999 * xtol), 0.25 * (hi - lo))
+        d = min(max(0.1 * move, 0.999 * xtol), 0.25 * (hi - lo))
         trial = [vertex - d, vertex, vertex + d]
         if (hi - lo) * 3.0 > last_width:
             trial += [0.5 * (lo + px[i]), 0.5 * (px[i] + hi)]

@@ -97,8 +97,25 @@ def _beyond(weight: LeadLagWeight, omega_rad_s: np.ndarray) -> np.ndarray:
 
 
 def _trigamma(x: np.ndarray) -> np.ndarray:
-    from scipy.special import polygamma  # design time only
-    return np.asarray(polygamma(1, x))
+    """
+    Return an upper bound of the trigamma function psi_1(x), x > 0, to 3e-13 relative.
+
+    psi_1(x) = 1 / x^2 + psi_1(x + 1) moves x to at least 10, then the asymptotic series
+    1/y + 1/(2 y^2) + 1/(6 y^3) - 1/(30 y^5) + 1/(42 y^7) - 1/(30 y^9) + 5/(66 y^11): the
+    series encloses psi_1 (each remainder has the sign of its first omitted term), and that
+    term, -691/(2730 y^13), is negative, so the sum is above psi_1 and the tail bound holds.
+    """
+    y = np.array(x, dtype=float)
+    total = np.zeros(y.shape)
+    while np.any(y < 10.0):
+        low = y < 10.0
+        total = total + np.where(low, 1.0 / (y * y), 0.0)
+        y = np.where(low, y + 1.0, y)
+    inv = 1.0 / y
+    inv2 = inv * inv
+    series = inv * (1.0 + inv * (0.5 + inv * (1.0 / 6.0 + inv2 * (
+        -1.0 / 30.0 + inv2 * (1.0 / 42.0 + inv2 * (-1.0 / 30.0 + inv2 * 5.0 / 66.0))))))
+    return np.asarray(total + series)
 
 
 def harmonic_terms(plant: SampledPlant, controllers: Sequence[Lti], weights: Weights,
@@ -118,7 +135,7 @@ def harmonic_terms(plant: SampledPlant, controllers: Sequence[Lti], weights: Wei
     hold = (1.0 - np.exp(-s * period)) / s
     p = np.exp(-plant.theta_s * s) / (tau * s + 1.0)
     k = controller_responses(controllers, omega) * plant.estimator_response(omega)
-    nominal = plant.weighted_responses(weights, omega)[0]
+    nominal = plant.nominal_response(omega)
     ratio = omega / omega_s
     tail_sum = (_trigamma(aliases + 1 + ratio) + _trigamma(aliases + 1 - ratio)) / omega_s ** 2
     tail = np.abs(k) * np.abs(1.0 - np.exp(-1j * omega * period)) * tail_sum / (period * tau)
@@ -148,12 +165,14 @@ def _arc_maximum(gamma: np.ndarray, alpha: np.ndarray, beta: np.ndarray,
         steps = 4
     low, high = np.minimum(gamma, 0.0), np.maximum(gamma, 0.0)
     x = np.minimum(np.maximum(x, low), high)
+    cos_g, sin_g, one = np.cos(gamma), np.sin(gamma), 1.0 + alpha * alpha
     for _ in range(steps):
-        c, sn = np.cos(x - gamma), np.sin(x - gamma)
-        root = np.sqrt(1.0 + alpha * alpha + 2.0 * alpha * c)
-        slope = -alpha * np.sin(x) - beta * alpha * sn / root
-        curve = (-alpha * np.cos(x) - beta * alpha * c / root
-                 - beta * (alpha * sn) ** 2 / root ** 3)
+        cos_x, sin_x = np.cos(x), np.sin(x)
+        c, sn = cos_x * cos_g + sin_x * sin_g, sin_x * cos_g - cos_x * sin_g  # of x - gamma
+        inverse = 1.0 / np.sqrt(one + 2.0 * alpha * c)
+        scaled = beta * alpha * inverse
+        slope = -alpha * sin_x - scaled * sn
+        curve = -alpha * cos_x - scaled * c - scaled * alpha * (sn * inverse) ** 2
         concave = curve < 0  # elsewhere no step (np.where: cheaper than a masked divide here)
         step = np.where(concave, slope / np.where(concave, curve, -1.0), 0.0)
         x = np.minimum(np.maximum(x - step, low), high)
@@ -174,12 +193,14 @@ def _support(terms: HarmonicTerms, rows: np.ndarray, phi: np.ndarray, r: np.ndar
     gamma, size = np.angle(v), np.abs(v)
     alpha, beta = r[:, None] * w_i, r[:, None] * w_o
     x = _arc_maximum(gamma, alpha, beta, x)
-    z1 = 1.0 + alpha * np.exp(1j * (x - gamma))
+    turn = np.exp(1j * (x - gamma))
+    z1 = 1.0 + alpha * turn
     vz = v * z1
-    z2 = 1.0 + beta * np.exp(-1j * np.angle(vz))
-    value = size * (alpha * np.cos(x) + beta * np.sqrt(1 + alpha * alpha
-                                                       + 2 * alpha * np.cos(x - gamma)))
-    slope = w_i * np.real(v * np.exp(1j * (x - gamma)) * z2) + w_o * np.abs(vz)
+    size_vz = np.abs(vz)  # = |v| |e^{j gamma} + alpha e^{j x}|
+    unit = np.divide(np.conj(vz), size_vz, out=np.ones_like(vz), where=size_vz > 0)
+    z2 = 1.0 + beta * unit
+    value = size * alpha * np.cos(x) + beta * size_vz
+    slope = w_i * np.real(v * turn * z2) + w_o * size_vz
     point = (u * (z1 * z2 - 1.0)).sum(axis=1)
     tail = terms.tail.reshape(-1)[rows]
     wbi, wbo = terms.wbar_i.reshape(-1)[rows], terms.wbar_o.reshape(-1)[rows]

@@ -211,12 +211,24 @@ class SampledPlant:
 
     def weighted_responses(self, weights: Weights, omega_rad_s: np.ndarray
                            ) -> Tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Return P, Q_I, Q_O, Q_IO of the module docstring at z = exp(j omega T)."""
+        """
+        Return P, Q_I, Q_O, Q_IO of the module docstring at z = exp(j omega T).
+
+        Each distinct frequency is evaluated once (the rows of a grid shared by K loops).
+        """
         omega = np.asarray(omega_rad_s, dtype=float)
         delay = np.exp(-1j * omega * self.sample_time_s * self.delay_samples)
-        pieces = _stacked_pieces(self, weights).response(omega.ravel())[:, :, 0]
+        distinct, where = np.unique(omega, return_inverse=True)
+        pieces = _stacked_pieces(self, weights).response(distinct)[:, :, 0][where.ravel()]
         p, q_i, q_o, q_io = (delay * pieces[:, k].reshape(omega.shape) for k in range(4))
         return p, q_i, q_o, q_io
+
+    def nominal_response(self, omega_rad_s: np.ndarray) -> np.ndarray:
+        """Return P(e^{j omega T}) alone: z^-N ZOH{exp(-f T s) / (tau s + 1)}."""
+        omega = np.asarray(omega_rad_s, dtype=float)
+        delay = np.exp(-1j * omega * self.sample_time_s * self.delay_samples)
+        return np.asarray(delay * self.discrete_lag().response(omega.ravel())[:, 0, 0].reshape(
+            omega.shape))
 
 
 def series(first: Lti, second: Lti) -> Lti:
