@@ -10,8 +10,10 @@ sampled robust-stability bound the svd_controller computes for a live lambda ret
 :func:`cd_design.design.robust_stability_mu_peak`), against a baseline measured in the same
 process: one plain
 ``numpy.linalg.svd(P, full_matrices=False)`` of the same matrix. Reports medians, the ratio to
-the baseline, the target where one is set (the whole design at 650 x 130 within 0.3 s, at
-10,000 x 1,000 within 1.5 SVDs; a live-gate decision within 50 ms), and peak memory
+the baseline, the target beside each figure (the whole design at 650 x 130 within 0.3 s, at
+10,000 x 1,000 within 1.5 SVDs; a live-gate decision within 50 ms; the searches have none of
+their own: they are parts of the design), the design's median process time beside its wall
+time (the machine is shared: the CPU time says what waiting added), and peak memory
 (tracemalloc peak of one separate run, and the process's maximum resident set size). Set
 OPENBLAS_NUM_THREADS=1 in the environment for single-thread figures (the shared anchors in
 docs/measured_anchors.md are single-threaded).
@@ -22,7 +24,9 @@ import os
 from pathlib import Path
 import platform
 import resource
+import statistics
 import sys
+import time
 import tracemalloc
 
 from benchlib import median_seconds
@@ -44,6 +48,16 @@ def _import_project():
     return (numpy, compute_design, robust_stability_mu_peak, sampled_mu_optimal_lambda,
             mu_optimal_lambda, Weights, load_model, model_from_dict, exact_mu_optimal_lambda,
             exact_fastest_robust_lambda)
+
+
+def _median_cpu_seconds(func, repeats: int) -> float:
+    """Return the median process time (s) of ``repeats`` calls: the wall time less the waits."""
+    times = []
+    for _ in range(repeats):
+        start = time.process_time()
+        func()
+        times.append(time.process_time() - start)
+    return statistics.median(times)
 
 
 def _peak_mb(func) -> float:
@@ -89,12 +103,15 @@ def main(argv=None) -> int:
         theta, tau, weights = model.theta_s, model.tau_s, weights_cls()
         baseline = median_seconds(lambda: numpy.linalg.svd(p_cd, full_matrices=False), repeats)
         design_time = median_seconds(lambda: compute_design(model, params), repeats)
+        design_cpu = _median_cpu_seconds(lambda: compute_design(model, params), repeats)
         peak = _peak_mb(lambda: compute_design(model, params))
         design = compute_design(model, params)
         design_target = (f'<= {design_target_s / baseline:.1f} ({design_target_s} s)'
-                         if design_target_s else '<= 1.5')
-        rows.append((label, 'numpy economy SVD (baseline)', baseline, 1.0, '', float('nan'), ''))
+                         if design_target_s else f'<= 1.5 ({1.5 * baseline:.2f} s)')
+        rows.append((label, 'numpy economy SVD (baseline)', baseline, 1.0, 'baseline',
+                     float('nan'), ''))
         if design_target_s is not None:  # the searches and the gate do not depend on the size
+            part = f"none of its own (in the design's {design_target_s} s)"
             search_time = median_seconds(
                 lambda: mu_optimal_lambda(theta, tau, weights, 'pi'), repeats)
             sampled_time = median_seconds(
@@ -109,23 +126,25 @@ def main(argv=None) -> int:
             gate_time = median_seconds(lambda: robust_stability_mu_peak(
                 240.0, theta, tau, weights, 'pi', sample_time_s=period), max(repeats, 20))
             rows.append((label, 'continuous mu-optimal lambda search (400 freq.)', search_time,
-                         search_time / baseline, '', float('nan'), ''))
-            rows.append((label, 'constant-hold mu-optimal lambda search (400 freq.)',
-                         sampled_time, sampled_time / baseline, '', float('nan'), ''))
+                         search_time / baseline, part, float('nan'), ''))
+            rows.append((label, 'constant-hold mu-optimal lambda search (400 freq.; not in the '
+                         'design)', sampled_time, sampled_time / baseline, 'none of its own',
+                         float('nan'), ''))
             rows.append((label, 'exact sampled-data mu-optimal lambda search', exact_time,
-                         exact_time / baseline, '', float('nan'), ''))
+                         exact_time / baseline, part, float('nan'), ''))
             rows.append((label, 'exact sampled-data robust-stability limit', limit_time,
-                         limit_time / baseline, '', float('nan'), ''))
+                         limit_time / baseline, part, float('nan'), ''))
             rows.append((label, 'live-gate decision (exact RS bound, one lambda)', gate_time,
                          gate_time / baseline, f'<= {0.05 / baseline:.1f} (50 ms)',
                          float('nan'), ''))
         rows.append((label, 'whole IMC-PI design', design_time, design_time / baseline,
                      design_target, peak,
-                     f'lambda {design.lambda_s:.1f} s, sampled mu {design.sampled.mu_peak:.4f}, '
-                     f'{design.n_controlled} modes'))
+                     f'CPU {design_cpu:.3f} s; lambda {design.lambda_s:.1f} s, sampled mu '
+                     f'{design.sampled.mu_peak:.4f}, {design.n_controlled} modes'))
     print(f'Python {platform.python_version()}, numpy {numpy.__version__}, '
           f'OPENBLAS_NUM_THREADS={os.environ.get("OPENBLAS_NUM_THREADS", "unset")}, '
-          f'{os.cpu_count()} CPUs; medians; peak = tracemalloc peak of one design run\n')
+          f'{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f}; medians of wall '
+          'time (CPU: of process time); peak = tracemalloc peak of one design run\n')
     print('| machine | stage | median (s) | ratio to SVD | target ratio | peak (MB) | result |')
     print('| --- | --- | --- | --- | --- | --- | --- |')
     for label, stage, seconds, ratio, target, peak, note in rows:

@@ -82,7 +82,9 @@ def _imc_lambda(cfg: DesignConfig, theta: float, tau: float, omega: np.ndarray,
                 f'is nominally unstable (closed-loop pole magnitude {radius:.4f} >= 1); it '
                 f'needs lambda > {sampled_limit:.4g} s (the continuous limit '
                 f'{nominal_lambda_limit(theta, tau, form):.4g} s is not the sampled one)')
-    return lambda_s, imc_mu_curve(lambda_s, theta, tau, weights, form, omega), figures
+    # The continuous lambda*'s D-scales start the curve's (a neighbouring lambda's: fewer steps).
+    return lambda_s, imc_mu_curve(lambda_s, theta, tau, weights, form, omega,
+                                  log_d0=continuous.log_d), figures
 
 
 def imc_method(cfg: DesignConfig, theta: float, tau: float, sigma: np.ndarray,

@@ -36,6 +36,7 @@ __all__ = ['Peak', 'mu_peaks', 'plant_frequency_grid', 'refine_mu_peaks', 'refin
 
 #: Points of the first stage of the peak refinement (:func:`refined_peaks`).
 _ZOOM_POINTS = 17
+_ZOOM_FRACTIONS = np.linspace(0.0, 1.0, _ZOOM_POINTS)
 
 
 def plant_frequency_grid(theta_s: float, tau_s: float, sample_time_s: Optional[float] = None,
@@ -150,7 +151,7 @@ def refinement_points(omega: np.ndarray, i: np.ndarray) -> np.ndarray:
     """Return the first refinement points (K, 17), log omega, around grid indices i (K,)."""
     lo = np.log(omega[np.maximum(i - 1, 0)])
     hi = np.log(omega[np.minimum(i + 1, omega.size - 1)])
-    return np.asarray(np.linspace(lo, hi, _ZOOM_POINTS, axis=1))
+    return np.asarray(lo[:, None] + (hi - lo)[:, None] * _ZOOM_FRACTIONS)
 
 
 def refined_peaks(values: np.ndarray, omega_rad_s: np.ndarray,

@@ -100,17 +100,16 @@ def _trigamma(x: np.ndarray) -> np.ndarray:
     """
     Return an upper bound of the trigamma function psi_1(x), x > 0, to 3e-13 relative.
 
-    psi_1(x) = 1 / x^2 + psi_1(x + 1) moves x to at least 10, then the asymptotic series
-    1/y + 1/(2 y^2) + 1/(6 y^3) - 1/(30 y^5) + 1/(42 y^7) - 1/(30 y^9) + 5/(66 y^11): the
-    series encloses psi_1 (each remainder has the sign of its first omitted term), and that
-    term, -691/(2730 y^13), is negative, so the sum is above psi_1 and the tail bound holds.
+    psi_1(x) = 1 / x^2 + psi_1(x + 1) moves every x by one count to at least 10, then the
+    asymptotic series 1/y + 1/(2 y^2) + 1/(6 y^3) - 1/(30 y^5) + 1/(42 y^7) - 1/(30 y^9)
+    + 5/(66 y^11): the series encloses psi_1 (each remainder has the sign of its first omitted
+    term), and that term, -691/(2730 y^13), is negative, so the sum is above psi_1 and the tail
+    bound holds.
     """
-    y = np.array(x, dtype=float)
-    total = np.zeros(y.shape)
-    while np.any(y < 10.0):
-        low = y < 10.0
-        total = total + np.where(low, 1.0 / (y * y), 0.0)
-        y = np.where(low, y + 1.0, y)
+    x = np.asarray(x, dtype=float)
+    shift = np.arange(max(int(np.ceil(10.0 - float(np.min(x, initial=10.0)))), 0))
+    total = (1.0 / (x[..., None] + shift) ** 2).sum(axis=-1)
+    y = x + shift.size  # every point moved by the same count: all at least 10
     inv = 1.0 / y
     inv2 = inv * inv
     series = inv * (1.0 + inv * (0.5 + inv * (1.0 / 6.0 + inv2 * (
@@ -125,27 +124,29 @@ def harmonic_terms(plant: SampledPlant, controllers: Sequence[Lti], weights: Wei
     Return the harmonic form of the loops of K controllers at base frequencies (K, P) rad/s.
 
     ``performance``: with w_P (robust performance) or without (stability), for all loops or one
-    per loop.
+    per loop. What does not depend on the controller (hold, plant and weights at the aliases,
+    the tail's sum) is computed once per distinct frequency.
     """
     omega = np.asarray(omega_rad_s, dtype=float).reshape(len(controllers), -1)
     period, tau = plant.sample_time_s, plant.tau_s
     omega_s = 2.0 * np.pi / period
-    j = np.arange(-aliases, aliases + 1)
-    s = 1j * (omega[..., None] + j * omega_s)
-    hold = (1.0 - np.exp(-s * period)) / s
-    p = np.exp(-plant.theta_s * s) / (tau * s + 1.0)
-    k = controller_responses(controllers, omega) * plant.estimator_response(omega)
-    nominal = plant.nominal_response(omega)
-    ratio = omega / omega_s
+    distinct, where = np.unique(omega, return_inverse=True)
+    where = where.reshape(omega.shape)
+    s = 1j * (distinct[:, None] + np.arange(-aliases, aliases + 1) * omega_s)
+    held = (1.0 - np.exp(-s * period)) / s * np.exp(-plant.theta_s * s) / (
+        (tau * s + 1.0) * period)
+    ratio = distinct / omega_s
     tail_sum = (_trigamma(aliases + 1 + ratio) + _trigamma(aliases + 1 - ratio)) / omega_s ** 2
-    tail = np.abs(k) * np.abs(1.0 - np.exp(-1j * omega * period)) * tail_sum / (period * tau)
-    first_omitted = (aliases + 1) * omega_s - omega
+    tail_unit = np.abs(1.0 - np.exp(-1j * distinct * period)) * tail_sum / (period * tau)
+    first_omitted = (aliases + 1) * omega_s - distinct
+    k = controller_responses(controllers, omega) * plant.estimator_response(omega)
     with_w_p = np.broadcast_to(np.asarray(performance, dtype=bool), (len(controllers),))
-    w_p = np.where(with_w_p[:, None], np.abs(weights.w_p(1j * omega)), 0.0)
-    return HarmonicTerms(-(1.0 + k * nominal), k[..., None] * hold * p / period,
-                         np.abs(weights.w_i(s)), np.abs(weights.w_o(s)), tail,
-                         _beyond(weights.w_i, first_omitted), _beyond(weights.w_o, first_omitted),
-                         w_p, period)
+    w_p = np.where(with_w_p[:, None], np.abs(weights.w_p(1j * distinct))[where], 0.0)
+    return HarmonicTerms(-(1.0 + k * plant.nominal_response(distinct)[where]),
+                         k[..., None] * held[where], np.abs(weights.w_i(s))[where],
+                         np.abs(weights.w_o(s))[where], np.abs(k) * tail_unit[where],
+                         _beyond(weights.w_i, first_omitted)[where],
+                         _beyond(weights.w_o, first_omitted)[where], w_p, period)
 
 
 def _arc_maximum(gamma: np.ndarray, alpha: np.ndarray, beta: np.ndarray,

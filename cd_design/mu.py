@@ -75,17 +75,18 @@ def closed_loop_from_responses(p: ArrayLike, k: ArrayLike, sigma: ArrayLike, w_i
         The weights at the same frequencies, eq. (46)-(47).
 
     """
-    p, k, sigma, w_i, w_o, w_p = np.broadcast_arrays(*(np.asarray(a, dtype=complex)
-                                                       for a in (p, k, sigma, w_i, w_o, w_p)))
+    p, k, sigma, w_i, w_o, w_p = (np.asarray(a, dtype=complex)
+                                  for a in (p, k, sigma, w_i, w_o, w_p))
     gp = sigma * p
     sens = 1.0 / (1.0 + gp * k)
     comp, ks, gs = gp * k * sens, k * sens, gp * sens
-    rows = ((-w_i * comp, -w_i * ks, w_i * ks), (w_o * gs, -w_o * comp, w_o * comp),
-            (w_p * gs, w_p * sens, -w_p * sens))
-    m = np.empty(p.shape + (3, 3), dtype=complex)
-    for r, row in enumerate(rows):
-        for col, entry in enumerate(row):
-            m[..., r, col] = entry
+    # Broadcast by the assignments (no full-size copies of the weights).
+    m = np.empty(np.broadcast_shapes(gp.shape, k.shape, w_i.shape, w_o.shape, w_p.shape)
+                 + (3, 3), dtype=complex)
+    m[..., 0, 0], m[..., 0, 1] = -w_i * comp, -w_i * ks
+    m[..., 1, 0], m[..., 1, 1] = w_o * gs, -w_o * comp
+    m[..., 2, 0], m[..., 2, 1] = w_p * gs, w_p * sens
+    m[..., 2] = -m[..., 1]  # the third column is minus the second
     return m
 
 

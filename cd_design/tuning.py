@@ -317,6 +317,9 @@ class LambdaSearch:
         The refined robust-performance peak (value ``mu_peak``, its frequency, the grid-end flag).
     curve_of : callable
         Returns the whole robust-performance mu curve at ``lambda_s`` (:attr:`curve`).
+    log_d : numpy.ndarray or None
+        log(d1, d2) of the mu curve at ``lambda_s`` on the grid, (N, 2): a warm start for the
+        curve of a neighbouring lambda.
 
     """
 
@@ -327,6 +330,7 @@ class LambdaSearch:
     at_bound: bool
     peak: Peak
     curve_of: Callable[[], MuCurve]
+    log_d: Optional[np.ndarray] = None
 
     @cached_property
     def curve(self) -> MuCurve:
@@ -374,7 +378,8 @@ def mu_optimal_lambda(theta_s: float, tau_s: float, weights: Weights, form: str 
     return LambdaSearch(lambda_s=lambda_s, mu_peak=peak.value,
                         n_evaluations=len(search.cache), bounds_s=(low, high), at_bound=at_bound,
                         peak=peak, curve_of=lambda: imc_mu_curve(lambda_s, theta_s, tau_s,
-                                                                 weights, form, omega, log_d))
+                                                                 weights, form, omega, log_d),
+                        log_d=log_d)
 
 
 def fastest_robust_lambda(theta_s: float, tau_s: float, weights: Weights, form: str = 'pi',
