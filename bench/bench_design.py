@@ -24,7 +24,6 @@ import os
 from pathlib import Path
 import platform
 import resource
-import statistics
 import sys
 import time
 import tracemalloc
@@ -48,16 +47,6 @@ def _import_project():
     return (numpy, compute_design, robust_stability_mu_peak, sampled_mu_optimal_lambda,
             mu_optimal_lambda, Weights, load_model, model_from_dict, exact_mu_optimal_lambda,
             exact_fastest_robust_lambda)
-
-
-def _median_cpu_seconds(func, repeats: int) -> float:
-    """Return the median process time (s) of ``repeats`` calls: the wall time less the waits."""
-    times = []
-    for _ in range(repeats):
-        start = time.process_time()
-        func()
-        times.append(time.process_time() - start)
-    return statistics.median(times)
 
 
 def _peak_mb(func) -> float:
@@ -103,7 +92,8 @@ def main(argv=None) -> int:
         theta, tau, weights = model.theta_s, model.tau_s, weights_cls()
         baseline = median_seconds(lambda: numpy.linalg.svd(p_cd, full_matrices=False), repeats)
         design_time = median_seconds(lambda: compute_design(model, params), repeats)
-        design_cpu = _median_cpu_seconds(lambda: compute_design(model, params), repeats)
+        design_cpu = median_seconds(lambda: compute_design(model, params), repeats,
+                                    clock=time.process_time)
         peak = _peak_mb(lambda: compute_design(model, params))
         design = compute_design(model, params)
         design_target = (f'<= {design_target_s / baseline:.1f} ({design_target_s} s)'

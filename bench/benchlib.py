@@ -14,13 +14,14 @@ from typing import Any, Callable
 __all__ = ['median_seconds', 'stop_child']
 
 
-def median_seconds(func: Callable[[], Any], repeats: int) -> float:
-    """Return the median wall time (s) of ``repeats`` calls of ``func()``."""
+def median_seconds(func: Callable[[], Any], repeats: int,
+                   clock: Callable[[], float] = time.perf_counter) -> float:
+    """Return the median time (s) of ``repeats`` calls of ``func()`` (``clock``: wall time)."""
     times = []
     for _ in range(repeats):
-        start = time.perf_counter()
+        start = clock()
         func()
-        times.append(time.perf_counter() - start)
+        times.append(clock() - start)
     return statistics.median(times)
 
 

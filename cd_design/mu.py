@@ -47,6 +47,8 @@ __all__ = ['MuCurve', 'MuUpperBound', 'closed_loop_from_responses', 'curve_start
            'mu_curve', 'mu_upper_bound', 'robust_stability_mu', 'rs_mu_curve']
 
 _X_MAX = 23.0  # bound on |log d|: d in [1e-10, 1e10]
+#: Newton steps of the knots of :func:`curve_start` (most converge in 8).
+_START_STEPS = 8
 #: A line search that finds no decrease is round-off (converged) when the Newton decrement
 #: -g.step ~ 2 (f - f*) is below this fraction of f; above, the step failed.
 _ROUND_OFF_DECREMENT = 1e-9
@@ -318,8 +320,9 @@ def curve_start(m: np.ndarray, stride: int = 16) -> np.ndarray:
     Return a warm start log(d1, d2) (..., N, 2) for matrices M (..., N, 3, 3) along a curve.
 
     The optimal D-scales vary smoothly along a frequency curve: every ``stride``-th matrix (and
-    the last) is solved from the scaling of its rank-one part, the others start from the linear
-    interpolation between them. Only a starting point: it changes the iterations, not the bound.
+    the last) takes a few Newton steps from the scaling of its rank-one part, the others start
+    from the linear interpolation between them. Only a starting point: it changes the
+    iterations, not the bound.
     """
     m = np.asarray(m, dtype=complex)
     n = m.shape[-3]
@@ -329,8 +332,9 @@ def curve_start(m: np.ndarray, stride: int = 16) -> np.ndarray:
     sub = flat[:, knots].reshape(-1, 3, 3)
     scale = np.abs(sub).max(axis=(1, 2))
     sub = sub / np.where(scale > 0, scale, 1.0)[:, None, None]
-    x_knots = _upper_bound_3x3(sub, _rank_one_start(sub))[0].reshape(
-        flat.shape[0], knots.size, 2)
+    # A start needs no convergence to round-off: a few Newton steps, no non-smooth finish.
+    x_knots = _newton(_rank_one_start(sub), *invariants(sub), frobenius=False,
+                      max_iter=_START_STEPS)[0].reshape(flat.shape[0], knots.size, 2)
     index = np.arange(n)
     x = np.stack([np.stack([np.interp(index, knots, row[:, k]) for k in range(2)], axis=-1)
                   for row in x_knots])

@@ -276,7 +276,7 @@ def sampled_mu_optimal_lambda(theta_s: float, tau_s: float, sample_time_s: float
 def sampled_fastest_robust_lambda(theta_s: float, tau_s: float, sample_time_s: float,
                                   weights: Weights, form: str = 'pi',
                                   omega_rad_s: Optional[np.ndarray] = None,
-                                  n_coarse: int = 32, estimator_alpha: float = 1.0) -> float:
+                                  n_coarse: int = 16, estimator_alpha: float = 1.0) -> float:
     """Return the smallest lambda (s) whose sampled robust-stability mu peak is 1 (eq. 35)."""
     low, high = _lambda_range(theta_s, tau_s, sample_time_s, form, estimator_alpha)
     plant = SampledPlant(theta_s, tau_s, sample_time_s, estimator_alpha)

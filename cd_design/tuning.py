@@ -29,7 +29,7 @@ robustness test only for a nominally stable loop. Times in seconds, frequencies 
 """
 
 from dataclasses import dataclass
-from functools import cached_property
+from functools import cached_property, lru_cache
 from typing import Callable, Dict, List, Optional, Sequence, Tuple, Union
 
 from cd_core.weights import Weights
@@ -109,13 +109,15 @@ def _phase_margin(form: str, lambda_s: float, theta_s: float, tau_s: float) -> f
                  - theta_s * w_c + np.pi)
 
 
+@lru_cache(maxsize=64)
 def nominal_lambda_limit(theta_s: float, tau_s: float, form: str = 'pi') -> float:
     """
     Return the lambda (s) below which the nominal IMC loop is unstable.
 
     PI: L = exp(-theta s)/(lambda s) has phase margin pi/2 - theta/lambda, so lambda > 2 theta/pi.
     PID: the root of the phase margin in lambda (gain and phase of L both fall with frequency, so
-    a positive phase margin at the single gain crossover is nominal stability).
+    a positive phase margin at the single gain crossover is nominal stability). Cached: every
+    lambda the searches evaluate is checked against it.
     """
     imc_parameters(form, 1.0, theta_s, tau_s)  # validates form, theta and tau
     if theta_s == 0.0:
@@ -383,7 +385,7 @@ def mu_optimal_lambda(theta_s: float, tau_s: float, weights: Weights, form: str 
 
 
 def fastest_robust_lambda(theta_s: float, tau_s: float, weights: Weights, form: str = 'pi',
-                          omega_rad_s: Optional[np.ndarray] = None, n_coarse: int = 32,
+                          omega_rad_s: Optional[np.ndarray] = None, n_coarse: int = 16,
                           rtol: float = 1e-9) -> float:
     """
     Return the smallest lambda (s) whose refined robust-stability mu peak is 1, eq. (35).
