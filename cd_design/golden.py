@@ -178,10 +178,10 @@ def bracketed_root(func: Callable[[np.ndarray], np.ndarray], x: np.ndarray, f: n
         distinct = np.sort(np.unique(sf, return_index=True)[1])
         sx, sf = sx[distinct], sf[distinct]
         if np.isfinite(pf[k - 1]):
-            root = min(max(_inverse_root(sx, sf), lo), hi)
+            root = float(min(max(_inverse_root(sx, sf), lo), hi))
             spread = abs(root - _inverse_root(sx[:-1], sf[:-1])) if sx.size > 2 else hi - lo
         else:  # e.g. an unstable lambda (inf): bisection until both ends are finite
-            root, spread = 0.5 * (lo + hi), hi - lo
+            root, spread = float(0.5 * (lo + hi)), hi - lo
         if hi - lo <= xtol:
             return root
         d = min(max(2.0 * spread, 0.5 * xtol), 0.25 * (hi - lo))
