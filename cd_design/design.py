@@ -230,7 +230,7 @@ def robust_stability_mu_peak(lambda_s: float, theta: float, tau: float,
     For the controller node's live lambda check: reject a lambda whose peak is >= 1. With
     ``sample_time_s`` (what the node passes) it is the sampled loop's upper bound that holds
     for every stable LTI perturbation of the weights, refined up to Nyquist
-    (:func:`cd_design.harmonic_tuning.exact_rs_peak`, about 35 ms); without, the paper's
+    (:func:`cd_design.harmonic_tuning.exact_rs_peak`, about 10 ms); without, the paper's
     continuous analysis (closed form, 0.2 ms). ``estimator_alpha`` < 1: the scanner's MD/CD
     filter in the sampled loop. ``form`` is ``pi`` or ``pid`` (``imc_pi``/
     ``imc_pid`` accepted); theta and tau in seconds. Returns inf for a nominally unstable lambda.
