@@ -82,7 +82,9 @@ def _imc_lambda(cfg: DesignConfig, theta: float, tau: float, omega: np.ndarray,
                 f'is nominally unstable (closed-loop pole magnitude {radius:.4f} >= 1); it '
                 f'needs lambda > {sampled_limit:.4g} s (the continuous limit '
                 f'{nominal_lambda_limit(theta, tau, form):.4g} s is not the sampled one)')
-    return lambda_s, imc_mu_curve(lambda_s, theta, tau, weights, form, omega), figures
+    # The continuous lambda*'s D-scales start the curve's (a neighbouring lambda's: fewer steps).
+    return lambda_s, imc_mu_curve(lambda_s, theta, tau, weights, form, omega,
+                                  log_d0=continuous.log_d), figures
 
 
 def imc_method(cfg: DesignConfig, theta: float, tau: float, sigma: np.ndarray,
@@ -228,7 +230,7 @@ def robust_stability_mu_peak(lambda_s: float, theta: float, tau: float,
     For the controller node's live lambda check: reject a lambda whose peak is >= 1. With
     ``sample_time_s`` (what the node passes) it is the sampled loop's upper bound that holds
     for every stable LTI perturbation of the weights, refined up to Nyquist
-    (:func:`cd_design.harmonic_tuning.exact_rs_peak`, about 35 ms); without, the paper's
+    (:func:`cd_design.harmonic_tuning.exact_rs_peak`, about 10 ms); without, the paper's
     continuous analysis (closed form, 0.2 ms). ``estimator_alpha`` < 1: the scanner's MD/CD
     filter in the sampled loop. ``form`` is ``pi`` or ``pid`` (``imc_pi``/
     ``imc_pid`` accepted); theta and tau in seconds. Returns inf for a nominally unstable lambda.

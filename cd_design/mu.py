@@ -47,6 +47,8 @@ __all__ = ['MuCurve', 'MuUpperBound', 'closed_loop_from_responses', 'curve_start
            'mu_curve', 'mu_upper_bound', 'robust_stability_mu', 'rs_mu_curve']
 
 _X_MAX = 23.0  # bound on |log d|: d in [1e-10, 1e10]
+#: Newton steps of the knots of :func:`curve_start` (most converge in 8).
+_START_STEPS = 8
 #: A line search that finds no decrease is round-off (converged) when the Newton decrement
 #: -g.step ~ 2 (f - f*) is below this fraction of f; above, the step failed.
 _ROUND_OFF_DECREMENT = 1e-9
@@ -75,17 +77,18 @@ def closed_loop_from_responses(p: ArrayLike, k: ArrayLike, sigma: ArrayLike, w_i
         The weights at the same frequencies, eq. (46)-(47).
 
     """
-    p, k, sigma, w_i, w_o, w_p = np.broadcast_arrays(*(np.asarray(a, dtype=complex)
-                                                       for a in (p, k, sigma, w_i, w_o, w_p)))
+    p, k, sigma, w_i, w_o, w_p = (np.asarray(a, dtype=complex)
+                                  for a in (p, k, sigma, w_i, w_o, w_p))
     gp = sigma * p
     sens = 1.0 / (1.0 + gp * k)
     comp, ks, gs = gp * k * sens, k * sens, gp * sens
-    rows = ((-w_i * comp, -w_i * ks, w_i * ks), (w_o * gs, -w_o * comp, w_o * comp),
-            (w_p * gs, w_p * sens, -w_p * sens))
-    m = np.empty(p.shape + (3, 3), dtype=complex)
-    for r, row in enumerate(rows):
-        for col, entry in enumerate(row):
-            m[..., r, col] = entry
+    # Broadcast by the assignments (no full-size copies of the weights).
+    m = np.empty(np.broadcast_shapes(gp.shape, k.shape, w_i.shape, w_o.shape, w_p.shape)
+                 + (3, 3), dtype=complex)
+    m[..., 0, 0], m[..., 0, 1] = -w_i * comp, -w_i * ks
+    m[..., 1, 0], m[..., 1, 1] = w_o * gs, -w_o * comp
+    m[..., 2, 0], m[..., 2, 1] = w_p * gs, w_p * sens
+    m[..., 2] = -m[..., 1]  # the third column is minus the second
     return m
 
 
@@ -317,8 +320,9 @@ def curve_start(m: np.ndarray, stride: int = 16) -> np.ndarray:
     Return a warm start log(d1, d2) (..., N, 2) for matrices M (..., N, 3, 3) along a curve.
 
     The optimal D-scales vary smoothly along a frequency curve: every ``stride``-th matrix (and
-    the last) is solved from the scaling of its rank-one part, the others start from the linear
-    interpolation between them. Only a starting point: it changes the iterations, not the bound.
+    the last) takes a few Newton steps from the scaling of its rank-one part, the others start
+    from the linear interpolation between them. Only a starting point: it changes the
+    iterations, not the bound.
     """
     m = np.asarray(m, dtype=complex)
     n = m.shape[-3]
@@ -328,8 +332,9 @@ def curve_start(m: np.ndarray, stride: int = 16) -> np.ndarray:
     sub = flat[:, knots].reshape(-1, 3, 3)
     scale = np.abs(sub).max(axis=(1, 2))
     sub = sub / np.where(scale > 0, scale, 1.0)[:, None, None]
-    x_knots = _upper_bound_3x3(sub, _rank_one_start(sub))[0].reshape(
-        flat.shape[0], knots.size, 2)
+    # A start needs no convergence to round-off: a few Newton steps, no non-smooth finish.
+    x_knots = _newton(_rank_one_start(sub), *invariants(sub), frobenius=False,
+                      max_iter=_START_STEPS)[0].reshape(flat.shape[0], knots.size, 2)
     index = np.arange(n)
     x = np.stack([np.stack([np.interp(index, knots, row[:, k]) for k in range(2)], axis=-1)
                   for row in x_knots])
