@@ -11,7 +11,6 @@ translation of a set of parameter values into a
 that only need the specs or the configuration import them from here.
 """
 
-import math
 from typing import Any, Dict, Optional
 
 from cd_core.limits import ActuatorLimits
@@ -100,17 +99,9 @@ PARAMETERS = (
 )
 
 #: The limits of a single-beam machine; a multi-beam model's come from its file, per beam.
-LIMIT_PARAMETERS = actuator_limit_specs(('actuator_min', 'actuator_max', 'actuator_max_move',
-                                         'actuator_max_bending'), 'actuator position') + (
-    ParamSpec('actuator_max_bend1', math.inf, 'Largest |u[j+1] - u[j]| (inf = none)',
-              'actuator units', minimum=0.0, exclusive_minimum=True, allow_infinite=True),
-    ParamSpec('actuator_average_min', -math.inf, 'Lowest mean of the actuator positions '
-              '(-inf = none)', 'actuator units', minimum=-math.inf, maximum=math.inf,
-              allow_infinite=True),
-    ParamSpec('actuator_average_max', math.inf, 'Highest mean of the actuator positions '
-              '(inf = none)', 'actuator units', minimum=-math.inf, maximum=math.inf,
-              allow_infinite=True),
-)
+LIMIT_PARAMETERS = actuator_limit_specs(
+    ('actuator_min', 'actuator_max', 'actuator_max_move', 'actuator_max_bending',
+     'actuator_max_bend1', 'actuator_average_min', 'actuator_average_max'), 'actuator position')
 PARAMETERS = PARAMETERS + LIMIT_PARAMETERS
 
 

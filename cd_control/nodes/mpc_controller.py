@@ -54,7 +54,6 @@ from std_msgs.msg import Float64, Float64MultiArray, String
 __all__ = ['MpcControllerNode', 'PARAMETERS', 'main']
 
 NODE_NAME = 'mpc_controller'
-INF = math.inf
 LIMIT_PARAMETERS = ('actuator_min', 'actuator_max', 'max_move', 'max_bending', 'max_bend1',
                     'average_min', 'average_max')
 
@@ -78,15 +77,8 @@ PARAMETERS = (
     ParamSpec('actuators_off_control', [], 'Zones (0-based, all beams stacked) that get no '
               'move', dynamic=True,
               validator=lambda value: integer_list(value, 'actuators_off_control')),
-    ParamSpec('max_bend1', INF, 'Largest |u[j+1] - u[j]| (inf = none; single-beam)',
-              'actuator units', minimum=0.0, exclusive_minimum=True, allow_infinite=True,
-              read_only=True),
-    ParamSpec('average_min', -INF, 'Lowest mean setpoint (-inf = none; single-beam)',
-              'actuator units', minimum=-INF, maximum=INF, allow_infinite=True, read_only=True),
-    ParamSpec('average_max', INF, 'Highest mean setpoint (inf = none; single-beam)',
-              'actuator units', minimum=-INF, maximum=INF, allow_infinite=True, read_only=True),
-) + tuple(ParamSpec(**{**s.__dict__, 'read_only': True}) for s in actuator_limit_specs(
-    ('actuator_min', 'actuator_max', 'max_move', 'max_bending'), 'actuator setpoint'))
+) + actuator_limit_specs(LIMIT_PARAMETERS, 'actuator setpoint', note='single-beam',
+                         read_only=True)
 _DEFAULTS = {s.name: s.default for s in PARAMETERS}
 
 

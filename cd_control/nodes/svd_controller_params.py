@@ -11,7 +11,6 @@ limits are in its file, the clean-up works on one measurement's lanes).
 """
 
 from dataclasses import replace
-import math
 from typing import Any, Dict, Mapping, Tuple
 
 from cd_control.svd.constraints import CONSTRAINT_HANDLINGS
@@ -58,13 +57,6 @@ PARAMETERS = (
               'actuator units', minimum=0.0, exclusive_minimum=True),
     ParamSpec('stuck_samples', 3, 'Consecutive samples off its setpoint before a zone is '
               'reported stuck', minimum=1, maximum=10000),
-    ParamSpec('max_bend1', math.inf, 'Largest |u[j+1] - u[j]| (first-order bend limit; inf = '
-              'none)', 'actuator units', minimum=0.0, exclusive_minimum=True,
-              allow_infinite=True),
-    ParamSpec('average_min', -math.inf, 'Lowest mean setpoint (-inf = none)', 'actuator units',
-              minimum=-math.inf, maximum=math.inf, allow_infinite=True),
-    ParamSpec('average_max', math.inf, 'Highest mean setpoint (inf = none)', 'actuator units',
-              minimum=-math.inf, maximum=math.inf, allow_infinite=True),
     ParamSpec('cleanup_trim', 0, 'Lanes off the sheet at each edge, trimmed before control',
               'lanes', minimum=0),
     ParamSpec('cleanup_spike_window', 0, 'Running-median width for spike removal (odd; 0 = '
@@ -86,8 +78,8 @@ PARAMETERS = (
     ParamSpec('constraint_handling', 'mode_space', 'Limits: mode_space (projection in the '
               'scaled mode metric, tracking anti-windup) or clipping (Euclidean projection); '
               'a change re-anchors bumplessly', choices=CONSTRAINT_HANDLINGS),
-) + actuator_limit_specs(('actuator_min', 'actuator_max', 'max_move', 'max_bending'),
-                         'actuator setpoint')
+) + actuator_limit_specs(('actuator_min', 'actuator_max', 'max_move', 'max_bending',
+                          'max_bend1', 'average_min', 'average_max'), 'actuator setpoint')
 
 TUNING = frozenset({'lambda', 'epsilon', 'controller_form'})
 LIMITS = frozenset({'actuator_min', 'actuator_max', 'max_move', 'max_bending', 'max_bend1',

@@ -285,29 +285,52 @@ def _not_infinite(value: float, refused: float, name: str) -> Optional[str]:
         else None
 
 
-def actuator_limit_specs(names: Sequence[str], subject: str) -> Tuple[ParamSpec, ...]:
+def actuator_limit_specs(names: Sequence[str], subject: str, note: str = '',
+                         read_only: bool = False) -> Tuple[ParamSpec, ...]:
     """
-    Return the ParamSpecs of the actuator limits (range, move, bending) under given names.
+    Return the ParamSpecs of the actuator limits (range, move, bending, bend, average band).
 
     Parameters
     ----------
     names : sequence of str
-        The names of the minimum, maximum, move and bending limits, in that order.
+        The names of the minimum, maximum, move and bending limits, in that order; with three
+        more, the first-order bend limit and the lower and upper bound of the mean, in that
+        order (4 or 7 names).
     subject : str
         What is limited, for the descriptions (``actuator position``, ``actuator setpoint``).
+    note : str, optional
+        Added to every description, inside its parentheses (``single-beam``).
+    read_only : bool, optional
+        Whether the limits are fixed at start-up.
 
     """
-    low, high, move, bend = names
-    return (
-        ParamSpec(low, -math.inf, f'Lowest {subject} (-inf = none)', 'actuator units',
-                  minimum=-math.inf, maximum=math.inf, allow_infinite=True,
-                  validator=lambda value: _not_infinite(value, math.inf, low)),
-        ParamSpec(high, math.inf, f'Highest {subject} (inf = none)', 'actuator units',
-                  minimum=-math.inf, maximum=math.inf, allow_infinite=True,
-                  validator=lambda value: _not_infinite(value, -math.inf, high)),
-        ParamSpec(move, math.inf, f'Largest change of an {subject} per sample (inf = none)',
-                  'actuator units', minimum=0.0, exclusive_minimum=True, allow_infinite=True),
-        ParamSpec(bend, math.inf, 'Largest |u[j-1] - 2 u[j] + u[j+1]| across the machine '
-                  '(inf = none)', 'actuator units', minimum=0.0, exclusive_minimum=True,
-                  allow_infinite=True),
+    if len(names) not in (4, 7):
+        raise ValueError(f'actuator_limit_specs takes 4 or 7 names, got {len(names)}')
+    more = f'; {note}' if note else ''
+
+    def limit(name: str, default: float, text: str, signed: bool,
+              validator: Optional[Callable[[Any], Optional[str]]] = None) -> ParamSpec:
+        # A signed limit is a position (any value); the others are sizes (above 0).
+        bounds: Dict[str, Any] = {'minimum': -math.inf, 'maximum': math.inf} if signed \
+            else {'minimum': 0.0, 'exclusive_minimum': True}
+        return ParamSpec(name, default, f'{text} ({"-" if default < 0 else ""}inf = none{more})',
+                         'actuator units', allow_infinite=True, read_only=read_only,
+                         validator=validator, **bounds)
+
+    low, high, move, bend = names[:4]
+    specs = (
+        limit(low, -math.inf, f'Lowest {subject}', True,
+              lambda value: _not_infinite(value, math.inf, low)),
+        limit(high, math.inf, f'Highest {subject}', True,
+              lambda value: _not_infinite(value, -math.inf, high)),
+        limit(move, math.inf, f'Largest change of an {subject} per sample', False),
+        limit(bend, math.inf, 'Largest |u[j-1] - 2 u[j] + u[j+1]| across the machine', False),
+    )
+    if len(names) == 4:
+        return specs
+    bend1, average_min, average_max = names[4:]
+    return specs + (
+        limit(bend1, math.inf, 'Largest |u[j+1] - u[j]|', False),
+        limit(average_min, -math.inf, f'Lowest mean {subject}', True),
+        limit(average_max, math.inf, f'Highest mean {subject}', True),
     )
