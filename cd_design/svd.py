@@ -17,14 +17,57 @@ entries that rounding would otherwise order at random.
 """
 
 from dataclasses import dataclass
-from typing import Tuple
+from typing import Sequence, Tuple
 
 import numpy as np
 
-__all__ = ['PlantSvd', 'plant_svd']
+__all__ = ['PlantSvd', 'controlled_modes', 'plant_svd', 'rank_tolerance']
 
 #: Relative tolerance of the 'largest entry' used by the sign convention.
 _SIGN_TIE_RTOL = 1e-8
+
+
+def rank_tolerance(sigma: np.ndarray, shape: Sequence[int]) -> float:
+    """
+    Return max(m, n) * eps * sigma_max: singular values at or below it are zero.
+
+    Parameters
+    ----------
+    sigma : numpy.ndarray
+        Singular values, non-increasing (units of P_CD); empty gives 0.
+    shape : sequence of int
+        (m, n), the shape of P_CD.
+
+    """
+    sigma = np.asarray(sigma, dtype=float).ravel()
+    top = float(sigma[0]) if sigma.size else 0.0
+    return float(max(shape) * np.finfo(float).eps * top)
+
+
+def controlled_modes(sigma: np.ndarray, epsilon: float, shape: Sequence[int]) -> np.ndarray:
+    """
+    Return the mask sigma_i > max(epsilon, rank tolerance) (section 3.3, eq. 29, 31).
+
+    Modes at or below :func:`rank_tolerance` are never controlled, even for epsilon = 0, so a
+    rank-deficient plant never gets a 1/sigma gain on a round-off singular value.
+
+    Parameters
+    ----------
+    sigma : numpy.ndarray
+        Singular values, non-increasing (units of P_CD).
+    epsilon : float
+        The threshold epsilon >= 0 in the units of P_CD (paper: 0.12); not checked here.
+    shape : sequence of int
+        (m, n), the shape of P_CD.
+
+    Returns
+    -------
+    numpy.ndarray
+        Boolean mask, shape (r,).
+
+    """
+    sigma = np.asarray(sigma, dtype=float).ravel()
+    return np.asarray(sigma > max(float(epsilon), rank_tolerance(sigma, shape)))
 
 
 @dataclass(frozen=True, eq=False)
@@ -55,8 +98,7 @@ class PlantSvd:
     @property
     def rank_tolerance(self) -> float:
         """Return max(m, n) * eps * sigma_max: singular values at or below it are zero."""
-        top = float(self.sigma[0]) if self.sigma.size else 0.0
-        return float(max(self.shape) * np.finfo(float).eps * top)
+        return rank_tolerance(self.sigma, self.shape)
 
     def controlled(self, epsilon: float) -> np.ndarray:
         """
@@ -65,9 +107,8 @@ class PlantSvd:
         Parameters
         ----------
         epsilon : float
-            The threshold epsilon >= 0 in the units of P_CD (paper: 0.12). Modes at or below
-            the numerical rank tolerance are never controlled, even for epsilon = 0, so a
-            rank-deficient plant never gets a 1/sigma gain on a round-off singular value.
+            The threshold epsilon >= 0 in the units of P_CD (paper: 0.12); see
+            :func:`controlled_modes`.
 
         Returns
         -------
@@ -78,7 +119,7 @@ class PlantSvd:
         epsilon = float(epsilon)
         if not np.isfinite(epsilon) or epsilon < 0:
             raise ValueError(f'epsilon must be finite and >= 0, got {epsilon}')
-        return self.sigma > max(epsilon, self.rank_tolerance)
+        return controlled_modes(self.sigma, epsilon, self.shape)
 
     def n_controlled(self, epsilon: float) -> int:
         """Return the number of modes with sigma_i > epsilon."""

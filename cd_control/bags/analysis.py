@@ -36,9 +36,10 @@ from typing import Any, Dict, List, Optional, Tuple
 
 from cd_control.bags.reader import (BagData, BagError, Design, find_topics, ParameterChange,
                                     read_bag, ROLES)
-from cd_control.monitor.performance import controlled_of, MonitorDesign, replay
+from cd_control.monitor.performance import MonitorDesign, replay
 from cd_core.limits import bending
 from cd_core.metrics import best_achievable, two_sigma
+from cd_design.svd import controlled_modes
 import numpy as np
 
 __all__ = ['Analysis', 'BagData', 'BagError', 'Design', 'ParameterChange', 'ROLES',
@@ -111,7 +112,7 @@ def _best(data: BagData, epsilon: Optional[float], info: Dict[str, Any],
                      f'({m}, {sigma.size}) for {m} lanes and {sigma.size} singular values')
         return None, None
     n = design.v.shape[0] if design.v is not None and design.v.ndim == 2 else m
-    mask = controlled_of(sigma, epsilon, (m, n))
+    mask = controlled_modes(sigma, epsilon, (m, n))
     if 'disturbance' in data.series and data.values('disturbance').shape[1] == m:
         d, d_source = data.values('disturbance')[-1], 'last disturbance message'
     else:

@@ -18,16 +18,10 @@ from cd_control.monitor.figures import (controllable_cutoff, Cusum, ModelMismatc
                                         variance_split)
 from cd_core.fopdt import SampledFopdt
 from cd_core.metrics import two_sigma
+from cd_design.svd import controlled_modes
 import numpy as np
 
-__all__ = ['MonitorDesign', 'PerformanceMonitor', 'controlled_of']
-
-
-def controlled_of(sigma: np.ndarray, epsilon: float, shape: tuple) -> np.ndarray:
-    """Return sigma_i > max(epsilon, max(m, n) eps sigma_1), the rule of PlantSvd.controlled."""
-    sigma = np.asarray(sigma, dtype=float).ravel()
-    top = float(sigma[0]) if sigma.size else 0.0
-    return sigma > max(float(epsilon), max(shape) * np.finfo(float).eps * top)
+__all__ = ['MonitorDesign', 'PerformanceMonitor']
 
 
 class MonitorDesign:
@@ -60,8 +54,8 @@ class MonitorDesign:
         if not (tau > 0 and period > 0 and theta >= 0):
             raise ValueError(f'design summary has theta {theta}, tau {tau}, T {period}')
         self.dynamics = SampledFopdt.from_continuous(theta, tau, period)
-        self.controlled = controlled_of(self.sigma, self.epsilon,
-                                        (self.u.shape[0], self.v.shape[0]))
+        self.controlled = controlled_modes(self.sigma, self.epsilon,
+                                           (self.u.shape[0], self.v.shape[0]))
         self.cutoff = controllable_cutoff(self.u, self.controlled)
         self.design_hash = str(summary.get('design_hash', ''))
 

@@ -19,6 +19,7 @@ from cd_core.model import CdModel, ModelError
 from cd_core.weights import Weights
 from cd_design.design import Design
 from cd_design.siso import IMC_FORMS, imc_mode_bank, imc_parameters
+from cd_design.svd import controlled_modes
 import numpy as np
 
 __all__ = ['ControllerDesign', 'DELAY_KEYS', 'DesignRejected', 'IMC_METHODS', 'check_summary',
@@ -194,9 +195,7 @@ class ControllerDesign:
 
     def controlled(self, epsilon: float) -> np.ndarray:
         """Return the mask sigma_i > epsilon (never a numerically zero singular value)."""
-        top = float(self.sigma[0]) if self.sigma.size else 0.0
-        floor = max(self.u.shape[0], self.v.shape[0]) * np.finfo(float).eps * top
-        return self.sigma > max(float(epsilon), floor)
+        return controlled_modes(self.sigma, epsilon, (self.u.shape[0], self.v.shape[0]))
 
     def mode_bank(self, lambda_s: float, epsilon: float, form: str, model: CdModel,
                   sample_time_s: float) -> SisoBank:
