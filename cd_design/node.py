@@ -46,8 +46,8 @@ from cd_core.model import CdModel, load_model, ModelError
 from cd_core.ros import codec
 from cd_core.ros.diagnostics import NodeDiagnostics
 from cd_core.ros.main import run_node, split_ros_args
-from cd_core.ros.params import (check_value, declare_specs, describe_specs, ParameterSpecError,
-                                register_callbacks)
+from cd_core.ros.params import (check_value, declare_specs, describe_specs, log_retune,
+                                ParameterSpecError, register_callbacks)
 from cd_core.ros.qos import LATCHED_QOS
 from cd_design.design import Design
 from cd_design.design_files import save_design
@@ -144,8 +144,7 @@ class DesignNode(Node):
 
     def _apply(self, values: Dict[str, Any], changed: FrozenSet[str]) -> None:
         old, self._values = self._values, values
-        for name in sorted(changed):
-            self.get_logger().info(f'{name}: {old[name]} -> {values[name]}')
+        log_retune(self.get_logger(), old, values, changed)
         if changed & DESIGN_KEYS and self._pending is not None:
             self.design, self._pending = self._pending, None
             self.publish()

@@ -53,7 +53,7 @@ from cd_core.qp import PROJECTION_SOLVERS
 from cd_core.ros import codec
 from cd_core.ros.diagnostics import NodeDiagnostics
 from cd_core.ros.main import run_node
-from cd_core.ros.params import (declare_specs, describe_specs, ParameterSpecError,
+from cd_core.ros.params import (declare_specs, describe_specs, log_retune, ParameterSpecError,
                                 register_callbacks, RejectionCounter)
 from cd_core.ros.qos import DATA_QOS, LATCHED_QOS
 from cd_plant_sim.lockstep import LockstepTimeout, RESEND_POSITIONS_S, START_POLL_S
@@ -68,15 +68,6 @@ from std_srvs.srv import Trigger
 __all__ = ['PlantSimNode', 'main']
 
 NODE_NAME = 'plant_sim'
-
-
-def _plain(value: Any) -> str:
-    """Return a parameter value as people write it: 0.5, [3, 4], streak (no numpy types)."""
-    if isinstance(value, str):
-        return value
-    if np.ndim(value):
-        return '[' + ', '.join(_plain(v) for v in value) + ']'
-    return f'{value:g}' if isinstance(value, (float, np.floating)) else str(value)
 
 
 class PlantSimNode(Node):
@@ -175,8 +166,7 @@ class PlantSimNode(Node):
         """Apply accepted values in one step: swap the simulator, or retime."""
         old, self._values = self._values, values
         old_mode = old['mode']
-        for name in sorted(changed):
-            self.get_logger().info(f'{name}: {_plain(old[name])} -> {_plain(values[name])}')
+        log_retune(self.get_logger(), old, values, changed, number_format='g')
         pending, self._pending_sim = self._pending_sim, None
         if pending is not None and changed - TIMING:
             self.sim = pending

@@ -42,7 +42,7 @@ from cd_core.ros import codec
 from cd_core.ros.diagnostics import NodeDiagnostics
 from cd_core.ros.main import run_node
 from cd_core.ros.params import (actuator_limit_specs, declare_specs, describe_specs, integer_list,
-                                ParameterSpecError, ParamSpec, register_callbacks,
+                                log_retune, ParameterSpecError, ParamSpec, register_callbacks,
                                 RejectionCounter)
 from cd_core.ros.qos import DATA_QOS
 from cd_design.stacked import stacked_problem
@@ -158,8 +158,7 @@ class MpcControllerNode(Node):
 
     def _apply(self, values: Dict[str, Any], changed: FrozenSet[str]) -> None:
         old, self._values = self._values, values
-        for name in sorted(changed):
-            self.get_logger().info(f'{name}: {old[name]} -> {values[name]}')
+        log_retune(self.get_logger(), old, values, changed)
         if self.mpc is not None and 'actuators_off_control' in changed:
             self.mpc.held = off_mask(values['actuators_off_control'], self.model.n_zones)
         if 'enabled' in changed and values['enabled'] and self._positions is not None \

@@ -19,22 +19,12 @@ from cd_control.svd.design_input import ControllerDesign, DesignRejected, IMC_ME
 from cd_control.svd.off_control import off_mask, reduced_design, StuckZoneDetector
 from cd_core.anti_windup import anti_windup_gains
 from cd_core.profile_cleanup import ProfileCleanup
+from cd_core.ros.params import log_retune, plain_value
 from cd_design.harmonic_tuning import exact_fastest_robust_lambda
 from cd_design.sampled_tuning import sampled_fastest_robust_lambda, sampled_nominal_lambda_limit
 import numpy as np
 
-__all__ = ['plain', 'Retuning']
-
-
-def plain(value: Any) -> Any:
-    """Return a value as it reads in a log: numpy scalars as int/float, lists element-wise."""
-    if isinstance(value, (list, tuple, np.ndarray)):
-        return [plain(v) for v in value]
-    if isinstance(value, np.integer):
-        return int(value)
-    if isinstance(value, np.floating):
-        return float(value)
-    return value
+__all__ = ['Retuning']
 
 
 class Retuning:
@@ -136,8 +126,7 @@ class Retuning:
     def _apply(self, values: Dict[str, Any], changed: FrozenSet[str]) -> None:
         """Apply an accepted parameter set in one step; log each change at INFO."""
         old, self._values = self._values, values
-        for name in sorted(changed):
-            self.get_logger().info(f'{name}: {plain(old[name])} -> {plain(values[name])}')
+        log_retune(self.get_logger(), old, values, changed)
         self._cleanup = self._cleanup_of(values)  # checked in _check
         self.arrivals.lead_s = values['prewarm_lead']
         if 'design_file' in changed and values['design_file']:
@@ -194,5 +183,5 @@ class Retuning:
                                        self.running_design.controlled(self._values['epsilon']),
                                        held, sigma=self.running_design.sigma)
         self.detector.clear(np.flatnonzero(held))
-        self.get_logger().info(f'zones off control: {plain(np.flatnonzero(held))}; '
+        self.get_logger().info(f'zones off control: {plain_value(np.flatnonzero(held))}; '
                                f'{int(np.count_nonzero(self.controller.controlled))} modes')

@@ -18,16 +18,18 @@ here is specific to one node.
 import array
 import math
 import time
-from typing import Any, Callable, Dict, FrozenSet, Iterable, List, Optional, Sequence, Tuple
+from typing import (Any, Callable, Dict, FrozenSet, Iterable, List, Mapping, Optional, Sequence,
+                    Tuple)
 
 from cd_core.param_spec import ParamSpec
+import numpy as np
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 __all__ = ['ParamSpec', 'ParameterSpecError', 'RejectionCounter', 'actuator_limit_specs',
-           'check_value', 'integer_list',
+           'check_value', 'integer_list', 'log_retune', 'plain_value',
            'declare_specs', 'describe_specs', 'get_values', 'make_descriptor',
            'make_on_set_callback', 'register_callbacks']
 
@@ -259,6 +261,49 @@ class RejectionCounter:
         self._count = 0
         self._last_warned = None
         self.last_reason = ''
+
+
+def plain_value(value: Any, number_format: str = '') -> str:
+    """
+    Return a parameter value as people write it: 0.5, [3, 4], streak (no numpy types).
+
+    Parameters
+    ----------
+    value : any
+        A parameter value: a string, a number (numpy's too) or a sequence of them.
+    number_format : str, optional
+        Format spec of the floats (``''``: Python's shortest repr, 600.0; ``'g'``: 600).
+
+    """
+    if isinstance(value, str):
+        return value
+    if np.ndim(value):
+        return '[' + ', '.join(plain_value(v, number_format) for v in value) + ']'
+    if isinstance(value, (float, np.floating)):
+        return format(float(value), number_format)
+    return str(int(value)) if isinstance(value, np.integer) else str(value)
+
+
+def log_retune(logger: Any, old: Mapping[str, Any], new: Mapping[str, Any],
+               changed: Iterable[str], number_format: str = '') -> None:
+    """
+    Log each accepted retune at INFO, one ``name: old -> new`` line a name, sorted.
+
+    Parameters
+    ----------
+    logger : rclpy logger
+        Where the lines go (``node.get_logger()``).
+    old, new : mapping
+        The values before and after the set, by name.
+    changed : iterable of str
+        The names that changed.
+    number_format : str, optional
+        Format spec of the floats, see :func:`plain_value`.
+
+    """
+    for name in sorted(changed):
+        logger.info(f'{name}: {plain_value(old[name], number_format)} -> '
+                    f'{plain_value(new[name], number_format)}')
 
 
 def describe_specs(specs: Iterable[ParamSpec]) -> str:
