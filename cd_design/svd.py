@@ -28,17 +28,7 @@ _SIGN_TIE_RTOL = 1e-8
 
 
 def rank_tolerance(sigma: np.ndarray, shape: Sequence[int]) -> float:
-    """
-    Return max(m, n) * eps * sigma_max: singular values at or below it are zero.
-
-    Parameters
-    ----------
-    sigma : numpy.ndarray
-        Singular values, non-increasing (units of P_CD); empty gives 0.
-    shape : sequence of int
-        (m, n), the shape of P_CD.
-
-    """
+    """Return max(m, n) * eps * sigma_max (P_CD m x n): singular values up to it are zero."""
     sigma = np.asarray(sigma, dtype=float).ravel()
     top = float(sigma[0]) if sigma.size else 0.0
     return float(max(shape) * np.finfo(float).eps * top)
