@@ -43,7 +43,7 @@ from cd_core.ros.diagnostics import NodeDiagnostics
 from cd_core.ros.main import run_node
 from cd_core.ros.params import (actuator_limit_specs, declare_specs, describe_specs, integer_list,
                                 log_retune, ParameterSpecError, ParamSpec, register_callbacks,
-                                RejectionCounter)
+                                RejectionCounter, SETPOINT_LIMITS)
 from cd_core.ros.qos import DATA_QOS
 from cd_design.stacked import stacked_problem
 from cd_design.svd import PlantSvd
@@ -54,8 +54,6 @@ from std_msgs.msg import Float64, Float64MultiArray, String
 __all__ = ['MpcControllerNode', 'PARAMETERS', 'main']
 
 NODE_NAME = 'mpc_controller'
-LIMIT_PARAMETERS = ('actuator_min', 'actuator_max', 'max_move', 'max_bending', 'max_bend1',
-                    'average_min', 'average_max')
 
 PARAMETERS = (
     ParamSpec('model', 'paper_machine', 'Model YAML path or shipped model name (single- or '
@@ -77,7 +75,7 @@ PARAMETERS = (
     ParamSpec('actuators_off_control', [], 'Zones (0-based, all beams stacked) that get no '
               'move', dynamic=True,
               validator=lambda value: integer_list(value, 'actuators_off_control')),
-) + actuator_limit_specs(LIMIT_PARAMETERS, 'actuator setpoint', note='single-beam',
+) + actuator_limit_specs(SETPOINT_LIMITS, 'actuator setpoint', note='single-beam',
                          read_only=True)
 _DEFAULTS = {s.name: s.default for s in PARAMETERS}
 
@@ -102,7 +100,7 @@ class MpcControllerNode(Node):
             self._config.validate()
             require_qp_solvers((self._config.solver,))
             if self.multi_beam:
-                refused = [k for k in LIMIT_PARAMETERS + ('design_file',)
+                refused = [k for k in SETPOINT_LIMITS + ('design_file',)
                            if v[k] != _DEFAULTS[k]]
                 if refused:
                     raise ValueError(', '.join(refused) + ': not for a multi-beam model (its '

@@ -16,7 +16,7 @@ from typing import Any, Dict, Mapping, Tuple
 from cd_control.svd.constraints import CONSTRAINT_HANDLINGS
 from cd_core.limits import ActuatorLimits
 from cd_core.profile_cleanup import EDGE_PADDINGS, ProfileCleanup
-from cd_core.ros.params import actuator_limit_specs, integer_list, ParamSpec
+from cd_core.ros.params import actuator_limit_specs, integer_list, ParamSpec, SETPOINT_LIMITS
 
 __all__ = ['cleanup_of', 'limits_of', 'LIMITS', 'parameters_for', 'PARAMETERS',
            'refused_for_beams', 'SINGLE_BEAM_ONLY', 'TUNING']
@@ -78,12 +78,10 @@ PARAMETERS = (
     ParamSpec('constraint_handling', 'mode_space', 'Limits: mode_space (projection in the '
               'scaled mode metric, tracking anti-windup) or clipping (Euclidean projection); '
               'a change re-anchors bumplessly', choices=CONSTRAINT_HANDLINGS),
-) + actuator_limit_specs(('actuator_min', 'actuator_max', 'max_move', 'max_bending',
-                          'max_bend1', 'average_min', 'average_max'), 'actuator setpoint')
+) + actuator_limit_specs(SETPOINT_LIMITS, 'actuator setpoint')
 
 TUNING = frozenset({'lambda', 'epsilon', 'controller_form'})
-LIMITS = frozenset({'actuator_min', 'actuator_max', 'max_move', 'max_bending', 'max_bend1',
-                    'average_min', 'average_max', 'picketing_weight'})
+LIMITS = frozenset(SETPOINT_LIMITS + ('picketing_weight',))
 SINGLE_BEAM_ONLY = LIMITS | frozenset(
     {'cleanup_trim', 'cleanup_spike_window', 'cleanup_spike_threshold', 'cleanup_missing',
      'cleanup_edge_padding', 'cleanup_edge_window'})

@@ -29,10 +29,13 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 __all__ = ['ParamSpec', 'ParameterSpecError', 'RejectionCounter', 'actuator_limit_specs',
-           'check_value', 'integer_list', 'log_retune', 'plain_value',
+           'SETPOINT_LIMITS', 'check_value', 'integer_list', 'log_retune', 'plain_value',
            'declare_specs', 'describe_specs', 'get_values', 'make_descriptor',
            'make_on_set_callback', 'register_callbacks']
 
+#: The names of the actuator setpoint limits of the controllers, in actuator_limit_specs' order.
+SETPOINT_LIMITS = ('actuator_min', 'actuator_max', 'max_move', 'max_bending', 'max_bend1',
+                   'average_min', 'average_max')
 #: A whole-state check: gets every own value (current merged with the new ones).
 StateCheck = Callable[[Dict[str, Any]], Optional[str]]
 
@@ -286,21 +289,7 @@ def plain_value(value: Any, number_format: str = '') -> str:
 
 def log_retune(logger: Any, old: Mapping[str, Any], new: Mapping[str, Any],
                changed: Iterable[str], number_format: str = '') -> None:
-    """
-    Log each accepted retune at INFO, one ``name: old -> new`` line a name, sorted.
-
-    Parameters
-    ----------
-    logger : rclpy logger
-        Where the lines go (``node.get_logger()``).
-    old, new : mapping
-        The values before and after the set, by name.
-    changed : iterable of str
-        The names that changed.
-    number_format : str, optional
-        Format spec of the floats, see :func:`plain_value`.
-
-    """
+    """Log ``name: old -> new`` at INFO for each changed name, sorted (floats: plain_value)."""
     for name in sorted(changed):
         logger.info(f'{name}: {plain_value(old[name], number_format)} -> '
                     f'{plain_value(new[name], number_format)}')
