@@ -190,6 +190,11 @@ def _plant(model, design, beam_delay, measurement_delay, mode=None, deltas=None)
 
 def _closed_loop_radius(design, plant, bank):
     """Return max |pole| of u_c = W_u^-1 V k(z) U^T W_y (-y) on the plant (A, B, C)."""
+    return float(np.max(np.abs(np.linalg.eigvals(_closed_loop(design, plant, bank)))))
+
+
+def _closed_loop(design, plant, bank):
+    """Return the state matrix of that loop (plant states first, then the controller's)."""
     a_p, b_p, c_p = plant
     w_u, w_y = design.extras['input_scale'], design.extras['output_scale']
     f = design.v / w_u[:, None]  # W_u^-1 V
@@ -200,7 +205,7 @@ def _closed_loop_radius(design, plant, bank):
     d_k = np.diag(bank.d)
     top = np.hstack([a_p - b_p @ f @ d_k @ h @ c_p, b_p @ f @ c_k])
     bottom = np.hstack([-b_k @ h @ c_p, a_k])
-    return float(np.max(np.abs(np.linalg.eigvals(np.vstack([top, bottom])))))
+    return np.vstack([top, bottom])
 
 
 def _delays(design):
@@ -301,3 +306,38 @@ def test_the_certificate_is_the_one_of_p0_not_of_the_fast_pairs(coater):
     assert fast < 0.6 * compensated
     fast_rs = exact_fastest_robust_lambda(30.0, TAU, T_S, Weights(), 'pi')
     assert fast_rs < 0.8 * sampled.lambda_rs_limit_s
+
+
+def test_the_worst_perturbation_in_the_time_domain():
+    """
+    The coater's loop, sample by sample: 2 % under lambda_rs the profile grows, 2 % over it dies.
+
+    The same construction as above (mode 0, the worst Delta built at each lambda), run from a
+    disturbed start (a random plant state, seeded) for 6,000 samples (25 h of a 15 s scanner).
+    With pole magnitudes 1.0011 and 0.9984 the profile's norm over the last 3,000 samples
+    changes by about 1.0011^3000 = 27 and 0.9984^3000 = 0.008 (achieved 16.3 and 0.0026, the
+    start not yet on the slowest pole): asserted > 5 and < 0.1.
+    """
+    model, design = _designed('coater')
+    limit = design.sampled.lambda_rs_limit_s
+    plant = SampledPlant(THETA_0, TAU, T_S)
+    grid = np.geomspace(1e-4, np.pi / T_S, 400)
+    index = int(np.flatnonzero(design.controlled)[0])
+    growth = {}
+    for lambda_s in (0.98 * limit, 1.02 * limit):
+        controller = imc_discrete_controller('pi', lambda_s, THETA_0, TAU, T_S)
+        deltas, _ = worst_perturbation(plant, controller, design.weights, grid)
+        bank = imc_mode_bank(imc_parameters('pi', lambda_s, THETA_0, TAU), design.sigma,
+                             design.controlled, T_S)
+        true_plant = _plant(model, design, *_delays(design), index, deltas)
+        loop = _closed_loop(design, true_plant, bank)
+        c_p = true_plant[2]
+        state = np.zeros(loop.shape[0])
+        state[:c_p.shape[1]] = np.random.default_rng(5).standard_normal(c_p.shape[1])
+        norms = []
+        for _ in range(6000):
+            state = loop @ state
+            norms.append(np.linalg.norm(c_p @ state[:c_p.shape[1]]))
+        growth[lambda_s] = norms[-1] / norms[2999]
+    assert growth[0.98 * limit] > 5.0
+    assert growth[1.02 * limit] < 0.1
