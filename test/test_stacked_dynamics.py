@@ -315,8 +315,8 @@ def test_the_worst_perturbation_in_the_time_domain():
     The same construction as above (mode 0, the worst Delta built at each lambda), run from a
     disturbed start (a random plant state, seeded) for 6,000 samples (25 h of a 15 s scanner).
     With pole magnitudes 1.0011 and 0.9984 the profile's norm over the last 3,000 samples
-    changes by about 1.0011^3000 = 27 and 0.9984^3000 = 0.008 (achieved 16.3 and 0.0026, the
-    start not yet on the slowest pole): asserted > 5 and < 0.1.
+    changes by about 1.0011^3000 = 27 and 0.9984^3000 = 0.008 (achieved 16.3 and 0.0026): asserted
+    > 5 and < 0.1.
     """
     model, design = _designed('coater')
     limit = design.sampled.lambda_rs_limit_s
