@@ -104,7 +104,7 @@ def imc_method(cfg: DesignConfig, theta: float, tau: float, sigma: np.ndarray,
 
     """
     form, weights, n = cfg.form, cfg.weights, cfg.n_frequencies
-    omega = plant_frequency_grid(theta, tau, n_points=n)
+    omega = plant_frequency_grid(theta, tau, n_points=n, low_period_s=cfg.sample_time_s)
     omega_sampled = plant_frequency_grid(theta, tau, cfg.sample_time_s, n_points=n)
     lambda_s, curve, figures = _imc_lambda(cfg, theta, tau, omega, omega_sampled)
     rp, rs = imc_peaks(lambda_s, theta, tau, weights, form, omega, curve)

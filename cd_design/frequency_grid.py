@@ -4,8 +4,10 @@ The frequency grid of the mu analyses, built from the plant, and the peak of a c
 One builder serves the paper's continuous analysis (:mod:`cd_design.tuning`) and the sampled one
 (:mod:`cd_design.sampled_tuning`), issue 11 item 7. The grid is log-spaced between
 
-- low: ``decades_below`` decades under 1 / (theta + tau + T), the slowest dynamics of the loop
-  (T = 0 for the continuous loop), so the integral action's range is covered;
+- low: ``decades_below`` decades under 1 / (theta + tau + T), the slowest dynamics of the loop,
+  so the integral action's range is covered (the continuous grid of a design counts its T too:
+  on a nearly static plant, theta + tau << T, lambda scales with T and the peak of w_P S lies
+  near 1 / lambda);
 - high: for the sampled loop ``nyquist_fraction`` of pi / T (it has nothing above); for the
   continuous one ``decades_above`` decades over 1 / min(theta, tau) (the larger of the two when
   one is zero), where mu of every IMC design has settled at its high-frequency level (about
@@ -42,7 +44,8 @@ _ZOOM_FRACTIONS = np.linspace(0.0, 1.0, _ZOOM_POINTS)
 def plant_frequency_grid(theta_s: float, tau_s: float, sample_time_s: Optional[float] = None,
                          n_points: int = 400, decades_below: float = 3.0,
                          decades_above: float = 2.0,
-                         nyquist_fraction: float = 0.9999) -> np.ndarray:
+                         nyquist_fraction: float = 0.9999,
+                         low_period_s: float = 0.0) -> np.ndarray:
     """
     Return a log grid (rad/s) that follows the plant (module docstring).
 
@@ -59,10 +62,14 @@ def plant_frequency_grid(theta_s: float, tau_s: float, sample_time_s: Optional[f
         Decades under 1 / (theta + tau + T) and over 1 / min(theta, tau).
     nyquist_fraction : float
         Top of the sampled grid as a fraction of the Nyquist frequency, in (0, 1].
+    low_period_s : float
+        For the continuous grid (``sample_time_s`` None): a sample time (s) counted in the low
+        end only, as the sampled grid counts T.
 
     """
     period = 0.0 if sample_time_s is None else float(sample_time_s)
-    slow = float(theta_s) + float(tau_s) + period
+    slow = float(theta_s) + float(tau_s) + (period if sample_time_s is not None
+                                            else max(0.0, float(low_period_s)))
     if not (np.isfinite(slow) and slow > 0 and theta_s >= 0 and tau_s >= 0 and period >= 0):
         raise ValueError(f'need theta >= 0, tau >= 0, T >= 0 s and theta + tau + T > 0, got '
                          f'{theta_s}, {tau_s}, {sample_time_s}')

@@ -15,11 +15,12 @@ delay).
 from pathlib import Path
 import warnings
 
-from cd_core.model import model_from_dict
+from cd_core.model import load_model, model_from_dict
 from cd_core.weights import Weights
 import cd_design.design as design_module
 from cd_design.design import compute_design
 from cd_design.frequency_grid import plant_frequency_grid, seed_scaled_grid
+from cd_design.stacked import stacked_design
 from cd_design.tuning import imc_peaks
 import numpy as np
 import pytest
@@ -121,7 +122,7 @@ def test_peak_at_a_grid_end_is_flagged(monkeypatch):
     assert not true_peak.at_grid_end and cut.at_grid_end
     assert cut.value < true_peak.value and cut.omega_rad_s == pytest.approx(late[0])
 
-    def late_grid(theta, tau, sample_time_s=None, n_points=400):
+    def late_grid(theta, tau, sample_time_s=None, n_points=400, low_period_s=0.0):
         if sample_time_s is not None:
             return plant_frequency_grid(theta, tau, sample_time_s, n_points)
         return plant_frequency_grid(theta, tau, n_points=n_points, decades_below=-1.0)
@@ -148,3 +149,21 @@ def test_full_order_grid_is_the_seeds_on_the_paper_machine_and_scales(period):
     scaled = seed_scaled_grid(120.0 * scale, 31.98 * scale,
                               None if period is None else period * scale)
     np.testing.assert_allclose(scaled, omega / scale, rtol=1e-12)
+
+
+def test_a_nearly_static_plant_keeps_its_continuous_peak_on_the_grid():
+    """
+    A nearly static plant (the two-beam moisture machine): the continuous grid counts T.
+
+    theta 0, tau 1 s, T 30 s: the exact sampled lambda* (about 460 s) puts the continuous peak
+    near 1.5e-4 rad/s, below 1e-3 / (theta + tau); the design's grid starts at
+    1e-3 / (theta + tau + T) = 3.2e-5 rad/s.
+    Reference: the peak over 1e-7 .. 1e2 rad/s (2,000 points), computed here; refined peaks
+    agree to 1e-9 (rtol 1e-7).
+    """
+    design, _ = stacked_design(load_model('moisture_two_beams'),
+                               {'sample_time': 30.0, 'epsilon': 0.0})
+    wide = imc_peaks(design.lambda_s, 0.0, 1.0, Weights(), 'pi', np.geomspace(1e-7, 1e2, 2000))
+    assert not design.peak_at_grid_end and not wide[0].at_grid_end
+    assert design.mu_peak == pytest.approx(wide[0].value, rel=1e-7)
+    assert wide[0].omega_rad_s < 1e-3  # below the grid without T: the case this guards
