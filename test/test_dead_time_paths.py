@@ -216,7 +216,8 @@ def test_a_stuck_zone_is_found_and_no_stale_command_of_it_goes_out(
     and a beam delayed k samples then puts out the positions k more times, so the zone is
     asked to move again only k + 2 samples after a mismatch: the blade (k_b = 2) is found 2
     samples later than the steam box (k = 0). Once off, the zone is set where it is in the
-    command and in the line at once: the blade's commands of it in flight never go out.
+    command and in the line at once: the blade's commands of it in flight never go out, and
+    its position is explained (no re-anchoring of the whole line).
     """
     fails, tolerance = 6, 1e-4
     model, u0, plant, ctl, realized = coater_loop(
@@ -234,6 +235,9 @@ def test_a_stuck_zone_is_found_and_no_stale_command_of_it_goes_out(
     assert missed == [fails, fails + delay + 2], missed
     off_from = fails + delay + 3
     np.testing.assert_allclose(asked[off_from:], stuck_at, rtol=0, atol=EXACT * abs(stuck_at))
-    assert ctl.status()['off_control'] == [zone]
+    # Set where it is in the line too, the zone's position matches what went out: only the
+    # first mismatch re-anchored (the second took it off first).
+    status = ctl.status()
+    assert status['off_control'] == [zone] and status['re_anchored'] == 1
     others = np.arange(model.n_actuators) != zone
     assert np.max(np.abs(realized[-1][others] - realized[off_from][others])) > 1e-3  # go on

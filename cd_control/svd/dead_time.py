@@ -30,7 +30,8 @@ What the delays mean for the rest of the controller:
 - Bumpless start and re-anchoring: at start, and whenever the positions match none of the
   recent published vectors (a plant reset, the actuators moved by hand), the controller
   anchors on the positions and the beam line is filled with them: the next k_b published
-  vectors are the positions, the controller's own past commands as if it had held there. The
+  vectors are the positions, the controller's own past commands as if it had held there (and
+  one more: the first command after an anchor is the anchor, output coming first). The
   profile line is filled with the first profile (the sheet as if it had been so for k_m
   samples) and is never refilled: its content is true past profiles.
 - Retunes, a new design, an overflowed sample undone: the controller re-anchors on its own
