@@ -172,12 +172,11 @@ def test_a_design_of_other_delays_is_refused(harness, tmp_path):
 
 def test_a_period_that_cannot_compensate_is_refused_at_start(harness):
     """T = 20 s cannot delay the blade 30 s by whole samples: the reason, no node; MPC too."""
-    with pytest.raises(ParameterSpecError, match='cannot be compensated to one p.s.: beam '
-                                                 'blade needs a delay of 30 s = 1.5 samples'):
-        SvdControllerNode(context=harness.context,
-                          parameter_overrides=[COATER, Parameter('sample_time', value=20.0)])
-    with pytest.raises(ParameterSpecError, match='the MPC predicts every pair with one p.s.'):
-        MpcControllerNode(context=harness.context, parameter_overrides=[COATER, PERIOD])
+    for node_class in (SvdControllerNode, MpcControllerNode):
+        with pytest.raises(ParameterSpecError, match='cannot be compensated to one p.s.: beam '
+                                                     'blade needs a delay of 30 s = 1.5 samples'):
+            node_class(context=harness.context,
+                       parameter_overrides=[COATER, Parameter('sample_time', value=20.0)])
 
 
 def start_coater_loop(harness, folder):

@@ -3,9 +3,13 @@ The constrained CD-MPC of the industrial kind, for every model (beams x measurem
 
 It runs on the scaled stacked problem of :mod:`cd_design.stacked`: G_s = W_y G W_u^-1,
 x = W_u u, y_s = W_y y (a single-beam machine is one beam and one measurement). The prediction
-model is y = p(s) G u + d with the pairs' common FOPDT p(s), sampled exactly
-(:mod:`cd_core.fopdt`: pole a, dead time D + f samples). The output disturbance d is estimated
-as the last measurement minus the model output and held over the horizon (DMC, offset-free).
+model is y = p(s) G u + d with one FOPDT p(s), sampled exactly (:mod:`cd_core.fopdt`: pole a,
+dead time D + f samples): for a model whose pairs differ in dead time, p_0(s) of its dead-time
+compensation (:mod:`cd_core.compensation`), u then being the MPC's commands, which the node
+delays k_b samples per beam (and the profile k_m per measurement) so that every pair is p_0(s)
+from command to the profile the MPC acts on (:mod:`cd_control.svd.dead_time`). The output
+disturbance d is estimated as the last measurement minus the model output and held over the
+horizon (DMC, offset-free).
 
 With a control horizon Hu = 1 the next setpoint x is held over the prediction horizon, the Hp
 samples k + D + i, i = 1 .. Hp, after the dead time, so x[k+D+i] = x_free,i + c_i x with
@@ -35,6 +39,7 @@ from dataclasses import dataclass, replace
 import math
 from typing import Any, Mapping, Optional, Sequence
 
+from cd_core.compensation import dynamics_compensation
 from cd_core.fopdt import DelayLine, SampledFopdt
 from cd_core.limits import ActuatorLimits, block_differences
 from cd_core.qp import make_qp_solver, QpError
@@ -276,6 +281,24 @@ class CdMpc:
                                                       self._row_low - values))))
         return MpcStep(self._setpoints / self._w_u, iterations, False, '', saturated, excess)
 
+    def prediction(self, setpoints: np.ndarray) -> np.ndarray:
+        """
+        Return the model's profiles at k + D + i, i = 1 .. Hp, for ``setpoints`` held from now.
+
+        The state is the one the last :meth:`update` predicted from (advanced with the last
+        realized move); ``setpoints`` (n,) in actuator units. Returns (Hp, m) in measurement
+        units, p(s) G u without the disturbance estimate d; NaN off the sheet (W_y = 0).
+        """
+        if self._line is None:
+            raise ValueError('the MPC is not started')
+        x = self._w_u * np.asarray(setpoints, dtype=float)
+        states = self._line.free_response(self.config.horizon) + self.coeffs[:, None] * x
+        scaled = np.asarray(self.gain @ states.T).T
+        on = self._w_y > 0
+        out = np.full(scaled.shape, np.nan)
+        out[:, on] = scaled[:, on] / (self._w_y[on] * self._profile_scale)
+        return out
+
 
 def centred_on_sheets(values: np.ndarray,
                       sheets: Optional[Sequence[np.ndarray]]) -> np.ndarray:
@@ -295,11 +318,18 @@ def model_mpc(model: Any, sample_time_s: float, config: MpcConfig = MpcConfig(),
     Return the MPC of a model (beams x measurements) at a sample time.
 
     ``problem`` defaults to :func:`cd_design.stacked.stacked_problem` of the model (give one to
-    predict with another G, e.g. a design's); ``limits`` to the model's. The dynamics are the
-    pairs' common (theta, tau) (``common_dynamics`` refuses pairs that differ), sampled
-    exactly, a fractional dead time included.
+    predict with another G, e.g. a design's); ``limits`` to the model's. The dynamics are
+    p_0(s) of the model's dead-time compensation at T (the pairs' common (theta, tau) when
+    they share it), sampled exactly, a fractional dead time included.
+
+    Raises
+    ------
+    cd_core.model.ModelError
+        When the pairs cannot be compensated to one p(s) at T, with the reason.
+
     """
-    theta_s, tau_s = model.common_dynamics()
+    p0 = dynamics_compensation(model, sample_time_s)
+    theta_s, tau_s = p0.theta_s, p0.tau_s
     problem = stacked_problem(model) if problem is None else problem
     sheets = [np.flatnonzero(on) + part.start for on, part in
               zip((m.on_sheet for m in model.measurements), model.measurement_slices())]

@@ -10,6 +10,15 @@ constant. A multi-beam model file uses ``profile/<measurement>``,
 ``actuator_positions/<beam>`` and ``actuator_setpoints/<beam>``
 (:class:`cd_control.nodes.beam_topics.BeamTopics`), its status on
 ``mpc_controller/status``; the prediction model is the model file's stacked G and limits.
+When the pairs differ in dead time the node applies svd_controller's compensation
+(:mod:`cd_control.svd.dead_time`): each beam's commands wait k_b samples before they are
+published and each measurement's profile k_m samples before the MPC acts on it, so every pair
+is the MPC's p_0(s); a model that cannot be so compensated at ``sample_time`` is refused at
+start. The range, move and bend limits hold for the published vectors as for the commands
+(each published vector is a past command, consecutive ones are consecutive commands). The
+positions of a delayed beam answer a command k_b samples old, so the MPC advances its model of
+such a beam with its own commands (the plant's cut of them shows in the disturbance estimate);
+a beam without delay advances with its positions.
 Both publish ``/diagnostics``. Each profile is answered once the positions of the same sample
 have come, so the model advances with what the actuators really did. Zones in
 ``actuators_off_control`` (stacked over the beams) get no move. Weights, horizon and solver are
@@ -31,9 +40,9 @@ from typing import Any, Dict, FrozenSet, Optional
 from cd_control.mpc.controller import DEFAULT_MOVE_WEIGHT, model_mpc, MpcConfig, single_beam_limits
 from cd_control.nodes.beam_topics import BeamTopics
 from cd_control.nodes.design_receiver import checked_summary, DesignParts, read_design_file
+from cd_control.svd.dead_time import compensated_health, DeadTimeCompensation
 from cd_control.svd.design_input import ControllerDesign, DesignRejected
 from cd_control.svd.off_control import off_mask
-from cd_core.health import controller_health
 from cd_core.metrics import two_sigma
 from cd_core.model import load_model, ModelError
 from cd_core.model_file import has_beams
@@ -92,7 +101,8 @@ class MpcControllerNode(Node):
             # The topics follow the file, as plant_sim's and svd_controller's do: a file with
             # beams: (even one beam) gets the beam topics and predicts with its own G.
             self.multi_beam = has_beams(v['model'])
-            self._one_dynamics(self.model)
+            #: The delays that make every pair p_0(s) (cd_control.svd.dead_time).
+            self.compensation = DeadTimeCompensation.of(self.model, v['sample_time'])
             self.problem = stacked_problem(self.model)
             self._config = MpcConfig(horizon=v['horizon'], move_weight=v['move_weight'],
                                      picketing_weight=v['picketing_weight'],
@@ -109,8 +119,15 @@ class MpcControllerNode(Node):
             else:
                 self.limits = single_beam_limits(v, self.model.n_zones)
             off_mask(v['actuators_off_control'], self.model.n_zones)
-        except (ModelError, ValueError, QpSolverMissing) as err:
+        except ModelError as err:
+            raise ParameterSpecError(
+                f"mpc_controller ({v['model']}) at sample_time {v['sample_time']:g} s: its "
+                f'pairs cannot be compensated to one p(s): {err}') from err
+        except (ValueError, QpSolverMissing) as err:
             raise ParameterSpecError(f"mpc_controller ({v['model']}): {err}") from err
+        delayed_beams = [k > 0 for k in self.compensation.delays[0]]
+        #: Zones whose positions lag the MPC's commands (a delayed beam's).
+        self._lagging = np.repeat(delayed_beams, [b.n_zones for b in self.model.beams])
         self.mpc: Any = None
         self._design_model: Any = None
         self.design_hash = ''
@@ -140,7 +157,7 @@ class MpcControllerNode(Node):
             self._design_parts = DesignParts(self, self._on_design_part,
                                              follow=not v['design_file'])
         register_callbacks(self, PARAMETERS, self._apply, self._check)
-        self.diagnostics = NodeDiagnostics(self, 'control loop', self.status, controller_health,
+        self.diagnostics = NodeDiagnostics(self, 'control loop', self.status, compensated_health,
                                            hardware_id=self.model.name)
         if not self.multi_beam and v['design_file']:
             self._take(self._load_file(v['design_file']))
@@ -161,7 +178,7 @@ class MpcControllerNode(Node):
             self.mpc.held = off_mask(values['actuators_off_control'], self.model.n_zones)
         if 'enabled' in changed and values['enabled'] and self._positions is not None \
                 and self.mpc is not None:
-            self.mpc.start(self._positions)  # back on control: bumpless from where they are
+            self._start(self._positions)  # back on control: bumpless from where they are
 
     def _load_file(self, path: str) -> ControllerDesign:
         return read_design_file(
@@ -203,14 +220,10 @@ class MpcControllerNode(Node):
         self.design_hash = design.design_hash
         self._build(problem, f'design {self.design_hash[:12]}')
 
-    @staticmethod
-    def _one_dynamics(model: Any) -> None:
-        """Refuse a model whose pairs differ in dynamics, saying what the MPC needs."""
-        try:
-            model.common_dynamics()
-        except ModelError as err:
-            raise ModelError(f'{err}: the MPC predicts every pair with one p(s) and does not '
-                             'compensate dead times (svd_controller does)') from err
+    def _start(self, positions: np.ndarray) -> None:
+        """Start the MPC at the positions; the next k_b published vectors are them too."""
+        self.mpc.start(positions)
+        self.compensation.commands.fill(positions)
 
     def _build(self, problem: Any, source: str) -> None:
         """Build the MPC; continue from the last setpoints (or positions) if any."""
@@ -223,8 +236,10 @@ class MpcControllerNode(Node):
         mpc.held = off_mask(self._values['actuators_off_control'], self.model.n_zones)
         self.mpc = mpc
         start = previous if previous is not None else self._positions
-        if start is not None:
-            self.mpc.start(start)
+        if previous is not None:
+            self.mpc.start(previous)  # its commands in flight still go out
+        elif start is not None:
+            self._start(start)
         self.state = 'design received' if start is None else 'running'
         self.get_logger().info(f'MPC on {source}, Hp = {self._config.horizon}, solver '
                                f'{self._config.solver}')
@@ -246,7 +261,7 @@ class MpcControllerNode(Node):
     def _on_stacked(self, positions: np.ndarray) -> None:
         self._positions = positions
         if self.mpc is not None and self.mpc.setpoints is None:
-            self.mpc.start(positions)
+            self._start(positions)
 
     def _on_profile(self, msg: Float64MultiArray) -> None:
         try:
@@ -278,21 +293,27 @@ class MpcControllerNode(Node):
                                     f'(more than {fraction:.0%} missing): the actuators hold')
 
     def _control(self, profile: np.ndarray) -> None:
-        self._count_missing(profile)
         if self.mpc is None or self.mpc.setpoints is None:
+            self._count_missing(profile)
             self.state = 'no design yet' if self.mpc is None else 'waiting for positions'
             self._publish_status()
             return
+        acted = self.compensation.profiles.push(profile)  # every sample: time goes on
+        self._count_missing(acted)
         setpoints: np.ndarray
         if not self._values['enabled']:
+            # The actuators hold at once; the command line does not advance.
             self.state = 'disabled: holding the actuators'
             held = self._positions if self.multi_beam else self.mpc.setpoints
             setpoints = self.mpc.setpoints if held is None else held
         else:
-            step = self.mpc.update(profile, self._positions)
+            realized = self._positions
+            if realized is not None and self._lagging.any():
+                realized = np.where(self._lagging, self.mpc.setpoints, realized)
+            step = self.mpc.update(acted, realized)
             self.last_iterations, self.last_saturated = step.iterations, step.saturated
             self.state = f'holding: {step.reason}' if step.held else 'running'
-            setpoints = step.setpoints
+            setpoints = self.compensation.commands.push(step.setpoints)
         self.samples += 1
         if self.topics is not None:
             self._last = self.topics.publish_setpoints(setpoints, self.limits, profile)
@@ -311,7 +332,8 @@ class MpcControllerNode(Node):
                 'off_control': [int(z) for z in self._values['actuators_off_control']],
                 'rejected_inputs': self._rejections.count,
                 'last_rejection': self._rejections.last_reason,
-                'design_hash': self.design_hash or None, **self._last}
+                'design_hash': self.design_hash or None,
+                'dead_time_compensation': self.compensation.summary(), **self._last}
 
     def _publish_status(self) -> None:
         if self.topics is not None:
