@@ -55,8 +55,9 @@ def test_the_mpc_prediction_with_the_delays_is_the_per_pair_plant():
 
     Random commands for 12 samples, then one held over the horizon: the MPC's predicted
     profiles at k + 4 + i, i = 1 .. 8, equal the per-pair plant's response to the published
-    (delayed) vectors within 1e-9 of the profile's scale (round-off: about 1e-14 seen). The
-    same commands published without the delay miss it by far (the check can fail).
+    (delayed) vectors within 1e-13 of the profile's scale (round-off: 5e-16 seen; the margin
+    is for other summation orders). The same commands published without the delay miss it
+    by more than 1 % (the check can fail).
     """
     model = load_model('coater_two_dead_times')
     mpc = model_mpc(model, T_S, MpcConfig())
@@ -81,7 +82,7 @@ def test_the_mpc_prediction_with_the_delays_is_the_per_pair_plant():
     on = model.on_sheet()
     want = truth[last + P0_SAMPLES + 1:][:, on]
     scale = np.max(np.abs(want))
-    np.testing.assert_allclose(predicted[:, on], want, rtol=0, atol=1e-9 * scale)
+    np.testing.assert_allclose(predicted[:, on], want, rtol=0, atol=1e-13 * scale)
     assert np.all(np.isnan(predicted[:, ~on]))
     undelayed = per_pair_response(model, commands[:-1] + [commands[-1]] * (P0_SAMPLES + horizon),
                                   u0, last + P0_SAMPLES + horizon)
@@ -140,3 +141,52 @@ def test_the_compensated_coater_mpc_loop_settles_at_the_prediction(harness, tmp_
     assert values['compensation_theta_s'] == '60'
     assert values['compensation_beam_delay_samples'] == str({'blade': 2, 'steam_box': 0})
     assert plant.status()['rejected_setpoints'] == 0
+
+
+@pytest.mark.ros
+def test_disable_holds_at_once_and_enable_restarts_from_the_positions(harness, tmp_path):
+    """
+    Disabled mid-move the actuators stop at once (the blade's commands in flight wait).
+
+    Enabled again, the blade's first two setpoints are the positions (its command line
+    refilled with them): the realized positions repeat exactly (the node publishes the
+    positions themselves), the steam box's moves start from them (inside max_move, the plant
+    refuses none). 50 samples after enabling the loop is at ``predict``'s MPC optimum within
+    2e-10 (3.3e-11 seen).
+    """
+    model, profile, u0 = coater_case(tmp_path)
+    plant = harness.add(PlantSimNode(context=harness.context, parameter_overrides=[
+        COATER, PERIOD, Parameter('disturbance', value='step_profile'),
+        Parameter('disturbance_file', value=str(tmp_path / 'profile.npy')),
+        Parameter('positions_file', value=str(tmp_path / 'u0.txt'))]))
+    realized = []
+    step = plant.sim.step
+    plant.sim.step = lambda setpoints: realized.append(step(setpoints)) or realized[-1]
+    ctl = harness.add(MpcControllerNode(context=harness.context,
+                                        parameter_overrides=[COATER, PERIOD]))
+    harness.spin_until(lambda: len(realized) >= 6, timeout_s=60.0)
+    (result,) = ctl.set_parameters([Parameter('enabled', value=False)])
+    assert result.successful
+    off = len(realized)
+    harness.spin_until(lambda: len(realized) >= off + 5, timeout_s=60.0)
+    # An answer already on its way at the switch is still applied: hold from the next one on.
+    held = realized[off]
+    assert np.max(np.abs(held - u0)) > 0.1  # it was moving
+    for positions in realized[off + 1:]:
+        np.testing.assert_array_equal(positions, held)
+    (result,) = ctl.set_parameters([Parameter('enabled', value=True)])
+    assert result.successful
+    on = len(realized)
+    harness.spin_until(lambda: len(realized) >= on + SAMPLES + 10, timeout_s=90.0)
+    blade = slice(0, model.beams[0].n_zones)
+    # A disabled answer may still have been on its way at the switch: the blade's first two
+    # enabled setpoints are the positions either way (its delay of 2 samples, refilled).
+    for positions in realized[on:on + 2]:
+        np.testing.assert_array_equal(positions[blade], held[blade])
+    assert np.max(np.abs(realized[on + 3] - held)) > 1e-3  # and it moves on
+    predicted = predict(stacked_problem(model), profile, u0, strategy='mpc')
+    expected = [2 * np.std(predicted.profile[part][meas.on_sheet])
+                for meas, part in zip(model.measurements, model.measurement_slices())]
+    status = ctl.status()
+    assert status['two_sigma'] == pytest.approx(expected, rel=2e-10)
+    assert status['rejected_inputs'] == 0 and plant.status()['rejected_setpoints'] == 0

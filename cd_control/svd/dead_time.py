@@ -1,5 +1,5 @@
 """
-The dead-time compensation the SVD controller applies: whole-sample delays per beam and bin.
+The dead-time compensation a controller applies: whole-sample delays per beam and bin.
 
 :func:`cd_core.compensation.dynamics_compensation` gives, for a model whose pairs differ in dead
 time, a delay of k_b samples per beam and k_m per measurement such that every acting pair,
@@ -15,7 +15,9 @@ for p_0(s) G and runs as if it controlled that plant:
 pair of them a controller needs. A model whose pairs share their dynamics gets zero delays and
 both lines pass their input through unchanged.
 
-What the delays mean for the rest of the controller:
+svd_controller and mpc_controller apply it (the MPC's own handling of the positions and of
+disabling is in :mod:`cd_control.nodes.mpc_controller`). What the delays mean for the rest of
+the SVD controller:
 
 - Limits and projection: every limit of :class:`cd_core.limits.ActuatorLimits` is per zone
   or per beam (range, move, held zones, bends and average inside a beam). The controller
