@@ -94,6 +94,22 @@ PERIOD = Parameter('sample_time', value=T_S)
 SAMPLES = 40
 
 
+def start_plant(harness, folder):
+    """Start plant_sim on coater_case's step and positions; return (model, profile, u0, node)."""
+    model, profile, u0 = coater_case(folder)
+    plant = harness.add(PlantSimNode(context=harness.context, parameter_overrides=[
+        COATER, PERIOD, Parameter('disturbance', value='step_profile'),
+        Parameter('disturbance_file', value=str(folder / 'profile.npy')),
+        Parameter('positions_file', value=str(folder / 'u0.txt'))]))
+    return model, profile, u0, plant
+
+
+def sheet_two_sigmas(model, profile):
+    """Return each measurement's 2-sigma on its sheet of a stacked profile."""
+    return [2 * np.std(profile[part][meas.on_sheet])
+            for meas, part in zip(model.measurements, model.measurement_slices())]
+
+
 @pytest.mark.ros
 def test_the_compensated_coater_mpc_loop_settles_at_the_prediction(harness, tmp_path):
     """
@@ -105,11 +121,7 @@ def test_the_compensated_coater_mpc_loop_settles_at_the_prediction(harness, tmp_
     50: round-off of the QP and the 2-sigma); the last within 5e-11. The status and
     /diagnostics show the delays applied, and no setpoint was refused by the plant.
     """
-    model, profile, u0 = coater_case(tmp_path)
-    plant = harness.add(PlantSimNode(context=harness.context, parameter_overrides=[
-        COATER, PERIOD, Parameter('disturbance', value='step_profile'),
-        Parameter('disturbance_file', value=str(tmp_path / 'profile.npy')),
-        Parameter('positions_file', value=str(tmp_path / 'u0.txt'))]))
+    model, profile, u0, plant = start_plant(harness, tmp_path)
     diagnostics = harness.collect(DiagnosticArray, '/diagnostics', 10)
     statuses = harness.collect(String, 'mpc_controller/status', DATA_QOS)
     ctl = harness.add(MpcControllerNode(context=harness.context,
@@ -117,11 +129,9 @@ def test_the_compensated_coater_mpc_loop_settles_at_the_prediction(harness, tmp_
     wanted = {'mpc_controller: control loop', 'plant_sim: simulation'}
     harness.spin_until(lambda: ctl.samples >= SAMPLES + 20 and wanted <= {
         s.name for a in diagnostics for s in a.status}, timeout_s=90.0)
-    predicted = predict(stacked_problem(model), profile, u0, strategy='mpc')
-    expected = [2 * np.std(predicted.profile[part][meas.on_sheet])
-                for meas, part in zip(model.measurements, model.measurement_slices())]
-    starts = [2 * np.std(profile[part][meas.on_sheet])
-              for meas, part in zip(model.measurements, model.measurement_slices())]
+    expected = sheet_two_sigmas(model, predict(stacked_problem(model), profile, u0,
+                                               strategy='mpc').profile)
+    starts = sheet_two_sigmas(model, profile)
     assert all(want < 0.3 * start for want, start in zip(expected, starts))  # it acts
     reports = [json.loads(msg.data) for msg in statuses]
     settled = [r for r in reports if r['state'] == 'running' and r['samples'] >= SAMPLES]
@@ -131,15 +141,17 @@ def test_the_compensated_coater_mpc_loop_settles_at_the_prediction(harness, tmp_
     status = reports[-1]
     assert status['two_sigma'] == pytest.approx(expected, rel=5e-11)
     assert status['rejected_inputs'] == 0 and status['saturated'] == 0
-    applied = status['dead_time_compensation']
-    assert applied['beam_delay_samples'] == {'blade': 2, 'steam_box': 0}
-    assert applied['measurement_delay_samples'] == {'coat_weight': 0, 'moisture': 0}
-    assert applied['theta_s'] == 60.0 and applied['added_delay_s']['moisture/blade'] == 30.0
-    entry = next(s for a in reversed(diagnostics) for s in a.status
-                 if s.name == 'mpc_controller: control loop')
-    values = {kv.key: kv.value for kv in entry.values}
-    assert values['compensation_theta_s'] == '60'
-    assert values['compensation_beam_delay_samples'] == str({'blade': 2, 'steam_box': 0})
+    delays = {'blade': 2, 'steam_box': 0}  # the blade's 30 s to the steam box's 60 s, T 15 s
+    assert status['dead_time_compensation'] == {
+        'theta_s': 60.0, 'tau_s': TAU_S, 'beam_delay_samples': delays,
+        'measurement_delay_samples': {'coat_weight': 0, 'moisture': 0},
+        'added_delay_s': {'coat_weight/blade': 30.0, 'moisture/blade': 30.0,
+                          'moisture/steam_box': 0.0}}
+    values = {kv.key: kv.value for kv in next(
+        s for a in reversed(diagnostics) for s in a.status
+        if s.name == 'mpc_controller: control loop').values}
+    assert (values['compensation_theta_s'], values['compensation_beam_delay_samples']) == (
+        '60', str(delays))
     assert plant.status()['rejected_setpoints'] == 0
 
 
@@ -154,11 +166,7 @@ def test_disable_holds_at_once_and_enable_restarts_from_the_positions(harness, t
     refuses none). 50 samples after enabling the loop is at ``predict``'s MPC optimum within
     2e-10 (3.3e-11 seen).
     """
-    model, profile, u0 = coater_case(tmp_path)
-    plant = harness.add(PlantSimNode(context=harness.context, parameter_overrides=[
-        COATER, PERIOD, Parameter('disturbance', value='step_profile'),
-        Parameter('disturbance_file', value=str(tmp_path / 'profile.npy')),
-        Parameter('positions_file', value=str(tmp_path / 'u0.txt'))]))
+    model, profile, u0, plant = start_plant(harness, tmp_path)
     realized = []
     step = plant.sim.step
     plant.sim.step = lambda setpoints: realized.append(step(setpoints)) or realized[-1]
@@ -184,9 +192,8 @@ def test_disable_holds_at_once_and_enable_restarts_from_the_positions(harness, t
     for positions in realized[on:on + 2]:
         np.testing.assert_array_equal(positions[blade], held[blade])
     assert np.max(np.abs(realized[on + 3] - held)) > 1e-3  # and it moves on
-    predicted = predict(stacked_problem(model), profile, u0, strategy='mpc')
-    expected = [2 * np.std(predicted.profile[part][meas.on_sheet])
-                for meas, part in zip(model.measurements, model.measurement_slices())]
+    expected = sheet_two_sigmas(model, predict(stacked_problem(model), profile, u0,
+                                               strategy='mpc').profile)
     status = ctl.status()
     assert status['two_sigma'] == pytest.approx(expected, rel=2e-10)
     assert status['rejected_inputs'] == 0 and plant.status()['rejected_setpoints'] == 0
