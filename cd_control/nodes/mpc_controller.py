@@ -101,8 +101,6 @@ class MpcControllerNode(Node):
             # The topics follow the file, as plant_sim's and svd_controller's do: a file with
             # beams: (even one beam) gets the beam topics and predicts with its own G.
             self.multi_beam = has_beams(v['model'])
-            #: The delays that make every pair p_0(s) (cd_control.svd.dead_time).
-            self.compensation = DeadTimeCompensation.of(self.model, v['sample_time'])
             self.problem = stacked_problem(self.model)
             self._config = MpcConfig(horizon=v['horizon'], move_weight=v['move_weight'],
                                      picketing_weight=v['picketing_weight'],
@@ -119,12 +117,15 @@ class MpcControllerNode(Node):
             else:
                 self.limits = single_beam_limits(v, self.model.n_zones)
             off_mask(v['actuators_off_control'], self.model.n_zones)
+        except (ModelError, ValueError, QpSolverMissing) as err:
+            raise ParameterSpecError(f"mpc_controller ({v['model']}): {err}") from err
+        try:
+            #: The delays that make every pair p_0(s) (cd_control.svd.dead_time).
+            self.compensation = DeadTimeCompensation.of(self.model, v['sample_time'])
         except ModelError as err:
             raise ParameterSpecError(
                 f"mpc_controller ({v['model']}) at sample_time {v['sample_time']:g} s: its "
                 f'pairs cannot be compensated to one p(s): {err}') from err
-        except (ValueError, QpSolverMissing) as err:
-            raise ParameterSpecError(f"mpc_controller ({v['model']}): {err}") from err
         delayed_beams = [k > 0 for k in self.compensation.delays[0]]
         #: Zones whose positions lag the MPC's commands (a delayed beam's).
         self._lagging = np.repeat(delayed_beams, [b.n_zones for b in self.model.beams])
