@@ -117,7 +117,7 @@ def test_the_compensated_coater_mpc_loop_settles_at_the_prediction(harness, tmp_
 
     No limit binds (coater_case), so with its moves stopped the loop sits at the minimiser
     the prediction computes. From sample 40 on every status's 2-sigma per measurement is
-    within 2e-9 of the predicted one (2.5e-10 seen at 40, falling to a floor of 7.5e-12 by
+    within 2e-9 of the predicted one (2.8e-10 seen at 40, falling to a floor of 7.5e-12 by
     50: round-off of the QP and the 2-sigma); the last within 5e-11. The status and
     /diagnostics show the delays applied, and no setpoint was refused by the plant.
     """
