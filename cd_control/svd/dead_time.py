@@ -1,5 +1,5 @@
 """
-The dead-time compensation the SVD controller applies: whole-sample delays per beam and bin.
+The dead-time compensation a controller applies: whole-sample delays per beam and bin.
 
 :func:`cd_core.compensation.dynamics_compensation` gives, for a model whose pairs differ in dead
 time, a delay of k_b samples per beam and k_m per measurement such that every acting pair,
@@ -15,7 +15,9 @@ for p_0(s) G and runs as if it controlled that plant:
 pair of them a controller needs. A model whose pairs share their dynamics gets zero delays and
 both lines pass their input through unchanged.
 
-What the delays mean for the rest of the controller:
+svd_controller and mpc_controller apply it (the MPC's own handling of the positions and of
+disabling is in :mod:`cd_control.nodes.mpc_controller`). What the delays mean for the rest of
+the SVD controller:
 
 - Limits and projection: every limit of :class:`cd_core.limits.ActuatorLimits` is per zone
   or per beam (range, move, held zones, bends and average inside a beam). The controller
@@ -49,13 +51,14 @@ Nothing here imports rclpy. Samples of the controller's period throughout.
 """
 
 from dataclasses import dataclass
-from typing import Dict, List, Optional, Sequence, Tuple
+from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple
 
 from cd_core.compensation import dynamics_compensation, DynamicsCompensation
+from cd_core.health import controller_health, Health
 from cd_core.model import CdModel
 import numpy as np
 
-__all__ = ['DeadTimeCompensation', 'DelayLine']
+__all__ = ['DeadTimeCompensation', 'DelayLine', 'compensated_health']
 
 
 class DelayLine:
@@ -244,3 +247,19 @@ class DeadTimeCompensation:
         return (f'design delays ({self.describe(given_b, given_m)} samples) differ from the '
                 f'ones the controller applies ({self.describe(own_b, own_m)} samples, '
                 f'T = {self.dynamics.sample_time_s:g} s)')
+
+
+def compensated_health(status: Mapping[str, Any], previous: Optional[Mapping[str, Any]],
+                       elapsed_s: float) -> Health:
+    """
+    Return a controller's /diagnostics entry: :func:`controller_health` and the delays applied.
+
+    The delays are the status's ``dead_time_compensation`` (:meth:`DeadTimeCompensation.summary`)
+    as ``compensation_theta_s``, ``compensation_beam_delay_samples`` and
+    ``compensation_measurement_delay_samples``.
+    """
+    health = controller_health(status, previous, elapsed_s)
+    applied = status.get('dead_time_compensation') or {}
+    for key in ('theta_s', 'beam_delay_samples', 'measurement_delay_samples'):
+        health.add(f'compensation_{key}', applied.get(key))
+    return health
