@@ -179,20 +179,46 @@ def test_a_period_that_cannot_compensate_is_refused_at_start(harness):
                        parameter_overrides=[COATER, Parameter('sample_time', value=20.0)])
 
 
-def start_coater_loop(harness, folder):
-    """Start plant_sim and svd_controller (lambda 170 s) on the coater case; record each step."""
+def start_coater_plant(harness, folder, extra=()):
+    """Start plant_sim on coater_case's step and positions; return it and its recorded steps."""
     model, profile, u0 = coater_case(folder)
     plant = harness.add(PlantSimNode(context=harness.context, parameter_overrides=[
         COATER, PERIOD, Parameter('disturbance', value='step_profile'),
         Parameter('disturbance_file', value=str(folder / 'profile.npy')),
-        Parameter('positions_file', value=str(folder / 'u0.txt'))]))
+        Parameter('positions_file', value=str(folder / 'u0.txt')), *extra]))
     realized = []
     step = plant.sim.step
     plant.sim.step = lambda setpoints: realized.append(step(setpoints)) or realized[-1]
-    ctl = harness.add(SvdControllerNode(context=harness.context, parameter_overrides=[
+    return model, profile, u0, plant, realized
+
+
+def start_coater_loop(harness, folder, node_class=SvdControllerNode, plant=(), controller=()):
+    """Start plant_sim and svd_controller (lambda 170 s) on the coater case; record each step."""
+    model, profile, u0, sim, realized = start_coater_plant(harness, folder, plant)
+    ctl = harness.add(node_class(context=harness.context, parameter_overrides=[
         COATER, PERIOD, Parameter('use_design_tuning', value=False),
-        Parameter('lambda', value=LAMBDA_S), Parameter('epsilon', value=0.0)]))
-    return model, profile, u0, plant, ctl, realized
+        Parameter('lambda', value=LAMBDA_S), Parameter('epsilon', value=0.0), *controller]))
+    return model, profile, u0, sim, ctl, realized
+
+
+def disable_then_enable(harness, ctl, realized, u0, atol):
+    """
+    Disable ``ctl`` mid-move, check the actuators hold (to ``atol``), enable it again.
+
+    Return (the held positions, the index in ``realized`` of the first sample enabled). An
+    answer already on its way at the switch is still applied: the hold starts with the next.
+    """
+    (result,) = ctl.set_parameters([Parameter('enabled', value=False)])
+    assert result.successful
+    off = len(realized)
+    harness.spin_until(lambda: len(realized) >= off + 5, timeout_s=60.0)
+    held = realized[off]
+    assert np.max(np.abs(held - u0)) > 0.1  # it was moving
+    for positions in realized[off + 1:]:
+        np.testing.assert_allclose(positions, held, rtol=0, atol=atol)
+    (result,) = ctl.set_parameters([Parameter('enabled', value=True)])
+    assert result.successful
+    return held, len(realized)
 
 
 def test_disable_holds_at_once_and_enable_restarts_from_the_positions(harness, tmp_path):
@@ -207,18 +233,7 @@ def test_disable_holds_at_once_and_enable_restarts_from_the_positions(harness, t
     """
     model, profile, u0, plant, ctl, realized = start_coater_loop(harness, tmp_path)
     harness.spin_until(lambda: len(realized) >= 8, timeout_s=60.0)
-    (result,) = ctl.set_parameters([Parameter('enabled', value=False)])
-    assert result.successful
-    off = len(realized)
-    harness.spin_until(lambda: len(realized) >= off + 5, timeout_s=60.0)
-    # An answer already on its way at the switch is still applied: hold from the next one on.
-    held = realized[off]
-    assert np.max(np.abs(held - u0)) > 0.1  # it was moving
-    for positions in realized[off + 1:]:
-        np.testing.assert_allclose(positions, held, rtol=0, atol=1e-12)
-    (result,) = ctl.set_parameters([Parameter('enabled', value=True)])
-    assert result.successful
-    on = len(realized)
+    held, on = disable_then_enable(harness, ctl, realized, u0, atol=1e-12)
     harness.spin_until(lambda: len(realized) >= on + 80, timeout_s=90.0)
     np.testing.assert_allclose(realized[on], held, rtol=0, atol=1e-12)
     # A disabled answer may still have been on its way at the switch: the blade's first two

@@ -20,35 +20,18 @@ from cd_core.ros.qos import DATA_QOS, LATCHED_QOS
 from cd_design.design_types import design_hash, read_only
 from cd_design.node import summary_message
 from cd_design.stacked import model_design
-from cd_plant_sim.node import PlantSimNode
 import numpy as np
 import pytest
 from rclpy.parameter import Parameter
 from std_msgs.msg import Float64MultiArray, String
-from test_dead_time import LAMBDA_S, T_S  # noqa: I100 - test helper
-from test_dead_time_nodes import COATER, coater_case, PERIOD
+from test_dead_time import T_S  # noqa: I100 - test helper
+from test_dead_time_nodes import COATER, PERIOD, start_coater_loop
 
 pytestmark = pytest.mark.ros
 
 K_B = 2  # the blade's delay, samples: (60 s - 30 s) / 15 s, from the model file
 BLADE = slice(0, 30)  # the blade's zones, first in the stacked vector (the model file)
 EXACT = 1e-12  # the scaling's round trip u -> W_u u -> u
-
-
-def coater_loop(harness, folder, node_class=SvdControllerNode, plant=(), controller=()):
-    """Start plant_sim and the controller (lambda 170 s) on the coater; record each step."""
-    model, profile, u0 = coater_case(folder)
-    sim = harness.add(PlantSimNode(context=harness.context, parameter_overrides=[
-        COATER, PERIOD, Parameter('disturbance', value='step_profile'),
-        Parameter('disturbance_file', value=str(folder / 'profile.npy')),
-        Parameter('positions_file', value=str(folder / 'u0.txt')), *plant]))
-    realized = []
-    step = sim.sim.step
-    sim.sim.step = lambda setpoints: realized.append(step(setpoints)) or realized[-1]
-    ctl = harness.add(node_class(context=harness.context, parameter_overrides=[
-        COATER, PERIOD, Parameter('use_design_tuning', value=False),
-        Parameter('lambda', value=LAMBDA_S), Parameter('epsilon', value=0.0), *controller]))
-    return model, u0, sim, ctl, realized
 
 
 def published_setpoints(harness, model):
@@ -88,7 +71,7 @@ def test_stale_profiles_republish_the_last_published_vector(harness, tmp_path):
     order: the one after the held vector, then the command that was newest when the profiles
     stopped; nothing is re-anchored.
     """
-    model, u0, plant, ctl, realized = coater_loop(
+    model, _, u0, plant, ctl, realized = start_coater_loop(
         harness, tmp_path, controller=[Parameter('stale_timeout', value=0.2)])
     setpoints = published_setpoints(harness, model)
     scanner = Scanner(plant)
@@ -159,7 +142,8 @@ def test_managed_deactivate_holds_at_once_and_activate_restarts_from_the_positio
     As for ``enabled``: the blade's commands in flight wait while inactive; activate refills
     the blade's line with the positions (its first two setpoints are where it stopped).
     """
-    model, u0, plant, ctl, realized = coater_loop(harness, tmp_path, ManagedSvdControllerNode)
+    model, _, u0, plant, ctl, realized = start_coater_loop(harness, tmp_path,
+                                                           ManagedSvdControllerNode)
     ctl.trigger_configure()
     ctl.trigger_activate()
     harness.spin_until(lambda: len(realized) >= 8, timeout_s=60.0)
@@ -190,7 +174,7 @@ def test_positions_moved_by_hand_re_anchor_and_refill_the_blade(harness, tmp_pat
     is the anchor: every zone holds one sample, then the steam box moves at once and the blade
     k_b samples later. ``re_anchored`` counts one.
     """
-    model, u0, plant, ctl, realized = coater_loop(harness, tmp_path)
+    model, _, u0, plant, ctl, realized = start_coater_loop(harness, tmp_path)
     moved_at, by_hand = 6, np.where(np.arange(model.n_actuators) < 30, 0.5, -2.0)
     step = plant.sim.step
     plant.sim.step = lambda setpoints: step(setpoints + by_hand * (len(realized) == moved_at))
@@ -220,7 +204,7 @@ def test_a_stuck_zone_is_found_and_no_stale_command_of_it_goes_out(
     its position is explained (no re-anchoring of the whole line).
     """
     fails, tolerance = 6, 1e-4
-    model, u0, plant, ctl, realized = coater_loop(
+    model, _, u0, plant, ctl, realized = start_coater_loop(
         harness, tmp_path, plant=[Parameter('stuck_zones', value=[zone]),
                                   Parameter('faults_from_step', value=fails)],
         controller=[Parameter('auto_off_control', value=True),

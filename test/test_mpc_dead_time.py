@@ -18,13 +18,12 @@ from cd_control.svd.dead_time import DeadTimeCompensation
 from cd_core.model import load_model
 from cd_core.ros.qos import DATA_QOS
 from cd_design.stacked import stacked_problem
-from cd_plant_sim.node import PlantSimNode
 from diagnostic_msgs.msg import DiagnosticArray
 import numpy as np
 import pytest
 from rclpy.parameter import Parameter
 from std_msgs.msg import String
-from test_dead_time_nodes import coater_case  # noqa: I100 - test helper
+from test_dead_time_nodes import disable_then_enable, start_coater_plant  # noqa: I100 - helpers
 
 T_S = 15.0
 TAU_S = 40.0
@@ -94,16 +93,6 @@ PERIOD = Parameter('sample_time', value=T_S)
 SAMPLES = 40
 
 
-def start_plant(harness, folder):
-    """Start plant_sim on coater_case's step and positions; return (model, profile, u0, node)."""
-    model, profile, u0 = coater_case(folder)
-    plant = harness.add(PlantSimNode(context=harness.context, parameter_overrides=[
-        COATER, PERIOD, Parameter('disturbance', value='step_profile'),
-        Parameter('disturbance_file', value=str(folder / 'profile.npy')),
-        Parameter('positions_file', value=str(folder / 'u0.txt'))]))
-    return model, profile, u0, plant
-
-
 def sheet_two_sigmas(model, profile):
     """Return each measurement's 2-sigma on its sheet of a stacked profile."""
     return [2 * np.std(profile[part][meas.on_sheet])
@@ -121,7 +110,7 @@ def test_the_compensated_coater_mpc_loop_settles_at_the_prediction(harness, tmp_
     50: round-off of the QP and the 2-sigma); the last within 5e-11. The status and
     /diagnostics show the delays applied, and no setpoint was refused by the plant.
     """
-    model, profile, u0, plant = start_plant(harness, tmp_path)
+    model, profile, u0, plant, _ = start_coater_plant(harness, tmp_path)
     diagnostics = harness.collect(DiagnosticArray, '/diagnostics', 10)
     statuses = harness.collect(String, 'mpc_controller/status', DATA_QOS)
     ctl = harness.add(MpcControllerNode(context=harness.context,
@@ -166,25 +155,11 @@ def test_disable_holds_at_once_and_enable_restarts_from_the_positions(harness, t
     refuses none). 50 samples after enabling the loop is at ``predict``'s MPC optimum within
     2e-10 (3.3e-11 seen).
     """
-    model, profile, u0, plant = start_plant(harness, tmp_path)
-    realized = []
-    step = plant.sim.step
-    plant.sim.step = lambda setpoints: realized.append(step(setpoints)) or realized[-1]
+    model, profile, u0, plant, realized = start_coater_plant(harness, tmp_path)
     ctl = harness.add(MpcControllerNode(context=harness.context,
                                         parameter_overrides=[COATER, PERIOD]))
     harness.spin_until(lambda: len(realized) >= 6, timeout_s=60.0)
-    (result,) = ctl.set_parameters([Parameter('enabled', value=False)])
-    assert result.successful
-    off = len(realized)
-    harness.spin_until(lambda: len(realized) >= off + 5, timeout_s=60.0)
-    # An answer already on its way at the switch is still applied: hold from the next one on.
-    held = realized[off]
-    assert np.max(np.abs(held - u0)) > 0.1  # it was moving
-    for positions in realized[off + 1:]:
-        np.testing.assert_array_equal(positions, held)
-    (result,) = ctl.set_parameters([Parameter('enabled', value=True)])
-    assert result.successful
-    on = len(realized)
+    held, on = disable_then_enable(harness, ctl, realized, u0, atol=0.0)
     harness.spin_until(lambda: len(realized) >= on + SAMPLES + 10, timeout_s=90.0)
     blade = slice(0, model.beams[0].n_zones)
     # A disabled answer may still have been on its way at the switch: the blade's first two
