@@ -39,9 +39,12 @@ demo: build
 	demo
 
 # TESTS picks a subset: make test TESTS='test/test_model.py -x'. -rfEs: the summary names
-# failures, errors and every skip with its reason (test_multihost's without root).
+# failures, errors and every skip with its reason (test_multihost's without root). WORKERS:
+# pytest-xdist processes, one per core (each on its own ROS domain, test/conftest.py); 0 runs
+# the tests in one process (make test WORKERS=0 TESTS='... -x --pdb').
 TESTS ?= test
-PYTEST := $(PY) -m pytest -q -p no:cacheprovider -rfEs --durations=25
+WORKERS ?= 2
+PYTEST := $(PY) -m pytest -q -p no:cacheprovider -rfEs --durations=25 -n $(WORKERS)
 test: build
 	$(PYTEST) $(TESTS)
 

@@ -17,6 +17,11 @@ ROOT = Path(__file__).resolve().parent.parent
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 # Each run its own domain (1..100) unless the caller chose one (the Makefile does).
 os.environ.setdefault('ROS_DOMAIN_ID', str(1 + os.getpid() % 100))
+# pytest-xdist (make test runs two workers): worker k talks on the run's domain + 101 k, so the
+# workers' nodes never see each other (Fast DDS takes domains 0..232).
+if os.environ.get('PYTEST_XDIST_WORKER', '').startswith('gw'):
+    os.environ['ROS_DOMAIN_ID'] = str((int(os.environ['ROS_DOMAIN_ID'])
+                                       + 101 * int(os.environ['PYTEST_XDIST_WORKER'][2:])) % 232)
 os.environ.setdefault('ROS_LOG_DIR', str(ROOT / 'build' / 'ros_log'))
 os.environ.setdefault('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')
 os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')
