@@ -140,13 +140,14 @@ def dynamics_compensation(model: CdModel, sample_time_s: float) -> DynamicsCompe
     period = float(sample_time_s)
     if not (np.isfinite(period) and period > 0):
         raise ModelError(f'the sample time must be a positive number of seconds, got {period}')
-    tau = _common_tau(model)
     active = [p for p in model.pairs if p.active]
-    if not active or len({p.theta_s for p in active}) == 1:
-        theta = float(active[0].theta_s if active else model.pairs[0].theta_s)
-        return DynamicsCompensation(theta, tau, period, (0,) * len(model.beams),
+    try:
+        theta, tau = model.common_dynamics()
+        return DynamicsCompensation(float(theta), float(tau), period, (0,) * len(model.beams),
                                     (0,) * len(model.measurements),
                                     {p.name: 0.0 for p in active})
+    except ModelError:
+        tau = _common_tau(model)  # the pairs differ: in their dead times only, or refused
     x, y, groups = _split_dead_times(model, _SAMPLE_TOLERANCE * period)
     spans = []
     for group in groups:

@@ -90,7 +90,12 @@ def plant_health(status: Mapping[str, Any], previous: Optional[Mapping[str, Any]
 
 def controller_health(status: Mapping[str, Any], previous: Optional[Mapping[str, Any]],
                       elapsed_s: float) -> Health:
-    """Return svd_controller's entry from its ``controller/status`` dict."""
+    """
+    Return a controller's entry from its ``controller/status`` dict (svd_ and mpc_controller).
+
+    With the status's ``dead_time_compensation`` also ``compensation_theta_s``,
+    ``compensation_beam_delay_samples`` and ``compensation_measurement_delay_samples``.
+    """
     health = Health()
     state = str(status.get('state', ''))
     health.add('state', state)
@@ -102,6 +107,9 @@ def controller_health(status: Mapping[str, Any], previous: Optional[Mapping[str,
                              'mu_rs', 'enabled', 'saturated', 'missing_lanes',
                              'rejected_profiles', 'rejected_designs', 're_anchored', 'samples'))
     health.add('samples_per_s', rate('samples', status, previous, elapsed_s))
+    applied = status.get('dead_time_compensation') or {}  # the delays a controller applies
+    for key in ('theta_s', 'beam_delay_samples', 'measurement_delay_samples'):
+        health.add(f'compensation_{key}', applied.get(key))
     if state.startswith('stale') or state == 'no design yet':
         health.flag(ERROR, state)
     elif state.startswith('holding') or state.startswith('disabled') \

@@ -89,11 +89,8 @@ def imc_closed_loop(lambda_s: float, theta_s: float, tau_s: float, weights: Weig
 
 def _scalar_root(func: Callable[[float], float], lo: float, hi: float, xtol: float) -> float:
     """Return the root in [lo, hi] of a scalar ``func`` that is >= 0 at lo and < 0 at hi."""
-    def values(x: np.ndarray) -> np.ndarray:
-        return np.array([func(float(v)) for v in x])
-
-    ends = np.array([lo, hi])
-    return bracketed_root(values, ends, values(ends), xtol)
+    from scipy.optimize import brentq  # a scalar root: nothing to batch, Brent's method
+    return float(brentq(func, lo, hi, xtol=xtol))
 
 
 def _phase_margin(form: str, lambda_s: float, theta_s: float, tau_s: float) -> float:

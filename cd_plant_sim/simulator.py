@@ -167,9 +167,9 @@ class PlantSimulator:
     def __init__(self, model: Any, config: SimulatorConfig) -> None:
         self.model = model
         self.config = config
-        # A response: none pair whose file gives no dynamics (NaN) has nothing to simulate.
-        self._with_dynamics = [p for p in model.pairs
-                               if math.isfinite(p.tau_s)] or list(model.pairs)
+        # A response: none pair (zero block, its dynamics NaN when the file gives none) has
+        # nothing to simulate.
+        self._with_dynamics = [p for p in model.pairs if p.active] or list(model.pairs)
         self.delays = {(p.measurement, p.beam): dead_time_samples(p.theta_s,
                                                                   config.sample_time_s)
                        for p in self._with_dynamics}

@@ -41,10 +41,10 @@ def test_a_pair_with_dead_time_starts_settled_at_its_positions():
 
 
 def test_each_pair_has_its_own_dead_time_and_time_constant():
-    """Two beams on one measurement, (0 s, 30 s) and (60 s, 90 s): the sum of two FOPDTs."""
+    """Two beams acting on one measurement, (0 s, 30 s) and (60 s, 90 s): two FOPDTs summed."""
     cfg = shared_beam_cfg()
-    cfg['responses'] = [r for r in cfg['responses'] if r['measurement'] == 'moisture']
-    cfg['measurements'] = cfg['measurements'][:1]
+    cfg['responses'] = [r for r in cfg['responses'] if r['measurement'] == 'weight']
+    cfg['measurements'] = [m for m in cfg['measurements'] if m['name'] == 'weight']
     dynamics = {'steambox': (0.0, 30.0), 'dilution': (60.0, 90.0)}
     for response in cfg['responses']:
         theta, tau = dynamics[response['beam']]
@@ -52,7 +52,7 @@ def test_each_pair_has_its_own_dead_time_and_time_constant():
     model = model_from_dict(cfg)
     sim = PlantSimulator(model, SimulatorConfig(sample_time_s=T_S, disturbance='none'))
     np.testing.assert_array_equal(sim.start_positions, np.full(100, 50.0))  # mid-range
-    assert sim.delays == {('moisture', 'steambox'): 0, ('moisture', 'dilution'): 2}
+    assert sim.delays == {('weight', 'steambox'): 0, ('weight', 'dilution'): 2}
     step = np.concatenate([np.full(60, 5.0), np.full(40, -3.0)])
     blocks = {p.beam: p.block for p in model.pairs}
     for k in range(1, 8):

@@ -40,9 +40,10 @@ from typing import Any, Dict, FrozenSet, Optional
 from cd_control.mpc.controller import DEFAULT_MOVE_WEIGHT, model_mpc, MpcConfig, single_beam_limits
 from cd_control.nodes.beam_topics import BeamTopics
 from cd_control.nodes.design_receiver import checked_summary, DesignParts, read_design_file
-from cd_control.svd.dead_time import compensated_health, DeadTimeCompensation
+from cd_control.svd.dead_time import DeadTimeCompensation
 from cd_control.svd.design_input import ControllerDesign, DesignRejected
 from cd_control.svd.off_control import off_mask
+from cd_core.health import controller_health
 from cd_core.metrics import two_sigma
 from cd_core.model import load_model, ModelError
 from cd_core.model_file import has_beams
@@ -158,7 +159,7 @@ class MpcControllerNode(Node):
             self._design_parts = DesignParts(self, self._on_design_part,
                                              follow=not v['design_file'])
         register_callbacks(self, PARAMETERS, self._apply, self._check)
-        self.diagnostics = NodeDiagnostics(self, 'control loop', self.status, compensated_health,
+        self.diagnostics = NodeDiagnostics(self, 'control loop', self.status, controller_health,
                                            hardware_id=self.model.name)
         if not self.multi_beam and v['design_file']:
             self._take(self._load_file(v['design_file']))

@@ -53,11 +53,12 @@ from cd_control.nodes.svd_controller_params import (limits_of, PARAMETERS, param
 from cd_control.nodes.svd_controller_retune import Retuning
 from cd_control.nodes.svd_controller_status import controller_status, LimitFailures
 from cd_control.svd.controller import SvdController
-from cd_control.svd.dead_time import compensated_health, DeadTimeCompensation
+from cd_control.svd.dead_time import DeadTimeCompensation
 from cd_control.svd.design_input import ControllerDesign, DesignRejected
 from cd_control.svd.off_control import StuckZoneDetector
 from cd_control.svd.prewarm import ArrivalClock
 from cd_control.svd.scaling import ModelScaling
+from cd_core.health import controller_health
 from cd_core.input_bounds import profile_bound
 from cd_core.limits import ActuatorLimits
 from cd_core.model import load_model, ModelError
@@ -157,7 +158,7 @@ class SvdControllerNode(DesignTaking, Retuning, Inputs, Node):
             if reason is not None:
                 raise ParameterSpecError(reason)
         self.create_timer(min(1.0, self._values['stale_timeout'] / 2), self._on_watchdog)
-        self.diagnostics = NodeDiagnostics(self, 'control loop', self.status, compensated_health,
+        self.diagnostics = NodeDiagnostics(self, 'control loop', self.status, controller_health,
                                            hardware_id=self.model.name, watch=self.qos_watch)
 
     def _make_topics(self) -> None:

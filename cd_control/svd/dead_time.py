@@ -51,14 +51,13 @@ Nothing here imports rclpy. Samples of the controller's period throughout.
 """
 
 from dataclasses import dataclass
-from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple
+from typing import Dict, List, Optional, Sequence, Tuple
 
 from cd_core.compensation import dynamics_compensation, DynamicsCompensation
-from cd_core.health import controller_health, Health
 from cd_core.model import CdModel
 import numpy as np
 
-__all__ = ['DeadTimeCompensation', 'DelayLine', 'compensated_health']
+__all__ = ['DeadTimeCompensation', 'DelayLine']
 
 
 class DelayLine:
@@ -247,19 +246,3 @@ class DeadTimeCompensation:
         return (f'design delays ({self.describe(given_b, given_m)} samples) differ from the '
                 f'ones the controller applies ({self.describe(own_b, own_m)} samples, '
                 f'T = {self.dynamics.sample_time_s:g} s)')
-
-
-def compensated_health(status: Mapping[str, Any], previous: Optional[Mapping[str, Any]],
-                       elapsed_s: float) -> Health:
-    """
-    Return a controller's /diagnostics entry: :func:`controller_health` and the delays applied.
-
-    The delays are the status's ``dead_time_compensation`` (:meth:`DeadTimeCompensation.summary`)
-    as ``compensation_theta_s``, ``compensation_beam_delay_samples`` and
-    ``compensation_measurement_delay_samples``.
-    """
-    health = controller_health(status, previous, elapsed_s)
-    applied = status.get('dead_time_compensation') or {}
-    for key in ('theta_s', 'beam_delay_samples', 'measurement_delay_samples'):
-        health.add(f'compensation_{key}', applied.get(key))
-    return health
