@@ -178,11 +178,16 @@ def identify_closed_loop(profiles: Mapping[str, np.ndarray], inputs: Mapping[str
     Raises
     ------
     IdentifyError
-        When a beam has no dither, the samples are fewer than twice the zones, or a pair cannot
-        be identified for another reason than no response (the message names the pair).
+        When a beam has no dither, drift is ``difference``, the samples are fewer than twice
+        the zones, or a pair cannot be identified for another reason than no response (the
+        message names the pair).
 
     """
     options = options or IdentifyOptions()
+    if options.drift == 'difference':  # the joint dynamics step fits mean-removed profiles
+        raise IdentifyError("drift 'difference' is not supported for a closed-loop test of "
+                            'several beams (its joint dynamics fit removes the mean only): use '
+                            "'auto' or 'none'")
     missing = [b for b in inputs if b not in dither or not dither[b].groups]
     if missing:
         raise IdentifyError(f'beams {missing} carry no dither: nothing tells their effect from '

@@ -20,6 +20,9 @@ from cd_control.nodes.svd_controller import SvdControllerNode
 from cd_core.model import load_model
 from cd_core.ros.codec import from_msg, to_msg
 from cd_core.ros.qos import DATA_QOS
+from cd_identify.closed_loop import identify_closed_loop
+from cd_identify.data import IdentifyError
+from cd_identify.identify import IdentifyOptions
 from cd_plant_sim.node import PlantSimNode
 import numpy as np
 import pytest
@@ -260,3 +263,9 @@ def test_two_dead_times_in_closed_loop():
                 'moisture/steam_box': 0.0068}
     assert identified.pair('coat_weight', 'steam_box').response is None
     assert_pairs(model, identified, {k: 5 * v for k, v in measured.items()}, 0.32, 0.006)
+
+
+def test_drift_difference_is_refused_for_several_beams():
+    """The joint dynamics step removes the mean only: drift 'difference' is refused, named."""
+    with pytest.raises(IdentifyError, match="drift 'difference' is not supported"):
+        identify_closed_loop({}, {}, {}, 15.0, IdentifyOptions(drift='difference'))
