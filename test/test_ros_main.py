@@ -13,6 +13,7 @@ import os
 import subprocess
 import sys
 import textwrap
+import types
 
 from cd_core.ros.main import ignore_half_built_futures, shut_down, stopped_by_signal
 import pytest
@@ -153,3 +154,28 @@ def test_only_the_half_built_rclpy_future_is_silenced(monkeypatch, capsys):
     del other
     gc.collect()
     assert 'a real error in __del__' in capsys.readouterr().err
+
+
+class _InterruptedOnDelete:
+    """An object whose ``__del__`` gets the signal's KeyboardInterrupt."""
+
+    def __del__(self):
+        raise KeyboardInterrupt
+
+
+def test_a_signal_landing_in_the_rclpy_task_finaliser_is_silenced(monkeypatch, capsys):
+    """The KeyboardInterrupt inside rclpy's Task.__del__ is dropped; in another __del__ shown."""
+    monkeypatch.setattr(sys, 'unraisablehook', ignore_half_built_futures)
+    interrupted = _InterruptedOnDelete.__del__
+    # The finaliser as rclpy names it (module rclpy.task, function __del__), interrupted.
+    finaliser = types.FunctionType(interrupted.__code__, interrupted.__globals__, '__del__')
+    finaliser.__module__ = 'rclpy.task'
+    monkeypatch.setattr(Task, '__del__', finaliser)
+    task = Task.__new__(Task)
+    del task
+    gc.collect()
+    assert capsys.readouterr().err == ''
+    other = _InterruptedOnDelete()
+    del other
+    gc.collect()
+    assert 'KeyboardInterrupt' in capsys.readouterr().err

@@ -181,15 +181,17 @@ class WarningsToLog:
 
 def ignore_half_built_futures(unraisable: 'sys.UnraisableHookArgs') -> None:
     """
-    Drop the one known-harmless unraisable error of a signal-stopped node; pass on the rest.
+    Drop the known-harmless unraisable errors of a signal-stopped node; pass on the rest.
 
     A SIGINT/SIGTERM's KeyboardInterrupt can land inside ``rclpy.task.Task.__init__`` before
     ``Future.__init__`` ran; the half-built object's ``__del__`` then raises AttributeError
-    ('no attribute _exception') and Python prints a traceback on stderr after a clean stop.
-    Installed as ``sys.unraisablehook`` by :func:`spin_node`.
+    ('no attribute _exception') and Python prints a traceback on stderr after a clean stop. The
+    KeyboardInterrupt can also land inside that ``__del__`` itself; Python reports it as
+    unraisable, and rclpy's own handler has shut the context down already, so the node stops
+    all the same. Installed as ``sys.unraisablehook`` by :func:`spin_node`.
     """
     function = unraisable.object
-    if (isinstance(unraisable.exc_value, AttributeError)
+    if (isinstance(unraisable.exc_value, (AttributeError, KeyboardInterrupt))
             and getattr(function, '__module__', '') == 'rclpy.task'
             and getattr(function, '__name__', '') == '__del__'):
         return
